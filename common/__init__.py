@@ -1,0 +1,1 @@
+"""Shared configuration loading and the vehicle parameters (no transport, no physics)."""

@@ -1,0 +1,1 @@
+"""tandem-gcs: ground station CLI, trajectories, mission upload, recorder, reports, launcher."""

@@ -1,0 +1,1 @@
+"""The wire: MAVLink dialect, codec, Zenoh bus, key expressions, frame conversions."""

@@ -1,0 +1,1 @@
+"""tandem-sim: the truth plant (rigid quads, point-mass payload, unilateral cables); owns the clock."""
