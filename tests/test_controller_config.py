@@ -1,0 +1,105 @@
+"""controller.toml: the paper's values load, bad input names file and field, presets work."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import FrozenInstanceError
+
+import pytest
+
+from common.config import ConfigError, default_config_dir
+from flight.config import load_controller_config
+
+SOURCE = (default_config_dir() / "controller.toml").read_text()
+
+
+def write(tmp_path, text):
+    (tmp_path / "controller.toml").write_text(text)
+    return tmp_path
+
+
+def edited(old, new):
+    assert old in SOURCE, old
+    return SOURCE.replace(old, new, 1)
+
+
+def test_defaults_are_the_papers():
+    cfg = load_controller_config()
+    assert cfg.controller == "mpc" and cfg.dt_s == 0.2 and cfg.horizon == 10
+    q = (1000.0, 1.0) * 3 + (1.0,) * 20
+    assert cfg.q_diag == q and cfg.qf_diag == q
+    assert cfg.r_diag == (1e-4, 1e-3) * 4
+    assert cfg.q.shape == (26, 26) and cfg.r.shape == (8, 8)
+    b = cfg.bounds
+    assert b.payload_x_min_m == -0.5
+    assert math.isclose(b.alpha_min_rad, math.radians(88)) and b.alpha_max_deg == 92
+    assert math.isclose(b.beta_abs_min_rad, math.pi * 40 / 180) and b.beta_abs_max_deg == 50
+    e = cfg.envelope
+    assert e.enabled and math.isclose(e.yaw_max_rad, math.radians(5))
+    assert e.roll_pitch_rate_max_rad_s == 0.5 and e.rotor_step_max_rad_s == 100
+    assert (cfg.slack.l1_weight, cfg.slack.quadratic_weight) == (1e4, 1e6)
+    assert cfg.solver.kkt_solver == "sparse_multistage" and cfg.solver.input_scale == 0.01
+    with pytest.raises(FrozenInstanceError):
+        cfg.horizon = 3  # type: ignore[misc]
+
+
+def test_paper_preset_disables_only_the_envelope():
+    base = load_controller_config()
+    paper = load_controller_config(preset="paper")
+    assert base.envelope.enabled and not paper.envelope.enabled
+    assert paper.bounds == base.bounds and paper.q_diag == base.q_diag
+    assert paper.horizon == base.horizon and paper.solver == base.solver
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"controller\.toml: file not found"):
+        load_controller_config(tmp_path)
+
+
+def test_unknown_preset(tmp_path):
+    with pytest.raises(ConfigError, match=r"controller\.toml: presets\.fast: unknown preset"):
+        load_controller_config(preset="fast")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "pattern"),
+    [
+        ("horizon = 10", "horizon = 10\nhorizn = 3", r"horizn: unknown key"),
+        ("enabled = true", "enabled = true\nyaw_deg = 4", r"envelope\.yaw_deg: unknown key"),
+        ("horizon = 10", "horizon = 'ten'", r"horizon: expected an integer"),
+        ("enabled = true", "enabled = 1", r"envelope\.enabled: expected true or false"),
+        ('controller = "mpc"', 'controller = "pid"', r"controller: 'pid' is not one of"),
+        ("horizon = 10", "horizon = 0", r"horizon: 0 ticks out of range \(must be >= 1\)"),
+        ("dt_s = 0.2", "dt_s = -0.2", r"dt_s: -0.2 s out of range"),
+        (
+            "q_diag = [1000.0, 1.0, 1000.0,",
+            "q_diag = [1000.0,",
+            r"q_diag: expected 26 elements, got 24",
+        ),
+        ("r_diag = [0.0001,", "r_diag = [0.0,", r"r_diag\[0\]: 0.0 \(rad/s\)\^-2 out of range"),
+        ("max_iter = 100", "max_iter = 0", r"solver\.max_iter: 0 iterations out of range"),
+        ("alpha_max_deg = 92.0", "alpha_max_deg = 87.0", r"alpha_min_deg must be below"),
+        ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"solver\.kkt_solver"),
+        ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),
+    ],
+)
+def test_bad_values_name_file_and_field(tmp_path, old, new, pattern):
+    directory = write(tmp_path, edited(old, new))
+    with pytest.raises(ConfigError) as info:
+        load_controller_config(directory)
+    message = str(info.value)
+    assert str(tmp_path / "controller.toml") in message
+    assert re.search(pattern, message), message
+
+
+def test_missing_key_names_field(tmp_path):
+    directory = write(tmp_path, edited("dt_s = 0.2", ""))
+    with pytest.raises(ConfigError, match=r"controller\.toml: dt_s: missing required key"):
+        load_controller_config(directory)
+
+
+def test_bad_preset_value_is_validated(tmp_path):
+    directory = write(tmp_path, SOURCE + "\n[presets.short]\nhorizon = -1\n")
+    with pytest.raises(ConfigError, match=r"controller\.toml: horizon: -1 ticks out of range"):
+        load_controller_config(directory, preset="short")
