@@ -1,0 +1,146 @@
+"""Simulator configuration: ``config/sim.toml`` loaded into frozen dataclasses.
+
+Tables: ``physics`` (integration rate, motor lag, cable drift stabilization),
+``initial`` (payload position and cable angles of the trim pose), ``divergence``
+(limits that end a run), ``disturbances`` (wind, gusts, published-state noise; all
+off by default) and ``node`` (the process shell's clock and rates). Errors name the
+file and the dotted field (see :mod:`common.config`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from common.config import default_config_dir, load_config, param
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Integration and cable-constraint settings."""
+
+    physics_rate_hz: int = param(units="Hz", ge=1, doc="fixed RK4 step rate")
+    motor_time_constant_s: float = param(
+        units="s", ge=0, doc="first-order rotor-speed lag; 0 = speeds follow commands at once"
+    )
+    drift_velocity_gain_per_s: float = param(
+        units="1/s", ge=0, doc="Baumgarte gain on the cable-length rate (2 zeta omega)"
+    )
+    drift_position_gain_per_s2: float = param(
+        units="1/s^2", ge=0, doc="Baumgarte gain on the cable-length error (omega^2)"
+    )
+
+    def __post_init__(self) -> None:
+        tau = self.motor_time_constant_s
+        if 0.0 < tau < 1.0 / self.physics_rate_hz:
+            raise ValueError(
+                f"motor_time_constant_s: {tau} s is below one physics step "
+                f"(1/physics_rate_hz = {1.0 / self.physics_rate_hz} s); use 0 or a longer lag"
+            )
+
+
+@dataclass(frozen=True)
+class InitialConfig:
+    """Trim pose at rest: the payload position and the two cables' angles (paper eq. 1)."""
+
+    payload_position_m: Vec3 = param(units="m", doc="payload, world frame")
+    alpha_deg: tuple[float, float] = param(
+        units="deg", ge=0, le=180, doc="cable angles alpha_1, alpha_2"
+    )
+    beta_deg: tuple[float, float] = param(
+        units="deg", ge=-89, le=89, doc="cable angles beta_1, beta_2"
+    )
+
+    def __post_init__(self) -> None:
+        rho = cable_directions(self.alpha_deg, self.beta_deg)
+        # The payload hangs at rest iff T1 rho1 + T2 rho2 = e3 m_P g has T >= 0.
+        tension, *_ = np.linalg.lstsq(rho.T, np.array([0.0, 0.0, 1.0]), rcond=None)
+        residual = float(np.linalg.norm(rho.T @ tension - np.array([0.0, 0.0, 1.0])))
+        if residual > 1e-9 or np.any(tension < 0.0):
+            raise ValueError(
+                "alpha_deg, beta_deg: the cables cannot hold the payload at rest "
+                "(they must lie in one vertical plane on either side of it)"
+            )
+
+
+@dataclass(frozen=True)
+class DivergenceConfig:
+    """Limits that end a run (DESIGN.md section 4)."""
+
+    max_tilt_deg: float = param(units="deg", gt=0, le=180, doc="quad body z vs world z")
+    max_cable_beta_deg: float = param(units="deg", gt=0, le=90, doc="|beta| of either cable")
+    geofence_min_m: Vec3 = param(units="m", doc="box lower corner, world")
+    geofence_max_m: Vec3 = param(units="m", doc="box upper corner, world")
+
+    def __post_init__(self) -> None:
+        for i, (lo, hi) in enumerate(zip(self.geofence_min_m, self.geofence_max_m, strict=True)):
+            if lo >= hi:
+                raise ValueError(
+                    f"geofence_min_m[{i}] = {lo} must be below geofence_max_m[{i}] = {hi}"
+                )
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Wind, gusts and published-state noise; all zero (off) by default."""
+
+    wind_force_payload_n: Vec3 = param(units="N", doc="constant, world frame")
+    wind_force_quad_n: Vec3 = param(units="N", doc="constant, on each quad")
+    gust_force_std_n: float = param(
+        units="N", ge=0, doc="stationary std of the gust force per axis and body (0 = off)"
+    )
+    gust_time_constant_s: float = param(
+        units="s", gt=0, doc="correlation time of the Gauss-Markov gusts"
+    )
+    gust_seed: int = param(ge=0, doc="seed of the gust sequence")
+    noise_seed: int = param(ge=0, doc="seed of the published-state noise")
+    position_noise_std_m: float = param(units="m", ge=0, doc="on published positions")
+    velocity_noise_std_m_s: float = param(units="m/s", ge=0, doc="on published velocities")
+    attitude_noise_std_rad: float = param(
+        units="rad", ge=0, doc="small body-frame rotation per axis on published quaternions"
+    )
+    body_rate_noise_std_rad_s: float = param(units="rad/s", ge=0, doc="on published body rates")
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """The process shell's clock and publication rates (sim/node.py)."""
+
+    mode: Literal["lockstep", "realtime"] = param(doc="who paces the clock")
+    speed_factor: float = param(
+        ge=0, doc="lockstep pacing in multiples of real time; 0 = as fast as possible"
+    )
+    command_timeout_s: float = param(
+        units="s", gt=0, doc="lockstep: wall time to wait for a command before the failsafe"
+    )
+    state_rate_hz: float = param(units="Hz", gt=0, doc="real-time state publication rate")
+    heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="HEARTBEAT rate")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """All simulator settings (``config/sim.toml``)."""
+
+    physics: PhysicsConfig = param()
+    initial: InitialConfig = param()
+    divergence: DivergenceConfig = param()
+    disturbances: DisturbanceConfig = param()
+    node: NodeConfig = param()
+
+
+def cable_directions(alpha_deg, beta_deg) -> np.ndarray:
+    """Unit vectors payload -> quad k (2,3), rho_k = [-sin b, -cos a cos b, sin a cos b]."""
+    a = np.radians(np.asarray(alpha_deg, dtype=float))
+    b = np.radians(np.asarray(beta_deg, dtype=float))
+    return np.stack([-np.sin(b), -np.cos(a) * np.cos(b), np.sin(a) * np.cos(b)], axis=1)
+
+
+def load_sim_config(config_dir: str | Path | None = None, preset: str | None = None) -> SimConfig:
+    """Load ``sim.toml`` from ``config_dir`` (default: the project config directory)."""
+    directory = Path(config_dir) if config_dir is not None else default_config_dir()
+    return load_config(directory / "sim.toml", SimConfig, preset=preset)
