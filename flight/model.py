@@ -1,0 +1,452 @@
+"""The paper's Euler-Lagrange model of two quadrotors carrying a point-mass payload.
+
+Generalized coordinates (13), DESIGN.md section 3-4::
+
+    q = [xP, yP, zP, alpha1, beta1, phi1, theta1, psi1, alpha2, beta2, phi2, theta2, psi2]
+
+(m, rad). The state (26) is in the paper's order, each coordinate followed by
+its rate: ``x = [xP, dxP, yP, dyP, ..., psi2, dpsi2]``. Inputs ``u`` are the 8
+rotor speeds in rad/s (quad 1 rotors 1-4, then quad 2 rotors 1-4).
+
+World frame z up, gravity along -z. Cable unit vector payload -> quad k:
+``rho_k = [-sin b, -cos a cos b, sin a cos b]``, ``xi_Qk = xi_P + L_r rho_k``.
+Attitude: ZYX Euler angles, body->world ``R = Rz(psi) Ry(theta) Rx(phi)``,
+body rates ``Omega = W(phi, theta) d(eta)/dt`` (paper eq. 1).
+
+Hand derivation, ``M(q) qdd = f(q, qd, u) = Q(q, u) - c(q, qd) - G(q)``:
+
+- ``M = mP J_P^T J_P + sum_k mQ J_Qk^T J_Qk + W_k^T I W_k``; the Euler-angle
+  blocks are decoupled from the payload/cable block (the quads are point masses
+  at the cable ends, attitude only adds rotational energy).
+- velocity-product terms: for each quad ``mQ J_Qk^T a_k`` with
+  ``a_k = L_r (rho_aa da^2 + 2 rho_ab da db + rho_bb db^2)``, and for each
+  attitude ``W^T (I dW/dt deta + Omega x I Omega)``.
+- rotor forces (eq. 4-5) by virtual work with the forces held fixed:
+  ``Q_i = sum_j F_j . d(xi_j)/d(q_i)`` over the 8 rotor points, using the
+  analytic rotor-point Jacobians (cable-end Jacobian plus ``L_Q dR/d(eta) s_j``).
+
+The hot path is numba-compiled (``cache=True``); the first call in a fresh
+environment compiles it (a few seconds), later processes load the cache.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from common.vehicle import VehicleParams
+
+N_Q = 13
+N_X = 26
+N_U = 8
+
+COORDINATES = (
+    "x_p",
+    "y_p",
+    "z_p",
+    "alpha1",
+    "beta1",
+    "phi1",
+    "theta1",
+    "psi1",
+    "alpha2",
+    "beta2",
+    "phi2",
+    "theta2",
+    "psi2",
+)
+#: index of each generalized coordinate in q (13)
+Q_INDEX = {name: i for i, name in enumerate(COORDINATES)}
+#: name of each state entry, paper order: coordinate then its rate (suffix "_dot")
+STATE_NAMES = tuple(n for c in COORDINATES for n in (c, c + "_dot"))
+#: index of each state entry in x (26), e.g. X_INDEX["beta2"] == 18, X_INDEX["psi1_dot"] == 15
+X_INDEX = {name: i for i, name in enumerate(STATE_NAMES)}
+#: state indices of the payload position (3) and velocity (3)
+X_PAYLOAD_POS = np.array([0, 2, 4])
+X_PAYLOAD_VEL = np.array([1, 3, 5])
+#: first q index of quad k's block [alpha, beta, phi, theta, psi], k = 0, 1
+QUAD_Q_OFFSET = (3, 8)
+
+# layout of the packed parameter vector handed to the compiled kernels
+_P_MQ, _P_MP, _P_IXX, _P_IYY, _P_IZZ, _P_G, _P_LQ, _P_LR, _P_KF, _P_KM = range(10)
+
+
+def split_state(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paper-order state (..., 26) -> (q (..., 13), qdot (..., 13)) as copies."""
+    x = np.asarray(x, dtype=float)
+    return x[..., 0::2].copy(), x[..., 1::2].copy()
+
+
+def join_state(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """(q (..., 13), qdot (..., 13)) -> paper-order state (..., 26)."""
+    q = np.asarray(q, dtype=float)
+    qdot = np.asarray(qdot, dtype=float)
+    x = np.empty(q.shape[:-1] + (N_X,))
+    x[..., 0::2] = q
+    x[..., 1::2] = qdot
+    return x
+
+
+def pack_params(vehicle: VehicleParams) -> np.ndarray:
+    """The vehicle parameters as the float vector the compiled kernels take."""
+    return np.array(
+        [
+            vehicle.quad_mass,
+            vehicle.payload_mass,
+            vehicle.inertia_xx,
+            vehicle.inertia_yy,
+            vehicle.inertia_zz,
+            vehicle.gravity,
+            vehicle.arm_length,
+            vehicle.cable_length,
+            vehicle.thrust_coefficient,
+            vehicle.horizontal_coefficient,
+        ]
+    )
+
+
+class PaperModel:
+    """The paper's EL model: M(q) qdd = f(q, qd, u). Arrays in, float64 arrays out."""
+
+    def __init__(self, vehicle: VehicleParams):
+        self.vehicle = vehicle
+        self._p = pack_params(vehicle)
+
+    def mass_matrix(self, q) -> np.ndarray:
+        """M(q) (13, 13), symmetric positive definite."""
+        return _mass_matrix(_vec(q, N_Q), self._p)
+
+    def generalized_forces(self, q, u) -> np.ndarray:
+        """Rotor generalized forces Q(q, u) (13,) by virtual work; u in rad/s."""
+        return _generalized_forces(_vec(q, N_Q), _vec(u, N_U), self._p)
+
+    def bias_forces(self, q, qdot) -> np.ndarray:
+        """Velocity-product plus gravity terms c(q, qd) + G(q) (13,): f = Q - bias."""
+        return _bias(_vec(q, N_Q), _vec(qdot, N_Q), self._p)
+
+    def accelerations(self, q, qdot, u) -> np.ndarray:
+        """qdd (13,) from M(q) qdd = Q(q, u) - c(q, qd) - G(q)."""
+        return _accelerations(_vec(q, N_Q), _vec(qdot, N_Q), _vec(u, N_U), self._p)
+
+    def state_derivative(self, x, u) -> np.ndarray:
+        """dx/dt (26,), paper order."""
+        return _state_derivative(_vec(x, N_X), _vec(u, N_U), self._p)
+
+    def energy(self, x) -> float:
+        """Kinetic plus potential energy (J); potential zero at z = 0."""
+        return float(_energy(_vec(x, N_X), self._p))
+
+    def rk4_step(self, x, u, h: float) -> np.ndarray:
+        """One classical RK4 step of length h (s) with u held; returns the new state (26,)."""
+        return _rk4_step(_vec(x, N_X), _vec(u, N_U), float(h), self._p)
+
+    def simulate(self, x0, u, duration_s: float, h: float = 1e-3) -> np.ndarray:
+        """Final state (26,) after duration_s of RK4 steps h with u held.
+
+        duration_s must be a whole number of steps (to 1e-9 of a step).
+        """
+        n = duration_s / h
+        steps = round(n)
+        if steps < 0 or abs(n - steps) > 1e-9 * max(1.0, n):
+            raise ValueError(f"duration_s={duration_s} is not a whole number of steps h={h}")
+        return _simulate(_vec(x0, N_X), _vec(u, N_U), float(h), steps, self._p)
+
+    def quad_positions(self, x) -> np.ndarray:
+        """World positions (2, 3) of the quad centres, xi_P + L_r rho_k."""
+        return _quad_positions(_vec(x, N_X), self._p)
+
+
+def _vec(a, n: int) -> np.ndarray:
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    if out.shape != (n,):
+        raise ValueError(f"expected shape ({n},), got {out.shape}")
+    return out
+
+
+@njit(cache=True)
+def _cable(a, b):
+    """rho and its first and second partials in alpha, beta (each (3,))."""
+    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
+    rho = np.array([-sb, -ca * cb, sa * cb])
+    r_a = np.array([0.0, sa * cb, ca * cb])
+    r_b = np.array([-cb, ca * sb, -sa * sb])
+    r_aa = np.array([0.0, ca * cb, -sa * cb])
+    r_ab = np.array([0.0, -sa * sb, -ca * sb])
+    r_bb = np.array([sb, ca * cb, -sa * cb])
+    return rho, r_a, r_b, r_aa, r_ab, r_bb
+
+
+@njit(cache=True)
+def _rotation_and_partials(phi, theta, psi):
+    """R = Rz(psi) Ry(theta) Rx(phi) (3,3) and dR/d(phi, theta, psi) stacked (3,3,3)."""
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    ss, cs = math.sin(psi), math.cos(psi)
+    R = np.empty((3, 3))
+    R[0, 0] = cs * ct
+    R[0, 1] = cs * st * sf - ss * cf
+    R[0, 2] = cs * st * cf + ss * sf
+    R[1, 0] = ss * ct
+    R[1, 1] = ss * st * sf + cs * cf
+    R[1, 2] = ss * st * cf - cs * sf
+    R[2, 0] = -st
+    R[2, 1] = ct * sf
+    R[2, 2] = ct * cf
+    d = np.zeros((3, 3, 3))
+    # d/dphi
+    d[0, 0, 1] = cs * st * cf + ss * sf
+    d[0, 1, 1] = ss * st * cf - cs * sf
+    d[0, 2, 1] = ct * cf
+    d[0, 0, 2] = -cs * st * sf + ss * cf
+    d[0, 1, 2] = -ss * st * sf - cs * cf
+    d[0, 2, 2] = -ct * sf
+    # d/dtheta
+    d[1, 0, 0] = -cs * st
+    d[1, 1, 0] = -ss * st
+    d[1, 2, 0] = -ct
+    d[1, 0, 1] = cs * ct * sf
+    d[1, 1, 1] = ss * ct * sf
+    d[1, 2, 1] = -st * sf
+    d[1, 0, 2] = cs * ct * cf
+    d[1, 1, 2] = ss * ct * cf
+    d[1, 2, 2] = -st * cf
+    # d/dpsi
+    d[2, 0, 0] = -ss * ct
+    d[2, 1, 0] = cs * ct
+    d[2, 0, 1] = -ss * st * sf - cs * cf
+    d[2, 1, 1] = cs * st * sf - ss * cf
+    d[2, 0, 2] = -ss * st * cf + cs * sf
+    d[2, 1, 2] = cs * st * cf + ss * sf
+    return R, d
+
+
+@njit(cache=True)
+def _w_matrix(phi, theta):
+    """W(phi, theta) (3,3) of eq. (1): body rates = W d(eta)/dt."""
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    W = np.zeros((3, 3))
+    W[0, 0] = 1.0
+    W[0, 2] = -st
+    W[1, 1] = cf
+    W[1, 2] = sf * ct
+    W[2, 1] = -sf
+    W[2, 2] = cf * ct
+    return W
+
+
+@njit(cache=True)
+def _w_dot(phi, theta, dphi, dtheta):
+    """dW/dt (3,3)."""
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    Wd = np.zeros((3, 3))
+    Wd[0, 2] = -ct * dtheta
+    Wd[1, 1] = -sf * dphi
+    Wd[1, 2] = cf * ct * dphi - sf * st * dtheta
+    Wd[2, 1] = -cf * dphi
+    Wd[2, 2] = -sf * ct * dphi - cf * st * dtheta
+    return Wd
+
+
+@njit(cache=True)
+def _mass_matrix(q, p):
+    mq, lr = p[_P_MQ], p[_P_LR]
+    inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
+    M = np.zeros((N_Q, N_Q))
+    for i in range(3):
+        M[i, i] = p[_P_MP] + 2.0 * mq
+    for k in range(2):
+        o = 3 + 5 * k
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
+        for i in range(3):
+            M[i, o] = M[o, i] = mq * lr * r_a[i]
+            M[i, o + 1] = M[o + 1, i] = mq * lr * r_b[i]
+        M[o, o] = mq * lr * lr * _dot(r_a, r_a)
+        M[o + 1, o + 1] = mq * lr * lr * _dot(r_b, r_b)
+        M[o, o + 1] = M[o + 1, o] = mq * lr * lr * _dot(r_a, r_b)
+        W = _w_matrix(q[o + 2], q[o + 3])
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for m in range(3):
+                    s += W[m, i] * inertia[m] * W[m, j]
+                M[o + 2 + i, o + 2 + j] = s
+    return M
+
+
+@njit(cache=True)
+def _generalized_forces(q, u, p):
+    kf, km, lq, lr = p[_P_KF], p[_P_KM], p[_P_LQ], p[_P_LR]
+    Q = np.zeros(N_Q)
+    for k in range(2):
+        o = 3 + 5 * k
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
+        R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4])
+        for j in range(4):
+            w2 = u[4 * k + j] * u[4 * k + j]
+            # body-frame force (eq. 4) and arm direction s_j = +-E1 / +-E2 (eq. 5)
+            f_body = np.zeros(3)
+            f_body[2] = kf * w2
+            if j == 0:
+                f_body[1] = km * w2
+                col, sign = 0, 1.0
+            elif j == 1:
+                f_body[0] = km * w2
+                col, sign = 1, 1.0
+            elif j == 2:
+                f_body[1] = -km * w2
+                col, sign = 0, -1.0
+            else:
+                f_body[0] = -km * w2
+                col, sign = 1, -1.0
+            F = _matvec(R, f_body)
+            # d xi_j / d q: payload (identity), cable angles (L_r rho_a, L_r rho_b),
+            # Euler angles (L_Q dR/d eta_i s_j)
+            for i in range(3):
+                Q[i] += F[i]
+            Q[o] += lr * _dot(r_a, F)
+            Q[o + 1] += lr * _dot(r_b, F)
+            for i in range(3):
+                s = 0.0
+                for m in range(3):
+                    s += sign * lq * dR[i, m, col] * F[m]
+                Q[o + 2 + i] += s
+    return Q
+
+
+@njit(cache=True)
+def _bias(q, qd, p):
+    mq, lr, g = p[_P_MQ], p[_P_LR], p[_P_G]
+    inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
+    b = np.zeros(N_Q)
+    b[2] += (p[_P_MP] + 2.0 * mq) * g
+    for k in range(2):
+        o = 3 + 5 * k
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
+        da, db = qd[o], qd[o + 1]
+        acc = lr * (r_aa * da * da + 2.0 * r_ab * da * db + r_bb * db * db)
+        for i in range(3):
+            b[i] += mq * acc[i]
+        b[o] += mq * lr * _dot(r_a, acc) + mq * g * lr * r_a[2]
+        b[o + 1] += mq * lr * _dot(r_b, acc) + mq * g * lr * r_b[2]
+        W = _w_matrix(q[o + 2], q[o + 3])
+        Wd = _w_dot(q[o + 2], q[o + 3], qd[o + 2], qd[o + 3])
+        eta_d = qd[o + 2 : o + 5]
+        omega = _matvec(W, eta_d)
+        h = inertia * _matvec(Wd, eta_d) + _cross(omega, inertia * omega)
+        for i in range(3):
+            b[o + 2 + i] += W[0, i] * h[0] + W[1, i] * h[1] + W[2, i] * h[2]
+    return b
+
+
+@njit(cache=True)
+def _accelerations(q, qd, u, p):
+    M = _mass_matrix(q, p)
+    f = _generalized_forces(q, u, p) - _bias(q, qd, p)
+    return _cholesky_solve(M, f)
+
+
+@njit(cache=True)
+def _matvec(A, v):
+    """A (3,3) @ v (3,) without a BLAS call (tiny sizes)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2]
+    return out
+
+
+@njit(cache=True)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _cross(a, b):
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+@njit(cache=True)
+def _cholesky_solve(M, f):
+    """Solve M y = f for symmetric positive definite M (n,n) by Cholesky, no LAPACK call."""
+    n = f.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        s = f[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * y[k]
+        y[i] = s / L[i, i]
+    return y
+
+
+@njit(cache=True)
+def _state_derivative(x, u, p):
+    q = x[0::2].copy()
+    qd = x[1::2].copy()
+    qdd = _accelerations(q, qd, u, p)
+    xd = np.empty(N_X)
+    xd[0::2] = qd
+    xd[1::2] = qdd
+    return xd
+
+
+@njit(cache=True)
+def _energy(x, p):
+    q = x[0::2].copy()
+    qd = x[1::2].copy()
+    M = _mass_matrix(q, p)
+    kinetic = 0.5 * np.dot(qd, M @ qd)
+    mq, lr, g = p[_P_MQ], p[_P_LR], p[_P_G]
+    potential = (p[_P_MP] + 2.0 * mq) * g * q[2]
+    for k in range(2):
+        o = 3 + 5 * k
+        potential += mq * g * lr * math.sin(q[o]) * math.cos(q[o + 1])
+    return kinetic + potential
+
+
+@njit(cache=True)
+def _rk4_step(x, u, h, p):
+    k1 = _state_derivative(x, u, p)
+    k2 = _state_derivative(x + 0.5 * h * k1, u, p)
+    k3 = _state_derivative(x + 0.5 * h * k2, u, p)
+    k4 = _state_derivative(x + h * k3, u, p)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(cache=True)
+def _simulate(x0, u, h, steps, p):
+    x = x0.copy()
+    for _ in range(steps):
+        x = _rk4_step(x, u, h, p)
+    return x
+
+
+@njit(cache=True)
+def _quad_positions(x, p):
+    out = np.empty((2, 3))
+    for k in range(2):
+        o = 3 + 5 * k
+        rho = _cable(x[2 * o], x[2 * (o + 1)])[0]
+        for i in range(3):
+            out[k, i] = x[2 * i] + p[_P_LR] * rho[i]
+    return out
