@@ -1,0 +1,400 @@
+"""Constrained linear MPC: a sparse multistage QP in deviations about trim, solved by piqp.
+
+:class:`TrackingQp` is the QP for any LTI system (n states, m inputs), built once:
+
+    min  sum_{t<N} (dx_t - r_t)' Q (dx_t - r_t) + du_t' R du_t + (dx_N - r_N)' Qf (dx_N - r_N)
+         + sum_{t>=1,k} l1 * s_tk + quad * s_tk^2
+    s.t. dx_0 = dx(now),  dx_{t+1} = A dx_t + B du_t,
+         du_min <= du_t <= du_max                      (hard)
+         |du_t - du_{t-1}| <= step, du_{-1} = du_prev   (hard, optional)
+         lo_k - s_tk <= dx_t[i_k] <= hi_k + s_tk, s_tk >= 0, t = 1..N   (soft)
+
+Decision variables are ordered by stage, (dx_0, v_0), (dx_t, v_t, s_t), ..., (dx_N, s_N),
+with v = du * input_scale, as piqp's ``sparse_multistage`` backend requires. Per solve
+only vectors change (``update``); the sparsity pattern is fixed.
+
+:class:`MpcController` maps the paper's 26-state model and the controller config onto it
+and adds the safe fallback: a failed or inaccurate solve returns the previous plan shifted
+by one tick, or trim once that plan is used up, always finite and within the rotor and
+per-tick bounds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+from flight.config import ControllerConfig, SolverSettings
+
+if TYPE_CHECKING:
+    from flight.linearize import DiscreteModel
+
+# Paper state indices used by the bounds.
+X_P, ALPHA1, BETA1, DPHI1, DTHETA1, PSI1 = 0, 6, 8, 11, 13, 14
+ALPHA2, BETA2, DPHI2, DTHETA2, PSI2 = 16, 18, 21, 23, 24
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """One solve of :class:`TrackingQp`, in deviation coordinates."""
+
+    status: str  # piqp status name, e.g. "PIQP_SOLVED"
+    dx: np.ndarray  # (N+1, n) predicted state deviations
+    du: np.ndarray  # (N, m) input deviations, input units
+    slack: np.ndarray  # (N, n_soft) soft-bound violations of stages 1..N
+    cost: float  # objective above, constants included
+    iterations: int
+
+
+class TrackingQp:
+    """The sparse tracking QP above for one LTI model; piqp solver set up once.
+
+    ``soft_index`` (k,) state indices with deviation bounds ``soft_lower``/``soft_upper``
+    (+-inf for a one-sided bound). ``du_min``/``du_max`` (m,) input deviation box;
+    ``du_step_max`` the per-tick change bound or None.
+    """
+
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        q: np.ndarray,
+        qf: np.ndarray,
+        r: np.ndarray,
+        horizon: int,
+        soft_index: np.ndarray,
+        soft_lower: np.ndarray,
+        soft_upper: np.ndarray,
+        du_min: np.ndarray,
+        du_max: np.ndarray,
+        du_step_max: float | None,
+        slack_l1: float,
+        slack_quadratic: float,
+        settings: SolverSettings,
+    ) -> None:
+        n, m = B.shape
+        N = horizon
+        self.n, self.m, self.horizon = n, m, N
+        self.scale = settings.input_scale
+        self.step = du_step_max
+        self._q, self._qf = np.asarray(q, float), np.asarray(qf, float)
+        soft_index = np.asarray(soft_index, int)
+        soft_lower = np.asarray(soft_lower, float)
+        soft_upper = np.asarray(soft_upper, float)
+        ns = len(soft_index)
+        self.n_soft = ns
+
+        # Variable offsets per stage.
+        self._x_off = np.zeros(N + 1, int)
+        self._v_off = np.zeros(N, int)
+        self._s_off = np.zeros(N + 1, int)  # entry 0 unused: no slacks on the fixed dx_0
+        k = 0
+        for t in range(N + 1):
+            self._x_off[t] = k
+            k += n
+            if t < N:
+                self._v_off[t] = k
+                k += m
+            if t >= 1:
+                self._s_off[t] = k
+                k += ns
+        nz = k
+        s = self.scale
+
+        # Cost: 1/2 z'Pz + c'z, P block diagonal.
+        p_diag = np.zeros(nz)
+        self._c = np.zeros(nz)
+        for t in range(N + 1):
+            w = self._qf if t == N else self._q
+            p_diag[self._x_off[t] : self._x_off[t] + n] = 2.0 * np.diag(w)
+            if t < N:
+                p_diag[self._v_off[t] : self._v_off[t] + m] = 2.0 * np.diag(r) / s**2
+            if t >= 1:
+                p_diag[self._s_off[t] : self._s_off[t] + ns] = 2.0 * slack_quadratic
+                self._c[self._s_off[t] : self._s_off[t] + ns] = slack_l1
+        P = sp.diags(p_diag, format="csc")
+
+        # Equalities: dx_0 = dx(now); A dx_t + (B/s) v_t - dx_{t+1} = 0.
+        rows, cols, vals = [], [], []
+
+        def put(r0, c0, block):
+            rr, cc = np.nonzero(block)
+            rows.extend(rr + r0)
+            cols.extend(cc + c0)
+            vals.extend(block[rr, cc])
+
+        put(0, self._x_off[0], np.eye(n))
+        for t in range(N):
+            r0 = n * (t + 1)
+            put(r0, self._x_off[t], A)
+            put(r0, self._v_off[t], B / s)
+            put(r0, self._x_off[t + 1], -np.eye(n))
+        n_eq = n * (N + 1)
+        Aeq = sp.csc_matrix((vals, (rows, cols)), shape=(n_eq, nz))
+        self._b = np.zeros(n_eq)
+
+        # Inequalities h_l <= G z <= h_u: soft rows, then per-tick change rows.
+        rows, cols, vals, lo, hi = [], [], [], [], []
+        row = 0
+        for t in range(1, N + 1):
+            for j in range(ns):
+                xi = self._x_off[t] + soft_index[j]
+                sj = self._s_off[t] + j
+                if np.isfinite(soft_lower[j]):  # dx + s >= lo
+                    rows += [row, row]
+                    cols += [xi, sj]
+                    vals += [1.0, 1.0]
+                    lo.append(soft_lower[j])
+                    hi.append(np.inf)
+                    row += 1
+                if np.isfinite(soft_upper[j]):  # dx - s <= hi
+                    rows += [row, row]
+                    cols += [xi, sj]
+                    vals += [1.0, -1.0]
+                    lo.append(-np.inf)
+                    hi.append(soft_upper[j])
+                    row += 1
+        self._step_row0 = row
+        if du_step_max is not None:
+            for t in range(N):
+                for i in range(m):
+                    rows.append(row)
+                    cols.append(self._v_off[t] + i)
+                    vals.append(1.0)
+                    if t >= 1:
+                        rows.append(row)
+                        cols.append(self._v_off[t - 1] + i)
+                        vals.append(-1.0)
+                    lo.append(-du_step_max * s)
+                    hi.append(du_step_max * s)
+                    row += 1
+        G = sp.csc_matrix((vals, (rows, cols)), shape=(row, nz))
+        self._h_l, self._h_u = np.array(lo, float), np.array(hi, float)
+
+        # Box: input deviations; slacks >= 0; states free.
+        x_l, x_u = np.full(nz, -np.inf), np.full(nz, np.inf)
+        for t in range(N):
+            x_l[self._v_off[t] : self._v_off[t] + m] = np.asarray(du_min) * s
+            x_u[self._v_off[t] : self._v_off[t] + m] = np.asarray(du_max) * s
+        for t in range(1, N + 1):
+            x_l[self._s_off[t] : self._s_off[t] + ns] = 0.0
+
+        n_box = int(np.count_nonzero(np.isfinite(x_l) | np.isfinite(x_u)))
+        self.size = {"variables": nz, "equalities": n_eq, "inequalities": row + n_box}
+
+        self._solver = piqp.SparseSolver()
+        st = self._solver.settings
+        st.kkt_solver = getattr(piqp.KKTSolver, settings.kkt_solver)
+        st.eps_abs, st.eps_rel, st.max_iter = settings.eps_abs, settings.eps_rel, settings.max_iter
+        self._solver.setup(P, self._c, Aeq, self._b, G, self._h_l, self._h_u, x_l, x_u)
+
+    def solve(self, dx0: np.ndarray, dref: np.ndarray, du_prev: np.ndarray) -> QpSolution:
+        """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n) and
+        the previous applied input deviation ``du_prev`` (m,)."""
+        n, m, N, s = self.n, self.m, self.horizon, self.scale
+        const = 0.0
+        for t in range(N + 1):
+            w = self._qf if t == N else self._q
+            wr = np.diag(w) * dref[t]
+            self._c[self._x_off[t] : self._x_off[t] + n] = -2.0 * wr
+            const += float(dref[t] @ wr)
+        self._b[:n] = dx0
+        if self.step is not None:
+            r0 = self._step_row0
+            self._h_l[r0 : r0 + m] = (du_prev - self.step) * s
+            self._h_u[r0 : r0 + m] = (du_prev + self.step) * s
+        self._solver.update(c=self._c, b=self._b, h_l=self._h_l, h_u=self._h_u)
+        status = self._solver.solve()
+        res = self._solver.result
+        z = np.array(res.x)
+        dx = np.stack([z[o : o + n] for o in self._x_off])
+        du = np.stack([z[o : o + m] for o in self._v_off]) / s
+        slack = (
+            np.stack([z[self._s_off[t] : self._s_off[t] + self.n_soft] for t in range(1, N + 1)])
+            if self.n_soft
+            else np.zeros((N, 0))
+        )
+        return QpSolution(
+            status=status.name,
+            dx=dx,
+            du=du,
+            slack=slack,
+            cost=float(res.info.primal_obj) + const,
+            iterations=int(res.info.iter),
+        )
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    """One MPC tick. ``u`` is always finite and within the rotor and per-tick bounds."""
+
+    u: np.ndarray  # (8,) first move, absolute rotor speeds, rad/s
+    predicted_states: np.ndarray  # (N+1, 26) absolute predicted states
+    status: str  # "solved", "fallback_shifted" or "fallback_trim"
+    fallback: bool
+    qp_status: str  # piqp status name ("not_run" if the inputs were not finite)
+    cost: float  # eq. (10) plus slack penalties of the returned plan
+    max_slack: float  # largest soft-bound violation of the returned plan
+    solve_time_s: float  # wall time of update + solve
+    iterations: int
+
+
+class MpcController:
+    """The paper's MPC with our envelope about ``dm.trim``; rotor speeds in [u_min, u_max].
+
+    Soft bounds (config ``bounds``, and ``envelope`` if enabled) act on predicted stages
+    1..N; the per-tick rotor change bound (envelope) is hard and starts from the applied
+    ``u_prev`` of the last tick.
+    """
+
+    def __init__(self, dm: DiscreteModel, cfg: ControllerConfig, u_min: float, u_max: float):
+        if not u_min < u_max:
+            raise ValueError(f"u_min {u_min} must be below u_max {u_max}")
+        self.horizon = cfg.horizon
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self._A, self._B = np.asarray(dm.A), np.asarray(dm.B)
+        self._x_trim = np.asarray(dm.trim.x, float)
+        self._u_trim = np.asarray(dm.trim.u, float)
+        self._q, self._qf, self._r = cfg.q, cfg.qf, cfg.r
+        env = cfg.envelope
+        self.step_max = env.rotor_step_max_rad_s if env.enabled else None
+
+        b = cfg.bounds
+        soft = [
+            (X_P, b.payload_x_min_m, np.inf),
+            (ALPHA1, b.alpha_min_rad, b.alpha_max_rad),
+            (ALPHA2, b.alpha_min_rad, b.alpha_max_rad),
+            (BETA1, b.beta_abs_min_rad, b.beta_abs_max_rad),
+            (BETA2, -b.beta_abs_max_rad, -b.beta_abs_min_rad),
+        ]
+        if env.enabled:
+            rate = env.roll_pitch_rate_max_rad_s
+            soft += [(i, -env.yaw_max_rad, env.yaw_max_rad) for i in (PSI1, PSI2)]
+            soft += [(i, -rate, rate) for i in (DPHI1, DTHETA1, DPHI2, DTHETA2)]
+        idx = np.array([k for k, _, _ in soft])
+        self._soft_index = idx
+        self._soft_lower = np.array([lo for _, lo, _ in soft]) - self._x_trim[idx]
+        self._soft_upper = np.array([hi for _, _, hi in soft]) - self._x_trim[idx]
+
+        self._qp = TrackingQp(
+            self._A,
+            self._B,
+            self._q,
+            self._qf,
+            self._r,
+            cfg.horizon,
+            idx,
+            self._soft_lower,
+            self._soft_upper,
+            self.u_min - self._u_trim,
+            self.u_max - self._u_trim,
+            self.step_max,
+            cfg.slack.l1_weight,
+            cfg.slack.quadratic_weight,
+            cfg.solver,
+        )
+        self._slack_l1 = cfg.slack.l1_weight
+        self._slack_quadratic = cfg.slack.quadratic_weight
+        self.qp_size = dict(self._qp.size)
+        self._plan_du: np.ndarray | None = None  # (N, 8) last solved input deviations
+        self._plan_age = 0  # ticks since that plan was solved
+
+    def solve(self, x: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray) -> ControlResult:
+        """One tick: state ``x`` (26,), reference ``x_ref`` (N+1, 26) with row t at tick t,
+        ``u_prev`` (8,) the applied rotor speeds of the last tick, rad/s."""
+        N = self.horizon
+        x_ref = np.asarray(x_ref, float)
+        if x_ref.shape != (N + 1, self._x_trim.size):
+            raise ValueError(f"x_ref must have shape {(N + 1, self._x_trim.size)}")
+        dx0 = np.asarray(x, float) - self._x_trim
+        dref = x_ref - self._x_trim
+        du_prev = np.asarray(u_prev, float) - self._u_trim
+        lo, hi = self._window(np.asarray(u_prev, float))
+
+        t0 = time.perf_counter()
+        qp_status, iterations = "not_run", 0
+        if np.all(np.isfinite(dx0)) and np.all(np.isfinite(dref)) and np.all(np.isfinite(du_prev)):
+            sol = self._qp.solve(dx0, dref, du_prev)
+            qp_status, iterations = sol.status, sol.iterations
+            ok = (
+                sol.status == "PIQP_SOLVED"
+                and np.all(np.isfinite(sol.dx))
+                and np.all(np.isfinite(sol.du))
+            )
+            if ok:
+                solve_time = time.perf_counter() - t0
+                self._plan_du, self._plan_age = sol.du.copy(), 0
+                return ControlResult(
+                    u=np.clip(self._u_trim + sol.du[0], lo, hi),
+                    predicted_states=self._x_trim + sol.dx,
+                    status="solved",
+                    fallback=False,
+                    qp_status=qp_status,
+                    cost=sol.cost,
+                    max_slack=float(sol.slack.max(initial=0.0)),
+                    solve_time_s=solve_time,
+                    iterations=iterations,
+                )
+        solve_time = time.perf_counter() - t0
+        return self._fallback(dx0, dref, lo, hi, qp_status, solve_time, iterations)
+
+    def _window(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Allowed first move: rotor box, intersected with the per-tick change bound when
+        that is possible (a non-finite or out-of-box u_prev falls back to the box alone)."""
+        lo = np.full(u_prev.shape, self.u_min)
+        hi = np.full(u_prev.shape, self.u_max)
+        if self.step_max is None:
+            return lo, hi
+        prev = np.where(np.isfinite(u_prev), u_prev, self._u_trim)
+        slo, shi = np.maximum(lo, prev - self.step_max), np.minimum(hi, prev + self.step_max)
+        empty = slo > shi  # u_prev outside the box by more than a step: nearest box point
+        nearest = np.clip(prev, lo, hi)
+        return np.where(empty, nearest, slo), np.where(empty, nearest, shi)
+
+    def _fallback(self, dx0, dref, lo, hi, qp_status, solve_time, iterations) -> ControlResult:
+        """The previous plan shifted by one more tick (trim once it runs out), rolled out on
+        the linear model from the current state (zeros if that state is not finite)."""
+        N, m = self.horizon, self._u_trim.size
+        du = np.zeros((N, m))
+        self._plan_age += 1
+        shifted = self._plan_du is not None and self._plan_age < N
+        if shifted:
+            rest = self._plan_du[self._plan_age :]
+            du[: len(rest)] = rest
+        u0 = np.clip(self._u_trim + du[0], lo, hi)
+        du[0] = u0 - self._u_trim
+        dx = np.zeros((N + 1, self._x_trim.size))
+        dx[0] = np.where(np.isfinite(dx0), dx0, 0.0)
+        for t in range(N):
+            dx[t + 1] = self._A @ dx[t] + self._B @ du[t]
+        return ControlResult(
+            u=u0,
+            predicted_states=self._x_trim + dx,
+            status="fallback_shifted" if shifted else "fallback_trim",
+            fallback=True,
+            qp_status=qp_status,
+            cost=self._plan_cost(dx, du, np.where(np.isfinite(dref), dref, 0.0)),
+            max_slack=self._plan_violation(dx),
+            solve_time_s=solve_time,
+            iterations=iterations,
+        )
+
+    def _plan_violation(self, dx: np.ndarray) -> float:
+        """Largest soft-bound violation over stages 1..N of a plan in deviations."""
+        v = dx[1:, self._soft_index]
+        over = np.maximum(self._soft_lower - v, v - self._soft_upper)
+        return float(np.maximum(over, 0.0).max(initial=0.0))
+
+    def _plan_cost(self, dx: np.ndarray, du: np.ndarray, dref: np.ndarray) -> float:
+        """Eq. (10) plus the slack penalties, for a plan in deviations."""
+        e = dx - dref
+        q, qf, r = np.diag(self._q), np.diag(self._qf), np.diag(self._r)
+        cost = float(np.sum(e[:-1] ** 2 * q) + np.sum(e[-1] ** 2 * qf) + np.sum(du**2 * r))
+        v = dx[1:, self._soft_index]
+        s = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+        return cost + float(self._slack_l1 * s.sum() + self._slack_quadratic * np.sum(s**2))
