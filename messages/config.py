@@ -1,0 +1,130 @@
+"""Bus configuration: ``config/bus.toml`` loaded into :class:`BusConfig`.
+
+Mesh without a router: every node role has a well-known listen endpoint in
+``[nodes]``; a node listens on its own and connects to all the others
+(``load_bus_config(node="simulator")``). Zenoh retries connections in the
+background, so the processes may start in any order. A process that is not a
+node (a one-shot CLI, a test) listens nowhere and connects to every node.
+
+Precedence, lowest first: ``[nodes]``-derived endpoints, explicit ``listen`` /
+``connect`` in the TOML, the environment (``TANDEM_BUS_LISTEN``,
+``TANDEM_BUS_CONNECT``: comma-separated, empty = none), then
+:meth:`BusConfig.with_endpoints` (command line).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import socket
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from common.config import ConfigError, default_config_dir, load_config, param
+
+NODE_ROLES = ("simulator", "flight", "ground", "recorder")
+LISTEN_ENV = "TANDEM_BUS_LISTEN"
+CONNECT_ENV = "TANDEM_BUS_CONNECT"
+
+
+@dataclass(frozen=True)
+class NodeEndpoints:
+    """Well-known listen endpoint of each node role (Zenoh locators)."""
+
+    simulator: str = param(doc="tandem-sim listens here")
+    flight: str = param(doc="tandem-fc listens here")
+    ground: str = param(doc="tandem-gcs listens here")
+    recorder: str = param(doc="the telemetry recorder listens here")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Zenoh session and fault-injection settings of one process."""
+
+    mode: Literal["peer", "client"] = param(doc="Zenoh session mode")
+    listen: tuple[str, ...] = param(doc="endpoints to listen on (empty: derived from nodes)")
+    connect: tuple[str, ...] = param(doc="endpoints to connect to (empty: derived from nodes)")
+    multicast_scouting: bool = param(doc="Zenoh multicast scouting (off: explicit only)")
+    router: str = param(doc="optional Zenoh router endpoint, added to connect ('' = none)")
+    express: bool = param(doc="send each frame at once instead of batching (lower latency)")
+    queue_size: int = param(units="frames", ge=1, doc="default capacity of Bus.queue")
+    drop_fraction: float = param(
+        ge=0.0, le=1.0, doc="fault injection: fraction of OUTGOING frames dropped"
+    )
+    drop_seed: int = param(ge=0, doc="seed of the fault-injection random generator")
+    drop_names: tuple[str, ...] = param(doc="drop only these message names (empty: all)")
+    nodes: NodeEndpoints = param(doc="well-known endpoints of the node roles")
+
+    def for_node(self, role: str | None) -> BusConfig:
+        """Endpoints for node ``role`` (listen on its own, connect to the others).
+
+        ``role=None``: listen nowhere, connect to every node. Explicit ``listen`` /
+        ``connect`` values are kept.
+        """
+        own = _node_endpoint(self.nodes, role) if role is not None else None
+        others = tuple(getattr(self.nodes, r) for r in NODE_ROLES if getattr(self.nodes, r) != own)
+        return dataclasses.replace(
+            self,
+            listen=self.listen or ((own,) if own else ()),
+            connect=self.connect or others,
+        )
+
+    def with_endpoints(
+        self, listen: tuple[str, ...] | None = None, connect: tuple[str, ...] | None = None
+    ) -> BusConfig:
+        """A copy with ``listen`` and/or ``connect`` replaced (None: keep)."""
+        return dataclasses.replace(
+            self,
+            listen=self.listen if listen is None else tuple(listen),
+            connect=self.connect if connect is None else tuple(connect),
+        )
+
+    def with_faults(
+        self, drop_fraction: float, drop_seed: int = 0, drop_names: tuple[str, ...] = ()
+    ) -> BusConfig:
+        """A copy with outgoing-frame fault injection set."""
+        if not 0.0 <= drop_fraction <= 1.0:
+            raise ValueError(f"drop_fraction must be in [0, 1], got {drop_fraction}")
+        return dataclasses.replace(
+            self, drop_fraction=drop_fraction, drop_seed=drop_seed, drop_names=tuple(drop_names)
+        )
+
+
+def _node_endpoint(nodes: NodeEndpoints, role: str) -> str:
+    if role not in NODE_ROLES:
+        raise ValueError(f"unknown node role {role!r} (known: {', '.join(NODE_ROLES)})")
+    return getattr(nodes, role)
+
+
+def _env_endpoints(env: Mapping[str, str], name: str) -> tuple[str, ...] | None:
+    if name not in env:
+        return None
+    return tuple(e.strip() for e in env[name].split(",") if e.strip())
+
+
+def load_bus_config(
+    config_dir: str | Path | None = None,
+    node: str | None = None,
+    env: Mapping[str, str] | None = None,
+) -> BusConfig:
+    """Load ``bus.toml`` and resolve the endpoints of node role ``node`` (see module doc)."""
+    directory = Path(config_dir) if config_dir is not None else default_config_dir()
+    path = directory / "bus.toml"
+    cfg = load_config(path, BusConfig)
+    try:
+        cfg = cfg.for_node(node)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    env = os.environ if env is None else env
+    return cfg.with_endpoints(
+        listen=_env_endpoints(env, LISTEN_ENV), connect=_env_endpoints(env, CONNECT_ENV)
+    )
+
+
+def free_local_endpoint() -> str:
+    """A loopback TCP endpoint on a currently free port (for tests and local launchers)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"

@@ -1,0 +1,35 @@
+"""The generated tandem dialect module (MAVLink 2, Python 3), re-exported in one place.
+
+``mavlink`` is ``messages/generated/tandem.py`` (regenerate with ``python -m messages.generate``):
+its message classes, enums (e.g. ``mavlink.TANDEM_MODE_HOLD``) and the ``MAVLink`` codec class.
+"""
+
+from __future__ import annotations
+
+from messages.generated import tandem as mavlink
+
+TANDEM_MESSAGE_IDS = (
+    mavlink.MAVLINK_MSG_ID_TANDEM_SIM_STATE,
+    mavlink.MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS,
+)
+"""Ids of the custom messages (block 52500-52519 reserved for this dialect)."""
+
+TANDEM_COMMAND_IDS = (
+    mavlink.MAV_CMD_TANDEM_TIMED_WAYPOINT,
+    mavlink.MAV_CMD_TANDEM_SET_CONTROLLER,
+)
+"""Custom MAV_CMD values (block 52500-52519)."""
+
+MESSAGE_NAMES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
+"""Every message name the dialect knows (common.xml's and ours)."""
+
+PRED_POINTS = 16
+"""Capacity of TANDEM_CONTROLLER_STATUS.pred_x/y/z: horizon N <= PRED_POINTS - 1."""
+
+
+def message_class(name: str) -> type:
+    """The generated message class for a message name, e.g. ``"TANDEM_SIM_STATE"``."""
+    for cls in mavlink.mavlink_map.values():
+        if cls.msgname == name:
+            return cls
+    raise KeyError(f"unknown MAVLink message name {name!r}")

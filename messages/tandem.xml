@@ -1,0 +1,159 @@
+<?xml version="1.0"?>
+<!--
+  tandem MAVLink dialect: two quadrotors carrying one cable-suspended payload.
+
+  Id block reserved for this dialect (collides with nothing in pymavlink's all.xml,
+  checked by tests/test_messages_dialect.py):
+    messages: 52500 - 52519
+    MAV_CMD:  52500 - 52519
+
+  Frames: the custom TANDEM_* messages carry the INTERNAL world frame (x, y, z up,
+  gravity along -z; the paper's frame) and the body frame FLU (z = thrust axis).
+  Standard MAVLink messages (MISSION_ITEM_INT, SET_POSITION_TARGET_LOCAL_NED, ...)
+  stay NED/FRD; messages/frames.py is the one place that converts.
+  Quaternions are scalar-first (w, x, y, z) on the wire.
+  Times are uint64 microseconds of SIMULATION time (the simulator owns the clock).
+-->
+<mavlink>
+  <include>common.xml</include>
+  <enums>
+    <enum name="TANDEM_SIM_STATUS">
+      <description>State of the simulator's physics.</description>
+      <entry value="0" name="TANDEM_SIM_STATUS_WAITING">
+        <description>Held at trim; physics not started (waiting for the first command).</description>
+      </entry>
+      <entry value="1" name="TANDEM_SIM_STATUS_RUNNING">
+        <description>Physics running.</description>
+      </entry>
+      <entry value="2" name="TANDEM_SIM_STATUS_PAUSED">
+        <description>Lockstep paused: the rotor command for the current tick did not arrive in time.</description>
+      </entry>
+      <entry value="3" name="TANDEM_SIM_STATUS_DIVERGED">
+        <description>Flight ended by the simulator (tilt, cable angle, NaN or geofence limit); see STATUSTEXT for when and why.</description>
+      </entry>
+    </enum>
+    <enum name="TANDEM_CONTROLLER">
+      <description>Control law selected in the flight controller.</description>
+      <entry value="0" name="TANDEM_CONTROLLER_MPC">
+        <description>Constrained linear MPC (the paper's controller).</description>
+      </entry>
+      <entry value="1" name="TANDEM_CONTROLLER_LQR">
+        <description>Infinite-horizon LQR with rotor-speed clipping (the paper's baseline).</description>
+      </entry>
+    </enum>
+    <enum name="TANDEM_MODE">
+      <description>Flight controller mode; sent as custom_mode of MAV_CMD_DO_SET_MODE (base_mode MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and of HEARTBEAT.</description>
+      <entry value="0" name="TANDEM_MODE_STANDBY">
+        <description>Disarmed or idle at trim; no reference tracked.</description>
+      </entry>
+      <entry value="1" name="TANDEM_MODE_HOLD">
+        <description>Hold the payload at its current reference position.</description>
+      </entry>
+      <entry value="2" name="TANDEM_MODE_MISSION">
+        <description>Fly the uploaded mission of timed payload waypoints.</description>
+      </entry>
+      <entry value="3" name="TANDEM_MODE_GOTO">
+        <description>Go to a payload position set by SET_POSITION_TARGET_LOCAL_NED.</description>
+      </entry>
+    </enum>
+    <enum name="TANDEM_QP_STATUS">
+      <description>Outcome of the controller's optimisation in one tick.</description>
+      <entry value="0" name="TANDEM_QP_STATUS_SOLVED">
+        <description>QP solved; its first input was applied.</description>
+      </entry>
+      <entry value="1" name="TANDEM_QP_STATUS_FALLBACK_SHIFTED">
+        <description>QP failed or was late; the previous plan shifted by one tick was applied.</description>
+      </entry>
+      <entry value="2" name="TANDEM_QP_STATUS_FALLBACK_TRIM">
+        <description>QP failed and no previous plan was usable; trim rotor speeds were applied.</description>
+      </entry>
+      <entry value="3" name="TANDEM_QP_STATUS_NOT_RUN">
+        <description>No QP this tick (LQR selected, standby, or no state yet).</description>
+      </entry>
+      <entry value="4" name="TANDEM_QP_STATUS_INFEASIBLE">
+        <description>Solver reported primal or dual infeasibility (a fallback was applied).</description>
+      </entry>
+      <entry value="5" name="TANDEM_QP_STATUS_MAX_ITER">
+        <description>Solver hit its iteration limit (a fallback was applied).</description>
+      </entry>
+    </enum>
+    <enum name="TANDEM_FAILSAFE" bitmask="true">
+      <description>Active failsafe conditions in the flight controller (bitmask).</description>
+      <entry value="1" name="TANDEM_FAILSAFE_STATE_LOST">
+        <description>No simulator state received within the state timeout.</description>
+      </entry>
+      <entry value="2" name="TANDEM_FAILSAFE_GCS_LOST">
+        <description>No ground-station heartbeat within the GCS timeout.</description>
+      </entry>
+      <entry value="4" name="TANDEM_FAILSAFE_ESTIMATOR">
+        <description>Estimator rejected the state (NaN, slack cable or out-of-model configuration).</description>
+      </entry>
+      <entry value="8" name="TANDEM_FAILSAFE_DEADLINE">
+        <description>Control deadline missed in the last tick.</description>
+      </entry>
+      <entry value="16" name="TANDEM_FAILSAFE_BOUNDS">
+        <description>A hard envelope bound (cable angle, x_P lower bound) is violated by the measured state.</description>
+      </entry>
+    </enum>
+    <enum name="MAV_CMD">
+      <entry value="52500" name="MAV_CMD_TANDEM_TIMED_WAYPOINT" hasLocation="true" isDestination="true">
+        <description>Timed payload waypoint, sent as a MISSION_ITEM_INT with frame MAV_FRAME_LOCAL_NED: x, y = north, east position in m * 1e4 (0.1 mm resolution), z = down position in m (float). The internal z-up frame maps as north = x, east = -y, down = -z (messages/frames.py).</description>
+        <param index="1" label="Time" units="s" minValue="0">Time from mission start.</param>
+        <param index="2" label="Velocity north" units="m/s">Payload velocity, north (same frame as the position).</param>
+        <param index="3" label="Velocity east" units="m/s">Payload velocity, east (same frame as the position).</param>
+        <param index="4" label="Velocity down" units="m/s">Payload velocity, down (same frame as the position).</param>
+        <param index="5" label="North" units="m">Payload position north, m * 1e4 in MISSION_ITEM_INT.x.</param>
+        <param index="6" label="East" units="m">Payload position east, m * 1e4 in MISSION_ITEM_INT.y.</param>
+        <param index="7" label="Down" units="m">Payload position down, m, in MISSION_ITEM_INT.z.</param>
+      </entry>
+      <entry value="52501" name="MAV_CMD_TANDEM_SET_CONTROLLER" hasLocation="false" isDestination="false">
+        <description>Select the control law (accepted in any mode; switching takes effect at the next tick).</description>
+        <param index="1" label="Controller" enum="TANDEM_CONTROLLER">Control law to use.</param>
+        <param index="2" reserved="true" default="0"/>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="52500" name="TANDEM_SIM_STATE">
+      <description>Simulator truth state, published every lockstep tick (or at the real-time state rate). Positions, velocities and attitudes are in the INTERNAL world frame (x, y, z up; gravity along -z), not NED; body rates in the body frame FLU (z = thrust axis). Arrays hold quad 1 then quad 2. Payload: 182 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of this state.</field>
+      <field type="uint32_t" name="tick">Lockstep tick index (0 at physics start); the command answering this state carries the same time_usec.</field>
+      <field type="float[6]" name="quad_pos" units="m">Quad centre-of-mass positions, world z-up frame: quad 1 x, y, z then quad 2 x, y, z.</field>
+      <field type="float[6]" name="quad_vel" units="m/s">Quad centre-of-mass velocities, world z-up frame: quad 1 x, y, z then quad 2 x, y, z.</field>
+      <field type="float[8]" name="quad_q">Quad attitude quaternions body(FLU)->world(z-up), scalar-first: quad 1 w, x, y, z then quad 2 w, x, y, z (unit norm, dimensionless).</field>
+      <field type="float[6]" name="quad_rates" units="rad/s">Quad angular velocities in their body frames (FLU, z = thrust axis): quad 1 p, q, r then quad 2 p, q, r.</field>
+      <field type="float[3]" name="payload_pos" units="m">Payload position, world z-up frame: x, y, z.</field>
+      <field type="float[3]" name="payload_vel" units="m/s">Payload velocity, world z-up frame: x, y, z.</field>
+      <field type="float[2]" name="cable_tension" units="N">Cable tensions (0 when slack): cable 1 (quad 1), cable 2 (quad 2).</field>
+      <field type="uint8_t" name="cable_taut" display="bitmask">Taut cables, bitmask: bit 0 = cable 1, bit 1 = cable 2 (set = taut).</field>
+      <field type="uint8_t" name="sim_status" enum="TANDEM_SIM_STATUS">Simulator status.</field>
+      <field type="float[8]" name="rotor_speed" units="rad/s">Actual rotor speeds: quad 1 rotors 1-4 then quad 2 rotors 1-4 (numbering of common/vehicle.py).</field>
+    </message>
+    <message id="52501" name="TANDEM_CONTROLLER_STATUS">
+      <description>Flight controller status, published once per control tick. Positions in the INTERNAL world frame (z up). The predicted payload path holds at most 16 points (horizon N &lt;= 15; N = 10 by default): points 0..horizon_len are used (point 0 = the current estimate), the rest are zero. Payload: 247 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of the state this tick answers.</field>
+      <field type="uint32_t" name="tick">Control tick index.</field>
+      <field type="uint8_t" name="controller" enum="TANDEM_CONTROLLER">Control law in use.</field>
+      <field type="uint8_t" name="mode" enum="TANDEM_MODE">Flight controller mode.</field>
+      <field type="uint8_t" name="qp_status" enum="TANDEM_QP_STATUS">Outcome of this tick's optimisation.</field>
+      <field type="uint8_t" name="failsafe" enum="TANDEM_FAILSAFE" display="bitmask">Active failsafes (bitmask, 0 = none).</field>
+      <field type="float" name="solve_time" units="s">Wall-clock QP solve time (0 when not run).</field>
+      <field type="uint16_t" name="iterations">Solver iterations (0 when not run).</field>
+      <field type="float" name="cost">Optimal QP objective value (dimensionless; NaN when not run).</field>
+      <field type="float" name="max_slack">Largest soft-constraint slack in the solution, in the constrained quantity's SI unit (rad or rad/s; 0 when all soft bounds hold).</field>
+      <field type="float" name="deadline_slack" units="s">Wall-clock time left to the tick's deadline when the command was published (negative = late).</field>
+      <field type="uint32_t" name="missed_deadlines">Missed deadlines since start.</field>
+      <field type="float" name="latency" units="s">Wall-clock time from receipt of the state to publication of the command.</field>
+      <field type="float[3]" name="ref_pos" units="m">Payload reference position now, world z-up frame: x, y, z.</field>
+      <field type="uint8_t" name="horizon_len">Prediction horizon N used; pred_* points 0..N are valid (N &lt;= 15).</field>
+      <field type="float[16]" name="pred_x" units="m">Predicted payload x over the horizon, world z-up frame (point k at k controller periods ahead).</field>
+      <field type="float[16]" name="pred_y" units="m">Predicted payload y over the horizon, world z-up frame.</field>
+      <field type="float[16]" name="pred_z" units="m">Predicted payload z over the horizon, world z-up frame (up).</field>
+    </message>
+  </messages>
+</mavlink>
