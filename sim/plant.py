@@ -1,0 +1,195 @@
+"""The truth plant: two rigid quads, a point-mass payload, two unilateral cables (no I/O).
+
+Wraps the numba kernels of :mod:`sim.dynamics`: rotor commands are held between calls,
+``advance`` runs a whole number of fixed RK4 steps inside numba and stops (for good) at
+the first divergence. World frame z up, SI units, quaternions scalar-first body->world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import dynamics
+from sim import layout as L
+from sim.disturbances import Gusts, StateNoise
+from sim.divergence import limits, reason
+from sim.trim import trim_pose
+
+LENGTH_TOL_M = 1e-9  # set_state: a cable this close to its length starts taut
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """A snapshot of the plant; world frame z up, SI."""
+
+    time_s: float
+    quad_position: np.ndarray  # (2,3) m
+    quad_velocity: np.ndarray  # (2,3) m/s
+    quad_quaternion: np.ndarray  # (2,4) wxyz body->world
+    quad_body_rates: np.ndarray  # (2,3) rad/s, body frame
+    payload_position: np.ndarray  # (3,) m
+    payload_velocity: np.ndarray  # (3,) m/s
+    cable_tension: np.ndarray  # (2,) N
+    cable_taut: np.ndarray  # (2,) bool
+    rotor_speed: np.ndarray  # (8,) rad/s, actual (after motor lag)
+
+
+@dataclass(frozen=True)
+class Divergence:
+    """Why and when a run ended: e.g. "tilt of quad 1 reached 80.3 deg"."""
+
+    time_s: float
+    reason: str
+
+
+class Plant:
+    """The simulator's physics; ``Plant(load_vehicle(), load_sim_config())``."""
+
+    def __init__(self, vehicle, sim_config):
+        self.vehicle = vehicle
+        self.config = sim_config
+        self._rate_hz = sim_config.physics.physics_rate_hz
+        self._h = 1.0 / self._rate_hz
+        self._p = dynamics.parameters(vehicle, sim_config.physics)
+        self._limits = limits(sim_config.divergence)
+        self.trim = trim_pose(vehicle, sim_config.initial)
+        # All eight are equal for the symmetric default pose (449.01 rad/s).
+        self.trim_rotor_speeds: np.ndarray = self.trim.rotor_speed.copy()
+        self.hover_rotor_speed: float = float(np.mean(self.trim.rotor_speed))
+        self._gusts = Gusts(sim_config.disturbances, self._h)
+        self._noise = StateNoise(sim_config.disturbances)
+        self._wk = np.zeros((5, L.NX))
+        self._lam = np.zeros(2)
+        self._xs = np.zeros(L.NX)
+        self._xb = np.zeros(L.NX)
+        self.reset()
+
+    @property
+    def step_s(self) -> float:
+        """The physics step, s."""
+        return self._h
+
+    def reset(self) -> None:
+        """Back to the configured trim pose at rest, rotors at trim, seeds restarted."""
+        t = self.trim
+        x = np.zeros(L.NX)
+        for k in range(2):
+            x[L.POS[k] : L.POS[k] + 3] = t.quad_position[k]
+            x[L.QUAT[k] : L.QUAT[k] + 4] = t.quad_quaternion[k]
+        x[L.POS[2] : L.POS[2] + 3] = t.payload_position
+        x[L.ROTOR :] = t.rotor_speed
+        self._x = x
+        self._cmd = t.rotor_speed.copy()
+        self._taut = np.ones(2, dtype=np.bool_)
+        self._steps = 0
+        self.diverged: Divergence | None = None
+        self._gusts.reset()
+        self._noise.reset()
+
+    def set_state(self, state: PlantState) -> None:
+        """Start from ``state`` (cable_tension/cable_taut are recomputed from the geometry).
+
+        Cables within LENGTH_TOL_M of their length start taut; rotor commands are set to
+        ``state.rotor_speed``. Raises ValueError for a cable longer than its length.
+        """
+        x = np.zeros(L.NX)
+        for k in range(2):
+            x[L.POS[k] : L.POS[k] + 3] = state.quad_position[k]
+            x[L.VEL[k] : L.VEL[k] + 3] = state.quad_velocity[k]
+            q = np.asarray(state.quad_quaternion[k], dtype=float)
+            x[L.QUAT[k] : L.QUAT[k] + 4] = q / np.linalg.norm(q)
+            x[L.RATE[k] : L.RATE[k] + 3] = state.quad_body_rates[k]
+        x[L.POS[2] : L.POS[2] + 3] = state.payload_position
+        x[L.VEL[2] : L.VEL[2] + 3] = state.payload_velocity
+        gaps = np.linalg.norm(state.quad_position - state.payload_position, axis=1)
+        gaps -= self.vehicle.cable_length
+        if np.any(gaps > LENGTH_TOL_M):
+            raise ValueError(f"cable longer than its length by {gaps.max():.3g} m")
+        self._x = x
+        self._taut = gaps >= -LENGTH_TOL_M
+        self._steps = round(state.time_s * self._rate_hz)
+        self.diverged = None
+        self.set_rotor_speeds(state.rotor_speed)
+        self._x[L.ROTOR :] = self._cmd
+
+    def set_rotor_speeds(self, omega: np.ndarray) -> None:
+        """Command (8,) rad/s, held until the next call; clipped to the vehicle's range."""
+        omega = np.asarray(omega, dtype=float)
+        if omega.shape != (8,):
+            raise ValueError(f"rotor speeds must have shape (8,), got {omega.shape}")
+        if not np.all(np.isfinite(omega)):
+            raise ValueError("non-finite rotor speed command")
+        self._cmd = np.clip(omega, self.vehicle.rotor_speed_min, self.vehicle.rotor_speed_max)
+        if self.config.physics.motor_time_constant_s == 0.0:
+            self._x[L.ROTOR :] = self._cmd
+
+    def advance(self, duration_s: float) -> Divergence | None:
+        """Integrate ``duration_s`` (a whole number of physics steps); stops at divergence."""
+        if self.diverged is not None:
+            return self.diverged
+        steps_float = duration_s * self._rate_hz
+        n = round(steps_float)
+        if n < 0 or abs(n - steps_float) > 1e-6:
+            raise ValueError(
+                f"advance({duration_s}) is not a whole number of {self._h} s physics steps"
+            )
+        ext = self._gusts.forces(n)
+        taken, code, value = dynamics.run(
+            self._x, self._cmd, self._p, ext, self._taut, self._h, n, self._limits,
+            self._wk, self._lam, self._xs, self._xb,
+        )  # fmt: skip
+        self._steps += taken
+        if code != 0:
+            self.diverged = Divergence(self._steps * self._h, reason(code, value))
+        return self.diverged
+
+    def state(self) -> PlantState:
+        """The true state now; tensions from the constraint solve at this state."""
+        x = self._x
+        dynamics.derivative(
+            x, self._cmd, self._p, self._gusts.current(), self._taut, self._wk[0], self._lam
+        )
+        quad = np.stack([x[L.POS[k] : L.POS[k] + 3] for k in range(2)])
+        payload = x[L.POS[2] : L.POS[2] + 3].copy()
+        tension = self._lam * np.linalg.norm(quad - payload, axis=1)
+        return PlantState(
+            time_s=self._steps * self._h,
+            quad_position=quad,
+            quad_velocity=np.stack([x[L.VEL[k] : L.VEL[k] + 3] for k in range(2)]),
+            quad_quaternion=np.stack([x[L.QUAT[k] : L.QUAT[k] + 4] for k in range(2)]),
+            quad_body_rates=np.stack([x[L.RATE[k] : L.RATE[k] + 3] for k in range(2)]),
+            payload_position=payload,
+            payload_velocity=x[L.VEL[2] : L.VEL[2] + 3].copy(),
+            cable_tension=tension,
+            cable_taut=self._taut & (self._lam > 0.0),
+            rotor_speed=x[L.ROTOR :].copy(),
+        )
+
+    def published_state(self) -> PlantState:
+        """The state with the configured noise (== state() when noise is off)."""
+        s = self.state()
+        return self._noise.perturb(s) if self._noise.enabled else s
+
+    def energy(self) -> float:
+        """Kinetic (translation + rotation) plus potential energy, J (zero at z = 0)."""
+        v, x = self.vehicle, self._x
+        inertia = np.array([v.inertia_xx, v.inertia_yy, v.inertia_zz])
+        masses = (v.quad_mass, v.quad_mass, v.payload_mass)
+        e = 0.0
+        for body in range(3):
+            vel = x[L.VEL[body] : L.VEL[body] + 3]
+            e += masses[body] * (0.5 * vel @ vel + v.gravity * x[L.POS[body] + 2])
+        for k in range(2):
+            w = x[L.RATE[k] : L.RATE[k] + 3]
+            e += 0.5 * w @ (inertia * w)
+        return float(e)
+
+    def momentum(self) -> np.ndarray:
+        """Total linear momentum (3,), kg m/s."""
+        v, x = self.vehicle, self._x
+        return (
+            v.quad_mass * (x[L.VEL[0] : L.VEL[0] + 3] + x[L.VEL[1] : L.VEL[1] + 3])
+            + v.payload_mass * x[L.VEL[2] : L.VEL[2] + 3]
+        )
