@@ -134,4 +134,7 @@ class Codec:
             msg = self._unpacker.decode(bytearray(buf))
         except (mavlink.MAVError, struct.error, ValueError, TypeError) as exc:
             raise DecodeError("bad_payload", str(exc)) from None
+        msg._signed = signed and self.signing_key is not None  # True = signature verified
+        if msg._signed:
+            msg._link_id = buf[-13]
         return msg

@@ -143,14 +143,14 @@
       <field type="uint8_t" name="qp_status" enum="TANDEM_QP_STATUS">Outcome of this tick's optimisation.</field>
       <field type="uint8_t" name="failsafe" enum="TANDEM_FAILSAFE" display="bitmask">Active failsafes (bitmask, 0 = none).</field>
       <field type="float" name="solve_time" units="s">Wall-clock QP solve time (0 when not run).</field>
-      <field type="uint16_t" name="iterations">Solver iterations (0 when not run).</field>
+      <field type="uint16_t" name="iterations">Solver iterations (count; 0 when not run).</field>
       <field type="float" name="cost">Optimal QP objective value (dimensionless; NaN when not run).</field>
       <field type="float" name="max_slack">Largest soft-constraint slack in the solution, in the constrained quantity's SI unit (rad or rad/s; 0 when all soft bounds hold).</field>
       <field type="float" name="deadline_slack" units="s">Wall-clock time left to the tick's deadline when the command was published (negative = late).</field>
-      <field type="uint32_t" name="missed_deadlines">Missed deadlines since start.</field>
+      <field type="uint32_t" name="missed_deadlines">Missed deadlines since start (count).</field>
       <field type="float" name="latency" units="s">Wall-clock time from receipt of the state to publication of the command.</field>
       <field type="float[3]" name="ref_pos" units="m">Payload reference position now, world z-up frame: x, y, z.</field>
-      <field type="uint8_t" name="horizon_len">Prediction horizon N used; pred_* points 0..N are valid (N &lt;= 15).</field>
+      <field type="uint8_t" name="horizon_len">Prediction horizon N used (count of steps); pred_* points 0..N are valid (N &lt;= 15).</field>
       <field type="float[16]" name="pred_x" units="m">Predicted payload x over the horizon, world z-up frame (point k at k controller periods ahead).</field>
       <field type="float[16]" name="pred_y" units="m">Predicted payload y over the horizon, world z-up frame.</field>
       <field type="float[16]" name="pred_z" units="m">Predicted payload z over the horizon, world z-up frame (up).</field>

@@ -1,0 +1,80 @@
+"""Key scheme (checked with Zenoh's own matching), node identities and the bus configuration."""
+
+from __future__ import annotations
+
+import pytest
+import zenoh
+
+from common.config import ConfigError, default_config_dir
+from messages import keys
+from messages.config import NODE_ROLES, load_bus_config
+
+
+def matches(sel: str, key: str) -> bool:
+    return zenoh.KeyExpr(sel).intersects(zenoh.KeyExpr(key))
+
+
+def test_keys_and_selectors_match_as_zenoh_matches_them():
+    fc_status = keys.key(*keys.FLIGHT_CONTROLLER, "TANDEM_CONTROLLER_STATUS")
+    sim_state = keys.key(*keys.SIMULATOR, "TANDEM_SIM_STATE")
+    assert fc_status == "tandem/1/1/TANDEM_CONTROLLER_STATUS"
+    by_name = keys.selector("TANDEM_SIM_STATE")
+    by_sender = keys.selector(sender=keys.FLIGHT_CONTROLLER)
+    assert matches(by_name, sim_state) and not matches(by_name, fc_status)
+    assert matches(by_sender, fc_status) and not matches(by_sender, sim_state)
+    assert matches(keys.selector(), fc_status) and matches(keys.selector(), sim_state)
+    both = keys.selector("HEARTBEAT", keys.GROUND_STATION)
+    assert matches(both, "tandem/255/190/HEARTBEAT") and not matches(both, "tandem/1/1/HEARTBEAT")
+    assert keys.parse_key(sim_state) == (1, 25, "TANDEM_SIM_STATE")
+    for bad in ("tandem/1/TANDEM_SIM_STATE", "other/1/1/X", "tandem/a/1/X"):
+        with pytest.raises(ValueError):
+            keys.parse_key(bad)
+
+
+def test_node_identities_are_distinct_mavlink_senders():
+    nodes = [keys.FLIGHT_CONTROLLER, keys.SIMULATOR, keys.GROUND_STATION, keys.RECORDER]
+    assert len(set(nodes)) == 4
+    assert keys.FLIGHT_CONTROLLER == (1, 1) and keys.GROUND_STATION == (255, 190)
+
+
+def test_default_config_forms_a_mesh_of_the_node_roles():
+    endpoints = {role: load_bus_config(node=role, env={}) for role in NODE_ROLES}
+    own = {role: cfg.listen for role, cfg in endpoints.items()}
+    assert all(len(v) == 1 and v[0].startswith("tcp/127.0.0.1:") for v in own.values())
+    assert len({v[0] for v in own.values()}) == len(NODE_ROLES)
+    for role, cfg in endpoints.items():
+        assert set(cfg.connect) == {own[r][0] for r in NODE_ROLES if r != role}
+        assert cfg.mode == "peer" and not cfg.multicast_scouting and cfg.drop_fraction == 0.0
+    tool = load_bus_config(env={})
+    assert tool.listen == () and set(tool.connect) == {v[0] for v in own.values()}
+
+
+def test_environment_and_command_line_override_endpoints():
+    env = {
+        "TANDEM_BUS_LISTEN": "tcp/0.0.0.0:7471",
+        "TANDEM_BUS_CONNECT": "tcp/fc:7472, tcp/gcs:7473",
+    }
+    cfg = load_bus_config(node="simulator", env=env)
+    assert cfg.listen == ("tcp/0.0.0.0:7471",) and cfg.connect == ("tcp/fc:7472", "tcp/gcs:7473")
+    assert load_bus_config(env={"TANDEM_BUS_CONNECT": ""}).connect == ()
+    cli = cfg.with_endpoints(connect=("tcp/127.0.0.1:9000",))
+    assert cli.listen == cfg.listen and cli.connect == ("tcp/127.0.0.1:9000",)
+    faulty = cfg.with_faults(0.2, drop_seed=3, drop_names=("TANDEM_SIM_STATE",))
+    assert (faulty.drop_fraction, faulty.drop_seed, faulty.drop_names) == (
+        0.2, 3, ("TANDEM_SIM_STATE",),
+    )  # fmt: skip
+    with pytest.raises(ValueError):
+        cfg.with_faults(1.5)
+
+
+def test_bad_bus_config_names_file_and_field(tmp_path):
+    src = (default_config_dir() / "bus.toml").read_text()
+    (tmp_path / "bus.toml").write_text(src.replace("drop_fraction = 0.0", "drop_fraction = 2.0"))
+    with pytest.raises(ConfigError, match=r"bus\.toml: drop_fraction: .*out of range"):
+        load_bus_config(tmp_path)
+    (tmp_path / "bus.toml").write_text(src.replace('mode = "peer"', 'mode = "router"'))
+    with pytest.raises(ConfigError, match=r"bus\.toml: mode: 'router' is not one of"):
+        load_bus_config(tmp_path)
+    (tmp_path / "bus.toml").write_text(src)
+    with pytest.raises(ConfigError, match=r"bus\.toml: unknown node role 'pilot'"):
+        load_bus_config(tmp_path, node="pilot")
