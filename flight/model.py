@@ -31,8 +31,6 @@ environment compiles it (a few seconds), later processes load the cache.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -134,6 +132,14 @@ class PaperModel:
         """dx/dt (26,), paper order."""
         return _state_derivative(_vec(x, N_X), _vec(u, N_U), self._p)
 
+    def state_derivative_complex(self, x, u) -> np.ndarray:
+        """dx/dt (26,) for complex x (26,), u (8,): the same equations, for complex-step derivatives."""
+        x = np.ascontiguousarray(x, dtype=np.complex128)
+        u = np.ascontiguousarray(u, dtype=np.complex128)
+        if x.shape != (N_X,) or u.shape != (N_U,):
+            raise ValueError(f"expected shapes ({N_X},), ({N_U},), got {x.shape}, {u.shape}")
+        return _state_derivative(x, u, self._p)
+
     def energy(self, x) -> float:
         """Kinetic plus potential energy (J); potential zero at z = 0."""
         return float(_energy(_vec(x, N_X), self._p))
@@ -166,25 +172,33 @@ def _vec(a, n: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def _cable(a, b):
+def _v3(a0, a1, a2, like):
+    """A (3,) vector of like's dtype (float64, or complex128 for complex-step derivatives)."""
+    out = np.empty(3, like.dtype)
+    out[0], out[1], out[2] = a0, a1, a2
+    return out
+
+
+@njit(cache=True)
+def _cable(a, b, like):
     """rho and its first and second partials in alpha, beta (each (3,))."""
-    sa, ca, sb, cb = math.sin(a), math.cos(a), math.sin(b), math.cos(b)
-    rho = np.array([-sb, -ca * cb, sa * cb])
-    r_a = np.array([0.0, sa * cb, ca * cb])
-    r_b = np.array([-cb, ca * sb, -sa * sb])
-    r_aa = np.array([0.0, ca * cb, -sa * cb])
-    r_ab = np.array([0.0, -sa * sb, -ca * sb])
-    r_bb = np.array([sb, ca * cb, -sa * cb])
+    sa, ca, sb, cb = np.sin(a), np.cos(a), np.sin(b), np.cos(b)
+    rho = _v3(-sb, -ca * cb, sa * cb, like)
+    r_a = _v3(0.0, sa * cb, ca * cb, like)
+    r_b = _v3(-cb, ca * sb, -sa * sb, like)
+    r_aa = _v3(0.0, ca * cb, -sa * cb, like)
+    r_ab = _v3(0.0, -sa * sb, -ca * sb, like)
+    r_bb = _v3(sb, ca * cb, -sa * cb, like)
     return rho, r_a, r_b, r_aa, r_ab, r_bb
 
 
 @njit(cache=True)
-def _rotation_and_partials(phi, theta, psi):
+def _rotation_and_partials(phi, theta, psi, like):
     """R = Rz(psi) Ry(theta) Rx(phi) (3,3) and dR/d(phi, theta, psi) stacked (3,3,3)."""
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    ss, cs = math.sin(psi), math.cos(psi)
-    R = np.empty((3, 3))
+    sf, cf = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    ss, cs = np.sin(psi), np.cos(psi)
+    R = np.empty((3, 3), like.dtype)
     R[0, 0] = cs * ct
     R[0, 1] = cs * st * sf - ss * cf
     R[0, 2] = cs * st * cf + ss * sf
@@ -194,7 +208,7 @@ def _rotation_and_partials(phi, theta, psi):
     R[2, 0] = -st
     R[2, 1] = ct * sf
     R[2, 2] = ct * cf
-    d = np.zeros((3, 3, 3))
+    d = np.zeros((3, 3, 3), like.dtype)
     # d/dphi
     d[0, 0, 1] = cs * st * cf + ss * sf
     d[0, 1, 1] = ss * st * cf - cs * sf
@@ -223,11 +237,11 @@ def _rotation_and_partials(phi, theta, psi):
 
 
 @njit(cache=True)
-def _w_matrix(phi, theta):
+def _w_matrix(phi, theta, like):
     """W(phi, theta) (3,3) of eq. (1): body rates = W d(eta)/dt."""
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    W = np.zeros((3, 3))
+    sf, cf = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    W = np.zeros((3, 3), like.dtype)
     W[0, 0] = 1.0
     W[0, 2] = -st
     W[1, 1] = cf
@@ -238,11 +252,11 @@ def _w_matrix(phi, theta):
 
 
 @njit(cache=True)
-def _w_dot(phi, theta, dphi, dtheta):
+def _w_dot(phi, theta, dphi, dtheta, like):
     """dW/dt (3,3)."""
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    Wd = np.zeros((3, 3))
+    sf, cf = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    Wd = np.zeros((3, 3), like.dtype)
     Wd[0, 2] = -ct * dtheta
     Wd[1, 1] = -sf * dphi
     Wd[1, 2] = cf * ct * dphi - sf * st * dtheta
@@ -255,19 +269,19 @@ def _w_dot(phi, theta, dphi, dtheta):
 def _mass_matrix(q, p):
     mq, lr = p[_P_MQ], p[_P_LR]
     inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
-    M = np.zeros((N_Q, N_Q))
+    M = np.zeros((N_Q, N_Q), q.dtype)
     for i in range(3):
         M[i, i] = p[_P_MP] + 2.0 * mq
     for k in range(2):
         o = 3 + 5 * k
-        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
         for i in range(3):
             M[i, o] = M[o, i] = mq * lr * r_a[i]
             M[i, o + 1] = M[o + 1, i] = mq * lr * r_b[i]
         M[o, o] = mq * lr * lr * _dot(r_a, r_a)
         M[o + 1, o + 1] = mq * lr * lr * _dot(r_b, r_b)
         M[o, o + 1] = M[o + 1, o] = mq * lr * lr * _dot(r_a, r_b)
-        W = _w_matrix(q[o + 2], q[o + 3])
+        W = _w_matrix(q[o + 2], q[o + 3], q)
         for i in range(3):
             for j in range(3):
                 s = 0.0
@@ -280,15 +294,15 @@ def _mass_matrix(q, p):
 @njit(cache=True)
 def _generalized_forces(q, u, p):
     kf, km, lq, lr = p[_P_KF], p[_P_KM], p[_P_LQ], p[_P_LR]
-    Q = np.zeros(N_Q)
+    Q = np.zeros(N_Q, q.dtype)
     for k in range(2):
         o = 3 + 5 * k
-        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
-        R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4])
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
+        R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4], q)
         for j in range(4):
             w2 = u[4 * k + j] * u[4 * k + j]
             # body-frame force (eq. 4) and arm direction s_j = +-E1 / +-E2 (eq. 5)
-            f_body = np.zeros(3)
+            f_body = np.zeros(3, q.dtype)
             f_body[2] = kf * w2
             if j == 0:
                 f_body[1] = km * w2
@@ -321,19 +335,19 @@ def _generalized_forces(q, u, p):
 def _bias(q, qd, p):
     mq, lr, g = p[_P_MQ], p[_P_LR], p[_P_G]
     inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
-    b = np.zeros(N_Q)
+    b = np.zeros(N_Q, q.dtype)
     b[2] += (p[_P_MP] + 2.0 * mq) * g
     for k in range(2):
         o = 3 + 5 * k
-        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1])
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
         da, db = qd[o], qd[o + 1]
         acc = lr * (r_aa * da * da + 2.0 * r_ab * da * db + r_bb * db * db)
         for i in range(3):
             b[i] += mq * acc[i]
         b[o] += mq * lr * _dot(r_a, acc) + mq * g * lr * r_a[2]
         b[o + 1] += mq * lr * _dot(r_b, acc) + mq * g * lr * r_b[2]
-        W = _w_matrix(q[o + 2], q[o + 3])
-        Wd = _w_dot(q[o + 2], q[o + 3], qd[o + 2], qd[o + 3])
+        W = _w_matrix(q[o + 2], q[o + 3], q)
+        Wd = _w_dot(q[o + 2], q[o + 3], qd[o + 2], qd[o + 3], q)
         eta_d = qd[o + 2 : o + 5]
         omega = _matvec(W, eta_d)
         h = inertia * _matvec(Wd, eta_d) + _cross(omega, inertia * omega)
@@ -352,7 +366,7 @@ def _accelerations(q, qd, u, p):
 @njit(cache=True)
 def _matvec(A, v):
     """A (3,3) @ v (3,) without a BLAS call (tiny sizes)."""
-    out = np.empty(3)
+    out = np.empty(3, A.dtype)
     for i in range(3):
         out[i] = A[i, 0] * v[0] + A[i, 1] * v[1] + A[i, 2] * v[2]
     return out
@@ -365,27 +379,25 @@ def _dot(a, b):
 
 @njit(cache=True)
 def _cross(a, b):
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+    return _v3(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0], a)
 
 
 @njit(cache=True)
 def _cholesky_solve(M, f):
     """Solve M y = f for symmetric positive definite M (n,n) by Cholesky, no LAPACK call."""
     n = f.shape[0]
-    L = np.zeros((n, n))
+    L = np.zeros((n, n), M.dtype)
     for j in range(n):
         s = M[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
-        L[j, j] = math.sqrt(s)
+        L[j, j] = np.sqrt(s)
         for i in range(j + 1, n):
             s = M[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / L[j, j]
-    y = np.empty(n)
+    y = np.empty(n, f.dtype)
     for i in range(n):
         s = f[i]
         for k in range(i):
@@ -404,7 +416,7 @@ def _state_derivative(x, u, p):
     q = x[0::2].copy()
     qd = x[1::2].copy()
     qdd = _accelerations(q, qd, u, p)
-    xd = np.empty(N_X)
+    xd = np.empty(N_X, x.dtype)
     xd[0::2] = qd
     xd[1::2] = qdd
     return xd
@@ -420,7 +432,7 @@ def _energy(x, p):
     potential = (p[_P_MP] + 2.0 * mq) * g * q[2]
     for k in range(2):
         o = 3 + 5 * k
-        potential += mq * g * lr * math.sin(q[o]) * math.cos(q[o + 1])
+        potential += mq * g * lr * np.sin(q[o]) * np.cos(q[o + 1])
     return kinetic + potential
 
 
@@ -446,7 +458,7 @@ def _quad_positions(x, p):
     out = np.empty((2, 3))
     for k in range(2):
         o = 3 + 5 * k
-        rho = _cable(x[2 * o], x[2 * (o + 1)])[0]
+        rho = _cable(x[2 * o], x[2 * (o + 1)], x)[0]
         for i in range(3):
             out[k, i] = x[2 * i] + p[_P_LR] * rho[i]
     return out

@@ -1,0 +1,128 @@
+"""Rigid-body truth (as the simulator publishes it) <-> the paper's 26-state.
+
+Pure numpy. World frame z up (the paper's). Quaternions are scalar-first
+``[w, x, y, z]``, body->world, as on the wire; the conversions are done by hand
+here (scipy's ``Rotation.from_quat`` would expect scalar-last unless told
+``scalar_first=True``). Euler angles are ZYX: ``R = Rz(psi) Ry(theta) Rx(phi)``;
+body rates ``Omega = W(phi, theta) d(eta)/dt`` (paper eq. 1).
+
+Cable angles come from the cable direction ``rho = (xi_Q - xi_P) / |xi_Q - xi_P|``:
+``beta = asin(-rho_x)``, ``alpha = atan2(rho_z, -rho_y)``; their rates from the
+tangential part of the relative velocity divided by the measured cable length.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.vehicle import load_vehicle
+from flight.model import QUAD_Q_OFFSET, X_PAYLOAD_POS, X_PAYLOAD_VEL, join_state, split_state
+
+
+def paper_state(
+    quad_pos, quad_vel, quad_quat_wxyz, quad_body_rates, payload_pos, payload_vel
+) -> np.ndarray:
+    """The paper's state x (26,) from positions (m), velocities (m/s), quaternions, body rates (rad/s).
+
+    Shapes: quad_pos, quad_vel, quad_body_rates (2, 3); quad_quat_wxyz (2, 4);
+    payload_pos, payload_vel (3,).
+    """
+    quad_pos = np.asarray(quad_pos, dtype=float).reshape(2, 3)
+    quad_vel = np.asarray(quad_vel, dtype=float).reshape(2, 3)
+    quats = np.asarray(quad_quat_wxyz, dtype=float).reshape(2, 4)
+    rates = np.asarray(quad_body_rates, dtype=float).reshape(2, 3)
+    p = np.asarray(payload_pos, dtype=float).reshape(3)
+    v = np.asarray(payload_vel, dtype=float).reshape(3)
+    q = np.zeros(13)
+    qd = np.zeros(13)
+    q[0:3], qd[0:3] = p, v
+    for k, o in enumerate(QUAD_Q_OFFSET):
+        d = quad_pos[k] - p
+        length = np.linalg.norm(d)
+        rho = d / length
+        beta = np.arcsin(np.clip(-rho[0], -1.0, 1.0))
+        alpha = np.arctan2(rho[2], -rho[1])
+        v_rel = quad_vel[k] - v
+        rho_dot = (v_rel - rho * (rho @ v_rel)) / length
+        r_a, r_b = _cable_partials(alpha, beta)
+        q[o], q[o + 1] = alpha, beta
+        qd[o] = (r_a @ rho_dot) / np.cos(beta) ** 2
+        qd[o + 1] = r_b @ rho_dot
+        phi, theta, psi = _euler_zyx(quats[k])
+        q[o + 2 : o + 5] = phi, theta, psi
+        qd[o + 2 : o + 5] = _euler_rates(phi, theta, rates[k])
+    return join_state(q, qd)
+
+
+def rigid_body_state(x, cable_length_m: float | None = None):
+    """Inverse of :func:`paper_state`: x (26,) -> (quad_pos, quad_vel, quad_quat_wxyz,
+    quad_body_rates, payload_pos, payload_vel) with the shapes above.
+
+    cable_length_m defaults to the configured vehicle's cable length.
+    """
+    if cable_length_m is None:
+        cable_length_m = load_vehicle().cable_length
+    x = np.asarray(x, dtype=float)
+    q, qd = split_state(x)
+    quad_pos = np.empty((2, 3))
+    quad_vel = np.empty((2, 3))
+    quats = np.empty((2, 4))
+    rates = np.empty((2, 3))
+    for k, o in enumerate(QUAD_Q_OFFSET):
+        alpha, beta = q[o], q[o + 1]
+        rho = np.array([-np.sin(beta), -np.cos(alpha) * np.cos(beta), np.sin(alpha) * np.cos(beta)])
+        r_a, r_b = _cable_partials(alpha, beta)
+        quad_pos[k] = q[0:3] + cable_length_m * rho
+        quad_vel[k] = qd[0:3] + cable_length_m * (r_a * qd[o] + r_b * qd[o + 1])
+        phi, theta, psi = q[o + 2 : o + 5]
+        quats[k] = _quat_zyx(phi, theta, psi)
+        rates[k] = _w_matrix(phi, theta) @ qd[o + 2 : o + 5]
+    return quad_pos, quad_vel, quats, rates, x[X_PAYLOAD_POS].copy(), x[X_PAYLOAD_VEL].copy()
+
+
+def _cable_partials(alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """d rho / d alpha and d rho / d beta (3,) each; orthogonal, norms cos(beta) and 1."""
+    sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
+    return np.array([0.0, sa * cb, ca * cb]), np.array([-cb, ca * sb, -sa * sb])
+
+
+def _euler_zyx(quat_wxyz: np.ndarray) -> tuple[float, float, float]:
+    """(phi, theta, psi) rad of a scalar-first body->world quaternion (normalized here)."""
+    w, x, y, z = quat_wxyz / np.linalg.norm(quat_wxyz)
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    r10 = 2.0 * (x * y + w * z)
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    phi = np.arctan2(r21, r22)
+    theta = np.arcsin(np.clip(-r20, -1.0, 1.0))
+    psi = np.arctan2(r10, r00)
+    return float(phi), float(theta), float(psi)
+
+
+def _quat_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Scalar-first quaternion [w, x, y, z] of Rz(psi) Ry(theta) Rx(phi)."""
+    cf, sf = np.cos(phi / 2), np.sin(phi / 2)
+    ct, st = np.cos(theta / 2), np.sin(theta / 2)
+    cs, ss = np.cos(psi / 2), np.sin(psi / 2)
+    return np.array(
+        [
+            cf * ct * cs + sf * st * ss,
+            sf * ct * cs - cf * st * ss,
+            cf * st * cs + sf * ct * ss,
+            cf * ct * ss - sf * st * cs,
+        ]
+    )
+
+
+def _w_matrix(phi: float, theta: float) -> np.ndarray:
+    """W (3, 3) of eq. (1)."""
+    sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
+
+
+def _euler_rates(phi: float, theta: float, omega_body: np.ndarray) -> np.ndarray:
+    """d(phi, theta, psi)/dt = W^-1 Omega (closed form; singular at theta = +-90 deg)."""
+    p, q, r = omega_body
+    sf, cf, ct, tt = np.sin(phi), np.cos(phi), np.cos(theta), np.tan(theta)
+    return np.array([p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct])
