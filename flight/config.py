@@ -33,12 +33,20 @@ class StateBounds:
         units="deg", ge=0, lt=90, doc="beta1 in [min,max], beta2 in [-max,-min]"
     )
     beta_abs_max_deg: float = param(units="deg", gt=0, lt=90, doc="upper |beta|")
+    tightening_deg: float = param(
+        units="deg", ge=0, doc="margin the QP keeps inside the alpha and beta bands"
+    )
 
     def __post_init__(self) -> None:
         if self.alpha_min_deg >= self.alpha_max_deg:
             raise ValueError("bounds.alpha_min_deg must be below bounds.alpha_max_deg")
         if self.beta_abs_min_deg >= self.beta_abs_max_deg:
             raise ValueError("bounds.beta_abs_min_deg must be below bounds.beta_abs_max_deg")
+        narrowest = min(
+            self.alpha_max_deg - self.alpha_min_deg, self.beta_abs_max_deg - self.beta_abs_min_deg
+        )
+        if 2 * self.tightening_deg >= narrowest:
+            raise ValueError("bounds.tightening_deg must be below half the narrowest band")
 
     @property
     def alpha_min_rad(self) -> float:
@@ -55,6 +63,10 @@ class StateBounds:
     @property
     def beta_abs_max_rad(self) -> float:
         return math.radians(self.beta_abs_max_deg)
+
+    @property
+    def tightening_rad(self) -> float:
+        return math.radians(self.tightening_deg)
 
 
 @dataclass(frozen=True)

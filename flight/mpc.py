@@ -247,7 +247,8 @@ class ControlResult:
 class MpcController:
     """The paper's MPC with our envelope about ``dm.trim``; rotor speeds in [u_min, u_max].
 
-    Soft bounds (config ``bounds``, and ``envelope`` if enabled) act on predicted stages
+    Soft bounds (config ``bounds``, the angle bands shrunk by ``bounds.tightening_deg``,
+    and ``envelope`` if enabled) act on predicted stages
     1..N; the per-tick rotor change bound (envelope) is hard and starts from the applied
     ``u_prev`` of the last tick.
     """
@@ -265,12 +266,14 @@ class MpcController:
         self.step_max = env.rotor_step_max_rad_s if env.enabled else None
 
         b = cfg.bounds
+        a_lo, a_hi = b.alpha_min_rad + b.tightening_rad, b.alpha_max_rad - b.tightening_rad
+        b_lo, b_hi = b.beta_abs_min_rad + b.tightening_rad, b.beta_abs_max_rad - b.tightening_rad
         soft = [
             (X_P, b.payload_x_min_m, np.inf),
-            (ALPHA1, b.alpha_min_rad, b.alpha_max_rad),
-            (ALPHA2, b.alpha_min_rad, b.alpha_max_rad),
-            (BETA1, b.beta_abs_min_rad, b.beta_abs_max_rad),
-            (BETA2, -b.beta_abs_max_rad, -b.beta_abs_min_rad),
+            (ALPHA1, a_lo, a_hi),
+            (ALPHA2, a_lo, a_hi),
+            (BETA1, b_lo, b_hi),
+            (BETA2, -b_hi, -b_lo),
         ]
         if env.enabled:
             rate = env.roll_pitch_rate_max_rad_s

@@ -35,6 +35,7 @@ def test_defaults_are_the_papers():
     assert b.payload_x_min_m == -0.5
     assert math.isclose(b.alpha_min_rad, math.radians(88)) and b.alpha_max_deg == 92
     assert math.isclose(b.beta_abs_min_rad, math.pi * 40 / 180) and b.beta_abs_max_deg == 50
+    assert math.isclose(b.tightening_rad, math.radians(0.5))
     e = cfg.envelope
     assert e.enabled and math.isclose(e.yaw_max_rad, math.radians(5))
     assert e.roll_pitch_rate_max_rad_s == 0.5 and e.rotor_step_max_rad_s == 100
@@ -80,6 +81,7 @@ def test_unknown_preset(tmp_path):
         ("r_diag = [0.0001,", "r_diag = [0.0,", r"r_diag\[0\]: 0.0 \(rad/s\)\^-2 out of range"),
         ("max_iter = 100", "max_iter = 0", r"solver\.max_iter: 0 iterations out of range"),
         ("alpha_max_deg = 92.0", "alpha_max_deg = 87.0", r"alpha_min_deg must be below"),
+        ("tightening_deg = 0.5", "tightening_deg = 2.5", r"tightening_deg must be below"),
         ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"solver\.kkt_solver"),
         ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),
     ],
