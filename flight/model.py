@@ -283,11 +283,11 @@ def _mass_matrix(q, p):
         M[o, o + 1] = M[o + 1, o] = mq * lr * lr * _dot(r_a, r_b)
         W = _w_matrix(q[o + 2], q[o + 3], q)
         for i in range(3):
-            for j in range(3):
+            for j in range(i, 3):
                 s = 0.0
                 for m in range(3):
                     s += W[m, i] * inertia[m] * W[m, j]
-                M[o + 2 + i, o + 2 + j] = s
+                M[o + 2 + i, o + 2 + j] = M[o + 2 + j, o + 2 + i] = s
     return M
 
 
