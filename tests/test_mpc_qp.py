@@ -197,3 +197,107 @@ def test_infeasible_hard_bounds_are_reported():
     qp = make_qp(A, B, 4, np.ones(4), np.ones(4), np.ones(2), box=1.0, step=0.1)
     sol = qp.solve(np.zeros(4), np.zeros((5, 4)), np.array([3.0, 0.0]))  # 2 steps out of the box
     assert sol.status != "PIQP_SOLVED"
+
+
+# --- MpcController on the paper's discrete model: result contract and fallbacks ---
+
+
+@pytest.fixture(scope="module")
+def paper():
+    from common.vehicle import load_vehicle
+    from flight.linearize import discrete_model
+
+    vehicle = load_vehicle()
+    cfg = load_controller_config()
+    return vehicle, cfg, discrete_model(vehicle, cfg.dt_s)
+
+
+def controller(paper, cfg=None, u_min=None, u_max=None):
+    from flight.mpc import MpcController
+
+    vehicle, base, dm = paper
+    lo = vehicle.rotor_speed_min if u_min is None else u_min
+    hi = vehicle.rotor_speed_max if u_max is None else u_max
+    return MpcController(dm, cfg or base, lo, hi)
+
+
+def step_reference(dm, N):
+    ref = np.tile(dm.trim.x, (N + 1, 1))
+    ref[:, 0] = 1.0  # the paper's 1 m step in x
+    return ref
+
+
+def within_step(u, u_prev, step):
+    return np.abs(np.asarray(u) - u_prev).max() <= step + 1e-9
+
+
+def test_solved_tick_obeys_the_contract(paper):
+    _, cfg, dm = paper
+    mpc = controller(paper)
+    N = mpc.horizon
+    res = mpc.solve(dm.trim.x, step_reference(dm, N), dm.trim.u)
+    assert res.status == "solved" and not res.fallback and res.qp_status == "PIQP_SOLVED"
+    assert res.u.shape == (8,) and res.predicted_states.shape == (N + 1, 26)
+    np.testing.assert_allclose(res.predicted_states[0], dm.trim.x, atol=1e-9)
+    assert within_step(res.u, dm.trim.u, cfg.envelope.rotor_step_max_rad_s)
+    assert np.abs(res.u - dm.trim.u).max() > 50  # the step is worth moving for
+    assert res.iterations > 0 and res.solve_time_s > 0 and res.cost > 0
+    # the prediction is the linear model driven by the plan's inputs
+    x1 = dm.trim.x + dm.B @ (res.u - dm.trim.u)  # from trim, dx_0 = 0
+    np.testing.assert_allclose(res.predicted_states[1], x1, atol=1e-6)
+    sizes = mpc.qp_size
+    assert sizes["variables"] == 26 * (N + 1) + 8 * N + 11 * N
+    assert sizes["equalities"] == 26 * (N + 1)
+
+
+def test_infeasible_hard_bound_yields_flagged_trim_fallback(paper):
+    _, cfg, dm = paper
+    # rotor box [600, 700] but the last applied speed 449 allows only [349, 549]: infeasible
+    mpc = controller(paper, u_min=600.0, u_max=700.0)
+    res = mpc.solve(dm.trim.x, step_reference(dm, mpc.horizon), dm.trim.u)
+    assert res.fallback and res.status == "fallback_trim"
+    assert res.qp_status in ("PIQP_PRIMAL_INFEASIBLE", "PIQP_MAX_ITER_REACHED", "PIQP_NUMERICS")
+    assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.predicted_states))
+    assert np.all(res.u >= 600.0) and np.all(res.u <= 700.0)  # rotor limits win
+    np.testing.assert_allclose(res.u, 600.0)  # the box point nearest the last speed
+    assert np.isfinite(res.cost) and np.isfinite(res.max_slack)
+
+
+def test_failed_solve_after_a_good_one_shifts_the_plan(paper):
+    _, cfg, dm = paper
+    mpc = controller(paper)
+    ref = step_reference(dm, mpc.horizon)
+    good = mpc.solve(dm.trim.x, ref, dm.trim.u)
+    assert good.status == "solved"
+    starved = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, max_iter=1))
+    bad = controller(paper, cfg=starved)
+    first = bad.solve(dm.trim.x, ref, dm.trim.u)
+    assert first.fallback and first.status == "fallback_trim"
+    assert first.qp_status == "PIQP_MAX_ITER_REACHED"
+    np.testing.assert_allclose(first.u, dm.trim.u)
+
+    # a controller that solved once, then fails: the plan's second move, bounded
+    mpc._qp._solver.settings.max_iter = 1  # starve the solver already set up (test only)
+    nxt = mpc.solve(good.predicted_states[1], ref, good.u)
+    assert nxt.fallback and nxt.status == "fallback_shifted"
+    step = cfg.envelope.rotor_step_max_rad_s
+    expected = np.clip(mpc._plan_du[1] + dm.trim.u, good.u - step, good.u + step)
+    np.testing.assert_allclose(nxt.u, np.clip(expected, 0, 700))
+    assert within_step(nxt.u, good.u, step)
+    u_prev = nxt.u
+    for _ in range(mpc.horizon + 1):  # the plan runs out: trim, still rate-limited
+        res = mpc.solve(good.predicted_states[1], ref, u_prev)
+        assert res.fallback and within_step(res.u, u_prev, step)
+        assert np.all(np.isfinite(res.u)) and res.u.min() >= 0 and res.u.max() <= 700
+        u_prev = res.u
+    assert res.status == "fallback_trim"
+
+
+def test_non_finite_state_never_reaches_the_solver(paper):
+    _, cfg, dm = paper
+    mpc = controller(paper)
+    x = dm.trim.x.copy()
+    x[3] = np.nan
+    res = mpc.solve(x, step_reference(dm, mpc.horizon), dm.trim.u)
+    assert res.fallback and res.qp_status == "not_run"
+    assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.predicted_states))
