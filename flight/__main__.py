@@ -1,0 +1,61 @@
+"""``tandem-fc``: the flight controller's command line (subcommands).
+
+``tandem-fc design [--config DIR] [--preset NAME] [--json]`` prints the design
+figures. Bad arguments or configuration: a message on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from common.config import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser; subcommands register a ``func(args) -> int``."""
+    parser = argparse.ArgumentParser(prog="tandem-fc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    design = sub.add_parser(
+        "design",
+        help="trim, controllability, spectral radii, QP size",
+        description="Trim, controllability rank, open-loop and LQR spectral radii, QP size.",
+    )
+    design.add_argument("--config", type=Path, default=None, metavar="DIR", help="config directory")
+    design.add_argument("--preset", default=None, help="controller.toml preset (e.g. paper)")
+    design.add_argument("--json", action="store_true", help="one JSON object on one line")
+    design.set_defaults(func=_design)
+    return parser
+
+
+def _design(args: argparse.Namespace) -> int:
+    from flight.design import design_report, format_report
+
+    if args.config is not None and not args.config.is_dir():
+        raise ConfigError(f"{args.config}: config directory not found")
+    report = design_report(config_dir=args.config, preset=args.preset)
+    if args.json:
+        print(json.dumps(report, separators=(",", ":")))
+    else:
+        print(format_report(report, preset=args.preset))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``tandem-fc`` console script; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: usage error (2) or --help (0)
+        return int(exc.code or 0)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"tandem-fc: config error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
