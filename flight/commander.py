@@ -1,0 +1,153 @@
+"""Arming and flight modes of tandem-fc: which payload reference is active, and when.
+
+Pure state machine (no transport): the node feeds it commands and ticks, and maps the
+``Verdict`` of each command to a COMMAND_ACK. Times are simulator seconds.
+
+Modes: STANDBY (disarmed), HOLD (hover with the payload where HOLD began), MISSION (fly the
+uploaded mission, then HOLD at its end), GOTO (a blended move to a point, then HOLD).
+Selecting MISSION while disarmed is accepted and takes effect on arming, so a mission
+flown from the ground starts exactly at the first armed tick (deterministic in lockstep).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from flight.reference import GotoReference, HoldReference, MissionReference
+
+
+class Mode(IntEnum):
+    """Same values as the dialect's TANDEM_MODE."""
+
+    STANDBY = 0
+    HOLD = 1
+    MISSION = 2
+    GOTO = 3
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Outcome of a command: ``accepted`` or not, ``denied`` (refused in this state) vs invalid."""
+
+    accepted: bool
+    text: str
+    denied: bool = False
+
+
+ACCEPTED = Verdict(True, "")
+
+
+class Commander:
+    """Holds armed state, mode, the uploaded mission and the active reference."""
+
+    def __init__(self, goto_speed_m_s: float):
+        self.goto_speed_m_s = goto_speed_m_s
+        self.armed = False
+        self.mode = Mode.STANDBY
+        self.mission: MissionReference | None = None
+        self.mission_pending = False  # MISSION selected while disarmed
+        self.reference = None
+        self.reference_start_s = 0.0
+
+    # ------------------------------------------------------------------ commands
+    def arm(self, payload_position, t_s: float) -> Verdict:
+        if self.armed:
+            return ACCEPTED
+        self.armed = True
+        if self.mission_pending and self.mission is not None:
+            self._start_mission(t_s)
+        else:
+            self._hold(payload_position, t_s)
+        return ACCEPTED
+
+    def disarm(self, force: bool, airborne: bool) -> Verdict:
+        if not self.armed:
+            self.mission_pending = False
+            return ACCEPTED
+        if airborne and not force:
+            return Verdict(False, "disarm refused in flight (use force)", denied=True)
+        self.armed = False
+        self.mode = Mode.STANDBY
+        self.mission_pending = False
+        self.reference = None
+        return ACCEPTED
+
+    def hold(self, payload_position, t_s: float) -> Verdict:
+        if not self.armed:
+            return Verdict(False, "HOLD needs an armed vehicle: arm first", denied=True)
+        self._hold(payload_position, t_s)
+        return ACCEPTED
+
+    def start_mission(self, t_s: float) -> Verdict:
+        if self.mission is None:
+            return Verdict(False, "no mission uploaded", denied=True)
+        if not self.armed:
+            self.mission_pending = True
+            return Verdict(True, "mission selected: starts on arm")
+        if self.mode == Mode.MISSION:
+            return ACCEPTED  # a retried command must not restart a running mission
+        self._start_mission(t_s)
+        return ACCEPTED
+
+    def goto(self, target_m, payload_position, t_s: float) -> Verdict:
+        if not self.armed:
+            return Verdict(False, "GOTO needs an armed vehicle: arm first", denied=True)
+        target = np.asarray(target_m, dtype=float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            return Verdict(False, "GOTO target must be three finite numbers")
+        start = self._current_reference_position(payload_position, t_s)
+        self.mode = Mode.GOTO
+        self.reference = GotoReference(start, target, self.goto_speed_m_s)
+        self.reference_start_s = t_s
+        return ACCEPTED
+
+    def set_mission(self, mission: MissionReference) -> None:
+        """Replace the stored mission (only called once an upload was fully accepted)."""
+        self.mission = mission
+        if self.mode == Mode.MISSION:
+            self.mode = Mode.HOLD  # the running mission is gone; hold where it was
+
+    # -------------------------------------------------------------------- ticks
+    def reference_sample(self, t_s: float):
+        """``sample(t_abs_s) -> (position, velocity)`` of the active reference in sim time."""
+        ref, start = self.reference, self.reference_start_s
+        return lambda t: ref.sample(t - start)
+
+    def on_tick(self, payload_position, t_s: float) -> str | None:
+        """Advance end-of-reference transitions; returns a text when the mode changed."""
+        if self.mode in (Mode.MISSION, Mode.GOTO):
+            if t_s - self.reference_start_s >= self.reference.duration_s:
+                finished = self.mode.name
+                end_point, _ = self.reference.sample(self.reference.duration_s)
+                self.mode = Mode.HOLD
+                self.reference = HoldReference(end_point)
+                self.reference_start_s = t_s
+                return f"{finished} complete: HOLD"
+        return None
+
+    def gcs_lost(self, payload_position, t_s: float) -> bool:
+        """Failsafe: a running mission falls back to HOLD. Returns True if it acted."""
+        if self.mode == Mode.MISSION:
+            self._hold(payload_position, t_s)
+            return True
+        return False
+
+    # ------------------------------------------------------------------ helpers
+    def _hold(self, payload_position, t_s: float) -> None:
+        self.mode = Mode.HOLD
+        self.reference = HoldReference(payload_position)
+        self.reference_start_s = t_s
+
+    def _start_mission(self, t_s: float) -> None:
+        self.mode = Mode.MISSION
+        self.mission_pending = False
+        self.reference = self.mission
+        self.reference_start_s = t_s
+
+    def _current_reference_position(self, payload_position, t_s: float) -> np.ndarray:
+        if self.reference is None:
+            return np.asarray(payload_position, dtype=float)
+        return self.reference.sample(t_s - self.reference_start_s)[0]

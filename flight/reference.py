@@ -1,0 +1,90 @@
+"""Payload references the flight controller flies: uploaded missions, hold, go-to.
+
+All world frame z up, metres, seconds. ``sample(t_s) -> (position (3,), velocity (3,))``
+with ``t_s`` the time since the reference became active; past the end, every reference
+holds its last point at zero velocity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class MissionReference:
+    """Cubic Hermite interpolation of timed waypoints with velocities (an uploaded mission).
+
+    ``times_s`` (n,) strictly increasing from 0, ``positions_m`` (n, 3), ``velocities_m_s`` (n, 3).
+    Exact at the waypoints in position and velocity, C1 between them.
+    """
+
+    def __init__(self, times_s, positions_m, velocities_m_s):
+        self.times_s = np.asarray(times_s, dtype=float)
+        self.positions_m = np.asarray(positions_m, dtype=float).reshape(-1, 3)
+        self.velocities_m_s = np.asarray(velocities_m_s, dtype=float).reshape(-1, 3)
+        n = len(self.times_s)
+        if n < 1 or self.positions_m.shape[0] != n or self.velocities_m_s.shape[0] != n:
+            raise ValueError("a mission needs n >= 1 waypoints with a position and velocity each")
+        if n > 1 and np.any(np.diff(self.times_s) <= 0):
+            raise ValueError("waypoint times must increase strictly")
+        if not (np.all(np.isfinite(self.positions_m)) and np.all(np.isfinite(self.velocities_m_s))):
+            raise ValueError("waypoints must be finite")
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1] - self.times_s[0])
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        t = float(t_s) + self.times_s[0]
+        if len(self.times_s) == 1 or t >= self.times_s[-1]:
+            return self.positions_m[-1].copy(), np.zeros(3)
+        if t <= self.times_s[0]:
+            return self.positions_m[0].copy(), self.velocities_m_s[0].copy()
+        i = int(np.searchsorted(self.times_s, t, side="right")) - 1
+        h = self.times_s[i + 1] - self.times_s[i]
+        s = (t - self.times_s[i]) / h
+        p0, p1 = self.positions_m[i], self.positions_m[i + 1]
+        m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
+        h00, h10, h01, h11 = (
+            2 * s**3 - 3 * s**2 + 1,
+            s**3 - 2 * s**2 + s,
+            -2 * s**3 + 3 * s**2,
+            s**3 - s**2,
+        )
+        d00, d10, d01, d11 = (
+            6 * s**2 - 6 * s,
+            3 * s**2 - 4 * s + 1,
+            -6 * s**2 + 6 * s,
+            3 * s**2 - 2 * s,
+        )
+        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
+        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
+        return pos, vel
+
+
+class HoldReference:
+    """Stay at ``position_m`` (3,)."""
+
+    duration_s = 0.0
+
+    def __init__(self, position_m):
+        self.position_m = np.asarray(position_m, dtype=float).copy()
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        return self.position_m.copy(), np.zeros(3)
+
+
+class GotoReference:
+    """A quintic rest-to-rest move from ``start_m`` to ``target_m`` at ``mean_speed_m_s``, then hold."""
+
+    def __init__(self, start_m, target_m, mean_speed_m_s: float, min_duration_s: float = 2.0):
+        self.start_m = np.asarray(start_m, dtype=float).copy()
+        self.target_m = np.asarray(target_m, dtype=float).copy()
+        distance = float(np.linalg.norm(self.target_m - self.start_m))
+        self.duration_s = max(distance / mean_speed_m_s, min_duration_s)
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        tau = min(max(float(t_s) / self.duration_s, 0.0), 1.0)
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        ds = 30 * tau**2 * (1 - tau) ** 2 / self.duration_s
+        delta = self.target_m - self.start_m
+        return self.start_m + s * delta, ds * delta

@@ -1,0 +1,67 @@
+"""``tandem-fc run``: build the model and both control laws, then run the flight node."""
+
+from __future__ import annotations
+
+import logging
+import signal
+from dataclasses import replace
+
+from common.config import ConfigError
+from common.timing import load_timing
+from common.vehicle import load_vehicle
+from flight.config import load_controller_config
+from flight.laws import build_laws
+from flight.linearize import discrete_model
+from flight.node import FlightNode
+from flight.node_config import load_node_config
+from messages.bus import Bus
+from messages.codec import Codec
+from messages.config import load_bus_config
+from messages.keys import FLIGHT_CONTROLLER
+
+
+def add_run_arguments(p) -> None:
+    p.add_argument("--config", help="config directory (default: the project's config/)")
+    p.add_argument("--preset", help="controller.toml preset, e.g. paper")
+    p.add_argument("--controller", choices=["mpc", "lqr"], help="override controller.toml")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
+    p.add_argument("--speed", type=float, help="accepted for symmetry with tandem-sim; unused")
+    p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
+    p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
+    p.add_argument("--log-level", default="INFO")
+
+
+def run(args) -> int:
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    vehicle = load_vehicle(args.config)
+    cfg = load_controller_config(args.config, preset=args.preset)
+    timing = load_timing(args.config)
+    if args.mode:
+        timing = replace(timing, mode=args.mode)
+    node_cfg = load_node_config(args.config)
+    bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
+        listen=tuple(args.listen.split(",")) if args.listen else None,
+        connect=tuple(args.connect.split(",")) if args.connect else None,
+    )
+    if abs(cfg.dt_s - timing.control_period_s) > 1e-12:
+        raise ConfigError(
+            f"controller.toml dt_s {cfg.dt_s} differs from timing.toml control_period_s "
+            f"{timing.control_period_s}"
+        )
+    dm = discrete_model(vehicle, timing.control_period_s)
+    laws = build_laws(dm, cfg, vehicle)
+    with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
+        node = FlightNode(
+            laws,
+            args.controller or cfg.controller,
+            dm.trim.x,
+            vehicle,
+            cfg.horizon,
+            timing,
+            node_cfg,
+            bus,
+        )
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop())
+        node.run()
+    return 0

@@ -1,0 +1,654 @@
+"""tandem-gcs: the ground-station CLI.
+
+Exit codes: 0 success / flight completed, 1 flight diverged or command refused,
+2 usage or input error, 3 no connection (no tandem-fc heard).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.bounds import load_bounds
+from common.config import ConfigError
+from ground import launcher
+from ground.csv_mission import CsvError, load_waypoints_csv
+from ground.link import MISSION_RESULT_NAMES, GroundLink, LinkError
+from ground.summary import FlightSamples, finite_or_none, summarize
+from ground.trajectories import Blended, Figure8, Line, Spiral
+from messages import keys
+from messages.bus import Bus
+from messages.codec import Codec
+from messages.config import load_bus_config
+from messages.dialect import mavlink as mav
+from messages.frames import zup_to_ned
+from messages.mission import encode_waypoints
+from messages.state import sim_state_arrays
+
+EXIT_OK, EXIT_DIVERGED, EXIT_USAGE, EXIT_NO_LINK = 0, 1, 2, 3
+WAYPOINT_SPACING_S = 0.1
+CONNECT_TIMEOUT_S = 5.0
+MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
+SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
+CONTROLLER_IDS = {"mpc": mav.TANDEM_CONTROLLER_MPC, "lqr": mav.TANDEM_CONTROLLER_LQR}
+FORCE_DISARM_MAGIC = 21196
+
+EXAMPLES = """examples:
+  tandem-gcs demo                         # local stack, paper spiral from the step start
+  tandem-gcs up                           # start sim + fc (+ recorder), Ctrl-C stops all
+  tandem-gcs status
+  tandem-gcs fly spiral --period 20       # blended in from where the payload is
+  tandem-gcs fly figure8 --controller lqr --json
+  tandem-gcs fly csv waypoints.csv        # columns t,x,y,z (s, m), header required
+  tandem-gcs goto 0.5 0 1
+"""
+
+
+class UsageError(Exception):
+    """Bad input from the user: exit 2 with the message."""
+
+
+class NoLink(Exception):
+    """No tandem-fc heard: exit 3."""
+
+
+def eprint(*args) -> None:
+    print(*args, file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- links
+class Session:
+    """A bus session plus a ground link for one CLI invocation."""
+
+    def __init__(self, args, heartbeat=True, on_text=None):
+        cfg = load_bus_config(args.config)
+        if args.connect:
+            cfg = cfg.with_endpoints(connect=tuple(args.connect.split(",")))
+        if getattr(args, "drop", 0.0):
+            cfg = cfg.with_faults(args.drop, args.drop_seed)
+        self.endpoints = ", ".join(cfg.connect) or "(none)"
+        self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
+        self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
+
+    def require_fc(self, timeout_s=CONNECT_TIMEOUT_S) -> None:
+        if not self.link.wait_for("fc", timeout_s):
+            raise NoLink(f"no tandem-fc heard on {self.endpoints} within {timeout_s:.0f} s")
+
+    def close(self) -> None:
+        self.link.close()
+        self.bus.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _print_text(compid, severity, text) -> None:
+    who = {keys.FLIGHT_CONTROLLER.compid: "fc", keys.SIMULATOR.compid: "sim"}.get(compid, compid)
+    eprint(f"[{who}] {text}")
+
+
+def _command(link: GroundLink, command: int, *params) -> int:
+    try:
+        outcome = link.command(command, *params)
+    except LinkError as exc:
+        raise NoLink(str(exc)) from None
+    if not outcome.accepted:
+        eprint(f"refused: {outcome.name}")
+        return EXIT_DIVERGED
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------- commands
+def cmd_status(args) -> int:
+    with Session(args, heartbeat=False) as s:
+        s.require_fc(args.timeout)
+        time.sleep(0.3)
+        print(_status_text(s.link))
+    return EXIT_OK
+
+
+def _status_text(link: GroundLink) -> str:
+    nodes = " ".join(f"{n}={'up' if link.alive(n) else 'down'}" for n in ("sim", "fc", "recorder"))
+    hb = link.fc_heartbeat()
+    armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
+    lines = [f"nodes: {nodes}", f"fc: mode {mode}, {'armed' if armed else 'disarmed'}"]
+    st = link.latest_state
+    if st is not None:
+        p = np.asarray(st.payload_pos)
+        lines.append(
+            f"sim: {SIM_STATUS_NAMES.get(st.sim_status, '?')}, t = {st.time_usec * 1e-6:.1f} s, "
+            f"tick {st.tick}, payload ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m"
+        )
+    status = link.latest_status
+    if status is not None:
+        lines.append(
+            f"controller: tick {status.tick}, solve {status.solve_time * 1e3:.2f} ms, "
+            f"missed deadlines {status.missed_deadlines}, failsafe 0x{status.failsafe:02x}"
+        )
+    return "\n".join(lines)
+
+
+def cmd_watch(args) -> int:
+    with Session(args, heartbeat=False, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        try:
+            while True:
+                print("\033[2J\033[H" + _status_text(s.link), flush=True)
+                time.sleep(args.interval)
+        except KeyboardInterrupt:
+            return EXIT_OK
+
+
+def cmd_ping(args) -> int:
+    with Session(args, heartbeat=False) as s:
+        return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
+
+
+def cmd_arm(args) -> int:
+    with Session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        return _command(s.link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+
+def cmd_disarm(args) -> int:
+    with Session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        force = FORCE_DISARM_MAGIC if args.force else 0
+        return _command(s.link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, force)
+
+
+def cmd_hold(args) -> int:
+    with Session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        return _command(
+            s.link,
+            mav.MAV_CMD_DO_SET_MODE,
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            mav.TANDEM_MODE_HOLD,
+        )
+
+
+def cmd_goto(args) -> int:
+    target = np.array([args.x, args.y, args.z], dtype=float)
+    if not np.all(np.isfinite(target)):
+        raise UsageError("goto: X Y Z must be finite numbers")
+    with Session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        hb = s.link.fc_heartbeat()
+        if not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+            eprint("refused: the vehicle is disarmed (tandem-gcs arm first)")
+            return EXIT_DIVERGED
+        ned = zup_to_ned(target)
+        s.bus.publish(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0,
+                *keys.FLIGHT_CONTROLLER,
+                mav.MAV_FRAME_LOCAL_NED,
+                0b110111111000,
+                *ned,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+        time.sleep(0.3)
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- fly
+def build_trajectory(args):
+    """The trajectory named by ``fly``'s subcommand, before blending."""
+    kind = args.trajectory
+    try:
+        if kind == "spiral":
+            _positive(args, "radius", "period", "duration")
+            return Spiral(args.radius, args.period, args.climb, args.duration)
+        if kind == "figure8":
+            _positive(args, "size", "period", "duration")
+            return Figure8(args.size, args.period, args.duration)
+        if kind == "line":
+            _positive(args, "speed")
+            return Line((0.0, 0.0, 0.0), (args.x, args.y, args.z), args.speed)
+        if kind == "csv":
+            return load_waypoints_csv(args.file)
+    except CsvError as exc:
+        raise UsageError(str(exc)) from None
+    raise UsageError(f"unknown trajectory {kind}")
+
+
+def _positive(args, *names) -> None:
+    for name in names:
+        value = getattr(args, name)
+        if not (np.isfinite(value) and value > 0):
+            raise UsageError(f"--{name} must be a positive number, got {value}")
+
+
+def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dict, int]:
+    """Upload, start and follow one flight of ``traj``; returns (summary, exit code)."""
+    link = session.link
+    session.require_fc(args.timeout)
+    first = link.wait_state(args.timeout)
+    if first is None:
+        raise NoLink(f"no tandem-sim state heard on {session.endpoints}")
+    start = np.asarray(first.payload_pos, dtype=float)
+    if args.trajectory == "line":
+        traj = Line(tuple(start), (args.x, args.y, args.z), args.speed)
+    elif not args.no_blend:
+        traj = Blended(traj, tuple(start), blend_s=args.blend)
+    times = np.arange(0.0, traj.duration_s + 1e-9, WAYPOINT_SPACING_S)
+    if times[-1] < traj.duration_s - 1e-9:
+        times = np.append(times, traj.duration_s)
+    pos, vel = traj.sample(times)
+    items = encode_waypoints(times, pos, vel, *keys.FLIGHT_CONTROLLER)
+    eprint(f"uploading {len(items)} waypoints ({traj.duration_s:.1f} s)")
+    try:
+        result = link.upload_mission(items)
+    except LinkError as exc:
+        raise NoLink(str(exc)) from None
+    if result != mav.MAV_MISSION_ACCEPTED:
+        raise UsageError(f"mission refused: {MISSION_RESULT_NAMES.get(result, result)}")
+
+    samples = FlightSamples()
+    states: dict[int, object] = {}
+    done = threading.Event()
+    outcome = {"diverged_at_s": None, "reason": None, "start_us": None}
+    divergence_text = threading.Event()
+
+    def on_state(msg, key):
+        states[msg.time_usec] = msg
+        if msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and outcome["start_us"] is not None:
+            if outcome["diverged_at_s"] is None:
+                outcome["diverged_at_s"] = (msg.time_usec - outcome["start_us"]) * 1e-6
+                done.set()
+
+    def on_status(msg, key):
+        if msg.mode == mav.TANDEM_MODE_MISSION:
+            if outcome["start_us"] is None:
+                outcome["start_us"] = msg.time_usec
+            state = states.pop(msg.time_usec, None)
+            if state is None:
+                return
+            s = sim_state_arrays(state)
+            t = (msg.time_usec - outcome["start_us"]) * 1e-6
+            samples.add(
+                t,
+                s.payload_pos,
+                msg.ref_pos,
+                s.quad_pos,
+                s.rotor_speed,
+                msg.solve_time if msg.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
+                msg.missed_deadlines,
+            )
+            if args.json is False and len(samples) % 25 == 0:
+                err = np.linalg.norm(s.payload_pos - np.asarray(msg.ref_pos))
+                eprint(f"  t = {t:5.1f} / {traj.duration_s:.1f} s   error {err:.3f} m")
+            elif args.json and len(samples) % 25 == 0:
+                eprint(f"  t = {t:5.1f} / {traj.duration_s:.1f} s")
+        elif outcome["start_us"] is not None:
+            done.set()
+
+    def on_text(compid, severity, text):
+        _print_text(compid, severity, text)
+        if text.startswith("DIVERGED"):
+            outcome["reason"] = text.split(": ", 1)[-1]
+            divergence_text.set()
+
+    link.on_statustext = on_text
+    session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
+    session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
+    wall0 = time.monotonic()
+    if args.controller:
+        if _command(link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[args.controller]):
+            raise UsageError(f"controller {args.controller} refused")
+    hb = link.fc_heartbeat()
+    if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+        code = _command(link, mav.MAV_CMD_MISSION_START, 0, 0)
+    else:
+        code = _command(
+            link,
+            mav.MAV_CMD_DO_SET_MODE,
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            mav.TANDEM_MODE_MISSION,
+        ) or _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    if code:
+        raise UsageError("the vehicle refused to start the mission")
+    limit = args.wall_timeout or max(60.0, 10 * traj.duration_s)
+    if not done.wait(limit):
+        raise NoLink(f"flight did not finish within {limit:.0f} s of wall time")
+    if outcome["diverged_at_s"] is not None:
+        divergence_text.wait(2.0)
+    wall_s = time.monotonic() - wall0
+    summary = {
+        "controller": args.controller or _controller_name(link),
+        "trajectory": args.trajectory,
+        "result": "diverged" if outcome["diverged_at_s"] is not None else "completed",
+        "diverged_at_s": outcome["diverged_at_s"],
+        "reason": outcome["reason"],
+        **summarize(samples, load_bounds(args.config), traj.duration_s),
+        "wall_s": wall_s,
+        "recording": recording,
+    }
+    return summary, EXIT_DIVERGED if summary["result"] == "diverged" else EXIT_OK
+
+
+def _controller_name(link: GroundLink) -> str:
+    status = link.latest_status
+    names = {v: k for k, v in CONTROLLER_IDS.items()}
+    return names.get(status.controller, "?") if status is not None else "?"
+
+
+def print_summary(summary: dict, as_json: bool) -> None:
+    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
+    clean = {k: finite_or_none(v) for k, v in clean.items()}
+    if as_json:
+        print(json.dumps(clean, allow_nan=False))
+        return
+    mv = clean["max_violation"]
+    rows = [
+        (
+            "result",
+            clean["result"]
+            + (
+                f" at {clean['diverged_at_s']:.2f} s: {clean['reason']}"
+                if clean["result"] == "diverged"
+                else ""
+            ),
+        ),
+        ("controller / trajectory", f"{clean['controller']} / {clean['trajectory']}"),
+        ("RMSE (clipped, last 10 s)", _fmt(clean["rmse_clipped_last10_m"], "m")),
+        (
+            "RMSE (clipped / raw)",
+            f"{_fmt(clean['rmse_clipped_m'], 'm')} / {_fmt(clean['rmse_m'], 'm')}",
+        ),
+        (
+            "max violation x / alpha / beta",
+            f"{mv['x_m']:.4f} m / {mv['alpha_deg']:.3f} deg / {mv['beta_deg']:.3f} deg",
+        ),
+        (
+            "rotor speed range",
+            f"{_fmt(clean['rotor_min_rad_s'], '')} .. {_fmt(clean['rotor_max_rad_s'], 'rad/s')}",
+        ),
+        (
+            "solve time p50 / p99 / max",
+            " / ".join(_fmt(clean["solve_ms"][k], "") for k in ("p50", "p99", "max")) + " ms",
+        ),
+        (
+            "ticks / sim / wall",
+            f"{clean['ticks']} / {clean['sim_s']:.1f} s / {clean['wall_s']:.1f} s",
+        ),
+        ("missed deadlines", str(clean["missed_deadlines"])),
+        ("recording", str(clean["recording"])),
+    ]
+    width = max(len(r[0]) for r in rows)
+    for name, value in rows:
+        print(f"{name:<{width}}  {value}")
+
+
+def _fmt(value, unit) -> str:
+    return "n/a" if value is None else f"{value:.4g}{' ' + unit if unit else ''}"
+
+
+def cmd_fly(args) -> int:
+    traj = build_trajectory(args)  # input errors exit 2 before anything is sent
+    with Session(args, on_text=_print_text) as s:
+        summary, code = fly(args, s, traj)
+    print_summary(summary, args.json)
+    return code
+
+
+# ------------------------------------------------------------------------ up / demo
+def start_stack(args, stack: launcher.Stack) -> None:
+    mode = "realtime" if getattr(args, "realtime", False) else None
+    common = launcher.node_args(args.config, mode, getattr(args, "speed", None))
+    stack.start("sim", "tandem-sim", common)
+    fc_args = ["run", *common] + (["--controller", args.controller] if args.controller else [])
+    stack.start("fc", "tandem-fc", fc_args)
+
+
+def wait_stack(session: Session, stack: launcher.Stack, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    for node in ("sim", "fc"):
+        while not session.link.alive(node):
+            if stack.dead():
+                raise NoLink(f"a node exited during start-up: {stack.dead()}")
+            if time.monotonic() > deadline:
+                raise NoLink(f"tandem-{node} not heard within {timeout_s:.0f} s")
+            time.sleep(0.05)
+
+
+def cmd_up(args) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
+        start_stack(args, stack)
+        with Session(args, heartbeat=False) as s:
+            wait_stack(s, stack, args.timeout)
+        eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
+        while not stop.is_set():
+            if stack.dead():
+                eprint(f"a node exited: {stack.dead()}; stopping the stack")
+                break
+            stop.wait(0.2)
+        codes = stack.stop()
+    eprint("stack down: " + ", ".join(f"{n} exit {c}" for n, c in codes.items()))
+    return EXIT_OK
+
+
+def cmd_demo(args) -> int:
+    args.trajectory = "spiral"
+    args.radius, args.period, args.climb, args.duration = 1.0, 20.0, 0.1, 30.0
+    args.no_blend = True
+    with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
+        start_stack(args, stack)
+        with Session(args, on_text=_print_text) as s:
+            wait_stack(s, stack, args.timeout)
+            summary, code = fly(args, s, build_trajectory(args))
+        codes = stack.stop()
+    if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
+        eprint(f"warning: node exit codes {codes}")
+    print_summary(summary, args.json)
+    return code
+
+
+# ---------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tandem-gcs",
+        description="Ground station for the tandem SIL stack (MAVLink over Zenoh).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EXAMPLES,
+    )
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--config", help="config directory (default: the project's config/)")
+    common.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated")
+    common.add_argument(
+        "--timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        help="seconds to wait for the vehicle (default 5)",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name, func, help_, examples=""):
+        sp = sub.add_parser(
+            name,
+            parents=[common],
+            help=help_,
+            description=help_,
+            epilog=("examples:\n" + examples) if examples else None,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        sp.set_defaults(func=func)
+        return sp
+
+    add(
+        "status",
+        cmd_status,
+        "one-shot status: nodes alive, mode, armed, payload, last tick",
+        "  tandem-gcs status\n",
+    )
+    w = add("watch", cmd_watch, "live status, refreshing", "  tandem-gcs watch --interval 1\n")
+    w.add_argument("--interval", type=float, default=0.5, help="refresh period, s")
+    pg = add(
+        "ping",
+        cmd_ping,
+        "exit 0 when the node's heartbeat is heard (healthchecks)",
+        "  tandem-gcs ping --node fc\n",
+    )
+    pg.add_argument("--node", choices=["sim", "fc", "recorder"], required=True)
+    add(
+        "arm",
+        cmd_arm,
+        "arm the vehicle (HOLD at the current payload position)",
+        "  tandem-gcs arm\n",
+    )
+    d = add(
+        "disarm",
+        cmd_disarm,
+        "disarm (refused in flight unless --force)",
+        "  tandem-gcs disarm --force\n",
+    )
+    d.add_argument("--force", action="store_true", help="disarm even in flight (motors off)")
+    add("hold", cmd_hold, "hold the payload where it is", "  tandem-gcs hold\n")
+    g = add(
+        "goto",
+        cmd_goto,
+        "blended move of the payload to X Y Z (m, z up), then HOLD",
+        "  tandem-gcs goto 0.5 0 1\n",
+    )
+    for axis in "xyz":
+        g.add_argument(axis, type=float, metavar=axis.upper())
+
+    fly_common = argparse.ArgumentParser(add_help=False)
+    fly_common.add_argument(
+        "--no-blend",
+        action="store_true",
+        help="start the reference where it starts (the paper's step start)",
+    )
+    fly_common.add_argument("--blend", type=float, default=5.0, help="blend-in time, s (default 5)")
+    fly_common.add_argument("--controller", choices=["mpc", "lqr"], help="switch control law first")
+    fly_common.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON line on stdout"
+    )
+    fly_common.add_argument(
+        "--wall-timeout", type=float, default=None, help="give up after this many wall seconds"
+    )
+    fly_common.add_argument("--drop", type=float, default=0.0, help=argparse.SUPPRESS)
+    fly_common.add_argument("--drop-seed", type=int, default=0, help=argparse.SUPPRESS)
+    f = add(
+        "fly",
+        cmd_fly,
+        "upload a trajectory, fly it, print a summary",
+        "  tandem-gcs fly spiral --radius 1 --period 20\n  tandem-gcs fly csv path.csv --json\n",
+    )
+    fsub = f.add_subparsers(dest="trajectory", required=True, metavar="TRAJECTORY")
+
+    def add_traj(name, help_, examples):
+        sp = fsub.add_parser(
+            name,
+            parents=[common, fly_common],
+            help=help_,
+            description=help_,
+            epilog="examples:\n" + examples,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        sp.set_defaults(func=cmd_fly)
+        return sp
+
+    sp = add_traj(
+        "spiral",
+        "x = r cos(2 pi t/T), y = r sin(2 pi t/T), z = c t",
+        "  tandem-gcs fly spiral --no-blend\n",
+    )
+    sp.add_argument("--radius", type=float, default=1.0, help="m (default 1)")
+    sp.add_argument("--period", type=float, default=20.0, help="s (default 20)")
+    sp.add_argument("--climb", type=float, default=0.1, help="m/s (default 0.1)")
+    sp.add_argument("--duration", type=float, default=30.0, help="s (default 30)")
+    f8 = add_traj(
+        "figure8",
+        "x = a sin(2 pi t/T), y = (a/2) sin(4 pi t/T)",
+        "  tandem-gcs fly figure8 --period 20\n",
+    )
+    f8.add_argument("--size", type=float, default=1.0, help="a, m (default 1)")
+    f8.add_argument("--period", type=float, default=20.0, help="s (default 20)")
+    f8.add_argument("--duration", type=float, default=30.0, help="s (default 30)")
+    ln = add_traj(
+        "line", "straight line from the payload to X Y Z", "  tandem-gcs fly line 1 0 0.5\n"
+    )
+    for axis in "xyz":
+        ln.add_argument(axis, type=float, metavar=axis.upper())
+    ln.add_argument("--speed", type=float, default=0.2, help="m/s (default 0.2)")
+    cs = add_traj(
+        "csv",
+        "timed waypoints from a CSV (header t,x,y,z; s and m)",
+        "  tandem-gcs fly csv mission.csv\n",
+    )
+    cs.add_argument("file", help="CSV path")
+
+    stack_common = argparse.ArgumentParser(add_help=False)
+    stack_common.add_argument("--controller", choices=["mpc", "lqr"], help="control law")
+    stack_common.add_argument(
+        "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
+    )
+    stack_common.add_argument("--log-dir", default=None, help="write each node's log here")
+    u = sub.add_parser(
+        "up",
+        parents=[common, stack_common],
+        help="start tandem-sim and tandem-fc; Ctrl-C stops them all",
+        description="start tandem-sim and tandem-fc; Ctrl-C stops them all",
+        epilog="examples:\n  tandem-gcs up\n  tandem-gcs up --realtime\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    u.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
+    u.set_defaults(func=cmd_up)
+    dm = sub.add_parser(
+        "demo",
+        parents=[common, stack_common],
+        help="up + fly the paper's spiral from the step start + summary + down",
+        description="up + fly the paper's spiral from the step start + summary",
+        epilog="examples:\n  tandem-gcs demo\n  tandem-gcs demo --json\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    dm.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
+    dm.add_argument("--wall-timeout", type=float, default=None, help=argparse.SUPPRESS)
+    dm.set_defaults(func=cmd_demo, realtime=False, blend=5.0, drop=0.0, drop_seed=0)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        eprint(f"tandem-gcs: error: {exc}")
+        return EXIT_USAGE
+    except ConfigError as exc:
+        eprint(f"tandem-gcs: config error: {exc}")
+        return EXIT_USAGE
+    except NoLink as exc:
+        eprint(f"tandem-gcs: {exc}")
+        return EXIT_NO_LINK
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

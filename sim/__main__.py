@@ -1,0 +1,71 @@
+"""tandem-sim: the simulator process (``tandem-sim --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from dataclasses import replace
+
+from common.config import ConfigError
+from common.timing import load_timing
+from common.vehicle import load_vehicle
+from messages.bus import Bus
+from messages.codec import Codec
+from messages.config import load_bus_config
+from messages.keys import SIMULATOR
+from sim.config import load_sim_config
+from sim.node import SimNode
+from sim.plant import Plant
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tandem-sim",
+        description="Physics simulator of the tandem SIL stack: publishes TANDEM_SIM_STATE, "
+        "consumes HIL_ACTUATOR_CONTROLS over Zenoh.",
+        epilog="examples:\n  tandem-sim\n  tandem-sim --mode realtime\n  tandem-sim --speed 1\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", help="config directory (default: the project's config/)")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
+    p.add_argument("--speed", type=float, help="lockstep speed factor (0 = as fast as possible)")
+    p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
+    p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    try:
+        vehicle = load_vehicle(args.config)
+        timing = load_timing(args.config)
+        if args.mode:
+            timing = replace(timing, mode=args.mode)
+        if args.speed is not None:
+            if args.speed < 0:
+                raise ConfigError("--speed: must be >= 0")
+            timing = replace(timing, speed_factor=args.speed)
+        sim_cfg = load_sim_config(args.config)
+        bus_cfg = load_bus_config(args.config, node="simulator")
+        bus_cfg = bus_cfg.with_endpoints(
+            listen=tuple(args.listen.split(",")) if args.listen else None,
+            connect=tuple(args.connect.split(",")) if args.connect else None,
+        )
+    except ConfigError as exc:
+        print(f"tandem-sim: config error: {exc}", file=sys.stderr)
+        return 2
+    plant = Plant(vehicle, sim_cfg)
+    with Bus(bus_cfg, Codec(*SIMULATOR)) as bus:
+        node = SimNode(plant, vehicle, timing, sim_cfg.node, bus)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: node.stop())
+        node.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

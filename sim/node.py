@@ -1,0 +1,244 @@
+"""tandem-sim process shell: owns the clock, steps the plant, talks MAVLink over Zenoh.
+
+Consumes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max, the
+armed flag in ``mode``, ``time_usec`` = the state tick it answers). Publishes
+TANDEM_SIM_STATE (every lockstep tick, or at ``node.state_rate_hz`` in real time),
+HEARTBEAT at ``node.heartbeat_rate_hz`` and STATUSTEXT for events.
+
+Lockstep: the state of tick k is published, and the next control period is integrated
+only once the command answering tick k arrives. A missing command is reported
+(STATUSTEXT + log) and the sim pauses, re-publishing the paused state so a restarted
+controller can pick it up; it never invents thrust. Physics starts with the first armed
+command; until then the vehicle hangs at trim (status WAITING).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+import numpy as np
+
+from messages import keys
+from messages.bus import Bus
+from messages.dialect import mavlink as mav
+from messages.statustext import statustext_messages
+
+LOG = logging.getLogger("tandem.sim")
+
+ARMED_FLAG = mav.MAV_MODE_FLAG_SAFETY_ARMED
+LOCKSTEP_FLAG = mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
+
+
+class SimNode:
+    """The simulator process: ``run()`` blocks until ``stop()``."""
+
+    def __init__(self, plant, vehicle, timing, node_cfg, bus: Bus):
+        self.plant = plant
+        self.vehicle = vehicle
+        self.timing = timing
+        self.node_cfg = node_cfg
+        self.bus = bus
+        self.tick = 0
+        self.status = mav.TANDEM_SIM_STATUS_WAITING
+        self.rejected_commands = 0
+        self.stale_commands = 0
+        self._stop = threading.Event()
+        self._commands: queue.Queue = queue.Queue()
+        self._last_heartbeat = 0.0
+        self._statustext_id = 0
+        bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
+
+    # ------------------------------------------------------------------ inbound
+    def _on_command(self, msg, key) -> None:
+        self._commands.put(msg)
+
+    def _rotor_speeds(self, msg) -> np.ndarray | None:
+        """Rotor speeds (8,) rad/s from a command, or None (counted) if it is unusable."""
+        controls = np.asarray(msg.controls[:8], dtype=float)
+        if not np.all(np.isfinite(controls)) or np.any(np.abs(controls) > 1.0 + 1e-6):
+            self.rejected_commands += 1
+            self.statustext(
+                mav.MAV_SEVERITY_WARNING, "sim: rejected non-finite/out-of-range command"
+            )
+            return None
+        if not msg.mode & ARMED_FLAG:
+            return np.zeros(8)  # disarmed output: motors off
+        return np.clip(controls, 0.0, 1.0) * self.vehicle.rotor_speed_max
+
+    # ----------------------------------------------------------------- outbound
+    def _next_statustext_id(self) -> int:
+        self._statustext_id = self._statustext_id % 65535 + 1
+        return self._statustext_id
+
+    def statustext(self, severity: int, text: str) -> None:
+        LOG.warning(text) if severity <= mav.MAV_SEVERITY_WARNING else LOG.info(text)
+        for msg in statustext_messages(severity, text, self._next_statustext_id()):
+            self.bus.publish(msg)
+
+    def publish_state(self) -> None:
+        s = self.plant.published_state()
+        msg = mav.MAVLink_tandem_sim_state_message(
+            time_usec=round(s.time_s * 1e6),
+            tick=self.tick,
+            quad_pos=s.quad_position.reshape(-1).tolist(),
+            quad_vel=s.quad_velocity.reshape(-1).tolist(),
+            quad_q=s.quad_quaternion.reshape(-1).tolist(),
+            quad_rates=s.quad_body_rates.reshape(-1).tolist(),
+            payload_pos=s.payload_position.tolist(),
+            payload_vel=s.payload_velocity.tolist(),
+            cable_tension=s.cable_tension.tolist(),
+            cable_taut=int(s.cable_taut[0]) | (int(s.cable_taut[1]) << 1),
+            sim_status=self.status,
+            rotor_speed=s.rotor_speed.tolist(),
+        )
+        self.bus.publish(msg)
+
+    def _heartbeat_due(self) -> None:
+        now = time.monotonic()
+        if now - self._last_heartbeat < 1.0 / self.node_cfg.heartbeat_rate_hz:
+            return
+        self._last_heartbeat = now
+        state = {
+            mav.TANDEM_SIM_STATUS_WAITING: mav.MAV_STATE_STANDBY,
+            mav.TANDEM_SIM_STATUS_RUNNING: mav.MAV_STATE_ACTIVE,
+            mav.TANDEM_SIM_STATUS_PAUSED: mav.MAV_STATE_CRITICAL,
+            mav.TANDEM_SIM_STATUS_DIVERGED: mav.MAV_STATE_EMERGENCY,
+        }[self.status]
+        self.bus.publish(
+            mav.MAVLink_heartbeat_message(
+                type=mav.MAV_TYPE_GENERIC,
+                autopilot=mav.MAV_AUTOPILOT_INVALID,
+                base_mode=0,
+                custom_mode=self.status,
+                system_status=state,
+                mavlink_version=3,
+            )
+        )
+
+    # --------------------------------------------------------------- stepping
+    def _integrate(self, omega: np.ndarray, duration_s: float) -> None:
+        self.plant.set_rotor_speeds(omega)
+        divergence = self.plant.advance(duration_s)
+        if divergence is not None:
+            self.status = mav.TANDEM_SIM_STATUS_DIVERGED
+            self.statustext(
+                mav.MAV_SEVERITY_CRITICAL,
+                f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
+            )
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        if self.timing.mode == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+
+    def _run_lockstep(self) -> None:
+        period = self.timing.control_period_s
+        timeout = self.node_cfg.command_timeout_s
+        wall_start = None
+        sim_start_s = self.plant.state().time_s
+        self.publish_state()
+        waited_since = time.monotonic()
+        last_publish = waited_since
+        while not self._stop.is_set():
+            self._heartbeat_due()
+            try:
+                cmd = self._commands.get(timeout=0.05)
+            except queue.Empty:
+                now = time.monotonic()
+                if self.status == mav.TANDEM_SIM_STATUS_RUNNING and now - waited_since > timeout:
+                    self.status = mav.TANDEM_SIM_STATUS_PAUSED
+                    self.statustext(
+                        mav.MAV_SEVERITY_ERROR,
+                        f"sim: no command for tick {self.tick} in {timeout:.1f}s: paused",
+                    )
+                if now - last_publish > IDLE_REPUBLISH_S:
+                    self.publish_state()
+                    last_publish = now
+                continue
+            state_us = round(self.plant.state().time_s * 1e6)
+            if cmd.time_usec != state_us:
+                self.stale_commands += 1
+                continue
+            if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
+                continue
+            if self.status == mav.TANDEM_SIM_STATUS_WAITING and not cmd.mode & ARMED_FLAG:
+                continue
+            omega = self._rotor_speeds(cmd)
+            if omega is None:
+                continue
+            if self.status == mav.TANDEM_SIM_STATUS_PAUSED:
+                self.statustext(mav.MAV_SEVERITY_NOTICE, f"sim: commands back at tick {self.tick}")
+            if self.status != mav.TANDEM_SIM_STATUS_DIVERGED:
+                self.status = mav.TANDEM_SIM_STATUS_RUNNING
+            if wall_start is None:
+                wall_start = time.monotonic()
+            self._integrate(omega, period)
+            self.tick += 1
+            if self.timing.speed_factor > 0:
+                sim_elapsed = self.plant.state().time_s - sim_start_s
+                delay = wall_start + sim_elapsed / self.timing.speed_factor - time.monotonic()
+                if delay > 0:
+                    self._stop.wait(delay)
+            self.publish_state()
+            waited_since = last_publish = time.monotonic()
+
+    def _run_realtime(self) -> None:
+        chunk_s = 1.0 / self.node_cfg.state_rate_hz
+        timeout = self.node_cfg.command_timeout_s
+        next_wall = time.monotonic()
+        last_command_wall = None
+        warned = False
+        while not self._stop.is_set():
+            self._heartbeat_due()
+            latest = None
+            while True:
+                try:
+                    latest = self._commands.get_nowait()
+                except queue.Empty:
+                    break
+            if latest is not None and self.status != mav.TANDEM_SIM_STATUS_DIVERGED:
+                started = self.status != mav.TANDEM_SIM_STATUS_WAITING
+                omega = (
+                    self._rotor_speeds(latest) if (started or latest.mode & ARMED_FLAG) else None
+                )
+                if omega is not None:
+                    self.plant.set_rotor_speeds(omega)
+                    self.status = mav.TANDEM_SIM_STATUS_RUNNING
+                    last_command_wall = time.monotonic()
+                    if warned:
+                        self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: commands back")
+                        warned = False
+            if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
+                if (
+                    last_command_wall
+                    and time.monotonic() - last_command_wall > timeout
+                    and not warned
+                ):
+                    self.statustext(
+                        mav.MAV_SEVERITY_ERROR,
+                        f"sim: no command for {timeout:.1f}s: holding last rotor speeds",
+                    )
+                    warned = True
+                divergence = self.plant.advance(chunk_s)
+                if divergence is not None:
+                    self.status = mav.TANDEM_SIM_STATUS_DIVERGED
+                    self.statustext(
+                        mav.MAV_SEVERITY_CRITICAL,
+                        f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
+                    )
+                self.tick += 1
+            self.publish_state()
+            next_wall += chunk_s
+            delay = next_wall - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_wall = time.monotonic()
