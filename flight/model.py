@@ -266,101 +266,126 @@ def _w_dot(phi, theta, dphi, dtheta, like):
 
 
 @njit(cache=True)
-def _mass_matrix(q, p):
+def _add_mass(M, o, p, r_a, r_b, W):
+    """Add quad block o's cable and attitude terms to M (13,13) in place."""
     mq, lr = p[_P_MQ], p[_P_LR]
+    for i in range(3):
+        M[i, o] = M[o, i] = mq * lr * r_a[i]
+        M[i, o + 1] = M[o + 1, i] = mq * lr * r_b[i]
+    M[o, o] = mq * lr * lr * _dot(r_a, r_a)
+    M[o + 1, o + 1] = mq * lr * lr * _dot(r_b, r_b)
+    M[o, o + 1] = M[o + 1, o] = mq * lr * lr * _dot(r_a, r_b)
+    inertia = (p[_P_IXX], p[_P_IYY], p[_P_IZZ])
+    for i in range(3):
+        for j in range(i, 3):
+            s = 0.0
+            for m in range(3):
+                s += W[m, i] * inertia[m] * W[m, j]
+            M[o + 2 + i, o + 2 + j] = M[o + 2 + j, o + 2 + i] = s
+
+
+@njit(cache=True)
+def _add_forces(Q, u, k, o, p, r_a, r_b, R, dR):
+    """Add quad k's rotor generalized forces (virtual work, forces held fixed) to Q (13,).
+
+    Rotor j sits at xi_Q + L_Q s_j with s_j = E1, E2, -E1, -E2 (eq. 5); its world
+    force is kF w^2 e3 plus the in-plane kM w^2 (e2, e1, -e2, -e1) of eq. (4).
+    d xi_j / d q: identity on the payload position, L_r rho_a / L_r rho_b on the
+    cable angles, L_Q dR/d eta_i s_j on the Euler angles.
+    """
+    kf, km, lq, lr = p[_P_KF], p[_P_KM], p[_P_LQ], p[_P_LR]
+    for j in range(4):
+        w2 = u[4 * k + j] * u[4 * k + j]
+        arm_col = j % 2  # s_j along E1 (j = 0, 2) or E2 (j = 1, 3)
+        hor_col = 1 - arm_col  # in-plane force along E2 (j = 0, 2) or E1 (j = 1, 3)
+        sign = 1.0 if j < 2 else -1.0
+        F0 = kf * w2 * R[0, 2] + sign * km * w2 * R[0, hor_col]
+        F1 = kf * w2 * R[1, 2] + sign * km * w2 * R[1, hor_col]
+        F2 = kf * w2 * R[2, 2] + sign * km * w2 * R[2, hor_col]
+        Q[0] += F0
+        Q[1] += F1
+        Q[2] += F2
+        Q[o] += lr * (r_a[0] * F0 + r_a[1] * F1 + r_a[2] * F2)
+        Q[o + 1] += lr * (r_b[0] * F0 + r_b[1] * F1 + r_b[2] * F2)
+        for i in range(3):
+            Q[o + 2 + i] += (
+                sign
+                * lq
+                * (dR[i, 0, arm_col] * F0 + dR[i, 1, arm_col] * F1 + dR[i, 2, arm_col] * F2)
+            )
+
+
+@njit(cache=True)
+def _add_bias(b, qd, o, p, r_a, r_b, r_aa, r_ab, r_bb, W, Wd):
+    """Add quad block o's velocity-product and gravity terms to b (13,)."""
+    mq, lr, g = p[_P_MQ], p[_P_LR], p[_P_G]
+    da, db = qd[o], qd[o + 1]
+    acc = lr * (r_aa * da * da + 2.0 * r_ab * da * db + r_bb * db * db)
+    for i in range(3):
+        b[i] += mq * acc[i]
+    b[o] += mq * lr * _dot(r_a, acc) + mq * g * lr * r_a[2]
+    b[o + 1] += mq * lr * _dot(r_b, acc) + mq * g * lr * r_b[2]
     inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
+    eta_d = qd[o + 2 : o + 5]
+    omega = _matvec(W, eta_d)
+    h = inertia * _matvec(Wd, eta_d) + _cross(omega, inertia * omega)
+    for i in range(3):
+        b[o + 2 + i] += W[0, i] * h[0] + W[1, i] * h[1] + W[2, i] * h[2]
+
+
+@njit(cache=True)
+def _mass_matrix(q, p):
     M = np.zeros((N_Q, N_Q), q.dtype)
     for i in range(3):
-        M[i, i] = p[_P_MP] + 2.0 * mq
-    for k in range(2):
-        o = 3 + 5 * k
+        M[i, i] = p[_P_MP] + 2.0 * p[_P_MQ]
+    for o in QUAD_Q_OFFSET:
         rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
-        for i in range(3):
-            M[i, o] = M[o, i] = mq * lr * r_a[i]
-            M[i, o + 1] = M[o + 1, i] = mq * lr * r_b[i]
-        M[o, o] = mq * lr * lr * _dot(r_a, r_a)
-        M[o + 1, o + 1] = mq * lr * lr * _dot(r_b, r_b)
-        M[o, o + 1] = M[o + 1, o] = mq * lr * lr * _dot(r_a, r_b)
-        W = _w_matrix(q[o + 2], q[o + 3], q)
-        for i in range(3):
-            for j in range(i, 3):
-                s = 0.0
-                for m in range(3):
-                    s += W[m, i] * inertia[m] * W[m, j]
-                M[o + 2 + i, o + 2 + j] = M[o + 2 + j, o + 2 + i] = s
+        _add_mass(M, o, p, r_a, r_b, _w_matrix(q[o + 2], q[o + 3], q))
     return M
 
 
 @njit(cache=True)
 def _generalized_forces(q, u, p):
-    kf, km, lq, lr = p[_P_KF], p[_P_KM], p[_P_LQ], p[_P_LR]
     Q = np.zeros(N_Q, q.dtype)
     for k in range(2):
-        o = 3 + 5 * k
+        o = QUAD_Q_OFFSET[k]
         rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
         R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4], q)
-        for j in range(4):
-            w2 = u[4 * k + j] * u[4 * k + j]
-            # body-frame force (eq. 4) and arm direction s_j = +-E1 / +-E2 (eq. 5)
-            f_body = np.zeros(3, q.dtype)
-            f_body[2] = kf * w2
-            if j == 0:
-                f_body[1] = km * w2
-                col, sign = 0, 1.0
-            elif j == 1:
-                f_body[0] = km * w2
-                col, sign = 1, 1.0
-            elif j == 2:
-                f_body[1] = -km * w2
-                col, sign = 0, -1.0
-            else:
-                f_body[0] = -km * w2
-                col, sign = 1, -1.0
-            F = _matvec(R, f_body)
-            # d xi_j / d q: payload (identity), cable angles (L_r rho_a, L_r rho_b),
-            # Euler angles (L_Q dR/d eta_i s_j)
-            for i in range(3):
-                Q[i] += F[i]
-            Q[o] += lr * _dot(r_a, F)
-            Q[o + 1] += lr * _dot(r_b, F)
-            for i in range(3):
-                s = 0.0
-                for m in range(3):
-                    s += sign * lq * dR[i, m, col] * F[m]
-                Q[o + 2 + i] += s
+        _add_forces(Q, u, k, o, p, r_a, r_b, R, dR)
     return Q
 
 
 @njit(cache=True)
 def _bias(q, qd, p):
-    mq, lr, g = p[_P_MQ], p[_P_LR], p[_P_G]
-    inertia = np.array([p[_P_IXX], p[_P_IYY], p[_P_IZZ]])
     b = np.zeros(N_Q, q.dtype)
-    b[2] += (p[_P_MP] + 2.0 * mq) * g
-    for k in range(2):
-        o = 3 + 5 * k
+    b[2] = (p[_P_MP] + 2.0 * p[_P_MQ]) * p[_P_G]
+    for o in QUAD_Q_OFFSET:
         rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
-        da, db = qd[o], qd[o + 1]
-        acc = lr * (r_aa * da * da + 2.0 * r_ab * da * db + r_bb * db * db)
-        for i in range(3):
-            b[i] += mq * acc[i]
-        b[o] += mq * lr * _dot(r_a, acc) + mq * g * lr * r_a[2]
-        b[o + 1] += mq * lr * _dot(r_b, acc) + mq * g * lr * r_b[2]
         W = _w_matrix(q[o + 2], q[o + 3], q)
         Wd = _w_dot(q[o + 2], q[o + 3], qd[o + 2], qd[o + 3], q)
-        eta_d = qd[o + 2 : o + 5]
-        omega = _matvec(W, eta_d)
-        h = inertia * _matvec(Wd, eta_d) + _cross(omega, inertia * omega)
-        for i in range(3):
-            b[o + 2 + i] += W[0, i] * h[0] + W[1, i] * h[1] + W[2, i] * h[2]
+        _add_bias(b, qd, o, p, r_a, r_b, r_aa, r_ab, r_bb, W, Wd)
     return b
 
 
 @njit(cache=True)
 def _accelerations(q, qd, u, p):
-    M = _mass_matrix(q, p)
-    f = _generalized_forces(q, u, p) - _bias(q, qd, p)
-    return _cholesky_solve(M, f)
+    """qdd (13,): M, Q and bias assembled with each quad's geometry computed once."""
+    M = np.zeros((N_Q, N_Q), q.dtype)
+    f = np.zeros(N_Q, q.dtype)
+    b = np.zeros(N_Q, q.dtype)
+    for i in range(3):
+        M[i, i] = p[_P_MP] + 2.0 * p[_P_MQ]
+    b[2] = (p[_P_MP] + 2.0 * p[_P_MQ]) * p[_P_G]
+    for k in range(2):
+        o = QUAD_Q_OFFSET[k]
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
+        R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4], q)
+        W = _w_matrix(q[o + 2], q[o + 3], q)
+        Wd = _w_dot(q[o + 2], q[o + 3], qd[o + 2], qd[o + 3], q)
+        _add_mass(M, o, p, r_a, r_b, W)
+        _add_forces(f, u, k, o, p, r_a, r_b, R, dR)
+        _add_bias(b, qd, o, p, r_a, r_b, r_aa, r_ab, r_bb, W, Wd)
+    return _cholesky_solve(M, f - b)
 
 
 @njit(cache=True)
