@@ -51,6 +51,13 @@ FORCE_DISARM_MAGIC = 21196  # MAVLink's param2 for a forced disarm
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 
 
+def _qp_status_id(result) -> int:
+    """TANDEM_QP_STATUS of a tick: NOT_RUN without a QP (disarmed, LQR), else the outcome."""
+    if result is None or (result.qp_status == "not_run" and not result.fallback):
+        return mav.TANDEM_QP_STATUS_NOT_RUN
+    return QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
+
+
 class FlightNode:
     """The flight controller process; ``run()`` blocks until ``stop()``.
 
@@ -285,11 +292,7 @@ class FlightNode:
                 tick=self.tick,
                 controller=CONTROLLER_IDS[self.controller],
                 mode=int(self.commander.mode),
-                qp_status=(
-                    mav.TANDEM_QP_STATUS_NOT_RUN
-                    if result is None
-                    else QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
-                ),
+                qp_status=_qp_status_id(result),
                 failsafe=self.failsafe,
                 solve_time=0.0 if result is None else result.solve_time_s,
                 iterations=0 if result is None else min(int(result.iterations), 65535),

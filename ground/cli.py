@@ -293,6 +293,7 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
                 s.quad_pos,
                 s.rotor_speed,
                 msg.solve_time if msg.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
+                msg.latency,
                 msg.missed_deadlines,
             )
             if args.json is False and len(samples) % 25 == 0:

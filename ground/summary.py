@@ -26,15 +26,19 @@ class FlightSamples:
     quad_pos: list = field(default_factory=list)  # (2, 3) m
     rotor_speed: list = field(default_factory=list)  # (8,) rad/s
     solve_time_s: list = field(default_factory=list)  # MPC solve time, NaN when not run
+    latency_s: list = field(default_factory=list)  # state receipt -> command publish, wall
     missed_deadlines: int = 0
 
-    def add(self, t_s, payload_pos, ref_pos, quad_pos, rotor_speed, solve_time_s, missed):
+    def add(
+        self, t_s, payload_pos, ref_pos, quad_pos, rotor_speed, solve_time_s, latency_s, missed
+    ):
         self.t_s.append(float(t_s))
         self.payload_pos.append(np.asarray(payload_pos, float))
         self.ref_pos.append(np.asarray(ref_pos, float))
         self.quad_pos.append(np.asarray(quad_pos, float).reshape(2, 3))
         self.rotor_speed.append(np.asarray(rotor_speed, float))
         self.solve_time_s.append(float(solve_time_s))
+        self.latency_s.append(float(latency_s))
         self.missed_deadlines = int(missed)
 
     def __len__(self) -> int:
@@ -74,8 +78,10 @@ def summarize(samples: FlightSamples, bounds: StateBounds, duration_s: float) ->
     solve = solve[np.isfinite(solve) & (solve > 0)] * 1e3
     steps = np.abs(np.diff(rotors, axis=0)) if n > 1 else np.zeros((0, 8))
 
-    def pct(q):
-        return float(np.percentile(solve, q)) if solve.size else None
+    latency = np.asarray(samples.latency_s, float) * 1e3
+
+    def pct(q, values=solve):
+        return float(np.percentile(values, q)) if values.size else None
 
     return {
         "rmse_m": _rmse(pos - ref),
@@ -94,6 +100,7 @@ def summarize(samples: FlightSamples, bounds: StateBounds, duration_s: float) ->
             "p99": pct(99),
             "max": float(solve.max()) if solve.size else None,
         },
+        "latency_ms": {"p50": pct(50, latency), "p99": pct(99, latency)},
         "missed_deadlines": samples.missed_deadlines,
         "ticks": n,
         "sim_s": float(t[-1]) if n else 0.0,
