@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from common.config import ConfigError
+from flight.run import add_run_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +28,23 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--preset", default=None, help="controller.toml preset (e.g. paper)")
     design.add_argument("--json", action="store_true", help="one JSON object on one line")
     design.set_defaults(func=_design)
+    run = sub.add_parser(
+        "run",
+        help="run the 5 Hz flight controller node (MAVLink over Zenoh)",
+        description="Run the flight controller: consumes TANDEM_SIM_STATE, publishes "
+        "HIL_ACTUATOR_CONTROLS and TANDEM_CONTROLLER_STATUS.",
+        epilog="examples:\n  tandem-fc run\n  tandem-fc run --controller lqr --mode realtime\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_run_arguments(run)
+    run.set_defaults(func=_run)
     return parser
+
+
+def _run(args: argparse.Namespace) -> int:
+    from flight.run import run
+
+    return run(args)
 
 
 def _design(args: argparse.Namespace) -> int:
