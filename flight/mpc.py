@@ -105,6 +105,11 @@ class TrackingQp:
                 k += ns
         nz = k
         s = self.scale
+        # (stage, entry) -> variable index, for vectorised per-solve updates and extraction
+        self._x_idx = self._x_off[:, None] + np.arange(n)
+        self._v_idx = self._v_off[:, None] + np.arange(m)
+        self._s_idx = self._s_off[1:, None] + np.arange(ns)
+        self._w = np.vstack([np.tile(np.diag(self._q), (N, 1)), np.diag(self._qf)])
 
         # Cost: 1/2 z'Pz + c'z, P block diagonal.
         p_diag = np.zeros(nz)
@@ -196,14 +201,11 @@ class TrackingQp:
     def solve(self, dx0: np.ndarray, dref: np.ndarray, du_prev: np.ndarray) -> QpSolution:
         """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n) and
         the previous applied input deviation ``du_prev`` (m,)."""
-        n, m, N, s = self.n, self.m, self.horizon, self.scale
-        const = 0.0
-        for t in range(N + 1):
-            w = self._qf if t == N else self._q
-            wr = np.diag(w) * dref[t]
-            self._c[self._x_off[t] : self._x_off[t] + n] = -2.0 * wr
-            const += float(dref[t] @ wr)
-        self._b[:n] = dx0
+        m, s = self.m, self.scale
+        wr = self._w * dref
+        self._c[self._x_idx] = -2.0 * wr
+        const = float(np.sum(wr * dref))
+        self._b[: self.n] = dx0
         if self.step is not None:
             r0 = self._step_row0
             self._h_l[r0 : r0 + m] = (du_prev - self.step) * s
@@ -211,14 +213,8 @@ class TrackingQp:
         self._solver.update(c=self._c, b=self._b, h_l=self._h_l, h_u=self._h_u)
         status = self._solver.solve()
         res = self._solver.result
-        z = np.array(res.x)
-        dx = np.stack([z[o : o + n] for o in self._x_off])
-        du = np.stack([z[o : o + m] for o in self._v_off]) / s
-        slack = (
-            np.stack([z[self._s_off[t] : self._s_off[t] + self.n_soft] for t in range(1, N + 1)])
-            if self.n_soft
-            else np.zeros((N, 0))
-        )
+        z = res.x
+        dx, du, slack = z[self._x_idx], z[self._v_idx] / s, z[self._s_idx]
         return QpSolution(
             status=status.name,
             dx=dx,
