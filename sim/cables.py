@@ -17,44 +17,53 @@ from numba import njit
 
 
 @njit(cache=True)
-def cable_matrix(d, m_quad, m_payload, out):
-    """Fill ``out`` (2,2) with A = J M^-1 J^T for cable vectors ``d`` (2,3), m."""
-    inv_q = 1.0 / m_quad
-    inv_p = 1.0 / m_payload
-    for k in range(2):
-        dd = d[k, 0] * d[k, 0] + d[k, 1] * d[k, 1] + d[k, 2] * d[k, 2]
-        out[k, k] = dd * (inv_q + inv_p)
-    cross = (d[0, 0] * d[1, 0] + d[0, 1] * d[1, 1] + d[0, 2] * d[1, 2]) * inv_p
-    out[0, 1] = cross
-    out[1, 0] = cross
+def cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, m_quad, m_payload):
+    """(A_11, A_12, A_22) for cable vectors d_1, d_2 (m) and masses (kg)."""
+    inv_mass = 1.0 / m_quad + 1.0 / m_payload
+    return (
+        (d0x * d0x + d0y * d0y + d0z * d0z) * inv_mass,
+        (d0x * d1x + d0y * d1y + d0z * d1z) / m_payload,
+        (d1x * d1x + d1y * d1y + d1z * d1z) * inv_mass,
+    )
 
 
 @njit(cache=True)
-def solve_lcp2(a, b, allowed, lam):
-    """Solve the 2-cable LCP over the ``allowed`` (2,) cables into ``lam`` (2,).
+def cable_matrix(d, m_quad, m_payload):
+    """A = J M^-1 J^T (2,2) for cable vectors ``d`` (2,3) m, masses kg."""
+    a00, a01, a11 = cable_matrix_entries(
+        d[0, 0], d[0, 1], d[0, 2], d[1, 0], d[1, 1], d[1, 2], m_quad, m_payload
+    )
+    out = np.empty((2, 2))
+    out[0, 0] = a00
+    out[0, 1] = a01
+    out[1, 0] = a01
+    out[1, 1] = a11
+    return out
 
-    Cables not allowed (slack) carry nothing and impose nothing. Returns True if a
-    complementary solution was found (always, for a positive definite ``a``).
+
+@njit(cache=True)
+def solve_lcp2(a00, a01, a11, b0, b1, allow0, allow1):
+    """(lam0, lam1) of the 2-cable LCP with A = [[a00, a01], [a01, a11]], b = (b0, b1).
+
+    Cables not allowed (slack) carry nothing and impose nothing. For a positive
+    definite A exactly one active set is complementary; if rounding leaves none,
+    (0, 0) is returned.
     """
-    lam[0] = 0.0
-    lam[1] = 0.0
-    if allowed[0] and allowed[1]:
-        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
-        l0 = (b[0] * a[1, 1] - a[0, 1] * b[1]) / det
-        l1 = (a[0, 0] * b[1] - a[1, 0] * b[0]) / det
+    if allow0 and allow1:
+        det = a00 * a11 - a01 * a01
+        l0 = (b0 * a11 - a01 * b1) / det
+        l1 = (a00 * b1 - a01 * b0) / det
         if l0 >= 0.0 and l1 >= 0.0:
-            lam[0] = l0
-            lam[1] = l1
-            return True
-    for k in range(2):
-        if not allowed[k]:
-            continue
-        j = 1 - k
-        lk = b[k] / a[k, k]
-        if lk >= 0.0 and (not allowed[j] or b[j] - a[j, k] * lk <= 0.0):
-            lam[k] = lk
-            return True
-    return (not allowed[0] or b[0] <= 0.0) and (not allowed[1] or b[1] <= 0.0)
+            return l0, l1
+    if allow0:
+        l0 = b0 / a00
+        if l0 >= 0.0 and (not allow1 or b1 - a01 * l0 <= 0.0):
+            return l0, 0.0
+    if allow1:
+        l1 = b1 / a11
+        if l1 >= 0.0 and (not allow0 or b0 - a01 * l1 <= 0.0):
+            return 0.0, l1
+    return 0.0, 0.0
 
 
 @njit(cache=True)
@@ -68,7 +77,6 @@ def retaut_impulse(x, taut, m_quad, m_payload, pos, vel, lam):
     would have to push are left to go slack (complementarity).
     """
     d = np.empty((2, 3))
-    a = np.empty((2, 2))
     b = np.empty(2)
     for k in range(2):
         rate = 0.0
@@ -76,8 +84,8 @@ def retaut_impulse(x, taut, m_quad, m_payload, pos, vel, lam):
             d[k, i] = x[pos[k] + i] - x[pos[2] + i]
             rate += d[k, i] * (x[vel[k] + i] - x[vel[2] + i])
         b[k] = rate
-    cable_matrix(d, m_quad, m_payload, a)
-    solve_lcp2(a, b, taut, lam)
+    a = cable_matrix(d, m_quad, m_payload)
+    lam[0], lam[1] = solve_lcp2(a[0, 0], a[0, 1], a[1, 1], b[0], b[1], taut[0], taut[1])
     for k in range(2):
         for i in range(3):
             impulse = lam[k] * d[k, i]

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from sim import layout as L
-from sim.cables import cable_matrix, retaut_impulse, solve_lcp2
+from sim.cables import cable_matrix_entries, retaut_impulse, solve_lcp2
 from sim.divergence import check
 
 RETAUT_TOL_M = 1e-13  # event location: stop when the cable-length overshoot is below this
@@ -120,31 +120,43 @@ def derivative(x, cmd, p, ext, taut, dx, lam):
         dx[vp + i] = ext[6 + i] / mp
     dx[vp + 2] -= g
     # Cable tensions: lam from the LCP on the stabilized length acceleration.
-    d = np.empty((2, 3))
-    a = np.empty((2, 2))
-    b = np.empty(2)
-    for k in range(2):
-        dd = 0.0
-        rate = 0.0
-        vv = 0.0
-        acc = 0.0
-        for i in range(3):
-            di = x[L.POS[k] + i] - x[pp + i]
-            vi = x[L.VEL[k] + i] - x[vp + i]
-            d[k, i] = di
-            dd += di * di
-            rate += di * vi
-            vv += vi * vi
-            acc += di * (dx[L.VEL[k] + i] - dx[vp + i])
-        c = 0.5 * (dd - p[L.CABLE] * p[L.CABLE])
-        b[k] = acc + vv + p[L.DRIFT_VEL_GAIN] * rate + p[L.DRIFT_POS_GAIN] * c
-    cable_matrix(d, mq, mp, a)
-    solve_lcp2(a, b, taut, lam)
-    for k in range(2):
-        for i in range(3):
-            f = lam[k] * d[k, i]
-            dx[L.VEL[k] + i] -= f / mq
-            dx[vp + i] += f / mp
+    d0x = x[L.POS[0]] - x[pp]
+    d0y = x[L.POS[0] + 1] - x[pp + 1]
+    d0z = x[L.POS[0] + 2] - x[pp + 2]
+    d1x = x[L.POS[1]] - x[pp]
+    d1y = x[L.POS[1] + 1] - x[pp + 1]
+    d1z = x[L.POS[1] + 2] - x[pp + 2]
+    b0 = _length_acceleration(x, dx, p, 0, d0x, d0y, d0z)
+    b1 = _length_acceleration(x, dx, p, 1, d1x, d1y, d1z)
+    a00, a01, a11 = cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, mq, mp)
+    l0, l1 = solve_lcp2(a00, a01, a11, b0, b1, taut[0], taut[1])
+    lam[0] = l0
+    lam[1] = l1
+    v0 = L.VEL[0]
+    v1 = L.VEL[1]
+    dx[v0] -= l0 * d0x / mq
+    dx[v0 + 1] -= l0 * d0y / mq
+    dx[v0 + 2] -= l0 * d0z / mq
+    dx[v1] -= l1 * d1x / mq
+    dx[v1 + 1] -= l1 * d1y / mq
+    dx[v1 + 2] -= l1 * d1z / mq
+    dx[vp] += (l0 * d0x + l1 * d1x) / mp
+    dx[vp + 1] += (l0 * d0y + l1 * d1y) / mp
+    dx[vp + 2] += (l0 * d0z + l1 * d1z) / mp
+
+
+@njit(cache=True)
+def _length_acceleration(x, dx, p, k, cx, cy, cz):
+    """b_k for cable k with vector (cx, cy, cz): unconstrained C'' + Baumgarte, m^2/s^2."""
+    vp = L.VEL[2]
+    v = L.VEL[k]
+    wx = x[v] - x[vp]
+    wy = x[v + 1] - x[vp + 1]
+    wz = x[v + 2] - x[vp + 2]
+    acc = cx * (dx[v] - dx[vp]) + cy * (dx[v + 1] - dx[vp + 1]) + cz * (dx[v + 2] - dx[vp + 2])
+    rate = cx * wx + cy * wy + cz * wz
+    c = 0.5 * (cx * cx + cy * cy + cz * cz - p[L.CABLE] * p[L.CABLE])
+    return acc + wx * wx + wy * wy + wz * wz + p[L.DRIFT_VEL_GAIN] * rate + p[L.DRIFT_POS_GAIN] * c
 
 
 @njit(cache=True)

@@ -158,8 +158,7 @@ def test_impulse_is_plastic_momentum_conserving_and_never_pushes(seed):
     d = np.stack(
         [before[L.POS[k] : L.POS[k] + 3] - before[L.POS[2] : L.POS[2] + 3] for k in range(2)]
     )
-    a = np.zeros((2, 2))
-    cable_matrix(d, VEHICLE.quad_mass, VEHICLE.payload_mass, a)
+    a = cable_matrix(d, VEHICLE.quad_mass, VEHICLE.payload_mass)
     assert kinetic(before) - kinetic(x) == pytest.approx(0.5 * lam @ a @ lam, abs=1e-12)
     rates = radial_rates(x)
     assert (rates <= 1e-12).all()  # nothing separates after the impact
@@ -176,8 +175,7 @@ def test_lcp_solution_is_complementary(seed):
     a = g @ g.T + 0.1 * np.eye(2)
     b = rng.normal(size=2)
     allowed = rng.random(2) < 0.8
-    lam = np.zeros(2)
-    assert solve_lcp2(a, b, allowed, lam)
+    lam = np.array(solve_lcp2(a[0, 0], a[0, 1], a[1, 1], b[0], b[1], allowed[0], allowed[1]))
     w = b - a @ lam
     assert (lam >= 0).all() and (lam[~allowed] == 0).all()
     assert (w[allowed] <= 1e-12).all()
