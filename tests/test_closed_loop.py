@@ -14,6 +14,7 @@ import pytest
 
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
+from flight.horizon import reference_horizon
 from flight.linearize import discrete_model
 from flight.lqr import LqrController
 from flight.model import PaperModel
@@ -45,6 +46,19 @@ def run(setup, kind, traj, preset=None):
     x0 = dm.trim.x.copy()  # paper start: payload at rest at the origin, quads at trim
     x0[[0, 1, 2, 3, 4, 5]] = 0.0
     return fly(plant, ctrl, x0, traj.sample, DURATION_S, cfg.dt_s, dm.trim.x, dm.trim.u)
+
+
+def test_reference_horizon_is_trim_with_the_payload_path(setup):
+    _, cfg, dm, _ = setup
+    traj = Spiral(radius_m=1.0, period_s=20.0, climb_m_s=0.1)
+    ref = reference_horizon(traj.sample, 2.0, cfg.horizon, cfg.dt_s, dm.trim.x)
+    assert ref.shape == (cfg.horizon + 1, 26)
+    t = 2.0 + cfg.dt_s * np.arange(cfg.horizon + 1)
+    w = 2 * np.pi / 20.0
+    np.testing.assert_allclose(ref[:, 0], np.cos(w * t), atol=1e-12)
+    np.testing.assert_allclose(ref[:, 3], w * np.cos(w * t), atol=1e-12)  # y velocity
+    np.testing.assert_allclose(ref[:, 4], 0.1 * t, atol=1e-12)
+    np.testing.assert_array_equal(ref[:, 6:], np.tile(dm.trim.x[6:], (cfg.horizon + 1, 1)))
 
 
 def test_mpc_flies_the_spiral_from_the_paper_start(setup):
