@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
@@ -109,12 +108,12 @@ class DisturbanceConfig:
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """The process shell's clock and publication rates (sim/node.py)."""
+    """The process shell's command timeout and publication rates (sim/node.py).
 
-    mode: Literal["lockstep", "realtime"] = param(doc="who paces the clock")
-    speed_factor: float = param(
-        ge=0, doc="lockstep pacing in multiples of real time; 0 = as fast as possible"
-    )
+    The clock mode and lockstep speed factor are shared with tandem-fc and live in
+    ``config/timing.toml`` (common.timing), not here.
+    """
+
     command_timeout_s: float = param(
         units="s", gt=0, doc="lockstep: wall time to wait for a command before the failsafe"
     )

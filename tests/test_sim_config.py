@@ -16,7 +16,6 @@ def test_defaults():
     assert cfg.initial.alpha_deg == (90.0, 90.0) and cfg.initial.beta_deg == (45.0, -45.0)
     assert cfg.divergence.max_tilt_deg == 80.0 and cfg.divergence.max_cable_beta_deg == 85.0
     assert cfg.disturbances.gust_force_std_n == 0.0 and cfg.disturbances.position_noise_std_m == 0.0
-    assert cfg.node.mode == "lockstep" and cfg.node.speed_factor == 0.0
     assert cfg.node.command_timeout_s == 2.0 and cfg.node.state_rate_hz == 50.0
     assert cfg.node.heartbeat_rate_hz == 1.0
 
@@ -65,7 +64,11 @@ def test_defaults():
             r"divergence: geofence_min_m\[1\] = -10.0 must be below",
         ),
         ("gust_seed = 1", "gust_seed = -1", r"disturbances\.gust_seed: -1 out of range"),
-        ('mode = "lockstep"', 'mode = "fast"', r"node\.mode: 'fast' is not one of"),
+        (
+            "state_rate_hz = 50.0",
+            "state_rate_hz = 0.0",
+            r"node\.state_rate_hz: 0.0 Hz out of range",
+        ),
         (
             "heartbeat_rate_hz = 1.0",
             "heartbeat_rate_hz = 1.0\nheartbeat = 2",
