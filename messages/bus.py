@@ -128,6 +128,7 @@ class Bus:
         self._rng = random.Random(config.drop_seed)
         self._lock = threading.Lock()
         self._closed = False
+        self._published = False
 
     def __enter__(self) -> Bus:
         return self
@@ -158,6 +159,7 @@ class Bus:
                 )
                 self._publishers[k] = pub
         pub.put(frame)
+        self._published = True
         return True
 
     def _inject_drop(self, name: str) -> bool:
@@ -251,7 +253,14 @@ class Bus:
         return True
 
     def close(self) -> None:
-        """Undeclare everything and close the session (idempotent, does not hang)."""
+        """Undeclare everything and close the session (idempotent, does not hang).
+
+        Zenoh drops frames still in its transmit queue when the session closes, so a
+        bus that published waits ``config.close_linger`` s first. A sender that must
+        know its last frames arrived needs an acknowledgement from the receiver.
+        """
+        if self._published and not self._closed:
+            time.sleep(self.config.close_linger)
         with self._lock:
             if self._closed:
                 return

@@ -49,6 +49,9 @@ class BusConfig:
     multicast_scouting: bool = param(doc="Zenoh multicast scouting (off: explicit only)")
     router: str = param(doc="optional Zenoh router endpoint, added to connect ('' = none)")
     express: bool = param(doc="send each frame at once instead of batching (lower latency)")
+    close_linger: float = param(
+        units="s", ge=0.0, doc="wait before closing so Zenoh's transmit queue drains"
+    )
     queue_size: int = param(units="frames", ge=1, doc="default capacity of Bus.queue")
     drop_fraction: float = param(
         ge=0.0, le=1.0, doc="fault injection: fraction of OUTGOING frames dropped"
