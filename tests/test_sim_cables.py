@@ -180,3 +180,33 @@ def test_lcp_solution_is_complementary(seed):
     assert (lam >= 0).all() and (lam[~allowed] == 0).all()
     assert (w[allowed] <= 1e-12).all()
     assert np.abs(lam * w).max() <= 1e-12
+
+
+def test_powered_dive_slackens_and_retautens_the_cables():
+    """At trim thrust the quads dive at 0.5 m/s: the cables go slack, the surplus thrust
+    (it was holding the payload) brings the quads back up and the cables snap taut.
+    While slack, equal rotors give no torque, so each quad's acceleration relative to the
+    free-falling payload is constant: the re-taut time is a root of |d(t)| = Lr."""
+    plant = Plant(VEHICLE, load_sim_config())
+    s0 = plant.state()
+    dive = np.array([0.0, 0.0, -0.5])
+    plant.set_state(dataclasses.replace(s0, quad_velocity=np.array([dive, dive])))
+    d0 = s0.quad_position[0] - s0.payload_position
+    rho = d0 / np.linalg.norm(d0)
+    a_rel = s0.cable_tension[0] * rho / VEHICLE.quad_mass + [0, 0, VEHICLE.gravity]
+    # |d0 + v t + a t^2 / 2|^2 - Lr^2 = 0, a quartic in t
+    quartic = np.polynomial.Polynomial(
+        [d0 @ d0 - VEHICLE.cable_length**2, 2 * d0 @ dive, dive @ dive + d0 @ a_rel,
+         dive @ a_rel, a_rel @ a_rel / 4]
+    )  # fmt: skip
+    t_retaut = min(r.real for r in quartic.roots() if abs(r.imag) < 1e-12 and r.real > 1e-6)
+    taut = []
+    for _ in range(300):
+        assert plant.advance(plant.step_s) is None
+        s = plant.state()
+        taut.append(bool(s.cable_taut.all()))
+        assert (s.cable_tension >= 0).all() and (s.cable_tension[~s.cable_taut] == 0).all()
+        assert (cable_lengths(s) <= VEHICLE.cable_length + 1e-9).all()
+    assert not taut[0] and taut[-1]
+    t_taut = (taut.index(True) + 1) * plant.step_s
+    assert t_retaut <= t_taut < t_retaut + plant.step_s
