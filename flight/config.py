@@ -105,6 +105,8 @@ class SolverSettings:
     )
     eps_abs: float = param(gt=0, lt=1, doc="piqp absolute tolerance")
     eps_rel: float = param(gt=0, lt=1, doc="piqp relative tolerance")
+    eps_duality_gap_abs: float = param(gt=0, lt=1, doc="piqp absolute duality-gap tolerance")
+    eps_duality_gap_rel: float = param(gt=0, lt=1, doc="piqp relative duality-gap tolerance")
     max_iter: int = param(units="iterations", ge=1, doc="piqp iteration limit")
 
 

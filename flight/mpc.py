@@ -196,6 +196,9 @@ class TrackingQp:
         st = self._solver.settings
         st.kkt_solver = getattr(piqp.KKTSolver, settings.kkt_solver)
         st.eps_abs, st.eps_rel, st.max_iter = settings.eps_abs, settings.eps_rel, settings.max_iter
+        st.eps_duality_gap_abs = settings.eps_duality_gap_abs
+        st.eps_duality_gap_rel = settings.eps_duality_gap_rel
+        st.preconditioner_reuse_on_update = True  # P, A, G never change after setup
         self._solver.setup(P, self._c, Aeq, self._b, G, self._h_l, self._h_u, x_l, x_u)
 
     def solve(self, dx0: np.ndarray, dref: np.ndarray, du_prev: np.ndarray) -> QpSolution:

@@ -17,7 +17,13 @@ import scipy.linalg as sla
 from flight.config import load_controller_config
 from flight.mpc import TrackingQp
 
-SETTINGS = dataclasses.replace(load_controller_config().solver, eps_abs=1e-9, eps_rel=1e-10)
+SETTINGS = dataclasses.replace(
+    load_controller_config().solver,
+    eps_abs=1e-9,
+    eps_rel=1e-10,
+    eps_duality_gap_abs=1e-9,
+    eps_duality_gap_rel=1e-10,
+)
 
 
 def system(seed=0, n=4, m=2):
