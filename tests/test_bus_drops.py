@@ -1,0 +1,128 @@
+"""Bad bytes on the bus are dropped and counted per key and reason, never raised into the node."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import zenoh
+from test_messages_codec import KEY, garbage
+
+from messages import keys
+from messages.bus import DROP_REASONS, Bus
+from messages.codec import Codec
+from messages.config import free_local_endpoint, load_bus_config
+from messages.dialect import mavlink
+
+HEARTBEAT = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+
+
+def raw_session(connect: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def wait_until(predicate, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive():
+    endpoint = free_local_endpoint()
+    cfg = load_bus_config(env={}).with_endpoints(listen=(endpoint,), connect=())
+    with Bus(cfg, Codec(*keys.GROUND_STATION, signing_key=KEY)) as bus:
+        got = bus.queue(None)
+        raw = raw_session(endpoint)
+        try:
+            assert wait_until(lambda: bus.peer_count() == 1)
+            fc_key = keys.key(*keys.FLIGHT_CONTROLLER, "HEARTBEAT")
+            pub = raw.declare_publisher(
+                fc_key,
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
+            # The subscription must be known to the raw session before anything counts.
+            probe = Codec(*keys.FLIGHT_CONTROLLER).encode(HEARTBEAT)
+            assert wait_until(lambda: pub.put(probe) or got.get(timeout=0.05) is not None)
+            while got.get(timeout=0.2) is not None:
+                pass
+            bad = garbage(10_000, seed=9)
+            for data in bad:
+                pub.put(data)
+            sim_frame = Codec(*keys.SIMULATOR).encode(HEARTBEAT)
+            pub.put(sim_frame)  # valid frame, but its sender is not the key's
+            raw.put("tandem/one/1/HEARTBEAT", probe)  # not a tandem key
+            pub.put(probe)  # a good frame after all of it
+            item = got.get(timeout=30.0)
+            assert item is not None and item[1] == fc_key
+            assert item[0].get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
+
+            def total():
+                return sum(sum(r.values()) for r in bus.drops.values())
+
+            assert wait_until(lambda: total() == 10_002), bus.drops
+        finally:
+            raw.close()
+        drops = bus.drops
+        assert set(drops) == {fc_key, "tandem/one/1/HEARTBEAT"}
+        assert sum(drops[fc_key].values()) == 10_001
+        assert drops[fc_key]["key_mismatch"] == 1 and drops["tandem/one/1/HEARTBEAT"] == {
+            "bad_key": 1
+        }
+        assert set(drops[fc_key]) <= set(DROP_REASONS)
+
+
+def test_a_raising_callback_is_counted_and_the_bus_keeps_delivering():
+    endpoint = free_local_endpoint()
+    cfg = load_bus_config(env={}).with_endpoints(listen=(endpoint,), connect=())
+    seen = []
+
+    def fragile(msg, k):
+        seen.append(msg.get_seq())
+        if len(seen) == 1:
+            raise RuntimeError("node bug")
+
+    with Bus(cfg, Codec(*keys.RECORDER)) as bus:
+        bus.subscribe(["HEARTBEAT"], fragile)
+        q = bus.queue(["HEARTBEAT"])
+        bus.publish(HEARTBEAT)  # local subscribers see the session's own frames
+        bus.publish(HEARTBEAT)
+        assert q.get(timeout=5.0) and q.get(timeout=5.0)
+        assert wait_until(lambda: len(seen) == 2)
+        own_key = keys.key(*keys.RECORDER, "HEARTBEAT")
+        assert bus.drops == {own_key: {"callback_error": 1}}
+
+
+def test_queue_overflow_drops_the_oldest_and_counts_it():
+    cfg = load_bus_config(env={}).with_endpoints(listen=(), connect=())
+    with Bus(cfg, Codec(*keys.RECORDER)) as bus:
+        q = bus.queue(["HEARTBEAT"], maxsize=3)
+        for _ in range(5):
+            bus.publish(HEARTBEAT)
+        own_key = keys.key(*keys.RECORDER, "HEARTBEAT")
+        assert wait_until(lambda: bus.drops.get(own_key, {}).get("queue_full") == 2)
+        assert [q.get(timeout=1.0)[0].get_seq() for _ in range(3)] == [2, 3, 4]
+        assert q.get(timeout=0) is None
+
+
+def test_injected_drops_hit_only_the_named_messages_and_are_seeded():
+    cfg = load_bus_config(env={}).with_endpoints(listen=(), connect=())
+    cfg = cfg.with_faults(0.5, drop_seed=42, drop_names=("HEARTBEAT",))
+    outcomes = []
+    for _ in range(2):
+        with Bus(cfg, Codec(*keys.RECORDER)) as bus:
+            outcomes.append([bus.publish(HEARTBEAT) for _ in range(200)])
+            text = mavlink.MAVLink_statustext_message(6, b"kept", 0, 0)
+            assert all(bus.publish(text) for _ in range(50))
+            injected = bus.drops[keys.key(*keys.RECORDER, "HEARTBEAT")]["injected"]
+            assert injected == outcomes[-1].count(False)
+    assert outcomes[0] == outcomes[1]  # same seed, same drops
+    assert 60 <= outcomes[0].count(False) <= 140
