@@ -157,7 +157,7 @@ class FlightNode:
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_position_target(msg)
         elif name == "HEARTBEAT" and msg.get_srcSystem() == keys.GROUND_STATION.sysid:
-            self.last_gcs_heartbeat = time.monotonic()
+            self.last_gcs_heartbeat = t_rx
             if self.failsafe & mav.TANDEM_FAILSAFE_GCS_LOST:
                 self.failsafe &= ~mav.TANDEM_FAILSAFE_GCS_LOST
                 self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: GCS link back")

@@ -246,6 +246,8 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
     first = link.wait_state(args.timeout)
     if first is None:
         raise NoLink(f"no tandem-sim state heard on {session.endpoints}")
+    if first.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+        raise UsageError("the simulator reports a diverged flight: restart the stack first")
     start = np.asarray(first.payload_pos, dtype=float)
     if args.trajectory == "line":
         traj = Line(tuple(start), (args.x, args.y, args.z), args.speed)
@@ -264,44 +266,25 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
     if result != mav.MAV_MISSION_ACCEPTED:
         raise UsageError(f"mission refused: {MISSION_RESULT_NAMES.get(result, result)}")
 
-    samples = FlightSamples()
-    states: dict[int, object] = {}
+    states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
+    ticks: list = []  # TANDEM_CONTROLLER_STATUS of the mission's ticks, in arrival order
     done = threading.Event()
-    outcome = {"diverged_at_s": None, "reason": None, "start_us": None}
+    outcome = {"diverged_us": None, "reason": None}
     divergence_text = threading.Event()
 
     def on_state(msg, key):
         states[msg.time_usec] = msg
-        if msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and outcome["start_us"] is not None:
-            if outcome["diverged_at_s"] is None:
-                outcome["diverged_at_s"] = (msg.time_usec - outcome["start_us"]) * 1e-6
-                done.set()
+        if msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and outcome["diverged_us"] is None:
+            outcome["diverged_us"] = msg.time_usec
+            done.set()
 
     def on_status(msg, key):
         if msg.mode == mav.TANDEM_MODE_MISSION:
-            if outcome["start_us"] is None:
-                outcome["start_us"] = msg.time_usec
-            state = states.pop(msg.time_usec, None)
-            if state is None:
-                return
-            s = sim_state_arrays(state)
-            t = (msg.time_usec - outcome["start_us"]) * 1e-6
-            samples.add(
-                t,
-                s.payload_pos,
-                msg.ref_pos,
-                s.quad_pos,
-                s.rotor_speed,
-                msg.solve_time if msg.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
-                msg.latency,
-                msg.missed_deadlines,
-            )
-            if args.json is False and len(samples) % 25 == 0:
-                err = np.linalg.norm(s.payload_pos - np.asarray(msg.ref_pos))
-                eprint(f"  t = {t:5.1f} / {traj.duration_s:.1f} s   error {err:.3f} m")
-            elif args.json and len(samples) % 25 == 0:
+            ticks.append(msg)
+            if len(ticks) % 25 == 0:
+                t = (msg.time_usec - ticks[0].time_usec) * 1e-6
                 eprint(f"  t = {t:5.1f} / {traj.duration_s:.1f} s")
-        elif outcome["start_us"] is not None:
+        elif ticks:
             done.set()
 
     def on_text(compid, severity, text):
@@ -332,14 +315,33 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
     limit = args.wall_timeout or max(60.0, 10 * traj.duration_s)
     if not done.wait(limit):
         raise NoLink(f"flight did not finish within {limit:.0f} s of wall time")
-    if outcome["diverged_at_s"] is not None:
-        divergence_text.wait(2.0)
     wall_s = time.monotonic() - wall0
+    time.sleep(0.2)  # let the last state/status pairs of the flight arrive
+    if outcome["diverged_us"] is not None:
+        divergence_text.wait(2.0)
+    start_us = ticks[0].time_usec if ticks else outcome["diverged_us"]
+    samples = FlightSamples()
+    for status in sorted(ticks, key=lambda m: m.time_usec):
+        state = states.get(status.time_usec)
+        if state is None:
+            continue
+        st = sim_state_arrays(state)
+        samples.add(
+            (status.time_usec - start_us) * 1e-6,
+            st.payload_pos,
+            status.ref_pos,
+            st.quad_pos,
+            st.rotor_speed,
+            status.solve_time if status.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
+            status.latency,
+            status.missed_deadlines,
+        )
+    diverged = outcome["diverged_us"] is not None
     summary = {
         "controller": args.controller or _controller_name(link),
         "trajectory": args.trajectory,
-        "result": "diverged" if outcome["diverged_at_s"] is not None else "completed",
-        "diverged_at_s": outcome["diverged_at_s"],
+        "result": "diverged" if diverged else "completed",
+        "diverged_at_s": (outcome["diverged_us"] - start_us) * 1e-6 if diverged else None,
         "reason": outcome["reason"],
         **summarize(samples, load_bounds(args.config), traj.duration_s),
         "wall_s": wall_s,
@@ -440,7 +442,7 @@ def cmd_up(args) -> int:
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
         with Session(args, heartbeat=False) as s:
-            wait_stack(s, stack, args.timeout)
+            wait_stack(s, stack, args.start_timeout)
         eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
         while not stop.is_set():
             if stack.dead():
@@ -459,7 +461,7 @@ def cmd_demo(args) -> int:
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
         with Session(args, on_text=_print_text) as s:
-            wait_stack(s, stack, args.timeout)
+            wait_stack(s, stack, args.start_timeout)
             summary, code = fly(args, s, build_trajectory(args))
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
@@ -609,6 +611,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
     )
     stack_common.add_argument("--log-dir", default=None, help="write each node's log here")
+    stack_common.add_argument(
+        "--start-timeout",
+        type=float,
+        default=30.0,
+        help="seconds to wait for every node's heartbeat (default 30)",
+    )
     u = sub.add_parser(
         "up",
         parents=[common, stack_common],
