@@ -6,13 +6,13 @@ import json
 import time
 
 import zenoh
-from test_messages_codec import KEY, garbage
 
 from messages import keys
 from messages.bus import DROP_REASONS, Bus
 from messages.codec import Codec
 from messages.config import free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
+from tests.test_messages_codec import KEY, garbage
 
 HEARTBEAT = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
 
