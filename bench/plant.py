@@ -24,17 +24,21 @@ DURATION_S = 30.0
 TICK_S = 0.2
 
 
-def fly_ticks(plant: Plant, commands: np.ndarray) -> float:
-    """Wall time of 30 s in advance(0.2) calls with a command each tick, s."""
+def fly_ticks(plant: Plant, commands: np.ndarray) -> tuple[float, np.ndarray]:
+    """Wall time of 30 s in advance(0.2) calls with a command each tick (s), and the
+    wall time of each advance call alone (s)."""
     plant.reset()
+    calls = np.zeros(len(commands))
     start = time.perf_counter()
-    for u in commands:
+    for i, u in enumerate(commands):
         plant.set_rotor_speeds(u)
+        t0 = time.perf_counter()
         plant.advance(TICK_S)
+        calls[i] = time.perf_counter() - t0
         plant.state()
     elapsed = time.perf_counter() - start
     assert plant.diverged is None, plant.diverged
-    return elapsed
+    return elapsed, calls
 
 
 def fly_one_call(plant: Plant) -> float:
@@ -80,11 +84,17 @@ def main() -> None:
     start = time.perf_counter()
     fly_ticks(plant, commands[:1])  # compile or load the numba cache
     warmup = time.perf_counter() - start
-    tick_s = min(fly_ticks(plant, commands) for _ in range(args.repeats))
+    runs = [fly_ticks(plant, commands) for _ in range(args.repeats)]
+    tick_s = min(total for total, _ in runs)
+    per_call = np.concatenate([calls for _, calls in runs]) / round(TICK_S / plant.step_s)
     one_s = min(fly_one_call(plant) for _ in range(args.repeats))
     slack_s, slack_steps = min(fly_slack(plant) for _ in range(args.repeats))
     print(f"physics rate {1 / plant.step_s:.0f} Hz, {steps} steps per {DURATION_S:.0f} s flight")
     print(f"first call (numba compile or cache load): {warmup:.2f} s")
+    print(
+        f"RK4 step inside advance({TICK_S}): median {np.median(per_call) * 1e6:.2f} us, "
+        f"best {per_call.min() * 1e6:.2f} us ({per_call.size} calls)"
+    )
     print(
         f"advance({TICK_S}) ticks + state(): {tick_s * 1e6 / steps:.2f} us/step, "
         f"{DURATION_S / tick_s:.0f}x real time ({tick_s * 1e3:.1f} ms per 30 s)"
