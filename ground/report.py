@@ -1,0 +1,330 @@
+"""``tandem-gcs report``: the flight summary and the paper's figures, from a recording alone.
+
+The flight is rebuilt from the raw rows (:mod:`ground.rrd_reader`) by the rule ``fly`` applies
+live: after the ground's flight announcement, the controller ticks in MISSION mode until the
+first tick in another mode or the first diverged state (plus ticks arriving within
+``LATE_TICK_S`` of wall time, as ``fly`` waits that long), each joined with the simulator state
+of the same ``time_usec``. :func:`ground.summary.summarize` then gives the same numbers as
+``fly --json``; ``wall_s`` is measured from the announcement here, so it differs a little.
+
+Figures (PNG, ``FIG_SIZE_IN`` at ``FIG_DPI``), after the paper: ``path3d`` (Figs. 2/3/11/12),
+``rotors_quad1`` (Fig. 4), ``cable_angles`` (Figs. 5/6), ``payload_position`` (Figs. 7/8),
+``euler`` (Figs. 9/10).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from common.bounds import StateBounds
+from ground.rrd_reader import Recording, read_recording
+from ground.summary import FlightSamples, finite_or_none, summarize
+from messages import keys
+from messages.dialect import mavlink as mav
+from messages.state import cable_angles, euler_zyx
+from messages.statustext import StatustextAssembler
+
+LATE_TICK_S = 0.2  # fly waits this long after the end for the last ticks
+FIG_SIZE_IN = (10.0, 6.0)
+FIG_DPI = 100
+FIGURES = ("path3d", "rotors_quad1", "cable_angles", "payload_position", "euler")
+BOUND_STYLE = {"color": "tab:red", "linestyle": "--", "linewidth": 1.0}
+
+
+class ReportError(Exception):
+    """The recording holds no announced flight (or is not one of the recorder's)."""
+
+
+@dataclass
+class FlightData:
+    """One flight read back: the summary and per-tick arrays (world z up, SI, degrees where _deg)."""
+
+    info: dict  # trajectory, controller, duration_s, blend_s
+    summary: dict
+    samples: FlightSamples
+    t: np.ndarray  # (n,) s since the mission start
+    payload: np.ndarray  # (n, 3) m
+    ref: np.ndarray  # (n, 3) m
+    quad_pos: np.ndarray  # (n, 2, 3) m
+    rotor: np.ndarray  # (n, 8) rad/s
+    tension: np.ndarray  # (n, 2) N
+    alpha_deg: np.ndarray  # (n, 2)
+    beta_deg: np.ndarray  # (n, 2)
+    euler_deg: np.ndarray  # (n, 2, 3) phi, theta, psi
+    bounds: StateBounds
+    rotor_limits: tuple[float, float]  # rad/s
+
+    @property
+    def label(self) -> str:
+        return f"{self.summary['controller'].upper()} {self.info['trajectory']}"
+
+
+def _texts(rec: Recording, after_seq: int) -> list[tuple[int, int, str]]:
+    """(seq, compid, text) of every reassembled STATUSTEXT after ``after_seq``."""
+    out = []
+    assembler = StatustextAssembler()
+    rows = []
+    for name, table in rec.messages.items():
+        sysid, compid, kind = name.split("/")
+        if kind == "STATUSTEXT":
+            rows += [
+                (int(table.seq[i]), (int(sysid), int(compid)), table.row(i))
+                for i in range(len(table))
+            ]
+    for seq, sender, row in sorted(rows, key=lambda r: r[0]):
+        msg = mav.MAVLink_statustext_message(
+            int(row["severity"]), row["text"].encode(), int(row["id"]), int(row["chunk_seq"])
+        )
+        text = assembler.add(msg, sender)
+        if text is not None and seq > after_seq:
+            out.append((seq, sender[1], text))
+    return out
+
+
+def load_flight(path: str | Path) -> FlightData:
+    """The announced flight of a recording, rebuilt as ``fly`` builds it live."""
+    rec = read_recording(path)
+    if "flight" not in rec.static or "bounds" not in rec.static:
+        raise ReportError(f"{path}: no announced flight in this recording")
+    info = {
+        k: rec.static["flight"][k] for k in ("trajectory", "controller", "duration_s", "blend_s")
+    }
+    info = {k: (str(v) if isinstance(v, str) else float(v)) for k, v in info.items()}
+    after = int(rec.static["flight"]["announced_seq"])
+    bounds = StateBounds(**{k: float(v) for k, v in rec.static["bounds"].items()})
+    vehicle = rec.static.get("vehicle", {})
+    states = rec.table(keys.SIMULATOR, "TANDEM_SIM_STATE")
+    status = rec.table(keys.FLIGHT_CONTROLLER, "TANDEM_CONTROLLER_STATUS")
+    sf, cf = states.fields, status.fields
+
+    # the end of the flight: first non-MISSION tick after the first MISSION tick, or divergence
+    events = [(int(s), 0, i) for i, s in enumerate(states.seq) if s > after]
+    events += [(int(s), 1, i) for i, s in enumerate(status.seq) if s > after]
+    ticks, end_wall, diverged_us = [], None, None
+    for _, kind, i in sorted(events):
+        if end_wall is not None:
+            break
+        if kind == 0:
+            if sf["sim_status"][i] == mav.TANDEM_SIM_STATUS_DIVERGED:
+                diverged_us, end_wall = int(sf["time_usec"][i]), states.wall_ns[i]
+        elif cf["mode"][i] == mav.TANDEM_MODE_MISSION:
+            ticks.append(i)
+        elif ticks:
+            end_wall = status.wall_ns[i]
+    if end_wall is not None:
+        late = [
+            i
+            for i in range(len(status))
+            if status.seq[i] > after
+            and i not in ticks
+            and cf["mode"][i] == mav.TANDEM_MODE_MISSION
+            and status.wall_ns[i] <= end_wall + LATE_TICK_S * 1e9
+            and (not ticks or status.seq[i] > status.seq[ticks[-1]])
+        ]
+        ticks += late
+    if end_wall is None and not ticks:
+        raise ReportError(f"{path}: the announced flight never started")
+    state_row = {int(us): i for i, us in enumerate(sf["time_usec"])}  # the last wins, as in fly
+    start_us = int(cf["time_usec"][ticks[0]]) if ticks else diverged_us
+    samples = FlightSamples()
+    rows = []
+    for i in sorted(ticks, key=lambda i: int(cf["time_usec"][i])):
+        j = state_row.get(int(cf["time_usec"][i]))
+        if j is None:
+            continue
+        solved = cf["qp_status"][i] != mav.TANDEM_QP_STATUS_NOT_RUN
+        samples.add(
+            (int(cf["time_usec"][i]) - start_us) * 1e-6,
+            sf["payload_pos"][j],
+            cf["ref_pos"][i],
+            sf["quad_pos"][j],
+            sf["rotor_speed"][j],
+            float(cf["solve_time"][i]) if solved else float("nan"),
+            float(cf["latency"][i]),
+            int(cf["missed_deadlines"][i]),
+        )
+        rows.append(j)
+    reason = None
+    for _, _, text in _texts(rec, after):
+        if text.startswith("DIVERGED"):
+            reason = text.split(": ", 1)[-1]
+    diverged = diverged_us is not None
+    names = {mav.TANDEM_CONTROLLER_MPC: "mpc", mav.TANDEM_CONTROLLER_LQR: "lqr"}
+    controller = names.get(int(cf["controller"][ticks[-1]]), "?") if ticks else info["controller"]
+    ann_wall = min(
+        (t.wall_ns[k] for t in rec.messages.values() for k in range(len(t)) if t.seq[k] == after),
+        default=None,
+    )
+    summary = {
+        "controller": controller,
+        "trajectory": info["trajectory"],
+        "result": "diverged" if diverged else "completed",
+        "diverged_at_s": (diverged_us - start_us) * 1e-6 if diverged else None,
+        "reason": reason,
+        **summarize(samples, bounds, info["duration_s"]),
+        "wall_s": (end_wall - ann_wall) * 1e-9 if end_wall is not None and ann_wall else None,
+        "recording": str(Path(path)),
+    }
+    n = len(samples)
+    quad_pos = np.asarray(samples.quad_pos).reshape(n, 2, 3)
+    payload = np.asarray(samples.payload_pos).reshape(n, 3)
+    alpha, beta = cable_angles(quad_pos, payload) if n else (np.zeros((0, 2)),) * 2
+    quat = np.asarray(sf["quad_q"])[rows].reshape(n, 2, 4) if n else np.zeros((0, 2, 4))
+    return FlightData(
+        info=info,
+        summary=summary,
+        samples=samples,
+        t=np.asarray(samples.t_s),
+        payload=payload,
+        ref=np.asarray(samples.ref_pos).reshape(n, 3),
+        quad_pos=quad_pos,
+        rotor=np.asarray(samples.rotor_speed).reshape(n, 8),
+        tension=np.asarray(sf["cable_tension"])[rows].reshape(n, 2) if n else np.zeros((0, 2)),
+        alpha_deg=np.degrees(alpha),
+        beta_deg=np.degrees(beta),
+        euler_deg=np.degrees(euler_zyx(quat)),
+        bounds=bounds,
+        rotor_limits=(
+            float(vehicle.get("rotor_speed_min", 0.0)),
+            float(vehicle.get("rotor_speed_max", 700.0)),
+        ),
+    )
+
+
+# ------------------------------------------------------------------ axes (shared with compare)
+def ax_path3d(ax, d: FlightData) -> None:
+    ax.plot(*d.ref.T, color="tab:gray", linestyle="--", label="reference")
+    ax.plot(*d.payload.T, color="tab:blue", label="payload")
+    if len(d.payload):
+        ax.scatter(*d.payload[0], color="tab:green", label="start")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(f"{d.label}: payload path")
+    ax.legend(loc="upper left", fontsize=8)
+
+
+def ax_rotors(ax, d: FlightData, quad: int = 0) -> None:
+    for r in range(4):
+        ax.plot(d.t, d.rotor[:, 4 * quad + r], label=f"rotor {r + 1}")
+    for limit in d.rotor_limits:
+        ax.axhline(limit, **BOUND_STYLE)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("rotor speed (rad/s)")
+    ax.set_title(
+        f"{d.label}: quad {quad + 1} rotor speeds, limits {d.rotor_limits[0]:g}..{d.rotor_limits[1]:g}"
+    )
+    ax.legend(fontsize=8, loc="lower right")
+
+
+def ax_alpha(ax, d: FlightData, cable: int) -> None:
+    ax.plot(d.t, d.alpha_deg[:, cable], color="tab:blue")
+    ax.axhline(d.bounds.alpha_min_deg, **BOUND_STYLE)
+    ax.axhline(d.bounds.alpha_max_deg, **BOUND_STYLE)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"alpha {cable + 1} (deg)")
+    ax.set_title(f"{d.label}: cable {cable + 1} alpha")
+
+
+def ax_beta(ax, d: FlightData, cable: int) -> None:
+    sign = 1.0 if cable == 0 else -1.0  # beta2 lives near -45 deg
+    ax.plot(d.t, d.beta_deg[:, cable], color="tab:orange")
+    ax.axhline(sign * d.bounds.beta_abs_min_deg, **BOUND_STYLE)
+    ax.axhline(sign * d.bounds.beta_abs_max_deg, **BOUND_STYLE)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"beta {cable + 1} (deg)")
+    ax.set_title(f"{d.label}: cable {cable + 1} beta")
+
+
+def ax_position(ax, d: FlightData, axis: int) -> None:
+    name = "xyz"[axis]
+    ax.plot(d.t, d.ref[:, axis], color="tab:gray", linestyle="--", label="reference")
+    ax.plot(d.t, d.payload[:, axis], color="tab:blue", label="payload")
+    if axis == 0:
+        ax.axhline(
+            d.bounds.payload_x_min_m, **BOUND_STYLE, label=f"x >= {d.bounds.payload_x_min_m:g}"
+        )
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"{name}_P (m)")
+    ax.set_title(f"{d.label}: payload {name}")
+    ax.legend(fontsize=8, loc="best")
+
+
+def ax_euler(ax, d: FlightData, quad: int) -> None:
+    for k, name in enumerate(("phi", "theta", "psi")):
+        ax.plot(d.t, d.euler_deg[:, quad, k], label=name)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("angle (deg)")
+    ax.set_title(f"{d.label}: quad {quad + 1} Euler angles (ZYX)")
+    ax.legend(fontsize=8, loc="best")
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=FIG_DPI)
+    return path
+
+
+def write_figures(d: FlightData, out_dir: str | Path) -> dict[str, Path]:
+    """The five PNGs of ``FIGURES`` in ``out_dir``; {name: path}."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    fig = Figure(figsize=FIG_SIZE_IN)
+    ax_path3d(fig.add_subplot(projection="3d"), d)
+    paths["path3d"] = _save(fig, out / "path3d.png")
+    fig = Figure(figsize=FIG_SIZE_IN)
+    ax_rotors(fig.subplots(), d, 0)
+    paths["rotors_quad1"] = _save(fig, out / "rotors_quad1.png")
+    fig = Figure(figsize=FIG_SIZE_IN)
+    axes = fig.subplots(2, 2)
+    for c in range(2):
+        ax_alpha(axes[0, c], d, c)
+        ax_beta(axes[1, c], d, c)
+    paths["cable_angles"] = _save(fig, out / "cable_angles.png")
+    fig = Figure(figsize=FIG_SIZE_IN)
+    axes = fig.subplots(3, 1, sharex=True)
+    for k in range(3):
+        ax_position(axes[k], d, k)
+    paths["payload_position"] = _save(fig, out / "payload_position.png")
+    fig = Figure(figsize=FIG_SIZE_IN)
+    axes = fig.subplots(2, 1, sharex=True)
+    for q in range(2):
+        ax_euler(axes[q], d, q)
+    paths["euler"] = _save(fig, out / "euler.png")
+    return paths
+
+
+def clean_summary(summary: dict) -> dict:
+    """JSON-safe copy (NaN -> None), as ``fly --json`` prints it."""
+    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
+    return {k: finite_or_none(v) for k, v in clean.items()}
+
+
+def run_report(args) -> int:
+    """``tandem-gcs report FILE.rrd [--out DIR] [--json]``: exit 0, 2 on a bad file."""
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"tandem-gcs: error: no such file {path}", file=sys.stderr)
+        return 2
+    try:
+        d = load_flight(path)
+    except (ReportError, ValueError, OSError) as exc:
+        print(f"tandem-gcs: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else path.with_suffix("")
+    figures = write_figures(d, out)
+    summary = clean_summary(d.summary)
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+    else:
+        for k, v in summary.items():
+            print(f"{k:<22} {v}")
+    print(f"figures: {', '.join(str(p) for p in figures.values())}", file=sys.stderr)
+    return 0

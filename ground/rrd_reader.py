@@ -1,0 +1,109 @@
+"""Read a recording of :mod:`ground.recorder` back with rerun's own reader (``rerun.chunk``).
+
+The raw rows (``bus/<sysid>/<compid>/<NAME>``, one per message, components
+``<NAME>.<field>``) come back as
+:class:`MessageTable` columns in arrival order (timeline ``msg_seq``); static AnyValues
+(``static/flight``, ``static/vehicle``, ``static/bounds``) as plain dicts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
+
+META_COLUMNS = {"rerun.controls.RowId", "msg_seq", "sim_time", "log_time", "wall_time"}
+
+
+@dataclass
+class MessageTable:
+    """Rows of one message kind from one sender, sorted by arrival (``seq``)."""
+
+    seq: np.ndarray  # (n,) int64, arrival order in the recorder
+    wall_ns: np.ndarray  # (n,) int64, wall-clock arrival, ns since the Unix epoch
+    fields: dict[str, object] = field(default_factory=dict)  # name -> (n,) or (n, k) or list
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def row(self, i: int) -> dict:
+        """Field values of row ``i`` (arrays for array fields)."""
+        return {k: v[i] for k, v in self.fields.items()}
+
+
+@dataclass
+class Recording:
+    path: Path
+    messages: dict[str, MessageTable]  # "sysid/compid/NAME" -> table
+    static: dict[str, dict]  # "flight", "vehicle", "bounds" -> {name: value}
+
+    def table(self, sender: tuple[int, int], name: str) -> MessageTable:
+        """Rows of ``name`` from ``sender`` (an empty table if there are none)."""
+        empty = MessageTable(np.zeros(0, np.int64), np.zeros(0, np.int64), {})
+        return self.messages.get(f"{sender[0]}/{sender[1]}/{name}", empty)
+
+    def message_count(self) -> int:
+        return sum(len(t) for t in self.messages.values())
+
+
+def _column_values(col: pa.ChunkedArray | pa.Array):
+    """(n,) or (n, k) numpy for numeric list columns of equal lengths; else a list."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    values = arr.flatten()
+    lengths = np.diff(np.asarray(arr.offsets))
+    if pa.types.is_string(values.type) or pa.types.is_large_string(values.type):
+        flat = values.to_pylist()
+        return [flat[o : o + n][0] if n == 1 else flat[o : o + n] for o, n in _spans(lengths)]
+    flat = values.to_numpy(zero_copy_only=False)
+    if lengths.size and np.all(lengths == lengths[0]):
+        k = int(lengths[0])
+        return flat.reshape(len(lengths), k)[:, 0] if k == 1 else flat.reshape(len(lengths), k)
+    return [flat[o : o + n] for o, n in _spans(lengths)]
+
+
+def _spans(lengths):
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    return zip(offsets[:-1].tolist(), lengths.tolist(), strict=True)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Every raw message row and the static values of the file's first recording store."""
+    path = Path(path)
+    batches: dict[str, list[pa.RecordBatch]] = {}
+    static: dict[str, dict] = {}
+    for chunk in RrdReader(path).stream():
+        entity = chunk.entity_path.lstrip("/")
+        if entity.startswith("bus/"):
+            batches.setdefault(entity.removeprefix("bus/"), []).append(chunk.to_record_batch())
+        elif chunk.is_static and entity in ("static/flight", "static/vehicle", "static/bounds"):
+            rb = chunk.to_record_batch()
+            static.setdefault(entity.removeprefix("static/"), {}).update(
+                {
+                    name.split(".", 1)[-1]: _column_values(rb.column(name))[-1]
+                    for name in rb.schema.names
+                    if name not in META_COLUMNS
+                }
+            )  # rerun may split one static row over several chunks
+    messages = {name: _table(parts) for name, parts in batches.items()}
+    return Recording(path, messages, static)
+
+
+def _table(batches: list[pa.RecordBatch]) -> MessageTable:
+    """One MessageTable from an entity's chunks (their schemas may differ in timelines)."""
+    seq = np.concatenate([np.asarray(b.column("msg_seq").to_numpy(), np.int64) for b in batches])
+    wall = np.concatenate([b.column("wall_time").cast(pa.int64()).to_numpy() for b in batches])
+    order = np.argsort(seq, kind="stable")
+    names = [n for n in batches[0].schema.names if n not in META_COLUMNS]
+    fields = {}
+    for name in names:
+        field_name = name.split(".", 1)[-1]  # components are "<MESSAGE_NAME>.<field>"
+        parts = [_column_values(b.column(name)) for b in batches]
+        if all(isinstance(p, np.ndarray) for p in parts) and len({p.shape[1:] for p in parts}) == 1:
+            fields[field_name] = np.concatenate(parts)[order]
+        else:
+            flat = [v for p in parts for v in p]
+            fields[field_name] = [flat[i] for i in order]
+    return MessageTable(seq[order], np.asarray(wall, np.int64)[order], fields)
