@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import signal
 import sys
 import threading
@@ -19,6 +20,7 @@ import numpy as np
 from common.bounds import load_bounds
 from common.config import ConfigError
 from ground import launcher
+from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.link import MISSION_RESULT_NAMES, GroundLink, LinkError
 from ground.summary import FlightSamples, finite_or_none, summarize
@@ -31,6 +33,7 @@ from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import sim_state_arrays
+from messages.statustext import statustext_messages
 
 EXIT_OK, EXIT_DIVERGED, EXIT_USAGE, EXIT_NO_LINK = 0, 1, 2, 3
 WAYPOINT_SPACING_S = 0.1
@@ -287,8 +290,12 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
         elif ticks:
             done.set()
 
+    recorded: queue.Queue = queue.Queue()  # the recorder's answer to the flight announcement
+
     def on_text(compid, severity, text):
         _print_text(compid, severity, text)
+        if (path := recording_path_from_text(compid, text)) is not None:
+            recorded.put(path)
         if text.startswith("DIVERGED"):
             outcome["reason"] = text.split(": ", 1)[-1]
             divergence_text.set()
@@ -300,6 +307,7 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
     if args.controller:
         if _command(link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[args.controller]):
             raise UsageError(f"controller {args.controller} refused")
+    recording = _announce_flight(session, args, traj, recorded) or recording
     hb = link.fc_heartbeat()
     if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
         code = _command(link, mav.MAV_CMD_MISSION_START, 0, 0)
@@ -348,6 +356,22 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
         "recording": recording,
     }
     return summary, EXIT_DIVERGED if summary["result"] == "diverged" else EXIT_OK
+
+
+def _announce_flight(session: Session, args, traj, recorded: queue.Queue) -> str | None:
+    """Tell the recorder (if one runs) which flight starts; the file it records to, or None."""
+    if not session.link.wait_for("recorder", 1.1):
+        return None
+    blend = 0.0 if args.no_blend or args.trajectory == "line" else args.blend
+    controller = args.controller or _controller_name(session.link)
+    text = announcement_text(args.trajectory, controller, traj.duration_s, blend)
+    for msg in statustext_messages(mav.MAV_SEVERITY_INFO, text, 1):
+        session.bus.publish(msg)
+    try:
+        return recorded.get(timeout=REPLY_TIMEOUT_S) or None
+    except queue.Empty:
+        eprint("warning: the recorder did not name its file")
+        return None
 
 
 def _controller_name(link: GroundLink) -> str:
@@ -422,11 +446,14 @@ def start_stack(args, stack: launcher.Stack) -> None:
     stack.start("sim", "tandem-sim", common)
     fc_args = ["run", *common] + (["--controller", args.controller] if args.controller else [])
     stack.start("fc", "tandem-fc", fc_args)
+    stack.start(
+        "recorder", "tandem-gcs", ["record"] + (["--config", args.config] if args.config else [])
+    )
 
 
 def wait_stack(session: Session, stack: launcher.Stack, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
-    for node in ("sim", "fc"):
+    for node in ("sim", "fc", "recorder"):
         while not session.link.alive(node):
             if stack.dead():
                 raise NoLink(f"a node exited during start-up: {stack.dead()}")
@@ -638,7 +665,64 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
     dm.add_argument("--wall-timeout", type=float, default=None, help=argparse.SUPPRESS)
     dm.set_defaults(func=cmd_demo, realtime=False, blend=5.0, drop=0.0, drop_seed=0)
+    add_telemetry_commands(sub)
     return p
+
+
+# ------------------------------------------------------- record / report / compare
+def add_telemetry_commands(sub) -> None:
+    """``record``, ``report``, ``compare`` (rerun and matplotlib load only when they run)."""
+
+    def add(name, func, help_, examples):
+        sp = sub.add_parser(
+            name,
+            help=help_,
+            description=help_,
+            epilog="examples:\n" + examples,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        sp.add_argument("--config", help="config directory (default: the project's config/)")
+        sp.set_defaults(func=func)
+        return sp
+
+    r = add(
+        "record",
+        _telemetry("recorder", "run_record"),
+        "record every tandem message to a Rerun file per flight (SIGINT/SIGTERM: flush, close)",
+        "  tandem-gcs record\n  tandem-gcs record --connect rerun+http://127.0.0.1:9876/proxy\n",
+    )
+    r.add_argument("--out", help="output directory (default: recorder.toml out_dir)")
+    r.add_argument("--connect", metavar="URL", help="also stream to a Rerun viewer (gRPC URL)")
+    r.add_argument("--no-file", action="store_true", help="write no file (viewer only)")
+    r.add_argument("--name", help="one file OUT/NAME.rrd for the whole session, no rotation")
+    r.add_argument("--bus-connect", help="Zenoh endpoints to connect to, comma-separated")
+    rp = add(
+        "report",
+        _telemetry("report", "run_report"),
+        "flight summary and the paper's figures from a recording",
+        "  tandem-gcs report recordings/FILE.rrd --out figures/ --json\n",
+    )
+    rp.add_argument("file", help="a .rrd written by tandem-gcs record")
+    rp.add_argument("--out", help="directory for the PNG figures (default: next to FILE)")
+    rp.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
+    c = add(
+        "compare",
+        _telemetry("compare", "run_compare"),
+        "fly MPC and LQR on the spiral (step start) and figure-eight (blend-in); table + figures",
+        "  tandem-gcs compare --out docs/paper\n",
+    )
+    c.add_argument("--out", default="comparison", help="output directory (default comparison/)")
+    c.add_argument("--spiral-duration", type=float, default=30.0, help="s (default 30)")
+    c.add_argument("--figure8-duration", type=float, default=30.0, help="s (default 30)")
+
+
+def _telemetry(module: str, name: str):
+    def run(args) -> int:
+        import importlib
+
+        return getattr(importlib.import_module(f"ground.{module}"), name)(args)
+
+    return run
 
 
 def main(argv=None) -> int:
