@@ -63,9 +63,14 @@ class FlightNode:
 
     ``laws`` maps "mpc"/"lqr" to objects with ``control(x, x_ref (N+1, 26), u_prev (8,))
     -> ControlResult`` (see flight/laws.py); ``trim_x`` (26,) is the trim state.
+    ``predict(x, u, duration_s) -> x`` propagates a state with rotor speeds held: in real
+    time the controller solves for the state predicted at the moment its command will take
+    effect (the state's age plus the measured compute latency), not for the stale one.
     """
 
-    def __init__(self, laws, controller: str, trim_x, vehicle, horizon, timing, node_cfg, bus):
+    def __init__(
+        self, laws, controller: str, trim_x, vehicle, horizon, timing, node_cfg, bus, predict
+    ):
         self.laws = laws
         self.controller = controller
         self.trim_x = np.asarray(trim_x, dtype=float)
@@ -74,6 +79,8 @@ class FlightNode:
         self.timing = timing
         self.cfg = node_cfg
         self.bus = bus
+        self.predict = predict
+        self.compute_latency_s = 0.0  # running mean of tick start -> command published
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         self.missions = MissionServer(
@@ -222,11 +229,18 @@ class FlightNode:
             if self.u_applied is not None and self.commander.armed:
                 self._publish_actuators(msg.time_usec, self.u_applied)  # last safe command
             return
-        self._control_tick(msg, x, t_rx, deadline)
+        lead_s = time.monotonic() - t_rx + self.compute_latency_s
+        self._control_tick(msg, x, t_rx, deadline, lead_s)
 
-    def _control_tick(self, msg, x, t_rx: float, deadline: float) -> None:
+    def _control_tick(self, msg, x, t_rx: float, deadline: float, lead_s: float = 0.0) -> None:
+        """One control tick on state ``x`` of sim time ``msg.time_usec``; ``lead_s`` > 0 (real
+        time) solves for the state predicted ``lead_s`` ahead with the applied rotor speeds."""
+        started = time.monotonic()
         self.last_tick_time_usec = msg.time_usec
         t_s = msg.time_usec * 1e-6
+        if lead_s > 0 and self.u_applied is not None and np.all(np.isfinite(x)):
+            x = self.predict(x, self.u_applied, lead_s)
+            t_s += lead_s
         payload = np.asarray(msg.payload_pos, dtype=float)
         change = self.commander.on_tick(payload, t_s)
         if change:
@@ -256,6 +270,7 @@ class FlightNode:
         elif self.motors_off_output and self.sim_status in AIRBORNE:
             self._publish_actuators(msg.time_usec, np.zeros(8))
         published = time.monotonic()
+        self.compute_latency_s += 0.2 * ((published - started) - self.compute_latency_s)
         slack = deadline - published
         if self.timing.mode == "lockstep" and slack < 0:
             self.missed_deadlines += 1

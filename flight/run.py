@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import signal
 from dataclasses import replace
 
@@ -12,12 +13,15 @@ from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.laws import build_laws
 from flight.linearize import discrete_model
+from flight.model import PaperModel
 from flight.node import FlightNode
 from flight.node_config import load_node_config
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
 from messages.keys import FLIGHT_CONTROLLER
+
+PREDICTION_STEP_S = 1e-3  # RK4 step of the real-time delay compensation
 
 
 def add_run_arguments(p) -> None:
@@ -50,6 +54,13 @@ def run(args) -> int:
         )
     dm = discrete_model(vehicle, timing.control_period_s)
     laws = build_laws(dm, cfg, vehicle)
+    model = PaperModel(vehicle)
+
+    def predict(x, u, duration_s):
+        steps = max(1, math.ceil(duration_s / PREDICTION_STEP_S))
+        h = duration_s / steps
+        return model.simulate(x, u, steps * h, h)
+
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
         node = FlightNode(
             laws,
@@ -60,6 +71,7 @@ def run(args) -> int:
             timing,
             node_cfg,
             bus,
+            predict,
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())

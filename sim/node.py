@@ -31,6 +31,7 @@ LOG = logging.getLogger("tandem.sim")
 ARMED_FLAG = mav.MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
+REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
 
 
 class SimNode:
@@ -191,11 +192,14 @@ class SimNode:
             waited_since = last_publish = time.monotonic()
 
     def _run_realtime(self) -> None:
-        chunk_s = 1.0 / self.node_cfg.state_rate_hz
+        """Wall-clock pacing in slices of REALTIME_SLICE_S: a command takes effect at the next
+        slice (<= 5 ms late); the state goes out every ``1 / state_rate_hz``."""
+        slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
         timeout = self.node_cfg.command_timeout_s
         next_wall = time.monotonic()
         last_command_wall = None
         warned = False
+        slice_index = 0
         while not self._stop.is_set():
             self._heartbeat_due()
             latest = None
@@ -217,26 +221,26 @@ class SimNode:
                         self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: commands back")
                         warned = False
             if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
-                if (
-                    last_command_wall
-                    and time.monotonic() - last_command_wall > timeout
-                    and not warned
-                ):
+                quiet = last_command_wall and time.monotonic() - last_command_wall > timeout
+                if quiet and not warned:
                     self.statustext(
                         mav.MAV_SEVERITY_ERROR,
                         f"sim: no command for {timeout:.1f}s: holding last rotor speeds",
                     )
                     warned = True
-                divergence = self.plant.advance(chunk_s)
+                divergence = self.plant.advance(REALTIME_SLICE_S)
                 if divergence is not None:
                     self.status = mav.TANDEM_SIM_STATUS_DIVERGED
                     self.statustext(
                         mav.MAV_SEVERITY_CRITICAL,
                         f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
                     )
-                self.tick += 1
-            self.publish_state()
-            next_wall += chunk_s
+            slice_index += 1
+            if slice_index % slices_per_state == 0:
+                if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
+                    self.tick += 1
+                self.publish_state()
+            next_wall += REALTIME_SLICE_S
             delay = next_wall - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)

@@ -1,0 +1,137 @@
+"""Helpers for end-to-end tests: a private config dir on free ports, real processes, a bus tap."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from messages import keys
+from messages.bus import Bus
+from messages.codec import Codec
+from messages.config import load_bus_config
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def free_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def make_config_dir(tmp: Path, **replacements) -> Path:
+    """A copy of config/ whose bus endpoints use free ports; ``replacements`` maps
+    ``"file.toml": [(regex, replacement), ...]`` for further edits."""
+    cfg = tmp / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    bus = (cfg / "bus.toml").read_text()
+    for role, port in zip(
+        ("simulator", "flight", "ground", "recorder"), free_ports(4), strict=True
+    ):
+        bus, n = re.subn(
+            rf'(?m)^{role} = "tcp/127\.0\.0\.1:\d+"', f'{role} = "tcp/127.0.0.1:{port}"', bus
+        )
+        assert n == 1, f"bus.toml has no [nodes] {role} endpoint"
+    (cfg / "bus.toml").write_text(bus)
+    for name, edits in replacements.items():
+        text = (cfg / name).read_text()
+        for pattern, repl in edits:
+            text, n = re.subn(pattern, repl, text, flags=re.M)
+            assert n >= 1, f"{name}: {pattern!r} not found"
+        (cfg / name).write_text(text)
+    return cfg
+
+
+def gcs(cfg: Path, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    """Run ``tandem-gcs ARGS --config cfg`` to completion."""
+    return subprocess.run(
+        [str(BIN / "tandem-gcs"), *args, "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def summary_of(result: subprocess.CompletedProcess) -> dict:
+    lines = [line for line in result.stdout.splitlines() if line.strip()]
+    assert len(lines) == 1, (
+        f"expected one JSON line on stdout, got {result.stdout!r}\n{result.stderr}"
+    )
+    return json.loads(lines[0])
+
+
+class Node:
+    """One node process (``tandem-sim ...`` / ``tandem-fc run ...``) with its log."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path):
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "ab")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [str(BIN / argv[0]), *argv[1:]],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self._log.close()
+        return code
+
+
+class Tap:
+    """A bus session in the test that records every message it is sent, in arrival order."""
+
+    def __init__(self, cfg: Path, names: list[str] | None = None):
+        self.bus = Bus(load_bus_config(cfg, node=None, env={}), Codec(*keys.RECORDER))
+        self.messages: list = []
+        self.bus.subscribe(names, lambda m, k: self.messages.append(m))
+
+    def of(self, name: str) -> list:
+        return [m for m in list(self.messages) if m.get_type() == name]
+
+    def wait_for(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+def stack_env() -> dict:
+    env = dict(os.environ)
+    env.pop("TANDEM_BUS_LISTEN", None)
+    env.pop("TANDEM_BUS_CONNECT", None)
+    return env

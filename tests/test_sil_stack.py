@@ -1,0 +1,211 @@
+"""The SIL stack end to end: real tandem-sim / tandem-fc / tandem-gcs processes, real Zenoh
+on loopback (private ports per test), real MAVLink frames (issue 5 acceptance)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+
+import pytest
+
+from messages.dialect import mavlink as mav
+from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def cfg(tmp_path):
+    return make_config_dir(tmp_path)
+
+
+def start_nodes(cfg, log_dir, sim_args=(), fc_args=()):
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg), *sim_args], log_dir)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], log_dir)
+    for node in ("sim", "fc"):
+        ping = gcs(cfg, "ping", "--node", node, "--timeout", "60")
+        assert ping.returncode == 0, f"{node} not heard:\n{sim.log()}\n{fc.log()}"
+    return sim, fc
+
+
+def test_demo_flies_the_paper_spiral_from_the_step_start(cfg):
+    result = gcs(cfg, "demo", "--json")
+    assert result.returncode == 0, result.stderr
+    s = summary_of(result)
+    assert s["result"] == "completed" and s["controller"] == "mpc"
+    assert s["ticks"] == 150 and s["sim_s"] == pytest.approx(29.8)
+    assert s["rmse_clipped_last10_m"] <= 0.01
+    assert s["max_violation"]["x_m"] <= 0.005
+    assert 0.0 <= s["rotor_min_rad_s"] and s["rotor_max_rad_s"] <= 700.0
+    assert s["rotor_step_max_rad_s"] <= 100.0 + 1e-3
+    # the step start really was a step: the raw RMSE includes the 1 m jump
+    assert s["rmse_m"] > 0.1
+
+
+def test_lqr_diverges_and_every_process_survives(cfg, tmp_path):
+    up = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--log-dir", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
+        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--controller", "lqr", "--json")
+        assert fly.returncode == 1, fly.stderr
+        s = summary_of(fly)
+        assert s["result"] == "diverged" and s["controller"] == "lqr"
+        assert 0.0 < s["diverged_at_s"] < 2.0
+        assert s["reason"] and ("tilt" in s["reason"] or "beta" in s["reason"])
+        status = gcs(cfg, "status")
+        assert status.returncode == 0, status.stderr
+        assert "sim=up fc=up" in status.stdout and "DIVERGED" in status.stdout
+        assert up.poll() is None
+    finally:
+        up.send_signal(signal.SIGTERM)
+        _, err = up.communicate(timeout=30)
+    assert up.returncode == 0, err
+    assert "stack down: sim exit 0, fc exit 0" in err
+    leftovers = subprocess.run(["pgrep", "-f", str(cfg)], capture_output=True, text=True)
+    assert leftovers.stdout.strip() == "", "orphaned node processes"
+
+
+MISSION_END_US = 6_000_000  # the traced flights are 6 s missions started at sim time 0
+
+
+def _flight_trace(tap: Tap):
+    """Bit-exact sequences of the running states and the armed commands of the mission.
+
+    After the mission the vehicle holds and lockstep keeps running as fast as it can, so
+    only the mission window [0, 6 s] is compared.
+    """
+    states = {}
+    for m in tap.of("TANDEM_SIM_STATE"):
+        if m.sim_status != mav.TANDEM_SIM_STATUS_WAITING and m.time_usec <= MISSION_END_US:
+            states[m.time_usec] = m.get_payload()
+    commands = {
+        m.time_usec: m.get_payload()
+        for m in tap.of("HIL_ACTUATOR_CONTROLS")
+        if m.time_usec < MISSION_END_US
+    }
+    return sorted(states.items()), sorted(commands.items())
+
+
+def _fly_traced(cfg, log_dir, *fly_args):
+    sim, fc = start_nodes(cfg, log_dir)
+    tap = Tap(cfg, ["TANDEM_SIM_STATE", "HIL_ACTUATOR_CONTROLS", "MISSION_REQUEST_INT"])
+    try:
+        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "6", "--json", *fly_args)
+        assert fly.returncode == 0, fly.stderr
+        time.sleep(0.3)
+        requests = len(tap.of("MISSION_REQUEST_INT"))
+        return _flight_trace(tap), requests, summary_of(fly)
+    finally:
+        tap.close()
+        assert sim.stop() == 0 and fc.stop() == 0
+
+
+def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
+    cfg = make_config_dir(
+        tmp_path,
+        **{"fc.toml": [(r"^mission_item_timeout_s = .*$", "mission_item_timeout_s = 0.05")]},
+    )
+    (a_states, a_cmds), a_requests, a = _fly_traced(cfg, tmp_path)
+    (b_states, b_cmds), _, _ = _fly_traced(cfg, tmp_path)
+    (c_states, c_cmds), c_requests, c = _fly_traced(
+        cfg, tmp_path, "--drop", "0.2", "--drop-seed", "7"
+    )
+    assert len(a_states) == 30 and len(a_cmds) == 30
+    assert a_states == b_states and a_cmds == b_cmds  # bit for bit
+    # 61 waypoints: every item requested once without loss; lost items were re-requested
+    assert a_requests == 61
+    assert c_requests >= a_requests + 5
+    assert c_states == a_states and c_cmds == a_cmds
+    assert c["rmse_m"] == a["rmse_m"]
+
+
+def test_realtime_flight_meets_every_deadline(cfg, tmp_path):
+    sim, fc = start_nodes(cfg, tmp_path, ["--mode", "realtime"], ["--mode", "realtime"])
+    try:
+        fly = gcs(cfg, "fly", "spiral", "--json", timeout=120)
+        assert fly.returncode == 0, fly.stderr
+        s = summary_of(fly)
+        assert s["result"] == "completed"
+        assert s["missed_deadlines"] == 0
+        assert 0 < s["latency_ms"]["p50"] <= s["latency_ms"]["p99"] < 200
+        assert s["wall_s"] >= 29.0  # paced by the wall clock
+        assert s["rmse_clipped_last10_m"] <= 0.02
+    finally:
+        assert sim.stop() == 0 and fc.stop() == 0
+
+
+def test_bad_csv_exits_2_naming_the_line_before_connecting(tmp_path):
+    cfg = make_config_dir(tmp_path)  # no stack runs on these ports
+    path = tmp_path / "bad.csv"
+    path.write_text("t,x,y,z\n0,0,0,0\n1,0.5,oops,0\n")
+    result = gcs(cfg, "fly", "csv", str(path))
+    assert result.returncode == 2
+    assert f"{path}:3:" in result.stderr and "not a number" in result.stderr
+    missing = gcs(cfg, "status", "--timeout", "1")
+    assert missing.returncode == 3 and "no tandem-fc heard on" in missing.stderr
+
+
+def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
+    sim, fc = start_nodes(cfg, tmp_path)
+    try:
+        hold = gcs(cfg, "hold")
+        assert hold.returncode == 1 and "refused: DENIED" in hold.stderr
+        goto = gcs(cfg, "goto", "0", "0", "1")
+        assert goto.returncode == 1 and "disarmed" in goto.stderr
+        assert gcs(cfg, "arm").returncode == 0
+        assert gcs(cfg, "hold").returncode == 0
+        disarm = gcs(cfg, "disarm")
+        assert disarm.returncode == 1 and "refused: DENIED" in disarm.stderr
+    finally:
+        assert sim.stop() == 0 and fc.stop() == 0
+
+
+def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
+    sim, fc = start_nodes(cfg, tmp_path, ["--speed", "1"])
+    tap = Tap(cfg, ["TANDEM_SIM_STATE", "HEARTBEAT", "STATUSTEXT"])
+    fly = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "fly", "spiral", "--config", str(cfg), "--json"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert tap.wait_for(lambda: any(m.tick >= 5 for m in tap.of("TANDEM_SIM_STATE")), 30)
+        fc.stop(signal.SIGKILL)
+        assert tap.wait_for(
+            lambda: any(
+                m.sim_status == mav.TANDEM_SIM_STATUS_PAUSED for m in tap.of("TANDEM_SIM_STATE")
+            ),
+            15,
+        ), sim.log()
+        assert sim.alive()
+        assert "paused" in sim.log()
+        paused_tick = max(m.tick for m in tap.of("TANDEM_SIM_STATE"))
+        fly.kill()
+        fc2 = Node("fc2", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
+        assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
+        time.sleep(1.5)
+        fc_beats = [
+            m for m in tap.of("HEARTBEAT") if m.get_srcSystem() == 1 and m.get_srcComponent() == 1
+        ]
+        assert fc_beats[-1].custom_mode == mav.TANDEM_MODE_STANDBY
+        assert not fc_beats[-1].base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        # in STANDBY the new controller sends nothing: the sim stays paused
+        assert max(m.tick for m in tap.of("TANDEM_SIM_STATE")) == paused_tick
+        assert gcs(cfg, "arm").returncode == 0
+        assert gcs(cfg, "hold").returncode == 0
+        assert tap.wait_for(
+            lambda: max(m.tick for m in tap.of("TANDEM_SIM_STATE")) >= paused_tick + 10, 30
+        )
+        last = tap.of("TANDEM_SIM_STATE")[-1]
+        assert last.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+        assert fc2.stop() == 0
+    finally:
+        fly.kill()
+        tap.close()
+        assert sim.stop() == 0
