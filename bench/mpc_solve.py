@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.linearize import discrete_model
@@ -46,15 +47,14 @@ def main() -> None:
 
     vehicle = load_vehicle()
     cfg = load_controller_config(preset=args.preset)
-    dm = discrete_model(vehicle, cfg.dt_s)
+    dt_s = load_timing().control_period_s
+    dm = discrete_model(vehicle, dt_s)
     mpc = ThreadTimedMpc(dm, cfg, vehicle.rotor_speed_min, vehicle.rotor_speed_max)
     x0 = dm.trim.x.copy()
     x0[:6] = 0.0
     traj = Spiral(radius_m=1.0, period_s=20.0, climb_m_s=0.1, duration_s=args.duration)
     wall = time.perf_counter()
-    log = fly(
-        PaperModel(vehicle), mpc, x0, traj.sample, args.duration, cfg.dt_s, dm.trim.x, dm.trim.u
-    )
+    log = fly(PaperModel(vehicle), mpc, x0, traj.sample, args.duration, dt_s, dm.trim.x, dm.trim.u)
     wall = time.perf_counter() - wall
 
     ms = np.array([r.solve_time_s for r in log.results]) * 1e3

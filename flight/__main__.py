@@ -1,7 +1,9 @@
 """``tandem-fc``: the flight controller's command line (subcommands).
 
 ``tandem-fc design [--config DIR] [--preset NAME] [--json]`` prints the design
-figures. Bad arguments or configuration: a message on stderr and exit 2.
+figures; ``tandem-fc run [...]`` runs the flight controller node. The node stack
+(flight.run and its transport) is imported only when ``run`` is executed. Bad
+arguments or configuration: a message on stderr and exit 2.
 """
 
 from __future__ import annotations
@@ -12,7 +14,6 @@ import sys
 from pathlib import Path
 
 from common.config import ConfigError
-from flight.run import add_run_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +40,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(run)
     run.set_defaults(func=_run)
     return parser
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``run`` subcommand's arguments (kept here so parsing needs no node stack)."""
+    p.add_argument("--config", help="config directory (default: the project's config/)")
+    p.add_argument("--preset", help="controller.toml preset, e.g. paper")
+    p.add_argument("--controller", choices=["mpc", "lqr"], help="override controller.toml")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
+    p.add_argument("--speed", type=float, help="accepted for symmetry with tandem-sim; unused")
+    p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
+    p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
+    p.add_argument("--log-level", default="INFO")
 
 
 def _run(args: argparse.Namespace) -> int:

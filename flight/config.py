@@ -2,10 +2,16 @@
 
 Angles are degrees in the file (field names end in ``_deg``) and radians through the
 ``*_rad`` properties; everything else is SI. State order is the paper's 26-state.
+
+Not here, so that no value is written twice: the controller period is ``control_period_s``
+of ``config/timing.toml`` (:func:`common.timing.load_timing`), and the paper's state bounds
+are ``config/bounds.toml`` (:mod:`common.bounds`), which :func:`load_controller_config`
+attaches as ``cfg.bounds``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,60 +19,14 @@ from typing import Literal
 
 import numpy as np
 
-from common.config import default_config_dir, load_config, param
+from common.bounds import StateBounds, load_bounds
+from common.config import ConfigError, default_config_dir, load_config, param
 
 N_STATES = 26
 N_INPUTS = 8
 
 StateWeights = tuple[(float,) * N_STATES]
 InputWeights = tuple[(float,) * N_INPUTS]
-
-
-@dataclass(frozen=True)
-class StateBounds:
-    """The paper's state bounds, enforced softly (slacks) by the MPC."""
-
-    payload_x_min_m: float = param(units="m", doc="x_P >= this")
-    alpha_min_deg: float = param(units="deg", gt=0, lt=180, doc="lower cable alpha")
-    alpha_max_deg: float = param(units="deg", gt=0, lt=180, doc="upper cable alpha")
-    beta_abs_min_deg: float = param(
-        units="deg", ge=0, lt=90, doc="beta1 in [min,max], beta2 in [-max,-min]"
-    )
-    beta_abs_max_deg: float = param(units="deg", gt=0, lt=90, doc="upper |beta|")
-    tightening_deg: float = param(
-        units="deg", ge=0, doc="margin the QP keeps inside the alpha and beta bands"
-    )
-
-    def __post_init__(self) -> None:
-        if self.alpha_min_deg >= self.alpha_max_deg:
-            raise ValueError("bounds.alpha_min_deg must be below bounds.alpha_max_deg")
-        if self.beta_abs_min_deg >= self.beta_abs_max_deg:
-            raise ValueError("bounds.beta_abs_min_deg must be below bounds.beta_abs_max_deg")
-        narrowest = min(
-            self.alpha_max_deg - self.alpha_min_deg, self.beta_abs_max_deg - self.beta_abs_min_deg
-        )
-        if 2 * self.tightening_deg >= narrowest:
-            raise ValueError("bounds.tightening_deg must be below half the narrowest band")
-
-    @property
-    def alpha_min_rad(self) -> float:
-        return math.radians(self.alpha_min_deg)
-
-    @property
-    def alpha_max_rad(self) -> float:
-        return math.radians(self.alpha_max_deg)
-
-    @property
-    def beta_abs_min_rad(self) -> float:
-        return math.radians(self.beta_abs_min_deg)
-
-    @property
-    def beta_abs_max_rad(self) -> float:
-        return math.radians(self.beta_abs_max_deg)
-
-    @property
-    def tightening_rad(self) -> float:
-        return math.radians(self.tightening_deg)
 
 
 @dataclass(frozen=True)
@@ -111,18 +71,19 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
-class ControllerConfig:
-    """The flight controller: which law, its period, horizon, weights, bounds and solver."""
+class ControllerSettings:
+    """What ``controller.toml`` holds: the law, horizon, weights, margins and solver."""
 
     controller: Literal["mpc", "lqr"] = param(doc="control law")
-    dt_s: float = param(units="s", gt=0, doc="controller period Ts")
     horizon: int = param(units="ticks", ge=1, doc="MPC prediction horizon N")
     q_diag: StateWeights = param(units="SI state units^-2", ge=0, doc="stage state weight Q")
     qf_diag: StateWeights = param(units="SI state units^-2", ge=0, doc="terminal weight Qf")
     r_diag: InputWeights = param(
         units="(rad/s)^-2", gt=0, doc="weight R on rotor-speed deviations from trim"
     )
-    bounds: StateBounds = param()
+    bound_tightening_deg: float = param(
+        units="deg", ge=0, doc="margin the QP keeps inside bounds.toml's alpha and beta bands"
+    )
     envelope: Envelope = param()
     slack: SlackPenalty = param()
     solver: SolverSettings = param()
@@ -142,10 +103,39 @@ class ControllerConfig:
         """R as an (8, 8) diagonal matrix, (rad/s)^-2."""
         return np.diag(self.r_diag)
 
+    @property
+    def tightening_rad(self) -> float:
+        """``bound_tightening_deg`` in rad."""
+        return math.radians(self.bound_tightening_deg)
+
+
+@dataclass(frozen=True)
+class ControllerConfig(ControllerSettings):
+    """The flight controller's settings plus the paper's state bounds (from bounds.toml)."""
+
+    bounds: StateBounds = param(doc="the paper's state bounds, loaded from bounds.toml")
+
+    def __post_init__(self) -> None:
+        b = self.bounds
+        narrowest = min(b.alpha_max_deg - b.alpha_min_deg, b.beta_abs_max_deg - b.beta_abs_min_deg)
+        if 2 * self.bound_tightening_deg >= narrowest:
+            raise ValueError(
+                f"bound_tightening_deg: {self.bound_tightening_deg} deg must be below half the"
+                f" narrowest alpha/beta band of bounds.toml ({narrowest:g} deg)"
+            )
+
 
 def load_controller_config(
     config_dir: str | Path | None = None, preset: str | None = None
 ) -> ControllerConfig:
-    """Load ``controller.toml`` from ``config_dir`` (default: the project config directory)."""
+    """Load ``controller.toml`` and ``bounds.toml`` from ``config_dir`` (default: the
+    project config directory); raises ConfigError naming the file and field."""
     directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "controller.toml", ControllerConfig, preset=preset)
+    path = directory / "controller.toml"
+    settings = load_config(path, ControllerSettings, preset=preset)
+    bounds = load_bounds(directory)
+    values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+    try:
+        return ControllerConfig(**values, bounds=bounds)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

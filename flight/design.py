@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.linearize import discrete_model
@@ -58,7 +59,7 @@ def design_report(config_dir: str | Path | None = None, preset: str | None = Non
     """
     vehicle = load_vehicle(config_dir)
     cfg = load_controller_config(config_dir=config_dir, preset=preset)
-    dm = discrete_model(vehicle, cfg.dt_s)
+    dm = discrete_model(vehicle, load_timing(config_dir).control_period_s)
     lqr = LqrController(
         dm, cfg.q_diag, cfg.r_diag, vehicle.rotor_speed_min, vehicle.rotor_speed_max
     )

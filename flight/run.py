@@ -7,7 +7,6 @@ import math
 import signal
 from dataclasses import replace
 
-from common.config import ConfigError
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
@@ -24,17 +23,6 @@ from messages.keys import FLIGHT_CONTROLLER
 PREDICTION_STEP_S = 1e-3  # RK4 step of the real-time delay compensation
 
 
-def add_run_arguments(p) -> None:
-    p.add_argument("--config", help="config directory (default: the project's config/)")
-    p.add_argument("--preset", help="controller.toml preset, e.g. paper")
-    p.add_argument("--controller", choices=["mpc", "lqr"], help="override controller.toml")
-    p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
-    p.add_argument("--speed", type=float, help="accepted for symmetry with tandem-sim; unused")
-    p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
-    p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
-    p.add_argument("--log-level", default="INFO")
-
-
 def run(args) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     vehicle = load_vehicle(args.config)
@@ -47,11 +35,6 @@ def run(args) -> int:
         listen=tuple(args.listen.split(",")) if args.listen else None,
         connect=tuple(args.connect.split(",")) if args.connect else None,
     )
-    if abs(cfg.dt_s - timing.control_period_s) > 1e-12:
-        raise ConfigError(
-            f"controller.toml dt_s {cfg.dt_s} differs from timing.toml control_period_s "
-            f"{timing.control_period_s}"
-        )
     dm = discrete_model(vehicle, timing.control_period_s)
     laws = build_laws(dm, cfg, vehicle)
     model = PaperModel(vehicle)

@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.horizon import reference_horizon
@@ -24,13 +25,14 @@ from ground.trajectories import Blended, Figure8, Spiral, clip_to_bounds
 
 pytestmark = pytest.mark.slow
 DURATION_S = 30.0
+DT_S = load_timing().control_period_s  # controller period Ts (timing.toml)
 
 
 @pytest.fixture(scope="module")
 def setup():
     vehicle = load_vehicle()
     cfg = load_controller_config()
-    dm = discrete_model(vehicle, cfg.dt_s)
+    dm = discrete_model(vehicle, DT_S)
     return vehicle, cfg, dm, PaperModel(vehicle)
 
 
@@ -45,15 +47,15 @@ def run(setup, kind, traj, preset=None):
         ctrl = LqrController(dm, cfg.q_diag, cfg.r_diag, lo, hi)
     x0 = dm.trim.x.copy()  # paper start: payload at rest at the origin, quads at trim
     x0[[0, 1, 2, 3, 4, 5]] = 0.0
-    return fly(plant, ctrl, x0, traj.sample, DURATION_S, cfg.dt_s, dm.trim.x, dm.trim.u)
+    return fly(plant, ctrl, x0, traj.sample, DURATION_S, DT_S, dm.trim.x, dm.trim.u)
 
 
 def test_reference_horizon_is_trim_with_the_payload_path(setup):
     _, cfg, dm, _ = setup
     traj = Spiral(radius_m=1.0, period_s=20.0, climb_m_s=0.1)
-    ref = reference_horizon(traj.sample, 2.0, cfg.horizon, cfg.dt_s, dm.trim.x)
+    ref = reference_horizon(traj.sample, 2.0, cfg.horizon, DT_S, dm.trim.x)
     assert ref.shape == (cfg.horizon + 1, 26)
-    t = 2.0 + cfg.dt_s * np.arange(cfg.horizon + 1)
+    t = 2.0 + DT_S * np.arange(cfg.horizon + 1)
     w = 2 * np.pi / 20.0
     np.testing.assert_allclose(ref[:, 0], np.cos(w * t), atol=1e-12)
     np.testing.assert_allclose(ref[:, 3], w * np.cos(w * t), atol=1e-12)  # y velocity

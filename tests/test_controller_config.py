@@ -1,4 +1,8 @@
-"""controller.toml: the paper's values load, bad input names file and field, presets work."""
+"""controller.toml: the paper's values load, bad input names file and field, presets work.
+
+The controller period lives in timing.toml and the state bounds in bounds.toml only;
+controller.toml rejects both as unknown keys.
+"""
 
 from __future__ import annotations
 
@@ -8,14 +12,18 @@ from dataclasses import FrozenInstanceError
 
 import pytest
 
+from common.bounds import load_bounds
 from common.config import ConfigError, default_config_dir
+from common.timing import load_timing
 from flight.config import load_controller_config
 
 SOURCE = (default_config_dir() / "controller.toml").read_text()
+BOUNDS_SOURCE = (default_config_dir() / "bounds.toml").read_text()
 
 
-def write(tmp_path, text):
+def write(tmp_path, text, bounds_text=BOUNDS_SOURCE):
     (tmp_path / "controller.toml").write_text(text)
+    (tmp_path / "bounds.toml").write_text(bounds_text)
     return tmp_path
 
 
@@ -26,7 +34,8 @@ def edited(old, new):
 
 def test_defaults_are_the_papers():
     cfg = load_controller_config()
-    assert cfg.controller == "mpc" and cfg.dt_s == 0.2 and cfg.horizon == 10
+    assert cfg.controller == "mpc" and cfg.horizon == 10
+    assert load_timing().control_period_s == 0.2
     q = (1000.0, 1.0) * 3 + (1.0,) * 20
     assert cfg.q_diag == q and cfg.qf_diag == q
     assert cfg.r_diag == (1e-4, 1e-3) * 4
@@ -35,7 +44,8 @@ def test_defaults_are_the_papers():
     assert b.payload_x_min_m == -0.5
     assert math.isclose(b.alpha_min_rad, math.radians(88)) and b.alpha_max_deg == 92
     assert math.isclose(b.beta_abs_min_rad, math.pi * 40 / 180) and b.beta_abs_max_deg == 50
-    assert math.isclose(b.tightening_rad, math.radians(0.5))
+    assert cfg.bound_tightening_deg == 0.5
+    assert math.isclose(cfg.tightening_rad, math.radians(0.5))
     e = cfg.envelope
     assert e.enabled and math.isclose(e.yaw_max_rad, math.radians(5))
     assert e.roll_pitch_rate_max_rad_s == 0.5 and e.rotor_step_max_rad_s == 100
@@ -72,7 +82,7 @@ def test_unknown_preset(tmp_path):
         ("enabled = true", "enabled = 1", r"envelope\.enabled: expected true or false"),
         ('controller = "mpc"', 'controller = "pid"', r"controller: 'pid' is not one of"),
         ("horizon = 10", "horizon = 0", r"horizon: 0 ticks out of range \(must be >= 1\)"),
-        ("dt_s = 0.2", "dt_s = -0.2", r"dt_s: -0.2 s out of range"),
+        ("horizon = 10", "horizon = 10\ndt_s = 0.2", r"dt_s: unknown key"),
         (
             "q_diag = [1000.0, 1.0, 1000.0,",
             "q_diag = [1000.0,",
@@ -80,8 +90,11 @@ def test_unknown_preset(tmp_path):
         ),
         ("r_diag = [0.0001,", "r_diag = [0.0,", r"r_diag\[0\]: 0.0 \(rad/s\)\^-2 out of range"),
         ("max_iter = 100", "max_iter = 0", r"solver\.max_iter: 0 iterations out of range"),
-        ("alpha_max_deg = 92.0", "alpha_max_deg = 87.0", r"alpha_min_deg must be below"),
-        ("tightening_deg = 0.5", "tightening_deg = 2.5", r"tightening_deg must be below"),
+        (
+            "bound_tightening_deg = 0.5",
+            "bound_tightening_deg = 2.5",
+            r"bound_tightening_deg: 2.5 deg must be below half the narrowest",
+        ),
         ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"solver\.kkt_solver"),
         ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),
     ],
@@ -96,9 +109,37 @@ def test_bad_values_name_file_and_field(tmp_path, old, new, pattern):
 
 
 def test_missing_key_names_field(tmp_path):
-    directory = write(tmp_path, edited("dt_s = 0.2", ""))
-    with pytest.raises(ConfigError, match=r"controller\.toml: dt_s: missing required key"):
+    directory = write(tmp_path, edited("horizon = 10", ""))
+    with pytest.raises(ConfigError, match=r"controller\.toml: horizon: missing required key"):
         load_controller_config(directory)
+
+
+def test_bounds_come_from_bounds_toml_only(tmp_path):
+    cfg = load_controller_config()
+    assert cfg.bounds == load_bounds()
+    text = SOURCE.replace("[envelope]", "[bounds]\npayload_x_min_m = -0.5\n\n[envelope]", 1)
+    with pytest.raises(ConfigError, match=r"controller\.toml: bounds: unknown key"):
+        load_controller_config(write(tmp_path, text))
+
+
+def test_bad_bounds_toml_names_bounds_file_and_field(tmp_path):
+    bad = BOUNDS_SOURCE.replace("alpha_max_deg = 92.0", "alpha_max_deg = 87.0", 1)
+    assert bad != BOUNDS_SOURCE
+    with pytest.raises(ConfigError) as info:
+        load_controller_config(write(tmp_path, SOURCE, bad))
+    message = str(info.value)
+    assert str(tmp_path / "bounds.toml") in message
+    assert re.search(r"alpha_min_deg must be below", message), message
+
+
+def test_tightening_is_checked_against_bounds_toml(tmp_path):
+    narrow = BOUNDS_SOURCE.replace("alpha_max_deg = 92.0", "alpha_max_deg = 88.8", 1)
+    assert narrow != BOUNDS_SOURCE
+    with pytest.raises(ConfigError) as info:
+        load_controller_config(write(tmp_path, SOURCE, narrow))
+    message = str(info.value)
+    assert str(tmp_path / "controller.toml") in message
+    assert re.search(r"bound_tightening_deg: 0.5 deg must be below half", message), message
 
 
 def test_bad_preset_value_is_validated(tmp_path):

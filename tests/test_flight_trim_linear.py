@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
+from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.design import controllability_rank, spectral_radius
@@ -19,11 +20,12 @@ from flight.trim import solve_trim
 VEHICLE = load_vehicle()
 MODEL = PaperModel(VEHICLE)
 CFG = load_controller_config()
+CONTROL_PERIOD_S = load_timing().control_period_s
 
 
 @pytest.fixture(scope="module")
 def dm():
-    return discrete_model(VEHICLE, CFG.dt_s)
+    return discrete_model(VEHICLE, CONTROL_PERIOD_S)
 
 
 def closed_form_tilt_rad(beta_rad: float) -> float:

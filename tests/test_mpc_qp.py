@@ -210,12 +210,13 @@ def test_infeasible_hard_bounds_are_reported():
 
 @pytest.fixture(scope="module")
 def paper():
+    from common.timing import load_timing
     from common.vehicle import load_vehicle
     from flight.linearize import discrete_model
 
     vehicle = load_vehicle()
     cfg = load_controller_config()
-    return vehicle, cfg, discrete_model(vehicle, cfg.dt_s)
+    return vehicle, cfg, discrete_model(vehicle, load_timing().control_period_s)
 
 
 def controller(paper, cfg=None, u_min=None, u_max=None):
