@@ -315,7 +315,7 @@ def run_report(args) -> int:
         return 2
     try:
         d = load_flight(path)
-    except (ReportError, ValueError, OSError) as exc:
+    except (ReportError, ValueError, OSError, RuntimeError) as exc:  # rerun: RuntimeError
         print(f"tandem-gcs: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else path.with_suffix("")

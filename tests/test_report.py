@@ -1,0 +1,103 @@
+"""``report`` on a demo recording reproduces the demo's ``fly --json`` summary; the recorder
+counts every message in and logged (issue 6 acceptance 3 and 5). Real processes, private ports.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from matplotlib.image import imread
+
+from ground.report import FIG_DPI, FIG_SIZE_IN, FIGURES
+from ground.rrd_reader import read_recording
+from messages.config import free_local_endpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+SKIP = {"wall_s", "recording"}  # wall clock and file name are not flight numbers
+
+
+def make_config(tmp: Path) -> Path:
+    cfg = tmp / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    text = (cfg / "bus.toml").read_text()
+    for role in ("simulator", "flight", "ground", "recorder"):
+        text, n = re.subn(rf'(?m)^{role} = ".*"$', f'{role} = "{free_local_endpoint()}"', text)
+        assert n == 1
+    (cfg / "bus.toml").write_text(text)
+    return cfg
+
+
+def gcs(cfg: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [str(BIN / "tandem-gcs"), *args, "--config", str(cfg)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def assert_same(live, replay, where=""):
+    if isinstance(live, dict):
+        assert set(live) == set(replay), where
+        for k in live:
+            if k not in SKIP:
+                assert_same(live[k], replay[k], f"{where}.{k}")
+    elif isinstance(live, float) and isinstance(replay, float):
+        assert abs(live - replay) <= 1e-6, (where, live, replay)
+    else:
+        assert live == replay, (where, live, replay)
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    return struct.unpack(">II", data[16:24])
+
+
+def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
+    cfg = make_config(tmp_path)
+    demo = gcs(cfg, tmp_path, "demo", "--json", "--log-dir", str(tmp_path / "logs"))
+    assert demo.returncode == 0, demo.stderr
+    live = json.loads(demo.stdout)
+    assert live["result"] == "completed" and live["ticks"] == 150
+    path = Path(live["recording"])
+    assert path.is_file() and path.name.endswith("-spiral-mpc.rrd")
+
+    report = gcs(cfg, tmp_path, "report", str(path), "--json", "--out", str(tmp_path / "fig"))
+    assert report.returncode == 0, report.stderr
+    replay = json.loads(report.stdout)
+    assert_same(live, replay)
+    assert replay["recording"] == str(path)
+
+    expected = (round(FIG_SIZE_IN[0] * FIG_DPI), round(FIG_SIZE_IN[1] * FIG_DPI))
+    for name in FIGURES:
+        png = tmp_path / "fig" / f"{name}.png"
+        assert png_size(png) == expected, name
+        pixels = imread(png)[..., :3].reshape(-1, 3)
+        assert np.unique(pixels, axis=0).shape[0] > 50, f"{name} looks blank"
+        assert (pixels.min(axis=1) < 0.5).mean() > 0.005, f"{name} has almost no ink"
+
+    # acceptance 5: the recorder reports count in = count logged, and the file holds them all
+    log = (tmp_path / "logs" / "recorder.log").read_text()
+    m = re.search(r"recorder: (\d+) in, (\d+) logged, files (.*)", log)
+    assert m, log
+    assert m.group(1) == m.group(2)
+    assert m.group(3).strip().endswith(path.name)
+    assert read_recording(path).message_count() == int(m.group(2))
+
+
+def test_report_refuses_a_file_that_is_not_a_recording(tmp_path):
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(b"not a recording")
+    result = gcs(ROOT / "config", tmp_path, "report", str(bad))
+    assert result.returncode == 2 and "error" in result.stderr
