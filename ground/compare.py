@@ -1,0 +1,191 @@
+"""``tandem-gcs compare``: MPC against LQR on the paper's two trajectories, from real flights.
+
+Each of the four flights runs in a fresh stack (``tandem-gcs up``, started through the
+launcher, lockstep): the spiral from the paper's step start (``--no-blend``) and the
+figure-eight blended in. The table comes from the flights' ``fly --json`` summaries, the
+figures from their recordings (:func:`ground.report.load_flight`), MPC beside LQR.
+Writes ``comparison.md``, ``summaries.json`` and ``<trajectory>_<figure>.png`` in ``--out``;
+the recordings stay where the recorder put them (``recordings/`` of the working directory).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+from ground import launcher
+from ground.report import (
+    FIG_DPI,
+    FlightData,
+    ax_alpha,
+    ax_beta,
+    ax_euler,
+    ax_path3d,
+    ax_position,
+    ax_rotors,
+    clean_summary,
+    load_flight,
+)
+
+CONTROLLERS = ("mpc", "lqr")
+TRAJECTORIES = {"spiral": ["--no-blend"], "figure8": []}  # step start / blend-in
+START_TIMEOUT_S = 60.0
+PANEL_IN = (6.0, 2.6)  # inches per panel
+
+
+def _gcs(*args: str, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [launcher.console_script("tandem-gcs"), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def fly_in_fresh_stack(
+    config: list[str], trajectory: str, controller: str, duration_s: float, log_dir: Path
+) -> dict:
+    """Start ``tandem-gcs up``, wait for every node, fly, stop the stack; the fly summary."""
+    with launcher.Stack(log_dir / f"{trajectory}-{controller}") as stack:
+        stack.start("up", "tandem-gcs", ["up", *config, "--controller", controller])
+        for node in ("sim", "fc", "recorder"):
+            ping = _gcs(
+                "ping",
+                "--node",
+                node,
+                "--timeout",
+                str(START_TIMEOUT_S),
+                *config,
+                timeout=START_TIMEOUT_S + 10,
+            )
+            if ping.returncode != 0:
+                raise RuntimeError(
+                    f"{trajectory}/{controller}: {node} did not come up ({stack.dead()})"
+                )
+        args = ["fly", trajectory, *TRAJECTORIES[trajectory], "--duration", repr(duration_s)]
+        fly = _gcs(*args, "--controller", controller, "--json", *config, timeout=600)
+        if fly.returncode not in (0, 1) or not fly.stdout.strip():
+            raise RuntimeError(
+                f"{trajectory}/{controller}: fly failed ({fly.returncode}): {fly.stderr[-2000:]}"
+            )
+        summary = json.loads(fly.stdout.strip().splitlines()[-1])
+        codes = stack.stop(timeout_s=20.0)
+    if any(c != 0 for c in codes.values()):
+        print(f"warning: {trajectory}/{controller}: stack exit codes {codes}", file=sys.stderr)
+    return summary
+
+
+def _fmt(v, spec=".4f") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def table(summaries: dict[tuple[str, str], dict]) -> str:
+    """The Markdown table controller x trajectory."""
+    head = (
+        "| trajectory | controller | result | RMSE clipped, last 10 s (m) | RMSE clipped (m) | RMSE raw (m) "
+        "| max x violation (m) | max alpha violation (deg) | max beta violation (deg) "
+        "| rotor range (rad/s) | max rotor step (rad/s) | solve p50 / p99 (ms) | ticks |"
+    )
+    lines = [head, "|" + "---|" * 13]
+    for (traj, ctrl), s in summaries.items():
+        mv = s["max_violation"]
+        result = (
+            s["result"]
+            if s["result"] != "diverged"
+            else f"diverged at {s['diverged_at_s']:.2f} s ({s['reason']})"
+        )
+        lines.append(
+            f"| {traj} | {ctrl.upper()} | {result} | {_fmt(s['rmse_clipped_last10_m'])} "
+            f"| {_fmt(s['rmse_clipped_m'])} | {_fmt(s['rmse_m'])} | {_fmt(mv['x_m'])} "
+            f"| {_fmt(mv['alpha_deg'], '.3f')} | {_fmt(mv['beta_deg'], '.3f')} "
+            f"| {_fmt(s['rotor_min_rad_s'], '.0f')} .. {_fmt(s['rotor_max_rad_s'], '.0f')} "
+            f"| {_fmt(s['rotor_step_max_rad_s'], '.1f')} "
+            f"| {_fmt(s['solve_ms']['p50'], '.2f')} / {_fmt(s['solve_ms']['p99'], '.2f')} | {s['ticks']} |"
+        )
+    return "\n".join(lines)
+
+
+def side_by_side(flights: list[FlightData], out: Path, trajectory: str) -> list[Path]:
+    """MPC beside LQR for one trajectory: payload position, cable angles, rotors, Euler."""
+    panels = {
+        "payload_position": [lambda ax, d, k=k: ax_position(ax, d, k) for k in range(3)],
+        "cable_angles": [
+            lambda ax, d: ax_alpha(ax, d, 0),
+            lambda ax, d: ax_alpha(ax, d, 1),
+            lambda ax, d: ax_beta(ax, d, 0),
+            lambda ax, d: ax_beta(ax, d, 1),
+        ],
+        "rotors_quad1": [lambda ax, d: ax_rotors(ax, d, 0)],
+        "euler": [lambda ax, d, q=q: ax_euler(ax, d, q) for q in range(2)],
+    }
+    paths = []
+    for name, rows in panels.items():
+        fig = Figure(figsize=(PANEL_IN[0] * len(flights), PANEL_IN[1] * len(rows)))
+        axes = fig.subplots(len(rows), len(flights), squeeze=False)
+        for c, d in enumerate(flights):
+            for r, draw in enumerate(rows):
+                draw(axes[r, c], d)
+        fig.tight_layout()
+        path = out / f"{trajectory}_{name}.png"
+        fig.savefig(path, dpi=FIG_DPI)
+        paths.append(path)
+    fig = Figure(figsize=(PANEL_IN[0] * len(flights), 5.0))
+    for c, d in enumerate(flights):
+        ax_path3d(fig.add_subplot(1, len(flights), c + 1, projection="3d"), d)
+    fig.tight_layout()
+    path = out / f"{trajectory}_path3d.png"
+    fig.savefig(path, dpi=FIG_DPI)
+    paths.append(path)
+    return paths
+
+
+def run_compare(args) -> int:
+    """``tandem-gcs compare [--out DIR]``: exit 0 when all four flights ran."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config = ["--config", args.config] if args.config else []
+    durations = {"spiral": args.spiral_duration, "figure8": args.figure8_duration}
+    summaries, figures = {}, []
+    for traj in TRAJECTORIES:
+        flights = []
+        for ctrl in CONTROLLERS:
+            print(f"compare: {traj} / {ctrl} ...", file=sys.stderr, flush=True)
+            s = fly_in_fresh_stack(config, traj, ctrl, durations[traj], out / "logs")
+            summaries[(traj, ctrl)] = s
+            if s.get("recording"):
+                flights.append(load_flight(s["recording"]))
+        figures += side_by_side(flights, out, traj)
+    (out / "summaries.json").write_text(
+        json.dumps([clean_summary(s) for s in summaries.values()], indent=1, allow_nan=False) + "\n"
+    )
+    doc = [
+        "# MPC against LQR (tandem-gcs compare)",
+        "",
+        "Lockstep SIL flights, each in a fresh stack: the spiral from the paper's step start "
+        f"({durations['spiral']:g} s, reference starts 1 m from the payload) and the figure-eight "
+        f"blended in over 5 s ({durations['figure8']:g} s). RMSE 'clipped' is against the reference "
+        "with x clipped to the x_P >= -0.5 m bound; violations are the largest excursions beyond "
+        "the paper's bounds (x_P >= -0.5 m, 88..92 deg alpha, 40..50 deg |beta|).",
+        "",
+        table(summaries),
+        "",
+        "## Figures (MPC left, LQR right)",
+        "",
+    ]
+    doc += [f"![{p.stem}]({p.name})" for p in figures]
+    doc += [
+        "",
+        "Recordings: "
+        + ", ".join(
+            f"`{Path(s['recording']).name}`" for s in summaries.values() if s.get("recording")
+        ),
+        "",
+    ]
+    (out / "comparison.md").write_text("\n".join(doc))
+    print(f"compare: wrote {out / 'comparison.md'}", file=sys.stderr)
+    return 0

@@ -1,0 +1,84 @@
+"""``tandem-gcs compare`` end to end (issue 6 acceptance 4): four lockstep flights, each in a
+fresh stack on private ports. Shortened where the acceptance allows: the step-start spiral flies
+6 s (LQR diverges within 0.34 s; MPC's step transient is over by then), the figure-eight one
+full period, 20 s (the reference reaches x = -1 m at 15 s, which is where LQR crosses the bound).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from common.bounds import load_bounds
+from messages.config import free_local_endpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def make_config(tmp: Path) -> Path:
+    cfg = tmp / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    text = (cfg / "bus.toml").read_text()
+    for role in ("simulator", "flight", "ground", "recorder"):
+        text, n = re.subn(rf'(?m)^{role} = ".*"$', f'{role} = "{free_local_endpoint()}"', text)
+        assert n == 1
+    (cfg / "bus.toml").write_text(text)
+    return cfg
+
+
+def test_compare_mpc_holds_the_bounds_where_lqr_fails(tmp_path):
+    cfg = make_config(tmp_path)
+    out = tmp_path / "cmp"
+    result = subprocess.run(
+        [str(BIN / "tandem-gcs"), "compare", "--config", str(cfg), "--out", str(out)]
+        + ["--spiral-duration", "6", "--figure8-duration", "20"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        stdin=subprocess.DEVNULL,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    runs = {
+        (s["trajectory"], s["controller"]): s
+        for s in json.loads((out / "summaries.json").read_text())
+    }
+    assert set(runs) == {(t, c) for t in ("spiral", "figure8") for c in ("mpc", "lqr")}
+    b = load_bounds(cfg)
+
+    spiral, figure8 = runs[("spiral", "mpc")], runs[("figure8", "mpc")]
+    assert spiral["result"] == "completed" and spiral["ticks"] == 30
+    assert figure8["result"] == "completed" and figure8["ticks"] == 100
+    # the flight core's acceptance: figure-eight within 1 mm / 0.1 deg of every bound; from
+    # the 1 m step the transient stays within 2 mm / 1 deg (prototype: 1 mm / 0.8 deg)
+    assert figure8["max_violation"]["x_m"] <= 1e-3
+    assert figure8["max_violation"]["alpha_deg"] <= 0.1
+    assert figure8["max_violation"]["beta_deg"] <= 0.1
+    assert spiral["max_violation"]["x_m"] <= 2e-3
+    assert spiral["max_violation"]["alpha_deg"] <= 1.0
+    assert spiral["max_violation"]["beta_deg"] <= 1.0
+    for s in (spiral, figure8):
+        assert b.payload_x_min_m < 0 and 0 <= s["rotor_min_rad_s"] <= s["rotor_max_rad_s"] <= 700
+
+    lqr_spiral, lqr_figure8 = runs[("spiral", "lqr")], runs[("figure8", "lqr")]
+    assert lqr_spiral["result"] == "diverged" and lqr_spiral["diverged_at_s"] < 1.0
+    assert lqr_figure8["max_violation"]["x_m"] >= 0.3  # prototype: 0.5 m past x_P >= -0.5
+
+    table = (out / "comparison.md").read_text()
+    rows = [
+        line
+        for line in table.splitlines()
+        if re.match(r"\| (spiral|figure8) \| (MPC|LQR) \|", line)
+    ]
+    assert len(rows) == 4
+    for traj in ("spiral", "figure8"):
+        for fig in ("path3d", "payload_position", "cable_angles", "rotors_quad1", "euler"):
+            png = out / f"{traj}_{fig}.png"
+            assert png.read_bytes()[:4] == b"\x89PNG" and f"]({png.name})" in table
+    for s in runs.values():
+        assert Path(s["recording"]).is_file()
