@@ -118,11 +118,12 @@ def load_flight(path: str | Path) -> FlightData:
         elif ticks:
             end_wall = status.wall_ns[i]
     if end_wall is not None:
+        taken = set(ticks)
         late = [
             i
             for i in range(len(status))
             if status.seq[i] > after
-            and i not in ticks
+            and i not in taken
             and cf["mode"][i] == mav.TANDEM_MODE_MISSION
             and status.wall_ns[i] <= end_wall + LATE_TICK_S * 1e9
             and (not ticks or status.seq[i] > status.seq[ticks[-1]])
