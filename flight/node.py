@@ -63,9 +63,11 @@ class FlightNode:
 
     ``laws`` maps "mpc"/"lqr" to objects with ``control(x, x_ref (N+1, 26), u_prev (8,))
     -> ControlResult`` (see flight/laws.py); ``trim_x`` (26,) is the trim state.
-    ``predict(x, u, duration_s) -> x`` propagates a state with rotor speeds held: in real
-    time the controller solves for the state predicted at the moment its command will take
-    effect (the state's age plus the measured compute latency), not for the stale one.
+    ``predict(x, u, duration_s) -> x`` propagates a state with rotor speeds held. In real
+    time every command is stamped with the sim time it takes effect at (the next control
+    period grid point at least ``realtime_min_lead_s`` after the state; the sim holds it
+    until then), and the controller solves for the state predicted at that time, so
+    latency jitter below the lead does not change the flight.
     """
 
     def __init__(
@@ -80,7 +82,9 @@ class FlightNode:
         self.cfg = node_cfg
         self.bus = bus
         self.predict = predict
-        self.compute_latency_s = 0.0  # running mean of tick start -> command published
+        self._sent: list[tuple[int, np.ndarray]] = []  # (apply time us, rotor speeds) sent
+        self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
+        self._state_interval_s = 0.02  # real time: measured spacing of published states
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         self.missions = MissionServer(
@@ -146,6 +150,8 @@ class FlightNode:
                 deadline = next_tick + period
                 self._realtime_tick(deadline)
                 next_tick += period
+                if self._rephase_at is not None:
+                    next_tick, self._rephase_at = self._rephase_at, None
                 if time.monotonic() > next_tick:  # overran: count, re-anchor after the miss
                     skipped = int((time.monotonic() - next_tick) // period) + 1
                     self.missed_deadlines += skipped
@@ -214,6 +220,9 @@ class FlightNode:
         if self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
             self.failsafe &= ~mav.TANDEM_FAILSAFE_STATE_LOST
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
+        if self.last_state is not None and msg.time_usec > self.last_state[0].time_usec:
+            gap = (msg.time_usec - self.last_state[0].time_usec) * 1e-6
+            self._state_interval_s = min(gap, self.timing.control_period_s)
         self.last_state = (msg, x, t_rx)
         if self.timing.mode == "lockstep" and msg.time_usec != self.answered_time_usec:
             # A new state, or a re-published one that now needs an answer (armed since).
@@ -227,20 +236,58 @@ class FlightNode:
         msg, x, t_rx = self.last_state
         if self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
             if self.u_applied is not None and self.commander.armed:
-                self._publish_actuators(msg.time_usec, self.u_applied)  # last safe command
+                self._publish_actuators(self._sent[-1][0], self.u_applied)  # last safe command
             return
-        lead_s = time.monotonic() - t_rx + self.compute_latency_s
-        self._control_tick(msg, x, t_rx, deadline, lead_s)
+        period_us = self.timing.control_period_us
+        rephase = False
+        if self.sim_status == mav.TANDEM_SIM_STATUS_WAITING or not self._sent:
+            apply_us = msg.time_usec  # the first command starts the physics at once
+            deadline = t_rx + self.timing.control_period_s
+            rephase = self.commander.armed
+        else:
+            # one command per period, each taking over from the last; if the state is too
+            # recent for that (the sim fell behind the wall clock), the next period that
+            # leaves the minimum lead: the last command then holds longer (a missed deadline)
+            earliest = msg.time_usec + round(self.cfg.realtime_min_lead_s * 1e6)
+            apply_us = self._sent[-1][0] + period_us
+            if apply_us < earliest:
+                apply_us += -(-(earliest - apply_us) // period_us) * period_us
+                self.missed_deadlines += 1
+                rephase = True
+            deadline = t_rx + (apply_us - msg.time_usec) * 1e-6
+        self._control_tick(msg, x, t_rx, deadline, apply_us)
+        if rephase:
+            # re-anchor the timer to the sim clock: tick when the sim is one minimum lead
+            # (plus a state interval) before the next command's time
+            lead = self.cfg.realtime_min_lead_s + self._state_interval_s
+            self._rephase_at = t_rx + (apply_us + period_us - msg.time_usec) * 1e-6 - lead
 
-    def _control_tick(self, msg, x, t_rx: float, deadline: float, lead_s: float = 0.0) -> None:
-        """One control tick on state ``x`` of sim time ``msg.time_usec``; ``lead_s`` > 0 (real
-        time) solves for the state predicted ``lead_s`` ahead with the applied rotor speeds."""
-        started = time.monotonic()
+    def _predict_to(self, x, t_from_us: int, t_to_us: int):
+        """State at ``t_to_us`` from ``x`` at ``t_from_us``, replaying the rotor speeds the
+        sim holds: the commands already sent, each from its application time."""
+        u = self._sent[0][1]
+        for t_apply, u_cmd in self._sent:
+            if t_apply <= t_from_us:
+                u = u_cmd
+        t = t_from_us
+        for t_apply, u_cmd in self._sent:
+            if t < t_apply < t_to_us:
+                x = self.predict(x, u, (t_apply - t) * 1e-6)
+                t, u = t_apply, u_cmd
+        return self.predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x
+
+    def _control_tick(
+        self, msg, x, t_rx: float, deadline: float, apply_us: int | None = None
+    ) -> None:
+        """One control tick on state ``x`` of sim time ``msg.time_usec``. The command takes
+        effect at ``apply_us`` (default: the state's time, as in lockstep); for a later time
+        the controller solves for the state predicted there (real time)."""
         self.last_tick_time_usec = msg.time_usec
-        t_s = msg.time_usec * 1e-6
-        if lead_s > 0 and self.u_applied is not None and np.all(np.isfinite(x)):
-            x = self.predict(x, self.u_applied, lead_s)
-            t_s += lead_s
+        apply_us = msg.time_usec if apply_us is None else apply_us
+        t_state_s = msg.time_usec * 1e-6
+        t_s = apply_us * 1e-6
+        if apply_us > msg.time_usec and self._sent and np.all(np.isfinite(x)):
+            x = self._predict_to(x, msg.time_usec, apply_us)
         payload = np.asarray(msg.payload_pos, dtype=float)
         change = self.commander.on_tick(payload, t_s)
         if change:
@@ -260,19 +307,20 @@ class FlightNode:
                 x_ref = reference_horizon(
                     sample, t_s, self.horizon, self.timing.control_period_s, self.trim_x
                 )
-                ref_now = x_ref[0, [0, 2, 4]]
+                ref_now = sample(t_state_s)[0]  # the reference at the state's own time
                 u_prev = self.u_applied if self.u_applied is not None else self.trim_u
                 result = self.laws[self.controller].control(x, x_ref, u_prev)
                 u = result.u
         if self.commander.armed and u is not None:
             self.u_applied = u
-            self._publish_actuators(msg.time_usec, u)
+            self._sent = [c for c in self._sent if c[0] >= msg.time_usec - 10**6]
+            self._sent.append((apply_us, u))
+            self._publish_actuators(apply_us, u)
         elif self.motors_off_output and self.sim_status in AIRBORNE:
-            self._publish_actuators(msg.time_usec, np.zeros(8))
+            self._publish_actuators(apply_us, np.zeros(8))
         published = time.monotonic()
-        self.compute_latency_s += 0.2 * ((published - started) - self.compute_latency_s)
         slack = deadline - published
-        if self.timing.mode == "lockstep" and slack < 0:
+        if slack < 0 and self.commander.armed:
             self.missed_deadlines += 1
         self._publish_status(msg, result, ref_now, slack, published - t_rx)
         self.tick += 1

@@ -19,6 +19,13 @@ class FlightNodeConfig:
     goto_speed_m_s: float = param(0.2, units="m/s", gt=0, doc="mean go-to speed")
     mission_item_timeout_s: float = param(0.25, units="s", gt=0, doc="item re-request timeout")
     mission_max_retries: int = param(8, ge=1, doc="re-requests before an upload is cancelled")
+    realtime_min_lead_s: float = param(
+        0.08,
+        units="s",
+        ge=0,
+        lt=1,
+        doc="real time: least time from a state to its command's effect",
+    )
 
 
 def load_node_config(config_dir: str | Path | None = None) -> FlightNodeConfig:

@@ -47,6 +47,7 @@ class SimNode:
         self.status = mav.TANDEM_SIM_STATUS_WAITING
         self.rejected_commands = 0
         self.stale_commands = 0
+        self.late_commands = 0  # real time: commands that arrived after their time_usec
         self._stop = threading.Event()
         self._commands: queue.Queue = queue.Queue()
         self._last_heartbeat = 0.0
@@ -192,34 +193,47 @@ class SimNode:
             waited_since = last_publish = time.monotonic()
 
     def _run_realtime(self) -> None:
-        """Wall-clock pacing in slices of REALTIME_SLICE_S: a command takes effect at the next
-        slice (<= 5 ms late); the state goes out every ``1 / state_rate_hz``."""
+        """Wall-clock pacing in slices of REALTIME_SLICE_S. A command takes effect at its
+        ``time_usec`` (sim time; held until then), or at once if that time has passed (counted
+        as late); the first armed command starts the physics at once. The state goes out
+        every ``1 / state_rate_hz``."""
         slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
         timeout = self.node_cfg.command_timeout_s
         next_wall = time.monotonic()
         last_command_wall = None
         warned = False
         slice_index = 0
+        pending: list[tuple[int, np.ndarray]] = []  # (apply time us, rotor speeds), by time
         while not self._stop.is_set():
             self._heartbeat_due()
-            latest = None
+            now_us = round(self.plant.state().time_s * 1e6)
             while True:
                 try:
-                    latest = self._commands.get_nowait()
+                    cmd = self._commands.get_nowait()
                 except queue.Empty:
                     break
-            if latest is not None and self.status != mav.TANDEM_SIM_STATUS_DIVERGED:
-                started = self.status != mav.TANDEM_SIM_STATUS_WAITING
-                omega = (
-                    self._rotor_speeds(latest) if (started or latest.mode & ARMED_FLAG) else None
-                )
-                if omega is not None:
-                    self.plant.set_rotor_speeds(omega)
-                    self.status = mav.TANDEM_SIM_STATUS_RUNNING
-                    last_command_wall = time.monotonic()
-                    if warned:
-                        self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: commands back")
-                        warned = False
+                if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
+                    continue
+                if self.status == mav.TANDEM_SIM_STATUS_WAITING and not cmd.mode & ARMED_FLAG:
+                    continue
+                omega = self._rotor_speeds(cmd)
+                if omega is None:
+                    continue
+                last_command_wall = time.monotonic()
+                if self.status == mav.TANDEM_SIM_STATUS_WAITING:
+                    pending = [(now_us, omega)]  # the first armed command starts the physics
+                else:
+                    pending.append((cmd.time_usec, omega))
+                    pending.sort(key=lambda c: c[0])
+                if warned:
+                    self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: commands back")
+                    warned = False
+            while pending and pending[0][0] <= now_us:
+                apply_us, omega = pending.pop(0)
+                if apply_us < now_us:
+                    self.late_commands += 1
+                self.plant.set_rotor_speeds(omega)
+                self.status = mav.TANDEM_SIM_STATUS_RUNNING
             if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
                 quiet = last_command_wall and time.monotonic() - last_command_wall > timeout
                 if quiet and not warned:

@@ -128,9 +128,8 @@ def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
 def test_realtime_flight_meets_every_deadline(cfg, tmp_path):
     """`up --realtime`: wall-clock pacing, a schedule-anchored 5 Hz timer, 30 s of flight.
 
-    The spiral is flown at T = 30 s: tracking at T = 20 s is near the cable-band limit and
-    real-time latency jitter on a loaded 2-core machine can tip it over (docs/BENCHMARKS.md);
-    this test is about the deadlines and the latency figures.
+    Commands are stamped with the sim time they take effect at, so the flight tracks as in
+    lockstep as long as every command arrives within its lead.
     """
     up = subprocess.Popen(
         [
@@ -148,7 +147,7 @@ def test_realtime_flight_meets_every_deadline(cfg, tmp_path):
     )
     try:
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
-        fly = gcs(cfg, "fly", "spiral", "--period", "30", "--json", timeout=120)
+        fly = gcs(cfg, "fly", "spiral", "--json", timeout=120)
         assert fly.returncode == 0, fly.stderr
         s = summary_of(fly)
         assert s["result"] == "completed"
@@ -156,6 +155,7 @@ def test_realtime_flight_meets_every_deadline(cfg, tmp_path):
         assert 0 < s["latency_ms"]["p50"] <= s["latency_ms"]["p99"] < 200
         assert s["wall_s"] >= 29.0  # paced by the wall clock
         assert s["ticks"] >= 145
+        assert s["rmse_clipped_last10_m"] <= 0.02
     finally:
         up.send_signal(signal.SIGTERM)
         _, err = up.communicate(timeout=30)
