@@ -46,7 +46,7 @@ if ! podman image exists "$BASE_IMAGE"; then
     trap 'rm -rf "$root"' EXIT
     log "debootstrap bookworm into $root"
     debootstrap --variant=minbase --include=python3,python3-venv,python3-pip,ca-certificates \
-      bookworm "$root" http://deb.debian.org/debian >&2
+      bookworm "$root" >&2
     rm -rf "$root"/var/cache/apt/archives/*.deb "$root"/var/lib/apt/lists/*
     tar -C "$root" -cf "$BASE_TAR.part" .
     mv "$BASE_TAR.part" "$BASE_TAR"
