@@ -303,11 +303,11 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
     link.on_statustext = on_text
     session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
     session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
-    wall0 = time.monotonic()
     if args.controller:
         if _command(link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[args.controller]):
             raise UsageError(f"controller {args.controller} refused")
     recording = _announce_flight(session, args, traj, recorded) or recording
+    wall0 = time.monotonic()  # the flight's wall time runs from its start command
     hb = link.fc_heartbeat()
     if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
         code = _command(link, mav.MAV_CMD_MISSION_START, 0, 0)
