@@ -58,6 +58,15 @@ class SimNode:
     def _on_command(self, msg, key) -> None:
         self._commands.put(msg)
 
+    def _accepted(self, msg) -> np.ndarray | None:
+        """Rotor speeds (8,) rad/s a command asks for, or None when it is to be ignored:
+        after divergence, disarmed before the physics started, or unusable (counted)."""
+        if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
+            return None
+        if self.status == mav.TANDEM_SIM_STATUS_WAITING and not msg.mode & ARMED_FLAG:
+            return None
+        return self._rotor_speeds(msg)
+
     def _rotor_speeds(self, msg) -> np.ndarray | None:
         """Rotor speeds (8,) rad/s from a command, or None (counted) if it is unusable."""
         controls = np.asarray(msg.controls[:8], dtype=float)
@@ -169,17 +178,12 @@ class SimNode:
             if cmd.time_usec != state_us:
                 self.stale_commands += 1
                 continue
-            if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
-                continue
-            if self.status == mav.TANDEM_SIM_STATUS_WAITING and not cmd.mode & ARMED_FLAG:
-                continue
-            omega = self._rotor_speeds(cmd)
+            omega = self._accepted(cmd)
             if omega is None:
                 continue
             if self.status == mav.TANDEM_SIM_STATUS_PAUSED:
                 self.statustext(mav.MAV_SEVERITY_NOTICE, f"sim: commands back at tick {self.tick}")
-            if self.status != mav.TANDEM_SIM_STATUS_DIVERGED:
-                self.status = mav.TANDEM_SIM_STATUS_RUNNING
+            self.status = mav.TANDEM_SIM_STATUS_RUNNING
             if wall_start is None:
                 wall_start = time.monotonic()
             self._integrate(omega, period)
@@ -212,11 +216,7 @@ class SimNode:
                     cmd = self._commands.get_nowait()
                 except queue.Empty:
                     break
-                if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
-                    continue
-                if self.status == mav.TANDEM_SIM_STATUS_WAITING and not cmd.mode & ARMED_FLAG:
-                    continue
-                omega = self._rotor_speeds(cmd)
+                omega = self._accepted(cmd)
                 if omega is None:
                     continue
                 last_command_wall = time.monotonic()

@@ -8,31 +8,15 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 from common.bounds import load_bounds
-from messages.config import free_local_endpoint
-
-ROOT = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
-
-
-def make_config(tmp: Path) -> Path:
-    cfg = tmp / "config"
-    shutil.copytree(ROOT / "config", cfg)
-    text = (cfg / "bus.toml").read_text()
-    for role in ("simulator", "flight", "ground", "recorder"):
-        text, n = re.subn(rf'(?m)^{role} = ".*"$', f'{role} = "{free_local_endpoint()}"', text)
-        assert n == 1
-    (cfg / "bus.toml").write_text(text)
-    return cfg
+from tests.sil import BIN, make_config_dir
 
 
 def test_compare_mpc_holds_the_bounds_where_lqr_fails(tmp_path):
-    cfg = make_config(tmp_path)
+    cfg = make_config_dir(tmp_path)
     out = tmp_path / "cmp"
     result = subprocess.run(
         [str(BIN / "tandem-gcs"), "compare", "--config", str(cfg), "--out", str(out)]

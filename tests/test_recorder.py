@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -25,23 +24,9 @@ from ground.rrd_reader import read_recording
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
-from messages.config import free_local_endpoint, load_bus_config
+from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
-
-ROOT = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
-
-
-def make_config(tmp: Path) -> Path:
-    """config/ copied with every [nodes] endpoint on a free loopback port."""
-    cfg = tmp / "config"
-    shutil.copytree(ROOT / "config", cfg)
-    text = (cfg / "bus.toml").read_text()
-    for role in ("simulator", "flight", "ground", "recorder"):
-        text, n = re.subn(rf'(?m)^{role} = ".*"$', f'{role} = "{free_local_endpoint()}"', text)
-        assert n == 1
-    (cfg / "bus.toml").write_text(text)
-    return cfg
+from tests.sil import BIN, make_config_dir
 
 
 def start(cfg: Path, cwd: Path, *argv: str, log: str) -> subprocess.Popen:
@@ -134,7 +119,7 @@ def test_announcement_round_trip():
 
 
 def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
-    cfg = make_config(tmp_path)
+    cfg = make_config_dir(tmp_path)
     up = start(cfg, tmp_path, "tandem-gcs", "up", "--start-timeout", "60", log="up")
     tap = Tap(cfg)
     try:
@@ -186,7 +171,7 @@ def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
 
 
 def test_sigterm_mid_flight_leaves_a_complete_file(tmp_path):
-    cfg = make_config(tmp_path)
+    cfg = make_config_dir(tmp_path)
     sim = start(cfg, tmp_path, "tandem-sim", "--speed", "1", log="sim")
     fc = start(cfg, tmp_path, "tandem-fc", "run", "--speed", "1", log="fc")
     recorder = start(

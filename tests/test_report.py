@@ -6,10 +6,8 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import struct
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,22 +15,9 @@ from matplotlib.image import imread
 
 from ground.report import FIG_DPI, FIG_SIZE_IN, FIGURES
 from ground.rrd_reader import read_recording
-from messages.config import free_local_endpoint
+from tests.sil import BIN, ROOT, make_config_dir
 
-ROOT = Path(__file__).resolve().parent.parent
-BIN = Path(sys.executable).parent
 SKIP = {"wall_s", "recording"}  # wall clock and file name are not flight numbers
-
-
-def make_config(tmp: Path) -> Path:
-    cfg = tmp / "config"
-    shutil.copytree(ROOT / "config", cfg)
-    text = (cfg / "bus.toml").read_text()
-    for role in ("simulator", "flight", "ground", "recorder"):
-        text, n = re.subn(rf'(?m)^{role} = ".*"$', f'{role} = "{free_local_endpoint()}"', text)
-        assert n == 1
-    (cfg / "bus.toml").write_text(text)
-    return cfg
 
 
 def gcs(cfg: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess:
@@ -65,7 +50,7 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
-    cfg = make_config(tmp_path)
+    cfg = make_config_dir(tmp_path)
     demo = gcs(cfg, tmp_path, "demo", "--json", "--log-dir", str(tmp_path / "logs"))
     assert demo.returncode == 0, demo.stderr
     live = json.loads(demo.stdout)

@@ -209,14 +209,20 @@ def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
         assert "paused" in sim.log()
         paused_tick = max(m.tick for m in tap.of("TANDEM_SIM_STATE"))
         fly.kill()
+        beats_before = len(tap.of("HEARTBEAT"))
         fc2 = Node("fc2", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
-        time.sleep(1.5)
-        fc_beats = [
-            m for m in tap.of("HEARTBEAT") if m.get_srcSystem() == 1 and m.get_srcComponent() == 1
-        ]
-        assert fc_beats[-1].custom_mode == mav.TANDEM_MODE_STANDBY
-        assert not fc_beats[-1].base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+
+        def fc2_beats():  # the tap's session re-connects to the new fc's port by itself
+            return [
+                m
+                for m in tap.of("HEARTBEAT")[beats_before:]
+                if (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
+            ]
+
+        assert tap.wait_for(lambda: len(fc2_beats()) >= 2, 30)
+        assert all(m.custom_mode == mav.TANDEM_MODE_STANDBY for m in fc2_beats())
+        assert not any(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED for m in fc2_beats())
         # in STANDBY the new controller sends nothing: the sim stays paused
         assert max(m.tick for m in tap.of("TANDEM_SIM_STATE")) == paused_tick
         assert gcs(cfg, "arm").returncode == 0
