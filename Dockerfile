@@ -49,5 +49,5 @@ COPY config /etc/tandem
 USER tandem
 WORKDIR /data
 # Compile the numba kernels into the image (NUMBA_CACHE_DIR): nodes start without a JIT stall.
-RUN python -c "from common.timing import load_timing; from common.vehicle import load_vehicle; from flight.linearize import discrete_model; from sim.config import load_sim_config; from sim.plant import Plant; v = load_vehicle(); dt = load_timing().control_period_s; Plant(v, load_sim_config()).advance(dt); discrete_model(v, dt)"
+RUN python -c "from common.timing import load_timing; from common.vehicle import load_vehicle; from flight.linearize import discrete_model; from sim.config import load_sim_config; from sim.plant import Plant; v = load_vehicle(); dt = load_timing().control_period_s; Plant(v, load_sim_config()).advance(dt); dm = discrete_model(v, dt); from flight.model import PaperModel; PaperModel(v).simulate(dm.trim.x, dm.trim.u, dt)"
 CMD ["tandem-gcs", "--help"]

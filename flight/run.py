@@ -44,6 +44,8 @@ def run(args) -> int:
         h = duration_s / steps
         return model.simulate(x, u, steps * h, h)
 
+    predict(dm.trim.x, dm.trim.u, PREDICTION_STEP_S)  # compile / load the kernel before flying
+
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
         node = FlightNode(
             laws,

@@ -4,9 +4,9 @@ In a temporary copy of the project: ``.ci/podman-setup.sh`` (podman, runc, deboo
 image), ``podman build`` of the Dockerfile from that base, ``podman-compose up -d`` of
 router, sim, fc, recorder, the nodes' healthchecks, a short spiral flown by the ``gcs``
 service, ``podman-compose down``; then the recording in ./recordings must pass
-``rerun rrd verify`` and hold the flight. Lockstep (TANDEM_MODE=lockstep): the machine's
-2 shared cores make a real-time flight a load test, not a deployment test. Containers,
-network and the image are removed afterwards; the cached base image stays.
+``rerun rrd verify`` and hold the flight. The stack runs as users get it: real time, the
+compose default. Containers, network and the image are removed afterwards; the cached base
+image stays.
 """
 
 from __future__ import annotations
@@ -97,7 +97,8 @@ def flown(tmp_path_factory):
     os.chown(recordings, 1000, 1000)  # the image's user (compose: TANDEM_UID/TANDEM_GID)
     name = f"tandemtest{os.getpid()}"
     image = f"localhost/tandem-test:{os.getpid()}"
-    env.update(TANDEM_IMAGE=image, TANDEM_ROUTER_PORT=str(free_port()), TANDEM_MODE="lockstep")
+    env.update(TANDEM_IMAGE=image, TANDEM_ROUTER_PORT=str(free_port()))
+    env.pop("TANDEM_MODE", None)  # the compose default: real time
     secret = ["--secret", f"id=pipca,src={CA_BUNDLE}"] if CA_BUNDLE.is_file() else []
     compose = ["podman-compose", "-p", name]
     try:
@@ -130,6 +131,8 @@ def test_flight_completes_through_the_containers(flown):
     assert summary["trajectory"] == "spiral"
     assert summary["sim_s"] == pytest.approx(FLIGHT_S, abs=0.5)
     assert summary["ticks"] >= 0.9 * FLIGHT_S / 0.2
+    assert summary["wall_s"] >= FLIGHT_S - 0.5  # real time: paced by the wall clock
+    assert summary["max_violation"]["x_m"] <= 0.005
 
 
 def test_recording_verifies_and_holds_the_flight(flown):
