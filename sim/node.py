@@ -232,6 +232,13 @@ class SimNode:
                 apply_us, omega = pending.pop(0)
                 if apply_us < now_us:
                     self.late_commands += 1
+                    if self.late_commands in (1, 10) or self.late_commands % 100 == 0:
+                        self.statustext(
+                            mav.MAV_SEVERITY_WARNING,
+                            f"sim: command for t={apply_us * 1e-6:.2f}s came "
+                            f"{(now_us - apply_us) * 1e-3:.0f} ms late "
+                            f"({self.late_commands} late so far)",
+                        )
                 self.plant.set_rotor_speeds(omega)
                 self.status = mav.TANDEM_SIM_STATUS_RUNNING
             if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
