@@ -647,8 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
     u = sub.add_parser(
         "up",
         parents=[common, stack_common],
-        help="start tandem-sim and tandem-fc; Ctrl-C stops them all",
-        description="start tandem-sim and tandem-fc; Ctrl-C stops them all",
+        help="start tandem-sim, tandem-fc and the recorder; Ctrl-C stops them all",
+        description="start tandem-sim, tandem-fc and the recorder; Ctrl-C stops them all",
         epilog="examples:\n  tandem-gcs up\n  tandem-gcs up --realtime\n",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
