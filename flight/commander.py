@@ -104,11 +104,13 @@ class Commander:
         self.reference_start_s = t_s
         return ACCEPTED
 
-    def set_mission(self, mission: MissionReference) -> None:
-        """Replace the stored mission (only called once an upload was fully accepted)."""
-        self.mission = mission
+    def set_mission(self, mission: MissionReference, t_s: float) -> None:
+        """Replace the stored mission (only called once an upload was fully accepted).
+
+        A running mission is gone with it: the vehicle holds where its reference was."""
         if self.mode == Mode.MISSION:
-            self.mode = Mode.HOLD  # the running mission is gone; hold where it was
+            self._hold(self._current_reference_position(None, t_s), t_s)
+        self.mission = mission
 
     # -------------------------------------------------------------------- ticks
     def reference_sample(self, t_s: float):

@@ -16,6 +16,7 @@ in flight), so a restarted controller never overrides a vehicle it has not armed
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -48,6 +49,7 @@ QP_STATUS_IDS = {
     "fallback_trim": mav.TANDEM_QP_STATUS_FALLBACK_TRIM,
 }
 FORCE_DISARM_MAGIC = 21196  # MAVLink's param2 for a forced disarm
+POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask bits: ignore x, y, z
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 
 
@@ -105,6 +107,7 @@ class FlightNode:
         self.answered_time_usec = None  # state time of the last actuator command sent
         self.last_gcs_heartbeat = None
         self._inbox: queue.Queue = queue.Queue()
+        self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
         self._text_id = 0
@@ -159,6 +162,15 @@ class FlightNode:
             self._housekeeping(now)
 
     def _dispatch(self, msg, t_rx: float) -> None:
+        """Handle one inbound message; a message that makes a handler fail is logged and
+        counted, never allowed to end the process."""
+        try:
+            self._handle(msg, t_rx)
+        except Exception:
+            self.rejected_messages += 1
+            LOG.exception("fc: %s rejected", msg.get_type())
+
+    def _handle(self, msg, t_rx: float) -> None:
         name = msg.get_type()
         if name == "TANDEM_SIM_STATE":
             self._on_state(msg, t_rx)
@@ -169,7 +181,7 @@ class FlightNode:
                 self.bus.publish(reply)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_position_target(msg)
-        elif name == "HEARTBEAT" and msg.get_srcSystem() == keys.GROUND_STATION.sysid:
+        elif name == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
             self.last_gcs_heartbeat = t_rx
             if self.failsafe & mav.TANDEM_FAILSAFE_GCS_LOST:
                 self.failsafe &= ~mav.TANDEM_FAILSAFE_GCS_LOST
@@ -220,15 +232,32 @@ class FlightNode:
         if self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
             self.failsafe &= ~mav.TANDEM_FAILSAFE_STATE_LOST
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
+        if (
+            self.commander.armed
+            and self.last_state is not None
+            and msg.sim_status == mav.TANDEM_SIM_STATUS_WAITING
+            and msg.time_usec < self.last_state[0].time_usec
+        ):
+            self.commander.disarm(force=True, airborne=False)
+            self._sent.clear()
+            self.u_applied = None
+            self.statustext(
+                mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed"
+            )
         if self.last_state is not None and msg.time_usec > self.last_state[0].time_usec:
             gap = (msg.time_usec - self.last_state[0].time_usec) * 1e-6
             self._state_interval_s = min(gap, self.timing.control_period_s)
         self.last_state = (msg, x, t_rx)
-        if self.timing.mode == "lockstep" and msg.time_usec != self.answered_time_usec:
+        if self.timing.mode != "lockstep":
+            return
+        if msg.time_usec != self.answered_time_usec:
             # A new state, or a re-published one that now needs an answer (armed since).
             if msg.time_usec != self.last_tick_time_usec or self.commander.armed:
                 deadline = t_rx + self.timing.control_period_s
                 self._control_tick(msg, x, t_rx, deadline)
+        elif msg.sim_status == mav.TANDEM_SIM_STATUS_PAUSED and self.commander.armed:
+            # our answer to this state was lost: the sim waits for it, send it again
+            self._publish_actuators(self._sent[-1][0], self._sent[-1][1])
 
     def _realtime_tick(self, deadline: float) -> None:
         if self.last_state is None:
@@ -253,6 +282,11 @@ class FlightNode:
             if apply_us < earliest:
                 apply_us += -(-(earliest - apply_us) // period_us) * period_us
                 self.missed_deadlines += 1
+                rephase = True
+            elif apply_us - earliest >= period_us + round(self._state_interval_s * 1e6):
+                # the sim fell behind the wall clock: the lead grew by a stall; take the
+                # earliest grid point again (it replaces the one held) and re-anchor
+                apply_us -= ((apply_us - earliest) // period_us) * period_us
                 rephase = True
             deadline = t_rx + (apply_us - msg.time_usec) * 1e-6
         self._control_tick(msg, x, t_rx, deadline, apply_us)
@@ -392,7 +426,7 @@ class FlightNode:
 
     # ---------------------------------------------------------------- commands
     def _mission_accepted(self, mission) -> None:
-        self.commander.set_mission(mission)
+        self.commander.set_mission(mission, self._sim_time_s())
         self.statustext(
             mav.MAV_SEVERITY_INFO,
             f"fc: mission accepted: {len(mission.times_s)} waypoints, {mission.duration_s:.1f}s",
@@ -415,10 +449,29 @@ class FlightNode:
     def _on_command(self, cmd) -> None:
         if cmd.target_system != self.me.sysid or cmd.target_component not in (0, self.me.compid):
             return
+        params = (
+            cmd.param1,
+            cmd.param2,
+            cmd.param3,
+            cmd.param4,
+            cmd.param5,
+            cmd.param6,
+            cmd.param7,
+        )
+        if not all(math.isfinite(p) for p in params):
+            self._ack(cmd, mav.MAV_RESULT_DENIED, "command with non-finite parameters refused")
+            return
         t_s, payload = self._sim_time_s(), self._payload_position()
         mode_before, armed_before = self.commander.mode, self.commander.armed
         if cmd.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if cmd.param1 >= 0.5:
+                if self.last_state is None or self.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+                    self._ack(
+                        cmd,
+                        mav.MAV_RESULT_TEMPORARILY_REJECTED,
+                        "arming needs a live, undiverged simulator state",
+                    )
+                    return
                 verdict = self.commander.arm(payload, t_s)
                 if verdict.accepted:
                     self.motors_off_output = False
@@ -465,7 +518,13 @@ class FlightNode:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {self.commander.mode.name} ({armed})")
 
     def _on_position_target(self, msg) -> None:
-        if msg.target_system != self.me.sysid:
+        if msg.target_system != self.me.sysid or msg.target_component not in (0, self.me.compid):
+            return
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
+            self.statustext(
+                mav.MAV_SEVERITY_WARNING,
+                "fc: only absolute MAV_FRAME_LOCAL_NED position setpoints are supported",
+            )
             return
         target = ned_to_zup([msg.x, msg.y, msg.z])
         verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())

@@ -24,6 +24,8 @@ class MissionReference:
         n = len(self.times_s)
         if n < 1 or self.positions_m.shape[0] != n or self.velocities_m_s.shape[0] != n:
             raise ValueError("a mission needs n >= 1 waypoints with a position and velocity each")
+        if not np.all(np.isfinite(self.times_s)):
+            raise ValueError("waypoint times must be finite")
         if n > 1 and np.any(np.diff(self.times_s) <= 0):
             raise ValueError("waypoint times must increase strictly")
         if not (np.all(np.isfinite(self.positions_m)) and np.all(np.isfinite(self.velocities_m_s))):

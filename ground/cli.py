@@ -19,6 +19,7 @@ import numpy as np
 
 from common.bounds import load_bounds
 from common.config import ConfigError
+from common.timing import load_timing
 from ground import launcher
 from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from ground.csv_mission import CsvError, load_waypoints_csv
@@ -218,9 +219,13 @@ def cmd_goto(args) -> int:
 def build_trajectory(args):
     """The trajectory named by ``fly``'s subcommand, before blending."""
     kind = args.trajectory
+    if not args.no_blend and kind != "line":
+        _positive(args, "blend")
     try:
         if kind == "spiral":
             _positive(args, "radius", "period", "duration")
+            if not np.isfinite(args.climb):
+                raise UsageError(f"--climb must be a finite number, got {args.climb}")
             return Spiral(args.radius, args.period, args.climb, args.duration)
         if kind == "figure8":
             _positive(args, "size", "period", "duration")
@@ -256,6 +261,12 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
         traj = Line(tuple(start), (args.x, args.y, args.z), args.speed)
     elif not args.no_blend:
         traj = Blended(traj, tuple(start), blend_s=args.blend)
+    min_mission_s = 2 * load_timing(args.config).control_period_s  # ends before a tick else
+    if traj.duration_s < min_mission_s:
+        raise UsageError(
+            f"the trajectory lasts {traj.duration_s:.3g} s: missions last >= {min_mission_s} s "
+            "(two control periods)"
+        )
     times = np.arange(0.0, traj.duration_s + 1e-9, WAYPOINT_SPACING_S)
     if times[-1] < traj.duration_s - 1e-9:
         times = np.append(times, traj.duration_s)

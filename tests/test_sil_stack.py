@@ -184,12 +184,28 @@ def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
         assert gcs(cfg, "hold").returncode == 0
         disarm = gcs(cfg, "disarm")
         assert disarm.returncode == 1 and "refused: DENIED" in disarm.stderr
+        # garbage parameters are refused, never fatal
+        tap = Tap(cfg, ["COMMAND_ACK"])
+        try:
+            for command, params in (
+                (mav.MAV_CMD_DO_SET_MODE, (1.0, float("nan"))),
+                (mav.MAV_CMD_COMPONENT_ARM_DISARM, (float("inf"), 0.0)),
+                (mav.MAV_CMD_TANDEM_SET_CONTROLLER, (float("nan"),)),
+            ):
+                p = list(params) + [0.0] * (7 - len(params))
+                tap.bus.publish(mav.MAVLink_command_long_message(1, 1, command, 0, *p))
+            assert tap.wait_for(lambda: len(tap.of("COMMAND_ACK")) >= 3, 10)
+            assert {a.result for a in tap.of("COMMAND_ACK")} == {mav.MAV_RESULT_DENIED}
+        finally:
+            tap.close()
+        assert fc.alive() and gcs(cfg, "status").returncode == 0
     finally:
         assert sim.stop() == 0 and fc.stop() == 0
 
 
 def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
     sim, fc = start_nodes(cfg, tmp_path, ["--speed", "1"])
+    nodes = []  # started in the test, stopped whatever happens
     tap = Tap(cfg, ["TANDEM_SIM_STATE", "HEARTBEAT", "STATUSTEXT"])
     fly = subprocess.Popen(
         [str(BIN / "tandem-gcs"), "fly", "spiral", "--config", str(cfg), "--json"],
@@ -211,6 +227,7 @@ def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
         fly.kill()
         beats_before = len(tap.of("HEARTBEAT"))
         fc2 = Node("fc2", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
+        nodes.append(fc2)
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
 
         def fc2_beats():  # the tap's session re-connects to the new fc's port by itself
@@ -236,4 +253,31 @@ def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
     finally:
         fly.kill()
         tap.close()
+        for node in nodes:
+            node.stop()
         assert sim.stop() == 0
+
+
+def test_lockstep_recovers_lost_actuator_frames(tmp_path):
+    """5 % of the fc's HIL_ACTUATOR_CONTROLS frames dropped: the sim pauses on each loss and
+    the fc answers the re-published state again, so the flight still completes."""
+    cfg = make_config_dir(
+        tmp_path,
+        **{
+            "bus.toml": [
+                (r"^drop_fraction = .*$", "drop_fraction = 0.05"),
+                (r"^drop_seed = .*$", "drop_seed = 3"),
+                (r"^drop_names = .*$", 'drop_names = ["HIL_ACTUATOR_CONTROLS"]'),
+            ],
+            "sim.toml": [(r"^command_timeout_s = .*$", "command_timeout_s = 0.3")],
+        },
+    )
+    sim, fc = start_nodes(cfg, tmp_path)
+    try:
+        fly = gcs(cfg, "fly", "spiral", "--duration", "6", "--json")
+        assert fly.returncode == 0, fly.stderr
+        s = summary_of(fly)
+        assert s["result"] == "completed" and s["ticks"] == 30
+        assert "paused" in sim.log()  # frames really were lost
+    finally:
+        assert sim.stop() == 0 and fc.stop() == 0
