@@ -462,10 +462,13 @@ def start_stack(args, stack: launcher.Stack) -> None:
     )
 
 
-def wait_stack(session: Session, stack: launcher.Stack, timeout_s: float) -> None:
+def wait_stack(session: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
+    """Wait until every node's heartbeat is heard; ``stop`` (an Event) aborts the wait."""
     deadline = time.monotonic() + timeout_s
     for node in ("sim", "fc", "recorder"):
         while not session.link.alive(node):
+            if stop is not None and stop.is_set():
+                return
             if stack.dead():
                 raise NoLink(f"a node exited during start-up: {stack.dead()}")
             if time.monotonic() > deadline:
@@ -480,8 +483,9 @@ def cmd_up(args) -> int:
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
         with Session(args, heartbeat=False) as s:
-            wait_stack(s, stack, args.start_timeout)
-        eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
+            wait_stack(s, stack, args.start_timeout, stop)
+        if not stop.is_set():
+            eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
         while not stop.is_set():
             if stack.dead():
                 eprint(f"a node exited: {stack.dead()}; stopping the stack")

@@ -183,9 +183,10 @@ class SimNode:
                 continue
             if self.status == mav.TANDEM_SIM_STATUS_PAUSED:
                 self.statustext(mav.MAV_SEVERITY_NOTICE, f"sim: commands back at tick {self.tick}")
+                wall_start = None  # pace from here: no catching up for the pause
             self.status = mav.TANDEM_SIM_STATUS_RUNNING
             if wall_start is None:
-                wall_start = time.monotonic()
+                wall_start, sim_start_s = time.monotonic(), self.plant.state().time_s
             self._integrate(omega, period)
             self.tick += 1
             if self.timing.speed_factor > 0:
