@@ -131,8 +131,11 @@ class SimNode:
         )
 
     # --------------------------------------------------------------- stepping
-    def _integrate(self, omega: np.ndarray, duration_s: float) -> None:
-        self.plant.set_rotor_speeds(omega)
+    def _integrate(self, omega: np.ndarray | None, duration_s: float) -> None:
+        """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s``; a
+        divergence ends the flight with a report."""
+        if omega is not None:
+            self.plant.set_rotor_speeds(omega)
         divergence = self.plant.advance(duration_s)
         if divergence is not None:
             self.status = mav.TANDEM_SIM_STATUS_DIVERGED
@@ -250,13 +253,7 @@ class SimNode:
                         f"sim: no command for {timeout:.1f}s: holding last rotor speeds",
                     )
                     warned = True
-                divergence = self.plant.advance(REALTIME_SLICE_S)
-                if divergence is not None:
-                    self.status = mav.TANDEM_SIM_STATUS_DIVERGED
-                    self.statustext(
-                        mav.MAV_SEVERITY_CRITICAL,
-                        f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
-                    )
+                self._integrate(None, REALTIME_SLICE_S)
             slice_index += 1
             if slice_index % slices_per_state == 0:
                 if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
