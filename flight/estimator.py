@@ -1,9 +1,9 @@
 """Rigid-body truth (as the simulator publishes it) <-> the paper's 26-state.
 
 Pure numpy. World frame z up (the paper's). Quaternions are scalar-first
-``[w, x, y, z]``, body->world, as on the wire; the conversions are done by hand
-here (scipy's ``Rotation.from_quat`` would expect scalar-last unless told
-``scalar_first=True``). Euler angles are ZYX: ``R = Rz(psi) Ry(theta) Rx(phi)``;
+``[w, x, y, z]``, body->world, as on the wire; the angles come from the wire's own
+geometry (``messages.state.cable_angles`` / ``euler_zyx``, by hand: scipy's
+``Rotation.from_quat`` would expect scalar-last). Euler angles are ZYX: ``R = Rz(psi) Ry(theta) Rx(phi)``;
 body rates ``Omega = W(phi, theta) d(eta)/dt`` (paper eq. 1).
 
 Cable angles come from the cable direction ``rho = (xi_Q - xi_P) / |xi_Q - xi_P|``:
@@ -17,6 +17,7 @@ import numpy as np
 
 from common.vehicle import load_vehicle
 from flight.model import QUAD_Q_OFFSET, X_PAYLOAD_POS, X_PAYLOAD_VEL, join_state, split_state
+from messages.state import cable_angles, euler_zyx
 
 
 def paper_state(
@@ -36,19 +37,20 @@ def paper_state(
     q = np.zeros(13)
     qd = np.zeros(13)
     q[0:3], qd[0:3] = p, v
+    alphas, betas = cable_angles(quad_pos, p)
+    eulers = euler_zyx(quats)
     for k, o in enumerate(QUAD_Q_OFFSET):
         d = quad_pos[k] - p
         length = np.linalg.norm(d)
         rho = d / length
-        beta = np.arcsin(np.clip(-rho[0], -1.0, 1.0))
-        alpha = np.arctan2(rho[2], -rho[1])
+        alpha, beta = alphas[k], betas[k]
         v_rel = quad_vel[k] - v
         rho_dot = (v_rel - rho * (rho @ v_rel)) / length
         r_a, r_b = _cable_partials(alpha, beta)
         q[o], q[o + 1] = alpha, beta
         qd[o] = (r_a @ rho_dot) / np.cos(beta) ** 2
         qd[o + 1] = r_b @ rho_dot
-        phi, theta, psi = _euler_zyx(quats[k])
+        phi, theta, psi = eulers[k]
         q[o + 2 : o + 5] = phi, theta, psi
         qd[o + 2 : o + 5] = _euler_rates(phi, theta, rates[k])
     return join_state(q, qd)
@@ -84,20 +86,6 @@ def _cable_partials(alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
     """d rho / d alpha and d rho / d beta (3,) each; orthogonal, norms cos(beta) and 1."""
     sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
     return np.array([0.0, sa * cb, ca * cb]), np.array([-cb, ca * sb, -sa * sb])
-
-
-def _euler_zyx(quat_wxyz: np.ndarray) -> tuple[float, float, float]:
-    """(phi, theta, psi) rad of a scalar-first body->world quaternion (normalized here)."""
-    w, x, y, z = quat_wxyz / np.linalg.norm(quat_wxyz)
-    r20 = 2.0 * (x * z - w * y)
-    r21 = 2.0 * (y * z + w * x)
-    r22 = 1.0 - 2.0 * (x * x + y * y)
-    r10 = 2.0 * (x * y + w * z)
-    r00 = 1.0 - 2.0 * (y * y + z * z)
-    phi = np.arctan2(r21, r22)
-    theta = np.arcsin(np.clip(-r20, -1.0, 1.0))
-    psi = np.arctan2(r10, r00)
-    return float(phi), float(theta), float(psi)
 
 
 def _quat_zyx(phi: float, theta: float, psi: float) -> np.ndarray:

@@ -28,6 +28,7 @@ from flight.estimator import paper_state
 from flight.horizon import reference_horizon
 from flight.mission_server import MissionServer
 from messages import keys
+from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup
 from messages.statustext import statustext_messages
@@ -42,7 +43,6 @@ INBOUND = [
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
-CONTROLLER_IDS = {"mpc": mav.TANDEM_CONTROLLER_MPC, "lqr": mav.TANDEM_CONTROLLER_LQR}
 QP_STATUS_IDS = {
     "solved": mav.TANDEM_QP_STATUS_SOLVED,
     "fallback_shifted": mav.TANDEM_QP_STATUS_FALLBACK_SHIFTED,
@@ -150,8 +150,7 @@ class FlightNode:
                 pass
             now = time.monotonic()
             if realtime and now >= next_tick:
-                deadline = next_tick + period
-                self._realtime_tick(deadline)
+                self._realtime_tick()
                 next_tick += period
                 if self._rephase_at is not None:
                     next_tick, self._rephase_at = self._rephase_at, None
@@ -241,9 +240,7 @@ class FlightNode:
             self.commander.disarm(force=True, airborne=False)
             self._sent.clear()
             self.u_applied = None
-            self.statustext(
-                mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed"
-            )
+            self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
         if self.last_state is not None and msg.time_usec > self.last_state[0].time_usec:
             gap = (msg.time_usec - self.last_state[0].time_usec) * 1e-6
             self._state_interval_s = min(gap, self.timing.control_period_s)
@@ -259,7 +256,7 @@ class FlightNode:
             # our answer to this state was lost: the sim waits for it, send it again
             self._publish_actuators(self._sent[-1][0], self._sent[-1][1])
 
-    def _realtime_tick(self, deadline: float) -> None:
+    def _realtime_tick(self) -> None:
         if self.last_state is None:
             return
         msg, x, t_rx = self.last_state

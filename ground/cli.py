@@ -24,12 +24,13 @@ from ground import launcher
 from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.link import MISSION_RESULT_NAMES, GroundLink, LinkError
-from ground.summary import FlightSamples, finite_or_none, summarize
+from ground.summary import FlightSamples, clean_summary, summarize
 from ground.trajectories import Blended, Figure8, Line, Spiral
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
+from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
 from messages.mission import encode_waypoints
@@ -41,7 +42,6 @@ WAYPOINT_SPACING_S = 0.1
 CONNECT_TIMEOUT_S = 5.0
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
-CONTROLLER_IDS = {"mpc": mav.TANDEM_CONTROLLER_MPC, "lqr": mav.TANDEM_CONTROLLER_LQR}
 FORCE_DISARM_MAGIC = 21196
 
 EXAMPLES = """examples:
@@ -392,8 +392,7 @@ def _controller_name(link: GroundLink) -> str:
 
 
 def print_summary(summary: dict, as_json: bool) -> None:
-    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
-    clean = {k: finite_or_none(v) for k, v in clean.items()}
+    clean = clean_summary(summary)
     if as_json:
         print(json.dumps(clean, allow_nan=False))
         return

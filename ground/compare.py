@@ -27,9 +27,9 @@ from ground.report import (
     ax_path3d,
     ax_position,
     ax_rotors,
-    clean_summary,
     load_flight,
 )
+from ground.summary import clean_summary
 
 CONTROLLERS = ("mpc", "lqr")
 TRAJECTORIES = {"spiral": ["--no-blend"], "figure8": []}  # step start / blend-in

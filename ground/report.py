@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 
 from common.bounds import StateBounds
 from ground.rrd_reader import Recording, read_recording
-from ground.summary import FlightSamples, finite_or_none, summarize
+from ground.summary import FlightSamples, clean_summary, summarize
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.state import cable_angles, euler_zyx
@@ -300,12 +300,6 @@ def write_figures(d: FlightData, out_dir: str | Path) -> dict[str, Path]:
         ax_euler(axes[q], d, q)
     paths["euler"] = _save(fig, out / "euler.png")
     return paths
-
-
-def clean_summary(summary: dict) -> dict:
-    """JSON-safe copy (NaN -> None), as ``fly --json`` prints it."""
-    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
-    return {k: finite_or_none(v) for k, v in clean.items()}
 
 
 def run_report(args) -> int:

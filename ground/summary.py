@@ -7,6 +7,7 @@ function serves live flights (samples from the bus) and recordings (samples read
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -107,8 +108,10 @@ def summarize(samples: FlightSamples, bounds: StateBounds, duration_s: float) ->
     }
 
 
-def finite_or_none(value):
-    """JSON-safe number: NaN/inf become None."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+def clean_summary(summary: dict) -> dict:
+    """JSON-safe copy of a summary (numpy numbers as floats, NaN and inf as None), as
+    ``fly --json`` prints it."""
+    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
+    return {
+        k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in clean.items()
+    }

@@ -23,6 +23,9 @@ TANDEM_COMMAND_IDS = (
 MESSAGE_NAMES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
 """Every message name the dialect knows (common.xml's and ours)."""
 
+CONTROLLER_IDS = {"mpc": mavlink.TANDEM_CONTROLLER_MPC, "lqr": mavlink.TANDEM_CONTROLLER_LQR}
+"""Control-law names (CLI, config) -> TANDEM_CONTROLLER values (wire)."""
+
 PRED_POINTS = 16
 """Capacity of TANDEM_CONTROLLER_STATUS.pred_x/y/z: horizon N <= PRED_POINTS - 1."""
 

@@ -56,8 +56,10 @@ def cable_angles(quad_pos, payload_pos) -> tuple[np.ndarray, np.ndarray]:
 
 
 def euler_zyx(q_wxyz) -> np.ndarray:
-    """(phi, theta, psi) (..., 3) rad of scalar-first unit quaternions (..., 4)."""
+    """(phi, theta, psi) (..., 3) rad of scalar-first quaternions (..., 4), normalized here
+    (float32 on the wire is unit only to ~1e-7)."""
     q = np.asarray(q_wxyz, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     phi = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
