@@ -6,7 +6,7 @@ constraint is |d_k| <= L_r. A taut cable pulls quad k by -lam_k d_k and the payl
 and the re-taut impulse (velocity level) come from the same 2x2 linear complementarity
 problem  lam >= 0,  w = b - A lam <= 0,  lam . w = 0,  where A = J M^-1 J^T is the
 (symmetric positive definite) effective inverse mass of the cables:
-A_kk = |d_k|^2 (1/m_Q + 1/m_P),  A_12 = d_1 . d_2 / m_P.
+A_kk = |d_k|^2 (1/m_Qk + 1/m_P),  A_12 = d_1 . d_2 / m_P (quads of masses m_Q1, m_Q2).
 Being a P-matrix problem, exactly one of the four active sets solves it.
 """
 
@@ -17,21 +17,20 @@ from numba import njit
 
 
 @njit(cache=True)
-def cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, m_quad, m_payload):
+def cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, m_quad1, m_quad2, m_payload):
     """(A_11, A_12, A_22) for cable vectors d_1, d_2 (m) and masses (kg)."""
-    inv_mass = 1.0 / m_quad + 1.0 / m_payload
     return (
-        (d0x * d0x + d0y * d0y + d0z * d0z) * inv_mass,
+        (d0x * d0x + d0y * d0y + d0z * d0z) * (1.0 / m_quad1 + 1.0 / m_payload),
         (d0x * d1x + d0y * d1y + d0z * d1z) / m_payload,
-        (d1x * d1x + d1y * d1y + d1z * d1z) * inv_mass,
+        (d1x * d1x + d1y * d1y + d1z * d1z) * (1.0 / m_quad2 + 1.0 / m_payload),
     )
 
 
 @njit(cache=True)
-def cable_matrix(d, m_quad, m_payload):
+def cable_matrix(d, m_quad1, m_quad2, m_payload):
     """A = J M^-1 J^T (2,2) for cable vectors ``d`` (2,3) m, masses kg."""
     a00, a01, a11 = cable_matrix_entries(
-        d[0, 0], d[0, 1], d[0, 2], d[1, 0], d[1, 1], d[1, 2], m_quad, m_payload
+        d[0, 0], d[0, 1], d[0, 2], d[1, 0], d[1, 1], d[1, 2], m_quad1, m_quad2, m_payload
     )
     out = np.empty((2, 2))
     out[0, 0] = a00
@@ -67,7 +66,7 @@ def solve_lcp2(a00, a01, a11, b0, b1, allow0, allow1):
 
 
 @njit(cache=True)
-def retaut_impulse(x, taut, m_quad, m_payload, pos, vel, lam):
+def retaut_impulse(x, taut, m_quad1, m_quad2, m_payload, pos, vel, lam):
     """Apply the inelastic cable impulse in place to state ``x`` for the ``taut`` (2,) cables.
 
     ``pos``/``vel`` give the start index of the 3-vectors [quad 1, quad 2, payload] in x;
@@ -84,10 +83,11 @@ def retaut_impulse(x, taut, m_quad, m_payload, pos, vel, lam):
             d[k, i] = x[pos[k] + i] - x[pos[2] + i]
             rate += d[k, i] * (x[vel[k] + i] - x[vel[2] + i])
         b[k] = rate
-    a = cable_matrix(d, m_quad, m_payload)
+    a = cable_matrix(d, m_quad1, m_quad2, m_payload)
+    m_quad = (m_quad1, m_quad2)
     lam[0], lam[1] = solve_lcp2(a[0, 0], a[0, 1], a[1, 1], b[0], b[1], taut[0], taut[1])
     for k in range(2):
         for i in range(3):
             impulse = lam[k] * d[k, i]
-            x[vel[k] + i] -= impulse / m_quad
+            x[vel[k] + i] -= impulse / m_quad[k]
             x[vel[2] + i] += impulse / m_payload

@@ -1,6 +1,8 @@
 """Simulator configuration: ``config/sim.toml`` loaded into frozen dataclasses.
 
-Tables: ``physics`` (integration rate, motor lag, cable drift stabilization),
+Tables: ``plant`` (multiplicative factors on vehicle.toml's parameters: the vehicle this
+simulator integrates, which the flight controller never reads), ``physics`` (integration
+rate, motor lag, cable drift stabilization),
 ``initial`` (payload position and cable angles of the trim pose), ``divergence``
 (limits that end a run), ``disturbances`` (wind, gusts, published-state noise; all
 off by default) and ``node`` (the process shell's clock and rates). Errors name the
@@ -9,6 +11,7 @@ file and the dotted field (see :mod:`common.config`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +20,66 @@ import numpy as np
 from common.config import default_config_dir, load_config, param
 
 Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PlantParameters:
+    """The physical constants the simulator integrates (vehicle.toml times [plant]); SI."""
+
+    quad_mass: tuple[float, float]  # kg, quad 1, quad 2
+    payload_mass: float  # kg
+    inertia: Vec3  # kg m^2, (I_xx, I_yy, I_zz) of each quad (body axes)
+    gravity: float  # m/s^2, along -z
+    arm_length: float  # m, hub to rotor centre
+    cable_length: float  # m, both cables
+    thrust_coefficient: float  # N/(rad/s)^2, k_F
+    horizontal_coefficient: float  # N/(rad/s)^2, k_M
+    rotor_speed_min: float  # rad/s
+    rotor_speed_max: float  # rad/s
+
+    def as_dict(self) -> dict:
+        """JSON-ready {field: value} (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Multiplicative factors on vehicle.toml's parameters for the simulated vehicle (1 = nominal).
+
+    Only the simulator applies them; a robustness figure is "controller model (vehicle.toml)
+    flying plant (vehicle.toml x these factors)".
+    """
+
+    payload_mass: float = param(1.0, gt=0, doc="factor on payload_mass")
+    quad_mass: tuple[float, float] = param((1.0, 1.0), gt=0, doc="factors on quad_mass: [q1, q2]")
+    quad_inertia: Vec3 = param(
+        (1.0, 1.0, 1.0), gt=0, doc="factors on inertia_xx, inertia_yy, inertia_zz (both quads)"
+    )
+    cable_length: float = param(1.0, gt=0, doc="factor on cable_length (both cables)")
+    thrust_coefficient: float = param(1.0, gt=0, doc="factor on thrust_coefficient k_F")
+    moment_coefficient: float = param(1.0, gt=0, doc="factor on horizontal_coefficient k_M")
+
+    def parameters(self, vehicle) -> PlantParameters:
+        """The plant of VehicleParams ``vehicle`` scaled by these factors."""
+        v = vehicle
+        nominal_inertia = (v.inertia_xx, v.inertia_yy, v.inertia_zz)
+        return PlantParameters(
+            quad_mass=tuple(v.quad_mass * f for f in self.quad_mass),
+            payload_mass=v.payload_mass * self.payload_mass,
+            inertia=tuple(i * f for i, f in zip(nominal_inertia, self.quad_inertia, strict=True)),
+            gravity=v.gravity,
+            arm_length=v.arm_length,
+            cable_length=v.cable_length * self.cable_length,
+            thrust_coefficient=v.thrust_coefficient * self.thrust_coefficient,
+            horizontal_coefficient=v.horizontal_coefficient * self.moment_coefficient,
+            rotor_speed_min=v.rotor_speed_min,
+            rotor_speed_max=v.rotor_speed_max,
+        )
+
+    @property
+    def nominal(self) -> bool:
+        """True when every factor is 1 (the plant is vehicle.toml)."""
+        return self == PlantConfig()
 
 
 @dataclass(frozen=True)
@@ -130,6 +193,7 @@ class SimConfig:
     divergence: DivergenceConfig = param()
     disturbances: DisturbanceConfig = param()
     node: NodeConfig = param()
+    plant: PlantConfig = param(PlantConfig(), doc="the simulated vehicle; absent = vehicle.toml")
 
 
 def cable_directions(alpha_deg, beta_deg) -> np.ndarray:

@@ -28,19 +28,17 @@ RETAUT_TOL_M = 1e-13  # event location: stop when the cable-length overshoot is 
 MAX_EVENTS_PER_STEP = 4
 
 
-def parameters(vehicle, physics) -> np.ndarray:
-    """The parameter vector (NP,) from VehicleParams and the physics config table."""
+def parameters(plant, physics) -> np.ndarray:
+    """The parameter vector (NP,) from sim.config.PlantParameters and the physics table."""
     p = np.zeros(L.NP)
-    p[L.M_QUAD] = vehicle.quad_mass
-    p[L.M_PAYLOAD] = vehicle.payload_mass
-    p[L.I_XX] = vehicle.inertia_xx
-    p[L.I_YY] = vehicle.inertia_yy
-    p[L.I_ZZ] = vehicle.inertia_zz
-    p[L.GRAVITY] = vehicle.gravity
-    p[L.ARM] = vehicle.arm_length
-    p[L.CABLE] = vehicle.cable_length
-    p[L.K_F] = vehicle.thrust_coefficient
-    p[L.K_M] = vehicle.horizontal_coefficient
+    p[L.M_QUAD[0]], p[L.M_QUAD[1]] = plant.quad_mass
+    p[L.M_PAYLOAD] = plant.payload_mass
+    p[L.I_XX], p[L.I_YY], p[L.I_ZZ] = plant.inertia
+    p[L.GRAVITY] = plant.gravity
+    p[L.ARM] = plant.arm_length
+    p[L.CABLE] = plant.cable_length
+    p[L.K_F] = plant.thrust_coefficient
+    p[L.K_M] = plant.horizontal_coefficient
     p[L.MOTOR_TAU] = physics.motor_time_constant_s
     p[L.DRIFT_VEL_GAIN] = physics.drift_velocity_gain_per_s
     p[L.DRIFT_POS_GAIN] = physics.drift_position_gain_per_s2
@@ -54,7 +52,6 @@ def derivative(x, cmd, p, ext, taut, dx, lam):
     x: state; cmd (8,) rotor commands rad/s; p (NP,); ext (NE,) world forces N;
     taut (2,) bool: cables that may carry tension.
     """
-    mq = p[L.M_QUAD]
     mp = p[L.M_PAYLOAD]
     g = p[L.GRAVITY]
     kf = p[L.K_F]
@@ -65,6 +62,7 @@ def derivative(x, cmd, p, ext, taut, dx, lam):
     izz = p[L.I_ZZ]
     tau = p[L.MOTOR_TAU]
     for k in range(2):
+        mq = p[L.M_QUAD[k]]
         q = L.QUAT[k]
         qw = x[q]
         qx = x[q + 1]
@@ -128,18 +126,20 @@ def derivative(x, cmd, p, ext, taut, dx, lam):
     d1z = x[L.POS[1] + 2] - x[pp + 2]
     b0 = _length_acceleration(x, dx, p, 0, d0x, d0y, d0z)
     b1 = _length_acceleration(x, dx, p, 1, d1x, d1y, d1z)
-    a00, a01, a11 = cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, mq, mp)
+    mq0 = p[L.M_QUAD[0]]
+    mq1 = p[L.M_QUAD[1]]
+    a00, a01, a11 = cable_matrix_entries(d0x, d0y, d0z, d1x, d1y, d1z, mq0, mq1, mp)
     l0, l1 = solve_lcp2(a00, a01, a11, b0, b1, taut[0], taut[1])
     lam[0] = l0
     lam[1] = l1
     v0 = L.VEL[0]
     v1 = L.VEL[1]
-    dx[v0] -= l0 * d0x / mq
-    dx[v0 + 1] -= l0 * d0y / mq
-    dx[v0 + 2] -= l0 * d0z / mq
-    dx[v1] -= l1 * d1x / mq
-    dx[v1 + 1] -= l1 * d1y / mq
-    dx[v1 + 2] -= l1 * d1z / mq
+    dx[v0] -= l0 * d0x / mq0
+    dx[v0 + 1] -= l0 * d0y / mq0
+    dx[v0 + 2] -= l0 * d0z / mq0
+    dx[v1] -= l1 * d1x / mq1
+    dx[v1 + 1] -= l1 * d1y / mq1
+    dx[v1 + 2] -= l1 * d1z / mq1
     dx[vp] += (l0 * d0x + l1 * d1x) / mp
     dx[vp + 1] += (l0 * d0y + l1 * d1y) / mp
     dx[vp + 2] += (l0 * d0z + l1 * d1z) / mp
@@ -256,7 +256,7 @@ def physics_step(x, cmd, p, ext, taut, h, wk, lam, xs, xb):
             rk4_step(x, cmd, p, ext, taut, s_first * remaining, xs, wk, lam)
             x[:] = xs
         taut[first] = True
-        retaut_impulse(x, taut, p[L.M_QUAD], p[L.M_PAYLOAD], L.POS, L.VEL, lam)
+        retaut_impulse(x, taut, p[L.M_QUAD[0]], p[L.M_QUAD[1]], p[L.M_PAYLOAD], L.POS, L.VEL, lam)
         events += 1
         remaining -= s_first * remaining
         if remaining <= 0.0:

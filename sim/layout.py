@@ -13,10 +13,12 @@ RATE = (26, 29)
 ROTOR = 32
 NX = 40
 
-# Parameter vector p (NP): vehicle constants, motor lag and Baumgarte gains.
-M_QUAD, M_PAYLOAD, I_XX, I_YY, I_ZZ, GRAVITY, ARM, CABLE, K_F, K_M = range(10)
-MOTOR_TAU, DRIFT_VEL_GAIN, DRIFT_POS_GAIN = 10, 11, 12
-NP = 13
+# Parameter vector p (NP): the plant's constants (sim.plant.PlantParameters: per-quad
+# masses, one inertia for both quads), motor lag and Baumgarte gains.
+M_QUAD = (0, 1)  # quad 1, quad 2
+M_PAYLOAD, I_XX, I_YY, I_ZZ, GRAVITY, ARM, CABLE, K_F, K_M = range(2, 11)
+MOTOR_TAU, DRIFT_VEL_GAIN, DRIFT_POS_GAIN = 11, 12, 13
+NP = 14
 
 # External force vector (NE): world-frame forces on quad 1, quad 2, payload (wind, gusts).
 NE = 9

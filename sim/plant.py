@@ -45,17 +45,22 @@ class Divergence:
 
 
 class Plant:
-    """The simulator's physics; ``Plant(load_vehicle(), load_sim_config())``."""
+    """The simulator's physics; ``Plant(load_vehicle(), load_sim_config())``.
+
+    The integrated vehicle is ``params`` = vehicle.toml scaled by sim.toml's [plant]
+    factors (sim.config.PlantConfig); ``vehicle`` stays the unscaled VehicleParams.
+    """
 
     def __init__(self, vehicle, sim_config):
         self.vehicle = vehicle
         self.config = sim_config
+        self.params = sim_config.plant.parameters(vehicle)
         self._rate_hz = sim_config.physics.physics_rate_hz
         self._h = 1.0 / self._rate_hz
-        self._p = dynamics.parameters(vehicle, sim_config.physics)
+        self._p = dynamics.parameters(self.params, sim_config.physics)
         self._limits = limits(sim_config.divergence)
-        self.trim = trim_pose(vehicle, sim_config.initial)
-        # All eight are equal for the symmetric default pose (449.01 rad/s).
+        self.trim = trim_pose(self.params, sim_config.initial)
+        # All eight are equal for the nominal plant's symmetric default pose (449.01 rad/s).
         self.trim_rotor_speeds: np.ndarray = self.trim.rotor_speed.copy()
         self.hover_rotor_speed: float = float(np.mean(self.trim.rotor_speed))
         self._gusts = Gusts(sim_config.disturbances, self._h)
@@ -104,7 +109,7 @@ class Plant:
         x[L.POS[2] : L.POS[2] + 3] = state.payload_position
         x[L.VEL[2] : L.VEL[2] + 3] = state.payload_velocity
         gaps = np.linalg.norm(state.quad_position - state.payload_position, axis=1)
-        gaps -= self.vehicle.cable_length
+        gaps -= self.params.cable_length
         if np.any(gaps > LENGTH_TOL_M):
             raise ValueError(f"cable longer than its length by {gaps.max():.3g} m")
         self._x = x
@@ -121,7 +126,7 @@ class Plant:
             raise ValueError(f"rotor speeds must have shape (8,), got {omega.shape}")
         if not np.all(np.isfinite(omega)):
             raise ValueError("non-finite rotor speed command")
-        self._cmd = np.clip(omega, self.vehicle.rotor_speed_min, self.vehicle.rotor_speed_max)
+        self._cmd = np.clip(omega, self.params.rotor_speed_min, self.params.rotor_speed_max)
         if self.config.physics.motor_time_constant_s == 0.0:
             self._x[L.ROTOR :] = self._cmd
 
@@ -174,9 +179,9 @@ class Plant:
 
     def energy(self) -> float:
         """Kinetic (translation + rotation) plus potential energy, J (zero at z = 0)."""
-        v, x = self.vehicle, self._x
-        inertia = np.array([v.inertia_xx, v.inertia_yy, v.inertia_zz])
-        masses = (v.quad_mass, v.quad_mass, v.payload_mass)
+        v, x = self.params, self._x
+        inertia = np.array(v.inertia)
+        masses = (*v.quad_mass, v.payload_mass)
         e = 0.0
         for body in range(3):
             vel = x[L.VEL[body] : L.VEL[body] + 3]
@@ -188,8 +193,9 @@ class Plant:
 
     def momentum(self) -> np.ndarray:
         """Total linear momentum (3,), kg m/s."""
-        v, x = self.vehicle, self._x
+        v, x = self.params, self._x
         return (
-            v.quad_mass * (x[L.VEL[0] : L.VEL[0] + 3] + x[L.VEL[1] : L.VEL[1] + 3])
+            v.quad_mass[0] * x[L.VEL[0] : L.VEL[0] + 3]
+            + v.quad_mass[1] * x[L.VEL[1] : L.VEL[1] + 3]
             + v.payload_mass * x[L.VEL[2] : L.VEL[2] + 3]
         )

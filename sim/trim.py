@@ -28,29 +28,29 @@ class TrimPose:
     cable_tension: np.ndarray  # (2,) N
 
 
-def trim_pose(vehicle, initial) -> TrimPose:
-    """Trim for VehicleParams ``vehicle`` and the ``initial`` config table."""
-    g = vehicle.gravity
+def trim_pose(plant, initial) -> TrimPose:
+    """Trim for sim.config.PlantParameters ``plant`` and the ``initial`` config table."""
+    g = plant.gravity
     rho = cable_directions(initial.alpha_deg, initial.beta_deg)
-    tension = np.linalg.lstsq(rho.T, np.array([0.0, 0.0, vehicle.payload_mass * g]), rcond=None)[0]
+    tension = np.linalg.lstsq(rho.T, np.array([0.0, 0.0, plant.payload_mass * g]), rcond=None)[0]
     payload = np.asarray(initial.payload_position_m, dtype=float)
-    quad_position = payload + vehicle.cable_length * rho
+    quad_position = payload + plant.cable_length * rho
     quaternion = np.zeros((2, 4))
     euler = np.zeros((2, 3))
     rotor = np.zeros(8)
     for k in range(2):
-        force = np.array([0.0, 0.0, vehicle.quad_mass * g]) + tension[k] * rho[k]
+        force = np.array([0.0, 0.0, plant.quad_mass[k] * g]) + tension[k] * rho[k]
         thrust = float(np.linalg.norm(force))
         phi = float(np.arcsin(-force[1] / thrust))
         theta = float(np.arctan2(force[0], force[2]))
         euler[k] = (phi, theta, 0.0)
         cp, sp, ct, st = np.cos(phi / 2), np.sin(phi / 2), np.cos(theta / 2), np.sin(theta / 2)
         quaternion[k] = (ct * cp, ct * sp, st * cp, -st * sp)  # Ry(theta) Rx(phi)
-        speed = float(np.sqrt(thrust / (4.0 * vehicle.thrust_coefficient)))
-        if not vehicle.rotor_speed_min <= speed <= vehicle.rotor_speed_max:
+        speed = float(np.sqrt(thrust / (4.0 * plant.thrust_coefficient)))
+        if not plant.rotor_speed_min <= speed <= plant.rotor_speed_max:
             raise ValueError(
                 f"trim of quad {k + 1} needs rotor speed {speed:.1f} rad/s, outside "
-                f"[{vehicle.rotor_speed_min}, {vehicle.rotor_speed_max}]"
+                f"[{plant.rotor_speed_min}, {plant.rotor_speed_max}]"
             )
         rotor[4 * k : 4 * k + 4] = speed
     return TrimPose(payload, quad_position, quaternion, euler, rotor, tension)

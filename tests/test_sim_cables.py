@@ -151,14 +151,16 @@ def test_impulse_is_plastic_momentum_conserving_and_never_pushes(seed):
     before = x.copy()
     lam = np.zeros(2)
     taut = np.array([True, True])
-    retaut_impulse(x, taut, VEHICLE.quad_mass, VEHICLE.payload_mass, L.POS, L.VEL, lam)
+    retaut_impulse(
+        x, taut, VEHICLE.quad_mass, VEHICLE.quad_mass, VEHICLE.payload_mass, L.POS, L.VEL, lam
+    )
     assert (lam >= 0).all()
     np.testing.assert_allclose(momentum(x), momentum(before), atol=1e-13)
     # Energy lost equals lam^T A lam / 2 (complementarity), never negative.
     d = np.stack(
         [before[L.POS[k] : L.POS[k] + 3] - before[L.POS[2] : L.POS[2] + 3] for k in range(2)]
     )
-    a = cable_matrix(d, VEHICLE.quad_mass, VEHICLE.payload_mass)
+    a = cable_matrix(d, VEHICLE.quad_mass, VEHICLE.quad_mass, VEHICLE.payload_mass)
     assert kinetic(before) - kinetic(x) == pytest.approx(0.5 * lam @ a @ lam, abs=1e-12)
     rates = radial_rates(x)
     assert (rates <= 1e-12).all()  # nothing separates after the impact

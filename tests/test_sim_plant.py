@@ -51,7 +51,7 @@ def test_trim_matches_closed_form_and_stays_at_rest():
 
 def test_rotor_forces_match_a_sum_over_rotor_points():
     rng = np.random.default_rng(3)
-    p = dynamics.parameters(VEHICLE, CONFIG.physics)
+    p = dynamics.parameters(CONFIG.plant.parameters(VEHICLE), CONFIG.physics)
     arm, kf, km = VEHICLE.arm_length, VEHICLE.thrust_coefficient, VEHICLE.horizontal_coefficient
     inertia = np.diag([VEHICLE.inertia_xx, VEHICLE.inertia_yy, VEHICLE.inertia_zz])
     e = np.eye(3)
