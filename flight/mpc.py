@@ -2,12 +2,16 @@
 
 :class:`TrackingQp` is the QP for any LTI system (n states, m inputs), built once:
 
-    min  sum_{t<N} (dx_t - r_t)' Q (dx_t - r_t) + du_t' R du_t + (dx_N - r_N)' Qf (dx_N - r_N)
-         + sum_{t>=1,k} l1 * s_tk + quad * s_tk^2
-    s.t. dx_0 = dx(now),  dx_{t+1} = A dx_t + B du_t,
+    min  sum_{t<N} (dx_t - r_t)' Q (dx_t - r_t) + (du_t - g)' R (du_t - g)
+         + (dx_N - r_N)' Qf (dx_N - r_N) + sum_{t>=1,k} l1 * s_tk + quad * s_tk^2
+    s.t. dx_0 = dx(now),  dx_{t+1} = A dx_t + B du_t + d,
          du_min <= du_t <= du_max                      (hard)
          |du_t - du_{t-1}| <= step, du_{-1} = du_prev   (hard, optional)
          lo_k - s_tk <= dx_t[i_k] <= hi_k + s_tk, s_tk >= 0, t = 1..N   (soft)
+
+``d`` (n,) is a constant additive disturbance of the prediction model and ``g`` (m,) the
+input deviation R pulls towards (both zero unless given: offset-free MPC sets them from a
+disturbance observer and a target calculation).
 
 Decision variables are ordered by stage, (dx_0, v_0), (dx_t, v_t, s_t), ..., (dx_N, s_N),
 with v = du * input_scale, as piqp's ``sparse_multistage`` backend requires. Per solve
@@ -110,6 +114,8 @@ class TrackingQp:
         self._v_idx = self._v_off[:, None] + np.arange(m)
         self._s_idx = self._s_off[1:, None] + np.arange(ns)
         self._w = np.vstack([np.tile(np.diag(self._q), (N, 1)), np.diag(self._qf)])
+        self._r_diag = np.diag(np.asarray(r, float)).copy()
+        self._target_set = self._disturbance_set = False  # c, b hold a target / disturbance
 
         # Cost: 1/2 z'Pz + c'z, P block diagonal.
         p_diag = np.zeros(nz)
@@ -124,7 +130,7 @@ class TrackingQp:
                 self._c[self._s_off[t] : self._s_off[t] + ns] = slack_l1
         P = sp.diags(p_diag, format="csc")
 
-        # Equalities: dx_0 = dx(now); A dx_t + (B/s) v_t - dx_{t+1} = 0.
+        # Equalities: dx_0 = dx(now); A dx_t + (B/s) v_t - dx_{t+1} = -d (b = 0 until a d is given).
         rows, cols, vals = [], [], []
 
         def put(r0, c0, block):
@@ -201,14 +207,36 @@ class TrackingQp:
         st.preconditioner_reuse_on_update = True  # P, A, G never change after setup
         self._solver.setup(P, self._c, Aeq, self._b, G, self._h_l, self._h_u, x_l, x_u)
 
-    def solve(self, dx0: np.ndarray, dref: np.ndarray, du_prev: np.ndarray) -> QpSolution:
-        """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n) and
-        the previous applied input deviation ``du_prev`` (m,)."""
+    def solve(
+        self,
+        dx0: np.ndarray,
+        dref: np.ndarray,
+        du_prev: np.ndarray,
+        disturbance: np.ndarray | None = None,
+        du_target: np.ndarray | None = None,
+    ) -> QpSolution:
+        """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n),
+        the previous applied input deviation ``du_prev`` (m,), the model's additive
+        disturbance ``disturbance`` (n,) and the input deviation target ``du_target`` (m,)
+        (None: zero)."""
         m, s = self.m, self.scale
         wr = self._w * dref
         self._c[self._x_idx] = -2.0 * wr
         const = float(np.sum(wr * dref))
+        if du_target is not None:
+            self._c[self._v_idx] = np.tile(-2.0 * self._r_diag * du_target / s, (self.horizon, 1))
+            const += self.horizon * float(du_target @ (self._r_diag * du_target))
+            self._target_set = True
+        elif self._target_set:
+            self._c[self._v_idx] = 0.0
+            self._target_set = False
         self._b[: self.n] = dx0
+        if disturbance is not None:
+            self._b[self.n :] = np.tile(-disturbance, self.horizon)
+            self._disturbance_set = True
+        elif self._disturbance_set:
+            self._b[self.n :] = 0.0
+            self._disturbance_set = False
         if self.step is not None:
             r0 = self._step_row0
             self._h_l[r0 : r0 + m] = (du_prev - self.step) * s
@@ -307,13 +335,31 @@ class MpcController:
         self._plan_du: np.ndarray | None = None  # (N, 8) last solved input deviations
         self._plan_age = 0  # ticks since that plan was solved
 
-    def solve(self, x: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray) -> ControlResult:
+    def solve(
+        self,
+        x: np.ndarray,
+        x_ref: np.ndarray,
+        u_prev: np.ndarray,
+        *,
+        disturbance: np.ndarray | None = None,
+        u_target: np.ndarray | None = None,
+    ) -> ControlResult:
         """One tick: state ``x`` (26,), reference ``x_ref`` (N+1, 26) with row t at tick t,
-        ``u_prev`` (8,) the applied rotor speeds of the last tick, rad/s."""
+        ``u_prev`` (8,) the applied rotor speeds of the last tick, rad/s.
+
+        Offset-free MPC: ``disturbance`` (26,) is a constant additive term d of the
+        prediction model, x_{k+1} = A x_k + B u_k + d in deviations from trim (SI state
+        units per tick); ``u_target`` (8,) absolute rotor speeds, rad/s, that R penalises
+        deviations from. None: d = 0 and the trim speeds (the paper's MPC).
+        """
         N = self.horizon
         x_ref = np.asarray(x_ref, float)
         if x_ref.shape != (N + 1, self._x_trim.size):
             raise ValueError(f"x_ref must have shape {(N + 1, self._x_trim.size)}")
+        d = self._optional("disturbance", disturbance, self._x_trim.size)
+        du_target = self._optional("u_target", u_target, self._u_trim.size)
+        if du_target is not None:
+            du_target = du_target - self._u_trim
         dx0 = np.asarray(x, float) - self._x_trim
         dref = x_ref - self._x_trim
         du_prev = np.asarray(u_prev, float) - self._u_trim
@@ -321,8 +367,11 @@ class MpcController:
 
         t0 = time.perf_counter()
         qp_status, iterations = "not_run", 0
-        if np.all(np.isfinite(dx0)) and np.all(np.isfinite(dref)) and np.all(np.isfinite(du_prev)):
-            sol = self._qp.solve(dx0, dref, du_prev)
+        finite = all(
+            v is None or np.all(np.isfinite(v)) for v in (dx0, dref, du_prev, d, du_target)
+        )
+        if finite:
+            sol = self._qp.solve(dx0, dref, du_prev, d, du_target)
             qp_status, iterations = sol.status, sol.iterations
             ok = (
                 sol.status == "PIQP_SOLVED"
@@ -344,7 +393,17 @@ class MpcController:
                     iterations=iterations,
                 )
         solve_time = time.perf_counter() - t0
-        return self._fallback(dx0, dref, lo, hi, qp_status, solve_time, iterations)
+        return self._fallback(dx0, dref, lo, hi, qp_status, solve_time, iterations, d, du_target)
+
+    @staticmethod
+    def _optional(name: str, value, size: int) -> np.ndarray | None:
+        """``value`` as a float (size,) array, None kept; a wrong shape raises ValueError."""
+        if value is None:
+            return None
+        arr = np.asarray(value, float)
+        if arr.shape != (size,):
+            raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+        return arr
 
     def _window(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowed first move: rotor box, intersected with the per-tick change bound when
@@ -359,9 +418,12 @@ class MpcController:
         nearest = np.clip(prev, lo, hi)
         return np.where(empty, nearest, slo), np.where(empty, nearest, shi)
 
-    def _fallback(self, dx0, dref, lo, hi, qp_status, solve_time, iterations) -> ControlResult:
+    def _fallback(
+        self, dx0, dref, lo, hi, qp_status, solve_time, iterations, d, du_target
+    ) -> ControlResult:
         """The previous plan shifted by one more tick (trim once it runs out), rolled out on
-        the linear model from the current state (zeros if that state is not finite)."""
+        the linear model (with ``d`` when finite) from the current state (zeros if that
+        state is not finite)."""
         N, m = self.horizon, self._u_trim.size
         du = np.zeros((N, m))
         self._plan_age += 1
@@ -375,13 +437,17 @@ class MpcController:
         dx[0] = np.where(np.isfinite(dx0), dx0, 0.0)
         for t in range(N):
             dx[t + 1] = self._A @ dx[t] + self._B @ du[t]
+            if d is not None:
+                dx[t + 1] += np.where(np.isfinite(d), d, 0.0)
+        if du_target is not None:
+            du_target = np.where(np.isfinite(du_target), du_target, 0.0)
         return ControlResult(
             u=u0,
             predicted_states=self._x_trim + dx,
             status="fallback_shifted" if shifted else "fallback_trim",
             fallback=True,
             qp_status=qp_status,
-            cost=self._plan_cost(dx, du, np.where(np.isfinite(dref), dref, 0.0)),
+            cost=self._plan_cost(dx, du, np.where(np.isfinite(dref), dref, 0.0), du_target),
             max_slack=self._plan_violation(dx),
             solve_time_s=solve_time,
             iterations=iterations,
@@ -393,11 +459,12 @@ class MpcController:
         over = np.maximum(self._soft_lower - v, v - self._soft_upper)
         return float(np.maximum(over, 0.0).max(initial=0.0))
 
-    def _plan_cost(self, dx: np.ndarray, du: np.ndarray, dref: np.ndarray) -> float:
-        """Eq. (10) plus the slack penalties, for a plan in deviations."""
+    def _plan_cost(self, dx, du, dref, du_target=None) -> float:
+        """Eq. (10) plus the slack penalties, for a plan in deviations (R on du - du_target)."""
         e = dx - dref
         q, qf, r = np.diag(self._q), np.diag(self._qf), np.diag(self._r)
-        cost = float(np.sum(e[:-1] ** 2 * q) + np.sum(e[-1] ** 2 * qf) + np.sum(du**2 * r))
+        eu = du if du_target is None else du - du_target
+        cost = float(np.sum(e[:-1] ** 2 * q) + np.sum(e[-1] ** 2 * qf) + np.sum(eu**2 * r))
         v = dx[1:, self._soft_index]
         s = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
         return cost + float(self._slack_l1 * s.sum() + self._slack_quadratic * np.sum(s**2))

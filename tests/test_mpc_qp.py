@@ -90,6 +90,41 @@ def test_unconstrained_matches_condensed_least_squares():
                        "inequalities": N * m}  # fmt: skip
 
 
+def test_disturbance_and_input_target_match_the_closed_form():
+    """x_{t+1} = A x_t + B u_t + d and R on (u - g): the condensed least squares with the
+    disturbance's free response Psi d and the target in the normal equations."""
+    A, B = system(seed=2)
+    n, m, N = 4, 2, 6
+    q, qf, r = np.array([2.0, 1, 3, 0.5]), np.array([8.0, 2, 4, 1]), np.array([0.3, 0.6])
+    qp = make_qp(A, B, N, q, qf, r)
+    rng = np.random.default_rng(4)
+    dx0, dref = rng.standard_normal(n), rng.standard_normal((N + 1, n))
+    d, g = 0.3 * rng.standard_normal(n), rng.standard_normal(m)
+    sol = qp.solve(dx0, dref, np.zeros(m), d, g)
+    assert sol.status == "PIQP_SOLVED"
+
+    Phi, Gam = condensed(A, B, N)
+    Psi = np.vstack([sum((np.linalg.matrix_power(A, j) for j in range(t)), np.zeros((n, n)))
+                     for t in range(N + 1)])  # fmt: skip
+    Qb = np.diag(np.concatenate([np.tile(q, N), qf]))
+    Rb = np.diag(np.tile(r, N))
+    free = Phi @ dx0 + Psi @ d
+    U = np.linalg.solve(
+        Gam.T @ Qb @ Gam + Rb, Gam.T @ Qb @ (dref.ravel() - free) + Rb @ np.tile(g, N)
+    )
+    X = free + Gam @ U
+    np.testing.assert_allclose(sol.du.ravel(), U, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(sol.dx.ravel(), X, rtol=1e-6, atol=1e-7)
+    e, eu = X - dref.ravel(), U - np.tile(g, N)
+    assert sol.cost == pytest.approx(e @ Qb @ e + eu @ Rb @ eu, rel=1e-7)
+    # the plan moved: d and g are not ignored
+    U0 = np.linalg.solve(Gam.T @ Qb @ Gam + Rb, Gam.T @ Qb @ (dref.ravel() - Phi @ dx0))
+    assert np.abs(U - U0).max() > 0.1
+    # None again: back to the plain problem (no disturbance or target left behind)
+    plain = qp.solve(dx0, dref, np.zeros(m))
+    np.testing.assert_allclose(plain.du.ravel(), U0, rtol=1e-6, atol=1e-7)
+
+
 def dense_problem(A, B, N, q, qf, r, soft, box, step, l1, quad, dx0, dref, du_prev):
     """The same QP written independently in w = (U, S): 1/2 w'Hw + f'w, Gw <= h."""
     n, m = B.shape
@@ -234,6 +269,12 @@ def step_reference(dm, N):
     return ref
 
 
+def n_soft_active(mpc, res, tol=1e-6):
+    """How many soft bounds the plan of ``res`` meets or violates (stage, bound) pairs."""
+    v = res.predicted_states[1:, mpc._soft_index] - mpc._x_trim[mpc._soft_index]
+    return int(np.sum(np.maximum(mpc._soft_lower - v, v - mpc._soft_upper) > -tol))
+
+
 def within_step(u, u_prev, step):
     return np.abs(np.asarray(u) - u_prev).max() <= step + 1e-9
 
@@ -308,3 +349,40 @@ def test_non_finite_state_never_reaches_the_solver(paper):
     res = mpc.solve(x, step_reference(dm, mpc.horizon), dm.trim.u)
     assert res.fallback and res.qp_status == "not_run"
     assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.predicted_states))
+
+
+def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper):
+    """A disturbance d = B w acts like an input offset w: with the target, the last input
+    and hence the rate bounds shifted by -w, the optimal plan is the plain one minus w and
+    the predicted states are the same (soft bounds and rate limits active on the step)."""
+    _, cfg, dm = paper
+    tight = dataclasses.replace(cfg, solver=SETTINGS)
+    mpc, shifted = controller(paper, cfg=tight), controller(paper, cfg=tight)
+    ref = step_reference(dm, mpc.horizon)
+    w = np.array([3.0, -2.0, 1.5, 4.0, -1.0, 2.5, -3.5, 0.5])  # rad/s
+    plain = mpc.solve(dm.trim.x, ref, dm.trim.u)
+    moved = shifted.solve(
+        dm.trim.x, ref, dm.trim.u - w, disturbance=dm.B @ w, u_target=dm.trim.u - w
+    )
+    assert plain.status == moved.status == "solved"
+    assert n_soft_active(mpc, plain) >= 5  # soft bounds bind: the test is not unconstrained
+    np.testing.assert_allclose(moved.u, plain.u - w, atol=1e-4)
+    np.testing.assert_allclose(moved.predicted_states, plain.predicted_states, atol=1e-6)
+    assert moved.cost == pytest.approx(plain.cost, rel=1e-6)
+    # and without the target the same disturbance gives a different plan
+    other = controller(paper, cfg=tight).solve(dm.trim.x, ref, dm.trim.u - w, disturbance=dm.B @ w)
+    assert np.abs(other.u - moved.u).max() > 0.05  # R is small: 0.26 rad/s here
+
+
+def test_offset_free_inputs_are_validated(paper):
+    _, _, dm = paper
+    mpc = controller(paper)
+    ref = step_reference(dm, mpc.horizon)
+    with pytest.raises(ValueError, match=r"disturbance must have shape \(26,\)"):
+        mpc.solve(dm.trim.x, ref, dm.trim.u, disturbance=np.zeros(3))
+    with pytest.raises(ValueError, match=r"u_target must have shape \(8,\)"):
+        mpc.solve(dm.trim.x, ref, dm.trim.u, u_target=np.zeros(26))
+    d = np.zeros(26)
+    d[4] = np.nan
+    res = mpc.solve(dm.trim.x, ref, dm.trim.u, disturbance=d)  # NaN: never reaches the solver
+    assert res.fallback and res.qp_status == "not_run" and np.all(np.isfinite(res.u))
