@@ -1,0 +1,163 @@
+"""Lockstep flights give the same bytes as the committed fingerprint (issue 15: "behaviour
+stays the same" across refactors, checked now and for good).
+
+Two short lockstep flights through real processes (tandem-sim, tandem-fc run, tandem-gcs fly,
+private ports), each in its own stack, both stacks at once: an MPC spiral from the paper's
+step start (6 s, 30 ticks) followed by 2 s of the HOLD it ends in (no ground command touches
+those), and an LQR spiral blended in (6 s). Every TANDEM_SIM_STATE payload, every
+HIL_ACTUATOR_CONTROLS payload and every TANDEM_CONTROLLER_STATUS minus its wall-clock fields
+(solve_time, deadline_slack, latency, missed_deadlines) of the window is hashed (SHA-256, in
+sim time order) and compared with tests/data/seams_fingerprint.json.
+
+A deliberate behaviour change that alters the bytes updates that file (``python -m
+tests.test_seams_identical --write``), with the reason in the commit message. The bytes come
+from float64 numerics (numba, BLAS, piqp): another CPU or library build may differ, and the
+file records where it was made.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from messages.dialect import mavlink as mav
+from tests.sil import Node, Tap, gcs, make_config_dir, summary_of
+
+pytestmark = pytest.mark.slow
+
+FINGERPRINT = Path(__file__).parent / "data" / "seams_fingerprint.json"
+WALL_CLOCK_FIELDS = ("solve_time", "deadline_slack", "latency", "missed_deadlines")
+SCENARIOS = {
+    # name: (tandem-fc run arguments, tandem-gcs fly arguments, traced window in us)
+    "mpc_spiral_step_then_hold": ((), ("spiral", "--no-blend", "--duration", "6"), 8_000_000),
+    "lqr_spiral_blended": (
+        ("--controller", "lqr"),
+        ("spiral", "--blend", "5", "--duration", "6"),
+        6_000_000,
+    ),
+}
+TRACED_MODES = (mav.TANDEM_MODE_MISSION, mav.TANDEM_MODE_HOLD)
+
+
+def _status_bytes(msg) -> bytes:
+    """A TANDEM_CONTROLLER_STATUS without its wall-clock fields, as canonical bytes."""
+    fields = {
+        name: getattr(msg, name) for name in msg.get_fieldnames() if name not in WALL_CLOCK_FIELDS
+    }
+    return json.dumps(fields, sort_keys=True, default=list).encode()
+
+
+def trace(tap: Tap, end_us: int) -> dict[str, list[tuple[int, bytes]]]:
+    """The mission window's payloads by kind, in sim-time order (re-sent copies once)."""
+    states = {
+        m.time_usec: m.get_payload()
+        for m in tap.of("TANDEM_SIM_STATE")
+        if m.sim_status != mav.TANDEM_SIM_STATUS_WAITING and m.time_usec <= end_us
+    }
+    commands = {
+        m.time_usec: m.get_payload()
+        for m in tap.of("HIL_ACTUATOR_CONTROLS")
+        if m.time_usec < end_us
+    }
+    status = {
+        m.time_usec: _status_bytes(m)
+        for m in tap.of("TANDEM_CONTROLLER_STATUS")
+        if m.mode in TRACED_MODES and m.time_usec < end_us
+    }
+    return {
+        "TANDEM_SIM_STATE": sorted(states.items()),
+        "HIL_ACTUATOR_CONTROLS": sorted(commands.items()),
+        "TANDEM_CONTROLLER_STATUS": sorted(status.items()),
+    }
+
+
+def digest(rows: list[tuple[int, bytes]]) -> str:
+    h = hashlib.sha256()
+    for time_usec, payload in rows:
+        h.update(time_usec.to_bytes(8, "little") + len(payload).to_bytes(4, "little") + payload)
+    return h.hexdigest()
+
+
+def fly_scenario(tmp: Path, name: str) -> tuple[dict, dict]:
+    """(trace, fly summary) of one scenario in a fresh sim + fc on private ports."""
+    fc_args, fly_args, end_us = SCENARIOS[name]
+    tmp.mkdir(parents=True, exist_ok=True)
+    cfg = make_config_dir(tmp)
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], tmp)
+    tap = Tap(cfg, ["TANDEM_SIM_STATE", "HIL_ACTUATOR_CONTROLS", "TANDEM_CONTROLLER_STATUS"])
+    try:
+        for node in ("sim", "fc"):
+            ping = gcs(cfg, "ping", "--node", node, "--timeout", "60")
+            assert ping.returncode == 0, f"{node} not heard:\n{sim.log()}\n{fc.log()}"
+        fly = gcs(cfg, "fly", *fly_args, "--json")
+        assert fly.returncode == 0, fly.stderr
+        assert tap.wait_for(
+            lambda: any(m.time_usec >= end_us for m in tap.of("TANDEM_SIM_STATE")), 30
+        )
+        time.sleep(0.3)
+        return trace(tap, end_us), summary_of(fly)
+    finally:
+        tap.close()
+        assert sim.stop() == 0 and fc.stop() == 0
+
+
+def fly_all(tmp: Path) -> dict[str, tuple[dict, dict]]:
+    """Every scenario, each in its own stack, the stacks side by side."""
+    with ThreadPoolExecutor(len(SCENARIOS)) as pool:
+        futures = {name: pool.submit(fly_scenario, tmp / name, name) for name in SCENARIOS}
+        return {name: f.result() for name, f in futures.items()}
+
+
+def fingerprints(flights: dict[str, tuple[dict, dict]]) -> dict:
+    return {
+        name: {kind: {"count": len(r), "sha256": digest(r)} for kind, r in rows.items()}
+        for name, (rows, _) in flights.items()
+    }
+
+
+def test_lockstep_flights_match_the_committed_fingerprint(tmp_path):
+    expected = json.loads(FINGERPRINT.read_text())["scenarios"]
+    flights = fly_all(tmp_path)
+    assert flights["lqr_spiral_blended"][1]["result"] == "completed"
+    got = fingerprints(flights)
+    assert got["mpc_spiral_step_then_hold"]["HIL_ACTUATOR_CONTROLS"]["count"] == 40
+    assert got["lqr_spiral_blended"]["HIL_ACTUATOR_CONTROLS"]["count"] == 30
+    assert got == expected
+
+
+def main(argv: list[str]) -> int:
+    """``--write``: fly the scenarios and write the fingerprint; ``--dump DIR``: also write
+    the raw payloads (hex, one per line) for diffing."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        flights = fly_all(Path(tmp))
+        if "--dump" in argv:
+            out = Path(argv[argv.index("--dump") + 1])
+            out.mkdir(parents=True, exist_ok=True)
+            for name, (rows, summary) in flights.items():
+                for kind, r in rows.items():
+                    lines = [f"{t} {p.hex()}" for t, p in r]
+                    (out / f"{name}.{kind}.txt").write_text("\n".join(lines) + "\n")
+                (out / f"{name}.summary.json").write_text(json.dumps(summary, indent=1))
+        if "--write" in argv:
+            doc = {
+                "made_on": f"{platform.machine()} {platform.processor() or ''}".strip(),
+                "python": platform.python_version(),
+                "scenarios": fingerprints(flights),
+            }
+            FINGERPRINT.parent.mkdir(exist_ok=True)
+            FINGERPRINT.write_text(json.dumps(doc, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
