@@ -64,7 +64,7 @@ def main() -> None:
         f"machine: {platform.machine()} {platform.processor() or ''} python {platform.python_version()}"
     )
     print(
-        f"preset: {args.preset or 'default'}  kkt_solver: {cfg.solver.kkt_solver}  QP: {mpc.qp_size}"
+        f"preset: {args.preset or 'default'}  solver: {cfg.solver}  QP: {mpc.qp_size}"
     )
     print(f"ticks: {len(ms)}  fallbacks: {fallbacks}  diverged_at_s: {log.diverged_at_s}")
     print(

@@ -56,8 +56,8 @@ class SlackPenalty:
 
 
 @dataclass(frozen=True)
-class SolverSettings:
-    """piqp SparseSolver settings."""
+class PiqpSettings:
+    """piqp SparseSolver settings for the sparse formulation (flight.mpc.TrackingQp)."""
 
     kkt_solver: Literal["sparse_multistage", "sparse_ldlt"] = param(doc="piqp KKT backend")
     input_scale: float = param(
@@ -71,10 +71,28 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class DaqpSettings:
+    """DAQP settings for the condensed formulation (flight.qp_condensed.CondensedQp)."""
+
+    input_scale: float = param(
+        units="1/(rad/s)", gt=0, doc="QP input variable = (w - w_trim) * input_scale"
+    )
+    primal_tol: float = param(
+        gt=0, lt=1, doc="DAQP primal feasibility tolerance (units of the constraint rows)"
+    )
+    iter_limit: int = param(units="iterations", ge=1, doc="DAQP iteration limit")
+
+
+@dataclass(frozen=True)
 class ControllerSettings:
-    """What ``controller.toml`` holds: the law, horizon, weights, margins and solver."""
+    """What ``controller.toml`` holds: the law, QP solver, horizon, weights, margins and
+    the solvers' settings."""
 
     controller: Literal["mpc", "lqr"] = param(doc="control law")
+    solver: Literal["daqp", "piqp"] = param(
+        doc="MPC QP: condensed on the inputs by DAQP (piqp answers when DAQP fails)"
+        " or sparse by piqp alone"
+    )
     horizon: int = param(units="ticks", ge=1, doc="MPC prediction horizon N")
     q_diag: StateWeights = param(units="SI state units^-2", ge=0, doc="stage state weight Q")
     qf_diag: StateWeights = param(units="SI state units^-2", ge=0, doc="terminal weight Qf")
@@ -86,7 +104,8 @@ class ControllerSettings:
     )
     envelope: Envelope = param()
     slack: SlackPenalty = param()
-    solver: SolverSettings = param()
+    piqp: PiqpSettings = param()
+    daqp: DaqpSettings = param()
 
     @property
     def q(self) -> np.ndarray:

@@ -33,7 +33,9 @@ import numpy as np
 import piqp
 import scipy.sparse as sp
 
-from flight.config import ControllerConfig, SolverSettings
+from flight.config import ControllerConfig, PiqpSettings
+from flight.qp_condensed import CondensedQp
+from flight.qp_solution import QpSolution
 
 if TYPE_CHECKING:
     from flight.linearize import DiscreteModel
@@ -41,18 +43,6 @@ if TYPE_CHECKING:
 # Paper state indices used by the bounds.
 X_P, ALPHA1, BETA1, DPHI1, DTHETA1, PSI1 = 0, 6, 8, 11, 13, 14
 ALPHA2, BETA2, DPHI2, DTHETA2, PSI2 = 16, 18, 21, 23, 24
-
-
-@dataclass(frozen=True)
-class QpSolution:
-    """One solve of :class:`TrackingQp`, in deviation coordinates."""
-
-    status: str  # piqp status name, e.g. "PIQP_SOLVED"
-    dx: np.ndarray  # (N+1, n) predicted state deviations
-    du: np.ndarray  # (N, m) input deviations, input units
-    slack: np.ndarray  # (N, n_soft) soft-bound violations of stages 1..N
-    cost: float  # objective above, constants included
-    iterations: int
 
 
 class TrackingQp:
@@ -79,7 +69,7 @@ class TrackingQp:
         du_step_max: float | None,
         slack_l1: float,
         slack_quadratic: float,
-        settings: SolverSettings,
+        settings: PiqpSettings,
     ) -> None:
         n, m = B.shape
         N = horizon
@@ -248,6 +238,7 @@ class TrackingQp:
         dx, du, slack = z[self._x_idx], z[self._v_idx] / s, z[self._s_idx]
         return QpSolution(
             status=status.name,
+            solved=status.name == "PIQP_SOLVED",
             dx=dx,
             du=du,
             slack=slack,
@@ -264,21 +255,27 @@ class ControlResult:
     predicted_states: np.ndarray  # (N+1, 26) absolute predicted states
     status: str  # "solved", "fallback_shifted" or "fallback_trim"
     fallback: bool
-    qp_status: str  # piqp status name ("not_run" if the inputs were not finite)
+    qp_status: str  # solver status, "DAQP_X>PIQP_Y" when piqp ran after DAQP ("not_run": no QP)
     cost: float  # eq. (10) plus slack penalties of the returned plan
     max_slack: float  # largest soft-bound violation of the returned plan
     solve_time_s: float  # wall time of update + solve
-    iterations: int
+    iterations: int  # of the last solver run
+    solver: str = ""  # "daqp" or "piqp": whose answer u is ("" for a fallback plan or no QP)
+    solver_fallback: bool = False  # DAQP did not report success; piqp's answer was used
 
 
 class MpcController:
     """The paper's MPC with our envelope about ``dm.trim``; rotor speeds in [u_min, u_max].
 
     Soft bounds (``cfg.bounds`` from bounds.toml, the angle bands shrunk by
-    ``cfg.bound_tightening_deg``,
-    and ``envelope`` if enabled) act on predicted stages
+    ``cfg.bound_tightening_deg``, and ``envelope`` if enabled) act on predicted stages
     1..N; the per-tick rotor change bound (envelope) is hard and starts from the applied
     ``u_prev`` of the last tick.
+
+    ``cfg.solver`` picks the formulation: "daqp" solves the condensed QP
+    (:class:`flight.qp_condensed.CondensedQp`) and, when DAQP does not report success,
+    the sparse one by piqp (:class:`TrackingQp`, flagged ``solver_fallback``); "piqp"
+    solves the sparse one only. Both are built here, once.
     """
 
     def __init__(self, dm: DiscreteModel, cfg: ControllerConfig, u_min: float, u_max: float):
@@ -312,7 +309,7 @@ class MpcController:
         self._soft_lower = np.array([lo for _, lo, _ in soft]) - self._x_trim[idx]
         self._soft_upper = np.array([hi for _, _, hi in soft]) - self._x_trim[idx]
 
-        self._qp = TrackingQp(
+        problem = (
             self._A,
             self._B,
             self._q,
@@ -327,11 +324,13 @@ class MpcController:
             self.step_max,
             cfg.slack.l1_weight,
             cfg.slack.quadratic_weight,
-            cfg.solver,
         )
+        self.solver = cfg.solver
+        self._piqp = TrackingQp(*problem, cfg.piqp)
+        self._daqp = CondensedQp(*problem, cfg.daqp) if cfg.solver == "daqp" else None
         self._slack_l1 = cfg.slack.l1_weight
         self._slack_quadratic = cfg.slack.quadratic_weight
-        self.qp_size = dict(self._qp.size)
+        self.qp_size = dict((self._daqp or self._piqp).size)
         self._plan_du: np.ndarray | None = None  # (N, 8) last solved input deviations
         self._plan_age = 0  # ticks since that plan was solved
 
@@ -371,29 +370,37 @@ class MpcController:
             v is None or np.all(np.isfinite(v)) for v in (dx0, dref, du_prev, d, du_target)
         )
         if finite:
-            sol = self._qp.solve(dx0, dref, du_prev, d, du_target)
-            qp_status, iterations = sol.status, sol.iterations
-            ok = (
-                sol.status == "PIQP_SOLVED"
-                and np.all(np.isfinite(sol.dx))
-                and np.all(np.isfinite(sol.du))
-            )
-            if ok:
-                solve_time = time.perf_counter() - t0
-                self._plan_du, self._plan_age = sol.du.copy(), 0
-                return ControlResult(
-                    u=np.clip(self._u_trim + sol.du[0], lo, hi),
-                    predicted_states=self._x_trim + sol.dx,
-                    status="solved",
-                    fallback=False,
-                    qp_status=qp_status,
-                    cost=sol.cost,
-                    max_slack=float(sol.slack.max(initial=0.0)),
-                    solve_time_s=solve_time,
-                    iterations=iterations,
-                )
+            failed = ""  # DAQP's status when it did not report success
+            if self._daqp is not None:
+                sol = self._daqp.solve(dx0, dref, du_prev, d, du_target)
+                if _usable(sol):
+                    return self._solved(sol, lo, hi, t0, "daqp", sol.status)
+                failed = sol.status
+            sol = self._piqp.solve(dx0, dref, du_prev, d, du_target)
+            qp_status = f"{failed}>{sol.status}" if failed else sol.status
+            iterations = sol.iterations
+            if _usable(sol):
+                return self._solved(sol, lo, hi, t0, "piqp", qp_status, bool(failed))
         solve_time = time.perf_counter() - t0
         return self._fallback(dx0, dref, lo, hi, qp_status, solve_time, iterations, d, du_target)
+
+    def _solved(self, sol, lo, hi, t0, solver, qp_status, solver_fallback=False):
+        """A solved tick: the plan's first move (within the first-move window) and the plan."""
+        solve_time = time.perf_counter() - t0
+        self._plan_du, self._plan_age = sol.du.copy(), 0
+        return ControlResult(
+            u=np.clip(self._u_trim + sol.du[0], lo, hi),
+            predicted_states=self._x_trim + sol.dx,
+            status="solved",
+            fallback=False,
+            qp_status=qp_status,
+            cost=sol.cost,
+            max_slack=float(sol.slack.max(initial=0.0)),
+            solve_time_s=solve_time,
+            iterations=sol.iterations,
+            solver=solver,
+            solver_fallback=solver_fallback,
+        )
 
     @staticmethod
     def _optional(name: str, value, size: int) -> np.ndarray | None:
@@ -468,3 +475,8 @@ class MpcController:
         v = dx[1:, self._soft_index]
         s = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
         return cost + float(self._slack_l1 * s.sum() + self._slack_quadratic * np.sum(s**2))
+
+
+def _usable(sol: QpSolution) -> bool:
+    """The solver reports success and its plan is finite."""
+    return sol.solved and bool(np.all(np.isfinite(sol.dx)) and np.all(np.isfinite(sol.du)))

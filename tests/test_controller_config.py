@@ -50,7 +50,8 @@ def test_defaults_are_the_papers():
     assert e.enabled and math.isclose(e.yaw_max_rad, math.radians(5))
     assert e.roll_pitch_rate_max_rad_s == 0.5 and e.rotor_step_max_rad_s == 100
     assert (cfg.slack.l1_weight, cfg.slack.quadratic_weight) == (1e4, 1e6)
-    assert cfg.solver.kkt_solver == "sparse_multistage" and cfg.solver.input_scale == 0.01
+    assert cfg.solver == "piqp"
+    assert cfg.piqp.kkt_solver == "sparse_multistage" and cfg.piqp.input_scale == 0.01
     with pytest.raises(FrozenInstanceError):
         cfg.horizon = 3  # type: ignore[misc]
 
@@ -61,6 +62,7 @@ def test_paper_preset_disables_only_the_envelope():
     assert base.envelope.enabled and not paper.envelope.enabled
     assert paper.bounds == base.bounds and paper.q_diag == base.q_diag
     assert paper.horizon == base.horizon and paper.solver == base.solver
+    assert paper.piqp == base.piqp and paper.daqp == base.daqp
 
 
 def test_missing_file(tmp_path):
@@ -89,13 +91,16 @@ def test_unknown_preset(tmp_path):
             r"q_diag: expected 26 elements, got 24",
         ),
         ("r_diag = [0.0001,", "r_diag = [0.0,", r"r_diag\[0\]: 0.0 \(rad/s\)\^-2 out of range"),
-        ("max_iter = 100", "max_iter = 0", r"solver\.max_iter: 0 iterations out of range"),
+        ("max_iter = 100", "max_iter = 0", r"piqp\.max_iter: 0 iterations out of range"),
         (
             "bound_tightening_deg = 0.5",
             "bound_tightening_deg = 2.5",
             r"bound_tightening_deg: 2.5 deg must be below half the narrowest",
         ),
-        ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"solver\.kkt_solver"),
+        ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"piqp\.kkt_solver"),
+        ('solver = "piqp"', 'solver = "osqp"', r"solver: 'osqp' is not one of \['daqp', 'piqp'\]"),
+        ("iter_limit = 1000", "iter_limit = 0", r"daqp\.iter_limit: 0 iterations out of range"),
+        ("primal_tol = 1.0e-6", "primal_tol = -1.0", r"daqp\.primal_tol: -1.0 out of range"),
         ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),
     ],
 )

@@ -18,7 +18,7 @@ from flight.config import load_controller_config
 from flight.mpc import TrackingQp
 
 SETTINGS = dataclasses.replace(
-    load_controller_config().solver,
+    load_controller_config().piqp,
     eps_abs=1e-9,
     eps_rel=1e-10,
     eps_duality_gap_abs=1e-9,
@@ -317,7 +317,7 @@ def test_failed_solve_after_a_good_one_shifts_the_plan(paper):
     ref = step_reference(dm, mpc.horizon)
     good = mpc.solve(dm.trim.x, ref, dm.trim.u)
     assert good.status == "solved"
-    starved = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, max_iter=1))
+    starved = dataclasses.replace(cfg, piqp=dataclasses.replace(cfg.piqp, max_iter=1))
     bad = controller(paper, cfg=starved)
     first = bad.solve(dm.trim.x, ref, dm.trim.u)
     assert first.fallback and first.status == "fallback_trim"
@@ -325,7 +325,7 @@ def test_failed_solve_after_a_good_one_shifts_the_plan(paper):
     np.testing.assert_allclose(first.u, dm.trim.u)
 
     # a controller that solved once, then fails: the plan's second move, bounded
-    mpc._qp._solver.settings.max_iter = 1  # starve the solver already set up (test only)
+    mpc._piqp._solver.settings.max_iter = 1  # starve the solver already set up (test only)
     nxt = mpc.solve(good.predicted_states[1], ref, good.u)
     assert nxt.fallback and nxt.status == "fallback_shifted"
     step = cfg.envelope.rotor_step_max_rad_s
@@ -356,7 +356,7 @@ def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper):
     and hence the rate bounds shifted by -w, the optimal plan is the plain one minus w and
     the predicted states are the same (soft bounds and rate limits active on the step)."""
     _, cfg, dm = paper
-    tight = dataclasses.replace(cfg, solver=SETTINGS)
+    tight = dataclasses.replace(cfg, piqp=SETTINGS)
     mpc, shifted = controller(paper, cfg=tight), controller(paper, cfg=tight)
     ref = step_reference(dm, mpc.horizon)
     w = np.array([3.0, -2.0, 1.5, 4.0, -1.0, 2.5, -3.5, 0.5])  # rad/s

@@ -1,0 +1,234 @@
+"""The MPC's tracking QP condensed onto its N*m inputs, solved by DAQP (dual active set).
+
+Same problem as :class:`flight.mpc.TrackingQp` (see there for the objective): the states
+are eliminated with the prediction x = Phi dx0 + Psi d + Gamma U, U = (du_0..du_{N-1}), so
+DAQP sees only the inputs (scaled, v = U * input_scale):
+
+    min  1/2 v'Hv + f'v + sum_soft (l1 * s + quad * s^2)
+    s.t. du_min <= du_t <= du_max                                  (simple bounds, hard)
+         |du_0 - du_prev| <= step, |du_t - du_{t-1}| <= step       (hard, optional)
+         lo_k - s <= dx_t[i_k] <= hi_k + s, t = 1..N              (DAQP soft rows)
+
+DAQP's soft rows carry the slack penalty itself: rho = 1 / (2 quad) and w = l1 give
+quad * s^2 + l1 * s, the sparse formulation's penalty. H, the constraint matrix and every
+map from the tick's data (state, reference, disturbance, target, last input) to f and the
+bounds are built once; a tick is a few matrix-vector products and one DAQP solve, which
+starts from the working set the last tick ended with (hot start).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import daqp
+import numpy as np
+
+from flight.qp_solution import QpSolution
+
+if TYPE_CHECKING:
+    from flight.config import DaqpSettings
+
+DAQP_INF = 1e30  # DAQP's "no bound"
+DAQP_SOFT = 8  # sense bit of a soft constraint
+EXIT_NAMES = {
+    2: "DAQP_SOFT_OPTIMAL",
+    1: "DAQP_OPTIMAL",
+    -1: "DAQP_INFEASIBLE",
+    -2: "DAQP_CYCLE",
+    -3: "DAQP_UNBOUNDED",
+    -4: "DAQP_ITERLIMIT",
+    -5: "DAQP_NONCONVEX",
+    -6: "DAQP_OVERDETERMINED_INITIAL",
+    -7: "DAQP_TIMELIMIT",
+    -8: "DAQP_UNSUPPORTED",
+}
+
+
+def prediction_matrices(A: np.ndarray, B: np.ndarray, horizon: int):
+    """Stacked predictions over stages 0..N: x = Phi dx0 + Psi d + Gamma U.
+
+    Returns Phi ((N+1)n, n), Psi ((N+1)n, n) (the response to a constant additive d) and
+    Gamma ((N+1)n, Nm), block lower triangular with A^(t-1-j) B in block (t, j).
+    """
+    n, m = B.shape
+    N = horizon
+    powers = [np.eye(n)]
+    for _ in range(N):
+        powers.append(A @ powers[-1])
+    Phi = np.vstack(powers)
+    Psi = np.zeros(((N + 1) * n, n))
+    for t in range(1, N + 1):
+        Psi[t * n : (t + 1) * n] = Psi[(t - 1) * n : t * n] + powers[t - 1]
+    Gamma = np.zeros(((N + 1) * n, N * m))
+    for t in range(1, N + 1):
+        for j in range(t):
+            Gamma[t * n : (t + 1) * n, j * m : (j + 1) * m] = powers[t - 1 - j] @ B
+    return Phi, Psi, Gamma
+
+
+class CondensedQp:
+    """The tracking QP above for one LTI model (n states, m inputs); DAQP set up once.
+
+    Arguments as :class:`flight.mpc.TrackingQp` (``soft_index`` (k,) with deviation bounds
+    ``soft_lower``/``soft_upper``, +-inf for one side; ``du_min``/``du_max`` (m,);
+    ``du_step_max`` or None), with DAQP's ``settings``.
+    """
+
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        q: np.ndarray,
+        qf: np.ndarray,
+        r: np.ndarray,
+        horizon: int,
+        soft_index: np.ndarray,
+        soft_lower: np.ndarray,
+        soft_upper: np.ndarray,
+        du_min: np.ndarray,
+        du_max: np.ndarray,
+        du_step_max: float | None,
+        slack_l1: float,
+        slack_quadratic: float,
+        settings: DaqpSettings,
+    ) -> None:
+        n, m = B.shape
+        N = horizon
+        self.n, self.m, self.horizon = n, m, N
+        s = self.scale = settings.input_scale
+        self.step = du_step_max
+        soft_index = np.asarray(soft_index, int)
+        ns = self.n_soft = len(soft_index)
+        self._soft_lower = np.asarray(soft_lower, float)
+        self._soft_upper = np.asarray(soft_upper, float)
+        self._slack_l1, self._slack_quadratic = float(slack_l1), float(slack_quadratic)
+
+        Phi, Psi, Gamma = prediction_matrices(np.asarray(A, float), np.asarray(B, float), N)
+        self._Phi, self._Psi, self._Gamma = Phi, Psi, Gamma
+        self._w = np.concatenate([np.tile(np.diag(q), N), np.diag(qf)])  # stages 0..N
+        self._r_stack = np.tile(np.diag(r), N)  # (N m,)
+        W = self._w[:, None]
+        GtW = Gamma.T * self._w  # (Nm, (N+1)n)
+
+        # Objective in v = U s: H = 2 (Gamma' W Gamma + R) / s^2,
+        # f = (2 Gamma' W (Phi dx0 + Psi d - ref) - 2 R g) / s.
+        self._H = 2.0 * (Gamma.T @ (W * Gamma) + np.diag(self._r_stack)) / s**2
+        self._f_dx0 = 2.0 * GtW @ Phi / s
+        self._f_ref = -2.0 * GtW / s
+        self._f_d = 2.0 * GtW @ Psi / s
+        self._f_target = -2.0 * self._r_stack / s  # times tile(g, N)
+
+        # Constraints: N m simple bounds on v, then step rows (optional), then soft rows.
+        lo_box = np.tile(np.asarray(du_min, float) * s, N)
+        hi_box = np.tile(np.asarray(du_max, float) * s, N)
+        rows, lower, upper = [], [lo_box], [hi_box]
+        if du_step_max is not None:
+            D = np.eye(N * m) - np.eye(N * m, k=-m)  # du_t - du_{t-1}; row block 0: du_0
+            rows.append(D)
+            lower.append(np.full(N * m, -du_step_max * s))
+            upper.append(np.full(N * m, du_step_max * s))
+        self._soft_rows = (np.arange(1, N + 1)[:, None] * n + soft_index).ravel()  # (N ns,)
+        rows.append(Gamma[self._soft_rows] / s)
+        self._soft_lo = np.tile(
+            np.where(np.isfinite(self._soft_lower), self._soft_lower, -DAQP_INF), N
+        )
+        self._soft_hi = np.tile(
+            np.where(np.isfinite(self._soft_upper), self._soft_upper, DAQP_INF), N
+        )
+        lower.append(self._soft_lo.copy())
+        upper.append(self._soft_hi.copy())
+        self._A = np.ascontiguousarray(np.vstack(rows))
+        self._blower = np.ascontiguousarray(np.concatenate(lower))
+        self._bupper = np.ascontiguousarray(np.concatenate(upper))
+        self._step_row0 = N * m  # first step row (du_0's) in the bound vectors
+        self._soft_row0 = len(self._blower) - N * ns
+        self._soft_finite_lo = self._soft_lo > -DAQP_INF
+        self._soft_finite_hi = self._soft_hi < DAQP_INF
+        sense = np.zeros(len(self._blower), dtype=np.intc)
+        sense[self._soft_row0 :] = DAQP_SOFT
+        self._sense = sense
+        self._f = np.zeros(N * m)
+        self._Phi_soft = Phi[self._soft_rows]
+        self._Psi_soft = Psi[self._soft_rows]
+
+        n_rows = len(self._blower)
+        self.size = {
+            "variables": N * m,
+            "equalities": 0,
+            "inequalities": n_rows,
+            "soft": N * ns,
+        }
+        self._model = daqp.Model()
+        self._model.settings = {
+            "primal_tol": settings.primal_tol,
+            "iter_limit": settings.iter_limit,
+            "rho_soft": 1.0 / (2.0 * self._slack_quadratic),
+            "w_soft": self._slack_l1,
+        }
+        exitflag, _ = self._model.setup(
+            self._H, self._f, self._A, self._bupper, self._blower, self._sense
+        )
+        if exitflag < 0:
+            raise ValueError(f"DAQP setup failed: {EXIT_NAMES.get(exitflag, exitflag)}")
+
+    def solve(
+        self,
+        dx0: np.ndarray,
+        dref: np.ndarray,
+        du_prev: np.ndarray,
+        disturbance: np.ndarray | None = None,
+        du_target: np.ndarray | None = None,
+    ) -> QpSolution:
+        """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n),
+        the previous applied input deviation ``du_prev`` (m,), the model's additive
+        disturbance ``disturbance`` (n,) and the input deviation target ``du_target`` (m,)
+        (None: zero)."""
+        N, m, s = self.horizon, self.m, self.scale
+        f = self._f_dx0 @ dx0 + self._f_ref @ dref.ravel()
+        free_soft = self._Phi_soft @ dx0
+        if disturbance is not None:
+            f += self._f_d @ disturbance
+            free_soft += self._Psi_soft @ disturbance
+        if du_target is not None:
+            f += self._f_target * np.tile(du_target, N)
+        self._f[:] = f
+        r0 = self._soft_row0
+        self._blower[r0:] = np.where(self._soft_finite_lo, self._soft_lo - free_soft, -DAQP_INF)
+        self._bupper[r0:] = np.where(self._soft_finite_hi, self._soft_hi - free_soft, DAQP_INF)
+        if self.step is not None:
+            k = self._step_row0
+            self._blower[k : k + m] = (du_prev - self.step) * s
+            self._bupper[k : k + m] = (du_prev + self.step) * s
+        self._model.update(f=self._f, bupper=self._bupper, blower=self._blower)
+        v, _, exitflag, info = self._model.solve()
+        du = (v / s).reshape(N, m)
+        dx = self._Phi @ dx0 + self._Gamma @ du.ravel()
+        if disturbance is not None:
+            dx += self._Psi @ disturbance
+        dx = dx.reshape(N + 1, self.n)
+        return QpSolution(
+            status=EXIT_NAMES.get(exitflag, f"DAQP_EXIT_{exitflag}"),
+            solved=exitflag > 0,
+            dx=dx,
+            du=du,
+            slack=self._violation(dx),
+            cost=self._cost(dx, du, dref, du_target),
+            iterations=int(info["iterations"]),
+        )
+
+    def _violation(self, dx: np.ndarray) -> np.ndarray:
+        """(N, n_soft) soft-bound violations of stages 1..N, >= 0."""
+        v = dx.ravel()[self._soft_rows].reshape(self.horizon, self.n_soft)
+        return np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+
+    def _cost(self, dx, du, dref, du_target) -> float:
+        """The tracking objective of the plan, slack penalties of its violations included."""
+        e = (dx - dref).ravel()
+        eu = du.ravel() if du_target is None else (du - du_target).ravel()
+        sl = self._violation(dx)
+        return float(
+            e @ (self._w * e)
+            + eu @ (self._r_stack * eu)
+            + self._slack_l1 * sl.sum()
+            + self._slack_quadratic * np.sum(sl * sl)
+        )
