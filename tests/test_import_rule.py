@@ -1,4 +1,4 @@
-"""The processes share only messages/ (and common/): flight, sim and ground never import each other."""
+"""The processes share only messages/ (and common/): flight, sim, ground and bridge never import each other."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PROCESS_PACKAGES = ("flight", "sim", "ground")
+PROCESS_PACKAGES = ("flight", "sim", "ground", "bridge")
 # Pure cores must not touch transport or telemetry.
 CORE_FORBIDDEN = ("zenoh", "pymavlink", "rerun")
 

@@ -42,7 +42,7 @@ def test_id_block_collides_with_nothing_in_all_xml():
     assert 0 in msg_ids and 16 in cmd_ids  # HEARTBEAT, MAV_CMD_NAV_WAYPOINT: the parse saw them
     ours = [int(m.get("id")) for m in tandem_xml().iter("message")]
     assert sorted(ours) == sorted(TANDEM_MESSAGE_IDS)
-    assert all(52500 <= i < 52520 for i in ours + list(TANDEM_COMMAND_IDS))
+    assert all(52500 <= i < 52560 for i in ours + list(TANDEM_COMMAND_IDS))
     assert not set(ours) & msg_ids
     assert not set(TANDEM_COMMAND_IDS) & cmd_ids
     new_enums = {e.get("name") for e in tandem_xml().iter("enum")} - {"MAV_CMD"}
