@@ -6,24 +6,27 @@ from collections.abc import Callable
 
 import numpy as np
 
-# Payload position and velocity entries of the paper's 26-state.
-PAYLOAD_POSITION = np.array([0, 2, 4])
-PAYLOAD_VELOCITY = np.array([1, 3, 5])
+from flight.model import X_PAYLOAD_POS, X_PAYLOAD_VEL
 
-Sample = Callable[[float], tuple[np.ndarray, np.ndarray]]
+#: ``reference(t_s) -> (position (3,) m, velocity (3,) m/s)`` of the payload, world frame z up,
+#: at absolute sim time ``t_s``
+ReferenceSource = Callable[[float], tuple[np.ndarray, np.ndarray]]
+
+# TODO(robust): flight/offline.py still imports these names; use flight.model's instead.
+PAYLOAD_POSITION = X_PAYLOAD_POS
+Sample = ReferenceSource
 
 
 def reference_horizon(
-    sample: Sample, t0_s: float, horizon: int, dt_s: float, trim_x: np.ndarray
+    reference: ReferenceSource, t0_s: float, horizon: int, dt_s: float, trim_x: np.ndarray
 ) -> np.ndarray:
     """Reference states (N+1, 26) at t0_s + t * dt_s, t = 0..N.
 
-    ``sample(t_s) -> (position (3,) m, velocity (3,) m/s)`` of the payload in the world
-    frame; each row is ``trim_x`` with the payload position and velocity replaced.
+    Each row is ``trim_x`` with the payload position and velocity replaced by the reference's.
     """
     ref = np.tile(np.asarray(trim_x, float), (horizon + 1, 1))
     for t in range(horizon + 1):
-        position, velocity = sample(t0_s + t * dt_s)
-        ref[t, PAYLOAD_POSITION] = position
-        ref[t, PAYLOAD_VELOCITY] = velocity
+        position, velocity = reference(t0_s + t * dt_s)
+        ref[t, X_PAYLOAD_POS] = position
+        ref[t, X_PAYLOAD_VEL] = velocity
     return ref

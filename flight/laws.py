@@ -1,36 +1,73 @@
-"""The two control laws behind one call: ``control(x, x_ref, u_prev) -> ControlResult``.
+"""The control laws behind one protocol: the law owns its horizon and time grid.
 
-x (26,) paper state, x_ref (N+1, 26) reference over the horizon, u_prev (8,) the rotor
-speeds applied last tick (rad/s). The LQR uses only x_ref[0] and reports no prediction.
+``law.control(x, reference, t_s, u_prev) -> ControlResult``: x (26,) the paper state at sim
+time ``t_s`` (s), ``reference(t) -> (payload position (3,), velocity (3,))`` at absolute sim
+time t, u_prev (8,) the rotor speeds applied last tick (rad/s). Each law samples the reference
+on its own grid (``horizon_steps`` + 1 points ``period_s`` apart); the LQR uses only the point
+at ``t_s`` and reports no prediction.
 """
 
 from __future__ import annotations
 
 import time
+from typing import Protocol
 
 import numpy as np
 
+from flight.horizon import ReferenceSource, reference_horizon
 from flight.lqr import LqrController
 from flight.mpc import ControlResult, MpcController
 
 
-class MpcLaw:
-    def __init__(self, mpc: MpcController, trim_u):
-        self.mpc = mpc
-        self.trim_u = np.asarray(trim_u, dtype=float)
+class ControlLaw(Protocol):
+    """What the flight node needs of a control law."""
 
-    def control(self, x, x_ref, u_prev) -> ControlResult:
+    name: str  # a key of messages.dialect.CONTROLLER_IDS
+    period_s: float  # the control period the law's model is discretised at
+    horizon_steps: int  # prediction steps N (0: no prediction)
+    trim_u: np.ndarray  # (8,) rad/s
+
+    def control(
+        self, x: np.ndarray, reference: ReferenceSource, t_s: float, u_prev: np.ndarray
+    ) -> ControlResult: ...
+
+
+class MpcLaw:
+    """The MPC: the reference over its N + 1 grid points, then one QP."""
+
+    name = "mpc"
+
+    def __init__(self, mpc: MpcController, trim_x, trim_u, period_s: float):
+        self.mpc = mpc
+        self.trim_x = np.asarray(trim_x, dtype=float)
+        self.trim_u = np.asarray(trim_u, dtype=float)
+        self.period_s = float(period_s)
+
+    @property
+    def horizon_steps(self) -> int:
+        return self.mpc.horizon
+
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
+        x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
         return self.mpc.solve(x, x_ref, u_prev)
 
 
 class LqrLaw:
-    def __init__(self, lqr: LqrController):
-        self.lqr = lqr
-        self.trim_u = lqr.u_trim
+    """Clipped LQR on the reference at the tick's time."""
 
-    def control(self, x, x_ref, u_prev) -> ControlResult:
+    name = "lqr"
+    horizon_steps = 0
+
+    def __init__(self, lqr: LqrController, trim_x, period_s: float):
+        self.lqr = lqr
+        self.trim_x = np.asarray(trim_x, dtype=float)
+        self.trim_u = lqr.u_trim
+        self.period_s = float(period_s)
+
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
         start = time.perf_counter()
-        u = self.lqr.control(x, x_ref[0])
+        x_ref = reference_horizon(reference, t_s, 0, self.period_s, self.trim_x)[0]
+        u = self.lqr.control(x, x_ref)
         return ControlResult(
             u=u,
             predicted_states=None,
@@ -44,10 +81,11 @@ class LqrLaw:
         )
 
 
-def build_laws(dm, cfg, vehicle) -> dict:
-    """Both laws on the same discrete model and weights: {"mpc": ..., "lqr": ...}."""
+def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
+    """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
-    return {
-        "mpc": MpcLaw(MpcController(dm, cfg, lo, hi), dm.trim.u),
-        "lqr": LqrLaw(LqrController(dm, cfg.q_diag, cfg.r_diag, lo, hi)),
-    }
+    laws: list[ControlLaw] = [
+        MpcLaw(MpcController(dm, cfg, lo, hi), dm.trim.x, dm.trim.u, dm.dt_s),
+        LqrLaw(LqrController(dm, cfg.q_diag, cfg.r_diag, lo, hi), dm.trim.x, dm.dt_s),
+    ]
+    return {law.name: law for law in laws}

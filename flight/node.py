@@ -6,31 +6,42 @@ HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor
 ``time_usec`` = the state it answers, lockstep flag in lockstep), TANDEM_CONTROLLER_STATUS
 every tick, HEARTBEAT at 1 Hz, COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
 
-Lockstep: one tick per new state. Real time: a schedule-anchored timer (next += period)
-uses the newest state, counting missed deadlines. All bus callbacks only enqueue; one
-thread runs the loop, so ticks and commands are handled in a deterministic order.
-Actuator commands are published only while armed (or as motors-off after a forced disarm
-in flight), so a restarted controller never overrides a vehicle it has not armed.
+The shell holds the transport, the wall clock and the order of events; the decisions live in
+pure parts: :mod:`flight.commands` (COMMAND_LONG), :mod:`flight.rt_schedule` (when to answer,
+in both clocks, and the real-time command grid with its predictor), :mod:`flight.failsafes`,
+:mod:`flight.commander` (modes), :mod:`flight.mission_server` (upload) and the control laws
+(:mod:`flight.laws`). All bus callbacks only enqueue; one thread runs the loop, so ticks and
+commands are handled in a deterministic order. Actuator commands are published only while
+armed (or as motors-off after a forced disarm in flight), so a restarted controller never
+overrides a vehicle it has not armed.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
 
 import numpy as np
 
-from flight.commander import Commander, Mode
+from common.timing import TimingConfig
+from common.vehicle import VehicleParams
+from flight.commander import Commander
+from flight.commands import Refusal, VehicleContext, decode_command, execute
 from flight.estimator import paper_state
-from flight.horizon import reference_horizon
+from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
+from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
+from flight.model import X_PAYLOAD_POS
+from flight.node_config import FlightNodeConfig
+from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
 from messages import keys
-from messages.dialect import CONTROLLER_IDS
+from messages.bus import Bus
+from messages.dialect import CONTROLLER_IDS, PRED_POINTS
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup
+from messages.state import SimStateArrays, decode_sim_state
 from messages.statustext import statustext_messages
 
 LOG = logging.getLogger("tandem.fc")
@@ -48,7 +59,6 @@ QP_STATUS_IDS = {
     "fallback_shifted": mav.TANDEM_QP_STATUS_FALLBACK_SHIFTED,
     "fallback_trim": mav.TANDEM_QP_STATUS_FALLBACK_TRIM,
 }
-FORCE_DISARM_MAGIC = 21196  # MAVLink's param2 for a forced disarm
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask bits: ignore x, y, z
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 
@@ -60,33 +70,47 @@ def _qp_status_id(result) -> int:
     return QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
 
 
+def predicted_path(result) -> tuple[np.ndarray, int]:
+    """The published prediction: payload positions (3, PRED_POINTS), zero-padded, and the
+    horizon length N (points 0..N valid; 0 without a prediction)."""
+    pred = np.zeros((3, PRED_POINTS))
+    if result is None or result.predicted_states is None:
+        return pred, 0
+    path = np.asarray(result.predicted_states)[:, X_PAYLOAD_POS].T
+    if path.shape[1] > PRED_POINTS:
+        raise ValueError(f"prediction of {path.shape[1]} points exceeds the wire's {PRED_POINTS}")
+    pred[:, : path.shape[1]] = path
+    return pred, path.shape[1] - 1
+
+
 class FlightNode:
     """The flight controller process; ``run()`` blocks until ``stop()``.
 
-    ``laws`` maps "mpc"/"lqr" to objects with ``control(x, x_ref (N+1, 26), u_prev (8,))
-    -> ControlResult`` (see flight/laws.py); ``trim_x`` (26,) is the trim state.
-    ``predict(x, u, duration_s) -> x`` propagates a state with rotor speeds held. In real
-    time every command is stamped with the sim time it takes effect at (the next control
-    period grid point at least ``realtime_min_lead_s`` after the state; the sim holds it
-    until then), and the controller solves for the state predicted at that time, so
-    latency jitter below the lead does not change the flight.
+    ``laws`` maps names ("mpc", "lqr") to control laws (:class:`flight.laws.ControlLaw`, each
+    owning its horizon); ``controller`` the one flying first. ``predict`` propagates a state
+    with rotor speeds held (the real-time delay compensation).
     """
 
     def __init__(
-        self, laws, controller: str, trim_x, vehicle, horizon, timing, node_cfg, bus, predict
+        self,
+        laws: dict[str, ControlLaw],
+        controller: str,
+        vehicle: VehicleParams,
+        timing: TimingConfig,
+        node_cfg: FlightNodeConfig,
+        bus: Bus,
+        predict: Predictor,
     ):
         self.laws = laws
         self.controller = controller
-        self.trim_x = np.asarray(trim_x, dtype=float)
         self.vehicle = vehicle
-        self.horizon = horizon
         self.timing = timing
         self.cfg = node_cfg
         self.bus = bus
-        self.predict = predict
-        self._sent: list[tuple[int, np.ndarray]] = []  # (apply time us, rotor speeds) sent
+        self.schedule = CommandSchedule(
+            timing.control_period_s, node_cfg.realtime_min_lead_s, predict
+        )
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
-        self._state_interval_s = 0.02  # real time: measured spacing of published states
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         self.missions = MissionServer(
@@ -99,10 +123,10 @@ class FlightNode:
         self.u_applied = None  # last rotor speeds sent (8,) rad/s
         self.tick = 0
         self.missed_deadlines = 0
-        self.failsafe = 0
+        self.failsafes = Failsafes()
         self.motors_off_output = False
         self.sim_status = mav.TANDEM_SIM_STATUS_WAITING
-        self.last_state = None  # (msg, x (26,), wall receipt time)
+        self.last_state: tuple[SimStateArrays, np.ndarray, float] | None = None  # (s, x, rx)
         self.last_tick_time_usec = None
         self.answered_time_usec = None  # state time of the last actuator command sent
         self.last_gcs_heartbeat = None
@@ -127,13 +151,16 @@ class FlightNode:
         for msg in statustext_messages(severity, text, self._text_id):
             self.bus.publish(msg)
 
+    def _set_failsafe(self, flag: int, active: bool) -> bool:
+        """Raise or clear one failsafe; True if that changed it."""
+        self.failsafes, changed = self.failsafes.set(flag, active)
+        return changed
+
     def _payload_position(self) -> np.ndarray:
-        if self.last_state is None:
-            return np.zeros(3)
-        return np.asarray(self.last_state[0].payload_pos, dtype=float)
+        return np.zeros(3) if self.last_state is None else self.last_state[0].payload_pos
 
     def _sim_time_s(self) -> float:
-        return 0.0 if self.last_state is None else self.last_state[0].time_usec * 1e-6
+        return 0.0 if self.last_state is None else self.last_state[0].time_s
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> None:
@@ -151,13 +178,11 @@ class FlightNode:
             now = time.monotonic()
             if realtime and now >= next_tick:
                 self._realtime_tick()
-                next_tick += period
-                if self._rephase_at is not None:
-                    next_tick, self._rephase_at = self._rephase_at, None
-                if time.monotonic() > next_tick:  # overran: count, re-anchor after the miss
-                    skipped = int((time.monotonic() - next_tick) // period) + 1
-                    self.missed_deadlines += skipped
-                    next_tick += skipped * period
+                next_tick, skipped = advance_timer(
+                    next_tick, time.monotonic(), period, self._rephase_at
+                )
+                self._rephase_at = None
+                self.missed_deadlines += skipped
             self._housekeeping(now)
 
     def _dispatch(self, msg, t_rx: float) -> None:
@@ -182,8 +207,7 @@ class FlightNode:
             self._on_position_target(msg)
         elif name == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
             self.last_gcs_heartbeat = t_rx
-            if self.failsafe & mav.TANDEM_FAILSAFE_GCS_LOST:
-                self.failsafe &= ~mav.TANDEM_FAILSAFE_GCS_LOST
+            if self._set_failsafe(GCS_LOST, False):
                 self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: GCS link back")
 
     def _housekeeping(self, now: float) -> None:
@@ -194,21 +218,21 @@ class FlightNode:
         if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
             self._last_heartbeat = now
             self._publish_heartbeat()
-        stale_after = self.cfg.state_timeout_ticks * self.timing.control_period_s
-        state_age = None if self.last_state is None else now - self.last_state[2]
-        lost = self.commander.armed and state_age is not None and state_age > stale_after
-        if lost and not self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
-            self.failsafe |= mav.TANDEM_FAILSAFE_STATE_LOST
+        self.failsafes, raised = link_checks(
+            self.failsafes,
+            now,
+            self.commander.armed,
+            None if self.last_state is None else self.last_state[2],
+            self.last_gcs_heartbeat,
+            self.cfg.state_timeout_ticks * self.timing.control_period_s,
+            self.cfg.gcs_heartbeat_timeout_s,
+        )
+        if STATE_LOST in raised:
             self.statustext(
                 mav.MAV_SEVERITY_CRITICAL,
-                f"fc: no state for {state_age:.1f}s: keeping last command",
+                f"fc: no state for {now - self.last_state[2]:.1f}s: keeping last command",
             )
-        gcs_quiet = (
-            self.last_gcs_heartbeat is not None
-            and now - self.last_gcs_heartbeat > self.cfg.gcs_heartbeat_timeout_s
-        )
-        if gcs_quiet and not self.failsafe & mav.TANDEM_FAILSAFE_GCS_LOST:
-            self.failsafe |= mav.TANDEM_FAILSAFE_GCS_LOST
+        if GCS_LOST in raised:
             acted = self.cfg.gcs_loss_action == "hold" and self.commander.gcs_lost(
                 self._payload_position(), self._sim_time_s()
             )
@@ -219,133 +243,97 @@ class FlightNode:
 
     # ------------------------------------------------------------------- ticks
     def _on_state(self, msg, t_rx: float) -> None:
-        self.sim_status = msg.sim_status
+        s = decode_sim_state(msg)
+        state_us = s.time_usec
+        self.sim_status = s.sim_status
         x = paper_state(
-            np.asarray(msg.quad_pos, float).reshape(2, 3),
-            np.asarray(msg.quad_vel, float).reshape(2, 3),
-            np.asarray(msg.quad_q, float).reshape(2, 4),
-            np.asarray(msg.quad_rates, float).reshape(2, 3),
-            np.asarray(msg.payload_pos, float),
-            np.asarray(msg.payload_vel, float),
+            s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
         )
-        if self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
-            self.failsafe &= ~mav.TANDEM_FAILSAFE_STATE_LOST
+        if self._set_failsafe(STATE_LOST, False):
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
+        last_us = None if self.last_state is None else self.last_state[0].time_usec
         if (
             self.commander.armed
-            and self.last_state is not None
-            and msg.sim_status == mav.TANDEM_SIM_STATUS_WAITING
-            and msg.time_usec < self.last_state[0].time_usec
+            and last_us is not None
+            and s.sim_status == mav.TANDEM_SIM_STATUS_WAITING
+            and state_us < last_us
         ):
             self.commander.disarm(force=True, airborne=False)
-            self._sent.clear()
+            self.schedule.clear()
             self.u_applied = None
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
-        if self.last_state is not None and msg.time_usec > self.last_state[0].time_usec:
-            gap = (msg.time_usec - self.last_state[0].time_usec) * 1e-6
-            self._state_interval_s = min(gap, self.timing.control_period_s)
-        self.last_state = (msg, x, t_rx)
+        self.schedule.observe_state(state_us, last_us)
+        self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
             return
-        if msg.time_usec != self.answered_time_usec:
-            # A new state, or a re-published one that now needs an answer (armed since).
-            if msg.time_usec != self.last_tick_time_usec or self.commander.armed:
-                deadline = t_rx + self.timing.control_period_s
-                self._control_tick(msg, x, t_rx, deadline)
-        elif msg.sim_status == mav.TANDEM_SIM_STATUS_PAUSED and self.commander.armed:
-            # our answer to this state was lost: the sim waits for it, send it again
-            self._publish_actuators(self._sent[-1][0], self._sent[-1][1])
+        answer = lockstep_answer(
+            state_us,
+            s.sim_status,
+            self.answered_time_usec,
+            self.last_tick_time_usec,
+            self.commander.armed,
+        )
+        if answer == "tick":
+            self._control_tick(s, state_us, x, t_rx, t_rx + self.timing.control_period_s)
+        elif answer == "resend":
+            self._publish_actuators(*self.schedule.last)
 
     def _realtime_tick(self) -> None:
         if self.last_state is None:
             return
-        msg, x, t_rx = self.last_state
-        if self.failsafe & mav.TANDEM_FAILSAFE_STATE_LOST:
+        s, x, t_rx = self.last_state
+        if self.failsafes.has(STATE_LOST):
             if self.u_applied is not None and self.commander.armed:
-                self._publish_actuators(self._sent[-1][0], self.u_applied)  # last safe command
+                self._publish_actuators(self.schedule.last[0], self.u_applied)  # last safe
             return
-        period_us = self.timing.control_period_us
-        rephase = False
-        if self.sim_status == mav.TANDEM_SIM_STATUS_WAITING or not self._sent:
-            apply_us = msg.time_usec  # the first command starts the physics at once
-            deadline = t_rx + self.timing.control_period_s
-            rephase = self.commander.armed
-        else:
-            # one command per period, each taking over from the last; if the state is too
-            # recent for that (the sim fell behind the wall clock), the next period that
-            # leaves the minimum lead: the last command then holds longer (a missed deadline)
-            earliest = msg.time_usec + round(self.cfg.realtime_min_lead_s * 1e6)
-            apply_us = self._sent[-1][0] + period_us
-            if apply_us < earliest:
-                apply_us += -(-(earliest - apply_us) // period_us) * period_us
-                self.missed_deadlines += 1
-                rephase = True
-            elif apply_us - earliest >= period_us + round(self._state_interval_s * 1e6):
-                # the sim fell behind the wall clock: the lead grew by a stall; take the
-                # earliest grid point again (it replaces the one held) and re-anchor
-                apply_us -= ((apply_us - earliest) // period_us) * period_us
-                rephase = True
-            deadline = t_rx + (apply_us - msg.time_usec) * 1e-6
-        self._control_tick(msg, x, t_rx, deadline, apply_us)
-        if rephase:
-            # re-anchor the timer to the sim clock: tick when the sim is one minimum lead
-            # (plus a state interval) before the next command's time
-            lead = self.cfg.realtime_min_lead_s + self._state_interval_s
-            self._rephase_at = t_rx + (apply_us + period_us - msg.time_usec) * 1e-6 - lead
-
-    def _predict_to(self, x, t_from_us: int, t_to_us: int):
-        """State at ``t_to_us`` from ``x`` at ``t_from_us``, replaying the rotor speeds the
-        sim holds: the commands already sent, each from its application time."""
-        u = self._sent[0][1]
-        for t_apply, u_cmd in self._sent:
-            if t_apply <= t_from_us:
-                u = u_cmd
-        t = t_from_us
-        for t_apply, u_cmd in self._sent:
-            if t < t_apply < t_to_us:
-                x = self.predict(x, u, (t_apply - t) * 1e-6)
-                t, u = t_apply, u_cmd
-        return self.predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x
+        state_us = s.time_usec
+        plan = self.schedule.plan(
+            state_us, t_rx, self.sim_status == mav.TANDEM_SIM_STATUS_WAITING, self.commander.armed
+        )
+        self.missed_deadlines += plan.missed
+        self._control_tick(s, state_us, x, t_rx, plan.deadline_s, plan.apply_us)
+        if plan.rephase_at_s is not None:
+            self._rephase_at = plan.rephase_at_s
 
     def _control_tick(
-        self, msg, x, t_rx: float, deadline: float, apply_us: int | None = None
+        self,
+        s: SimStateArrays,
+        state_us: int,
+        x,
+        t_rx: float,
+        deadline: float,
+        apply_us: int | None = None,
     ) -> None:
-        """One control tick on state ``x`` of sim time ``msg.time_usec``. The command takes
-        effect at ``apply_us`` (default: the state's time, as in lockstep); for a later time
-        the controller solves for the state predicted there (real time)."""
-        self.last_tick_time_usec = msg.time_usec
-        apply_us = msg.time_usec if apply_us is None else apply_us
-        t_state_s = msg.time_usec * 1e-6
+        """One control tick on state ``x`` of sim time ``state_us``. The command takes effect
+        at ``apply_us`` (default: the state's time, as in lockstep); for a later time the
+        controller solves for the state predicted there (real time)."""
+        self.last_tick_time_usec = state_us
+        apply_us = state_us if apply_us is None else apply_us
         t_s = apply_us * 1e-6
-        if apply_us > msg.time_usec and self._sent and np.all(np.isfinite(x)):
-            x = self._predict_to(x, msg.time_usec, apply_us)
-        payload = np.asarray(msg.payload_pos, dtype=float)
+        if apply_us > state_us and self.schedule.sent and np.all(np.isfinite(x)):
+            x = self.schedule.predict_to(x, state_us, apply_us)
+        payload = s.payload_pos
         change = self.commander.on_tick(payload, t_s)
         if change:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change}")
         result = None
         ref_now = payload
-        if not np.all(np.isfinite(x)):
-            if not self.failsafe & mav.TANDEM_FAILSAFE_ESTIMATOR:
-                self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: non-finite state: last command")
-            self.failsafe |= mav.TANDEM_FAILSAFE_ESTIMATOR
+        finite = bool(np.all(np.isfinite(x)))
+        if self._set_failsafe(ESTIMATOR, not finite) and not finite:
+            self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: non-finite state: last command")
+        if not finite:
             u = self.u_applied
         else:
-            self.failsafe &= ~mav.TANDEM_FAILSAFE_ESTIMATOR
             u = None
             if self.commander.armed:
-                sample = self.commander.reference_sample(t_s)
-                x_ref = reference_horizon(
-                    sample, t_s, self.horizon, self.timing.control_period_s, self.trim_x
-                )
-                ref_now = sample(t_state_s)[0]  # the reference at the state's own time
+                reference = self.commander.reference_sample(t_s)
+                ref_now = reference(state_us * 1e-6)[0]  # the reference at the state's time
                 u_prev = self.u_applied if self.u_applied is not None else self.trim_u
-                result = self.laws[self.controller].control(x, x_ref, u_prev)
+                result = self.laws[self.controller].control(x, reference, t_s, u_prev)
                 u = result.u
         if self.commander.armed and u is not None:
             self.u_applied = u
-            self._sent = [c for c in self._sent if c[0] >= msg.time_usec - 10**6]
-            self._sent.append((apply_us, u))
+            self.schedule.record(apply_us, u, state_us)
             self._publish_actuators(apply_us, u)
         elif self.motors_off_output and self.sim_status in AIRBORNE:
             self._publish_actuators(apply_us, np.zeros(8))
@@ -353,7 +341,7 @@ class FlightNode:
         slack = deadline - published
         if slack < 0 and self.commander.armed:
             self.missed_deadlines += 1
-        self._publish_status(msg, result, ref_now, slack, published - t_rx)
+        self._publish_status(state_us, result, ref_now, slack, published - t_rx)
         self.tick += 1
 
     @property
@@ -373,21 +361,16 @@ class FlightNode:
             mav.MAVLink_hil_actuator_controls_message(time_usec, controls.tolist(), mode, flags)
         )
 
-    def _publish_status(self, state_msg, result, ref_now, deadline_slack, latency) -> None:
-        pred = np.zeros((3, 16))
-        horizon_len = 0
-        if result is not None and result.predicted_states is not None:
-            path = result.predicted_states[:, [0, 2, 4]].T
-            horizon_len = min(path.shape[1], 16) - 1
-            pred[:, : horizon_len + 1] = path[:, : horizon_len + 1]
+    def _publish_status(self, state_us: int, result, ref_now, deadline_slack, latency) -> None:
+        pred, horizon_len = predicted_path(result)
         self.bus.publish(
             mav.MAVLink_tandem_controller_status_message(
-                time_usec=state_msg.time_usec,
+                time_usec=state_us,
                 tick=self.tick,
                 controller=CONTROLLER_IDS[self.controller],
                 mode=int(self.commander.mode),
                 qp_status=_qp_status_id(result),
-                failsafe=self.failsafe,
+                failsafe=self.failsafes.bits,
                 solve_time=0.0 if result is None else result.solve_time_s,
                 iterations=0 if result is None else min(int(result.iterations), 65535),
                 cost=float("nan") if result is None else result.cost,
@@ -407,7 +390,7 @@ class FlightNode:
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.commander.armed:
             base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-            status = mav.MAV_STATE_CRITICAL if self.failsafe else mav.MAV_STATE_ACTIVE
+            status = mav.MAV_STATE_CRITICAL if self.failsafes else mav.MAV_STATE_ACTIVE
         else:
             status = mav.MAV_STATE_STANDBY
         self.bus.publish(
@@ -444,72 +427,27 @@ class FlightNode:
             )
 
     def _on_command(self, cmd) -> None:
-        if cmd.target_system != self.me.sysid or cmd.target_component not in (0, self.me.compid):
+        request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
+        if request is None:
             return
-        params = (
-            cmd.param1,
-            cmd.param2,
-            cmd.param3,
-            cmd.param4,
-            cmd.param5,
-            cmd.param6,
-            cmd.param7,
-        )
-        if not all(math.isfinite(p) for p in params):
-            self._ack(cmd, mav.MAV_RESULT_DENIED, "command with non-finite parameters refused")
+        if isinstance(request, Refusal):
+            self._ack(cmd, request.result, request.text)
             return
-        t_s, payload = self._sim_time_s(), self._payload_position()
         mode_before, armed_before = self.commander.mode, self.commander.armed
-        if cmd.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            if cmd.param1 >= 0.5:
-                if self.last_state is None or self.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
-                    self._ack(
-                        cmd,
-                        mav.MAV_RESULT_TEMPORARILY_REJECTED,
-                        "arming needs a live, undiverged simulator state",
-                    )
-                    return
-                verdict = self.commander.arm(payload, t_s)
-                if verdict.accepted:
-                    self.motors_off_output = False
-            else:
-                force = round(cmd.param2) == FORCE_DISARM_MAGIC
-                airborne = self.sim_status in AIRBORNE
-                verdict = self.commander.disarm(force, airborne)
-                if verdict.accepted and armed_before and airborne:
-                    self.motors_off_output = True
-        elif cmd.command == mav.MAV_CMD_DO_SET_MODE:
-            wanted = round(cmd.param2)
-            if wanted == Mode.HOLD:
-                verdict = self.commander.hold(payload, t_s)
-            elif wanted == Mode.MISSION:
-                verdict = self.commander.start_mission(t_s)
-            else:
-                self._ack(cmd, mav.MAV_RESULT_DENIED, f"mode {wanted} cannot be selected")
-                return
-        elif cmd.command == mav.MAV_CMD_MISSION_START:
-            verdict = self.commander.start_mission(t_s)
-        elif cmd.command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
-            names = {v: k for k, v in CONTROLLER_IDS.items()}
-            name = names.get(round(cmd.param1))
-            if name is None or name not in self.laws:
-                self._ack(cmd, mav.MAV_RESULT_DENIED, f"unknown controller {cmd.param1}")
-                return
-            if name != self.controller:
-                self.controller = name
-                self._ack(cmd, mav.MAV_RESULT_ACCEPTED, f"controller {name.upper()}")
-            else:
-                self._ack(cmd, mav.MAV_RESULT_ACCEPTED)
-            return
-        else:
-            self._ack(cmd, mav.MAV_RESULT_UNSUPPORTED)
-            return
-        result = (
-            mav.MAV_RESULT_ACCEPTED
-            if verdict.accepted
-            else (mav.MAV_RESULT_DENIED if verdict.denied else mav.MAV_RESULT_FAILED)
+        context = VehicleContext(
+            payload_pos=self._payload_position(),
+            t_s=self._sim_time_s(),
+            live_state=self.last_state is not None
+            and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
+            airborne=self.sim_status in AIRBORNE,
+            controller=self.controller,
         )
-        self._ack(cmd, result, verdict.text)
+        outcome = execute(request, self.commander, context)
+        if outcome.controller is not None:
+            self.controller = outcome.controller
+        if outcome.motors_off_output is not None:
+            self.motors_off_output = outcome.motors_off_output
+        self._ack(cmd, outcome.result, outcome.text)
         if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):
             armed = "armed" if self.commander.armed else "disarmed"
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {self.commander.mode.name} ({armed})")

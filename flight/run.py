@@ -7,10 +7,11 @@ import math
 import signal
 from dataclasses import replace
 
+from common.config import ConfigError
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
-from flight.laws import build_laws
+from flight.laws import ControlLaw, build_laws
 from flight.linearize import discrete_model
 from flight.model import PaperModel
 from flight.node import FlightNode
@@ -18,9 +19,22 @@ from flight.node_config import load_node_config
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
+from messages.dialect import PRED_POINTS
 from messages.keys import FLIGHT_CONTROLLER
 
 PREDICTION_STEP_S = 1e-3  # RK4 step of the real-time delay compensation
+
+
+def check_wire_capacity(laws: dict[str, ControlLaw]) -> None:
+    """Refuse a horizon longer than TANDEM_CONTROLLER_STATUS's prediction carries (never
+    truncate it): ConfigError naming controller.toml's ``horizon``."""
+    for law in laws.values():
+        if law.horizon_steps > PRED_POINTS - 1:
+            raise ConfigError(
+                f"controller.toml: horizon: {law.horizon_steps} ticks is more than "
+                f"TANDEM_CONTROLLER_STATUS carries ({PRED_POINTS} prediction points: "
+                f"horizon <= {PRED_POINTS - 1})"
+            )
 
 
 def run(args) -> int:
@@ -37,6 +51,7 @@ def run(args) -> int:
     )
     dm = discrete_model(vehicle, timing.control_period_s)
     laws = build_laws(dm, cfg, vehicle)
+    check_wire_capacity(laws)
     model = PaperModel(vehicle)
 
     def predict(x, u, duration_s):
@@ -48,15 +63,7 @@ def run(args) -> int:
 
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
         node = FlightNode(
-            laws,
-            args.controller or cfg.controller,
-            dm.trim.x,
-            vehicle,
-            cfg.horizon,
-            timing,
-            node_cfg,
-            bus,
-            predict,
+            laws, args.controller or cfg.controller, vehicle, timing, node_cfg, bus, predict
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())

@@ -34,7 +34,7 @@ from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
 from messages.mission import encode_waypoints
-from messages.state import sim_state_arrays
+from messages.state import decode_sim_state
 from messages.statustext import statustext_messages
 
 EXIT_OK, EXIT_DIVERGED, EXIT_USAGE, EXIT_NO_LINK = 0, 1, 2, 3
@@ -344,7 +344,7 @@ def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dic
         state = states.get(status.time_usec)
         if state is None:
             continue
-        st = sim_state_arrays(state)
+        st = decode_sim_state(state)
         samples.add(
             (status.time_usec - start_us) * 1e-6,
             st.payload_pos,

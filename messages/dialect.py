@@ -11,12 +11,14 @@ from messages.generated import tandem as mavlink
 TANDEM_MESSAGE_IDS = (
     mavlink.MAVLINK_MSG_ID_TANDEM_SIM_STATE,
     mavlink.MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS,
+    mavlink.MAVLINK_MSG_ID_TANDEM_BUS_DROPS,  # operations block 52550-52559
 )
-"""Ids of the custom messages (block 52500-52519 reserved for this dialect)."""
+"""Ids of the custom messages (block 52500-52519, plus the issue blocks 52520-52559)."""
 
 TANDEM_COMMAND_IDS = (
     mavlink.MAV_CMD_TANDEM_TIMED_WAYPOINT,
     mavlink.MAV_CMD_TANDEM_SET_CONTROLLER,
+    mavlink.MAV_CMD_TANDEM_RESET,  # operations block 52550-52559
 )
 """Custom MAV_CMD values (block 52500-52519)."""
 
@@ -24,7 +26,10 @@ MESSAGE_NAMES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
 """Every message name the dialect knows (common.xml's and ours)."""
 
 CONTROLLER_IDS = {"mpc": mavlink.TANDEM_CONTROLLER_MPC, "lqr": mavlink.TANDEM_CONTROLLER_LQR}
-"""Control-law names (CLI, config) -> TANDEM_CONTROLLER values (wire)."""
+"""Control-law names (CLI, config) -> TANDEM_CONTROLLER values (wire): the one lookup."""
+
+CONTROLLER_NAMES = {v: k for k, v in CONTROLLER_IDS.items()}
+"""TANDEM_CONTROLLER values (wire) -> control-law names."""
 
 PRED_POINTS = 16
 """Capacity of TANDEM_CONTROLLER_STATUS.pred_x/y/z: horizon N <= PRED_POINTS - 1."""

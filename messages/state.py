@@ -1,4 +1,9 @@
-"""TANDEM_SIM_STATE as numpy arrays, with the geometry every consumer derives from it.
+"""TANDEM_SIM_STATE as numpy arrays: its one encoder and one decoder, and the geometry every
+consumer derives from it.
+
+:class:`SimStateArrays` names every field as on the wire (``time_s`` for ``time_usec``);
+:func:`encode_sim_state` (simulator) and :func:`decode_sim_state` (flight controller, ground
+station) are the only places the message is built or read.
 
 World frame z up. Cable angles per the paper's eq. (1): rho = (quad - payload) / |...| =
 [-sin b, -cos a cos b, sin a cos b], so b = asin(-rho_x), a = atan2(rho_z, -rho_y).
@@ -14,7 +19,9 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SimStateArrays:
-    time_s: float
+    """One TANDEM_SIM_STATE; world frame z up, SI."""
+
+    time_usec: int  # sim time, us
     tick: int
     quad_pos: np.ndarray  # (2, 3) m
     quad_vel: np.ndarray  # (2, 3) m/s
@@ -27,11 +34,39 @@ class SimStateArrays:
     rotor_speed: np.ndarray  # (8,) rad/s
     sim_status: int
 
+    @property
+    def time_s(self) -> float:
+        """Sim time, s."""
+        return self.time_usec * 1e-6
 
-def sim_state_arrays(msg) -> SimStateArrays:
+
+def encode_sim_state(s: SimStateArrays):
+    """The TANDEM_SIM_STATE message of ``s`` (cable_taut packed as bit 0 = cable 1, bit 1 =
+    cable 2)."""
+    # imported here: the geometry below serves pure cores (flight/estimator.py), which must
+    # not pull in pymavlink
+    from messages.dialect import mavlink as mav
+
+    return mav.MAVLink_tandem_sim_state_message(
+        time_usec=s.time_usec,
+        tick=s.tick,
+        quad_pos=np.asarray(s.quad_pos).reshape(-1).tolist(),
+        quad_vel=np.asarray(s.quad_vel).reshape(-1).tolist(),
+        quad_q=np.asarray(s.quad_q).reshape(-1).tolist(),
+        quad_rates=np.asarray(s.quad_rates).reshape(-1).tolist(),
+        payload_pos=np.asarray(s.payload_pos).tolist(),
+        payload_vel=np.asarray(s.payload_vel).tolist(),
+        cable_tension=np.asarray(s.cable_tension).tolist(),
+        cable_taut=int(s.cable_taut[0]) | (int(s.cable_taut[1]) << 1),
+        sim_status=s.sim_status,
+        rotor_speed=np.asarray(s.rotor_speed).tolist(),
+    )
+
+
+def decode_sim_state(msg) -> SimStateArrays:
     """Arrays of one decoded TANDEM_SIM_STATE message."""
     return SimStateArrays(
-        time_s=msg.time_usec * 1e-6,
+        time_usec=msg.time_usec,
         tick=msg.tick,
         quad_pos=np.asarray(msg.quad_pos, float).reshape(2, 3),
         quad_vel=np.asarray(msg.quad_vel, float).reshape(2, 3),

@@ -10,6 +10,10 @@ only once the command answering tick k arrives. A missing command is reported
 (STATUSTEXT + log) and the sim pauses, re-publishing the paused state so a restarted
 controller can pick it up; it never invents thrust. Physics starts with the first armed
 command; until then the vehicle hangs at trim (status WAITING).
+
+The shell holds the transport, the wall clock and the loops; which commands count is
+:mod:`sim.commands`, how sim time follows wall time is :mod:`sim.pacing`, the state's wire
+form is :func:`messages.state.encode_sim_state`.
 """
 
 from __future__ import annotations
@@ -21,23 +25,53 @@ import time
 
 import numpy as np
 
+from common.timing import TimingConfig
+from common.vehicle import VehicleParams
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
+from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
+from sim.commands import accept_command
+from sim.config import NodeConfig
+from sim.pacing import LockstepPacer, PendingCommands, late_report_due
+from sim.plant import Plant, PlantState
 
 LOG = logging.getLogger("tandem.sim")
 
-ARMED_FLAG = mav.MAV_MODE_FLAG_SAFETY_ARMED
-LOCKSTEP_FLAG = mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
 REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
+
+
+def wire_state(s: PlantState, tick: int, sim_status: int) -> SimStateArrays:
+    """The TANDEM_SIM_STATE content of a plant snapshot (time rounded to whole us)."""
+    return SimStateArrays(
+        time_usec=round(s.time_s * 1e6),
+        tick=tick,
+        quad_pos=s.quad_position,
+        quad_vel=s.quad_velocity,
+        quad_q=s.quad_quaternion,
+        quad_rates=s.quad_body_rates,
+        payload_pos=s.payload_position,
+        payload_vel=s.payload_velocity,
+        cable_tension=s.cable_tension,
+        cable_taut=s.cable_taut,
+        rotor_speed=s.rotor_speed,
+        sim_status=sim_status,
+    )
 
 
 class SimNode:
     """The simulator process: ``run()`` blocks until ``stop()``."""
 
-    def __init__(self, plant, vehicle, timing, node_cfg, bus: Bus):
+    def __init__(
+        self,
+        plant: Plant,
+        vehicle: VehicleParams,
+        timing: TimingConfig,
+        node_cfg: NodeConfig,
+        bus: Bus,
+    ):
         self.plant = plant
         self.vehicle = vehicle
         self.timing = timing
@@ -61,24 +95,13 @@ class SimNode:
     def _accepted(self, msg) -> np.ndarray | None:
         """Rotor speeds (8,) rad/s a command asks for, or None when it is to be ignored:
         after divergence, disarmed before the physics started, or unusable (counted)."""
-        if self.status == mav.TANDEM_SIM_STATUS_DIVERGED:
-            return None
-        if self.status == mav.TANDEM_SIM_STATUS_WAITING and not msg.mode & ARMED_FLAG:
-            return None
-        return self._rotor_speeds(msg)
-
-    def _rotor_speeds(self, msg) -> np.ndarray | None:
-        """Rotor speeds (8,) rad/s from a command, or None (counted) if it is unusable."""
-        controls = np.asarray(msg.controls[:8], dtype=float)
-        if not np.all(np.isfinite(controls)) or np.any(np.abs(controls) > 1.0 + 1e-6):
+        verdict = accept_command(self.status, msg.controls, msg.mode, self.vehicle.rotor_speed_max)
+        if verdict.rejected:
             self.rejected_commands += 1
             self.statustext(
                 mav.MAV_SEVERITY_WARNING, "sim: rejected non-finite/out-of-range command"
             )
-            return None
-        if not msg.mode & ARMED_FLAG:
-            return np.zeros(8)  # disarmed output: motors off
-        return np.clip(controls, 0.0, 1.0) * self.vehicle.rotor_speed_max
+        return verdict.rotor_speed
 
     # ----------------------------------------------------------------- outbound
     def _next_statustext_id(self) -> int:
@@ -91,22 +114,9 @@ class SimNode:
             self.bus.publish(msg)
 
     def publish_state(self) -> None:
-        s = self.plant.published_state()
-        msg = mav.MAVLink_tandem_sim_state_message(
-            time_usec=round(s.time_s * 1e6),
-            tick=self.tick,
-            quad_pos=s.quad_position.reshape(-1).tolist(),
-            quad_vel=s.quad_velocity.reshape(-1).tolist(),
-            quad_q=s.quad_quaternion.reshape(-1).tolist(),
-            quad_rates=s.quad_body_rates.reshape(-1).tolist(),
-            payload_pos=s.payload_position.tolist(),
-            payload_vel=s.payload_velocity.tolist(),
-            cable_tension=s.cable_tension.tolist(),
-            cable_taut=int(s.cable_taut[0]) | (int(s.cable_taut[1]) << 1),
-            sim_status=self.status,
-            rotor_speed=s.rotor_speed.tolist(),
+        self.bus.publish(
+            encode_sim_state(wire_state(self.plant.published_state(), self.tick, self.status))
         )
-        self.bus.publish(msg)
 
     def _heartbeat_due(self) -> None:
         now = time.monotonic()
@@ -156,8 +166,7 @@ class SimNode:
     def _run_lockstep(self) -> None:
         period = self.timing.control_period_s
         timeout = self.node_cfg.command_timeout_s
-        wall_start = None
-        sim_start_s = self.plant.state().time_s
+        pacer = LockstepPacer(self.timing.speed_factor)
         self.publish_state()
         waited_since = time.monotonic()
         last_publish = waited_since
@@ -177,24 +186,21 @@ class SimNode:
                     self.publish_state()
                     last_publish = now
                 continue
-            state_us = round(self.plant.state().time_s * 1e6)
-            if cmd.time_usec != state_us:
-                self.stale_commands += 1
+            if cmd.time_usec != round(self.plant.state().time_s * 1e6):
+                self.stale_commands += 1  # not the answer to the state published
                 continue
             omega = self._accepted(cmd)
             if omega is None:
                 continue
             if self.status == mav.TANDEM_SIM_STATUS_PAUSED:
                 self.statustext(mav.MAV_SEVERITY_NOTICE, f"sim: commands back at tick {self.tick}")
-                wall_start = None  # pace from here: no catching up for the pause
+                pacer.reanchor()  # pace from here: no catching up for the pause
             self.status = mav.TANDEM_SIM_STATUS_RUNNING
-            if wall_start is None:
-                wall_start, sim_start_s = time.monotonic(), self.plant.state().time_s
+            pacer.step_started(time.monotonic(), self.plant.state().time_s)
             self._integrate(omega, period)
             self.tick += 1
             if self.timing.speed_factor > 0:
-                sim_elapsed = self.plant.state().time_s - sim_start_s
-                delay = wall_start + sim_elapsed / self.timing.speed_factor - time.monotonic()
+                delay = pacer.delay_s(time.monotonic(), self.plant.state().time_s)
                 if delay > 0:
                     self._stop.wait(delay)
             self.publish_state()
@@ -211,7 +217,7 @@ class SimNode:
         last_command_wall = None
         warned = False
         slice_index = 0
-        pending: list[tuple[int, np.ndarray]] = []  # (apply time us, rotor speeds), by time
+        pending = PendingCommands()
         while not self._stop.is_set():
             self._heartbeat_due()
             now_us = round(self.plant.state().time_s * 1e6)
@@ -224,27 +230,23 @@ class SimNode:
                 if omega is None:
                     continue
                 last_command_wall = time.monotonic()
-                if self.status == mav.TANDEM_SIM_STATUS_WAITING:
-                    pending = [(now_us, omega)]  # the first armed command starts the physics
-                else:
-                    pending.append((cmd.time_usec, omega))
-                    pending.sort(key=lambda c: c[0])
+                pending.add(
+                    cmd.time_usec, omega, now_us, self.status == mav.TANDEM_SIM_STATUS_WAITING
+                )
                 if warned:
                     self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: commands back")
                     warned = False
-            while pending and pending[0][0] <= now_us:
-                apply_us, omega = pending.pop(0)
-                if apply_us < now_us:
-                    self.late_commands += 1
-                    if self.late_commands in (1, 10) or self.late_commands % 100 == 0:
-                        self.statustext(
-                            mav.MAV_SEVERITY_WARNING,
-                            f"sim: command for t={apply_us * 1e-6:.2f}s came "
-                            f"{(now_us - apply_us) * 1e-3:.0f} ms late "
-                            f"({self.late_commands} late so far)",
-                        )
+            for apply_us, omega, late in pending.due(now_us):
+                if late and late_report_due(pending.late):
+                    self.statustext(
+                        mav.MAV_SEVERITY_WARNING,
+                        f"sim: command for t={apply_us * 1e-6:.2f}s came "
+                        f"{(now_us - apply_us) * 1e-3:.0f} ms late "
+                        f"({pending.late} late so far)",
+                    )
                 self.plant.set_rotor_speeds(omega)
                 self.status = mav.TANDEM_SIM_STATUS_RUNNING
+            self.late_commands = pending.late
             if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
                 quiet = last_command_wall and time.monotonic() - last_command_wall > timeout
                 if quiet and not warned:

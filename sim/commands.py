@@ -1,0 +1,44 @@
+"""Which HIL_ACTUATOR_CONTROLS the simulator acts on, and the rotor speeds they ask for.
+
+Pure (no transport). controls[0..7] = rotor speed / rotor_speed_max in [0, 1]; the armed flag
+is MAV_MODE_FLAG_SAFETY_ARMED in ``mode``; a disarmed command means motors off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from messages.dialect import mavlink as mav
+
+ARMED_FLAG = mav.MAV_MODE_FLAG_SAFETY_ARMED
+CONTROL_TOLERANCE = 1e-6  # |controls| up to 1 + this are accepted (and clipped)
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """``rotor_speed`` (8,) rad/s to apply, or None: ignored, or ``rejected`` (unusable:
+    non-finite or out of range, to be counted and reported)."""
+
+    rotor_speed: np.ndarray | None
+    rejected: bool = False
+
+
+IGNORED = Acceptance(None)
+REJECTED = Acceptance(None, rejected=True)
+
+
+def accept_command(sim_status: int, controls, mode: int, rotor_speed_max: float) -> Acceptance:
+    """The rotor speeds a command asks for, given the simulator's status: ignored after
+    divergence and, before the physics started, unless armed."""
+    if sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+        return IGNORED
+    if sim_status == mav.TANDEM_SIM_STATUS_WAITING and not mode & ARMED_FLAG:
+        return IGNORED
+    c = np.asarray(controls[:8], dtype=float)
+    if not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0 + CONTROL_TOLERANCE):
+        return REJECTED
+    if not mode & ARMED_FLAG:
+        return Acceptance(np.zeros(8))  # disarmed output: motors off
+    return Acceptance(np.clip(c, 0.0, 1.0) * rotor_speed_max)
