@@ -1,0 +1,1 @@
+"""tandem-mavlink: the vehicle on standard MAVLink over UDP (QGroundControl, MAVProxy, MAVSDK)."""

@@ -1,0 +1,114 @@
+"""tandem-mavlink: the MAVLink bridge process, and ``probe`` (is the vehicle visible over UDP?).
+
+tandem-mavlink [--config DIR] [--bind-host H] [--gcs-port P] [--gcs-remote H:P]
+               [--api-port P] [--api-remote H:P]
+tandem-mavlink probe [--host H] [--port 18570] [--timeout 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import socket
+import sys
+import time
+
+from common.config import ConfigError
+
+
+def _serve(args) -> int:
+    from bridge.config import load_settings
+    from bridge.node import BRIDGE_ID, MavlinkBridge
+    from messages.bus import Bus
+    from messages.codec import Codec
+    from messages.config import load_bus_config
+
+    try:
+        settings = load_settings(
+            args.config,
+            bind_host=args.bind_host,
+            gcs_port=args.gcs_port,
+            gcs_remote=args.gcs_remote,
+            api_port=args.api_port,
+            api_remote=args.api_remote,
+        )
+        bus_cfg = load_bus_config(args.config, node=None)
+    except (ConfigError, ValueError) as exc:
+        print(f"tandem-mavlink: {exc}", file=sys.stderr)
+        return 2
+    bus = Bus(bus_cfg, Codec(*BRIDGE_ID))
+    try:
+        bridge = MavlinkBridge(settings, bus)
+        bridge.open_links()
+    except (OSError, ValueError) as exc:
+        print(f"tandem-mavlink: {exc}", file=sys.stderr)
+        bus.close()
+        return 2
+    signal.signal(signal.SIGTERM, lambda *_: bridge.stop())
+    signal.signal(signal.SIGINT, lambda *_: bridge.stop())
+    ports = ", ".join(f"{link.name} UDP {link.port}" for link in bridge.links)
+    print(f"tandem-mavlink: vehicle 1/1 on {ports}; bus identity 255/240", flush=True)
+    try:
+        bridge.run()
+    finally:
+        bridge.close()
+        bus.close()
+    return 0
+
+
+def _probe(args) -> int:
+    """Exit 0 when a PX4-identified HEARTBEAT from 1/1 answers within the timeout."""
+    from messages.dialect import mavlink as mav
+
+    sender = mav.MAVLink(None, srcSystem=254, srcComponent=mav.MAV_COMP_ID_ONBOARD_COMPUTER)
+    # not a GCS heartbeat: a health probe must not feed the fc's GCS-loss failsafe
+    hello = mav.MAVLink_heartbeat_message(
+        mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    ).pack(sender)
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
+    deadline = time.monotonic() + args.timeout
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.settimeout(0.5)
+        while time.monotonic() < deadline:
+            sock.sendto(hello, (args.host, args.port))
+            try:
+                data, _ = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for msg in parser.parse_buffer(data) or []:
+                if (
+                    msg.get_type() == "HEARTBEAT"
+                    and (msg.get_srcSystem(), msg.get_srcComponent()) == (1, 1)
+                    and msg.autopilot == mav.MAV_AUTOPILOT_PX4
+                ):
+                    print("vehicle 1/1 visible")
+                    return 0
+    print(f"no vehicle HEARTBEAT from {args.host}:{args.port} in {args.timeout} s", file=sys.stderr)
+    return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tandem-mavlink", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", help="config directory (default: the project's config/)")
+    parser.add_argument("--bind-host", help="address both UDP links bind")
+    parser.add_argument("--gcs-port", type=int, help="GCS link UDP port (PX4 SITL: 18570)")
+    parser.add_argument("--gcs-remote", help="HOST:PORT the GCS link sends to ('' = none)")
+    parser.add_argument("--api-port", type=int, help="API link UDP port (PX4 SITL: 14580)")
+    parser.add_argument("--api-remote", help="HOST:PORT the API link sends to ('' = none)")
+    parser.add_argument("--log-level", default="INFO")
+    sub = parser.add_subparsers(dest="command")
+    probe = sub.add_parser("probe", help="exit 0 if the vehicle answers over UDP")
+    probe.add_argument("--host", default="127.0.0.1")
+    probe.add_argument("--port", type=int, default=18570)
+    probe.add_argument("--timeout", type=float, default=5.0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
+    if args.command == "probe":
+        return _probe(args)
+    return _serve(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

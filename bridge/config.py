@@ -1,0 +1,193 @@
+"""Bridge configuration: ``config/mavlink.toml`` into :class:`MavlinkConfig`, plus the few values
+the bridge reads from the other config files (geofence from ``sim.toml``, control period from
+``timing.toml``, vehicle from ``vehicle.toml``), so no value is written twice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.bounds import StateBounds, load_bounds
+from common.config import ConfigError, build, default_config_dir, load_config, param
+from common.vehicle import VehicleParams, load_vehicle
+
+Vec3 = tuple[float, float, float]
+
+
+def _check_remote(remote: str) -> None:
+    if remote == "":
+        return
+    host, _, port = remote.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"remote {remote!r} must be HOST:PORT or empty")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One UDP link: binds ``port``, sends to ``remote`` and to every peer that sends to it."""
+
+    port: int = param(ge=0, le=65535, doc="UDP port bound (0 = any free port)")
+    remote: str = param(doc="HOST:PORT telemetry is also sent to ('' = none)")
+
+    def __post_init__(self) -> None:
+        _check_remote(self.remote)
+
+    @property
+    def remote_address(self) -> tuple[str, int] | None:
+        """(host, port) of ``remote`` or None."""
+        if not self.remote:
+            return None
+        host, _, port = self.remote.rpartition(":")
+        return host, int(port)
+
+
+@dataclass(frozen=True)
+class HomeConfig:
+    """WGS84 position of the local origin (payload (0, 0, 0) world)."""
+
+    latitude_deg: float = param(units="deg", ge=-90, le=90, doc="latitude")
+    longitude_deg: float = param(units="deg", ge=-180, le=180, doc="longitude")
+    altitude_amsl_m: float = param(units="m", doc="altitude above mean sea level")
+
+
+@dataclass(frozen=True)
+class RatesConfig:
+    """Default stream rates, Hz (0 = off until a client asks with SET_MESSAGE_INTERVAL)."""
+
+    heartbeat_hz: float = param(units="Hz", gt=0, le=50, doc="HEARTBEAT")
+    local_position_hz: float = param(units="Hz", ge=0, le=50, doc="LOCAL_POSITION_NED")
+    attitude_hz: float = param(units="Hz", ge=0, le=50, doc="ATTITUDE, ATTITUDE_QUATERNION")
+    global_position_hz: float = param(units="Hz", ge=0, le=50, doc="GLOBAL_POSITION_INT")
+    sys_status_hz: float = param(
+        units="Hz", ge=0, le=50, doc="SYS_STATUS, EXTENDED_SYS_STATE, MISSION_CURRENT"
+    )
+    home_position_hz: float = param(units="Hz", ge=0, le=50, doc="HOME_POSITION, GPS_GLOBAL_ORIGIN")
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """How NAV_WAYPOINT items become timed payload waypoints."""
+
+    speed_m_s: float = param(units="m/s", gt=0, doc="mean speed of a leg")
+    max_speed_m_s: float = param(units="m/s", gt=0, doc="highest speed an item or parameter sets")
+    max_accel_m_s2: float = param(units="m/s^2", gt=0, doc="peak acceleration of a leg")
+    min_leg_s: float = param(units="s", gt=0, doc="shortest leg")
+    acceptance_radius_m: float = param(units="m", gt=0, doc="default acceptance radius")
+    geofence_margin_m: float = param(units="m", ge=0, doc="waypoints keep this inside the geofence")
+    max_items: int = param(ge=1, le=65535, doc="largest mission accepted")
+
+    def __post_init__(self) -> None:
+        if self.speed_m_s > self.max_speed_m_s:
+            raise ValueError("speed_m_s must not exceed max_speed_m_s")
+
+
+@dataclass(frozen=True)
+class TimeoutsConfig:
+    state_stale_s: float = param(units="s", gt=0, doc="no sim state: telemetry stale")
+    fc_lost_s: float = param(units="s", gt=0, doc="no fc HEARTBEAT: vehicle gone")
+    offboard_setpoint_s: float = param(units="s", gt=0, doc="no offboard setpoint: HOLD")
+    command_ack_s: float = param(units="s", gt=0, doc="wait for the fc's answer")
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """``config/mavlink.toml``."""
+
+    bind_host: str = param(doc="address both UDP links bind")
+    gcs_link: LinkConfig = param(doc="ground-station link (PX4 SITL: bind 18570, send 14550)")
+    api_link: LinkConfig = param(doc="API link (PX4 SITL: bind 14580, send 14540)")
+    home: HomeConfig = param(doc="local origin on the globe")
+    rates: RatesConfig = param(doc="stream rates")
+    mission: MissionConfig = param(doc="mission translation")
+    timeouts: TimeoutsConfig = param(doc="timeouts")
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """The simulator's box (``sim.toml [divergence]``), world z up, m."""
+
+    geofence_min_m: Vec3 = param(units="m", doc="lower corner")
+    geofence_max_m: Vec3 = param(units="m", doc="upper corner")
+
+
+@dataclass(frozen=True)
+class BridgeSettings:
+    """Everything the bridge reads from the config directory."""
+
+    mavlink: MavlinkConfig
+    geofence: Geofence
+    control_period_s: float
+    vehicle: VehicleParams
+    bounds: StateBounds
+    config_dir: Path
+
+
+def load_geofence(path: Path) -> Geofence:
+    """The geofence corners of ``sim.toml`` (only those two keys are read)."""
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    table = raw.get("divergence", {})
+    picked = {k: table[k] for k in ("geofence_min_m", "geofence_max_m") if k in table}
+    fence = build(Geofence, picked, str(path), "divergence.")
+    for i, (lo, hi) in enumerate(zip(fence.geofence_min_m, fence.geofence_max_m, strict=True)):
+        if lo >= hi:
+            raise ConfigError(f"{path}: divergence.geofence_min_m[{i}] must be below max")
+    return fence
+
+
+def load_control_period(path: Path) -> float:
+    """``control_period_s`` of ``timing.toml``."""
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    value = raw.get("control_period_s")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+        raise ConfigError(f"{path}: control_period_s: expected a positive number, got {value!r}")
+    return float(value)
+
+
+def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSettings:
+    """Load ``mavlink.toml`` (+ geofence, control period, vehicle, bounds) from ``config_dir``.
+
+    ``overrides``: ``bind_host``, ``gcs_port``, ``gcs_remote``, ``api_port``, ``api_remote``
+    (None = keep the file's value), e.g. from the command line.
+    """
+    directory = Path(config_dir) if config_dir is not None else default_config_dir()
+    cfg = load_config(directory / "mavlink.toml", MavlinkConfig)
+    try:
+        gcs = dataclasses.replace(
+            cfg.gcs_link,
+            **_pick(overrides, port="gcs_port", remote="gcs_remote"),
+        )
+        api = dataclasses.replace(
+            cfg.api_link,
+            **_pick(overrides, port="api_port", remote="api_remote"),
+        )
+    except ValueError as exc:
+        raise ConfigError(f"command line: {exc}") from None
+    host = overrides.get("bind_host")
+    cfg = dataclasses.replace(
+        cfg, gcs_link=gcs, api_link=api, bind_host=cfg.bind_host if host is None else host
+    )
+    return BridgeSettings(
+        mavlink=cfg,
+        geofence=load_geofence(directory / "sim.toml"),
+        control_period_s=load_control_period(directory / "timing.toml"),
+        vehicle=load_vehicle(directory),
+        bounds=load_bounds(directory),
+        config_dir=directory,
+    )
+
+
+def _pick(overrides: dict, **names: str) -> dict:
+    return {field: overrides[k] for field, k in names.items() if overrides.get(k) is not None}

@@ -1,0 +1,175 @@
+"""The two mission-protocol ends the bridge plays. No transport: feed messages and a clock,
+send what comes back.
+
+- :class:`ClientMissions`: the vehicle's side toward UDP clients: upload (MISSION_COUNT ->
+  MISSION_REQUEST_INT or, for a client that sends legacy MISSION_ITEM, MISSION_REQUEST ->
+  MISSION_ACK), download (MISSION_REQUEST_LIST -> MISSION_COUNT -> the client's own items back,
+  as MISSION_ITEM_INT or MISSION_ITEM as asked), clear (MISSION_CLEAR_ALL, or a count of 0).
+  Fence and rally lists are empty: their downloads get a count of 0, their uploads
+  MAV_MISSION_UNSUPPORTED. A completed upload is validated by ``validate(items)`` (raising
+  :class:`~bridge.mission_plan.PlanError`) before it replaces the stored mission.
+- :class:`FcUpload`: the ground's side toward the fc on the bus, uploading timed waypoints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from bridge.mission_plan import Item, PlanError
+from messages.dialect import mavlink as mav
+
+MISSION = mav.MAV_MISSION_TYPE_MISSION
+
+
+class ClientMissions:
+    """Vehicle-side mission protocol for UDP clients (one transfer at a time).
+
+    ``handle(msg, peer, now_s)`` and ``poll(now_s)`` return ``[(peer, message)]`` to send;
+    ``peer`` is whatever identifies the client's address (opaque here)."""
+
+    def __init__(
+        self,
+        validate: Callable[[list[Item]], None],
+        on_replaced: Callable[[list[Item]], None],
+        max_items: int,
+        item_timeout_s: float = 0.5,
+        max_retries: int = 5,
+    ):
+        self.validate = validate
+        self.on_replaced = on_replaced
+        self.max_items = max_items
+        self.item_timeout_s = item_timeout_s
+        self.max_retries = max_retries
+        self.items: list[Item] = []
+        self._upload = None  # dict: peer, ids, count, items, legacy, last_s, retries
+
+    def handle(self, msg, peer, now_s: float) -> list:
+        name = msg.get_type()
+        ids = (msg.get_srcSystem(), msg.get_srcComponent())
+        mission_type = getattr(msg, "mission_type", MISSION)
+        if name == "MISSION_COUNT":
+            if mission_type != MISSION:
+                return [(peer, self._ack(ids, mav.MAV_MISSION_UNSUPPORTED, mission_type))]
+            if msg.count == 0:
+                self._replace([])
+                return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED))]
+            if msg.count > self.max_items:
+                return [(peer, self._ack(ids, mav.MAV_MISSION_NO_SPACE))]
+            self._upload = {
+                "peer": peer, "ids": ids, "count": msg.count, "items": [], "legacy": False,
+                "last_s": now_s, "retries": 0,
+            }  # fmt: skip
+            return [(peer, self._request())]
+        if name in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            up = self._upload
+            if up is None or up["ids"] != ids:
+                return []
+            up["legacy"] = name == "MISSION_ITEM"
+            if msg.seq != len(up["items"]):
+                return [(peer, self._request())]
+            up["items"].append(Item.from_message(msg))
+            up["last_s"], up["retries"] = now_s, 0
+            if len(up["items"]) < up["count"]:
+                return [(peer, self._request())]
+            self._upload = None
+            try:
+                self.validate(up["items"])
+            except PlanError as exc:
+                return [
+                    (peer, self._ack(ids, exc.result)),
+                    (peer, _text(f"mission refused: {exc}")),
+                ]
+            self._replace(up["items"])
+            return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED))]
+        if name == "MISSION_REQUEST_LIST":
+            count = len(self.items) if mission_type == MISSION else 0
+            return [(peer, mav.MAVLink_mission_count_message(*ids, count, mission_type))]
+        if name in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if mission_type != MISSION or not 0 <= msg.seq < len(self.items):
+                return [(peer, self._ack(ids, mav.MAV_MISSION_INVALID_SEQUENCE, mission_type))]
+            item = self.items[msg.seq]
+            if name == "MISSION_REQUEST_INT":
+                return [(peer, item.as_int_message(*ids))]
+            return [(peer, item.as_float_message(*ids))]
+        if name == "MISSION_CLEAR_ALL":
+            if mission_type not in (MISSION, mav.MAV_MISSION_TYPE_ALL):
+                return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
+            self._replace([])
+            return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
+        return []  # MISSION_ACK of a download: nothing to do
+
+    def poll(self, now_s: float) -> list:
+        """Re-request a missing item after the timeout; give up after ``max_retries``."""
+        up = self._upload
+        if up is None or now_s - up["last_s"] < self.item_timeout_s:
+            return []
+        up["retries"] += 1
+        up["last_s"] = now_s
+        if up["retries"] > self.max_retries:
+            self._upload = None
+            return [(up["peer"], self._ack(up["ids"], mav.MAV_MISSION_OPERATION_CANCELLED))]
+        return [(up["peer"], self._request())]
+
+    def _replace(self, items: list[Item]) -> None:
+        self.items = list(items)
+        self.on_replaced(self.items)
+
+    def _request(self):
+        up = self._upload
+        seq = len(up["items"])
+        if up["legacy"]:
+            return mav.MAVLink_mission_request_message(*up["ids"], seq, MISSION)
+        return mav.MAVLink_mission_request_int_message(*up["ids"], seq, MISSION)
+
+    @staticmethod
+    def _ack(ids, result: int, mission_type: int = MISSION):
+        return mav.MAVLink_mission_ack_message(ids[0], ids[1], result, mission_type)
+
+
+def _text(text: str):
+    return mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0)
+
+
+class FcUpload:
+    """Uploads MISSION_ITEM_INT ``items`` to the fc (``target`` sysid/compid) on the bus.
+
+    ``start(now_s)`` gives MISSION_COUNT; ``handle(msg, now_s)`` answers the fc's requests;
+    ``poll(now_s)`` re-sends the count when the fc is silent. ``result`` is None while in
+    progress, else the fc's MAV_MISSION_RESULT (or OPERATION_CANCELLED after the retries)."""
+
+    def __init__(self, items: list, target: tuple[int, int], timeout_s=0.3, max_retries=5):
+        self.items = items
+        self.target = target
+        self.timeout_s = timeout_s
+        self.max_retries = max_retries
+        self.result: int | None = None
+        self._last_s = 0.0
+        self._retries = 0
+
+    def start(self, now_s: float) -> list:
+        self._last_s = now_s
+        return [mav.MAVLink_mission_count_message(*self.target, len(self.items), MISSION)]
+
+    def handle(self, msg, now_s: float) -> list:
+        if self.result is not None:
+            return []
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != self.target:
+            return []
+        name = msg.get_type()
+        if name in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if not 0 <= msg.seq < len(self.items):
+                return []
+            self._last_s, self._retries = now_s, 0
+            return [self.items[msg.seq]]
+        if name == "MISSION_ACK":
+            self.result = msg.type
+        return []
+
+    def poll(self, now_s: float) -> list:
+        if self.result is not None or now_s - self._last_s < self.timeout_s:
+            return []
+        self._retries += 1
+        if self._retries > self.max_retries:
+            self.result = mav.MAV_MISSION_OPERATION_CANCELLED
+            return []
+        return self.start(now_s)

@@ -1,0 +1,760 @@
+"""tandem-mavlink process shell: the vehicle on standard MAVLink over UDP, translated from the bus.
+
+On the bus the bridge is 255/240: it consumes the simulator's TANDEM_SIM_STATE and the fc's
+HEARTBEAT, TANDEM_CONTROLLER_STATUS, COMMAND_ACK, mission replies and STATUSTEXT, and
+re-originates client requests as its own (COMMAND_LONG, the mission upload of timed waypoints,
+SET_POSITION_TARGET_LOCAL_NED, a GCS HEARTBEAT while a UDP ground station sends one). On UDP it
+is the vehicle 1/1 (PX4 identity, see bridge/px4.py): telemetry to every link target, each
+answer to the client that asked. All inputs are queued to one thread, which also runs the
+streams and timeouts, so the translation state needs no locks.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+
+import numpy as np
+
+from bridge import commands, px4, telemetry
+from bridge.config import BridgeSettings
+from bridge.geo import HomeProjection
+from bridge.links import UdpLink
+from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
+from bridge.mission_protocol import ClientMissions, FcUpload
+from bridge.params import INT32, REAL32, Param, ParamTable, param_id
+from messages import keys
+from messages.codec import Codec
+from messages.dialect import CONTROLLER_IDS
+from messages.dialect import mavlink as mav
+from messages.frames import ned_to_zup, zup_to_ned
+from messages.mission import encode_waypoints
+from messages.state import decode_sim_state
+from messages.statustext import StatustextAssembler, statustext_messages
+
+LOG = logging.getLogger("tandem.mavlink")
+
+BRIDGE_ID = keys.NodeId(255, 240)
+"""The bridge's identity on the bus (QGroundControl's own 255/190 is tandem-gcs's)."""
+VEHICLE_ID = keys.FLIGHT_CONTROLLER
+"""The identity UDP clients see: the vehicle's autopilot 1/1."""
+
+BUS_INBOUND = [
+    "TANDEM_SIM_STATE",
+    "TANDEM_CONTROLLER_STATUS",
+    "HEARTBEAT",
+    "COMMAND_ACK",
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_ACK",
+    "STATUSTEXT",
+]
+POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
+SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
+GCS_HEARTBEAT_MIN_S = 0.5  # bus GCS heartbeats re-originated at most this often
+TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
+
+
+@dataclass
+class Pending:
+    """A request sent to the fc whose COMMAND_ACK the bridge waits for."""
+
+    command: int
+    deadline_s: float
+    on_result: object  # callable(result: int | None); None = no answer before the deadline
+
+
+@dataclass
+class RunningPlan:
+    plan: object  # TimedPlan
+    progress: MissionProgress
+    t0_s: float | None = None  # sim time the fc started flying it (None: not yet)
+    paused: bool = False
+
+
+def _package_version() -> tuple[int, int, int]:
+    try:
+        parts = version("tandem").split(".")
+    except PackageNotFoundError:
+        return (0, 0, 0)
+    nums = [int(p) if p.isdigit() else 0 for p in parts[:3]] + [0, 0, 0]
+    return nums[0], nums[1], nums[2]
+
+
+class MavlinkBridge:
+    """The bridge process; ``run()`` blocks until ``stop()``."""
+
+    def __init__(self, settings: BridgeSettings, bus):
+        self.settings = settings
+        cfg = self.cfg = settings.mavlink
+        self.bus = bus
+        self.udp_codec = Codec(*VEHICLE_ID)
+        self.home = HomeProjection(
+            cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
+        )
+        margin = cfg.mission.geofence_margin_m
+        fence = settings.geofence
+        self.limits = PlanLimits(
+            fence_min_m=tuple(v + margin for v in fence.geofence_min_m),
+            fence_max_m=tuple(v - margin for v in fence.geofence_max_m),
+            payload_x_min_m=settings.bounds.payload_x_min_m,
+            max_speed_m_s=cfg.mission.max_speed_m_s,
+            max_accel_m_s2=cfg.mission.max_accel_m_s2,
+            min_leg_s=cfg.mission.min_leg_s,
+            acceptance_radius_m=cfg.mission.acceptance_radius_m,
+        )
+        if any(
+            lo >= hi
+            for lo, hi in zip(self.limits.fence_min_m, self.limits.fence_max_m, strict=True)
+        ):
+            raise ValueError("mission.geofence_margin_m leaves no room inside the geofence")
+        self.speed_m_s = cfg.mission.speed_m_s
+        self.missions = ClientMissions(
+            lambda items: validate(items, self.home, self.limits),
+            self._mission_replaced,
+            cfg.mission.max_items,
+        )
+        rates = cfg.rates
+        self.streams = telemetry.StreamSchedule(
+            {
+                "HEARTBEAT": rates.heartbeat_hz,
+                "LOCAL_POSITION_NED": rates.local_position_hz,
+                "ATTITUDE": rates.attitude_hz,
+                "ATTITUDE_QUATERNION": rates.attitude_hz,
+                "GLOBAL_POSITION_INT": rates.global_position_hz,
+                "SYS_STATUS": rates.sys_status_hz,
+                "EXTENDED_SYS_STATE": rates.sys_status_hz,
+                "MISSION_CURRENT": rates.sys_status_hz,
+                "HOME_POSITION": rates.home_position_hz,
+                "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
+            }
+        )
+        self.default_intervals = dict(self.streams.intervals_s)
+        self.params = self._param_table()
+        self.sw_version = _package_version()
+        # vehicle view from the bus
+        self.state = None  # SimStateArrays
+        self.pose = None  # FormationPose
+        self.state_rx_s = -math.inf
+        self.fc_heartbeat = None
+        self.fc_rx_s = -math.inf
+        self.armed = False
+        self.tandem_mode = px4.TANDEM_STANDBY
+        self.controller = None  # TANDEM_CONTROLLER of the last status
+        # translation state
+        self.mission_selected = False  # MISSION chosen while disarmed
+        self.running: RunningPlan | None = None
+        self.resume_seq = 0
+        self.offboard = False
+        self.setpoint_m = None  # latest client setpoint, world z up
+        self.setpoint_rx_s = -math.inf
+        self.setpoint_sent_m = None
+        self.upload: tuple | None = None  # (FcUpload, on_done)
+        self.pending: dict[int, collections.deque[Pending]] = collections.defaultdict(
+            collections.deque
+        )
+        self.in_progress: set = set()  # (addr, client command) started, not yet answered
+        self.texts = StatustextAssembler()
+        self._text_id = 0
+        self._text_last: dict[str, float] = {}
+        self._gcs_hb_sent_s = -math.inf
+        self.links: list[UdpLink] = []
+        self._inbox: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        for name in BUS_INBOUND:
+            bus.subscribe([name], self._on_bus)
+
+    # ------------------------------------------------------------------ plumbing
+    def open_links(self) -> None:
+        cfg = self.cfg
+        for name, link in (("gcs", cfg.gcs_link), ("api", cfg.api_link)):
+            udp = UdpLink(name, cfg.bind_host, link.port, link.remote_address, self._on_udp)
+            self.links.append(udp)
+            udp.start()
+            LOG.info("%s link: UDP %s:%d -> %s", name, cfg.bind_host, udp.port, link.remote or "-")
+
+    def _on_bus(self, msg, key) -> None:
+        self._inbox.put(("bus", msg, None, None))
+
+    def _on_udp(self, msg, link, addr) -> None:
+        self._inbox.put(("udp", msg, link, addr))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                source, msg, link, addr = self._inbox.get(timeout=0.01)
+            except queue.Empty:
+                pass
+            else:
+                try:
+                    if source == "bus":
+                        self._handle_bus(msg)
+                    else:
+                        self._handle_udp(msg, link, addr)
+                except Exception:
+                    LOG.exception("mavlink: %s %s rejected", source, msg.get_type())
+            self._housekeeping(time.monotonic())
+
+    # ---------------------------------------------------------------- sending
+    def send_to(self, link: UdpLink, addr, msg) -> None:
+        link.send(self.udp_codec.encode(msg), addr)
+
+    def broadcast(self, msg) -> None:
+        frame = self.udp_codec.encode(msg)
+        for link in self.links:
+            link.broadcast(frame)
+
+    def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
+        """STATUSTEXT from the vehicle (to one client, or all); ``key`` rate-limits repeats."""
+        if key is not None:
+            now = time.monotonic()
+            if now - self._text_last.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
+                return
+            self._text_last[key] = now
+        LOG.info("mavlink: %s", text)
+        self._text_id = self._text_id % 65535 + 1
+        for msg in statustext_messages(severity, text, self._text_id):
+            if link is None:
+                self.broadcast(msg)
+            else:
+                self.send_to(link, addr, msg)
+
+    def to_fc(self, command: int, params: tuple, on_result) -> None:
+        """COMMAND_LONG to the fc from 255/240; ``on_result(result or None)`` on its ACK."""
+        self.bus.publish(
+            mav.MAVLink_command_long_message(
+                VEHICLE_ID.sysid, VEHICLE_ID.compid, command, 0, *params
+            )
+        )
+        timeout = self.cfg.timeouts.command_ack_s
+        self.pending[command].append(Pending(command, time.monotonic() + timeout, on_result))
+
+    # ------------------------------------------------------------------ bus side
+    def _handle_bus(self, msg) -> None:
+        name = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
+            self.state = decode_sim_state(msg)
+            self.pose = telemetry.formation_pose(self.state)
+            self.state_rx_s = time.monotonic()
+            self._update_progress()
+        elif name == "HEARTBEAT" and src == VEHICLE_ID:
+            self.fc_heartbeat = msg
+            self.fc_rx_s = time.monotonic()
+            self._set_fc(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+        elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
+            self.controller = msg.controller
+            self._set_fc(self.armed, msg.mode, msg.time_usec * 1e-6)
+        elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
+            waiting = self.pending.get(msg.command)
+            if waiting:
+                waiting.popleft().on_result(msg.result)
+        elif (
+            name in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") and src == VEHICLE_ID
+        ):
+            if self.upload is not None and self._for_me(msg):
+                self._upload_step(self.upload[0].handle(msg, time.monotonic()))
+        elif name == "STATUSTEXT" and src[0] == VEHICLE_ID.sysid:
+            text = self.texts.add(msg, src)
+            if text is not None:
+                self.text(msg.severity, text)
+
+    @staticmethod
+    def _for_me(msg) -> bool:
+        return (msg.target_system, msg.target_component) == BRIDGE_ID
+
+    def _set_fc(self, armed: bool, mode: int, t_s: float | None = None) -> None:
+        """The fc's armed state and TANDEM_MODE changed (or were confirmed)."""
+        if armed and not self.armed:
+            self.mission_selected = False
+        if not armed:
+            self.offboard = False
+            if self.armed and self.running is not None and self.running.t0_s is not None:
+                self.running.paused = True
+                self.resume_seq = self.running.progress.current_seq
+        self.armed = armed
+        previous, self.tandem_mode = self.tandem_mode, mode
+        run = self.running
+        if run is None:
+            return
+        if mode == px4.TANDEM_MISSION and previous != px4.TANDEM_MISSION and t_s is not None:
+            if run.t0_s is None:
+                run.t0_s = t_s
+        if mode != px4.TANDEM_MISSION and previous == px4.TANDEM_MISSION and run.t0_s is not None:
+            # the fc ends a mission on its own tick, up to a period and a command lead after
+            # the state the bridge saw: the reference ended if it was that close to its end
+            duration = run.plan.times_s[-1] - run.plan.times_s[0]
+            slack = 2.0 * self.settings.control_period_s
+            ended = self.state is not None and self.state.time_s - run.t0_s >= duration - slack
+            if not ended:
+                run.paused = True
+                self.resume_seq = run.progress.current_seq
+
+    # ------------------------------------------------------------------ missions
+    def _mission_replaced(self, items) -> None:
+        self.running = None
+        self.resume_seq = 0
+        self.mission_selected = False
+        self.broadcast(self._mission_current())
+
+    def _update_progress(self) -> None:
+        run = self.running
+        if run is None or run.t0_s is None or run.paused or self.state is None:
+            return
+        before = run.progress.current_seq
+        for seq in run.progress.update(self.state.time_s - run.t0_s, self.state.payload_pos):
+            self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
+        if run.progress.current_seq != before or run.progress.complete:
+            if run.progress.complete:
+                self.resume_seq = 0
+            self.broadcast(self._mission_current())
+
+    def _mission_current(self):
+        count = len(self.missions.items)
+        run = self.running
+        if count == 0:
+            return mav.MAVLink_mission_current_message(0, 0, mav.MISSION_STATE_NO_MISSION)
+        if run is None:
+            return mav.MAVLink_mission_current_message(
+                min(self.resume_seq, count - 1), count, mav.MISSION_STATE_NOT_STARTED
+            )
+        if run.progress.complete:
+            state = mav.MISSION_STATE_COMPLETE
+        elif run.paused:
+            state = mav.MISSION_STATE_PAUSED
+        elif run.t0_s is None:
+            state = mav.MISSION_STATE_NOT_STARTED
+        else:
+            state = mav.MISSION_STATE_ACTIVE
+        return mav.MAVLink_mission_current_message(run.progress.current_seq, count, state)
+
+    def _start_mission(self, first_seq: int, answer) -> None:
+        """Upload the client's mission (from ``first_seq``, starting where the payload is) to
+        the fc, then select MISSION; ``answer(result, text)`` once done."""
+        items = self.missions.items
+        if not items:
+            answer(mav.MAV_RESULT_DENIED, "no mission uploaded")
+            return
+        run = self.running
+        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+            answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
+            return
+        if self.state is None or not self._state_fresh():
+            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
+            return
+        if self.upload is not None:
+            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "a mission upload to the fc is running")
+            return
+        first_seq = min(first_seq, len(items) - 1)
+        try:
+            plan = build_plan(
+                items, self.state.payload_pos, self.speed_m_s, self.home, self.limits, first_seq
+            )
+        except PlanError as exc:
+            answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
+            return
+        fc_items = encode_waypoints(
+            plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
+        )
+
+        def uploaded(result: int) -> None:
+            if result != mav.MAV_MISSION_ACCEPTED:
+                answer(mav.MAV_RESULT_FAILED, f"the fc refused the mission (MISSION_ACK {result})")
+                return
+
+            def started(ack: int | None) -> None:
+                if ack == mav.MAV_RESULT_ACCEPTED:
+                    self.offboard = False
+                    self.running = RunningPlan(plan, MissionProgress(plan, len(items), first_seq))
+                    self.resume_seq = first_seq
+                    if not self.armed:
+                        self.mission_selected = True
+                    self.broadcast(self._mission_current())
+                answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
+
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_MISSION), started)
+
+        upload = FcUpload(fc_items, VEHICLE_ID)
+        self.upload = (upload, uploaded)
+        self._upload_step(upload.start(time.monotonic()))
+
+    def _upload_step(self, replies) -> None:
+        upload, on_done = self.upload
+        for msg in replies:
+            self.bus.publish(msg)
+        if upload.result is not None:
+            self.upload = None
+            on_done(upload.result)
+
+    # ------------------------------------------------------------------ UDP side
+    def _handle_udp(self, msg, link, addr) -> None:
+        name = msg.get_type()
+        target = getattr(msg, "target_system", None)
+        if target is not None and target not in (0, VEHICLE_ID.sysid):
+            return
+        target_comp = getattr(msg, "target_component", 0)
+        if name == "HEARTBEAT":
+            if msg.type == mav.MAV_TYPE_GCS:
+                self._gcs_heartbeat()
+        elif name in ("COMMAND_LONG", "COMMAND_INT"):
+            if target_comp in (0, VEHICLE_ID.compid):
+                self._command(msg, link, addr)
+        elif name.startswith("MISSION_"):
+            for peer, reply in self.missions.handle(msg, (link, addr), time.monotonic()):
+                self.send_to(peer[0], peer[1], reply)
+        elif name == "PARAM_REQUEST_LIST":
+            for reply in self.params.list_messages():
+                self.send_to(link, addr, reply)
+        elif name == "PARAM_REQUEST_READ":
+            reply = self.params.read(param_id(msg.param_id), msg.param_index)
+            if reply is not None:
+                self.send_to(link, addr, reply)
+        elif name == "PARAM_SET":
+            self._param_set(msg, link, addr)
+        elif name == "SET_POSITION_TARGET_LOCAL_NED":
+            self._setpoint(msg, link, addr)
+
+    def _gcs_heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._gcs_hb_sent_s < GCS_HEARTBEAT_MIN_S:
+            return
+        self._gcs_hb_sent_s = now
+        self.bus.publish(
+            mav.MAVLink_heartbeat_message(
+                mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3
+            )
+        )
+
+    def _ack(self, link, addr, msg, result: int, text: str = "") -> None:
+        self.send_to(
+            link,
+            addr,
+            mav.MAVLink_command_ack_message(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
+        if text:
+            severity = (
+                mav.MAV_SEVERITY_INFO
+                if result == mav.MAV_RESULT_ACCEPTED
+                else mav.MAV_SEVERITY_WARNING
+            )
+            self.text(severity, text, link, addr, key=text)
+
+    def _view(self) -> commands.VehicleView:
+        payload = np.zeros(3) if self.state is None else np.asarray(self.state.payload_pos)
+        timeout = self.cfg.timeouts.offboard_setpoint_s
+        return commands.VehicleView(
+            armed=self.armed,
+            has_mission=bool(self.missions.items),
+            resume_seq=self.resume_seq,
+            payload_m=payload,
+            setpoint_fresh=time.monotonic() - self.setpoint_rx_s <= timeout,
+        )
+
+    def _command(self, msg, link, addr) -> None:
+        key = (addr, msg.command)
+        if key in self.in_progress:
+            return  # a retry of a command still being carried out: its answer comes
+        action = commands.translate(commands.request_of(msg), self._view(), self.home)
+
+        def answer(result: int | None, text: str = "") -> None:
+            self.in_progress.discard(key)
+            if result is None:
+                result, text = mav.MAV_RESULT_FAILED, "no answer from the flight controller"
+            self._ack(link, addr, msg, result, text)
+
+        if isinstance(action, commands.Reply):
+            answer(action.result, action.text)
+            return
+        self.in_progress.add(key)
+        if isinstance(action, commands.ToFc):
+            self._forward(action, answer)
+        elif isinstance(action, commands.StartMission):
+            self._start_mission(action.first_seq, answer)
+        elif isinstance(action, commands.Goto):
+            self._goto(action.target_m, answer)
+        elif isinstance(action, commands.StartOffboard):
+            self._start_offboard(answer)
+        elif isinstance(action, commands.SendMessage):
+            self._send_message(action.message_id, link, addr, answer)
+        elif isinstance(action, commands.SetInterval):
+            self._set_interval(action, answer)
+
+    def _forward(self, action: commands.ToFc, answer) -> None:
+        cmd, params = action.command, action.params
+        is_hold = cmd == mav.MAV_CMD_DO_SET_MODE and round(params[1]) == px4.TANDEM_HOLD
+
+        def done(result: int | None) -> None:
+            if result == mav.MAV_RESULT_ACCEPTED:
+                if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+                    self._set_fc(params[0] >= 0.5, self.tandem_mode)
+                if is_hold:
+                    self.offboard = False
+                    self.mission_selected = False
+            answer(result)
+
+        self.to_fc(cmd, params, done)
+
+    def _goto(self, target_m, answer) -> None:
+        error = self._outside(target_m)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, error)
+            return
+        self.offboard = False
+        self._send_setpoint(target_m)
+        answer(mav.MAV_RESULT_ACCEPTED)
+
+    def _outside(self, target_m) -> str:
+        lo, hi = np.asarray(self.limits.fence_min_m), np.asarray(self.limits.fence_max_m)
+        t = np.asarray(target_m, float)
+        if not np.all(np.isfinite(t)) or np.any(t < lo) or np.any(t > hi):
+            return f"target {np.round(t, 2).tolist()} m is outside the geofence"
+        if t[0] < self.limits.payload_x_min_m:
+            return f"target x {t[0]:.2f} m is below the payload bound"
+        return ""
+
+    def _send_setpoint(self, target_m) -> None:
+        t_ned = zup_to_ned(target_m)
+        self.setpoint_sent_m = np.asarray(target_m, float).copy()
+        ignore = 0b110111111000  # position only (velocity, acceleration, yaw, yaw rate ignored)
+        self.bus.publish(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, VEHICLE_ID.sysid, VEHICLE_ID.compid, mav.MAV_FRAME_LOCAL_NED, ignore,
+                *map(float, t_ned), 0, 0, 0, 0, 0, 0, 0, 0,
+            )
+        )  # fmt: skip
+        # leaving a mission for a go-to: it resumes from the current item
+        if self.running is not None and not self.running.progress.complete:
+            self.running.paused = True
+            self.resume_seq = self.running.progress.current_seq
+
+    def _start_offboard(self, answer) -> None:
+        if self.setpoint_m is None:
+            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "OFFBOARD needs a setpoint stream first")
+            return
+        error = self._outside(self.setpoint_m)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, error)
+            return
+        self.offboard = True
+        self.mission_selected = False
+        self._send_setpoint(self.setpoint_m)
+        answer(mav.MAV_RESULT_ACCEPTED)
+
+    def _setpoint(self, msg, link, addr) -> None:
+        if msg.target_component not in (0, VEHICLE_ID.compid):
+            return
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
+            self.text(
+                mav.MAV_SEVERITY_WARNING,
+                "offboard: only MAV_FRAME_LOCAL_NED position setpoints are supported",
+                link, addr, key="setpoint-frame",
+            )  # fmt: skip
+            return
+        target = ned_to_zup([msg.x, msg.y, msg.z])
+        if not np.all(np.isfinite(target)):
+            return
+        self.setpoint_m = target
+        self.setpoint_rx_s = time.monotonic()
+        if not (self.offboard and self.armed):
+            return
+        if (
+            self.setpoint_sent_m is not None
+            and np.linalg.norm(target - self.setpoint_sent_m) < SETPOINT_MOVE_M
+        ):
+            return  # the same target: the move goes on
+        error = self._outside(target)
+        if error:
+            self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
+            return
+        self._send_setpoint(target)
+
+    def _send_message(self, message_id: int, link, addr, answer) -> None:
+        msg = self._build(message_id)
+        if msg is None:
+            answer(
+                mav.MAV_RESULT_UNSUPPORTED
+                if message_id not in _STATE_MESSAGES
+                else mav.MAV_RESULT_TEMPORARILY_REJECTED
+            )
+            return
+        answer(mav.MAV_RESULT_ACCEPTED)
+        self.send_to(link, addr, msg)
+
+    def _set_interval(self, action: commands.SetInterval, answer) -> None:
+        cls = mav.mavlink_map.get(action.message_id)
+        name = cls.msgname if cls is not None else None
+        if name not in self.streams.intervals_s:
+            answer(mav.MAV_RESULT_UNSUPPORTED)
+            return
+        if action.interval_us == 0:
+            interval = self.default_intervals[name]
+        elif action.interval_us < 0:
+            interval = 0.0
+        else:
+            interval = max(action.interval_us * 1e-6, 0.02)
+        if name == "HEARTBEAT" and interval <= 0:
+            answer(mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off")
+            return
+        self.streams.set_interval(name, interval)
+        answer(mav.MAV_RESULT_ACCEPTED)
+
+    # ------------------------------------------------------------------ params
+    def _param_table(self) -> ParamTable:
+        s = self.settings
+        names = {v: k for k, v in CONTROLLER_IDS.items()}
+
+        def law() -> float:
+            return -1.0 if self.controller is None else float(self.controller)
+
+        def check_law(v: float) -> str | None:
+            return None if round(v) in names else f"must be one of {sorted(names)} ({names})"
+
+        def set_law(v: float) -> tuple:
+            return (mav.MAV_CMD_TANDEM_SET_CONTROLLER, (float(round(v)), 0, 0, 0, 0, 0, 0))
+
+        def check_speed(v: float) -> str | None:
+            top = self.cfg.mission.max_speed_m_s
+            return None if 0 < v <= top else f"must be in (0, {top}] m/s"
+
+        def set_speed(v: float) -> None:
+            self.speed_m_s = v
+
+        return ParamTable(
+            [
+                Param("TDM_CTRL_LAW", INT32, "control law of the running fc: 0 MPC, 1 LQR", law, check_law, set_law),
+                Param("TDM_WP_SPEED", REAL32, "m/s, mean leg speed of translated missions", lambda: self.speed_m_s, check_speed, set_speed),
+                Param("TDM_CTRL_PERIOD", REAL32, "s, control period (timing.toml)", lambda: s.control_period_s),
+                Param("TDM_CABLE_LEN", REAL32, "m, cable length (vehicle.toml)", lambda: s.vehicle.cable_length),
+                Param("TDM_PAYLOAD_M", REAL32, "kg, payload mass (vehicle.toml)", lambda: s.vehicle.payload_mass),
+                Param("TDM_QUAD_M", REAL32, "kg, mass of each quad (vehicle.toml)", lambda: s.vehicle.quad_mass),
+                Param("TDM_ROTOR_MAX", REAL32, "rad/s, highest rotor speed (vehicle.toml)", lambda: s.vehicle.rotor_speed_max),
+                Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
+                Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m),
+                Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
+                Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
+            ]
+        )  # fmt: skip
+
+    def _param_set(self, msg, link, addr) -> None:
+        if msg.target_component not in (0, VEHICLE_ID.compid):
+            return
+        name = param_id(msg.param_id)
+        outcome = self.params.set(name, msg.param_value, msg.param_type)
+        if outcome.text:
+            self.text(mav.MAV_SEVERITY_WARNING, outcome.text, link, addr)
+        if outcome.reply is not None:
+            self.send_to(link, addr, outcome.reply)
+        if outcome.fc_command is None:
+            return
+        index = self.params.index(name)
+        command, params = outcome.fc_command
+
+        def done(result: int | None) -> None:
+            if result == mav.MAV_RESULT_ACCEPTED:
+                if command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
+                    self.controller = round(params[0])
+                reply = self.params.value_message(index)
+            else:
+                self.text(
+                    mav.MAV_SEVERITY_WARNING, f"param {name}: the fc refused ({result})", link, addr
+                )
+                reply = self.params.value_message(index)
+            self.send_to(link, addr, reply)
+
+        self.to_fc(command, params, done)
+
+    # ------------------------------------------------------------------ streams
+    def _state_fresh(self) -> bool:
+        return time.monotonic() - self.state_rx_s <= self.cfg.timeouts.state_stale_s
+
+    def _live(self) -> bool:
+        return (
+            self._state_fresh()
+            and self.state is not None
+            and self.state.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED
+            and time.monotonic() - self.fc_rx_s <= self.cfg.timeouts.fc_lost_s
+        )
+
+    def reported_mode(self) -> px4.Px4Mode:
+        return px4.reported_mode(self.tandem_mode, self.armed, self.offboard, self.mission_selected)
+
+    def _build(self, message_id: int):
+        """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""
+        cls = mav.mavlink_map.get(message_id)
+        name = cls.msgname if cls is not None else ""
+        fresh = self.pose is not None and self._state_fresh()
+        if name == "HEARTBEAT":
+            if time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s:
+                return None
+            status = self.fc_heartbeat.system_status
+            if self.state is not None and self.state.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+                status = mav.MAV_STATE_EMERGENCY
+            return telemetry.heartbeat(self.reported_mode(), self.armed, status)
+        if name == "LOCAL_POSITION_NED":
+            return telemetry.local_position_ned(self.pose) if fresh else None
+        if name == "ATTITUDE":
+            return telemetry.attitude(self.pose) if fresh else None
+        if name == "ATTITUDE_QUATERNION":
+            return telemetry.attitude_quaternion(self.pose) if fresh else None
+        if name == "GLOBAL_POSITION_INT":
+            return telemetry.global_position_int(self.pose, self.home) if fresh else None
+        if name == "SYS_STATUS":
+            errors = sum(link.bad_bytes for link in self.links)
+            return telemetry.sys_status(self._live(), errors_comm=errors)
+        if name == "EXTENDED_SYS_STATE":
+            return telemetry.extended_sys_state(self.armed)
+        if name == "MISSION_CURRENT":
+            return self._mission_current()
+        if name == "HOME_POSITION":
+            return telemetry.home_position(self.home)
+        if name == "GPS_GLOBAL_ORIGIN":
+            return telemetry.gps_global_origin(self.home)
+        if name == "AUTOPILOT_VERSION":
+            return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
+        return None
+
+    def _housekeeping(self, now: float) -> None:
+        for name in self.streams.due(now):
+            msg = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
+            if msg is not None:
+                self.broadcast(msg)
+        for peer, reply in self.missions.poll(now):
+            self.send_to(peer[0], peer[1], reply)
+        if self.upload is not None:
+            self._upload_step(self.upload[0].poll(now))
+        for waiting in self.pending.values():
+            while waiting and waiting[0].deadline_s < now:
+                waiting.popleft().on_result(None)
+        timeout = self.cfg.timeouts.offboard_setpoint_s
+        if self.offboard and now - self.setpoint_rx_s > timeout:
+            self.offboard = False
+            self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+
+
+_STATE_MESSAGES = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mav.MAVLINK_MSG_ID_ATTITUDE,
+    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+}
+
+
+def _tandem_mode(mode: int) -> tuple:
+    return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode), 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -1,0 +1,209 @@
+"""Standard MAVLink telemetry of the vehicle from the bus state, in NED/FRD. No transport.
+
+The vehicle a client sees is the payload: position and velocity are the payload's; the
+attitude is the formation's (the normalized mean of the two quads' attitudes, sign-aligned,
+with their mean body rates). Times ``time_boot_ms`` are the simulator's clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridge.geo import HomeProjection
+from bridge.px4 import Px4Mode, base_mode
+from messages.dialect import mavlink as mav
+from messages.frames import flu_to_frd, quat_zup_to_ned, zup_to_ned
+from messages.state import SimStateArrays, euler_zyx
+
+# SYS_STATUS sensors the vehicle has (the simulator's truth stands in for them): MAVSDK's
+# health needs gyro, accel, mag and GPS present+enabled+healthy, and PREARM_CHECK to arm;
+# GEOFENCE is the simulator's box (MAVProxy reports a breach when it turns unhealthy).
+SENSORS = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_GEOFENCE
+    | mav.MAV_SYS_STATUS_PREARM_CHECK
+)
+
+CAPABILITIES = (
+    mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+)
+
+
+@dataclass(frozen=True)
+class FormationPose:
+    """Payload position/velocity NED (3,) m, m/s; formation attitude body FRD -> NED."""
+
+    time_boot_ms: int
+    position_ned: np.ndarray
+    velocity_ned: np.ndarray
+    q_ned: np.ndarray  # (4,) w, x, y, z
+    euler_ned: np.ndarray  # (3,) roll, pitch, yaw rad
+    rates_frd: np.ndarray  # (3,) rad/s
+
+
+def formation_pose(state: SimStateArrays) -> FormationPose:
+    """The client's view of one TANDEM_SIM_STATE."""
+    q = np.asarray(state.quad_q, float)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    q2 = q[1] if float(np.dot(q[0], q[1])) >= 0 else -q[1]
+    mean = q[0] + q2
+    mean = mean / np.linalg.norm(mean)
+    q_ned = quat_zup_to_ned(mean)
+    return FormationPose(
+        time_boot_ms=int(state.time_s * 1000) & 0xFFFFFFFF,
+        position_ned=zup_to_ned(state.payload_pos),
+        velocity_ned=zup_to_ned(state.payload_vel),
+        q_ned=q_ned,
+        euler_ned=euler_zyx(q_ned),
+        rates_frd=flu_to_frd(np.mean(state.quad_rates, axis=0)),
+    )
+
+
+def local_position_ned(pose: FormationPose):
+    p, v = pose.position_ned, pose.velocity_ned
+    return mav.MAVLink_local_position_ned_message(pose.time_boot_ms, *map(float, p), *map(float, v))
+
+
+def attitude(pose: FormationPose):
+    e, w = pose.euler_ned, pose.rates_frd
+    return mav.MAVLink_attitude_message(pose.time_boot_ms, *map(float, e), *map(float, w))
+
+
+def attitude_quaternion(pose: FormationPose):
+    return mav.MAVLink_attitude_quaternion_message(
+        pose.time_boot_ms, *map(float, pose.q_ned), *map(float, pose.rates_frd)
+    )
+
+
+def global_position_int(pose: FormationPose, home: HomeProjection):
+    """Lat/lon 1e7 deg, alt AMSL mm, relative_alt = height above home mm, velocity cm/s NED."""
+    n, e, d = map(float, pose.position_ned)
+    lat, lon = home.to_global(n, e)
+    heading = math.degrees(float(pose.euler_ned[2])) % 360.0
+    vn, ve, vd = (round(float(x) * 100) for x in pose.velocity_ned)
+    return mav.MAVLink_global_position_int_message(
+        pose.time_boot_ms,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(home.altitude_amsl(d) * 1000),
+        round(-d * 1000),
+        _i16(vn),
+        _i16(ve),
+        _i16(vd),
+        round(heading * 100) % 36000,
+    )
+
+
+def home_position(home: HomeProjection, time_usec: int = 0):
+    """HOME_POSITION at the local origin (the payload's start), attitude level."""
+    return mav.MAVLink_home_position_message(
+        round(home.lat0_deg * 1e7),
+        round(home.lon0_deg * 1e7),
+        round(home.alt0_m * 1000),
+        0.0,
+        0.0,
+        0.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        time_usec,
+    )
+
+
+def gps_global_origin(home: HomeProjection, time_usec: int = 0):
+    return mav.MAVLink_gps_global_origin_message(
+        round(home.lat0_deg * 1e7), round(home.lon0_deg * 1e7), round(home.alt0_m * 1000), time_usec
+    )
+
+
+def sys_status(live: bool, drop_rate_comm: int = 0, errors_comm: int = 0):
+    """SYS_STATUS: every sensor present and enabled; healthy only while the state is ``live``
+    (fresh and not diverged). Battery: none (-1)."""
+    health = SENSORS if live else 0
+    return mav.MAVLink_sys_status_message(
+        SENSORS,
+        SENSORS,
+        health,
+        0,
+        0xFFFF,
+        -1,
+        -1,
+        min(drop_rate_comm, 10000),
+        min(errors_comm, 65535),
+        0,
+        0,
+        0,
+        0,
+    )
+
+
+def extended_sys_state(airborne: bool):
+    landed = mav.MAV_LANDED_STATE_IN_AIR if airborne else mav.MAV_LANDED_STATE_ON_GROUND
+    return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def autopilot_version(sw_version: tuple[int, int, int], uid: int):
+    """AUTOPILOT_VERSION: capabilities MAVLINK2, MISSION_INT/FLOAT, COMMAND_INT,
+    SET_POSITION_TARGET_LOCAL_NED, PARAM_FLOAT (C-cast encoding); version as PX4 packs it."""
+    major, minor, patch = sw_version
+    packed = (major << 24) | (minor << 16) | (patch << 8) | mav.FIRMWARE_VERSION_TYPE_DEV
+    return mav.MAVLink_autopilot_version_message(
+        CAPABILITIES, packed, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+    )
+
+
+def heartbeat(mode: Px4Mode, armed: bool, system_status: int):
+    return mav.MAVLink_heartbeat_message(
+        mav.MAV_TYPE_QUADROTOR,
+        mav.MAV_AUTOPILOT_PX4,
+        base_mode(mode, armed),
+        mode.custom_mode,
+        system_status,
+        3,
+    )
+
+
+def _i16(value: int) -> int:
+    return max(-32768, min(32767, value))
+
+
+class StreamSchedule:
+    """Which streams are due: ``intervals_s`` maps a stream name to its period (0 = off).
+
+    ``due(now_s)`` returns the names whose period elapsed (each at most once per call,
+    re-anchored so a stall does not cause a burst)."""
+
+    def __init__(self, rates_hz: dict[str, float]):
+        self.intervals_s = {k: (1.0 / r if r > 0 else 0.0) for k, r in rates_hz.items()}
+        self._next: dict[str, float] = {}
+
+    def set_interval(self, name: str, interval_s: float) -> None:
+        self.intervals_s[name] = max(0.0, interval_s)
+        self._next.pop(name, None)
+
+    def due(self, now_s: float) -> list[str]:
+        out = []
+        for name, interval in self.intervals_s.items():
+            if interval <= 0:
+                continue
+            nxt = self._next.get(name, now_s)
+            if now_s >= nxt:
+                out.append(name)
+                nxt += interval
+                self._next[name] = nxt if nxt > now_s else now_s + interval
+        return out
