@@ -56,6 +56,20 @@ class SlackPenalty:
 
 
 @dataclass(frozen=True)
+class OffsetFree:
+    """Offset-free MPC (disturbance observer + target calculation, flight/observer.py and
+    flight/target.py): the disturbance d and the input target handed to MpcController.solve."""
+
+    enabled: bool = param(doc="estimate d and the target (the paper preset turns it off)")
+    disturbance_time_constant_s: float = param(
+        units="s", gt=0, doc="time constant of the disturbance estimate's filter"
+    )
+    max_innovation: float = param(
+        units="SI units of a generalized acceleration", gt=0, doc="innovation clip per tick"
+    )
+
+
+@dataclass(frozen=True)
 class PiqpSettings:
     """piqp SparseSolver settings for the sparse formulation (flight.mpc.TrackingQp)."""
 
@@ -104,6 +118,7 @@ class ControllerSettings:
     )
     envelope: Envelope = param()
     slack: SlackPenalty = param()
+    offset_free: OffsetFree = param()
     piqp: PiqpSettings = param()
     daqp: DaqpSettings = param()
 

@@ -25,6 +25,7 @@ per-tick bounds.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -34,6 +35,7 @@ import piqp
 import scipy.sparse as sp
 
 from flight.config import ControllerConfig, PiqpSettings
+from flight.model import X_INDEX
 from flight.qp_condensed import CondensedQp
 from flight.qp_solution import QpSolution
 
@@ -41,8 +43,13 @@ if TYPE_CHECKING:
     from flight.linearize import DiscreteModel
 
 # Paper state indices used by the bounds.
-X_P, ALPHA1, BETA1, DPHI1, DTHETA1, PSI1 = 0, 6, 8, 11, 13, 14
-ALPHA2, BETA2, DPHI2, DTHETA2, PSI2 = 16, 18, 21, 23, 24
+X_P, ALPHA1, BETA1, ALPHA2, BETA2 = (
+    X_INDEX[k] for k in ("x_p", "alpha1", "beta1", "alpha2", "beta2")
+)
+PSI1, PSI2 = X_INDEX["psi1"], X_INDEX["psi2"]
+DPHI1, DTHETA1, DPHI2, DTHETA2 = (
+    X_INDEX[k] for k in ("phi1_dot", "theta1_dot", "phi2_dot", "theta2_dot")
+)
 
 
 class TrackingQp:
@@ -366,10 +373,7 @@ class MpcController:
 
         t0 = time.perf_counter()
         qp_status, iterations = "not_run", 0
-        finite = all(
-            v is None or np.all(np.isfinite(v)) for v in (dx0, dref, du_prev, d, du_target)
-        )
-        if finite:
+        if _all_finite(dx0, dref, du_prev, d, du_target):
             failed = ""  # DAQP's status when it did not report success
             if self._daqp is not None:
                 sol = self._daqp.solve(dx0, dref, du_prev, d, du_target)
@@ -419,9 +423,13 @@ class MpcController:
         hi = np.full(u_prev.shape, self.u_max)
         if self.step_max is None:
             return lo, hi
-        prev = np.where(np.isfinite(u_prev), u_prev, self._u_trim)
+        prev = (
+            u_prev if _all_finite(u_prev) else np.where(np.isfinite(u_prev), u_prev, self._u_trim)
+        )
         slo, shi = np.maximum(lo, prev - self.step_max), np.minimum(hi, prev + self.step_max)
         empty = slo > shi  # u_prev outside the box by more than a step: nearest box point
+        if not empty.any():
+            return slo, shi
         nearest = np.clip(prev, lo, hi)
         return np.where(empty, nearest, slo), np.where(empty, nearest, shi)
 
@@ -477,6 +485,12 @@ class MpcController:
         return cost + float(self._slack_l1 * s.sum() + self._slack_quadratic * np.sum(s**2))
 
 
+def _all_finite(*arrays: np.ndarray | None) -> bool:
+    """Every entry of the arrays (None skipped) is finite: one sum each, which is NaN or
+    inf if any entry is (or, conservatively, if the entries overflow: |sum| > 1e308)."""
+    return all(a is None or math.isfinite(a.sum()) for a in arrays)
+
+
 def _usable(sol: QpSolution) -> bool:
     """The solver reports success and its plan is finite."""
-    return sol.solved and bool(np.all(np.isfinite(sol.dx)) and np.all(np.isfinite(sol.du)))
+    return sol.solved and _all_finite(sol.dx, sol.du)

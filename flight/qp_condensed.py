@@ -104,7 +104,7 @@ class CondensedQp:
         self._slack_l1, self._slack_quadratic = float(slack_l1), float(slack_quadratic)
 
         Phi, Psi, Gamma = prediction_matrices(np.asarray(A, float), np.asarray(B, float), N)
-        self._Phi, self._Psi, self._Gamma = Phi, Psi, Gamma
+        self._Psi = Psi
         self._w = np.concatenate([np.tile(np.diag(q), N), np.diag(qf)])  # stages 0..N
         self._r_stack = np.tile(np.diag(r), N)  # (N m,)
         W = self._w[:, None]
@@ -129,12 +129,11 @@ class CondensedQp:
             upper.append(np.full(N * m, du_step_max * s))
         self._soft_rows = (np.arange(1, N + 1)[:, None] * n + soft_index).ravel()  # (N ns,)
         rows.append(Gamma[self._soft_rows] / s)
-        self._soft_lo = np.tile(
-            np.where(np.isfinite(self._soft_lower), self._soft_lower, -DAQP_INF), N
-        )
-        self._soft_hi = np.tile(
-            np.where(np.isfinite(self._soft_upper), self._soft_upper, DAQP_INF), N
-        )
+        # One-sided rows get DAQP's "no bound"; a tick subtracts the free response from
+        # it, which leaves +-1e30 unchanged at any sane state (|x| < 1e13).
+        soft_lo = np.where(np.isfinite(self._soft_lower), self._soft_lower, -DAQP_INF)
+        soft_hi = np.where(np.isfinite(self._soft_upper), self._soft_upper, DAQP_INF)
+        self._soft_lo, self._soft_hi = np.tile(soft_lo, N), np.tile(soft_hi, N)
         lower.append(self._soft_lo.copy())
         upper.append(self._soft_hi.copy())
         self._A = np.ascontiguousarray(np.vstack(rows))
@@ -142,14 +141,23 @@ class CondensedQp:
         self._bupper = np.ascontiguousarray(np.concatenate(upper))
         self._step_row0 = N * m  # first step row (du_0's) in the bound vectors
         self._soft_row0 = len(self._blower) - N * ns
-        self._soft_finite_lo = self._soft_lo > -DAQP_INF
-        self._soft_finite_hi = self._soft_hi < DAQP_INF
         sense = np.zeros(len(self._blower), dtype=np.intc)
         sense[self._soft_row0 :] = DAQP_SOFT
         self._sense = sense
         self._f = np.zeros(N * m)
-        self._Phi_soft = Phi[self._soft_rows]
-        self._Psi_soft = Psi[self._soft_rows]
+
+        # The tick's linear map: [f; free response at the soft rows] = L [dx0; dref], and
+        # the same for the disturbance, so a tick is one matrix-vector product.
+        self._tick_map = np.vstack(
+            [
+                np.hstack([self._f_dx0, self._f_ref]),
+                np.hstack([Phi[self._soft_rows], np.zeros((N * ns, (N + 1) * n))]),
+            ]
+        )
+        self._d_map = np.vstack([self._f_d, Psi[self._soft_rows]])
+        self._tick_in = np.zeros(n + (N + 1) * n)  # [dx0; dref] of the tick
+        self._prediction = np.hstack([Phi, Gamma])  # dx = [Phi Gamma] [dx0; U] (+ Psi d)
+        self._pred_in = np.zeros(n + N * m)
 
         n_rows = len(self._blower)
         self.size = {
@@ -162,14 +170,16 @@ class CondensedQp:
         self._model.settings = {
             "primal_tol": settings.primal_tol,
             "iter_limit": settings.iter_limit,
-            "rho_soft": 1.0 / (2.0 * self._slack_quadratic),
-            "w_soft": self._slack_l1,
         }
         exitflag, _ = self._model.setup(
             self._H, self._f, self._A, self._bupper, self._blower, self._sense
         )
         if exitflag < 0:
             raise ValueError(f"DAQP setup failed: {EXIT_NAMES.get(exitflag, exitflag)}")
+        # Per-row weights (the rho_soft/w_soft settings would act on DAQP's normalised rows).
+        rho = np.full(n_rows, 1.0 / (2.0 * self._slack_quadratic))
+        w = np.full(n_rows, self._slack_l1)
+        self._model.soft_weights(rho_l=rho, rho_u=rho, w_l=w, w_u=w)
 
     def solve(
         self,
@@ -183,52 +193,57 @@ class CondensedQp:
         the previous applied input deviation ``du_prev`` (m,), the model's additive
         disturbance ``disturbance`` (n,) and the input deviation target ``du_target`` (m,)
         (None: zero)."""
-        N, m, s = self.horizon, self.m, self.scale
-        f = self._f_dx0 @ dx0 + self._f_ref @ dref.ravel()
-        free_soft = self._Phi_soft @ dx0
+        N, m, n, s = self.horizon, self.m, self.n, self.scale
+        z = self._tick_in
+        z[:n] = dx0
+        z[n:] = dref.ravel()
+        y = self._tick_map @ z
         if disturbance is not None:
-            f += self._f_d @ disturbance
-            free_soft += self._Psi_soft @ disturbance
+            y += self._d_map @ disturbance
+        nu = N * m
         if du_target is not None:
-            f += self._f_target * np.tile(du_target, N)
-        self._f[:] = f
+            y[:nu] += self._f_target * np.tile(du_target, N)
+        self._f[:] = y[:nu]
         r0 = self._soft_row0
-        self._blower[r0:] = np.where(self._soft_finite_lo, self._soft_lo - free_soft, -DAQP_INF)
-        self._bupper[r0:] = np.where(self._soft_finite_hi, self._soft_hi - free_soft, DAQP_INF)
+        np.subtract(self._soft_lo, y[nu:], out=self._blower[r0:])
+        np.subtract(self._soft_hi, y[nu:], out=self._bupper[r0:])
         if self.step is not None:
             k = self._step_row0
-            self._blower[k : k + m] = (du_prev - self.step) * s
-            self._bupper[k : k + m] = (du_prev + self.step) * s
+            np.multiply(du_prev - self.step, s, out=self._blower[k : k + m])
+            np.multiply(du_prev + self.step, s, out=self._bupper[k : k + m])
         self._model.update(f=self._f, bupper=self._bupper, blower=self._blower)
         v, _, exitflag, info = self._model.solve()
-        du = (v / s).reshape(N, m)
-        dx = self._Phi @ dx0 + self._Gamma @ du.ravel()
+        p = self._pred_in
+        p[:n] = dx0
+        np.multiply(v, 1.0 / s, out=p[n:])
+        dx = self._prediction @ p
         if disturbance is not None:
             dx += self._Psi @ disturbance
-        dx = dx.reshape(N + 1, self.n)
+        du = p[n:].reshape(N, m).copy()
+        slack = self._violation(dx)
         return QpSolution(
             status=EXIT_NAMES.get(exitflag, f"DAQP_EXIT_{exitflag}"),
             solved=exitflag > 0,
-            dx=dx,
+            dx=dx.reshape(N + 1, n),
             du=du,
-            slack=self._violation(dx),
-            cost=self._cost(dx, du, dref, du_target),
+            slack=slack,
+            cost=self._cost(dx, du, dref, du_target, slack),
             iterations=int(info["iterations"]),
         )
 
     def _violation(self, dx: np.ndarray) -> np.ndarray:
-        """(N, n_soft) soft-bound violations of stages 1..N, >= 0."""
-        v = dx.ravel()[self._soft_rows].reshape(self.horizon, self.n_soft)
+        """(N, n_soft) soft-bound violations of stages 1..N of ``dx`` ((N+1) n,), >= 0."""
+        v = dx[self._soft_rows].reshape(self.horizon, self.n_soft)
         return np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
 
-    def _cost(self, dx, du, dref, du_target) -> float:
-        """The tracking objective of the plan, slack penalties of its violations included."""
-        e = (dx - dref).ravel()
+    def _cost(self, dx, du, dref, du_target, slack) -> float:
+        """The tracking objective of the plan ``dx`` ((N+1) n,), ``du`` (N, m) with its
+        soft-bound violations ``slack``."""
+        e = dx - dref.ravel()
         eu = du.ravel() if du_target is None else (du - du_target).ravel()
-        sl = self._violation(dx)
         return float(
             e @ (self._w * e)
             + eu @ (self._r_stack * eu)
-            + self._slack_l1 * sl.sum()
-            + self._slack_quadratic * np.sum(sl * sl)
+            + self._slack_l1 * slack.sum()
+            + self._slack_quadratic * (slack.ravel() @ slack.ravel())
         )

@@ -56,10 +56,12 @@ def test_defaults_are_the_papers():
         cfg.horizon = 3  # type: ignore[misc]
 
 
-def test_paper_preset_disables_only_the_envelope():
+def test_paper_preset_disables_only_the_envelope_and_offset_free():
     base = load_controller_config()
     paper = load_controller_config(preset="paper")
     assert base.envelope.enabled and not paper.envelope.enabled
+    assert base.offset_free.enabled and not paper.offset_free.enabled
+    assert paper.offset_free.disturbance_time_constant_s == 1.0
     assert paper.bounds == base.bounds and paper.q_diag == base.q_diag
     assert paper.horizon == base.horizon and paper.solver == base.solver
     assert paper.piqp == base.piqp and paper.daqp == base.daqp
@@ -99,6 +101,11 @@ def test_unknown_preset(tmp_path):
         ),
         ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"piqp\.kkt_solver"),
         ('solver = "piqp"', 'solver = "osqp"', r"solver: 'osqp' is not one of \['daqp', 'piqp'\]"),
+        (
+            "disturbance_time_constant_s = 1.0",
+            "disturbance_time_constant_s = 0.0",
+            r"offset_free\.disturbance_time_constant_s: 0.0 s out of range",
+        ),
         ("iter_limit = 1000", "iter_limit = 0", r"daqp\.iter_limit: 0 iterations out of range"),
         ("primal_tol = 1.0e-6", "primal_tol = -1.0", r"daqp\.primal_tol: -1.0 out of range"),
         ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),

@@ -1,7 +1,8 @@
-"""The MPC's QP against independent solutions on small hand-made LTI systems.
+"""The MPC's QP, both formulations (sparse by piqp, condensed by DAQP), against
+independent solutions on small hand-made LTI systems, and the controller's contract.
 
-Unconstrained: the condensed least-squares closed form. Constrained: the piqp solution is
-certified optimal by an active-set KKT solve in scipy on an independently written dense
+Unconstrained: the condensed least-squares closed form. Constrained: each solver's answer
+is certified optimal by an active-set KKT solve in scipy on an independently written dense
 (condensed) formulation: same primal point, multipliers of the right sign, every
 constraint satisfied.
 """
@@ -16,7 +17,10 @@ import scipy.linalg as sla
 
 from flight.config import load_controller_config
 from flight.mpc import TrackingQp
+from flight.qp_condensed import CondensedQp
 
+SOLVERS = ("piqp", "daqp")
+DAQP_SETTINGS = load_controller_config().daqp
 SETTINGS = dataclasses.replace(
     load_controller_config().piqp,
     eps_abs=1e-9,
@@ -45,10 +49,16 @@ def condensed(A, B, N):
     return Phi, Gam
 
 
-def make_qp(A, B, N, q, qf, r, soft=((), (), ()), box=1e6, step=None, l1=10.0, quad=100.0, **kw):
+def make_qp(
+    A, B, N, q, qf, r, soft=((), (), ()), box=1e6, step=None, l1=10.0, quad=100.0,
+    solver="piqp", **kw,
+):  # fmt: skip
     n, m = B.shape
-    settings = dataclasses.replace(SETTINGS, **kw)
-    return TrackingQp(
+    if solver == "daqp":
+        qp_class, settings = CondensedQp, dataclasses.replace(DAQP_SETTINGS, **kw)
+    else:
+        qp_class, settings = TrackingQp, dataclasses.replace(SETTINGS, **kw)
+    return qp_class(
         A,
         B,
         np.diag(q),
@@ -67,15 +77,19 @@ def make_qp(A, B, N, q, qf, r, soft=((), (), ()), box=1e6, step=None, l1=10.0, q
     )
 
 
-def test_unconstrained_matches_condensed_least_squares():
+SOLVED = {"piqp": "PIQP_SOLVED", "daqp": "DAQP_OPTIMAL"}
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_unconstrained_matches_condensed_least_squares(solver):
     A, B = system()
     n, m, N = 4, 2, 6
     q, qf, r = np.array([3.0, 1, 2, 0.5]), np.array([10.0, 5, 1, 1]), np.array([0.2, 0.7])
-    qp = make_qp(A, B, N, q, qf, r)
+    qp = make_qp(A, B, N, q, qf, r, solver=solver)
     rng = np.random.default_rng(1)
     dx0, dref = rng.standard_normal(n), rng.standard_normal((N + 1, n))
     sol = qp.solve(dx0, dref, np.zeros(m))
-    assert sol.status == "PIQP_SOLVED"
+    assert sol.status == SOLVED[solver] and sol.solved
 
     Phi, Gam = condensed(A, B, N)
     Qb = np.diag(np.concatenate([np.tile(q, N), qf]))
@@ -86,22 +100,26 @@ def test_unconstrained_matches_condensed_least_squares():
     np.testing.assert_allclose(sol.dx.ravel(), X, rtol=1e-6, atol=1e-7)
     e = X - dref.ravel()
     assert sol.cost == pytest.approx(e @ Qb @ e + U @ Rb @ U, rel=1e-7)
-    assert qp.size == {"variables": (N + 1) * n + N * m, "equalities": (N + 1) * n,
-                       "inequalities": N * m}  # fmt: skip
+    if solver == "piqp":
+        assert qp.size == {"variables": (N + 1) * n + N * m, "equalities": (N + 1) * n,
+                           "inequalities": N * m}  # fmt: skip
+    else:
+        assert qp.size == {"variables": N * m, "equalities": 0, "inequalities": N * m, "soft": 0}
 
 
-def test_disturbance_and_input_target_match_the_closed_form():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_disturbance_and_input_target_match_the_closed_form(solver):
     """x_{t+1} = A x_t + B u_t + d and R on (u - g): the condensed least squares with the
     disturbance's free response Psi d and the target in the normal equations."""
     A, B = system(seed=2)
     n, m, N = 4, 2, 6
     q, qf, r = np.array([2.0, 1, 3, 0.5]), np.array([8.0, 2, 4, 1]), np.array([0.3, 0.6])
-    qp = make_qp(A, B, N, q, qf, r)
+    qp = make_qp(A, B, N, q, qf, r, solver=solver)
     rng = np.random.default_rng(4)
     dx0, dref = rng.standard_normal(n), rng.standard_normal((N + 1, n))
     d, g = 0.3 * rng.standard_normal(n), rng.standard_normal(m)
     sol = qp.solve(dx0, dref, np.zeros(m), d, g)
-    assert sol.status == "PIQP_SOLVED"
+    assert sol.status == SOLVED[solver]
 
     Phi, Gam = condensed(A, B, N)
     Psi = np.vstack([sum((np.linalg.matrix_power(A, j) for j in range(t)), np.zeros((n, n)))
@@ -170,18 +188,19 @@ def dense_problem(A, B, N, q, qf, r, soft, box, step, l1, quad, dx0, dref, du_pr
     return H, f, np.array(rows), np.array(rhs), Phi, Gam
 
 
-def test_constrained_solution_is_certified_by_active_set_kkt():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_constrained_solution_is_certified_by_active_set_kkt(solver):
     A, B = system(seed=3)
     n, N = 4, 5
     q, qf, r = np.array([5.0, 1, 5, 1]), np.array([20.0, 2, 20, 2]), np.array([0.05, 0.05])
     soft = ((0, 2), (-0.3, -0.2), (0.3, 0.25))
     box, step, l1, quad = 1.0, 0.4, 2.0, 50.0
-    qp = make_qp(A, B, N, q, qf, r, soft=soft, box=box, step=step, l1=l1, quad=quad)
+    qp = make_qp(A, B, N, q, qf, r, soft=soft, box=box, step=step, l1=l1, quad=quad, solver=solver)
     dx0 = np.array([0.5, -0.8, -0.4, 0.6])
     dref = np.tile([1.0, 0.0, -1.0, 0.0], (N + 1, 1))
     du_prev = np.array([0.9, -0.9])
     sol = qp.solve(dx0, dref, du_prev)
-    assert sol.status == "PIQP_SOLVED"
+    assert sol.solved and sol.status in (SOLVED[solver], "DAQP_SOFT_OPTIMAL")
 
     H, f, G, h, Phi, Gam = dense_problem(
         A, B, N, q, qf, r, soft, box, step, l1, quad, dx0, dref, du_prev
@@ -212,12 +231,15 @@ def test_constrained_solution_is_certified_by_active_set_kkt():
     assert sol.cost == pytest.approx(cost, rel=1e-6)
 
 
-def test_updates_match_fresh_solvers_and_both_kkt_backends_agree():
+def test_updates_match_fresh_solvers_and_all_backends_agree():
+    """piqp reused vs fresh vs its other KKT backend, and DAQP hot-started from the last
+    solve vs a fresh DAQP: the same answers."""
     A, B = system(seed=5)
     n, m, N = 4, 2, 8
     q, qf, r = np.ones(n), 3 * np.ones(n), np.array([0.1, 0.1])
     kwargs = dict(soft=((1,), (-0.2,), (0.2,)), box=0.8, step=0.3)
     reused = make_qp(A, B, N, q, qf, r, **kwargs)
+    hot = make_qp(A, B, N, q, qf, r, solver="daqp", **kwargs)
     rng = np.random.default_rng(7)
     for _ in range(4):
         dx0, dref = rng.standard_normal(n), rng.standard_normal((N + 1, n))
@@ -225,19 +247,26 @@ def test_updates_match_fresh_solvers_and_both_kkt_backends_agree():
         a = reused.solve(dx0, dref, du_prev)
         b = make_qp(A, B, N, q, qf, r, **kwargs).solve(dx0, dref, du_prev)
         c = make_qp(A, B, N, q, qf, r, kkt_solver="sparse_ldlt", **kwargs).solve(dx0, dref, du_prev)
+        d = hot.solve(dx0, dref, du_prev)
+        e = make_qp(A, B, N, q, qf, r, solver="daqp", **kwargs).solve(dx0, dref, du_prev)
         assert a.status == b.status == c.status == "PIQP_SOLVED"
+        assert d.solved and e.solved
         np.testing.assert_allclose(a.du, b.du, atol=1e-6)
         np.testing.assert_allclose(a.du, c.du, atol=1e-6)
+        np.testing.assert_allclose(d.du, a.du, atol=1e-6)
+        np.testing.assert_allclose(d.du, e.du, atol=1e-9)
+        assert d.cost == pytest.approx(a.cost, rel=1e-7)
         assert np.abs(a.du[0] - du_prev).max() <= 0.3 + 1e-6
         assert np.abs(np.diff(a.du, axis=0)).max() <= 0.3 + 1e-6
         assert np.abs(a.du).max() <= 0.8 + 1e-6
 
 
-def test_infeasible_hard_bounds_are_reported():
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_hard_bounds_are_reported(solver):
     A, B = system()
-    qp = make_qp(A, B, 4, np.ones(4), np.ones(4), np.ones(2), box=1.0, step=0.1)
+    qp = make_qp(A, B, 4, np.ones(4), np.ones(4), np.ones(2), box=1.0, step=0.1, solver=solver)
     sol = qp.solve(np.zeros(4), np.zeros((5, 4)), np.array([3.0, 0.0]))  # 2 steps out of the box
-    assert sol.status != "PIQP_SOLVED"
+    assert not sol.solved and sol.status != SOLVED[solver]
 
 
 # --- MpcController on the paper's discrete model: result contract and fallbacks ---
@@ -254,13 +283,25 @@ def paper():
     return vehicle, cfg, discrete_model(vehicle, load_timing().control_period_s)
 
 
-def controller(paper, cfg=None, u_min=None, u_max=None):
+def controller(paper, cfg=None, u_min=None, u_max=None, solver=None):
     from flight.mpc import MpcController
 
     vehicle, base, dm = paper
+    cfg = cfg or base
+    if solver is not None:
+        cfg = dataclasses.replace(cfg, solver=solver)
     lo = vehicle.rotor_speed_min if u_min is None else u_min
     hi = vehicle.rotor_speed_max if u_max is None else u_max
-    return MpcController(dm, cfg or base, lo, hi)
+    return MpcController(dm, cfg, lo, hi)
+
+
+def starved(cfg):
+    """``cfg`` with both solvers allowed a single iteration: the step tick fails."""
+    return dataclasses.replace(
+        cfg,
+        piqp=dataclasses.replace(cfg.piqp, max_iter=1),
+        daqp=dataclasses.replace(cfg.daqp, iter_limit=1),
+    )
 
 
 def step_reference(dm, N):
@@ -279,12 +320,14 @@ def within_step(u, u_prev, step):
     return np.abs(np.asarray(u) - u_prev).max() <= step + 1e-9
 
 
-def test_solved_tick_obeys_the_contract(paper):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_solved_tick_obeys_the_contract(paper, solver):
     _, cfg, dm = paper
-    mpc = controller(paper)
+    mpc = controller(paper, solver=solver)
     N = mpc.horizon
     res = mpc.solve(dm.trim.x, step_reference(dm, N), dm.trim.u)
-    assert res.status == "solved" and not res.fallback and res.qp_status == "PIQP_SOLVED"
+    assert res.status == "solved" and not res.fallback and res.qp_status == SOLVED[solver]
+    assert res.solver == solver and not res.solver_fallback
     assert res.u.shape == (8,) and res.predicted_states.shape == (N + 1, 26)
     np.testing.assert_allclose(res.predicted_states[0], dm.trim.x, atol=1e-9)
     assert within_step(res.u, dm.trim.u, cfg.envelope.rotor_step_max_rad_s)
@@ -294,56 +337,92 @@ def test_solved_tick_obeys_the_contract(paper):
     x1 = dm.trim.x + dm.B @ (res.u - dm.trim.u)  # from trim, dx_0 = 0
     np.testing.assert_allclose(res.predicted_states[1], x1, atol=1e-6)
     sizes = mpc.qp_size
-    assert sizes["variables"] == 26 * (N + 1) + 8 * N + 11 * N
-    assert sizes["equalities"] == 26 * (N + 1)
+    if solver == "piqp":
+        assert sizes["variables"] == 26 * (N + 1) + 8 * N + 11 * N
+        assert sizes["equalities"] == 26 * (N + 1)
+    else:  # inputs only; rows: rate limits (8 N) and soft bounds (11 N); the box is simple
+        assert sizes == {"variables": 8 * N, "equalities": 0, "inequalities": 8 * N + 8 * N
+                         + 11 * N, "soft": 11 * N}  # fmt: skip
 
 
-def test_infeasible_hard_bound_yields_flagged_trim_fallback(paper):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_hard_bound_yields_flagged_trim_fallback(paper, solver):
     _, cfg, dm = paper
     # rotor box [600, 700] but the last applied speed 449 allows only [349, 549]: infeasible
-    mpc = controller(paper, u_min=600.0, u_max=700.0)
+    mpc = controller(paper, u_min=600.0, u_max=700.0, solver=solver)
     res = mpc.solve(dm.trim.x, step_reference(dm, mpc.horizon), dm.trim.u)
-    assert res.fallback and res.status == "fallback_trim"
-    assert res.qp_status in ("PIQP_PRIMAL_INFEASIBLE", "PIQP_MAX_ITER_REACHED", "PIQP_NUMERICS")
+    assert res.fallback and res.status == "fallback_trim" and res.solver == ""
+    piqp_failures = ("PIQP_PRIMAL_INFEASIBLE", "PIQP_MAX_ITER_REACHED", "PIQP_NUMERICS")
+    if solver == "piqp":
+        assert res.qp_status in piqp_failures
+    else:  # DAQP says so, piqp is asked too and agrees
+        first, second = res.qp_status.split(">")
+        assert first == "DAQP_INFEASIBLE" and second in piqp_failures
     assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.predicted_states))
     assert np.all(res.u >= 600.0) and np.all(res.u <= 700.0)  # rotor limits win
     np.testing.assert_allclose(res.u, 600.0)  # the box point nearest the last speed
     assert np.isfinite(res.cost) and np.isfinite(res.max_slack)
 
 
-def test_failed_solve_after_a_good_one_shifts_the_plan(paper):
+def test_forced_daqp_failure_is_answered_by_piqp_and_flagged(paper):
+    """DAQP allowed one iteration cannot solve the step tick: piqp's answer is applied,
+    the result says so, and it is piqp's exact answer (not a fallback plan)."""
     _, cfg, dm = paper
-    mpc = controller(paper)
+    one_iteration = dataclasses.replace(cfg, daqp=dataclasses.replace(cfg.daqp, iter_limit=1))
+    mpc = controller(paper, cfg=one_iteration, solver="daqp")
+    ref = step_reference(dm, mpc.horizon)
+    res = mpc.solve(dm.trim.x, ref, dm.trim.u)
+    assert res.status == "solved" and not res.fallback
+    assert res.solver == "piqp" and res.solver_fallback
+    assert res.qp_status == "DAQP_ITERLIMIT>PIQP_SOLVED"
+    alone = controller(paper, solver="piqp").solve(dm.trim.x, ref, dm.trim.u)
+    np.testing.assert_array_equal(res.u, alone.u)
+    np.testing.assert_array_equal(res.predicted_states, alone.predicted_states)
+    # a DAQP allowed to iterate gives the same plan, itself
+    own = controller(paper, solver="daqp").solve(dm.trim.x, ref, dm.trim.u)
+    assert own.solver == "daqp" and not own.solver_fallback
+    np.testing.assert_allclose(own.u, res.u, atol=1e-3)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_failed_solve_after_a_good_one_shifts_the_plan(paper, solver):
+    _, cfg, dm = paper
+    mpc = controller(paper, solver=solver)
     ref = step_reference(dm, mpc.horizon)
     good = mpc.solve(dm.trim.x, ref, dm.trim.u)
     assert good.status == "solved"
-    starved = dataclasses.replace(cfg, piqp=dataclasses.replace(cfg.piqp, max_iter=1))
-    bad = controller(paper, cfg=starved)
+    bad = controller(paper, cfg=starved(cfg), solver=solver)
     first = bad.solve(dm.trim.x, ref, dm.trim.u)
     assert first.fallback and first.status == "fallback_trim"
-    assert first.qp_status == "PIQP_MAX_ITER_REACHED"
+    expected_status = {"piqp": "PIQP_MAX_ITER_REACHED",
+                       "daqp": "DAQP_ITERLIMIT>PIQP_MAX_ITER_REACHED"}  # fmt: skip
+    assert first.qp_status == expected_status[solver]
     np.testing.assert_allclose(first.u, dm.trim.u)
 
     # a controller that solved once, then fails: the plan's second move, bounded
-    mpc._piqp._solver.settings.max_iter = 1  # starve the solver already set up (test only)
-    nxt = mpc.solve(good.predicted_states[1], ref, good.u)
+    mpc._piqp._solver.settings.max_iter = 1  # starve the solvers already set up (test only)
+    if mpc._daqp is not None:
+        mpc._daqp._model.settings = {"iter_limit": 1}
+    plan_du = mpc._plan_du.copy()
+    nxt = mpc.solve(good.predicted_states[1] + 0.01, ref, good.u)  # not the solved problem
     assert nxt.fallback and nxt.status == "fallback_shifted"
     step = cfg.envelope.rotor_step_max_rad_s
-    expected = np.clip(mpc._plan_du[1] + dm.trim.u, good.u - step, good.u + step)
+    expected = np.clip(plan_du[1] + dm.trim.u, good.u - step, good.u + step)
     np.testing.assert_allclose(nxt.u, np.clip(expected, 0, 700))
     assert within_step(nxt.u, good.u, step)
     u_prev = nxt.u
     for _ in range(mpc.horizon + 1):  # the plan runs out: trim, still rate-limited
-        res = mpc.solve(good.predicted_states[1], ref, u_prev)
+        res = mpc.solve(good.predicted_states[1] + 0.01, ref, u_prev)
         assert res.fallback and within_step(res.u, u_prev, step)
         assert np.all(np.isfinite(res.u)) and res.u.min() >= 0 and res.u.max() <= 700
         u_prev = res.u
     assert res.status == "fallback_trim"
 
 
-def test_non_finite_state_never_reaches_the_solver(paper):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_non_finite_state_never_reaches_the_solver(paper, solver):
     _, cfg, dm = paper
-    mpc = controller(paper)
+    mpc = controller(paper, solver=solver)
     x = dm.trim.x.copy()
     x[3] = np.nan
     res = mpc.solve(x, step_reference(dm, mpc.horizon), dm.trim.u)
@@ -351,12 +430,13 @@ def test_non_finite_state_never_reaches_the_solver(paper):
     assert np.all(np.isfinite(res.u)) and np.all(np.isfinite(res.predicted_states))
 
 
-def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper, solver):
     """A disturbance d = B w acts like an input offset w: with the target, the last input
     and hence the rate bounds shifted by -w, the optimal plan is the plain one minus w and
     the predicted states are the same (soft bounds and rate limits active on the step)."""
     _, cfg, dm = paper
-    tight = dataclasses.replace(cfg, piqp=SETTINGS)
+    tight = dataclasses.replace(cfg, piqp=SETTINGS, solver=solver)
     mpc, shifted = controller(paper, cfg=tight), controller(paper, cfg=tight)
     ref = step_reference(dm, mpc.horizon)
     w = np.array([3.0, -2.0, 1.5, 4.0, -1.0, 2.5, -3.5, 0.5])  # rad/s
@@ -365,6 +445,7 @@ def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper):
         dm.trim.x, ref, dm.trim.u - w, disturbance=dm.B @ w, u_target=dm.trim.u - w
     )
     assert plain.status == moved.status == "solved"
+    assert plain.solver == moved.solver == solver
     assert n_soft_active(mpc, plain) >= 5  # soft bounds bind: the test is not unconstrained
     np.testing.assert_allclose(moved.u, plain.u - w, atol=1e-4)
     np.testing.assert_allclose(moved.predicted_states, plain.predicted_states, atol=1e-6)
@@ -374,9 +455,10 @@ def test_matched_disturbance_and_shifted_target_shift_the_plan_exactly(paper):
     assert np.abs(other.u - moved.u).max() > 0.05  # R is small: 0.26 rad/s here
 
 
-def test_offset_free_inputs_are_validated(paper):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_offset_free_inputs_are_validated(paper, solver):
     _, _, dm = paper
-    mpc = controller(paper)
+    mpc = controller(paper, solver=solver)
     ref = step_reference(dm, mpc.horizon)
     with pytest.raises(ValueError, match=r"disturbance must have shape \(26,\)"):
         mpc.solve(dm.trim.x, ref, dm.trim.u, disturbance=np.zeros(3))
