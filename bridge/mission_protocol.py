@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 from bridge.mission_plan import Item, PlanError
 from messages.dialect import mavlink as mav
+from messages.statustext import statustext_messages
 
 MISSION = mav.MAV_MISSION_TYPE_MISSION
 
@@ -42,6 +43,7 @@ class ClientMissions:
         self.max_retries = max_retries
         self.items: list[Item] = []
         self._upload = None  # dict: peer, ids, count, items, legacy, last_s, retries
+        self._text_id = 0x8000  # STATUSTEXT chunk ids of its own (the node's start at 1)
 
     def handle(self, msg, peer, now_s: float) -> list:
         name = msg.get_type()
@@ -75,10 +77,11 @@ class ClientMissions:
             try:
                 self.validate(up["items"])
             except PlanError as exc:
-                return [
-                    (peer, self._ack(ids, exc.result)),
-                    (peer, _text(f"mission refused: {exc}")),
-                ]
+                self._text_id = self._text_id % 65535 + 1
+                text = statustext_messages(
+                    mav.MAV_SEVERITY_WARNING, f"mission refused: {exc}", self._text_id
+                )
+                return [(peer, self._ack(ids, exc.result))] + [(peer, t) for t in text]
             self._replace(up["items"])
             return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED))]
         if name == "MISSION_REQUEST_LIST":
@@ -124,10 +127,6 @@ class ClientMissions:
     @staticmethod
     def _ack(ids, result: int, mission_type: int = MISSION):
         return mav.MAVLink_mission_ack_message(ids[0], ids[1], result, mission_type)
-
-
-def _text(text: str):
-    return mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0)
 
 
 class FcUpload:

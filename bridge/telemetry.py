@@ -64,7 +64,7 @@ def formation_pose(state: SimStateArrays) -> FormationPose:
     mean = mean / np.linalg.norm(mean)
     q_ned = quat_zup_to_ned(mean)
     return FormationPose(
-        time_boot_ms=int(state.time_s * 1000) & 0xFFFFFFFF,
+        time_boot_ms=(round(state.time_s * 1e6) // 1000) & 0xFFFFFFFF,
         position_ned=zup_to_ned(state.payload_pos),
         velocity_ned=zup_to_ned(state.payload_vel),
         q_ned=q_ned,

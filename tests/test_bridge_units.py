@@ -1,0 +1,463 @@
+"""tandem-mavlink's pure translators, without a bus or sockets."""
+
+from __future__ import annotations
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from bridge import commands, px4, telemetry
+from bridge.config import load_settings
+from bridge.geo import EARTH_RADIUS_M, HomeProjection
+from bridge.mission_plan import (
+    Item,
+    MissionProgress,
+    PlanError,
+    PlanLimits,
+    build_plan,
+    validate,
+)
+from bridge.mission_protocol import ClientMissions, FcUpload
+from bridge.params import INT32, REAL32, Param, ParamTable, param_id
+from common.config import ConfigError
+from flight.mission_server import MissionServer
+from messages.dialect import mavlink as mav
+from messages.mission import encode_waypoints
+from messages.state import SimStateArrays
+from messages.statustext import StatustextAssembler
+from tests.sil import ROOT
+
+HOME = HomeProjection(47.397742, 8.545594, 488.0)
+LIMITS = PlanLimits(
+    fence_min_m=(-8.8, -8.8, -3.8),
+    fence_max_m=(8.8, 8.8, 18.8),
+    payload_x_min_m=-0.5,
+    max_speed_m_s=0.5,
+    max_accel_m_s2=0.2,
+    min_leg_s=2.0,
+    acceptance_radius_m=0.2,
+)
+NAN = float("nan")
+
+
+def _parse(msg, src=(255, 190)):
+    """Encode with a sender and decode again, as a client's message arrives."""
+    sender = mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+    return mav.MAVLink(None).decode(bytearray(msg.pack(sender)))
+
+
+def _global_item(seq, north, east, up, command=mav.MAV_CMD_NAV_WAYPOINT, p1=0.0, p2=0.0):
+    lat, lon = HOME.to_global(north, east)
+    return Item(
+        seq, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, int(seq == 0), 1, p1, p2, 0.0, NAN,
+        round(lat * 1e7), round(lon * 1e7), up,
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- px4 modes
+def test_px4_custom_mode_encoding_matches_px4_and_pymavlink():
+    from pymavlink import mavutil
+
+    assert px4.LOITER.custom_mode == (3 << 24) | (4 << 16)
+    assert px4.MISSION.custom_mode == (4 << 24) | (4 << 16)
+    assert px4.OFFBOARD.custom_mode == 6 << 16
+    for mode, name in (
+        (px4.LOITER, "LOITER"),
+        (px4.MISSION, "MISSION"),
+        (px4.OFFBOARD, "OFFBOARD"),
+    ):
+        assert mavutil.interpret_px4_mode(0, mode.custom_mode) == name
+        assert px4.Px4Mode.from_custom_mode(mode.custom_mode) == mode
+
+
+def test_do_set_mode_requests_and_reported_modes():
+    assert px4.requested_mode(1, 4, 4) == px4.MISSION
+    assert px4.requested_mode(1, 4, 3) == px4.LOITER
+    assert px4.requested_mode(1 | 128, 6, 0) == px4.OFFBOARD
+    assert px4.requested_mode(0, 4, 4) is None  # no custom-mode flag
+    assert px4.requested_mode(1, 4.5, 4) is None
+    assert px4.reported_mode(px4.TANDEM_HOLD, True, False, False) == px4.LOITER
+    assert px4.reported_mode(px4.TANDEM_MISSION, True, False, False) == px4.MISSION
+    assert px4.reported_mode(px4.TANDEM_GOTO, True, True, False) == px4.OFFBOARD
+    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False) == px4.LOITER  # reposition
+    assert px4.reported_mode(px4.TANDEM_STANDBY, False, False, True) == px4.MISSION
+    assert px4.reported_mode(px4.TANDEM_STANDBY, False, True, False) == px4.LOITER
+    assert px4.base_mode(px4.LOITER, True) & px4.FLAG_SAFETY_ARMED
+    assert not px4.base_mode(px4.LOITER, False) & px4.FLAG_SAFETY_ARMED
+
+
+# ----------------------------------------------------------------------------- geo
+def test_projection_round_trip_and_scale():
+    for north, east in ((0.0, 0.0), (3.0, -4.0), (-1500.0, 2500.0)):
+        lat, lon = HOME.to_global(north, east)
+        n2, e2 = HOME.to_local(lat, lon)
+        assert abs(n2 - north) < 1e-6 and abs(e2 - east) < 1e-6
+    lat, _ = HOME.to_global(1.0, 0.0)  # 1 m north = 1 / R rad of latitude
+    assert lat - HOME.lat0_deg == pytest.approx(math.degrees(1.0 / EARTH_RADIUS_M), rel=1e-9)
+    _, lon = HOME.to_global(0.0, 1.0)
+    expected = math.degrees(1.0 / (EARTH_RADIUS_M * math.cos(math.radians(HOME.lat0_deg))))
+    assert lon - HOME.lon0_deg == pytest.approx(expected, rel=1e-6)
+
+
+# ----------------------------------------------------------------------------- telemetry
+TRIM_TILT_RAD = math.radians(8.7462)
+
+
+def _state(payload=(1.0, 2.0, 3.0), vel=(0.1, 0.2, -0.3), psi=0.3, theta=TRIM_TILT_RAD):
+    def q(phi_, th, ps):  # ZYX Euler -> scalar-first quaternion
+        cr, sr, cp, sp = math.cos(phi_ / 2), math.sin(phi_ / 2), math.cos(th / 2), math.sin(th / 2)
+        cy, sy = math.cos(ps / 2), math.sin(ps / 2)
+        return [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+
+    return SimStateArrays(
+        time_usec=12_345_000, tick=3,
+        quad_pos=np.zeros((2, 3)), quad_vel=np.zeros((2, 3)),
+        quad_q=np.array([q(0, -theta, psi), q(0, theta, psi)]),
+        quad_rates=np.array([[0.1, 0.2, 0.3], [0.1, 0.0, 0.1]]),
+        payload_pos=np.array(payload), payload_vel=np.array(vel),
+        cable_tension=np.ones(2), cable_taut=np.array([True, True]),
+        rotor_speed=np.full(8, 449.0), sim_status=mav.TANDEM_SIM_STATUS_RUNNING,
+    )  # fmt: skip
+
+
+def test_formation_telemetry_is_ned_frd():
+    pose = telemetry.formation_pose(_state())
+    lp = telemetry.local_position_ned(pose)
+    assert (lp.x, lp.y, lp.z) == pytest.approx((1.0, -2.0, -3.0))
+    assert (lp.vx, lp.vy, lp.vz) == pytest.approx((0.1, -0.2, 0.3))
+    att = telemetry.attitude(pose)
+    # the quads tilt +-8.7 deg outward in pitch: the formation is level, its yaw flips sign
+    assert att.roll == pytest.approx(0.0, abs=1e-9) and att.pitch == pytest.approx(0.0, abs=1e-9)
+    assert att.yaw == pytest.approx(-0.3)
+    assert (att.rollspeed, att.pitchspeed, att.yawspeed) == pytest.approx((0.1, -0.1, -0.2))
+    aq = telemetry.attitude_quaternion(pose)
+    assert aq.q1 == pytest.approx(math.cos(0.15)) and aq.q4 == pytest.approx(-math.sin(0.15))
+    assert lp.time_boot_ms == 12345
+
+
+def test_global_position_matches_local_and_home():
+    pose = telemetry.formation_pose(_state())
+    g = telemetry.global_position_int(pose, HOME)
+    assert g.relative_alt == 3000  # z up 3 m
+    assert g.alt == 491000
+    n, e = HOME.to_local(g.lat * 1e-7, g.lon * 1e-7)
+    assert n == pytest.approx(1.0, abs=0.02) and e == pytest.approx(-2.0, abs=0.02)
+    assert (g.vx, g.vy, g.vz) == (10, -20, 30)
+    assert g.hdg == round(math.degrees(-0.3) % 360 * 100)
+    h = telemetry.home_position(HOME)
+    assert (h.latitude, h.longitude, h.altitude) == (473977420, 85455940, 488000)
+
+
+def test_sys_status_health_follows_liveness():
+    live, stale = telemetry.sys_status(True), telemetry.sys_status(False)
+    need = (
+        mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_GPS
+        | mav.MAV_SYS_STATUS_PREARM_CHECK
+    )  # fmt: skip
+    for m in (live, stale):
+        assert m.onboard_control_sensors_present & need == need
+        assert m.onboard_control_sensors_enabled & need == need
+    assert live.onboard_control_sensors_health & need == need
+    assert stale.onboard_control_sensors_health == 0
+
+
+def test_autopilot_version_announces_what_mavsdk_needs():
+    v = telemetry.autopilot_version((0, 1, 0), 1)
+    for cap in (
+        mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+        mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
+    ):
+        assert v.capabilities & cap
+    assert v.flight_sw_version >> 16 == 1
+
+
+def test_stream_schedule_rates_and_intervals():
+    s = telemetry.StreamSchedule({"A": 10.0, "B": 1.0, "C": 0.0})
+    counts = {"A": 0, "B": 0, "C": 0}
+    for k in range(1000):  # 1 s in 1 ms steps
+        for name in s.due(k * 1e-3):
+            counts[name] += 1
+    assert counts == {"A": 10, "B": 1, "C": 0}
+    s.set_interval("C", 0.5)
+    assert "C" in s.due(2.0) and "C" not in s.due(2.1) and "C" in s.due(2.5)
+    assert s.due(100.0).count("A") == 1  # a stall gives one message, not a burst
+
+
+# ----------------------------------------------------------------------------- missions
+def test_waypoints_become_timed_legs_within_the_acceleration_limit():
+    items = [
+        _global_item(0, 1.0, 0.0, 0.5),
+        Item(1, 2, mav.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 0.4, -1, 0, 0, 0, 0.0),
+        _global_item(2, 1.0, 3.0, 0.5, p1=2.0),  # hold 2 s
+        Item(3, mav.MAV_FRAME_LOCAL_NED, 16, 0, 1, 0, 0.5, 0, 0, 0, 0, -0.5),  # NED origin, up 0.5
+    ]
+    plan = build_plan(items, [0.0, 0.0, 0.0], 0.2, HOME, LIMITS)
+    p = plan.positions_m
+    assert p[0] == pytest.approx([0, 0, 0])
+    # lat/lon in 1e-7 deg: about 1 cm steps
+    assert p[1] == pytest.approx([1.0, 0.0, 0.5], abs=0.01)  # north 1 = +x, up 0.5
+    assert p[2] == pytest.approx([1.0, -3.0, 0.5], abs=0.01)  # east 3 = -y
+    assert p[3] == pytest.approx(p[2])  # the hold
+    assert p[4] == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)  # local: exact
+    dt = np.diff(plan.times_s)
+    d = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert dt[2] == pytest.approx(2.0)  # the hold
+    legs = d > 0
+    assert np.all(6 * d[legs] / dt[legs] ** 2 <= LIMITS.max_accel_m_s2 + 1e-12)
+
+    def leg(dist, speed):
+        return max(dist / speed, math.sqrt(6 * dist / LIMITS.max_accel_m_s2), LIMITS.min_leg_s)
+
+    assert dt[0] == pytest.approx(leg(d[0], 0.2))
+    assert dt[1] == pytest.approx(leg(d[1], 0.4))  # after DO_CHANGE_SPEED
+    assert dt[1] < leg(d[1], 0.2)
+    assert np.all(plan.velocities_m_s == 0)
+    assert plan.item_time_s[0] == pytest.approx(plan.times_s[1])
+    assert plan.item_time_s[2] == pytest.approx(plan.times_s[2])
+    assert plan.radius_m[3] == 0.5 and plan.radius_m[0] == LIMITS.acceptance_radius_m
+    resumed = build_plan(items, p[2], 0.2, HOME, LIMITS, first_seq=3)
+    assert len(resumed.positions_m) == 2  # from where it is straight to item 3, at speed 0.4
+    assert resumed.times_s[1] == pytest.approx(leg(d[3], 0.4))
+
+
+def test_missions_the_vehicle_cannot_fly_are_refused_with_the_protocol_result():
+    def result_of(items):
+        with pytest.raises(PlanError) as err:
+            validate(items, HOME, LIMITS)
+        return err.value.result
+
+    assert result_of([_global_item(0, 9.5, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # fence
+    assert result_of([_global_item(0, -0.6, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # x bound
+    assert result_of([_global_item(0, 0, 0, 1.0, command=mav.MAV_CMD_NAV_LAND)]) == (
+        mav.MAV_MISSION_UNSUPPORTED
+    )
+    timed = Item.from_message(encode_waypoints([0.0], [[0, 0, 0]], [[0, 0, 0]], 1, 1)[0])
+    assert result_of([timed, _global_item(1, 0, 0, 1)]) == mav.MAV_MISSION_UNSUPPORTED
+    bad_frame = Item(0, mav.MAV_FRAME_BODY_FRD, 16, 1, 1, 0, 0, 0, 0, 0, 0, 0.0)
+    assert result_of([bad_frame]) == mav.MAV_MISSION_UNSUPPORTED_FRAME
+    assert result_of([]) == mav.MAV_MISSION_INVALID
+
+
+def test_timed_waypoints_pass_through_unchanged():
+    sent = encode_waypoints([0.0, 2.0, 5.0], [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0.1]],
+                            [[0, 0, 0], [0.1, 0, 0], [0, 0, 0]], 1, 1)  # fmt: skip
+    items = [Item.from_message(m) for m in sent]
+    plan = build_plan(items, [9.0, 9.0, 9.0], 0.2, HOME, LIMITS)
+    assert plan.timed and plan.times_s.tolist() == [0.0, 2.0, 5.0]
+    again = encode_waypoints(plan.times_s, plan.positions_m, plan.velocities_m_s, 1, 1)
+    assert [m.pack(mav.MAVLink(None)) for m in again] == [m.pack(mav.MAVLink(None)) for m in sent]
+
+
+def test_progress_needs_the_time_and_the_payload_close():
+    items = [_global_item(0, 1.0, 0, 0), _global_item(1, 1.0, 1.0, 0)]
+    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS)
+    prog = MissionProgress(plan, 2)
+    t0 = plan.item_time_s[0]
+    assert prog.update(t0 - 0.1, plan.item_position_m[0]) == []  # too early
+    assert prog.update(t0 + 1.0, [0.5, 0, 0]) == []  # late but 0.5 m away
+    assert prog.update(t0 + 1.0, [0.9, 0, 0]) == [0] and prog.current_seq == 1
+    assert prog.update(1e3, plan.item_position_m[1]) == [1] and prog.complete
+    assert prog.current_seq == 1
+
+
+def test_client_upload_download_clear_and_refusal():
+    replaced = []
+    cm = ClientMissions(lambda items: validate(items, HOME, LIMITS), replaced.append, 10)
+    items = [_global_item(i, 0.2 * i, 0, 0.1) for i in range(4)]
+    out = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 4, 0)), "peer", 0.0)
+    for item in items:
+        (peer, req), = out  # fmt: skip
+        assert peer == "peer" and req.get_type() == "MISSION_REQUEST_INT"
+        out = cm.handle(_parse(item.as_int_message(1, 1)), "peer", 0.1)
+    assert out[0][1].get_type() == "MISSION_ACK" and out[0][1].type == mav.MAV_MISSION_ACCEPTED
+    assert (out[0][1].target_system, out[0][1].target_component) == (255, 190)
+    assert [(i.seq, i.x, i.y, i.command) for i in replaced[-1]] == [
+        (i.seq, i.x, i.y, i.command) for i in items
+    ]
+    assert [i.z for i in replaced[-1]] == pytest.approx([i.z for i in items])
+    # download: the client's own items back, in both encodings
+    (_, count), = cm.handle(_parse(mav.MAVLink_mission_request_list_message(1, 1, 0)), "p", 1)  # fmt: skip
+    assert count.count == 4
+    (_, back), = cm.handle(_parse(mav.MAVLink_mission_request_int_message(1, 1, 2, 0)), "p", 1)  # fmt: skip
+    assert (back.x, back.y, back.command) == (items[2].x, items[2].y, 16)
+    assert back.z == pytest.approx(items[2].z)
+    (_, legacy), = cm.handle(_parse(mav.MAVLink_mission_request_message(1, 1, 2, 0)), "p", 1)  # fmt: skip
+    assert legacy.get_type() == "MISSION_ITEM" and legacy.x == pytest.approx(items[2].x * 1e-7)
+    # fence and rally lists are empty
+    (_, fence), = cm.handle(_parse(mav.MAVLink_mission_request_list_message(1, 1, 1)), "p", 1)  # fmt: skip
+    assert fence.count == 0 and fence.mission_type == 1
+    # a refused upload leaves the stored mission as it was, and says why
+    cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 0)), "p", 2)
+    out = cm.handle(_parse(_global_item(0, 30.0, 0, 1).as_int_message(1, 1)), "p", 2)
+    assert out[0][1].type == mav.MAV_MISSION_INVALID
+    assembler = StatustextAssembler()
+    texts = [t for _, m in out[1:] if (t := assembler.add(_parse(m, (1, 1)), "fc"))]
+    assert len(texts) == 1 and "outside the geofence" in texts[0]
+    assert len(cm.items) == 4 and cm.items[3].x == items[3].x
+    # clear
+    (_, ack), = cm.handle(_parse(mav.MAVLink_mission_clear_all_message(1, 1, 0)), "p", 3)  # fmt: skip
+    assert ack.type == mav.MAV_MISSION_ACCEPTED and cm.items == [] and replaced[-1] == []
+
+
+def test_client_legacy_upload_and_retries():
+    cm = ClientMissions(lambda items: None, lambda items: None, 10, item_timeout_s=0.5)
+    (_, req), = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 2, 0)), "p", 0.0)  # fmt: skip
+    legacy = _global_item(0, 0.1, 0.0, 0.2).as_float_message(1, 1)
+    (_, req), = cm.handle(_parse(legacy), "p", 0.1)  # fmt: skip
+    assert req.get_type() == "MISSION_REQUEST" and req.seq == 1  # answers in its own dialect
+    assert cm.poll(0.3) == []
+    (_, again), = cm.poll(0.7)  # fmt: skip
+    assert again.seq == 1
+    replies = [cm.poll(1.3 + k) for k in range(5)]
+    assert [r[0][1].get_type() for r in replies[:4]] == ["MISSION_REQUEST"] * 4
+    (_, ack), = replies[4]  # fmt: skip
+    assert ack.type == mav.MAV_MISSION_OPERATION_CANCELLED
+    assert cm.items == []
+    # MISSION_ITEM carries float32 degrees: about 4e-6 deg (0.4 m) steps at this latitude
+    assert abs(Item.from_message(_parse(legacy)).x - _global_item(0, 0.1, 0.0, 0.2).x) <= 40
+
+
+def test_fc_upload_against_the_flight_controllers_mission_server():
+    """The bridge's uploader talks to the real fc mission server; the mission arrives intact."""
+    items = [_global_item(0, 0.5, 0, 0.2), _global_item(1, 0.5, 0.5, 0.2)]
+    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS)
+    fc_items = encode_waypoints(plan.times_s, plan.positions_m, plan.velocities_m_s, 1, 1)
+    received = []
+    server = MissionServer(1, 1, received.append)
+    upload = FcUpload(fc_items, (1, 1))
+    to_fc = upload.start(0.0)
+    for _ in range(20):
+        to_bridge = [r for m in to_fc for r in server.handle(_parse(m, (255, 240)), 0.0)]
+        to_fc = [r for m in to_bridge for r in upload.handle(_parse(m, (1, 1)), 0.0)]
+        if upload.result is not None:
+            break
+    assert upload.result == mav.MAV_MISSION_ACCEPTED
+    (mission,) = received
+    assert np.allclose(mission.times_s, plan.times_s)
+    assert np.allclose(mission.positions_m, plan.positions_m, atol=1e-4)
+    # a silent fc: the count is re-sent, then the upload gives up
+    silent = FcUpload(fc_items, (1, 1), timeout_s=0.3, max_retries=2)
+    silent.start(0.0)
+    assert len(silent.poll(0.4)) == 1 and len(silent.poll(0.8)) == 1
+    assert silent.poll(1.2) == [] and silent.result == mav.MAV_MISSION_OPERATION_CANCELLED
+
+
+# ----------------------------------------------------------------------------- params
+def test_param_protocol_read_only_writable_and_fc_backed():
+    speed = {"v": 0.2}
+    table = ParamTable(
+        [
+            Param("RO_PARAM", REAL32, "", lambda: 1.5),
+            Param("RW_SPEED", REAL32, "", lambda: speed["v"],
+                  lambda v: None if 0 < v <= 0.5 else "range", lambda v: speed.update(v=v)),
+            Param("FC_LAW", INT32, "", lambda: 0.0, lambda v: None if v in (0, 1) else "0 or 1",
+                  lambda v: (52501, (v, 0, 0, 0, 0, 0, 0))),
+        ]
+    )  # fmt: skip
+    listed = table.list_messages()
+    assert [param_id(m.param_id) for m in listed] == ["RO_PARAM", "RW_SPEED", "FC_LAW"]
+    assert {m.param_count for m in listed} == {3} and [m.param_index for m in listed] == [0, 1, 2]
+    assert param_id(table.read("", 1).param_id) == "RW_SPEED"
+    assert table.read("FC_LAW", -1).param_type == INT32
+    assert table.read("NOPE", -1) is None
+    refused = table.set("RO_PARAM", 2.0, REAL32)
+    assert refused.reply.param_value == 1.5 and "read-only" in refused.text
+    assert table.set("RW_SPEED", 0.9, REAL32).reply.param_value == pytest.approx(0.2)
+    assert table.set("RW_SPEED", NAN, REAL32).text
+    ok = table.set("RW_SPEED", 0.3, REAL32)
+    assert ok.reply.param_value == pytest.approx(0.3) and not ok.text
+    fc = table.set("FC_LAW", 1.0, INT32)
+    assert fc.reply is None and fc.fc_command == (52501, (1.0, 0, 0, 0, 0, 0, 0))
+    assert table.set("FC_LAW", 0.5, INT32).fc_command is None  # not an integer
+
+
+# ----------------------------------------------------------------------------- commands
+def _view(**kw):
+    base = dict(armed=True, has_mission=True, resume_seq=2, payload_m=np.array([0.1, 0.2, 0.3]),
+                setpoint_fresh=True)  # fmt: skip
+    base.update(kw)
+    return commands.VehicleView(**base)
+
+
+def _long(command, *params):
+    params = list(params) + [NAN] * (7 - len(params))
+    return commands.request_of(_parse(mav.MAVLink_command_long_message(1, 1, command, 0, *params)))
+
+
+def test_commands_translate_with_nan_in_unused_params():
+    arm = commands.translate(_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), _view(), HOME)
+    assert arm == commands.ToFc(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0, 0, 0, 0, 0, 0))
+    start = commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 4, 4), _view(), HOME)
+    assert start == commands.StartMission(2)  # resumes
+    hold = commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 157, 4, 3), _view(armed=False), HOME)
+    assert hold == commands.ToFc(mav.MAV_CMD_DO_SET_MODE, (1.0, 1.0, 0, 0, 0, 0, 0))
+    assert commands.translate(_long(mav.MAV_CMD_MISSION_START, 0, 0), _view(), HOME) == (
+        commands.StartMission(0)
+    )
+    no_mission = commands.translate(
+        _long(mav.MAV_CMD_DO_SET_MODE, 1, 4, 4), _view(has_mission=False), HOME
+    )
+    assert no_mission.result == mav.MAV_RESULT_DENIED
+    off = commands.translate(
+        _long(mav.MAV_CMD_DO_SET_MODE, 1, 6), _view(setpoint_fresh=False), HOME
+    )
+    assert off.result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 6), _view(), HOME) == (
+        commands.StartOffboard()
+    )
+    posctl = commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 3), _view(), HOME)
+    assert posctl.result == mav.MAV_RESULT_DENIED and "POSCTL" in posctl.text
+    assert commands.translate(_long(mav.MAV_CMD_DO_PAUSE_CONTINUE, 0), _view(), HOME) == hold
+    assert commands.translate(_long(mav.MAV_CMD_DO_PAUSE_CONTINUE, 1), _view(), HOME) == start
+    assert commands.translate(_long(mav.MAV_CMD_NAV_LOITER_UNLIM), _view(), HOME) == hold
+    req = commands.translate(_long(mav.MAV_CMD_REQUEST_MESSAGE, 148), _view(), HOME)
+    assert req == commands.SendMessage(148)
+    unknown = commands.translate(_long(mav.MAV_CMD_NAV_LAND), _view(), HOME)
+    assert unknown == commands.Reply(mav.MAV_RESULT_UNSUPPORTED)
+
+
+def test_reposition_global_targets():
+    lat, lon = HOME.to_global(1.0, -2.0)
+    msg = mav.MAVLink_command_int_message(
+        1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_DO_REPOSITION, 0, 0,
+        -1, 1, 0, NAN, round(lat * 1e7), round(lon * 1e7), 1.5,
+    )  # fmt: skip
+    goto = commands.translate(commands.request_of(_parse(msg)), _view(), HOME)
+    assert goto.target_m == pytest.approx([1.0, 2.0, 1.5], abs=0.02)
+    here = commands.translate(_long(mav.MAV_CMD_DO_REPOSITION, -1, 1, 0, NAN, NAN, NAN, 488.5),
+                              _view(), HOME)  # fmt: skip
+    assert here.target_m == pytest.approx([0.1, 0.2, 0.5])  # AMSL 488.5 = 0.5 above home
+    disarmed = commands.translate(_long(mav.MAV_CMD_DO_REPOSITION), _view(armed=False), HOME)
+    assert disarmed.result == mav.MAV_RESULT_DENIED
+
+
+# ----------------------------------------------------------------------------- config
+def test_settings_load_and_bad_values_name_the_field(tmp_path):
+    s = load_settings(ROOT / "config")
+    assert (s.mavlink.gcs_link.port, s.mavlink.api_link.port) == (18570, 14580)
+    assert s.mavlink.gcs_link.remote_address == ("127.0.0.1", 14550)
+    assert s.geofence.geofence_min_m == (-10.0, -10.0, -5.0)
+    o = load_settings(ROOT / "config", gcs_port=0, api_remote="", bind_host="0.0.0.0")
+    assert o.mavlink.gcs_link.port == 0 and o.mavlink.api_link.remote_address is None
+    with pytest.raises(ConfigError, match="command line"):
+        load_settings(ROOT / "config", gcs_remote="nohost")
+    cfg = tmp_path / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    text = (cfg / "mavlink.toml").read_text()
+    (cfg / "mavlink.toml").write_text(text.replace("port = 18570", "port = 70000"))
+    with pytest.raises(ConfigError, match=r"mavlink.toml: gcs_link.port"):
+        load_settings(cfg)
+    (cfg / "mavlink.toml").write_text(text.replace("speed_m_s = 0.2", "speed_m_s = 0.9"))
+    with pytest.raises(ConfigError, match="mission"):
+        load_settings(cfg)
