@@ -8,6 +8,17 @@ dropped and counted in :attr:`Bus.drops` (per key, per reason); they never reach
 the node. Fault injection drops a seeded fraction of OUTGOING frames after
 encoding, so the sequence numbers show the gap as a real lost frame would.
 
+Security (``config.security.enabled``, :mod:`messages.signing`): every outgoing frame
+is signed with the key of the codec's identity, every received frame is verified
+with the key of the identity in its header (key ring), checked against the stream's
+replay window and against the role table; failures are dropped and counted like bad
+bytes (reasons in :data:`~messages.signing.SECURITY_REASONS`) and reported by a
+rate-limited STATUSTEXT. A bus without a key of its own may listen but not publish.
+With security off every bus warns at start.
+
+Each received frame is verified once and then handed to every local subscription
+it matches (one Zenoh subscriber per message name, or one for all names when a
+subscription wants everything), so overlapping subscriptions never look like replays.
 Zenoh calls subscription callbacks on its own threads; :meth:`Bus.queue` hands
 messages to the node's thread instead.
 """
@@ -15,9 +26,11 @@ messages to the node's thread instead.
 from __future__ import annotations
 
 import collections
+import itertools
 import json
 import logging
 import random
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -25,26 +38,41 @@ from collections.abc import Callable, Iterable
 import zenoh
 
 from messages.codec import DECODE_REASONS, Codec, DecodeError
-from messages.config import BusConfig
+from messages.config import BusConfig, role_table
 from messages.dialect import MESSAGE_NAMES, mavlink
-from messages.keys import key, parse_key, selector
+from messages.keyring import KeyRingError, load_keyring
+from messages.keys import NodeId, key, parse_key, selector
+from messages.signing import (
+    SECURITY_REASONS,
+    SIGNED_FLAG,
+    FrameSigner,
+    LinkClaim,
+    ReplayWindows,
+    signature_fields,
+    signature_matches,
+)
 
 log = logging.getLogger(__name__)
 
-DROP_REASONS = DECODE_REASONS + (
-    "bad_key",  # received on a key that is not tandem/<sysid>/<compid>/<NAME>
-    "key_mismatch",  # the frame's sender or message name differs from its key
-    "queue_full",  # a Bus.queue was full: its oldest frame was dropped
-    "callback_error",  # the subscriber's callback raised (logged)
-    "injected",  # outgoing frame dropped by fault injection
+DROP_REASONS = (
+    DECODE_REASONS
+    + SECURITY_REASONS
+    + (
+        "bad_key",  # received on a key that is not tandem/<sysid>/<compid>/<NAME>
+        "key_mismatch",  # the frame's sender or message name differs from its key
+        "queue_full",  # a Bus.queue was full: its oldest frame was dropped
+        "callback_error",  # the subscriber's callback raised (logged)
+        "injected",  # outgoing frame dropped by fault injection
+    )
 )
+ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
 
 
-def _check_names(names: Iterable[str] | None) -> list[str | None]:
+def _check_names(names: Iterable[str] | None) -> list[str]:
     if names is None:
-        return [None]
+        return [ALL_NAMES]
     names = list(names)
     unknown = sorted(set(names) - MESSAGE_NAMES)
     if unknown:
@@ -55,14 +83,15 @@ def _check_names(names: Iterable[str] | None) -> list[str | None]:
 class Subscription:
     """Handle of one :meth:`Bus.subscribe` call; ``close()`` stops it."""
 
-    def __init__(self, subscribers: list) -> None:
-        self._subscribers = subscribers
+    def __init__(self, bus: Bus, ident: int) -> None:
+        self._bus = bus
+        self._ident = ident
 
     def close(self) -> None:
-        """Undeclare the Zenoh subscribers (idempotent)."""
-        subs, self._subscribers = self._subscribers, []
-        for sub in subs:
-            sub.undeclare()
+        """Stop delivering to this subscription (idempotent)."""
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            bus._unsubscribe(self._ident)
 
 
 class BusQueue:
@@ -106,6 +135,56 @@ class BusQueue:
             self.subscription.close()
 
 
+class _Security:
+    """The signing side (own key, link, timestamps) and verifying side (ring, windows, roles)."""
+
+    def __init__(self, config: BusConfig, me: NodeId) -> None:
+        sec = config.security
+        self.roles = role_table(sec)
+        ring = load_keyring(config.keyring_path)
+        self.ring = {n: k for n, k in ring.items() if n in self.roles.identities}
+        self.me = me
+        self.signer: FrameSigner | None = None
+        if me in ring:
+            self.signer = FrameSigner(ring[me], LinkClaim(config.state_path, *me))
+        replay_file = config.state_path / "replay" / f"{me.sysid}-{me.compid}.json"
+        try:
+            self.windows = ReplayWindows(replay_file, sec.max_new_stream_lag_s)
+        except ValueError as exc:
+            raise KeyRingError(str(exc)) from None
+        missing = sorted(self.roles.identities - set(self.ring))
+        if missing:
+            log.warning(
+                "bus %s: no key for %s in %s: their frames will be dropped",
+                "/".join(map(str, me)),
+                missing,
+                config.keyring_path,
+            )
+
+    def verify(self, frame: bytes, msg: mavlink.MAVLink_message) -> str | None:
+        """None if ``frame`` (which decoded to ``msg``) is to be delivered, else the reason."""
+        if not frame[2] & SIGNED_FLAG:
+            return "unsigned"
+        sender = NodeId(msg.get_srcSystem(), msg.get_srcComponent())
+        secret_key = self.ring.get(sender)
+        if secret_key is None:
+            return "unknown_sender"
+        if not signature_matches(frame, secret_key):
+            return "bad_signature"
+        link_id, timestamp = signature_fields(frame)
+        reason = self.windows.check((sender.sysid, sender.compid, link_id), timestamp, frame[-6:])
+        if reason is not None:
+            return reason
+        if not self.roles.allowed(sender, msg):
+            return "role"
+        return None
+
+    def close(self) -> None:
+        if self.signer is not None:
+            self.signer.close()
+        self.windows.save()
+
+
 class Bus:
     """A Zenoh session carrying MAVLink 2 frames for one sender identity (context manager)."""
 
@@ -115,6 +194,18 @@ class Bus:
             raise ValueError(f"drop_names: unknown MAVLink message names: {unknown}")
         self.config = config
         self.codec = codec
+        self.identity = NodeId(codec.sysid, codec.compid)
+        self._security: _Security | None = None
+        if config.security.enabled:
+            self._security = _Security(config, self.identity)
+        else:
+            print(
+                f"WARNING: tandem bus {self.identity.sysid}/{self.identity.compid}: security is "
+                "OFF (bus.toml [security] enabled = false): frames are neither signed nor "
+                "verified, any process that reaches the bus can command the vehicle",
+                file=sys.stderr,
+                flush=True,
+            )
         zconf = zenoh.Config()
         zconf.insert_json5("mode", json.dumps(config.mode))
         zconf.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
@@ -123,12 +214,20 @@ class Bus:
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
         self._session = zenoh.open(zconf)
         self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscriptions: list[Subscription] = []
+        self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
+        self._zsubs: dict[str, zenoh.Subscriber] = {}
+        self._ids = itertools.count()
         self._drops: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+        self._unreported: collections.Counter = collections.Counter()
         self._rng = random.Random(config.drop_seed)
         self._lock = threading.Lock()
         self._closed = False
         self._published = False
+        self._stop = threading.Event()
+        self._housekeeper = None
+        if self._security is not None:
+            self._housekeeper = threading.Thread(target=self._housekeeping, daemon=True)
+            self._housekeeper.start()
 
     def __enter__(self) -> Bus:
         return self
@@ -139,10 +238,17 @@ class Bus:
     # -- publishing ---------------------------------------------------------------------
 
     def publish(self, msg: mavlink.MAVLink_message) -> bool:
-        """Encode ``msg`` and put it on its key; False if fault injection dropped it."""
+        """Encode (and sign) ``msg`` and put it on its key; False if fault injection dropped it."""
         name = msg.get_type()
         k = key(self.codec.sysid, self.codec.compid, name)
         frame = self.codec.encode(msg)
+        if self._security is not None:
+            if self._security.signer is None:
+                raise KeyRingError(
+                    f"{self.config.keyring_path}: no key for {self.identity.sysid}/"
+                    f"{self.identity.compid}: this bus may listen but not publish"
+                )
+            frame = self._security.signer.sign(frame)
         with self._lock:
             if self._closed:
                 raise RuntimeError("bus is closed")
@@ -180,25 +286,51 @@ class Bus:
 
         ``names=None``: every message; ``sender=(sysid, compid)``: only from that sender.
         """
-        selectors = [selector(n, sender) for n in _check_names(names)]
+        slots = frozenset(_check_names(names))
+        who = None if sender is None else NodeId(*sender)
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("bus is closed")
+            ident = next(self._ids)
+            self._routes[ident] = (slots, who, callback)
+            self._update_zenoh_subscribers()
+        return Subscription(self, ident)
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            k = str(sample.key_expr)
-            msg = self._decode(k, sample.payload.to_bytes())
-            if msg is None:
-                return
+    def _unsubscribe(self, ident: int) -> None:
+        with self._lock:
+            if self._routes.pop(ident, None) is not None and not self._closed:
+                self._update_zenoh_subscribers()
+
+    def _update_zenoh_subscribers(self) -> None:
+        """One Zenoh subscriber per wanted name, or one for all (caller holds the lock)."""
+        wanted = set().union(*(slots for slots, _, _ in self._routes.values()))
+        if ALL_NAMES in wanted:
+            wanted = {ALL_NAMES}
+        for slot in wanted - set(self._zsubs):
+            sel = selector(None if slot == ALL_NAMES else slot)
+            self._zsubs[slot] = self._session.declare_subscriber(sel, self._on_sample)
+        for slot in set(self._zsubs) - wanted:
+            self._zsubs.pop(slot).undeclare()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        k = str(sample.key_expr)
+        msg = self._decode(k, sample.payload.to_bytes())
+        if msg is None:
+            return
+        name = msg.get_type()
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        with self._lock:
+            targets = [
+                cb
+                for slots, who, cb in self._routes.values()
+                if (name in slots or ALL_NAMES in slots) and (who is None or who == sender)
+            ]
+        for callback in targets:
             try:
                 callback(msg, k)
             except Exception:
                 log.exception("subscriber callback failed on %s", k)
                 self._count(k, "callback_error")
-
-        with self._lock:
-            if self._closed:
-                raise RuntimeError("bus is closed")
-            sub = Subscription([self._session.declare_subscriber(s, on_sample) for s in selectors])
-            self._subscriptions.append(sub)
-        return sub
 
     def queue(
         self,
@@ -225,17 +357,57 @@ class Bus:
         if (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type()) != (sysid, compid, name):
             self._count(k, "key_mismatch")
             return None
+        if self._security is not None:
+            reason = self._security.verify(data, msg)
+            if reason == "duplicate":
+                return None  # the same frame again through an overlapping Zenoh subscriber
+            if reason is not None:
+                self._count(k, reason)
+                return None
         return msg
 
     def _count(self, k: str, reason: str) -> None:
         with self._lock:
             self._drops[k][reason] += 1
+            if reason in SECURITY_REASONS:
+                self._unreported[(k, reason)] += 1
 
     @property
     def drops(self) -> dict[str, dict[str, int]]:
         """Snapshot of dropped frames: {key: {reason: count}} (reasons: DROP_REASONS)."""
         with self._lock:
             return {k: dict(c) for k, c in self._drops.items()}
+
+    # -- security housekeeping ------------------------------------------------------------
+
+    def _housekeeping(self) -> None:
+        """Persist the replay windows (1 s) and report security drops (rate-limited)."""
+        interval = self.config.security.report_interval_s
+        last_report = -interval
+        while not self._stop.wait(1.0):
+            self._security.windows.save()
+            if time.monotonic() - last_report >= interval and self._report_drops():
+                last_report = time.monotonic()
+
+    def _report_drops(self) -> bool:
+        with self._lock:
+            pending, self._unreported = self._unreported, collections.Counter()
+        if not pending:
+            return False
+        total = sum(pending.values())
+        (k, reason), n = pending.most_common(1)[0]
+        sysid, compid, name = k.split("/")[1:4] if k.count("/") == 3 else ("?", "?", k)
+        text = f"bus: {total} dropped; {n} {reason} {sysid}/{compid} {name}"
+        log.warning("bus %s/%s: dropped %s", *self.identity, dict(pending))
+        if self._security.signer is not None:
+            statustext = mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0
+            )
+            try:
+                self.publish(statustext)
+            except RuntimeError:
+                pass  # closing
+        return True
 
     # -- session ------------------------------------------------------------------------
 
@@ -265,10 +437,16 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
-            subs, self._subscriptions = self._subscriptions, []
+            zsubs, self._zsubs = list(self._zsubs.values()), {}
+            self._routes.clear()
             pubs, self._publishers = list(self._publishers.values()), {}
-        for sub in subs:
-            sub.close()
+        self._stop.set()
+        if self._housekeeper is not None:
+            self._housekeeper.join(timeout=2.0)
+        for sub in zsubs:
+            sub.undeclare()
         for pub in pubs:
             pub.undeclare()
         self._session.close()
+        if self._security is not None:
+            self._security.close()

@@ -1,23 +1,20 @@
-"""One MAVLink 2 frame <-> one message, with typed errors and optional signing.
+"""One MAVLink 2 frame <-> one message, with typed errors.
 
 Every bus payload is exactly one frame. :meth:`Codec.decode` validates the frame
-itself (magic, length, flags, message id, CRC with CRC_EXTRA, signature) before
-handing the payload to the generated unpacker, so every failure has a reason from
+itself (magic, length, flags, message id, CRC with CRC_EXTRA) before handing the
+payload to the generated unpacker, so every failure has a reason from
 :data:`DECODE_REASONS` and nothing else escapes.
 
-Signing (MAVLink 2): with ``signing_key`` set, outgoing frames carry link id, a
-48-bit timestamp (10 µs units since 2015-01-01, started from the wall clock and
-incremented per frame) and the SHA-256 signature; incoming signed frames are
-verified against the key. Timestamps are not checked for replay. With
-``require_signed``, unsigned frames are rejected.
+The codec encodes unsigned frames and decodes signed ones without checking the
+signature: signing, verification and replay windows are the bus's
+(:mod:`messages.signing`), which knows the key ring. Never treat a message from
+:meth:`Codec.decode` alone as authenticated.
 """
 
 from __future__ import annotations
 
-import hashlib
 import struct
 import threading
-import time
 
 from messages.dialect import mavlink
 
@@ -26,7 +23,6 @@ HEADER_LEN = 10
 CRC_LEN = 2
 SIGNATURE_LEN = 13
 SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
-SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 
 DECODE_REASONS = (
     "truncated",  # shorter than the header or than the length the header announces
@@ -36,8 +32,6 @@ DECODE_REASONS = (
     "unknown_id",  # message id not in the dialect
     "bad_length",  # payload length 0 or longer than the message's payload
     "bad_crc",  # checksum (with CRC_EXTRA) does not match
-    "bad_signature",  # signed with another key
-    "unsigned",  # unsigned frame while require_signed
     "bad_payload",  # the generated unpacker refused the payload
 )
 
@@ -58,33 +52,13 @@ class Codec:
     ``codec.mav.heartbeat_encode(...)`` or the message classes. Thread-safe.
     """
 
-    def __init__(
-        self,
-        sysid: int,
-        compid: int,
-        signing_key: bytes | None = None,
-        link_id: int = 0,
-        require_signed: bool = False,
-    ) -> None:
+    def __init__(self, sysid: int, compid: int) -> None:
         if not (0 < sysid < 256 and 0 <= compid < 256):
             raise ValueError(f"sysid must be 1..255 and compid 0..255, got {sysid}, {compid}")
-        if signing_key is not None and len(signing_key) != 32:
-            raise ValueError("MAVLink 2 signing keys are 32 bytes")
-        if not 0 <= link_id < 256:
-            raise ValueError(f"link_id must be 0..255, got {link_id}")
-        if require_signed and signing_key is None:
-            raise ValueError("require_signed needs a signing_key")
         self.sysid = sysid
         self.compid = compid
-        self.signing_key = signing_key
-        self.require_signed = require_signed
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        if signing_key is not None:
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.link_id = link_id
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_S) * 1e5)
-        # Decoding uses its own unsigned MAVLink object: signatures are checked here.
+        # Decoding uses its own MAVLink object without a key: pymavlink checks nothing.
         self._unpacker = mavlink.MAVLink(None)
         self._lock = threading.Lock()
 
@@ -124,17 +98,8 @@ class Codec:
         crc.accumulate(bytes([cls.crc_extra]))
         if struct.unpack_from("<H", buf, crc_end)[0] != crc.crc:
             raise DecodeError("bad_crc", cls.msgname)
-        if signed and self.signing_key is not None:
-            digest = hashlib.sha256(self.signing_key + buf[:-6]).digest()[:6]
-            if digest != buf[-6:]:
-                raise DecodeError("bad_signature", cls.msgname)
-        if not signed and self.require_signed:
-            raise DecodeError("unsigned", cls.msgname)
         try:
             msg = self._unpacker.decode(bytearray(buf))
         except (mavlink.MAVError, struct.error, ValueError, TypeError) as exc:
             raise DecodeError("bad_payload", str(exc)) from None
-        msg._signed = signed and self.signing_key is not None  # True = signature verified
-        if msg._signed:
-            msg._link_id = buf[-13]
         return msg

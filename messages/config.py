@@ -23,10 +23,15 @@ from pathlib import Path
 from typing import Literal
 
 from common.config import ConfigError, default_config_dir, load_config, param
+from messages.keyring import ensure_keyring, load_keyring
+from messages.keys import NodeId
+from messages.roles import RoleTable, role_members
 
 NODE_ROLES = ("simulator", "flight", "ground", "recorder")
 LISTEN_ENV = "TANDEM_BUS_LISTEN"
 CONNECT_ENV = "TANDEM_BUS_CONNECT"
+KEYRING_ENV = "TANDEM_KEYRING"
+STATE_ENV = "TANDEM_SECURITY_STATE"
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,36 @@ class NodeEndpoints:
     flight: str = param(doc="tandem-fc listens here")
     ground: str = param(doc="tandem-gcs listens here")
     recorder: str = param(doc="the telemetry recorder listens here")
+
+
+@dataclass(frozen=True)
+class RoleRule:
+    """One row of the role table: these message kinds only from these roles."""
+
+    messages: tuple[str, ...] = param(doc="message names (or HEARTBEAT/GCS: a GCS heartbeat)")
+    senders: tuple[str, ...] = param(doc="roles allowed to send them (simulator, flight, ...)")
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """Frame signing, replay windows, the role table and the Zenoh transport's TLS."""
+
+    enabled: bool = param(doc="sign and verify every frame (false: warns at every start)")
+    keyring: str = param(doc="key ring directory (relative: to the config dir; $TANDEM_KEYRING)")
+    state: str = param(
+        doc="replay windows and link timestamps (relative: to the config dir; "
+        "$TANDEM_SECURITY_STATE)"
+    )
+    max_new_stream_lag_s: float = param(
+        units="s", gt=0.0, doc="a new stream's first timestamp may lag the local clock this much"
+    )
+    report_interval_s: float = param(
+        units="s", gt=0.0, doc="at most one STATUSTEXT about dropped frames per interval"
+    )
+    ground_stations: tuple[tuple[int, int], ...] = param(
+        ge=0, le=255, doc="(sysid, compid) of the identities in role 'ground'"
+    )
+    roles: tuple[RoleRule, ...] = param(doc="the role table (kinds not listed: any role)")
 
 
 @dataclass(frozen=True)
@@ -59,6 +94,15 @@ class BusConfig:
     drop_seed: int = param(ge=0, doc="seed of the fault-injection random generator")
     drop_names: tuple[str, ...] = param(doc="drop only these message names (empty: all)")
     nodes: NodeEndpoints = param(doc="well-known endpoints of the node roles")
+    security: SecurityConfig = param(doc="signing, replay windows, roles")
+
+    @property
+    def keyring_path(self) -> Path:
+        return Path(self.security.keyring)
+
+    @property
+    def state_path(self) -> Path:
+        return Path(self.security.state)
 
     def for_node(self, role: str | None) -> BusConfig:
         """Endpoints for node ``role`` (listen on its own, connect to the others).
@@ -111,8 +155,22 @@ def load_bus_config(
     config_dir: str | Path | None = None,
     node: str | None = None,
     env: Mapping[str, str] | None = None,
+    verify_keyring: bool = True,
 ) -> BusConfig:
-    """Load ``bus.toml`` and resolve the endpoints of node role ``node`` (see module doc)."""
+    """Load ``bus.toml`` and resolve the endpoints of node role ``node`` (see module doc).
+
+    With security on (and ``verify_keyring``) the key ring is checked now: a missing
+    ring, a malformed key or a key file readable by others is a ConfigError at start.
+    """
+    cfg = _load_unverified(config_dir, node, env)
+    if cfg.security.enabled and verify_keyring:
+        load_keyring(cfg.keyring_path)
+    return cfg
+
+
+def _load_unverified(
+    config_dir: str | Path | None, node: str | None, env: Mapping[str, str] | None
+) -> BusConfig:
     directory = Path(config_dir) if config_dir is not None else default_config_dir()
     path = directory / "bus.toml"
     cfg = load_config(path, BusConfig)
@@ -121,9 +179,49 @@ def load_bus_config(
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     env = os.environ if env is None else env
-    return cfg.with_endpoints(
+    cfg = cfg.with_endpoints(
         listen=_env_endpoints(env, LISTEN_ENV), connect=_env_endpoints(env, CONNECT_ENV)
     )
+    sec = cfg.security
+    sec = dataclasses.replace(
+        sec,
+        keyring=str(directory / env.get(KEYRING_ENV, sec.keyring)),
+        state=str(directory / env.get(STATE_ENV, sec.state)),
+    )
+    try:
+        role_table(sec)
+    except ValueError as exc:
+        raise ConfigError(f"{path}: security.roles: {exc}") from None
+    return dataclasses.replace(cfg, security=sec)
+
+
+def ensure_local_keyring(
+    config_dir: str | Path | None = None, env: Mapping[str, str] | None = None
+) -> tuple[Path, list[NodeId]]:
+    """Create the key ring of ``bus.toml`` with a key for every identity of the role
+    table, if missing (what ``tandem-gcs up``/``demo`` do on first start); returns
+    (key ring path, identities whose key was created now). Nothing is done with
+    security off."""
+    cfg = _load_unverified(config_dir, None, env)
+    if not cfg.security.enabled:
+        return cfg.keyring_path, []
+    created = ensure_keyring(cfg.keyring_path, node_identities(cfg.security))
+    load_keyring(cfg.keyring_path)
+    return cfg.keyring_path, created
+
+
+def role_table(sec: SecurityConfig) -> RoleTable:
+    """The :class:`~messages.roles.RoleTable` of ``sec``."""
+    kinds: dict[str, list[str]] = {}
+    for rule in sec.roles:
+        for name in rule.messages:
+            kinds.setdefault(name, []).extend(rule.senders)
+    return RoleTable(kinds, role_members(sec.ground_stations))
+
+
+def node_identities(sec: SecurityConfig) -> list[NodeId]:
+    """Every identity of the role table (the keys a complete local ring holds)."""
+    return sorted(role_table(sec).identities)
 
 
 def free_local_endpoint() -> str:

@@ -29,6 +29,9 @@ GROUND_STATION = NodeId(255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
 """The ground station CLI: the conventional GCS system 255, component 190."""
 RECORDER = NodeId(255, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
 """The telemetry recorder: a companion process of the GCS system 255, component 191."""
+MAVLINK_BRIDGE = NodeId(255, 240)
+"""tandem-mavlink, the bridge to UDP MAVLink clients (QGroundControl's own 255/190 would
+collide with tandem-gcs); a ground station in the role table."""
 
 
 def key(sysid: int, compid: int, name: str) -> str:

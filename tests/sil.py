@@ -16,7 +16,7 @@ from pathlib import Path
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
-from messages.config import load_bus_config
+from messages.config import ensure_local_keyring, load_bus_config
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -34,9 +34,10 @@ def free_ports(n: int) -> list[int]:
 
 def make_config_dir(tmp: Path, **replacements) -> Path:
     """A copy of config/ whose bus endpoints use free ports; ``replacements`` maps
-    ``"file.toml": [(regex, replacement), ...]`` for further edits."""
+    ``"file.toml": [(regex, replacement), ...]`` for further edits. The copy has its own
+    fresh key ring (``cfg/keys``, every node identity; a developer's ring is not copied)."""
     cfg = tmp / "config"
-    shutil.copytree(ROOT / "config", cfg)
+    shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
     bus = (cfg / "bus.toml").read_text()
     for role, port in zip(
         ("simulator", "flight", "ground", "recorder"), free_ports(4), strict=True
@@ -52,6 +53,7 @@ def make_config_dir(tmp: Path, **replacements) -> Path:
             text, n = re.subn(pattern, repl, text, flags=re.M)
             assert n >= 1, f"{name}: {pattern!r} not found"
         (cfg / name).write_text(text)
+    ensure_local_keyring(cfg, env={})
     return cfg
 
 

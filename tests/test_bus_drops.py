@@ -12,7 +12,10 @@ from messages.bus import DROP_REASONS, Bus
 from messages.codec import Codec
 from messages.config import free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
-from tests.test_messages_codec import KEY, garbage
+from messages.keyring import key_path, read_key
+from messages.signing import now_timestamp, sign_frame
+from tests.sil import make_config_dir
+from tests.test_messages_codec import garbage
 
 HEARTBEAT = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
 
@@ -35,10 +38,25 @@ def wait_until(predicate, timeout: float = 30.0) -> bool:
     return True
 
 
-def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive():
+def secure_bus_config(tmp_path, **kwargs):
+    """A private config dir with security on (its own key ring), loaded for a test bus."""
+    cfg_dir = make_config_dir(
+        tmp_path, **{"bus.toml": [(r"^enabled = (true|false)", "enabled = true")]}
+    )
+    return cfg_dir, load_bus_config(cfg_dir, env={}, **kwargs)
+
+
+def signed(cfg, node, frame: bytes, timestamp: int | None = None) -> bytes:
+    """``frame`` signed with ``node``'s key from the ring of ``cfg`` (link 7)."""
+    secret_key = read_key(key_path(cfg.keyring_path, node))
+    return sign_frame(frame, secret_key, 7, timestamp or now_timestamp())
+
+
+def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive(tmp_path):
     endpoint = free_local_endpoint()
-    cfg = load_bus_config(env={}).with_endpoints(listen=(endpoint,), connect=())
-    with Bus(cfg, Codec(*keys.GROUND_STATION, signing_key=KEY)) as bus:
+    _, cfg = secure_bus_config(tmp_path)
+    cfg = cfg.with_endpoints(listen=(endpoint,), connect=())
+    with Bus(cfg, Codec(*keys.GROUND_STATION)) as bus:
         got = bus.queue(None)
         raw = raw_session(endpoint)
         try:
@@ -50,17 +68,21 @@ def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive()
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
             # The subscription must be known to the raw session before anything counts.
-            probe = Codec(*keys.FLIGHT_CONTROLLER).encode(HEARTBEAT)
-            assert wait_until(lambda: pub.put(probe) or got.get(timeout=0.05) is not None)
+            fc_codec = Codec(*keys.FLIGHT_CONTROLLER)
+
+            def probe():
+                return signed(cfg, keys.FLIGHT_CONTROLLER, fc_codec.encode(HEARTBEAT))
+
+            assert wait_until(lambda: pub.put(probe()) or got.get(timeout=0.05) is not None)
             while got.get(timeout=0.2) is not None:
                 pass
             bad = garbage(10_000, seed=9)
             for data in bad:
                 pub.put(data)
-            sim_frame = Codec(*keys.SIMULATOR).encode(HEARTBEAT)
+            sim_frame = signed(cfg, keys.SIMULATOR, Codec(*keys.SIMULATOR).encode(HEARTBEAT))
             pub.put(sim_frame)  # valid frame, but its sender is not the key's
-            raw.put("tandem/one/1/HEARTBEAT", probe)  # not a tandem key
-            pub.put(probe)  # a good frame after all of it
+            raw.put("tandem/one/1/HEARTBEAT", probe())  # not a tandem key
+            pub.put(probe())  # a good frame after all of it
             item = got.get(timeout=30.0)
             assert item is not None and item[1] == fc_key
             assert item[0].get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
@@ -74,7 +96,8 @@ def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive()
         drops = bus.drops
         assert set(drops) == {fc_key, "tandem/one/1/HEARTBEAT"}
         assert sum(drops[fc_key].values()) == 10_001
-        assert drops[fc_key]["key_mismatch"] == 1 and drops["tandem/one/1/HEARTBEAT"] == {
+        # key_mismatch: the sim's frame and mutated 1/25 frames that still parse
+        assert drops[fc_key]["key_mismatch"] >= 1 and drops["tandem/one/1/HEARTBEAT"] == {
             "bad_key": 1
         }
         assert set(drops[fc_key]) <= set(DROP_REASONS)

@@ -1,15 +1,15 @@
-"""Codec: exact round trips, per-sender sequence, signing, and a decoder that only raises DecodeError."""
+"""Codec: exact round trips, per-sender sequence, signed-frame parsing, and a decoder that only raises DecodeError."""
 
 from __future__ import annotations
 
 import random
-import struct
 
 import numpy as np
 import pytest
 
 from messages.codec import DECODE_REASONS, Codec, DecodeError
 from messages.dialect import TANDEM_MESSAGE_IDS, mavlink
+from messages.signing import sign_frame, signature_matches
 
 KEY = bytes(range(32))
 FMT_RANGES = {
@@ -109,32 +109,16 @@ def test_sequence_numbers_count_per_sender_and_wrap():
     assert b.decode(b.encode(hb)).get_seq() == 0
 
 
-def test_signed_frames_verify_with_the_right_key_and_fail_with_a_wrong_one():
-    msg = mavlink.MAVLink_tandem_sim_state_message(
-        5, 1, [1.0] * 6, [0.0] * 6, [1, 0, 0, 0] * 2, [0.0] * 6, [0, 0, 1], [0] * 3, [2, 2], 3, 1,
-        [449.0] * 8,
-    )  # fmt: skip
-    tx = Codec(1, 25, signing_key=KEY, link_id=3)
-    frame = tx.encode(msg)
+def test_signed_frames_decode_without_a_verdict_on_the_signature():
+    """The codec parses signed frames (length includes the 13 signature bytes) but does not
+    judge them: that is the bus's job (tests/test_security_signing.py)."""
+    msg = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+    frame = sign_frame(Codec(1, 25).encode(msg), KEY, link_id=3, timestamp=12345)
     assert frame[2] & mavlink.MAVLINK_IFLAG_SIGNED and frame[-13] == 3
-    good = Codec(1, 1, signing_key=KEY, require_signed=True).decode(frame)
-    assert good._signed and good.tick == 1
+    assert Codec(1, 1).decode(frame).get_srcComponent() == 25
     with pytest.raises(DecodeError) as err:
-        Codec(1, 1, signing_key=bytes(32)).decode(frame)
-    assert err.value.reason == "bad_signature"
-    tampered = bytearray(frame)
-    tampered[-1] ^= 1
-    with pytest.raises(DecodeError) as err:
-        Codec(1, 1, signing_key=KEY).decode(bytes(tampered))
-    assert err.value.reason == "bad_signature"
-    unsigned = Codec(1, 25).encode(msg)
-    with pytest.raises(DecodeError) as err:
-        Codec(1, 1, signing_key=KEY, require_signed=True).decode(unsigned)
-    assert err.value.reason == "unsigned"
-    assert Codec(1, 1, signing_key=KEY).decode(unsigned).tick == 1  # accepted unless required
-    # Timestamps increase per signed frame (48-bit, 10 us units).
-    stamps = [struct.unpack("<Q", tx.encode(msg)[-12:-6] + b"\0\0")[0] for _ in range(3)]
-    assert stamps[0] < stamps[1] < stamps[2]
+        Codec(1, 1).decode(frame[:-1])
+    assert err.value.reason == "truncated"
 
 
 def test_typed_errors_for_each_kind_of_broken_frame():
@@ -188,7 +172,7 @@ def mutate(frame: bytes, rng: random.Random) -> bytes:
 def garbage(n: int, seed: int) -> list[bytes]:
     """n byte strings that are not valid frames: half random, half mutated valid frames."""
     rng = random.Random(seed)
-    tx = Codec(1, 25, signing_key=KEY)
+    tx = Codec(1, 25)
     plain = Codec(1, 1)
     msgs = [random_message(mavlink.mavlink_map[i], rng) for i in TANDEM_MESSAGE_IDS]
     msgs.append(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3))
@@ -199,18 +183,29 @@ def garbage(n: int, seed: int) -> list[bytes]:
             out.append(head + bytes(rng.randint(0, 255) for _ in range(rng.randint(0, 300))))
         else:
             codec = tx if k % 4 == 0 else plain
-            out.append(mutate(codec.encode(rng.choice(msgs)), rng))
+            frame = codec.encode(rng.choice(msgs))
+            if codec is tx:
+                frame = sign_frame(frame, KEY, link_id=0, timestamp=k)
+            out.append(mutate(frame, rng))
     return out
 
 
 def test_ten_thousand_random_and_mutated_inputs_raise_only_decode_errors():
-    rx = Codec(1, 1, signing_key=KEY)
+    """Every input raises DecodeError, except signed frames mutated only in their 13
+    signature bytes: those parse, and their signature no longer verifies (the bus drops
+    them as bad_signature)."""
+    rx = Codec(1, 1)
     reasons = dict.fromkeys(DECODE_REASONS, 0)
+    forged_signatures = 0
     for data in garbage(10_000, seed=4):
-        with pytest.raises(DecodeError) as err:
+        try:
             rx.decode(data)
-        reasons[err.value.reason] += 1
-    assert sum(reasons.values()) == 10_000
+        except DecodeError as err:
+            reasons[err.reason] += 1
+            continue
+        assert data[2] & mavlink.MAVLINK_IFLAG_SIGNED and not signature_matches(data, KEY)
+        forged_signatures += 1
+    assert sum(reasons.values()) + forged_signatures == 10_000
     for r in ("truncated", "bad_magic", "trailing_bytes", "unknown_id", "bad_crc"):
         assert reasons[r] > 50, reasons
-    assert reasons["bad_signature"] > 0, reasons
+    assert forged_signatures > 0

@@ -1,0 +1,170 @@
+"""The key ring: one 32-byte MAVLink 2 signing key per sender identity, in a directory.
+
+Layout: ``<keyring>/<sysid>-<compid>.key``, each 64 hex digits (a newline may follow)
+or 32 raw bytes, readable by its owner only (mode 0600, like ssh keys); the directory
+itself must not be writable by others. A receiver verifies each frame with the key of
+the identity in the frame's header, so a process is given (docker compose: as
+secrets) only the keys it signs or verifies with. MAVLink signing is symmetric: a
+process that can verify an identity's frames could also forge them, so the
+verifying set is the trust boundary (README: Security).
+
+Errors are :class:`KeyRingError` (a :class:`~common.config.ConfigError`) naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import secrets
+import stat
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from common.config import ConfigError
+from messages.keys import NodeId
+
+KEY_BYTES = 32
+_KEY_NAME = re.compile(r"^(\d{1,3})-(\d{1,3})\.key$")
+
+
+class KeyRingError(ConfigError):
+    """A key ring or key file is missing, malformed or readable by others."""
+
+
+def key_path(keyring: Path, node: tuple[int, int]) -> Path:
+    """Where the key of identity ``node`` (sysid, compid) lives."""
+    return Path(keyring) / f"{int(node[0])}-{int(node[1])}.key"
+
+
+def fingerprint(secret_key: bytes) -> str:
+    """A short public name of a key (first 8 bytes of its SHA-256, hex)."""
+    return hashlib.sha256(secret_key).hexdigest()[:16]
+
+
+def _check_private(path: Path, st: os.stat_result, what: str) -> None:
+    if st.st_mode & 0o077:
+        raise KeyRingError(
+            f"{path}: {what} has mode {stat.S_IMODE(st.st_mode):04o}, readable by others; "
+            f"it must be readable by its owner only (chmod 600 {path})"
+        )
+    euid = os.geteuid()
+    if euid != 0 and st.st_uid != euid:
+        raise KeyRingError(f"{path}: {what} is owned by uid {st.st_uid}, not by this user ({euid})")
+
+
+def check_dir(keyring: Path) -> None:
+    """Refuse a key ring directory that is missing or writable by others."""
+    keyring = Path(keyring)
+    try:
+        st = keyring.stat()
+    except FileNotFoundError:
+        raise KeyRingError(
+            f"{keyring}: no key ring (create one with `tandem-gcs keys create`; "
+            "`tandem-gcs up` and `demo` create it on first start)"
+        ) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise KeyRingError(f"{keyring}: the key ring must be a directory")
+    if st.st_mode & 0o022:
+        raise KeyRingError(
+            f"{keyring}: key ring directory has mode {stat.S_IMODE(st.st_mode):04o}, writable "
+            f"by others (chmod 700 {keyring})"
+        )
+
+
+def read_key(path: Path) -> bytes:
+    """The key in ``path`` after the permission and format checks."""
+    path = Path(path)
+    try:
+        st = path.stat()
+        _check_private(path, st, "key file")
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise KeyRingError(f"{path}: key file not found") from None
+    except PermissionError:
+        raise KeyRingError(f"{path}: key file not readable by this user") from None
+    if len(raw) == KEY_BYTES and not re.fullmatch(rb"[0-9a-fA-F]{32}", raw):
+        return raw
+    text = raw.strip()
+    if re.fullmatch(rb"[0-9a-fA-F]{64}", text):
+        return bytes.fromhex(text.decode())
+    raise KeyRingError(f"{path}: not a key (expected 64 hex digits or 32 bytes)")
+
+
+def load_keyring(
+    keyring: Path, only: Iterable[tuple[int, int]] | None = None
+) -> dict[NodeId, bytes]:
+    """{identity: key} of every key file in ``keyring`` (or of the identities ``only``).
+
+    Every key file present is checked, so a loose one is refused even if unused.
+    """
+    keyring = Path(keyring)
+    check_dir(keyring)
+    wanted = None if only is None else {NodeId(*n) for n in only}
+    ring: dict[NodeId, bytes] = {}
+    for path in sorted(keyring.iterdir()):
+        m = _KEY_NAME.match(path.name)
+        if not m:
+            continue
+        node = NodeId(int(m.group(1)), int(m.group(2)))
+        secret_key = read_key(path)
+        if wanted is None or node in wanted:
+            ring[node] = secret_key
+    return ring
+
+
+def _write_new_key(path: Path, replace: bool) -> bytes:
+    secret_key = secrets.token_bytes(KEY_BYTES)
+    data = (secret_key.hex() + "\n").encode()
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.write(fd, data)
+    finally:
+        os.close(fd)
+    try:
+        if replace:
+            os.replace(tmp, path)
+        else:
+            os.link(tmp, path)  # atomic create-if-absent: concurrent creators agree
+    except FileExistsError:
+        return read_key(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return secret_key
+
+
+def ensure_keyring(keyring: Path, identities: Iterable[tuple[int, int]]) -> list[NodeId]:
+    """Create the key ring directory (0700) and any missing key; the identities created.
+
+    Safe to run from several processes at once (each key is created atomically once).
+    """
+    keyring = Path(keyring)
+    keyring.mkdir(parents=True, exist_ok=True, mode=0o700)
+    check_dir(keyring)
+    created = []
+    for node in identities:
+        path = key_path(keyring, node)
+        if not path.exists():
+            _write_new_key(path, replace=False)
+            created.append(NodeId(*node))
+    return created
+
+
+def rotate_key(keyring: Path, node: tuple[int, int]) -> bytes:
+    """Replace the key of ``node`` by a fresh one (processes holding the old key must restart)."""
+    check_dir(keyring)
+    return _write_new_key(key_path(keyring, node), replace=True)
+
+
+def describe(keyring: Path) -> list[tuple[NodeId, str, str]]:
+    """(identity, fingerprint, modification time UTC) of every key in the ring."""
+    out = []
+    for node, secret_key in load_keyring(keyring).items():
+        mtime = key_path(keyring, node).stat().st_mtime
+        out.append(
+            (node, fingerprint(secret_key), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(mtime)))
+        )
+    return out

@@ -1,0 +1,269 @@
+"""MAVLink 2 frame signing and verification against a key ring, with replay windows.
+
+Wire format (mavlink.io "Message Signing"): a signed frame has bit 0x01 of
+``incompat_flags`` set and 13 bytes appended after the CRC: ``link_id`` (1 B), a 48-bit
+little-endian ``timestamp`` (10 µs units since 2015-01-01T00:00:00Z) and the first 48
+bits of ``SHA-256(secret_key + header + payload + CRC + link_id + timestamp)``. The
+CRC covers the header with the signed flag set.
+
+Each sender identity (sysid, compid) has its own 32-byte key (:mod:`messages.keyring`);
+a receiver verifies a frame with the key of the identity in its header, so holding one
+identity's key forges no other identity's frames.
+
+Replay protection, per the spec: timestamps of one stream (sysid, compid, link_id)
+strictly increase; a frame whose timestamp is not above the stream's last accepted
+one is ``replayed``; a stream seen for the first time is accepted only if its
+timestamp is at most ``max_new_stream_lag_s`` (spec: one minute) behind the local
+timestamp (max of the wall clock and every accepted timestamp), else ``stale``. The
+stream windows are persisted (:class:`ReplayWindows`), so a restarted receiver still
+refuses frames it accepted before. Senders persist their own last timestamp per link
+and hold an exclusive lock on their link id (:class:`LinkClaim`), so two processes of
+one identity never share a stream and a restarted sender never goes back in time.
+
+The windows are only advanced by correctly signed frames (pymavlink advances them
+before checking the signature, which lets a forged frame push a stream into the
+future).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import struct
+import threading
+import time
+from pathlib import Path
+
+from messages.dialect import mavlink
+
+SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
+HEADER_LEN = 10
+CRC_LEN = 2
+SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
+SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z
+TIMESTAMP_UNITS_PER_S = 100_000  # 10 µs units
+MAX_TIMESTAMP = 2**48 - 1
+
+SECURITY_REASONS = (
+    "unsigned",  # no signature while signing is required
+    "unknown_sender",  # no key in the ring for the frame's (sysid, compid)
+    "bad_signature",  # signature does not match the sender's key
+    "replayed",  # timestamp not above the stream's last accepted one
+    "stale",  # first frame of a stream, timestamp too far behind the local clock
+    "role",  # correctly signed, but that sender may not send that message kind
+)
+
+
+def now_timestamp() -> int:
+    """The wall clock as a MAVLink signing timestamp (10 µs units since 2015-01-01)."""
+    return int((time.time() - SIGNING_EPOCH_S) * TIMESTAMP_UNITS_PER_S)
+
+
+def sign_frame(frame: bytes, secret_key: bytes, link_id: int, timestamp: int) -> bytes:
+    """``frame`` (one unsigned MAVLink 2 frame, CRC valid) signed with ``secret_key``.
+
+    Sets the signed flag, recomputes the CRC over the new header and appends link id,
+    timestamp and signature (13 bytes).
+    """
+    buf = bytearray(frame)
+    if buf[2] & SIGNED_FLAG:
+        raise ValueError("frame is already signed")
+    mlen = buf[1]
+    crc_end = HEADER_LEN + mlen
+    if len(buf) != crc_end + CRC_LEN:
+        raise ValueError(f"not one unsigned MAVLink 2 frame ({len(buf)} bytes)")
+    msg_id = buf[7] | (buf[8] << 8) | (buf[9] << 16)
+    buf[2] |= SIGNED_FLAG
+    crc = mavlink.x25crc(buf[1:crc_end])
+    crc.accumulate(bytes([mavlink.mavlink_map[msg_id].crc_extra]))
+    struct.pack_into("<H", buf, crc_end, crc.crc)
+    buf += bytes([link_id]) + timestamp.to_bytes(6, "little")
+    buf += hashlib.sha256(secret_key + buf).digest()[:6]
+    return bytes(buf)
+
+
+def signature_fields(frame: bytes) -> tuple[int, int]:
+    """(link_id, timestamp) of a signed frame."""
+    return frame[-13], int.from_bytes(frame[-12:-6], "little")
+
+
+def signature_matches(frame: bytes, secret_key: bytes) -> bool:
+    """True if the 48-bit signature of the signed ``frame`` was made with ``secret_key``."""
+    return hashlib.sha256(secret_key + frame[:-6]).digest()[:6] == frame[-6:]
+
+
+# --------------------------------------------------------------------------- state files
+
+
+def _write_private(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically, readable by the owner only."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def _locked(lock_path: Path):
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+class LinkClaim:
+    """An exclusive link id of one sender identity and its persisted last timestamp.
+
+    ``state_dir/links/<sysid>-<compid>-<link>`` holds the last timestamp used on that
+    link; an ``flock`` on it marks the link as taken by a live process (released when
+    the process ends, however it ends). The lowest free link id is claimed.
+    """
+
+    def __init__(self, state_dir: Path, sysid: int, compid: int) -> None:
+        links = Path(state_dir) / "links"
+        links.mkdir(parents=True, exist_ok=True, mode=0o700)
+        for link_id in range(256):
+            path = links / f"{sysid}-{compid}-{link_id}"
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                continue
+            self.link_id = link_id
+            self._fd = fd
+            raw = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            self.stored_timestamp = int(raw) if raw.isdigit() else 0
+            return
+        raise RuntimeError(f"all 256 link ids of {sysid}/{compid} are in use ({links})")
+
+    def store(self, timestamp: int) -> None:
+        """Persist ``timestamp`` as the last one used on this link."""
+        data = f"{timestamp}\n".encode()
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, data, 0)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class FrameSigner:
+    """Signs the outgoing frames of one identity: its key, its link id, its timestamps.
+
+    Timestamps: max(wall clock, last + 1) per frame, starting above the link's stored
+    timestamp; stored again at most every ``store_interval_s`` and on :meth:`close`.
+    Thread-safe.
+    """
+
+    def __init__(self, secret_key: bytes, claim: LinkClaim, store_interval_s: float = 1.0) -> None:
+        if len(secret_key) != 32:
+            raise ValueError("MAVLink 2 signing keys are 32 bytes")
+        self._key = secret_key
+        self._claim = claim
+        self.link_id = claim.link_id
+        self._timestamp = claim.stored_timestamp
+        self._interval = store_interval_s
+        self._stored_at = 0.0
+        self._lock = threading.Lock()
+
+    def sign(self, frame: bytes) -> bytes:
+        with self._lock:
+            ts = max(now_timestamp(), self._timestamp + 1)
+            if ts > MAX_TIMESTAMP:
+                raise RuntimeError("signing timestamp exhausted")
+            self._timestamp = ts
+            now = time.monotonic()
+            if now - self._stored_at >= self._interval:
+                self._stored_at = now
+                self._claim.store(ts)
+        return sign_frame(frame, self._key, self.link_id, ts)
+
+    def close(self) -> None:
+        with self._lock:
+            self._claim.store(self._timestamp)
+            self._claim.release()
+
+
+class ReplayWindows:
+    """Last accepted timestamp per stream (sysid, compid, link_id), persisted.
+
+    ``path`` (JSON ``{"sysid-compid-link": timestamp}``) is shared by the processes of
+    one receiving identity: :meth:`save` merges with what is on disk (max per stream)
+    under a lock. ``path=None``: memory only.
+    """
+
+    def __init__(self, path: Path | None, max_new_stream_lag_s: float) -> None:
+        self._path = None if path is None else Path(path)
+        self._lag = int(max_new_stream_lag_s * TIMESTAMP_UNITS_PER_S)
+        self._last: dict[tuple[int, int, int], int] = {}
+        self._last_sig: dict[tuple[int, int, int], bytes] = {}
+        self._highest = 0
+        self._dirty = False
+        self._lock = threading.Lock()
+        if self._path is not None:
+            self._path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            self._last = self._read()
+            self._highest = max(self._last.values(), default=0)
+
+    def _read(self) -> dict[tuple[int, int, int], int]:
+        try:
+            raw = json.loads(self._path.read_text())
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{self._path}: unreadable replay state ({exc})") from None
+        out = {}
+        for k, v in raw.items():
+            parts = k.split("-")
+            if len(parts) == 3 and all(p.isdigit() for p in parts) and isinstance(v, int):
+                out[tuple(int(p) for p in parts)] = v
+        return out
+
+    def check(self, stream: tuple[int, int, int], timestamp: int, signature: bytes) -> str | None:
+        """Accept a correctly signed frame's timestamp (None) or give the drop reason.
+
+        ``"duplicate"``: the very frame last accepted on that stream (a second local
+        delivery, not to be handed on twice and not counted).
+        """
+        with self._lock:
+            last = self._last.get(stream)
+            if last is None:
+                local = max(now_timestamp(), self._highest)
+                if timestamp + self._lag < local:
+                    return "stale"
+            elif timestamp <= last:
+                if timestamp == last and self._last_sig.get(stream) == signature:
+                    return "duplicate"
+                return "replayed"
+            self._last[stream] = timestamp
+            self._last_sig[stream] = signature
+            self._highest = max(self._highest, timestamp)
+            self._dirty = True
+            return None
+
+    def save(self) -> None:
+        """Write the windows (merged with the file's, max per stream) if they changed."""
+        if self._path is None:
+            return
+        with self._lock:
+            if not self._dirty:
+                return
+            self._dirty = False
+            mine = dict(self._last)
+        with _locked(self._path.with_name(self._path.name + ".lock")):
+            try:
+                merged = self._read()
+            except ValueError:
+                merged = {}
+            for stream, ts in mine.items():
+                merged[stream] = max(ts, merged.get(stream, 0))
+            text = json.dumps({"-".join(map(str, s)): t for s, t in sorted(merged.items())})
+            _write_private(self._path, text)
