@@ -116,6 +116,16 @@
         <param index="6" reserved="true" default="0"/>
         <param index="7" reserved="true" default="0"/>
       </entry>
+      <entry value="52550" name="MAV_CMD_TANDEM_RESET" hasLocation="false" isDestination="false">
+        <description>Park the vehicle at once at the simulator's initial pose, at rest and disarmed (simulator WAITING, as before the first arm), from any state; clears a diverged simulator. Sent to the simulator (it parks and answers) and to the flight controller (it disarms, clears its mission and failsafes, and answers).</description>
+        <param index="1" reserved="true" default="0"/>
+        <param index="2" reserved="true" default="0"/>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
     </enum>
   </enums>
   <messages>
@@ -154,6 +164,13 @@
       <field type="float[16]" name="pred_x" units="m">Predicted payload x over the horizon, world z-up frame (point k at k controller periods ahead).</field>
       <field type="float[16]" name="pred_y" units="m">Predicted payload y over the horizon, world z-up frame.</field>
       <field type="float[16]" name="pred_z" units="m">Predicted payload z over the horizon, world z-up frame (up).</field>
+    </message>
+    <message id="52550" name="TANDEM_BUS_DROPS">
+      <description>Cumulative count of frames a node dropped on one key for one reason (messages/bus.py DROP_REASONS, or the recorder's own: backlog_full, stop_deadline). Sent when the count changes, at most once per second per node; the sender is the node that dropped.</description>
+      <field type="uint64_t" name="time_usec" units="us">Wall-clock time of the count (Unix epoch).</field>
+      <field type="uint32_t" name="count">Frames dropped since the node started (count).</field>
+      <field type="char[16]" name="reason">Why (text, dimensionless): a DROP_REASONS name (e.g. decode, queue_full) or the recorder's own reason.</field>
+      <field type="char[64]" name="key">Zenoh key (text, dimensionless) of the dropped frames (truncated to 64 bytes), or the node's own queue name.</field>
     </message>
   </messages>
 </mavlink>

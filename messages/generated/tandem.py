@@ -2727,8 +2727,17 @@ enums["MAV_CMD"][52501].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][52501].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][52501].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][52501].param[7] = """Reserved (default:0)"""
-MAV_CMD_ENUM_END = 52502
-enums["MAV_CMD"][52502] = EnumEntry("MAV_CMD_ENUM_END", """""")
+MAV_CMD_TANDEM_RESET = 52550
+enums["MAV_CMD"][52550] = EnumEntry("MAV_CMD_TANDEM_RESET", """Park the vehicle at once at the simulator's initial pose, at rest and disarmed (simulator WAITING, as before the first arm), from any state; clears a diverged simulator. Sent to the simulator (it parks and answers) and to the flight controller (it disarms, clears its mission and failsafes, and answers).""")
+enums["MAV_CMD"][52550].param[1] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[2] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][52550].param[7] = """Reserved (default:0)"""
+MAV_CMD_ENUM_END = 52551
+enums["MAV_CMD"][52551] = EnumEntry("MAV_CMD_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
@@ -6417,6 +6426,7 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_TANDEM_SIM_STATE = 52500
 MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS = 52501
+MAVLINK_MSG_ID_TANDEM_BUS_DROPS = 52550
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6739,6 +6749,52 @@ class MAVLink_tandem_controller_status_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_tandem_controller_status_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_bus_drops_message(MAVLink_message):
+    """
+    Cumulative count of frames a node dropped on one key for one
+    reason (messages/bus.py DROP_REASONS, or the recorder's own:
+    backlog_full, stop_deadline). Sent when the count changes, at most
+    once per second per node; the sender is the node that dropped.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_BUS_DROPS
+    msgname = "TANDEM_BUS_DROPS"
+    fieldnames = ["time_usec", "count", "reason", "key"]
+    ordered_fieldnames = ["time_usec", "count", "reason", "key"]
+    fieldtypes = ["uint64_t", "uint32_t", "char", "char"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
+    native_format = bytearray(b"<QIcc")
+    orders = [0, 1, 2, 3]
+    lengths = [1, 1, 1, 1]
+    array_lengths = [0, 0, 16, 64]
+    crc_extra = 31
+    unpacker = struct.Struct("<QI16s64s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, count: int, reason: bytes, key: bytes):
+        MAVLink_message.__init__(self, MAVLink_tandem_bus_drops_message.id, MAVLink_tandem_bus_drops_message.msgname)
+        self._fieldnames = MAVLink_tandem_bus_drops_message.fieldnames
+        self._instance_field = MAVLink_tandem_bus_drops_message.instance_field
+        self._instance_offset = MAVLink_tandem_bus_drops_message.instance_offset
+        self.time_usec = time_usec
+        self.count = count
+        self._reason_raw = reason
+        self.reason = reason.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        self._key_raw = key
+        self.key = key.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.count, self._reason_raw, self._key_raw), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_bus_drops_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16816,6 +16872,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_TANDEM_SIM_STATE: MAVLink_tandem_sim_state_message,
     MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS: MAVLink_tandem_controller_status_message,
+    MAVLINK_MSG_ID_TANDEM_BUS_DROPS: MAVLink_tandem_bus_drops_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17529,6 +17586,38 @@ class MAVLink(object):
 
         """
         self.send(self.tandem_controller_status_encode(time_usec, tick, controller, mode, qp_status, failsafe, solve_time, iterations, cost, max_slack, deadline_slack, missed_deadlines, latency, ref_pos, horizon_len, pred_x, pred_y, pred_z), force_mavlink1=force_mavlink1)
+
+    def tandem_bus_drops_encode(self, time_usec: int, count: int, reason: bytes, key: bytes) -> MAVLink_tandem_bus_drops_message:
+        """
+        Cumulative count of frames a node dropped on one key for one reason
+        (messages/bus.py DROP_REASONS, or the recorder's own:
+        backlog_full, stop_deadline). Sent when the count changes, at
+        most once per second per node; the sender is the node that
+        dropped.
+
+        time_usec                 : Wall-clock time of the count (Unix epoch). [us] (type:uint64_t)
+        count                     : Frames dropped since the node started (count). (type:uint32_t)
+        reason                    : Why (text, dimensionless): a DROP_REASONS name (e.g. decode, queue_full) or the recorder's own reason. (type:char)
+        key                       : Zenoh key (text, dimensionless) of the dropped frames (truncated to 64 bytes), or the node's own queue name. (type:char)
+
+        """
+        return MAVLink_tandem_bus_drops_message(time_usec, count, reason, key)
+
+    def tandem_bus_drops_send(self, time_usec: int, count: int, reason: bytes, key: bytes, force_mavlink1: bool = False) -> None:
+        """
+        Cumulative count of frames a node dropped on one key for one reason
+        (messages/bus.py DROP_REASONS, or the recorder's own:
+        backlog_full, stop_deadline). Sent when the count changes, at
+        most once per second per node; the sender is the node that
+        dropped.
+
+        time_usec                 : Wall-clock time of the count (Unix epoch). [us] (type:uint64_t)
+        count                     : Frames dropped since the node started (count). (type:uint32_t)
+        reason                    : Why (text, dimensionless): a DROP_REASONS name (e.g. decode, queue_full) or the recorder's own reason. (type:char)
+        key                       : Zenoh key (text, dimensionless) of the dropped frames (truncated to 64 bytes), or the node's own queue name. (type:char)
+
+        """
+        self.send(self.tandem_bus_drops_encode(time_usec, count, reason, key), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
