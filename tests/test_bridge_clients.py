@@ -1,0 +1,439 @@
+"""Acceptance of tandem-mavlink with real MAVLink clients (issue 11, item 8): pymavlink, MAVSDK
+and MAVProxy against one real-time stack (tandem-sim, tandem-fc, tandem-mavlink) on private
+bus and UDP ports. The tests run in file order on the shared stack; each leaves the vehicle
+armed in HOLD (AUTO.LOITER), which is also where the next one expects it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.geo import HomeProjection
+from tests.sil import BIN, Node, Tap, free_ports, make_config_dir
+
+pytestmark = pytest.mark.slow
+
+HOME = HomeProjection(47.397742, 8.545594, 488.0)  # config/mavlink.toml [home]
+NAN = float("nan")
+
+
+class Stack:
+    def __init__(self, tmp: Path):
+        self.cfg = make_config_dir(tmp)
+        self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
+        common = ["--config", str(self.cfg), "--mode", "realtime"]
+        self.nodes = [
+            Node("sim", ["tandem-sim", *common], tmp),
+            Node("fc", ["tandem-fc", "run", *common], tmp),
+            Node(
+                "mavlink",
+                [
+                    "tandem-mavlink", "--config", str(self.cfg),
+                    "--gcs-port", str(self.gcs_port),
+                    "--gcs-remote", f"127.0.0.1:{self.gcs_remote}",
+                    "--api-port", str(self.api_port),
+                    "--api-remote", f"127.0.0.1:{self.api_remote}",
+                ],
+                tmp,
+            ),
+        ]  # fmt: skip
+        self.tap = Tap(self.cfg, ["TANDEM_CONTROLLER_STATUS", "HEARTBEAT", "STATUSTEXT"])
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {n.name}\n{n.log()[-3000:]}" for n in self.nodes)
+
+    def stop(self) -> None:
+        self.tap.close()
+        for node in reversed(self.nodes):
+            node.stop()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    s = Stack(tmp_path_factory.mktemp("bridge"))
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+# ------------------------------------------------------------------------------ pymavlink
+class Client:
+    """A pymavlink ground station on the GCS link (listening where the bridge sends)."""
+
+    def __init__(self, port: int, heartbeat: bool = True):
+        os.environ["MAVLINK20"] = "1"  # a MAVLink 2 client (pymavlink reads it at set_dialect)
+        from pymavlink import mavutil
+
+        mavutil.set_dialect("common")
+        self.mavutil = mavutil
+        self.M = mavutil.mavlink
+        self.m = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+        )
+        self.beating = threading.Event()
+        if heartbeat:
+            self.beating.set()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._beat = threading.Thread(target=self._heartbeats, daemon=True)
+        self._beat.start()
+
+    def _heartbeats(self) -> None:
+        while not self._stop.wait(0.5):
+            if self.beating.is_set():
+                with self._lock:
+                    self.m.mav.heartbeat_send(
+                        self.M.MAV_TYPE_GCS, self.M.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
+
+    def send(self, msg) -> None:
+        with self._lock:
+            self.m.mav.send(msg)
+
+    def recv(self, types, timeout=3.0, cond=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.m.recv_match(type=types, blocking=True, timeout=0.2)
+            if m is not None and cond(m):
+                return m
+        return None
+
+    def command(self, command, *params, timeout=3.0):
+        params = list(params) + [NAN] * (7 - len(params))  # NaN in unused params, as MAVSDK
+        self.send(self.M.MAVLink_command_long_message(1, 1, command, 0, *params))
+        return self.recv("COMMAND_ACK", timeout, lambda a: a.command == command)
+
+    def position(self):
+        m = self.recv("LOCAL_POSITION_NED", 2.0)
+        return None if m is None else np.array([m.x, m.y, m.z])
+
+    def mode(self) -> str:
+        hb = self.recv("HEARTBEAT", 3.0, lambda h: h.get_srcComponent() == 1)
+        return self.mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._beat.join()
+        self.m.close()
+
+
+def _ll(north_m: float, east_m: float) -> tuple[int, int]:
+    lat, lon = HOME.to_global(north_m, east_m)
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def _nav_items(M, start_ned, offsets):
+    """NAV_WAYPOINT items (GLOBAL_RELATIVE_ALT_INT) at ``start_ned`` + each (dn, de, dup)."""
+    items = []
+    for i, (dn, de, dup) in enumerate(offsets):
+        lat, lon = _ll(start_ned[0] + dn, start_ned[1] + de)
+        items.append(
+            M.MAVLink_mission_item_int_message(
+                1, 1, i, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT,
+                int(i == 0), 1, 0, 0, 0, NAN, lat, lon, -start_ned[2] + dup,
+            )
+        )  # fmt: skip
+    return items
+
+
+def test_pymavlink_session(stack):
+    c = Client(stack.gcs_remote)
+    M = c.M
+    try:
+        hb = c.recv("HEARTBEAT", 30.0, lambda h: h.get_srcComponent() == 1)
+        assert hb is not None, stack.logs()
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+        assert c.m.mavlink20()
+        assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4)
+        assert c.mode() == "LOITER"
+        # the vehicle is ready once its SYS_STATUS reports the sensors healthy (a live state)
+        prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+        assert c.recv("SYS_STATUS", 30.0, lambda s: s.onboard_control_sensors_health & prearm)
+
+        ack = c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 255
+        version = c.recv("AUTOPILOT_VERSION")
+        assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+
+        c.send(M.MAVLink_param_request_list_message(1, 1))
+        params = {}
+        first = c.recv("PARAM_VALUE")
+        params[first.param_index] = first
+        while len(params) < first.param_count:
+            p = c.recv("PARAM_VALUE", 2.0)
+            assert p is not None, f"got {len(params)} of {first.param_count} parameters"
+            params[p.param_index] = p
+        assert sorted(params) == list(range(first.param_count))
+        names = {p.param_id: p for p in params.values()}
+        assert names["TDM_CABLE_LEN"].param_value == pytest.approx(1.0)
+
+        # streams: >= 2 Hz, GLOBAL_POSITION_INT consistent with the local z
+        counts = {"LOCAL_POSITION_NED": 0, "ATTITUDE": 0}
+        t0 = time.monotonic()
+        local = glob = None
+        while time.monotonic() - t0 < 2.0:
+            m = c.recv(["LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"], 0.5)
+            if m is None:
+                continue
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                glob = m
+            else:
+                counts[m.get_type()] += 1
+                if m.get_type() == "LOCAL_POSITION_NED":
+                    local = m
+        assert min(counts.values()) >= 4, counts  # >= 2 Hz over 2 s
+        assert glob is not None and glob.relative_alt == pytest.approx(-local.z * 1000, abs=20)
+        assert glob.alt == pytest.approx(488000 - local.z * 1000, abs=20)
+
+        # arm with NaN in the unused parameters
+        ack = c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == M.MAV_RESULT_ACCEPTED, stack.logs()
+        assert c.recv("HEARTBEAT", 3.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+        # upload and download a 4-item NAV_WAYPOINT mission
+        start = c.position()
+        items = _nav_items(M, start, [(0.15, 0, 0), (0.15, 0.15, 0.05), (0, 0.15, 0.05), (0, 0, 0)])
+        c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
+        while True:
+            r = c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])
+            assert r is not None, "mission upload stalled"
+            if r.get_type() == "MISSION_ACK":
+                break
+            assert r.get_type() == "MISSION_REQUEST_INT"
+            c.send(items[r.seq])
+        assert r.type == M.MAV_MISSION_ACCEPTED
+        c.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+        assert c.recv("MISSION_COUNT").count == 4
+        for i, sent in enumerate(items):
+            c.send(M.MAVLink_mission_request_int_message(1, 1, i, 0))
+            got = c.recv("MISSION_ITEM_INT", 2.0, lambda m, i=i: m.seq == i)
+            assert (got.x, got.y, got.command, got.frame) == (sent.x, sent.y, 16, sent.frame)
+        c.send(M.MAVLink_mission_ack_message(1, 1, 0, 0))
+
+        # start with PX4's DO_SET_MODE 4/4: MISSION_CURRENT advances, the payload moves
+        ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4)
+        assert ack.result == M.MAV_RESULT_ACCEPTED, stack.logs()
+        assert c.mode() == "MISSION"
+        seqs, moved = set(), 0.0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 12.0 and not (max(seqs, default=0) >= 2 and moved >= 0.1):
+            m = c.recv(["MISSION_CURRENT", "LOCAL_POSITION_NED"], 1.0)
+            if m is None:
+                continue
+            if m.get_type() == "MISSION_CURRENT":
+                seqs.add(m.seq)
+            else:
+                moved = max(moved, float(np.linalg.norm(np.array([m.x, m.y, m.z]) - start)))
+        assert max(seqs, default=0) >= 2, seqs
+        assert moved >= 0.1, moved
+
+        # hold with 4/3: the payload stays put
+        ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        assert c.mode() == "LOITER"
+        time.sleep(1.0)  # the hold reference starts where the payload was: let it settle
+        a = c.position()
+        time.sleep(2.0)
+        b = c.position()
+        assert float(np.linalg.norm(b - a)) < 0.2
+
+        # COMMAND_INT is answered; an unknown command is UNSUPPORTED, never silent
+        c.send(
+            M.MAVLink_command_int_message(
+                1, 1, 0, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        home = c.recv("HOME_POSITION", 3.0)
+        assert home is not None and home.latitude == 473977420
+        ack = c.command(M.MAV_CMD_NAV_LAND)
+        assert ack.result == M.MAV_RESULT_UNSUPPORTED
+    finally:
+        c.close()
+
+
+def test_pymavlink_param_set_changes_the_running_control_law(stack):
+    c = Client(stack.gcs_remote)
+    M = c.M
+    try:
+        assert c.recv("HEARTBEAT", 10.0) is not None
+        law = "TDM_CTRL_LAW"
+        c.send(M.MAVLink_param_set_message(1, 1, law.encode(), 1.0, M.MAV_PARAM_TYPE_INT32))
+        reply = c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == law)
+        assert reply.param_value == 1.0  # LQR
+        assert stack.tap.wait_for(
+            lambda: stack.tap.of("TANDEM_CONTROLLER_STATUS")[-1].controller == 1, 3.0
+        )
+        c.send(M.MAVLink_param_set_message(1, 1, law.encode(), 0.0, M.MAV_PARAM_TYPE_INT32))
+        assert c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == law).param_value == 0.0
+        assert stack.tap.wait_for(
+            lambda: stack.tap.of("TANDEM_CONTROLLER_STATUS")[-1].controller == 0, 3.0
+        )
+        # a read-only parameter: the current value comes back unchanged
+        c.send(M.MAVLink_param_set_message(1, 1, b"TDM_CABLE_LEN", 2.0, M.MAV_PARAM_TYPE_REAL32))
+        assert (
+            c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == "TDM_CABLE_LEN").param_value == 1.0
+        )
+    finally:
+        c.close()
+
+
+def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
+    c = Client(stack.gcs_remote)
+    M = c.M
+    try:
+        start = None
+        for _ in range(10):
+            start = c.position()
+            if start is not None:
+                break
+        items = _nav_items(M, start, [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0)])
+        c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
+        while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
+            c.send(items[r.seq])
+        assert r.type == M.MAV_MISSION_ACCEPTED
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_ACCEPTED
+        assert c.mode() == "MISSION"
+        time.sleep(1.0)
+        assert c.mode() == "MISSION"  # heartbeats flowing: the mission goes on
+        c.beating.clear()  # the UDP ground station goes quiet
+        text = c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text)
+        assert text is not None and "HOLD" in text.text
+        assert c.mode() == "LOITER"
+        c.beating.set()
+        assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link back" in t.text) is not None
+    finally:
+        c.close()
+
+
+# ------------------------------------------------------------------------------ MAVSDK
+def test_mavsdk_session(stack):
+    from mavsdk import ComponentType
+    from mavsdk.asyncio import Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission_raw import MissionItem
+    from mavsdk.plugins.offboard import PositionNedYaw
+    from mavsdk.plugins.telemetry import FlightMode
+
+    async def first(gen):
+        async for x in gen:
+            return x
+
+    async def until(gen, predicate, timeout_s):
+        async def run():
+            async for x in gen:
+                if predicate(x):
+                    return x
+
+        return await asyncio.wait_for(run(), timeout_s)
+
+    async def session():
+        conf = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(conf) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{stack.api_remote}")
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            assert system is not None
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            mission, off = MissionRawAsync(system), OffboardAsync(system)
+            assert await until(tel.subscribe_health_all_ok(), bool, 10.0)
+            await act.arm()  # NaN in the unused parameters
+            here = (await first(tel.subscribe_position_velocity_ned())).position
+            items = []
+            for i, (dn, de) in enumerate([(0.15, 0.0), (0.15, -0.15), (0.0, -0.15), (0.0, 0.0)]):
+                lat, lon = _ll(here.north_m + dn, here.east_m + de)
+                items.append(
+                    MissionItem(i, 6, 16, int(i == 0), 1, 0, 0, 0, NAN, lat, lon, -here.down_m, 0)
+                )
+            await mission.upload_mission(items)
+            await mission.start_mission()  # DO_SET_MODE 4/4
+            progress = await until(
+                mission.subscribe_mission_progress(), lambda p: p.current >= 2, 15.0
+            )
+            assert progress.total == 4
+            await act.hold()  # DO_SET_MODE 4/3
+            assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+            start = (await first(tel.subscribe_position_velocity_ned())).position
+            target = PositionNedYaw(start.north_m - 0.25, start.east_m, start.down_m, 0.0)
+            await off.set_position_ned(target)
+            await off.start()
+            assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5.0)
+
+            def arrived(pv):
+                return abs(pv.position.north_m - target.north_m) < 0.05
+
+            pv = await until(tel.subscribe_position_velocity_ned(), arrived, 12.0)
+            assert (
+                math.hypot(pv.position.north_m - start.north_m, pv.position.east_m - start.east_m)
+                > 0.2
+            )
+            await off.stop()
+            assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+
+    asyncio.run(asyncio.wait_for(session(), 90.0))
+
+
+# ------------------------------------------------------------------------------ MAVProxy
+def test_mavproxy_session(stack, tmp_path):
+    wpl = tmp_path / "mission.waypoints"
+    lines = ["QGC WPL 110"]
+    for i, (dn, de) in enumerate([(0.2, 0.0), (0.2, 0.2), (0.0, 0.0)]):
+        lat, lon = HOME.to_global(dn, de)
+        lines.append(f"{i}\t{int(i == 0)}\t3\t16\t0\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t0.300000\t1")
+    wpl.write_text("\n".join(lines) + "\n")
+    proc = subprocess.Popen(
+        [
+            str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{stack.gcs_remote}",
+            f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mav.tlog"),
+        ],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    out: list[str] = []
+    reader = threading.Thread(
+        target=lambda: out.extend(iter(proc.stdout.readline, "")), daemon=True
+    )
+    reader.start()
+
+    def wait(text, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(text in line for line in list(out)):
+                return True
+            time.sleep(0.1)
+        return False
+
+    def send(line):
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+
+    try:
+        assert wait("Detected vehicle 1:1", 20.0), "".join(out)
+        assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
+        send("arm throttle")
+        assert wait("COMPONENT_ARM_DISARM: ACCEPTED"), "".join(out)
+        send(f"wp load {wpl}")
+        assert wait("MISSION_ACK: TYPE_MISSION: ACCEPTED"), "".join(out)
+        send("long DO_SET_MODE 1 4 4")
+        assert wait("Mode MISSION"), "".join(out)
+        send("long DO_SET_MODE 1 4 3")
+        n = sum("Mode LOITER" in line for line in out)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and sum("Mode LOITER" in line for line in out) <= n:
+            time.sleep(0.1)
+        assert sum("Mode LOITER" in line for line in out) > n, "".join(out)
+    finally:
+        proc.stdin.close()
+        proc.terminate()
+        proc.wait(timeout=10)
