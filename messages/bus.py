@@ -172,7 +172,8 @@ class _Security:
         if not signature_matches(frame, secret_key):
             return "bad_signature"
         link_id, timestamp = signature_fields(frame)
-        reason = self.windows.check((sender.sysid, sender.compid, link_id), timestamp, frame[-6:])
+        stream = (sender.sysid, sender.compid, link_id, msg.get_msgId())
+        reason = self.windows.check(stream, timestamp, frame[-6:])
         if reason is not None:
             return reason
         if not self.roles.allowed(sender, msg):
@@ -221,6 +222,7 @@ class Bus:
         self._unreported: collections.Counter = collections.Counter()
         self._rng = random.Random(config.drop_seed)
         self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
         self._closed = False
         self._published = False
         self._stop = threading.Event()
@@ -242,13 +244,14 @@ class Bus:
         name = msg.get_type()
         k = key(self.codec.sysid, self.codec.compid, name)
         frame = self.codec.encode(msg)
+        signer = None
         if self._security is not None:
-            if self._security.signer is None:
+            signer = self._security.signer
+            if signer is None:
                 raise KeyRingError(
                     f"{self.config.keyring_path}: no key for {self.identity.sysid}/"
                     f"{self.identity.compid}: this bus may listen but not publish"
                 )
-            frame = self._security.signer.sign(frame)
         with self._lock:
             if self._closed:
                 raise RuntimeError("bus is closed")
@@ -264,7 +267,10 @@ class Bus:
                     express=self.config.express,
                 )
                 self._publishers[k] = pub
-        pub.put(frame)
+        # Signing and putting under one lock: frames leave in timestamp order, as the
+        # receivers' replay windows require, whichever threads publish.
+        with self._send_lock:
+            pub.put(frame if signer is None else signer.sign(frame))
         self._published = True
         return True
 

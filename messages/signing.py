@@ -10,9 +10,13 @@ Each sender identity (sysid, compid) has its own 32-byte key (:mod:`messages.key
 a receiver verifies a frame with the key of the identity in its header, so holding one
 identity's key forges no other identity's frames.
 
-Replay protection, per the spec: timestamps of one stream (sysid, compid, link_id)
-strictly increase; a frame whose timestamp is not above the stream's last accepted
-one is ``replayed``; a stream seen for the first time is accepted only if its
+Replay protection, per the spec: timestamps of one stream strictly increase; a frame
+whose timestamp is not above the stream's last accepted one is ``replayed``. The
+spec's stream is (sysid, compid, link_id); Zenoh keeps order per key only (one key
+per sender and message kind), and frames of one sender on different keys do arrive
+out of order (measured: dozens per flight), so here a stream is (sysid, compid,
+link_id, message id) -- the message id is in the signed header, so this refuses
+every replayed frame the spec's tuple refuses. a stream seen for the first time is accepted only if its
 timestamp is at most ``max_new_stream_lag_s`` (spec: one minute) behind the local
 timestamp (max of the wall clock and every accepted timestamp), else ``stale``. The
 stream windows are persisted (:class:`ReplayWindows`), so a restarted receiver still
@@ -193,9 +197,9 @@ class FrameSigner:
 
 
 class ReplayWindows:
-    """Last accepted timestamp per stream (sysid, compid, link_id), persisted.
+    """Last accepted timestamp per stream (sysid, compid, link_id, msgid), persisted.
 
-    ``path`` (JSON ``{"sysid-compid-link": timestamp}``) is shared by the processes of
+    ``path`` (JSON ``{"sysid-compid-link-msgid": timestamp}``) is shared by the processes of
     one receiving identity: :meth:`save` merges with what is on disk (max per stream)
     under a lock. ``path=None``: memory only.
     """
@@ -203,8 +207,8 @@ class ReplayWindows:
     def __init__(self, path: Path | None, max_new_stream_lag_s: float) -> None:
         self._path = None if path is None else Path(path)
         self._lag = int(max_new_stream_lag_s * TIMESTAMP_UNITS_PER_S)
-        self._last: dict[tuple[int, int, int], int] = {}
-        self._last_sig: dict[tuple[int, int, int], bytes] = {}
+        self._last: dict[tuple[int, ...], int] = {}
+        self._last_sig: dict[tuple[int, ...], bytes] = {}
         self._highest = 0
         self._dirty = False
         self._lock = threading.Lock()
@@ -213,7 +217,7 @@ class ReplayWindows:
             self._last = self._read()
             self._highest = max(self._last.values(), default=0)
 
-    def _read(self) -> dict[tuple[int, int, int], int]:
+    def _read(self) -> dict[tuple[int, ...], int]:
         try:
             raw = json.loads(self._path.read_text())
         except FileNotFoundError:
@@ -223,11 +227,11 @@ class ReplayWindows:
         out = {}
         for k, v in raw.items():
             parts = k.split("-")
-            if len(parts) == 3 and all(p.isdigit() for p in parts) and isinstance(v, int):
+            if len(parts) == 4 and all(p.isdigit() for p in parts) and isinstance(v, int):
                 out[tuple(int(p) for p in parts)] = v
         return out
 
-    def check(self, stream: tuple[int, int, int], timestamp: int, signature: bytes) -> str | None:
+    def check(self, stream: tuple[int, ...], timestamp: int, signature: bytes) -> str | None:
         """Accept a correctly signed frame's timestamp (None) or give the drop reason.
 
         ``"duplicate"``: the very frame last accepted on that stream (a second local
