@@ -50,7 +50,7 @@ def test_defaults_are_the_papers():
     assert e.enabled and math.isclose(e.yaw_max_rad, math.radians(5))
     assert e.roll_pitch_rate_max_rad_s == 0.5 and e.rotor_step_max_rad_s == 100
     assert (cfg.slack.l1_weight, cfg.slack.quadratic_weight) == (1e4, 1e6)
-    assert cfg.solver == "piqp"
+    assert cfg.solver == "daqp" and cfg.daqp.iter_limit == 1000
     assert cfg.piqp.kkt_solver == "sparse_multistage" and cfg.piqp.input_scale == 0.01
     with pytest.raises(FrozenInstanceError):
         cfg.horizon = 3  # type: ignore[misc]
@@ -100,7 +100,7 @@ def test_unknown_preset(tmp_path):
             r"bound_tightening_deg: 2.5 deg must be below half the narrowest",
         ),
         ('kkt_solver = "sparse_multistage"', 'kkt_solver = "qr"', r"piqp\.kkt_solver"),
-        ('solver = "piqp"', 'solver = "osqp"', r"solver: 'osqp' is not one of \['daqp', 'piqp'\]"),
+        ('solver = "daqp"', 'solver = "osqp"', r"solver: 'osqp' is not one of \['daqp', 'piqp'\]"),
         (
             "disturbance_time_constant_s = 1.0",
             "disturbance_time_constant_s = 0.0",

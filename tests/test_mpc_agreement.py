@@ -1,0 +1,128 @@
+"""DAQP (condensed, the default) and piqp (sparse) give the same MPC answers as the exact
+one, on the paper's model: on QPs recorded from the 30 s step-start spiral and along a
+closed loop.
+
+The exact answer is piqp at tolerances 1e-11 (``tight``). tests/data/mpc_qps.npz holds
+(x, x_ref, u_prev) of the step transient's 25 ticks and every 5th tick after, written by
+``python bench/mpc_solve.py --record tests/data/mpc_qps.npz``. Measured (2026-12-15): DAQP vs
+tight 3e-5 rad/s first move, 8e-5 rad/s plan; piqp as configured vs tight 4.4e-4 / 2.5e-3
+rad/s (piqp's old tolerances 1e-6: 1.4e-2 rad/s first move, which these bounds reject).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.timing import load_timing
+from common.vehicle import load_vehicle
+from flight.config import load_controller_config
+from flight.linearize import discrete_model
+from flight.model import PaperModel
+from flight.mpc import MpcController
+from flight.offline import fly
+from ground.trajectories import Spiral
+
+RECORDED = Path(__file__).parent / "data" / "mpc_qps.npz"
+TIGHT_EPS = 1e-11
+
+
+@pytest.fixture(scope="module")
+def setup():
+    vehicle = load_vehicle()
+    cfg = load_controller_config()
+    dt_s = load_timing().control_period_s
+    return vehicle, cfg, discrete_model(vehicle, dt_s), dt_s
+
+
+def make(setup, solver, tight=False):
+    vehicle, cfg, dm, _ = setup
+    cfg = dataclasses.replace(cfg, solver=solver)
+    if tight:
+        piqp = dataclasses.replace(
+            cfg.piqp,
+            eps_abs=TIGHT_EPS,
+            eps_rel=TIGHT_EPS / 10,
+            eps_duality_gap_abs=TIGHT_EPS,
+            eps_duality_gap_rel=TIGHT_EPS / 10,
+            max_iter=500,
+        )
+        cfg = dataclasses.replace(cfg, piqp=piqp)
+    return MpcController(dm, cfg, vehicle.rotor_speed_min, vehicle.rotor_speed_max)
+
+
+def test_default_solver_is_daqp(setup):
+    _, cfg, _, _ = setup
+    assert cfg.solver == "daqp"
+
+
+def test_recorded_qps_agree_with_the_exact_answer(setup):
+    qps = np.load(RECORDED)
+    assert len(qps["x"]) >= 40 and qps["x_ref"].shape[1:] == (11, 26)
+    daqp, piqp, tight = make(setup, "daqp"), make(setup, "piqp"), make(setup, "piqp", True)
+    worst = dict.fromkeys(
+        ("daqp_first", "daqp_plan", "daqp_states", "piqp_first", "piqp_plan"), 0.0
+    )
+    n_soft_violated = 0
+    for x, x_ref, u_prev in zip(qps["x"], qps["x_ref"], qps["u_prev"], strict=True):
+        a = daqp.solve(x, x_ref, u_prev)  # hot-started from the previous recorded QP
+        b = piqp.solve(x, x_ref, u_prev)
+        t = tight.solve(x, x_ref, u_prev)
+        assert a.status == b.status == t.status == "solved"
+        assert a.solver == "daqp" and not a.solver_fallback
+        worst["daqp_first"] = max(worst["daqp_first"], np.abs(a.u - t.u).max())
+        worst["daqp_plan"] = max(worst["daqp_plan"], np.abs(daqp._plan_du - tight._plan_du).max())
+        worst["daqp_states"] = max(
+            worst["daqp_states"], np.abs(a.predicted_states - t.predicted_states).max()
+        )
+        worst["piqp_first"] = max(worst["piqp_first"], np.abs(b.u - t.u).max())
+        worst["piqp_plan"] = max(worst["piqp_plan"], np.abs(piqp._plan_du - tight._plan_du).max())
+        assert a.cost == pytest.approx(t.cost, rel=1e-6)
+        assert a.max_slack == pytest.approx(t.max_slack, abs=1e-6)
+        n_soft_violated += t.max_slack > 1e-4
+    assert n_soft_violated >= 5  # the soft rows (DAQP's own slack penalty) are exercised
+    assert worst["daqp_first"] <= 2e-4, worst  # rad/s
+    assert worst["daqp_plan"] <= 5e-4, worst  # rad/s, all N moves
+    assert worst["daqp_states"] <= 1e-5, worst  # SI state units
+    assert worst["piqp_first"] <= 1e-3, worst
+    assert worst["piqp_plan"] <= 1e-2, worst
+
+
+def test_closed_loop_daqp_matches_exact_every_tick_and_piqp_flies_the_same(setup):
+    """6 s of the step-start spiral flown by DAQP: every tick's first move and plan agree
+    with the exact answer to the same QP; the loop flown by piqp stays within 2 mm
+    (the old tolerances: 4.9 mm)."""
+    vehicle, cfg, dm, dt_s = setup
+    tight = make(setup, "piqp", True)
+    gaps = []
+
+    class Shadowed(MpcController):
+        def solve(self, x, x_ref, u_prev, **kw):
+            res = super().solve(x, x_ref, u_prev, **kw)
+            exact = tight.solve(x, x_ref, u_prev)
+            assert res.solver == "daqp" and exact.status == "solved"
+            gaps.append(
+                (
+                    np.abs(res.u - exact.u).max(),
+                    np.abs(self._plan_du - tight._plan_du).max(),
+                    np.abs(res.predicted_states - exact.predicted_states).max(),
+                )
+            )
+            return res
+
+    x0 = dm.trim.x.copy()
+    x0[:6] = 0.0  # payload at rest at the origin: a 1 m step to the spiral's start
+    traj = Spiral(radius_m=1.0, period_s=20.0, climb_m_s=0.1, duration_s=6.0)
+    daqp_cfg = dataclasses.replace(cfg, solver="daqp")
+    lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
+    args = (x0, traj.sample, 6.0, dt_s, dm.trim.x, dm.trim.u)
+    flown = fly(PaperModel(vehicle), Shadowed(dm, daqp_cfg, lo, hi), *args)
+    assert flown.diverged_at_s is None and len(gaps) == 30
+    first, plan, states = np.array(gaps).max(axis=0)
+    assert first <= 2e-4 and plan <= 5e-4 and states <= 1e-5, (first, plan, states)
+    by_piqp = fly(PaperModel(vehicle), make(setup, "piqp"), *args)
+    assert by_piqp.diverged_at_s is None
+    assert np.abs(flown.payload_position - by_piqp.payload_position).max() <= 2e-3  # m
