@@ -12,6 +12,7 @@ streams and timeouts, so the translation state needs no locks.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import math
 import queue
@@ -40,7 +41,7 @@ from messages.statustext import StatustextAssembler, statustext_messages
 
 LOG = logging.getLogger("tandem.mavlink")
 
-BRIDGE_ID = keys.NodeId(255, 240)
+BRIDGE_ID = keys.MAVLINK_BRIDGE
 """The bridge's identity on the bus (QGroundControl's own 255/190 is tandem-gcs's)."""
 VEHICLE_ID = keys.FLIGHT_CONTROLLER
 """The identity UDP clients see: the vehicle's autopilot 1/1."""
@@ -634,6 +635,12 @@ class MavlinkBridge:
         def set_speed(v: float) -> None:
             self.speed_m_s = v
 
+        def check_radius(v: float) -> str | None:
+            return None if 0 < v <= 5.0 else "must be in (0, 5] m"
+
+        def set_radius(v: float) -> None:
+            self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
+
         return ParamTable(
             [
                 Param("TDM_CTRL_LAW", INT32, "control law of the running fc: 0 MPC, 1 LQR", law, check_law, set_law),
@@ -644,7 +651,7 @@ class MavlinkBridge:
                 Param("TDM_QUAD_M", REAL32, "kg, mass of each quad (vehicle.toml)", lambda: s.vehicle.quad_mass),
                 Param("TDM_ROTOR_MAX", REAL32, "rad/s, highest rotor speed (vehicle.toml)", lambda: s.vehicle.rotor_speed_max),
                 Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
-                Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m),
+                Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
                 Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
                 Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
             ]
