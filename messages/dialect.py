@@ -11,6 +11,8 @@ from messages.generated import tandem as mavlink
 TANDEM_MESSAGE_IDS = (
     mavlink.MAVLINK_MSG_ID_TANDEM_SIM_STATE,
     mavlink.MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS,
+    mavlink.MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES,  # robust-flight block 52520-52529
+    mavlink.MAVLINK_MSG_ID_TANDEM_PLANT,  # robust-flight block 52520-52529
     mavlink.MAVLINK_MSG_ID_TANDEM_BUS_DROPS,  # operations block 52550-52559
 )
 """Ids of the custom messages (block 52500-52519, plus the issue blocks 52520-52559)."""

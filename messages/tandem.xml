@@ -165,6 +165,33 @@
       <field type="float[16]" name="pred_y" units="m">Predicted payload y over the horizon, world z-up frame.</field>
       <field type="float[16]" name="pred_z" units="m">Predicted payload z over the horizon, world z-up frame (up).</field>
     </message>
+    <message id="52520" name="TANDEM_TRUTH_SAMPLES">
+      <description>Simulator truth between controller ticks, for metrics (RMSE, bound violations) that do not depend on the 5 Hz tick sampling: up to 8 samples at a fixed period, payload position and cable angles, INTERNAL world frame (z up). Published in both clocks; a tick's samples may span several messages (consecutive time_usec). Payload: 237 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of sample 0.</field>
+      <field type="uint32_t" name="period_us" units="us">Time between consecutive samples.</field>
+      <field type="uint8_t" name="count">Samples used (0..8); entries past count are zero.</field>
+      <field type="float[24]" name="payload_pos" units="m">Payload position of each sample, world z-up frame: sample 0 x, y, z, then sample 1, ...</field>
+      <field type="float[32]" name="cable_angles" units="rad">Cable angles of each sample (paper eq. 1, from the cable vectors): sample 0 alpha1, beta1, alpha2, beta2, then sample 1, ...</field>
+    </message>
+    <message id="52521" name="TANDEM_PLANT">
+      <description>The vehicle and disturbances the simulator integrates (vehicle.toml scaled by sim.toml [plant], and sim.toml's physics and disturbances), which may differ from the flight controller's model. Published once at start and on MAV_CMD_REQUEST_MESSAGE (param1 = 52521). World frame z up.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of the announcement.</field>
+      <field type="float[2]" name="quad_mass" units="kg">Mass of quad 1, quad 2.</field>
+      <field type="float" name="payload_mass" units="kg">Payload mass.</field>
+      <field type="float[3]" name="inertia" units="kg m^2">Quad inertia about body x, y, z (both quads).</field>
+      <field type="float" name="cable_length" units="m">Cable length (both cables).</field>
+      <field type="float" name="thrust_coefficient" units="N/(rad/s)^2">k_F: rotor thrust = k_F w^2.</field>
+      <field type="float" name="horizontal_coefficient" units="N/(rad/s)^2">k_M: in-plane rotor force k_M w^2 (yaw moment).</field>
+      <field type="float" name="arm_length" units="m">Hub to rotor centre.</field>
+      <field type="float" name="gravity" units="m/s^2">Gravitational acceleration, along -z.</field>
+      <field type="float" name="motor_time_constant" units="s">First-order rotor-speed lag (0 = none).</field>
+      <field type="float[3]" name="wind_payload" units="N">Constant wind force on the payload, world frame.</field>
+      <field type="float[3]" name="wind_quad" units="N">Constant wind force on each quad, world frame.</field>
+      <field type="float" name="gust_std" units="N">Stationary standard deviation of the Gauss-Markov gust force per axis and body (0 = off).</field>
+      <field type="float" name="gust_time_constant" units="s">Gust correlation time.</field>
+      <field type="uint32_t" name="gust_seed">Seed of the gust sequence (dimensionless).</field>
+      <field type="uint16_t" name="physics_rate" units="Hz">Fixed RK4 step rate.</field>
+    </message>
     <message id="52550" name="TANDEM_BUS_DROPS">
       <description>Cumulative count of frames a node dropped on one key for one reason (messages/bus.py DROP_REASONS, or the recorder's own: backlog_full, stop_deadline). Sent when the count changes, at most once per second per node; the sender is the node that dropped.</description>
       <field type="uint64_t" name="time_usec" units="us">Wall-clock time of the count (Unix epoch).</field>

@@ -6426,6 +6426,8 @@ MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_TANDEM_SIM_STATE = 52500
 MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS = 52501
+MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES = 52520
+MAVLINK_MSG_ID_TANDEM_PLANT = 52521
 MAVLINK_MSG_ID_TANDEM_BUS_DROPS = 52550
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
@@ -6749,6 +6751,110 @@ class MAVLink_tandem_controller_status_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_tandem_controller_status_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_truth_samples_message(MAVLink_message):
+    """
+    Simulator truth between controller ticks, for metrics (RMSE, bound
+    violations) that do not depend on the 5 Hz tick sampling: up to 8
+    samples at a fixed period, payload position and cable angles,
+    INTERNAL world frame (z up). Published in both clocks; a tick's
+    samples may span several messages (consecutive time_usec).
+    Payload: 237 bytes.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES
+    msgname = "TANDEM_TRUTH_SAMPLES"
+    fieldnames = ["time_usec", "period_us", "count", "payload_pos", "cable_angles"]
+    ordered_fieldnames = ["time_usec", "period_us", "payload_pos", "cable_angles", "count"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint8_t", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "period_us": "us", "payload_pos": "m", "cable_angles": "rad"}
+    native_format = bytearray(b"<QIffB")
+    orders = [0, 1, 4, 2, 3]
+    lengths = [1, 1, 24, 32, 1]
+    array_lengths = [0, 0, 24, 32, 0]
+    crc_extra = 175
+    unpacker = struct.Struct("<QI24f32fB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, period_us: int, count: int, payload_pos: Sequence[float], cable_angles: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_tandem_truth_samples_message.id, MAVLink_tandem_truth_samples_message.msgname)
+        self._fieldnames = MAVLink_tandem_truth_samples_message.fieldnames
+        self._instance_field = MAVLink_tandem_truth_samples_message.instance_field
+        self._instance_offset = MAVLink_tandem_truth_samples_message.instance_offset
+        self.time_usec = time_usec
+        self.period_us = period_us
+        self.count = count
+        self.payload_pos = payload_pos
+        self.cable_angles = cable_angles
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.period_us, self.payload_pos[0], self.payload_pos[1], self.payload_pos[2], self.payload_pos[3], self.payload_pos[4], self.payload_pos[5], self.payload_pos[6], self.payload_pos[7], self.payload_pos[8], self.payload_pos[9], self.payload_pos[10], self.payload_pos[11], self.payload_pos[12], self.payload_pos[13], self.payload_pos[14], self.payload_pos[15], self.payload_pos[16], self.payload_pos[17], self.payload_pos[18], self.payload_pos[19], self.payload_pos[20], self.payload_pos[21], self.payload_pos[22], self.payload_pos[23], self.cable_angles[0], self.cable_angles[1], self.cable_angles[2], self.cable_angles[3], self.cable_angles[4], self.cable_angles[5], self.cable_angles[6], self.cable_angles[7], self.cable_angles[8], self.cable_angles[9], self.cable_angles[10], self.cable_angles[11], self.cable_angles[12], self.cable_angles[13], self.cable_angles[14], self.cable_angles[15], self.cable_angles[16], self.cable_angles[17], self.cable_angles[18], self.cable_angles[19], self.cable_angles[20], self.cable_angles[21], self.cable_angles[22], self.cable_angles[23], self.cable_angles[24], self.cable_angles[25], self.cable_angles[26], self.cable_angles[27], self.cable_angles[28], self.cable_angles[29], self.cable_angles[30], self.cable_angles[31], self.count), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_truth_samples_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_plant_message(MAVLink_message):
+    """
+    The vehicle and disturbances the simulator integrates
+    (vehicle.toml scaled by sim.toml [plant], and sim.toml's physics
+    and disturbances), which may differ from the flight controller's
+    model. Published once at start and on MAV_CMD_REQUEST_MESSAGE
+    (param1 = 52521). World frame z up.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_PLANT
+    msgname = "TANDEM_PLANT"
+    fieldnames = ["time_usec", "quad_mass", "payload_mass", "inertia", "cable_length", "thrust_coefficient", "horizontal_coefficient", "arm_length", "gravity", "motor_time_constant", "wind_payload", "wind_quad", "gust_std", "gust_time_constant", "gust_seed", "physics_rate"]
+    ordered_fieldnames = ["time_usec", "quad_mass", "payload_mass", "inertia", "cable_length", "thrust_coefficient", "horizontal_coefficient", "arm_length", "gravity", "motor_time_constant", "wind_payload", "wind_quad", "gust_std", "gust_time_constant", "gust_seed", "physics_rate"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "float", "uint32_t", "uint16_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "quad_mass": "kg", "payload_mass": "kg", "inertia": "kg m^2", "cable_length": "m", "thrust_coefficient": "N/(rad/s)^2", "horizontal_coefficient": "N/(rad/s)^2", "arm_length": "m", "gravity": "m/s^2", "motor_time_constant": "s", "wind_payload": "N", "wind_quad": "N", "gust_std": "N", "gust_time_constant": "s", "physics_rate": "Hz"}
+    native_format = bytearray(b"<QfffffffffffffIH")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15]
+    lengths = [1, 2, 1, 3, 1, 1, 1, 1, 1, 1, 3, 3, 1, 1, 1, 1]
+    array_lengths = [0, 2, 0, 3, 0, 0, 0, 0, 0, 0, 3, 3, 0, 0, 0, 0]
+    crc_extra = 27
+    unpacker = struct.Struct("<Q2ff3fffffff3f3fffIH")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, quad_mass: Sequence[float], payload_mass: float, inertia: Sequence[float], cable_length: float, thrust_coefficient: float, horizontal_coefficient: float, arm_length: float, gravity: float, motor_time_constant: float, wind_payload: Sequence[float], wind_quad: Sequence[float], gust_std: float, gust_time_constant: float, gust_seed: int, physics_rate: int):
+        MAVLink_message.__init__(self, MAVLink_tandem_plant_message.id, MAVLink_tandem_plant_message.msgname)
+        self._fieldnames = MAVLink_tandem_plant_message.fieldnames
+        self._instance_field = MAVLink_tandem_plant_message.instance_field
+        self._instance_offset = MAVLink_tandem_plant_message.instance_offset
+        self.time_usec = time_usec
+        self.quad_mass = quad_mass
+        self.payload_mass = payload_mass
+        self.inertia = inertia
+        self.cable_length = cable_length
+        self.thrust_coefficient = thrust_coefficient
+        self.horizontal_coefficient = horizontal_coefficient
+        self.arm_length = arm_length
+        self.gravity = gravity
+        self.motor_time_constant = motor_time_constant
+        self.wind_payload = wind_payload
+        self.wind_quad = wind_quad
+        self.gust_std = gust_std
+        self.gust_time_constant = gust_time_constant
+        self.gust_seed = gust_seed
+        self.physics_rate = physics_rate
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.quad_mass[0], self.quad_mass[1], self.payload_mass, self.inertia[0], self.inertia[1], self.inertia[2], self.cable_length, self.thrust_coefficient, self.horizontal_coefficient, self.arm_length, self.gravity, self.motor_time_constant, self.wind_payload[0], self.wind_payload[1], self.wind_payload[2], self.wind_quad[0], self.wind_quad[1], self.wind_quad[2], self.gust_std, self.gust_time_constant, self.gust_seed, self.physics_rate), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_plant_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_tandem_bus_drops_message(MAVLink_message):
@@ -16872,6 +16978,8 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_TANDEM_SIM_STATE: MAVLink_tandem_sim_state_message,
     MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS: MAVLink_tandem_controller_status_message,
+    MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES: MAVLink_tandem_truth_samples_message,
+    MAVLINK_MSG_ID_TANDEM_PLANT: MAVLink_tandem_plant_message,
     MAVLINK_MSG_ID_TANDEM_BUS_DROPS: MAVLink_tandem_bus_drops_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
@@ -17586,6 +17694,98 @@ class MAVLink(object):
 
         """
         self.send(self.tandem_controller_status_encode(time_usec, tick, controller, mode, qp_status, failsafe, solve_time, iterations, cost, max_slack, deadline_slack, missed_deadlines, latency, ref_pos, horizon_len, pred_x, pred_y, pred_z), force_mavlink1=force_mavlink1)
+
+    def tandem_truth_samples_encode(self, time_usec: int, period_us: int, count: int, payload_pos: Sequence[float], cable_angles: Sequence[float]) -> MAVLink_tandem_truth_samples_message:
+        """
+        Simulator truth between controller ticks, for metrics (RMSE, bound
+        violations) that do not depend on the 5 Hz tick sampling: up
+        to 8 samples at a fixed period, payload position and cable
+        angles, INTERNAL world frame (z up). Published in both clocks;
+        a tick's samples may span several messages (consecutive
+        time_usec). Payload: 237 bytes.
+
+        time_usec                 : Simulation time of sample 0. [us] (type:uint64_t)
+        period_us                 : Time between consecutive samples. [us] (type:uint32_t)
+        count                     : Samples used (0..8); entries past count are zero. (type:uint8_t)
+        payload_pos               : Payload position of each sample, world z-up frame: sample 0 x, y, z, then sample 1, ... [m] (type:float)
+        cable_angles              : Cable angles of each sample (paper eq. 1, from the cable vectors): sample 0 alpha1, beta1, alpha2, beta2, then sample 1, ... [rad] (type:float)
+
+        """
+        return MAVLink_tandem_truth_samples_message(time_usec, period_us, count, payload_pos, cable_angles)
+
+    def tandem_truth_samples_send(self, time_usec: int, period_us: int, count: int, payload_pos: Sequence[float], cable_angles: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        Simulator truth between controller ticks, for metrics (RMSE, bound
+        violations) that do not depend on the 5 Hz tick sampling: up
+        to 8 samples at a fixed period, payload position and cable
+        angles, INTERNAL world frame (z up). Published in both clocks;
+        a tick's samples may span several messages (consecutive
+        time_usec). Payload: 237 bytes.
+
+        time_usec                 : Simulation time of sample 0. [us] (type:uint64_t)
+        period_us                 : Time between consecutive samples. [us] (type:uint32_t)
+        count                     : Samples used (0..8); entries past count are zero. (type:uint8_t)
+        payload_pos               : Payload position of each sample, world z-up frame: sample 0 x, y, z, then sample 1, ... [m] (type:float)
+        cable_angles              : Cable angles of each sample (paper eq. 1, from the cable vectors): sample 0 alpha1, beta1, alpha2, beta2, then sample 1, ... [rad] (type:float)
+
+        """
+        self.send(self.tandem_truth_samples_encode(time_usec, period_us, count, payload_pos, cable_angles), force_mavlink1=force_mavlink1)
+
+    def tandem_plant_encode(self, time_usec: int, quad_mass: Sequence[float], payload_mass: float, inertia: Sequence[float], cable_length: float, thrust_coefficient: float, horizontal_coefficient: float, arm_length: float, gravity: float, motor_time_constant: float, wind_payload: Sequence[float], wind_quad: Sequence[float], gust_std: float, gust_time_constant: float, gust_seed: int, physics_rate: int) -> MAVLink_tandem_plant_message:
+        """
+        The vehicle and disturbances the simulator integrates (vehicle.toml
+        scaled by sim.toml [plant], and sim.toml's physics and
+        disturbances), which may differ from the flight controller's
+        model. Published once at start and on MAV_CMD_REQUEST_MESSAGE
+        (param1 = 52521). World frame z up.
+
+        time_usec                 : Simulation time of the announcement. [us] (type:uint64_t)
+        quad_mass                 : Mass of quad 1, quad 2. [kg] (type:float)
+        payload_mass              : Payload mass. [kg] (type:float)
+        inertia                   : Quad inertia about body x, y, z (both quads). [kg m^2] (type:float)
+        cable_length              : Cable length (both cables). [m] (type:float)
+        thrust_coefficient        : k_F: rotor thrust = k_F w^2. [N/(rad/s)^2] (type:float)
+        horizontal_coefficient        : k_M: in-plane rotor force k_M w^2 (yaw moment). [N/(rad/s)^2] (type:float)
+        arm_length                : Hub to rotor centre. [m] (type:float)
+        gravity                   : Gravitational acceleration, along -z. [m/s^2] (type:float)
+        motor_time_constant        : First-order rotor-speed lag (0 = none). [s] (type:float)
+        wind_payload              : Constant wind force on the payload, world frame. [N] (type:float)
+        wind_quad                 : Constant wind force on each quad, world frame. [N] (type:float)
+        gust_std                  : Stationary standard deviation of the Gauss-Markov gust force per axis and body (0 = off). [N] (type:float)
+        gust_time_constant        : Gust correlation time. [s] (type:float)
+        gust_seed                 : Seed of the gust sequence (dimensionless). (type:uint32_t)
+        physics_rate              : Fixed RK4 step rate. [Hz] (type:uint16_t)
+
+        """
+        return MAVLink_tandem_plant_message(time_usec, quad_mass, payload_mass, inertia, cable_length, thrust_coefficient, horizontal_coefficient, arm_length, gravity, motor_time_constant, wind_payload, wind_quad, gust_std, gust_time_constant, gust_seed, physics_rate)
+
+    def tandem_plant_send(self, time_usec: int, quad_mass: Sequence[float], payload_mass: float, inertia: Sequence[float], cable_length: float, thrust_coefficient: float, horizontal_coefficient: float, arm_length: float, gravity: float, motor_time_constant: float, wind_payload: Sequence[float], wind_quad: Sequence[float], gust_std: float, gust_time_constant: float, gust_seed: int, physics_rate: int, force_mavlink1: bool = False) -> None:
+        """
+        The vehicle and disturbances the simulator integrates (vehicle.toml
+        scaled by sim.toml [plant], and sim.toml's physics and
+        disturbances), which may differ from the flight controller's
+        model. Published once at start and on MAV_CMD_REQUEST_MESSAGE
+        (param1 = 52521). World frame z up.
+
+        time_usec                 : Simulation time of the announcement. [us] (type:uint64_t)
+        quad_mass                 : Mass of quad 1, quad 2. [kg] (type:float)
+        payload_mass              : Payload mass. [kg] (type:float)
+        inertia                   : Quad inertia about body x, y, z (both quads). [kg m^2] (type:float)
+        cable_length              : Cable length (both cables). [m] (type:float)
+        thrust_coefficient        : k_F: rotor thrust = k_F w^2. [N/(rad/s)^2] (type:float)
+        horizontal_coefficient        : k_M: in-plane rotor force k_M w^2 (yaw moment). [N/(rad/s)^2] (type:float)
+        arm_length                : Hub to rotor centre. [m] (type:float)
+        gravity                   : Gravitational acceleration, along -z. [m/s^2] (type:float)
+        motor_time_constant        : First-order rotor-speed lag (0 = none). [s] (type:float)
+        wind_payload              : Constant wind force on the payload, world frame. [N] (type:float)
+        wind_quad                 : Constant wind force on each quad, world frame. [N] (type:float)
+        gust_std                  : Stationary standard deviation of the Gauss-Markov gust force per axis and body (0 = off). [N] (type:float)
+        gust_time_constant        : Gust correlation time. [s] (type:float)
+        gust_seed                 : Seed of the gust sequence (dimensionless). (type:uint32_t)
+        physics_rate              : Fixed RK4 step rate. [Hz] (type:uint16_t)
+
+        """
+        self.send(self.tandem_plant_encode(time_usec, quad_mass, payload_mass, inertia, cable_length, thrust_coefficient, horizontal_coefficient, arm_length, gravity, motor_time_constant, wind_payload, wind_quad, gust_std, gust_time_constant, gust_seed, physics_rate), force_mavlink1=force_mavlink1)
 
     def tandem_bus_drops_encode(self, time_usec: int, count: int, reason: bytes, key: bytes) -> MAVLink_tandem_bus_drops_message:
         """
