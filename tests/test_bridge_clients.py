@@ -113,11 +113,18 @@ class Client:
         self.send(self.M.MAVLink_command_long_message(1, 1, command, 0, *params))
         return self.recv("COMMAND_ACK", timeout, lambda a: a.command == command)
 
+    def drain(self) -> None:
+        """Drop what the socket has queued, so the next message read is a fresh one."""
+        while self.m.recv_match(blocking=False) is not None:
+            pass
+
     def position(self):
+        self.drain()
         m = self.recv("LOCAL_POSITION_NED", 2.0)
         return None if m is None else np.array([m.x, m.y, m.z])
 
     def mode(self) -> str:
+        self.drain()
         hb = self.recv("HEARTBEAT", 3.0, lambda h: h.get_srcComponent() == 1)
         return self.mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
 
@@ -247,6 +254,46 @@ def test_pymavlink_session(stack):
         time.sleep(2.0)
         b = c.position()
         assert float(np.linalg.norm(b - a)) < 0.2
+
+        # offboard: a 10 Hz stream of one target is one go-to; the stream stopping is HOLD
+        here = c.position()
+        target = here + np.array([-0.2, 0.0, 0.0])
+        mask = 0b110111111000  # position only
+
+        def setpoint():
+            c.send(M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, *target, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+
+        def gotos():
+            return [
+                t.text for t in stack.tap.of("STATUSTEXT") if str(t.text).startswith("fc: GOTO [")
+            ]
+
+        before = len(gotos())
+        for _ in range(3):
+            setpoint()
+            time.sleep(0.1)
+        ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED, ack
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 4.0:
+            setpoint()
+            time.sleep(0.1)
+        assert c.mode() == "OFFBOARD"
+        assert float(np.linalg.norm(c.position() - here)) > 0.1
+        assert len(gotos()) - before == 1, gotos()  # the repeated target did not restart the move
+        lost = c.recv("STATUSTEXT", 3.0, lambda t: "offboard setpoints lost" in t.text)
+        assert lost is not None  # 1 s without setpoints: back to AUTO.LOITER
+        assert c.mode() == "LOITER"
+
+        # SET_MESSAGE_INTERVAL: HOME_POSITION (default 0.2 Hz) at 5 Hz
+        ack = c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HOME_POSITION, 200000)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        t0, homes = time.monotonic(), 0
+        while time.monotonic() - t0 < 2.0:
+            homes += c.recv("HOME_POSITION", 0.5) is not None
+        assert homes >= 6
+        c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HOME_POSITION, 0)  # default
 
         # COMMAND_INT is answered; an unknown command is UNSUPPORTED, never silent
         c.send(
