@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flight.horizon import PAYLOAD_POSITION, Sample, reference_horizon
+from flight.horizon import Sample, reference_horizon
 from flight.lqr import LqrController
-from flight.model import PaperModel
+from flight.model import X_INDEX, X_PAYLOAD_POS, PaperModel
 from flight.mpc import ControlResult, MpcController
 
 TILT_MAX_RAD = math.radians(80.0)
@@ -24,8 +24,8 @@ BETA_ABS_MAX_RAD = math.radians(85.0)
 DIVERGENCE_REASONS = ("non-finite state", "tilt > 80 deg", "|beta| > 85 deg")
 
 # Paper state indices: cable angles (alpha1, beta1, alpha2, beta2), Euler angles per quad.
-CABLE_ANGLES = np.array([6, 8, 16, 18])
-EULER = np.array([[10, 12, 14], [20, 22, 24]])
+CABLE_ANGLES = np.array([X_INDEX[n] for n in ("alpha1", "beta1", "alpha2", "beta2")])
+EULER = np.array([[X_INDEX[f"{a}{k}"] for a in ("phi", "theta", "psi")] for k in (1, 2)])
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class FlightLog:
     @property
     def payload_position(self) -> np.ndarray:
         """(K, 3) payload position, m, world frame."""
-        return self.states[:, PAYLOAD_POSITION]
+        return self.states[:, X_PAYLOAD_POS]
 
     @property
     def cable_angles(self) -> np.ndarray:

@@ -39,7 +39,9 @@ class PlantParameters:
 
     def as_dict(self) -> dict:
         """JSON-ready {field: value} (tuples as lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
 
 
 @dataclass(frozen=True)

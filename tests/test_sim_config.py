@@ -93,3 +93,70 @@ def test_missing_table_names_it(tmp_path):
 def test_missing_file_names_it(tmp_path):
     with pytest.raises(ConfigError, match=r"sim\.toml: file not found"):
         load_sim_config(tmp_path)
+
+
+def test_plant_defaults_to_the_controller_model():
+    from common.vehicle import load_vehicle
+
+    cfg = load_sim_config()
+    assert cfg.plant.nominal
+    v = load_vehicle()
+    p = cfg.plant.parameters(v)
+    assert p.quad_mass == (v.quad_mass, v.quad_mass) and p.payload_mass == v.payload_mass
+    assert p.inertia == (v.inertia_xx, v.inertia_yy, v.inertia_zz)
+
+
+def test_plant_factors_scale_the_vehicle(tmp_path):
+    from common.vehicle import load_vehicle
+
+    text = (
+        SOURCE.replace("quad_mass = [1.0, 1.0]", "quad_mass = [0.9, 1.1]")
+        .replace("quad_inertia = [1.0, 1.0, 1.0]", "quad_inertia = [0.8, 1.2, 1.0]")
+        .replace("payload_mass = 1.0", "payload_mass = 1.3")
+    )
+    (tmp_path / "sim.toml").write_text(text)
+    v = load_vehicle()
+    p = load_sim_config(tmp_path).plant.parameters(v)
+    assert p.quad_mass == pytest.approx((0.9 * v.quad_mass, 1.1 * v.quad_mass))
+    assert p.inertia == pytest.approx((0.8 * v.inertia_xx, 1.2 * v.inertia_yy, v.inertia_zz))
+    assert p.payload_mass == pytest.approx(1.3 * v.payload_mass)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "pattern"),
+    [
+        ("payload_mass = 1.0", "payload_mass = 0.0", r"plant\.payload_mass: 0\.0 out of range"),
+        ("payload_mass = 1.0", "payload_mass = -1.2", r"plant\.payload_mass: -1\.2 out of range"),
+        ("payload_mass = 1.0", "payload_mass = nan", r"plant\.payload_mass: must be finite"),
+        ("quad_mass = [1.0, 1.0]", "quad_mass = [1.0]", r"plant\.quad_mass: expected 2 elements"),
+        ("quad_mass = [1.0, 1.0]", "quad_mass = [1.0, -0.5]", r"plant\.quad_mass\[1\]: -0\.5 out"),
+        (
+            "quad_inertia = [1.0, 1.0, 1.0]",
+            "quad_inertia = [1.0, 1.0]",
+            r"plant\.quad_inertia: expected 3 elements",
+        ),
+        (
+            "quad_inertia = [1.0, 1.0, 1.0]",
+            "quad_inertia = [1.0, nan, 1.0]",
+            r"plant\.quad_inertia\[1\]: must be finite",
+        ),
+        ("cable_length = 1.0", "cable_length = 0", r"plant\.cable_length: 0\.0 out of range"),
+        (
+            "thrust_coefficient = 1.0",
+            "thrust_coefficient = -1.0",
+            r"plant\.thrust_coefficient: -1\.0 out of range",
+        ),
+        (
+            "moment_coefficient = 1.0",
+            "moment_coefficient = inf",
+            r"plant\.moment_coefficient: must be finite",
+        ),
+        ("cable_length = 1.0", "cable_lenght = 1.0", r"plant\.cable_lenght: unknown key"),
+    ],
+)
+def test_bad_plant_values_name_file_and_key(tmp_path, old, new, pattern):
+    assert old in SOURCE.split("[physics]")[0]
+    head, tail = SOURCE.split("[physics]", 1)
+    (tmp_path / "sim.toml").write_text(head.replace(old, new, 1) + "[physics]" + tail)
+    with pytest.raises(ConfigError, match=r"sim\.toml: " + pattern):
+        load_sim_config(tmp_path)
