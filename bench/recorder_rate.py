@@ -1,7 +1,8 @@
-"""Recorder cost: log N controller ticks (state + status + actuator command each) to a file,
-then read the file back with the report's reader. No bus: this is the writer's own cost.
+"""Recorder cost: log N controller ticks (state + status + actuator command each) to a file in
+the writer's batches (``--batch`` ticks per batch = one ``send_columns`` per entity), then
+read the file back with the report's reader. No bus: this is the writer's own cost.
 
-    python bench/recorder_rate.py [--ticks 1500]
+    python bench/recorder_rate.py [--ticks 1500] [--batch 10]
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def main() -> None:
     p.add_argument(
         "--ticks", type=int, default=1500, help="controller ticks (default 1500 = 300 s)"
     )
+    p.add_argument("--batch", type=int, default=10, help="ticks per writer batch (default 10)")
     args = p.parse_args()
     cfg_dir = default_config_dir()
     static = {
@@ -84,12 +86,14 @@ def main() -> None:
         log = FlightLog(path, None, static, load_recorder_config(cfg_dir))
         t0 = time.perf_counter()
         seq = 0
-        for batch in batches:
-            for msg in batch:
+        for k, tick in enumerate(batches):
+            for msg in tick:
                 log.log(msg, seq, time.time())
                 seq += 1
+            if (k + 1) % args.batch == 0:
+                log.flush()
         t_log = time.perf_counter() - t0
-        log.close()
+        log.close("closed")
         t_close = time.perf_counter() - t0 - t_log
         size = path.stat().st_size
         t1 = time.perf_counter()

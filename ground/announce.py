@@ -1,7 +1,8 @@
 """The flight announcement between the ground and the recorder (STATUSTEXT, no rerun import).
 
 Before starting a flight the ground sends ``FLIGHT <trajectory> <controller> <duration_s>
-<blend_s>``; the recorder opens that flight's file and answers ``RECORDING <path>``.
+<blend_s>``; the recorder opens that flight's file and answers ``RECORDING <path>``, and says
+``RECORDED <path>`` when the file is closed (complete, merged from its segments).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from messages import keys
 
 ANNOUNCE_PREFIX = "FLIGHT "
 RECORDING_PREFIX = "RECORDING "
+RECORDED_PREFIX = "RECORDED "
 REPLY_TIMEOUT_S = 2.0  # the ground waits this long for the recorder to name its file
 
 
@@ -47,3 +49,15 @@ def recording_path_from_text(compid: int, text: str) -> str | None:
     if compid != keys.RECORDER.compid or not text.startswith(RECORDING_PREFIX):
         return None
     return text[len(RECORDING_PREFIX) :]
+
+
+def recorded_text(path: str) -> str:
+    """The recorder's word that ``path`` is closed and complete."""
+    return f"{RECORDED_PREFIX}{path}"
+
+
+def recorded_path_from_text(compid: int, text: str) -> str | None:
+    """The file named in a ``RECORDED <path>`` STATUSTEXT from the recorder, else None."""
+    if compid != keys.RECORDER.compid or not text.startswith(RECORDED_PREFIX):
+        return None
+    return text[len(RECORDED_PREFIX) :]

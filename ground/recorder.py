@@ -4,55 +4,82 @@ Files, one per flight: the ground announces each flight with a STATUSTEXT
 ``FLIGHT <trajectory> <controller> <duration_s> <blend_s>``
 before starting it (:mod:`ground.announce`). The recorder then closes its current file, opens
 ``<out>/<UTC timestamp>-<trajectory>-<controller>.rrd`` and answers with a STATUSTEXT
-``RECORDING <path>`` (the ``recording`` field of ``fly``'s summary). Messages heard before
-the first announcement are held and go into the first flight's file (or into
-``<timestamp>-idle.rrd`` at exit if no flight came); messages after a flight stay in its
-file until the next announcement. ``--name NAME``: one file ``<out>/NAME.rrd``, no rotation.
+``RECORDING <path>`` (the ``recording`` field of ``fly``'s summary). The file is closed
+``flight_tail_s`` after the mission ends (the fc leaves MISSION or the simulator diverges),
+at the next announcement or when the recorder stops, whichever comes first, and the
+recorder says ``RECORDED <path>``. Messages heard while no flight file is open are held
+(at most ``hold_max_messages``) and go into the next flight's file, or into
+``<timestamp>-idle.rrd`` when the hold is full or at exit. ``--name NAME``: one file
+``<out>/NAME.rrd`` for the whole session, no rotation.
+
+Never losing a flight: a file is written as segments of ``segment_s`` in
+``<file>.segments/`` (each a complete .rrd with its footer once the next one starts) and
+merged into ``<file>`` when it closes. After a kill -9 the closed segments verify and the open
+one is readable up to its last flush; the next recorder start merges what it finds into
+``<file>`` with ``static/recording`` ``end = "recovered"`` (a cut recording), and says
+``RECOVERED <path>``. A file that cannot be written makes the recorder unhealthy: a CRITICAL
+STATUSTEXT, no more heartbeats, exit 4.
 
 Every message is logged raw under ``bus/<sysid>/<compid>/<NAME>`` (AnyValues, one row per
 message; timeline ``msg_seq`` = arrival order, ``sim_time`` = simulator time, ``wall_time``):
 that is what ``report`` reads back. Views for people: ``world/...`` (3D scene), ``plots/...``
-(time series), ``log`` (text). Static data under ``static/``. Count in = count logged is
-reported at exit (log line on stderr and a STATUSTEXT).
+(time series), ``log`` (text). Static data under ``static/``. The writer takes the messages
+in batches (``batch_s``) and sends each entity's rows of a batch as columns
+(``send_columns``), so its cost per message is small and flat. The bus callback only puts
+messages on a bounded queue (``queue_max_messages``; overflow is counted, never unbounded
+memory). Count in = count logged + dropped is reported at exit (log line on stderr and a
+STATUSTEXT); drops (bus and recorder) are also published as TANDEM_BUS_DROPS.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import fcntl
 import logging
+import os
 import queue
+import shutil
 import signal
 import sys
 import threading
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+from rerun.chunk import RrdReader
 
 from common.bounds import StateBounds
 from common.config import load_config, param
 from common.vehicle import VehicleParams
-from ground.announce import parse_announcement, recording_text
+from ground.announce import parse_announcement, recorded_text, recording_text
 from ground.blueprint import default_blueprint
+from ground.rrd_reader import SEGMENTS_SUFFIX
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
-from messages.state import cable_angles, euler_zyx, sim_state_arrays
+from messages.state import cable_angles, euler_zyx
 from messages.statustext import StatustextAssembler, statustext_messages
 
 LOG = logging.getLogger("tandem.recorder")
 APP_ID = "tandem"
-IDLE_BUFFER_MAX = 100_000  # messages held before the first announcement, then an idle file
+EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_WRITE_ERROR = 0, 1, 4
 TAUT_COLOR, SLACK_COLOR = (40, 200, 80), (230, 50, 50)
 SEVERITY_LEVELS = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN"}
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
 CONTROLLER_NAMES = {mav.TANDEM_CONTROLLER_MPC: "mpc", mav.TANDEM_CONTROLLER_LQR: "lqr"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
+NODE_NAMES = {1: "fc", 25: "sim", 190: "gcs", 191: "rec"}
+RECORDER_DROP_REASONS = ("backlog_full", "stop_deadline")  # the recorder's own, beside the bus's
+
+
+class RecorderWriteError(RuntimeError):
+    """A recording file could not be written (the recorder stops: unhealthy, exit 4)."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +91,13 @@ class RecorderConfig:
     thrust_arrow_m_per_n: float = param(units="m/N", gt=0, doc="thrust arrow length per newton")
     quad_box_height_m: float = param(units="m", gt=0, doc="height of each quad's box")
     heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="recorder HEARTBEAT rate")
+    batch_s: float = param(units="s", gt=0, le=1.0, doc="writer batch window")
+    segment_s: float = param(units="s", gt=0, le=10.0, doc="segment length (lost at a kill -9)")
+    queue_max_messages: int = param(units="messages", ge=100, doc="bounded writer queue")
+    hold_max_messages: int = param(units="messages", ge=100, doc="held between flight files")
+    flight_tail_s: float = param(units="s", ge=0, doc="written after the mission ends")
+    stop_drain_s: float = param(units="s", gt=0, doc="SIGTERM: drain at most this long")
+    drops_period_s: float = param(units="s", gt=0, doc="TANDEM_BUS_DROPS at most this often")
 
 
 def load_recorder_config(config_dir: str | Path) -> RecorderConfig:
@@ -75,10 +109,14 @@ def raw_entity(sysid: int, compid: int, name: str) -> str:
     return f"bus/{sysid}/{compid}/{name}"
 
 
+def segment_dir(path: Path) -> Path:
+    """Where the segments of file ``path`` are written until it closes."""
+    return path.with_name(path.name + SEGMENTS_SUFFIX)
+
+
 def _raw_values(msg) -> dict:
-    """AnyValues of a message: ``<NAME>.<field>`` (a component name has one type per recording)."""
+    """Field values of a message: numpy scalars, (k,) arrays or str."""
     out = {}
-    prefix = msg.get_type()
     for name in msg.get_fieldnames():
         value = getattr(msg, name)
         if isinstance(value, bytes):
@@ -89,7 +127,7 @@ def _raw_values(msg) -> dict:
             value = np.float64(value)
         elif isinstance(value, int):
             value = np.int64(value)
-        out[f"{prefix}.{name}"] = value
+        out[name] = value
     return out
 
 
@@ -97,178 +135,414 @@ def _prefixed(prefix: str, values: dict) -> dict:
     return {f"{prefix}.{k}": v for k, v in values.items()}
 
 
+# ------------------------------------------------------------------------ batches
+def time_columns(seq, wall_s, sim_us=None) -> list:
+    """Index columns of a batch's rows: ``msg_seq``, ``wall_time`` and (if given) ``sim_time``."""
+    cols = [
+        rr.TimeColumn("msg_seq", sequence=np.asarray(seq, np.int64)),
+        rr.TimeColumn("wall_time", timestamp=np.asarray(wall_s, np.float64)),
+    ]
+    if sim_us is not None:
+        us = np.asarray(sim_us, np.int64).astype("timedelta64[us]")
+        cols.append(rr.TimeColumn("sim_time", duration=us))
+    return cols
+
+
+def raw_columns(msgs: list) -> list:
+    """AnyValues columns ``<NAME>.<field>`` of messages of one kind, one row per message.
+
+    Strings for char arrays, float64 / int64 otherwise; array fields (fixed length k) are
+    partitioned k values per row.
+    """
+    prefix = msgs[0].get_type()
+    n = len(msgs)
+    scalar, by_len = {}, collections.defaultdict(dict)
+    for name in msgs[0].get_fieldnames():
+        values = [getattr(m, name) for m in msgs]
+        first = values[0]
+        key = f"{prefix}.{name}"
+        if isinstance(first, bytes | str):
+            scalar[key] = [
+                (v.split(b"\0", 1)[0].decode("utf-8", "replace") if isinstance(v, bytes) else v)
+                for v in values
+            ]
+        elif isinstance(first, list | tuple):
+            dtype = np.float64 if isinstance(first[0], float) else np.int64
+            by_len[len(first)][key] = np.asarray(values, dtype).ravel()
+        else:
+            scalar[key] = np.asarray(values, np.float64 if isinstance(first, float) else np.int64)
+    cols = list(rr.AnyValues.columns(**scalar)) if scalar else []
+    for k, arrays in by_len.items():
+        cols += list(rr.AnyValues.columns(**arrays).partition([k] * n))
+    return cols
+
+
+@dataclass
+class _Group:
+    """One batch's messages of one kind from one sender, with their times."""
+
+    msgs: list = field(default_factory=list)
+    seq: list = field(default_factory=list)
+    wall: list = field(default_factory=list)
+    sim_us: list = field(default_factory=list)  # None before any simulator time was heard
+
+    def add(self, msg, t: tuple) -> None:
+        self.msgs.append(msg)
+        self.seq.append(t[0])
+        self.wall.append(t[1])
+        self.sim_us.append(t[2])
+
+    def parts(self):
+        """(sub-group, has simulator time) for the rows with and without a simulator time."""
+        if all(us is not None for us in self.sim_us):
+            yield self, True
+            return
+        for timed in (True, False):
+            sub = _Group()
+            for i, us in enumerate(self.sim_us):
+                if (us is not None) == timed:
+                    sub.add(self.msgs[i], (self.seq[i], self.wall[i], us))
+            if sub.msgs:
+                yield sub, timed
+
+    def index(self, timed: bool, rows=None) -> list:
+        pick = (lambda v: v) if rows is None else (lambda v: [v[i] for i in rows])
+        return time_columns(pick(self.seq), pick(self.wall), pick(self.sim_us) if timed else None)
+
+
+# ---------------------------------------------------------------------- the file
+def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None = None) -> int:
+    """Merge the segments in ``seg_dir`` into ``path`` (atomically), remove them; messages kept.
+
+    ``end`` goes into ``static/recording`` (``closed``, ``recorder_stop``, ``recovered``...).
+    A segment without its footer (the one open at a kill -9) is read up to its last flush.
+    """
+    tmp = path.with_name(path.name + ".tmp")
+    out = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
+    try:
+        out.set_sinks(rr.FileSink(str(tmp)), default_blueprint=default_blueprint())
+    except RuntimeError as exc:
+        raise RecorderWriteError(f"cannot write {tmp}: {exc}") from None
+    out.send_recording_name(path.stem)
+    segments = sorted(seg_dir.glob("*.rrd"))
+    unreadable = 0
+    for seg in segments:
+        if seg.stat().st_size == 0:
+            continue
+        try:
+            for chunk in RrdReader(seg).stream():
+                if not chunk.entity_path.startswith("/__properties"):
+                    out.send_chunks(chunk)
+        except (RuntimeError, OSError, ValueError) as exc:  # a torn tail after a kill -9
+            if "No recording store" not in str(exc):  # (a segment that got no rows)
+                unreadable += 1
+                LOG.warning("segment %s read up to an error: %s", seg, exc)
+    marker = {"end": end, "segments": len(segments), "torn_segments": unreadable}
+    out.log("static/recording", rr.AnyValues(**_prefixed("recording", marker)), static=True)
+    out.flush()
+    out.disconnect()
+    if not tmp.exists() or tmp.stat().st_size == 0:
+        raise RecorderWriteError(f"{tmp} was not written")
+    os.replace(tmp, path)
+    shutil.rmtree(seg_dir, ignore_errors=True)
+    return len(segments)
+
+
+def recover_segments(out_dir: Path) -> list[Path]:
+    """Merge segment folders left by a recorder that died (not held by a live one); files."""
+    recovered = []
+    for seg_dir in sorted(out_dir.glob("*" + SEGMENTS_SUFFIX)):
+        lock_path = seg_dir / "lock"
+        try:
+            lock = open(lock_path, "a")  # noqa: SIM115 (closed below)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # a live recorder writes there
+            lock.close()
+            continue
+        path = seg_dir.with_name(seg_dir.name.removesuffix(SEGMENTS_SUFFIX))
+        try:
+            merge_segments(seg_dir, path, "recovered")
+            recovered.append(path)
+        finally:
+            lock.close()
+    return recovered
+
+
+class SegmentedFile:
+    """One .rrd written as segments (``segment_s`` each) and merged when it closes."""
+
+    def __init__(self, path: Path, rec: rr.RecordingStream, segment_s: float):
+        self.path = path
+        self.dir = segment_dir(path)
+        self.rec = rec
+        self.segment_s = segment_s
+        try:
+            self.dir.mkdir(parents=True, exist_ok=False)
+            self._lock = open(self.dir / "lock", "w")  # noqa: SIM115 (closed in close)
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            raise RecorderWriteError(f"cannot write {self.dir}: {exc}") from None
+        self.index = 0
+        self._sink()
+
+    def _segment(self, i: int) -> Path:
+        return self.dir / f"{i:06d}.rrd"
+
+    def _sink(self) -> None:
+        self.opened = time.monotonic()
+        try:
+            self.rec.set_sinks(rr.FileSink(str(self._segment(self.index))))
+        except RuntimeError as exc:
+            raise RecorderWriteError(f"cannot write {self._segment(self.index)}: {exc}") from None
+
+    def tick(self) -> None:
+        """Flush what was sent; start the next segment when this one is ``segment_s`` old."""
+        if time.monotonic() - self.opened < self.segment_s:
+            self.rec.flush(timeout_sec=5.0)
+            return
+        self.index += 1
+        self._sink()  # closes the previous segment with its footer
+        done = self._segment(self.index - 1)
+        if not done.exists() or done.stat().st_size == 0:
+            raise RecorderWriteError(f"segment {done} was not written")
+
+    def close(self, end: str) -> Path:
+        self.rec.flush(timeout_sec=5.0)
+        self.rec.disconnect()
+        try:
+            merge_segments(self.dir, self.path, end, str(self.rec.get_recording_id()))
+        except OSError as exc:
+            raise RecorderWriteError(f"cannot write {self.path}: {exc}") from None
+        finally:
+            self._lock.close()
+        return self.path
+
+
 # ---------------------------------------------------------------------------- the log
 class FlightLog:
-    """One Rerun recording (file and/or viewer) and the mapping of messages onto entities."""
+    """One Rerun recording (file and/or viewer) and the mapping of messages onto entities.
 
-    def __init__(self, path: Path | None, connect_url: str | None, static: dict, cfg):
+    :meth:`log` adds a message's rows to the current batch; :meth:`flush` sends the batch.
+    """
+
+    def __init__(
+        self, path: Path | None, connect_url: str | None, static: dict, cfg, segment_s=None
+    ):
         self.path = path
         self.cfg = cfg
         self.vehicle: VehicleParams = static["vehicle"]
         self.bounds: StateBounds = static["bounds"]
-        self.rec = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()))
-        sinks = []
+        recording_id = str(uuid.uuid4())
+        self.streams: list[rr.RecordingStream] = []
+        self.file: SegmentedFile | None = None
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
+            rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
+            self.file = SegmentedFile(path, rec, segment_s or cfg.segment_s)
+            self.streams.append(rec)
         if connect_url:
-            sinks.append(rr.GrpcSink(connect_url))
-        self.rec.set_sinks(*sinks, default_blueprint=default_blueprint())
-        if path is not None:
-            self.rec.send_recording_name(path.stem)
+            viewer = rr.RecordingStream(APP_ID, recording_id=recording_id)
+            viewer.set_sinks(rr.GrpcSink(connect_url), default_blueprint=default_blueprint())
+            if path is not None:
+                viewer.send_recording_name(path.stem)
+            self.streams.append(viewer)
+        self._groups: dict[str, _Group] = {}  # this batch's messages per raw entity
+        self._texts: list = []  # this batch's text log lines: (t, text, level)
+        self._extra: list = []  # (entity, t, archetype) rows outside the views (mission path)
         self._trail: deque = deque(maxlen=cfg.trail_points)
+        self._sim_us = None  # the last simulator time heard (sim_time of untimed messages)
         self._mode = self._sim_status = self._controller = None
         self._mission_count = 0
         self._mission: dict[int, np.ndarray] = {}
         self._log_static(static)
 
+    def _static(self, entity: str, archetype) -> None:
+        for rec in self.streams:
+            rec.log(entity, archetype, static=True)
+
     def _log_static(self, static: dict) -> None:
-        rec, v, b = self.rec, self.vehicle, self.bounds
-        rec.log(
-            "static/vehicle",
-            rr.AnyValues(**_prefixed("vehicle", dataclasses.asdict(v))),
-            static=True,
-        )
-        rec.log(
-            "static/bounds", rr.AnyValues(**_prefixed("bounds", dataclasses.asdict(b))), static=True
-        )
+        v, b = self.vehicle, self.bounds
+        self._static("static/vehicle", rr.AnyValues(**_prefixed("vehicle", dataclasses.asdict(v))))
+        self._static("static/bounds", rr.AnyValues(**_prefixed("bounds", dataclasses.asdict(b))))
         for name, text in static["config_files"].items():
-            rec.log(f"static/config/{name}", rr.TextDocument(text), static=True)
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+            self._static(f"static/config/{name}", rr.TextDocument(text))
+        self._static("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP)
         half = (v.arm_length, v.arm_length, self.cfg.quad_box_height_m / 2)
         for i, color in ((1, (60, 120, 230)), (2, (230, 140, 40))):
-            rec.log(
+            self._static(
                 f"world/quad{i}/body",
                 rr.Boxes3D(half_sizes=[half], colors=[color], fill_mode="solid"),
-                static=True,
             )
+        self._static(
+            "world/payload",
+            rr.Points3D.from_fields(radii=[0.04], colors=[(240, 240, 240)]),
+        )
+        self._static("world/payload_trail", rr.LineStrips3D.from_fields(radii=[0.005]))
+        for i in (1, 2):
+            self._static(f"world/cable{i}", rr.LineStrips3D.from_fields(radii=[0.006]))
+        self._static(
+            "world/reference_point", rr.Points3D.from_fields(radii=[0.03], colors=[(255, 0, 255)])
+        )
+        self._static(
+            "world/prediction",
+            rr.LineStrips3D.from_fields(radii=[0.008], colors=[(255, 220, 0)]),
+        )
         rotors = [f"q{q} rotor {r}" for q in (1, 2) for r in range(1, 5)]
         for q in (1, 2):
-            rec.log(
-                f"plots/rotors/quad{q}",
-                rr.SeriesLines(names=rotors[4 * q - 4 : 4 * q]),
-                static=True,
-            )
+            self._static(f"plots/rotors/quad{q}", rr.SeriesLines(names=rotors[4 * q - 4 : 4 * q]))
         limits = rr.SeriesLines(names=["min", "max"], colors=[(200, 0, 0), (200, 0, 0)])
         for path in ("plots/rotors/quad1_limits", "plots/rotors/quad2_limits"):
-            rec.log(path, limits, static=True)
-        rec.log("plots/alpha/bounds", limits, static=True)
-        rec.log(
-            "plots/beta/bounds", rr.SeriesLines(names=["-max", "-min", "min", "max"]), static=True
-        )
-        rec.log("plots/alpha/cables", rr.SeriesLines(names=["alpha 1", "alpha 2"]), static=True)
-        rec.log("plots/beta/cables", rr.SeriesLines(names=["beta 1", "beta 2"]), static=True)
-        rec.log("plots/tension", rr.SeriesLines(names=["cable 1", "cable 2"]), static=True)
+            self._static(path, limits)
+        self._static("plots/alpha/bounds", limits)
+        self._static("plots/beta/bounds", rr.SeriesLines(names=["-max", "-min", "min", "max"]))
+        self._static("plots/alpha/cables", rr.SeriesLines(names=["alpha 1", "alpha 2"]))
+        self._static("plots/beta/cables", rr.SeriesLines(names=["beta 1", "beta 2"]))
+        self._static("plots/tension", rr.SeriesLines(names=["cable 1", "cable 2"]))
         for q in (1, 2):
-            rec.log(
-                f"plots/euler/quad{q}", rr.SeriesLines(names=["phi", "theta", "psi"]), static=True
-            )
-        rec.log(
-            "plots/payload/x/bound",
-            rr.SeriesLines(names=["x min"], colors=[(200, 0, 0)]),
-            static=True,
-        )
+            self._static(f"plots/euler/quad{q}", rr.SeriesLines(names=["phi", "theta", "psi"]))
+        self._static("plots/payload/x/bound", rr.SeriesLines(names=["x min"], colors=[(200, 0, 0)]))
 
     # -------------------------------------------------------------- per message
     def log(self, msg, seq: int, wall_s: float) -> None:
-        rec = self.rec
+        """Add one message to the batch (sent by :meth:`flush`)."""
         name = msg.get_type()
-        rec.set_time("msg_seq", sequence=seq)
-        rec.set_time("wall_time", timestamp=wall_s)
         if hasattr(msg, "time_usec") and name != "HEARTBEAT":
-            rec.set_time("sim_time", duration=np.timedelta64(int(msg.time_usec), "us"))
-        sender = (msg.get_srcSystem(), msg.get_srcComponent())
-        rec.log(raw_entity(*sender, name), rr.AnyValues(**_raw_values(msg)))
-        if name == "TANDEM_SIM_STATE":
-            self._state(msg)
-        elif name == "TANDEM_CONTROLLER_STATUS":
-            self._status(msg)
+            self._sim_us = int(msg.time_usec)
+        t = (seq, wall_s, self._sim_us)
+        entity = raw_entity(msg.get_srcSystem(), msg.get_srcComponent(), name)
+        group = self._groups.get(entity)
+        if group is None:
+            group = self._groups[entity] = _Group()
+        group.add(msg, t)
+        if name == "TANDEM_SIM_STATE" and msg.sim_status != self._sim_status:
+            self._sim_status = msg.sim_status
+            status = SIM_STATUS_NAMES.get(msg.sim_status, msg.sim_status)
+            self._text(f"sim status {status}", 6, "rec", t)
+        elif name == "TANDEM_CONTROLLER_STATUS" and (
+            msg.mode != self._mode or msg.controller != self._controller
+        ):
+            self._mode, self._controller = msg.mode, msg.controller
+            ctrl = CONTROLLER_NAMES.get(msg.controller, msg.controller)
+            self._text(f"mode {MODE_NAMES.get(msg.mode, msg.mode)}, controller {ctrl}", 6, "fc", t)
         elif name == "MISSION_COUNT":
             self._mission_count, self._mission = msg.count, {}
         elif name == "MISSION_ITEM_INT":
-            self._mission_item(msg)
+            self._mission_item(msg, t)
 
-    def text(self, text: str, severity: int, who: str) -> None:
-        level = SEVERITY_LEVELS.get(severity, "INFO")
-        self.rec.log("log", rr.TextLog(f"[{who}] {text}", level=level))
+    def text(self, text: str, severity: int, who: str, seq: int, wall_s: float) -> None:
+        """A line in the text log at the message (seq, wall_s) that carried it."""
+        self._text(text, severity, who, (seq, wall_s, self._sim_us))
 
-    def _state(self, msg) -> None:
-        rec, v, b = self.rec, self.vehicle, self.bounds
-        s = sim_state_arrays(msg)
-        p = s.payload_pos
-        self._trail.append(p)
-        rec.log("world/payload", rr.Points3D([p], radii=0.04, colors=[(240, 240, 240)]))
-        rec.log("world/payload_trail", rr.LineStrips3D([np.asarray(self._trail)], radii=0.005))
-        thrust = v.thrust_coefficient * np.sum(s.rotor_speed.reshape(2, 4) ** 2, axis=1)
+    def _text(self, text: str, severity: int, who: str, t: tuple) -> None:
+        self._texts.append((t, f"[{who}] {text}", SEVERITY_LEVELS.get(severity, "INFO")))
+
+    def _send(self, entity: str, index: list, columns) -> None:
+        for rec in self.streams:
+            rec.send_columns(entity, indexes=index, columns=columns)
+
+    def _state_views(self, g: _Group, index: list) -> None:
+        """3D scene and plots of a batch's simulator states, one row per state."""
+        send, v, b, n = self._send, self.vehicle, self.bounds, len(g.msgs)
+        p = np.asarray([m.payload_pos for m in g.msgs], np.float64)
+        quad_pos = np.asarray([m.quad_pos for m in g.msgs], np.float64).reshape(n, 2, 3)
+        quad_q = np.asarray([m.quad_q for m in g.msgs], np.float64).reshape(n, 2, 4)
+        rotor = np.asarray([m.rotor_speed for m in g.msgs], np.float64)
+        tension = np.asarray([m.cable_tension for m in g.msgs], np.float64)
+        taut = np.asarray([m.cable_taut for m in g.msgs], np.int64)
+        self._trail.extend(p)
+        send("world/payload", index, rr.Points3D.columns(positions=p))
+        thrust = v.thrust_coefficient * np.sum(rotor.reshape(n, 2, 4) ** 2, axis=2)
         for i in range(2):
-            w, x, y, z = s.quad_q[i]
-            rec.log(
+            send(
                 f"world/quad{i + 1}",
-                rr.Transform3D(
-                    translation=s.quad_pos[i], quaternion=rr.Quaternion(xyzw=[x, y, z, w])
+                index,
+                rr.Transform3D.columns(
+                    translation=quad_pos[:, i], quaternion=quad_q[:, i][:, [1, 2, 3, 0]]
                 ),
             )
-            rec.log(
-                f"world/quad{i + 1}/thrust",
-                rr.Arrows3D(vectors=[[0, 0, thrust[i] * self.cfg.thrust_arrow_m_per_n]]),
-            )
-            color = TAUT_COLOR if s.cable_taut[i] else SLACK_COLOR
-            rec.log(
+            arrows = np.zeros((n, 3))
+            arrows[:, 2] = thrust[:, i] * self.cfg.thrust_arrow_m_per_n
+            send(f"world/quad{i + 1}/thrust", index, rr.Arrows3D.columns(vectors=arrows))
+            colors = np.where(((taut >> i) & 1)[:, None] == 1, TAUT_COLOR, SLACK_COLOR)
+            send(
                 f"world/cable{i + 1}",
-                rr.LineStrips3D(
-                    [[s.quad_pos[i], p]],
-                    colors=[color],
-                    labels=[f"{s.cable_tension[i]:.2f} N"],
-                    radii=0.006,
+                index,
+                rr.LineStrips3D.columns(
+                    strips=list(np.stack([quad_pos[:, i], p], axis=1)),
+                    colors=colors.astype(np.uint8),
+                    labels=[f"{x:.2f} N" for x in tension[:, i]],
                 ),
             )
-        for axis, value in zip("xyz", p, strict=True):
-            rec.log(f"plots/payload/{axis}/actual", rr.Scalars(value))
-        rec.log("plots/payload/x/bound", rr.Scalars(b.payload_x_min_m))
+        for j, axis in enumerate("xyz"):
+            send(f"plots/payload/{axis}/actual", index, rr.Scalars.columns(scalars=p[:, j]))
         for q in (1, 2):
-            rec.log(f"plots/rotors/quad{q}", rr.Scalars(s.rotor_speed[4 * q - 4 : 4 * q]))
-            rec.log(
-                f"plots/rotors/quad{q}_limits", rr.Scalars([v.rotor_speed_min, v.rotor_speed_max])
-            )
-        alpha, beta = cable_angles(s.quad_pos, p)
-        rec.log("plots/alpha/cables", rr.Scalars(np.degrees(alpha)))
-        rec.log("plots/alpha/bounds", rr.Scalars([b.alpha_min_deg, b.alpha_max_deg]))
-        rec.log("plots/beta/cables", rr.Scalars(np.degrees(beta)))
+            rotors = rr.Scalars.columns(scalars=rotor[:, 4 * q - 4 : 4 * q])
+            send(f"plots/rotors/quad{q}", index, rotors)
+        alpha, beta = cable_angles(quad_pos, p)
+        send("plots/alpha/cables", index, rr.Scalars.columns(scalars=np.degrees(alpha)))
+        send("plots/beta/cables", index, rr.Scalars.columns(scalars=np.degrees(beta)))
+        euler = np.degrees(euler_zyx(quad_q))
+        for q in (1, 2):
+            send(f"plots/euler/quad{q}", index, rr.Scalars.columns(scalars=euler[:, q - 1]))
+        send("plots/tension", index, rr.Scalars.columns(scalars=tension))
+        # constant bound lines: the batch's first and last state draw them across the batch
+        ends = [0, n - 1] if n > 1 else [0]
+        edge = g.index(True, ends)
+        k = len(ends)
         lo, hi = b.beta_abs_min_deg, b.beta_abs_max_deg
-        rec.log("plots/beta/bounds", rr.Scalars([-hi, -lo, lo, hi]))
-        euler = np.degrees(euler_zyx(s.quad_q))
-        for q in (1, 2):
-            rec.log(f"plots/euler/quad{q}", rr.Scalars(euler[q - 1]))
-        rec.log("plots/tension", rr.Scalars(s.cable_tension))
-        if s.sim_status != self._sim_status:
-            self._sim_status = s.sim_status
-            self.text(f"sim status {SIM_STATUS_NAMES.get(s.sim_status, s.sim_status)}", 6, "rec")
-
-    def _status(self, msg) -> None:
-        rec = self.rec
-        for axis, value in zip("xyz", msg.ref_pos, strict=True):
-            rec.log(f"plots/payload/{axis}/reference", rr.Scalars(value))
-        rec.log(
-            "world/reference_point", rr.Points3D([msg.ref_pos], radii=0.03, colors=[(255, 0, 255)])
+        for entity, values in (
+            ("plots/rotors/quad1_limits", (v.rotor_speed_min, v.rotor_speed_max)),
+            ("plots/rotors/quad2_limits", (v.rotor_speed_min, v.rotor_speed_max)),
+            ("plots/payload/x/bound", (b.payload_x_min_m,)),
+            ("plots/alpha/bounds", (b.alpha_min_deg, b.alpha_max_deg)),
+            ("plots/beta/bounds", (-hi, -lo, lo, hi)),
+        ):
+            send(entity, edge, rr.Scalars.columns(scalars=np.tile(values, (k, 1))))
+        send(
+            "world/payload_trail",
+            g.index(True, [n - 1]),
+            rr.LineStrips3D.columns(strips=[np.asarray(self._trail)]),
         )
-        n = msg.horizon_len + 1
-        pred = np.column_stack([msg.pred_x[:n], msg.pred_y[:n], msg.pred_z[:n]])
-        rec.log("world/prediction", rr.LineStrips3D([pred], colors=[(255, 220, 0)], radii=0.008))
-        solved = msg.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN
-        rec.log(
-            "plots/solver/solve_time_ms", rr.Scalars(msg.solve_time * 1e3 if solved else np.nan)
-        )
-        rec.log("plots/solver/iterations", rr.Scalars(msg.iterations))
-        rec.log("plots/solver/qp_status", rr.Scalars(msg.qp_status))
-        rec.log("plots/solver/max_slack", rr.Scalars(msg.max_slack))
-        rec.log("plots/solver/missed_deadlines", rr.Scalars(msg.missed_deadlines))
-        rec.log("plots/solver/latency_ms", rr.Scalars(msg.latency * 1e3))
-        if msg.mode != self._mode or msg.controller != self._controller:
-            self._mode, self._controller = msg.mode, msg.controller
-            ctrl = CONTROLLER_NAMES.get(msg.controller, msg.controller)
-            self.text(f"mode {MODE_NAMES.get(msg.mode, msg.mode)}, controller {ctrl}", 6, "fc")
 
-    def _mission_item(self, msg) -> None:
+    def _status_views(self, g: _Group, index: list) -> None:
+        """Reference, prediction and solver plots of a batch's controller statuses."""
+        send, msgs = self._send, g.msgs
+        ref = np.asarray([m.ref_pos for m in msgs], np.float64)
+        for j, axis in enumerate("xyz"):
+            send(f"plots/payload/{axis}/reference", index, rr.Scalars.columns(scalars=ref[:, j]))
+        send("world/reference_point", index, rr.Points3D.columns(positions=ref))
+        preds = [
+            np.column_stack(
+                [
+                    m.pred_x[: m.horizon_len + 1],
+                    m.pred_y[: m.horizon_len + 1],
+                    m.pred_z[: m.horizon_len + 1],
+                ]
+            )
+            for m in msgs
+        ]
+        send("world/prediction", index, rr.LineStrips3D.columns(strips=preds))
+        solve_ms = [
+            m.solve_time * 1e3 if m.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else np.nan
+            for m in msgs
+        ]
+        for entity, values in (
+            ("solve_time_ms", solve_ms),
+            ("iterations", [m.iterations for m in msgs]),
+            ("qp_status", [m.qp_status for m in msgs]),
+            ("max_slack", [m.max_slack for m in msgs]),
+            ("missed_deadlines", [m.missed_deadlines for m in msgs]),
+            ("latency_ms", [m.latency * 1e3 for m in msgs]),
+        ):
+            send(
+                f"plots/solver/{entity}",
+                index,
+                rr.Scalars.columns(scalars=np.asarray(values, float)),
+            )
+
+    def _mission_item(self, msg, t) -> None:
         try:
             _, pos, _ = decode_waypoint(msg)
         except ValueError:
@@ -276,25 +550,57 @@ class FlightLog:
         self._mission[msg.seq] = pos
         if self._mission_count and len(self._mission) == self._mission_count:
             path = np.asarray([self._mission[i] for i in sorted(self._mission)])
-            self.rec.log(
-                "world/reference", rr.LineStrips3D([path], colors=[(255, 0, 255)], radii=0.004)
-            )
+            strips = rr.LineStrips3D(path[None], colors=[(255, 0, 255)], radii=0.004)
+            self._extra.append(("world/reference", t, strips))
 
     def announce(self, flight: dict, seq: int) -> None:
-        self.rec.log(
-            "static/flight",
-            rr.AnyValues(**_prefixed("flight", {**flight, "announced_seq": seq})),
-            static=True,
-        )
+        entity = rr.AnyValues(**_prefixed("flight", {**flight, "announced_seq": seq}))
+        self._static("static/flight", entity)
 
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+    def flush(self) -> None:
+        """Send the batch (one ``send_columns`` per entity) and flush the file."""
+        for entity, group in self._groups.items():
+            name = entity.rsplit("/", 1)[-1]
+            for part, timed in group.parts():
+                index = part.index(timed)
+                self._send(entity, index, raw_columns(part.msgs))
+                if name == "TANDEM_SIM_STATE" and timed:
+                    self._state_views(part, index)
+                elif name == "TANDEM_CONTROLLER_STATUS" and timed:
+                    self._status_views(part, index)
+        self._groups = {}
+        if self._texts:
+            times, text, level = zip(*self._texts, strict=True)
+            g = _Group(seq=[t[0] for t in times], wall=[t[1] for t in times])
+            g.sim_us = [t[2] for t in times]
+            timed = all(us is not None for us in g.sim_us)
+            self._send(
+                "log", g.index(timed), rr.TextLog.columns(text=list(text), level=list(level))
+            )
+            self._texts = []
+        for entity, t, archetype in self._extra:
+            for rec in self.streams:
+                rec.set_time("msg_seq", sequence=t[0])
+                rec.set_time("wall_time", timestamp=t[1])
+                if t[2] is not None:
+                    rec.set_time("sim_time", duration=np.timedelta64(t[2], "us"))
+                rec.log(entity, archetype)
+        self._extra = []
+        if self.file is not None:
+            self.file.tick()
+
+    def close(self, end: str) -> Path | None:
+        """Send what is left and close; the merged file (None without a file)."""
+        self.flush()
+        for rec in self.streams[1 if self.file else 0 :]:
+            rec.flush(timeout_sec=5.0)
+            rec.disconnect()
+        return self.file.close(end) if self.file is not None else None
 
 
 # --------------------------------------------------------------------------- the node
 class Recorder:
-    """Bus callbacks enqueue; one writer thread logs in arrival order and rotates files."""
+    """Bus callbacks enqueue; one writer thread logs batches in arrival order, rotates files."""
 
     def __init__(
         self, bus, static: dict, cfg: RecorderConfig, out_dir, name=None, connect_url=None
@@ -308,45 +614,76 @@ class Recorder:
         self.connect_url = connect_url
         self.count_in = 0
         self.count_logged = 0
+        self.drops: collections.Counter = collections.Counter()  # the recorder's own reasons
         self.files: list[Path] = []
-        self._queue: queue.Queue = queue.Queue()
+        self.error: str | None = None  # a write error: the recorder is unhealthy
+        self._queue: queue.Queue = queue.Queue(maxsize=cfg.queue_max_messages)
         self._texts = StatustextAssembler()
-        self._held: list = []  # (msg, seq, wall) before the first announcement
+        self._held: list = []  # (msg, seq, wall) while no flight file is open
         self._log: FlightLog | None = None
+        self._flight_state = None  # None, "announced", "mission", ("ended", wall)
         self._lock = threading.Lock()
         self._text_id = 0
         self._controller = "unknown"  # control law of the last controller status heard
         self._stop = threading.Event()
-        if out_dir is None:
+        self._stop_deadline = None
+        self.healthy = threading.Event()
+        self.healthy.set()
+
+    def start(self) -> None:
+        """Recover the files a dead recorder left, open the fixed file if any (may raise)."""
+        if self.out_dir is not None:
+            try:
+                self.out_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecorderWriteError(f"cannot create {self.out_dir}: {exc}") from None
+            for path in recover_segments(self.out_dir):
+                LOG.warning("recovered %s (its recorder died)", path)
+                self.publish_text(mav.MAV_SEVERITY_WARNING, f"RECOVERED {path.resolve()}")
+        if self.out_dir is None:
             self._open(None)
-        elif name is not None:
-            self._open(self.out_dir / f"{name}.rrd")
+        elif self.name is not None:
+            self._open(self.out_dir / f"{self.name}.rrd")
 
     def on_message(self, msg, key) -> None:
         """Bus callback (Zenoh thread): stamp arrival order and wall time, enqueue."""
         with self._lock:
             seq = self.count_in
             self.count_in += 1
-        self._queue.put((msg, seq, time.time()))
+        try:
+            self._queue.put_nowait((msg, seq, time.time()))
+        except queue.Full:
+            with self._lock:
+                self.drops["backlog_full"] += 1
 
     def _open(self, path: Path | None) -> None:
-        if self._log is not None:
-            self._log.close()
+        self._close("next_flight")
         self._log = FlightLog(path, self.connect_url, self.static, self.cfg)
         if path is not None:
-            self.files.append(path)
             LOG.info("recording to %s", path)
+
+    def _close(self, end: str) -> None:
+        if self._log is None:
+            return
+        log, self._log = self._log, None
+        path = log.close(end)
+        self._flight_state = None
+        if path is not None:
+            self.files.append(path)
+            LOG.info("recorded %s", path)
+            self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(str(path.resolve())))
 
     def _write(self, msg, seq, wall) -> None:
         self._log.log(msg, seq, wall)
         self.count_logged += 1
 
     def _handle(self, msg, seq, wall) -> None:
-        text = None
-        if msg.get_type() == "STATUSTEXT":
+        text = sender = None
+        name = msg.get_type()
+        if name == "STATUSTEXT":
             sender = (msg.get_srcSystem(), msg.get_srcComponent())
             text = self._texts.add(msg, sender)
-        elif msg.get_type() == "TANDEM_CONTROLLER_STATUS":
+        elif name == "TANDEM_CONTROLLER_STATUS":
             self._controller = CONTROLLER_NAMES.get(msg.controller, self._controller)
         flight = parse_announcement(text) if text and sender == tuple(keys.GROUND_STATION) else None
         if flight is not None and flight["controller"] not in CONTROLLER_NAMES.values():
@@ -355,28 +692,54 @@ class Recorder:
             stamp = datetime.fromtimestamp(wall, UTC).strftime("%Y%m%dT%H%M%S.%fZ")
             stem = f"{stamp}-{flight['trajectory']}-{flight['controller']}.rrd"
             self._open(None if self.out_dir is None else self.out_dir / stem)
+            self._flight_state = "announced"
             for held in self._held:
                 self._write(*held)
             self._held = []
         if self._log is None:
             self._held.append((msg, seq, wall))
-            if len(self._held) >= IDLE_BUFFER_MAX:
+            if len(self._held) >= self.cfg.hold_max_messages:
                 self._flush_held()
             return
         self._write(msg, seq, wall)
         if text is not None:
-            who = {1: "fc", 25: "sim", 190: "gcs", 191: "rec"}.get(sender[1], str(sender[1]))
-            self._log.text(text, msg.severity, who)
+            who = NODE_NAMES.get(sender[1], str(sender[1]))
+            self._log.text(text, msg.severity, who, seq, wall)
         if flight is not None:
             self._log.announce(flight, seq)
             path = self._log.path
             self.publish_text(
                 mav.MAV_SEVERITY_INFO, recording_text(str(path.resolve()) if path else "")
             )
+        self._follow_flight(msg, name, wall)
+
+    def _follow_flight(self, msg, name: str, wall: float) -> None:
+        """Mission started -> ended (mode left MISSION, or the sim diverged): close after a tail."""
+        state = self._flight_state
+        if state is None or self.name is not None:
+            return
+        if (
+            name == "TANDEM_CONTROLLER_STATUS"
+            and msg.get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
+        ):
+            if msg.mode == mav.TANDEM_MODE_MISSION and state == "announced":
+                self._flight_state = "mission"
+            elif msg.mode != mav.TANDEM_MODE_MISSION and state == "mission":
+                self._flight_state = ("ended", wall)
+        elif name == "TANDEM_SIM_STATE" and msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+            if state in ("announced", "mission"):
+                self._flight_state = ("ended", wall)
+
+    def _tail_done(self, now_wall: float) -> bool:
+        state = self._flight_state
+        return isinstance(state, tuple) and now_wall - state[1] >= self.cfg.flight_tail_s
 
     def _flush_held(self) -> None:
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-        self._open(self.out_dir / f"{stamp}-idle.rrd")
+        if self.out_dir is None:
+            self._open(None)
+        else:
+            stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+            self._open(self.out_dir / f"{stamp}-idle.rrd")
         held, self._held = self._held, []
         for item in held:
             self._write(*item)
@@ -387,32 +750,71 @@ class Recorder:
             self.bus.publish(m)
 
     def run(self) -> None:
-        """Write until :meth:`stop`, then drain the queue, flush and close."""
+        """Write batches until :meth:`stop`, drain (at most ``stop_drain_s``), close the file.
+
+        A write error ends the loop at once: :attr:`error` says why, no more heartbeats.
+        """
         beat = threading.Thread(target=self._heartbeat_loop, daemon=True)
         beat.start()
+        try:
+            self._loop()
+            self._drain()
+            if self._held:
+                self._flush_held()
+            self._close("recorder_stop")
+        except RecorderWriteError as exc:
+            self._fail(str(exc))
+        self._stop.set()
+        beat.join(timeout=2.0)
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        self.healthy.clear()
+        LOG.error("write error: %s", why)
+        self.publish_text(mav.MAV_SEVERITY_CRITICAL, f"recorder write error: {why}")
+
+    def _loop(self) -> None:
         while not self._stop.is_set():
+            batch_end = time.monotonic() + self.cfg.batch_s
+            while (left := batch_end - time.monotonic()) > 0:
+                try:
+                    item = self._queue.get(timeout=left)
+                except queue.Empty:
+                    break
+                self._handle(*item)
+                if self._stop.is_set():
+                    break
+            if self._log is not None:
+                self._log.flush()
+                if self._tail_done(time.time()):
+                    self._close("closed")
+
+    def _drain(self) -> None:
+        deadline = time.monotonic() + self.cfg.stop_drain_s
+        n = 0
+        while time.monotonic() < deadline:
             try:
-                item = self._queue.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            self._handle(*item)
-        while True:
-            try:
-                self._handle(*self._queue.get_nowait())
+                item = self._queue.get_nowait()
             except queue.Empty:
                 break
-        if self._held:
-            self._flush_held()
-        if self._log is not None:
-            self._log.close()
-        beat.join(timeout=2.0)
+            self._handle(*item)
+            n += 1
+            if n % 2000 == 0 and self._log is not None:
+                self._log.flush()
+        left = self._queue.qsize()
+        if left:
+            with self._lock:
+                self.drops["stop_deadline"] += left
+            LOG.warning("stop: %d queued messages not written (stop_drain_s)", left)
 
     def stop(self) -> None:
         self._stop.set()
 
     def _heartbeat_loop(self) -> None:
         period = 1.0 / self.cfg.heartbeat_rate_hz
-        while not self._stop.is_set():
+        last_drops: dict = {}
+        next_drops = 0.0
+        while not self._stop.is_set() and self.healthy.is_set():
             self.bus.publish(
                 mav.MAVLink_heartbeat_message(
                     mav.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -423,15 +825,51 @@ class Recorder:
                     3,
                 )
             )
+            if time.monotonic() >= next_drops:
+                last_drops = self.publish_drops(last_drops)
+                next_drops = time.monotonic() + self.cfg.drops_period_s
             self._stop.wait(period)
+
+    def drop_counts(self) -> dict[str, dict[str, int]]:
+        """{key: {reason: count}}: the bus's drops and the recorder's own (key ``recorder``)."""
+        counts = dict(self.bus.drops)
+        with self._lock:
+            own = {r: c for r, c in self.drops.items() if c}
+        if own:
+            counts["recorder"] = own
+        return counts
+
+    def publish_drops(self, last: dict) -> dict:
+        """Publish TANDEM_BUS_DROPS for each (key, reason) whose count changed; the new counts."""
+        counts = drop_counts_flat(self.drop_counts())
+        for (k, reason), n in counts.items():
+            if last.get((k, reason)) != n:
+                self.bus.publish(bus_drops_message(k, reason, n))
+        return counts
 
     def report(self) -> str:
         files = ", ".join(str(f) for f in self.files) or "(none)"
-        return f"recorder: {self.count_in} in, {self.count_logged} logged, files {files}"
+        dropped = sum(self.drops.values())
+        return (
+            f"recorder: {self.count_in} in, {self.count_logged} logged, {dropped} dropped, "
+            f"files {files}"
+        )
+
+
+def drop_counts_flat(counts: dict[str, dict[str, int]]) -> dict[tuple[str, str], int]:
+    return {(k, r): n for k, reasons in counts.items() for r, n in reasons.items()}
+
+
+def bus_drops_message(key: str, reason: str, count: int):
+    """TANDEM_BUS_DROPS: cumulative count of frames dropped on ``key`` for ``reason``."""
+    return mav.MAVLink_tandem_bus_drops_message(
+        int(time.time() * 1e6), min(count, 2**32 - 1), reason.encode()[:16], key.encode()[:64]
+    )
 
 
 def run_record(args) -> int:
-    """``tandem-gcs record``: run the recorder until SIGINT/SIGTERM; exit 0 when counts agree."""
+    """``tandem-gcs record``: run until SIGINT/SIGTERM; exit 0 when every message was logged,
+    1 when some were dropped, 4 on a write error."""
     from common.bounds import load_bounds
     from common.config import default_config_dir
     from common.vehicle import load_vehicle
@@ -439,6 +877,7 @@ def run_record(args) -> int:
     from messages.codec import Codec
     from messages.config import load_bus_config
 
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     config_dir = Path(args.config) if args.config else default_config_dir()
     cfg = load_recorder_config(config_dir)
     static = {
@@ -455,10 +894,17 @@ def run_record(args) -> int:
     stopping = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())
+    try:
+        recorder.start()
+    except RecorderWriteError as exc:
+        recorder._fail(str(exc))  # (logs it on stderr)
+        time.sleep(0.2)  # let the STATUSTEXT leave
+        bus.close()
+        return EXIT_WRITE_ERROR
     subscription = bus.subscribe(None, recorder.on_message)
     writer = threading.Thread(target=recorder.run, name="recorder-writer")
     writer.start()
-    while not stopping.wait(0.2):
+    while not stopping.wait(0.2) and writer.is_alive():
         pass
     subscription.close()  # first: nothing arrives after the writer's final drain
     recorder.stop()
@@ -466,6 +912,10 @@ def run_record(args) -> int:
     line = recorder.report()
     print(line, file=sys.stderr, flush=True)
     recorder.publish_text(mav.MAV_SEVERITY_INFO, line)
+    recorder.publish_drops({})
     time.sleep(0.1)
     bus.close()
-    return 0 if recorder.count_in == recorder.count_logged else 1
+    if recorder.error is not None:
+        print(f"tandem-gcs record: write error: {recorder.error}", file=sys.stderr, flush=True)
+        return EXIT_WRITE_ERROR
+    return EXIT_OK if recorder.count_in == recorder.count_logged else EXIT_NOT_ALL_LOGGED

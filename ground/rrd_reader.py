@@ -3,7 +3,11 @@
 The raw rows (``bus/<sysid>/<compid>/<NAME>``, one per message, components
 ``<NAME>.<field>``) come back as
 :class:`MessageTable` columns in arrival order (timeline ``msg_seq``); static AnyValues
-(``static/flight``, ``static/vehicle``, ``static/bounds``) as plain dicts.
+(``static/flight``, ``static/vehicle``, ``static/bounds``, ``static/recording``) as plain dicts.
+``static/recording`` ``end`` says how the file was closed (:func:`ground.recorder.merge_segments`):
+``closed`` (its flight ended), ``next_flight``, ``recorder_stop``, or ``recovered`` (the recorder
+died: the recording is cut). A path whose file is still being written (its
+``<path>.segments/`` folder exists) is read from the segments written so far.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
+STATIC_ENTITIES = ("static/flight", "static/vehicle", "static/bounds", "static/recording")
+SEGMENTS_SUFFIX = ".segments"  # ground.recorder.SEGMENTS_SUFFIX (the reader imports no writer)
 META_COLUMNS = {"rerun.controls.RowId", "msg_seq", "sim_time", "log_time", "wall_time"}
 
 
@@ -38,7 +44,7 @@ class MessageTable:
 class Recording:
     path: Path
     messages: dict[str, MessageTable]  # "sysid/compid/NAME" -> table
-    static: dict[str, dict]  # "flight", "vehicle", "bounds" -> {name: value}
+    static: dict[str, dict]  # "flight", "vehicle", "bounds", "recording" -> {name: value}
 
     def table(self, sender: tuple[int, int], name: str) -> MessageTable:
         """Rows of ``name`` from ``sender`` (an empty table if there are none)."""
@@ -74,11 +80,11 @@ def read_recording(path: str | Path) -> Recording:
     path = Path(path)
     batches: dict[str, list[pa.RecordBatch]] = {}
     static: dict[str, dict] = {}
-    for chunk in RrdReader(path).stream():
+    for chunk in _chunks(path):
         entity = chunk.entity_path.lstrip("/")
         if entity.startswith("bus/"):
             batches.setdefault(entity.removeprefix("bus/"), []).append(chunk.to_record_batch())
-        elif chunk.is_static and entity in ("static/flight", "static/vehicle", "static/bounds"):
+        elif chunk.is_static and entity in STATIC_ENTITIES:
             rb = chunk.to_record_batch()
             static.setdefault(entity.removeprefix("static/"), {}).update(
                 {
@@ -89,6 +95,19 @@ def read_recording(path: str | Path) -> Recording:
             )  # rerun may split one static row over several chunks
     messages = {name: _table(parts) for name, parts in batches.items()}
     return Recording(path, messages, static)
+
+
+def _chunks(path: Path):
+    """Chunks of the file, or of its segments while it is being written."""
+    segments = path.with_name(path.name + SEGMENTS_SUFFIX)
+    if path.exists() or not segments.is_dir():
+        yield from RrdReader(path).stream()
+        return
+    for seg in sorted(segments.glob("*.rrd")):
+        try:
+            yield from RrdReader(seg).stream()
+        except (RuntimeError, OSError):  # the open segment: read up to its last flush
+            continue
 
 
 def _table(batches: list[pa.RecordBatch]) -> MessageTable:

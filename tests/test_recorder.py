@@ -206,3 +206,177 @@ def test_sigterm_mid_flight_leaves_a_complete_file(tmp_path):
     m = re.search(r"recorder: (\d+) in, (\d+) logged", report)
     assert m and m.group(1) == m.group(2), report
     assert int(m.group(2)) == rec.message_count()
+
+
+# ------------------------------------------------------------ issue 13: never lose a flight
+def _state_message(k: int, seq_sys=(1, 25)):
+    """A plausible TANDEM_SIM_STATE of tick k, packed (so it has a sender)."""
+    s = float(np.sin(0.1 * k))
+    msg = mav.MAVLink_tandem_sim_state_message(
+        k * 200_000, k, [0.2, 0.7 + s, 0.7, 0.2, -0.7, 0.7], [0.0] * 6,
+        [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [0.0] * 6, [s, 0.0, 0.0], [0.0] * 3,
+        [1.4, 1.4], 3, 1, [449.0 + k % 7] * 8,
+    )  # fmt: skip
+    msg.pack(mav.MAVLink(None, srcSystem=seq_sys[0], srcComponent=seq_sys[1]))
+    return msg
+
+
+def _static(cfg: Path) -> dict:
+    from common.bounds import load_bounds
+    from common.vehicle import load_vehicle
+
+    return {"vehicle": load_vehicle(cfg), "bounds": load_bounds(cfg), "config_files": {}}
+
+
+def test_batched_columns_read_back_exactly_across_batches(tmp_path):
+    from ground.recorder import FlightLog, load_recorder_config
+
+    cfg = make_config_dir(tmp_path)
+    path = tmp_path / "b.rrd"
+    log = FlightLog(path, None, _static(cfg), load_recorder_config(cfg))
+    text = mav.MAVLink_statustext_message(6, b"hello", 0, 0)
+    text.pack(mav.MAVLink(None, srcSystem=255, srcComponent=190))
+    sent = []
+    for k in range(25):
+        if k == 3:
+            log.log(text, len(sent), 1000.0 + k)  # untimed message between states
+            sent.append(text)
+        msg = _state_message(k)
+        log.log(msg, len(sent), 1000.0 + k)
+        sent.append(msg)
+        if k % 7 == 6:
+            log.flush()  # batches of 7 states and a last partial one
+    assert log.close("closed") == path
+    assert not (tmp_path / "b.rrd.segments").exists()
+    verify(path)
+    rec = read_recording(path)
+    states = rec.table(keys.SIMULATOR, "TANDEM_SIM_STATE")
+    assert len(states) == 25 and list(states.seq) == [
+        i for i, m in enumerate(sent) if m is not text
+    ]
+    assert np.array_equal(states.fields["tick"], np.arange(25))
+    assert states.fields["rotor_speed"].shape == (25, 8)
+    assert np.allclose(states.fields["rotor_speed"][:, 0], [449.0 + k % 7 for k in range(25)])
+    assert rec.table(keys.GROUND_STATION, "STATUSTEXT").fields["text"] == ["hello"]
+    assert rec.static["recording"]["end"] == "closed"
+    assert entity_rows(path, "world/payload") == 25
+    assert entity_rows(path, "plots/rotors/quad1") == 25
+
+
+def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
+    """50,000 queued states, stop_drain_s 0.5: the writer stops draining at the deadline,
+    counts the rest as dropped (in = logged + dropped), and the file still verifies."""
+    from ground.recorder import Recorder, load_recorder_config
+
+    cfg = make_config_dir(
+        tmp_path, **{"recorder.toml": [(r"^stop_drain_s = .*$", "stop_drain_s = 0.5")]}
+    )
+    bus = Bus(load_bus_config(cfg, node="recorder"), Codec(*keys.RECORDER))
+    try:
+        recorder = Recorder(bus, _static(cfg), load_recorder_config(cfg), tmp_path, name="big")
+        recorder.start()
+        msgs = [_state_message(k) for k in range(500)]
+        for i in range(50_000):
+            recorder.on_message(msgs[i % 500], None)
+        recorder.stop()  # stop before the writer ran: everything is backlog
+        writer = threading.Thread(target=recorder.run)
+        writer.start()
+        writer.join(60.0)
+        assert not writer.is_alive()
+    finally:
+        bus.close()
+    assert recorder.count_in == 50_000
+    assert recorder.drops["stop_deadline"] > 0  # the drain was cut, not run to the end
+    assert recorder.count_logged + recorder.drops["stop_deadline"] == recorder.count_in
+    verify(tmp_path / "big.rrd")
+    rec = read_recording(tmp_path / "big.rrd")
+    assert rec.message_count() == recorder.count_logged
+    assert rec.static["recording"]["end"] == "recorder_stop"
+
+
+def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_path):
+    cfg = make_config_dir(tmp_path)
+    out = tmp_path / "rec"
+    sim = start(cfg, tmp_path, "tandem-sim", "--mode", "realtime", log="sim")  # 50 Hz states
+    fc = start(cfg, tmp_path, "tandem-fc", "run", "--mode", "realtime", log="fc")
+    recorder = start(cfg, tmp_path, "tandem-gcs", "record", "--out", str(out), log="rec")
+    tap = Tap(cfg)
+    arrivals: list[tuple[float, int]] = []  # (wall s, state time_usec) as the tap saw them
+    tap.bus.subscribe(
+        ["TANDEM_SIM_STATE"],
+        lambda m, k: arrivals.append((time.monotonic(), m.time_usec)),
+        sender=keys.SIMULATOR,
+    )
+    fly = restarted = None
+    try:
+        for node in ("sim", "fc", "recorder"):
+            assert gcs(cfg, tmp_path, "ping", "--node", node, "--timeout", "60").returncode == 0
+        fly = start(cfg, tmp_path, "tandem-gcs", "fly", "figure8", "--json", log="fly")
+        deadline = time.monotonic() + 60
+        while tap.mission_ticks() < 20 and time.monotonic() < deadline:  # 4 s into the flight
+            time.sleep(0.05)
+        recorder.kill()
+        killed_at = time.monotonic()
+        recorder.wait()
+        time.sleep(0.3)
+        seg_dirs = list(out.glob("*.segments"))
+        assert len(seg_dirs) == 1 and seg_dirs[0].name.endswith("-figure8-mpc.rrd.segments")
+        segments = sorted(seg_dirs[0].glob("*.rrd"))
+        assert len(segments) >= 3
+        for seg in segments[:-1]:  # every closed segment is a complete file
+            verify(seg)
+        restarted = start(cfg, tmp_path, "tandem-gcs", "record", "--out", str(out), log="rec2")
+        assert gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+    finally:
+        tap.close()
+        for proc in (fly, restarted, fc, sim):
+            if proc is not None:
+                stop(proc)
+    path = seg_dirs[0].with_name(seg_dirs[0].name.removesuffix(".segments"))
+    assert not seg_dirs[0].exists()
+    verify(path)
+    rec = read_recording(path)
+    assert rec.static["recording"]["end"] == "recovered"
+    assert rec.static["flight"]["trajectory"] == "figure8"
+    in_file = {int(us) for us in rec.table(keys.SIMULATOR, "TANDEM_SIM_STATE").fields["time_usec"]}
+    older = {us for wall, us in arrivals if wall <= killed_at - 1.0}
+    assert len(older) > 100 and older <= in_file  # all but the last second survived
+    assert f"recovered {path}" in (tmp_path / "rec2.err").read_text()
+
+
+def test_write_error_makes_the_recorder_unhealthy(tmp_path):
+    cfg = make_config_dir(tmp_path)
+    blocked = tmp_path / "not-a-dir"
+    blocked.write_text("a file where the output folder should be")
+    at_start = subprocess.run(
+        [str(BIN / "tandem-gcs"), "record", "--out", str(blocked), "--config", str(cfg)],
+        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert at_start.returncode == 4 and str(blocked) in at_start.stderr
+
+    out = tmp_path / "rec"
+    tap = Tap(cfg)
+    texts: list[tuple[int, str]] = []
+    tap.bus.subscribe(
+        ["STATUSTEXT"],
+        lambda m, k: texts.append((m.severity, str(m.text).split("\0")[0])),
+        sender=keys.RECORDER,
+    )
+    recorder = start(
+        cfg, tmp_path, "tandem-gcs", "record", "--out", str(out), "--name", "w", log="rec"
+    )
+    try:
+        assert gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+        seg_dir = out / "w.rrd.segments"
+        import shutil
+
+        shutil.rmtree(seg_dir)
+        seg_dir.write_text("the segments folder is gone: the next segment cannot be written")
+        code = recorder.wait(timeout=30)
+        assert code == 4
+        assert gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "2").returncode == 3
+    finally:
+        tap.close()
+        stop(recorder)
+    assert any(sev == mav.MAV_SEVERITY_CRITICAL and "write error" in t for sev, t in texts), texts
+    assert "write error" in (tmp_path / "rec.err").read_text()
