@@ -395,7 +395,8 @@ class Bus:
             if time.monotonic() - last_report >= interval and self._report_drops():
                 last_report = time.monotonic()
 
-    def _report_drops(self) -> bool:
+    def _report_drops(self, publish: bool = True) -> bool:
+        """Log the security drops since the last report and announce them by STATUSTEXT."""
         with self._lock:
             pending, self._unreported = self._unreported, collections.Counter()
         if not pending:
@@ -405,7 +406,7 @@ class Bus:
         sysid, compid, name = k.split("/")[1:4] if k.count("/") == 3 else ("?", "?", k)
         text = f"bus: {total} dropped; {n} {reason} {sysid}/{compid} {name}"
         log.warning("bus %s/%s: dropped %s", *self.identity, dict(pending))
-        if self._security.signer is not None:
+        if publish and self._security.signer is not None:
             statustext = mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_WARNING, text.encode()[:50], 0, 0
             )
@@ -455,4 +456,5 @@ class Bus:
             pub.undeclare()
         self._session.close()
         if self._security is not None:
+            self._report_drops(publish=False)
             self._security.close()
