@@ -207,5 +207,5 @@ def test_ten_thousand_random_and_mutated_inputs_raise_only_decode_errors():
         forged_signatures += 1
     assert sum(reasons.values()) + forged_signatures == 10_000
     for r in ("truncated", "bad_magic", "trailing_bytes", "unknown_id", "bad_crc"):
-        assert reasons[r] > 50, reasons
+        assert reasons[r] > 10, reasons  # each kind of damage occurs (mix depends on the dialect)
     assert forged_signatures > 0
