@@ -1,63 +1,148 @@
-"""Wall time and real-time factor of the lockstep 30 s spiral with every process running.
+"""Real-time factor of the lockstep 30 s spiral with every process running, and where a tick goes.
 
-Starts `tandem-gcs up` (sim, fc, recorder as separate processes on private loopback ports),
-flies the paper's spiral from the step start `--runs` times, and prints per flight the wall
-time of the mission (first to last tick, as `fly --json` reports it) and sim_s / wall_s.
+Per run, a fresh stack on private loopback ports, started as `tandem-gcs up` starts it:
+tandem-sim, tandem-fc run and the recorder (`tandem-gcs record`, writing its .rrd) as
+separate processes; `tandem-gcs fly spiral --no-blend --json` flies the paper's step-start
+spiral (MPC, default config). Wall time is the flight's (`fly --json` `wall_s`, start command
+to last tick); RTF = sim_s / wall_s.
 
-    python bench/sil_rtf.py [--runs 3]
+Breakdown per tick (ms), from each process's CPU time (/proc/PID/stat, user + system, 10 ms
+resolution) over the fly command, less the process's idle CPU rate (measured over 2 s before)
+times the command's time outside the flight, divided by the ticks flown:
+  sim        the simulator's CPU (200 RK4 steps, its bus I/O, encode/decode)
+  fc_solve   the MPC solve (mean of the controller's reported solve time)
+  fc_other   the flight controller's other CPU (decode, estimator, reference, encode, put)
+  bus        wall per tick minus sim and fc CPU: the two hops of the lockstep critical
+             path (Zenoh, thread wake-ups) plus any time a process waited for a core
+  recorder   the recorder's CPU (runs beside the loop, on the other core if free)
+The last line is one JSON object with median_rtf and breakdown_ms (medians over runs).
+
+    python bench/sil_rtf.py [--runs 3] [--no-recorder]
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
-import platform
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from tests.sil import BIN, gcs, make_config_dir  # noqa: E402
+from tests.sil import Node, gcs, make_config_dir, summary_of  # noqa: E402
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+IDLE_S = 2.0  # s, idle CPU rate measured over this before the flight
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+
+
+def fly_once(tmp: Path, recorder: bool) -> dict:
+    """One flight on a fresh stack: the fly summary plus CPU seconds per process."""
+    cfg = make_config_dir(tmp)
+    nodes = {
+        "sim": Node("sim", ["tandem-sim", "--config", str(cfg)], tmp),
+        "fc": Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp),
+    }
+    if recorder:
+        nodes["recorder"] = Node(
+            "recorder", ["tandem-gcs", "record", "--config", str(cfg), "--out", str(tmp)], tmp
+        )
+    try:
+        for name in nodes:
+            ping = gcs(cfg, "ping", "--node", name, "--timeout", "60")
+            if ping.returncode != 0:
+                raise RuntimeError(f"{name} not heard:\n{nodes[name].log()}")
+        idle0 = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        time.sleep(IDLE_S)
+        before = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        t0 = time.monotonic()
+        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--json")
+        command_s = time.monotonic() - t0
+        after = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        summary = summary_of(fly)
+    finally:
+        for node in nodes.values():
+            node.stop(timeout=30)
+    # the fly command also spends time outside the flight (start-up, arming, the end):
+    # take the nodes' idle CPU rate over that time off
+    outside_s = max(command_s - summary["wall_s"], 0.0)
+    summary["cpu_s"] = {
+        name: after[name] - before[name] - (before[name] - idle0[name]) / IDLE_S * outside_s
+        for name in nodes
+    }
+    return summary
+
+
+def breakdown(summary: dict) -> dict:
+    """Per-tick milliseconds of one flight (see the module docstring)."""
+    ticks = summary["ticks"]
+    cpu = {k: v * 1e3 / ticks for k, v in summary["cpu_s"].items()}
+    solve = summary["solve_ms"].get("mean", summary["solve_ms"]["p50"])
+    wall = summary["wall_s"] * 1e3 / ticks
+    return {
+        "sim": cpu["sim"],
+        "fc_solve": solve,
+        "fc_other": cpu["fc"] - solve,
+        "bus": wall - cpu["sim"] - cpu["fc"],
+        "recorder": cpu.get("recorder", 0.0),
+        "wall": wall,
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--no-recorder", action="store_true", help="sim and fc only")
     args = parser.parse_args()
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    cpu_name = next(
+        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), "?"
+    )
+    load_before = os.getloadavg()
     rows = []
     for run in range(args.runs):  # a fresh stack per flight: every flight starts at rest
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = make_config_dir(Path(tmp))
-            up = subprocess.Popen(
-                [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--log-dir", tmp],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            try:
-                assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
-                fly = gcs(cfg, "fly", "spiral", "--no-blend", "--json")
-                summary = json.loads(fly.stdout)
-            finally:
-                up.send_signal(signal.SIGTERM)
-                up.communicate(timeout=30)
-        rows.append(summary)
+            summary = fly_once(Path(tmp), recorder=not args.no_recorder)
+        b = breakdown(summary)
+        rows.append((summary, b))
         print(
             f"run {run + 1}: {summary['result']}, {summary['ticks']} ticks, "
             f"sim {summary['sim_s']:.1f} s, wall {summary['wall_s']:.2f} s, "
-            f"RTF {summary['sim_s'] / summary['wall_s']:.1f}x, "
-            f"solve p50 {summary['solve_ms']['p50']:.2f} ms",
+            f"RTF {summary['sim_s'] / summary['wall_s']:.1f}x; per tick ms: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in b.items())
+            + f"; load {os.getloadavg()[0]:.1f}",
             flush=True,
         )
-    rtf = [r["sim_s"] / r["wall_s"] for r in rows if r["result"] == "completed"]
+    done = [(s, b) for s, b in rows if s["result"] == "completed"]
+    rtf = [s["sim_s"] / s["wall_s"] for s, _ in done]
+    keys = ("sim", "fc_solve", "fc_other", "bus", "recorder", "wall")
+    med = {k: round(statistics.median(b[k] for _, b in done), 4) for k in keys} if done else {}
     print(
-        f"median RTF {statistics.median(rtf):.1f}x over {len(rtf)} completed flights; "
-        f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+        json.dumps(
+            {
+                "median_rtf": round(statistics.median(rtf), 1) if rtf else None,
+                "breakdown_ms": med,
+                "rtf_runs": [round(r, 1) for r in rtf],
+                "completed": f"{len(done)}/{len(rows)}",
+                "recorder": not args.no_recorder,
+                "machine": cpu_name,
+                "cores": os.cpu_count(),
+                "load_before": load_before,
+                "load_after": os.getloadavg(),
+                "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            }
+        )
     )
 
 

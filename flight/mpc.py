@@ -290,6 +290,8 @@ class MpcController:
             raise ValueError(f"u_min {u_min} must be below u_max {u_max}")
         self.horizon = cfg.horizon
         self.u_min, self.u_max = float(u_min), float(u_max)
+        self._box_lo = np.full(np.shape(dm.trim.u), self.u_min)
+        self._box_hi = np.full(np.shape(dm.trim.u), self.u_max)
         self._A, self._B = np.asarray(dm.A), np.asarray(dm.B)
         self._x_trim = np.asarray(dm.trim.x, float)
         self._u_trim = np.asarray(dm.trim.u, float)
@@ -366,10 +368,13 @@ class MpcController:
         du_target = self._optional("u_target", u_target, self._u_trim.size)
         if du_target is not None:
             du_target = du_target - self._u_trim
+        u_prev = np.asarray(u_prev, float)
+        if u_prev.shape != self._u_trim.shape:
+            raise ValueError(f"u_prev must have shape {self._u_trim.shape}, got {u_prev.shape}")
         dx0 = np.asarray(x, float) - self._x_trim
         dref = x_ref - self._x_trim
-        du_prev = np.asarray(u_prev, float) - self._u_trim
-        lo, hi = self._window(np.asarray(u_prev, float))
+        du_prev = u_prev - self._u_trim
+        lo, hi = self._window(u_prev)
 
         t0 = time.perf_counter()
         qp_status, iterations = "not_run", 0
@@ -419,8 +424,7 @@ class MpcController:
     def _window(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowed first move: rotor box, intersected with the per-tick change bound when
         that is possible (a non-finite or out-of-box u_prev falls back to the box alone)."""
-        lo = np.full(u_prev.shape, self.u_min)
-        hi = np.full(u_prev.shape, self.u_max)
+        lo, hi = self._box_lo, self._box_hi  # (8,), never written
         if self.step_max is None:
             return lo, hi
         prev = (
