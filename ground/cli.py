@@ -1,14 +1,14 @@
-"""tandem-gcs: the ground-station CLI.
+"""tandem-gcs: the ground-station CLI: parses, calls the ground library, prints.
 
-Exit codes: 0 success / flight completed, 1 flight diverged or command refused,
-2 usage or input error, 3 no connection (no tandem-fc heard).
+The flight protocol is :mod:`ground.flight`. Exit codes (its constants): 0 done / flight
+completed, 1 flight diverged or refused by the vehicle, 2 usage or input error, 3 no
+connection (no tandem-fc heard, no answer).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import queue
 import signal
 import sys
 import threading
@@ -17,32 +17,35 @@ from pathlib import Path
 
 import numpy as np
 
-from common.bounds import load_bounds
 from common.config import ConfigError
-from common.timing import load_timing
 from ground import launcher
-from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from ground.csv_mission import CsvError, load_waypoints_csv
-from ground.link import MISSION_RESULT_NAMES, GroundLink, LinkError
-from ground.summary import FlightSamples, clean_summary, summarize
-from ground.trajectories import Blended, Figure8, Line, Spiral
+from ground.flight import (
+    CONNECT_TIMEOUT_S,
+    EXIT_NO_LINK,
+    EXIT_OK,
+    EXIT_REFUSED,
+    EXIT_USAGE,
+    FlightError,
+    FlightOptions,
+    NoLink,
+    Session,
+    UsageError,
+    command,
+    fly,
+)
+from ground.link import GroundLink
+from ground.summary import clean_summary
+from ground.trajectories import Figure8, Line, Spiral
 from messages import keys
-from messages.bus import Bus
-from messages.codec import Codec
-from messages.config import load_bus_config
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
-from messages.mission import encode_waypoints
-from messages.state import decode_sim_state
-from messages.statustext import statustext_messages
 
-EXIT_OK, EXIT_DIVERGED, EXIT_USAGE, EXIT_NO_LINK = 0, 1, 2, 3
-WAYPOINT_SPACING_S = 0.1
-CONNECT_TIMEOUT_S = 5.0
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
 FORCE_DISARM_MAGIC = 21196
+CONTROLLERS = sorted(CONTROLLER_IDS)
 
 EXAMPLES = """examples:
   tandem-gcs demo                         # local stack, paper spiral from the step start
@@ -55,45 +58,20 @@ EXAMPLES = """examples:
 """
 
 
-class UsageError(Exception):
-    """Bad input from the user: exit 2 with the message."""
-
-
-class NoLink(Exception):
-    """No tandem-fc heard: exit 3."""
-
-
 def eprint(*args) -> None:
     print(*args, file=sys.stderr, flush=True)
 
 
-# ---------------------------------------------------------------------------- links
-class Session:
-    """A bus session plus a ground link for one CLI invocation."""
-
-    def __init__(self, args, heartbeat=True, on_text=None):
-        cfg = load_bus_config(args.config)
-        if args.connect:
-            cfg = cfg.with_endpoints(connect=tuple(args.connect.split(",")))
-        if getattr(args, "drop", 0.0):
-            cfg = cfg.with_faults(args.drop, args.drop_seed)
-        self.endpoints = ", ".join(cfg.connect) or "(none)"
-        self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
-        self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
-
-    def require_fc(self, timeout_s=CONNECT_TIMEOUT_S) -> None:
-        if not self.link.wait_for("fc", timeout_s):
-            raise NoLink(f"no tandem-fc heard on {self.endpoints} within {timeout_s:.0f} s")
-
-    def close(self) -> None:
-        self.link.close()
-        self.bus.close()
-
-    def __enter__(self) -> Session:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+def session(args, heartbeat: bool = True, on_text=None) -> Session:
+    """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``)."""
+    return Session(
+        args.config,
+        connect=tuple(args.connect.split(",")) if args.connect else None,
+        drop=getattr(args, "drop", 0.0),
+        drop_seed=getattr(args, "drop_seed", 0),
+        heartbeat=heartbeat,
+        on_text=on_text,
+    )
 
 
 def _print_text(compid, severity, text) -> None:
@@ -101,20 +79,17 @@ def _print_text(compid, severity, text) -> None:
     eprint(f"[{who}] {text}")
 
 
-def _command(link: GroundLink, command: int, *params) -> int:
-    try:
-        outcome = link.command(command, *params)
-    except LinkError as exc:
-        raise NoLink(str(exc)) from None
+def _command(link: GroundLink, command_id: int, *params) -> int:
+    outcome = command(link, command_id, *params)
     if not outcome.accepted:
         eprint(f"refused: {outcome.name}")
-        return EXIT_DIVERGED
+        return EXIT_REFUSED
     return EXIT_OK
 
 
 # ------------------------------------------------------------------------- commands
 def cmd_status(args) -> int:
-    with Session(args, heartbeat=False) as s:
+    with session(args, heartbeat=False) as s:
         s.require_fc(args.timeout)
         time.sleep(0.3)
         print(_status_text(s.link))
@@ -144,7 +119,7 @@ def _status_text(link: GroundLink) -> str:
 
 
 def cmd_watch(args) -> int:
-    with Session(args, heartbeat=False, on_text=_print_text) as s:
+    with session(args, heartbeat=False, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         try:
             while True:
@@ -155,25 +130,25 @@ def cmd_watch(args) -> int:
 
 
 def cmd_ping(args) -> int:
-    with Session(args, heartbeat=False) as s:
+    with session(args, heartbeat=False) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 
 def cmd_arm(args) -> int:
-    with Session(args, on_text=_print_text) as s:
+    with session(args, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         return _command(s.link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
 
 def cmd_disarm(args) -> int:
-    with Session(args, on_text=_print_text) as s:
+    with session(args, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         force = FORCE_DISARM_MAGIC if args.force else 0
         return _command(s.link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, force)
 
 
 def cmd_hold(args) -> int:
-    with Session(args, on_text=_print_text) as s:
+    with session(args, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         return _command(
             s.link,
@@ -187,12 +162,12 @@ def cmd_goto(args) -> int:
     target = np.array([args.x, args.y, args.z], dtype=float)
     if not np.all(np.isfinite(target)):
         raise UsageError("goto: X Y Z must be finite numbers")
-    with Session(args, on_text=_print_text) as s:
+    with session(args, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         hb = s.link.fc_heartbeat()
         if not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
             eprint("refused: the vehicle is disarmed (tandem-gcs arm first)")
-            return EXIT_DIVERGED
+            return EXIT_REFUSED
         ned = zup_to_ned(target)
         s.bus.publish(
             mav.MAVLink_set_position_target_local_ned_message(
@@ -247,148 +222,18 @@ def _positive(args, *names) -> None:
             raise UsageError(f"--{name} must be a positive number, got {value}")
 
 
-def fly(args, session: Session, traj, recording: str | None = None) -> tuple[dict, int]:
-    """Upload, start and follow one flight of ``traj``; returns (summary, exit code)."""
-    link = session.link
-    session.require_fc(args.timeout)
-    first = link.wait_state(args.timeout)
-    if first is None:
-        raise NoLink(f"no tandem-sim state heard on {session.endpoints}")
-    if first.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
-        raise UsageError("the simulator reports a diverged flight: restart the stack first")
-    start = np.asarray(first.payload_pos, dtype=float)
-    if args.trajectory == "line":
-        traj = Line(tuple(start), (args.x, args.y, args.z), args.speed)
-    elif not args.no_blend:
-        traj = Blended(traj, tuple(start), blend_s=args.blend)
-    min_mission_s = 2 * load_timing(args.config).control_period_s  # ends before a tick else
-    if traj.duration_s < min_mission_s:
-        raise UsageError(
-            f"the trajectory lasts {traj.duration_s:.3g} s: missions last >= {min_mission_s} s "
-            "(two control periods)"
-        )
-    times = np.arange(0.0, traj.duration_s + 1e-9, WAYPOINT_SPACING_S)
-    if times[-1] < traj.duration_s - 1e-9:
-        times = np.append(times, traj.duration_s)
-    pos, vel = traj.sample(times)
-    items = encode_waypoints(times, pos, vel, *keys.FLIGHT_CONTROLLER)
-    eprint(f"uploading {len(items)} waypoints ({traj.duration_s:.1f} s)")
-    try:
-        result = link.upload_mission(items)
-    except LinkError as exc:
-        raise NoLink(str(exc)) from None
-    if result != mav.MAV_MISSION_ACCEPTED:
-        raise UsageError(f"mission refused: {MISSION_RESULT_NAMES.get(result, result)}")
-
-    states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
-    ticks: list = []  # TANDEM_CONTROLLER_STATUS of the mission's ticks, in arrival order
-    done = threading.Event()
-    outcome = {"diverged_us": None, "reason": None}
-    divergence_text = threading.Event()
-
-    def on_state(msg, key):
-        states[msg.time_usec] = msg
-        if msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and outcome["diverged_us"] is None:
-            outcome["diverged_us"] = msg.time_usec
-            done.set()
-
-    def on_status(msg, key):
-        if msg.mode == mav.TANDEM_MODE_MISSION:
-            ticks.append(msg)
-            if len(ticks) % 25 == 0:
-                t = (msg.time_usec - ticks[0].time_usec) * 1e-6
-                eprint(f"  t = {t:5.1f} / {traj.duration_s:.1f} s")
-        elif ticks:
-            done.set()
-
-    recorded: queue.Queue = queue.Queue()  # the recorder's answer to the flight announcement
-
-    def on_text(compid, severity, text):
-        _print_text(compid, severity, text)
-        if (path := recording_path_from_text(compid, text)) is not None:
-            recorded.put(path)
-        if text.startswith("DIVERGED"):
-            outcome["reason"] = text.split(": ", 1)[-1]
-            divergence_text.set()
-
-    link.on_statustext = on_text
-    session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
-    session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
-    if args.controller:
-        if _command(link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[args.controller]):
-            raise UsageError(f"controller {args.controller} refused")
-    recording = _announce_flight(session, args, traj, recorded) or recording
-    wall0 = time.monotonic()  # the flight's wall time runs from its start command
-    hb = link.fc_heartbeat()
-    if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
-        code = _command(link, mav.MAV_CMD_MISSION_START, 0, 0)
-    else:
-        code = _command(
-            link,
-            mav.MAV_CMD_DO_SET_MODE,
-            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            mav.TANDEM_MODE_MISSION,
-        ) or _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    if code:
-        raise UsageError("the vehicle refused to start the mission")
-    limit = args.wall_timeout or max(60.0, 10 * traj.duration_s)
-    if not done.wait(limit):
-        raise NoLink(f"flight did not finish within {limit:.0f} s of wall time")
-    wall_s = time.monotonic() - wall0
-    time.sleep(0.2)  # let the last state/status pairs of the flight arrive
-    if outcome["diverged_us"] is not None:
-        divergence_text.wait(2.0)
-    start_us = ticks[0].time_usec if ticks else outcome["diverged_us"]
-    samples = FlightSamples()
-    for status in sorted(ticks, key=lambda m: m.time_usec):
-        state = states.get(status.time_usec)
-        if state is None:
-            continue
-        st = decode_sim_state(state)
-        samples.add(
-            (status.time_usec - start_us) * 1e-6,
-            st.payload_pos,
-            status.ref_pos,
-            st.quad_pos,
-            st.rotor_speed,
-            status.solve_time if status.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
-            status.latency,
-            status.missed_deadlines,
-        )
-    diverged = outcome["diverged_us"] is not None
-    summary = {
-        "controller": args.controller or _controller_name(link),
-        "trajectory": args.trajectory,
-        "result": "diverged" if diverged else "completed",
-        "diverged_at_s": (outcome["diverged_us"] - start_us) * 1e-6 if diverged else None,
-        "reason": outcome["reason"],
-        **summarize(samples, load_bounds(args.config), traj.duration_s),
-        "wall_s": wall_s,
-        "recording": recording,
-    }
-    return summary, EXIT_DIVERGED if summary["result"] == "diverged" else EXIT_OK
-
-
-def _announce_flight(session: Session, args, traj, recorded: queue.Queue) -> str | None:
-    """Tell the recorder (if one runs) which flight starts; the file it records to, or None."""
-    if not session.link.wait_for("recorder", 1.1):
-        return None
-    blend = 0.0 if args.no_blend or args.trajectory == "line" else args.blend
-    controller = args.controller or _controller_name(session.link)
-    text = announcement_text(args.trajectory, controller, traj.duration_s, blend)
-    for msg in statustext_messages(mav.MAV_SEVERITY_INFO, text, 1):
-        session.bus.publish(msg)
-    try:
-        return recorded.get(timeout=REPLY_TIMEOUT_S) or None
-    except queue.Empty:
-        eprint("warning: the recorder did not name its file")
-        return None
-
-
-def _controller_name(link: GroundLink) -> str:
-    status = link.latest_status
-    names = {v: k for k, v in CONTROLLER_IDS.items()}
-    return names.get(status.controller, "?") if status is not None else "?"
+def flight_options(args) -> FlightOptions:
+    """The :class:`FlightOptions` of ``fly`` / ``demo`` arguments."""
+    line = args.trajectory == "line"
+    return FlightOptions(
+        trajectory=args.trajectory,
+        blend_s=None if args.no_blend else args.blend,
+        controller=args.controller,
+        line_to=(args.x, args.y, args.z) if line else None,
+        line_speed_m_s=args.speed if line else 0.2,
+        timeout_s=args.timeout,
+        wall_timeout_s=args.wall_timeout,
+    )
 
 
 def print_summary(summary: dict, as_json: bool) -> None:
@@ -443,8 +288,8 @@ def _fmt(value, unit) -> str:
 
 def cmd_fly(args) -> int:
     traj = build_trajectory(args)  # input errors exit 2 before anything is sent
-    with Session(args, on_text=_print_text) as s:
-        summary, code = fly(args, s, traj)
+    with session(args, on_text=_print_text) as s:
+        summary, code = fly(s, traj, flight_options(args), on_progress=eprint)
     print_summary(summary, args.json)
     return code
 
@@ -461,11 +306,11 @@ def start_stack(args, stack: launcher.Stack) -> None:
     )
 
 
-def wait_stack(session: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
+def wait_stack(ground: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
     """Wait until every node's heartbeat is heard; ``stop`` (an Event) aborts the wait."""
     deadline = time.monotonic() + timeout_s
     for node in ("sim", "fc", "recorder"):
-        while not session.link.alive(node):
+        while not ground.link.alive(node):
             if stop is not None and stop.is_set():
                 return
             if stack.dead():
@@ -481,7 +326,7 @@ def cmd_up(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
-        with Session(args, heartbeat=False) as s:
+        with session(args, heartbeat=False) as s:
             wait_stack(s, stack, args.start_timeout, stop)
         if not stop.is_set():
             eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
@@ -501,9 +346,9 @@ def cmd_demo(args) -> int:
     args.no_blend = True
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
-        with Session(args, on_text=_print_text) as s:
+        with session(args, on_text=_print_text) as s:
             wait_stack(s, stack, args.start_timeout)
-            summary, code = fly(args, s, build_trajectory(args))
+            summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
         eprint(f"warning: node exit codes {codes}")
@@ -587,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="start the reference where it starts (the paper's step start)",
     )
     fly_common.add_argument("--blend", type=float, default=5.0, help="blend-in time, s (default 5)")
-    fly_common.add_argument("--controller", choices=["mpc", "lqr"], help="switch control law first")
+    fly_common.add_argument("--controller", choices=CONTROLLERS, help="switch control law first")
     fly_common.add_argument(
         "--json", action="store_true", help="print the summary as one JSON line on stdout"
     )
@@ -647,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     cs.add_argument("file", help="CSV path")
 
     stack_common = argparse.ArgumentParser(add_help=False)
-    stack_common.add_argument("--controller", choices=["mpc", "lqr"], help="control law")
+    stack_common.add_argument("--controller", choices=CONTROLLERS, help="control law")
     stack_common.add_argument(
         "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
     )
@@ -746,13 +591,13 @@ def main(argv=None) -> int:
         return args.func(args)
     except UsageError as exc:
         eprint(f"tandem-gcs: error: {exc}")
-        return EXIT_USAGE
+        return exc.exit_code
     except ConfigError as exc:
         eprint(f"tandem-gcs: config error: {exc}")
         return EXIT_USAGE
-    except NoLink as exc:
+    except FlightError as exc:
         eprint(f"tandem-gcs: {exc}")
-        return EXIT_NO_LINK
+        return exc.exit_code
     except KeyboardInterrupt:
         return 130
 

@@ -1,9 +1,9 @@
 """``tandem-gcs compare``: MPC against LQR on the paper's two trajectories, from real flights.
 
 Each of the four flights runs in a fresh stack (``tandem-gcs up``, started through the
-launcher, lockstep): the spiral from the paper's step start (``--no-blend``) and the
-figure-eight blended in. The table comes from the flights' ``fly --json`` summaries, the
-figures from their recordings (:func:`ground.report.load_flight`), MPC beside LQR.
+launcher, lockstep): the spiral from the paper's step start (no blend) and the figure-eight
+blended in, each flown by :func:`ground.flight.fly` in this process (the summary ``fly --json``
+prints). The table comes from those summaries, the figures from their recordings (:func:`ground.report.load_flight`), MPC beside LQR.
 Writes ``comparison.md``, ``summaries.json`` and ``<trajectory>_<figure>.png`` in ``--out``;
 the recordings stay where the recorder put them (``recordings/`` of the working directory).
 """
@@ -11,13 +11,14 @@ the recordings stay where the recorder put them (``recordings/`` of the working 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
+import time
 from pathlib import Path
 
 from matplotlib.figure import Figure
 
 from ground import launcher
+from ground.flight import FlightOptions, Session, fly
 from ground.report import (
     FIG_DPI,
     FlightData,
@@ -30,53 +31,42 @@ from ground.report import (
     load_flight,
 )
 from ground.summary import clean_summary
+from ground.trajectories import Figure8, Spiral
+from messages.dialect import CONTROLLER_IDS
 
-CONTROLLERS = ("mpc", "lqr")
-TRAJECTORIES = {"spiral": ["--no-blend"], "figure8": []}  # step start / blend-in
+CONTROLLERS = tuple(CONTROLLER_IDS)  # mpc, lqr
+BLEND_S = {"spiral": None, "figure8": 5.0}  # step start / blend-in
 START_TIMEOUT_S = 60.0
 PANEL_IN = (6.0, 2.6)  # inches per panel
 
 
-def _gcs(*args: str, timeout: float) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [launcher.console_script("tandem-gcs"), *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        stdin=subprocess.DEVNULL,
-    )
+def trajectory(name: str, duration_s: float):
+    """The paper's spiral or figure-eight with the CLI's defaults (1 m, T = 20 s)."""
+    if name == "spiral":
+        return Spiral(1.0, 20.0, 0.1, duration_s)
+    return Figure8(1.0, 20.0, duration_s)
 
 
 def fly_in_fresh_stack(
-    config: list[str], trajectory: str, controller: str, duration_s: float, log_dir: Path
+    config_dir: str | None, name: str, controller: str, duration_s: float, log_dir: Path
 ) -> dict:
-    """Start ``tandem-gcs up``, wait for every node, fly, stop the stack; the fly summary."""
-    with launcher.Stack(log_dir / f"{trajectory}-{controller}") as stack:
+    """Start ``tandem-gcs up``, wait for every node, fly (:func:`ground.flight.fly`), stop the
+    stack; the flight summary."""
+    config = ["--config", config_dir] if config_dir else []
+    with launcher.Stack(log_dir / f"{name}-{controller}") as stack:
         stack.start("up", "tandem-gcs", ["up", *config, "--controller", controller])
-        for node in ("sim", "fc", "recorder"):
-            ping = _gcs(
-                "ping",
-                "--node",
-                node,
-                "--timeout",
-                str(START_TIMEOUT_S),
-                *config,
-                timeout=START_TIMEOUT_S + 10,
-            )
-            if ping.returncode != 0:
-                raise RuntimeError(
-                    f"{trajectory}/{controller}: {node} did not come up ({stack.dead()})"
-                )
-        args = ["fly", trajectory, *TRAJECTORIES[trajectory], "--duration", repr(duration_s)]
-        fly = _gcs(*args, "--controller", controller, "--json", *config, timeout=600)
-        if fly.returncode not in (0, 1) or not fly.stdout.strip():
-            raise RuntimeError(
-                f"{trajectory}/{controller}: fly failed ({fly.returncode}): {fly.stderr[-2000:]}"
-            )
-        summary = json.loads(fly.stdout.strip().splitlines()[-1])
+        with Session(config_dir) as ground:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            for node in ("sim", "fc", "recorder"):
+                if not ground.link.wait_for(node, max(0.0, deadline - time.monotonic())):
+                    raise RuntimeError(
+                        f"{name}/{controller}: {node} did not come up ({stack.dead()})"
+                    )
+            options = FlightOptions(name, blend_s=BLEND_S[name], controller=controller)
+            summary, _ = fly(ground, trajectory(name, duration_s), options)
         codes = stack.stop(timeout_s=20.0)
     if any(c != 0 for c in codes.values()):
-        print(f"warning: {trajectory}/{controller}: stack exit codes {codes}", file=sys.stderr)
+        print(f"warning: {name}/{controller}: stack exit codes {codes}", file=sys.stderr)
     return summary
 
 
@@ -148,14 +138,13 @@ def run_compare(args) -> int:
     """``tandem-gcs compare [--out DIR]``: exit 0 when all four flights ran."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    config = ["--config", args.config] if args.config else []
     durations = {"spiral": args.spiral_duration, "figure8": args.figure8_duration}
     summaries, figures = {}, []
-    for traj in TRAJECTORIES:
+    for traj in BLEND_S:
         flights = []
         for ctrl in CONTROLLERS:
             print(f"compare: {traj} / {ctrl} ...", file=sys.stderr, flush=True)
-            s = fly_in_fresh_stack(config, traj, ctrl, durations[traj], out / "logs")
+            s = fly_in_fresh_stack(args.config, traj, ctrl, durations[traj], out / "logs")
             summaries[(traj, ctrl)] = s
             if s.get("recording"):
                 flights.append(load_flight(s["recording"]))

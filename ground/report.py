@@ -1,11 +1,11 @@
 """``tandem-gcs report``: the flight summary and the paper's figures, from a recording alone.
 
 The flight is rebuilt from the raw rows (:mod:`ground.rrd_reader`) by the rule ``fly`` applies
-live: after the ground's flight announcement, the controller ticks in MISSION mode until the
-first tick in another mode or the first diverged state (plus ticks arriving within
-``LATE_TICK_S`` of wall time, as ``fly`` waits that long), each joined with the simulator state
-of the same ``time_usec``. :func:`ground.summary.summarize` then gives the same numbers as
-``fly --json``; ``wall_s`` is measured from the announcement here, so it differs a little.
+live (:class:`ground.summary.FlightWindow`, fed the rows after the ground's flight
+announcement in arrival order, plus MISSION ticks arriving within ``LISTEN_AFTER_END_S`` of wall time
+after the end, as ``fly`` listens that long) and summarized by the same function
+(:func:`ground.summary.flight_summary`), so it gives the numbers of ``fly --json``; ``wall_s``
+is measured from the announcement here, so it differs a little.
 
 Figures (PNG, ``FIG_SIZE_IN`` at ``FIG_DPI``), after the paper: ``path3d`` (Figs. 2/3/11/12),
 ``rotors_quad1`` (Fig. 4), ``cable_angles`` (Figs. 5/6), ``payload_position`` (Figs. 7/8),
@@ -24,13 +24,20 @@ from matplotlib.figure import Figure
 
 from common.bounds import StateBounds
 from ground.rrd_reader import Recording, read_recording
-from ground.summary import FlightSamples, clean_summary, summarize
+from ground.summary import (
+    LISTEN_AFTER_END_S,
+    FlightSamples,
+    FlightWindow,
+    TickRow,
+    clean_summary,
+    flight_samples,
+    flight_summary,
+)
 from messages import keys
 from messages.dialect import mavlink as mav
-from messages.state import cable_angles, euler_zyx
+from messages.state import SimStateArrays, cable_angles, euler_zyx
 from messages.statustext import StatustextAssembler
 
-LATE_TICK_S = 0.2  # fly waits this long after the end for the last ticks
 FIG_SIZE_IN = (10.0, 6.0)
 FIG_DPI = 100
 FIGURES = ("path3d", "rotors_quad1", "cable_angles", "payload_position", "euler")
@@ -87,6 +94,38 @@ def _texts(rec: Recording, after_seq: int) -> list[tuple[int, int, str]]:
     return out
 
 
+def _tick_row(cf: dict, i: int) -> TickRow:
+    return TickRow(
+        time_usec=int(cf["time_usec"][i]),
+        mode=int(cf["mode"][i]),
+        controller=int(cf["controller"][i]),
+        qp_status=int(cf["qp_status"][i]),
+        ref_pos=np.asarray(cf["ref_pos"][i], float),
+        solve_time=float(cf["solve_time"][i]),
+        latency=float(cf["latency"][i]),
+        missed_deadlines=int(cf["missed_deadlines"][i]),
+    )
+
+
+def _state(sf: dict, j: int) -> SimStateArrays:
+    """Row ``j`` of a recorded TANDEM_SIM_STATE table."""
+    taut = int(sf["cable_taut"][j])
+    return SimStateArrays(
+        time_usec=int(sf["time_usec"][j]),
+        tick=int(sf["tick"][j]),
+        quad_pos=np.asarray(sf["quad_pos"][j], float).reshape(2, 3),
+        quad_vel=np.asarray(sf["quad_vel"][j], float).reshape(2, 3),
+        quad_q=np.asarray(sf["quad_q"][j], float).reshape(2, 4),
+        quad_rates=np.asarray(sf["quad_rates"][j], float).reshape(2, 3),
+        payload_pos=np.asarray(sf["payload_pos"][j], float),
+        payload_vel=np.asarray(sf["payload_vel"][j], float),
+        cable_tension=np.asarray(sf["cable_tension"][j], float),
+        cable_taut=np.array([bool(taut & 1), bool(taut & 2)]),
+        rotor_speed=np.asarray(sf["rotor_speed"][j], float),
+        sim_status=int(sf["sim_status"][j]),
+    )
+
+
 def load_flight(path: str | Path) -> FlightData:
     """The announced flight of a recording, rebuilt as ``fly`` builds it live."""
     rec = read_recording(path)
@@ -103,75 +142,56 @@ def load_flight(path: str | Path) -> FlightData:
     status = rec.table(keys.FLIGHT_CONTROLLER, "TANDEM_CONTROLLER_STATUS")
     sf, cf = states.fields, status.fields
 
-    # the end of the flight: first non-MISSION tick after the first MISSION tick, or divergence
+    # the flight by the rule fly applies live, fed in arrival (seq) order
+    window = FlightWindow()
     events = [(int(s), 0, i) for i, s in enumerate(states.seq) if s > after]
     events += [(int(s), 1, i) for i, s in enumerate(status.seq) if s > after]
-    ticks, end_wall, diverged_us = [], None, None
-    for _, kind, i in sorted(events):
-        if end_wall is not None:
-            break
+    end_wall = None
+    last_seq = after
+    for seq, kind, i in sorted(events):
         if kind == 0:
-            if sf["sim_status"][i] == mav.TANDEM_SIM_STATUS_DIVERGED:
-                diverged_us, end_wall = int(sf["time_usec"][i]), states.wall_ns[i]
-        elif cf["mode"][i] == mav.TANDEM_MODE_MISSION:
-            ticks.append(i)
-        elif ticks:
-            end_wall = status.wall_ns[i]
-    if end_wall is not None:
-        taken = set(ticks)
-        late = [
-            i
-            for i in range(len(status))
-            if status.seq[i] > after
-            and i not in taken
-            and cf["mode"][i] == mav.TANDEM_MODE_MISSION
-            and status.wall_ns[i] <= end_wall + LATE_TICK_S * 1e9
-            and (not ticks or status.seq[i] > status.seq[ticks[-1]])
-        ]
-        ticks += late
-    if end_wall is None and not ticks:
+            if window.on_state(int(sf["time_usec"][i]), int(sf["sim_status"][i])):
+                end_wall = states.wall_ns[i]
+                break
+        else:
+            ended = window.on_tick(_tick_row(cf, i))
+            if ended:
+                end_wall = status.wall_ns[i]
+                break
+            last_seq = seq if cf["mode"][i] == mav.TANDEM_MODE_MISSION else last_seq
+    if end_wall is not None:  # late ticks, as fly listens for them
+        for i in range(len(status)):
+            if (
+                status.seq[i] > last_seq
+                and status.wall_ns[i] <= end_wall + LISTEN_AFTER_END_S * 1e9
+            ):
+                window.on_tick(_tick_row(cf, i))
+    if end_wall is None and not window.ticks:
         raise ReportError(f"{path}: the announced flight never started")
     state_row = {int(us): i for i, us in enumerate(sf["time_usec"])}  # the last wins, as in fly
-    start_us = int(cf["time_usec"][ticks[0]]) if ticks else diverged_us
-    samples = FlightSamples()
-    rows = []
-    for i in sorted(ticks, key=lambda i: int(cf["time_usec"][i])):
-        j = state_row.get(int(cf["time_usec"][i]))
-        if j is None:
-            continue
-        solved = cf["qp_status"][i] != mav.TANDEM_QP_STATUS_NOT_RUN
-        samples.add(
-            (int(cf["time_usec"][i]) - start_us) * 1e-6,
-            sf["payload_pos"][j],
-            cf["ref_pos"][i],
-            sf["quad_pos"][j],
-            sf["rotor_speed"][j],
-            float(cf["solve_time"][i]) if solved else float("nan"),
-            float(cf["latency"][i]),
-            int(cf["missed_deadlines"][i]),
-        )
-        rows.append(j)
+    wanted = {t.time_usec for t in window.ticks}
+    by_us = {us: _state(sf, j) for us, j in state_row.items() if us in wanted}
     reason = None
     for _, _, text in _texts(rec, after):
         if text.startswith("DIVERGED"):
             reason = text.split(": ", 1)[-1]
-    diverged = diverged_us is not None
-    names = {mav.TANDEM_CONTROLLER_MPC: "mpc", mav.TANDEM_CONTROLLER_LQR: "lqr"}
-    controller = names.get(int(cf["controller"][ticks[-1]]), "?") if ticks else info["controller"]
     ann_wall = min(
         (t.wall_ns[k] for t in rec.messages.values() for k in range(len(t)) if t.seq[k] == after),
         default=None,
     )
-    summary = {
-        "controller": controller,
-        "trajectory": info["trajectory"],
-        "result": "diverged" if diverged else "completed",
-        "diverged_at_s": (diverged_us - start_us) * 1e-6 if diverged else None,
-        "reason": reason,
-        **summarize(samples, bounds, info["duration_s"]),
-        "wall_s": (end_wall - ann_wall) * 1e-9 if end_wall is not None and ann_wall else None,
-        "recording": str(Path(path)),
-    }
+    summary = flight_summary(
+        window,
+        by_us,
+        reason=reason,
+        trajectory=info["trajectory"],
+        controller=info["controller"],
+        duration_s=info["duration_s"],
+        bounds=bounds,
+        wall_s=(end_wall - ann_wall) * 1e-9 if end_wall is not None and ann_wall else None,
+        recording=str(Path(path)),
+    )
+    samples, used_us = flight_samples(window, by_us)
+    rows = [state_row[us] for us in used_us]
     n = len(samples)
     quad_pos = np.asarray(samples.quad_pos).reshape(n, 2, 3)
     payload = np.asarray(samples.payload_pos).reshape(n, 3)

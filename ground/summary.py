@@ -1,8 +1,10 @@
-"""Flight metrics from per-tick samples: the summary printed by ``fly --json`` and ``report``.
+"""The end of a flight and its summary: the one rule and the one summary of ``fly --json``,
+``report`` and ``compare``.
 
-A flight's samples are one row per controller tick from the mission start: the simulator's
-state of that tick and the controller status answering it (same ``time_usec``). The same
-function serves live flights (samples from the bus) and recordings (samples read back).
+:class:`FlightWindow` decides which controller ticks belong to the flight and when it ended;
+:func:`flight_summary` joins each tick with the simulator state of the same ``time_usec`` and
+computes the metrics (:func:`summarize`). Live flights feed both from the bus
+(:mod:`ground.flight`), recordings from the rows read back (:mod:`ground.report`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,131 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.bounds import StateBounds
-from messages.state import cable_angles
+from messages.dialect import CONTROLLER_NAMES
+from messages.dialect import mavlink as mav
+from messages.state import SimStateArrays, cable_angles
+
+
+@dataclass(frozen=True)
+class TickRow:
+    """What the summary needs of one TANDEM_CONTROLLER_STATUS (field names as on the wire)."""
+
+    time_usec: int  # sim time of the state the tick answered
+    mode: int  # TANDEM_MODE
+    controller: int  # TANDEM_CONTROLLER
+    qp_status: int  # TANDEM_QP_STATUS
+    ref_pos: np.ndarray  # (3,) m
+    solve_time: float  # s
+    latency: float  # s, wall
+    missed_deadlines: int
+
+    @classmethod
+    def of(cls, msg) -> TickRow:
+        """The row of a decoded TANDEM_CONTROLLER_STATUS message."""
+        return cls(
+            time_usec=int(msg.time_usec),
+            mode=int(msg.mode),
+            controller=int(msg.controller),
+            qp_status=int(msg.qp_status),
+            ref_pos=np.asarray(msg.ref_pos, float),
+            solve_time=float(msg.solve_time),
+            latency=float(msg.latency),
+            missed_deadlines=int(msg.missed_deadlines),
+        )
+
+
+LISTEN_AFTER_END_S = 0.2  # wall time a flight's late ticks are still taken after its end
+
+
+class FlightWindow:
+    """The end-of-flight rule. Fed states and ticks in arrival order: the flight is the
+    ticks in MISSION mode; it ends at the first tick in another mode after the first MISSION
+    tick, or at the first diverged state. MISSION ticks that still arrive after the end (the
+    caller decides how long it listens) belong to the flight."""
+
+    def __init__(self):
+        self.ticks: list[TickRow] = []
+        self.diverged_us: int | None = None
+        self.ended = False
+
+    def on_state(self, time_usec: int, sim_status: int) -> bool:
+        """A simulator state; True when it ends the flight (the first diverged one)."""
+        if sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and self.diverged_us is None:
+            self.diverged_us = int(time_usec)
+            self.ended = True
+            return True
+        return False
+
+    def on_tick(self, tick: TickRow) -> bool:
+        """A controller tick; True when it ends the flight."""
+        if tick.mode == mav.TANDEM_MODE_MISSION:
+            self.ticks.append(tick)
+            return False
+        if self.ticks:
+            self.ended = True
+            return True
+        return False
+
+    @property
+    def start_us(self) -> int | None:
+        """Sim time of the flight's first tick (or of its divergence when it had none)."""
+        return self.ticks[0].time_usec if self.ticks else self.diverged_us
+
+
+def flight_summary(
+    window: FlightWindow,
+    states: dict[int, SimStateArrays],
+    *,
+    reason: str | None,
+    trajectory: str,
+    controller: str,
+    duration_s: float,
+    bounds: StateBounds,
+    wall_s: float | None,
+    recording: str | None,
+) -> dict:
+    """The summary of a flight: each tick joined with the state of its ``time_usec``
+    (``states``; ticks without one are left out), metrics from :func:`summarize`.
+    ``controller`` is named when the flight had no tick."""
+    samples, _ = flight_samples(window, states)
+    diverged = window.diverged_us is not None
+    if window.ticks:
+        controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
+    return {
+        "controller": controller,
+        "trajectory": trajectory,
+        "result": "diverged" if diverged else "completed",
+        "diverged_at_s": (window.diverged_us - window.start_us) * 1e-6 if diverged else None,
+        "reason": reason,
+        **summarize(samples, bounds, duration_s),
+        "wall_s": wall_s,
+        "recording": recording,
+    }
+
+
+def flight_samples(
+    window: FlightWindow, states: dict[int, SimStateArrays]
+) -> tuple[FlightSamples, list[int]]:
+    """The flight's rows in sim-time order and the state time of each row."""
+    samples = FlightSamples()
+    used = []
+    start_us = window.start_us
+    for tick in sorted(window.ticks, key=lambda t: t.time_usec):
+        state = states.get(tick.time_usec)
+        if state is None:
+            continue
+        samples.add(
+            (tick.time_usec - start_us) * 1e-6,
+            state.payload_pos,
+            tick.ref_pos,
+            state.quad_pos,
+            state.rotor_speed,
+            tick.solve_time if tick.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
+            tick.latency,
+            tick.missed_deadlines,
+        )
+        used.append(tick.time_usec)
+    return samples, used
 
 
 @dataclass

@@ -34,6 +34,7 @@ pytestmark = pytest.mark.slow
 
 FINGERPRINT = Path(__file__).parent / "data" / "seams_fingerprint.json"
 WALL_CLOCK_FIELDS = ("solve_time", "deadline_slack", "latency", "missed_deadlines")
+WALL_CLOCK_FAILSAFES = mav.TANDEM_FAILSAFE_STATE_LOST | mav.TANDEM_FAILSAFE_GCS_LOST
 SCENARIOS = {
     # name: (tandem-fc run arguments, tandem-gcs fly arguments, traced window in us)
     "mpc_spiral_step_then_hold": ((), ("spiral", "--no-blend", "--duration", "6"), 8_000_000),
@@ -51,6 +52,7 @@ def _status_bytes(msg) -> bytes:
     fields = {
         name: getattr(msg, name) for name in msg.get_fieldnames() if name not in WALL_CLOCK_FIELDS
     }
+    fields["failsafe"] &= ~WALL_CLOCK_FAILSAFES
     return json.dumps(fields, sort_keys=True, default=list).encode()
 
 
@@ -106,7 +108,7 @@ def fly_scenario(tmp: Path, name: str) -> tuple[dict, dict]:
         return trace(tap, end_us), summary_of(fly)
     finally:
         tap.close()
-        assert sim.stop() == 0 and fc.stop() == 0
+        assert sim.stop(timeout=30) == 0 and fc.stop(timeout=30) == 0
 
 
 def fly_all(tmp: Path) -> dict[str, tuple[dict, dict]]:

@@ -1,0 +1,317 @@
+"""The flight protocol as a library: upload, start, follow, end, summarize (no printing).
+
+``fly(session, trajectory, options) -> (summary, exit code)`` is what ``tandem-gcs fly`` /
+``demo``, ``compare`` and the campaign runner call. The end of a flight is decided by one rule
+(:class:`ground.summary.FlightWindow`) and summarized by one function
+(:func:`ground.summary.flight_summary`), the same ones ``report`` applies to a recording.
+
+Exit codes (the CLI returns them): ``EXIT_OK`` 0 flight completed / command accepted,
+``EXIT_DIVERGED`` = ``EXIT_REFUSED`` 1 (the flight diverged, or the vehicle refused),
+``EXIT_USAGE`` 2 (bad input), ``EXIT_NO_LINK`` 3 (no tandem-fc heard, no answer).
+Errors are raised as :class:`UsageError`, :class:`Refused` and :class:`NoLink`, each carrying
+its exit code.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.bounds import load_bounds
+from common.timing import load_timing
+from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
+from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
+from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, flight_summary
+from ground.trajectories import Blended, Line
+from messages import keys
+from messages.bus import Bus
+from messages.codec import Codec
+from messages.config import load_bus_config
+from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES
+from messages.dialect import mavlink as mav
+from messages.mission import encode_waypoints
+from messages.state import decode_sim_state
+from messages.statustext import statustext_messages
+
+EXIT_OK = 0
+EXIT_DIVERGED = 1  # the flight diverged
+EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
+EXIT_USAGE = 2
+EXIT_NO_LINK = 3
+WAYPOINT_SPACING_S = 0.1
+CONNECT_TIMEOUT_S = 5.0
+DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
+MIN_WALL_TIMEOUT_S = 60.0
+WALL_TIMEOUT_PER_SIM_S = 10.0
+
+TextHandler = Callable[[int, int, str], None]  # (sender compid, severity, text)
+
+
+class FlightError(Exception):
+    """A flight or command that could not be carried out; ``exit_code`` says why."""
+
+    exit_code = EXIT_USAGE
+
+
+class UsageError(FlightError):
+    """Bad input from the user (exit 2)."""
+
+    exit_code = EXIT_USAGE
+
+
+class Refused(FlightError):
+    """The vehicle refused (exit 1)."""
+
+    exit_code = EXIT_REFUSED
+
+
+class NoLink(FlightError):
+    """No tandem-fc heard, or no answer (exit 3)."""
+
+    exit_code = EXIT_NO_LINK
+
+
+class Session:
+    """A ground bus session and its :class:`GroundLink` (context manager).
+
+    ``config_dir``: the config directory (None: the project's); ``connect``: Zenoh endpoints
+    replacing bus.toml's; ``drop``/``drop_seed``: simulated link loss (tests);
+    ``heartbeat``: send the GCS heartbeat; ``on_text(compid, severity, text)``: STATUSTEXT.
+    """
+
+    def __init__(
+        self,
+        config_dir: str | Path | None = None,
+        connect: tuple[str, ...] | None = None,
+        drop: float = 0.0,
+        drop_seed: int = 0,
+        heartbeat: bool = True,
+        on_text: TextHandler | None = None,
+    ):
+        self.config_dir = config_dir
+        cfg = load_bus_config(config_dir)
+        if connect:
+            cfg = cfg.with_endpoints(connect=tuple(connect))
+        if drop:
+            cfg = cfg.with_faults(drop, drop_seed)
+        self.endpoints = ", ".join(cfg.connect) or "(none)"
+        self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
+        self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
+
+    def require_fc(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        if not self.link.wait_for("fc", timeout_s):
+            raise NoLink(f"no tandem-fc heard on {self.endpoints} within {timeout_s:.0f} s")
+
+    def close(self) -> None:
+        self.link.close()
+        self.bus.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def command(link: GroundLink, command_id: int, *params: float) -> CommandOutcome:
+    """COMMAND_LONG with its ack; NoLink when none comes."""
+    try:
+        return link.command(command_id, *params)
+    except LinkError as exc:
+        raise NoLink(str(exc)) from None
+
+
+def controller_name(link: GroundLink) -> str:
+    """The control law the latest controller status names ("?" before one is heard)."""
+    status = link.latest_status
+    return CONTROLLER_NAMES.get(status.controller, "?") if status is not None else "?"
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """How to fly a trajectory.
+
+    ``trajectory``: its name for the summary and the recorder (spiral, figure8, line, csv...);
+    ``blend_s``: quintic blend-in from the payload's position, s (None: start where the
+    trajectory starts, the paper's step start); ``line_to``: fly a straight line from the
+    payload to this point (m, z up) at ``line_speed_m_s`` instead of ``trajectory``;
+    ``controller``: switch to this law first (None: keep the vehicle's); ``timeout_s``: wait
+    for the vehicle; ``wall_timeout_s``: give up after this (None: max(60 s, 10 x duration)).
+    """
+
+    trajectory: str
+    blend_s: float | None = 5.0
+    controller: str | None = None
+    line_to: tuple[float, float, float] | None = None
+    line_speed_m_s: float = 0.2
+    timeout_s: float = CONNECT_TIMEOUT_S
+    wall_timeout_s: float | None = None
+
+
+def fly(
+    session: Session,
+    traj,
+    options: FlightOptions,
+    recording: str | None = None,
+    on_progress: Callable[[str], None] | None = None,
+) -> tuple[dict, int]:
+    """Upload, start and follow one flight of ``traj`` (a :mod:`ground.trajectories` object;
+    ignored with ``options.line_to``); returns (summary, EXIT_OK or EXIT_DIVERGED).
+
+    Raises UsageError (bad trajectory), Refused (the vehicle refused the controller, the
+    mission or its start, or reports a diverged flight), NoLink. ``recording``: the file to
+    name when no recorder answers; ``on_progress(text)``: progress lines.
+    """
+    progress = on_progress or (lambda text: None)
+    link = session.link
+    session.require_fc(options.timeout_s)
+    first = link.wait_state(options.timeout_s)
+    if first is None:
+        raise NoLink(f"no tandem-sim state heard on {session.endpoints}")
+    if first.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+        raise Refused("the simulator reports a diverged flight: restart the stack first")
+    start = np.asarray(first.payload_pos, dtype=float)
+    if options.line_to is not None:
+        traj = Line(tuple(start), tuple(options.line_to), options.line_speed_m_s)
+    elif options.blend_s is not None:
+        traj = Blended(traj, tuple(start), blend_s=options.blend_s)
+    min_mission_s = 2 * load_timing(session.config_dir).control_period_s  # else no tick
+    if traj.duration_s < min_mission_s:
+        raise UsageError(
+            f"the trajectory lasts {traj.duration_s:.3g} s: missions last >= {min_mission_s} s "
+            "(two control periods)"
+        )
+    _upload(link, traj, progress)
+
+    states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
+    window = FlightWindow()
+    done = threading.Event()
+    reason: list[str] = []
+    divergence_text = threading.Event()
+
+    def on_state(msg, key):
+        states[msg.time_usec] = msg
+        if window.on_state(msg.time_usec, msg.sim_status):
+            done.set()
+
+    def on_status(msg, key):
+        if window.on_tick(TickRow.of(msg)):
+            done.set()
+        elif msg.mode == mav.TANDEM_MODE_MISSION and len(window.ticks) % 25 == 0:
+            t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
+            progress(f"  t = {t:5.1f} / {traj.duration_s:.1f} s")
+
+    recorded: queue.Queue = queue.Queue()  # the recorder's answer to the flight announcement
+    shown = link.on_statustext
+
+    def on_text(compid, severity, text):
+        if shown is not None:
+            shown(compid, severity, text)
+        if (path := recording_path_from_text(compid, text)) is not None:
+            recorded.put(path)
+        if text.startswith("DIVERGED"):
+            reason.append(text.split(": ", 1)[-1])
+            divergence_text.set()
+
+    link.on_statustext = on_text
+    session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
+    session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
+    if options.controller:
+        outcome = command(
+            link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[options.controller]
+        )
+        if not outcome.accepted:
+            raise Refused(f"controller {options.controller} refused: {outcome.name}")
+    recording = _announce_flight(session, options, traj, recorded, progress) or recording
+    wall0 = time.monotonic()  # the flight's wall time runs from its start command
+    _start(link)
+    limit = options.wall_timeout_s or max(
+        MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
+    )
+    if not done.wait(limit):
+        raise NoLink(f"flight did not finish within {limit:.0f} s of wall time")
+    wall_s = time.monotonic() - wall0
+    time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
+    if window.diverged_us is not None:
+        divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
+    summary = flight_summary(
+        window,
+        {us: decode_sim_state(m) for us, m in list(states.items())},
+        reason=reason[0] if reason else None,
+        trajectory=options.trajectory,
+        controller=options.controller or controller_name(link),
+        duration_s=traj.duration_s,
+        bounds=load_bounds(session.config_dir),
+        wall_s=wall_s,
+        recording=recording,
+    )
+    return summary, EXIT_DIVERGED if summary["result"] == "diverged" else EXIT_OK
+
+
+def _upload(link: GroundLink, traj, progress) -> None:
+    times = np.arange(0.0, traj.duration_s + 1e-9, WAYPOINT_SPACING_S)
+    if times[-1] < traj.duration_s - 1e-9:
+        times = np.append(times, traj.duration_s)
+    pos, vel = traj.sample(times)
+    items = encode_waypoints(times, pos, vel, *keys.FLIGHT_CONTROLLER)
+    progress(f"uploading {len(items)} waypoints ({traj.duration_s:.1f} s)")
+    try:
+        result = link.upload_mission(items)
+    except LinkError as exc:
+        raise NoLink(str(exc)) from None
+    if result != mav.MAV_MISSION_ACCEPTED:
+        raise Refused(f"mission refused: {MISSION_RESULT_NAMES.get(result, result)}")
+
+
+def _start(link: GroundLink) -> None:
+    """MISSION_START when armed, else select MISSION and arm (it starts on arming)."""
+    hb = link.fc_heartbeat()
+    if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+        outcomes = [command(link, mav.MAV_CMD_MISSION_START, 0, 0)]
+    else:
+        outcomes = [
+            command(
+                link,
+                mav.MAV_CMD_DO_SET_MODE,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                mav.TANDEM_MODE_MISSION,
+            )
+        ]
+        if outcomes[0].accepted:
+            outcomes.append(command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+    if not outcomes[-1].accepted:
+        raise Refused(f"the vehicle refused to start the mission: {outcomes[-1].name}")
+
+
+def _announce_flight(session: Session, options: FlightOptions, traj, recorded, progress):
+    """Tell the recorder (if one runs) which flight starts; the file it records to, or None."""
+    if not session.link.wait_for("recorder", 1.1):
+        return None
+    blend = 0.0 if options.blend_s is None or options.line_to is not None else options.blend_s
+    controller = options.controller or controller_name(session.link)
+    text = announcement_text(options.trajectory, controller, traj.duration_s, blend)
+    for msg in statustext_messages(mav.MAV_SEVERITY_INFO, text, 1):
+        session.bus.publish(msg)
+    try:
+        return recorded.get(timeout=REPLY_TIMEOUT_S) or None
+    except queue.Empty:
+        progress("warning: the recorder did not name its file")
+        return None
+
+
+def fly_on(
+    config_dir: str | Path | None,
+    traj,
+    options: FlightOptions,
+    connect: tuple[str, ...] | None = None,
+    on_progress: Callable[[str], None] | None = None,
+) -> tuple[dict, int]:
+    """:func:`fly` in a session of its own on ``config_dir``'s bus."""
+    with Session(config_dir, connect=connect) as session:
+        return fly(session, traj, options, on_progress=on_progress)
