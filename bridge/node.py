@@ -278,31 +278,37 @@ class MavlinkBridge:
         return (msg.target_system, msg.target_component) == BRIDGE_ID
 
     def _set_fc(self, armed: bool, mode: int, t_s: float | None = None) -> None:
-        """The fc's armed state and TANDEM_MODE changed (or were confirmed)."""
+        """The fc's armed state and TANDEM_MODE, reported for sim time ``t_s`` (a controller
+        status) or for now (None: a HEARTBEAT or an ACK, which only change the armed state's
+        effects on a running mission; its mode changes are taken from the timed status)."""
+        now_s = self.state.time_s if self.state is not None else 0.0
+        run = self.running
         if armed and not self.armed:
+            if run is not None and run.t0_s is None and self.mission_selected:
+                run.t0_s = now_s  # a mission selected while disarmed starts on arming
             self.mission_selected = False
         if not armed:
             self.offboard = False
-            if self.armed and self.running is not None and self.running.t0_s is not None:
-                self.running.paused = True
-                self.resume_seq = self.running.progress.current_seq
-        self.armed = armed
-        previous, self.tandem_mode = self.tandem_mode, mode
-        run = self.running
-        if run is None:
-            return
-        if mode == px4.TANDEM_MISSION and previous != px4.TANDEM_MISSION and t_s is not None:
-            if run.t0_s is None:
-                run.t0_s = t_s
-        if mode != px4.TANDEM_MISSION and previous == px4.TANDEM_MISSION and run.t0_s is not None:
-            # the fc ends a mission on its own tick, up to a period and a command lead after
-            # the state the bridge saw: the reference ended if it was that close to its end
-            duration = run.plan.times_s[-1] - run.plan.times_s[0]
-            slack = 2.0 * self.settings.control_period_s
-            ended = self.state is not None and self.state.time_s - run.t0_s >= duration - slack
-            if not ended:
+            if self.armed and run is not None and run.t0_s is not None:
                 run.paused = True
                 self.resume_seq = run.progress.current_seq
+        self.armed = armed
+        previous, self.tandem_mode = self.tandem_mode, mode
+        if run is None or t_s is None or run.paused:
+            return
+        if run.t0_s is None:
+            if mode == px4.TANDEM_MISSION and previous != px4.TANDEM_MISSION:
+                run.t0_s = t_s  # started by someone else's arming
+            return
+        if mode == px4.TANDEM_MISSION or t_s < run.t0_s:
+            return  # flying it, or a report from before the start
+        # the fc ends a mission on its own tick, up to a period and a command lead after the
+        # state the bridge saw: the reference ended if it was that close to its end
+        duration = run.plan.times_s[-1] - run.plan.times_s[0]
+        slack = 2.0 * self.settings.control_period_s
+        if t_s - run.t0_s < duration - slack:
+            run.paused = True
+            self.resume_seq = run.progress.current_seq
 
     # ------------------------------------------------------------------ missions
     def _mission_replaced(self, items) -> None:
@@ -379,10 +385,13 @@ class MavlinkBridge:
             def started(ack: int | None) -> None:
                 if ack == mav.MAV_RESULT_ACCEPTED:
                     self.offboard = False
-                    self.running = RunningPlan(plan, MissionProgress(plan, len(items), first_seq))
+                    run = RunningPlan(plan, MissionProgress(plan, len(items), first_seq))
+                    if self.armed:  # the fc started it on the state it had: about the latest
+                        run.t0_s = self.state.time_s
+                    else:
+                        self.mission_selected = True  # starts on arming
+                    self.running = run
                     self.resume_seq = first_seq
-                    if not self.armed:
-                        self.mission_selected = True
                     self.broadcast(self._mission_current())
                 answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 

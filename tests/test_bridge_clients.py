@@ -484,3 +484,27 @@ def test_mavproxy_session(stack, tmp_path):
         proc.stdin.close()
         proc.terminate()
         proc.wait(timeout=10)
+
+
+# ------------------------------------------------------------------------------ last: stops nodes
+def test_health_and_heartbeat_follow_the_bus(stack):
+    """A stale state turns SYS_STATUS unhealthy and stops the position streams; without the
+    fc's HEARTBEAT the vehicle's HEARTBEAT stops too (runs last: it stops the sim and the fc)."""
+    c = Client(stack.gcs_remote)
+    M = c.M
+    prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+    try:
+        assert c.recv("SYS_STATUS", 5.0, lambda s: s.onboard_control_sensors_health & prearm)
+        sim, fc = stack.nodes[0], stack.nodes[1]
+        sim.stop()
+        assert c.recv("SYS_STATUS", 5.0, lambda s: s.onboard_control_sensors_health == 0)
+        c.drain()
+        time.sleep(0.5)
+        assert c.recv("LOCAL_POSITION_NED", 1.5) is None  # no stale positions sent as fresh
+        fc.stop()
+        time.sleep(4.0)  # [timeouts] fc_lost_s = 3
+        c.drain()
+        assert c.recv("HEARTBEAT", 2.5, lambda h: h.get_srcComponent() == 1) is None
+        assert stack.nodes[2].alive()  # the bridge itself keeps running
+    finally:
+        c.close()
