@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.config import default_config_dir, load_config, param
+from common.config import load_file, param
 
 
 @dataclass(frozen=True)
@@ -49,5 +49,4 @@ class StateBounds:
 
 def load_bounds(config_dir: str | Path | None = None) -> StateBounds:
     """Load ``bounds.toml`` from ``config_dir`` (default: the project config directory)."""
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "bounds.toml", StateBounds)
+    return load_file(config_dir, "bounds.toml", StateBounds)

@@ -42,6 +42,26 @@ def default_config_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "config"
 
 
+def resolve_config_dir(config_dir: str | os.PathLike | None) -> Path:
+    """``config_dir`` as a Path; None or "" (no ``--config``): :func:`default_config_dir`."""
+    if config_dir is None or config_dir == "":
+        return default_config_dir()
+    return Path(config_dir)
+
+
+def config_path(config_dir: str | os.PathLike | None, file_name: str) -> Path:
+    """The path of ``file_name`` in ``config_dir`` (see :func:`resolve_config_dir`)."""
+    return resolve_config_dir(config_dir) / file_name
+
+
+def load_file(
+    config_dir: str | os.PathLike | None, file_name: str, schema: type[T], preset: str | None = None
+) -> T:
+    """``file_name`` of ``config_dir`` read into ``schema``: the one way a process loads a
+    config file (errors as :func:`load_config`'s)."""
+    return load_config(config_path(config_dir, file_name), schema, preset=preset)
+
+
 def param(
     default: Any = dataclasses.MISSING,
     *,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from common.config import default_config_dir, load_config, param
+from common.config import load_file, param
 
 
 @dataclass(frozen=True)
@@ -34,5 +34,4 @@ class TimingConfig:
 
 def load_timing(config_dir: str | Path | None = None) -> TimingConfig:
     """Load ``timing.toml`` from ``config_dir`` (default: the project config directory)."""
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "timing.toml", TimingConfig)
+    return load_file(config_dir, "timing.toml", TimingConfig)

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.config import default_config_dir, load_config, param
+from common.config import load_file, param
 
 
 @dataclass(frozen=True)
@@ -41,5 +41,4 @@ class VehicleParams:
 
 def load_vehicle(config_dir: str | Path | None = None) -> VehicleParams:
     """Load ``vehicle.toml`` from ``config_dir`` (default: the project config directory)."""
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "vehicle.toml", VehicleParams)
+    return load_file(config_dir, "vehicle.toml", VehicleParams)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from common.config import default_config_dir, load_config, param
+from common.config import load_file, param
 
 
 @dataclass(frozen=True)
@@ -29,5 +29,4 @@ class FlightNodeConfig:
 
 
 def load_node_config(config_dir: str | Path | None = None) -> FlightNodeConfig:
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "fc.toml", FlightNodeConfig)
+    return load_file(config_dir, "fc.toml", FlightNodeConfig)
