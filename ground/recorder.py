@@ -51,6 +51,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 from rerun.chunk import RrdReader
 
@@ -148,33 +149,38 @@ def time_columns(seq, wall_s, sim_us=None) -> list:
     return cols
 
 
+def _rows(values, n: int, k: int = 1) -> pa.ListArray:
+    """``n`` rows of ``k`` values each (flat ``values``) as the list array AnyValues takes."""
+    offsets = pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, pa.array(values))
+
+
 def raw_columns(msgs: list) -> list:
     """AnyValues columns ``<NAME>.<field>`` of messages of one kind, one row per message.
 
-    Strings for char arrays, float64 / int64 otherwise; array fields (fixed length k) are
-    partitioned k values per row.
+    Strings for char arrays, float64 / int64 otherwise; an array field of (fixed) length k
+    has k values per row.
     """
     prefix = msgs[0].get_type()
     n = len(msgs)
-    scalar, by_len = {}, collections.defaultdict(dict)
+    columns = {}
     for name in msgs[0].get_fieldnames():
         values = [getattr(m, name) for m in msgs]
         first = values[0]
         key = f"{prefix}.{name}"
         if isinstance(first, bytes | str):
-            scalar[key] = [
+            text = [
                 (v.split(b"\0", 1)[0].decode("utf-8", "replace") if isinstance(v, bytes) else v)
                 for v in values
             ]
+            columns[key] = _rows(text, n)
         elif isinstance(first, list | tuple):
             dtype = np.float64 if isinstance(first[0], float) else np.int64
-            by_len[len(first)][key] = np.asarray(values, dtype).ravel()
+            columns[key] = _rows(np.asarray(values, dtype).ravel(), n, len(first))
         else:
-            scalar[key] = np.asarray(values, np.float64 if isinstance(first, float) else np.int64)
-    cols = list(rr.AnyValues.columns(**scalar)) if scalar else []
-    for k, arrays in by_len.items():
-        cols += list(rr.AnyValues.columns(**arrays).partition([k] * n))
-    return cols
+            dtype = np.float64 if isinstance(first, float) else np.int64
+            columns[key] = _rows(np.asarray(values, dtype), n)
+    return list(rr.AnyValues.columns(**columns))
 
 
 @dataclass
@@ -470,7 +476,7 @@ class FlightLog:
                 f"world/cable{i + 1}",
                 index,
                 rr.LineStrips3D.columns(
-                    strips=list(np.stack([quad_pos[:, i], p], axis=1)),
+                    strips=np.stack([quad_pos[:, i], p], axis=1),  # (n, 2, 3): one conversion
                     colors=colors.astype(np.uint8),
                     labels=[f"{x:.2f} N" for x in tension[:, i]],
                 ),
@@ -523,6 +529,8 @@ class FlightLog:
             )
             for m in msgs
         ]
+        if len({len(x) for x in preds}) == 1:
+            preds = np.asarray(preds)  # (n, N + 1, 3): one conversion
         send("world/prediction", index, rr.LineStrips3D.columns(strips=preds))
         solve_ms = [
             m.solve_time * 1e3 if m.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else np.nan
