@@ -1,0 +1,238 @@
+"""Robustness table of issue 10: the default controller flying plants that differ from its model.
+
+Each case is a fresh lockstep stack (tandem-sim + tandem-fc, real processes on private ports)
+whose sim.toml alone is changed ([plant] factors, [disturbances], the motor lag); the
+controller keeps config/vehicle.toml. Every flight is ``tandem-gcs fly ... --json``: blended
+spiral and figure-eight (30 s) and a 30 s hover at the start point (a CSV of two timed
+waypoints). Figures are the flight summary's, measured on the simulator's truth samples:
+``rmse_clipped_last10_m`` (last 10 s, against the x-clipped reference) and
+``mean_offset_last10_m`` (norm of the mean error over the last 10 s). Then the paper headline
+with ``--preset paper``: from the 1 m step the MPC converges, clipped LQR diverges.
+
+Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
+mean_offset_m, within_target) and ``all_within_target``.
+
+Usage: python bench/robustness.py [--only NAME,...] [--figure docs/robustness.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from tests.sil import Node, gcs, make_config_dir  # noqa: E402
+
+MM = 1e-3
+START_TIMEOUT_S = 60.0  # s, for the fresh fc to be heard (its model loads first)
+TRAJECTORIES = ("spiral", "figure8", "hover")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One plant/disturbance row: sim.toml edits and the target per trajectory."""
+
+    name: str
+    sim_edits: tuple[tuple[str, str], ...]  # (regex, replacement) on sim.toml
+    rmse_max_m: float | None  # spiral and figure-eight target (None: not flown)
+    offset_max_m: float | None  # hover target (None: not flown)
+
+
+def _sim_edit(key: str, value: str) -> tuple[str, str]:
+    """A sim.toml edit: the line ``key = ...`` (a number or an array) becomes ``key = value``."""
+    if value.startswith("["):
+        return rf"^{key} = \[[^\]]*\]", f"{key} = {value}"
+    return rf"^{key} = [^\s#]+", f"{key} = {value}"
+
+
+CASES = (
+    Case("nominal", (), 2.5 * MM, 0.5 * MM),
+    Case("payload_mass x0.8", (_sim_edit("payload_mass", "0.8"),), 10 * MM, 2 * MM),
+    Case("payload_mass x1.2", (_sim_edit("payload_mass", "1.2"),), 10 * MM, 2 * MM),
+    Case("payload_mass x1.3", (_sim_edit("payload_mass", "1.3"),), 10 * MM, 2 * MM),
+    Case("quad_mass x0.9", (_sim_edit("quad_mass", "[0.9, 0.9]"),), 10 * MM, 2 * MM),
+    Case("quad_mass x1.1", (_sim_edit("quad_mass", "[1.1, 1.1]"),), 10 * MM, 2 * MM),
+    Case("quad_inertia x0.8", (_sim_edit("quad_inertia", "[0.8, 0.8, 0.8]"),), 10 * MM, None),
+    Case("quad_inertia x1.2", (_sim_edit("quad_inertia", "[1.2, 1.2, 1.2]"),), 10 * MM, None),
+    Case("wind 1 N", (_sim_edit("wind_force_payload_n", "[1.0, 0.0, 0.0]"),), 20 * MM, 2 * MM),
+    *(
+        Case(
+            f"gusts 0.2 N seed {seed}",
+            (_sim_edit("gust_force_std_n", "0.2"), _sim_edit("gust_seed", str(seed))),
+            50 * MM,
+            None,
+        )
+        for seed in (1, 2, 3)
+    ),
+    Case("motor lag 20 ms", (_sim_edit("motor_time_constant_s", "0.02"),), 10 * MM, None),
+)
+
+
+def fly_case(case: Case, trajectory: str, work: Path, fc_args=(), fly_args=()) -> dict:
+    """One flight on a fresh stack; the summary dict (plus ``exit_code``)."""
+    cfg = make_config_dir(work, **({"sim.toml": list(case.sim_edits)} if case.sim_edits else {}))
+    logs = work / "logs"
+    logs.mkdir()
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], logs)
+    try:
+        if trajectory == "hover":
+            path = work / "hover.csv"
+            path.write_text("t,x,y,z\n0,0,0,0\n30,0,0,0\n")
+            argv = ["fly", "csv", str(path), *fly_args]
+        else:
+            argv = ["fly", trajectory, *fly_args]
+        argv += ["--json", "--timeout", str(START_TIMEOUT_S)]
+        result = gcs(cfg, *argv, timeout=600.0)
+        lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
+        summary = json.loads(lines[-1]) if lines else {"result": "no summary"}
+        summary["exit_code"] = result.returncode
+        if not lines:
+            summary["stderr"] = result.stderr[-2000:]
+        return summary
+    finally:
+        fc.stop()
+        sim.stop()
+
+
+def row(case: Case, trajectory: str, summary: dict) -> dict:
+    """The JSON case row and whether it met the issue's target."""
+    rmse = summary.get("rmse_clipped_last10_m")
+    offset = summary.get("mean_offset_last10_m")
+    completed = summary.get("result") == "completed"
+    if trajectory == "hover":
+        ok = completed and offset is not None and offset <= case.offset_max_m
+    else:
+        ok = completed and rmse is not None and rmse <= case.rmse_max_m
+    return {
+        "name": f"{case.name} / {trajectory}",
+        "result": summary.get("result"),
+        "rmse_last10_m": rmse,
+        "mean_offset_m": offset,
+        "within_target": bool(ok),
+        "target_m": case.offset_max_m if trajectory == "hover" else case.rmse_max_m,
+        "limit": summary.get("limit"),
+        "wall_s": summary.get("wall_s"),
+    }
+
+
+def headline(work: Path) -> list[dict]:
+    """--preset paper from the 1 m step (no blend): MPC converges, clipped LQR diverges."""
+    nominal = CASES[0]
+    out = []
+    for controller in ("mpc", "lqr"):
+        d = work / f"paper-{controller}"
+        d.mkdir()
+        s = fly_case(
+            nominal, "spiral", d, fc_args=("--preset", "paper"),
+            fly_args=("--no-blend", "--controller", controller),
+        )  # fmt: skip
+        out.append(
+            {
+                "name": f"paper preset, 1 m step, {controller}",
+                "result": s.get("result"),
+                "rmse_last10_m": s.get("rmse_clipped_last10_m"),
+                "expected": "completed" if controller == "mpc" else "diverged",
+            }
+        )
+    return out
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [3, 1]})
+    for ax, trajs, key in (
+        (axes[0], ("spiral", "figure8"), "rmse_last10_m"),
+        (axes[1], ("hover",), "mean_offset_m"),
+    ):
+        sel = [r for r in rows if r["name"].split(" / ")[1] in trajs]
+        names = [r["name"] for r in sel]
+        values = [(r[key] or float("nan")) * 1e3 for r in sel]
+        colors = ["tab:green" if r["within_target"] else "tab:red" for r in sel]
+        y = range(len(sel))
+        ax.barh(list(y), [min(v, 100.0) for v in values], color=colors)
+        ax.scatter([(r["target_m"] or 0) * 1e3 for r in sel], list(y), marker="|", s=200,
+                   color="k", label="target", zorder=3)  # fmt: skip
+        for i, (v, r) in enumerate(zip(values, sel, strict=True)):
+            text = f"{v:.1f}" if r["result"] == "completed" else f"{r['result']}"
+            ax.text(min(v, 100.0) if v == v else 0.0, i, " " + text, va="center", fontsize=7)
+        ax.set_yticks(list(y), names, fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlim(0, 150)
+        ax.set_xlabel(("last-10-s RMSE" if key == "rmse_last10_m" else "mean offset")
+                      + " on the 50 Hz truth, mm (bars capped at 100)")  # fmt: skip
+        ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle("tandem default controller (model = vehicle.toml) flying changed plants, lockstep")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", help="comma-separated case names (default: all)")
+    p.add_argument("--figure", help="write the figure (PNG) here")
+    p.add_argument("--no-headline", action="store_true", help="skip the paper-preset headline")
+    args = p.parse_args(argv)
+    cases = CASES
+    if args.only:
+        wanted = set(args.only.split(","))
+        cases = tuple(c for c in CASES if c.name in wanted)
+    root = Path(tempfile.mkdtemp(prefix="tandem-robustness-"))
+    rows = []
+    try:
+        for i, case in enumerate(cases):
+            flown = [
+                t
+                for t in TRAJECTORIES
+                if (case.offset_max_m if t == "hover" else case.rmse_max_m) is not None
+            ]
+            for trajectory in flown:
+                work = root / f"{i}-{trajectory}"
+                work.mkdir()
+                t0 = time.monotonic()
+                summary = fly_case(case, trajectory, work)
+                r = row(case, trajectory, summary)
+                r["wall_s"] = round(time.monotonic() - t0, 1)
+                rows.append(r)
+                rm, off = r["rmse_last10_m"], r["mean_offset_m"]
+                print(
+                    f"{r['name']:36s} {str(r['result']):10s} "
+                    f"rmse {'-' if rm is None else f'{rm * 1e3:9.2f}'} mm  "
+                    f"offset {'-' if off is None else f'{off * 1e3:8.2f}'} mm  "
+                    f"target {r['target_m'] * 1e3:5.1f} mm  "
+                    f"{'ok' if r['within_target'] else 'MISSED'}  ({r['wall_s']} s)",
+                    flush=True,
+                )
+        head = [] if args.no_headline else headline(root)
+        for h in head:
+            print(f"{h['name']:36s} {h['result']} (expected {h['expected']})", flush=True)
+        if args.figure:
+            figure(rows, Path(args.figure))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    print(
+        json.dumps(
+            {
+                "cases": rows,
+                "all_within_target": all(r["within_target"] for r in rows),
+                "paper_headline": head,
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
