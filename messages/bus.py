@@ -51,6 +51,7 @@ from messages.signing import (
     signature_fields,
     signature_matches,
 )
+from messages.zenoh_auth import secure_zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +214,15 @@ class Bus:
         connect = list(config.connect) + ([config.router] if config.router else [])
         zconf.insert_json5("connect/endpoints", json.dumps(connect))
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+        if self._security is not None and config.security.zenoh_tls:
+            secure_zenoh_config(
+                zconf,
+                config.keyring_path,
+                self.identity,
+                self._security.roles.identities,
+                config.listen,
+                connect,
+            )
         self._session = zenoh.open(zconf)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}

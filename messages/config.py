@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Literal
 
 from common.config import ConfigError, default_config_dir, load_config, param
-from messages.keyring import ensure_keyring, load_keyring
+from messages import keys
+from messages.keyring import ROUTER, check_tls, ensure_keyring, ensure_tls, load_keyring
 from messages.keys import NodeId
 from messages.roles import RoleTable, role_members
 
@@ -32,6 +33,12 @@ LISTEN_ENV = "TANDEM_BUS_LISTEN"
 CONNECT_ENV = "TANDEM_BUS_CONNECT"
 KEYRING_ENV = "TANDEM_KEYRING"
 STATE_ENV = "TANDEM_SECURITY_STATE"
+NODE_IDENTITIES = {
+    "simulator": keys.SIMULATOR,
+    "flight": keys.FLIGHT_CONTROLLER,
+    "ground": keys.GROUND_STATION,
+    "recorder": keys.RECORDER,
+}
 
 
 @dataclass(frozen=True)
@@ -67,6 +74,9 @@ class SecurityConfig:
     )
     report_interval_s: float = param(
         units="s", gt=0.0, doc="at most one STATUSTEXT about dropped frames per interval"
+    )
+    zenoh_tls: bool = param(
+        doc="Zenoh links are mutual TLS with the ring's certificates, puts admitted per key owner"
     )
     ground_stations: tuple[tuple[int, int], ...] = param(
         ge=0, le=255, doc="(sysid, compid) of the identities in role 'ground'"
@@ -165,6 +175,8 @@ def load_bus_config(
     cfg = _load_unverified(config_dir, node, env)
     if cfg.security.enabled and verify_keyring:
         load_keyring(cfg.keyring_path)
+        if cfg.security.zenoh_tls and node is not None:
+            check_tls(cfg.keyring_path, NODE_IDENTITIES[node])
     return cfg
 
 
@@ -205,8 +217,11 @@ def ensure_local_keyring(
     cfg = _load_unverified(config_dir, None, env)
     if not cfg.security.enabled:
         return cfg.keyring_path, []
-    created = ensure_keyring(cfg.keyring_path, node_identities(cfg.security))
+    identities = node_identities(cfg.security)
+    created = ensure_keyring(cfg.keyring_path, identities)
     load_keyring(cfg.keyring_path)
+    if cfg.security.zenoh_tls:
+        ensure_tls(cfg.keyring_path, [*identities, ROUTER])
     return cfg.keyring_path, created
 
 

@@ -8,16 +8,23 @@ secrets) only the keys it signs or verifies with. MAVLink signing is symmetric: 
 process that can verify an identity's frames could also forge them, so the
 verifying set is the trust boundary (README: Security).
 
+Zenoh TLS (defence in depth, bus.toml ``zenoh_tls``): the ring also holds a local CA
+(``ca.pem``; its ``ca.key`` never leaves the creating host) and per identity a
+certificate ``<sysid>-<compid>.crt`` (CN ``tandem-<sysid>-<compid>``) with its private
+key ``<sysid>-<compid>.tls.key`` (0600), made with the openssl command.
+
 Errors are :class:`KeyRingError` (a :class:`~common.config.ConfigError`) naming the file.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import re
 import secrets
 import stat
+import subprocess
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -168,3 +175,95 @@ def describe(keyring: Path) -> list[tuple[NodeId, str, str]]:
             (node, fingerprint(secret_key), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(mtime)))
         )
     return out
+
+
+# --------------------------------------------------------------------------- Zenoh TLS
+
+CA_CERT = "ca.pem"
+CA_KEY = "ca.key"  # stays with whoever creates certificates; never given to a node
+ROUTER = "router"
+_TLS_EXT = (
+    "basicConstraints=CA:FALSE\n"
+    "keyUsage=digitalSignature\n"
+    "extendedKeyUsage=serverAuth,clientAuth\n"
+    "subjectAltName=DNS:{cn},DNS:localhost,IP:127.0.0.1\n"
+)
+
+
+def tls_name(node: tuple[int, int] | str) -> str:
+    """File stem and certificate common name of an identity (or ``"router"``)."""
+    return ROUTER if node == ROUTER else f"{int(node[0])}-{int(node[1])}"
+
+
+def common_name(node: tuple[int, int] | str) -> str:
+    """The X.509 common name the Zenoh access control matches an identity by."""
+    return f"tandem-{tls_name(node)}"
+
+
+def tls_files(keyring: Path, node: tuple[int, int] | str) -> tuple[Path, Path, Path]:
+    """(CA certificate, this identity's certificate, its private key) in ``keyring``."""
+    keyring = Path(keyring)
+    stem = tls_name(node)
+    return keyring / CA_CERT, keyring / f"{stem}.crt", keyring / f"{stem}.tls.key"
+
+
+def check_tls(keyring: Path, node: tuple[int, int] | str) -> tuple[Path, Path, Path]:
+    """:func:`tls_files` after checking they exist and the private key is private."""
+    files = tls_files(keyring, node)
+    for path in files:
+        if not path.is_file():
+            raise KeyRingError(
+                f"{path}: missing (Zenoh TLS is on: `tandem-gcs keys create` makes the "
+                "certificates, or set bus.toml [security] zenoh_tls = false)"
+            )
+    _check_private(files[2], files[2].stat(), "TLS private key")
+    return files
+
+
+def _openssl(*args: str) -> None:
+    try:
+        out = subprocess.run(["openssl", *args], capture_output=True, text=True, timeout=60)
+    except FileNotFoundError:
+        raise KeyRingError(
+            "openssl not found: it creates the Zenoh TLS certificates (install it, or set "
+            "bus.toml [security] zenoh_tls = false)"
+        ) from None
+    if out.returncode != 0:
+        raise KeyRingError(f"openssl {args[0]} failed: {out.stderr.strip()}")
+
+
+def ensure_tls(keyring: Path, nodes: Iterable[tuple[int, int] | str]) -> list[str]:
+    """Create the ring's CA and a certificate (CN ``tandem-<sysid>-<compid>``) for every
+    node missing one (openssl, EC P-256, 10 years); returns the names created."""
+    keyring = Path(keyring)
+    check_dir(keyring)
+    created = []
+    lock = os.open(keyring / ".tls.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        ca_cert, ca_key = keyring / CA_CERT, keyring / CA_KEY
+        if not ca_cert.exists():
+            _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+                     "-nodes", "-keyout", str(ca_key), "-out", str(ca_cert), "-days", "3650",
+                     "-subj", "/CN=tandem-ca")  # fmt: skip
+            ca_key.chmod(0o600)
+            created.append("ca")
+        for node in nodes:
+            _, crt, key = tls_files(keyring, node)
+            if crt.exists() and key.exists():
+                continue
+            csr, ext = crt.with_suffix(".csr"), crt.with_suffix(".ext")
+            ext.write_text(_TLS_EXT.format(cn=common_name(node)))
+            _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+                     "-nodes", "-keyout", str(key), "-out", str(csr),
+                     "-subj", f"/CN={common_name(node)}")  # fmt: skip
+            key.chmod(0o600)
+            _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
+                     "-set_serial", str(int.from_bytes(secrets.token_bytes(8), "big")),
+                     "-out", str(crt), "-days", "3650", "-extfile", str(ext))  # fmt: skip
+            csr.unlink()
+            ext.unlink()
+            created.append(tls_name(node))
+    finally:
+        os.close(lock)
+    return created

@@ -38,11 +38,18 @@ def wait_until(predicate, timeout: float = 30.0) -> bool:
     return True
 
 
+FRAME_LAYER = {
+    "bus.toml": [
+        (r"^enabled = (true|false)", "enabled = true"),
+        (r"^zenoh_tls = (true|false)", "zenoh_tls = false"),
+    ]
+}
+"""Frame signing on, Zenoh TLS off: raw sessions reach the bus, the frame layer is tested."""
+
+
 def secure_bus_config(tmp_path, **kwargs):
-    """A private config dir with security on (its own key ring), loaded for a test bus."""
-    cfg_dir = make_config_dir(
-        tmp_path, **{"bus.toml": [(r"^enabled = (true|false)", "enabled = true")]}
-    )
+    """A private config dir with frame security on (its own key ring), for a test bus."""
+    cfg_dir = make_config_dir(tmp_path, **FRAME_LAYER)
     return cfg_dir, load_bus_config(cfg_dir, env={}, **kwargs)
 
 

@@ -38,6 +38,12 @@ from tests.test_bus_processes import sim_state
 KEY = bytes(range(32))
 HEARTBEAT = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3)
 SECURE = {"bus.toml": [(r"^enabled = (true|false)", "enabled = true")]}
+FRAME_LAYER = {
+    "bus.toml": [
+        (r"^enabled = (true|false)", "enabled = true"),
+        (r"^zenoh_tls = (true|false)", "zenoh_tls = false"),
+    ]
+}
 
 
 def pymavlink_receiver(secret_key: bytes) -> mavlink.MAVLink:
@@ -161,7 +167,7 @@ def wait_until(predicate, timeout: float = 20.0) -> bool:
 def test_two_buses_sign_verify_and_a_bus_without_a_key_only_listens(tmp_path):
     from messages.config import free_local_endpoint
 
-    cfg_dir = make_config_dir(tmp_path, **SECURE)
+    cfg_dir = make_config_dir(tmp_path, **FRAME_LAYER)  # a keyless identity has no certificate
     a_end, b_end = free_local_endpoint(), free_local_endpoint()
     base = load_bus_config(cfg_dir, env={})
     with (

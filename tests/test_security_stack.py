@@ -39,6 +39,14 @@ pytestmark = pytest.mark.slow
 FLY = ("spiral", "--no-blend", "--duration", "6")
 END_US = 8_000_000
 SECURE = {"bus.toml": [(r"^enabled = (true|false)", "enabled = true")]}
+FRAME_LAYER = {
+    "bus.toml": [
+        (r"^enabled = (true|false)", "enabled = true"),
+        (r"^zenoh_tls = (true|false)", "zenoh_tls = false"),
+    ]
+}
+"""Zenoh TLS off: the rogue reaches the bus as if it had got past the transport, so the
+frame layer (signatures, replay windows, roles) is what refuses it."""
 GCS, FC, SIM, REC = keys.GROUND_STATION, keys.FLIGHT_CONTROLLER, keys.SIMULATOR, keys.RECORDER
 FOREIGN = keys.NodeId(66, 1)
 GCS_LOST_TEXT = "GCS heartbeat lost"
@@ -166,7 +174,7 @@ def node_drops(log: str) -> dict[tuple[str, str], int]:
 
 def fly_stack(tmp: Path, rogue: bool) -> dict:
     tmp.mkdir(parents=True, exist_ok=True)
-    cfg = make_config_dir(tmp, **SECURE)
+    cfg = make_config_dir(tmp, **FRAME_LAYER)
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp)
     tap = Tap(cfg, ["TANDEM_SIM_STATE", "HIL_ACTUATOR_CONTROLS", "TANDEM_CONTROLLER_STATUS",
