@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from common.config import ConfigError, default_config_dir, load_config, param
+from common.config import ConfigError, config_path, load_config, param
 from messages import keys
 from messages.keyring import ROUTER, check_tls, ensure_keyring, ensure_tls, load_keyring
 from messages.keys import NodeId
@@ -183,8 +183,8 @@ def load_bus_config(
 def _load_unverified(
     config_dir: str | Path | None, node: str | None, env: Mapping[str, str] | None
 ) -> BusConfig:
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    path = directory / "bus.toml"
+    path = config_path(config_dir, "bus.toml")
+    directory = path.parent
     cfg = load_config(path, BusConfig)
     try:
         cfg = cfg.for_node(node)
