@@ -183,6 +183,9 @@ class NodeConfig:
         units="s", gt=0, doc="lockstep: wall time to wait for a command before the failsafe"
     )
     state_rate_hz: float = param(units="Hz", gt=0, doc="real-time state publication rate")
+    truth_rate_hz: float = param(
+        units="Hz", ge=50, doc="truth samples for metrics (TANDEM_TRUTH_SAMPLES), both clocks"
+    )
     heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="HEARTBEAT rate")
 
 

@@ -37,6 +37,15 @@ class PlantState:
 
 
 @dataclass(frozen=True)
+class TruthSamples:
+    """Truth at a fixed period inside an advance (the end of each sub-interval); world z up."""
+
+    time_s: np.ndarray  # (K,) s
+    payload_pos: np.ndarray  # (K, 3) m
+    quad_pos: np.ndarray  # (K, 2, 3) m
+
+
+@dataclass(frozen=True)
 class Divergence:
     """Why and when a run ended: e.g. "tilt of quad 1 reached 80.3 deg"."""
 
@@ -149,6 +158,29 @@ class Plant:
         if code != 0:
             self.diverged = Divergence(self._steps * self._h, reason(code, value))
         return self.diverged
+
+    def advance_sampled(
+        self, duration_s: float, sample_period_s: float
+    ) -> tuple[Divergence | None, TruthSamples]:
+        """``advance(duration_s)`` in sub-intervals of ``sample_period_s`` (a whole number of
+        physics steps dividing the duration), sampling the truth at the end of each; stops
+        at divergence (the samples end there). The physics is the same as one advance: the
+        steps and the gust stream do not depend on the split."""
+        n = round(duration_s / sample_period_s)
+        if n < 1 or abs(n * sample_period_s - duration_s) > 1e-9:
+            raise ValueError(f"{sample_period_s} s does not divide {duration_s} s")
+        times, payload, quads = [], [], []
+        x = self._x
+        for _ in range(n):
+            if self.advance(sample_period_s) is not None:
+                break
+            times.append(self._steps * self._h)
+            payload.append(x[L.POS[2] : L.POS[2] + 3].copy())
+            quads.append(np.stack([x[L.POS[k] : L.POS[k] + 3] for k in range(2)]))
+        samples = TruthSamples(
+            np.array(times), np.array(payload).reshape(-1, 3), np.array(quads).reshape(-1, 2, 3)
+        )
+        return self.diverged, samples
 
     def state(self) -> PlantState:
         """The true state now; tensions from the constraint solve at this state."""

@@ -165,3 +165,31 @@ def test_reset_restores_the_initial_state():
     assert after.time_s == 0.0 and plant.diverged is None
     np.testing.assert_array_equal(after.quad_quaternion, before.quad_quaternion)
     np.testing.assert_array_equal(after.rotor_speed, before.rotor_speed)
+
+
+def test_sampled_advance_is_the_same_physics_as_one_advance():
+    """Truth sampling splits the advance; with gusts on, the end state is bit-identical and
+    each sample is the state at its time."""
+    cfg = dataclasses.replace(
+        CONFIG,
+        disturbances=dataclasses.replace(CONFIG.disturbances, gust_force_std_n=0.3, gust_seed=5),
+    )
+    one, split = Plant(VEHICLE, cfg), Plant(VEHICLE, cfg)
+    u = one.trim_rotor_speeds + np.linspace(-20.0, 20.0, 8)
+    for p in (one, split):
+        p.set_rotor_speeds(u)
+    assert one.advance(0.2) is None
+    div, samples = split.advance_sampled(0.2, 0.02)
+    assert div is None
+    a, b = one.state(), split.state()
+    assert np.array_equal(a.payload_position, b.payload_position)
+    assert np.array_equal(a.quad_quaternion, b.quad_quaternion)
+    np.testing.assert_allclose(samples.time_s, np.arange(1, 11) * 0.02, atol=1e-12)
+    assert np.array_equal(samples.payload_pos[-1], b.payload_position)
+    assert np.array_equal(samples.quad_pos[-1], b.quad_position)
+    check = Plant(VEHICLE, cfg)
+    check.set_rotor_speeds(u)
+    assert check.advance(0.1) is None
+    assert np.array_equal(samples.payload_pos[4], check.state().payload_position)
+    with pytest.raises(ValueError, match="does not divide"):
+        split.advance_sampled(0.2, 0.03)
