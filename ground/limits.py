@@ -1,0 +1,54 @@
+"""Tracking limits (``config/limits.toml``) and the verdict of a completed flight.
+
+``verdict(summary, limits)`` names the first limit a flight's truth metrics break (None if
+within all); the flight summary then reads ``result: "degraded"`` with ``limit`` set, and
+``fly``/``report`` exit 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from common.config import load_file, param
+
+
+@dataclass(frozen=True)
+class TrackingLimits:
+    """What a completed flight must stay within (truth-sampled)."""
+
+    rmse_clipped_last10_max_m: float = param(
+        units="m", gt=0, doc="last-10-s RMSE against the x-clipped reference"
+    )
+    payload_x_excess_max_m: float = param(units="m", ge=0, doc="past bounds.toml payload_x_min_m")
+    alpha_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's alpha band")
+    beta_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's |beta| band")
+
+
+def load_limits(config_dir: str | Path | None = None) -> TrackingLimits:
+    """Load ``limits.toml`` from ``config_dir`` (default: the project config directory)."""
+    return load_file(config_dir, "limits.toml", TrackingLimits)
+
+
+def verdict(summary: dict, limits: TrackingLimits) -> str | None:
+    """The first limit the summary breaks, as "<metric> <value> > <limit>", or None.
+
+    Reads ``rmse_clipped_last10_m`` and ``max_violation`` {x_m, alpha_deg, beta_deg}; a
+    missing or non-finite RMSE (no samples in the last 10 s) breaks the RMSE limit.
+    """
+    rmse = summary.get("rmse_clipped_last10_m")
+    if rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m:
+        shown = "none" if rmse is None else f"{rmse:.4g} m"
+        return f"rmse_clipped_last10_m {shown} > {limits.rmse_clipped_last10_max_m:g} m"
+    v = summary.get("max_violation", {})
+    checks = (
+        ("x_m", limits.payload_x_excess_max_m, "m"),
+        ("alpha_deg", limits.alpha_excess_max_deg, "deg"),
+        ("beta_deg", limits.beta_excess_max_deg, "deg"),
+    )
+    for key, limit, unit in checks:
+        value = v.get(key)
+        if value is not None and value > limit:
+            return f"max_violation.{key} {value:.4g} {unit} > {limit:g} {unit}"
+    return None
