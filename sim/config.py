@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import default_config_dir, load_config, param
+from common.config import load_file, param
 
 Vec3 = tuple[float, float, float]
 
@@ -210,5 +210,4 @@ def cable_directions(alpha_deg, beta_deg) -> np.ndarray:
 
 def load_sim_config(config_dir: str | Path | None = None, preset: str | None = None) -> SimConfig:
     """Load ``sim.toml`` from ``config_dir`` (default: the project config directory)."""
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    return load_config(directory / "sim.toml", SimConfig, preset=preset)
+    return load_file(config_dir, "sim.toml", SimConfig, preset=preset)
