@@ -1,10 +1,14 @@
 """Bus latency and throughput between two processes on loopback (not a test).
 
-``python bench/bus_latency.py [--n 2000] [--burst 20000]``: the parent (sim identity)
-publishes TANDEM_SIM_STATE; a child process (flight-controller identity) answers
-each with HIL_ACTUATOR_CONTROLS, as in lockstep. Reports one-way latency (publish ->
-subscriber callback in the other process, CLOCK_MONOTONIC is shared by processes),
-round trip (publish -> answer received) p50/p99, and a burst's messages per second.
+``python bench/bus_latency.py [--n 2000] [--burst 20000] [--modes off,signed,tls]``: the
+parent (sim identity) publishes TANDEM_SIM_STATE; a child process (flight-controller
+identity) answers each with HIL_ACTUATOR_CONTROLS, as in lockstep. Reports one-way
+latency (publish -> subscriber callback in the other process, CLOCK_MONOTONIC is shared
+by processes), round trip (publish -> answer received) p50/p99, and a burst's messages
+per second, for each security mode in the same run, one after the other: ``off`` (no
+signing), ``signed`` (MAVLink 2 signing, replay windows, roles; Zenoh over TCP) and
+``tls`` (signed, and Zenoh links mutual TLS with access control: the shipped default).
+Each mode has its own temporary config dir and key ring.
 """
 
 from __future__ import annotations
@@ -12,19 +16,24 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
-from messages.config import free_local_endpoint, load_bus_config
+from messages.config import ensure_local_keyring, free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
 
 BURST_TICK = 1 << 30  # ticks at or above this are counted, not answered
+ROOT = Path(__file__).resolve().parent.parent
+MODES = {"off": ("false", "false"), "signed": ("true", "false"), "tls": ("true", "true")}
 
 
 def state(stamp_ns: int, tick: int) -> mavlink.MAVLink_tandem_sim_state_message:
@@ -35,14 +44,25 @@ def state(stamp_ns: int, tick: int) -> mavlink.MAVLink_tandem_sim_state_message:
     )  # fmt: skip
 
 
-def bus_config(listen: str, connect: str, express: bool):
-    cfg = load_bus_config(env={}).with_endpoints(listen=(listen,), connect=(connect,))
+def mode_config_dir(directory: Path, mode: str) -> Path:
+    """A config dir holding bus.toml with the security settings of ``mode`` and its ring."""
+    enabled, tls = MODES[mode]
+    text = (ROOT / "config" / "bus.toml").read_text()
+    text = re.sub(r"(?m)^enabled = (true|false)", f"enabled = {enabled}", text)
+    text = re.sub(r"(?m)^zenoh_tls = (true|false)", f"zenoh_tls = {tls}", text)
+    (directory / "bus.toml").write_text(text)
+    ensure_local_keyring(directory, env={})
+    return directory
+
+
+def bus_config(cfg_dir: str, listen: str, connect: str, express: bool):
+    cfg = load_bus_config(cfg_dir, env={}).with_endpoints(listen=(listen,), connect=(connect,))
     return dataclasses.replace(cfg, express=express)
 
 
-def echo(listen: str, connect: str, express: bool) -> None:
+def echo(cfg_dir: str, listen: str, connect: str, express: bool) -> None:
     """Child: answer each state, record one-way latencies and the burst's arrival times."""
-    cfg = bus_config(listen, connect, express)
+    cfg = bus_config(cfg_dir, listen, connect, express)
     one_way, burst = [], []
     with Bus(cfg, Codec(*keys.FLIGHT_CONTROLLER)) as bus:
         states = bus.queue(["TANDEM_SIM_STATE", "STATUSTEXT"], sender=keys.SIMULATOR, maxsize=10**6)
@@ -65,15 +85,11 @@ def echo(listen: str, connect: str, express: bool) -> None:
     print(json.dumps({"one_way_ns": one_way, "burst_received": len(burst), "burst_rate": rate}))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=2000, help="round trips")
-    parser.add_argument("--burst", type=int, default=20000, help="frames in the burst")
-    parser.add_argument("--no-express", action="store_true", help="let Zenoh batch frames")
-    args = parser.parse_args()
+def run_mode(cfg_dir: Path, n: int, burst: int, express: bool) -> dict:
+    """One parent/child exchange with the config of ``cfg_dir``; latencies in us."""
     own, peer = free_local_endpoint(), free_local_endpoint()
-    cfg = bus_config(own, peer, not args.no_express)
-    cmd = [sys.executable, __file__, "--echo", peer, own, str(int(cfg.express))]
+    cfg = bus_config(str(cfg_dir), own, peer, express)
+    cmd = [sys.executable, __file__, "--echo", str(cfg_dir), peer, own, str(int(express))]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     with Bus(cfg, Codec(*keys.SIMULATOR)) as bus:
         answers = bus.queue(["HIL_ACTUATOR_CONTROLS"], sender=keys.FLIGHT_CONTROLLER)
@@ -84,33 +100,64 @@ def main() -> None:
         while answers.get(timeout=0.5) is not None:
             pass
         rtt = []
-        for i in range(args.n):
+        for i in range(n):
             t0 = time.monotonic_ns()
             bus.publish(state(t0, i + 1))
             while (item := answers.get(timeout=5.0)) is not None and item[0].time_usec != t0:
                 pass
             rtt.append(time.monotonic_ns() - t0)
         t0 = time.perf_counter()
-        for i in range(args.burst):
+        for i in range(burst):
             bus.publish(state(0, BURST_TICK + i))
-        send_rate = args.burst / (time.perf_counter() - t0)
+        send_rate = burst / (time.perf_counter() - t0)
         bus.publish(mavlink.MAVLink_statustext_message(6, b"end", 0, 0))
         out, _ = child.communicate(timeout=120)
+        frame_len = len(bus.codec.encode(state(0, 0))) + (13 if cfg.security.enabled else 0)
+        drops = bus.drops
     res = json.loads(out)
-    one_way = np.array(res["one_way_ns"][-args.n :]) * 1e-3
-    rtt_us = np.array(rtt) * 1e-3
-    print(f"frames: TANDEM_SIM_STATE {len(bus.codec.encode(state(0, 0)))} B, express={cfg.express}")
-    for name, v in (("one-way publish->callback", one_way), ("round trip", rtt_us)):
-        p50, p99 = np.percentile(v, [50, 99])
-        print(
-            f"{name:26s} p50 {p50:7.0f} us  p99 {p99:7.0f} us  max {v.max():7.0f} us  (n={v.size})"
-        )
-    print(f"burst: published {send_rate:8.0f} msg/s; received {res['burst_rate']:8.0f} msg/s "
-          f"({res['burst_received']}/{args.burst} frames)")  # fmt: skip
+    return {
+        "one_way_us": np.array(res["one_way_ns"][-n:]) * 1e-3,
+        "rtt_us": np.array(rtt) * 1e-3,
+        "send_rate": send_rate,
+        "recv_rate": res["burst_rate"],
+        "burst_received": res["burst_received"],
+        "frame_len": frame_len,
+        "drops": drops,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=2000, help="round trips")
+    parser.add_argument("--burst", type=int, default=20000, help="frames in the burst")
+    parser.add_argument("--no-express", action="store_true", help="let Zenoh batch frames")
+    parser.add_argument("--modes", default="off,signed,tls", help="security modes, in order")
+    args = parser.parse_args()
+    modes = args.modes.split(",")
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown:
+        parser.error(f"--modes: unknown {unknown} (known: {', '.join(MODES)})")
+    express = not args.no_express
+    print(f"express={express}, {args.n} round trips, burst {args.burst} frames")
+    for mode in modes:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_mode(mode_config_dir(Path(tmp), mode), args.n, args.burst, express)
+        print(f"[{mode}] TANDEM_SIM_STATE frame {r['frame_len']} B, drops {r['drops'] or 0}")
+        for name, v in (
+            ("one-way publish->callback", r["one_way_us"]),
+            ("round trip", r["rtt_us"]),
+        ):
+            p50, p99 = np.percentile(v, [50, 99])
+            print(
+                f"  {name:26s} p50 {p50:7.0f} us  p99 {p99:7.0f} us  max {v.max():7.0f} us"
+                f"  (n={v.size})"
+            )
+        print(f"  burst: published {r['send_rate']:8.0f} msg/s; received {r['recv_rate']:8.0f} "
+              f"msg/s ({r['burst_received']}/{args.burst} frames)")  # fmt: skip
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 5 and sys.argv[1] == "--echo":
-        echo(sys.argv[2], sys.argv[3], bool(int(sys.argv[4])))
+    if len(sys.argv) == 6 and sys.argv[1] == "--echo":
+        echo(sys.argv[2], sys.argv[3], sys.argv[4], bool(int(sys.argv[5])))
     else:
         main()

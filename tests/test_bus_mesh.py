@@ -15,7 +15,7 @@ from common.config import default_config_dir
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
-from messages.config import NODE_ROLES, free_local_endpoint, load_bus_config
+from messages.config import NODE_ROLES, ensure_local_keyring, free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
 
 IDENTITY = {
@@ -56,6 +56,7 @@ def test_four_nodes_started_in_reverse_order_all_hear_each_other(tmp_path):
         old = getattr(load_bus_config(env={}).nodes, role)
         src = src.replace(f'{role} = "{old}"', f'{role} = "{free_local_endpoint()}"')
     (tmp_path / "bus.toml").write_text(src)
+    ensure_local_keyring(tmp_path, env={})  # with security on, the nodes sign and use TLS
     procs = []
     try:
         for role in reversed(NODE_ROLES):

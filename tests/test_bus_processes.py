@@ -18,6 +18,7 @@ from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
+from tests.sil import make_config_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 N_FRAMES = 5000
@@ -34,9 +35,9 @@ def sim_state(tick: int) -> mavlink.MAVLink_tandem_sim_state_message:
     )  # fmt: skip
 
 
-def send(listen: str, connect: str, n: int, drop_fraction: float, seed: int) -> None:
+def send(cfg_dir: str, listen: str, connect: str, n: int, drop_fraction: float, seed: int) -> None:
     """The sending peer: wait for the receiver's heartbeat, send n states, then a STATUSTEXT."""
-    cfg = load_bus_config(env={}).with_endpoints(listen=(listen,), connect=(connect,))
+    cfg = load_bus_config(cfg_dir, env={}).with_endpoints(listen=(listen,), connect=(connect,))
     cfg = cfg.with_faults(drop_fraction, seed, drop_names=("TANDEM_SIM_STATE",))
     with Bus(cfg, Codec(*keys.SIMULATOR)) as bus:
         hello = bus.queue(["HEARTBEAT"], sender=RECEIVER)
@@ -51,10 +52,11 @@ def send(listen: str, connect: str, n: int, drop_fraction: float, seed: int) -> 
             sys.exit("no acknowledgement from the receiver")
 
 
-def exchange(drop_fraction: float, seed: int = 1) -> tuple[list[int], list[int], int]:
+def exchange(tmp_path, drop_fraction: float, seed: int = 1) -> tuple[list[int], list[int], int]:
     """Run a sender process; return (ticks received, seqs received, injected drops reported)."""
     own, peer = free_local_endpoint(), free_local_endpoint()
-    cfg = load_bus_config(env={}).with_endpoints(listen=(own,), connect=(peer,))
+    cfg_dir = make_config_dir(tmp_path)  # its own key ring: signed frames when security is on
+    cfg = load_bus_config(cfg_dir, env={}).with_endpoints(listen=(own,), connect=(peer,))
     child = None
     with Bus(cfg, Codec(*RECEIVER)) as bus:
         states = bus.queue(["TANDEM_SIM_STATE"], sender=keys.SIMULATOR, maxsize=N_FRAMES + 10)
@@ -67,7 +69,8 @@ def exchange(drop_fraction: float, seed: int = 1) -> tuple[list[int], list[int],
 
         beater = threading.Thread(target=beat, daemon=True)
         beater.start()
-        args = [__file__, "send", peer, own, str(N_FRAMES), str(drop_fraction), str(seed)]
+        args = [__file__, "send", str(cfg_dir), peer, own, str(N_FRAMES), str(drop_fraction)]
+        args.append(str(seed))
         child = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, text=True)
         try:
             if done.get(timeout=TIMEOUT_S) is None:
@@ -102,16 +105,16 @@ def exchange(drop_fraction: float, seed: int = 1) -> tuple[list[int], list[int],
 
 
 @pytest.mark.slow
-def test_5000_frames_arrive_all_and_in_order():
-    ticks, seqs, injected = exchange(0.0)
+def test_5000_frames_arrive_all_and_in_order(tmp_path):
+    ticks, seqs, injected = exchange(tmp_path, 0.0)
     assert injected == 0
     assert ticks == list(range(N_FRAMES))
     assert seqs == [i % 256 for i in range(N_FRAMES)]  # sender's per-frame sequence, unbroken
 
 
 @pytest.mark.slow
-def test_injected_drop_of_20_percent_is_seen_by_the_receiver():
-    ticks, seqs, injected = exchange(0.2, seed=5)
+def test_injected_drop_of_20_percent_is_seen_by_the_receiver(tmp_path):
+    ticks, seqs, injected = exchange(tmp_path, 0.2, seed=5)
     missing = N_FRAMES - len(ticks)
     assert missing == injected  # every loss is an injected one: the transport lost nothing
     assert 0.17 <= missing / N_FRAMES <= 0.23
@@ -122,6 +125,6 @@ def test_injected_drop_of_20_percent_is_seen_by_the_receiver():
 
 
 if __name__ == "__main__":
-    _, mode, listen_ep, connect_ep, n, fraction, seed = sys.argv
+    _, mode, cfg_dir, listen_ep, connect_ep, n, fraction, seed = sys.argv
     assert mode == "send"
-    send(listen_ep, connect_ep, int(n), float(fraction), int(seed))
+    send(cfg_dir, listen_ep, connect_ep, int(n), float(fraction), int(seed))
