@@ -19,16 +19,24 @@ import threading
 import zenoh
 
 from common.config import ConfigError
-from messages.config import load_bus_config
+from messages.config import BusConfig, load_bus_config, role_table
+from messages.keyring import ROUTER, check_tls
+from messages.zenoh_auth import secure_zenoh_config
 
 
-def router_config(listen: tuple[str, ...], multicast_scouting: bool) -> zenoh.Config:
-    """Zenoh config of a router listening on ``listen`` (locators), connecting nowhere."""
+def router_config(listen: tuple[str, ...], cfg: BusConfig) -> zenoh.Config:
+    """Zenoh config of a router listening on ``listen`` (locators), connecting nowhere.
+
+    With security and Zenoh TLS on, the router presents the ring's ``router`` certificate,
+    admits only ring members, and itself puts nothing (the access control of the nodes)."""
     zconf = zenoh.Config()
     zconf.insert_json5("mode", json.dumps("router"))
     zconf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     zconf.insert_json5("connect/endpoints", json.dumps([]))
-    zconf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    zconf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    if cfg.security.enabled and cfg.security.zenoh_tls:
+        members = role_table(cfg.security).identities
+        secure_zenoh_config(zconf, cfg.keyring_path, ROUTER, members, listen, ())
     return zconf
 
 
@@ -50,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        cfg = load_bus_config(args.config)
+        cfg = load_bus_config(args.config, verify_keyring=False)
+        if cfg.security.enabled and cfg.security.zenoh_tls:
+            check_tls(cfg.keyring_path, ROUTER)
     except ConfigError as exc:
         print(f"tandem-router: config error: {exc}", file=sys.stderr)
         return 2
@@ -64,7 +74,7 @@ def main(argv=None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = zenoh.open(router_config(listen, cfg.multicast_scouting))
+    session = zenoh.open(router_config(listen, cfg))
     print(f"tandem-router: zid {session.info.zid()} listening on {', '.join(listen)}", flush=True)
     while not stop.wait(0.5):
         pass
