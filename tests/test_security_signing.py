@@ -193,3 +193,19 @@ def test_two_buses_sign_verify_and_a_bus_without_a_key_only_listens(tmp_path):
             listener.publish(HEARTBEAT)
     replay = cfg_dir / "keys" / "state" / "replay" / "1-1.json"
     assert replay.is_file() and os.stat(replay).st_mode & 0o077 == 0
+
+
+def test_keys_command_creates_lists_and_rotates(tmp_path, capsys):
+    from messages import keyadmin
+
+    cfg = make_config_dir(tmp_path, **SECURE)
+    ring = cfg / "keys"
+    before = read_key(key_path(ring, keys.FLIGHT_CONTROLLER))
+    assert keyadmin.main(["--config", str(cfg), "rotate", "fc", "66/1"]) == 2
+    assert "66/1" in capsys.readouterr().err
+    assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) == before  # nothing rotated
+    assert keyadmin.main(["--config", str(cfg), "rotate", "fc"]) == 0
+    assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) != before
+    assert keyadmin.main(["--config", str(cfg), "list"]) == 0
+    out = capsys.readouterr().out
+    assert out.count(" tls\n") == 5 and "  1/1   fc " in out

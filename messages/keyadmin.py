@@ -1,0 +1,88 @@
+"""Key ring administration behind ``tandem-gcs keys`` (list, create, rotate).
+
+``python -m messages.keyadmin [--config DIR] {list,create,rotate NAME...}``. Names are node
+names (``sim``, ``fc``, ``gcs``, ``recorder``, ``bridge``) or ``SYSID/COMPID``. Rotation makes
+a new signing key and, with Zenoh TLS on, a new certificate; processes holding the old ones
+must restart. Exit status 0, or 2 with a message on stderr for bad names or a bad ring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from common.config import ConfigError
+from messages import keys
+from messages.config import ensure_local_keyring, load_bus_config, node_identities
+from messages.keyring import describe, ensure_tls, rotate_key, tls_files
+
+NAMES = {
+    "sim": keys.SIMULATOR,
+    "fc": keys.FLIGHT_CONTROLLER,
+    "gcs": keys.GROUND_STATION,
+    "recorder": keys.RECORDER,
+    "bridge": keys.MAVLINK_BRIDGE,
+}
+
+
+def identity(name: str) -> keys.NodeId:
+    """A node name or ``SYSID/COMPID`` as an identity; ValueError if neither."""
+    if name in NAMES:
+        return NAMES[name]
+    parts = name.split("/")
+    if len(parts) == 2 and all(p.isdigit() for p in parts):
+        sysid, compid = (int(p) for p in parts)
+        if 0 < sysid < 256 and 0 <= compid < 256:
+            return keys.NodeId(sysid, compid)
+    raise ValueError(f"unknown identity {name!r} (use {', '.join(NAMES)} or SYSID/COMPID)")
+
+
+def list_lines(config_dir) -> list[str]:
+    """One line per key: identity, node name, fingerprint, modified."""
+    cfg = load_bus_config(config_dir, env=None)
+    names = {v: k for k, v in NAMES.items()}
+    lines = [f"key ring {cfg.keyring_path} (security {'on' if cfg.security.enabled else 'OFF'})"]
+    for node, fp, mtime in describe(cfg.keyring_path):
+        name = names.get(node, "-")
+        tls = "tls" if tls_files(cfg.keyring_path, node)[1].exists() else "no tls"
+        lines.append(f"  {node.sysid:>3}/{node.compid:<3} {name:9s} {fp}  {mtime}  {tls}")
+    return lines
+
+
+def main(argv=None, config_dir=None) -> int:
+    p = argparse.ArgumentParser(prog="tandem-gcs keys", description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=config_dir, help="config directory")
+    sub = p.add_subparsers(dest="action", required=True)
+    sub.add_parser("list", help="list the keys of the ring")
+    sub.add_parser("create", help="create the ring and every missing key / certificate")
+    rot = sub.add_parser("rotate", help="replace the keys of the named identities")
+    rot.add_argument("names", nargs="+", help="sim, fc, gcs, recorder, bridge or SYSID/COMPID")
+    args = p.parse_args(argv)
+    try:
+        if args.action == "create":
+            ring, created = ensure_local_keyring(args.config)
+            print(f"created {len(created)} keys in {ring}" if created else f"{ring}: complete")
+        elif args.action == "rotate":
+            nodes = [identity(n) for n in args.names]
+            cfg = load_bus_config(args.config)
+            known = set(node_identities(cfg.security))
+            unknown = [f"{n.sysid}/{n.compid}" for n in nodes if n not in known]
+            if unknown:
+                raise ValueError(f"not in the role table: {', '.join(unknown)} (nothing rotated)")
+            for node in nodes:
+                rotate_key(cfg.keyring_path, node)
+                if cfg.security.zenoh_tls:
+                    for path in tls_files(cfg.keyring_path, node)[1:]:
+                        path.unlink(missing_ok=True)
+                    ensure_tls(cfg.keyring_path, [node])
+                print(f"rotated {node.sysid}/{node.compid}: restart the processes that use it")
+        for line in list_lines(args.config):
+            print(line)
+    except (ConfigError, ValueError) as exc:
+        print(f"tandem-gcs keys: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
