@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flight.horizon import Sample, reference_horizon
+from flight.horizon import ReferenceSource, reference_horizon
 from flight.lqr import LqrController
 from flight.model import X_INDEX, X_PAYLOAD_POS, PaperModel
 from flight.mpc import ControlResult, MpcController
@@ -92,7 +92,7 @@ def fly(
     plant: PaperModel,
     controller: MpcController | LqrController,
     x0: np.ndarray,
-    sample: Sample,
+    sample: ReferenceSource,
     duration_s: float,
     dt_s: float,
     trim_x: np.ndarray,

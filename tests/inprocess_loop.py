@@ -16,12 +16,8 @@ from common.bounds import load_bounds
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.estimator import paper_state
-from flight.horizon import reference_horizon
+from flight.laws import build_laws
 from flight.linearize import discrete_model
-from flight.mpc import MpcController
-from flight.observer import DisturbanceObserver
-from flight.offset_free import OffsetFreeMpc
-from flight.target import SteadyStateTarget
 from ground.trajectories import Blended, Figure8, Hold, Spiral
 from messages.state import cable_angles
 from sim.config import load_sim_config
@@ -75,12 +71,13 @@ def fly(
     motor_tau_s: float = 0.0,
     duration_s: float = 30.0,
     preset: str | None = None,
-    offset_free: bool = True,
-    q_diag=None,
-    tau_d: float = 1.0,
+    controller: str = "mpc",
     truth_period_s: float = 0.02,
     cfg=None,
 ) -> Flight:
+    """Fly ``traj`` ("spiral", "figure8" blended from the start point, or "hover") on the
+    simulator's plant with ``plant`` factors, ``disturbances`` and motor lag changed, by the
+    fc's ``controller`` law built from ``cfg`` (default: controller.toml with ``preset``)."""
     vehicle = load_vehicle()
     sim_cfg = load_sim_config()
     sim_cfg = dataclasses.replace(
@@ -90,16 +87,8 @@ def fly(
         physics=dataclasses.replace(sim_cfg.physics, motor_time_constant_s=motor_tau_s),
     )
     cfg = cfg or load_controller_config(preset=preset)
-    if q_diag is not None:
-        cfg = dataclasses.replace(cfg, q_diag=tuple(q_diag), qf_diag=tuple(q_diag))
     dm = discrete_model(vehicle, DT)
-    mpc = MpcController(dm, cfg, vehicle.rotor_speed_min, vehicle.rotor_speed_max)
-    law = mpc
-    if offset_free:
-        law = OffsetFreeMpc(
-            mpc, DisturbanceObserver(dm, tau_d, 5.0),
-            SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag), dm.trim.u,
-        )  # fmt: skip
+    law = build_laws(dm, cfg, vehicle)[controller]
     bounds = load_bounds()
     p = Plant(vehicle, sim_cfg)
     sample = trajectory(traj, duration_s).sample
@@ -119,8 +108,7 @@ def fly(
         s = p.published_state()
         x = paper_state(s.quad_position, s.quad_velocity, s.quad_quaternion, s.quad_body_rates,
                         s.payload_position, s.payload_velocity)  # fmt: skip
-        x_ref = reference_horizon(sample, k * DT, mpc.horizon, DT, dm.trim.x)
-        u = law.solve(x, x_ref, u_prev).u
+        u = law.control(x, sample, k * DT, u_prev).u
         p.set_rotor_speeds(u)
         rot.append(u)
         u_prev = u
