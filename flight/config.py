@@ -116,6 +116,12 @@ class ControllerSettings:
     bound_tightening_deg: float = param(
         units="deg", ge=0, doc="margin the QP keeps inside bounds.toml's alpha and beta bands"
     )
+    cable_band_widening_deg: float = param(
+        units="deg",
+        ge=0,
+        doc="the QP's alpha/beta bands are bounds.toml's widened by this on each side, then"
+        " shrunk by bound_tightening_deg; bounds.toml's bands stay the reported limits",
+    )
     envelope: Envelope = param()
     slack: SlackPenalty = param()
     offset_free: OffsetFree = param()
@@ -141,6 +147,12 @@ class ControllerSettings:
     def tightening_rad(self) -> float:
         """``bound_tightening_deg`` in rad."""
         return math.radians(self.bound_tightening_deg)
+
+    @property
+    def band_margin_rad(self) -> float:
+        """How far inside bounds.toml's alpha/beta bands the QP's bands lie, rad
+        (negative: outside): tightening minus widening."""
+        return math.radians(self.bound_tightening_deg - self.cable_band_widening_deg)
 
 
 @dataclass(frozen=True)

@@ -274,8 +274,9 @@ class ControlResult:
 class MpcController:
     """The paper's MPC with our envelope about ``dm.trim``; rotor speeds in [u_min, u_max].
 
-    Soft bounds (``cfg.bounds`` from bounds.toml, the angle bands shrunk by
-    ``cfg.bound_tightening_deg``, and ``envelope`` if enabled) act on predicted stages
+    Soft bounds (``cfg.bounds`` from bounds.toml, the angle bands widened by
+    ``cfg.cable_band_widening_deg`` and shrunk by ``cfg.bound_tightening_deg``, and
+    ``envelope`` if enabled) act on predicted stages
     1..N; the per-tick rotor change bound (envelope) is hard and starts from the applied
     ``u_prev`` of the last tick.
 
@@ -299,9 +300,9 @@ class MpcController:
         env = cfg.envelope
         self.step_max = env.rotor_step_max_rad_s if env.enabled else None
 
-        b, tight = cfg.bounds, cfg.tightening_rad
-        a_lo, a_hi = b.alpha_min_rad + tight, b.alpha_max_rad - tight
-        b_lo, b_hi = b.beta_abs_min_rad + tight, b.beta_abs_max_rad - tight
+        b, margin = cfg.bounds, cfg.band_margin_rad
+        a_lo, a_hi = b.alpha_min_rad + margin, b.alpha_max_rad - margin
+        b_lo, b_hi = b.beta_abs_min_rad + margin, b.beta_abs_max_rad - margin
         soft = [
             (X_P, b.payload_x_min_m, np.inf),
             (ALPHA1, a_lo, a_hi),

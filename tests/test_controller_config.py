@@ -32,12 +32,18 @@ def edited(old, new):
     return SOURCE.replace(old, new, 1)
 
 
-def test_defaults_are_the_papers():
+def test_defaults_are_the_papers_but_the_rate_weights_and_bands():
     cfg = load_controller_config()
     assert cfg.controller == "mpc" and cfg.horizon == 10
     assert load_timing().control_period_s == 0.2
-    q = (1000.0, 1.0) * 3 + (1.0,) * 20
+    paper_q = (1000.0, 1.0) * 3 + (1.0,) * 20
+    rates = [11, 13, 15, 21, 23, 25]  # dphi, dtheta, dpsi of both quads (issue 10)
+    q = tuple(100.0 if i in rates else w for i, w in enumerate(paper_q))
     assert cfg.q_diag == q and cfg.qf_diag == q
+    paper = load_controller_config(preset="paper")
+    assert paper.q_diag == paper_q and paper.qf_diag == paper_q
+    assert cfg.cable_band_widening_deg == 0.0 and paper.cable_band_widening_deg == 0.0
+    assert math.isclose(cfg.band_margin_rad, math.radians(0.5))
     assert cfg.r_diag == (1e-4, 1e-3) * 4
     assert cfg.q.shape == (26, 26) and cfg.r.shape == (8, 8)
     b = cfg.bounds
@@ -56,13 +62,13 @@ def test_defaults_are_the_papers():
         cfg.horizon = 3  # type: ignore[misc]
 
 
-def test_paper_preset_disables_only_the_envelope_and_offset_free():
+def test_paper_preset_restores_the_papers_mpc():
     base = load_controller_config()
     paper = load_controller_config(preset="paper")
     assert base.envelope.enabled and not paper.envelope.enabled
     assert base.offset_free.enabled and not paper.offset_free.enabled
     assert paper.offset_free.disturbance_time_constant_s == 1.0
-    assert paper.bounds == base.bounds and paper.q_diag == base.q_diag
+    assert paper.bounds == base.bounds and paper.r_diag == base.r_diag
     assert paper.horizon == base.horizon and paper.solver == base.solver
     assert paper.piqp == base.piqp and paper.daqp == base.daqp
 
@@ -106,8 +112,13 @@ def test_unknown_preset(tmp_path):
             "disturbance_time_constant_s = 0.0",
             r"offset_free\.disturbance_time_constant_s: 0.0 s out of range",
         ),
+        (
+            "cable_band_widening_deg = 0.0",
+            "cable_band_widening_deg = -1.0",
+            r"cable_band_widening_deg: -1.0 deg out of range",
+        ),
         ("iter_limit = 1000", "iter_limit = 0", r"daqp\.iter_limit: 0 iterations out of range"),
-        ("primal_tol = 1.0e-6", "primal_tol = -1.0", r"daqp\.primal_tol: -1.0 out of range"),
+        ("primal_tol = 1.0e-9", "primal_tol = -1.0", r"daqp\.primal_tol: -1.0 out of range"),
         ("l1_weight = 1.0e4", "l1_weight = 1.0e4\nl1 = 3", r"slack\.l1: unknown key"),
     ],
 )

@@ -5,8 +5,9 @@ closed loop.
 The exact answer is piqp at tolerances 1e-11 (``tight``). tests/data/mpc_qps.npz holds
 (x, x_ref, u_prev) of the step transient's 25 ticks and every 5th tick after, written by
 ``python bench/mpc_solve.py --record tests/data/mpc_qps.npz``. Measured (2026-12-15): DAQP vs
-tight 3e-5 rad/s first move, 8e-5 rad/s plan; piqp as configured vs tight 4.4e-4 / 2.5e-3
-rad/s (piqp's old tolerances 1e-6: 1.4e-2 rad/s first move, which these bounds reject).
+tight 8e-7 rad/s first move, 1e-5 rad/s plan; piqp as configured vs tight 7.6e-5 / 7.2e-4
+rad/s. What these bounds reject: piqp's old tolerances 1e-6 (1.4e-2 rad/s first move) and
+DAQP at primal_tol 1e-6 (2.6e-3 rad/s: soft rows violated by 1e-6 pay no penalty).
 """
 
 from __future__ import annotations
@@ -84,17 +85,16 @@ def test_recorded_qps_agree_with_the_exact_answer(setup):
         assert a.max_slack == pytest.approx(t.max_slack, abs=1e-6)
         n_soft_violated += t.max_slack > 1e-4
     assert n_soft_violated >= 5  # the soft rows (DAQP's own slack penalty) are exercised
-    assert worst["daqp_first"] <= 2e-4, worst  # rad/s
-    assert worst["daqp_plan"] <= 5e-4, worst  # rad/s, all N moves
-    assert worst["daqp_states"] <= 1e-5, worst  # SI state units
+    assert worst["daqp_first"] <= 2e-5, worst  # rad/s
+    assert worst["daqp_plan"] <= 1e-4, worst  # rad/s, all N moves
+    assert worst["daqp_states"] <= 2e-6, worst  # SI state units
     assert worst["piqp_first"] <= 1e-3, worst
     assert worst["piqp_plan"] <= 1e-2, worst
 
 
 def test_closed_loop_daqp_matches_exact_every_tick_and_piqp_flies_the_same(setup):
     """6 s of the step-start spiral flown by DAQP: every tick's first move and plan agree
-    with the exact answer to the same QP; the loop flown by piqp stays within 2 mm
-    (the old tolerances: 4.9 mm)."""
+    with the exact answer to the same QP; the loop flown by piqp stays within 2 mm of it."""
     vehicle, cfg, dm, dt_s = setup
     tight = make(setup, "piqp", True)
     gaps = []
@@ -122,7 +122,7 @@ def test_closed_loop_daqp_matches_exact_every_tick_and_piqp_flies_the_same(setup
     flown = fly(PaperModel(vehicle), Shadowed(dm, daqp_cfg, lo, hi), *args)
     assert flown.diverged_at_s is None and len(gaps) == 30
     first, plan, states = np.array(gaps).max(axis=0)
-    assert first <= 2e-4 and plan <= 5e-4 and states <= 1e-5, (first, plan, states)
+    assert first <= 2e-5 and plan <= 1e-4 and states <= 2e-6, (first, plan, states)
     by_piqp = fly(PaperModel(vehicle), make(setup, "piqp"), *args)
     assert by_piqp.diverged_at_s is None
     assert np.abs(flown.payload_position - by_piqp.payload_position).max() <= 2e-3  # m

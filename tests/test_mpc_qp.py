@@ -279,7 +279,15 @@ def paper():
     from flight.linearize import discrete_model
 
     vehicle = load_vehicle()
-    cfg = load_controller_config()
+    # the default MPC (envelope, solvers) with the paper's weights and bands: the step tick
+    # then binds rate limits and soft bounds, whatever the default weights are tuned to
+    paper = load_controller_config(preset="paper")
+    cfg = dataclasses.replace(
+        load_controller_config(),
+        q_diag=paper.q_diag,
+        qf_diag=paper.qf_diag,
+        cable_band_widening_deg=paper.cable_band_widening_deg,
+    )
     return vehicle, cfg, discrete_model(vehicle, load_timing().control_period_s)
 
 
