@@ -206,6 +206,7 @@ def test_keys_command_creates_lists_and_rotates(tmp_path, capsys):
     assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) == before  # nothing rotated
     assert keyadmin.main(["--config", str(cfg), "rotate", "fc"]) == 0
     assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) != before
+    capsys.readouterr()
     assert keyadmin.main(["--config", str(cfg), "list"]) == 0
     out = capsys.readouterr().out
     assert out.count(" tls\n") == 5 and "  1/1   fc " in out
