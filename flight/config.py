@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 
 from common.bounds import StateBounds, load_bounds
-from common.config import ConfigError, default_config_dir, load_config, param
+from common.config import ConfigError, config_path, load_config, param
 
 N_STATES = 26
 N_INPUTS = 8
@@ -176,10 +176,9 @@ def load_controller_config(
 ) -> ControllerConfig:
     """Load ``controller.toml`` and ``bounds.toml`` from ``config_dir`` (default: the
     project config directory); raises ConfigError naming the file and field."""
-    directory = Path(config_dir) if config_dir is not None else default_config_dir()
-    path = directory / "controller.toml"
+    path = config_path(config_dir, "controller.toml")
     settings = load_config(path, ControllerSettings, preset=preset)
-    bounds = load_bounds(directory)
+    bounds = load_bounds(config_dir)
     values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
     try:
         return ControllerConfig(**values, bounds=bounds)
