@@ -38,7 +38,6 @@ import dataclasses
 import fcntl
 import logging
 import os
-import queue
 import shutil
 import signal
 import sys
@@ -625,7 +624,7 @@ class Recorder:
         self.drops: collections.Counter = collections.Counter()  # the recorder's own reasons
         self.files: list[Path] = []
         self.error: str | None = None  # a write error: the recorder is unhealthy
-        self._queue: queue.Queue = queue.Queue(maxsize=cfg.queue_max_messages)
+        self._queue: deque = deque()  # (msg, seq, wall); bounded in on_message
         self._texts = StatustextAssembler()
         self._held: list = []  # (msg, seq, wall) while no flight file is open
         self._log: FlightLog | None = None
@@ -658,11 +657,10 @@ class Recorder:
         with self._lock:
             seq = self.count_in
             self.count_in += 1
-        try:
-            self._queue.put_nowait((msg, seq, time.time()))
-        except queue.Full:
-            with self._lock:
+            if len(self._queue) >= self.cfg.queue_max_messages:
                 self.drops["backlog_full"] += 1
+                return
+        self._queue.append((msg, seq, time.time()))
 
     def _open(self, path: Path | None) -> None:
         self._close("next_flight")
@@ -782,16 +780,9 @@ class Recorder:
         self.publish_text(mav.MAV_SEVERITY_CRITICAL, f"recorder write error: {why}")
 
     def _loop(self) -> None:
-        while not self._stop.is_set():
-            batch_end = time.monotonic() + self.cfg.batch_s
-            while (left := batch_end - time.monotonic()) > 0:
-                try:
-                    item = self._queue.get(timeout=left)
-                except queue.Empty:
-                    break
-                self._handle(*item)
-                if self._stop.is_set():
-                    break
+        while not self._stop.wait(self.cfg.batch_s):
+            for _ in range(len(self._queue)):  # this batch: what arrived until now
+                self._handle(*self._queue.popleft())
             if self._log is not None:
                 self._log.flush()
                 if self._tail_done(time.time()):
@@ -802,14 +793,14 @@ class Recorder:
         n = 0
         while time.monotonic() < deadline:
             try:
-                item = self._queue.get_nowait()
-            except queue.Empty:
+                item = self._queue.popleft()
+            except IndexError:
                 break
             self._handle(*item)
             n += 1
             if n % 2000 == 0 and self._log is not None:
                 self._log.flush()
-        left = self._queue.qsize()
+        left = len(self._queue)
         if left:
             with self._lock:
                 self.drops["stop_deadline"] += left
