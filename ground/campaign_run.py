@@ -157,7 +157,10 @@ def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Pat
                         f"{_log_tail(logs / f'{node}.log')}"
                     )
                 time.sleep(0.05)
-        summary = fl.fly_case(session, config, task.spec, task.wall_timeout_s)
+        with (logs / "ground.log").open("a") as log:
+            summary = fl.fly_case(
+                session, config, task.spec, task.wall_timeout_s, lambda text: print(text, file=log)
+            )
     summary["node_exit_codes"] = json.dumps(stack.stop(timeout_s=20.0))
     return summary
 
@@ -172,7 +175,8 @@ def _log_tail(path: Path) -> str:
 
 @contextlib.contextmanager
 def _quiet(path: Path):
-    """The flight library's progress lines go to the case's log, not the campaign's stderr."""
+    """What the case's ground session prints (bus warnings) goes to the case's log, not the
+    campaign's stderr (process-wide: one case per worker process or thread at a time)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as fh, contextlib.redirect_stderr(fh):
         yield

@@ -7,7 +7,8 @@ A campaign file (see ``campaigns/*.toml``)::
     repetitions = 1              # each case flown this many times (same config: identical in
                                  # lockstep, independent samples in real time)
     wall_timeout_s = 300         # per case: give up on a flight after this many wall seconds
-    start_timeout_s = 60         # per case: wait this long for every node's heartbeat
+    start_timeout_s = 180        # per case: wait this long for every node's heartbeat (a first
+                                 # start after an install compiles the numba kernels: minutes)
 
     [axes]                       # cross product of the listed values (or [[cases]]: a list)
     controller = ["mpc", "lqr"]
@@ -55,6 +56,7 @@ CLOCKS = ("lockstep", "realtime")
 DEFAULT_PRESET = "default"
 SHORTHAND_TABLES = {"plant": "sim.toml", "disturbances": "sim.toml"}
 SPECIAL_KEYS = ("controller", "preset", "clock", "seed", "trajectory")
+SEEDED_KEYS = {("sim.toml", "disturbances.gust_seed"), ("sim.toml", "disturbances.noise_seed")}
 
 # Trajectory kinds: parameter -> default (DESIGN.md section 4). ``blend`` = 0 is the step start.
 TRAJECTORY_KINDS: dict[str, dict[str, float]] = {
@@ -65,6 +67,7 @@ TRAJECTORY_KINDS: dict[str, dict[str, float]] = {
 }
 POSITIVE_PARAMS = {"radius", "period", "duration", "size", "speed"}
 BUILTIN_TRAJECTORIES = {"spiral": {"kind": "spiral"}, "figure8": {"kind": "figure8"}}
+START_TIMEOUT_S = 180.0
 CAMPAIGN_KEYS = {
     "name": str,
     "description": str,
@@ -160,6 +163,11 @@ def load_campaign(path: str | Path, config_dir: str | Path) -> Campaign:
     clash = sorted(set(fixed) & set(axis_names))
     if clash:
         raise CampaignError(f"{where}: fixed.{clash[0]}: also an axis; give it in one place")
+    section = "cases" if "cases" in raw else "axes"
+    keys = {**{k: section for k in axis_names}, **{k: "fixed" for k in fixed}}
+    for key, table in keys.items():
+        if "seed" in keys and config_target(key) in SEEDED_KEYS:
+            raise CampaignError(f"{where}: {table}.{key}: set by seed; give one or the other")
 
     cases, seen = [], {}
     for row in rows:
@@ -272,7 +280,12 @@ def _campaign_settings(raw, where: str) -> dict:
         raise CampaignError(
             f"{where}: campaign.{unknown[0]}: unknown key (allowed: {', '.join(CAMPAIGN_KEYS)})"
         )
-    out = {"description": "", "repetitions": 1, "wall_timeout_s": 300.0, "start_timeout_s": 60.0}
+    out = {
+        "description": "",
+        "repetitions": 1,
+        "wall_timeout_s": 300.0,
+        "start_timeout_s": START_TIMEOUT_S,
+    }
     for key, value in raw.items():
         kind = CAMPAIGN_KEYS[key]
         if kind is float and _is_number(value):

@@ -1,0 +1,234 @@
+"""``tandem-gcs campaign`` end to end (issue 16 acceptance 5): real stacks, one fresh stack per
+case on private loopback ports, lockstep. One four-case campaign (MPC and LQR on two payload
+masses, 4 s blended spirals) flies once with ``--jobs 2`` (module fixture); its rows are checked
+against four single ``tandem-gcs up`` + ``fly`` runs built from the rows alone, against the same
+campaign on a Dask LocalCluster (real scheduler and two worker processes on loopback), and a
+resumed, extended campaign (a diverging case and a stack that cannot start) reuses them.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from ground.campaign_config import write_config_texts
+from ground.campaign_run import flatten_summary
+from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of
+
+pytestmark = pytest.mark.slow
+
+# Everything a lockstep flight determines (solve and wall times are measurements, not results).
+SAME = (
+    "controller",
+    "trajectory",
+    "result",
+    "reason",
+    "diverged_at_s",
+    "rmse_m",
+    "rmse_clipped_m",
+    "rmse_clipped_last10_m",
+    "max_violation_x_m",
+    "max_violation_alpha_deg",
+    "max_violation_beta_deg",
+    "rotor_min_rad_s",
+    "rotor_max_rad_s",
+    "rotor_step_max_rad_s",
+    "ticks",
+    "sim_s",
+)
+CAMPAIGN = """
+[campaign]
+name = "four"
+start_timeout_s = 180
+wall_timeout_s = 180
+
+[axes]
+controller = ["mpc", "lqr"]
+"plant.payload_mass" = [1.0, 1.2]
+
+[fixed]
+trajectory = "short_spiral"
+
+[trajectories.short_spiral]
+kind = "spiral"
+duration = 4.0
+blend = 5.0
+"""
+# The same four cases as a list, plus LQR from the paper's step start (diverges within 0.34 s)
+# and a case whose simulator refuses its config (physics_rate_hz must be >= 1).
+EXTENDED = """
+[campaign]
+name = "four"
+start_timeout_s = 180
+wall_timeout_s = 180
+
+[trajectories.short_spiral]
+kind = "spiral"
+duration = 4.0
+blend = 5.0
+
+[trajectories.step_spiral]
+kind = "spiral"
+duration = 4.0
+blend = 0.0
+"""
+for ctrl in ("mpc", "lqr"):
+    for mass in ("1.0", "1.2"):
+        EXTENDED += (
+            f'[[cases]]\ncontroller = "{ctrl}"\n"plant.payload_mass" = {mass}\n'
+            'trajectory = "short_spiral"\n'
+        )
+EXTENDED += '[[cases]]\ncontroller = "lqr"\ntrajectory = "step_spiral"\n'
+EXTENDED += '[[cases]]\n"sim.toml:physics.physics_rate_hz" = 0\ntrajectory = "short_spiral"\n'
+
+
+def campaign(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "ground.campaign", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+        env=stack_env(),
+    )
+
+
+def rows_of(out: Path) -> dict[str, dict]:
+    return {r["case_id"]: r for r in pq.read_table(out / "results.parquet").to_pylist()}
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """The four-case campaign flown with --jobs 2: (tmp dir, base config, campaign file, out)."""
+    tmp = tmp_path_factory.mktemp("campaign")
+    base = make_config_dir(tmp)
+    path = tmp / "four.toml"
+    path.write_text(CAMPAIGN)
+    out = tmp / "out"
+    result = campaign(str(path), "--config", str(base), "--out", str(out), "--jobs", "2", cwd=tmp)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return tmp, base, path, out, result
+
+
+def test_four_cases_with_two_jobs_give_one_row_each(flown):
+    tmp, base, path, out, result = flown
+    rows = rows_of(out)
+    assert len(rows) == 4
+    axes = sorted((r["axis.controller"], r["axis.plant.payload_mass"]) for r in rows.values())
+    assert axes == [("lqr", 1.0), ("lqr", 1.2), ("mpc", 1.0), ("mpc", 1.2)]
+    for r in rows.values():
+        assert r["result"] == "completed", r["reason"]
+        assert r["controller"] == r["axis.controller"]  # the case's config chose the law
+        assert r["ticks"] == 20 and Path(r["recording"]).stat().st_size > 10_000
+        spec = json.loads(r["case_json"])
+        assert spec["overrides"] == {
+            "sim.toml": {"plant.payload_mass": r["axis.plant.payload_mass"]}
+        }
+    # a heavier payload changes the flight: the plant factor reached the simulator
+    by = {(r["axis.controller"], r["axis.plant.payload_mass"]): r for r in rows.values()}
+    assert by[("mpc", 1.0)]["rmse_m"] != by[("mpc", 1.2)]["rmse_m"]
+    assert "4/4 done, 0 failed" in result.stderr
+    assert (out / "results.csv").read_text().count("\n") == 5
+    report = (out / "report.md").read_text()
+    assert "| mpc | 2 | 2 | 100% |" in report and (out / "heatmap.png").is_file()
+
+
+def _single_fly(row: dict, where: Path) -> dict:
+    """``tandem-gcs up`` + ``tandem-gcs fly`` on the config carried by the row alone."""
+    cfg = write_config_texts(json.loads(row["config_json"]), where / "config")
+    up = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--log-dir", str(where / "logs")],
+        cwd=where,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=stack_env(),
+    )
+    try:
+        for node in ("sim", "fc", "recorder"):
+            ping = gcs(cfg, "ping", "--node", node, "--timeout", "180", timeout=240)
+            assert ping.returncode == 0, f"{node} not heard: {up.poll()}"
+        fly = gcs(cfg, *json.loads(row["fly_args"]), "--json", timeout=240)
+        assert fly.returncode in (0, 1), fly.stderr
+        return flatten_summary(summary_of(fly))
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.communicate(timeout=60)
+
+
+def test_rows_equal_single_fly_runs_from_the_rows_alone(flown):
+    tmp, base, path, out, _ = flown
+    rows = list(rows_of(out).values())
+    with ThreadPoolExecutor(2) as pool:
+        singles = list(pool.map(lambda r: _single_fly(r, tmp / f"single-{r['case_id']}"), rows))
+    for row, single in zip(rows, singles, strict=True):
+        assert {k: row[k] for k in SAME} == {k: single[k] for k in SAME}, row["case_id"]
+
+
+def test_same_rows_on_a_dask_cluster(flown):
+    from distributed import LocalCluster
+
+    tmp, base, path, out, _ = flown
+    dask_out = tmp / "dask-out"
+    with LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        memory_limit=0,
+    ) as cluster:
+        result = campaign(
+            str(path), "--config", str(base), "--out", str(dask_out),
+            "--scheduler", cluster.scheduler_address, cwd=tmp,
+        )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    local, remote = rows_of(out), rows_of(dask_out)
+    assert set(local) == set(remote)
+    for case_id, row in remote.items():
+        assert {k: row[k] for k in SAME} == {k: local[case_id][k] for k in SAME}
+        # no --store: the worker's recording came back into --out
+        rec = Path(row["recording"])
+        assert rec.parent == (dask_out / "recordings").resolve() and rec.stat().st_size > 10_000
+
+
+def test_resume_skips_finished_cases_and_failures_are_rows(flown):
+    tmp, base, path, out, _ = flown
+    resumed = tmp / "resumed"
+    resumed.mkdir()
+    shutil.copy(out / "results.parquet", resumed / "results.parquet")
+    before = rows_of(resumed)
+    extended = tmp / "extended.toml"
+    extended.write_text(EXTENDED)
+    result = campaign(str(extended), "--config", str(base), "--out", str(resumed), cwd=tmp)
+    assert result.returncode == 1, result.stderr[-3000:]  # one case could not fly
+    assert "6 cases, 4 already in" in result.stderr and "2 to fly" in result.stderr
+    rows = rows_of(resumed)
+    assert len(rows) == 6
+    for case_id, row in before.items():  # finished rows are kept as they were, not re-flown
+        assert rows[case_id]["started_utc"] == row["started_utc"]
+        assert rows[case_id]["case_wall_s"] == row["case_wall_s"]
+    new = [r for k, r in rows.items() if k not in before]
+    diverged = next(r for r in new if r["result"] == "diverged")
+    assert diverged["controller"] == "lqr" and 0 < diverged["diverged_at_s"] < 1.0
+    assert "tilt" in diverged["reason"] or "beta" in diverged["reason"]
+    failed = next(r for r in new if r["result"] == "error")
+    assert failed["reason"].startswith("stack failed to start: tandem-sim exited with code 2")
+    assert "physics_rate_hz" in failed["reason"]
+    assert failed["case_json"] and json.loads(failed["config_json"])["sim.toml"]
+    # the report lists both with their reasons; a dry run shows the error case as still to fly
+    assert "physics_rate_hz" in (resumed / "report.md").read_text()
+    dry = campaign(
+        str(extended), "--config", str(base), "--out", str(resumed), "--dry-run", cwd=tmp
+    )
+    assert dry.returncode == 0
+    assert dry.stdout.count("  done  ") == 5 and dry.stdout.count("  todo  ") == 1
