@@ -560,6 +560,11 @@ class FlightLog:
             strips = rr.LineStrips3D(path[None], colors=[(255, 0, 255)], radii=0.004)
             self._extra.append(("world/reference", t, strips))
 
+    def plant(self, msg) -> None:
+        """``static/plant``: the vehicle the simulator integrates (its TANDEM_PLANT fields)."""
+        values = {k: v for k, v in _raw_values(msg).items() if k != "time_usec"}
+        self._static("static/plant", rr.AnyValues(**_prefixed("plant", values)))
+
     def announce(self, flight: dict, seq: int) -> None:
         entity = rr.AnyValues(**_prefixed("flight", {**flight, "announced_seq": seq}))
         self._static("static/flight", entity)
@@ -632,6 +637,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._text_id = 0
         self._controller = "unknown"  # control law of the last controller status heard
+        self._plant = None  # the simulator's last TANDEM_PLANT: static in every file
         self._stop = threading.Event()
         self._stop_deadline = None
         self.healthy = threading.Event()
@@ -665,6 +671,8 @@ class Recorder:
     def _open(self, path: Path | None) -> None:
         self._close("next_flight")
         self._log = FlightLog(path, self.connect_url, self.static, self.cfg)
+        if self._plant is not None:
+            self._log.plant(self._plant)
         if path is not None:
             LOG.info("recording to %s", path)
 
@@ -691,6 +699,10 @@ class Recorder:
             text = self._texts.add(msg, sender)
         elif name == "TANDEM_CONTROLLER_STATUS":
             self._controller = CONTROLLER_NAMES.get(msg.controller, self._controller)
+        elif name == "TANDEM_PLANT":
+            self._plant = msg
+            if self._log is not None:
+                self._log.plant(msg)
         flight = parse_announcement(text) if text and sender == tuple(keys.GROUND_STATION) else None
         if flight is not None and flight["controller"] not in CONTROLLER_NAMES.values():
             flight["controller"] = self._controller  # the ground did not know: the fc's last word
@@ -699,6 +711,8 @@ class Recorder:
             stem = f"{stamp}-{flight['trajectory']}-{flight['controller']}.rrd"
             self._open(None if self.out_dir is None else self.out_dir / stem)
             self._flight_state = "announced"
+            if self._plant is None:
+                self._request_plant()
             for held in self._held:
                 self._write(*held)
             self._held = []
@@ -749,6 +763,23 @@ class Recorder:
         held, self._held = self._held, []
         for item in held:
             self._write(*item)
+
+    def _request_plant(self) -> None:
+        """Ask the simulator for its TANDEM_PLANT (it is sent once at its start)."""
+        self.bus.publish(
+            mav.MAVLink_command_long_message(
+                *keys.SIMULATOR,
+                mav.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                mav.MAVLINK_MSG_ID_TANDEM_PLANT,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )  # fmt: skip
+        )
 
     def publish_text(self, severity: int, text: str) -> None:
         self._text_id = self._text_id % 65535 + 1
@@ -870,14 +901,14 @@ def run_record(args) -> int:
     """``tandem-gcs record``: run until SIGINT/SIGTERM; exit 0 when every message was logged,
     1 when some were dropped, 4 on a write error."""
     from common.bounds import load_bounds
-    from common.config import default_config_dir
+    from common.config import resolve_config_dir
     from common.vehicle import load_vehicle
     from messages.bus import Bus
     from messages.codec import Codec
     from messages.config import load_bus_config
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    config_dir = Path(args.config) if args.config else default_config_dir()
+    config_dir = resolve_config_dir(args.config)
     cfg = load_recorder_config(config_dir)
     static = {
         "vehicle": load_vehicle(config_dir),

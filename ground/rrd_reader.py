@@ -19,7 +19,13 @@ import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
 
-STATIC_ENTITIES = ("static/flight", "static/vehicle", "static/bounds", "static/recording")
+STATIC_ENTITIES = (
+    "static/flight",
+    "static/vehicle",
+    "static/bounds",
+    "static/recording",
+    "static/plant",  # the simulator's TANDEM_PLANT fields (what it integrates)
+)
 SEGMENTS_SUFFIX = ".segments"  # ground.recorder.SEGMENTS_SUFFIX (the reader imports no writer)
 META_COLUMNS = {"rerun.controls.RowId", "msg_seq", "sim_time", "log_time", "wall_time"}
 
@@ -44,7 +50,7 @@ class MessageTable:
 class Recording:
     path: Path
     messages: dict[str, MessageTable]  # "sysid/compid/NAME" -> table
-    static: dict[str, dict]  # "flight", "vehicle", "bounds", "recording" -> {name: value}
+    static: dict[str, dict]  # "flight", "vehicle", "bounds", "recording", "plant" -> {name: value}
 
     def table(self, sender: tuple[int, int], name: str) -> MessageTable:
         """Rows of ``name`` from ``sender`` (an empty table if there are none)."""

@@ -64,7 +64,7 @@ class Tap:
     """Counts TANDEM_SIM_STATE / TANDEM_CONTROLLER_STATUS time stamps seen on the bus."""
 
     def __init__(self, cfg: Path):
-        self.bus = Bus(load_bus_config(cfg), Codec(250, 250))
+        self.bus = Bus(load_bus_config(cfg), Codec(*keys.RECORDER))  # (a listener: never publishes)
         self.states: list[int] = []
         self.ticks: list[tuple[int, int]] = []  # (time_usec, mode)
         self.lock = threading.Lock()
