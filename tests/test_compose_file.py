@@ -106,7 +106,9 @@ def test_endpoints_and_ports_agree():
     published = [p.rsplit(":", 1)[1] for p in svcs[router]["ports"]]
     assert published == [str(port(endpoint))]
     for name, role in NODE_ROLES.items():
-        cfg = load_bus_config(ROOT / "config", node=role, env=svcs[name]["environment"])
+        cfg = load_bus_config(
+            ROOT / "config", node=role, env=svcs[name]["environment"], verify_keyring=False
+        )
         assert cfg.connect == (f"tcp/{router}:{port(endpoint)}",), name
         assert [port(e) for e in cfg.listen] == [0], name  # ephemeral: healthchecks never clash
         assert router in svcs[name]["depends_on"]
