@@ -1,7 +1,10 @@
 """The role table: which sender identities may send which message kind.
 
-A message kind is a MAVLink message name, or ``HEARTBEAT/GCS`` for a HEARTBEAT whose
-``type`` is MAV_TYPE_GCS (the kind that feeds the fc's GCS-loss failsafe). Roles name
+A message kind is a MAVLink message name, ``HEARTBEAT/GCS`` for a HEARTBEAT whose ``type``
+is MAV_TYPE_GCS (the kind that feeds the fc's GCS-loss failsafe), or
+``COMMAND_LONG/<CMD>`` / ``COMMAND_INT/<CMD>`` for one command (``<CMD>`` = the MAV_CMD name
+without its prefix, e.g. ``COMMAND_LONG/REQUEST_MESSAGE``). A listed specific kind decides
+for its frames; otherwise the row of the message name does. Roles name
 identities: ``simulator``, ``flight`` and ``recorder`` are the fixed ids of
 :mod:`messages.keys`; ``ground`` is the configured list of ground-station identities
 (tandem-gcs, the MAVLink bridge, ...). A kind not in the table may come from any role.
@@ -18,7 +21,24 @@ from messages.dialect import MESSAGE_NAMES, mavlink
 
 ROLE_NAMES = ("simulator", "flight", "recorder", "ground")
 GCS_HEARTBEAT = "HEARTBEAT/GCS"
-KINDS = MESSAGE_NAMES | {GCS_HEARTBEAT}
+COMMAND_MESSAGES = ("COMMAND_LONG", "COMMAND_INT")
+COMMAND_NAMES = {
+    e.name.removeprefix("MAV_CMD_"): value for value, e in mavlink.enums["MAV_CMD"].items()
+}
+KINDS = (
+    MESSAGE_NAMES | {GCS_HEARTBEAT} | {f"{m}/{c}" for m in COMMAND_MESSAGES for c in COMMAND_NAMES}
+)
+_COMMAND_KIND = {value: name for name, value in COMMAND_NAMES.items()}
+
+
+def specific_kind(msg: mavlink.MAVLink_message) -> str | None:
+    """The specific kind of ``msg`` (HEARTBEAT/GCS, COMMAND_LONG/<CMD>), or None."""
+    name = msg.get_type()
+    if name == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+        return GCS_HEARTBEAT
+    if name in COMMAND_MESSAGES and msg.command in _COMMAND_KIND:
+        return f"{name}/{_COMMAND_KIND[msg.command]}"
+    return None
 
 
 def role_members(ground_stations: Iterable[tuple[int, int]]) -> dict[str, frozenset]:
@@ -54,12 +74,10 @@ class RoleTable:
         """True if ``sender`` may send ``msg`` (a known identity and, for listed kinds, listed)."""
         if sender not in self.identities:
             return False
-        name = msg.get_type()
-        if name == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
-            ok = self._allowed.get(GCS_HEARTBEAT)
-            if ok is not None and sender not in ok:
-                return False
-        ok = self._allowed.get(name)
+        specific = specific_kind(msg)
+        ok = self._allowed.get(specific) if specific is not None else None
+        if ok is None:
+            ok = self._allowed.get(msg.get_type())
         return ok is None or sender in ok
 
     def senders_of(self, kind: str) -> frozenset:

@@ -210,3 +210,15 @@ def test_keys_command_creates_lists_and_rotates(tmp_path, capsys):
     assert keyadmin.main(["--config", str(cfg), "list"]) == 0
     out = capsys.readouterr().out
     assert out.count(" tls\n") == 5 and "  1/1   fc " in out
+
+
+def test_role_table_decides_per_command_where_a_command_is_listed():
+    table = role_table(load_bus_config(env={}, verify_keyring=False).security)
+    request = mavlink.MAVLink_command_long_message(
+        1, 25, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 52521, 0, 0, 0, 0, 0, 0
+    )
+    disarm = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+    )
+    assert table.allowed(keys.RECORDER, request) and table.allowed(keys.GROUND_STATION, request)
+    assert not table.allowed(keys.RECORDER, disarm) and table.allowed(keys.GROUND_STATION, disarm)
