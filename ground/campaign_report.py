@@ -32,6 +32,8 @@ def rmse_column(rows: list[dict]) -> str:
 
 
 def _label(value) -> str:
+    if value is None:
+        return "(base)"
     if isinstance(value, float):
         return f"{value:g}"
     return str(value)

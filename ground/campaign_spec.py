@@ -10,7 +10,7 @@ A campaign file (see ``campaigns/*.toml``)::
     start_timeout_s = 180        # per case: wait this long for every node's heartbeat (a first
                                  # start after an install compiles the numba kernels: minutes)
 
-    [axes]                       # cross product of the listed values (or [[cases]]: a list)
+    [axes]                       # cross product of the listed values
     controller = ["mpc", "lqr"]
     trajectory = ["spiral_step"] # names of [trajectories.NAME] tables (or "spiral", "figure8")
     "plant.payload_mass" = [0.8, 1.0, 1.2]
@@ -23,7 +23,13 @@ A campaign file (see ``campaigns/*.toml``)::
     duration = 30.0
     blend = 0.0                  # s; 0 = the paper's step start
 
-Keys of ``[axes]``, ``[fixed]`` and ``[[cases]]`` rows:
+    [[cases]]                    # optional: a list of rows, each flown with every [axes] combination
+    label = "wind 1 N"           # optional row name (an axis column, not part of the case)
+    "disturbances.wind_force_payload_n" = [1.0, 0.0, 0.0]
+
+The cases are every ``[[cases]]`` row (or one empty row) times the cross product of
+``[axes]``, each with ``[fixed]``; a key a row leaves out keeps the base config's value
+(``(base)`` in the report). Keys of ``[axes]``, ``[fixed]`` and ``[[cases]]`` rows:
 
 - ``controller``: "mpc" or "lqr" (controller.toml ``controller``);
 - ``preset``: a controller.toml ``[presets.NAME]`` merged into the case's controller.toml,
@@ -56,6 +62,7 @@ CLOCKS = ("lockstep", "realtime")
 DEFAULT_PRESET = "default"
 SHORTHAND_TABLES = {"plant": "sim.toml", "disturbances": "sim.toml"}
 SPECIAL_KEYS = ("controller", "preset", "clock", "seed", "trajectory")
+LABEL_KEY = "label"  # [[cases]] only: a name for the row in tables and figures (not in the spec)
 SEEDED_KEYS = {("sim.toml", "disturbances.gust_seed"), ("sim.toml", "disturbances.noise_seed")}
 
 # Trajectory kinds: parameter -> default (DESIGN.md section 4). ``blend`` = 0 is the step start.
@@ -134,37 +141,31 @@ def load_campaign(path: str | Path, config_dir: str | Path) -> Campaign:
     for key, value in fixed.items():
         _check_value(key, value, where, f"fixed.{key}", base, trajectories)
 
-    if "axes" in raw and "cases" in raw:
-        raise CampaignError(f"{where}: cases: give either [axes] (cross product) or [[cases]]")
-    rows: list[dict]
-    if "cases" in raw:
-        listed = raw["cases"]
-        if (
-            not isinstance(listed, list)
-            or not listed
-            or not all(isinstance(c, dict) for c in listed)
-        ):
-            raise CampaignError(f"{where}: cases: expected a non-empty array of tables [[cases]]")
-        rows = []
-        for i, row in enumerate(listed):
-            for key, value in row.items():
-                _check_value(key, value, where, f"cases[{i}].{key}", base, trajectories)
-            rows.append(dict(row))
-        axis_names = tuple(dict.fromkeys(k for r in rows for k in r))
-    else:
-        axes = _table(raw.get("axes", {}), where, "axes")
-        for key, values in axes.items():
-            if not isinstance(values, list) or not values:
-                raise CampaignError(f"{where}: axes.{key}: expected a non-empty array of values")
-            for i, value in enumerate(values):
-                _check_value(key, value, where, f"axes.{key}[{i}]", base, trajectories)
-        axis_names = tuple(axes)
-        rows = [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+    listed = _listed_cases(raw, where, base, trajectories)
+    axes = _table(raw.get("axes", {}), where, "axes")
+    for key, values in axes.items():
+        if not isinstance(values, list) or not values:
+            raise CampaignError(f"{where}: axes.{key}: expected a non-empty array of values")
+        for i, value in enumerate(values):
+            _check_value(key, value, where, f"axes.{key}[{i}]", base, trajectories)
+    listed_keys = dict.fromkeys(k for r in listed for k in r)
+    for i, row in enumerate(listed):
+        both = sorted(set(row) & set(axes))
+        if both:
+            raise CampaignError(
+                f"{where}: cases[{i}].{both[0]}: also an axis; give it in one place"
+            )
+    axis_names = tuple(listed_keys) + tuple(axes)
+    rows = [
+        {**row, **dict(zip(axes, combo, strict=True))}
+        for row in listed
+        for combo in itertools.product(*axes.values())
+    ]
     clash = sorted(set(fixed) & set(axis_names))
     if clash:
         raise CampaignError(f"{where}: fixed.{clash[0]}: also an axis; give it in one place")
-    section = "cases" if "cases" in raw else "axes"
-    keys = {**{k: section for k in axis_names}, **{k: "fixed" for k in fixed}}
+    keys = {**{k: "cases" for k in listed_keys}, **{k: "axes" for k in axes}}
+    keys.update({k: "fixed" for k in fixed})
     for key, table in keys.items():
         if "seed" in keys and config_target(key) in SEEDED_KEYS:
             raise CampaignError(f"{where}: {table}.{key}: set by seed; give one or the other")
@@ -203,11 +204,28 @@ def load_campaign(path: str | Path, config_dir: str | Path) -> Campaign:
     )
 
 
+def _listed_cases(raw: dict, where: str, base: BaseConfig, trajectories: dict) -> list[dict]:
+    """The ``[[cases]]`` rows, checked; ``[{}]`` (one empty row) when there are none."""
+    if "cases" not in raw:
+        return [{}]
+    listed = raw["cases"]
+    if not isinstance(listed, list) or not listed or not all(isinstance(c, dict) for c in listed):
+        raise CampaignError(f"{where}: cases: expected a non-empty array of tables [[cases]]")
+    for i, row in enumerate(listed):
+        for key, value in row.items():
+            if key == LABEL_KEY:
+                if not isinstance(value, str) or not value:
+                    raise CampaignError(f"{where}: cases[{i}].label: expected a non-empty string")
+                continue
+            _check_value(key, value, where, f"cases[{i}].{key}", base, trajectories)
+    return [dict(row) for row in listed]
+
+
 def case_spec(values: dict, trajectories: dict, base: BaseConfig, repetition: int) -> dict:
     """The JSON-ready spec of one case from its key -> value mapping."""
     overrides: dict[str, dict] = {}
     for key, value in values.items():
-        if key in SPECIAL_KEYS:
+        if key in SPECIAL_KEYS or key == LABEL_KEY:
             continue
         file, dotted = config_target(key)
         overrides.setdefault(file, {})[dotted] = value

@@ -3,6 +3,7 @@ the flights are in tests/test_campaign_stacks.py)."""
 
 from __future__ import annotations
 
+import json
 import tomllib
 from pathlib import Path
 
@@ -194,8 +195,9 @@ BAD = [
     ),
     (
         "[campaign]\nname = 'x'\n[axes]\nseed = [1]\n[[cases]]\nseed = 1\n",
-        "cases: give either [axes]",
+        "cases[0].seed: also an axis",
     ),
+    ("[campaign]\nname = 'x'\n[[cases]]\nlabel = 3\n", "cases[0].label: expected a non-empty"),
     (
         "[campaign]\nname = 'x'\n[[cases]]\nseed = 1\ntrajectory = 'spiral'\n"
         "[[cases]]\nseed = 1\ntrajectory = 'spiral'\n",
@@ -270,3 +272,38 @@ def test_report_counts_successes_per_axis_and_draws_the_figures(tmp_path):
     ):
         png = tmp_path / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"({name}.png)" in text
+
+
+def test_listed_cases_times_axes_with_labels(tmp_path):
+    text = """
+[campaign]
+name = "m"
+[axes]
+trajectory = ["spiral", "figure8"]
+[[cases]]
+label = "nominal"
+[[cases]]
+label = "wind 1 N"
+"disturbances.wind_force_payload_n" = [1.0, 0.0, 0.0]
+[[cases]]
+label = "gusts"
+"disturbances.gust_force_std_n" = 0.2
+seed = 3
+"""
+    c = load_campaign(write(tmp_path, text), CONFIG)
+    assert c.axis_names == (
+        "label",
+        "disturbances.wind_force_payload_n",
+        "disturbances.gust_force_std_n",
+        "seed",
+        "trajectory",
+    )
+    assert [(k.axes["label"], k.axes["trajectory"]) for k in c.cases] == [
+        (lab, t) for lab in ("nominal", "wind 1 N", "gusts") for t in ("spiral", "figure8")
+    ]
+    nominal, wind = c.cases[0], c.cases[2]
+    assert nominal.spec["overrides"] == {} and "label" not in json.dumps(nominal.spec)
+    assert wind.spec["overrides"] == {
+        "sim.toml": {"disturbances.wind_force_payload_n": [1.0, 0.0, 0.0]}
+    }
+    assert "disturbances.wind_force_payload_n" not in nominal.axes  # the base value
