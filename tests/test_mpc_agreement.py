@@ -39,9 +39,24 @@ def setup():
     return vehicle, cfg, discrete_model(vehicle, dt_s), dt_s
 
 
-def make(setup, solver, tight=False):
+def variant(cfg, name):
+    """The default controller, or ("paper_weights") the same with the paper's Q/Qf and bands:
+    more aggressive, so the soft rows bind on the recorded ticks whatever the default is
+    tuned to."""
+    if name == "default":
+        return cfg
+    paper = load_controller_config(preset="paper")
+    return dataclasses.replace(
+        cfg,
+        q_diag=paper.q_diag,
+        qf_diag=paper.qf_diag,
+        cable_band_widening_deg=paper.cable_band_widening_deg,
+    )
+
+
+def make(setup, solver, tight=False, name="default"):
     vehicle, cfg, dm, _ = setup
-    cfg = dataclasses.replace(cfg, solver=solver)
+    cfg = dataclasses.replace(variant(cfg, name), solver=solver)
     if tight:
         piqp = dataclasses.replace(
             cfg.piqp,
@@ -60,10 +75,12 @@ def test_default_solver_is_daqp(setup):
     assert cfg.solver == "daqp"
 
 
-def test_recorded_qps_agree_with_the_exact_answer(setup):
+@pytest.mark.parametrize("name", ["default", "paper_weights"])
+def test_recorded_qps_agree_with_the_exact_answer(setup, name):
     qps = np.load(RECORDED)
     assert len(qps["x"]) >= 40 and qps["x_ref"].shape[1:] == (11, 26)
-    daqp, piqp, tight = make(setup, "daqp"), make(setup, "piqp"), make(setup, "piqp", True)
+    daqp, piqp = make(setup, "daqp", name=name), make(setup, "piqp", name=name)
+    tight = make(setup, "piqp", True, name=name)
     worst = dict.fromkeys(
         ("daqp_first", "daqp_plan", "daqp_states", "piqp_first", "piqp_plan"), 0.0
     )
@@ -84,7 +101,8 @@ def test_recorded_qps_agree_with_the_exact_answer(setup):
         assert a.cost == pytest.approx(t.cost, rel=1e-6)
         assert a.max_slack == pytest.approx(t.max_slack, abs=1e-6)
         n_soft_violated += t.max_slack > 1e-4
-    assert n_soft_violated >= 5  # the soft rows (DAQP's own slack penalty) are exercised
+    if name == "paper_weights":  # the soft rows (DAQP's own slack penalty) are exercised
+        assert n_soft_violated >= 5
     assert worst["daqp_first"] <= 2e-5, worst  # rad/s
     assert worst["daqp_plan"] <= 1e-4, worst  # rad/s, all N moves
     assert worst["daqp_states"] <= 2e-6, worst  # SI state units
