@@ -67,6 +67,8 @@ DROP_REASONS = (
     )
 )
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
+MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
+OTHER_KEYS = "(other keys)"
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
 
@@ -384,6 +386,8 @@ class Bus:
 
     def _count(self, k: str, reason: str) -> None:
         with self._lock:
+            if k not in self._drops and len(self._drops) >= MAX_DROP_KEYS:
+                k = OTHER_KEYS  # bounded: a flood of invented keys cannot grow the counters
             self._drops[k][reason] += 1
             if reason in SECURITY_REASONS:
                 self._unreported[(k, reason)] += 1
