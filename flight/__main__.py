@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from common.config import ConfigError
+from messages.dialect import CONTROLLER_IDS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +47,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The ``run`` subcommand's arguments (kept here so parsing needs no node stack)."""
     p.add_argument("--config", help="config directory (default: the project's config/)")
     p.add_argument("--preset", help="controller.toml preset, e.g. paper")
-    p.add_argument("--controller", choices=["mpc", "lqr"], help="override controller.toml")
+    p.add_argument("--controller", choices=sorted(CONTROLLER_IDS), help="override controller.toml")
     p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
     p.add_argument("--speed", type=float, help="accepted for symmetry with tandem-sim; unused")
     p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
