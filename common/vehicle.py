@@ -37,6 +37,20 @@ class VehicleParams:
     def __post_init__(self) -> None:
         if self.rotor_speed_max <= self.rotor_speed_min:
             raise ValueError("rotor_speed_max must exceed rotor_speed_min")
+        hover = self.hover_rotor_speed_floor
+        if self.rotor_speed_max <= hover:
+            raise ValueError(
+                f"rotor_speed_max = {self.rotor_speed_max:g} rad/s cannot trim: hovering needs more "
+                f"than {hover:.0f} rad/s per rotor (each quad carries its own weight and half the "
+                "payload's: sqrt((quad_mass + payload_mass / 2) gravity / (4 thrust_coefficient)))"
+            )
+
+    @property
+    def hover_rotor_speed_floor(self) -> float:
+        """rad/s a rotor needs at least to hover the system (vertical balance alone; the trim,
+        with the cables' horizontal pull, needs more)."""
+        weight = (self.quad_mass + self.payload_mass / 2) * self.gravity
+        return (weight / (4 * self.thrust_coefficient)) ** 0.5
 
 
 def load_vehicle(config_dir: str | Path | None = None) -> VehicleParams:

@@ -3,18 +3,21 @@
 Format: a header row naming the columns ``t,x,y,z`` (any order, extra columns rejected),
 then one row per waypoint: t in seconds from the start (the first 0 or more, strictly
 increasing), x, y, z in metres, world frame z up. Blank lines and lines starting with #
-are skipped. Every error names the file and the line.
+are skipped. Every error names the file and the line. A file holds at most
+``MAX_WAYPOINTS`` rows (a MAVLink mission's item count is a uint16) and must be UTF-8.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
 from ground.trajectories import Waypoints
 
 COLUMNS = ("t", "x", "y", "z")
+MAX_WAYPOINTS = 65535  # ground.checks.MISSION_ITEMS_MAX (MISSION_COUNT.count is a uint16)
 
 
 class CsvError(ValueError):
@@ -24,14 +27,24 @@ class CsvError(ValueError):
 def load_waypoints_csv(path: str | Path) -> Waypoints:
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as exc:
         raise CsvError(f"{path}: cannot read: {exc.strerror}") from None
-    rows = [
-        (n, row)
-        for n, row in enumerate(csv.reader(text.splitlines()), start=1)
-        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
-    ]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise CsvError(
+            f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    rows = []
+    for n, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
+            rows.append((n, row))
+            if len(rows) > MAX_WAYPOINTS + 1:  # (header + rows): stop reading, do not hold it all
+                raise CsvError(
+                    f"{path}:{n}: more than {MAX_WAYPOINTS} waypoints; a mission holds at most {MAX_WAYPOINTS}"
+                )
     if not rows:
         raise CsvError(f"{path}: empty file (expected a header t,x,y,z)")
     header_line, header = rows[0]
