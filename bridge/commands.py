@@ -43,6 +43,13 @@ class StartMission:
 
 
 @dataclass(frozen=True)
+class SetCurrent:
+    """Make client item ``seq`` the current one (a running mission flies there next)."""
+
+    seq: int
+
+
+@dataclass(frozen=True)
 class Goto:
     """Fly the payload to ``target_m`` (3,) world z up (DO_REPOSITION)."""
 
@@ -115,6 +122,10 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
             return Reply(mav.MAV_RESULT_DENIED, "no mission uploaded")
         first = p[0] if math.isfinite(p[0]) else 0.0
         return StartMission(max(0, round(first)))
+    if cmd == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+        if not (view.has_mission and math.isfinite(p[0]) and p[0] >= 0):
+            return Reply(mav.MAV_RESULT_DENIED, "no such mission item")
+        return SetCurrent(round(p[0]))
     if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
         return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:

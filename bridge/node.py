@@ -338,15 +338,16 @@ class MavlinkBridge:
             return mav.MAVLink_mission_current_message(
                 min(self.resume_seq, count - 1), count, mav.MISSION_STATE_NOT_STARTED
             )
+        seq = run.progress.current_seq
         if run.progress.complete:
             state = mav.MISSION_STATE_COMPLETE
         elif run.paused:
-            state = mav.MISSION_STATE_PAUSED
+            state, seq = mav.MISSION_STATE_PAUSED, min(self.resume_seq, count - 1)
         elif run.t0_s is None:
             state = mav.MISSION_STATE_NOT_STARTED
         else:
             state = mav.MISSION_STATE_ACTIVE
-        return mav.MAVLink_mission_current_message(run.progress.current_seq, count, state)
+        return mav.MAVLink_mission_current_message(seq, count, state)
 
     def _start_mission(self, first_seq: int, answer) -> None:
         """Upload the client's mission (from ``first_seq``, starting where the payload is) to
@@ -422,6 +423,9 @@ class MavlinkBridge:
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             if target_comp in (0, VEHICLE_ID.compid):
                 self._command(msg, link, addr)
+        elif name == "MISSION_SET_CURRENT":
+            if target_comp in (0, VEHICLE_ID.compid):
+                self._set_current(msg.seq, lambda result, text="": self._text_if(result, text))
         elif name.startswith("MISSION_"):
             for peer, reply in self.missions.handle(msg, (link, addr), time.monotonic()):
                 self.send_to(peer[0], peer[1], reply)
@@ -464,6 +468,11 @@ class MavlinkBridge:
             )
             self.text(severity, text, link, addr, key=text)
 
+    def _text_if(self, result: int, text: str) -> None:
+        """Answer of a request without an ACK message (MISSION_SET_CURRENT): a refusal's text."""
+        if result != mav.MAV_RESULT_ACCEPTED and text:
+            self.text(mav.MAV_SEVERITY_WARNING, text, key=text)
+
     def _view(self) -> commands.VehicleView:
         payload = np.zeros(3) if self.state is None else np.asarray(self.state.payload_pos)
         timeout = self.cfg.timeouts.offboard_setpoint_s
@@ -503,6 +512,23 @@ class MavlinkBridge:
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
             self._set_interval(action, answer)
+        elif isinstance(action, commands.SetCurrent):
+            self._set_current(action.seq, answer)
+
+    def _set_current(self, seq: int, answer) -> None:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: a running mission flies to item
+        ``seq`` next (re-planned from where the payload is); otherwise it starts there."""
+        if not 0 <= seq < len(self.missions.items):
+            answer(mav.MAV_RESULT_DENIED, f"no mission item {seq}")
+            return
+        run = self.running
+        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+            run.paused = True  # re-plan from here
+            self._start_mission(seq, answer)
+            return
+        self.resume_seq = seq
+        self.broadcast(self._mission_current())
+        answer(mav.MAV_RESULT_ACCEPTED)
 
     def _forward(self, action: commands.ToFc, answer) -> None:
         cmd, params = action.command, action.params

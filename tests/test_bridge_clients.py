@@ -157,7 +157,7 @@ def test_pymavlink_session(stack):
     c = Client(stack.gcs_remote)
     M = c.M
     try:
-        hb = c.recv("HEARTBEAT", 30.0, lambda h: h.get_srcComponent() == 1)
+        hb = c.recv("HEARTBEAT", 90.0, lambda h: h.get_srcComponent() == 1)  # start-up
         assert hb is not None, stack.logs()
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert c.m.mavlink20()
@@ -344,13 +344,19 @@ def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
             start = c.position()
             if start is not None:
                 break
-        items = _nav_items(M, start, [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0)])
+        items = _nav_items(
+            M, start, [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0), (0.0, -0.3, 0.0)]
+        )
         c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
         while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
             c.send(items[r.seq])
         assert r.type == M.MAV_MISSION_ACCEPTED
         assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_ACCEPTED
         assert c.mode() == "MISSION"
+        # MISSION_SET_CURRENT: the running mission flies to item 2 next (it would reach it
+        # after 6 s; from item 2 on about 6 s are left)
+        c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
+        assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
         time.sleep(1.0)
         assert c.mode() == "MISSION"  # heartbeats flowing: the mission goes on
         c.beating.clear()  # the UDP ground station goes quiet

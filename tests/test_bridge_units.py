@@ -421,6 +421,12 @@ def test_commands_translate_with_nan_in_unused_params():
     assert commands.translate(_long(mav.MAV_CMD_DO_PAUSE_CONTINUE, 0), _view(), HOME) == hold
     assert commands.translate(_long(mav.MAV_CMD_DO_PAUSE_CONTINUE, 1), _view(), HOME) == start
     assert commands.translate(_long(mav.MAV_CMD_NAV_LOITER_UNLIM), _view(), HOME) == hold
+    current = commands.translate(_long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, 1), _view(), HOME)
+    assert current == commands.SetCurrent(1)
+    no_item = commands.translate(
+        _long(mav.MAV_CMD_DO_SET_MISSION_CURRENT, 1), _view(has_mission=False), HOME
+    )
+    assert no_item.result == mav.MAV_RESULT_DENIED
     req = commands.translate(_long(mav.MAV_CMD_REQUEST_MESSAGE, 148), _view(), HOME)
     assert req == commands.SendMessage(148)
     unknown = commands.translate(_long(mav.MAV_CMD_NAV_LAND), _view(), HOME)
