@@ -7,6 +7,7 @@ paper-only constraint set diverging.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -36,8 +37,9 @@ def setup():
     return vehicle, cfg, dm, PaperModel(vehicle)
 
 
-def run(setup, kind, traj, preset=None):
-    vehicle, cfg, dm, plant = setup
+def run(setup, kind, traj, preset=None, cfg=None):
+    vehicle, default_cfg, dm, plant = setup
+    cfg = cfg or default_cfg
     if preset is not None:
         cfg = load_controller_config(preset=preset)
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
@@ -97,7 +99,9 @@ def test_blended_figure_eight_keeps_every_bound_at_every_millisecond(setup):
     _, cfg, _, _ = setup
     b = cfg.bounds
     traj = Blended(Figure8(size_m=1.0, period_s=20.0, duration_s=DURATION_S), (0, 0, 0), 5.0)
-    mpc = run(setup, "mpc", traj)
+    # The MPC keeps the bands it is given: here bounds.toml's own (the robust default widens
+    # the QP's bands by cable_band_widening_deg and is judged by config/limits.toml instead).
+    mpc = run(setup, "mpc", traj, cfg=dataclasses.replace(cfg, cable_band_widening_deg=0.0))
     assert mpc.diverged_at_s is None and mpc.t_s[-1] == pytest.approx(DURATION_S)
     ang = np.degrees(mpc.cable_angles)
     alpha, beta1, beta2 = ang[:, [0, 2]], ang[:, 1], ang[:, 3]
