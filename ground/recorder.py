@@ -357,6 +357,7 @@ class FlightLog:
         self._texts: list = []  # this batch's text log lines: (t, text, level)
         self._extra: list = []  # (entity, t, archetype) rows outside the views (mission path)
         self._trail: deque = deque(maxlen=cfg.trail_points)
+        self._state_span = None  # (first, last) (seq, wall, sim_us) of the states in the file
         self._sim_us = None  # the last simulator time heard (sim_time of untimed messages)
         self._mode = self._sim_status = self._controller = None
         self._mission_count = 0
@@ -449,7 +450,7 @@ class FlightLog:
 
     def _state_views(self, g: _Group, index: list) -> None:
         """3D scene and plots of a batch's simulator states, one row per state."""
-        send, v, b, n = self._send, self.vehicle, self.bounds, len(g.msgs)
+        send, v, n = self._send, self.vehicle, len(g.msgs)
         p = np.asarray([m.payload_pos for m in g.msgs], np.float64)
         quad_pos = np.asarray([m.quad_pos for m in g.msgs], np.float64).reshape(n, 2, 3)
         quad_q = np.asarray([m.quad_q for m in g.msgs], np.float64).reshape(n, 2, 4)
@@ -492,10 +493,23 @@ class FlightLog:
         for q in (1, 2):
             send(f"plots/euler/quad{q}", index, rr.Scalars.columns(scalars=euler[:, q - 1]))
         send("plots/tension", index, rr.Scalars.columns(scalars=tension))
-        # constant bound lines: the batch's first and last state draw them across the batch
-        ends = [0, n - 1] if n > 1 else [0]
-        edge = g.index(True, ends)
-        k = len(ends)
+        first = (g.seq[0], g.wall[0], g.sim_us[0])
+        self._state_span = (self._state_span or (first,))[:1] + (
+            (g.seq[-1], g.wall[-1], g.sim_us[-1]),
+        )
+        send(
+            "world/payload_trail",
+            g.index(True, [n - 1]),
+            rr.LineStrips3D.columns(strips=[np.asarray(self._trail)]),
+        )
+
+    def _bound_lines(self) -> None:
+        """The constant bound lines, drawn from the file's first to its last state (at close)."""
+        if self._state_span is None:
+            return
+        v, b = self.vehicle, self.bounds
+        first, last = self._state_span
+        edge = time_columns([first[0], last[0]], [first[1], last[1]], [first[2], last[2]])
         lo, hi = b.beta_abs_min_deg, b.beta_abs_max_deg
         for entity, values in (
             ("plots/rotors/quad1_limits", (v.rotor_speed_min, v.rotor_speed_max)),
@@ -504,12 +518,7 @@ class FlightLog:
             ("plots/alpha/bounds", (b.alpha_min_deg, b.alpha_max_deg)),
             ("plots/beta/bounds", (-hi, -lo, lo, hi)),
         ):
-            send(entity, edge, rr.Scalars.columns(scalars=np.tile(values, (k, 1))))
-        send(
-            "world/payload_trail",
-            g.index(True, [n - 1]),
-            rr.LineStrips3D.columns(strips=[np.asarray(self._trail)]),
-        )
+            self._send(entity, edge, rr.Scalars.columns(scalars=np.tile(values, (2, 1))))
 
     def _status_views(self, g: _Group, index: list) -> None:
         """Reference, prediction and solver plots of a batch's controller statuses."""
@@ -603,6 +612,7 @@ class FlightLog:
 
     def close(self, end: str) -> Path | None:
         """Send what is left and close; the merged file (None without a file)."""
+        self._bound_lines()
         self.flush()
         for rec in self.streams[1 if self.file else 0 :]:
             rec.flush(timeout_sec=5.0)
