@@ -6,15 +6,18 @@ separate processes; `tandem-gcs fly spiral --no-blend --json` flies the paper's 
 spiral (MPC, default config). Wall time is the flight's (`fly --json` `wall_s`, start command
 to last tick); RTF = sim_s / wall_s.
 
-Breakdown per tick (ms), from each process's CPU time (/proc/PID/stat, user + system, 10 ms
-resolution) over the fly command, less the process's idle CPU rate (measured over 2 s before)
-times the command's time outside the flight, divided by the ticks flown:
-  sim        the simulator's CPU (200 RK4 steps, its bus I/O, encode/decode)
-  fc_solve   the MPC solve (mean of the controller's reported solve time)
-  fc_other   the flight controller's other CPU (decode, estimator, reference, encode, put)
-  bus        wall per tick minus sim and fc CPU: the two hops of the lockstep critical
-             path (Zenoh, thread wake-ups) plus any time a process waited for a core
-  recorder   the recorder's CPU (runs beside the loop, on the other core if free)
+Breakdown per tick (ms), along the lockstep critical path (state out of the sim -> fc ->
+actuators back), medians over the ticks unless said:
+  sim        the simulator's main thread CPU per tick (200 RK4 steps, encode, put), from
+             /proc/PID/task/PID/stat over the fly command less its idle rate (measured over
+             2 s before) times the command's time outside the flight
+  fc_solve   the MPC solve (TANDEM_CONTROLLER_STATUS solve_time, p50)
+  fc_other   the rest of the fc's state-to-command time (status latency p50 minus the solve:
+             queue wake-up, decode, estimator, reference, actuator encode + put)
+  bus        the flight's wall per tick minus sim and fc: the hops sim -> fc and fc -> sim
+             (Zenoh, decode in the receiving process, thread wake-ups) and any wait for a core
+  recorder   the recorder's CPU per tick, all threads, idle-corrected as sim (it runs beside
+             the loop and competes with it for the two cores)
 The last line is one JSON object with median_rtf and breakdown_ms (medians over runs).
 
     python bench/sil_rtf.py [--runs 3] [--no-recorder]
@@ -41,10 +44,16 @@ CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 IDLE_S = 2.0  # s, idle CPU rate measured over this before the flight
 
 
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` (all its threads)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def cpu_s(pid: int, main_thread: bool = False) -> float:
+    """User + system CPU seconds of process ``pid`` (all threads, or its main thread)."""
+    path = f"/proc/{pid}/task/{pid}/stat" if main_thread else f"/proc/{pid}/stat"
+    fields = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
+
+
+def sample_cpu(nodes: dict) -> dict:
+    """CPU seconds now: the sim's main thread, every other node's whole process."""
+    return {name: cpu_s(node.proc.pid, main_thread=name == "sim") for name, node in nodes.items()}
 
 
 def fly_once(tmp: Path, recorder: bool) -> dict:
@@ -63,13 +72,13 @@ def fly_once(tmp: Path, recorder: bool) -> dict:
             ping = gcs(cfg, "ping", "--node", name, "--timeout", "60")
             if ping.returncode != 0:
                 raise RuntimeError(f"{name} not heard:\n{nodes[name].log()}")
-        idle0 = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        idle0 = sample_cpu(nodes)
         time.sleep(IDLE_S)
-        before = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        before = sample_cpu(nodes)
         t0 = time.monotonic()
         fly = gcs(cfg, "fly", "spiral", "--no-blend", "--json")
         command_s = time.monotonic() - t0
-        after = {name: cpu_s(node.proc.pid) for name, node in nodes.items()}
+        after = sample_cpu(nodes)
         summary = summary_of(fly)
     finally:
         for node in nodes.values():
@@ -88,13 +97,14 @@ def breakdown(summary: dict) -> dict:
     """Per-tick milliseconds of one flight (see the module docstring)."""
     ticks = summary["ticks"]
     cpu = {k: v * 1e3 / ticks for k, v in summary["cpu_s"].items()}
-    solve = summary["solve_ms"].get("mean", summary["solve_ms"]["p50"])
+    solve = summary["solve_ms"]["p50"]
+    fc = summary["latency_ms"]["p50"]
     wall = summary["wall_s"] * 1e3 / ticks
     return {
         "sim": cpu["sim"],
         "fc_solve": solve,
-        "fc_other": cpu["fc"] - solve,
-        "bus": wall - cpu["sim"] - cpu["fc"],
+        "fc_other": fc - solve,
+        "bus": wall - cpu["sim"] - fc,
         "recorder": cpu.get("recorder", 0.0),
         "wall": wall,
     }
