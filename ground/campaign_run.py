@@ -24,9 +24,17 @@ from pathlib import Path
 
 from ground import launcher
 from ground.campaign_config import write_config_texts
+from messages.config import ensure_local_keyring
 
 NODES = ("sim", "fc", "recorder")
-BUS_ENV = ("TANDEM_BUS_LISTEN", "TANDEM_BUS_CONNECT", "TANDEM_CONFIG_DIR")
+# The case's own bus, config and key ring: nothing from the caller's environment.
+CASE_ENV = (
+    "TANDEM_BUS_LISTEN",
+    "TANDEM_BUS_CONNECT",
+    "TANDEM_CONFIG_DIR",
+    "TANDEM_KEYRING",
+    "TANDEM_SECURITY_STATE",
+)
 PORT_CLASH = "Address already in use"
 LOG_TAIL_LINES = 6
 
@@ -72,7 +80,7 @@ def run_case(task: CaseTask) -> dict:
         "index": task.index,
         **{f"axis.{k}": _cell(v) for k, v in task.axes.items()},
     }
-    for key in BUS_ENV:  # the case's nodes and ground talk only to each other
+    for key in CASE_ENV:  # the case's nodes and ground talk only to each other
         os.environ.pop(key, None)
     summary, reason = None, None
     try:
@@ -115,6 +123,7 @@ def _fly_in_fresh_stack(task: CaseTask, work: Path, recordings: Path) -> dict:
         shutil.rmtree(work)
     for attempt in (1, 2):  # free ports are picked, then bound: another stack may win the race
         config = write_config_texts(task.config_texts, work / "config")
+        ensure_local_keyring(config, env={})  # with security on: the case's own keys
         logs = work / "logs"
         try:
             with launcher.Stack(logs) as stack:
