@@ -1,11 +1,14 @@
 # syntax=docker/dockerfile:1
 # One image for every service of docker-compose.yml: the tandem package installed in a venv,
 # run as a non-root user; the entry points are its console scripts
-# (tandem-router, tandem-sim, tandem-fc, tandem-gcs).
-#   docker build -t tandem .
+# (tandem-router, tandem-sim, tandem-fc, tandem-gcs, tandem-mavlink) and rerun (the viewer).
+#   docker compose build          (or: docker build -t tandem:latest .)
 #   docker build --build-arg BASE_IMAGE=localhost/debian-python:bookworm -t tandem .
-# Behind a TLS-intercepting proxy, hand pip the proxy's CA bundle as a build secret:
+# Behind a TLS-intercepting proxy, hand pip the proxy's CA bundle as the build secret pipca:
+#   TANDEM_PIP_CA=/etc/ssl/certs/ca-certificates.crt docker compose build
 #   docker build --secret id=pipca,src=/etc/ssl/certs/ca-certificates.crt -t tandem .
+#   podman-compose --podman-build-args="--network host --secret id=pipca,src=<bundle>" build
+# (an empty or absent secret: pip uses its own CA bundle).
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 
@@ -40,6 +43,7 @@ COPY messages /tmp/tandem/messages
 COPY flight /tmp/tandem/flight
 COPY sim /tmp/tandem/sim
 COPY ground /tmp/tandem/ground
+COPY bridge /tmp/tandem/bridge
 RUN pip install --quiet --no-deps --no-build-isolation /tmp/tandem \
  && rm -rf /tmp/tandem
 

@@ -55,7 +55,7 @@ import rerun as rr
 from rerun.chunk import RrdReader
 
 from common.bounds import StateBounds
-from common.config import load_config, param
+from common.config import ConfigError, load_config, param
 from common.vehicle import VehicleParams
 from ground.announce import parse_announcement, recorded_text, recording_text
 from ground.blueprint import default_blueprint
@@ -625,9 +625,19 @@ class Recorder:
     """Bus callbacks enqueue; one writer thread logs batches in arrival order, rotates files."""
 
     def __init__(
-        self, bus, static: dict, cfg: RecorderConfig, out_dir, name=None, connect_url=None
+        self,
+        bus,
+        static: dict,
+        cfg: RecorderConfig,
+        out_dir,
+        name=None,
+        connect_url=None,
+        host_dir=None,
     ):
-        """``out_dir`` None: no file (viewer only); ``name``: one file ``<out_dir>/<name>.rrd``."""
+        """``out_dir`` None: no file (viewer only); ``name``: one file ``<out_dir>/<name>.rrd``;
+        ``host_dir``: where ``out_dir`` is on the host (a container's bind mount) for the paths
+        the recorder announces."""
+        self.host_dir = host_dir
         self.bus = bus
         self.static = static
         self.cfg = cfg
@@ -662,11 +672,20 @@ class Recorder:
                 raise RecorderWriteError(f"cannot create {self.out_dir}: {exc}") from None
             for path in recover_segments(self.out_dir):
                 LOG.warning("recovered %s (its recorder died)", path)
-                self.publish_text(mav.MAV_SEVERITY_WARNING, f"RECOVERED {path.resolve()}")
+                self.publish_text(mav.MAV_SEVERITY_WARNING, f"RECOVERED {self.shown(path)}")
         if self.out_dir is None:
             self._open(None)
         elif self.name is not None:
             self._open(self.out_dir / f"{self.name}.rrd")
+
+    def shown(self, path: Path) -> str:
+        """``path`` as its user sees it: under ``host_dir`` when the output folder is a mount."""
+        if self.host_dir is not None and self.out_dir is not None:
+            try:
+                return str(Path(self.host_dir) / path.resolve().relative_to(self.out_dir.resolve()))
+            except ValueError:
+                pass
+        return str(path.resolve())
 
     def on_message(self, msg, key) -> None:
         """Bus callback (Zenoh thread): stamp arrival order and wall time, enqueue."""
@@ -695,7 +714,7 @@ class Recorder:
         if path is not None:
             self.files.append(path)
             LOG.info("recorded %s", path)
-            self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(str(path.resolve())))
+            self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(self.shown(path)))
 
     def _write(self, msg, seq, wall) -> None:
         self._log.log(msg, seq, wall)
@@ -739,7 +758,7 @@ class Recorder:
             self._log.announce(flight, seq)
             path = self._log.path
             self.publish_text(
-                mav.MAV_SEVERITY_INFO, recording_text(str(path.resolve()) if path else "")
+                mav.MAV_SEVERITY_INFO, recording_text(self.shown(path) if path else "")
             )
         self._follow_flight(msg, name, wall)
 
@@ -896,6 +915,28 @@ class Recorder:
         )
 
 
+RUN_AS_ENV = "TANDEM_RECORDER_USER"  # "uid:gid": started as root, own the folder, run as them
+HOST_DIR_ENV = "TANDEM_RECORDINGS_HOST_DIR"  # the output folder's path on the host
+
+
+def run_as(spec: str, out_dir: Path) -> None:
+    """Started as root (a container): create ``out_dir``, give it to uid:gid ``spec`` when root
+    owns it (a folder the container engine created), then drop to that user for good."""
+    try:
+        uid, gid = (int(x) for x in spec.split(":"))
+    except ValueError:
+        raise ConfigError(f"{RUN_AS_ENV}={spec!r}: expected uid:gid") from None
+    if os.geteuid() != 0:
+        return  # already someone: nothing to give away
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.stat().st_uid == 0:
+        os.chown(out_dir, uid, gid)
+        LOG.info("gave %s to %d:%d", out_dir, uid, gid)
+    os.setgroups([])
+    os.setgid(gid)
+    os.setuid(uid)
+
+
 def drop_counts_flat(counts: dict[str, dict[str, int]]) -> dict[tuple[str, str], int]:
     return {(k, r): n for k, reasons in counts.items() for r, n in reasons.items()}
 
@@ -929,8 +970,18 @@ def run_record(args) -> int:
     if args.bus_connect:
         bus_cfg = bus_cfg.with_endpoints(connect=tuple(args.bus_connect.split(",")))
     out_dir = None if args.no_file else Path(args.out or cfg.out_dir)
+    if out_dir is not None and os.environ.get(RUN_AS_ENV):
+        run_as(os.environ[RUN_AS_ENV], out_dir)
     bus = Bus(bus_cfg, Codec(*keys.RECORDER))
-    recorder = Recorder(bus, static, cfg, out_dir, name=args.name, connect_url=args.connect)
+    recorder = Recorder(
+        bus,
+        static,
+        cfg,
+        out_dir,
+        name=args.name,
+        connect_url=args.connect,
+        host_dir=os.environ.get(HOST_DIR_ENV) or None,
+    )
     stopping = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stopping.set())

@@ -27,7 +27,15 @@ PARSERS = {
     "tandem-sim": sim_parser,
     "tandem-router": router_parser,
 }
-NODE_ROLES = {"sim": "simulator", "fc": "flight", "recorder": "recorder", "gcs": None}
+NODE_ROLES = {
+    "sim": "simulator",
+    "fc": "flight",
+    "recorder": "recorder",
+    "live": "recorder",
+    "gcs": None,
+    "mavlink": None,
+}
+UNPARSED = {"tandem-mavlink", "rerun"}  # no importable parser: checked to be console scripts
 VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
 
 
@@ -50,7 +58,11 @@ def services(env=None) -> dict:
 def parse(argv: list[str]):
     """Parse ``argv`` with the parser of its console script; fails on bad arguments."""
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    if argv[0] == "rerun":  # rerun-sdk's console script (a dependency), the web viewer
+        return None
     assert argv[0] in scripts, f"{argv[0]} is not a console script of this package"
+    if argv[0] in UNPARSED:
+        return None
     try:
         return PARSERS[argv[0]]().parse_args(argv[1:])
     except SystemExit as exc:
@@ -81,10 +93,11 @@ def test_every_command_and_healthcheck_parses():
 
 def test_services_profiles_restart_and_healthchecks():
     svcs = services()
-    assert set(svcs) == {"router", "sim", "fc", "recorder", "gcs"}
+    assert set(svcs) == {"router", "sim", "fc", "recorder", "mavlink", "viewer", "live", "gcs"}
     assert svcs["gcs"]["profiles"] == ["tools"]
-    assert all("profiles" not in s for n, s in svcs.items() if n != "gcs")
-    for name in ("sim", "fc"):
+    assert svcs["viewer"]["profiles"] == svcs["live"]["profiles"] == ["viewer"]
+    assert all("profiles" not in s for n, s in svcs.items() if n not in ("gcs", "viewer", "live"))
+    for name in ("sim", "fc", "recorder", "mavlink"):  # a recorder failure never stops a flight
         assert svcs[name]["restart"] in ("always", "unless-stopped", "on-failure")
     for name in ("sim", "fc", "recorder"):
         args = parse(svcs[name]["healthcheck"]["test"][1:])
@@ -121,6 +134,9 @@ def test_mounts_exist_and_match_the_image():
     writable = []
     for name, svc in services().items():
         mounts = [v.split(":") for v in svc.get("volumes", [])]
+        if name == "viewer":  # rerun's web viewer reads no config
+            assert mounts == []
+            continue
         assert ["./config", config_dir, "ro"] in mounts, name
         for host, target, *mode in mounts:
             path = ROOT / host
@@ -131,3 +147,33 @@ def test_mounts_exist_and_match_the_image():
                 assert path.parent.is_dir()
                 writable.append((name, host, target))
     assert writable == [("recorder", "./recordings", recorder_out)]
+
+
+def test_recordings_folder_owner_and_host_paths():
+    rec = services()["recorder"]
+    assert rec["user"] == "0:0"  # starts as root to own the folder, then drops (recorder.run_as)
+    assert rec["environment"]["TANDEM_RECORDER_USER"] == "1000:1000"
+    assert (
+        services({"TANDEM_UID": "1234", "TANDEM_GID": "99"})["recorder"]["environment"][
+            "TANDEM_RECORDER_USER"
+        ]
+        == "1234:99"
+    )
+    host = services({"PWD": "/home/u/tandem"})["recorder"]["environment"]
+    assert host["TANDEM_RECORDINGS_HOST_DIR"] == "/home/u/tandem/recordings"
+
+
+def test_build_secret_defaults_to_an_empty_bundle_and_viewer_serves_on_localhost():
+    text = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    raw = interpolate(text, {})
+    assert raw["secrets"]["pipca"]["file"] == "./docker/empty-ca.pem"
+    assert (ROOT / "docker" / "empty-ca.pem").read_bytes() == b""  # pip keeps its own CAs
+    proxied = interpolate(text, {"TANDEM_PIP_CA": "/etc/ca.crt"})
+    assert proxied["secrets"]["pipca"]["file"] == "/etc/ca.crt"
+    for name in raw["services"]:
+        if "build" in raw["services"][name]:
+            assert raw["services"][name]["build"]["secrets"] == ["pipca"]
+    viewer = raw["services"]["viewer"]
+    assert viewer["ports"] == ["127.0.0.1:9090:9090", "127.0.0.1:9876:9876"]
+    live = parse(raw["services"]["live"]["command"])
+    assert live.no_file and live.connect == "rerun+http://viewer:9876/proxy"
