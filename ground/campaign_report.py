@@ -136,16 +136,22 @@ def heatmap(rows: list[dict], axes: tuple[str, str], column: str, out: Path) -> 
                 rmse = _rmse_values(sel, column)
                 med[i, j] = np.median(rmse) if rmse.size else np.nan
     fig = Figure(figsize=(11.0, 4.2))
-    for k, (data, title, cmap) in enumerate(
-        ((rate, "success rate", "RdYlGn"), (med, f"median {column} (m)", "viridis"))
-    ):
+    panels = (
+        (rate, "success rate", "RdYlGn", (0.0, 1.0)),
+        (med, f"median {column} (m)", "viridis", (None, None)),
+    )
+    for k, (data, title, cmap, (lo, hi)) in enumerate(panels):
         ax = fig.add_subplot(1, 2, k + 1)
-        im = ax.imshow(data, cmap=cmap, aspect="auto", origin="lower")
+        im = ax.imshow(data, cmap=cmap, aspect="auto", origin="lower", vmin=lo, vmax=hi)
         fig.colorbar(im, ax=ax)
         for i in range(len(vb)):
             for j in range(len(va)):
                 if np.isfinite(data[i, j]):
-                    ax.text(j, i, f"{data[i, j]:.2g}", ha="center", va="center", fontsize=8)
+                    dark = cmap == "viridis" and im.norm(data[i, j]) < 0.5
+                    ax.text(
+                        j, i, f"{data[i, j]:.2g}", ha="center", va="center", fontsize=8,
+                        color="white" if dark else "black",
+                    )  # fmt: skip
         ax.set_xticks(range(len(va)), [_label(v) for v in va], rotation=20)
         ax.set_yticks(range(len(vb)), [_label(v) for v in vb])
         ax.set_xlabel(a)
