@@ -42,8 +42,9 @@ def test_defaults_are_the_papers_but_the_rate_weights_and_bands():
     assert cfg.q_diag == q and cfg.qf_diag == q
     paper = load_controller_config(preset="paper")
     assert paper.q_diag == paper_q and paper.qf_diag == paper_q
-    assert cfg.cable_band_widening_deg == 0.0 and paper.cable_band_widening_deg == 0.0
-    assert math.isclose(cfg.band_margin_rad, math.radians(0.5))
+    assert cfg.cable_band_widening_deg == 2.0 and paper.cable_band_widening_deg == 0.0
+    assert math.isclose(cfg.band_margin_rad, math.radians(0.5 - 2.0))
+    assert math.isclose(paper.band_margin_rad, math.radians(0.5))
     assert cfg.r_diag == (1e-4, 1e-3) * 4
     assert cfg.q.shape == (26, 26) and cfg.r.shape == (8, 8)
     b = cfg.bounds
@@ -113,7 +114,7 @@ def test_unknown_preset(tmp_path):
             r"offset_free\.disturbance_time_constant_s: 0.0 s out of range",
         ),
         (
-            "cable_band_widening_deg = 0.0",
+            "cable_band_widening_deg = 2.0",
             "cable_band_widening_deg = -1.0",
             r"cable_band_widening_deg: -1.0 deg out of range",
         ),
