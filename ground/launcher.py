@@ -1,7 +1,13 @@
 """Starts the stack's processes by their console scripts and stops them all, leaving no orphans.
 
 Each child gets PR_SET_PDEATHSIG=SIGTERM (Linux), so it ends even if the launcher is killed
-outright; ``stop()`` sends SIGTERM, waits, then SIGKILLs what is left.
+outright; ``stop()`` sends SIGTERM, waits, then SIGKILLs what is left. Every child's output
+goes to ``<log dir>/<name>.log`` (a temporary folder, removed at stop, when no log dir is
+given), so a node that fails can be quoted (:meth:`Stack.log_tail`). A child is *required*
+(its death ends the stack: :meth:`Stack.dead`), *restartable* (restarted with a growing delay,
+at most ``MAX_RESTARTS`` times: the recorder, whose failure must never stop a flight) or
+*optional* (its death is reported once and forgotten: tandem-mavlink, whose UDP ports may be
+taken). :meth:`Stack.supervise` applies those rules and says what it did.
 """
 
 from __future__ import annotations
@@ -12,9 +18,16 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
+MAX_RESTARTS = 5
+RESTART_DELAY_S = (1.0, 2.0, 4.0, 8.0, 16.0)  # before restart 1, 2, ...
+REQUIRED, RESTART, OPTIONAL = "required", "restart", "optional"
+STOP_TIMEOUT_S = 10.0  # SIGTERM -> SIGKILL; the recorder drains (stop_drain_s) and merges its file
 
 
 def _die_with_parent() -> None:
@@ -35,48 +48,117 @@ def console_script(name: str) -> str:
     return found
 
 
+@dataclass
+class _Child:
+    script: str
+    args: list[str]
+    policy: str
+    proc: subprocess.Popen
+    restarts: int = 0
+    restart_at: float | None = None  # monotonic time of the pending restart
+
+
 class Stack:
     """A set of child processes (context manager: ``stop()`` on exit)."""
 
     def __init__(self, log_dir: Path | None = None):
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.log_dir = log_dir
+        self._temp_logs = log_dir is None
+        self.log_dir = Path(tempfile.mkdtemp(prefix="tandem-logs-")) if log_dir is None else log_dir
+        self.children: dict[str, _Child] = {}
         self._logs = []
 
-    def start(self, name: str, script: str, args: list[str]) -> subprocess.Popen:
-        out = subprocess.DEVNULL
-        if self.log_dir is not None:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (closed in stop)
-            self._logs.append(out)
-        proc = subprocess.Popen(
+    @property
+    def procs(self) -> dict[str, subprocess.Popen]:
+        return {n: c.proc for n, c in self.children.items()}
+
+    def _spawn(self, name: str, script: str, args: list[str]) -> subprocess.Popen:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (closed in stop)
+        self._logs.append(out)
+        return subprocess.Popen(
             [console_script(script), *args],
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT,
             preexec_fn=_die_with_parent,
         )
-        self.procs[name] = proc
+
+    def start(self, name: str, script: str, args: list[str], policy: str = REQUIRED):
+        """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional)."""
+        proc = self._spawn(name, script, args)
+        self.children[name] = _Child(script, list(args), policy, proc)
         return proc
 
     def dead(self) -> dict[str, int]:
-        """Children that have exited, with their exit codes."""
-        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+        """Required children that have exited, with their exit codes."""
+        return {
+            n: c.proc.returncode
+            for n, c in self.children.items()
+            if c.policy == REQUIRED and c.proc.poll() is not None
+        }
 
-    def stop(self, timeout_s: float = 5.0) -> dict[str, int]:
+    def exited(self) -> dict[str, int]:
+        """Every child that has exited (any policy), with its exit code."""
+        return {n: c.proc.returncode for n, c in self.children.items() if c.proc.poll() is not None}
+
+    def supervise(self) -> list[str]:
+        """Restart exited restartable children (growing delay), forget exited optional ones;
+        one line per thing done or decided."""
+        said = []
+        now = time.monotonic()
+        for name, c in list(self.children.items()):
+            if c.policy == REQUIRED or c.proc.poll() is None:
+                continue
+            code = c.proc.returncode
+            if c.policy == OPTIONAL:
+                said.append(
+                    f"{name} exited {code}: continuing without it ({self.log_tail(name, 1)})"
+                )
+                del self.children[name]
+            elif c.restarts >= MAX_RESTARTS:
+                said.append(f"{name} exited {code} after {c.restarts} restarts: not restarted")
+                del self.children[name]
+            elif c.restart_at is None:
+                c.restart_at = now + RESTART_DELAY_S[min(c.restarts, len(RESTART_DELAY_S) - 1)]
+                said.append(
+                    f"{name} exited {code} ({self.log_tail(name, 1)}): restarting in "
+                    f"{c.restart_at - now:.0f} s"
+                )
+            elif now >= c.restart_at:
+                c.restarts += 1
+                c.restart_at = None
+                c.proc = self._spawn(name, c.script, c.args)
+                said.append(f"{name} restarted (pid {c.proc.pid}, restart {c.restarts})")
+        return said
+
+    def log_tail(self, name: str, lines: int = 8) -> str:
+        """The last ``lines`` non-empty lines a child wrote (its own error, if it failed)."""
+        path = self.log_dir / f"{name}.log"
+        try:
+            text = path.read_bytes()[-16384:].decode("utf-8", "replace")
+        except OSError:
+            return ""
+        kept = [ln for ln in text.splitlines() if ln.strip()]
+        return "\n".join(kept[-lines:])
+
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> dict[str, int]:
         """SIGTERM every child, wait up to ``timeout_s``, SIGKILL the rest; exit codes."""
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
+        for c in self.children.values():
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
         codes = {}
-        for name, proc in self.procs.items():
+        deadline = time.monotonic() + timeout_s
+        for name, c in self.children.items():
             try:
-                codes[name] = proc.wait(timeout=timeout_s)
+                codes[name] = c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                proc.kill()
-                codes[name] = proc.wait()
+                c.proc.kill()
+                codes[name] = c.proc.wait()
         for fh in self._logs:
             fh.close()
+        self._logs = []
+        if self._temp_logs:
+            shutil.rmtree(self.log_dir, ignore_errors=True)
         return codes
 
     def __enter__(self) -> Stack:

@@ -1,0 +1,40 @@
+"""ground.launcher with real child processes: policies, restarts, a node's own error (issue 13)."""
+
+from __future__ import annotations
+
+import time
+
+from ground import launcher
+from tests.sil import make_config_dir
+
+
+def test_required_restart_and_optional_children(tmp_path):
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+
+    def record(name: str) -> list[str]:  # exits 4 (write error); own ports per child
+        (tmp_path / name).mkdir()
+        cfg = make_config_dir(tmp_path / name)
+        return ["record", "--config", str(cfg), "--out", str(blocked)]
+
+    stack = launcher.Stack()  # temporary logs, removed at stop
+    try:
+        stack.start("recorder", "tandem-gcs", record("r"), policy=launcher.RESTART)
+        stack.start("mavlink", "tandem-gcs", record("m"), policy=launcher.OPTIONAL)
+        stack.start("fc", "tandem-gcs", record("f"))  # required
+        said: list[str] = []
+        deadline = time.monotonic() + 120
+        while not any("restarted" in s for s in said) and time.monotonic() < deadline:
+            said += stack.supervise()
+            time.sleep(0.1)
+        assert stack.dead() == {"fc": 4}
+        assert any(s.startswith("mavlink exited 4: continuing without it") for s in said), said
+        assert "mavlink" not in stack.children
+        assert any(s.startswith("recorder exited 4") and "restarting in 1 s" in s for s in said)
+        assert any(s.startswith("recorder restarted (pid") for s in said), said
+        assert "write error" in stack.log_tail("fc") and str(blocked) in stack.log_tail("fc")
+        logs = stack.log_dir
+    finally:
+        codes = stack.stop()
+    assert codes["fc"] == 4 and "recorder" in codes
+    assert not logs.exists()  # temporary logs go with the stack
