@@ -2,7 +2,9 @@
 
 All world frame z up, metres, seconds. ``sample(t_s) -> (position (3,), velocity (3,))``
 with ``t_s`` the time since the reference became active; past the end, every reference
-holds its last point at zero velocity.
+holds its last point at zero velocity. ``t_s`` may also be an array of times (K,): then
+``(position (K, 3), velocity (K, 3))``, row k equal (bit for bit) to ``sample(t_s[k])``;
+the MPC's horizon is one such call per tick (flight/horizon.py).
 """
 
 from __future__ import annotations
@@ -35,32 +37,30 @@ class MissionReference:
     def duration_s(self) -> float:
         return float(self.times_s[-1] - self.times_s[0])
 
-    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        t = float(t_s) + self.times_s[0]
-        if len(self.times_s) == 1 or t >= self.times_s[-1]:
-            return self.positions_m[-1].copy(), np.zeros(3)
-        if t <= self.times_s[0]:
-            return self.positions_m[0].copy(), self.velocities_m_s[0].copy()
-        i = int(np.searchsorted(self.times_s, t, side="right")) - 1
-        h = self.times_s[i + 1] - self.times_s[i]
-        s = (t - self.times_s[i]) / h
-        p0, p1 = self.positions_m[i], self.positions_m[i + 1]
-        m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
-        h00, h10, h01, h11 = (
-            2 * s**3 - 3 * s**2 + 1,
-            s**3 - 2 * s**2 + s,
-            -2 * s**3 + 3 * s**2,
-            s**3 - s**2,
-        )
-        d00, d10, d01, d11 = (
-            6 * s**2 - 6 * s,
-            3 * s**2 - 4 * s + 1,
-            -6 * s**2 + 6 * s,
-            3 * s**2 - 2 * s,
-        )
-        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
-        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
-        return pos, vel
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t_s, dtype=float) + self.times_s[0]
+        scalar = t.ndim == 0
+        t = t.reshape(-1)
+        pos = np.empty((t.size, 3))
+        vel = np.empty((t.size, 3))
+        last = (t >= self.times_s[-1]) | (len(self.times_s) == 1)  # hold the last point
+        first = ~last & (t <= self.times_s[0])
+        inside = ~(last | first)
+        pos[last], vel[last] = self.positions_m[-1], 0.0
+        pos[first], vel[first] = self.positions_m[0], self.velocities_m_s[0]
+        if inside.any():
+            ti = t[inside]
+            i = np.searchsorted(self.times_s, ti, side="right") - 1
+            h = (self.times_s[i + 1] - self.times_s[i])[:, None]
+            s = (ti[:, None] - self.times_s[i][:, None]) / h
+            s2, s3 = s * s, s * s * s
+            p0, p1 = self.positions_m[i], self.positions_m[i + 1]
+            m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
+            h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+            d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+            pos[inside] = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
+            vel[inside] = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
+        return (pos[0], vel[0]) if scalar else (pos, vel)
 
 
 class HoldReference:
@@ -71,8 +71,9 @@ class HoldReference:
     def __init__(self, position_m):
         self.position_m = np.asarray(position_m, dtype=float).copy()
 
-    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        return self.position_m.copy(), np.zeros(3)
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        shape = np.shape(t_s) + (3,)
+        return np.broadcast_to(self.position_m, shape).copy(), np.zeros(shape)
 
 
 class GotoReference:
@@ -84,9 +85,10 @@ class GotoReference:
         distance = float(np.linalg.norm(self.target_m - self.start_m))
         self.duration_s = max(distance / mean_speed_m_s, min_duration_s)
 
-    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        tau = min(max(float(t_s) / self.duration_s, 0.0), 1.0)
-        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
-        ds = 30 * tau**2 * (1 - tau) ** 2 / self.duration_s
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        tau = np.clip(np.asarray(t_s, dtype=float) / self.duration_s, 0.0, 1.0)[..., None]
+        tau2 = tau * tau
+        s = tau2 * tau * (10 - 15 * tau + 6 * tau2)
+        ds = 30 * tau2 * (1 - tau) * (1 - tau) / self.duration_s
         delta = self.target_m - self.start_m
         return self.start_m + s * delta, ds * delta
