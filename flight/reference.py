@@ -92,3 +92,18 @@ class GotoReference:
         ds = 30 * tau2 * (1 - tau) * (1 - tau) / self.duration_s
         delta = self.target_m - self.start_m
         return self.start_m + s * delta, ds * delta
+
+
+class Shifted:
+    """The reference source ``t -> ref.sample(t - start_s)`` (absolute sim time in, the
+    reference's own clock inside); takes arrays of times, which flight/horizon.py uses to
+    sample the whole horizon in one call."""
+
+    takes_arrays = True
+
+    def __init__(self, ref, start_s: float):
+        self.ref = ref
+        self.start_s = float(start_s)
+
+    def __call__(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        return self.ref.sample(np.asarray(t_s, dtype=float) - self.start_s)

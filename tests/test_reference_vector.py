@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight.reference import GotoReference, HoldReference, MissionReference
+from flight.reference import GotoReference, HoldReference, MissionReference, Shifted
 
 RNG = np.random.default_rng(11)
 
@@ -62,3 +62,16 @@ def test_goto_is_rest_to_rest():
     np.testing.assert_allclose(pos[:, 0], [0.0, 1.0, 2.0, 2.0], atol=1e-12)
     np.testing.assert_allclose(vel[[0, 2, 3]], 0.0, atol=1e-12)
     assert vel[1, 0] == pytest.approx(30 / 16 * 2.0 / ref.duration_s)  # peak of the quintic
+
+
+def test_shifted_source_is_the_reference_on_its_own_clock():
+    ref = mission()
+    source = Shifted(ref, 100.0)
+    assert source.takes_arrays
+    t = 100.0 + np.array([0.0, 0.7, 3.1])
+    pos, vel = source(t)
+    for k in range(3):
+        p, v = ref.sample(t[k] - 100.0)
+        np.testing.assert_array_equal(pos[k], p)
+        np.testing.assert_array_equal(vel[k], v)
+        np.testing.assert_array_equal(source(t[k])[0], p)
