@@ -5,9 +5,10 @@ temporary file, then rename), so an interrupted campaign keeps every row it fini
 Columns: ``case_id``, ``campaign``, ``index``, one ``axis.<key>`` per axis (arrays as JSON
 text), the flight summary flattened (nested keys joined with '_', e.g. ``solve_ms_p50``),
 ``result`` ("completed", "diverged", ... from the flight; "error" when the case could not
-fly), ``reason``, ``recording``, ``case_wall_s``, ``started_utc``, ``host``, ``seed``,
-``fly_args`` (JSON: the ``tandem-gcs fly`` arguments), ``case_json`` (the case spec) and
-``config_json`` (every config file the case ran, ``{name: text}``).
+fly), ``reason``, ``recording``, ``stack_up_s`` / ``stack_stop_s`` (wall s from the nodes'
+start to every heartbeat / to stop them), ``case_wall_s``, ``started_utc``, ``host``,
+``seed``, ``fly_args`` (JSON: the ``tandem-gcs fly`` arguments), ``case_json`` (the case
+spec) and ``config_json`` (every config file the case ran, ``{name: text}``).
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
+from ground import campaign_flight as fl
 from ground import launcher
 from ground.campaign_config import write_config_texts
 from messages.config import ensure_local_keyring
@@ -148,8 +149,7 @@ def _start(stack: launcher.Stack, config: Path, recordings: Path, name: str) -> 
 
 
 def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Path) -> dict:
-    from ground import campaign_flight as fl
-
+    t0 = time.monotonic()
     with fl.open_session(config) as session:
         deadline = time.monotonic() + task.start_timeout_s
         for node in NODES:
@@ -166,11 +166,15 @@ def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Pat
                         f"{_log_tail(logs / f'{node}.log')}"
                     )
                 time.sleep(0.05)
+        up_s = time.monotonic() - t0
         with (logs / "ground.log").open("a") as log:
             summary = fl.fly_case(
                 session, config, task.spec, task.wall_timeout_s, lambda text: print(text, file=log)
             )
+    t_stop = time.monotonic()
     summary["node_exit_codes"] = json.dumps(stack.stop(timeout_s=20.0))
+    summary["stack_up_s"] = up_s  # wall time from the nodes' start to every heartbeat
+    summary["stack_stop_s"] = time.monotonic() - t_stop
     return summary
 
 
