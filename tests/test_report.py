@@ -74,7 +74,7 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
 
     # acceptance 5: the recorder reports count in = count logged, and the file holds them all
     log = (tmp_path / "logs" / "recorder.log").read_text()
-    m = re.search(r"recorder: (\d+) in, (\d+) logged, files (.*)", log)
+    m = re.search(r"recorder: (\d+) in, (\d+) logged, (?:\d+ dropped, )?files (.*)", log)
     assert m, log
     assert m.group(1) == m.group(2)
     assert m.group(3).strip().endswith(path.name)

@@ -61,6 +61,8 @@ def test_lqr_diverges_and_every_process_survives(cfg, tmp_path):
         status = gcs(cfg, "status")
         assert status.returncode == 0, status.stderr
         assert "sim=up fc=up" in status.stdout and "DIVERGED" in status.stdout
+        again = gcs(cfg, "fly", "spiral", "--json")  # the vehicle refuses: exit 1, not usage (2)
+        assert again.returncode == 1 and "reports a diverged flight" in again.stderr
         assert up.poll() is None
     finally:
         up.send_signal(signal.SIGTERM)
@@ -171,6 +173,8 @@ def test_bad_csv_exits_2_naming_the_line_before_connecting(tmp_path):
     assert f"{path}:3:" in result.stderr and "not a number" in result.stderr
     missing = gcs(cfg, "status", "--timeout", "1")
     assert missing.returncode == 3 and "no tandem-fc heard on" in missing.stderr
+    nobody = gcs(cfg, "fly", "spiral", "--timeout", "1")
+    assert nobody.returncode == 3 and "no tandem-fc heard on" in nobody.stderr
 
 
 def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
