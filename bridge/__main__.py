@@ -38,11 +38,14 @@ def _serve(args) -> int:
         print(f"tandem-mavlink: {exc}", file=sys.stderr)
         return 2
     bus = Bus(bus_cfg, Codec(*BRIDGE_ID))
+    bridge = None
     try:
         bridge = MavlinkBridge(settings, bus)
         bridge.open_links()
     except (OSError, ValueError) as exc:
         print(f"tandem-mavlink: {exc}", file=sys.stderr)
+        if bridge is not None:
+            bridge.close()
         bus.close()
         return 2
     signal.signal(signal.SIGTERM, lambda *_: bridge.stop())

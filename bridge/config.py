@@ -33,6 +33,12 @@ class LinkConfig:
     remote: str = param(doc="HOST:PORT telemetry is also sent to ('' = none)")
 
     def __post_init__(self) -> None:
+        if (
+            isinstance(self.port, bool)
+            or not isinstance(self.port, int)
+            or not 0 <= self.port <= 65535
+        ):
+            raise ValueError(f"port {self.port!r} must be 0..65535")
         _check_remote(self.remote)
 
     @property

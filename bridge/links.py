@@ -32,7 +32,7 @@ class UdpLink:
         self.remote = remote
         self.on_message = on_message
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # no SO_REUSEADDR: on Linux it would let a second bridge bind the same UDP port
         try:
             self.sock.bind((host, port))
         except OSError as exc:

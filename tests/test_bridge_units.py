@@ -458,6 +458,8 @@ def test_settings_load_and_bad_values_name_the_field(tmp_path):
     assert o.mavlink.gcs_link.port == 0 and o.mavlink.api_link.remote_address is None
     with pytest.raises(ConfigError, match="command line"):
         load_settings(ROOT / "config", gcs_remote="nohost")
+    with pytest.raises(ConfigError, match="command line: port 70000"):
+        load_settings(ROOT / "config", api_port=70000)
     cfg = tmp_path / "config"
     shutil.copytree(ROOT / "config", cfg)
     text = (cfg / "mavlink.toml").read_text()
