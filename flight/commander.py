@@ -38,6 +38,8 @@ class Verdict:
 
 
 ACCEPTED = Verdict(True, "")
+SAME_TARGET = "same target"  # goto's verdict text for a repeated target (not restarted)
+SAME_TARGET_M = 1e-3  # m: targets closer than this are the same
 
 
 class Commander:
@@ -76,8 +78,9 @@ class Commander:
         return ACCEPTED
 
     def hold(self, payload_position, t_s: float) -> Verdict:
-        if not self.armed:
-            return Verdict(False, "HOLD needs an armed vehicle: arm first", denied=True)
+        if not self.armed:  # as PX4: accepted, and a mission selected to start on arm is not
+            pending, self.mission_pending = self.mission_pending, False
+            return Verdict(True, "pending mission cleared" if pending else "")
         self._hold(payload_position, t_s)
         return ACCEPTED
 
@@ -98,6 +101,10 @@ class Commander:
         target = np.asarray(target_m, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             return Verdict(False, "GOTO target must be three finite numbers")
+        if self.mode == Mode.GOTO and np.allclose(
+            self.reference.target_m, target, rtol=0.0, atol=SAME_TARGET_M
+        ):
+            return Verdict(True, SAME_TARGET)  # a repeated setpoint: the move goes on
         start = self._current_reference_position(payload_position, t_s)
         self.mode = Mode.GOTO
         self.reference = GotoReference(start, target, self.goto_speed_m_s)

@@ -18,6 +18,14 @@ from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 
 FORCE_DISARM_MAGIC = 21196  # MAVLink's param2 for a forced disarm
+PX4_MAIN_AUTO, PX4_SUB_LOITER, PX4_SUB_MISSION = 4, 3, 4  # PX4's DO_SET_MODE param2 / param3
+USED_PARAMS = {
+    mav.MAV_CMD_COMPONENT_ARM_DISARM: (1,),  # param2 counts only as the force magic
+    mav.MAV_CMD_DO_SET_MODE: (2,),  # param3 counts only with PX4's AUTO
+    mav.MAV_CMD_MISSION_START: (),
+    mav.MAV_CMD_TANDEM_SET_CONTROLLER: (1,),
+}
+"""The parameters (1-based) each command reads; NaN or inf in any other is accepted."""
 
 
 @dataclass(frozen=True)
@@ -58,19 +66,33 @@ class Refusal:
 
 
 def decode_command(cmd, sysid: int, compid: int, controllers) -> Request | Refusal | None:
-    """The request a COMMAND_LONG makes of vehicle (sysid, compid), a Refusal, or None when
-    the command is addressed to someone else. ``controllers``: the law names this vehicle has."""
+    """The request a COMMAND_LONG or COMMAND_INT makes of vehicle (sysid, compid), a Refusal, or
+    None when the command is addressed to someone else. ``controllers``: the law names this
+    vehicle has. Only the parameters a command uses must be finite: clients fill the others
+    with NaN (MAVSDK does). DO_SET_MODE takes tandem's custom mode (param2 = TANDEM_MODE) and
+    PX4's (param2 = 4 AUTO, param3 = 3 LOITER: HOLD, 4 MISSION)."""
     if cmd.target_system != sysid or cmd.target_component not in (0, compid):
         return None
-    params = (cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6, cmd.param7)
-    if not all(math.isfinite(p) for p in params):
+    used = USED_PARAMS.get(cmd.command, ())
+    if not all(math.isfinite(getattr(cmd, f"param{i}")) for i in used):
         return Refusal(mav.MAV_RESULT_DENIED, "command with non-finite parameters refused")
     if cmd.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
         if cmd.param1 >= 0.5:
             return Arm()
-        return Disarm(force=round(cmd.param2) == FORCE_DISARM_MAGIC)
+        force = math.isfinite(cmd.param2) and round(cmd.param2) == FORCE_DISARM_MAGIC
+        return Disarm(force=force)
     if cmd.command == mav.MAV_CMD_DO_SET_MODE:
         wanted = round(cmd.param2)
+        if wanted == PX4_MAIN_AUTO:
+            sub = round(cmd.param3) if math.isfinite(cmd.param3) else None
+            if sub == PX4_SUB_LOITER:
+                return Hold()
+            if sub == PX4_SUB_MISSION:
+                return StartMission()
+            return Refusal(
+                mav.MAV_RESULT_DENIED,
+                f"PX4 mode 4/{sub} cannot be selected (4/3 hold, 4/4 mission)",
+            )
         if wanted == Mode.HOLD:
             return Hold()
         if wanted == Mode.MISSION:

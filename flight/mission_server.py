@@ -5,7 +5,9 @@ Items must be MAV_CMD_TANDEM_TIMED_WAYPOINT (see messages/mission.py for the enc
 Missing items are re-requested after ``item_timeout_s``, up to ``max_retries`` times, then the
 transfer is cancelled. A mission replaces the stored one only when fully received and valid:
 ``on_accepted(MissionReference)`` is called then. A repeated last item after completion is
-answered with the same ACK (the ground's ACK was lost).
+answered with the same ACK (the ground's ACK was lost). Download: MISSION_REQUEST_LIST gets the
+count of the stored mission's items (0 for other mission types) and MISSION_REQUEST_INT each
+item back as uploaded.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class MissionServer:
         self._last_request_s = 0.0
         self._retries = 0
         self._last_result: tuple | None = None  # (peer, count, MAV_MISSION_RESULT)
+        self.stored: list = []  # MISSION_ITEM_INT of the mission last accepted
 
     @property
     def in_progress(self) -> bool:
@@ -40,6 +43,22 @@ class MissionServer:
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         if msg.target_system != self.sysid:
             return []
+        if name == "MISSION_REQUEST_LIST":
+            count = len(self.stored) if msg.mission_type == mav.MAV_MISSION_TYPE_MISSION else 0
+            return [mav.MAVLink_mission_count_message(peer[0], peer[1], count, msg.mission_type)]
+        if name == "MISSION_REQUEST_INT":
+            if msg.mission_type != mav.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(
+                self.stored
+            ):
+                return [self._ack(peer, mav.MAV_MISSION_INVALID_SEQUENCE)]
+            item = self.stored[msg.seq]
+            return [
+                mav.MAVLink_mission_item_int_message(
+                    peer[0], peer[1], item.seq, item.frame, item.command, item.current,
+                    item.autocontinue, item.param1, item.param2, item.param3, item.param4,
+                    item.x, item.y, item.z, item.mission_type,
+                )
+            ]  # fmt: skip
         if name == "MISSION_COUNT":
             if msg.mission_type != mav.MAV_MISSION_TYPE_MISSION:
                 return [self._ack(peer, mav.MAV_MISSION_UNSUPPORTED)]
@@ -86,6 +105,7 @@ class MissionServer:
         except ValueError:
             return mav.MAV_MISSION_INVALID
         self.on_accepted(mission)
+        self.stored = list(self._items)
         return mav.MAV_MISSION_ACCEPTED
 
     def _finish(self, result: int):

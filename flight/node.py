@@ -19,6 +19,7 @@ overrides a vehicle it has not armed.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -27,7 +28,7 @@ import numpy as np
 
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
-from flight.commander import Commander
+from flight.commander import SAME_TARGET, Commander
 from flight.commands import Refusal, VehicleContext, decode_command, execute
 from flight.estimator import paper_state
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
@@ -49,8 +50,11 @@ LOG = logging.getLogger("tandem.fc")
 INBOUND = [
     "TANDEM_SIM_STATE",
     "COMMAND_LONG",
+    "COMMAND_INT",
     "MISSION_COUNT",
     "MISSION_ITEM_INT",
+    "MISSION_REQUEST_LIST",
+    "MISSION_REQUEST_INT",
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
@@ -61,6 +65,7 @@ QP_STATUS_IDS = {
 }
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask bits: ignore x, y, z
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
+REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
 
 
 def _qp_status_id(result) -> int:
@@ -135,6 +140,7 @@ class FlightNode:
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
         self._text_id = 0
+        self._warned: dict[str, float] = {}  # refusal text -> when it was last sent
         for name in INBOUND:
             bus.subscribe([name], self._enqueue)
 
@@ -198,9 +204,14 @@ class FlightNode:
         name = msg.get_type()
         if name == "TANDEM_SIM_STATE":
             self._on_state(msg, t_rx)
-        elif name == "COMMAND_LONG":
+        elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
-        elif name in ("MISSION_COUNT", "MISSION_ITEM_INT"):
+        elif name in (
+            "MISSION_COUNT",
+            "MISSION_ITEM_INT",
+            "MISSION_REQUEST_LIST",
+            "MISSION_REQUEST_INT",
+        ):
             for reply in self.missions.handle(msg, time.monotonic()):
                 self.bus.publish(reply)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
@@ -418,13 +429,20 @@ class FlightNode:
                 cmd.command, result, 0, 0, cmd.get_srcSystem(), cmd.get_srcComponent()
             )
         )
-        if text:
-            self.statustext(
-                mav.MAV_SEVERITY_WARNING
-                if result != mav.MAV_RESULT_ACCEPTED
-                else mav.MAV_SEVERITY_INFO,
-                f"fc: {text}",
-            )
+        if text and result != mav.MAV_RESULT_ACCEPTED:
+            self.warn_limited(f"fc: {text}")
+        elif text:
+            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {text}")
+
+    def warn_limited(self, text: str) -> None:
+        """A refusal's WARNING STATUSTEXT, each text at most once per REFUSAL_TEXT_INTERVAL_S
+        (a client retrying or streaming a refused request must not flood the link); the
+        COMMAND_ACKs still answer every request."""
+        now = time.monotonic()
+        if now - self._warned.get(text, -math.inf) < REFUSAL_TEXT_INTERVAL_S:
+            return
+        self._warned[text] = now
+        self.statustext(mav.MAV_SEVERITY_WARNING, text)
 
     def _on_command(self, cmd) -> None:
         request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
@@ -456,16 +474,13 @@ class FlightNode:
         if msg.target_system != self.me.sysid or msg.target_component not in (0, self.me.compid):
             return
         if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
-            self.statustext(
-                mav.MAV_SEVERITY_WARNING,
-                "fc: only absolute MAV_FRAME_LOCAL_NED position setpoints are supported",
+            self.warn_limited(
+                "fc: only absolute MAV_FRAME_LOCAL_NED position setpoints are supported"
             )
             return
         target = ned_to_zup([msg.x, msg.y, msg.z])
         verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())
-        self.statustext(
-            mav.MAV_SEVERITY_INFO if verdict.accepted else mav.MAV_SEVERITY_WARNING,
-            f"fc: GOTO {np.round(target, 3).tolist()}"
-            if verdict.accepted
-            else f"fc: {verdict.text}",
-        )
+        if not verdict.accepted:
+            self.warn_limited(f"fc: {verdict.text}")
+        elif verdict.text != SAME_TARGET:
+            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: GOTO {np.round(target, 3).tolist()}")

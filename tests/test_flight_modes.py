@@ -41,7 +41,7 @@ def test_new_upload_during_a_mission_holds_where_the_reference_was():
 
 def test_disarm_in_flight_needs_force_and_commands_need_arming():
     c = Commander(goto_speed_m_s=0.2)
-    assert c.hold(np.zeros(3), 0.0).denied
+    assert c.hold(np.zeros(3), 0.0).accepted and not c.armed  # HOLD disarmed: as PX4
     assert c.goto([1, 0, 0], np.zeros(3), 0.0).denied
     c.arm(np.zeros(3), 0.0)
     assert c.disarm(force=False, airborne=True).denied and c.armed
