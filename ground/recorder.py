@@ -40,6 +40,7 @@ import logging
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -52,7 +53,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-from rerun.chunk import RrdReader
 
 from common.bounds import StateBounds
 from common.config import ConfigError, load_config, param
@@ -69,6 +69,7 @@ from messages.statustext import StatustextAssembler, statustext_messages
 LOG = logging.getLogger("tandem.recorder")
 APP_ID = "tandem"
 EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_WRITE_ERROR = 0, 1, 4
+COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fraction of the time
 TAUT_COLOR, SLACK_COLOR = (40, 200, 80), (230, 50, 50)
 SEVERITY_LEVELS = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN"}
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
@@ -93,6 +94,7 @@ class RecorderConfig:
     heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="recorder HEARTBEAT rate")
     batch_s: float = param(units="s", gt=0, le=1.0, doc="writer batch window")
     segment_s: float = param(units="s", gt=0, le=10.0, doc="segment length (lost at a kill -9)")
+    compact_segments: int = param(units="segments", ge=2, doc="compacted in the background")
     queue_max_messages: int = param(units="messages", ge=100, doc="bounded writer queue")
     hold_max_messages: int = param(units="messages", ge=100, doc="held between flight files")
     flight_tail_s: float = param(units="s", ge=0, doc="written after the mission ends")
@@ -216,38 +218,54 @@ class _Group:
 
 
 # ---------------------------------------------------------------------- the file
-def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None = None) -> int:
-    """Merge the segments in ``seg_dir`` into ``path`` (atomically), remove them; messages kept.
+def rerun_binary() -> str:
+    """The rerun command-line tool shipped with rerun-sdk (native: no Python start-up)."""
+    import rerun_cli
 
-    ``end`` goes into ``static/recording`` (``closed``, ``recorder_stop``, ``recovered``...).
-    A segment without its footer (the one open at a kill -9) is read up to its last flush.
+    path = Path(rerun_cli.__file__).parent / "rerun"
+    return str(path) if path.exists() else shutil.which("rerun") or "rerun"
+
+
+def _optimize(inputs: list[Path], out: Path) -> subprocess.Popen:
+    """``rerun rrd optimize`` of ``inputs`` into ``out`` (compacted chunks), niced, started."""
+    cmd = [rerun_binary(), "rrd", "optimize", "--num-pass", str(COMPACT_PASSES)]
+    cmd += ["--continue-on-error", *map(str, inputs), "-o", str(out)]
+    return subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: os.nice(10),
+    )
+
+
+def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None = None) -> int:
+    """Merge (and compact) the segments in ``seg_dir`` into ``path`` atomically, remove them.
+
+    ``end`` goes into ``static/recording`` (``closed``, ``recorder_stop``, ``recovered``...)
+    with the default blueprint, in a last small segment. A segment without its footer (the
+    one open at a kill -9) is read up to its last flush. Returns the segments merged.
     """
-    tmp = path.with_name(path.name + ".tmp")
-    out = rr.RecordingStream(APP_ID, recording_id=recording_id or str(uuid.uuid4()))
+    if recording_id is None:
+        id_file = seg_dir / "recording_id"
+        recording_id = id_file.read_text().strip() if id_file.exists() else str(uuid.uuid4())
+    segments = sorted(p for p in seg_dir.glob("*.rrd") if p.stat().st_size > 0)
+    marker_path = seg_dir / "zz-end.rrd"
+    marker = rr.RecordingStream(APP_ID, recording_id=recording_id)
     try:
-        out.set_sinks(rr.FileSink(str(tmp)), default_blueprint=default_blueprint())
+        marker.set_sinks(rr.FileSink(str(marker_path)), default_blueprint=default_blueprint())
     except RuntimeError as exc:
-        raise RecorderWriteError(f"cannot write {tmp}: {exc}") from None
-    out.send_recording_name(path.stem)
-    segments = sorted(seg_dir.glob("*.rrd"))
-    unreadable = 0
-    for seg in segments:
-        if seg.stat().st_size == 0:
-            continue
-        try:
-            for chunk in RrdReader(seg).stream():
-                if not chunk.entity_path.startswith("/__properties"):
-                    out.send_chunks(chunk)
-        except (RuntimeError, OSError, ValueError) as exc:  # a torn tail after a kill -9
-            if "No recording store" not in str(exc):  # (a segment that got no rows)
-                unreadable += 1
-                LOG.warning("segment %s read up to an error: %s", seg, exc)
-    marker = {"end": end, "segments": len(segments), "torn_segments": unreadable}
-    out.log("static/recording", rr.AnyValues(**_prefixed("recording", marker)), static=True)
-    out.flush()
-    out.disconnect()
-    if not tmp.exists() or tmp.stat().st_size == 0:
-        raise RecorderWriteError(f"{tmp} was not written")
+        raise RecorderWriteError(f"cannot write {marker_path}: {exc}") from None
+    marker.send_recording_name(path.stem)
+    values = {"end": end, "segments": len(segments)}
+    marker.log("static/recording", rr.AnyValues(**_prefixed("recording", values)), static=True)
+    marker.flush()
+    marker.disconnect()
+    tmp = path.with_name(path.name + ".tmp")
+    job = _optimize([*segments, marker_path], tmp)
+    _, err = job.communicate()
+    if job.returncode != 0 or not tmp.exists() or tmp.stat().st_size == 0:
+        raise RecorderWriteError(f"cannot write {path}: {err.decode(errors='replace')[-300:]}")
     os.replace(tmp, path)
     shutil.rmtree(seg_dir, ignore_errors=True)
     return len(segments)
@@ -277,20 +295,26 @@ def recover_segments(out_dir: Path) -> list[Path]:
 
 
 class SegmentedFile:
-    """One .rrd written as segments (``segment_s`` each) and merged when it closes."""
+    """One .rrd written as segments (``segment_s`` each), compacted in the background every
+    ``compact_segments`` closed segments (``rerun rrd optimize``: small per-batch chunks make
+    large files), merged into the file when it closes."""
 
-    def __init__(self, path: Path, rec: rr.RecordingStream, segment_s: float):
+    def __init__(self, path: Path, rec: rr.RecordingStream, segment_s: float, compact: int):
         self.path = path
         self.dir = segment_dir(path)
         self.rec = rec
         self.segment_s = segment_s
+        self.compact_segments = compact
         try:
             self.dir.mkdir(parents=True, exist_ok=False)
             self._lock = open(self.dir / "lock", "w")  # noqa: SIM115 (closed in close)
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            (self.dir / "recording_id").write_text(str(rec.get_recording_id()))
         except OSError as exc:
             raise RecorderWriteError(f"cannot write {self.dir}: {exc}") from None
         self.index = 0
+        self._compacted = 0  # segments before this index are in compacted blocks
+        self._job: tuple[subprocess.Popen, list[Path], Path] | None = None
         self._sink()
 
     def _segment(self, i: int) -> Path:
@@ -304,7 +328,9 @@ class SegmentedFile:
             raise RecorderWriteError(f"cannot write {self._segment(self.index)}: {exc}") from None
 
     def tick(self) -> None:
-        """Flush what was sent; start the next segment when this one is ``segment_s`` old."""
+        """Flush what was sent; start the next segment when this one is ``segment_s`` old;
+        start or finish a background compaction."""
+        self._compaction()
         if time.monotonic() - self.opened < self.segment_s:
             self.rec.flush(timeout_sec=5.0)
             return
@@ -314,9 +340,34 @@ class SegmentedFile:
         if not done.exists() or done.stat().st_size == 0:
             raise RecorderWriteError(f"segment {done} was not written")
 
+    def _compaction(self, wait: bool = False) -> None:
+        if self._job is not None:
+            job, inputs, out = self._job
+            if wait:
+                job.wait()
+            if job.poll() is None:
+                return
+            self._job = None
+            tmp = out.with_name(out.name + ".tmp")
+            if job.returncode == 0 and tmp.exists() and tmp.stat().st_size > 0:
+                os.replace(tmp, out)
+                for p in inputs:
+                    p.unlink(missing_ok=True)
+            else:  # the segments stay; the final merge takes them as they are
+                LOG.warning("compaction of %s failed: %s", inputs[0].parent, job.stderr.read())
+                tmp.unlink(missing_ok=True)
+        if not wait and self.index - self._compacted >= self.compact_segments:
+            inputs = [self._segment(i) for i in range(self._compacted, self.index)]
+            inputs = [p for p in inputs if p.exists() and p.stat().st_size > 0]
+            out = self.dir / f"c{self._compacted:06d}.rrd"
+            self._compacted = self.index
+            if inputs:
+                self._job = (_optimize(inputs, out.with_name(out.name + ".tmp")), inputs, out)
+
     def close(self, end: str) -> Path:
         self.rec.flush(timeout_sec=5.0)
         self.rec.disconnect()
+        self._compaction(wait=True)
         try:
             merge_segments(self.dir, self.path, end, str(self.rec.get_recording_id()))
         except OSError as exc:
@@ -345,7 +396,7 @@ class FlightLog:
         self.file: SegmentedFile | None = None
         if path is not None:
             rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-            self.file = SegmentedFile(path, rec, segment_s or cfg.segment_s)
+            self.file = SegmentedFile(path, rec, segment_s or cfg.segment_s, cfg.compact_segments)
             self.streams.append(rec)
         if connect_url:
             viewer = rr.RecordingStream(APP_ID, recording_id=recording_id)

@@ -117,18 +117,32 @@ def _chunks(path: Path):
 
 
 def _table(batches: list[pa.RecordBatch]) -> MessageTable:
-    """One MessageTable from an entity's chunks (their schemas may differ in timelines)."""
-    seq = np.concatenate([np.asarray(b.column("msg_seq").to_numpy(), np.int64) for b in batches])
-    wall = np.concatenate([b.column("wall_time").cast(pa.int64()).to_numpy() for b in batches])
-    order = np.argsort(seq, kind="stable")
-    names = [n for n in batches[0].schema.names if n not in META_COLUMNS]
+    """One MessageTable from an entity's chunks. Their schemas may differ in timelines, and
+    rerun's compaction may put an entity's columns into different chunks: each column is
+    gathered by ``msg_seq`` over every chunk that has it."""
+    seqs = [np.asarray(b.column("msg_seq").to_numpy(), np.int64) for b in batches]
+    walls = [b.column("wall_time").cast(pa.int64()).to_numpy() for b in batches]
+    seq, first = np.unique(np.concatenate(seqs), return_index=True)
+    wall = np.concatenate(walls)[first]
+    columns: dict[str, list] = {}
+    for b, s in zip(batches, seqs, strict=True):
+        for name in b.schema.names:
+            if name not in META_COLUMNS:
+                columns.setdefault(name, []).append((s, _column_values(b.column(name))))
     fields = {}
-    for name in names:
+    for name, parts in columns.items():
         field_name = name.split(".", 1)[-1]  # components are "<MESSAGE_NAME>.<field>"
-        parts = [_column_values(b.column(name)) for b in batches]
-        if all(isinstance(p, np.ndarray) for p in parts) and len({p.shape[1:] for p in parts}) == 1:
-            fields[field_name] = np.concatenate(parts)[order]
+        s = np.concatenate([p[0] for p in parts])
+        order = np.argsort(s, kind="stable")
+        if len(s) != len(seq) or not np.array_equal(s[order], seq):
+            raise ValueError(f"column {name} does not cover the rows of its entity")
+        values = [p[1] for p in parts]
+        if (
+            all(isinstance(v, np.ndarray) for v in values)
+            and len({v.shape[1:] for v in values}) == 1
+        ):
+            fields[field_name] = np.concatenate(values)[order]
         else:
-            flat = [v for p in parts for v in p]
+            flat = [x for v in values for x in v]
             fields[field_name] = [flat[i] for i in order]
-    return MessageTable(seq[order], np.asarray(wall, np.int64)[order], fields)
+    return MessageTable(seq, np.asarray(wall, np.int64), fields)

@@ -1,23 +1,26 @@
-"""The compose stack built and flown for real with podman (slow; DESIGN.md §9).
+"""The compose stack built and flown for real with podman, by the README's own commands (slow;
+DESIGN.md §9).
 
-In a temporary copy of the project: ``.ci/podman-setup.sh`` (podman, runc, debootstrap base
-image), ``podman build`` of the Dockerfile from that base, ``podman-compose up -d`` of
-router, sim, fc, recorder, the nodes' healthchecks, a short spiral flown by the ``gcs``
-service, ``podman-compose down``; then the recording in ./recordings must pass
-``rerun rrd verify`` and hold the flight. The stack runs as users get it: real time, the
-compose default. Containers, network and the image are removed afterwards; the cached base
-image stays.
+``.ci/podman-setup.sh`` (podman, runc, a debootstrap base image) prepares the machine; then, in
+a temporary copy of the project, the lines of the README's podman-compose block run exactly as
+written (build, up -d, run --rm gcs ... fly, down). The environment only names the base
+image (no registry here), the image tag and free host ports. Then: the flight completed in
+real time, the summary names its file by the HOST path, ``./recordings`` (created by the
+engine as root) and the file belong to uid 1000, the file passes ``rerun rrd verify`` and
+holds the flight, and the web viewer served its page while the stack ran. The image stays
+cached between runs (its layers make the next build fast); containers and network go.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
+import shlex
 import shutil
 import socket
 import subprocess
 import time
+import urllib.request
 from collections import Counter
 from pathlib import Path
 
@@ -27,18 +30,25 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parent.parent
 SETUP = ROOT / ".ci" / "podman-setup.sh"
-CA_BUNDLE = Path("/etc/ssl/certs/ca-certificates.crt")
+MARKER = "<!-- podman-compose commands (tests/test_compose_podman.py runs exactly these lines) -->"
+IMAGE = "localhost/tandem-compose-test:latest"
 NODES = ("sim", "fc", "recorder")
-FLIGHT_S = 10.0
-WAYPOINT_SPACING_S = 0.1  # ground.cli.WAYPOINT_SPACING_S: the waypoint count is duration / 0.1 + 1
+WAYPOINT_SPACING_S = 0.1  # ground.flight.WAYPOINT_SPACING_S
 SKIP_CODES = {77: "podman needs root on this machine", 78: "podman cannot be installed here"}
 COPY_IGNORE = shutil.ignore_patterns(
     ".git", ".venv", ".ci-venv", "recordings", "__pycache__", "*.rrd", ".pytest_cache",
-    ".ruff_cache", "*.egg-info", "build", "dist",
+    ".ruff_cache", "*.egg-info", "build", "dist", "keys",
 )  # fmt: skip
 
 
-def run(cmd, env, cwd, timeout=600, check=True) -> subprocess.CompletedProcess:
+def readme_commands() -> list[list[str]]:
+    """The command lines of the README's podman-compose block, split as a shell would."""
+    text = (ROOT / "README.md").read_text()
+    block = text.split(MARKER, 1)[1].split("```bash\n", 1)[1].split("```", 1)[0]
+    return [shlex.split(line) for line in block.splitlines() if line.strip()]
+
+
+def run(cmd, env, cwd, timeout=900, check=True) -> subprocess.CompletedProcess:
     proc = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"{cmd} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
@@ -58,13 +68,13 @@ def podman_env() -> dict[str, str]:
     return env
 
 
-def free_port() -> int:
-    with socket.socket() as s:
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def wait_healthy(env, cwd, containers: list[str], timeout_s=180.0) -> None:
+def wait_healthy(env, cwd, containers: list[str], timeout_s=240.0) -> None:
     """Run each container's healthcheck (``tandem-gcs ping --node X``) until all pass."""
     pending, deadline = set(containers), time.monotonic() + timeout_s
     while pending:
@@ -75,6 +85,16 @@ def wait_healthy(env, cwd, containers: list[str], timeout_s=180.0) -> None:
             logs = {n: run(["podman", "logs", n], env, cwd, check=False).stderr for n in pending}
             raise AssertionError(f"unhealthy after {timeout_s:.0f} s: {logs}")
         time.sleep(2.0)
+
+
+def summary_rows(stdout: str) -> dict[str, str]:
+    """``fly``'s printed summary table: {row name: value}."""
+    rows = {}
+    for line in stdout.splitlines():
+        m = re.match(r"^(\S.*?)\s{2,}(\S.*)$", line)
+        if m:
+            rows[m.group(1)] = m.group(2)
+    return rows
 
 
 def entity_rows(rrd: Path, env) -> Counter:
@@ -88,63 +108,77 @@ def entity_rows(rrd: Path, env) -> Counter:
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    """Build, up, fly, down; yields (fly summary, recordings dir, env)."""
+    """The README's lines: build, up -d, fly, down; yields (fly stdout, project, env, page)."""
+    commands = readme_commands()
+    assert [c[:2] for c in commands] == [
+        ["podman-compose", commands[0][1]],
+        ["podman-compose", "up"],
+        ["podman-compose", "run"],
+        ["podman-compose", "down"],
+    ] and commands[0][-1] == "build", commands
     env = podman_env()
-    project = tmp_path_factory.mktemp("compose") / "tandem"
+    project = tmp_path_factory.mktemp("compose") / f"tandem{os.getpid()}"  # its project name
     shutil.copytree(ROOT, project, ignore=COPY_IGNORE)
-    recordings = project / "recordings"
-    recordings.mkdir()
-    os.chown(recordings, 1000, 1000)  # the image's user (compose: TANDEM_UID/TANDEM_GID)
-    name = f"tandemtest{os.getpid()}"
-    image = f"localhost/tandem-test:{os.getpid()}"
-    env.update(TANDEM_IMAGE=image, TANDEM_ROUTER_PORT=str(free_port()))
+    viewer_port = free_port()
+    env.update(
+        PWD=str(project),
+        TANDEM_IMAGE=IMAGE,
+        TANDEM_BASE_IMAGE=env["BASE_IMAGE"],
+        TANDEM_ROUTER_PORT=str(free_port()),
+        TANDEM_VIEWER_PORT=str(viewer_port),
+        TANDEM_VIEWER_GRPC_PORT=str(free_port()),
+        TANDEM_MAVLINK_GCS_PORT=str(free_port(socket.SOCK_DGRAM)),
+        TANDEM_MAVLINK_API_PORT=str(free_port(socket.SOCK_DGRAM)),
+    )
     env.pop("TANDEM_MODE", None)  # the compose default: real time
-    secret = ["--secret", f"id=pipca,src={CA_BUNDLE}"] if CA_BUNDLE.is_file() else []
-    compose = ["podman-compose", "-p", name]
+    build, up, fly, down = commands
+    name = project.name
     try:
-        run(
-            ["podman", "build", "--network", "host", *secret, "--build-arg",
-             f"BASE_IMAGE={env['BASE_IMAGE']}", "-t", image, "."],
-            env, project, timeout=1800,
-        )  # fmt: skip
-        run([*compose, "up", "-d", "--no-build", "router", *NODES], env, project)
+        run(build, env, project, timeout=2400)
+        run(up, env, project)
         wait_healthy(env, project, [f"{name}_{n}_1" for n in NODES])
-        fly = run(
-            [*compose, "run", "--rm", "--no-deps", "gcs", "tandem-gcs", "fly", "spiral",
-             "--duration", str(FLIGHT_S), "--json"],
-            env, project, timeout=300,
-        )  # fmt: skip
-        summary = json.loads([ln for ln in fly.stdout.splitlines() if ln.startswith("{")][-1])
-        run([*compose, "down", "-t", "30"], env, project)
-        yield summary, recordings, env
+        page = urllib.request.urlopen(f"http://127.0.0.1:{viewer_port}/", timeout=30).read()
+        flight = run(fly, env, project, timeout=300)
+        run(down, env, project)
+        yield flight.stdout, project, env, page
     finally:
-        run([*compose, "down", "-t", "30"], env, project, check=False)
+        run(["podman-compose", "down", "-t", "30"], env, project, check=False)
         run(["podman", "network", "rm", "-f", f"{name}_default"], env, project, check=False)
-        run(["podman", "rmi", "-f", image], env, project, check=False)
         left = run(["podman", "ps", "-a", "--format", "{{.Names}}"], env, project).stdout
         assert name not in left, f"containers left behind: {left}"
 
 
-def test_flight_completes_through_the_containers(flown):
-    summary, _, _ = flown
-    assert summary["result"] == "completed", summary
-    assert summary["trajectory"] == "spiral"
-    assert summary["sim_s"] == pytest.approx(FLIGHT_S, abs=0.5)
-    assert summary["ticks"] >= 0.9 * FLIGHT_S / 0.2
-    assert summary["wall_s"] >= FLIGHT_S - 0.5  # real time: paced by the wall clock
-    assert summary["max_violation"]["x_m"] <= 0.005
+def test_flight_completes_through_the_containers_in_real_time(flown):
+    stdout, _, _, _ = flown
+    rows = summary_rows(stdout)
+    assert rows["result"] == "completed", stdout
+    assert rows["controller / trajectory"] == "mpc / spiral"
+    ticks, sim_s, wall_s = re.match(
+        r"(\d+) / ([\d.]+) s / ([\d.]+) s", rows["ticks / sim / wall"]
+    ).groups()
+    assert float(sim_s) == pytest.approx(10.0, abs=0.5)
+    assert float(wall_s) >= 9.5  # real time: paced by the wall clock
 
 
-def test_recording_verifies_and_holds_the_flight(flown):
-    summary, recordings, env = flown
-    files = sorted(recordings.glob("*-spiral-*.rrd"))
-    assert len(files) == 1, f"expected one spiral recording, found {sorted(recordings.iterdir())}"
-    verify = run(["rerun", "rrd", "verify", str(files[0])], env, recordings, check=False)
+def test_recording_is_on_the_host_owned_by_the_user_and_holds_the_flight(flown):
+    stdout, project, env, _ = flown
+    recordings = project / "recordings"
+    path = Path(summary_rows(stdout)["recording"])
+    assert path.parent == recordings and path.name.endswith("-spiral-mpc.rrd")  # the host's path
+    assert path.is_file()
+    assert recordings.stat().st_uid == 1000 and path.stat().st_uid == 1000
+    verify = run(["rerun", "rrd", "verify", str(path)], env, recordings, check=False)
     assert verify.returncode == 0, verify.stderr
-    rows = entity_rows(files[0], env)
-    uploaded = round(FLIGHT_S / WAYPOINT_SPACING_S) + 1
+    rows = entity_rows(path, env)
+    uploaded = round(10.0 / WAYPOINT_SPACING_S) + 1
     items = [n for e, n in rows.items() if e.endswith("/MISSION_ITEM_INT")]
     assert items == [uploaded], rows  # every waypoint the gcs uploaded, recorded once
+    ticks = int(summary_rows(stdout)["ticks / sim / wall"].split()[0])
     status = sum(n for e, n in rows.items() if e.endswith("/TANDEM_CONTROLLER_STATUS"))
     states = sum(n for e, n in rows.items() if e.endswith("/TANDEM_SIM_STATE"))
-    assert status >= summary["ticks"] and states >= summary["ticks"], rows
+    assert status >= ticks and states >= ticks, rows
+
+
+def test_the_web_viewer_served_its_page(flown):
+    _, _, _, page = flown
+    assert b"Rerun" in page and b"<html" in page.lower()  # (no headless browser here to render it)

@@ -367,6 +367,7 @@ def test_write_error_makes_the_recorder_unhealthy(tmp_path):
     )
     try:
         assert gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+        assert tap.bus.wait_for_peers(1, 30.0)  # the tap hears the recorder before it fails
         seg_dir = out / "w.rrd.segments"
         import shutil
 
