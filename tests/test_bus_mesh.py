@@ -53,7 +53,7 @@ def node(config_dir: str, role: str) -> None:
 def test_four_nodes_started_in_reverse_order_all_hear_each_other(tmp_path):
     src = (default_config_dir() / "bus.toml").read_text()
     for role in NODE_ROLES:  # the default scheme, on ports free on this machine now
-        old = getattr(load_bus_config(env={}).nodes, role)
+        old = getattr(load_bus_config(env={}, verify_keyring=False).nodes, role)
         src = src.replace(f'{role} = "{old}"', f'{role} = "{free_local_endpoint()}"')
     (tmp_path / "bus.toml").write_text(src)
     ensure_local_keyring(tmp_path, env={})  # with security on, the nodes sign and use TLS

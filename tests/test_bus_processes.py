@@ -45,7 +45,7 @@ def send(cfg_dir: str, listen: str, connect: str, n: int, drop_fraction: float, 
             sys.exit("no heartbeat from the receiver")
         sent = sum(bus.publish(sim_state(i)) for i in range(n))
         bus.publish(mavlink.MAVLink_statustext_message(6, f"done {sent}".encode(), 0, 0))
-        acks = bus.queue(["COMMAND_ACK"], sender=RECEIVER)
+        acks = bus.queue(["STATUSTEXT"], sender=RECEIVER)  # the receiver's "got it"
         injected = sum(d.get("injected", 0) for d in bus.drops.values())
         print(f"sent {sent} injected {injected}", flush=True)
         if acks.get(timeout=TIMEOUT_S) is None:  # the receiver has everything: safe to close
@@ -65,7 +65,7 @@ def exchange(tmp_path, drop_fraction: float, seed: int = 1) -> tuple[list[int], 
 
         def beat():
             while not stop.wait(0.05):
-                bus.publish(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+                bus.publish(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))  # not a GCS one
 
         beater = threading.Thread(target=beat, daemon=True)
         beater.start()
@@ -80,9 +80,7 @@ def exchange(tmp_path, drop_fraction: float, seed: int = 1) -> tuple[list[int], 
                     f"drops {bus.drops}, sender said {child.communicate()[0]!r}"
                 )
             stop.set()
-            ack = mavlink.MAVLink_command_ack_message(
-                mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 25, 1
-            )
+            ack = mavlink.MAVLink_statustext_message(6, b"got it", 0, 0)
             while child.poll() is None:  # until the sender has closed its bus
                 bus.publish(ack)
                 time.sleep(0.05)

@@ -38,14 +38,16 @@ def test_node_identities_are_distinct_mavlink_senders():
 
 
 def test_default_config_forms_a_mesh_of_the_node_roles():
-    endpoints = {role: load_bus_config(node=role, env={}) for role in NODE_ROLES}
+    endpoints = {
+        role: load_bus_config(node=role, env={}, verify_keyring=False) for role in NODE_ROLES
+    }
     own = {role: cfg.listen for role, cfg in endpoints.items()}
     assert all(len(v) == 1 and v[0].startswith("tcp/127.0.0.1:") for v in own.values())
     assert len({v[0] for v in own.values()}) == len(NODE_ROLES)
     for role, cfg in endpoints.items():
         assert set(cfg.connect) == {own[r][0] for r in NODE_ROLES if r != role}
         assert cfg.mode == "peer" and not cfg.multicast_scouting and cfg.drop_fraction == 0.0
-    tool = load_bus_config(env={})
+    tool = load_bus_config(env={}, verify_keyring=False)
     assert tool.listen == () and set(tool.connect) == {v[0] for v in own.values()}
 
 
@@ -54,9 +56,9 @@ def test_environment_and_command_line_override_endpoints():
         "TANDEM_BUS_LISTEN": "tcp/0.0.0.0:7471",
         "TANDEM_BUS_CONNECT": "tcp/fc:7472, tcp/gcs:7473",
     }
-    cfg = load_bus_config(node="simulator", env=env)
+    cfg = load_bus_config(node="simulator", env=env, verify_keyring=False)
     assert cfg.listen == ("tcp/0.0.0.0:7471",) and cfg.connect == ("tcp/fc:7472", "tcp/gcs:7473")
-    assert load_bus_config(env={"TANDEM_BUS_CONNECT": ""}).connect == ()
+    assert load_bus_config(env={"TANDEM_BUS_CONNECT": ""}, verify_keyring=False).connect == ()
     cli = cfg.with_endpoints(connect=("tcp/127.0.0.1:9000",))
     assert cli.listen == cfg.listen and cli.connect == ("tcp/127.0.0.1:9000",)
     faulty = cfg.with_faults(0.2, drop_seed=3, drop_names=("TANDEM_SIM_STATE",))
