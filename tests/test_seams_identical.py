@@ -6,7 +6,8 @@ private ports), each in its own stack, both stacks at once: an MPC spiral from t
 step start (6 s, 30 ticks) followed by 2 s of the HOLD it ends in (no ground command touches
 those), and an LQR spiral blended in (6 s). Every TANDEM_SIM_STATE payload, every
 HIL_ACTUATOR_CONTROLS payload and every TANDEM_CONTROLLER_STATUS minus its wall-clock fields
-(solve_time, deadline_slack, latency, missed_deadlines) of the window is hashed (SHA-256, in
+(solve_time, deadline_slack, latency, missed_deadlines, and the failsafe bits a wall-clock
+timer raises: STATE_LOST, GCS_LOST) of the window is hashed (SHA-256, in
 sim time order) and compared with tests/data/seams_fingerprint.json.
 
 A deliberate behaviour change that alters the bytes updates that file (``python -m
