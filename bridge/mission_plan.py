@@ -2,7 +2,9 @@
 
 Supported items: MAV_CMD_NAV_WAYPOINT (frames GLOBAL_RELATIVE_ALT[_INT], GLOBAL[_INT] with
 altitude AMSL, LOCAL_NED; param1 hold s, param2 acceptance radius m), MAV_CMD_NAV_TAKEOFF
-(climb to its altitude over the previous point; NaN/0 lat, lon = there), MAV_CMD_DO_CHANGE_SPEED
+(climb to its altitude over the previous point; NaN/0 lat, lon = there),
+MAV_CMD_NAV_RETURN_TO_LAUNCH (back over home at the altitude reached: no landing, the payload
+hangs below the quads), MAV_CMD_DO_CHANGE_SPEED
 (param2 m/s for the following legs) and tandem's MAV_CMD_TANDEM_TIMED_WAYPOINT, which passes
 through unchanged (a mission is either all timed waypoints or none). Anything else is refused
 as MAV_MISSION_UNSUPPORTED, a point outside the geofence (shrunk by a margin) or below the
@@ -33,7 +35,11 @@ GLOBAL_FRAMES = {
 }
 INT_FRAMES = {mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 LOCAL_FRAMES = {mav.MAV_FRAME_LOCAL_NED}
-NAV_COMMANDS = {mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_TAKEOFF}
+NAV_COMMANDS = {
+    mav.MAV_CMD_NAV_WAYPOINT,
+    mav.MAV_CMD_NAV_TAKEOFF,
+    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+}
 LEG_EPS_M = 1e-3  # a point closer than this to the previous one adds no leg
 
 
@@ -134,6 +140,8 @@ class TimedPlan:
 
 def item_point(item: Item, home: HomeProjection, previous_m: np.ndarray) -> np.ndarray:
     """World z-up point (3,) m of a NAV item."""
+    if item.command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # over home, at the altitude it has
+        return np.array([0.0, 0.0, previous_m[2]])
     if item.frame in LOCAL_FRAMES:
         return ned_to_zup([item.x / XY_SCALE, item.y / XY_SCALE, item.z])
     if item.frame not in GLOBAL_FRAMES:

@@ -231,6 +231,16 @@ def test_waypoints_become_timed_legs_within_the_acceleration_limit():
     assert resumed.times_s[1] == pytest.approx(leg(d[3], 0.4))
 
 
+def test_return_to_launch_flies_back_over_home_at_its_altitude():
+    rtl = Item(
+        2, mav.MAV_FRAME_MISSION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0
+    )
+    items = [_global_item(0, 1.0, 1.0, 0.5), _global_item(1, 2.0, 0.0, 0.8), rtl]
+    plan = build_plan(items, [0.5, 0.5, 0.0], 0.2, HOME, LIMITS)
+    assert plan.positions_m[-1] == pytest.approx([0.0, 0.0, 0.8], abs=0.01)
+    assert plan.item_position_m[2] == pytest.approx([0.0, 0.0, 0.8], abs=0.01)
+
+
 def test_missions_the_vehicle_cannot_fly_are_refused_with_the_protocol_result():
     def result_of(items):
         with pytest.raises(PlanError) as err:
