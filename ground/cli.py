@@ -38,6 +38,7 @@ from ground.link import GroundLink
 from ground.summary import clean_summary
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keys
+from messages.config import ensure_local_keyring
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
@@ -88,12 +89,47 @@ def _command(link: GroundLink, command_id: int, *params) -> int:
 
 
 # ------------------------------------------------------------------------- commands
+FAILSAFE_NAMES = {
+    getattr(mav, n): n.removeprefix("TANDEM_FAILSAFE_").lower().replace("_", " ")
+    for n in dir(mav)
+    if n.startswith("TANDEM_FAILSAFE_") and not n.endswith("ENUM_END")
+}
+DROPS_LISTEN_S = 1.5  # nodes re-publish their non-zero TANDEM_BUS_DROPS every second
+
+
+def failsafe_text(bits: int) -> str:
+    """Names of the failsafe bits set (``none`` when clear)."""
+    names = [name for bit, name in sorted(FAILSAFE_NAMES.items()) if bits & bit]
+    return ", ".join(names) or "none"
+
+
 def cmd_status(args) -> int:
+    drops: dict = {}
+
+    def on_drops(msg, key):
+        who = NODE_BY_COMPID.get(msg.get_srcComponent(), str(msg.get_srcComponent()))
+        name = str(msg.key).split("\0", 1)[0]
+        drops[(who, name, str(msg.reason).split("\0", 1)[0])] = msg.count
+
     with session(args, heartbeat=False) as s:
+        s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
         s.require_fc(args.timeout)
-        time.sleep(0.3)
+        time.sleep(DROPS_LISTEN_S)
         print(_status_text(s.link))
+        if drops:
+            for (who, name, reason), n in sorted(drops.items()):
+                print(f"drops: {who} {name} {reason}: {n}")
+        else:
+            print("drops: none reported")
     return EXIT_OK
+
+
+NODE_BY_COMPID = {
+    keys.FLIGHT_CONTROLLER.compid: "fc",
+    keys.SIMULATOR.compid: "sim",
+    keys.RECORDER.compid: "recorder",
+    keys.GROUND_STATION.compid: "gcs",
+}
 
 
 def _status_text(link: GroundLink) -> str:
@@ -113,7 +149,7 @@ def _status_text(link: GroundLink) -> str:
     if status is not None:
         lines.append(
             f"controller: tick {status.tick}, solve {status.solve_time * 1e3:.2f} ms, "
-            f"missed deadlines {status.missed_deadlines}, failsafe 0x{status.failsafe:02x}"
+            f"missed deadlines {status.missed_deadlines}, failsafes: {failsafe_text(status.failsafe)}"
         )
     return "\n".join(lines)
 
@@ -249,6 +285,8 @@ def print_summary(summary: dict, as_json: bool) -> None:
             + (
                 f" at {clean['diverged_at_s']:.2f} s: {clean['reason']}"
                 if clean["result"] == "diverged"
+                else f": {clean['reason']}"
+                if clean["result"] == "interrupted"
                 else ""
             ),
         ),
@@ -295,29 +333,67 @@ def cmd_fly(args) -> int:
 
 
 # ------------------------------------------------------------------------ up / demo
+VIEWER_WEB_PORT, VIEWER_GRPC_PORT = 9090, 9876  # up --viewer: rerun --serve-web
+
+
 def start_stack(args, stack: launcher.Stack) -> None:
+    """sim and fc (required), the recorder (restarted: its failure never stops a flight),
+    tandem-mavlink (optional: its UDP ports may be taken) and, with ``--viewer``, Rerun's web
+    viewer the recorder streams to. Creates the bus key ring first when security needs one."""
+    ring, created = ensure_local_keyring(args.config)
+    if created:
+        eprint(f"tandem-gcs: created key ring {ring} (keys for {len(created)} identities)")
     mode = "realtime" if getattr(args, "realtime", False) else None
     common = launcher.node_args(args.config, mode, getattr(args, "speed", None))
+    config = ["--config", args.config] if args.config else []
     stack.start("sim", "tandem-sim", common)
     fc_args = ["run", *common] + (["--controller", args.controller] if args.controller else [])
     stack.start("fc", "tandem-fc", fc_args)
-    stack.start(
-        "recorder", "tandem-gcs", ["record"] + (["--config", args.config] if args.config else [])
-    )
+    record = ["record", *config]
+    if getattr(args, "viewer", False):
+        viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
+        viewer += [str(args.viewer_port), "--port", str(args.viewer_port + 1)]
+        stack.start("viewer", "rerun", viewer, policy=launcher.OPTIONAL)
+        record += ["--connect", f"rerun+http://127.0.0.1:{args.viewer_port + 1}/proxy"]
+        eprint(f"viewer: http://127.0.0.1:{args.viewer_port} (Rerun's web viewer, live)")
+    stack.start("recorder", "tandem-gcs", record, policy=launcher.RESTART)
+    if not getattr(args, "no_mavlink", False):
+        stack.start("mavlink", "tandem-mavlink", config, policy=launcher.OPTIONAL)
 
 
 def wait_stack(ground: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
-    """Wait until every node's heartbeat is heard; ``stop`` (an Event) aborts the wait."""
+    """Wait until every node's heartbeat is heard; ``stop`` (an Event) aborts the wait.
+
+    A node that exits first ends the wait with its own last words: a config error (its exit
+    code 2) is a usage error, anything else no connection."""
     deadline = time.monotonic() + timeout_s
-    for node in ("sim", "fc", "recorder"):
+    waiting = ["sim", "fc", "recorder"]
+    for node in waiting:
         while not ground.link.alive(node):
             if stop is not None and stop.is_set():
                 return
-            if stack.dead():
-                raise NoLink(f"a node exited during start-up: {stack.dead()}")
+            exited = {n: c for n, c in stack.exited().items() if n in waiting}
+            if exited:
+                name, code = next(iter(exited.items()))
+                said = stack.log_tail(name) or "(no output)"
+                text = f"tandem-{name} exited {code} during start-up:\n{said}"
+                raise UsageError(text) if code == EXIT_USAGE else NoLink(text)
             if time.monotonic() > deadline:
                 raise NoLink(f"tandem-{node} not heard within {timeout_s:.0f} s")
+            eprint_progress(f"waiting for tandem-{node} ...", deadline - time.monotonic())
             time.sleep(0.05)
+
+
+_last_progress = [0.0]
+
+
+def eprint_progress(text: str, left_s: float) -> None:
+    """A progress line at most every 5 s (long start-ups: numba compiling on a first run)."""
+    now = time.monotonic()
+    if now - _last_progress[0] >= 5.0:
+        if _last_progress[0]:
+            eprint(f"{text} ({left_s:.0f} s left)")
+        _last_progress[0] = now
 
 
 def cmd_up(args) -> int:
@@ -331,8 +407,11 @@ def cmd_up(args) -> int:
         if not stop.is_set():
             eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
         while not stop.is_set():
+            for line in stack.supervise():
+                eprint(line)
             if stack.dead():
-                eprint(f"a node exited: {stack.dead()}; stopping the stack")
+                name, code = next(iter(stack.dead().items()))
+                eprint(f"tandem-{name} exited {code}; stopping the stack:\n{stack.log_tail(name)}")
                 break
             stop.wait(0.2)
         codes = stack.stop()
@@ -357,6 +436,16 @@ def cmd_demo(args) -> int:
 
 
 # ---------------------------------------------------------------------------- parser
+def package_version() -> str:
+    """The installed tandem package's version (pyproject.toml)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("tandem")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="tandem-gcs",
@@ -364,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=EXAMPLES,
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--config", help="config directory (default: the project's config/)")
     common.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated")
@@ -498,6 +588,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     stack_common.add_argument("--log-dir", default=None, help="write each node's log here")
     stack_common.add_argument(
+        "--no-mavlink",
+        action="store_true",
+        help="do not start tandem-mavlink (the MAVLink/UDP bridge for QGroundControl, MAVProxy, MAVSDK)",
+    )
+    stack_common.add_argument(
         "--start-timeout",
         type=float,
         default=30.0,
@@ -512,6 +607,17 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     u.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
+    u.add_argument(
+        "--viewer",
+        action="store_true",
+        help="also serve Rerun's web viewer, streaming the bus live (prints its URL)",
+    )
+    u.add_argument(
+        "--viewer-port",
+        type=int,
+        default=VIEWER_WEB_PORT,
+        help=f"web viewer port (default {VIEWER_WEB_PORT}; its gRPC port is the next one)",
+    )
     u.set_defaults(func=cmd_up)
     dm = sub.add_parser(
         "demo",

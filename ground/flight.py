@@ -6,7 +6,8 @@
 (:func:`ground.summary.flight_summary`), the same ones ``report`` applies to a recording.
 
 Exit codes (the CLI returns them): ``EXIT_OK`` 0 flight completed / command accepted,
-``EXIT_DIVERGED`` = ``EXIT_REFUSED`` 1 (the flight diverged, or the vehicle refused),
+``EXIT_DIVERGED`` = ``EXIT_DEGRADED`` = ``EXIT_REFUSED`` 1 (the flight diverged, ended
+outside config/limits.toml's tracking limits, or the vehicle refused),
 ``EXIT_USAGE`` 2 (bad input), ``EXIT_NO_LINK`` 3 (no tandem-fc heard, no answer).
 Errors are raised as :class:`UsageError`, :class:`Refused` and :class:`NoLink`, each carrying
 its exit code.
@@ -26,8 +27,9 @@ import numpy as np
 from common.bounds import load_bounds
 from common.timing import load_timing
 from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
+from ground.limits import load_limits
 from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
-from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, flight_summary
+from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, TruthTrack, flight_summary
 from ground.trajectories import Blended, Line
 from messages import keys
 from messages.bus import Bus
@@ -41,6 +43,7 @@ from messages.statustext import statustext_messages
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1  # the flight diverged
+EXIT_DEGRADED = 1  # the flight completed outside its tracking limits (config/limits.toml)
 EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
 EXIT_USAGE = 2
 EXIT_NO_LINK = 3
@@ -48,6 +51,8 @@ WAYPOINT_SPACING_S = 0.1
 CONNECT_TIMEOUT_S = 5.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
 MIN_WALL_TIMEOUT_S = 60.0
+NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is lost
+NODE_SILENT_S = 5.0  # wall s without a controller tick during a flight: the fc is silent
 WALL_TIMEOUT_PER_SIM_S = 10.0
 
 TextHandler = Callable[[int, int, str], None]  # (sender compid, severity, text)
@@ -162,7 +167,7 @@ def fly(
     on_progress: Callable[[str], None] | None = None,
 ) -> tuple[dict, int]:
     """Upload, start and follow one flight of ``traj`` (a :mod:`ground.trajectories` object;
-    ignored with ``options.line_to``); returns (summary, EXIT_OK or EXIT_DIVERGED).
+    ignored with ``options.line_to``); returns (summary, EXIT_OK, EXIT_DIVERGED or EXIT_DEGRADED).
 
     Raises UsageError (bad trajectory), Refused (the vehicle refused the controller, the
     mission or its start, or reports a diverged flight), NoLink. ``recording``: the file to
@@ -190,6 +195,7 @@ def fly(
     _upload(link, traj, progress)
 
     states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
+    truth = TruthTrack()  # the simulator's truth samples (>= 50 Hz), for the metrics
     window = FlightWindow()
     done = threading.Event()
     reason: list[str] = []
@@ -221,6 +227,9 @@ def fly(
 
     link.on_statustext = on_text
     session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
+    session.bus.subscribe(
+        ["TANDEM_TRUTH_SAMPLES"], lambda msg, key: truth.add(msg), sender=keys.SIMULATOR
+    )
     session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
     if options.controller:
         outcome = command(
@@ -234,8 +243,7 @@ def fly(
     limit = options.wall_timeout_s or max(
         MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
     )
-    if not done.wait(limit):
-        raise NoLink(f"flight did not finish within {limit:.0f} s of wall time")
+    _follow(link, done, window, limit)
     wall_s = time.monotonic() - wall0
     time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
     if window.diverged_us is not None:
@@ -250,8 +258,30 @@ def fly(
         bounds=load_bounds(session.config_dir),
         wall_s=wall_s,
         recording=recording,
+        truth=truth,
+        limits=load_limits(session.config_dir),
+        period_s=load_timing(session.config_dir).control_period_s,
     )
-    return summary, EXIT_DIVERGED if summary["result"] == "diverged" else EXIT_OK
+    exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_DIVERGED}
+    return summary, exits.get(summary["result"], EXIT_OK)
+
+
+def _follow(link: GroundLink, done: threading.Event, window: FlightWindow, limit_s: float):
+    """Wait for the end of the flight; NoLink (exit 3) naming a node that died (no heartbeat
+    for NODE_LOST_S) or went silent (no controller tick for NODE_SILENT_S) first."""
+    deadline = time.monotonic() + limit_s
+    last_ticks, last_change = -1, time.monotonic()
+    while not done.wait(0.25):
+        now = time.monotonic()
+        for node in ("fc", "sim"):
+            if not link.alive(node, NODE_LOST_S):
+                raise NoLink(f"tandem-{node} lost: no heartbeat for {NODE_LOST_S:.0f} s")
+        if len(window.ticks) != last_ticks:
+            last_ticks, last_change = len(window.ticks), now
+        elif now - last_change > NODE_SILENT_S:
+            raise NoLink(f"tandem-fc silent: no controller tick for {NODE_SILENT_S:.0f} s")
+        if now > deadline:
+            raise NoLink(f"flight did not finish within {limit_s:.0f} s of wall time")
 
 
 def _upload(link: GroundLink, traj, progress) -> None:

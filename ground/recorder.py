@@ -950,10 +950,11 @@ class Recorder:
         return counts
 
     def publish_drops(self, last: dict) -> dict:
-        """Publish TANDEM_BUS_DROPS for each (key, reason) whose count changed; the new counts."""
+        """Publish TANDEM_BUS_DROPS for each (key, reason) with a count (every call, so a
+        ``status`` that listens a second hears them all); the counts."""
         counts = drop_counts_flat(self.drop_counts())
         for (k, reason), n in counts.items():
-            if last.get((k, reason)) != n:
+            if n:
                 self.bus.publish(bus_drops_message(k, reason, n))
         return counts
 

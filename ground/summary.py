@@ -5,6 +5,13 @@
 :func:`flight_summary` joins each tick with the simulator state of the same ``time_usec`` and
 computes the metrics (:func:`summarize`). Live flights feed both from the bus
 (:mod:`ground.flight`), recordings from the rows read back (:mod:`ground.report`).
+
+Tracking metrics (RMSE, mean offset, bound violations) come from the simulator's truth
+samples (:class:`TruthTrack`, TANDEM_TRUTH_SAMPLES at >= 50 Hz) when the flight has them, with
+the reference between ticks from a cubic spline through the ticks' references (on the
+default spiral 4e-8 m from the exact curve); ``metrics_source`` says which ("truth" or
+"ticks"), and the tick-sampled RMSE stays as ``rmse_clipped_last10_ticks_m``. A completed
+flight outside ``config/limits.toml`` is ``degraded`` and names the broken ``limit``.
 """
 
 from __future__ import annotations
@@ -14,11 +21,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 
 from common.bounds import StateBounds
+from ground.limits import TrackingLimits, verdict
 from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, cable_angles
+from messages.truth import decode_truth_samples
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,33 @@ class TickRow:
 
 
 LISTEN_AFTER_END_S = 0.2  # wall time a flight's late ticks are still taken after its end
+
+
+FALLBACK_STATUSES = (mav.TANDEM_QP_STATUS_FALLBACK_SHIFTED, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
+
+
+class TruthTrack:
+    """The simulator's truth samples as they arrive (any order; duplicates kept once)."""
+
+    def __init__(self):
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # time_us -> (pos, angles)
+
+    def add(self, msg) -> None:
+        """Fold in one decoded TANDEM_TRUTH_SAMPLES; non-finite samples are dropped."""
+        t, pos, ang = decode_truth_samples(msg)
+        for ti, p, a in zip(t, pos, ang, strict=True):
+            if np.all(np.isfinite(p)) and np.all(np.isfinite(a)):
+                self._rows[round(ti * 1e6)] = (p, a)
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def between(self, start_us: int, end_us: int):
+        """(time_us (K,), payload_pos (K, 3) m, cable_angles (K, 4) rad) in [start, end]."""
+        keys = sorted(k for k in self._rows if start_us <= k <= end_us)
+        pos = np.array([self._rows[k][0] for k in keys]).reshape(-1, 3)
+        ang = np.array([self._rows[k][1] for k in keys]).reshape(-1, 4)
+        return np.array(keys, dtype=np.int64), pos, ang
 
 
 class FlightWindow:
@@ -98,24 +135,60 @@ def flight_summary(
     bounds: StateBounds,
     wall_s: float | None,
     recording: str | None,
+    truth: TruthTrack | None = None,
+    limits: TrackingLimits | None = None,
+    period_s: float = 0.2,
+    interrupted: str | None = None,
 ) -> dict:
     """The summary of a flight: each tick joined with the state of its ``time_usec``
-    (``states``; ticks without one are left out), metrics from :func:`summarize`.
-    ``controller`` is named when the flight had no tick."""
+    (``states``; ticks without one are left out), metrics from :func:`summarize` (on the
+    ``truth`` samples from the first tick to one ``period_s`` after the last, when there
+    are any), the verdict against ``limits``. ``controller`` is named when the flight had
+    no tick. A flight that did not diverge is ``interrupted`` (exit 1) when ``interrupted``
+    gives a reason (e.g. "recording cut") or its mission did not run to its end
+    (:func:`cut_short`); ``completed`` needs the whole mission."""
     samples, _ = flight_samples(window, states)
     diverged = window.diverged_us is not None
     if window.ticks:
         controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
-    return {
+    truth_rows = None
+    if truth is not None and window.ticks:
+        end_us = max(t.time_usec for t in window.ticks) + round(period_s * 1e6)
+        if diverged:
+            end_us = min(end_us, window.diverged_us)
+        truth_rows = truth.between(window.start_us, end_us)
+    summary = {
         "controller": controller,
         "trajectory": trajectory,
         "result": "diverged" if diverged else "completed",
         "diverged_at_s": (window.diverged_us - window.start_us) * 1e-6 if diverged else None,
         "reason": reason,
-        **summarize(samples, bounds, duration_s),
+        "limit": None,
+        **summarize(samples, bounds, duration_s, truth_rows, window.start_us),
+        "fallback_ticks": sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks),
         "wall_s": wall_s,
         "recording": recording,
     }
+    cut = None if diverged else interrupted or cut_short(window, duration_s, period_s)
+    if cut is not None:
+        summary["result"], summary["reason"] = "interrupted", cut
+    elif not diverged and limits is not None and len(samples):
+        broken = verdict(summary, limits)
+        if broken is not None:
+            summary["result"], summary["limit"] = "degraded", broken
+    return summary
+
+
+def cut_short(window: FlightWindow, duration_s: float, period_s: float) -> str | None:
+    """Why a flight that did not diverge did not run its mission to the end, or None: its
+    MISSION ticks must cover the mission's duration (to within one control period)."""
+    if not window.ticks:
+        return "the mission never ran (no MISSION tick)"
+    times = [t.time_usec for t in window.ticks]
+    flown_s = (max(times) - min(times)) * 1e-6 + period_s
+    if flown_s < duration_s - period_s - 1e-6:
+        return f"mode changed at {flown_s:.1f} s of {duration_s:.1f} s (mission not finished)"
+    return None
 
 
 def flight_samples(
@@ -154,7 +227,8 @@ class FlightSamples:
     rotor_speed: list = field(default_factory=list)  # (8,) rad/s
     solve_time_s: list = field(default_factory=list)  # MPC solve time, NaN when not run
     latency_s: list = field(default_factory=list)  # state receipt -> command publish, wall
-    missed_deadlines: int = 0
+    missed_deadlines: int = 0  # during the flight (the fc's counter is cumulative)
+    _missed_at_start: int | None = None
 
     def add(
         self, t_s, payload_pos, ref_pos, quad_pos, rotor_speed, solve_time_s, latency_s, missed
@@ -166,7 +240,9 @@ class FlightSamples:
         self.rotor_speed.append(np.asarray(rotor_speed, float))
         self.solve_time_s.append(float(solve_time_s))
         self.latency_s.append(float(latency_s))
-        self.missed_deadlines = int(missed)
+        if self._missed_at_start is None:
+            self._missed_at_start = int(missed)
+        self.missed_deadlines = max(0, int(missed) - self._missed_at_start)
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -184,23 +260,72 @@ def _band_violation(values: np.ndarray, lo: float, hi: float) -> float:
     return float(max(0.0, np.max(lo - values), np.max(values - hi)))
 
 
-def summarize(samples: FlightSamples, bounds: StateBounds, duration_s: float) -> dict:
-    """Metrics of one flight (keys of ``fly --json`` that come from the samples)."""
+def _tracking(t_s, pos, ref, alpha_deg, beta_deg, bounds: StateBounds, duration_s: float) -> dict:
+    """RMSEs, last-10-s mean offset and bound violations of payload ``pos`` (K, 3) against
+    ``ref`` (K, 3) at times ``t_s`` (K,) since the start; cable angles (K, 2) deg."""
+    ref_clipped = ref.copy()
+    ref_clipped[:, 0] = np.maximum(ref_clipped[:, 0], bounds.payload_x_min_m)
+    err = pos - ref_clipped
+    last10 = t_s >= duration_s - 10.0
+    n = len(t_s)
+    beta_violation = max(
+        _band_violation(beta_deg[:, 0], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
+        _band_violation(-beta_deg[:, 1], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
+    )
+    return {
+        "rmse_m": _rmse(pos - ref),
+        "rmse_clipped_m": _rmse(err),
+        "rmse_clipped_last10_m": _rmse(err[last10]),
+        "mean_offset_last10_m": float(np.linalg.norm(err[last10].mean(axis=0)))
+        if last10.any()
+        else None,
+        "max_violation": {
+            "x_m": float(max(0.0, np.max(bounds.payload_x_min_m - pos[:, 0]))) if n else 0.0,
+            "alpha_deg": _band_violation(alpha_deg, bounds.alpha_min_deg, bounds.alpha_max_deg),
+            "beta_deg": beta_violation,
+        },
+    }
+
+
+def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -> np.ndarray:
+    """The reference (K, 3) at ``t_s`` from the ticks' references: a cubic spline (linear with
+    fewer than 4 ticks), held at the ends."""
+    if len(tick_t_s) >= 4:
+        return CubicSpline(tick_t_s, tick_ref, axis=0)(np.clip(t_s, tick_t_s[0], tick_t_s[-1]))
+    return np.stack([np.interp(t_s, tick_t_s, tick_ref[:, i]) for i in range(3)], axis=1)
+
+
+def summarize(
+    samples: FlightSamples,
+    bounds: StateBounds,
+    duration_s: float,
+    truth=None,
+    start_us: int | None = None,
+) -> dict:
+    """Metrics of one flight (keys of ``fly --json`` that come from the samples).
+
+    ``truth`` (time_us (K,), payload_pos (K, 3), cable_angles (K, 4) rad), with the flight's
+    ``start_us``: tracking metrics on those samples; without (or empty): on the ticks.
+    """
     n = len(samples)
     t = np.asarray(samples.t_s, float)
     pos = np.asarray(samples.payload_pos, float).reshape(n, 3)
     ref = np.asarray(samples.ref_pos, float).reshape(n, 3)
     quads = np.asarray(samples.quad_pos, float).reshape(n, 2, 3)
     rotors = np.asarray(samples.rotor_speed, float).reshape(n, 8)
-    ref_clipped = ref.copy()
-    ref_clipped[:, 0] = np.maximum(ref_clipped[:, 0], bounds.payload_x_min_m)
-    last10 = t >= duration_s - 10.0
     alpha, beta = cable_angles(quads, pos) if n else (np.zeros((0, 2)), np.zeros((0, 2)))
-    alpha_deg, beta_deg = np.degrees(alpha), np.degrees(beta)
-    beta_violation = max(
-        _band_violation(beta_deg[:, 0], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
-        _band_violation(-beta_deg[:, 1], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
-    )
+    ticks = _tracking(t, pos, ref, np.degrees(alpha), np.degrees(beta), bounds, duration_s)
+    source = "ticks"
+    tracking = ticks
+    if truth is not None and len(truth[0]) and n:
+        time_us, truth_pos, angles = truth
+        t_truth = (time_us - start_us) * 1e-6
+        ang = np.degrees(angles)
+        tracking = _tracking(
+            t_truth, truth_pos, _reference_at(t_truth, t, ref), ang[:, [0, 2]], ang[:, [1, 3]],
+            bounds, duration_s,
+        )  # fmt: skip
+        source = "truth"
     solve = np.asarray(samples.solve_time_s, float)
     solve = solve[np.isfinite(solve) & (solve > 0)] * 1e3
     steps = np.abs(np.diff(rotors, axis=0)) if n > 1 else np.zeros((0, 8))
@@ -210,15 +335,14 @@ def summarize(samples: FlightSamples, bounds: StateBounds, duration_s: float) ->
     def pct(q, values=solve):
         return float(np.percentile(values, q)) if values.size else None
 
+    truth_n = len(truth[0]) if source == "truth" else 0
+    truth_span = (truth[0][-1] - truth[0][0]) * 1e-6 if truth_n > 1 else 0.0
     return {
-        "rmse_m": _rmse(pos - ref),
-        "rmse_clipped_m": _rmse(pos - ref_clipped),
-        "rmse_clipped_last10_m": _rmse((pos - ref_clipped)[last10]),
-        "max_violation": {
-            "x_m": float(max(0.0, np.max(bounds.payload_x_min_m - pos[:, 0]))) if n else 0.0,
-            "alpha_deg": _band_violation(alpha_deg, bounds.alpha_min_deg, bounds.alpha_max_deg),
-            "beta_deg": beta_violation,
-        },
+        **tracking,
+        "metrics_source": source,
+        "truth_samples": truth_n,
+        "truth_rate_hz": (truth_n - 1) / truth_span if truth_span > 0 else None,
+        "rmse_clipped_last10_ticks_m": ticks["rmse_clipped_last10_m"],
         "rotor_min_rad_s": float(rotors.min()) if n else None,
         "rotor_max_rad_s": float(rotors.max()) if n else None,
         "rotor_step_max_rad_s": float(steps.max()) if steps.size else 0.0,
