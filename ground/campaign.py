@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import sys
 import time
 import uuid
@@ -25,6 +24,7 @@ from concurrent.futures import as_completed as local_as_completed
 from pathlib import Path
 
 from common.config import default_config_dir
+from ground.campaign_cli import DEFAULT_OUT_ROOT, add_arguments, usable_cores
 from ground.campaign_config import case_config_texts, config_texts
 from ground.campaign_report import success, write_report
 from ground.campaign_results import ResultsTable
@@ -32,7 +32,6 @@ from ground.campaign_run import CaseTask, fly_args, rerun_task, run_case
 from ground.campaign_spec import Campaign, CampaignError, load_campaign
 
 EXIT_OK, EXIT_CASE_ERRORS, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
-DEFAULT_OUT_ROOT = "campaign_results"
 DETERMINISTIC_COLUMNS = (  # what a lockstep re-flight must reproduce exactly
     "result",
     "reason",
@@ -47,38 +46,6 @@ DETERMINISTIC_COLUMNS = (  # what a lockstep re-flight must reproduce exactly
     "ticks",
     "sim_s",
 )
-
-
-def usable_cores() -> int:
-    """Cores this process may run on (each lockstep stack keeps about one busy)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
-def add_arguments(p) -> None:
-    """``campaign``'s arguments on an argparse (sub)parser."""
-    p.add_argument("file", nargs="?", help="campaign TOML file (see campaigns/)")
-    p.add_argument("--config", help="base config directory (default: the project's config/)")
-    p.add_argument("--out", help=f"results directory (default {DEFAULT_OUT_ROOT}/<name>)")
-    p.add_argument(
-        "--jobs",
-        type=int,
-        default=None,
-        help=f"stacks at once on this machine (default: usable cores, {usable_cores()} here)",
-    )
-    p.add_argument("--dry-run", action="store_true", help="list the cases and exit")
-    p.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786")
-    p.add_argument(
-        "--store",
-        help="with --scheduler: a path every worker shares; recordings and case logs go there "
-        "instead of coming back to the caller",
-    )
-    p.add_argument(
-        "--rerun", metavar="CASE_ID", help="re-fly one row of --out's table from the row"
-    )
-    p.add_argument("--no-report", action="store_true", help="write the table only")
 
 
 def run_campaign(args) -> int:

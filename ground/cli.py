@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from common.config import ConfigError
-from ground import launcher
+from ground import campaign_cli, launcher
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
     CONNECT_TIMEOUT_S,
@@ -679,6 +679,7 @@ def add_telemetry_commands(sub) -> None:
     c.add_argument("--out", default="comparison", help="output directory (default comparison/)")
     c.add_argument("--spiral-duration", type=float, default=30.0, help="s (default 30)")
     c.add_argument("--figure8-duration", type=float, default=30.0, help="s (default 30)")
+    campaign_cli.add_subcommand(sub, _telemetry("campaign", "run_campaign"))
 
 
 def _telemetry(module: str, name: str):
