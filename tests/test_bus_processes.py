@@ -18,7 +18,6 @@ from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
-from tests.sil import make_config_dir
 
 ROOT = Path(__file__).resolve().parent.parent
 N_FRAMES = 5000
@@ -54,6 +53,8 @@ def send(cfg_dir: str, listen: str, connect: str, n: int, drop_fraction: float, 
 
 def exchange(tmp_path, drop_fraction: float, seed: int = 1) -> tuple[list[int], list[int], int]:
     """Run a sender process; return (ticks received, seqs received, injected drops reported)."""
+    from tests.sil import make_config_dir  # not at import: this file is also the sender script
+
     own, peer = free_local_endpoint(), free_local_endpoint()
     cfg_dir = make_config_dir(tmp_path)  # its own key ring: signed frames when security is on
     cfg = load_bus_config(cfg_dir, env={}).with_endpoints(listen=(own,), connect=(peer,))
