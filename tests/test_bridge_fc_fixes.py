@@ -149,10 +149,10 @@ def test_the_fc_process_answers_command_int_and_the_mission_list_and_limits_refu
         bus.publish(_int(mav.MAV_CMD_DO_SET_MODE, 1, 4, 3))  # HOLD, disarmed: accepted
         bus.publish(mav.MAVLink_mission_request_list_message(1, 1, 0))
         assert wait(lambda: len(of("COMMAND_ACK")) >= 31 and of("MISSION_COUNT"), 10.0), fc.log()
-        acks = of("COMMAND_ACK")
-        assert [a.result for a in acks[:30]] == [mav.MAV_RESULT_DENIED] * 30
-        assert acks[30].result == mav.MAV_RESULT_ACCEPTED  # the COMMAND_INT is answered
-        assert (acks[30].target_system, acks[30].target_component) == tuple(keys.GROUND_STATION)
+        acks = of("COMMAND_ACK")  # COMMAND_INT may overtake (order holds per key only)
+        results = sorted(a.result for a in acks)
+        assert results == [mav.MAV_RESULT_ACCEPTED] + [mav.MAV_RESULT_DENIED] * 30
+        assert {(a.target_system, a.target_component) for a in acks} == {tuple(keys.GROUND_STATION)}
         assert of("MISSION_COUNT")[0].count == 0
         time.sleep(0.3)
         refusals = [t for t in of("STATUSTEXT") if "mode 9" in t.text]
