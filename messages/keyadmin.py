@@ -1,6 +1,7 @@
 """Key ring administration behind ``tandem-gcs keys`` (list, create, rotate).
 
-``python -m messages.keyadmin [--config DIR] {list,create,rotate NAME...}``. Names are node
+``tandem-gcs keys {list,create,rotate NAME...} [--config DIR]`` (also
+``python -m messages.keyadmin ...``). Names are node
 names (``sim``, ``fc``, ``gcs``, ``recorder``, ``bridge``) or ``SYSID/COMPID``. Rotation makes
 a new signing key and, with Zenoh TLS on, a new certificate; processes holding the old ones
 must restart. Exit status 0, or 2 with a message on stderr for bad names or a bad ring.
@@ -49,15 +50,21 @@ def list_lines(config_dir) -> list[str]:
     return lines
 
 
-def main(argv=None, config_dir=None) -> int:
-    p = argparse.ArgumentParser(prog="tandem-gcs keys", description=__doc__.splitlines()[0])
-    p.add_argument("--config", default=config_dir, help="config directory")
-    sub = p.add_subparsers(dest="action", required=True)
-    sub.add_parser("list", help="list the keys of the ring")
-    sub.add_parser("create", help="create the ring and every missing key / certificate")
-    rot = sub.add_parser("rotate", help="replace the keys of the named identities")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``keys`` arguments (``list``, ``create``, ``rotate NAME...``, each with --config)."""
+    config = argparse.ArgumentParser(add_help=False)
+    config.add_argument("--config", help="config directory (default: the project's config/)")
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    sub.add_parser("list", parents=[config], help="list the keys of the ring")
+    sub.add_parser(
+        "create", parents=[config], help="create the ring and every missing key / certificate"
+    )
+    rot = sub.add_parser("rotate", parents=[config], help="replace the named identities' keys")
     rot.add_argument("names", nargs="+", help="sim, fc, gcs, recorder, bridge or SYSID/COMPID")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Carry out parsed ``keys`` arguments; 0, or 2 with a message on stderr."""
     try:
         if args.action == "create":
             ring, created = ensure_local_keyring(args.config)
@@ -82,6 +89,12 @@ def main(argv=None, config_dir=None) -> int:
         print(f"tandem-gcs keys: error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="tandem-gcs keys", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

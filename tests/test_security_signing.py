@@ -201,13 +201,13 @@ def test_keys_command_creates_lists_and_rotates(tmp_path, capsys):
     cfg = make_config_dir(tmp_path, **SECURE)
     ring = cfg / "keys"
     before = read_key(key_path(ring, keys.FLIGHT_CONTROLLER))
-    assert keyadmin.main(["--config", str(cfg), "rotate", "fc", "66/1"]) == 2
+    assert keyadmin.main(["rotate", "fc", "66/1", "--config", str(cfg)]) == 2
     assert "66/1" in capsys.readouterr().err
     assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) == before  # nothing rotated
-    assert keyadmin.main(["--config", str(cfg), "rotate", "fc"]) == 0
+    assert keyadmin.main(["rotate", "fc", "--config", str(cfg)]) == 0
     assert read_key(key_path(ring, keys.FLIGHT_CONTROLLER)) != before
     capsys.readouterr()
-    assert keyadmin.main(["--config", str(cfg), "list"]) == 0
+    assert keyadmin.main(["list", "--config", str(cfg)]) == 0
     out = capsys.readouterr().out
     assert out.count(" tls\n") == 5 and "  1/1   fc " in out
 
