@@ -37,7 +37,7 @@ from ground.flight import (
 from ground.link import GroundLink
 from ground.summary import clean_summary
 from ground.trajectories import Figure8, Line, Spiral
-from messages import keys
+from messages import keyadmin, keys
 from messages.config import ensure_local_keyring
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
@@ -680,6 +680,15 @@ def add_telemetry_commands(sub) -> None:
     c.add_argument("--spiral-duration", type=float, default=30.0, help="s (default 30)")
     c.add_argument("--figure8-duration", type=float, default=30.0, help="s (default 30)")
     campaign_cli.add_subcommand(sub, _telemetry("campaign", "run_campaign"))
+    k = sub.add_parser(
+        "keys",
+        help="list, create or rotate the bus key ring",
+        description="The bus key ring: list, create (also done by up/demo), rotate.",
+        epilog="examples:\n  tandem-gcs keys list\n  tandem-gcs keys rotate gcs\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    keyadmin.add_arguments(k)
+    k.set_defaults(func=keyadmin.run)
 
 
 def _telemetry(module: str, name: str):
