@@ -97,9 +97,10 @@ def test_the_mpc_law_builds_its_own_horizon_on_its_own_grid():
         return np.array([np.cos(t), np.sin(t), 0.1 * t]), np.array([-np.sin(t), np.cos(t), 0.1])
 
     x = DM.trim.x + RNG.normal(scale=1e-3, size=26)
-    got = law.control(x, reference, 3.0, DM.trim.u)
+    got = build_laws(DM, CFG, VEHICLE)["mpc"].control(x, reference, 3.0, DM.trim.u)
     x_ref = reference_horizon(reference, 3.0, CFG.horizon, TIMING.control_period_s, DM.trim.x)
-    want = law.mpc.solve(x, x_ref, DM.trim.u)
+    # a fresh law each (an offset-free law's observer remembers its calls)
+    want = build_laws(DM, CFG, VEHICLE)["mpc"].mpc.solve(x, x_ref, DM.trim.u)
     np.testing.assert_allclose(got.u, want.u, rtol=0, atol=1e-9)
     assert got.predicted_states.shape == (CFG.horizon + 1, 26)
     # row k of the reference is the trajectory k periods ahead
@@ -179,7 +180,7 @@ def command_long(command, *params, target=(1, 1)):
         (command_long(mav.MAV_CMD_DO_SET_MODE, 1, 7), Refusal(mav.MAV_RESULT_DENIED, "mode 7 cannot be selected")),
         (command_long(mav.MAV_CMD_TANDEM_SET_CONTROLLER, 99), Refusal(mav.MAV_RESULT_DENIED, "unknown controller 99.0")),
         (command_long(mav.MAV_CMD_DO_SET_MODE, 1, float("nan")), Refusal(mav.MAV_RESULT_DENIED, "command with non-finite parameters refused")),
-        (command_long(mav.MAV_CMD_NAV_LAND), Refusal(mav.MAV_RESULT_UNSUPPORTED)),
+        (command_long(mav.MAV_CMD_DO_SET_SERVO, 1, 1500), Refusal(mav.MAV_RESULT_UNSUPPORTED)),
         (command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(2, 1)), None),
         (command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(1, 0)), Arm()),
     ],
