@@ -13,11 +13,16 @@ tangential part of the relative velocity divided by the measured cable length.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from common.vehicle import load_vehicle
-from flight.model import QUAD_Q_OFFSET, X_PAYLOAD_POS, X_PAYLOAD_VEL, join_state, split_state
+from flight.model import QUAD_Q_OFFSET, X_INDEX, X_PAYLOAD_POS, X_PAYLOAD_VEL, split_state
 from messages.state import cable_angles, euler_zyx
+
+# state index of alpha_k, the first of quad k's ten entries (alpha, alpha rate, ..., psi rate)
+_QUAD_X = (X_INDEX["alpha1"], X_INDEX["alpha2"])
 
 
 def paper_state(
@@ -26,34 +31,53 @@ def paper_state(
     """The paper's state x (26,) from positions (m), velocities (m/s), quaternions, body rates (rad/s).
 
     Shapes: quad_pos, quad_vel, quad_body_rates (2, 3); quad_quat_wxyz (2, 4);
-    payload_pos, payload_vel (3,).
+    payload_pos, payload_vel (3,). The angles come from messages.state (one numpy call each for
+    both quads); the rates are scalar arithmetic on Python floats (for two quads, numpy's
+    per-call overhead would cost more than the arithmetic).
     """
     quad_pos = np.asarray(quad_pos, dtype=float).reshape(2, 3)
-    quad_vel = np.asarray(quad_vel, dtype=float).reshape(2, 3)
     quats = np.asarray(quad_quat_wxyz, dtype=float).reshape(2, 4)
-    rates = np.asarray(quad_body_rates, dtype=float).reshape(2, 3)
     p = np.asarray(payload_pos, dtype=float).reshape(3)
-    v = np.asarray(payload_vel, dtype=float).reshape(3)
-    q = np.zeros(13)
-    qd = np.zeros(13)
-    q[0:3], qd[0:3] = p, v
     alphas, betas = cable_angles(quad_pos, p)
-    eulers = euler_zyx(quats)
-    for k, o in enumerate(QUAD_Q_OFFSET):
-        d = quad_pos[k] - p
-        length = np.linalg.norm(d)
-        rho = d / length
-        alpha, beta = alphas[k], betas[k]
-        v_rel = quad_vel[k] - v
-        rho_dot = (v_rel - rho * (rho @ v_rel)) / length
-        r_a, r_b = _cable_partials(alpha, beta)
-        q[o], q[o + 1] = alpha, beta
-        qd[o] = (r_a @ rho_dot) / np.cos(beta) ** 2
-        qd[o + 1] = r_b @ rho_dot
+    eulers = euler_zyx(quats).tolist()
+    px, py, pz = p.tolist()
+    vx, vy, vz = np.asarray(payload_vel, dtype=float).reshape(3).tolist()
+    quad_vel = np.asarray(quad_vel, dtype=float).reshape(2, 3).tolist()
+    rates = np.asarray(quad_body_rates, dtype=float).reshape(2, 3).tolist()
+    quad_pos = quad_pos.tolist()
+    x = [0.0] * 26
+    x[X_INDEX["x_p"]], x[X_INDEX["y_p"]], x[X_INDEX["z_p"]] = px, py, pz
+    x[X_INDEX["x_p_dot"]], x[X_INDEX["y_p_dot"]], x[X_INDEX["z_p_dot"]] = vx, vy, vz
+    for k, i in enumerate(_QUAD_X):
+        (qx, qy, qz), (ux, uy, uz) = quad_pos[k], quad_vel[k]
+        dx, dy, dz = qx - px, qy - py, qz - pz
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        rx, ry, rz = dx / length, dy / length, dz / length
+        wx, wy, wz = ux - vx, uy - vy, uz - vz  # relative velocity
+        radial = rx * wx + ry * wy + rz * wz
+        # d rho / dt: the tangential part of the relative velocity over the cable length
+        tx, ty, tz = (
+            (wx - rx * radial) / length,
+            (wy - ry * radial) / length,
+            (wz - rz * radial) / length,
+        )
+        alpha, beta = float(alphas[k]), float(betas[k])
+        sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
         phi, theta, psi = eulers[k]
-        q[o + 2 : o + 5] = phi, theta, psi
-        qd[o + 2 : o + 5] = _euler_rates(phi, theta, rates[k])
-    return join_state(q, qd)
+        p_rate, q_rate, r_rate = rates[k]
+        sf, cf = math.sin(phi), math.cos(phi)
+        qs = q_rate * sf + r_rate * cf
+        # angles and rates in the paper's order: alpha, beta, phi, theta, psi, each + rate;
+        # alpha rate = (d rho/d alpha . rho_dot) / cos^2 beta, beta rate = d rho/d beta . rho_dot
+        # (see _cable_partials), Euler rates = W^-1 Omega (eq. 1, singular at theta = +-90 deg)
+        x[i : i + 10] = (
+            alpha, (sa * cb * ty + ca * cb * tz) / (cb * cb),
+            beta, -cb * tx + ca * sb * ty - sa * sb * tz,
+            phi, p_rate + qs * math.tan(theta),
+            theta, q_rate * cf - r_rate * sf,
+            psi, qs / math.cos(theta),
+        )  # fmt: skip
+    return np.array(x)
 
 
 def rigid_body_state(x, cable_length_m: float | None = None):
@@ -107,10 +131,3 @@ def _w_matrix(phi: float, theta: float) -> np.ndarray:
     """W (3, 3) of eq. (1)."""
     sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
     return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
-
-
-def _euler_rates(phi: float, theta: float, omega_body: np.ndarray) -> np.ndarray:
-    """d(phi, theta, psi)/dt = W^-1 Omega (closed form; singular at theta = +-90 deg)."""
-    p, q, r = omega_body
-    sf, cf, ct, tt = np.sin(phi), np.cos(phi), np.cos(theta), np.tan(theta)
-    return np.array([p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct])

@@ -9,12 +9,9 @@ import numpy as np
 from flight.model import X_PAYLOAD_POS, X_PAYLOAD_VEL
 
 #: ``reference(t_s) -> (position (3,) m, velocity (3,) m/s)`` of the payload, world frame z up,
-#: at absolute sim time ``t_s``
+#: at absolute sim time ``t_s``. A source with ``takes_arrays = True`` (flight.reference.Shifted)
+#: also takes times (K,) and returns (K, 3) arrays: the horizon is then one call.
 ReferenceSource = Callable[[float], tuple[np.ndarray, np.ndarray]]
-
-# TODO(robust): flight/offline.py still imports these names; use flight.model's instead.
-PAYLOAD_POSITION = X_PAYLOAD_POS
-Sample = ReferenceSource
 
 
 def reference_horizon(
@@ -25,6 +22,11 @@ def reference_horizon(
     Each row is ``trim_x`` with the payload position and velocity replaced by the reference's.
     """
     ref = np.tile(np.asarray(trim_x, float), (horizon + 1, 1))
+    if getattr(reference, "takes_arrays", False):
+        position, velocity = reference(t0_s + np.arange(horizon + 1) * dt_s)
+        ref[:, X_PAYLOAD_POS] = position
+        ref[:, X_PAYLOAD_VEL] = velocity
+        return ref
     for t in range(horizon + 1):
         position, velocity = reference(t0_s + t * dt_s)
         ref[t, X_PAYLOAD_POS] = position

@@ -75,3 +75,15 @@ def test_shifted_source_is_the_reference_on_its_own_clock():
         np.testing.assert_array_equal(pos[k], p)
         np.testing.assert_array_equal(vel[k], v)
         np.testing.assert_array_equal(source(t[k])[0], p)
+
+
+def test_the_horizon_in_one_call_equals_the_horizon_point_by_point():
+    from flight.horizon import reference_horizon
+
+    trim_x = RNG.normal(size=26)
+    for ref in references().values():
+        source = Shifted(ref, 2.5)
+        one_call = reference_horizon(source, 3.1, 10, 0.2, trim_x)
+        per_point = reference_horizon(lambda t, s=source: s(t), 3.1, 10, 0.2, trim_x)
+        np.testing.assert_array_equal(one_call, per_point)
+        np.testing.assert_array_equal(one_call[:, 6:], np.tile(trim_x[6:], (11, 1)))
