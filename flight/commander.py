@@ -53,8 +53,33 @@ class Commander:
         self.mission_pending = False  # MISSION selected while disarmed
         self.reference = None
         self.reference_start_s = 0.0
+        self.landing = False  # the GOTO is a landing: disarm at its end
+        self.park_requested = False  # a landing ended: the node asks the sim to park
 
     # ------------------------------------------------------------------ commands
+    def land(self, home_m, payload_position, t_s: float) -> Verdict:
+        """Fly the payload back to ``home_m`` (the sim's initial pose), then disarm."""
+        if not self.armed:
+            return Verdict(False, "LAND needs an armed vehicle", denied=True)
+        if home_m is None:
+            return Verdict(False, "LAND: the simulator's initial pose is not known", denied=True)
+        start = self._current_reference_position(payload_position, t_s)
+        self.mode = Mode.GOTO
+        self.reference = GotoReference(start, np.asarray(home_m, float), self.goto_speed_m_s)
+        self.reference_start_s = t_s
+        self.landing = True
+        return Verdict(True, f"LAND: back to the start pose in {self.reference.duration_s:.0f}s")
+
+    def reset(self) -> Verdict:
+        """Disarmed, no mission, no landing (the simulator parks on its own command)."""
+        self.armed = False
+        self.mode = Mode.STANDBY
+        self.mission = None
+        self.mission_pending = False
+        self.reference = None
+        self.landing = self.park_requested = False
+        return Verdict(True, "reset: disarmed, mission cleared")
+
     def arm(self, payload_position, t_s: float) -> Verdict:
         if self.armed:
             return ACCEPTED
@@ -101,6 +126,7 @@ class Commander:
         target = np.asarray(target_m, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             return Verdict(False, "GOTO target must be three finite numbers")
+        self.landing = False  # a new target ends a landing
         if self.mode == Mode.GOTO and np.allclose(
             self.reference.target_m, target, rtol=0.0, atol=SAME_TARGET_M
         ):
@@ -131,6 +157,10 @@ class Commander:
             if t_s - self.reference_start_s >= self.reference.duration_s:
                 finished = self.mode.name
                 end_point, _ = self.reference.sample(self.reference.duration_s)
+                if self.landing:
+                    self.landing, self.armed, self.park_requested = False, False, True
+                    self.mode, self.reference = Mode.STANDBY, None
+                    return "LAND complete: disarmed, the simulator parks"
                 self.mode = Mode.HOLD
                 self.reference = HoldReference(end_point)
                 self.reference_start_s = t_s
@@ -146,11 +176,13 @@ class Commander:
 
     # ------------------------------------------------------------------ helpers
     def _hold(self, payload_position, t_s: float) -> None:
+        self.landing = False
         self.mode = Mode.HOLD
         self.reference = HoldReference(payload_position)
         self.reference_start_s = t_s
 
     def _start_mission(self, t_s: float) -> None:
+        self.landing = False
         self.mode = Mode.MISSION
         self.mission_pending = False
         self.reference = self.mission

@@ -24,6 +24,8 @@ USED_PARAMS = {
     mav.MAV_CMD_DO_SET_MODE: (2,),  # param3 counts only with PX4's AUTO
     mav.MAV_CMD_MISSION_START: (),
     mav.MAV_CMD_TANDEM_SET_CONTROLLER: (1,),
+    mav.MAV_CMD_NAV_LAND: (),
+    mav.MAV_CMD_TANDEM_RESET: (),
 }
 """The parameters (1-based) each command reads; NaN or inf in any other is accepted."""
 
@@ -53,7 +55,17 @@ class SetController:
     name: str  # a key of messages.dialect.CONTROLLER_IDS
 
 
-Request = Arm | Disarm | Hold | StartMission | SetController
+@dataclass(frozen=True)
+class Land:
+    """Fly the payload back to the simulator's initial pose, then disarm (the sim parks)."""
+
+
+@dataclass(frozen=True)
+class Reset:
+    """Disarm at once and forget mission, landing and failsafes (the sim parks itself)."""
+
+
+Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset
 
 
 @dataclass(frozen=True)
@@ -100,6 +112,10 @@ def decode_command(cmd, sysid: int, compid: int, controllers) -> Request | Refus
         return Refusal(mav.MAV_RESULT_DENIED, f"mode {wanted} cannot be selected")
     if cmd.command == mav.MAV_CMD_MISSION_START:
         return StartMission()
+    if cmd.command == mav.MAV_CMD_NAV_LAND:
+        return Land()
+    if cmd.command == mav.MAV_CMD_TANDEM_RESET:
+        return Reset()
     if cmd.command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         name = CONTROLLER_NAMES.get(round(cmd.param1))
         if name is None or name not in controllers:
@@ -117,6 +133,7 @@ class VehicleContext:
     live_state: bool  # a simulator state was received and the flight has not diverged
     airborne: bool  # the simulator is running or paused (physics started)
     controller: str  # the active law
+    home_m: np.ndarray | None = None  # (3,) m, the payload at the sim's initial pose (WAITING)
 
 
 @dataclass(frozen=True)
@@ -162,6 +179,11 @@ def execute(request: Request, commander: Commander, ctx: VehicleContext) -> Outc
             motors_off = True
     elif isinstance(request, Hold):
         verdict = commander.hold(ctx.payload_pos, ctx.t_s)
+    elif isinstance(request, Land):
+        verdict = commander.land(ctx.home_m, ctx.payload_pos, ctx.t_s)
+    elif isinstance(request, Reset):
+        verdict = commander.reset()
+        motors_off = False
     else:
         verdict = commander.start_mission(ctx.t_s)
     return Outcome(ack_result(verdict), verdict.text, motors_off_output=motors_off)

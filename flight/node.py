@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.commander import SAME_TARGET, Commander
@@ -41,6 +42,7 @@ from messages import keys
 from messages.bus import Bus
 from messages.dialect import CONTROLLER_IDS, PRED_POINTS
 from messages.dialect import mavlink as mav
+from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.frames import ned_to_zup
 from messages.state import SimStateArrays, decode_sim_state
 from messages.statustext import statustext_messages
@@ -135,6 +137,8 @@ class FlightNode:
         self.last_tick_time_usec = None
         self.answered_time_usec = None  # state time of the last actuator command sent
         self.last_gcs_heartbeat = None
+        self.home_m = None  # (3,) m: the payload at the sim's initial pose (WAITING), LAND's goal
+        self._last_drops = 0.0
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
@@ -171,6 +175,8 @@ class FlightNode:
     # ---------------------------------------------------------------- main loop
     def run(self) -> None:
         realtime = self.timing.mode == "realtime"
+        if realtime:
+            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {request_realtime()}")
         period = self.timing.control_period_s
         next_tick = time.monotonic() + period
         while not self._stop.is_set():
@@ -226,6 +232,10 @@ class FlightNode:
             self.bus.publish(reply)
             if reply.get_type() == "MISSION_ACK":
                 self.statustext(mav.MAV_SEVERITY_WARNING, "fc: mission upload timed out")
+        if now - self._last_drops >= DROPS_PERIOD_S:
+            self._last_drops = now
+            for msg in drops_messages(self.bus.drops):
+                self.bus.publish(msg)
         if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
             self._last_heartbeat = now
             self._publish_heartbeat()
@@ -273,6 +283,11 @@ class FlightNode:
             self.schedule.clear()
             self.u_applied = None
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
+        if s.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
+            self.home_m = np.array(s.payload_pos, float)
+            if last_us is not None and state_us < last_us:  # the sim parked: answer afresh
+                self.answered_time_usec = self.last_tick_time_usec = None
+                self.schedule.clear()
         self.schedule.observe_state(state_us, last_us)
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
@@ -327,6 +342,13 @@ class FlightNode:
         change = self.commander.on_tick(payload, t_s)
         if change:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change}")
+        if self.commander.park_requested:  # a landing ended: the simulator parks the vehicle
+            self.commander.park_requested = False
+            self.bus.publish(
+                mav.MAVLink_command_long_message(
+                    *keys.SIMULATOR, mav.MAV_CMD_TANDEM_RESET, 0, 0, 0, 0, 0, 0, 0, 0
+                )
+            )
         result = None
         ref_now = payload
         finite = bool(np.all(np.isfinite(x)))
@@ -459,12 +481,18 @@ class FlightNode:
             and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
             airborne=self.sim_status in AIRBORNE,
             controller=self.controller,
+            home_m=self.home_m,
         )
         outcome = execute(request, self.commander, context)
         if outcome.controller is not None:
             self.controller = outcome.controller
         if outcome.motors_off_output is not None:
             self.motors_off_output = outcome.motors_off_output
+        if cmd.command == mav.MAV_CMD_TANDEM_RESET and outcome.result == mav.MAV_RESULT_ACCEPTED:
+            self.failsafes = Failsafes()  # a fresh start: no failsafe, no schedule
+            self.schedule.clear()
+            self.u_applied = None
+            self.answered_time_usec = self.last_tick_time_usec = None
         self._ack(cmd, outcome.result, outcome.text)
         if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):
             armed = "armed" if self.commander.armed else "disarmed"

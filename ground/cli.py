@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import queue
 import signal
 import sys
 import threading
@@ -18,7 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from common.config import ConfigError
+from common.reach import load_reach
 from ground import campaign_cli, launcher
+from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
     CONNECT_TIMEOUT_S,
@@ -194,10 +197,52 @@ def cmd_hold(args) -> int:
         )
 
 
+def cmd_land(args) -> int:
+    """LAND: the fc flies the payload back to the sim's initial pose and disarms; the sim parks
+    the vehicle there (WAITING). Exit 0 once parked, 1 when refused, 3 when it does not end."""
+    with session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        if _command(s.link, mav.MAV_CMD_NAV_LAND):
+            return EXIT_REFUSED
+        deadline = time.monotonic() + args.land_timeout
+        while time.monotonic() < deadline:
+            st = s.link.latest_state
+            hb = s.link.fc_heartbeat()
+            disarmed = hb is not None and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+            if st is not None and st.sim_status == mav.TANDEM_SIM_STATUS_WAITING and disarmed:
+                eprint("landed: the simulator parked the vehicle at its initial pose (WAITING)")
+                return EXIT_OK
+            time.sleep(0.2)
+        raise NoLink(f"the landing did not end within {args.land_timeout:.0f} s")
+
+
+def cmd_reset(args) -> int:
+    """RESET to the simulator (it parks at once, diverged or not) and to the fc (it disarms
+    and forgets mission and failsafes); exit 0 when both accepted."""
+    with session(args, on_text=_print_text) as s:
+        s.require_fc(args.timeout)
+        acks: queue.Queue = queue.Queue()
+        s.bus.subscribe(["COMMAND_ACK"], lambda m, k: acks.put(m), sender=keys.SIMULATOR)
+        reset = mav.MAV_CMD_TANDEM_RESET
+        s.bus.publish(
+            mav.MAVLink_command_long_message(*keys.SIMULATOR, reset, 0, 0, 0, 0, 0, 0, 0, 0)
+        )
+        try:
+            sim_ack = acks.get(timeout=args.timeout)
+        except queue.Empty:
+            raise NoLink("tandem-sim did not answer the reset") from None
+        if sim_ack.result != mav.MAV_RESULT_ACCEPTED:
+            eprint(f"refused by tandem-sim: {sim_ack.result}")
+            return EXIT_REFUSED
+        return _command(s.link, reset)
+
+
 def cmd_goto(args) -> int:
     target = np.array([args.x, args.y, args.z], dtype=float)
-    if not np.all(np.isfinite(target)):
-        raise UsageError("goto: X Y Z must be finite numbers")
+    try:
+        check_target(target, load_reach(args.config)[1])
+    except CheckError as exc:
+        raise UsageError(f"goto: {exc}") from None
     with session(args, on_text=_print_text) as s:
         s.require_fc(args.timeout)
         hb = s.link.fc_heartbeat()
@@ -506,6 +551,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--force", action="store_true", help="disarm even in flight (motors off)")
     add("hold", cmd_hold, "hold the payload where it is", "  tandem-gcs hold\n")
+    ld = add(
+        "land",
+        cmd_land,
+        "fly the payload back to the start pose and disarm; the simulator parks it (WAITING)",
+        "  tandem-gcs land\n",
+    )
+    ld.add_argument(
+        "--land-timeout", type=float, default=120.0, help="give up after this many s (default 120)"
+    )
+    add(
+        "reset",
+        cmd_reset,
+        "park the vehicle at the start pose at once (also after a divergence), disarmed",
+        "  tandem-gcs reset\n",
+    )
     g = add(
         "goto",
         cmd_goto,

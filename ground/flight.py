@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from common.bounds import load_bounds
+from common.reach import load_reach
 from common.timing import load_timing
 from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
+from ground.checks import CheckError, mission_waypoints
 from ground.limits import load_limits
 from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
 from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, TruthTrack, flight_summary
@@ -192,7 +194,12 @@ def fly(
             f"the trajectory lasts {traj.duration_s:.3g} s: missions last >= {min_mission_s} s "
             "(two control periods)"
         )
-    _upload(link, traj, progress)
+    limits, fence = load_reach(session.config_dir)
+    try:  # the wire's limits and the vehicle's reach, before anything is sent
+        times, pos, vel = mission_waypoints(traj, WAYPOINT_SPACING_S, limits, fence, start)
+    except CheckError as exc:
+        raise UsageError(str(exc)) from None
+    _upload(link, times, pos, vel, traj.duration_s, progress)
 
     states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
     truth = TruthTrack()  # the simulator's truth samples (>= 50 Hz), for the metrics
@@ -284,13 +291,9 @@ def _follow(link: GroundLink, done: threading.Event, window: FlightWindow, limit
             raise NoLink(f"flight did not finish within {limit_s:.0f} s of wall time")
 
 
-def _upload(link: GroundLink, traj, progress) -> None:
-    times = np.arange(0.0, traj.duration_s + 1e-9, WAYPOINT_SPACING_S)
-    if times[-1] < traj.duration_s - 1e-9:
-        times = np.append(times, traj.duration_s)
-    pos, vel = traj.sample(times)
+def _upload(link: GroundLink, times, pos, vel, duration_s: float, progress) -> None:
     items = encode_waypoints(times, pos, vel, *keys.FLIGHT_CONTROLLER)
-    progress(f"uploading {len(items)} waypoints ({traj.duration_s:.1f} s)")
+    progress(f"uploading {len(items)} waypoints ({duration_s:.1f} s)")
     try:
         result = link.upload_mission(items)
     except LinkError as exc:

@@ -187,6 +187,12 @@ class NodeConfig:
         units="Hz", ge=50, doc="truth samples for metrics (TANDEM_TRUTH_SAMPLES), both clocks"
     )
     heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="HEARTBEAT rate")
+    esc_timeout_s: float = param(
+        units="s", gt=0, doc="real time: no rotor command this long stops the rotors (ESCs)"
+    )
+    idle_speed_factor: float = param(
+        ge=0, doc="lockstep pace while no mission runs (1 = wall clock, 0 = as fast as possible)"
+    )
 
 
 @dataclass(frozen=True)

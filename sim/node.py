@@ -25,11 +25,13 @@ import time
 
 import numpy as np
 
+from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
+from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
 from sim.commands import accept_command
@@ -87,10 +89,53 @@ class SimNode:
         self._last_heartbeat = 0.0
         self._statustext_id = 0
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
+        self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
+        self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
+        self._last_drops = 0.0
+        bus.subscribe(["COMMAND_LONG"], self._on_reset_command)
+        bus.subscribe(["TANDEM_CONTROLLER_STATUS"], self._on_fc_status, keys.FLIGHT_CONTROLLER)
 
     # ------------------------------------------------------------------ inbound
     def _on_command(self, msg, key) -> None:
         self._commands.put(msg)
+
+    def _on_fc_status(self, msg, key) -> None:
+        self._mission = msg.mode == mav.TANDEM_MODE_MISSION
+
+    def _on_reset_command(self, msg, key) -> None:
+        """MAV_CMD_TANDEM_RESET addressed to the simulator: park (in the loop), then ack."""
+        me = keys.SIMULATOR
+        if msg.command != mav.MAV_CMD_TANDEM_RESET or (
+            msg.target_system,
+            msg.target_component,
+        ) != (me.sysid, me.compid):
+            return
+        self._reset_from = (msg.get_srcSystem(), msg.get_srcComponent())
+        self._reset.set()
+
+    def _park_if_asked(self) -> bool:
+        """Back to the initial pose at rest, WAITING (as before the first arm), diverged or
+        not; True when it parked."""
+        if not self._reset.is_set():
+            return False
+        self._reset.clear()
+        self.plant.reset()
+        self.status = mav.TANDEM_SIM_STATUS_WAITING
+        self.tick = 0
+        while not self._commands.empty():
+            self._commands.get_nowait()
+        sysid, compid = self._reset_from
+        self.bus.publish(
+            mav.MAVLink_command_ack_message(
+                command=mav.MAV_CMD_TANDEM_RESET,
+                result=mav.MAV_RESULT_ACCEPTED,
+                target_system=sysid,
+                target_component=compid,
+            )
+        )
+        self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: reset: parked at the initial pose (WAITING)")
+        self.publish_state()
+        return True
 
     def _accepted(self, msg) -> np.ndarray | None:
         """Rotor speeds (8,) rad/s a command asks for, or None when it is to be ignored:
@@ -120,6 +165,10 @@ class SimNode:
 
     def _heartbeat_due(self) -> None:
         now = time.monotonic()
+        if now - self._last_drops >= DROPS_PERIOD_S:
+            self._last_drops = now
+            for msg in drops_messages(self.bus.drops):
+                self.bus.publish(msg)
         if now - self._last_heartbeat < 1.0 / self.node_cfg.heartbeat_rate_hz:
             return
         self._last_heartbeat = now
@@ -166,12 +215,18 @@ class SimNode:
     def _run_lockstep(self) -> None:
         period = self.timing.control_period_s
         timeout = self.node_cfg.command_timeout_s
-        pacer = LockstepPacer(self.timing.speed_factor)
+        pacers = {  # mission pace (timing.toml) / idle pace when no mission runs (sim.toml)
+            True: LockstepPacer(self.timing.speed_factor),
+            False: LockstepPacer(self.node_cfg.idle_speed_factor),
+        }
         self.publish_state()
         waited_since = time.monotonic()
         last_publish = waited_since
         while not self._stop.is_set():
             self._heartbeat_due()
+            if self._park_if_asked():
+                waited_since = last_publish = time.monotonic()
+                continue
             try:
                 cmd = self._commands.get(timeout=0.05)
             except queue.Empty:
@@ -194,12 +249,18 @@ class SimNode:
                 continue
             if self.status == mav.TANDEM_SIM_STATUS_PAUSED:
                 self.statustext(mav.MAV_SEVERITY_NOTICE, f"sim: commands back at tick {self.tick}")
-                pacer.reanchor()  # pace from here: no catching up for the pause
+                pacers[True].reanchor()  # pace from here: no catching up for the pause
+                pacers[False].reanchor()
             self.status = mav.TANDEM_SIM_STATUS_RUNNING
+            mission = self._mission
+            pacer = pacers[mission]
+            if pacer is not pacers[not mission]:
+                pacers[not mission].reanchor()  # the other pace restarts from now when used
             pacer.step_started(time.monotonic(), self.plant.state().time_s)
             self._integrate(omega, period)
             self.tick += 1
-            if self.timing.speed_factor > 0:
+            factor = self.timing.speed_factor if mission else self.node_cfg.idle_speed_factor
+            if factor > 0:
                 delay = pacer.delay_s(time.monotonic(), self.plant.state().time_s)
                 if delay > 0:
                     self._stop.wait(delay)
@@ -207,12 +268,15 @@ class SimNode:
             waited_since = last_publish = time.monotonic()
 
     def _run_realtime(self) -> None:
+        self.statustext(mav.MAV_SEVERITY_INFO, f"sim: {request_realtime()}")
+        self._run_realtime_loop()
+
+    def _run_realtime_loop(self) -> None:
         """Wall-clock pacing in slices of REALTIME_SLICE_S. A command takes effect at its
         ``time_usec`` (sim time; held until then), or at once if that time has passed (counted
         as late); the first armed command starts the physics at once. The state goes out
         every ``1 / state_rate_hz``."""
         slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
-        timeout = self.node_cfg.command_timeout_s
         next_wall = time.monotonic()
         last_command_wall = None
         warned = False
@@ -220,6 +284,8 @@ class SimNode:
         pending = PendingCommands()
         while not self._stop.is_set():
             self._heartbeat_due()
+            if self._park_if_asked():
+                pending, last_command_wall, warned = PendingCommands(), None, False
             now_us = round(self.plant.state().time_s * 1e6)
             while True:
                 try:
@@ -248,11 +314,15 @@ class SimNode:
                 self.status = mav.TANDEM_SIM_STATUS_RUNNING
             self.late_commands = pending.late
             if self.status == mav.TANDEM_SIM_STATUS_RUNNING:
-                quiet = last_command_wall and time.monotonic() - last_command_wall > timeout
-                if quiet and not warned:
+                quiet = last_command_wall and (
+                    time.monotonic() - last_command_wall > self.node_cfg.esc_timeout_s
+                )
+                if quiet and not warned:  # as real ESCs: a lost command stream stops them
+                    self.plant.set_rotor_speeds(np.zeros(len(self.plant.state().rotor_speed)))
                     self.statustext(
-                        mav.MAV_SEVERITY_ERROR,
-                        f"sim: no command for {timeout:.1f}s: holding last rotor speeds",
+                        mav.MAV_SEVERITY_CRITICAL,
+                        f"sim: ESC timeout: no rotor command for {self.node_cfg.esc_timeout_s:.1f}"
+                        "s (flight controller lost): rotors stopped",
                     )
                     warned = True
                 self._integrate(None, REALTIME_SLICE_S)
