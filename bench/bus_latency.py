@@ -126,6 +126,51 @@ def run_mode(cfg_dir: Path, n: int, burst: int, express: bool) -> dict:
     }
 
 
+def cpu_cost_us(repeats: int = 20000) -> dict[str, float]:
+    """CPU per TANDEM_SIM_STATE frame (process time, us): encode, sign, decode, verify.
+
+    Verify = signature + replay window + role table, as the bus does (messages.bus._Security).
+    Load-independent, unlike the latencies: it is the security's own cost per frame."""
+    from messages.codec import Codec as _Codec
+    from messages.config import role_table
+    from messages.signing import (
+        ReplayWindows,
+        now_timestamp,
+        sign_frame,
+        signature_fields,
+        signature_matches,
+    )
+
+    codec, msg = _Codec(*keys.SIMULATOR), state(0, 1)
+    secret_key = bytes(range(32))
+    roles = role_table(load_bus_config(env={}, verify_keyring=False).security)
+    windows = ReplayWindows(None, 60.0)
+    frame = codec.encode(msg)
+    base = now_timestamp()
+    signed = [sign_frame(frame, secret_key, 0, base + i) for i in range(repeats)]
+
+    def clock(fn) -> float:
+        t0 = time.process_time()
+        for i in range(repeats):
+            fn(i)
+        return (time.process_time() - t0) / repeats * 1e6
+
+    def verify(i):
+        f = signed[i]
+        decoded = codec.decode(f)
+        assert signature_matches(f, secret_key)
+        link, ts = signature_fields(f)
+        assert windows.check((1, 25, link, decoded.get_msgId()), ts, f[-6:]) is None
+        assert roles.allowed(keys.SIMULATOR, decoded)
+
+    return {
+        "encode": clock(lambda i: codec.encode(msg)),
+        "sign": clock(lambda i: sign_frame(frame, secret_key, 0, i)),
+        "decode": clock(lambda i: codec.decode(frame)),
+        "decode + verify": clock(verify),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=2000, help="round trips")
@@ -138,6 +183,8 @@ def main() -> None:
     if unknown:
         parser.error(f"--modes: unknown {unknown} (known: {', '.join(MODES)})")
     express = not args.no_express
+    cost = cpu_cost_us()
+    print("CPU per frame (us): " + ", ".join(f"{k} {v:.1f}" for k, v in cost.items()))
     print(f"express={express}, {args.n} round trips, burst {args.burst} frames")
     for mode in modes:
         with tempfile.TemporaryDirectory() as tmp:
