@@ -7,7 +7,7 @@ tick, the pieces a lockstep fc tick runs, on that tick's data, each timed alone 
   decode     TANDEM_SIM_STATE frame bytes -> message -> SimStateArrays (messages.codec/state)
   estimator  rigid bodies -> the paper's 26-state (flight/estimator.py)
   reference  the MPC's reference over the horizon from an uploaded mission (flight/horizon.py
-             on flight/reference.MissionReference, as the commander hands it to the law)
+             on flight.reference.Shifted(MissionReference), as the commander hands it to the law)
   solve      MpcController.solve (the default solver, hot-started along the replay)
   encode     HIL_ACTUATOR_CONTROLS + TANDEM_CONTROLLER_STATUS messages -> frame bytes
 
@@ -37,7 +37,7 @@ from flight.linearize import discrete_model
 from flight.model import PaperModel
 from flight.mpc import MpcController
 from flight.offline import fly
-from flight.reference import MissionReference
+from flight.reference import MissionReference, Shifted
 from ground.trajectories import Spiral
 from messages import keys
 from messages.codec import Codec
@@ -104,12 +104,12 @@ def main() -> None:
     wp_t = np.arange(0.0, 30.0 + 1e-9, 0.5)
     wp_p, wp_v = traj.sample(wp_t)
     mission = MissionReference(wp_t, wp_p, wp_v)
-    reference = lambda t: mission.sample(t - 0.0)  # noqa: E731 (as flight/commander.py)
+    reference = Shifted(mission, 0.0)  # the commander's source (flight/commander.py)
 
     sim_codec, fc_codec = Codec(*keys.SIMULATOR), Codec(*keys.FLIGHT_CONTROLLER)
     mpc = MpcController(dm, cfg, lo, hi)
     rows = []
-    for k, (x, u_prev) in enumerate(zip(log.tick_states, log.inputs, strict=True)):
+    for k, x in enumerate(log.tick_states):
         u_prev = dm.trim.u if k == 0 else log.inputs[k - 1]
         t_s = k * dt_s
         qp, qv, qq, qr, pp, pv = rigid_body_state(x, vehicle.cable_length)

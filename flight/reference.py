@@ -38,9 +38,9 @@ class MissionReference:
         return float(self.times_s[-1] - self.times_s[0])
 
     def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(t_s, dtype=float) + self.times_s[0]
-        scalar = t.ndim == 0
-        t = t.reshape(-1)
+        if np.ndim(t_s) == 0:
+            return self._sample_one(float(t_s) + self.times_s[0])
+        t = np.asarray(t_s, dtype=float).reshape(-1) + self.times_s[0]
         pos = np.empty((t.size, 3))
         vel = np.empty((t.size, 3))
         last = (t >= self.times_s[-1]) | (len(self.times_s) == 1)  # hold the last point
@@ -60,7 +60,26 @@ class MissionReference:
             d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
             pos[inside] = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
             vel[inside] = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
-        return (pos[0], vel[0]) if scalar else (pos, vel)
+        return pos, vel
+
+    def _sample_one(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``sample`` at one time ``t`` on the waypoints' clock: the same arithmetic as the
+        array path (bit for bit), without its masks (a scalar call is ~5x cheaper)."""
+        if len(self.times_s) == 1 or t >= self.times_s[-1]:
+            return self.positions_m[-1].copy(), np.zeros(3)
+        if t <= self.times_s[0]:
+            return self.positions_m[0].copy(), self.velocities_m_s[0].copy()
+        i = int(np.searchsorted(self.times_s, t, side="right")) - 1
+        h = self.times_s[i + 1] - self.times_s[i]
+        s = (t - self.times_s[i]) / h
+        s2, s3 = s * s, s * s * s
+        p0, p1 = self.positions_m[i], self.positions_m[i + 1]
+        m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
+        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
+        return pos, vel
 
 
 class HoldReference:
