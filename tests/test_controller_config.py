@@ -170,3 +170,13 @@ def test_bad_preset_value_is_validated(tmp_path):
     directory = write(tmp_path, SOURCE + "\n[presets.short]\nhorizon = -1\n")
     with pytest.raises(ConfigError, match=r"controller\.toml: horizon: -1 ticks out of range"):
         load_controller_config(directory, preset="short")
+
+
+def test_controller_names_are_the_wire_names():
+    from typing import get_args, get_type_hints
+
+    from flight.config import ControllerSettings
+    from messages.dialect import CONTROLLER_IDS
+
+    names = get_args(get_type_hints(ControllerSettings)["controller"])
+    assert sorted(names) == sorted(CONTROLLER_IDS)
