@@ -30,16 +30,17 @@ class Mode(IntEnum):
 
 @dataclass(frozen=True)
 class Verdict:
-    """Outcome of a command: ``accepted`` or not, ``denied`` (refused in this state) vs invalid."""
+    """Outcome of a command: ``accepted`` or not, ``denied`` (refused in this state) vs invalid;
+    ``unchanged``: accepted, and nothing changed (a repeated go-to target)."""
 
     accepted: bool
     text: str
     denied: bool = False
+    unchanged: bool = False
 
 
 ACCEPTED = Verdict(True, "")
-SAME_TARGET = "same target"  # goto's verdict text for a repeated target (not restarted)
-SAME_TARGET_M = 1e-3  # m: targets closer than this are the same
+SAME_TARGET_M = 1e-3  # m: go-to targets closer than this are the same
 
 
 class Commander:
@@ -130,7 +131,7 @@ class Commander:
         if self.mode == Mode.GOTO and np.allclose(
             self.reference.target_m, target, rtol=0.0, atol=SAME_TARGET_M
         ):
-            return Verdict(True, SAME_TARGET)  # a repeated setpoint: the move goes on
+            return Verdict(True, "", unchanged=True)  # a repeated setpoint: the move goes on
         start = self._current_reference_position(payload_position, t_s)
         self.mode = Mode.GOTO
         self.reference = GotoReference(start, target, self.goto_speed_m_s)

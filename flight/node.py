@@ -19,7 +19,6 @@ overrides a vehicle it has not armed.
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
@@ -29,7 +28,7 @@ import numpy as np
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
-from flight.commander import SAME_TARGET, Commander
+from flight.commander import Commander
 from flight.commands import Refusal, VehicleContext, decode_command, execute
 from flight.estimator import paper_state
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
@@ -38,6 +37,7 @@ from flight.mission_server import MissionServer
 from flight.model import X_PAYLOAD_POS
 from flight.node_config import FlightNodeConfig
 from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
+from flight.textlimit import RateLimiter
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import CONTROLLER_IDS, PRED_POINTS
@@ -144,7 +144,7 @@ class FlightNode:
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
         self._text_id = 0
-        self._warned: dict[str, float] = {}  # refusal text -> when it was last sent
+        self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
         for name in INBOUND:
             bus.subscribe([name], self._enqueue)
 
@@ -460,11 +460,8 @@ class FlightNode:
         """A refusal's WARNING STATUSTEXT, each text at most once per REFUSAL_TEXT_INTERVAL_S
         (a client retrying or streaming a refused request must not flood the link); the
         COMMAND_ACKs still answer every request."""
-        now = time.monotonic()
-        if now - self._warned.get(text, -math.inf) < REFUSAL_TEXT_INTERVAL_S:
-            return
-        self._warned[text] = now
-        self.statustext(mav.MAV_SEVERITY_WARNING, text)
+        if self._warned.allow(text, time.monotonic()):
+            self.statustext(mav.MAV_SEVERITY_WARNING, text)
 
     def _on_command(self, cmd) -> None:
         request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
@@ -510,5 +507,5 @@ class FlightNode:
         verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())
         if not verdict.accepted:
             self.warn_limited(f"fc: {verdict.text}")
-        elif verdict.text != SAME_TARGET:
+        elif not verdict.unchanged:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: GOTO {np.round(target, 3).tolist()}")

@@ -9,10 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from flight.commander import SAME_TARGET, Commander, Mode
+from flight.commander import Commander, Mode
 from flight.commands import Arm, Disarm, Hold, Refusal, StartMission, decode_command
 from flight.mission_server import MissionServer
 from flight.reference import GotoReference, MissionReference
+from flight.textlimit import RateLimiter
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
@@ -83,11 +84,19 @@ def test_a_repeated_go_to_target_does_not_restart_the_move():
     ref, start = c.reference, c.reference_start_s
     for k in range(1, 20):  # a 20 Hz stream of the same target (float32 on the wire)
         verdict = c.goto(np.float32([0.3, 0.0, 0.0]), np.zeros(3), k * 0.05)
-        assert verdict.accepted and verdict.text == SAME_TARGET
+        assert verdict.accepted and verdict.unchanged
     assert c.reference is ref and c.reference_start_s == start
     assert c.reference_sample(0.0)(1.0)[0][0] > 0.02  # the move got somewhere
-    assert c.goto([0.3, 0.1, 0.0], np.zeros(3), 1.0).text != SAME_TARGET  # a new target
+    assert not c.goto([0.3, 0.1, 0.0], np.zeros(3), 1.0).unchanged  # a new target
     assert isinstance(c.reference, GotoReference) and c.reference_start_s == 1.0
+
+
+def test_rate_limiter_allows_each_text_once_per_interval():
+    limit = RateLimiter(2.0)
+    assert limit.allow("a", 10.0) and not limit.allow("a", 11.9) and limit.allow("b", 11.9)
+    assert limit.allow("a", 12.0) and not limit.allow("a", 13.0)
+    with pytest.raises(ValueError):
+        RateLimiter(0.0)
 
 
 def test_the_stored_mission_can_be_downloaded():

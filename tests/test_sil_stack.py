@@ -180,8 +180,8 @@ def test_bad_csv_exits_2_naming_the_line_before_connecting(tmp_path):
 def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
     sim, fc = start_nodes(cfg, tmp_path)
     try:
-        hold = gcs(cfg, "hold")
-        assert hold.returncode == 1 and "refused: DENIED" in hold.stderr
+        hold = gcs(cfg, "hold")  # as PX4: HOLD while disarmed is accepted (clears a pending mission)
+        assert hold.returncode == 0, hold.stderr
         goto = gcs(cfg, "goto", "0", "0", "1")
         assert goto.returncode == 1 and "disarmed" in goto.stderr
         assert gcs(cfg, "arm").returncode == 0
