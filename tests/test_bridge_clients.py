@@ -434,6 +434,15 @@ def test_mavsdk_session(stack):
             )
             await off.stop()
             assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 5.0)
+            # goto_location: DO_REPOSITION (COMMAND_INT, global, altitude AMSL) to a go-to
+            here = (await first(tel.subscribe_position_velocity_ned())).position
+            lat, lon = HOME.to_global(here.north_m, here.east_m + 0.2)
+            await act.goto_location(lat, lon, HOME.altitude_amsl(here.down_m), 0.0)
+
+            def there(pv):
+                return abs(pv.position.east_m - (here.east_m + 0.2)) < 0.05
+
+            assert await until(tel.subscribe_position_velocity_ned(), there, 10.0)
 
     asyncio.run(asyncio.wait_for(session(), 90.0))
 
