@@ -1,0 +1,190 @@
+"""Operations on real processes (issue 13): a shared ``tandem-gcs up --viewer`` stack (lockstep,
+private ports) flown, landed, refused, interrupted, its recorder killed and restarted; a
+vehicle file that cannot trim at start; the ESC timeout of a real-time simulator whose
+flight controller is killed.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import socket
+import subprocess
+import time
+import urllib.request
+
+import pytest
+
+from messages import keys
+from messages.dialect import mavlink as mav
+from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    """(config dir, up process, its stderr path, the web viewer's port)."""
+    tmp = tmp_path_factory.mktemp("ops")
+    cfg = make_config_dir(tmp)
+    port = free_port()
+    while port + 1 > 65535:
+        port = free_port()
+    err = tmp / "up.err"
+    up = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--no-mavlink", "--viewer"]
+        + ["--viewer-port", str(port), "--start-timeout", "90"],
+        cwd=tmp,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=open(err, "w"),  # noqa: SIM115 (closed with the process)
+    )
+    try:
+        assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "120").returncode == 0
+        yield cfg, up, err, port
+    finally:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            up.kill()
+
+
+def test_version():
+    out = subprocess.run(
+        [str(BIN / "tandem-gcs"), "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0 and re.fullmatch(r"tandem-gcs \d+\.\d+\.\d+\S*\n", out.stdout)
+
+
+def test_up_quotes_the_node_that_cannot_trim_and_exits_2(tmp_path):
+    cfg = make_config_dir(
+        tmp_path, **{"vehicle.toml": [(r"^rotor_speed_max = .*$", "rotor_speed_max = 300.0")]}
+    )
+    up = gcs(cfg, "up", "--no-mavlink", "--start-timeout", "120", timeout=180)
+    assert up.returncode == 2, up.stderr
+    assert re.search(r"tandem-\w+ exited 2 during start-up", up.stderr)
+    assert "vehicle.toml" in up.stderr and "rotor_speed_max = 300 rad/s cannot trim" in up.stderr
+
+
+def test_the_web_viewer_serves_and_status_lists_drops(stack):
+    cfg, _, _, port = stack
+    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30).read()
+    assert b"<html" in page.lower()  # (no headless browser here to render it)
+    status = gcs(cfg, "status")
+    assert status.returncode == 0, status.stderr
+    assert re.search(r"^drops: ", status.stdout, re.M)
+
+
+def test_inputs_that_cannot_fly_are_refused_before_anything_is_sent(stack, tmp_path):
+    cfg, *_ = stack
+    bad = tmp_path / "bad.csv"
+    bad.write_bytes(b"t,x,y,z\n0,0,0,0\n1,\xff,0,0\n")
+    far = tmp_path / "far.csv"
+    far.write_text("t,x,y,z\n0,0,0,0\n10,1000,0,0\n")
+    for args, said in (
+        (("goto", "100", "0", "0"), "outside the geofence"),
+        (("goto", "0", "0", "-100"), "outside the geofence"),
+        (("goto", "1e39", "0", "0"), "does not fit the wire"),
+        (("fly", "spiral", "--duration", "7000"), "--duration 7000 s needs"),
+        (("fly", "spiral", "--duration", "1e9"), "at most 65535"),
+        (("fly", "line", "1e9", "0", "0"), "the line's end"),
+        (("fly", "csv", str(bad)), "not UTF-8"),
+        (("fly", "csv", str(far)), "outside the geofence"),
+    ):
+        out = gcs(cfg, *args)
+        assert out.returncode == 2 and said in out.stderr, (args, out.stderr)
+        assert "Traceback" not in out.stderr
+
+
+def test_a_flight_cut_short_is_interrupted_then_land_parks(stack):
+    cfg, *_ = stack
+    fly = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "fly", "figure8", "--duration", "600", "--json"]
+        + ["--config", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    tap = Tap(cfg, ["TANDEM_CONTROLLER_STATUS"])
+    try:
+        assert tap.wait_for(
+            lambda: (
+                sum(m.mode == mav.TANDEM_MODE_MISSION for m in tap.of("TANDEM_CONTROLLER_STATUS"))
+                >= 10
+            ),
+            120,
+        )
+    finally:
+        tap.close()
+    assert gcs(cfg, "hold").returncode == 0  # someone else takes the vehicle mid-flight
+    out, err = fly.communicate(timeout=120)
+    summary = summary_of(subprocess.CompletedProcess([], fly.returncode, out, err))
+    assert fly.returncode == 1 and summary["result"] == "interrupted", err
+    assert "mission not finished" in summary["reason"]
+    status = gcs(cfg, "status").stdout  # armed, holding: the controller's line names failsafes
+    assert re.search(r"failsafes: (none|[a-z ,]+)$", status, re.M) and "0x" not in status, status
+    land = gcs(cfg, "land", "--land-timeout", "120", timeout=180)
+    assert land.returncode == 0, land.stderr
+    status = gcs(cfg, "status").stdout
+    assert "fc: mode STANDBY, disarmed" in status and "sim: WAITING, t = 0.0 s" in status
+
+
+def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack):
+    cfg, up, err, _ = stack
+    pid = int(re.search(r"recorder \(pid (\d+)\)", err.read_text()).group(1))
+    fly = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "fly", "spiral", "--duration", "6", "--no-blend", "--json"]
+        + ["--config", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(1.0)
+    subprocess.run(["kill", "-9", str(pid)], check=True)
+    out, stderr = fly.communicate(timeout=180)
+    assert fly.returncode == 0, stderr
+    assert summary_of(subprocess.CompletedProcess([], 0, out, stderr))["result"] == "completed"
+    deadline = time.monotonic() + 60
+    while "recorder restarted" not in err.read_text() and time.monotonic() < deadline:
+        time.sleep(0.5)
+    said = err.read_text()
+    assert re.search(r"recorder exited -9 .*restarting in", said) and "recorder restarted" in said
+    assert up.poll() is None  # the stack goes on
+    assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+
+
+def test_a_lost_fc_in_real_time_stops_the_rotors_as_escs_do(tmp_path):
+    cfg = make_config_dir(tmp_path)
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg), "--mode", "realtime"], tmp_path)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), "--mode", "realtime"], tmp_path)
+    tap = Tap(cfg, ["STATUSTEXT", "TANDEM_SIM_STATE"])
+    try:
+        for node in ("sim", "fc"):
+            assert gcs(cfg, "ping", "--node", node, "--timeout", "120").returncode == 0
+        assert gcs(cfg, "arm").returncode == 0
+        assert tap.wait_for(
+            lambda: any(
+                m.sim_status == mav.TANDEM_SIM_STATUS_RUNNING for m in tap.of("TANDEM_SIM_STATE")
+            ),
+            60,
+        )
+        fc.stop(signal.SIGKILL)
+        assert tap.wait_for(
+            lambda: any(
+                "ESC timeout" in str(m.text) and m.get_srcComponent() == keys.SIMULATOR.compid
+                for m in tap.of("STATUSTEXT")
+            ),
+            30,
+        ), sim.log()
+        time.sleep(0.5)
+        last = tap.of("TANDEM_SIM_STATE")[-1]
+        assert max(last.rotor_speed) < 50.0  # the rotors spin down (motor lag), never held
+    finally:
+        tap.close()
+        fc.stop()
+        sim.stop()
