@@ -104,7 +104,10 @@ class MissionServer:
             )
         except ValueError:
             return mav.MAV_MISSION_INVALID
-        self.on_accepted(mission)
+        try:
+            self.on_accepted(mission)
+        except ValueError:  # the vehicle must not fly it (common.reach): said by the node
+            return mav.MAV_MISSION_DENIED
         self.stored = list(self._items)
         return mav.MAV_MISSION_ACCEPTED
 

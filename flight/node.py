@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from common.reach import ReachError, check_mission
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
@@ -138,6 +139,7 @@ class FlightNode:
         self.answered_time_usec = None  # state time of the last actuator command sent
         self.last_gcs_heartbeat = None
         self.home_m = None  # (3,) m: the payload at the sim's initial pose (WAITING), LAND's goal
+        self.reach = None  # (ReachLimits, Fence) of common.reach: missions and targets checked
         self._last_drops = 0.0
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
@@ -439,6 +441,20 @@ class FlightNode:
 
     # ---------------------------------------------------------------- commands
     def _mission_accepted(self, mission) -> None:
+        """A complete upload: checked against the geofence and the speed the vehicle tracks
+        (common.reach; raises ReachError, a ValueError, and the mission is DENIED)."""
+        if self.reach is not None:
+            try:
+                check_mission(
+                    mission.times_s,
+                    mission.positions_m,
+                    mission.velocities_m_s,
+                    *self.reach,
+                    check_accel=False,  # (corners of a sampled CSV; the ground checks its legs)
+                )
+            except ReachError as exc:
+                self.warn_limited(f"fc: mission refused: {exc}")
+                raise
         self.commander.set_mission(mission, self._sim_time_s())
         self.statustext(
             mav.MAV_SEVERITY_INFO,
@@ -504,6 +520,11 @@ class FlightNode:
             )
             return
         target = ned_to_zup([msg.x, msg.y, msg.z])
+        if self.reach is not None and self.reach[1].outside(target)[0]:
+            self.warn_limited(
+                f"fc: GOTO {np.round(target, 3).tolist()} refused: outside the geofence"
+            )
+            return
         verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())
         if not verdict.accepted:
             self.warn_limited(f"fc: {verdict.text}")

@@ -8,6 +8,7 @@ import signal
 from dataclasses import replace
 
 from common.config import ConfigError
+from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
@@ -45,6 +46,7 @@ def run(args) -> int:
     if args.mode:
         timing = replace(timing, mode=args.mode)
     node_cfg = load_node_config(args.config)
+    reach = load_reach(args.config)  # geofence and reach: a bad file fails here, at start
     bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
         listen=tuple(args.listen.split(",")) if args.listen else None,
         connect=tuple(args.connect.split(",")) if args.connect else None,
@@ -65,6 +67,7 @@ def run(args) -> int:
         node = FlightNode(
             laws, args.controller or cfg.controller, vehicle, timing, node_cfg, bus, predict
         )
+        node.reach = reach
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()
