@@ -188,3 +188,20 @@ def test_a_lost_fc_in_real_time_stops_the_rotors_as_escs_do(tmp_path):
         tap.close()
         fc.stop()
         sim.stop()
+
+
+def test_the_fc_checks_again_what_a_client_uploads(stack):
+    import numpy as np
+
+    from ground.flight import Session
+    from messages.mission import encode_waypoints
+
+    cfg, *_ = stack
+    times = np.array([0.0, 5.0])
+    far = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0]])  # past the geofence: never the CLI's
+    with Session(cfg) as s:
+        s.require_fc(60)
+        items = encode_waypoints(times, far, np.zeros((2, 3)), *keys.FLIGHT_CONTROLLER)
+        assert s.link.upload_mission(items) == mav.MAV_MISSION_DENIED
+        near = encode_waypoints(times, far / 100, np.zeros((2, 3)), *keys.FLIGHT_CONTROLLER)
+        assert s.link.upload_mission(near) == mav.MAV_MISSION_ACCEPTED
