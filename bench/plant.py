@@ -54,11 +54,11 @@ def fly_slack(plant: Plant) -> tuple[float, int]:
     """Free fall with inward quad velocities: cables go slack and re-taut (events)."""
     plant.reset()
     s = plant.state()
-    rho = s.quad_position - s.payload_position
+    rho = s.quad_pos - s.payload_pos
     plant.set_state(
         dataclasses.replace(
             s,
-            quad_velocity=np.array([[0.0, 0.4, 0.0], [0.0, -0.3, 0.0]]) - 0.1 * rho,
+            quad_vel=np.array([[0.0, 0.4, 0.0], [0.0, -0.3, 0.0]]) - 0.1 * rho,
             rotor_speed=np.zeros(8),
         )
     )

@@ -5,6 +5,10 @@ time ``t_s`` (s), ``reference(t) -> (payload position (3,), velocity (3,))`` at 
 time t, u_prev (8,) the rotor speeds applied last tick (rad/s). Each law samples the reference
 on its own grid (``horizon_steps`` + 1 points ``period_s`` apart); the LQR uses only the point
 at ``t_s`` and reports no prediction.
+
+With ``[offset_free] enabled`` (the default; off in ``--preset paper``) the MPC is the
+offset-free one (flight.offset_free: disturbance observer + steady-state target around the
+same MpcController), behind the same call.
 """
 
 from __future__ import annotations
@@ -17,6 +21,9 @@ import numpy as np
 from flight.horizon import ReferenceSource, reference_horizon
 from flight.lqr import LqrController
 from flight.mpc import ControlResult, MpcController
+from flight.observer import DisturbanceObserver
+from flight.offset_free import OffsetFreeMpc
+from flight.target import SteadyStateTarget
 
 
 class ControlLaw(Protocol):
@@ -37,7 +44,7 @@ class MpcLaw:
 
     name = "mpc"
 
-    def __init__(self, mpc: MpcController, trim_x, trim_u, period_s: float):
+    def __init__(self, mpc: MpcController | OffsetFreeMpc, trim_x, trim_u, period_s: float):
         self.mpc = mpc
         self.trim_x = np.asarray(trim_x, dtype=float)
         self.trim_u = np.asarray(trim_u, dtype=float)
@@ -84,8 +91,14 @@ class LqrLaw:
 def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
     """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
+    mpc: MpcController | OffsetFreeMpc = MpcController(dm, cfg, lo, hi)
+    if cfg.offset_free.enabled:
+        observer = DisturbanceObserver(
+            dm, cfg.offset_free.disturbance_time_constant_s, cfg.offset_free.max_innovation
+        )
+        mpc = OffsetFreeMpc(mpc, observer, SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag), dm.trim.u)
     laws: list[ControlLaw] = [
-        MpcLaw(MpcController(dm, cfg, lo, hi), dm.trim.x, dm.trim.u, dm.dt_s),
+        MpcLaw(mpc, dm.trim.x, dm.trim.u, dm.dt_s),
         LqrLaw(LqrController(dm, cfg.q_diag, cfg.r_diag, lo, hi), dm.trim.x, dm.dt_s),
     ]
     return {law.name: law for law in laws}

@@ -21,6 +21,9 @@ class TrackingLimits:
     rmse_clipped_last10_max_m: float = param(
         units="m", gt=0, doc="last-10-s RMSE against the x-clipped reference"
     )
+    rmse_min_flight_s: float = param(
+        units="s", ge=0, doc="flights shorter than this are not judged on the RMSE"
+    )
     payload_x_excess_max_m: float = param(units="m", ge=0, doc="past bounds.toml payload_x_min_m")
     alpha_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's alpha band")
     beta_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's |beta| band")
@@ -34,11 +37,14 @@ def load_limits(config_dir: str | Path | None = None) -> TrackingLimits:
 def verdict(summary: dict, limits: TrackingLimits) -> str | None:
     """The first limit the summary breaks, as "<metric> <value> > <limit>", or None.
 
-    Reads ``rmse_clipped_last10_m`` and ``max_violation`` {x_m, alpha_deg, beta_deg}; a
-    missing or non-finite RMSE (no samples in the last 10 s) breaks the RMSE limit.
+    Reads ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and ``max_violation``
+    {x_m, alpha_deg, beta_deg}; for a flight of at least ``rmse_min_flight_s`` a missing or
+    non-finite RMSE breaks the RMSE limit.
     """
     rmse = summary.get("rmse_clipped_last10_m")
-    if rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m:
+    judged = summary.get("sim_s", 0.0) >= limits.rmse_min_flight_s
+    bad = rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m
+    if judged and bad:
         shown = "none" if rmse is None else f"{rmse:.4g} m"
         return f"rmse_clipped_last10_m {shown} > {limits.rmse_clipped_last10_max_m:g} m"
     v = summary.get("max_violation", {})

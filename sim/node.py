@@ -1,8 +1,11 @@
 """tandem-sim process shell: owns the clock, steps the plant, talks MAVLink over Zenoh.
 
 Consumes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max, the
-armed flag in ``mode``, ``time_usec`` = the state tick it answers). Publishes
-TANDEM_SIM_STATE (every lockstep tick, or at ``node.state_rate_hz`` in real time),
+armed flag in ``mode``, ``time_usec`` = the state tick it answers) and COMMAND_LONG
+MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT). Publishes TANDEM_SIM_STATE (every lockstep
+tick, or at ``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
+``node.truth_rate_hz`` while the physics runs, both clocks: per lockstep tick, every 8
+samples in real time), TANDEM_PLANT (the vehicle it integrates: at start and on request),
 HEARTBEAT at ``node.heartbeat_rate_hz`` and STATUSTEXT for events.
 
 Lockstep: the state of tick k is published, and the next control period is integrated
@@ -37,7 +40,8 @@ from messages.statustext import statustext_messages
 from sim.commands import accept_command
 from sim.config import NodeConfig
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
-from sim.plant import Plant, PlantState
+from sim.plant import Plant, PlantState, TruthSamples
+from sim.truth import plant_message, truth_messages
 
 LOG = logging.getLogger("tandem.sim")
 
@@ -50,12 +54,12 @@ def wire_state(s: PlantState, tick: int, sim_status: int) -> SimStateArrays:
     return SimStateArrays(
         time_usec=round(s.time_s * 1e6),
         tick=tick,
-        quad_pos=s.quad_position,
-        quad_vel=s.quad_velocity,
-        quad_q=s.quad_quaternion,
-        quad_rates=s.quad_body_rates,
-        payload_pos=s.payload_position,
-        payload_vel=s.payload_velocity,
+        quad_pos=s.quad_pos,
+        quad_vel=s.quad_vel,
+        quad_q=s.quad_q,
+        quad_rates=s.quad_rates,
+        payload_pos=s.payload_pos,
+        payload_vel=s.payload_vel,
         cable_tension=s.cable_tension,
         cable_taut=s.cable_taut,
         rotor_speed=s.rotor_speed,
@@ -88,16 +92,44 @@ class SimNode:
         self._commands: queue.Queue = queue.Queue()
         self._last_heartbeat = 0.0
         self._statustext_id = 0
+        self._truth_period_s = 1.0 / node_cfg.truth_rate_hz
+        per_tick = timing.control_period_s / self._truth_period_s
+        if abs(per_tick - round(per_tick)) > 1e-9:
+            raise ValueError(
+                f"sim.toml node.truth_rate_hz = {node_cfg.truth_rate_hz} Hz must divide the "
+                f"control period ({timing.control_period_s} s) into whole samples"
+            )
+        self._truth: list[PlantState] = []  # real time: samples not yet published
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
         self._last_drops = 0.0
         bus.subscribe(["COMMAND_LONG"], self._on_reset_command)
         bus.subscribe(["TANDEM_CONTROLLER_STATUS"], self._on_fc_status, keys.FLIGHT_CONTROLLER)
+        bus.subscribe(["COMMAND_LONG"], self._on_request)
 
     # ------------------------------------------------------------------ inbound
     def _on_command(self, msg, key) -> None:
         self._commands.put(msg)
+
+    def _on_request(self, msg, key) -> None:
+        """MAV_CMD_REQUEST_MESSAGE for TANDEM_PLANT addressed to the simulator: ack + send."""
+        me = keys.SIMULATOR
+        if msg.target_system != me.sysid or msg.target_component != me.compid:
+            return
+        if msg.command != mav.MAV_CMD_REQUEST_MESSAGE:
+            return
+        wanted = msg.param1 == mav.MAVLINK_MSG_ID_TANDEM_PLANT
+        self.bus.publish(
+            mav.MAVLink_command_ack_message(
+                command=msg.command,
+                result=mav.MAV_RESULT_ACCEPTED if wanted else mav.MAV_RESULT_UNSUPPORTED,
+                target_system=msg.get_srcSystem(),
+                target_component=msg.get_srcComponent(),
+            )
+        )
+        if wanted:
+            self.publish_plant()
 
     def _on_fc_status(self, msg, key) -> None:
         self._mission = msg.mode == mav.TANDEM_MODE_MISSION
@@ -158,6 +190,13 @@ class SimNode:
         for msg in statustext_messages(severity, text, self._next_statustext_id()):
             self.bus.publish(msg)
 
+    def publish_plant(self) -> None:
+        self.bus.publish(plant_message(self.plant, round(self.plant.state().time_s * 1e6)))
+
+    def publish_truth(self, samples: TruthSamples) -> None:
+        for msg in truth_messages(samples, round(self._truth_period_s * 1e6)):
+            self.bus.publish(msg)
+
     def publish_state(self) -> None:
         self.bus.publish(
             encode_sim_state(wire_state(self.plant.published_state(), self.tick, self.status))
@@ -191,11 +230,17 @@ class SimNode:
 
     # --------------------------------------------------------------- stepping
     def _integrate(self, omega: np.ndarray | None, duration_s: float) -> None:
-        """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s``; a
-        divergence ends the flight with a report."""
+        """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s`` (a whole
+        control period in lockstep, publishing its truth samples; one slice in real time,
+        whose samples :meth:`_sample_realtime` collects); a divergence ends the flight with
+        a report."""
         if omega is not None:
             self.plant.set_rotor_speeds(omega)
-        divergence = self.plant.advance(duration_s)
+        if self.timing.mode == "lockstep":
+            divergence, samples = self.plant.advance_sampled(duration_s, self._truth_period_s)
+            self.publish_truth(samples)
+        else:
+            divergence = self.plant.advance(duration_s)
         if divergence is not None:
             self.status = mav.TANDEM_SIM_STATUS_DIVERGED
             self.statustext(
@@ -203,10 +248,28 @@ class SimNode:
                 f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
             )
 
+    def _sample_realtime(self, slices_per_truth: int) -> None:
+        """Real time: keep the truth every ``slices_per_truth`` slices of sim time; publish
+        every 8 samples, and what is left when the physics stops (divergence)."""
+        s = self.plant.state()
+        steps = round(s.time_s / REALTIME_SLICE_S)
+        if steps % slices_per_truth == 0 and self.plant.diverged is None:
+            self._truth.append(s)
+        if len(self._truth) >= 8 or (self.plant.diverged is not None and self._truth):
+            self.publish_truth(
+                TruthSamples(
+                    np.array([x.time_s for x in self._truth]),
+                    np.array([x.payload_pos for x in self._truth]),
+                    np.array([x.quad_pos for x in self._truth]),
+                )
+            )
+            self._truth.clear()
+
     def stop(self) -> None:
         self._stop.set()
 
     def run(self) -> None:
+        self.publish_plant()
         if self.timing.mode == "lockstep":
             self._run_lockstep()
         else:
@@ -277,6 +340,7 @@ class SimNode:
         as late); the first armed command starts the physics at once. The state goes out
         every ``1 / state_rate_hz``."""
         slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
+        slices_per_truth = max(1, round(self._truth_period_s / REALTIME_SLICE_S))
         next_wall = time.monotonic()
         last_command_wall = None
         warned = False
@@ -326,6 +390,7 @@ class SimNode:
                     )
                     warned = True
                 self._integrate(None, REALTIME_SLICE_S)
+                self._sample_realtime(slices_per_truth)
             slice_index += 1
             if slice_index % slices_per_state == 0:
                 if self.status == mav.TANDEM_SIM_STATUS_RUNNING:

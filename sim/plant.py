@@ -25,12 +25,12 @@ class PlantState:
     """A snapshot of the plant; world frame z up, SI."""
 
     time_s: float
-    quad_position: np.ndarray  # (2,3) m
-    quad_velocity: np.ndarray  # (2,3) m/s
-    quad_quaternion: np.ndarray  # (2,4) wxyz body->world
-    quad_body_rates: np.ndarray  # (2,3) rad/s, body frame
-    payload_position: np.ndarray  # (3,) m
-    payload_velocity: np.ndarray  # (3,) m/s
+    quad_pos: np.ndarray  # (2,3) m
+    quad_vel: np.ndarray  # (2,3) m/s
+    quad_q: np.ndarray  # (2,4) wxyz body->world
+    quad_rates: np.ndarray  # (2,3) rad/s, body frame
+    payload_pos: np.ndarray  # (3,) m
+    payload_vel: np.ndarray  # (3,) m/s
     cable_tension: np.ndarray  # (2,) N
     cable_taut: np.ndarray  # (2,) bool
     rotor_speed: np.ndarray  # (8,) rad/s, actual (after motor lag)
@@ -90,9 +90,9 @@ class Plant:
         t = self.trim
         x = np.zeros(L.NX)
         for k in range(2):
-            x[L.POS[k] : L.POS[k] + 3] = t.quad_position[k]
-            x[L.QUAT[k] : L.QUAT[k] + 4] = t.quad_quaternion[k]
-        x[L.POS[2] : L.POS[2] + 3] = t.payload_position
+            x[L.POS[k] : L.POS[k] + 3] = t.quad_pos[k]
+            x[L.QUAT[k] : L.QUAT[k] + 4] = t.quad_q[k]
+        x[L.POS[2] : L.POS[2] + 3] = t.payload_pos
         x[L.ROTOR :] = t.rotor_speed
         self._x = x
         self._cmd = t.rotor_speed.copy()
@@ -110,14 +110,14 @@ class Plant:
         """
         x = np.zeros(L.NX)
         for k in range(2):
-            x[L.POS[k] : L.POS[k] + 3] = state.quad_position[k]
-            x[L.VEL[k] : L.VEL[k] + 3] = state.quad_velocity[k]
-            q = np.asarray(state.quad_quaternion[k], dtype=float)
+            x[L.POS[k] : L.POS[k] + 3] = state.quad_pos[k]
+            x[L.VEL[k] : L.VEL[k] + 3] = state.quad_vel[k]
+            q = np.asarray(state.quad_q[k], dtype=float)
             x[L.QUAT[k] : L.QUAT[k] + 4] = q / np.linalg.norm(q)
-            x[L.RATE[k] : L.RATE[k] + 3] = state.quad_body_rates[k]
-        x[L.POS[2] : L.POS[2] + 3] = state.payload_position
-        x[L.VEL[2] : L.VEL[2] + 3] = state.payload_velocity
-        gaps = np.linalg.norm(state.quad_position - state.payload_position, axis=1)
+            x[L.RATE[k] : L.RATE[k] + 3] = state.quad_rates[k]
+        x[L.POS[2] : L.POS[2] + 3] = state.payload_pos
+        x[L.VEL[2] : L.VEL[2] + 3] = state.payload_vel
+        gaps = np.linalg.norm(state.quad_pos - state.payload_pos, axis=1)
         gaps -= self.params.cable_length
         if np.any(gaps > LENGTH_TOL_M):
             raise ValueError(f"cable longer than its length by {gaps.max():.3g} m")
@@ -193,12 +193,12 @@ class Plant:
         tension = self._lam * np.linalg.norm(quad - payload, axis=1)
         return PlantState(
             time_s=self._steps * self._h,
-            quad_position=quad,
-            quad_velocity=np.stack([x[L.VEL[k] : L.VEL[k] + 3] for k in range(2)]),
-            quad_quaternion=np.stack([x[L.QUAT[k] : L.QUAT[k] + 4] for k in range(2)]),
-            quad_body_rates=np.stack([x[L.RATE[k] : L.RATE[k] + 3] for k in range(2)]),
-            payload_position=payload,
-            payload_velocity=x[L.VEL[2] : L.VEL[2] + 3].copy(),
+            quad_pos=quad,
+            quad_vel=np.stack([x[L.VEL[k] : L.VEL[k] + 3] for k in range(2)]),
+            quad_q=np.stack([x[L.QUAT[k] : L.QUAT[k] + 4] for k in range(2)]),
+            quad_rates=np.stack([x[L.RATE[k] : L.RATE[k] + 3] for k in range(2)]),
+            payload_pos=payload,
+            payload_vel=x[L.VEL[2] : L.VEL[2] + 3].copy(),
             cable_tension=tension,
             cable_taut=self._taut & (self._lam > 0.0),
             rotor_speed=x[L.ROTOR :].copy(),

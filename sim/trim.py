@@ -20,9 +20,9 @@ from sim.config import cable_directions
 class TrimPose:
     """Bodies at rest in static balance; world frame z up, SI."""
 
-    payload_position: np.ndarray  # (3,) m
-    quad_position: np.ndarray  # (2,3) m
-    quad_quaternion: np.ndarray  # (2,4) wxyz body->world
+    payload_pos: np.ndarray  # (3,) m
+    quad_pos: np.ndarray  # (2,3) m
+    quad_q: np.ndarray  # (2,4) wxyz body->world
     euler_rad: np.ndarray  # (2,3) ZYX roll, pitch, yaw of each quad
     rotor_speed: np.ndarray  # (8,) rad/s
     cable_tension: np.ndarray  # (2,) N
@@ -34,7 +34,7 @@ def trim_pose(plant, initial) -> TrimPose:
     rho = cable_directions(initial.alpha_deg, initial.beta_deg)
     tension = np.linalg.lstsq(rho.T, np.array([0.0, 0.0, plant.payload_mass * g]), rcond=None)[0]
     payload = np.asarray(initial.payload_position_m, dtype=float)
-    quad_position = payload + plant.cable_length * rho
+    quad_pos = payload + plant.cable_length * rho
     quaternion = np.zeros((2, 4))
     euler = np.zeros((2, 3))
     rotor = np.zeros(8)
@@ -53,4 +53,4 @@ def trim_pose(plant, initial) -> TrimPose:
                 f"[{plant.rotor_speed_min}, {plant.rotor_speed_max}]"
             )
         rotor[4 * k : 4 * k + 4] = speed
-    return TrimPose(payload, quad_position, quaternion, euler, rotor, tension)
+    return TrimPose(payload, quad_pos, quaternion, euler, rotor, tension)

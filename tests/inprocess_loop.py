@@ -99,15 +99,15 @@ def fly(
 
     def record(s):
         ts.append(s.time_s)
-        pay.append(s.payload_position.copy())
+        pay.append(s.payload_pos.copy())
         ref.append(sample(s.time_s)[0])
-        quads.append(s.quad_position.copy())
+        quads.append(s.quad_pos.copy())
 
     record(p.state())
     for k in range(round(duration_s / DT)):
         s = p.published_state()
-        x = paper_state(s.quad_position, s.quad_velocity, s.quad_quaternion, s.quad_body_rates,
-                        s.payload_position, s.payload_velocity)  # fmt: skip
+        x = paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates,
+                        s.payload_pos, s.payload_vel)  # fmt: skip
         u = law.control(x, sample, k * DT, u_prev).u
         p.set_rotor_speeds(u)
         rot.append(u)

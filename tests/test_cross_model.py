@@ -63,19 +63,19 @@ def rotation_from_euler(phi, theta, psi):
 def paper_state_of(s) -> np.ndarray:
     """The paper's 26-state from a simulator PlantState (taut cables)."""
     x = np.zeros(26)
-    x[0:6:2] = s.payload_position
-    x[1:6:2] = s.payload_velocity
+    x[0:6:2] = s.payload_pos
+    x[1:6:2] = s.payload_vel
     for k in range(2):
-        d = s.quad_position[k] - s.payload_position
+        d = s.quad_pos[k] - s.payload_pos
         rho = d / np.linalg.norm(d)
-        rho_dot = (s.quad_velocity[k] - s.payload_velocity) / np.linalg.norm(d)
+        rho_dot = (s.quad_vel[k] - s.payload_vel) / np.linalg.norm(d)
         beta = np.arcsin(-rho[0])
         alpha = np.arctan2(rho[2], -rho[1])
         d_alpha = np.array([0, np.sin(alpha) * np.cos(beta), np.cos(alpha) * np.cos(beta)])
         d_beta = np.array(
             [-np.cos(beta), np.cos(alpha) * np.sin(beta), -np.sin(alpha) * np.sin(beta)]
         )
-        phi, theta, psi = euler_zyx(s.quad_quaternion[k])
+        phi, theta, psi = euler_zyx(s.quad_q[k])
         w = np.array(
             [
                 [1, 0, -np.sin(theta)],
@@ -83,7 +83,7 @@ def paper_state_of(s) -> np.ndarray:
                 [0, -np.sin(phi), np.cos(phi) * np.cos(theta)],
             ]
         )
-        eta_dot = np.linalg.solve(w, s.quad_body_rates[k])
+        eta_dot = np.linalg.solve(w, s.quad_rates[k])
         coords = [alpha, beta, phi, theta, psi]
         rates = [rho_dot @ d_alpha / np.cos(beta) ** 2, rho_dot @ d_beta, *eta_dot]
         base = 6 + 10 * k
@@ -111,13 +111,13 @@ def test_simulator_agrees_with_the_paper_model():
         x = paper.simulate(x, u, TICK_S, plant.step_s)
         s = plant.state()
         assert s.cable_taut.all() and (s.cable_tension > 0.1).all()
-        worst_pos = max(worst_pos, np.abs(s.payload_position - x[0:6:2]).max())
+        worst_pos = max(worst_pos, np.abs(s.payload_pos - x[0:6:2]).max())
         for k in range(2):
             base = 6 + 10 * k
             euler = x[base + 4 : base + 10 : 2]
             swing = max(swing, np.abs(euler - euler_trim[3 * k : 3 * k + 3]).max())
-            worst_att = max(worst_att, np.abs(euler_zyx(s.quad_quaternion[k]) - euler).max())
-            rel = rotation_from_quaternion(s.quad_quaternion[k]).T @ rotation_from_euler(*euler)
+            worst_att = max(worst_att, np.abs(euler_zyx(s.quad_q[k]) - euler).max())
+            rel = rotation_from_quaternion(s.quad_q[k]).T @ rotation_from_euler(*euler)
             axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
             worst_att = max(worst_att, np.arcsin(min(1.0, np.linalg.norm(axis) / 2)))
             quad_model = x[0:6:2] + VEHICLE.cable_length * np.array(
@@ -127,8 +127,8 @@ def test_simulator_agrees_with_the_paper_model():
                     np.sin(x[base]) * np.cos(x[base + 2]),
                 ]
             )
-            worst_pos = max(worst_pos, np.abs(s.quad_position[k] - quad_model).max())
-    moved = np.abs(s.payload_position - plant.trim.payload_position).max()
+            worst_pos = max(worst_pos, np.abs(s.quad_pos[k] - quad_model).max())
+    moved = np.abs(s.payload_pos - plant.trim.payload_pos).max()
     print(
         f"payload moved {moved:.3f} m, Euler angles swung {np.degrees(swing):.1f} deg; "
         f"worst position gap {worst_pos:.2e} m, attitude gap {worst_att:.2e} rad"
@@ -253,7 +253,7 @@ def _fly_both(plant, model, x, commands, tick_s, h):
         x = model.simulate(x, u, tick_s, h)
         s = plant.state()
         assert s.cable_taut.all()
-        worst = max(worst, np.abs(s.payload_position - x[0:6:2]).max())
+        worst = max(worst, np.abs(s.payload_pos - x[0:6:2]).max())
         for k in range(2):
             base = 6 + 10 * k
             rho = np.array(
@@ -261,7 +261,7 @@ def _fly_both(plant, model, x, commands, tick_s, h):
                  np.sin(x[base]) * np.cos(x[base + 2])]
             )  # fmt: skip
             quad = x[0:6:2] + plant.params.cable_length * rho
-            worst = max(worst, np.abs(s.quad_position[k] - quad).max())
+            worst = max(worst, np.abs(s.quad_pos[k] - quad).max())
     return worst, x
 
 
@@ -294,7 +294,7 @@ def test_simulator_agrees_with_the_second_model_on_an_asymmetric_plant():
     )  # fmt: skip
     assert plant.params.inertia[0] != plant.params.inertia[1]
     s = plant.state()
-    assert np.abs(s.quad_position[0] - s.payload_position).max() > 0  # trim of this plant
+    assert np.abs(s.quad_pos[0] - s.payload_pos).max() > 0  # trim of this plant
     model = _lagrange_model(plant.params)
     x = paper_state_of(s)
     # The asymmetric trim holds in the second model too (independent static balance).
@@ -313,7 +313,7 @@ def test_slack_and_retaut_episode_then_the_models_agree_again():
     plant = _plant_with(quad_mass=(0.95, 1.1))
     s0 = plant.state()
     dive = np.array([0.0, 0.0, -0.5])
-    plant.set_state(dataclasses.replace(s0, quad_velocity=np.array([dive, dive])))
+    plant.set_state(dataclasses.replace(s0, quad_vel=np.array([dive, dive])))
     g = plant.params.gravity
     slack_seen, retaut_at = False, None
     for i in range(1, 400):
@@ -322,17 +322,17 @@ def test_slack_and_retaut_episode_then_the_models_agree_again():
         if not s.cable_taut.any():
             slack_seen = True
             t = i * plant.step_s
-            free_fall = s0.payload_position + np.array([0.0, 0.0, -0.5 * g * t * t])
-            assert np.abs(s.payload_position - free_fall).max() <= 1e-9
+            free_fall = s0.payload_pos + np.array([0.0, 0.0, -0.5 * g * t * t])
+            assert np.abs(s.payload_pos - free_fall).max() <= 1e-9
         if slack_seen and s.cable_taut.all():
             retaut_at = s.time_s
             break
     assert slack_seen and retaut_at is not None
     # After the impact nothing separates along a cable: the paper's coordinates hold again.
     for k in range(2):
-        d = s.quad_position[k] - s.payload_position
+        d = s.quad_pos[k] - s.payload_pos
         assert abs(np.linalg.norm(d) - plant.params.cable_length) <= 1e-9
-        assert abs(d @ (s.quad_velocity[k] - s.payload_velocity)) <= 1e-9
+        assert abs(d @ (s.quad_vel[k] - s.payload_vel)) <= 1e-9
     model = _lagrange_model(plant.params)
     commands = np.tile(plant.trim_rotor_speeds, (2, 1)) + 15.0
     worst, _ = _fly_both(plant, model, paper_state_of(s), commands, TICK_S, 2e-3)

@@ -42,13 +42,13 @@ def masses() -> np.ndarray:
 
 
 def cable_lengths(s) -> np.ndarray:
-    return np.linalg.norm(s.quad_position - s.payload_position, axis=1)
+    return np.linalg.norm(s.quad_pos - s.payload_pos, axis=1)
 
 
 def test_taut_spin_conserves_energy_and_cable_length():
     plant = free_plant()
     s0 = plant.state()
-    r = np.vstack([s0.quad_position, s0.payload_position])
+    r = np.vstack([s0.quad_pos, s0.payload_pos])
     centre = masses() @ r / masses().sum()
     vel = np.cross([0.0, 2.0, 0.0], r - centre)  # spin about y (normal to the quads' plane)
     vel[2, 1] += 0.3  # lateral swing of the payload
@@ -56,9 +56,9 @@ def test_taut_spin_conserves_energy_and_cable_length():
     plant.set_state(
         dataclasses.replace(
             s0,
-            quad_velocity=vel[:2],
-            payload_velocity=vel[2],
-            quad_body_rates=rates,
+            quad_vel=vel[:2],
+            payload_vel=vel[2],
+            quad_rates=rates,
             rotor_speed=np.zeros(8),
         )
     )
@@ -71,7 +71,7 @@ def test_taut_spin_conserves_energy_and_cable_length():
         energy_err = max(energy_err, abs(plant.energy() - e0))
         length_err = max(length_err, np.abs(cable_lengths(s) - VEHICLE.cable_length).max())
     assert s.time_s == pytest.approx(10.0)
-    assert s.payload_position[2] < -400.0  # it really fell for 10 s
+    assert s.payload_pos[2] < -400.0  # it really fell for 10 s
     assert energy_err <= 1e-6 * abs(e0)
     assert length_err <= 1e-6
 
@@ -79,11 +79,11 @@ def test_taut_spin_conserves_energy_and_cable_length():
 def test_slack_then_retaut_conserves_momentum_and_loses_the_impact_energy():
     plant = free_plant()
     s0 = plant.state()
-    rho = s0.quad_position - s0.payload_position  # unit (Lr = 1)
+    rho = s0.quad_pos - s0.payload_pos  # unit (Lr = 1)
     inward = 0.1
     tangential = np.array([[0.0, 0.4, 0.0], [0.0, -0.3, 0.0]])
     plant.set_state(
-        dataclasses.replace(s0, quad_velocity=tangential - inward * rho, rotor_speed=np.zeros(8))
+        dataclasses.replace(s0, quad_vel=tangential - inward * rho, rotor_speed=np.zeros(8))
     )
     m_total = masses().sum()
     p0 = plant.momentum()
@@ -192,8 +192,8 @@ def test_powered_dive_slackens_and_retautens_the_cables():
     plant = Plant(VEHICLE, load_sim_config())
     s0 = plant.state()
     dive = np.array([0.0, 0.0, -0.5])
-    plant.set_state(dataclasses.replace(s0, quad_velocity=np.array([dive, dive])))
-    d0 = s0.quad_position[0] - s0.payload_position
+    plant.set_state(dataclasses.replace(s0, quad_vel=np.array([dive, dive])))
+    d0 = s0.quad_pos[0] - s0.payload_pos
     rho = d0 / np.linalg.norm(d0)
     a_rel = s0.cable_tension[0] * rho / VEHICLE.quad_mass + [0, 0, VEHICLE.gravity]
     # |d0 + v t + a t^2 / 2|^2 - Lr^2 = 0, a quartic in t

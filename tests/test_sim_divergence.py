@@ -46,8 +46,8 @@ def test_tilt_limit_reports_the_quad_and_the_angle():
     plant.set_state(
         dataclasses.replace(
             s,
-            quad_quaternion=np.array([[1.0, 0, 0, 0], s.quad_quaternion[1]]),
-            quad_body_rates=np.array([[1.0, 0, 0], [0, 0, 0]]),
+            quad_q=np.array([[1.0, 0, 0, 0], s.quad_q[1]]),
+            quad_rates=np.array([[1.0, 0, 0], [0, 0, 0]]),
             rotor_speed=np.zeros(8),
         )
     )
@@ -63,7 +63,7 @@ def test_cable_angle_limit():
     outward = np.array([np.cos(np.pi / 4), 0.0, -np.sin(np.pi / 4)])
     plant.set_state(
         dataclasses.replace(
-            s, quad_velocity=np.array([[0, 0, 0], 2.0 * outward]), rotor_speed=np.zeros(8)
+            s, quad_vel=np.array([[0, 0, 0], 2.0 * outward]), rotor_speed=np.zeros(8)
         )
     )
     result = plant.advance(3.0)
@@ -73,7 +73,7 @@ def test_cable_angle_limit():
 def test_non_finite_state_is_a_divergence():
     plant = Plant(VEHICLE, CONFIG)
     s = plant.state()
-    plant.set_state(dataclasses.replace(s, quad_body_rates=np.array([[np.nan, 0, 0], [0, 0, 0]])))
+    plant.set_state(dataclasses.replace(s, quad_rates=np.array([[np.nan, 0, 0], [0, 0, 0]])))
     result = plant.advance(0.2)
     assert result is not None and result.reason == "non-finite state"
     assert result.time_s == pytest.approx(plant.step_s)

@@ -38,15 +38,15 @@ def test_trim_matches_closed_form_and_stays_at_rest():
     assert thrust == pytest.approx(g * np.hypot(m_p / 2, m_q + m_p / 2), rel=1e-12)
     s = plant.state()
     np.testing.assert_allclose(
-        s.quad_position, [[-(0.5**0.5), 0, 0.5**0.5], [0.5**0.5, 0, 0.5**0.5]], atol=1e-15
+        s.quad_pos, [[-(0.5**0.5), 0, 0.5**0.5], [0.5**0.5, 0, 0.5**0.5]], atol=1e-15
     )
     np.testing.assert_allclose(s.cable_tension, m_p * g / (2 * np.cos(np.pi / 4)), rtol=1e-12)
     assert s.cable_taut.all()
     assert plant.advance(2.0) is None
     s = plant.state()
     assert s.time_s == pytest.approx(2.0)
-    assert np.abs(s.payload_position).max() < 1e-9
-    assert np.abs(s.quad_body_rates).max() < 1e-9
+    assert np.abs(s.payload_pos).max() < 1e-9
+    assert np.abs(s.quad_rates).max() < 1e-9
 
 
 def test_rotor_forces_match_a_sum_over_rotor_points():
@@ -129,7 +129,7 @@ def test_gusts_are_seeded_and_independent_of_call_split():
         plant = plant_with(disturbances={**gusty, "gust_seed": seed})
         for duration in chunks:
             plant.advance(duration)
-        return plant.state().payload_position
+        return plant.state().payload_pos
 
     a = run(7, [1.0])
     np.testing.assert_array_equal(a, run(7, [0.2] * 5))
@@ -140,19 +140,19 @@ def test_gusts_are_seeded_and_independent_of_call_split():
 def test_published_noise_is_seeded_and_leaves_the_truth_alone():
     quiet = Plant(VEHICLE, CONFIG)
     s, pub = quiet.state(), quiet.published_state()
-    np.testing.assert_array_equal(s.quad_position, pub.quad_position)
+    np.testing.assert_array_equal(s.quad_pos, pub.quad_pos)
     noisy_cfg = {"position_noise_std_m": 0.01, "attitude_noise_std_rad": 0.02}
     noisy = plant_with(disturbances=noisy_cfg)
     first = [noisy.published_state() for _ in range(200)]
     truth = noisy.state()
-    np.testing.assert_array_equal(truth.quad_position, s.quad_position)
-    errors = np.array([f.payload_position - truth.payload_position for f in first])
+    np.testing.assert_array_equal(truth.quad_pos, s.quad_pos)
+    errors = np.array([f.payload_pos - truth.payload_pos for f in first])
     assert errors.std() == pytest.approx(0.01, rel=0.1)
-    dots = np.abs([np.sum(f.quad_quaternion * truth.quad_quaternion, axis=1) for f in first])
+    dots = np.abs([np.sum(f.quad_q * truth.quad_q, axis=1) for f in first])
     angles = 2 * np.arccos(np.clip(dots, -1, 1))
     assert np.sqrt(np.mean(angles**2)) == pytest.approx(0.02 * np.sqrt(3), rel=0.1)
     again = plant_with(disturbances=noisy_cfg).published_state()
-    np.testing.assert_array_equal(again.payload_position, first[0].payload_position)
+    np.testing.assert_array_equal(again.payload_pos, first[0].payload_pos)
 
 
 def test_reset_restores_the_initial_state():
@@ -163,7 +163,7 @@ def test_reset_restores_the_initial_state():
     plant.reset()
     after = plant.state()
     assert after.time_s == 0.0 and plant.diverged is None
-    np.testing.assert_array_equal(after.quad_quaternion, before.quad_quaternion)
+    np.testing.assert_array_equal(after.quad_q, before.quad_q)
     np.testing.assert_array_equal(after.rotor_speed, before.rotor_speed)
 
 
@@ -182,14 +182,14 @@ def test_sampled_advance_is_the_same_physics_as_one_advance():
     div, samples = split.advance_sampled(0.2, 0.02)
     assert div is None
     a, b = one.state(), split.state()
-    assert np.array_equal(a.payload_position, b.payload_position)
-    assert np.array_equal(a.quad_quaternion, b.quad_quaternion)
+    assert np.array_equal(a.payload_pos, b.payload_pos)
+    assert np.array_equal(a.quad_q, b.quad_q)
     np.testing.assert_allclose(samples.time_s, np.arange(1, 11) * 0.02, atol=1e-12)
-    assert np.array_equal(samples.payload_pos[-1], b.payload_position)
-    assert np.array_equal(samples.quad_pos[-1], b.quad_position)
+    assert np.array_equal(samples.payload_pos[-1], b.payload_pos)
+    assert np.array_equal(samples.quad_pos[-1], b.quad_pos)
     check = Plant(VEHICLE, cfg)
     check.set_rotor_speeds(u)
     assert check.advance(0.1) is None
-    assert np.array_equal(samples.payload_pos[4], check.state().payload_position)
+    assert np.array_equal(samples.payload_pos[4], check.state().payload_pos)
     with pytest.raises(ValueError, match="does not divide"):
         split.advance_sampled(0.2, 0.03)

@@ -1,0 +1,43 @@
+"""The default controller against plant/model mismatch, in process (the simulator's plant,
+the fc's own laws and estimator, no bus; truth at 50 Hz). Process-level flights and the
+degraded verdict: tests/test_robust_stack.py."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from common.bounds import load_bounds
+from flight.config import load_controller_config
+from ground.limits import load_limits
+from tests.inprocess_loop import fly
+
+HEAVY_AND_WINDY = {
+    "plant": {"payload_mass": 1.2},
+    "disturbances": {"wind_force_payload_n": (1.0, 0.0, 0.0)},
+}
+
+
+def test_hover_with_heavier_payload_and_wind_has_no_steady_offset():
+    robust = fly("hover", **HEAVY_AND_WINDY)
+    cfg = load_controller_config()
+    no_model = dataclasses.replace(
+        cfg, offset_free=dataclasses.replace(cfg.offset_free, enabled=False)
+    )
+    plain = fly("hover", cfg=no_model, **HEAVY_AND_WINDY)
+    print(
+        f"mean offset {robust.mean_offset_m * 1e3:.3f} mm, {plain.mean_offset_m * 1e3:.1f} mm without"
+    )
+    assert robust.completed and plain.completed
+    assert robust.mean_offset_m <= 2e-3
+    assert plain.mean_offset_m > 50e-3  # without the disturbance model the same case is off
+
+
+def test_blended_figure_eight_with_quad_inertia_x0_8_stays_within_the_limits():
+    """The paper's weights lose this one (DESIGN.md section 10: spectral radius 1.445)."""
+    f = fly("figure8", plant={"quad_inertia": (0.8, 0.8, 0.8)})
+    limits, b = load_limits(), load_bounds()
+    alpha_excess = max(b.alpha_min_deg - f.alpha_deg.min(), f.alpha_deg.max() - b.alpha_max_deg, 0)
+    print(f"RMSE {f.rmse_last10_m * 1e3:.2f} mm, alpha excess {alpha_excess:.2f} deg")
+    assert f.completed
+    assert f.rmse_last10_m <= 10e-3
+    assert alpha_excess <= limits.alpha_excess_max_deg
