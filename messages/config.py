@@ -9,7 +9,9 @@ node (a one-shot CLI, a test) listens nowhere and connects to every node.
 Precedence, lowest first: ``[nodes]``-derived endpoints, explicit ``listen`` /
 ``connect`` in the TOML, the environment (``TANDEM_BUS_LISTEN``,
 ``TANDEM_BUS_CONNECT``: comma-separated, empty = none), then
-:meth:`BusConfig.with_endpoints` (command line).
+:meth:`BusConfig.with_endpoints` (command line). Security: ``TANDEM_BUS_SECURITY=on|off``
+overrides ``[security] enabled`` (an explicit choice: a bus with security off warns at
+start), ``TANDEM_KEYRING`` / ``TANDEM_SECURITY_STATE`` move the ring and its state.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ LISTEN_ENV = "TANDEM_BUS_LISTEN"
 CONNECT_ENV = "TANDEM_BUS_CONNECT"
 KEYRING_ENV = "TANDEM_KEYRING"
 STATE_ENV = "TANDEM_SECURITY_STATE"
+SECURITY_ENV = "TANDEM_BUS_SECURITY"  # "on" / "off": overrides [security] enabled (explicitly)
 NODE_IDENTITIES = {
     "simulator": keys.SIMULATOR,
     "flight": keys.FLIGHT_CONTROLLER,
@@ -195,8 +198,14 @@ def _load_unverified(
         listen=_env_endpoints(env, LISTEN_ENV), connect=_env_endpoints(env, CONNECT_ENV)
     )
     sec = cfg.security
+    enabled = sec.enabled
+    if SECURITY_ENV in env:
+        if env[SECURITY_ENV] not in ("on", "off"):
+            raise ConfigError(f"{SECURITY_ENV}={env[SECURITY_ENV]!r}: must be 'on' or 'off'")
+        enabled = env[SECURITY_ENV] == "on"
     sec = dataclasses.replace(
         sec,
+        enabled=enabled,
         keyring=str(directory / env.get(KEYRING_ENV, sec.keyring)),
         state=str(directory / env.get(STATE_ENV, sec.state)),
     )

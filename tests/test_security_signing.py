@@ -222,3 +222,11 @@ def test_role_table_decides_per_command_where_a_command_is_listed():
     )
     assert table.allowed(keys.RECORDER, request) and table.allowed(keys.GROUND_STATION, request)
     assert not table.allowed(keys.RECORDER, disarm) and table.allowed(keys.GROUND_STATION, disarm)
+
+
+def test_security_can_be_switched_only_explicitly(tmp_path):
+    cfg = make_config_dir(tmp_path, **SECURE)
+    assert not load_bus_config(cfg, env={"TANDEM_BUS_SECURITY": "off"}).security.enabled
+    assert load_bus_config(cfg, env={"TANDEM_BUS_SECURITY": "on"}).security.enabled
+    with pytest.raises(ConfigError, match="TANDEM_BUS_SECURITY"):
+        load_bus_config(cfg, env={"TANDEM_BUS_SECURITY": "0"})
