@@ -7,7 +7,7 @@ spiral and figure-eight (30 s) and a 30 s hover at the start point (a CSV of two
 waypoints). Figures are the flight summary's, measured on the simulator's truth samples:
 ``rmse_clipped_last10_m`` (last 10 s, against the x-clipped reference) and
 ``mean_offset_last10_m`` (norm of the mean error over the last 10 s). Then the paper headline
-with ``--preset paper``: from the 1 m step the MPC converges, clipped LQR diverges.
+from the 1 m step (no blend), MPC against clipped LQR, default and ``--preset paper``.
 
 Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
 mean_offset_m, within_target) and ``all_within_target``.
@@ -124,24 +124,27 @@ def row(case: Case, trajectory: str, summary: dict) -> dict:
 
 
 def headline(work: Path) -> list[dict]:
-    """--preset paper from the 1 m step (no blend): MPC converges, clipped LQR diverges."""
+    """The 1 m step start of the spiral (no blend): MPC against clipped LQR, with the default
+    controller and with ``--preset paper`` (the paper's constraints only, unchanged)."""
     nominal = CASES[0]
     out = []
-    for controller in ("mpc", "lqr"):
-        d = work / f"paper-{controller}"
-        d.mkdir()
-        s = fly_case(
-            nominal, "spiral", d, fc_args=("--preset", "paper"),
-            fly_args=("--no-blend", "--controller", controller),
-        )  # fmt: skip
-        out.append(
-            {
-                "name": f"paper preset, 1 m step, {controller}",
-                "result": s.get("result"),
-                "rmse_last10_m": s.get("rmse_clipped_last10_m"),
-                "expected": "completed" if controller == "mpc" else "diverged",
-            }
-        )
+    for preset in (None, "paper"):
+        for controller in ("mpc", "lqr"):
+            d = work / f"headline-{preset or 'default'}-{controller}"
+            d.mkdir()
+            fc_args = ("--preset", preset) if preset else ()
+            s = fly_case(
+                nominal, "spiral", d, fc_args=fc_args,
+                fly_args=("--no-blend", "--controller", controller),
+            )  # fmt: skip
+            out.append(
+                {
+                    "name": f"1 m step, {preset or 'default'} preset, {controller}",
+                    "result": s.get("result"),
+                    "rmse_last10_m": s.get("rmse_clipped_last10_m"),
+                    "diverged_at_s": s.get("diverged_at_s"),
+                }
+            )
     return out
 
 
@@ -217,7 +220,13 @@ def main(argv=None) -> int:
                 )
         head = [] if args.no_headline else headline(root)
         for h in head:
-            print(f"{h['name']:36s} {h['result']} (expected {h['expected']})", flush=True)
+            rm = h["rmse_last10_m"]
+            print(
+                f"{h['name']:36s} {str(h['result']):10s} "
+                + (f"rmse {rm * 1e3:.2f} mm" if rm is not None else "")
+                + (f"diverged at {h['diverged_at_s']:.2f} s" if h["diverged_at_s"] else ""),
+                flush=True,
+            )
         if args.figure:
             figure(rows, Path(args.figure))
     finally:
