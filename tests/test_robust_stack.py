@@ -1,0 +1,55 @@
+"""Robust flight through real processes: the simulator alone flies a changed plant (its own
+sim.toml [plant]), the truth-sampled summary judges it, and a flight outside
+config/limits.toml reports "degraded", names the limit and exits 1."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from tests.sil import Node, gcs, make_config_dir, summary_of
+
+
+@pytest.fixture(scope="module")
+def inertia_stack(tmp_path_factory):
+    """One lockstep sim + fc whose plant has quad inertia x0.8 (the fc's model is nominal)."""
+    tmp = tmp_path_factory.mktemp("robust")
+    cfg = make_config_dir(
+        tmp, **{"sim.toml": [(r"^quad_inertia = \[[^\]]*\]", "quad_inertia = [0.8, 0.8, 0.8]")]}
+    )
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp)
+    for node in ("sim", "fc"):
+        assert gcs(cfg, "ping", "--node", node, "--timeout", "60").returncode == 0, fc.log()
+    yield cfg, tmp
+    fc.stop()
+    sim.stop()
+
+
+def test_blended_spiral_with_inertia_x0_8_completes_within_its_limits(inertia_stack):
+    cfg, _ = inertia_stack
+    fly = gcs(cfg, "fly", "spiral", "--duration", "20", "--json")
+    s = summary_of(fly)
+    assert fly.returncode == 0, fly.stderr
+    assert s["result"] == "completed" and s["limit"] is None
+    assert s["metrics_source"] == "truth" and s["truth_rate_hz"] == pytest.approx(50.0)
+    assert s["truth_samples"] >= 20 * 50 - 1
+    assert s["rmse_clipped_last10_m"] <= 0.01
+    assert s["missed_deadlines"] == 0 and s["fallback_ticks"] == 0
+
+
+def test_a_flight_outside_the_limits_is_degraded_and_exits_1(inertia_stack):
+    """The same kind of flight judged by a ground station with a 0.1 mm RMSE limit."""
+    cfg, tmp = inertia_stack
+    strict = tmp / "strict"
+    shutil.copytree(cfg, strict)
+    limits = (strict / "limits.toml").read_text()
+    (strict / "limits.toml").write_text(
+        limits.replace("rmse_clipped_last10_max_m = 0.05", "rmse_clipped_last10_max_m = 0.0001")
+    )
+    fly = gcs(strict, "fly", "spiral", "--duration", "16", "--json")
+    s = summary_of(fly)
+    assert fly.returncode == 1, fly.stderr
+    assert s["result"] == "degraded"
+    assert s["limit"].startswith("rmse_clipped_last10_m ") and "> 0.0001 m" in s["limit"]
