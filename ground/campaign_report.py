@@ -204,7 +204,8 @@ def write_report(rows: list[dict], axis_names: tuple[str, ...], title: str, out:
         ]
         for r in failed:
             axes = ", ".join(f"{a}={_label(r.get(f'axis.{a}'))}" for a in axis_names)
-            reason = str(r.get("reason") or r.get("verdict") or "").replace("|", "/")
+            why = r.get("reason") or r.get("limit") or r.get("verdict") or ""
+            reason = str(why).replace("|", "/")
             doc.append(f"| `{r['case_id']}` | {axes} | {r.get('result')} | {reason} |")
         doc.append("")
     path = out / "report.md"

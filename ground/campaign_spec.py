@@ -57,7 +57,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-CONTROLLERS = ("mpc", "lqr")
+from messages.dialect import CONTROLLER_IDS
+
+CONTROLLERS = tuple(CONTROLLER_IDS)  # the control laws tandem-fc knows ("mpc", "lqr")
 CLOCKS = ("lockstep", "realtime")
 DEFAULT_PRESET = "default"
 SHORTHAND_TABLES = {"plant": "sim.toml", "disturbances": "sim.toml"}

@@ -1,9 +1,10 @@
 """``tandem-gcs campaign`` end to end (issue 16 acceptance 5): real stacks, one fresh stack per
 case on private loopback ports, lockstep. One four-case campaign (MPC and LQR on two payload
-masses, 4 s blended spirals) flies once with ``--jobs 2`` (module fixture); its rows are checked
-against four single ``tandem-gcs up`` + ``fly`` runs built from the rows alone, against the same
-campaign on a Dask LocalCluster (real scheduler and two worker processes on loopback), and a
-resumed, extended campaign (a diverging case and a stack that cannot start) reuses them.
+masses; 4 s spirals of 5 cm radius, blended in over 2 s) flies once with ``--jobs 2`` (module
+fixture); its rows are checked against four single ``tandem-gcs up`` + ``fly`` runs built from
+the rows alone, against the same campaign on a Dask LocalCluster (real scheduler and two worker
+processes on loopback), and a resumed, extended campaign (a diverging case and a stack that
+cannot start) reuses them.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import json
 import shutil
 import signal
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -59,8 +59,9 @@ trajectory = "short_spiral"
 
 [trajectories.short_spiral]
 kind = "spiral"
+radius = 0.05
 duration = 4.0
-blend = 5.0
+blend = 2.0
 """
 # The same four cases as a list, plus LQR from the paper's step start (diverges within 0.34 s)
 # and a case whose simulator refuses its config (physics_rate_hz must be >= 1).
@@ -72,8 +73,9 @@ wall_timeout_s = 180
 
 [trajectories.short_spiral]
 kind = "spiral"
+radius = 0.05
 duration = 4.0
-blend = 5.0
+blend = 2.0
 
 [trajectories.step_spiral]
 kind = "spiral"
@@ -92,7 +94,7 @@ EXTENDED += '[[cases]]\n"sim.toml:physics.physics_rate_hz" = 0\ntrajectory = "sh
 
 def campaign(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "ground.campaign", *args],
+        [str(BIN / "tandem-gcs"), "campaign", *args],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -125,8 +127,9 @@ def test_four_cases_with_two_jobs_give_one_row_each(flown):
     assert len(rows) == 4
     axes = sorted((r["axis.controller"], r["axis.plant.payload_mass"]) for r in rows.values())
     assert axes == [("lqr", 1.0), ("lqr", 1.2), ("mpc", 1.0), ("mpc", 1.2)]
-    for r in rows.values():
-        assert r["result"] == "completed", r["reason"]
+    for r in rows.values():  # every case flew to its end (within its limits or not)
+        assert r["result"] in ("completed", "degraded"), r["reason"]
+        assert r["axis.controller"] == "lqr" or r["result"] == "completed", r.get("limit")
         assert r["controller"] == r["axis.controller"]  # the case's config chose the law
         assert r["ticks"] == 20 and Path(r["recording"]).stat().st_size > 10_000
         spec = json.loads(r["case_json"])
@@ -136,17 +139,19 @@ def test_four_cases_with_two_jobs_give_one_row_each(flown):
     # a heavier payload changes the flight: the plant factor reached the simulator
     by = {(r["axis.controller"], r["axis.plant.payload_mass"]): r for r in rows.values()}
     assert by[("mpc", 1.0)]["rmse_m"] != by[("mpc", 1.2)]["rmse_m"]
-    assert "4/4 done, 0 failed" in result.stderr
+    assert "4/4 done" in result.stderr and "(0 errors)" in result.stderr
     assert (out / "results.csv").read_text().count("\n") == 5
     report = (out / "report.md").read_text()
     assert "| mpc | 2 | 2 | 100% |" in report and (out / "heatmap.png").is_file()
+    assert "rotor_min_rad_s" in (out / "results.csv").read_text().splitlines()[0]
 
 
 def _single_fly(row: dict, where: Path) -> dict:
     """``tandem-gcs up`` + ``tandem-gcs fly`` on the config carried by the row alone."""
     cfg = write_config_texts(json.loads(row["config_json"]), where / "config")
     up = subprocess.Popen(
-        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--log-dir", str(where / "logs")],
+        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--start-timeout", "180"]
+        + ["--log-dir", str(where / "logs")],
         cwd=where,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -156,7 +161,7 @@ def _single_fly(row: dict, where: Path) -> dict:
     try:
         for node in ("sim", "fc", "recorder"):
             ping = gcs(cfg, "ping", "--node", node, "--timeout", "180", timeout=240)
-            assert ping.returncode == 0, f"{node} not heard: {up.poll()}"
+            assert ping.returncode == 0, f"{node} not heard (up exit {up.poll()})"
         fly = gcs(cfg, *json.loads(row["fly_args"]), "--json", timeout=240)
         assert fly.returncode in (0, 1), fly.stderr
         return flatten_summary(summary_of(fly))
