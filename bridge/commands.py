@@ -126,6 +126,8 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
         if not (view.has_mission and math.isfinite(p[0]) and p[0] >= 0):
             return Reply(mav.MAV_RESULT_DENIED, "no such mission item")
         return SetCurrent(round(p[0]))
+    if cmd in (mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+        return ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)  # tandem's land: back to the start, disarm
     if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
         return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
@@ -167,6 +169,8 @@ def _set_mode(p, view: VehicleView):
         if not view.has_mission:
             return Reply(mav.MAV_RESULT_DENIED, "no mission uploaded")
         return StartMission(view.resume_seq)
+    if wanted in (px4.LAND, px4.RTL):
+        return ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
     if wanted == px4.OFFBOARD:
         if not view.setpoint_fresh:
             return Reply(
@@ -177,7 +181,7 @@ def _set_mode(p, view: VehicleView):
         return StartOffboard()
     return Reply(
         mav.MAV_RESULT_DENIED,
-        f"mode {wanted.name} unavailable (AUTO.LOITER, AUTO.MISSION, OFFBOARD)",
+        f"mode {wanted.name} unavailable (AUTO.LOITER, AUTO.MISSION, AUTO.LAND, OFFBOARD)",
     )
 
 

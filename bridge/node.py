@@ -153,6 +153,7 @@ class MavlinkBridge:
         self.running: RunningPlan | None = None
         self.resume_seq = 0
         self.offboard = False
+        self.landing = False  # a LAND the fc accepted, until disarmed or another mode
         self.setpoint_m = None  # latest client setpoint, world z up
         self.setpoint_rx_s = -math.inf
         self.setpoint_sent_m = None
@@ -289,6 +290,7 @@ class MavlinkBridge:
             self.mission_selected = False
         if not armed:
             self.offboard = False
+            self.landing = False
             if self.armed and run is not None and run.t0_s is not None:
                 run.paused = True
                 self.resume_seq = run.progress.current_seq
@@ -392,6 +394,7 @@ class MavlinkBridge:
                     else:
                         self.mission_selected = True  # starts on arming
                     self.running = run
+                    self.landing = False
                     self.resume_seq = first_seq
                     self.broadcast(self._mission_current())
                 answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
@@ -536,6 +539,10 @@ class MavlinkBridge:
 
         def done(result: int | None) -> None:
             if result == mav.MAV_RESULT_ACCEPTED:
+                if cmd == mav.MAV_CMD_NAV_LAND:
+                    self.landing, self.offboard = True, False
+                elif cmd == mav.MAV_CMD_DO_SET_MODE:
+                    self.landing = False
                 if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
                     self._set_fc(params[0] >= 0.5, self.tandem_mode)
                 if is_hold:
@@ -566,6 +573,7 @@ class MavlinkBridge:
     def _send_setpoint(self, target_m) -> None:
         t_ned = zup_to_ned(target_m)
         self.setpoint_sent_m = np.asarray(target_m, float).copy()
+        self.landing = False
         ignore = 0b110111111000  # position only (velocity, acceleration, yaw, yaw rate ignored)
         self.bus.publish(
             mav.MAVLink_set_position_target_local_ned_message(
@@ -733,7 +741,9 @@ class MavlinkBridge:
         )
 
     def reported_mode(self) -> px4.Px4Mode:
-        return px4.reported_mode(self.tandem_mode, self.armed, self.offboard, self.mission_selected)
+        return px4.reported_mode(
+            self.tandem_mode, self.armed, self.offboard, self.mission_selected, self.landing
+        )
 
     def _build(self, message_id: int):
         """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""

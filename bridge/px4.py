@@ -60,6 +60,8 @@ class Px4Mode:
 
 
 LOITER = Px4Mode(MAIN_AUTO, SUB_AUTO_LOITER)
+LAND = Px4Mode(MAIN_AUTO, SUB_AUTO_LAND)
+RTL = Px4Mode(MAIN_AUTO, SUB_AUTO_RTL)
 MISSION = Px4Mode(MAIN_AUTO, SUB_AUTO_MISSION)
 OFFBOARD = Px4Mode(MAIN_OFFBOARD)
 
@@ -77,13 +79,18 @@ def requested_mode(param1: float, param2: float, param3: float) -> Px4Mode | Non
     return Px4Mode(main, sub)
 
 
-def reported_mode(tandem_mode: int, armed: bool, offboard: bool, mission_selected: bool) -> Px4Mode:
+def reported_mode(
+    tandem_mode: int, armed: bool, offboard: bool, mission_selected: bool, landing: bool = False
+) -> Px4Mode:
     """The PX4 mode to report for the fc's TANDEM_MODE.
 
     ``offboard``: a client selected OFFBOARD and streams setpoints; ``mission_selected``: a
-    mission was selected while disarmed (starts on arm)."""
+    mission was selected while disarmed (starts on arm); ``landing``: the fc flies back to the
+    start pose to disarm there (tandem's land: a GOTO)."""
     if tandem_mode == TANDEM_MISSION or (not armed and mission_selected):
         return MISSION
+    if landing and armed and tandem_mode == TANDEM_GOTO:
+        return LAND
     if offboard and armed and tandem_mode in (TANDEM_GOTO, TANDEM_HOLD):
         return OFFBOARD
     return LOITER

@@ -303,7 +303,7 @@ def test_pymavlink_session(stack):
         )
         home = c.recv("HOME_POSITION", 3.0)
         assert home is not None and home.latitude == 473977420
-        ack = c.command(M.MAV_CMD_NAV_LAND)
+        ack = c.command(M.MAV_CMD_DO_SET_SERVO)
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
     finally:
         c.close()
@@ -333,6 +333,20 @@ def test_pymavlink_param_set_changes_the_running_control_law(stack):
         )
     finally:
         c.close()
+
+
+def test_each_answer_goes_to_the_client_that_asked(stack):
+    a, b = Client(stack.gcs_remote), Client(stack.api_remote)  # one on each link
+    M = a.M
+    try:
+        assert a.recv("HEARTBEAT", 10.0) and b.recv("HEARTBEAT", 10.0)
+        a.drain(), b.drain()
+        assert a.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == 0
+        assert b.recv("COMMAND_ACK", 1.0) is None  # not b's
+        assert b.command(M.MAV_CMD_DO_SET_SERVO).result == M.MAV_RESULT_UNSUPPORTED
+        assert a.recv("COMMAND_ACK", 1.0) is None
+    finally:
+        a.close(), b.close()
 
 
 def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):

@@ -84,6 +84,8 @@ def test_do_set_mode_requests_and_reported_modes():
     assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False) == px4.LOITER  # reposition
     assert px4.reported_mode(px4.TANDEM_STANDBY, False, False, True) == px4.MISSION
     assert px4.reported_mode(px4.TANDEM_STANDBY, False, True, False) == px4.LOITER
+    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False, landing=True) == px4.LAND
+    assert px4.reported_mode(px4.TANDEM_STANDBY, False, False, False, landing=True) == px4.LOITER
     assert px4.base_mode(px4.LOITER, True) & px4.FLAG_SAFETY_ARMED
     assert not px4.base_mode(px4.LOITER, False) & px4.FLAG_SAFETY_ARMED
 
@@ -439,7 +441,11 @@ def test_commands_translate_with_nan_in_unused_params():
     assert no_item.result == mav.MAV_RESULT_DENIED
     req = commands.translate(_long(mav.MAV_CMD_REQUEST_MESSAGE, 148), _view(), HOME)
     assert req == commands.SendMessage(148)
-    unknown = commands.translate(_long(mav.MAV_CMD_NAV_LAND), _view(), HOME)
+    land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
+    assert commands.translate(_long(mav.MAV_CMD_NAV_LAND), _view(), HOME) == land
+    assert commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 4, 6), _view(), HOME) == land
+    assert commands.translate(_long(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), _view(), HOME) == land
+    unknown = commands.translate(_long(mav.MAV_CMD_DO_SET_SERVO, 1, 1500), _view(), HOME)
     assert unknown == commands.Reply(mav.MAV_RESULT_UNSUPPORTED)
 
 
