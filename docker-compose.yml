@@ -26,6 +26,9 @@ x-node: &node
   environment: &node-env
     TANDEM_BUS_CONNECT: tcp/router:7447
     TANDEM_BUS_LISTEN: tcp/0.0.0.0:0
+    # Bus security is OFF in compose until the key ring is passed as compose secrets (issue 12,
+    # not done yet): every node warns at start. Local stacks (tandem-gcs up/demo) have it on.
+    TANDEM_BUS_SECURITY: "off"
   volumes:
     - ./config:/etc/tandem:ro
   depends_on:
@@ -45,6 +48,8 @@ services:
   router:
     <<: *image
     command: ["tandem-router", "--listen", "tcp/0.0.0.0:7447"]
+    environment:
+      TANDEM_BUS_SECURITY: "off"
     volumes:
       - ./config:/etc/tandem:ro
     ports:

@@ -110,9 +110,9 @@ def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive(t
         assert set(drops[fc_key]) <= set(DROP_REASONS)
 
 
-def test_a_raising_callback_is_counted_and_the_bus_keeps_delivering():
+def test_a_raising_callback_is_counted_and_the_bus_keeps_delivering(tmp_path):
     endpoint = free_local_endpoint()
-    cfg = load_bus_config(env={}).with_endpoints(listen=(endpoint,), connect=())
+    cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(endpoint,), connect=())
     seen = []
 
     def fragile(msg, k):
@@ -131,8 +131,8 @@ def test_a_raising_callback_is_counted_and_the_bus_keeps_delivering():
         assert bus.drops == {own_key: {"callback_error": 1}}
 
 
-def test_queue_overflow_drops_the_oldest_and_counts_it():
-    cfg = load_bus_config(env={}).with_endpoints(listen=(), connect=())
+def test_queue_overflow_drops_the_oldest_and_counts_it(tmp_path):
+    cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(), connect=())
     with Bus(cfg, Codec(*keys.RECORDER)) as bus:
         q = bus.queue(["HEARTBEAT"], maxsize=3)
         for _ in range(5):
@@ -143,8 +143,8 @@ def test_queue_overflow_drops_the_oldest_and_counts_it():
         assert q.get(timeout=0) is None
 
 
-def test_injected_drops_hit_only_the_named_messages_and_are_seeded():
-    cfg = load_bus_config(env={}).with_endpoints(listen=(), connect=())
+def test_injected_drops_hit_only_the_named_messages_and_are_seeded(tmp_path):
+    cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(), connect=())
     cfg = cfg.with_faults(0.5, drop_seed=42, drop_names=("HEARTBEAT",))
     outcomes = []
     for _ in range(2):
