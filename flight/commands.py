@@ -145,6 +145,7 @@ class Outcome:
     text: str = ""
     controller: str | None = None
     motors_off_output: bool | None = None
+    reset: bool = False  # a fresh start: the node clears its failsafes and command schedule
 
 
 def ack_result(verdict: Verdict) -> int:
@@ -183,7 +184,7 @@ def execute(request: Request, commander: Commander, ctx: VehicleContext) -> Outc
         verdict = commander.land(ctx.home_m, ctx.payload_pos, ctx.t_s)
     elif isinstance(request, Reset):
         verdict = commander.reset()
-        motors_off = False
+        return Outcome(ack_result(verdict), verdict.text, motors_off_output=False, reset=True)
     else:
         verdict = commander.start_mission(ctx.t_s)
     return Outcome(ack_result(verdict), verdict.text, motors_off_output=motors_off)

@@ -501,7 +501,7 @@ class FlightNode:
             self.controller = outcome.controller
         if outcome.motors_off_output is not None:
             self.motors_off_output = outcome.motors_off_output
-        if cmd.command == mav.MAV_CMD_TANDEM_RESET and outcome.result == mav.MAV_RESULT_ACCEPTED:
+        if outcome.reset:
             self.failsafes = Failsafes()  # a fresh start: no failsafe, no schedule
             self.schedule.clear()
             self.u_applied = None

@@ -46,6 +46,7 @@ from messages.statustext import statustext_messages
 EXIT_OK = 0
 EXIT_DIVERGED = 1  # the flight diverged
 EXIT_DEGRADED = 1  # the flight completed outside its tracking limits (config/limits.toml)
+EXIT_INTERRUPTED = 1  # the mission did not run to its end (mode changed, replaced, recording cut)
 EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
 EXIT_USAGE = 2
 EXIT_NO_LINK = 3
@@ -269,7 +270,7 @@ def fly(
         limits=load_limits(session.config_dir),
         period_s=load_timing(session.config_dir).control_period_s,
     )
-    exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_DIVERGED}
+    exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_INTERRUPTED}
     return summary, exits.get(summary["result"], EXIT_OK)
 
 

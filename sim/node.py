@@ -132,6 +132,7 @@ class SimNode:
             self.publish_plant()
 
     def _on_fc_status(self, msg, key) -> None:
+        """Bus thread: a bool the loop only reads (its pace while no mission runs)."""
         self._mission = msg.mode == mav.TANDEM_MODE_MISSION
 
     def _on_reset_command(self, msg, key) -> None:
