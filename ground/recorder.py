@@ -61,6 +61,7 @@ from ground.announce import parse_announcement, recorded_text, recording_text
 from ground.blueprint import default_blueprint
 from ground.rrd_reader import SEGMENTS_SUFFIX
 from messages import keys
+from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
 from messages.state import cable_angles, euler_zyx
@@ -73,7 +74,6 @@ COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fractio
 TAUT_COLOR, SLACK_COLOR = (40, 200, 80), (230, 50, 50)
 SEVERITY_LEVELS = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN"}
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
-CONTROLLER_NAMES = {mav.TANDEM_CONTROLLER_MPC: "mpc", mav.TANDEM_CONTROLLER_LQR: "lqr"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
 NODE_NAMES = {1: "fc", 25: "sim", 190: "gcs", 191: "rec"}
 RECORDER_DROP_REASONS = ("backlog_full", "stop_deadline")  # the recorder's own, beside the bus's
