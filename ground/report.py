@@ -5,7 +5,10 @@ live (:class:`ground.summary.FlightWindow`, fed the rows after the ground's flig
 announcement in arrival order, plus MISSION ticks arriving within ``LISTEN_AFTER_END_S`` of wall time
 after the end, as ``fly`` listens that long) and summarized by the same function
 (:func:`ground.summary.flight_summary`), so it gives the numbers of ``fly --json``; ``wall_s``
-is measured from the announcement here, so it differs a little.
+is measured from the announcement here, so it differs a little. Tracking metrics come from the
+recorded truth samples and the verdict from ``config/limits.toml``, as in ``fly``; a file the
+recorder rebuilt after dying is ``interrupted``. The simulated plant (TANDEM_PLANT) is printed
+beside the controller's model.
 
 Figures (PNG, ``FIG_SIZE_IN`` at ``FIG_DPI``), after the paper: ``path3d`` (Figs. 2/3/11/12),
 ``rotors_quad1`` (Fig. 4), ``cable_angles`` (Figs. 5/6), ``payload_position`` (Figs. 7/8),
@@ -18,17 +21,20 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from common.bounds import StateBounds
+from ground.limits import TrackingLimits, load_limits
 from ground.rrd_reader import Recording, read_recording
 from ground.summary import (
     LISTEN_AFTER_END_S,
     FlightSamples,
     FlightWindow,
     TickRow,
+    TruthTrack,
     clean_summary,
     flight_samples,
     flight_summary,
@@ -66,6 +72,8 @@ class FlightData:
     euler_deg: np.ndarray  # (n, 2, 3) phi, theta, psi
     bounds: StateBounds
     rotor_limits: tuple[float, float]  # rad/s
+    plant: dict  # the simulator's TANDEM_PLANT (what it integrated), {} if not recorded
+    model: dict  # the controller's model: the recorded vehicle.toml parameters
 
     @property
     def label(self) -> str:
@@ -126,8 +134,26 @@ def _state(sf: dict, j: int) -> SimStateArrays:
     )
 
 
-def load_flight(path: str | Path) -> FlightData:
-    """The announced flight of a recording, rebuilt as ``fly`` builds it live."""
+def _tick_period_s(window: FlightWindow) -> float:
+    """The control period as the flight's ticks show it (0.2 s with fewer than two)."""
+    times = sorted(t.time_usec for t in window.ticks)
+    return float(np.median(np.diff(times))) * 1e-6 if len(times) > 1 else 0.2
+
+
+def _truth(rec: Recording) -> TruthTrack:
+    """The recording's TANDEM_TRUTH_SAMPLES rows as a TruthTrack (empty if it has none)."""
+    track = TruthTrack()
+    table = rec.table(keys.SIMULATOR, "TANDEM_TRUTH_SAMPLES")
+    names = ("time_usec", "period_us", "count", "payload_pos", "cable_angles")
+    for i in range(len(table)):
+        track.add(SimpleNamespace(**{n: table.fields[n][i] for n in names}))
+    return track
+
+
+def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> FlightData:
+    """The announced flight of a recording, rebuilt as ``fly`` builds it live (truth
+    samples and the verdict against ``limits`` included); a recording the recorder had to
+    rebuild after dying (``static/recording`` end = "recovered") is ``interrupted``."""
     rec = read_recording(path)
     if "flight" not in rec.static or "bounds" not in rec.static:
         raise ReportError(f"{path}: no announced flight in this recording")
@@ -189,7 +215,12 @@ def load_flight(path: str | Path) -> FlightData:
         bounds=bounds,
         wall_s=(end_wall - ann_wall) * 1e-9 if end_wall is not None and ann_wall else None,
         recording=str(Path(path)),
+        truth=_truth(rec),
+        limits=limits,
+        period_s=_tick_period_s(window),
     )
+    if rec.static.get("recording", {}).get("end") == "recovered":
+        summary["result"], summary["reason"] = "interrupted", "recording cut"
     samples, used_us = flight_samples(window, by_us)
     rows = [state_row[us] for us in used_us]
     n = len(samples)
@@ -215,7 +246,47 @@ def load_flight(path: str | Path) -> FlightData:
             float(vehicle.get("rotor_speed_min", 0.0)),
             float(vehicle.get("rotor_speed_max", 700.0)),
         ),
+        plant=dict(rec.static.get("plant", {})),
+        model=dict(vehicle),
     )
+
+
+PLANT_VS_MODEL = (
+    # (label, plant field, model field(s), index in the plant's array or None)
+    ("quad 1 mass kg", "quad_mass", "quad_mass", 0),
+    ("quad 2 mass kg", "quad_mass", "quad_mass", 1),
+    ("payload mass kg", "payload_mass", "payload_mass", None),
+    ("inertia xx kg m^2", "inertia", "inertia_xx", 0),
+    ("inertia yy kg m^2", "inertia", "inertia_yy", 1),
+    ("inertia zz kg m^2", "inertia", "inertia_zz", 2),
+    ("cable length m", "cable_length", "cable_length", None),
+    ("k_F N/(rad/s)^2", "thrust_coefficient", "thrust_coefficient", None),
+    ("k_M N/(rad/s)^2", "horizontal_coefficient", "horizontal_coefficient", None),
+)
+
+
+def plant_vs_model(d: FlightData) -> list[str]:
+    """Lines "name  plant  model  ratio" (plant = what the simulator integrated, model = the
+    controller's vehicle.toml), then the plant's motor lag and disturbances."""
+    if not d.plant:
+        return ["plant: not in this recording (no TANDEM_PLANT heard)"]
+    lines = [f"{'':<20} {'plant (sim)':>12} {'model (fc)':>12} {'ratio':>7}"]
+    for label, pk, mk, idx in PLANT_VS_MODEL:
+        pv, mv = d.plant.get(pk), d.model.get(mk)
+        if pv is None or mv is None:
+            continue
+        pv = np.ravel(np.asarray(pv, float))
+        pv = float(pv[idx] if idx is not None and pv.size > idx else pv[0])
+        mv = float(np.ravel(np.asarray(mv, float))[0])
+        ratio = pv / mv if mv else float("nan")
+        lines.append(f"{label:<20} {pv:>12.5g} {mv:>12.5g} {ratio:>7.3f}")
+    p = {k: np.round(np.asarray(v, float), 6).tolist() for k, v in d.plant.items()}
+    lines.append(
+        f"plant disturbances: motor lag {p.get('motor_time_constant')} s, wind on payload "
+        f"{p.get('wind_payload')} N, on quads {p.get('wind_quad')} N, gusts std "
+        f"{p.get('gust_std')} N tau {p.get('gust_time_constant')} s seed {p.get('gust_seed')}"
+    )
+    return lines
 
 
 # ------------------------------------------------------------------ axes (shared with compare)
@@ -323,13 +394,14 @@ def write_figures(d: FlightData, out_dir: str | Path) -> dict[str, Path]:
 
 
 def run_report(args) -> int:
-    """``tandem-gcs report FILE.rrd [--out DIR] [--json]``: exit 0, 2 on a bad file."""
+    """``tandem-gcs report FILE.rrd [--out DIR] [--json]``: exit 0 for a completed flight, 1
+    for diverged / degraded / interrupted, 2 on a bad file."""
     path = Path(args.file)
     if not path.is_file():
         print(f"tandem-gcs: error: no such file {path}", file=sys.stderr)
         return 2
     try:
-        d = load_flight(path)
+        d = load_flight(path, load_limits(getattr(args, "config", None)))
     except (ReportError, ValueError, OSError, RuntimeError) as exc:  # rerun: RuntimeError
         print(f"tandem-gcs: error: {exc}", file=sys.stderr)
         return 2
@@ -341,5 +413,7 @@ def run_report(args) -> int:
     else:
         for k, v in summary.items():
             print(f"{k:<22} {v}")
+    for line in plant_vs_model(d):  # on stderr with --json: stdout stays one JSON line
+        print(line, file=sys.stderr if args.json else sys.stdout)
     print(f"figures: {', '.join(str(p) for p in figures.values())}", file=sys.stderr)
-    return 0
+    return 0 if summary["result"] == "completed" else 1
