@@ -50,11 +50,12 @@ def trajectory(name: str, duration_s: float):
 def fly_in_fresh_stack(
     config_dir: str | None, name: str, controller: str, duration_s: float, log_dir: Path
 ) -> dict:
-    """Start ``tandem-gcs up``, wait for every node, fly (:func:`ground.flight.fly`), stop the
-    stack; the flight summary."""
+    """Start ``tandem-gcs up`` (no MAVLink bridge: its UDP ports are fixed), wait for every node,
+    fly (:func:`ground.flight.fly`), stop the stack; the flight summary."""
     config = ["--config", config_dir] if config_dir else []
     with launcher.Stack(log_dir / f"{name}-{controller}") as stack:
-        stack.start("up", "tandem-gcs", ["up", *config, "--controller", controller])
+        up = ["up", *config, "--controller", controller, "--no-mavlink"]
+        stack.start("up", "tandem-gcs", [*up, "--start-timeout", repr(START_TIMEOUT_S)])
         with Session(config_dir) as ground:
             deadline = time.monotonic() + START_TIMEOUT_S
             for node in ("sim", "fc", "recorder"):
