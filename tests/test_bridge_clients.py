@@ -128,6 +128,15 @@ class Client:
         hb = self.recv("HEARTBEAT", 3.0, lambda h: h.get_srcComponent() == 1)
         return self.mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
 
+    def wait_mode(self, name: str, timeout: float = 3.0) -> bool:
+        """True once the vehicle's HEARTBEAT shows mode ``name`` (a switch takes a status tick
+        and a 1 Hz heartbeat to show)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.mode() == name:
+                return True
+        return False
+
     def close(self) -> None:
         self._stop.set()
         self._beat.join()
@@ -162,7 +171,7 @@ def test_pymavlink_session(stack):
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert c.m.mavlink20()
         assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4)
-        assert c.mode() == "LOITER"
+        assert c.wait_mode("LOITER")
         # the vehicle is ready once its SYS_STATUS reports the sensors healthy (a live state)
         prearm = M.MAV_SYS_STATUS_PREARM_CHECK
         assert c.recv("SYS_STATUS", 30.0, lambda s: s.onboard_control_sensors_health & prearm)
@@ -231,7 +240,7 @@ def test_pymavlink_session(stack):
         # start with PX4's DO_SET_MODE 4/4: MISSION_CURRENT advances, the payload moves
         ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4)
         assert ack.result == M.MAV_RESULT_ACCEPTED, stack.logs()
-        assert c.mode() == "MISSION"
+        assert c.wait_mode("MISSION")
         seqs, moved = set(), 0.0
         t0 = time.monotonic()
         while time.monotonic() - t0 < 12.0 and not (max(seqs, default=0) >= 2 and moved >= 0.1):
@@ -248,7 +257,7 @@ def test_pymavlink_session(stack):
         # hold with 4/3: the payload stays put
         ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)
         assert ack.result == M.MAV_RESULT_ACCEPTED
-        assert c.mode() == "LOITER"
+        assert c.wait_mode("LOITER")
         time.sleep(1.0)  # the hold reference starts where the payload was: let it settle
         a = c.position()
         time.sleep(2.0)
@@ -279,12 +288,12 @@ def test_pymavlink_session(stack):
         while time.monotonic() - t0 < 4.0:
             setpoint()
             time.sleep(0.1)
-        assert c.mode() == "OFFBOARD"
+        assert c.wait_mode("OFFBOARD")
         assert float(np.linalg.norm(c.position() - here)) > 0.1
         assert len(gotos()) - before == 1, gotos()  # the repeated target did not restart the move
         lost = c.recv("STATUSTEXT", 3.0, lambda t: "offboard setpoints lost" in t.text)
         assert lost is not None  # 1 s without setpoints: back to AUTO.LOITER
-        assert c.mode() == "LOITER"
+        assert c.wait_mode("LOITER")
 
         # SET_MESSAGE_INTERVAL: HOME_POSITION (default 0.2 Hz) at 5 Hz
         ack = c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HOME_POSITION, 200000)
@@ -366,17 +375,17 @@ def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
             c.send(items[r.seq])
         assert r.type == M.MAV_MISSION_ACCEPTED
         assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_ACCEPTED
-        assert c.mode() == "MISSION"
+        assert c.wait_mode("MISSION")
         # MISSION_SET_CURRENT: the running mission flies to item 2 next (it would reach it
         # after 6 s; from item 2 on about 6 s are left)
         c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
         assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
         time.sleep(1.0)
-        assert c.mode() == "MISSION"  # heartbeats flowing: the mission goes on
+        assert c.wait_mode("MISSION")  # heartbeats flowing: the mission goes on
         c.beating.clear()  # the UDP ground station goes quiet
         text = c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text)
         assert text is not None and "HOLD" in text.text
-        assert c.mode() == "LOITER"
+        assert c.wait_mode("LOITER")
         c.beating.set()
         assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link back" in t.text) is not None
     finally:
@@ -513,6 +522,25 @@ def test_mavproxy_session(stack, tmp_path):
         proc.stdin.close()
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_land_flies_back_to_the_start_and_disarms(stack):
+    """NAV_LAND (PX4 clients' land; also RTL and AUTO.LAND/RTL modes) is tandem's land: back to
+    the start pose, disarm, the simulator parks there."""
+    c = Client(stack.gcs_remote)
+    M = c.M
+    try:
+        assert c.recv("HEARTBEAT", 10.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert c.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+        assert c.wait_mode("LAND")
+        disarmed = c.recv(
+            "HEARTBEAT", 30.0, lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        )
+        assert disarmed is not None
+        time.sleep(1.5)  # parked, not falling
+        assert float(np.linalg.norm(c.position())) < 0.1  # the start pose: the local origin
+    finally:
+        c.close()
 
 
 # ------------------------------------------------------------------------------ last: stops nodes
