@@ -142,8 +142,8 @@ def flight_summary(
 ) -> dict:
     """The summary of a flight: each tick joined with the state of its ``time_usec``
     (``states``; ticks without one are left out), metrics from :func:`summarize` (on the
-    ``truth`` samples from the first tick to one ``period_s`` after the last, when there
-    are any), the verdict against ``limits``. ``controller`` is named when the flight had
+    ``truth`` samples from the first tick to the last, or to the divergence within one
+    ``period_s`` after it, when there are any), the verdict against ``limits``. ``controller`` is named when the flight had
     no tick. A flight that did not diverge is ``interrupted`` (exit 1) when ``interrupted``
     gives a reason (e.g. "recording cut") or its mission did not run to its end
     (:func:`cut_short`); ``completed`` needs the whole mission."""
@@ -153,9 +153,11 @@ def flight_summary(
         controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
     truth_rows = None
     if truth is not None and window.ticks:
-        end_us = max(t.time_usec for t in window.ticks) + round(period_s * 1e6)
+        # from the first to the last tick: where the ticks give the reference (after the
+        # last one a held reference would count as error); up to the divergence
+        end_us = max(t.time_usec for t in window.ticks)
         if diverged:
-            end_us = min(end_us, window.diverged_us)
+            end_us = max(end_us, min(end_us + round(period_s * 1e6), window.diverged_us))
         truth_rows = truth.between(window.start_us, end_us)
     summary = {
         "controller": controller,
