@@ -79,6 +79,9 @@ def fly_once(tmp: Path, recorder: bool) -> dict:
         fly = gcs(cfg, "fly", "spiral", "--no-blend", "--json")
         command_s = time.monotonic() - t0
         after = sample_cpu(nodes)
+        if fly.returncode != 0 and not fly.stdout.strip():  # no summary: say why, go on
+            tail = fly.stderr.strip().splitlines()[-1:] or ["?"]
+            return {"result": f"no flight (exit {fly.returncode}): {tail[0]}"}
         summary = summary_of(fly)
     finally:
         for node in nodes.values():
@@ -124,6 +127,10 @@ def main() -> None:
     for run in range(args.runs):  # a fresh stack per flight: every flight starts at rest
         with tempfile.TemporaryDirectory() as tmp:
             summary = fly_once(Path(tmp), recorder=not args.no_recorder)
+        if "ticks" not in summary:
+            rows.append((summary, {}))
+            print(f"run {run + 1}: {summary['result']}; load {os.getloadavg()[0]:.1f}", flush=True)
+            continue
         b = breakdown(summary)
         rows.append((summary, b))
         print(
