@@ -24,7 +24,12 @@ def test_required_restart_and_optional_children(tmp_path):
         stack.start("fc", "tandem-gcs", record("f"))  # required
         said: list[str] = []
         deadline = time.monotonic() + 120
-        while not any("restarted" in s for s in said) and time.monotonic() < deadline:
+
+        def settled() -> bool:  # each child met its fate (slow on a loaded machine)
+            restarted = any("restarted" in s for s in said)
+            return restarted and bool(stack.dead()) and "mavlink" not in stack.children
+
+        while not settled() and time.monotonic() < deadline:
             said += stack.supervise()
             time.sleep(0.1)
         assert stack.dead() == {"fc": 4}
