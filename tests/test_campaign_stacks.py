@@ -21,6 +21,7 @@ import pytest
 
 from ground.campaign_config import write_config_texts
 from ground.campaign_run import flatten_summary
+from messages.config import ensure_local_keyring
 from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of
 
 pytestmark = pytest.mark.slow
@@ -149,6 +150,7 @@ def test_four_cases_with_two_jobs_give_one_row_each(flown):
 def _single_fly(row: dict, where: Path) -> dict:
     """``tandem-gcs up`` + ``tandem-gcs fly`` on the config carried by the row alone."""
     cfg = write_config_texts(json.loads(row["config_json"]), where / "config")
+    ensure_local_keyring(cfg, env={})  # before the first ping (up would create it too)
     up = subprocess.Popen(
         [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--start-timeout", "180"]
         + ["--log-dir", str(where / "logs")],
