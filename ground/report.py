@@ -218,9 +218,10 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
         truth=_truth(rec),
         limits=limits,
         period_s=_tick_period_s(window),
+        interrupted=(
+            "recording cut" if rec.static.get("recording", {}).get("end") == "recovered" else None
+        ),
     )
-    if rec.static.get("recording", {}).get("end") == "recovered":
-        summary["result"], summary["reason"] = "interrupted", "recording cut"
     samples, used_us = flight_samples(window, by_us)
     rows = [state_row[us] for us in used_us]
     n = len(samples)
