@@ -219,8 +219,13 @@ def fly(
             done.set()
         elif msg.mode == mav.TANDEM_MODE_MISSION and len(window.ticks) % 25 == 0:
             t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
-            progress(f"  t = {t:5.1f} / {traj.duration_s:.1f} s")
+            wall = time.monotonic() - started[0] if started else 0.0
+            eta = wall / t * (traj.duration_s - t) if t > 0 and wall > 0 else float("nan")
+            progress(
+                f"  t = {t:5.1f} / {traj.duration_s:.1f} s, wall {wall:.0f} s, ETA {eta:.0f} s"
+            )
 
+    started: list[float] = []  # the start command's wall time (progress: elapsed, ETA)
     recorded: queue.Queue = queue.Queue()  # the recorder's answer to the flight announcement
     shown = link.on_statustext
 
@@ -247,6 +252,7 @@ def fly(
             raise Refused(f"controller {options.controller} refused: {outcome.name}")
     recording = _announce_flight(session, options, traj, recorded, progress) or recording
     wall0 = time.monotonic()  # the flight's wall time runs from its start command
+    started.append(wall0)
     _start(link)
     limit = options.wall_timeout_s or max(
         MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
