@@ -42,3 +42,31 @@ def accept_command(sim_status: int, controls, mode: int, rotor_speed_max: float)
     if not mode & ARMED_FLAG:
         return Acceptance(np.zeros(8))  # disarmed output: motors off
     return Acceptance(np.clip(c, 0.0, 1.0) * rotor_speed_max)
+
+
+@dataclass(frozen=True)
+class ResetRequest:
+    """MAV_CMD_TANDEM_RESET: park at the initial pose; ``sender`` (sysid, compid) gets the ack."""
+
+    sender: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class MessageRequest:
+    """MAV_CMD_REQUEST_MESSAGE for message id ``message_id`` (param1), from ``sender``."""
+
+    message_id: float
+    sender: tuple[int, int]
+
+
+def decode_sim_command(msg, sysid: int, compid: int) -> ResetRequest | MessageRequest | None:
+    """The request a COMMAND_LONG makes of the simulator (sysid, compid), or None when it is
+    addressed elsewhere or is no command the simulator takes."""
+    if (msg.target_system, msg.target_component) != (sysid, compid):
+        return None
+    sender = (msg.get_srcSystem(), msg.get_srcComponent())
+    if msg.command == mav.MAV_CMD_TANDEM_RESET:
+        return ResetRequest(sender)
+    if msg.command == mav.MAV_CMD_REQUEST_MESSAGE:
+        return MessageRequest(msg.param1, sender)
+    return None

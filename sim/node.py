@@ -37,7 +37,7 @@ from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
-from sim.commands import accept_command
+from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
 from sim.config import NodeConfig
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
 from sim.plant import Plant, PlantState, TruthSamples
@@ -104,47 +104,37 @@ class SimNode:
         self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
         self._last_drops = 0.0
-        bus.subscribe(["COMMAND_LONG"], self._on_reset_command)
+        bus.subscribe(["COMMAND_LONG"], self._on_command_long)
         bus.subscribe(["TANDEM_CONTROLLER_STATUS"], self._on_fc_status, keys.FLIGHT_CONTROLLER)
-        bus.subscribe(["COMMAND_LONG"], self._on_request)
 
     # ------------------------------------------------------------------ inbound
     def _on_command(self, msg, key) -> None:
         self._commands.put(msg)
 
-    def _on_request(self, msg, key) -> None:
-        """MAV_CMD_REQUEST_MESSAGE for TANDEM_PLANT addressed to the simulator: ack + send."""
-        me = keys.SIMULATOR
-        if msg.target_system != me.sysid or msg.target_component != me.compid:
-            return
-        if msg.command != mav.MAV_CMD_REQUEST_MESSAGE:
-            return
-        wanted = msg.param1 == mav.MAVLINK_MSG_ID_TANDEM_PLANT
-        self.bus.publish(
-            mav.MAVLink_command_ack_message(
-                command=msg.command,
-                result=mav.MAV_RESULT_ACCEPTED if wanted else mav.MAV_RESULT_UNSUPPORTED,
-                target_system=msg.get_srcSystem(),
-                target_component=msg.get_srcComponent(),
+    def _on_command_long(self, msg, key) -> None:
+        """COMMAND_LONG for the simulator (:func:`sim.commands.decode_sim_command`), on the bus
+        thread: a reset is handed to the loop (it parks, then acks); a request for TANDEM_PLANT
+        is acked and answered at once, any other message id is UNSUPPORTED."""
+        request = decode_sim_command(msg, *keys.SIMULATOR)
+        if isinstance(request, ResetRequest):
+            self._reset_from = request.sender
+            self._reset.set()
+        elif isinstance(request, MessageRequest):
+            wanted = request.message_id == mav.MAVLINK_MSG_ID_TANDEM_PLANT
+            self.bus.publish(
+                mav.MAVLink_command_ack_message(
+                    command=msg.command,
+                    result=mav.MAV_RESULT_ACCEPTED if wanted else mav.MAV_RESULT_UNSUPPORTED,
+                    target_system=request.sender[0],
+                    target_component=request.sender[1],
+                )
             )
-        )
-        if wanted:
-            self.publish_plant()
+            if wanted:
+                self.publish_plant()
 
     def _on_fc_status(self, msg, key) -> None:
         """Bus thread: a bool the loop only reads (its pace while no mission runs)."""
         self._mission = msg.mode == mav.TANDEM_MODE_MISSION
-
-    def _on_reset_command(self, msg, key) -> None:
-        """MAV_CMD_TANDEM_RESET addressed to the simulator: park (in the loop), then ack."""
-        me = keys.SIMULATOR
-        if msg.command != mav.MAV_CMD_TANDEM_RESET or (
-            msg.target_system,
-            msg.target_component,
-        ) != (me.sysid, me.compid):
-            return
-        self._reset_from = (msg.get_srcSystem(), msg.get_srcComponent())
-        self._reset.set()
 
     def _park_if_asked(self) -> bool:
         """Back to the initial pose at rest, WAITING (as before the first arm), diverged or

@@ -45,7 +45,13 @@ from ground.summary import FlightWindow, TickRow, flight_summary
 from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES, PRED_POINTS
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, decode_sim_state, encode_sim_state
-from sim.commands import ARMED_FLAG, accept_command
+from sim.commands import (
+    ARMED_FLAG,
+    MessageRequest,
+    ResetRequest,
+    accept_command,
+    decode_sim_command,
+)
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
 
 VEHICLE = load_vehicle()
@@ -285,6 +291,23 @@ def test_the_sim_acts_on_armed_commands_and_counts_unusable_ones():
     np.testing.assert_allclose(
         accept_command(running, [1.0 + 1e-7] * 8, ARMED_FLAG, 700.0).rotor_speed, 700
     )
+
+
+def test_the_sim_takes_reset_and_message_requests_addressed_to_it_only():
+    def sent(command, target, param1=0.0):
+        msg = command_long(command, param1, target=target)
+        msg._header = mav.MAVLink_header(msg.id, srcSystem=255, srcComponent=190)
+        return msg
+
+    sim = (1, 2)
+    assert decode_sim_command(sent(mav.MAV_CMD_TANDEM_RESET, sim), *sim) == ResetRequest((255, 190))
+    plant = mav.MAVLINK_MSG_ID_TANDEM_PLANT
+    assert decode_sim_command(sent(mav.MAV_CMD_REQUEST_MESSAGE, sim, plant), *sim) == (
+        MessageRequest(plant, (255, 190))
+    )
+    assert decode_sim_command(sent(mav.MAV_CMD_TANDEM_RESET, (1, 1)), *sim) is None  # the fc's
+    assert decode_sim_command(sent(mav.MAV_CMD_TANDEM_RESET, (1, 0)), *sim) is None  # exact only
+    assert decode_sim_command(sent(mav.MAV_CMD_COMPONENT_ARM_DISARM, sim, 1), *sim) is None
 
 
 def test_lockstep_pacing_follows_the_speed_factor_and_reanchors_after_a_pause():
