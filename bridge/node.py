@@ -362,7 +362,10 @@ class MavlinkBridge:
         if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
             answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
             return
-        if self.state is None or not self._state_fresh():
+        # the plan starts where the payload is: any state from the last fc_lost_s will do (a
+        # loaded machine stalls the stream for a moment; the payload barely moves meanwhile)
+        age = time.monotonic() - self.state_rx_s
+        if self.state is None or age > self.cfg.timeouts.fc_lost_s:
             answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
             return
         if self.upload is not None:

@@ -48,6 +48,19 @@ class Stack:
         ]  # fmt: skip
         self.tap = Tap(self.cfg, ["TANDEM_CONTROLLER_STATUS", "HEARTBEAT", "STATUSTEXT"])
 
+    def wait_ready(self) -> None:
+        """Until the vehicle reports healthy sensors (a live state) over UDP, once per stack."""
+        if getattr(self, "_ready", False):
+            return
+        c = Client(self.gcs_remote, heartbeat=False)
+        try:
+            prearm = c.M.MAV_SYS_STATUS_PREARM_CHECK
+            ok = c.recv("SYS_STATUS", 120.0, lambda s: s.onboard_control_sensors_health & prearm)
+            assert ok is not None, self.logs()
+            self._ready = True
+        finally:
+            c.close()
+
     def logs(self) -> str:
         return "\n".join(f"--- {n.name}\n{n.log()[-3000:]}" for n in self.nodes)
 
@@ -61,6 +74,7 @@ class Stack:
 def stack(tmp_path_factory):
     s = Stack(tmp_path_factory.mktemp("bridge"))
     try:
+        s.wait_ready()
         yield s
     finally:
         s.stop()
@@ -87,6 +101,8 @@ class Client:
         self._lock = threading.Lock()
         self._beat = threading.Thread(target=self._heartbeats, daemon=True)
         self._beat.start()
+        # a udpin connection learns where to send from the first datagram it receives
+        self.first_heartbeat = self.recv("HEARTBEAT", 120.0, lambda h: h.get_srcComponent() == 1)
 
     def _heartbeats(self) -> None:
         while not self._stop.wait(0.5):
@@ -362,6 +378,7 @@ def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
     c = Client(stack.gcs_remote)
     M = c.M
     try:
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         start = None
         for _ in range(10):
             start = c.position()
@@ -530,7 +547,8 @@ def test_land_flies_back_to_the_start_and_disarms(stack):
     c = Client(stack.gcs_remote)
     M = c.M
     try:
-        assert c.recv("HEARTBEAT", 10.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        assert c.recv("HEARTBEAT", 5.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert c.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
         assert c.wait_mode("LAND")
         disarmed = c.recv(
