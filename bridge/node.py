@@ -271,8 +271,8 @@ class MavlinkBridge:
                 self._upload_step(self.upload[0].handle(msg, time.monotonic()))
         elif name == "STATUSTEXT" and src[0] == VEHICLE_ID.sysid:
             text = self.texts.add(msg, src)
-            if text is not None:
-                self.text(msg.severity, text)
+            if text is not None:  # a vehicle text repeated within a second is sent once
+                self.text(msg.severity, text, key=f"{src}:{text}")
 
     @staticmethod
     def _for_me(msg) -> bool:
