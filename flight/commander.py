@@ -16,7 +16,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from flight.reference import GotoReference, HoldReference, MissionReference
+from flight.reference import GotoReference, HoldReference, MissionReference, Shifted
 
 
 class Mode(IntEnum):
@@ -149,8 +149,7 @@ class Commander:
     # -------------------------------------------------------------------- ticks
     def reference_sample(self, t_s: float):
         """``sample(t_abs_s) -> (position, velocity)`` of the active reference in sim time."""
-        ref, start = self.reference, self.reference_start_s
-        return lambda t: ref.sample(t - start)
+        return Shifted(self.reference, self.reference_start_s)
 
     def on_tick(self, payload_position, t_s: float) -> str | None:
         """Advance end-of-reference transitions; returns a text when the mode changed."""

@@ -47,6 +47,12 @@ def make_config_dir(tmp: Path, **replacements) -> Path:
         )
         assert n == 1, f"bus.toml has no [nodes] {role} endpoint"
     (cfg / "bus.toml").write_text(bus)
+    recorder = cfg / "recorder.toml"  # recordings go under tmp, never into the project tree
+    text, n = re.subn(
+        r"(?m)^out_dir = .*$", f'out_dir = "{tmp / "recordings"}"', recorder.read_text()
+    )
+    assert n == 1, "recorder.toml has no out_dir"
+    recorder.write_text(text)
     for name, edits in replacements.items():
         text = (cfg / name).read_text()
         for pattern, repl in edits:
