@@ -77,19 +77,13 @@ class StateNoise:
         rotation = rng.normal(0.0, 1.0, (2, 3)) * c.attitude_noise_std_rad
         return dataclasses.replace(
             state,
-            quad_pos=state.quad_pos
-            + rng.normal(0.0, 1.0, (2, 3)) * c.position_noise_std_m,
-            quad_vel=state.quad_vel
-            + rng.normal(0.0, 1.0, (2, 3)) * c.velocity_noise_std_m_s,
-            quad_q=np.stack(
-                [_rotate(state.quad_q[k], rotation[k]) for k in range(2)]
-            ),
+            quad_pos=state.quad_pos + rng.normal(0.0, 1.0, (2, 3)) * c.position_noise_std_m,
+            quad_vel=state.quad_vel + rng.normal(0.0, 1.0, (2, 3)) * c.velocity_noise_std_m_s,
+            quad_q=np.stack([_rotate(state.quad_q[k], rotation[k]) for k in range(2)]),
             quad_rates=state.quad_rates
             + rng.normal(0.0, 1.0, (2, 3)) * c.body_rate_noise_std_rad_s,
-            payload_pos=state.payload_pos
-            + rng.normal(0.0, 1.0, 3) * c.position_noise_std_m,
-            payload_vel=state.payload_vel
-            + rng.normal(0.0, 1.0, 3) * c.velocity_noise_std_m_s,
+            payload_pos=state.payload_pos + rng.normal(0.0, 1.0, 3) * c.position_noise_std_m,
+            payload_vel=state.payload_vel + rng.normal(0.0, 1.0, 3) * c.velocity_noise_std_m_s,
         )
 
 

@@ -118,8 +118,10 @@ class Node:
 class Tap:
     """A bus session in the test that records every message it is sent, in arrival order."""
 
-    def __init__(self, cfg: Path, names: list[str] | None = None):
-        self.bus = Bus(load_bus_config(cfg, node=None, env={}), Codec(*keys.RECORDER))
+    def __init__(self, cfg: Path, names: list[str] | None = None, identity=keys.RECORDER):
+        """``identity`` (sysid, compid) it signs as: the recorder's (a listener) by default;
+        a test that sends commands takes a ground station's, as the role table requires."""
+        self.bus = Bus(load_bus_config(cfg, node=None, env={}), Codec(*identity))
         self.messages: list = []
         self.bus.subscribe(names, lambda m, k: self.messages.append(m))
 

@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from messages import keys
 from messages.dialect import mavlink as mav
 from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
 
@@ -180,7 +181,8 @@ def test_bad_csv_exits_2_naming_the_line_before_connecting(tmp_path):
 def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
     sim, fc = start_nodes(cfg, tmp_path)
     try:
-        hold = gcs(cfg, "hold")  # as PX4: HOLD while disarmed is accepted (clears a pending mission)
+        # as PX4: HOLD while disarmed is accepted (clears a pending mission)
+        hold = gcs(cfg, "hold")
         assert hold.returncode == 0, hold.stderr
         goto = gcs(cfg, "goto", "0", "0", "1")
         assert goto.returncode == 1 and "disarmed" in goto.stderr
@@ -189,7 +191,7 @@ def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
         disarm = gcs(cfg, "disarm")
         assert disarm.returncode == 1 and "refused: DENIED" in disarm.stderr
         # garbage parameters are refused, never fatal
-        tap = Tap(cfg, ["COMMAND_ACK"])
+        tap = Tap(cfg, ["COMMAND_ACK"], identity=keys.GROUND_STATION)
         try:
             for command, params in (
                 (mav.MAV_CMD_DO_SET_MODE, (1.0, float("nan"))),
