@@ -6,7 +6,7 @@ from dataclasses import FrozenInstanceError, dataclass
 
 import pytest
 
-from common.config import ConfigError, load_config, param
+from common.config import ConfigError, default_config_dir, load_config, param
 from common.vehicle import VehicleParams, load_vehicle
 
 
@@ -74,7 +74,7 @@ def test_presets_override_and_unknown_preset(tmp_path):
 
 
 def test_cross_field_check_names_file(tmp_path):
-    src = (load_vehicle.__globals__["default_config_dir"]() / "vehicle.toml").read_text()
+    src = (default_config_dir() / "vehicle.toml").read_text()
     path = write(tmp_path, src.replace("rotor_speed_max = 700.0", "rotor_speed_max = 0.0"))
     with pytest.raises(ConfigError, match=r"c\.toml: .*rotor_speed_max"):
         load_config(path, VehicleParams)

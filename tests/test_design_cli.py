@@ -54,9 +54,10 @@ def test_design_json_reports_trim_rank_radii_and_qp(default_report):
     assert r["lqr_spectral_radius"] < 1.0
     qp = r["qp"]
     assert set(qp) == {"variables", "equalities", "inequalities"}
-    assert all(isinstance(v, int) and v > 0 for v in qp.values())
-    # the dynamics alone give 26 equality rows per stage after the initial one
-    assert qp["equalities"] >= 26 * 11
+    assert all(isinstance(v, int) for v in qp.values()) and qp["inequalities"] > 0
+    # the default solver (DAQP) works on the condensed QP: the dynamics are substituted, so the
+    # variables are the 8 rotor-speed moves of each of the N = 10 stages and no equality rows
+    assert qp["variables"] == 8 * 10 and qp["equalities"] == 0
 
 
 def test_paper_preset_drops_the_envelope_rows(default_report):

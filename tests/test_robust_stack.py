@@ -34,7 +34,8 @@ def test_blended_spiral_with_inertia_x0_8_completes_within_its_limits(inertia_st
     assert fly.returncode == 0, fly.stderr
     assert s["result"] == "completed" and s["limit"] is None
     assert s["metrics_source"] == "truth" and s["truth_rate_hz"] == pytest.approx(50.0)
-    assert s["truth_samples"] >= 20 * 50 - 1
+    # 50 Hz truth from the first tick to the last (19.8 s: after it the reference is unknown)
+    assert s["truth_samples"] >= round((20 - 0.2) * 50)
     assert s["rmse_clipped_last10_m"] <= 0.01
     assert s["missed_deadlines"] == 0 and s["fallback_ticks"] == 0
 

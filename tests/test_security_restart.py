@@ -39,7 +39,7 @@ def test_a_command_replayed_after_the_fc_restarted_is_refused(tmp_path):
     conf.insert_json5("connect/endpoints", json.dumps([bus.nodes.flight]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     raw = zenoh.open(conf)
-    tap = Tap(cfg, ["COMMAND_ACK"])
+    tap = Tap(cfg, ["COMMAND_ACK", "HEARTBEAT"])
     command_key = keys.key(*keys.GROUND_STATION, "COMMAND_LONG")
     codec = Codec(*keys.GROUND_STATION)
 
@@ -55,16 +55,30 @@ def test_a_command_replayed_after_the_fc_restarted_is_refused(tmp_path):
                 return True
         return False
 
+    def tap_hears_fc(timeout: float = 30.0) -> bool:
+        """The tap's own link to the (new) fc is up: an ACK the fc sends now reaches it (a
+        re-put of the same signed frame after a lost ACK would only be a replay)."""
+        before = len(tap.of("HEARTBEAT"))
+        return tap.wait_for(
+            lambda: any(
+                (m.get_srcSystem(), m.get_srcComponent()) == tuple(keys.FLIGHT_CONTROLLER)
+                for m in tap.of("HEARTBEAT")[before:]
+            ),
+            timeout,
+        )
+
     logs = []
     try:
         fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0, fc.log()
+        assert tap_hears_fc(), fc.log()
         first = signed_command()
         assert acked_after(first, 20.0), fc.log()  # obeyed (re-put until the link is up)
         assert fc.stop() == 0
         logs.append(fc.log_path.read_text(errors="replace"))
         fc = Node("fc2", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0, fc.log()
+        assert tap_hears_fc(), fc.log()
         assert not acked_after(first, 3.0)  # the replay, to the restarted fc
         assert acked_after(signed_command(), 20.0)  # a fresh command still works
         assert fc.stop() == 0
