@@ -183,12 +183,14 @@ def flight_summary(
 
 def cut_short(window: FlightWindow, duration_s: float, period_s: float) -> str | None:
     """Why a flight that did not diverge did not run its mission to the end, or None: its
-    MISSION ticks must cover the mission's duration (to within one control period)."""
+    MISSION ticks must cover the mission's duration to within one and a half control periods
+    (in real time a tick is stamped with the newest state's time, which lags the command's
+    time by up to a state interval, so the span of the stamps jitters by that much)."""
     if not window.ticks:
         return "the mission never ran (no MISSION tick)"
     times = [t.time_usec for t in window.ticks]
     flown_s = (max(times) - min(times)) * 1e-6 + period_s
-    if flown_s < duration_s - period_s - 1e-6:
+    if flown_s < duration_s - 1.5 * period_s:
         return f"mode changed at {flown_s:.1f} s of {duration_s:.1f} s (mission not finished)"
     return None
 

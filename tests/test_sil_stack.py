@@ -151,7 +151,7 @@ def test_realtime_flight_meets_every_deadline(cfg, tmp_path):
     try:
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
         fly = gcs(cfg, "fly", "spiral", "--json", timeout=120)
-        assert fly.returncode == 0, fly.stderr
+        assert fly.returncode == 0, fly.stderr + fly.stdout
         s = summary_of(fly)
         assert s["result"] == "completed"
         assert s["missed_deadlines"] == 0
