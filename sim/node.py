@@ -260,6 +260,7 @@ class SimNode:
         self._stop.set()
 
     def run(self) -> None:
+        self.plant.compile_kernels()  # before the first state: the first slice must not stall
         self.publish_plant()
         if self.timing.mode == "lockstep":
             self._run_lockstep()

@@ -139,6 +139,17 @@ class Plant:
         if self.config.physics.motor_time_constant_s == 0.0:
             self._x[L.ROTOR :] = self._cmd
 
+    def compile_kernels(self) -> None:
+        """Compile the numba physics kernels now (one physics step on scratch copies; the
+        state, the gust stream and the step count are untouched). A fresh environment has no
+        kernel cache and compiles for several seconds: done before the first state goes out,
+        the first armed slice of a real-time flight does not stall for it."""
+        dynamics.run(
+            self._x.copy(), self._cmd.copy(), self._p, np.zeros((1, L.NE)), self._taut.copy(),
+            self._h, 1, self._limits, self._wk.copy(), self._lam.copy(), self._xs.copy(),
+            self._xb.copy(),
+        )  # fmt: skip
+
     def advance(self, duration_s: float) -> Divergence | None:
         """Integrate ``duration_s`` (a whole number of physics steps); stops at divergence."""
         if self.diverged is not None:

@@ -235,6 +235,7 @@ def test_pymavlink_session(stack):
 
         # upload and download a 4-item NAV_WAYPOINT mission
         start = c.position()
+        assert start is not None, stack.logs()
         items = _nav_items(M, start, [(0.15, 0, 0), (0.15, 0.15, 0.05), (0, 0.15, 0.05), (0, 0, 0)])
         c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
         while True:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,3 +197,36 @@ def test_sampled_advance_is_the_same_physics_as_one_advance():
     assert np.array_equal(samples.payload_pos[4], check.state().payload_pos)
     with pytest.raises(ValueError, match="does not divide"):
         split.advance_sampled(0.2, 0.03)
+
+
+def test_compile_kernels_compiles_in_a_fresh_process_and_leaves_the_flight_alone(tmp_path):
+    """A fresh environment has no kernel cache: compile_kernels must compile the physics
+    kernels (a real-time sim calls it before its first state, so the first armed slice does
+    not stall for seconds) without moving the state, the gust stream or the step count."""
+    code = (
+        "from common.vehicle import load_vehicle\n"
+        "from sim import dynamics\n"
+        "from sim.config import load_sim_config\n"
+        "from sim.plant import Plant\n"
+        "p = Plant(load_vehicle(), load_sim_config())\n"
+        "before = len(dynamics.run.signatures)\n"
+        "p.compile_kernels()\n"
+        "print(before, len(dynamics.run.signatures))\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))  # no cache: a real compile
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300,
+        cwd=Path(__file__).resolve().parent.parent, check=True,
+    ).stdout.split()  # fmt: skip
+    assert out == ["0", "1"], out
+
+    gusty = {"wind_force_quad_n": (0.3, 0.0, 0.0), "gust_force_std_n": 0.2}
+    a, b = plant_with(disturbances=gusty), plant_with(disturbances=gusty)
+    for plant in (a, b):
+        plant.set_rotor_speeds(plant.trim_rotor_speeds * 1.01)
+    b.compile_kernels()
+    a.advance(0.2), b.advance(0.2)
+    sa, sb = a.state(), b.state()
+    assert sa.time_s == sb.time_s == pytest.approx(0.2)
+    for field in dataclasses.fields(sa):
+        np.testing.assert_array_equal(getattr(sa, field.name), getattr(sb, field.name))
