@@ -8,7 +8,8 @@ at ``t_s`` and reports no prediction.
 
 With ``[offset_free] enabled`` (the default; off in ``--preset paper``) the MPC is the
 offset-free one (flight.offset_free: disturbance observer + steady-state target around the
-same MpcController), behind the same call.
+same MpcController), behind the same call, and its ``predictor`` is the offset-free model
+(the real-time prediction to a command's apply time: flight.rt_schedule).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from flight.lqr import LqrController
 from flight.mpc import ControlResult, MpcController
 from flight.observer import DisturbanceObserver
 from flight.offset_free import OffsetFreeMpc
+from flight.rt_schedule import Predictor
 from flight.target import SteadyStateTarget
 
 
@@ -33,6 +35,9 @@ class ControlLaw(Protocol):
     period_s: float  # the control period the law's model is discretised at
     horizon_steps: int  # prediction steps N (0: no prediction)
     trim_u: np.ndarray  # (8,) rad/s
+    # the law's own model for the real-time prediction to a command's apply time
+    # (CommandSchedule.predict_to); None: the fc's nominal predictor
+    predictor: Predictor | None
 
     def control(
         self, x: np.ndarray, reference: ReferenceSource, t_s: float, u_prev: np.ndarray
@@ -54,6 +59,11 @@ class MpcLaw:
     def horizon_steps(self) -> int:
         return self.mpc.horizon
 
+    @property
+    def predictor(self) -> Predictor | None:
+        """The offset-free MPC's model with its disturbance estimate; None for the plain MPC."""
+        return self.mpc.predict if isinstance(self.mpc, OffsetFreeMpc) else None
+
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
         x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
         return self.mpc.solve(x, x_ref, u_prev)
@@ -64,6 +74,7 @@ class LqrLaw:
 
     name = "lqr"
     horizon_steps = 0
+    predictor = None
 
     def __init__(self, lqr: LqrController, trim_x, period_s: float):
         self.lqr = lqr

@@ -11,6 +11,14 @@ a constant wind or a thrust-coefficient error look like to the paper's model. ``
 filter is the steady-state Kalman filter of the random-walk disturbance with white
 measurement noise: the innovation is the one-step prediction error projected on B_d by
 least squares, and d moves towards it with a first-order gain 1 - exp(-dt / tau).
+
+:meth:`DisturbanceObserver.predict` is the same model over any other duration (exact ZOH of
+the continuous linear model with the estimate): the real-time fc predicts the state it solves
+for over the command's lead with it (flight.rt_schedule.CommandSchedule.predict_to), so that
+the observer and the MPC see states predicted by their own model. Measured in process
+(tests/inprocess_loop.py, 0.1 s lead, payload x1.2 + 1 N wind, hover): the nominal nonlinear
+predictor left a 71 mm steady offset, itself plus B_d(lead) d 7.8 mm (the nonlinear model's
+drift at the disturbed rest point is not the linear one's), this model 1.1 mm.
 """
 
 from __future__ import annotations
@@ -24,11 +32,19 @@ from flight.linearize import DiscreteModel, discretize
 N_COORDINATES = 13
 
 
+PREDICTION_CACHE = 512  # durations (us) whose ZOH matrices DisturbanceObserver.predict keeps
+
+
+def rate_rows(n_states: int) -> np.ndarray:
+    """E (n, 13): a generalized acceleration enters each coordinate's rate row."""
+    e = np.zeros((n_states, N_COORDINATES))
+    e[1::2] = np.eye(N_COORDINATES)
+    return e
+
+
 def disturbance_input_matrix(dm: DiscreteModel) -> np.ndarray:
     """B_d (26, 13): the ZOH effect over dm.dt_s of a constant acceleration on each rate row."""
-    e = np.zeros((dm.Ac.shape[0], N_COORDINATES))
-    e[1::2] = np.eye(N_COORDINATES)
-    return discretize(dm.Ac, e, dm.dt_s)[1]
+    return discretize(dm.Ac, rate_rows(dm.Ac.shape[0]), dm.dt_s)[1]
 
 
 class DisturbanceObserver:
@@ -43,7 +59,9 @@ class DisturbanceObserver:
     def __init__(self, dm: DiscreteModel, time_constant_s: float, max_innovation: float):
         if time_constant_s <= 0 or max_innovation <= 0:
             raise ValueError("time_constant_s and max_innovation must be positive")
+        self._Ac, self._BcE = dm.Ac, np.hstack([dm.Bc, rate_rows(dm.Ac.shape[0])])
         self._A, self._B = np.asarray(dm.A), np.asarray(dm.B)
+        self._zoh: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # us -> (A, [B B_d])
         self._x_trim, self._u_trim = np.asarray(dm.trim.x), np.asarray(dm.trim.u)
         self.input_matrix = disturbance_input_matrix(dm)
         self._project = np.linalg.pinv(self.input_matrix)
@@ -77,6 +95,22 @@ class DisturbanceObserver:
                 self.estimate = self.estimate + self.gain * innovation
         self._last_dx = dx
         return self.estimate
+
+    def predict(self, x: np.ndarray, u: np.ndarray, duration_s: float) -> np.ndarray:
+        """State (26,) ``duration_s`` (to the microsecond) after ``x`` with rotor speeds ``u``
+        (8,) held, on the MPC's prediction model: the linear model about trim plus the
+        current estimate (flight.rt_schedule.Predictor)."""
+        us = round(duration_s * 1e6)
+        if us <= 0:
+            return np.asarray(x, float)
+        zoh = self._zoh.get(us)
+        if zoh is None:
+            if len(self._zoh) >= PREDICTION_CACHE:
+                self._zoh.clear()
+            zoh = self._zoh[us] = discretize(self._Ac, self._BcE, us * 1e-6)
+        a, b = zoh
+        v = np.concatenate([np.asarray(u, float) - self._u_trim, self.estimate])
+        return self._x_trim + a @ (np.asarray(x, float) - self._x_trim) + b @ v
 
     def model_disturbance(self) -> np.ndarray:
         """B_d d (26,): the additive per-tick term of the MPC's prediction model."""

@@ -33,6 +33,11 @@ class OffsetFreeMpc:
         """Forget the disturbance estimate (a new flight)."""
         self.observer.reset()
 
+    def predict(self, x, u, duration_s: float) -> np.ndarray:
+        """The state ``duration_s`` after ``x`` with ``u`` held, on this MPC's model with the
+        current disturbance estimate (the real-time prediction: flight.rt_schedule)."""
+        return self.observer.predict(x, u, duration_s)
+
     def solve(self, x, x_ref, u_prev) -> ControlResult:
         d = self.observer.update(x, u_prev)
         dx_target, du_target = self.target.solve(d)

@@ -4,8 +4,9 @@ Lockstep (:func:`lockstep_answer`): one tick per new state, a re-sent answer whe
 sim still waits for it. Real time (:class:`CommandSchedule`): every command is stamped with the
 sim time it takes effect at, on the control-period grid, at least ``min_lead_us`` after the
 state it answers (the sim holds it until then); the controller solves for the state predicted
-at that time (:meth:`CommandSchedule.predict_to`, replaying the commands the sim holds), so
-latency jitter below the lead does not change the flight. :func:`advance_timer` is the
+at that time (:meth:`CommandSchedule.predict_to`, replaying the commands the sim holds, with
+the law's own prediction model when it has one: the offset-free MPC's includes its disturbance
+estimate), so latency jitter below the lead does not change the flight. :func:`advance_timer` is the
 schedule-anchored 5 Hz timer (next += period, overruns counted). Sim times are integer
 microseconds, wall times seconds.
 """
@@ -129,9 +130,15 @@ class CommandSchedule:
             rephase_at = t_rx_s + (apply_us + period_us - state_us) * 1e-6 - lead
         return TickPlan(apply_us, deadline, missed, rephase_at)
 
-    def predict_to(self, x: np.ndarray, t_from_us: int, t_to_us: int) -> np.ndarray:
+    def predict_to(
+        self, x: np.ndarray, t_from_us: int, t_to_us: int, predict: Predictor | None = None
+    ) -> np.ndarray:
         """State at ``t_to_us`` from ``x`` at ``t_from_us``, replaying the rotor speeds the
-        sim holds: the commands already sent, each from its application time."""
+        sim holds: the commands already sent, each from its application time. ``predict``:
+        the law's own prediction model (``ControlLaw.predictor``; the offset-free MPC's has
+        its disturbance estimate: a nominal prediction biases the state it solves for by the
+        disturbance's effect over the lead, a steady offset); None: the schedule's."""
+        predict = predict or self.predict
         u = self.sent[0][1]
         for t_apply, u_cmd in self.sent:
             if t_apply <= t_from_us:
@@ -139,6 +146,6 @@ class CommandSchedule:
         t = t_from_us
         for t_apply, u_cmd in self.sent:
             if t < t_apply < t_to_us:
-                x = self.predict(x, u, (t_apply - t) * 1e-6)
+                x = predict(x, u, (t_apply - t) * 1e-6)
                 t, u = t_apply, u_cmd
-        return self.predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x
+        return predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x

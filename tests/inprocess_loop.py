@@ -3,11 +3,18 @@
 controller through the fc's estimator, at the controller period, no bus.
 
 Truth is sampled every ``truth_period_s`` (default 20 ms, the >= 50 Hz of the issue).
+
+``lead_s`` > 0 emulates the real-time clock (``up --realtime``): each command takes effect on
+the 0.2 s grid, the state it answers is the plant's ``lead_s`` earlier, and the controller
+solves for that state predicted to the apply time by the fc's own real-time predictor
+(flight.rt_schedule.CommandSchedule.predict_to with the law's own predictor, as the fc; with
+``rt_model`` False, or a law without one, flight.run's RK4 nominal model: the fc before).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +25,8 @@ from flight.config import load_controller_config
 from flight.estimator import paper_state
 from flight.laws import build_laws
 from flight.linearize import discrete_model
+from flight.model import PaperModel
+from flight.rt_schedule import CommandSchedule
 from ground.trajectories import Blended, Figure8, Hold, Spiral
 from messages.state import cable_angles
 from sim.config import load_sim_config
@@ -55,6 +64,18 @@ class Flight:
         return float(np.linalg.norm(e.mean(axis=0)))
 
 
+def rt_predictor(vehicle):
+    """flight.run's real-time delay compensation: RK4 (1 ms) on the nominal model."""
+    model = PaperModel(vehicle)
+
+    def predict(x, u, duration_s):
+        steps = max(1, math.ceil(duration_s / 1e-3))
+        h = duration_s / steps
+        return model.simulate(x, u, steps * h, h)
+
+    return predict
+
+
 def trajectory(name: str, duration_s: float = 30.0):
     start = (0.0, 0.0, 0.0)
     if name == "spiral":
@@ -74,6 +95,8 @@ def fly(
     controller: str = "mpc",
     truth_period_s: float = 0.02,
     cfg=None,
+    lead_s: float = 0.0,
+    rt_model: bool = True,
 ) -> Flight:
     """Fly ``traj`` ("spiral", "figure8" blended from the start point, or "hover") on the
     simulator's plant with ``plant`` factors, ``disturbances`` and motor lag changed, by the
@@ -103,21 +126,36 @@ def fly(
         ref.append(sample(s.time_s)[0])
         quads.append(s.quad_pos.copy())
 
+    lead_sub = round(lead_s / truth_period_s)
+    if lead_s and not (0 < lead_sub < sub and abs(lead_sub * truth_period_s - lead_s) < 1e-9):
+        raise ValueError("lead_s must be a whole number of truth periods inside one period")
+    schedule = CommandSchedule(DT, lead_s, rt_predictor(vehicle))
+
+    def measured(s):
+        return paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates,
+                           s.payload_pos, s.payload_vel)  # fmt: skip
+
     record(p.state())
+    x = measured(p.published_state())
+    state_us = 0
     for k in range(round(duration_s / DT)):
-        s = p.published_state()
-        x = paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates,
-                        s.payload_pos, s.payload_vel)  # fmt: skip
+        apply_us = round(k * DT * 1e6)
+        if apply_us > state_us and schedule.sent:
+            x = schedule.predict_to(x, state_us, apply_us, law.predictor if rt_model else None)
         u = law.control(x, sample, k * DT, u_prev).u
+        schedule.record(apply_us, u, state_us)
         p.set_rotor_speeds(u)
         rot.append(u)
         u_prev = u
-        for _ in range(sub):
+        for i in range(sub):
             div = p.advance(truth_period_s)
             if div is not None:
                 diverged = f"{div.reason} at {div.time_s:.2f} s"
                 break
             record(p.state())
+            if i == sub - 1 - lead_sub:  # the state the next tick answers
+                s = p.published_state()
+                x, state_us = measured(s), round(s.time_s * 1e6)
         if diverged:
             break
     pay, quads = np.array(pay), np.array(quads)
