@@ -70,12 +70,16 @@ def session(args, heartbeat: bool = True, on_text=None) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``)."""
     return Session(
         args.config,
-        connect=tuple(args.connect.split(",")) if args.connect else None,
+        connect=_connect(args),
         drop=getattr(args, "drop", 0.0),
         drop_seed=getattr(args, "drop_seed", 0),
         heartbeat=heartbeat,
         on_text=on_text,
     )
+
+
+def _connect(args) -> tuple[str, ...] | None:
+    return tuple(args.connect.split(",")) if args.connect else None
 
 
 def _print_text(compid, severity, text) -> None:
@@ -169,7 +173,8 @@ def cmd_watch(args) -> int:
 
 
 def cmd_ping(args) -> int:
-    with session(args, heartbeat=False) as s:
+    identity = keyadmin.NAMES[args.as_identity]
+    with Session(args.config, connect=_connect(args), heartbeat=False, identity=identity) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 
@@ -537,6 +542,14 @@ def build_parser() -> argparse.ArgumentParser:
         "  tandem-gcs ping --node fc\n",
     )
     pg.add_argument("--node", choices=["sim", "fc", "recorder"], required=True)
+    pg.add_argument(
+        "--as",
+        dest="as_identity",
+        choices=sorted(keyadmin.NAMES),
+        default="gcs",
+        help="listen as this identity (its key and TLS certificate): a compose healthcheck "
+        "pings as the container's own node, whose certificate is the only one it holds",
+    )
     add(
         "arm",
         cmd_arm,

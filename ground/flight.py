@@ -90,7 +90,9 @@ class Session:
 
     ``config_dir``: the config directory (None: the project's); ``connect``: Zenoh endpoints
     replacing bus.toml's; ``drop``/``drop_seed``: simulated link loss (tests);
-    ``heartbeat``: send the GCS heartbeat; ``on_text(compid, severity, text)``: STATUSTEXT.
+    ``heartbeat``: send the GCS heartbeat; ``on_text(compid, severity, text)``: STATUSTEXT;
+    ``identity``: the (sysid, compid) the session signs and opens Zenoh TLS as (the ground
+    station's; a node's own for a listen-only healthcheck inside that node's container).
     """
 
     def __init__(
@@ -101,6 +103,7 @@ class Session:
         drop_seed: int = 0,
         heartbeat: bool = True,
         on_text: TextHandler | None = None,
+        identity: tuple[int, int] = keys.GROUND_STATION,
     ):
         self.config_dir = config_dir
         cfg = load_bus_config(config_dir)
@@ -109,7 +112,7 @@ class Session:
         if drop:
             cfg = cfg.with_faults(drop, drop_seed)
         self.endpoints = ", ".join(cfg.connect) or "(none)"
-        self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
+        self.bus = Bus(cfg, Codec(*identity))
         self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
 
     def require_fc(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

@@ -10,7 +10,9 @@ must restart. Exit status 0, or 2 with a message on stderr for bad names or a ba
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from common.config import ConfigError
 from messages import keys
@@ -50,14 +52,43 @@ def list_lines(config_dir) -> list[str]:
     return lines
 
 
+def owner_spec(text: str) -> tuple[int, int]:
+    """``UID:GID`` as two non-negative ints (argparse type)."""
+    parts = text.split(":")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"expected UID:GID (two numbers), got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def give_ring(ring: Path, state: Path, owner: tuple[int, int]) -> None:
+    """Make ``state`` (0700) and give ``ring``, every file under it and ``state`` to
+    ``owner``; a ConfigError when this user may not (chown needs root)."""
+    state.mkdir(parents=True, exist_ok=True, mode=0o700)
+    try:
+        for path in [ring, *sorted(ring.rglob("*")), state, *sorted(state.rglob("*"))]:
+            os.chown(path, *owner)
+    except PermissionError:
+        raise ConfigError(
+            f"--owner {owner[0]}:{owner[1]}: this user (uid {os.geteuid()}) may not give "
+            f"{ring} away (run as root, or leave --owner out)"
+        ) from None
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``keys`` arguments (``list``, ``create``, ``rotate NAME...``, each with --config)."""
     config = argparse.ArgumentParser(add_help=False)
     config.add_argument("--config", help="config directory (default: the project's config/)")
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
     sub.add_parser("list", parents=[config], help="list the keys of the ring")
-    sub.add_parser(
+    create = sub.add_parser(
         "create", parents=[config], help="create the ring and every missing key / certificate"
+    )
+    create.add_argument(
+        "--owner",
+        metavar="UID:GID",
+        type=owner_spec,
+        help="then give the ring, its files and its state directory to UID:GID (as root: "
+        "compose's `keys` service makes the ring its containers read)",
     )
     rot = sub.add_parser("rotate", parents=[config], help="replace the named identities' keys")
     rot.add_argument("names", nargs="+", help="sim, fc, gcs, recorder, bridge or SYSID/COMPID")
@@ -69,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
         if args.action == "create":
             ring, created = ensure_local_keyring(args.config)
             print(f"created {len(created)} keys in {ring}" if created else f"{ring}: complete")
+            if args.owner is not None:
+                give_ring(ring, load_bus_config(args.config).state_path, args.owner)
+                print(f"{ring}: owned by {args.owner[0]}:{args.owner[1]}")
         elif args.action == "rotate":
             nodes = [identity(n) for n in args.names]
             cfg = load_bus_config(args.config)

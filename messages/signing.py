@@ -102,10 +102,35 @@ def signature_matches(frame: bytes, secret_key: bytes) -> bool:
 # --------------------------------------------------------------------------- state files
 
 
+def _open_private(path: Path, flags: int) -> int:
+    """``os.open(path, flags | O_CREAT, 0o600)``; a file root creates goes to the owner of its
+    directory (a healthcheck runs as root in a container whose node has dropped to a user:
+    the state must stay that user's)."""
+    fd = os.open(path, flags | os.O_CREAT, 0o600)
+    if os.geteuid() == 0:
+        owner = os.stat(Path(path).parent)
+        os.fchown(fd, owner.st_uid, owner.st_gid)
+    return fd
+
+
+def _mkdir_private(path: Path) -> None:
+    """``mkdir -p`` (0700) of a state directory; each directory root makes goes to the owner
+    of the directory it is made in."""
+    missing = []
+    while not path.exists():
+        missing.append(path)
+        path = path.parent
+    for made in reversed(missing):
+        made.mkdir(mode=0o700, exist_ok=True)
+        if os.geteuid() == 0:
+            owner = made.parent.stat()
+            os.chown(made, owner.st_uid, owner.st_gid)
+
+
 def _write_private(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically, readable by the owner only."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    fd = _open_private(tmp, os.O_WRONLY | os.O_TRUNC)
     with os.fdopen(fd, "w") as fh:
         fh.write(text)
     os.replace(tmp, path)
@@ -113,7 +138,7 @@ def _write_private(path: Path, text: str) -> None:
 
 @contextlib.contextmanager
 def _locked(lock_path: Path):
-    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o600)
+    fd = _open_private(lock_path, os.O_RDWR)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -131,10 +156,10 @@ class LinkClaim:
 
     def __init__(self, state_dir: Path, sysid: int, compid: int) -> None:
         links = Path(state_dir) / "links"
-        links.mkdir(parents=True, exist_ok=True, mode=0o700)
+        _mkdir_private(links)
         for link_id in range(256):
             path = links / f"{sysid}-{compid}-{link_id}"
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+            fd = _open_private(path, os.O_RDWR)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
@@ -213,7 +238,7 @@ class ReplayWindows:
         self._dirty = False
         self._lock = threading.Lock()
         if self._path is not None:
-            self._path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            _mkdir_private(self._path.parent)
             self._last = self._read()
             self._highest = max(self._last.values(), default=0)
 

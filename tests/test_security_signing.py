@@ -87,6 +87,23 @@ def test_replay_windows_refuse_old_and_stale_timestamps_and_survive_a_restart(tm
     assert restarted.check(stream, now + 2, b"g") is None
 
 
+@pytest.mark.skipif(os.geteuid() != 0, reason="only root creates files for another user")
+def test_state_root_writes_stays_with_the_state_directorys_owner(tmp_path):
+    """A compose healthcheck runs as root in the recorder's container while the recorder runs
+    as uid 1000 on the same state directory: every file and directory root makes there must
+    stay the directory owner's, or the node can no longer read or lock its own state."""
+    state = tmp_path / "state"
+    state.mkdir(mode=0o700)
+    os.chown(state, 1234, 99)
+    w = ReplayWindows(state / "replay" / "255-191.json", max_new_stream_lag_s=60.0)
+    assert w.check((1, 25, 0, 52520), now_timestamp(), b"a") is None
+    w.save()
+    LinkClaim(state, 255, 191).release()
+    made = list(state.rglob("*"))
+    assert {p.name for p in made} >= {"replay", "255-191.json", "links", "255-191-0"}
+    assert {(p.stat().st_uid, p.stat().st_gid) for p in made} == {(1234, 99)}
+
+
 def test_link_claims_are_exclusive_and_timestamps_never_go_back(tmp_path):
     a = LinkClaim(tmp_path, 1, 1)
     b = LinkClaim(tmp_path, 1, 1)
@@ -210,6 +227,34 @@ def test_keys_command_creates_lists_and_rotates(tmp_path, capsys):
     assert keyadmin.main(["list", "--config", str(cfg)]) == 0
     out = capsys.readouterr().out
     assert out.count(" tls\n") == 5 and "  1/1   fc " in out
+
+
+def test_keys_create_owner_gives_the_ring_and_its_state_to_a_container_user(tmp_path, capsys):
+    """compose's `keys` service runs `keys create --owner UID:GID` as root: the containers'
+    user must own every file (the key checks refuse another owner) and its state directory."""
+    from messages import keyadmin
+
+    cfg = make_config_dir(tmp_path, **SECURE)
+    ring = tmp_path / "compose-keys"
+    state = ring / "state"
+    env = {"TANDEM_KEYRING": str(ring), "TANDEM_SECURITY_STATE": str(state)}
+    argv = ["create", "--owner", "1234:99", "--config", str(cfg)]
+    with pytest.MonkeyPatch.context() as mp:
+        for name, value in env.items():
+            mp.setenv(name, value)
+        code = keyadmin.main(argv)
+    err = capsys.readouterr().err
+    if os.geteuid() != 0:  # only root may give files away: a clear refusal, exit 2
+        assert code == 2 and "--owner 1234:99" in err and "root" in err
+        return
+    assert code == 0, err
+    files = [ring, state, *ring.rglob("*")]
+    assert len(files) > 12 and state.is_dir()
+    assert {(p.stat().st_uid, p.stat().st_gid) for p in files} == {(1234, 99)}
+    assert all(p.stat().st_mode & 0o077 == 0 for p in files if p.name.endswith(".key"))
+    with pytest.raises(SystemExit):
+        keyadmin.main(["create", "--owner", "root", "--config", str(cfg)])
+    assert "expected UID:GID" in capsys.readouterr().err
 
 
 def test_role_table_decides_per_command_where_a_command_is_listed():
