@@ -339,7 +339,9 @@ class FlightNode:
         apply_us = state_us if apply_us is None else apply_us
         t_s = apply_us * 1e-6
         if apply_us > state_us and self.schedule.sent and np.all(np.isfinite(x)):
-            x = self.schedule.predict_to(x, state_us, apply_us)
+            x = self.schedule.predict_to(
+                x, state_us, apply_us, self.laws[self.controller].predictor
+            )
         payload = s.payload_pos
         change = self.commander.on_tick(payload, t_s)
         if change:
