@@ -45,10 +45,11 @@ def recording_text(path: str) -> str:
 
 
 def recording_path_from_text(compid: int, text: str) -> str | None:
-    """The file named in a ``RECORDING <path>`` STATUSTEXT from the recorder, else None."""
+    """The file named in a ``RECORDING <path>`` STATUSTEXT from the recorder, else None (also
+    for a recorder that writes no file, ``record --no-file``, whose answer names none)."""
     if compid != keys.RECORDER.compid or not text.startswith(RECORDING_PREFIX):
         return None
-    return text[len(RECORDING_PREFIX) :]
+    return text[len(RECORDING_PREFIX) :] or None
 
 
 def recorded_text(path: str) -> str:

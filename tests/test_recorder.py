@@ -116,6 +116,7 @@ def test_announcement_round_trip():
     assert parse_announcement("DIVERGED t=1s: tilt") is None
     assert recording_path_from_text(keys.RECORDER.compid, "RECORDING /a b.rrd") == "/a b.rrd"
     assert recording_path_from_text(keys.FLIGHT_CONTROLLER.compid, "RECORDING /x") is None
+    assert recording_path_from_text(keys.RECORDER.compid, "RECORDING ") is None  # --no-file
 
 
 def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
