@@ -71,10 +71,12 @@ AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
 
 
-def _qp_status_id(result) -> int:
+def qp_status_id(result) -> int:
     """TANDEM_QP_STATUS of a tick: NOT_RUN without a QP (disarmed, LQR), else the outcome."""
     if result is None or (result.qp_status == "not_run" and not result.fallback):
         return mav.TANDEM_QP_STATUS_NOT_RUN
+    if result.status == "solved" and getattr(result, "solver_fallback", False):
+        return mav.TANDEM_QP_STATUS_SOLVED_BY_PIQP  # DAQP failed, piqp answered
     return QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
 
 
@@ -406,7 +408,7 @@ class FlightNode:
                 tick=self.tick,
                 controller=CONTROLLER_IDS[self.controller],
                 mode=int(self.commander.mode),
-                qp_status=_qp_status_id(result),
+                qp_status=qp_status_id(result),
                 failsafe=self.failsafes.bits,
                 solve_time=0.0 if result is None else result.solve_time_s,
                 iterations=0 if result is None else min(int(result.iterations), 65535),

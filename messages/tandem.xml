@@ -76,6 +76,9 @@
       <entry value="5" name="TANDEM_QP_STATUS_MAX_ITER">
         <description>Solver hit its iteration limit (a fallback was applied).</description>
       </entry>
+      <entry value="6" name="TANDEM_QP_STATUS_SOLVED_BY_PIQP">
+        <description>The configured real-time solver (DAQP, condensed QP) did not report success; piqp's answer on the sparse QP was applied instead.</description>
+      </entry>
     </enum>
     <enum name="TANDEM_FAILSAFE" bitmask="true">
       <description>Active failsafe conditions in the flight controller (bitmask).</description>

@@ -17,7 +17,9 @@ import scipy.linalg as sla
 
 from flight.config import load_controller_config
 from flight.mpc import TrackingQp
+from flight.node import qp_status_id
 from flight.qp_condensed import CondensedQp
+from messages.dialect import mavlink
 
 SOLVERS = ("piqp", "daqp")
 DAQP_SETTINGS = load_controller_config().daqp
@@ -383,12 +385,14 @@ def test_forced_daqp_failure_is_answered_by_piqp_and_flagged(paper):
     assert res.status == "solved" and not res.fallback
     assert res.solver == "piqp" and res.solver_fallback
     assert res.qp_status == "DAQP_ITERLIMIT>PIQP_SOLVED"
+    assert qp_status_id(res) == mavlink.TANDEM_QP_STATUS_SOLVED_BY_PIQP  # and so says the wire
     alone = controller(paper, solver="piqp").solve(dm.trim.x, ref, dm.trim.u)
     np.testing.assert_array_equal(res.u, alone.u)
     np.testing.assert_array_equal(res.predicted_states, alone.predicted_states)
     # a DAQP allowed to iterate gives the same plan, itself
     own = controller(paper, solver="daqp").solve(dm.trim.x, ref, dm.trim.u)
     assert own.solver == "daqp" and not own.solver_fallback
+    assert qp_status_id(own) == qp_status_id(alone) == mavlink.TANDEM_QP_STATUS_SOLVED
     np.testing.assert_allclose(own.u, res.u, atol=1e-3)
 
 

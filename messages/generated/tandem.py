@@ -411,8 +411,10 @@ TANDEM_QP_STATUS_INFEASIBLE = 4
 enums["TANDEM_QP_STATUS"][4] = EnumEntry("TANDEM_QP_STATUS_INFEASIBLE", """Solver reported primal or dual infeasibility (a fallback was applied).""")
 TANDEM_QP_STATUS_MAX_ITER = 5
 enums["TANDEM_QP_STATUS"][5] = EnumEntry("TANDEM_QP_STATUS_MAX_ITER", """Solver hit its iteration limit (a fallback was applied).""")
-TANDEM_QP_STATUS_ENUM_END = 6
-enums["TANDEM_QP_STATUS"][6] = EnumEntry("TANDEM_QP_STATUS_ENUM_END", """""")
+TANDEM_QP_STATUS_SOLVED_BY_PIQP = 6
+enums["TANDEM_QP_STATUS"][6] = EnumEntry("TANDEM_QP_STATUS_SOLVED_BY_PIQP", """The configured real-time solver (DAQP, condensed QP) did not report success; piqp's answer on the sparse QP was applied instead.""")
+TANDEM_QP_STATUS_ENUM_END = 7
+enums["TANDEM_QP_STATUS"][7] = EnumEntry("TANDEM_QP_STATUS_ENUM_END", """""")
 
 # TANDEM_FAILSAFE
 enums["TANDEM_FAILSAFE"] = Enum()
