@@ -52,6 +52,8 @@ COPY config /etc/tandem
 
 USER tandem
 WORKDIR /data
+# openssl: `tandem-gcs keys create` (compose's keys service) makes the Zenoh TLS certificates.
 # Compile the numba kernels into the image (NUMBA_CACHE_DIR): nodes start without a JIT stall.
-RUN python -c "from common.timing import load_timing; from common.vehicle import load_vehicle; from flight.linearize import discrete_model; from sim.config import load_sim_config; from sim.plant import Plant; v = load_vehicle(); dt = load_timing().control_period_s; Plant(v, load_sim_config()).advance(dt); dm = discrete_model(v, dt); from flight.model import PaperModel; PaperModel(v).simulate(dm.trim.x, dm.trim.u, dt)"
+RUN command -v openssl >/dev/null || { echo "no openssl in the base image (tandem-gcs keys create needs it)" >&2; exit 1; } \
+ && python -c "from common.timing import load_timing; from common.vehicle import load_vehicle; from flight.linearize import discrete_model; from sim.config import load_sim_config; from sim.plant import Plant; v = load_vehicle(); dt = load_timing().control_period_s; Plant(v, load_sim_config()).advance(dt); dm = discrete_model(v, dt); from flight.model import PaperModel; PaperModel(v).simulate(dm.trim.x, dm.trim.u, dt)"
 CMD ["tandem-gcs", "--help"]

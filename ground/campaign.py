@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import sys
+import tempfile
 import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
@@ -68,6 +69,11 @@ def run_campaign(args) -> int:
     if args.dry_run:
         print_cases(campaign, results)
         return EXIT_OK
+    try:  # before anything flies: a campaign must be able to keep its rows
+        out.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out).close()
+    except OSError as exc:
+        return _usage(f"--out {out}: cannot write there ({exc.strerror or exc})")
     base_texts = config_texts(config_dir)
     todo = [c for c in campaign.cases if not results.finished(c.case_id)]
     skipped = len(campaign.cases) - len(todo)

@@ -4,6 +4,7 @@ the flights are in tests/test_campaign_stacks.py)."""
 from __future__ import annotations
 
 import json
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from ground.campaign_config import (
 from ground.campaign_report import write_report
 from ground.campaign_results import ResultsTable
 from ground.campaign_spec import CampaignError, load_campaign
-from tests.sil import ROOT
+from tests.sil import BIN, ROOT
 
 CONFIG = ROOT / "config"
 GOOD = """
@@ -307,3 +308,16 @@ seed = 3
         "sim.toml": {"disturbances.wind_force_payload_n": [1.0, 0.0, 0.0]}
     }
     assert "disturbances.wind_force_payload_n" not in nominal.axes  # the base value
+
+
+def test_an_out_dir_that_cannot_be_written_is_a_usage_error_before_anything_flies(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    out = subprocess.run(
+        [str(BIN / "tandem-gcs"), "campaign", str(ROOT / "campaigns" / "smoke.toml"),
+         "--out", str(blocker / "results")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert f"--out {blocker / 'results'}: cannot write there" in out.stderr
+    assert "Traceback" not in out.stderr and "to fly" not in out.stderr

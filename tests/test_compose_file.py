@@ -16,9 +16,12 @@ import yaml
 
 from flight.__main__ import build_parser as fc_parser
 from ground.cli import build_parser as gcs_parser
-from messages.config import load_bus_config
+from messages import keys
+from messages.config import ensure_local_keyring, load_bus_config
+from messages.keyring import ROUTER, key_path, tls_files
 from messages.router import build_parser as router_parser
 from sim.__main__ import build_parser as sim_parser
+from tests.sil import BIN
 
 ROOT = Path(__file__).resolve().parent.parent
 PARSERS = {
@@ -36,6 +39,8 @@ NODE_ROLES = {
     "mavlink": None,
 }
 UNPARSED = {"tandem-mavlink", "rerun"}  # no importable parser: checked to be console scripts
+DEPENDENCY_SCRIPTS = {"rerun", "dask"}  # console scripts of dependencies (rerun-sdk, dask)
+CAMPAIGN = ("dask-scheduler", "dask-worker", "campaign")
 VAR = re.compile(r"\$\{(\w+)(?::-([^}]*))?\}")
 
 
@@ -58,7 +63,8 @@ def services(env=None) -> dict:
 def parse(argv: list[str]):
     """Parse ``argv`` with the parser of its console script; fails on bad arguments."""
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    if argv[0] == "rerun":  # rerun-sdk's console script (a dependency), the web viewer
+    if argv[0] in DEPENDENCY_SCRIPTS:  # installed with the package's dependencies
+        assert (BIN / argv[0]).is_file(), f"{argv[0]}: no such console script in {BIN}"
         return None
     assert argv[0] in scripts, f"{argv[0]} is not a console script of this package"
     if argv[0] in UNPARSED:
@@ -93,15 +99,21 @@ def test_every_command_and_healthcheck_parses():
 
 def test_services_profiles_restart_and_healthchecks():
     svcs = services()
-    assert set(svcs) == {"router", "sim", "fc", "recorder", "mavlink", "viewer", "live", "gcs"}
-    assert svcs["gcs"]["profiles"] == ["tools"]
+    assert set(svcs) == {
+        "keys", "router", "sim", "fc", "recorder", "mavlink", "viewer", "live", "gcs",
+        "dask-scheduler", "dask-worker", "campaign",
+    }  # fmt: skip
+    assert svcs["gcs"]["profiles"] == svcs["keys"]["profiles"] == ["tools"]
     assert svcs["viewer"]["profiles"] == svcs["live"]["profiles"] == ["viewer"]
-    assert all("profiles" not in s for n, s in svcs.items() if n not in ("gcs", "viewer", "live"))
+    for name in CAMPAIGN:
+        assert svcs[name]["profiles"] == ["campaign"]
+    optional = ("keys", "gcs", "viewer", "live", *CAMPAIGN)
+    assert all("profiles" not in s for n, s in svcs.items() if n not in optional)
     for name in ("sim", "fc", "recorder", "mavlink"):  # a recorder failure never stops a flight
         assert svcs[name]["restart"] in ("always", "unless-stopped", "on-failure")
     for name in ("sim", "fc", "recorder"):
         args = parse(svcs[name]["healthcheck"]["test"][1:])
-        assert (args.command, args.node) == ("ping", name)
+        assert (args.command, args.node, args.as_identity) == ("ping", name, name)
 
 
 @pytest.mark.parametrize("env, mode", [({}, "realtime"), ({"TANDEM_MODE": "lockstep"}, "lockstep")])
@@ -131,10 +143,11 @@ def test_mounts_exist_and_match_the_image():
     dockerfile = (ROOT / "Dockerfile").read_text()
     config_dir = re.search(r"TANDEM_CONFIG_DIR=(\S+)", dockerfile).group(1)
     recorder_out = parse(services()["recorder"]["command"]).out
+    state = services()["sim"]["environment"]["TANDEM_SECURITY_STATE"]
     writable = []
     for name, svc in services().items():
         mounts = [v.split(":") for v in svc.get("volumes", [])]
-        if name == "viewer":  # rerun's web viewer reads no config
+        if name in ("viewer", "dask-scheduler"):  # they read no config
             assert mounts == []
             continue
         assert ["./config", config_dir, "ro"] in mounts, name
@@ -143,10 +156,15 @@ def test_mounts_exist_and_match_the_image():
             assert path.resolve().is_relative_to(ROOT), host
             if mode == ["ro"]:
                 assert path.is_dir(), f"{name}: {host} does not exist"
-            else:  # output directory, created by compose on up
-                assert path.parent.is_dir()
+            else:  # an output directory: made by compose on up, or by the keys service
                 writable.append((name, host, target))
-    assert writable == [("recorder", "./recordings", recorder_out)]
+    nodes = ("router", "recorder", "keys", *CAMPAIGN)  # ./keys/state: replay windows
+    assert sorted(writable) == sorted(
+        [("recorder", "./recordings", recorder_out), ("keys", "./keys", "/keys")]
+        + [(n, "./keys/state", state) for n in services() if n not in ("viewer", *nodes)]
+        + [("recorder", "./keys/state", state)]
+        + [(n, "./campaign_store", "/data/store") for n in ("dask-worker", "campaign")]
+    )
 
 
 def test_recordings_folder_owner_and_host_paths():
@@ -177,3 +195,77 @@ def test_build_secret_defaults_to_an_empty_bundle_and_viewer_serves_on_localhost
     assert viewer["ports"] == ["127.0.0.1:9090:9090", "127.0.0.1:9876:9876"]
     live = parse(raw["services"]["live"]["command"])
     assert live.no_file and live.connect == "rerun+http://viewer:9876/proxy"
+
+
+SERVICE_IDENTITY = {
+    "router": ROUTER,
+    "sim": keys.SIMULATOR,
+    "fc": keys.FLIGHT_CONTROLLER,
+    "recorder": keys.RECORDER,
+    "live": keys.RECORDER,
+    "gcs": keys.GROUND_STATION,
+    "mavlink": keys.MAVLINK_BRIDGE,
+}
+
+
+def test_security_is_on_and_each_service_gets_the_ring_as_secrets(tmp_path):
+    """The `keys` service's ring (made here by the same `keys create` in a scratch ./keys) holds
+    every secret file compose names; each node gets every signing key and the CA certificate
+    but only its own TLS certificate and key; ca.key reaches no container; nobody turns
+    security off; each node's bus config, resolved from its environment, finds the ring."""
+    raw = interpolate(yaml.safe_load((ROOT / "docker-compose.yml").read_text()), {})
+    svcs, declared = raw["services"], raw["secrets"]
+    keyring_svc = svcs["keys"]
+    assert parse(keyring_svc["command"]).owner == (1000, 1000)
+    ring = tmp_path / "keys"
+    env = {**keyring_svc["environment"], "TANDEM_KEYRING": str(ring)}
+    env["TANDEM_SECURITY_STATE"] = str(ring / "state")
+    ensure_local_keyring(ROOT / "config", env=env)
+    for name, secret in declared.items():
+        if name != "pipca":
+            assert secret["file"].startswith("./keys/"), name
+            assert (tmp_path / secret["file"]).is_file(), f"keys create makes no {secret['file']}"
+            assert not secret["file"].endswith("ca.key")
+    signing = {f"keys/{key_path(ring, n).name}" for n in SERVICE_IDENTITY.values() if n != ROUTER}
+    assert len(signing) == 5 and all((tmp_path / s).is_file() for s in signing)
+    for name, identity in SERVICE_IDENTITY.items():
+        svc = svcs[name]
+        env = svc["environment"]
+        assert "TANDEM_BUS_SECURITY" not in env, name
+        targets = {s["target"]: declared[s["source"]]["file"] for s in svc["secrets"]}
+        for target, file in targets.items():
+            assert file == f"./{target}", (name, target, file)  # the ring's own file names
+        ca, crt, key = (f"keys/{p.name}" for p in tls_files(ring, identity))
+        own_tls = {ca, crt, key}
+        expected = own_tls if name == "router" else signing | own_tls
+        assert set(targets) == expected, name
+        assert env["TANDEM_KEYRING"] == "/run/secrets/keys", name
+        role = NODE_ROLES.get(name)
+        cfg = load_bus_config(ROOT / "config", node=role, env=env, verify_keyring=False)
+        assert cfg.security.enabled and cfg.security.zenoh_tls, name
+        assert cfg.keyring_path == Path("/run/secrets/keys"), name
+        assert cfg.state_path == Path(env["TANDEM_SECURITY_STATE"]), name
+        assert svc["user"] == "1000:1000" or name == "recorder", name
+
+
+def test_campaign_profile_is_a_scheduler_its_workers_and_a_client_of_the_same_image():
+    svcs = services()
+    image = svcs["sim"]["image"]
+    assert all(svcs[n]["image"] == image for n in CAMPAIGN)
+    scheduler = svcs["dask-scheduler"]["command"]
+    assert scheduler[:2] == ["dask", "scheduler"] and "8786" in scheduler
+    worker = svcs["dask-worker"]
+    assert worker["command"][:3] == ["dask", "worker", "tcp://dask-scheduler:8786"]
+    assert worker["command"][worker["command"].index("--nthreads") + 1] == "1"  # one case each
+    assert worker["deploy"]["replicas"] == "2"
+    assert services({"TANDEM_DASK_WORKERS": "6"})["dask-worker"]["deploy"]["replicas"] == "6"
+    # the README's campaign run parses, and its --store is the workers' shared mount
+    client = parse([
+        "tandem-gcs", "campaign", "/data/campaigns/smoke.toml",
+        "--scheduler", "tcp://dask-scheduler:8786", "--store", "/data/store",
+        "--out", "/data/store/smoke",
+    ])  # fmt: skip
+    assert client.scheduler == "tcp://dask-scheduler:8786" and client.store == "/data/store"
+    assert (ROOT / "campaigns" / "smoke.toml").is_file()
+    for name in ("dask-worker", "campaign"):  # no compose bus: each case makes its own stack
+        assert "TANDEM_BUS_CONNECT" not in (svcs[name].get("environment") or {}), name

@@ -13,6 +13,7 @@ cached between runs (its layers make the next build fast); containers and networ
 
 from __future__ import annotations
 
+import csv
 import os
 import re
 import shlex
@@ -23,6 +24,7 @@ import time
 import urllib.request
 from collections import Counter
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
@@ -106,16 +108,30 @@ def entity_rows(rrd: Path, env) -> Counter:
     return rows
 
 
+class Flown(NamedTuple):
+    stdout: str  # fly's
+    project: Path  # the project copy the commands ran in
+    env: dict
+    page: bytes  # the web viewer's
+    logs: dict  # node name: `podman logs` result
+    campaign: subprocess.CompletedProcess  # the README's campaign run on the compose cluster
+
+
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    """The README's lines: build, up -d, fly, down; yields (fly stdout, project, env, page)."""
+    """The README's lines: build, keys, up -d, fly, campaign, down; yields a Flown."""
     commands = readme_commands()
     assert [c[:2] for c in commands] == [
         ["podman-compose", commands[0][1]],
+        ["podman-compose", "run"],
+        ["install", "-d"],
         ["podman-compose", "up"],
         ["podman-compose", "run"],
+        ["podman-compose", "run"],
         ["podman-compose", "down"],
-    ] and commands[0][-1] == "build", commands
+    ], commands
+    assert commands[0][-1] == "build" and commands[1][-1] == "keys", commands
+    assert commands[5][3:5] == ["campaign", "tandem-gcs"], commands
     env = podman_env()
     project = tmp_path_factory.mktemp("compose") / f"tandem{os.getpid()}"  # its project name
     shutil.copytree(ROOT, project, ignore=COPY_IGNORE)
@@ -131,16 +147,23 @@ def flown(tmp_path_factory):
         TANDEM_MAVLINK_API_PORT=str(free_port(socket.SOCK_DGRAM)),
     )
     env.pop("TANDEM_MODE", None)  # the compose default: real time
-    build, up, fly, down = commands
+    build, make_keys, make_store, up, fly, campaign, down = commands
     name = project.name
     try:
         run(build, env, project, timeout=2400)
+        run(make_keys, env, project)
+        run(make_store, env, project)
         run(up, env, project)
         wait_healthy(env, project, [f"{name}_{n}_1" for n in NODES])
         page = urllib.request.urlopen(f"http://127.0.0.1:{viewer_port}/", timeout=30).read()
         flight = run(fly, env, project, timeout=300)
+        cases = run(campaign, env, project, timeout=600, check=False)
+        logs = {
+            n: run(["podman", "logs", f"{name}_{n}_1"], env, project, check=False)
+            for n in ("router", *NODES, "mavlink")
+        }
         run(down, env, project)
-        yield flight.stdout, project, env, page
+        yield Flown(flight.stdout, project, env, page, logs, cases)
     finally:
         run(["podman-compose", "down", "-t", "30"], env, project, check=False)
         run(["podman", "network", "rm", "-f", f"{name}_default"], env, project, check=False)
@@ -149,7 +172,7 @@ def flown(tmp_path_factory):
 
 
 def test_flight_completes_through_the_containers_in_real_time(flown):
-    stdout, _, _, _ = flown
+    stdout = flown.stdout
     rows = summary_rows(stdout)
     assert rows["result"] == "completed", stdout
     assert rows["controller / trajectory"] == "mpc / spiral"
@@ -161,7 +184,7 @@ def test_flight_completes_through_the_containers_in_real_time(flown):
 
 
 def test_recording_is_on_the_host_owned_by_the_user_and_holds_the_flight(flown):
-    stdout, project, env, _ = flown
+    stdout, project, env = flown.stdout, flown.project, flown.env
     recordings = project / "recordings"
     path = Path(summary_rows(stdout)["recording"])
     assert path.parent == recordings and path.name.endswith("-spiral-mpc.rrd")  # the host's path
@@ -180,5 +203,38 @@ def test_recording_is_on_the_host_owned_by_the_user_and_holds_the_flight(flown):
 
 
 def test_the_web_viewer_served_its_page(flown):
-    _, _, _, page = flown
+    page = flown.page
     assert b"Rerun" in page and b"<html" in page.lower()  # (no headless browser here to render it)
+
+
+def test_the_bus_is_signed_and_tls_with_the_ring_the_keys_service_made(flown):
+    """Security on in compose: the ring in ./keys belongs to the containers' user (uid 1000),
+    its private files are owner-only, no node warned that security is off, and the flight
+    above crossed the signed, mutual-TLS bus."""
+    project, logs = flown.project, flown.logs
+    ring = project / "keys"
+    files = [p for p in ring.iterdir() if p.is_file()]
+    assert len([p for p in files if re.fullmatch(r"\d+-\d+\.key", p.name)]) == 5, files
+    assert {p.stat().st_uid for p in files} == {1000}
+    assert all(p.stat().st_mode & 0o077 == 0 for p in files if p.name.endswith(".key"))
+    assert (ring / "state").stat().st_uid == 1000
+    for node, log in logs.items():
+        text = log.stdout + log.stderr
+        assert log.returncode == 0 and "security is OFF" not in text, (node, text[-2000:])
+
+
+def test_a_campaign_runs_on_the_compose_clusters_workers_into_the_shared_store(flown):
+    """The campaign profile: the README's client run flies smoke.toml's two cases on the
+    scheduler's workers (each a fresh stack inside its worker), rows in --out, recordings in
+    the --store the workers share, all on the host and the containers' user's."""
+    cases = flown.campaign
+    assert cases.returncode == 0, f"{cases.stdout}\n{cases.stderr}"
+    store = flown.project / "campaign_store"
+    with open(store / "smoke" / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["axis.controller"].strip('"') for r in rows) == ["lqr", "mpc"], rows
+    assert {r["result"] for r in rows} == {"completed"}, rows
+    for row in rows:  # the container's path of the recording, in the shared store
+        assert row["recording"] == f"/data/store/recordings/{row['case_id']}.rrd", row
+        assert (store / "recordings" / f"{row['case_id']}.rrd").stat().st_size > 0
+    assert (store / "smoke" / "results.csv").stat().st_uid == 1000
