@@ -167,8 +167,9 @@ class Commander:
                 return f"{finished} complete: HOLD"
         return None
 
-    def gcs_lost(self, payload_position, t_s: float) -> bool:
-        """Failsafe: a running mission falls back to HOLD. Returns True if it acted."""
+    def fall_back_to_hold(self, payload_position, t_s: float) -> bool:
+        """Failsafe (GCS lost, states too late): a running mission falls back to HOLD.
+        Returns True if it acted."""
         if self.mode == Mode.MISSION:
             self._hold(payload_position, t_s)
             return True

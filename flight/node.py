@@ -32,7 +32,15 @@ from common.vehicle import VehicleParams
 from flight.commander import Commander
 from flight.commands import Refusal, VehicleContext, decode_command, execute
 from flight.estimator import paper_state
-from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
+from flight.failsafes import (
+    ESTIMATOR,
+    GCS_LOST,
+    STATE_LATE,
+    STATE_LOST,
+    Failsafes,
+    StateAge,
+    link_checks,
+)
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
 from flight.model import X_PAYLOAD_POS
@@ -121,6 +129,7 @@ class FlightNode:
             timing.control_period_s, node_cfg.realtime_min_lead_s, predict
         )
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
+        self.state_age = StateAge(node_cfg.realtime_state_age_window_s)
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         self.missions = MissionServer(
@@ -258,7 +267,7 @@ class FlightNode:
                 f"fc: no state for {now - self.last_state[2]:.1f}s: keeping last command",
             )
         if GCS_LOST in raised:
-            acted = self.cfg.gcs_loss_action == "hold" and self.commander.gcs_lost(
+            acted = self.cfg.gcs_loss_action == "hold" and self.commander.fall_back_to_hold(
                 self._payload_position(), self._sim_time_s()
             )
             self.statustext(
@@ -293,6 +302,10 @@ class FlightNode:
                 self.answered_time_usec = self.last_tick_time_usec = None
                 self.schedule.clear()
         self.schedule.observe_state(state_us, last_us)
+        if s.sim_status == mav.TANDEM_SIM_STATUS_RUNNING:  # sim time runs with the wall clock
+            self.state_age.observe(state_us, t_rx)
+        else:
+            self.state_age.clear()
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
             return
@@ -324,6 +337,27 @@ class FlightNode:
         self._control_tick(s, state_us, x, t_rx, plan.deadline_s, plan.apply_us)
         if plan.rephase_at_s is not None:
             self._rephase_at = plan.rephase_at_s
+        self._check_state_age(state_us)
+
+    def _check_state_age(self, state_us: int) -> None:
+        """Real time: the state the command just sent answers was too old (the delay grew
+        past what the prediction to the command's time can make up for): DEADLINE failsafe,
+        a running mission falls back to HOLD; cleared by the next timely command."""
+        age = self.state_age.age_s(state_us, time.monotonic())
+        limit = self.cfg.realtime_max_state_age_s
+        running = self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+        late = self.commander.armed and running and age > limit
+        if not self._set_failsafe(STATE_LATE, late):
+            return
+        if late:
+            acted = self.commander.fall_back_to_hold(self._payload_position(), self._sim_time_s())
+            self.statustext(
+                mav.MAV_SEVERITY_CRITICAL,
+                f"fc: state {age:.2f} s old (limit {limit:.2f} s): "
+                + ("HOLD" if acted else "mode kept"),
+            )
+        else:
+            self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: states on time again")
 
     def _control_tick(
         self,

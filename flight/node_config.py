@@ -26,6 +26,17 @@ class FlightNodeConfig:
         lt=1,
         doc="real time: least time from a state to its command's effect",
     )
+    realtime_max_state_age_s: float = param(
+        0.4,
+        units="s",
+        gt=0,
+        lt=1,
+        doc="real time: a command computed from an older state (delayed, or the fc stalled) "
+        "raises the DEADLINE failsafe and a running mission falls back to HOLD",
+    )
+    realtime_state_age_window_s: float = param(
+        5.0, units="s", gt=0, doc="real time: the sim clock offset is the least over this"
+    )
 
 
 def load_node_config(config_dir: str | Path | None = None) -> FlightNodeConfig:

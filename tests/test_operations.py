@@ -6,6 +6,7 @@ flight controller is killed.
 
 from __future__ import annotations
 
+import json
 import re
 import signal
 import socket
@@ -158,15 +159,51 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
     assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
 
 
-def test_a_lost_fc_in_real_time_stops_the_rotors_as_escs_do(tmp_path):
+def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_do(tmp_path):
+    """Real time. A fc stopped for 0.6 s (a starved CPU) answers with a state that old: its
+    DEADLINE failsafe holds the mission and the flight reads interrupted, exit 1. A fc killed
+    for good: the simulator's ESC timeout stops the rotors."""
     cfg = make_config_dir(tmp_path)
     sim = Node("sim", ["tandem-sim", "--config", str(cfg), "--mode", "realtime"], tmp_path)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), "--mode", "realtime"], tmp_path)
-    tap = Tap(cfg, ["STATUSTEXT", "TANDEM_SIM_STATE"])
+    tap = Tap(cfg, ["STATUSTEXT", "TANDEM_SIM_STATE", "TANDEM_CONTROLLER_STATUS"])
+
+    def said(text: str) -> bool:
+        return any(text in str(m.text) for m in tap.of("STATUSTEXT"))
+
     try:
         for node in ("sim", "fc"):
             assert gcs(cfg, "ping", "--node", node, "--timeout", "120").returncode == 0
-        assert gcs(cfg, "arm").returncode == 0
+        fly = subprocess.Popen(
+            [str(BIN / "tandem-gcs"), "fly", "spiral", "--duration", "8", "--json",
+             "--config", str(cfg)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        assert tap.wait_for(lambda: said("fc: MISSION (armed)"), 60), fc.log()
+        time.sleep(1.0)
+        fc.proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.6)  # under the simulator's 1 s ESC timeout
+        fc.proc.send_signal(signal.SIGCONT)
+        out, err = fly.communicate(timeout=60)
+        assert fly.returncode == 1, out + err
+        summary = json.loads(out)
+        assert summary["result"] == "interrupted" and "mode changed" in summary["reason"]
+        ages = [
+            float(m.group(1))
+            for t in tap.of("STATUSTEXT")
+            if (m := re.match(r"fc: state ([\d.]+) s old \(limit 0.40 s\): HOLD", str(t.text)))
+        ]
+        assert len(ages) == 1 and 0.5 <= ages[0] < 1.0, ages  # the stall, measured
+        assert tap.wait_for(lambda: said("fc: states on time again"), 5)
+
+        def deadline_bits():
+            return [
+                m.failsafe & mav.TANDEM_FAILSAFE_DEADLINE
+                for m in tap.of("TANDEM_CONTROLLER_STATUS")
+            ]
+
+        assert any(deadline_bits())  # raised on the wire ...
+        assert tap.wait_for(lambda: deadline_bits()[-1] == 0, 3)  # ... and cleared
         assert tap.wait_for(
             lambda: any(
                 m.sim_status == mav.TANDEM_SIM_STATUS_RUNNING for m in tap.of("TANDEM_SIM_STATE")
