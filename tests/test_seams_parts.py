@@ -250,6 +250,33 @@ def test_mission_start_and_controller_switch_outcomes():
     assert CONTROLLER_NAMES[CONTROLLER_IDS["lqr"]] == "lqr"
 
 
+def test_land_flies_back_to_the_start_pose_at_goto_speed_then_disarms_and_asks_to_park():
+    c = Commander(0.2)
+    home, here = np.array([0.0, 0.0, 1.0]), np.array([0.3, -0.4, 1.0])  # 0.5 m away
+    assert c.land(home, here, 0.0).denied  # disarmed: nothing to land
+    c.arm(here, 0.0)
+    assert c.land(None, here, 0.0).denied  # the initial pose never seen
+    verdict = c.land(home, here, 10.0)
+    assert verdict.accepted and c.mode == Mode.GOTO and c.landing
+    duration = c.reference.duration_s
+    assert duration == pytest.approx(0.5 / 0.2, rel=0.05)  # the mean go-to speed
+    start, _ = c.reference_sample(10.0)(10.0)
+    end, v_end = c.reference_sample(10.0)(10.0 + duration)
+    np.testing.assert_allclose(start, here, atol=1e-12)
+    np.testing.assert_allclose(end, home, atol=1e-12)
+    np.testing.assert_allclose(v_end, 0.0, atol=1e-9)  # arrives at rest
+    assert c.on_tick(home, 10.0 + duration / 2) is None and c.armed  # still on the way
+    text = c.on_tick(home, 10.0 + duration)
+    assert "LAND complete" in text and not c.armed and c.mode == Mode.STANDBY
+    assert c.park_requested and not c.landing
+    # a landing interrupted by a hold is no longer a landing: it never disarms by itself
+    c.arm(here, 20.0)
+    c.land(home, here, 20.0)
+    c.hold(here, 21.0)
+    assert c.mode == Mode.HOLD and not c.landing
+    assert c.on_tick(here, 40.0) is None and c.armed
+
+
 # ----------------------------------------------------------------- rt_schedule
 def test_lockstep_answers_each_new_state_once_and_resends_when_paused():
     running, paused = mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED
