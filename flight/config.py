@@ -67,6 +67,16 @@ class OffsetFree:
     max_innovation: float = param(
         units="SI units of a generalized acceleration", gt=0, doc="innovation clip per tick"
     )
+    target_band_margin_deg: float = param(
+        units="deg",
+        ge=0,
+        doc="the target's cable angles stay this far inside the QP's alpha/beta bands; a rest"
+        " point that needs more moves the QP's bands by the excess (flight/target.py)",
+    )
+
+    @property
+    def target_band_margin_rad(self) -> float:
+        return math.radians(self.target_band_margin_deg)
 
 
 @dataclass(frozen=True)
@@ -168,6 +178,12 @@ class ControllerConfig(ControllerSettings):
             raise ValueError(
                 f"bound_tightening_deg: {self.bound_tightening_deg} deg must be below half the"
                 f" narrowest alpha/beta band of bounds.toml ({narrowest:g} deg)"
+            )
+        qp_band = narrowest + 2 * (self.cable_band_widening_deg - self.bound_tightening_deg)
+        if 2 * self.offset_free.target_band_margin_deg >= qp_band:
+            raise ValueError(
+                f"offset_free.target_band_margin_deg: {self.offset_free.target_band_margin_deg}"
+                f" deg must be below half the QP's narrowest alpha/beta band ({qp_band:g} deg)"
             )
 
 

@@ -25,7 +25,7 @@ from flight.mpc import ControlResult, MpcController
 from flight.observer import DisturbanceObserver
 from flight.offset_free import OffsetFreeMpc
 from flight.rt_schedule import Predictor
-from flight.target import SteadyStateTarget
+from flight.target import ANGLES, SteadyStateTarget, TargetBand
 
 
 class ControlLaw(Protocol):
@@ -99,6 +99,19 @@ class LqrLaw:
         )
 
 
+def target_band(dm, cfg) -> TargetBand:
+    """The QP's alpha/beta bands (bounds.toml widened and tightened as the MPC's) shrunk by
+    ``[offset_free] target_band_margin_deg``, as deviations of the target's cable angles
+    from trim."""
+    b, margin = cfg.bounds, cfg.band_margin_rad + cfg.offset_free.target_band_margin_rad
+    # target unknowns: ANGLES order (alpha1, beta1, phi1, theta1, psi1, alpha2, beta2, ...)
+    where = np.array([0, 1, 5, 6])
+    lower = np.array([b.alpha_min_rad, b.beta_abs_min_rad, b.alpha_min_rad, -b.beta_abs_max_rad])
+    upper = np.array([b.alpha_max_rad, b.beta_abs_max_rad, b.alpha_max_rad, -b.beta_abs_min_rad])
+    trim = np.asarray(dm.trim.x)[ANGLES[where]]
+    return TargetBand(where, lower + margin - trim, upper - margin - trim)
+
+
 def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
     """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
@@ -107,7 +120,8 @@ def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
         observer = DisturbanceObserver(
             dm, cfg.offset_free.disturbance_time_constant_s, cfg.offset_free.max_innovation
         )
-        mpc = OffsetFreeMpc(mpc, observer, SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag), dm.trim.u)
+        target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=target_band(dm, cfg))
+        mpc = OffsetFreeMpc(mpc, observer, target, dm.trim.u)
     laws: list[ControlLaw] = [
         MpcLaw(mpc, dm.trim.x, dm.trim.u, dm.dt_s),
         LqrLaw(LqrController(dm, cfg.q_diag, cfg.r_diag, lo, hi), dm.trim.x, dm.dt_s),

@@ -60,6 +60,7 @@ class DisturbanceObserver:
         if time_constant_s <= 0 or max_innovation <= 0:
             raise ValueError("time_constant_s and max_innovation must be positive")
         self._Ac, self._BcE = dm.Ac, np.hstack([dm.Bc, rate_rows(dm.Ac.shape[0])])
+        self.model = dm
         self._A, self._B = np.asarray(dm.A), np.asarray(dm.B)
         self._zoh: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # us -> (A, [B B_d])
         self._x_trim, self._u_trim = np.asarray(dm.trim.x), np.asarray(dm.trim.u)

@@ -9,6 +9,8 @@ target's. Constant wind or mass errors then leave no steady payload offset.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from flight.mpc import ControlResult, MpcController
@@ -28,6 +30,7 @@ class OffsetFreeMpc:
         self.target = target
         self.horizon = mpc.horizon
         self._u_trim = np.asarray(u_trim, float)
+        self._A = np.asarray(observer.model.A)
 
     def reset(self) -> None:
         """Forget the disturbance estimate (a new flight)."""
@@ -41,10 +44,25 @@ class OffsetFreeMpc:
     def solve(self, x, x_ref, u_prev) -> ControlResult:
         d = self.observer.update(x, u_prev)
         dx_target, du_target = self.target.solve(d)
-        return self.mpc.solve(
-            x,
-            np.asarray(x_ref, float) + dx_target,
+        disturbance = self.observer.model_disturbance()
+        shift = self.target.excess
+        if not np.any(shift):
+            return self.mpc.solve(
+                x,
+                np.asarray(x_ref, float) + dx_target,
+                u_prev,
+                disturbance=disturbance,
+                u_target=self._u_trim + du_target,
+            )
+        # a rest point outside the cable-angle bands (flight.target): the QP in coordinates
+        # x' = x - shift, so that its bands move by the excess (x'+ = A x' + B u + d')
+        result = self.mpc.solve(
+            np.asarray(x, float) - shift,
+            np.asarray(x_ref, float) + dx_target - shift,
             u_prev,
-            disturbance=self.observer.model_disturbance(),
+            disturbance=disturbance + self._A @ shift - shift,
             u_target=self._u_trim + du_target,
         )
+        if result.predicted_states is not None:
+            result = dataclasses.replace(result, predicted_states=result.predicted_states + shift)
+        return result
