@@ -77,6 +77,8 @@ MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
 NODE_NAMES = {1: "fc", 25: "sim", 190: "gcs", 191: "rec"}
 RECORDER_DROP_REASONS = ("backlog_full", "stop_deadline")  # the recorder's own, beside the bus's
+BUS_POLL_S = 0.02  # s: the recorder takes its frames from the bus in blocks (messages.bus poll_s):
+# one thread wake-up per 20 ms instead of one per frame (half its receive CPU, measured)
 
 
 class RecorderWriteError(RuntimeError):
@@ -1024,7 +1026,7 @@ def run_record(args) -> int:
     out_dir = None if args.no_file else Path(args.out or cfg.out_dir)
     if out_dir is not None and os.environ.get(RUN_AS_ENV):
         run_as(os.environ[RUN_AS_ENV], out_dir)
-    bus = Bus(bus_cfg, Codec(*keys.RECORDER))
+    bus = Bus(bus_cfg, Codec(*keys.RECORDER), poll_s=BUS_POLL_S)
     recorder = Recorder(
         bus,
         static,

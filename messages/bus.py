@@ -20,7 +20,11 @@ Each received frame is verified once and then handed to every local subscription
 it matches (one Zenoh subscriber per message name, or one for all names when a
 subscription wants everything), so overlapping subscriptions never look like replays.
 Zenoh calls subscription callbacks on its own threads; :meth:`Bus.queue` hands
-messages to the node's thread instead.
+messages to the node's thread instead. A bus made with ``poll_s`` (a listener that does not
+need each frame at once, e.g. the recorder) takes its frames from Zenoh in blocks instead:
+each Zenoh subscriber buffers into a FIFO that one thread drains every ``poll_s`` seconds,
+decoding, verifying and delivering in arrival order as above. A callback costs a thread
+wake-up per frame; a poll costs one per ``poll_s`` (measured: receiving half the CPU per frame).
 """
 
 from __future__ import annotations
@@ -69,6 +73,7 @@ DROP_REASONS = (
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
+POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
 
@@ -192,7 +197,11 @@ class _Security:
 class Bus:
     """A Zenoh session carrying MAVLink 2 frames for one sender identity (context manager)."""
 
-    def __init__(self, config: BusConfig, codec: Codec) -> None:
+    def __init__(self, config: BusConfig, codec: Codec, *, poll_s: float | None = None) -> None:
+        """``poll_s``: deliver frames from a thread that drains Zenoh every ``poll_s`` seconds
+        (None: Zenoh's callback per frame)."""
+        if poll_s is not None and not poll_s > 0:
+            raise ValueError(f"poll_s must be > 0, got {poll_s}")
         unknown = sorted(set(config.drop_names) - MESSAGE_NAMES)
         if unknown:
             raise ValueError(f"drop_names: unknown MAVLink message names: {unknown}")
@@ -229,6 +238,11 @@ class Bus:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
         self._zsubs: dict[str, zenoh.Subscriber] = {}
+        self._poll_s = poll_s
+        self._retired: list[zenoh.Subscriber] = []  # polled subscribers to drain, then undeclare
+        # one poll at a time (delivery in arrival order); re-entrant: a callback may close
+        # its subscription, which polls first
+        self._poll_lock = threading.RLock()
         self._ids = itertools.count()
         self._drops: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
         self._unreported: collections.Counter = collections.Counter()
@@ -242,6 +256,10 @@ class Bus:
         if self._security is not None:
             self._housekeeper = threading.Thread(target=self._housekeeping, daemon=True)
             self._housekeeper.start()
+        self._poller = None
+        if poll_s is not None:
+            self._poller = threading.Thread(target=self._poll_loop, name="bus-poll", daemon=True)
+            self._poller.start()
 
     def __enter__(self) -> Bus:
         return self
@@ -315,6 +333,8 @@ class Bus:
         return Subscription(self, ident)
 
     def _unsubscribe(self, ident: int) -> None:
+        if self._poll_s is not None:
+            self.poll()  # what arrived before the close still reaches the subscription
         with self._lock:
             if self._routes.pop(ident, None) is not None and not self._closed:
                 self._update_zenoh_subscribers()
@@ -326,9 +346,43 @@ class Bus:
             wanted = {ALL_NAMES}
         for slot in wanted - set(self._zsubs):
             sel = selector(None if slot == ALL_NAMES else slot)
-            self._zsubs[slot] = self._session.declare_subscriber(sel, self._on_sample)
+            handler = self._on_sample
+            if self._poll_s is not None:
+                handler = zenoh.handlers.FifoChannel(POLL_CAPACITY)
+            self._zsubs[slot] = self._session.declare_subscriber(sel, handler)
         for slot in set(self._zsubs) - wanted:
-            self._zsubs.pop(slot).undeclare()
+            sub = self._zsubs.pop(slot)
+            if self._poll_s is None:
+                sub.undeclare()
+            else:  # the next poll delivers what it holds (e.g. when an all-names one replaces it)
+                self._retired.append(sub)
+
+    def poll(self) -> int:
+        """A polled bus: deliver every frame its Zenoh subscribers hold now; the frame count.
+
+        Called every ``poll_s`` by the bus's own thread (and before a subscription closes).
+        """
+        with self._poll_lock:
+            with self._lock:
+                if self._closed:
+                    return 0
+                subs = self._retired + list(self._zsubs.values())
+                retired, self._retired = self._retired, []
+            n = 0
+            for sub in subs:
+                while (sample := sub.try_recv()) is not None:
+                    self._on_sample(sample)
+                    n += 1
+            for sub in retired:
+                sub.undeclare()
+            return n
+
+    def _poll_loop(self) -> None:
+        while not self._stop.wait(self._poll_s):
+            try:
+                self.poll()
+            except Exception:  # never let the poller die: the bus would go deaf
+                log.exception("bus poll failed")
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         k = str(sample.key_expr)
@@ -458,12 +512,15 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
-            zsubs, self._zsubs = list(self._zsubs.values()), {}
+            zsubs, self._zsubs = list(self._zsubs.values()) + self._retired, {}
+            self._retired = []
             self._routes.clear()
             pubs, self._publishers = list(self._publishers.values()), {}
         self._stop.set()
         if self._housekeeper is not None:
             self._housekeeper.join(timeout=2.0)
+        if self._poller is not None:
+            self._poller.join(timeout=2.0)
         for sub in zsubs:
             sub.undeclare()
         for pub in pubs:
