@@ -12,7 +12,7 @@ from the 1 m step (no blend), MPC against clipped LQR, default and ``--preset pa
 Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
 mean_offset_m, within_target) and ``all_within_target``.
 
-Usage: python bench/robustness.py [--only NAME,...] [--figure docs/robustness.png]
+Usage: python bench/robustness.py [--only NAME,...] [--extra] [--figure docs/robustness.png]
 """
 
 from __future__ import annotations
@@ -72,6 +72,17 @@ CASES = (
         for seed in (1, 2, 3)
     ),
     Case("motor lag 20 ms", (_sim_edit("motor_time_constant_s", "0.02"),), 10 * MM, None),
+)
+#: ``--extra``: rows beyond the issue's table, with the wind row's targets. A lateral wind on
+#: the payload needs the cables tilted by F / (m_P g) (4.4 deg for 0.15 N), past bounds.toml's
+#: +-2 deg alpha band (limits.toml allows 5 deg more).
+EXTRA_CASES = (
+    Case(
+        "wind 0.15 N along y",
+        (_sim_edit("wind_force_payload_n", "[0.0, 0.15, 0.0]"),),
+        20 * MM,
+        2 * MM,
+    ),
 )
 
 
@@ -187,11 +198,12 @@ def main(argv=None) -> int:
     p.add_argument("--only", help="comma-separated case names (default: all)")
     p.add_argument("--figure", help="write the figure (PNG) here")
     p.add_argument("--no-headline", action="store_true", help="skip the paper-preset headline")
+    p.add_argument("--extra", action="store_true", help="also the rows beyond the issue's table")
     args = p.parse_args(argv)
-    cases = CASES
+    cases = CASES + (EXTRA_CASES if args.extra else ())
     if args.only:
         wanted = set(args.only.split(","))
-        cases = tuple(c for c in CASES if c.name in wanted)
+        cases = tuple(c for c in CASES + EXTRA_CASES if c.name in wanted)
     root = Path(tempfile.mkdtemp(prefix="tandem-robustness-"))
     rows = []
     try:
