@@ -73,6 +73,15 @@ DROP_REASONS = (
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
+ZENOH_TRANSPORT = {
+    # Zenoh's low-latency unicast transport: a put writes its frame to the link from the
+    # publishing thread (the default transport hands it to a tx thread: a wake-up per frame);
+    # it needs QoS off (this bus uses one priority). A peer without it (another Zenoh
+    # application, a router) is served by the default transport. Measured on loopback TLS:
+    # round trip p50 ~880 -> ~520 us (docs/BENCHMARKS.md, "Issue 14 (perf)").
+    "transport/unicast/lowlatency": True,
+    "transport/unicast/qos/enabled": False,
+}
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
@@ -225,6 +234,8 @@ class Bus:
         connect = list(config.connect) + ([config.router] if config.router else [])
         zconf.insert_json5("connect/endpoints", json.dumps(connect))
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
+        for path, value in ZENOH_TRANSPORT.items():
+            zconf.insert_json5(path, json.dumps(value))
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
                 zconf,
