@@ -7,7 +7,6 @@ periodic check of the two links (simulator state, ground heartbeat). Times are w
 
 from __future__ import annotations
 
-import collections
 from dataclasses import dataclass
 
 from messages.dialect import mavlink as mav
@@ -57,37 +56,3 @@ def link_checks(
             if changed:
                 raised.append(flag)
     return failsafes, raised
-
-
-class StateAge:
-    """Real time: how old a state is, s, measured on the wall clock the sim is paced by.
-
-    For each state, wall time received - sim time is the sim's clock offset plus that state's
-    delivery delay; the least of it over the last ``window_s`` of states (the freshest
-    delivery) stands for the offset, and :meth:`age_s` is the rest: delivery delay plus the
-    time since. Only states of a running sim count (a waiting one's time stands still). A sliding window, not the all-time least, so a sim that fell behind the wall
-    clock (it does not catch up after a stall of its own) re-bases within ``window_s``.
-    """
-
-    def __init__(self, window_s: float):
-        self.window_s = float(window_s)
-        self._offsets: collections.deque[tuple[float, float]] = collections.deque()  # rising
-
-    def observe(self, state_us: int, t_rx_s: float) -> None:
-        """A state of sim time ``state_us`` received at wall time ``t_rx_s``."""
-        offset = t_rx_s - state_us * 1e-6
-        while self._offsets and self._offsets[-1][1] >= offset:
-            self._offsets.pop()  # never the least again
-        self._offsets.append((t_rx_s, offset))
-        while self._offsets[0][0] < t_rx_s - self.window_s:
-            self._offsets.popleft()
-
-    def clear(self) -> None:
-        """Forget the offset (the sim's time stopped running with the wall clock)."""
-        self._offsets.clear()
-
-    def age_s(self, state_us: int, now_s: float) -> float:
-        """Age at wall time ``now_s`` of the state of sim time ``state_us`` (0 before any)."""
-        if not self._offsets:
-            return 0.0
-        return now_s - state_us * 1e-6 - self._offsets[0][1]

@@ -38,7 +38,6 @@ from flight.failsafes import (
     STATE_LATE,
     STATE_LOST,
     Failsafes,
-    StateAge,
     link_checks,
 )
 from flight.laws import ControlLaw
@@ -129,7 +128,6 @@ class FlightNode:
             timing.control_period_s, node_cfg.realtime_min_lead_s, predict
         )
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
-        self.state_age = StateAge(node_cfg.realtime_state_age_window_s)
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         self.missions = MissionServer(
@@ -302,10 +300,6 @@ class FlightNode:
                 self.answered_time_usec = self.last_tick_time_usec = None
                 self.schedule.clear()
         self.schedule.observe_state(state_us, last_us)
-        if s.sim_status == mav.TANDEM_SIM_STATUS_RUNNING:  # sim time runs with the wall clock
-            self.state_age.observe(state_us, t_rx)
-        else:
-            self.state_age.clear()
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
             return
@@ -337,14 +331,16 @@ class FlightNode:
         self._control_tick(s, state_us, x, t_rx, plan.deadline_s, plan.apply_us)
         if plan.rephase_at_s is not None:
             self._rephase_at = plan.rephase_at_s
-        self._check_state_age(state_us)
+        self._check_state_age(time.monotonic() - t_rx)
 
-    def _check_state_age(self, state_us: int) -> None:
-        """Real time: the state the command just sent answers was too old (the delay grew
-        past what the prediction to the command's time can make up for): DEADLINE failsafe,
-        a running mission falls back to HOLD; cleared by the next timely command."""
-        age = self.state_age.age_s(state_us, time.monotonic())
-        limit = self.cfg.realtime_max_state_age_s
+    def _check_state_age(self, age_s: float) -> None:
+        """Real time: the command just sent answers a state the fc received ``age_s`` ago;
+        past ``realtime_max_state_age_s`` the delay has grown beyond what predicting to the
+        command's time makes up for (a starved or stalled fc): DEADLINE failsafe, a running
+        mission falls back to HOLD; cleared by the next timely command. (The wall time from
+        receipt, not from the sim's clock: a sim that fell behind the wall clock is no
+        delay, its commands are stamped in its own time.)"""
+        age, limit = age_s, self.cfg.realtime_max_state_age_s
         running = self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
         late = self.commander.armed and running and age > limit
         if not self._set_failsafe(STATE_LATE, late):

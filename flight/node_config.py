@@ -31,11 +31,8 @@ class FlightNodeConfig:
         units="s",
         gt=0,
         lt=1,
-        doc="real time: a command computed from an older state (delayed, or the fc stalled) "
-        "raises the DEADLINE failsafe and a running mission falls back to HOLD",
-    )
-    realtime_state_age_window_s: float = param(
-        5.0, units="s", gt=0, doc="real time: the sim clock offset is the least over this"
+        doc="real time: a command answering a state received longer ago (a starved or stalled "
+        "fc) raises the DEADLINE failsafe and a running mission falls back to HOLD",
     )
 
 

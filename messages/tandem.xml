@@ -92,7 +92,7 @@
         <description>Estimator rejected the state (NaN, slack cable or out-of-model configuration).</description>
       </entry>
       <entry value="8" name="TANDEM_FAILSAFE_DEADLINE">
-        <description>Real time: the last command was computed from a state older than fc.toml realtime_max_state_age_s (a delayed state stream or a stalled controller); a running mission fell back to HOLD.</description>
+        <description>Real time: the last command answered a state the controller had received longer ago than fc.toml realtime_max_state_age_s (a starved or stalled controller); a running mission fell back to HOLD.</description>
       </entry>
       <entry value="16" name="TANDEM_FAILSAFE_BOUNDS">
         <description>A hard envelope bound (cable angle, x_P lower bound) is violated by the measured state.</description>

@@ -160,10 +160,11 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
 
 
 def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_do(tmp_path):
-    """Real time. A fc stopped for 0.6 s (a starved CPU) answers with a state that old: its
-    DEADLINE failsafe holds the mission and the flight reads interrupted, exit 1. A fc killed
-    for good: the simulator's ESC timeout stops the rotors."""
-    cfg = make_config_dir(tmp_path)
+    """Real time. A fc stopped for 0.3 s (a starved CPU) answers with a state that old: past
+    its 0.15 s limit the DEADLINE failsafe holds the mission and the flight reads interrupted,
+    exit 1. A fc killed for good: the simulator's ESC timeout stops the rotors."""
+    limit = [(r"^realtime_max_state_age_s = .*$", "realtime_max_state_age_s = 0.15")]
+    cfg = make_config_dir(tmp_path, **{"fc.toml": limit})
     sim = Node("sim", ["tandem-sim", "--config", str(cfg), "--mode", "realtime"], tmp_path)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), "--mode", "realtime"], tmp_path)
     tap = Tap(cfg, ["STATUSTEXT", "TANDEM_SIM_STATE", "TANDEM_CONTROLLER_STATUS"])
@@ -180,20 +181,23 @@ def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         assert tap.wait_for(lambda: said("fc: MISSION (armed)"), 60), fc.log()
-        time.sleep(1.0)
+        time.sleep(0.3)  # blending in from hover: held rotors for ~0.5 s are safe there
         fc.proc.send_signal(signal.SIGSTOP)
-        time.sleep(0.6)  # under the simulator's 1 s ESC timeout
+        time.sleep(0.3)
         fc.proc.send_signal(signal.SIGCONT)
         out, err = fly.communicate(timeout=60)
-        assert fly.returncode == 1, out + err
+        texts = [str(t.text) for t in tap.of("STATUSTEXT")]
+        assert fly.returncode == 1, (out, err, texts)
+        assert out.strip(), (err, texts)
         summary = json.loads(out)
-        assert summary["result"] == "interrupted" and "mode changed" in summary["reason"]
+        assert summary["result"] == "interrupted", (summary, texts)
+        assert "mode changed" in summary["reason"]
         ages = [
             float(m.group(1))
             for t in tap.of("STATUSTEXT")
-            if (m := re.match(r"fc: state ([\d.]+) s old \(limit 0.40 s\): HOLD", str(t.text)))
+            if (m := re.match(r"fc: state ([\d.]+) s old \(limit 0.15 s\): HOLD", str(t.text)))
         ]
-        assert len(ages) == 1 and 0.5 <= ages[0] < 1.0, ages  # the stall, measured
+        assert len(ages) == 1 and 0.2 <= ages[0] < 0.8, texts  # the stall, measured
         assert tap.wait_for(lambda: said("fc: states on time again"), 5)
 
         def deadline_bits():
@@ -204,6 +208,14 @@ def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_
 
         assert any(deadline_bits())  # raised on the wire ...
         assert tap.wait_for(lambda: deadline_bits()[-1] == 0, 3)  # ... and cleared
+        # from a fresh start (reset parks the vehicle, a divergence after the stall included)
+        assert gcs(cfg, "reset").returncode == 0
+        for _ in range(20):  # until the fc has heard the parked (WAITING) state
+            if (armed := gcs(cfg, "arm")).returncode == 0:
+                break
+            time.sleep(0.25)
+        assert armed.returncode == 0, armed.stderr
+        tap.messages.clear()
         assert tap.wait_for(
             lambda: any(
                 m.sim_status == mav.TANDEM_SIM_STATUS_RUNNING for m in tap.of("TANDEM_SIM_STATE")

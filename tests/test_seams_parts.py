@@ -31,7 +31,7 @@ from flight.commands import (
     execute,
 )
 from flight.config import load_controller_config
-from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, StateAge, link_checks
+from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
 from flight.horizon import reference_horizon
 from flight.laws import build_laws
 from flight.linearize import discrete_model
@@ -153,31 +153,6 @@ def test_failsafes_report_edges_only():
     assert not changed and same == fs
     cleared, changed = fs.set(ESTIMATOR, False)
     assert changed and not cleared
-
-
-def test_state_age_is_the_delay_past_the_freshest_delivery_and_rebases_on_a_sim_that_fell_behind():
-    """The sim runs on the wall clock at offset 100 s; deliveries take 5-25 ms."""
-    age = StateAge(window_s=2.0)
-    assert age.age_s(0, 100.0) == 0.0  # nothing seen yet: no claim
-    for k in range(100):  # 50 Hz states, the freshest delivery 5 ms
-        t_us = k * 20_000
-        age.observe(t_us, 100.0 + t_us * 1e-6 + (0.005 if k % 3 else 0.025))
-    last_us = 99 * 20_000
-    # used at once: its own extra delivery delay; used 0.6 s later (a stalled fc): 0.6 s more
-    assert age.age_s(last_us, 100.0 + last_us * 1e-6 + 0.005) == pytest.approx(0.0, abs=1e-9)
-    assert age.age_s(last_us, 100.0 + last_us * 1e-6 + 0.605) == pytest.approx(0.6, abs=1e-9)
-    # a delayed stream: every state 0.5 s late reads 0.5 s old ...
-    for k in range(100, 150):
-        t_us = k * 20_000
-        age.observe(t_us, 100.0 + t_us * 1e-6 + 0.505)
-    t_us = 149 * 20_000
-    assert age.age_s(t_us, 100.0 + t_us * 1e-6 + 0.505) == pytest.approx(0.5, abs=1e-9)
-    # ... until the window has only seen the new offset (the sim's clock fell 0.5 s behind)
-    for k in range(150, 300):
-        t_us = k * 20_000
-        age.observe(t_us, 100.0 + t_us * 1e-6 + 0.505)
-    t_us = 299 * 20_000
-    assert age.age_s(t_us, 100.0 + t_us * 1e-6 + 0.505) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_link_checks_raise_state_lost_only_when_armed_and_gcs_lost_only_after_a_gcs():
