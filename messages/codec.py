@@ -23,6 +23,8 @@ HEADER_LEN = 10
 CRC_LEN = 2
 SIGNATURE_LEN = 13
 SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
+_HEADER = struct.Struct("<cBBBBBBHB")  # pymavlink's MAVLink 2 header layout
+_CRC = struct.Struct("<H")
 
 DECODE_REASONS = (
     "truncated",  # shorter than the header or than the length the header announces
@@ -58,8 +60,6 @@ class Codec:
         self.sysid = sysid
         self.compid = compid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        # Decoding uses its own MAVLink object without a key: pymavlink checks nothing.
-        self._unpacker = mavlink.MAVLink(None)
         self._lock = threading.Lock()
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
@@ -99,7 +99,56 @@ class Codec:
         if struct.unpack_from("<H", buf, crc_end)[0] != crc.crc:
             raise DecodeError("bad_crc", cls.msgname)
         try:
-            msg = self._unpacker.decode(bytearray(buf))
+            msg = _unpack(cls, buf, crc_end)
         except (mavlink.MAVError, struct.error, ValueError, TypeError) as exc:
             raise DecodeError("bad_payload", str(exc)) from None
         return msg
+
+
+_PLANS: dict[type, tuple] = {}
+
+
+def _plan(cls) -> tuple:
+    """(unpacker, payload size, (tuple index, length) per field in constructor order) of a
+    message class: pymavlink's own field mapping (``orders``, ``lengths``), computed once."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        lengths = cls.lengths
+        fields = tuple((sum(lengths[:order]), lengths[order]) for order in cls.orders)
+        plan = _PLANS[cls] = (cls.unpacker, cls.unpacker.size, fields)
+    return plan
+
+
+def _unpack(cls, buf: bytes, crc_end: int) -> mavlink.MAVLink_message:
+    """The message of a frame :meth:`Codec.decode` has checked (length, id, CRC): the same
+    object pymavlink's ``MAVLink.decode`` builds (fields, header, ``_msgbuf``, ``_payload``,
+    ``_crc``; ``_signed`` False: no key here), without its second header parse, second CRC
+    and per-field bookkeeping (tests/test_messages_codec.py compares the two on every
+    message of the dialect)."""
+    msgbuf = bytearray(buf)
+    _, mlen, incompat, compat, seq, src_system, src_component, id_low, id_high = (
+        _HEADER.unpack_from(msgbuf)
+    )
+    unpacker, size, fields = _plan(cls)
+    payload = msgbuf[HEADER_LEN:crc_end]
+    if len(payload) < size:  # MAVLink 2 drops trailing zero bytes
+        payload.extend(bytes(size - len(payload)))
+    t = unpacker.unpack(payload)
+    values = []
+    for tip, n in fields:
+        value = t[tip]
+        if isinstance(value, bytes):
+            values.append(value.rstrip(b"\x00"))
+        elif n == 1:
+            values.append(value)
+        else:
+            values.append(list(t[tip : tip + n]))
+    msg = cls(*values)
+    msg._signed = False
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:crc_end]  # (pymavlink's slice)
+    msg._crc = _CRC.unpack_from(msgbuf, crc_end)[0]
+    msg._header = mavlink.MAVLink_header(
+        id_low | (id_high << 16), incompat, compat, mlen, seq, src_system, src_component
+    )
+    return msg

@@ -209,3 +209,32 @@ def test_ten_thousand_random_and_mutated_inputs_raise_only_decode_errors():
     for r in ("truncated", "bad_magic", "trailing_bytes", "unknown_id", "bad_crc"):
         assert reasons[r] > 10, reasons  # each kind of damage occurs (mix depends on the dialect)
     assert forged_signatures > 0
+
+
+def test_decode_builds_exactly_the_message_pymavlink_decodes():
+    """Codec.decode unpacks the checked frame itself: the same fields, header, buffers and CRC
+    as pymavlink's MAVLink.decode, for every message of the dialect, signed or not, with the
+    trailing zero bytes MAVLink 2 drops."""
+    rng = random.Random(11)
+    tx, rx, reference = Codec(1, 25), Codec(1, 1), mavlink.MAVLink(None)
+
+    def state(m):
+        d = dict(vars(m))
+        d["_header"] = vars(d["_header"])
+        return d
+
+    for cls in mavlink.mavlink_map.values():
+        for i in range(6):
+            msg = random_message(cls, rng)
+            if i == 0:  # all zeros: the payload is truncated to one byte on the wire
+                lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+                msg = cls(
+                    **{
+                        n: b"" if t == "char" else [0] * lengths[n] if lengths[n] else 0
+                        for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+                    }
+                )
+            frame = tx.encode(msg)
+            if i % 2:
+                frame = sign_frame(frame, KEY, 3, 10**9 + i)
+            assert state(rx.decode(frame)) == state(reference.decode(bytearray(frame))), cls
