@@ -47,7 +47,7 @@ def test_a_lateral_wind_on_the_payload_is_held_with_the_cables_tilted_past_the_b
     """0.2 N along y on the 0.2 kg payload needs the cables tilted 5.8 deg (the QP's alpha band
     is +-3.5): the target moves the bands by the excess and the payload stays put, alpha past
     bounds.toml by ~6 deg (reported: max_violation). Before: the payload ran to the geofence."""
-    f = fly("hover", disturbances={"wind_force_payload_n": (0.0, 0.2, 0.0)})
+    f = fly("hover", duration_s=20.0, disturbances={"wind_force_payload_n": (0.0, 0.2, 0.0)})
     b = load_bounds()
     excess = max(b.alpha_min_deg - f.alpha_deg.min(), f.alpha_deg.max() - b.alpha_max_deg, 0)
     print(f"mean offset {f.mean_offset_m * 1e3:.3f} mm, alpha excess {excess:.1f} deg")
@@ -58,8 +58,8 @@ def test_a_lateral_wind_on_the_payload_is_held_with_the_cables_tilted_past_the_b
 
 def test_hover_with_heavier_quads_has_no_limit_cycle():
     """Quad mass x1.1: the least-norm target's beta sat 18 deg outside the band, and the hover
-    cycled at 7 mm RMSE; the target inside the band hovers still."""
-    f = fly("hover", plant={"quad_mass": (1.1, 1.1)})
+    cycled at 7 mm RMSE; the target inside the band hovers still (0.14 mm over 20 s)."""
+    f = fly("hover", duration_s=20.0, plant={"quad_mass": (1.1, 1.1)})
     print(f"RMSE {f.rmse_last10_m * 1e3:.3f} mm, mean offset {f.mean_offset_m * 1e3:.3f} mm")
     assert f.completed
     assert f.rmse_last10_m <= 1e-3

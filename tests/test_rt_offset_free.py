@@ -97,8 +97,8 @@ def test_laws_without_a_disturbance_model_keep_the_nominal_predictor(model):
 def test_realtime_hover_with_heavier_payload_and_wind_has_no_steady_offset():
     """0.1 s lead, payload x1.2 + 0.5 N wind: the law's model leaves 0.2 mm, the nominal
     predictor (the fc before) 39 mm (with 1 N: 2.4 mm in a limit cycle of the hover / 67 mm)."""
-    robust = fly("hover", lead_s=LEAD_S, **HEAVY_AND_WINDY)
-    nominal = fly("hover", lead_s=LEAD_S, rt_model=False, **HEAVY_AND_WINDY)
+    robust = fly("hover", duration_s=20.0, lead_s=LEAD_S, **HEAVY_AND_WINDY)
+    nominal = fly("hover", duration_s=20.0, lead_s=LEAD_S, rt_model=False, **HEAVY_AND_WINDY)
     print(
         f"mean offset {robust.mean_offset_m * 1e3:.2f} mm, "
         f"{nominal.mean_offset_m * 1e3:.1f} mm with the nominal prediction"
