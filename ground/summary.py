@@ -293,7 +293,12 @@ def _tracking(t_s, pos, ref, alpha_deg, beta_deg, bounds: StateBounds, duration_
 
 def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -> np.ndarray:
     """The reference (K, 3) at ``t_s`` from the ticks' references: a cubic spline (linear with
-    fewer than 4 ticks), held at the ends."""
+    fewer than 4 ticks), held at the ends. Ticks of the same stamp (a real-time fc re-answering
+    one state after a stall) count once, the last one; out-of-order stamps are sorted."""
+    order = np.argsort(tick_t_s, kind="stable")
+    t_sorted, ref_sorted = np.asarray(tick_t_s)[order], np.asarray(tick_ref)[order]
+    last = np.append(t_sorted[1:] != t_sorted[:-1], True)  # the last of each stamp
+    tick_t_s, tick_ref = t_sorted[last], ref_sorted[last]
     if len(tick_t_s) >= 4:
         return CubicSpline(tick_t_s, tick_ref, axis=0)(np.clip(t_s, tick_t_s[0], tick_t_s[-1]))
     return np.stack([np.interp(t_s, tick_t_s, tick_ref[:, i]) for i in range(3)], axis=1)

@@ -70,3 +70,15 @@ def test_outside_the_limits_is_degraded_with_the_limit_named():
     assert _summary(window, states, truth, 6.0, limits)["result"] == "completed"
     big_alpha = {"rmse_clipped_last10_m": 0.001, "sim_s": 30.0, "max_violation": {"alpha_deg": 6.0}}
     assert verdict(big_alpha, limits) == "max_violation.alpha_deg 6 deg > 5 deg"
+
+
+def test_a_tick_stamp_repeated_after_a_stall_is_summarised_not_a_traceback():
+    """A real-time fc that re-answers one state after a stall sends two statuses with the
+    same time_usec: the truth's reference spline takes the tick once (the summary crashed
+    with "x must be strictly increasing")."""
+    window, states, truth = _flight(20.0, 0.01)
+    again = window.ticks[50]
+    window.on_tick(TickRow(again.time_usec, again.mode, 0, 0, again.ref_pos, 1e-3, 1e-3, 0))
+    s = _summary(window, states, truth, 20.0)
+    assert s["metrics_source"] == "truth"
+    assert s["rmse_clipped_last10_m"] == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
