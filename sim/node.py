@@ -220,16 +220,22 @@ class SimNode:
         )
 
     # --------------------------------------------------------------- stepping
-    def _integrate(self, omega: np.ndarray | None, duration_s: float) -> None:
+    def _integrate(self, omega: np.ndarray | None, duration_s: float) -> TruthSamples | None:
         """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s`` (a whole
-        control period in lockstep, publishing its truth samples; one slice in real time,
-        whose samples :meth:`_sample_realtime` collects); a divergence ends the flight with
-        a report."""
+        control period in lockstep; one slice in real time, whose samples
+        :meth:`_sample_realtime` collects); a divergence ends the flight with a report.
+
+        Lockstep: the period's truth samples are returned, for the caller to publish after
+        the next state (the fc waits for the state, nobody waits for the truth: off the
+        critical path); at a divergence they go out here, before its report, as they did."""
         if omega is not None:
             self.plant.set_rotor_speeds(omega)
+        samples = None
         if self.timing.mode == "lockstep":
             divergence, samples = self.plant.advance_sampled(duration_s, self._truth_period_s)
-            self.publish_truth(samples)
+            if divergence is not None:
+                self.publish_truth(samples)
+                samples = None
         else:
             divergence = self.plant.advance(duration_s)
         if divergence is not None:
@@ -238,6 +244,7 @@ class SimNode:
                 mav.MAV_SEVERITY_CRITICAL,
                 f"DIVERGED t={divergence.time_s:.3f}s: {divergence.reason}",
             )
+        return samples
 
     def _sample_realtime(self, slices_per_truth: int) -> None:
         """Real time: keep the truth every ``slices_per_truth`` slices of sim time; publish
@@ -296,7 +303,7 @@ class SimNode:
                     self.publish_state()
                     last_publish = now
                 continue
-            if cmd.time_usec != round(self.plant.state().time_s * 1e6):
+            if cmd.time_usec != round(self.plant.time_s * 1e6):
                 self.stale_commands += 1  # not the answer to the state published
                 continue
             omega = self._accepted(cmd)
@@ -311,15 +318,17 @@ class SimNode:
             pacer = pacers[mission]
             if pacer is not pacers[not mission]:
                 pacers[not mission].reanchor()  # the other pace restarts from now when used
-            pacer.step_started(time.monotonic(), self.plant.state().time_s)
-            self._integrate(omega, period)
+            pacer.step_started(time.monotonic(), self.plant.time_s)
+            samples = self._integrate(omega, period)
             self.tick += 1
             factor = self.timing.speed_factor if mission else self.node_cfg.idle_speed_factor
             if factor > 0:
-                delay = pacer.delay_s(time.monotonic(), self.plant.state().time_s)
+                delay = pacer.delay_s(time.monotonic(), self.plant.time_s)
                 if delay > 0:
                     self._stop.wait(delay)
             self.publish_state()
+            if samples is not None:
+                self.publish_truth(samples)
             waited_since = last_publish = time.monotonic()
 
     def _run_realtime(self) -> None:

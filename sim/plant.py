@@ -193,6 +193,11 @@ class Plant:
         )
         return self.diverged, samples
 
+    @property
+    def time_s(self) -> float:
+        """Sim time now, s (``state().time_s`` without building the state)."""
+        return self._steps * self._h
+
     def state(self) -> PlantState:
         """The true state now; tensions from the constraint solve at this state."""
         x = self._x
