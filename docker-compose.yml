@@ -1,6 +1,6 @@
 # The tandem SIL stack in containers (README "Docker compose"); one image, built from ./Dockerfile.
 #   docker compose build                                  # the image (TANDEM_PIP_CA=<bundle> behind a TLS proxy)
-#   docker compose run --rm keys                          # the bus key ring in ./keys (once; keeps an existing one)
+#   docker compose run --no-deps --rm keys                # the bus key ring in ./keys (once; keeps an existing one)
 #   docker compose up -d                                  # router, sim, fc, recorder, mavlink (real time)
 #   docker compose run --rm gcs tandem-gcs fly spiral     # fly, print the summary
 #   docker compose down                                   # the recorder closes its file on SIGTERM
@@ -62,7 +62,7 @@ x-health: &health
 secrets:
   pipca:  # the CA bundle pip trusts during the build (empty: pip's own)
     file: ${TANDEM_PIP_CA:-./docker/empty-ca.pem}
-  # the bus key ring (`docker compose run --rm keys` makes ./keys)
+  # the bus key ring (`docker compose run --no-deps --rm keys` makes ./keys)
   key-sim: {file: ./keys/1-25.key}
   key-fc: {file: ./keys/1-1.key}
   key-gcs: {file: ./keys/255-190.key}
