@@ -82,7 +82,7 @@ def qp_status_id(result) -> int:
     """TANDEM_QP_STATUS of a tick: NOT_RUN without a QP (disarmed, LQR), else the outcome."""
     if result is None or (result.qp_status == "not_run" and not result.fallback):
         return mav.TANDEM_QP_STATUS_NOT_RUN
-    if result.status == "solved" and getattr(result, "solver_fallback", False):
+    if result.status == "solved" and result.solver_fallback:
         return mav.TANDEM_QP_STATUS_SOLVED_BY_PIQP  # DAQP failed, piqp answered
     return QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
 
@@ -340,16 +340,16 @@ class FlightNode:
         mission falls back to HOLD; cleared by the next timely command. (The wall time from
         receipt, not from the sim's clock: a sim that fell behind the wall clock is no
         delay, its commands are stamped in its own time.)"""
-        age, limit = age_s, self.cfg.realtime_max_state_age_s
+        limit = self.cfg.realtime_max_state_age_s
         running = self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
-        late = self.commander.armed and running and age > limit
+        late = self.commander.armed and running and age_s > limit
         if not self._set_failsafe(STATE_LATE, late):
             return
         if late:
             acted = self.commander.fall_back_to_hold(self._payload_position(), self._sim_time_s())
             self.statustext(
                 mav.MAV_SEVERITY_CRITICAL,
-                f"fc: state {age:.2f} s old (limit {limit:.2f} s): "
+                f"fc: state {age_s:.2f} s old (limit {limit:.2f} s): "
                 + ("HOLD" if acted else "mode kept"),
             )
         else:

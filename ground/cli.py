@@ -66,20 +66,18 @@ def eprint(*args) -> None:
     print(*args, file=sys.stderr, flush=True)
 
 
-def session(args, heartbeat: bool = True, on_text=None) -> Session:
-    """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``)."""
+def session(args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STATION) -> Session:
+    """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
+    ``identity`` (the ground station's unless a command listens as another node)."""
     return Session(
         args.config,
-        connect=_connect(args),
+        connect=tuple(args.connect.split(",")) if args.connect else None,
         drop=getattr(args, "drop", 0.0),
         drop_seed=getattr(args, "drop_seed", 0),
         heartbeat=heartbeat,
         on_text=on_text,
+        identity=identity,
     )
-
-
-def _connect(args) -> tuple[str, ...] | None:
-    return tuple(args.connect.split(",")) if args.connect else None
 
 
 def _print_text(compid, severity, text) -> None:
@@ -173,8 +171,7 @@ def cmd_watch(args) -> int:
 
 
 def cmd_ping(args) -> int:
-    identity = keyadmin.NAMES[args.as_identity]
-    with Session(args.config, connect=_connect(args), heartbeat=False, identity=identity) as s:
+    with session(args, heartbeat=False, identity=keyadmin.NAMES[args.as_identity]) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 

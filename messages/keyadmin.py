@@ -65,7 +65,8 @@ def give_ring(ring: Path, state: Path, owner: tuple[int, int]) -> None:
     ``owner``; a ConfigError when this user may not (chown needs root)."""
     state.mkdir(parents=True, exist_ok=True, mode=0o700)
     try:
-        for path in [ring, *sorted(ring.rglob("*")), state, *sorted(state.rglob("*"))]:
+        paths = dict.fromkeys([ring, *ring.rglob("*"), state, *state.rglob("*")])  # once each
+        for path in paths:  # (the state directory may lie inside the ring)
             os.chown(path, *owner)
     except PermissionError:
         raise ConfigError(
