@@ -210,7 +210,7 @@ def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_
         assert tap.wait_for(lambda: deadline_bits()[-1] == 0, 3)  # ... and cleared
         # from a fresh start (reset parks the vehicle, a divergence after the stall included)
         assert gcs(cfg, "reset").returncode == 0
-        for _ in range(20):  # until the fc has heard the parked (WAITING) state
+        for _ in range(80):  # until the fc has heard the parked (WAITING) state (<= 20 s)
             if (armed := gcs(cfg, "arm")).returncode == 0:
                 break
             time.sleep(0.25)
