@@ -89,6 +89,19 @@ def wait_healthy(env, cwd, containers: list[str], timeout_s=240.0) -> None:
         time.sleep(2.0)
 
 
+def container_exit_code(proc: subprocess.CompletedProcess) -> int | None:
+    """The exit code of the container a ``podman-compose run`` ran: podman-compose 1.0.3 prints
+    it ("exit code: N") and itself exits 0 whatever the container did."""
+    codes = re.findall(r"^exit code: (-?\d+)$", proc.stdout, re.M)
+    return int(codes[-1]) if codes else None
+
+
+def explain(proc: subprocess.CompletedProcess, logs: dict) -> str:
+    """A failed container run with what the nodes logged, for an assertion message."""
+    tails = {n: (r.stdout + r.stderr)[-1500:] for n, r in logs.items()}
+    return f"stdout:\n{proc.stdout[-4000:]}\nstderr:\n{proc.stderr[-4000:]}\nnode logs: {tails}"
+
+
 def summary_rows(stdout: str) -> dict[str, str]:
     """``fly``'s printed summary table: {row name: value}."""
     rows = {}
@@ -109,7 +122,7 @@ def entity_rows(rrd: Path, env) -> Counter:
 
 
 class Flown(NamedTuple):
-    stdout: str  # fly's
+    flight: subprocess.CompletedProcess  # podman-compose run ... fly
     project: Path  # the project copy the commands ran in
     env: dict
     page: bytes  # the web viewer's
@@ -156,14 +169,14 @@ def flown(tmp_path_factory):
         run(up, env, project)
         wait_healthy(env, project, [f"{name}_{n}_1" for n in NODES])
         page = urllib.request.urlopen(f"http://127.0.0.1:{viewer_port}/", timeout=30).read()
-        flight = run(fly, env, project, timeout=300)
+        flight = run(fly, env, project, timeout=300, check=False)
         cases = run(campaign, env, project, timeout=600, check=False)
         logs = {
             n: run(["podman", "logs", f"{name}_{n}_1"], env, project, check=False)
             for n in ("router", *NODES, "mavlink")
         }
         run(down, env, project)
-        yield Flown(flight.stdout, project, env, page, logs, cases)
+        yield Flown(flight, project, env, page, logs, cases)
     finally:
         run(["podman-compose", "down", "-t", "30"], env, project, check=False)
         run(["podman", "network", "rm", "-f", f"{name}_default"], env, project, check=False)
@@ -172,7 +185,8 @@ def flown(tmp_path_factory):
 
 
 def test_flight_completes_through_the_containers_in_real_time(flown):
-    stdout = flown.stdout
+    stdout = flown.flight.stdout
+    assert container_exit_code(flown.flight) == 0, explain(flown.flight, flown.logs)
     rows = summary_rows(stdout)
     assert rows["result"] == "completed", stdout
     assert rows["controller / trajectory"] == "mpc / spiral"
@@ -184,7 +198,8 @@ def test_flight_completes_through_the_containers_in_real_time(flown):
 
 
 def test_recording_is_on_the_host_owned_by_the_user_and_holds_the_flight(flown):
-    stdout, project, env = flown.stdout, flown.project, flown.env
+    stdout, project, env = flown.flight.stdout, flown.project, flown.env
+    assert container_exit_code(flown.flight) == 0, explain(flown.flight, flown.logs)
     recordings = project / "recordings"
     path = Path(summary_rows(stdout)["recording"])
     assert path.parent == recordings and path.name.endswith("-spiral-mpc.rrd")  # the host's path
@@ -228,7 +243,7 @@ def test_a_campaign_runs_on_the_compose_clusters_workers_into_the_shared_store(f
     scheduler's workers (each a fresh stack inside its worker), rows in --out, recordings in
     the --store the workers share, all on the host and the containers' user's."""
     cases = flown.campaign
-    assert cases.returncode == 0, f"{cases.stdout}\n{cases.stderr}"
+    assert container_exit_code(cases) == 0, explain(cases, flown.logs)
     store = flown.project / "campaign_store"
     with open(store / "smoke" / "results.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))

@@ -8,7 +8,12 @@ those), and an LQR spiral blended in (6 s). Every TANDEM_SIM_STATE payload, ever
 HIL_ACTUATOR_CONTROLS payload and every TANDEM_CONTROLLER_STATUS minus its wall-clock fields
 (solve_time, deadline_slack, latency, missed_deadlines, and the failsafe bits a wall-clock
 timer raises: STATE_LOST, GCS_LOST) of the window is hashed (SHA-256, in
-sim time order) and compared with tests/data/seams_fingerprint.json.
+sim time order) and compared with tests/data/seams_fingerprint.json. The status's solver
+outputs (cost, max_slack, the reference and the predicted path: float32 on the wire) are
+compared as values, to 1e-5 relative, and its iteration count not at all: on another CPU
+(AVX2 vs AVX-512 BLAS kernels) DAQP's float64 sums differ in the last bits, which can move a
+float32 by one ulp or the active-set path by an iteration while every state and command
+stays bit-identical (seen: the file written on an Intel Xeon, checked on an AMD EPYC).
 
 A deliberate behaviour change that alters the bytes updates that file (``python -m
 tests.test_seams_identical --write``), with the reason in the commit message. The bytes come
@@ -20,7 +25,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import platform
+import re
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,6 +44,9 @@ pytestmark = pytest.mark.slow
 FINGERPRINT = Path(__file__).parent / "data" / "seams_fingerprint.json"
 WALL_CLOCK_FIELDS = ("solve_time", "deadline_slack", "latency", "missed_deadlines")
 WALL_CLOCK_FAILSAFES = mav.TANDEM_FAILSAFE_STATE_LOST | mav.TANDEM_FAILSAFE_GCS_LOST
+SOLVER_FLOATS = ("cost", "max_slack", "ref_pos", "pred_x", "pred_y", "pred_z")  # as values
+SOLVER_PATH = ("iterations",)  # effort, not behaviour: not compared
+FLOAT_RTOL, FLOAT_ATOL = 1e-5, 1e-7
 SCENARIOS = {
     # name: (tandem-fc run arguments, tandem-gcs fly arguments, traced window in us)
     "mpc_spiral_step_then_hold": ((), ("spiral", "--no-blend", "--duration", "6"), 8_000_000),
@@ -129,11 +139,44 @@ def fly_all(tmp: Path) -> dict[str, tuple[dict, dict]]:
         return {name: f.result() for name, f in futures.items()}
 
 
+def status_fingerprint(rows: list[tuple[int, bytes]]) -> dict:
+    """The status rows as {count, sha256 of the exact fields, floats: one list per row of
+    the SOLVER_FLOATS values (9 significant digits; NaN as None)}."""
+    exact, floats = [], []
+    for time_usec, payload in rows:
+        fields = json.loads(payload)
+        values = []
+        for name in SOLVER_FLOATS:
+            value = fields.pop(name)
+            values += value if isinstance(value, list) else [value]
+        for name in SOLVER_PATH:
+            fields.pop(name)
+        exact.append((time_usec, json.dumps(fields, sort_keys=True).encode()))
+        floats.append([None if math.isnan(v) else float(f"{v:.9g}") for v in values])
+    return {"count": len(rows), "sha256": digest(exact), "floats": floats}
+
+
 def fingerprints(flights: dict[str, tuple[dict, dict]]) -> dict:
-    return {
-        name: {kind: {"count": len(r), "sha256": digest(r)} for kind, r in rows.items()}
-        for name, (rows, _) in flights.items()
-    }
+    out = {}
+    for name, (rows, _) in flights.items():
+        out[name] = {kind: {"count": len(r), "sha256": digest(r)} for kind, r in rows.items()}
+        out[name]["TANDEM_CONTROLLER_STATUS"] = status_fingerprint(
+            rows["TANDEM_CONTROLLER_STATUS"]
+        )
+    return out
+
+
+def floats_agree(got: list[list], expected: list[list]) -> bool:
+    """Same shape, NaN (None) where the reference has it, values within FLOAT_RTOL/ATOL."""
+    if [len(r) for r in got] != [len(r) for r in expected]:
+        return False
+    for a, b in zip(got, expected, strict=True):
+        for x, y in zip(a, b, strict=True):
+            if (x is None) != (y is None):
+                return False
+            if x is not None and not math.isclose(x, y, rel_tol=FLOAT_RTOL, abs_tol=FLOAT_ATOL):
+                return False
+    return True
 
 
 def test_lockstep_flights_match_the_committed_fingerprint(tmp_path):
@@ -142,7 +185,20 @@ def test_lockstep_flights_match_the_committed_fingerprint(tmp_path):
     got = fingerprints(flights)
     assert got["mpc_spiral_step_then_hold"]["HIL_ACTUATOR_CONTROLS"]["count"] == 40
     assert got["lqr_spiral_blended"]["HIL_ACTUATOR_CONTROLS"]["count"] == 30
+    for name, kinds in expected.items():
+        status = kinds["TANDEM_CONTROLLER_STATUS"]
+        mine = got[name]["TANDEM_CONTROLLER_STATUS"]
+        assert floats_agree(mine.pop("floats"), status.pop("floats")), name
     assert got == expected
+
+
+def cpu_model() -> str:
+    """The CPU's model name as /proc/cpuinfo gives it ("" where it does not)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return ""
+    return next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "")
 
 
 def main(argv: list[str]) -> int:
@@ -162,12 +218,17 @@ def main(argv: list[str]) -> int:
                 (out / f"{name}.summary.json").write_text(json.dumps(summary, indent=1))
         if "--write" in argv:
             doc = {
-                "made_on": f"{platform.machine()} {platform.processor() or ''}".strip(),
+                "made_on": f"{platform.machine()} {cpu_model()}",
                 "python": platform.python_version(),
                 "scenarios": fingerprints(flights),
             }
             FINGERPRINT.parent.mkdir(exist_ok=True)
-            FINGERPRINT.write_text(json.dumps(doc, indent=1) + "\n")
+            text = re.sub(  # one line per list of numbers
+                r"\[\s+([^][{}]*?)\s+\]",
+                lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]",
+                json.dumps(doc, indent=1),
+            )
+            FINGERPRINT.write_text(text + "\n")
     return 0
 
 
