@@ -160,9 +160,7 @@ def fingerprints(flights: dict[str, tuple[dict, dict]]) -> dict:
     out = {}
     for name, (rows, _) in flights.items():
         out[name] = {kind: {"count": len(r), "sha256": digest(r)} for kind, r in rows.items()}
-        out[name]["TANDEM_CONTROLLER_STATUS"] = status_fingerprint(
-            rows["TANDEM_CONTROLLER_STATUS"]
-        )
+        out[name]["TANDEM_CONTROLLER_STATUS"] = status_fingerprint(rows["TANDEM_CONTROLLER_STATUS"])
     return out
 
 
