@@ -508,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--timeout",
         type=float,
         default=CONNECT_TIMEOUT_S,
-        help="seconds to wait for the vehicle (default 5)",
+        help=f"seconds to wait for the vehicle (default {CONNECT_TIMEOUT_S:.0f})",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -51,7 +51,10 @@ EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
 EXIT_USAGE = 2
 EXIT_NO_LINK = 3
 WAYPOINT_SPACING_S = 0.1
-CONNECT_TIMEOUT_S = 5.0
+# A new session hears a node only once Zenoh has opened a TLS link to it (in compose: after the
+# router gossiped the node's locator); 3 of 6 fresh one-off gcs containers at load ~3 had not
+# heard the fc after 5 s (2026-12-22). A missing node costs this long before exit 3.
+CONNECT_TIMEOUT_S = 20.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
 MIN_WALL_TIMEOUT_S = 60.0
 NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is lost
@@ -184,7 +187,7 @@ def fly(
     session.require_fc(options.timeout_s)
     first = link.wait_state(options.timeout_s)
     if first is None:
-        raise NoLink(f"no tandem-sim state heard on {session.endpoints}")
+        raise NoLink(f"no tandem-sim state heard on {session.endpoints}: {_why_silent(session)}")
     if first.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
         raise Refused("the simulator reports a diverged flight: restart the stack first")
     start = np.asarray(first.payload_pos, dtype=float)
@@ -281,6 +284,17 @@ def fly(
     )
     exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_INTERRUPTED}
     return summary, exits.get(summary["result"], EXIT_OK)
+
+
+def _why_silent(session: Session) -> str:
+    """What this session heard of the simulator instead: its heartbeat, dropped frames."""
+    heard = "its heartbeat is heard" if session.link.alive("sim") else "no heartbeat either"
+    drops = ", ".join(
+        f"{key} {reason} x{n}"
+        for key, reasons in sorted(session.bus.drops.items())
+        for reason, n in sorted(reasons.items())
+    )
+    return f"{heard}; frames dropped here: {drops or 'none'}"
 
 
 def _follow(link: GroundLink, done: threading.Event, window: FlightWindow, limit_s: float):

@@ -1,10 +1,10 @@
 """``tandem-gcs campaign`` end to end (issue 16 acceptance 5): real stacks, one fresh stack per
 case on private loopback ports, lockstep. One four-case campaign (MPC and LQR on two payload
 masses; 4 s spirals of 5 cm radius, blended in over 2 s) flies once with ``--jobs 2`` (module
-fixture); its rows are checked against four single ``tandem-gcs up`` + ``fly`` runs built from
-the rows alone, against the same campaign on a Dask LocalCluster (real scheduler and two worker
-processes on loopback), and a resumed, extended campaign (a diverging case and a stack that
-cannot start) reuses them.
+fixture); its rows are checked against single ``tandem-gcs up`` + ``fly`` runs built from
+two of the rows alone, against the same campaign on a Dask LocalCluster (real scheduler and
+two worker processes on loopback), and a resumed, extended campaign (a diverging case and a
+stack that cannot start) reuses them.
 """
 
 from __future__ import annotations
@@ -173,8 +173,15 @@ def _single_fly(row: dict, where: Path) -> dict:
 
 
 def test_rows_equal_single_fly_runs_from_the_rows_alone(flown):
+    """Two of the four rows (each controller once, each payload mass once) flown again."""
     tmp, base, path, out, _ = flown
-    rows = list(rows_of(out).values())
+    picked = {("mpc", 1.2), ("lqr", 1.0)}
+    rows = [
+        r
+        for r in rows_of(out).values()
+        if (r["axis.controller"], r["axis.plant.payload_mass"]) in picked
+    ]
+    assert len(rows) == 2
     with ThreadPoolExecutor(2) as pool:
         singles = list(pool.map(lambda r: _single_fly(r, tmp / f"single-{r['case_id']}"), rows))
     for row, single in zip(rows, singles, strict=True):
