@@ -119,7 +119,7 @@ services:
     restart: unless-stopped
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "sim", "--as", "sim"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "sim", "--as", "sim", "--timeout", "8"]  # its own TLS identity
 
   fc:
     <<: *node
@@ -130,7 +130,7 @@ services:
     restart: unless-stopped
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "fc", "--as", "fc"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "fc", "--as", "fc", "--timeout", "8"]  # its own TLS identity
 
   recorder:
     <<: *node
@@ -152,7 +152,7 @@ services:
     stop_grace_period: 30s
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "recorder", "--as", "recorder"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "recorder", "--as", "recorder", "--timeout", "8"]  # its own TLS identity
 
   mavlink:
     <<: *node

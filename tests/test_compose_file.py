@@ -114,6 +114,8 @@ def test_services_profiles_restart_and_healthchecks():
     for name in ("sim", "fc", "recorder"):
         args = parse(svcs[name]["healthcheck"]["test"][1:])
         assert (args.command, args.node, args.as_identity) == ("ping", name, name)
+        # the ping gives up before the engine's healthcheck timeout kills it
+        assert args.timeout < int(svcs[name]["healthcheck"]["timeout"].rstrip("s"))
 
 
 @pytest.mark.parametrize("env, mode", [({}, "realtime"), ({"TANDEM_MODE": "lockstep"}, "lockstep")])
