@@ -18,7 +18,10 @@ actuators back), medians over the ticks unless said:
              (Zenoh, decode in the receiving process, thread wake-ups) and any wait for a core
   recorder   the recorder's CPU per tick, all threads, idle-corrected as sim (it runs beside
              the loop and competes with it for the two cores)
-The last line is one JSON object with median_rtf and breakdown_ms (medians over runs).
+The last line is one JSON object with median_rtf, breakdown_ms and process_cpu_ms (each node's
+whole-process CPU per tick, all threads, idle-corrected as sim; medians over runs). These CPU
+figures cover the whole fly command's window (mission upload and the recorder's file opening
+included), divided by the flight's ticks.
 
     python bench/sil_rtf.py [--runs 3] [--no-recorder]
 """
@@ -52,8 +55,10 @@ def cpu_s(pid: int, main_thread: bool = False) -> float:
 
 
 def sample_cpu(nodes: dict) -> dict:
-    """CPU seconds now: the sim's main thread, every other node's whole process."""
-    return {name: cpu_s(node.proc.pid, main_thread=name == "sim") for name, node in nodes.items()}
+    """CPU seconds now: the sim's main thread ("sim") and every node's whole process."""
+    cpu = {f"{name}_process": cpu_s(node.proc.pid) for name, node in nodes.items()}
+    cpu["sim"] = cpu_s(nodes["sim"].proc.pid, main_thread=True)
+    return cpu
 
 
 def fly_once(tmp: Path, recorder: bool) -> dict:
@@ -91,7 +96,7 @@ def fly_once(tmp: Path, recorder: bool) -> dict:
     outside_s = max(command_s - summary["wall_s"], 0.0)
     summary["cpu_s"] = {
         name: after[name] - before[name] - (before[name] - idle0[name]) / IDLE_S * outside_s
-        for name in nodes
+        for name in after
     }
     return summary
 
@@ -108,8 +113,17 @@ def breakdown(summary: dict) -> dict:
         "fc_solve": solve,
         "fc_other": fc - solve,
         "bus": wall - cpu["sim"] - fc,
-        "recorder": cpu.get("recorder", 0.0),
+        "recorder": cpu.get("recorder_process", 0.0),
         "wall": wall,
+    }
+
+
+def process_cpu(summary: dict) -> dict:
+    """Per-tick CPU milliseconds of each node's whole process (all threads), idle-corrected."""
+    return {
+        k.removesuffix("_process"): v * 1e3 / summary["ticks"]
+        for k, v in summary["cpu_s"].items()
+        if k.endswith("_process")
     }
 
 
@@ -138,6 +152,8 @@ def main() -> None:
             f"sim {summary['sim_s']:.1f} s, wall {summary['wall_s']:.2f} s, "
             f"RTF {summary['sim_s'] / summary['wall_s']:.1f}x; per tick ms: "
             + ", ".join(f"{k} {v:.3f}" for k, v in b.items())
+            + "; process CPU ms per tick: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in process_cpu(summary).items())
             + f"; load {os.getloadavg()[0]:.1f}",
             flush=True,
         )
@@ -145,11 +161,16 @@ def main() -> None:
     rtf = [s["sim_s"] / s["wall_s"] for s, _ in done]
     keys = ("sim", "fc_solve", "fc_other", "bus", "recorder", "wall")
     med = {k: round(statistics.median(b[k] for _, b in done), 4) for k in keys} if done else {}
+    procs = [process_cpu(s) for s, _ in done]
+    med_cpu = (
+        {k: round(statistics.median(p[k] for p in procs), 4) for k in procs[0]} if done else {}
+    )
     print(
         json.dumps(
             {
                 "median_rtf": round(statistics.median(rtf), 1) if rtf else None,
                 "breakdown_ms": med,
+                "process_cpu_ms": med_cpu,
                 "rtf_runs": [round(r, 1) for r in rtf],
                 "completed": f"{len(done)}/{len(rows)}",
                 "recorder": not args.no_recorder,

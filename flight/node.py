@@ -4,7 +4,7 @@ Consumes TANDEM_SIM_STATE (the simulator's truth), COMMAND_LONG, the mission upl
 (MISSION_COUNT / MISSION_ITEM_INT), SET_POSITION_TARGET_LOCAL_NED (go-to) and the ground's
 HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max,
 ``time_usec`` = the state it answers, lockstep flag in lockstep), TANDEM_CONTROLLER_STATUS
-every tick, HEARTBEAT at 1 Hz, COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
+every tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes, COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
 
 The shell holds the transport, the wall clock and the order of events; the decisions live in
 pure parts: :mod:`flight.commands` (COMMAND_LONG), :mod:`flight.rt_schedule` (when to answer,
@@ -154,6 +154,7 @@ class FlightNode:
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
+        self._announced = None  # (mode, armed) of the last HEARTBEAT: a change sends one at once
         self._text_id = 0
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
         for name in INBOUND:
@@ -247,8 +248,13 @@ class FlightNode:
             self._last_drops = now
             for msg in drops_messages(self.bus.drops):
                 self.bus.publish(msg)
-        if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
+        announced = (self.commander.mode, self.commander.armed)
+        if (
+            now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz
+            or announced != self._announced
+        ):
             self._last_heartbeat = now
+            self._announced = announced
             self._publish_heartbeat()
         self.failsafes, raised = link_checks(
             self.failsafes,

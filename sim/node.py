@@ -1,9 +1,10 @@
 """tandem-sim process shell: owns the clock, steps the plant, talks MAVLink over Zenoh.
 
 Consumes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max, the
-armed flag in ``mode``, ``time_usec`` = the state tick it answers) and COMMAND_LONG
-MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT). Publishes TANDEM_SIM_STATE (every lockstep
-tick, or at ``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
+armed flag in ``mode``, ``time_usec`` = the state tick it answers), COMMAND_LONG
+MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT) and the fc's HEARTBEAT (its mode sets the
+lockstep pace). Publishes TANDEM_SIM_STATE (every lockstep tick, or at
+``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
 ``node.truth_rate_hz`` while the physics runs, both clocks: per lockstep tick, every 8
 samples in real time), TANDEM_PLANT (the vehicle it integrates: at start and on request),
 HEARTBEAT at ``node.heartbeat_rate_hz`` and STATUSTEXT for events.
@@ -105,7 +106,7 @@ class SimNode:
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
         self._last_drops = 0.0
         bus.subscribe(["COMMAND_LONG"], self._on_command_long)
-        bus.subscribe(["TANDEM_CONTROLLER_STATUS"], self._on_fc_status, keys.FLIGHT_CONTROLLER)
+        bus.subscribe(["HEARTBEAT"], self._on_fc_heartbeat, keys.FLIGHT_CONTROLLER)
 
     # ------------------------------------------------------------------ inbound
     def _on_command(self, msg, key) -> None:
@@ -132,9 +133,11 @@ class SimNode:
             if wanted:
                 self.publish_plant()
 
-    def _on_fc_status(self, msg, key) -> None:
-        """Bus thread: a bool the loop only reads (its pace while no mission runs)."""
-        self._mission = msg.mode == mav.TANDEM_MODE_MISSION
+    def _on_fc_heartbeat(self, msg, key) -> None:
+        """Bus thread: a bool the loop only reads (its pace while no mission runs). The fc's
+        HEARTBEAT names its mode (custom_mode) and goes out at once when the mode changes:
+        one frame per change, not the controller status of every tick."""
+        self._mission = msg.custom_mode == mav.TANDEM_MODE_MISSION
 
     def _park_if_asked(self) -> bool:
         """Back to the initial pose at rest, WAITING (as before the first arm), diverged or
