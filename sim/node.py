@@ -5,9 +5,10 @@ armed flag in ``mode``, ``time_usec`` = the state tick it answers), COMMAND_LONG
 MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT) and the fc's HEARTBEAT (its mode sets the
 lockstep pace). Publishes TANDEM_SIM_STATE (every lockstep tick, or at
 ``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
-``node.truth_rate_hz`` while the physics runs, both clocks: per lockstep tick, every 8
-samples in real time), TANDEM_PLANT (the vehicle it integrates: at start and on request),
-HEARTBEAT at ``node.heartbeat_rate_hz`` and STATUSTEXT for events.
+``node.truth_rate_hz`` while the physics runs, both clocks: every 8 samples in real time
+and during a lockstep mission, per lockstep tick otherwise), TANDEM_PLANT (the vehicle it
+integrates: at start and on request), HEARTBEAT at ``node.heartbeat_rate_hz`` and
+STATUSTEXT for events.
 
 Lockstep: the state of tick k is published, and the next control period is integrated
 only once the command answering tick k arrives. A missing command is reported
@@ -38,6 +39,7 @@ from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
+from messages.truth import SAMPLES_PER_MESSAGE
 from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
 from sim.config import NodeConfig
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
@@ -48,6 +50,31 @@ LOG = logging.getLogger("tandem.sim")
 
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
 REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
+
+
+class TruthBuffer:
+    """Lockstep truth samples not yet published. During a mission they go out in full
+    TANDEM_TRUTH_SAMPLES (8 samples each: 1.25 frames per 10-sample tick instead of 2, the
+    same samples); :meth:`take` with ``full_only=False`` empties it."""
+
+    def __init__(self) -> None:
+        self._parts: list[TruthSamples] = []
+
+    def add(self, samples: TruthSamples) -> None:
+        self._parts.append(samples)
+
+    def take(self, full_only: bool) -> TruthSamples | None:
+        """The oldest samples to publish now (all, or whole frames only); None if none."""
+        if not self._parts:
+            return None
+        t = np.concatenate([p.time_s for p in self._parts])
+        n = len(t) - len(t) % SAMPLES_PER_MESSAGE if full_only else len(t)
+        if n == 0:
+            return None
+        pos = np.concatenate([p.payload_pos for p in self._parts])
+        quads = np.concatenate([p.quad_pos for p in self._parts])
+        self._parts = [TruthSamples(t[n:], pos[n:], quads[n:])] if n < len(t) else []
+        return TruthSamples(t[:n], pos[:n], quads[:n])
 
 
 def wire_state(s: PlantState, tick: int, sim_status: int) -> SimStateArrays:
@@ -101,6 +128,7 @@ class SimNode:
                 f"control period ({timing.control_period_s} s) into whole samples"
             )
         self._truth: list[PlantState] = []  # real time: samples not yet published
+        self._truth_buffer = TruthBuffer()  # lockstep: samples not yet published
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
@@ -145,6 +173,7 @@ class SimNode:
         if not self._reset.is_set():
             return False
         self._reset.clear()
+        self.flush_truth()  # (lockstep) the samples from before the reset
         self.plant.reset()
         self.status = mav.TANDEM_SIM_STATUS_WAITING
         self.tick = 0
@@ -191,6 +220,12 @@ class SimNode:
         for msg in truth_messages(samples, round(self._truth_period_s * 1e6)):
             self.bus.publish(msg)
 
+    def flush_truth(self, full_only: bool = False) -> None:
+        """Lockstep: publish the buffered truth samples (all, or whole frames only)."""
+        samples = self._truth_buffer.take(full_only)
+        if samples is not None:
+            self.publish_truth(samples)
+
     def publish_state(self) -> None:
         self.bus.publish(
             encode_sim_state(wire_state(self.plant.published_state(), self.tick, self.status))
@@ -230,14 +265,16 @@ class SimNode:
 
         Lockstep: the period's truth samples are returned, for the caller to publish after
         the next state (the fc waits for the state, nobody waits for the truth: off the
-        critical path); at a divergence they go out here, before its report, as they did."""
+        critical path); at a divergence they go out here with any buffered ones, before its
+        report, as they did."""
         if omega is not None:
             self.plant.set_rotor_speeds(omega)
         samples = None
         if self.timing.mode == "lockstep":
             divergence, samples = self.plant.advance_sampled(duration_s, self._truth_period_s)
             if divergence is not None:
-                self.publish_truth(samples)
+                self._truth_buffer.add(samples)
+                self.flush_truth()
                 samples = None
         else:
             divergence = self.plant.advance(duration_s)
@@ -296,6 +333,7 @@ class SimNode:
                 cmd = self._commands.get(timeout=0.05)
             except queue.Empty:
                 now = time.monotonic()
+                self.flush_truth()  # no command within 50 ms: nothing buffered waits on one
                 if self.status == mav.TANDEM_SIM_STATUS_RUNNING and now - waited_since > timeout:
                     self.status = mav.TANDEM_SIM_STATUS_PAUSED
                     self.statustext(
@@ -331,8 +369,10 @@ class SimNode:
                     self._stop.wait(delay)
             self.publish_state()
             if samples is not None:
-                self.publish_truth(samples)
+                self._truth_buffer.add(samples)
+                self.flush_truth(full_only=mission)  # outside a mission: every tick's at once
             waited_since = last_publish = time.monotonic()
+        self.flush_truth()
 
     def _run_realtime(self) -> None:
         self.statustext(mav.MAV_SEVERITY_INFO, f"sim: {request_realtime()}")
