@@ -4,7 +4,8 @@ Consumes TANDEM_SIM_STATE (the simulator's truth), COMMAND_LONG, the mission upl
 (MISSION_COUNT / MISSION_ITEM_INT), SET_POSITION_TARGET_LOCAL_NED (go-to) and the ground's
 HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max,
 ``time_usec`` = the state it answers, lockstep flag in lockstep), TANDEM_CONTROLLER_STATUS
-every tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes, COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
+every tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes (the lockstep
+simulator's pace follows it), COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
 
 The shell holds the transport, the wall clock and the order of events; the decisions live in
 pure parts: :mod:`flight.commands` (COMMAND_LONG), :mod:`flight.rt_schedule` (when to answer,
