@@ -158,6 +158,8 @@ def flown(tmp_path_factory):
         TANDEM_VIEWER_GRPC_PORT=str(free_port()),
         TANDEM_MAVLINK_GCS_PORT=str(free_port(socket.SOCK_DGRAM)),
         TANDEM_MAVLINK_API_PORT=str(free_port(socket.SOCK_DGRAM)),
+        TANDEM_DASK_PORT=str(free_port()),
+        TANDEM_DASK_DASHBOARD_PORT=str(free_port()),
     )
     env.pop("TANDEM_MODE", None)  # the compose default: real time
     build, make_keys, make_store, up, fly, campaign, down = commands
