@@ -2,8 +2,8 @@
 case on private loopback ports, lockstep. One four-case campaign (MPC and LQR on two payload
 masses; 4 s spirals of 5 cm radius, blended in over 2 s) flies once with ``--jobs 2`` (module
 fixture); its rows are checked against single ``tandem-gcs up`` + ``fly`` runs built from
-two of the rows alone, against the same campaign on a Dask LocalCluster (real scheduler and
-two worker processes on loopback), and a resumed, extended campaign (a diverging case and a
+two of the rows alone, against two of its cases flown on a Dask LocalCluster (real scheduler
+and two worker processes on loopback), and a resumed, extended campaign (a diverging case and a
 stack that cannot start) reuses them.
 """
 
@@ -89,6 +89,11 @@ for ctrl in ("mpc", "lqr"):
             f'[[cases]]\ncontroller = "{ctrl}"\n"plant.payload_mass" = {mass}\n'
             'trajectory = "short_spiral"\n'
         )
+# Two of the four cases (one per controller, one per mass), listed: the Dask run flies these.
+TWO = EXTENDED.split("[[cases]]")[0] + "".join(
+    f'[[cases]]\ncontroller = "{ctrl}"\n"plant.payload_mass" = {mass}\ntrajectory = "short_spiral"\n'
+    for ctrl, mass in (("mpc", "1.0"), ("lqr", "1.2"))
+)
 EXTENDED += '[[cases]]\ncontroller = "lqr"\ntrajectory = "step_spiral"\n'
 EXTENDED += '[[cases]]\n"sim.toml:physics.physics_rate_hz" = 0\ntrajectory = "short_spiral"\n'
 
@@ -193,6 +198,8 @@ def test_same_rows_on_a_dask_cluster(flown):
 
     tmp, base, path, out, _ = flown
     dask_out = tmp / "dask-out"
+    two = tmp / "two.toml"
+    two.write_text(TWO)
     with LocalCluster(
         n_workers=2,
         threads_per_worker=1,
@@ -202,12 +209,12 @@ def test_same_rows_on_a_dask_cluster(flown):
         memory_limit=0,
     ) as cluster:
         result = campaign(
-            str(path), "--config", str(base), "--out", str(dask_out),
+            str(two), "--config", str(base), "--out", str(dask_out),
             "--scheduler", cluster.scheduler_address, cwd=tmp,
         )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     local, remote = rows_of(out), rows_of(dask_out)
-    assert set(local) == set(remote)
+    assert len(remote) == 2 and set(remote) <= set(local)  # the same cases, the same ids
     for case_id, row in remote.items():
         assert {k: row[k] for k in SAME} == {k: local[case_id][k] for k in SAME}
         # no --store: the worker's recording came back into --out

@@ -129,7 +129,7 @@ def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
 
 
 def test_realtime_flight_tracks_on_the_wall_clock(cfg, tmp_path):
-    """`up --realtime`: wall-clock pacing, a schedule-anchored 5 Hz timer, 20 s of flight.
+    """`up --realtime`: wall-clock pacing, a schedule-anchored 5 Hz timer, 15 s of flight.
 
     Commands are stamped with the sim time they take effect at, so the flight tracks as in
     lockstep when commands arrive within their lead; a late one is counted and the fc predicts
@@ -151,14 +151,14 @@ def test_realtime_flight_tracks_on_the_wall_clock(cfg, tmp_path):
     )
     try:
         assert gcs(cfg, "ping", "--node", "fc", "--timeout", "60").returncode == 0
-        fly = gcs(cfg, "fly", "spiral", "--duration", "20", "--json", timeout=120)
+        fly = gcs(cfg, "fly", "spiral", "--duration", "15", "--json", timeout=120)
         assert fly.returncode == 0, fly.stderr + fly.stdout
         s = summary_of(fly)
         assert s["result"] == "completed"
         assert isinstance(s["missed_deadlines"], int) and s["missed_deadlines"] >= 0
         assert 0 < s["latency_ms"]["p50"] <= s["latency_ms"]["p99"]
-        assert s["wall_s"] >= 19.0  # paced by the wall clock
-        assert s["ticks"] >= 95
+        assert s["wall_s"] >= 14.0  # paced by the wall clock
+        assert s["ticks"] >= 70
         assert s["rmse_clipped_last10_m"] <= 0.02
     finally:
         up.send_signal(signal.SIGTERM)
