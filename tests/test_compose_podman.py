@@ -164,6 +164,7 @@ def flown(tmp_path_factory):
     env.pop("TANDEM_MODE", None)  # the compose default: real time
     build, make_keys, make_store, up, fly, campaign, down = commands
     name = project.name
+    down_ran = False
     try:
         run(build, env, project, timeout=2400)
         run(make_keys, env, project)
@@ -178,9 +179,11 @@ def flown(tmp_path_factory):
             for n in ("router", *NODES, "mavlink")
         }
         run(down, env, project)
+        down_ran = True
         yield Flown(flight, project, env, page, logs, cases)
     finally:
-        run(["podman-compose", "down", "-t", "30"], env, project, check=False)
+        if not down_ran:  # a step failed: stop what it left running
+            run(["podman-compose", "down", "-t", "30"], env, project, check=False)
         run(["podman", "network", "rm", "-f", f"{name}_default"], env, project, check=False)
         left = run(["podman", "ps", "-a", "--format", "{{.Names}}"], env, project).stdout
         assert name not in left, f"containers left behind: {left}"
