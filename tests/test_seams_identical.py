@@ -11,9 +11,9 @@ timer raises: STATE_LOST, GCS_LOST) of the window is hashed (SHA-256, in
 sim time order) and compared with tests/data/seams_fingerprint.json. The status's solver
 outputs (cost, max_slack, the reference and the predicted path: float32 on the wire) are
 compared as values, to 1e-5 relative, and its iteration count not at all: on another CPU
-(AVX2 vs AVX-512 BLAS kernels) DAQP's float64 sums differ in the last bits, which can move a
-float32 by one ulp or the active-set path by an iteration while every state and command
-stays bit-identical (seen: the file written on an Intel Xeon, checked on an AMD EPYC).
+the float64 numerics (BLAS kernels, the solver's sums) can differ in the last bits, enough to
+move a float32 by an ulp, while every state and command stays bit-identical (seen: the file
+written on an Intel Xeon, checked on an AMD EPYC: only the MPC status hash differed).
 
 A deliberate behaviour change that alters the bytes updates that file (``python -m
 tests.test_seams_identical --write``), with the reason in the commit message. The bytes come
