@@ -39,42 +39,16 @@ from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
-from messages.truth import SAMPLES_PER_MESSAGE
 from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
 from sim.config import NodeConfig
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
 from sim.plant import Plant, PlantState, TruthSamples
-from sim.truth import plant_message, truth_messages
+from sim.truth import TruthBuffer, plant_message, truth_messages
 
 LOG = logging.getLogger("tandem.sim")
 
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
 REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
-
-
-class TruthBuffer:
-    """Lockstep truth samples not yet published. During a mission they go out in full
-    TANDEM_TRUTH_SAMPLES (8 samples each: 1.25 frames per 10-sample tick instead of 2, the
-    same samples); :meth:`take` with ``full_only=False`` empties it."""
-
-    def __init__(self) -> None:
-        self._parts: list[TruthSamples] = []
-
-    def add(self, samples: TruthSamples) -> None:
-        self._parts.append(samples)
-
-    def take(self, full_only: bool) -> TruthSamples | None:
-        """The oldest samples to publish now (all, or whole frames only); None if none."""
-        if not self._parts:
-            return None
-        t = np.concatenate([p.time_s for p in self._parts])
-        n = len(t) - len(t) % SAMPLES_PER_MESSAGE if full_only else len(t)
-        if n == 0:
-            return None
-        pos = np.concatenate([p.payload_pos for p in self._parts])
-        quads = np.concatenate([p.quad_pos for p in self._parts])
-        self._parts = [TruthSamples(t[n:], pos[n:], quads[n:])] if n < len(t) else []
-        return TruthSamples(t[:n], pos[:n], quads[:n])
 
 
 def wire_state(s: PlantState, tick: int, sim_status: int) -> SimStateArrays:

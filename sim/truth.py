@@ -1,6 +1,7 @@
 """The simulator's announcements for honest metrics: truth samples and the plant it integrates.
 
-Pure: builds TANDEM_TRUTH_SAMPLES / TANDEM_PLANT messages (messages.truth), publishes nothing.
+Pure: builds TANDEM_TRUTH_SAMPLES / TANDEM_PLANT messages (messages.truth) and holds the
+lockstep samples not yet sent (:class:`TruthBuffer`); publishes nothing.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ import numpy as np
 
 from messages.dialect import mavlink as mav
 from messages.state import cable_angles
-from messages.truth import encode_truth_samples
+from messages.truth import SAMPLES_PER_MESSAGE, encode_truth_samples
+from sim.plant import TruthSamples
 
 
 def truth_messages(samples, period_us: int) -> list:
@@ -43,3 +45,28 @@ def plant_message(plant, time_usec: int):
         gust_seed=d.gust_seed,
         physics_rate=cfg.physics.physics_rate_hz,
     )
+
+
+class TruthBuffer:
+    """Lockstep truth samples not yet published. During a mission they go out in full
+    TANDEM_TRUTH_SAMPLES (8 samples each: 1.25 frames per 10-sample tick instead of 2, the
+    same samples); :meth:`take` with ``full_only=False`` empties it."""
+
+    def __init__(self) -> None:
+        self._parts: list[TruthSamples] = []
+
+    def add(self, samples: TruthSamples) -> None:
+        self._parts.append(samples)
+
+    def take(self, full_only: bool) -> TruthSamples | None:
+        """The oldest samples to publish now (all, or whole frames only); None if none."""
+        if not self._parts:
+            return None
+        t = np.concatenate([p.time_s for p in self._parts])
+        n = len(t) - len(t) % SAMPLES_PER_MESSAGE if full_only else len(t)
+        if n == 0:
+            return None
+        pos = np.concatenate([p.payload_pos for p in self._parts])
+        quads = np.concatenate([p.quad_pos for p in self._parts])
+        self._parts = [TruthSamples(t[n:], pos[n:], quads[n:])] if n < len(t) else []
+        return TruthSamples(t[:n], pos[:n], quads[:n])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from messages.truth import SAMPLES_PER_MESSAGE
-from sim.node import TruthBuffer
 from sim.plant import TruthSamples
+from sim.truth import TruthBuffer
 
 
 def _tick(k: int, n: int = 10) -> TruthSamples:
