@@ -6,9 +6,12 @@
 #   docker compose down                                   # the recorder closes its file on SIGTERM
 # podman-compose: the same, building with
 #   podman-compose --podman-build-args="--network host --secret id=pipca,src=<bundle>" build
-# Bus: every node connects to the router by service name and listens on an ephemeral port; the
-# router gossips the nodes' locators so they connect to one another (config/bus.toml is the
-# rest). Real time by default; TANDEM_MODE=lockstep selects lockstep.
+# Bus: a full mesh by service name, as the local stack has it: each node listens on a fixed port
+# (sim 7471, fc 7472, recorder 7474, mavlink 7475) and connects to the others and to the router;
+# one-off sessions (gcs, the live recorder) listen nowhere and connect to every node, so no link
+# waits on the router's gossip (Zenoh retries a connect until the peer is up). A healthcheck ping
+# connects to its own node over loopback. config/bus.toml is the rest. Real time by default;
+# TANDEM_MODE=lockstep selects lockstep.
 # Bus security is on, as in a local stack: every frame is signed with its sender's key and every
 # Zenoh link is mutual TLS. The ring (./keys, made by the `keys` service, owned by
 # TANDEM_UID:TANDEM_GID) reaches each container as compose secrets under /run/secrets/keys:
@@ -43,9 +46,9 @@ x-security-env: &security-env
 x-node: &node
   <<: *image
   user: "${TANDEM_UID:-1000}:${TANDEM_GID:-1000}"  # the owner of ./keys
-  environment: &node-env
-    TANDEM_BUS_CONNECT: tcp/router:7447
-    TANDEM_BUS_LISTEN: tcp/0.0.0.0:0
+  environment:  # one-off sessions: listen nowhere, connect to every node
+    TANDEM_BUS_CONNECT: tcp/router:7447,tcp/sim:7471,tcp/fc:7472,tcp/recorder:7474,tcp/mavlink:7475
+    TANDEM_BUS_LISTEN: ""
     <<: *security-env
   volumes: &node-volumes
     - ./config:/etc/tandem:ro
@@ -113,31 +116,43 @@ services:
   sim:
     <<: *node
     command: ["tandem-sim", "--mode", "${TANDEM_MODE:-realtime}"]
+    environment:
+      <<: *security-env
+      TANDEM_BUS_LISTEN: tcp/0.0.0.0:7471
+      TANDEM_BUS_CONNECT: tcp/router:7447,tcp/fc:7472,tcp/recorder:7474,tcp/mavlink:7475
     secrets: [*key-sim, *key-fc, *key-gcs, *key-recorder, *key-mavlink, *ca,
               {source: tls-sim-crt, target: keys/1-25.crt},
               {source: tls-sim-key, target: keys/1-25.tls.key}]
     restart: unless-stopped
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "sim", "--as", "sim", "--timeout", "8"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "sim", "--as", "sim", "--timeout", "8",
+             "--connect", "tcp/127.0.0.1:7471"]  # its own node, as its own TLS identity
 
   fc:
     <<: *node
     command: ["tandem-fc", "run", "--mode", "${TANDEM_MODE:-realtime}"]
+    environment:
+      <<: *security-env
+      TANDEM_BUS_LISTEN: tcp/0.0.0.0:7472
+      TANDEM_BUS_CONNECT: tcp/router:7447,tcp/sim:7471,tcp/recorder:7474,tcp/mavlink:7475
     secrets: [*key-sim, *key-fc, *key-gcs, *key-recorder, *key-mavlink, *ca,
               {source: tls-fc-crt, target: keys/1-1.crt},
               {source: tls-fc-key, target: keys/1-1.tls.key}]
     restart: unless-stopped
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "fc", "--as", "fc", "--timeout", "8"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "fc", "--as", "fc", "--timeout", "8",
+             "--connect", "tcp/127.0.0.1:7472"]  # its own node, as its own TLS identity
 
   recorder:
     <<: *node
     command: ["tandem-gcs", "record", "--out", "/data/recordings"]
     user: "0:0"
     environment:
-      <<: *node-env
+      <<: *security-env
+      TANDEM_BUS_LISTEN: tcp/0.0.0.0:7474
+      TANDEM_BUS_CONNECT: tcp/router:7447,tcp/sim:7471,tcp/fc:7472,tcp/mavlink:7475
       TANDEM_RECORDER_USER: "${TANDEM_UID:-1000}:${TANDEM_GID:-1000}"
       TANDEM_RECORDINGS_HOST_DIR: "${PWD:-.}/recordings"
     volumes:
@@ -152,11 +167,16 @@ services:
     stop_grace_period: 30s
     healthcheck:
       <<: *health
-      test: ["CMD", "tandem-gcs", "ping", "--node", "recorder", "--as", "recorder", "--timeout", "8"]  # its own TLS identity
+      test: ["CMD", "tandem-gcs", "ping", "--node", "recorder", "--as", "recorder", "--timeout", "8",
+             "--connect", "tcp/127.0.0.1:7474"]  # its own node, as its own TLS identity
 
   mavlink:
     <<: *node
     command: ["tandem-mavlink", "--bind-host", "0.0.0.0", "--gcs-remote", "", "--api-remote", ""]
+    environment:
+      <<: *security-env
+      TANDEM_BUS_LISTEN: tcp/0.0.0.0:7475
+      TANDEM_BUS_CONNECT: tcp/router:7447,tcp/sim:7471,tcp/fc:7472,tcp/recorder:7474
     secrets: [*key-sim, *key-fc, *key-gcs, *key-recorder, *key-mavlink, *ca,
               {source: tls-mavlink-crt, target: keys/255-240.crt},
               {source: tls-mavlink-key, target: keys/255-240.tls.key}]

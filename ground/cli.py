@@ -66,9 +66,12 @@ def eprint(*args) -> None:
     print(*args, file=sys.stderr, flush=True)
 
 
-def session(args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STATION) -> Session:
+def session(
+    args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STATION, listen=None
+) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
-    ``identity`` (the ground station's unless a command listens as another node)."""
+    ``identity`` (the ground station's unless a command listens as another node), listening
+    on ``listen`` (None: bus.toml's / the environment's)."""
     return Session(
         args.config,
         connect=tuple(args.connect.split(",")) if args.connect else None,
@@ -77,6 +80,7 @@ def session(args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STA
         heartbeat=heartbeat,
         on_text=on_text,
         identity=identity,
+        listen=listen,
     )
 
 
@@ -171,7 +175,9 @@ def cmd_watch(args) -> int:
 
 
 def cmd_ping(args) -> int:
-    with session(args, heartbeat=False, identity=keyadmin.NAMES[args.as_identity]) as s:
+    # a probe listens nowhere: inside a node's container it must not take the node's port
+    identity = keyadmin.NAMES[args.as_identity]
+    with session(args, heartbeat=False, identity=identity, listen=()) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 

@@ -107,11 +107,14 @@ class Session:
         heartbeat: bool = True,
         on_text: TextHandler | None = None,
         identity: tuple[int, int] = keys.GROUND_STATION,
+        listen: tuple[str, ...] | None = None,
     ):
         self.config_dir = config_dir
         cfg = load_bus_config(config_dir)
         if connect:
             cfg = cfg.with_endpoints(connect=tuple(connect))
+        if listen is not None:
+            cfg = cfg.with_endpoints(listen=tuple(listen))
         if drop:
             cfg = cfg.with_faults(drop, drop_seed)
         self.endpoints = ", ".join(cfg.connect) or "(none)"

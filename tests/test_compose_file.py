@@ -126,19 +126,37 @@ def test_clock_mode_real_time_by_default_lockstep_by_env(env, mode):
 
 
 def test_endpoints_and_ports_agree():
+    """A full mesh by service name: each node listens on its own fixed port and connects to
+    the router and every other node; one-off sessions listen nowhere and connect to all; a
+    healthcheck pings its own node over loopback."""
     svcs = services()
     router, listen = router_service(svcs)
     (endpoint,) = listen.split(",")
     assert endpoint.startswith("tcp/0.0.0.0:")
     published = [p.rsplit(":", 1)[1] for p in svcs[router]["ports"]]
     assert published == [str(port(endpoint))]
-    for name, role in NODE_ROLES.items():
-        cfg = load_bus_config(
+    resolved = {
+        name: load_bus_config(
             ROOT / "config", node=role, env=svcs[name]["environment"], verify_keyring=False
         )
-        assert cfg.connect == (f"tcp/{router}:{port(endpoint)}",), name
-        assert [port(e) for e in cfg.listen] == [0], name  # ephemeral: healthchecks never clash
+        for name, role in NODE_ROLES.items()
+    }
+    listening = {name: cfg.listen for name, cfg in resolved.items() if cfg.listen}
+    assert set(listening) == {"sim", "fc", "recorder", "mavlink"}
+    own_port = {}
+    for name, endpoints in listening.items():
+        (own,) = endpoints
+        assert own.startswith("tcp/0.0.0.0:") and port(own) != 0, name
+        own_port[name] = port(own)
+    assert len(set(own_port.values()) | {port(endpoint)}) == len(own_port) + 1  # no clash
+    for name, cfg in resolved.items():
+        peers = {f"tcp/{n}:{p}" for n, p in own_port.items() if n != name}
+        assert set(cfg.connect) == peers | {f"tcp/{router}:{port(endpoint)}"}, name
+        assert len(cfg.connect) == len(set(cfg.connect)), name
         assert router in svcs[name]["depends_on"]
+    for name in ("sim", "fc", "recorder"):
+        args = parse(svcs[name]["healthcheck"]["test"][1:])
+        assert args.connect == f"tcp/127.0.0.1:{own_port[name]}", name
 
 
 def test_mounts_exist_and_match_the_image():

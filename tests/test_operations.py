@@ -7,6 +7,7 @@ flight controller is killed.
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import socket
@@ -17,6 +18,7 @@ import urllib.request
 import pytest
 
 from messages import keys
+from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
 from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
 
@@ -79,6 +81,20 @@ def test_the_web_viewer_serves_and_status_lists_drops(stack):
     status = gcs(cfg, "status")
     assert status.returncode == 0, status.stderr
     assert re.search(r"^drops: ", status.stdout, re.M)
+
+
+def test_a_ping_in_the_nodes_environment_listens_nowhere(stack):
+    """A compose healthcheck runs in its node's container, whose TANDEM_BUS_LISTEN is the node's
+    own port (taken by the node): the ping must not try to listen there."""
+    cfg = stack[0]
+    (own,) = load_bus_config(cfg, node="recorder").listen
+    env = {**os.environ, "TANDEM_BUS_LISTEN": own}
+    ping = subprocess.run(
+        [str(BIN / "tandem-gcs"), "ping", "--node", "recorder", "--as", "recorder"]
+        + ["--timeout", "60", "--config", str(cfg)],
+        capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL, env=env,
+    )  # fmt: skip
+    assert ping.returncode == 0, ping.stderr
 
 
 def test_inputs_that_cannot_fly_are_refused_before_anything_is_sent(stack, tmp_path):
