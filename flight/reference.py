@@ -41,6 +41,12 @@ class MissionReference:
         if np.ndim(t_s) == 0:
             return self._sample_one(float(t_s) + self.times_s[0])
         t = np.asarray(t_s, dtype=float).reshape(-1) + self.times_s[0]
+        if (
+            len(self.times_s) > 1
+            and t.size
+            and self.times_s[0] < t.min() <= t.max() < self.times_s[-1]
+        ):
+            return self._hermite(t)  # all inside the mission (most ticks): no masks
         pos = np.empty((t.size, 3))
         vel = np.empty((t.size, 3))
         last = (t >= self.times_s[-1]) | (len(self.times_s) == 1)  # hold the last point
@@ -49,17 +55,22 @@ class MissionReference:
         pos[last], vel[last] = self.positions_m[-1], 0.0
         pos[first], vel[first] = self.positions_m[0], self.velocities_m_s[0]
         if inside.any():
-            ti = t[inside]
-            i = np.searchsorted(self.times_s, ti, side="right") - 1
-            h = (self.times_s[i + 1] - self.times_s[i])[:, None]
-            s = (ti[:, None] - self.times_s[i][:, None]) / h
-            s2, s3 = s * s, s * s * s
-            p0, p1 = self.positions_m[i], self.positions_m[i + 1]
-            m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
-            h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
-            d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
-            pos[inside] = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
-            vel[inside] = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
+            pos[inside], vel[inside] = self._hermite(t[inside])
+        return pos, vel
+
+    def _hermite(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position (K, 3), velocity (K, 3)) at times ``t`` (K,) on the waypoints' clock,
+        each strictly inside the mission."""
+        i = np.searchsorted(self.times_s, t, side="right") - 1
+        h = (self.times_s[i + 1] - self.times_s[i])[:, None]
+        s = (t[:, None] - self.times_s[i][:, None]) / h
+        s2, s3 = s * s, s * s * s
+        p0, p1 = self.positions_m[i], self.positions_m[i + 1]
+        m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
+        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
         return pos, vel
 
     def _sample_one(self, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -41,6 +41,16 @@ def test_array_call_equals_scalar_calls_bit_for_bit(name):
     np.testing.assert_array_equal(p, pos[3])
 
 
+def test_times_all_inside_the_mission_equal_scalar_calls_bit_for_bit():
+    ref = mission()
+    times = np.linspace(0.05, ref.duration_s - 0.05, 11)  # a horizon inside: no masks
+    pos, vel = ref.sample(times)
+    for k, t in enumerate(times):
+        p, v = ref.sample(t)
+        np.testing.assert_array_equal(pos[k], p)
+        np.testing.assert_array_equal(vel[k], v)
+
+
 def test_mission_hits_its_waypoints_and_holds_after_the_end():
     ref = mission()
     pos, vel = ref.sample(ref.times_s[:-1])
