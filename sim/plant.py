@@ -154,12 +154,20 @@ class Plant:
         """Integrate ``duration_s`` (a whole number of physics steps); stops at divergence."""
         if self.diverged is not None:
             return self.diverged
+        return self._run(self._whole_steps(duration_s))
+
+    def _whole_steps(self, duration_s: float) -> int:
+        """The number of physics steps in ``duration_s`` (ValueError if not whole)."""
         steps_float = duration_s * self._rate_hz
         n = round(steps_float)
         if n < 0 or abs(n - steps_float) > 1e-6:
             raise ValueError(
                 f"advance({duration_s}) is not a whole number of {self._h} s physics steps"
             )
+        return n
+
+    def _run(self, n: int) -> Divergence | None:
+        """``n`` physics steps (the gusts drawn for them); stops at divergence."""
         ext = self._gusts.forces(n)
         taken, code, value = dynamics.run(
             self._x, self._cmd, self._p, ext, self._taut, self._h, n, self._limits,
@@ -180,18 +188,16 @@ class Plant:
         n = round(duration_s / sample_period_s)
         if n < 1 or abs(n * sample_period_s - duration_s) > 1e-9:
             raise ValueError(f"{sample_period_s} s does not divide {duration_s} s")
-        times, payload, quads = [], [], []
-        x = self._x
-        for _ in range(n):
-            if self.advance(sample_period_s) is not None:
-                break
-            times.append(self._steps * self._h)
-            payload.append(x[L.POS[2] : L.POS[2] + 3].copy())
-            quads.append(np.stack([x[L.POS[k] : L.POS[k] + 3] for k in range(2)]))
-        samples = TruthSamples(
-            np.array(times), np.array(payload).reshape(-1, 3), np.array(quads).reshape(-1, 2, 3)
-        )
-        return self.diverged, samples
+        steps = self._whole_steps(sample_period_s)
+        times, payload, quads = np.empty(n), np.empty((n, 3)), np.empty((n, 2, 3))
+        x, taken = self._x, 0
+        while taken < n and self.diverged is None and self._run(steps) is None:
+            times[taken] = self._steps * self._h
+            payload[taken] = x[L.POS[2] : L.POS[2] + 3]
+            quads[taken, 0] = x[L.POS[0] : L.POS[0] + 3]
+            quads[taken, 1] = x[L.POS[1] : L.POS[1] + 3]
+            taken += 1
+        return self.diverged, TruthSamples(times[:taken], payload[:taken], quads[:taken])
 
     @property
     def time_s(self) -> float:
