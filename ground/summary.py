@@ -74,8 +74,9 @@ class TruthTrack:
     def add(self, msg) -> None:
         """Fold in one decoded TANDEM_TRUTH_SAMPLES; non-finite samples are dropped."""
         t, pos, ang = decode_truth_samples(msg)
-        for ti, p, a in zip(t, pos, ang, strict=True):
-            if np.all(np.isfinite(p)) and np.all(np.isfinite(a)):
+        finite = np.isfinite(pos).all(axis=1) & np.isfinite(ang).all(axis=1)
+        for ti, p, a, ok in zip(t.tolist(), pos, ang, finite.tolist(), strict=True):
+            if ok:
                 self._rows[round(ti * 1e6)] = (p, a)
 
     def __len__(self) -> int:

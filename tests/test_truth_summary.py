@@ -82,3 +82,14 @@ def test_a_tick_stamp_repeated_after_a_stall_is_summarised_not_a_traceback():
     s = _summary(window, states, truth, 20.0)
     assert s["metrics_source"] == "truth"
     assert s["rmse_clipped_last10_m"] == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
+
+
+def test_truth_track_drops_non_finite_samples_and_keeps_the_rest():
+    t = 1.0 + np.arange(8) * 0.02
+    pos, ang = np.zeros((8, 3)), np.zeros((8, 4))
+    pos[2, 1], ang[5, 3] = np.nan, np.inf
+    truth = TruthTrack()
+    for msg in encode_truth_samples(t, pos, ang, 20_000):
+        truth.add(msg)
+    time_us, _, _ = truth.between(0, 10_000_000)
+    assert time_us.tolist() == [1_000_000 + k * 20_000 for k in range(8) if k not in (2, 5)]
