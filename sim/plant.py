@@ -53,6 +53,15 @@ class Divergence:
     reason: str
 
 
+# each quad's entries of one kind lie side by side in the state vector (sim.layout)
+assert all(s[1] == s[0] + w for s, w in ((L.POS, 3), (L.VEL, 3), (L.QUAT, 4), (L.RATE, 3)))
+
+
+def _quads(x: np.ndarray, starts: tuple, width: int) -> np.ndarray:
+    """Both quads' ``width`` entries from ``starts`` of the state ``x``, (2, width), a copy."""
+    return x[starts[0] : starts[0] + 2 * width].reshape(2, width).copy()
+
+
 class Plant:
     """The simulator's physics; ``Plant(load_vehicle(), load_sim_config())``.
 
@@ -194,8 +203,7 @@ class Plant:
         while taken < n and self.diverged is None and self._run(steps) is None:
             times[taken] = self._steps * self._h
             payload[taken] = x[L.POS[2] : L.POS[2] + 3]
-            quads[taken, 0] = x[L.POS[0] : L.POS[0] + 3]
-            quads[taken, 1] = x[L.POS[1] : L.POS[1] + 3]
+            quads[taken] = x[L.POS[0] : L.POS[0] + 6].reshape(2, 3)
             taken += 1
         return self.diverged, TruthSamples(times[:taken], payload[:taken], quads[:taken])
 
@@ -210,15 +218,15 @@ class Plant:
         dynamics.derivative(
             x, self._cmd, self._p, self._gusts.current(), self._taut, self._wk[0], self._lam
         )
-        quad = np.stack([x[L.POS[k] : L.POS[k] + 3] for k in range(2)])
+        quad = _quads(x, L.POS, 3)
         payload = x[L.POS[2] : L.POS[2] + 3].copy()
         tension = self._lam * np.linalg.norm(quad - payload, axis=1)
         return PlantState(
             time_s=self._steps * self._h,
             quad_pos=quad,
-            quad_vel=np.stack([x[L.VEL[k] : L.VEL[k] + 3] for k in range(2)]),
-            quad_q=np.stack([x[L.QUAT[k] : L.QUAT[k] + 4] for k in range(2)]),
-            quad_rates=np.stack([x[L.RATE[k] : L.RATE[k] + 3] for k in range(2)]),
+            quad_vel=_quads(x, L.VEL, 3),
+            quad_q=_quads(x, L.QUAT, 4),
+            quad_rates=_quads(x, L.RATE, 3),
             payload_pos=payload,
             payload_vel=x[L.VEL[2] : L.VEL[2] + 3].copy(),
             cable_tension=tension,
