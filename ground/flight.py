@@ -61,6 +61,13 @@ NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is los
 NODE_SILENT_S = 5.0  # wall s without a controller tick during a flight: the fc is silent
 WALL_TIMEOUT_PER_SIM_S = 10.0
 
+# The per-tick streams the ground only follows and summarizes reach a session in blocks
+# (messages.bus poll): one thread wake-up per STREAM_POLL_S instead of one per frame; commands,
+# acks, heartbeats and the mission protocol still arrive per frame. The end of a flight is
+# seen up to STREAM_POLL_S late (in its wall time).
+STREAMS = ("TANDEM_SIM_STATE", "TANDEM_CONTROLLER_STATUS", "TANDEM_TRUTH_SAMPLES")
+STREAM_POLL_S = 0.01
+
 TextHandler = Callable[[int, int, str], None]  # (sender compid, severity, text)
 
 
@@ -118,7 +125,7 @@ class Session:
         if drop:
             cfg = cfg.with_faults(drop, drop_seed)
         self.endpoints = ", ".join(cfg.connect) or "(none)"
-        self.bus = Bus(cfg, Codec(*identity))
+        self.bus = Bus(cfg, Codec(*identity), poll_s=STREAM_POLL_S, polled=STREAMS)
         self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
 
     def require_fc(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

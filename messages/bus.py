@@ -25,6 +25,8 @@ need each frame at once, e.g. the recorder) takes its frames from Zenoh in block
 each Zenoh subscriber buffers into a FIFO that one thread drains every ``poll_s`` seconds,
 decoding, verifying and delivering in arrival order as above. A callback costs a thread
 wake-up per frame; a poll costs one per ``poll_s`` (measured: receiving half the CPU per frame).
+``polled`` limits the polling to some message names (the ground station: the per-tick streams
+it only follows), the others still arriving per frame.
 """
 
 from __future__ import annotations
@@ -206,11 +208,23 @@ class _Security:
 class Bus:
     """A Zenoh session carrying MAVLink 2 frames for one sender identity (context manager)."""
 
-    def __init__(self, config: BusConfig, codec: Codec, *, poll_s: float | None = None) -> None:
+    def __init__(
+        self,
+        config: BusConfig,
+        codec: Codec,
+        *,
+        poll_s: float | None = None,
+        polled: Iterable[str] | None = None,
+    ) -> None:
         """``poll_s``: deliver frames from a thread that drains Zenoh every ``poll_s`` seconds
-        (None: Zenoh's callback per frame)."""
+        (None: Zenoh's callback per frame); ``polled``: only the frames of these message names
+        (None: all; a subscription to every name is then delivered per frame)."""
         if poll_s is not None and not poll_s > 0:
             raise ValueError(f"poll_s must be > 0, got {poll_s}")
+        if polled is not None:
+            if poll_s is None:
+                raise ValueError("polled names need poll_s")
+            polled = frozenset(_check_names(polled))
         unknown = sorted(set(config.drop_names) - MESSAGE_NAMES)
         if unknown:
             raise ValueError(f"drop_names: unknown MAVLink message names: {unknown}")
@@ -250,6 +264,8 @@ class Bus:
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
         self._zsubs: dict[str, zenoh.Subscriber] = {}
         self._poll_s = poll_s
+        self._polled_names = polled
+        self._polled: dict[str, zenoh.Subscriber] = {}  # the FIFO ones among _zsubs
         self._retired: list[zenoh.Subscriber] = []  # polled subscribers to drain, then undeclare
         # one poll at a time (delivery in arrival order); re-entrant: a callback may close
         # its subscription, which polls first
@@ -357,16 +373,25 @@ class Bus:
             wanted = {ALL_NAMES}
         for slot in wanted - set(self._zsubs):
             sel = selector(None if slot == ALL_NAMES else slot)
-            handler = self._on_sample
-            if self._poll_s is not None:
-                handler = zenoh.handlers.FifoChannel(POLL_CAPACITY)
-            self._zsubs[slot] = self._session.declare_subscriber(sel, handler)
+            if self._is_polled(slot):
+                sub = self._session.declare_subscriber(
+                    sel, zenoh.handlers.FifoChannel(POLL_CAPACITY)
+                )
+                self._polled[slot] = sub
+            else:
+                sub = self._session.declare_subscriber(sel, self._on_sample)
+            self._zsubs[slot] = sub
         for slot in set(self._zsubs) - wanted:
             sub = self._zsubs.pop(slot)
-            if self._poll_s is None:
+            if self._polled.pop(slot, None) is None:
                 sub.undeclare()
             else:  # the next poll delivers what it holds (e.g. when an all-names one replaces it)
                 self._retired.append(sub)
+
+    def _is_polled(self, slot: str) -> bool:
+        if self._poll_s is None:
+            return False
+        return self._polled_names is None or slot in self._polled_names
 
     def poll(self) -> int:
         """A polled bus: deliver every frame its Zenoh subscribers hold now; the frame count.
@@ -377,7 +402,7 @@ class Bus:
             with self._lock:
                 if self._closed:
                     return 0
-                subs = self._retired + list(self._zsubs.values())
+                subs = self._retired + list(self._polled.values())
                 retired, self._retired = self._retired, []
             n = 0
             for sub in subs:
@@ -524,7 +549,7 @@ class Bus:
                 return
             self._closed = True
             zsubs, self._zsubs = list(self._zsubs.values()) + self._retired, {}
-            self._retired = []
+            self._retired, self._polled = [], {}
             self._routes.clear()
             pubs, self._publishers = list(self._publishers.values()), {}
         self._stop.set()

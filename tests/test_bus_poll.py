@@ -53,3 +53,33 @@ def test_poll_s_must_be_positive(tmp_path):
     cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(), connect=())
     with pytest.raises(ValueError, match="poll_s"):
         Bus(cfg, Codec(*keys.RECORDER), poll_s=0.0)
+
+
+def test_polled_names_are_polled_and_the_others_delivered_per_frame(tmp_path):
+    cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(), connect=())
+    threads: dict[str, set] = {"HEARTBEAT": set(), "STATUSTEXT": set()}
+    seen = []
+
+    def on_message(msg, k):
+        seen.append(msg.get_type())
+        threads[msg.get_type()].add(threading.current_thread().name)
+
+    text = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"hello", 0, 0)
+    with Bus(cfg, Codec(*keys.GROUND_STATION), poll_s=0.02, polled=["HEARTBEAT"]) as bus:
+        bus.subscribe(["HEARTBEAT", "STATUSTEXT"], on_message)
+        for _ in range(20):
+            bus.publish(HEARTBEAT)
+            bus.publish(text)
+        assert wait_until(lambda: len(seen) == 40, timeout=10.0)
+        assert seen.count("HEARTBEAT") == seen.count("STATUSTEXT") == 20
+        assert threads["HEARTBEAT"] == {"bus-poll"}
+        assert threads["STATUSTEXT"] and "bus-poll" not in threads["STATUSTEXT"]
+        assert bus.drops == {}
+
+
+def test_polled_names_need_poll_s_and_known_names(tmp_path):
+    cfg = secure_bus_config(tmp_path)[1].with_endpoints(listen=(), connect=())
+    with pytest.raises(ValueError, match="poll_s"):
+        Bus(cfg, Codec(*keys.GROUND_STATION), polled=["HEARTBEAT"])
+    with pytest.raises(ValueError, match="unknown"):
+        Bus(cfg, Codec(*keys.GROUND_STATION), poll_s=0.02, polled=["NO_SUCH_MESSAGE"])
