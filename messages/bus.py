@@ -389,6 +389,7 @@ class Bus:
                 self._retired.append(sub)
 
     def _is_polled(self, slot: str) -> bool:
+        """Whether the Zenoh subscriber of ``slot`` buffers its frames for the poll thread."""
         if self._poll_s is None:
             return False
         return self._polled_names is None or slot in self._polled_names
