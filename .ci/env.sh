@@ -8,6 +8,11 @@ if [ ! -x "$_tandem_venv/bin/python" ]; then
   python3 -m venv "$_tandem_venv"
 fi
 . "$_tandem_venv/bin/activate"
+# Bytecode is cached in the venv (outside the tree), also where the shell sets
+# PYTHONDONTWRITEBYTECODE: the suite starts hundreds of Python processes, and without a cache
+# each one compiles the project's modules again (the generated MAVLink dialect alone: 0.5 s).
+export PYTHONPYCACHEPREFIX="$_tandem_venv/pycache"
+unset PYTHONDONTWRITEBYTECODE
 if [ ! -e "$_tandem_venv/.tandem-installed" ] || [ "$_tandem_root/pyproject.toml" -nt "$_tandem_venv/.tandem-installed" ]; then
   python -m pip install --quiet --upgrade pip >&2
   python -m pip install --quiet -e "$_tandem_root[test]" >&2

@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from common.bounds import StateBounds
 from ground.limits import TrackingLimits, verdict
@@ -301,6 +300,8 @@ def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -
     last = np.append(t_sorted[1:] != t_sorted[:-1], True)  # the last of each stamp
     tick_t_s, tick_ref = t_sorted[last], ref_sorted[last]
     if len(tick_t_s) >= 4:
+        from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs ~0.7 s per CLI
+
         return CubicSpline(tick_t_s, tick_ref, axis=0)(np.clip(t_s, tick_t_s[0], tick_t_s[-1]))
     return np.stack([np.interp(t_s, tick_t_s, tick_ref[:, i]) for i in range(3)], axis=1)
 

@@ -83,6 +83,10 @@ ZENOH_TRANSPORT = {
     # round trip p50 ~880 -> ~520 us (docs/BENCHMARKS.md, "Issue 14 (perf)").
     "transport/unicast/lowlatency": True,
     "transport/unicast/qos/enabled": False,
+    # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 1 s
+    # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
+    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s).
+    "connect/retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
 }
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 

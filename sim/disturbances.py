@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.signal import lfilter
 
 from sim import layout as L
 
@@ -41,6 +40,8 @@ class Gusts:
         """Forces (n_steps, NE) N for the next n_steps steps, or the constant (1, NE)."""
         if not self.enabled or n_steps == 0:
             return (self._wind + self._gust)[None, :]
+        from scipy.signal import lfilter  # here: scipy.signal costs ~1 s at every sim start
+
         xi = self._rng.standard_normal((n_steps, L.NE))
         gust, _ = lfilter([self._b], [1.0, -self._a], xi, axis=0, zi=self._a * self._gust[None, :])
         self._gust = gust[-1].copy()
