@@ -64,14 +64,9 @@ class MissionReference:
         i = np.searchsorted(self.times_s, t, side="right") - 1
         h = (self.times_s[i + 1] - self.times_s[i])[:, None]
         s = (t[:, None] - self.times_s[i][:, None]) / h
-        s2, s3 = s * s, s * s * s
         p0, p1 = self.positions_m[i], self.positions_m[i + 1]
         m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
-        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
-        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
-        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
-        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
-        return pos, vel
+        return _hermite_blend(s, h, p0, p1, m0, m1)
 
     def _sample_one(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """``sample`` at one time ``t`` on the waypoints' clock: the same arithmetic as the
@@ -83,14 +78,21 @@ class MissionReference:
         i = int(np.searchsorted(self.times_s, t, side="right")) - 1
         h = self.times_s[i + 1] - self.times_s[i]
         s = (t - self.times_s[i]) / h
-        s2, s3 = s * s, s * s * s
         p0, p1 = self.positions_m[i], self.positions_m[i + 1]
         m0, m1 = self.velocities_m_s[i] * h, self.velocities_m_s[i + 1] * h
-        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
-        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
-        pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
-        vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
-        return pos, vel
+        return _hermite_blend(s, h, p0, p1, m0, m1)
+
+
+def _hermite_blend(s, h, p0, p1, m0, m1):
+    """Cubic Hermite (position, velocity) at fraction ``s`` of a segment of duration ``h`` s
+    from ``p0`` to ``p1`` with tangents ``m0``, ``m1`` (velocity x h): scalars or broadcasting
+    arrays, the same arithmetic either way."""
+    s2, s3 = s * s, s * s * s
+    h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+    d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+    pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
+    vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h
+    return pos, vel
 
 
 class HoldReference:
