@@ -38,7 +38,12 @@ def _die_with_parent() -> None:
 
 
 def console_script(name: str) -> str:
-    """Path of console script ``name``: next to this interpreter first, then on PATH."""
+    """Path of console script ``name``: next to this interpreter first, then on PATH; Rerun's
+    viewer (``rerun``) as its executable itself, because the ``rerun`` console script is a
+    Python wrapper that runs it as a grandchild, which a stop or a launcher's death would leave
+    running."""
+    if name == "rerun":
+        return rerun_binary()
     local = Path(sys.executable).parent / name
     if local.exists():
         return str(local)
@@ -46,6 +51,15 @@ def console_script(name: str) -> str:
     if found is None:
         raise FileNotFoundError(f"console script {name!r} not found (is tandem installed?)")
     return found
+
+
+def rerun_binary() -> str:
+    """The Rerun executable shipped with rerun-sdk (native: no Python start-up), else ``rerun``
+    on PATH."""
+    import rerun_cli
+
+    path = Path(rerun_cli.__file__).parent / "rerun"
+    return str(path) if path.exists() else shutil.which("rerun") or "rerun"
 
 
 @dataclass

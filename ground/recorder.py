@@ -59,6 +59,7 @@ from common.config import ConfigError, load_config, param
 from common.vehicle import VehicleParams
 from ground.announce import parse_announcement, recorded_text, recording_text
 from ground.blueprint import default_blueprint
+from ground.launcher import rerun_binary
 from ground.rrd_reader import SEGMENTS_SUFFIX
 from messages import keys
 from messages.dialect import CONTROLLER_NAMES
@@ -220,14 +221,6 @@ class _Group:
 
 
 # ---------------------------------------------------------------------- the file
-def rerun_binary() -> str:
-    """The rerun command-line tool shipped with rerun-sdk (native: no Python start-up)."""
-    import rerun_cli
-
-    path = Path(rerun_cli.__file__).parent / "rerun"
-    return str(path) if path.exists() else shutil.which("rerun") or "rerun"
-
-
 def _optimize(inputs: list[Path], out: Path) -> subprocess.Popen:
     """``rerun rrd optimize`` of ``inputs`` into ``out`` (compacted chunks), niced, started."""
     cmd = [rerun_binary(), "rrd", "optimize", "--num-pass", str(COMPACT_PASSES)]

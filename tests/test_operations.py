@@ -14,6 +14,7 @@ import socket
 import subprocess
 import time
 import urllib.request
+from pathlib import Path
 
 import pytest
 
@@ -29,9 +30,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def viewer_pids(port: int) -> list[int]:
+    """Processes whose command line serves Rerun's web viewer on ``port``."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            argv = (proc / "cmdline").read_bytes().split(b"\0")
+        except OSError:  # not a process, or gone meanwhile
+            continue
+        if b"--web-viewer-port" in argv and str(port).encode() in argv:
+            pids.append(int(proc.name))
+    return pids
+
+
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    """(config dir, up process, its stderr path, the web viewer's port)."""
+    """(config dir, up process, its stderr path, the web viewer's port). Its teardown checks
+    that stopping `up` leaves no viewer behind."""
     tmp = tmp_path_factory.mktemp("ops")
     cfg = make_config_dir(tmp)
     port = free_port()
@@ -55,6 +70,7 @@ def stack(tmp_path_factory):
             up.wait(timeout=60)
         except subprocess.TimeoutExpired:
             up.kill()
+        assert viewer_pids(port) == [], "the stack's Rerun viewer outlived `up`"
 
 
 def test_version():
