@@ -406,7 +406,7 @@ def start_stack(args, stack: launcher.Stack) -> None:
     if getattr(args, "viewer", False):
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
         viewer += [str(args.viewer_port), "--port", str(args.viewer_port + 1)]
-        stack.start("viewer", "rerun", viewer, policy=launcher.OPTIONAL)
+        stack.start("viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL)
         record += ["--connect", f"rerun+http://127.0.0.1:{args.viewer_port + 1}/proxy"]
         eprint(f"viewer: http://127.0.0.1:{args.viewer_port} (Rerun's web viewer, live)")
     stack.start("recorder", "tandem-gcs", record, policy=launcher.RESTART)

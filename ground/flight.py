@@ -51,9 +51,10 @@ EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
 EXIT_USAGE = 2
 EXIT_NO_LINK = 3
 WAYPOINT_SPACING_S = 0.1
-# A new session hears a node only once Zenoh has opened a TLS link to it (in compose: after the
-# router gossiped the node's locator); 3 of 6 fresh one-off gcs containers at load ~3 had not
-# heard the fc after 5 s (2026-12-22). A missing node costs this long before exit 3.
+# A new session hears a node only once Zenoh has opened a TLS link to it, which under load can
+# take seconds (3 of 6 fresh one-off gcs containers at load ~3 had not heard the fc after 5 s,
+# 2026-12-22, when compose still linked through the router). A missing node costs this long
+# before exit 3.
 CONNECT_TIMEOUT_S = 20.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
 MIN_WALL_TIMEOUT_S = 60.0

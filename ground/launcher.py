@@ -38,12 +38,7 @@ def _die_with_parent() -> None:
 
 
 def console_script(name: str) -> str:
-    """Path of console script ``name``: next to this interpreter first, then on PATH; Rerun's
-    viewer (``rerun``) as its executable itself, because the ``rerun`` console script is a
-    Python wrapper that runs it as a grandchild, which a stop or a launcher's death would leave
-    running."""
-    if name == "rerun":
-        return rerun_binary()
+    """Path of console script ``name``: next to this interpreter first, then on PATH."""
     local = Path(sys.executable).parent / name
     if local.exists():
         return str(local)
@@ -54,8 +49,9 @@ def console_script(name: str) -> str:
 
 
 def rerun_binary() -> str:
-    """The Rerun executable shipped with rerun-sdk (native: no Python start-up), else ``rerun``
-    on PATH."""
+    """The Rerun executable shipped with rerun-sdk, else ``rerun`` on PATH. Start this, not the
+    ``rerun`` console script: that is a Python wrapper running the executable as its own child,
+    which a stop (or the launcher's death) of the wrapper leaves running."""
     import rerun_cli
 
     path = Path(rerun_cli.__file__).parent / "rerun"
@@ -89,8 +85,9 @@ class Stack:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (closed in stop)
         self._logs.append(out)
+        program = script if os.path.isabs(script) else console_script(script)
         return subprocess.Popen(
-            [console_script(script), *args],
+            [program, *args],
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT,
@@ -98,7 +95,8 @@ class Stack:
         )
 
     def start(self, name: str, script: str, args: list[str], policy: str = REQUIRED):
-        """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional)."""
+        """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional);
+        ``script``: a console script's name, or an executable's absolute path."""
         proc = self._spawn(name, script, args)
         self.children[name] = _Child(script, list(args), policy, proc)
         return proc

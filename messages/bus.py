@@ -269,7 +269,6 @@ class Bus:
         self._zsubs: dict[str, zenoh.Subscriber] = {}
         self._poll_s = poll_s
         self._polled_names = polled
-        self._polled: dict[str, zenoh.Subscriber] = {}  # the FIFO ones among _zsubs
         self._retired: list[zenoh.Subscriber] = []  # polled subscribers to drain, then undeclare
         # one poll at a time (delivery in arrival order); re-entrant: a callback may close
         # its subscription, which polls first
@@ -377,17 +376,12 @@ class Bus:
             wanted = {ALL_NAMES}
         for slot in wanted - set(self._zsubs):
             sel = selector(None if slot == ALL_NAMES else slot)
-            if self._is_polled(slot):
-                sub = self._session.declare_subscriber(
-                    sel, zenoh.handlers.FifoChannel(POLL_CAPACITY)
-                )
-                self._polled[slot] = sub
-            else:
-                sub = self._session.declare_subscriber(sel, self._on_sample)
-            self._zsubs[slot] = sub
+            polled = self._is_polled(slot)
+            handler = zenoh.handlers.FifoChannel(POLL_CAPACITY) if polled else self._on_sample
+            self._zsubs[slot] = self._session.declare_subscriber(sel, handler)
         for slot in set(self._zsubs) - wanted:
             sub = self._zsubs.pop(slot)
-            if self._polled.pop(slot, None) is None:
+            if not self._is_polled(slot):
                 sub.undeclare()
             else:  # the next poll delivers what it holds (e.g. when an all-names one replaces it)
                 self._retired.append(sub)
@@ -407,7 +401,8 @@ class Bus:
             with self._lock:
                 if self._closed:
                     return 0
-                subs = self._retired + list(self._polled.values())
+                polled = [s for slot, s in self._zsubs.items() if self._is_polled(slot)]
+                subs = self._retired + polled
                 retired, self._retired = self._retired, []
             n = 0
             for sub in subs:
@@ -554,7 +549,7 @@ class Bus:
                 return
             self._closed = True
             zsubs, self._zsubs = list(self._zsubs.values()) + self._retired, {}
-            self._retired, self._polled = [], {}
+            self._retired = []
             self._routes.clear()
             pubs, self._publishers = list(self._publishers.values()), {}
         self._stop.set()

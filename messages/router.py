@@ -1,11 +1,11 @@
 """tandem-router: a Zenoh session in router mode, the rendezvous of the container stack.
 
 The nodes of ``docker-compose.yml`` connect to it by service name
-(``TANDEM_BUS_CONNECT=tcp/router:7447``) and listen on an ephemeral port each; the
-router gossips their locators so the peers connect to one another directly
-(Zenoh >= 1.9 routers no longer broker data between peers). It is the package's
-own entry point, so it speaks exactly the installed Zenoh version and needs no
-image registry. Ends cleanly on SIGTERM / SIGINT (it is PID 1 in its container).
+(``tcp/router:7447``) beside connecting to one another on their fixed ports (a full
+mesh: Zenoh >= 1.9 routers no longer broker data between peers, and a link learnt
+from the router's gossip can come too late); other Zenoh tools find the stack here.
+It is the package's own entry point, so it speaks exactly the installed Zenoh
+version and needs no image registry. Ends cleanly on SIGTERM / SIGINT (it is PID 1 in its container).
 """
 
 from __future__ import annotations
