@@ -69,6 +69,7 @@ from messages.state import cable_angles, euler_zyx
 from messages.statustext import StatustextAssembler, statustext_messages
 
 LOG = logging.getLogger("tandem.recorder")
+LIVE_FLUSH_TIMEOUT_S = 1.0  # for a live viewer (loopback) to take what is left at the stop
 APP_ID = "tandem"
 EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_WRITE_ERROR = 0, 1, 4
 COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fraction of the time
@@ -657,13 +658,19 @@ class FlightLog:
             self.file.tick()
 
     def close(self, end: str) -> Path | None:
-        """Send what is left and close; the merged file (None without a file)."""
+        """Send what is left and close; the merged file (None without a file). The file first:
+        the live viewer is best effort (under ``up --viewer`` it stops with the recorder), a
+        flush it cannot take is logged and never costs the file."""
         self._bound_lines()
         self.flush()
+        path = self.file.close(end) if self.file is not None else None
         for rec in self.streams[1 if self.file else 0 :]:
-            rec.flush(timeout_sec=5.0)
+            try:
+                rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S)
+            except RuntimeError as exc:  # Rerun: "Flush timed out - not all log messages were sent"
+                LOG.warning("live viewer: %s", exc)
             rec.disconnect()
-        return self.file.close(end) if self.file is not None else None
+        return path
 
 
 # --------------------------------------------------------------------------- the node

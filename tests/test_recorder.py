@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -293,6 +294,35 @@ def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
     rec = read_recording(tmp_path / "big.rrd")
     assert rec.message_count() == recorder.count_logged
     assert rec.static["recording"]["end"] == "recorder_stop"
+
+
+def test_a_live_viewer_gone_at_the_stop_does_not_cost_the_file(tmp_path):
+    """`up --viewer` stopped or killed: the viewer ends with the recorder, whose last flush to
+    it fails. The file is closed and merged all the same, holding every message."""
+    from ground.recorder import Recorder, load_recorder_config
+
+    cfg = make_config_dir(tmp_path)
+    with socket.socket() as s:  # a port nothing serves: the viewer is gone
+        s.bind(("127.0.0.1", 0))
+        url = f"rerun+http://127.0.0.1:{s.getsockname()[1]}/proxy"
+    bus = Bus(load_bus_config(cfg, node="recorder"), Codec(*keys.RECORDER))
+    try:
+        recorder = Recorder(
+            bus, _static(cfg), load_recorder_config(cfg), tmp_path, name="live", connect_url=url
+        )
+        recorder.start()
+        writer = threading.Thread(target=recorder.run)
+        writer.start()
+        for k in range(300):
+            recorder.on_message(_state_message(k), None)
+        recorder.stop()
+        writer.join(60.0)
+        assert not writer.is_alive()
+    finally:
+        bus.close()
+    verify(tmp_path / "live.rrd")
+    assert not list(tmp_path.glob("*.segments"))  # merged, nothing left to recover
+    assert read_recording(tmp_path / "live.rrd").message_count() == recorder.count_logged == 300
 
 
 def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_path):
