@@ -48,6 +48,7 @@ from sim.truth import TruthBuffer, plant_message, truth_messages
 LOG = logging.getLogger("tandem.sim")
 
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
+FC_CHANGED = object()  # lockstep: put in the command queue when the fc's mode or arming changes
 REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
 
 
@@ -106,6 +107,8 @@ class SimNode:
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
+        self._fc_announced = None  # (custom_mode, armed) of the fc's last HEARTBEAT
+        self._pace_changed = threading.Event()  # the mission flag changed, or stop: pace anew
         self._last_drops = 0.0
         bus.subscribe(["COMMAND_LONG"], self._on_command_long)
         bus.subscribe(["HEARTBEAT"], self._on_fc_heartbeat, keys.FLIGHT_CONTROLLER)
@@ -137,9 +140,21 @@ class SimNode:
 
     def _on_fc_heartbeat(self, msg, key) -> None:
         """Bus thread: a bool the loop only reads (its pace while no mission runs). The fc's
-        HEARTBEAT names its mode (custom_mode) and goes out at once when the mode changes:
-        one frame per change, not the controller status of every tick."""
-        self._mission = msg.custom_mode == mav.TANDEM_MODE_MISSION
+        HEARTBEAT names its mode (custom_mode) and arming and goes out at once when either
+        changes: one frame per change, not the controller status of every tick. A change
+        wakes the lockstep loop (:data:`FC_CHANGED`, :attr:`_pace_changed`), so a flight
+        starts at the next state instead of after an idle pace's period or a re-publication
+        period (up to 0.2 s of wall time per flight start, measured)."""
+        announced = (msg.custom_mode, bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED))
+        if announced == self._fc_announced:
+            return
+        self._fc_announced = announced
+        mission = msg.custom_mode == mav.TANDEM_MODE_MISSION
+        if mission != self._mission:
+            self._mission = mission
+            self._pace_changed.set()
+        if self.timing.mode == "lockstep":
+            self._commands.put(FC_CHANGED)
 
     def _park_if_asked(self) -> bool:
         """Back to the initial pose at rest, WAITING (as before the first arm), diverged or
@@ -279,6 +294,7 @@ class SimNode:
 
     def stop(self) -> None:
         self._stop.set()
+        self._pace_changed.set()
 
     def run(self) -> None:
         self.plant.compile_kernels()  # before the first state: the first slice must not stall
@@ -318,6 +334,11 @@ class SimNode:
                     self.publish_state()
                     last_publish = now
                 continue
+            if cmd is FC_CHANGED:  # e.g. armed: the state to answer goes out again at once
+                if self.status != mav.TANDEM_SIM_STATUS_RUNNING:
+                    self.publish_state()
+                    last_publish = time.monotonic()
+                continue
             if cmd.time_usec != round(self.plant.time_s * 1e6):
                 self.stale_commands += 1  # not the answer to the state published
                 continue
@@ -336,17 +357,27 @@ class SimNode:
             pacer.step_started(time.monotonic(), self.plant.time_s)
             samples = self._integrate(omega, period)
             self.tick += 1
-            factor = self.timing.speed_factor if mission else self.node_cfg.idle_speed_factor
-            if factor > 0:
-                delay = pacer.delay_s(time.monotonic(), self.plant.time_s)
-                if delay > 0:
-                    self._stop.wait(delay)
+            self._wait_for_pace(pacer, mission)
             self.publish_state()
             if samples is not None:
                 self._truth_buffer.add(samples)
                 self.flush_truth(full_only=mission)  # outside a mission: every tick's at once
             waited_since = last_publish = time.monotonic()
         self.flush_truth()
+
+    def _wait_for_pace(self, pacer: LockstepPacer, mission: bool) -> None:
+        """Lockstep: hold the step's state until ``pacer`` lets it out, heartbeats going on
+        meanwhile; cut short when the fc's mission flag changes (a mission starting from an
+        idle-paced hold goes on at the mission's pace at once) or at stop."""
+        beat_s = 1.0 / self.node_cfg.heartbeat_rate_hz
+        while not self._stop.is_set() and self._mission == mission:
+            delay = pacer.delay_s(time.monotonic(), self.plant.time_s)
+            if delay <= 0:
+                return
+            self._pace_changed.clear()
+            if self._mission == mission:  # (a change just before the clear is not lost)
+                self._pace_changed.wait(min(delay, beat_s))
+            self._heartbeat_due()
 
     def _run_realtime(self) -> None:
         self.statustext(mav.MAV_SEVERITY_INFO, f"sim: {request_realtime()}")

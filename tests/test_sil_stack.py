@@ -74,6 +74,31 @@ def test_lqr_diverges_and_every_process_survives(cfg, tmp_path):
     assert leftovers.stdout.strip() == "", "orphaned node processes"
 
 
+def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
+    """Lockstep holds at the idle pace (here 4 s of wall per 0.2 s tick) until a mission
+    runs; the mission must not wait out the idle tick it was started in. ``fly`` starts
+    within ~1.5 s of the state it first hears, so a sim that sleeps out the idle tick puts
+    >= 2.5 s between the start command and the first MISSION tick."""
+    cfg = make_config_dir(
+        tmp_path,
+        **{
+            "sim.toml": [(r"(?m)^idle_speed_factor = [0-9.]+", "idle_speed_factor = 0.05")],
+            "fc.toml": [(r"(?m)^state_timeout_ticks = \d+", "state_timeout_ticks = 100")],
+        },
+    )
+    sim, fc = start_nodes(cfg, tmp_path)
+    try:
+        assert gcs(cfg, "arm").returncode == 0
+        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "4", "--json")
+        assert fly.returncode == 0, fly.stderr
+        s = summary_of(fly)
+        assert s["result"] == "completed"
+        assert s["wall_s"] < 1.5, f"the mission waited for the idle pace: {s['wall_s']:.2f} s"
+    finally:
+        sim.stop()
+        fc.stop()
+
+
 MISSION_END_US = 6_000_000  # the traced flights are 6 s missions started at sim time 0
 
 
