@@ -38,7 +38,7 @@ from ground.flight import (
     fly,
 )
 from ground.link import GroundLink
-from ground.summary import clean_summary
+from ground.summary import clean_summary, summary_table
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys
 from messages.config import ensure_local_keyring
@@ -327,54 +327,7 @@ def flight_options(args) -> FlightOptions:
 
 def print_summary(summary: dict, as_json: bool) -> None:
     clean = clean_summary(summary)
-    if as_json:
-        print(json.dumps(clean, allow_nan=False))
-        return
-    mv = clean["max_violation"]
-    rows = [
-        (
-            "result",
-            clean["result"]
-            + (
-                f" at {clean['diverged_at_s']:.2f} s: {clean['reason']}"
-                if clean["result"] == "diverged"
-                else f": {clean['reason']}"
-                if clean["result"] == "interrupted"
-                else ""
-            ),
-        ),
-        ("controller / trajectory", f"{clean['controller']} / {clean['trajectory']}"),
-        ("RMSE (clipped, last 10 s)", _fmt(clean["rmse_clipped_last10_m"], "m")),
-        (
-            "RMSE (clipped / raw)",
-            f"{_fmt(clean['rmse_clipped_m'], 'm')} / {_fmt(clean['rmse_m'], 'm')}",
-        ),
-        (
-            "max violation x / alpha / beta",
-            f"{mv['x_m']:.4f} m / {mv['alpha_deg']:.3f} deg / {mv['beta_deg']:.3f} deg",
-        ),
-        (
-            "rotor speed range",
-            f"{_fmt(clean['rotor_min_rad_s'], '')} .. {_fmt(clean['rotor_max_rad_s'], 'rad/s')}",
-        ),
-        (
-            "solve time p50 / p99 / max",
-            " / ".join(_fmt(clean["solve_ms"][k], "") for k in ("p50", "p99", "max")) + " ms",
-        ),
-        (
-            "ticks / sim / wall",
-            f"{clean['ticks']} / {clean['sim_s']:.1f} s / {clean['wall_s']:.1f} s",
-        ),
-        ("missed deadlines", str(clean["missed_deadlines"])),
-        ("recording", str(clean["recording"])),
-    ]
-    width = max(len(r[0]) for r in rows)
-    for name, value in rows:
-        print(f"{name:<{width}}  {value}")
-
-
-def _fmt(value, unit) -> str:
-    return "n/a" if value is None else f"{value:.4g}{' ' + unit if unit else ''}"
+    print(json.dumps(clean, allow_nan=False) if as_json else summary_table(clean))
 
 
 def cmd_fly(args) -> int:

@@ -38,6 +38,7 @@ from ground.summary import (
     clean_summary,
     flight_samples,
     flight_summary,
+    summary_table,
 )
 from messages import keys
 from messages.dialect import mavlink as mav
@@ -409,11 +410,7 @@ def run_report(args) -> int:
     out = Path(args.out) if args.out else path.with_suffix("")
     figures = write_figures(d, out)
     summary = clean_summary(d.summary)
-    if args.json:
-        print(json.dumps(summary, allow_nan=False))
-    else:
-        for k, v in summary.items():
-            print(f"{k:<22} {v}")
+    print(json.dumps(summary, allow_nan=False) if args.json else summary_table(summary))
     for line in plant_vs_model(d):  # on stderr with --json: stdout stays one JSON line
         print(line, file=sys.stderr if args.json else sys.stdout)
     print(f"figures: {', '.join(str(p) for p in figures.values())}", file=sys.stderr)

@@ -376,3 +376,63 @@ def clean_summary(summary: dict) -> dict:
     return {
         k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in clean.items()
     }
+
+
+def summary_table(clean: dict) -> str:
+    """The summary as ``fly``, ``demo`` and ``report`` print it for a person: one aligned
+    line per metric (``clean``: a :func:`clean_summary`)."""
+    mv = clean["max_violation"]
+    rows = [
+        ("result", _result_text(clean)),
+        ("controller / trajectory", f"{clean['controller']} / {clean['trajectory']}"),
+        (
+            "metrics from",
+            f"truth ({clean['truth_samples']} samples, {_fmt(clean['truth_rate_hz'], 'Hz', '.0f')})"
+            if clean["metrics_source"] == "truth"
+            else "controller ticks",
+        ),
+        ("RMSE (clipped, last 10 s)", _fmt(clean["rmse_clipped_last10_m"], "m")),
+        (
+            "RMSE (clipped / raw)",
+            f"{_fmt(clean['rmse_clipped_m'], 'm')} / {_fmt(clean['rmse_m'], 'm')}",
+        ),
+        (
+            "max violation x / alpha / beta",
+            f"{mv['x_m']:.4f} m / {mv['alpha_deg']:.3f} deg / {mv['beta_deg']:.3f} deg",
+        ),
+        (
+            "rotor speed range",
+            f"{_fmt(clean['rotor_min_rad_s'], '')} .. {_fmt(clean['rotor_max_rad_s'], 'rad/s')}",
+        ),
+        (
+            "solve time p50 / p99 / max",
+            " / ".join(_fmt(clean["solve_ms"][k], "") for k in ("p50", "p99", "max")) + " ms",
+        ),
+        (
+            "ticks / sim / wall",
+            f"{clean['ticks']} / {clean['sim_s']:.1f} s / {_fmt(clean['wall_s'], 's', '.1f')}",
+        ),
+        (
+            "missed deadlines / fallback ticks",
+            f"{clean['missed_deadlines']} / {clean['fallback_ticks']}",
+        ),
+        ("recording", str(clean["recording"])),
+    ]
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def _result_text(clean: dict) -> str:
+    """The result and why: where a flight diverged, why it was cut, which limit it broke."""
+    result = clean["result"]
+    if result == "diverged":
+        return f"{result} at {clean['diverged_at_s']:.2f} s: {clean['reason']}"
+    if result == "interrupted":
+        return f"{result}: {clean['reason']}"
+    if result == "degraded":
+        return f"{result}: {clean['limit']} outside its limit"
+    return result
+
+
+def _fmt(value, unit: str, spec: str = ".4g") -> str:
+    return "n/a" if value is None else f"{value:{spec}}{' ' + unit if unit else ''}"

@@ -15,6 +15,7 @@ from matplotlib.image import imread
 
 from ground.report import FIG_DPI, FIG_SIZE_IN, FIGURES
 from ground.rrd_reader import read_recording
+from ground.summary import clean_summary, summary_table
 from tests.sil import BIN, ROOT, make_config_dir
 
 SKIP = {"wall_s", "recording"}  # wall clock and file name are not flight numbers
@@ -63,6 +64,13 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
     replay = json.loads(report.stdout)
     assert_same(live, replay)
     assert replay["recording"] == str(path)
+    # for a person: the table fly prints, row for row (the wall time is the recording's)
+    table = gcs(cfg, tmp_path, "report", str(path), "--out", str(tmp_path / "fig"))
+    assert table.returncode == 0, table.stderr
+    assert "{" not in table.stdout, table.stdout  # no Python dicts in the table
+    for row in summary_table(clean_summary(live)).splitlines():
+        if not row.startswith("ticks / sim / wall"):
+            assert row in table.stdout.splitlines(), (row, table.stdout)
 
     expected = (round(FIG_SIZE_IN[0] * FIG_DPI), round(FIG_SIZE_IN[1] * FIG_DPI))
     for name in FIGURES:
