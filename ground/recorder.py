@@ -62,6 +62,7 @@ from ground.blueprint import default_blueprint
 from ground.launcher import rerun_binary
 from ground.rrd_reader import SEGMENTS_SUFFIX
 from messages import keys
+from messages.columns import wire_columns
 from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
@@ -160,31 +161,20 @@ def _rows(values, n: int, k: int = 1) -> pa.ListArray:
     return pa.ListArray.from_arrays(offsets, pa.array(values))
 
 
-def raw_columns(msgs: list) -> list:
-    """AnyValues columns ``<NAME>.<field>`` of messages of one kind, one row per message.
-
-    Strings for char arrays, float64 / int64 otherwise; an array field of (fixed) length k
-    has k values per row.
-    """
-    prefix = msgs[0].get_type()
-    n = len(msgs)
+def raw_columns(name: str, cols: dict[str, np.ndarray]) -> list:
+    """AnyValues columns ``<name>.<field>`` of a batch's wire columns, one row per
+    message: strings for char arrays, float64 / int64 otherwise; an array field of (fixed)
+    length k has k values per row."""
     columns = {}
-    for name in msgs[0].get_fieldnames():
-        values = [getattr(m, name) for m in msgs]
-        first = values[0]
-        key = f"{prefix}.{name}"
-        if isinstance(first, bytes | str):
-            text = [
-                (v.split(b"\0", 1)[0].decode("utf-8", "replace") if isinstance(v, bytes) else v)
-                for v in values
-            ]
+    for field_name, col in cols.items():
+        n = len(col)
+        key = f"{name}.{field_name}"
+        if col.dtype.kind == "S":
+            text = [v.split(b"\0", 1)[0].decode("utf-8", "replace") for v in col.tolist()]
             columns[key] = _rows(text, n)
-        elif isinstance(first, list | tuple):
-            dtype = np.float64 if isinstance(first[0], float) else np.int64
-            columns[key] = _rows(np.asarray(values, dtype).ravel(), n, len(first))
         else:
-            dtype = np.float64 if isinstance(first, float) else np.int64
-            columns[key] = _rows(np.asarray(values, dtype), n)
+            dtype = np.float64 if col.dtype.kind == "f" else np.int64
+            columns[key] = _rows(col.astype(dtype).ravel(), n, col.shape[1] if col.ndim > 1 else 1)
     return list(rr.AnyValues.columns(**columns))
 
 
@@ -495,15 +485,16 @@ class FlightLog:
         for rec in self.streams:
             rec.send_columns(entity, indexes=index, columns=columns)
 
-    def _state_views(self, g: _Group, index: list) -> None:
-        """3D scene and plots of a batch's simulator states, one row per state."""
+    def _state_views(self, g: _Group, cols: dict, index: list) -> None:
+        """3D scene and plots of a batch's simulator states (``cols``: their wire columns,
+        :func:`messages.columns.wire_columns`), one row per state."""
         send, v, n = self._send, self.vehicle, len(g.msgs)
-        p = np.asarray([m.payload_pos for m in g.msgs], np.float64)
-        quad_pos = np.asarray([m.quad_pos for m in g.msgs], np.float64).reshape(n, 2, 3)
-        quad_q = np.asarray([m.quad_q for m in g.msgs], np.float64).reshape(n, 2, 4)
-        rotor = np.asarray([m.rotor_speed for m in g.msgs], np.float64)
-        tension = np.asarray([m.cable_tension for m in g.msgs], np.float64)
-        taut = np.asarray([m.cable_taut for m in g.msgs], np.int64)
+        p = cols["payload_pos"].astype(np.float64)
+        quad_pos = cols["quad_pos"].astype(np.float64).reshape(n, 2, 3)
+        quad_q = cols["quad_q"].astype(np.float64).reshape(n, 2, 4)
+        rotor = cols["rotor_speed"].astype(np.float64)
+        tension = cols["cable_tension"].astype(np.float64)
+        taut = cols["cable_taut"].astype(np.int64)
         self._trail.extend(p)
         send("world/payload", index, rr.Points3D.columns(positions=p))
         thrust = v.thrust_coefficient * np.sum(rotor.reshape(n, 2, 4) ** 2, axis=2)
@@ -567,37 +558,34 @@ class FlightLog:
         ):
             self._send(entity, edge, rr.Scalars.columns(scalars=np.tile(values, (2, 1))))
 
-    def _status_views(self, g: _Group, index: list) -> None:
-        """Reference, prediction and solver plots of a batch's controller statuses."""
-        send, msgs = self._send, g.msgs
-        ref = np.asarray([m.ref_pos for m in msgs], np.float64)
+    def _status_views(self, cols: dict, index: list) -> None:
+        """Reference, prediction and solver plots of a batch's controller statuses (``cols``:
+        their wire columns)."""
+        send = self._send
+        ref = cols["ref_pos"].astype(np.float64)
         for j, axis in enumerate("xyz"):
             send(f"plots/payload/{axis}/reference", index, rr.Scalars.columns(scalars=ref[:, j]))
         send("world/reference_point", index, rr.Points3D.columns(positions=ref))
-        preds = [
-            np.column_stack(
-                [
-                    m.pred_x[: m.horizon_len + 1],
-                    m.pred_y[: m.horizon_len + 1],
-                    m.pred_z[: m.horizon_len + 1],
-                ]
-            )
-            for m in msgs
-        ]
-        if len({len(x) for x in preds}) == 1:
-            preds = np.asarray(preds)  # (n, N + 1, 3): one conversion
+        path = np.stack([cols["pred_x"], cols["pred_y"], cols["pred_z"]], axis=2)  # (n, K, 3)
+        points = np.minimum(cols["horizon_len"].astype(np.int64) + 1, path.shape[1])
+        if (points == points[0]).all():
+            preds = path[:, : points[0]].astype(np.float64)  # (n, N + 1, 3): one conversion
+        else:
+            preds = [x[:k].astype(np.float64) for x, k in zip(path, points, strict=True)]
         send("world/prediction", index, rr.LineStrips3D.columns(strips=preds))
-        solve_ms = [
-            m.solve_time * 1e3 if m.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else np.nan
-            for m in msgs
-        ]
+        qp_status = cols["qp_status"]
+        solve_ms = np.where(
+            qp_status != mav.TANDEM_QP_STATUS_NOT_RUN,
+            cols["solve_time"].astype(np.float64) * 1e3,
+            np.nan,
+        )
         for entity, values in (
             ("solve_time_ms", solve_ms),
-            ("iterations", [m.iterations for m in msgs]),
-            ("qp_status", [m.qp_status for m in msgs]),
-            ("max_slack", [m.max_slack for m in msgs]),
-            ("missed_deadlines", [m.missed_deadlines for m in msgs]),
-            ("latency_ms", [m.latency * 1e3 for m in msgs]),
+            ("iterations", cols["iterations"]),
+            ("qp_status", qp_status),
+            ("max_slack", cols["max_slack"]),
+            ("missed_deadlines", cols["missed_deadlines"]),
+            ("latency_ms", cols["latency"].astype(np.float64) * 1e3),
         ):
             send(
                 f"plots/solver/{entity}",
@@ -631,11 +619,12 @@ class FlightLog:
             name = entity.rsplit("/", 1)[-1]
             for part, timed in group.parts():
                 index = part.index(timed)
-                self._send(entity, index, raw_columns(part.msgs))
+                cols = wire_columns(part.msgs)
+                self._send(entity, index, raw_columns(name, cols))
                 if name == "TANDEM_SIM_STATE" and timed:
-                    self._state_views(part, index)
+                    self._state_views(part, cols, index)
                 elif name == "TANDEM_CONTROLLER_STATUS" and timed:
-                    self._status_views(part, index)
+                    self._status_views(cols, index)
         self._groups = {}
         if self._texts:
             times, text, level = zip(*self._texts, strict=True)

@@ -58,6 +58,17 @@ def random_message(cls, rng: random.Random):
     return cls(**values)
 
 
+def zero_message(cls):
+    """A ``cls`` message with every field zero (its payload is one byte on the wire)."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    return cls(
+        **{
+            n: b"" if t == "char" else [0] * lengths[n] if lengths[n] else 0
+            for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+        }
+    )
+
+
 def assert_same_fields(a, b):
     for name, ftype in zip(a.fieldnames, a.fieldtypes, strict=True):
         va, vb = getattr(a, name), getattr(b, name)
@@ -227,13 +238,7 @@ def test_decode_builds_exactly_the_message_pymavlink_decodes():
         for i in range(6):
             msg = random_message(cls, rng)
             if i == 0:  # all zeros: the payload is truncated to one byte on the wire
-                lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
-                msg = cls(
-                    **{
-                        n: b"" if t == "char" else [0] * lengths[n] if lengths[n] else 0
-                        for n, t in zip(cls.fieldnames, cls.fieldtypes, strict=True)
-                    }
-                )
+                msg = zero_message(cls)
             frame = tx.encode(msg)
             if i % 2:
                 frame = sign_frame(frame, KEY, 3, 10**9 + i)

@@ -265,13 +265,56 @@ def test_batched_columns_read_back_exactly_across_batches(tmp_path):
     assert entity_rows(path, "plots/rotors/quad1") == 25
 
 
+def test_batch_decoding_gives_each_message_its_own_fields_for_the_whole_dialect():
+    """The writer decodes a batch's payloads together (messages.columns.wire_columns): the
+    values of every field equal the ones pymavlink decodes message by message, for every
+    message of the dialect, off the bus (frames, trailing zeros dropped, signed) or made in
+    this process (no frame); the raw AnyValues rows are those values as float64 / int64 /
+    str."""
+    import random
+
+    from ground.recorder import raw_columns
+    from messages.columns import wire_columns
+    from messages.signing import sign_frame
+    from tests.test_messages_codec import random_message, zero_message
+
+    rng = random.Random(5)
+    tx, rx = Codec(1, 25), Codec(1, 1)
+    for cls in mav.mavlink_map.values():
+        made = [random_message(cls, rng) for _ in range(4)] + [zero_message(cls)]
+        received = [
+            rx.decode(sign_frame(tx.encode(m), b"k" * 32, 1, 10**9 + i) if i % 2 else tx.encode(m))
+            for i, m in enumerate(made)
+        ]
+        for msgs in (received, made):
+            cols = wire_columns(msgs)
+            assert list(cols) == list(cls.fieldnames), cls.msgname
+            for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+                want = [getattr(m, name) for m in msgs]
+                got = cols[name].tolist()
+                if ftype == "char":
+                    want = [w.encode() if isinstance(w, str) else w for w in want]
+                    assert [g.split(b"\0", 1)[0] for g in got] == [
+                        w.split(b"\0", 1)[0] for w in want
+                    ], (cls.msgname, name)
+                elif ftype == "float":
+                    assert np.array_equal(np.float32(got), np.float32(want)), (cls.msgname, name)
+                else:
+                    assert got == want, (cls.msgname, name)
+        columns = raw_columns(cls.msgname, wire_columns(received))
+        assert len(columns) == len(cls.fieldnames)
+    state = wire_columns([_state_message(3)])
+    assert state["rotor_speed"].shape == (1, 8) and state["tick"].tolist() == [3]
+
+
 def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
-    """50,000 queued states, stop_drain_s 0.5: the writer stops draining at the deadline,
-    counts the rest as dropped (in = logged + dropped), and the file still verifies."""
+    """50,000 queued states (~0.5 s of writing on this machine), stop_drain_s 0.1: the writer
+    stops draining at the deadline, counts the rest as dropped (in = logged + dropped), and
+    the file still verifies."""
     from ground.recorder import Recorder, load_recorder_config
 
     cfg = make_config_dir(
-        tmp_path, **{"recorder.toml": [(r"^stop_drain_s = .*$", "stop_drain_s = 0.5")]}
+        tmp_path, **{"recorder.toml": [(r"^stop_drain_s = .*$", "stop_drain_s = 0.1")]}
     )
     bus = Bus(load_bus_config(cfg, node="recorder"), Codec(*keys.RECORDER))
     try:
