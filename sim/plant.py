@@ -203,7 +203,7 @@ class Plant:
         while taken < n and self.diverged is None and self._run(steps) is None:
             times[taken] = self._steps * self._h
             payload[taken] = x[L.POS[2] : L.POS[2] + 3]
-            quads[taken] = x[L.POS[0] : L.POS[0] + 6].reshape(2, 3)
+            quads[taken] = _quads(x, L.POS, 3)
             taken += 1
         return self.diverged, TruthSamples(times[:taken], payload[:taken], quads[:taken])
 
