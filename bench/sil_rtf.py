@@ -23,7 +23,10 @@ whole-process CPU per tick, all threads, idle-corrected as sim; medians over run
 figures cover the whole fly command's window (mission upload and the recorder's file opening
 included), divided by the flight's ticks.
 
-    python bench/sil_rtf.py [--runs 3] [--no-recorder]
+    python bench/sil_rtf.py [--runs 15] [--no-recorder]
+
+A flight lasts ~0.5 s of wall time and single runs spread widely on a 2-core VM (43-88x on an
+idle machine, docs/BENCHMARKS.md), so the median wants many runs: 15 by default (~3.5 min).
 """
 
 from __future__ import annotations
@@ -129,7 +132,12 @@ def process_cpu(summary: dict) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument(
+        "--runs",
+        type=int,
+        default=15,
+        help="fresh stacks, one flight each (default 15: single runs spread 43-88x here)",
+    )
     parser.add_argument("--no-recorder", action="store_true", help="sim and fc only")
     args = parser.parse_args()
     lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
