@@ -1,16 +1,17 @@
 """The stack's clock settings, shared by tandem-sim and tandem-fc (``config/timing.toml``).
 
 One control period drives everything: the controller ticks at 1 / ``control_period_s``
-and in lockstep the simulator integrates exactly one period per command.
+and in lockstep the simulator integrates exactly one period per command, paced at
+``speed_factor`` while a mission runs and at ``idle_speed_factor`` otherwise.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
-from common.config import load_file, param
+from common.config import ConfigError, load_file, param
 
 
 @dataclass(frozen=True)
@@ -24,12 +25,32 @@ class TimingConfig:
         "lockstep", doc="lockstep: the sim waits for each tick's command; realtime: wall clock"
     )
     speed_factor: float = param(
-        0.0, ge=0, doc="lockstep pacing: 0 = as fast as possible, k = k x wall clock"
+        0.0, ge=0, doc="lockstep pace of a mission: 0 = as fast as possible, k = k x wall clock"
+    )
+    idle_speed_factor: float = param(
+        1.0, ge=0, doc="lockstep pace while no mission runs (1 = wall clock, 0 = flat out)"
     )
 
     @property
     def control_period_us(self) -> int:
         return round(self.control_period_s * 1e6)
+
+    def lockstep_state_gap_s(self) -> float:
+        """The longest wall time between two lockstep states of a healthy simulator, s: one
+        control period at the slower of the two paces (a pace of k holds each state for
+        ``control_period_s / k``), never less than one period (flat out: the period)."""
+        paces = [k for k in (self.speed_factor, self.idle_speed_factor) if 0 < k < 1]
+        return self.control_period_s / min(paces, default=1.0)
+
+    def overridden(self, mode: str | None = None, speed: float | None = None) -> TimingConfig:
+        """These settings with a node's ``--mode`` / ``--speed`` arguments applied (None:
+        as in the file); ConfigError for a negative speed."""
+        timing = self if mode is None else replace(self, mode=mode)
+        if speed is None:
+            return timing
+        if not speed >= 0:
+            raise ConfigError(f"--speed: must be >= 0, got {speed}")
+        return replace(timing, speed_factor=speed)
 
 
 def load_timing(config_dir: str | Path | None = None) -> TimingConfig:

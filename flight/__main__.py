@@ -49,7 +49,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", help="controller.toml preset, e.g. paper")
     p.add_argument("--controller", choices=sorted(CONTROLLER_IDS), help="override controller.toml")
     p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
-    p.add_argument("--speed", type=float, help="accepted for symmetry with tandem-sim; unused")
+    p.add_argument(
+        "--speed",
+        type=float,
+        help="lockstep mission pace, as tandem-sim's (the state timeout allows for it)",
+    )
     p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
     p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
     p.add_argument("--log-level", default="INFO")

@@ -123,6 +123,11 @@ class FlightNode:
         self.controller = controller
         self.vehicle = vehicle
         self.timing = timing
+        # no state for state_timeout_ticks of these is STATE_LOST: a period in real time, the
+        # slower pace's period in lockstep (a paced simulator holds each state that long)
+        self._state_gap_s = (
+            timing.lockstep_state_gap_s() if timing.mode == "lockstep" else timing.control_period_s
+        )
         self.cfg = node_cfg
         self.bus = bus
         self.schedule = CommandSchedule(
@@ -263,7 +268,7 @@ class FlightNode:
             self.commander.armed,
             None if self.last_state is None else self.last_state[2],
             self.last_gcs_heartbeat,
-            self.cfg.state_timeout_ticks * self.timing.control_period_s,
+            self.cfg.state_timeout_ticks * self._state_gap_s,
             self.cfg.gcs_heartbeat_timeout_s,
         )
         if STATE_LOST in raised:

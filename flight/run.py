@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import math
 import signal
-from dataclasses import replace
 
 from common.config import ConfigError
 from common.reach import load_reach
@@ -42,9 +41,7 @@ def run(args) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     vehicle = load_vehicle(args.config)
     cfg = load_controller_config(args.config, preset=args.preset)
-    timing = load_timing(args.config)
-    if args.mode:
-        timing = replace(timing, mode=args.mode)
+    timing = load_timing(args.config).overridden(args.mode, args.speed)
     node_cfg = load_node_config(args.config)
     reach = load_reach(args.config)  # geofence and reach: a bad file fails here, at start
     bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(

@@ -6,7 +6,6 @@ import argparse
 import logging
 import signal
 import sys
-from dataclasses import replace
 
 from common.config import ConfigError
 from common.timing import load_timing
@@ -42,13 +41,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     try:
         vehicle = load_vehicle(args.config)
-        timing = load_timing(args.config)
-        if args.mode:
-            timing = replace(timing, mode=args.mode)
-        if args.speed is not None:
-            if args.speed < 0:
-                raise ConfigError("--speed: must be >= 0")
-            timing = replace(timing, speed_factor=args.speed)
+        timing = load_timing(args.config).overridden(args.mode, args.speed)
         sim_cfg = load_sim_config(args.config)
         bus_cfg = load_bus_config(args.config, node="simulator")
         bus_cfg = bus_cfg.with_endpoints(

@@ -175,7 +175,7 @@ class DisturbanceConfig:
 class NodeConfig:
     """The process shell's command timeout and publication rates (sim/node.py).
 
-    The clock mode and lockstep speed factor are shared with tandem-fc and live in
+    The clock mode and the lockstep paces are shared with tandem-fc and live in
     ``config/timing.toml`` (common.timing), not here.
     """
 
@@ -189,9 +189,6 @@ class NodeConfig:
     heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="HEARTBEAT rate")
     esc_timeout_s: float = param(
         units="s", gt=0, doc="real time: no rotor command this long stops the rotors (ESCs)"
-    )
-    idle_speed_factor: float = param(
-        ge=0, doc="lockstep pace while no mission runs (1 = wall clock, 0 = as fast as possible)"
     )
 
 

@@ -307,9 +307,9 @@ class SimNode:
     def _run_lockstep(self) -> None:
         period = self.timing.control_period_s
         timeout = self.node_cfg.command_timeout_s
-        pacers = {  # mission pace (timing.toml) / idle pace when no mission runs (sim.toml)
+        pacers = {  # mission pace / idle pace when no mission runs (both timing.toml)
             True: LockstepPacer(self.timing.speed_factor),
-            False: LockstepPacer(self.node_cfg.idle_speed_factor),
+            False: LockstepPacer(self.timing.idle_speed_factor),
         }
         self.publish_state()
         waited_since = time.monotonic()

@@ -100,7 +100,9 @@ class Node:
         return self.proc.poll() is None
 
     def log(self) -> str:
-        self._log.flush()
+        """Everything the node wrote, also after :meth:`stop`."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:

@@ -348,6 +348,26 @@ def test_lockstep_pacing_follows_the_speed_factor_and_reanchors_after_a_pause():
     assert LockstepPacer(0.0).delay_s(0.0, 10.0) == 0.0
 
 
+def test_the_lockstep_state_gap_allows_for_the_slower_pace():
+    """The fc's STATE_LOST timeout counts ticks of this gap: a slow-motion or slowly idling
+    lockstep stack holds each state for control_period_s / pace, and that is not a lost sim."""
+    timing = load_timing()  # 0.2 s period, missions flat out, idle at real time
+    assert timing.lockstep_state_gap_s() == pytest.approx(0.2)
+    slow = dataclasses.replace(timing, speed_factor=0.25)
+    assert slow.lockstep_state_gap_s() == pytest.approx(0.8)
+    assert dataclasses.replace(slow, idle_speed_factor=0.05).lockstep_state_gap_s() == (
+        pytest.approx(4.0)
+    )
+    fast = dataclasses.replace(timing, speed_factor=4.0, idle_speed_factor=0.0)
+    assert fast.lockstep_state_gap_s() == pytest.approx(0.2)  # never under one period
+    assert timing.overridden("realtime", 0.5).mode == "realtime"
+    assert timing.overridden(None, 0.5).speed_factor == 0.5
+    assert timing.overridden() == timing
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="--speed"):
+            timing.overridden(None, bad)
+
+
 def test_real_time_commands_wait_for_their_time_and_late_ones_are_counted():
     q = PendingCommands()
     q.add(400, np.full(8, 2.0), now_us=0, first=True)  # the first starts the physics now

@@ -81,10 +81,7 @@ def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
     >= 2.5 s between the start command and the first MISSION tick."""
     cfg = make_config_dir(
         tmp_path,
-        **{
-            "sim.toml": [(r"(?m)^idle_speed_factor = [0-9.]+", "idle_speed_factor = 0.05")],
-            "fc.toml": [(r"(?m)^state_timeout_ticks = \d+", "state_timeout_ticks = 100")],
-        },
+        **{"timing.toml": [(r"(?m)^idle_speed_factor = [0-9.]+", "idle_speed_factor = 0.05")]},
     )
     sim, fc = start_nodes(cfg, tmp_path)
     try:
@@ -97,6 +94,26 @@ def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
     finally:
         sim.stop()
         fc.stop()
+    # a 4 s idle tick is the pace, not a lost simulator (the fc's timeout allows for it)
+    assert "no state for" not in fc.log(), fc.log()
+
+
+def test_a_slow_motion_lockstep_flight_is_paced_and_raises_no_failsafe(tmp_path):
+    """--speed 0.25 on both nodes: each 0.2 s tick takes 0.8 s of wall, the flight completes,
+    and the fc does not take the pace for a lost state stream (no STATE_LOST, whose text
+    once came every tick: its timeout was 2 ticks of 0.2 s of wall whatever the pace)."""
+    cfg = make_config_dir(tmp_path)
+    sim, fc = start_nodes(cfg, tmp_path, ["--speed", "0.25"], ["--speed", "0.25"])
+    try:
+        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "1.6", "--json")
+        assert fly.returncode == 0, fly.stderr
+        s = summary_of(fly)
+        assert s["result"] == "completed", s
+        assert s["wall_s"] >= 0.8 * s["sim_s"] / 0.25, s  # paced at a quarter of real time
+    finally:
+        sim.stop()
+        fc.stop()
+    assert "no state for" not in fc.log(), fc.log()
 
 
 MISSION_END_US = 6_000_000  # the traced flights are 6 s missions started at sim time 0
