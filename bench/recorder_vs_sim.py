@@ -1,7 +1,8 @@
 """The recorder's CPU against the simulator's at three lockstep speeds (issue 13, point 1).
 
 Each case starts a fresh sim, fc and recorder on private ports and reads every node's
-process CPU (all threads, /proc) over a window inside the case:
+process CPU (all threads, /proc; not the recorder's ``rerun rrd optimize`` children, every
+30 segments, which a window over ~25 s would meet) over a window inside the case:
 
 - ``hold``: armed, no mission, the default idle pace (real time, 5 ticks per second);
 - ``1x``: a spiral paced at wall-clock speed (timing.toml ``speed_factor = 1``);
@@ -34,7 +35,8 @@ from tests.sil import BIN, Node, gcs, make_config_dir  # noqa: E402
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 SETTLE_S = 2.0  # s of wall after the case (hold, or the mission) starts before the window opens
 MISSION_START_TIMEOUT_S = 120.0  # s of wall for the upload and start of a flight
-FULL_SPEED_DURATION_S = 1200.0  # the flat-out spiral: ~16 s of wall at ~75x, longer than the window
+FULL_SPEED_DURATION_S = 2400.0  # the flat-out spiral: ~24 s of wall at 100x, longer than the window
+PROGRESS_WAIT_S = 10.0  # s of wall for fly's next progress line after the window (1x: 5 s apart)
 
 
 def process_cpu_s(pid: int) -> float:
@@ -57,31 +59,32 @@ def run_case(case: str, window_s: float, tmp: Path) -> dict:
     cfg = make_config_dir(
         tmp, **{"timing.toml": [(r"(?m)^speed_factor = [0-9.]+", f"speed_factor = {speed}")]}
     )
-    nodes = {
-        "sim": Node("sim", ["tandem-sim", "--config", str(cfg)], tmp),
-        "fc": Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp),
-        "recorder": Node(
-            "recorder", ["tandem-gcs", "record", "--config", str(cfg), "--out", str(tmp)], tmp
-        ),
+    commands = {
+        "sim": ["tandem-sim", "--config", str(cfg)],
+        "fc": ["tandem-fc", "run", "--config", str(cfg)],
+        "recorder": ["tandem-gcs", "record", "--config", str(cfg), "--out", str(tmp)],
     }
+    nodes: dict[str, Node] = {}
     fly = None
     try:
+        for name, argv in commands.items():
+            nodes[name] = Node(name, argv, tmp)
         for name in nodes:
             if gcs(cfg, "ping", "--node", name, "--timeout", "60").returncode != 0:
                 raise RuntimeError(f"{name} not heard:\n{nodes[name].log()}")
         if gcs(cfg, "arm").returncode != 0:
             raise RuntimeError("arm refused")
+        lines: list[str] = []
         if case != "hold":
-            duration = window_s + 2 * SETTLE_S + 5 if case == "1x" else FULL_SPEED_DURATION_S
+            duration = window_s + 2 * SETTLE_S + 15 if case == "1x" else FULL_SPEED_DURATION_S
             fly = subprocess.Popen(
                 [str(BIN / "tandem-gcs"), "fly", "spiral", "--no-blend", "--json"]
-                + ["--duration", str(duration), "--climb", "0.01", "--config", str(cfg)],
+                + ["--duration", str(duration), "--climb", "0.005", "--config", str(cfg)],
                 cwd=tmp,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            lines: list[str] = []
             flying = threading.Event()  # fly's first progress line: the mission runs
             threading.Thread(target=_follow, args=(fly, lines, flying), daemon=True).start()
             if not flying.wait(MISSION_START_TIMEOUT_S):
@@ -92,11 +95,19 @@ def run_case(case: str, window_s: float, tmp: Path) -> dict:
         time.sleep(window_s)
         after = {n: process_cpu_s(node.proc.pid) for n, node in nodes.items()}
         wall = time.monotonic() - t0
-        if fly is not None and fly.poll() is not None:
-            raise RuntimeError(f"{case}: the flight ended inside the window: {lines[-1:]}")
+        dead = [n for n, node in nodes.items() if not node.alive()]
+        if dead:
+            raise RuntimeError(f"{case}: {dead} exited inside the window")
+        if fly is not None:  # still flying after the window: a progress line comes after it
+            seen = len(lines)
+            deadline = time.monotonic() + PROGRESS_WAIT_S
+            while len(lines) == seen and fly.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            if len(lines) == seen or not lines[-1].lstrip().startswith("t = "):
+                raise RuntimeError(f"{case}: the flight ended inside the window: {lines[-1:]}")
     finally:
         if fly is not None:
-            fly.terminate()
+            fly.kill()
             fly.wait(timeout=30)
         for node in nodes.values():
             node.stop(timeout=30)

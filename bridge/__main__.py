@@ -32,6 +32,8 @@ def _serve(args) -> int:
             gcs_remote=args.gcs_remote,
             api_port=args.api_port,
             api_remote=args.api_remote,
+            mode=args.mode,
+            speed=args.speed,
         )
         bus_cfg = load_bus_config(args.config, node=None)
     except (ConfigError, ValueError) as exc:
@@ -100,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gcs-remote", help="HOST:PORT the GCS link sends to ('' = none)")
     parser.add_argument("--api-port", type=int, help="API link UDP port (PX4 SITL: 14580)")
     parser.add_argument("--api-remote", help="HOST:PORT the API link sends to ('' = none)")
+    parser.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
+    parser.add_argument("--speed", type=float, help="lockstep mission pace, as tandem-sim's")
     parser.add_argument("--log-level", default="INFO")
     sub = parser.add_subparsers(dest="command")
     probe = sub.add_parser("probe", help="exit 0 if the vehicle answers over UDP")

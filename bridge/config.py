@@ -12,6 +12,7 @@ from pathlib import Path
 
 from common.bounds import StateBounds, load_bounds
 from common.config import ConfigError, build, default_config_dir, load_config, param
+from common.timing import load_timing
 from common.vehicle import VehicleParams, load_vehicle
 
 Vec3 = tuple[float, float, float]
@@ -126,6 +127,7 @@ class BridgeSettings:
     mavlink: MavlinkConfig
     geofence: Geofence
     control_period_s: float
+    state_stale_s: float  # no state this long: telemetry stale (mavlink.toml's, plus a paced gap)
     vehicle: VehicleParams
     bounds: StateBounds
     config_dir: Path
@@ -148,25 +150,13 @@ def load_geofence(path: Path) -> Geofence:
     return fence
 
 
-def load_control_period(path: Path) -> float:
-    """``control_period_s`` of ``timing.toml``."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    value = raw.get("control_period_s")
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
-        raise ConfigError(f"{path}: control_period_s: expected a positive number, got {value!r}")
-    return float(value)
-
-
 def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSettings:
     """Load ``mavlink.toml`` (+ geofence, control period, vehicle, bounds) from ``config_dir``.
 
-    ``overrides``: ``bind_host``, ``gcs_port``, ``gcs_remote``, ``api_port``, ``api_remote``
-    (None = keep the file's value), e.g. from the command line.
+    ``overrides``: ``bind_host``, ``gcs_port``, ``gcs_remote``, ``api_port``, ``api_remote``,
+    and timing.toml's ``mode`` / ``speed`` (None = keep the file's value), e.g. from the
+    command line. A lockstep simulator paced slower than real time holds each state longer than
+    a period: the staleness timeout grows by that much.
     """
     directory = Path(config_dir) if config_dir is not None else default_config_dir()
     cfg = load_config(directory / "mavlink.toml", MavlinkConfig)
@@ -185,10 +175,15 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
     cfg = dataclasses.replace(
         cfg, gcs_link=gcs, api_link=api, bind_host=cfg.bind_host if host is None else host
     )
+    timing = load_timing(directory).overridden(overrides.get("mode"), overrides.get("speed"))
+    paced_s = 0.0
+    if timing.mode == "lockstep":
+        paced_s = timing.lockstep_state_gap_s() - timing.control_period_s
     return BridgeSettings(
         mavlink=cfg,
         geofence=load_geofence(directory / "sim.toml"),
-        control_period_s=load_control_period(directory / "timing.toml"),
+        control_period_s=timing.control_period_s,
+        state_stale_s=cfg.timeouts.state_stale_s + paced_s,
         vehicle=load_vehicle(directory),
         bounds=load_bounds(directory),
         config_dir=directory,

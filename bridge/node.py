@@ -733,7 +733,7 @@ class MavlinkBridge:
 
     # ------------------------------------------------------------------ streams
     def _state_fresh(self) -> bool:
-        return time.monotonic() - self.state_rx_s <= self.cfg.timeouts.state_stale_s
+        return time.monotonic() - self.state_rx_s <= self.settings.state_stale_s
 
     def _live(self) -> bool:
         return (

@@ -35,12 +35,15 @@ class TimingConfig:
     def control_period_us(self) -> int:
         return round(self.control_period_s * 1e6)
 
-    def lockstep_state_gap_s(self) -> float:
+    def lockstep_state_gap_s(self, mission: bool | None = None) -> float:
         """The longest wall time between two lockstep states of a healthy simulator, s: one
-        control period at the slower of the two paces (a pace of k holds each state for
-        ``control_period_s / k``), never less than one period (flat out: the period)."""
-        paces = [k for k in (self.speed_factor, self.idle_speed_factor) if 0 < k < 1]
-        return self.control_period_s / min(paces, default=1.0)
+        control period at the pace (a pace of k holds each state for ``control_period_s /
+        k``), never less than one period (flat out: the period). ``mission``: at the
+        mission's pace (True) or the idle pace (False); None: at the slower of the two."""
+        paces = {True: [self.speed_factor], False: [self.idle_speed_factor]}.get(
+            mission, [self.speed_factor, self.idle_speed_factor]
+        )
+        return self.control_period_s / min([k for k in paces if 0 < k < 1], default=1.0)
 
     def overridden(self, mode: str | None = None, speed: float | None = None) -> TimingConfig:
         """These settings with a node's ``--mode`` / ``--speed`` arguments applied (None:

@@ -123,11 +123,8 @@ class FlightNode:
         self.controller = controller
         self.vehicle = vehicle
         self.timing = timing
-        # no state for state_timeout_ticks of these is STATE_LOST: a period in real time, the
-        # slower pace's period in lockstep (a paced simulator holds each state that long)
-        self._state_gap_s = (
-            timing.lockstep_state_gap_s() if timing.mode == "lockstep" else timing.control_period_s
-        )
+        self._paced_as_mission = False  # lockstep: the pace the last STATE_LOST check assumed
+        self._pace_changed_s = float("-inf")  # when that pace last changed, monotonic s
         self.cfg = node_cfg
         self.bus = bus
         self.schedule = CommandSchedule(
@@ -262,13 +259,14 @@ class FlightNode:
             self._last_heartbeat = now
             self._announced = announced
             self._publish_heartbeat()
+        state_since_s, state_gap_s = self._state_clock(now)
         self.failsafes, raised = link_checks(
             self.failsafes,
             now,
             self.commander.armed,
-            None if self.last_state is None else self.last_state[2],
+            state_since_s,
             self.last_gcs_heartbeat,
-            self.cfg.state_timeout_ticks * self._state_gap_s,
+            self.cfg.state_timeout_ticks * state_gap_s,
             self.cfg.gcs_heartbeat_timeout_s,
         )
         if STATE_LOST in raised:
@@ -466,6 +464,23 @@ class FlightNode:
                 pred_z=pred[2].tolist(),
             )
         )
+
+    def _state_clock(self, now: float) -> tuple[float | None, float]:
+        """(since when a state is awaited, wall s or None before the first; the longest gap
+        between two states of a healthy simulator, s): STATE_LOST after state_timeout_ticks
+        gaps. Real time: a period. Lockstep: a period at the pace the simulator keeps for
+        this fc's mode (MISSION or not, as the fc's HEARTBEAT tells it), and a change of
+        that pace starts the wait anew (the state of a 4 s idle tick is not late because a
+        mission started 1 s into it: the simulator answers the change at once)."""
+        if self.last_state is None:
+            return None, self.timing.control_period_s
+        if self.timing.mode != "lockstep":
+            return self.last_state[2], self.timing.control_period_s
+        mission = int(self.commander.mode) == mav.TANDEM_MODE_MISSION
+        if mission != self._paced_as_mission:
+            self._paced_as_mission, self._pace_changed_s = mission, now
+        since = max(self.last_state[2], self._pace_changed_s)
+        return since, self.timing.lockstep_state_gap_s(mission)
 
     def _publish_heartbeat(self) -> None:
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

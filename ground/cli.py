@@ -364,7 +364,7 @@ def start_stack(args, stack: launcher.Stack) -> None:
         eprint(f"viewer: http://127.0.0.1:{args.viewer_port} (Rerun's web viewer, live)")
     stack.start("recorder", "tandem-gcs", record, policy=launcher.RESTART)
     if not getattr(args, "no_mavlink", False):
-        stack.start("mavlink", "tandem-mavlink", config, policy=launcher.OPTIONAL)
+        stack.start("mavlink", "tandem-mavlink", common, policy=launcher.OPTIONAL)
 
 
 def wait_stack(ground: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:

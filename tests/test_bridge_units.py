@@ -470,6 +470,14 @@ def test_settings_load_and_bad_values_name_the_field(tmp_path):
     assert (s.mavlink.gcs_link.port, s.mavlink.api_link.port) == (18570, 14580)
     assert s.mavlink.gcs_link.remote_address == ("127.0.0.1", 14550)
     assert s.geofence.geofence_min_m == (-10.0, -10.0, -5.0)
+    assert s.state_stale_s == pytest.approx(s.mavlink.timeouts.state_stale_s)  # 1x idle pace
+    paced = load_settings(ROOT / "config", speed=0.25)  # lockstep: a state every 0.8 s
+    assert paced.state_stale_s == pytest.approx(s.state_stale_s + 0.6)
+    assert load_settings(ROOT / "config", mode="realtime", speed=0.25).state_stale_s == (
+        pytest.approx(s.state_stale_s)
+    )
+    with pytest.raises(ConfigError, match="--speed"):
+        load_settings(ROOT / "config", speed=-1.0)
     o = load_settings(ROOT / "config", gcs_port=0, api_remote="", bind_host="0.0.0.0")
     assert o.mavlink.gcs_link.port == 0 and o.mavlink.api_link.remote_address is None
     with pytest.raises(ConfigError, match="command line"):

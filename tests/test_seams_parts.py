@@ -355,9 +355,11 @@ def test_the_lockstep_state_gap_allows_for_the_slower_pace():
     assert timing.lockstep_state_gap_s() == pytest.approx(0.2)
     slow = dataclasses.replace(timing, speed_factor=0.25)
     assert slow.lockstep_state_gap_s() == pytest.approx(0.8)
-    assert dataclasses.replace(slow, idle_speed_factor=0.05).lockstep_state_gap_s() == (
-        pytest.approx(4.0)
-    )
+    assert slow.lockstep_state_gap_s(mission=True) == pytest.approx(0.8)
+    assert slow.lockstep_state_gap_s(mission=False) == pytest.approx(0.2)
+    idling = dataclasses.replace(timing, idle_speed_factor=0.05)
+    assert idling.lockstep_state_gap_s() == pytest.approx(4.0)
+    assert idling.lockstep_state_gap_s(mission=True) == pytest.approx(0.2)  # flies flat out
     fast = dataclasses.replace(timing, speed_factor=4.0, idle_speed_factor=0.0)
     assert fast.lockstep_state_gap_s() == pytest.approx(0.2)  # never under one period
     assert timing.overridden("realtime", 0.5).mode == "realtime"

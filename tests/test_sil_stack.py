@@ -3,6 +3,7 @@ on loopback (private ports per test), real MAVLink frames (issue 5 acceptance)."
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -92,16 +93,18 @@ def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
         assert s["result"] == "completed"
         assert s["wall_s"] < 1.5, f"the mission waited for the idle pace: {s['wall_s']:.2f} s"
     finally:
+        fc.stop()  # first: an fc left armed beside a stopped sim would rightly lose its state
         sim.stop()
-        fc.stop()
     # a 4 s idle tick is the pace, not a lost simulator (the fc's timeout allows for it)
     assert "no state for" not in fc.log(), fc.log()
 
 
-def test_a_slow_motion_lockstep_flight_is_paced_and_raises_no_failsafe(tmp_path):
+def test_a_slow_motion_lockstep_flight_is_paced_and_a_lost_sim_is_still_noticed(tmp_path):
     """--speed 0.25 on both nodes: each 0.2 s tick takes 0.8 s of wall, the flight completes,
     and the fc does not take the pace for a lost state stream (no STATE_LOST, whose text
-    once came every tick: its timeout was 2 ticks of 0.2 s of wall whatever the pace)."""
+    once came every tick: its timeout was 2 ticks of 0.2 s of wall whatever the pace). In
+    the armed hold after it (the idle pace, real time) a frozen simulator is STATE_LOST
+    after 2 ticks of 0.2 s, not of the mission's 0.8 s."""
     cfg = make_config_dir(tmp_path)
     sim, fc = start_nodes(cfg, tmp_path, ["--speed", "0.25"], ["--speed", "0.25"])
     try:
@@ -110,10 +113,20 @@ def test_a_slow_motion_lockstep_flight_is_paced_and_raises_no_failsafe(tmp_path)
         s = summary_of(fly)
         assert s["result"] == "completed", s
         assert s["wall_s"] >= 0.8 * s["sim_s"] / 0.25, s  # paced at a quarter of real time
+        assert "no state for" not in fc.log(), fc.log()
+        sim.proc.send_signal(signal.SIGSTOP)
+        try:
+            deadline = time.monotonic() + 5.0
+            while "no state for" not in fc.log() and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            sim.proc.send_signal(signal.SIGCONT)
+        lost = re.search(r"no state for ([0-9.]+)s", fc.log())
+        assert lost is not None, fc.log()
+        assert float(lost.group(1)) < 0.8, lost.group(0)  # the idle pace's timeout, 0.4 s
     finally:
+        fc.stop()  # first, as above
         sim.stop()
-        fc.stop()
-    assert "no state for" not in fc.log(), fc.log()
 
 
 MISSION_END_US = 6_000_000  # the traced flights are 6 s missions started at sim time 0
