@@ -113,6 +113,9 @@ def build(schema: type[T], raw: dict, where: str, prefix: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(schema)}
     unknown = sorted(set(raw) - set(fields))
     if unknown:
+        moved = getattr(schema, "MOVED_KEYS", {}).get(unknown[0])
+        if moved is not None:
+            raise ConfigError(f"{where}: {prefix}{unknown[0]}: this setting moved to {moved}")
         raise ConfigError(
             f"{where}: {prefix}{unknown[0]}: unknown key (allowed: {', '.join(sorted(fields))})"
         )

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -178,6 +179,8 @@ class NodeConfig:
     The clock mode and the lockstep paces are shared with tandem-fc and live in
     ``config/timing.toml`` (common.timing), not here.
     """
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = {"idle_speed_factor": "timing.toml (idle_speed_factor)"}
 
     command_timeout_s: float = param(
         units="s", gt=0, doc="lockstep: wall time to wait for a command before the failsafe"

@@ -75,6 +75,11 @@ def test_defaults():
             r"node\.heartbeat: unknown key",
         ),
         ("[node]", "[nodes]", r"nodes: unknown key"),
+        (  # a sim.toml from before the idle pace moved: says where it went
+            "heartbeat_rate_hz = 1.0",
+            "heartbeat_rate_hz = 1.0\nidle_speed_factor = 1.0",
+            r"node\.idle_speed_factor: this setting moved to timing\.toml \(idle_speed_factor\)",
+        ),
     ],
 )
 def test_errors_name_file_and_field(tmp_path, old, new, pattern):
