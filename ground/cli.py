@@ -21,6 +21,7 @@ import numpy as np
 from common.config import ConfigError
 from common.reach import load_reach
 from ground import campaign_cli, launcher
+from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
@@ -84,9 +85,18 @@ def session(
     )
 
 
+NODE_NAMES = {  # compid -> the name a STATUSTEXT is shown under
+    keys.FLIGHT_CONTROLLER.compid: "fc",
+    keys.SIMULATOR.compid: "sim",
+    keys.RECORDER.compid: "recorder",
+}
+
+
 def _print_text(compid, severity, text) -> None:
-    who = {keys.FLIGHT_CONTROLLER.compid: "fc", keys.SIMULATOR.compid: "sim"}.get(compid, compid)
-    eprint(f"[{who}] {text}")
+    """A node's STATUSTEXT on stderr as ``[node] text``. Flight announcements (the ground's
+    protocol text to the recorder, this command's own heard back among them) are not shown."""
+    if parse_announcement(text) is None:
+        eprint(f"[{NODE_NAMES.get(compid, compid)}] {text}")
 
 
 def _command(link: GroundLink, command_id: int, *params) -> int:

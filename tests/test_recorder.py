@@ -120,6 +120,18 @@ def test_announcement_round_trip():
     assert recording_path_from_text(keys.RECORDER.compid, "RECORDING ") is None  # --no-file
 
 
+def test_the_cli_shows_node_texts_by_name_and_not_the_announcements(capsys):
+    from ground.cli import _print_text
+
+    _print_text(keys.RECORDER.compid, 6, "RECORDING /a.rrd")
+    _print_text(keys.GROUND_STATION.compid, 6, announcement_text("spiral", "?", 3.0, 5.0))
+    _print_text(keys.FLIGHT_CONTROLLER.compid, 6, "fc: MISSION (armed)")
+    assert capsys.readouterr().err.splitlines() == [
+        "[recorder] RECORDING /a.rrd",
+        "[fc] fc: MISSION (armed)",
+    ]
+
+
 def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
     cfg = make_config_dir(tmp_path)
     up = start(cfg, tmp_path, "tandem-gcs", "up", "--start-timeout", "60", log="up")
