@@ -26,6 +26,7 @@ from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
     CONNECT_TIMEOUT_S,
+    DEFAULT_BLEND_S,
     EXIT_NO_LINK,
     EXIT_OK,
     EXIT_REFUSED,
@@ -85,18 +86,11 @@ def session(
     )
 
 
-NODE_NAMES = {  # compid -> the name a STATUSTEXT is shown under
-    keys.FLIGHT_CONTROLLER.compid: "fc",
-    keys.SIMULATOR.compid: "sim",
-    keys.RECORDER.compid: "recorder",
-}
-
-
 def _print_text(compid, severity, text) -> None:
     """A node's STATUSTEXT on stderr as ``[node] text``. Flight announcements (the ground's
     protocol text to the recorder, this command's own heard back among them) are not shown."""
     if parse_announcement(text) is None:
-        eprint(f"[{NODE_NAMES.get(compid, compid)}] {text}")
+        eprint(f"[{NODE_BY_COMPID.get(compid, compid)}] {text}")
 
 
 def _command(link: GroundLink, command_id: int, *params) -> int:
@@ -293,7 +287,7 @@ def cmd_goto(args) -> int:
 def build_trajectory(args):
     """The trajectory named by ``fly``'s subcommand, before blending."""
     kind = args.trajectory
-    if not args.no_blend and kind != "line":
+    if not args.no_blend and kind != "line" and args.blend is not None:
         _positive(args, "blend")
     try:
         if kind == "spiral":
@@ -326,7 +320,8 @@ def flight_options(args) -> FlightOptions:
     line = args.trajectory == "line"
     return FlightOptions(
         trajectory=args.trajectory,
-        blend_s=None if args.no_blend else args.blend,
+        blend_s=None if args.no_blend else DEFAULT_BLEND_S if args.blend is None else args.blend,
+        blend_fits=args.blend is None,
         controller=args.controller,
         line_to=(args.x, args.y, args.z) if line else None,
         line_speed_m_s=args.speed if line else 0.2,
@@ -560,7 +555,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="start the reference where it starts (the paper's step start)",
     )
-    fly_common.add_argument("--blend", type=float, default=5.0, help="blend-in time, s (default 5)")
+    fly_common.add_argument(
+        "--blend",
+        type=float,
+        default=None,
+        help=f"blend-in time, s (default {DEFAULT_BLEND_S:g}, lengthened up to 4x when the "
+        "vehicle could not fly it from where the payload is)",
+    )
     fly_common.add_argument("--controller", choices=CONTROLLERS, help="switch control law first")
     fly_common.add_argument(
         "--json", action="store_true", help="print the summary as one JSON line on stdout"
@@ -668,7 +669,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dm.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
     dm.add_argument("--wall-timeout", type=float, default=None, help=argparse.SUPPRESS)
-    dm.set_defaults(func=cmd_demo, realtime=False, blend=5.0, drop=0.0, drop_seed=0)
+    dm.set_defaults(func=cmd_demo, realtime=False, blend=None, drop=0.0, drop_seed=0)
     add_telemetry_commands(sub)
     return p
 

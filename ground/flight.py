@@ -19,7 +19,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -158,25 +158,53 @@ def controller_name(link: GroundLink) -> str:
     return CONTROLLER_NAMES.get(status.controller, "?") if status is not None else "?"
 
 
+DEFAULT_BLEND_S = 5.0  # s, fly's blend-in from where the payload is
+
+
 @dataclass(frozen=True)
 class FlightOptions:
     """How to fly a trajectory.
 
     ``trajectory``: its name for the summary and the recorder (spiral, figure8, line, csv...);
     ``blend_s``: quintic blend-in from the payload's position, s (None: start where the
-    trajectory starts, the paper's step start); ``line_to``: fly a straight line from the
+    trajectory starts, the paper's step start); ``blend_fits``: a blend the vehicle cannot
+    fly (a far start: e.g. the end of the last spiral, 3 m up) is lengthened in steps
+    (:data:`BLEND_STRETCH`) until it can, rather than refused (``fly`` without ``--blend``);
+    ``line_to``: fly a straight line from the
     payload to this point (m, z up) at ``line_speed_m_s`` instead of ``trajectory``;
     ``controller``: switch to this law first (None: keep the vehicle's); ``timeout_s``: wait
     for the vehicle; ``wall_timeout_s``: give up after this (None: max(60 s, 10 x duration)).
     """
 
     trajectory: str
-    blend_s: float | None = 5.0
+    blend_s: float | None = DEFAULT_BLEND_S
+    blend_fits: bool = False
     controller: str | None = None
     line_to: tuple[float, float, float] | None = None
     line_speed_m_s: float = 0.2
     timeout_s: float = CONNECT_TIMEOUT_S
     wall_timeout_s: float | None = None
+
+
+PROGRESS_QUIET_END_S = 1.0  # no progress line this close to the mission's end, s
+BLEND_STRETCH = (1.0, 1.5, 2.0, 3.0, 4.0)  # blend lengths tried, x the asked one (blend_fits)
+
+
+def _checked_mission(traj, start, blend_s, stretch, limits, fence):
+    """(the trajectory flown, its blend s or None, its checked waypoints (times, positions,
+    velocities)): ``traj`` blended in from ``start`` over ``blend_s`` (None: as it is) times
+    the first factor of ``stretch`` (within the trajectory's duration) whose mission passes
+    the wire and reach checks; UsageError with the first try's reason when none does."""
+    tries = [blend_s] if blend_s is None else [blend_s * k for k in stretch]
+    tries = [b for b in tries if b is None or b <= traj.duration_s] or tries[:1]
+    first_error = None
+    for b in tries:
+        flown = traj if b is None else Blended(traj, tuple(start), blend_s=b)
+        try:
+            return flown, b, mission_waypoints(flown, WAYPOINT_SPACING_S, limits, fence, start)
+        except CheckError as exc:
+            first_error = first_error or exc
+    raise UsageError(str(first_error)) from None
 
 
 def fly(
@@ -204,8 +232,6 @@ def fly(
     start = np.asarray(first.payload_pos, dtype=float)
     if options.line_to is not None:
         traj = Line(tuple(start), tuple(options.line_to), options.line_speed_m_s)
-    elif options.blend_s is not None:
-        traj = Blended(traj, tuple(start), blend_s=options.blend_s)
     min_mission_s = 2 * load_timing(session.config_dir).control_period_s  # else no tick
     if traj.duration_s < min_mission_s:
         raise UsageError(
@@ -213,10 +239,18 @@ def fly(
             "(two control periods)"
         )
     limits, fence = load_reach(session.config_dir)
-    try:  # the wire's limits and the vehicle's reach, before anything is sent
-        times, pos, vel = mission_waypoints(traj, WAYPOINT_SPACING_S, limits, fence, start)
-    except CheckError as exc:
-        raise UsageError(str(exc)) from None
+    # the wire's limits and the vehicle's reach, before anything is sent
+    blend_s = None if options.line_to is not None else options.blend_s
+    stretch = BLEND_STRETCH if options.blend_fits and blend_s is not None else (1.0,)
+    traj, blend_s, (times, pos, vel) = _checked_mission(
+        traj, start, blend_s, stretch, limits, fence
+    )
+    if options.line_to is None and blend_s != options.blend_s:
+        progress(
+            f"blend-in lengthened to {blend_s:g} s: {options.blend_s:g} s from here needs more "
+            "than the vehicle's reach (reach.toml)"
+        )
+        options = replace(options, blend_s=blend_s)
     _upload(link, times, pos, vel, traj.duration_s, progress)
 
     states: dict[int, object] = {}  # time_usec -> TANDEM_SIM_STATE
@@ -236,6 +270,9 @@ def fly(
             done.set()
         elif msg.mode == mav.TANDEM_MODE_MISSION and len(window.ticks) % 25 == 0:
             t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
+            if traj.duration_s - t < PROGRESS_QUIET_END_S:
+                return  # the end is at hand: its summary follows (a line now could come after
+                # the fc's "MISSION complete", which is not polled)
             wall = time.monotonic() - started[0] if started else 0.0
             eta = wall / t * (traj.duration_s - t) if t > 0 and wall > 0 else float("nan")
             progress(
