@@ -23,11 +23,14 @@ import argparse
 import datetime
 import json
 import os
-import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.machine import cpu_model  # noqa: E402
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
@@ -123,10 +126,7 @@ def main() -> None:
         rows.append(time_pieces(frame, fc_codec, s, reference, t_s, mpc, dm, result, hi, args))
     med = {key: float(np.median([r[key] for r in rows])) for key in rows[0]}
     med["total"] = sum(med.values())
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    cpu = next(
-        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), "?"
-    )
+    cpu = cpu_model()
     print(
         f"{len(rows)} ticks; median per tick, us: "
         + ", ".join(f"{k} {v:.1f}" for k, v in med.items())

@@ -26,11 +26,14 @@ import dataclasses
 import datetime
 import json
 import os
-import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench.machine import cpu_model  # noqa: E402
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
@@ -157,10 +160,7 @@ def main() -> None:
     if args.record:
         record(mpc, args.record)
     res = {name: stats(mpc, name) for name in (default, other, "tight")}
-    model = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    cpu_name = next(
-        (ln.split(":", 1)[1].strip() for ln in model.splitlines() if "Model name" in ln), "?"
-    )
+    cpu_name = cpu_model()
     print(f"machine: {cpu_name}, {os.cpu_count()} cores; load {load_before}")
     print(f"preset: {args.preset or 'default'}  default solver: {default}  QP: {mpc.qp_size}")
     print(f"ticks: {len(mpc.ticks)}  diverged_at_s: {log.diverged_at_s}  wall {wall:.1f} s")

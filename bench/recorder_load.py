@@ -22,19 +22,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.machine import process_cpu_s  # noqa: E402
 from tests.sil import BIN, make_config_dir  # noqa: E402
-
-TICKS_PER_S = 100  # /proc/<pid>/stat clock ticks (SC_CLK_TCK on Linux)
 
 
 def rss_mb(pid: int) -> float:
     text = Path(f"/proc/{pid}/status").read_text()
     return int(re.search(r"VmRSS:\s+(\d+) kB", text).group(1)) / 1024
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS_PER_S  # utime + stime
 
 
 def main() -> None:
@@ -68,13 +62,13 @@ def main() -> None:
                 text=True,
             )
             t0 = time.monotonic()
-            cpu0 = {n: cpu_s(pid) for n, pid in pids.items()}
+            cpu0 = {n: process_cpu_s(pid) for n, pid in pids.items()}
             samples = []
             print("wall_s " + " ".join(f"{n}_rss_mb {n}_cpu_s" for n in pids))
             while fly.poll() is None:
                 row = [time.monotonic() - t0]
                 for n, pid in pids.items():
-                    row += [rss_mb(pid), cpu_s(pid) - cpu0[n]]
+                    row += [rss_mb(pid), process_cpu_s(pid) - cpu0[n]]
                 samples.append(row)
                 print(" ".join(f"{v:.1f}" for v in row), flush=True)
                 time.sleep(args.every)

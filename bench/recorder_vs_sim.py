@@ -30,19 +30,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.machine import cpu_model, process_cpu_s  # noqa: E402
 from tests.sil import BIN, Node, gcs, make_config_dir  # noqa: E402
 
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 SETTLE_S = 2.0  # s of wall after the case (hold, or the mission) starts before the window opens
 MISSION_START_TIMEOUT_S = 120.0  # s of wall for the upload and start of a flight
 FULL_SPEED_DURATION_S = 2400.0  # the flat-out spiral: ~24 s of wall at 100x, longer than the window
 PROGRESS_WAIT_S = 10.0  # s of wall for fly's next progress line after the window (1x: 5 s apart)
-
-
-def process_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid``, all threads."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
 
 
 def _follow(fly: subprocess.Popen, lines: list[str], flying: threading.Event) -> None:
@@ -129,10 +123,7 @@ def main() -> None:
     unknown = set(cases) - {"hold", "1x", "full"}
     if unknown:
         parser.error(f"--cases: unknown {sorted(unknown)}")
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    machine = next(
-        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), "?"
-    )
+    machine = cpu_model()
     load_before = os.getloadavg()
     results = {}
     for case in cases:

@@ -36,7 +36,6 @@ import datetime
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -44,23 +43,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.machine import cpu_model, process_cpu_s  # noqa: E402
 from tests.sil import Node, gcs, make_config_dir, summary_of  # noqa: E402
 
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 IDLE_S = 2.0  # s, idle CPU rate measured over this before the flight
-
-
-def cpu_s(pid: int, main_thread: bool = False) -> float:
-    """User + system CPU seconds of process ``pid`` (all threads, or its main thread)."""
-    path = f"/proc/{pid}/task/{pid}/stat" if main_thread else f"/proc/{pid}/stat"
-    fields = Path(path).read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime
 
 
 def sample_cpu(nodes: dict) -> dict:
     """CPU seconds now: the sim's main thread ("sim") and every node's whole process."""
-    cpu = {f"{name}_process": cpu_s(node.proc.pid) for name, node in nodes.items()}
-    cpu["sim"] = cpu_s(nodes["sim"].proc.pid, main_thread=True)
+    cpu = {f"{name}_process": process_cpu_s(node.proc.pid) for name, node in nodes.items()}
+    cpu["sim"] = process_cpu_s(nodes["sim"].proc.pid, main_thread=True)
     return cpu
 
 
@@ -140,10 +132,7 @@ def main() -> None:
     )
     parser.add_argument("--no-recorder", action="store_true", help="sim and fc only")
     args = parser.parse_args()
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    cpu_name = next(
-        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), "?"
-    )
+    cpu_name = cpu_model()
     load_before = os.getloadavg()
     rows = []
     for run in range(args.runs):  # a fresh stack per flight: every flight starts at rest
