@@ -123,8 +123,6 @@ class FlightNode:
         self.controller = controller
         self.vehicle = vehicle
         self.timing = timing
-        self._paced_as_mission = False  # lockstep: the pace the last STATE_LOST check assumed
-        self._pace_changed_s = float("-inf")  # when that pace last changed, monotonic s
         self.cfg = node_cfg
         self.bus = bus
         self.schedule = CommandSchedule(
@@ -158,6 +156,7 @@ class FlightNode:
         self._stop = threading.Event()
         self._last_heartbeat = 0.0
         self._announced = None  # (mode, armed) of the last HEARTBEAT: a change sends one at once
+        self._announced_s = float("-inf")  # when that last changed, monotonic s
         self._text_id = 0
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
         for name in INBOUND:
@@ -252,14 +251,13 @@ class FlightNode:
             for msg in drops_messages(self.bus.drops):
                 self.bus.publish(msg)
         announced = (self.commander.mode, self.commander.armed)
-        if (
-            now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz
-            or announced != self._announced
-        ):
+        if announced != self._announced:
+            self._announced, self._announced_s = announced, now
+            self._last_heartbeat = float("-inf")  # announce the change at once
+        if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
             self._last_heartbeat = now
-            self._announced = announced
             self._publish_heartbeat()
-        state_since_s, state_gap_s = self._state_clock(now)
+        state_since_s, state_gap_s = self._state_clock()
         self.failsafes, raised = link_checks(
             self.failsafes,
             now,
@@ -465,21 +463,20 @@ class FlightNode:
             )
         )
 
-    def _state_clock(self, now: float) -> tuple[float | None, float]:
-        """(since when a state is awaited, wall s or None before the first; the longest gap
-        between two states of a healthy simulator, s): STATE_LOST after state_timeout_ticks
-        gaps. Real time: a period. Lockstep: a period at the pace the simulator keeps for
-        this fc's mode (MISSION or not, as the fc's HEARTBEAT tells it), and a change of
-        that pace starts the wait anew (the state of a 4 s idle tick is not late because a
-        mission started 1 s into it: the simulator answers the change at once)."""
+    def _state_clock(self) -> tuple[float | None, float]:
+        """(since when a state is awaited, monotonic s or None before the first; the longest
+        gap between two states of a healthy simulator, s): STATE_LOST after
+        state_timeout_ticks gaps. Real time: a period. Lockstep: a period at the pace the
+        simulator keeps for this fc's mode (MISSION or not), waited from the later of the
+        last state and the last HEARTBEAT change (mode or arming), which the simulator
+        answers at once (the state of a 4 s idle tick is not late because a mission started
+        1 s into it)."""
         if self.last_state is None:
             return None, self.timing.control_period_s
         if self.timing.mode != "lockstep":
             return self.last_state[2], self.timing.control_period_s
         mission = int(self.commander.mode) == mav.TANDEM_MODE_MISSION
-        if mission != self._paced_as_mission:
-            self._paced_as_mission, self._pace_changed_s = mission, now
-        since = max(self.last_state[2], self._pace_changed_s)
+        since = max(self.last_state[2], self._announced_s)
         return since, self.timing.lockstep_state_gap_s(mission)
 
     def _publish_heartbeat(self) -> None:
