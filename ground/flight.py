@@ -170,8 +170,8 @@ class FlightOptions:
     trajectory starts, the paper's step start); ``blend_fits``: a blend the vehicle cannot
     fly (a far start: e.g. the end of the last spiral, 3 m up) is lengthened in steps
     (:data:`BLEND_STRETCH`) until it can, rather than refused (``fly`` without ``--blend``);
-    ``line_to``: fly a straight line from the
-    payload to this point (m, z up) at ``line_speed_m_s`` instead of ``trajectory``;
+    ``line_to``: fly a straight line from the payload to this point (m, z up) at
+    ``line_speed_m_s`` instead of ``trajectory``;
     ``controller``: switch to this law first (None: keep the vehicle's); ``timeout_s``: wait
     for the vehicle; ``wall_timeout_s``: give up after this (None: max(60 s, 10 x duration)).
     """
@@ -190,13 +190,15 @@ PROGRESS_QUIET_END_S = 1.0  # no progress line this close to the mission's end, 
 BLEND_STRETCH = (1.0, 1.5, 2.0, 3.0, 4.0)  # blend lengths tried, x the asked one (blend_fits)
 
 
-def _checked_mission(traj, start, blend_s, stretch, limits, fence):
+def _checked_mission(traj, start, blend_s, fit: bool, limits, fence):
     """(the trajectory flown, its blend s or None, its checked waypoints (times, positions,
-    velocities)): ``traj`` blended in from ``start`` over ``blend_s`` (None: as it is) times
-    the first factor of ``stretch`` (within the trajectory's duration) whose mission passes
-    the wire and reach checks; UsageError with the first try's reason when none does."""
-    tries = [blend_s] if blend_s is None else [blend_s * k for k in stretch]
-    tries = [b for b in tries if b is None or b <= traj.duration_s] or tries[:1]
+    velocities)): ``traj`` blended in from ``start`` over ``blend_s`` (None: as it is; with
+    ``fit`` the first of its :data:`BLEND_STRETCH` multiples within the trajectory's duration)
+    whose mission passes the wire and reach checks; UsageError with the first try's reason
+    when none does."""
+    tries = [blend_s]
+    if fit and blend_s is not None:
+        tries += [blend_s * k for k in BLEND_STRETCH[1:] if blend_s * k <= traj.duration_s]
     first_error = None
     for b in tries:
         flown = traj if b is None else Blended(traj, tuple(start), blend_s=b)
@@ -241,11 +243,10 @@ def fly(
     limits, fence = load_reach(session.config_dir)
     # the wire's limits and the vehicle's reach, before anything is sent
     blend_s = None if options.line_to is not None else options.blend_s
-    stretch = BLEND_STRETCH if options.blend_fits and blend_s is not None else (1.0,)
     traj, blend_s, (times, pos, vel) = _checked_mission(
-        traj, start, blend_s, stretch, limits, fence
+        traj, start, blend_s, options.blend_fits, limits, fence
     )
-    if options.line_to is None and blend_s != options.blend_s:
+    if blend_s is not None and blend_s != options.blend_s:
         progress(
             f"blend-in lengthened to {blend_s:g} s: {options.blend_s:g} s from here needs more "
             "than the vehicle's reach (reach.toml)"

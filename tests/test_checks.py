@@ -157,18 +157,16 @@ def test_a_default_blend_from_far_away_is_lengthened_and_an_asked_one_refused():
     """The second spiral in a row starts 3 m below where the first ended: blended in over
     5 s it needs ~1.1 m/s, past the vehicle's 1 m/s; fly's default blend then takes the
     first longer one that fits, an asked --blend is refused naming the speed."""
-    from ground.flight import BLEND_STRETCH, UsageError, _checked_mission
+    from ground.flight import UsageError, _checked_mission
 
     limits, fence = load_reach()
     spiral = Spiral(1.0, 20.0, 0.1, 30.0)
     end, _ = spiral.sample(30.0)  # (1, 0, 3): where the last spiral left the payload
-    flown, blend_s, (times, pos, vel) = _checked_mission(
-        spiral, end, 5.0, BLEND_STRETCH, limits, fence
-    )
+    flown, blend_s, (times, pos, vel) = _checked_mission(spiral, end, 5.0, True, limits, fence)
     assert blend_s == 7.5 and isinstance(flown, Blended) and flown.blend_s == 7.5
     assert np.allclose(pos[0], end) and np.linalg.norm(vel, axis=1).max() <= limits.speed_max_m_s
     with pytest.raises(UsageError, match=r"speed of 1\.\d+ m/s"):
-        _checked_mission(spiral, end, 5.0, (1.0,), limits, fence)
+        _checked_mission(spiral, end, 5.0, False, limits, fence)
     near = spiral.sample(0.0)[0]  # from the spiral's own start the asked blend is kept
-    assert _checked_mission(spiral, near, 5.0, BLEND_STRETCH, limits, fence)[1] == 5.0
-    assert _checked_mission(spiral, near, None, BLEND_STRETCH, limits, fence)[0] is spiral
+    assert _checked_mission(spiral, near, 5.0, True, limits, fence)[1] == 5.0
+    assert _checked_mission(spiral, near, None, True, limits, fence)[0] is spiral
