@@ -110,7 +110,7 @@ def build(schema: type[T], raw: dict, where: str, prefix: str = "") -> T:
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: {prefix.rstrip('.') or '<root>'}: expected a table")
     hints = typing.get_type_hints(schema)
-    fields = {f.name: f for f in dataclasses.fields(schema)}
+    fields = {f.name: f for f in dataclasses.fields(typing.cast(Any, schema))}
     unknown = sorted(set(raw) - set(fields))
     if unknown:
         moved = getattr(schema, "MOVED_KEYS", {}).get(unknown[0])
@@ -142,15 +142,15 @@ def build(schema: type[T], raw: dict, where: str, prefix: str = "") -> T:
 def _convert(tp: Any, value: Any, where: str, dotted: str, meta: Any) -> Any:
     origin = get_origin(tp)
     if dataclasses.is_dataclass(tp):
-        return build(tp, value, where, dotted + ".")
+        return build(typing.cast(type, tp), value, where, dotted + ".")
     if origin is Literal:
         choices = get_args(tp)
         if value not in choices:
             raise ConfigError(f"{where}: {dotted}: {value!r} is not one of {list(choices)}")
         return value
     if origin in (types.UnionType, typing.Union):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        return _convert(args[0], value, where, dotted, meta)
+        members = [a for a in get_args(tp) if a is not type(None)]
+        return _convert(members[0], value, where, dotted, meta)
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list):

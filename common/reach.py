@@ -14,6 +14,7 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -72,7 +73,8 @@ def load_reach(config_dir=None) -> tuple[ReachLimits, Fence]:
         raise ConfigError(
             f"{sim_path}: the geofence less reach.toml geofence_margin_m = {m} m leaves no room"
         )
-    return limits, Fence(fence_min, fence_max)
+    xyz = tuple[float, float, float]  # three of each: checked above
+    return limits, Fence(cast(xyz, fence_min), cast(xyz, fence_max))
 
 
 def _fmt(p) -> str:

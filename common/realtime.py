@@ -11,13 +11,14 @@ says so. Never in lockstep (an as-fast-as-possible FIFO loop would starve the ma
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 
 ENV = "TANDEM_RT_PRIORITY"
 DEFAULT_PRIORITY = 10
 NICE_FALLBACK = -10
 
 
-def request_realtime(env: dict | None = None) -> str:
+def request_realtime(env: Mapping[str, str] | None = None) -> str:
     """Try SCHED_FIFO, else a lower nice value, for the calling process; what happened (a line
     for the node's log)."""
     env = os.environ if env is None else env

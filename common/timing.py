@@ -40,13 +40,16 @@ class TimingConfig:
         control period at the pace (a pace of k holds each state for ``control_period_s /
         k``), never less than one period (flat out: the period). ``mission``: at the
         mission's pace (True) or the idle pace (False); None: at the slower of the two."""
+        paces: tuple[float, ...]
         if mission is None:
             paces = (self.speed_factor, self.idle_speed_factor)
         else:
             paces = (self.speed_factor if mission else self.idle_speed_factor,)
         return self.control_period_s / min([k for k in paces if 0 < k < 1], default=1.0)
 
-    def overridden(self, mode: str | None = None, speed: float | None = None) -> TimingConfig:
+    def overridden(
+        self, mode: Literal["lockstep", "realtime"] | None = None, speed: float | None = None
+    ) -> TimingConfig:
         """These settings with a node's ``--mode`` / ``--speed`` arguments applied (None:
         as in the file); ConfigError for a negative speed."""
         timing = self if mode is None else replace(self, mode=mode)

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ground.flight import FlightOptions, Session, fly
-from ground.trajectories import Figure8, Hold, Spiral
+from ground.trajectories import Figure8, Hold, Spiral, Trajectory
 
 
 def open_session(config: Path) -> Session:
@@ -32,6 +32,7 @@ def fly_case(
     t = spec["trajectory"]
     kind = t["kind"]
     blend = t.get("blend", 0.0)
+    traj: Trajectory | None
     if kind == "spiral":
         traj = Spiral(t["radius"], t["period"], t["climb"], t["duration"])
     elif kind == "figure8":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -136,7 +137,7 @@ def heatmap(rows: list[dict], axes: tuple[str, str], column: str, out: Path) -> 
                 rmse = _rmse_values(sel, column)
                 med[i, j] = np.median(rmse) if rmse.size else np.nan
     fig = Figure(figsize=(11.0, 4.2))
-    panels = (
+    panels: tuple[tuple[np.ndarray, str, str, tuple[float | None, float | None]], ...] = (
         (rate, "success rate", "RdYlGn", (0.0, 1.0)),
         (med, f"median {column} (m)", "viridis", (None, None)),
     )
@@ -147,7 +148,7 @@ def heatmap(rows: list[dict], axes: tuple[str, str], column: str, out: Path) -> 
         for i in range(len(vb)):
             for j in range(len(va)):
                 if np.isfinite(data[i, j]):
-                    dark = cmap == "viridis" and im.norm(data[i, j]) < 0.5
+                    dark = cmap == "viridis" and cast(float, im.norm(data[i, j])) < 0.5
                     ax.text(
                         j, i, f"{data[i, j]:.2g}", ha="center", va="center", fontsize=8,
                         color="white" if dark else "black",

@@ -56,6 +56,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from messages.dialect import CONTROLLER_IDS
 
@@ -172,7 +173,8 @@ def load_campaign(path: str | Path, config_dir: str | Path) -> Campaign:
         if "seed" in keys and config_target(key) in SEEDED_KEYS:
             raise CampaignError(f"{where}: {table}.{key}: set by seed; give one or the other")
 
-    cases, seen = [], {}
+    cases: list[Case] = []
+    seen: dict[str, int] = {}  # case id -> its index
     for row in rows:
         values = {**fixed, **row}
         if "trajectory" not in values:
@@ -300,7 +302,7 @@ def _campaign_settings(raw, where: str) -> dict:
         raise CampaignError(
             f"{where}: campaign.{unknown[0]}: unknown key (allowed: {', '.join(CAMPAIGN_KEYS)})"
         )
-    out = {
+    out: dict[str, Any] = {
         "description": "",
         "repetitions": 1,
         "wall_timeout_s": 300.0,
@@ -331,7 +333,9 @@ def _campaign_settings(raw, where: str) -> dict:
 
 def _trajectories(raw, where: str) -> dict[str, dict]:
     raw = _table(raw, where, "trajectories")
-    out = {name: dict(spec) for name, spec in BUILTIN_TRAJECTORIES.items()}
+    out: dict[str, dict[str, Any]] = {
+        name: dict(spec) for name, spec in BUILTIN_TRAJECTORIES.items()
+    }
     for name, spec in raw.items():
         key = f"trajectories.{name}"
         spec = _table(spec, where, key)

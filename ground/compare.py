@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from matplotlib.figure import Figure
@@ -103,7 +104,7 @@ def table(summaries: dict[tuple[str, str], dict]) -> str:
 
 def side_by_side(flights: list[FlightData], out: Path, trajectory: str) -> list[Path]:
     """MPC beside LQR for one trajectory: payload position, cable angles, rotors, Euler."""
-    panels = {
+    panels: dict[str, list[Callable[..., None]]] = {  # name -> a draw(ax, flight) per row
         "payload_position": [lambda ax, d, k=k: ax_position(ax, d, k) for k in range(3)],
         "cable_angles": [
             lambda ax, d: ax_alpha(ax, d, 0),

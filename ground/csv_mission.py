@@ -52,7 +52,8 @@ def load_waypoints_csv(path: str | Path) -> Waypoints:
     if sorted(names) != sorted(COLUMNS):
         raise CsvError(f"{path}:{header_line}: header must name the columns t,x,y,z, got {header}")
     order = [names.index(c) for c in COLUMNS]
-    times, points = [], []
+    times: list[float] = []
+    points: list[tuple[float, float, float]] = []
     for line, row in rows[1:]:
         if len(row) != len(COLUMNS):
             raise CsvError(f"{path}:{line}: expected 4 values, got {len(row)}")
@@ -68,7 +69,7 @@ def load_waypoints_csv(path: str | Path) -> Waypoints:
         if times and t <= times[-1]:
             raise CsvError(f"{path}:{line}: time {t} does not increase (previous {times[-1]})")
         times.append(t)
-        points.append(tuple(values[1:]))
+        points.append((values[1], values[2], values[3]))
     if len(times) < 2:
         raise CsvError(f"{path}: needs at least two waypoints, got {len(times)}")
     t0 = times[0]

@@ -233,7 +233,8 @@ def fly(
         raise Refused("the simulator reports a diverged flight: restart the stack first")
     start = np.asarray(first.payload_pos, dtype=float)
     if options.line_to is not None:
-        traj = Line(tuple(start), tuple(options.line_to), options.line_speed_m_s)
+        (x, y, z), (tx, ty, tz) = start, options.line_to
+        traj = Line((x, y, z), (tx, ty, tz), options.line_speed_m_s)
     min_mission_s = 2 * load_timing(session.config_dir).control_period_s  # else no tick
     if traj.duration_s < min_mission_s:
         raise UsageError(

@@ -22,6 +22,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 PR_SET_PDEATHSIG = 1
 MAX_RESTARTS = 5
@@ -75,7 +76,7 @@ class Stack:
         self._temp_logs = log_dir is None
         self.log_dir = Path(tempfile.mkdtemp(prefix="tandem-logs-")) if log_dir is None else log_dir
         self.children: dict[str, _Child] = {}
-        self._logs = []
+        self._logs: list[IO[bytes]] = []
 
     @property
     def procs(self) -> dict[str, subprocess.Popen]:

@@ -110,7 +110,7 @@ class GroundLink:
 
     # ------------------------------------------------------------------ queries
     def alive(self, node: str, within_s: float = 3.0) -> bool:
-        seen = self.heard.get(tuple(NODE_IDS[node]))
+        seen = self.heard.get(NODE_IDS[node])
         return seen is not None and time.monotonic() - seen[0] <= within_s
 
     def wait_for(self, node: str, timeout_s: float) -> bool:
@@ -122,7 +122,7 @@ class GroundLink:
         return False
 
     def fc_heartbeat(self):
-        seen = self.heard.get(tuple(self.target))
+        seen = self.heard.get(self.target)
         return None if seen is None else seen[1]
 
     def wait_state(self, timeout_s: float):

@@ -49,6 +49,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import IO, Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -340,7 +341,11 @@ class SegmentedFile:
                 for p in inputs:
                     p.unlink(missing_ok=True)
             else:  # the segments stay; the final merge takes them as they are
-                LOG.warning("compaction of %s failed: %s", inputs[0].parent, job.stderr.read())
+                LOG.warning(
+                    "compaction of %s failed: %s",
+                    inputs[0].parent,
+                    cast(IO[bytes], job.stderr).read(),
+                )
                 tmp.unlink(missing_ok=True)
         if not wait and self.index - self._compacted >= self.compact_segments:
             inputs = [self._segment(i) for i in range(self._compacted, self.index)]
@@ -394,8 +399,10 @@ class FlightLog:
         self._texts: list = []  # this batch's text log lines: (t, text, level)
         self._extra: list = []  # (entity, t, archetype) rows outside the views (mission path)
         self._trail: deque = deque(maxlen=cfg.trail_points)
-        self._state_span = None  # (first, last) (seq, wall, sim_us) of the states in the file
-        self._sim_us = None  # the last simulator time heard (sim_time of untimed messages)
+        # (first, last) (seq, wall, sim_us) of the states in the file
+        self._state_span: tuple[Any, ...] | None = None
+        # the last simulator time heard (sim_time of untimed messages)
+        self._sim_us: int | None = None
         self._mode = self._sim_status = self._controller = None
         self._mission_count = 0
         self._mission: dict[int, np.ndarray] = {}
@@ -569,7 +576,7 @@ class FlightLog:
         path = np.stack([cols["pred_x"], cols["pred_y"], cols["pred_z"]], axis=2)  # (n, K, 3)
         points = np.minimum(cols["horizon_len"].astype(np.int64) + 1, path.shape[1])
         if (points == points[0]).all():
-            preds = path[:, : points[0]].astype(np.float64)  # (n, N + 1, 3): one conversion
+            preds: Any = path[:, : points[0]].astype(np.float64)  # (n, N + 1, 3): one conversion
         else:
             preds = [x[:k].astype(np.float64) for x, k in zip(path, points, strict=True)]
         send("world/prediction", index, rr.LineStrips3D.columns(strips=preds))
@@ -695,7 +702,8 @@ class Recorder:
         self._texts = StatustextAssembler()
         self._held: list = []  # (msg, seq, wall) while no flight file is open
         self._log: FlightLog | None = None
-        self._flight_state = None  # None, "announced", "mission", ("ended", wall)
+        # None, "announced", "mission", ("ended", wall)
+        self._flight_state: str | tuple[str, float] | None = None
         self._lock = threading.Lock()
         self._text_id = 0
         self._controller = "unknown"  # control law of the last controller status heard
@@ -759,11 +767,13 @@ class Recorder:
             self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(self.shown(path)))
 
     def _write(self, msg, seq, wall) -> None:
+        assert self._log is not None  # called with a file open
         self._log.log(msg, seq, wall)
         self.count_logged += 1
 
     def _handle(self, msg, seq, wall) -> None:
-        text = sender = None
+        text: str | None = None
+        sender: tuple[int, int] | None = None
         name = msg.get_type()
         if name == "STATUSTEXT":
             sender = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -793,7 +803,7 @@ class Recorder:
                 self._flush_held()
             return
         self._write(msg, seq, wall)
-        if text is not None:
+        if text is not None and sender is not None:  # a text has its sender
             who = NODE_NAMES.get(sender[1], str(sender[1]))
             self._log.text(text, msg.severity, who, seq, wall)
         if flight is not None:

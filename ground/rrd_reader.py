@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -36,7 +37,7 @@ class MessageTable:
 
     seq: np.ndarray  # (n,) int64, arrival order in the recorder
     wall_ns: np.ndarray  # (n,) int64, wall-clock arrival, ns since the Unix epoch
-    fields: dict[str, object] = field(default_factory=dict)  # name -> (n,) or (n, k) or list
+    fields: dict[str, np.ndarray | list[Any]] = field(default_factory=dict)  # (n,), (n, k), list
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -129,7 +130,7 @@ def _table(batches: list[pa.RecordBatch]) -> MessageTable:
         for name in b.schema.names:
             if name not in META_COLUMNS:
                 columns.setdefault(name, []).append((s, _column_values(b.column(name))))
-    fields = {}
+    fields: dict[str, np.ndarray | list[Any]] = {}
     for name, parts in columns.items():
         field_name = name.split(".", 1)[-1]  # components are "<MESSAGE_NAME>.<field>"
         s = np.concatenate([p[0] for p in parts])

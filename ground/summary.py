@@ -148,7 +148,9 @@ def flight_summary(
     gives a reason (e.g. "recording cut") or its mission did not run to its end
     (:func:`cut_short`); ``completed`` needs the whole mission."""
     samples, _ = flight_samples(window, states)
-    diverged = window.diverged_us is not None
+    diverged_us = window.diverged_us
+    diverged = diverged_us is not None
+    start_us = window.start_us  # None only for a flight without ticks and divergence
     if window.ticks:
         controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
     truth_rows = None
@@ -156,17 +158,21 @@ def flight_summary(
         # from the first to the last tick: where the ticks give the reference (after the
         # last one a held reference would count as error); up to the divergence
         end_us = max(t.time_usec for t in window.ticks)
-        if diverged:
-            end_us = max(end_us, min(end_us + round(period_s * 1e6), window.diverged_us))
-        truth_rows = truth.between(window.start_us, end_us)
+        if diverged_us is not None:
+            end_us = max(end_us, min(end_us + round(period_s * 1e6), diverged_us))
+        truth_rows = truth.between(window.ticks[0].time_usec, end_us)
     summary = {
         "controller": controller,
         "trajectory": trajectory,
         "result": "diverged" if diverged else "completed",
-        "diverged_at_s": (window.diverged_us - window.start_us) * 1e-6 if diverged else None,
+        "diverged_at_s": (
+            (diverged_us - start_us) * 1e-6
+            if diverged_us is not None and start_us is not None
+            else None
+        ),
         "reason": reason,
         "limit": None,
-        **summarize(samples, bounds, duration_s, truth_rows, window.start_us),
+        **summarize(samples, bounds, duration_s, truth_rows, start_us),
         "fallback_ticks": sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks),
         "wall_s": wall_s,
         "recording": recording,
@@ -201,7 +207,7 @@ def flight_samples(
     """The flight's rows in sim-time order and the state time of each row."""
     samples = FlightSamples()
     used = []
-    start_us = window.start_us
+    start_us = window.ticks[0].time_usec if window.ticks else 0  # window.start_us for a tick
     for tick in sorted(window.ticks, key=lambda t: t.time_usec):
         state = states.get(tick.time_usec)
         if state is None:
@@ -330,6 +336,7 @@ def summarize(
     tracking = ticks
     if truth is not None and len(truth[0]) and n:
         time_us, truth_pos, angles = truth
+        assert start_us is not None, "truth samples are timed from the flight's start"
         t_truth = (time_us - start_us) * 1e-6
         ang = np.degrees(angles)
         tracking = _tracking(

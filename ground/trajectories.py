@@ -8,8 +8,18 @@ clamped (the trajectory holds its end point with zero velocity after the end).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
+
+
+class Trajectory(Protocol):
+    """What every trajectory here provides (and what :class:`Blended` blends in)."""
+
+    @property
+    def duration_s(self) -> float: ...
+
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def _clamp(t_s, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +144,7 @@ class Blended:
     with the trajectory's own initial velocity and joins it with continuous acceleration.
     """
 
-    trajectory: object
+    trajectory: Trajectory
     start_m: tuple[float, float, float]
     blend_s: float = 5.0
 

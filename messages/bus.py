@@ -107,7 +107,7 @@ class Subscription:
     """Handle of one :meth:`Bus.subscribe` call; ``close()`` stops it."""
 
     def __init__(self, bus: Bus, ident: int) -> None:
-        self._bus = bus
+        self._bus: Bus | None = bus
         self._ident = ident
 
     def close(self) -> None:

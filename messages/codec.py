@@ -134,7 +134,7 @@ def _unpack(cls, buf: bytes, crc_end: int) -> mavlink.MAVLink_message:
     if len(payload) < size:  # MAVLink 2 drops trailing zero bytes
         payload.extend(bytes(size - len(payload)))
     t = unpacker.unpack(payload)
-    values = []
+    values: list[object] = []
     for tip, n in fields:
         value = t[tip]
         if isinstance(value, bytes):

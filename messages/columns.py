@@ -26,7 +26,7 @@ def wire_dtype(cls) -> np.dtype:
     packed; (k,) arrays for array fields, ``S<k>`` for char arrays."""
     codes = re.findall(r"\d*([a-zA-Z])", cls.unpacker.format.lstrip("<>=!"))
     length = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
-    fields = []
+    fields: list[tuple] = []
     for name, code in zip(cls.ordered_fieldnames, codes, strict=True):
         k = length[name]
         if code == "s":
@@ -46,7 +46,7 @@ def _payload(msg) -> bytes:
     frame = getattr(msg, "_msgbuf", None)
     if frame:
         return bytes(frame[10 : 10 + frame[1]])
-    values = []
+    values: list[object] = []
     for name in msg.ordered_fieldnames:
         value = getattr(msg, name)
         if isinstance(value, str):

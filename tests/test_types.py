@@ -1,0 +1,32 @@
+"""The packages pass mypy with the project's configuration (pyproject.toml [tool.mypy]:
+default strictness plus check_untyped_defs; the per-module debt listed there).
+
+mypy's cache lives in the environment (``<venv>/mypy-cache``), not in the project tree: a warm
+run takes a few seconds, a cold one ~20 s."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ["common", "flight", "sim", "ground", "messages", "bridge"]
+
+
+def test_mypy_passes():
+    try:
+        import mypy  # noqa: F401
+    except ImportError:
+        pytest.fail("mypy is part of the test extra: pip install -e '.[test]'")
+    cache = Path(sys.prefix) / "mypy-cache"
+    result = subprocess.run(
+        [sys.executable, "-m", "mypy", "--cache-dir", str(cache), *PACKAGES],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout[-6000:] + result.stderr[-2000:]
