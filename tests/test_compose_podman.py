@@ -1,9 +1,9 @@
-"""The compose stack built and flown for real with podman, by the README's own commands (slow;
-DESIGN.md §9).
+"""The compose stack built and flown for real with podman, by docs/compose.md's own commands
+(slow; the machine's podman facts are in docs/compose.md, "Containers on these machines").
 
 ``.ci/podman-setup.sh`` (podman, runc, a debootstrap base image) prepares the machine; then, in
-a temporary copy of the project, the lines of the README's podman-compose block run exactly as
-written (build, up -d, run --rm gcs ... fly, down). The environment only names the base
+a temporary copy of the project, the lines of docs/compose.md's podman-compose block run
+exactly as written (build, up -d, run --rm gcs ... fly, down). The environment only names the base
 image (no registry here), the image tag and free host ports. Then: the flight completed in
 real time, the summary names its file by the HOST path, ``./recordings`` (created by the
 engine as root) and the file belong to uid 1000, the file passes ``rerun rrd verify`` and
@@ -44,8 +44,8 @@ COPY_IGNORE = shutil.ignore_patterns(
 
 
 def readme_commands() -> list[list[str]]:
-    """The command lines of the README's podman-compose block, split as a shell would."""
-    text = (ROOT / "README.md").read_text()
+    """The command lines of docs/compose.md's podman-compose block, split as a shell would."""
+    text = (ROOT / "docs" / "compose.md").read_text()
     block = text.split(MARKER, 1)[1].split("```bash\n", 1)[1].split("```", 1)[0]
     return [shlex.split(line) for line in block.splitlines() if line.strip()]
 
@@ -127,12 +127,12 @@ class Flown(NamedTuple):
     env: dict
     page: bytes  # the web viewer's
     logs: dict  # node name: `podman logs` result
-    campaign: subprocess.CompletedProcess  # the README's campaign run on the compose cluster
+    campaign: subprocess.CompletedProcess  # docs/compose.md's campaign run on the compose cluster
 
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    """The README's lines: build, keys, up -d, fly, campaign, down; yields a Flown."""
+    """docs/compose.md's lines: build, keys, up -d, fly, campaign, down; yields a Flown."""
     commands = readme_commands()
     assert [c[:2] for c in commands] == [
         ["podman-compose", commands[0][1]],
@@ -244,7 +244,7 @@ def test_the_bus_is_signed_and_tls_with_the_ring_the_keys_service_made(flown):
 
 
 def test_a_campaign_runs_on_the_compose_clusters_workers_into_the_shared_store(flown):
-    """The campaign profile: the README's client run flies smoke.toml's two cases on the
+    """The campaign profile: docs/compose.md's client run flies smoke.toml's two cases on the
     scheduler's workers (each a fresh stack inside its worker), rows in --out, recordings in
     the --store the workers share, all on the host and the containers' user's."""
     cases = flown.campaign
