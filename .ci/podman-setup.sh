@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Prepare rootful podman for the compose stack (DESIGN.md §9); idempotent, the second run is fast.
+# Prepare rootful podman for the compose stack (docs/compose.md); idempotent, the second run is fast.
 #   1. apt-get install podman podman-compose runc debootstrap (only what is missing)
 #   2. containers.conf: runc runtime, lowered default ulimits (raising rlimits is refused here)
 #   3. base image localhost/debian-python:bookworm from debootstrap (cached tarball + podman import)

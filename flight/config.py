@@ -31,7 +31,7 @@ InputWeights = tuple[(float,) * N_INPUTS]
 
 @dataclass(frozen=True)
 class Envelope:
-    """Our flight envelope on top of the paper's bounds (DESIGN.md section 5)."""
+    """Our flight envelope on top of the paper's bounds (docs/architecture.md, Measured facts)."""
 
     enabled: bool = param(doc="apply the envelope (the paper preset turns it off)")
     yaw_max_deg: float = param(units="deg", gt=0, lt=180, doc="soft |psi| on both quads")

@@ -1,6 +1,6 @@
 """The paper's Euler-Lagrange model of two quadrotors carrying a point-mass payload.
 
-Generalized coordinates (13), DESIGN.md section 3-4::
+Generalized coordinates (13), docs/architecture.md (Two models, Conventions)::
 
     q = [xP, yP, zP, alpha1, beta1, phi1, theta1, psi1, alpha2, beta2, phi2, theta2, psi2]
 

@@ -2,7 +2,7 @@
 
 The plant is :class:`flight.model.PaperModel` integrated by RK4 at ``step_s`` (1 ms);
 each tick (``dt_s``) the controller sees the exact state and its rotor speeds are held
-until the next tick. The flight stops at divergence (DESIGN.md section 4): a quad tilt
+until the next tick. The flight stops at divergence (docs/architecture.md): a quad tilt
 (angle of body z from world z) above 80 deg, a cable |beta| above 85 deg, or a
 non-finite state.
 """

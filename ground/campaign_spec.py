@@ -68,7 +68,8 @@ SPECIAL_KEYS = ("controller", "preset", "clock", "seed", "trajectory")
 LABEL_KEY = "label"  # [[cases]] only: a name for the row in tables and figures (not in the spec)
 SEEDED_KEYS = {("sim.toml", "disturbances.gust_seed"), ("sim.toml", "disturbances.noise_seed")}
 
-# Trajectory kinds: parameter -> default (DESIGN.md section 4). ``blend`` = 0 is the step start.
+# Trajectory kinds: parameter -> default (docs/architecture.md, Conventions). ``blend`` = 0 is
+# the step start.
 TRAJECTORY_KINDS: dict[str, dict[str, float]] = {
     "spiral": {"radius": 1.0, "period": 20.0, "climb": 0.1, "duration": 30.0, "blend": 5.0},
     "figure8": {"size": 1.0, "period": 20.0, "duration": 30.0, "blend": 5.0},

@@ -1,4 +1,5 @@
-"""Payload reference trajectories (DESIGN.md §4), world frame z up, metres and seconds.
+"""Payload reference trajectories (docs/architecture.md, Conventions), world frame z up,
+metres and seconds.
 
 Every trajectory has ``duration_s`` and ``sample(t_s) -> (position (..., 3), velocity (..., 3))``
 for a scalar or an array of times since its start; times outside [0, duration] are

@@ -135,7 +135,7 @@ class InitialConfig:
 
 @dataclass(frozen=True)
 class DivergenceConfig:
-    """Limits that end a run (DESIGN.md section 4)."""
+    """Limits that end a run (docs/architecture.md, Conventions)."""
 
     max_tilt_deg: float = param(units="deg", gt=0, le=180, doc="quad body z vs world z")
     max_cable_beta_deg: float = param(units="deg", gt=0, le=90, doc="|beta| of either cable")

@@ -1,5 +1,5 @@
 """Cross-check: the simulator (Newton-Euler, quaternions, cable constraints) against the
-flight package's Euler-Lagrange model in the paper's coordinates (DESIGN.md section 3).
+flight package's Euler-Lagrange model in the paper's coordinates (docs/architecture.md, Two models).
 
 Both start from the simulator's trim pose and get the same rotor commands, held over
 0.2 s ticks, for 2 s of moderately aggressive motion with the cables taut. The

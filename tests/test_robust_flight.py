@@ -33,7 +33,7 @@ def test_hover_with_heavier_payload_and_wind_has_no_steady_offset():
 
 
 def test_blended_figure_eight_with_quad_inertia_x0_8_stays_within_the_limits():
-    """The paper's weights lose this one (DESIGN.md section 10: spectral radius 1.445)."""
+    """The paper's weights lose this one (docs/architecture.md, Robust default: 1.445)."""
     f = fly("figure8", plant={"quad_inertia": (0.8, 0.8, 0.8)})
     limits, b = load_limits(), load_bounds()
     alpha_excess = max(b.alpha_min_deg - f.alpha_deg.min(), f.alpha_deg.max() - b.alpha_max_deg, 0)

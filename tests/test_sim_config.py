@@ -1,4 +1,5 @@
-"""config/sim.toml: defaults as DESIGN.md states them; every bad value names file and field."""
+"""config/sim.toml: defaults as docs/architecture.md states them; every bad value names file
+and field."""
 
 from __future__ import annotations
 
