@@ -11,12 +11,14 @@ at interior points. World frame z up, metres, seconds. Pure (numpy only).
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from common.config import ConfigError, config_path, load_config, param
 
@@ -44,7 +46,7 @@ class Fence:
     min_m: tuple[float, float, float]
     max_m: tuple[float, float, float]
 
-    def outside(self, points) -> np.ndarray:
+    def outside(self, points: ArrayLike) -> np.ndarray:
         """(n,) bool: which of ``points`` (n, 3) m are outside (NaN counts as outside)."""
         p = np.asarray(points, float).reshape(-1, 3)
         with np.errstate(invalid="ignore"):
@@ -52,7 +54,7 @@ class Fence:
         return ~inside
 
 
-def load_reach(config_dir=None) -> tuple[ReachLimits, Fence]:
+def load_reach(config_dir: str | os.PathLike[str] | None = None) -> tuple[ReachLimits, Fence]:
     """Limits from ``reach.toml`` and the fence from ``sim.toml`` [divergence] (two keys read)."""
     limits = load_config(config_path(config_dir, "reach.toml"), ReachLimits)
     sim_path = config_path(config_dir, "sim.toml")
@@ -77,11 +79,11 @@ def load_reach(config_dir=None) -> tuple[ReachLimits, Fence]:
     return limits, Fence(cast(xyz, fence_min), cast(xyz, fence_max))
 
 
-def _fmt(p) -> str:
+def _fmt(p: ArrayLike) -> str:
     return "(" + ", ".join(f"{v:.4g}" for v in np.asarray(p, float)) + ") m"
 
 
-def check_point(point, fence: Fence, what: str = "target") -> None:
+def check_point(point: ArrayLike, fence: Fence, what: str = "target") -> None:
     """A go-to target or line end (3,) m inside the fence."""
     if fence.outside(point)[0]:
         raise ReachError(
@@ -89,7 +91,7 @@ def check_point(point, fence: Fence, what: str = "target") -> None:
         )
 
 
-def check_waypoints_in_fence(times_s, points_m, fence: Fence) -> None:
+def check_waypoints_in_fence(times_s: ArrayLike, points_m: ArrayLike, fence: Fence) -> None:
     """Waypoints (n,), (n, 3) inside the fence; the error names the first one outside."""
     t = np.asarray(times_s, float)
     p = np.asarray(points_m, float).reshape(-1, 3)
@@ -102,7 +104,9 @@ def check_waypoints_in_fence(times_s, points_m, fence: Fence) -> None:
         )
 
 
-def hermite_extremes(times_s, positions_m, velocities_m_s) -> tuple[np.ndarray, np.ndarray]:
+def hermite_extremes(
+    times_s: ArrayLike, positions_m: ArrayLike, velocities_m_s: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Per segment (n-1,): the largest speed (m/s, at 9 points) and acceleration (m/s^2, exact)."""
     t = np.asarray(times_s, float)
     p = np.asarray(positions_m, float).reshape(-1, 3)
@@ -121,7 +125,9 @@ def hermite_extremes(times_s, positions_m, velocities_m_s) -> tuple[np.ndarray, 
     return speed, accel
 
 
-def hermite_points(times_s, positions_m, velocities_m_s) -> np.ndarray:
+def hermite_points(
+    times_s: ArrayLike, positions_m: ArrayLike, velocities_m_s: ArrayLike
+) -> np.ndarray:
     """(n-1, 9, 3) positions inside each segment (what the fc will ask the payload to visit)."""
     t = np.asarray(times_s, float)
     p = np.asarray(positions_m, float).reshape(-1, 3)
@@ -134,12 +140,12 @@ def hermite_points(times_s, positions_m, velocities_m_s) -> np.ndarray:
 
 
 def check_mission(
-    times_s,
-    positions_m,
-    velocities_m_s,
+    times_s: ArrayLike,
+    positions_m: ArrayLike,
+    velocities_m_s: ArrayLike,
     limits: ReachLimits,
     fence: Fence,
-    start_m=None,
+    start_m: ArrayLike | None = None,
     check_accel: bool = True,
 ) -> None:
     """Timed waypoints (n,), (n, 3), (n, 3) the fc would fly; ``start_m`` (3,) the payload now.
@@ -185,7 +191,7 @@ def check_mission(
             )
 
 
-def check_legs(times_s, points_m, limits: ReachLimits) -> None:
+def check_legs(times_s: ArrayLike, points_m: ArrayLike, limits: ReachLimits) -> None:
     """Timed waypoints (n,), (n, 3) flown leg by leg at constant speed (a CSV): each leg's speed,
     and the acceleration of each change of leg velocity (from and to rest at the ends) spread
     over the half legs either side of its waypoint."""
