@@ -2,7 +2,7 @@
 default strictness plus check_untyped_defs; the per-module debt listed there).
 
 mypy's cache lives in the environment (``<venv>/mypy-cache``), not in the project tree: a warm
-run takes a few seconds, a cold one ~20 s."""
+run takes about a second, a cold one (a fresh venv, CI) ~11 s."""
 
 from __future__ import annotations
 
