@@ -1,8 +1,10 @@
 """The stack's clock settings, shared by tandem-sim and tandem-fc (``config/timing.toml``).
 
-One control period drives everything: the controller ticks at 1 / ``control_period_s``
-and in lockstep the simulator integrates exactly one period per command, paced at
-``speed_factor`` while a mission runs and at ``idle_speed_factor`` otherwise.
+The controller (the MPC) ticks at 1 / ``control_period_s``; rotor commands go to the simulator
+at ``actuator_rate_hz`` (the fc's inner loop, flight.inner_loop), and in lockstep the simulator
+integrates one actuator period per command, paced at ``speed_factor`` while a mission runs and
+at ``idle_speed_factor`` otherwise. ``actuator_rate_hz`` = 1 / ``control_period_s`` is the
+paper's architecture: one rotor command per controller tick, held (``--preset paper``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,14 @@ class TimingConfig:
     control_period_s: float = param(
         0.2, units="s", gt=0, le=1.0, doc="controller tick period; one lockstep step"
     )
+    actuator_rate_hz: float = param(
+        100.0,
+        units="Hz",
+        gt=0,
+        le=1000.0,
+        doc="rotor commands per second (the fc's inner loop); lockstep: one simulator step "
+        "per command; 1 / control_period_s = one command per tick, held",
+    )
     mode: Literal["lockstep", "realtime"] = param(
         "lockstep", doc="lockstep: the sim waits for each tick's command; realtime: wall clock"
     )
@@ -31,9 +41,24 @@ class TimingConfig:
         1.0, ge=0, doc="lockstep pace while no mission runs (1 = wall clock, 0 = flat out)"
     )
 
+    def __post_init__(self) -> None:
+        steps = self.control_period_s * self.actuator_rate_hz
+        if round(steps) < 1 or abs(steps - round(steps)) > 1e-6:
+            raise ValueError(
+                f"actuator_rate_hz: {self.actuator_rate_hz} Hz must be a whole "
+                f"multiple of the control rate (1 / control_period_s = "
+                f"{1 / self.control_period_s:g} Hz)"
+            )
+
     @property
-    def control_period_us(self) -> int:
-        return round(self.control_period_s * 1e6)
+    def actuator_period_s(self) -> float:
+        """Seconds between rotor commands (a whole fraction of the control period)."""
+        return self.control_period_s / self.actuator_steps
+
+    @property
+    def actuator_steps(self) -> int:
+        """Rotor commands per controller tick (1: the paper's held command)."""
+        return round(self.control_period_s * self.actuator_rate_hz)
 
     def lockstep_state_gap_s(self, mission: bool | None = None) -> float:
         """The longest wall time between two lockstep states of a healthy simulator, s: one
@@ -57,6 +82,7 @@ class TimingConfig:
         return replace(timing, speed_factor=speed)
 
 
-def load_timing(config_dir: str | Path | None = None) -> TimingConfig:
-    """Load ``timing.toml`` from ``config_dir`` (default: the project config directory)."""
-    return load_file(config_dir, "timing.toml", TimingConfig)
+def load_timing(config_dir: str | Path | None = None, preset: str | None = None) -> TimingConfig:
+    """Load ``timing.toml`` from ``config_dir`` (default: the project config directory), with
+    its ``[presets.<preset>]`` applied (the processes' ``--preset``; ConfigError if unknown)."""
+    return load_file(config_dir, "timing.toml", TimingConfig, preset=preset)

@@ -80,6 +80,26 @@ class OffsetFree:
 
 
 @dataclass(frozen=True)
+class InnerLoopSettings:
+    """The fast loop under the MPC (flight/inner_loop.py): a discrete LQR at the actuator rate
+    of timing.toml that keeps the vehicle on the MPC's plan between ticks."""
+
+    enabled: bool = param(
+        doc="track the plan between ticks (false: the tick's rotor speeds are held, as the"
+        " paper; the paper preset turns it off)"
+    )
+    q_diag: StateWeights = param(
+        units="SI state units^-2", ge=0, doc="inner LQR weight on the deviation from the plan"
+    )
+    r_diag: InputWeights = param(
+        units="(rad/s)^-2", gt=0, doc="inner LQR weight on the rotor-speed correction"
+    )
+    max_correction_rad_s: float = param(
+        units="rad/s", gt=0, doc="largest change the inner loop makes to the plan's rotor speeds"
+    )
+
+
+@dataclass(frozen=True)
 class PiqpSettings:
     """piqp SparseSolver settings for the sparse formulation (flight.mpc.TrackingQp)."""
 
@@ -135,6 +155,7 @@ class ControllerSettings:
     envelope: Envelope = param()
     slack: SlackPenalty = param()
     offset_free: OffsetFree = param()
+    inner_loop: InnerLoopSettings = param()
     piqp: PiqpSettings = param()
     daqp: DaqpSettings = param()
 

@@ -39,6 +39,11 @@ class ControlLaw(Protocol):
     # (CommandSchedule.predict_to); None: the fc's nominal predictor
     predictor: Predictor | None
 
+    def disturbance(self) -> np.ndarray | None:
+        """The prediction model's disturbance estimate d (13,), generalized accelerations
+        (flight.observer); None: the law's model has none (the inner loop's plan)."""
+        ...
+
     def control(
         self, x: np.ndarray, reference: ReferenceSource, t_s: float, u_prev: np.ndarray
     ) -> ControlResult: ...
@@ -64,6 +69,9 @@ class MpcLaw:
         """The offset-free MPC's model with its disturbance estimate; None for the plain MPC."""
         return self.mpc.predict if isinstance(self.mpc, OffsetFreeMpc) else None
 
+    def disturbance(self) -> np.ndarray | None:
+        return self.mpc.observer.estimate if isinstance(self.mpc, OffsetFreeMpc) else None
+
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
         x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
         return self.mpc.solve(x, x_ref, u_prev)
@@ -81,6 +89,9 @@ class LqrLaw:
         self.trim_x = np.asarray(trim_x, dtype=float)
         self.trim_u = lqr.u_trim
         self.period_s = float(period_s)
+
+    def disturbance(self) -> np.ndarray | None:
+        return None
 
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
         start = time.perf_counter()

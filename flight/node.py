@@ -1,10 +1,12 @@
-"""tandem-fc process shell: ticks the controller at 5 Hz and speaks MAVLink over Zenoh.
+"""tandem-fc process shell: ticks the controller at 5 Hz, the inner loop under it at the
+actuator rate (timing.toml), and speaks MAVLink over Zenoh.
 
 Consumes TANDEM_SIM_STATE (the simulator's truth), COMMAND_LONG, the mission upload
 (MISSION_COUNT / MISSION_ITEM_INT), SET_POSITION_TARGET_LOCAL_NED (go-to) and the ground's
 HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max,
-``time_usec`` = the state it answers, lockstep flag in lockstep), TANDEM_CONTROLLER_STATUS
-every tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes (the lockstep
+``time_usec`` = the state it answers, lockstep flag in lockstep) for every state between
+ticks too (the inner loop's correction, :mod:`flight.inner_loop`, or the tick's command held),
+TANDEM_CONTROLLER_STATUS every controller tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes (the lockstep
 simulator's pace follows it), COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
 
 The shell holds the transport, the wall clock and the order of events; the decisions live in
@@ -41,6 +43,7 @@ from flight.failsafes import (
     Failsafes,
     link_checks,
 )
+from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
 from flight.model import X_PAYLOAD_POS
@@ -106,7 +109,8 @@ class FlightNode:
 
     ``laws`` maps names ("mpc", "lqr") to control laws (:class:`flight.laws.ControlLaw`, each
     owning its horizon); ``controller`` the one flying first. ``predict`` propagates a state
-    with rotor speeds held (the real-time delay compensation).
+    with rotor speeds held (the real-time delay compensation). ``inner``: the fast loop under
+    the laws (None: each tick's rotor speeds are held until the next tick).
     """
 
     def __init__(
@@ -118,6 +122,7 @@ class FlightNode:
         node_cfg: FlightNodeConfig,
         bus: Bus,
         predict: Predictor,
+        inner: InnerLoop | None = None,
     ):
         self.laws = laws
         self.controller = controller
@@ -138,7 +143,14 @@ class FlightNode:
             node_cfg.mission_item_timeout_s,
             node_cfg.mission_max_retries,
         )
-        self.u_applied = None  # last rotor speeds sent (8,) rad/s
+        self.u_applied = None  # the last tick's rotor speeds (8,) rad/s
+        self.inner = inner
+        self._actuator_us = round(timing.actuator_period_s * 1e6)
+        self._period_us = round(timing.control_period_s * 1e6)
+        self._plan_us: int | None = None  # sim time the last tick's command took effect, us
+        # real time: a tick's plan (apply_us, x, u, d) solved before its command takes effect
+        self._pending_plan: tuple | None = None
+        self._last_sent: tuple[int, np.ndarray] | None = None  # (time_usec, rotor speeds)
         self.tick = 0
         self.missed_deadlines = 0
         self.failsafes = Failsafes()
@@ -299,17 +311,18 @@ class FlightNode:
             and state_us < last_us
         ):
             self.commander.disarm(force=True, airborne=False)
-            self.schedule.clear()
-            self.u_applied = None
+            self._forget_commands()
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
         if s.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
             self.home_m = np.array(s.payload_pos, float)
             if last_us is not None and state_us < last_us:  # the sim parked: answer afresh
                 self.answered_time_usec = self.last_tick_time_usec = None
                 self.schedule.clear()
+                self._clear_plan()
         self.schedule.observe_state(state_us, last_us)
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
+            self._realtime_actuator_step(state_us, x)
             return
         answer = lockstep_answer(
             state_us,
@@ -318,10 +331,58 @@ class FlightNode:
             self.last_tick_time_usec,
             self.commander.armed,
         )
-        if answer == "tick":
+        if answer == "tick" and self._between_ticks(state_us):
+            self._actuator_step(state_us, x)
+        elif answer == "tick":
             self._control_tick(s, state_us, x, t_rx, t_rx + self.timing.control_period_s)
-        elif answer == "resend":
-            self._publish_actuators(*self.schedule.last)
+        elif answer == "resend" and self._last_sent is not None:
+            self._publish_actuators(*self._last_sent)
+
+    def _between_ticks(self, state_us: int) -> bool:
+        """Lockstep: a state inside the period of the last tick's command (the actuator rate
+        is faster than the controller's), answered by :meth:`_actuator_step`."""
+        plan = self._plan_us
+        return plan is not None and 0 < state_us - plan < self._period_us
+
+    def _actuator_step(self, state_us: int, x) -> None:
+        """Lockstep, between two controller ticks: the inner loop's rotor speeds for this state
+        (without an inner loop, the tick's held), or motors off after a forced disarm."""
+        if self.commander.armed and self.u_applied is not None:
+            step = (state_us - self._plan_us) // self._actuator_us
+            active = self.inner is not None and self.inner.active
+            u = self.inner.command(x, step) if active else self.u_applied
+            self._publish_actuators(state_us, u)
+        elif self.motors_off_output and self.sim_status in AIRBORNE:
+            self._publish_actuators(state_us, np.zeros(8))
+
+    def _realtime_actuator_step(self, state_us: int, x) -> None:
+        """Real time: the inner loop's rotor speeds for a state, to take effect one actuator
+        period after it (the simulator holds them until then), on the plan in effect at that
+        time: a tick's plan solved ahead of its command's time takes over from then. None
+        once the plan's period is over (a late tick: its command holds)."""
+        if self.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
+            return
+        apply_us = state_us + self._actuator_us
+        pending = self._pending_plan
+        if pending is not None and apply_us >= pending[0]:
+            self._pending_plan = None
+            self._activate_plan(*pending)
+        if not self.inner.active or self._plan_us is None:
+            return
+        step = max(0, (state_us - self._plan_us) // self._actuator_us)
+        if step < self.inner.steps:
+            self._publish_actuators(apply_us, self.inner.command(x, step))
+
+    def _forget_commands(self) -> None:
+        """No command sent yet (a restarted simulator, a reset): no schedule, no plan."""
+        self.schedule.clear()
+        self.u_applied = None
+        self._clear_plan()
+
+    def _clear_plan(self) -> None:
+        self._plan_us = self._pending_plan = None
+        if self.inner is not None:
+            self.inner.clear()
 
     def _realtime_tick(self) -> None:
         if self.last_state is None:
@@ -405,13 +466,13 @@ class FlightNode:
             if self.commander.armed:
                 reference = self.commander.reference_sample(t_s)
                 ref_now = reference(state_us * 1e-6)[0]  # the reference at the state's time
-                u_prev = self.u_applied if self.u_applied is not None else self.trim_u
-                result = self.laws[self.controller].control(x, reference, t_s, u_prev)
+                result = self.laws[self.controller].control(x, reference, t_s, self._u_prev())
                 u = result.u
         if self.commander.armed and u is not None:
             self.u_applied = u
             self.schedule.record(apply_us, u, state_us)
             self._publish_actuators(apply_us, u)
+            self._start_plan(state_us, apply_us, x if finite else None, u)
         elif self.motors_off_output and self.sim_status in AIRBORNE:
             self._publish_actuators(apply_us, np.zeros(8))
         published = time.monotonic()
@@ -425,9 +486,37 @@ class FlightNode:
     def trim_u(self) -> np.ndarray:
         return self.laws[self.controller].trim_u
 
+    def _u_prev(self) -> np.ndarray:
+        """The rotor speeds (8,) rad/s the plant flew over the last period: the inner loop's
+        mean when it ran, else the last tick's command (trim before the first)."""
+        mean = None if self.inner is None else self.inner.applied_mean()
+        if mean is not None:
+            return mean
+        return self.u_applied if self.u_applied is not None else self.trim_u
+
+    def _start_plan(self, state_us: int, apply_us: int, x, u) -> None:
+        """The tick that answered the state of ``state_us`` commands ``u`` from ``apply_us``,
+        planned from state ``x`` there (None: not finite, held without correction until the
+        next tick). A later ``apply_us`` (real time) waits for its time."""
+        disturbance = self.laws[self.controller].disturbance()
+        if apply_us > state_us and self._plan_us is not None:
+            self._pending_plan = (apply_us, x, u, disturbance)
+        else:
+            self._activate_plan(apply_us, x, u, disturbance)
+
+    def _activate_plan(self, apply_us: int, x, u, disturbance) -> None:
+        self._plan_us = apply_us
+        if self.inner is None:
+            return
+        if x is None:
+            self.inner.clear()
+        else:
+            self.inner.start_tick(x, u, disturbance)
+
     # ---------------------------------------------------------------- outbound
     def _publish_actuators(self, time_usec: int, u) -> None:
         self.answered_time_usec = time_usec
+        self._last_sent = (time_usec, u)
         controls = np.zeros(16)
         controls[:8] = np.asarray(u, dtype=float) / self.vehicle.rotor_speed_max
         mode = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -561,8 +650,7 @@ class FlightNode:
             self.motors_off_output = outcome.motors_off_output
         if outcome.reset:
             self.failsafes = Failsafes()  # a fresh start: no failsafe, no schedule
-            self.schedule.clear()
-            self.u_applied = None
+            self._forget_commands()
             self.answered_time_usec = self.last_tick_time_usec = None
         self._ack(cmd, outcome.result, outcome.text)
         if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):

@@ -11,6 +11,7 @@ from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
+from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw, build_laws
 from flight.linearize import discrete_model
 from flight.model import PaperModel
@@ -37,11 +38,29 @@ def check_wire_capacity(laws: dict[str, ControlLaw]) -> None:
             )
 
 
+def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
+    """The fast loop under the laws (controller.toml ``[inner_loop]``) at timing.toml's
+    actuator rate; None when it is off or the actuator rate is the control rate (held)."""
+    settings = cfg.inner_loop
+    if not settings.enabled or timing.actuator_steps == 1:
+        return None
+    return InnerLoop(
+        dm,
+        timing.actuator_period_s,
+        timing.control_period_s,
+        settings.q_diag,
+        settings.r_diag,
+        settings.max_correction_rad_s,
+        vehicle.rotor_speed_min,
+        vehicle.rotor_speed_max,
+    )
+
+
 def run(args) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     vehicle = load_vehicle(args.config)
     cfg = load_controller_config(args.config, preset=args.preset)
-    timing = load_timing(args.config).overridden(args.mode, args.speed)
+    timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
     node_cfg = load_node_config(args.config)
     reach = load_reach(args.config)  # geofence and reach: a bad file fails here, at start
     bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
@@ -62,7 +81,14 @@ def run(args) -> int:
 
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
         node = FlightNode(
-            laws, args.controller or cfg.controller, vehicle, timing, node_cfg, bus, predict
+            laws,
+            args.controller or cfg.controller,
+            vehicle,
+            timing,
+            node_cfg,
+            bus,
+            predict,
+            build_inner_loop(dm, cfg, timing, vehicle),
         )
         node.reach = reach
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -54,16 +54,21 @@ def case_overrides(spec: dict) -> dict[str, dict]:
     return out
 
 
+PRESET_FILES = ("controller.toml", "timing.toml")  # where a case's preset applies (as --preset)
+
+
 def case_config_texts(base_texts: dict[str, str], spec: dict) -> dict[str, str]:
     """The case's config files ``{name: text}``: the base files with the case's values written
-    in (and its controller preset merged into controller.toml); bus ports as in the base."""
+    in (and its preset merged into controller.toml and timing.toml, as ``--preset`` does);
+    bus ports as in the base."""
     texts = dict(base_texts)
     edits = case_overrides(spec)
     if spec["preset"] is not None:
-        edits.setdefault("controller.toml", {})
+        for file in PRESET_FILES:
+            edits.setdefault(file, {})
     for file, values in edits.items():
         data = tomllib.loads(texts[file])
-        if file == "controller.toml" and spec["preset"] is not None:
+        if file in PRESET_FILES and spec["preset"] in data.get("presets", {}):
             data = merge_preset(data, spec["preset"])
         for dotted, value in values.items():
             set_dotted(data, dotted, value)

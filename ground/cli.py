@@ -357,8 +357,10 @@ def start_stack(args, stack: launcher.Stack) -> None:
     mode = "realtime" if getattr(args, "realtime", False) else None
     common = launcher.node_args(args.config, mode, getattr(args, "speed", None))
     config = ["--config", args.config] if args.config else []
-    stack.start("sim", "tandem-sim", common)
-    fc_args = ["run", *common] + (["--controller", args.controller] if args.controller else [])
+    preset = ["--preset", args.preset] if getattr(args, "preset", None) else []
+    stack.start("sim", "tandem-sim", [*common, *preset])
+    fc_args = ["run", *common, *preset]
+    fc_args += ["--controller", args.controller] if args.controller else []
     stack.start("fc", "tandem-fc", fc_args)
     record = ["record", *config]
     if getattr(args, "viewer", False):
@@ -623,6 +625,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     stack_common = argparse.ArgumentParser(add_help=False)
     stack_common.add_argument("--controller", choices=CONTROLLERS, help="control law")
+    stack_common.add_argument(
+        "--preset",
+        default=None,
+        help="controller.toml and timing.toml preset for sim and fc: paper (the paper's MPC, "
+        "5 Hz rotor speeds held), held (the default MPC without the inner loop)",
+    )
     stack_common.add_argument(
         "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
     )

@@ -27,6 +27,19 @@ class TrackingLimits:
     payload_x_excess_max_m: float = param(units="m", ge=0, doc="past bounds.toml payload_x_min_m")
     alpha_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's alpha band")
     beta_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's |beta| band")
+    quad_separation_min_m: float = param(
+        0.6, units="m", ge=0, doc="closest the two quads' centres may come (ground.safety)"
+    )
+    cable_clearance_min_m: float = param(
+        0.3, units="m", ge=0, doc="closest a quad may come to the other quad's cable"
+    )
+    cable_tension_min_n: float = param(
+        0.2, units="N", ge=0, doc="both cables at least this taut throughout"
+    )
+    tilt_max_deg: float = param(45.0, units="deg", gt=0, le=90, doc="largest quad tilt")
+    payload_below_min_m: float = param(
+        0.3, units="m", doc="the payload at least this far below the lower quad"
+    )
 
 
 def load_limits(config_dir: str | Path | None = None) -> TrackingLimits:
@@ -37,10 +50,25 @@ def load_limits(config_dir: str | Path | None = None) -> TrackingLimits:
 def verdict(summary: dict, limits: TrackingLimits) -> str | None:
     """The first limit the summary breaks, as "<metric> <value> > <limit>", or None.
 
-    Reads ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and ``max_violation``
+    Reads ``safety`` (ground.safety: what collides or fails, judged first),
+    ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and ``max_violation``
     {x_m, alpha_deg, beta_deg}; for a flight of at least ``rmse_min_flight_s`` a missing or
     non-finite RMSE breaks the RMSE limit.
     """
+    safety = summary.get("safety") or {}
+    lower_bounds = (
+        ("min_quad_separation_m", limits.quad_separation_min_m, "m"),
+        ("min_cable_clearance_m", limits.cable_clearance_min_m, "m"),
+        ("min_cable_tension_n", limits.cable_tension_min_n, "N"),
+        ("min_payload_below_m", limits.payload_below_min_m, "m"),
+    )
+    for key, limit, unit in lower_bounds:
+        value = safety.get(key)
+        if value is not None and value < limit:
+            return f"safety.{key} {value:.4g} {unit} < {limit:g} {unit}"
+    tilt = safety.get("max_tilt_deg")
+    if tilt is not None and tilt > limits.tilt_max_deg:
+        return f"safety.max_tilt_deg {tilt:.4g} deg > {limits.tilt_max_deg:g} deg"
     rmse = summary.get("rmse_clipped_last10_m")
     judged = summary.get("sim_s", 0.0) >= limits.rmse_min_flight_s
     bad = rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m

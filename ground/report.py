@@ -196,8 +196,9 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
     if end_wall is None and not window.ticks:
         raise ReportError(f"{path}: the announced flight never started")
     state_row = {int(us): i for i, us in enumerate(sf["time_usec"])}  # the last wins, as in fly
-    wanted = {t.time_usec for t in window.ticks}
-    by_us = {us: _state(sf, j) for us, j in state_row.items() if us in wanted}
+    # every state heard since the announcement, as fly keeps them (the ticks join theirs; the
+    # safety set takes all of the flight's)
+    by_us = {us: _state(sf, j) for us, j in state_row.items() if states.seq[j] > after}
     reason = None
     for _, _, text in _texts(rec, after):
         if text.startswith("DIVERGED"):

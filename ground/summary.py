@@ -24,6 +24,7 @@ import numpy as np
 
 from common.bounds import StateBounds
 from ground.limits import TrackingLimits, verdict
+from ground.safety import SAFETY_KEYS, safety_metrics
 from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, cable_angles
@@ -152,13 +153,16 @@ def flight_summary(
     if window.ticks:
         controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
     truth_rows = None
-    if truth is not None and window.ticks:
+    flown: list[SimStateArrays] = []
+    if window.ticks:
         # from the first to the last tick: where the ticks give the reference (after the
         # last one a held reference would count as error); up to the divergence
         end_us = max(t.time_usec for t in window.ticks)
         if diverged:
             end_us = max(end_us, min(end_us + round(period_s * 1e6), window.diverged_us))
-        truth_rows = truth.between(window.start_us, end_us)
+        if truth is not None:
+            truth_rows = truth.between(window.start_us, end_us)
+        flown = [s for t, s in states.items() if window.start_us <= t <= end_us]
     summary = {
         "controller": controller,
         "trajectory": trajectory,
@@ -167,6 +171,7 @@ def flight_summary(
         "reason": reason,
         "limit": None,
         **summarize(samples, bounds, duration_s, truth_rows, window.start_us),
+        "safety": safety_metrics(flown),
         "fallback_ticks": sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks),
         "wall_s": wall_s,
         "recording": recording,
@@ -382,6 +387,7 @@ def summary_table(clean: dict) -> str:
     """The summary as ``fly``, ``demo`` and ``report`` print it for a person: one aligned
     line per metric (``clean``: a :func:`clean_summary`)."""
     mv = clean["max_violation"]
+    safe = clean.get("safety") or dict.fromkeys(SAFETY_KEYS)
     rows = [
         ("result", _result_text(clean)),
         ("controller / trajectory", f"{clean['controller']} / {clean['trajectory']}"),
@@ -400,6 +406,13 @@ def summary_table(clean: dict) -> str:
             "max violation x / alpha / beta",
             f"{mv['x_m']:.4f} m / {mv['alpha_deg']:.3f} deg / {mv['beta_deg']:.3f} deg",
         ),
+        (
+            "min separation / clearance / tension",
+            f"{_fmt(safe['min_quad_separation_m'], 'm', '.3f')} / "
+            f"{_fmt(safe['min_cable_clearance_m'], 'm', '.3f')} / "
+            f"{_fmt(safe['min_cable_tension_n'], 'N', '.3f')}",
+        ),
+        ("max tilt", _fmt(safe["max_tilt_deg"], "deg", ".1f")),
         (
             "rotor speed range",
             f"{_fmt(clean['rotor_min_rad_s'], '')} .. {_fmt(clean['rotor_max_rad_s'], 'rad/s')}",

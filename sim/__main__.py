@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="config directory (default: the project's config/)")
     p.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
     p.add_argument("--speed", type=float, help="lockstep speed factor (0 = as fast as possible)")
+    p.add_argument("--preset", help="timing.toml preset, e.g. paper (5 Hz rotor commands, held)")
     p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
     p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
     p.add_argument("--log-level", default="INFO")
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
     try:
         vehicle = load_vehicle(args.config)
-        timing = load_timing(args.config).overridden(args.mode, args.speed)
+        timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
         sim_cfg = load_sim_config(args.config)
         bus_cfg = load_bus_config(args.config, node="simulator")
         bus_cfg = bus_cfg.with_endpoints(

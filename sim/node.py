@@ -10,8 +10,9 @@ and during a lockstep mission, per lockstep tick otherwise), TANDEM_PLANT (the v
 integrates: at start and on request), HEARTBEAT at ``node.heartbeat_rate_hz`` and
 STATUSTEXT for events.
 
-Lockstep: the state of tick k is published, and the next control period is integrated
-only once the command answering tick k arrives. A missing command is reported
+Lockstep: the state of step k is published, and the next actuator period (timing.toml
+``actuator_rate_hz``: 10 ms by default, the fc's inner loop; a whole control period with the
+paper's held commands) is integrated only once the command answering step k arrives. A missing command is reported
 (STATUSTEXT + log) and the sim pauses, re-publishing the paused state so a restarted
 controller can pick it up; it never invents thrust. Physics starts with the first armed
 command; until then the vehicle hangs at trim (status WAITING).
@@ -248,8 +249,8 @@ class SimNode:
 
     # --------------------------------------------------------------- stepping
     def _integrate(self, omega: np.ndarray | None, duration_s: float) -> TruthSamples | None:
-        """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s`` (a whole
-        control period in lockstep; one slice in real time, whose samples
+        """Hold ``omega`` (None: keep the current rotor speeds) for ``duration_s`` (one
+        actuator period in lockstep; one slice in real time, whose samples
         :meth:`_sample_realtime` collects); a divergence ends the flight with a report.
 
         Lockstep: the period's truth samples are returned, for the caller to publish after
@@ -305,7 +306,7 @@ class SimNode:
             self._run_realtime()
 
     def _run_lockstep(self) -> None:
-        period = self.timing.control_period_s
+        period = self.timing.actuator_period_s
         timeout = self.node_cfg.command_timeout_s
         pacers = {  # mission pace / idle pace when no mission runs (both timing.toml)
             True: LockstepPacer(self.timing.speed_factor),
@@ -359,7 +360,7 @@ class SimNode:
             self.tick += 1
             self._wait_for_pace(pacer, mission)
             self.publish_state()
-            if samples is not None:
+            if samples is not None and len(samples.time_s):
                 self._truth_buffer.add(samples)
                 self.flush_truth(full_only=mission)  # outside a mission: every tick's at once
             waited_since = last_publish = time.monotonic()

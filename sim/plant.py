@@ -190,17 +190,22 @@ class Plant:
     def advance_sampled(
         self, duration_s: float, sample_period_s: float
     ) -> tuple[Divergence | None, TruthSamples]:
-        """``advance(duration_s)`` in sub-intervals of ``sample_period_s`` (a whole number of
-        physics steps dividing the duration), sampling the truth at the end of each; stops
-        at divergence (the samples end there). The physics is the same as one advance: the
-        steps and the gust stream do not depend on the split."""
-        n = round(duration_s / sample_period_s)
-        if n < 1 or abs(n * sample_period_s - duration_s) > 1e-9:
-            raise ValueError(f"{sample_period_s} s does not divide {duration_s} s")
-        steps = self._whole_steps(sample_period_s)
+        """``advance(duration_s)``, sampling the truth at every whole multiple of
+        ``sample_period_s`` (a whole number of physics steps) of sim time the interval reaches
+        (none when it is shorter and crosses none); stops at divergence (the samples end
+        there). The physics is the same as one advance: the steps and the gust stream do not
+        depend on the split."""
+        end = self._steps + self._whole_steps(duration_s)
+        every = self._whole_steps(sample_period_s)
+        if every < 1:
+            raise ValueError(f"sample period {sample_period_s} s is shorter than a physics step")
+        n = end // every - self._steps // every
         times, payload, quads = np.empty(n), np.empty((n, 3)), np.empty((n, 2, 3))
         x, taken = self._x, 0
-        while taken < n and self.diverged is None and self._run(steps) is None:
+        while self._steps < end and self.diverged is None:
+            chunk = min(every - self._steps % every, end - self._steps)
+            if self._run(chunk) is not None or self._steps % every:
+                continue
             times[taken] = self._steps * self._h
             payload[taken] = x[L.POS[2] : L.POS[2] + 3]
             quads[taken] = _quads(x, L.POS, 3)

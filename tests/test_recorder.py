@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from rerun.chunk import RrdReader
 
+from common.timing import load_timing
 from ground.announce import announcement_text, parse_announcement, recording_path_from_text
 from ground.rrd_reader import read_recording
 from messages import keys
@@ -165,7 +166,9 @@ def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
     # (before t0 the idle sim re-publishes its first state: the tap joined late for those)
     window = Counter(us for us in seen_states if t0 < us <= t1)
     file_window = Counter(int(us) for us in states.fields["time_usec"] if t0 < us <= t1)
-    assert file_window == window and len(window) == 19  # (a slow tick may be re-published)
+    # a state per actuator period (the fc's inner loop; a slow step may be re-published)
+    steps = round(load_timing(cfg).control_period_s * load_timing(cfg).actuator_rate_hz)
+    assert file_window == window and len(window) == 19 * steps
     assert t0 in set(int(us) for us in states.fields["time_usec"])
     file_mission = [
         int(us)

@@ -13,10 +13,12 @@ from tests.sil import Node, gcs, make_config_dir, summary_of
 
 @pytest.fixture(scope="module")
 def inertia_stack(tmp_path_factory):
-    """One lockstep sim + fc whose plant has quad inertia x0.8 (the fc's model is nominal)."""
+    """One lockstep sim + fc whose plant has quad inertia x1.2 (the fc's model is nominal):
+    held 5 Hz rotor speeds leave it ~4 m off from the step start (issue 21); the default
+    cascade (the inner loop at timing.toml's actuator rate) flies it."""
     tmp = tmp_path_factory.mktemp("robust")
     cfg = make_config_dir(
-        tmp, **{"sim.toml": [(r"^quad_inertia = \[[^\]]*\]", "quad_inertia = [0.8, 0.8, 0.8]")]}
+        tmp, **{"sim.toml": [(r"^quad_inertia = \[[^\]]*\]", "quad_inertia = [1.2, 1.2, 1.2]")]}
     )
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp)
@@ -27,7 +29,17 @@ def inertia_stack(tmp_path_factory):
     sim.stop()
 
 
-def test_blended_spiral_with_inertia_x0_8_completes_within_its_limits(inertia_stack):
+def test_step_start_with_inertia_x1_2_completes_within_its_limits(inertia_stack):
+    """The paper's 1 m step start (`demo`'s flight) on the heavier plant."""
+    cfg, _ = inertia_stack
+    fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "15", "--json")
+    s = summary_of(fly)
+    assert fly.returncode == 0, fly.stderr
+    assert s["result"] == "completed" and s["limit"] is None
+    assert s["rmse_clipped_last10_m"] <= 0.01
+
+
+def test_blended_spiral_with_inertia_x1_2_completes_within_its_limits(inertia_stack):
     cfg, _ = inertia_stack
     fly = gcs(cfg, "fly", "spiral", "--duration", "20", "--json")
     s = summary_of(fly)

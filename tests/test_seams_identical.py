@@ -15,6 +15,10 @@ the float64 numerics (BLAS kernels, the solver's sums) can differ in the last bi
 move a float32 by an ulp, while every state and command stays bit-identical (seen: the file
 written on an Intel Xeon, checked on an AMD EPYC: only the MPC status hash differed).
 
+Both scenarios fly ``--preset held`` (sim and fc): the default MPC with each tick's rotor
+speeds held for the whole period, the stack as it was before the inner loop
+(flight/inner_loop.py); the bytes are those of that architecture, unchanged by the cascade.
+
 A deliberate behaviour change that alters the bytes updates that file (``python -m
 tests.test_seams_identical --write``), with the reason in the commit message. The bytes come
 from float64 numerics (numba, BLAS, piqp): another CPU or library build may differ, and the
@@ -56,6 +60,7 @@ SCENARIOS = {
         6_000_000,
     ),
 }
+HELD = ("--preset", "held")  # 5 Hz rotor commands held (timing.toml and controller.toml)
 TRACED_MODES = (mav.TANDEM_MODE_MISSION, mav.TANDEM_MODE_HOLD)
 FLOWN = ("completed", "degraded")  # the mission ran to its end
 TRACED = ["TANDEM_SIM_STATE", "HIL_ACTUATOR_CONTROLS", "TANDEM_CONTROLLER_STATUS"]
@@ -106,8 +111,8 @@ def fly_scenario(tmp: Path, name: str) -> tuple[dict, dict]:
     fc_args, fly_args, end_us = SCENARIOS[name]
     tmp.mkdir(parents=True, exist_ok=True)
     cfg = make_config_dir(tmp)
-    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
-    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], tmp)
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg), *HELD], tmp)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *HELD, *fc_args], tmp)
     tap = Tap(cfg, [*TRACED, "HEARTBEAT"])
     try:
         for node in (keys.SIMULATOR, keys.FLIGHT_CONTROLLER):

@@ -16,7 +16,7 @@ def test_defaults():
     assert cfg.initial.alpha_deg == (90.0, 90.0) and cfg.initial.beta_deg == (45.0, -45.0)
     assert cfg.divergence.max_tilt_deg == 80.0 and cfg.divergence.max_cable_beta_deg == 85.0
     assert cfg.disturbances.gust_force_std_n == 0.0 and cfg.disturbances.position_noise_std_m == 0.0
-    assert cfg.node.command_timeout_s == 2.0 and cfg.node.state_rate_hz == 50.0
+    assert cfg.node.command_timeout_s == 2.0 and cfg.node.state_rate_hz == 100.0
     assert cfg.node.heartbeat_rate_hz == 1.0
 
 
@@ -65,7 +65,7 @@ def test_defaults():
         ),
         ("gust_seed = 1", "gust_seed = -1", r"disturbances\.gust_seed: -1 out of range"),
         (
-            "state_rate_hz = 50.0",
+            "state_rate_hz = 100.0",
             "state_rate_hz = 0.0",
             r"node\.state_rate_hz: 0.0 Hz out of range",
         ),

@@ -195,8 +195,16 @@ def test_sampled_advance_is_the_same_physics_as_one_advance():
     check.set_rotor_speeds(u)
     assert check.advance(0.1) is None
     assert np.array_equal(samples.payload_pos[4], check.state().payload_pos)
-    with pytest.raises(ValueError, match="does not divide"):
-        split.advance_sampled(0.2, 0.03)
+    # steps shorter than the sample period (the 100 Hz lockstep step, 50 Hz truth): samples
+    # on the absolute grid of sim time, the same physics as one advance
+    stepped = Plant(VEHICLE, cfg)
+    stepped.set_rotor_speeds(u)
+    parts = [stepped.advance_sampled(0.01, 0.02)[1] for _ in range(20)]
+    assert [len(p.time_s) for p in parts] == [0, 1] * 10
+    assert np.array_equal(stepped.state().payload_pos, b.payload_pos)
+    assert np.array_equal(np.concatenate([p.payload_pos for p in parts]), samples.payload_pos)
+    with pytest.raises(ValueError, match="not a whole number"):
+        split.advance_sampled(0.2, 0.0305)
 
 
 def test_compile_kernels_compiles_in_a_fresh_process_and_leaves_the_flight_alone(tmp_path):
