@@ -10,9 +10,11 @@ encoding, so the sequence numbers show the gap as a real lost frame would.
 
 Security (``config.security.enabled``, :mod:`messages.signing`): every outgoing frame
 is signed with the key of the codec's identity, every received frame is verified
-with the key of the identity in its header (key ring), checked against the stream's
-replay window and against the role table; failures are dropped and counted like bad
-bytes (reasons in :data:`~messages.signing.SECURITY_REASONS`) and reported by a
+with the key of the identity in its header (key ring), checked against the role table
+and then against the stream's replay window (so no frame moves a window its sender may
+not send on); failures are dropped and counted like bad bytes (reasons in
+:data:`~messages.signing.SECURITY_REASONS`). Every refusal of a received frame
+(:data:`REPORTED_REASONS`: bad bytes, wrong keys, security) is logged and reported by a
 rate-limited STATUSTEXT. A bus without a key of its own may listen but not publish.
 With security off every bus warns at start.
 
@@ -46,7 +48,7 @@ import zenoh
 from messages.codec import DECODE_REASONS, Codec, DecodeError
 from messages.config import BusConfig, role_table
 from messages.dialect import MESSAGE_NAMES, mavlink
-from messages.keyring import KeyRingError, load_keyring
+from messages.keyring import KeyRingError, fingerprint, load_keyring
 from messages.keys import NodeId, key, parse_key, selector
 from messages.signing import (
     SECURITY_REASONS,
@@ -72,6 +74,8 @@ DROP_REASONS = (
         "injected",  # outgoing frame dropped by fault injection
     )
 )
+LOCAL_REASONS = ("queue_full", "callback_error", "injected")  # this process's own doing
+REPORTED_REASONS = tuple(r for r in DROP_REASONS if r not in LOCAL_REASONS)
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
@@ -172,7 +176,12 @@ class _Security:
             self.signer = FrameSigner(ring[me], LinkClaim(config.state_path, *me))
         replay_file = config.state_path / "replay" / f"{me.sysid}-{me.compid}.json"
         try:
-            self.windows = ReplayWindows(replay_file, sec.max_new_stream_lag_s)
+            self.windows = ReplayWindows(
+                replay_file,
+                sec.max_new_stream_lag_s,
+                sec.max_future_s,
+                {n: fingerprint(k) for n, k in self.ring.items()},
+            )
         except ValueError as exc:
             raise KeyRingError(str(exc)) from None
         missing = sorted(self.roles.identities - set(self.ring))
@@ -184,8 +193,10 @@ class _Security:
                 config.keyring_path,
             )
 
-    def verify(self, frame: bytes, msg: mavlink.MAVLink_message) -> str | None:
-        """None if ``frame`` (which decoded to ``msg``) is to be delivered, else the reason."""
+    def verify(self, frame: bytes, msg: mavlink.MAVLink_message, via: int) -> str | None:
+        """None if ``frame`` (which decoded to ``msg``, delivered by the local Zenoh
+        subscriber ``via``) is to be delivered, else the reason (``"copy"``: already
+        delivered by another local subscriber)."""
         if not frame[2] & SIGNED_FLAG:
             return "unsigned"
         sender = NodeId(msg.get_srcSystem(), msg.get_srcComponent())
@@ -194,19 +205,16 @@ class _Security:
             return "unknown_sender"
         if not signature_matches(frame, secret_key):
             return "bad_signature"
-        link_id, timestamp = signature_fields(frame)
-        stream = (sender.sysid, sender.compid, link_id, msg.get_msgId())
-        reason = self.windows.check(stream, timestamp, frame[-6:])
-        if reason is not None:
-            return reason
         if not self.roles.allowed(sender, msg):
             return "role"
-        return None
+        link_id, timestamp = signature_fields(frame)
+        stream = (sender.sysid, sender.compid, link_id, msg.get_msgId())
+        return self.windows.check(stream, timestamp, frame[-6:], via)
 
     def close(self) -> None:
         if self.signer is not None:
             self.signer.close()
-        self.windows.save()
+        self.windows.close()
 
 
 class Bus:
@@ -266,10 +274,12 @@ class Bus:
         self._session = zenoh.open(zconf)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
-        self._zsubs: dict[str, zenoh.Subscriber] = {}
+        # slot -> (Zenoh subscriber, its delivery-path id: a frame seen again on the same
+        # path was sent again; on another, it is the same put matching two subscribers)
+        self._zsubs: dict[str, tuple[zenoh.Subscriber, int]] = {}
         self._poll_s = poll_s
         self._polled_names = polled
-        self._retired: list[zenoh.Subscriber] = []  # polled subscribers to drain, then undeclare
+        self._retired: list[tuple[zenoh.Subscriber, int]] = []  # polled: drain, then undeclare
         # one poll at a time (delivery in arrival order); re-entrant: a callback may close
         # its subscription, which polls first
         self._poll_lock = threading.RLock()
@@ -377,14 +387,19 @@ class Bus:
         for slot in wanted - set(self._zsubs):
             sel = selector(None if slot == ALL_NAMES else slot)
             polled = self._is_polled(slot)
-            handler = zenoh.handlers.FifoChannel(POLL_CAPACITY) if polled else self._on_sample
-            self._zsubs[slot] = self._session.declare_subscriber(sel, handler)
+            via = next(self._ids)
+            handler = (
+                zenoh.handlers.FifoChannel(POLL_CAPACITY)
+                if polled
+                else lambda sample, via=via: self._on_sample(sample, via)
+            )
+            self._zsubs[slot] = (self._session.declare_subscriber(sel, handler), via)
         for slot in set(self._zsubs) - wanted:
-            sub = self._zsubs.pop(slot)
+            entry = self._zsubs.pop(slot)
             if not self._is_polled(slot):
-                sub.undeclare()
+                entry[0].undeclare()
             else:  # the next poll delivers what it holds (e.g. when an all-names one replaces it)
-                self._retired.append(sub)
+                self._retired.append(entry)
 
     def _is_polled(self, slot: str) -> bool:
         """Whether the Zenoh subscriber of ``slot`` buffers its frames for the poll thread."""
@@ -401,15 +416,15 @@ class Bus:
             with self._lock:
                 if self._closed:
                     return 0
-                polled = [s for slot, s in self._zsubs.items() if self._is_polled(slot)]
+                polled = [e for slot, e in self._zsubs.items() if self._is_polled(slot)]
                 subs = self._retired + polled
                 retired, self._retired = self._retired, []
             n = 0
-            for sub in subs:
+            for sub, via in subs:
                 while (sample := sub.try_recv()) is not None:
-                    self._on_sample(sample)
+                    self._on_sample(sample, via)
                     n += 1
-            for sub in retired:
+            for sub, _ in retired:
                 sub.undeclare()
             return n
 
@@ -420,9 +435,9 @@ class Bus:
             except Exception:  # never let the poller die: the bus would go deaf
                 log.exception("bus poll failed")
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _on_sample(self, sample: zenoh.Sample, via: int) -> None:
         k = str(sample.key_expr)
-        msg = self._decode(k, sample.payload.to_bytes())
+        msg = self._decode(k, sample.payload.to_bytes(), via)
         if msg is None:
             return
         name = msg.get_type()
@@ -451,7 +466,7 @@ class Bus:
         q.subscription = self.subscribe(names, q.put, sender)
         return q
 
-    def _decode(self, k: str, data: bytes) -> mavlink.MAVLink_message | None:
+    def _decode(self, k: str, data: bytes, via: int) -> mavlink.MAVLink_message | None:
         try:
             sysid, compid, name = parse_key(k)
         except ValueError:
@@ -466,9 +481,9 @@ class Bus:
             self._count(k, "key_mismatch")
             return None
         if self._security is not None:
-            reason = self._security.verify(data, msg)
-            if reason == "duplicate":
-                return None  # the same frame again through an overlapping Zenoh subscriber
+            reason = self._security.verify(data, msg, via)
+            if reason == "copy":
+                return None  # the same put through an overlapping Zenoh subscriber
             if reason is not None:
                 self._count(k, reason)
                 return None
@@ -479,7 +494,7 @@ class Bus:
             if k not in self._drops and len(self._drops) >= MAX_DROP_KEYS:
                 k = OTHER_KEYS  # bounded: a flood of invented keys cannot grow the counters
             self._drops[k][reason] += 1
-            if reason in SECURITY_REASONS:
+            if reason in REPORTED_REASONS:
                 self._unreported[(k, reason)] += 1
 
     @property
@@ -500,7 +515,7 @@ class Bus:
                 last_report = time.monotonic()
 
     def _report_drops(self, publish: bool = True) -> bool:
-        """Log the security drops since the last report and announce them by STATUSTEXT."""
+        """Log the refusals since the last report and announce them by STATUSTEXT."""
         with self._lock:
             pending, self._unreported = self._unreported, collections.Counter()
         if not pending:
@@ -548,7 +563,8 @@ class Bus:
             if self._closed:
                 return
             self._closed = True
-            zsubs, self._zsubs = list(self._zsubs.values()) + self._retired, {}
+            zsubs = [sub for sub, _ in [*self._zsubs.values(), *self._retired]]
+            self._zsubs = {}
             self._retired = []
             self._routes.clear()
             pubs, self._publishers = list(self._publishers.values()), {}

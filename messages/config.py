@@ -75,6 +75,11 @@ class SecurityConfig:
     max_new_stream_lag_s: float = param(
         units="s", gt=0.0, doc="a new stream's first timestamp may lag the local clock this much"
     )
+    max_future_s: float = param(
+        units="s",
+        gt=0.0,
+        doc="a frame's timestamp may lead the local clock this much (more: dropped, 'future')",
+    )
     report_interval_s: float = param(
         units="s", gt=0.0, doc="at most one STATUSTEXT about dropped frames per interval"
     )

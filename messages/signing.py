@@ -16,17 +16,21 @@ spec's stream is (sysid, compid, link_id); Zenoh keeps order per key only (one k
 per sender and message kind), and frames of one sender on different keys do arrive
 out of order (measured: dozens per flight), so here a stream is (sysid, compid,
 link_id, message id) -- the message id is in the signed header, so this refuses
-every replayed frame the spec's tuple refuses. a stream seen for the first time is accepted only if its
-timestamp is at most ``max_new_stream_lag_s`` (spec: one minute) behind the local
-timestamp (max of the wall clock and every accepted timestamp), else ``stale``. The
-stream windows are persisted (:class:`ReplayWindows`), so a restarted receiver still
-refuses frames it accepted before. Senders persist their own last timestamp per link
-and hold an exclusive lock on their link id (:class:`LinkClaim`), so two processes of
-one identity never share a stream and a restarted sender never goes back in time.
+every replayed frame the spec's tuple refuses. No stream's window depends on another's
+(issue 24: one frame far in the future from any key holder used to set the "local
+timestamp" every new stream was judged by): a stream's first frame is judged against the
+wall clock only (at most ``max_new_stream_lag_s`` behind, else ``stale``), and no frame
+more than ``max_future_s`` ahead of the clock is accepted (``future``). Windows belong to
+the sender's key generation, so a rotated key starts fresh. They are persisted
+(:class:`ReplayWindows`) with a lease that makes a receiver restarted after a crash
+refuse every frame it may have accepted before. Senders persist their own last timestamp
+per link and hold an exclusive lock on their link id (:class:`LinkClaim`), so two
+processes of one identity never share a stream and a restarted sender never goes back in
+time.
 
-The windows are only advanced by correctly signed frames (pymavlink advances them
-before checking the signature, which lets a forged frame push a stream into the
-future).
+The windows are only advanced by correctly signed frames of a sender's own role (the bus
+checks signature and role first; pymavlink advances them before checking the signature,
+which lets a forged frame push a stream into the future).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import os
 import struct
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from messages.dialect import mavlink
@@ -50,14 +55,19 @@ SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
 SIGNING_EPOCH_S = 1420070400  # 2015-01-01T00:00:00Z
 TIMESTAMP_UNITS_PER_S = 100_000  # 10 µs units
 MAX_TIMESTAMP = 2**48 - 1
+LEASE_S = 1.0  # s: how far a receiver's persisted lease runs ahead of what it accepted
+LEASE_UNITS = int(LEASE_S * TIMESTAMP_UNITS_PER_S)
 
 SECURITY_REASONS = (
     "unsigned",  # no signature while signing is required
     "unknown_sender",  # no key in the ring for the frame's (sysid, compid)
     "bad_signature",  # signature does not match the sender's key
-    "replayed",  # timestamp not above the stream's last accepted one
-    "stale",  # first frame of a stream, timestamp too far behind the local clock
     "role",  # correctly signed, but that sender may not send that message kind
+    "future",  # timestamp more than max_future_s ahead of the local clock
+    "before_restart",  # at or below the floor a receiver restarted after a crash set
+    "stale",  # first frame of a stream, timestamp too far behind the local clock
+    "replayed",  # timestamp not above the stream's last accepted one
+    "duplicate",  # the stream's last accepted frame again, on the same delivery path
 )
 
 
@@ -224,59 +234,177 @@ class FrameSigner:
 class ReplayWindows:
     """Last accepted timestamp per stream (sysid, compid, link_id, msgid), persisted.
 
-    ``path`` (JSON ``{"sysid-compid-link-msgid": timestamp}``) is shared by the processes of
+    A stream's window belongs to one key generation (``generations``: {identity: key
+    fingerprint}): a frame signed with a rotated key never meets a window its predecessor
+    moved, so a rotation starts fresh. ``path`` (JSON ``{"floor": ts, "windows":
+    {"<fingerprint>:<sysid>-<compid>-<link>-<msgid>": ts}}``) is shared by the processes of
     one receiving identity: :meth:`save` merges with what is on disk (max per stream)
     under a lock. ``path=None``: memory only.
+
+    Checks of a correctly signed frame, in order (drop reasons): ``future`` (more than
+    ``max_future_s`` ahead of the wall clock: no frame, however signed, moves a window
+    beyond what the real senders will reach within seconds); ``before_restart`` (at or below
+    the restart floor, below); ``stale`` (a stream's first frame more than
+    ``max_new_stream_lag_s`` behind the wall clock, the spec's rule, judged against the
+    clock only, never against other streams); ``replayed`` (not above the stream's last);
+    ``duplicate`` (the stream's last frame again on the same delivery path ``via``: a
+    resent copy). The same frame on another ``via`` (a second local Zenoh subscriber) is
+    ``"copy"``: not to be handed on twice, not a refusal.
+
+    Crash safety: each process holds a lease slot ``<path stem>.lease.<n>`` (flock while it
+    lives) holding a timestamp at or above every frame it accepted (renewed, by
+    ``LEASE_S``, before a frame above it is accepted); a clean :meth:`close` saves and
+    empties it. A process starting finds the slots of processes that died without closing
+    and takes the highest lease as the floor (persisted in the file for the other processes
+    of the identity): every frame accepted after the last save, and lost with the crash, is
+    refused, and the real senders, whose timestamps follow the clock, are above it within
+    ``LEASE_S`` of the crash.
     """
 
-    def __init__(self, path: Path | None, max_new_stream_lag_s: float) -> None:
+    def __init__(
+        self,
+        path: Path | None,
+        max_new_stream_lag_s: float,
+        max_future_s: float = 5.0,
+        generations: Mapping[tuple[int, int], str] | None = None,
+    ) -> None:
         self._path = None if path is None else Path(path)
         self._lag = int(max_new_stream_lag_s * TIMESTAMP_UNITS_PER_S)
-        self._last: dict[tuple[int, ...], int] = {}
-        self._last_sig: dict[tuple[int, ...], bytes] = {}
-        self._highest = 0
+        self._ahead = int(max_future_s * TIMESTAMP_UNITS_PER_S)
+        self._generations = None if generations is None else dict(generations)
+        self._last: dict[tuple, int] = {}
+        self._last_seen: dict[tuple, tuple[bytes, int]] = {}
+        self.floor = 0
+        self._lease = 0
+        self._lease_fd: int | None = None
         self._dirty = False
         self._lock = threading.Lock()
         if self._path is not None:
             _mkdir_private(self._path.parent)
-            self._last = self._read()
-            self._highest = max(self._last.values(), default=0)
+            with _locked(self._lock_path):
+                dead_lease = self._claim_lease()
+                self.floor, self._last = self._read()
+                if dead_lease > self.floor:
+                    self.floor = dead_lease
+                    self._write_merged({}, self.floor)
 
-    def _read(self) -> dict[tuple[int, ...], int]:
+    @property
+    def _lock_path(self) -> Path:
+        return self._path.with_name(self._path.name + ".lock")
+
+    def _generation(self, sysid: int, compid: int) -> str:
+        if self._generations is None:
+            return ""
+        return self._generations.get((sysid, compid), "?")
+
+    def _claim_lease(self) -> int:
+        """Take a free lease slot (caller holds the file lock); the highest lease left by a
+        process that ended without closing (0: none), whose slot is emptied."""
+        dead = 0
+        for slot in sorted(self._path.parent.glob(f"{self._path.stem}.lease.*")):
+            fd = _open_private(slot, os.O_RDWR)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)  # a live process's
+                continue
+            raw = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            dead = max(dead, int(raw) if raw.isdigit() else 0)
+            os.ftruncate(fd, 0)
+            if self._lease_fd is None:
+                self._lease_fd = fd
+            else:
+                os.close(fd)
+        n = 0
+        while self._lease_fd is None:
+            slot = self._path.with_name(f"{self._path.stem}.lease.{n}")
+            if not slot.exists():
+                fd = _open_private(slot, os.O_RDWR)
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                self._lease_fd = fd
+            n += 1
+        return dead
+
+    def _read(self) -> tuple[int, dict[tuple, int]]:
+        """(floor, windows of the current key generations) on disk.
+
+        A file of the first format (``{"sysid-compid-link-msgid": ts}``, no generations)
+        is taken as the current generation, except windows beyond ``max_future_s`` ahead of
+        the clock: those only a poisoning frame could have set.
+        """
         try:
             raw = json.loads(self._path.read_text())
         except FileNotFoundError:
-            return {}
+            return 0, {}
         except (OSError, ValueError) as exc:
             raise ValueError(f"{self._path}: unreadable replay state ({exc})") from None
+        if not isinstance(raw, dict):
+            raise ValueError(f"{self._path}: unreadable replay state (not an object)")
+        legacy = "windows" not in raw
+        floor = raw.get("floor", 0)
+        limit = now_timestamp() + self._ahead
         out = {}
-        for k, v in raw.items():
-            parts = k.split("-")
-            if len(parts) == 4 and all(p.isdigit() for p in parts) and isinstance(v, int):
-                out[tuple(int(p) for p in parts)] = v
-        return out
+        for k, v in (raw if legacy else raw["windows"]).items():
+            gen, _, stream = k.rpartition(":") if not legacy else ("", "", k)
+            parts = stream.split("-")
+            if len(parts) != 4 or not all(p.isdigit() for p in parts) or not isinstance(v, int):
+                continue
+            ids = tuple(int(p) for p in parts)
+            if legacy:
+                if v > limit:
+                    continue
+                gen = self._generation(*ids[:2])
+            elif gen != self._generation(*ids[:2]):
+                continue  # another key generation's window
+            out[(gen, *ids)] = v
+        return (floor if isinstance(floor, int) else 0), out
 
-    def check(self, stream: tuple[int, ...], timestamp: int, signature: bytes) -> str | None:
-        """Accept a correctly signed frame's timestamp (None) or give the drop reason.
-
-        ``"duplicate"``: the very frame last accepted on that stream (a second local
-        delivery, not to be handed on twice and not counted).
-        """
+    def check(
+        self, stream: tuple[int, ...], timestamp: int, signature: bytes, via: int = 0
+    ) -> str | None:
+        """Accept a correctly signed, in-role frame's timestamp (None) or give the reason
+        (class doc; ``"copy"`` is no refusal). ``via``: the local delivery path."""
+        now = now_timestamp()
         with self._lock:
-            last = self._last.get(stream)
+            if timestamp > now + self._ahead:
+                return "future"
+            if timestamp <= self.floor:
+                return "before_restart"
+            full = (self._generation(*stream[:2]), *stream)
+            last = self._last.get(full)
             if last is None:
-                local = max(now_timestamp(), self._highest)
-                if timestamp + self._lag < local:
+                if timestamp + self._lag < now:
                     return "stale"
             elif timestamp <= last:
-                if timestamp == last and self._last_sig.get(stream) == signature:
-                    return "duplicate"
+                seen = self._last_seen.get(full)
+                if timestamp == last and seen is not None and seen[0] == signature:
+                    return "duplicate" if seen[1] == via else "copy"
                 return "replayed"
-            self._last[stream] = timestamp
-            self._last_sig[stream] = signature
-            self._highest = max(self._highest, timestamp)
+            if max(now, timestamp) > self._lease:
+                self._renew(max(now, timestamp) + LEASE_UNITS)
+            self._last[full] = timestamp
+            self._last_seen[full] = (signature, via)
             self._dirty = True
             return None
+
+    def _renew(self, lease: int) -> None:
+        """Persist a lease above every frame about to be accepted (caller holds the lock)."""
+        self._lease = lease
+        if self._lease_fd is not None:
+            os.ftruncate(self._lease_fd, 0)
+            os.pwrite(self._lease_fd, f"{lease}\n".encode(), 0)
+
+    def _write_merged(self, mine: dict[tuple, int], floor: int) -> None:
+        """Merge ``mine`` and ``floor`` into the file (caller holds the file lock)."""
+        try:
+            old_floor, merged = self._read()
+        except ValueError:
+            old_floor, merged = 0, {}
+        for stream, ts in mine.items():
+            merged[stream] = max(ts, merged.get(stream, 0))
+        windows = {f"{s[0]}:{'-'.join(map(str, s[1:]))}": t for s, t in sorted(merged.items())}
+        text = json.dumps({"floor": max(floor, old_floor), "windows": windows})
+        _write_private(self._path, text)
 
     def save(self) -> None:
         """Write the windows (merged with the file's, max per stream) if they changed."""
@@ -287,12 +415,14 @@ class ReplayWindows:
                 return
             self._dirty = False
             mine = dict(self._last)
-        with _locked(self._path.with_name(self._path.name + ".lock")):
-            try:
-                merged = self._read()
-            except ValueError:
-                merged = {}
-            for stream, ts in mine.items():
-                merged[stream] = max(ts, merged.get(stream, 0))
-            text = json.dumps({"-".join(map(str, s)): t for s, t in sorted(merged.items())})
-            _write_private(self._path, text)
+        with _locked(self._lock_path):
+            self._write_merged(mine, self.floor)
+
+    def close(self) -> None:
+        """Save, then empty and release the lease: a clean stop leaves no restart floor."""
+        self.save()
+        with self._lock:
+            fd, self._lease_fd = self._lease_fd, None
+        if fd is not None:
+            os.ftruncate(fd, 0)
+            os.close(fd)
