@@ -195,7 +195,7 @@ class _Security:
 
     def verify(self, frame: bytes, msg: mavlink.MAVLink_message, via: int) -> str | None:
         """None if ``frame`` (which decoded to ``msg``, delivered by the local Zenoh
-        subscriber ``via``) is to be delivered, else the reason (``"copy"``: already
+        subscriber ``via``) is to be delivered, else the reason (``"duplicate"``: already
         delivered by another local subscriber)."""
         if not frame[2] & SIGNED_FLAG:
             return "unsigned"
@@ -482,7 +482,7 @@ class Bus:
             return None
         if self._security is not None:
             reason = self._security.verify(data, msg, via)
-            if reason == "copy":
+            if reason == "duplicate":
                 return None  # the same put through an overlapping Zenoh subscriber
             if reason is not None:
                 self._count(k, reason)

@@ -3,8 +3,9 @@
 ``tandem-gcs keys {list,create,rotate NAME...} [--config DIR]`` (also
 ``python -m messages.keyadmin ...``). Names are node
 names (``sim``, ``fc``, ``gcs``, ``recorder``, ``bridge``) or ``SYSID/COMPID``. Rotation makes
-a new signing key and, with Zenoh TLS on, a new certificate; processes holding the old ones
-must restart. Exit status 0, or 2 with a message on stderr for bad names or a bad ring.
+a new signing key and, with Zenoh TLS on, a new certificate under a new one-shot CA (the trust
+bundle ``ca.pem`` drops the old one); processes holding the old ones must restart. Exit status
+0, or 2 with a message on stderr for bad names or a bad ring.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 from common.config import ConfigError
 from messages import keys
 from messages.config import ensure_local_keyring, load_bus_config, node_identities
-from messages.keyring import describe, ensure_tls, rotate_key, tls_files
+from messages.keyring import describe, ensure_tls, revoke_tls, rotate_key, tls_files
 
 NAMES = {
     "sim": keys.SIMULATOR,
@@ -114,8 +115,7 @@ def run(args: argparse.Namespace) -> int:
             for node in nodes:
                 rotate_key(cfg.keyring_path, node)
                 if cfg.security.zenoh_tls:
-                    for path in tls_files(cfg.keyring_path, node)[1:]:
-                        path.unlink(missing_ok=True)
+                    revoke_tls(cfg.keyring_path, node)
                     ensure_tls(cfg.keyring_path, [node])
                 print(f"rotated {node.sysid}/{node.compid}: restart the processes that use it")
         for line in list_lines(args.config):

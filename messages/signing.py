@@ -66,8 +66,7 @@ SECURITY_REASONS = (
     "future",  # timestamp more than max_future_s ahead of the local clock
     "before_restart",  # at or below the floor a receiver restarted after a crash set
     "stale",  # first frame of a stream, timestamp too far behind the local clock
-    "replayed",  # timestamp not above the stream's last accepted one
-    "duplicate",  # the stream's last accepted frame again, on the same delivery path
+    "replayed",  # timestamp not above the stream's last (its very frame sent again, too)
 )
 
 
@@ -246,10 +245,10 @@ class ReplayWindows:
     beyond what the real senders will reach within seconds); ``before_restart`` (at or below
     the restart floor, below); ``stale`` (a stream's first frame more than
     ``max_new_stream_lag_s`` behind the wall clock, the spec's rule, judged against the
-    clock only, never against other streams); ``replayed`` (not above the stream's last);
-    ``duplicate`` (the stream's last frame again on the same delivery path ``via``: a
-    resent copy). The same frame on another ``via`` (a second local Zenoh subscriber) is
-    ``"copy"``: not to be handed on twice, not a refusal.
+    clock only, never against other streams); ``replayed`` (not above the stream's last,
+    including the stream's last frame itself sent again on the same delivery path ``via``).
+    That frame on another ``via`` (a second local Zenoh subscriber; ``via=None``: path
+    unknown) is ``"duplicate"``: not to be handed on twice, and no refusal.
 
     Crash safety: each process holds a lease slot ``<path stem>.lease.<n>`` (flock while it
     lives) holding a timestamp at or above every frame it accepted (renewed, by
@@ -273,7 +272,7 @@ class ReplayWindows:
         self._ahead = int(max_future_s * TIMESTAMP_UNITS_PER_S)
         self._generations = None if generations is None else dict(generations)
         self._last: dict[tuple, int] = {}
-        self._last_seen: dict[tuple, tuple[bytes, int]] = {}
+        self._last_seen: dict[tuple, tuple[bytes, int | None]] = {}
         self.floor = 0
         self._lease = 0
         self._lease_fd: int | None = None
@@ -360,10 +359,10 @@ class ReplayWindows:
         return (floor if isinstance(floor, int) else 0), out
 
     def check(
-        self, stream: tuple[int, ...], timestamp: int, signature: bytes, via: int = 0
+        self, stream: tuple[int, ...], timestamp: int, signature: bytes, via: int | None = None
     ) -> str | None:
         """Accept a correctly signed, in-role frame's timestamp (None) or give the reason
-        (class doc; ``"copy"`` is no refusal). ``via``: the local delivery path."""
+        (class doc; ``"duplicate"`` is no refusal). ``via``: the local delivery path."""
         now = now_timestamp()
         with self._lock:
             if timestamp > now + self._ahead:
@@ -378,7 +377,8 @@ class ReplayWindows:
             elif timestamp <= last:
                 seen = self._last_seen.get(full)
                 if timestamp == last and seen is not None and seen[0] == signature:
-                    return "duplicate" if seen[1] == via else "copy"
+                    if via is None or seen[1] != via:
+                        return "duplicate"
                 return "replayed"
             if max(now, timestamp) > self._lease:
                 self._renew(max(now, timestamp) + LEASE_UNITS)
