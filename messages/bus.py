@@ -254,6 +254,9 @@ class Bus:
                 file=sys.stderr,
                 flush=True,
             )
+        # Zenoh's own refusals (TLS handshakes, access control) reach no API, only its log:
+        # RUST_LOG=zenoh_link_tls::unicast=warn shows refused handshakes (unset: no log)
+        zenoh.try_init_log_from_env()
         zconf = zenoh.Config()
         zconf.insert_json5("mode", json.dumps(config.mode))
         zconf.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
