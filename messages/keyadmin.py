@@ -3,8 +3,8 @@
 ``tandem-gcs keys {list,create,rotate NAME...} [--config DIR]`` (also
 ``python -m messages.keyadmin ...``). Names are node
 names (``sim``, ``fc``, ``gcs``, ``recorder``, ``bridge``) or ``SYSID/COMPID``. Rotation makes
-a new signing key and, with Zenoh TLS on, a new certificate under a new one-shot CA (the trust
-bundle ``ca.pem`` drops the old one); processes holding the old ones must restart. Exit status
+a new signing key and, with Zenoh TLS on, a new key pair and certificate (the trust bundle
+``ca.pem`` drops the old one); processes holding the old ones must restart. Exit status
 0, or 2 with a message on stderr for bad names or a bad ring.
 """
 

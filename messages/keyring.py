@@ -8,16 +8,15 @@ secrets) only the keys it signs or verifies with. MAVLink signing is symmetric: 
 process that can verify an identity's frames could also forge them, so the
 verifying set is the trust boundary (README: Security).
 
-Zenoh TLS (defence in depth, bus.toml ``zenoh_tls``): per identity a certificate
-``<sysid>-<compid>.crt`` (CN ``tandem-<sysid>-<compid>``) with its private key
-``<sysid>-<compid>.tls.key`` (0600), made with the openssl command, each signed by a CA of
-its own (``<sysid>-<compid>.ca.pem``) whose private key is deleted once it signed that one
-certificate. The trust file ``ca.pem`` every session loads is the bundle of those one-shot
-CAs: it pins each identity to its one current certificate, so a rotation (new CA, new
-certificate, new bundle) revokes the old certificate for every process started after it,
-and no CA key exists to mint another. A ring of the first layout (one ``ca.key`` signing
-every certificate) is re-issued by :func:`ensure_tls` and its ``ca.key`` deleted; until then
-``ca.key`` is checked like every private key.
+Zenoh TLS (defence in depth, bus.toml ``zenoh_tls``): per identity a self-signed
+certificate ``<sysid>-<compid>.crt`` (CN ``tandem-<sysid>-<compid>``) with its private key
+``<sysid>-<compid>.tls.key`` (0600), made with the openssl command. The trust file
+``ca.pem`` every session loads is the bundle of those certificates themselves (each one its
+own trust anchor): it pins each identity to its one current certificate (its public key),
+so a rotation (new key pair, new bundle) revokes the old certificate for every process
+started after it, and no CA key exists to mint another. A ring of the first layout (one
+``ca.key`` signing every certificate) is re-issued by :func:`ensure_tls` and its ``ca.key``
+deleted; until then ``ca.key`` is checked like every private key.
 
 Errors are :class:`KeyRingError` (a :class:`~common.config.ConfigError`) naming the file.
 """
@@ -188,15 +187,14 @@ def describe(keyring: Path) -> list[tuple[NodeId, str, str]]:
 
 # --------------------------------------------------------------------------- Zenoh TLS
 
-CA_CERT = "ca.pem"  # the trust bundle: every identity's one-shot CA
+CA_CERT = "ca.pem"  # the trust bundle: every identity's own certificate
 CA_KEY = "ca.key"  # the first layout's CA key (re-issued away by ensure_tls)
-ONE_SHOT_CA = ".ca.pem"  # <stem>.ca.pem: the CA that signed <stem>.crt and nothing else
 ROUTER = "router"
 _TLS_EXT = (
-    "basicConstraints=CA:FALSE\n"
-    "keyUsage=digitalSignature\n"
-    "extendedKeyUsage=serverAuth,clientAuth\n"
-    "subjectAltName=DNS:{cn},DNS:localhost,IP:127.0.0.1\n"
+    "basicConstraints=critical,CA:FALSE",
+    "keyUsage=digitalSignature",
+    "extendedKeyUsage=serverAuth,clientAuth",
+    "subjectAltName=DNS:{cn},DNS:localhost,IP:127.0.0.1",
 )
 
 
@@ -242,41 +240,36 @@ def _openssl(*args: str) -> None:
         raise KeyRingError(f"openssl {args[0]} failed: {out.stderr.strip()}")
 
 
+def _node_of(stem: str) -> tuple[int, int] | str:
+    """The identity (or ``"router"``) whose :func:`tls_name` is ``stem``."""
+    if stem == ROUTER:
+        return ROUTER
+    sysid, compid = stem.split("-")
+    return NodeId(int(sysid), int(compid))
+
+
 def _issue(keyring: Path, node: tuple[int, int] | str) -> None:
-    """A fresh certificate for ``node`` signed by a fresh CA of its own, whose key is then
-    deleted (openssl, EC P-256, 10 years)."""
+    """A fresh key pair and self-signed certificate for ``node`` (openssl, EC P-256, 10 years)."""
     _, crt, key = tls_files(keyring, node)
-    stem = tls_name(node)
-    ca_cert, ca_key = keyring / f"{stem}{ONE_SHOT_CA}", keyring / f".{stem}.ca.key"
-    csr, ext = crt.with_suffix(".csr"), crt.with_suffix(".ext")
-    try:
-        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
-                 "-nodes", "-keyout", str(ca_key), "-out", str(ca_cert), "-days", "3650",
-                 "-subj", f"/CN=tandem-ca-{stem}")  # fmt: skip
-        ext.write_text(_TLS_EXT.format(cn=common_name(node)))
-        _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
-                 "-nodes", "-keyout", str(key), "-out", str(csr),
-                 "-subj", f"/CN={common_name(node)}")  # fmt: skip
-        key.chmod(0o600)
-        _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
-                 "-set_serial", str(int.from_bytes(secrets.token_bytes(8), "big")),
-                 "-out", str(crt), "-days", "3650", "-extfile", str(ext))  # fmt: skip
-    finally:
-        for path in (ca_key, csr, ext):
-            path.unlink(missing_ok=True)
+    cn = common_name(node)
+    ext = [arg for e in _TLS_EXT for arg in ("-addext", e.format(cn=cn))]
+    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+             "-nodes", "-keyout", str(key), "-out", str(crt), "-days", "3650",
+             "-set_serial", str(int.from_bytes(secrets.token_bytes(8), "big")),
+             "-subj", f"/CN={cn}", *ext)  # fmt: skip
+    key.chmod(0o600)
 
 
 def revoke_tls(keyring: Path, node: tuple[int, int] | str) -> None:
-    """Delete ``node``'s certificate, its key and its CA (:func:`ensure_tls` issues anew)."""
-    stem = tls_name(node)
-    for path in (*tls_files(keyring, node)[1:], Path(keyring) / f"{stem}{ONE_SHOT_CA}"):
+    """Delete ``node``'s certificate and its key (:func:`ensure_tls` issues anew)."""
+    for path in tls_files(keyring, node)[1:]:
         path.unlink(missing_ok=True)
 
 
 def ensure_tls(keyring: Path, nodes: Iterable[tuple[int, int] | str]) -> list[str]:
-    """Issue a certificate (CN ``tandem-<sysid>-<compid>``, its own one-shot CA) to every
-    node missing one, re-issue those of the first layout's shared CA (then deleted), and
-    write the trust bundle ``ca.pem``; returns the names issued."""
+    """Issue a certificate (CN ``tandem-<sysid>-<compid>``, self-signed) to every node missing
+    one, re-issue those of the first layout's shared CA (whose key is then deleted), and write
+    the trust bundle ``ca.pem`` of every certificate in the ring; returns the names issued."""
     keyring = Path(keyring)
     check_dir(keyring)
     created = []
@@ -284,22 +277,19 @@ def ensure_tls(keyring: Path, nodes: Iterable[tuple[int, int] | str]) -> list[st
     try:
         fcntl.flock(lock, fcntl.LOCK_EX)
         legacy = (keyring / CA_KEY).exists()
+        if legacy:  # every certificate the shared CA signed, not only the nodes asked for
+            nodes = dict.fromkeys([*nodes, *(_node_of(c.stem) for c in keyring.glob("*.crt"))])
         for node in nodes:
             _, crt, key = tls_files(keyring, node)
-            one_shot = keyring / f"{tls_name(node)}{ONE_SHOT_CA}"
-            if crt.exists() and key.exists() and one_shot.exists():
+            if crt.exists() and key.exists() and not legacy:
                 continue
             _issue(keyring, node)
             created.append(tls_name(node))
         if legacy:
             (keyring / CA_KEY).unlink()
-        bundle = [
-            ca.read_text()
-            for ca in sorted(keyring.glob(f"*{ONE_SHOT_CA}"))
-            if (keyring / f"{ca.name.removesuffix(ONE_SHOT_CA)}.crt").exists()
-        ]
+        bundle = "".join(crt.read_text() for crt in sorted(keyring.glob("*.crt")))
         tmp = keyring / f".{CA_CERT}.{os.getpid()}.tmp"
-        tmp.write_text("".join(bundle))
+        tmp.write_text(bundle)
         os.replace(tmp, keyring / CA_CERT)
     finally:
         os.close(lock)

@@ -1,8 +1,8 @@
-"""Issue 24, item 3: certificates pinned per identity. Each identity's certificate is signed by a
-CA of its own whose key is gone, and the trust bundle ``ca.pem`` holds the current ones only:
-after `tandem-gcs keys rotate recorder`, a real tandem-sim refuses a TLS link with the recorder's
-old certificate and accepts the new one. A CA key of the first layout is checked like every
-private key and retired by `keys create`."""
+"""Issue 24, item 3: certificates pinned per identity. Each identity's certificate is
+self-signed and the trust bundle ``ca.pem`` holds the current ones only: after `tandem-gcs keys
+rotate recorder`, a real tandem-sim refuses a TLS link with the recorder's old certificate and
+accepts the new one. A CA key of the first layout is checked like every private key and retired
+by `keys create`, which re-issues the certificates it signed."""
 
 from __future__ import annotations
 
@@ -60,7 +60,9 @@ def test_a_loose_ca_key_is_refused_and_keys_create_retires_it(tmp_path, capsys):
     with pytest.raises(ConfigError, match=rf"{legacy}: CA private key has mode 0644"):
         load_bus_config(cfg, node="simulator", env={})
     legacy.chmod(0o600)
+    signed_by_it = tls_files(ring, keys.SIMULATOR)[1].read_text()
     assert keyadmin.main(["create", "--config", str(cfg)]) == 0
     assert not legacy.exists()
+    assert tls_files(ring, keys.SIMULATOR)[1].read_text() != signed_by_it  # re-issued
     assert load_bus_config(cfg, node="simulator", env={}).security.zenoh_tls
     capsys.readouterr()
