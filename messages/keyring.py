@@ -209,7 +209,7 @@ def common_name(node: tuple[int, int] | str) -> str:
 
 
 def tls_files(keyring: Path, node: tuple[int, int] | str) -> tuple[Path, Path, Path]:
-    """(CA certificate, this identity's certificate, its private key) in ``keyring``."""
+    """(trust bundle, this identity's certificate, its private key) in ``keyring``."""
     keyring = Path(keyring)
     stem = tls_name(node)
     return keyring / CA_CERT, keyring / f"{stem}.crt", keyring / f"{stem}.tls.key"
