@@ -59,13 +59,15 @@ def raw_session(endpoints: list[str]) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def poison() -> list[tuple[keys.NodeId, object, int]]:
-    """(signer, message, timestamp offset) of every poisoning frame."""
-    out = []
-    for msg in (GCS_BEAT, REQUEST, mav.MAVLink_mission_count_message(1, 1, 0, 0)):
-        out.append((GCS, msg, YEAR))
-    out += [(REC, REC_BEAT, YEAR), (REC, HOLD, YEAR), (REC, HOLD, 0)]
-    return out
+POISON = [
+    (GCS, GCS_BEAT, YEAR),  # the ground station's own key
+    (GCS, REQUEST, YEAR),
+    (GCS, mav.MAVLink_mission_count_message(1, 1, 0, 0), YEAR),
+    (REC, REC_BEAT, YEAR),  # a kind the recorder may send
+    (REC, HOLD, YEAR),  # and one it may not, a year ahead
+    (REC, HOLD, 0),  # and now
+]
+"""(signer, message, timestamp offset) of every poisoning frame."""
 
 
 def name_of(frame: bytes) -> str:
@@ -83,7 +85,7 @@ def test_frames_a_year_ahead_and_out_of_role_leave_the_next_fly_working(tmp_path
     try:
         for node in ("sim", "fc"):
             assert gcs(cfg, "ping", "--node", node, "--timeout", "60").returncode == 0
-        frames = [(signer, Codec(*signer).encode(msg), ahead) for signer, msg, ahead in poison()]
+        frames = [(signer, Codec(*signer).encode(msg), ahead) for signer, msg, ahead in POISON]
         pubs = {
             k: raw.declare_publisher(k) for k in {keys.key(*f[0], name_of(f[1])) for f in frames}
         }
