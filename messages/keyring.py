@@ -8,10 +8,15 @@ secrets) only the keys it signs or verifies with. MAVLink signing is symmetric: 
 process that can verify an identity's frames could also forge them, so the
 verifying set is the trust boundary (README: Security).
 
-Zenoh TLS (defence in depth, bus.toml ``zenoh_tls``): the ring also holds a local CA
-(``ca.pem``; its ``ca.key`` never leaves the creating host) and per identity a
-certificate ``<sysid>-<compid>.crt`` (CN ``tandem-<sysid>-<compid>``) with its private
-key ``<sysid>-<compid>.tls.key`` (0600), made with the openssl command.
+Zenoh TLS (defence in depth, bus.toml ``zenoh_tls``): per identity a self-signed
+certificate ``<sysid>-<compid>.crt`` (CN ``tandem-<sysid>-<compid>``) with its private key
+``<sysid>-<compid>.tls.key`` (0600), made with the openssl command. The trust file
+``ca.pem`` every session loads is the bundle of those certificates themselves (each one its
+own trust anchor): it pins each identity to its one current certificate (its public key),
+so a rotation (new key pair, new bundle) revokes the old certificate for every process
+started after it, and no CA key exists to mint another. A ring of the first layout (one
+``ca.key`` signing every certificate) is re-issued by :func:`ensure_tls` and its ``ca.key``
+deleted; until then ``ca.key`` is checked like every private key.
 
 Errors are :class:`KeyRingError` (a :class:`~common.config.ConfigError`) naming the file.
 """
@@ -109,6 +114,9 @@ def load_keyring(
     keyring = Path(keyring)
     check_dir(keyring)
     wanted = None if only is None else {NodeId(*n) for n in only}
+    ca_key = keyring / CA_KEY
+    if ca_key.exists():
+        _check_private(ca_key, ca_key.stat(), "CA private key")
     ring: dict[NodeId, bytes] = {}
     for path in sorted(keyring.iterdir()):
         m = _KEY_NAME.match(path.name)
@@ -179,14 +187,14 @@ def describe(keyring: Path) -> list[tuple[NodeId, str, str]]:
 
 # --------------------------------------------------------------------------- Zenoh TLS
 
-CA_CERT = "ca.pem"
-CA_KEY = "ca.key"  # stays with whoever creates certificates; never given to a node
+CA_CERT = "ca.pem"  # the trust bundle: every identity's own certificate
+CA_KEY = "ca.key"  # the first layout's CA key (re-issued away by ensure_tls)
 ROUTER = "router"
 _TLS_EXT = (
-    "basicConstraints=CA:FALSE\n"
-    "keyUsage=digitalSignature\n"
-    "extendedKeyUsage=serverAuth,clientAuth\n"
-    "subjectAltName=DNS:{cn},DNS:localhost,IP:127.0.0.1\n"
+    "basicConstraints=critical,CA:FALSE",
+    "keyUsage=digitalSignature",
+    "extendedKeyUsage=serverAuth,clientAuth",
+    "subjectAltName=DNS:{cn},DNS:localhost,IP:127.0.0.1",
 )
 
 
@@ -201,7 +209,7 @@ def common_name(node: tuple[int, int] | str) -> str:
 
 
 def tls_files(keyring: Path, node: tuple[int, int] | str) -> tuple[Path, Path, Path]:
-    """(CA certificate, this identity's certificate, its private key) in ``keyring``."""
+    """(trust bundle, this identity's certificate, its private key) in ``keyring``."""
     keyring = Path(keyring)
     stem = tls_name(node)
     return keyring / CA_CERT, keyring / f"{stem}.crt", keyring / f"{stem}.tls.key"
@@ -232,38 +240,57 @@ def _openssl(*args: str) -> None:
         raise KeyRingError(f"openssl {args[0]} failed: {out.stderr.strip()}")
 
 
+def _node_of(stem: str) -> tuple[int, int] | str:
+    """The identity (or ``"router"``) whose :func:`tls_name` is ``stem``."""
+    if stem == ROUTER:
+        return ROUTER
+    sysid, compid = stem.split("-")
+    return NodeId(int(sysid), int(compid))
+
+
+def _issue(keyring: Path, node: tuple[int, int] | str) -> None:
+    """A fresh key pair and self-signed certificate for ``node`` (openssl, EC P-256, 10 years)."""
+    _, crt, key = tls_files(keyring, node)
+    cn = common_name(node)
+    ext = [arg for e in _TLS_EXT for arg in ("-addext", e.format(cn=cn))]
+    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+             "-nodes", "-keyout", str(key), "-out", str(crt), "-days", "3650",
+             "-set_serial", str(int.from_bytes(secrets.token_bytes(8), "big")),
+             "-subj", f"/CN={cn}", *ext)  # fmt: skip
+    key.chmod(0o600)
+
+
+def revoke_tls(keyring: Path, node: tuple[int, int] | str) -> None:
+    """Delete ``node``'s certificate and its key (:func:`ensure_tls` issues anew)."""
+    for path in tls_files(keyring, node)[1:]:
+        path.unlink(missing_ok=True)
+
+
 def ensure_tls(keyring: Path, nodes: Iterable[tuple[int, int] | str]) -> list[str]:
-    """Create the ring's CA and a certificate (CN ``tandem-<sysid>-<compid>``) for every
-    node missing one (openssl, EC P-256, 10 years); returns the names created."""
+    """Issue a certificate (CN ``tandem-<sysid>-<compid>``, self-signed) to every node missing
+    one, re-issue those of the first layout's shared CA (whose key is then deleted), and write
+    the trust bundle ``ca.pem`` of every certificate in the ring; returns the names issued."""
     keyring = Path(keyring)
     check_dir(keyring)
     created = []
     lock = os.open(keyring / ".tls.lock", os.O_RDWR | os.O_CREAT, 0o600)
     try:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        ca_cert, ca_key = keyring / CA_CERT, keyring / CA_KEY
-        if not ca_cert.exists():
-            _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
-                     "-nodes", "-keyout", str(ca_key), "-out", str(ca_cert), "-days", "3650",
-                     "-subj", "/CN=tandem-ca")  # fmt: skip
-            ca_key.chmod(0o600)
-            created.append("ca")
+        legacy = (keyring / CA_KEY).exists()
+        if legacy:  # every certificate the shared CA signed, not only the nodes asked for
+            nodes = dict.fromkeys([*nodes, *(_node_of(c.stem) for c in keyring.glob("*.crt"))])
         for node in nodes:
             _, crt, key = tls_files(keyring, node)
-            if crt.exists() and key.exists():
+            if crt.exists() and key.exists() and not legacy:
                 continue
-            csr, ext = crt.with_suffix(".csr"), crt.with_suffix(".ext")
-            ext.write_text(_TLS_EXT.format(cn=common_name(node)))
-            _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
-                     "-nodes", "-keyout", str(key), "-out", str(csr),
-                     "-subj", f"/CN={common_name(node)}")  # fmt: skip
-            key.chmod(0o600)
-            _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca_cert), "-CAkey", str(ca_key),
-                     "-set_serial", str(int.from_bytes(secrets.token_bytes(8), "big")),
-                     "-out", str(crt), "-days", "3650", "-extfile", str(ext))  # fmt: skip
-            csr.unlink()
-            ext.unlink()
+            _issue(keyring, node)
             created.append(tls_name(node))
+        if legacy:
+            (keyring / CA_KEY).unlink()
+        bundle = "".join(crt.read_text() for crt in sorted(keyring.glob("*.crt")))
+        tmp = keyring / f".{CA_CERT}.{os.getpid()}.tmp"
+        tmp.write_text(bundle)
+        os.replace(tmp, keyring / CA_CERT)
     finally:
         os.close(lock)
     return created
