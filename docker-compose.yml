@@ -16,7 +16,7 @@
 # Zenoh link is mutual TLS. The ring (./keys, made by the `keys` service, owned by
 # TANDEM_UID:TANDEM_GID) reaches each container as compose secrets under /run/secrets/keys:
 # every signing key (a receiver verifies each sender by its key) and the CA certificate, but only
-# the service's own TLS certificate and key; ca.key never leaves the host. The replay windows
+# the service's own TLS certificate and key; no CA key exists (ca.pem bundles the identities' own certificates). The replay windows
 # persist in ./keys/state (bind-mounted, the only part of the ring a node writes).
 # Recordings land in ./recordings, owned by TANDEM_UID:TANDEM_GID (default 1000:1000): the
 # recorder starts as root, gives the folder to that user if the engine created it, then drops
