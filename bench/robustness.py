@@ -1,4 +1,5 @@
-"""Robustness table of issue 10: the default controller flying plants that differ from its model.
+"""Robustness tables (issues 10 and 21): the default controller flying plants that differ from
+its model.
 
 Each case is a fresh lockstep stack (tandem-sim + tandem-fc, real processes on private ports)
 whose sim.toml alone is changed ([plant] factors, [disturbances], the motor lag); the
@@ -9,10 +10,17 @@ waypoints). Figures are the flight summary's, measured on the simulator's truth 
 ``mean_offset_last10_m`` (norm of the mean error over the last 10 s). Then the paper headline
 from the 1 m step (no blend), MPC against clipped LQR, default and ``--preset paper``.
 
-Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
-mean_offset_m, within_target) and ``all_within_target``.
+``--cascade`` flies issue 21's table instead (the cases nobody tuned for: the 1 m step start
+with inertia and motor-lag errors, blended mismatch, gusts of 0.05-0.5 N over three seeds,
+steady wind plus gusts), and ``--preset held`` flies any table with the 5 Hz rotor speeds held
+(sim and fc), the stack before the inner loop. Every row also reports the safety set of the
+flight (ground/safety.py) and whether limits.toml's safety limits held (``safe``).
 
-Usage: python bench/robustness.py [--only NAME,...] [--extra] [--figure docs/robustness.png]
+Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
+mean_offset_m, within_target, safety, safe) and ``all_within_target``.
+
+Usage: python bench/robustness.py [--only NAME,...] [--extra] [--cascade] [--preset NAME]
+                                  [--figure docs/robustness.png]
 """
 
 from __future__ import annotations
@@ -43,6 +51,8 @@ class Case:
     sim_edits: tuple[tuple[str, str], ...]  # (regex, replacement) on sim.toml
     rmse_max_m: float | None  # spiral and figure-eight target (None: not flown)
     offset_max_m: float | None  # hover target (None: not flown)
+    trajectories: tuple[str, ...] | None = None  # flown (None: those with a target)
+    step: bool = False  # the paper's 1 m step start (no blend) instead of the 5 s blend-in
 
 
 def _sim_edit(key: str, value: str) -> tuple[str, str]:
@@ -86,20 +96,96 @@ EXTRA_CASES = (
 )
 
 
-def fly_case(case: Case, trajectory: str, work: Path, fc_args=(), fly_args=()) -> dict:
-    """One flight on a fresh stack; the summary dict (plus ``exit_code``)."""
+def _gusts(std_n: str, seed: int) -> tuple[tuple[str, str], ...]:
+    return _sim_edit("gust_force_std_n", std_n), _sim_edit("gust_seed", str(seed))
+
+
+_STEP, _BLENDED = ("spiral",), ("spiral", "figure8")
+#: ``--cascade``: issue 21's table (targets of the cascaded default; the 50 Hz truth)
+CASCADE_CASES = (
+    Case("nominal step", (), 2.5 * MM, None, _STEP, step=True),
+    Case("nominal", (), 2.5 * MM, None, _BLENDED),
+    *(
+        Case(
+            f"step quad_inertia {name}",
+            (_sim_edit("quad_inertia", value),),
+            10 * MM,
+            None,
+            _STEP,
+            step=True,
+        )  # fmt: skip
+        for name, value in (
+            ("x0.7", "[0.7, 0.7, 0.7]"),
+            ("x1.2", "[1.2, 1.2, 1.2]"),
+            ("x1.3", "[1.3, 1.3, 1.3]"),
+            ("roll/pitch x1.2", "[1.2, 1.2, 1.0]"),
+        )
+    ),
+    Case(
+        "quad_inertia x1.3",
+        (_sim_edit("quad_inertia", "[1.3, 1.3, 1.3]"),),
+        10 * MM,
+        None,
+        _BLENDED,
+    ),  # fmt: skip
+    Case(
+        "quad_inertia [1.3, 0.75, 1.0]",
+        (_sim_edit("quad_inertia", "[1.3, 0.75, 1.0]"),),
+        10 * MM,
+        None,
+        _BLENDED,
+    ),  # fmt: skip
+    Case(
+        "quad_mass [1.15, 0.9]", (_sim_edit("quad_mass", "[1.15, 0.9]"),), 10 * MM, None, _BLENDED
+    ),  # fmt: skip
+    *(
+        Case(
+            f"{'step ' if step else ''}motor lag {ms} ms",
+            (_sim_edit("motor_time_constant_s", str(ms / 1000)),),
+            10 * MM,
+            None,
+            _STEP,
+            step=step,
+        )  # fmt: skip
+        for ms in (40, 60)
+        for step in (True, False)
+    ),
+    *(
+        Case(f"gusts {std} N seed {seed}", _gusts(std, seed), target * MM, None, _STEP)
+        for std, target in (("0.05", 10), ("0.1", 20), ("0.2", 50), ("0.5", 150))
+        for seed in (1, 2, 3)
+    ),
+    *(
+        Case(
+            f"wind 1 N + gusts 0.2 N seed {seed}",
+            (_sim_edit("wind_force_payload_n", "[1.0, 0.0, 0.0]"), *_gusts("0.2", seed)),
+            60 * MM,
+            None,
+            _STEP,
+        )  # fmt: skip
+        for seed in (1, 2, 3)
+    ),
+)
+
+
+def fly_case(
+    case: Case, trajectory: str, work: Path, fc_args=(), fly_args=(), preset: str | None = None
+) -> dict:
+    """One flight on a fresh stack (sim and fc with ``preset``, if given); the summary dict
+    (plus ``exit_code``)."""
     cfg = make_config_dir(work, **({"sim.toml": list(case.sim_edits)} if case.sim_edits else {}))
     logs = work / "logs"
     logs.mkdir()
-    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)
-    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], logs)
+    preset_args = ("--preset", preset) if preset else ()
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg), *preset_args], logs)
+    fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *preset_args, *fc_args], logs)
     try:
         if trajectory == "hover":
             path = work / "hover.csv"
             path.write_text("t,x,y,z\n0,0,0,0\n30,0,0,0\n")
             argv = ["fly", "csv", str(path), *fly_args]
         else:
-            argv = ["fly", trajectory, *fly_args]
+            argv = ["fly", trajectory, *(("--no-blend",) if case.step else ()), *fly_args]
         argv += ["--json", "--timeout", str(START_TIMEOUT_S)]
         result = gcs(cfg, *argv, timeout=600.0)
         lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
@@ -122,9 +208,13 @@ def row(case: Case, trajectory: str, summary: dict) -> dict:
         ok = completed and offset is not None and offset <= case.offset_max_m
     else:
         ok = completed and rmse is not None and rmse <= case.rmse_max_m
+    limit = summary.get("limit") or ""
     return {
         "name": f"{case.name} / {trajectory}",
         "result": summary.get("result"),
+        "safety": summary.get("safety"),
+        "safe": summary.get("result") in ("completed", "degraded")
+        and not limit.startswith("safety."),
         "rmse_last10_m": rmse,
         "mean_offset_m": offset,
         "within_target": bool(ok),
@@ -143,10 +233,9 @@ def headline(work: Path) -> list[dict]:
         for controller in ("mpc", "lqr"):
             d = work / f"headline-{preset or 'default'}-{controller}"
             d.mkdir()
-            fc_args = ("--preset", preset) if preset else ()
             s = fly_case(
-                nominal, "spiral", d, fc_args=fc_args,
-                fly_args=("--no-blend", "--controller", controller),
+                nominal, "spiral", d, fly_args=("--no-blend", "--controller", controller),
+                preset=preset,
             )  # fmt: skip
             out.append(
                 {
@@ -199,16 +288,18 @@ def main(argv=None) -> int:
     p.add_argument("--figure", help="write the figure (PNG) here")
     p.add_argument("--no-headline", action="store_true", help="skip the paper-preset headline")
     p.add_argument("--extra", action="store_true", help="also the rows beyond the issue's table")
+    p.add_argument("--cascade", action="store_true", help="issue 21's table instead")
+    p.add_argument("--preset", help="sim and fc preset, e.g. held (5 Hz rotor speeds held)")
     args = p.parse_args(argv)
-    cases = CASES + (EXTRA_CASES if args.extra else ())
+    cases = CASCADE_CASES if args.cascade else CASES + (EXTRA_CASES if args.extra else ())
     if args.only:
         wanted = set(args.only.split(","))
-        cases = tuple(c for c in CASES + EXTRA_CASES if c.name in wanted)
+        cases = tuple(c for c in CASES + EXTRA_CASES + CASCADE_CASES if c.name in wanted)
     root = Path(tempfile.mkdtemp(prefix="tandem-robustness-"))
     rows = []
     try:
         for i, case in enumerate(cases):
-            flown = [
+            flown = case.trajectories or [
                 t
                 for t in TRAJECTORIES
                 if (case.offset_max_m if t == "hover" else case.rmse_max_m) is not None
@@ -217,7 +308,7 @@ def main(argv=None) -> int:
                 work = root / f"{i}-{trajectory}"
                 work.mkdir()
                 t0 = time.monotonic()
-                summary = fly_case(case, trajectory, work)
+                summary = fly_case(case, trajectory, work, preset=args.preset)
                 r = row(case, trajectory, summary)
                 r["wall_s"] = round(time.monotonic() - t0, 1)
                 rows.append(r)
@@ -227,7 +318,8 @@ def main(argv=None) -> int:
                     f"rmse {'-' if rm is None else f'{rm * 1e3:9.2f}'} mm  "
                     f"offset {'-' if off is None else f'{off * 1e3:8.2f}'} mm  "
                     f"target {r['target_m'] * 1e3:5.1f} mm  "
-                    f"{'ok' if r['within_target'] else 'MISSED'}  ({r['wall_s']} s)",
+                    f"{'ok' if r['within_target'] else 'MISSED'}"
+                    f"{'' if r['safe'] else ' UNSAFE'}  ({r['wall_s']} s)",
                     flush=True,
                 )
         head = [] if args.no_headline else headline(root)
@@ -248,6 +340,8 @@ def main(argv=None) -> int:
             {
                 "cases": rows,
                 "all_within_target": all(r["within_target"] for r in rows),
+                "all_safe": all(r["safe"] for r in rows),
+                "preset": args.preset,
                 "paper_headline": head,
             }
         )

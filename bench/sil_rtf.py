@@ -23,7 +23,11 @@ whole-process CPU per tick, all threads, idle-corrected as sim; medians over run
 figures cover the whole fly command's window (mission upload and the recorder's file opening
 included), divided by the flight's ticks.
 
-    python bench/sil_rtf.py [--runs 15] [--no-recorder]
+    python bench/sil_rtf.py [--runs 15] [--no-recorder] [--preset paper]
+
+The default stack's lockstep exchanges a state and a rotor command every actuator period
+(timing.toml, 10 ms: the fc's inner loop), 20 per tick; ``--preset paper`` (or ``held``) holds
+each tick's command for the whole period, one exchange per tick.
 
 A flight lasts ~0.5 s of wall time and single runs spread widely on a 2-core VM (43-88x on an
 idle machine, docs/BENCHMARKS.md), so the median wants many runs: 15 by default (~3.5 min).
@@ -56,12 +60,14 @@ def sample_cpu(nodes: dict) -> dict:
     return cpu
 
 
-def fly_once(tmp: Path, recorder: bool) -> dict:
-    """One flight on a fresh stack: the fly summary plus CPU seconds per process."""
+def fly_once(tmp: Path, recorder: bool, preset: str | None = None) -> dict:
+    """One flight on a fresh stack (sim and fc with ``preset``, if given): the fly summary
+    plus CPU seconds per process."""
     cfg = make_config_dir(tmp)
+    preset_args = ["--preset", preset] if preset else []
     nodes = {
-        "sim": Node("sim", ["tandem-sim", "--config", str(cfg)], tmp),
-        "fc": Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp),
+        "sim": Node("sim", ["tandem-sim", "--config", str(cfg), *preset_args], tmp),
+        "fc": Node("fc", ["tandem-fc", "run", "--config", str(cfg), *preset_args], tmp),
     }
     if recorder:
         nodes["recorder"] = Node(
@@ -131,13 +137,16 @@ def main() -> None:
         help="fresh stacks, one flight each (default 15: single runs spread 43-88x here)",
     )
     parser.add_argument("--no-recorder", action="store_true", help="sim and fc only")
+    parser.add_argument(
+        "--preset", help="sim and fc preset: paper or held (5 Hz rotor speeds held, no inner loop)"
+    )
     args = parser.parse_args()
     cpu_name = cpu_model()
     load_before = os.getloadavg()
     rows = []
     for run in range(args.runs):  # a fresh stack per flight: every flight starts at rest
         with tempfile.TemporaryDirectory() as tmp:
-            summary = fly_once(Path(tmp), recorder=not args.no_recorder)
+            summary = fly_once(Path(tmp), recorder=not args.no_recorder, preset=args.preset)
         if "ticks" not in summary:
             rows.append((summary, {}))
             print(f"run {run + 1}: {summary['result']}; load {os.getloadavg()[0]:.1f}", flush=True)
@@ -171,6 +180,7 @@ def main() -> None:
                 "rtf_runs": [round(r, 1) for r in rtf],
                 "completed": f"{len(done)}/{len(rows)}",
                 "recorder": not args.no_recorder,
+                "preset": args.preset,
                 "machine": cpu_name,
                 "cores": os.cpu_count(),
                 "load_before": load_before,

@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from common.timing import load_timing
 from messages import keys
 from messages.codec import Codec
 from messages.config import load_bus_config
@@ -266,7 +267,8 @@ def test_the_attacked_flight_is_bit_identical_to_the_clean_one(flights):
         code, stdout, stderr = f["fly"]
         assert code == 0, stderr
         assert summary_of(type("R", (), {"stdout": stdout})())["result"] == "completed"
-    assert len(clean["trace"]["HIL_ACTUATOR_CONTROLS"]) == 40
+    # a command per actuator period (the inner loop) over the traced 40 ticks
+    assert len(clean["trace"]["HIL_ACTUATOR_CONTROLS"]) == 40 * load_timing().actuator_steps
     assert rogue["trace"] == clean["trace"]
 
 

@@ -10,6 +10,8 @@ import time
 
 import pytest
 
+from common.timing import load_timing
+from flight.config import load_controller_config
 from messages import keys
 from messages.dialect import mavlink as mav
 from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
@@ -40,7 +42,10 @@ def test_demo_flies_the_paper_spiral_from_the_step_start(cfg):
     assert s["rmse_clipped_last10_m"] <= 0.01
     assert s["max_violation"]["x_m"] <= 0.005
     assert 0.0 <= s["rotor_min_rad_s"] and s["rotor_max_rad_s"] <= 700.0
-    assert s["rotor_step_max_rad_s"] <= 100.0 + 1e-3
+    # the MPC's plans change by <= 100 rad/s per tick; the inner loop adds <= its correction
+    # bound to each, so tick-to-tick rotor speeds change by at most 100 + 2 x that
+    inner = load_controller_config().inner_loop.max_correction_rad_s
+    assert s["rotor_step_max_rad_s"] <= 100.0 + 2 * inner + 1e-3
     # the step start really was a step: the raw RMSE includes the 1 m jump
     assert s["rmse_m"] > 0.1
 
@@ -174,7 +179,8 @@ def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
     (c_states, c_cmds), c_requests, c = _fly_traced(
         cfg, tmp_path, "--drop", "0.2", "--drop-seed", "7"
     )
-    assert len(a_states) == 30 and len(a_cmds) == 30
+    steps = load_timing().actuator_steps  # a state and a command per actuator period
+    assert len(a_states) == 30 * steps and len(a_cmds) == 30 * steps
     assert a_states == b_states and a_cmds == b_cmds  # bit for bit
     # 61 waypoints: every item requested once without loss; lost items were re-requested
     assert a_requests == 61
