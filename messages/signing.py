@@ -396,6 +396,8 @@ class ReplayWindows:
 
     def _write_merged(self, mine: dict[tuple, int], floor: int) -> None:
         """Merge ``mine`` and ``floor`` into the file (caller holds the file lock)."""
+        if self._path is None:  # (callers only merge into a persisted state)
+            return
         try:
             old_floor, merged = self._read()
         except ValueError:
