@@ -1,8 +1,9 @@
 """tandem-mavlink: the MAVLink bridge process, and ``probe`` (is the vehicle visible over UDP?).
 
 tandem-mavlink [--config DIR] [--bind-host H] [--gcs-port P] [--gcs-remote H:P]
-               [--api-port P] [--api-remote H:P]
-tandem-mavlink probe [--host H] [--port 18570] [--timeout 5]
+               [--api-port P] [--api-remote H:P] [--signing auto|on|off]
+tandem-mavlink probe [--host H] [--port 18570] [--timeout 5] [--passphrase P]
+tandem-mavlink signing show|set [--link gcs|api] [PASSPHRASE]
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def _serve(args) -> int:
             gcs_remote=args.gcs_remote,
             api_port=args.api_port,
             api_remote=args.api_remote,
+            signing=args.signing,
             mode=args.mode,
             speed=args.speed,
         )
@@ -42,7 +44,7 @@ def _serve(args) -> int:
     bus = Bus(bus_cfg, Codec(*BRIDGE_ID))
     bridge = None
     try:
-        bridge = MavlinkBridge(settings, bus)
+        bridge = MavlinkBridge(settings, bus, bus_cfg.keyring_path)
         bridge.open_links()
     except (OSError, ValueError) as exc:
         print(f"tandem-mavlink: {exc}", file=sys.stderr)
@@ -67,6 +69,10 @@ def _probe(args) -> int:
     from messages.dialect import mavlink as mav
 
     sender = mav.MAVLink(None, srcSystem=254, srcComponent=mav.MAV_COMP_ID_ONBOARD_COMPUTER)
+    if args.passphrase:  # a signing link drops unsigned frames
+        from bridge.udp_signing import Signer, passphrase_key
+
+        Signer(sender, passphrase_key(args.passphrase), 0).before_pack()
     # not a GCS heartbeat: a health probe must not feed the fc's GCS-loss failsafe
     hello = mav.MAVLink_heartbeat_message(
         mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
@@ -94,6 +100,45 @@ def _probe(args) -> int:
     return 1
 
 
+def _signing(args) -> int:
+    """Show a link's signing key (and how clients use it), or set it from a passphrase."""
+    from bridge import udp_signing
+    from bridge.config import load_settings
+    from bridge.links import is_loopback
+    from messages.config import load_bus_config
+
+    try:
+        settings = load_settings(args.config)
+        ring = load_bus_config(args.config, node=None, verify_keyring=False).keyring_path
+    except (ConfigError, ValueError) as exc:
+        print(f"tandem-mavlink: {exc}", file=sys.stderr)
+        return 2
+    cfg = settings.mavlink
+    link = cfg.gcs_link if args.link == "gcs" else cfg.api_link
+    if args.action == "set":
+        if not args.passphrase:
+            print("tandem-mavlink: signing set needs a PASSPHRASE", file=sys.stderr)
+            return 2
+        path = udp_signing.store_key(ring, args.link, udp_signing.passphrase_key(args.passphrase))
+        print(f"{args.link} link: key stored in {path} (restart tandem-mavlink)")
+        return 0
+    on = link.signing == "on" or (link.signing == "auto" and not is_loopback(cfg.bind_host))
+    try:
+        key, source = udp_signing.load_key(ring, args.link)
+    except (OSError, ValueError) as exc:
+        print(f"tandem-mavlink: {exc}", file=sys.stderr)
+        return 2
+    phrase = udp_signing.derived_passphrase(ring, args.link)
+    print(f"{args.link} link (UDP {link.port}): signing {'on' if on else 'off'} "
+          f"(signing = {link.signing!r}, bind_host {cfg.bind_host})")  # fmt: skip
+    print(f"key: {key.hex()} ({source})")
+    if not udp_signing.key_file(ring, args.link).exists() and phrase is not None:
+        print(f"passphrase: {phrase}")
+        print(f"  MAVProxy:  signing key {phrase}")
+        print(f"  pymavlink: conn.setup_signing(hashlib.sha256(b'{phrase}').digest())")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="tandem-mavlink", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="config directory (default: the project's config/)")
@@ -102,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gcs-remote", help="HOST:PORT the GCS link sends to ('' = none)")
     parser.add_argument("--api-port", type=int, help="API link UDP port (PX4 SITL: 14580)")
     parser.add_argument("--api-remote", help="HOST:PORT the API link sends to ('' = none)")
+    parser.add_argument(
+        "--signing", choices=["auto", "on", "off"], help="MAVLink 2 signing on both links"
+    )
     parser.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
     parser.add_argument("--speed", type=float, help="lockstep mission pace, as tandem-sim's")
     parser.add_argument("--log-level", default="INFO")
@@ -110,10 +158,17 @@ def main(argv: list[str] | None = None) -> int:
     probe.add_argument("--host", default="127.0.0.1")
     probe.add_argument("--port", type=int, default=18570)
     probe.add_argument("--timeout", type=float, default=5.0)
+    probe.add_argument("--passphrase", help="sign the probe (a signing link)")
+    signing = sub.add_parser("signing", help="show or set a UDP link's signing key")
+    signing.add_argument("action", choices=["show", "set"])
+    signing.add_argument("passphrase", nargs="?", help="set: the new key's passphrase")
+    signing.add_argument("--link", choices=["gcs", "api"], default="gcs")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
     if args.command == "probe":
         return _probe(args)
+    if args.command == "signing":
+        return _signing(args)
     return _serve(args)
 
 

@@ -6,9 +6,11 @@ the bridge reads from the other config files (geofence from ``sim.toml``, contro
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from common.bounds import StateBounds, load_bounds
 from common.config import ConfigError, build, default_config_dir, load_config, param
@@ -26,12 +28,30 @@ def _check_remote(remote: str) -> None:
         raise ValueError(f"remote {remote!r} must be HOST:PORT or empty")
 
 
+def parse_allow(entry: str) -> tuple[str, int | None]:
+    """An allowlist entry "HOST" or "HOST:PORT" (HOST an IP address) as (host, port or None)."""
+    host, sep, port = entry.rpartition(":")
+    if not sep:
+        host, port = entry, ""
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise ValueError(f"allow entry {entry!r}: HOST must be an IP address") from None
+    if port and not (port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"allow entry {entry!r}: PORT must be 1..65535")
+    return host, int(port) if port else None
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """One UDP link: binds ``port``, sends to ``remote`` and to every peer that sends to it."""
 
     port: int = param(ge=0, le=65535, doc="UDP port bound (0 = any free port)")
     remote: str = param(doc="HOST:PORT telemetry is also sent to ('' = none)")
+    signing: Literal["auto", "on", "off"] = param(
+        "auto", doc="MAVLink 2 signing: auto = on unless bind_host is a loopback address"
+    )
+    allow: tuple[str, ...] = param((), doc='senders accepted, "HOST" or "HOST:PORT" (empty: any)')
 
     def __post_init__(self) -> None:
         if (
@@ -41,6 +61,8 @@ class LinkConfig:
         ):
             raise ValueError(f"port {self.port!r} must be 0..65535")
         _check_remote(self.remote)
+        for entry in self.allow:
+            parse_allow(entry)
 
     @property
     def remote_address(self) -> tuple[str, int] | None:
@@ -68,8 +90,9 @@ class RatesConfig:
     local_position_hz: float = param(units="Hz", ge=0, le=50, doc="LOCAL_POSITION_NED")
     attitude_hz: float = param(units="Hz", ge=0, le=50, doc="ATTITUDE, ATTITUDE_QUATERNION")
     global_position_hz: float = param(units="Hz", ge=0, le=50, doc="GLOBAL_POSITION_INT")
-    sys_status_hz: float = param(
-        units="Hz", ge=0, le=50, doc="SYS_STATUS, EXTENDED_SYS_STATE, MISSION_CURRENT"
+    sys_status_hz: float = param(units="Hz", ge=0, le=50, doc="SYS_STATUS, EXTENDED_SYS_STATE")
+    mission_current_hz: float = param(
+        units="Hz", ge=0, le=50, doc="MISSION_CURRENT (also sent at once on every change)"
     )
     home_position_hz: float = param(units="Hz", ge=0, le=50, doc="HOME_POSITION, GPS_GLOBAL_ORIGIN")
 
@@ -100,6 +123,16 @@ class TimeoutsConfig:
 
 
 @dataclass(frozen=True)
+class DatalinkConfig:
+    """What the vehicle does when the UDP ground stations fall silent (PX4's parameters)."""
+
+    loss_action: int = param(
+        ge=0, le=3, doc="NAV_DLL_ACT: 0 disabled, 1 hold, 2 return, 3 land (5, 6 unsupported)"
+    )
+    loss_timeout_s: float = param(units="s", gt=0, doc="COM_DL_LOSS_T: silence before the action")
+
+
+@dataclass(frozen=True)
 class MavlinkConfig:
     """``config/mavlink.toml``."""
 
@@ -110,6 +143,7 @@ class MavlinkConfig:
     rates: RatesConfig = param(doc="stream rates")
     mission: MissionConfig = param(doc="mission translation")
     timeouts: TimeoutsConfig = param(doc="timeouts")
+    datalink: DatalinkConfig = param(doc="ground-station loss failsafe")
 
 
 @dataclass(frozen=True)
@@ -154,7 +188,7 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
     """Load ``mavlink.toml`` (+ geofence, control period, vehicle, bounds) from ``config_dir``.
 
     ``overrides``: ``bind_host``, ``gcs_port``, ``gcs_remote``, ``api_port``, ``api_remote``,
-    and timing.toml's ``mode`` / ``speed`` (None = keep the file's value), e.g. from the
+    ``signing`` (both links), and timing.toml's ``mode`` / ``speed`` (None = keep the file's value), e.g. from the
     command line. A lockstep simulator paced slower than real time holds each state longer than
     a period: the staleness timeout grows by that much.
     """
@@ -163,11 +197,11 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
     try:
         gcs = dataclasses.replace(
             cfg.gcs_link,
-            **_pick(overrides, port="gcs_port", remote="gcs_remote"),
+            **_pick(overrides, port="gcs_port", remote="gcs_remote", signing="signing"),
         )
         api = dataclasses.replace(
             cfg.api_link,
-            **_pick(overrides, port="api_port", remote="api_remote"),
+            **_pick(overrides, port="api_port", remote="api_remote", signing="signing"),
         )
     except ValueError as exc:
         raise ConfigError(f"command line: {exc}") from None

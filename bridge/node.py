@@ -3,9 +3,10 @@
 On the bus the bridge is 255/240: it consumes the simulator's TANDEM_SIM_STATE and the fc's
 HEARTBEAT, TANDEM_CONTROLLER_STATUS, COMMAND_ACK, mission replies and STATUSTEXT, and
 re-originates client requests as its own (COMMAND_LONG, the mission upload of timed waypoints,
-SET_POSITION_TARGET_LOCAL_NED, a GCS HEARTBEAT while a UDP ground station sends one). On UDP it
-is the vehicle 1/1 (PX4 identity, see bridge/px4.py): telemetry to every link target, each
-answer to the client that asked. All inputs are queued to one thread, which also runs the
+SET_POSITION_TARGET_LOCAL_NED). On UDP it is the vehicle 1/1 (PX4 identity, see bridge/px4.py):
+telemetry to every link target, each answer to the client that asked; links may be signed or
+allowlisted (bridge/links.py), and the UDP ground-station loss failsafe is the bridge's
+(bridge/datalink.py). All inputs are queued to one thread, which also runs the
 streams and timeouts, so the translation state needs no locks.
 """
 
@@ -20,18 +21,18 @@ import threading
 import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 import numpy as np
 
-from bridge import commands, px4, telemetry
-from bridge.config import BridgeSettings
+from bridge import commands, datalink, ftp, pings, px4, telemetry, udp_signing
+from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
-from bridge.links import UdpLink
+from bridge.links import Admission, UdpLink, is_loopback
 from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
 from messages import keys
-from messages.codec import Codec
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup, zup_to_ned
@@ -58,8 +59,8 @@ BUS_INBOUND = [
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
-GCS_HEARTBEAT_MIN_S = 0.5  # bus GCS heartbeats re-originated at most this often
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
+DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
 
 
 @dataclass
@@ -91,11 +92,12 @@ def _package_version() -> tuple[int, int, int]:
 class MavlinkBridge:
     """The bridge process; ``run()`` blocks until ``stop()``."""
 
-    def __init__(self, settings: BridgeSettings, bus):
+    def __init__(self, settings: BridgeSettings, bus, keyring: Path | None = None):
+        """``keyring``: the bus key ring directory, where the UDP signing keys live."""
         self.settings = settings
         cfg = self.cfg = settings.mavlink
         self.bus = bus
-        self.udp_codec = Codec(*VEHICLE_ID)
+        self.keyring = keyring
         self.home = HomeProjection(
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
@@ -131,7 +133,7 @@ class MavlinkBridge:
                 "GLOBAL_POSITION_INT": rates.global_position_hz,
                 "SYS_STATUS": rates.sys_status_hz,
                 "EXTENDED_SYS_STATE": rates.sys_status_hz,
-                "MISSION_CURRENT": rates.sys_status_hz,
+                "MISSION_CURRENT": rates.mission_current_hz,
                 "HOME_POSITION": rates.home_position_hz,
                 "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
             }
@@ -165,7 +167,12 @@ class MavlinkBridge:
         self.texts = StatustextAssembler()
         self._text_id = 0
         self._text_last: dict[str, float] = {}
-        self._gcs_hb_sent_s = -math.inf
+        self._mission_current_sent = None  # (seq, total, state) last broadcast
+        self.datalink = datalink.DatalinkMonitor()
+        self.dll_action = cfg.datalink.loss_action
+        self.dll_timeout_s = cfg.datalink.loss_timeout_s
+        self._drops_reported: dict[str, int] = {}
+        self._drops_text_s = -math.inf
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -174,12 +181,27 @@ class MavlinkBridge:
 
     # ------------------------------------------------------------------ plumbing
     def open_links(self) -> None:
+        """Bind both UDP links; raises OSError (a port taken) or ValueError (a bad key file)."""
         cfg = self.cfg
-        for name, link in (("gcs", cfg.gcs_link), ("api", cfg.api_link)):
-            udp = UdpLink(name, cfg.bind_host, link.port, link.remote_address, self._on_udp)
+        for link_id, (name, link) in enumerate((("gcs", cfg.gcs_link), ("api", cfg.api_link))):
+            key = None
+            if self.signing_on(link.signing):
+                if self.keyring is None:
+                    raise ValueError(f"{name} link: signing needs the key ring")
+                key, source = udp_signing.load_key(self.keyring, name)
+                LOG.info("%s link: MAVLink 2 signing on (key %s)", name, source)
+            admission = Admission(key, tuple(parse_allow(a) for a in link.allow), link_id)
+            udp = UdpLink(
+                name, cfg.bind_host, link.port, link.remote_address, self._on_udp, admission,
+                *VEHICLE_ID,
+            )  # fmt: skip
             self.links.append(udp)
             udp.start()
             LOG.info("%s link: UDP %s:%d -> %s", name, cfg.bind_host, udp.port, link.remote or "-")
+
+    def signing_on(self, setting: str) -> bool:
+        """A link's ``signing`` setting resolved: "auto" is on unless bind_host is loopback."""
+        return setting == "on" or (setting == "auto" and not is_loopback(self.cfg.bind_host))
 
     def _on_bus(self, msg, key) -> None:
         self._inbox.put(("bus", msg, None, None))
@@ -212,12 +234,11 @@ class MavlinkBridge:
 
     # ---------------------------------------------------------------- sending
     def send_to(self, link: UdpLink, addr, msg) -> None:
-        link.send(self.udp_codec.encode(msg), addr)
+        link.send(link.encode(msg), addr)
 
     def broadcast(self, msg) -> None:
-        frame = self.udp_codec.encode(msg)
         for link in self.links:
-            link.broadcast(frame)
+            link.broadcast(link.encode(msg))
 
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
         """STATUSTEXT from the vehicle (to one client, or all); ``key`` rate-limits repeats."""
@@ -317,7 +338,7 @@ class MavlinkBridge:
         self.running = None
         self.resume_seq = 0
         self.mission_selected = False
-        self.broadcast(self._mission_current())
+        self._mission_current_changed()
 
     def _update_progress(self) -> None:
         run = self.running
@@ -329,7 +350,19 @@ class MavlinkBridge:
         if run.progress.current_seq != before or run.progress.complete:
             if run.progress.complete:
                 self.resume_seq = 0
-            self.broadcast(self._mission_current())
+            self._mission_current_changed()
+
+    def _mission_current_changed(self) -> None:
+        """MISSION_CURRENT to every link if it differs from the last one sent (PX4 sends it on
+        a change and at its stream rate, never per state)."""
+        msg = self._mission_current()
+        if (msg.seq, msg.total, msg.mission_state) != self._mission_current_sent:
+            self._send_mission_current()
+
+    def _send_mission_current(self) -> None:
+        msg = self._mission_current()
+        self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
+        self.broadcast(msg)
 
     def _mission_current(self):
         count = len(self.missions.items)
@@ -399,7 +432,7 @@ class MavlinkBridge:
                     self.running = run
                     self.landing = False
                     self.resume_seq = first_seq
-                    self.broadcast(self._mission_current())
+                    self._send_mission_current()
                 answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_MISSION), started)
@@ -423,9 +456,32 @@ class MavlinkBridge:
         if target is not None and target not in (0, VEHICLE_ID.sysid):
             return
         target_comp = getattr(msg, "target_component", 0)
+        if msg.unsigned_local and name != "SETUP_SIGNING":
+            return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
         if name == "HEARTBEAT":
-            if msg.type == mav.MAV_TYPE_GCS:
-                self._gcs_heartbeat()
+            if msg.type == mav.MAV_TYPE_GCS and self.datalink.heard(time.monotonic()):
+                self.text(mav.MAV_SEVERITY_NOTICE, "GCS link regained")
+        elif name == "PING":
+            reply = pings.ping_reply(msg)
+            if reply is not None:
+                self.send_to(link, addr, reply)
+        elif name == "TIMESYNC":
+            reply = pings.timesync_reply(msg, self._vehicle_ns())
+            if reply is not None:
+                self.send_to(link, addr, reply)
+        elif name == "FILE_TRANSFER_PROTOCOL":
+            if target_comp in (0, VEHICLE_ID.compid):
+                payload = ftp.answer(msg.payload)
+                if payload is not None:
+                    self.send_to(
+                        link, addr,
+                        mav.MAVLink_file_transfer_protocol_message(
+                            0, msg.get_srcSystem(), msg.get_srcComponent(), payload
+                        ),
+                    )  # fmt: skip
+        elif name == "SETUP_SIGNING":
+            if target_comp in (0, VEHICLE_ID.compid):
+                self._setup_signing(msg, link, addr)
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             if target_comp in (0, VEHICLE_ID.compid):
                 self._command(msg, link, addr)
@@ -447,16 +503,39 @@ class MavlinkBridge:
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint(msg, link, addr)
 
-    def _gcs_heartbeat(self) -> None:
-        now = time.monotonic()
-        if now - self._gcs_hb_sent_s < GCS_HEARTBEAT_MIN_S:
+    def _vehicle_ns(self) -> int:
+        """The vehicle's clock (the simulator's time, advanced by the wall clock since its last
+        state), ns; the bridge's monotonic clock before any state."""
+        if self.state is None:
+            return time.monotonic_ns()
+        return round((self.state.time_s + time.monotonic() - self.state_rx_s) * 1e9)
+
+    def _setup_signing(self, msg, link, addr) -> None:
+        """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
+        takes it over USB only) and stored in the key ring; an all-zero key is refused (the
+        configuration, not the air, turns signing off)."""
+        key = bytes(msg.secret_key)
+        if not is_loopback(addr[0]):
+            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: only from this machine",
+                      link, addr, key="setup-signing-remote")  # fmt: skip
             return
-        self._gcs_hb_sent_s = now
-        self.bus.publish(
-            mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3
-            )
-        )
+        if not any(key) or self.keyring is None:
+            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: no key, or no key ring",
+                      link, addr, key="setup-signing-zero")  # fmt: skip
+            return
+        try:
+            path = udp_signing.store_key(self.keyring, link.name, key)
+        except OSError as exc:
+            self.text(mav.MAV_SEVERITY_WARNING, f"SETUP_SIGNING: key not stored ({exc})",
+                      link, addr, key="setup-signing-store")  # fmt: skip
+            return
+        LOG.info("%s link: signing key stored in %s", link.name, path)
+        if link.signer is None:
+            self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: key stored; signing is off here",
+                      link, addr)  # fmt: skip
+            return
+        link.rekey(key)
+        self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: new signing key", link, addr)
 
     def _ack(self, link, addr, msg, result: int, text: str = "") -> None:
         self.send_to(
@@ -533,7 +612,7 @@ class MavlinkBridge:
             self._start_mission(seq, answer)
             return
         self.resume_seq = seq
-        self.broadcast(self._mission_current())
+        self._send_mission_current()
         answer(mav.MAV_RESULT_ACCEPTED)
 
     def _forward(self, action: commands.ToFc, answer) -> None:
@@ -684,6 +763,20 @@ class MavlinkBridge:
         def check_radius(v: float) -> str | None:
             return None if 0 < v <= 5.0 else "must be in (0, 5] m"
 
+        def check_dll(v: float) -> str | None:
+            return None if round(v) in datalink.ACTIONS else (
+                "must be 0 disabled, 1 hold, 2 return or 3 land (5, 6 unsupported)"
+            )  # fmt: skip
+
+        def set_dll(v: float) -> None:
+            self.dll_action = round(v)
+
+        def check_dll_t(v: float) -> str | None:
+            return None if 0 < v <= 300 else "must be in (0, 300] s"
+
+        def set_dll_t(v: float) -> None:
+            self.dll_timeout_s = v
+
         def set_radius(v: float) -> None:
             self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
 
@@ -699,6 +792,8 @@ class MavlinkBridge:
                 Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
                 Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
                 Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
+                Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
+                Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
                 Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
             ]
         )  # fmt: skip
@@ -769,12 +864,14 @@ class MavlinkBridge:
         if name == "GLOBAL_POSITION_INT":
             return telemetry.global_position_int(self.pose, self.home) if fresh else None
         if name == "SYS_STATUS":
-            errors = sum(link.bad_bytes for link in self.links)
+            errors = sum(link.bad_bytes + link.dropped for link in self.links)
             return telemetry.sys_status(self._live(), errors_comm=errors)
         if name == "EXTENDED_SYS_STATE":
             return telemetry.extended_sys_state(self.armed)
         if name == "MISSION_CURRENT":
-            return self._mission_current()
+            msg = self._mission_current()
+            self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
+            return msg
         if name == "HOME_POSITION":
             return telemetry.home_position(self.home)
         if name == "GPS_GLOBAL_ORIGIN":
@@ -795,11 +892,54 @@ class MavlinkBridge:
         for waiting in self.pending.values():
             while waiting and waiting[0].deadline_s < now:
                 waiting.popleft().on_result(None)
+        if self.datalink.check(now, self.dll_timeout_s):
+            self._datalink_lost()
+        self._report_drops(now)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         if self.offboard and now - self.setpoint_rx_s > timeout:
             self.offboard = False
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+
+    def _datalink_lost(self) -> None:
+        """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
+        action = self.dll_action if self.armed else datalink.DISABLED
+        self.text(
+            mav.MAV_SEVERITY_CRITICAL,
+            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.dll_action})",
+        )
+        if action == datalink.HOLD:
+            self.offboard = False
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+        elif action in (datalink.RETURN, datalink.LAND):
+            translated = commands.translate(
+                commands.CommandRequest(
+                    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
+                    if action == datalink.RETURN
+                    else mav.MAV_CMD_NAV_LAND,
+                    (0.0,) * 7,
+                ),
+                self._view(),
+                self.home,
+            )
+            self._forward(translated, lambda result, text="": None)
+
+    def _report_drops(self, now: float) -> None:
+        """A STATUSTEXT (and a log line) when a link dropped frames since the last report."""
+        if now - self._drops_text_s < DROPS_TEXT_S:
+            return
+        for link in self.links:
+            new = {
+                reason: count - self._drops_reported.get(f"{link.name}:{reason}", 0)
+                for reason, count in link.drops.items()
+            }
+            if not any(new.values()):
+                continue
+            self._drops_text_s = now
+            for reason, count in link.drops.items():
+                self._drops_reported[f"{link.name}:{reason}"] = count
+            detail = ", ".join(f"{n} {r}" for r, n in new.items() if n)
+            self.text(mav.MAV_SEVERITY_WARNING, f"{link.name} link dropped {detail}")
 
 
 _STATE_MESSAGES = {

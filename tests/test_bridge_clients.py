@@ -1,12 +1,15 @@
 """Acceptance of tandem-mavlink with real MAVLink clients (issue 11, item 8): pymavlink, MAVSDK
 and MAVProxy against one real-time stack (tandem-sim, tandem-fc, tandem-mavlink) on private
 bus and UDP ports. The tests run in file order on the shared stack; each leaves the vehicle
-armed in HOLD (AUTO.LOITER), which is also where the next one expects it.
+armed in HOLD (AUTO.LOITER), which is also where the next one expects it. The GCS link signs
+(MAVLink 2 signing on, as on a non-loopback bind): the pymavlink ground stations sign with its
+key; MAVSDK and MAVProxy use the open API link.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import math
 import os
 import subprocess
@@ -18,6 +21,7 @@ import numpy as np
 import pytest
 
 from bridge.geo import HomeProjection
+from bridge.udp_signing import derived_passphrase
 from tests.sil import BIN, Node, Tap, free_ports, make_config_dir
 
 pytestmark = pytest.mark.slow
@@ -28,7 +32,10 @@ NAN = float("nan")
 
 class Stack:
     def __init__(self, tmp: Path):
-        self.cfg = make_config_dir(tmp)
+        self.cfg = make_config_dir(
+            tmp, **{"mavlink.toml": [(r'(\[gcs_link\][^\[]*?)signing = "auto"', r'\1signing = "on"')]}
+        )
+        self.passphrase = derived_passphrase(self.cfg / "keys", "gcs")
         self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
         common = ["--config", str(self.cfg), "--mode", "realtime"]
         self.nodes = [
@@ -52,7 +59,7 @@ class Stack:
         """Until the vehicle reports healthy sensors (a live state) over UDP, once per stack."""
         if getattr(self, "_ready", False):
             return
-        c = Client(self.gcs_remote, heartbeat=False)
+        c = self.gcs_client(heartbeat=False)
         try:
             prearm = c.M.MAV_SYS_STATUS_PREARM_CHECK
             ok = c.recv("SYS_STATUS", 120.0, lambda s: s.onboard_control_sensors_health & prearm)
@@ -60,6 +67,10 @@ class Stack:
             self._ready = True
         finally:
             c.close()
+
+    def gcs_client(self, heartbeat: bool = True) -> Client:
+        """A pymavlink ground station on the GCS link, signing with the link's key."""
+        return Client(self.gcs_remote, heartbeat, self.passphrase)
 
     def logs(self) -> str:
         return "\n".join(f"--- {n.name}\n{n.log()[-3000:]}" for n in self.nodes)
@@ -84,7 +95,7 @@ def stack(tmp_path_factory):
 class Client:
     """A pymavlink ground station on the GCS link (listening where the bridge sends)."""
 
-    def __init__(self, port: int, heartbeat: bool = True):
+    def __init__(self, port: int, heartbeat: bool = True, passphrase: str | None = None):
         os.environ["MAVLINK20"] = "1"  # a MAVLink 2 client (pymavlink reads it at set_dialect)
         from pymavlink import mavutil
 
@@ -94,6 +105,8 @@ class Client:
         self.m = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
         )
+        if passphrase is not None:
+            self.m.setup_signing(hashlib.sha256(passphrase.encode()).digest(), sign_outgoing=True)
         self.beating = threading.Event()
         if heartbeat:
             self.beating.set()
@@ -179,7 +192,7 @@ def _nav_items(M, start_ned, offsets):
 
 
 def test_pymavlink_session(stack):
-    c = Client(stack.gcs_remote)
+    c = stack.gcs_client()
     M = c.M
     try:
         hb = c.recv("HEARTBEAT", 90.0, lambda h: h.get_srcComponent() == 1)  # start-up
@@ -336,7 +349,7 @@ def test_pymavlink_session(stack):
 
 
 def test_pymavlink_param_set_changes_the_running_control_law(stack):
-    c = Client(stack.gcs_remote)
+    c = stack.gcs_client()
     M = c.M
     try:
         assert c.recv("HEARTBEAT", 10.0) is not None
@@ -362,7 +375,7 @@ def test_pymavlink_param_set_changes_the_running_control_law(stack):
 
 
 def test_each_answer_goes_to_the_client_that_asked(stack):
-    a, b = Client(stack.gcs_remote), Client(stack.api_remote)  # one on each link
+    a, b = stack.gcs_client(), Client(stack.api_remote)  # one on each link
     M = a.M
     try:
         assert a.recv("HEARTBEAT", 10.0) and b.recv("HEARTBEAT", 10.0)
@@ -376,7 +389,7 @@ def test_each_answer_goes_to_the_client_that_asked(stack):
 
 
 def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
-    c = Client(stack.gcs_remote)
+    c = stack.gcs_client()
     M = c.M
     try:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
@@ -545,7 +558,7 @@ def test_mavproxy_session(stack, tmp_path):
 def test_land_flies_back_to_the_start_and_disarms(stack):
     """NAV_LAND (PX4 clients' land; also RTL and AUTO.LAND/RTL modes) is tandem's land: back to
     the start pose, disarm, the simulator parks there."""
-    c = Client(stack.gcs_remote)
+    c = stack.gcs_client()
     M = c.M
     try:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
@@ -566,7 +579,7 @@ def test_land_flies_back_to_the_start_and_disarms(stack):
 def test_health_and_heartbeat_follow_the_bus(stack):
     """A stale state turns SYS_STATUS unhealthy and stops the position streams; without the
     fc's HEARTBEAT the vehicle's HEARTBEAT stops too (runs last: it stops the sim and the fc)."""
-    c = Client(stack.gcs_remote)
+    c = stack.gcs_client()
     M = c.M
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     try:
