@@ -77,6 +77,32 @@ class SetInterval:
 
 
 @dataclass(frozen=True)
+class Takeoff:
+    """AUTO.TAKEOFF to ``altitude_m`` above home (None: MIS_TAKEOFF_ALT)."""
+
+    altitude_m: float | None
+
+
+@dataclass(frozen=True)
+class ReturnToLaunch:
+    """AUTO.RTL: climb to RTL_RETURN_ALT, over home, land (bridge/auto_modes.py)."""
+
+
+@dataclass(frozen=True)
+class GetInterval:
+    """Answer MESSAGE_INTERVAL of ``message_id`` on the asking link (GET_MESSAGE_INTERVAL)."""
+
+    message_id: int
+
+
+@dataclass(frozen=True)
+class ChangeSpeed:
+    """Fly missions at ``speed_m_s`` (None: keep the speed, re-plan nothing else)."""
+
+    speed_m_s: float | None
+
+
+@dataclass(frozen=True)
 class CommandRequest:
     """A client's command, COMMAND_LONG or COMMAND_INT (``frame``, ``x``/``y`` ints)."""
 
@@ -126,8 +152,12 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
         if not (view.has_mission and math.isfinite(p[0]) and p[0] >= 0):
             return Reply(mav.MAV_RESULT_DENIED, "no such mission item")
         return SetCurrent(round(p[0]))
-    if cmd in (mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+    if cmd == mav.MAV_CMD_NAV_LAND:
         return ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)  # tandem's land: back to the start, disarm
+    if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        return _armed(view, ReturnToLaunch())
+    if cmd == mav.MAV_CMD_NAV_TAKEOFF:
+        return _takeoff(req, view, home)
     if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
         return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
@@ -150,9 +180,43 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
             return Reply(mav.MAV_RESULT_DENIED, "SET_MESSAGE_INTERVAL needs an id and interval")
         return SetInterval(round(p[0]), p[1])
+    if cmd == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+        if not math.isfinite(p[0]):
+            return Reply(mav.MAV_RESULT_DENIED, "GET_MESSAGE_INTERVAL needs a message id")
+        return GetInterval(round(p[0]))
+    if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
+        return _change_speed(p)
     if cmd == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         return ToFc(cmd, finite(p))
     return Reply(mav.MAV_RESULT_UNSUPPORTED)
+
+
+def _armed(view: VehicleView, action):
+    return action if view.armed else Reply(mav.MAV_RESULT_DENIED, "arm first")
+
+
+def _takeoff(req: CommandRequest, view: VehicleView, home: HomeProjection):
+    """NAV_TAKEOFF: param7 altitude (COMMAND_LONG and GLOBAL frames: AMSL; a relative
+    COMMAND_INT frame: above home; NaN: MIS_TAKEOFF_ALT). Straight up: lat/lon are ignored."""
+    alt = req.params[6]
+    if not math.isfinite(alt):
+        return _armed(view, Takeoff(None))
+    relative = req.frame in (
+        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    )
+    return _armed(view, Takeoff(float(alt) if relative else float(alt) - home.alt0_m))
+
+
+def _change_speed(p):
+    """DO_CHANGE_SPEED: param1 speed type (airspeed 0 and ground speed 1 are the same here:
+    no wind), param2 m/s (-1 or -2: no change)."""
+    kind, speed = p[0], p[1]
+    if math.isfinite(kind) and round(kind) not in (0, 1):
+        return Reply(mav.MAV_RESULT_DENIED, "DO_CHANGE_SPEED: only air or ground speed (0, 1)")
+    if not math.isfinite(speed):
+        return Reply(mav.MAV_RESULT_DENIED, "DO_CHANGE_SPEED needs a speed")
+    return ChangeSpeed(None if speed < 0 else float(speed))
 
 
 def _tandem_mode(mode: int) -> tuple:
@@ -169,8 +233,12 @@ def _set_mode(p, view: VehicleView):
         if not view.has_mission:
             return Reply(mav.MAV_RESULT_DENIED, "no mission uploaded")
         return StartMission(view.resume_seq)
-    if wanted in (px4.LAND, px4.RTL):
+    if wanted == px4.LAND:
         return ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
+    if wanted == px4.RTL:
+        return _armed(view, ReturnToLaunch())
+    if wanted == px4.TAKEOFF:
+        return _armed(view, Takeoff(None))
     if wanted == px4.OFFBOARD:
         if not view.setpoint_fresh:
             return Reply(
@@ -181,7 +249,7 @@ def _set_mode(p, view: VehicleView):
         return StartOffboard()
     return Reply(
         mav.MAV_RESULT_DENIED,
-        f"mode {wanted.name} unavailable (AUTO.LOITER, AUTO.MISSION, AUTO.LAND, OFFBOARD)",
+        f"mode {wanted.name} unavailable (AUTO.LOITER, .MISSION, .TAKEOFF, .RTL, .LAND, OFFBOARD)",
     )
 
 

@@ -95,6 +95,11 @@ class RatesConfig:
         units="Hz", ge=0, le=50, doc="MISSION_CURRENT (also sent at once on every change)"
     )
     home_position_hz: float = param(units="Hz", ge=0, le=50, doc="HOME_POSITION, GPS_GLOBAL_ORIGIN")
+    gps_raw_hz: float = param(units="Hz", ge=0, le=50, doc="GPS_RAW_INT")
+    battery_hz: float = param(units="Hz", ge=0, le=50, doc="BATTERY_STATUS")
+    vfr_hud_hz: float = param(units="Hz", ge=0, le=50, doc="VFR_HUD")
+    altitude_hz: float = param(units="Hz", ge=0, le=50, doc="ALTITUDE")
+    system_time_hz: float = param(units="Hz", ge=0, le=50, doc="SYSTEM_TIME")
 
 
 @dataclass(frozen=True)
@@ -123,6 +128,14 @@ class TimeoutsConfig:
 
 
 @dataclass(frozen=True)
+class AutoConfig:
+    """AUTO.TAKEOFF and AUTO.RTL (PX4's parameters; PARAM_SET changes them)."""
+
+    takeoff_alt_m: float = param(units="m", gt=0, doc="MIS_TAKEOFF_ALT: above home")
+    rtl_return_alt_m: float = param(units="m", gt=0, doc="RTL_RETURN_ALT: above home")
+
+
+@dataclass(frozen=True)
 class DatalinkConfig:
     """What the vehicle does when the UDP ground stations fall silent (PX4's parameters)."""
 
@@ -144,6 +157,7 @@ class MavlinkConfig:
     mission: MissionConfig = param(doc="mission translation")
     timeouts: TimeoutsConfig = param(doc="timeouts")
     datalink: DatalinkConfig = param(doc="ground-station loss failsafe")
+    auto: AutoConfig = param(doc="takeoff and return altitudes")
 
 
 @dataclass(frozen=True)

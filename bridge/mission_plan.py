@@ -4,7 +4,10 @@ Supported items: MAV_CMD_NAV_WAYPOINT (frames GLOBAL_RELATIVE_ALT[_INT], GLOBAL[
 altitude AMSL, LOCAL_NED; param1 hold s, param2 acceptance radius m), MAV_CMD_NAV_TAKEOFF
 (climb to its altitude over the previous point; NaN/0 lat, lon = there),
 MAV_CMD_NAV_RETURN_TO_LAUNCH (back over home at the altitude reached: no landing, the payload
-hangs below the quads), MAV_CMD_DO_CHANGE_SPEED
+hangs below the quads), MAV_CMD_NAV_LOITER_TIME (param1 s there; NaN/0 lat, lon = the previous
+point), MAV_CMD_NAV_LAND (last item only: down to the start height at its point, NaN/0 lat, lon
+= the previous point; once reached the fc lands: back to the start pose, disarm),
+MAV_CMD_DO_CHANGE_SPEED
 (param2 m/s for the following legs) and tandem's MAV_CMD_TANDEM_TIMED_WAYPOINT, which passes
 through unchanged (a mission is either all timed waypoints or none). Anything else is refused
 as MAV_MISSION_UNSUPPORTED, a point outside the geofence (shrunk by a margin) or below the
@@ -39,7 +42,11 @@ NAV_COMMANDS = {
     mav.MAV_CMD_NAV_WAYPOINT,
     mav.MAV_CMD_NAV_TAKEOFF,
     mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mav.MAV_CMD_NAV_LOITER_TIME,
+    mav.MAV_CMD_NAV_LAND,
 }
+HERE_COMMANDS = {mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LOITER_TIME, mav.MAV_CMD_NAV_LAND}
+"""Items whose lat/lon 0/0 mean: over the previous point."""
 LEG_EPS_M = 1e-3  # a point closer than this to the previous one adds no leg
 
 
@@ -136,6 +143,7 @@ class TimedPlan:
     item_position_m: dict[int, np.ndarray | None] = field(default_factory=dict)
     radius_m: dict[int, float] = field(default_factory=dict)
     timed: bool = False  # tandem timed waypoints, passed through
+    land_at_end: bool = False  # the last item is a LAND: the fc lands once it is reached
 
 
 def item_point(item: Item, home: HomeProjection, previous_m: np.ndarray) -> np.ndarray:
@@ -147,7 +155,9 @@ def item_point(item: Item, home: HomeProjection, previous_m: np.ndarray) -> np.n
     if item.frame not in GLOBAL_FRAMES:
         raise PlanError(mav.MAV_MISSION_UNSUPPORTED_FRAME, f"item {item.seq}: frame {item.frame}")
     up = item.z if GLOBAL_FRAMES[item.frame] else item.z - home.alt0_m
-    if item.command == mav.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
+    if item.command == mav.MAV_CMD_NAV_LAND:
+        up = 0.0  # the payload's start height
+    if item.command in HERE_COMMANDS and item.x == 0 and item.y == 0:
         return np.array([previous_m[0], previous_m[1], up])
     north, east = home.to_local(item.x * 1e-7, item.y * 1e-7)
     return ned_to_zup([north, east, -up])
@@ -183,6 +193,8 @@ def validate(items: list[Item], home: HomeProjection, limits: PlanLimits) -> Non
         return
     previous = np.zeros(3)
     for item in items:
+        if item.command == mav.MAV_CMD_NAV_LAND and item is not items[-1]:
+            raise PlanError(mav.MAV_MISSION_INVALID, f"item {item.seq}: LAND must be the last item")
         if item.command in NAV_COMMANDS:
             previous = item_point(item, home, previous)
             check_point(previous, item.seq, limits)
@@ -247,6 +259,8 @@ def build_plan(
         plan.item_time_s[item.seq] = t
         plan.item_position_m[item.seq] = target
         radius = item.param2 if math.isfinite(item.param2) and item.param2 > 0 else 0.0
+        if item.command != mav.MAV_CMD_NAV_WAYPOINT:
+            radius = 0.0  # param2 is not an acceptance radius there
         plan.radius_m[item.seq] = radius or limits.acceptance_radius_m
         hold = item.param1 if math.isfinite(item.param1) and item.param1 > 0 else 0.0
         if hold > 0:
@@ -259,6 +273,7 @@ def build_plan(
     plan.times_s = np.array(times)
     plan.positions_m = np.array(points)
     plan.velocities_m_s = np.zeros_like(plan.positions_m)
+    plan.land_at_end = items[-1].command == mav.MAV_CMD_NAV_LAND
     return plan
 
 

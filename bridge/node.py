@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import commands, datalink, ftp, pings, px4, telemetry, udp_signing
+from bridge import auto_modes, commands, datalink, ftp, pings, px4, telemetry, udp_signing
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
 from bridge.links import Admission, UdpLink, is_loopback
@@ -61,6 +61,7 @@ POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
+DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
 
 
 @dataclass
@@ -78,6 +79,7 @@ class RunningPlan:
     progress: MissionProgress
     t0_s: float | None = None  # sim time the fc started flying it (None: not yet)
     paused: bool = False
+    landed: bool = False  # its final LAND was handed to the fc
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -124,21 +126,28 @@ class MavlinkBridge:
             cfg.mission.max_items,
         )
         rates = cfg.rates
-        self.streams = telemetry.StreamSchedule(
-            {
-                "HEARTBEAT": rates.heartbeat_hz,
-                "LOCAL_POSITION_NED": rates.local_position_hz,
-                "ATTITUDE": rates.attitude_hz,
-                "ATTITUDE_QUATERNION": rates.attitude_hz,
-                "GLOBAL_POSITION_INT": rates.global_position_hz,
-                "SYS_STATUS": rates.sys_status_hz,
-                "EXTENDED_SYS_STATE": rates.sys_status_hz,
-                "MISSION_CURRENT": rates.mission_current_hz,
-                "HOME_POSITION": rates.home_position_hz,
-                "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
-            }
-        )
-        self.default_intervals = dict(self.streams.intervals_s)
+        self.default_rates_hz = {
+            "HEARTBEAT": rates.heartbeat_hz,
+            "LOCAL_POSITION_NED": rates.local_position_hz,
+            "ATTITUDE": rates.attitude_hz,
+            "ATTITUDE_QUATERNION": rates.attitude_hz,
+            "GLOBAL_POSITION_INT": rates.global_position_hz,
+            "SYS_STATUS": rates.sys_status_hz,
+            "EXTENDED_SYS_STATE": rates.sys_status_hz,
+            "MISSION_CURRENT": rates.mission_current_hz,
+            "HOME_POSITION": rates.home_position_hz,
+            "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
+            "GPS_RAW_INT": rates.gps_raw_hz,
+            "BATTERY_STATUS": rates.battery_hz,
+            "VFR_HUD": rates.vfr_hud_hz,
+            "ALTITUDE": rates.altitude_hz,
+            "SYSTEM_TIME": rates.system_time_hz,
+        }
+        # each link has its own rates, as each PX4 MAVLink instance (SET_MESSAGE_INTERVAL)
+        self.streams = {
+            name: telemetry.StreamSchedule(self.default_rates_hz) for name in ("gcs", "api")
+        }
+        self.default_intervals = dict(self.streams["gcs"].intervals_s)
         self.params = self._param_table()
         self.sw_version = _package_version()
         # vehicle view from the bus
@@ -156,6 +165,9 @@ class MavlinkBridge:
         self.resume_seq = 0
         self.offboard = False
         self.landing = False  # a LAND the fc accepted, until disarmed or another mode
+        self.auto: auto_modes.AutoSequence | None = None  # AUTO.TAKEOFF / AUTO.RTL being flown
+        self.takeoff_alt_m = cfg.auto.takeoff_alt_m
+        self.rtl_alt_m = cfg.auto.rtl_return_alt_m
         self.setpoint_m = None  # latest client setpoint, world z up
         self.setpoint_rx_s = -math.inf
         self.setpoint_sent_m = None
@@ -173,6 +185,7 @@ class MavlinkBridge:
         self.dll_timeout_s = cfg.datalink.loss_timeout_s
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
+        self._drops_seen_s: float | None = None  # first drop not reported yet
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -312,11 +325,14 @@ class MavlinkBridge:
         if not armed:
             self.offboard = False
             self.landing = False
+            self.auto = None
             if self.armed and run is not None and run.t0_s is not None:
                 run.paused = True
                 self.resume_seq = run.progress.current_seq
         self.armed = armed
         previous, self.tandem_mode = self.tandem_mode, mode
+        if t_s is not None and self.auto is not None:
+            self._auto_status(previous, mode)
         if run is None or t_s is None or run.paused:
             return
         if run.t0_s is None:
@@ -350,6 +366,9 @@ class MavlinkBridge:
         if run.progress.current_seq != before or run.progress.complete:
             if run.progress.complete:
                 self.resume_seq = 0
+                if run.plan.land_at_end and not run.landed:
+                    run.landed = True
+                    self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
             self._mission_current_changed()
 
     def _mission_current_changed(self) -> None:
@@ -584,6 +603,10 @@ class MavlinkBridge:
         if isinstance(action, commands.Reply):
             answer(action.result, action.text)
             return
+        if not isinstance(
+            action, (commands.SendMessage, commands.SetInterval, commands.GetInterval)
+        ):
+            self.auto = None  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
         if isinstance(action, commands.ToFc):
             self._forward(action, answer)
@@ -596,7 +619,18 @@ class MavlinkBridge:
         elif isinstance(action, commands.SendMessage):
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
-            self._set_interval(action, answer)
+            self._set_interval(action, link, answer)
+        elif isinstance(action, commands.GetInterval):
+            self._get_interval(action.message_id, link, addr, answer)
+        elif isinstance(action, commands.ChangeSpeed):
+            self._change_speed(action.speed_m_s, answer)
+        elif isinstance(action, commands.Takeoff):
+            alt = self.takeoff_alt_m if action.altitude_m is None else action.altitude_m
+            self._start_auto(auto_modes.takeoff(self._view().payload_m, alt), answer)
+        elif isinstance(action, commands.ReturnToLaunch):
+            self._start_auto(
+                auto_modes.return_to_launch(self._view().payload_m, self.rtl_alt_m), answer
+            )
         elif isinstance(action, commands.SetCurrent):
             self._set_current(action.seq, answer)
 
@@ -633,6 +667,55 @@ class MavlinkBridge:
             answer(result)
 
         self.to_fc(cmd, params, done)
+
+    def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
+        """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
+        for target in sequence.targets:
+            error = self._outside(target)
+            if error:
+                answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
+                return
+        if not sequence.targets:  # already there
+            if sequence.land_at_end:
+                self._auto_land(sequence, answer)
+            else:
+                answer(mav.MAV_RESULT_ACCEPTED)
+            return
+        self._goto(sequence.targets[0], answer)
+        self.auto = sequence
+
+    def _auto_status(self, previous: int, mode: int) -> None:
+        """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
+        target starts the next step; any other end of it ends the sequence."""
+        seq = self.auto
+        if seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
+            return
+        reach = 2.0 * self.limits.acceptance_radius_m
+        if mode != px4.TANDEM_HOLD or self.state is None:
+            self.auto = None
+            return
+        if not seq.reached(self.state.payload_pos, reach):
+            self.auto = None
+            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
+            return
+        seq.step += 1
+        if seq.target is not None:
+            self._send_setpoint(seq.target)
+        elif seq.land_at_end:
+            self._auto_land(seq, lambda result, text="": None)
+        else:
+            self.auto = None  # taken off: AUTO.LOITER
+
+    def _auto_land(self, seq: auto_modes.AutoSequence, answer) -> None:
+        """The last step of AUTO.RTL: the fc's land (reported AUTO.RTL until disarmed)."""
+        self.auto = seq
+
+        def done(result: int | None) -> None:
+            if result != mav.MAV_RESULT_ACCEPTED:
+                self.auto = None
+            answer(result)
+
+        self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
 
     def _goto(self, target_m, answer) -> None:
         error = self._outside(target_m)
@@ -721,10 +804,12 @@ class MavlinkBridge:
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, msg)
 
-    def _set_interval(self, action: commands.SetInterval, answer) -> None:
+    def _set_interval(self, action: commands.SetInterval, link, answer) -> None:
+        """SET_MESSAGE_INTERVAL for the link it came on (the other keeps its rates)."""
+        streams = self.streams[link.name]
         cls = mav.mavlink_map.get(action.message_id)
         name = cls.msgname if cls is not None else None
-        if name not in self.streams.intervals_s:
+        if name not in streams.intervals_s:
             answer(mav.MAV_RESULT_UNSUPPORTED)
             return
         if action.interval_us == 0:
@@ -736,7 +821,33 @@ class MavlinkBridge:
         if name == "HEARTBEAT" and interval <= 0:
             answer(mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off")
             return
-        self.streams.set_interval(name, interval)
+        streams.set_interval(name, interval)
+        answer(mav.MAV_RESULT_ACCEPTED)
+
+    def _get_interval(self, message_id: int, link, addr, answer) -> None:
+        """GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL of this link (us; -1 off, 0 not a stream)."""
+        cls = mav.mavlink_map.get(message_id)
+        interval_s = self.streams[link.name].intervals_s.get(cls.msgname if cls else "")
+        if interval_s is None:
+            interval_us = 0
+        else:
+            interval_us = round(interval_s * 1e6) if interval_s > 0 else -1
+        answer(mav.MAV_RESULT_ACCEPTED)
+        self.send_to(link, addr, mav.MAVLink_message_interval_message(message_id, interval_us))
+
+    def _change_speed(self, speed_m_s: float | None, answer) -> None:
+        """DO_CHANGE_SPEED: the mean leg speed of translated missions (TDM_WP_SPEED); a
+        running mission is re-planned at it from where the payload is."""
+        if speed_m_s is not None:
+            error = self.params.set("TDM_WP_SPEED", speed_m_s, REAL32).text
+            if error:
+                answer(mav.MAV_RESULT_DENIED, error)
+                return
+        run = self.running
+        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+            run.paused = True
+            self._start_mission(run.progress.current_seq, answer)
+            return
         answer(mav.MAV_RESULT_ACCEPTED)
 
     # ------------------------------------------------------------------ params
@@ -762,6 +873,17 @@ class MavlinkBridge:
 
         def check_radius(v: float) -> str | None:
             return None if 0 < v <= 5.0 else "must be in (0, 5] m"
+
+        top = self.limits.fence_max_m[2]
+
+        def check_alt(v: float) -> str | None:
+            return None if 0 < v <= top else f"must be in (0, {top:.1f}] m (the geofence)"
+
+        def set_takeoff_alt(v: float) -> None:
+            self.takeoff_alt_m = v
+
+        def set_rtl_alt(v: float) -> None:
+            self.rtl_alt_m = v
 
         def check_dll(v: float) -> str | None:
             return None if round(v) in datalink.ACTIONS else (
@@ -792,6 +914,8 @@ class MavlinkBridge:
                 Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
                 Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
                 Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
+                Param("MIS_TAKEOFF_ALT", REAL32, "m above home, takeoff altitude", lambda: self.takeoff_alt_m, check_alt, set_takeoff_alt),
+                Param("RTL_RETURN_ALT", REAL32, "m above home, lowest return altitude", lambda: self.rtl_alt_m, check_alt, set_rtl_alt),
                 Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
                 Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
                 Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
@@ -840,7 +964,12 @@ class MavlinkBridge:
 
     def reported_mode(self) -> px4.Px4Mode:
         return px4.reported_mode(
-            self.tandem_mode, self.armed, self.offboard, self.mission_selected, self.landing
+            self.tandem_mode,
+            self.armed,
+            self.offboard,
+            self.mission_selected,
+            self.landing,
+            None if self.auto is None else self.auto.mode,
         )
 
     def _build(self, message_id: int):
@@ -876,15 +1005,34 @@ class MavlinkBridge:
             return telemetry.home_position(self.home)
         if name == "GPS_GLOBAL_ORIGIN":
             return telemetry.gps_global_origin(self.home)
+        if name == "GPS_RAW_INT":
+            return telemetry.gps_raw_int(self.pose, self.home) if fresh else None
+        if name == "VFR_HUD":
+            rotor_max = self.settings.vehicle.rotor_speed_max
+            return (
+                telemetry.vfr_hud(self.pose, self.home, self.state.rotor_speed, rotor_max)
+                if fresh
+                else None
+            )
+        if name == "ALTITUDE":
+            return telemetry.altitude(self.pose, self.home) if fresh else None
+        if name == "BATTERY_STATUS":
+            return telemetry.battery_status()
+        if name == "SYSTEM_TIME":
+            boot_ms = self.pose.time_boot_ms if self.pose is not None else 0
+            return telemetry.system_time(boot_ms, time.time())
         if name == "AUTOPILOT_VERSION":
             return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
         return None
 
     def _housekeeping(self, now: float) -> None:
-        for name in self.streams.due(now):
-            msg = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
-            if msg is not None:
-                self.broadcast(msg)
+        built: dict[str, object] = {}
+        for link in self.links:
+            for name in self.streams[link.name].due(now):
+                if name not in built:
+                    built[name] = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
+                if built[name] is not None:
+                    link.broadcast(link.encode(built[name]))
         for peer, reply in self.missions.poll(now):
             self.send_to(peer[0], peer[1], reply)
         if self.upload is not None:
@@ -911,23 +1059,27 @@ class MavlinkBridge:
         if action == datalink.HOLD:
             self.offboard = False
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
-        elif action in (datalink.RETURN, datalink.LAND):
-            translated = commands.translate(
-                commands.CommandRequest(
-                    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
-                    if action == datalink.RETURN
-                    else mav.MAV_CMD_NAV_LAND,
-                    (0.0,) * 7,
-                ),
-                self._view(),
-                self.home,
-            )
-            self._forward(translated, lambda result, text="": None)
+        elif action == datalink.RETURN:
+            payload = self._view().payload_m
+            rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)
+            self._start_auto(rtl, lambda result, text="": None)
+        elif action == datalink.LAND:
+            self.auto = None
+            land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
+            self._forward(land, lambda result, text="": None)
 
     def _report_drops(self, now: float) -> None:
-        """A STATUSTEXT (and a log line) when a link dropped frames since the last report."""
-        if now - self._drops_text_s < DROPS_TEXT_S:
+        """A STATUSTEXT (and a log line) per link that dropped frames since the last report:
+        DROPS_BATCH_S after the first new drop (a burst is one text), at most every
+        DROPS_TEXT_S."""
+        total = sum(link.dropped for link in self.links)
+        if total == sum(self._drops_reported.values()):
             return
+        if self._drops_seen_s is None:
+            self._drops_seen_s = now
+        if now - self._drops_seen_s < DROPS_BATCH_S or now - self._drops_text_s < DROPS_TEXT_S:
+            return
+        self._drops_seen_s = None
         for link in self.links:
             new = {
                 reason: count - self._drops_reported.get(f"{link.name}:{reason}", 0)
@@ -948,6 +1100,9 @@ _STATE_MESSAGES = {
     mav.MAVLINK_MSG_ID_ATTITUDE,
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mav.MAVLINK_MSG_ID_VFR_HUD,
+    mav.MAVLINK_MSG_ID_ALTITUDE,
 }
 
 

@@ -60,6 +60,7 @@ class Px4Mode:
 
 
 LOITER = Px4Mode(MAIN_AUTO, SUB_AUTO_LOITER)
+TAKEOFF = Px4Mode(MAIN_AUTO, SUB_AUTO_TAKEOFF)
 LAND = Px4Mode(MAIN_AUTO, SUB_AUTO_LAND)
 RTL = Px4Mode(MAIN_AUTO, SUB_AUTO_RTL)
 MISSION = Px4Mode(MAIN_AUTO, SUB_AUTO_MISSION)
@@ -80,15 +81,23 @@ def requested_mode(param1: float, param2: float, param3: float) -> Px4Mode | Non
 
 
 def reported_mode(
-    tandem_mode: int, armed: bool, offboard: bool, mission_selected: bool, landing: bool = False
+    tandem_mode: int,
+    armed: bool,
+    offboard: bool,
+    mission_selected: bool,
+    landing: bool = False,
+    auto: Px4Mode | None = None,
 ) -> Px4Mode:
     """The PX4 mode to report for the fc's TANDEM_MODE.
 
     ``offboard``: a client selected OFFBOARD and streams setpoints; ``mission_selected``: a
     mission was selected while disarmed (starts on arm); ``landing``: the fc flies back to the
-    start pose to disarm there (tandem's land: a GOTO)."""
+    start pose to disarm there (tandem's land: a GOTO); ``auto``: the AUTO mode (TAKEOFF, RTL)
+    whose go-tos the bridge has the fc fly (bridge/auto_modes.py)."""
     if tandem_mode == TANDEM_MISSION or (not armed and mission_selected):
         return MISSION
+    if auto is not None and armed:
+        return auto
     if landing and armed and tandem_mode == TANDEM_GOTO:
         return LAND
     if offboard and armed and tandem_mode in (TANDEM_GOTO, TANDEM_HOLD):

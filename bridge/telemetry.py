@@ -108,6 +108,62 @@ def global_position_int(pose: FormationPose, home: HomeProjection):
     )
 
 
+def gps_raw_int(pose: FormationPose, home: HomeProjection):
+    """GPS_RAW_INT: the simulator's truth where PX4 SITL has its simulated receiver (3D fix,
+    exact): lat/lon 1e7 deg, alt AMSL mm, ground speed cm/s, course cdeg; dilution and
+    satellites unknown (UINT16_MAX, 255), accuracies 0 mm (exact), no ellipsoid height (0)."""
+    n, e, d = map(float, pose.position_ned)
+    lat, lon = home.to_global(n, e)
+    vn, ve = float(pose.velocity_ned[0]), float(pose.velocity_ned[1])
+    speed = math.hypot(vn, ve)
+    course = (
+        round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.01 else 0xFFFF
+    )
+    return mav.MAVLink_gps_raw_int_message(
+        pose.time_boot_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7),
+        round(home.altitude_amsl(d) * 1000), 0xFFFF, 0xFFFF, min(round(speed * 100), 0xFFFE),
+        course, 255, 0, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+def battery_status():
+    """BATTERY_STATUS of a vehicle that measures no battery, in MAVLink's own "not measured"
+    values: every cell UINT16_MAX, current / consumed / energy / remaining -1, temperature
+    INT16_MAX, time remaining 0 (not provided), type and charge state unknown."""
+    return mav.MAVLink_battery_status_message(
+        0, mav.MAV_BATTERY_FUNCTION_UNKNOWN, mav.MAV_BATTERY_TYPE_UNKNOWN, 0x7FFF,
+        [0xFFFF] * 10, -1, -1, -1, -1, 0, mav.MAV_BATTERY_CHARGE_STATE_UNDEFINED, [0] * 4, 0, 0,
+    )  # fmt: skip
+
+
+def vfr_hud(pose: FormationPose, home: HomeProjection, rotor_speed, rotor_speed_max: float):
+    """VFR_HUD: ground speed m/s (airspeed the same: the simulator has no wind), heading deg,
+    throttle % = mean rotor thrust share (omega^2 / omega_max^2), alt AMSL m, climb m/s up."""
+    vn, ve, vd = map(float, pose.velocity_ned)
+    speed = math.hypot(vn, ve)
+    share = float(np.mean(np.square(np.asarray(rotor_speed, float)))) / rotor_speed_max**2
+    heading = round(math.degrees(float(pose.euler_ned[2]))) % 360
+    alt = home.altitude_amsl(float(pose.position_ned[2]))
+    return mav.MAVLink_vfr_hud_message(
+        speed, speed, heading, min(100, round(100 * share)), alt, -vd
+    )
+
+
+def altitude(pose: FormationPose, home: HomeProjection):
+    """ALTITUDE m: monotonic = AMSL (no baro drift), local and relative = height above home;
+    terrain and bottom clearance unknown (NaN: the vehicle has no terrain data)."""
+    d = float(pose.position_ned[2])
+    amsl = home.altitude_amsl(d)
+    return mav.MAVLink_altitude_message(
+        pose.time_boot_ms * 1000, amsl, amsl, -d, -d, math.nan, math.nan
+    )
+
+
+def system_time(time_boot_ms: int, unix_s: float):
+    """SYSTEM_TIME: the wall clock (us since 1970) and the vehicle's boot time (sim ms)."""
+    return mav.MAVLink_system_time_message(round(unix_s * 1e6), time_boot_ms)
+
+
 def home_position(home: HomeProjection, time_usec: int = 0):
     """HOME_POSITION at the local origin (the payload's start), attitude level."""
     return mav.MAVLink_home_position_message(

@@ -33,7 +33,8 @@ NAN = float("nan")
 class Stack:
     def __init__(self, tmp: Path):
         self.cfg = make_config_dir(
-            tmp, **{"mavlink.toml": [(r'(\[gcs_link\][^\[]*?)signing = "auto"', r'\1signing = "on"')]}
+            tmp,
+            **{"mavlink.toml": [(r'(\[gcs_link\][^\[]*?)signing = "auto"', r'\1signing = "on"')]},
         )
         self.passphrase = derived_passphrase(self.cfg / "keys", "gcs")
         self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
@@ -344,6 +345,58 @@ def test_pymavlink_session(stack):
         assert home is not None and home.latitude == 473977420
         ack = c.command(M.MAV_CMD_DO_SET_SERVO)
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
+
+        # PING and TIMESYNC requests are answered; MAVLink FTP is NAKed at once
+        c.send(M.MAVLink_ping_message(123456, 7, 0, 0))
+        pong = c.recv("PING", 3.0, lambda p: p.seq == 7)
+        assert pong is not None and (pong.time_usec, pong.target_system) == (123456, 255)
+        c.send(M.MAVLink_timesync_message(0, 987654321))
+        sync = c.recv("TIMESYNC", 3.0, lambda t: t.ts1 == 987654321)
+        assert sync is not None and sync.tc1 > 0
+        path = b"@PARAM/param.pck"
+        request = bytes([9, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path  # OpenFileRO
+        c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request.ljust(251, b"\0"))))
+        nak = c.recv("FILE_TRANSFER_PROTOCOL", 3.0)
+        assert nak is not None
+        assert (nak.payload[0], nak.payload[3], nak.payload[5], nak.payload[12]) == (10, 129, 4, 10)
+    finally:
+        c.close()
+
+
+def test_unsigned_and_forged_frames_on_the_signed_link_are_dropped_and_counted(stack):
+    """Issue 24 item 2: on the signing GCS link an unsigned force-disarm and one signed with a
+    wrong key are dropped (counted, reported); garbage is counted; the vehicle stays armed."""
+    import socket
+
+    c = stack.gcs_client()
+    M = c.M
+    try:
+        assert c.recv("HEARTBEAT", 5.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        disarm = M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
+        )
+        unsigned = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        forged = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        forged.signing.secret_key = hashlib.sha256(b"not the key").digest()
+        forged.signing.sign_outgoing = True
+        forged.signing.timestamp = c.m.mav.signing.timestamp
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            target = ("127.0.0.1", stack.gcs_port)
+            attacker.sendto(disarm.pack(unsigned), target)
+            attacker.sendto(disarm.pack(forged), target)
+            attacker.sendto(b"garbage!", target)
+            text = c.recv("STATUSTEXT", 12.0, lambda t: "gcs link dropped" in t.text)
+        assert text is not None and "1 unsigned" in text.text and "1 bad_signature" in text.text
+        time.sleep(1.5)  # an obeyed disarm shows in the fc's next HEARTBEAT (issue 24: 0.37 s)
+        fc = [
+            h
+            for h in stack.tap.of("HEARTBEAT")
+            if (h.get_srcSystem(), h.get_srcComponent()) == (1, 1)
+        ]
+        assert fc[-1].base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # not disarmed
+        status = c.recv("SYS_STATUS", 3.0)
+        assert status.errors_comm >= 3
+        assert stack.nodes[2].alive()
     finally:
         c.close()
 
@@ -384,41 +437,127 @@ def test_each_answer_goes_to_the_client_that_asked(stack):
         assert b.recv("COMMAND_ACK", 1.0) is None  # not b's
         assert b.command(M.MAV_CMD_DO_SET_SERVO).result == M.MAV_RESULT_UNSUPPORTED
         assert a.recv("COMMAND_ACK", 1.0) is None
+
+        # rates are per link: GPS_RAW_INT off on the GCS link only (GET_MESSAGE_INTERVAL)
+        gps = M.MAVLINK_MSG_ID_GPS_RAW_INT
+        assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gps, -1).result == 0
+        assert a.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, gps).result == 0
+        assert a.recv("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == gps).interval_us == -1
+        assert b.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, gps).result == 0
+        assert b.recv("MESSAGE_INTERVAL", 2.0, lambda m: m.message_id == gps).interval_us == 200000
+        a.drain()
+        assert a.recv("GPS_RAW_INT", 1.0) is None
+        # the telemetry PX4 sends by default, with honest values
+        got = {}
+        names = ["GPS_RAW_INT", "GLOBAL_POSITION_INT", "BATTERY_STATUS", "VFR_HUD", "ALTITUDE",
+                 "SYSTEM_TIME", "LOCAL_POSITION_NED"]  # fmt: skip
+        t0 = time.monotonic()
+        while len(got) < len(names) and time.monotonic() - t0 < 5.0:
+            m = b.recv(names, 0.5)
+            if m is not None:
+                got[m.get_type()] = m
+        assert sorted(got) == sorted(names), sorted(got)
+        raw, pos = got["GPS_RAW_INT"], got["GLOBAL_POSITION_INT"]
+        assert raw.fix_type == M.GPS_FIX_TYPE_3D_FIX
+        assert abs(raw.lat - pos.lat) < 20 and abs(raw.alt - pos.alt) < 50  # 0.2 m, 5 cm
+        bat = got["BATTERY_STATUS"]
+        assert (bat.voltages[0], bat.current_battery, bat.battery_remaining) == (65535, -1, -1)
+        local = got["LOCAL_POSITION_NED"]
+        assert got["ALTITUDE"].altitude_relative == pytest.approx(-local.z, abs=0.05)
+        assert got["VFR_HUD"].alt == pytest.approx(488.0 - local.z, abs=0.05)
+        assert abs(got["SYSTEM_TIME"].time_unix_usec * 1e-6 - time.time()) < 60
+        assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gps, 0).result == 0  # default again
+        # DO_CHANGE_SPEED sets the mission speed (TDM_WP_SPEED), within its limit
+        assert a.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.3, -1).result == 0
+        a.send(M.MAVLink_param_request_read_message(1, 1, b"TDM_WP_SPEED", -1))
+        speed = a.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == "TDM_WP_SPEED")
+        assert speed.param_value == pytest.approx(0.3)
+        assert a.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 5.0, -1).result == M.MAV_RESULT_DENIED
+        assert a.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.2, -1).result == 0
     finally:
         a.close(), b.close()
 
 
-def test_udp_gcs_heartbeat_feeds_the_gcs_loss_failsafe(stack):
+def _param_set(c, name: str, value: float, kind) -> float:
+    c.send(c.M.MAVLink_param_set_message(1, 1, name.encode(), value, kind))
+    return c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == name).param_value
+
+
+def _fly(c, items) -> None:
+    """Upload ``items`` and start them (AUTO.MISSION)."""
+    M = c.M
+    c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
+    while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
+        c.send(items[r.seq])
+    assert r.type == M.MAV_MISSION_ACCEPTED
+    assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_ACCEPTED
+    assert c.wait_mode("MISSION")
+
+
+def test_mission_current_is_sent_on_change_and_at_its_rate_not_per_state(stack):
+    """Issue 25 item 1: once a mission completed, MISSION_CURRENT comes at its 1 Hz stream
+    rate (the simulator's state comes at 50 Hz)."""
     c = stack.gcs_client()
     M = c.M
     try:
+        start = c.position()
+        _fly(c, _nav_items(M, start, [(0.1, 0.0, 0.0)]))
+        done = c.recv(
+            "MISSION_CURRENT", 15.0, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE
+        )
+        assert done is not None, stack.logs()
+        t0, count = time.monotonic(), 0
+        while time.monotonic() - t0 < 3.0:
+            count += c.recv("MISSION_CURRENT", 0.5) is not None
+        assert 1 <= count <= 5, count  # 1 Hz for 3 s (a flood: ~150)
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+    finally:
+        c.close()
+
+
+def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
+    """Issue 25 item 6 / issue 24 item 2: NAV_DLL_ACT 0 (PX4's default): a silent ground
+    station changes nothing; 1: HOLD. Unsigned heartbeats on the signing link do not count."""
+    import socket
+
+    c = stack.gcs_client()
+    M = c.M
+    try:
+        assert _param_set(c, "NAV_DLL_ACT", 0, M.MAV_PARAM_TYPE_INT32) == 0  # the default
+        assert _param_set(c, "COM_DL_LOSS_T", 2.0, M.MAV_PARAM_TYPE_REAL32) == 2.0
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         start = None
         for _ in range(10):
             start = c.position()
             if start is not None:
                 break
-        items = _nav_items(
-            M, start, [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0), (0.0, -0.3, 0.0)]
-        )
-        c.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))
-        while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
-            c.send(items[r.seq])
-        assert r.type == M.MAV_MISSION_ACCEPTED
-        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_ACCEPTED
-        assert c.wait_mode("MISSION")
-        # MISSION_SET_CURRENT: the running mission flies to item 2 next (it would reach it
-        # after 6 s; from item 2 on about 6 s are left)
+        offsets = [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0), (0.0, -0.3, 0.0)]
+        _fly(c, _nav_items(M, start, offsets + [(0.0, 0.0, 0.0), (0.0, 0.3, 0.0)]))
+        # MISSION_SET_CURRENT: the running mission flies to item 2 next
         c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
         assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
-        time.sleep(1.0)
-        assert c.wait_mode("MISSION")  # heartbeats flowing: the mission goes on
-        c.beating.clear()  # the UDP ground station goes quiet
-        text = c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text)
-        assert text is not None and "HOLD" in text.text
+        c.beating.clear()  # the ground station goes quiet: NAV_DLL_ACT 0, no action
+        text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
+        assert text is not None and "no action (NAV_DLL_ACT 0)" in text.text, text
+        assert c.wait_mode("MISSION")
+        c.beating.set()
+        assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+        assert _param_set(c, "NAV_DLL_ACT", 1, M.MAV_PARAM_TYPE_INT32) == 1
+        unsigned = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        beat = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+            c.beating.clear()  # quiet again; an unsigned sender's heartbeats do not hold it off
+            deadline = time.monotonic() + 5.0
+            text = None
+            while text is None and time.monotonic() < deadline:
+                other.sendto(beat.pack(unsigned), ("127.0.0.1", stack.gcs_port))
+                text = c.recv("STATUSTEXT", 0.3, lambda t: "GCS link lost" in t.text)
+        assert text is not None and "AUTO.LOITER (NAV_DLL_ACT 1)" in text.text, text
         assert c.wait_mode("LOITER")
         c.beating.set()
-        assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link back" in t.text) is not None
+        assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+        assert _param_set(c, "NAV_DLL_ACT", 0, M.MAV_PARAM_TYPE_INT32) == 0
+        assert _param_set(c, "COM_DL_LOSS_T", 10.0, M.MAV_PARAM_TYPE_REAL32) == 10.0
     finally:
         c.close()
 
@@ -433,7 +572,7 @@ def test_mavsdk_session(stack):
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission_raw import MissionItem
     from mavsdk.plugins.offboard import PositionNedYaw
-    from mavsdk.plugins.telemetry import FlightMode
+    from mavsdk.plugins.telemetry import FixType, FlightMode
 
     async def first(gen):
         async for x in gen:
@@ -456,6 +595,11 @@ def test_mavsdk_session(stack):
             tel, act = TelemetryAsync(system), ActionAsync(system)
             mission, off = MissionRawAsync(system), OffboardAsync(system)
             assert await until(tel.subscribe_health_all_ok(), bool, 10.0)
+            gps = await asyncio.wait_for(first(tel.subscribe_gps_info()), 5.0)
+            assert gps.fix_type == FixType.FIX_3D
+            battery = await asyncio.wait_for(first(tel.subscribe_battery()), 5.0)
+            print(f"MAVSDK battery: {battery}")
+            await act.set_current_speed(0.2)  # DO_CHANGE_SPEED
             await act.arm()  # NaN in the unused parameters
             here = (await first(tel.subscribe_position_velocity_ned())).position
             items = []
@@ -511,7 +655,7 @@ def test_mavproxy_session(stack, tmp_path):
     wpl.write_text("\n".join(lines) + "\n")
     proc = subprocess.Popen(
         [
-            str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{stack.gcs_remote}",
+            str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{stack.api_remote}",
             f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mav.tlog"),
         ],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -536,6 +680,10 @@ def test_mavproxy_session(stack, tmp_path):
 
     try:
         assert wait("Detected vehicle 1:1", 20.0), "".join(out)
+        detected = time.monotonic()
+        # its FTP request for @PARAM/param.pck is NAKed: it falls back to PARAM_REQUEST_LIST
+        assert wait("Received 13 parameters"), "".join(out)
+        print(f"MAVProxy: parameters {time.monotonic() - detected:.1f} s after detection")
         assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
         send("arm throttle")
         assert wait("COMPONENT_ARM_DISARM: ACCEPTED"), "".join(out)

@@ -8,9 +8,10 @@ import shutil
 import numpy as np
 import pytest
 
-from bridge import commands, px4, telemetry
-from bridge.config import load_settings
+from bridge import auto_modes, commands, datalink, ftp, pings, px4, telemetry, udp_signing
+from bridge.config import load_settings, parse_allow
 from bridge.geo import EARTH_RADIUS_M, HomeProjection
+from bridge.links import Admission
 from bridge.mission_plan import (
     Item,
     MissionProgress,
@@ -251,7 +252,9 @@ def test_missions_the_vehicle_cannot_fly_are_refused_with_the_protocol_result():
 
     assert result_of([_global_item(0, 9.5, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # fence
     assert result_of([_global_item(0, -0.6, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # x bound
-    assert result_of([_global_item(0, 0, 0, 1.0, command=mav.MAV_CMD_NAV_LAND)]) == (
+    land = _global_item(0, 0, 0, 1.0, command=mav.MAV_CMD_NAV_LAND)
+    assert result_of([land, _global_item(1, 1.0, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # not last
+    assert result_of([_global_item(0, 0, 0, 1.0, command=mav.MAV_CMD_DO_SET_SERVO)]) == (
         mav.MAV_MISSION_UNSUPPORTED
     )
     timed = Item.from_message(encode_waypoints([0.0], [[0, 0, 0]], [[0, 0, 0]], 1, 1)[0])
@@ -444,7 +447,15 @@ def test_commands_translate_with_nan_in_unused_params():
     land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
     assert commands.translate(_long(mav.MAV_CMD_NAV_LAND), _view(), HOME) == land
     assert commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 4, 6), _view(), HOME) == land
-    assert commands.translate(_long(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), _view(), HOME) == land
+    rtl = commands.ReturnToLaunch()
+    assert commands.translate(_long(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), _view(), HOME) == rtl
+    assert commands.translate(_long(mav.MAV_CMD_DO_SET_MODE, 1, 4, 5), _view(), HOME) == rtl
+    takeoff = commands.translate(_long(mav.MAV_CMD_NAV_TAKEOFF), _view(), HOME)
+    assert takeoff == commands.Takeoff(None)  # MIS_TAKEOFF_ALT
+    up = commands.translate(_long(mav.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 490.5), _view(), HOME)
+    assert up == commands.Takeoff(2.5)  # AMSL 490.5 = 2.5 m above home
+    disarmed = commands.translate(_long(mav.MAV_CMD_NAV_TAKEOFF), _view(armed=False), HOME)
+    assert disarmed.result == mav.MAV_RESULT_DENIED
     unknown = commands.translate(_long(mav.MAV_CMD_DO_SET_SERVO, 1, 1500), _view(), HOME)
     assert unknown == commands.Reply(mav.MAV_RESULT_UNSUPPORTED)
 
@@ -493,3 +504,131 @@ def test_settings_load_and_bad_values_name_the_field(tmp_path):
     (cfg / "mavlink.toml").write_text(text.replace("speed_m_s = 0.2", "speed_m_s = 0.9"))
     with pytest.raises(ConfigError, match="mission"):
         load_settings(cfg)
+    with pytest.raises(ValueError, match="allow entry"):
+        parse_allow("host.example:14550")
+    assert parse_allow("10.0.0.5") == ("10.0.0.5", None)
+    assert parse_allow("10.0.0.5:14550") == ("10.0.0.5", 14550)
+    assert load_settings(ROOT / "config", signing="on").mavlink.api_link.signing == "on"
+
+
+# ----------------------------------------------------------------------------- UDP side
+def test_signature_check_refuses_unsigned_forged_replayed_and_future_frames(tmp_path):
+    key = udp_signing.passphrase_key("correct horse")
+    msg = mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, *[0.0] * 7)
+
+    def frame(secret, stamp):
+        sender = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        if secret is not None:
+            sender.signing.secret_key, sender.signing.sign_outgoing = secret, True
+            sender.signing.timestamp = stamp
+        return msg.pack(sender)
+
+    now = udp_signing.timestamp_now()
+    check = udp_signing.Verifier(key)
+    assert check.check(frame(None, 0)) == "unsigned"
+    assert check.check(frame(udp_signing.passphrase_key("wrong"), now)) == "bad_signature"
+    good = frame(key, now)
+    assert check.check(good) is None
+    assert check.check(good) == "replayed"  # the same frame again
+    hour = 3600 * udp_signing.TICKS_PER_S
+    assert check.check(frame(key, now + hour)) == "future"  # cannot poison the stream
+    assert check.check(frame(key, now + 5)) is None  # the stream goes on
+    assert udp_signing.Verifier(key).check(frame(key, now - hour)) == "replayed"  # an old stream
+    # pymavlink accepts the bridge's signed frames with the same key
+    link_mav = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    udp_signing.Signer(link_mav, key, 0).before_pack()
+    client = mav.MAVLink(None)
+    client.signing.secret_key = key
+    assert client.decode(bytearray(msg.pack(link_mav))).get_type() == "COMMAND_LONG"
+    # key files: derived from the bus key, a stored one wins, a readable one is refused
+    ring = tmp_path / "keys"
+    ring.mkdir()
+    (ring / "255-240.key").write_bytes(b"bus key bytes")
+    derived, source = udp_signing.load_key(ring, "gcs")
+    assert derived == udp_signing.passphrase_key(udp_signing.derived_passphrase(ring, "gcs"))
+    assert derived != udp_signing.load_key(ring, "api")[0] and "derived" in source
+    path = udp_signing.store_key(ring, "gcs", key)
+    assert udp_signing.load_key(ring, "gcs")[0] == key and path.stat().st_mode & 0o777 == 0o600
+    path.chmod(0o644)
+    with pytest.raises(ValueError, match="readable by others"):
+        udp_signing.load_key(ring, "gcs")
+    allow = Admission(allow=(("10.0.0.5", None), ("127.0.0.1", 14550)))
+    assert allow.allows(("10.0.0.5", 1234)) and allow.allows(("127.0.0.1", 14550))
+    assert not allow.allows(("127.0.0.1", 14551)) and Admission().allows(("1.2.3.4", 1))
+
+
+def test_ftp_ping_timesync_answers_and_the_datalink_monitor():
+    def request(opcode, seq=9):
+        return bytes([seq, 0, 3, opcode, 0, 0, 0, 0, 0, 0, 0, 0]).ljust(251, b"\0")
+
+    for opcode, reply, error in (
+        (4, ftp.NAK, 10),
+        (5, ftp.NAK, 4),
+        (6, ftp.NAK, 9),
+        (99, ftp.NAK, 7),
+    ):
+        out = ftp.answer(request(opcode))
+        assert len(out) == 251 and out[0] == 10  # seq + 1
+        assert (out[2], out[3], out[4], out[5], out[12]) == (3, reply, 1, opcode, error)
+    assert ftp.answer(request(2))[3] == ftp.ACK  # ResetSessions
+    assert ftp.answer(request(ftp.NAK)) is None and ftp.answer(b"\x01") is None
+    ping = _parse(mav.MAVLink_ping_message(42, 3, 0, 0))
+    reply = pings.ping_reply(ping)
+    assert (reply.time_usec, reply.seq, reply.target_system, reply.target_component) == (
+        42, 3, 255, 190,
+    )  # fmt: skip
+    assert pings.ping_reply(_parse(mav.MAVLink_ping_message(42, 3, 255, 190))) is None
+    sync = pings.timesync_reply(_parse(mav.MAVLink_timesync_message(0, 77)), 5_000)
+    assert (sync.tc1, sync.ts1) == (5_000, 77)
+    assert pings.timesync_reply(_parse(mav.MAVLink_timesync_message(1, 77)), 5_000) is None
+    link = datalink.DatalinkMonitor()
+    assert not link.check(100.0, 10.0)  # no ground station heard yet: nothing to lose
+    assert not link.heard(0.0) and not link.check(10.0, 10.0)
+    assert link.check(10.5, 10.0) and not link.check(11.0, 10.0)  # reported once
+    assert link.heard(12.0) and not link.heard(12.5)
+
+
+def test_default_telemetry_values_and_the_new_commands():
+    state = _state()
+    pose = telemetry.formation_pose(state)
+    raw = telemetry.gps_raw_int(pose, HOME)
+    pos = telemetry.global_position_int(pose, HOME)
+    assert (raw.lat, raw.lon, raw.alt, raw.fix_type) == (pos.lat, pos.lon, pos.alt, 3)
+    assert raw.vel == round(math.hypot(0.1, 0.2) * 100) and raw.satellites_visible == 255
+    bat = telemetry.battery_status()  # "not measured" as MAVLink defines it
+    assert bat.voltages == [65535] * 10 and (bat.current_battery, bat.battery_remaining) == (-1, -1)
+    alt = telemetry.altitude(pose, HOME)
+    assert (alt.altitude_relative, alt.altitude_amsl) == pytest.approx((3.0, 491.0))
+    assert math.isnan(alt.altitude_terrain)
+    hud = telemetry.vfr_hud(pose, HOME, [500.0] * 8, 1000.0)
+    assert (hud.throttle, hud.climb, hud.alt) == (25, pytest.approx(-0.3), pytest.approx(491.0))
+    assert telemetry.system_time(1234, 1.5).time_unix_usec == 1_500_000
+    speed = commands.translate(_long(mav.MAV_CMD_DO_CHANGE_SPEED, 1, 0.3, -1), _view(), HOME)
+    assert speed.speed_m_s == pytest.approx(0.3)
+    keep = commands.translate(_long(mav.MAV_CMD_DO_CHANGE_SPEED, 1, -1), _view(), HOME)
+    assert keep == commands.ChangeSpeed(None)
+    assert commands.translate(_long(mav.MAV_CMD_DO_CHANGE_SPEED, 3, 1), _view(), HOME).result == (
+        mav.MAV_RESULT_DENIED
+    )
+    interval = commands.translate(_long(mav.MAV_CMD_GET_MESSAGE_INTERVAL, 24), _view(), HOME)
+    assert interval == commands.GetInterval(24)
+
+
+def test_land_and_loiter_time_items_and_the_auto_sequences():
+    loiter = _global_item(1, 1.0, 1.0, 0.5, command=mav.MAV_CMD_NAV_LOITER_TIME, p1=3.0)
+    land = Item(2, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_LAND, 0, 1,
+                0, 0, 0, NAN, 0, 0, 0.0)  # fmt: skip
+    plan = build_plan([_global_item(0, 1.0, 0.0, 0.5), loiter, land], [0, 0, 0], 0.2, HOME, LIMITS)
+    assert plan.land_at_end
+    assert plan.item_position_m[2] == pytest.approx([1.0, -1.0, 0.0], abs=0.01)  # down, there
+    assert plan.item_time_s[2] - plan.item_time_s[1] > 3.0  # the loiter time, then the descent
+    rise = auto_modes.takeoff([0.5, 0.2, 0.1], 2.5)
+    assert rise.mode == px4.TAKEOFF and not rise.land_at_end
+    assert rise.targets[0] == pytest.approx([0.5, 0.2, 2.5])
+    home = auto_modes.return_to_launch([0.5, 0.2, 0.1], 1.0)
+    assert [t.tolist() for t in home.targets] == [[0.5, 0.2, 1.0], [0.0, 0.0, 1.0]]
+    assert home.land_at_end and not home.reached([0.5, 0.2, 0.1], 0.4)
+    high = auto_modes.return_to_launch([0.5, 0.2, 2.0], 1.0)  # above: no climb
+    assert [t.tolist() for t in high.targets] == [[0.0, 0.0, 2.0]]
+    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False, auto=px4.RTL) == px4.RTL
+    assert px4.reported_mode(px4.TANDEM_MISSION, True, False, False, auto=px4.RTL) == px4.MISSION
