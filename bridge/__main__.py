@@ -2,7 +2,7 @@
 
 tandem-mavlink [--config DIR] [--bind-host H] [--gcs-port P] [--gcs-remote H:P]
                [--api-port P] [--api-remote H:P] [--signing auto|on|off]
-tandem-mavlink probe [--host H] [--port 18570] [--timeout 5] [--passphrase P]
+tandem-mavlink probe [--host H] [--port 18570] [--timeout 5] [--passphrase P] [--link L]
 tandem-mavlink signing show|set [--link gcs|api] [PASSPHRASE]
 """
 
@@ -56,6 +56,12 @@ def _serve(args) -> int:
     signal.signal(signal.SIGINT, lambda *_: bridge.stop())
     ports = ", ".join(f"{link.name} UDP {link.port}" for link in bridge.links)
     print(f"tandem-mavlink: vehicle 1/1 on {ports}; bus identity 255/240", flush=True)
+    if settings.lockstep:
+        print(
+            "tandem-mavlink: lockstep: the vehicle flies as fast as the simulator computes, not "
+            "in real time (clients polling at a fixed rate may miss short modes; --mode realtime)",
+            flush=True,
+        )
     try:
         bridge.run()
     finally:
@@ -64,15 +70,32 @@ def _serve(args) -> int:
     return 0
 
 
+def _probe_key(args) -> bytes | None:
+    """The probe's signing key: from ``--passphrase``, else the link's key in the key ring
+    when it can be read (as in compose), else None (unsigned)."""
+    from bridge import udp_signing
+    from messages.config import load_bus_config
+
+    if args.passphrase:
+        return udp_signing.passphrase_key(args.passphrase)
+    try:
+        ring = load_bus_config(args.config, node=None, verify_keyring=False).keyring_path
+        found = udp_signing.find_key(ring, args.link)
+    except (ConfigError, OSError, ValueError):
+        return None
+    return None if found is None else found[0]
+
+
 def _probe(args) -> int:
     """Exit 0 when a PX4-identified HEARTBEAT from 1/1 answers within the timeout."""
     from messages.dialect import mavlink as mav
 
     sender = mav.MAVLink(None, srcSystem=254, srcComponent=mav.MAV_COMP_ID_ONBOARD_COMPUTER)
-    if args.passphrase:  # a signing link drops unsigned frames
-        from bridge.udp_signing import Signer, passphrase_key
+    key = _probe_key(args)
+    if key is not None:  # a signing link drops unsigned frames; an open one takes signed ones
+        from bridge.udp_signing import Signer
 
-        Signer(sender, passphrase_key(args.passphrase), 0).before_pack()
+        Signer(sender, key, 0).before_pack()
     # not a GCS heartbeat: a health probe must not feed the fc's GCS-loss failsafe
     hello = mav.MAVLink_heartbeat_message(
         mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
@@ -158,7 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     probe.add_argument("--host", default="127.0.0.1")
     probe.add_argument("--port", type=int, default=18570)
     probe.add_argument("--timeout", type=float, default=5.0)
-    probe.add_argument("--passphrase", help="sign the probe (a signing link)")
+    probe.add_argument(
+        "--passphrase", help="sign with this passphrase (default: the link's key in the ring)"
+    )
+    probe.add_argument("--link", choices=["gcs", "api"], default="gcs", help="whose ring key")
     signing = sub.add_parser("signing", help="show or set a UDP link's signing key")
     signing.add_argument("action", choices=["show", "set"])
     signing.add_argument("passphrase", nargs="?", help="set: the new key's passphrase")

@@ -179,6 +179,7 @@ class BridgeSettings:
     vehicle: VehicleParams
     bounds: StateBounds
     config_dir: Path
+    lockstep: bool = False  # the simulator runs lockstep (not paced to the wall clock)
 
 
 def load_geofence(path: Path) -> Geofence:
@@ -235,6 +236,7 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
         vehicle=load_vehicle(directory),
         bounds=load_bounds(directory),
         config_dir=directory,
+        lockstep=timing.mode == "lockstep",
     )
 
 

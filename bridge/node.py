@@ -154,6 +154,7 @@ class MavlinkBridge:
         self.state = None  # SimStateArrays
         self.pose = None  # FormationPose
         self.state_rx_s = -math.inf
+        self.states_rx = 0  # TANDEM_SIM_STATE messages received
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
         self.armed = False
@@ -180,6 +181,7 @@ class MavlinkBridge:
         self._text_id = 0
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
+        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> states_rx sent
         self.datalink = datalink.DatalinkMonitor()
         self.dll_action = cfg.datalink.loss_action
         self.dll_timeout_s = cfg.datalink.loss_timeout_s
@@ -286,6 +288,7 @@ class MavlinkBridge:
             self.state = decode_sim_state(msg)
             self.pose = telemetry.formation_pose(self.state)
             self.state_rx_s = time.monotonic()
+            self.states_rx += 1
             self._update_progress()
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
@@ -331,7 +334,7 @@ class MavlinkBridge:
                 self.resume_seq = run.progress.current_seq
         self.armed = armed
         previous, self.tandem_mode = self.tandem_mode, mode
-        if t_s is not None and self.auto is not None:
+        if self.auto is not None:  # a HEARTBEAT or a status: whichever shows the change first
             self._auto_status(previous, mode)
         if run is None or t_s is None or run.paused:
             return
@@ -604,7 +607,13 @@ class MavlinkBridge:
             answer(action.result, action.text)
             return
         if not isinstance(
-            action, (commands.SendMessage, commands.SetInterval, commands.GetInterval)
+            action,
+            (
+                commands.SendMessage,
+                commands.SetInterval,
+                commands.GetInterval,
+                commands.ChangeSpeed,
+            ),
         ):
             self.auto = None  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
@@ -1031,8 +1040,9 @@ class MavlinkBridge:
             for name in self.streams[link.name].due(now):
                 if name not in built:
                     built[name] = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
-                if built[name] is not None:
-                    link.broadcast(link.encode(built[name]))
+                if built[name] is None or self._repeats_state(link.name, name):
+                    continue
+                link.broadcast(link.encode(built[name]))
         for peer, reply in self.missions.poll(now):
             self.send_to(peer[0], peer[1], reply)
         if self.upload is not None:
@@ -1048,6 +1058,17 @@ class MavlinkBridge:
             self.offboard = False
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+
+    def _repeats_state(self, link_name: str, name: str) -> bool:
+        """Whether stream ``name`` would send the same simulator state message again on this
+        link (a lockstep simulator idles slower than the streams): once per stream and link."""
+        if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
+            return False
+        key = (link_name, name)
+        if self._state_sent.get(key) == self.states_rx:
+            return True
+        self._state_sent[key] = self.states_rx
+        return False
 
     def _datalink_lost(self) -> None:
         """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""

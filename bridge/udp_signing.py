@@ -62,10 +62,10 @@ def derived_passphrase(ring: Path, link: str) -> str | None:
     return hmac.new(secret, f"tandem-mavlink udp {link}".encode(), hashlib.sha256).hexdigest()[:32]
 
 
-def load_key(ring: Path, link: str) -> tuple[bytes, str]:
-    """(secret key of ``link``, where it came from). The stored key file wins; else the key of
-    the derived passphrase; else a new random key is stored (a ring without bus security).
-    Raises ValueError for a malformed or group/world-readable key file."""
+def find_key(ring: Path, link: str) -> tuple[bytes, str] | None:
+    """(secret key of ``link``, where it came from): the stored key file, else the key of the
+    derived passphrase; None without either. Raises ValueError for a malformed or
+    group/world-readable key file."""
     path = key_file(ring, link)
     if path.exists():
         if path.stat().st_mode & 0o077:
@@ -81,6 +81,16 @@ def load_key(ring: Path, link: str) -> tuple[bytes, str]:
     phrase = derived_passphrase(ring, link)
     if phrase is not None:
         return passphrase_key(phrase), f"derived from {Path(ring) / BUS_KEY_NAME}"
+    return None
+
+
+def load_key(ring: Path, link: str) -> tuple[bytes, str]:
+    """:func:`find_key`, or else a new random key stored for ``link`` (a ring without bus
+    security)."""
+    found = find_key(ring, link)
+    if found is not None:
+        return found
+    path = key_file(ring, link)
     key = secrets.token_bytes(32)
     store_key(ring, link, key)
     return key, f"{path} (new)"

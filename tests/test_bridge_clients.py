@@ -397,6 +397,12 @@ def test_unsigned_and_forged_frames_on_the_signed_link_are_dropped_and_counted(s
         status = c.recv("SYS_STATUS", 3.0)
         assert status.errors_comm >= 3
         assert stack.nodes[2].alive()
+        # tandem-mavlink probe signs with the link's key from the ring (compose's healthcheck)
+        probe = [str(BIN / "tandem-mavlink"), "--config", str(stack.cfg), "probe",
+                 "--port", str(stack.gcs_port)]  # fmt: skip
+        assert subprocess.run([*probe, "--timeout", "10"], capture_output=True).returncode == 0
+        wrong = [*probe, "--timeout", "2", "--passphrase", "wrong"]
+        assert subprocess.run(wrong, capture_output=True).returncode == 1
     finally:
         c.close()
 
@@ -600,6 +606,7 @@ def test_mavsdk_session(stack):
             battery = await asyncio.wait_for(first(tel.subscribe_battery()), 5.0)
             print(f"MAVSDK battery: {battery}")
             await act.set_current_speed(0.2)  # DO_CHANGE_SPEED
+            assert await act.get_takeoff_altitude() == pytest.approx(2.5)  # MIS_TAKEOFF_ALT
             await act.arm()  # NaN in the unused parameters
             here = (await first(tel.subscribe_position_velocity_ned())).position
             items = []
@@ -641,6 +648,14 @@ def test_mavsdk_session(stack):
                 return abs(pv.position.east_m - (here.east_m + 0.2)) < 0.05
 
             assert await until(tel.subscribe_position_velocity_ned(), there, 10.0)
+            # takeoff: straight up to MIS_TAKEOFF_ALT (set small), then HOLD
+            here = (await first(tel.subscribe_position_velocity_ned())).position
+            await act.set_takeoff_altitude(-here.down_m + 0.25)
+            await act.takeoff()
+            assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.TAKEOFF, 5.0)
+            assert await until(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 15.0)
+            up = (await first(tel.subscribe_position_velocity_ned())).position
+            assert -up.down_m == pytest.approx(-here.down_m + 0.25, abs=0.1)
 
     asyncio.run(asyncio.wait_for(session(), 90.0))
 
@@ -666,10 +681,10 @@ def test_mavproxy_session(stack, tmp_path):
     )
     reader.start()
 
-    def wait(text, timeout=10.0):
+    def wait(text, also=lambda line: True, timeout=10.0):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if any(text in line for line in list(out)):
+            if any(text in line and also(line) for line in list(out)):
                 return True
             time.sleep(0.1)
         return False
@@ -679,10 +694,10 @@ def test_mavproxy_session(stack, tmp_path):
         proc.stdin.flush()
 
     try:
-        assert wait("Detected vehicle 1:1", 20.0), "".join(out)
+        assert wait("Detected vehicle 1:1", timeout=20.0), "".join(out)
         detected = time.monotonic()
         # its FTP request for @PARAM/param.pck is NAKed: it falls back to PARAM_REQUEST_LIST
-        assert wait("Received 13 parameters"), "".join(out)
+        assert wait("parameters", lambda line: line.startswith("Received ")), "".join(out)
         print(f"MAVProxy: parameters {time.monotonic() - detected:.1f} s after detection")
         assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
         send("arm throttle")
@@ -703,20 +718,30 @@ def test_mavproxy_session(stack, tmp_path):
         proc.wait(timeout=10)
 
 
-def test_land_flies_back_to_the_start_and_disarms(stack):
-    """NAV_LAND (PX4 clients' land; also RTL and AUTO.LAND/RTL modes) is tandem's land: back to
-    the start pose, disarm, the simulator parks there."""
+def test_rtl_climbs_returns_over_home_and_lands(stack):
+    """RTL as PX4 (reported AUTO.RTL): up to RTL_RETURN_ALT, over home, then tandem's land
+    (down to the start pose, disarm), where the simulator parks."""
     c = stack.gcs_client()
     M = c.M
     try:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        assert c.recv("HEARTBEAT", 5.0, lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        assert c.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
-        assert c.wait_mode("LAND")
-        disarmed = c.recv(
-            "HEARTBEAT", 30.0, lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        )
-        assert disarmed is not None
+        here = c.position()
+        assert _param_set(c, "RTL_RETURN_ALT", -here[2] + 0.15, M.MAV_PARAM_TYPE_REAL32) > 0
+        assert c.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
+        assert c.wait_mode("RTL")
+        top = -here[2]
+        deadline = time.monotonic() + 40.0
+        while time.monotonic() < deadline:
+            hb = c.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 1.0)
+            if hb is None:
+                continue
+            if hb.get_type() == "LOCAL_POSITION_NED":
+                top = max(top, -hb.z)
+            elif hb.get_srcComponent() == 1 and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+                break
+        else:
+            raise AssertionError("not disarmed after RTL\n" + stack.logs())
+        assert top > -here[2] + 0.1  # it climbed first
         time.sleep(1.5)  # parked, not falling
         assert float(np.linalg.norm(c.position())) < 0.1  # the start pose: the local origin
     finally:

@@ -632,3 +632,21 @@ def test_land_and_loiter_time_items_and_the_auto_sequences():
     assert [t.tolist() for t in high.targets] == [[0.0, 0.0, 2.0]]
     assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False, auto=px4.RTL) == px4.RTL
     assert px4.reported_mode(px4.TANDEM_MISSION, True, False, False, auto=px4.RTL) == px4.MISSION
+
+
+def test_a_simulator_state_is_streamed_once_per_stream_and_link():
+    """Lockstep idles at 5 Hz under 10 Hz streams: no position is sent twice (issue 25)."""
+    from bridge.node import MavlinkBridge
+
+    class NoBus:
+        def subscribe(self, names, callback):
+            pass
+
+    bridge = MavlinkBridge(load_settings(ROOT / "config"), NoBus())
+    bridge.pose = telemetry.formation_pose(_state())
+    assert not bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
+    assert bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
+    assert not bridge._repeats_state("api", "LOCAL_POSITION_NED")  # each link its own
+    assert not bridge._repeats_state("gcs", "HEARTBEAT") and not bridge._repeats_state(
+        "gcs", "HEARTBEAT"
+    )
