@@ -100,6 +100,8 @@ class RatesConfig:
     vfr_hud_hz: float = param(units="Hz", ge=0, le=50, doc="VFR_HUD")
     altitude_hz: float = param(units="Hz", ge=0, le=50, doc="ALTITUDE")
     system_time_hz: float = param(units="Hz", ge=0, le=50, doc="SYSTEM_TIME")
+    odometry_hz: float = param(units="Hz", ge=0, le=50, doc="ODOMETRY")
+    estimator_status_hz: float = param(units="Hz", ge=0, le=50, doc="ESTIMATOR_STATUS")
 
 
 @dataclass(frozen=True)

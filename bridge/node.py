@@ -142,6 +142,8 @@ class MavlinkBridge:
             "VFR_HUD": rates.vfr_hud_hz,
             "ALTITUDE": rates.altitude_hz,
             "SYSTEM_TIME": rates.system_time_hz,
+            "ODOMETRY": rates.odometry_hz,
+            "ESTIMATOR_STATUS": rates.estimator_status_hz,
         }
         # each link has its own rates, as each PX4 MAVLink instance (SET_MESSAGE_INTERVAL)
         self.streams = {
@@ -1025,6 +1027,11 @@ class MavlinkBridge:
             )
         if name == "ALTITUDE":
             return telemetry.altitude(self.pose, self.home) if fresh else None
+        if name == "ODOMETRY":
+            return telemetry.odometry(self.pose) if fresh else None
+        if name == "ESTIMATOR_STATUS":
+            t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
+            return telemetry.estimator_status(t_us, self._live())
         if name == "BATTERY_STATUS":
             return telemetry.battery_status()
         if name == "SYSTEM_TIME":
@@ -1124,6 +1131,7 @@ _STATE_MESSAGES = {
     mav.MAVLINK_MSG_ID_GPS_RAW_INT,
     mav.MAVLINK_MSG_ID_VFR_HUD,
     mav.MAVLINK_MSG_ID_ALTITUDE,
+    mav.MAVLINK_MSG_ID_ODOMETRY,
 }
 
 

@@ -164,6 +164,46 @@ def system_time(time_boot_ms: int, unix_s: float):
     return mav.MAVLink_system_time_message(round(unix_s * 1e6), time_boot_ms)
 
 
+ESTIMATOR_FLAGS = (
+    mav.ESTIMATOR_ATTITUDE
+    | mav.ESTIMATOR_VELOCITY_HORIZ
+    | mav.ESTIMATOR_VELOCITY_VERT
+    | mav.ESTIMATOR_POS_HORIZ_REL
+    | mav.ESTIMATOR_POS_HORIZ_ABS
+    | mav.ESTIMATOR_POS_VERT_ABS
+    | mav.ESTIMATOR_PRED_POS_HORIZ_REL
+    | mav.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+
+
+def odometry(pose: FormationPose):
+    """ODOMETRY as PX4 sends it: pose in LOCAL_NED, velocity and rates in BODY_FRD (the
+    velocity rotated into the formation's body), covariances unknown (NaN first element), an
+    estimator of the autopilot (the simulator's truth), quality 100."""
+    w, x, y, z = map(float, pose.q_ned)
+    rot = np.array(  # body FRD -> NED
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    v_body = rot.T @ np.asarray(pose.velocity_ned, float)
+    unknown = [math.nan] + [0.0] * 20
+    return mav.MAVLink_odometry_message(
+        pose.time_boot_ms * 1000, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
+        *map(float, pose.position_ned), [w, x, y, z], *map(float, v_body),
+        *map(float, pose.rates_frd), unknown, unknown, 0, mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+    )  # fmt: skip
+
+
+def estimator_status(time_usec: int, live: bool):
+    """ESTIMATOR_STATUS: every solution PX4 reports as valid while the state is ``live`` (the
+    simulator's truth stands in for the estimator: test ratios and accuracies 0), none else."""
+    flags = ESTIMATOR_FLAGS if live else 0
+    return mav.MAVLink_estimator_status_message(time_usec, flags, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
 def home_position(home: HomeProjection, time_usec: int = 0):
     """HOME_POSITION at the local origin (the payload's start), attitude level."""
     return mav.MAVLink_home_position_message(

@@ -4,7 +4,7 @@ incoming frames and the signing of outgoing ones. No sockets.
 A link's key is 32 bytes, the SHA-256 of a passphrase (as MAVProxy's ``signing setup`` /
 ``signing key`` and pymavlink users derive it). Without a key file the passphrase is derived
 from the bridge's own bus key (``255-240.key`` in the key ring), so a ring rotation
-(``tandem-gcs keys rotate mavlink``) also rotates the UDP keys; ``tandem-mavlink signing show``
+(``tandem-gcs keys rotate bridge``) also rotates the UDP keys; ``tandem-mavlink signing show``
 prints it. A key set over the air (SETUP_SIGNING) or with ``tandem-mavlink signing set`` is
 stored as ``mavlink-<link>.key`` (64 hex digits, mode 0600) in the ring and takes precedence.
 

@@ -456,7 +456,7 @@ def test_each_answer_goes_to_the_client_that_asked(stack):
         # the telemetry PX4 sends by default, with honest values
         got = {}
         names = ["GPS_RAW_INT", "GLOBAL_POSITION_INT", "BATTERY_STATUS", "VFR_HUD", "ALTITUDE",
-                 "SYSTEM_TIME", "LOCAL_POSITION_NED"]  # fmt: skip
+                 "SYSTEM_TIME", "LOCAL_POSITION_NED", "ODOMETRY", "ESTIMATOR_STATUS"]  # fmt: skip
         t0 = time.monotonic()
         while len(got) < len(names) and time.monotonic() - t0 < 5.0:
             m = b.recv(names, 0.5)
@@ -472,6 +472,8 @@ def test_each_answer_goes_to_the_client_that_asked(stack):
         assert got["ALTITUDE"].altitude_relative == pytest.approx(-local.z, abs=0.05)
         assert got["VFR_HUD"].alt == pytest.approx(488.0 - local.z, abs=0.05)
         assert abs(got["SYSTEM_TIME"].time_unix_usec * 1e-6 - time.time()) < 60
+        assert got["ODOMETRY"].z == pytest.approx(local.z, abs=0.05)
+        assert got["ESTIMATOR_STATUS"].flags & M.ESTIMATOR_POS_HORIZ_ABS
         assert a.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, gps, 0).result == 0  # default again
         # DO_CHANGE_SPEED sets the mission speed (TDM_WP_SPEED), within its limit
         assert a.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.3, -1).result == 0
@@ -542,6 +544,14 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
         # MISSION_SET_CURRENT: the running mission flies to item 2 next
         c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
         assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
+
+        # DO_CHANGE_SPEED re-plans the running mission at the new speed, from where it is
+        def uploads():
+            return sum("mission accepted" in str(t.text) for t in stack.tap.of("STATUSTEXT"))
+
+        before = uploads()
+        assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.25, -1).result == M.MAV_RESULT_ACCEPTED
+        assert stack.tap.wait_for(lambda: uploads() > before, 3.0)  # the fc got the new plan
         c.beating.clear()  # the ground station goes quiet: NAV_DLL_ACT 0, no action
         text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
         assert text is not None and "no action (NAV_DLL_ACT 0)" in text.text, text
@@ -564,6 +574,7 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
         assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
         assert _param_set(c, "NAV_DLL_ACT", 0, M.MAV_PARAM_TYPE_INT32) == 0
         assert _param_set(c, "COM_DL_LOSS_T", 10.0, M.MAV_PARAM_TYPE_REAL32) == 10.0
+        assert _param_set(c, "TDM_WP_SPEED", 0.2, M.MAV_PARAM_TYPE_REAL32) == pytest.approx(0.2)
     finally:
         c.close()
 
@@ -715,7 +726,11 @@ def test_mavproxy_session(stack, tmp_path):
     finally:
         proc.stdin.close()
         proc.terminate()
-        proc.wait(timeout=10)
+        try:
+            proc.wait(timeout=3)
+        except subprocess.TimeoutExpired:  # MAVProxy sometimes ignores SIGTERM at exit
+            proc.kill()
+            proc.wait()
 
 
 def test_rtl_climbs_returns_over_home_and_lands(stack):

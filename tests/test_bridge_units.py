@@ -650,3 +650,50 @@ def test_a_simulator_state_is_streamed_once_per_stream_and_link():
     assert not bridge._repeats_state("gcs", "HEARTBEAT") and not bridge._repeats_state(
         "gcs", "HEARTBEAT"
     )
+
+
+def test_odometry_and_estimator_status():
+    pose = telemetry.formation_pose(_state())
+    odo = telemetry.odometry(pose)
+    assert (odo.frame_id, odo.child_frame_id) == (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD)
+    assert [odo.x, odo.y, odo.z] == pytest.approx(list(pose.position_ned))
+    speed = math.sqrt(odo.vx**2 + odo.vy**2 + odo.vz**2)  # rotated, not scaled
+    assert speed == pytest.approx(float(np.linalg.norm(pose.velocity_ned)), rel=1e-5)
+    assert math.isnan(odo.pose_covariance[0])
+    assert telemetry.estimator_status(0, True).flags & mav.ESTIMATOR_POS_HORIZ_ABS
+    assert telemetry.estimator_status(0, False).flags == 0
+
+
+def test_a_link_drops_senders_outside_its_allowlist_and_counts_garbage():
+    """Real UDP sockets, no bus: the allowlist (issue 24 item 2's second option)."""
+    import socket
+    import time
+
+    from bridge.links import UdpLink
+
+    got = []
+    beat = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    frame = beat.pack(mav.MAVLink(None, srcSystem=255, srcComponent=190))
+    for allow, delivered in ((("127.0.0.1", 9),), False), ((("127.0.0.1", None),), True):
+        link = UdpLink("t", "127.0.0.1", 0, None, lambda m, lk, a: got.append(m),
+                       Admission(allow=allow))  # fmt: skip
+        link.start()
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+                sender.sendto(frame, ("127.0.0.1", link.port))
+                sender.sendto(b"\x00garbage", ("127.0.0.1", link.port))
+                me = ("127.0.0.1", sender.getsockname()[1])
+                deadline = time.monotonic() + 3.0
+                while time.monotonic() < deadline and (
+                    link.dropped + link.received + min(link.bad_bytes, 1) < 2
+                ):
+                    time.sleep(0.02)
+            if delivered:
+                assert link.received == 1 and link.bad_bytes >= 1 and not link.dropped
+                assert link.targets() == [me]  # a peer once admitted
+            else:
+                assert link.drops["not_allowed"] == 2 and link.received == 0
+                assert link.targets() == []  # no telemetry to a sender it dropped
+        finally:
+            link.close()
+    assert len(got) == 1
