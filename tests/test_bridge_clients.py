@@ -403,6 +403,24 @@ def test_unsigned_and_forged_frames_on_the_signed_link_are_dropped_and_counted(s
         assert subprocess.run([*probe, "--timeout", "10"], capture_output=True).returncode == 0
         wrong = [*probe, "--timeout", "2", "--passphrase", "wrong"]
         assert subprocess.run(wrong, capture_output=True).returncode == 1
+        # SETUP_SIGNING from this machine (unsigned: how a first key is set) replaces the key
+        new_key = hashlib.sha256(b"a new passphrase").digest()
+        setup = M.MAVLink_setup_signing_message(1, 1, list(new_key), 0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as local:
+            local.sendto(setup.pack(unsigned), ("127.0.0.1", stack.gcs_port))
+            time.sleep(0.5)
+        assert (stack.cfg / "keys" / "mavlink-gcs.key").read_text().strip() == new_key.hex()
+        assert (
+            c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=1.5)
+            is None
+        )
+        c.m.setup_signing(new_key, sign_outgoing=True)  # the client takes the new key too
+        ack = c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        old = hashlib.sha256(stack.passphrase.encode()).digest()  # back, for the later tests
+        c.send(M.MAVLink_setup_signing_message(1, 1, list(old), 0))
+        c.m.setup_signing(old, sign_outgoing=True)
+        assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == 0
     finally:
         c.close()
 
