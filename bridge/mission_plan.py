@@ -47,6 +47,7 @@ NAV_COMMANDS = {
 }
 HERE_COMMANDS = {mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LOITER_TIME, mav.MAV_CMD_NAV_LAND}
 """Items whose lat/lon 0/0 mean: over the previous point."""
+MISSION_TYPE = mav.MAV_MISSION_TYPE_MISSION
 LEG_EPS_M = 1e-3  # a point closer than this to the previous one adds no leg
 
 
@@ -91,19 +92,23 @@ class Item:
             float(msg.z),
         )
 
-    def as_int_message(self, target_system: int, target_component: int):
+    def as_int_message(
+        self, target_system: int, target_component: int, mission_type: int = MISSION_TYPE
+    ):
         return mav.MAVLink_mission_item_int_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x,
-            self.y, self.z, mav.MAV_MISSION_TYPE_MISSION,
+            self.y, self.z, mission_type,
         )  # fmt: skip
 
-    def as_float_message(self, target_system: int, target_component: int):
+    def as_float_message(
+        self, target_system: int, target_component: int, mission_type: int = MISSION_TYPE
+    ):
         scale = XY_SCALE if self.frame in LOCAL_FRAMES else 1e7
         return mav.MAVLink_mission_item_message(
             target_system, target_component, self.seq, self.frame, self.command, self.current,
             self.autocontinue, self.param1, self.param2, self.param3, self.param4,
-            self.x / scale, self.y / scale, self.z, mav.MAV_MISSION_TYPE_MISSION,
+            self.x / scale, self.y / scale, self.z, mission_type,
         )  # fmt: skip
 
 

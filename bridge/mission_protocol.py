@@ -5,9 +5,10 @@ send what comes back.
   MISSION_REQUEST_INT or, for a client that sends legacy MISSION_ITEM, MISSION_REQUEST ->
   MISSION_ACK), download (MISSION_REQUEST_LIST -> MISSION_COUNT -> the client's own items back,
   as MISSION_ITEM_INT or MISSION_ITEM as asked), clear (MISSION_CLEAR_ALL, or a count of 0).
-  Fence and rally lists are empty: their downloads get a count of 0, their uploads
-  MAV_MISSION_UNSUPPORTED. A completed upload is validated by ``validate(items)`` (raising
-  :class:`~bridge.mission_plan.PlanError`) before it replaces the stored mission.
+  The geofence (mission_type FENCE) travels the same way, as its own list; rally lists are
+  empty: their downloads get a count of 0, their uploads MAV_MISSION_UNSUPPORTED. A completed
+  upload is validated by ``validate(items)`` (``validate_fence`` for a fence; raising
+  :class:`~bridge.mission_plan.PlanError`) before it replaces the stored list.
 - :class:`FcUpload`: the ground's side toward the fc on the bus, uploading timed waypoints.
 """
 
@@ -20,6 +21,7 @@ from messages.dialect import mavlink as mav
 from messages.statustext import statustext_messages
 
 MISSION = mav.MAV_MISSION_TYPE_MISSION
+FENCE = mav.MAV_MISSION_TYPE_FENCE
 
 
 class ClientMissions:
@@ -35,9 +37,14 @@ class ClientMissions:
         max_items: int,
         item_timeout_s: float = 0.5,
         max_retries: int = 5,
+        validate_fence: Callable[[list[Item]], None] | None = None,
+        on_fence: Callable[[list[Item]], None] | None = None,
     ):
         self.validate = validate
         self.on_replaced = on_replaced
+        self.validate_fence = validate_fence
+        self.on_fence = on_fence
+        self.fence: list[Item] = []
         self.max_items = max_items
         self.item_timeout_s = item_timeout_s
         self.max_retries = max_retries
@@ -50,16 +57,16 @@ class ClientMissions:
         ids = (msg.get_srcSystem(), msg.get_srcComponent())
         mission_type = getattr(msg, "mission_type", MISSION)
         if name == "MISSION_COUNT":
-            if mission_type != MISSION:
+            if mission_type not in self._types():
                 return [(peer, self._ack(ids, mav.MAV_MISSION_UNSUPPORTED, mission_type))]
             if msg.count == 0:
-                self._replace([])
-                return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED))]
+                self._replace([], mission_type)
+                return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
             if msg.count > self.max_items:
-                return [(peer, self._ack(ids, mav.MAV_MISSION_NO_SPACE))]
+                return [(peer, self._ack(ids, mav.MAV_MISSION_NO_SPACE, mission_type))]
             self._upload = {
                 "peer": peer, "ids": ids, "count": msg.count, "items": [], "legacy": False,
-                "last_s": now_s, "retries": 0,
+                "last_s": now_s, "retries": 0, "type": mission_type,
             }  # fmt: skip
             return [(peer, self._request())]
         if name in ("MISSION_ITEM_INT", "MISSION_ITEM"):
@@ -74,30 +81,33 @@ class ClientMissions:
             if len(up["items"]) < up["count"]:
                 return [(peer, self._request())]
             self._upload = None
+            kind = up["type"]
             try:
-                self.validate(up["items"])
+                (self.validate if kind == MISSION else self.validate_fence)(up["items"])
             except PlanError as exc:
                 self._text_id = self._text_id % 65535 + 1
+                what = "mission" if kind == MISSION else "geofence"
                 text = statustext_messages(
-                    mav.MAV_SEVERITY_WARNING, f"mission refused: {exc}", self._text_id
+                    mav.MAV_SEVERITY_WARNING, f"{what} refused: {exc}", self._text_id
                 )
-                return [(peer, self._ack(ids, exc.result))] + [(peer, t) for t in text]
-            self._replace(up["items"])
-            return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED))]
+                return [(peer, self._ack(ids, exc.result, kind))] + [(peer, t) for t in text]
+            self._replace(up["items"], kind)
+            return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, kind))]
         if name == "MISSION_REQUEST_LIST":
-            count = len(self.items) if mission_type == MISSION else 0
+            count = len(self._list(mission_type))
             return [(peer, mav.MAVLink_mission_count_message(*ids, count, mission_type))]
         if name in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            if mission_type != MISSION or not 0 <= msg.seq < len(self.items):
+            items = self._list(mission_type)
+            if not 0 <= msg.seq < len(items):
                 return [(peer, self._ack(ids, mav.MAV_MISSION_INVALID_SEQUENCE, mission_type))]
-            item = self.items[msg.seq]
+            item = items[msg.seq]
             if name == "MISSION_REQUEST_INT":
-                return [(peer, item.as_int_message(*ids))]
-            return [(peer, item.as_float_message(*ids))]
+                return [(peer, item.as_int_message(*ids, mission_type))]
+            return [(peer, item.as_float_message(*ids, mission_type))]
         if name == "MISSION_CLEAR_ALL":
-            if mission_type not in (MISSION, mav.MAV_MISSION_TYPE_ALL):
-                return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
-            self._replace([])
+            for kind in self._types():
+                if mission_type in (kind, mav.MAV_MISSION_TYPE_ALL):
+                    self._replace([], kind)
             return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
         return []  # MISSION_ACK of a download: nothing to do
 
@@ -110,10 +120,24 @@ class ClientMissions:
         up["last_s"] = now_s
         if up["retries"] > self.max_retries:
             self._upload = None
-            return [(up["peer"], self._ack(up["ids"], mav.MAV_MISSION_OPERATION_CANCELLED))]
+            cancelled = mav.MAV_MISSION_OPERATION_CANCELLED
+            return [(up["peer"], self._ack(up["ids"], cancelled, up["type"]))]
         return [(up["peer"], self._request())]
 
-    def _replace(self, items: list[Item]) -> None:
+    def _types(self) -> tuple[int, ...]:
+        """The mission types this vehicle stores (FENCE only with a fence validator)."""
+        return (MISSION, FENCE) if self.validate_fence is not None else (MISSION,)
+
+    def _list(self, mission_type: int) -> list[Item]:
+        if mission_type == MISSION:
+            return self.items
+        return self.fence if mission_type == FENCE else []
+
+    def _replace(self, items: list[Item], mission_type: int = MISSION) -> None:
+        if mission_type == FENCE:
+            self.fence = list(items)
+            self.on_fence(self.fence)
+            return
         self.items = list(items)
         self.on_replaced(self.items)
 
@@ -121,8 +145,8 @@ class ClientMissions:
         up = self._upload
         seq = len(up["items"])
         if up["legacy"]:
-            return mav.MAVLink_mission_request_message(*up["ids"], seq, MISSION)
-        return mav.MAVLink_mission_request_int_message(*up["ids"], seq, MISSION)
+            return mav.MAVLink_mission_request_message(*up["ids"], seq, up["type"])
+        return mav.MAVLink_mission_request_int_message(*up["ids"], seq, up["type"])
 
     @staticmethod
     def _ack(ids, result: int, mission_type: int = MISSION):

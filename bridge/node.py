@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import auto_modes, commands, datalink, ftp, pings, px4, telemetry, udp_signing
+from bridge import auto_modes, commands, datalink, fence, ftp, pings, px4, telemetry, udp_signing
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
 from bridge.links import Admission, UdpLink, is_loopback
@@ -104,10 +104,10 @@ class MavlinkBridge:
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
         margin = cfg.mission.geofence_margin_m
-        fence = settings.geofence
+        box = settings.geofence
         self.limits = PlanLimits(
-            fence_min_m=tuple(v + margin for v in fence.geofence_min_m),
-            fence_max_m=tuple(v - margin for v in fence.geofence_max_m),
+            fence_min_m=tuple(v + margin for v in box.geofence_min_m),
+            fence_max_m=tuple(v - margin for v in box.geofence_max_m),
             payload_x_min_m=settings.bounds.payload_x_min_m,
             max_speed_m_s=cfg.mission.max_speed_m_s,
             max_accel_m_s2=cfg.mission.max_accel_m_s2,
@@ -120,10 +120,13 @@ class MavlinkBridge:
         ):
             raise ValueError("mission.geofence_margin_m leaves no room inside the geofence")
         self.speed_m_s = cfg.mission.speed_m_s
+        self.fence = fence.Fence()  # a client's uploaded geofence (none: the box only)
         self.missions = ClientMissions(
             lambda items: validate(items, self.home, self.limits),
             self._mission_replaced,
             cfg.mission.max_items,
+            validate_fence=lambda items: fence.parse(items, self.home),
+            on_fence=self._fence_replaced,
         )
         rates = cfg.rates
         self.default_rates_hz = {
@@ -436,6 +439,13 @@ class MavlinkBridge:
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
             return
+        outside = [p for p in plan.positions_m if not self.fence.allows(p)]
+        if outside:
+            where = np.round(outside[0], 2).tolist()
+            answer(
+                mav.MAV_RESULT_DENIED, f"mission refused: {where} m is outside the uploaded fence"
+            )
+            return
         fc_items = encode_waypoints(
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
         )
@@ -744,7 +754,15 @@ class MavlinkBridge:
             return f"target {np.round(t, 2).tolist()} m is outside the geofence"
         if t[0] < self.limits.payload_x_min_m:
             return f"target x {t[0]:.2f} m is below the payload bound"
+        if not self.fence.allows(t):
+            return f"target {np.round(t, 2).tolist()} m is outside the uploaded geofence"
         return ""
+
+    def _fence_replaced(self, items) -> None:
+        """A geofence upload (or clear): enforced on every later mission start and go-to."""
+        self.fence = fence.parse(items, self.home)
+        zones = len(self.fence.zones)
+        self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
 
     def _send_setpoint(self, target_m) -> None:
         t_ned = zup_to_ned(target_m)

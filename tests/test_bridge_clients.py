@@ -420,6 +420,7 @@ def test_unsigned_and_forged_frames_on_the_signed_link_are_dropped_and_counted(s
         old = hashlib.sha256(stack.passphrase.encode()).digest()  # back, for the later tests
         c.send(M.MAVLink_setup_signing_message(1, 1, list(old), 0))
         c.m.setup_signing(old, sign_outgoing=True)
+        assert c.recv("STATUSTEXT", 3.0, lambda t: "new signing key" in t.text)  # rekeyed
         assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == 0
     finally:
         c.close()
@@ -677,6 +678,20 @@ def test_mavsdk_session(stack):
                 return abs(pv.position.east_m - (here.east_m + 0.2)) < 0.05
 
             assert await until(tel.subscribe_position_velocity_ned(), there, 10.0)
+            # upload_geofence: a square of +-1 m about here; a go-to outside it is refused
+            from mavsdk.asyncio.plugins.geofence import GeofenceAsync
+            from mavsdk.plugins.action import ActionError
+            from mavsdk.plugins.geofence import FenceType, GeofenceData, Point, Polygon
+
+            fence = GeofenceAsync(system)
+            here = (await first(tel.subscribe_position_velocity_ned())).position
+            corners = [(-1, -1), (-1, 1), (1, 1), (1, -1)]
+            points = [Point(*HOME.to_global(here.north_m + n, here.east_m + e)) for n, e in corners]
+            await fence.upload_geofence(GeofenceData([Polygon(points, FenceType.INCLUSION)], []))
+            lat, lon = HOME.to_global(here.north_m + 1.5, here.east_m)
+            with pytest.raises(ActionError):
+                await act.goto_location(lat, lon, HOME.altitude_amsl(here.down_m), 0.0)
+            await fence.clear_geofence()
             # takeoff: straight up to MIS_TAKEOFF_ALT (set small), then HOLD
             here = (await first(tel.subscribe_position_velocity_ned())).position
             await act.set_takeoff_altitude(-here.down_m + 0.25)

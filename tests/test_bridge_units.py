@@ -697,3 +697,40 @@ def test_a_link_drops_senders_outside_its_allowlist_and_counts_garbage():
         finally:
             link.close()
     assert len(got) == 1
+
+
+def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
+    from bridge import fence
+
+    def vertex(seq, north, east, command=mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, n=4):
+        return _global_item(seq, north, east, 0.0, command=command, p1=n)
+
+    square = [vertex(0, -2, -2), vertex(1, -2, 2), vertex(2, 2, 2), vertex(3, 2, -2)]
+    hole = _global_item(4, 1.0, 0.0, 0.0, command=mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, p1=0.5)
+    f = fence.parse([*square, hole], HOME)
+    assert f.allows([0.0, 0.0, 5.0]) and not f.allows([3.0, 0.0, 0.0])  # outside the square
+    assert not f.allows([1.0, 0.0, 0.0]) and f.allows([1.0, 0.8, 0.0])  # in / out of the hole
+    assert fence.Fence().allows([100.0, 0.0, 0.0])  # no fence: the box alone decides
+    with pytest.raises(PlanError):
+        fence.parse(square[:3], HOME)  # 3 of 4 vertices
+    # the fence travels as its own mission_type list, downloaded back as uploaded
+    got = []
+    cm = ClientMissions(lambda items: None, lambda items: None, 16,
+                        validate_fence=lambda items: fence.parse(items, HOME),
+                        on_fence=got.append)  # fmt: skip
+    peer, t = "peer", 0.0
+    FENCE = mav.MAV_MISSION_TYPE_FENCE
+    out = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 5, FENCE)), peer, t)
+    for item in [*square, hole]:
+        assert out[0][1].mission_type == FENCE
+        out = cm.handle(_parse(item.as_int_message(1, 1, FENCE)), peer, t)
+    assert out[0][1].get_type() == "MISSION_ACK" and out[0][1].type == mav.MAV_MISSION_ACCEPTED
+    assert len(got[-1]) == 5 and cm.items == []
+    count = cm.handle(_parse(mav.MAVLink_mission_request_list_message(1, 1, FENCE)), peer, t)
+    assert count[0][1].count == 5
+    cm.handle(
+        _parse(mav.MAVLink_mission_clear_all_message(1, 1, mav.MAV_MISSION_TYPE_ALL)), peer, t
+    )
+    assert got[-1] == [] and cm.fence == []
+    rally = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 2)), peer, t)
+    assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED

@@ -1,0 +1,101 @@
+"""The geofence a client uploads (mission protocol, mission_type FENCE), as PX4 keeps it. Pure.
+
+Items: NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION (param1 = the polygon's vertex count,
+consecutive items form one polygon) and NAV_FENCE_CIRCLE_INCLUSION / _EXCLUSION (param1 =
+radius m), in global frames. Horizontal only (no altitude limits, as PX4's polygons). A point
+is allowed when it is inside at least one inclusion zone (if any) and outside every exclusion
+zone. The simulator's box (sim.toml) stays in force as well: the vehicle flies only where
+both allow. World frame z up, m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bridge.geo import HomeProjection
+from bridge.mission_plan import GLOBAL_FRAMES, Item, PlanError
+from messages.dialect import mavlink as mav
+from messages.frames import ned_to_zup
+
+POLYGONS = {
+    mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION: True,  # value: inclusion
+    mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION: False,
+}
+CIRCLES = {
+    mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION: True,
+    mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION: False,
+}
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A polygon (``vertices`` (n, 2) world x, y) or a circle (``center`` (2,), ``radius_m``)."""
+
+    inclusion: bool
+    vertices: np.ndarray | None = None
+    center: np.ndarray | None = None
+    radius_m: float = 0.0
+
+    def contains(self, xy) -> bool:
+        p = np.asarray(xy, float)
+        if self.vertices is None:
+            return float(np.linalg.norm(p - self.center)) <= self.radius_m
+        inside = False
+        v = self.vertices
+        for i in range(len(v)):  # ray casting along +x
+            (x1, y1), (x2, y2) = v[i], v[(i + 1) % len(v)]
+            if (y1 > p[1]) != (y2 > p[1]):
+                x_cross = x1 + (p[1] - y1) * (x2 - x1) / (y2 - y1)
+                if p[0] < x_cross:
+                    inside = not inside
+        return inside
+
+
+@dataclass(frozen=True)
+class Fence:
+    zones: list[Zone] = field(default_factory=list)
+
+    def allows(self, point_m) -> bool:
+        """Whether world point ``point_m`` (3,) is inside the uploaded fence (always, if none)."""
+        xy = np.asarray(point_m, float)[:2]
+        inclusions = [z for z in self.zones if z.inclusion]
+        if inclusions and not any(z.contains(xy) for z in inclusions):
+            return False
+        return not any(z.contains(xy) for z in self.zones if not z.inclusion)
+
+
+def _xy(item: Item, home: HomeProjection) -> np.ndarray:
+    if item.frame not in GLOBAL_FRAMES:
+        raise PlanError(mav.MAV_MISSION_UNSUPPORTED_FRAME, f"fence item {item.seq}: frame")
+    north, east = home.to_local(item.x * 1e-7, item.y * 1e-7)
+    return ned_to_zup([north, east, 0.0])[:2]
+
+
+def parse(items: list[Item], home: HomeProjection) -> Fence:
+    """The fence of ``items``; raises PlanError (with its MAV_MISSION_RESULT) if malformed."""
+    zones, i = [], 0
+    while i < len(items):
+        item = items[i]
+        if item.command in CIRCLES:
+            if not (math.isfinite(item.param1) and item.param1 > 0):
+                raise PlanError(mav.MAV_MISSION_INVALID_PARAM1, f"fence item {item.seq}: radius")
+            zones.append(Zone(CIRCLES[item.command], center=_xy(item, home), radius_m=item.param1))
+            i += 1
+        elif item.command in POLYGONS:
+            n = round(item.param1) if math.isfinite(item.param1) else 0
+            group = items[i : i + n]
+            if n < 3 or len(group) < n or any(g.command != item.command for g in group):
+                raise PlanError(
+                    mav.MAV_MISSION_INVALID_PARAM1, f"fence item {item.seq}: vertex count {n}"
+                )
+            vertices = np.array([_xy(g, home) for g in group])
+            zones.append(Zone(POLYGONS[item.command], vertices=vertices))
+            i += n
+        else:
+            raise PlanError(
+                mav.MAV_MISSION_UNSUPPORTED, f"fence item {item.seq}: command {item.command}"
+            )
+    return Fence(zones)
