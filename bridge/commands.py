@@ -186,6 +186,10 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
         return GetInterval(round(p[0]))
     if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
         return _change_speed(p)
+    if cmd == mav.MAV_CMD_DO_SET_HOME:
+        return Reply(
+            mav.MAV_RESULT_DENIED, "home is the start pose the fc lands at: it cannot move"
+        )
     if cmd == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         return ToFc(cmd, finite(p))
     return Reply(mav.MAV_RESULT_UNSUPPORTED)

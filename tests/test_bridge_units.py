@@ -612,6 +612,8 @@ def test_default_telemetry_values_and_the_new_commands():
     )
     interval = commands.translate(_long(mav.MAV_CMD_GET_MESSAGE_INTERVAL, 24), _view(), HOME)
     assert interval == commands.GetInterval(24)
+    home = commands.translate(_long(mav.MAV_CMD_DO_SET_HOME, 1), _view(), HOME)
+    assert home.result == mav.MAV_RESULT_DENIED and "start pose" in home.text
 
 
 def test_land_and_loiter_time_items_and_the_auto_sequences():
