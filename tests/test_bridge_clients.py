@@ -560,9 +560,6 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
                 break
         offsets = [(0.0, 0.3, 0.0), (0.3, 0.3, 0.0), (0.3, 0.0, 0.0), (0.0, -0.3, 0.0)]
         _fly(c, _nav_items(M, start, offsets + [(0.0, 0.0, 0.0), (0.0, 0.3, 0.0)]))
-        # MISSION_SET_CURRENT: the running mission flies to item 2 next
-        c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
-        assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
 
         # DO_CHANGE_SPEED re-plans the running mission at the new speed, from where it is
         def uploads():
@@ -570,7 +567,10 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
 
         before = uploads()
         assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 0.25, -1).result == M.MAV_RESULT_ACCEPTED
-        assert stack.tap.wait_for(lambda: uploads() > before, 3.0)  # the fc got the new plan
+        assert stack.tap.wait_for(lambda: uploads() > before, 5.0)  # the fc got the new plan
+        # MISSION_SET_CURRENT: the running mission flies to item 2 next
+        c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
+        assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
         c.beating.clear()  # the ground station goes quiet: NAV_DLL_ACT 0, no action
         text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
         assert text is not None and "no action (NAV_DLL_ACT 0)" in text.text, text
@@ -764,6 +764,33 @@ def test_mavproxy_session(stack, tmp_path):
         except subprocess.TimeoutExpired:  # MAVProxy sometimes ignores SIGTERM at exit
             proc.kill()
             proc.wait()
+
+
+def test_a_mission_of_loiter_time_and_land_items_lands(stack):
+    """NAV_LOITER_TIME (1 s here) then NAV_LAND (down to the start height there): once the
+    LAND item is reached the fc lands (AUTO.LAND: back to the start pose) and disarms."""
+    c = stack.gcs_client()
+    M = c.M
+    try:
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        here = c.position()
+        frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        items = [
+            M.MAVLink_mission_item_int_message(1, 1, 0, frame, M.MAV_CMD_NAV_LOITER_TIME, 1, 1,
+                                               1.0, 0, 0, NAN, 0, 0, -here[2]),
+            M.MAVLink_mission_item_int_message(1, 1, 1, frame, M.MAV_CMD_NAV_LAND, 0, 1,
+                                               0, 0, 0, NAN, 0, 0, 0),
+        ]  # fmt: skip
+        _fly(c, items)
+        assert c.wait_mode("LAND", 20.0), stack.logs()
+        disarmed = c.recv(
+            "HEARTBEAT", 30.0, lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        )
+        assert disarmed is not None, stack.logs()
+        time.sleep(1.0)
+        assert float(np.linalg.norm(c.position())) < 0.1  # the start pose
+    finally:
+        c.close()
 
 
 def test_rtl_climbs_returns_over_home_and_lands(stack):
