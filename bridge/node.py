@@ -3,9 +3,10 @@
 On the bus the bridge is 255/240: it consumes the simulator's TANDEM_SIM_STATE and the fc's
 HEARTBEAT, TANDEM_CONTROLLER_STATUS, COMMAND_ACK, mission replies and STATUSTEXT, and
 re-originates client requests as its own (COMMAND_LONG, the mission upload of timed waypoints,
-SET_POSITION_TARGET_LOCAL_NED, a GCS HEARTBEAT while a UDP ground station sends one). On UDP it
-is the vehicle 1/1 (PX4 identity, see bridge/px4.py): telemetry to every link target, each
-answer to the client that asked. All inputs are queued to one thread, which also runs the
+SET_POSITION_TARGET_LOCAL_NED). On UDP it is the vehicle 1/1 (PX4 identity, see bridge/px4.py):
+telemetry to every link target, each answer to the client that asked; links may be signed or
+allowlisted (bridge/links.py), and the UDP ground-station loss failsafe is the bridge's
+(bridge/datalink.py). All inputs are queued to one thread, which also runs the
 streams and timeouts, so the translation state needs no locks.
 """
 
@@ -20,18 +21,18 @@ import threading
 import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 import numpy as np
 
-from bridge import commands, px4, telemetry
-from bridge.config import BridgeSettings
+from bridge import auto_modes, commands, datalink, fence, ftp, pings, px4, telemetry, udp_signing
+from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
-from bridge.links import UdpLink
+from bridge.links import Admission, UdpLink, is_loopback
 from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
 from messages import keys
-from messages.codec import Codec
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup, zup_to_ned
@@ -58,8 +59,9 @@ BUS_INBOUND = [
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
-GCS_HEARTBEAT_MIN_S = 0.5  # bus GCS heartbeats re-originated at most this often
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
+DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
+DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
 
 
 @dataclass
@@ -77,6 +79,7 @@ class RunningPlan:
     progress: MissionProgress
     t0_s: float | None = None  # sim time the fc started flying it (None: not yet)
     paused: bool = False
+    landed: bool = False  # its final LAND was handed to the fc
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -91,19 +94,20 @@ def _package_version() -> tuple[int, int, int]:
 class MavlinkBridge:
     """The bridge process; ``run()`` blocks until ``stop()``."""
 
-    def __init__(self, settings: BridgeSettings, bus):
+    def __init__(self, settings: BridgeSettings, bus, keyring: Path | None = None):
+        """``keyring``: the bus key ring directory, where the UDP signing keys live."""
         self.settings = settings
         cfg = self.cfg = settings.mavlink
         self.bus = bus
-        self.udp_codec = Codec(*VEHICLE_ID)
+        self.keyring = keyring
         self.home = HomeProjection(
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
         margin = cfg.mission.geofence_margin_m
-        fence = settings.geofence
+        box = settings.geofence
         self.limits = PlanLimits(
-            fence_min_m=tuple(v + margin for v in fence.geofence_min_m),
-            fence_max_m=tuple(v - margin for v in fence.geofence_max_m),
+            fence_min_m=tuple(v + margin for v in box.geofence_min_m),
+            fence_max_m=tuple(v - margin for v in box.geofence_max_m),
             payload_x_min_m=settings.bounds.payload_x_min_m,
             max_speed_m_s=cfg.mission.max_speed_m_s,
             max_accel_m_s2=cfg.mission.max_accel_m_s2,
@@ -116,33 +120,46 @@ class MavlinkBridge:
         ):
             raise ValueError("mission.geofence_margin_m leaves no room inside the geofence")
         self.speed_m_s = cfg.mission.speed_m_s
+        self.fence = fence.Fence()  # a client's uploaded geofence (none: the box only)
         self.missions = ClientMissions(
             lambda items: validate(items, self.home, self.limits),
             self._mission_replaced,
             cfg.mission.max_items,
+            validate_fence=lambda items: fence.parse(items, self.home),
+            on_fence=self._fence_replaced,
         )
         rates = cfg.rates
-        self.streams = telemetry.StreamSchedule(
-            {
-                "HEARTBEAT": rates.heartbeat_hz,
-                "LOCAL_POSITION_NED": rates.local_position_hz,
-                "ATTITUDE": rates.attitude_hz,
-                "ATTITUDE_QUATERNION": rates.attitude_hz,
-                "GLOBAL_POSITION_INT": rates.global_position_hz,
-                "SYS_STATUS": rates.sys_status_hz,
-                "EXTENDED_SYS_STATE": rates.sys_status_hz,
-                "MISSION_CURRENT": rates.sys_status_hz,
-                "HOME_POSITION": rates.home_position_hz,
-                "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
-            }
-        )
-        self.default_intervals = dict(self.streams.intervals_s)
+        self.default_rates_hz = {
+            "HEARTBEAT": rates.heartbeat_hz,
+            "LOCAL_POSITION_NED": rates.local_position_hz,
+            "ATTITUDE": rates.attitude_hz,
+            "ATTITUDE_QUATERNION": rates.attitude_hz,
+            "GLOBAL_POSITION_INT": rates.global_position_hz,
+            "SYS_STATUS": rates.sys_status_hz,
+            "EXTENDED_SYS_STATE": rates.sys_status_hz,
+            "MISSION_CURRENT": rates.mission_current_hz,
+            "HOME_POSITION": rates.home_position_hz,
+            "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
+            "GPS_RAW_INT": rates.gps_raw_hz,
+            "BATTERY_STATUS": rates.battery_hz,
+            "VFR_HUD": rates.vfr_hud_hz,
+            "ALTITUDE": rates.altitude_hz,
+            "SYSTEM_TIME": rates.system_time_hz,
+            "ODOMETRY": rates.odometry_hz,
+            "ESTIMATOR_STATUS": rates.estimator_status_hz,
+        }
+        # each link has its own rates, as each PX4 MAVLink instance (SET_MESSAGE_INTERVAL)
+        self.streams = {
+            name: telemetry.StreamSchedule(self.default_rates_hz) for name in ("gcs", "api")
+        }
+        self.default_intervals = dict(self.streams["gcs"].intervals_s)
         self.params = self._param_table()
         self.sw_version = _package_version()
         # vehicle view from the bus
         self.state = None  # SimStateArrays
         self.pose = None  # FormationPose
         self.state_rx_s = -math.inf
+        self.states_rx = 0  # TANDEM_SIM_STATE messages received
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
         self.armed = False
@@ -154,6 +171,9 @@ class MavlinkBridge:
         self.resume_seq = 0
         self.offboard = False
         self.landing = False  # a LAND the fc accepted, until disarmed or another mode
+        self.auto: auto_modes.AutoSequence | None = None  # AUTO.TAKEOFF / AUTO.RTL being flown
+        self.takeoff_alt_m = cfg.auto.takeoff_alt_m
+        self.rtl_alt_m = cfg.auto.rtl_return_alt_m
         self.setpoint_m = None  # latest client setpoint, world z up
         self.setpoint_rx_s = -math.inf
         self.setpoint_sent_m = None
@@ -165,7 +185,14 @@ class MavlinkBridge:
         self.texts = StatustextAssembler()
         self._text_id = 0
         self._text_last: dict[str, float] = {}
-        self._gcs_hb_sent_s = -math.inf
+        self._mission_current_sent = None  # (seq, total, state) last broadcast
+        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> states_rx sent
+        self.datalink = datalink.DatalinkMonitor()
+        self.dll_action = cfg.datalink.loss_action
+        self.dll_timeout_s = cfg.datalink.loss_timeout_s
+        self._drops_reported: dict[str, int] = {}
+        self._drops_text_s = -math.inf
+        self._drops_seen_s: float | None = None  # first drop not reported yet
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -174,12 +201,27 @@ class MavlinkBridge:
 
     # ------------------------------------------------------------------ plumbing
     def open_links(self) -> None:
+        """Bind both UDP links; raises OSError (a port taken) or ValueError (a bad key file)."""
         cfg = self.cfg
-        for name, link in (("gcs", cfg.gcs_link), ("api", cfg.api_link)):
-            udp = UdpLink(name, cfg.bind_host, link.port, link.remote_address, self._on_udp)
+        for link_id, (name, link) in enumerate((("gcs", cfg.gcs_link), ("api", cfg.api_link))):
+            key = None
+            if self.signing_on(link.signing):
+                if self.keyring is None:
+                    raise ValueError(f"{name} link: signing needs the key ring")
+                key, source = udp_signing.load_key(self.keyring, name)
+                LOG.info("%s link: MAVLink 2 signing on (key %s)", name, source)
+            admission = Admission(key, tuple(parse_allow(a) for a in link.allow), link_id)
+            udp = UdpLink(
+                name, cfg.bind_host, link.port, link.remote_address, self._on_udp, admission,
+                *VEHICLE_ID,
+            )  # fmt: skip
             self.links.append(udp)
             udp.start()
             LOG.info("%s link: UDP %s:%d -> %s", name, cfg.bind_host, udp.port, link.remote or "-")
+
+    def signing_on(self, setting: str) -> bool:
+        """A link's ``signing`` setting resolved: "auto" is on unless bind_host is loopback."""
+        return setting == "on" or (setting == "auto" and not is_loopback(self.cfg.bind_host))
 
     def _on_bus(self, msg, key) -> None:
         self._inbox.put(("bus", msg, None, None))
@@ -212,12 +254,11 @@ class MavlinkBridge:
 
     # ---------------------------------------------------------------- sending
     def send_to(self, link: UdpLink, addr, msg) -> None:
-        link.send(self.udp_codec.encode(msg), addr)
+        link.send(link.encode(msg), addr)
 
     def broadcast(self, msg) -> None:
-        frame = self.udp_codec.encode(msg)
         for link in self.links:
-            link.broadcast(frame)
+            link.broadcast(link.encode(msg))
 
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
         """STATUSTEXT from the vehicle (to one client, or all); ``key`` rate-limits repeats."""
@@ -252,6 +293,7 @@ class MavlinkBridge:
             self.state = decode_sim_state(msg)
             self.pose = telemetry.formation_pose(self.state)
             self.state_rx_s = time.monotonic()
+            self.states_rx += 1
             self._update_progress()
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
@@ -291,11 +333,14 @@ class MavlinkBridge:
         if not armed:
             self.offboard = False
             self.landing = False
+            self.auto = None
             if self.armed and run is not None and run.t0_s is not None:
                 run.paused = True
                 self.resume_seq = run.progress.current_seq
         self.armed = armed
         previous, self.tandem_mode = self.tandem_mode, mode
+        if self.auto is not None:  # a HEARTBEAT or a status: whichever shows the change first
+            self._auto_status(previous, mode)
         if run is None or t_s is None or run.paused:
             return
         if run.t0_s is None:
@@ -317,7 +362,7 @@ class MavlinkBridge:
         self.running = None
         self.resume_seq = 0
         self.mission_selected = False
-        self.broadcast(self._mission_current())
+        self._mission_current_changed()
 
     def _update_progress(self) -> None:
         run = self.running
@@ -329,7 +374,22 @@ class MavlinkBridge:
         if run.progress.current_seq != before or run.progress.complete:
             if run.progress.complete:
                 self.resume_seq = 0
-            self.broadcast(self._mission_current())
+                if run.plan.land_at_end and not run.landed:
+                    run.landed = True
+                    self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
+            self._mission_current_changed()
+
+    def _mission_current_changed(self) -> None:
+        """MISSION_CURRENT to every link if it differs from the last one sent (PX4 sends it on
+        a change and at its stream rate, never per state)."""
+        msg = self._mission_current()
+        if (msg.seq, msg.total, msg.mission_state) != self._mission_current_sent:
+            self._send_mission_current()
+
+    def _send_mission_current(self) -> None:
+        msg = self._mission_current()
+        self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
+        self.broadcast(msg)
 
     def _mission_current(self):
         count = len(self.missions.items)
@@ -379,6 +439,13 @@ class MavlinkBridge:
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
             return
+        outside = [p for p in plan.positions_m if not self.fence.allows(p)]
+        if outside:
+            where = np.round(outside[0], 2).tolist()
+            answer(
+                mav.MAV_RESULT_DENIED, f"mission refused: {where} m is outside the uploaded fence"
+            )
+            return
         fc_items = encode_waypoints(
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
         )
@@ -399,7 +466,7 @@ class MavlinkBridge:
                     self.running = run
                     self.landing = False
                     self.resume_seq = first_seq
-                    self.broadcast(self._mission_current())
+                    self._send_mission_current()
                 answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_MISSION), started)
@@ -423,9 +490,32 @@ class MavlinkBridge:
         if target is not None and target not in (0, VEHICLE_ID.sysid):
             return
         target_comp = getattr(msg, "target_component", 0)
+        if msg.unsigned_local and name != "SETUP_SIGNING":
+            return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
         if name == "HEARTBEAT":
-            if msg.type == mav.MAV_TYPE_GCS:
-                self._gcs_heartbeat()
+            if msg.type == mav.MAV_TYPE_GCS and self.datalink.heard(time.monotonic()):
+                self.text(mav.MAV_SEVERITY_NOTICE, "GCS link regained")
+        elif name == "PING":
+            reply = pings.ping_reply(msg)
+            if reply is not None:
+                self.send_to(link, addr, reply)
+        elif name == "TIMESYNC":
+            reply = pings.timesync_reply(msg, self._vehicle_ns())
+            if reply is not None:
+                self.send_to(link, addr, reply)
+        elif name == "FILE_TRANSFER_PROTOCOL":
+            if target_comp in (0, VEHICLE_ID.compid):
+                payload = ftp.answer(msg.payload)
+                if payload is not None:
+                    self.send_to(
+                        link, addr,
+                        mav.MAVLink_file_transfer_protocol_message(
+                            0, msg.get_srcSystem(), msg.get_srcComponent(), payload
+                        ),
+                    )  # fmt: skip
+        elif name == "SETUP_SIGNING":
+            if target_comp in (0, VEHICLE_ID.compid):
+                self._setup_signing(msg, link, addr)
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             if target_comp in (0, VEHICLE_ID.compid):
                 self._command(msg, link, addr)
@@ -447,16 +537,39 @@ class MavlinkBridge:
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint(msg, link, addr)
 
-    def _gcs_heartbeat(self) -> None:
-        now = time.monotonic()
-        if now - self._gcs_hb_sent_s < GCS_HEARTBEAT_MIN_S:
+    def _vehicle_ns(self) -> int:
+        """The vehicle's clock (the simulator's time, advanced by the wall clock since its last
+        state), ns; the bridge's monotonic clock before any state."""
+        if self.state is None:
+            return time.monotonic_ns()
+        return round((self.state.time_s + time.monotonic() - self.state_rx_s) * 1e9)
+
+    def _setup_signing(self, msg, link, addr) -> None:
+        """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
+        takes it over USB only) and stored in the key ring; an all-zero key is refused (the
+        configuration, not the air, turns signing off)."""
+        key = bytes(msg.secret_key)
+        if not is_loopback(addr[0]):
+            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: only from this machine",
+                      link, addr, key="setup-signing-remote")  # fmt: skip
             return
-        self._gcs_hb_sent_s = now
-        self.bus.publish(
-            mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3
-            )
-        )
+        if not any(key) or self.keyring is None:
+            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: no key, or no key ring",
+                      link, addr, key="setup-signing-zero")  # fmt: skip
+            return
+        try:
+            path = udp_signing.store_key(self.keyring, link.name, key)
+        except OSError as exc:
+            self.text(mav.MAV_SEVERITY_WARNING, f"SETUP_SIGNING: key not stored ({exc})",
+                      link, addr, key="setup-signing-store")  # fmt: skip
+            return
+        LOG.info("%s link: signing key stored in %s", link.name, path)
+        if link.signer is None:
+            self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: key stored; signing is off here",
+                      link, addr)  # fmt: skip
+            return
+        link.rekey(key)
+        self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: new signing key", link, addr)
 
     def _ack(self, link, addr, msg, result: int, text: str = "") -> None:
         self.send_to(
@@ -505,6 +618,16 @@ class MavlinkBridge:
         if isinstance(action, commands.Reply):
             answer(action.result, action.text)
             return
+        if not isinstance(
+            action,
+            (
+                commands.SendMessage,
+                commands.SetInterval,
+                commands.GetInterval,
+                commands.ChangeSpeed,
+            ),
+        ):
+            self.auto = None  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
         if isinstance(action, commands.ToFc):
             self._forward(action, answer)
@@ -517,7 +640,18 @@ class MavlinkBridge:
         elif isinstance(action, commands.SendMessage):
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
-            self._set_interval(action, answer)
+            self._set_interval(action, link, answer)
+        elif isinstance(action, commands.GetInterval):
+            self._get_interval(action.message_id, link, addr, answer)
+        elif isinstance(action, commands.ChangeSpeed):
+            self._change_speed(action.speed_m_s, answer)
+        elif isinstance(action, commands.Takeoff):
+            alt = self.takeoff_alt_m if action.altitude_m is None else action.altitude_m
+            self._start_auto(auto_modes.takeoff(self._view().payload_m, alt), answer)
+        elif isinstance(action, commands.ReturnToLaunch):
+            self._start_auto(
+                auto_modes.return_to_launch(self._view().payload_m, self.rtl_alt_m), answer
+            )
         elif isinstance(action, commands.SetCurrent):
             self._set_current(action.seq, answer)
 
@@ -533,7 +667,7 @@ class MavlinkBridge:
             self._start_mission(seq, answer)
             return
         self.resume_seq = seq
-        self.broadcast(self._mission_current())
+        self._send_mission_current()
         answer(mav.MAV_RESULT_ACCEPTED)
 
     def _forward(self, action: commands.ToFc, answer) -> None:
@@ -555,6 +689,55 @@ class MavlinkBridge:
 
         self.to_fc(cmd, params, done)
 
+    def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
+        """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
+        for target in sequence.targets:
+            error = self._outside(target)
+            if error:
+                answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
+                return
+        if not sequence.targets:  # already there
+            if sequence.land_at_end:
+                self._auto_land(sequence, answer)
+            else:
+                answer(mav.MAV_RESULT_ACCEPTED)
+            return
+        self._goto(sequence.targets[0], answer)
+        self.auto = sequence
+
+    def _auto_status(self, previous: int, mode: int) -> None:
+        """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
+        target starts the next step; any other end of it ends the sequence."""
+        seq = self.auto
+        if seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
+            return
+        reach = 2.0 * self.limits.acceptance_radius_m
+        if mode != px4.TANDEM_HOLD or self.state is None:
+            self.auto = None
+            return
+        if not seq.reached(self.state.payload_pos, reach):
+            self.auto = None
+            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
+            return
+        seq.step += 1
+        if seq.target is not None:
+            self._send_setpoint(seq.target)
+        elif seq.land_at_end:
+            self._auto_land(seq, lambda result, text="": None)
+        else:
+            self.auto = None  # taken off: AUTO.LOITER
+
+    def _auto_land(self, seq: auto_modes.AutoSequence, answer) -> None:
+        """The last step of AUTO.RTL: the fc's land (reported AUTO.RTL until disarmed)."""
+        self.auto = seq
+
+        def done(result: int | None) -> None:
+            if result != mav.MAV_RESULT_ACCEPTED:
+                self.auto = None
+            answer(result)
+
+        self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
+
     def _goto(self, target_m, answer) -> None:
         error = self._outside(target_m)
         if error:
@@ -571,7 +754,15 @@ class MavlinkBridge:
             return f"target {np.round(t, 2).tolist()} m is outside the geofence"
         if t[0] < self.limits.payload_x_min_m:
             return f"target x {t[0]:.2f} m is below the payload bound"
+        if not self.fence.allows(t):
+            return f"target {np.round(t, 2).tolist()} m is outside the uploaded geofence"
         return ""
+
+    def _fence_replaced(self, items) -> None:
+        """A geofence upload (or clear): enforced on every later mission start and go-to."""
+        self.fence = fence.parse(items, self.home)
+        zones = len(self.fence.zones)
+        self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
 
     def _send_setpoint(self, target_m) -> None:
         t_ned = zup_to_ned(target_m)
@@ -642,10 +833,12 @@ class MavlinkBridge:
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, msg)
 
-    def _set_interval(self, action: commands.SetInterval, answer) -> None:
+    def _set_interval(self, action: commands.SetInterval, link, answer) -> None:
+        """SET_MESSAGE_INTERVAL for the link it came on (the other keeps its rates)."""
+        streams = self.streams[link.name]
         cls = mav.mavlink_map.get(action.message_id)
         name = cls.msgname if cls is not None else None
-        if name not in self.streams.intervals_s:
+        if name not in streams.intervals_s:
             answer(mav.MAV_RESULT_UNSUPPORTED)
             return
         if action.interval_us == 0:
@@ -657,7 +850,33 @@ class MavlinkBridge:
         if name == "HEARTBEAT" and interval <= 0:
             answer(mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off")
             return
-        self.streams.set_interval(name, interval)
+        streams.set_interval(name, interval)
+        answer(mav.MAV_RESULT_ACCEPTED)
+
+    def _get_interval(self, message_id: int, link, addr, answer) -> None:
+        """GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL of this link (us; -1 off, 0 not a stream)."""
+        cls = mav.mavlink_map.get(message_id)
+        interval_s = self.streams[link.name].intervals_s.get(cls.msgname if cls else "")
+        if interval_s is None:
+            interval_us = 0
+        else:
+            interval_us = round(interval_s * 1e6) if interval_s > 0 else -1
+        answer(mav.MAV_RESULT_ACCEPTED)
+        self.send_to(link, addr, mav.MAVLink_message_interval_message(message_id, interval_us))
+
+    def _change_speed(self, speed_m_s: float | None, answer) -> None:
+        """DO_CHANGE_SPEED: the mean leg speed of translated missions (TDM_WP_SPEED); a
+        running mission is re-planned at it from where the payload is."""
+        if speed_m_s is not None:
+            error = self.params.set("TDM_WP_SPEED", speed_m_s, REAL32).text
+            if error:
+                answer(mav.MAV_RESULT_DENIED, error)
+                return
+        run = self.running
+        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+            run.paused = True
+            self._start_mission(run.progress.current_seq, answer)
+            return
         answer(mav.MAV_RESULT_ACCEPTED)
 
     # ------------------------------------------------------------------ params
@@ -684,6 +903,31 @@ class MavlinkBridge:
         def check_radius(v: float) -> str | None:
             return None if 0 < v <= 5.0 else "must be in (0, 5] m"
 
+        top = self.limits.fence_max_m[2]
+
+        def check_alt(v: float) -> str | None:
+            return None if 0 < v <= top else f"must be in (0, {top:.1f}] m (the geofence)"
+
+        def set_takeoff_alt(v: float) -> None:
+            self.takeoff_alt_m = v
+
+        def set_rtl_alt(v: float) -> None:
+            self.rtl_alt_m = v
+
+        def check_dll(v: float) -> str | None:
+            return None if round(v) in datalink.ACTIONS else (
+                "must be 0 disabled, 1 hold, 2 return or 3 land (5, 6 unsupported)"
+            )  # fmt: skip
+
+        def set_dll(v: float) -> None:
+            self.dll_action = round(v)
+
+        def check_dll_t(v: float) -> str | None:
+            return None if 0 < v <= 300 else "must be in (0, 300] s"
+
+        def set_dll_t(v: float) -> None:
+            self.dll_timeout_s = v
+
         def set_radius(v: float) -> None:
             self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
 
@@ -699,6 +943,10 @@ class MavlinkBridge:
                 Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
                 Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
                 Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
+                Param("MIS_TAKEOFF_ALT", REAL32, "m above home, takeoff altitude", lambda: self.takeoff_alt_m, check_alt, set_takeoff_alt),
+                Param("RTL_RETURN_ALT", REAL32, "m above home, lowest return altitude", lambda: self.rtl_alt_m, check_alt, set_rtl_alt),
+                Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
+                Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
                 Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
             ]
         )  # fmt: skip
@@ -745,7 +993,12 @@ class MavlinkBridge:
 
     def reported_mode(self) -> px4.Px4Mode:
         return px4.reported_mode(
-            self.tandem_mode, self.armed, self.offboard, self.mission_selected, self.landing
+            self.tandem_mode,
+            self.armed,
+            self.offboard,
+            self.mission_selected,
+            self.landing,
+            None if self.auto is None else self.auto.mode,
         )
 
     def _build(self, message_id: int):
@@ -769,25 +1022,52 @@ class MavlinkBridge:
         if name == "GLOBAL_POSITION_INT":
             return telemetry.global_position_int(self.pose, self.home) if fresh else None
         if name == "SYS_STATUS":
-            errors = sum(link.bad_bytes for link in self.links)
+            errors = sum(link.bad_bytes + link.dropped for link in self.links)
             return telemetry.sys_status(self._live(), errors_comm=errors)
         if name == "EXTENDED_SYS_STATE":
             return telemetry.extended_sys_state(self.armed)
         if name == "MISSION_CURRENT":
-            return self._mission_current()
+            msg = self._mission_current()
+            self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
+            return msg
         if name == "HOME_POSITION":
             return telemetry.home_position(self.home)
         if name == "GPS_GLOBAL_ORIGIN":
             return telemetry.gps_global_origin(self.home)
+        if name == "GPS_RAW_INT":
+            return telemetry.gps_raw_int(self.pose, self.home) if fresh else None
+        if name == "VFR_HUD":
+            rotor_max = self.settings.vehicle.rotor_speed_max
+            return (
+                telemetry.vfr_hud(self.pose, self.home, self.state.rotor_speed, rotor_max)
+                if fresh
+                else None
+            )
+        if name == "ALTITUDE":
+            return telemetry.altitude(self.pose, self.home) if fresh else None
+        if name == "ODOMETRY":
+            return telemetry.odometry(self.pose) if fresh else None
+        if name == "ESTIMATOR_STATUS":
+            t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
+            return telemetry.estimator_status(t_us, self._live())
+        if name == "BATTERY_STATUS":
+            return telemetry.battery_status()
+        if name == "SYSTEM_TIME":
+            boot_ms = self.pose.time_boot_ms if self.pose is not None else 0
+            return telemetry.system_time(boot_ms, time.time())
         if name == "AUTOPILOT_VERSION":
             return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
         return None
 
     def _housekeeping(self, now: float) -> None:
-        for name in self.streams.due(now):
-            msg = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
-            if msg is not None:
-                self.broadcast(msg)
+        built: dict[str, object] = {}
+        for link in self.links:
+            for name in self.streams[link.name].due(now):
+                if name not in built:
+                    built[name] = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
+                if built[name] is None or self._repeats_state(link.name, name):
+                    continue
+                link.broadcast(link.encode(built[name]))
         for peer, reply in self.missions.poll(now):
             self.send_to(peer[0], peer[1], reply)
         if self.upload is not None:
@@ -795,11 +1075,69 @@ class MavlinkBridge:
         for waiting in self.pending.values():
             while waiting and waiting[0].deadline_s < now:
                 waiting.popleft().on_result(None)
+        if self.datalink.check(now, self.dll_timeout_s):
+            self._datalink_lost()
+        self._report_drops(now)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         if self.offboard and now - self.setpoint_rx_s > timeout:
             self.offboard = False
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+
+    def _repeats_state(self, link_name: str, name: str) -> bool:
+        """Whether stream ``name`` would send the same simulator state message again on this
+        link (a lockstep simulator idles slower than the streams): once per stream and link."""
+        if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
+            return False
+        key = (link_name, name)
+        if self._state_sent.get(key) == self.states_rx:
+            return True
+        self._state_sent[key] = self.states_rx
+        return False
+
+    def _datalink_lost(self) -> None:
+        """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
+        action = self.dll_action if self.armed else datalink.DISABLED
+        self.text(
+            mav.MAV_SEVERITY_CRITICAL,
+            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.dll_action})",
+        )
+        if action == datalink.HOLD:
+            self.offboard = False
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+        elif action == datalink.RETURN:
+            payload = self._view().payload_m
+            rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)
+            self._start_auto(rtl, lambda result, text="": None)
+        elif action == datalink.LAND:
+            self.auto = None
+            land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
+            self._forward(land, lambda result, text="": None)
+
+    def _report_drops(self, now: float) -> None:
+        """A STATUSTEXT (and a log line) per link that dropped frames since the last report:
+        DROPS_BATCH_S after the first new drop (a burst is one text), at most every
+        DROPS_TEXT_S."""
+        total = sum(link.dropped for link in self.links)
+        if total == sum(self._drops_reported.values()):
+            return
+        if self._drops_seen_s is None:
+            self._drops_seen_s = now
+        if now - self._drops_seen_s < DROPS_BATCH_S or now - self._drops_text_s < DROPS_TEXT_S:
+            return
+        self._drops_seen_s = None
+        for link in self.links:
+            new = {
+                reason: count - self._drops_reported.get(f"{link.name}:{reason}", 0)
+                for reason, count in link.drops.items()
+            }
+            if not any(new.values()):
+                continue
+            self._drops_text_s = now
+            for reason, count in link.drops.items():
+                self._drops_reported[f"{link.name}:{reason}"] = count
+            detail = ", ".join(f"{n} {r}" for r, n in new.items() if n)
+            self.text(mav.MAV_SEVERITY_WARNING, f"{link.name} link dropped {detail}")
 
 
 _STATE_MESSAGES = {
@@ -808,6 +1146,10 @@ _STATE_MESSAGES = {
     mav.MAVLINK_MSG_ID_ATTITUDE,
     mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT,
+    mav.MAVLINK_MSG_ID_VFR_HUD,
+    mav.MAVLINK_MSG_ID_ALTITUDE,
+    mav.MAVLINK_MSG_ID_ODOMETRY,
 }
 
 
