@@ -147,6 +147,8 @@ class UdpLink:
 
     def rekey(self, key: bytes) -> None:
         """Use ``key`` from now on (SETUP_SIGNING); only on a signing link."""
+        if self.signer is None or self.verifier is None:
+            raise RuntimeError("rekey: this link does not sign")
         with self._encode_lock:
             self.signer.rekey(key)
         self.verifier.rekey(key)

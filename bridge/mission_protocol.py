@@ -136,7 +136,8 @@ class ClientMissions:
     def _replace(self, items: list[Item], mission_type: int = MISSION) -> None:
         if mission_type == FENCE:
             self.fence = list(items)
-            self.on_fence(self.fence)
+            if self.on_fence is not None:
+                self.on_fence(self.fence)
             return
         self.items = list(items)
         self.on_replaced(self.items)

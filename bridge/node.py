@@ -709,7 +709,7 @@ class MavlinkBridge:
         """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
         target starts the next step; any other end of it ends the sequence."""
         seq = self.auto
-        if seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
+        if seq is None or seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
             return
         reach = 2.0 * self.limits.acceptance_radius_m
         if mode != px4.TANDEM_HOLD or self.state is None:
