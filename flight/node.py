@@ -151,6 +151,7 @@ class FlightNode:
         # real time: a tick's plan (apply_us, x, u, d) solved before its command takes effect
         self._pending_plan: tuple | None = None
         self._last_sent: tuple[int, np.ndarray] | None = None  # (time_usec, rotor speeds)
+        self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
         self.missed_deadlines = 0
         self.failsafes = Failsafes()
@@ -322,7 +323,7 @@ class FlightNode:
         self.schedule.observe_state(state_us, last_us)
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
-            self._realtime_actuator_step(state_us, x)
+            self._realtime_actuator_step(state_us, x, t_rx)
             return
         answer = lockstep_answer(
             state_us,
@@ -355,12 +356,18 @@ class FlightNode:
         elif self.motors_off_output and self.sim_status in AIRBORNE:
             self._publish_actuators(state_us, np.zeros(8))
 
-    def _realtime_actuator_step(self, state_us: int, x) -> None:
+    def _realtime_actuator_step(self, state_us: int, x, t_rx: float) -> None:
         """Real time: the inner loop's rotor speeds for a state, to take effect one actuator
         period after it (the simulator holds them until then), on the plan in effect at that
         time: a tick's plan solved ahead of its command's time takes over from then. None
-        once the plan's period is over (a late tick: its command holds)."""
+        once the plan's period is over (a late tick: its command holds), and none for a state
+        that waited in the inbox more than two actuator periods (a starved fc working off a
+        backlog: corrections for old states, applied late and in a burst, would push the wrong
+        way; the last command holds, and they are counted in ``stale_inner_states``)."""
         if self.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
+            return
+        if time.monotonic() - t_rx > 2.0 * self.timing.actuator_period_s:
+            self.stale_inner_states += 1
             return
         apply_us = state_us + self._actuator_us
         pending = self._pending_plan

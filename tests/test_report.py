@@ -85,8 +85,11 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
     m = re.search(r"recorder: (\d+) in, (\d+) logged, (?:\d+ dropped, )?files (.*)", log)
     assert m, log
     assert m.group(1) == m.group(2)
-    assert m.group(3).strip().endswith(path.name)
-    assert read_recording(path).message_count() == int(m.group(2))
+    # the flight's file, then (when the stack outlived the file's tail: a loaded machine) the
+    # idle file of what was heard after it; together they hold every message logged
+    files = [Path(f) for f in m.group(3).strip().split(", ")]
+    assert files[0].name == path.name and all(f.name.endswith("-idle.rrd") for f in files[1:]), files
+    assert sum(read_recording(f).message_count() for f in files) == int(m.group(2))
 
 
 def test_report_refuses_a_file_that_is_not_a_recording(tmp_path):
