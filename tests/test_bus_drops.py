@@ -90,7 +90,10 @@ def test_garbage_from_another_session_is_counted_and_valid_frames_still_arrive(t
             pub.put(sim_frame)  # valid frame, but its sender is not the key's
             raw.put("tandem/one/1/HEARTBEAT", probe())  # not a tandem key
             pub.put(probe())  # a good frame after all of it
+            # (the bus's own rate-limited STATUSTEXT about the drops may come first)
             item = got.get(timeout=30.0)
+            while item is not None and item[1] == keys.key(*keys.GROUND_STATION, "STATUSTEXT"):
+                item = got.get(timeout=30.0)
             assert item is not None and item[1] == fc_key
             assert item[0].get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
 
