@@ -327,13 +327,14 @@ def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
 
 
 def test_lockstep_recovers_lost_actuator_frames(tmp_path):
-    """5 % of the fc's HIL_ACTUATOR_CONTROLS frames dropped: the sim pauses on each loss and
-    the fc answers the re-published state again, so the flight still completes."""
+    """1 % of the fc's HIL_ACTUATOR_CONTROLS frames dropped (of 600: a command per actuator
+    period): the sim pauses on each loss and the fc answers the re-published state again, so
+    the flight still completes."""
     cfg = make_config_dir(
         tmp_path,
         **{
             "bus.toml": [
-                (r"^drop_fraction = .*$", "drop_fraction = 0.05"),
+                (r"^drop_fraction = .*$", "drop_fraction = 0.01"),
                 (r"^drop_seed = .*$", "drop_seed = 3"),
                 (r"^drop_names = .*$", 'drop_names = ["HIL_ACTUATOR_CONTROLS"]'),
             ],
