@@ -368,6 +368,9 @@ class FlightNode:
             return
         if time.monotonic() - t_rx > 2.0 * self.timing.actuator_period_s:
             self.stale_inner_states += 1
+            self.warn_limited(
+                "fc: inner loop: states arrive late (starved fc), corrections skipped"
+            )
             return
         apply_us = state_us + self._actuator_us
         pending = self._pending_plan
