@@ -461,6 +461,9 @@ class MavlinkBridge:
                     run = RunningPlan(plan, MissionProgress(plan, len(items), first_seq))
                     if self.armed:  # the fc started it on the state it had: about the latest
                         run.t0_s = self.state.time_s
+                        # the ACK says the fc is in MISSION now; its timed status shows it a
+                        # tick later, and a MISSION_SET_CURRENT meanwhile must find it flying
+                        self.tandem_mode = px4.TANDEM_MISSION
                     else:
                         self.mission_selected = True  # starts on arming
                     self.running = run

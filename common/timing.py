@@ -5,6 +5,8 @@ at ``actuator_rate_hz`` (the fc's inner loop, flight.inner_loop), and in lockste
 integrates one actuator period per command, paced at ``speed_factor`` while a mission runs and
 at ``idle_speed_factor`` otherwise. ``actuator_rate_hz`` = 1 / ``control_period_s`` is the
 paper's architecture: one rotor command per controller tick, held (``--preset paper``).
+``sensors`` says what the fc flies on: the simulator's sensor models through its estimator, or
+the exact state (the paper's, and both presets').
 """
 
 from __future__ import annotations
@@ -39,6 +41,13 @@ class TimingConfig:
     )
     idle_speed_factor: float = param(
         1.0, ge=0, doc="lockstep pace while no mission runs (1 = wall clock, 0 = flat out)"
+    )
+
+    sensors: Literal["simulated", "truth"] = param(
+        "truth",
+        doc="what tandem-fc flies on: simulated = the simulator's sensor models (IMU, motion "
+        "capture; sim.toml [sensors]) through the fc's estimator; truth = the simulator's exact "
+        "state (TANDEM_SIM_STATE), as the paper",
     )
 
     def __post_init__(self) -> None:

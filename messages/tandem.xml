@@ -98,6 +98,27 @@
         <description>A hard envelope bound (cable angle, x_P lower bound) is violated by the measured state.</description>
       </entry>
     </enum>
+    <enum name="TANDEM_ESTIMATOR_FLAGS" bitmask="true">
+      <description>What the flight controller's state estimator (flight/ekf.py) fused and noticed since its previous TANDEM_ESTIMATE (bitmask).</description>
+      <entry value="1" name="TANDEM_ESTIMATOR_MOCAP_QUAD1">
+        <description>A motion-capture pose of quad 1 was fused.</description>
+      </entry>
+      <entry value="2" name="TANDEM_ESTIMATOR_MOCAP_QUAD2">
+        <description>A motion-capture pose of quad 2 was fused.</description>
+      </entry>
+      <entry value="4" name="TANDEM_ESTIMATOR_MOCAP_PAYLOAD">
+        <description>A motion-capture position of the payload marker was fused.</description>
+      </entry>
+      <entry value="8" name="TANDEM_ESTIMATOR_MOCAP_LOST">
+        <description>No motion-capture sample was fused for longer than controller.toml [estimator] mocap_timeout_s: the estimate runs on the IMU and the model alone.</description>
+      </entry>
+      <entry value="16" name="TANDEM_ESTIMATOR_REJECTED">
+        <description>A motion-capture sample failed the innovation gate and was not fused (an outlier).</description>
+      </entry>
+      <entry value="32" name="TANDEM_ESTIMATOR_IMU_GAP">
+        <description>An IMU sample expected in the step did not arrive (the prediction ran on the model alone).</description>
+      </entry>
+    </enum>
     <enum name="MAV_CMD">
       <entry value="52500" name="MAV_CMD_TANDEM_TIMED_WAYPOINT" hasLocation="true" isDestination="true">
         <description>Timed payload waypoint, sent as a MISSION_ITEM_INT with frame MAV_FRAME_LOCAL_NED: x, y = north, east position in m * 1e4 (0.1 mm resolution), z = down position in m (float). The internal z-up frame maps as north = x, east = -y, down = -z (messages/frames.py).</description>
@@ -194,6 +215,30 @@
       <field type="float" name="gust_time_constant" units="s">Gust correlation time.</field>
       <field type="uint32_t" name="gust_seed">Seed of the gust sequence (dimensionless).</field>
       <field type="uint16_t" name="physics_rate" units="Hz">Fixed RK4 step rate.</field>
+    </message>
+    <message id="52522" name="TANDEM_MOCAP">
+      <description>One motion-capture frame from the simulator's sensor models: the pose of every tracked body at one capture instant, with the noise, latency and dropouts of sim.toml [sensors.mocap]. One frame holds all three bodies because MAVLink's mocap messages (ATT_POS_MOCAP, ODOMETRY) carry no body id. INTERNAL world frame (z up). Payload: 77 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of the capture (the frame is delivered its latency later).</field>
+      <field type="float[9]" name="pos" units="m">Measured positions, world z-up frame: quad 1 x, y, z, quad 2 x, y, z, payload marker x, y, z (NaN where not visible).</field>
+      <field type="float[8]" name="q">Measured attitudes body(FLU)->world(z-up), scalar-first: quad 1 w, x, y, z then quad 2 w, x, y, z (NaN where not visible; dimensionless).</field>
+      <field type="uint8_t" name="visible" display="bitmask">Bodies seen in this frame, bitmask: bit 0 = quad 1, bit 1 = quad 2, bit 2 = payload marker.</field>
+    </message>
+    <message id="52523" name="TANDEM_SENSOR_TICK">
+      <description>The end of one batch of sensor frames (HIGHRES_IMU per quad with id = quad index 0/1, TANDEM_MOCAP): published after them, every lockstep step or at the real-time state rate. The flight controller answers it (HIL_ACTUATOR_CONTROLS carries its time_usec) when it flies on sensors. Holds no vehicle state. Payload: 15 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time now: the instant the command answering this tick refers to.</field>
+      <field type="uint32_t" name="tick">Step index (0 at physics start), as TANDEM_SIM_STATE's.</field>
+      <field type="uint8_t" name="sim_status" enum="TANDEM_SIM_STATUS">Simulator status.</field>
+      <field type="uint8_t" name="imu_count">HIGHRES_IMU frames published since the previous tick, both quads (count).</field>
+      <field type="uint8_t" name="mocap_count">TANDEM_MOCAP frames published since the previous tick (count).</field>
+    </message>
+    <message id="52524" name="TANDEM_ESTIMATE">
+      <description>The flight controller's state estimate (flight/ekf.py) in the paper's 26-state order (docs/estimation.md), its standard deviations, the estimated gyro biases and what the estimator fused. INTERNAL world frame (z up). Payload: 246 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time the estimate refers to.</field>
+      <field type="float[26]" name="x">State estimate in SI units: payload x, dx, y, dy, z, dz (m, m/s), then per quad alpha, dalpha, beta, dbeta, phi, dphi, theta, dtheta, psi, dpsi (rad, rad/s).</field>
+      <field type="float[26]" name="std">Standard deviation of each entry of x (square root of the covariance diagonal), in its SI unit.</field>
+      <field type="float[6]" name="gyro_bias" units="rad/s">Estimated gyro biases, body FLU: quad 1 p, q, r then quad 2 p, q, r.</field>
+      <field type="uint16_t" name="flags" enum="TANDEM_ESTIMATOR_FLAGS" display="bitmask">What was fused and noticed since the previous estimate.</field>
+      <field type="float" name="innovation_ratio">Largest motion-capture innovation test ratio since the previous estimate (normalised innovation squared over its gate; above 1 = rejected; 0 when none; dimensionless).</field>
     </message>
     <message id="52550" name="TANDEM_BUS_DROPS">
       <description>Cumulative count of frames a node dropped on one key for one reason (messages/bus.py DROP_REASONS, or the recorder's own: backlog_full, stop_deadline). Sent when the count changes, at most once per second per node; the sender is the node that dropped.</description>

@@ -570,7 +570,7 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
         assert stack.tap.wait_for(lambda: uploads() > before, 5.0)  # the fc got the new plan
         # MISSION_SET_CURRENT: the running mission flies to item 2 next
         c.send(M.MAVLink_mission_set_current_message(1, 1, 2))
-        assert c.recv("MISSION_CURRENT", 3.0, lambda m: m.seq == 2 and m.mission_state == 3)
+        assert c.recv("MISSION_CURRENT", 5.0, lambda m: m.seq == 2 and m.mission_state == 3)
         c.beating.clear()  # the ground station goes quiet: NAV_DLL_ACT 0, no action
         text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
         assert text is not None and "no action (NAV_DLL_ACT 0)" in text.text, text

@@ -432,6 +432,24 @@ enums["TANDEM_FAILSAFE"][16] = EnumEntry("TANDEM_FAILSAFE_BOUNDS", """A hard env
 TANDEM_FAILSAFE_ENUM_END = 17
 enums["TANDEM_FAILSAFE"][17] = EnumEntry("TANDEM_FAILSAFE_ENUM_END", """""")
 
+# TANDEM_ESTIMATOR_FLAGS
+enums["TANDEM_ESTIMATOR_FLAGS"] = Enum()
+enums["TANDEM_ESTIMATOR_FLAGS"].bitmask = True
+TANDEM_ESTIMATOR_MOCAP_QUAD1 = 1
+enums["TANDEM_ESTIMATOR_FLAGS"][1] = EnumEntry("TANDEM_ESTIMATOR_MOCAP_QUAD1", """A motion-capture pose of quad 1 was fused.""")
+TANDEM_ESTIMATOR_MOCAP_QUAD2 = 2
+enums["TANDEM_ESTIMATOR_FLAGS"][2] = EnumEntry("TANDEM_ESTIMATOR_MOCAP_QUAD2", """A motion-capture pose of quad 2 was fused.""")
+TANDEM_ESTIMATOR_MOCAP_PAYLOAD = 4
+enums["TANDEM_ESTIMATOR_FLAGS"][4] = EnumEntry("TANDEM_ESTIMATOR_MOCAP_PAYLOAD", """A motion-capture position of the payload marker was fused.""")
+TANDEM_ESTIMATOR_MOCAP_LOST = 8
+enums["TANDEM_ESTIMATOR_FLAGS"][8] = EnumEntry("TANDEM_ESTIMATOR_MOCAP_LOST", """No motion-capture sample was fused for longer than controller.toml [estimator] mocap_timeout_s: the estimate runs on the IMU and the model alone.""")
+TANDEM_ESTIMATOR_REJECTED = 16
+enums["TANDEM_ESTIMATOR_FLAGS"][16] = EnumEntry("TANDEM_ESTIMATOR_REJECTED", """A motion-capture sample failed the innovation gate and was not fused (an outlier).""")
+TANDEM_ESTIMATOR_IMU_GAP = 32
+enums["TANDEM_ESTIMATOR_FLAGS"][32] = EnumEntry("TANDEM_ESTIMATOR_IMU_GAP", """An IMU sample expected in the step did not arrive (the prediction ran on the model alone).""")
+TANDEM_ESTIMATOR_FLAGS_ENUM_END = 33
+enums["TANDEM_ESTIMATOR_FLAGS"][33] = EnumEntry("TANDEM_ESTIMATOR_FLAGS_ENUM_END", """""")
+
 # MAV_CMD
 enums["MAV_CMD"] = Enum()
 enums["MAV_CMD"].bitmask = False
@@ -6430,6 +6448,9 @@ MAVLINK_MSG_ID_TANDEM_SIM_STATE = 52500
 MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS = 52501
 MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES = 52520
 MAVLINK_MSG_ID_TANDEM_PLANT = 52521
+MAVLINK_MSG_ID_TANDEM_MOCAP = 52522
+MAVLINK_MSG_ID_TANDEM_SENSOR_TICK = 52523
+MAVLINK_MSG_ID_TANDEM_ESTIMATE = 52524
 MAVLINK_MSG_ID_TANDEM_BUS_DROPS = 52550
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
@@ -6857,6 +6878,145 @@ class MAVLink_tandem_plant_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_tandem_plant_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_mocap_message(MAVLink_message):
+    """
+    One motion-capture frame from the simulator's sensor models: the
+    pose of every tracked body at one capture instant, with the noise,
+    latency and dropouts of sim.toml [sensors.mocap]. One frame holds
+    all three bodies because MAVLink's mocap messages (ATT_POS_MOCAP,
+    ODOMETRY) carry no body id. INTERNAL world frame (z up). Payload:
+    77 bytes.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_MOCAP
+    msgname = "TANDEM_MOCAP"
+    fieldnames = ["time_usec", "pos", "q", "visible"]
+    ordered_fieldnames = ["time_usec", "pos", "q", "visible"]
+    fieldtypes = ["uint64_t", "float", "float", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"visible": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "pos": "m"}
+    native_format = bytearray(b"<QffB")
+    orders = [0, 1, 2, 3]
+    lengths = [1, 9, 8, 1]
+    array_lengths = [0, 9, 8, 0]
+    crc_extra = 243
+    unpacker = struct.Struct("<Q9f8fB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, pos: Sequence[float], q: Sequence[float], visible: int):
+        MAVLink_message.__init__(self, MAVLink_tandem_mocap_message.id, MAVLink_tandem_mocap_message.msgname)
+        self._fieldnames = MAVLink_tandem_mocap_message.fieldnames
+        self._instance_field = MAVLink_tandem_mocap_message.instance_field
+        self._instance_offset = MAVLink_tandem_mocap_message.instance_offset
+        self.time_usec = time_usec
+        self.pos = pos
+        self.q = q
+        self.visible = visible
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.pos[0], self.pos[1], self.pos[2], self.pos[3], self.pos[4], self.pos[5], self.pos[6], self.pos[7], self.pos[8], self.q[0], self.q[1], self.q[2], self.q[3], self.q[4], self.q[5], self.q[6], self.q[7], self.visible), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_mocap_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_sensor_tick_message(MAVLink_message):
+    """
+    The end of one batch of sensor frames (HIGHRES_IMU per quad with
+    id = quad index 0/1, TANDEM_MOCAP): published after them, every
+    lockstep step or at the real-time state rate. The flight
+    controller answers it (HIL_ACTUATOR_CONTROLS carries its
+    time_usec) when it flies on sensors. Holds no vehicle state.
+    Payload: 15 bytes.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_SENSOR_TICK
+    msgname = "TANDEM_SENSOR_TICK"
+    fieldnames = ["time_usec", "tick", "sim_status", "imu_count", "mocap_count"]
+    ordered_fieldnames = ["time_usec", "tick", "sim_status", "imu_count", "mocap_count"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"sim_status": "TANDEM_SIM_STATUS"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
+    native_format = bytearray(b"<QIBBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0]
+    crc_extra = 87
+    unpacker = struct.Struct("<QIBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, tick: int, sim_status: int, imu_count: int, mocap_count: int):
+        MAVLink_message.__init__(self, MAVLink_tandem_sensor_tick_message.id, MAVLink_tandem_sensor_tick_message.msgname)
+        self._fieldnames = MAVLink_tandem_sensor_tick_message.fieldnames
+        self._instance_field = MAVLink_tandem_sensor_tick_message.instance_field
+        self._instance_offset = MAVLink_tandem_sensor_tick_message.instance_offset
+        self.time_usec = time_usec
+        self.tick = tick
+        self.sim_status = sim_status
+        self.imu_count = imu_count
+        self.mocap_count = mocap_count
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.tick, self.sim_status, self.imu_count, self.mocap_count), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_sensor_tick_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_estimate_message(MAVLink_message):
+    """
+    The flight controller's state estimate (flight/ekf.py) in the
+    paper's 26-state order (docs/estimation.md), its standard
+    deviations, the estimated gyro biases and what the estimator
+    fused. INTERNAL world frame (z up). Payload: 246 bytes.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_ESTIMATE
+    msgname = "TANDEM_ESTIMATE"
+    fieldnames = ["time_usec", "x", "std", "gyro_bias", "flags", "innovation_ratio"]
+    ordered_fieldnames = ["time_usec", "x", "std", "gyro_bias", "innovation_ratio", "flags"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "uint16_t", "float"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"flags": "TANDEM_ESTIMATOR_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "gyro_bias": "rad/s"}
+    native_format = bytearray(b"<QffffH")
+    orders = [0, 1, 2, 3, 5, 4]
+    lengths = [1, 26, 26, 6, 1, 1]
+    array_lengths = [0, 26, 26, 6, 0, 0]
+    crc_extra = 21
+    unpacker = struct.Struct("<Q26f26f6ffH")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, x: Sequence[float], std: Sequence[float], gyro_bias: Sequence[float], flags: int, innovation_ratio: float):
+        MAVLink_message.__init__(self, MAVLink_tandem_estimate_message.id, MAVLink_tandem_estimate_message.msgname)
+        self._fieldnames = MAVLink_tandem_estimate_message.fieldnames
+        self._instance_field = MAVLink_tandem_estimate_message.instance_field
+        self._instance_offset = MAVLink_tandem_estimate_message.instance_offset
+        self.time_usec = time_usec
+        self.x = x
+        self.std = std
+        self.gyro_bias = gyro_bias
+        self.flags = flags
+        self.innovation_ratio = innovation_ratio
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.x[0], self.x[1], self.x[2], self.x[3], self.x[4], self.x[5], self.x[6], self.x[7], self.x[8], self.x[9], self.x[10], self.x[11], self.x[12], self.x[13], self.x[14], self.x[15], self.x[16], self.x[17], self.x[18], self.x[19], self.x[20], self.x[21], self.x[22], self.x[23], self.x[24], self.x[25], self.std[0], self.std[1], self.std[2], self.std[3], self.std[4], self.std[5], self.std[6], self.std[7], self.std[8], self.std[9], self.std[10], self.std[11], self.std[12], self.std[13], self.std[14], self.std[15], self.std[16], self.std[17], self.std[18], self.std[19], self.std[20], self.std[21], self.std[22], self.std[23], self.std[24], self.std[25], self.gyro_bias[0], self.gyro_bias[1], self.gyro_bias[2], self.gyro_bias[3], self.gyro_bias[4], self.gyro_bias[5], self.innovation_ratio, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_estimate_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_tandem_bus_drops_message(MAVLink_message):
@@ -16982,6 +17142,9 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_TANDEM_CONTROLLER_STATUS: MAVLink_tandem_controller_status_message,
     MAVLINK_MSG_ID_TANDEM_TRUTH_SAMPLES: MAVLink_tandem_truth_samples_message,
     MAVLINK_MSG_ID_TANDEM_PLANT: MAVLink_tandem_plant_message,
+    MAVLINK_MSG_ID_TANDEM_MOCAP: MAVLink_tandem_mocap_message,
+    MAVLINK_MSG_ID_TANDEM_SENSOR_TICK: MAVLink_tandem_sensor_tick_message,
+    MAVLINK_MSG_ID_TANDEM_ESTIMATE: MAVLink_tandem_estimate_message,
     MAVLINK_MSG_ID_TANDEM_BUS_DROPS: MAVLink_tandem_bus_drops_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
@@ -17788,6 +17951,110 @@ class MAVLink(object):
 
         """
         self.send(self.tandem_plant_encode(time_usec, quad_mass, payload_mass, inertia, cable_length, thrust_coefficient, horizontal_coefficient, arm_length, gravity, motor_time_constant, wind_payload, wind_quad, gust_std, gust_time_constant, gust_seed, physics_rate), force_mavlink1=force_mavlink1)
+
+    def tandem_mocap_encode(self, time_usec: int, pos: Sequence[float], q: Sequence[float], visible: int) -> MAVLink_tandem_mocap_message:
+        """
+        One motion-capture frame from the simulator's sensor models: the pose
+        of every tracked body at one capture instant, with the noise,
+        latency and dropouts of sim.toml [sensors.mocap]. One frame
+        holds all three bodies because MAVLink's mocap messages
+        (ATT_POS_MOCAP, ODOMETRY) carry no body id. INTERNAL world
+        frame (z up). Payload: 77 bytes.
+
+        time_usec                 : Simulation time of the capture (the frame is delivered its latency later). [us] (type:uint64_t)
+        pos                       : Measured positions, world z-up frame: quad 1 x, y, z, quad 2 x, y, z, payload marker x, y, z (NaN where not visible). [m] (type:float)
+        q                         : Measured attitudes body(FLU)->world(z-up), scalar-first: quad 1 w, x, y, z then quad 2 w, x, y, z (NaN where not visible; dimensionless). (type:float)
+        visible                   : Bodies seen in this frame, bitmask: bit 0 = quad 1, bit 1 = quad 2, bit 2 = payload marker. (type:uint8_t)
+
+        """
+        return MAVLink_tandem_mocap_message(time_usec, pos, q, visible)
+
+    def tandem_mocap_send(self, time_usec: int, pos: Sequence[float], q: Sequence[float], visible: int, force_mavlink1: bool = False) -> None:
+        """
+        One motion-capture frame from the simulator's sensor models: the pose
+        of every tracked body at one capture instant, with the noise,
+        latency and dropouts of sim.toml [sensors.mocap]. One frame
+        holds all three bodies because MAVLink's mocap messages
+        (ATT_POS_MOCAP, ODOMETRY) carry no body id. INTERNAL world
+        frame (z up). Payload: 77 bytes.
+
+        time_usec                 : Simulation time of the capture (the frame is delivered its latency later). [us] (type:uint64_t)
+        pos                       : Measured positions, world z-up frame: quad 1 x, y, z, quad 2 x, y, z, payload marker x, y, z (NaN where not visible). [m] (type:float)
+        q                         : Measured attitudes body(FLU)->world(z-up), scalar-first: quad 1 w, x, y, z then quad 2 w, x, y, z (NaN where not visible; dimensionless). (type:float)
+        visible                   : Bodies seen in this frame, bitmask: bit 0 = quad 1, bit 1 = quad 2, bit 2 = payload marker. (type:uint8_t)
+
+        """
+        self.send(self.tandem_mocap_encode(time_usec, pos, q, visible), force_mavlink1=force_mavlink1)
+
+    def tandem_sensor_tick_encode(self, time_usec: int, tick: int, sim_status: int, imu_count: int, mocap_count: int) -> MAVLink_tandem_sensor_tick_message:
+        """
+        The end of one batch of sensor frames (HIGHRES_IMU per quad with id =
+        quad index 0/1, TANDEM_MOCAP): published after them, every
+        lockstep step or at the real-time state rate. The flight
+        controller answers it (HIL_ACTUATOR_CONTROLS carries its
+        time_usec) when it flies on sensors. Holds no vehicle state.
+        Payload: 15 bytes.
+
+        time_usec                 : Simulation time now: the instant the command answering this tick refers to. [us] (type:uint64_t)
+        tick                      : Step index (0 at physics start), as TANDEM_SIM_STATE's. (type:uint32_t)
+        sim_status                : Simulator status. (type:uint8_t, values:TANDEM_SIM_STATUS)
+        imu_count                 : HIGHRES_IMU frames published since the previous tick, both quads (count). (type:uint8_t)
+        mocap_count               : TANDEM_MOCAP frames published since the previous tick (count). (type:uint8_t)
+
+        """
+        return MAVLink_tandem_sensor_tick_message(time_usec, tick, sim_status, imu_count, mocap_count)
+
+    def tandem_sensor_tick_send(self, time_usec: int, tick: int, sim_status: int, imu_count: int, mocap_count: int, force_mavlink1: bool = False) -> None:
+        """
+        The end of one batch of sensor frames (HIGHRES_IMU per quad with id =
+        quad index 0/1, TANDEM_MOCAP): published after them, every
+        lockstep step or at the real-time state rate. The flight
+        controller answers it (HIL_ACTUATOR_CONTROLS carries its
+        time_usec) when it flies on sensors. Holds no vehicle state.
+        Payload: 15 bytes.
+
+        time_usec                 : Simulation time now: the instant the command answering this tick refers to. [us] (type:uint64_t)
+        tick                      : Step index (0 at physics start), as TANDEM_SIM_STATE's. (type:uint32_t)
+        sim_status                : Simulator status. (type:uint8_t, values:TANDEM_SIM_STATUS)
+        imu_count                 : HIGHRES_IMU frames published since the previous tick, both quads (count). (type:uint8_t)
+        mocap_count               : TANDEM_MOCAP frames published since the previous tick (count). (type:uint8_t)
+
+        """
+        self.send(self.tandem_sensor_tick_encode(time_usec, tick, sim_status, imu_count, mocap_count), force_mavlink1=force_mavlink1)
+
+    def tandem_estimate_encode(self, time_usec: int, x: Sequence[float], std: Sequence[float], gyro_bias: Sequence[float], flags: int, innovation_ratio: float) -> MAVLink_tandem_estimate_message:
+        """
+        The flight controller's state estimate (flight/ekf.py) in the paper's
+        26-state order (docs/estimation.md), its standard deviations,
+        the estimated gyro biases and what the estimator fused.
+        INTERNAL world frame (z up). Payload: 246 bytes.
+
+        time_usec                 : Simulation time the estimate refers to. [us] (type:uint64_t)
+        x                         : State estimate in SI units: payload x, dx, y, dy, z, dz (m, m/s), then per quad alpha, dalpha, beta, dbeta, phi, dphi, theta, dtheta, psi, dpsi (rad, rad/s). (type:float)
+        std                       : Standard deviation of each entry of x (square root of the covariance diagonal), in its SI unit. (type:float)
+        gyro_bias                 : Estimated gyro biases, body FLU: quad 1 p, q, r then quad 2 p, q, r. [rad/s] (type:float)
+        flags                     : What was fused and noticed since the previous estimate. (type:uint16_t, values:TANDEM_ESTIMATOR_FLAGS)
+        innovation_ratio          : Largest motion-capture innovation test ratio since the previous estimate (normalised innovation squared over its gate; above 1 = rejected; 0 when none; dimensionless). (type:float)
+
+        """
+        return MAVLink_tandem_estimate_message(time_usec, x, std, gyro_bias, flags, innovation_ratio)
+
+    def tandem_estimate_send(self, time_usec: int, x: Sequence[float], std: Sequence[float], gyro_bias: Sequence[float], flags: int, innovation_ratio: float, force_mavlink1: bool = False) -> None:
+        """
+        The flight controller's state estimate (flight/ekf.py) in the paper's
+        26-state order (docs/estimation.md), its standard deviations,
+        the estimated gyro biases and what the estimator fused.
+        INTERNAL world frame (z up). Payload: 246 bytes.
+
+        time_usec                 : Simulation time the estimate refers to. [us] (type:uint64_t)
+        x                         : State estimate in SI units: payload x, dx, y, dy, z, dz (m, m/s), then per quad alpha, dalpha, beta, dbeta, phi, dphi, theta, dtheta, psi, dpsi (rad, rad/s). (type:float)
+        std                       : Standard deviation of each entry of x (square root of the covariance diagonal), in its SI unit. (type:float)
+        gyro_bias                 : Estimated gyro biases, body FLU: quad 1 p, q, r then quad 2 p, q, r. [rad/s] (type:float)
+        flags                     : What was fused and noticed since the previous estimate. (type:uint16_t, values:TANDEM_ESTIMATOR_FLAGS)
+        innovation_ratio          : Largest motion-capture innovation test ratio since the previous estimate (normalised innovation squared over its gate; above 1 = rejected; 0 when none; dimensionless). (type:float)
+
+        """
+        self.send(self.tandem_estimate_encode(time_usec, x, std, gyro_bias, flags, innovation_ratio), force_mavlink1=force_mavlink1)
 
     def tandem_bus_drops_encode(self, time_usec: int, count: int, reason: bytes, key: bytes) -> MAVLink_tandem_bus_drops_message:
         """
