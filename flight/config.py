@@ -100,6 +100,68 @@ class InnerLoopSettings:
 
 
 @dataclass(frozen=True)
+class EstimatorSettings:
+    """The fc's EKF (flight/ekf.py) when it flies on sensors (timing.toml ``sensors =
+    "simulated"``): the sensors' rates and the noise it assumes. Densities are per sqrt(Hz)."""
+
+    imu_rate_hz: float = param(
+        units="Hz", gt=0, le=2000, doc="the IMU's sample rate (sim.toml [sensors.imu] rate_hz)"
+    )
+    estimate_rate_hz: float = param(
+        units="Hz", gt=0, le=1000, doc="TANDEM_ESTIMATE publication rate (recorded)"
+    )
+    gyro_noise_density: float = param(units="rad/s/sqrt(Hz)", gt=0, doc="gyro white noise")
+    gyro_bias_random_walk: float = param(
+        units="rad/s^2/sqrt(Hz)", ge=0, doc="gyro bias random walk"
+    )
+    gyro_bias_initial_std: float = param(units="rad/s", gt=0, doc="gyro turn-on bias spread")
+    mocap_position_std_m: float = param(units="m", gt=0, doc="motion-capture position noise")
+    mocap_attitude_std_deg: float = param(
+        units="deg", gt=0, doc="motion-capture attitude noise per axis"
+    )
+    accel_noise_payload: float = param(
+        units="m/s^2/sqrt(Hz)", gt=0, doc="process noise: white acceleration of the payload"
+    )
+    accel_noise_cable: float = param(
+        units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the cable angles"
+    )
+    accel_noise_attitude: float = param(
+        units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the Euler angles"
+    )
+    disturbance_random_walk: float = param(
+        units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
+        gt=0,
+        doc="random walk of the estimated generalized-acceleration disturbance (model error)",
+    )
+    disturbance_initial_std: float = param(
+        units="m/s^2 or rad/s^2", gt=0, doc="first estimate's disturbance spread"
+    )
+    initial_position_std_m: float = param(units="m", gt=0, doc="first estimate's spread")
+    initial_angle_std_deg: float = param(units="deg", gt=0, doc="first estimate's spread")
+    initial_rate_std: float = param(units="m/s or rad/s", gt=0, doc="first estimate's spread")
+    gate_quad: float = param(
+        gt=0, doc="innovation gate of a quad's 6-dof pose (chi-square; 22.46 = 99.9 %)"
+    )
+    gate_payload: float = param(
+        gt=0, doc="innovation gate of the payload marker's position (16.27 = 99.9 %)"
+    )
+    mocap_timeout_s: float = param(
+        units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"
+    )
+    history_s: float = param(
+        units="s", gt=0, le=1.0, doc="how late a motion-capture frame may still be fused"
+    )
+
+    @property
+    def mocap_attitude_std_rad(self) -> float:
+        return math.radians(self.mocap_attitude_std_deg)
+
+    @property
+    def initial_angle_std_rad(self) -> float:
+        return math.radians(self.initial_angle_std_deg)
+
+
+@dataclass(frozen=True)
 class PiqpSettings:
     """piqp SparseSolver settings for the sparse formulation (flight.mpc.TrackingQp)."""
 
@@ -156,6 +218,7 @@ class ControllerSettings:
     slack: SlackPenalty = param()
     offset_free: OffsetFree = param()
     inner_loop: InnerLoopSettings = param()
+    estimator: EstimatorSettings = param()
     piqp: PiqpSettings = param()
     daqp: DaqpSettings = param()
 

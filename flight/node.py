@@ -1,7 +1,10 @@
 """tandem-fc process shell: ticks the controller at 5 Hz, the inner loop under it at the
 actuator rate (timing.toml), and speaks MAVLink over Zenoh.
 
-Consumes TANDEM_SIM_STATE (the simulator's truth), COMMAND_LONG, the mission upload
+Consumes TANDEM_SIM_STATE (the simulator's truth) or, flying on sensors (timing.toml
+``sensors = "simulated"``), HIGHRES_IMU, TANDEM_MOCAP and TANDEM_SENSOR_TICK through its
+estimator (:mod:`flight.navigation`, :mod:`flight.ekf`; then TANDEM_ESTIMATE goes out too);
+COMMAND_LONG, the mission upload
 (MISSION_COUNT / MISSION_ITEM_INT), SET_POSITION_TARGET_LOCAL_NED (go-to) and the ground's
 HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max,
 ``time_usec`` = the state it answers, lockstep flag in lockstep) for every state between
@@ -28,7 +31,7 @@ import time
 
 import numpy as np
 
-from common.reach import ReachError, check_mission
+from common.reach import Fence, ReachError, ReachLimits, check_mission
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
@@ -47,6 +50,7 @@ from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
 from flight.model import X_PAYLOAD_POS
+from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
 from flight.textlimit import RateLimiter
@@ -61,8 +65,7 @@ from messages.statustext import statustext_messages
 
 LOG = logging.getLogger("tandem.fc")
 
-INBOUND = [
-    "TANDEM_SIM_STATE",
+INBOUND = [  # besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.navigation)
     "COMMAND_LONG",
     "COMMAND_INT",
     "MISSION_COUNT",
@@ -110,7 +113,10 @@ class FlightNode:
     ``laws`` maps names ("mpc", "lqr") to control laws (:class:`flight.laws.ControlLaw`, each
     owning its horizon); ``controller`` the one flying first. ``predict`` propagates a state
     with rotor speeds held (the real-time delay compensation). ``inner``: the fast loop under
-    the laws (None: each tick's rotor speeds are held until the next tick).
+    the laws (None: each tick's rotor speeds are held until the next tick). ``sensors``: the
+    estimator fed by the simulator's sensor models (None: the fc flies on TANDEM_SIM_STATE,
+    the truth; with it, it never subscribes to the truth). ``reach``: the geofence and reach
+    limits missions and targets are checked against (None: unchecked).
     """
 
     def __init__(
@@ -123,6 +129,8 @@ class FlightNode:
         bus: Bus,
         predict: Predictor,
         inner: InnerLoop | None = None,
+        sensors: SensorFeed | None = None,
+        reach: tuple[ReachLimits, Fence] | None = None,
     ):
         self.laws = laws
         self.controller = controller
@@ -145,6 +153,7 @@ class FlightNode:
         )
         self.u_applied = None  # the last tick's rotor speeds (8,) rad/s
         self.inner = inner
+        self.sensors = sensors
         self._actuator_us = round(timing.actuator_period_s * 1e6)
         self._period_us = round(timing.control_period_s * 1e6)
         self._plan_us: int | None = None  # sim time the last tick's command took effect, us
@@ -162,7 +171,7 @@ class FlightNode:
         self.answered_time_usec = None  # state time of the last actuator command sent
         self.last_gcs_heartbeat = None
         self.home_m = None  # (3,) m: the payload at the sim's initial pose (WAITING), LAND's goal
-        self.reach = None  # (ReachLimits, Fence) of common.reach: missions and targets checked
+        self.reach = reach  # (ReachLimits, Fence) of common.reach: missions and targets checked
         self._last_drops = 0.0
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
@@ -172,7 +181,8 @@ class FlightNode:
         self._announced_s = float("-inf")  # when that last changed, monotonic s
         self._text_id = 0
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
-        for name in INBOUND:
+        state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
+        for name in state_feed + INBOUND:
             bus.subscribe([name], self._enqueue)
 
     # ------------------------------------------------------------------ plumbing
@@ -224,6 +234,18 @@ class FlightNode:
                 self.missed_deadlines += skipped
             self._housekeeping(now)
 
+    def handle_pending(self) -> int:
+        """Handle every message queued now, in arrival order: the loop's work without its clock
+        (the shell's unit tests drive the node with it, on an in-memory bus); the count."""
+        n = 0
+        while True:
+            try:
+                msg, t_rx = self._inbox.get_nowait()
+            except queue.Empty:
+                return n
+            self._dispatch(msg, t_rx)
+            n += 1
+
     def _dispatch(self, msg, t_rx: float) -> None:
         """Handle one inbound message; a message that makes a handler fail is logged and
         counted, never allowed to end the process."""
@@ -236,7 +258,17 @@ class FlightNode:
     def _handle(self, msg, t_rx: float) -> None:
         name = msg.get_type()
         if name == "TANDEM_SIM_STATE":
-            self._on_state(msg, t_rx)
+            s = decode_sim_state(msg)
+            x = paper_state(
+                s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
+            )
+            self._on_state(s, x, t_rx)
+        elif name == "TANDEM_SENSOR_TICK" and self.sensors is not None:
+            s, x = self.sensors.on_tick(msg)
+            self._on_state(s, x, t_rx)
+            self._publish_estimate()
+        elif name in SENSOR_MESSAGES and self.sensors is not None:
+            self.sensors.on_sensor(msg)
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
         elif name in (
@@ -295,13 +327,11 @@ class FlightNode:
             )
 
     # ------------------------------------------------------------------- ticks
-    def _on_state(self, msg, t_rx: float) -> None:
-        s = decode_sim_state(msg)
+    def _on_state(self, s: SimStateArrays, x: np.ndarray, t_rx: float) -> None:
+        """The vehicle state of sim time ``s.time_usec`` (the truth or the estimate), ``x``
+        (26,) in the paper's order: answer it (lockstep) or feed the inner loop (real time)."""
         state_us = s.time_usec
         self.sim_status = s.sim_status
-        x = paper_state(
-            s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
-        )
         if self._set_failsafe(STATE_LOST, False):
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
         last_us = None if self.last_state is None else self.last_state[0].time_usec
@@ -524,9 +554,20 @@ class FlightNode:
             self.inner.start_tick(x, u, disturbance)
 
     # ---------------------------------------------------------------- outbound
+    def _publish_estimate(self) -> None:
+        """TANDEM_ESTIMATE when due, and a text when the motion capture is lost or back."""
+        for msg in self.sensors.estimate_messages():
+            self.bus.publish(msg)
+        text = self.sensors.mocap_change()
+        if text is not None:
+            lost = "no motion capture" in text
+            self.statustext(mav.MAV_SEVERITY_WARNING if lost else mav.MAV_SEVERITY_NOTICE, text)
+
     def _publish_actuators(self, time_usec: int, u) -> None:
         self.answered_time_usec = time_usec
         self._last_sent = (time_usec, u)
+        if self.sensors is not None:
+            self.sensors.command(time_usec, u)
         controls = np.zeros(16)
         controls[:8] = np.asarray(u, dtype=float) / self.vehicle.rotor_speed_max
         mode = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -648,6 +689,7 @@ class FlightNode:
             payload_pos=self._payload_position(),
             t_s=self._sim_time_s(),
             live_state=self.last_state is not None
+            and bool(np.all(np.isfinite(self.last_state[1])))  # an estimate, once it has one
             and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
             airborne=self.sim_status in AIRBORNE,
             controller=self.controller,

@@ -11,10 +11,12 @@ from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
+from flight.ekf import CableEkf
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw, build_laws
 from flight.linearize import discrete_model
 from flight.model import PaperModel
+from flight.navigation import SensorFeed
 from flight.node import FlightNode
 from flight.node_config import load_node_config
 from messages.bus import Bus
@@ -56,17 +58,39 @@ def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
     )
 
 
-def run(args) -> int:
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    vehicle = load_vehicle(args.config)
-    cfg = load_controller_config(args.config, preset=args.preset)
-    timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
-    node_cfg = load_node_config(args.config)
-    reach = load_reach(args.config)  # geofence and reach: a bad file fails here, at start
-    bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
-        listen=tuple(args.listen.split(",")) if args.listen else None,
-        connect=tuple(args.connect.split(",")) if args.connect else None,
-    )
+def build_sensor_feed(dm, cfg, timing, vehicle) -> SensorFeed | None:
+    """The estimator tandem-fc flies on when timing.toml says ``sensors = "simulated"``
+    (controller.toml ``[estimator]``); None when it flies on the simulator's truth."""
+    if timing.sensors != "simulated":
+        return None
+    settings = cfg.estimator
+    imu_period_us = round(1e6 / settings.imu_rate_hz)
+    if abs(imu_period_us * settings.imu_rate_hz - 1e6) > 1e-6:
+        raise ConfigError(
+            f"controller.toml: estimator.imu_rate_hz: {settings.imu_rate_hz} Hz is not a whole "
+            "number of microseconds per sample"
+        )
+    ekf = CableEkf(settings, PaperModel(vehicle), dm, imu_period_us, vehicle.cable_length)
+    return SensorFeed(ekf, round(1e6 / settings.estimate_rate_hz), vehicle.cable_length)
+
+
+def build_flight_node(
+    config_dir,
+    bus,
+    preset: str | None = None,
+    controller: str | None = None,
+    mode: str | None = None,
+    speed: float | None = None,
+) -> FlightNode:
+    """tandem-fc's node from the files of ``config_dir`` (``preset`` applied; ``controller``,
+    ``mode``, ``speed``: the command line's overrides) on ``bus`` (a real
+    :class:`messages.bus.Bus`, or a :class:`messages.memory_bus.MemoryBus` in tests); a bad
+    file raises ConfigError here, before anything flies."""
+    vehicle = load_vehicle(config_dir)
+    cfg = load_controller_config(config_dir, preset=preset)
+    timing = load_timing(config_dir, preset).overridden(mode, speed)
+    node_cfg = load_node_config(config_dir)
+    reach = load_reach(config_dir)  # geofence and reach: a bad file fails here, at start
     dm = discrete_model(vehicle, timing.control_period_s)
     laws = build_laws(dm, cfg, vehicle)
     check_wire_capacity(laws)
@@ -78,19 +102,36 @@ def run(args) -> int:
         return model.simulate(x, u, steps * h, h)
 
     predict(dm.trim.x, dm.trim.u, PREDICTION_STEP_S)  # compile / load the kernel before flying
+    return FlightNode(
+        laws,
+        controller or cfg.controller,
+        vehicle,
+        timing,
+        node_cfg,
+        bus,
+        predict,
+        build_inner_loop(dm, cfg, timing, vehicle),
+        build_sensor_feed(dm, cfg, timing, vehicle),
+        reach,
+    )
 
+
+def run(args) -> int:
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    # every file is checked before the bus opens (a bad value fails without a session)
+    load_controller_config(args.config, preset=args.preset)
+    timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
+    load_reach(args.config)
+    bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
+        listen=tuple(args.listen.split(",")) if args.listen else None,
+        connect=tuple(args.connect.split(",")) if args.connect else None,
+    )
+    if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
+        bus_cfg = bus_cfg.with_reader("flight")
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
-        node = FlightNode(
-            laws,
-            args.controller or cfg.controller,
-            vehicle,
-            timing,
-            node_cfg,
-            bus,
-            predict,
-            build_inner_loop(dm, cfg, timing, vehicle),
+        node = build_flight_node(
+            args.config, bus, args.preset, args.controller, args.mode, args.speed
         )
-        node.reach = reach
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()

@@ -27,6 +27,14 @@ def default_blueprint() -> rrb.Blueprint:
         _plots("cables", "plots/alpha", "plots/beta", "plots/tension"),
         _plots("attitude", "plots/euler/quad1", "plots/euler/quad2"),
         _plots(
+            "estimator",
+            "plots/estimator/payload_std_mm",
+            "plots/estimator/cable_std_deg",
+            "plots/estimator/innovation_ratio",
+            "plots/estimator/flags",
+            "plots/estimator/gyro_bias_deg_s",
+        ),
+        _plots(
             "solver",
             "plots/solver/solve_time_ms",
             "plots/solver/iterations",

@@ -565,6 +565,28 @@ class FlightLog:
         ):
             self._send(entity, edge, rr.Scalars.columns(scalars=np.tile(values, (2, 1))))
 
+    def _estimate_views(self, cols: dict, index: list) -> None:
+        """The fc's estimate (TANDEM_ESTIMATE) beside the truth's plots (``.../estimate``) and
+        the estimator's own tab: standard deviations, innovation ratio, flags, gyro biases."""
+        send = self._send
+        x = cols["x"].astype(np.float64)  # (n, 26), the paper's order
+        std = cols["std"].astype(np.float64)
+        for j, axis in enumerate("xyz"):
+            send(f"plots/payload/{axis}/estimate", index, rr.Scalars.columns(scalars=x[:, 2 * j]))
+        send("plots/alpha/estimate", index, rr.Scalars.columns(scalars=np.degrees(x[:, [6, 16]])))
+        send("plots/beta/estimate", index, rr.Scalars.columns(scalars=np.degrees(x[:, [8, 18]])))
+        for q, first in ((1, 10), (2, 20)):
+            euler = np.degrees(x[:, [first, first + 2, first + 4]])
+            send(f"plots/euler/quad{q}/estimate", index, rr.Scalars.columns(scalars=euler))
+        for entity, values in (
+            ("payload_std_mm", std[:, [0, 2, 4]] * 1e3),
+            ("cable_std_deg", np.degrees(std[:, [6, 8, 16, 18]])),
+            ("innovation_ratio", cols["innovation_ratio"].astype(np.float64)),
+            ("flags", cols["flags"].astype(np.float64)),
+            ("gyro_bias_deg_s", np.degrees(cols["gyro_bias"].astype(np.float64))),
+        ):
+            send(f"plots/estimator/{entity}", index, rr.Scalars.columns(scalars=values))
+
     def _status_views(self, cols: dict, index: list) -> None:
         """Reference, prediction and solver plots of a batch's controller statuses (``cols``:
         their wire columns)."""
@@ -632,6 +654,8 @@ class FlightLog:
                     self._state_views(part, cols, index)
                 elif name == "TANDEM_CONTROLLER_STATUS" and timed:
                     self._status_views(cols, index)
+                elif name == "TANDEM_ESTIMATE" and timed:
+                    self._estimate_views(cols, index)
         self._groups = {}
         if self._texts:
             times, text, level = zip(*self._texts, strict=True)

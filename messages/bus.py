@@ -243,6 +243,8 @@ class Bus:
         self.config = config
         self.codec = codec
         self.identity = NodeId(codec.sysid, codec.compid)
+        # what bus.toml's readers table keeps from this identity (subscribe refuses it)
+        self._withheld = config.security.withheld(self.identity)
         self._security: _Security | None = None
         if config.security.enabled:
             self._security = _Security(config, self.identity)
@@ -273,6 +275,8 @@ class Bus:
                 self._security.roles.identities,
                 config.listen,
                 connect,
+                {i: config.security.withheld(i) for i in self._security.roles.identities},
+                self._withheld,
             )
         self._session = zenoh.open(zconf)
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -366,6 +370,12 @@ class Bus:
         ``names=None``: every message; ``sender=(sysid, compid)``: only from that sender.
         """
         slots = frozenset(_check_names(names))
+        kept = sorted(slots & self._withheld)
+        if kept:
+            raise ValueError(
+                f"{kept}: bus.toml's readers table keeps these from "
+                f"{self.identity.sysid}/{self.identity.compid} (security.readers)"
+            )
         who = None if sender is None else NodeId(*sender)
         with self._lock:
             if self._closed:

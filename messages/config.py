@@ -27,6 +27,7 @@ from typing import Literal
 from common.config import ConfigError, config_path, load_config, param
 from messages import keys
 from messages.keyring import ROUTER, check_tls, ensure_keyring, ensure_tls, load_keyring
+from messages.dialect import MESSAGE_NAMES
 from messages.keys import NodeId
 from messages.roles import RoleTable, role_members
 
@@ -63,6 +64,14 @@ class RoleRule:
 
 
 @dataclass(frozen=True)
+class ReaderRule:
+    """One row of the readers table: these message kinds reach only these roles."""
+
+    messages: tuple[str, ...] = param(doc="message names")
+    readers: tuple[str, ...] = param(doc="roles that receive them (simulator, flight, ...)")
+
+
+@dataclass(frozen=True)
 class SecurityConfig:
     """Frame signing, replay windows, the role table and the Zenoh transport's TLS."""
 
@@ -90,6 +99,17 @@ class SecurityConfig:
         ge=0, le=255, doc="(sysid, compid) of the identities in role 'ground'"
     )
     roles: tuple[RoleRule, ...] = param(doc="the role table (kinds not listed: any role)")
+    readers: tuple[ReaderRule, ...] = param(
+        doc="the readers table: these kinds reach only these roles (not listed: every role)"
+    )
+
+    def withheld(self, identity: tuple[int, int]) -> frozenset[str]:
+        """The message names the readers table keeps from ``identity``."""
+        members = role_members(self.ground_stations)
+        mine = {role for role, ids in members.items() if tuple(identity) in ids}
+        return frozenset(
+            name for rule in self.readers if not mine & set(rule.readers) for name in rule.messages
+        )
 
 
 @dataclass(frozen=True)
@@ -145,6 +165,15 @@ class BusConfig:
             listen=self.listen if listen is None else tuple(listen),
             connect=self.connect if connect is None else tuple(connect),
         )
+
+    def with_reader(self, role: str) -> BusConfig:
+        """A copy whose readers table gives every withheld kind to ``role`` too (tandem-sim and
+        tandem-fc give the truth to the fc when it flies on it: timing.toml sensors = "truth")."""
+        rows = tuple(
+            dataclasses.replace(r, readers=tuple(dict.fromkeys((*r.readers, role))))
+            for r in self.security.readers
+        )
+        return dataclasses.replace(self, security=dataclasses.replace(self.security, readers=rows))
 
     def with_faults(
         self, drop_fraction: float, drop_seed: int = 0, drop_names: tuple[str, ...] = ()
@@ -218,6 +247,13 @@ def _load_unverified(
         role_table(sec)
     except ValueError as exc:
         raise ConfigError(f"{path}: security.roles: {exc}") from None
+    for rule in sec.readers:
+        bad = sorted(set(rule.readers) - set(role_members(())))
+        unknown = sorted(set(rule.messages) - MESSAGE_NAMES)
+        if bad:
+            raise ConfigError(f"{path}: security.readers: unknown roles {bad}")
+        if unknown:
+            raise ConfigError(f"{path}: security.readers: unknown message names {unknown}")
     return dataclasses.replace(cfg, security=sec)
 
 

@@ -7,7 +7,9 @@ put on ``tandem/<sysid>/<compid>/**`` only from the session whose certificate co
 name is ``tandem-<sysid>-<compid>`` (the key's owner, :func:`messages.keyring.common_name`),
 so a session holding one identity's certificate cannot put on another's keys: Zenoh
 drops the frame before the bus sees it. Declarations, queries and liveliness are
-allowed between ring members; every put may leave (egress).
+allowed between ring members; every put may leave (egress) but the kinds bus.toml's readers
+table withholds from an identity (the simulator's truth from the fc flying on sensors): those
+its session neither sends to that certificate nor, being that identity, takes in.
 
 Locators written ``tcp/...`` are used as ``tls/...`` (same host and port), so bus.toml,
 the environment and docker compose keep one spelling. Peers connect by address:
@@ -23,7 +25,7 @@ identifies only the connecting side, so it cannot guard both ends of a mesh link
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import zenoh
@@ -47,8 +49,15 @@ def tls_locator(locator: str) -> str:
     return "tls/" + locator[4:] if locator.startswith("tcp/") else locator
 
 
-def access_control(owners: Iterable[tuple[int, int]], extra_subjects: Iterable[str] = ()) -> dict:
-    """The ``access_control`` section: puts only by each key's owner, the rest among members."""
+def access_control(
+    owners: Iterable[tuple[int, int]],
+    extra_subjects: Iterable[str] = (),
+    withheld: Mapping[tuple[int, int], Iterable[str]] | None = None,
+    refused: Iterable[str] = (),
+) -> dict:
+    """The ``access_control`` section: puts only by each key's owner, the rest among members;
+    no put of a message named in ``withheld[identity]`` goes out to that identity, and none
+    named in ``refused`` (this session's own withheld kinds) comes in (deny outranks allow)."""
     owners = sorted(set(owners))
     names = [common_name(o) for o in owners] + list(extra_subjects)
     rules = [
@@ -81,12 +90,33 @@ def access_control(owners: Iterable[tuple[int, int]], extra_subjects: Iterable[s
             }
         )
         policies.append({"rules": [rule], "subjects": [common_name(owner)]})
+    for identity, kinds in sorted((withheld or {}).items()):
+        kinds = sorted(set(kinds))
+        if not kinds:
+            continue
+        rule = f"withhold-{identity[0]}-{identity[1]}"
+        rules.append(_deny(rule, "egress", kinds))
+        policies.append({"rules": [rule], "subjects": [common_name(identity)]})
+    refused = sorted(set(refused))
+    if refused:
+        rules.append(_deny("refuse", "ingress", refused))
+        policies.append({"rules": ["refuse"], "subjects": names})
     return {
         "enabled": True,
         "default_permission": "deny",
         "rules": rules,
         "subjects": subjects,
         "policies": policies,
+    }
+
+
+def _deny(rule_id: str, flow: str, names: list[str]) -> dict:
+    return {
+        "id": rule_id,
+        "messages": ["put"],
+        "flows": [flow],
+        "permission": "deny",
+        "key_exprs": [f"{PREFIX}/*/*/{n}" for n in names],
     }
 
 
@@ -97,6 +127,8 @@ def secure_zenoh_config(
     owners: Iterable[tuple[int, int]],
     listen: Iterable[str],
     connect: Iterable[str],
+    withheld: Mapping[tuple[int, int], Iterable[str]] | None = None,
+    refused: Iterable[str] = (),
 ) -> None:
     """Put TLS endpoints, this identity's certificate and the access control into ``zconf``."""
     ca, crt, key = check_tls(keyring, me)
@@ -113,5 +145,6 @@ def secure_zenoh_config(
     }
     zconf.insert_json5("transport/link/tls", json.dumps(tls))
     zconf.insert_json5(
-        "access_control", json.dumps(access_control(owners, [common_name("router")]))
+        "access_control",
+        json.dumps(access_control(owners, [common_name("router")], withheld, refused)),
     )

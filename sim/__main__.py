@@ -49,6 +49,8 @@ def main(argv=None) -> int:
             listen=tuple(args.listen.split(",")) if args.listen else None,
             connect=tuple(args.connect.split(",")) if args.connect else None,
         )
+        if timing.sensors == "truth":  # the fc flies on the truth: it may read it
+            bus_cfg = bus_cfg.with_reader("flight")
     except ConfigError as exc:
         print(f"tandem-sim: config error: {exc}", file=sys.stderr)
         return 2

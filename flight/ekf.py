@@ -1,0 +1,389 @@
+"""The fc's state estimator: an EKF of the paper's 26-state and the gyro biases, on IMU and mocap.
+
+Pure: no bus, no clock. Frames: world z up; body FLU; quaternions scalar-first body->world.
+
+State ``z`` (45,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
+FLU, quad 1 then quad 2) and a disturbance d (13,): a generalized acceleration on each
+coordinate (m/s^2, rad/s^2) added to the model's, a random walk: it takes up what the model
+gets wrong (mass, inertia, wind), as the offset-free MPC's disturbance does, so a wrong model
+biases neither the velocities nor the innovations (without it quad mass x1.1 ran the
+gate shut and the payload out of the geofence, in-process). Inputs: the rotor speeds (8,) rad/s the fc commanded, each
+from its ``time_us`` on (the simulator holds a command until the next).
+
+- **Prediction** on the IMU grid: the nonlinear model (:class:`flight.model.PaperModel`,
+  RK4) with the commanded rotor speeds; the covariance with the linear model about trim
+  (``expm(Ac h)``) and white accelerations on every coordinate (``accel_noise_*``) plus the
+  gyro biases' random walk.
+- **Gyro** at its own rate (HIGHRES_IMU, every sample): ``omega = W(phi, theta) deta + b``.
+- **Motion capture** (TANDEM_MOCAP) at its capture time: each quad's position
+  ``xi_P + L rho(alpha, beta)`` and ZYX Euler angles, the payload marker's position. A frame
+  arrives its latency after its capture: the filter goes back to the stored posterior at the
+  capture time, fuses it and re-runs the stored IMU steps after it (a rewind of a few steps),
+  so every measurement is applied at its own time stamp.
+- **Gating**: a body whose normalised innovation squared exceeds ``gate`` (chi-square 99.9 %
+  of its dimension by default) is not fused (counted, flagged); dropouts are bodies not
+  visible in a frame. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
+  IMU and the model.
+
+The accelerometer is published by the simulator but not fused here: with every body under
+motion capture at 100 Hz it adds little, and its specific force mixes thrust and cable tension
+(docs/estimation.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from flight.config import EstimatorSettings
+from flight.linearize import DiscreteModel
+from flight.model import N_X, QUAD_Q_OFFSET, PaperModel
+from messages.dialect import mavlink as mav
+from messages.state import cable_angles, euler_zyx
+
+N_BIAS = 6
+N_D = 13  # generalized-acceleration disturbances, one per coordinate (SI)
+N_Z = N_X + N_BIAS + N_D
+_B0, _D0 = N_X, N_X + N_BIAS  # first gyro-bias and first disturbance index in z
+PAYLOAD_POS = np.array([0, 2, 4])
+# index of alpha_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
+_ALPHA = tuple(2 * o for o in QUAD_Q_OFFSET)
+_EULER = tuple(2 * o + 4 for o in QUAD_Q_OFFSET)  # phi_k; theta_k, psi_k at +2, +4
+_FLAG_OF_BODY = (
+    mav.TANDEM_ESTIMATOR_MOCAP_QUAD1,
+    mav.TANDEM_ESTIMATOR_MOCAP_QUAD2,
+    mav.TANDEM_ESTIMATOR_MOCAP_PAYLOAD,
+)
+
+
+@dataclass
+class _Step:
+    """One IMU instant: the command flown up to it, its gyro sample, the mocap captured there,
+    and the posterior after them."""
+
+    time_us: int
+    u: np.ndarray  # (8,) rad/s over (previous step, time_us]
+    gyro: np.ndarray | None  # (2, 3) rad/s body FLU, None when the sample is missing
+    mocap: list = field(default_factory=list)  # [(body, measurement)]
+    z: np.ndarray | None = None
+    P: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimate at ``time_us``: x (26,), its std (26,), gyro biases (6,), flags since the
+    last :meth:`CableEkf.take_flags` and the largest mocap innovation ratio since then."""
+
+    time_us: int
+    x: np.ndarray
+    std: np.ndarray
+    gyro_bias: np.ndarray
+    flags: int
+    innovation_ratio: float
+
+
+class CableEkf:
+    """``add_command``, ``add_gyro``, ``add_mocap`` as they arrive; ``advance_to(t_us)`` for the
+    estimate at a sensor tick. ``dm``: the fc's linear model about trim (for the covariance);
+    ``model``: the fc's nonlinear model; ``imu_period_us``: the IMU grid."""
+
+    def __init__(
+        self,
+        settings: EstimatorSettings,
+        model: PaperModel,
+        dm: DiscreteModel,
+        imu_period_us: int,
+        cable_length_m: float,
+    ):
+        self.s = settings
+        self.model = model
+        self.length_m = cable_length_m
+        self.imu_period_us = int(imu_period_us)
+        h = self.imu_period_us * 1e-6
+        self._u_trim = np.asarray(dm.trim.u, float)
+        self._x_trim = np.asarray(dm.trim.x, float)
+        # the linear model's one-step map with d as an input on the rate rows (exact ZOH)
+        aug = np.zeros((N_X + N_D, N_X + N_D))
+        aug[:N_X, :N_X] = dm.Ac
+        aug[1:N_X:2, N_X:] = np.eye(N_D)
+        phi = expm(aug * h)
+        self._Bd = phi[:N_X, N_X:]  # (26, 13): the state change of d held over one step
+        F = np.eye(N_Z)
+        F[:N_X, :N_X] = phi[:N_X, :N_X]
+        F[:N_X, _D0:] = self._Bd
+        self._F = F
+        self._Q = self._process_noise(h)
+        sg = settings.gyro_noise_density / math.sqrt(h)
+        self._R_gyro = np.eye(6) * sg * sg
+        sp, sa = settings.mocap_position_std_m, settings.mocap_attitude_std_rad
+        self._R_quad = np.diag([sp * sp] * 3 + [sa * sa] * 3)
+        self._R_payload = np.eye(3) * sp * sp
+        self._history_steps = max(2, round(settings.history_s / h))
+        self.rejected = 0  # mocap bodies failed the gate (count)
+        self.late = 0  # mocap frames older than the history (count)
+        self.reset()
+
+    def _process_noise(self, h: float) -> np.ndarray:
+        """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
+        gyro biases' random walk, (32, 32)."""
+        s = self.s
+        Q = np.zeros((N_Z, N_Z))
+        density = [s.accel_noise_payload] * 3
+        for _ in range(2):
+            density += [s.accel_noise_cable] * 2 + [s.accel_noise_attitude] * 3
+        for i, q in enumerate(density):
+            q2 = q * q
+            a, b = 2 * i, 2 * i + 1
+            Q[a, a] = q2 * h**3 / 3
+            Q[a, b] = Q[b, a] = q2 * h**2 / 2
+            Q[b, b] = q2 * h
+        Q[_B0:_D0, _B0:_D0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
+        Q[_D0:, _D0:] = np.eye(N_D) * s.disturbance_random_walk**2 * h
+        return Q
+
+    def reset(self) -> None:
+        """Uninitialised: the next mocap frame with both quads visible starts the filter."""
+        self._steps: deque[_Step] = deque()
+        self._commands: list[tuple[int, np.ndarray]] = []
+        self._gyro: dict[int, np.ndarray] = {}  # time_us -> (2, 3), waiting for its step
+        self._gyro_quads: dict[int, set] = {}
+        self._flags = 0
+        self._ratio = 0.0
+        self._last_mocap_us: int | None = None
+        self._pending_mocap: dict[int, list] = {}  # capture time_us -> bodies, ahead of the steps
+
+    @property
+    def initialized(self) -> bool:
+        return bool(self._steps)
+
+    # ------------------------------------------------------------------ inputs
+    def add_command(self, time_us: int, u) -> None:
+        """Rotor speeds (8,) rad/s commanded from ``time_us`` on."""
+        u = np.asarray(u, float).copy()
+        self._commands = [c for c in self._commands if c[0] < time_us] + [(int(time_us), u)]
+        if self._steps:  # keep what the history can still need
+            oldest = self._steps[0].time_us
+            keep = [c for c in self._commands if c[0] <= oldest]
+            self._commands = keep[-1:] + [c for c in self._commands if c[0] > oldest]
+
+    def _command_at(self, t_us: int) -> np.ndarray:
+        """The command in effect over the IMU step ending at ``t_us`` (started before it)."""
+        u = self._u_trim
+        for start, v in self._commands:
+            if start < t_us:
+                u = v
+            else:
+                break
+        return u
+
+    def add_gyro(self, time_us: int, quad: int, rates_flu) -> None:
+        """One gyro sample (3,) rad/s body FLU of quad 0/1 at ``time_us`` (the IMU grid)."""
+        t = int(time_us)
+        if self._steps and t <= self._steps[-1].time_us:
+            return  # its step was already taken (a late sample): the model carried it
+        g = self._gyro.setdefault(t, np.full((2, 3), np.nan))
+        g[quad] = np.asarray(rates_flu, float)
+        self._gyro_quads.setdefault(t, set()).add(quad)
+
+    def add_mocap(self, time_us: int, pos, q_wxyz, visible) -> None:
+        """One motion-capture frame captured at ``time_us``: pos (3, 3) m (quad 1, quad 2,
+        payload), q (2, 4), visible (3,) bool. Fused at its capture time (rewinding the IMU
+        steps since), or starts the filter."""
+        pos = np.asarray(pos, float).reshape(3, 3)
+        quats = np.asarray(q_wxyz, float).reshape(2, 4)
+        seen = [bool(v) and np.all(np.isfinite(pos[b])) for b, v in enumerate(visible)]
+        for k in range(2):
+            seen[k] = seen[k] and bool(np.all(np.isfinite(quats[k])))
+        if not self._steps:
+            if seen[0] and seen[1]:
+                self._start(int(time_us), pos, quats, seen[2])
+            return
+        bodies = [(b, self._measurement(b, pos, quats)) for b in range(3) if seen[b]]
+        if not bodies:
+            return
+        t_us = int(time_us)
+        steps = self._steps
+        if t_us > steps[-1].time_us:  # captured after the newest step: fused when it is made
+            self._pending_mocap.setdefault(t_us, []).extend(bodies)
+            return
+        if t_us < steps[0].time_us:
+            self.late += 1
+            return
+        index = (t_us - steps[0].time_us) // self.imu_period_us
+        if index == 0:  # the oldest step has no stored prior: fuse into its posterior
+            first = steps[0]
+            first.z, first.P = self._fuse_mocap(first.z, first.P, bodies, t_us)
+        else:
+            steps[index].mocap.extend(bodies)
+            prev = steps[index - 1]
+            steps[index].z, steps[index].P = self._step(prev.z, prev.P, steps[index])
+        for j in range(index + 1, len(steps)):
+            prev = steps[j - 1]
+            steps[j].z, steps[j].P = self._step(prev.z, prev.P, steps[j])
+
+    def _measurement(self, body: int, pos, quats) -> np.ndarray:
+        if body == 2:
+            return pos[2].copy()
+        return np.concatenate([pos[body], euler_zyx(quats[body])])
+
+    # -------------------------------------------------------------- the filter
+    def _start(self, t_us: int, pos, quats, payload_seen: bool) -> None:
+        """The first estimate from one frame: poses from the mocap, the payload from its
+        marker (or hanging at the trim's cable angles below the quads), rates zero."""
+        s = self.s
+        x = self._x_trim.copy()
+        x[1::2] = 0.0
+        if payload_seen:
+            payload = pos[2]
+        else:
+            rho = self.model.quad_positions(self._x_trim) - self._x_trim[PAYLOAD_POS]
+            payload = np.mean(pos[:2] - rho, axis=0)
+        x[PAYLOAD_POS] = payload
+        alphas, betas = cable_angles(pos[:2], payload)
+        eulers = euler_zyx(quats)
+        for k in range(2):
+            x[_ALPHA[k]], x[_ALPHA[k] + 2] = alphas[k], betas[k]
+            x[_EULER[k] : _EULER[k] + 6 : 2] = eulers[k]
+        z = np.concatenate([x, np.zeros(N_BIAS + N_D)])
+        var = np.empty(N_Z)
+        var[0:6:2] = s.initial_position_std_m**2
+        var[6:N_X:2] = s.initial_angle_std_rad**2
+        var[1:N_X:2] = s.initial_rate_std**2
+        var[_B0:_D0] = s.gyro_bias_initial_std**2
+        var[_D0:] = s.disturbance_initial_std**2
+        self._steps.append(_Step(t_us, self._u_trim, None, [], z, np.diag(var)))
+        self._last_mocap_us = t_us
+
+    def advance_to(self, t_us: int) -> Estimate | None:
+        """Predict (and fuse the gyro samples) on the IMU grid up to ``t_us``; the estimate
+        there (None before the first mocap frame)."""
+        if not self._steps:
+            return None
+        last = self._steps[-1]
+        while last.time_us + self.imu_period_us <= t_us:
+            t = last.time_us + self.imu_period_us
+            gyro = self._gyro.pop(t, None)
+            quads = self._gyro_quads.pop(t, set())
+            if gyro is None or len(quads) < 2:
+                self._flags |= mav.TANDEM_ESTIMATOR_IMU_GAP
+                gyro = None
+            step = _Step(t, self._command_at(t), gyro, self._pending_mocap.pop(t, []))
+            step.z, step.P = self._step(last.z, last.P, step)
+            self._steps.append(step)
+            last = step
+        while len(self._steps) > self._history_steps:
+            self._steps.popleft()
+        for old in [t for t in self._gyro if t <= last.time_us]:
+            self._gyro.pop(old)
+            self._gyro_quads.pop(old, None)
+        for old in [t for t in self._pending_mocap if t <= last.time_us]:
+            self.late += 1  # off the IMU grid: never fused
+            self._pending_mocap.pop(old)
+        lost = self._last_mocap_us is None or (
+            t_us - self._last_mocap_us > self.s.mocap_timeout_s * 1e6
+        )
+        if lost:
+            self._flags |= mav.TANDEM_ESTIMATOR_MOCAP_LOST
+        z, P = last.z, last.P
+        return Estimate(
+            last.time_us,
+            z[:N_X].copy(),
+            np.sqrt(np.maximum(np.diag(P)[:N_X], 0.0)),
+            z[_B0:_D0].copy(),
+            self._flags,
+            self._ratio,
+        )
+
+    def take_flags(self) -> None:
+        """Start collecting flags and the innovation ratio afresh (after a publication)."""
+        self._flags, self._ratio = 0, 0.0
+
+    @property
+    def mocap_lost(self) -> bool:
+        return bool(self._flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST)
+
+    def _step(self, z, P, step: _Step) -> tuple[np.ndarray, np.ndarray]:
+        """Prior -> posterior over one IMU step: predict, gyro, then the mocap captured there."""
+        h = self.imu_period_us * 1e-6
+        x = self.model.rk4_step(z[:N_X], step.u, h) + self._Bd @ z[_D0:]
+        z = np.concatenate([x, z[N_X:]])
+        P = self._F @ P @ self._F.T + self._Q
+        if step.gyro is not None:
+            z, P = self._fuse_gyro(z, P, step.gyro)
+        if step.mocap:
+            z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
+        return z, P
+
+    def _fuse_gyro(self, z, P, gyro):
+        H = np.zeros((6, N_Z))
+        pred = np.empty(6)
+        for k in range(2):
+            e = _EULER[k]
+            phi, theta = z[e], z[e + 2]
+            dphi, dtheta, dpsi = z[e + 1], z[e + 3], z[e + 5]
+            sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+            r = slice(3 * k, 3 * k + 3)
+            b = z[_B0 + 3 * k : _B0 + 3 * k + 3]
+            pred[r] = (
+                dphi - st * dpsi + b[0],
+                cf * dtheta + sf * ct * dpsi + b[1],
+                -sf * dtheta + cf * ct * dpsi + b[2],
+            )
+            H[r, [e + 1, e + 3, e + 5]] = [[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]]
+            H[3 * k, e + 2] = -ct * dpsi
+            H[3 * k + 1, e] = -sf * dtheta + cf * ct * dpsi
+            H[3 * k + 1, e + 2] = -sf * st * dpsi
+            H[3 * k + 2, e] = -cf * dtheta - sf * ct * dpsi
+            H[3 * k + 2, e + 2] = -cf * st * dpsi
+            H[r, _B0 + 3 * k : _B0 + 3 * k + 3] = np.eye(3)
+        return self._update(z, P, gyro.reshape(6) - pred, H, self._R_gyro)
+
+    def _fuse_mocap(self, z, P, bodies, t_us: int):
+        for body, meas in bodies:
+            if body == 2:
+                H = np.zeros((3, N_Z))
+                H[:, PAYLOAD_POS] = np.eye(3)
+                y = meas - z[PAYLOAD_POS]
+                R, gate = self._R_payload, self.s.gate_payload
+            else:
+                a = _ALPHA[body]
+                alpha, beta = z[a], z[a + 2]
+                sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
+                rho = np.array([-sb, -ca * cb, sa * cb])
+                H = np.zeros((6, N_Z))
+                H[0:3, PAYLOAD_POS] = np.eye(3)
+                H[0:3, a] = self.length_m * np.array([0.0, sa * cb, ca * cb])
+                H[0:3, a + 2] = self.length_m * np.array([-cb, ca * sb, -sa * sb])
+                e = _EULER[body]
+                H[3:6, [e, e + 2, e + 4]] = np.eye(3)
+                pred = np.concatenate([z[PAYLOAD_POS] + self.length_m * rho, z[[e, e + 2, e + 4]]])
+                y = meas - pred
+                y[3:] = (y[3:] + math.pi) % (2 * math.pi) - math.pi
+                R, gate = self._R_quad, self.s.gate_quad
+            S = H @ P @ H.T + R
+            nis = float(y @ np.linalg.solve(S, y))
+            self._ratio = max(self._ratio, nis / gate)
+            if nis > gate:
+                self.rejected += 1
+                self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
+                continue
+            z, P = self._update(z, P, y, H, R, S)
+            self._flags |= _FLAG_OF_BODY[body]
+            if self._last_mocap_us is None or t_us > self._last_mocap_us:
+                self._last_mocap_us = t_us
+        return z, P
+
+    @staticmethod
+    def _update(z, P, y, H, R, S=None):
+        """Joseph-form Kalman update with innovation ``y``."""
+        if S is None:
+            S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T
+        z = z + K @ y
+        IKH = np.eye(N_Z) - K @ H
+        P = IKH @ P @ IKH.T + K @ R @ K.T
+        return z, 0.5 * (P + P.T)

@@ -1,0 +1,162 @@
+"""tandem-fc's sensor side: HIGHRES_IMU and TANDEM_MOCAP into the EKF, a TANDEM_SENSOR_TICK
+into the vehicle state the controllers fly on, and the estimate's own messages.
+
+Pure apart from building MAVLink messages: no bus, no clock. World frame z up, SI.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flight.ekf import CableEkf, Estimate
+from flight.estimator import rigid_body_state
+from messages import sensors as wire
+from messages.dialect import mavlink as mav
+from messages.state import SimStateArrays
+
+SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
+"""What tandem-fc subscribes to instead of TANDEM_SIM_STATE when it flies on sensors."""
+STATUS_EVERY = 10  # one ESTIMATOR_STATUS per this many TANDEM_ESTIMATE (5 Hz at 50 Hz)
+_GOOD = (
+    mav.ESTIMATOR_ATTITUDE
+    | mav.ESTIMATOR_VELOCITY_HORIZ
+    | mav.ESTIMATOR_VELOCITY_VERT
+    | mav.ESTIMATOR_POS_HORIZ_REL
+    | mav.ESTIMATOR_POS_HORIZ_ABS
+    | mav.ESTIMATOR_POS_VERT_ABS
+)
+
+
+def estimator_status(est: Estimate, flags: int, ratio: float):
+    """ESTIMATOR_STATUS of an estimate: every solution flag while the motion capture is fused
+    (only attitude and velocities on the IMU and model alone), the mocap innovation ratio as
+    the position ratios, the payload's position std as the accuracies (m)."""
+    lost = bool(flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST)
+    good = (mav.ESTIMATOR_ATTITUDE | mav.ESTIMATOR_VELOCITY_HORIZ) if lost else _GOOD
+    return mav.MAVLink_estimator_status_message(
+        time_usec=est.time_us,
+        flags=good,
+        vel_ratio=0.0,
+        pos_horiz_ratio=ratio,
+        pos_vert_ratio=ratio,
+        mag_ratio=0.0,
+        hagl_ratio=0.0,
+        tas_ratio=0.0,
+        pos_horiz_accuracy=float(math.hypot(est.std[0], est.std[2])),
+        pos_vert_accuracy=float(est.std[4]),
+    )
+
+
+class SensorFeed:
+    """The EKF fed from the bus. ``on_sensor(msg)`` for IMU and mocap frames;
+    ``on_tick(msg)`` -> (the vehicle state as SimStateArrays, x (26,)) at the tick's time, x
+    NaN before the first mocap frame; ``command(time_us, u)`` for every rotor command sent;
+    ``estimate_messages()`` -> TANDEM_ESTIMATE (and ESTIMATOR_STATUS) when one is due
+    (``estimate_period_us``)."""
+
+    def __init__(self, ekf: CableEkf, estimate_period_us: int, cable_length_m: float):
+        self.ekf = ekf
+        self.estimate_period_us = int(estimate_period_us)
+        self.length_m = cable_length_m
+        self.off_grid = 0  # IMU samples not on the estimator's IMU grid (count, dropped)
+        self._last_estimate: Estimate | None = None
+        self._published_us: int | None = None
+        self._mocap_lost = False
+        self._estimates = 0
+
+    def reset(self) -> None:
+        """A parked or restarted simulator: start again from its next mocap frame."""
+        self.ekf.reset()
+        self._last_estimate = None
+        self._published_us = None
+        self._mocap_lost = False
+
+    def on_sensor(self, msg) -> None:
+        if msg.get_type() == "HIGHRES_IMU":
+            imu = wire.decode_imu(msg)
+            if imu.time_us % self.ekf.imu_period_us:
+                self.off_grid += 1
+                return
+            self.ekf.add_gyro(imu.time_us, imu.quad, imu.gyro_flu)
+        else:
+            frame = wire.decode_mocap(msg)
+            self.ekf.add_mocap(frame.time_us, frame.pos, frame.q, frame.visible)
+
+    def command(self, time_us: int, u) -> None:
+        self.ekf.add_command(time_us, u)
+
+    def on_tick(self, msg) -> tuple[SimStateArrays, np.ndarray]:
+        tick = wire.decode_sensor_tick(msg)
+        if tick.time_us < (self._last_estimate.time_us if self._last_estimate else -1):
+            self.reset()  # the simulator's clock went back: parked or restarted
+        est = self.ekf.advance_to(tick.time_us)
+        self._last_estimate = est
+        if est is None:
+            x = np.full(26, np.nan)
+        else:
+            x = est.x
+        quad_pos, quad_vel, quats, rates, payload, payload_vel = rigid_body_state(x, self.length_m)
+        state = SimStateArrays(
+            time_usec=tick.time_us,
+            tick=tick.tick,
+            quad_pos=quad_pos,
+            quad_vel=quad_vel,
+            quad_q=quats,
+            quad_rates=rates,
+            payload_pos=payload,
+            payload_vel=payload_vel,
+            cable_tension=np.full(2, np.nan),  # not estimated
+            cable_taut=np.ones(2, bool),
+            rotor_speed=np.full(8, np.nan),
+            sim_status=tick.sim_status,
+        )
+        return state, x
+
+    def mocap_change(self) -> str | None:
+        """A text when the motion capture was lost or came back since the last call."""
+        est = self._last_estimate
+        if est is None:
+            return None
+        lost = bool(est.flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST)
+        if lost == self._mocap_lost:
+            return None
+        self._mocap_lost = lost
+        if lost:
+            return (
+                f"fc: estimator: no motion capture for {self.ekf.s.mocap_timeout_s:.2f} s: "
+                "flying on IMU and model"
+            )
+        return "fc: estimator: motion capture back"
+
+    def estimate_messages(self) -> list:
+        """TANDEM_ESTIMATE of the last tick's estimate if one is due, with ESTIMATOR_STATUS
+        (MAVLink's summary, as PX4's EKF2 sends it) every ``STATUS_EVERY``-th; else []."""
+        est = self._last_estimate
+        if est is None:
+            return []
+        if self._published_us is not None and (
+            est.time_us - self._published_us < self.estimate_period_us
+        ):
+            return []
+        self._published_us = est.time_us
+        flags, ratio = (
+            est.flags,
+            est.innovation_ratio if math.isfinite(est.innovation_ratio) else 0.0,
+        )
+        self.ekf.take_flags()
+        out = [
+            mav.MAVLink_tandem_estimate_message(
+                time_usec=est.time_us,
+                x=est.x.tolist(),
+                std=est.std.tolist(),
+                gyro_bias=est.gyro_bias.tolist(),
+                flags=flags & 0xFFFF,
+                innovation_ratio=ratio,
+            )
+        ]
+        self._estimates += 1
+        if self._estimates % STATUS_EVERY == 1:
+            out.append(estimator_status(est, flags, ratio))
+        return out

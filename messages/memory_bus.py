@@ -1,0 +1,112 @@
+"""An in-memory bus for unit tests of the process shells: the interface of
+:class:`messages.bus.Bus` (``publish``, ``subscribe``, ``drops``, ``close``) without Zenoh.
+
+Several :class:`MemoryBus` objects on one :class:`MemoryNetwork` talk to each other as the
+nodes do over Zenoh: each message is encoded to a real MAVLink frame with its sender's
+identity and decoded again for every subscriber (never the same object), on the key
+``tandem/<sysid>/<compid>/<NAME>``. Delivery is synchronous, in publication order, on the
+publisher's thread; a frame that does not decode is counted in ``drops`` as the real bus
+does. No signing and no role table: those are the real bus's and have their own tests.
+The real-process tests stay beside these, never replaced by them.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+from collections.abc import Callable
+
+from messages.bus import _check_names
+from messages.codec import Codec, DecodeError
+from messages.dialect import mavlink
+from messages.keys import NodeId, key
+
+Callback = Callable[[mavlink.MAVLink_message, str], None]
+
+
+class MemoryNetwork:
+    """What the buses on it share: every subscription of every bus, and a log of each frame
+    published (``published``: (key, message) in order, for tests to read)."""
+
+    def __init__(self) -> None:
+        self.buses: list[MemoryBus] = []
+        self.published: list[tuple[str, mavlink.MAVLink_message]] = []
+
+    def bus(self, sysid: int, compid: int) -> MemoryBus:
+        """A bus session with identity (sysid, compid) on this network."""
+        b = MemoryBus(self, NodeId(sysid, compid))
+        self.buses.append(b)
+        return b
+
+    def names_subscribed(self, identity: tuple[int, int]) -> set[str]:
+        """The message names the bus of ``identity`` subscribes to (None: every name)."""
+        out: set[str] = set()
+        for b in self.buses:
+            if b.identity == tuple(identity):
+                for names, _, _ in b._routes.values():
+                    out |= {"*"} if names is None else set(names)
+        return out
+
+    def _deliver(self, k: str, frame: bytes) -> None:
+        for b in list(self.buses):  # the publisher's own session too, as Zenoh's
+            b._receive(k, frame)
+
+
+class MemorySubscription:
+    def __init__(self, bus: MemoryBus, ident: int) -> None:
+        self._bus, self._ident = bus, ident
+
+    def close(self) -> None:
+        self._bus._routes.pop(self._ident, None)
+
+
+class MemoryBus:
+    """One node's session on a :class:`MemoryNetwork` (see the module docstring)."""
+
+    def __init__(self, network: MemoryNetwork, identity: NodeId) -> None:
+        self.network = network
+        self.identity = identity
+        self.codec = Codec(*identity)
+        self._routes: dict[int, tuple[frozenset | None, NodeId | None, Callback]] = {}
+        self._ids = itertools.count()
+        self._drops: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+        self.closed = False
+
+    def publish(self, msg: mavlink.MAVLink_message) -> bool:
+        if self.closed:
+            raise RuntimeError("bus is closed")
+        k = key(self.identity.sysid, self.identity.compid, msg.get_type())
+        frame = self.codec.encode(msg)
+        self.network.published.append((k, msg))
+        self.network._deliver(k, frame)
+        return True
+
+    def subscribe(
+        self, names: list[str] | None, callback: Callback, sender: tuple[int, int] | None = None
+    ) -> MemorySubscription:
+        slots = None if names is None else frozenset(_check_names(names))
+        ident = next(self._ids)
+        self._routes[ident] = (slots, None if sender is None else NodeId(*sender), callback)
+        return MemorySubscription(self, ident)
+
+    def _receive(self, k: str, frame: bytes) -> None:
+        if self.closed or not self._routes:
+            return
+        try:
+            msg = Codec(*self.identity).decode(frame)
+        except DecodeError:
+            self._drops[k]["decode"] += 1
+            return
+        name = msg.get_type()
+        who = (msg.get_srcSystem(), msg.get_srcComponent())
+        for slots, sender, callback in list(self._routes.values()):
+            if (slots is None or name in slots) and (sender is None or sender == who):
+                callback(msg, k)
+
+    @property
+    def drops(self) -> dict[str, dict[str, int]]:
+        return {k: dict(v) for k, v in self._drops.items() if v}
+
+    def close(self) -> None:
+        self.closed = True
+        self._routes.clear()

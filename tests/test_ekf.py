@@ -1,0 +1,171 @@
+"""flight/ekf.py against the simulator's plant (the second model): convergence from a wrong
+start, measurements applied at their own time stamps, gating, dropouts, the gyro bias."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from common.vehicle import load_vehicle
+from flight.config import load_controller_config
+from flight.ekf import CableEkf
+from flight.estimator import paper_state
+from flight.linearize import discrete_model
+from flight.model import PaperModel
+from messages.dialect import mavlink as mav
+from sim.config import load_sim_config
+from sim.plant import Plant
+
+IMU_US = 2000
+PAYLOAD, CABLES, ATTITUDES = [0, 2, 4], [6, 8, 16, 18], [10, 12, 14, 20, 22, 24]
+
+
+@pytest.fixture(scope="module")
+def parts():
+    vehicle = load_vehicle()
+    dm = discrete_model(vehicle, 0.2)
+    return vehicle, dm, PaperModel(vehicle), load_controller_config().estimator
+
+
+def truth(plant: Plant) -> np.ndarray:
+    s = plant.state()
+    return paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel)
+
+
+class Hover:
+    """The plant near trim rotor speeds (open loop, seconds only), sampled exactly: gyro every
+    IMU period, mocap every 10 ms (optionally with a gyro bias and mocap noise)."""
+
+    def __init__(self, parts, settings=None, gyro_bias=None):
+        vehicle, dm, model, est = parts
+        self.plant = Plant(vehicle, load_sim_config())
+        # trim with a small asymmetric offset: the vehicle moves (tilts, swings, drifts)
+        wobble = np.array([1.0, -1.0, 1.0, -1.0, 0.5, 0.5, -0.5, -0.5]) * 1e-4
+        self.u = self.plant.trim_rotor_speeds * (1.0 + wobble)
+        self.ekf = CableEkf(settings or est, model, dm, IMU_US, vehicle.cable_length)
+        self.bias = np.zeros((2, 3)) if gyro_bias is None else np.asarray(gyro_bias, float)
+
+    def frame(self, offset=None):
+        s = self.plant.state()
+        pos = np.vstack([s.quad_pos, s.payload_pos[None]])
+        if offset is not None:
+            pos[2] += offset
+        return round(s.time_s * 1e6), pos, s.quad_q.copy(), [True, True, True]
+
+    def run(self, seconds: float, mocap: bool = True, deliver_after_steps: int = 0):
+        """Fly ``seconds``; mocap frames (at 10 ms) delivered ``deliver_after_steps`` IMU
+        steps after their capture."""
+        queue = []
+        for _ in range(round(seconds * 1e6 / IMU_US)):
+            self.plant.set_rotor_speeds(self.u)
+            self.plant.advance(IMU_US * 1e-6)
+            s = self.plant.state()
+            t_us = round(s.time_s * 1e6)
+            for q in range(2):
+                self.ekf.add_gyro(t_us, q, s.quad_rates[q] + self.bias[q])
+            if mocap and t_us % 10_000 == 0:
+                queue.append((t_us, self.frame()))
+            while queue and queue[0][0] <= t_us - deliver_after_steps * IMU_US:
+                self.ekf.add_mocap(*queue.pop(0)[1])
+            est = self.ekf.advance_to(t_us)
+        return est
+
+
+def start(h: Hover, offset=None):
+    h.ekf.add_command(0, h.u)
+    h.ekf.add_mocap(*h.frame(offset))
+    assert h.ekf.initialized
+
+
+def test_converges_from_a_wrong_start(parts):
+    h = Hover(parts)
+    start(h, offset=np.array([0.03, -0.02, 0.02]))  # the payload marker 4 cm off at the start
+    first = h.ekf.advance_to(0)
+    assert np.linalg.norm(first.x[PAYLOAD] - truth(h.plant)[PAYLOAD]) > 0.03
+    est = h.run(1.0)
+    err = est.x - truth(h.plant)
+    assert np.linalg.norm(err[PAYLOAD]) < 1e-3
+    assert np.max(np.abs(err[CABLES])) < math.radians(0.1)
+    assert np.max(np.abs(err[ATTITUDES])) < math.radians(0.05)
+    assert np.all(np.abs(err) < 5.0 * est.std + 1e-6)  # within its own covariance
+
+
+def test_a_late_frame_is_fused_at_its_own_time(parts):
+    """The same frame delivered five IMU steps after its capture gives the posterior of an
+    on-time delivery (the filter rewinds to the capture and re-runs the steps), to round-off;
+    a stream of 8 ms-late frames tracks as well as an on-time one."""
+    x1, x2 = Hover(parts), Hover(parts)
+    for h in (x1, x2):
+        start(h)
+        h.run(0.1, mocap=False)
+    frame = x1.frame()
+    t0 = frame[0]
+    x1.ekf.add_mocap(*frame)
+    e1 = x1.ekf.advance_to(t0 + 5 * IMU_US)
+    x2.ekf.advance_to(t0 + 5 * IMU_US)
+    x2.ekf.add_mocap(*frame)
+    e2 = x2.ekf.advance_to(t0 + 5 * IMU_US)
+    assert e2.time_us == e1.time_us
+    assert np.allclose(e1.x, e2.x, rtol=0, atol=1e-12)
+    assert np.allclose(e1.std, e2.std, rtol=0, atol=1e-12)
+    late = Hover(parts)
+    start(late)
+    est = late.run(1.0, deliver_after_steps=4)
+    assert late.ekf.late == 0
+    assert np.linalg.norm((est.x - truth(late.plant))[PAYLOAD]) < 1e-3
+
+
+def test_an_outlier_fails_the_gate_and_leaves_the_estimate(parts):
+    h = Hover(parts)
+    start(h)
+    before = h.run(0.5)
+    h.ekf.take_flags()
+    t_us, pos, q, vis = h.frame()
+    pos[2] += np.array([0.05, 0.0, 0.0])  # the payload marker 5 cm off: a reflection
+    h.ekf.add_mocap(t_us, pos, q, vis)
+    after = h.ekf.advance_to(t_us)
+    assert h.ekf.rejected >= 1
+    assert after.flags & mav.TANDEM_ESTIMATOR_REJECTED
+    assert after.innovation_ratio > 1.0
+    assert np.linalg.norm(after.x[PAYLOAD] - truth(h.plant)[PAYLOAD]) < 1e-3
+    assert before.time_us <= after.time_us
+
+
+def test_a_dropout_is_flagged_and_the_estimate_carries_on(parts):
+    h = Hover(parts)
+    start(h)
+    h.run(0.5)
+    h.ekf.take_flags()
+    est = h.run(0.5, mocap=False)  # 0.5 s without motion capture: IMU and model only
+    assert est.flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST
+    err = est.x - truth(h.plant)
+    assert np.linalg.norm(err[PAYLOAD]) < 0.02
+    assert est.std[0] > 1e-3  # it knows it is less sure
+    h.run(0.2)
+    h.ekf.take_flags()
+    back = h.run(0.05)
+    assert not back.flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST
+    assert np.linalg.norm((back.x - truth(h.plant))[PAYLOAD]) < 1e-3
+
+
+def test_the_gyro_bias_is_estimated(parts):
+    bias = np.array([[0.008, -0.006, 0.004], [-0.005, 0.009, -0.007]])  # ~0.5 deg/s
+    h = Hover(parts, gyro_bias=bias)
+    start(h)
+    est = h.run(3.0)
+    assert np.max(np.abs(est.gyro_bias - bias.reshape(6))) < 1.5e-3
+    assert np.max(np.abs((est.x - truth(h.plant))[ATTITUDES])) < math.radians(0.05)
+
+
+def test_a_frame_before_the_history_is_counted_not_fused(parts):
+    vehicle, dm, model, est = parts
+    settings = dataclasses.replace(est, history_s=0.02)
+    h = Hover(parts, settings=settings)
+    start(h)
+    old = h.frame()
+    h.run(0.1)
+    h.ekf.add_mocap(*old)
+    assert h.ekf.late == 1

@@ -1,0 +1,120 @@
+"""tandem-fc's shell (flight/node.py) driven message by message on the in-memory bus, as
+PX4 drives a module's Run() in its tests: which keys it subscribes to, and one sensor tick
+through the estimator to a rotor command. The real-process flights are in test_sil_stack."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.vehicle import load_vehicle
+from flight.run import build_flight_node
+from messages import keys
+from messages.dialect import mavlink as mav
+from messages.memory_bus import MemoryNetwork
+from messages.sensors import (
+    ImuSample,
+    MocapFrame,
+    SensorTick,
+    encode_imu,
+    encode_mocap,
+    encode_sensor_tick,
+)
+from sim.config import load_sim_config
+from sim.plant import Plant
+
+ROOT = Path(__file__).resolve().parent.parent
+TRUTH = {"TANDEM_SIM_STATE", "TANDEM_TRUTH_SAMPLES"}
+
+
+def config_dir(tmp: Path, sensors: str) -> Path:
+    cfg = tmp / "config"
+    shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
+    timing = cfg / "timing.toml"
+    text = timing.read_text().replace('sensors = "truth"        #', f'sensors = "{sensors}"    #')
+    assert f'sensors = "{sensors}"' in text
+    timing.write_text(text)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def sensor_stack(tmp_path_factory):
+    """An fc flying on sensors, with the simulator's and a ground station's sessions."""
+    net = MemoryNetwork()
+    fc_bus = net.bus(*keys.FLIGHT_CONTROLLER)
+    node = build_flight_node(config_dir(tmp_path_factory.mktemp("fc"), "simulated"), fc_bus)
+    return net, node, net.bus(*keys.SIMULATOR), net.bus(*keys.GROUND_STATION)
+
+
+def published(net: MemoryNetwork, name: str, start: int = 0) -> list:
+    return [m for k, m in net.published[start:] if m.get_type() == name]
+
+
+def test_on_sensors_the_fc_subscribes_to_no_truth(sensor_stack):
+    net, node, _, _ = sensor_stack
+    names = net.names_subscribed(keys.FLIGHT_CONTROLLER)
+    assert names.isdisjoint(TRUTH) and "*" not in names
+    assert {"HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"} <= names
+
+
+def test_on_the_truth_the_fc_subscribes_to_the_state_and_no_sensor(tmp_path):
+    net = MemoryNetwork()
+    build_flight_node(config_dir(tmp_path, "truth"), net.bus(*keys.FLIGHT_CONTROLLER))
+    names = net.names_subscribed(keys.FLIGHT_CONTROLLER)
+    assert "TANDEM_SIM_STATE" in names
+    assert names.isdisjoint({"HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"})
+
+
+def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack):
+    """Parked (WAITING): a mocap frame and a tick start the estimator; arming is accepted
+    only then; the next tick is answered with HIL_ACTUATOR_CONTROLS at its time_usec, a
+    TANDEM_CONTROLLER_STATUS and a TANDEM_ESTIMATE at the parked pose."""
+    net, node, sim, gcs = sensor_stack
+    plant = Plant(load_vehicle(), load_sim_config())
+    s = plant.state()
+    pose = np.vstack([s.quad_pos, s.payload_pos[None]])
+    visible = np.ones(3, bool)
+
+    def tick(t_us: int, status: int, imu: int = 0, mocap: int = 0) -> None:
+        sim.publish(encode_sensor_tick(SensorTick(t_us, 0, status, imu, mocap)))
+        node.handle_pending()
+
+    arm = mav.MAVLink_command_long_message(
+        *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    )
+    tick(0, mav.TANDEM_SIM_STATUS_WAITING)  # no mocap yet: no estimate, no arming
+    gcs.publish(arm)
+    node.handle_pending()
+    acks = published(net, "COMMAND_ACK")
+    assert acks and acks[-1].result != mav.MAV_RESULT_ACCEPTED
+    assert not node.commander.armed
+
+    sim.publish(encode_mocap(MocapFrame(0, pose, s.quad_q, visible)))
+    tick(0, mav.TANDEM_SIM_STATUS_WAITING, mocap=1)
+    assert node.sensors.ekf.initialized
+    gcs.publish(arm)
+    node.handle_pending()
+    assert node.commander.armed
+    start = len(net.published)
+    tick(0, mav.TANDEM_SIM_STATUS_WAITING)  # the armed fc answers the parked state
+    commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    assert [c.time_usec for c in commands] == [0]
+    assert published(net, "TANDEM_CONTROLLER_STATUS", start)
+    estimate = published(net, "TANDEM_ESTIMATE", start)[-1]
+    assert np.allclose(np.array(estimate.x)[[0, 2, 4]], s.payload_pos, atol=1e-6)
+
+    # one 10 ms step at trim: five gyro samples per quad, one frame, the tick at 10 ms
+    start = len(net.published)
+    for t_us in range(2000, 10_001, 2000):
+        for q in range(2):
+            sim.publish(encode_imu(ImuSample(t_us, q, np.array([0, 0, 9.81]), np.zeros(3))))
+    sim.publish(encode_mocap(MocapFrame(10_000, pose, s.quad_q, visible)))
+    tick(10_000, mav.TANDEM_SIM_STATUS_RUNNING, imu=10, mocap=1)
+    commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    assert [c.time_usec for c in commands] == [10_000]
+    rotors = np.array(commands[0].controls[:8]) * load_vehicle().rotor_speed_max
+    assert np.all(np.abs(rotors - plant.trim_rotor_speeds) < 5.0)  # at rest: about trim
+    assert node.sensors.off_grid == 0 and node.rejected_messages == 0
