@@ -7,7 +7,7 @@ import logging
 import signal
 import sys
 
-from common.config import ConfigError
+from common.config import ConfigError, config_path
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from messages.bus import Bus
@@ -44,6 +44,8 @@ def main(argv=None) -> int:
         vehicle = load_vehicle(args.config)
         timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
         sim_cfg = load_sim_config(args.config)
+        if timing.sensors == "simulated":
+            sim_cfg.sensors.check_timing(timing, str(config_path(args.config, "sim.toml")))
         bus_cfg = load_bus_config(args.config, node="simulator")
         bus_cfg = bus_cfg.with_endpoints(
             listen=tuple(args.listen.split(",")) if args.listen else None,

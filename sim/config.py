@@ -5,7 +5,8 @@ simulator integrates, which the flight controller never reads), ``physics`` (int
 rate, motor lag, cable drift stabilization),
 ``initial`` (payload position and cable angles of the trim pose), ``divergence``
 (limits that end a run), ``disturbances`` (wind, gusts, published-state noise; all
-off by default) and ``node`` (the process shell's clock and rates). Errors name the
+off by default), ``node`` (the process shell's clock and rates) and ``sensors`` (the IMU
+and motion-capture models flown on when timing.toml says ``sensors = "simulated"``). Errors name the
 file and the dotted field (see :mod:`common.config`).
 """
 
@@ -18,7 +19,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from common.config import load_file, param
+from common.config import ConfigError, load_file, param
 
 Vec3 = tuple[float, float, float]
 
@@ -196,6 +197,122 @@ class NodeConfig:
 
 
 @dataclass(frozen=True)
+class ImuConfig:
+    """Each quad's IMU (sim/sensors.py): gyro and accelerometer in the body frame (FLU), white
+    noise plus a bias (a turn-on value drawn per axis at every start and reset, then a random
+    walk). Defaults: the Gazebo/PX4 iris noise model, at PX4's IMU_GYRO_RATEMAX."""
+
+    rate_hz: int = param(
+        400, units="Hz", ge=1, le=10_000,
+        doc="samples per second (a whole multiple of timing.toml actuator_rate_hz)",
+    )  # fmt: skip
+    gyro_noise_density: float = param(
+        1.87e-4, units="rad/s/sqrt(Hz)", ge=0,
+        doc="gyro white noise; per-sample std = density * sqrt(rate_hz)",
+    )  # fmt: skip
+    gyro_random_walk: float = param(
+        3.9e-5, units="rad/s^2/sqrt(Hz)", ge=0,
+        doc="gyro bias random walk; per-sample step std = random_walk * sqrt(1 / rate_hz)",
+    )  # fmt: skip
+    gyro_turn_on_bias: float = param(
+        0.0087, units="rad/s", ge=0, doc="std of the gyro bias per axis at start and reset"
+    )
+    accel_noise_density: float = param(
+        1.86e-3, units="m/s^2/sqrt(Hz)", ge=0,
+        doc="accelerometer white noise; per-sample std = density * sqrt(rate_hz)",
+    )  # fmt: skip
+    accel_random_walk: float = param(
+        6.0e-3, units="m/s^3/sqrt(Hz)", ge=0,
+        doc="accelerometer bias random walk; per-sample step std = random_walk * sqrt(1 / rate_hz)",
+    )  # fmt: skip
+    accel_turn_on_bias: float = param(
+        0.196, units="m/s^2", ge=0, doc="std of the accelerometer bias per axis at start and reset"
+    )
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """Motion capture (sim/sensors.py): each quad's position and attitude and the payload
+    marker's position, captured on the grid k / rate_hz of sim time, delivered latency_s
+    later. A frame in a dropout is still sent, the lost bodies' bits cleared and NaN."""
+
+    rate_hz: int = param(
+        100, units="Hz", ge=1, le=1000,
+        doc="frames per second (must divide [sensors.imu] rate_hz: captures on the IMU's grid)",
+    )  # fmt: skip
+    latency_s: float = param(
+        0.007, units="s", ge=0, le=1.0, doc="capture to delivery (Qualisys: 6-7 ms)"
+    )
+    position_noise_std_m: float = param(
+        0.0005, units="m", ge=0, doc="white noise per axis on every measured position"
+    )
+    attitude_noise_std_deg: float = param(
+        0.1, units="deg", ge=0, le=30,
+        doc="std per body axis of a small random rotation applied to each measured attitude",
+    )  # fmt: skip
+    payload_marker: bool = param(
+        True, doc="the payload carries a marker; false = it is never visible (NaN, bit clear)"
+    )
+    dropout_probability: float = param(
+        0.0, ge=0, le=1, doc="probability that a frame starts a dropout of a body (per body)"
+    )
+    dropout_length_s: float = param(
+        0.1, units="s", gt=0, doc="length of a random dropout (frames captured in it are lost)"
+    )
+    dropouts: tuple[tuple[float, float], ...] = param(
+        (), units="s", ge=0,
+        doc="scheduled dropouts of every body: [[start_s, duration_s], ...] of sim time",
+    )  # fmt: skip
+    outlier_probability: float = param(
+        0.0, ge=0, le=1, doc="probability that a visible body's position is an outlier (per body)"
+    )
+    outlier_size_m: float = param(
+        0.05, units="m", ge=0, doc="an outlier's position error (random direction)"
+    )
+
+    def __post_init__(self) -> None:
+        for i, (_start, duration) in enumerate(self.dropouts):
+            if duration <= 0:
+                raise ValueError(
+                    f"mocap.dropouts[{i}]: duration {duration} s must be > 0 ([start_s, duration_s])"
+                )
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """The simulator's sensor models (timing.toml ``sensors = "simulated"``): each quad's IMU
+    and motion capture, seeded: a lockstep flight gives the same frames for the same seed."""
+
+    seed: int = param(3, ge=0, doc="seed of every sensor's noise (one stream per sensor)")
+    imu: ImuConfig = param(ImuConfig(), doc="each quad's IMU")
+    mocap: MocapConfig = param(MocapConfig(), doc="motion capture")
+
+    def __post_init__(self) -> None:
+        if self.imu.rate_hz % self.mocap.rate_hz:
+            raise ValueError(
+                f"mocap.rate_hz: {self.mocap.rate_hz} Hz must divide imu.rate_hz "
+                f"({self.imu.rate_hz} Hz): captures lie on the IMU's sample grid"
+            )
+
+    def check_timing(self, timing, where: str = "sim.toml") -> None:
+        """ConfigError unless the IMU's rate is a whole multiple of timing.toml
+        ``actuator_rate_hz`` and a lockstep step's frames fit TANDEM_SENSOR_TICK's counts
+        (255); ``where`` names the file."""
+        per_step = self.imu.rate_hz / timing.actuator_rate_hz
+        if round(per_step) < 1 or abs(per_step - round(per_step)) > 1e-9:
+            raise ConfigError(
+                f"{where}: sensors.imu.rate_hz: {self.imu.rate_hz} Hz must be a whole multiple "
+                f"of timing.toml actuator_rate_hz ({timing.actuator_rate_hz:g} Hz)"
+            )
+        if 2 * round(per_step) > 255:
+            raise ConfigError(
+                f"{where}: sensors.imu.rate_hz: {self.imu.rate_hz} Hz gives "
+                f"{2 * round(per_step)} IMU frames per step at timing.toml actuator_rate_hz "
+                f"{timing.actuator_rate_hz:g} Hz (at most 255: TANDEM_SENSOR_TICK imu_count)"
+            )
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """All simulator settings (``config/sim.toml``)."""
 
@@ -205,6 +322,9 @@ class SimConfig:
     disturbances: DisturbanceConfig = param()
     node: NodeConfig = param()
     plant: PlantConfig = param(PlantConfig(), doc="the simulated vehicle; absent = vehicle.toml")
+    sensors: SensorsConfig = param(
+        SensorsConfig(), doc="sensor models (timing.toml sensors = simulated); absent = defaults"
+    )
 
 
 def cable_directions(alpha_deg, beta_deg) -> np.ndarray:

@@ -278,3 +278,43 @@ def run(x, cmd, p, ext, taut, h, n_steps, lim, wk, lam, xs, xb):
         if code != 0:
             return i + 1, code, value
     return n_steps, 0, 0.0
+
+
+@njit(cache=True)
+def run_recorded(
+    x, cmd, p, ext, taut, h, n_steps, lim, wk, lam, xs, xb,
+    at_step, at_frac, out_x, out_dx, out_lam, out_taut, xc, tc, wk2, lam2, xs2, xb2,
+):  # fmt: skip
+    """:func:`run`, recording the state at given instants on the way (the physics of ``x``
+    is exactly :func:`run`'s: every recording works on copies and its own scratch).
+
+    Instant j lies in step ``at_step[j]`` (0-based in this call, non-decreasing) at the
+    fraction ``at_frac[j]`` in (0, 1] of it: 1 = the state after that step; below 1 = a
+    physics step of ``at_frac[j] * h`` from the state before it (cable events and all, the
+    step's external force held), on copies ``xc``, ``tc``. Each record: the state into
+    ``out_x[j]`` (NX,), its derivative into ``out_dx[j]``, the cable lam into ``out_lam[j]``
+    and the taut flags into ``out_taut[j]``. Returns (steps taken, instants recorded,
+    divergence code, value); at a divergence the records end with the step before it.
+    """
+    n_at = at_step.shape[0]
+    j = 0
+    for i in range(n_steps):
+        e = ext[i] if ext.shape[0] > 1 else ext[0]
+        while j < n_at and at_step[j] == i and at_frac[j] < 1.0:
+            xc[:] = x
+            tc[:] = taut
+            physics_step(xc, cmd, p, e, tc, at_frac[j] * h, wk2, lam2, xs2, xb2)
+            out_x[j] = xc
+            derivative(xc, cmd, p, e, tc, out_dx[j], out_lam[j])
+            out_taut[j] = tc
+            j += 1
+        physics_step(x, cmd, p, e, taut, h, wk, lam, xs, xb)
+        code, value = check(x, lim)
+        if code != 0:
+            return i + 1, j, code, value
+        while j < n_at and at_step[j] == i:
+            out_x[j] = x
+            derivative(x, cmd, p, e, taut, out_dx[j], out_lam[j])
+            out_taut[j] = taut
+            j += 1
+    return n_steps, j, 0, 0.0

@@ -8,7 +8,13 @@ lockstep pace). Publishes TANDEM_SIM_STATE (every lockstep tick, or at
 ``node.truth_rate_hz`` while the physics runs, both clocks: every 8 samples in real time
 and during a lockstep mission, per lockstep tick otherwise), TANDEM_PLANT (the vehicle it
 integrates: at start and on request), HEARTBEAT at ``node.heartbeat_rate_hz`` and
-STATUSTEXT for events.
+STATUSTEXT for events. With timing.toml ``sensors = "simulated"`` also the sensor models'
+frames (:mod:`sim.sensors`, wire form :mod:`messages.sensors`): HIGHRES_IMU per quad and
+sample, TANDEM_MOCAP when a capture is delivered, and a TANDEM_SENSOR_TICK right before every
+TANDEM_SIM_STATE (lockstep: each step's IMU samples in (t_prev, t_now] and the frames
+delivered by t_now, then the tick, then the state; while WAITING each state re-publication
+also sends one fresh frame of the parked pose). The fc answers the tick as it does the state
+(the same time_usec); in truth mode nothing of this is sent.
 
 Lockstep: the state of step k is published, and the next actuator period (timing.toml
 ``actuator_rate_hz``: 10 ms by default, the fc's inner loop; a whole control period with the
@@ -38,12 +44,14 @@ from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
+from messages.sensors import SensorTick, encode_imu, encode_mocap, encode_sensor_tick
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
 from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
 from sim.config import NodeConfig
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
-from sim.plant import Plant, PlantState, TruthSamples
+from sim.plant import Plant, PlantState, StateSamples, TruthSamples
+from sim.sensors import SensorSuite
 from sim.truth import TruthBuffer, plant_message, truth_messages
 
 LOG = logging.getLogger("tandem.sim")
@@ -104,6 +112,15 @@ class SimNode:
                 f"control period ({timing.control_period_s} s) into whole samples"
             )
         self._truth: list[PlantState] = []  # real time: samples not yet published
+        # timing.toml sensors = "simulated": the sensor models (sim.toml [sensors]) and the
+        # plant's samples on the IMU grid not yet measured; frames counted for the next tick
+        self._sensors: SensorSuite | None = None
+        if timing.sensors == "simulated":
+            plant.config.sensors.check_timing(timing)
+            self._sensors = SensorSuite(plant.config.sensors, plant.params.gravity)
+        self._sensed: list[StateSamples] = []
+        self._imu_since_tick = 0
+        self._mocap_since_tick = 0
         self._truth_buffer = TruthBuffer()  # lockstep: samples not yet published
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
@@ -165,6 +182,10 @@ class SimNode:
         self._reset.clear()
         self.flush_truth()  # (lockstep) the samples from before the reset
         self.plant.reset()
+        if self._sensors is not None:  # seeds and biases as at a fresh start
+            self._sensors.reset()
+            self._sensed.clear()
+            self._imu_since_tick = self._mocap_since_tick = 0
         self.status = mav.TANDEM_SIM_STATUS_WAITING
         self.tick = 0
         while not self._commands.empty():
@@ -217,9 +238,44 @@ class SimNode:
             self.publish_truth(samples)
 
     def publish_state(self) -> None:
-        self.bus.publish(
-            encode_sim_state(wire_state(self.plant.published_state(), self.tick, self.status))
-        )
+        """TANDEM_SIM_STATE now; with sensors, a TANDEM_SENSOR_TICK right before it (while
+        WAITING after one fresh motion-capture frame of the parked pose)."""
+        state = self.plant.published_state()
+        if self._sensors is not None:
+            if self.status == mav.TANDEM_SIM_STATUS_WAITING:
+                self._publish_mocap([self._sensors.parked(self.plant.state())])
+            self.bus.publish(
+                encode_sensor_tick(
+                    SensorTick(
+                        round(state.time_s * 1e6), self.tick, self.status,
+                        self._imu_since_tick, self._mocap_since_tick,
+                    )
+                )
+            )  # fmt: skip
+            self._imu_since_tick = self._mocap_since_tick = 0
+        self.bus.publish(encode_sim_state(wire_state(state, self.tick, self.status)))
+
+    def publish_sensors(self) -> None:
+        """The sensor frames of the plant's samples since the last call: every HIGHRES_IMU
+        (time order, quad 1 then quad 2), then the TANDEM_MOCAP frames delivered by now
+        (capture + latency <= sim time now); counted for the next tick."""
+        if self._sensors is None:
+            return
+        now_us = round(self.plant.time_s * 1e6)
+        frames = []
+        for sensed in self._sensed:
+            imu, mocap = self._sensors.measure(sensed, now_us)
+            for sample in imu:
+                self.bus.publish(encode_imu(sample))
+            self._imu_since_tick += len(imu)
+            frames += mocap
+        self._sensed.clear()
+        self._publish_mocap(frames + self._sensors.due(now_us))
+
+    def _publish_mocap(self, frames) -> None:
+        for frame in frames:
+            self.bus.publish(encode_mocap(frame))
+        self._mocap_since_tick += len(frames)
 
     def _heartbeat_due(self) -> None:
         now = time.monotonic()
@@ -260,14 +316,24 @@ class SimNode:
         if omega is not None:
             self.plant.set_rotor_speeds(omega)
         samples = None
+        sensors = self._sensors
         if self.timing.mode == "lockstep":
-            divergence, samples = self.plant.advance_sampled(duration_s, self._truth_period_s)
-            if divergence is not None:
+            if sensors is None:
+                divergence, samples = self.plant.advance_sampled(duration_s, self._truth_period_s)
+            else:  # the same physics and truth samples, and the states on the IMU grid
+                divergence, sensed, samples = self.plant.advance_recorded(
+                    duration_s, sensors.imu_rate_hz, self._truth_period_s
+                )
+                self._sensed.append(sensed)
+            if divergence is not None and samples is not None:
                 self._truth_buffer.add(samples)
                 self.flush_truth()
                 samples = None
-        else:
+        elif sensors is None:
             divergence = self.plant.advance(duration_s)
+        else:
+            divergence, sensed, _ = self.plant.advance_recorded(duration_s, sensors.imu_rate_hz)
+            self._sensed.append(sensed)
         if divergence is not None:
             self.status = mav.TANDEM_SIM_STATUS_DIVERGED
             self.statustext(
@@ -298,7 +364,8 @@ class SimNode:
         self._pace_changed.set()
 
     def run(self) -> None:
-        self.plant.compile_kernels()  # before the first state: the first slice must not stall
+        # before the first state: the first slice must not stall
+        self.plant.compile_kernels(recorded=self._sensors is not None)
         self.publish_plant()
         if self.timing.mode == "lockstep":
             self._run_lockstep()
@@ -359,6 +426,7 @@ class SimNode:
             samples = self._integrate(omega, period)
             self.tick += 1
             self._wait_for_pace(pacer, mission)
+            self.publish_sensors()  # (with sensors) the step's frames, then the tick and state
             self.publish_state()
             if samples is not None and len(samples.time_s):
                 self._truth_buffer.add(samples)
@@ -440,6 +508,7 @@ class SimNode:
                     )
                     warned = True
                 self._integrate(None, REALTIME_SLICE_S)
+                self.publish_sensors()  # (with sensors) at once: the slice's sim time is now
                 self._sample_realtime(slices_per_truth)
             slice_index += 1
             if slice_index % slices_per_state == 0:

@@ -34,6 +34,45 @@ class PlantState:
     cable_tension: np.ndarray  # (2,) N
     cable_taut: np.ndarray  # (2,) bool
     rotor_speed: np.ndarray  # (8,) rad/s, actual (after motor lag)
+    quad_acc: np.ndarray  # (2,3) m/s^2, world frame: the quads' accelerations (gravity in)
+
+
+@dataclass(frozen=True)
+class StateSamples:
+    """The plant state at instants of a grid inside an advance (:meth:`Plant.advance_recorded`),
+    row j at ``time_s[j]`` = ``index[j] / rate_hz``; world frame z up, SI."""
+
+    index: np.ndarray  # (K,) int, the instants' indices on the grid from t = 0
+    time_s: np.ndarray  # (K,) s
+    quad_pos: np.ndarray  # (K, 2, 3) m
+    quad_vel: np.ndarray  # (K, 2, 3) m/s
+    quad_acc: np.ndarray  # (K, 2, 3) m/s^2, world frame (gravity in: -g e_z at free fall)
+    quad_q: np.ndarray  # (K, 2, 4) wxyz body (FLU) -> world
+    quad_rates: np.ndarray  # (K, 2, 3) rad/s, body frame (FLU)
+    payload_pos: np.ndarray  # (K, 3) m
+    payload_vel: np.ndarray  # (K, 3) m/s
+    cable_tension: np.ndarray  # (K, 2) N
+    cable_taut: np.ndarray  # (K, 2) bool
+    rotor_speed: np.ndarray  # (K, 8) rad/s
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    def state(self, j: int) -> PlantState:
+        """Row ``j`` as a full PlantState."""
+        return PlantState(
+            time_s=float(self.time_s[j]),
+            quad_pos=self.quad_pos[j].copy(),
+            quad_vel=self.quad_vel[j].copy(),
+            quad_q=self.quad_q[j].copy(),
+            quad_rates=self.quad_rates[j].copy(),
+            payload_pos=self.payload_pos[j].copy(),
+            payload_vel=self.payload_vel[j].copy(),
+            cable_tension=self.cable_tension[j].copy(),
+            cable_taut=self.cable_taut[j].copy(),
+            rotor_speed=self.rotor_speed[j].copy(),
+            quad_acc=self.quad_acc[j].copy(),
+        )
 
 
 @dataclass(frozen=True)
@@ -148,16 +187,38 @@ class Plant:
         if self.config.physics.motor_time_constant_s == 0.0:
             self._x[L.ROTOR :] = self._cmd
 
-    def compile_kernels(self) -> None:
+    def compile_kernels(self, recorded: bool = False) -> None:
         """Compile the numba physics kernels now (one physics step on scratch copies; the
         state, the gust stream and the step count are untouched). A fresh environment has no
         kernel cache and compiles for several seconds: done before the first state goes out,
-        the first armed slice of a real-time flight does not stall for it."""
+        the first armed slice of a real-time flight does not stall for it. ``recorded``: also
+        the kernel of :meth:`advance_recorded` (the sensors')."""
         dynamics.run(
             self._x.copy(), self._cmd.copy(), self._p, np.zeros((1, L.NE)), self._taut.copy(),
             self._h, 1, self._limits, self._wk.copy(), self._lam.copy(), self._xs.copy(),
             self._xb.copy(),
         )  # fmt: skip
+        if recorded:
+            self._run_recorded(
+                self._x.copy(), self._taut.copy(), np.zeros((1, L.NE)), 1,
+                np.array([0, 0]), np.array([0.5, 1.0]),
+            )  # fmt: skip
+
+    def _run_recorded(self, x, taut, ext, n, at_step, at_frac):
+        """:func:`sim.dynamics.run_recorded` on ``x``, ``taut`` (in place) with fresh output
+        and scratch arrays: (steps taken, records, code, value, states, derivatives, lam,
+        taut flags)."""
+        k = len(at_step)
+        out_x, out_dx = np.empty((k, L.NX)), np.empty((k, L.NX))
+        out_lam, out_taut = np.empty((k, 2)), np.empty((k, 2), dtype=np.bool_)
+        taken, recorded, code, value = dynamics.run_recorded(
+            x, self._cmd, self._p, ext, taut, self._h, n, self._limits,
+            self._wk, self._lam, self._xs, self._xb,
+            at_step, at_frac, out_x, out_dx, out_lam, out_taut,
+            np.empty(L.NX), np.empty(2, dtype=np.bool_), np.empty((5, L.NX)), np.empty(2),
+            np.empty(L.NX), np.empty(L.NX),
+        )  # fmt: skip
+        return taken, recorded, code, value, out_x, out_dx, out_lam, out_taut
 
     def advance(self, duration_s: float) -> Divergence | None:
         """Integrate ``duration_s`` (a whole number of physics steps); stops at divergence."""
@@ -212,6 +273,81 @@ class Plant:
             taken += 1
         return self.diverged, TruthSamples(times[:taken], payload[:taken], quads[:taken])
 
+    def advance_recorded(
+        self, duration_s: float, rate_hz: int, truth_period_s: float | None = None
+    ) -> tuple[Divergence | None, StateSamples, TruthSamples | None]:
+        """``advance(duration_s)``, recording the full state at every instant j / ``rate_hz``
+        (j integer: the absolute grid from t = 0, e.g. the IMU's) the interval (t, t +
+        duration] reaches, and (``truth_period_s``) the truth samples of
+        :meth:`advance_sampled` (the same grid and the same values). An instant between two
+        physics steps is the state a partial physics step from the step before would reach,
+        computed on a copy: the physics itself, its steps and the gust stream, is exactly
+        ``advance``'s, whatever the split. Stops at divergence (the records end there)."""
+        n = self._whole_steps(duration_s)
+        s0, phys = self._steps, self._rate_hz
+        rate = int(rate_hz)
+        if rate < 1 or rate != rate_hz:
+            raise ValueError(f"record rate {rate_hz} Hz must be a whole number of Hz >= 1")
+        end = s0 + n if self.diverged is None else s0
+        index = np.arange((s0 * rate) // phys + 1, (end * rate) // phys + 1, dtype=np.int64)
+        whole, rem = np.divmod(index * phys, rate)
+        on_grid = rem == 0
+        at_step = np.where(on_grid, whole - 1, whole) - s0
+        at_frac = np.where(on_grid, 1.0, rem / rate)
+        truth_steps = np.empty(0, dtype=np.int64)
+        if truth_period_s is not None:
+            every = self._whole_steps(truth_period_s)
+            if every < 1:
+                raise ValueError(f"sample period {truth_period_s} s is shorter than a physics step")
+            truth_steps = np.arange((s0 // every + 1) * every, end + 1, every, dtype=np.int64)
+        # one record per distinct instant (a truth instant can be a grid instant too)
+        keys = np.concatenate([at_step + at_frac, (truth_steps - s0 - 1) + 1.0])
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        steps_all = np.concatenate([at_step, truth_steps - s0 - 1])[first]
+        frac_all = np.concatenate([at_frac, np.ones(len(truth_steps))])[first]
+        if self.diverged is not None:
+            n = 0
+        ext = self._gusts.forces(n)
+        taken, recorded, code, value, xr, dxr, lamr, tautr = self._run_recorded(
+            self._x, self._taut, ext, n, steps_all.astype(np.int64), frac_all
+        )
+        self._steps += taken
+        if code != 0:
+            self.diverged = Divergence(self._steps * self._h, reason(code, value))
+        h = self._h
+        row_time = np.where(
+            frac_all >= 1.0, (s0 + steps_all + 1) * h, (s0 + steps_all + frac_all) * h
+        )
+        m = len(index)
+        rows = inverse[:m][inverse[:m] < recorded]
+        quads = xr[rows, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3)
+        payload = xr[rows, L.POS[2] : L.POS[2] + 3]
+        lam = lamr[rows]
+        tension = lam * np.linalg.norm(quads - payload[:, None, :], axis=2)
+        samples = StateSamples(
+            index=index[: len(rows)],
+            time_s=index[: len(rows)] / rate,
+            quad_pos=quads,
+            quad_vel=xr[rows, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
+            quad_acc=dxr[rows, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
+            quad_q=xr[rows, L.QUAT[0] : L.QUAT[0] + 8].reshape(-1, 2, 4),
+            quad_rates=xr[rows, L.RATE[0] : L.RATE[0] + 6].reshape(-1, 2, 3),
+            payload_pos=payload,
+            payload_vel=xr[rows, L.VEL[2] : L.VEL[2] + 3],
+            cable_tension=tension,
+            cable_taut=tautr[rows] & (lam > 0.0),
+            rotor_speed=xr[rows, L.ROTOR :],
+        )
+        truth = None
+        if truth_period_s is not None:
+            t_rows = inverse[m:][inverse[m:] < recorded]
+            truth = TruthSamples(
+                row_time[t_rows],
+                xr[t_rows, L.POS[2] : L.POS[2] + 3],
+                xr[t_rows, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3),
+            )
+        return self.diverged, samples, truth
+
     @property
     def time_s(self) -> float:
         """Sim time now, s (``state().time_s`` without building the state)."""
@@ -237,6 +373,7 @@ class Plant:
             cable_tension=tension,
             cable_taut=self._taut & (self._lam > 0.0),
             rotor_speed=x[L.ROTOR :].copy(),
+            quad_acc=_quads(self._wk[0], L.VEL, 3),
         )
 
     def published_state(self) -> PlantState:

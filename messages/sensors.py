@@ -1,0 +1,151 @@
+"""The simulator's sensor frames on the wire: HIGHRES_IMU, TANDEM_MOCAP, TANDEM_SENSOR_TICK.
+
+The one encoder (simulator) and the one decoder (flight controller, recorder) of each.
+:class:`ImuSample`, :class:`MocapFrame` and :class:`SensorTick` hold what the frames carry in
+the internal frames: body FLU, world z up, SI, times in whole microseconds of sim time.
+
+- **HIGHRES_IMU** (standard MAVLink): one sample of one quad's IMU, ``id`` = quad index 0/1,
+  ``time_usec`` = the sample's sim time, acceleration and rates in the body **FRD** frame as
+  MAVLink defines them (x as FLU, y and z negated: :func:`messages.frames.flu_to_frd`; a quad
+  at rest reads zacc = -g), ``fields_updated`` = the six acc/gyro bits. Magnetometer,
+  pressures and temperature are not simulated: 0, their bits clear.
+- **TANDEM_MOCAP**: one motion-capture frame, every body at one capture instant
+  (``time_usec``; delivered the latency later): positions world z up, attitudes body
+  FLU -> world scalar-first, NaN and a cleared ``visible`` bit for a body not seen.
+- **TANDEM_SENSOR_TICK**: the end of a batch of the frames above (counts since the previous
+  tick); in lockstep the fc answers it (HIL_ACTUATOR_CONTROLS.time_usec = its time_usec).
+
+pymavlink is imported inside the encoders only: the dataclasses and decoders serve pure cores
+(an estimator) too (decoders read attributes of whatever message object they are given).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from messages.frames import flu_to_frd, frd_to_flu
+
+# HIGHRES_IMU_UPDATED_FLAGS: XACC | YACC | ZACC | XGYRO | YGYRO | ZGYRO (the fields sent)
+IMU_FIELDS_UPDATED = 0x3F
+VISIBLE_QUAD1, VISIBLE_QUAD2, VISIBLE_PAYLOAD = 1, 2, 4
+MOCAP_BODIES = ("quad 1", "quad 2", "payload")
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU sample of quad ``quad`` (0 or 1), body frame FLU."""
+
+    time_us: int  # sim time of the sample, us
+    quad: int  # 0 = quad 1, 1 = quad 2
+    accel_flu: np.ndarray  # (3,) m/s^2, specific force (a quad at rest reads +g on z)
+    gyro_flu: np.ndarray  # (3,) rad/s, body rates
+
+
+@dataclass(frozen=True)
+class MocapFrame:
+    """One motion-capture frame: every tracked body at capture time ``time_us``."""
+
+    time_us: int  # sim time of the capture, us (delivered its latency later)
+    pos: np.ndarray  # (3, 3) m, world z up: rows quad 1, quad 2, payload marker (NaN: not seen)
+    q: np.ndarray  # (2, 4) w, x, y, z body (FLU) -> world (z up) of quad 1, quad 2 (NaN: not seen)
+    visible: np.ndarray  # (3,) bool: quad 1, quad 2, payload marker seen in this frame
+
+
+@dataclass(frozen=True)
+class SensorTick:
+    """The end of one batch of sensor frames."""
+
+    time_us: int  # sim time now: the instant the answering command refers to, us
+    tick: int  # step index, as TANDEM_SIM_STATE's
+    sim_status: int  # TANDEM_SIM_STATUS
+    imu_count: int  # HIGHRES_IMU frames since the previous tick (both quads)
+    mocap_count: int  # TANDEM_MOCAP frames since the previous tick
+
+
+def encode_imu(s: ImuSample):
+    """The HIGHRES_IMU message of ``s`` (body FRD on the wire)."""
+    from messages.dialect import mavlink as mav
+
+    acc = flu_to_frd(s.accel_flu)
+    gyro = flu_to_frd(s.gyro_flu)
+    return mav.MAVLink_highres_imu_message(
+        time_usec=int(s.time_us),
+        xacc=float(acc[0]),
+        yacc=float(acc[1]),
+        zacc=float(acc[2]),
+        xgyro=float(gyro[0]),
+        ygyro=float(gyro[1]),
+        zgyro=float(gyro[2]),
+        xmag=0.0,
+        ymag=0.0,
+        zmag=0.0,
+        abs_pressure=0.0,
+        diff_pressure=0.0,
+        pressure_alt=0.0,
+        temperature=0.0,
+        fields_updated=IMU_FIELDS_UPDATED,
+        id=int(s.quad),
+    )
+
+
+def decode_imu(msg) -> ImuSample:
+    """The sample of one decoded HIGHRES_IMU (FRD -> FLU); ``quad`` = its ``id``."""
+    return ImuSample(
+        time_us=int(msg.time_usec),
+        quad=int(msg.id),
+        accel_flu=frd_to_flu([msg.xacc, msg.yacc, msg.zacc]),
+        gyro_flu=frd_to_flu([msg.xgyro, msg.ygyro, msg.zgyro]),
+    )
+
+
+def encode_mocap(f: MocapFrame):
+    """The TANDEM_MOCAP message of ``f`` (a body not visible goes out as NaN)."""
+    from messages.dialect import mavlink as mav
+
+    visible = np.asarray(f.visible, dtype=bool)
+    pos = np.array(f.pos, dtype=float).reshape(3, 3)
+    q = np.array(f.q, dtype=float).reshape(2, 4)
+    pos[~visible] = np.nan
+    q[~visible[:2]] = np.nan
+    bits = int(visible[0]) | int(visible[1]) << 1 | int(visible[2]) << 2
+    return mav.MAVLink_tandem_mocap_message(
+        time_usec=int(f.time_us), pos=pos.ravel().tolist(), q=q.ravel().tolist(), visible=bits
+    )
+
+
+def decode_mocap(msg) -> MocapFrame:
+    """The frame of one decoded TANDEM_MOCAP (positions (3, 3), attitudes (2, 4))."""
+    bits = int(msg.visible)
+    return MocapFrame(
+        time_us=int(msg.time_usec),
+        pos=np.asarray(msg.pos, dtype=float).reshape(3, 3),
+        q=np.asarray(msg.q, dtype=float).reshape(2, 4),
+        visible=np.array([bool(bits & VISIBLE_QUAD1), bool(bits & VISIBLE_QUAD2),
+                          bool(bits & VISIBLE_PAYLOAD)]),
+    )  # fmt: skip
+
+
+def encode_sensor_tick(t: SensorTick):
+    """The TANDEM_SENSOR_TICK message of ``t`` (counts clipped to 255)."""
+    from messages.dialect import mavlink as mav
+
+    return mav.MAVLink_tandem_sensor_tick_message(
+        time_usec=int(t.time_us),
+        tick=int(t.tick),
+        sim_status=int(t.sim_status),
+        imu_count=min(int(t.imu_count), 255),
+        mocap_count=min(int(t.mocap_count), 255),
+    )
+
+
+def decode_sensor_tick(msg) -> SensorTick:
+    """The tick of one decoded TANDEM_SENSOR_TICK."""
+    return SensorTick(
+        time_us=int(msg.time_usec),
+        tick=int(msg.tick),
+        sim_status=int(msg.sim_status),
+        imu_count=int(msg.imu_count),
+        mocap_count=int(msg.mocap_count),
+    )
