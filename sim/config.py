@@ -274,7 +274,7 @@ class MocapConfig:
         for i, (_start, duration) in enumerate(self.dropouts):
             if duration <= 0:
                 raise ValueError(
-                    f"mocap.dropouts[{i}]: duration {duration} s must be > 0 ([start_s, duration_s])"
+                    f"dropouts[{i}]: duration {duration} s must be > 0 ([start_s, duration_s])"
                 )
 
 

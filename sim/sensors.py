@@ -34,6 +34,7 @@ from messages.sensors import ImuSample, MocapFrame
 STREAM_IMU = (0, 1)  # quad 1, quad 2
 STREAM_MOCAP = 2
 STREAM_PARKED = 3  # frames of the parked pose (WAITING): their own stream, any number of them
+STREAM_MOCAP_EVENTS = 4  # the uniforms deciding the motion capture's dropouts and outliers
 
 
 def _rng(seed: int, stream: int) -> np.random.Generator:
@@ -139,6 +140,7 @@ class Mocap:
     def reset(self) -> None:
         """A fresh start: streams restarted, no random dropout under way."""
         self._rng = _rng(self.seed, STREAM_MOCAP)
+        self._urng = _rng(self.seed, STREAM_MOCAP_EVENTS)
         self._parked_rng = _rng(self.seed, STREAM_PARKED)
         self._dropout_until_us = np.full(3, np.iinfo(np.int64).min)
 
@@ -148,49 +150,60 @@ class Mocap:
 
     def capture(self, time_us, quad_pos, quad_q, payload_pos) -> list[MocapFrame]:
         """One frame per capture instant, in order: ``time_us`` (K,) int, ``quad_pos`` (K, 2, 3)
-        m and ``quad_q`` (K, 2, 4) wxyz of the quads, ``payload_pos`` (K, 3) m (world z up)."""
-        c, rng = self.cfg, self._rng
-        frames = []
-        for j, t in enumerate(np.asarray(time_us).tolist()):
-            n = rng.standard_normal(24)  # position 9, attitude 6, outlier direction 9
-            u = rng.random(6)  # dropout start 3, outlier 3
-            visible = self._visible(t)
-            for b in range(3):
-                if not visible[b] or t < self._dropout_until_us[b]:
-                    visible[b] = False
-                elif u[b] < c.dropout_probability:
-                    self._dropout_until_us[b] = t + self._length_us
-                    visible[b] = False
-            pos = np.vstack([quad_pos[j], payload_pos[j]]) + self._pos_std * n[:9].reshape(3, 3)
-            for b in range(3):
-                if visible[b] and u[3 + b] < c.outlier_probability:
-                    d = n[15 + 3 * b : 18 + 3 * b]
-                    pos[b] += c.outlier_size_m * d / max(float(np.linalg.norm(d)), 1e-12)
-            q = perturb_attitude(quad_q[j], self._att_std * n[9:15].reshape(2, 3))
-            frames.append(_frame(t, pos, q, visible))
-        return frames
+        m and ``quad_q`` (K, 2, 4) wxyz of the quads, ``payload_pos`` (K, 3) m (world z up).
+        Each frame draws 24 normals (position 9, attitude 6, outlier direction 9) and 6
+        uniforms (dropout start 3, outlier 3) from two streams: batches do not matter."""
+        c = self.cfg
+        times = np.asarray(time_us, dtype=np.int64).reshape(-1)
+        k = len(times)
+        if k == 0:
+            return []
+        n = self._rng.standard_normal((k, 24))
+        u = self._urng.random((k, 6))
+        visible = np.array([self._visible(t) for t in times.tolist()]).reshape(k, 3)
+        if c.dropout_probability > 0.0:
+            until = self._dropout_until_us
+            for j, t in enumerate(times.tolist()):
+                for b in range(3):
+                    if not visible[j, b]:
+                        continue
+                    if t < until[b]:
+                        visible[j, b] = False
+                    elif u[j, b] < c.dropout_probability:
+                        until[b] = t + self._length_us
+                        visible[j, b] = False
+        pos = np.concatenate(
+            [np.asarray(quad_pos, dtype=float).reshape(k, 2, 3),
+             np.asarray(payload_pos, dtype=float).reshape(k, 1, 3)], axis=1,
+        ) + self._pos_std * n[:, :9].reshape(k, 3, 3)  # fmt: skip
+        if c.outlier_probability > 0.0:
+            d = n[:, 15:].reshape(k, 3, 3)
+            unit = d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
+            hit = visible & (u[:, 3:] < c.outlier_probability)
+            pos += c.outlier_size_m * unit * hit[..., None]
+        q = perturb_attitude(
+            np.asarray(quad_q, dtype=float).reshape(k, 2, 4),
+            self._att_std * n[:, 9:15].reshape(k, 2, 3),
+        )
+        pos[~visible] = np.nan
+        q[~visible[:, :2]] = np.nan
+        return [MocapFrame(int(t), pos[j], q[j], visible[j]) for j, t in enumerate(times.tolist())]
 
     def parked(self, time_us: int, quad_pos, quad_q, payload_pos) -> MocapFrame:
         """A frame of the parked pose (WAITING: sim time stands still) from its own stream:
         noise and the scheduled dropouts, no random dropout or outlier; as many as asked for
         without touching the flight's streams."""
         n = self._parked_rng.standard_normal(15)
-        visible = self._visible(int(time_us))
+        visible = np.array(self._visible(int(time_us)))
         pos = np.vstack([quad_pos, payload_pos]) + self._pos_std * n[:9].reshape(3, 3)
         q = perturb_attitude(quad_q, self._att_std * n[9:15].reshape(2, 3))
-        return _frame(int(time_us), pos, q, visible)
+        pos[~visible] = np.nan
+        q[~visible[:2]] = np.nan
+        return MocapFrame(int(time_us), pos, q, visible)
 
-    def _visible(self, time_us: int) -> np.ndarray:
+    def _visible(self, time_us: int) -> list[bool]:
         seen = not self.scheduled_dropout(time_us)
-        return np.array([seen, seen, seen and self.cfg.payload_marker])
-
-
-def _frame(time_us: int, pos: np.ndarray, q: np.ndarray, visible: np.ndarray) -> MocapFrame:
-    pos = pos.copy()
-    q = q.copy()
-    pos[~visible] = np.nan
-    q[~visible[:2]] = np.nan
-    return MocapFrame(int(time_us), pos, q, visible)
+        return [seen, seen, seen and self.cfg.payload_marker]
 
 
 class SensorSuite:
