@@ -68,16 +68,15 @@ def encode_imu(s: ImuSample):
     """The HIGHRES_IMU message of ``s`` (body FRD on the wire)."""
     from messages.dialect import mavlink as mav
 
-    acc = flu_to_frd(s.accel_flu)
-    gyro = flu_to_frd(s.gyro_flu)
+    acc, gyro = flu_to_frd(np.stack([s.accel_flu, s.gyro_flu])).tolist()
     return mav.MAVLink_highres_imu_message(
         time_usec=int(s.time_us),
-        xacc=float(acc[0]),
-        yacc=float(acc[1]),
-        zacc=float(acc[2]),
-        xgyro=float(gyro[0]),
-        ygyro=float(gyro[1]),
-        zgyro=float(gyro[2]),
+        xacc=acc[0],
+        yacc=acc[1],
+        zacc=acc[2],
+        xgyro=gyro[0],
+        ygyro=gyro[1],
+        zgyro=gyro[2],
         xmag=0.0,
         ymag=0.0,
         zmag=0.0,

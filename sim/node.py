@@ -366,6 +366,8 @@ class SimNode:
     def run(self) -> None:
         # before the first state: the first slice must not stall
         self.plant.compile_kernels(recorded=self._sensors is not None)
+        if self._sensors is not None:
+            self._sensors.compile_kernels()
         self.publish_plant()
         if self.timing.mode == "lockstep":
             self._run_lockstep()

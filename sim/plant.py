@@ -7,6 +7,7 @@ the first divergence. World frame z up, SI units, quaternions scalar-first body-
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +86,20 @@ class TruthSamples:
 
 
 @dataclass(frozen=True)
+class _Schedule:
+    """What :meth:`Plant.advance_recorded` records in one call (relative to its first step):
+    record r at ``at_frac[r]`` of step ``at_step[r]``; the grid instants' indices (relative to
+    the call's base) and their records, the truth samples' records."""
+
+    at_step: np.ndarray  # (R,) int64, non-decreasing
+    at_frac: np.ndarray  # (R,) in (0, 1]
+    index: np.ndarray  # (M,) int64
+    sensor_rows: np.ndarray  # (M,) int64, records of the grid instants
+    truth_rows: np.ndarray  # (T,) int64, records of the truth samples
+    sensor_all: bool  # sensor_rows is every record, in order
+
+
+@dataclass(frozen=True)
 class Divergence:
     """Why and when a run ended: e.g. "tilt of quad 1 reached 80.3 deg"."""
 
@@ -126,6 +141,12 @@ class Plant:
         self._lam = np.zeros(2)
         self._xs = np.zeros(L.NX)
         self._xb = np.zeros(L.NX)
+        # advance_recorded: the partial steps' own scratch, and its schedules per phase
+        self._record_scratch = (
+            np.empty(L.NX), np.empty(2, dtype=np.bool_), np.empty((5, L.NX)), np.empty(2),
+            np.empty(L.NX), np.empty(L.NX),
+        )  # fmt: skip
+        self._schedules: dict[tuple[int, int, int, int], _Schedule] = {}
         self.reset()
 
     @property
@@ -206,17 +227,14 @@ class Plant:
 
     def _run_recorded(self, x, taut, ext, n, at_step, at_frac):
         """:func:`sim.dynamics.run_recorded` on ``x``, ``taut`` (in place) with fresh output
-        and scratch arrays: (steps taken, records, code, value, states, derivatives, lam,
-        taut flags)."""
+        arrays: (steps taken, records, code, value, states, derivatives, lam, taut flags)."""
         k = len(at_step)
         out_x, out_dx = np.empty((k, L.NX)), np.empty((k, L.NX))
         out_lam, out_taut = np.empty((k, 2)), np.empty((k, 2), dtype=np.bool_)
         taken, recorded, code, value = dynamics.run_recorded(
             x, self._cmd, self._p, ext, taut, self._h, n, self._limits,
             self._wk, self._lam, self._xs, self._xb,
-            at_step, at_frac, out_x, out_dx, out_lam, out_taut,
-            np.empty(L.NX), np.empty(2, dtype=np.bool_), np.empty((5, L.NX)), np.empty(2),
-            np.empty(L.NX), np.empty(L.NX),
+            at_step, at_frac, out_x, out_dx, out_lam, out_taut, *self._record_scratch,
         )  # fmt: skip
         return taken, recorded, code, value, out_x, out_dx, out_lam, out_taut
 
@@ -284,69 +302,99 @@ class Plant:
         computed on a copy: the physics itself, its steps and the gust stream, is exactly
         ``advance``'s, whatever the split. Stops at divergence (the records end there)."""
         n = self._whole_steps(duration_s)
-        s0, phys = self._steps, self._rate_hz
         rate = int(rate_hz)
         if rate < 1 or rate != rate_hz:
             raise ValueError(f"record rate {rate_hz} Hz must be a whole number of Hz >= 1")
-        end = s0 + n if self.diverged is None else s0
-        index = np.arange((s0 * rate) // phys + 1, (end * rate) // phys + 1, dtype=np.int64)
+        every = 0
+        if truth_period_s is not None:
+            every = self._whole_steps(truth_period_s)
+            if every < 1:
+                raise ValueError(f"sample period {truth_period_s} s is shorter than a physics step")
+        s0 = self._steps
+        if self.diverged is not None:
+            n = 0
+        plan = self._schedule(s0, n, rate, every)
+        ext = self._gusts.forces(n)
+        taken, recorded, code, value, xr, dxr, lamr, tautr = self._run_recorded(
+            self._x, self._taut, ext, n, plan.at_step, plan.at_frac
+        )
+        self._steps += taken
+        if code != 0:
+            self.diverged = Divergence(self._steps * self._h, reason(code, value))
+        rows = plan.sensor_rows
+        if recorded < len(plan.at_step):
+            rows = rows[rows < recorded]
+            x, dx, lam, taut = xr[rows], dxr[rows], lamr[rows], tautr[rows]
+        elif plan.sensor_all:  # every record is a grid instant's, in order
+            x, dx, lam, taut = xr, dxr, lamr, tautr
+        else:
+            x, dx, lam, taut = xr[rows], dxr[rows], lamr[rows], tautr[rows]
+        quads = x[:, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3)
+        payload = x[:, L.POS[2] : L.POS[2] + 3]
+        index = plan.index[: len(rows)] + (s0 * rate) // self._rate_hz
+        samples = StateSamples(
+            index=index,
+            time_s=index / rate,
+            quad_pos=quads,
+            quad_vel=x[:, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
+            quad_acc=dx[:, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
+            quad_q=x[:, L.QUAT[0] : L.QUAT[0] + 8].reshape(-1, 2, 4),
+            quad_rates=x[:, L.RATE[0] : L.RATE[0] + 6].reshape(-1, 2, 3),
+            payload_pos=payload,
+            payload_vel=x[:, L.VEL[2] : L.VEL[2] + 3],
+            cable_tension=lam * np.sqrt(np.sum((quads - payload[:, None, :]) ** 2, axis=2)),
+            cable_taut=taut & (lam > 0.0),
+            rotor_speed=x[:, L.ROTOR :],
+        )
+        truth = None
+        if every:
+            t_rows = plan.truth_rows
+            if recorded < len(plan.at_step):
+                t_rows = t_rows[t_rows < recorded]
+            xt = xr[t_rows]
+            truth = TruthSamples(
+                (s0 + plan.at_step[t_rows] + 1) * self._h,
+                xt[:, L.POS[2] : L.POS[2] + 3],
+                xt[:, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3),
+            )
+        return self.diverged, samples, truth
+
+    def _schedule(self, s0: int, n: int, rate: int, every: int) -> _Schedule:
+        """The instants :meth:`advance_recorded` records in the steps (s0, s0 + n]: the grid
+        j / ``rate`` and the truth's every ``every`` steps (0: none). The pattern repeats every
+        lcm(physics rate / gcd(physics rate, rate), every) steps: kept per phase."""
+        phys = self._rate_hz
+        cycle = phys // math.gcd(phys, rate)
+        if every:
+            cycle = math.lcm(cycle, every)
+        key = (n, rate, every, s0 % cycle)
+        plan = self._schedules.get(key)
+        if plan is not None:
+            return plan
+        base = (s0 * rate) // phys
+        index = np.arange(base + 1, ((s0 + n) * rate) // phys + 1, dtype=np.int64)
         whole, rem = np.divmod(index * phys, rate)
         on_grid = rem == 0
         at_step = np.where(on_grid, whole - 1, whole) - s0
         at_frac = np.where(on_grid, 1.0, rem / rate)
         truth_steps = np.empty(0, dtype=np.int64)
-        if truth_period_s is not None:
-            every = self._whole_steps(truth_period_s)
-            if every < 1:
-                raise ValueError(f"sample period {truth_period_s} s is shorter than a physics step")
-            truth_steps = np.arange((s0 // every + 1) * every, end + 1, every, dtype=np.int64)
-        # one record per distinct instant (a truth instant can be a grid instant too)
+        if every:
+            truth_steps = np.arange((s0 // every + 1) * every, s0 + n + 1, every, dtype=np.int64)
+        # one record per distinct instant (a truth instant can be a grid instant too); sorted
         keys = np.concatenate([at_step + at_frac, (truth_steps - s0 - 1) + 1.0])
         _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-        steps_all = np.concatenate([at_step, truth_steps - s0 - 1])[first]
-        frac_all = np.concatenate([at_frac, np.ones(len(truth_steps))])[first]
-        if self.diverged is not None:
-            n = 0
-        ext = self._gusts.forces(n)
-        taken, recorded, code, value, xr, dxr, lamr, tautr = self._run_recorded(
-            self._x, self._taut, ext, n, steps_all.astype(np.int64), frac_all
-        )
-        self._steps += taken
-        if code != 0:
-            self.diverged = Divergence(self._steps * self._h, reason(code, value))
-        h = self._h
-        row_time = np.where(
-            frac_all >= 1.0, (s0 + steps_all + 1) * h, (s0 + steps_all + frac_all) * h
-        )
         m = len(index)
-        rows = inverse[:m][inverse[:m] < recorded]
-        quads = xr[rows, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3)
-        payload = xr[rows, L.POS[2] : L.POS[2] + 3]
-        lam = lamr[rows]
-        tension = lam * np.linalg.norm(quads - payload[:, None, :], axis=2)
-        samples = StateSamples(
-            index=index[: len(rows)],
-            time_s=index[: len(rows)] / rate,
-            quad_pos=quads,
-            quad_vel=xr[rows, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
-            quad_acc=dxr[rows, L.VEL[0] : L.VEL[0] + 6].reshape(-1, 2, 3),
-            quad_q=xr[rows, L.QUAT[0] : L.QUAT[0] + 8].reshape(-1, 2, 4),
-            quad_rates=xr[rows, L.RATE[0] : L.RATE[0] + 6].reshape(-1, 2, 3),
-            payload_pos=payload,
-            payload_vel=xr[rows, L.VEL[2] : L.VEL[2] + 3],
-            cable_tension=tension,
-            cable_taut=tautr[rows] & (lam > 0.0),
-            rotor_speed=xr[rows, L.ROTOR :],
+        plan = _Schedule(
+            at_step=np.concatenate([at_step, truth_steps - s0 - 1])[first].astype(np.int64),
+            at_frac=np.concatenate([at_frac, np.ones(len(truth_steps))])[first],
+            index=index - base,
+            sensor_rows=inverse[:m].astype(np.int64),
+            truth_rows=inverse[m:].astype(np.int64),
+            sensor_all=bool(np.array_equal(inverse[:m], np.arange(len(first)))),
         )
-        truth = None
-        if truth_period_s is not None:
-            t_rows = inverse[m:][inverse[m:] < recorded]
-            truth = TruthSamples(
-                row_time[t_rows],
-                xr[t_rows, L.POS[2] : L.POS[2] + 3],
-                xr[t_rows, L.POS[0] : L.POS[0] + 6].reshape(-1, 2, 3),
-            )
-        return self.diverged, samples, truth
+        if len(self._schedules) < 64:
+            self._schedules[key] = plan
+        return plan
 
     @property
     def time_s(self) -> float:

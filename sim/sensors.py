@@ -25,13 +25,15 @@ delivered latency_s after their capture (:class:`SensorSuite`).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
+from numba import njit
 
 from messages.sensors import ImuSample, MocapFrame
 
-STREAM_IMU = (0, 1)  # quad 1, quad 2
+STREAM_IMU = 0  # both quads' IMUs: each sample draws quad 1's 12 numbers, then quad 2's
 STREAM_MOCAP = 2
 STREAM_PARKED = 3  # frames of the parked pose (WAITING): their own stream, any number of them
 STREAM_MOCAP_EVENTS = 4  # the uniforms deciding the motion capture's dropouts and outliers
@@ -41,30 +43,111 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), stream])
 
 
-def rotate_to_body(q_wxyz: np.ndarray, v_world: np.ndarray) -> np.ndarray:
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (3,) (np.cross costs ~10x this on small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def rotate_to_body(q_wxyz, v_world) -> np.ndarray:
     """R^T v: world vectors (..., 3) in the body frame of attitudes q (..., 4) (wxyz,
     body -> world; normalised here)."""
     q = np.asarray(q_wxyz, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
     w, u = q[..., :1], q[..., 1:]
     v = np.asarray(v_world, dtype=float)
-    uv = np.cross(u, v)
-    return v - 2.0 * w * uv + 2.0 * np.cross(u, uv)
+    uv = _cross(u, v)
+    return v - 2.0 * w * uv + 2.0 * _cross(u, uv)
 
 
-def perturb_attitude(q_wxyz: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+def perturb_attitude(q_wxyz, rotation) -> np.ndarray:
     """q (x) exp(rotation / 2): attitudes (..., 4) wxyz turned by body-frame rotation vectors
     (..., 3) rad; unit quaternions out."""
     q = np.asarray(q_wxyz, dtype=float)
     r = np.asarray(rotation, dtype=float)
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    angle = np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
     half = 0.5 * angle
     scale = np.where(angle > 0.0, np.sin(half) / np.where(angle > 0.0, angle, 1.0), 0.5)
     dw, dv = np.cos(half), scale * r
     w, v = q[..., :1], q[..., 1:]
     out = np.concatenate([w * dw - np.sum(v * dv, axis=-1, keepdims=True),
-                          w * dv + dw * v + np.cross(v, dv)], axis=-1)  # fmt: skip
-    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+                          w * dv + dw * v + _cross(v, dv)], axis=-1)  # fmt: skip
+    return out / np.sqrt(np.sum(out * out, axis=-1, keepdims=True))
+
+
+@njit(cache=True)
+def _imu_kernel(q, rates, acc, g, z, std, gyro_bias, accel_bias, gyro_out, accel_out):
+    """Both quads' IMU readings at K instants into ``gyro_out``, ``accel_out`` (K, 2, 3),
+    biases (2, 3) walked in place: per sample and quad the 12 normals ``z[j, k]`` scaled by
+    ``std`` (12,) are gyro walk, gyro white, accel walk, accel white (3 axes each). Specific
+    force R^T (a + g e_z) from ``q`` (K, 2, 4) wxyz and ``acc`` (K, 2, 3) world."""
+    for j in range(q.shape[0]):
+        for k in range(2):
+            qw, qx, qy, qz = q[j, k, 0], q[j, k, 1], q[j, k, 2], q[j, k, 3]
+            nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw, qx, qy, qz = qw / nq, qx / nq, qy / nq, qz / nq
+            vx, vy, vz = acc[j, k, 0], acc[j, k, 1], acc[j, k, 2] + g
+            # R^T v = v - 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)
+            cx, cy, cz = qy * vz - qz * vy, qz * vx - qx * vz, qx * vy - qy * vx
+            ddx, ddy, ddz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
+            body = (vx - 2.0 * qw * cx + 2.0 * ddx, vy - 2.0 * qw * cy + 2.0 * ddy,
+                    vz - 2.0 * qw * cz + 2.0 * ddz)  # fmt: skip
+            for i in range(3):
+                gyro_bias[k, i] += std[i] * z[j, k, i]
+                accel_bias[k, i] += std[6 + i] * z[j, k, 6 + i]
+                gyro_out[j, k, i] = rates[j, k, i] + gyro_bias[k, i] + std[3 + i] * z[j, k, 3 + i]
+                accel_out[j, k, i] = body[i] + accel_bias[k, i] + std[9 + i] * z[j, k, 9 + i]
+
+
+@njit(cache=True)
+def _mocap_kernel(
+    times, quad_pos, quad_q, payload_pos, n, u, visible, until, p_drop, length_us, p_out,
+    size, pos_std, att_std, pos_out, q_out,
+):  # fmt: skip
+    """K motion-capture frames into ``pos_out`` (K, 3, 3), ``q_out`` (K, 2, 4) and
+    ``visible`` (K, 3) (in: the scheduled dropouts and the marker; out: also the random
+    dropouts, ``until`` (3,) us the end of each body's, in place). Per frame the normals
+    ``n`` (K, 24): position 9, attitude 6, outlier direction 9; the uniforms ``u`` (K, 6):
+    dropout start 3, outlier 3. Lost bodies are NaN."""
+    for j in range(times.shape[0]):
+        t = times[j]
+        for b in range(3):
+            if visible[j, b] and p_drop > 0.0:
+                if t < until[b]:
+                    visible[j, b] = False
+                elif u[j, b] < p_drop:
+                    until[b] = t + length_us
+                    visible[j, b] = False
+            for i in range(3):
+                src = quad_pos[j, b, i] if b < 2 else payload_pos[j, i]
+                pos_out[j, b, i] = src + pos_std * n[j, 3 * b + i]
+            if visible[j, b] and p_out > 0.0 and u[j, 3 + b] < p_out:
+                d0, d1, d2 = n[j, 15 + 3 * b], n[j, 16 + 3 * b], n[j, 17 + 3 * b]
+                nd = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+                pos_out[j, b, 0] += size * d0 / nd
+                pos_out[j, b, 1] += size * d1 / nd
+                pos_out[j, b, 2] += size * d2 / nd
+            if not visible[j, b]:
+                for i in range(3):
+                    pos_out[j, b, i] = np.nan
+        for k in range(2):
+            rx = att_std * n[j, 9 + 3 * k]
+            ry = att_std * n[j, 10 + 3 * k]
+            rz = att_std * n[j, 11 + 3 * k]
+            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+            scale = math.sin(0.5 * angle) / angle if angle > 0.0 else 0.5
+            dw, dx, dy, dz = math.cos(0.5 * angle), scale * rx, scale * ry, scale * rz
+            w, x, y, z = quad_q[j, k, 0], quad_q[j, k, 1], quad_q[j, k, 2], quad_q[j, k, 3]
+            ow = w * dw - x * dx - y * dy - z * dz  # q (x) dq
+            ox = w * dx + x * dw + y * dz - z * dy
+            oy = w * dy - x * dz + y * dw + z * dx
+            oz = w * dz + x * dy - y * dx + z * dw
+            no = math.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
+            if not visible[j, k]:
+                no = np.nan
+            q_out[j, k, 0], q_out[j, k, 1] = ow / no, ox / no
+            q_out[j, k, 2], q_out[j, k, 3] = oy / no, oz / no
 
 
 class Imu:
@@ -85,39 +168,31 @@ class Imu:
         self.reset()
 
     def reset(self) -> None:
-        """A fresh start: streams restarted, turn-on biases drawn anew."""
+        """A fresh start: the stream restarted, turn-on biases drawn anew (quad 1's gyro and
+        accelerometer, then quad 2's)."""
         c = self.cfg
-        self._rngs = [_rng(self.seed, s) for s in STREAM_IMU]
-        self.gyro_bias = np.zeros((2, 3))  # rad/s, FLU, current
-        self.accel_bias = np.zeros((2, 3))  # m/s^2, FLU, current
-        for k, rng in enumerate(self._rngs):
-            z = rng.standard_normal(6)
-            self.gyro_bias[k] = c.gyro_turn_on_bias * z[:3]
-            self.accel_bias[k] = c.accel_turn_on_bias * z[3:]
+        self._rng = _rng(self.seed, STREAM_IMU)
+        z = self._rng.standard_normal((2, 6))
+        self.gyro_bias = np.ascontiguousarray(c.gyro_turn_on_bias * z[:, :3])  # (2, 3) rad/s
+        self.accel_bias = np.ascontiguousarray(c.accel_turn_on_bias * z[:, 3:])  # (2, 3) m/s^2
 
     def measure(self, time_us, quad_q, quad_rates, quad_acc) -> list[ImuSample]:
         """Samples of both quads at K instants, in time order (quad 1 then quad 2 at each):
         ``time_us`` (K,) int, ``quad_q`` (K, 2, 4) wxyz body -> world, ``quad_rates`` (K, 2, 3)
         rad/s body FLU, ``quad_acc`` (K, 2, 3) m/s^2 world (true accelerations)."""
-        time_us = np.asarray(time_us)
-        n = len(time_us)
+        times = np.asarray(time_us).astype(np.int64).reshape(-1).tolist()
+        n = len(times)
         if n == 0:
             return []
-        specific = np.asarray(quad_acc, dtype=float).copy()
-        specific[..., 2] += self.gravity
-        accel_true = rotate_to_body(quad_q, specific)  # (K, 2, 3)
-        gyro = np.empty((n, 2, 3))
-        accel = np.empty((n, 2, 3))
-        for k, rng in enumerate(self._rngs):
-            z = rng.standard_normal((n, 12)) * self._std
-            gyro_bias = np.cumsum(np.vstack([self.gyro_bias[k], z[:, 0:3]]), axis=0)[1:]
-            accel_bias = np.cumsum(np.vstack([self.accel_bias[k], z[:, 6:9]]), axis=0)[1:]
-            self.gyro_bias[k] = gyro_bias[-1]
-            self.accel_bias[k] = accel_bias[-1]
-            gyro[:, k] = np.asarray(quad_rates)[:, k] + gyro_bias + z[:, 3:6]
-            accel[:, k] = accel_true[:, k] + accel_bias + z[:, 9:12]
+        z = self._rng.standard_normal((n, 2, 12))
+        gyro, accel = np.empty((n, 2, 3)), np.empty((n, 2, 3))
+        _imu_kernel(
+            np.ascontiguousarray(quad_q, dtype=float), np.ascontiguousarray(quad_rates, dtype=float),
+            np.ascontiguousarray(quad_acc, dtype=float), self.gravity, z, self._std,
+            self.gyro_bias, self.accel_bias, gyro, accel,
+        )  # fmt: skip
         return [
-            ImuSample(int(time_us[j]), k, accel[j, k], gyro[j, k]) for j in range(n) for k in (0, 1)
+            ImuSample(t, k, accel[j, k], gyro[j, k]) for j, t in enumerate(times) for k in (0, 1)
         ]
 
 
@@ -161,32 +236,13 @@ class Mocap:
         n = self._rng.standard_normal((k, 24))
         u = self._urng.random((k, 6))
         visible = np.array([self._visible(t) for t in times.tolist()]).reshape(k, 3)
-        if c.dropout_probability > 0.0:
-            until = self._dropout_until_us
-            for j, t in enumerate(times.tolist()):
-                for b in range(3):
-                    if not visible[j, b]:
-                        continue
-                    if t < until[b]:
-                        visible[j, b] = False
-                    elif u[j, b] < c.dropout_probability:
-                        until[b] = t + self._length_us
-                        visible[j, b] = False
-        pos = np.concatenate(
-            [np.asarray(quad_pos, dtype=float).reshape(k, 2, 3),
-             np.asarray(payload_pos, dtype=float).reshape(k, 1, 3)], axis=1,
-        ) + self._pos_std * n[:, :9].reshape(k, 3, 3)  # fmt: skip
-        if c.outlier_probability > 0.0:
-            d = n[:, 15:].reshape(k, 3, 3)
-            unit = d / np.maximum(np.linalg.norm(d, axis=2, keepdims=True), 1e-12)
-            hit = visible & (u[:, 3:] < c.outlier_probability)
-            pos += c.outlier_size_m * unit * hit[..., None]
-        q = perturb_attitude(
-            np.asarray(quad_q, dtype=float).reshape(k, 2, 4),
-            self._att_std * n[:, 9:15].reshape(k, 2, 3),
-        )
-        pos[~visible] = np.nan
-        q[~visible[:, :2]] = np.nan
+        pos, q = np.empty((k, 3, 3)), np.empty((k, 2, 4))
+        _mocap_kernel(
+            times, np.ascontiguousarray(quad_pos, dtype=float),
+            np.ascontiguousarray(quad_q, dtype=float), np.ascontiguousarray(payload_pos, dtype=float),
+            n, u, visible, self._dropout_until_us, c.dropout_probability, self._length_us,
+            c.outlier_probability, c.outlier_size_m, self._pos_std, self._att_std, pos, q,
+        )  # fmt: skip
         return [MocapFrame(int(t), pos[j], q[j], visible[j]) for j, t in enumerate(times.tolist())]
 
     def parked(self, time_us: int, quad_pos, quad_q, payload_pos) -> MocapFrame:
@@ -217,6 +273,20 @@ class SensorSuite:
         self.mocap = Mocap(cfg.mocap, cfg.seed)
         self._captures_every = cfg.imu.rate_hz // cfg.mocap.rate_hz  # IMU samples per capture
         self._pending: deque[tuple[int, MocapFrame]] = deque()
+
+    @staticmethod
+    def compile_kernels() -> None:
+        """Compile the models' numba kernels now, on scratch (no stream is touched): a fresh
+        environment compiles for seconds, better before the first state than in a step."""
+        q = np.zeros((1, 2, 4))
+        q[..., 0] = 1.0
+        _imu_kernel(q, np.zeros((1, 2, 3)), np.zeros((1, 2, 3)), 9.81, np.zeros((1, 2, 12)),
+                    np.zeros(12), np.zeros((2, 3)), np.zeros((2, 3)), np.empty((1, 2, 3)),
+                    np.empty((1, 2, 3)))  # fmt: skip
+        _mocap_kernel(np.zeros(1, dtype=np.int64), np.zeros((1, 2, 3)), q, np.zeros((1, 3)),
+                      np.zeros((1, 24)), np.zeros((1, 6)), np.ones((1, 3), dtype=np.bool_),
+                      np.zeros(3, dtype=np.int64), 0.0, 1, 0.0, 0.0, 0.0, 0.0,
+                      np.empty((1, 3, 3)), np.empty((1, 2, 4)))  # fmt: skip
 
     @property
     def imu_rate_hz(self) -> int:

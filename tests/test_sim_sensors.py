@@ -215,6 +215,27 @@ def test_recording_leaves_the_physics_alone():
     assert np.abs(samples.quad_acc[0]).max() > 0.5  # the rotors' imbalance moves them
 
 
+def test_recording_stops_at_a_divergence_as_the_plain_advance_does():
+    rec, ref = Plant(VEHICLE, CONFIG), Plant(VEHICLE, CONFIG)
+    u = rec.trim_rotor_speeds.copy()
+    u[:4] = [700.0, 300.0, 300.0, 300.0]  # quad 1 flips
+    for p in (rec, ref):
+        p.set_rotor_speeds(u)
+    times = []
+    for _ in range(200):
+        div, samples, truth = rec.advance_recorded(0.01, 400, 0.02)
+        div_ref, truth_ref = ref.advance_sampled(0.01, 0.02)
+        assert truth is not None and np.array_equal(truth.payload_pos, truth_ref.payload_pos)
+        times += samples.time_s.tolist()
+        if div is not None:
+            break
+    assert div is not None and div == div_ref and "tilt of quad 1" in div.reason
+    assert np.array_equal(rec._x, ref._x)
+    assert times and times[-1] < div.time_s and times == sorted(times)
+    _, after, truth = rec.advance_recorded(0.01, 400, 0.02)  # diverged: nothing more
+    assert len(after) == 0 and truth is not None and len(truth.time_s) == 0
+
+
 # ---------------------------------------------------------------------------- mocap
 def test_mocap_noise_matches_its_configuration():
     cfg = MocapConfig()
