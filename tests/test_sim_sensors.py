@@ -559,6 +559,7 @@ def test_a_reset_restarts_the_sensor_models():
 
 
 # ------------------------------------------------------------------ tandem-sim, for real
+@pytest.mark.slow
 def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     """tandem-sim alone (sensors = "simulated", lockstep) and a test client on a real Zenoh
     bus signing as the fc: it answers every TANDEM_SENSOR_TICK with HIL_ACTUATOR_CONTROLS at
@@ -611,3 +612,46 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
         mine = [m for m in imu if before < m.time_usec <= now]
         delivered = [m for m in flight_mocap if before < m.time_usec + latency_us <= now]
         assert (tick.imu_count, tick.mocap_count) == (len(mine), len(delivered)) == (8, min(n, 1))
+
+
+@pytest.mark.slow
+def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
+    """Real time: commands at trim every 10 ms for 1 s; the IMU at 400 Hz per quad on its grid,
+    the motion capture at 100 Hz, a tick per state whose counts add up to the frames."""
+    from tests.sil import Node, Tap, make_config_dir
+
+    edits = [(r'^sensors = "truth"', 'sensors = "simulated"'), (r'^mode = "lockstep"', 'mode = "realtime"')]  # fmt: skip
+    cfg = make_config_dir(tmp_path, **{"timing.toml": edits})
+    sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
+    tap = Tap(cfg, ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"], keys.FLIGHT_CONTROLLER)
+    controls = (Plant(VEHICLE, CONFIG).trim_rotor_speeds / VEHICLE.rotor_speed_max).tolist()
+    armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    try:
+        assert tap.wait_for(lambda: tap.of("TANDEM_SENSOR_TICK"), 60), sim.log()
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            now_us = tap.of("TANDEM_SENSOR_TICK")[-1].time_usec
+            tap.bus.publish(
+                mav.MAVLink_hil_actuator_controls_message(
+                    now_us + 10_000, controls + [0.0] * 8, armed, 0
+                )
+            )
+            time.sleep(0.01)
+        time.sleep(0.2)
+    finally:
+        tap.close()
+        assert sim.stop(timeout=30) == 0, sim.log()
+    ticks = [
+        m for m in tap.of("TANDEM_SENSOR_TICK") if m.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+    ]
+    imu = tap.of("HIGHRES_IMU")
+    mocap = [m for m in tap.of("TANDEM_MOCAP") if m.time_usec > 0]  # (0: the parked pose's)
+    assert len(ticks) > 50, sim.log()
+    span_s = (ticks[-1].time_usec - ticks[0].time_usec) * 1e-6
+    assert len(imu) == pytest.approx(2 * 400 * span_s, rel=0.1)
+    assert len(mocap) == pytest.approx(100 * span_s, rel=0.1)
+    times = [m.time_usec for m in imu]
+    assert all(t % 2500 == 0 for t in times)
+    assert all(b - a in (0, 2500) for a, b in zip(times, times[1:], strict=False))
+    assert sum(t.imu_count for t in ticks) <= len(imu) <= sum(t.imu_count for t in ticks) + 16
+    assert sum(t.mocap_count for t in ticks) <= len(mocap) + 1  # (+ the parked frame's count)
