@@ -66,27 +66,39 @@ class SensorTick:
 
 def encode_imu(s: ImuSample):
     """The HIGHRES_IMU message of ``s`` (body FRD on the wire)."""
+    return encode_imus([s])[0]
+
+
+def encode_imus(samples) -> list:
+    """The HIGHRES_IMU messages of ImuSamples ``samples``, in order (one frame conversion for
+    all: a lockstep step's 8 at once)."""
     from messages.dialect import mavlink as mav
 
-    acc, gyro = flu_to_frd(np.stack([s.accel_flu, s.gyro_flu])).tolist()
-    return mav.MAVLink_highres_imu_message(
-        time_usec=int(s.time_us),
-        xacc=acc[0],
-        yacc=acc[1],
-        zacc=acc[2],
-        xgyro=gyro[0],
-        ygyro=gyro[1],
-        zgyro=gyro[2],
-        xmag=0.0,
-        ymag=0.0,
-        zmag=0.0,
-        abs_pressure=0.0,
-        diff_pressure=0.0,
-        pressure_alt=0.0,
-        temperature=0.0,
-        fields_updated=IMU_FIELDS_UPDATED,
-        id=int(s.quad),
-    )
+    if not samples:
+        return []
+    acc = flu_to_frd(np.array([s.accel_flu for s in samples], dtype=float)).tolist()
+    gyro = flu_to_frd(np.array([s.gyro_flu for s in samples], dtype=float)).tolist()
+    return [
+        mav.MAVLink_highres_imu_message(
+            time_usec=int(s.time_us),
+            xacc=a[0],
+            yacc=a[1],
+            zacc=a[2],
+            xgyro=g[0],
+            ygyro=g[1],
+            zgyro=g[2],
+            xmag=0.0,
+            ymag=0.0,
+            zmag=0.0,
+            abs_pressure=0.0,
+            diff_pressure=0.0,
+            pressure_alt=0.0,
+            temperature=0.0,
+            fields_updated=IMU_FIELDS_UPDATED,
+            id=int(s.quad),
+        )
+        for s, a, g in zip(samples, acc, gyro, strict=True)
+    ]
 
 
 def decode_imu(msg) -> ImuSample:

@@ -44,7 +44,7 @@ from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
-from messages.sensors import SensorTick, encode_imu, encode_mocap, encode_sensor_tick
+from messages.sensors import SensorTick, encode_imus, encode_mocap, encode_sensor_tick
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
 from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
@@ -265,8 +265,8 @@ class SimNode:
         frames = []
         for sensed in self._sensed:
             imu, mocap = self._sensors.measure(sensed, now_us)
-            for sample in imu:
-                self.bus.publish(encode_imu(sample))
+            for msg in encode_imus(imu):
+                self.bus.publish(msg)
             self._imu_since_tick += len(imu)
             frames += mocap
         self._sensed.clear()
