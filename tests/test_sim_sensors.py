@@ -421,6 +421,26 @@ def test_imu_rate_must_be_a_whole_multiple_of_the_actuator_rate(tmp_path):
     assert CONFIG.sensors == SensorsConfig()  # sim.toml holds the schema's defaults
 
 
+def test_tandem_sim_refuses_an_imu_rate_off_the_actuator_grid(tmp_path, capsys):
+    import shutil
+
+    from sim.__main__ import main
+
+    cfg = tmp_path / "config"
+    shutil.copytree(default_config_dir(), cfg, ignore=shutil.ignore_patterns("keys"))
+    timing = (cfg / "timing.toml").read_text()
+    (cfg / "timing.toml").write_text(
+        timing.replace('sensors = "truth" ', 'sensors = "simulated"', 1)
+    )
+    sim = SOURCE.replace("rate_hz = 400", "rate_hz = 250", 1).replace(
+        "rate_hz = 100 ", "rate_hz = 50 "
+    )
+    (cfg / "sim.toml").write_text(sim)
+    assert main(["--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert f"{cfg / 'sim.toml'}: sensors.imu.rate_hz: 250 Hz must be a whole multiple" in err
+
+
 # ------------------------------------------------------------------ the node, in process
 class FakeBus:
     """What SimNode needs of messages.bus.Bus: publish (recorded, and shown to ``hook``),
