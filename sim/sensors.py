@@ -5,7 +5,8 @@ advance_recorded`: the absolute grid j / rate_hz of sim time, so how the physics
 not matter), they return the frames of :mod:`messages.sensors`. Configured by sim.toml
 [sensors] (:class:`sim.config.SensorsConfig`); seeded: every stream is a numpy Generator of
 (seed, stream), restarted by :meth:`SensorSuite.reset`, and each sample or frame draws a fixed
-count of numbers, so a run gives the same frames for the same seed whatever its batches.
+count of numbers, so a run gives the same frames for the same seed whatever its batches. The
+arithmetic runs in two numba kernels (:meth:`SensorSuite.compile_kernels` compiles them).
 
 IMU (:class:`Imu`), per quad and per axis, at sample j (dt = 1 / rate_hz):
     bias_j  = bias_{j-1} + random_walk * sqrt(dt) * n1_j     (bias_0: N(0, turn_on^2), at reset)
