@@ -14,6 +14,8 @@ the internal frames: body FLU, world z up, SI, times in whole microseconds of si
   FLU -> world scalar-first, NaN and a cleared ``visible`` bit for a body not seen.
 - **TANDEM_SENSOR_TICK**: the end of a batch of the frames above (counts since the previous
   tick); in lockstep the fc answers it (HIL_ACTUATOR_CONTROLS.time_usec = its time_usec).
+  Published after its frames, but Zenoh orders per key only: :class:`SensorBatches` groups
+  a receiver's frames by tick with the counts.
 
 pymavlink is imported inside the encoders only: the dataclasses and decoders serve pure cores
 (an estimator) too (decoders read attributes of whatever message object they are given).
@@ -21,6 +23,7 @@ pymavlink is imported inside the encoders only: the dataclasses and decoders ser
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,3 +163,56 @@ def decode_sensor_tick(msg) -> SensorTick:
         imu_count=int(msg.imu_count),
         mocap_count=int(msg.mocap_count),
     )
+
+
+class SensorBatches:
+    """The sensor frames of each TANDEM_SENSOR_TICK, whatever order they arrive in.
+
+    Zenoh orders frames per key only (messages/README.md): a tick can arrive before some of
+    its HIGHRES_IMU or TANDEM_MOCAP frames. Within each key the order holds and nothing is
+    lost on a healthy bus, so a tick's frames are the next ``imu_count`` IMU samples and the
+    next ``mocap_count`` motion-capture frames of each stream. Feed every decoded item to
+    :meth:`add`; :meth:`pop` gives the oldest tick once all its frames are in. Pure and not
+    thread-safe (one lock in the caller, whose bus callbacks may run on several threads).
+    """
+
+    def __init__(self) -> None:
+        self._imu: deque[ImuSample] = deque()
+        self._mocap: deque[MocapFrame] = deque()
+        self._ticks: deque[SensorTick] = deque()
+
+    def add(self, item: ImuSample | MocapFrame | SensorTick) -> None:
+        if isinstance(item, ImuSample):
+            self._imu.append(item)
+        elif isinstance(item, MocapFrame):
+            self._mocap.append(item)
+        else:
+            self._ticks.append(item)
+
+    def missing(self) -> tuple[int, int]:
+        """(IMU samples, motion-capture frames) the oldest tick still waits for ((0, 0): none
+        waits, or it is complete)."""
+        if not self._ticks:
+            return 0, 0
+        t = self._ticks[0]
+        return max(0, t.imu_count - len(self._imu)), max(0, t.mocap_count - len(self._mocap))
+
+    def pop(
+        self, force: bool = False
+    ) -> tuple[SensorTick, list[ImuSample], list[MocapFrame]] | None:
+        """(tick, its IMU samples in order, its motion-capture frames in order) of the oldest
+        tick whose frames have all arrived; None while they have not (or no tick is in).
+        ``force``: with whatever has arrived (the caller gave up waiting: frames were lost,
+        and the next ticks' counts no longer line up: :meth:`clear` resynchronises)."""
+        if not self._ticks or (self.missing() != (0, 0) and not force):
+            return None
+        t = self._ticks.popleft()
+        imu = [self._imu.popleft() for _ in range(min(t.imu_count, len(self._imu)))]
+        mocap = [self._mocap.popleft() for _ in range(min(t.mocap_count, len(self._mocap)))]
+        return t, imu, mocap
+
+    def clear(self) -> None:
+        """Forget everything (a restarted simulator, a reset, frames lost)."""
+        self._imu.clear()
+        self._mocap.clear()
+        self._ticks.clear()

@@ -30,6 +30,7 @@ from messages.sensors import (
     IMU_FIELDS_UPDATED,
     ImuSample,
     MocapFrame,
+    SensorBatches,
     SensorTick,
     decode_imu,
     decode_mocap,
@@ -371,6 +372,38 @@ def test_frames_round_trip_through_the_wire():
     assert decode_sensor_tick(rx.decode(tx.encode(encode_sensor_tick(tick)))) == tick
 
 
+def test_sensor_batches_group_frames_by_tick_whatever_the_arrival_order():
+    imu = [ImuSample(2500 * (j // 2 + 1), j % 2, np.zeros(3), np.zeros(3)) for j in range(16)]
+    mocap = [MocapFrame(10_000, np.zeros((3, 3)), np.zeros((2, 4)), np.ones(3, dtype=bool))]
+    ticks = [SensorTick(10_000, 1, 1, 8, 0), SensorTick(20_000, 2, 1, 8, 1)]
+    b = SensorBatches()
+    b.add(ticks[0])  # the tick overtook its frames
+    assert b.pop() is None and b.missing() == (8, 0)
+    for s in imu[:5]:
+        b.add(s)
+    b.add(ticks[1])
+    assert b.pop() is None and b.missing() == (3, 0)
+    for s in imu[5:11]:
+        b.add(s)
+    tick, got, frames = b.pop()
+    assert tick == ticks[0] and got == imu[:8] and frames == []
+    assert b.pop() is None and b.missing() == (5, 1)
+    b.add(mocap[0])
+    for s in imu[11:]:
+        b.add(s)
+    tick, got, frames = b.pop()
+    assert tick == ticks[1] and got == imu[8:] and frames == mocap
+    assert b.pop() is None and b.missing() == (0, 0)
+    b.add(SensorTick(30_000, 3, 1, 8, 1))  # frames lost: the caller gives up waiting
+    b.add(imu[0])
+    assert b.pop() is None
+    tick, got, frames = b.pop(force=True)
+    assert tick.tick == 3 and len(got) == 1 and frames == []
+    b.add(imu[1])
+    b.clear()
+    assert b.pop(force=True) is None and b.missing() == (0, 0)
+
+
 # ---------------------------------------------------------------------------- config
 @pytest.mark.parametrize(
     ("old", "new", "pattern"),
@@ -601,6 +634,15 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     ticks: queue.Queue = queue.Queue()
     tap.bus.subscribe(["TANDEM_SENSOR_TICK"], lambda m, k: ticks.put(m))
+    batches, lock = SensorBatches(), threading.Lock()  # as an fc would group the frames
+    decoders = {"HIGHRES_IMU": decode_imu, "TANDEM_MOCAP": decode_mocap,
+                "TANDEM_SENSOR_TICK": decode_sensor_tick}  # fmt: skip
+
+    def on_frame(m, k):
+        with lock:
+            batches.add(decoders[m.get_type()](m))
+
+    tap.bus.subscribe(list(decoders), on_frame)
     try:
         tick = ticks.get(timeout=60)  # the first (WAITING) tick: the sim is up
         while tick.tick < 21:
@@ -632,6 +674,18 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
         mine = [m for m in imu if before < m.time_usec <= now]
         delivered = [m for m in flight_mocap if before < m.time_usec + latency_us <= now]
         assert (tick.imu_count, tick.mocap_count) == (len(mine), len(delivered)) == (8, min(n, 1))
+    with lock:  # SensorBatches hands out the same frames, tick by tick
+        popped = [batches.pop() for _ in range(40)]
+    flight = [
+        p for p in popped if p is not None and p[0].sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+    ]
+    for n, (tick, mine, delivered) in enumerate(flight[:20]):
+        assert tick.tick == n + 1 and [s.time_us for s in mine] == [
+            tick.time_us - 10_000 + 2500 * (j // 2 + 1) for j in range(8)
+        ]
+        assert [f.time_us + latency_us for f in delivered] == (
+            [] if n == 0 else [tick.time_us - 3000]
+        )
 
 
 @pytest.mark.slow
