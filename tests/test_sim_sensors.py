@@ -727,5 +727,10 @@ def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
     times = [m.time_usec for m in imu]
     assert all(t % 2500 == 0 for t in times)
     assert all(b - a in (0, 2500) for a, b in zip(times, times[1:], strict=False))
-    assert sum(t.imu_count for t in ticks) <= len(imu) <= sum(t.imu_count for t in ticks) + 16
-    assert sum(t.mocap_count for t in ticks) <= len(mocap) + 1  # (+ the parked frame's count)
+    # the counts are the frames (the last ticks' frames may still be on their way at close)
+    cut = ticks[-5].time_usec
+    counted = [t for t in ticks if t.time_usec <= cut]
+    latency_us = round(CONFIG.sensors.mocap.latency_s * 1e6)
+    assert sum(t.imu_count for t in counted) == len([t for t in times if t <= cut])
+    delivered = [m for m in mocap if m.time_usec + latency_us <= cut]
+    assert sum(t.mocap_count for t in counted) == len(delivered)
