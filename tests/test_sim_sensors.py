@@ -639,6 +639,8 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
                 "TANDEM_SENSOR_TICK": decode_sensor_tick}  # fmt: skip
 
     def on_frame(m, k):
+        if m.time_usec == 0:  # the waiting phase's (its count of frames is the wall clock's)
+            return
         with lock:
             batches.add(decoders[m.get_type()](m))
 
@@ -679,6 +681,7 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     flight = [
         p for p in popped if p is not None and p[0].sim_status == mav.TANDEM_SIM_STATUS_RUNNING
     ]
+    assert len(flight) >= 20
     for n, (tick, mine, delivered) in enumerate(flight[:20]):
         assert tick.tick == n + 1 and [s.time_us for s in mine] == [
             tick.time_us - 10_000 + 2500 * (j // 2 + 1) for j in range(8)
