@@ -92,6 +92,8 @@ def fly(case: Case, work: Path) -> dict:
         lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
         summary = json.loads(lines[-1]) if lines else {"result": "no summary"}
         summary["exit_code"] = result.returncode
+        if not lines:
+            print(result.stderr[-1500:], file=sys.stderr, flush=True)
         time.sleep(0.3)  # the last estimates in flight
         estimates = {m.time_usec: m for m in tap.of("TANDEM_ESTIMATE")}
         truths = {}

@@ -69,8 +69,8 @@ class _Step:
     u: np.ndarray  # (8,) rad/s over (previous step, time_us]
     gyro: np.ndarray | None  # (2, 3) rad/s body FLU, None when the sample is missing
     mocap: list = field(default_factory=list)  # [(body, measurement)]
-    z: np.ndarray | None = None
-    P: np.ndarray | None = None
+    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (45,) posterior, once made
+    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (45, 45)
 
 
 @dataclass(frozen=True)
@@ -189,13 +189,20 @@ class CableEkf:
         g[quad] = np.asarray(rates_flu, float)
         self._gyro_quads.setdefault(t, set()).add(quad)
 
+    def has_gyro(self, time_us: int) -> bool:
+        """True once both quads' gyro samples of ``time_us`` are in (or its step is taken)."""
+        t = int(time_us)
+        if self._steps and t <= self._steps[-1].time_us:
+            return True
+        return len(self._gyro_quads.get(t, ())) == 2
+
     def add_mocap(self, time_us: int, pos, q_wxyz, visible) -> None:
         """One motion-capture frame captured at ``time_us``: pos (3, 3) m (quad 1, quad 2,
         payload), q (2, 4), visible (3,) bool. Fused at its capture time (rewinding the IMU
         steps since), or starts the filter."""
         pos = np.asarray(pos, float).reshape(3, 3)
         quats = np.asarray(q_wxyz, float).reshape(2, 4)
-        seen = [bool(v) and np.all(np.isfinite(pos[b])) for b, v in enumerate(visible)]
+        seen = [bool(v) and bool(np.all(np.isfinite(pos[b]))) for b, v in enumerate(visible)]
         for k in range(2):
             seen[k] = seen[k] and bool(np.all(np.isfinite(quats[k])))
         if not self._steps:

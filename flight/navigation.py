@@ -7,6 +7,7 @@ Pure apart from building MAVLink messages: no bus, no clock. World frame z up, S
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -18,6 +19,7 @@ from messages.state import SimStateArrays
 
 SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
 """What tandem-fc subscribes to instead of TANDEM_SIM_STATE when it flies on sensors."""
+TICK_WAIT_S = 0.02  # s of wall time a tick waits for its IMU samples before it goes without
 STATUS_EVERY = 10  # one ESTIMATOR_STATUS per this many TANDEM_ESTIMATE (5 Hz at 50 Hz)
 _GOOD = (
     mav.ESTIMATOR_ATTITUDE
@@ -50,9 +52,9 @@ def estimator_status(est: Estimate, flags: int, ratio: float):
 
 
 class SensorFeed:
-    """The EKF fed from the bus. ``on_sensor(msg)`` for IMU and mocap frames;
-    ``on_tick(msg)`` -> (the vehicle state as SimStateArrays, x (26,)) at the tick's time, x
-    NaN before the first mocap frame; ``command(time_us, u)`` for every rotor command sent;
+    """The EKF fed from the bus. ``on_sensor(msg)`` for IMU and mocap frames, ``on_tick(msg,
+    t_rx)`` for a tick, then ``ready(now)`` -> the (vehicle state as SimStateArrays, x (26,),
+    t_rx) of each tick whose samples are in, x NaN before the first mocap frame; ``command(time_us, u)`` for every rotor command sent;
     ``estimate_messages()`` -> TANDEM_ESTIMATE (and ESTIMATOR_STATUS) when one is due
     (``estimate_period_us``)."""
 
@@ -65,10 +67,12 @@ class SensorFeed:
         self._published_us: int | None = None
         self._mocap_lost = False
         self._estimates = 0
+        self._pending: deque[tuple[wire.SensorTick, float]] = deque()
 
     def reset(self) -> None:
         """A parked or restarted simulator: start again from its next mocap frame."""
         self.ekf.reset()
+        self._pending.clear()
         self._last_estimate = None
         self._published_us = None
         self._mocap_lost = False
@@ -87,16 +91,32 @@ class SensorFeed:
     def command(self, time_us: int, u) -> None:
         self.ekf.add_command(time_us, u)
 
-    def on_tick(self, msg) -> tuple[SimStateArrays, np.ndarray]:
-        tick = wire.decode_sensor_tick(msg)
+    def on_tick(self, msg, t_rx: float) -> None:
+        """A TANDEM_SENSOR_TICK received at monotonic ``t_rx``: answered by :meth:`ready` once
+        its IMU samples are in (Zenoh orders frames per key only: a tick can overtake them)."""
+        self._pending.append((wire.decode_sensor_tick(msg), t_rx))
+
+    def ready(self, now: float) -> list[tuple[SimStateArrays, np.ndarray, float]]:
+        """(vehicle state, x (26,), t_rx) of each pending tick, oldest first, whose IMU sample
+        at the tick's own time has arrived for both quads, or that waited ``TICK_WAIT_S`` (a
+        lost frame: the prediction runs on the model there, flagged). A mocap frame later
+        than its tick is still fused at its capture time (the filter rewinds)."""
+        out = []
+        while self._pending:
+            tick, t_rx = self._pending[0]
+            if tick.imu_count and not self.ekf.has_gyro(tick.time_us):
+                if now - t_rx < TICK_WAIT_S:
+                    break
+            self._pending.popleft()
+            out.append((*self._state_at(tick), t_rx))
+        return out
+
+    def _state_at(self, tick) -> tuple[SimStateArrays, np.ndarray]:
         if tick.time_us < (self._last_estimate.time_us if self._last_estimate else -1):
             self.reset()  # the simulator's clock went back: parked or restarted
         est = self.ekf.advance_to(tick.time_us)
         self._last_estimate = est
-        if est is None:
-            x = np.full(26, np.nan)
-        else:
-            x = est.x
+        x = np.full(26, np.nan) if est is None else est.x
         quad_pos, quad_vel, quats, rates, payload, payload_vel = rigid_body_state(x, self.length_m)
         state = SimStateArrays(
             time_usec=tick.time_us,

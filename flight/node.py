@@ -264,11 +264,11 @@ class FlightNode:
             )
             self._on_state(s, x, t_rx)
         elif name == "TANDEM_SENSOR_TICK" and self.sensors is not None:
-            s, x = self.sensors.on_tick(msg)
-            self._on_state(s, x, t_rx)
-            self._publish_estimate()
+            self.sensors.on_tick(msg, t_rx)
+            self._sensor_states_due(time.monotonic())
         elif name in SENSOR_MESSAGES and self.sensors is not None:
             self.sensors.on_sensor(msg)
+            self._sensor_states_due(time.monotonic())
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
         elif name in (
@@ -287,6 +287,8 @@ class FlightNode:
                 self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: GCS link back")
 
     def _housekeeping(self, now: float) -> None:
+        if self.sensors is not None:
+            self._sensor_states_due(now)  # a tick whose IMU frame was lost goes on without it
         for reply in self.missions.poll(now):
             self.bus.publish(reply)
             if reply.get_type() == "MISSION_ACK":
@@ -554,8 +556,17 @@ class FlightNode:
             self.inner.start_tick(x, u, disturbance)
 
     # ---------------------------------------------------------------- outbound
+    def _sensor_states_due(self, now: float) -> None:
+        """Flying on sensors: the vehicle state of every tick whose samples are in (or that
+        waited long enough), as a state from the simulator would be."""
+        assert self.sensors is not None
+        for s, x, t_rx in self.sensors.ready(now):
+            self._on_state(s, x, t_rx)
+            self._publish_estimate()
+
     def _publish_estimate(self) -> None:
         """TANDEM_ESTIMATE when due, and a text when the motion capture is lost or back."""
+        assert self.sensors is not None
         for msg in self.sensors.estimate_messages():
             self.bus.publish(msg)
         text = self.sensors.mocap_change()

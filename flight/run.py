@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import signal
+from typing import Literal
 
 from common.config import ConfigError
 from common.reach import load_reach
@@ -79,7 +80,7 @@ def build_flight_node(
     bus,
     preset: str | None = None,
     controller: str | None = None,
-    mode: str | None = None,
+    mode: Literal["lockstep", "realtime"] | None = None,
     speed: float | None = None,
 ) -> FlightNode:
     """tandem-fc's node from the files of ``config_dir`` (``preset`` applied; ``controller``,

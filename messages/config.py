@@ -26,8 +26,8 @@ from typing import Literal
 
 from common.config import ConfigError, config_path, load_config, param
 from messages import keys
-from messages.keyring import ROUTER, check_tls, ensure_keyring, ensure_tls, load_keyring
 from messages.dialect import MESSAGE_NAMES
+from messages.keyring import ROUTER, check_tls, ensure_keyring, ensure_tls, load_keyring
 from messages.keys import NodeId
 from messages.roles import RoleTable, role_members
 

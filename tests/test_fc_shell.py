@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from common.vehicle import load_vehicle
+from flight import navigation
 from flight.run import build_flight_node
 from messages import keys
 from messages.dialect import mavlink as mav
@@ -68,10 +69,12 @@ def test_on_the_truth_the_fc_subscribes_to_the_state_and_no_sensor(tmp_path):
     assert names.isdisjoint({"HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"})
 
 
-def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack):
+def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, monkeypatch):
     """Parked (WAITING): a mocap frame and a tick start the estimator; arming is accepted
     only then; the next tick is answered with HIL_ACTUATOR_CONTROLS at its time_usec, a
-    TANDEM_CONTROLLER_STATUS and a TANDEM_ESTIMATE at the parked pose."""
+    TANDEM_CONTROLLER_STATUS and a TANDEM_ESTIMATE at the parked pose. (A tick's wait for
+    its IMU samples is lengthened: on a loaded machine the handling itself can take 20 ms.)"""
+    monkeypatch.setattr(navigation, "TICK_WAIT_S", 60.0)
     net, node, sim, gcs = sensor_stack
     plant = Plant(load_vehicle(), load_sim_config())
     s = plant.state()
@@ -103,18 +106,42 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack):
     commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
     assert [c.time_usec for c in commands] == [0]
     assert published(net, "TANDEM_CONTROLLER_STATUS", start)
-    estimate = published(net, "TANDEM_ESTIMATE", start)[-1]
+    estimate = published(net, "TANDEM_ESTIMATE")[-1]  # (one per sim time: the parked one)
     assert np.allclose(np.array(estimate.x)[[0, 2, 4]], s.payload_pos, atol=1e-6)
 
-    # one 10 ms step at trim: five gyro samples per quad, one frame, the tick at 10 ms
+    # one 10 ms step at trim: four gyro samples per quad (400 Hz), one frame, the tick at
+    # 10 ms; the tick overtakes its last IMU samples (Zenoh orders per key only): it waits
     start = len(net.published)
-    for t_us in range(2000, 10_001, 2000):
+    for t_us in range(2500, 7501, 2500):
         for q in range(2):
             sim.publish(encode_imu(ImuSample(t_us, q, np.array([0, 0, 9.81]), np.zeros(3))))
     sim.publish(encode_mocap(MocapFrame(10_000, pose, s.quad_q, visible)))
-    tick(10_000, mav.TANDEM_SIM_STATUS_RUNNING, imu=10, mocap=1)
+    tick(10_000, mav.TANDEM_SIM_STATUS_RUNNING, imu=8, mocap=1)
+    assert not published(net, "HIL_ACTUATOR_CONTROLS", start)  # its IMU samples are not in
+    for q in range(2):
+        sim.publish(encode_imu(ImuSample(10_000, q, np.array([0, 0, 9.81]), np.zeros(3))))
+    node.handle_pending()
     commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
     assert [c.time_usec for c in commands] == [10_000]
     rotors = np.array(commands[0].controls[:8]) * load_vehicle().rotor_speed_max
     assert np.all(np.abs(rotors - plant.trim_rotor_speeds) < 5.0)  # at rest: about trim
     assert node.sensors.off_grid == 0 and node.rejected_messages == 0
+
+
+def test_a_tick_whose_imu_frame_is_lost_goes_on_after_its_wait(sensor_stack):
+    """SensorFeed.ready: a tick waits for its IMU samples up to TICK_WAIT_S of wall time,
+    then goes on without them (the prediction runs on the model there, flagged)."""
+    _, node, _, _ = sensor_stack
+    feed = node.sensors
+    if not feed.ekf.initialized:  # (this test alone: start the filter at the parked pose)
+        s = Plant(load_vehicle(), load_sim_config()).state()
+        pose = np.vstack([s.quad_pos, s.payload_pos[None]])
+        feed.ekf.add_mocap(0, pose, s.quad_q, np.ones(3, bool))
+    t_us = feed.ekf.advance_to(0).time_us + 10_000 * 50
+    tick = encode_sensor_tick(SensorTick(t_us, 0, mav.TANDEM_SIM_STATUS_RUNNING, 8, 0))
+    tick.pack(mav.MAVLink(None, srcSystem=1, srcComponent=25))
+    feed.on_tick(tick, 100.0)
+    assert feed.ready(100.0 + navigation.TICK_WAIT_S / 2) == []
+    states = feed.ready(100.0 + 2 * navigation.TICK_WAIT_S)
+    assert [s.time_usec for s, _, _ in states] == [t_us]
+    assert feed.ekf.advance_to(t_us).flags & mav.TANDEM_ESTIMATOR_IMU_GAP
