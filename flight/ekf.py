@@ -39,20 +39,23 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
+from flight import ekf_kernels as kernels
 from flight.config import EstimatorSettings
 from flight.linearize import DiscreteModel
-from flight.model import N_X, QUAD_Q_OFFSET, PaperModel
+from flight.model import N_X, QUAD_Q_OFFSET, PaperModel, pack_params
 from messages.dialect import mavlink as mav
 from messages.state import cable_angles, euler_zyx
 
 N_BIAS = 6
 N_D = 13  # generalized-acceleration disturbances, one per coordinate (SI)
-N_Z = N_X + N_BIAS + N_D
-_B0, _D0 = N_X, N_X + N_BIAS  # first gyro-bias and first disturbance index in z
+N_Z = kernels.N_Z
+_B0, _D0 = kernels.B0, kernels.D0  # first gyro-bias and first disturbance index in z
 PAYLOAD_POS = np.array([0, 2, 4])
-# index of alpha_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
-_ALPHA = tuple(2 * o for o in QUAD_Q_OFFSET)
-_EULER = tuple(2 * o + 4 for o in QUAD_Q_OFFSET)  # phi_k; theta_k, psi_k at +2, +4
+# index of alpha_k and phi_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
+_ALPHA, _EULER = kernels.ALPHA, kernels.EULER
+assert N_Z == N_X + N_BIAS + N_D and _D0 == _B0 + N_BIAS and kernels.N_X == N_X
+assert _ALPHA == tuple(2 * o for o in QUAD_Q_OFFSET)
+assert _EULER == tuple(2 * o + 4 for o in QUAD_Q_OFFSET)
 _FLAG_OF_BODY = (
     mav.TANDEM_ESTIMATOR_MOCAP_QUAD1,
     mav.TANDEM_ESTIMATOR_MOCAP_QUAD2,
@@ -111,14 +114,17 @@ class CableEkf:
         aug[:N_X, :N_X] = dm.Ac
         aug[1:N_X:2, N_X:] = np.eye(N_D)
         phi = expm(aug * h)
-        self._Bd = phi[:N_X, N_X:]  # (26, 13): the state change of d held over one step
+        self._Bd = np.ascontiguousarray(phi[:N_X, N_X:])  # (26, 13): d held over one step
         F = np.eye(N_Z)
         F[:N_X, :N_X] = phi[:N_X, :N_X]
         F[:N_X, _D0:] = self._Bd
         self._F = F
         self._Q = self._process_noise(h)
-        sg = settings.gyro_noise_density / math.sqrt(h)
-        self._R_gyro = np.eye(6) * sg * sg
+        self._gyro_var = (settings.gyro_noise_density / math.sqrt(h)) ** 2  # per sample
+        self._no_gyro = np.zeros((2, 3))
+        self._params = pack_params(model.vehicle)
+        self._H_payload = np.zeros((3, N_Z))
+        self._H_payload[:, PAYLOAD_POS] = np.eye(3)
         sp, sa = settings.mocap_position_std_m, settings.mocap_attitude_std_rad
         self._R_quad = np.diag([sp * sp] * 3 + [sa * sa] * 3)
         self._R_payload = np.eye(3) * sp * sp
@@ -155,6 +161,18 @@ class CableEkf:
         self._ratio = 0.0
         self._last_mocap_us: int | None = None
         self._pending_mocap: dict[int, list] = {}  # capture time_us -> bodies, ahead of the steps
+
+    def compile_kernels(self) -> None:
+        """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
+        environment takes seconds, better at start than at the first sensor tick."""
+        z, P = np.zeros(N_Z), np.eye(N_Z)
+        kernels.imu_step(
+            z, P, self._u_trim, self._no_gyro, True, self._F, self._Bd, self._Q, 1.0,
+            self.imu_period_us * 1e-6, self._params,
+        )  # fmt: skip
+        _, H = kernels.quad_pose_model(z, 0, self.length_m)
+        kernels.innovation_nis(P, np.zeros(6), H, self._R_quad)
+        kernels.update(z, P, np.zeros(6), H, self._R_quad)
 
     @property
     def initialized(self) -> bool:
@@ -315,82 +333,35 @@ class CableEkf:
 
     def _step(self, z, P, step: _Step) -> tuple[np.ndarray, np.ndarray]:
         """Prior -> posterior over one IMU step: predict, gyro, then the mocap captured there."""
-        h = self.imu_period_us * 1e-6
-        x = self.model.rk4_step(z[:N_X], step.u, h) + self._Bd @ z[_D0:]
-        z = np.concatenate([x, z[N_X:]])
-        P = self._F @ P @ self._F.T + self._Q
-        if step.gyro is not None:
-            z, P = self._fuse_gyro(z, P, step.gyro)
+        with_gyro = step.gyro is not None
+        gyro = step.gyro if with_gyro else self._no_gyro
+        z, P = kernels.imu_step(
+            z, P, step.u, gyro, with_gyro, self._F, self._Bd, self._Q, self._gyro_var,
+            self.imu_period_us * 1e-6, self._params,
+        )  # fmt: skip
         if step.mocap:
             z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
         return z, P
 
-    def _fuse_gyro(self, z, P, gyro):
-        H = np.zeros((6, N_Z))
-        pred = np.empty(6)
-        for k in range(2):
-            e = _EULER[k]
-            phi, theta = z[e], z[e + 2]
-            dphi, dtheta, dpsi = z[e + 1], z[e + 3], z[e + 5]
-            sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-            r = slice(3 * k, 3 * k + 3)
-            b = z[_B0 + 3 * k : _B0 + 3 * k + 3]
-            pred[r] = (
-                dphi - st * dpsi + b[0],
-                cf * dtheta + sf * ct * dpsi + b[1],
-                -sf * dtheta + cf * ct * dpsi + b[2],
-            )
-            H[r, [e + 1, e + 3, e + 5]] = [[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]]
-            H[3 * k, e + 2] = -ct * dpsi
-            H[3 * k + 1, e] = -sf * dtheta + cf * ct * dpsi
-            H[3 * k + 1, e + 2] = -sf * st * dpsi
-            H[3 * k + 2, e] = -cf * dtheta - sf * ct * dpsi
-            H[3 * k + 2, e + 2] = -cf * st * dpsi
-            H[r, _B0 + 3 * k : _B0 + 3 * k + 3] = np.eye(3)
-        return self._update(z, P, gyro.reshape(6) - pred, H, self._R_gyro)
-
     def _fuse_mocap(self, z, P, bodies, t_us: int):
         for body, meas in bodies:
             if body == 2:
-                H = np.zeros((3, N_Z))
-                H[:, PAYLOAD_POS] = np.eye(3)
+                H = self._H_payload
                 y = meas - z[PAYLOAD_POS]
                 R, gate = self._R_payload, self.s.gate_payload
             else:
-                a = _ALPHA[body]
-                alpha, beta = z[a], z[a + 2]
-                sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-                rho = np.array([-sb, -ca * cb, sa * cb])
-                H = np.zeros((6, N_Z))
-                H[0:3, PAYLOAD_POS] = np.eye(3)
-                H[0:3, a] = self.length_m * np.array([0.0, sa * cb, ca * cb])
-                H[0:3, a + 2] = self.length_m * np.array([-cb, ca * sb, -sa * sb])
-                e = _EULER[body]
-                H[3:6, [e, e + 2, e + 4]] = np.eye(3)
-                pred = np.concatenate([z[PAYLOAD_POS] + self.length_m * rho, z[[e, e + 2, e + 4]]])
+                pred, H = kernels.quad_pose_model(z, body, self.length_m)
                 y = meas - pred
                 y[3:] = (y[3:] + math.pi) % (2 * math.pi) - math.pi
                 R, gate = self._R_quad, self.s.gate_quad
-            S = H @ P @ H.T + R
-            nis = float(y @ np.linalg.solve(S, y))
+            nis = kernels.innovation_nis(P, y, H, R)
             self._ratio = max(self._ratio, nis / gate)
             if nis > gate:
                 self.rejected += 1
                 self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
                 continue
-            z, P = self._update(z, P, y, H, R, S)
+            z, P, _ = kernels.update(z, P, y, H, R)
             self._flags |= _FLAG_OF_BODY[body]
             if self._last_mocap_us is None or t_us > self._last_mocap_us:
                 self._last_mocap_us = t_us
         return z, P
-
-    @staticmethod
-    def _update(z, P, y, H, R, S=None):
-        """Joseph-form Kalman update with innovation ``y``."""
-        if S is None:
-            S = H @ P @ H.T + R
-        K = np.linalg.solve(S, H @ P).T
-        z = z + K @ y
-        IKH = np.eye(N_Z) - K @ H
-        P = IKH @ P @ IKH.T + K @ R @ K.T
-        return z, 0.5 * (P + P.T)

@@ -72,6 +72,7 @@ def build_sensor_feed(dm, cfg, timing, vehicle) -> SensorFeed | None:
             "number of microseconds per sample"
         )
     ekf = CableEkf(settings, PaperModel(vehicle), dm, imu_period_us, vehicle.cable_length)
+    ekf.compile_kernels()
     return SensorFeed(ekf, round(1e6 / settings.estimate_rate_hz), vehicle.cable_length)
 
 
