@@ -21,16 +21,20 @@ import numpy as np
 from common.config import ConfigError
 from common.reach import load_reach
 from ground import campaign_cli, launcher
+from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
     CONNECT_TIMEOUT_S,
     DEFAULT_BLEND_S,
+    EXIT_INTERRUPTED,
     EXIT_NO_LINK,
     EXIT_OK,
     EXIT_REFUSED,
     EXIT_USAGE,
+    LOST_TEXT,
+    NODE_LOST_S,
     FlightError,
     FlightOptions,
     NoLink,
@@ -39,7 +43,7 @@ from ground.flight import (
     command,
     fly,
 )
-from ground.link import GroundLink
+from ground.link import NODE_IDS, GroundLink
 from ground.summary import clean_summary, summary_table
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys
@@ -47,6 +51,7 @@ from messages.config import ensure_local_keyring
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
+from messages.statustext import statustext_messages
 
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
 SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
@@ -73,24 +78,60 @@ def session(
 ) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
     ``identity`` (the ground station's unless a command listens as another node), listening
-    on ``listen`` (None: bus.toml's / the environment's)."""
-    return Session(
+    on ``listen`` (None: bus.toml's / the environment's). ``on_text=_print_text``: the
+    nodes' STATUSTEXT printed as :class:`TextPrinter` does."""
+    printer = TextPrinter() if on_text is _print_text else None
+    s = Session(
         args.config,
         connect=tuple(args.connect.split(",")) if args.connect else None,
         drop=getattr(args, "drop", 0.0),
         drop_seed=getattr(args, "drop_seed", 0),
         heartbeat=heartbeat,
-        on_text=on_text,
+        on_text=printer or on_text,
         identity=identity,
         listen=listen,
     )
+    if printer is not None:
+        printer.link = s.link
+    return s
+
+
+# The fc's notices about the ground station's heartbeat. Each CLI command is a session of its
+# own that sends the heartbeat while it lives, so between two commands the link is always
+# "lost" and at every command "back": news only when a mission runs (the only mode the
+# failsafe acts on). "GCS heartbeat lost: HOLD" (it acted) is always shown.
+GCS_LINK_NOTICES = ("fc: GCS link back", "fc: GCS heartbeat lost: continuing")
+
+
+def mission_running(link: GroundLink | None) -> bool:
+    """Whether the fc's latest heartbeat says armed, in MISSION."""
+    hb = None if link is None else link.fc_heartbeat()
+    return bool(
+        hb is not None
+        and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        and hb.custom_mode == mav.TANDEM_MODE_MISSION
+    )
+
+
+class TextPrinter:
+    """A node's STATUSTEXT on stderr as ``[node] text``. Not shown: flight announcements (the
+    ground's protocol text to the recorder, this command's own heard back among them) and the
+    fc's GCS-link notices (:data:`GCS_LINK_NOTICES`) unless a mission runs."""
+
+    def __init__(self, link: GroundLink | None = None):
+        self.link = link
+
+    def __call__(self, compid, severity, text) -> None:
+        if parse_announcement(text) is not None:
+            return
+        if text in GCS_LINK_NOTICES and not mission_running(self.link):
+            return
+        eprint(f"[{NODE_BY_COMPID.get(compid, compid)}] {text}")
 
 
 def _print_text(compid, severity, text) -> None:
-    """A node's STATUSTEXT on stderr as ``[node] text``. Flight announcements (the ground's
-    protocol text to the recorder, this command's own heard back among them) are not shown."""
-    if parse_announcement(text) is None:
-        eprint(f"[{NODE_BY_COMPID.get(compid, compid)}] {text}")
+    """:class:`TextPrinter` without a link (every GCS-link notice hidden)."""
+    TextPrinter()(compid, severity, text)
 
 
 def _command(link: GroundLink, command_id: int, *params) -> int:
@@ -110,8 +151,12 @@ FAILSAFE_NAMES = {
 DROPS_LISTEN_S = 1.5  # nodes re-publish their non-zero TANDEM_BUS_DROPS every second
 
 
-def failsafe_text(bits: int) -> str:
-    """Names of the failsafe bits set (``none`` when clear)."""
+def failsafe_text(bits: int, mission: bool = True) -> str:
+    """Names of the failsafe bits set (``none`` when clear). Without a running ``mission``
+    the GCS-loss bit is left out: it is raised between any two CLI commands (each its own
+    session), and acts only on a running mission."""
+    if not mission:
+        bits &= ~mav.TANDEM_FAILSAFE_GCS_LOST
     names = [name for bit, name in sorted(FAILSAFE_NAMES.items()) if bits & bit]
     return ", ".join(names) or "none"
 
@@ -137,7 +182,9 @@ def cmd_status(args) -> int:
     return EXIT_OK
 
 
+STATUS_NODES = ("sim", "fc", "recorder", "mavlink")
 NODE_BY_COMPID = {
+    keys.MAVLINK_BRIDGE.compid: "mavlink",
     keys.FLIGHT_CONTROLLER.compid: "fc",
     keys.SIMULATOR.compid: "sim",
     keys.RECORDER.compid: "recorder",
@@ -146,11 +193,21 @@ NODE_BY_COMPID = {
 
 
 def _status_text(link: GroundLink) -> str:
-    nodes = " ".join(f"{n}={'up' if link.alive(n) else 'down'}" for n in ("sim", "fc", "recorder"))
+    nodes = " ".join(f"{n}={'up' if link.alive(n) else 'down'}" for n in STATUS_NODES)
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
-    lines = [f"nodes: {nodes}", f"fc: mode {mode}, {'armed' if armed else 'disarmed'}"]
+    lines = [f"nodes: {nodes}"]
+    for n in STATUS_NODES:
+        if not link.alive(n):
+            seen = link.heard.get(NODE_IDS[n])
+            why = (
+                f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
+                if seen is not None
+                else "no heartbeat heard by this session"
+            )
+            lines.append(f"  {n} down: {why}")
+    lines.append(f"fc: mode {mode}, {'armed' if armed else 'disarmed'}")
     st = link.latest_state
     if st is not None:
         p = np.asarray(st.payload_pos)
@@ -162,7 +219,8 @@ def _status_text(link: GroundLink) -> str:
     if status is not None:
         lines.append(
             f"controller: tick {status.tick}, solve {status.solve_time * 1e3:.2f} ms, "
-            f"missed deadlines {status.missed_deadlines}, failsafes: {failsafe_text(status.failsafe)}"
+            f"missed deadlines {status.missed_deadlines}, "
+            f"failsafes: {failsafe_text(status.failsafe, mission_running(link))}"
         )
     return "\n".join(lines)
 
@@ -249,38 +307,133 @@ def cmd_reset(args) -> int:
         return _command(s.link, reset)
 
 
+GOTO_START_S = 3.0  # for the fc to take the setpoint (it is not acknowledged: re-sent)
+GOTO_PROGRESS_S = 5.0
+
+
 def cmd_goto(args) -> int:
+    """A blended move of the payload to X Y Z, then HOLD. Waits for it (unless ``--no-wait``):
+    exit 0 on arrival (the fc's ``GOTO complete``), 1 when refused or interrupted (another
+    mode before arrival: hold, land, a mission, a failsafe) or not reached in
+    ``--goto-timeout``, 3 when the fc is lost."""
     target = np.array([args.x, args.y, args.z], dtype=float)
     try:
         check_target(target, load_reach(args.config)[1])
     except CheckError as exc:
         raise UsageError(f"goto: {exc}") from None
-    with session(args, on_text=_print_text) as s:
+    texts: queue.Queue = queue.Queue()
+
+    def on_text(compid, severity, text):
+        printer(compid, severity, text)
+        if compid == keys.FLIGHT_CONTROLLER.compid:
+            texts.put(text)
+
+    printer = TextPrinter()
+    with session(args, on_text=on_text) as s:
+        printer.link = s.link
         s.require_fc(args.timeout)
         hb = s.link.fc_heartbeat()
         if not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
             eprint("refused: the vehicle is disarmed (tandem-gcs arm first)")
             return EXIT_REFUSED
-        ned = zup_to_ned(target)
-        s.bus.publish(
-            mav.MAVLink_set_position_target_local_ned_message(
-                0,
-                *keys.FLIGHT_CONTROLLER,
-                mav.MAV_FRAME_LOCAL_NED,
-                0b110111111000,
-                *ned,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
+        setpoint = _goto_setpoint(target)
+        s.bus.publish(setpoint)
+        if args.no_wait:
+            time.sleep(0.3)
+            return EXIT_OK
+        return _wait_goto(s, target, setpoint, texts, args.goto_timeout)
+
+
+def _goto_setpoint(target):
+    return mav.MAVLink_set_position_target_local_ned_message(
+        0, *keys.FLIGHT_CONTROLLER, mav.MAV_FRAME_LOCAL_NED, 0b110111111000,
+        *zup_to_ned(target), 0, 0, 0, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+def _fc_mode(link: GroundLink) -> int | None:
+    hb = link.fc_heartbeat()
+    return None if hb is None else hb.custom_mode
+
+
+def _payload_distance(link: GroundLink, target) -> float:
+    st = link.latest_state
+    return (
+        float("nan") if st is None else float(np.linalg.norm(np.asarray(st.payload_pos) - target))
+    )
+
+
+def _wait_goto(s: Session, target, setpoint, texts: queue.Queue, timeout_s: float) -> int:
+    """Follow a go-to the fc was just sent (see :func:`cmd_goto` for the exit codes)."""
+    link = s.link
+    started = time.monotonic()
+    deadline = started + GOTO_START_S
+    taken = False
+    last_sent = started
+    while not taken:  # the fc says "fc: GOTO [...]" and its heartbeat's mode is GOTO at once
+        while not texts.empty():
+            text = texts.get_nowait()
+            if "GOTO" in text and "refused" in text or text.startswith("fc: GOTO target"):
+                eprint(f"refused: {text.removeprefix('fc: ')}")
+                return EXIT_REFUSED
+            if text.startswith("fc: GOTO ["):
+                taken = True
+        if _fc_mode(link) == mav.TANDEM_MODE_GOTO:
+            taken = True
+        now = time.monotonic()
+        if taken:
+            break
+        if now > deadline:
+            eprint(f"refused: the fc did not start the move within {GOTO_START_S:.0f} s")
+            return EXIT_REFUSED
+        if now - last_sent >= 0.5:
+            s.bus.publish(setpoint)  # not acknowledged: a lost frame is sent again
+            last_sent = now
+        time.sleep(0.05)
+    deadline = time.monotonic() + timeout_s
+    last_progress = time.monotonic()
+    eprint(
+        f"moving to {np.round(target, 3).tolist()}: {_payload_distance(link, target):.2f} m to go"
+    )
+    while True:
+        while not texts.empty():
+            if texts.get_nowait().startswith("fc: GOTO complete"):
+                eprint(
+                    f"reached {np.round(target, 3).tolist()} in {time.monotonic() - started:.1f} s"
+                    f" (payload {_payload_distance(link, target):.3f} m from it), holding"
+                )
+                return EXIT_OK
+        if not link.alive("fc", NODE_LOST_S):
+            raise NoLink(f"tandem-fc lost: no heartbeat for {NODE_LOST_S:.0f} s")
+        mode = _fc_mode(link)
+        if mode is not None and mode != mav.TANDEM_MODE_GOTO:
+            time.sleep(0.3)  # "GOTO complete" may follow the heartbeat that shows HOLD
+            if any(t.startswith("fc: GOTO complete") for t in _drain(texts)):
+                eprint(f"reached {np.round(target, 3).tolist()}, holding")
+                return EXIT_OK
+            eprint(
+                f"interrupted: the fc left GOTO for {MODE_NAMES.get(mode, mode)} before arrival "
+                f"(payload {_payload_distance(link, target):.2f} m from the target)"
             )
-        )
-        time.sleep(0.3)
-    return EXIT_OK
+            return EXIT_INTERRUPTED
+        now = time.monotonic()
+        if now > deadline:
+            eprint(
+                f"not reached within {timeout_s:.0f} s (payload "
+                f"{_payload_distance(link, target):.2f} m from the target; the move goes on)"
+            )
+            return EXIT_INTERRUPTED
+        if now - last_progress >= GOTO_PROGRESS_S:
+            last_progress = now
+            eprint(f"  {_payload_distance(link, target):.2f} m to go")
+        time.sleep(0.1)
+
+
+def _drain(q: queue.Queue) -> list:
+    out = []
+    while not q.empty():
+        out.append(q.get_nowait())
+    return out
 
 
 # ----------------------------------------------------------------------------- fly
@@ -347,10 +500,30 @@ def cmd_fly(args) -> int:
 VIEWER_WEB_PORT, VIEWER_GRPC_PORT = 9090, 9876  # up --viewer: rerun --serve-web
 
 
+def preflight(args) -> None:
+    """Before anything starts (nothing is created or spawned when this raises): every config
+    file checked with its process's schema (ConfigError, exit 2) and the stack's ports free
+    (NoLink, exit 3: another stack holds them); ports of the optional nodes only warned of."""
+    preset = getattr(args, "preset", None)
+    preflight_checks.check_config(args.config, preset)
+    viewer = args.viewer_port if getattr(args, "viewer", False) else None
+    mavlink = not getattr(args, "no_mavlink", False)
+    required, optional = preflight_checks.taken_ports(args.config, mavlink, viewer)
+    if required:
+        raise NoLink(
+            f"port {', '.join(required)} in use: another stack? (stop it, or give this one "
+            "other ports in bus.toml [nodes], e.g. with --config DIR)"
+        )
+    for taken in optional:
+        eprint(f"warning: port {taken} in use: that node may not start")
+
+
 def start_stack(args, stack: launcher.Stack) -> None:
     """sim and fc (required), the recorder (restarted: its failure never stops a flight),
     tandem-mavlink (optional: its UDP ports may be taken) and, with ``--viewer``, Rerun's web
-    viewer the recorder streams to. Creates the bus key ring first when security needs one."""
+    viewer the recorder streams to. Checks the config and the ports first (:func:`preflight`),
+    then creates the bus key ring when security needs one."""
+    preflight(args)
     ring, created = ensure_local_keyring(args.config)
     if created:
         eprint(f"tandem-gcs: created key ring {ring} (keys for {len(created)} identities)")
@@ -367,34 +540,77 @@ def start_stack(args, stack: launcher.Stack) -> None:
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
         viewer += [str(args.viewer_port), "--port", str(args.viewer_port + 1)]
         stack.start("viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL)
-        record += ["--connect", f"rerun+http://127.0.0.1:{args.viewer_port + 1}/proxy"]
-        eprint(f"viewer: http://127.0.0.1:{args.viewer_port} (Rerun's web viewer, live)")
+        grpc = f"rerun+http://127.0.0.1:{args.viewer_port + 1}/proxy"
+        record += ["--connect", grpc]
+        eprint(
+            f"viewer: http://127.0.0.1:{args.viewer_port}/?url={grpc} (Rerun's web viewer, live)"
+        )
     stack.start("recorder", "tandem-gcs", record, policy=launcher.RESTART)
     if not getattr(args, "no_mavlink", False):
         stack.start("mavlink", "tandem-mavlink", common, policy=launcher.OPTIONAL)
 
 
-def wait_stack(ground: Session, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
-    """Wait until every node's heartbeat is heard; ``stop`` (an Event) aborts the wait.
+STACK_NODES = ("sim", "fc", "recorder")  # whose heartbeat "stack up" waits for
 
-    A node that exits first ends the wait with its own last words: a config error (its exit
-    code 2) is a usage error, anything else no connection."""
+
+def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
+    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``);
+    ``stop`` (an Event) aborts the wait.
+
+    A heartbeat counts only while the stack's own process of that node is alive: the ports
+    were free before it started (:func:`preflight`), so what answers there is that process,
+    not another stack. A node that exits first ends the wait with its own error: a config
+    error (its exit code 2) is a usage error, anything else a node lost (exit 3)."""
     deadline = time.monotonic() + timeout_s
-    waiting = ["sim", "fc", "recorder"]
-    for node in waiting:
-        while not ground.link.alive(node):
-            if stop is not None and stop.is_set():
-                return
-            exited = {n: c for n, c in stack.exited().items() if n in waiting}
-            if exited:
-                name, code = next(iter(exited.items()))
-                said = stack.log_tail(name) or "(no output)"
-                text = f"tandem-{name} exited {code} during start-up:\n{said}"
-                raise UsageError(text) if code == EXIT_USAGE else NoLink(text)
-            if time.monotonic() > deadline:
-                raise NoLink(f"tandem-{node} not heard within {timeout_s:.0f} s")
-            eprint_progress(f"waiting for tandem-{node} ...", deadline - time.monotonic())
-            time.sleep(0.05)
+    while True:
+        if stop is not None and stop.is_set():
+            return
+        exited = {n: c for n, c in stack.exited().items() if n in STACK_NODES}
+        if exited:
+            name, code = next(iter(exited.items()))
+            text = f"tandem-{name} exited {code} during start-up: {stack.log_error(name)}"
+            raise UsageError(text) if code == EXIT_USAGE else NoLink(text)
+        silent = [n for n in STACK_NODES if not alive(n)]
+        if not silent:
+            return
+        if time.monotonic() > deadline:
+            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s")
+        eprint_progress(f"waiting for tandem-{silent[0]} ...", deadline - time.monotonic())
+        time.sleep(0.05)
+
+
+class StackWatch:
+    """``up``'s own light bus session (context manager): the nodes' heartbeats only, and
+    the ground's STATUSTEXT saying which node it lost (``fly`` in another terminal names it)."""
+
+    def __init__(self, config_dir):
+        from messages.bus import Bus
+        from messages.codec import Codec
+        from messages.config import load_bus_config
+
+        self.bus = Bus(load_bus_config(config_dir), Codec(*keys.GROUND_STATION))
+        self.heard: dict[tuple[int, int], float] = {}
+        self.bus.subscribe(["HEARTBEAT"], self._on_heartbeat)
+
+    def _on_heartbeat(self, msg, key) -> None:
+        self.heard[(msg.get_srcSystem(), msg.get_srcComponent())] = time.monotonic()
+
+    def alive(self, node: str, within_s: float = 3.0) -> bool:
+        seen = self.heard.get(NODE_IDS[node])
+        return seen is not None and time.monotonic() - seen <= within_s
+
+    def say(self, severity: int, text: str) -> None:
+        for msg in statustext_messages(severity, text, 1):
+            self.bus.publish(msg)
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def __enter__(self) -> StackWatch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 _last_progress = [0.0]
@@ -410,26 +626,35 @@ def eprint_progress(text: str, left_s: float) -> None:
 
 
 def cmd_up(args) -> int:
+    """Start the stack, say "stack up" once each of its nodes answers, supervise it until
+    Ctrl-C / SIGTERM (exit 0) or a required node dies (exit 3, the node and its error named,
+    also on the bus for a ``fly`` running against this stack)."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    code = EXIT_OK
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
-        with session(args, heartbeat=False) as s:
-            wait_stack(s, stack, args.start_timeout, stop)
-        if not stop.is_set():
-            eprint("stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items()))
-        while not stop.is_set():
-            for line in stack.supervise():
-                eprint(line)
-            if stack.dead():
-                name, code = next(iter(stack.dead().items()))
-                eprint(f"tandem-{name} exited {code}; stopping the stack:\n{stack.log_tail(name)}")
-                break
-            stop.wait(0.2)
+        with StackWatch(args.config) as watch:
+            wait_stack(watch.alive, stack, args.start_timeout, stop)
+            if not stop.is_set():
+                eprint(
+                    "stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items())
+                )
+            while not stop.is_set():
+                for line in stack.supervise():
+                    eprint(line)
+                if stack.dead():
+                    name, died = next(iter(stack.dead().items()))
+                    text = f"{LOST_TEXT}tandem-{name} exited {died}; stopping the stack"
+                    watch.say(mav.MAV_SEVERITY_CRITICAL, text)
+                    eprint(f"{text}: {stack.log_error(name)}")
+                    code = EXIT_NO_LINK
+                    break
+                stop.wait(0.2)
         codes = stack.stop()
     eprint("stack down: " + ", ".join(f"{n} exit {c}" for n, c in codes.items()))
-    return EXIT_OK
+    return code
 
 
 def cmd_demo(args) -> int:
@@ -439,7 +664,7 @@ def cmd_demo(args) -> int:
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
         with session(args, on_text=_print_text) as s:
-            wait_stack(s, stack, args.start_timeout)
+            wait_stack(s.link.alive, stack, args.start_timeout)
             summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
@@ -545,11 +770,19 @@ def build_parser() -> argparse.ArgumentParser:
     g = add(
         "goto",
         cmd_goto,
-        "blended move of the payload to X Y Z (m, z up), then HOLD",
-        "  tandem-gcs goto 0.5 0 1\n",
+        "blended move of the payload to X Y Z (m, z up), then HOLD; waits for arrival (exit 0; "
+        "1 refused, interrupted or not reached)",
+        "  tandem-gcs goto 0.5 0 1\n  tandem-gcs goto 0 0 1 --no-wait\n",
     )
     for axis in "xyz":
         g.add_argument(axis, type=float, metavar=axis.upper())
+    g.add_argument("--no-wait", action="store_true", help="send the target and exit at once")
+    g.add_argument(
+        "--goto-timeout",
+        type=float,
+        default=120.0,
+        help="exit 1 when not reached after this many s (default 120; the move goes on)",
+    )
 
     fly_common = argparse.ArgumentParser(add_help=False)
     fly_common.add_argument(

@@ -3,7 +3,7 @@
 Format: a header row naming the columns ``t,x,y,z`` (any order, extra columns rejected),
 then one row per waypoint: t in seconds from the start (the first 0 or more, strictly
 increasing), x, y, z in metres, world frame z up. Blank lines and lines starting with #
-are skipped. Every error names the file and the line. A file holds at most
+are skipped; times beyond ``MAX_TIME_S`` (the longest mission) are refused. Every error names the file and the line. A file holds at most
 ``MAX_WAYPOINTS`` rows (a MAVLink mission's item count is a uint16) and must be UTF-8.
 """
 
@@ -18,6 +18,8 @@ from ground.trajectories import Waypoints
 
 COLUMNS = ("t", "x", "y", "z")
 MAX_WAYPOINTS = 65535  # ground.checks.MISSION_ITEMS_MAX (MISSION_COUNT.count is a uint16)
+WAYPOINT_SPACING_S = 0.1  # ground.flight.WAYPOINT_SPACING_S: the mission is sampled this often
+MAX_TIME_S = 6553.0  # the longest mission that many items cover at that spacing (s)
 
 
 class CsvError(ValueError):
@@ -38,7 +40,19 @@ def load_waypoints_csv(path: str | Path) -> Waypoints:
             f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start})"
         ) from None
     rows = []
-    for n, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+    reader = csv.reader(io.StringIO(text))
+    n = 0
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:  # e.g. a lone carriage return inside a field
+            why = str(exc)
+            if "new-line character" in why:
+                why = "a line break (a lone \\r?) inside an unquoted field"
+            raise CsvError(f"{path}:{reader.line_num}: malformed CSV: {why}") from None
+        n += 1
         if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
             rows.append((n, row))
             if len(rows) > MAX_WAYPOINTS + 1:  # (header + rows): stop reading, do not hold it all
@@ -64,6 +78,11 @@ def load_waypoints_csv(path: str | Path) -> Waypoints:
         if not all(math.isfinite(v) for v in values):
             raise CsvError(f"{path}:{line}: values must be finite, got {row}")
         t = values[0]
+        if t > MAX_TIME_S:
+            raise CsvError(
+                f"{path}:{line}: time {t:g} s is beyond the longest mission ({MAX_TIME_S:g} s: "
+                f"{MAX_WAYPOINTS} waypoints {WAYPOINT_SPACING_S:g} s apart)"
+            )
         if not times and t < 0:
             raise CsvError(f"{path}:{line}: the first time must be >= 0, got {t}")
         if times and t <= times[-1]:

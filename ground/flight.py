@@ -59,6 +59,7 @@ CONNECT_TIMEOUT_S = 20.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
 MIN_WALL_TIMEOUT_S = 60.0
 NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is lost
+LOST_TEXT = "stack: node lost: "  # tandem-gcs up's STATUSTEXT when a node of its stack died
 NODE_SILENT_S = 5.0  # wall s without a controller tick during a flight: the fc is silent
 WALL_TIMEOUT_PER_SIM_S = 10.0
 
@@ -260,6 +261,7 @@ def fly(
     window = FlightWindow()
     done = threading.Event()
     reason: list[str] = []
+    lost: list[str] = []  # what tandem-gcs up said of a node of its stack that died
     divergence_text = threading.Event()
 
     def on_state(msg, key):
@@ -290,6 +292,8 @@ def fly(
             shown(compid, severity, text)
         if (path := recording_path_from_text(compid, text)) is not None:
             recorded.put(path)
+        if compid == keys.GROUND_STATION.compid and text.startswith(LOST_TEXT):
+            lost.append(text.removeprefix(LOST_TEXT))
         if text.startswith("DIVERGED"):
             reason.append(text.split(": ", 1)[-1])
             divergence_text.set()
@@ -313,7 +317,7 @@ def fly(
     limit = options.wall_timeout_s or max(
         MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
     )
-    _follow(link, done, window, limit)
+    _follow(link, done, window, limit, lost)
     wall_s = time.monotonic() - wall0
     time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
     if window.diverged_us is not None:
@@ -347,19 +351,32 @@ def _why_silent(session: Session) -> str:
     return f"{heard}; frames dropped here: {drops or 'none'}"
 
 
-def _follow(link: GroundLink, done: threading.Event, window: FlightWindow, limit_s: float):
+def _follow(
+    link: GroundLink,
+    done: threading.Event,
+    window: FlightWindow,
+    limit_s: float,
+    lost: list[str] | None = None,
+):
     """Wait for the end of the flight; NoLink (exit 3) naming a node that died (no heartbeat
-    for NODE_LOST_S) or went silent (no controller tick for NODE_SILENT_S) first."""
+    for NODE_LOST_S) or went silent (no controller tick for NODE_SILENT_S) first. When
+    ``tandem-gcs up`` said which node of its stack died (``lost``), that node is named: it
+    stops the whole stack then, and the first heartbeat missed may be another node's."""
     deadline = time.monotonic() + limit_s
     last_ticks, last_change = -1, time.monotonic()
     while not done.wait(0.25):
         now = time.monotonic()
-        for node in ("fc", "sim"):
-            if not link.alive(node, NODE_LOST_S):
-                raise NoLink(f"tandem-{node} lost: no heartbeat for {NODE_LOST_S:.0f} s")
+        silent = [node for node in ("fc", "sim") if not link.alive(node, NODE_LOST_S)]
+        if silent:
+            if lost:
+                said = lost[0]
+                raise NoLink(f"{said.split(' ', 1)[0]} lost: {said} (tandem-gcs up)")
+            raise NoLink(f"tandem-{silent[0]} lost: no heartbeat for {NODE_LOST_S:.0f} s")
         if len(window.ticks) != last_ticks:
             last_ticks, last_change = len(window.ticks), now
         elif now - last_change > NODE_SILENT_S:
+            if lost:
+                raise NoLink(f"{lost[0].split(' ', 1)[0]} lost: {lost[0]} (tandem-gcs up)")
             raise NoLink(f"tandem-fc silent: no controller tick for {NODE_SILENT_S:.0f} s")
         if now > deadline:
             raise NoLink(f"flight did not finish within {limit_s:.0f} s of wall time")

@@ -28,6 +28,7 @@ PR_SET_PDEATHSIG = 1
 MAX_RESTARTS = 5
 RESTART_DELAY_S = (1.0, 2.0, 4.0, 8.0, 16.0)  # before restart 1, 2, ...
 REQUIRED, RESTART, OPTIONAL = "required", "restart", "optional"
+LOG_TAIL_BYTES = 16384  # of a child's log read to quote it
 STOP_TIMEOUT_S = 10.0  # SIGTERM -> SIGKILL; the recorder drains (stop_drain_s) and merges its file
 
 
@@ -145,14 +146,28 @@ class Stack:
         return said
 
     def log_tail(self, name: str, lines: int = 8) -> str:
-        """The last ``lines`` non-empty lines a child wrote (its own error, if it failed)."""
+        """The last ``lines`` non-empty lines a child wrote (its own error, if it failed),
+        whole lines only."""
+        kept = [ln for ln in self._log_lines(name) if ln.strip()]
+        return "\n".join(kept[-lines:])
+
+    def log_error(self, name: str, lines: int = 8) -> str:
+        """What a child that failed said, quoted cleanly: the exception of its last Python
+        traceback (``Type: message``, with the file and line it was raised at) when it ended in
+        one, else its last ``lines`` lines; ``(no output)`` when it wrote nothing."""
+        return error_quote(self._log_lines(name), lines) or "(no output)"
+
+    def _log_lines(self, name: str) -> list[str]:
         path = self.log_dir / f"{name}.log"
         try:
-            text = path.read_bytes()[-16384:].decode("utf-8", "replace")
+            with path.open("rb") as fh:
+                size = fh.seek(0, os.SEEK_END)
+                fh.seek(max(0, size - LOG_TAIL_BYTES))
+                raw = fh.read()
         except OSError:
-            return ""
-        kept = [ln for ln in text.splitlines() if ln.strip()]
-        return "\n".join(kept[-lines:])
+            return []
+        lines = raw.decode("utf-8", "replace").splitlines()
+        return lines[1:] if size > LOG_TAIL_BYTES else lines  # the first one is cut
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> dict[str, int]:
         """SIGTERM every child, wait up to ``timeout_s``, SIGKILL the rest; exit codes."""
@@ -191,3 +206,27 @@ def node_args(config_dir: str | None, mode: str | None, speed: float | None) -> 
     if speed is not None:
         args += ["--speed", str(speed)]
     return args
+
+
+TRACEBACK_HEAD = "Traceback (most recent call last):"
+
+
+def error_quote(lines: list[str], keep: int = 8) -> str:
+    """The error in a process's last output ``lines``: after a Python traceback, its last
+    frame (``at FILE, line N, in F``) and the exception line(s) that follow the frames, so
+    a quote never starts inside a frame (at a ``^^^^`` marker line); else the last ``keep``
+    non-empty lines."""
+    starts = [i for i, ln in enumerate(lines) if ln.startswith(TRACEBACK_HEAD)]
+    if starts:
+        tb = lines[starts[-1] + 1 :]
+        frames = [i for i, ln in enumerate(tb) if ln.startswith("  File ")]
+        after = frames[-1] + 1 if frames else 0
+        while after < len(tb) and tb[after].startswith((" ", "\t")):
+            after += 1  # the frame's source line and its ^^^ markers
+        exception = [ln for ln in tb[after:] if ln.strip()]
+        if exception:
+            where = tb[frames[-1]].strip().removeprefix("File ") if frames else ""
+            text = "\n".join(exception[:keep])
+            return f"{text}\n  (raised at {where})" if where else text
+    kept = [ln for ln in lines if ln.strip()]
+    return "\n".join(kept[-keep:])

@@ -56,11 +56,12 @@ import pyarrow as pa
 import rerun as rr
 
 from common.bounds import StateBounds
-from common.config import ConfigError, load_config, param
+from common.config import ConfigError
 from common.vehicle import VehicleParams
 from ground.announce import parse_announcement, recorded_text, recording_text
 from ground.blueprint import default_blueprint
 from ground.launcher import rerun_binary
+from ground.recorder_config import RecorderConfig, load_recorder_config
 from ground.rrd_reader import SEGMENTS_SUFFIX
 from messages import keys
 from messages.columns import wire_columns
@@ -87,29 +88,6 @@ BUS_POLL_S = 0.02  # s: the recorder takes its frames from the bus in blocks (me
 
 class RecorderWriteError(RuntimeError):
     """A recording file could not be written (the recorder stops: unhealthy, exit 4)."""
-
-
-@dataclass(frozen=True)
-class RecorderConfig:
-    """``config/recorder.toml``."""
-
-    out_dir: str = param(doc="default output directory (relative to the working directory)")
-    trail_points: int = param(units="points", ge=2, doc="payload trail length in the 3D scene")
-    thrust_arrow_m_per_n: float = param(units="m/N", gt=0, doc="thrust arrow length per newton")
-    quad_box_height_m: float = param(units="m", gt=0, doc="height of each quad's box")
-    heartbeat_rate_hz: float = param(units="Hz", gt=0, doc="recorder HEARTBEAT rate")
-    batch_s: float = param(units="s", gt=0, le=1.0, doc="writer batch window")
-    segment_s: float = param(units="s", gt=0, le=10.0, doc="segment length (lost at a kill -9)")
-    compact_segments: int = param(units="segments", ge=2, doc="compacted in the background")
-    queue_max_messages: int = param(units="messages", ge=100, doc="bounded writer queue")
-    hold_max_messages: int = param(units="messages", ge=100, doc="held between flight files")
-    flight_tail_s: float = param(units="s", ge=0, doc="written after the mission ends")
-    stop_drain_s: float = param(units="s", gt=0, doc="SIGTERM: drain at most this long")
-    drops_period_s: float = param(units="s", gt=0, doc="TANDEM_BUS_DROPS at most this often")
-
-
-def load_recorder_config(config_dir: str | Path) -> RecorderConfig:
-    return load_config(Path(config_dir) / "recorder.toml", RecorderConfig)
 
 
 def raw_entity(sysid: int, compid: int, name: str) -> str:

@@ -53,14 +53,25 @@ class PlantConfig:
     flying plant (vehicle.toml x these factors)".
     """
 
-    payload_mass: float = param(1.0, gt=0, doc="factor on payload_mass")
-    quad_mass: tuple[float, float] = param((1.0, 1.0), gt=0, doc="factors on quad_mass: [q1, q2]")
-    quad_inertia: Vec3 = param(
-        (1.0, 1.0, 1.0), gt=0, doc="factors on inertia_xx, inertia_yy, inertia_zz (both quads)"
+    # A factor outside 0.1..10 is no longer the same vehicle (a
+    # typo such as 1e9 would start a stack that diverges at once): refused at start.
+    payload_mass: float = param(1.0, ge=0.1, le=10.0, doc="factor on payload_mass, 0.1..10")
+    quad_mass: tuple[float, float] = param(
+        (1.0, 1.0), ge=0.1, le=10.0, doc="factors on quad_mass: [q1, q2], 0.1..10"
     )
-    cable_length: float = param(1.0, gt=0, doc="factor on cable_length (both cables)")
-    thrust_coefficient: float = param(1.0, gt=0, doc="factor on thrust_coefficient k_F")
-    moment_coefficient: float = param(1.0, gt=0, doc="factor on horizontal_coefficient k_M")
+    quad_inertia: Vec3 = param(
+        (1.0, 1.0, 1.0),
+        ge=0.1,
+        le=10.0,
+        doc="factors on inertia_xx, inertia_yy, inertia_zz (both quads), 0.1..10",
+    )
+    cable_length: float = param(1.0, ge=0.1, le=10.0, doc="factor on cable_length, 0.1..10")
+    thrust_coefficient: float = param(
+        1.0, ge=0.1, le=10.0, doc="factor on thrust_coefficient k_F, 0.1..10"
+    )
+    moment_coefficient: float = param(
+        1.0, ge=0.1, le=10.0, doc="factor on horizontal_coefficient k_M, 0.1..10"
+    )
 
     def parameters(self, vehicle) -> PlantParameters:
         """The plant of VehicleParams ``vehicle`` scaled by these factors."""

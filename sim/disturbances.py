@@ -40,10 +40,16 @@ class Gusts:
         """Forces (n_steps, NE) N for the next n_steps steps, or the constant (1, NE)."""
         if not self.enabled or n_steps == 0:
             return (self._wind + self._gust)[None, :]
-        from scipy.signal import lfilter  # here: scipy.signal costs ~1 s at every sim start
-
+        # The first-order filter g[n] = b xi[n] + a g[n-1], step by step: bit for bit what
+        # scipy.signal.lfilter([b], [1, -a], xi, zi=a g[-1]) gave, without importing
+        # scipy.signal (1-5 s) at the first gust step, inside the running loop, where it
+        # stalled the simulator's heartbeat past the ground's node-lost limit (issue 26).
         xi = self._rng.standard_normal((n_steps, L.NE))
-        gust, _ = lfilter([self._b], [1.0, -self._a], xi, axis=0, zi=self._a * self._gust[None, :])
+        gust = np.empty_like(xi)
+        g = self._gust
+        for n in range(n_steps):
+            g = self._b * xi[n] + self._a * g
+            gust[n] = g
         self._gust = gust[-1].copy()
         return gust + self._wind
 

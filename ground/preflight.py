@@ -1,0 +1,133 @@
+"""Checks ``tandem-gcs up`` / ``demo`` make before anything starts (issue 26).
+
+:func:`check_config` loads every file of the config directory with the schema of the process
+that reads it (the same loaders the nodes call at their start, in an interpreter of their own),
+so a bad value is a
+ConfigError naming the file and the key in about a second, before a key ring or a log is
+created and before any process is spawned. :func:`taken_ports` finds the stack's listen ports
+that something else already holds (another stack, most often): a node started on them would
+fail to bind, while the ground's start-up wait heard the other stack's heartbeats.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+from common.config import ConfigError, config_path, resolve_config_dir
+
+# node role in bus.toml -> the name the launcher gives its process
+STACK_ROLES = {"simulator": "sim", "flight": "fc", "recorder": "recorder"}
+
+
+# Run in an interpreter of its own: ground/ imports no other process's package (the import
+# rule, tests/test_import_rule.py), so it asks each package's own loader as tandem-sim,
+# tandem-fc and tandem-mavlink would at their start, all in one process (~0.5 s).
+CHECK_SCRIPT = """
+import sys
+from common.config import ConfigError
+try:
+    directory, preset = sys.argv[1], sys.argv[2] or None
+    from messages.config import load_bus_config
+    from common.bounds import load_bounds
+    from common.reach import load_reach
+    from common.timing import load_timing
+    from common.vehicle import load_vehicle
+    from sim.config import load_sim_config
+    from flight.config import load_controller_config
+    from flight.node_config import load_node_config
+    from bridge.config import load_settings
+    from ground.limits import load_limits
+    from ground.recorder_config import load_recorder_config
+    load_bus_config(directory, verify_keyring=False)
+    load_vehicle(directory)
+    load_bounds(directory)
+    load_timing(directory, preset)
+    load_reach(directory)
+    load_limits(directory)
+    load_sim_config(directory)
+    load_controller_config(directory, preset=preset)
+    load_node_config(directory)
+    load_recorder_config(directory)
+    load_settings(directory)
+except ConfigError as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(2)
+"""
+CHECK_TIMEOUT_S = 30.0
+
+
+def check_config(config_dir: str | Path | None, preset: str | None = None) -> None:
+    """Load every config file the stack's processes read, with their own loaders (raises
+    ConfigError with the first error: file and key)."""
+    directory = resolve_config_dir(config_dir)
+    if not directory.is_dir():
+        raise ConfigError(f"{directory}: config directory not found")
+    result = subprocess.run(
+        [sys.executable, "-c", CHECK_SCRIPT, str(directory), preset or ""],
+        capture_output=True,
+        text=True,
+        timeout=CHECK_TIMEOUT_S,
+    )
+    if result.returncode == 2:
+        raise ConfigError(result.stderr.strip())
+    if result.returncode != 0:
+        lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+        raise ConfigError(f"{directory}: the config check failed: {lines[-1] if lines else ''}")
+
+
+def _local_port(endpoint: str) -> tuple[str, int] | None:
+    """(host, port) of a ``tcp/`` or ``tls/`` loopback or any-address endpoint, else None."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return None
+    host = host.strip("[]")
+    if host not in ("127.0.0.1", "localhost", "0.0.0.0", "::", "::1"):
+        return None
+    return host, int(port)
+
+
+def port_in_use(host: str, port: int, kind: int = socket.SOCK_STREAM) -> bool:
+    """True when ``port`` cannot be bound on ``host`` now (something holds it)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, kind) as s:
+        if kind == socket.SOCK_STREAM:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def taken_ports(
+    config_dir: str | Path | None, mavlink: bool = True, viewer_port: int | None = None
+) -> tuple[list[str], list[str]]:
+    """The stack's ports something else holds now, as ``"<port> (<whose>)"``: (those of the
+    nodes the stack cannot run without: sim, fc, recorder; those of the optional ones:
+    tandem-mavlink's UDP links, the viewer)."""
+    from messages.config import load_bus_config
+
+    required, optional = [], []
+    for role, name in STACK_ROLES.items():
+        cfg = load_bus_config(config_dir, node=role, verify_keyring=False)
+        for endpoint in cfg.listen:
+            where = _local_port(endpoint)
+            if where is not None and port_in_use(*where):
+                required.append(f"{where[1]} (tandem-{name}, {endpoint})")
+    if mavlink:  # checked by check_config: its ports are read as they are
+        with config_path(config_dir, "mavlink.toml").open("rb") as fh:
+            m = tomllib.load(fh)
+        for link in ("gcs_link", "api_link"):
+            port = m[link]["port"]
+            if port_in_use(m["bind_host"], port, socket.SOCK_DGRAM):
+                optional.append(f"{port} (tandem-mavlink, UDP)")
+    if viewer_port is not None:
+        for port in (viewer_port, viewer_port + 1):
+            if port_in_use("127.0.0.1", port):
+                optional.append(f"{port} (the viewer)")
+    return required, optional
