@@ -173,7 +173,7 @@ def cmd_status(args) -> int:
         s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
         s.require_fc(args.timeout)
         time.sleep(DROPS_LISTEN_S)
-        print(_status_text(s.link))
+        print(_status_text(s.link, args.config))
         if drops:
             for (who, name, reason), n in sorted(drops.items()):
                 print(f"drops: {who} {name} {reason}: {n}")
@@ -182,7 +182,9 @@ def cmd_status(args) -> int:
     return EXIT_OK
 
 
-STATUS_NODES = ("sim", "fc", "recorder", "mavlink")
+BUS_NODES = ("sim", "fc", "recorder")  # heard by their heartbeat
+STATUS_NODES = (*BUS_NODES, "mavlink")  # tandem-mavlink: by its UDP port (no route to its bus
+# session: it and the CLI's both listen nowhere)
 NODE_BY_COMPID = {
     keys.MAVLINK_BRIDGE.compid: "mavlink",
     keys.FLIGHT_CONTROLLER.compid: "fc",
@@ -192,21 +194,27 @@ NODE_BY_COMPID = {
 }
 
 
-def _status_text(link: GroundLink) -> str:
-    nodes = " ".join(f"{n}={'up' if link.alive(n) else 'down'}" for n in STATUS_NODES)
+def _status_text(link: GroundLink, config_dir=None) -> str:
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
-    lines = [f"nodes: {nodes}"]
-    for n in STATUS_NODES:
-        if not link.alive(n):
+    up = {n: link.alive(n) for n in BUS_NODES}
+    why = {}
+    for n in BUS_NODES:
+        if not up[n]:
             seen = link.heard.get(NODE_IDS[n])
-            why = (
+            why[n] = (
                 f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
                 if seen is not None
                 else "no heartbeat heard by this session"
             )
-            lines.append(f"  {n} down: {why}")
+    port = preflight_checks.mavlink_port_bound(config_dir)
+    up["mavlink"] = port is not None and port[1]
+    if not up["mavlink"]:
+        where = f"UDP {port[0]}" if port is not None else "its UDP port"
+        why["mavlink"] = f"{where} not bound on this machine (it is seen by its port)"
+    lines = ["nodes: " + " ".join(f"{n}={'up' if up[n] else 'down'}" for n in STATUS_NODES)]
+    lines += [f"  {n} down: {why[n]}" for n in STATUS_NODES if n in why]
     lines.append(f"fc: mode {mode}, {'armed' if armed else 'disarmed'}")
     st = link.latest_state
     if st is not None:
@@ -230,7 +238,7 @@ def cmd_watch(args) -> int:
         s.require_fc(args.timeout)
         try:
             while True:
-                print("\033[2J\033[H" + _status_text(s.link), flush=True)
+                print("\033[2J\033[H" + _status_text(s.link, args.config), flush=True)
                 time.sleep(args.interval)
         except KeyboardInterrupt:
             return EXIT_OK
@@ -581,14 +589,19 @@ def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> Non
 
 class StackWatch:
     """``up``'s own light bus session (context manager): the nodes' heartbeats only, and
-    the ground's STATUSTEXT saying which node it lost (``fly`` in another terminal names it)."""
+    the ground's STATUSTEXT saying which node it lost (``fly`` in another terminal names it).
+    It listens on bus.toml's ground endpoint when that is free, so that the CLI's sessions
+    (which listen nowhere, and connect to every node's endpoint) hear it."""
 
     def __init__(self, config_dir):
         from messages.bus import Bus
         from messages.codec import Codec
         from messages.config import load_bus_config
 
-        self.bus = Bus(load_bus_config(config_dir), Codec(*keys.GROUND_STATION))
+        cfg = load_bus_config(config_dir, node="ground")
+        if not all(preflight_checks.endpoint_free(e) for e in cfg.listen):
+            cfg = cfg.with_endpoints(listen=())
+        self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
         self.heard: dict[tuple[int, int], float] = {}
         self.bus.subscribe(["HEARTBEAT"], self._on_heartbeat)
 
@@ -646,9 +659,12 @@ def cmd_up(args) -> int:
                     eprint(line)
                 if stack.dead():
                     name, died = next(iter(stack.dead().items()))
-                    text = f"{LOST_TEXT}tandem-{name} exited {died}; stopping the stack"
+                    how = f"exited {died}"
+                    if died < 0:
+                        how += f" ({signal.Signals(-died).name})"
+                    text = f"{LOST_TEXT}tandem-{name} {how}; stopping the stack"
                     watch.say(mav.MAV_SEVERITY_CRITICAL, text)
-                    eprint(f"{text}: {stack.log_error(name)}")
+                    eprint(f"{text}; its last words:\n{stack.log_error(name)}")
                     code = EXIT_NO_LINK
                     break
                 stop.wait(0.2)

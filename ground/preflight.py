@@ -91,6 +91,12 @@ def _local_port(endpoint: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+def endpoint_free(endpoint: str) -> bool:
+    """False when ``endpoint`` is a local TCP one whose port something holds now."""
+    where = _local_port(endpoint)
+    return where is None or not port_in_use(*where)
+
+
 def port_in_use(host: str, port: int, kind: int = socket.SOCK_STREAM) -> bool:
     """True when ``port`` cannot be bound on ``host`` now (something holds it)."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -102,6 +108,18 @@ def port_in_use(host: str, port: int, kind: int = socket.SOCK_STREAM) -> bool:
         except OSError:
             return True
     return False
+
+
+def mavlink_port_bound(config_dir: str | Path | None) -> tuple[int, bool] | None:
+    """(tandem-mavlink's GCS-link UDP port, whether something holds it here), or None when
+    mavlink.toml cannot be read."""
+    try:
+        with config_path(config_dir, "mavlink.toml").open("rb") as fh:
+            m = tomllib.load(fh)
+        host, port = m["bind_host"], int(m["gcs_link"]["port"])
+    except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError):
+        return None
+    return port, port_in_use(host, port, socket.SOCK_DGRAM)
 
 
 def taken_ports(

@@ -1,0 +1,223 @@
+"""Operations, second pass (issue 26): an ``up`` that tells the truth, errors that explain
+themselves, quiet when healthy, a ``goto`` that waits; faults tried on purpose.
+
+One lockstep stack (private ports, no tandem-mavlink) carries the process tests in order: a
+second ``up`` on its ports, status and the GCS-link notices between commands, goto waited for
+and interrupted, then its fc killed mid-flight (``fly`` and ``up`` both name it, exit 3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground.launcher import error_quote
+from tests.sil import BIN, ROOT, gcs, make_config_dir
+
+
+# --------------------------------------------------------------------- without a stack
+def test_a_bad_config_value_is_refused_fast_before_anything_is_created(tmp_path):
+    cfg = tmp_path / "config"
+    shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
+    sim = cfg / "sim.toml"
+    text = sim.read_text()
+    assert "thrust_coefficient = 1.0" in text
+    sim.write_text(text.replace("thrust_coefficient = 1.0", "thrust_coefficient = 1e9", 1))
+    t0 = time.monotonic()
+    up = gcs(cfg, "up", "--no-mavlink", timeout=60)
+    took = time.monotonic() - t0
+    assert up.returncode == 2, up.stderr
+    assert "sim.toml: plant.thrust_coefficient: 1000000000.0 out of range" in up.stderr
+    assert "Traceback" not in up.stderr and "stack up" not in up.stderr
+    assert not (cfg / "keys").exists(), "a key ring was created in a directory that failed"
+    assert took < 5.0, f"{took:.1f} s to report a bad config (issue 26: was 14.5 s)"
+
+
+@pytest.mark.parametrize(
+    "content, said",
+    [
+        (b"t,x,y,z\n0,0,0,0\n5,0,\r0,0.5\n", ":3: malformed CSV: a line break"),
+        (b"t,x,y,z\n0,0,0,0\n1e300,0,0,0.5\n", ":3: time 1e+300 s is beyond the longest mission"),
+    ],
+)
+def test_csv_faults_exit_2_with_the_csv_named(tmp_path, content, said):
+    path = tmp_path / "m.csv"
+    path.write_bytes(content)
+    out = gcs(tmp_path, "fly", "csv", str(path), timeout=60)  # refused before any session
+    assert out.returncode == 2, out.stderr
+    assert said in out.stderr and "Traceback" not in out.stderr and "--duration" not in out.stderr
+
+
+def test_error_quote_gives_a_tracebacks_exception_whole():
+    log = [
+        "starting",
+        "Traceback (most recent call last):",
+        '  File "/x/sim/__main__.py", line 56, in main',
+        "    with Bus(bus_cfg, Codec(*SIMULATOR)) as bus:",
+        "         ^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^^",
+        '  File "/x/messages/bus.py", line 277, in __init__',
+        "    self._session = zenoh.open(zconf)",
+        "                    ^^^^^^^^^^^^^^^^^",
+        "zenoh.ZError: Can not create a new TLS listener on 127.0.0.1:7471: Address already in use",
+    ]
+    quote = error_quote(log)
+    assert quote.startswith("zenoh.ZError: Can not create a new TLS listener"), quote
+    assert "^^^" not in quote and '"/x/messages/bus.py", line 277' in quote
+    assert error_quote(["a", "", "b"]) == "a\nb"
+
+
+def test_plant_factors_have_a_range(tmp_path):
+    from common.config import ConfigError
+    from sim.config import load_sim_config
+
+    cfg = tmp_path / "config"
+    shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
+    text = (cfg / "sim.toml").read_text()
+    for key, bad in (("thrust_coefficient", "1e9"), ("payload_mass", "0.01")):
+        (cfg / "sim.toml").write_text(text.replace(f"{key} = 1.0", f"{key} = {bad}", 1))
+        with pytest.raises(ConfigError, match=rf"sim\.toml: plant\.{key}: .* out of range"):
+            load_sim_config(cfg)
+
+
+def test_gusts_filter_as_lfilter_did_without_importing_scipy_signal():
+    from scipy.signal import lfilter
+
+    from sim.config import load_sim_config
+    from sim.disturbances import Gusts
+
+    cfg = load_sim_config()
+    dist = dataclasses.replace(cfg.disturbances, gust_force_std_n=0.3, gust_seed=7)
+    gusts = Gusts(dist, 1e-3)
+    rng = np.random.default_rng(dist.gust_seed)
+    g = np.zeros_like(gusts.current())
+    for n in (10, 1, 37):
+        xi = rng.standard_normal((n, g.size))
+        want, _ = lfilter([gusts._b], [1.0, -gusts._a], xi, axis=0, zi=gusts._a * g[None, :])
+        g = want[-1]
+        assert np.array_equal(gusts.forces(n), want + gusts._wind)
+    probe = (
+        "import sys; from sim.config import load_sim_config; from sim.disturbances import Gusts\n"
+        "import dataclasses; c = load_sim_config()\n"
+        "d = dataclasses.replace(c.disturbances, gust_force_std_n=0.3); Gusts(d, 1e-3).forces(10)\n"
+        "assert 'scipy.signal' not in sys.modules, 'scipy.signal imported at a gust step'"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+# ----------------------------------------------------------------------- on one stack
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    """(config dir, up process, its stderr path)."""
+    tmp = tmp_path_factory.mktemp("ops26")
+    cfg = make_config_dir(tmp)
+    err = tmp / "up.err"
+    up = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--no-mavlink"]
+        + ["--start-timeout", "120"],
+        cwd=tmp,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=open(err, "w"),  # noqa: SIM115 (closed with the process)
+    )
+    try:
+        deadline = time.monotonic() + 150
+        while "stack up" not in err.read_text():
+            assert up.poll() is None and time.monotonic() < deadline, err.read_text()
+            time.sleep(0.5)
+        yield cfg, up, err
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+        try:
+            up.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            up.kill()
+
+
+def test_a_second_up_on_taken_ports_exits_3_and_starts_nothing(stack):
+    cfg, first, _ = stack
+    t0 = time.monotonic()
+    second = gcs(cfg, "up", "--no-mavlink", "--start-timeout", "60", timeout=90)
+    took = time.monotonic() - t0
+    assert second.returncode == 3, second.stderr
+    assert "in use: another stack?" in second.stderr, second.stderr
+    assert "stack up" not in second.stderr and "Traceback" not in second.stderr
+    assert first.poll() is None  # the first stack goes on
+    assert took < 10.0, f"{took:.1f} s"
+
+
+def test_status_and_commands_are_quiet_between_commands(stack):
+    cfg, *_ = stack
+    status = gcs(cfg, "status")
+    assert status.returncode == 0, status.stderr
+    assert "nodes: sim=up fc=up recorder=up mavlink=down" in status.stdout, status.stdout
+    assert "mavlink down: UDP" in status.stdout
+    arm = gcs(cfg, "arm")
+    assert arm.returncode == 0, arm.stderr
+    time.sleep(4.0)  # past the fc's GCS heartbeat timeout (3 s): the link "lost" between commands
+    hold = gcs(cfg, "hold")
+    assert hold.returncode == 0, hold.stderr
+    assert "GCS link back" not in hold.stderr, hold.stderr
+    time.sleep(4.0)
+    status = gcs(cfg, "status")
+    assert "failsafes: none" in status.stdout and "gcs lost" not in status.stdout, status.stdout
+
+
+def test_goto_waits_for_arrival_and_says_when_interrupted(stack):
+    cfg, *_ = stack
+    assert gcs(cfg, "arm").returncode == 0
+    t0 = time.monotonic()
+    goto = gcs(cfg, "goto", "0.2", "0", "0.1")
+    assert goto.returncode == 0, goto.stderr
+    assert "reached [0.2, 0.0, 0.1]" in goto.stderr, goto.stderr
+    assert time.monotonic() - t0 > 0.5
+    status = gcs(cfg, "status").stdout
+    assert "fc: mode HOLD, armed" in status, status
+    far = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "goto", "-0.6", "0", "1.0", "--config", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_mode(cfg, "GOTO")
+    assert gcs(cfg, "hold").returncode == 0  # someone else takes the vehicle mid-move
+    _, err = far.communicate(timeout=120)
+    assert far.returncode == 1 and "interrupted: the fc left GOTO for HOLD" in err, err
+
+
+def _wait_mode(cfg: Path, mode: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while f"fc: mode {mode}" not in gcs(cfg, "status").stdout:
+        assert time.monotonic() < deadline, f"the fc never showed mode {mode}"
+        time.sleep(0.2)
+
+
+def test_the_fc_killed_in_flight_is_named_by_fly_and_up_exits_3(stack):
+    cfg, up, err = stack
+    fc_pid = int(err.read_text().split("fc (pid ", 1)[1].split(")", 1)[0])
+    fly = subprocess.Popen(
+        [str(BIN / "tandem-gcs"), "fly", "figure8", "--duration", "600", "--json"]
+        + ["--config", str(cfg)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_mode(cfg, "MISSION", 120.0)
+    finally:
+        subprocess.run(["kill", "-9", str(fc_pid)], check=True)
+    _, fly_err = fly.communicate(timeout=60)
+    assert fly.returncode == 3 and "tandem-fc lost" in fly_err, fly_err
+    assert up.wait(timeout=60) == 3
+    said = err.read_text()
+    assert "stack: node lost: tandem-fc exited -9 (SIGKILL)" in said, said
+    assert "stack down" in said
