@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import signal
 import sys
@@ -60,7 +61,7 @@ CONTROLLERS = sorted(CONTROLLER_IDS)
 
 EXAMPLES = """examples:
   tandem-gcs demo                         # local stack, paper spiral from the step start
-  tandem-gcs up                           # start sim + fc (+ recorder), Ctrl-C stops all
+  tandem-gcs up                           # sim, fc, recorder, tandem-mavlink; Ctrl-C stops all
   tandem-gcs status
   tandem-gcs fly spiral --period 20       # blended in from where the payload is
   tandem-gcs fly figure8 --controller lqr --json
@@ -898,8 +899,10 @@ def build_parser() -> argparse.ArgumentParser:
     u = sub.add_parser(
         "up",
         parents=[common, stack_common],
-        help="start tandem-sim, tandem-fc and the recorder; Ctrl-C stops them all",
-        description="start tandem-sim, tandem-fc and the recorder; Ctrl-C stops them all",
+        help="start tandem-sim, tandem-fc, the recorder and tandem-mavlink; Ctrl-C stops them all",
+        description="start tandem-sim, tandem-fc, the recorder and tandem-mavlink (unless "
+        "--no-mavlink); 'stack up' once each answers; exit 3 when one of them is lost, 2 on a "
+        "config error (checked before anything starts); Ctrl-C stops them all",
         epilog="examples:\n  tandem-gcs up\n  tandem-gcs up --realtime\n",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -1013,6 +1016,17 @@ def main(argv=None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        return _stdout_gone()
+
+
+def _stdout_gone() -> int:
+    """stdout's reader left (``tandem-gcs report --json | head``): no traceback, and none at
+    exit when Python flushes stdout (it is pointed at /dev/null); exit 141 as for SIGPIPE."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return 128 + signal.SIGPIPE
 
 
 if __name__ == "__main__":

@@ -221,3 +221,21 @@ def test_the_fc_killed_in_flight_is_named_by_fly_and_up_exits_3(stack):
     said = err.read_text()
     assert "stack: node lost: tandem-fc exited -9 (SIGKILL)" in said, said
     assert "stack down" in said
+
+
+def test_a_reader_that_leaves_early_costs_no_traceback():
+    """``tandem-gcs report --json | head``: stdout's reader gone mid-output, exit 141, quiet."""
+    script = (
+        "import sys\nimport ground.cli as c\n"
+        "def chatty(args):\n    for _ in range(100000):\n        print('x' * 100)\n    return 0\n"
+        "c.cmd_status = chatty\nsys.exit(c.main(['status']))\n"
+    )
+    out = subprocess.run(
+        ["bash", "-c", f'"{sys.executable}" -c "$0" | head -1 >/dev/null; exit ${{PIPESTATUS[0]}}']
+        + [script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 141, out.stderr
+    assert "Traceback" not in out.stderr and "BrokenPipeError" not in out.stderr, out.stderr
