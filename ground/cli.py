@@ -21,7 +21,7 @@ import numpy as np
 
 from common.config import ConfigError
 from common.reach import load_reach
-from ground import campaign_cli, launcher
+from ground import campaign_cli, launcher, ports
 from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
@@ -48,7 +48,7 @@ from ground.link import NODE_IDS, GroundLink
 from ground.summary import clean_summary, summary_table
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys
-from messages.config import ensure_local_keyring
+from messages.config import ensure_local_keyring, load_bus_config
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
@@ -82,9 +82,13 @@ def session(
     on ``listen`` (None: bus.toml's / the environment's). ``on_text=_print_text``: the
     nodes' STATUSTEXT printed as :class:`TextPrinter` does."""
     printer = TextPrinter() if on_text is _print_text else None
+    connect = tuple(args.connect.split(",")) if args.connect else None
+    offset = ports.port_offset(getattr(args, "port_offset", None))
+    if connect is None and offset:
+        connect = ports.shifted(load_bus_config(args.config, verify_keyring=False), offset).connect
     s = Session(
         args.config,
-        connect=tuple(args.connect.split(",")) if args.connect else None,
+        connect=connect,
         drop=getattr(args, "drop", 0.0),
         drop_seed=getattr(args, "drop_seed", 0),
         heartbeat=heartbeat,
@@ -174,7 +178,7 @@ def cmd_status(args) -> int:
         s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
         s.require_fc(args.timeout)
         time.sleep(DROPS_LISTEN_S)
-        print(_status_text(s.link, args.config))
+        print(_status_text(s.link, args.config, ports.port_offset(args.port_offset)))
         if drops:
             for (who, name, reason), n in sorted(drops.items()):
                 print(f"drops: {who} {name} {reason}: {n}")
@@ -195,7 +199,7 @@ NODE_BY_COMPID = {
 }
 
 
-def _status_text(link: GroundLink, config_dir=None) -> str:
+def _status_text(link: GroundLink, config_dir=None, offset: int = 0) -> str:
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
@@ -209,7 +213,7 @@ def _status_text(link: GroundLink, config_dir=None) -> str:
                 if seen is not None
                 else "no heartbeat heard by this session"
             )
-    port = preflight_checks.mavlink_port_bound(config_dir)
+    port = preflight_checks.mavlink_port_bound(config_dir, offset)
     up["mavlink"] = port is not None and port[1]
     if not up["mavlink"]:
         where = f"UDP {port[0]}" if port is not None else "its UDP port"
@@ -239,7 +243,11 @@ def cmd_watch(args) -> int:
         s.require_fc(args.timeout)
         try:
             while True:
-                print("\033[2J\033[H" + _status_text(s.link, args.config), flush=True)
+                print(
+                    "\033[2J\033[H"
+                    + _status_text(s.link, args.config, ports.port_offset(args.port_offset)),
+                    flush=True,
+                )
                 time.sleep(args.interval)
         except KeyboardInterrupt:
             return EXIT_OK
@@ -515,13 +523,14 @@ def preflight(args) -> None:
     (NoLink, exit 3: another stack holds them); ports of the optional nodes only warned of."""
     preset = getattr(args, "preset", None)
     preflight_checks.check_config(args.config, preset)
-    viewer = args.viewer_port if getattr(args, "viewer", False) else None
+    offset = ports.port_offset(getattr(args, "port_offset", None))
+    viewer = args.viewer_port + offset if getattr(args, "viewer", False) else None
     mavlink = not getattr(args, "no_mavlink", False)
-    required, optional = preflight_checks.taken_ports(args.config, mavlink, viewer)
+    required, optional = preflight_checks.taken_ports(args.config, mavlink, viewer, offset)
     if required:
         raise NoLink(
-            f"port {', '.join(required)} in use: another stack? (stop it, or give this one "
-            "other ports in bus.toml [nodes], e.g. with --config DIR)"
+            f"port {', '.join(required)} in use: another stack? (stop it, or move this one's "
+            "ports: --port-offset N)"
         )
     for taken in optional:
         eprint(f"warning: port {taken} in use: that node may not start")
@@ -540,23 +549,37 @@ def start_stack(args, stack: launcher.Stack) -> None:
     common = launcher.node_args(args.config, mode, getattr(args, "speed", None))
     config = ["--config", args.config] if args.config else []
     preset = ["--preset", args.preset] if getattr(args, "preset", None) else []
-    stack.start("sim", "tandem-sim", [*common, *preset])
+    offset = ports.port_offset(getattr(args, "port_offset", None))
+    if offset:
+        eprint(f"ports moved by {offset} (--port-offset): other commands need it too")
+    env = {role: ports.node_env(args.config, role, offset) for role in ("simulator", "flight")}
+    stack.start("sim", "tandem-sim", [*common, *preset], env=env["simulator"])
     fc_args = ["run", *common, *preset]
     fc_args += ["--controller", args.controller] if args.controller else []
-    stack.start("fc", "tandem-fc", fc_args)
+    stack.start("fc", "tandem-fc", fc_args, env=env["flight"])
     record = ["record", *config]
     if getattr(args, "viewer", False):
+        web = args.viewer_port + offset
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
-        viewer += [str(args.viewer_port), "--port", str(args.viewer_port + 1)]
+        viewer += [str(web), "--port", str(web + 1)]
         stack.start("viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL)
-        grpc = f"rerun+http://127.0.0.1:{args.viewer_port + 1}/proxy"
+        grpc = f"rerun+http://127.0.0.1:{web + 1}/proxy"
         record += ["--connect", grpc]
-        eprint(
-            f"viewer: http://127.0.0.1:{args.viewer_port}/?url={grpc} (Rerun's web viewer, live)"
-        )
-    stack.start("recorder", "tandem-gcs", record, policy=launcher.RESTART)
+        eprint(f"viewer: http://127.0.0.1:{web}/?url={grpc} (Rerun's web viewer, live)")
+    stack.start(
+        "recorder",
+        "tandem-gcs",
+        record,
+        policy=launcher.RESTART,
+        env=ports.node_env(args.config, "recorder", offset),
+    )
     if not getattr(args, "no_mavlink", False):
-        stack.start("mavlink", "tandem-mavlink", common, policy=launcher.OPTIONAL)
+        bridge = list(common)
+        udp = preflight_checks.mavlink_ports(args.config, offset) if offset else None
+        if udp is not None:
+            bridge += ["--gcs-port", str(udp[1]), "--api-port", str(udp[2])]
+        mav_env = ports.node_env(args.config, None, offset)
+        stack.start("mavlink", "tandem-mavlink", bridge, policy=launcher.OPTIONAL, env=mav_env)
 
 
 STACK_NODES = ("sim", "fc", "recorder")  # whose heartbeat "stack up" waits for
@@ -594,12 +617,11 @@ class StackWatch:
     It listens on bus.toml's ground endpoint when that is free, so that the CLI's sessions
     (which listen nowhere, and connect to every node's endpoint) hear it."""
 
-    def __init__(self, config_dir):
+    def __init__(self, config_dir, offset: int = 0):
         from messages.bus import Bus
         from messages.codec import Codec
-        from messages.config import load_bus_config
 
-        cfg = load_bus_config(config_dir, node="ground")
+        cfg = ports.shifted(load_bus_config(config_dir, node="ground"), offset)
         if not all(preflight_checks.endpoint_free(e) for e in cfg.listen):
             cfg = cfg.with_endpoints(listen=())
         self.bus = Bus(cfg, Codec(*keys.GROUND_STATION))
@@ -649,7 +671,7 @@ def cmd_up(args) -> int:
     code = EXIT_OK
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
-        with StackWatch(args.config) as watch:
+        with StackWatch(args.config, ports.port_offset(args.port_offset)) as watch:
             wait_stack(watch.alive, stack, args.start_timeout, stop)
             if not stop.is_set():
                 eprint(
@@ -712,6 +734,14 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--config", help="config directory (default: the project's config/)")
     common.add_argument("--connect", help="Zenoh endpoints to connect to, comma-separated")
+    common.add_argument(
+        "--port-offset",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"the stack's ports moved by N (up: start it so; default ${ports.PORT_OFFSET_ENV} "
+        "or 0): stacks side by side",
+    )
     common.add_argument(
         "--timeout",
         type=float,
@@ -1014,6 +1044,9 @@ def main(argv=None) -> int:
     except FlightError as exc:
         eprint(f"tandem-gcs: {exc}")
         return exc.exit_code
+    except ports.PortOffsetError as exc:
+        eprint(f"tandem-gcs: error: {exc}")
+        return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

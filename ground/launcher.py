@@ -66,6 +66,7 @@ class _Child:
     args: list[str]
     policy: str
     proc: subprocess.Popen
+    env: dict[str, str] | None = None
     restarts: int = 0
     restart_at: float | None = None  # monotonic time of the pending restart
 
@@ -83,7 +84,9 @@ class Stack:
     def procs(self) -> dict[str, subprocess.Popen]:
         return {n: c.proc for n, c in self.children.items()}
 
-    def _spawn(self, name: str, script: str, args: list[str]) -> subprocess.Popen:
+    def _spawn(
+        self, name: str, script: str, args: list[str], env: dict[str, str] | None = None
+    ) -> subprocess.Popen:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 (closed in stop)
         self._logs.append(out)
@@ -94,13 +97,22 @@ class Stack:
             stdout=out,
             stderr=subprocess.STDOUT,
             preexec_fn=_die_with_parent,
+            env=None if env is None else {**os.environ, **env},
         )
 
-    def start(self, name: str, script: str, args: list[str], policy: str = REQUIRED):
+    def start(
+        self,
+        name: str,
+        script: str,
+        args: list[str],
+        policy: str = REQUIRED,
+        env: dict[str, str] | None = None,
+    ):
         """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional);
-        ``script``: a console script's name, or an executable's absolute path."""
-        proc = self._spawn(name, script, args)
-        self.children[name] = _Child(script, list(args), policy, proc)
+        ``script``: a console script's name, or an executable's absolute path; ``env``:
+        variables added to this process's environment."""
+        proc = self._spawn(name, script, args, env)
+        self.children[name] = _Child(script, list(args), policy, proc, env=env)
         return proc
 
     def dead(self) -> dict[str, int]:
@@ -141,7 +153,7 @@ class Stack:
             elif now >= c.restart_at:
                 c.restarts += 1
                 c.restart_at = None
-                c.proc = self._spawn(name, c.script, c.args)
+                c.proc = self._spawn(name, c.script, c.args, c.env)
                 said.append(f"{name} restarted (pid {c.proc.pid}, restart {c.restarts})")
         return said
 

@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 from common.config import ConfigError, config_path, resolve_config_dir
+from ground.ports import shifted
 
 # node role in bus.toml -> the name the launcher gives its process
 STACK_ROLES = {"simulator": "sim", "flight": "fc", "recorder": "recorder"}
@@ -110,20 +111,32 @@ def port_in_use(host: str, port: int, kind: int = socket.SOCK_STREAM) -> bool:
     return False
 
 
-def mavlink_port_bound(config_dir: str | Path | None) -> tuple[int, bool] | None:
-    """(tandem-mavlink's GCS-link UDP port, whether something holds it here), or None when
-    mavlink.toml cannot be read."""
+def mavlink_ports(config_dir: str | Path | None, offset: int = 0) -> tuple[str, int, int] | None:
+    """(bind host, GCS-link port, API-link port) of mavlink.toml, ports moved by ``offset``;
+    None when it cannot be read."""
     try:
         with config_path(config_dir, "mavlink.toml").open("rb") as fh:
             m = tomllib.load(fh)
-        host, port = m["bind_host"], int(m["gcs_link"]["port"])
+        host = str(m["bind_host"])
+        return host, int(m["gcs_link"]["port"]) + offset, int(m["api_link"]["port"]) + offset
     except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError):
         return None
-    return port, port_in_use(host, port, socket.SOCK_DGRAM)
+
+
+def mavlink_port_bound(config_dir: str | Path | None, offset: int = 0) -> tuple[int, bool] | None:
+    """(tandem-mavlink's GCS-link UDP port, whether something holds it here), or None when
+    mavlink.toml cannot be read."""
+    ports = mavlink_ports(config_dir, offset)
+    if ports is None:
+        return None
+    return ports[1], port_in_use(ports[0], ports[1], socket.SOCK_DGRAM)
 
 
 def taken_ports(
-    config_dir: str | Path | None, mavlink: bool = True, viewer_port: int | None = None
+    config_dir: str | Path | None,
+    mavlink: bool = True,
+    viewer_port: int | None = None,
+    offset: int = 0,
 ) -> tuple[list[str], list[str]]:
     """The stack's ports something else holds now, as ``"<port> (<whose>)"``: (those of the
     nodes the stack cannot run without: sim, fc, recorder; those of the optional ones:
@@ -132,17 +145,16 @@ def taken_ports(
 
     required, optional = [], []
     for role, name in STACK_ROLES.items():
-        cfg = load_bus_config(config_dir, node=role, verify_keyring=False)
+        cfg = shifted(load_bus_config(config_dir, node=role, verify_keyring=False), offset)
         for endpoint in cfg.listen:
             where = _local_port(endpoint)
             if where is not None and port_in_use(*where):
                 required.append(f"{where[1]} (tandem-{name}, {endpoint})")
-    if mavlink:  # checked by check_config: its ports are read as they are
-        with config_path(config_dir, "mavlink.toml").open("rb") as fh:
-            m = tomllib.load(fh)
-        for link in ("gcs_link", "api_link"):
-            port = m[link]["port"]
-            if port_in_use(m["bind_host"], port, socket.SOCK_DGRAM):
+    ports = mavlink_ports(config_dir, offset) if mavlink else None
+    if ports is not None:  # checked by check_config: its ports are read as they are
+        host, *links = ports
+        for port in links:
+            if port_in_use(host, port, socket.SOCK_DGRAM):
                 optional.append(f"{port} (tandem-mavlink, UDP)")
     if viewer_port is not None:
         for port in (viewer_port, viewer_port + 1):

@@ -80,13 +80,14 @@ def test_version():
     assert out.returncode == 0 and re.fullmatch(r"tandem-gcs \d+\.\d+\.\d+\S*\n", out.stdout)
 
 
-def test_up_quotes_the_node_that_cannot_trim_and_exits_2(tmp_path):
+def test_up_refuses_a_vehicle_that_cannot_trim_before_starting_and_exits_2(tmp_path):
     cfg = make_config_dir(
         tmp_path, **{"vehicle.toml": [(r"^rotor_speed_max = .*$", "rotor_speed_max = 300.0")]}
     )
     up = gcs(cfg, "up", "--no-mavlink", "--start-timeout", "120", timeout=180)
     assert up.returncode == 2, up.stderr
-    assert re.search(r"tandem-\w+ exited 2 during start-up", up.stderr)
+    # vehicle.toml's own loader refuses it: up's config check, before any node starts (issue 26)
+    assert "tandem-gcs: config error: " in up.stderr and "stack up" not in up.stderr
     assert "vehicle.toml" in up.stderr and "rotor_speed_max = 300 rad/s cannot trim" in up.stderr
 
 

@@ -239,3 +239,62 @@ def test_a_reader_that_leaves_early_costs_no_traceback():
     )
     assert out.returncode == 141, out.stderr
     assert "Traceback" not in out.stderr and "BrokenPipeError" not in out.stderr, out.stderr
+
+
+def test_port_offsets_move_every_endpoint_and_refuse_nonsense(monkeypatch):
+    from ground import ports
+
+    assert ports.shift("tcp/127.0.0.1:7471", 100) == "tcp/127.0.0.1:7571"
+    assert ports.shift("tcp/[::1]:7471", 5) == "tcp/[::1]:7476"
+    assert ports.shift("tcp/127.0.0.1:7471", 0) == "tcp/127.0.0.1:7471"
+    with pytest.raises(ports.PortOffsetError, match="past 65535"):
+        ports.shift("tcp/127.0.0.1:65000", 1000)
+    monkeypatch.setenv(ports.PORT_OFFSET_ENV, "12")
+    assert ports.port_offset() == 12 and ports.port_offset(3) == 3
+    monkeypatch.setenv(ports.PORT_OFFSET_ENV, "x")
+    with pytest.raises(ports.PortOffsetError, match="not a whole number"):
+        ports.port_offset()
+    env = ports.node_env(ROOT / "config", "simulator", 100)
+    assert env is not None and env["TANDEM_BUS_LISTEN"] == "tcp/127.0.0.1:7571"
+    assert "tcp/127.0.0.1:7572" in env["TANDEM_BUS_CONNECT"].split(",")
+
+
+def test_two_stacks_side_by_side_with_one_offset(tmp_path):
+    """The same config directory, a second stack moved by --port-offset: both up, each heard
+    by the commands given the same offset, a flight on the second completes."""
+    cfg = make_config_dir(tmp_path)
+    offset = "37"
+    procs, errs = [], []
+    try:
+        for i, extra in enumerate(([], ["--port-offset", offset])):
+            errs.append(tmp_path / f"up{i}.err")
+            procs.append(
+                subprocess.Popen(
+                    [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--no-mavlink"]
+                    + ["--start-timeout", "120", *extra],
+                    cwd=tmp_path,
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=open(errs[-1], "w"),  # noqa: SIM115 (closed with the process)
+                )
+            )
+        deadline = time.monotonic() + 150
+        while not all("stack up" in e.read_text() for e in errs):
+            assert all(p.poll() is None for p in procs), [e.read_text() for e in errs]
+            assert time.monotonic() < deadline, [e.read_text() for e in errs]
+            time.sleep(0.5)
+        for extra in ([], ["--port-offset", offset]):
+            status = gcs(cfg, "status", *extra)
+            assert "nodes: sim=up fc=up recorder=up" in status.stdout, status
+        fly = gcs(cfg, "fly", "spiral", "--duration", "3", "--json", "--port-offset", offset)
+        assert fly.returncode == 0, fly.stderr
+        assert all(p.poll() is None for p in procs)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
