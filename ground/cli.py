@@ -930,10 +930,12 @@ def build_parser() -> argparse.ArgumentParser:
         "up",
         parents=[common, stack_common],
         help="start tandem-sim, tandem-fc, the recorder and tandem-mavlink; Ctrl-C stops them all",
-        description="start tandem-sim, tandem-fc, the recorder and tandem-mavlink (unless "
-        "--no-mavlink); 'stack up' once each answers; exit 3 when one of them is lost, 2 on a "
-        "config error (checked before anything starts); Ctrl-C stops them all",
-        epilog="examples:\n  tandem-gcs up\n  tandem-gcs up --realtime\n",
+        description="start tandem-sim, tandem-fc, the recorder and tandem-mavlink (unless\n"
+        "--no-mavlink); 'stack up' once each of them answers; exit 3 when one is lost, 2 on a\n"
+        "config error (every config file is checked before anything starts); Ctrl-C stops\n"
+        "them all",
+        epilog="examples:\n  tandem-gcs up\n  tandem-gcs up --realtime\n"
+        "  tandem-gcs up --port-offset 100   # a second stack beside the first\n",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     u.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
