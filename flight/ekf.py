@@ -161,6 +161,7 @@ class CableEkf:
         self._ratio = 0.0
         self._last_mocap_us: int | None = None
         self._pending_mocap: dict[int, list] = {}  # capture time_us -> bodies, ahead of the steps
+        self._latest_frame: tuple | None = None  # (time_us, pos, q, visible) of the newest frame
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
@@ -173,6 +174,15 @@ class CableEkf:
         _, H = kernels.quad_pose_model(z, 0, self.length_m)
         kernels.innovation_nis(P, np.zeros(6), H, self._R_quad)
         kernels.update(z, P, np.zeros(6), H, self._R_quad)
+
+    def restart_from_latest(self) -> None:
+        """Start afresh from the newest mocap frame alone (the vehicle parked, WAITING: how
+        many parked frames arrived before the flight depends on the wall clock; starting
+        from one keeps the flight bit-identical run to run)."""
+        frame = self._latest_frame
+        self.reset()
+        if frame is not None:
+            self.add_mocap(*frame)
 
     @property
     def initialized(self) -> bool:
@@ -220,6 +230,7 @@ class CableEkf:
         steps since), or starts the filter."""
         pos = np.asarray(pos, float).reshape(3, 3)
         quats = np.asarray(q_wxyz, float).reshape(2, 4)
+        self._latest_frame = (int(time_us), pos, quats, np.asarray(visible, bool))
         seen = [bool(v) and bool(np.all(np.isfinite(pos[b]))) for b, v in enumerate(visible)]
         for k in range(2):
             seen[k] = seen[k] and bool(np.all(np.isfinite(quats[k])))

@@ -19,7 +19,11 @@ from messages.state import SimStateArrays
 
 SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
 """What tandem-fc subscribes to instead of TANDEM_SIM_STATE when it flies on sensors."""
-TICK_WAIT_S = 0.02  # s of wall time a tick waits for its IMU samples before it goes without
+# s of wall time a tick waits for its frames before it goes on without them: in real time one
+# actuator period's worth (a late inner-loop command is worse than a step on the model); in
+# lockstep frames are never lost on a live bus, only late on a loaded machine, and going on
+# without one would make the flight depend on the wall clock
+TICK_WAIT_S = {"realtime": 0.02, "lockstep": 1.0}
 STATUS_EVERY = 10  # one ESTIMATOR_STATUS per this many TANDEM_ESTIMATE (5 Hz at 50 Hz)
 _GOOD = (
     mav.ESTIMATOR_ATTITUDE
@@ -58,8 +62,11 @@ class SensorFeed:
     ``estimate_messages()`` -> TANDEM_ESTIMATE (and ESTIMATOR_STATUS) when one is due
     (``estimate_period_us``)."""
 
-    def __init__(self, ekf: CableEkf, estimate_period_us: int, cable_length_m: float):
+    def __init__(
+        self, ekf: CableEkf, estimate_period_us: int, cable_length_m: float, tick_wait_s: float
+    ):
         self.ekf = ekf
+        self.tick_wait_s = tick_wait_s
         self.estimate_period_us = int(estimate_period_us)
         self.length_m = cable_length_m
         self.off_grid = 0  # IMU samples not on the estimator's IMU grid (count, dropped)
@@ -67,12 +74,15 @@ class SensorFeed:
         self._published_us: int | None = None
         self._mocap_lost = False
         self._estimates = 0
-        self._pending: deque[tuple[wire.SensorTick, float]] = deque()
+        self._pending: deque[tuple[wire.SensorTick, float, int]] = deque()
+        self._mocap_expected = self._mocap_received = 0  # frames announced by ticks / in
+        self.lost_waits = 0  # ticks that went on without all their frames (count)
 
     def reset(self) -> None:
         """A parked or restarted simulator: start again from its next mocap frame."""
         self.ekf.reset()
         self._pending.clear()
+        self._mocap_expected = self._mocap_received = 0
         self._last_estimate = None
         self._published_us = None
         self._mocap_lost = False
@@ -86,6 +96,7 @@ class SensorFeed:
             self.ekf.add_gyro(imu.time_us, imu.quad, imu.gyro_flu)
         else:
             frame = wire.decode_mocap(msg)
+            self._mocap_received += 1
             self.ekf.add_mocap(frame.time_us, frame.pos, frame.q, frame.visible)
 
     def command(self, time_us: int, u) -> None:
@@ -93,20 +104,28 @@ class SensorFeed:
 
     def on_tick(self, msg, t_rx: float) -> None:
         """A TANDEM_SENSOR_TICK received at monotonic ``t_rx``: answered by :meth:`ready` once
-        its IMU samples are in (Zenoh orders frames per key only: a tick can overtake them)."""
-        self._pending.append((wire.decode_sensor_tick(msg), t_rx))
+        its frames are in (Zenoh orders frames per key only: a tick can overtake them)."""
+        tick = wire.decode_sensor_tick(msg)
+        self._mocap_expected += tick.mocap_count
+        self._pending.append((tick, t_rx, self._mocap_expected))
 
     def ready(self, now: float) -> list[tuple[SimStateArrays, np.ndarray, float]]:
-        """(vehicle state, x (26,), t_rx) of each pending tick, oldest first, whose IMU sample
-        at the tick's own time has arrived for both quads, or that waited ``TICK_WAIT_S`` (a
-        lost frame: the prediction runs on the model there, flagged). A mocap frame later
-        than its tick is still fused at its capture time (the filter rewinds)."""
+        """(vehicle state, x (26,), t_rx) of each pending tick, oldest first, once its frames
+        are in: both quads' IMU samples at the tick's own time, and as many mocap frames as
+        the ticks so far announced (each key keeps its order, so counting is enough); or
+        once it waited ``tick_wait_s`` (a lost frame: counted in ``lost_waits``; the
+        prediction runs on the model there, flagged). Waiting for every frame is what keeps
+        a lockstep flight bit-identical run to run: the estimate at a tick never depends on
+        which frame happened to arrive first."""
         out = []
         while self._pending:
-            tick, t_rx = self._pending[0]
-            if tick.imu_count and not self.ekf.has_gyro(tick.time_us):
-                if now - t_rx < TICK_WAIT_S:
+            tick, t_rx, mocap_expected = self._pending[0]
+            imu_in = not tick.imu_count or self.ekf.has_gyro(tick.time_us)
+            if not (imu_in and self._mocap_received >= mocap_expected):
+                if now - t_rx < self.tick_wait_s:
                     break
+                self.lost_waits += 1
+                self._mocap_received = max(self._mocap_received, mocap_expected)  # resync
             self._pending.popleft()
             out.append((*self._state_at(tick), t_rx))
         return out
@@ -114,6 +133,8 @@ class SensorFeed:
     def _state_at(self, tick) -> tuple[SimStateArrays, np.ndarray]:
         if tick.time_us < (self._last_estimate.time_us if self._last_estimate else -1):
             self.reset()  # the simulator's clock went back: parked or restarted
+        if tick.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
+            self.ekf.restart_from_latest()  # parked: from the newest (identical) frame alone
         est = self.ekf.advance_to(tick.time_us)
         self._last_estimate = est
         x = np.full(26, np.nan) if est is None else est.x

@@ -17,7 +17,7 @@ from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw, build_laws
 from flight.linearize import discrete_model
 from flight.model import PaperModel
-from flight.navigation import SensorFeed
+from flight.navigation import TICK_WAIT_S, SensorFeed
 from flight.node import FlightNode
 from flight.node_config import load_node_config
 from messages.bus import Bus
@@ -73,7 +73,8 @@ def build_sensor_feed(dm, cfg, timing, vehicle) -> SensorFeed | None:
         )
     ekf = CableEkf(settings, PaperModel(vehicle), dm, imu_period_us, vehicle.cable_length)
     ekf.compile_kernels()
-    return SensorFeed(ekf, round(1e6 / settings.estimate_rate_hz), vehicle.cable_length)
+    wait_s = TICK_WAIT_S[timing.mode]
+    return SensorFeed(ekf, round(1e6 / settings.estimate_rate_hz), vehicle.cable_length, wait_s)
 
 
 def build_flight_node(

@@ -45,7 +45,7 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from messages.codec import DECODE_REASONS, Codec, DecodeError
+from messages.codec import DECODE_REASONS, Codec, DecodeError, frames_of
 from messages.config import BusConfig, role_table
 from messages.dialect import MESSAGE_NAMES, mavlink
 from messages.keyring import KeyRingError, fingerprint, load_keyring
@@ -318,9 +318,11 @@ class Bus:
 
     def publish(self, msg: mavlink.MAVLink_message) -> bool:
         """Encode (and sign) ``msg`` and put it on its key; False if fault injection dropped it."""
-        name = msg.get_type()
+        return self._put(msg.get_type(), [msg])
+
+    def _put(self, name: str, msgs: list[mavlink.MAVLink_message]) -> bool:
         k = key(self.codec.sysid, self.codec.compid, name)
-        frame = self.codec.encode(msg)
+        frames = [self.codec.encode(m) for m in msgs]
         signer = None
         if self._security is not None:
             signer = self._security.signer
@@ -333,7 +335,7 @@ class Bus:
             if self._closed:
                 raise RuntimeError("bus is closed")
             if self._inject_drop(name):
-                self._drops[k]["injected"] += 1
+                self._drops[k]["injected"] += len(msgs)
                 return False
             pub = self._publishers.get(k)
             if pub is None:
@@ -347,9 +349,23 @@ class Bus:
         # Signing and putting under one lock: frames leave in timestamp order, as the
         # receivers' replay windows require, whichever threads publish.
         with self._send_lock:
-            pub.put(frame if signer is None else signer.sign(frame))
+            if signer is not None:
+                frames = [signer.sign(f) for f in frames]
+            pub.put(frames[0] if len(frames) == 1 else b"".join(frames))
         self._published = True
         return True
+
+    def publish_batch(self, msgs: list[mavlink.MAVLink_message]) -> bool:
+        """Publish messages of one name in one Zenoh put: each is its own signed MAVLink 2
+        frame (a receiver verifies and delivers each, in order, as if put one by one), sent
+        in one write. A lockstep step's IMU samples cost one link write instead of eight
+        (one put over TLS: ~95 us here). False if fault injection dropped the batch."""
+        if not msgs:
+            return True
+        names = {m.get_type() for m in msgs}
+        if len(names) != 1:
+            raise ValueError(f"a batch holds one message name, got {sorted(names)}")
+        return self._put(names.pop(), list(msgs))
 
     def _inject_drop(self, name: str) -> bool:
         cfg = self.config
@@ -450,9 +466,12 @@ class Bus:
 
     def _on_sample(self, sample: zenoh.Sample, via: int) -> None:
         k = str(sample.key_expr)
-        msg = self._decode(k, sample.payload.to_bytes(), via)
-        if msg is None:
-            return
+        for frame in frames_of(sample.payload.to_bytes()):  # one, or a publisher's batch
+            msg = self._decode(k, frame, via)
+            if msg is not None:
+                self._deliver(k, msg)
+
+    def _deliver(self, k: str, msg: mavlink.MAVLink_message) -> None:
         name = msg.get_type()
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         with self._lock:

@@ -105,6 +105,24 @@ class Codec:
         return msg
 
 
+def frames_of(buf: bytes) -> list[bytes]:
+    """The frames a bus payload carries: several when it tiles exactly into whole MAVLink 2
+    frames by their headers' lengths (a publisher's batch, :meth:`messages.bus.Bus.publish_batch`),
+    else ``[buf]`` (one frame, or bytes that :meth:`Codec.decode` will refuse as they are: a
+    frame with trailing bytes stays one bad payload, counted once)."""
+    frames, at, n = [], 0, len(buf)
+    while at < n:
+        if buf[at] != MAGIC_V2 or n - at < HEADER_LEN + CRC_LEN:
+            return [buf]
+        signed = bool(buf[at + 2] & SIGNED_FLAG)
+        end = at + HEADER_LEN + buf[at + 1] + CRC_LEN + (SIGNATURE_LEN if signed else 0)
+        if end > n:
+            return [buf]
+        frames.append(buf[at:end])
+        at = end
+    return frames if len(frames) > 1 else [buf]
+
+
 _PLANS: dict[type, tuple] = {}
 
 

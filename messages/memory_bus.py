@@ -81,6 +81,14 @@ class MemoryBus:
         self.network._deliver(k, frame)
         return True
 
+    def publish_batch(self, msgs: list[mavlink.MAVLink_message]) -> bool:
+        """As :meth:`messages.bus.Bus.publish_batch`: the frames of one name, delivered in order."""
+        if len({m.get_type() for m in msgs}) > 1:
+            raise ValueError("a batch holds one message name")
+        for m in msgs:
+            self.publish(m)
+        return True
+
     def subscribe(
         self, names: list[str] | None, callback: Callback, sender: tuple[int, int] | None = None
     ) -> MemorySubscription:

@@ -265,8 +265,7 @@ class SimNode:
         frames = []
         for sensed in self._sensed:
             imu, mocap = self._sensors.measure(sensed, now_us)
-            for msg in encode_imus(imu):
-                self.bus.publish(msg)
+            self.bus.publish_batch(encode_imus(imu))  # one put per step (Bus.publish_batch)
             self._imu_since_tick += len(imu)
             frames += mocap
         self._sensed.clear()

@@ -217,7 +217,6 @@ class Mocap:
         """A fresh start: streams restarted, no random dropout under way."""
         self._rng = _rng(self.seed, STREAM_MOCAP)
         self._urng = _rng(self.seed, STREAM_MOCAP_EVENTS)
-        self._parked_rng = _rng(self.seed, STREAM_PARKED)
         self._dropout_until_us = np.full(3, np.iinfo(np.int64).min)
 
     def scheduled_dropout(self, time_us: int) -> bool:
@@ -247,10 +246,12 @@ class Mocap:
         return [MocapFrame(int(t), pos[j], q[j], visible[j]) for j, t in enumerate(times.tolist())]
 
     def parked(self, time_us: int, quad_pos, quad_q, payload_pos) -> MocapFrame:
-        """A frame of the parked pose (WAITING: sim time stands still) from its own stream:
-        noise and the scheduled dropouts, no random dropout or outlier; as many as asked for
-        without touching the flight's streams."""
-        n = self._parked_rng.standard_normal(15)
+        """A frame of the parked pose (WAITING: sim time stands still) from its own stream,
+        the same frame however often it is asked for (the stream starts afresh each time):
+        noise and the scheduled dropouts, no random dropout or outlier. How many frames a
+        controller hears before arming depends on the wall clock; identical frames keep the
+        flight after it bit-identical run to run."""
+        n = _rng(self.seed, STREAM_PARKED).standard_normal(15)
         visible = np.array(self._visible(int(time_us)))
         pos = np.vstack([quad_pos, payload_pos]) + self._pos_std * n[:9].reshape(3, 3)
         q = perturb_attitude(quad_q, self._att_std * n[9:15].reshape(2, 3))

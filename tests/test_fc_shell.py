@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from common.vehicle import load_vehicle
-from flight import navigation
 from flight.run import build_flight_node
 from messages import keys
 from messages.dialect import mavlink as mav
@@ -73,8 +72,8 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     """Parked (WAITING): a mocap frame and a tick start the estimator; arming is accepted
     only then; the next tick is answered with HIL_ACTUATOR_CONTROLS at its time_usec, a
     TANDEM_CONTROLLER_STATUS and a TANDEM_ESTIMATE at the parked pose. (A tick's wait for
-    its IMU samples is lengthened: on a loaded machine the handling itself can take 20 ms.)"""
-    monkeypatch.setattr(navigation, "TICK_WAIT_S", 60.0)
+    its frames is lengthened: the test is about the order, not the clock.)"""
+    monkeypatch.setattr(sensor_stack[1].sensors, "tick_wait_s", 60.0)
     net, node, sim, gcs = sensor_stack
     plant = Plant(load_vehicle(), load_sim_config())
     s = plant.state()
@@ -110,26 +109,30 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     assert np.allclose(np.array(estimate.x)[[0, 2, 4]], s.payload_pos, atol=1e-6)
 
     # one 10 ms step at trim: four gyro samples per quad (400 Hz), one frame, the tick at
-    # 10 ms; the tick overtakes its last IMU samples (Zenoh orders per key only): it waits
+    # 10 ms; the tick overtakes its last IMU samples and its frame (Zenoh orders per key
+    # only): it waits for both
     start = len(net.published)
     for t_us in range(2500, 7501, 2500):
         for q in range(2):
             sim.publish(encode_imu(ImuSample(t_us, q, np.array([0, 0, 9.81]), np.zeros(3))))
-    sim.publish(encode_mocap(MocapFrame(10_000, pose, s.quad_q, visible)))
     tick(10_000, mav.TANDEM_SIM_STATUS_RUNNING, imu=8, mocap=1)
     assert not published(net, "HIL_ACTUATOR_CONTROLS", start)  # its IMU samples are not in
     for q in range(2):
         sim.publish(encode_imu(ImuSample(10_000, q, np.array([0, 0, 9.81]), np.zeros(3))))
+    node.handle_pending()
+    assert not published(net, "HIL_ACTUATOR_CONTROLS", start)  # nor its mocap frame
+    sim.publish(encode_mocap(MocapFrame(0, pose, s.quad_q, visible)))  # captured 10 ms ago
     node.handle_pending()
     commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
     assert [c.time_usec for c in commands] == [10_000]
     rotors = np.array(commands[0].controls[:8]) * load_vehicle().rotor_speed_max
     assert np.all(np.abs(rotors - plant.trim_rotor_speeds) < 5.0)  # at rest: about trim
     assert node.sensors.off_grid == 0 and node.rejected_messages == 0
+    assert node.sensors.lost_waits == 0
 
 
 def test_a_tick_whose_imu_frame_is_lost_goes_on_after_its_wait(sensor_stack):
-    """SensorFeed.ready: a tick waits for its IMU samples up to TICK_WAIT_S of wall time,
+    """SensorFeed.ready: a tick waits for its IMU samples up to ``tick_wait_s`` of wall time,
     then goes on without them (the prediction runs on the model there, flagged)."""
     _, node, _, _ = sensor_stack
     feed = node.sensors
@@ -141,7 +144,7 @@ def test_a_tick_whose_imu_frame_is_lost_goes_on_after_its_wait(sensor_stack):
     tick = encode_sensor_tick(SensorTick(t_us, 0, mav.TANDEM_SIM_STATUS_RUNNING, 8, 0))
     tick.pack(mav.MAVLink(None, srcSystem=1, srcComponent=25))
     feed.on_tick(tick, 100.0)
-    assert feed.ready(100.0 + navigation.TICK_WAIT_S / 2) == []
-    states = feed.ready(100.0 + 2 * navigation.TICK_WAIT_S)
+    assert feed.ready(100.0 + feed.tick_wait_s / 2) == []
+    states = feed.ready(100.0 + 2 * feed.tick_wait_s)
     assert [s.time_usec for s, _, _ in states] == [t_us]
     assert feed.ekf.advance_to(t_us).flags & mav.TANDEM_ESTIMATOR_IMU_GAP

@@ -476,8 +476,8 @@ def test_tandem_sim_refuses_an_imu_rate_off_the_actuator_grid(tmp_path, capsys):
 
 # ------------------------------------------------------------------ the node, in process
 class FakeBus:
-    """What SimNode needs of messages.bus.Bus: publish (recorded, and shown to ``hook``),
-    subscribe, drops."""
+    """What SimNode needs of messages.bus.Bus: publish and publish_batch (recorded, and shown
+    to ``hook``), subscribe, drops."""
 
     def __init__(self, hook=None):
         self.sent: list = []
@@ -491,6 +491,11 @@ class FakeBus:
         self.sent.append(msg)
         if self.hook is not None:
             self.hook(msg)
+        return True
+
+    def publish_batch(self, msgs) -> bool:
+        for msg in msgs:
+            self.publish(msg)
         return True
 
 
@@ -627,8 +632,9 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
         tmp_path, **{"timing.toml": [(r'^sensors = "truth"', 'sensors = "simulated"')]}
     )
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
-    names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK", "TANDEM_SIM_STATE"]
+    names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
     tap = Tap(cfg, names, identity=keys.FLIGHT_CONTROLLER)
+    truth = Tap(cfg, ["TANDEM_SIM_STATE"])  # (the readers table keeps it from the fc's id)
     trim = Plant(VEHICLE, CONFIG).trim_rotor_speeds / VEHICLE.rotor_speed_max
     controls = trim.tolist() + [0.0] * 8
     armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -656,8 +662,10 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
         got = list(tap.messages)
     finally:
         tap.close()
+        truth.close()
         assert sim.stop(timeout=30) == 0, sim.log()
     by_kind = {name: [m for m in got if m.get_type() == name] for name in names}
+    by_kind["TANDEM_SIM_STATE"] = truth.of("TANDEM_SIM_STATE")
     running_ticks = [
         m for m in by_kind["TANDEM_SENSOR_TICK"] if m.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
     ]
