@@ -74,11 +74,8 @@ def sensor_edits(seed: int, marker: bool = True, latency_s=None, dropout=None) -
 
 def fly(case: Case, work: Path) -> dict:
     """One flight on a fresh stack: the summary, the estimate-vs-truth record, the texts."""
-    timing = [(r'^sensors = "truth"', f'sensors = "{"simulated" if case.sensors else "truth"}"')]
-    edits = {"timing.toml": timing}
-    if case.sim_edits:
-        edits["sim.toml"] = list(case.sim_edits)
-    cfg = make_config_dir(work, **edits)
+    edits = {"sim.toml": list(case.sim_edits)} if case.sim_edits else {}
+    cfg = make_config_dir(work, sensors="simulated" if case.sensors else "truth", **edits)
     logs = work / "logs"
     logs.mkdir()
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)

@@ -32,12 +32,27 @@ def free_ports(n: int) -> list[int]:
     return ports
 
 
-def make_config_dir(tmp: Path, **replacements) -> Path:
+def make_config_dir(tmp: Path, sensors: str = "truth", **replacements) -> Path:
     """A copy of config/ whose bus endpoints use free ports; ``replacements`` maps
-    ``"file.toml": [(regex, replacement), ...]`` for further edits. The copy has its own
-    fresh key ring (``cfg/keys``, every node identity; a developer's ring is not copied)."""
+    ``"file.toml": [(regex, replacement), ...]`` for further edits (applied after
+    ``sensors``). The copy has its own fresh key ring (``cfg/keys``, every node identity; a
+    developer's ring is not copied).
+
+    ``sensors``: timing.toml's ``sensors``. Test stacks fly on the truth unless the test is
+    about the sensors ("simulated", the shipped default): a lockstep step costs ~1.6 ms
+    there against ~3.9 ms on sensors (docs/BENCHMARKS.md), and what the other tests check
+    (security, MAVLink, operations, recordings) does not depend on where the fc's state
+    comes from. The sensor path has its own tests (test_sensor_flight, test_fc_shell,
+    test_truth_withheld, test_sim_sensors) and the compose test flies the shipped config."""
     cfg = tmp / "config"
     shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
+    timing = cfg / "timing.toml"
+    text, n = re.subn(
+        r'(?m)^sensors = "\w+"(?= +# what tandem-fc flies on)', f'sensors = "{sensors}"',
+        timing.read_text(),
+    )  # fmt: skip
+    assert n == 1, "timing.toml has no top-level sensors line"
+    timing.write_text(text)
     bus = (cfg / "bus.toml").read_text()
     for role, port in zip(
         ("simulator", "flight", "ground", "recorder"), free_ports(4), strict=True

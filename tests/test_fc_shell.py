@@ -4,6 +4,7 @@ through the estimator to a rotor command. The real-process flights are in test_s
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -34,8 +35,11 @@ def config_dir(tmp: Path, sensors: str) -> Path:
     cfg = tmp / "config"
     shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
     timing = cfg / "timing.toml"
-    text = timing.read_text().replace('sensors = "truth"        #', f'sensors = "{sensors}"    #')
-    assert f'sensors = "{sensors}"' in text
+    text, n = re.subn(
+        r'(?m)^sensors = "\w+"(?= +# what tandem-fc flies on)', f'sensors = "{sensors}"',
+        timing.read_text(),
+    )  # fmt: skip
+    assert n == 1
     timing.write_text(text)
     return cfg
 

@@ -23,10 +23,10 @@ DROPOUT = (4.0, 0.5)  # s of sim time: start, length (the blend-in is over, the 
 
 def fly(tmp, sensors: str, taps=()):
     """An 8 s spiral on a fresh lockstep stack: (summary, exit code, tap or None)."""
-    edits = {"timing.toml": [(r'^sensors = "truth"', f'sensors = "{sensors}"')]}
+    edits = {}
     if sensors == "simulated":
         edits["sim.toml"] = [(r"^dropouts = \[\]", f"dropouts = [[{DROPOUT[0]}, {DROPOUT[1]}]]")]
-    cfg = make_config_dir(tmp, **edits)
+    cfg = make_config_dir(tmp, sensors=sensors, **edits)
     logs = tmp / "logs"
     logs.mkdir()
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)

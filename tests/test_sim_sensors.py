@@ -629,7 +629,7 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     from tests.sil import Node, Tap, make_config_dir
 
     cfg = make_config_dir(
-        tmp_path, **{"timing.toml": [(r'^sensors = "truth"', 'sensors = "simulated"')]}
+        tmp_path, sensors="simulated"
     )
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
     names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
@@ -705,8 +705,8 @@ def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
     the motion capture at 100 Hz, a tick per state whose counts add up to the frames."""
     from tests.sil import Node, Tap, make_config_dir
 
-    edits = [(r'^sensors = "truth"', 'sensors = "simulated"'), (r'^mode = "lockstep"', 'mode = "realtime"')]  # fmt: skip
-    cfg = make_config_dir(tmp_path, **{"timing.toml": edits})
+    edits = [(r'^mode = "lockstep"', 'mode = "realtime"')]
+    cfg = make_config_dir(tmp_path, sensors="simulated", **{"timing.toml": edits})
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
     tap = Tap(cfg, ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"], keys.FLIGHT_CONTROLLER)
     controls = (Plant(VEHICLE, CONFIG).trim_rotor_speeds / VEHICLE.rotor_speed_max).tolist()

@@ -38,9 +38,7 @@ def received_by(cfg, node) -> set[str]:
 
 @pytest.mark.parametrize("sensors", ["simulated", "truth"])
 def test_the_truth_reaches_the_fc_only_when_it_flies_on_it(tmp_path, sensors):
-    cfg = make_config_dir(
-        tmp_path, **{"timing.toml": [(r'^sensors = "truth"', f'sensors = "{sensors}"')]}
-    )
+    cfg = make_config_dir(tmp_path, sensors=sensors)
     logs = tmp_path / "logs"
     logs.mkdir()
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)
