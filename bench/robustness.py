@@ -169,11 +169,18 @@ CASCADE_CASES = (
 
 
 def fly_case(
-    case: Case, trajectory: str, work: Path, fc_args=(), fly_args=(), preset: str | None = None
+    case: Case,
+    trajectory: str,
+    work: Path,
+    fc_args=(),
+    fly_args=(),
+    preset: str | None = None,
+    sensors: str = "truth",
 ) -> dict:
     """One flight on a fresh stack (sim and fc with ``preset``, if given); the summary dict
     (plus ``exit_code``)."""
-    cfg = make_config_dir(work, **({"sim.toml": list(case.sim_edits)} if case.sim_edits else {}))
+    edits = {"sim.toml": list(case.sim_edits)} if case.sim_edits else {}
+    cfg = make_config_dir(work, sensors=sensors, **edits)
     logs = work / "logs"
     logs.mkdir()
     preset_args = ("--preset", preset) if preset else ()
@@ -290,6 +297,13 @@ def main(argv=None) -> int:
     p.add_argument("--extra", action="store_true", help="also the rows beyond the issue's table")
     p.add_argument("--cascade", action="store_true", help="issue 21's table instead")
     p.add_argument("--preset", help="sim and fc preset, e.g. held (5 Hz rotor speeds held)")
+    p.add_argument(
+        "--sensors",
+        choices=("truth", "simulated"),
+        default="truth",
+        help="what the fc flies on (timing.toml sensors; default truth, as the tables were"
+        " measured; simulated: the sensor models through its EKF, issue 22)",
+    )
     args = p.parse_args(argv)
     cases = CASCADE_CASES if args.cascade else CASES + (EXTRA_CASES if args.extra else ())
     if args.only:
@@ -308,7 +322,7 @@ def main(argv=None) -> int:
                 work = root / f"{i}-{trajectory}"
                 work.mkdir()
                 t0 = time.monotonic()
-                summary = fly_case(case, trajectory, work, preset=args.preset)
+                summary = fly_case(case, trajectory, work, preset=args.preset, sensors=args.sensors)
                 r = row(case, trajectory, summary)
                 r["wall_s"] = round(time.monotonic() - t0, 1)
                 rows.append(r)
@@ -342,6 +356,7 @@ def main(argv=None) -> int:
                 "all_within_target": all(r["within_target"] for r in rows),
                 "all_safe": all(r["safe"] for r in rows),
                 "preset": args.preset,
+                "sensors": args.sensors,
                 "paper_headline": head,
             }
         )
