@@ -1,10 +1,12 @@
 """Suite-wide guard: the tests leave no files in the project tree (recordings/, or any new
-untracked file git would show); a run that does fails with the files named."""
+untracked file git would show); a run that does fails with the files named. And the one
+``tandem-gcs demo`` flight the tests that only read its output share (``demo_flight``)."""
 
 from __future__ import annotations
 
 import subprocess
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
@@ -42,3 +44,34 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
         print(f"\nERROR: the tests left files in the project tree: {left[:20]}")
         if session.exitstatus == 0:
             session.exitstatus = 1
+
+
+class DemoFlight(NamedTuple):
+    """``tandem-gcs demo --json --log-dir DIR/logs`` run once in DIR (its own config on private
+    ports, its own stack, lockstep): the result, the config and DIR (the recording is under
+    DIR/recordings, the nodes' logs under DIR/logs)."""
+
+    result: subprocess.CompletedProcess
+    cfg: Path
+    dir: Path
+
+
+@pytest.fixture(scope="session")
+def demo_flight(tmp_path_factory) -> DemoFlight:
+    """The demo flight, flown once for the tests that only read its summary, recording and
+    logs (tests/test_sil_stack.py's demo test, tests/test_report.py): each of them starts no
+    stack of its own and writes only under its own tmp_path."""
+    from tests.sil import BIN, make_config_dir
+
+    tmp = tmp_path_factory.mktemp("demo")
+    cfg = make_config_dir(tmp)
+    result = subprocess.run(
+        [str(BIN / "tandem-gcs"), "demo", "--json", "--log-dir", str(tmp / "logs")]
+        + ["--config", str(cfg)],
+        cwd=tmp,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        stdin=subprocess.DEVNULL,
+    )
+    return DemoFlight(result, cfg, tmp)

@@ -16,7 +16,7 @@ from matplotlib.image import imread
 from ground.report import FIG_DPI, FIG_SIZE_IN, FIGURES
 from ground.rrd_reader import read_recording
 from ground.summary import clean_summary, summary_table
-from tests.sil import BIN, ROOT, make_config_dir
+from tests.sil import BIN, ROOT
 
 SKIP = {"wall_s", "recording"}  # wall clock and file name are not flight numbers
 
@@ -50,9 +50,10 @@ def png_size(path: Path) -> tuple[int, int]:
     return struct.unpack(">II", data[16:24])
 
 
-def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
-    cfg = make_config_dir(tmp_path)
-    demo = gcs(cfg, tmp_path, "demo", "--json", "--log-dir", str(tmp_path / "logs"))
+def test_report_reproduces_the_demo_summary_and_writes_every_figure(demo_flight, tmp_path):
+    """On the recording of the demo flight (tests/conftest.py: flown once, read also by the
+    demo test of tests/test_sil_stack.py); the figures go to this test's own tmp_path."""
+    demo, cfg = demo_flight.result, demo_flight.cfg
     assert demo.returncode == 0, demo.stderr
     live = json.loads(demo.stdout)
     assert live["result"] == "completed" and live["ticks"] == 150
@@ -81,7 +82,7 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(tmp_path):
         assert (pixels.min(axis=1) < 0.5).mean() > 0.005, f"{name} has almost no ink"
 
     # acceptance 5: the recorder reports count in = count logged, and the file holds them all
-    log = (tmp_path / "logs" / "recorder.log").read_text()
+    log = (demo_flight.dir / "logs" / "recorder.log").read_text()
     m = re.search(r"recorder: (\d+) in, (\d+) logged, (?:\d+ dropped, )?files (.*)", log)
     assert m, log
     assert m.group(1) == m.group(2)

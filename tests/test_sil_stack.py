@@ -33,8 +33,10 @@ def start_nodes(cfg, log_dir, sim_args=(), fc_args=()):
     return sim, fc
 
 
-def test_demo_flies_the_paper_spiral_from_the_step_start(cfg):
-    result = gcs(cfg, "demo", "--json")
+def test_demo_flies_the_paper_spiral_from_the_step_start(demo_flight):
+    """`tandem-gcs demo --json` (tests/conftest.py: the one demo flight, also the recording
+    tests/test_report.py reports on)."""
+    result = demo_flight.result
     assert result.returncode == 0, result.stderr
     s = summary_of(result)
     assert s["result"] == "completed" and s["controller"] == "mpc"
