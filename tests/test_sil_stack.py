@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -172,15 +173,25 @@ def _fly_traced(cfg, log_dir, *fly_args):
 
 
 def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
-    cfg = make_config_dir(
-        tmp_path,
-        **{"fc.toml": [(r"^mission_item_timeout_s = .*$", "mission_item_timeout_s = 0.05")]},
-    )
-    (a_states, a_cmds), a_requests, a = _fly_traced(cfg, tmp_path)
-    (b_states, b_cmds), _, _ = _fly_traced(cfg, tmp_path)
-    (c_states, c_cmds), c_requests, c = _fly_traced(
-        cfg, tmp_path, "--drop", "0.2", "--drop-seed", "7"
-    )
+    """Flight a alone (its 61 requests: no re-request on a quiet machine), then b (a repeat)
+    and c (20 % of the ground link lost) side by side, each in a fresh stack on a config of
+    its own (the same edits; its own ports and key ring): lockstep flights do not depend on
+    the wall clock, and a loaded machine only adds re-requests to c's count (>=)."""
+
+    def config(name):
+        (tmp_path / name).mkdir()
+        return make_config_dir(
+            tmp_path / name,
+            **{"fc.toml": [(r"^mission_item_timeout_s = .*$", "mission_item_timeout_s = 0.05")]},
+        )
+
+    cfg_a, cfg_b, cfg_c = config("a"), config("b"), config("c")
+    (a_states, a_cmds), a_requests, a = _fly_traced(cfg_a, tmp_path / "a")
+    with ThreadPoolExecutor(2) as pool:
+        b_run = pool.submit(_fly_traced, cfg_b, tmp_path / "b")
+        c_run = pool.submit(_fly_traced, cfg_c, tmp_path / "c", "--drop", "0.2", "--drop-seed", "7")
+        (b_states, b_cmds), _, _ = b_run.result()
+        (c_states, c_cmds), c_requests, c = c_run.result()
     steps = load_timing().actuator_steps  # a state and a command per actuator period
     assert len(a_states) == 30 * steps and len(a_cmds) == 30 * steps
     assert a_states == b_states and a_cmds == b_cmds  # bit for bit
