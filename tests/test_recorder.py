@@ -11,7 +11,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -22,6 +21,7 @@ from rerun.chunk import RrdReader
 
 from common.timing import load_timing
 from ground.announce import announcement_text, parse_announcement, recording_path_from_text
+from ground.launcher import rerun_binary
 from ground.rrd_reader import read_recording
 from messages import keys
 from messages.bus import Bus
@@ -90,8 +90,10 @@ class Tap:
 
 
 def verify(path: Path) -> None:
+    """``rerun rrd verify``: the executable itself (``python -m rerun`` runs the same one, after
+    importing the whole Rerun SDK: seconds per call)."""
     out = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(path)],
+        [rerun_binary(), "rrd", "verify", str(path)],
         capture_output=True,
         text=True,
         timeout=120,
