@@ -142,6 +142,24 @@ class Tap:
         self.bus.close()
 
 
+NODE_IDS = {"sim": keys.SIMULATOR, "fc": keys.FLIGHT_CONTROLLER, "recorder": keys.RECORDER}
+
+
+def wait_heard(cfg: Path, nodes=("sim", "fc"), timeout: float = 60.0) -> bool:
+    """True once every one of ``nodes`` (sim, fc, recorder) has sent a HEARTBEAT on ``cfg``'s
+    bus, as ``tandem-gcs ping --node N`` waits for; one listener in this process hears them
+    all at once (a ping per node is a Python process each, run one after the other)."""
+    want = {tuple(NODE_IDS[n]) for n in nodes}
+    tap = Tap(cfg, ["HEARTBEAT"])
+    try:
+        return tap.wait_for(
+            lambda: want <= {(m.get_srcSystem(), m.get_srcComponent()) for m in list(tap.messages)},
+            timeout,
+        )
+    finally:
+        tap.close()
+
+
 def stack_env() -> dict:
     env = dict(os.environ)
     env.pop("TANDEM_BUS_LISTEN", None)

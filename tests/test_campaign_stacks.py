@@ -22,7 +22,7 @@ import pytest
 from ground.campaign_config import write_config_texts
 from ground.campaign_run import flatten_summary
 from messages.config import ensure_local_keyring
-from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of
+from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of, wait_heard
 
 pytestmark = pytest.mark.slow
 
@@ -166,9 +166,8 @@ def _single_fly(row: dict, where: Path) -> dict:
         env=stack_env(),
     )
     try:
-        for node in ("sim", "fc", "recorder"):
-            ping = gcs(cfg, "ping", "--node", node, "--timeout", "180", timeout=240)
-            assert ping.returncode == 0, f"{node} not heard (up exit {up.poll()})"
+        heard = wait_heard(cfg, ("sim", "fc", "recorder"), 180)
+        assert heard, f"not every node heard (up exit {up.poll()})"
         fly = gcs(cfg, *json.loads(row["fly_args"]), "--json", timeout=240)
         assert fly.returncode in (0, 1), fly.stderr
         return flatten_summary(summary_of(fly))

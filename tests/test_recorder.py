@@ -28,7 +28,7 @@ from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
-from tests.sil import BIN, make_config_dir
+from tests.sil import BIN, make_config_dir, wait_heard
 
 
 def start(cfg: Path, cwd: Path, *argv: str, log: str) -> subprocess.Popen:
@@ -199,8 +199,7 @@ def test_sigterm_mid_flight_leaves_a_complete_file(tmp_path):
     tap = Tap(cfg)
     fly = None
     try:
-        for node in ("sim", "fc", "recorder"):
-            assert gcs(cfg, tmp_path, "ping", "--node", node, "--timeout", "60").returncode == 0
+        assert wait_heard(cfg, ("sim", "fc", "recorder"), 60)
         assert tap.bus.wait_for_peers(3, 30.0)
         fly = start(cfg, tmp_path, "tandem-gcs", "fly", "figure8", "--json", log="fly")
         deadline = time.monotonic() + 60
@@ -400,8 +399,7 @@ def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_pat
     )
     fly = restarted = None
     try:
-        for node in ("sim", "fc", "recorder"):
-            assert gcs(cfg, tmp_path, "ping", "--node", node, "--timeout", "60").returncode == 0
+        assert wait_heard(cfg, ("sim", "fc", "recorder"), 60)
         fly = start(cfg, tmp_path, "tandem-gcs", "fly", "figure8", "--json", log="fly")
         deadline = time.monotonic() + 60
         while tap.mission_ticks() < 20 and time.monotonic() < deadline:  # 4 s into the flight

@@ -8,7 +8,7 @@ import shutil
 
 import pytest
 
-from tests.sil import Node, gcs, make_config_dir, summary_of
+from tests.sil import Node, gcs, make_config_dir, summary_of, wait_heard
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +22,7 @@ def inertia_stack(tmp_path_factory):
     )
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp)
-    for node in ("sim", "fc"):
-        assert gcs(cfg, "ping", "--node", node, "--timeout", "60").returncode == 0, fc.log()
+    assert wait_heard(cfg, ("sim", "fc"), 60), fc.log()
     yield cfg, tmp
     fc.stop()
     sim.stop()

@@ -11,7 +11,7 @@ import pytest
 from ground.limits import load_limits, verdict
 from ground.safety import SAFETY_KEYS, safety_metrics
 from messages.state import SimStateArrays
-from tests.sil import Node, gcs, make_config_dir, summary_of
+from tests.sil import Node, gcs, make_config_dir, summary_of, wait_heard
 
 L = 1.0  # m, cable length
 
@@ -73,8 +73,7 @@ def test_a_gust_flight_stays_within_the_safety_set(tmp_path):
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], tmp_path)
     try:
-        for node in ("sim", "fc"):
-            assert gcs(cfg, "ping", "--node", node, "--timeout", "60").returncode == 0, fc.log()
+        assert wait_heard(cfg, ("sim", "fc"), 60), fc.log()
         s = summary_of(gcs(cfg, "fly", "spiral", "--duration", "15", "--json"))
     finally:
         fc.stop()

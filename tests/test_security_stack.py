@@ -32,7 +32,7 @@ from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
 from messages.keyring import key_path, read_key
 from messages.signing import now_timestamp, sign_frame
-from tests.sil import Node, Tap, gcs, make_config_dir, summary_of
+from tests.sil import Node, Tap, gcs, make_config_dir, summary_of, wait_heard
 from tests.test_seams_identical import trace
 
 pytestmark = pytest.mark.slow
@@ -183,9 +183,7 @@ def fly_stack(tmp: Path, rogue: bool) -> dict:
     attacker = Rogue(cfg) if rogue else None
     out: dict = {}
     try:
-        for node in ("sim", "fc"):
-            ping = gcs(cfg, "ping", "--node", node, "--timeout", "60")
-            assert ping.returncode == 0, f"{node} not heard:\n{sim.log()}\n{fc.log()}"
+        assert wait_heard(cfg, ("sim", "fc"), 60), f"not heard:\n{sim.log()}\n{fc.log()}"
         if attacker:
             attacker.start()
         fly = gcs(cfg, "fly", *FLY, "--json")

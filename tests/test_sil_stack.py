@@ -15,7 +15,7 @@ from common.timing import load_timing
 from flight.config import load_controller_config
 from messages import keys
 from messages.dialect import mavlink as mav
-from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
+from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of, wait_heard
 
 pytestmark = pytest.mark.slow
 
@@ -28,9 +28,7 @@ def cfg(tmp_path):
 def start_nodes(cfg, log_dir, sim_args=(), fc_args=()):
     sim = Node("sim", ["tandem-sim", "--config", str(cfg), *sim_args], log_dir)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], log_dir)
-    for node in ("sim", "fc"):
-        ping = gcs(cfg, "ping", "--node", node, "--timeout", "60")
-        assert ping.returncode == 0, f"{node} not heard:\n{sim.log()}\n{fc.log()}"
+    assert wait_heard(cfg, ("sim", "fc"), 60), f"not heard:\n{sim.log()}\n{fc.log()}"
     return sim, fc
 
 
