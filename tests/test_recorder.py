@@ -11,7 +11,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from collections import Counter
@@ -22,13 +21,14 @@ from rerun.chunk import RrdReader
 
 from common.timing import load_timing
 from ground.announce import announcement_text, parse_announcement, recording_path_from_text
+from ground.launcher import rerun_binary
 from ground.rrd_reader import read_recording
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
-from tests.sil import BIN, make_config_dir
+from tests.sil import BIN, make_config_dir, wait_heard
 
 
 def start(cfg: Path, cwd: Path, *argv: str, log: str) -> subprocess.Popen:
@@ -90,8 +90,10 @@ class Tap:
 
 
 def verify(path: Path) -> None:
+    """``rerun rrd verify``: the executable itself (``python -m rerun`` runs the same one, after
+    importing the whole Rerun SDK: seconds per call)."""
     out = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(path)],
+        [rerun_binary(), "rrd", "verify", str(path)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -197,8 +199,7 @@ def test_sigterm_mid_flight_leaves_a_complete_file(tmp_path):
     tap = Tap(cfg)
     fly = None
     try:
-        for node in ("sim", "fc", "recorder"):
-            assert gcs(cfg, tmp_path, "ping", "--node", node, "--timeout", "60").returncode == 0
+        assert wait_heard(cfg, ("sim", "fc", "recorder"), 60)
         assert tap.bus.wait_for_peers(3, 30.0)
         fly = start(cfg, tmp_path, "tandem-gcs", "fly", "figure8", "--json", log="fly")
         deadline = time.monotonic() + 60
@@ -398,8 +399,7 @@ def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_pat
     )
     fly = restarted = None
     try:
-        for node in ("sim", "fc", "recorder"):
-            assert gcs(cfg, tmp_path, "ping", "--node", node, "--timeout", "60").returncode == 0
+        assert wait_heard(cfg, ("sim", "fc", "recorder"), 60)
         fly = start(cfg, tmp_path, "tandem-gcs", "fly", "figure8", "--json", log="fly")
         deadline = time.monotonic() + 60
         while tap.mission_ticks() < 20 and time.monotonic() < deadline:  # 4 s into the flight

@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -14,7 +15,7 @@ from common.timing import load_timing
 from flight.config import load_controller_config
 from messages import keys
 from messages.dialect import mavlink as mav
-from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
+from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of, wait_heard
 
 pytestmark = pytest.mark.slow
 
@@ -27,14 +28,14 @@ def cfg(tmp_path):
 def start_nodes(cfg, log_dir, sim_args=(), fc_args=()):
     sim = Node("sim", ["tandem-sim", "--config", str(cfg), *sim_args], log_dir)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *fc_args], log_dir)
-    for node in ("sim", "fc"):
-        ping = gcs(cfg, "ping", "--node", node, "--timeout", "60")
-        assert ping.returncode == 0, f"{node} not heard:\n{sim.log()}\n{fc.log()}"
+    assert wait_heard(cfg, ("sim", "fc"), 60), f"not heard:\n{sim.log()}\n{fc.log()}"
     return sim, fc
 
 
-def test_demo_flies_the_paper_spiral_from_the_step_start(cfg):
-    result = gcs(cfg, "demo", "--json")
+def test_demo_flies_the_paper_spiral_from_the_step_start(demo_flight):
+    """`tandem-gcs demo --json` (tests/conftest.py: the one demo flight, also the recording
+    tests/test_report.py reports on)."""
+    result = demo_flight.result
     assert result.returncode == 0, result.stderr
     s = summary_of(result)
     assert s["result"] == "completed" and s["controller"] == "mpc"
@@ -170,15 +171,25 @@ def _fly_traced(cfg, log_dir, *fly_args):
 
 
 def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
-    cfg = make_config_dir(
-        tmp_path,
-        **{"fc.toml": [(r"^mission_item_timeout_s = .*$", "mission_item_timeout_s = 0.05")]},
-    )
-    (a_states, a_cmds), a_requests, a = _fly_traced(cfg, tmp_path)
-    (b_states, b_cmds), _, _ = _fly_traced(cfg, tmp_path)
-    (c_states, c_cmds), c_requests, c = _fly_traced(
-        cfg, tmp_path, "--drop", "0.2", "--drop-seed", "7"
-    )
+    """Flight a alone (its 61 requests: no re-request on a quiet machine), then b (a repeat)
+    and c (20 % of the ground link lost) side by side, each in a fresh stack on a config of
+    its own (the same edits; its own ports and key ring): lockstep flights do not depend on
+    the wall clock, and a loaded machine only adds re-requests to c's count (>=)."""
+
+    def config(name):
+        (tmp_path / name).mkdir()
+        return make_config_dir(
+            tmp_path / name,
+            **{"fc.toml": [(r"^mission_item_timeout_s = .*$", "mission_item_timeout_s = 0.05")]},
+        )
+
+    cfg_a, cfg_b, cfg_c = config("a"), config("b"), config("c")
+    (a_states, a_cmds), a_requests, a = _fly_traced(cfg_a, tmp_path / "a")
+    with ThreadPoolExecutor(2) as pool:
+        b_run = pool.submit(_fly_traced, cfg_b, tmp_path / "b")
+        c_run = pool.submit(_fly_traced, cfg_c, tmp_path / "c", "--drop", "0.2", "--drop-seed", "7")
+        (b_states, b_cmds), _, _ = b_run.result()
+        (c_states, c_cmds), c_requests, c = c_run.result()
     steps = load_timing().actuator_steps  # a state and a command per actuator period
     assert len(a_states) == 30 * steps and len(a_cmds) == 30 * steps
     assert a_states == b_states and a_cmds == b_cmds  # bit for bit
