@@ -48,6 +48,18 @@ PAYLOAD = [0, 2, 4]
 CABLES = [6, 8, 16, 18]
 ATTITUDES = [10, 12, 14, 20, 22, 24]
 GROUPS = {"payload_pos": PAYLOAD, "cable_angles": CABLES, "attitudes": ATTITUDES}
+DETERMINISTIC = (  # summary keys of the flight itself (the rest is wall-clock timing)
+    "result",
+    "rmse_clipped_last10_m",
+    "rmse_clipped_m",
+    "rmse_m",
+    "mean_offset_last10_m",
+    "max_violation",
+    "safety",
+    "rotor_min_rad_s",
+    "rotor_max_rad_s",
+    "truth_samples",
+)
 
 
 @dataclass(frozen=True)
@@ -68,7 +80,7 @@ def sensor_edits(seed: int, marker: bool = True, latency_s=None, dropout=None) -
     if latency_s is not None:
         edits.append((r"^latency_s = [0-9.e-]+", f"latency_s = {latency_s}"))
     if dropout is not None:
-        edits.append((r"^dropouts = \[.*\]", f"dropouts = [[{dropout[0]}, {dropout[1]}]]"))
+        edits.append((r"^dropouts = \[\]", f"dropouts = [[{dropout[0]}, {dropout[1]}]]"))
     return tuple(edits)
 
 
@@ -237,11 +249,13 @@ def main(argv=None) -> int:
         said = flag_text is None or any(flag_text in t for t in r["texts"])
         flagged = flag_text is None or any(f & 8 for f in r["flags"])
         target(f"{name}_completes", rmse(r), None, within=bool(done and said and flagged))
-    a, b = flights["spiral"][0]["summary"], flights["spiral_repeat"][0]["summary"]
-    same = {k: v for k, v in a.items() if "wall" not in k and "recording" not in k} == {
-        k: v for k, v in b.items() if "wall" not in k and "recording" not in k
-    }
-    same = same and np.array_equal(flights["spiral"][0]["err"], flights["spiral_repeat"][0]["err"])
+    a, b = flights["spiral"][0], flights["spiral_repeat"][0]
+    same = (  # what the lockstep flight is (the truth's metrics, every estimate), not its timing
+        all(a["summary"].get(k) == b["summary"].get(k) for k in DETERMINISTIC)
+        and a["times"] == b["times"]
+        and np.array_equal(a["err"], b["err"])
+        and np.array_equal(a["std"], b["std"])
+    )
     target("bit_identical_per_seed", None, None, within=same)
     cost = {
         "lockstep_flight_wall_s_sensors": flights["spiral"][0]["flight_wall_s"],
