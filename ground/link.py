@@ -67,7 +67,8 @@ class GroundLink:
         self._mission: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         bus.subscribe(["HEARTBEAT"], self._on_heartbeat)
-        bus.subscribe(["TANDEM_SIM_STATE"], self._on_state, sender=keys.SIMULATOR)
+        if bus.may_receive("TANDEM_SIM_STATE"):  # (a session as the fc, e.g. ping --as fc)
+            bus.subscribe(["TANDEM_SIM_STATE"], self._on_state, sender=keys.SIMULATOR)
         bus.subscribe(["TANDEM_CONTROLLER_STATUS"], self._on_status, sender=self.target)
         bus.subscribe(["COMMAND_ACK"], lambda m, k: self._acks.put(m), sender=self.target)
         bus.subscribe(

@@ -401,6 +401,11 @@ class Bus:
             self._update_zenoh_subscribers()
         return Subscription(self, ident)
 
+    def may_receive(self, name: str) -> bool:
+        """False for a kind bus.toml's readers table keeps from this identity (the truth from
+        the fc flying on sensors): ``subscribe`` refuses it."""
+        return name not in self._withheld
+
     def _unsubscribe(self, ident: int) -> None:
         if self._poll_s is not None:
             self.poll()  # what arrived before the close still reaches the subscription

@@ -89,6 +89,9 @@ class MemoryBus:
             self.publish(m)
         return True
 
+    def may_receive(self, name: str) -> bool:
+        return True  # no readers table in memory
+
     def subscribe(
         self, names: list[str] | None, callback: Callback, sender: tuple[int, int] | None = None
     ) -> MemorySubscription:

@@ -628,9 +628,7 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     state) is the in-process test's."""
     from tests.sil import Node, Tap, make_config_dir
 
-    cfg = make_config_dir(
-        tmp_path, sensors="simulated"
-    )
+    cfg = make_config_dir(tmp_path, sensors="simulated")
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
     names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
     tap = Tap(cfg, names, identity=keys.FLIGHT_CONTROLLER)

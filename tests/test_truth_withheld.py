@@ -44,6 +44,9 @@ def test_the_truth_reaches_the_fc_only_when_it_flies_on_it(tmp_path, sensors):
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)
     try:
         assert gcs(cfg, "ping", "--node", "sim", "--timeout", "60").returncode == 0, sim.log()
+        # a session as the fc (compose's healthcheck: ping --as fc) works without the truth
+        as_fc = gcs(cfg, "ping", "--node", "sim", "--as", "fc", "--timeout", "20")
+        assert as_fc.returncode == 0, as_fc.stderr
         fc_got = received_by(cfg, keys.FLIGHT_CONTROLLER)
         recorder_got = received_by(cfg, keys.RECORDER)
     finally:
