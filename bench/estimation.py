@@ -5,7 +5,7 @@ with timing.toml ``sensors = "simulated"`` and sim.toml ``[sensors]`` edited (se
 marker, latency, a scheduled dropout); the flight is ``tandem-gcs fly ... --json`` (its
 RMSE is the summary's, on the simulator's truth samples). A listening bus session records
 every TANDEM_ESTIMATE and TANDEM_SIM_STATE of the flight: the estimation errors (RMS over the
-flight after the first second) and NEES come from the estimate against the truth at the same
+flight after its first second, up to its end: the hold after it is not scored) and NEES come from the estimate against the truth at the same
 sim time. The truth-fed reference flights (``sensors = "truth"``) are flown once each
 (deterministic).
 
@@ -113,7 +113,8 @@ def fly(case: Case, work: Path) -> dict:
                     s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
                 )
         texts = [str(m.text) for m in tap.of("STATUSTEXT")]
-        times = sorted(t for t in truths if t >= SETTLE_S * 1e6)
+        end_us = float(summary.get("sim_s") or 0.0) * 1e6  # the flight's, not the hold after it
+        times = sorted(t for t in truths if SETTLE_S * 1e6 <= t <= end_us)
         err = np.array([np.array(estimates[t].x) - truths[t] for t in times]).reshape(-1, 26)
         std = np.array([estimates[t].std for t in times]).reshape(-1, 26)
         flags = [int(estimates[t].flags) for t in times]
