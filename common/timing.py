@@ -44,7 +44,7 @@ class TimingConfig:
     )
 
     sensors: Literal["simulated", "truth"] = param(
-        "simulated",
+        "truth",
         doc="what tandem-fc flies on: simulated = the simulator's sensor models (IMU, motion "
         "capture; sim.toml [sensors]) through the fc's estimator; truth = the simulator's exact "
         "state (TANDEM_SIM_STATE), as the paper",

@@ -38,12 +38,9 @@ def make_config_dir(tmp: Path, sensors: str = "truth", **replacements) -> Path:
     ``sensors``). The copy has its own fresh key ring (``cfg/keys``, every node identity; a
     developer's ring is not copied).
 
-    ``sensors``: timing.toml's ``sensors``. Test stacks fly on the truth unless the test is
-    about the sensors ("simulated", the shipped default): a lockstep step costs ~1.6 ms
-    there against ~3.9 ms on sensors (docs/BENCHMARKS.md), and what the other tests check
-    (security, MAVLink, operations, recordings) does not depend on where the fc's state
-    comes from. The sensor path has its own tests (test_sensor_flight, test_fc_shell,
-    test_truth_withheld, test_sim_sensors) and the compose test flies the shipped config."""
+    ``sensors``: timing.toml's ``sensors`` ("truth", as shipped, or "simulated": the sensor
+    models through the fc's EKF, for the tests about them: test_sensor_flight,
+    test_truth_withheld, test_sim_sensors)."""
     cfg = tmp / "config"
     shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
     timing = cfg / "timing.toml"
