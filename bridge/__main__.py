@@ -176,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", choices=["lockstep", "realtime"], help="override timing.toml")
     parser.add_argument("--speed", type=float, help="lockstep mission pace, as tandem-sim's")
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument(
+        "--check-config",
+        action="store_true",
+        help="load and check mavlink.toml and the files it needs, then exit (0 good, 2 bad)",
+    )
     sub = parser.add_subparsers(dest="command")
     probe = sub.add_parser("probe", help="exit 0 if the vehicle answers over UDP")
     probe.add_argument("--host", default="127.0.0.1")
@@ -190,6 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     signing.add_argument("passphrase", nargs="?", help="set: the new key's passphrase")
     signing.add_argument("--link", choices=["gcs", "api"], default="gcs")
     args = parser.parse_args(argv)
+    if args.check_config:
+        from bridge.config import load_settings
+
+        try:
+            load_settings(args.config)
+        except ConfigError as exc:
+            print(f"tandem-mavlink: config error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(message)s")
     if args.command == "probe":
         return _probe(args)

@@ -40,6 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_run_arguments(run)
     run.set_defaults(func=_run)
+    check = sub.add_parser(
+        "check-config",
+        help="load and check the flight controller's config files, then exit (0 good, 2 bad)",
+    )
+    check.add_argument("--config", default=None, help="config directory")
+    check.add_argument("--preset", default=None, help="controller.toml / timing.toml preset")
+    check.set_defaults(func=_check_config)
     return parser
 
 
@@ -63,6 +70,22 @@ def _run(args: argparse.Namespace) -> int:
     from flight.run import run
 
     return run(args)
+
+
+def _check_config(args: argparse.Namespace) -> int:
+    """Every file tandem-fc run reads, with its loaders (ConfigError: exit 2, file and key)."""
+    from common.reach import load_reach
+    from common.timing import load_timing
+    from common.vehicle import load_vehicle
+    from flight.config import load_controller_config
+    from flight.node_config import load_node_config
+
+    load_vehicle(args.config)
+    load_controller_config(args.config, preset=args.preset)
+    load_timing(args.config, args.preset)
+    load_node_config(args.config)
+    load_reach(args.config)
+    return 0
 
 
 def _design(args: argparse.Namespace) -> int:

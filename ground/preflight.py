@@ -1,9 +1,8 @@
 """Checks ``tandem-gcs up`` / ``demo`` make before anything starts (issue 26).
 
 :func:`check_config` loads every file of the config directory with the schema of the process
-that reads it (the same loaders the nodes call at their start, in an interpreter of their own),
-so a bad value is a
-ConfigError naming the file and the key in about a second, before a key ring or a log is
+that reads it (the shared files here, each node's own by that node's ``--check-config``), so a
+bad value is a ConfigError naming the file and the key in about a second, before a key ring or a log is
 created and before any process is spawned. :func:`taken_ports` finds the stack's listen ports
 that something else already holds (another stack, most often): a node started on them would
 fail to bind, while the ground's start-up wait heard the other stack's heartbeats.
@@ -17,47 +16,29 @@ import sys
 import tomllib
 from pathlib import Path
 
+from common.bounds import load_bounds
 from common.config import ConfigError, config_path, resolve_config_dir
+from common.reach import load_reach
+from common.timing import load_timing
+from common.vehicle import load_vehicle
+from ground.limits import load_limits
 from ground.ports import shifted
+from ground.recorder_config import load_recorder_config
+from messages.config import load_bus_config
 
 # node role in bus.toml -> the name the launcher gives its process
 STACK_ROLES = {"simulator": "sim", "flight": "fc", "recorder": "recorder"}
 
 
-# Run in an interpreter of its own: ground/ imports no other process's package (the import
-# rule, tests/test_import_rule.py), so it asks each package's own loader as tandem-sim,
-# tandem-fc and tandem-mavlink would at their start, all in one process (~0.5 s).
-CHECK_SCRIPT = """
-import sys
-from common.config import ConfigError
-try:
-    directory, preset = sys.argv[1], sys.argv[2] or None
-    from messages.config import load_bus_config
-    from common.bounds import load_bounds
-    from common.reach import load_reach
-    from common.timing import load_timing
-    from common.vehicle import load_vehicle
-    from sim.config import load_sim_config
-    from flight.config import load_controller_config
-    from flight.node_config import load_node_config
-    from bridge.config import load_settings
-    from ground.limits import load_limits
-    from ground.recorder_config import load_recorder_config
-    load_bus_config(directory, verify_keyring=False)
-    load_vehicle(directory)
-    load_bounds(directory)
-    load_timing(directory, preset)
-    load_reach(directory)
-    load_limits(directory)
-    load_sim_config(directory)
-    load_controller_config(directory, preset=preset)
-    load_node_config(directory)
-    load_recorder_config(directory)
-    load_settings(directory)
-except ConfigError as exc:
-    print(exc, file=sys.stderr)
-    sys.exit(2)
-"""
+# Each process checks its own files with its own loaders (tandem-sim --check-config, tandem-fc
+# check-config, tandem-mavlink --check-config), all three at once: ground/ imports no other
+# process's package (the import rule, tests/test_import_rule.py). The shared files (common/,
+# messages/) and the ground station's own are checked here.
+NODE_CHECKS = (
+    ("tandem-sim", ("-m", "sim", "--check-config"), True),
+    ("tandem-fc", ("-m", "flight", "check-config"), True),
+    ("tandem-mavlink", ("-m", "bridge", "--check-config"), False),
+)  # (name, arguments, takes --preset)
 CHECK_TIMEOUT_S = 30.0
 
 
@@ -67,17 +48,33 @@ def check_config(config_dir: str | Path | None, preset: str | None = None) -> No
     directory = resolve_config_dir(config_dir)
     if not directory.is_dir():
         raise ConfigError(f"{directory}: config directory not found")
-    result = subprocess.run(
-        [sys.executable, "-c", CHECK_SCRIPT, str(directory), preset or ""],
-        capture_output=True,
-        text=True,
-        timeout=CHECK_TIMEOUT_S,
-    )
-    if result.returncode == 2:
-        raise ConfigError(result.stderr.strip())
-    if result.returncode != 0:
-        lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-        raise ConfigError(f"{directory}: the config check failed: {lines[-1] if lines else ''}")
+    load_bus_config(directory, verify_keyring=False)
+    load_vehicle(directory)
+    load_bounds(directory)
+    load_timing(directory, preset)
+    load_reach(directory)
+    load_limits(directory)
+    load_recorder_config(directory)
+    procs = []
+    for name, argv, takes_preset in NODE_CHECKS:
+        extra = ("--preset", preset) if preset and takes_preset else ()
+        cmd = [sys.executable, *argv, "--config", str(directory), *extra]
+        procs.append((name, subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)))
+    errors = []
+    for name, proc in procs:
+        try:
+            _, err = proc.communicate(timeout=CHECK_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            errors.append(f"{name}: the config check took over {CHECK_TIMEOUT_S:.0f} s")
+            continue
+        if proc.returncode == 2:
+            errors.append(err.strip().removeprefix(f"{name}: config error: "))
+        elif proc.returncode != 0:
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            errors.append(f"{name}: the config check failed: {lines[-1] if lines else ''}")
+    if errors:
+        raise ConfigError(errors[0])
 
 
 def _local_port(endpoint: str) -> tuple[str, int] | None:
@@ -141,8 +138,6 @@ def taken_ports(
     """The stack's ports something else holds now, as ``"<port> (<whose>)"``: (those of the
     nodes the stack cannot run without: sim, fc, recorder; those of the optional ones:
     tandem-mavlink's UDP links, the viewer)."""
-    from messages.config import load_bus_config
-
     required, optional = [], []
     for role, name in STACK_ROLES.items():
         cfg = shifted(load_bus_config(config_dir, node=role, verify_keyring=False), offset)

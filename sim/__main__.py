@@ -10,13 +10,8 @@ import sys
 from common.config import ConfigError, config_path
 from common.timing import load_timing
 from common.vehicle import load_vehicle
-from messages.bus import Bus
-from messages.codec import Codec
 from messages.config import load_bus_config
-from messages.keys import SIMULATOR
 from sim.config import load_sim_config
-from sim.node import SimNode
-from sim.plant import Plant
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,6 +29,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", help="Zenoh listen endpoints, comma-separated")
     p.add_argument("--connect", help="Zenoh connect endpoints, comma-separated")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument(
+        "--check-config",
+        action="store_true",
+        help="load and check the simulator's config files, then exit (0 good, 2 bad)",
+    )
     return p
 
 
@@ -46,7 +46,9 @@ def main(argv=None) -> int:
         sim_cfg = load_sim_config(args.config)
         if timing.sensors == "simulated":
             sim_cfg.sensors.check_timing(timing, str(config_path(args.config, "sim.toml")))
-        bus_cfg = load_bus_config(args.config, node="simulator")
+        bus_cfg = load_bus_config(
+            args.config, node="simulator", verify_keyring=not args.check_config
+        )
         bus_cfg = bus_cfg.with_endpoints(
             listen=tuple(args.listen.split(",")) if args.listen else None,
             connect=tuple(args.connect.split(",")) if args.connect else None,
@@ -56,6 +58,14 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"tandem-sim: config error: {exc}", file=sys.stderr)
         return 2
+    if args.check_config:
+        return 0
+    from messages.bus import Bus  # the transport and the physics only for a real start
+    from messages.codec import Codec
+    from messages.keys import SIMULATOR
+    from sim.node import SimNode
+    from sim.plant import Plant
+
     plant = Plant(vehicle, sim_cfg)
     with Bus(bus_cfg, Codec(*SIMULATOR)) as bus:
         node = SimNode(plant, vehicle, timing, sim_cfg.node, bus)
