@@ -38,7 +38,7 @@ from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from flight.estimator import paper_state  # noqa: E402
+from flight.estimator import state_of  # noqa: E402
 from messages.state import decode_sim_state  # noqa: E402
 from tests.sil import Node, Tap, gcs, make_config_dir  # noqa: E402
 
@@ -109,9 +109,7 @@ def fly(case: Case, work: Path) -> dict:
         for m in tap.of("TANDEM_SIM_STATE"):
             if m.time_usec in estimates:
                 s = decode_sim_state(m)
-                truths[m.time_usec] = paper_state(
-                    s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
-                )
+                truths[m.time_usec] = state_of(s)
         texts = [str(m.text) for m in tap.of("STATUSTEXT")]
         end_us = float(summary.get("sim_s") or 0.0) * 1e6  # the flight's, not the hold after it
         times = sorted(t for t in truths if SETTLE_S * 1e6 <= t <= end_us)

@@ -80,6 +80,12 @@ def paper_state(
     return np.array(x)
 
 
+def state_of(s) -> np.ndarray:
+    """The paper's x (26,) of a rigid-body state ``s`` (messages.state.SimStateArrays, or
+    sim.plant.PlantState: the same field names)."""
+    return paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel)
+
+
 def rigid_body_state(x, cable_length_m: float | None = None):
     """Inverse of :func:`paper_state`: x (26,) -> (quad_pos, quad_vel, quad_quat_wxyz,
     quad_body_rates, payload_pos, payload_vel) with the shapes above.

@@ -37,7 +37,7 @@ from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.commander import Commander
 from flight.commands import Refusal, VehicleContext, decode_command, execute
-from flight.estimator import paper_state
+from flight.estimator import state_of
 from flight.failsafes import (
     ESTIMATOR,
     GCS_LOST,
@@ -259,10 +259,7 @@ class FlightNode:
         name = msg.get_type()
         if name == "TANDEM_SIM_STATE":
             s = decode_sim_state(msg)
-            x = paper_state(
-                s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
-            )
-            self._on_state(s, x, t_rx)
+            self._on_state(s, state_of(s), t_rx)
         elif name == "TANDEM_SENSOR_TICK" and self.sensors is not None:
             self.sensors.on_tick(msg, t_rx)
             self._sensor_states_due(time.monotonic())

@@ -32,6 +32,17 @@ def free_ports(n: int) -> list[int]:
     return ports
 
 
+def set_sensors(cfg: Path, sensors: str) -> None:
+    """Set timing.toml's top-level ``sensors`` in config directory ``cfg`` (not the presets')."""
+    timing = cfg / "timing.toml"
+    text, n = re.subn(
+        r'(?m)^sensors = "\w+"(?= +# what tandem-fc flies on)', f'sensors = "{sensors}"',
+        timing.read_text(),
+    )  # fmt: skip
+    assert n == 1, "timing.toml has no top-level sensors line"
+    timing.write_text(text)
+
+
 def make_config_dir(tmp: Path, sensors: str = "truth", **replacements) -> Path:
     """A copy of config/ whose bus endpoints use free ports; ``replacements`` maps
     ``"file.toml": [(regex, replacement), ...]`` for further edits (applied after
@@ -43,13 +54,7 @@ def make_config_dir(tmp: Path, sensors: str = "truth", **replacements) -> Path:
     test_truth_withheld, test_sim_sensors)."""
     cfg = tmp / "config"
     shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
-    timing = cfg / "timing.toml"
-    text, n = re.subn(
-        r'(?m)^sensors = "\w+"(?= +# what tandem-fc flies on)', f'sensors = "{sensors}"',
-        timing.read_text(),
-    )  # fmt: skip
-    assert n == 1, "timing.toml has no top-level sensors line"
-    timing.write_text(text)
+    set_sensors(cfg, sensors)
     bus = (cfg / "bus.toml").read_text()
     for role, port in zip(
         ("simulator", "flight", "ground", "recorder"), free_ports(4), strict=True

@@ -12,7 +12,7 @@ import pytest
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.ekf import CableEkf
-from flight.estimator import paper_state
+from flight.estimator import state_of
 from flight.linearize import discrete_model
 from flight.model import PaperModel
 from messages.dialect import mavlink as mav
@@ -32,7 +32,7 @@ def parts():
 
 def truth(plant: Plant) -> np.ndarray:
     s = plant.state()
-    return paper_state(s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel)
+    return state_of(s)
 
 
 class Hover:

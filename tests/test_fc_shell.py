@@ -4,7 +4,6 @@ through the estimator to a rotor command. The real-process flights are in test_s
 
 from __future__ import annotations
 
-import re
 import shutil
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from messages.sensors import (
 )
 from sim.config import load_sim_config
 from sim.plant import Plant
+from tests.sil import set_sensors
 
 ROOT = Path(__file__).resolve().parent.parent
 TRUTH = {"TANDEM_SIM_STATE", "TANDEM_TRUTH_SAMPLES"}
@@ -34,13 +34,7 @@ TRUTH = {"TANDEM_SIM_STATE", "TANDEM_TRUTH_SAMPLES"}
 def config_dir(tmp: Path, sensors: str) -> Path:
     cfg = tmp / "config"
     shutil.copytree(ROOT / "config", cfg, ignore=shutil.ignore_patterns("keys"))
-    timing = cfg / "timing.toml"
-    text, n = re.subn(
-        r'(?m)^sensors = "\w+"(?= +# what tandem-fc flies on)', f'sensors = "{sensors}"',
-        timing.read_text(),
-    )  # fmt: skip
-    assert n == 1
-    timing.write_text(text)
+    set_sensors(cfg, sensors)
     return cfg
 
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from flight.estimator import paper_state
+from flight.estimator import state_of
 from messages.dialect import mavlink as mav
 from messages.state import decode_sim_state
 from tests.sil import Node, Tap, gcs, make_config_dir
@@ -64,9 +64,7 @@ def test_the_estimate_tracks_the_truth_outside_the_dropout(flight):
     truth = {}
     for m in tap.of("TANDEM_SIM_STATE"):
         s = decode_sim_state(m)
-        truth[m.time_usec] = paper_state(
-            s.quad_pos, s.quad_vel, s.quad_q, s.quad_rates, s.payload_pos, s.payload_vel
-        )
+        truth[m.time_usec] = state_of(s)
     estimates = [e for e in tap.of("TANDEM_ESTIMATE") if e.time_usec in truth]
     start, end = DROPOUT[0] * 1e6, (DROPOUT[0] + DROPOUT[1] + 0.5) * 1e6
     scored = [e for e in estimates if e.time_usec > 1e6 and not start <= e.time_usec <= end]
