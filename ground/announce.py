@@ -55,10 +55,3 @@ def recording_path_from_text(compid: int, text: str) -> str | None:
 def recorded_text(path: str) -> str:
     """The recorder's word that ``path`` is closed and complete."""
     return f"{RECORDED_PREFIX}{path}"
-
-
-def recorded_path_from_text(compid: int, text: str) -> str | None:
-    """The file named in a ``RECORDED <path>`` STATUSTEXT from the recorder, else None."""
-    if compid != keys.RECORDER.compid or not text.startswith(RECORDED_PREFIX):
-        return None
-    return text[len(RECORDED_PREFIX) :]

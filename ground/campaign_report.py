@@ -212,11 +212,3 @@ def write_report(rows: list[dict], axis_names: tuple[str, ...], title: str, out:
     path = out / "report.md"
     path.write_text("\n".join(doc))
     return path
-
-
-def axes_of(rows: list[dict]) -> tuple[str, ...]:
-    """Axis names present in the rows' columns, in column order."""
-    names: dict[str, None] = {}
-    for r in rows:
-        names.update(dict.fromkeys(k[len("axis.") :] for k in r if k.startswith("axis.")))
-    return tuple(names)

@@ -299,45 +299,58 @@ def fly(
             divergence_text.set()
 
     link.on_statustext = on_text
-    session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR)
-    session.bus.subscribe(
-        ["TANDEM_TRUTH_SAMPLES"], lambda msg, key: truth.add(msg), sender=keys.SIMULATOR
-    )
-    session.bus.subscribe(["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER)
-    if options.controller:
-        outcome = command(
-            link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[options.controller]
+    subscriptions = [
+        session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR),
+        session.bus.subscribe(
+            ["TANDEM_TRUTH_SAMPLES"], lambda msg, key: truth.add(msg), sender=keys.SIMULATOR
+        ),
+        session.bus.subscribe(
+            ["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER
+        ),
+    ]
+    try:
+        if options.controller:
+            outcome = command(
+                link, mav.MAV_CMD_TANDEM_SET_CONTROLLER, CONTROLLER_IDS[options.controller]
+            )
+            if not outcome.accepted:
+                raise Refused(f"controller {options.controller} refused: {outcome.name}")
+        recording = _announce_flight(session, options, traj, recorded, progress) or recording
+        wall0 = time.monotonic()  # the flight's wall time runs from its start command
+        started.append(wall0)
+        _start(link)
+        limit = options.wall_timeout_s or max(
+            MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
         )
-        if not outcome.accepted:
-            raise Refused(f"controller {options.controller} refused: {outcome.name}")
-    recording = _announce_flight(session, options, traj, recorded, progress) or recording
-    wall0 = time.monotonic()  # the flight's wall time runs from its start command
-    started.append(wall0)
-    _start(link)
-    limit = options.wall_timeout_s or max(
-        MIN_WALL_TIMEOUT_S, WALL_TIMEOUT_PER_SIM_S * traj.duration_s
-    )
-    _follow(link, done, window, limit, lost)
-    wall_s = time.monotonic() - wall0
-    time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
-    if window.diverged_us is not None:
-        divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
-    summary = flight_summary(
-        window,
-        {us: decode_sim_state(m) for us, m in list(states.items())},
-        reason=reason[0] if reason else None,
-        trajectory=options.trajectory,
-        controller=options.controller or controller_name(link),
-        duration_s=traj.duration_s,
-        bounds=load_bounds(session.config_dir),
-        wall_s=wall_s,
-        recording=recording,
-        truth=truth,
-        limits=load_limits(session.config_dir),
-        period_s=load_timing(session.config_dir).control_period_s,
-    )
-    exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_INTERRUPTED}
-    return summary, exits.get(summary["result"], EXIT_OK)
+        _follow(link, done, window, limit, lost)
+        wall_s = time.monotonic() - wall0
+        time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
+        if window.diverged_us is not None:
+            divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
+        summary = flight_summary(
+            window,
+            {us: decode_sim_state(m) for us, m in list(states.items())},
+            reason=reason[0] if reason else None,
+            trajectory=options.trajectory,
+            controller=options.controller or controller_name(link),
+            duration_s=traj.duration_s,
+            bounds=load_bounds(session.config_dir),
+            wall_s=wall_s,
+            recording=recording,
+            truth=truth,
+            limits=load_limits(session.config_dir),
+            period_s=load_timing(session.config_dir).control_period_s,
+        )
+        exits = {
+            "diverged": EXIT_DIVERGED,
+            "degraded": EXIT_DEGRADED,
+            "interrupted": EXIT_INTERRUPTED,
+        }
+        return summary, exits.get(summary["result"], EXIT_OK)
+    finally:  # the session may fly again: nothing of this flight stays subscribed
+        for subscription in subscriptions:
+            subscription.close()
+        link.on_statustext = shown
 
 
 def _why_silent(session: Session) -> str:
@@ -427,15 +440,3 @@ def _announce_flight(session: Session, options: FlightOptions, traj, recorded, p
     except queue.Empty:
         progress("warning: the recorder did not name its file")
         return None
-
-
-def fly_on(
-    config_dir: str | Path | None,
-    traj,
-    options: FlightOptions,
-    connect: tuple[str, ...] | None = None,
-    on_progress: Callable[[str], None] | None = None,
-) -> tuple[dict, int]:
-    """:func:`fly` in a session of its own on ``config_dir``'s bus."""
-    with Session(config_dir, connect=connect) as session:
-        return fly(session, traj, options, on_progress=on_progress)

@@ -38,11 +38,3 @@ CONTROLLER_NAMES = {v: k for k, v in CONTROLLER_IDS.items()}
 
 PRED_POINTS = 16
 """Capacity of TANDEM_CONTROLLER_STATUS.pred_x/y/z: horizon N <= PRED_POINTS - 1."""
-
-
-def message_class(name: str) -> type:
-    """The generated message class for a message name, e.g. ``"TANDEM_SIM_STATE"``."""
-    for cls in mavlink.mavlink_map.values():
-        if cls.msgname == name:
-            return cls
-    raise KeyError(f"unknown MAVLink message name {name!r}")

@@ -12,7 +12,6 @@ file and the dotted field (see :mod:`common.config`).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -38,12 +37,6 @@ class PlantParameters:
     horizontal_coefficient: float  # N/(rad/s)^2, k_M
     rotor_speed_min: float  # rad/s
     rotor_speed_max: float  # rad/s
-
-    def as_dict(self) -> dict:
-        """JSON-ready {field: value} (tuples as lists)."""
-        return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
-        }
 
 
 @dataclass(frozen=True)
