@@ -12,20 +12,11 @@ flown from the ground starts exactly at the first armed tick (deterministic in l
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
 from flight.reference import GotoReference, HoldReference, MissionReference, Shifted
-
-
-class Mode(IntEnum):
-    """Same values as the dialect's TANDEM_MODE."""
-
-    STANDBY = 0
-    HOLD = 1
-    MISSION = 2
-    GOTO = 3
+from messages.vocabulary import Mode
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flight.commander import Commander, Mode, Verdict
+from flight.commander import Commander, Verdict
 from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
+from messages.vocabulary import Mode
 
 FORCE_DISARM_MAGIC = 21196  # MAVLink's param2 for a forced disarm
 PX4_MAIN_AUTO, PX4_SUB_LOITER, PX4_SUB_MISSION = 4, 3, 4  # PX4's DO_SET_MODE param2 / param3

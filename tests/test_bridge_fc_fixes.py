@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from flight.commander import Commander, Mode
+from flight.commander import Commander
 from flight.commands import Arm, Disarm, Hold, Refusal, StartMission, decode_command
 from flight.mission_server import MissionServer
 from flight.reference import GotoReference, MissionReference
@@ -20,6 +20,7 @@ from messages.codec import Codec
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
+from messages.vocabulary import Mode
 from tests.sil import Node, make_config_dir
 
 NAN, INF = float("nan"), float("inf")

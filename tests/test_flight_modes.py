@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight.commander import Commander, Mode
+from flight.commander import Commander
 from flight.reference import MissionReference
+from messages.vocabulary import Mode
 
 
 def mission(offset=0.0):

@@ -85,3 +85,17 @@ def test_custom_commands_are_in_the_generated_mav_cmd_enum():
 
 def test_regeneration_reproduces_the_committed_module_byte_for_byte():
     assert generate_source() == GENERATED.read_text()
+
+
+def test_the_python_enums_hold_exactly_the_dialects_entries():
+    from messages.vocabulary import DIALECT_ENUMS, Mode, SimStatus, name_of
+
+    for dialect_name, (enum, prefix) in DIALECT_ENUMS.items():
+        entries = {
+            e.name.removeprefix(prefix): value
+            for value, e in mavlink.enums[dialect_name].items()
+            if not e.name.endswith("_ENUM_END")
+        }
+        assert {m.name: m.value for m in enum} == entries, dialect_name
+    assert str(Mode.HOLD) == "HOLD" and name_of(SimStatus, 3) == "DIVERGED"
+    assert name_of(Mode, 99) == "?99"

@@ -17,7 +17,7 @@ from common.bounds import load_bounds
 from common.config import ConfigError
 from common.timing import load_timing
 from common.vehicle import load_vehicle
-from flight.commander import Commander, Mode
+from flight.commander import Commander
 from flight.commands import (
     FORCE_DISARM_MAGIC,
     Arm,
@@ -45,6 +45,7 @@ from ground.summary import FlightWindow, TickRow, flight_summary
 from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES, PRED_POINTS
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, decode_sim_state, encode_sim_state
+from messages.vocabulary import Mode
 from sim.commands import (
     ARMED_FLAG,
     MessageRequest,
