@@ -238,19 +238,24 @@ class MavlinkBridge:
 
     def run(self) -> None:
         while not self._stop.is_set():
+            self.step()
+
+    def step(self, timeout_s: float = 0.01) -> None:
+        """One turn of the loop: the next bus or UDP message (waiting up to ``timeout_s``),
+        then the streams, retries and timeouts due now."""
+        try:
+            source, msg, link, addr = self._inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            pass
+        else:
             try:
-                source, msg, link, addr = self._inbox.get(timeout=0.01)
-            except queue.Empty:
-                pass
-            else:
-                try:
-                    if source == "bus":
-                        self._handle_bus(msg)
-                    else:
-                        self._handle_udp(msg, link, addr)
-                except Exception:
-                    LOG.exception("mavlink: %s %s rejected", source, msg.get_type())
-            self._housekeeping(time.monotonic())
+                if source == "bus":
+                    self._handle_bus(msg)
+                else:
+                    self._handle_udp(msg, link, addr)
+            except Exception:
+                LOG.exception("mavlink: %s %s rejected", source, msg.get_type())
+        self._housekeeping(time.monotonic())
 
     # ---------------------------------------------------------------- sending
     def send_to(self, link: UdpLink, addr, msg) -> None:

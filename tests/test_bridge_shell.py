@@ -1,0 +1,162 @@
+"""tandem-mavlink's shell (bridge/node.py) driven turn by turn: the bus side on the in-memory
+bus, the client side over real UDP sockets on loopback, one ``MavlinkBridge.step()`` at a
+time. The real-process client tests (pymavlink, MAVSDK, MAVProxy) are in test_bridge_clients."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from bridge import px4
+from bridge.config import load_settings
+from bridge.node import MavlinkBridge
+from messages import keys
+from messages.dialect import mavlink as mav
+from messages.frames import zup_to_ned
+from messages.memory_bus import MemoryNetwork
+from messages.state import SimStateArrays, encode_sim_state
+from messages.vocabulary import Mode, SimStatus
+from tests.sil import ROOT, free_ports
+
+PAYLOAD_ZUP_M = np.array([0.3, -0.2, 1.1])
+
+
+class UdpClient:
+    """A ground station socket on loopback: sends MAVLink 2 frames as 255/190, parses what the
+    bridge sends to it."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.setblocking(False)
+        self.encoder = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.parser = mav.MAVLink(None)
+        self.received: list = []
+
+    def send(self, msg, bridge_port: int) -> None:
+        self.sock.sendto(msg.pack(self.encoder), ("127.0.0.1", bridge_port))
+
+    def poll(self) -> None:
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except BlockingIOError:
+                return
+            self.received += self.parser.parse_buffer(data) or []
+
+    def of(self, name: str, cond=lambda m: True) -> list:
+        return [m for m in self.received if m.get_type() == name and cond(m)]
+
+
+@pytest.fixture
+def shell():
+    """A bridge on a memory bus with the fc's and the simulator's sessions beside it, and a
+    UDP client where the GCS link sends; the fc answers every COMMAND_LONG with the result
+    in ``fc_answer`` (a one-item list the test may change)."""
+    gcs_port, api_port, client_port = free_ports(3)
+    settings = load_settings(
+        ROOT / "config",
+        gcs_port=gcs_port,
+        gcs_remote=f"127.0.0.1:{client_port}",
+        api_port=api_port,
+        api_remote="",
+    )
+    net = MemoryNetwork()
+    bridge = MavlinkBridge(settings, net.bus(*keys.MAVLINK_BRIDGE))
+    client = UdpClient(client_port)
+    bridge.open_links()
+    fc, sim = net.bus(*keys.FLIGHT_CONTROLLER), net.bus(*keys.SIMULATOR)
+    fc_answer = [mav.MAV_RESULT_ACCEPTED]
+    fc_heard: list = []
+
+    def answer(msg, _key) -> None:
+        if (msg.target_system, msg.target_component) != tuple(keys.FLIGHT_CONTROLLER):
+            return
+        fc_heard.append(msg)
+        fc.publish(
+            mav.MAVLink_command_ack_message(
+                msg.command, fc_answer[0], 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    fc.subscribe(["COMMAND_LONG"], answer)
+    sim.publish(encode_sim_state(hover_state()))
+    fc.publish(
+        mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_GENERIC, 0, Mode.HOLD, 0, 3
+        )
+    )
+    try:
+        yield bridge, client, gcs_port, fc_answer, fc_heard
+    finally:
+        bridge.close()
+        client.sock.close()
+
+
+def hover_state() -> SimStateArrays:
+    """A simulator state with the payload at PAYLOAD_ZUP_M, level quads 1 m above it."""
+    quad_pos = PAYLOAD_ZUP_M + np.array([[-0.5, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    return SimStateArrays(
+        time_usec=2_000_000,
+        tick=10,
+        quad_pos=quad_pos,
+        quad_vel=np.zeros((2, 3)),
+        quad_q=np.tile([1.0, 0.0, 0.0, 0.0], (2, 1)),
+        quad_rates=np.zeros((2, 3)),
+        payload_pos=PAYLOAD_ZUP_M,
+        payload_vel=np.zeros(3),
+        cable_tension=np.full(2, 1.0),
+        cable_taut=np.array([True, True]),
+        rotor_speed=np.full(8, 400.0),
+        sim_status=SimStatus.WAITING,
+    )
+
+
+def turn_until(bridge, client, done, timeout_s: float = 3.0) -> None:
+    """Step the bridge and read the client until ``done()`` or the timeout (a failure)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        bridge.step(timeout_s=0.005)
+        client.poll()
+        if done():
+            return
+    pytest.fail("the bridge did not answer in time")
+
+
+def test_one_state_on_the_bus_becomes_a_client_position_and_mode(shell):
+    bridge, client, _, _, _ = shell
+    turn_until(
+        bridge,
+        client,
+        lambda: client.of("LOCAL_POSITION_NED") and client.of("HEARTBEAT"),
+    )
+    pos = client.of("LOCAL_POSITION_NED")[0]
+    assert [pos.x, pos.y, pos.z] == pytest.approx(zup_to_ned(PAYLOAD_ZUP_M), abs=1e-6)
+    assert pos.time_boot_ms == 2000
+    hb = client.of("HEARTBEAT")[0]
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == tuple(keys.FLIGHT_CONTROLLER)
+    assert hb.custom_mode == px4.LOITER.custom_mode  # tandem HOLD reports AUTO.LOITER
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    # one state, one position: the stream does not repeat a state it already sent
+    turn_until(bridge, client, lambda: len(client.of("HEARTBEAT")) >= 2)
+    assert len(client.of("LOCAL_POSITION_NED")) == 1
+
+
+@pytest.mark.parametrize(
+    "fc_result", [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED], ids=["accepted", "denied"]
+)
+def test_a_client_arm_goes_to_the_fc_and_its_answer_comes_back(shell, fc_result):
+    bridge, client, gcs_port, fc_answer, fc_heard = shell
+    fc_answer[0] = fc_result
+    arm = mav.MAVLink_command_long_message(
+        *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    )
+    client.send(arm, gcs_port)
+    turn_until(bridge, client, lambda: client.of("COMMAND_ACK"))
+    ack = client.of("COMMAND_ACK")[0]
+    assert (ack.command, ack.result) == (mav.MAV_CMD_COMPONENT_ARM_DISARM, fc_result)
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    assert [(m.command, m.param1) for m in fc_heard] == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
