@@ -42,7 +42,7 @@ from ground.summary import (
 )
 from messages import keys
 from messages.dialect import mavlink as mav
-from messages.state import SimStateArrays, cable_angles, euler_zyx
+from messages.state import SimStateArrays, cable_angles, euler_zyx, sim_state_of
 from messages.statustext import StatustextAssembler
 
 FIG_SIZE_IN = (10.0, 6.0)
@@ -118,21 +118,7 @@ def _tick_row(cf: dict, i: int) -> TickRow:
 
 def _state(sf: dict, j: int) -> SimStateArrays:
     """Row ``j`` of a recorded TANDEM_SIM_STATE table."""
-    taut = int(sf["cable_taut"][j])
-    return SimStateArrays(
-        time_usec=int(sf["time_usec"][j]),
-        tick=int(sf["tick"][j]),
-        quad_pos=np.asarray(sf["quad_pos"][j], float).reshape(2, 3),
-        quad_vel=np.asarray(sf["quad_vel"][j], float).reshape(2, 3),
-        quad_q=np.asarray(sf["quad_q"][j], float).reshape(2, 4),
-        quad_rates=np.asarray(sf["quad_rates"][j], float).reshape(2, 3),
-        payload_pos=np.asarray(sf["payload_pos"][j], float),
-        payload_vel=np.asarray(sf["payload_vel"][j], float),
-        cable_tension=np.asarray(sf["cable_tension"][j], float),
-        cable_taut=np.array([bool(taut & 1), bool(taut & 2)]),
-        rotor_speed=np.asarray(sf["rotor_speed"][j], float),
-        sim_status=int(sf["sim_status"][j]),
-    )
+    return sim_state_of(lambda name: sf[name][j])
 
 
 def _tick_period_s(window: FlightWindow) -> float:

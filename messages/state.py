@@ -2,8 +2,9 @@
 consumer derives from it.
 
 :class:`SimStateArrays` names every field as on the wire (``time_s`` for ``time_usec``);
-:func:`encode_sim_state` (simulator) and :func:`decode_sim_state` (flight controller, ground
-station) are the only places the message is built or read.
+:func:`encode_sim_state` (simulator) and :func:`sim_state_of` (a decoded message through
+:func:`decode_sim_state`, or a row of a recorded table) are the only places the message is built
+or read.
 
 World frame z up. Cable angles per the paper's eq. (1): rho = (quad - payload) / |...| =
 [-sin b, -cos a cos b, sin a cos b], so b = asin(-rho_x), a = atan2(rho_z, -rho_y).
@@ -12,7 +13,9 @@ Euler angles ZYX (body->world R = Rz(psi) Ry(theta) Rx(phi)) from scalar-first q
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -65,19 +68,26 @@ def encode_sim_state(s: SimStateArrays):
 
 def decode_sim_state(msg) -> SimStateArrays:
     """Arrays of one decoded TANDEM_SIM_STATE message."""
+    return sim_state_of(lambda name: getattr(msg, name))
+
+
+def sim_state_of(field: Callable[[str], Any]) -> SimStateArrays:
+    """Arrays of one TANDEM_SIM_STATE from its wire fields, ``field(name)`` giving each (a
+    decoded message's attribute, or one row of a recorded table's column)."""
+    taut = int(field("cable_taut"))
     return SimStateArrays(
-        time_usec=msg.time_usec,
-        tick=msg.tick,
-        quad_pos=np.asarray(msg.quad_pos, float).reshape(2, 3),
-        quad_vel=np.asarray(msg.quad_vel, float).reshape(2, 3),
-        quad_q=np.asarray(msg.quad_q, float).reshape(2, 4),
-        quad_rates=np.asarray(msg.quad_rates, float).reshape(2, 3),
-        payload_pos=np.asarray(msg.payload_pos, float),
-        payload_vel=np.asarray(msg.payload_vel, float),
-        cable_tension=np.asarray(msg.cable_tension, float),
-        cable_taut=np.array([bool(msg.cable_taut & 1), bool(msg.cable_taut & 2)]),
-        rotor_speed=np.asarray(msg.rotor_speed, float),
-        sim_status=msg.sim_status,
+        time_usec=int(field("time_usec")),
+        tick=int(field("tick")),
+        quad_pos=np.asarray(field("quad_pos"), float).reshape(2, 3),
+        quad_vel=np.asarray(field("quad_vel"), float).reshape(2, 3),
+        quad_q=np.asarray(field("quad_q"), float).reshape(2, 4),
+        quad_rates=np.asarray(field("quad_rates"), float).reshape(2, 3),
+        payload_pos=np.asarray(field("payload_pos"), float),
+        payload_vel=np.asarray(field("payload_vel"), float),
+        cable_tension=np.asarray(field("cable_tension"), float),
+        cable_taut=np.array([bool(taut & 1), bool(taut & 2)]),
+        rotor_speed=np.asarray(field("rotor_speed"), float),
+        sim_status=int(field("sim_status")),
     )
 
 
