@@ -56,10 +56,17 @@ def _serve(args) -> int:
     signal.signal(signal.SIGINT, lambda *_: bridge.stop())
     ports = ", ".join(f"{link.name} UDP {link.port}" for link in bridge.links)
     print(f"tandem-mavlink: vehicle 1/1 on {ports}; bus identity 255/240", flush=True)
-    if settings.lockstep:
+    pace = settings.mavlink.lockstep.client_pace
+    if settings.lockstep and pace > 0:
         print(
-            "tandem-mavlink: lockstep: the vehicle flies as fast as the simulator computes, not "
-            "in real time (clients polling at a fixed rate may miss short modes; --mode realtime)",
+            f"tandem-mavlink: lockstep: while a UDP client is connected the simulator steps at "
+            f"most {pace:g}x the wall clock (mavlink.toml [lockstep] client_pace)",
+            flush=True,
+        )
+    elif settings.lockstep:
+        print(
+            "tandem-mavlink: lockstep: the vehicle flies at timing.toml's pace, not in real time "
+            "(clients polling at a fixed rate may miss short modes; [lockstep] client_pace = 1)",
             flush=True,
         )
     try:

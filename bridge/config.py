@@ -148,6 +148,20 @@ class DatalinkConfig:
 
 
 @dataclass(frozen=True)
+class LockstepConfig:
+    """A lockstep stack while a UDP client is connected (PX4 SITL runs at the wall clock)."""
+
+    client_pace: float = param(
+        ge=0, le=100,
+        doc="at most this x wall clock while a client is connected (1 or more; 0: timing.toml's pace)",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if 0 < self.client_pace < 1:
+            raise ValueError("client_pace must be 0 (timing.toml's pace) or at least 1")
+
+
+@dataclass(frozen=True)
 class MavlinkConfig:
     """``config/mavlink.toml``."""
 
@@ -160,6 +174,7 @@ class MavlinkConfig:
     timeouts: TimeoutsConfig = param(doc="timeouts")
     datalink: DatalinkConfig = param(doc="ground-station loss failsafe")
     auto: AutoConfig = param(doc="takeoff and return altitudes")
+    lockstep: LockstepConfig = param(doc="pace of a lockstep stack for clients")
 
 
 @dataclass(frozen=True)
@@ -182,6 +197,7 @@ class BridgeSettings:
     bounds: StateBounds
     config_dir: Path
     lockstep: bool = False  # the simulator runs lockstep (not paced to the wall clock)
+    sensors: str = "truth"  # timing.toml's: "simulated" = the fc flies on its estimate
 
 
 def load_geofence(path: Path) -> Geofence:
@@ -239,6 +255,7 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
         bounds=load_bounds(directory),
         config_dir=directory,
         lockstep=timing.mode == "lockstep",
+        sensors=timing.sensors,
     )
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from bridge import auto_modes, commands, datalink, fence, ftp, pings, px4, telemetry, udp_signing
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
-from bridge.links import Admission, UdpLink, is_loopback
+from bridge.links import PEER_FORGET_S, Admission, UdpLink, is_loopback
 from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
@@ -56,12 +56,16 @@ BUS_INBOUND = [
     "MISSION_REQUEST",
     "MISSION_ACK",
     "STATUSTEXT",
+    "TANDEM_ESTIMATE",
+    "ESTIMATOR_STATUS",
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
 DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
+PACE_RENEW_S = 1.0  # s, a lockstep pace cap is renewed this often while a client is connected
+PACE_LEASE_S = 5.0  # s, and lapses this long after the last renewal (the bridge died)
 
 
 @dataclass
@@ -156,10 +160,16 @@ class MavlinkBridge:
         self.params = self._param_table()
         self.sw_version = _package_version()
         # vehicle view from the bus
-        self.state = None  # SimStateArrays
-        self.pose = None  # FormationPose
+        self.state = None  # SimStateArrays (the truth: missions start from its payload)
         self.state_rx_s = -math.inf
-        self.states_rx = 0  # TANDEM_SIM_STATE messages received
+        # what clients see: the truth, or the fc's estimate when it flies on sensors (as PX4
+        # reports its EKF2's); counted per update (each one streamed once)
+        self.on_estimate = settings.sensors == "simulated"
+        self.pose = None  # FormationPose
+        self.pose_std = None  # (26,) the estimate's standard deviations (None: the truth)
+        self.pose_rx_s = -math.inf
+        self.poses_rx = 0
+        self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
         self.armed = False
@@ -186,13 +196,19 @@ class MavlinkBridge:
         self._text_id = 0
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
-        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> states_rx sent
+        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
         self.datalink = datalink.DatalinkMonitor()
         self.dll_action = cfg.datalink.loss_action
         self.dll_timeout_s = cfg.datalink.loss_timeout_s
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
         self._drops_seen_s: float | None = None  # first drop not reported yet
+        # lockstep pacing for UDP clients: (link name, addr) -> last admitted frame (monotonic s)
+        self._clients: dict[tuple[str, tuple], float] = {}
+        self._pace_renew_s = -math.inf  # next renewal of the pace cap
+        self._pace_asked_s: float | None = None  # first request of this connection (sent at)
+        self._paced = False  # the simulator took the cap
+        self._pace_refused = False  # it refused it, or did not answer in time
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -291,10 +307,15 @@ class MavlinkBridge:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
             self.state = decode_sim_state(msg)
-            self.pose = telemetry.formation_pose(self.state)
             self.state_rx_s = time.monotonic()
-            self.states_rx += 1
+            if not self.on_estimate:
+                self._new_pose(telemetry.formation_pose(self.state))
             self._update_progress()
+        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and self.on_estimate:
+            self.pose_std = np.asarray(msg.std, float)
+            self._new_pose(telemetry.estimate_pose(msg.time_usec, msg.x))
+        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and self.on_estimate:
+            self.fc_estimator_status = msg
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
             self.fc_rx_s = time.monotonic()
@@ -302,6 +323,9 @@ class MavlinkBridge:
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
             self.controller = msg.controller
             self._set_fc(self.armed, msg.mode, msg.time_usec * 1e-6)
+        elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
+            if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
+                self._pace_answered(msg.result)
         elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
             waiting = self.pending.get(msg.command)
             if waiting:
@@ -315,6 +339,11 @@ class MavlinkBridge:
             text = self.texts.add(msg, src)
             if text is not None:  # a vehicle text repeated within a second is sent once
                 self.text(msg.severity, text, key=f"{src}:{text}")
+
+    def _new_pose(self, pose: telemetry.FormationPose) -> None:
+        self.pose = pose
+        self.pose_rx_s = time.monotonic()
+        self.poses_rx += 1
 
     @staticmethod
     def _for_me(msg) -> bool:
@@ -495,6 +524,8 @@ class MavlinkBridge:
         target_comp = getattr(msg, "target_component", 0)
         if msg.unsigned_local and name != "SETUP_SIGNING":
             return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
+        if name != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:  # not a probe's heartbeat
+            self._clients[(link.name, addr)] = time.monotonic()
         if name == "HEARTBEAT":
             if msg.type == mav.MAV_TYPE_GCS and self.datalink.heard(time.monotonic()):
                 self.text(mav.MAV_SEVERITY_NOTICE, "GCS link regained")
@@ -984,7 +1015,9 @@ class MavlinkBridge:
 
     # ------------------------------------------------------------------ streams
     def _state_fresh(self) -> bool:
-        return time.monotonic() - self.state_rx_s <= self.settings.state_stale_s
+        """A truth state and the pose clients see (the same, or the fc's estimate) are fresh."""
+        now, stale = time.monotonic(), self.settings.state_stale_s
+        return now - self.state_rx_s <= stale and now - self.pose_rx_s <= stale
 
     def _live(self) -> bool:
         return (
@@ -1049,10 +1082,12 @@ class MavlinkBridge:
         if name == "ALTITUDE":
             return telemetry.altitude(self.pose, self.home) if fresh else None
         if name == "ODOMETRY":
-            return telemetry.odometry(self.pose) if fresh else None
+            return telemetry.odometry(self.pose, self.pose_std) if fresh else None
         if name == "ESTIMATOR_STATUS":
+            if self.on_estimate and self.fc_estimator_status is not None and self._live():
+                return self.fc_estimator_status  # the fc's EKF, as PX4's EKF2 reports itself
             t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
-            return telemetry.estimator_status(t_us, self._live())
+            return telemetry.estimator_status(t_us, self._live() and not self.on_estimate)
         if name == "BATTERY_STATUS":
             return telemetry.battery_status()
         if name == "SYSTEM_TIME":
@@ -1081,6 +1116,7 @@ class MavlinkBridge:
         if self.datalink.check(now, self.dll_timeout_s):
             self._datalink_lost()
         self._report_drops(now)
+        self._pace_for_clients(now)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         if self.offboard and now - self.setpoint_rx_s > timeout:
             self.offboard = False
@@ -1093,10 +1129,57 @@ class MavlinkBridge:
         if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
             return False
         key = (link_name, name)
-        if self._state_sent.get(key) == self.states_rx:
+        if self._state_sent.get(key) == self.poses_rx:
             return True
-        self._state_sent[key] = self.states_rx
+        self._state_sent[key] = self.poses_rx
         return False
+
+    def _pace_for_clients(self, now: float) -> None:
+        """Lockstep: while a UDP client is connected (a frame other than a non-GCS heartbeat
+        within PEER_FORGET_S, as long as it gets telemetry), the simulator steps at most
+        ``[lockstep] client_pace`` x the wall clock (MAV_CMD_TANDEM_SET_PACE, renewed every
+        PACE_RENEW_S, lapsing PACE_LEASE_S after the last); lifted when the last one leaves.
+        The clients are told once whether the simulator took it."""
+        pace = self.cfg.lockstep.client_pace
+        if not self.settings.lockstep or pace <= 0:
+            return
+        for client in [c for c, t in self._clients.items() if now - t > PEER_FORGET_S]:
+            del self._clients[client]
+        if not self._clients:
+            if self._pace_asked_s is not None:
+                self._send_pace(0.0)
+                LOG.info("mavlink: no UDP client: the lockstep pace cap is lifted")
+            self._pace_asked_s, self._paced, self._pace_refused = None, False, False
+            self._pace_renew_s = -math.inf
+            return
+        if self._pace_asked_s is None:
+            self._pace_asked_s = now
+        elif not (self._paced or self._pace_refused):
+            if now - self._pace_asked_s > self.cfg.timeouts.command_ack_s:
+                self._pace_answered(None)
+        if now >= self._pace_renew_s:
+            self._pace_renew_s = now + PACE_RENEW_S
+            self._send_pace(pace)
+
+    def _send_pace(self, pace: float) -> None:
+        self.bus.publish(
+            mav.MAVLink_command_long_message(
+                *keys.SIMULATOR, mav.MAV_CMD_TANDEM_SET_PACE, 0, pace, PACE_LEASE_S, 0, 0, 0, 0, 0
+            )
+        )
+
+    def _pace_answered(self, result: int | None) -> None:
+        """The simulator's answer to the pace cap (None: none in time), said to the clients
+        once per connection."""
+        if self._pace_asked_s is None or self._paced or self._pace_refused:
+            return  # a renewal's or the lift's answer, or said already
+        if result == mav.MAV_RESULT_ACCEPTED:
+            self._paced = True
+            pace = self.cfg.lockstep.client_pace
+            self.text(mav.MAV_SEVERITY_INFO, f"lockstep: paced at {pace:g}x wall clock for clients")
+        else:
+            self._pace_refused = True
+            self.text(mav.MAV_SEVERITY_WARNING, "lockstep sim not paced: faster than wall clock")
 
     def _datalink_lost(self) -> None:
         """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""

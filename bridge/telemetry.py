@@ -57,20 +57,72 @@ class FormationPose:
 
 
 def formation_pose(state: SimStateArrays) -> FormationPose:
-    """The client's view of one TANDEM_SIM_STATE."""
-    q = np.asarray(state.quad_q, float)
+    """The client's view of one TANDEM_SIM_STATE (the truth)."""
+    return _pose(
+        round(state.time_s * 1e6), state.payload_pos, state.payload_vel, state.quad_q,
+        state.quad_rates,
+    )  # fmt: skip
+
+
+def estimate_pose(time_usec: int, x) -> FormationPose:
+    """The client's view of one TANDEM_ESTIMATE (the fc's 26-state ``x``, docs/estimation.md:
+    payload x, dx, y, dy, z, dz, then per quad alpha, dalpha, beta, dbeta, phi, dphi, theta,
+    dtheta, psi, dpsi), as PX4 reports its estimator's output."""
+    x = np.asarray(x, float)
+    quads = x[6:].reshape(2, 10)
+    euler, rates = quads[:, 4::2], quads[:, 5::2]  # (2, 3): phi, theta, psi and their rates
+    return _pose(
+        int(time_usec), x[0:6:2], x[1:6:2], _quat_zyx(euler), _body_rates(euler, rates)
+    )
+
+
+def _quat_zyx(euler) -> np.ndarray:
+    """Scalar-first quaternions (..., 4) of ZYX Euler angles (..., 3) (phi, theta, psi) rad."""
+    h = 0.5 * np.asarray(euler, float)
+    cr, sr = np.cos(h[..., 0]), np.sin(h[..., 0])
+    cp, sp = np.cos(h[..., 1]), np.sin(h[..., 1])
+    cy, sy = np.cos(h[..., 2]), np.sin(h[..., 2])
+    return np.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        axis=-1,
+    )
+
+
+def _body_rates(euler, euler_rates) -> np.ndarray:
+    """Body rates (..., 3) rad/s of ZYX Euler angles (..., 3) and their rates (..., 3)."""
+    phi, theta = euler[..., 0], euler[..., 1]
+    dphi, dtheta, dpsi = euler_rates[..., 0], euler_rates[..., 1], euler_rates[..., 2]
+    return np.stack(
+        [
+            dphi - np.sin(theta) * dpsi,
+            np.cos(phi) * dtheta + np.sin(phi) * np.cos(theta) * dpsi,
+            -np.sin(phi) * dtheta + np.cos(phi) * np.cos(theta) * dpsi,
+        ],
+        axis=-1,
+    )
+
+
+def _pose(time_usec: int, payload_pos, payload_vel, quad_q, quad_rates) -> FormationPose:
+    """Payload position, velocity (3,) world z up; quad attitudes (2, 4) body FLU -> world
+    scalar-first and body rates (2, 3) FLU -> the client's view."""
+    q = np.asarray(quad_q, float)
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     q2 = q[1] if float(np.dot(q[0], q[1])) >= 0 else -q[1]
     mean = q[0] + q2
     mean = mean / np.linalg.norm(mean)
     q_ned = quat_zup_to_ned(mean)
     return FormationPose(
-        time_boot_ms=(round(state.time_s * 1e6) // 1000) & 0xFFFFFFFF,
-        position_ned=zup_to_ned(state.payload_pos),
-        velocity_ned=zup_to_ned(state.payload_vel),
+        time_boot_ms=(time_usec // 1000) & 0xFFFFFFFF,
+        position_ned=zup_to_ned(payload_pos),
+        velocity_ned=zup_to_ned(payload_vel),
         q_ned=q_ned,
         euler_ned=euler_zyx(q_ned),
-        rates_frd=flu_to_frd(np.mean(state.quad_rates, axis=0)),
+        rates_frd=flu_to_frd(np.mean(quad_rates, axis=0)),
     )
 
 
@@ -177,10 +229,13 @@ ESTIMATOR_FLAGS = (
 )
 
 
-def odometry(pose: FormationPose):
+def odometry(pose: FormationPose, std=None):
     """ODOMETRY as PX4 sends it: pose in LOCAL_NED, velocity and rates in BODY_FRD (the
-    velocity rotated into the formation's body), covariances unknown (NaN first element), an
-    estimator of the autopilot (the simulator's truth), quality 100."""
+    velocity rotated into the formation's body), an estimator of the autopilot, quality 100.
+    Covariances: unknown (NaN first element) for the truth; from an estimate's standard
+    deviations ``std`` (26,) (its order, SI) the diagonals only: position and velocity of the
+    payload, the formation's attitude and rates as the mean of the two quads' Euler angles and
+    their rates (independent errors; body rates taken as Euler rates near level)."""
     w, x, y, z = map(float, pose.q_ned)
     rot = np.array(  # body FRD -> NED
         [
@@ -190,12 +245,32 @@ def odometry(pose: FormationPose):
         ]
     )
     v_body = rot.T @ np.asarray(pose.velocity_ned, float)
-    unknown = [math.nan] + [0.0] * 20
+    pose_cov = velocity_cov = [math.nan] + [0.0] * 20
+    if std is not None:
+        var = np.asarray(std, float) ** 2
+        quads = var[6:].reshape(2, 10)
+        angle_var = quads[:, 4::2].sum(axis=0) / 4.0  # var of the mean of two (phi, theta, psi)
+        rate_var = quads[:, 5::2].sum(axis=0) / 4.0
+        v_ned_var = np.diag(var[1:6:2])
+        v_body_var = np.diag(rot.T @ v_ned_var @ rot)
+        pose_cov = _upper_diagonal([*var[0:6:2], *angle_var])
+        velocity_cov = _upper_diagonal([*v_body_var, *rate_var])
     return mav.MAVLink_odometry_message(
         pose.time_boot_ms * 1000, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD,
         *map(float, pose.position_ned), [w, x, y, z], *map(float, v_body),
-        *map(float, pose.rates_frd), unknown, unknown, 0, mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        *map(float, pose.rates_frd), pose_cov, velocity_cov, 0,
+        mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
     )  # fmt: skip
+
+
+def _upper_diagonal(diagonal) -> list[float]:
+    """The 21 entries of a 6x6 covariance's upper triangle (row-major) with ``diagonal`` (6,)."""
+    out = [0.0] * 21
+    index = 0
+    for row in range(6):
+        out[index] = float(diagonal[row])
+        index += 6 - row
+    return out
 
 
 def estimator_status(time_usec: int, live: bool):

@@ -150,6 +150,16 @@
         <param index="6" reserved="true" default="0"/>
         <param index="7" reserved="true" default="0"/>
       </entry>
+      <entry value="52551" name="MAV_CMD_TANDEM_SET_PACE" hasLocation="false" isDestination="false">
+        <description>Sent to a lockstep simulator (tandem-mavlink sends it while a UDP client is connected, as PX4 SITL runs at the wall clock): step at most Pace x the wall clock, in a mission and in the idle, until the lease lapses (renewed by repeating the command, lifted at once with Pace 0). timing.toml's slower paces still apply. A real-time simulator accepts it and changes nothing.</description>
+        <param index="1" label="Pace" minValue="0">Fastest pace, k x wall clock (dimensionless): 0 lifts the cap, otherwise at least 1 (a slower pace would stretch the gaps the flight controller's state timeout allows).</param>
+        <param index="2" label="Lease" units="s" minValue="0" maxValue="60">How long the cap holds after this command, in (0, 60] s.</param>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
     </enum>
   </enums>
   <messages>

@@ -59,7 +59,27 @@ class MessageRequest:
     sender: tuple[int, int]
 
 
-def decode_sim_command(msg, sysid: int, compid: int) -> ResetRequest | MessageRequest | None:
+@dataclass(frozen=True)
+class PaceRequest:
+    """MAV_CMD_TANDEM_SET_PACE: lockstep at most ``pace`` x wall clock (0: lift the cap) for
+    ``lease_s`` s, from ``sender``."""
+
+    pace: float
+    lease_s: float
+    sender: tuple[int, int]
+
+    def error(self) -> str | None:
+        """Why the request is refused, or None."""
+        if not (self.pace == 0 or 1 <= self.pace < float("inf")):
+            return f"pace {self.pace} must be 0 (no cap) or at least 1"
+        if not 0 < self.lease_s <= 60:
+            return f"lease {self.lease_s} s must be in (0, 60]"
+        return None
+
+
+def decode_sim_command(
+    msg, sysid: int, compid: int
+) -> ResetRequest | MessageRequest | PaceRequest | None:
     """The request a COMMAND_LONG makes of the simulator (sysid, compid), or None when it is
     addressed elsewhere or is no command the simulator takes."""
     if (msg.target_system, msg.target_component) != (sysid, compid):
@@ -69,4 +89,6 @@ def decode_sim_command(msg, sysid: int, compid: int) -> ResetRequest | MessageRe
         return ResetRequest(sender)
     if msg.command == mav.MAV_CMD_REQUEST_MESSAGE:
         return MessageRequest(msg.param1, sender)
+    if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
+        return PaceRequest(msg.param1, msg.param2, sender)
     return None

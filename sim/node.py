@@ -47,9 +47,15 @@ from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.sensors import SensorTick, encode_imus, encode_mocap, encode_sensor_tick
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
-from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
+from sim.commands import (
+    MessageRequest,
+    PaceRequest,
+    ResetRequest,
+    accept_command,
+    decode_sim_command,
+)
 from sim.config import NodeConfig
-from sim.pacing import LockstepPacer, PendingCommands, late_report_due
+from sim.pacing import LockstepPacer, PaceCap, PendingCommands, late_report_due
 from sim.plant import Plant, PlantState, StateSamples, TruthSamples
 from sim.sensors import SensorSuite
 from sim.truth import TruthBuffer, plant_message, truth_messages
@@ -127,6 +133,7 @@ class SimNode:
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
         self._fc_announced = None  # (custom_mode, armed) of the fc's last HEARTBEAT
         self._pace_changed = threading.Event()  # the mission flag changed, or stop: pace anew
+        self._pace_cap = PaceCap()  # MAV_CMD_TANDEM_SET_PACE (tandem-mavlink's clients)
         self._last_drops = 0.0
         bus.subscribe(["COMMAND_LONG"], self._on_command_long)
         bus.subscribe(["HEARTBEAT"], self._on_fc_heartbeat, keys.FLIGHT_CONTROLLER)
@@ -143,6 +150,20 @@ class SimNode:
         if isinstance(request, ResetRequest):
             self._reset_from = request.sender
             self._reset.set()
+        elif isinstance(request, PaceRequest):
+            error = request.error()
+            if error is None:
+                self._pace_cap.set(request.pace, request.lease_s, time.monotonic())
+            else:
+                LOG.warning("sim: MAV_CMD_TANDEM_SET_PACE refused: %s", error)
+            self.bus.publish(
+                mav.MAVLink_command_ack_message(
+                    command=msg.command,
+                    result=mav.MAV_RESULT_ACCEPTED if error is None else mav.MAV_RESULT_DENIED,
+                    target_system=request.sender[0],
+                    target_component=request.sender[1],
+                )
+            )
         elif isinstance(request, MessageRequest):
             wanted = request.message_id == mav.MAVLINK_MSG_ID_TANDEM_PLANT
             self.bus.publish(
@@ -420,6 +441,7 @@ class SimNode:
                 pacers[False].reanchor()
             self.status = mav.TANDEM_SIM_STATUS_RUNNING
             mission = self._mission
+            self._apply_pace_cap(pacers)
             pacer = pacers[mission]
             if pacer is not pacers[not mission]:
                 pacers[not mission].reanchor()  # the other pace restarts from now when used
@@ -434,6 +456,18 @@ class SimNode:
                 self.flush_truth(full_only=mission)  # outside a mission: every tick's at once
             waited_since = last_publish = time.monotonic()
         self.flush_truth()
+
+    def _apply_pace_cap(self, pacers: dict[bool, LockstepPacer]) -> None:
+        """A client's pace cap (MAV_CMD_TANDEM_SET_PACE) on both pacers; a change is logged."""
+        cap = self._pace_cap.pace(time.monotonic())
+        if cap == pacers[True].cap:
+            return
+        for p in pacers.values():
+            p.set_cap(cap)
+        if cap > 0:
+            LOG.info("sim: lockstep paced at most %gx the wall clock (a MAVLink client)", cap)
+        else:
+            LOG.info("sim: lockstep pace cap lifted")
 
     def _wait_for_pace(self, pacer: LockstepPacer, mission: bool) -> None:
         """Lockstep: hold the step's state until ``pacer`` lets it out, heartbeats going on

@@ -2,7 +2,8 @@
 
 Lockstep (:class:`LockstepPacer`): with a speed factor k > 0, sim time advances at most k
 times as fast as the wall clock, anchored at the first command and re-anchored after a
-pause (no catch-up burst); k = 0 runs as fast as commands come. Real time
+pause (no catch-up burst); k = 0 runs as fast as commands come. A client's cap
+(:class:`PaceCap`, MAV_CMD_TANDEM_SET_PACE) makes it at most that fast while its lease runs. Real time
 (:class:`PendingCommands`): each command is held until the sim time it is stamped with, or
 applied at once (and counted late) when that time has passed. Sim times in integer us.
 """
@@ -19,7 +20,21 @@ LATE_REPORT_EVERY = 100  # real time: report the 1st, 10th and every 100th late 
 class LockstepPacer:
     def __init__(self, speed_factor: float):
         self.speed_factor = float(speed_factor)
+        self.cap = 0.0  # fastest pace a client asked for (0: none)
         self._anchor: tuple[float, float] | None = None  # (wall s, sim s) pacing starts at
+
+    @property
+    def factor(self) -> float:
+        """The pace in force: the slower of ``speed_factor`` and ``cap`` (0 = flat out)."""
+        if self.cap <= 0:
+            return self.speed_factor
+        return self.cap if self.speed_factor <= 0 else min(self.speed_factor, self.cap)
+
+    def set_cap(self, cap: float) -> None:
+        """A client's cap (0: none); a change re-anchors (the new pace counts from the next step)."""
+        if cap != self.cap:
+            self.cap = cap
+            self._anchor = None
 
     def reanchor(self) -> None:
         """Forget the anchor (after a pause): the next step anchors afresh."""
@@ -32,10 +47,27 @@ class LockstepPacer:
 
     def delay_s(self, wall_s: float, sim_s: float) -> float:
         """Wall seconds to wait after a step ending at ``sim_s`` (0: publish at once)."""
-        if self.speed_factor <= 0 or self._anchor is None:
+        factor = self.factor
+        if factor <= 0 or self._anchor is None:
             return 0.0
         wall0, sim0 = self._anchor
-        return max(0.0, wall0 + (sim_s - sim0) / self.speed_factor - wall_s)
+        return max(0.0, wall0 + (sim_s - sim0) / factor - wall_s)
+
+
+class PaceCap:
+    """The fastest lockstep pace a client asked for (MAV_CMD_TANDEM_SET_PACE), until its
+    lease lapses: a client that dies cannot hold the simulator back."""
+
+    def __init__(self):
+        self._cap = (0.0, -np.inf)  # (pace, wall s it lapses at)
+
+    def set(self, pace: float, lease_s: float, now_s: float) -> None:
+        self._cap = (pace, now_s + lease_s)
+
+    def pace(self, now_s: float) -> float:
+        """The cap at wall time ``now_s`` (0: none, or lapsed)."""
+        pace, until = self._cap
+        return pace if now_s < until else 0.0
 
 
 def late_report_due(late_count: int) -> bool:

@@ -1,6 +1,8 @@
 """Acceptance of tandem-mavlink with real MAVLink clients (issue 11, item 8): pymavlink, MAVSDK
-and MAVProxy against one real-time stack (tandem-sim, tandem-fc, tandem-mavlink) on private
-bus and UDP ports. The tests run in file order on the shared stack; each leaves the vehicle
+and MAVProxy against one lockstep stack (tandem-sim, tandem-fc, tandem-mavlink) on private
+bus and UDP ports, as PX4 SITL runs: paced to the wall clock while a client is connected
+(issue 25: flat out, a 1 Hz poll missed whole missions; every wait for AUTO.MISSION here
+would fail). The tests run in file order on the shared stack; each leaves the vehicle
 armed in HOLD (AUTO.LOITER), which is also where the next one expects it. The GCS link signs
 (MAVLink 2 signing on, as on a non-loopback bind): the pymavlink ground stations sign with its
 key; MAVSDK and MAVProxy use the open API link.
@@ -38,7 +40,7 @@ class Stack:
         )
         self.passphrase = derived_passphrase(self.cfg / "keys", "gcs")
         self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
-        common = ["--config", str(self.cfg), "--mode", "realtime"]
+        common = ["--config", str(self.cfg), "--mode", "lockstep"]
         self.nodes = [
             Node("sim", ["tandem-sim", *common], tmp),
             Node("fc", ["tandem-fc", "run", *common], tmp),

@@ -736,3 +736,77 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
     assert got[-1] == [] and cm.fence == []
     rally = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 2)), peer, t)
     assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED
+
+
+def test_the_estimate_is_seen_as_the_truth_it_estimates():
+    """TANDEM_ESTIMATE's 26-state (flight/estimator.py's of the same truth) gives the pose the
+    truth gives: Euler angles and rates back to quaternions and body rates."""
+    from flight.estimator import state_of
+
+    s = _state()
+    truth, est = telemetry.formation_pose(s), telemetry.estimate_pose(s.time_usec, state_of(s))
+    assert est.time_boot_ms == truth.time_boot_ms
+    for field in ("position_ned", "velocity_ned", "q_ned", "rates_frd"):
+        assert getattr(est, field) == pytest.approx(getattr(truth, field), abs=1e-9), field
+    std = np.full(26, 0.01)
+    std[0] = 0.002  # payload x: north
+    odo = telemetry.odometry(est, std)
+    assert odo.pose_covariance[0] == pytest.approx(4e-6)  # var north
+    assert odo.pose_covariance[15] == pytest.approx(0.5e-4)  # var roll: mean of two quads
+    assert odo.pose_covariance[1] == 0.0 and odo.velocity_covariance[6] == pytest.approx(1e-4)
+
+
+def test_the_bridge_on_sensors_streams_the_fc_estimate(tmp_path):
+    """timing.toml sensors = "simulated": positions and ESTIMATOR_STATUS are the fc's, the
+    truth only when it flies on the truth."""
+    from bridge.node import MavlinkBridge
+    from flight.estimator import state_of
+    from messages.state import encode_sim_state
+    from tests.sil import make_config_dir
+
+    class NoBus:
+        def subscribe(self, names, callback):
+            pass
+
+    s = _state()
+    x = state_of(s)
+    x[0] += 0.5  # the estimate is off by 0.5 m in x (north)
+    est = mav.MAVLink_tandem_estimate_message(s.time_usec + 10_000, x.tolist(), [0.01] * 26,
+                                              [0.0] * 6, 0, 0.5)  # fmt: skip
+    status = mav.MAVLink_estimator_status_message(0, 5, 0, 0.5, 0.5, 0, 0, 0, 0.001, 0.002)
+    for sensors, north in (("simulated", 1.5), ("truth", 1.0)):
+        settings = load_settings(make_config_dir(tmp_path / sensors, sensors=sensors))
+        bridge = MavlinkBridge(settings, NoBus())
+        bridge.fc_rx_s = 1e18  # the fc is heard
+        bridge.fc_heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
+        for msg in (encode_sim_state(s), est, status):
+            bridge._handle_bus(_parse(msg, (1, 25) if msg is not est and msg is not status else (1, 1)))
+        position = bridge._build(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        assert position.x == pytest.approx(north, abs=1e-6), sensors
+        estimator = bridge._build(mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS)
+        assert (estimator.pos_horiz_accuracy == pytest.approx(0.001)) == (sensors == "simulated")
+
+
+def test_the_pace_cap_slows_a_flat_out_lockstep_until_its_lease_lapses():
+    """MAV_CMD_TANDEM_SET_PACE as the simulator takes it: the slower of timing.toml's pace and
+    the cap, re-anchored on a change; a lapsed lease lifts it; bad values are refused."""
+    from sim.commands import PaceRequest, decode_sim_command
+    from sim.pacing import LockstepPacer, PaceCap
+
+    cap = PaceCap()
+    cap.set(1.0, 5.0, now_s=100.0)
+    assert cap.pace(104.9) == 1.0 and cap.pace(105.0) == 0.0
+    flat, slow = LockstepPacer(0.0), LockstepPacer(0.5)
+    for pacer in (flat, slow):
+        pacer.set_cap(1.0)
+        pacer.step_started(10.0, 2.0)
+    assert flat.delay_s(10.0, 3.0) == pytest.approx(1.0)  # 1 s of sim time: 1 s of wall
+    assert slow.delay_s(10.0, 3.0) == pytest.approx(2.0)  # timing.toml's slower pace stays
+    flat.set_cap(0.0)
+    assert flat.delay_s(10.0, 3.0) == 0.0
+    ask = _parse(mav.MAVLink_command_long_message(1, 25, mav.MAV_CMD_TANDEM_SET_PACE, 0,
+                                                  1.0, 5.0, 0, 0, 0, 0, 0), (255, 240))  # fmt: skip
+    assert decode_sim_command(ask, 1, 25) == PaceRequest(1.0, 5.0, (255, 240))
+    assert PaceRequest(1.0, 5.0, (255, 240)).error() is None
+    for pace, lease in ((0.5, 5.0), (NAN, 5.0), (1.0, 0.0), (1.0, 61.0)):
+        assert PaceRequest(pace, lease, (255, 240)).error(), (pace, lease)

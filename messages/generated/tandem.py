@@ -2756,8 +2756,19 @@ enums["MAV_CMD"][52550].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[7] = """Reserved (default:0)"""
-MAV_CMD_ENUM_END = 52551
-enums["MAV_CMD"][52551] = EnumEntry("MAV_CMD_ENUM_END", """""")
+MAV_CMD_TANDEM_SET_PACE = 52551
+enums["MAV_CMD"][52551] = EnumEntry("MAV_CMD_TANDEM_SET_PACE", """Sent to a lockstep simulator (tandem-mavlink sends it while a UDP client is connected, as PX4 SITL runs at the wall clock): step at most Pace x the wall clock, in a mission and in the idle, until the lease lapses (renewed by repeating the command, lifted at once with Pace 0). timing.toml's slower paces still apply. A real-time simulator accepts it and changes nothing.""")
+enums["MAV_CMD"][52551].param[1] = """Fastest pace, k x wall clock (dimensionless): 0 lifts the cap, otherwise at least 1 (a slower pace would stretch the gaps the flight controller's state timeout allows)."""
+enums["MAV_CMD"][52551].label[1] = """Pace"""
+enums["MAV_CMD"][52551].param[2] = """How long the cap holds after this command, in (0, 60] s."""
+enums["MAV_CMD"][52551].label[2] = """Lease"""
+enums["MAV_CMD"][52551].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[7] = """Reserved (default:0)"""
+MAV_CMD_ENUM_END = 52552
+enums["MAV_CMD"][52552] = EnumEntry("MAV_CMD_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
