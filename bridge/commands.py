@@ -187,9 +187,7 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
     if cmd == mav.MAV_CMD_DO_CHANGE_SPEED:
         return _change_speed(p)
     if cmd == mav.MAV_CMD_DO_SET_HOME:
-        return Reply(
-            mav.MAV_RESULT_DENIED, "home is the start pose the fc lands at: it cannot move"
-        )
+        return Reply(mav.MAV_RESULT_DENIED, "home is fixed: the start pose the fc lands at")
     if cmd == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         return ToFc(cmd, finite(p))
     return Reply(mav.MAV_RESULT_UNSUPPORTED)

@@ -175,12 +175,12 @@ def check_point(point: np.ndarray, seq: int, limits: PlanLimits) -> None:
     if np.any(point < lo) or np.any(point > hi):
         raise PlanError(
             mav.MAV_MISSION_INVALID,
-            f"item {seq}: {np.round(point, 2).tolist()} m is outside the geofence",
+            f"item {seq} outside the geofence: {np.round(point, 2).tolist()} m",
         )
     if point[0] < limits.payload_x_min_m:
         raise PlanError(
             mav.MAV_MISSION_INVALID,
-            f"item {seq}: x {point[0]:.2f} m is below the payload bound {limits.payload_x_min_m} m",
+            f"item {seq} below the payload x bound {limits.payload_x_min_m} m: {point[0]:.2f} m",
         )
 
 

@@ -14,11 +14,14 @@ send what comes back.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 
 from bridge.mission_plan import Item, PlanError
+from bridge.texts import statustext
 from messages.dialect import mavlink as mav
-from messages.statustext import statustext_messages
+
+LOG = logging.getLogger("tandem.mavlink")
 
 MISSION = mav.MAV_MISSION_TYPE_MISSION
 FENCE = mav.MAV_MISSION_TYPE_FENCE
@@ -50,7 +53,6 @@ class ClientMissions:
         self.max_retries = max_retries
         self.items: list[Item] = []
         self._upload = None  # dict: peer, ids, count, items, legacy, last_s, retries
-        self._text_id = 0x8000  # STATUSTEXT chunk ids of its own (the node's start at 1)
 
     def handle(self, msg, peer, now_s: float) -> list:
         name = msg.get_type()
@@ -85,12 +87,10 @@ class ClientMissions:
             try:
                 (self.validate if kind == MISSION else self.validate_fence)(up["items"])
             except PlanError as exc:
-                self._text_id = self._text_id % 65535 + 1
                 what = "mission" if kind == MISSION else "geofence"
-                text = statustext_messages(
-                    mav.MAV_SEVERITY_WARNING, f"{what} refused: {exc}", self._text_id
-                )
-                return [(peer, self._ack(ids, exc.result, kind))] + [(peer, t) for t in text]
+                LOG.info("mavlink: %s refused: %s", what, exc)
+                text = statustext(mav.MAV_SEVERITY_WARNING, f"{what} refused: {exc}")
+                return [(peer, self._ack(ids, exc.result, kind)), (peer, text)]
             self._replace(up["items"], kind)
             return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, kind))]
         if name == "MISSION_REQUEST_LIST":

@@ -25,7 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import auto_modes, commands, datalink, fence, ftp, pings, px4, telemetry, udp_signing
+from bridge import (
+    auto_modes,
+    commands,
+    datalink,
+    fence,
+    ftp,
+    pings,
+    px4,
+    telemetry,
+    texts,
+    udp_signing,
+)
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
 from bridge.links import PEER_FORGET_S, Admission, UdpLink, is_loopback
@@ -38,7 +49,7 @@ from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup, zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
-from messages.statustext import StatustextAssembler, statustext_messages
+from messages.statustext import StatustextAssembler
 
 LOG = logging.getLogger("tandem.mavlink")
 
@@ -158,6 +169,9 @@ class MavlinkBridge:
         }
         self.default_intervals = dict(self.streams["gcs"].intervals_s)
         self.params = self._param_table()
+        self.ftp = ftp.FtpServer(
+            lambda path: self.params.packed() if path == ftp.PARAM_FILE else None
+        )
         self.sw_version = _package_version()
         # vehicle view from the bus
         self.state = None  # SimStateArrays (the truth: missions start from its payload)
@@ -193,7 +207,6 @@ class MavlinkBridge:
         )
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
-        self._text_id = 0
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
         self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
@@ -277,19 +290,19 @@ class MavlinkBridge:
             link.broadcast(link.encode(msg))
 
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
-        """STATUSTEXT from the vehicle (to one client, or all); ``key`` rate-limits repeats."""
+        """STATUSTEXT from the vehicle (to one client, or all) in one frame (bridge/texts.py;
+        the full text in the log); ``key`` rate-limits repeats."""
         if key is not None:
             now = time.monotonic()
             if now - self._text_last.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
                 return
             self._text_last[key] = now
         LOG.info("mavlink: %s", text)
-        self._text_id = self._text_id % 65535 + 1
-        for msg in statustext_messages(severity, text, self._text_id):
-            if link is None:
-                self.broadcast(msg)
-            else:
-                self.send_to(link, addr, msg)
+        msg = texts.statustext(severity, text)
+        if link is None:
+            self.broadcast(msg)
+        else:
+            self.send_to(link, addr, msg)
 
     def to_fc(self, command: int, params: tuple, on_result) -> None:
         """COMMAND_LONG to the fc from 255/240; ``on_result(result or None)`` on its ACK."""
@@ -471,9 +484,7 @@ class MavlinkBridge:
         outside = [p for p in plan.positions_m if not self.fence.allows(p)]
         if outside:
             where = np.round(outside[0], 2).tolist()
-            answer(
-                mav.MAV_RESULT_DENIED, f"mission refused: {where} m is outside the uploaded fence"
-            )
+            answer(mav.MAV_RESULT_DENIED, f"mission refused: outside the uploaded fence: {where} m")
             return
         fc_items = encode_waypoints(
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
@@ -539,14 +550,11 @@ class MavlinkBridge:
                 self.send_to(link, addr, reply)
         elif name == "FILE_TRANSFER_PROTOCOL":
             if target_comp in (0, VEHICLE_ID.compid):
-                payload = ftp.answer(msg.payload)
-                if payload is not None:
+                src = (msg.get_srcSystem(), msg.get_srcComponent())
+                for payload in self.ftp.answer(msg.payload, (link.name, addr, src)):
                     self.send_to(
-                        link, addr,
-                        mav.MAVLink_file_transfer_protocol_message(
-                            0, msg.get_srcSystem(), msg.get_srcComponent(), payload
-                        ),
-                    )  # fmt: skip
+                        link, addr, mav.MAVLink_file_transfer_protocol_message(0, *src, payload)
+                    )
         elif name == "SETUP_SIGNING":
             if target_comp in (0, VEHICLE_ID.compid):
                 self._setup_signing(msg, link, addr)
@@ -743,7 +751,12 @@ class MavlinkBridge:
         """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
         target starts the next step; any other end of it ends the sequence."""
         seq = self.auto
-        if seq is None or seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
+        if (
+            seq is None
+            or seq.target is None
+            or previous != px4.TANDEM_GOTO
+            or mode == px4.TANDEM_GOTO
+        ):
             return
         reach = 2.0 * self.limits.acceptance_radius_m
         if mode != px4.TANDEM_HOLD or self.state is None:
@@ -785,11 +798,11 @@ class MavlinkBridge:
         lo, hi = np.asarray(self.limits.fence_min_m), np.asarray(self.limits.fence_max_m)
         t = np.asarray(target_m, float)
         if not np.all(np.isfinite(t)) or np.any(t < lo) or np.any(t > hi):
-            return f"target {np.round(t, 2).tolist()} m is outside the geofence"
+            return f"outside the geofence: target {np.round(t, 2).tolist()} m"
         if t[0] < self.limits.payload_x_min_m:
-            return f"target x {t[0]:.2f} m is below the payload bound"
+            return f"below the payload x bound: target x {t[0]:.2f} m"
         if not self.fence.allows(t):
-            return f"target {np.round(t, 2).tolist()} m is outside the uploaded geofence"
+            return f"outside the uploaded geofence: target {np.round(t, 2).tolist()} m"
         return ""
 
     def _fence_replaced(self, items) -> None:
@@ -833,7 +846,7 @@ class MavlinkBridge:
         if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
             self.text(
                 mav.MAV_SEVERITY_WARNING,
-                "offboard: only MAV_FRAME_LOCAL_NED position setpoints are supported",
+                "offboard: LOCAL_NED position setpoints only",
                 link, addr, key="setpoint-frame",
             )  # fmt: skip
             return

@@ -6,11 +6,19 @@ unknown one or with an invalid value is refused as the protocol says: the curren
 back unchanged (and a STATUSTEXT says why). Writable parameters either change the bridge's own
 translation at once (``apply`` returns None) or change the running fc: ``apply`` then returns the
 bus command to send, and the new value is confirmed only when the fc accepts it.
+
+:meth:`ParamTable.packed` is the table as the packed parameter file ArduPilot serves over
+MAVLink FTP as ``@PARAM/param.pck`` (MAVProxy and QGroundControl read it at connect): a header
+(magic 0x671b, the count in the file, the total count; three u16), then per parameter a type
+byte (1 int8, 2 int16, 3 int32, 4 float; flags in the high nibble, none here), a byte holding
+(the name's new part's length - 1) in the high nibble and the length it shares with the
+previous name in the low nibble, the new part, and the value (little-endian).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -18,6 +26,8 @@ from messages.dialect import mavlink as mav
 
 REAL32 = mav.MAV_PARAM_TYPE_REAL32
 INT32 = mav.MAV_PARAM_TYPE_INT32
+PACKED_MAGIC = 0x671B  # a packed parameter file without defaults
+PACKED_TYPES = {INT32: (3, "<i"), REAL32: (4, "<f")}  # MAV_PARAM_TYPE -> (file type, format)
 
 
 @dataclass
@@ -94,6 +104,26 @@ class ParamTable:
 
     def index(self, param_id: str) -> int:
         return self._index[param_id]
+
+    def packed(self) -> bytes:
+        """Every parameter's current value as a packed parameter file (module docstring), in
+        the table's order (the PARAM protocol's indices)."""
+        out = bytearray(struct.pack("<HHH", PACKED_MAGIC, len(self.params), len(self.params)))
+        previous = b""
+        for p in self.params:
+            name = p.name.encode("ascii")
+            common = 0
+            while (
+                common < min(len(name) - 1, len(previous), 15) and name[common] == previous[common]
+            ):
+                common += 1
+            kind, fmt = PACKED_TYPES[p.kind]
+            value = p.get()
+            new = name[common:]
+            out += bytes([kind, (len(new) - 1) << 4 | common]) + new
+            out += struct.pack(fmt, round(value) if p.kind == INT32 else value)
+            previous = name
+        return bytes(out)
 
 
 def param_id(raw) -> str:

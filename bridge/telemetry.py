@@ -71,9 +71,7 @@ def estimate_pose(time_usec: int, x) -> FormationPose:
     x = np.asarray(x, float)
     quads = x[6:].reshape(2, 10)
     euler, rates = quads[:, 4::2], quads[:, 5::2]  # (2, 3): phi, theta, psi and their rates
-    return _pose(
-        int(time_usec), x[0:6:2], x[1:6:2], _quat_zyx(euler), _body_rates(euler, rates)
-    )
+    return _pose(int(time_usec), x[0:6:2], x[1:6:2], _quat_zyx(euler), _body_rates(euler, rates))
 
 
 def _quat_zyx(euler) -> np.ndarray:

@@ -523,6 +523,27 @@ def _fly(c, items) -> None:
     assert c.wait_mode("MISSION")
 
 
+def test_a_text_longer_than_a_frame_is_one_message(stack):
+    """pymavlink 2.4 does not join STATUSTEXT chunks: a refusal longer than 50 characters
+    comes as one message (cut at a word, "..."), the next text is not a piece of it."""
+    c = stack.gcs_client()
+    M = c.M
+    try:
+        start = c.position()
+        items = _nav_items(M, start, [(30.0, 0.0, 0.0)])
+        c.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
+        assert c.recv("MISSION_REQUEST_INT") is not None
+        c.send(items[0])
+        assert c.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID
+        text = c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("mission refused"))
+        assert text is not None and (text.id, text.chunk_seq) == (0, 0), text
+        assert text.text == "mission refused: item 0 outside the geofence..."
+        piece = c.recv("STATUSTEXT", 1.0)
+        assert piece is None or piece.id == 0, piece  # no second chunk of it
+    finally:
+        c.close()
+
+
 def test_mission_current_is_sent_on_change_and_at_its_rate_not_per_state(stack):
     """Issue 25 item 1: once a mission completed, MISSION_CURRENT comes at its 1 Hz stream
     rate (the simulator's state comes at 50 Hz)."""
@@ -714,6 +735,9 @@ def test_mavproxy_session(stack, tmp_path):
         lat, lon = HOME.to_global(dn, de)
         lines.append(f"{i}\t{int(i == 0)}\t3\t16\t0\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t0.300000\t1")
     wpl.write_text("\n".join(lines) + "\n")
+    far = tmp_path / "far.waypoints"
+    lat, lon = HOME.to_global(30.0, 0.0)
+    far.write_text(f"QGC WPL 110\n0\t1\t3\t16\t0\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t0.300000\t1\n")
     proc = subprocess.Popen(
         [
             str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{stack.api_remote}",
@@ -742,12 +766,21 @@ def test_mavproxy_session(stack, tmp_path):
     try:
         assert wait("Detected vehicle 1:1", timeout=20.0), "".join(out)
         detected = time.monotonic()
-        # its FTP request for @PARAM/param.pck is NAKed: it falls back to PARAM_REQUEST_LIST
-        assert wait("parameters", lambda line: line.startswith("Received ")), "".join(out)
+        # it reads @PARAM/param.pck over MAVLink FTP, as from ArduPilot
+        assert wait("Received 15 parameters (ftp)"), "".join(out)
         print(f"MAVProxy: parameters {time.monotonic() - detected:.1f} s after detection")
+        send("param set NAV_ACC_RAD 0.3")  # sent from MAVProxy's idle loop, retried
+        for _ in range(5):
+            send("param fetch NAV_ACC_RAD")
+            if wait("NAV_ACC_RAD = 0.3000000", timeout=1.0):
+                break
+        assert wait("NAV_ACC_RAD = 0.3000000"), "".join(out)
+        send("param set NAV_ACC_RAD 0.2")
         assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
         send("arm throttle")
         assert wait("COMPONENT_ARM_DISARM: ACCEPTED"), "".join(out)
+        send(f"wp load {far}")  # refused with a text longer than a frame: one line, cut
+        assert wait("AP: mission refused: item 0 outside the geofence..."), "".join(out)
         send(f"wp load {wpl}")
         assert wait("MISSION_ACK: TYPE_MISSION: ACCEPTED"), "".join(out)
         send("long DO_SET_MODE 1 4 4")

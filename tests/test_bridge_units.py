@@ -27,7 +27,6 @@ from flight.mission_server import MissionServer
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import SimStateArrays
-from messages.statustext import StatustextAssembler
 from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
@@ -316,9 +315,8 @@ def test_client_upload_download_clear_and_refusal():
     cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 0)), "p", 2)
     out = cm.handle(_parse(_global_item(0, 30.0, 0, 1).as_int_message(1, 1)), "p", 2)
     assert out[0][1].type == mav.MAV_MISSION_INVALID
-    assembler = StatustextAssembler()
-    texts = [t for _, m in out[1:] if (t := assembler.add(_parse(m, (1, 1)), "fc"))]
-    assert len(texts) == 1 and "outside the geofence" in texts[0]
+    (_, text), = out[1:]  # fmt: skip
+    assert text.id == 0 and text.text.startswith("mission refused: item 0 outside the geofence")
     assert len(cm.items) == 4 and cm.items[3].x == items[3].x
     # clear
     (_, ack), = cm.handle(_parse(mav.MAVLink_mission_clear_all_message(1, 1, 0)), "p", 3)  # fmt: skip
@@ -561,17 +559,18 @@ def test_ftp_ping_timesync_answers_and_the_datalink_monitor():
     def request(opcode, seq=9):
         return bytes([seq, 0, 3, opcode, 0, 0, 0, 0, 0, 0, 0, 0]).ljust(251, b"\0")
 
+    server = ftp.FtpServer(lambda path: b"x" * 300 if path == ftp.PARAM_FILE else None)
     for opcode, reply, error in (
-        (4, ftp.NAK, 10),
-        (5, ftp.NAK, 4),
+        (4, ftp.NAK, 10),  # OpenFileRO of no path: FileNotFound
+        (5, ftp.NAK, 4),  # ReadFile on a session not open
         (6, ftp.NAK, 9),
         (99, ftp.NAK, 7),
     ):
-        out = ftp.answer(request(opcode))
+        (out,) = server.answer(request(opcode))
         assert len(out) == 251 and out[0] == 10  # seq + 1
         assert (out[2], out[3], out[4], out[5], out[12]) == (3, reply, 1, opcode, error)
-    assert ftp.answer(request(2))[3] == ftp.ACK  # ResetSessions
-    assert ftp.answer(request(ftp.NAK)) is None and ftp.answer(b"\x01") is None
+    assert server.answer(request(2))[0][3] == ftp.ACK  # ResetSessions
+    assert server.answer(request(ftp.NAK)) == [] and server.answer(b"\x01") == []
     ping = _parse(mav.MAVLink_ping_message(42, 3, 0, 0))
     reply = pings.ping_reply(ping)
     assert (reply.time_usec, reply.seq, reply.target_system, reply.target_component) == (
@@ -780,7 +779,9 @@ def test_the_bridge_on_sensors_streams_the_fc_estimate(tmp_path):
         bridge.fc_rx_s = 1e18  # the fc is heard
         bridge.fc_heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
         for msg in (encode_sim_state(s), est, status):
-            bridge._handle_bus(_parse(msg, (1, 25) if msg is not est and msg is not status else (1, 1)))
+            bridge._handle_bus(
+                _parse(msg, (1, 25) if msg is not est and msg is not status else (1, 1))
+            )
         position = bridge._build(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
         assert position.x == pytest.approx(north, abs=1e-6), sensors
         estimator = bridge._build(mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS)
@@ -810,3 +811,53 @@ def test_the_pace_cap_slows_a_flat_out_lockstep_until_its_lease_lapses():
     assert PaceRequest(1.0, 5.0, (255, 240)).error() is None
     for pace, lease in ((0.5, 5.0), (NAN, 5.0), (1.0, 0.0), (1.0, 61.0)):
         assert PaceRequest(pace, lease, (255, 240)).error(), (pace, lease)
+
+
+def test_a_long_text_goes_out_in_one_frame_cut_at_a_word():
+    """pymavlink 2.4 shows each chunk of a chunked STATUSTEXT as a message: one frame each."""
+    from bridge.texts import one_frame, statustext
+
+    assert one_frame("short") == b"short"
+    long = "mission refused: item 12 outside the geofence: [30.0, 0.0, 1.0] m"
+    cut = one_frame(long)
+    assert cut == b"mission refused: item 12 outside the geofence..." and len(cut) <= 50
+    assert len(one_frame("x" * 80)) == 50  # no space: cut mid-word
+    assert len(one_frame("é" * 40)) <= 50  # whole UTF-8 characters only
+    one_frame("é" * 40).decode("utf-8")
+    msg = _parse(statustext(mav.MAV_SEVERITY_WARNING, long), (1, 1))
+    assert (msg.id, msg.chunk_seq) == (0, 0) and msg.text == cut.decode()
+
+
+def test_param_pck_over_ftp_is_the_parameter_table_as_mavproxy_reads_it():
+    """OpenFileRO @PARAM/param.pck (MAVProxy's query too), a burst read in 100-byte packets,
+    the last marked complete; MAVProxy's own decoder reads every parameter back."""
+    import struct
+
+    from MAVProxy.modules.lib.param_ftp import ftp_param_decode
+
+    from bridge.node import MavlinkBridge
+
+    class NoBus:
+        def subscribe(self, names, callback):
+            pass
+
+    bridge = MavlinkBridge(load_settings(ROOT / "config"), NoBus())
+    server = bridge.ftp
+
+    def op(opcode, session=7, size=0, offset=0, data=b""):
+        head = struct.pack("<HBBBBBBI", 1, session, opcode, size or len(data), 0, 0, 0, offset)
+        return server.answer((head + data).ljust(251, b"\0"), "client")
+
+    (opened,) = op(4, data=b"@PARAM/param.pck?withdefaults=1")
+    assert (opened[2], opened[3], opened[4]) == (7, ftp.ACK, 4)  # the client's session, size
+    size = struct.unpack("<I", bytes(opened[12:16]))[0]
+    burst = op(15, size=100)
+    assert [p[3] for p in burst] == [ftp.ACK] * len(burst) and len(burst) == -(-size // 100)
+    assert [p[6] for p in burst] == [0] * (len(burst) - 1) + [1]  # burst_complete on the last
+    data = b"".join(bytes(p[12 : 12 + p[4]]) for p in burst)
+    assert len(data) == size and op(5, size=50, offset=size)[0][12] == 6  # EndOfFile
+    decoded = ftp_param_decode(data)
+    values = {n.decode(): v for n, v, _ in decoded.params}
+    assert list(values) == [p.name for p in bridge.params.params]
+    assert values["NAV_DLL_ACT"] == 0 and values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
+    assert op(1)[0][3] == ftp.ACK and op(5, size=50)[0][12] == 4  # closed: InvalidSession
