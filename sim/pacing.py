@@ -2,10 +2,11 @@
 
 Lockstep (:class:`LockstepPacer`): with a speed factor k > 0, sim time advances at most k
 times as fast as the wall clock, anchored at the first command and re-anchored after a
-pause (no catch-up burst); k = 0 runs as fast as commands come. A client's cap
-(:class:`PaceCap`, MAV_CMD_TANDEM_SET_PACE) makes it at most that fast while its lease runs. Real time
-(:class:`PendingCommands`): each command is held until the sim time it is stamped with, or
-applied at once (and counted late) when that time has passed. Sim times in integer us.
+pause (no catch-up burst) or a reset (sim time back at 0); k = 0 runs as fast as commands
+come. A client's cap (:class:`PaceCap`, MAV_CMD_TANDEM_SET_PACE) makes it at most that fast
+while its lease runs. Real time (:class:`PendingCommands`): each command is held until the
+sim time it is stamped with, or applied at once (and counted late) when that time has passed.
+Sim times in integer us.
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ class LockstepPacer:
         self._anchor = None
 
     def step_started(self, wall_s: float, sim_s: float) -> None:
-        """A step starts at ``sim_s``: anchor there unless already anchored."""
-        if self._anchor is None:
+        """A step starts at ``sim_s``: anchor there unless already anchored, or anew when sim
+        time went back (a reset parks at t = 0: an old anchor would let it run flat out)."""
+        if self._anchor is None or sim_s < self._anchor[1]:
             self._anchor = (wall_s, sim_s)
 
     def delay_s(self, wall_s: float, sim_s: float) -> float:

@@ -790,7 +790,8 @@ def test_the_bridge_on_sensors_streams_the_fc_estimate(tmp_path):
 
 def test_the_pace_cap_slows_a_flat_out_lockstep_until_its_lease_lapses():
     """MAV_CMD_TANDEM_SET_PACE as the simulator takes it: the slower of timing.toml's pace and
-    the cap, re-anchored on a change; a lapsed lease lifts it; bad values are refused."""
+    the cap, re-anchored on a change and after a reset; a lapsed lease lifts it; bad values
+    are refused."""
     from sim.commands import PaceRequest, decode_sim_command
     from sim.pacing import LockstepPacer, PaceCap
 
@@ -803,6 +804,8 @@ def test_the_pace_cap_slows_a_flat_out_lockstep_until_its_lease_lapses():
         pacer.step_started(10.0, 2.0)
     assert flat.delay_s(10.0, 3.0) == pytest.approx(1.0)  # 1 s of sim time: 1 s of wall
     assert slow.delay_s(10.0, 3.0) == pytest.approx(2.0)  # timing.toml's slower pace stays
+    slow.step_started(20.0, 0.0)  # a reset parked the simulator at t = 0: paced from there
+    assert slow.delay_s(20.0, 1.0) == pytest.approx(2.0)
     flat.set_cap(0.0)
     assert flat.delay_s(10.0, 3.0) == 0.0
     ask = _parse(mav.MAVLink_command_long_message(1, 25, mav.MAV_CMD_TANDEM_SET_PACE, 0,
