@@ -53,6 +53,31 @@ class Zone:
                     inside = not inside
         return inside
 
+    def crossings(self, a, b) -> list[float]:
+        """Fractions t of the segment ``a`` -> ``b`` (2,) where it meets the zone's boundary."""
+        d = np.asarray(b, float) - np.asarray(a, float)
+        if self.vertices is None:
+            f = np.asarray(a, float) - self.center
+            qa, qb, qc = float(d @ d), 2.0 * float(f @ d), float(f @ f) - self.radius_m**2
+            disc = qb * qb - 4.0 * qa * qc
+            if qa == 0.0 or disc < 0.0:
+                return []
+            root = math.sqrt(disc)
+            return [(-qb - root) / (2.0 * qa), (-qb + root) / (2.0 * qa)]
+        out = []
+        v = self.vertices
+        for i in range(len(v)):
+            p, e = v[i], v[(i + 1) % len(v)] - v[i]
+            den = d[0] * e[1] - d[1] * e[0]
+            if den == 0.0:
+                continue  # parallel: an end or a piece's middle shows whether it is inside
+            w = p - np.asarray(a, float)
+            t = (w[0] * e[1] - w[1] * e[0]) / den
+            u = (w[0] * d[1] - w[1] * d[0]) / den
+            if 0.0 <= u <= 1.0:
+                out.append(float(t))
+        return out
+
 
 @dataclass(frozen=True)
 class Fence:
@@ -65,6 +90,27 @@ class Fence:
         if inclusions and not any(z.contains(xy) for z in inclusions):
             return False
         return not any(z.contains(xy) for z in self.zones if not z.inclusion)
+
+    def first_outside_on_leg(self, start_m, end_m) -> np.ndarray | None:
+        """The first point (3,) of the straight leg ``start_m`` -> ``end_m`` (world, m) the
+        fence does not allow after it was inside, or None: the leg is cut where it crosses any
+        zone's boundary, and each end and each piece's middle is checked (exact for polygons
+        and circles, overlapping inclusion zones included; a piece outside is reported by its
+        middle). A leg that starts outside (flying back in) is checked from where it enters."""
+        a, b = np.asarray(start_m, float), np.asarray(end_m, float)
+        cuts = {0.0, 1.0}
+        for zone in self.zones:
+            cuts.update(t for t in zone.crossings(a[:2], b[:2]) if 0.0 < t < 1.0)
+        ts = sorted(cuts)
+        probes = [0.0] + [(t0 + t1) / 2 for t0, t1 in zip(ts[:-1], ts[1:], strict=True)] + [1.0]
+        entered = False
+        for t in probes:
+            point = a + t * (b - a)
+            if self.allows(point):
+                entered = True
+            elif entered or t == 1.0:
+                return point
+        return None
 
 
 def _xy(item: Item, home: HomeProjection) -> np.ndarray:

@@ -60,7 +60,11 @@ class ClientMissions:
         mission_type = getattr(msg, "mission_type", MISSION)
         if name == "MISSION_COUNT":
             if mission_type not in self._types():
-                return [(peer, self._ack(ids, mav.MAV_MISSION_UNSUPPORTED, mission_type))]
+                ack = (peer, self._ack(ids, mav.MAV_MISSION_UNSUPPORTED, mission_type))
+                if mission_type != mav.MAV_MISSION_TYPE_RALLY:
+                    return [ack]
+                why = "rally points unsupported: RTL returns over home"
+                return [ack, (peer, statustext(mav.MAV_SEVERITY_WARNING, why))]
             if msg.count == 0:
                 self._replace([], mission_type)
                 return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]

@@ -481,10 +481,9 @@ class MavlinkBridge:
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
             return
-        outside = [p for p in plan.positions_m if not self.fence.allows(p)]
-        if outside:
-            where = np.round(outside[0], 2).tolist()
-            answer(mav.MAV_RESULT_DENIED, f"mission refused: outside the uploaded fence: {where} m")
+        error = self._path_error(plan.positions_m)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, f"mission refused: {error}")
             return
         fc_items = encode_waypoints(
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
@@ -733,11 +732,11 @@ class MavlinkBridge:
 
     def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
         """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
-        for target in sequence.targets:
-            error = self._outside(target)
-            if error:
-                answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
-                return
+        errors = [self._outside(target) for target in sequence.targets]
+        error = next((e for e in errors if e), "") or self._path_error(sequence.targets)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
+            return
         if not sequence.targets:  # already there
             if sequence.land_at_end:
                 self._auto_land(sequence, answer)
@@ -786,7 +785,7 @@ class MavlinkBridge:
         self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
 
     def _goto(self, target_m, answer) -> None:
-        error = self._outside(target_m)
+        error = self._outside(target_m) or self._path_error([target_m])
         if error:
             answer(mav.MAV_RESULT_DENIED, error)
             return
@@ -803,6 +802,18 @@ class MavlinkBridge:
             return f"below the payload x bound: target x {t[0]:.2f} m"
         if not self.fence.allows(t):
             return f"outside the uploaded geofence: target {np.round(t, 2).tolist()} m"
+        return ""
+
+    def _path_error(self, targets_m) -> str:
+        """Why the straight legs from the payload through ``targets_m`` (world, m) leave the
+        uploaded geofence (where they first do), or "" if they stay inside it."""
+        if self.state is None or not self.fence.zones:
+            return ""
+        path = [np.asarray(self.state.payload_pos, float), *targets_m]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            point = self.fence.first_outside_on_leg(a, b)
+            if point is not None:
+                return f"leaves the uploaded geofence at {np.round(point, 2).tolist()} m"
         return ""
 
     def _fence_replaced(self, items) -> None:
@@ -862,7 +873,7 @@ class MavlinkBridge:
             and np.linalg.norm(target - self.setpoint_sent_m) < SETPOINT_MOVE_M
         ):
             return  # the same target: the move goes on
-        error = self._outside(target)
+        error = self._outside(target) or self._path_error([target])
         if error:
             self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
             return

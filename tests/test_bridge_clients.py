@@ -348,19 +348,23 @@ def test_pymavlink_session(stack):
         ack = c.command(M.MAV_CMD_DO_SET_SERVO)
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
 
-        # PING and TIMESYNC requests are answered; MAVLink FTP is NAKed at once
+        # PING and TIMESYNC requests are answered
         c.send(M.MAVLink_ping_message(123456, 7, 0, 0))
         pong = c.recv("PING", 3.0, lambda p: p.seq == 7)
         assert pong is not None and (pong.time_usec, pong.target_system) == (123456, 255)
         c.send(M.MAVLink_timesync_message(0, 987654321))
         sync = c.recv("TIMESYNC", 3.0, lambda t: t.ts1 == 987654321)
         assert sync is not None and sync.tc1 > 0
-        path = b"@PARAM/param.pck"
-        request = bytes([9, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path  # OpenFileRO
-        c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request.ljust(251, b"\0"))))
-        nak = c.recv("FILE_TRANSFER_PROTOCOL", 3.0)
-        assert nak is not None
-        assert (nak.payload[0], nak.payload[3], nak.payload[5], nak.payload[12]) == (10, 129, 4, 10)
+        # MAVLink FTP: the parameter file opens (ACK, its size), any other path is NAKed
+        for path, want in ((b"@PARAM/param.pck", (10, 128, 4, 4)), (b"/fs/x", (10, 129, 4, 1))):
+            request = bytes([9, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path  # OpenFileRO
+            c.send(
+                M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request.ljust(251, b"\0")))
+            )
+            got = c.recv("FILE_TRANSFER_PROTOCOL", 3.0)
+            assert got is not None
+            assert (got.payload[0], got.payload[3], got.payload[5], got.payload[4]) == want
+        assert got.payload[12] == 10  # FileNotFound
     finally:
         c.close()
 
@@ -567,7 +571,8 @@ def test_mission_current_is_sent_on_change_and_at_its_rate_not_per_state(stack):
 
 def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
     """Issue 25 item 6 / issue 24 item 2: NAV_DLL_ACT 0 (PX4's default): a silent ground
-    station changes nothing; 1: HOLD. Unsigned heartbeats on the signing link do not count."""
+    station changes nothing; 1: HOLD, 2: RTL, 3: LAND. Unsigned heartbeats on the signing
+    link do not count."""
     import socket
 
     c = stack.gcs_client()
@@ -614,6 +619,17 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
         assert c.wait_mode("LOITER")
         c.beating.set()
         assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+        # 2: return (AUTO.RTL), 3: land (AUTO.LAND); the regained station takes over (HOLD)
+        for action, mode in ((2, "RTL"), (3, "LAND")):
+            assert _param_set(c, "NAV_DLL_ACT", action, M.MAV_PARAM_TYPE_INT32) == action
+            c.beating.clear()
+            text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
+            assert text is not None and f"AUTO.{mode} (NAV_DLL_ACT {action})" in text.text, text
+            assert c.wait_mode(mode), stack.logs()
+            c.beating.set()
+            assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+            assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+            assert c.wait_mode("LOITER")
         assert _param_set(c, "NAV_DLL_ACT", 0, M.MAV_PARAM_TYPE_INT32) == 0
         assert _param_set(c, "COM_DL_LOSS_T", 10.0, M.MAV_PARAM_TYPE_REAL32) == 10.0
         assert _param_set(c, "TDM_WP_SPEED", 0.2, M.MAV_PARAM_TYPE_REAL32) == pytest.approx(0.2)
@@ -801,6 +817,75 @@ def test_mavproxy_session(stack, tmp_path):
             proc.wait()
 
 
+def _upload(c, items, mission_type: int) -> int:
+    """Upload ``items`` as ``mission_type``; the MISSION_ACK's result."""
+    M = c.M
+    c.send(M.MAVLink_mission_count_message(1, 1, len(items), mission_type))
+    while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
+        c.send(items[r.seq])
+    assert r.mission_type == mission_type
+    return r.type
+
+
+def test_fence_legs_rally_set_home_and_a_takeoff_item(stack):
+    """Issue 25 items 3 and 4 against the bridge: an uploaded exclusion circle between the
+    payload and a target refuses the go-to and the mission (both ends allowed, the leg not);
+    rally uploads and DO_SET_HOME are refused with the reason; a NAV_TAKEOFF mission item
+    climbs to its altitude and the mission completes."""
+    c = stack.gcs_client()
+    M = c.M
+    frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    try:
+        assert c.command(M.MAV_CMD_DO_SET_HOME, 1).result == M.MAV_RESULT_DENIED
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("home is fixed"))
+        c.send(M.MAVLink_mission_count_message(1, 1, 1, M.MAV_MISSION_TYPE_RALLY))
+        ack = c.recv("MISSION_ACK", 3.0)
+        assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, 2)
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("rally points unsupported"))
+
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        here = c.position()
+        lat, lon = _ll(here[0] + 0.2, here[1])
+        hole = M.MAVLink_mission_item_int_message(
+            1, 1, 0, frame, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 0, 1,
+            0.05, 0, 0, 0, lat, lon, 0, M.MAV_MISSION_TYPE_FENCE,
+        )  # fmt: skip
+        assert _upload(c, [hole], M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_ACCEPTED
+        lat, lon = _ll(here[0] + 0.35, here[1])  # past the hole: allowed, its leg is not
+        reposition = M.MAVLink_command_int_message(
+            1, 1, frame, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, NAN, lat, lon, -here[2]
+        )
+        c.send(reposition)
+        ack = c.recv("COMMAND_ACK", 3.0, lambda a: a.command == M.MAV_CMD_DO_REPOSITION)
+        assert ack.result == M.MAV_RESULT_DENIED
+        text = c.recv("STATUSTEXT", 3.0, lambda t: "leaves the uploaded geofence" in t.text)
+        assert text is not None
+        items = _nav_items(M, here, [(0.35, 0.0, 0.0)])
+        assert _upload(c, items, M.MAV_MISSION_TYPE_MISSION) == M.MAV_MISSION_ACCEPTED
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_DENIED
+        refused = "mission refused: leaves the uploaded geofence"
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith(refused))
+        c.send(M.MAVLink_mission_clear_all_message(1, 1, M.MAV_MISSION_TYPE_FENCE))
+        assert c.recv("MISSION_ACK", 3.0).type == M.MAV_MISSION_ACCEPTED
+
+        # NAV_TAKEOFF as a mission item: straight up 0.3 m (lat, lon 0: here)
+        takeoff = M.MAVLink_mission_item_int_message(
+            1, 1, 0, frame, M.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, NAN, 0, 0, -here[2] + 0.3
+        )
+        _fly(c, [takeoff])
+        done = c.recv(
+            "MISSION_CURRENT", 15.0, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE
+        )
+        assert done is not None, stack.logs()
+        time.sleep(1.0)  # settled in the hold at the item
+        up = c.position()
+        assert -up[2] == pytest.approx(-here[2] + 0.3, abs=0.05), (here, up)
+        assert float(np.hypot(*(up[:2] - here[:2]))) < 0.05
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+    finally:
+        c.close()
+
+
 def test_a_mission_of_loiter_time_and_land_items_lands(stack):
     """NAV_LOITER_TIME (1 s here) then NAV_LAND (down to the start height there): once the
     LAND item is reached the fc lands (AUTO.LAND: back to the start pose) and disarms."""
@@ -838,7 +923,7 @@ def test_rtl_climbs_returns_over_home_and_lands(stack):
         here = c.position()
         assert _param_set(c, "RTL_RETURN_ALT", -here[2] + 0.15, M.MAV_PARAM_TYPE_REAL32) > 0
         assert c.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
-        assert c.wait_mode("RTL")
+        assert c.wait_mode("RTL"), stack.logs()
         top = -here[2]
         deadline = time.monotonic() + 40.0
         while time.monotonic() < deadline:

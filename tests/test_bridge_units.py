@@ -734,7 +734,32 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
     )
     assert got[-1] == [] and cm.fence == []
     rally = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 2)), peer, t)
-    assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED
+    assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED and rally[0][1].mission_type == 2
+    assert rally[1][1].text == "rally points unsupported: RTL returns over home"  # says why
+
+
+def test_the_fence_is_checked_along_each_leg():
+    """A leg between two allowed points that crosses an exclusion circle or leaves a concave
+    inclusion polygon is refused where it first leaves; legs through overlapping inclusion
+    zones or beside the hole pass. World x, y, m."""
+    from bridge.fence import Fence, Zone
+
+    square = Zone(True, vertices=np.array([[-2, -2], [2, -2], [2, 2], [-2, 2]], float))
+    hole = Zone(False, center=np.array([1.0, 0.0]), radius_m=0.5)
+    f = Fence([square, hole])
+    point = f.first_outside_on_leg([0, 0, 1], [1.8, 0, 1])  # both ends allowed, the hole between
+    assert point is not None and np.linalg.norm(point[:2] - [1.0, 0.0]) <= 0.5
+    assert f.first_outside_on_leg([0, -1, 1], [1.8, -1, 1]) is None  # beside the hole
+    ell = Zone(True, vertices=np.array([[0, 0], [4, 0], [4, 1], [1, 1], [1, 4], [0, 4]], float))
+    cut = Fence([ell]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0])  # across the notch
+    assert cut is not None and cut[0] > 1 and cut[1] > 1
+    other = Zone(True, vertices=np.array([[1, 0], [1, 4], [4, 4], [4, 0]], float))
+    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0]) is None  # union
+    # from outside (flying back in): checked from where it enters; out again is refused
+    assert f.first_outside_on_leg([3, 0, 1], [1.8, 0, 1]) is None
+    back_out = f.first_outside_on_leg([3, 0, 1], [0, 0, 1])  # in, then through the hole
+    assert back_out is not None and np.linalg.norm(back_out[:2] - [1.0, 0.0]) <= 0.5
+    assert f.first_outside_on_leg([3, 0, 1], [3, 1, 1]) is not None  # never in: the end
 
 
 def test_the_estimate_is_seen_as_the_truth_it_estimates():
