@@ -914,29 +914,47 @@ def test_a_mission_of_loiter_time_and_land_items_lands(stack):
 
 
 def test_rtl_climbs_returns_over_home_and_lands(stack):
-    """RTL as PX4 (reported AUTO.RTL): up to RTL_RETURN_ALT, over home, then tandem's land
-    (down to the start pose, disarm), where the simulator parks."""
+    """RTL as PX4 (reported AUTO.RTL) from 0.3 m off home: up to RTL_RETURN_ALT, over home at
+    that height, then tandem's land (down to the start pose, disarm), where the sim parks."""
     c = stack.gcs_client()
     M = c.M
     try:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         here = c.position()
-        assert _param_set(c, "RTL_RETURN_ALT", -here[2] + 0.15, M.MAV_PARAM_TYPE_REAL32) > 0
+        lat, lon = _ll(here[0] + 0.3, here[1])
+        c.send(M.MAVLink_command_int_message(
+            1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+            -1, 0, 0, NAN, lat, lon, -here[2],
+        ))  # fmt: skip
+        away = None
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            away = c.position()
+            if away is not None and abs(away[0] - here[0] - 0.3) < 0.03:
+                break
+        assert away is not None and abs(away[0] - here[0] - 0.3) < 0.03, (here, away)
+        time.sleep(0.5)
+        up = -here[2] + 0.15
+        assert _param_set(c, "RTL_RETURN_ALT", up, M.MAV_PARAM_TYPE_REAL32) > 0
         assert c.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
         assert c.wait_mode("RTL"), stack.logs()
-        top = -here[2]
+        track = []  # (north, east, up) m
         deadline = time.monotonic() + 40.0
         while time.monotonic() < deadline:
-            hb = c.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 1.0)
-            if hb is None:
+            m = c.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 1.0)
+            if m is None:
                 continue
-            if hb.get_type() == "LOCAL_POSITION_NED":
-                top = max(top, -hb.z)
-            elif hb.get_srcComponent() == 1 and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                track.append((m.x, m.y, -m.z))
+            elif m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
                 break
         else:
             raise AssertionError("not disarmed after RTL\n" + stack.logs())
-        assert top > -here[2] + 0.1  # it climbed first
+        track_m = np.array(track)
+        assert track_m[:, 2].max() > up - 0.05  # it climbed to RTL_RETURN_ALT
+        over_home = np.flatnonzero(np.hypot(track_m[:, 0], track_m[:, 1]) < 0.1)
+        assert len(over_home), track_m[::5]
+        assert track_m[over_home[0], 2] > up - 0.05  # over home at that height, then down
         time.sleep(1.5)  # parked, not falling
         assert float(np.linalg.norm(c.position())) < 0.1  # the start pose: the local origin
     finally:
