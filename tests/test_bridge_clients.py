@@ -674,6 +674,7 @@ def test_mavsdk_session(stack):
             assert gps.fix_type == FixType.FIX_3D
             battery = await asyncio.wait_for(first(tel.subscribe_battery()), 5.0)
             print(f"MAVSDK battery: {battery}")
+            assert not battery.remaining_percent >= 0  # "not measured": no invented charge
             await act.set_current_speed(0.2)  # DO_CHANGE_SPEED
             assert await act.get_takeoff_altitude() == pytest.approx(2.5)  # MIS_TAKEOFF_ALT
             await act.arm()  # NaN in the unused parameters
