@@ -25,10 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import auto_modes, commands, datalink, fence, ftp, pings, px4, telemetry, udp_signing
+from bridge import (
+    auto_modes,
+    commands,
+    datalink,
+    fence,
+    ftp,
+    pings,
+    px4,
+    telemetry,
+    texts,
+    udp_signing,
+)
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
-from bridge.links import Admission, UdpLink, is_loopback
+from bridge.links import PEER_FORGET_S, Admission, UdpLink, is_loopback
 from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
@@ -38,7 +49,7 @@ from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup, zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
-from messages.statustext import StatustextAssembler, statustext_messages
+from messages.statustext import StatustextAssembler
 
 LOG = logging.getLogger("tandem.mavlink")
 
@@ -56,12 +67,16 @@ BUS_INBOUND = [
     "MISSION_REQUEST",
     "MISSION_ACK",
     "STATUSTEXT",
+    "TANDEM_ESTIMATE",
+    "ESTIMATOR_STATUS",
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
 DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
+PACE_RENEW_S = 1.0  # s, a lockstep pace cap is renewed this often while a client is connected
+PACE_LEASE_S = 5.0  # s, and lapses this long after the last renewal (the bridge died)
 
 
 @dataclass
@@ -154,12 +169,21 @@ class MavlinkBridge:
         }
         self.default_intervals = dict(self.streams["gcs"].intervals_s)
         self.params = self._param_table()
+        self.ftp = ftp.FtpServer(
+            lambda path: self.params.packed() if path == ftp.PARAM_FILE else None
+        )
         self.sw_version = _package_version()
         # vehicle view from the bus
-        self.state = None  # SimStateArrays
-        self.pose = None  # FormationPose
+        self.state = None  # SimStateArrays (the truth: missions start from its payload)
         self.state_rx_s = -math.inf
-        self.states_rx = 0  # TANDEM_SIM_STATE messages received
+        # what clients see: the truth, or the fc's estimate when it flies on sensors (as PX4
+        # reports its EKF2's); counted per update (each one streamed once)
+        self.on_estimate = settings.sensors == "simulated"
+        self.pose = None  # FormationPose
+        self.pose_std = None  # (26,) the estimate's standard deviations (None: the truth)
+        self.pose_rx_s = -math.inf
+        self.poses_rx = 0
+        self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
         self.armed = False
@@ -183,16 +207,21 @@ class MavlinkBridge:
         )
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
-        self._text_id = 0
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
-        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> states_rx sent
+        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
         self.datalink = datalink.DatalinkMonitor()
         self.dll_action = cfg.datalink.loss_action
         self.dll_timeout_s = cfg.datalink.loss_timeout_s
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
         self._drops_seen_s: float | None = None  # first drop not reported yet
+        # lockstep pacing for UDP clients: (link name, addr) -> last admitted frame (monotonic s)
+        self._clients: dict[tuple[str, tuple], float] = {}
+        self._pace_renew_s = -math.inf  # next renewal of the pace cap
+        self._pace_asked_s: float | None = None  # first request of this connection (sent at)
+        self._paced = False  # the simulator took the cap
+        self._pace_refused = False  # it refused it, or did not answer in time
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -266,19 +295,19 @@ class MavlinkBridge:
             link.broadcast(link.encode(msg))
 
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
-        """STATUSTEXT from the vehicle (to one client, or all); ``key`` rate-limits repeats."""
+        """STATUSTEXT from the vehicle (to one client, or all) in one frame (bridge/texts.py;
+        the full text in the log); ``key`` rate-limits repeats."""
         if key is not None:
             now = time.monotonic()
             if now - self._text_last.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
                 return
             self._text_last[key] = now
         LOG.info("mavlink: %s", text)
-        self._text_id = self._text_id % 65535 + 1
-        for msg in statustext_messages(severity, text, self._text_id):
-            if link is None:
-                self.broadcast(msg)
-            else:
-                self.send_to(link, addr, msg)
+        msg = texts.statustext(severity, text)
+        if link is None:
+            self.broadcast(msg)
+        else:
+            self.send_to(link, addr, msg)
 
     def to_fc(self, command: int, params: tuple, on_result) -> None:
         """COMMAND_LONG to the fc from 255/240; ``on_result(result or None)`` on its ACK."""
@@ -296,10 +325,15 @@ class MavlinkBridge:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
             self.state = decode_sim_state(msg)
-            self.pose = telemetry.formation_pose(self.state)
             self.state_rx_s = time.monotonic()
-            self.states_rx += 1
+            if not self.on_estimate:
+                self._new_pose(telemetry.formation_pose(self.state))
             self._update_progress()
+        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and self.on_estimate:
+            self.pose_std = np.asarray(msg.std, float)
+            self._new_pose(telemetry.estimate_pose(msg.time_usec, msg.x))
+        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and self.on_estimate:
+            self.fc_estimator_status = msg
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
             self.fc_rx_s = time.monotonic()
@@ -307,6 +341,9 @@ class MavlinkBridge:
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
             self.controller = msg.controller
             self._set_fc(self.armed, msg.mode, msg.time_usec * 1e-6)
+        elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
+            if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
+                self._pace_answered(msg.result)
         elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
             waiting = self.pending.get(msg.command)
             if waiting:
@@ -320,6 +357,11 @@ class MavlinkBridge:
             text = self.texts.add(msg, src)
             if text is not None:  # a vehicle text repeated within a second is sent once
                 self.text(msg.severity, text, key=f"{src}:{text}")
+
+    def _new_pose(self, pose: telemetry.FormationPose) -> None:
+        self.pose = pose
+        self.pose_rx_s = time.monotonic()
+        self.poses_rx += 1
 
     @staticmethod
     def _for_me(msg) -> bool:
@@ -444,12 +486,9 @@ class MavlinkBridge:
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
             return
-        outside = [p for p in plan.positions_m if not self.fence.allows(p)]
-        if outside:
-            where = np.round(outside[0], 2).tolist()
-            answer(
-                mav.MAV_RESULT_DENIED, f"mission refused: {where} m is outside the uploaded fence"
-            )
+        error = self._path_error(plan.positions_m)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, f"mission refused: {error}")
             return
         fc_items = encode_waypoints(
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
@@ -500,6 +539,8 @@ class MavlinkBridge:
         target_comp = getattr(msg, "target_component", 0)
         if msg.unsigned_local and name != "SETUP_SIGNING":
             return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
+        if name != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:  # not a probe's heartbeat
+            self._clients[(link.name, addr)] = time.monotonic()
         if name == "HEARTBEAT":
             if msg.type == mav.MAV_TYPE_GCS and self.datalink.heard(time.monotonic()):
                 self.text(mav.MAV_SEVERITY_NOTICE, "GCS link regained")
@@ -513,14 +554,11 @@ class MavlinkBridge:
                 self.send_to(link, addr, reply)
         elif name == "FILE_TRANSFER_PROTOCOL":
             if target_comp in (0, VEHICLE_ID.compid):
-                payload = ftp.answer(msg.payload)
-                if payload is not None:
+                src = (msg.get_srcSystem(), msg.get_srcComponent())
+                for payload in self.ftp.answer(msg.payload, (link.name, addr, src)):
                     self.send_to(
-                        link, addr,
-                        mav.MAVLink_file_transfer_protocol_message(
-                            0, msg.get_srcSystem(), msg.get_srcComponent(), payload
-                        ),
-                    )  # fmt: skip
+                        link, addr, mav.MAVLink_file_transfer_protocol_message(0, *src, payload)
+                    )
         elif name == "SETUP_SIGNING":
             if target_comp in (0, VEHICLE_ID.compid):
                 self._setup_signing(msg, link, addr)
@@ -699,11 +737,11 @@ class MavlinkBridge:
 
     def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
         """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
-        for target in sequence.targets:
-            error = self._outside(target)
-            if error:
-                answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
-                return
+        errors = [self._outside(target) for target in sequence.targets]
+        error = next((e for e in errors if e), "") or self._path_error(sequence.targets)
+        if error:
+            answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
+            return
         if not sequence.targets:  # already there
             if sequence.land_at_end:
                 self._auto_land(sequence, answer)
@@ -717,7 +755,12 @@ class MavlinkBridge:
         """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
         target starts the next step; any other end of it ends the sequence."""
         seq = self.auto
-        if seq is None or seq.target is None or previous != px4.TANDEM_GOTO or mode == px4.TANDEM_GOTO:
+        if (
+            seq is None
+            or seq.target is None
+            or previous != px4.TANDEM_GOTO
+            or mode == px4.TANDEM_GOTO
+        ):
             return
         reach = 2.0 * self.limits.acceptance_radius_m
         if mode != px4.TANDEM_HOLD or self.state is None:
@@ -747,7 +790,7 @@ class MavlinkBridge:
         self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
 
     def _goto(self, target_m, answer) -> None:
-        error = self._outside(target_m)
+        error = self._outside(target_m) or self._path_error([target_m])
         if error:
             answer(mav.MAV_RESULT_DENIED, error)
             return
@@ -759,11 +802,23 @@ class MavlinkBridge:
         lo, hi = np.asarray(self.limits.fence_min_m), np.asarray(self.limits.fence_max_m)
         t = np.asarray(target_m, float)
         if not np.all(np.isfinite(t)) or np.any(t < lo) or np.any(t > hi):
-            return f"target {np.round(t, 2).tolist()} m is outside the geofence"
+            return f"outside the geofence: target {np.round(t, 2).tolist()} m"
         if t[0] < self.limits.payload_x_min_m:
-            return f"target x {t[0]:.2f} m is below the payload bound"
+            return f"below the payload x bound: target x {t[0]:.2f} m"
         if not self.fence.allows(t):
-            return f"target {np.round(t, 2).tolist()} m is outside the uploaded geofence"
+            return f"outside the uploaded geofence: target {np.round(t, 2).tolist()} m"
+        return ""
+
+    def _path_error(self, targets_m) -> str:
+        """Why the straight legs from the payload through ``targets_m`` (world, m) leave the
+        uploaded geofence (where they first do), or "" if they stay inside it."""
+        if self.state is None or not self.fence.zones:
+            return ""
+        path = [np.asarray(self.state.payload_pos, float), *targets_m]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            point = self.fence.first_outside_on_leg(a, b)
+            if point is not None:
+                return f"leaves the uploaded geofence at {np.round(point, 2).tolist()} m"
         return ""
 
     def _fence_replaced(self, items) -> None:
@@ -807,7 +862,7 @@ class MavlinkBridge:
         if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
             self.text(
                 mav.MAV_SEVERITY_WARNING,
-                "offboard: only MAV_FRAME_LOCAL_NED position setpoints are supported",
+                "offboard: LOCAL_NED position setpoints only",
                 link, addr, key="setpoint-frame",
             )  # fmt: skip
             return
@@ -823,7 +878,7 @@ class MavlinkBridge:
             and np.linalg.norm(target - self.setpoint_sent_m) < SETPOINT_MOVE_M
         ):
             return  # the same target: the move goes on
-        error = self._outside(target)
+        error = self._outside(target) or self._path_error([target])
         if error:
             self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
             return
@@ -989,7 +1044,9 @@ class MavlinkBridge:
 
     # ------------------------------------------------------------------ streams
     def _state_fresh(self) -> bool:
-        return time.monotonic() - self.state_rx_s <= self.settings.state_stale_s
+        """A truth state and the pose clients see (the same, or the fc's estimate) are fresh."""
+        now, stale = time.monotonic(), self.settings.state_stale_s
+        return now - self.state_rx_s <= stale and now - self.pose_rx_s <= stale
 
     def _live(self) -> bool:
         return (
@@ -1054,10 +1111,12 @@ class MavlinkBridge:
         if name == "ALTITUDE":
             return telemetry.altitude(self.pose, self.home) if fresh else None
         if name == "ODOMETRY":
-            return telemetry.odometry(self.pose) if fresh else None
+            return telemetry.odometry(self.pose, self.pose_std) if fresh else None
         if name == "ESTIMATOR_STATUS":
+            if self.on_estimate and self.fc_estimator_status is not None and self._live():
+                return self.fc_estimator_status  # the fc's EKF, as PX4's EKF2 reports itself
             t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
-            return telemetry.estimator_status(t_us, self._live())
+            return telemetry.estimator_status(t_us, self._live() and not self.on_estimate)
         if name == "BATTERY_STATUS":
             return telemetry.battery_status()
         if name == "SYSTEM_TIME":
@@ -1086,6 +1145,7 @@ class MavlinkBridge:
         if self.datalink.check(now, self.dll_timeout_s):
             self._datalink_lost()
         self._report_drops(now)
+        self._pace_for_clients(now)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         if self.offboard and now - self.setpoint_rx_s > timeout:
             self.offboard = False
@@ -1098,10 +1158,57 @@ class MavlinkBridge:
         if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
             return False
         key = (link_name, name)
-        if self._state_sent.get(key) == self.states_rx:
+        if self._state_sent.get(key) == self.poses_rx:
             return True
-        self._state_sent[key] = self.states_rx
+        self._state_sent[key] = self.poses_rx
         return False
+
+    def _pace_for_clients(self, now: float) -> None:
+        """Lockstep: while a UDP client is connected (a frame other than a non-GCS heartbeat
+        within PEER_FORGET_S, as long as it gets telemetry), the simulator steps at most
+        ``[lockstep] client_pace`` x the wall clock (MAV_CMD_TANDEM_SET_PACE, renewed every
+        PACE_RENEW_S, lapsing PACE_LEASE_S after the last); lifted when the last one leaves.
+        The clients are told once whether the simulator took it."""
+        pace = self.cfg.lockstep.client_pace
+        if not self.settings.lockstep or pace <= 0:
+            return
+        for client in [c for c, t in self._clients.items() if now - t > PEER_FORGET_S]:
+            del self._clients[client]
+        if not self._clients:
+            if self._pace_asked_s is not None:
+                self._send_pace(0.0)
+                LOG.info("mavlink: no UDP client: the lockstep pace cap is lifted")
+            self._pace_asked_s, self._paced, self._pace_refused = None, False, False
+            self._pace_renew_s = -math.inf
+            return
+        if self._pace_asked_s is None:
+            self._pace_asked_s = now
+        elif not (self._paced or self._pace_refused):
+            if now - self._pace_asked_s > self.cfg.timeouts.command_ack_s:
+                self._pace_answered(None)
+        if now >= self._pace_renew_s:
+            self._pace_renew_s = now + PACE_RENEW_S
+            self._send_pace(pace)
+
+    def _send_pace(self, pace: float) -> None:
+        self.bus.publish(
+            mav.MAVLink_command_long_message(
+                *keys.SIMULATOR, mav.MAV_CMD_TANDEM_SET_PACE, 0, pace, PACE_LEASE_S, 0, 0, 0, 0, 0
+            )
+        )
+
+    def _pace_answered(self, result: int | None) -> None:
+        """The simulator's answer to the pace cap (None: none in time), said to the clients
+        once per connection."""
+        if self._pace_asked_s is None or self._paced or self._pace_refused:
+            return  # a renewal's or the lift's answer, or said already
+        if result == mav.MAV_RESULT_ACCEPTED:
+            self._paced = True
+            pace = self.cfg.lockstep.client_pace
+            self.text(mav.MAV_SEVERITY_INFO, f"lockstep: paced at {pace:g}x wall clock for clients")
+        else:
+            self._pace_refused = True
+            self.text(mav.MAV_SEVERITY_WARNING, "lockstep sim not paced: faster than wall clock")
 
     def _datalink_lost(self) -> None:
         """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""

@@ -1,6 +1,8 @@
 """Acceptance of tandem-mavlink with real MAVLink clients (issue 11, item 8): pymavlink, MAVSDK
-and MAVProxy against one real-time stack (tandem-sim, tandem-fc, tandem-mavlink) on private
-bus and UDP ports. The tests run in file order on the shared stack; each leaves the vehicle
+and MAVProxy against one lockstep stack (tandem-sim, tandem-fc, tandem-mavlink) on private
+bus and UDP ports, as PX4 SITL runs: paced to the wall clock while a client is connected
+(issue 25: flat out, a 1 Hz poll missed whole missions; every wait for AUTO.MISSION here
+would fail). The tests run in file order on the shared stack; each leaves the vehicle
 armed in HOLD (AUTO.LOITER), which is also where the next one expects it. The GCS link signs
 (MAVLink 2 signing on, as on a non-loopback bind): the pymavlink ground stations sign with its
 key; MAVSDK and MAVProxy use the open API link.
@@ -38,7 +40,7 @@ class Stack:
         )
         self.passphrase = derived_passphrase(self.cfg / "keys", "gcs")
         self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
-        common = ["--config", str(self.cfg), "--mode", "realtime"]
+        common = ["--config", str(self.cfg), "--mode", "lockstep"]
         self.nodes = [
             Node("sim", ["tandem-sim", *common], tmp),
             Node("fc", ["tandem-fc", "run", *common], tmp),
@@ -346,19 +348,23 @@ def test_pymavlink_session(stack):
         ack = c.command(M.MAV_CMD_DO_SET_SERVO)
         assert ack.result == M.MAV_RESULT_UNSUPPORTED
 
-        # PING and TIMESYNC requests are answered; MAVLink FTP is NAKed at once
+        # PING and TIMESYNC requests are answered
         c.send(M.MAVLink_ping_message(123456, 7, 0, 0))
         pong = c.recv("PING", 3.0, lambda p: p.seq == 7)
         assert pong is not None and (pong.time_usec, pong.target_system) == (123456, 255)
         c.send(M.MAVLink_timesync_message(0, 987654321))
         sync = c.recv("TIMESYNC", 3.0, lambda t: t.ts1 == 987654321)
         assert sync is not None and sync.tc1 > 0
-        path = b"@PARAM/param.pck"
-        request = bytes([9, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path  # OpenFileRO
-        c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request.ljust(251, b"\0"))))
-        nak = c.recv("FILE_TRANSFER_PROTOCOL", 3.0)
-        assert nak is not None
-        assert (nak.payload[0], nak.payload[3], nak.payload[5], nak.payload[12]) == (10, 129, 4, 10)
+        # MAVLink FTP: the parameter file opens (ACK, its size), any other path is NAKed
+        for path, want in ((b"@PARAM/param.pck", (10, 128, 4, 4)), (b"/fs/x", (10, 129, 4, 1))):
+            request = bytes([9, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path  # OpenFileRO
+            c.send(
+                M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(request.ljust(251, b"\0")))
+            )
+            got = c.recv("FILE_TRANSFER_PROTOCOL", 3.0)
+            assert got is not None
+            assert (got.payload[0], got.payload[3], got.payload[5], got.payload[4]) == want
+        assert got.payload[12] == 10  # FileNotFound
     finally:
         c.close()
 
@@ -521,6 +527,27 @@ def _fly(c, items) -> None:
     assert c.wait_mode("MISSION")
 
 
+def test_a_text_longer_than_a_frame_is_one_message(stack):
+    """pymavlink 2.4 does not join STATUSTEXT chunks: a refusal longer than 50 characters
+    comes as one message (cut at a word, "..."), the next text is not a piece of it."""
+    c = stack.gcs_client()
+    M = c.M
+    try:
+        start = c.position()
+        items = _nav_items(M, start, [(30.0, 0.0, 0.0)])
+        c.send(M.MAVLink_mission_count_message(1, 1, 1, 0))
+        assert c.recv("MISSION_REQUEST_INT") is not None
+        c.send(items[0])
+        assert c.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID
+        text = c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("mission refused"))
+        assert text is not None and (text.id, text.chunk_seq) == (0, 0), text
+        assert text.text == "mission refused: item 0 outside the geofence..."
+        piece = c.recv("STATUSTEXT", 1.0)
+        assert piece is None or piece.id == 0, piece  # no second chunk of it
+    finally:
+        c.close()
+
+
 def test_mission_current_is_sent_on_change_and_at_its_rate_not_per_state(stack):
     """Issue 25 item 1: once a mission completed, MISSION_CURRENT comes at its 1 Hz stream
     rate (the simulator's state comes at 50 Hz)."""
@@ -544,7 +571,8 @@ def test_mission_current_is_sent_on_change_and_at_its_rate_not_per_state(stack):
 
 def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
     """Issue 25 item 6 / issue 24 item 2: NAV_DLL_ACT 0 (PX4's default): a silent ground
-    station changes nothing; 1: HOLD. Unsigned heartbeats on the signing link do not count."""
+    station changes nothing; 1: HOLD, 2: RTL, 3: LAND. Unsigned heartbeats on the signing
+    link do not count."""
     import socket
 
     c = stack.gcs_client()
@@ -591,6 +619,17 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
         assert c.wait_mode("LOITER")
         c.beating.set()
         assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+        # 2: return (AUTO.RTL), 3: land (AUTO.LAND); the regained station takes over (HOLD)
+        for action, mode in ((2, "RTL"), (3, "LAND")):
+            assert _param_set(c, "NAV_DLL_ACT", action, M.MAV_PARAM_TYPE_INT32) == action
+            c.beating.clear()
+            text = c.recv("STATUSTEXT", 5.0, lambda t: "GCS link lost" in t.text)
+            assert text is not None and f"AUTO.{mode} (NAV_DLL_ACT {action})" in text.text, text
+            assert c.wait_mode(mode), stack.logs()
+            c.beating.set()
+            assert c.recv("STATUSTEXT", 4.0, lambda t: "GCS link regained" in t.text) is not None
+            assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+            assert c.wait_mode("LOITER")
         assert _param_set(c, "NAV_DLL_ACT", 0, M.MAV_PARAM_TYPE_INT32) == 0
         assert _param_set(c, "COM_DL_LOSS_T", 10.0, M.MAV_PARAM_TYPE_REAL32) == 10.0
         assert _param_set(c, "TDM_WP_SPEED", 0.2, M.MAV_PARAM_TYPE_REAL32) == pytest.approx(0.2)
@@ -635,6 +674,7 @@ def test_mavsdk_session(stack):
             assert gps.fix_type == FixType.FIX_3D
             battery = await asyncio.wait_for(first(tel.subscribe_battery()), 5.0)
             print(f"MAVSDK battery: {battery}")
+            assert not battery.remaining_percent >= 0  # "not measured": no invented charge
             await act.set_current_speed(0.2)  # DO_CHANGE_SPEED
             assert await act.get_takeoff_altitude() == pytest.approx(2.5)  # MIS_TAKEOFF_ALT
             await act.arm()  # NaN in the unused parameters
@@ -712,6 +752,9 @@ def test_mavproxy_session(stack, tmp_path):
         lat, lon = HOME.to_global(dn, de)
         lines.append(f"{i}\t{int(i == 0)}\t3\t16\t0\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t0.300000\t1")
     wpl.write_text("\n".join(lines) + "\n")
+    far = tmp_path / "far.waypoints"
+    lat, lon = HOME.to_global(30.0, 0.0)
+    far.write_text(f"QGC WPL 110\n0\t1\t3\t16\t0\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t0.300000\t1\n")
     proc = subprocess.Popen(
         [
             str(BIN / "mavproxy.py"), f"--master=udpin:127.0.0.1:{stack.api_remote}",
@@ -740,12 +783,21 @@ def test_mavproxy_session(stack, tmp_path):
     try:
         assert wait("Detected vehicle 1:1", timeout=20.0), "".join(out)
         detected = time.monotonic()
-        # its FTP request for @PARAM/param.pck is NAKed: it falls back to PARAM_REQUEST_LIST
-        assert wait("parameters", lambda line: line.startswith("Received ")), "".join(out)
+        # it reads @PARAM/param.pck over MAVLink FTP, as from ArduPilot
+        assert wait("Received 15 parameters (ftp)"), "".join(out)
         print(f"MAVProxy: parameters {time.monotonic() - detected:.1f} s after detection")
+        send("param set NAV_ACC_RAD 0.3")  # sent from MAVProxy's idle loop, retried
+        for _ in range(5):
+            send("param fetch NAV_ACC_RAD")
+            if wait("NAV_ACC_RAD = 0.3000000", timeout=1.0):
+                break
+        assert wait("NAV_ACC_RAD = 0.3000000"), "".join(out)
+        send("param set NAV_ACC_RAD 0.2")
         assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
         send("arm throttle")
         assert wait("COMPONENT_ARM_DISARM: ACCEPTED"), "".join(out)
+        send(f"wp load {far}")  # refused with a text longer than a frame: one line, cut
+        assert wait("AP: mission refused: item 0 outside the geofence..."), "".join(out)
         send(f"wp load {wpl}")
         assert wait("MISSION_ACK: TYPE_MISSION: ACCEPTED"), "".join(out)
         send("long DO_SET_MODE 1 4 4")
@@ -764,6 +816,75 @@ def test_mavproxy_session(stack, tmp_path):
         except subprocess.TimeoutExpired:  # MAVProxy sometimes ignores SIGTERM at exit
             proc.kill()
             proc.wait()
+
+
+def _upload(c, items, mission_type: int) -> int:
+    """Upload ``items`` as ``mission_type``; the MISSION_ACK's result."""
+    M = c.M
+    c.send(M.MAVLink_mission_count_message(1, 1, len(items), mission_type))
+    while (r := c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"])).get_type() != "MISSION_ACK":
+        c.send(items[r.seq])
+    assert r.mission_type == mission_type
+    return r.type
+
+
+def test_fence_legs_rally_set_home_and_a_takeoff_item(stack):
+    """Issue 25 items 3 and 4 against the bridge: an uploaded exclusion circle between the
+    payload and a target refuses the go-to and the mission (both ends allowed, the leg not);
+    rally uploads and DO_SET_HOME are refused with the reason; a NAV_TAKEOFF mission item
+    climbs to its altitude and the mission completes."""
+    c = stack.gcs_client()
+    M = c.M
+    frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    try:
+        assert c.command(M.MAV_CMD_DO_SET_HOME, 1).result == M.MAV_RESULT_DENIED
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("home is fixed"))
+        c.send(M.MAVLink_mission_count_message(1, 1, 1, M.MAV_MISSION_TYPE_RALLY))
+        ack = c.recv("MISSION_ACK", 3.0)
+        assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, 2)
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith("rally points unsupported"))
+
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        here = c.position()
+        lat, lon = _ll(here[0] + 0.2, here[1])
+        hole = M.MAVLink_mission_item_int_message(
+            1, 1, 0, frame, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 0, 1,
+            0.05, 0, 0, 0, lat, lon, 0, M.MAV_MISSION_TYPE_FENCE,
+        )  # fmt: skip
+        assert _upload(c, [hole], M.MAV_MISSION_TYPE_FENCE) == M.MAV_MISSION_ACCEPTED
+        lat, lon = _ll(here[0] + 0.35, here[1])  # past the hole: allowed, its leg is not
+        reposition = M.MAVLink_command_int_message(
+            1, 1, frame, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, NAN, lat, lon, -here[2]
+        )
+        c.send(reposition)
+        ack = c.recv("COMMAND_ACK", 3.0, lambda a: a.command == M.MAV_CMD_DO_REPOSITION)
+        assert ack.result == M.MAV_RESULT_DENIED
+        text = c.recv("STATUSTEXT", 3.0, lambda t: "leaves the uploaded geofence" in t.text)
+        assert text is not None
+        items = _nav_items(M, here, [(0.35, 0.0, 0.0)])
+        assert _upload(c, items, M.MAV_MISSION_TYPE_MISSION) == M.MAV_MISSION_ACCEPTED
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_DENIED
+        refused = "mission refused: leaves the uploaded geofence"
+        assert c.recv("STATUSTEXT", 3.0, lambda t: t.text.startswith(refused))
+        c.send(M.MAVLink_mission_clear_all_message(1, 1, M.MAV_MISSION_TYPE_FENCE))
+        assert c.recv("MISSION_ACK", 3.0).type == M.MAV_MISSION_ACCEPTED
+
+        # NAV_TAKEOFF as a mission item: straight up 0.3 m (lat, lon 0: here)
+        takeoff = M.MAVLink_mission_item_int_message(
+            1, 1, 0, frame, M.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, NAN, 0, 0, -here[2] + 0.3
+        )
+        _fly(c, [takeoff])
+        done = c.recv(
+            "MISSION_CURRENT", 15.0, lambda m: m.mission_state == M.MISSION_STATE_COMPLETE
+        )
+        assert done is not None, stack.logs()
+        time.sleep(1.0)  # settled in the hold at the item
+        up = c.position()
+        assert -up[2] == pytest.approx(-here[2] + 0.3, abs=0.05), (here, up)
+        assert float(np.hypot(*(up[:2] - here[:2]))) < 0.05
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+    finally:
+        c.close()
 
 
 def test_a_mission_of_loiter_time_and_land_items_lands(stack):
@@ -794,29 +915,47 @@ def test_a_mission_of_loiter_time_and_land_items_lands(stack):
 
 
 def test_rtl_climbs_returns_over_home_and_lands(stack):
-    """RTL as PX4 (reported AUTO.RTL): up to RTL_RETURN_ALT, over home, then tandem's land
-    (down to the start pose, disarm), where the simulator parks."""
+    """RTL as PX4 (reported AUTO.RTL) from 0.3 m off home: up to RTL_RETURN_ALT, over home at
+    that height, then tandem's land (down to the start pose, disarm), where the sim parks."""
     c = stack.gcs_client()
     M = c.M
     try:
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         here = c.position()
-        assert _param_set(c, "RTL_RETURN_ALT", -here[2] + 0.15, M.MAV_PARAM_TYPE_REAL32) > 0
+        lat, lon = _ll(here[0] + 0.3, here[1])
+        c.send(M.MAVLink_command_int_message(
+            1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+            -1, 0, 0, NAN, lat, lon, -here[2],
+        ))  # fmt: skip
+        away = None
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            away = c.position()
+            if away is not None and abs(away[0] - here[0] - 0.3) < 0.03:
+                break
+        assert away is not None and abs(away[0] - here[0] - 0.3) < 0.03, (here, away)
+        time.sleep(0.5)
+        up = -here[2] + 0.15
+        assert _param_set(c, "RTL_RETURN_ALT", up, M.MAV_PARAM_TYPE_REAL32) > 0
         assert c.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
-        assert c.wait_mode("RTL")
-        top = -here[2]
+        assert c.wait_mode("RTL"), stack.logs()
+        track = []  # (north, east, up) m
         deadline = time.monotonic() + 40.0
         while time.monotonic() < deadline:
-            hb = c.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 1.0)
-            if hb is None:
+            m = c.recv(["HEARTBEAT", "LOCAL_POSITION_NED"], 1.0)
+            if m is None:
                 continue
-            if hb.get_type() == "LOCAL_POSITION_NED":
-                top = max(top, -hb.z)
-            elif hb.get_srcComponent() == 1 and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                track.append((m.x, m.y, -m.z))
+            elif m.get_srcComponent() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
                 break
         else:
             raise AssertionError("not disarmed after RTL\n" + stack.logs())
-        assert top > -here[2] + 0.1  # it climbed first
+        track_m = np.array(track)
+        assert track_m[:, 2].max() > up - 0.05  # it climbed to RTL_RETURN_ALT
+        over_home = np.flatnonzero(np.hypot(track_m[:, 0], track_m[:, 1]) < 0.1)
+        assert len(over_home), track_m[::5]
+        assert track_m[over_home[0], 2] > up - 0.05  # over home at that height, then down
         time.sleep(1.5)  # parked, not falling
         assert float(np.linalg.norm(c.position())) < 0.1  # the start pose: the local origin
     finally:

@@ -27,7 +27,6 @@ from flight.mission_server import MissionServer
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import SimStateArrays
-from messages.statustext import StatustextAssembler
 from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
@@ -316,9 +315,8 @@ def test_client_upload_download_clear_and_refusal():
     cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 0)), "p", 2)
     out = cm.handle(_parse(_global_item(0, 30.0, 0, 1).as_int_message(1, 1)), "p", 2)
     assert out[0][1].type == mav.MAV_MISSION_INVALID
-    assembler = StatustextAssembler()
-    texts = [t for _, m in out[1:] if (t := assembler.add(_parse(m, (1, 1)), "fc"))]
-    assert len(texts) == 1 and "outside the geofence" in texts[0]
+    (_, text), = out[1:]  # fmt: skip
+    assert text.id == 0 and text.text.startswith("mission refused: item 0 outside the geofence")
     assert len(cm.items) == 4 and cm.items[3].x == items[3].x
     # clear
     (_, ack), = cm.handle(_parse(mav.MAVLink_mission_clear_all_message(1, 1, 0)), "p", 3)  # fmt: skip
@@ -561,17 +559,18 @@ def test_ftp_ping_timesync_answers_and_the_datalink_monitor():
     def request(opcode, seq=9):
         return bytes([seq, 0, 3, opcode, 0, 0, 0, 0, 0, 0, 0, 0]).ljust(251, b"\0")
 
+    server = ftp.FtpServer(lambda path: b"x" * 300 if path == ftp.PARAM_FILE else None)
     for opcode, reply, error in (
-        (4, ftp.NAK, 10),
-        (5, ftp.NAK, 4),
+        (4, ftp.NAK, 10),  # OpenFileRO of no path: FileNotFound
+        (5, ftp.NAK, 4),  # ReadFile on a session not open
         (6, ftp.NAK, 9),
         (99, ftp.NAK, 7),
     ):
-        out = ftp.answer(request(opcode))
+        (out,) = server.answer(request(opcode))
         assert len(out) == 251 and out[0] == 10  # seq + 1
         assert (out[2], out[3], out[4], out[5], out[12]) == (3, reply, 1, opcode, error)
-    assert ftp.answer(request(2))[3] == ftp.ACK  # ResetSessions
-    assert ftp.answer(request(ftp.NAK)) is None and ftp.answer(b"\x01") is None
+    assert server.answer(request(2))[0][3] == ftp.ACK  # ResetSessions
+    assert server.answer(request(ftp.NAK)) == [] and server.answer(b"\x01") == []
     ping = _parse(mav.MAVLink_ping_message(42, 3, 0, 0))
     reply = pings.ping_reply(ping)
     assert (reply.time_usec, reply.seq, reply.target_system, reply.target_component) == (
@@ -735,4 +734,158 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
     )
     assert got[-1] == [] and cm.fence == []
     rally = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 1, 2)), peer, t)
-    assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED
+    assert rally[0][1].type == mav.MAV_MISSION_UNSUPPORTED and rally[0][1].mission_type == 2
+    assert rally[1][1].text == "rally points unsupported: RTL returns over home"  # says why
+
+
+def test_the_fence_is_checked_along_each_leg():
+    """A leg between two allowed points that crosses an exclusion circle or leaves a concave
+    inclusion polygon is refused where it first leaves; legs through overlapping inclusion
+    zones or beside the hole pass. World x, y, m."""
+    from bridge.fence import Fence, Zone
+
+    square = Zone(True, vertices=np.array([[-2, -2], [2, -2], [2, 2], [-2, 2]], float))
+    hole = Zone(False, center=np.array([1.0, 0.0]), radius_m=0.5)
+    f = Fence([square, hole])
+    point = f.first_outside_on_leg([0, 0, 1], [1.8, 0, 1])  # both ends allowed, the hole between
+    assert point is not None and np.linalg.norm(point[:2] - [1.0, 0.0]) <= 0.5
+    assert f.first_outside_on_leg([0, -1, 1], [1.8, -1, 1]) is None  # beside the hole
+    ell = Zone(True, vertices=np.array([[0, 0], [4, 0], [4, 1], [1, 1], [1, 4], [0, 4]], float))
+    cut = Fence([ell]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0])  # across the notch
+    assert cut is not None and cut[0] > 1 and cut[1] > 1
+    other = Zone(True, vertices=np.array([[1, 0], [1, 4], [4, 4], [4, 0]], float))
+    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0]) is None  # union
+    # from outside (flying back in): checked from where it enters; out again is refused
+    assert f.first_outside_on_leg([3, 0, 1], [1.8, 0, 1]) is None
+    back_out = f.first_outside_on_leg([3, 0, 1], [0, 0, 1])  # in, then through the hole
+    assert back_out is not None and np.linalg.norm(back_out[:2] - [1.0, 0.0]) <= 0.5
+    assert f.first_outside_on_leg([3, 0, 1], [3, 1, 1]) is not None  # never in: the end
+
+
+def test_the_estimate_is_seen_as_the_truth_it_estimates():
+    """TANDEM_ESTIMATE's 26-state (flight/estimator.py's of the same truth) gives the pose the
+    truth gives: Euler angles and rates back to quaternions and body rates."""
+    from flight.estimator import state_of
+
+    s = _state()
+    truth, est = telemetry.formation_pose(s), telemetry.estimate_pose(s.time_usec, state_of(s))
+    assert est.time_boot_ms == truth.time_boot_ms
+    for field in ("position_ned", "velocity_ned", "q_ned", "rates_frd"):
+        assert getattr(est, field) == pytest.approx(getattr(truth, field), abs=1e-9), field
+    std = np.full(26, 0.01)
+    std[0] = 0.002  # payload x: north
+    odo = telemetry.odometry(est, std)
+    assert odo.pose_covariance[0] == pytest.approx(4e-6)  # var north
+    assert odo.pose_covariance[15] == pytest.approx(0.5e-4)  # var roll: mean of two quads
+    assert odo.pose_covariance[1] == 0.0 and odo.velocity_covariance[6] == pytest.approx(1e-4)
+
+
+def test_the_bridge_on_sensors_streams_the_fc_estimate(tmp_path):
+    """timing.toml sensors = "simulated": positions and ESTIMATOR_STATUS are the fc's, the
+    truth only when it flies on the truth."""
+    from bridge.node import MavlinkBridge
+    from flight.estimator import state_of
+    from messages.state import encode_sim_state
+    from tests.sil import make_config_dir
+
+    class NoBus:
+        def subscribe(self, names, callback):
+            pass
+
+    s = _state()
+    x = state_of(s)
+    x[0] += 0.5  # the estimate is off by 0.5 m in x (north)
+    est = mav.MAVLink_tandem_estimate_message(s.time_usec + 10_000, x.tolist(), [0.01] * 26,
+                                              [0.0] * 6, 0, 0.5)  # fmt: skip
+    status = mav.MAVLink_estimator_status_message(0, 5, 0, 0.5, 0.5, 0, 0, 0, 0.001, 0.002)
+    for sensors, north in (("simulated", 1.5), ("truth", 1.0)):
+        settings = load_settings(make_config_dir(tmp_path / sensors, sensors=sensors))
+        bridge = MavlinkBridge(settings, NoBus())
+        bridge.fc_rx_s = 1e18  # the fc is heard
+        bridge.fc_heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
+        for msg in (encode_sim_state(s), est, status):
+            bridge._handle_bus(
+                _parse(msg, (1, 25) if msg is not est and msg is not status else (1, 1))
+            )
+        position = bridge._build(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+        assert position.x == pytest.approx(north, abs=1e-6), sensors
+        estimator = bridge._build(mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS)
+        assert (estimator.pos_horiz_accuracy == pytest.approx(0.001)) == (sensors == "simulated")
+
+
+def test_the_pace_cap_slows_a_flat_out_lockstep_until_its_lease_lapses():
+    """MAV_CMD_TANDEM_SET_PACE as the simulator takes it: the slower of timing.toml's pace and
+    the cap, re-anchored on a change and after a reset; a lapsed lease lifts it; bad values
+    are refused."""
+    from sim.commands import PaceRequest, decode_sim_command
+    from sim.pacing import LockstepPacer, PaceCap
+
+    cap = PaceCap()
+    cap.set(1.0, 5.0, now_s=100.0)
+    assert cap.pace(104.9) == 1.0 and cap.pace(105.0) == 0.0
+    flat, slow = LockstepPacer(0.0), LockstepPacer(0.5)
+    for pacer in (flat, slow):
+        pacer.set_cap(1.0)
+        pacer.step_started(10.0, 2.0)
+    assert flat.delay_s(10.0, 3.0) == pytest.approx(1.0)  # 1 s of sim time: 1 s of wall
+    assert slow.delay_s(10.0, 3.0) == pytest.approx(2.0)  # timing.toml's slower pace stays
+    slow.step_started(20.0, 0.0)  # a reset parked the simulator at t = 0: paced from there
+    assert slow.delay_s(20.0, 1.0) == pytest.approx(2.0)
+    flat.set_cap(0.0)
+    assert flat.delay_s(10.0, 3.0) == 0.0
+    ask = _parse(mav.MAVLink_command_long_message(1, 25, mav.MAV_CMD_TANDEM_SET_PACE, 0,
+                                                  1.0, 5.0, 0, 0, 0, 0, 0), (255, 240))  # fmt: skip
+    assert decode_sim_command(ask, 1, 25) == PaceRequest(1.0, 5.0, (255, 240))
+    assert PaceRequest(1.0, 5.0, (255, 240)).error() is None
+    for pace, lease in ((0.5, 5.0), (NAN, 5.0), (1.0, 0.0), (1.0, 61.0)):
+        assert PaceRequest(pace, lease, (255, 240)).error(), (pace, lease)
+
+
+def test_a_long_text_goes_out_in_one_frame_cut_at_a_word():
+    """pymavlink 2.4 shows each chunk of a chunked STATUSTEXT as a message: one frame each."""
+    from bridge.texts import one_frame, statustext
+
+    assert one_frame("short") == b"short"
+    long = "mission refused: item 12 outside the geofence: [30.0, 0.0, 1.0] m"
+    cut = one_frame(long)
+    assert cut == b"mission refused: item 12 outside the geofence..." and len(cut) <= 50
+    assert len(one_frame("x" * 80)) == 50  # no space: cut mid-word
+    assert len(one_frame("é" * 40)) <= 50  # whole UTF-8 characters only
+    one_frame("é" * 40).decode("utf-8")
+    msg = _parse(statustext(mav.MAV_SEVERITY_WARNING, long), (1, 1))
+    assert (msg.id, msg.chunk_seq) == (0, 0) and msg.text == cut.decode()
+
+
+def test_param_pck_over_ftp_is_the_parameter_table_as_mavproxy_reads_it():
+    """OpenFileRO @PARAM/param.pck (MAVProxy's query too), a burst read in 100-byte packets,
+    the last marked complete; MAVProxy's own decoder reads every parameter back."""
+    import struct
+
+    from MAVProxy.modules.lib.param_ftp import ftp_param_decode
+
+    from bridge.node import MavlinkBridge
+
+    class NoBus:
+        def subscribe(self, names, callback):
+            pass
+
+    bridge = MavlinkBridge(load_settings(ROOT / "config"), NoBus())
+    server = bridge.ftp
+
+    def op(opcode, session=7, size=0, offset=0, data=b""):
+        head = struct.pack("<HBBBBBBI", 1, session, opcode, size or len(data), 0, 0, 0, offset)
+        return server.answer((head + data).ljust(251, b"\0"), "client")
+
+    (opened,) = op(4, data=b"@PARAM/param.pck?withdefaults=1")
+    assert (opened[2], opened[3], opened[4]) == (7, ftp.ACK, 4)  # the client's session, size
+    size = struct.unpack("<I", bytes(opened[12:16]))[0]
+    burst = op(15, size=100)
+    assert [p[3] for p in burst] == [ftp.ACK] * len(burst) and len(burst) == -(-size // 100)
+    assert [p[6] for p in burst] == [0] * (len(burst) - 1) + [1]  # burst_complete on the last
+    data = b"".join(bytes(p[12 : 12 + p[4]]) for p in burst)
+    assert len(data) == size and op(5, size=50, offset=size)[0][12] == 6  # EndOfFile
+    decoded = ftp_param_decode(data)
+    values = {n.decode(): v for n, v, _ in decoded.params}
+    assert list(values) == [p.name for p in bridge.params.params]
+    assert values["NAV_DLL_ACT"] == 0 and values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
+    assert op(1)[0][3] == ftp.ACK and op(5, size=50)[0][12] == 4  # closed: InvalidSession
