@@ -17,6 +17,7 @@ from bridge import px4
 from bridge.geo import HomeProjection
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup
+from messages.vocabulary import Mode
 
 
 @dataclass(frozen=True)
@@ -159,13 +160,13 @@ def translate(req: CommandRequest, view: VehicleView, home: HomeProjection):
     if cmd == mav.MAV_CMD_NAV_TAKEOFF:
         return _takeoff(req, view, home)
     if cmd == mav.MAV_CMD_NAV_LOITER_UNLIM:
-        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
+        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD))
     if cmd == mav.MAV_CMD_DO_PAUSE_CONTINUE:
         if math.isfinite(p[0]) and round(p[0]) == 1:
             if not view.has_mission:
                 return Reply(mav.MAV_RESULT_DENIED, "no mission to continue")
             return StartMission(view.resume_seq)
-        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
+        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD))
     if cmd == mav.MAV_CMD_DO_REPOSITION:
         return _reposition(req, view, home)
     if cmd == mav.MAV_CMD_GET_HOME_POSITION:
@@ -230,7 +231,7 @@ def _set_mode(p, view: VehicleView):
     if wanted is None:
         return Reply(mav.MAV_RESULT_DENIED, "DO_SET_MODE needs PX4 custom modes")
     if wanted == px4.LOITER:
-        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD))
+        return ToFc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD))
     if wanted == px4.MISSION:
         if not view.has_mission:
             return Reply(mav.MAV_RESULT_DENIED, "no mission uploaded")

@@ -50,6 +50,7 @@ from messages.frames import ned_to_zup, zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import StatustextAssembler
+from messages.vocabulary import Mode
 
 LOG = logging.getLogger("tandem.mavlink")
 
@@ -187,7 +188,7 @@ class MavlinkBridge:
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
         self.armed = False
-        self.tandem_mode = px4.TANDEM_STANDBY
+        self.tandem_mode = Mode.STANDBY
         self.controller = None  # TANDEM_CONTROLLER of the last status
         # translation state
         self.mission_selected = False  # MISSION chosen while disarmed
@@ -391,10 +392,10 @@ class MavlinkBridge:
         if run is None or t_s is None or run.paused:
             return
         if run.t0_s is None:
-            if mode == px4.TANDEM_MISSION and previous != px4.TANDEM_MISSION:
+            if mode == Mode.MISSION and previous != Mode.MISSION:
                 run.t0_s = t_s  # started by someone else's arming
             return
-        if mode == px4.TANDEM_MISSION or t_s < run.t0_s:
+        if mode == Mode.MISSION or t_s < run.t0_s:
             return  # flying it, or a report from before the start
         # the fc ends a mission on its own tick, up to a period and a command lead after the
         # state the bridge saw: the reference ended if it was that close to its end
@@ -466,7 +467,7 @@ class MavlinkBridge:
             answer(mav.MAV_RESULT_DENIED, "no mission uploaded")
             return
         run = self.running
-        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
             answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
             return
         # the plan starts where the payload is: any state from the last fc_lost_s will do (a
@@ -507,7 +508,7 @@ class MavlinkBridge:
                         run.t0_s = self.state.time_s
                         # the ACK says the fc is in MISSION now; its timed status shows it a
                         # tick later, and a MISSION_SET_CURRENT meanwhile must find it flying
-                        self.tandem_mode = px4.TANDEM_MISSION
+                        self.tandem_mode = Mode.MISSION
                     else:
                         self.mission_selected = True  # starts on arming
                     self.running = run
@@ -516,7 +517,7 @@ class MavlinkBridge:
                     self._send_mission_current()
                 answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_MISSION), started)
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.MISSION), started)
 
         upload = FcUpload(fc_items, VEHICLE_ID)
         self.upload = (upload, uploaded)
@@ -708,7 +709,7 @@ class MavlinkBridge:
             answer(mav.MAV_RESULT_DENIED, f"no mission item {seq}")
             return
         run = self.running
-        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
             run.paused = True  # re-plan from here
             self._start_mission(seq, answer)
             return
@@ -718,7 +719,7 @@ class MavlinkBridge:
 
     def _forward(self, action: commands.ToFc, answer) -> None:
         cmd, params = action.command, action.params
-        is_hold = cmd == mav.MAV_CMD_DO_SET_MODE and round(params[1]) == px4.TANDEM_HOLD
+        is_hold = cmd == mav.MAV_CMD_DO_SET_MODE and round(params[1]) == Mode.HOLD
 
         def done(result: int | None) -> None:
             if result == mav.MAV_RESULT_ACCEPTED:
@@ -758,12 +759,12 @@ class MavlinkBridge:
         if (
             seq is None
             or seq.target is None
-            or previous != px4.TANDEM_GOTO
-            or mode == px4.TANDEM_GOTO
+            or previous != Mode.GOTO
+            or mode == Mode.GOTO
         ):
             return
         reach = 2.0 * self.limits.acceptance_radius_m
-        if mode != px4.TANDEM_HOLD or self.state is None:
+        if mode != Mode.HOLD or self.state is None:
             self.auto = None
             return
         if not seq.reached(self.state.payload_pos, reach):
@@ -936,7 +937,7 @@ class MavlinkBridge:
                 answer(mav.MAV_RESULT_DENIED, error)
                 return
         run = self.running
-        if run is not None and not run.paused and self.tandem_mode == px4.TANDEM_MISSION:
+        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
             run.paused = True
             self._start_mission(run.progress.current_seq, answer)
             return
@@ -1150,7 +1151,7 @@ class MavlinkBridge:
         if self.offboard and now - self.setpoint_rx_s > timeout:
             self.offboard = False
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
 
     def _repeats_state(self, link_name: str, name: str) -> bool:
         """Whether stream ``name`` would send the same simulator state message again on this
@@ -1219,7 +1220,7 @@ class MavlinkBridge:
         )
         if action == datalink.HOLD:
             self.offboard = False
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(px4.TANDEM_HOLD), lambda r: None)
+            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
         elif action == datalink.RETURN:
             payload = self._view().payload_m
             rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)

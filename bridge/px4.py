@@ -1,5 +1,5 @@
 """PX4's flight-mode encoding (custom_mode = sub_mode << 24 | main_mode << 16) and how tandem's
-modes appear in it. Pure: no transport.
+modes appear in it. Pure: no transport (the dialect only for its enum values).
 
 tandem HOLD = AUTO.LOITER (4/3), MISSION = AUTO.MISSION (4/4), a streamed go-to = OFFBOARD (6),
 a one-shot go-to (DO_REPOSITION) = AUTO.LOITER, as PX4 reports a reposition.
@@ -8,6 +8,8 @@ a one-shot go-to (DO_REPOSITION) = AUTO.LOITER, as PX4 reports a reposition.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from messages.vocabulary import Mode
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
 MAIN_STABILIZED = 7
@@ -20,9 +22,6 @@ FLAG_AUTO_ENABLED = 4
 FLAG_GUIDED_ENABLED = 8
 FLAG_STABILIZE_ENABLED = 16
 FLAG_SAFETY_ARMED = 128
-
-# tandem's TANDEM_MODE values (the fc's custom_mode on the bus)
-TANDEM_STANDBY, TANDEM_HOLD, TANDEM_MISSION, TANDEM_GOTO = 0, 1, 2, 3
 
 NAMES = {
     (MAIN_MANUAL, 0): "MANUAL",
@@ -81,7 +80,7 @@ def requested_mode(param1: float, param2: float, param3: float) -> Px4Mode | Non
 
 
 def reported_mode(
-    tandem_mode: int,
+    tandem_mode: Mode | int,
     armed: bool,
     offboard: bool,
     mission_selected: bool,
@@ -94,13 +93,13 @@ def reported_mode(
     mission was selected while disarmed (starts on arm); ``landing``: the fc flies back to the
     start pose to disarm there (tandem's land: a GOTO); ``auto``: the AUTO mode (TAKEOFF, RTL)
     whose go-tos the bridge has the fc fly (bridge/auto_modes.py)."""
-    if tandem_mode == TANDEM_MISSION or (not armed and mission_selected):
+    if tandem_mode == Mode.MISSION or (not armed and mission_selected):
         return MISSION
     if auto is not None and armed:
         return auto
-    if landing and armed and tandem_mode == TANDEM_GOTO:
+    if landing and armed and tandem_mode == Mode.GOTO:
         return LAND
-    if offboard and armed and tandem_mode in (TANDEM_GOTO, TANDEM_HOLD):
+    if offboard and armed and tandem_mode in (Mode.GOTO, Mode.HOLD):
         return OFFBOARD
     return LOITER
 

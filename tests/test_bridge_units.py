@@ -27,6 +27,7 @@ from flight.mission_server import MissionServer
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import SimStateArrays
+from messages.vocabulary import Mode
 from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
@@ -78,14 +79,14 @@ def test_do_set_mode_requests_and_reported_modes():
     assert px4.requested_mode(1 | 128, 6, 0) == px4.OFFBOARD
     assert px4.requested_mode(0, 4, 4) is None  # no custom-mode flag
     assert px4.requested_mode(1, 4.5, 4) is None
-    assert px4.reported_mode(px4.TANDEM_HOLD, True, False, False) == px4.LOITER
-    assert px4.reported_mode(px4.TANDEM_MISSION, True, False, False) == px4.MISSION
-    assert px4.reported_mode(px4.TANDEM_GOTO, True, True, False) == px4.OFFBOARD
-    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False) == px4.LOITER  # reposition
-    assert px4.reported_mode(px4.TANDEM_STANDBY, False, False, True) == px4.MISSION
-    assert px4.reported_mode(px4.TANDEM_STANDBY, False, True, False) == px4.LOITER
-    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False, landing=True) == px4.LAND
-    assert px4.reported_mode(px4.TANDEM_STANDBY, False, False, False, landing=True) == px4.LOITER
+    assert px4.reported_mode(Mode.HOLD, True, False, False) == px4.LOITER
+    assert px4.reported_mode(Mode.MISSION, True, False, False) == px4.MISSION
+    assert px4.reported_mode(Mode.GOTO, True, True, False) == px4.OFFBOARD
+    assert px4.reported_mode(Mode.GOTO, True, False, False) == px4.LOITER  # reposition
+    assert px4.reported_mode(Mode.STANDBY, False, False, True) == px4.MISSION
+    assert px4.reported_mode(Mode.STANDBY, False, True, False) == px4.LOITER
+    assert px4.reported_mode(Mode.GOTO, True, False, False, landing=True) == px4.LAND
+    assert px4.reported_mode(Mode.STANDBY, False, False, False, landing=True) == px4.LOITER
     assert px4.base_mode(px4.LOITER, True) & px4.FLAG_SAFETY_ARMED
     assert not px4.base_mode(px4.LOITER, False) & px4.FLAG_SAFETY_ARMED
 
@@ -631,8 +632,8 @@ def test_land_and_loiter_time_items_and_the_auto_sequences():
     assert home.land_at_end and not home.reached([0.5, 0.2, 0.1], 0.4)
     high = auto_modes.return_to_launch([0.5, 0.2, 2.0], 1.0)  # above: no climb
     assert [t.tolist() for t in high.targets] == [[0.0, 0.0, 2.0]]
-    assert px4.reported_mode(px4.TANDEM_GOTO, True, False, False, auto=px4.RTL) == px4.RTL
-    assert px4.reported_mode(px4.TANDEM_MISSION, True, False, False, auto=px4.RTL) == px4.MISSION
+    assert px4.reported_mode(Mode.GOTO, True, False, False, auto=px4.RTL) == px4.RTL
+    assert px4.reported_mode(Mode.MISSION, True, False, False, auto=px4.RTL) == px4.MISSION
 
 
 def test_a_simulator_state_is_streamed_once_per_stream_and_link():
