@@ -32,15 +32,15 @@ from bridge import (
     fence,
     ftp,
     pings,
-    px4,
     telemetry,
     texts,
     udp_signing,
 )
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
+from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import PEER_FORGET_S, Admission, UdpLink, is_loopback
-from bridge.mission_plan import MissionProgress, PlanError, PlanLimits, build_plan, validate
+from bridge.mission_plan import PlanError, PlanLimits, TimedPlan, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
 from messages import keys
@@ -87,15 +87,6 @@ class Pending:
     command: int
     deadline_s: float
     on_result: object  # callable(result: int | None); None = no answer before the deadline
-
-
-@dataclass
-class RunningPlan:
-    plan: object  # TimedPlan
-    progress: MissionProgress
-    t0_s: float | None = None  # sim time the fc started flying it (None: not yet)
-    paused: bool = False
-    landed: bool = False  # its final LAND was handed to the fc
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -187,16 +178,9 @@ class MavlinkBridge:
         self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
-        self.armed = False
-        self.tandem_mode = Mode.STANDBY
         self.controller = None  # TANDEM_CONTROLLER of the last status
-        # translation state
-        self.mission_selected = False  # MISSION chosen while disarmed
-        self.running: RunningPlan | None = None
-        self.resume_seq = 0
-        self.offboard = False
-        self.landing = False  # a LAND the fc accepted, until disarmed or another mode
-        self.auto: auto_modes.AutoSequence | None = None  # AUTO.TAKEOFF / AUTO.RTL being flown
+        # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
+        self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
         self.takeoff_alt_m = cfg.auto.takeoff_alt_m
         self.rtl_alt_m = cfg.auto.rtl_return_alt_m
         self.setpoint_m = None  # latest client setpoint, world z up
@@ -338,10 +322,10 @@ class MavlinkBridge:
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
             self.fc_rx_s = time.monotonic()
-            self._set_fc(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+            self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
             self.controller = msg.controller
-            self._set_fc(self.armed, msg.mode, msg.time_usec * 1e-6)
+            self._fc_report(self.life.armed, msg.mode, msg.time_usec * 1e-6)
         elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
                 self._pace_answered(msg.result)
@@ -368,63 +352,42 @@ class MavlinkBridge:
     def _for_me(msg) -> bool:
         return (msg.target_system, msg.target_component) == BRIDGE_ID
 
-    def _set_fc(self, armed: bool, mode: int, t_s: float | None = None) -> None:
-        """The fc's armed state and TANDEM_MODE, reported for sim time ``t_s`` (a controller
-        status) or for now (None: a HEARTBEAT or an ACK, which only change the armed state's
-        effects on a running mission; its mode changes are taken from the timed status)."""
-        now_s = self.state.time_s if self.state is not None else 0.0
-        run = self.running
-        if armed and not self.armed:
-            if run is not None and run.t0_s is None and self.mission_selected:
-                run.t0_s = now_s  # a mission selected while disarmed starts on arming
-            self.mission_selected = False
-        if not armed:
-            self.offboard = False
-            self.landing = False
-            self.auto = None
-            if self.armed and run is not None and run.t0_s is not None:
-                run.paused = True
-                self.resume_seq = run.progress.current_seq
-        self.armed = armed
-        previous, self.tandem_mode = self.tandem_mode, mode
-        if self.auto is not None:  # a HEARTBEAT or a status: whichever shows the change first
-            self._auto_status(previous, mode)
-        if run is None or t_s is None or run.paused:
+    def _fc_report(self, armed: bool, mode: int, t_s: float | None = None) -> None:
+        """The fc's armed state and TANDEM_MODE (for sim time ``t_s``, None: now) to the
+        lifecycle, and the AUTO sequence's next step it asks for."""
+        state = self.state
+        auto = self.life.fc_report(
+            armed,
+            mode,
+            t_s,
+            state.time_s if state is not None else 0.0,
+            None if state is None else np.asarray(state.payload_pos),
+            2.0 * self.limits.acceptance_radius_m,
+        )
+        seq = auto.sequence
+        if seq is None:
             return
-        if run.t0_s is None:
-            if mode == Mode.MISSION and previous != Mode.MISSION:
-                run.t0_s = t_s  # started by someone else's arming
-            return
-        if mode == Mode.MISSION or t_s < run.t0_s:
-            return  # flying it, or a report from before the start
-        # the fc ends a mission on its own tick, up to a period and a command lead after the
-        # state the bridge saw: the reference ended if it was that close to its end
-        duration = run.plan.times_s[-1] - run.plan.times_s[0]
-        slack = 2.0 * self.settings.control_period_s
-        if t_s - run.t0_s < duration - slack:
-            run.paused = True
-            self.resume_seq = run.progress.current_seq
+        if auto.step is AutoStep.SHORT:
+            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
+        elif auto.step is AutoStep.NEXT and seq.target is not None:
+            self._publish_setpoint(seq.target)
+        elif auto.step is AutoStep.LAND:
+            self._auto_land(seq, lambda result, text="": None)
 
     # ------------------------------------------------------------------ missions
     def _mission_replaced(self, items) -> None:
-        self.running = None
-        self.resume_seq = 0
-        self.mission_selected = False
+        self.life.mission_replaced()
         self._mission_current_changed()
 
     def _update_progress(self) -> None:
-        run = self.running
-        if run is None or run.t0_s is None or run.paused or self.state is None:
+        if self.state is None:
             return
-        before = run.progress.current_seq
-        for seq in run.progress.update(self.state.time_s - run.t0_s, self.state.payload_pos):
+        progress = self.life.progress(self.state.time_s, self.state.payload_pos)
+        for seq in progress.reached:
             self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
-        if run.progress.current_seq != before or run.progress.complete:
-            if run.progress.complete:
-                self.resume_seq = 0
-                if run.plan.land_at_end and not run.landed:
-                    run.landed = True
-                    self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
+        if progress.land:
+            self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
+        if progress.changed:
             self._mission_current_changed()
 
     def _mission_current_changed(self) -> None:
@@ -440,24 +403,8 @@ class MavlinkBridge:
         self.broadcast(msg)
 
     def _mission_current(self):
-        count = len(self.missions.items)
-        run = self.running
-        if count == 0:
-            return mav.MAVLink_mission_current_message(0, 0, mav.MISSION_STATE_NO_MISSION)
-        if run is None:
-            return mav.MAVLink_mission_current_message(
-                min(self.resume_seq, count - 1), count, mav.MISSION_STATE_NOT_STARTED
-            )
-        seq = run.progress.current_seq
-        if run.progress.complete:
-            state = mav.MISSION_STATE_COMPLETE
-        elif run.paused:
-            state, seq = mav.MISSION_STATE_PAUSED, min(self.resume_seq, count - 1)
-        elif run.t0_s is None:
-            state = mav.MISSION_STATE_NOT_STARTED
-        else:
-            state = mav.MISSION_STATE_ACTIVE
-        return mav.MAVLink_mission_current_message(seq, count, state)
+        now = self.life.mission_current(len(self.missions.items))
+        return mav.MAVLink_mission_current_message(now.seq, now.total, now.state)
 
     def _start_mission(self, first_seq: int, answer) -> None:
         """Upload the client's mission (from ``first_seq``, starting where the payload is) to
@@ -466,8 +413,7 @@ class MavlinkBridge:
         if not items:
             answer(mav.MAV_RESULT_DENIED, "no mission uploaded")
             return
-        run = self.running
-        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
+        if self.life.flying_mission:
             answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
             return
         # the plan starts where the payload is: any state from the last fc_lost_s will do (a
@@ -495,33 +441,30 @@ class MavlinkBridge:
             plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
         )
 
-        def uploaded(result: int) -> None:
-            if result != mav.MAV_MISSION_ACCEPTED:
-                answer(mav.MAV_RESULT_FAILED, f"the fc refused the mission (MISSION_ACK {result})")
-                return
-
-            def started(ack: int | None) -> None:
-                if ack == mav.MAV_RESULT_ACCEPTED:
-                    self.offboard = False
-                    run = RunningPlan(plan, MissionProgress(plan, len(items), first_seq))
-                    if self.armed:  # the fc started it on the state it had: about the latest
-                        run.t0_s = self.state.time_s
-                        # the ACK says the fc is in MISSION now; its timed status shows it a
-                        # tick later, and a MISSION_SET_CURRENT meanwhile must find it flying
-                        self.tandem_mode = Mode.MISSION
-                    else:
-                        self.mission_selected = True  # starts on arming
-                    self.running = run
-                    self.landing = False
-                    self.resume_seq = first_seq
-                    self._send_mission_current()
-                answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
-
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.MISSION), started)
-
         upload = FcUpload(fc_items, VEHICLE_ID)
-        self.upload = (upload, uploaded)
+        count = len(items)
+        self.upload = (upload, lambda r: self._uploaded(r, plan, count, first_seq, answer))
         self._upload_step(upload.start(time.monotonic()))
+
+    def _uploaded(self, result: int, plan: TimedPlan, count: int, first_seq: int, answer) -> None:
+        """The fc's MISSION_ACK of ``plan``: then MISSION is selected."""
+        if result != mav.MAV_MISSION_ACCEPTED:
+            answer(mav.MAV_RESULT_FAILED, f"the fc refused the mission (MISSION_ACK {result})")
+            return
+        self.to_fc(
+            mav.MAV_CMD_DO_SET_MODE,
+            _tandem_mode(Mode.MISSION),
+            lambda ack: self._mission_selected(ack, plan, count, first_seq, answer),
+        )
+
+    def _mission_selected(
+        self, ack: int | None, plan: TimedPlan, count: int, first_seq: int, answer
+    ) -> None:
+        """The fc's answer to MISSION: the lifecycle runs ``plan`` (now, or on arming)."""
+        if ack == mav.MAV_RESULT_ACCEPTED:
+            self.life.mission_started(plan, count, first_seq, self.state.time_s)
+            self._send_mission_current()
+        answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
     def _upload_step(self, replies) -> None:
         upload, on_done = self.upload
@@ -643,9 +586,9 @@ class MavlinkBridge:
         payload = np.zeros(3) if self.state is None else np.asarray(self.state.payload_pos)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         return commands.VehicleView(
-            armed=self.armed,
+            armed=self.life.armed,
             has_mission=bool(self.missions.items),
-            resume_seq=self.resume_seq,
+            resume_seq=self.life.resume_seq,
             payload_m=payload,
             setpoint_fresh=time.monotonic() - self.setpoint_rx_s <= timeout,
         )
@@ -674,7 +617,7 @@ class MavlinkBridge:
                 commands.ChangeSpeed,
             ),
         ):
-            self.auto = None  # a client's own command ends a TAKEOFF or RTL
+            self.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
         if isinstance(action, commands.ToFc):
             self._forward(action, answer)
@@ -708,30 +651,22 @@ class MavlinkBridge:
         if not 0 <= seq < len(self.missions.items):
             answer(mav.MAV_RESULT_DENIED, f"no mission item {seq}")
             return
-        run = self.running
-        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
-            run.paused = True  # re-plan from here
+        if self.life.flying_mission:
+            self.life.replan()  # re-plan from here
             self._start_mission(seq, answer)
             return
-        self.resume_seq = seq
+        self.life.select_item(seq)
         self._send_mission_current()
         answer(mav.MAV_RESULT_ACCEPTED)
 
     def _forward(self, action: commands.ToFc, answer) -> None:
         cmd, params = action.command, action.params
-        is_hold = cmd == mav.MAV_CMD_DO_SET_MODE and round(params[1]) == Mode.HOLD
 
         def done(result: int | None) -> None:
             if result == mav.MAV_RESULT_ACCEPTED:
-                if cmd == mav.MAV_CMD_NAV_LAND:
-                    self.landing, self.offboard = True, False
-                elif cmd == mav.MAV_CMD_DO_SET_MODE:
-                    self.landing = False
+                self.life.command_accepted(cmd, params)
                 if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-                    self._set_fc(params[0] >= 0.5, self.tandem_mode)
-                if is_hold:
-                    self.offboard = False
-                    self.mission_selected = False
+                    self._fc_report(params[0] >= 0.5, self.life.mode)
             answer(result)
 
         self.to_fc(cmd, params, done)
@@ -750,42 +685,15 @@ class MavlinkBridge:
                 answer(mav.MAV_RESULT_ACCEPTED)
             return
         self._goto(sequence.targets[0], answer)
-        self.auto = sequence
-
-    def _auto_status(self, previous: int, mode: int) -> None:
-        """The fc's mode changed during an AUTO sequence: a GOTO that ended (HOLD) at its
-        target starts the next step; any other end of it ends the sequence."""
-        seq = self.auto
-        if (
-            seq is None
-            or seq.target is None
-            or previous != Mode.GOTO
-            or mode == Mode.GOTO
-        ):
-            return
-        reach = 2.0 * self.limits.acceptance_radius_m
-        if mode != Mode.HOLD or self.state is None:
-            self.auto = None
-            return
-        if not seq.reached(self.state.payload_pos, reach):
-            self.auto = None
-            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
-            return
-        seq.step += 1
-        if seq.target is not None:
-            self._send_setpoint(seq.target)
-        elif seq.land_at_end:
-            self._auto_land(seq, lambda result, text="": None)
-        else:
-            self.auto = None  # taken off: AUTO.LOITER
+        self.life.auto_started(sequence)
 
     def _auto_land(self, seq: auto_modes.AutoSequence, answer) -> None:
         """The last step of AUTO.RTL: the fc's land (reported AUTO.RTL until disarmed)."""
-        self.auto = seq
+        self.life.auto_started(seq)
 
         def done(result: int | None) -> None:
             if result != mav.MAV_RESULT_ACCEPTED:
-                self.auto = None
+                self.life.auto_ended()
             answer(result)
 
         self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
@@ -795,7 +703,7 @@ class MavlinkBridge:
         if error:
             answer(mav.MAV_RESULT_DENIED, error)
             return
-        self.offboard = False
+        self.life.offboard_ended()
         self._send_setpoint(target_m)
         answer(mav.MAV_RESULT_ACCEPTED)
 
@@ -829,9 +737,13 @@ class MavlinkBridge:
         self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
 
     def _send_setpoint(self, target_m) -> None:
+        """A go-to target to the fc (a mission left for it resumes from its current item)."""
+        self.life.setpoint_sent()
+        self._publish_setpoint(target_m)
+
+    def _publish_setpoint(self, target_m) -> None:
         t_ned = zup_to_ned(target_m)
         self.setpoint_sent_m = np.asarray(target_m, float).copy()
-        self.landing = False
         ignore = 0b110111111000  # position only (velocity, acceleration, yaw, yaw rate ignored)
         self.bus.publish(
             mav.MAVLink_set_position_target_local_ned_message(
@@ -839,10 +751,6 @@ class MavlinkBridge:
                 *map(float, t_ned), 0, 0, 0, 0, 0, 0, 0, 0,
             )
         )  # fmt: skip
-        # leaving a mission for a go-to: it resumes from the current item
-        if self.running is not None and not self.running.progress.complete:
-            self.running.paused = True
-            self.resume_seq = self.running.progress.current_seq
 
     def _start_offboard(self, answer) -> None:
         if self.setpoint_m is None:
@@ -852,8 +760,7 @@ class MavlinkBridge:
         if error:
             answer(mav.MAV_RESULT_DENIED, error)
             return
-        self.offboard = True
-        self.mission_selected = False
+        self.life.offboard_started()
         self._send_setpoint(self.setpoint_m)
         answer(mav.MAV_RESULT_ACCEPTED)
 
@@ -872,7 +779,7 @@ class MavlinkBridge:
             return
         self.setpoint_m = target
         self.setpoint_rx_s = time.monotonic()
-        if not (self.offboard and self.armed):
+        if not (self.life.offboard and self.life.armed):
             return
         if (
             self.setpoint_sent_m is not None
@@ -936,10 +843,8 @@ class MavlinkBridge:
             if error:
                 answer(mav.MAV_RESULT_DENIED, error)
                 return
-        run = self.running
-        if run is not None and not run.paused and self.tandem_mode == Mode.MISSION:
-            run.paused = True
-            self._start_mission(run.progress.current_seq, answer)
+        if self.life.flying_mission:
+            self._start_mission(self.life.replan(), answer)
             return
         answer(mav.MAV_RESULT_ACCEPTED)
 
@@ -1057,16 +962,6 @@ class MavlinkBridge:
             and time.monotonic() - self.fc_rx_s <= self.cfg.timeouts.fc_lost_s
         )
 
-    def reported_mode(self) -> px4.Px4Mode:
-        return px4.reported_mode(
-            self.tandem_mode,
-            self.armed,
-            self.offboard,
-            self.mission_selected,
-            self.landing,
-            None if self.auto is None else self.auto.mode,
-        )
-
     def _build(self, message_id: int):
         """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""
         cls = mav.mavlink_map.get(message_id)
@@ -1078,7 +973,7 @@ class MavlinkBridge:
             status = self.fc_heartbeat.system_status
             if self.state is not None and self.state.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
                 status = mav.MAV_STATE_EMERGENCY
-            return telemetry.heartbeat(self.reported_mode(), self.armed, status)
+            return telemetry.heartbeat(self.life.reported_mode(), self.life.armed, status)
         if name == "LOCAL_POSITION_NED":
             return telemetry.local_position_ned(self.pose) if fresh else None
         if name == "ATTITUDE":
@@ -1091,7 +986,7 @@ class MavlinkBridge:
             errors = sum(link.bad_bytes + link.dropped for link in self.links)
             return telemetry.sys_status(self._live(), errors_comm=errors)
         if name == "EXTENDED_SYS_STATE":
-            return telemetry.extended_sys_state(self.armed)
+            return telemetry.extended_sys_state(self.life.armed)
         if name == "MISSION_CURRENT":
             msg = self._mission_current()
             self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
@@ -1148,8 +1043,8 @@ class MavlinkBridge:
         self._report_drops(now)
         self._pace_for_clients(now)
         timeout = self.cfg.timeouts.offboard_setpoint_s
-        if self.offboard and now - self.setpoint_rx_s > timeout:
-            self.offboard = False
+        if self.life.offboard and now - self.setpoint_rx_s > timeout:
+            self.life.offboard_ended()
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
 
@@ -1213,20 +1108,20 @@ class MavlinkBridge:
 
     def _datalink_lost(self) -> None:
         """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
-        action = self.dll_action if self.armed else datalink.DISABLED
+        action = self.dll_action if self.life.armed else datalink.DISABLED
         self.text(
             mav.MAV_SEVERITY_CRITICAL,
             f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.dll_action})",
         )
         if action == datalink.HOLD:
-            self.offboard = False
+            self.life.offboard_ended()
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
         elif action == datalink.RETURN:
             payload = self._view().payload_m
             rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)
             self._start_auto(rtl, lambda result, text="": None)
         elif action == datalink.LAND:
-            self.auto = None
+            self.life.auto_ended()
             land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
             self._forward(land, lambda result, text="": None)
 

@@ -12,6 +12,7 @@ import pytest
 
 from bridge import px4
 from bridge.config import load_settings
+from bridge.mission_plan import TimedPlan
 from bridge.node import MavlinkBridge
 from messages import keys
 from messages.dialect import mavlink as mav
@@ -55,7 +56,7 @@ class UdpClient:
 def shell():
     """A bridge on a memory bus with the fc's and the simulator's sessions beside it, and a
     UDP client where the GCS link sends; the fc answers every COMMAND_LONG with the result
-    in ``fc_answer`` (a one-item list the test may change)."""
+    in ``fc_answer`` (a one-item list the test may change); ``sim`` publishes states."""
     gcs_port, api_port, client_port = free_ports(3)
     settings = load_settings(
         ROOT / "config",
@@ -90,17 +91,17 @@ def shell():
         )
     )
     try:
-        yield bridge, client, gcs_port, fc_answer, fc_heard
+        yield bridge, client, gcs_port, fc_answer, fc_heard, sim
     finally:
         bridge.close()
         client.sock.close()
 
 
-def hover_state() -> SimStateArrays:
+def hover_state(time_usec: int = 2_000_000) -> SimStateArrays:
     """A simulator state with the payload at PAYLOAD_ZUP_M, level quads 1 m above it."""
     quad_pos = PAYLOAD_ZUP_M + np.array([[-0.5, 0.0, 1.0], [0.5, 0.0, 1.0]])
     return SimStateArrays(
-        time_usec=2_000_000,
+        time_usec=time_usec,
         tick=10,
         quad_pos=quad_pos,
         quad_vel=np.zeros((2, 3)),
@@ -127,7 +128,7 @@ def turn_until(bridge, client, done, timeout_s: float = 3.0) -> None:
 
 
 def test_one_state_on_the_bus_becomes_a_client_position_and_mode(shell):
-    bridge, client, _, _, _ = shell
+    bridge, client, *_ = shell
     turn_until(
         bridge,
         client,
@@ -149,7 +150,7 @@ def test_one_state_on_the_bus_becomes_a_client_position_and_mode(shell):
     "fc_result", [mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED], ids=["accepted", "denied"]
 )
 def test_a_client_arm_goes_to_the_fc_and_its_answer_comes_back(shell, fc_result):
-    bridge, client, gcs_port, fc_answer, fc_heard = shell
+    bridge, client, gcs_port, fc_answer, fc_heard, _ = shell
     fc_answer[0] = fc_result
     arm = mav.MAVLink_command_long_message(
         *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
@@ -160,3 +161,29 @@ def test_a_client_arm_goes_to_the_fc_and_its_answer_comes_back(shell, fc_result)
     assert (ack.command, ack.result) == (mav.MAV_CMD_COMPONENT_ARM_DISARM, fc_result)
     assert (ack.target_system, ack.target_component) == (255, 190)
     assert [(m.command, m.param1) for m in fc_heard] == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
+
+
+def test_a_mission_selected_disarmed_starts_on_arming_and_a_state_reaches_its_item(shell):
+    bridge, client, gcs_port, _, _, sim = shell
+    turn_until(bridge, client, lambda: client.of("HEARTBEAT"))  # the fc and a state heard
+    plan = TimedPlan(
+        times_s=np.array([0.0, 4.0]),
+        positions_m=np.array([PAYLOAD_ZUP_M, PAYLOAD_ZUP_M + [1.0, 0.0, 0.0]]),
+        velocities_m_s=np.zeros((2, 3)),
+        item_time_s={0: 1.0, 1: 4.0},
+        item_position_m={0: PAYLOAD_ZUP_M, 1: PAYLOAD_ZUP_M + [1.0, 0.0, 0.0]},
+        radius_m={0: 0.2, 1: 0.2},
+    )
+    bridge.life.mission_started(plan, 2, 0, now_s=2.0)  # the fc took it while disarmed
+    arm = mav.MAVLink_command_long_message(
+        *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    )
+    client.send(arm, gcs_port)
+    turn_until(bridge, client, lambda: client.of("COMMAND_ACK"))
+    run = bridge.life.running
+    assert run is not None and run.t0_s == pytest.approx(2.0)  # started on arming, at the state
+    sim.publish(encode_sim_state(hover_state(time_usec=2_500_000)))  # 0.5 s in: not yet due
+    sim.publish(encode_sim_state(hover_state(time_usec=3_200_000)))  # 1.2 s in, at item 0
+    turn_until(bridge, client, lambda: client.of("MISSION_ITEM_REACHED"))
+    assert [m.seq for m in client.of("MISSION_ITEM_REACHED")] == [0]
+    assert run.progress.current_seq == 1 and not run.paused
