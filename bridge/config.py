@@ -1,23 +1,23 @@
 """Bridge configuration: ``config/mavlink.toml`` into :class:`MavlinkConfig`, plus the few values
-the bridge reads from the other config files (geofence from ``sim.toml``, control period from
-``timing.toml``, vehicle from ``vehicle.toml``), so no value is written twice.
+the bridge reads from the other config files (the geofence box from ``sim.toml`` and its margin
+from ``reach.toml``: :mod:`common.geofence`; control period from ``timing.toml``, vehicle from
+``vehicle.toml``), so no value is written twice.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import ipaddress
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from common.bounds import StateBounds, load_bounds
-from common.config import ConfigError, build, default_config_dir, load_config, param
+from common.config import ConfigError, default_config_dir, load_config, param
+from common.geofence import Fence, GeofenceBox, load_box
+from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import VehicleParams, load_vehicle
-
-Vec3 = tuple[float, float, float]
 
 
 def _check_remote(remote: str) -> None:
@@ -113,8 +113,11 @@ class MissionConfig:
     max_accel_m_s2: float = param(units="m/s^2", gt=0, doc="peak acceleration of a leg")
     min_leg_s: float = param(units="s", gt=0, doc="shortest leg")
     acceptance_radius_m: float = param(units="m", gt=0, doc="default acceptance radius")
-    geofence_margin_m: float = param(units="m", ge=0, doc="waypoints keep this inside the geofence")
     max_items: int = param(ge=1, le=65535, doc="largest mission accepted")
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = {
+        "geofence_margin_m": "reach.toml (geofence_margin_m: one margin for ground, fc and bridge)"
+    }
 
     def __post_init__(self) -> None:
         if self.speed_m_s > self.max_speed_m_s:
@@ -178,19 +181,12 @@ class MavlinkConfig:
 
 
 @dataclass(frozen=True)
-class Geofence:
-    """The simulator's box (``sim.toml [divergence]``), world z up, m."""
-
-    geofence_min_m: Vec3 = param(units="m", doc="lower corner")
-    geofence_max_m: Vec3 = param(units="m", doc="upper corner")
-
-
-@dataclass(frozen=True)
 class BridgeSettings:
     """Everything the bridge reads from the config directory."""
 
     mavlink: MavlinkConfig
-    geofence: Geofence
+    geofence: GeofenceBox  # the simulator's box
+    fence: Fence  # where the payload may be sent: the box less reach.toml's margin
     control_period_s: float
     state_stale_s: float  # no state this long: telemetry stale (mavlink.toml's, plus a paced gap)
     vehicle: VehicleParams
@@ -198,23 +194,6 @@ class BridgeSettings:
     config_dir: Path
     lockstep: bool = False  # the simulator runs lockstep (not paced to the wall clock)
     sensors: str = "truth"  # timing.toml's: "simulated" = the fc flies on its estimate
-
-
-def load_geofence(path: Path) -> Geofence:
-    """The geofence corners of ``sim.toml`` (only those two keys are read)."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: file not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
-    table = raw.get("divergence", {})
-    picked = {k: table[k] for k in ("geofence_min_m", "geofence_max_m") if k in table}
-    fence = build(Geofence, picked, str(path), "divergence.")
-    for i, (lo, hi) in enumerate(zip(fence.geofence_min_m, fence.geofence_max_m, strict=True)):
-        if lo >= hi:
-            raise ConfigError(f"{path}: divergence.geofence_min_m[{i}] must be below max")
-    return fence
 
 
 def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSettings:
@@ -248,7 +227,8 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
         paced_s = timing.lockstep_state_gap_s() - timing.control_period_s
     return BridgeSettings(
         mavlink=cfg,
-        geofence=load_geofence(directory / "sim.toml"),
+        geofence=load_box(directory),
+        fence=load_reach(directory)[1],
         control_period_s=timing.control_period_s,
         state_stale_s=cfg.timeouts.state_stale_s + paced_s,
         vehicle=load_vehicle(directory),

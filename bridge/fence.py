@@ -17,6 +17,7 @@ import numpy as np
 
 from bridge.geo import HomeProjection
 from bridge.mission_plan import GLOBAL_FRAMES, Item, PlanError
+from common.geofence import Fence as Box
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup
 
@@ -90,6 +91,31 @@ class Fence:
         if inclusions and not any(z.contains(xy) for z in inclusions):
             return False
         return not any(z.contains(xy) for z in self.zones if not z.inclusion)
+
+    def target_error(self, target_m, box: Box, x_min_m: float) -> str:
+        """Why go-to target ``target_m`` (3,) may not be flown, or "": outside the simulator's
+        box less the margin (``box``; non-finite counts as outside), below the payload x bound
+        ``x_min_m``, or outside this fence."""
+        t = np.asarray(target_m, float)
+        if box.outside(t)[0]:
+            return f"outside the geofence: target {np.round(t, 2).tolist()} m"
+        if t[0] < x_min_m:
+            return f"below the payload x bound: target x {t[0]:.2f} m"
+        if not self.allows(t):
+            return f"outside the uploaded geofence: target {np.round(t, 2).tolist()} m"
+        return ""
+
+    def path_error(self, start_m, targets_m) -> str:
+        """Why the straight legs from ``start_m`` through ``targets_m`` (world, m) leave this
+        fence (where they first do), or "" if they stay inside it."""
+        if not self.zones:
+            return ""
+        path = [np.asarray(start_m, float), *targets_m]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            point = self.first_outside_on_leg(a, b)
+            if point is not None:
+                return f"leaves the uploaded geofence at {np.round(point, 2).tolist()} m"
+        return ""
 
     def first_outside_on_leg(self, start_m, end_m) -> np.ndarray | None:
         """The first point (3,) of the straight leg ``start_m`` -> ``end_m`` (world, m) the

@@ -110,22 +110,15 @@ class MavlinkBridge:
         self.home = HomeProjection(
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
-        margin = cfg.mission.geofence_margin_m
-        box = settings.geofence
         self.limits = PlanLimits(
-            fence_min_m=tuple(v + margin for v in box.geofence_min_m),
-            fence_max_m=tuple(v - margin for v in box.geofence_max_m),
+            fence_min_m=settings.fence.min_m,  # the simulator's box less reach.toml's margin
+            fence_max_m=settings.fence.max_m,
             payload_x_min_m=settings.bounds.payload_x_min_m,
             max_speed_m_s=cfg.mission.max_speed_m_s,
             max_accel_m_s2=cfg.mission.max_accel_m_s2,
             min_leg_s=cfg.mission.min_leg_s,
             acceptance_radius_m=cfg.mission.acceptance_radius_m,
         )
-        if any(
-            lo >= hi
-            for lo, hi in zip(self.limits.fence_min_m, self.limits.fence_max_m, strict=True)
-        ):
-            raise ValueError("mission.geofence_margin_m leaves no room inside the geofence")
         self.speed_m_s = cfg.mission.speed_m_s
         self.fence = fence.Fence()  # a client's uploaded geofence (none: the box only)
         self.missions = ClientMissions(
@@ -708,27 +701,15 @@ class MavlinkBridge:
         answer(mav.MAV_RESULT_ACCEPTED)
 
     def _outside(self, target_m) -> str:
-        lo, hi = np.asarray(self.limits.fence_min_m), np.asarray(self.limits.fence_max_m)
-        t = np.asarray(target_m, float)
-        if not np.all(np.isfinite(t)) or np.any(t < lo) or np.any(t > hi):
-            return f"outside the geofence: target {np.round(t, 2).tolist()} m"
-        if t[0] < self.limits.payload_x_min_m:
-            return f"below the payload x bound: target x {t[0]:.2f} m"
-        if not self.fence.allows(t):
-            return f"outside the uploaded geofence: target {np.round(t, 2).tolist()} m"
-        return ""
+        """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
+        x_min = self.limits.payload_x_min_m
+        return self.fence.target_error(target_m, self.settings.fence, x_min)
 
     def _path_error(self, targets_m) -> str:
-        """Why the straight legs from the payload through ``targets_m`` (world, m) leave the
-        uploaded geofence (where they first do), or "" if they stay inside it."""
-        if self.state is None or not self.fence.zones:
+        """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
+        if self.state is None:
             return ""
-        path = [np.asarray(self.state.payload_pos, float), *targets_m]
-        for a, b in zip(path[:-1], path[1:], strict=True):
-            point = self.fence.first_outside_on_leg(a, b)
-            if point is not None:
-                return f"leaves the uploaded geofence at {np.round(point, 2).tolist()} m"
-        return ""
+        return self.fence.path_error(self.state.payload_pos, targets_m)
 
     def _fence_replaced(self, items) -> None:
         """A geofence upload (or clear): enforced on every later mission start and go-to."""

@@ -12,15 +12,13 @@ at interior points. World frame z up, metres, seconds. Pure (numpy only).
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass
-from pathlib import Path
-from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from common.config import ConfigError, config_path, load_config, param
+from common.geofence import Fence, load_box
 
 HERMITE_SPEED_SAMPLES = np.linspace(0.0, 1.0, 9)  # where a segment's speed is evaluated
 
@@ -39,44 +37,19 @@ class ReachLimits:
     geofence_margin_m: float = param(units="m", ge=0, doc="reference keeps this inside the fence")
 
 
-@dataclass(frozen=True)
-class Fence:
-    """The box the payload reference must stay in: the sim's geofence shrunk by the margin."""
-
-    min_m: tuple[float, float, float]
-    max_m: tuple[float, float, float]
-
-    def outside(self, points: ArrayLike) -> np.ndarray:
-        """(n,) bool: which of ``points`` (n, 3) m are outside (NaN counts as outside)."""
-        p = np.asarray(points, float).reshape(-1, 3)
-        with np.errstate(invalid="ignore"):
-            inside = np.all((p >= self.min_m) & (p <= self.max_m), axis=1)
-        return ~inside
-
-
 def load_reach(config_dir: str | os.PathLike[str] | None = None) -> tuple[ReachLimits, Fence]:
-    """Limits from ``reach.toml`` and the fence from ``sim.toml`` [divergence] (two keys read)."""
+    """Limits from ``reach.toml`` and the fence: the box of ``sim.toml`` [divergence]
+    (:mod:`common.geofence`) less ``geofence_margin_m``."""
     limits = load_config(config_path(config_dir, "reach.toml"), ReachLimits)
-    sim_path = config_path(config_dir, "sim.toml")
-    try:
-        table = tomllib.loads(Path(sim_path).read_text()).get("divergence", {})
-        lo = [float(v) for v in table["geofence_min_m"]]
-        hi = [float(v) for v in table["geofence_max_m"]]
-    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise ConfigError(f"{sim_path}: divergence.geofence_min_m / max_m: {exc}") from None
+    box = load_box(config_dir)
     m = limits.geofence_margin_m
-    fence_min = tuple(v + m for v in lo)
-    fence_max = tuple(v - m for v in hi)
-    if (
-        len(lo) != 3
-        or len(hi) != 3
-        or any(a >= b for a, b in zip(fence_min, fence_max, strict=True))
-    ):
+    try:
+        return limits, box.shrunk(m)
+    except ValueError:
+        sim_path = config_path(config_dir, "sim.toml")
         raise ConfigError(
             f"{sim_path}: the geofence less reach.toml geofence_margin_m = {m} m leaves no room"
-        )
-    xyz = tuple[float, float, float]  # three of each: checked above
-    return limits, Fence(cast(xyz, fence_min), cast(xyz, fence_max))
+        ) from None
 
 
 def _fmt(p: ArrayLike) -> str:

@@ -739,6 +739,47 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
     assert rally[1][1].text == "rally points unsupported: RTL returns over home"  # says why
 
 
+def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
+    """The bridge sends the payload only where the fc accepts it: the simulator's box less
+    reach.toml's margin (common/geofence.py), checked target by target in bridge/fence.py."""
+    from bridge.fence import Fence, Zone
+    from common.reach import load_reach
+
+    s = load_settings(ROOT / "config")
+    assert s.fence == load_reach(ROOT / "config")[1]
+    assert s.fence.min_m == pytest.approx((-8.8, -8.8, -3.8))
+    box, x_min = s.fence, s.bounds.payload_x_min_m
+    free = Fence()
+    assert free.target_error([0.0, 0.0, 1.0], box, x_min) == ""
+    for bad in ([0.0, 0.0, 19.0], [0.0, NAN, 1.0], [math.inf, 0.0, 1.0]):
+        assert free.target_error(bad, box, x_min).startswith("outside the geofence: target")
+    assert free.target_error([x_min - 0.1, 0.0, 1.0], box, x_min).startswith("below the payload")
+    disc = Fence([Zone(True, center=np.array([0.0, 0.0]), radius_m=1.0)])
+    assert disc.target_error([2.0, 0.0, 1.0], box, x_min).startswith("outside the uploaded")
+    assert disc.path_error([0.0, 0.0, 1.0], [[0.5, 0.0, 1.0]]) == ""
+    assert free.path_error([0.0, 0.0, 1.0], [[5.0, 0.0, 1.0]]) == ""  # no zones: the box only
+    cfg = tmp_path / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    mavlink = (cfg / "mavlink.toml").read_text()
+    (cfg / "mavlink.toml").write_text(
+        mavlink.replace("[mission]", "[mission]\ngeofence_margin_m = 1.2", 1)
+    )
+    with pytest.raises(ConfigError, match="mission.geofence_margin_m: this setting moved to reach"):
+        load_settings(cfg)
+    (cfg / "mavlink.toml").write_text(mavlink)
+    reach = (cfg / "reach.toml").read_text()
+    (cfg / "reach.toml").write_text(
+        reach.replace("geofence_margin_m = 1.2", "geofence_margin_m = 10.0")
+    )
+    with pytest.raises(ConfigError, match="reach.toml geofence_margin_m = 10.0 m leaves no room"):
+        load_settings(cfg)
+    (cfg / "reach.toml").write_text(reach)
+    sim = (cfg / "sim.toml").read_text()
+    (cfg / "sim.toml").write_text(sim.replace("[10.0, 10.0, 20.0]", "[10.0, -20.0, 20.0]", 1))
+    with pytest.raises(ConfigError, match=r"sim.toml: divergence: geofence_min_m\[1\]"):
+        load_settings(cfg)
+
+
 def test_the_fence_is_checked_along_each_leg():
     """A leg between two allowed points that crosses an exclusion circle or leaves a concave
     inclusion polygon is refused where it first leaves; legs through overlapping inclusion
