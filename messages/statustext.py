@@ -25,6 +25,22 @@ def statustext_messages(severity: int, text: str, text_id: int) -> list:
     ]
 
 
+class StatustextIds:
+    """A sender's STATUSTEXT ids: ``messages(severity, text)`` gives the frames of each text
+    with the next id (1..65535, then 1 again; a text that fits one frame still uses one up and
+    goes out with id 0)."""
+
+    def __init__(self) -> None:
+        self.last_id = 0  # the id given last (0: none yet)
+
+    def next_id(self) -> int:
+        self.last_id = self.last_id % 65535 + 1
+        return self.last_id
+
+    def messages(self, severity: int, text: str) -> list:
+        return statustext_messages(severity, text, self.next_id())
+
+
 class StatustextAssembler:
     """Reassembles chunked STATUSTEXT per sender; ``add(msg, sender)`` returns full texts."""
 
