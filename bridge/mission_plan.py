@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge.geo import HomeProjection
+from common.geofence import Fence
 from messages.dialect import mavlink as mav
 from messages.frames import ned_to_zup
 from messages.mission import XY_SCALE, decode_waypoint
@@ -124,8 +125,7 @@ class PlanError(ValueError):
 class PlanLimits:
     """Where and how the payload may fly."""
 
-    fence_min_m: tuple[float, float, float]  # world z up, already shrunk by the margin
-    fence_max_m: tuple[float, float, float]
+    fence: Fence  # the simulator's box less reach.toml's margin (common/geofence.py)
     payload_x_min_m: float
     max_speed_m_s: float
     max_accel_m_s2: float
@@ -171,8 +171,7 @@ def item_point(item: Item, home: HomeProjection, previous_m: np.ndarray) -> np.n
 def check_point(point: np.ndarray, seq: int, limits: PlanLimits) -> None:
     if not np.all(np.isfinite(point)):
         raise PlanError(mav.MAV_MISSION_INVALID, f"item {seq}: non-finite position")
-    lo, hi = np.asarray(limits.fence_min_m), np.asarray(limits.fence_max_m)
-    if np.any(point < lo) or np.any(point > hi):
+    if limits.fence.outside(point)[0]:
         raise PlanError(
             mav.MAV_MISSION_INVALID,
             f"item {seq} outside the geofence: {np.round(point, 2).tolist()} m",

@@ -111,8 +111,7 @@ class MavlinkBridge:
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
         self.limits = PlanLimits(
-            fence_min_m=settings.fence.min_m,  # the simulator's box less reach.toml's margin
-            fence_max_m=settings.fence.max_m,
+            fence=settings.fence,
             payload_x_min_m=settings.bounds.payload_x_min_m,
             max_speed_m_s=cfg.mission.max_speed_m_s,
             max_accel_m_s2=cfg.mission.max_accel_m_s2,
@@ -703,7 +702,7 @@ class MavlinkBridge:
     def _outside(self, target_m) -> str:
         """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
         x_min = self.limits.payload_x_min_m
-        return self.fence.target_error(target_m, self.settings.fence, x_min)
+        return self.fence.target_error(target_m, self.limits.fence, x_min)
 
     def _path_error(self, targets_m) -> str:
         """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
@@ -853,7 +852,7 @@ class MavlinkBridge:
         def check_radius(v: float) -> str | None:
             return None if 0 < v <= 5.0 else "must be in (0, 5] m"
 
-        top = self.limits.fence_max_m[2]
+        top = self.limits.fence.max_m[2]
 
         def check_alt(v: float) -> str | None:
             return None if 0 < v <= top else f"must be in (0, {top:.1f}] m (the geofence)"

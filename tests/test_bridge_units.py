@@ -23,6 +23,7 @@ from bridge.mission_plan import (
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
 from common.config import ConfigError
+from common.geofence import Fence as Box
 from flight.mission_server import MissionServer
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
@@ -32,8 +33,7 @@ from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
 LIMITS = PlanLimits(
-    fence_min_m=(-8.8, -8.8, -3.8),
-    fence_max_m=(8.8, 8.8, 18.8),
+    fence=Box((-8.8, -8.8, -3.8), (8.8, 8.8, 18.8)),
     payload_x_min_m=-0.5,
     max_speed_m_s=0.5,
     max_accel_m_s2=0.2,
