@@ -36,10 +36,11 @@ from bridge import (
     texts,
     udp_signing,
 )
+from bridge.client_pace import PACE_LEASE_S, ClientPace, PaceAnswer
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
 from bridge.lifecycle import AutoStep, Lifecycle
-from bridge.links import PEER_FORGET_S, Admission, UdpLink, is_loopback
+from bridge.links import Admission, UdpLink, is_loopback
 from bridge.mission_plan import PlanError, PlanLimits, TimedPlan, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
@@ -76,8 +77,6 @@ SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is th
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
 DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
-PACE_RENEW_S = 1.0  # s, a lockstep pace cap is renewed this often while a client is connected
-PACE_LEASE_S = 5.0  # s, and lapses this long after the last renewal (the bridge died)
 
 
 @dataclass
@@ -193,12 +192,8 @@ class MavlinkBridge:
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
         self._drops_seen_s: float | None = None  # first drop not reported yet
-        # lockstep pacing for UDP clients: (link name, addr) -> last admitted frame (monotonic s)
-        self._clients: dict[tuple[str, tuple], float] = {}
-        self._pace_renew_s = -math.inf  # next renewal of the pace cap
-        self._pace_asked_s: float | None = None  # first request of this connection (sent at)
-        self._paced = False  # the simulator took the cap
-        self._pace_refused = False  # it refused it, or did not answer in time
+        # a lockstep simulator paced while UDP clients are connected
+        self.client_pace = ClientPace(cfg.lockstep.client_pace, cfg.timeouts.command_ack_s)
         self.links: list[UdpLink] = []
         self._inbox: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -320,7 +315,7 @@ class MavlinkBridge:
             self._fc_report(self.life.armed, msg.mode, msg.time_usec * 1e-6)
         elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
-                self._pace_answered(msg.result)
+                self._pace_said(self.client_pace.answered(msg.result))
         elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
             waiting = self.pending.get(msg.command)
             if waiting:
@@ -476,7 +471,7 @@ class MavlinkBridge:
         if msg.unsigned_local and name != "SETUP_SIGNING":
             return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
         if name != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:  # not a probe's heartbeat
-            self._clients[(link.name, addr)] = time.monotonic()
+            self.client_pace.heard((link.name, addr), time.monotonic())
         if name == "HEARTBEAT":
             if msg.type == mav.MAV_TYPE_GCS and self.datalink.heard(time.monotonic()):
                 self.text(mav.MAV_SEVERITY_NOTICE, "GCS link regained")
@@ -1040,50 +1035,28 @@ class MavlinkBridge:
         return False
 
     def _pace_for_clients(self, now: float) -> None:
-        """Lockstep: while a UDP client is connected (a frame other than a non-GCS heartbeat
-        within PEER_FORGET_S, as long as it gets telemetry), the simulator steps at most
-        ``[lockstep] client_pace`` x the wall clock (MAV_CMD_TANDEM_SET_PACE, renewed every
-        PACE_RENEW_S, lapsing PACE_LEASE_S after the last); lifted when the last one leaves.
-        The clients are told once whether the simulator took it."""
-        pace = self.cfg.lockstep.client_pace
-        if not self.settings.lockstep or pace <= 0:
+        """Lockstep with ``[lockstep] client_pace``: the simulator paced while a UDP client is
+        connected (bridge/client_pace.py)."""
+        if not self.settings.lockstep or self.cfg.lockstep.client_pace <= 0:
             return
-        for client in [c for c, t in self._clients.items() if now - t > PEER_FORGET_S]:
-            del self._clients[client]
-        if not self._clients:
-            if self._pace_asked_s is not None:
-                self._send_pace(0.0)
-                LOG.info("mavlink: no UDP client: the lockstep pace cap is lifted")
-            self._pace_asked_s, self._paced, self._pace_refused = None, False, False
-            self._pace_renew_s = -math.inf
-            return
-        if self._pace_asked_s is None:
-            self._pace_asked_s = now
-        elif not (self._paced or self._pace_refused):
-            if now - self._pace_asked_s > self.cfg.timeouts.command_ack_s:
-                self._pace_answered(None)
-        if now >= self._pace_renew_s:
-            self._pace_renew_s = now + PACE_RENEW_S
-            self._send_pace(pace)
+        turn = self.client_pace.poll(now)
+        self._pace_said(turn.answer)
+        if turn.send is not None:
+            self.bus.publish(
+                mav.MAVLink_command_long_message(
+                    *keys.SIMULATOR, mav.MAV_CMD_TANDEM_SET_PACE, 0,
+                    turn.send, PACE_LEASE_S, 0, 0, 0, 0, 0,
+                )
+            )  # fmt: skip
+        if turn.lifted:
+            LOG.info("mavlink: no UDP client: the lockstep pace cap is lifted")
 
-    def _send_pace(self, pace: float) -> None:
-        self.bus.publish(
-            mav.MAVLink_command_long_message(
-                *keys.SIMULATOR, mav.MAV_CMD_TANDEM_SET_PACE, 0, pace, PACE_LEASE_S, 0, 0, 0, 0, 0
-            )
-        )
-
-    def _pace_answered(self, result: int | None) -> None:
-        """The simulator's answer to the pace cap (None: none in time), said to the clients
-        once per connection."""
-        if self._pace_asked_s is None or self._paced or self._pace_refused:
-            return  # a renewal's or the lift's answer, or said already
-        if result == mav.MAV_RESULT_ACCEPTED:
-            self._paced = True
+    def _pace_said(self, answer: PaceAnswer | None) -> None:
+        """The simulator's answer to the pace cap, told to the clients (once a connection)."""
+        if answer is PaceAnswer.PACED:
             pace = self.cfg.lockstep.client_pace
             self.text(mav.MAV_SEVERITY_INFO, f"lockstep: paced at {pace:g}x wall clock for clients")
-        else:
-            self._pace_refused = True
+        elif answer is PaceAnswer.REFUSED:
             self.text(mav.MAV_SEVERITY_WARNING, "lockstep sim not paced: faster than wall clock")
 
     def _datalink_lost(self) -> None:

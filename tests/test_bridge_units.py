@@ -931,3 +931,26 @@ def test_param_pck_over_ftp_is_the_parameter_table_as_mavproxy_reads_it():
     assert list(values) == [p.name for p in bridge.params.params]
     assert values["NAV_DLL_ACT"] == 0 and values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
     assert op(1)[0][3] == ftp.ACK and op(5, size=50)[0][12] == 4  # closed: InvalidSession
+
+
+def test_the_simulator_is_paced_while_a_client_is_connected_and_told_once():
+    """bridge/client_pace.py: asked on the first turn with a client, renewed every second,
+    the answer told once (none in time: refused), lifted when the last client is forgotten."""
+    from bridge.client_pace import PACE_RENEW_S, ClientPace, PaceAnswer, PaceTurn
+    from bridge.links import PEER_FORGET_S
+
+    cap = ClientPace(pace=1.0, ack_timeout_s=0.5)
+    assert cap.poll(0.0) == PaceTurn()  # nobody connected: nothing asked
+    cap.heard(("gcs", ("127.0.0.1", 14550)), 1.0)
+    assert cap.poll(1.0) == PaceTurn(send=1.0)
+    assert cap.poll(1.2) == PaceTurn()  # not due for renewal, answer not late yet
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) == PaceAnswer.PACED
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) is None  # a renewal's answer: told already
+    assert cap.poll(1.0 + PACE_RENEW_S) == PaceTurn(send=1.0)
+    assert cap.poll(2.0 + PEER_FORGET_S) == PaceTurn(send=0.0, lifted=True)
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) is None  # the lift's answer
+    late = ClientPace(pace=2.0, ack_timeout_s=0.5)
+    late.heard("client", 0.0)
+    assert late.poll(0.0).send == 2.0
+    assert late.poll(0.6) == PaceTurn(answer=PaceAnswer.REFUSED)  # no answer in time
+    assert late.answered(mav.MAV_RESULT_ACCEPTED) is None
