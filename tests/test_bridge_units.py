@@ -23,6 +23,7 @@ from bridge.mission_plan import (
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
 from common.config import ConfigError
+from common.geofence import Fence as Box
 from flight.mission_server import MissionServer
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
@@ -32,8 +33,7 @@ from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
 LIMITS = PlanLimits(
-    fence_min_m=(-8.8, -8.8, -3.8),
-    fence_max_m=(8.8, 8.8, 18.8),
+    fence=Box((-8.8, -8.8, -3.8), (8.8, 8.8, 18.8)),
     payload_x_min_m=-0.5,
     max_speed_m_s=0.5,
     max_accel_m_s2=0.2,
@@ -739,6 +739,47 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
     assert rally[1][1].text == "rally points unsupported: RTL returns over home"  # says why
 
 
+def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
+    """The bridge sends the payload only where the fc accepts it: the simulator's box less
+    reach.toml's margin (common/geofence.py), checked target by target in bridge/fence.py."""
+    from bridge.fence import Fence, Zone
+    from common.reach import load_reach
+
+    s = load_settings(ROOT / "config")
+    assert s.fence == load_reach(ROOT / "config")[1]
+    assert s.fence.min_m == pytest.approx((-8.8, -8.8, -3.8))
+    box, x_min = s.fence, s.bounds.payload_x_min_m
+    free = Fence()
+    assert free.target_error([0.0, 0.0, 1.0], box, x_min) == ""
+    for bad in ([0.0, 0.0, 19.0], [0.0, NAN, 1.0], [math.inf, 0.0, 1.0]):
+        assert free.target_error(bad, box, x_min).startswith("outside the geofence: target")
+    assert free.target_error([x_min - 0.1, 0.0, 1.0], box, x_min).startswith("below the payload")
+    disc = Fence([Zone(True, center=np.array([0.0, 0.0]), radius_m=1.0)])
+    assert disc.target_error([2.0, 0.0, 1.0], box, x_min).startswith("outside the uploaded")
+    assert disc.path_error([0.0, 0.0, 1.0], [[0.5, 0.0, 1.0]]) == ""
+    assert free.path_error([0.0, 0.0, 1.0], [[5.0, 0.0, 1.0]]) == ""  # no zones: the box only
+    cfg = tmp_path / "config"
+    shutil.copytree(ROOT / "config", cfg)
+    mavlink = (cfg / "mavlink.toml").read_text()
+    (cfg / "mavlink.toml").write_text(
+        mavlink.replace("[mission]", "[mission]\ngeofence_margin_m = 1.2", 1)
+    )
+    with pytest.raises(ConfigError, match="mission.geofence_margin_m: this setting moved to reach"):
+        load_settings(cfg)
+    (cfg / "mavlink.toml").write_text(mavlink)
+    reach = (cfg / "reach.toml").read_text()
+    (cfg / "reach.toml").write_text(
+        reach.replace("geofence_margin_m = 1.2", "geofence_margin_m = 10.0")
+    )
+    with pytest.raises(ConfigError, match="reach.toml geofence_margin_m = 10.0 m leaves no room"):
+        load_settings(cfg)
+    (cfg / "reach.toml").write_text(reach)
+    sim = (cfg / "sim.toml").read_text()
+    (cfg / "sim.toml").write_text(sim.replace("[10.0, 10.0, 20.0]", "[10.0, -20.0, 20.0]", 1))
+    with pytest.raises(ConfigError, match=r"sim.toml: divergence: geofence_min_m\[1\]"):
+        load_settings(cfg)
+
+
 def test_the_fence_is_checked_along_each_leg():
     """A leg between two allowed points that crosses an exclusion circle or leaves a concave
     inclusion polygon is refused where it first leaves; legs through overlapping inclusion
@@ -890,3 +931,26 @@ def test_param_pck_over_ftp_is_the_parameter_table_as_mavproxy_reads_it():
     assert list(values) == [p.name for p in bridge.params.params]
     assert values["NAV_DLL_ACT"] == 0 and values["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)
     assert op(1)[0][3] == ftp.ACK and op(5, size=50)[0][12] == 4  # closed: InvalidSession
+
+
+def test_the_simulator_is_paced_while_a_client_is_connected_and_told_once():
+    """bridge/client_pace.py: asked on the first turn with a client, renewed every second,
+    the answer told once (none in time: refused), lifted when the last client is forgotten."""
+    from bridge.client_pace import PACE_RENEW_S, ClientPace, PaceAnswer, PaceTurn
+    from bridge.links import PEER_FORGET_S
+
+    cap = ClientPace(pace=1.0, ack_timeout_s=0.5)
+    assert cap.poll(0.0) == PaceTurn()  # nobody connected: nothing asked
+    cap.heard(("gcs", ("127.0.0.1", 14550)), 1.0)
+    assert cap.poll(1.0) == PaceTurn(send=1.0)
+    assert cap.poll(1.2) == PaceTurn()  # not due for renewal, answer not late yet
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) == PaceAnswer.PACED
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) is None  # a renewal's answer: told already
+    assert cap.poll(1.0 + PACE_RENEW_S) == PaceTurn(send=1.0)
+    assert cap.poll(2.0 + PEER_FORGET_S) == PaceTurn(send=0.0, lifted=True)
+    assert cap.answered(mav.MAV_RESULT_ACCEPTED) is None  # the lift's answer
+    late = ClientPace(pace=2.0, ack_timeout_s=0.5)
+    late.heard("client", 0.0)
+    assert late.poll(0.0).send == 2.0
+    assert late.poll(0.6) == PaceTurn(answer=PaceAnswer.REFUSED)  # no answer in time
+    assert late.answered(mav.MAV_RESULT_ACCEPTED) is None
