@@ -26,6 +26,7 @@ USED_PARAMS = {
     mav.MAV_CMD_TANDEM_SET_CONTROLLER: (1,),
     mav.MAV_CMD_NAV_LAND: (),
     mav.MAV_CMD_TANDEM_RESET: (),
+    mav.MAV_CMD_TANDEM_LOAD_CASE: (),
 }
 """The parameters (1-based) each command reads; NaN or inf in any other is accepted."""
 
@@ -65,7 +66,13 @@ class Reset:
     """Disarm at once and forget mission, landing and failsafes (the sim parks itself)."""
 
 
-Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset
+@dataclass(frozen=True)
+class LoadCase:
+    """A warm campaign stack's next case: the node is built again from the config files (the
+    shell does it, :func:`flight.run.run`), as at a fresh start."""
+
+
+Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset | LoadCase
 
 
 @dataclass(frozen=True)
@@ -116,6 +123,8 @@ def decode_command(cmd, sysid: int, compid: int, controllers) -> Request | Refus
         return Land()
     if cmd.command == mav.MAV_CMD_TANDEM_RESET:
         return Reset()
+    if cmd.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
+        return LoadCase()
     if cmd.command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         name = CONTROLLER_NAMES.get(round(cmd.param1))
         if name is None or name not in controllers:

@@ -36,7 +36,7 @@ from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.commander import Commander
-from flight.commands import Refusal, VehicleContext, decode_command, execute
+from flight.commands import LoadCase, Refusal, VehicleContext, decode_command, execute
 from flight.estimator import state_of
 from flight.failsafes import (
     ESTIMATOR,
@@ -181,9 +181,11 @@ class FlightNode:
         self._announced_s = float("-inf")  # when that last changed, monotonic s
         self._text_id = 0
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
+        self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
         state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
-        for name in state_feed + INBOUND:
-            bus.subscribe([name], self._enqueue)
+        self._subscriptions = [
+            bus.subscribe([name], self._enqueue) for name in state_feed + INBOUND
+        ]
 
     # ------------------------------------------------------------------ plumbing
     def _enqueue(self, msg, key) -> None:
@@ -191,6 +193,29 @@ class FlightNode:
 
     def stop(self) -> None:
         self._stop.set()
+
+    def close(self) -> None:
+        """Stop taking messages from the bus (a node replaced by its next case's)."""
+        for sub in self._subscriptions:
+            sub.close()
+
+    def answer_load_case(self, sender: tuple[int, int], error: str | None = None) -> None:
+        """COMMAND_ACK of a LOAD_CASE from ``sender``: ACCEPTED by the node built for the case,
+        or FAILED with ``error`` (then this node, the previous case's, is reset and flies on)."""
+        result = mav.MAV_RESULT_ACCEPTED if error is None else mav.MAV_RESULT_FAILED
+        if error is not None:
+            self.commander.reset()
+            self.failsafes = Failsafes()
+            self._forget_commands()
+            self.answered_time_usec = self.last_tick_time_usec = None
+            self.load_case_from = None
+            self._stop.clear()
+            self.statustext(mav.MAV_SEVERITY_ERROR, f"fc: case not loaded: {error}")
+        self.bus.publish(
+            mav.MAVLink_command_ack_message(
+                mav.MAV_CMD_TANDEM_LOAD_CASE, result, 0, 0, sender[0], sender[1]
+            )
+        )
 
     def statustext(self, severity: int, text: str) -> None:
         (LOG.warning if severity <= mav.MAV_SEVERITY_WARNING else LOG.info)(text)
@@ -691,6 +716,10 @@ class FlightNode:
             return
         if isinstance(request, Refusal):
             self._ack(cmd, request.result, request.text)
+            return
+        if isinstance(request, LoadCase):  # run() returns; the shell builds the case's node
+            self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
+            self._stop.set()
             return
         mode_before, armed_before = self.commander.mode, self.commander.armed
         context = VehicleContext(

@@ -1,10 +1,12 @@
-"""``tandem-fc run``: build the model and both control laws, then run the flight node."""
+"""``tandem-fc run``: build the model and both control laws, then run the flight node (built
+again for each case a warm campaign stack loads: MAV_CMD_TANDEM_LOAD_CASE)."""
 
 from __future__ import annotations
 
 import logging
 import math
 import signal
+import threading
 from typing import Literal
 
 from common.config import ConfigError
@@ -132,10 +134,39 @@ def run(args) -> int:
     if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
         bus_cfg = bus_cfg.with_reader("flight")
     with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
-        node = build_flight_node(
+        build = lambda: build_flight_node(  # noqa: E731
             args.config, bus, args.preset, args.controller, args.mode, args.speed
         )
+        nodes = [build()]
+        stopping = threading.Event()
+
+        def on_signal(*_) -> None:
+            stopping.set()
+            nodes[-1].stop()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: node.stop())
-        node.run()
+            signal.signal(sig, on_signal)
+        while not stopping.is_set():
+            nodes[-1].run()
+            if stopping.is_set() or nodes[-1].load_case_from is None:
+                break
+            next_case(nodes, build)
     return 0
+
+
+def next_case(nodes: list[FlightNode], build) -> None:
+    """MAV_CMD_TANDEM_LOAD_CASE (a warm campaign stack): ``build()`` the node again from the
+    config directory, as a fresh tandem-fc would (every estimator, law, integrator, counter
+    and failsafe new; the bus and the compiled kernels kept), then retire the old one. A
+    config the loaders refuse leaves the old node, reset, and a FAILED answer."""
+    old = nodes[-1]
+    sender = old.load_case_from
+    assert sender is not None
+    try:
+        new = build()
+    except (ConfigError, ValueError) as exc:
+        old.answer_load_case(sender, str(exc))
+        return
+    old.close()
+    nodes[:] = [new]
+    new.answer_load_case(sender)

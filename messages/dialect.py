@@ -24,6 +24,7 @@ TANDEM_COMMAND_IDS = (
     mavlink.MAV_CMD_TANDEM_TIMED_WAYPOINT,
     mavlink.MAV_CMD_TANDEM_SET_CONTROLLER,
     mavlink.MAV_CMD_TANDEM_RESET,  # operations block 52550-52559
+    mavlink.MAV_CMD_TANDEM_LOAD_CASE,
 )
 """Custom MAV_CMD values (block 52500-52519)."""
 

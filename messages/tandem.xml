@@ -150,6 +150,16 @@
         <param index="6" reserved="true" default="0"/>
         <param index="7" reserved="true" default="0"/>
       </entry>
+      <entry value="52551" name="MAV_CMD_TANDEM_LOAD_CASE" hasLocation="false" isDestination="false">
+        <description>Warm stacks (docs/campaigns.md): re-read the node's own config files from its config directory (the campaign case's, written there by the ground), then start over as a freshly started node would: the simulator builds the case's plant, disturbances, sensor models and seeds and parks at the initial pose (WAITING); the flight controller rebuilds its control laws, estimator, inner loop and mission server from the case's controller.toml (its preset already merged), disarmed, every counter and failsafe cleared. Answered (COMMAND_ACK) once the node is rebuilt: ACCEPTED, or FAILED with a STATUSTEXT naming the config error (the node then keeps its previous case's config, parked). The vehicle, timing and bus files stay those of the node's start: a case that changes them needs a fresh stack. Ground stations only.</description>
+        <param index="1" reserved="true" default="0"/>
+        <param index="2" reserved="true" default="0"/>
+        <param index="3" reserved="true" default="0"/>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
     </enum>
   </enums>
   <messages>

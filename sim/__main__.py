@@ -68,7 +68,7 @@ def main(argv=None) -> int:
 
     plant = Plant(vehicle, sim_cfg)
     with Bus(bus_cfg, Codec(*SIMULATOR)) as bus:
-        node = SimNode(plant, vehicle, timing, sim_cfg.node, bus)
+        node = SimNode(plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()

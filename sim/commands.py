@@ -52,6 +52,14 @@ class ResetRequest:
 
 
 @dataclass(frozen=True)
+class LoadCaseRequest:
+    """MAV_CMD_TANDEM_LOAD_CASE: re-read sim.toml (a campaign case's), build its plant, sensor
+    models and seeds, park; ``sender`` (sysid, compid) gets the ack."""
+
+    sender: tuple[int, int]
+
+
+@dataclass(frozen=True)
 class MessageRequest:
     """MAV_CMD_REQUEST_MESSAGE for message id ``message_id`` (param1), from ``sender``."""
 
@@ -59,7 +67,9 @@ class MessageRequest:
     sender: tuple[int, int]
 
 
-def decode_sim_command(msg, sysid: int, compid: int) -> ResetRequest | MessageRequest | None:
+def decode_sim_command(
+    msg, sysid: int, compid: int
+) -> ResetRequest | LoadCaseRequest | MessageRequest | None:
     """The request a COMMAND_LONG makes of the simulator (sysid, compid), or None when it is
     addressed elsewhere or is no command the simulator takes."""
     if (msg.target_system, msg.target_component) != (sysid, compid):
@@ -67,6 +77,8 @@ def decode_sim_command(msg, sysid: int, compid: int) -> ResetRequest | MessageRe
     sender = (msg.get_srcSystem(), msg.get_srcComponent())
     if msg.command == mav.MAV_CMD_TANDEM_RESET:
         return ResetRequest(sender)
+    if msg.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
+        return LoadCaseRequest(sender)
     if msg.command == mav.MAV_CMD_REQUEST_MESSAGE:
         return MessageRequest(msg.param1, sender)
     return None

@@ -2,7 +2,9 @@
 
 Consumes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max, the
 armed flag in ``mode``, ``time_usec`` = the state tick it answers), COMMAND_LONG
-MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT) and the fc's HEARTBEAT (its mode sets the
+MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT), MAV_CMD_TANDEM_RESET (park) and
+MAV_CMD_TANDEM_LOAD_CASE (a warm campaign stack's next case: sim.toml read again, the
+simulator started over as a fresh one, parked) and the fc's HEARTBEAT (its mode sets the
 lockstep pace). Publishes TANDEM_SIM_STATE (every lockstep tick, or at
 ``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
 ``node.truth_rate_hz`` while the physics runs, both clocks: every 8 samples in real time
@@ -37,6 +39,7 @@ import time
 
 import numpy as np
 
+from common.config import ConfigError
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
@@ -47,8 +50,14 @@ from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.sensors import SensorTick, encode_imus, encode_mocap, encode_sensor_tick
 from messages.state import SimStateArrays, encode_sim_state
 from messages.statustext import statustext_messages
-from sim.commands import MessageRequest, ResetRequest, accept_command, decode_sim_command
-from sim.config import NodeConfig
+from sim.commands import (
+    LoadCaseRequest,
+    MessageRequest,
+    ResetRequest,
+    accept_command,
+    decode_sim_command,
+)
+from sim.config import NodeConfig, load_sim_config
 from sim.pacing import LockstepPacer, PendingCommands, late_report_due
 from sim.plant import Plant, PlantState, StateSamples, TruthSamples
 from sim.sensors import SensorSuite
@@ -89,47 +98,70 @@ class SimNode:
         timing: TimingConfig,
         node_cfg: NodeConfig,
         bus: Bus,
+        config_dir=None,
     ):
-        self.plant = plant
         self.vehicle = vehicle
         self.timing = timing
-        self.node_cfg = node_cfg
         self.bus = bus
-        self.tick = 0
-        self.status = mav.TANDEM_SIM_STATUS_WAITING
-        self.rejected_commands = 0
-        self.stale_commands = 0
-        self.late_commands = 0  # real time: commands that arrived after their time_usec
+        self.config_dir = config_dir  # where MAV_CMD_TANDEM_LOAD_CASE re-reads sim.toml
         self._stop = threading.Event()
         self._commands: queue.Queue = queue.Queue()
         self._last_heartbeat = 0.0
         self._statustext_id = 0
-        self._truth_period_s = 1.0 / node_cfg.truth_rate_hz
-        per_tick = timing.control_period_s / self._truth_period_s
-        if abs(per_tick - round(per_tick)) > 1e-9:
-            raise ValueError(
-                f"sim.toml node.truth_rate_hz = {node_cfg.truth_rate_hz} Hz must divide the "
-                f"control period ({timing.control_period_s} s) into whole samples"
-            )
-        self._truth: list[PlantState] = []  # real time: samples not yet published
-        # timing.toml sensors = "simulated": the sensor models (sim.toml [sensors]) and the
-        # plant's samples on the IMU grid not yet measured; frames counted for the next tick
-        self._sensors: SensorSuite | None = None
-        if timing.sensors == "simulated":
-            plant.config.sensors.check_timing(timing)
-            self._sensors = SensorSuite(plant.config.sensors, plant.params.gravity)
-        self._sensed: list[StateSamples] = []
-        self._imu_since_tick = 0
-        self._mocap_since_tick = 0
-        self._truth_buffer = TruthBuffer()  # lockstep: samples not yet published
+        self._start_case(plant, node_cfg)
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
-        self._reset = threading.Event()  # MAV_CMD_TANDEM_RESET: park at the loop's next turn
+        self._reset = threading.Event()  # RESET / LOAD_CASE: park at the loop's next turn
+        self._reset_request: ResetRequest | LoadCaseRequest | None = None
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
         self._fc_announced = None  # (custom_mode, armed) of the fc's last HEARTBEAT
         self._pace_changed = threading.Event()  # the mission flag changed, or stop: pace anew
         self._last_drops = 0.0
         bus.subscribe(["COMMAND_LONG"], self._on_command_long)
         bus.subscribe(["HEARTBEAT"], self._on_fc_heartbeat, keys.FLIGHT_CONTROLLER)
+
+    def _start_case(self, plant: Plant, node_cfg: NodeConfig) -> None:
+        """Everything a flight changes, as at a fresh start: ``plant`` (at its initial pose,
+        its seeds), its sensor models, the tick, the status, the counters and the truth not
+        yet published. ValueError (nothing changed) for a truth rate that does not divide the
+        control period or sensor rates that do not fit timing.toml."""
+        timing = self.timing
+        truth_period_s = 1.0 / node_cfg.truth_rate_hz
+        per_tick = timing.control_period_s / truth_period_s
+        if abs(per_tick - round(per_tick)) > 1e-9:
+            raise ValueError(
+                f"sim.toml node.truth_rate_hz = {node_cfg.truth_rate_hz} Hz must divide the "
+                f"control period ({timing.control_period_s} s) into whole samples"
+            )
+        # timing.toml sensors = "simulated": the sensor models (sim.toml [sensors]) and the
+        # plant's samples on the IMU grid not yet measured; frames counted for the next tick
+        sensors: SensorSuite | None = None
+        if timing.sensors == "simulated":
+            plant.config.sensors.check_timing(timing)
+            sensors = SensorSuite(plant.config.sensors, plant.params.gravity)
+        self.plant, self.node_cfg, self._truth_period_s = plant, node_cfg, truth_period_s
+        self._sensors = sensors
+        self._sensed: list[StateSamples] = []
+        self._imu_since_tick = self._mocap_since_tick = 0
+        self._truth: list[PlantState] = []  # real time: samples not yet published
+        self._truth_buffer = TruthBuffer()  # lockstep: samples not yet published
+        self.tick = 0
+        self.status = mav.TANDEM_SIM_STATUS_WAITING
+        self.rejected_commands = 0
+        self.stale_commands = 0
+        self.late_commands = 0  # real time: commands that arrived after their time_usec
+
+    def _load_case(self) -> None:
+        """MAV_CMD_TANDEM_LOAD_CASE: sim.toml of :attr:`config_dir` read again (the next
+        campaign case's) and started as a fresh simulator would be; its kernels compiled
+        (already in this process: fast). ConfigError or ValueError: the previous case is
+        kept."""
+        sim_cfg = load_sim_config(self.config_dir)
+        plant = Plant(self.vehicle, sim_cfg)
+        self._start_case(plant, sim_cfg.node)
+        plant.compile_kernels(recorded=self._sensors is not None)
+        if self._sensors is not None:
+            self._sensors.compile_kernels()
+        self.publish_plant()
 
     # ------------------------------------------------------------------ inbound
     def _on_command(self, msg, key) -> None:
@@ -140,8 +172,8 @@ class SimNode:
         thread: a reset is handed to the loop (it parks, then acks); a request for TANDEM_PLANT
         is acked and answered at once, any other message id is UNSUPPORTED."""
         request = decode_sim_command(msg, *keys.SIMULATOR)
-        if isinstance(request, ResetRequest):
-            self._reset_from = request.sender
+        if isinstance(request, ResetRequest | LoadCaseRequest):
+            self._reset_request = request
             self._reset.set()
         elif isinstance(request, MessageRequest):
             wanted = request.message_id == mav.MAVLINK_MSG_ID_TANDEM_PLANT
@@ -176,31 +208,41 @@ class SimNode:
 
     def _park_if_asked(self) -> bool:
         """Back to the initial pose at rest, WAITING (as before the first arm), diverged or
-        not; True when it parked."""
+        not, with the case of sim.toml read again after a LOAD_CASE; True when it parked."""
         if not self._reset.is_set():
             return False
         self._reset.clear()
+        request = self._reset_request
         self.flush_truth()  # (lockstep) the samples from before the reset
-        self.plant.reset()
-        if self._sensors is not None:  # seeds and biases as at a fresh start
-            self._sensors.reset()
-            self._sensed.clear()
-            self._imu_since_tick = self._mocap_since_tick = 0
-        self.status = mav.TANDEM_SIM_STATUS_WAITING
-        self.tick = 0
+        result, text = mav.MAV_RESULT_ACCEPTED, "sim: reset: parked at the initial pose (WAITING)"
+        command = mav.MAV_CMD_TANDEM_RESET
+        if isinstance(request, LoadCaseRequest):
+            command, text = mav.MAV_CMD_TANDEM_LOAD_CASE, "sim: case loaded: parked (WAITING)"
+            try:
+                self._load_case()
+            except (ConfigError, ValueError) as exc:
+                result, text = mav.MAV_RESULT_FAILED, f"sim: case not loaded: {exc}"
+        if command == mav.MAV_CMD_TANDEM_RESET or result != mav.MAV_RESULT_ACCEPTED:
+            self.plant.reset()
+            if self._sensors is not None:  # seeds and biases as at a fresh start
+                self._sensors.reset()
+                self._sensed.clear()
+                self._imu_since_tick = self._mocap_since_tick = 0
+            self.status = mav.TANDEM_SIM_STATUS_WAITING
+            self.tick = 0
         while not self._commands.empty():
             self._commands.get_nowait()
-        sysid, compid = self._reset_from
+        self._fc_announced = None  # the fc's next HEARTBEAT re-sends the parked state at once
+        accepted = result == mav.MAV_RESULT_ACCEPTED
+        self.statustext(mav.MAV_SEVERITY_NOTICE if accepted else mav.MAV_SEVERITY_ERROR, text)
+        self.publish_state()  # before the ack: a state heard after it is the parked one
+        assert request is not None
+        sysid, compid = request.sender
         self.bus.publish(
             mav.MAVLink_command_ack_message(
-                command=mav.MAV_CMD_TANDEM_RESET,
-                result=mav.MAV_RESULT_ACCEPTED,
-                target_system=sysid,
-                target_component=compid,
+                command=command, result=result, target_system=sysid, target_component=compid
             )
         )
-        self.statustext(mav.MAV_SEVERITY_NOTICE, "sim: reset: parked at the initial pose (WAITING)")
-        self.publish_state()
         return True
 
     def _accepted(self, msg) -> np.ndarray | None:
@@ -375,7 +417,6 @@ class SimNode:
 
     def _run_lockstep(self) -> None:
         period = self.timing.actuator_period_s
-        timeout = self.node_cfg.command_timeout_s
         pacers = {  # mission pace / idle pace when no mission runs (both timing.toml)
             True: LockstepPacer(self.timing.speed_factor),
             False: LockstepPacer(self.timing.idle_speed_factor),
@@ -393,6 +434,7 @@ class SimNode:
             except queue.Empty:
                 now = time.monotonic()
                 self.flush_truth()  # no command within 50 ms: nothing buffered waits on one
+                timeout = self.node_cfg.command_timeout_s
                 if self.status == mav.TANDEM_SIM_STATUS_RUNNING and now - waited_since > timeout:
                     self.status = mav.TANDEM_SIM_STATUS_PAUSED
                     self.statustext(
@@ -458,8 +500,6 @@ class SimNode:
         ``time_usec`` (sim time; held until then), or at once if that time has passed (counted
         as late); the first armed command starts the physics at once. The state goes out
         every ``1 / state_rate_hz``."""
-        slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
-        slices_per_truth = max(1, round(self._truth_period_s / REALTIME_SLICE_S))
         next_wall = time.monotonic()
         last_command_wall = None
         warned = False
@@ -469,6 +509,9 @@ class SimNode:
             self._heartbeat_due()
             if self._park_if_asked():
                 pending, last_command_wall, warned = PendingCommands(), None, False
+            # (the case's sim.toml: a LOAD_CASE may change them)
+            slices_per_state = max(1, round(1.0 / (self.node_cfg.state_rate_hz * REALTIME_SLICE_S)))
+            slices_per_truth = max(1, round(self._truth_period_s / REALTIME_SLICE_S))
             now_us = round(self.plant.state().time_s * 1e6)
             while True:
                 try:

@@ -2756,8 +2756,17 @@ enums["MAV_CMD"][52550].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][52550].param[7] = """Reserved (default:0)"""
-MAV_CMD_ENUM_END = 52551
-enums["MAV_CMD"][52551] = EnumEntry("MAV_CMD_ENUM_END", """""")
+MAV_CMD_TANDEM_LOAD_CASE = 52551
+enums["MAV_CMD"][52551] = EnumEntry("MAV_CMD_TANDEM_LOAD_CASE", """Warm stacks (docs/campaigns.md): re-read the node's own config files from its config directory (the campaign case's, written there by the ground), then start over as a freshly started node would: the simulator builds the case's plant, disturbances, sensor models and seeds and parks at the initial pose (WAITING); the flight controller rebuilds its control laws, estimator, inner loop and mission server from the case's controller.toml (its preset already merged), disarmed, every counter and failsafe cleared. Answered (COMMAND_ACK) once the node is rebuilt: ACCEPTED, or FAILED with a STATUSTEXT naming the config error (the node then keeps its previous case's config, parked). The vehicle, timing and bus files stay those of the node's start: a case that changes them needs a fresh stack. Ground stations only.""")
+enums["MAV_CMD"][52551].param[1] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[2] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][52551].param[7] = """Reserved (default:0)"""
+MAV_CMD_ENUM_END = 52552
+enums["MAV_CMD"][52552] = EnumEntry("MAV_CMD_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
