@@ -14,14 +14,17 @@ row), 2 a bad campaign file or arguments, 130 interrupted (finished rows are kep
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import as_completed as local_as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from common.config import default_config_dir
@@ -29,10 +32,11 @@ from ground.campaign_cli import DEFAULT_OUT_ROOT, add_arguments, usable_cores
 from ground.campaign_config import case_config_texts, config_texts
 from ground.campaign_report import success, write_report
 from ground.campaign_results import ResultsTable
-from ground.campaign_run import CaseTask, fly_args, rerun_task, run_case
+from ground.campaign_run import CaseTask, fly_args, rerun_task, retire_warm_stack, run_case
 from ground.campaign_spec import Campaign, CampaignError, load_campaign
 
 EXIT_OK, EXIT_CASE_ERRORS, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+RETIRE_TIMEOUT_S = 60.0  # for every local worker to stop its warm stack at the end
 DETERMINISTIC_COLUMNS = (  # what a lockstep re-flight must reproduce exactly
     "result",
     "reason",
@@ -78,13 +82,16 @@ def run_campaign(args) -> int:
     todo = [c for c in campaign.cases if not results.finished(c.case_id)]
     skipped = len(campaign.cases) - len(todo)
     store = Path(args.store) if args.store else None
-    tasks = [_task(campaign, case, base_texts, out, store, bool(args.scheduler)) for case in todo]
+    warm = getattr(args, "stack", "warm") == "warm"
+    tasks = [
+        _task(campaign, case, base_texts, out, store, bool(args.scheduler), warm) for case in todo
+    ]
     where = args.scheduler or f"{args.jobs or usable_cores()} local job(s)"
     _eprint(
         f"campaign {campaign.name}: {len(campaign.cases)} cases, {skipped} already in {out}, "
         f"{len(tasks)} to fly on {where}"
     )
-    progress = Progress(len(tasks))
+    progress = Progress(len(tasks), min(args.jobs or usable_cores(), max(len(tasks), 1)))
     try:
         if not tasks:
             pass
@@ -103,8 +110,11 @@ def run_campaign(args) -> int:
     if others:
         _eprint(f"note: {out} also holds {others} rows of cases not in this campaign file")
     results.save()
+    throughput = progress.summary() if tasks else None
+    if throughput:
+        _eprint(f"throughput: {throughput}")
     if not args.no_report:
-        report = write_report(rows, campaign.axis_names, campaign.name, out)
+        report = write_report(rows, campaign.axis_names, campaign.name, out, throughput)
         _eprint(f"report: {report}")
     errors = sum(r.get("result") == "error" for r in rows)
     _eprint(
@@ -114,7 +124,9 @@ def run_campaign(args) -> int:
     return EXIT_CASE_ERRORS if errors else EXIT_OK
 
 
-def _task(campaign: Campaign, case, base_texts, out: Path, store: Path | None, remote: bool):
+def _task(
+    campaign: Campaign, case, base_texts, out: Path, store: Path | None, remote: bool, warm: bool
+):
     if remote and store is None:  # the worker's own temporary dirs; the recording comes back
         work, recordings, ship = "", "", True
     else:
@@ -132,20 +144,46 @@ def _task(campaign: Campaign, case, base_texts, out: Path, store: Path | None, r
         start_timeout_s=campaign.start_timeout_s,
         wall_timeout_s=campaign.wall_timeout_s,
         ship_recording=ship,
+        warm=warm,
     )
 
 
 def _run_local(tasks: list[CaseTask], jobs: int, results: ResultsTable, progress) -> None:
-    """N worker processes (spawned: each case's ground session in a clean interpreter)."""
+    """N worker processes (spawned: each case's ground session in a clean interpreter); at
+    the end each retires its warm stack (a process cannot exit while its bus session runs)."""
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
+    workers = min(jobs, len(tasks))
+    barrier = ctx.Barrier(workers)
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_keep_barrier, initargs=(barrier,)
+    ) as pool:
         futures = {pool.submit(run_case, t): t for t in tasks}
         try:
             for fut in local_as_completed(futures):
                 _record(futures[fut], fut, results, None, progress)
         except KeyboardInterrupt:
-            pool.shutdown(wait=True, cancel_futures=True)
+            for fut in futures:
+                fut.cancel()
             raise
+        finally:
+            with contextlib.suppress(BrokenProcessPool):  # a dead worker took its stack along
+                for retired in [pool.submit(_retire_at_barrier) for _ in range(workers)]:
+                    retired.exception()
+
+
+_barrier: list = []  # a local worker's end-of-campaign barrier (one per pool)
+
+
+def _keep_barrier(barrier) -> None:
+    _barrier.append(barrier)
+
+
+def _retire_at_barrier() -> None:
+    """Stop this worker's warm stack, then wait for the other workers to take theirs: every
+    worker gets exactly one of these tasks."""
+    retire_warm_stack()
+    with contextlib.suppress(threading.BrokenBarrierError):
+        _barrier[0].wait(timeout=RETIRE_TIMEOUT_S)
 
 
 def _run_dask(tasks, address: str, results: ResultsTable, out: Path, progress) -> None:
@@ -154,6 +192,7 @@ def _run_dask(tasks, address: str, results: ResultsTable, out: Path, progress) -
 
     token = uuid.uuid4().hex[:8]
     with Client(address, timeout="30s") as client:
+        progress.workers = max(1, len(client.scheduler_info()["workers"]))
         futures = {
             client.submit(run_case, t, key=f"tandem-case-{t.case_id}-{token}", pure=False): t
             for t in tasks
@@ -164,6 +203,8 @@ def _run_dask(tasks, address: str, results: ResultsTable, out: Path, progress) -
         except KeyboardInterrupt:
             client.cancel(list(futures))
             raise
+        finally:  # the workers outlive the campaign: their warm stacks do not
+            client.run(retire_warm_stack)
 
 
 def _record(task: CaseTask, fut, results: ResultsTable, out: Path | None, progress) -> None:
@@ -235,11 +276,15 @@ def _rerun(args) -> int:
 
 
 class Progress:
-    """Cases done, failed and the ETA on stderr: one rewritten line on a terminal, else a
-    line per finished case."""
+    """Cases done, failed, the ETA, cases per hour and the share of the workers' time spent
+    flying (flight wall time / (elapsed x workers)) on stderr: one rewritten line on a
+    terminal, else a line per finished case."""
 
-    def __init__(self, total: int, stream=None):
+    def __init__(self, total: int, workers: int = 1, stream=None):
         self.total, self.done, self.failed, self.errors = total, 0, 0, 0
+        self.workers = max(1, workers)
+        self.flying_s = 0.0  # the flights' wall time, summed over the cases done
+        self.stacks: dict[str, int] = {}  # cases per stack kind (warm / fresh)
         self.stream = stream or sys.stderr
         self.t0 = time.monotonic()
         self.tty = self.stream.isatty()
@@ -248,13 +293,16 @@ class Progress:
         self.done += 1
         self.failed += not success(row)
         self.errors += row.get("result") == "error"
+        self.flying_s += float(row.get("wall_s") or 0.0)
+        stack = row.get("stack") or "?"
+        self.stacks[stack] = self.stacks.get(stack, 0) + 1
         elapsed = time.monotonic() - self.t0
         eta = elapsed / self.done * (self.total - self.done)
         width = 24
         filled = round(width * self.done / max(self.total, 1))
         line = (
             f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} done, "
-            f"{self.failed} failed ({self.errors} errors), ETA {_hms(eta)}"
+            f"{self.failed} failed ({self.errors} errors), ETA {_hms(eta)}, {self.rates()}"
         )
         if self.tty:
             self.stream.write("\r" + line)
@@ -262,6 +310,21 @@ class Progress:
             what = row.get("result")
             self.stream.write(f"{line}  | {row['case_id']} {what}\n")
         self.stream.flush()
+
+    def rates(self) -> str:
+        """``<N> cases/h, <P>% flying`` so far."""
+        elapsed = max(time.monotonic() - self.t0, 1e-9)
+        share = self.flying_s / (elapsed * self.workers)
+        return f"{self.done / elapsed * 3600:.0f} cases/h, {100 * share:.0f}% flying"
+
+    def summary(self) -> str:
+        """The run's throughput in one sentence (stderr and report.md)."""
+        elapsed = time.monotonic() - self.t0
+        stacks = ", ".join(f"{n} on {kind} stacks" for kind, n in sorted(self.stacks.items()))
+        return (
+            f"{self.done} cases in {elapsed:.1f} s on {self.workers} worker(s): {self.rates()} "
+            f"of the workers' time ({stacks or 'none'})"
+        )
 
     def close(self) -> None:
         if self.tty and self.done:

@@ -46,6 +46,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--rerun", metavar="CASE_ID", help="re-fly one row of --out's table from the row alone"
     )
     p.add_argument("--no-report", action="store_true", help="write the table only")
+    p.add_argument(
+        "--stack",
+        choices=("warm", "fresh"),
+        default="warm",
+        help="warm (default): each worker keeps one stack and resets it between the cases it "
+        "can take; fresh: a new stack for every case",
+    )
 
 
 def add_subcommand(sub, func) -> argparse.ArgumentParser:

@@ -1,14 +1,24 @@
 """The campaign's use of the ground's flight library (:mod:`ground.flight`): a bus session on a
-case's config, node liveness, and one flight of a case's trajectory spec."""
+case's config, node liveness, a warm stack's next case (MAV_CMD_TANDEM_LOAD_CASE), the
+recorder's word on a closed file, and one flight of a case's trajectory spec."""
 
 from __future__ import annotations
 
+import contextlib
+import queue
+import time
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
+from ground.announce import recorded_path_from_text
 from ground.flight import FlightOptions, Session, fly
+from ground.link import LinkError
 from ground.trajectories import Figure8, Hold, Spiral, Trajectory
+from messages import keys
+from messages.dialect import mavlink as mav
+
+NODE_IDS = {"sim": keys.SIMULATOR, "fc": keys.FLIGHT_CONTROLLER}
 
 
 def open_session(config: Path) -> Session:
@@ -18,6 +28,89 @@ def open_session(config: Path) -> Session:
 
 def alive(session: Session, node: str) -> bool:
     return session.link.alive(node)
+
+
+def reset_fc(session: Session) -> bool:
+    """MAV_CMD_TANDEM_RESET to the fc (disarmed at once, mission and failsafes dropped);
+    True when accepted."""
+    try:
+        return session.link.command(mav.MAV_CMD_TANDEM_RESET).accepted
+    except LinkError:
+        return False
+
+
+def forget_vehicle(session: Session) -> None:
+    """Drop what the session's link knows of the fc and the simulator (their last heartbeat,
+    state and controller status): after a LOAD_CASE only the case's own count, as in a
+    session opened on a freshly started stack."""
+    link = session.link
+    link.latest_state = link.latest_status = None
+    link.heard.pop(keys.FLIGHT_CONTROLLER, None)
+
+
+def wait_parked(session: Session, timeout_s: float) -> bool:
+    """Wait for the case's first state (the simulator WAITING at tick 0: parked at its initial
+    pose) and the fc's first heartbeat (disarmed) after :func:`forget_vehicle`."""
+    link = session.link
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st, hb = link.latest_state, link.fc_heartbeat()
+        parked = st is not None and st.sim_status == mav.TANDEM_SIM_STATUS_WAITING and st.tick == 0
+        if parked and hb is not None and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+            return True
+        time.sleep(0.002)
+    return False
+
+
+def load_case(session: Session, node: str, timeout_s: float) -> tuple[int | None, str]:
+    """MAV_CMD_TANDEM_LOAD_CASE to ``node`` ("fc" or "sim"), sent once (a node rebuilds on
+    each: no retries), and its answer: (MAV_RESULT or None when none came within
+    ``timeout_s``, the node's STATUSTEXTs meanwhile joined by " | ")."""
+    ident = NODE_IDS[node]
+    acks: queue.Queue = queue.Queue()
+    texts: list[str] = []
+    shown = session.link.on_statustext
+
+    def on_text(compid, severity, text):
+        if shown is not None:
+            shown(compid, severity, text)
+        if compid == ident.compid:
+            texts.append(text)
+
+    session.link.on_statustext = on_text
+    sub = session.bus.subscribe(["COMMAND_ACK"], lambda m, k: acks.put(m), sender=ident)
+    try:
+        session.bus.publish(
+            mav.MAVLink_command_long_message(
+                *ident, mav.MAV_CMD_TANDEM_LOAD_CASE, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        while True:
+            try:
+                ack = acks.get(timeout=timeout_s)
+            except queue.Empty:
+                return None, " | ".join(texts)
+            if ack.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
+                return ack.result, " | ".join(texts)
+    finally:
+        sub.close()
+        session.link.on_statustext = shown
+
+
+def recorded_files(session: Session) -> queue.Queue:
+    """A queue that receives every path the recorder says it closed (``RECORDED <path>``)
+    on this session from now on."""
+    closed: queue.Queue = queue.Queue()
+    shown = session.link.on_statustext
+
+    def on_text(compid, severity, text):
+        if shown is not None:
+            shown(compid, severity, text)
+        if (path := recorded_path_from_text(compid, text)) is not None:
+            closed.put(path)
+
+    session.link.on_statustext = on_text
+    return closed
 
 
 def fly_case(
@@ -50,5 +143,28 @@ def fly_case(
         line_speed_m_s=t.get("speed", 0.2),
         wall_timeout_s=wall_timeout_s,
     )
-    summary, _code = fly(session, traj, options, on_progress=on_progress)
+    with _flight_scope(session):
+        summary, _code = fly(session, traj, options, on_progress=on_progress)
     return summary
+
+
+@contextlib.contextmanager
+def _flight_scope(session: Session):
+    """What a flight adds to the session (its bus subscriptions, its STATUSTEXT handler) is
+    removed after it: a warm stack's session flies case after case."""
+    bus, link = session.bus, session.link
+    added = []
+    shown = link.on_statustext
+
+    def subscribe(*args, **kwargs):
+        added.append(type(bus).subscribe(bus, *args, **kwargs))
+        return added[-1]
+
+    bus.subscribe = subscribe  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        del bus.subscribe
+        link.on_statustext = shown
+        for sub in added:
+            sub.close()

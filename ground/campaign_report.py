@@ -168,8 +168,15 @@ def _slug(axis: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in axis).strip("_")
 
 
-def write_report(rows: list[dict], axis_names: tuple[str, ...], title: str, out: Path) -> Path:
-    """``out/report.md`` and its figures; the report's path."""
+def write_report(
+    rows: list[dict],
+    axis_names: tuple[str, ...],
+    title: str,
+    out: Path,
+    throughput: str | None = None,
+) -> Path:
+    """``out/report.md`` and its figures; the report's path. ``throughput``: this run's cases
+    per hour and share of time flying (a sentence), None when it flew nothing."""
     out.mkdir(parents=True, exist_ok=True)
     column = rmse_column(rows)
     results: dict[str, int] = {}
@@ -184,6 +191,8 @@ def write_report(rows: list[dict], axis_names: tuple[str, ...], title: str, out:
         "(completed flights only). Rows: `results.parquet` / `results.csv`.",
         "",
     ]
+    if throughput:
+        doc += [f"Throughput of the last run: {throughput}.", ""]
     varied = [a for a in axis_names if len(_axis_values(rows, a)) > 1]
     figures: list[Path] = []
     for axis in axis_names:

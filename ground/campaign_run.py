@@ -1,22 +1,35 @@
 """One campaign case, end to end, on the machine that runs it: a private config directory on free
-loopback ports, a fresh stack (tandem-sim, tandem-fc, the recorder, started by their console
-scripts), one flight through the ground's flight library, the stack stopped, one results row.
+loopback ports, a stack (tandem-sim, tandem-fc, the recorder, started by their console
+scripts), one flight through the ground's flight library, one results row.
 
 :func:`run_case` is what a local process pool or a Dask worker executes: it takes a plain
 :class:`CaseTask` and returns a plain dict, and never raises for what a flight or a stack
 does. A case whose stack does not come up, whose flight is refused or times out, is a row
 with ``result = "error"`` and the reason; a diverged flight is the flight library's row.
+
+Stacks (the row's ``stack`` column): ``fresh``, started for the case and stopped after it, or
+``warm`` (``CaseTask.warm``): the worker process keeps one stack (:class:`WarmStack`) and
+flies case after case on it. Before each case but its first, the case's files that a running
+stack can take (:data:`WARM_FILES`) are written into the stack's config directory and the fc,
+then the simulator, are told MAV_CMD_TANDEM_LOAD_CASE: each reads them again and starts over as
+a freshly started node would. A case that differs in any other file (vehicle, timing, bus,
+recorder...) gets a new stack; a case the warm stack cannot load or fly (a config a node
+refuses, a stack that died) is flown on a fresh stack, so its row is the one a fresh stack
+gives.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import json
 import os
+import queue
 import shutil
 import socket
 import tempfile
 import time
+import tomllib
 import traceback
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -24,8 +37,10 @@ from pathlib import Path
 
 from ground import campaign_flight as fl
 from ground import launcher
-from ground.campaign_config import write_config_texts
+from ground.campaign_config import dump_toml, write_config_texts
+from ground.flight import Refused, UsageError
 from messages.config import ensure_local_keyring
+from messages.dialect import mavlink as mav
 
 NODES = ("sim", "fc", "recorder")
 # The case's own bus, config and key ring: nothing from the caller's environment.
@@ -38,6 +53,14 @@ CASE_ENV = (
 )
 PORT_CLASH = "Address already in use"
 LOG_TAIL_LINES = 6
+# The files a warm stack takes between cases (MAV_CMD_TANDEM_LOAD_CASE: the simulator re-reads
+# sim.toml, the fc builds itself again from controller.toml, fc.toml, reach.toml, bounds via
+# controller.toml's loader; the ground reads reach.toml and limits.toml per flight). Every
+# other file is the stack's for its life.
+WARM_FILES = frozenset({"sim.toml", "controller.toml", "fc.toml", "reach.toml", "limits.toml"})
+LOAD_TIMEOUT_S = 60.0  # for a node to build the case (MPC set-up, kernels already compiled)
+RECORDED_TIMEOUT_S = 30.0  # for the recorder to close a flight's file after the flight
+WARM_TAIL_S = 0.25  # a warm stack's recorder.toml flight_tail_s (at most), s
 
 
 @dataclass(frozen=True)
@@ -62,6 +85,7 @@ class CaseTask:
     start_timeout_s: float
     wall_timeout_s: float
     ship_recording: bool = False
+    warm: bool = False  # fly on this worker's warm stack when it can take the case
 
 
 class StackFailed(Exception):
@@ -83,9 +107,15 @@ def run_case(task: CaseTask) -> dict:
     }
     for key in CASE_ENV:  # the case's nodes and ground talk only to each other
         os.environ.pop(key, None)
-    summary, reason = None, None
+    summary, reason, note = None, None, None
+    stack = "warm" if task.warm else "fresh"
     try:
-        summary = _fly_in_fresh_stack(task, work, recordings)
+        if task.warm:
+            summary, note = _fly_warm(task, work, recordings)
+        if summary is None:
+            stack = "fresh"
+            summary = _fly_in_fresh_stack(task, work, recordings)
+        summary["stack"] = stack
     except StackFailed as exc:
         reason = f"stack failed to start: {exc}"
     except Exception as exc:  # a flight that cannot run is a row, never a crash
@@ -97,11 +127,12 @@ def run_case(task: CaseTask) -> dict:
         row.update(flatten_summary(summary))
         recording = summary.get("recording")
     else:
-        row.update({"result": "error", "reason": reason})
+        row.update({"result": "error", "reason": reason, "stack": stack})
     row.update(
         {
             "recording": recording,
             "case_wall_s": time.monotonic() - t0,
+            "stack_note": note,
             "started_utc": started,
             "host": socket.gethostname(),
             "seed": task.spec.get("seed"),
@@ -117,6 +148,167 @@ def run_case(task: CaseTask) -> dict:
             Path(recording).unlink()
         shutil.rmtree(work if task.work_dir else root, ignore_errors=True)
     return {"row": row, "recording_bytes": data}
+
+
+class WarmStack:
+    """A stack this worker process keeps between cases: started on the first case's config in
+    a temporary directory, its recorder rotating files per flight (each moved to the case's
+    ``<case_id>.rrd``). ``key``: the config files it cannot change (:func:`stack_key`)."""
+
+    def __init__(self, task: CaseTask):
+        self.key = stack_key(task.config_texts)
+        self.root = Path(tempfile.mkdtemp(prefix="tandem-warm-"))
+        self.logs = self.root / "logs"
+        self.loaded = True  # the nodes run the config they started with (the first case's)
+        self.pending: tuple[str, Path] | None = None  # a flight's file the recorder still has
+        for attempt in (1, 2):  # free ports are picked, then bound: another stack may win
+            self.config = write_config_texts(warm_texts(task.config_texts), self.root / "config")
+            ensure_local_keyring(self.config, env={})
+            self.stack = launcher.Stack(self.logs)
+            _start(self.stack, self.config, self.root / "recordings", None)
+            self.session = fl.open_session(self.config)  # for the stack's life
+            self.closed = fl.recorded_files(self.session)
+            try:
+                self.up_s = _wait_heard(self.stack, self.session, self.logs, task.start_timeout_s)
+                return
+            except StackFailed as exc:
+                self.session.close()
+                self.stack.stop(timeout_s=20.0)
+                if attempt == 1 and PORT_CLASH in str(exc):
+                    shutil.rmtree(self.logs, ignore_errors=True)
+                    continue
+                shutil.rmtree(self.root, ignore_errors=True)
+                raise
+        raise AssertionError("unreachable")
+
+    def fly(self, task: CaseTask, recordings: Path, log: Path) -> dict | str:
+        """The case's flight summary, or why this stack could not take the case (a node
+        refused its config or did not answer: the caller flies it on a fresh stack)."""
+        t0 = time.monotonic()
+        self.collect()  # before the case's first message: the last flight's file is closed
+        for name in WARM_FILES & task.config_texts.keys():
+            (self.config / name).write_text(task.config_texts[name])
+        first, session = self.loaded, self.session
+        _wait_heard(self.stack, session, self.logs, task.start_timeout_s)
+        if not first:
+            why = self._load(session)
+            if why is not None:
+                return why
+        self.loaded = False
+        reset_s = time.monotonic() - t0
+        with log.open("a") as fh:
+            summary = fl.fly_case(
+                session, self.config, task.spec, task.wall_timeout_s,
+                lambda text: print(text, file=fh),
+            )  # fmt: skip
+        path = summary.get("recording")
+        if path:  # moved once the recorder closed it: now (shipped), or before the next case
+            dest = recordings / f"{task.case_id}.rrd"
+            self.pending = (path, dest)
+            summary["recording"] = str(dest)
+            if task.ship_recording:
+                self.collect()
+        summary["stack"] = "warm"
+        summary["stack_up_s"] = self.up_s if first else 0.0
+        summary["reset_s"] = reset_s
+        return summary
+
+    def _load(self, session) -> str | None:
+        """The case written into the config directory, loaded: the fc disarmed and its mission
+        dropped (RESET: it answers no state any more), the simulator parked on the case's
+        sim.toml, then the fc built for the case, so that it only ever sees the case's parked
+        states, as a fresh fc does. None, or why the stack could not take the case."""
+        if not fl.reset_fc(session):
+            return "tandem-fc did not accept the reset"
+        result, texts = fl.load_case(session, "sim", LOAD_TIMEOUT_S)
+        if result != mav.MAV_RESULT_ACCEPTED:
+            return f"tandem-sim did not load the case ({result}): {texts}"
+        fl.forget_vehicle(session)
+        result, texts = fl.load_case(session, "fc", LOAD_TIMEOUT_S)
+        if result != mav.MAV_RESULT_ACCEPTED:
+            return f"tandem-fc did not load the case ({result}): {texts}"
+        if not fl.wait_parked(session, LOAD_TIMEOUT_S):
+            return "no parked state and disarmed fc heard after the load"
+        return None
+
+    def collect(self) -> None:
+        """Wait for the recorder to close the last flight's file and move it to its case's
+        ``<case_id>.rrd`` (as a fresh stack's recorder names it); StackFailed after
+        :data:`RECORDED_TIMEOUT_S`."""
+        if self.pending is None:
+            return
+        (path, dest), self.pending = self.pending, None
+        deadline = time.monotonic() + RECORDED_TIMEOUT_S
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                if self.closed.get(timeout=left) == path:
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.move(path, dest)
+                    return
+            except queue.Empty:
+                break
+        raise StackFailed(f"the recorder did not close {path} within {RECORDED_TIMEOUT_S:g} s")
+
+    def close(self) -> None:
+        """Move the last flight's file, stop the stack and remove its directory."""
+        with contextlib.suppress(StackFailed):
+            self.collect()
+        self.session.close()
+        self.stack.stop(timeout_s=20.0)
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def warm_texts(texts: dict[str, str]) -> dict[str, str]:
+    """A warm stack's own config: the first case's, its recorder closing a flight's file
+    :data:`WARM_TAIL_S` after the mission ends (at most the case's tail), so that the next case
+    can start that soon (a fresh stack's recorder is stopped about as soon)."""
+    data = tomllib.loads(texts["recorder.toml"])
+    data["flight_tail_s"] = min(data.get("flight_tail_s", WARM_TAIL_S), WARM_TAIL_S)
+    return {**texts, "recorder.toml": dump_toml(data)}
+
+
+def stack_key(texts: dict[str, str]) -> tuple:
+    """What a warm stack's config must equal for it to take a case: every file but
+    :data:`WARM_FILES` (bus.toml as in the task: ports are the worker's)."""
+    return tuple(sorted((n, t) for n, t in texts.items() if n not in WARM_FILES))
+
+
+_warm: list[WarmStack] = []  # this worker process's warm stack (at most one)
+
+
+def _fly_warm(task: CaseTask, work: Path, recordings: Path) -> tuple[dict | None, str | None]:
+    """The case on this process's warm stack (started or replaced as its config needs), and
+    a note: why a new stack was started, or (with no summary) why the case goes to a fresh
+    stack (the warm one could not start, load or fly it)."""
+    note = None
+    if _warm and _warm[0].key != stack_key(task.config_texts):
+        retire_warm_stack()
+        note = "new warm stack: the case changes files a running stack keeps"
+    if not _warm:
+        try:
+            _warm.append(WarmStack(task))
+        except StackFailed as exc:
+            return None, f"warm stack did not start: {exc}"
+        atexit.register(retire_warm_stack)
+    (work / "logs").mkdir(parents=True, exist_ok=True)
+    try:
+        with _quiet(work / "logs" / "ground.log"):
+            summary = _warm[0].fly(task, recordings, work / "logs" / "ground.log")
+    except (UsageError, Refused):  # the case's own (a fresh stack says the same): the row's
+        raise
+    except Exception as exc:  # a stack that failed a flight is not trusted with the next
+        retire_warm_stack()
+        return None, f"warm flight failed: {type(exc).__name__}: {exc}"
+    if isinstance(summary, str):
+        return None, summary
+    return summary, note
+
+
+def retire_warm_stack() -> None:
+    """Stop this process's warm stack, if it has one (at exit; on Dask workers at the end of
+    a campaign)."""
+    while _warm:
+        _warm.pop().close()
 
 
 def _fly_in_fresh_stack(task: CaseTask, work: Path, recordings: Path) -> dict:
@@ -139,34 +331,41 @@ def _fly_in_fresh_stack(task: CaseTask, work: Path, recordings: Path) -> dict:
     raise AssertionError("unreachable")
 
 
-def _start(stack: launcher.Stack, config: Path, recordings: Path, name: str) -> None:
+def _start(stack: launcher.Stack, config: Path, recordings: Path, name: str | None) -> None:
+    """The three nodes; the recorder writes ``<recordings>/<name>.rrd`` (None: a file per
+    flight, a warm stack's)."""
     common = ["--config", str(config)]
     stack.start("sim", "tandem-sim", common)
     stack.start("fc", "tandem-fc", ["run", *common])
-    stack.start(
-        "recorder", "tandem-gcs", ["record", *common, "--out", str(recordings), "--name", name]
-    )
+    named = [] if name is None else ["--name", name]
+    stack.start("recorder", "tandem-gcs", ["record", *common, "--out", str(recordings), *named])
+
+
+def _wait_heard(stack: launcher.Stack, session, logs: Path, timeout_s: float) -> float:
+    """Wait for every node's heartbeat on ``session``; the seconds it took. StackFailed
+    naming the node that exited or stayed silent."""
+    t0 = time.monotonic()
+    deadline = t0 + timeout_s
+    for node in NODES:
+        while not fl.alive(session, node):
+            dead = stack.dead()
+            if dead:
+                name, code = next(iter(dead.items()))
+                raise StackFailed(
+                    f"tandem-{name} exited with code {code}: {_log_tail(logs / f'{name}.log')}"
+                )
+            if time.monotonic() > deadline:
+                raise StackFailed(
+                    f"tandem-{node} not heard within {timeout_s:g} s: "
+                    f"{_log_tail(logs / f'{node}.log')}"
+                )
+            time.sleep(0.01)
+    return time.monotonic() - t0
 
 
 def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Path) -> dict:
-    t0 = time.monotonic()
     with fl.open_session(config) as session:
-        deadline = time.monotonic() + task.start_timeout_s
-        for node in NODES:
-            while not fl.alive(session, node):
-                dead = stack.dead()
-                if dead:
-                    name, code = next(iter(dead.items()))
-                    raise StackFailed(
-                        f"tandem-{name} exited with code {code}: {_log_tail(logs / f'{name}.log')}"
-                    )
-                if time.monotonic() > deadline:
-                    raise StackFailed(
-                        f"tandem-{node} not heard within {task.start_timeout_s:g} s: "
-                        f"{_log_tail(logs / f'{node}.log')}"
-                    )
-                time.sleep(0.05)
-        up_s = time.monotonic() - t0
+        up_s = _wait_heard(stack, session, logs, task.start_timeout_s)
         with (logs / "ground.log").open("a") as log:
             summary = fl.fly_case(
                 session, config, task.spec, task.wall_timeout_s, lambda text: print(text, file=log)
