@@ -1,11 +1,11 @@
-"""Campaign throughput: a matrix of 30 s lockstep flights (the paper preset, one seed and
-payload mass per case) flown by ``tandem-gcs campaign --jobs N`` with warm stacks (one stack
+"""Campaign throughput: a matrix of 30 s lockstep flights (the paper preset on the paper's
+figure-eight, one seed and payload mass per case) flown by ``tandem-gcs campaign --jobs N`` with warm stacks (one stack
 per worker, reset between cases) and with a fresh stack per case; the same matrix's rows
 compared between the two; the default controller's rate on warm stacks beside it; and how
 long ``tandem-gcs up`` takes until every node's heartbeat is heard.
 
     python bench/campaign_rate.py [--cases 40] [--jobs 2] [--duration 30] [--default-cases 8]
-                                  [--stacks warm,fresh] [--up-runs 3]
+                                  [--stacks warm,fresh] [--up-runs 3] [--dask]
 
 Per mode: ``overhead_per_case_s`` = mean over cases of the worker's time per case beyond its
 flight (``case_wall_s - wall_s``), ``cases_per_hour`` = cases / campaign wall time x 3600,
@@ -40,7 +40,9 @@ NODES = ("sim", "fc", "recorder")
 
 
 def matrix(name: str, cases: int, duration_s: float, preset: str) -> str:
-    """A campaign file: ``cases`` rows (seed i, payload mass 0.9..1.1 kg), one trajectory."""
+    """A campaign file: ``cases`` rows (seed i, payload mass 0.9..1.1 kg), the paper's
+    figure-eight blended in over 5 s (the paper preset diverges on the blended spiral at
+    6-8 s: its flights would not last ``duration_s``)."""
     text = f"""[campaign]
 name = "{name}"
 start_timeout_s = 180
@@ -48,10 +50,12 @@ wall_timeout_s = 300
 
 [fixed]
 preset = "{preset}"
-trajectory = "spiral_blended"
+trajectory = "figure8_blended"
 
-[trajectories.spiral_blended]
-kind = "spiral"
+[trajectories.figure8_blended]
+kind = "figure8"
+size = 1.0
+period = 20.0
 duration = {duration_s}
 blend = 5.0
 """
@@ -61,11 +65,14 @@ blend = 5.0
     return text
 
 
-def fly(path: Path, out: Path, jobs: int, stack: str, config: Path) -> tuple[float, list[dict]]:
-    """One campaign run: (wall s, rows)."""
+def fly(
+    path: Path, out: Path, jobs: int, stack: str, config: Path, scheduler: str | None = None
+) -> tuple[float, list[dict]]:
+    """One campaign run, on ``jobs`` local jobs or a Dask ``scheduler``: (wall s, rows)."""
+    where = ["--scheduler", scheduler] if scheduler else ["--jobs", str(jobs)]
     t0 = time.monotonic()
     result = subprocess.run(
-        [str(BIN / "tandem-gcs"), "campaign", str(path), "--out", str(out), "--jobs", str(jobs)]
+        [str(BIN / "tandem-gcs"), "campaign", str(path), "--out", str(out), *where]
         + ["--config", str(config), "--stack", stack, "--no-report"],
         capture_output=True,
         text=True,
@@ -140,6 +147,12 @@ def main() -> None:
     p.add_argument("--default-cases", type=int, default=8, help="default controller, warm")
     p.add_argument("--stacks", default="warm,fresh", help="which to fly: warm, fresh or both")
     p.add_argument("--up-runs", type=int, default=3)
+    p.add_argument(
+        "--dask",
+        action="store_true",
+        help="also the paper matrix, warm, on a --jobs-worker "
+        "Dask LocalCluster (one thread per worker process)",
+    )
     args = p.parse_args()
     config = default_config_dir()
     stacks = args.stacks.split(",")
@@ -153,6 +166,18 @@ def main() -> None:
             wall, rows[stack] = fly(paper, root / stack, args.jobs, stack, config)
             out[stack] = figures(wall, rows[stack], args.jobs)
             print(f"{stack}: {json.dumps(out[stack])}", flush=True)
+        if args.dask:
+            from distributed import LocalCluster
+
+            with LocalCluster(
+                n_workers=args.jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, memory_limit=0,
+            ) as cluster:  # fmt: skip
+                wall, drows = fly(
+                    paper, root / "dask", args.jobs, "warm", config, cluster.scheduler_address
+                )
+            out["dask_warm"] = figures(wall, drows, args.jobs)
+            print(f"dask, warm: {json.dumps(out['dask_warm'])}", flush=True)
         if args.default_cases and "warm" in stacks:
             default = root / "default.toml"
             default.write_text(matrix("rate_default", args.default_cases, args.duration, "default"))

@@ -85,13 +85,15 @@ def load_case(session: Session, node: str, timeout_s: float) -> tuple[int | None
                 *ident, mav.MAV_CMD_TANDEM_LOAD_CASE, 0, 0, 0, 0, 0, 0, 0, 0
             )
         )
-        while True:
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
             try:
-                ack = acks.get(timeout=timeout_s)
+                ack = acks.get(timeout=left)
             except queue.Empty:
-                return None, " | ".join(texts)
+                break
             if ack.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
                 return ack.result, " | ".join(texts)
+        return None, " | ".join(texts)
     finally:
         sub.close()
         session.link.on_statustext = shown

@@ -61,6 +61,7 @@ WARM_FILES = frozenset({"sim.toml", "controller.toml", "fc.toml", "reach.toml", 
 LOAD_TIMEOUT_S = 60.0  # for a node to build the case (MPC set-up, kernels already compiled)
 RECORDED_TIMEOUT_S = 30.0  # for the recorder to close a flight's file after the flight
 WARM_TAIL_S = 0.25  # a warm stack's recorder.toml flight_tail_s (at most), s
+WARM_BATCH_S = 0.1  # a warm stack's recorder.toml batch_s (at most), s
 
 
 @dataclass(frozen=True)
@@ -215,18 +216,17 @@ class WarmStack:
 
     def _load(self, session) -> str | None:
         """The case written into the config directory, loaded: the fc disarmed and its mission
-        dropped (RESET: it answers no state any more), the simulator parked on the case's
+        dropped (RESET: it commands nothing any more), the simulator parked on the case's
         sim.toml, then the fc built for the case, so that it only ever sees the case's parked
         states, as a fresh fc does. None, or why the stack could not take the case."""
         if not fl.reset_fc(session):
             return "tandem-fc did not accept the reset"
-        result, texts = fl.load_case(session, "sim", LOAD_TIMEOUT_S)
-        if result != mav.MAV_RESULT_ACCEPTED:
-            return f"tandem-sim did not load the case ({result}): {texts}"
-        fl.forget_vehicle(session)
-        result, texts = fl.load_case(session, "fc", LOAD_TIMEOUT_S)
-        if result != mav.MAV_RESULT_ACCEPTED:
-            return f"tandem-fc did not load the case ({result}): {texts}"
+        for node in ("sim", "fc"):  # the fc built on the parked simulator only
+            if node == "fc":
+                fl.forget_vehicle(session)
+            result, texts = fl.load_case(session, node, LOAD_TIMEOUT_S)
+            if result != mav.MAV_RESULT_ACCEPTED:
+                return f"tandem-{node} did not load the case ({result}): {texts}"
         if not fl.wait_parked(session, LOAD_TIMEOUT_S):
             return "no parked state and disarmed fc heard after the load"
         return None
@@ -260,10 +260,12 @@ class WarmStack:
 
 def warm_texts(texts: dict[str, str]) -> dict[str, str]:
     """A warm stack's own config: the first case's, its recorder closing a flight's file
-    :data:`WARM_TAIL_S` after the mission ends (at most the case's tail), so that the next case
-    can start that soon (a fresh stack's recorder is stopped about as soon)."""
+    :data:`WARM_TAIL_S` after the mission ends (a fresh stack's recorder is stopped about as
+    soon) and answering within :data:`WARM_BATCH_S` (its writer's batch window: the ground
+    waits for it to name the flight's file), each at most the case's value."""
     data = tomllib.loads(texts["recorder.toml"])
-    data["flight_tail_s"] = min(data.get("flight_tail_s", WARM_TAIL_S), WARM_TAIL_S)
+    for key, most in (("flight_tail_s", WARM_TAIL_S), ("batch_s", WARM_BATCH_S)):
+        data[key] = min(data.get(key, most), most)
     return {**texts, "recorder.toml": dump_toml(data)}
 
 
