@@ -88,6 +88,8 @@ def figures(wall: float, rows: list[dict], jobs: int) -> dict:
     n = len(rows)
     flight = sum(r["wall_s"] for r in rows)
     over = [r["case_wall_s"] - r["wall_s"] for r in rows]
+    resets = [r["reset_s"] for r in rows if r.get("stack") == "warm" and not r.get("stack_up_s")]
+    ups = [r["stack_up_s"] for r in rows if r.get("stack_up_s")]
     return {
         "cases": n,
         "campaign_wall_s": round(wall, 2),
@@ -97,6 +99,9 @@ def figures(wall: float, rows: list[dict], jobs: int) -> dict:
         "cases_per_hour": round(n / wall * 3600),
         "flying_share": round(flight / (wall * jobs), 3),
         "stacks": {s: sum(r.get("stack") == s for r in rows) for s in ("warm", "fresh")},
+        # warm cases after a stack's first: the file collected and the case loaded, s
+        "reset_mean_s": round(sum(resets) / len(resets), 3) if resets else None,
+        "stack_up_mean_s": round(sum(ups) / len(ups), 3) if ups else None,
     }
 
 
