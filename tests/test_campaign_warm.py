@@ -1,12 +1,12 @@
 """Warm campaign stacks (issue 27): one stack flies case after case, reset between them by
 MAV_CMD_TANDEM_LOAD_CASE, and gives the rows a fresh stack per case gives, bit for bit.
 
-One six-case campaign, lockstep, ``--jobs 1`` so that every case follows the one before it on
-the same warm stack: MPC; LQR from the paper's step start (diverges within 0.34 s); MPC on a
-heavier payload with a longer horizon and LQR on it (both after the divergence); a case whose
-sim.toml the simulator refuses (the warm stack cannot load it: its row comes from a fresh
-stack); MPC on another seed after that refusal. Flown warm and fresh, every column a lockstep
-flight determines must be equal, case by case.
+One six-case campaign, lockstep, warm with ``--jobs 1`` so that every case follows the one
+before it on the same stack (fresh with ``--jobs 2``): MPC; LQR from the paper's step start
+(diverges within 0.34 s); MPC on a heavier payload with a longer horizon and LQR on it (both
+after the divergence); a case whose sim.toml the simulator refuses (the warm stack cannot load
+it: its row comes from a fresh stack); MPC on another seed after that refusal. Flown warm and
+fresh, every column a lockstep flight determines must be equal, case by case.
 """
 
 from __future__ import annotations
@@ -69,10 +69,10 @@ trajectory = "short_spiral"
 """
 
 
-def _campaign(path: Path, base: Path, out: Path, stack: str) -> list[dict]:
+def _campaign(path: Path, base: Path, out: Path, stack: str, jobs: int) -> list[dict]:
     result = subprocess.run(
         [str(BIN / "tandem-gcs"), "campaign", str(path), "--config", str(base)]
-        + ["--out", str(out), "--jobs", "1", "--stack", stack, "--no-report"],
+        + ["--out", str(out), "--jobs", str(jobs), "--stack", stack, "--no-report"],
         cwd=path.parent,
         capture_output=True,
         text=True,
@@ -94,9 +94,8 @@ def both(tmp_path_factory):
     base = make_config_dir(tmp)
     path = tmp / "warm.toml"
     path.write_text(CAMPAIGN)
-    return _campaign(path, base, tmp / "warm", "warm"), _campaign(
-        path, base, tmp / "fresh", "fresh"
-    )
+    warm = _campaign(path, base, tmp / "warm", "warm", 1)  # one stack, case after case
+    return warm, _campaign(path, base, tmp / "fresh", "fresh", 2)
 
 
 def test_warm_rows_are_the_fresh_rows(both):
