@@ -9,18 +9,20 @@ with ``result = "error"`` and the reason; a diverged flight is the flight librar
 
 Stacks (the row's ``stack`` column): ``fresh``, started for the case and stopped after it, or
 ``warm`` (``CaseTask.warm``): the worker process keeps one stack (:class:`WarmStack`) and
-flies case after case on it. Before each case but its first, the case's files that a running
-stack can take (:data:`WARM_FILES`) are written into the stack's config directory and the fc,
-then the simulator, are told MAV_CMD_TANDEM_LOAD_CASE: each reads them again and starts over as
-a freshly started node would. A case that differs in any other file (vehicle, timing, bus,
-recorder...) gets a new stack; a case the warm stack cannot load or fly (a config a node
-refuses, a stack that died) is flown on a fresh stack, so its row is the one a fresh stack
-gives.
+flies case after case on it. Before each case but its first, the last flight's file is
+collected, the case's files that a running stack can take (:data:`WARM_FILES`) are written into
+the stack's config directory, the fc is reset (MAV_CMD_TANDEM_RESET), then the simulator and
+the fc are told MAV_CMD_TANDEM_LOAD_CASE: each reads them again and starts over as a freshly
+started node would. A case that differs in any other file (vehicle, timing, bus, recorder...)
+gets a new stack; a case the warm stack cannot load or fly (a config a node refuses, a stack
+that died) is flown on a fresh stack, so its row is the one a fresh stack gives; a case the
+flight library refuses (a bad trajectory, a refused mission) is the same error row either way,
+and the warm stack flies on. The campaign stops each worker's stack at its end
+(:func:`retire_warm_stack`).
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import json
 import os
@@ -291,7 +293,6 @@ def _fly_warm(task: CaseTask, work: Path, recordings: Path) -> tuple[dict | None
             _warm.append(WarmStack(task))
         except StackFailed as exc:
             return None, f"warm stack did not start: {exc}"
-        atexit.register(retire_warm_stack)
     (work / "logs").mkdir(parents=True, exist_ok=True)
     try:
         with _quiet(work / "logs" / "ground.log"):
@@ -307,8 +308,9 @@ def _fly_warm(task: CaseTask, work: Path, recordings: Path) -> tuple[dict | None
 
 
 def retire_warm_stack() -> None:
-    """Stop this process's warm stack, if it has one (at exit; on Dask workers at the end of
-    a campaign)."""
+    """Stop this process's warm stack, if it has one: the campaign calls it on every worker
+    at its end (a process cannot exit while the stack's bus session runs, so atexit is too
+    late)."""
     while _warm:
         _warm.pop().close()
 

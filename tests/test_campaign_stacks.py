@@ -149,6 +149,9 @@ def test_four_cases_with_two_jobs_give_one_row_each(flown):
     assert (out / "results.csv").read_text().count("\n") == 5
     report = (out / "report.md").read_text()
     assert "| mpc | 2 | 2 | 100% |" in report and (out / "heatmap.png").is_file()
+    assert "4 cases in" in report and "cases/h" in report and "% flying" in report
+    assert "4 on warm stacks" in report  # two workers, each its own stack for two cases
+    assert {r["stack"] for r in rows.values()} == {"warm"}
     assert "rotor_min_rad_s" in (out / "results.csv").read_text().splitlines()[0]
 
 

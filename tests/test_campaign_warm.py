@@ -1,12 +1,13 @@
 """Warm campaign stacks (issue 27): one stack flies case after case, reset between them by
 MAV_CMD_TANDEM_LOAD_CASE, and gives the rows a fresh stack per case gives, bit for bit.
 
-One six-case campaign, lockstep, warm with ``--jobs 1`` so that every case follows the one
+One seven-case campaign, lockstep, warm with ``--jobs 1`` so that every case follows the one
 before it on the same stack (fresh with ``--jobs 2``): MPC; LQR from the paper's step start
 (diverges within 0.34 s); MPC on a heavier payload with a longer horizon and LQR on it (both
-after the divergence); a case whose sim.toml the simulator refuses (the warm stack cannot load
-it: its row comes from a fresh stack); MPC on another seed after that refusal. Flown warm and
-fresh, every column a lockstep flight determines must be equal, case by case.
+after the divergence); a case whose sim.toml the simulator refuses and one whose horizon the fc
+refuses (the warm stack cannot load them: their rows come from fresh stacks); MPC on another
+seed after those refusals. Flown warm and fresh, every column a lockstep flight determines must
+be equal, case by case.
 """
 
 from __future__ import annotations
@@ -63,6 +64,10 @@ trajectory = "short_spiral"
 trajectory = "short_spiral"
 
 [[cases]]
+"controller.toml:horizon" = 200
+trajectory = "short_spiral"
+
+[[cases]]
 controller = "mpc"
 seed = 7
 trajectory = "short_spiral"
@@ -102,24 +107,26 @@ def test_warm_rows_are_the_fresh_rows(both):
     warm, fresh = both
     assert [r["case_id"] for r in warm] == [r["case_id"] for r in fresh]
     assert [r["result"] for r in warm] == [
-        "completed", "diverged", "completed", "completed", "error", "completed",
+        "completed", "diverged", "completed", "completed", "error", "error", "completed",
     ]  # fmt: skip
     for w, f in zip(warm, fresh, strict=True):
         assert determined(w) == determined(f), w["case_id"]
     # the plant, the law and the horizon reached the stack: those cases differ; the last (a
     # seed without noise) flies exactly as the first, after four cases on the same stack
     assert len({warm[i]["rmse_m"] for i in (0, 2, 3)}) == 3
-    assert warm[5]["rmse_m"] == warm[0]["rmse_m"] and warm[5]["ticks"] == warm[0]["ticks"]
+    assert warm[6]["rmse_m"] == warm[0]["rmse_m"] and warm[6]["ticks"] == warm[0]["ticks"]
 
 
 def test_one_stack_flew_every_case_it_could_take(both):
     warm, fresh = both
     assert {r["stack"] for r in fresh} == {"fresh"}
     stacks = [r["stack"] for r in warm]
-    assert stacks == ["warm", "warm", "warm", "warm", "fresh", "warm"]
-    refused = warm[4]
-    assert "physics_rate_hz" in refused["stack_note"]  # why the warm stack could not take it
-    assert refused["reason"].startswith("stack failed to start: tandem-sim exited with code 2")
+    assert stacks == ["warm", "warm", "warm", "warm", "fresh", "fresh", "warm"]
+    sim, fc = warm[4], warm[5]  # why the warm stack could not take them, and the fresh rows
+    assert "tandem-sim did not load" in sim["stack_note"] and "physics_rate_hz" in sim["stack_note"]
+    assert sim["reason"].startswith("stack failed to start: tandem-sim exited with code 2")
+    assert "tandem-fc did not load" in fc["stack_note"] and "horizon" in fc["stack_note"]
+    assert fc["reason"].startswith("stack failed to start: tandem-fc exited with code 2")
     assert warm[0]["stack_up_s"] > 0 and all(r["stack_up_s"] == 0 for r in warm[1:4])
     for r in warm:  # each case's own recording, where a fresh stack puts it
         if r["result"] != "error":
