@@ -598,6 +598,7 @@ def test_truth_mode_sends_no_sensor_frame():
 
 
 def test_a_reset_restarts_the_sensor_models():
+    from sim.commands import ResetRequest
     from sim.node import SimNode
 
     node = SimNode(
@@ -610,7 +611,7 @@ def test_a_reset_restarts_the_sensor_models():
     _, samples, _ = node.plant.advance_recorded(0.05, 400)
     suite.measure(samples, 50_000)
     assert not np.array_equal(suite.imu.gyro_bias, start)
-    node._reset_from = (255, 190)
+    node._reset_request = ResetRequest((255, 190))
     node._reset.set()
     assert node._park_if_asked()
     assert np.array_equal(suite.imu.gyro_bias, start) and suite.due(10**9) == []
