@@ -689,6 +689,14 @@ class FlightNode:
         request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
         if request is None:
             return
+        if (
+            cmd.command == mav.MAV_CMD_REQUEST_MESSAGE
+            and cmd.param1 == mav.MAVLINK_MSG_ID_HEARTBEAT
+        ):
+            # a ground station's status: drop counters, then the heartbeat, at once
+            self._last_drops = self._last_heartbeat = float("-inf")
+            self._ack(cmd, mav.MAV_RESULT_ACCEPTED)
+            return
         if isinstance(request, Refusal):
             self._ack(cmd, request.result, request.text)
             return

@@ -21,7 +21,7 @@ import numpy as np
 
 from common.config import ConfigError
 from common.reach import load_reach
-from ground import campaign_cli, launcher, ports
+from ground import campaign_cli, launcher, ports, stack_probe
 from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
@@ -52,6 +52,7 @@ from messages.config import ensure_local_keyring, load_bus_config
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
+from messages.keyring import tls_files
 from messages.statustext import statustext_messages
 
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
@@ -75,12 +76,20 @@ def eprint(*args) -> None:
 
 
 def session(
-    args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STATION, listen=None
+    args,
+    heartbeat: bool = True,
+    on_text=None,
+    identity=keys.GROUND_STATION,
+    listen=None,
+    need: tuple[str, ...] | None = ("fc",),
 ) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
     ``identity`` (the ground station's unless a command listens as another node), listening
     on ``listen`` (None: bus.toml's / the environment's). ``on_text=_print_text``: the
-    nodes' STATUSTEXT printed as :class:`TextPrinter` does."""
+    nodes' STATUSTEXT printed as :class:`TextPrinter` does. The nodes in ``need`` are probed
+    first (:func:`require_stack`; None: not probed, a stack still starting)."""
+    if need is not None:
+        require_stack(args, stack_probes(args, identity), need)
     printer = TextPrinter() if on_text is _print_text else None
     connect = tuple(args.connect.split(",")) if args.connect else None
     offset = ports.port_offset(getattr(args, "port_offset", None))
@@ -99,6 +108,52 @@ def session(
     if printer is not None:
         printer.link = s.link
     return s
+
+
+def stack_probes(args, identity=keys.GROUND_STATION) -> dict[str, stack_probe.Probe] | None:
+    """:func:`ground.stack_probe.probe_stack` of the stack this command talks to (None: its
+    endpoints are not the nodes' own, e.g. ``--connect``)."""
+    cfg = load_bus_config(args.config, verify_keyring=False)
+    connect = tuple(args.connect.split(",")) if args.connect else None
+    endpoints = stack_probe.node_endpoints(cfg, ports.port_offset(args.port_offset), connect)
+    if endpoints is None:
+        return None
+    ring = Path(cfg.keyring_path)
+    tls = cfg.security.enabled and cfg.security.zenoh_tls and tls_files(ring, identity)[1].is_file()
+    return stack_probe.probe_stack(endpoints, ring if tls else None, identity)
+
+
+def require_stack(args, probes, need: tuple[str, ...]) -> None:
+    """NoLink (exit 3) at once, saying what to do, when no node of the stack listens, a node
+    presents another key ring's certificate (or refuses this ring's), or a node in ``need``
+    does not listen."""
+    if probes is None:
+        return
+    offset = ports.port_offset(args.port_offset)
+    closed = [p for p in probes.values() if p.state == "closed"]
+    if len(closed) == len(probes):
+        where = ", ".join(f"{p.endpoint} (tandem-{p.node})" for p in closed)
+        moved = f" --port-offset {offset}" if offset else ""
+        hint = (
+            "" if offset else " (a stack started with --port-offset N: give this command the same)"
+        )
+        raise NoLink(
+            f"no stack here: nothing listens on {where}: start one with `tandem-gcs up{moved}`{hint}"
+        )
+    ring = load_bus_config(args.config, verify_keyring=False).keyring_path
+    for p in sorted(probes.values(), key=lambda p: p.node != "fc"):
+        if p.state == "tls":
+            raise NoLink(
+                f"key ring mismatch: tandem-{p.node} on {p.endpoint}: {p.why}. {p.fix} (this command's key ring: {ring})"
+            )
+    for name in need:
+        p = probes.get(name)
+        if p is not None and p.state != "up":
+            others = [q.node for q in probes.values() if q.state == "up"]
+            raise NoLink(
+                f"tandem-{name} is not running here: {p.why} (these nodes answer: "
+                f"{', '.join(others) or 'none'}); `tandem-gcs up` starts a whole stack"
+            )
 
 
 # The fc's notices about the ground station's heartbeat. Each CLI command is a session of its
@@ -153,7 +208,8 @@ FAILSAFE_NAMES = {
     for n in dir(mav)
     if n.startswith("TANDEM_FAILSAFE_") and not n.endswith("ENUM_END")
 }
-DROPS_LISTEN_S = 1.5  # nodes re-publish their non-zero TANDEM_BUS_DROPS every second
+STATUS_WAIT_S = 1.5  # s: a node that does not answer the request beats within 1 s anyway
+STATUS_ASK_S = 0.1  # s between two requests for the heartbeats not heard yet
 
 
 def failsafe_text(bits: int, mission: bool = True) -> str:
@@ -167,6 +223,9 @@ def failsafe_text(bits: int, mission: bool = True) -> str:
 
 
 def cmd_status(args) -> int:
+    """One shot: the nodes' probes (:func:`stack_probes`), then each running node asked for
+    its heartbeat (it sends its drop counters first) and heard, or :data:`STATUS_WAIT_S`; exit
+    3 when the fc is down."""
     drops: dict = {}
 
     def on_drops(msg, key):
@@ -174,17 +233,31 @@ def cmd_status(args) -> int:
         name = str(msg.key).split("\0", 1)[0]
         drops[(who, name, str(msg.reason).split("\0", 1)[0])] = msg.count
 
-    with session(args, heartbeat=False) as s:
+    probes = stack_probes(args)
+    require_stack(args, probes, ())
+    with session(args, heartbeat=False, need=None) as s:
         s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
-        s.require_fc(args.timeout)
-        time.sleep(DROPS_LISTEN_S)
-        print(_status_text(s.link, args.config, ports.port_offset(args.port_offset)))
+        running = [n for n in BUS_NODES if probes is None or probes[n].state == "up"]
+        deadline = time.monotonic() + STATUS_WAIT_S
+
+        def heard() -> bool:  # the simulator's state comes within ~0.2 s while WAITING, the
+            # controller's status every tick while armed
+            hb = s.link.fc_heartbeat()
+            armed = hb is not None and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+            sim = "sim" not in running or s.link.latest_state is not None
+            fc = not armed or s.link.latest_status is not None
+            return sim and fc and all(s.link.alive(n) for n in running)
+
+        while not heard() and time.monotonic() < deadline:
+            s.link.request_heartbeats([n for n in running if not s.link.alive(n)])
+            time.sleep(STATUS_ASK_S)
+        print(_status_text(s.link, args.config, ports.port_offset(args.port_offset), probes))
         if drops:
             for (who, name, reason), n in sorted(drops.items()):
                 print(f"drops: {who} {name} {reason}: {n}")
         else:
             print("drops: none reported")
-    return EXIT_OK
+        return EXIT_OK if s.link.alive("fc") else EXIT_NO_LINK
 
 
 BUS_NODES = ("sim", "fc", "recorder")  # heard by their heartbeat
@@ -199,7 +272,9 @@ NODE_BY_COMPID = {
 }
 
 
-def _status_text(link: GroundLink, config_dir=None, offset: int = 0) -> str:
+def _status_text(link: GroundLink, config_dir=None, offset: int = 0, probes=None) -> str:
+    """The nodes (up or down, and why), the fc's mode, the simulator's state, the controller's
+    status; ``probes``: :func:`stack_probes` (a node's port closed says it is not running)."""
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
@@ -208,11 +283,15 @@ def _status_text(link: GroundLink, config_dir=None, offset: int = 0) -> str:
     for n in BUS_NODES:
         if not up[n]:
             seen = link.heard.get(NODE_IDS[n])
-            why[n] = (
-                f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
-                if seen is not None
-                else "no heartbeat heard by this session"
-            )
+            probe = None if probes is None else probes[n]
+            if seen is not None:
+                why[n] = f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
+            elif probe is not None and probe.state != "up":
+                why[n] = f"not running here: {probe.why}"
+            elif probe is not None:
+                why[n] = f"its port {probe.endpoint} answers, but no heartbeat (hung, or starting)"
+            else:
+                why[n] = "no heartbeat heard by this session"
     port = preflight_checks.mavlink_port_bound(config_dir, offset)
     up["mavlink"] = port is not None and port[1]
     if not up["mavlink"]:
@@ -256,7 +335,7 @@ def cmd_watch(args) -> int:
 def cmd_ping(args) -> int:
     # a probe listens nowhere: inside a node's container it must not take the node's port
     identity = keyadmin.NAMES[args.as_identity]
-    with session(args, heartbeat=False, identity=identity, listen=()) as s:
+    with session(args, heartbeat=False, identity=identity, listen=(), need=(args.node,)) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 
@@ -702,7 +781,7 @@ def cmd_demo(args) -> int:
     args.no_blend = True
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
         start_stack(args, stack)
-        with session(args, on_text=_print_text) as s:
+        with session(args, on_text=_print_text, need=None) as s:
             wait_stack(s.link.alive, stack, args.start_timeout)
             summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
         codes = stack.stop()

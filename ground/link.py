@@ -114,6 +114,25 @@ class GroundLink:
         seen = self.heard.get(NODE_IDS[node])
         return seen is not None and time.monotonic() - seen[0] <= within_s
 
+    def request_heartbeats(self, nodes=tuple(NODE_IDS)) -> None:
+        """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT) to each of ``nodes``: each answers with its drop
+        counters, then its heartbeat, at once (not at its next 1 Hz beat)."""
+        for node in nodes:
+            self.bus.publish(
+                mav.MAVLink_command_long_message(
+                    *NODE_IDS[node],
+                    mav.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    mav.MAVLINK_MSG_ID_HEARTBEAT,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )  # fmt: skip
+            )
+
     def wait_for(self, node: str, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:

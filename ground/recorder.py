@@ -711,6 +711,7 @@ class Recorder:
         self._controller = "unknown"  # control law of the last controller status heard
         self._plant = None  # the simulator's last TANDEM_PLANT: static in every file
         self._stop = threading.Event()
+        self._beat_now = threading.Event()  # a ground station asked for the heartbeat (status)
         self._stop_deadline = None
         self.healthy = threading.Event()
         self.healthy.set()
@@ -740,7 +741,15 @@ class Recorder:
         return str(path.resolve())
 
     def on_message(self, msg, key) -> None:
-        """Bus callback (Zenoh thread): stamp arrival order and wall time, enqueue."""
+        """Bus callback (Zenoh thread): stamp arrival order and wall time, enqueue; a
+        ground station's request for the heartbeat (``status``) wakes the heartbeat thread."""
+        if (
+            msg.get_type() == "COMMAND_LONG"
+            and msg.command == mav.MAV_CMD_REQUEST_MESSAGE
+            and msg.param1 == mav.MAVLINK_MSG_ID_HEARTBEAT
+            and (msg.target_system, msg.target_component) == tuple(keys.RECORDER)
+        ):
+            self._beat_now.set()
         with self._lock:
             seq = self.count_in
             self.count_in += 1
@@ -884,7 +893,7 @@ class Recorder:
             self._close("recorder_stop")
         except RecorderWriteError as exc:
             self._fail(str(exc))
-        self._stop.set()
+        self.stop()
         beat.join(timeout=2.0)
 
     def _fail(self, why: str) -> None:
@@ -922,12 +931,19 @@ class Recorder:
 
     def stop(self) -> None:
         self._stop.set()
+        self._beat_now.set()
 
     def _heartbeat_loop(self) -> None:
+        """HEARTBEAT every period, or at once when asked; the drop counters due go first, and
+        all of them before an asked-for heartbeat (a ``status`` then has them all)."""
         period = 1.0 / self.cfg.heartbeat_rate_hz
         last_drops: dict = {}
         next_drops = 0.0
         while not self._stop.is_set() and self.healthy.is_set():
+            if self._beat_now.is_set() or time.monotonic() >= next_drops:
+                last_drops = self.publish_drops(last_drops)
+                next_drops = time.monotonic() + self.cfg.drops_period_s
+            self._beat_now.clear()
             self.bus.publish(
                 mav.MAVLink_heartbeat_message(
                     mav.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -938,10 +954,7 @@ class Recorder:
                     3,
                 )
             )
-            if time.monotonic() >= next_drops:
-                last_drops = self.publish_drops(last_drops)
-                next_drops = time.monotonic() + self.cfg.drops_period_s
-            self._stop.wait(period)
+            self._beat_now.wait(period)
 
     def drop_counts(self) -> dict[str, dict[str, int]]:
         """{key: {reason: count}}: the bus's drops and the recorder's own (key ``recorder``)."""

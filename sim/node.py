@@ -2,9 +2,9 @@
 
 Consumes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max, the
 armed flag in ``mode``, ``time_usec`` = the state tick it answers), COMMAND_LONG
-MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT) and the fc's HEARTBEAT (its mode sets the
-lockstep pace). Publishes TANDEM_SIM_STATE (every lockstep tick, or at
-``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
+MAV_CMD_REQUEST_MESSAGE (param1 = TANDEM_PLANT, or HEARTBEAT: a ground station's status)
+and the fc's HEARTBEAT (its mode sets the lockstep pace). Publishes TANDEM_SIM_STATE (every
+lockstep tick, or at ``node.state_rate_hz`` in real time), TANDEM_TRUTH_SAMPLES (the truth at
 ``node.truth_rate_hz`` while the physics runs, both clocks: every 8 samples in real time
 and during a lockstep mission, per lockstep tick otherwise), TANDEM_PLANT (the vehicle it
 integrates: at start and on request), HEARTBEAT at ``node.heartbeat_rate_hz`` and
@@ -138,13 +138,15 @@ class SimNode:
     def _on_command_long(self, msg, key) -> None:
         """COMMAND_LONG for the simulator (:func:`sim.commands.decode_sim_command`), on the bus
         thread: a reset is handed to the loop (it parks, then acks); a request for TANDEM_PLANT
-        is acked and answered at once, any other message id is UNSUPPORTED."""
+        is acked and answered at once, one for HEARTBEAT by the drop counters and the heartbeat at
+        the loop's next beat, any other message id is UNSUPPORTED."""
         request = decode_sim_command(msg, *keys.SIMULATOR)
         if isinstance(request, ResetRequest):
             self._reset_from = request.sender
             self._reset.set()
         elif isinstance(request, MessageRequest):
-            wanted = request.message_id == mav.MAVLINK_MSG_ID_TANDEM_PLANT
+            heartbeat = request.message_id == mav.MAVLINK_MSG_ID_HEARTBEAT
+            wanted = heartbeat or request.message_id == mav.MAVLINK_MSG_ID_TANDEM_PLANT
             self.bus.publish(
                 mav.MAVLink_command_ack_message(
                     command=msg.command,
@@ -153,7 +155,9 @@ class SimNode:
                     target_component=request.sender[1],
                 )
             )
-            if wanted:
+            if heartbeat:  # a ground station's status: drop counters, then the heartbeat
+                self._last_drops = self._last_heartbeat = float("-inf")
+            elif wanted:
                 self.publish_plant()
 
     def _on_fc_heartbeat(self, msg, key) -> None:

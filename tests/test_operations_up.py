@@ -56,6 +56,16 @@ def test_csv_faults_exit_2_with_the_csv_named(tmp_path, content, said):
     assert said in out.stderr and "Traceback" not in out.stderr and "--duration" not in out.stderr
 
 
+def test_commands_without_a_stack_say_so_at_once(tmp_path):
+    cfg = make_config_dir(tmp_path)  # free ports: nothing listens there
+    for args in (("status",), ("fly", "spiral")):
+        out = gcs(cfg, *args, timeout=60)
+        assert out.returncode == 3, out.stderr
+        assert "no stack here: nothing listens on tcp/127.0.0.1:" in out.stderr, out.stderr
+        assert "(tandem-fc)" in out.stderr and "start one with `tandem-gcs up`" in out.stderr
+        assert "(tandem-gcs)" not in out.stderr  # (not the ground's own endpoint)
+
+
 def test_error_quote_gives_a_tracebacks_exception_whole():
     log = [
         "starting",
@@ -160,6 +170,7 @@ def test_status_and_commands_are_quiet_between_commands(stack):
     status = gcs(cfg, "status")
     assert status.returncode == 0, status.stderr
     assert "nodes: sim=up fc=up recorder=up mavlink=down" in status.stdout, status.stdout
+    assert "sim: WAITING" in status.stdout, status.stdout  # (the state, heard before it ends)
     assert "mavlink down: UDP" in status.stdout
     arm = gcs(cfg, "arm")
     assert arm.returncode == 0, arm.stderr
@@ -170,6 +181,25 @@ def test_status_and_commands_are_quiet_between_commands(stack):
     time.sleep(4.0)
     status = gcs(cfg, "status")
     assert "failsafes: none" in status.stdout and "gcs lost" not in status.stdout, status.stdout
+
+
+def test_a_foreign_or_rotated_key_ring_is_named_with_what_to_do(stack, tmp_path):
+    cfg, *_ = stack
+    foreign = tmp_path / "foreign"  # the stack's config, another ring
+    shutil.copytree(cfg, foreign, ignore=shutil.ignore_patterns("keys"))
+    assert gcs(foreign, "keys", "create").returncode == 0
+    out = gcs(foreign, "status", timeout=60)
+    assert out.returncode == 3, out.stderr
+    assert "key ring mismatch: tandem-fc on tcp/127.0.0.1:" in out.stderr, out.stderr
+    assert "it presents a certificate this ring does not hold" in out.stderr
+    assert "another key ring" in out.stderr and f"{foreign / 'keys'}" in out.stderr
+    rotated = tmp_path / "rotated"  # the stack's ring, the ground's certificate rotated since
+    shutil.copytree(cfg, rotated)
+    assert gcs(rotated, "keys", "rotate", "gcs").returncode == 0
+    out = gcs(rotated, "arm", timeout=60)
+    assert out.returncode == 3, out.stderr
+    assert "it refuses this ring's tandem-255-190 certificate" in out.stderr, out.stderr
+    assert "Restart the stack" in out.stderr
 
 
 def test_goto_waits_for_arrival_and_says_when_interrupted(stack):
