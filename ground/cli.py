@@ -123,37 +123,47 @@ def stack_probes(args, identity=keys.GROUND_STATION) -> dict[str, stack_probe.Pr
     return stack_probe.probe_stack(endpoints, ring if tls else None, identity)
 
 
-def require_stack(args, probes, need: tuple[str, ...]) -> None:
-    """NoLink (exit 3) at once, saying what to do, when no node of the stack listens, a node
-    presents another key ring's certificate (or refuses this ring's), or a node in ``need``
-    does not listen."""
+def require_stack(args, probes, need: tuple[str, ...], waits: bool = False) -> None:
+    """NoLink (exit 3) at once, saying what to do, when no node of the stack listens and no
+    ``up`` runs, a node presents another key ring's certificate (or refuses this ring's), or
+    a node in ``need`` does not listen while no ``up`` runs (one that does may be starting
+    it). ``waits``: the command waits for nodes to come (ping): only mismatches are raised."""
     if probes is None:
         return
     offset = ports.port_offset(args.port_offset)
     closed = [p for p in probes.values() if p.state == "closed"]
-    if len(closed) == len(probes):
-        where = ", ".join(f"{p.endpoint} (tandem-{p.node})" for p in closed)
+    if len(closed) == len(probes) and not waits:
+        where = ", ".join(f"{p.endpoint} ({LABELS[p.node]})" for p in closed)
         moved = f" --port-offset {offset}" if offset else ""
-        hint = (
-            "" if offset else " (a stack started with --port-offset N: give this command the same)"
-        )
+        hint = "" if offset else " (a stack started with --port-offset N: give it here too)"
         raise NoLink(
-            f"no stack here: nothing listens on {where}: start one with `tandem-gcs up{moved}`{hint}"
+            f"no stack here: nothing listens on {where}: start one with "
+            f"`tandem-gcs up{moved}`{hint}"
         )
     ring = load_bus_config(args.config, verify_keyring=False).keyring_path
     for p in sorted(probes.values(), key=lambda p: p.node != "fc"):
         if p.state == "tls":
             raise NoLink(
-                f"key ring mismatch: tandem-{p.node} on {p.endpoint}: {p.why}. {p.fix} (this command's key ring: {ring})"
+                f"key ring mismatch: {LABELS[p.node]} on {p.endpoint}: {p.why}. {p.fix} "
+                f"(this command's key ring: {ring})"
             )
-    for name in need:
-        p = probes.get(name)
-        if p is not None and p.state != "up":
+    starting = probes["gcs"].state == "up"  # an `up` runs: its nodes may be starting
+    for name in () if waits or starting else need:
+        p = probes[name]
+        if p.state != "up":
             others = [q.node for q in probes.values() if q.state == "up"]
             raise NoLink(
-                f"tandem-{name} is not running here: {p.why} (these nodes answer: "
+                f"tandem-{name} is not running here: {p.why} (these answer: "
                 f"{', '.join(others) or 'none'}); `tandem-gcs up` starts a whole stack"
             )
+
+
+LABELS = {
+    "sim": "tandem-sim",
+    "fc": "tandem-fc",
+    "recorder": "the recorder",
+    "gcs": "tandem-gcs up",
+}
 
 
 # The fc's notices about the ground station's heartbeat. Each CLI command is a session of its
@@ -335,7 +345,8 @@ def cmd_watch(args) -> int:
 def cmd_ping(args) -> int:
     # a probe listens nowhere: inside a node's container it must not take the node's port
     identity = keyadmin.NAMES[args.as_identity]
-    with session(args, heartbeat=False, identity=identity, listen=(), need=(args.node,)) as s:
+    require_stack(args, stack_probes(args, identity), (), waits=True)
+    with session(args, heartbeat=False, identity=identity, listen=(), need=None) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 

@@ -15,10 +15,13 @@ recorder says ``RECORDED <path>``. Messages heard while no flight file is open a
 Never losing a flight: a file is written as segments of ``segment_s`` in
 ``<file>.segments/`` (each a complete .rrd with its footer once the next one starts) and
 merged into ``<file>`` when it closes. After a kill -9 the closed segments verify and the open
-one is readable up to its last flush; the next recorder start merges what it finds into
-``<file>`` with ``static/recording`` ``end = "recovered"`` (a cut recording), and says
-``RECOVERED <path>``. A file that cannot be written makes the recorder unhealthy: a CRITICAL
-STATUSTEXT, no more heartbeats, exit 4.
+one is readable up to its last flush. A recorder restarted in flight (``up`` restarts it)
+continues the flight's folder written in the last ``RESUME_WITHIN_S`` (same file, same
+recording; ``RESUMED <path>``): the flight stays one file, the time no recorder ran is a
+warning in its log and counted in ``static/recording`` (``gaps``, ``gap_s``). Older folders
+are merged into ``<file>`` with ``end = "recovered"`` (a cut recording), ``RECOVERED <path>``.
+A file that cannot be written makes the recorder unhealthy: a CRITICAL STATUSTEXT, no more
+heartbeats, exit 4.
 
 Every message is logged raw under ``bus/<sysid>/<compid>/<NAME>`` (AnyValues, one row per
 message; timeline ``msg_seq`` = arrival order, ``sim_time`` = simulator time, ``wall_time``):
@@ -204,12 +207,15 @@ def _optimize(inputs: list[Path], out: Path) -> subprocess.Popen:
     )
 
 
-def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None = None) -> int:
+def merge_segments(
+    seg_dir: Path, path: Path, end: str, recording_id: str | None = None, gaps=()
+) -> int:
     """Merge (and compact) the segments in ``seg_dir`` into ``path`` atomically, remove them.
 
     ``end`` goes into ``static/recording`` (``closed``, ``recorder_stop``, ``recovered``...)
-    with the default blueprint, in a last small segment. A segment without its footer (the
-    one open at a kill -9) is read up to its last flush. Returns the segments merged.
+    with the default blueprint, in a last small segment, and the ``gaps`` (s) a restarted
+    recorder left (:meth:`Recorder.start`). A segment without its footer (the one open at a
+    kill -9) is read up to its last flush. Returns the segments merged.
     """
     if recording_id is None:
         id_file = seg_dir / "recording_id"
@@ -222,7 +228,7 @@ def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None
     except RuntimeError as exc:
         raise RecorderWriteError(f"cannot write {marker_path}: {exc}") from None
     marker.send_recording_name(path.stem)
-    values = {"end": end, "segments": len(segments)}
+    values = {"end": end, "segments": len(segments), "gaps": len(gaps), "gap_s": float(sum(gaps))}
     marker.log("static/recording", rr.AnyValues(**_prefixed("recording", values)), static=True)
     marker.flush()
     marker.disconnect()
@@ -236,10 +242,13 @@ def merge_segments(seg_dir: Path, path: Path, end: str, recording_id: str | None
     return len(segments)
 
 
-def recover_segments(out_dir: Path) -> list[Path]:
-    """Merge segment folders left by a recorder that died (not held by a live one); files."""
+def recover_segments(out_dir: Path, keep: Path | None = None) -> list[Path]:
+    """Merge segment folders left by a recorder that died (not held by a live one, not
+    ``keep``: the one a restarted recorder continues); files."""
     recovered = []
     for seg_dir in sorted(out_dir.glob("*" + SEGMENTS_SUFFIX)):
+        if seg_dir == keep:
+            continue
         lock_path = seg_dir / "lock"
         try:
             lock = open(lock_path, "a")  # noqa: SIM115 (closed below)
@@ -259,26 +268,67 @@ def recover_segments(out_dir: Path) -> list[Path]:
     return recovered
 
 
+WRITTEN = "written"  # in a segment folder: "<wall s> <msg_seq>" of the last message flushed
+RESUME_WITHIN_S = 120.0  # s: a flight folder written this recently, its recorder dead, is
+# continued (a restart under load can take tens of seconds); older ones are recovered as cut
+
+
+def resumable(out_dir: Path, now_wall: float) -> Path | None:
+    """The segment folder a restarted recorder continues: a flight's (not an idle file's),
+    not held by a live recorder, last written within :data:`RESUME_WITHIN_S` (its recorder
+    died in flight: killed, restarted by ``up``); None when there is none."""
+    best = None
+    for seg_dir in out_dir.glob("*" + SEGMENTS_SUFFIX):
+        if seg_dir.name.endswith("-idle.rrd" + SEGMENTS_SUFFIX):
+            continue
+        try:
+            with open(seg_dir / "lock", "a") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # (released at close)
+            written = last_written(seg_dir)[0]
+        except OSError:  # a live recorder writes there, or it is gone
+            continue
+        if now_wall - written <= RESUME_WITHIN_S and (best is None or written > best[0]):
+            best = (written, seg_dir)
+    return None if best is None else best[1]
+
+
+def last_written(seg_dir: Path) -> tuple[float, int]:
+    """(wall time s, ``msg_seq``) of the last message flushed into ``seg_dir`` (its newest
+    file's time and seq 0 when the folder does not say)."""
+    try:
+        wall, seq = (seg_dir / WRITTEN).read_text().split()
+        return float(wall), int(seq)
+    except (OSError, ValueError):
+        return max(p.stat().st_mtime for p in seg_dir.iterdir()), 0
+
+
 class SegmentedFile:
     """One .rrd written as segments (``segment_s`` each), compacted in the background every
     ``compact_segments`` closed segments (``rerun rrd optimize``: small per-batch chunks make
-    large files), merged into the file when it closes."""
+    large files), merged into the file when it closes. ``resume``: continue the folder a
+    dead recorder left (``rec`` has its recording id), after its last segment."""
 
-    def __init__(self, path: Path, rec: rr.RecordingStream, segment_s: float, compact: int):
+    def __init__(
+        self, path: Path, rec: rr.RecordingStream, segment_s: float, compact: int, resume=False
+    ):
         self.path = path
         self.dir = segment_dir(path)
         self.rec = rec
         self.segment_s = segment_s
         self.compact_segments = compact
+        self.gaps: list[float] = []  # s, a restarted recorder's (merge_segments)
         try:
-            self.dir.mkdir(parents=True, exist_ok=False)
-            self._lock = open(self.dir / "lock", "w")  # noqa: SIM115 (closed in close)
+            self.dir.mkdir(parents=True, exist_ok=resume)
+            self._lock = open(self.dir / "lock", "a")  # noqa: SIM115 (closed in close)
             fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            (self.dir / "recording_id").write_text(str(rec.get_recording_id()))
+            if not resume:
+                (self.dir / "recording_id").write_text(str(rec.get_recording_id()))
         except OSError as exc:
             raise RecorderWriteError(f"cannot write {self.dir}: {exc}") from None
-        self.index = 0
-        self._compacted = 0  # segments before this index are in compacted blocks
+        done = [int(p.stem) for p in self.dir.glob("*.rrd") if p.stem.isdigit()]
+        self.index = max(done, default=-1) + 1
+        self._compacted = self.index  # segments before this index: compacted, or a dead
+        # recorder's (the final merge takes them as they are)
         self._job: tuple[subprocess.Popen, list[Path], Path] | None = None
         self._sink()
 
@@ -292,18 +342,31 @@ class SegmentedFile:
         except RuntimeError as exc:
             raise RecorderWriteError(f"cannot write {self._segment(self.index)}: {exc}") from None
 
-    def tick(self) -> None:
-        """Flush what was sent; start the next segment when this one is ``segment_s`` old;
+    def tick(self, last: tuple[float, int] | None = None) -> None:
+        """Flush what was sent (``last``: its last message's (wall s, msg_seq), noted for a
+        restarted recorder); start the next segment when this one is ``segment_s`` old;
         start or finish a background compaction."""
         self._compaction()
         if time.monotonic() - self.opened < self.segment_s:
             self.rec.flush(timeout_sec=5.0)
+            self._note(last)
             return
         self.index += 1
         self._sink()  # closes the previous segment with its footer
         done = self._segment(self.index - 1)
         if not done.exists() or done.stat().st_size == 0:
             raise RecorderWriteError(f"segment {done} was not written")
+        self._note(last)
+
+    def _note(self, last: tuple[float, int] | None) -> None:
+        if last is None:
+            return
+        tmp = self.dir / (WRITTEN + ".tmp")
+        try:
+            tmp.write_text(f"{last[0]!r} {last[1]}")
+            os.replace(tmp, self.dir / WRITTEN)
+        except OSError as exc:
+            raise RecorderWriteError(f"cannot write {tmp}: {exc}") from None
 
     def _compaction(self, wait: bool = False) -> None:
         if self._job is not None:
@@ -338,7 +401,8 @@ class SegmentedFile:
         self.rec.disconnect()
         self._compaction(wait=True)
         try:
-            merge_segments(self.dir, self.path, end, str(self.rec.get_recording_id()))
+            rid = str(self.rec.get_recording_id())
+            merge_segments(self.dir, self.path, end, rid, self.gaps)
         except OSError as exc:
             raise RecorderWriteError(f"cannot write {self.path}: {exc}") from None
         finally:
@@ -354,18 +418,31 @@ class FlightLog:
     """
 
     def __init__(
-        self, path: Path | None, connect_url: str | None, static: dict, cfg, segment_s=None
+        self,
+        path: Path | None,
+        connect_url: str | None,
+        static: dict,
+        cfg,
+        segment_s=None,
+        resume_id: str | None = None,
+        seq_base: int = 0,
     ):
+        """``resume_id``: continue ``path``'s segment folder, whose recording this is;
+        ``seq_base``: added to every ``msg_seq`` (a resumed file's numbering goes on)."""
         self.path = path
         self.cfg = cfg
         self.vehicle: VehicleParams = static["vehicle"]
         self.bounds: StateBounds = static["bounds"]
-        recording_id = str(uuid.uuid4())
+        recording_id = resume_id or str(uuid.uuid4())
         self.streams: list[rr.RecordingStream] = []
         self.file: SegmentedFile | None = None
+        self._last: tuple[float, int] | None = None  # (wall s, msg_seq) of the last message
+        self._seq_base = seq_base
         if path is not None:
             rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-            self.file = SegmentedFile(path, rec, segment_s or cfg.segment_s, cfg.compact_segments)
+            segment_s = segment_s or cfg.segment_s
+            resume = resume_id is not None
+            self.file = SegmentedFile(path, rec, segment_s, cfg.compact_segments, resume)
             self.streams.append(rec)
         if connect_url:
             viewer = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -438,7 +515,9 @@ class FlightLog:
         name = msg.get_type()
         if hasattr(msg, "time_usec") and name != "HEARTBEAT":
             self._sim_us = int(msg.time_usec)
+        seq += self._seq_base
         t = (seq, wall_s, self._sim_us)
+        self._last = (wall_s, seq)
         entity = raw_entity(msg.get_srcSystem(), msg.get_srcComponent(), name)
         group = self._groups.get(entity)
         if group is None:
@@ -461,7 +540,7 @@ class FlightLog:
 
     def text(self, text: str, severity: int, who: str, seq: int, wall_s: float) -> None:
         """A line in the text log at the message (seq, wall_s) that carried it."""
-        self._text(text, severity, who, (seq, wall_s, self._sim_us))
+        self._text(text, severity, who, (seq + self._seq_base, wall_s, self._sim_us))
 
     def _text(self, text: str, severity: int, who: str, t: tuple) -> None:
         self._texts.append((t, f"[{who}] {text}", SEVERITY_LEVELS.get(severity, "INFO")))
@@ -653,7 +732,14 @@ class FlightLog:
                 rec.log(entity, archetype)
         self._extra = []
         if self.file is not None:
-            self.file.tick()
+            self.file.tick(self._last)
+
+    def gap(self, from_wall: float, to_wall: float, seq: int) -> None:
+        """A restarted recorder's gap: nothing heard from ``from_wall`` to ``to_wall`` (s)."""
+        gap = max(0.0, to_wall - from_wall)
+        if self.file is not None:
+            self.file.gaps.append(gap)
+        self.text(f"recorder restarted: {gap:.2f} s not recorded", 4, "rec", seq, to_wall)
 
     def close(self, end: str) -> Path | None:
         """Send what is left and close; the merged file (None without a file). The file first:
@@ -704,7 +790,7 @@ class Recorder:
         self._texts = StatustextAssembler()
         self._held: list = []  # (msg, seq, wall) while no flight file is open
         self._log: FlightLog | None = None
-        # None, "announced", "mission", ("ended", wall)
+        # None, "announced", "mission", "resumed" (a dead recorder's flight), ("ended", wall)
         self._flight_state: str | tuple[str, float] | None = None
         self._lock = threading.Lock()
         self._text_id = 0
@@ -713,6 +799,7 @@ class Recorder:
         self._stop = threading.Event()
         self._beat_now = threading.Event()  # a ground station asked for the heartbeat (status)
         self._stop_deadline = None
+        self._gap_from: float | None = None  # resumed: wall time of the dead recorder's last
         self.healthy = threading.Event()
         self.healthy.set()
 
@@ -723,13 +810,31 @@ class Recorder:
                 self.out_dir.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise RecorderWriteError(f"cannot create {self.out_dir}: {exc}") from None
-            for path in recover_segments(self.out_dir):
+            resume = resumable(self.out_dir, time.time()) if self.name is None else None
+            for path in recover_segments(self.out_dir, keep=resume):
                 LOG.warning("recovered %s (its recorder died)", path)
                 self.publish_text(mav.MAV_SEVERITY_WARNING, f"RECOVERED {self.shown(path)}")
+            if resume is not None:
+                self._resume(resume)
+                return
         if self.out_dir is None:
             self._open(None)
         elif self.name is not None:
             self._open(self.out_dir / f"{self.name}.rrd")
+
+    def _resume(self, seg_dir: Path) -> None:
+        """Continue the flight file whose recorder died in flight (killed, restarted by ``up``):
+        same file, same recording, after its last segment; the gap is noted in the file at the
+        first message (:meth:`FlightLog.gap`) and counted in ``static/recording``."""
+        path = seg_dir.with_name(seg_dir.name.removesuffix(SEGMENTS_SUFFIX))
+        rid = (seg_dir / "recording_id").read_text().strip()
+        self._gap_from, seq = last_written(seg_dir)
+        self._log = FlightLog(
+            path, self.connect_url, self.static, self.cfg, resume_id=rid, seq_base=seq + 1
+        )
+        self._flight_state = "resumed"
+        LOG.warning("resumed %s (its recorder died in flight)", path)
+        self.publish_text(mav.MAV_SEVERITY_WARNING, f"RESUMED {self.shown(path)}")
 
     def shown(self, path: Path) -> str:
         """``path`` as its user sees it: under ``host_dir`` when the output folder is a mount."""
@@ -779,6 +884,9 @@ class Recorder:
 
     def _write(self, msg, seq, wall) -> None:
         assert self._log is not None  # called with a file open
+        if self._gap_from is not None:
+            self._log.gap(self._gap_from, wall, seq)
+            self._gap_from = None
         self._log.log(msg, seq, wall)
         self.count_logged += 1
 
@@ -826,7 +934,8 @@ class Recorder:
         self._follow_flight(msg, name, wall)
 
     def _follow_flight(self, msg, name: str, wall: float) -> None:
-        """Mission started -> ended (mode left MISSION, or the sim diverged): close after a tail."""
+        """Mission started -> ended (mode left MISSION, or the sim diverged): close after a tail.
+        A resumed file: the mission goes on (MISSION) or ended while no recorder ran."""
         state = self._flight_state
         if state is None or self.name is not None:
             return
@@ -834,12 +943,12 @@ class Recorder:
             name == "TANDEM_CONTROLLER_STATUS"
             and msg.get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
         ):
-            if msg.mode == mav.TANDEM_MODE_MISSION and state == "announced":
+            if msg.mode == mav.TANDEM_MODE_MISSION and state in ("announced", "resumed"):
                 self._flight_state = "mission"
-            elif msg.mode != mav.TANDEM_MODE_MISSION and state == "mission":
+            elif msg.mode != mav.TANDEM_MODE_MISSION and state in ("mission", "resumed"):
                 self._flight_state = ("ended", wall)
         elif name == "TANDEM_SIM_STATE" and msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
-            if state in ("announced", "mission"):
+            if state in ("announced", "mission", "resumed"):
                 self._flight_state = ("ended", wall)
 
     def _tail_done(self, now_wall: float) -> bool:

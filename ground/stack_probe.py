@@ -21,7 +21,7 @@ from pathlib import Path
 from ground.ports import shift
 from messages.config import NODE_ROLES, BusConfig
 from messages.keyring import tls_files, tls_name
-from messages.keys import FLIGHT_CONTROLLER, RECORDER, SIMULATOR
+from messages.keys import FLIGHT_CONTROLLER, GROUND_STATION, RECORDER, SIMULATOR
 
 CONNECT_TIMEOUT_S = 0.5  # s, TCP connect (loopback answers in microseconds)
 REFUSAL_WAIT_S = 0.1  # s, how long a node has to refuse this ring's certificate (loopback: ms)
@@ -29,11 +29,13 @@ ANOTHER_RING = (
     "The stack runs with another key ring: give this command the stack's config directory "
     "(--config DIR) or its ring (TANDEM_KEYRING=DIR)"
 )
-# node name -> (bus.toml [nodes] role, identity)
+# node name -> (bus.toml [nodes] role, identity); "gcs": the ground endpoint, where a running
+# `tandem-gcs up` listens (its watch session): a stack that is starting
 NODES = {
     "sim": ("simulator", SIMULATOR),
     "fc": ("flight", FLIGHT_CONTROLLER),
     "recorder": ("recorder", RECORDER),
+    "gcs": ("ground", GROUND_STATION),
 }
 
 
@@ -51,10 +53,10 @@ class Probe:
 
 
 def node_endpoints(cfg: BusConfig, offset: int, connect: tuple[str, ...] | None):
-    """{node: endpoint} of sim, fc and recorder as a ground session (``cfg``: bus.toml for no
-    node) reaches them: bus.toml ``[nodes]`` moved by ``offset``; None when the session is
-    given endpoints of its own (``--connect``, ``TANDEM_BUS_CONNECT``, bus.toml ``connect``, a
-    router): they cannot be told apart by node."""
+    """{node: endpoint} of sim, fc, recorder and gcs (``up``'s) as a ground session (``cfg``:
+    bus.toml for no node) reaches them: bus.toml ``[nodes]`` moved by ``offset``; None when the
+    session is given endpoints of its own (``--connect``, ``TANDEM_BUS_CONNECT``, bus.toml
+    ``connect``, a router): they cannot be told apart by node."""
     every = {getattr(cfg.nodes, role) for role in NODE_ROLES}
     if connect or cfg.router or set(cfg.connect) != every:
         return None

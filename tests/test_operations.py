@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from ground.rrd_reader import read_recording
 from messages import keys
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
@@ -62,7 +63,10 @@ def stack(tmp_path_factory):
         stderr=open(err, "w"),  # noqa: SIM115 (closed with the process)
     )
     try:
-        assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "120").returncode == 0
+        deadline = time.monotonic() + 150
+        while "stack up" not in err.read_text():  # (the pids the tests kill)
+            assert up.poll() is None and time.monotonic() < deadline, err.read_text()
+            time.sleep(0.5)
         yield cfg, up, err, port
     finally:
         up.send_signal(signal.SIGINT)
@@ -182,7 +186,8 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
     subprocess.run(["kill", "-9", str(pid)], check=True)
     out, stderr = fly.communicate(timeout=180)
     assert fly.returncode == 0, stderr
-    assert summary_of(subprocess.CompletedProcess([], 0, out, stderr))["result"] == "completed"
+    summary = summary_of(subprocess.CompletedProcess([], 0, out, stderr))
+    assert summary["result"] == "completed"
     deadline = time.monotonic() + 60
     while "recorder restarted" not in err.read_text() and time.monotonic() < deadline:
         time.sleep(0.5)
@@ -190,6 +195,13 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
     assert re.search(r"recorder exited -9 .*restarting in", said) and "recorder restarted" in said
     assert up.poll() is None  # the stack goes on
     assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+    path = Path(summary["recording"])  # the flight is one file, continued by the restarted one
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    rec = read_recording(path)
+    assert rec.static["recording"]["end"] == "closed" and rec.static["recording"]["gaps"] == 1
+    modes = rec.table(keys.FLIGHT_CONTROLLER, "TANDEM_CONTROLLER_STATUS").fields["mode"]
+    assert int(modes[-1]) != mav.TANDEM_MODE_MISSION  # it holds the mission's end too
 
 
 def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_do(tmp_path):

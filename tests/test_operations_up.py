@@ -63,7 +63,7 @@ def test_commands_without_a_stack_say_so_at_once(tmp_path):
         assert out.returncode == 3, out.stderr
         assert "no stack here: nothing listens on tcp/127.0.0.1:" in out.stderr, out.stderr
         assert "(tandem-fc)" in out.stderr and "start one with `tandem-gcs up`" in out.stderr
-        assert "(tandem-gcs)" not in out.stderr  # (not the ground's own endpoint)
+        assert "(tandem-gcs up)" in out.stderr  # the ground endpoint: where a running up listens
 
 
 def test_error_quote_gives_a_tracebacks_exception_whole():

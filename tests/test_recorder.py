@@ -17,6 +17,7 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import pytest
 from rerun.chunk import RrdReader
 
 from common.timing import load_timing
@@ -323,6 +324,53 @@ def test_batch_decoding_gives_each_message_its_own_fields_for_the_whole_dialect(
     assert state["rotor_speed"].shape == (1, 8) and state["tick"].tolist() == [3]
 
 
+def test_a_dead_recorders_flight_is_continued_when_recent_else_recovered(tmp_path):
+    """kill -9 in flight: a restarted recorder continues the flight's folder (one file, one
+    recording, the gap counted); a folder older than RESUME_WITHIN_S is recovered as cut."""
+    from ground.recorder import (
+        RESUME_WITHIN_S,
+        FlightLog,
+        last_written,
+        load_recorder_config,
+        recover_segments,
+        resumable,
+        segment_dir,
+    )
+
+    cfg = make_config_dir(tmp_path)
+    rcfg, static, out = load_recorder_config(cfg), _static(cfg), tmp_path / "rec"
+    out.mkdir()
+    path = out / "20260101T000000.000000Z-spiral-mpc.rrd"
+    log = FlightLog(path, None, static, rcfg)
+    for k in range(100):
+        log.log(_state_message(k), k, 1000.0 + 0.01 * k)
+    log.flush()
+    log.file._lock.close()  # the recorder dies: its lock with it
+    seg = segment_dir(path)
+    assert last_written(seg) == (pytest.approx(1000.99), 99)
+    assert resumable(out, 1000.99 + RESUME_WITHIN_S + 1) is None  # too old: recovered
+    assert resumable(out, 1002.0) == seg
+    rid = (seg / "recording_id").read_text().strip()
+    resumed = FlightLog(path, None, static, rcfg, resume_id=rid, seq_base=100)
+    resumed.gap(last_written(seg)[0], 1002.5, 0)
+    for k in range(100, 200):  # the restarted recorder counts its messages from 0
+        resumed.log(_state_message(k), k - 100, 1002.5 + 0.01 * (k - 100))
+    assert resumed.close("closed") == path and not seg.exists()
+    verify(path)
+    rec = read_recording(path)
+    ticks = rec.table(keys.SIMULATOR, "TANDEM_SIM_STATE").fields["tick"]
+    assert sorted(int(t) for t in ticks) == list(range(200))  # both recorders' rows, one file
+    assert rec.static["recording"]["gaps"] == 1
+    assert rec.static["recording"]["gap_s"] == pytest.approx(1.51)
+    cut = out / "20260101T000100.000000Z-line-mpc.rrd"  # a recorder dead long ago
+    old = FlightLog(cut, None, static, rcfg)
+    old.log(_state_message(0), 0, 1.0)
+    old.flush()
+    old.file._lock.close()
+    assert recover_segments(out) == [cut]
+    assert read_recording(cut).static["recording"]["end"] == "recovered"
+
+
 def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
     """50,000 queued states (~0.5 s of writing on this machine), stop_drain_s 0.1: the writer
     stops draining at the deadline, counts the rest as dropped (in = logged + dropped), and
@@ -384,7 +432,7 @@ def test_a_live_viewer_gone_at_the_stop_does_not_cost_the_file(tmp_path):
     assert read_recording(tmp_path / "live.rrd").message_count() == recorder.count_logged == 300
 
 
-def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_path):
+def test_kill9_loses_at_most_the_last_second_and_the_restart_continues_the_file(tmp_path):
     cfg = make_config_dir(tmp_path)
     out = tmp_path / "rec"
     sim = start(cfg, tmp_path, "tandem-sim", "--mode", "realtime", log="sim")  # 50 Hz states
@@ -416,6 +464,8 @@ def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_pat
             verify(seg)
         restarted = start(cfg, tmp_path, "tandem-gcs", "record", "--out", str(out), log="rec2")
         assert gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+        heard_again = time.monotonic()
+        time.sleep(1.5)  # the restarted recorder writes on into the same file
     finally:
         tap.close()
         for proc in (fly, restarted, fc, sim):
@@ -425,12 +475,17 @@ def test_kill9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_pat
     assert not seg_dirs[0].exists()
     verify(path)
     rec = read_recording(path)
-    assert rec.static["recording"]["end"] == "recovered"
+    assert rec.static["recording"]["end"] in ("closed", "recorder_stop")  # not cut: continued
+    assert rec.static["recording"]["gaps"] == 1
+    # the gap: the last flush's batch before the kill and the restart, nothing more
+    assert rec.static["recording"]["gap_s"] <= heard_again - killed_at + 1.0
     assert rec.static["flight"]["trajectory"] == "figure8"
     in_file = {int(us) for us in rec.table(keys.SIMULATOR, "TANDEM_SIM_STATE").fields["time_usec"]}
     older = {us for wall, us in arrivals if wall <= killed_at - 1.0}
     assert len(older) > 100 and older <= in_file  # all but the last second survived
-    assert f"recovered {path}" in (tmp_path / "rec2.err").read_text()
+    later = {us for wall, us in arrivals if heard_again + 0.5 <= wall <= heard_again + 1.0}
+    assert later and later <= in_file  # and the restarted recorder's part is in the same file
+    assert f"resumed {path}" in (tmp_path / "rec2.err").read_text()
 
 
 def test_write_error_makes_the_recorder_unhealthy(tmp_path):
