@@ -82,6 +82,7 @@ def session(
     identity=keys.GROUND_STATION,
     listen=None,
     need: tuple[str, ...] | None = ("fc",),
+    wait_peers: bool = True,
 ) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
     ``identity`` (the ground station's unless a command listens as another node), listening
@@ -104,6 +105,7 @@ def session(
         on_text=printer or on_text,
         identity=identity,
         listen=listen,
+        wait_peers=wait_peers,
     )
     if printer is not None:
         printer.link = s.link
@@ -245,7 +247,11 @@ def cmd_status(args) -> int:
 
     probes = stack_probes(args)
     require_stack(args, probes, ())
-    with session(args, heartbeat=False, need=None) as s:
+    # opened at once (it waits for the heartbeats it asks for); closed without the linger
+    # when every request was answered: ~0.6 s in all (was 1.1 s with both)
+    s = session(args, heartbeat=False, need=None, wait_peers=False)
+    answered = False
+    try:
         s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
         running = [n for n in BUS_NODES if probes is None or probes[n].state == "up"]
         deadline = time.monotonic() + STATUS_WAIT_S
@@ -258,7 +264,7 @@ def cmd_status(args) -> int:
             fc = not armed or s.link.latest_status is not None
             return sim and fc and all(s.link.alive(n) for n in running)
 
-        while not heard() and time.monotonic() < deadline:
+        while not (answered := heard()) and time.monotonic() < deadline:
             s.link.request_heartbeats([n for n in running if not s.link.alive(n)])
             time.sleep(STATUS_ASK_S)
         print(_status_text(s.link, args.config, ports.port_offset(args.port_offset), probes))
@@ -268,6 +274,8 @@ def cmd_status(args) -> int:
         else:
             print("drops: none reported")
         return EXIT_OK if s.link.alive("fc") else EXIT_NO_LINK
+    finally:
+        s.close(linger=not answered)
 
 
 BUS_NODES = ("sim", "fc", "recorder")  # heard by their heartbeat

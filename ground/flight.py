@@ -104,7 +104,9 @@ class Session:
     replacing bus.toml's; ``drop``/``drop_seed``: simulated link loss (tests);
     ``heartbeat``: send the GCS heartbeat; ``on_text(compid, severity, text)``: STATUSTEXT;
     ``identity``: the (sysid, compid) the session signs and opens Zenoh TLS as (the ground
-    station's; a node's own for a listen-only healthcheck inside that node's container).
+    station's; a node's own for a listen-only healthcheck inside that node's container);
+    ``wait_peers``: :class:`~messages.bus.Bus`'s (False: open at once, for a session that
+    waits for heartbeats anyway).
     """
 
     def __init__(
@@ -117,6 +119,7 @@ class Session:
         on_text: TextHandler | None = None,
         identity: tuple[int, int] = keys.GROUND_STATION,
         listen: tuple[str, ...] | None = None,
+        wait_peers: bool = True,
     ):
         self.config_dir = config_dir
         cfg = load_bus_config(config_dir)
@@ -127,16 +130,19 @@ class Session:
         if drop:
             cfg = cfg.with_faults(drop, drop_seed)
         self.endpoints = ", ".join(cfg.connect) or "(none)"
-        self.bus = Bus(cfg, Codec(*identity), poll_s=STREAM_POLL_S, polled=STREAMS)
+        self.bus = Bus(
+            cfg, Codec(*identity), poll_s=STREAM_POLL_S, polled=STREAMS, wait_peers=wait_peers
+        )
         self.link = GroundLink(self.bus, send_heartbeat=heartbeat, on_statustext=on_text)
 
     def require_fc(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         if not self.link.wait_for("fc", timeout_s):
             raise NoLink(f"no tandem-fc heard on {self.endpoints} within {timeout_s:.0f} s")
 
-    def close(self) -> None:
+    def close(self, linger: bool = True) -> None:
+        """``linger=False``: what it sent was answered (:meth:`Bus.close`)."""
         self.link.close()
-        self.bus.close()
+        self.bus.close(linger)
 
     def __enter__(self) -> Session:
         return self

@@ -227,10 +227,14 @@ class Bus:
         *,
         poll_s: float | None = None,
         polled: Iterable[str] | None = None,
+        wait_peers: bool = True,
     ) -> None:
         """``poll_s``: deliver frames from a thread that drains Zenoh every ``poll_s`` seconds
         (None: Zenoh's callback per frame); ``polled``: only the frames of these message names
-        (None: all; a subscription to every name is then delivered per frame)."""
+        (None: all; a subscription to every name is then delivered per frame);
+        ``wait_peers``: the session opens once Zenoh's scouting delay (0.5 s) has passed for
+        the peers to connect (False: at once, the peers connect in the background: for a
+        session that waits for what it hears anyway)."""
         if poll_s is not None and not poll_s > 0:
             raise ValueError(f"poll_s must be > 0, got {poll_s}")
         if polled is not None:
@@ -267,6 +271,8 @@ class Bus:
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
         for path, value in ZENOH_TRANSPORT.items():
             zconf.insert_json5(path, json.dumps(value))
+        if not wait_peers:
+            zconf.insert_json5("open/return_conditions/connect_scouted", "false")
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
                 zconf,
@@ -587,14 +593,15 @@ class Bus:
             time.sleep(0.02)
         return True
 
-    def close(self) -> None:
+    def close(self, linger: bool = True) -> None:
         """Undeclare everything and close the session (idempotent, does not hang).
 
         Zenoh drops frames still in its transmit queue when the session closes, so a
-        bus that published waits ``config.close_linger`` s first. A sender that must
-        know its last frames arrived needs an acknowledgement from the receiver.
+        bus that published waits ``config.close_linger`` s first (``linger=False``: its
+        frames were answered, none is in flight). A sender that must know its last frames
+        arrived needs an acknowledgement from the receiver.
         """
-        if self._published and not self._closed:
+        if linger and self._published and not self._closed:
             time.sleep(self.config.close_linger)
         with self._lock:
             if self._closed:

@@ -6,6 +6,7 @@ flight controller is killed.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import re
@@ -182,7 +183,11 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(1.0)
+    written = cfg.parent / "recordings" / "*-spiral-mpc.rrd.segments" / "written"
+    deadline = time.monotonic() + 60
+    while not glob.glob(str(written)):  # the recorder has the flight's file and flushed it
+        assert fly.poll() is None and time.monotonic() < deadline, fly.communicate()
+        time.sleep(0.1)
     subprocess.run(["kill", "-9", str(pid)], check=True)
     out, stderr = fly.communicate(timeout=180)
     assert fly.returncode == 0, stderr
