@@ -21,7 +21,8 @@ import numpy as np
 
 from common.config import ConfigError
 from common.reach import load_reach
-from ground import campaign_cli, launcher, ports, stack_probe
+from common.timing import load_timing
+from ground import campaign_cli, first_start, launcher, ports, stack_probe
 from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
@@ -634,12 +635,16 @@ def preflight(args) -> None:
         eprint(f"warning: port {taken} in use: that node may not start")
 
 
-def start_stack(args, stack: launcher.Stack) -> None:
+def start_stack(args, stack: launcher.Stack) -> tuple[float, bool]:
     """sim and fc (required), the recorder (restarted: its failure never stops a flight),
     tandem-mavlink (optional: its UDP ports may be taken) and, with ``--viewer``, Rerun's web
     viewer the recorder streams to. Checks the config and the ports first (:func:`preflight`),
-    then creates the bus key ring when security needs one."""
+    then creates the bus key ring when security needs one. Returns (start timeout s, first
+    start): ``--start-timeout``, longer while the nodes' kernels are not compiled yet."""
     preflight(args)
+    preset = getattr(args, "preset", None)
+    sensors = load_timing(args.config, preset).sensors == "simulated"
+    started = first_start.start_timeout(args.start_timeout, sensors, eprint)
     ring, created = ensure_local_keyring(args.config)
     if created:
         eprint(f"tandem-gcs: created key ring {ring} (keys for {len(created)} identities)")
@@ -660,7 +665,9 @@ def start_stack(args, stack: launcher.Stack) -> None:
         web = args.viewer_port + offset
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
         viewer += [str(web), "--port", str(web + 1)]
-        stack.start("viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL)
+        stack.start(
+            "viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL, stop_last=True
+        )
         grpc = f"rerun+http://127.0.0.1:{web + 1}/proxy"
         record += ["--connect", grpc]
         eprint(f"viewer: http://127.0.0.1:{web}/?url={grpc} (Rerun's web viewer, live)")
@@ -678,19 +685,23 @@ def start_stack(args, stack: launcher.Stack) -> None:
             bridge += ["--gcs-port", str(udp[1]), "--api-port", str(udp[2])]
         mav_env = ports.node_env(args.config, None, offset)
         stack.start("mavlink", "tandem-mavlink", bridge, policy=launcher.OPTIONAL, env=mav_env)
+    return started
 
 
 STACK_NODES = ("sim", "fc", "recorder")  # whose heartbeat "stack up" waits for
 
 
-def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
-    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``);
-    ``stop`` (an Event) aborts the wait.
+def wait_stack(alive, stack: launcher.Stack, started: tuple[float, bool], stop=None) -> None:
+    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``),
+    ``started``: :func:`start_stack`'s (timeout s, first start); ``stop`` (an Event) aborts
+    the wait.
 
     A heartbeat counts only while the stack's own process of that node is alive: the ports
     were free before it started (:func:`preflight`), so what answers there is that process,
     not another stack. A node that exits first ends the wait with its own error: a config
     error (its exit code 2) is a usage error, anything else a node lost (exit 3)."""
+    timeout_s, first = started
+    doing = " (compiling its numba kernels: a first start)" if first else ""
     deadline = time.monotonic() + timeout_s
     while True:
         if stop is not None and stop.is_set():
@@ -704,8 +715,8 @@ def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> Non
         if not silent:
             return
         if time.monotonic() > deadline:
-            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s")
-        eprint_progress(f"waiting for tandem-{silent[0]} ...", deadline - time.monotonic())
+            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s{doing}")
+        eprint_progress(f"waiting for tandem-{silent[0]}{doing} ...", deadline - time.monotonic())
         time.sleep(0.05)
 
 
@@ -768,9 +779,9 @@ def cmd_up(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     code = EXIT_OK
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
-        start_stack(args, stack)
+        started = start_stack(args, stack)
         with StackWatch(args.config, ports.port_offset(args.port_offset)) as watch:
-            wait_stack(watch.alive, stack, args.start_timeout, stop)
+            wait_stack(watch.alive, stack, started, stop)
             if not stop.is_set():
                 eprint(
                     "stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items())
@@ -799,9 +810,9 @@ def cmd_demo(args) -> int:
     args.radius, args.period, args.climb, args.duration = 1.0, 20.0, 0.1, 30.0
     args.no_blend = True
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
-        start_stack(args, stack)
+        started = start_stack(args, stack)
         with session(args, on_text=_print_text, need=None) as s:
-            wait_stack(s.link.alive, stack, args.start_timeout)
+            wait_stack(s.link.alive, stack, started)
             summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
@@ -1022,7 +1033,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--start-timeout",
         type=float,
         default=30.0,
-        help="seconds to wait for every node's heartbeat (default 30)",
+        help="seconds to wait for every node's heartbeat (default 30; a first start, its numba "
+        f"kernels not compiled yet, waits {first_start.COMPILE_ALLOWANCE_S:.0f} s more and says so)",
     )
     u = sub.add_parser(
         "up",

@@ -69,6 +69,7 @@ class _Child:
     env: dict[str, str] | None = None
     restarts: int = 0
     restart_at: float | None = None  # monotonic time of the pending restart
+    stop_last: bool = False  # stopped once the others have exited (one they stream to)
 
 
 class Stack:
@@ -107,12 +108,15 @@ class Stack:
         args: list[str],
         policy: str = REQUIRED,
         env: dict[str, str] | None = None,
+        stop_last: bool = False,
     ):
         """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional);
         ``script``: a console script's name, or an executable's absolute path; ``env``:
-        variables added to this process's environment."""
+        variables added to this process's environment; ``stop_last``: :meth:`stop` stops it
+        after the others (a viewer the recorder streams to: stopped first, it leaves the
+        recorder's last flush hanging until the SIGKILL)."""
         proc = self._spawn(name, script, args, env)
-        self.children[name] = _Child(script, list(args), policy, proc, env=env)
+        self.children[name] = _Child(script, list(args), policy, proc, env=env, stop_last=stop_last)
         return proc
 
     def dead(self) -> dict[str, int]:
@@ -182,18 +186,22 @@ class Stack:
         return lines[1:] if size > LOG_TAIL_BYTES else lines  # the first one is cut
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> dict[str, int]:
-        """SIGTERM every child, wait up to ``timeout_s``, SIGKILL the rest; exit codes."""
-        for c in self.children.values():
-            if c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
+        """SIGTERM every child, wait up to ``timeout_s``, SIGKILL the rest; then the same for
+        the ``stop_last`` children; exit codes (in start order)."""
         codes = {}
-        deadline = time.monotonic() + timeout_s
-        for name, c in self.children.items():
-            try:
-                codes[name] = c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                codes[name] = c.proc.wait()
+        for last in (False, True):
+            group = {n: c for n, c in self.children.items() if c.stop_last == last}
+            for c in group.values():
+                if c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + timeout_s
+            for name, c in group.items():
+                try:
+                    codes[name] = c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    c.proc.kill()
+                    codes[name] = c.proc.wait()
+        codes = {n: codes[n] for n in self.children}
         for fh in self._logs:
             fh.close()
         self._logs = []

@@ -43,3 +43,28 @@ def test_required_restart_and_optional_children(tmp_path):
         codes = stack.stop()
     assert codes["fc"] == 4 and "recorder" in codes
     assert not logs.exists()  # temporary logs go with the stack
+
+
+def test_a_stop_last_child_is_stopped_once_the_others_have_exited(tmp_path):
+    """The viewer a recorder streams to (`up --viewer`) is stopped after the recorder: here
+    a "recorder" that takes 0.5 s to finish after SIGTERM, and a "viewer" that exits 1 if its
+    SIGTERM comes before that."""
+    done = tmp_path / "recorder-done"
+    recorder = (
+        "import signal, time, pathlib\n"
+        "def stop(*_):\n"
+        f"    time.sleep(0.5); pathlib.Path({str(done)!r}).write_text('x'); raise SystemExit(0)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "time.sleep(60)\n"
+    )
+    viewer = (
+        "import signal, time, pathlib\n"
+        f"signal.signal(signal.SIGTERM, lambda *_: exit(0 if pathlib.Path({str(done)!r}).exists() else 1))\n"
+        "time.sleep(60)\n"
+    )
+    python = launcher.sys.executable
+    stack = launcher.Stack(tmp_path / "logs")
+    stack.start("viewer", python, ["-c", viewer], policy=launcher.OPTIONAL, stop_last=True)
+    stack.start("recorder", python, ["-c", recorder], policy=launcher.RESTART)
+    time.sleep(1.0)  # both have set their handlers
+    assert stack.stop() == {"viewer": 0, "recorder": 0}

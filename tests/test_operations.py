@@ -7,18 +7,22 @@ flight controller is killed.
 from __future__ import annotations
 
 import glob
+import io
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
+from ground.recorder import TAUT_COLOR
 from ground.rrd_reader import read_recording
 from messages import keys
 from messages.config import load_bus_config
@@ -76,6 +80,8 @@ def stack(tmp_path_factory):
         except subprocess.TimeoutExpired:
             up.kill()
         assert viewer_pids(port) == [], "the stack's Rerun viewer outlived `up`"
+        down = re.search(r"^stack down: .*$", err.read_text(), re.M)
+        assert down and "exit -9" not in down.group(0), err.read_text()  # a clean stop
 
 
 def test_version():
@@ -96,10 +102,44 @@ def test_up_refuses_a_vehicle_that_cannot_trim_before_starting_and_exits_2(tmp_p
     assert "vehicle.toml" in up.stderr and "rotor_speed_max = 300 rad/s cannot trim" in up.stderr
 
 
-def test_the_web_viewer_serves_and_status_lists_drops(stack):
-    cfg, _, _, port = stack
-    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30).read()
-    assert b"<html" in page.lower()  # (no headless browser here to render it)
+def cables_shown(png: bytes) -> int:
+    """Pixels of the scene view (the layout's top left) in the taut-cable colour: only a
+    recording with the flight's states draws cables (the static scene has none)."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    h, w, _ = rgb.shape
+    scene = rgb[: int(h * 0.6), int(w * 0.12) : int(w * 0.5)]
+    return int((np.abs(scene - TAUT_COLOR).max(axis=2) <= 12).sum())
+
+
+def test_the_live_viewer_shows_the_flight_in_a_browser_and_status_lists_drops(stack):
+    """The URL `up --viewer` prints, opened in headless Chromium (Debian's, driven by
+    Playwright) before the first flight: no cable drawn; after a short flight its screen shows
+    the flight's cables (the live recording it opened on holds the flight, not an empty one)."""
+    from playwright.sync_api import sync_playwright
+
+    cfg, _, err, _ = stack
+    url = re.search(r"^viewer: (http://\S+)", err.read_text(), re.M).group(1)
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is needed (.ci/run installs it: .ci/browser-setup.sh)"
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            time.sleep(3.0)  # the viewer's first frames
+            assert cables_shown(page.screenshot()) == 0  # nothing flown yet: nothing drawn
+            fly = gcs(cfg, "fly", "spiral", "--duration", "3", "--no-blend")
+            assert fly.returncode == 0, fly.stderr
+            deadline, shown = time.monotonic() + 60, 0
+            while shown < 200 and time.monotonic() < deadline:
+                time.sleep(1.0)
+                shot = page.screenshot()
+                shown = cables_shown(shot)
+            (cfg.parent / "viewer.png").write_bytes(shot)
+            assert shown >= 200, f"no flight in the viewer: see {cfg.parent / 'viewer.png'}"
+        finally:
+            browser.close()
     status = gcs(cfg, "status")
     assert status.returncode == 0, status.stderr
     assert re.search(r"^drops: ", status.stdout, re.M)

@@ -9,6 +9,7 @@ and interrupted, then its fc killed mid-flight (``fly`` and ``up`` both name it,
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import signal
 import subprocess
@@ -328,3 +329,29 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_first_start_is_known_by_its_uncompiled_kernels(tmp_path):
+    """up's first-start allowance: a kernel module with no numba cache index as new as it
+    is uncompiled (in its __pycache__, or under NUMBA_CACHE_DIR); the sensor kernels count
+    only for a flight on the sensors."""
+    from ground import first_start
+
+    src = tmp_path / "pkg" / "kernels.py"
+    src.parent.mkdir()
+    src.write_text("@njit(cache=True)\ndef f(): pass\n")
+    assert first_start.uncompiled([src], cache_dir="") == [src]
+    index = src.parent / "__pycache__" / "kernels.f-1.py311.nbi"
+    index.parent.mkdir()
+    index.write_text("")
+    os.utime(src, (index.stat().st_mtime + 10,) * 2)  # the source changed since
+    assert first_start.uncompiled([src], cache_dir="") == [src]
+    os.utime(src, (index.stat().st_mtime - 10,) * 2)
+    assert first_start.uncompiled([src], cache_dir="") == []
+    assert first_start.uncompiled([src], cache_dir=str(tmp_path / "empty")) == [src]
+    names = {f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=False)}
+    assert {"flight/model.py", "sim/dynamics.py"} <= names
+    assert not names & set(first_start.SENSOR_KERNELS)
+    assert set(first_start.SENSOR_KERNELS) <= {
+        f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=True)
+    }
