@@ -18,7 +18,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from ground import launcher
+from ground import launcher, ports
 from ground.flight import FlightOptions, Session, fly
 from ground.report import (
     FIG_DPI,
@@ -33,6 +33,7 @@ from ground.report import (
 )
 from ground.summary import clean_summary
 from ground.trajectories import Figure8, Spiral
+from messages.config import load_bus_config
 from messages.dialect import CONTROLLER_IDS
 
 CONTROLLERS = tuple(CONTROLLER_IDS)  # mpc, lqr
@@ -52,12 +53,15 @@ def fly_in_fresh_stack(
     config_dir: str | None, name: str, controller: str, duration_s: float, log_dir: Path
 ) -> dict:
     """Start ``tandem-gcs up`` (no MAVLink bridge: its UDP ports are fixed), wait for every node,
-    fly (:func:`ground.flight.fly`), stop the stack; the flight summary."""
+    fly (:func:`ground.flight.fly`), stop the stack; the flight summary. ``TANDEM_PORT_OFFSET``
+    moves the stack and this session together."""
     config = ["--config", config_dir] if config_dir else []
+    offset = ports.port_offset()
+    connect = ports.shifted(load_bus_config(config_dir), offset).connect if offset else None
     with launcher.Stack(log_dir / f"{name}-{controller}") as stack:
         up = ["up", *config, "--controller", controller, "--no-mavlink"]
         stack.start("up", "tandem-gcs", [*up, "--start-timeout", repr(START_TIMEOUT_S)])
-        with Session(config_dir) as ground:
+        with Session(config_dir, connect=connect) as ground:
             deadline = time.monotonic() + START_TIMEOUT_S
             for node in ("sim", "fc", "recorder"):
                 if not ground.link.wait_for(node, max(0.0, deadline - time.monotonic())):
@@ -154,8 +158,19 @@ def run_compare(args) -> int:
     (out / "summaries.json").write_text(
         json.dumps([clean_summary(s) for s in summaries.values()], indent=1, allow_nan=False) + "\n"
     )
+    flown = time.strftime("%Y-%m-%d", time.gmtime())
     doc = [
         "# MPC against LQR (tandem-gcs compare)",
+        "",
+        f"> **Flown {flown}** by `tandem-gcs compare` with "
+        + (
+            f"the config in `{args.config}`."
+            if args.config
+            else "the shipped config: the default controller, the robust MPC with the 100 Hz "
+            "inner loop ([architecture.md](../architecture.md#robust-default))."
+        )
+        + " `python bench/headline.py` regenerates this file and the README's demo output "
+        "together.",
         "",
         "Lockstep SIL flights, each in a fresh stack: the spiral from the paper's step start "
         f"({durations['spiral']:g} s, reference starts 1 m from the payload) and the figure-eight "
