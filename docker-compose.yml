@@ -20,7 +20,9 @@
 # persist in ./keys/state (bind-mounted, the only part of the ring a node writes).
 # Recordings land in ./recordings, owned by TANDEM_UID:TANDEM_GID (default 1000:1000): the
 # recorder starts as root, gives the folder to that user if the engine created it, then drops
-# to that user. The live viewer (profile "viewer"): http://127.0.0.1:${TANDEM_VIEWER_PORT:-9090}.
+# to that user. The live viewer (profile "viewer"): open
+# http://127.0.0.1:${TANDEM_VIEWER_PORT:-9090}/?url=rerun+http://127.0.0.1:${TANDEM_VIEWER_GRPC_PORT:-9876}/proxy
+# (without ?url=... the page opens on Rerun's welcome screen, not the live stream).
 
 x-image: &image
   image: ${TANDEM_IMAGE:-tandem:latest}

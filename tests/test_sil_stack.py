@@ -245,10 +245,10 @@ def test_bad_csv_exits_2_naming_the_line_before_connecting(tmp_path):
     result = gcs(cfg, "fly", "csv", str(path))
     assert result.returncode == 2
     assert f"{path}:3:" in result.stderr and "not a number" in result.stderr
-    missing = gcs(cfg, "status", "--timeout", "1")
-    assert missing.returncode == 3 and "no tandem-fc heard on" in missing.stderr
+    missing = gcs(cfg, "status", "--timeout", "1")  # no stack: said at once (issue 26)
+    assert missing.returncode == 3 and "no stack here: nothing listens" in missing.stderr
     nobody = gcs(cfg, "fly", "spiral", "--timeout", "1")
-    assert nobody.returncode == 3 and "no tandem-fc heard on" in nobody.stderr
+    assert nobody.returncode == 3 and "no stack here: nothing listens" in nobody.stderr
 
 
 def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
