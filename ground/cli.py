@@ -1098,6 +1098,13 @@ def add_telemetry_commands(sub) -> None:
         "record every tandem message to a Rerun file per flight (SIGINT/SIGTERM: flush, close)",
         "  tandem-gcs record\n  tandem-gcs record --connect rerun+http://127.0.0.1:9876/proxy\n",
     )
+    r.add_argument(
+        "--port-offset",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"the stack's bus ports moved by N (default ${ports.PORT_OFFSET_ENV} or 0)",
+    )
     r.add_argument("--out", help="output directory (default: recorder.toml out_dir)")
     r.add_argument("--connect", metavar="URL", help="also stream to a Rerun viewer (gRPC URL)")
     r.add_argument("--no-file", action="store_true", help="write no file (viewer only)")

@@ -77,7 +77,7 @@ from messages.statustext import StatustextAssembler, statustext_messages
 LOG = logging.getLogger("tandem.recorder")
 LIVE_FLUSH_TIMEOUT_S = 1.0  # for a live viewer (loopback) to take what is left at the stop
 APP_ID = "tandem"
-EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_WRITE_ERROR = 0, 1, 4
+EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_PORT_TAKEN, EXIT_WRITE_ERROR = 0, 1, 3, 4
 COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fraction of the time
 TAUT_COLOR, SLACK_COLOR = (40, 200, 80), (230, 50, 50)
 SEVERITY_LEVELS = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN"}
@@ -1127,13 +1127,16 @@ def bus_drops_message(key: str, reason: str, count: int):
 
 def run_record(args) -> int:
     """``tandem-gcs record``: run until SIGINT/SIGTERM; exit 0 when every message was logged,
-    1 when some were dropped, 4 on a write error."""
+    1 when some were dropped, 3 when its bus endpoint is taken, 4 on a write error. With
+    ``TANDEM_PORT_OFFSET`` (or ``--port-offset``) and no endpoints of its own in the
+    environment it joins the stack moved by that offset."""
     from common.bounds import load_bounds
     from common.config import resolve_config_dir
     from common.vehicle import load_vehicle
+    from ground import ports
     from messages.bus import Bus
     from messages.codec import Codec
-    from messages.config import load_bus_config
+    from messages.config import CONNECT_ENV, LISTEN_ENV, load_bus_config
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     config_dir = resolve_config_dir(args.config)
@@ -1144,12 +1147,31 @@ def run_record(args) -> int:
         "config_files": {p.stem: p.read_text() for p in sorted(config_dir.glob("*.toml"))},
     }
     bus_cfg = load_bus_config(config_dir, node="recorder")
+    offset = ports.port_offset(args.port_offset)
+    if offset:  # a hand-run recorder beside a moved stack: bus.toml's endpoints moved, not
+        # those the environment gives (`up` gives its own recorder its moved endpoints so)
+        moved = ports.shifted(bus_cfg, offset)
+        bus_cfg = bus_cfg.with_endpoints(
+            listen=bus_cfg.listen if os.environ.get(LISTEN_ENV) else moved.listen,
+            connect=bus_cfg.connect if os.environ.get(CONNECT_ENV) else moved.connect,
+        )
     if args.bus_connect:
         bus_cfg = bus_cfg.with_endpoints(connect=tuple(args.bus_connect.split(",")))
     out_dir = None if args.no_file else Path(args.out or cfg.out_dir)
     if out_dir is not None and os.environ.get(RUN_AS_ENV):
         run_as(os.environ[RUN_AS_ENV], out_dir)
-    bus = Bus(bus_cfg, Codec(*keys.RECORDER), poll_s=BUS_POLL_S)
+    try:
+        bus = Bus(bus_cfg, Codec(*keys.RECORDER), poll_s=BUS_POLL_S)
+    except Exception as exc:  # zenoh.ZError: e.g. another recorder listens there
+        if "Address already in use" not in str(exc):
+            raise
+        print(
+            f"tandem-gcs record: the recorder's endpoint {', '.join(bus_cfg.listen)} is in use "
+            "(a stack's recorder runs there? a second one needs TANDEM_BUS_LISTEN set to a "
+            "free endpoint)",
+            file=sys.stderr,
+        )
+        return EXIT_PORT_TAKEN
     recorder = Recorder(
         bus,
         static,

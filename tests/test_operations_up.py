@@ -355,3 +355,28 @@ def test_a_first_start_is_known_by_its_uncompiled_kernels(tmp_path):
     assert set(first_start.SENSOR_KERNELS) <= {
         f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=True)
     }
+
+
+def test_a_hand_run_recorder_joins_the_moved_stack_or_says_its_port_is_taken(tmp_path):
+    """`tandem-gcs record` takes TANDEM_PORT_OFFSET / --port-offset as every command does (it
+    joined the unmoved ports, another stack's, before); its endpoint taken (a stack's own
+    recorder listens there): exit 3 naming it, no traceback."""
+    import socket
+
+    from messages.config import load_bus_config
+
+    cfg = make_config_dir(tmp_path)
+    port = int(load_bus_config(cfg, node="recorder", env={}).listen[0].rsplit(":", 1)[1])
+    offset = 1 if port < 65535 else -1
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", port + offset))
+        taken.listen()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("TANDEM_BUS_")}
+        out = subprocess.run(
+            [str(BIN / "tandem-gcs"), "record", "--config", str(cfg), "--no-file"]
+            + ["--port-offset", str(offset)],
+            capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path,
+        )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    assert f"endpoint tcp/127.0.0.1:{port + offset} is in use" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
