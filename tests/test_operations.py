@@ -270,7 +270,8 @@ def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_
              "--config", str(cfg)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert tap.wait_for(lambda: said("fc: MISSION (armed)"), 60), fc.log()
+        armed = tap.wait_for(lambda: said("fc: MISSION (armed)"), 60)
+        assert armed, (fc.log(), fly.communicate() if fly.poll() is not None else "fly runs")
         time.sleep(0.3)  # blending in from hover: held rotors for ~0.5 s are safe there
         fc.proc.send_signal(signal.SIGSTOP)
         time.sleep(0.3)
