@@ -21,7 +21,8 @@ import numpy as np
 
 from common.config import ConfigError
 from common.reach import load_reach
-from ground import campaign_cli, launcher, ports
+from common.timing import load_timing
+from ground import campaign_cli, first_start, launcher, ports, stack_probe
 from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
 from ground.checks import CheckError, check_target
@@ -52,6 +53,7 @@ from messages.config import ensure_local_keyring, load_bus_config
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
+from messages.keyring import tls_files
 from messages.statustext import statustext_messages
 
 MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
@@ -75,12 +77,21 @@ def eprint(*args) -> None:
 
 
 def session(
-    args, heartbeat: bool = True, on_text=None, identity=keys.GROUND_STATION, listen=None
+    args,
+    heartbeat: bool = True,
+    on_text=None,
+    identity=keys.GROUND_STATION,
+    listen=None,
+    need: tuple[str, ...] | None = ("fc",),
+    wait_peers: bool = True,
 ) -> Session:
     """The ground session of a command's ``--config`` / ``--connect`` (/ ``--drop``), as
     ``identity`` (the ground station's unless a command listens as another node), listening
     on ``listen`` (None: bus.toml's / the environment's). ``on_text=_print_text``: the
-    nodes' STATUSTEXT printed as :class:`TextPrinter` does."""
+    nodes' STATUSTEXT printed as :class:`TextPrinter` does. The nodes in ``need`` are probed
+    first (:func:`require_stack`; None: not probed, a stack still starting)."""
+    if need is not None:
+        require_stack(args, stack_probes(args, identity), need)
     printer = TextPrinter() if on_text is _print_text else None
     connect = tuple(args.connect.split(",")) if args.connect else None
     offset = ports.port_offset(getattr(args, "port_offset", None))
@@ -95,10 +106,67 @@ def session(
         on_text=printer or on_text,
         identity=identity,
         listen=listen,
+        wait_peers=wait_peers,
     )
     if printer is not None:
         printer.link = s.link
     return s
+
+
+def stack_probes(args, identity=keys.GROUND_STATION) -> dict[str, stack_probe.Probe] | None:
+    """:func:`ground.stack_probe.probe_stack` of the stack this command talks to (None: its
+    endpoints are not the nodes' own, e.g. ``--connect``)."""
+    cfg = load_bus_config(args.config, verify_keyring=False)
+    connect = tuple(args.connect.split(",")) if args.connect else None
+    endpoints = stack_probe.node_endpoints(cfg, ports.port_offset(args.port_offset), connect)
+    if endpoints is None:
+        return None
+    ring = Path(cfg.keyring_path)
+    tls = cfg.security.enabled and cfg.security.zenoh_tls and tls_files(ring, identity)[1].is_file()
+    return stack_probe.probe_stack(endpoints, ring if tls else None, identity)
+
+
+def require_stack(args, probes, need: tuple[str, ...], waits: bool = False) -> None:
+    """NoLink (exit 3) at once, saying what to do, when no node of the stack listens and no
+    ``up`` runs, a node presents another key ring's certificate (or refuses this ring's), or
+    a node in ``need`` does not listen while no ``up`` runs (one that does may be starting
+    it). ``waits``: the command waits for nodes to come (ping): only mismatches are raised."""
+    if probes is None:
+        return
+    offset = ports.port_offset(args.port_offset)
+    closed = [p for p in probes.values() if p.state == "closed"]
+    if len(closed) == len(probes) and not waits:
+        where = ", ".join(f"{p.endpoint} ({LABELS[p.node]})" for p in closed)
+        moved = f" --port-offset {offset}" if offset else ""
+        hint = "" if offset else " (a stack started with --port-offset N: give it here too)"
+        raise NoLink(
+            f"no stack here: nothing listens on {where}: start one with "
+            f"`tandem-gcs up{moved}`{hint}"
+        )
+    ring = load_bus_config(args.config, verify_keyring=False).keyring_path
+    for p in sorted(probes.values(), key=lambda p: p.node != "fc"):
+        if p.state == "tls":
+            raise NoLink(
+                f"key ring mismatch: {LABELS[p.node]} on {p.endpoint}: {p.why}. {p.fix} "
+                f"(this command's key ring: {ring})"
+            )
+    starting = probes["gcs"].state == "up"  # an `up` runs: its nodes may be starting
+    for name in () if waits or starting else need:
+        p = probes[name]
+        if p.state != "up":
+            others = [q.node for q in probes.values() if q.state == "up"]
+            raise NoLink(
+                f"tandem-{name} is not running here: {p.why} (these answer: "
+                f"{', '.join(others) or 'none'}); `tandem-gcs up` starts a whole stack"
+            )
+
+
+LABELS = {
+    "sim": "tandem-sim",
+    "fc": "tandem-fc",
+    "recorder": "the recorder",
+    "gcs": "tandem-gcs up",
+}
 
 
 # The fc's notices about the ground station's heartbeat. Each CLI command is a session of its
@@ -153,7 +221,8 @@ FAILSAFE_NAMES = {
     for n in dir(mav)
     if n.startswith("TANDEM_FAILSAFE_") and not n.endswith("ENUM_END")
 }
-DROPS_LISTEN_S = 1.5  # nodes re-publish their non-zero TANDEM_BUS_DROPS every second
+STATUS_WAIT_S = 1.5  # s: a node that does not answer the request beats within 1 s anyway
+STATUS_ASK_S = 0.1  # s between two requests for the heartbeats not heard yet
 
 
 def failsafe_text(bits: int, mission: bool = True) -> str:
@@ -167,6 +236,9 @@ def failsafe_text(bits: int, mission: bool = True) -> str:
 
 
 def cmd_status(args) -> int:
+    """One shot: the nodes' probes (:func:`stack_probes`), then each running node asked for
+    its heartbeat (it sends its drop counters first) and heard, or :data:`STATUS_WAIT_S`; exit
+    3 when the fc is down."""
     drops: dict = {}
 
     def on_drops(msg, key):
@@ -174,17 +246,37 @@ def cmd_status(args) -> int:
         name = str(msg.key).split("\0", 1)[0]
         drops[(who, name, str(msg.reason).split("\0", 1)[0])] = msg.count
 
-    with session(args, heartbeat=False) as s:
+    probes = stack_probes(args)
+    require_stack(args, probes, ())
+    # opened at once (it waits for the heartbeats it asks for); closed without the linger
+    # when every request was answered: ~0.6 s in all (was 1.1 s with both)
+    s = session(args, heartbeat=False, need=None, wait_peers=False)
+    answered = False
+    try:
         s.bus.subscribe(["TANDEM_BUS_DROPS"], on_drops)
-        s.require_fc(args.timeout)
-        time.sleep(DROPS_LISTEN_S)
-        print(_status_text(s.link, args.config, ports.port_offset(args.port_offset)))
+        running = [n for n in BUS_NODES if probes is None or probes[n].state == "up"]
+        deadline = time.monotonic() + STATUS_WAIT_S
+
+        def heard() -> bool:  # the simulator's state comes within ~0.2 s while WAITING, the
+            # controller's status every tick while armed
+            hb = s.link.fc_heartbeat()
+            armed = hb is not None and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+            sim = "sim" not in running or s.link.latest_state is not None
+            fc = not armed or s.link.latest_status is not None
+            return sim and fc and all(s.link.alive(n) for n in running)
+
+        while not (answered := heard()) and time.monotonic() < deadline:
+            s.link.request_heartbeats([n for n in running if not s.link.alive(n)])
+            time.sleep(STATUS_ASK_S)
+        print(_status_text(s.link, args.config, ports.port_offset(args.port_offset), probes))
         if drops:
             for (who, name, reason), n in sorted(drops.items()):
                 print(f"drops: {who} {name} {reason}: {n}")
         else:
             print("drops: none reported")
-    return EXIT_OK
+        return EXIT_OK if s.link.alive("fc") else EXIT_NO_LINK
+    finally:
+        s.close(linger=not answered)
 
 
 BUS_NODES = ("sim", "fc", "recorder")  # heard by their heartbeat
@@ -199,7 +291,9 @@ NODE_BY_COMPID = {
 }
 
 
-def _status_text(link: GroundLink, config_dir=None, offset: int = 0) -> str:
+def _status_text(link: GroundLink, config_dir=None, offset: int = 0, probes=None) -> str:
+    """The nodes (up or down, and why), the fc's mode, the simulator's state, the controller's
+    status; ``probes``: :func:`stack_probes` (a node's port closed says it is not running)."""
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
@@ -208,11 +302,15 @@ def _status_text(link: GroundLink, config_dir=None, offset: int = 0) -> str:
     for n in BUS_NODES:
         if not up[n]:
             seen = link.heard.get(NODE_IDS[n])
-            why[n] = (
-                f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
-                if seen is not None
-                else "no heartbeat heard by this session"
-            )
+            probe = None if probes is None else probes[n]
+            if seen is not None:
+                why[n] = f"last heartbeat {time.monotonic() - seen[0]:.1f} s ago"
+            elif probe is not None and probe.state != "up":
+                why[n] = f"not running here: {probe.why}"
+            elif probe is not None:
+                why[n] = f"its port {probe.endpoint} answers, but no heartbeat (hung, or starting)"
+            else:
+                why[n] = "no heartbeat heard by this session"
     port = preflight_checks.mavlink_port_bound(config_dir, offset)
     up["mavlink"] = port is not None and port[1]
     if not up["mavlink"]:
@@ -256,7 +354,8 @@ def cmd_watch(args) -> int:
 def cmd_ping(args) -> int:
     # a probe listens nowhere: inside a node's container it must not take the node's port
     identity = keyadmin.NAMES[args.as_identity]
-    with session(args, heartbeat=False, identity=identity, listen=()) as s:
+    require_stack(args, stack_probes(args, identity), (), waits=True)
+    with session(args, heartbeat=False, identity=identity, listen=(), need=None) as s:
         return EXIT_OK if s.link.wait_for(args.node, args.timeout) else EXIT_NO_LINK
 
 
@@ -536,12 +635,16 @@ def preflight(args) -> None:
         eprint(f"warning: port {taken} in use: that node may not start")
 
 
-def start_stack(args, stack: launcher.Stack) -> None:
+def start_stack(args, stack: launcher.Stack) -> tuple[float, bool]:
     """sim and fc (required), the recorder (restarted: its failure never stops a flight),
     tandem-mavlink (optional: its UDP ports may be taken) and, with ``--viewer``, Rerun's web
     viewer the recorder streams to. Checks the config and the ports first (:func:`preflight`),
-    then creates the bus key ring when security needs one."""
+    then creates the bus key ring when security needs one. Returns (start timeout s, first
+    start): ``--start-timeout``, longer while the nodes' kernels are not compiled yet."""
     preflight(args)
+    preset = getattr(args, "preset", None)
+    sensors = load_timing(args.config, preset).sensors == "simulated"
+    started = first_start.start_timeout(args.start_timeout, sensors, eprint)
     ring, created = ensure_local_keyring(args.config)
     if created:
         eprint(f"tandem-gcs: created key ring {ring} (keys for {len(created)} identities)")
@@ -562,7 +665,9 @@ def start_stack(args, stack: launcher.Stack) -> None:
         web = args.viewer_port + offset
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
         viewer += [str(web), "--port", str(web + 1)]
-        stack.start("viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL)
+        stack.start(
+            "viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL, stop_last=True
+        )
         grpc = f"rerun+http://127.0.0.1:{web + 1}/proxy"
         record += ["--connect", grpc]
         eprint(f"viewer: http://127.0.0.1:{web}/?url={grpc} (Rerun's web viewer, live)")
@@ -580,19 +685,23 @@ def start_stack(args, stack: launcher.Stack) -> None:
             bridge += ["--gcs-port", str(udp[1]), "--api-port", str(udp[2])]
         mav_env = ports.node_env(args.config, None, offset)
         stack.start("mavlink", "tandem-mavlink", bridge, policy=launcher.OPTIONAL, env=mav_env)
+    return started
 
 
 STACK_NODES = ("sim", "fc", "recorder")  # whose heartbeat "stack up" waits for
 
 
-def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> None:
-    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``);
-    ``stop`` (an Event) aborts the wait.
+def wait_stack(alive, stack: launcher.Stack, started: tuple[float, bool], stop=None) -> None:
+    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``),
+    ``started``: :func:`start_stack`'s (timeout s, first start); ``stop`` (an Event) aborts
+    the wait.
 
     A heartbeat counts only while the stack's own process of that node is alive: the ports
     were free before it started (:func:`preflight`), so what answers there is that process,
     not another stack. A node that exits first ends the wait with its own error: a config
     error (its exit code 2) is a usage error, anything else a node lost (exit 3)."""
+    timeout_s, first = started
+    doing = " (compiling its numba kernels: a first start)" if first else ""
     deadline = time.monotonic() + timeout_s
     while True:
         if stop is not None and stop.is_set():
@@ -606,8 +715,8 @@ def wait_stack(alive, stack: launcher.Stack, timeout_s: float, stop=None) -> Non
         if not silent:
             return
         if time.monotonic() > deadline:
-            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s")
-        eprint_progress(f"waiting for tandem-{silent[0]} ...", deadline - time.monotonic())
+            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s{doing}")
+        eprint_progress(f"waiting for tandem-{silent[0]}{doing} ...", deadline - time.monotonic())
         time.sleep(0.05)
 
 
@@ -670,9 +779,9 @@ def cmd_up(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     code = EXIT_OK
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
-        start_stack(args, stack)
+        started = start_stack(args, stack)
         with StackWatch(args.config, ports.port_offset(args.port_offset)) as watch:
-            wait_stack(watch.alive, stack, args.start_timeout, stop)
+            wait_stack(watch.alive, stack, started, stop)
             if not stop.is_set():
                 eprint(
                     "stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items())
@@ -701,9 +810,9 @@ def cmd_demo(args) -> int:
     args.radius, args.period, args.climb, args.duration = 1.0, 20.0, 0.1, 30.0
     args.no_blend = True
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
-        start_stack(args, stack)
-        with session(args, on_text=_print_text) as s:
-            wait_stack(s.link.alive, stack, args.start_timeout)
+        started = start_stack(args, stack)
+        with session(args, on_text=_print_text, need=None) as s:
+            wait_stack(s.link.alive, stack, started)
             summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
@@ -924,7 +1033,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--start-timeout",
         type=float,
         default=30.0,
-        help="seconds to wait for every node's heartbeat (default 30)",
+        help="seconds to wait for every node's heartbeat (default 30; a first start, its numba "
+        f"kernels not compiled yet, waits {first_start.COMPILE_ALLOWANCE_S:.0f} s more and says so)",
     )
     u = sub.add_parser(
         "up",
@@ -987,6 +1097,13 @@ def add_telemetry_commands(sub) -> None:
         _telemetry("recorder", "run_record"),
         "record every tandem message to a Rerun file per flight (SIGINT/SIGTERM: flush, close)",
         "  tandem-gcs record\n  tandem-gcs record --connect rerun+http://127.0.0.1:9876/proxy\n",
+    )
+    r.add_argument(
+        "--port-offset",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"the stack's bus ports moved by N (default ${ports.PORT_OFFSET_ENV} or 0)",
     )
     r.add_argument("--out", help="output directory (default: recorder.toml out_dir)")
     r.add_argument("--connect", metavar="URL", help="also stream to a Rerun viewer (gRPC URL)")

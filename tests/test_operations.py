@@ -6,18 +6,24 @@ flight controller is killed.
 
 from __future__ import annotations
 
+import glob
+import io
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import time
-import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
+from ground.recorder import TAUT_COLOR
+from ground.rrd_reader import read_recording
 from messages import keys
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
@@ -62,7 +68,10 @@ def stack(tmp_path_factory):
         stderr=open(err, "w"),  # noqa: SIM115 (closed with the process)
     )
     try:
-        assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "120").returncode == 0
+        deadline = time.monotonic() + 150
+        while "stack up" not in err.read_text():  # (the pids the tests kill)
+            assert up.poll() is None and time.monotonic() < deadline, err.read_text()
+            time.sleep(0.5)
         yield cfg, up, err, port
     finally:
         up.send_signal(signal.SIGINT)
@@ -71,6 +80,8 @@ def stack(tmp_path_factory):
         except subprocess.TimeoutExpired:
             up.kill()
         assert viewer_pids(port) == [], "the stack's Rerun viewer outlived `up`"
+        down = re.search(r"^stack down: .*$", err.read_text(), re.M)
+        assert down and "exit -9" not in down.group(0), err.read_text()  # a clean stop
 
 
 def test_version():
@@ -91,10 +102,44 @@ def test_up_refuses_a_vehicle_that_cannot_trim_before_starting_and_exits_2(tmp_p
     assert "vehicle.toml" in up.stderr and "rotor_speed_max = 300 rad/s cannot trim" in up.stderr
 
 
-def test_the_web_viewer_serves_and_status_lists_drops(stack):
-    cfg, _, _, port = stack
-    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30).read()
-    assert b"<html" in page.lower()  # (no headless browser here to render it)
+def cables_shown(png: bytes) -> int:
+    """Pixels of the scene view (the layout's top left) in the taut-cable colour: only a
+    recording with the flight's states draws cables (the static scene has none)."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    h, w, _ = rgb.shape
+    scene = rgb[: int(h * 0.6), int(w * 0.12) : int(w * 0.5)]
+    return int((np.abs(scene - TAUT_COLOR).max(axis=2) <= 12).sum())
+
+
+def test_the_live_viewer_shows_the_flight_in_a_browser_and_status_lists_drops(stack):
+    """The URL `up --viewer` prints, opened in headless Chromium (Debian's, driven by
+    Playwright) before the first flight: no cable drawn; after a short flight its screen shows
+    the flight's cables (the live recording it opened on holds the flight, not an empty one)."""
+    from playwright.sync_api import sync_playwright
+
+    cfg, _, err, _ = stack
+    url = re.search(r"^viewer: (http://\S+)", err.read_text(), re.M).group(1)
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is needed (.ci/run installs it: .ci/browser-setup.sh)"
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            time.sleep(3.0)  # the viewer's first frames
+            assert cables_shown(page.screenshot()) == 0  # nothing flown yet: nothing drawn
+            fly = gcs(cfg, "fly", "spiral", "--duration", "3", "--no-blend")
+            assert fly.returncode == 0, fly.stderr
+            deadline, shown = time.monotonic() + 60, 0
+            while shown < 200 and time.monotonic() < deadline:
+                time.sleep(1.0)
+                shot = page.screenshot()
+                shown = cables_shown(shot)
+            (cfg.parent / "viewer.png").write_bytes(shot)
+            assert shown >= 200, f"no flight in the viewer: see {cfg.parent / 'viewer.png'}"
+        finally:
+            browser.close()
     status = gcs(cfg, "status")
     assert status.returncode == 0, status.stderr
     assert re.search(r"^drops: ", status.stdout, re.M)
@@ -178,11 +223,16 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(1.0)
+    written = cfg.parent / "recordings" / "*-spiral-mpc.rrd.segments" / "written"
+    deadline = time.monotonic() + 60
+    while not glob.glob(str(written)):  # the recorder has the flight's file and flushed it
+        assert fly.poll() is None and time.monotonic() < deadline, fly.communicate()
+        time.sleep(0.1)
     subprocess.run(["kill", "-9", str(pid)], check=True)
     out, stderr = fly.communicate(timeout=180)
     assert fly.returncode == 0, stderr
-    assert summary_of(subprocess.CompletedProcess([], 0, out, stderr))["result"] == "completed"
+    summary = summary_of(subprocess.CompletedProcess([], 0, out, stderr))
+    assert summary["result"] == "completed"
     deadline = time.monotonic() + 60
     while "recorder restarted" not in err.read_text() and time.monotonic() < deadline:
         time.sleep(0.5)
@@ -190,6 +240,13 @@ def test_a_recorder_killed_in_flight_is_restarted_and_the_flight_completes(stack
     assert re.search(r"recorder exited -9 .*restarting in", said) and "recorder restarted" in said
     assert up.poll() is None  # the stack goes on
     assert gcs(cfg, "ping", "--node", "recorder", "--timeout", "60").returncode == 0
+    path = Path(summary["recording"])  # the flight is one file, continued by the restarted one
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    rec = read_recording(path)
+    assert rec.static["recording"]["end"] == "closed" and rec.static["recording"]["gaps"] == 1
+    modes = rec.table(keys.FLIGHT_CONTROLLER, "TANDEM_CONTROLLER_STATUS").fields["mode"]
+    assert int(modes[-1]) != mav.TANDEM_MODE_MISSION  # it holds the mission's end too
 
 
 def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_do(tmp_path):
@@ -213,7 +270,8 @@ def test_a_stalled_fc_holds_the_mission_and_a_lost_one_stops_the_rotors_as_escs_
              "--config", str(cfg)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert tap.wait_for(lambda: said("fc: MISSION (armed)"), 60), fc.log()
+        armed = tap.wait_for(lambda: said("fc: MISSION (armed)"), 60)
+        assert armed, (fc.log(), fly.communicate() if fly.poll() is not None else "fly runs")
         time.sleep(0.3)  # blending in from hover: held rotors for ~0.5 s are safe there
         fc.proc.send_signal(signal.SIGSTOP)
         time.sleep(0.3)

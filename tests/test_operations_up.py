@@ -9,6 +9,7 @@ and interrupted, then its fc killed mid-flight (``fly`` and ``up`` both name it,
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
 import signal
 import subprocess
@@ -54,6 +55,16 @@ def test_csv_faults_exit_2_with_the_csv_named(tmp_path, content, said):
     out = gcs(tmp_path, "fly", "csv", str(path), timeout=60)  # refused before any session
     assert out.returncode == 2, out.stderr
     assert said in out.stderr and "Traceback" not in out.stderr and "--duration" not in out.stderr
+
+
+def test_commands_without_a_stack_say_so_at_once(tmp_path):
+    cfg = make_config_dir(tmp_path)  # free ports: nothing listens there
+    for args in (("status",), ("fly", "spiral")):
+        out = gcs(cfg, *args, timeout=60)
+        assert out.returncode == 3, out.stderr
+        assert "no stack here: nothing listens on tcp/127.0.0.1:" in out.stderr, out.stderr
+        assert "(tandem-fc)" in out.stderr and "start one with `tandem-gcs up`" in out.stderr
+        assert "(tandem-gcs up)" in out.stderr  # the ground endpoint: where a running up listens
 
 
 def test_error_quote_gives_a_tracebacks_exception_whole():
@@ -160,6 +171,7 @@ def test_status_and_commands_are_quiet_between_commands(stack):
     status = gcs(cfg, "status")
     assert status.returncode == 0, status.stderr
     assert "nodes: sim=up fc=up recorder=up mavlink=down" in status.stdout, status.stdout
+    assert "sim: WAITING" in status.stdout, status.stdout  # (the state, heard before it ends)
     assert "mavlink down: UDP" in status.stdout
     arm = gcs(cfg, "arm")
     assert arm.returncode == 0, arm.stderr
@@ -170,6 +182,25 @@ def test_status_and_commands_are_quiet_between_commands(stack):
     time.sleep(4.0)
     status = gcs(cfg, "status")
     assert "failsafes: none" in status.stdout and "gcs lost" not in status.stdout, status.stdout
+
+
+def test_a_foreign_or_rotated_key_ring_is_named_with_what_to_do(stack, tmp_path):
+    cfg, *_ = stack
+    foreign = tmp_path / "foreign"  # the stack's config, another ring
+    shutil.copytree(cfg, foreign, ignore=shutil.ignore_patterns("keys"))
+    assert gcs(foreign, "keys", "create").returncode == 0
+    out = gcs(foreign, "status", timeout=60)
+    assert out.returncode == 3, out.stderr
+    assert "key ring mismatch: tandem-fc on tcp/127.0.0.1:" in out.stderr, out.stderr
+    assert "it presents a certificate this ring does not hold" in out.stderr
+    assert "another key ring" in out.stderr and f"{foreign / 'keys'}" in out.stderr
+    rotated = tmp_path / "rotated"  # the stack's ring, the ground's certificate rotated since
+    shutil.copytree(cfg, rotated)
+    assert gcs(rotated, "keys", "rotate", "gcs").returncode == 0
+    out = gcs(rotated, "arm", timeout=60)
+    assert out.returncode == 3, out.stderr
+    assert "it refuses this ring's tandem-255-190 certificate" in out.stderr, out.stderr
+    assert "Restart the stack" in out.stderr
 
 
 def test_goto_waits_for_arrival_and_says_when_interrupted(stack):
@@ -298,3 +329,54 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_first_start_is_known_by_its_uncompiled_kernels(tmp_path):
+    """up's first-start allowance: a kernel module with no numba cache index as new as it
+    is uncompiled (in its __pycache__, or under NUMBA_CACHE_DIR); the sensor kernels count
+    only for a flight on the sensors."""
+    from ground import first_start
+
+    src = tmp_path / "pkg" / "kernels.py"
+    src.parent.mkdir()
+    src.write_text("@njit(cache=True)\ndef f(): pass\n")
+    assert first_start.uncompiled([src], cache_dir="") == [src]
+    index = src.parent / "__pycache__" / "kernels.f-1.py311.nbi"
+    index.parent.mkdir()
+    index.write_text("")
+    os.utime(src, (index.stat().st_mtime + 10,) * 2)  # the source changed since
+    assert first_start.uncompiled([src], cache_dir="") == [src]
+    os.utime(src, (index.stat().st_mtime - 10,) * 2)
+    assert first_start.uncompiled([src], cache_dir="") == []
+    assert first_start.uncompiled([src], cache_dir=str(tmp_path / "empty")) == [src]
+    names = {f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=False)}
+    assert {"flight/model.py", "sim/dynamics.py"} <= names
+    assert not names & set(first_start.SENSOR_KERNELS)
+    assert set(first_start.SENSOR_KERNELS) <= {
+        f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=True)
+    }
+
+
+def test_a_hand_run_recorder_joins_the_moved_stack_or_says_its_port_is_taken(tmp_path):
+    """`tandem-gcs record` takes TANDEM_PORT_OFFSET / --port-offset as every command does (it
+    joined the unmoved ports, another stack's, before); its endpoint taken (a stack's own
+    recorder listens there): exit 3 naming it, no traceback."""
+    import socket
+
+    from messages.config import load_bus_config
+
+    cfg = make_config_dir(tmp_path)
+    port = int(load_bus_config(cfg, node="recorder", env={}).listen[0].rsplit(":", 1)[1])
+    offset = 1 if port < 65535 else -1
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", port + offset))
+        taken.listen()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("TANDEM_BUS_")}
+        out = subprocess.run(
+            [str(BIN / "tandem-gcs"), "record", "--config", str(cfg), "--no-file"]
+            + ["--port-offset", str(offset)],
+            capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path,
+        )  # fmt: skip
+    assert out.returncode == 3, out.stderr
+    assert f"endpoint tcp/127.0.0.1:{port + offset} is in use" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
