@@ -80,6 +80,26 @@ class OffsetFree:
 
 
 @dataclass(frozen=True)
+class SafetySet:
+    """The safety set as soft QP rows in place of the paper's alpha/beta bands
+    (flight/safety_rows.py); limits with a margin over limits.toml's."""
+
+    enabled: bool = param(
+        doc="constrain the safety set instead of the alpha/beta bands (false: the bands, as"
+        " the paper; the paper and held presets turn it off)"
+    )
+    quad_separation_min_m: float = param(units="m", gt=0, doc="the quads' centres apart")
+    cable_clearance_min_m: float = param(units="m", gt=0, doc="a quad from the other cable")
+    cable_tension_min_n: float = param(units="N", ge=0, doc="both cables taut")
+    tilt_max_deg: float = param(units="deg", gt=0, lt=90, doc="each quad's tilt")
+    payload_below_min_m: float = param(units="m", doc="the payload below each quad")
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return math.radians(self.tilt_max_deg)
+
+
+@dataclass(frozen=True)
 class InnerLoopSettings:
     """The fast loop under the MPC (flight/inner_loop.py): a discrete LQR at the actuator rate
     of timing.toml that keeps the vehicle on the MPC's plan between ticks."""
@@ -218,6 +238,7 @@ class ControllerSettings:
     slack: SlackPenalty = param()
     offset_free: OffsetFree = param()
     inner_loop: InnerLoopSettings = param()
+    safety: SafetySet = param()
     estimator: EstimatorSettings = param()
     piqp: PiqpSettings = param()
     daqp: DaqpSettings = param()

@@ -25,6 +25,7 @@ from flight.mpc import ControlResult, MpcController
 from flight.observer import DisturbanceObserver
 from flight.offset_free import OffsetFreeMpc
 from flight.rt_schedule import Predictor
+from flight.safety_rows import SafetyRows
 from flight.target import ANGLES, SteadyStateTarget, TargetBand
 
 
@@ -126,12 +127,15 @@ def target_band(dm, cfg) -> TargetBand:
 def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
     """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
-    mpc: MpcController | OffsetFreeMpc = MpcController(dm, cfg, lo, hi)
+    safety = SafetyRows(dm, vehicle, cfg.safety) if cfg.safety.enabled else None
+    mpc: MpcController | OffsetFreeMpc = MpcController(dm, cfg, lo, hi, safety)
     if cfg.offset_free.enabled:
         observer = DisturbanceObserver(
             dm, cfg.offset_free.disturbance_time_constant_s, cfg.offset_free.max_innovation
         )
-        target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=target_band(dm, cfg))
+        # the safety set leaves the cable angles free: the target's too
+        band = None if safety is not None else target_band(dm, cfg)
+        target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=band)
         mpc = OffsetFreeMpc(mpc, observer, target, dm.trim.u)
     laws: list[ControlLaw] = [
         MpcLaw(mpc, dm.trim.x, dm.trim.u, dm.dt_s),

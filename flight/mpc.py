@@ -8,6 +8,10 @@
          du_min <= du_t <= du_max                      (hard)
          |du_t - du_{t-1}| <= step, du_{-1} = du_prev   (hard, optional)
          lo_k - s_tk <= dx_t[i_k] <= hi_k + s_tk, s_tk >= 0, t = 1..N   (soft)
+         Cx_t dx_t + Cu_t du_{t-1} + s_tj >= lower_tj, s_tj >= 0, t = 1..N  (soft, optional)
+
+The last rows are given per solve (the safety set linearized about the last plan:
+flight.safety_rows); their values change every tick, their sparsity pattern does not.
 
 ``d`` (n,) is a constant additive disturbance of the prediction model and ``g`` (m,) the
 input deviation R pulls towards (both zero unless given: offset-free MPC sets them from a
@@ -36,11 +40,12 @@ import scipy.sparse as sp
 
 from flight.config import ControllerConfig, PiqpSettings
 from flight.model import X_INDEX
-from flight.qp_condensed import CondensedQp
+from flight.qp_condensed import CondensedQp, lin_violation
 from flight.qp_solution import QpSolution
 
 if TYPE_CHECKING:
     from flight.linearize import DiscreteModel
+    from flight.safety_rows import SafetyRows
 
 # Paper state indices used by the bounds.
 X_P, ALPHA1, BETA1, ALPHA2, BETA2 = (
@@ -50,6 +55,9 @@ PSI1, PSI2 = X_INDEX["psi1"], X_INDEX["psi2"]
 DPHI1, DTHETA1, DPHI2, DTHETA2 = (
     X_INDEX[k] for k in ("phi1_dot", "theta1_dot", "phi2_dot", "theta2_dot")
 )
+
+
+LIN_ROW_IDLE = 1e9  # lower bound of a per-solve row before its first values (never binds)
 
 
 class TrackingQp:
@@ -77,6 +85,7 @@ class TrackingQp:
         slack_l1: float,
         slack_quadratic: float,
         settings: PiqpSettings,
+        n_lin_rows: int = 0,
     ) -> None:
         n, m = B.shape
         N = horizon
@@ -87,8 +96,9 @@ class TrackingQp:
         soft_index = np.asarray(soft_index, int)
         soft_lower = np.asarray(soft_lower, float)
         soft_upper = np.asarray(soft_upper, float)
-        ns = len(soft_index)
-        self.n_soft = ns
+        self.n_soft = len(soft_index)
+        self.n_lin = k_lin = int(n_lin_rows)
+        ns = self.n_soft + k_lin  # slacks per stage: the fixed soft rows', then the given rows'
 
         # Variable offsets per stage.
         self._x_off = np.zeros(N + 1, int)
@@ -150,7 +160,7 @@ class TrackingQp:
         rows, cols, vals, lo, hi = [], [], [], [], []
         row = 0
         for t in range(1, N + 1):
-            for j in range(ns):
+            for j in range(self.n_soft):
                 xi = self._x_off[t] + soft_index[j]
                 sj = self._s_off[t] + j
                 if np.isfinite(soft_lower[j]):  # dx + s >= lo
@@ -167,6 +177,18 @@ class TrackingQp:
                     lo.append(-np.inf)
                     hi.append(soft_upper[j])
                     row += 1
+        # the given rows: dense Cx on dx_t, Cu on v_{t-1}, + slack; values set per solve
+        self._lin_row0, lin_entries = row, len(vals)
+        for t in range(1, N + 1):
+            for j in range(k_lin):
+                cols_t = [*(self._x_off[t] + np.arange(n)), *(self._v_off[t - 1] + np.arange(m))]
+                rows += [row] * (n + m + 1)
+                cols += [*cols_t, self._s_off[t] + self.n_soft + j]
+                vals += [1.0] * (n + m + 1)  # placeholders: the pattern is what counts
+                lo.append(-LIN_ROW_IDLE)  # finite: piqp zeroes rows free on both sides
+                hi.append(np.inf)
+                row += 1
+        self._lin_entries = slice(lin_entries, len(vals))
         self._step_row0 = row
         if du_step_max is not None:
             for t in range(N):
@@ -181,7 +203,12 @@ class TrackingQp:
                     lo.append(-du_step_max * s)
                     hi.append(du_step_max * s)
                     row += 1
-        G = sp.csc_matrix((vals, (rows, cols)), shape=(row, nz))
+        self._g_vals = np.array(vals, float)  # coo order
+        order = sp.csc_matrix((np.arange(1, len(vals) + 1.0), (rows, cols)), shape=(row, nz))
+        self._g_perm = order.data.astype(int) - 1  # csc data entry -> coo entry
+        G = order.copy()
+        G.data = self._g_vals[self._g_perm]
+        self._G = G
         self._h_l, self._h_u = np.array(lo, float), np.array(hi, float)
 
         # Box: input deviations; slacks >= 0; states free.
@@ -211,11 +238,13 @@ class TrackingQp:
         du_prev: np.ndarray,
         disturbance: np.ndarray | None = None,
         du_target: np.ndarray | None = None,
+        lin_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> QpSolution:
         """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n),
         the previous applied input deviation ``du_prev`` (m,), the model's additive
-        disturbance ``disturbance`` (n,) and the input deviation target ``du_target`` (m,)
-        (None: zero)."""
+        disturbance ``disturbance`` (n,), the input deviation target ``du_target`` (m,)
+        (None: zero) and the per-solve rows ``lin_rows`` = (Cx (N, k, n), Cu (N, k, m),
+        lower (N, k)) of ``n_lin_rows`` k (None: as the last solve's)."""
         m, s = self.m, self.scale
         wr = self._w * dref
         self._c[self._x_idx] = -2.0 * wr
@@ -238,7 +267,11 @@ class TrackingQp:
             r0 = self._step_row0
             self._h_l[r0 : r0 + m] = (du_prev - self.step) * s
             self._h_u[r0 : r0 + m] = (du_prev + self.step) * s
-        self._solver.update(c=self._c, b=self._b, h_l=self._h_l, h_u=self._h_u)
+        if lin_rows is not None:
+            self._set_lin_rows(*lin_rows)
+            self._solver.update(c=self._c, b=self._b, G=self._G, h_l=self._h_l, h_u=self._h_u)
+        else:
+            self._solver.update(c=self._c, b=self._b, h_l=self._h_l, h_u=self._h_u)
         status = self._solver.solve()
         res = self._solver.result
         z = res.x
@@ -252,6 +285,16 @@ class TrackingQp:
             cost=float(res.info.primal_obj) + const,
             iterations=int(res.info.iter),
         )
+
+
+    def _set_lin_rows(self, cx, cu, lower) -> None:
+        """The given rows' values (stage by stage, row by row: Cx, Cu / s, slack 1) and bounds."""
+        N, k = self.horizon, self.n_lin
+        block = np.concatenate([cx, cu / self.scale, np.ones((N, k, 1))], axis=2)
+        self._g_vals[self._lin_entries] = block.ravel()
+        self._G.data[:] = self._g_vals[self._g_perm]
+        r0 = self._lin_row0
+        self._h_l[r0 : r0 + N * k] = np.asarray(lower, float).ravel()
 
 
 @dataclass(frozen=True)
@@ -284,9 +327,21 @@ class MpcController:
     (:class:`flight.qp_condensed.CondensedQp`) and, when DAQP does not report success,
     the sparse one by piqp (:class:`TrackingQp`, flagged ``solver_fallback``); "piqp"
     solves the sparse one only. Both are built here, once.
+
+    With ``safety`` (flight.safety_rows, controller.toml ``[safety] enabled``) the QP
+    constrains the safety set instead of the alpha/beta bands: its rows are linearized each
+    tick about the last plan shifted by one tick (the current state and ``u_prev`` before the
+    first plan), soft like every state bound.
     """
 
-    def __init__(self, dm: DiscreteModel, cfg: ControllerConfig, u_min: float, u_max: float):
+    def __init__(
+        self,
+        dm: DiscreteModel,
+        cfg: ControllerConfig,
+        u_min: float,
+        u_max: float,
+        safety: SafetyRows | None = None,
+    ):
         if not u_min < u_max:
             raise ValueError(f"u_min {u_min} must be below u_max {u_max}")
         self.horizon = cfg.horizon
@@ -303,13 +358,12 @@ class MpcController:
         b, margin = cfg.bounds, cfg.band_margin_rad
         a_lo, a_hi = b.alpha_min_rad + margin, b.alpha_max_rad - margin
         b_lo, b_hi = b.beta_abs_min_rad + margin, b.beta_abs_max_rad - margin
-        soft = [
-            (X_P, b.payload_x_min_m, np.inf),
-            (ALPHA1, a_lo, a_hi),
-            (ALPHA2, a_lo, a_hi),
-            (BETA1, b_lo, b_hi),
-            (BETA2, -b_hi, -b_lo),
-        ]
+        soft = [(X_P, b.payload_x_min_m, np.inf)]
+        if safety is None:
+            soft += [(ALPHA1, a_lo, a_hi), (ALPHA2, a_lo, a_hi)]
+            soft += [(BETA1, b_lo, b_hi), (BETA2, -b_hi, -b_lo)]
+        self.safety = safety
+        n_lin = 0 if safety is None else safety.n_rows
         if env.enabled:
             rate = env.roll_pitch_rate_max_rad_s
             soft += [(i, -env.yaw_max_rad, env.yaw_max_rad) for i in (PSI1, PSI2)]
@@ -336,13 +390,16 @@ class MpcController:
             cfg.slack.quadratic_weight,
         )
         self.solver = cfg.solver
-        self._piqp = TrackingQp(*problem, cfg.piqp)
-        self._daqp = CondensedQp(*problem, cfg.daqp) if cfg.solver == "daqp" else None
+        self._piqp = TrackingQp(*problem, cfg.piqp, n_lin)
+        self._daqp = CondensedQp(*problem, cfg.daqp, n_lin) if cfg.solver == "daqp" else None
         self._slack_l1 = cfg.slack.l1_weight
         self._slack_quadratic = cfg.slack.quadratic_weight
         self.qp_size = dict((self._daqp or self._piqp).size)
         self._plan_du: np.ndarray | None = None  # (N, 8) last solved input deviations
         self._plan_age = 0  # ticks since that plan was solved
+        self._plan_x: np.ndarray | None = None  # (N+1, 26) last returned plan's states, absolute
+        self._plan_u: np.ndarray | None = None  # (N, 8) its inputs, absolute
+        self._lin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this tick's rows
 
     def solve(
         self,
@@ -379,14 +436,16 @@ class MpcController:
 
         t0 = time.perf_counter()
         qp_status, iterations = "not_run", 0
+        self._lin = None
         if _all_finite(dx0, dref, du_prev, d, du_target):
+            lin = self._safety_rows(np.asarray(x, float), u_prev)
             failed = ""  # DAQP's status when it did not report success
             if self._daqp is not None:
-                sol = self._daqp.solve(dx0, dref, du_prev, d, du_target)
+                sol = self._daqp.solve(dx0, dref, du_prev, d, du_target, lin)
                 if _usable(sol):
                     return self._solved(sol, lo, hi, t0, "daqp", sol.status)
                 failed = sol.status
-            sol = self._piqp.solve(dx0, dref, du_prev, d, du_target)
+            sol = self._piqp.solve(dx0, dref, du_prev, d, du_target, lin)
             qp_status = f"{failed}>{sol.status}" if failed else sol.status
             iterations = sol.iterations
             if _usable(sol):
@@ -394,10 +453,34 @@ class MpcController:
         solve_time = time.perf_counter() - t0
         return self._fallback(dx0, dref, lo, hi, qp_status, solve_time, iterations, d, du_target)
 
+    def _safety_rows(self, x: np.ndarray, u_prev: np.ndarray):
+        """This tick's safety rows (None without ``safety``), about the last plan shifted by
+        one tick (its last stage repeated), or about ``x`` and ``u_prev`` before a plan."""
+        if self.safety is None:
+            self._lin = None
+            return None
+        N = self.horizon
+        if self._plan_x is None or self._plan_u is None:
+            x_lin, u_lin = np.tile(x, (N, 1)), np.tile(u_prev, (N, 1))
+        else:
+            stage = np.minimum(np.arange(2, N + 2), N)  # stage t of this tick: t + 1 of the last
+            x_lin, u_lin = self._plan_x[stage], self._plan_u[stage - 1]
+        self._lin = self.safety.rows(x_lin, u_lin)
+        return self._lin
+
+    def forget_trajectory(self) -> None:
+        """A new flight: the next tick linearizes the safety rows about its own state."""
+        self._plan_x = self._plan_u = None
+
+    def _keep_plan(self, predicted: np.ndarray, du: np.ndarray) -> None:
+        """The returned plan, absolute: the next tick's linearization trajectory."""
+        self._plan_x, self._plan_u = predicted, self._u_trim + du
+
     def _solved(self, sol, lo, hi, t0, solver, qp_status, solver_fallback=False):
         """A solved tick: the plan's first move (within the first-move window) and the plan."""
         solve_time = time.perf_counter() - t0
         self._plan_du, self._plan_age = sol.du.copy(), 0
+        self._keep_plan(self._x_trim + sol.dx, sol.du)
         return ControlResult(
             u=np.clip(self._u_trim + sol.du[0], lo, hi),
             predicted_states=self._x_trim + sol.dx,
@@ -461,6 +544,7 @@ class MpcController:
                 dx[t + 1] += np.where(np.isfinite(d), d, 0.0)
         if du_target is not None:
             du_target = np.where(np.isfinite(du_target), du_target, 0.0)
+        self._keep_plan(self._x_trim + dx, du)
         return ControlResult(
             u=u0,
             predicted_states=self._x_trim + dx,
@@ -468,16 +552,18 @@ class MpcController:
             fallback=True,
             qp_status=qp_status,
             cost=self._plan_cost(dx, du, np.where(np.isfinite(dref), dref, 0.0), du_target),
-            max_slack=self._plan_violation(dx),
+            max_slack=float(self._violations(dx, du).max(initial=0.0)),
             solve_time_s=solve_time,
             iterations=iterations,
         )
 
-    def _plan_violation(self, dx: np.ndarray) -> float:
-        """Largest soft-bound violation over stages 1..N of a plan in deviations."""
+    def _violations(self, dx: np.ndarray, du: np.ndarray) -> np.ndarray:
+        """Soft-bound and safety-row violations (>= 0) of stages 1..N of a plan in deviations."""
         v = dx[1:, self._soft_index]
-        over = np.maximum(self._soft_lower - v, v - self._soft_upper)
-        return float(np.maximum(over, 0.0).max(initial=0.0))
+        over = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+        if self._lin is None:
+            return over
+        return np.hstack([over, lin_violation(self._lin, dx, du)])
 
     def _plan_cost(self, dx, du, dref, du_target=None) -> float:
         """Eq. (10) plus the slack penalties, for a plan in deviations (R on du - du_target)."""
@@ -485,8 +571,7 @@ class MpcController:
         q, qf, r = np.diag(self._q), np.diag(self._qf), np.diag(self._r)
         eu = du if du_target is None else du - du_target
         cost = float(np.sum(e[:-1] ** 2 * q) + np.sum(e[-1] ** 2 * qf) + np.sum(eu**2 * r))
-        v = dx[1:, self._soft_index]
-        s = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+        s = self._violations(dx, du)
         return cost + float(self._slack_l1 * s.sum() + self._slack_quadratic * np.sum(s**2))
 
 

@@ -33,8 +33,9 @@ class OffsetFreeMpc:
         self._A = np.asarray(observer.model.A)
 
     def reset(self) -> None:
-        """Forget the disturbance estimate (a new flight)."""
+        """Forget the disturbance estimate and the safety rows' trajectory (a new flight)."""
         self.observer.reset()
+        self.mpc.forget_trajectory()
 
     def predict(self, x, u, duration_s: float) -> np.ndarray:
         """The state ``duration_s`` after ``x`` with ``u`` held, on this MPC's model with the

@@ -8,6 +8,11 @@ DAQP sees only the inputs (scaled, v = U * input_scale):
     s.t. du_min <= du_t <= du_max                                  (simple bounds, hard)
          |du_0 - du_prev| <= step, |du_t - du_{t-1}| <= step       (hard, optional)
          lo_k - s <= dx_t[i_k] <= hi_k + s, t = 1..N              (DAQP soft rows)
+         Cx_t dx_t + Cu_t du_{t-1} + s >= lower_t, t = 1..N        (soft, optional)
+
+The last rows are given per solve (``lin_rows``, the safety set linearized about the last
+plan: flight.safety_rows); their matrix changes every tick, so a tick with them also hands
+DAQP the constraint matrix (it keeps the working set: hot start).
 
 DAQP's soft rows carry the slack penalty itself: rho = 1 / (2 quad) and w = l1 give
 quad * s^2 + l1 * s, the sparse formulation's penalty. H, the constraint matrix and every
@@ -66,6 +71,14 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, horizon: int):
     return Phi, Psi, Gamma
 
 
+def lin_violation(lin_rows, dx: np.ndarray, du: np.ndarray) -> np.ndarray:
+    """(N, k) violations >= 0 of rows (Cx (N, k, n), Cu (N, k, m), lower (N, k)) by stages
+    1..N of ``dx`` (N+1, n) with inputs ``du`` (N, m)."""
+    cx, cu, lower = lin_rows
+    g = np.matmul(cx, dx[1:, :, None])[..., 0] + np.matmul(cu, du[:, :, None])[..., 0]
+    return np.maximum(lower - g, 0.0)
+
+
 class CondensedQp:
     """The tracking QP above for one LTI model (n states, m inputs); DAQP set up once.
 
@@ -91,6 +104,7 @@ class CondensedQp:
         slack_l1: float,
         slack_quadratic: float,
         settings: DaqpSettings,
+        n_lin_rows: int = 0,
     ) -> None:
         n, m = B.shape
         N = horizon
@@ -105,6 +119,10 @@ class CondensedQp:
 
         Phi, Psi, Gamma = prediction_matrices(np.asarray(A, float), np.asarray(B, float), N)
         self._Psi = Psi
+        self.n_lin = k_lin = int(n_lin_rows)
+        self._gamma_stages = Gamma[n:].reshape(N, n, N * m)  # stages 1..N
+        self._phi_stages, self._psi_stages = Phi[n:], Psi[n:]  # (N n, n)
+        self._lin = (np.zeros((N, k_lin, n)), np.zeros((N, k_lin, m)), np.full((N, k_lin), -np.inf))
         self._w = np.concatenate([np.tile(np.diag(q), N), np.diag(qf)])  # stages 0..N
         self._r_stack = np.tile(np.diag(r), N)  # (N m,)
         W = self._w[:, None]
@@ -136,11 +154,15 @@ class CondensedQp:
         self._soft_lo, self._soft_hi = np.tile(soft_lo, N), np.tile(soft_hi, N)
         lower.append(self._soft_lo.copy())
         upper.append(self._soft_hi.copy())
+        rows.append(np.zeros((N * k_lin, N * m)))  # the per-solve rows, none until given
+        lower.append(np.full(N * k_lin, -DAQP_INF))
+        upper.append(np.full(N * k_lin, DAQP_INF))
         self._A = np.ascontiguousarray(np.vstack(rows))
         self._blower = np.ascontiguousarray(np.concatenate(lower))
         self._bupper = np.ascontiguousarray(np.concatenate(upper))
         self._step_row0 = N * m  # first step row (du_0's) in the bound vectors
-        self._soft_row0 = len(self._blower) - N * ns
+        self._lin_row0 = len(self._blower) - N * k_lin
+        self._soft_row0 = self._lin_row0 - N * ns
         sense = np.zeros(len(self._blower), dtype=np.intc)
         sense[self._soft_row0 :] = DAQP_SOFT
         self._sense = sense
@@ -188,11 +210,13 @@ class CondensedQp:
         du_prev: np.ndarray,
         disturbance: np.ndarray | None = None,
         du_target: np.ndarray | None = None,
+        lin_rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> QpSolution:
         """Solve for state deviation ``dx0`` (n,), reference deviations ``dref`` (N+1, n),
         the previous applied input deviation ``du_prev`` (m,), the model's additive
-        disturbance ``disturbance`` (n,) and the input deviation target ``du_target`` (m,)
-        (None: zero)."""
+        disturbance ``disturbance`` (n,), the input deviation target ``du_target`` (m,)
+        (None: zero) and the per-solve rows ``lin_rows`` = (Cx (N, k, n), Cu (N, k, m),
+        lower (N, k)) of ``n_lin_rows`` k (None: as the last solve's)."""
         N, m, n, s = self.horizon, self.m, self.n, self.scale
         z = self._tick_in
         z[:n] = dx0
@@ -205,13 +229,18 @@ class CondensedQp:
             y[:nu] += self._f_target * np.tile(du_target, N)
         self._f[:] = y[:nu]
         r0 = self._soft_row0
-        np.subtract(self._soft_lo, y[nu:], out=self._blower[r0:])
-        np.subtract(self._soft_hi, y[nu:], out=self._bupper[r0:])
+        r1 = self._lin_row0
+        np.subtract(self._soft_lo, y[nu:], out=self._blower[r0:r1])
+        np.subtract(self._soft_hi, y[nu:], out=self._bupper[r0:r1])
         if self.step is not None:
             k = self._step_row0
             np.multiply(du_prev - self.step, s, out=self._blower[k : k + m])
             np.multiply(du_prev + self.step, s, out=self._bupper[k : k + m])
-        self._model.update(f=self._f, bupper=self._bupper, blower=self._blower)
+        if lin_rows is not None:
+            self._set_lin_rows(dx0, disturbance, *lin_rows)
+            self._model.update(A=self._A, f=self._f, bupper=self._bupper, blower=self._blower)
+        else:
+            self._model.update(f=self._f, bupper=self._bupper, blower=self._blower)
         v, _, exitflag, info = self._model.solve()
         p = self._pred_in
         p[:n] = dx0
@@ -220,7 +249,7 @@ class CondensedQp:
         if disturbance is not None:
             dx += self._Psi @ disturbance
         du = p[n:].reshape(N, m).copy()
-        slack = self._violation(dx)
+        slack = self._violation(dx, du)
         return QpSolution(
             status=EXIT_NAMES.get(exitflag, f"DAQP_EXIT_{exitflag}"),
             solved=exitflag > 0,
@@ -231,10 +260,28 @@ class CondensedQp:
             iterations=int(info["iterations"]),
         )
 
-    def _violation(self, dx: np.ndarray) -> np.ndarray:
-        """(N, n_soft) soft-bound violations of stages 1..N of ``dx`` ((N+1) n,), >= 0."""
+    def _set_lin_rows(self, dx0, disturbance, cx, cu, lower) -> None:
+        """The per-solve rows in v: (Cx_t Gamma_t + Cu_t E_{t-1}) v / s >= lower_t - Cx_t free_t."""
+        N, m, n, k = self.horizon, self.m, self.n, self.n_lin
+        rows = np.matmul(cx, self._gamma_stages)  # (N, k, N m)
+        for t in range(N):
+            rows[t, :, t * m : (t + 1) * m] += cu[t]
+        free = self._phi_stages @ dx0
+        if disturbance is not None:
+            free += self._psi_stages @ disturbance
+        r0 = self._lin_row0
+        self._A[r0 - N * m :] = rows.reshape(N * k, N * m) / self.scale  # A has no box rows
+        self._blower[r0:] = (lower - np.matmul(cx, free.reshape(N, n, 1))[..., 0]).ravel()
+        self._lin = (cx, cu, lower)
+
+    def _violation(self, dx: np.ndarray, du: np.ndarray) -> np.ndarray:
+        """(N, n_soft + k) soft-bound and per-solve row violations of stages 1..N of ``dx``
+        ((N+1) n,) with inputs ``du`` (N, m), >= 0."""
         v = dx[self._soft_rows].reshape(self.horizon, self.n_soft)
-        return np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+        out = np.maximum(np.maximum(self._soft_lower - v, v - self._soft_upper), 0.0)
+        if not self.n_lin:
+            return out
+        return np.hstack([out, lin_violation(self._lin, dx.reshape(self.horizon + 1, -1), du)])
 
     def _cost(self, dx, du, dref, du_target, slack) -> float:
         """The tracking objective of the plan ``dx`` ((N+1) n,), ``du`` (N, m) with its
