@@ -1,5 +1,8 @@
 """MPC solve time per tick, DAQP (condensed) vs piqp (sparse), on one closed loop (issue 14).
 
+The default constrains the safety set (rows linearized each tick, flight/safety_rows.py;
+their time is in the solve's); ``--preset held`` times the bands' QP.
+
 The default controller config flies the paper start (payload at rest at the origin, spiral
 r = 1 m, T = 20 s, climb 0.1 m/s, reference from (1, 0, 0): a 1 m step) against the paper
 model (RK4 1 kHz), with the default solver's answer applied. Every tick the same QP
@@ -41,6 +44,7 @@ from flight.linearize import discrete_model
 from flight.model import PaperModel
 from flight.mpc import MpcController
 from flight.offline import fly
+from flight.safety_rows import SafetyRows
 from ground.trajectories import Spiral
 
 TIGHT_EPS = 1e-11  # piqp tolerances of the reference answer
@@ -63,8 +67,8 @@ class Interleaved(MpcController):
     """Flies ``cfg.solver``; every tick also solves the same QP with the ``others``
     (name -> MpcController), alternating the order, and keeps every result."""
 
-    def __init__(self, dm, cfg, u_min, u_max, others: dict[str, MpcController]):
-        super().__init__(dm, cfg, u_min, u_max)
+    def __init__(self, dm, cfg, u_min, u_max, others: dict[str, MpcController], safety=None):
+        super().__init__(dm, cfg, u_min, u_max, safety)
         self.others = others
         self.ticks: list[dict] = []  # per tick: name -> (ControlResult, thread CPU s)
         self.qps: list[tuple] = []  # per tick: (x, x_ref, u_prev)
@@ -88,11 +92,13 @@ def closed_loop(vehicle, dm, cfg, dt_s, duration_s):
     """Fly the step-start spiral with ``cfg``; both solvers and tight piqp every tick."""
     other = "piqp" if cfg.solver == "daqp" else "daqp"
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
+    # the default's safety-set rows (controller.toml [safety]); the presets' bands otherwise
+    rows = SafetyRows(dm, vehicle, cfg.safety) if cfg.safety.enabled else None
     others = {
-        other: MpcController(dm, dataclasses.replace(cfg, solver=other), lo, hi),
-        "tight": MpcController(dm, tight_piqp(cfg), lo, hi),
+        other: MpcController(dm, dataclasses.replace(cfg, solver=other), lo, hi, rows),
+        "tight": MpcController(dm, tight_piqp(cfg), lo, hi, rows),
     }
-    mpc = Interleaved(dm, cfg, lo, hi, others)
+    mpc = Interleaved(dm, cfg, lo, hi, others, rows)
     x0 = dm.trim.x.copy()
     x0[:6] = 0.0
     traj = Spiral(radius_m=1.0, period_s=20.0, climb_m_s=0.1, duration_s=duration_s)

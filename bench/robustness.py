@@ -17,7 +17,9 @@ steady wind plus gusts), and ``--preset held`` flies any table with the 5 Hz rot
 flight (ground/safety.py) and whether limits.toml's safety limits held (``safe``).
 
 Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
-mean_offset_m, within_target, safety, safe) and ``all_within_target``.
+mean_offset_m, within_target, band_excess, safety, safe) and ``all_within_target``. The
+default is judged on the safety set (a band excess alone is reported, ``band_excess``, not
+failed); ``--preset`` paper / held on the paper's bands.
 
 Usage: python bench/robustness.py [--only NAME,...] [--extra] [--cascade] [--preset NAME]
                                   [--figure docs/robustness.png]
@@ -206,19 +208,27 @@ def fly_case(
         sim.stop()
 
 
-def row(case: Case, trajectory: str, summary: dict) -> dict:
-    """The JSON case row and whether it met the issue's target."""
+BAND_LIMITS = ("max_violation.alpha_deg", "max_violation.beta_deg")
+
+
+def row(case: Case, trajectory: str, summary: dict, preset: str | None = None) -> dict:
+    """The JSON case row and whether it met the issue's target. The default controller is
+    judged on the safety set, not the paper's bands (its QP has none: controller.toml
+    [safety]): a flight "degraded" only by a band excess counts as completed for it, and
+    the row says so (``band_excess``); --preset paper and held are judged on the bands."""
     rmse = summary.get("rmse_clipped_last10_m")
     offset = summary.get("mean_offset_last10_m")
-    completed = summary.get("result") == "completed"
+    limit = summary.get("limit") or ""
+    band_only = summary.get("result") == "degraded" and limit.startswith(BAND_LIMITS)
+    completed = summary.get("result") == "completed" or (band_only and preset is None)
     if trajectory == "hover":
         ok = completed and offset is not None and offset <= case.offset_max_m
     else:
         ok = completed and rmse is not None and rmse <= case.rmse_max_m
-    limit = summary.get("limit") or ""
     return {
         "name": f"{case.name} / {trajectory}",
         "result": summary.get("result"),
+        "band_excess": band_only,
         "safety": summary.get("safety"),
         "safe": summary.get("result") in ("completed", "degraded")
         and not limit.startswith("safety."),
@@ -229,6 +239,17 @@ def row(case: Case, trajectory: str, summary: dict) -> dict:
         "limit": summary.get("limit"),
         "wall_s": summary.get("wall_s"),
     }
+
+
+def _safety_text(safety: dict | None) -> str:
+    """The row's safety set: min separation, min tension, max tilt ('' without one)."""
+    if not safety or safety.get("min_quad_separation_m") is None:
+        return ""
+    return (
+        f"sep {safety['min_quad_separation_m']:.2f} m "
+        f"T {safety['min_cable_tension_n']:.2f} N "
+        f"tilt {safety['max_tilt_deg']:.1f} deg"
+    )
 
 
 def headline(work: Path) -> list[dict]:
@@ -323,7 +344,7 @@ def main(argv=None) -> int:
                 work.mkdir()
                 t0 = time.monotonic()
                 summary = fly_case(case, trajectory, work, preset=args.preset, sensors=args.sensors)
-                r = row(case, trajectory, summary)
+                r = row(case, trajectory, summary, args.preset)
                 r["wall_s"] = round(time.monotonic() - t0, 1)
                 rows.append(r)
                 rm, off = r["rmse_last10_m"], r["mean_offset_m"]
@@ -333,7 +354,8 @@ def main(argv=None) -> int:
                     f"offset {'-' if off is None else f'{off * 1e3:8.2f}'} mm  "
                     f"target {r['target_m'] * 1e3:5.1f} mm  "
                     f"{'ok' if r['within_target'] else 'MISSED'}"
-                    f"{'' if r['safe'] else ' UNSAFE'}  ({r['wall_s']} s)",
+                    f"{'' if r['safe'] else ' UNSAFE'}{' (band)' if r['band_excess'] else ''}"
+                    f"  {_safety_text(r['safety'])}  ({r['wall_s']} s)",
                     flush=True,
                 )
         head = [] if args.no_headline else headline(root)

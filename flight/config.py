@@ -93,6 +93,16 @@ class SafetySet:
     cable_tension_min_n: float = param(units="N", ge=0, doc="both cables taut")
     tilt_max_deg: float = param(units="deg", gt=0, lt=90, doc="each quad's tilt")
     payload_below_min_m: float = param(units="m", doc="the payload below each quad")
+    cable_angle_span_deg: float = param(
+        units="deg",
+        gt=0,
+        doc="soft |alpha - alpha_trim|, |beta - beta_trim| on both cables: where the linear"
+        " model about trim holds (not a safety limit)",
+    )
+
+    @property
+    def cable_angle_span_rad(self) -> float:
+        return math.radians(self.cable_angle_span_deg)
 
     @property
     def tilt_max_rad(self) -> float:

@@ -362,6 +362,10 @@ class MpcController:
         if safety is None:
             soft += [(ALPHA1, a_lo, a_hi), (ALPHA2, a_lo, a_hi)]
             soft += [(BETA1, b_lo, b_hi), (BETA2, -b_hi, -b_lo)]
+        else:  # where the linear model about trim holds, not a safety proxy
+            span = cfg.safety.cable_angle_span_rad
+            trim = self._x_trim
+            soft += [(i, trim[i] - span, trim[i] + span) for i in (ALPHA1, ALPHA2, BETA1, BETA2)]
         self.safety = safety
         n_lin = 0 if safety is None else safety.n_rows
         if env.enabled:
