@@ -286,7 +286,6 @@ class TrackingQp:
             iterations=int(res.info.iter),
         )
 
-
     def _set_lin_rows(self, cx, cu, lower) -> None:
         """The given rows' values (stage by stage, row by row: Cx, Cu / s, slack 1) and bounds."""
         N, k = self.horizon, self.n_lin
