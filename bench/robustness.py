@@ -14,12 +14,15 @@ from the 1 m step (no blend), MPC against clipped LQR, default and ``--preset pa
 with inertia and motor-lag errors, blended mismatch, gusts of 0.05-0.5 N over three seeds,
 steady wind plus gusts), and ``--preset held`` flies any table with the 5 Hz rotor speeds held
 (sim and fc), the stack before the inner loop. Every row also reports the safety set of the
-flight (ground/safety.py) and whether limits.toml's safety limits held (``safe``).
+flight (ground/safety.py: min quad separation, cable clearance and tension, max tilt, min
+payload drop, on every simulator state) and whether limits.toml's safety limits held (``safe``).
 
-Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
-mean_offset_m, within_target, band_excess, safety, safe) and ``all_within_target``. The
-default is judged on the safety set (a band excess alone is reported, ``band_excess``, not
-failed); ``--preset`` paper / held on the paper's bands.
+Prints a table and ends with one JSON line: ``cases`` (name, result, broke, limit,
+rmse_last10_m, mean_offset_m, within_target, band_excess_deg, safety, safe) and
+``all_within_target`` / ``all_safe``. The flights are judged as ``fly --preset`` judges them
+(limits.toml): the default on the safety set and its tracking (its largest alpha/beta excess
+past the paper's bands is reported, ``band_excess_deg``), ``--preset`` paper / held also on
+the paper's bands.
 
 Usage: python bench/robustness.py [--only NAME,...] [--extra] [--cascade] [--preset NAME]
                                   [--figure docs/robustness.png]
@@ -195,7 +198,7 @@ def fly_case(
             argv = ["fly", "csv", str(path), *fly_args]
         else:
             argv = ["fly", trajectory, *(("--no-blend",) if case.step else ()), *fly_args]
-        argv += ["--json", "--timeout", str(START_TIMEOUT_S)]
+        argv += ["--json", "--timeout", str(START_TIMEOUT_S), *preset_args]
         result = gcs(cfg, *argv, timeout=600.0)
         lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
         summary = json.loads(lines[-1]) if lines else {"result": "no summary"}
@@ -208,30 +211,29 @@ def fly_case(
         sim.stop()
 
 
-BAND_LIMITS = ("max_violation.alpha_deg", "max_violation.beta_deg")
+SAFETY_KINDS = ("separation", "clearance", "tension", "payload_below", "tilt")  # limits.BROKE_KINDS
 
 
-def row(case: Case, trajectory: str, summary: dict, preset: str | None = None) -> dict:
-    """The JSON case row and whether it met the issue's target. The default controller is
-    judged on the safety set, not the paper's bands (its QP has none: controller.toml
-    [safety]): a flight "degraded" only by a band excess counts as completed for it, and
-    the row says so (``band_excess``); --preset paper and held are judged on the bands."""
+def row(case: Case, trajectory: str, summary: dict) -> dict:
+    """The JSON case row and whether it met the issue's target: completed within its limits
+    (as ``fly`` judged it) and the figure within the case's target; ``safe``: it did not
+    diverge and broke no limit of the safety set."""
     rmse = summary.get("rmse_clipped_last10_m")
     offset = summary.get("mean_offset_last10_m")
-    limit = summary.get("limit") or ""
-    band_only = summary.get("result") == "degraded" and limit.startswith(BAND_LIMITS)
-    completed = summary.get("result") == "completed" or (band_only and preset is None)
+    completed = summary.get("result") == "completed"
     if trajectory == "hover":
         ok = completed and offset is not None and offset <= case.offset_max_m
     else:
         ok = completed and rmse is not None and rmse <= case.rmse_max_m
+    mv = summary.get("max_violation") or {}
     return {
         "name": f"{case.name} / {trajectory}",
         "result": summary.get("result"),
-        "band_excess": band_only,
+        "broke": summary.get("broke"),
+        "band_excess_deg": max(mv.get("alpha_deg") or 0.0, mv.get("beta_deg") or 0.0),
         "safety": summary.get("safety"),
         "safe": summary.get("result") in ("completed", "degraded")
-        and not limit.startswith("safety."),
+        and summary.get("broke") not in SAFETY_KINDS,
         "rmse_last10_m": rmse,
         "mean_offset_m": offset,
         "within_target": bool(ok),
@@ -242,13 +244,14 @@ def row(case: Case, trajectory: str, summary: dict, preset: str | None = None) -
 
 
 def _safety_text(safety: dict | None) -> str:
-    """The row's safety set: min separation, min tension, max tilt ('' without one)."""
+    """The row's safety set: min separation, clearance, tension, max tilt ('' without one)."""
     if not safety or safety.get("min_quad_separation_m") is None:
         return ""
     return (
         f"sep {safety['min_quad_separation_m']:.2f} m "
+        f"clr {safety['min_cable_clearance_m']:.2f} m "
         f"T {safety['min_cable_tension_n']:.2f} N "
-        f"tilt {safety['max_tilt_deg']:.1f} deg"
+        f"tilt {safety['max_tilt_deg']:4.1f} deg"
     )
 
 
@@ -344,17 +347,17 @@ def main(argv=None) -> int:
                 work.mkdir()
                 t0 = time.monotonic()
                 summary = fly_case(case, trajectory, work, preset=args.preset, sensors=args.sensors)
-                r = row(case, trajectory, summary, args.preset)
+                r = row(case, trajectory, summary)
                 r["wall_s"] = round(time.monotonic() - t0, 1)
                 rows.append(r)
                 rm, off = r["rmse_last10_m"], r["mean_offset_m"]
                 print(
-                    f"{r['name']:36s} {str(r['result']):10s} "
+                    f"{r['name']:42s} {str(r['result']):9s} {r['broke'] or '':9s} "
                     f"rmse {'-' if rm is None else f'{rm * 1e3:9.2f}'} mm  "
                     f"offset {'-' if off is None else f'{off * 1e3:8.2f}'} mm  "
                     f"target {r['target_m'] * 1e3:5.1f} mm  "
                     f"{'ok' if r['within_target'] else 'MISSED'}"
-                    f"{'' if r['safe'] else ' UNSAFE'}{' (band)' if r['band_excess'] else ''}"
+                    f"{'' if r['safe'] else ' UNSAFE'}  band+ {r['band_excess_deg']:4.1f} deg"
                     f"  {_safety_text(r['safety'])}  ({r['wall_s']} s)",
                     flush=True,
                 )

@@ -49,6 +49,7 @@ def fly_case(
         line_to=(t["x"], t["y"], t["z"]) if kind == "line" else None,
         line_speed_m_s=t.get("speed", 0.2),
         wall_timeout_s=wall_timeout_s,
+        preset=spec.get("preset"),
     )
     summary, _code = fly(session, traj, options, on_progress=on_progress)
     return summary

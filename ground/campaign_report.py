@@ -5,7 +5,8 @@ successes, success rate, RMSE p10/p50/p90/max over the cases that flew to the en
 ``rmse_<axis>.png`` and ``success_<axis>.png`` (matplotlib, PNG) per axis with more than one
 value, and ``heatmap.png`` (success rate and median RMSE) over the first two such axes.
 A success is a flight that completed within its limits (result "completed", verdict not
-"degraded"); RMSE is the summary's RMSE against the clipped reference.
+"degraded"); RMSE is the summary's RMSE against the clipped reference; the safety set's
+worst case over the cases (min quad separation, min cable tension, max tilt) beside it.
 """
 
 from __future__ import annotations
@@ -18,6 +19,11 @@ import numpy as np
 from matplotlib.figure import Figure
 
 RMSE_COLUMNS = ("rmse_clipped_m", "rmse_m")  # the first present is the report's RMSE
+SAFETY_COLUMNS = (  # (flattened summary column, worst case, format)
+    ("safety_min_quad_separation_m", min, ".3f"),
+    ("safety_min_cable_tension_n", min, ".3f"),
+    ("safety_max_tilt_deg", max, ".1f"),
+)
 FIG_DPI = 110
 
 
@@ -54,10 +60,17 @@ def _pct(values: np.ndarray, q: float) -> str:
     return f"{np.percentile(values, q):.4f}" if values.size else "n/a"
 
 
+def _worst(rows: list[dict], column: str, worst, spec: str) -> str:
+    vals = [r.get(column) for r in rows]
+    vals = [v for v in vals if isinstance(v, int | float) and math.isfinite(v)]
+    return format(worst(vals), spec) if vals else "n/a"
+
+
 def axis_table(rows: list[dict], axis: str, column: str) -> list[str]:
     lines = [
-        f"| {axis} | cases | successes | success rate | RMSE p10 (m) | p50 | p90 | max |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| {axis} | cases | successes | success rate | RMSE p10 (m) | p50 | p90 | max "
+        "| min quad separation (m) | min cable tension (N) | max tilt (deg) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for value in _axis_values(rows, axis):
         sel = [r for r in rows if r.get(f"axis.{axis}") == value]
@@ -66,7 +79,9 @@ def axis_table(rows: list[dict], axis: str, column: str) -> list[str]:
         lines.append(
             f"| {_label(value)} | {len(sel)} | {ok} | {ok / len(sel):.0%} | {_pct(rmse, 10)} "
             f"| {_pct(rmse, 50)} | {_pct(rmse, 90)} | "
-            f"{f'{rmse.max():.4f}' if rmse.size else 'n/a'} |"
+            f"{f'{rmse.max():.4f}' if rmse.size else 'n/a'} | "
+            + " | ".join(_worst(sel, c, worst, spec) for c, worst, spec in SAFETY_COLUMNS)
+            + " |"
         )
     return lines
 
@@ -207,7 +222,10 @@ def write_report(rows: list[dict], axis_names: tuple[str, ...], title: str, out:
             axes = ", ".join(f"{a}={_label(r.get(f'axis.{a}'))}" for a in axis_names)
             why = r.get("reason") or r.get("limit") or r.get("verdict") or ""
             reason = str(why).replace("|", "/")
-            doc.append(f"| `{r['case_id']}` | {axes} | {r.get('result')} | {reason} |")
+            result = r.get("result")
+            if r.get("broke"):
+                result = f"{result} ({r['broke']})"
+            doc.append(f"| `{r['case_id']}` | {axes} | {result} | {reason} |")
         doc.append("")
     path = out / "report.md"
     path.write_text("\n".join(doc))

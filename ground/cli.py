@@ -497,6 +497,7 @@ def flight_options(args) -> FlightOptions:
         line_speed_m_s=args.speed if line else 0.2,
         timeout_s=args.timeout,
         wall_timeout_s=args.wall_timeout,
+        preset=getattr(args, "preset", None),
     )
 
 
@@ -851,6 +852,12 @@ def build_parser() -> argparse.ArgumentParser:
     fly_common.add_argument(
         "--wall-timeout", type=float, default=None, help="give up after this many wall seconds"
     )
+    fly_common.add_argument(
+        "--preset",
+        default=None,
+        help="the preset the stack flies (tandem-fc --preset): judged on limits.toml's"
+        " [presets.NAME] (paper, held: also on the paper's bands)",
+    )
     fly_common.add_argument("--drop", type=float, default=0.0, help=argparse.SUPPRESS)
     fly_common.add_argument("--drop-seed", type=int, default=0, help=argparse.SUPPRESS)
     f = add(
@@ -1002,6 +1009,9 @@ def add_telemetry_commands(sub) -> None:
     rp.add_argument("file", help="a .rrd written by tandem-gcs record")
     rp.add_argument("--out", help="directory for the PNG figures (default: next to FILE)")
     rp.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
+    rp.add_argument(
+        "--preset", default=None, help="the preset the flight flew: judged on its limits.toml table"
+    )
     c = add(
         "compare",
         _telemetry("compare", "run_compare"),

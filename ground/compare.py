@@ -81,20 +81,25 @@ def table(summaries: dict[tuple[str, str], dict]) -> str:
     head = (
         "| trajectory | controller | result | RMSE clipped, last 10 s (m) | RMSE clipped (m) | RMSE raw (m) "
         "| max x violation (m) | max alpha violation (deg) | max beta violation (deg) "
+        "| min quad separation (m) | min cable tension (N) | max tilt (deg) "
         "| rotor range (rad/s) | max rotor step (rad/s) | solve p50 / p99 (ms) | ticks |"
     )
-    lines = [head, "|" + "---|" * 13]
+    lines = [head, "|" + "---|" * 16]
     for (traj, ctrl), s in summaries.items():
         mv = s["max_violation"]
-        result = (
-            s["result"]
-            if s["result"] != "diverged"
-            else f"diverged at {s['diverged_at_s']:.2f} s ({s['reason']})"
-        )
+        safe = s.get("safety") or {}
+        result = s["result"]
+        if result == "diverged":
+            result = f"diverged at {s['diverged_at_s']:.2f} s ({s['reason']})"
+        elif result == "degraded":
+            result = f"degraded ({s.get('broke')}: {s.get('limit')})"
         lines.append(
             f"| {traj} | {ctrl.upper()} | {result} | {_fmt(s['rmse_clipped_last10_m'])} "
             f"| {_fmt(s['rmse_clipped_m'])} | {_fmt(s['rmse_m'])} | {_fmt(mv['x_m'])} "
             f"| {_fmt(mv['alpha_deg'], '.3f')} | {_fmt(mv['beta_deg'], '.3f')} "
+            f"| {_fmt(safe.get('min_quad_separation_m'), '.3f')} "
+            f"| {_fmt(safe.get('min_cable_tension_n'), '.3f')} "
+            f"| {_fmt(safe.get('max_tilt_deg'), '.1f')} "
             f"| {_fmt(s['rotor_min_rad_s'], '.0f')} .. {_fmt(s['rotor_max_rad_s'], '.0f')} "
             f"| {_fmt(s['rotor_step_max_rad_s'], '.1f')} "
             f"| {_fmt(s['solve_ms']['p50'], '.2f')} / {_fmt(s['solve_ms']['p99'], '.2f')} | {s['ticks']} |"
@@ -161,7 +166,8 @@ def run_compare(args) -> int:
         f"({durations['spiral']:g} s, reference starts 1 m from the payload) and the figure-eight "
         f"blended in over 5 s ({durations['figure8']:g} s). RMSE 'clipped' is against the reference "
         "with x clipped to the x_P >= -0.5 m bound; violations are the largest excursions beyond "
-        "the paper's bounds (x_P >= -0.5 m, 88..92 deg alpha, 40..50 deg |beta|).",
+        "the paper's bounds (x_P >= -0.5 m, 88..92 deg alpha, 40..50 deg |beta|); the safety "
+        "set (quad separation, cable tension, tilt) is on every simulator state of the flight.",
         "",
         table(summaries),
         "",

@@ -174,7 +174,8 @@ class FlightOptions:
     ``line_to``: fly a straight line from the payload to this point (m, z up) at
     ``line_speed_m_s`` instead of ``trajectory``;
     ``controller``: switch to this law first (None: keep the vehicle's); ``timeout_s``: wait
-    for the vehicle; ``wall_timeout_s``: give up after this (None: max(60 s, 10 x duration)).
+    for the vehicle; ``wall_timeout_s``: give up after this (None: max(60 s, 10 x duration));
+    ``preset``: the preset the stack flies (tandem-fc --preset), for limits.toml's verdict.
     """
 
     trajectory: str
@@ -185,6 +186,7 @@ class FlightOptions:
     line_speed_m_s: float = 0.2
     timeout_s: float = CONNECT_TIMEOUT_S
     wall_timeout_s: float | None = None
+    preset: str | None = None
 
 
 PROGRESS_QUIET_END_S = 1.0  # no progress line this close to the mission's end, s
@@ -333,7 +335,7 @@ def fly(
         wall_s=wall_s,
         recording=recording,
         truth=truth,
-        limits=load_limits(session.config_dir),
+        limits=load_limits(session.config_dir, options.preset),
         period_s=load_timing(session.config_dir).control_period_s,
     )
     exits = {"diverged": EXIT_DIVERGED, "degraded": EXIT_DEGRADED, "interrupted": EXIT_INTERRUPTED}

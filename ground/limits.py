@@ -1,8 +1,12 @@
 """Tracking limits (``config/limits.toml``) and the verdict of a completed flight.
 
-``verdict(summary, limits)`` names the first limit a flight's truth metrics break (None if
-within all); the flight summary then reads ``result: "degraded"`` with ``limit`` set, and
-``fly``/``report`` exit 1.
+``verdict(summary, limits)`` gives the first limit a flight's truth metrics break (None if
+within all) and what broke (:data:`BROKE_KINDS`); the flight summary then reads
+``result: "degraded"`` with ``limit`` and ``broke`` set, and ``fly``/``report`` exit 1.
+
+The default controller is judged on the safety set and its tracking; ``[presets.paper]`` and
+``[presets.held]`` (``load_limits(..., preset)``, the preset the stack flies) also on the
+paper's alpha/beta bands, which their QPs hold.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from common.config import load_file, param
 
@@ -27,6 +32,11 @@ class TrackingLimits:
     payload_x_excess_max_m: float = param(units="m", ge=0, doc="past bounds.toml payload_x_min_m")
     alpha_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's alpha band")
     beta_excess_max_deg: float = param(units="deg", ge=0, doc="outside bounds.toml's |beta| band")
+    bands_judged: bool = param(
+        False,
+        doc="judge the alpha/beta excess (the paper's and held presets: their QPs hold the bands;"
+        " the default constrains the safety set instead)",
+    )
     quad_separation_min_m: float = param(
         0.6, units="m", ge=0, doc="closest the two quads' centres may come (ground.safety)"
     )
@@ -42,47 +52,65 @@ class TrackingLimits:
     )
 
 
-def load_limits(config_dir: str | Path | None = None) -> TrackingLimits:
-    """Load ``limits.toml`` from ``config_dir`` (default: the project config directory)."""
-    return load_file(config_dir, "limits.toml", TrackingLimits)
+def load_limits(config_dir: str | Path | None = None, preset: str | None = None) -> TrackingLimits:
+    """Load ``limits.toml`` from ``config_dir`` (default: the project config directory) with
+    its ``[presets.<preset>]`` applied (the preset the stack flies; ConfigError if unknown)."""
+    return load_file(config_dir, "limits.toml", TrackingLimits, preset=preset)
 
 
-def verdict(summary: dict, limits: TrackingLimits) -> str | None:
-    """The first limit the summary breaks, as "<metric> <value> > <limit>", or None.
+#: what a broken limit is, as the summary's ``broke`` names it
+BROKE_KINDS = ("separation", "clearance", "tension", "payload_below", "tilt", "tracking",
+               "x_bound", "band")  # fmt: skip
+
+
+class Breach(NamedTuple):
+    """The first limit a flight broke: ``kind`` of :data:`BROKE_KINDS` and the ``limit`` text
+    "<metric> <value> <op> <limit>"."""
+
+    kind: str
+    limit: str
+
+
+def verdict(summary: dict, limits: TrackingLimits) -> Breach | None:
+    """The first limit the summary breaks, or None.
 
     Reads ``safety`` (ground.safety: what collides or fails, judged first),
     ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and ``max_violation``
-    {x_m, alpha_deg, beta_deg}; for a flight of at least ``rmse_min_flight_s`` a missing or
-    non-finite RMSE breaks the RMSE limit.
+    {x_m, alpha_deg, beta_deg} (alpha and beta only when ``limits.bands_judged``); for a
+    flight of at least ``rmse_min_flight_s`` a missing or non-finite RMSE breaks the RMSE
+    limit.
     """
     safety = summary.get("safety") or {}
     lower_bounds = (
-        ("min_quad_separation_m", limits.quad_separation_min_m, "m"),
-        ("min_cable_clearance_m", limits.cable_clearance_min_m, "m"),
-        ("min_cable_tension_n", limits.cable_tension_min_n, "N"),
-        ("min_payload_below_m", limits.payload_below_min_m, "m"),
+        ("separation", "min_quad_separation_m", limits.quad_separation_min_m, "m"),
+        ("clearance", "min_cable_clearance_m", limits.cable_clearance_min_m, "m"),
+        ("tension", "min_cable_tension_n", limits.cable_tension_min_n, "N"),
+        ("payload_below", "min_payload_below_m", limits.payload_below_min_m, "m"),
     )
-    for key, limit, unit in lower_bounds:
+    for kind, key, limit, unit in lower_bounds:
         value = safety.get(key)
         if value is not None and value < limit:
-            return f"safety.{key} {value:.4g} {unit} < {limit:g} {unit}"
+            return Breach(kind, f"safety.{key} {value:.4g} {unit} < {limit:g} {unit}")
     tilt = safety.get("max_tilt_deg")
     if tilt is not None and tilt > limits.tilt_max_deg:
-        return f"safety.max_tilt_deg {tilt:.4g} deg > {limits.tilt_max_deg:g} deg"
+        return Breach("tilt", f"safety.max_tilt_deg {tilt:.4g} deg > {limits.tilt_max_deg:g} deg")
     rmse = summary.get("rmse_clipped_last10_m")
     judged = summary.get("sim_s", 0.0) >= limits.rmse_min_flight_s
     bad = rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m
     if judged and bad:
         shown = "none" if rmse is None else f"{rmse:.4g} m"
-        return f"rmse_clipped_last10_m {shown} > {limits.rmse_clipped_last10_max_m:g} m"
+        return Breach(
+            "tracking", f"rmse_clipped_last10_m {shown} > {limits.rmse_clipped_last10_max_m:g} m"
+        )
     v = summary.get("max_violation", {})
-    checks = (
-        ("x_m", limits.payload_x_excess_max_m, "m"),
-        ("alpha_deg", limits.alpha_excess_max_deg, "deg"),
-        ("beta_deg", limits.beta_excess_max_deg, "deg"),
-    )
-    for key, limit, unit in checks:
+    checks = [("x_bound", "x_m", limits.payload_x_excess_max_m, "m")]
+    if limits.bands_judged:
+        checks += [
+            ("band", "alpha_deg", limits.alpha_excess_max_deg, "deg"),
+            ("band", "beta_deg", limits.beta_excess_max_deg, "deg"),
+        ]
+    for kind, key, limit, unit in checks:
         value = v.get(key)
         if value is not None and value > limit:
-            return f"max_violation.{key} {value:.4g} {unit} > {limit:g} {unit}"
+            return Breach(kind, f"max_violation.{key} {value:.4g} {unit} > {limit:g} {unit}")
     return None

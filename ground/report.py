@@ -404,7 +404,9 @@ def run_report(args) -> int:
         print(f"tandem-gcs: error: no such file {path}", file=sys.stderr)
         return 2
     try:
-        d = load_flight(path, load_limits(getattr(args, "config", None)))
+        d = load_flight(
+            path, load_limits(getattr(args, "config", None), getattr(args, "preset", None))
+        )
     except (ReportError, ValueError, OSError, RuntimeError) as exc:  # rerun: RuntimeError
         print(f"tandem-gcs: error: {exc}", file=sys.stderr)
         return 2

@@ -11,7 +11,10 @@ samples (:class:`TruthTrack`, TANDEM_TRUTH_SAMPLES at >= 50 Hz) when the flight 
 the reference between ticks from a cubic spline through the ticks' references (on the
 default spiral 4e-8 m from the exact curve); ``metrics_source`` says which ("truth" or
 "ticks"), and the tick-sampled RMSE stays as ``rmse_clipped_last10_ticks_m``. A completed
-flight outside ``config/limits.toml`` is ``degraded`` and names the broken ``limit``.
+flight outside ``config/limits.toml`` is ``degraded``, names the broken ``limit`` and what
+broke (``broke``: separation, clearance, tension, payload_below, tilt, tracking, x_bound, band).
+The safety set (``safety``: min quad separation, cable clearance and tension, max tilt, min
+payload drop) comes from every simulator state of the flight (:mod:`ground.safety`).
 """
 
 from __future__ import annotations
@@ -177,6 +180,7 @@ def flight_summary(
         ),
         "reason": reason,
         "limit": None,
+        "broke": None,
         **summarize(samples, bounds, duration_s, truth_rows, start_us),
         "safety": safety_metrics(flown),
         "fallback_ticks": sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks),
@@ -189,7 +193,7 @@ def flight_summary(
     elif not diverged and limits is not None and len(samples):
         broken = verdict(summary, limits)
         if broken is not None:
-            summary["result"], summary["limit"] = "degraded", broken
+            summary["result"], summary["broke"], summary["limit"] = "degraded", *broken
     return summary
 
 
@@ -451,7 +455,7 @@ def _result_text(clean: dict) -> str:
     if result == "interrupted":
         return f"{result}: {clean['reason']}"
     if result == "degraded":
-        return f"{result}: {clean['limit']} outside its limit"
+        return f"{result} ({clean.get('broke')}): {clean['limit']} outside its limit"
     return result
 
 

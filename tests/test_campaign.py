@@ -257,11 +257,22 @@ def test_results_table_round_trips_and_resumes_all_but_error_rows(tmp_path):
 
 
 def test_report_counts_successes_per_axis_and_draws_the_figures(tmp_path):
-    path = write_report(ROWS, ("controller", "plant.payload_mass"), "t", tmp_path)
+    # the flights' safety set (flattened summary columns), b broke the tension limit
+    safety = (("a", 1.40, 1.30, 10.1), ("b", 1.20, 0.10, 19.5))
+    rows = [dict(r) for r in ROWS]
+    for r, (_, sep, tension, tilt) in zip(rows, safety, strict=False):
+        r.update(safety_min_quad_separation_m=sep, safety_min_cable_tension_n=tension,
+                 safety_max_tilt_deg=tilt)  # fmt: skip
+    rows[1].update(broke="tension", limit="safety.min_cable_tension_n 0.1 N < 0.2 N")
+    path = write_report(rows, ("controller", "plant.payload_mass"), "t", tmp_path)
     text = path.read_text()
-    # mpc: a completed, b degraded -> 1 of 2; RMSE over completed flights (a and b)
-    assert "| mpc | 2 | 1 | 50% | 0.0120 | 0.0200 | 0.0280 | 0.0300 |" in text
-    assert "| lqr | 2 | 0 | 0% | n/a | n/a | n/a | n/a |" in text
+    # mpc: a completed, b degraded -> 1 of 2; RMSE over completed flights (a and b); the
+    # safety set's worst case over both
+    assert (
+        "| mpc | 2 | 1 | 50% | 0.0120 | 0.0200 | 0.0280 | 0.0300 | 1.200 | 0.100 | 19.5 |" in text
+    )
+    assert "| lqr | 2 | 0 | 0% | n/a | n/a | n/a | n/a | n/a | n/a | n/a |" in text
+    assert " (tension) | safety.min_cable_tension_n 0.1 N < 0.2 N |" in text
     assert "| 0.9 | 2 | 1 | 50% | 0.0100 |" in text
     assert "`d` | controller=lqr, plant.payload_mass=1.1 | error | stack failed" in text
     for name in (

@@ -41,17 +41,21 @@ def test_compare_mpc_holds_the_bounds_where_lqr_fails(tmp_path):
     assert spiral["result"] == "completed" and spiral["ticks"] == 30
     assert figure8["result"] == "completed" and figure8["ticks"] == 100
     # x_P >= -0.5 m is hard: figure-eight within 1 mm, the 1 m step transient within 2 mm.
-    # The default MPC's cable bands are cable_band_widening_deg wider than the paper's (the
-    # robust design: no limit cycles under mismatch): the blended figure-eight stays inside
-    # that widened band, the step transient inside the flight limit (limits.toml)
-    widening_deg = load_controller_config(cfg).cable_band_widening_deg
-    excess = load_limits(cfg)
+    # The default MPC constrains the safety set, not the paper's bands (controller.toml
+    # [safety]): its cables stay within the soft cable-angle span about trim (the linear
+    # model's range; the step transient a little past it), and limits.toml judges the safety
+    # set, which both flights keep (their "completed" above)
+    span = load_controller_config(cfg).safety.cable_angle_span_deg
+    limits = load_limits(cfg)
     assert figure8["max_violation"]["x_m"] <= 1e-3
-    assert figure8["max_violation"]["alpha_deg"] <= widening_deg + 0.1
-    assert figure8["max_violation"]["beta_deg"] <= widening_deg + 0.1
+    assert figure8["max_violation"]["alpha_deg"] <= span - (b.alpha_max_deg - 90.0) + 0.5
     assert spiral["max_violation"]["x_m"] <= 2e-3
-    assert spiral["max_violation"]["alpha_deg"] <= excess.alpha_excess_max_deg
-    assert spiral["max_violation"]["beta_deg"] <= excess.beta_excess_max_deg
+    assert spiral["max_violation"]["alpha_deg"] <= span
+    for s in (spiral, figure8):
+        assert s["broke"] is None
+        assert s["safety"]["min_quad_separation_m"] >= limits.quad_separation_min_m
+        assert s["safety"]["min_cable_tension_n"] >= limits.cable_tension_min_n
+        assert s["safety"]["max_tilt_deg"] <= limits.tilt_max_deg
     for s in (spiral, figure8):
         assert b.payload_x_min_m < 0 and 0 <= s["rotor_min_rad_s"] <= s["rotor_max_rad_s"] <= 700
 
@@ -66,6 +70,7 @@ def test_compare_mpc_holds_the_bounds_where_lqr_fails(tmp_path):
         if re.match(r"\| (spiral|figure8) \| (MPC|LQR) \|", line)
     ]
     assert len(rows) == 4
+    assert "| min quad separation (m) | min cable tension (N) | max tilt (deg) |" in table
     for traj in ("spiral", "figure8"):
         for fig in ("path3d", "payload_position", "cable_angles", "rotors_quad1", "euler"):
             png = out / f"{traj}_{fig}.png"

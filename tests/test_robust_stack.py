@@ -34,8 +34,12 @@ def test_step_start_with_inertia_x1_2_completes_within_its_limits(inertia_stack)
     fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "15", "--json")
     s = summary_of(fly)
     assert fly.returncode == 0, fly.stderr
-    assert s["result"] == "completed" and s["limit"] is None
+    assert s["result"] == "completed" and s["limit"] is None and s["broke"] is None
     assert s["rmse_clipped_last10_m"] <= 0.01
+    # within limits.toml's safety set (judged above), with the margins the QP's rows keep
+    safe = s["safety"]
+    assert safe["min_quad_separation_m"] >= 0.8 and safe["min_cable_tension_n"] >= 0.4
+    assert safe["max_tilt_deg"] <= 35.0
 
 
 def test_blended_spiral_with_inertia_x1_2_completes_within_its_limits(inertia_stack):
@@ -63,5 +67,5 @@ def test_a_flight_outside_the_limits_is_degraded_and_exits_1(inertia_stack):
     fly = gcs(strict, "fly", "spiral", "--duration", "16", "--json")
     s = summary_of(fly)
     assert fly.returncode == 1, fly.stderr
-    assert s["result"] == "degraded"
+    assert s["result"] == "degraded" and s["broke"] == "tracking"
     assert s["limit"].startswith("rmse_clipped_last10_m ") and "> 0.0001 m" in s["limit"]

@@ -56,11 +56,16 @@ def test_the_verdict_names_the_safety_limit_first():
     limits = load_limits()
     summary = {"sim_s": 30.0, "rmse_clipped_last10_m": 1.0, "max_violation": {}}
     summary["safety"] = safety_metrics([state(tension=(1.3, 0.0))])
-    assert verdict(summary, limits) == "safety.min_cable_tension_n 0 N < 0.2 N"
+    assert verdict(summary, limits) == ("tension", "safety.min_cable_tension_n 0 N < 0.2 N")
     summary["safety"] = safety_metrics([state(tilt_deg=50.0)])
-    assert verdict(summary, limits) == "safety.max_tilt_deg 50 deg > 45 deg"
+    assert verdict(summary, limits) == ("tilt", "safety.max_tilt_deg 50 deg > 45 deg")
+    summary["safety"] = safety_metrics([state(beta_deg=80.0)])  # 2 L cos 80 = 0.35 m apart
+    assert verdict(summary, limits) == (
+        "separation", "safety.min_quad_separation_m 0.3473 m < 0.6 m"
+    )  # fmt: skip
     summary["safety"] = safety_metrics([state()])
-    assert verdict(summary, limits).startswith("rmse_clipped_last10_m")
+    kind, text = verdict(summary, limits)
+    assert kind == "tracking" and text.startswith("rmse_clipped_last10_m")
 
 
 @pytest.mark.slow

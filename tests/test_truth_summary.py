@@ -64,12 +64,24 @@ def test_outside_the_limits_is_degraded_with_the_limit_named():
     window, states, truth = _flight(20.0, 0.1)  # 71 mm RMSE > 50 mm
     s = _summary(window, states, truth, 20.0, limits)
     assert s["result"] == "degraded" and s["limit"].startswith("rmse_clipped_last10_m 0.07")
+    assert s["broke"] == "tracking"
     window, states, truth = _flight(20.0, 0.01)
     assert _summary(window, states, truth, 20.0, limits)["result"] == "completed"
     window, states, truth = _flight(6.0, 0.1)  # too short for the RMSE judgement
     assert _summary(window, states, truth, 6.0, limits)["result"] == "completed"
+
+
+def test_the_default_is_not_judged_on_the_bands_the_paper_preset_is():
+    """The default's QP constrains the safety set, not the paper's bands: a 6 deg alpha excess
+    is reported, not judged; the paper and held presets' QPs hold the bands and are judged on
+    them. The x bound is everyone's."""
     big_alpha = {"rmse_clipped_last10_m": 0.001, "sim_s": 30.0, "max_violation": {"alpha_deg": 6.0}}
-    assert verdict(big_alpha, limits) == "max_violation.alpha_deg 6 deg > 5 deg"
+    assert verdict(big_alpha, load_limits()) is None
+    for preset in ("paper", "held"):
+        broken = verdict(big_alpha, load_limits(preset=preset))
+        assert broken == ("band", "max_violation.alpha_deg 6 deg > 5 deg")
+    past_x = {**big_alpha, "max_violation": {"x_m": 0.03}}
+    assert verdict(past_x, load_limits()) == ("x_bound", "max_violation.x_m 0.03 m > 0.02 m")
 
 
 def test_a_tick_stamp_repeated_after_a_stall_is_summarised_not_a_traceback():
