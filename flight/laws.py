@@ -124,6 +124,16 @@ def target_band(dm, cfg) -> TargetBand:
     return TargetBand(where, lower + margin - trim, upper - margin - trim)
 
 
+def span_band(cfg) -> TargetBand:
+    """With the safety set in the QP (no alpha/beta bands): the target's cable angles within
+    the QP's soft cable-angle span about trim (``[safety] cable_angle_span_deg``, the linear
+    model's range) shrunk by ``[offset_free] target_band_margin_deg``. Free angles let quad
+    mass x1.1's least-norm target sit past the span the QP holds: the hover cycled at 8.5 mm
+    RMSE (in process), 0.20 mm with this band."""
+    span = cfg.safety.cable_angle_span_rad - cfg.offset_free.target_band_margin_rad
+    return TargetBand(np.array([0, 1, 5, 6]), np.full(4, -span), np.full(4, span))
+
+
 def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
     """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
@@ -133,8 +143,7 @@ def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
         observer = DisturbanceObserver(
             dm, cfg.offset_free.disturbance_time_constant_s, cfg.offset_free.max_innovation
         )
-        # the safety set leaves the cable angles free: the target's too
-        band = None if safety is not None else target_band(dm, cfg)
+        band = span_band(cfg) if safety is not None else target_band(dm, cfg)
         target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=band)
         mpc = OffsetFreeMpc(mpc, observer, target, dm.trim.u)
     laws: list[ControlLaw] = [

@@ -403,6 +403,7 @@ class MpcController:
         self._plan_x: np.ndarray | None = None  # (N+1, 26) last returned plan's states, absolute
         self._plan_u: np.ndarray | None = None  # (N, 8) its inputs, absolute
         self._lin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this tick's rows
+        self._shift = np.zeros_like(self._x_trim)  # this tick's QP coordinates: true - shift
 
     def solve(
         self,
@@ -412,9 +413,13 @@ class MpcController:
         *,
         disturbance: np.ndarray | None = None,
         u_target: np.ndarray | None = None,
+        shift: np.ndarray | None = None,
     ) -> ControlResult:
         """One tick: state ``x`` (26,), reference ``x_ref`` (N+1, 26) with row t at tick t,
         ``u_prev`` (8,) the applied rotor speeds of the last tick, rad/s.
+
+        ``shift`` (26,): ``x`` and ``x_ref`` are the true states minus it (flight.offset_free
+        moves the bands by a target's excess so); the safety rows keep the true geometry.
 
         Offset-free MPC: ``disturbance`` (26,) is a constant additive term d of the
         prediction model, x_{k+1} = A x_k + B u_k + d in deviations from trim (SI state
@@ -440,8 +445,9 @@ class MpcController:
         t0 = time.perf_counter()
         qp_status, iterations = "not_run", 0
         self._lin = None
-        if _all_finite(dx0, dref, du_prev, d, du_target):
-            lin = self._safety_rows(np.asarray(x, float), u_prev)
+        self._shift = np.zeros_like(self._x_trim) if shift is None else np.asarray(shift, float)
+        if _all_finite(dx0, dref, du_prev, d, du_target, self._shift):
+            lin = self._safety_rows(np.asarray(x, float) + self._shift, u_prev)
             failed = ""  # DAQP's status when it did not report success
             if self._daqp is not None:
                 sol = self._daqp.solve(dx0, dref, du_prev, d, du_target, lin)
@@ -458,7 +464,8 @@ class MpcController:
 
     def _safety_rows(self, x: np.ndarray, u_prev: np.ndarray):
         """This tick's safety rows (None without ``safety``), about the last plan shifted by
-        one tick (its last stage repeated), or about ``x`` and ``u_prev`` before a plan."""
+        one tick (its last stage repeated), or about ``x`` and ``u_prev`` before a plan (true
+        states); in the QP's coordinates, the true state minus this tick's shift."""
         if self.safety is None:
             self._lin = None
             return None
@@ -468,7 +475,8 @@ class MpcController:
         else:
             stage = np.minimum(np.arange(2, N + 2), N)  # stage t of this tick: t + 1 of the last
             x_lin, u_lin = self._plan_x[stage], self._plan_u[stage - 1]
-        self._lin = self.safety.rows(x_lin, u_lin)
+        cx, cu, lower = self.safety.rows(x_lin, u_lin)
+        self._lin = (cx, cu, lower - cx @ self._shift)  # Cx (dx' + shift) + Cu du >= lower
         return self._lin
 
     def forget_trajectory(self) -> None:
@@ -476,8 +484,9 @@ class MpcController:
         self._plan_x = self._plan_u = None
 
     def _keep_plan(self, predicted: np.ndarray, du: np.ndarray) -> None:
-        """The returned plan, absolute: the next tick's linearization trajectory."""
-        self._plan_x, self._plan_u = predicted, self._u_trim + du
+        """The returned plan (QP coordinates) as true absolute states: the next tick's
+        linearization trajectory."""
+        self._plan_x, self._plan_u = predicted + self._shift, self._u_trim + du
 
     def _solved(self, sol, lo, hi, t0, solver, qp_status, solver_fallback=False):
         """A solved tick: the plan's first move (within the first-move window) and the plan."""

@@ -63,6 +63,7 @@ class OffsetFreeMpc:
             u_prev,
             disturbance=disturbance + self._A @ shift - shift,
             u_target=self._u_trim + du_target,
+            shift=shift,
         )
         if result.predicted_states is not None:
             result = dataclasses.replace(result, predicted_states=result.predicted_states + shift)

@@ -5,6 +5,7 @@ degraded verdict: tests/test_robust_stack.py."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from common.bounds import load_bounds
 from flight.config import load_controller_config
@@ -44,16 +45,20 @@ def test_blended_figure_eight_with_quad_inertia_x0_8_stays_within_the_limits():
 
 
 def test_a_lateral_wind_on_the_payload_is_held_with_the_cables_tilted_past_the_band():
-    """0.2 N along y on the 0.2 kg payload needs the cables tilted 5.8 deg (the QP's alpha band
-    is +-3.5): the target moves the bands by the excess and the payload stays put, alpha past
-    bounds.toml by ~6 deg (reported: max_violation). Before: the payload ran to the geofence."""
+    """0.2 N along y on the 0.2 kg payload needs the cables tilted atan(0.2 / 1.962) = 5.8 deg,
+    past bounds.toml's +-2 deg alpha band: the default's QP has no band (the safety set
+    instead) and the payload stays put with alpha at 90 - 5.8 deg; the wind's onset swings the
+    cables to ~10.7 deg (8.7 deg past the band, reported: max_violation), inside the model's
+    range (controller.toml cable_angle_span_deg) but for its soft slack."""
     f = fly("hover", duration_s=20.0, disturbances={"wind_force_payload_n": (0.0, 0.2, 0.0)})
     b = load_bounds()
     excess = max(b.alpha_min_deg - f.alpha_deg.min(), f.alpha_deg.max() - b.alpha_max_deg, 0)
-    print(f"mean offset {f.mean_offset_m * 1e3:.3f} mm, alpha excess {excess:.1f} deg")
+    steady = f.alpha_deg[f.last10()].mean(axis=0)
+    print(f"mean offset {f.mean_offset_m * 1e3:.3f} mm, alpha excess {excess:.1f} deg, {steady}")
     assert f.completed
     assert f.mean_offset_m <= 2e-3
-    assert 3.0 < excess < 8.0
+    assert abs(steady - (90.0 - math.degrees(math.atan2(0.2, 0.2 * 9.81)))).max() < 0.3
+    assert 3.0 < excess < 10.0
 
 
 def test_hover_with_heavier_quads_has_no_limit_cycle():

@@ -47,7 +47,10 @@ def test_default_constrains_the_safety_set_and_the_presets_the_bands():
         assert not load_controller_config(preset=preset).safety.enabled
     laws = build_laws(DM, CFG, VEHICLE)
     assert laws["mpc"].mpc.mpc.safety is not None
-    assert laws["mpc"].mpc.target.band is None  # the target's angles are free too
+    # the target's cable angles within the QP's soft cable-angle span (the model's range)
+    band = laws["mpc"].mpc.target.band
+    span = CFG.safety.cable_angle_span_rad - CFG.offset_free.target_band_margin_rad
+    assert band.lower == pytest.approx([-span] * 4) and band.upper == pytest.approx([span] * 4)
 
 
 def test_margins_at_trim_are_the_vehicles_geometry():
@@ -59,6 +62,41 @@ def test_margins_at_trim_are_the_vehicles_geometry():
     trim_tension = (VEHICLE.payload_mass * VEHICLE.gravity) / math.sqrt(2)
     assert g[2] == g[3] == pytest.approx(trim_tension - s.cable_tension_min_n)
     assert g[6] == g[7] == pytest.approx(length / math.sqrt(2) - s.payload_below_min_m)
+
+
+def _features(beta_deg=45.0, a_p=(0.0, 0.0, 0.0), tilts_deg=(0.0, 0.0, 0.0, 0.0)):
+    """Features (11,): alpha 90 deg, beta1 = -beta2 = ``beta_deg``, roll/pitch of both quads
+    ``tilts_deg`` (phi1, theta1, phi2, theta2), payload acceleration ``a_p`` m/s^2."""
+    b = math.radians(beta_deg)
+    return np.array([math.pi / 2, b, math.pi / 2, -b, *np.radians(tilts_deg), *a_p])
+
+
+def test_tension_rows_are_the_payloads_balance_in_closed_form():
+    """Cables in the x-z plane at +-45 deg: m_P (a_x, 0, g + a_z) = T1 rho1 + T2 rho2 gives
+    T1,2 = m_P ((g + a_z) / cos b -+ a_x / sin b) / 2; at a_x = g the first cable goes slack."""
+    m, g, t_min = VEHICLE.payload_mass, VEHICLE.gravity, CFG.safety.cable_tension_min_n
+    c = s = math.cos(math.radians(45))
+    for ax, az in ((0.0, 0.0), (0.0, 2.0), (3.0, 0.0), (g, 0.0)):
+        q = ROWS.quantities(_features(a_p=(ax, 0.0, az)))
+        t1, t2 = m * ((g + az) / c - ax / s) / 2, m * ((g + az) / c + ax / s) / 2
+        assert q[2] + t_min == pytest.approx(t1, abs=1e-9)
+        assert q[3] + t_min == pytest.approx(t2, abs=1e-9)
+    assert ROWS.quantities(_features(a_p=(g, 0.0, 0.0)))[2] + t_min == pytest.approx(0.0, abs=1e-9)
+
+
+def test_tilt_separation_and_height_rows_in_closed_form():
+    """Tilt: cos(phi) cos(theta) - cos(35 deg); the quads L sqrt(2 - 2 cos(2 b)) apart and
+    L cos(b) above the payload; cables folded together (b = 0): no clearance at all."""
+    lim, length = CFG.safety, VEHICLE.cable_length
+    q = ROWS.quantities(_features(beta_deg=30.0, tilts_deg=(20.0, 10.0, 0.0, 40.0)))
+    cos = lambda deg: math.cos(math.radians(deg))  # noqa: E731
+    assert q[4] == pytest.approx(cos(20) * cos(10) - cos(lim.tilt_max_deg))
+    assert q[5] == pytest.approx(cos(40) - cos(lim.tilt_max_deg)) and q[5] < 0  # past 35 deg
+    assert q[0] == pytest.approx(length * math.sqrt(2 - 2 * cos(60)) - lim.quad_separation_min_m)
+    assert q[6] == q[7] == pytest.approx(length * cos(30) - lim.payload_below_min_m)
+    folded = ROWS.quantities(_features(beta_deg=0.0))
+    assert folded[0] == pytest.approx(-lim.quad_separation_min_m, abs=1e-6)
+    assert folded[1] == pytest.approx(-lim.cable_clearance_min_m, abs=1e-6)
 
 
 def test_rows_are_the_first_order_expansion_of_the_margins():
