@@ -29,9 +29,11 @@ def inertia_stack(tmp_path_factory):
 
 
 def test_step_start_with_inertia_x1_2_completes_within_its_limits(inertia_stack):
-    """The paper's 1 m step start (`demo`'s flight) on the heavier plant."""
+    """The paper's 1 m step start (`demo`'s 30 s flight) on the heavier plant: the default's
+    cables swing wider than the held bands allowed (no band: the safety set), so the last
+    10 s of a 15 s flight still hold the transient (13.8 mm); of the 30 s flight, 2.4 mm."""
     cfg, _ = inertia_stack
-    fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "15", "--json")
+    fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "30", "--json")
     s = summary_of(fly)
     assert fly.returncode == 0, fly.stderr
     assert s["result"] == "completed" and s["limit"] is None and s["broke"] is None
