@@ -285,11 +285,14 @@ def figure(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [3, 1]})
-    for ax, trajs, key in (
-        (axes[0], ("spiral", "figure8"), "rmse_last10_m"),
-        (axes[1], ("hover",), "mean_offset_m"),
-    ):
+    panels = [
+        (trajs, key)
+        for trajs, key in ((("spiral", "figure8"), "rmse_last10_m"), (("hover",), "mean_offset_m"))
+        if any(r["name"].split(" / ")[1] in trajs for r in rows)
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(13, 6), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 1][: len(panels)]})  # fmt: skip
+    for ax, (trajs, key) in zip(axes[0], panels, strict=True):
         sel = [r for r in rows if r["name"].split(" / ")[1] in trajs]
         names = [r["name"] for r in sel]
         values = [(r[key] or float("nan")) * 1e3 for r in sel]
@@ -300,6 +303,8 @@ def figure(rows: list[dict], path: Path) -> None:
                    color="k", label="target", zorder=3)  # fmt: skip
         for i, (v, r) in enumerate(zip(values, sel, strict=True)):
             text = f"{v:.1f}" if r["result"] == "completed" else f"{r['result']}"
+            text += f" ({r['broke']})" if r.get("broke") else ""
+            text += "" if r.get("safe", True) else ", safety set broken"
             ax.text(min(v, 100.0) if v == v else 0.0, i, " " + text, va="center", fontsize=7)
         ax.set_yticks(list(y), names, fontsize=7)
         ax.invert_yaxis()
@@ -308,7 +313,8 @@ def figure(rows: list[dict], path: Path) -> None:
         ax.set_xlabel(("last-10-s RMSE" if key == "rmse_last10_m" else "mean offset")
                       + " on the 50 Hz truth, mm (bars capped at 100)")  # fmt: skip
         ax.legend(loc="lower right", fontsize=7)
-    fig.suptitle("tandem default controller (model = vehicle.toml) flying changed plants, lockstep")
+    fig.suptitle("tandem default controller (model = vehicle.toml) flying changed plants, lockstep"
+                 " (green: within target)")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
