@@ -100,6 +100,21 @@ class SafetySet:
         " model about trim holds (not a safety limit)",
     )
 
+    target_angle_span_deg: float = param(
+        3.0,
+        units="deg",
+        gt=0,
+        doc="the offset-free target's cable angles within this of trim (below"
+        " cable_angle_span_deg); a rest point outside moves the QP's coordinates by the excess",
+    )
+
+    def __post_init__(self) -> None:
+        if self.target_angle_span_deg >= self.cable_angle_span_deg:
+            raise ValueError(
+                f"safety.target_angle_span_deg: {self.target_angle_span_deg} deg must be below"
+                f" safety.cable_angle_span_deg ({self.cable_angle_span_deg:g} deg)"
+            )
+
     @property
     def cable_angle_span_rad(self) -> float:
         return math.radians(self.cable_angle_span_deg)

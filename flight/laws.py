@@ -14,6 +14,7 @@ same MpcController), behind the same call, and its ``predictor`` is the offset-f
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Protocol
 
@@ -126,11 +127,11 @@ def target_band(dm, cfg) -> TargetBand:
 
 def span_band(cfg) -> TargetBand:
     """With the safety set in the QP (no alpha/beta bands): the target's cable angles within
-    the QP's soft cable-angle span about trim (``[safety] cable_angle_span_deg``, the linear
-    model's range) shrunk by ``[offset_free] target_band_margin_deg``. Free angles let quad
-    mass x1.1's least-norm target sit past the span the QP holds: the hover cycled at 8.5 mm
-    RMSE (in process), 0.20 mm with this band."""
-    span = cfg.safety.cable_angle_span_rad - cfg.offset_free.target_band_margin_rad
+    ``[safety] target_angle_span_deg`` of trim, inside the QP's soft cable-angle span (the
+    linear model's range). Free angles let quad mass x1.1's least-norm target sit past the
+    span: the hover cycled at 8.5 mm RMSE (in process); a target at the span's edge (9.5 deg)
+    left no room to move: the blended spiral 27.8 mm, 3.5 mm at 3 deg (cascade, in process)."""
+    span = math.radians(cfg.safety.target_angle_span_deg)
     return TargetBand(np.array([0, 1, 5, 6]), np.full(4, -span), np.full(4, span))
 
 

@@ -47,9 +47,10 @@ def test_default_constrains_the_safety_set_and_the_presets_the_bands():
         assert not load_controller_config(preset=preset).safety.enabled
     laws = build_laws(DM, CFG, VEHICLE)
     assert laws["mpc"].mpc.mpc.safety is not None
-    # the target's cable angles within the QP's soft cable-angle span (the model's range)
+    # the target's cable angles within target_angle_span_deg, inside the QP's soft span
     band = laws["mpc"].mpc.target.band
-    span = CFG.safety.cable_angle_span_rad - CFG.offset_free.target_band_margin_rad
+    span = math.radians(CFG.safety.target_angle_span_deg)
+    assert span < CFG.safety.cable_angle_span_rad
     assert band.lower == pytest.approx([-span] * 4) and band.upper == pytest.approx([span] * 4)
 
 
