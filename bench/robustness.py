@@ -44,7 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tests.sil import Node, gcs, make_config_dir  # noqa: E402
 
 MM = 1e-3
-START_TIMEOUT_S = 60.0  # s, for the fresh fc to be heard (its model loads first)
+START_TIMEOUT_S = 180.0  # s, for the fresh fc to be heard (its model loads first; a cold
+#                           bytecode cache at load 13-22 took over 60 s)
 TRAJECTORIES = ("spiral", "figure8", "hover")
 
 
@@ -240,6 +241,7 @@ def row(case: Case, trajectory: str, summary: dict) -> dict:
         "target_m": case.offset_max_m if trajectory == "hover" else case.rmse_max_m,
         "limit": summary.get("limit"),
         "wall_s": summary.get("wall_s"),
+        **({"stderr": summary["stderr"]} if "stderr" in summary else {}),
     }
 
 
