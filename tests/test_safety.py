@@ -91,3 +91,23 @@ def test_a_gust_flight_stays_within_the_safety_set(tmp_path):
     assert safe["min_cable_tension_n"] >= limits.cable_tension_min_n
     assert safe["max_tilt_deg"] <= limits.tilt_max_deg
     assert safe["min_quad_separation_m"] < 1.41  # the gusts moved the quads (trim: 1.414 m)
+
+
+def test_the_preset_a_flight_is_judged_by_comes_from_fly_and_demo():
+    """``fly --preset`` (and ``demo --preset``, which starts that stack) name the limits.toml
+    table the flight is judged by; without it, the default's (no bands)."""
+    from ground.cli import build_parser, flight_options
+
+    parser = build_parser()
+    for argv, preset in (
+        (["fly", "spiral", "--preset", "paper"], "paper"),
+        (["fly", "csv", "m.csv", "--preset", "held"], "held"),
+        (["demo", "--preset", "paper"], "paper"),
+        (["fly", "figure8"], None),
+    ):
+        args = parser.parse_args(argv)
+        args.trajectory = getattr(args, "trajectory", None) or "spiral"
+        args.no_blend, args.controller = getattr(args, "no_blend", True), None
+        args.timeout = getattr(args, "timeout", 5.0)
+        assert flight_options(args).preset == preset, argv
+        assert load_limits(preset=preset).bands_judged is (preset is not None)
