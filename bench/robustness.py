@@ -14,10 +14,15 @@ from the 1 m step (no blend), MPC against clipped LQR, default and ``--preset pa
 with inertia and motor-lag errors, blended mismatch, gusts of 0.05-0.5 N over three seeds,
 steady wind plus gusts), and ``--preset held`` flies any table with the 5 Hz rotor speeds held
 (sim and fc), the stack before the inner loop. Every row also reports the safety set of the
-flight (ground/safety.py) and whether limits.toml's safety limits held (``safe``).
+flight (ground/safety.py: min quad separation, cable clearance and tension, max tilt, min
+payload drop, on every simulator state) and whether limits.toml's safety limits held (``safe``).
 
-Prints a table and ends with one JSON line: ``cases`` (name, result, rmse_last10_m,
-mean_offset_m, within_target, safety, safe) and ``all_within_target``.
+Prints a table and ends with one JSON line: ``cases`` (name, result, broke, limit,
+rmse_last10_m, mean_offset_m, within_target, band_excess_deg, safety, safe) and
+``all_within_target`` / ``all_safe``. The flights are judged as ``fly --preset`` judges them
+(limits.toml): the default on the safety set and its tracking (its largest alpha/beta excess
+past the paper's bands is reported, ``band_excess_deg``), ``--preset`` paper / held also on
+the paper's bands.
 
 Usage: python bench/robustness.py [--only NAME,...] [--extra] [--cascade] [--preset NAME]
                                   [--figure docs/robustness.png]
@@ -39,7 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from tests.sil import Node, gcs, make_config_dir  # noqa: E402
 
 MM = 1e-3
-START_TIMEOUT_S = 60.0  # s, for the fresh fc to be heard (its model loads first)
+START_TIMEOUT_S = 180.0  # s, for the fresh fc to be heard (its model loads first; a cold
+#                           bytecode cache at load 13-22 took over 60 s)
 TRAJECTORIES = ("spiral", "figure8", "hover")
 
 
@@ -193,7 +199,7 @@ def fly_case(
             argv = ["fly", "csv", str(path), *fly_args]
         else:
             argv = ["fly", trajectory, *(("--no-blend",) if case.step else ()), *fly_args]
-        argv += ["--json", "--timeout", str(START_TIMEOUT_S)]
+        argv += ["--json", "--timeout", str(START_TIMEOUT_S), *preset_args]
         result = gcs(cfg, *argv, timeout=600.0)
         lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
         summary = json.loads(lines[-1]) if lines else {"result": "no summary"}
@@ -206,8 +212,13 @@ def fly_case(
         sim.stop()
 
 
+SAFETY_KINDS = ("separation", "clearance", "tension", "payload_below", "tilt")  # limits.BROKE_KINDS
+
+
 def row(case: Case, trajectory: str, summary: dict) -> dict:
-    """The JSON case row and whether it met the issue's target."""
+    """The JSON case row and whether it met the issue's target: completed within its limits
+    (as ``fly`` judged it) and the figure within the case's target; ``safe``: it did not
+    diverge and broke no limit of the safety set."""
     rmse = summary.get("rmse_clipped_last10_m")
     offset = summary.get("mean_offset_last10_m")
     completed = summary.get("result") == "completed"
@@ -215,20 +226,35 @@ def row(case: Case, trajectory: str, summary: dict) -> dict:
         ok = completed and offset is not None and offset <= case.offset_max_m
     else:
         ok = completed and rmse is not None and rmse <= case.rmse_max_m
-    limit = summary.get("limit") or ""
+    mv = summary.get("max_violation") or {}
     return {
         "name": f"{case.name} / {trajectory}",
         "result": summary.get("result"),
+        "broke": summary.get("broke"),
+        "band_excess_deg": max(mv.get("alpha_deg") or 0.0, mv.get("beta_deg") or 0.0),
         "safety": summary.get("safety"),
         "safe": summary.get("result") in ("completed", "degraded")
-        and not limit.startswith("safety."),
+        and summary.get("broke") not in SAFETY_KINDS,
         "rmse_last10_m": rmse,
         "mean_offset_m": offset,
         "within_target": bool(ok),
         "target_m": case.offset_max_m if trajectory == "hover" else case.rmse_max_m,
         "limit": summary.get("limit"),
         "wall_s": summary.get("wall_s"),
+        **({"stderr": summary["stderr"]} if "stderr" in summary else {}),
     }
+
+
+def _safety_text(safety: dict | None) -> str:
+    """The row's safety set: min separation, clearance, tension, max tilt ('' without one)."""
+    if not safety or safety.get("min_quad_separation_m") is None:
+        return ""
+    return (
+        f"sep {safety['min_quad_separation_m']:.2f} m "
+        f"clr {safety['min_cable_clearance_m']:.2f} m "
+        f"T {safety['min_cable_tension_n']:.2f} N "
+        f"tilt {safety['max_tilt_deg']:4.1f} deg"
+    )
 
 
 def headline(work: Path) -> list[dict]:
@@ -261,11 +287,14 @@ def figure(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 6), gridspec_kw={"width_ratios": [3, 1]})
-    for ax, trajs, key in (
-        (axes[0], ("spiral", "figure8"), "rmse_last10_m"),
-        (axes[1], ("hover",), "mean_offset_m"),
-    ):
+    panels = [
+        (trajs, key)
+        for trajs, key in ((("spiral", "figure8"), "rmse_last10_m"), (("hover",), "mean_offset_m"))
+        if any(r["name"].split(" / ")[1] in trajs for r in rows)
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(13, 6), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 1][: len(panels)]})  # fmt: skip
+    for ax, (trajs, key) in zip(axes[0], panels, strict=True):
         sel = [r for r in rows if r["name"].split(" / ")[1] in trajs]
         names = [r["name"] for r in sel]
         values = [(r[key] or float("nan")) * 1e3 for r in sel]
@@ -276,6 +305,8 @@ def figure(rows: list[dict], path: Path) -> None:
                    color="k", label="target", zorder=3)  # fmt: skip
         for i, (v, r) in enumerate(zip(values, sel, strict=True)):
             text = f"{v:.1f}" if r["result"] == "completed" else f"{r['result']}"
+            text += f" ({r['broke']})" if r.get("broke") else ""
+            text += "" if r.get("safe", True) else ", safety set broken"
             ax.text(min(v, 100.0) if v == v else 0.0, i, " " + text, va="center", fontsize=7)
         ax.set_yticks(list(y), names, fontsize=7)
         ax.invert_yaxis()
@@ -284,7 +315,8 @@ def figure(rows: list[dict], path: Path) -> None:
         ax.set_xlabel(("last-10-s RMSE" if key == "rmse_last10_m" else "mean offset")
                       + " on the 50 Hz truth, mm (bars capped at 100)")  # fmt: skip
         ax.legend(loc="lower right", fontsize=7)
-    fig.suptitle("tandem default controller (model = vehicle.toml) flying changed plants, lockstep")
+    fig.suptitle("tandem default controller (model = vehicle.toml) flying changed plants, lockstep"
+                 " (green: within target)")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -328,12 +360,13 @@ def main(argv=None) -> int:
                 rows.append(r)
                 rm, off = r["rmse_last10_m"], r["mean_offset_m"]
                 print(
-                    f"{r['name']:36s} {str(r['result']):10s} "
+                    f"{r['name']:42s} {str(r['result']):9s} {r['broke'] or '':9s} "
                     f"rmse {'-' if rm is None else f'{rm * 1e3:9.2f}'} mm  "
                     f"offset {'-' if off is None else f'{off * 1e3:8.2f}'} mm  "
                     f"target {r['target_m'] * 1e3:5.1f} mm  "
                     f"{'ok' if r['within_target'] else 'MISSED'}"
-                    f"{'' if r['safe'] else ' UNSAFE'}  ({r['wall_s']} s)",
+                    f"{'' if r['safe'] else ' UNSAFE'}  band+ {r['band_excess_deg']:4.1f} deg"
+                    f"  {_safety_text(r['safety'])}  ({r['wall_s']} s)",
                     flush=True,
                 )
         head = [] if args.no_headline else headline(root)

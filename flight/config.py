@@ -80,6 +80,51 @@ class OffsetFree:
 
 
 @dataclass(frozen=True)
+class SafetySet:
+    """The safety set as soft QP rows in place of the paper's alpha/beta bands
+    (flight/safety_rows.py); limits with a margin over limits.toml's."""
+
+    enabled: bool = param(
+        doc="constrain the safety set instead of the alpha/beta bands (false: the bands, as"
+        " the paper; the paper and held presets turn it off)"
+    )
+    quad_separation_min_m: float = param(units="m", gt=0, doc="the quads' centres apart")
+    cable_clearance_min_m: float = param(units="m", gt=0, doc="a quad from the other cable")
+    cable_tension_min_n: float = param(units="N", ge=0, doc="both cables taut")
+    tilt_max_deg: float = param(units="deg", gt=0, lt=90, doc="each quad's tilt")
+    payload_below_min_m: float = param(units="m", doc="the payload below each quad")
+    cable_angle_span_deg: float = param(
+        units="deg",
+        gt=0,
+        doc="soft |alpha - alpha_trim|, |beta - beta_trim| on both cables: where the linear"
+        " model about trim holds (not a safety limit)",
+    )
+
+    target_angle_span_deg: float = param(
+        3.0,
+        units="deg",
+        gt=0,
+        doc="the offset-free target's cable angles within this of trim (below"
+        " cable_angle_span_deg); a rest point outside moves the QP's coordinates by the excess",
+    )
+
+    def __post_init__(self) -> None:
+        if self.target_angle_span_deg >= self.cable_angle_span_deg:
+            raise ValueError(
+                f"safety.target_angle_span_deg: {self.target_angle_span_deg} deg must be below"
+                f" safety.cable_angle_span_deg ({self.cable_angle_span_deg:g} deg)"
+            )
+
+    @property
+    def cable_angle_span_rad(self) -> float:
+        return math.radians(self.cable_angle_span_deg)
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return math.radians(self.tilt_max_deg)
+
+
+@dataclass(frozen=True)
 class InnerLoopSettings:
     """The fast loop under the MPC (flight/inner_loop.py): a discrete LQR at the actuator rate
     of timing.toml that keeps the vehicle on the MPC's plan between ticks."""
@@ -218,6 +263,7 @@ class ControllerSettings:
     slack: SlackPenalty = param()
     offset_free: OffsetFree = param()
     inner_loop: InnerLoopSettings = param()
+    safety: SafetySet = param()
     estimator: EstimatorSettings = param()
     piqp: PiqpSettings = param()
     daqp: DaqpSettings = param()

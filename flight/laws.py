@@ -14,6 +14,7 @@ same MpcController), behind the same call, and its ``predictor`` is the offset-f
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Protocol
 
@@ -25,6 +26,7 @@ from flight.mpc import ControlResult, MpcController
 from flight.observer import DisturbanceObserver
 from flight.offset_free import OffsetFreeMpc
 from flight.rt_schedule import Predictor
+from flight.safety_rows import SafetyRows
 from flight.target import ANGLES, SteadyStateTarget, TargetBand
 
 
@@ -123,15 +125,27 @@ def target_band(dm, cfg) -> TargetBand:
     return TargetBand(where, lower + margin - trim, upper - margin - trim)
 
 
+def span_band(cfg) -> TargetBand:
+    """With the safety set in the QP (no alpha/beta bands): the target's cable angles within
+    ``[safety] target_angle_span_deg`` of trim, inside the QP's soft cable-angle span (the
+    linear model's range). Free angles let quad mass x1.1's least-norm target sit past the
+    span: the hover cycled at 8.5 mm RMSE (in process); a target at the span's edge (9.5 deg)
+    left no room to move: the blended spiral 27.8 mm, 3.5 mm at 3 deg (cascade, in process)."""
+    span = math.radians(cfg.safety.target_angle_span_deg)
+    return TargetBand(np.array([0, 1, 5, 6]), np.full(4, -span), np.full(4, span))
+
+
 def build_laws(dm, cfg, vehicle) -> dict[str, ControlLaw]:
     """Both laws on the same discrete model (period ``dm.dt_s``) and weights, by name."""
     lo, hi = vehicle.rotor_speed_min, vehicle.rotor_speed_max
-    mpc: MpcController | OffsetFreeMpc = MpcController(dm, cfg, lo, hi)
+    safety = SafetyRows(dm, vehicle, cfg.safety) if cfg.safety.enabled else None
+    mpc: MpcController | OffsetFreeMpc = MpcController(dm, cfg, lo, hi, safety)
     if cfg.offset_free.enabled:
         observer = DisturbanceObserver(
             dm, cfg.offset_free.disturbance_time_constant_s, cfg.offset_free.max_innovation
         )
-        target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=target_band(dm, cfg))
+        band = span_band(cfg) if safety is not None else target_band(dm, cfg)
+        target = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag, band=band)
         mpc = OffsetFreeMpc(mpc, observer, target, dm.trim.u)
     laws: list[ControlLaw] = [
         MpcLaw(mpc, dm.trim.x, dm.trim.u, dm.dt_s),

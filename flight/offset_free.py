@@ -33,8 +33,9 @@ class OffsetFreeMpc:
         self._A = np.asarray(observer.model.A)
 
     def reset(self) -> None:
-        """Forget the disturbance estimate (a new flight)."""
+        """Forget the disturbance estimate and the safety rows' trajectory (a new flight)."""
         self.observer.reset()
+        self.mpc.forget_trajectory()
 
     def predict(self, x, u, duration_s: float) -> np.ndarray:
         """The state ``duration_s`` after ``x`` with ``u`` held, on this MPC's model with the
@@ -62,6 +63,7 @@ class OffsetFreeMpc:
             u_prev,
             disturbance=disturbance + self._A @ shift - shift,
             u_target=self._u_trim + du_target,
+            shift=shift,
         )
         if result.predicted_states is not None:
             result = dataclasses.replace(result, predicted_states=result.predicted_states + shift)

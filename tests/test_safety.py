@@ -56,11 +56,16 @@ def test_the_verdict_names_the_safety_limit_first():
     limits = load_limits()
     summary = {"sim_s": 30.0, "rmse_clipped_last10_m": 1.0, "max_violation": {}}
     summary["safety"] = safety_metrics([state(tension=(1.3, 0.0))])
-    assert verdict(summary, limits) == "safety.min_cable_tension_n 0 N < 0.2 N"
+    assert verdict(summary, limits) == ("tension", "safety.min_cable_tension_n 0 N < 0.2 N")
     summary["safety"] = safety_metrics([state(tilt_deg=50.0)])
-    assert verdict(summary, limits) == "safety.max_tilt_deg 50 deg > 45 deg"
+    assert verdict(summary, limits) == ("tilt", "safety.max_tilt_deg 50 deg > 45 deg")
+    summary["safety"] = safety_metrics([state(beta_deg=80.0)])  # 2 L cos 80 = 0.35 m apart
+    assert verdict(summary, limits) == (
+        "separation", "safety.min_quad_separation_m 0.3473 m < 0.6 m"
+    )  # fmt: skip
     summary["safety"] = safety_metrics([state()])
-    assert verdict(summary, limits).startswith("rmse_clipped_last10_m")
+    kind, text = verdict(summary, limits)
+    assert kind == "tracking" and text.startswith("rmse_clipped_last10_m")
 
 
 @pytest.mark.slow
@@ -86,3 +91,23 @@ def test_a_gust_flight_stays_within_the_safety_set(tmp_path):
     assert safe["min_cable_tension_n"] >= limits.cable_tension_min_n
     assert safe["max_tilt_deg"] <= limits.tilt_max_deg
     assert safe["min_quad_separation_m"] < 1.41  # the gusts moved the quads (trim: 1.414 m)
+
+
+def test_the_preset_a_flight_is_judged_by_comes_from_fly_and_demo():
+    """``fly --preset`` (and ``demo --preset``, which starts that stack) name the limits.toml
+    table the flight is judged by; without it, the default's (no bands)."""
+    from ground.cli import build_parser, flight_options
+
+    parser = build_parser()
+    for argv, preset in (
+        (["fly", "spiral", "--preset", "paper"], "paper"),
+        (["fly", "csv", "m.csv", "--preset", "held"], "held"),
+        (["demo", "--preset", "paper"], "paper"),
+        (["fly", "figure8"], None),
+    ):
+        args = parser.parse_args(argv)
+        args.trajectory = getattr(args, "trajectory", None) or "spiral"
+        args.no_blend, args.controller = getattr(args, "no_blend", True), None
+        args.timeout = getattr(args, "timeout", 5.0)
+        assert flight_options(args).preset == preset, argv
+        assert load_limits(preset=preset).bands_judged is (preset is not None)
