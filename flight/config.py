@@ -115,6 +115,18 @@ class EstimatorSettings:
         units="rad/s^2/sqrt(Hz)", ge=0, doc="gyro bias random walk"
     )
     gyro_bias_initial_std: float = param(units="rad/s", gt=0, doc="gyro turn-on bias spread")
+    accelerometer_noise_density: float = param(
+        units="m/s^2/sqrt(Hz)", gt=0, doc="accelerometer white noise (as fused: model error in)"
+    )
+    accelerometer_bias_random_walk: float = param(
+        units="m/s^3/sqrt(Hz)", ge=0, doc="accelerometer bias random walk"
+    )
+    accelerometer_bias_initial_std: float = param(
+        units="m/s^2", gt=0, doc="accelerometer turn-on bias spread"
+    )
+    accelerometer_every: int = param(
+        ge=1, le=100, doc="fuse every n-th accelerometer sample (1 = each, at the IMU rate)"
+    )
     mocap_position_std_m: float = param(units="m", gt=0, doc="motion-capture position noise")
     mocap_attitude_std_deg: float = param(
         units="deg", gt=0, doc="motion-capture attitude noise per axis"
@@ -144,6 +156,9 @@ class EstimatorSettings:
     )
     gate_payload: float = param(
         gt=0, doc="innovation gate of the payload marker's position (16.27 = 99.9 %)"
+    )
+    gate_accelerometer: float = param(
+        gt=0, doc="innovation gate of both quads' accelerometers, 6 dof (22.46 = 99.9 %)"
     )
     mocap_timeout_s: float = param(
         units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"

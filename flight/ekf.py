@@ -1,9 +1,9 @@
-"""The fc's state estimator: an EKF of the paper's 26-state and the gyro biases, on IMU and mocap.
+"""The fc's state estimator: an EKF of the paper's 26-state and the IMU biases, on IMU and mocap.
 
 Pure: no bus, no clock. Frames: world z up; body FLU; quaternions scalar-first body->world.
 
-State ``z`` (45,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
-FLU, quad 1 then quad 2) and a disturbance d (13,): a generalized acceleration on each
+State ``z`` (51,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
+FLU, quad 1 then quad 2), the accelerometer biases (6, m/s^2, the same) and a disturbance d (13,): a generalized acceleration on each
 coordinate (m/s^2, rad/s^2) added to the model's, a random walk: it takes up what the model
 gets wrong (mass, inertia, wind), as the offset-free MPC's disturbance does, so a wrong model
 biases neither the velocities nor the innovations (without it quad mass x1.1 ran the
@@ -13,21 +13,23 @@ from its ``time_us`` on (the simulator holds a command until the next).
 - **Prediction** on the IMU grid: the nonlinear model (:class:`flight.model.PaperModel`,
   RK4) with the commanded rotor speeds; the covariance with the linear model about trim
   (``expm(Ac h)``) and white accelerations on every coordinate (``accel_noise_*``) plus the
-  gyro biases' random walk.
+  biases' random walks.
 - **Gyro** at its own rate (HIGHRES_IMU, every sample): ``omega = W(phi, theta) deta + b``.
+- **Accelerometer** (every ``accelerometer_every``-th sample): the specific force
+  ``R^T (a_Q + g e_z) + b_a`` of each quad, its acceleration from the model's (thrust and
+  cable tension, plus d) with the rotor speeds commanded; gated at ``gate_accelerometer``.
+  It sees the cable's direction in the quad's body axes, hence the payload's swing about the
+  line between the quads, which the quads' poses show only through the cable dynamics.
 - **Motion capture** (TANDEM_MOCAP) at its capture time: each quad's position
   ``xi_P + L rho(alpha, beta)`` and ZYX Euler angles, the payload marker's position. A frame
   arrives its latency after its capture: the filter goes back to the stored posterior at the
   capture time, fuses it and re-runs the stored IMU steps after it (a rewind of a few steps),
   so every measurement is applied at its own time stamp.
-- **Gating**: a body whose normalised innovation squared exceeds ``gate`` (chi-square 99.9 %
-  of its dimension by default) is not fused (counted, flagged); dropouts are bodies not
+- **Gating**: a body (or an accelerometer pair) whose normalised innovation squared exceeds
+  its gate (chi-square 99.9 % of its dimension by default) is not fused (counted, flagged);
+  dropouts are bodies not
   visible in a frame. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
   IMU and the model.
-
-The accelerometer is published by the simulator but not fused here: with every body under
-motion capture at 100 Hz it adds little, and its specific force mixes thrust and cable tension
-(docs/estimation.md).
 """
 
 from __future__ import annotations
@@ -46,14 +48,15 @@ from flight.model import N_X, QUAD_Q_OFFSET, PaperModel, pack_params
 from messages.dialect import mavlink as mav
 from messages.state import cable_angles, euler_zyx
 
-N_BIAS = 6
+N_BIAS = 6  # gyro biases; as many accelerometer biases
 N_D = 13  # generalized-acceleration disturbances, one per coordinate (SI)
 N_Z = kernels.N_Z
-_B0, _D0 = kernels.B0, kernels.D0  # first gyro-bias and first disturbance index in z
+_B0, _A0, _D0 = kernels.B0, kernels.A0, kernels.D0  # first gyro bias, accel bias, disturbance
 PAYLOAD_POS = np.array([0, 2, 4])
 # index of alpha_k and phi_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
 _ALPHA, _EULER = kernels.ALPHA, kernels.EULER
-assert N_Z == N_X + N_BIAS + N_D and _D0 == _B0 + N_BIAS and kernels.N_X == N_X
+assert N_Z == N_X + 2 * N_BIAS + N_D and _A0 == _B0 + N_BIAS and _D0 == _A0 + N_BIAS
+assert kernels.N_X == N_X
 assert _ALPHA == tuple(2 * o for o in QUAD_Q_OFFSET)
 assert _EULER == tuple(2 * o + 4 for o in QUAD_Q_OFFSET)
 _FLAG_OF_BODY = (
@@ -65,32 +68,36 @@ _FLAG_OF_BODY = (
 
 @dataclass
 class _Step:
-    """One IMU instant: the command flown up to it, its gyro sample, the mocap captured there,
+    """One IMU instant: the command flown up to it, its IMU samples, the mocap captured there,
     and the posterior after them."""
 
     time_us: int
     u: np.ndarray  # (8,) rad/s over (previous step, time_us]
     gyro: np.ndarray | None  # (2, 3) rad/s body FLU, None when the sample is missing
+    accel: np.ndarray | None  # (2, 3) m/s^2 body FLU, None when not fused at this step
     mocap: list = field(default_factory=list)  # [(body, measurement)]
-    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (45,) posterior, once made
-    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (45, 45)
+    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (51,) posterior, once made
+    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (51, 51)
+    dqdd: np.ndarray | None = None  # (13, 26) d qdd / d x at the step's prior (accelerometer's H)
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """The estimate at ``time_us``: x (26,), its std (26,), gyro biases (6,), flags since the
-    last :meth:`CableEkf.take_flags` and the largest mocap innovation ratio since then."""
+    """The estimate at ``time_us``: x (26,), its std (26,), gyro biases (6,) rad/s and
+    accelerometer biases (6,) m/s^2 (body FLU, quad 1 then 2), flags since the last
+    :meth:`CableEkf.take_flags` and the largest mocap innovation ratio since then."""
 
     time_us: int
     x: np.ndarray
     std: np.ndarray
     gyro_bias: np.ndarray
+    accel_bias: np.ndarray
     flags: int
     innovation_ratio: float
 
 
 class CableEkf:
-    """``add_command``, ``add_gyro``, ``add_mocap`` as they arrive; ``advance_to(t_us)`` for the
+    """``add_command``, ``add_imu``, ``add_mocap`` as they arrive; ``advance_to(t_us)`` for the
     estimate at a sensor tick. ``dm``: the fc's linear model about trim (for the covariance);
     ``model``: the fc's nonlinear model; ``imu_period_us``: the IMU grid."""
 
@@ -120,8 +127,12 @@ class CableEkf:
         F[:N_X, _D0:] = self._Bd
         self._F = F
         self._Q = self._process_noise(h)
-        self._gyro_var = (settings.gyro_noise_density / math.sqrt(h)) ** 2  # per sample
-        self._no_gyro = np.zeros((2, 3))
+        self._noise = np.array(  # per-sample variances: gyro, accelerometer, white accel. (13)
+            [settings.gyro_noise_density**2 / h, settings.accelerometer_noise_density**2 / h]
+            + [q * q / h for q in self._densities()]
+        )
+        self._no_imu = np.zeros((2, 3))
+        self._no_dqdd = np.zeros((N_D, N_X))
         self._params = pack_params(model.vehicle)
         self._H_payload = np.zeros((3, N_Z))
         self._H_payload[:, PAYLOAD_POS] = np.eye(3)
@@ -130,24 +141,31 @@ class CableEkf:
         self._R_payload = np.eye(3) * sp * sp
         self._history_steps = max(2, round(settings.history_s / h))
         self.rejected = 0  # mocap bodies failed the gate (count)
+        self.accel_rejected = 0  # accelerometer pairs failed the gate (count, new steps only)
         self.late = 0  # mocap frames older than the history (count)
         self.reset()
 
-    def _process_noise(self, h: float) -> np.ndarray:
-        """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
-        gyro biases' random walk, (32, 32)."""
+    def _densities(self) -> list[float]:
+        """The white accelerations' densities per coordinate (13,), flight.model order."""
         s = self.s
-        Q = np.zeros((N_Z, N_Z))
         density = [s.accel_noise_payload] * 3
         for _ in range(2):
             density += [s.accel_noise_cable] * 2 + [s.accel_noise_attitude] * 3
-        for i, q in enumerate(density):
+        return density
+
+    def _process_noise(self, h: float) -> np.ndarray:
+        """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
+        biases' random walks, (51, 51)."""
+        s = self.s
+        Q = np.zeros((N_Z, N_Z))
+        for i, q in enumerate(self._densities()):
             q2 = q * q
             a, b = 2 * i, 2 * i + 1
             Q[a, a] = q2 * h**3 / 3
             Q[a, b] = Q[b, a] = q2 * h**2 / 2
             Q[b, b] = q2 * h
-        Q[_B0:_D0, _B0:_D0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
+        Q[_B0:_A0, _B0:_A0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
+        Q[_A0:_D0, _A0:_D0] = np.eye(N_BIAS) * s.accelerometer_bias_random_walk**2 * h
         Q[_D0:, _D0:] = np.eye(N_D) * s.disturbance_random_walk**2 * h
         return Q
 
@@ -155,21 +173,23 @@ class CableEkf:
         """Uninitialised: the next mocap frame with both quads visible starts the filter."""
         self._steps: deque[_Step] = deque()
         self._commands: list[tuple[int, np.ndarray]] = []
-        self._gyro: dict[int, np.ndarray] = {}  # time_us -> (2, 3), waiting for its step
-        self._gyro_quads: dict[int, set] = {}
+        self._imu: dict[int, np.ndarray] = {}  # time_us -> (2, 2, 3) gyro, accel: for its step
+        self._imu_quads: dict[int, set] = {}
         self._flags = 0
         self._ratio = 0.0
         self._last_mocap_us: int | None = None
         self._pending_mocap: dict[int, list] = {}  # capture time_us -> bodies, ahead of the steps
         self._latest_frame: tuple | None = None  # (time_us, pos, q, visible) of the newest frame
+        self._accel_aligned = False  # the accelerometer biases' first estimate not taken yet
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
         environment takes seconds, better at start than at the first sensor tick."""
         z, P = np.zeros(N_Z), np.eye(N_Z)
         kernels.imu_step(
-            z, P, self._u_trim, self._no_gyro, True, self._F, self._Bd, self._Q, 1.0,
-            self.imu_period_us * 1e-6, self._params,
+            z, P, self._u_trim, self._no_imu, True, self._no_imu, True, self._F, self._Bd,
+            self._Q, self._noise, 1.0, self.imu_period_us * 1e-6, self._params,
+            kernels.accel_jacobian(z, self._u_trim, self._params),
         )  # fmt: skip
         _, H = kernels.quad_pose_model(z, 0, self.length_m)
         kernels.innovation_nis(P, np.zeros(6), H, self._R_quad)
@@ -208,21 +228,23 @@ class CableEkf:
                 break
         return u
 
-    def add_gyro(self, time_us: int, quad: int, rates_flu) -> None:
-        """One gyro sample (3,) rad/s body FLU of quad 0/1 at ``time_us`` (the IMU grid)."""
+    def add_imu(self, time_us: int, quad: int, rates_flu, specific_force_flu) -> None:
+        """One IMU sample of quad 0/1 at ``time_us`` (the IMU grid): gyro (3,) rad/s and
+        accelerometer (3,) m/s^2, body FLU."""
         t = int(time_us)
         if self._steps and t <= self._steps[-1].time_us:
             return  # its step was already taken (a late sample): the model carried it
-        g = self._gyro.setdefault(t, np.full((2, 3), np.nan))
-        g[quad] = np.asarray(rates_flu, float)
-        self._gyro_quads.setdefault(t, set()).add(quad)
+        sample = self._imu.setdefault(t, np.full((2, 2, 3), np.nan))
+        sample[0, quad] = np.asarray(rates_flu, float)
+        sample[1, quad] = np.asarray(specific_force_flu, float)
+        self._imu_quads.setdefault(t, set()).add(quad)
 
-    def has_gyro(self, time_us: int) -> bool:
-        """True once both quads' gyro samples of ``time_us`` are in (or its step is taken)."""
+    def has_imu(self, time_us: int) -> bool:
+        """True once both quads' IMU samples of ``time_us`` are in (or its step is taken)."""
         t = int(time_us)
         if self._steps and t <= self._steps[-1].time_us:
             return True
-        return len(self._gyro_quads.get(t, ())) == 2
+        return len(self._imu_quads.get(t, ())) == 2
 
     def add_mocap(self, time_us: int, pos, q_wxyz, visible) -> None:
         """One motion-capture frame captured at ``time_us``: pos (3, 3) m (quad 1, quad 2,
@@ -256,10 +278,10 @@ class CableEkf:
         else:
             steps[index].mocap.extend(bodies)
             prev = steps[index - 1]
-            steps[index].z, steps[index].P = self._step(prev.z, prev.P, steps[index])
+            steps[index].z, steps[index].P, _ = self._step(prev.z, prev.P, steps[index])
         for j in range(index + 1, len(steps)):
             prev = steps[j - 1]
-            steps[j].z, steps[j].P = self._step(prev.z, prev.P, steps[j])
+            steps[j].z, steps[j].P, _ = self._step(prev.z, prev.P, steps[j])
 
     def _measurement(self, body: int, pos, quats) -> np.ndarray:
         if body == 2:
@@ -284,38 +306,48 @@ class CableEkf:
         for k in range(2):
             x[_ALPHA[k]], x[_ALPHA[k] + 2] = alphas[k], betas[k]
             x[_EULER[k] : _EULER[k] + 6 : 2] = eulers[k]
-        z = np.concatenate([x, np.zeros(N_BIAS + N_D)])
+        z = np.concatenate([x, np.zeros(2 * N_BIAS + N_D)])
         var = np.empty(N_Z)
         var[0:6:2] = s.initial_position_std_m**2
         var[6:N_X:2] = s.initial_angle_std_rad**2
         var[1:N_X:2] = s.initial_rate_std**2
-        var[_B0:_D0] = s.gyro_bias_initial_std**2
+        var[_B0:_A0] = s.gyro_bias_initial_std**2
+        var[_A0:_D0] = s.accelerometer_bias_initial_std**2
         var[_D0:] = s.disturbance_initial_std**2
-        self._steps.append(_Step(t_us, self._u_trim, None, [], z, np.diag(var)))
+        self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
         self._last_mocap_us = t_us
 
     def advance_to(self, t_us: int) -> Estimate | None:
-        """Predict (and fuse the gyro samples) on the IMU grid up to ``t_us``; the estimate
+        """Predict (and fuse the IMU samples) on the IMU grid up to ``t_us``; the estimate
         there (None before the first mocap frame)."""
         if not self._steps:
             return None
         last = self._steps[-1]
         while last.time_us + self.imu_period_us <= t_us:
             t = last.time_us + self.imu_period_us
-            gyro = self._gyro.pop(t, None)
-            quads = self._gyro_quads.pop(t, set())
-            if gyro is None or len(quads) < 2:
+            imu = self._imu.pop(t, None)
+            quads = self._imu_quads.pop(t, set())
+            gyro = accel = None
+            if imu is None or len(quads) < 2:
                 self._flags |= mav.TANDEM_ESTIMATOR_IMU_GAP
-                gyro = None
-            step = _Step(t, self._command_at(t), gyro, self._pending_mocap.pop(t, []))
-            step.z, step.P = self._step(last.z, last.P, step)
+            else:
+                gyro = imu[0]
+                if not self._accel_aligned:
+                    self._align_accel_bias(np.ascontiguousarray(imu[1]), self._command_at(t))
+                if (t // self.imu_period_us) % self.s.accelerometer_every == 0:
+                    accel = np.ascontiguousarray(imu[1])
+            step = _Step(t, self._command_at(t), gyro, accel, self._pending_mocap.pop(t, []))
+            step.z, step.P, nis = self._step(last.z, last.P, step)
+            if nis > self.s.gate_accelerometer:
+                self.accel_rejected += 1
+                self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
             self._steps.append(step)
             last = step
         while len(self._steps) > self._history_steps:
             self._steps.popleft()
-        for old in [t for t in self._gyro if t <= last.time_us]:
-            self._gyro.pop(old)
-            self._gyro_quads.pop(old, None)
+        for old in [t for t in self._imu if t <= last.time_us]:
+            self._imu.pop(old)
+            self._imu_quads.pop(old, None)
         for old in [t for t in self._pending_mocap if t <= last.time_us]:
             self.late += 1  # off the IMU grid: never fused
             self._pending_mocap.pop(old)
@@ -329,10 +361,25 @@ class CableEkf:
             last.time_us,
             z[:N_X].copy(),
             np.sqrt(np.maximum(np.diag(P)[:N_X], 0.0)),
-            z[_B0:_D0].copy(),
+            z[_B0:_A0].copy(),
+            z[_A0:_D0].copy(),
             self._flags,
             self._ratio,
         )
+
+    def _align_accel_bias(self, accel: np.ndarray, u: np.ndarray) -> None:
+        """The accelerometer biases' first estimate: the first samples less the model's specific
+        force at the newest posterior (the vehicle parked at trim when a flight starts), set in
+        every stored posterior (no accelerometer fused before: as if the filter had started
+        with it). Without it a turn-on bias (0.2 m/s^2) is first taken for a cable angle and
+        the attitudes, the quads' poses then fail their gate and the filter runs away."""
+        last = self._steps[-1]
+        pred, _ = kernels.accel_model(last.z, u, self._params, np.zeros((N_D, N_X)))
+        delta = accel.reshape(6) - pred
+        for s in self._steps:
+            s.z = s.z.copy()
+            s.z[_A0:_D0] += delta
+        self._accel_aligned = True
 
     def take_flags(self) -> None:
         """Start collecting flags and the innovation ratio afresh (after a publication)."""
@@ -342,17 +389,23 @@ class CableEkf:
     def mocap_lost(self) -> bool:
         return bool(self._flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST)
 
-    def _step(self, z, P, step: _Step) -> tuple[np.ndarray, np.ndarray]:
-        """Prior -> posterior over one IMU step: predict, gyro, then the mocap captured there."""
-        with_gyro = step.gyro is not None
-        gyro = step.gyro if with_gyro else self._no_gyro
-        z, P = kernels.imu_step(
-            z, P, step.u, gyro, with_gyro, self._F, self._Bd, self._Q, self._gyro_var,
-            self.imu_period_us * 1e-6, self._params,
+    def _step(self, z, P, step: _Step) -> tuple[np.ndarray, np.ndarray, float]:
+        """Prior -> posterior over one IMU step: predict, gyro, accelerometer, then the mocap
+        captured there; (z, P, the accelerometers' NIS or -1)."""
+        with_gyro, with_accel = step.gyro is not None, step.accel is not None
+        if step.dqdd is None:  # once per step: a rewind re-runs it on the same Jacobian
+            step.dqdd = (
+                kernels.accel_jacobian(z, step.u, self._params) if with_accel else self._no_dqdd
+            )
+        z, P, nis = kernels.imu_step(
+            z, P, step.u, step.gyro if with_gyro else self._no_imu, with_gyro,
+            step.accel if with_accel else self._no_imu, with_accel, self._F, self._Bd, self._Q,
+            self._noise, self.s.gate_accelerometer, self.imu_period_us * 1e-6, self._params,
+            step.dqdd,
         )  # fmt: skip
         if step.mocap:
             z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
-        return z, P
+        return z, P, nis
 
     def _fuse_mocap(self, z, P, bodies, t_us: int):
         for body, meas in bodies:

@@ -1,9 +1,10 @@
 """The EKF's arithmetic (flight/ekf.py) as numba kernels: one IMU step (prediction and gyro
-fusion) and one motion-capture body. Pure functions on arrays; the filter's bookkeeping
-(history, rewinds, gating decisions, flags) stays in flight/ekf.py.
+fusion), the accelerometer's model and one motion-capture body. Pure functions on arrays; the
+filter's bookkeeping (history, rewinds, gating decisions, flags) stays in flight/ekf.py.
 
-Layout of z (45,): x (26, paper order) | gyro biases (6) | disturbance (13). Frames: world
-z up, body FLU. ``cache=True``: a fresh environment compiles once (seconds).
+Layout of z (51,): x (26, paper order) | gyro biases (6) | accelerometer biases (6) |
+disturbance (13). Frames: world z up, body FLU. ``cache=True``: a fresh environment compiles
+once (seconds).
 """
 
 from __future__ import annotations
@@ -11,21 +12,31 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from flight.model import _rk4_step
+from flight.model import (
+    _P_G,
+    _P_LR,
+    QUAD_Q_OFFSET,
+    _accelerations,
+    _cable,
+    _rk4_step,
+    _rotation_and_partials,
+    _v3,
+)
 
-N_X, B0, D0, N_Z = 26, 26, 32, 45
+N_X, B0, A0, D0, N_Z = 26, 26, 32, 38, 51
+N_D = N_Z - D0  # 13 generalized accelerations
 EULER = (10, 20)  # phi_k in x; theta_k, psi_k at +2, +4, each rate at +1
 ALPHA = (6, 16)  # alpha_k in x; beta_k at +2
 
 
 @njit(cache=True)
 def update(z, P, y, H, R):
-    """Kalman update of (z, P) by innovation y (m,), H (m, 45), R (m, m): (z, P, NIS)."""
+    """Kalman update of (z, P) by innovation y (m,), H (m, 51), R (m, m): (z, P, NIS)."""
     PHt = P @ H.T
     S = H @ PHt + R
     Si_y = np.linalg.solve(S, y)
     nis = float(y @ Si_y)
-    K = np.linalg.solve(S, PHt.T).T  # (45, m)
+    K = np.linalg.solve(S, PHt.T).T  # (51, m)
     z = z + K @ y
     P = P - K @ PHt.T
     return z, 0.5 * (P + P.T), nis
@@ -39,16 +50,40 @@ def innovation_nis(P, y, H, R) -> float:
 
 
 @njit(cache=True)
-def imu_step(z, P, u, gyro, with_gyro, F, Bd, Q, gyro_var, h, params):
+def imu_step(
+    z, P, u, gyro, with_gyro, accel, with_accel, F, Bd, Q, noise, gate_accel, h, params, dqdd
+):
     """Prior -> posterior over one IMU step of h s with rotor speeds u (8,): RK4 on the model
     plus the disturbance's effect ``Bd d``; ``P <- F P F^T + Q``; then the gyro samples
-    gyro (2, 3) rad/s (``omega = W(phi, theta) deta + b``) if ``with_gyro``."""
+    gyro (2, 3) rad/s (``omega = W(phi, theta) deta + b``) if ``with_gyro``, then the
+    accelerometers accel (2, 3) m/s^2 (:func:`accel_model`) if ``with_accel`` and their
+    6-dof NIS is within ``gate_accel``. ``noise`` (15,): per-sample gyro and accelerometer
+    variance, then the white accelerations' per-sample variance on each coordinate (13,):
+    they are in the quads' accelerations the accelerometers measure, hence in their R as
+    ``H_d diag(q^2 / h) H_d^T`` (H_d: the accelerometers' H on d, which enters as they do).
+    ``dqdd`` (13, 26): the accelerations' Jacobian at the step (:func:`accel_jacobian`).
+    Returns (z, P, the accelerometers' NIS, -1.0 when not measured)."""
     x = _rk4_step(z[:N_X].copy(), u, h, params) + Bd @ z[D0:]
     zn = z.copy()
     zn[:N_X] = x
     Pn = F @ P @ F.T + Q
-    if not with_gyro:
-        return zn, Pn
+    if with_gyro:
+        zn, Pn = _fuse_gyro(zn, Pn, gyro, noise[0])
+    nis = -1.0
+    if with_accel:
+        pred, H = accel_model(zn, u, params, dqdd)
+        y = accel.reshape(6) - pred
+        Hd = np.ascontiguousarray(H[:, D0:])
+        R = np.eye(6) * noise[1] + (Hd * noise[2:]) @ Hd.T
+        nis = innovation_nis(Pn, y, H, R)
+        if nis <= gate_accel:
+            zn, Pn, _ = update(zn, Pn, y, H, R)
+    return zn, Pn, nis
+
+
+@njit(cache=True)
+def _fuse_gyro(zn, Pn, gyro, gyro_var):
+    """Both quads' gyro samples (2, 3) rad/s into (z, P)."""
     H = np.zeros((6, N_Z))
     y = np.empty(6)
     for k in range(2):
@@ -80,8 +115,95 @@ def imu_step(z, P, u, gyro, with_gyro, F, Bd, Q, gyro_var, h, params):
 
 
 @njit(cache=True)
+def accel_jacobian(z, u, p):
+    """d qdd / d x (13, 26) of the model's accelerations at z's x (paper order: coordinate i
+    at 2 i, its rate at 2 i + 1) with rotor speeds u (8,): central differences (step 1e-6,
+    SI). At the state, not at trim: the accelerometer is precise enough that the trim
+    Jacobian's error in flight made the filter overconfident (docs/estimation.md)."""
+    out = np.empty((N_D, N_X))
+    q = z[0:N_X:2].copy()
+    qd = z[1:N_X:2].copy()
+    eps = 1e-6
+    for c in range(N_X):
+        i = c // 2
+        if c % 2 == 0:
+            q[i] += eps
+            hi = _accelerations(q, qd, u, p)
+            q[i] -= 2 * eps
+            lo = _accelerations(q, qd, u, p)
+            q[i] += eps
+        else:
+            qd[i] += eps
+            hi = _accelerations(q, qd, u, p)
+            qd[i] -= 2 * eps
+            lo = _accelerations(q, qd, u, p)
+            qd[i] += eps
+        for r in range(N_D):
+            out[r, c] = (hi[r] - lo[r]) / (2 * eps)
+    return out
+
+
+@njit(cache=True)
+def accel_model(z, u, p, dqdd):
+    """(prediction (6,), H (6, 51)) of both quads' accelerometers (body FLU, m/s^2, quad 1
+    then quad 2) with rotor speeds u (8,): ``R_k^T (a_Qk + g e_z) + b_a,k``, the quad's
+    acceleration ``a_Qk = a_P + L (rho_a dda + rho_b ddb + rho_aa da^2 + 2 rho_ab da db +
+    rho_bb db^2)`` from the model's accelerations plus the disturbance d (thrust and cable
+    tension both in). H: the geometry's partials exact, the accelerations' through ``dqdd``
+    (13, 26), d qdd / d x (the filter passes the linear model's, about trim, as its
+    covariance does)."""
+    q = z[0:N_X:2].copy()
+    qd = z[1:N_X:2].copy()
+    qdd = _accelerations(q, qd, u, p) + z[D0:]
+    lr, g = p[_P_LR], p[_P_G]
+    pred = np.empty(6)
+    H = np.zeros((6, N_Z))
+    dw = np.zeros((3, N_X))  # d w / d x, w = a_Q + g e_z (world)
+    for k in range(2):
+        o = QUAD_Q_OFFSET[k]
+        rho, r_a, r_b, r_aa, r_ab, r_bb = _cable(q[o], q[o + 1], q)
+        da, db, dda, ddb = qd[o], qd[o + 1], qdd[o], qdd[o + 1]
+        w = qdd[0:3] + lr * (r_a * dda + r_b * ddb)
+        w = w + lr * (r_aa * da * da + 2.0 * r_ab * da * db + r_bb * db * db)
+        w[2] += g
+        # third partials of rho: r_aaa = r_abb = -r_a, r_bbb = -r_b, r_aab below
+        sa, ca, sb = np.sin(q[o]), np.cos(q[o]), np.sin(q[o + 1])
+        r_aab = _v3(0.0, -ca * sb, sa * sb, q)
+        d_alpha = lr * (r_aa * dda + r_ab * ddb - r_a * (da * da + db * db) + 2.0 * r_aab * da * db)
+        d_beta = lr * (
+            r_ab * dda + r_bb * ddb + r_aab * da * da - 2.0 * r_a * da * db - r_b * db * db
+        )
+        d_da = lr * (2.0 * r_aa * da + 2.0 * r_ab * db)
+        d_db = lr * (2.0 * r_ab * da + 2.0 * r_bb * db)
+        # through the accelerations: d w / d qdd on the payload rows and this cable's
+        for c in range(N_X):
+            for i in range(3):
+                dw[i, c] = dqdd[i, c] + lr * (r_a[i] * dqdd[o, c] + r_b[i] * dqdd[o + 1, c])
+        for i in range(3):
+            dw[i, 2 * o] += d_alpha[i]
+            dw[i, 2 * o + 2] += d_beta[i]
+            dw[i, 2 * o + 1] += d_da[i]
+            dw[i, 2 * o + 3] += d_db[i]
+        R, dR = _rotation_and_partials(q[o + 2], q[o + 3], q[o + 4], q)
+        for i in range(3):  # body axis i: f_i = R[:, i] . w
+            r = 3 * k + i
+            pred[r] = R[0, i] * w[0] + R[1, i] * w[1] + R[2, i] * w[2] + z[A0 + r]
+            for c in range(N_X):
+                H[r, c] = R[0, i] * dw[0, c] + R[1, i] * dw[1, c] + R[2, i] * dw[2, c]
+            for e in range(3):  # the Euler angles' own partials
+                de = dR[e, 0, i] * w[0] + dR[e, 1, i] * w[1] + dR[e, 2, i] * w[2]
+                H[r, 2 * (o + 2 + e)] += de
+            for j in range(3):
+                H[r, D0 + j] = R[j, i]
+            H[r, D0 + o] = lr * (R[0, i] * r_a[0] + R[1, i] * r_a[1] + R[2, i] * r_a[2])
+            H[r, D0 + o + 1] = lr * (R[0, i] * r_b[0] + R[1, i] * r_b[1] + R[2, i] * r_b[2])
+            H[r, A0 + r] = 1.0
+    return pred, H
+
+
+@njit(cache=True)
 def quad_pose_model(z, body, length_m):
-    """(innovation-ready prediction (6,), H (6, 45)) of quad ``body``'s mocap pose: position
+    """(innovation-ready prediction (6,), H (6, 51)) of quad ``body``'s mocap pose: position
     ``xi_P + L rho(alpha, beta)`` and ZYX Euler angles."""
     a = ALPHA[body]
     e = EULER[body]

@@ -93,7 +93,7 @@ class SensorFeed:
             if imu.time_us % self.ekf.imu_period_us:
                 self.off_grid += 1
                 return
-            self.ekf.add_gyro(imu.time_us, imu.quad, imu.gyro_flu)
+            self.ekf.add_imu(imu.time_us, imu.quad, imu.gyro_flu, imu.accel_flu)
         else:
             frame = wire.decode_mocap(msg)
             self._mocap_received += 1
@@ -120,7 +120,7 @@ class SensorFeed:
         out = []
         while self._pending:
             tick, t_rx, mocap_expected = self._pending[0]
-            imu_in = not tick.imu_count or self.ekf.has_gyro(tick.time_us)
+            imu_in = not tick.imu_count or self.ekf.has_imu(tick.time_us)
             if not (imu_in and self._mocap_received >= mocap_expected):
                 if now - t_rx < self.tick_wait_s:
                     break

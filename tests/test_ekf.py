@@ -1,5 +1,6 @@
 """flight/ekf.py against the simulator's plant (the second model): convergence from a wrong
-start, measurements applied at their own time stamps, gating, dropouts, the gyro bias."""
+start, measurements applied at their own time stamps, gating, dropouts, the IMU biases, the
+accelerometer's Jacobian and the payload without its marker."""
 
 from __future__ import annotations
 
@@ -8,16 +9,19 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from common.vehicle import load_vehicle
+from flight import ekf_kernels as kernels
 from flight.config import load_controller_config
 from flight.ekf import CableEkf
 from flight.estimator import state_of
 from flight.linearize import discrete_model
-from flight.model import PaperModel
+from flight.model import PaperModel, pack_params
 from messages.dialect import mavlink as mav
 from sim.config import load_sim_config
 from sim.plant import Plant
+from sim.sensors import rotate_to_body
 
 IMU_US = 2000
 PAYLOAD, CABLES, ATTITUDES = [0, 2, 4], [6, 8, 16, 18], [10, 12, 14, 20, 22, 24]
@@ -39,7 +43,7 @@ class Hover:
     """The plant near trim rotor speeds (open loop, seconds only), sampled exactly: gyro every
     IMU period, mocap every 10 ms (optionally with a gyro bias and mocap noise)."""
 
-    def __init__(self, parts, settings=None, gyro_bias=None):
+    def __init__(self, parts, settings=None, gyro_bias=None, accel_bias=None):
         vehicle, dm, model, est = parts
         self.plant = Plant(vehicle, load_sim_config())
         # trim with a small asymmetric offset: the vehicle moves (tilts, swings, drifts)
@@ -47,6 +51,7 @@ class Hover:
         self.u = self.plant.trim_rotor_speeds * (1.0 + wobble)
         self.ekf = CableEkf(settings or est, model, dm, IMU_US, vehicle.cable_length)
         self.bias = np.zeros((2, 3)) if gyro_bias is None else np.asarray(gyro_bias, float)
+        self.accel_bias = np.zeros((2, 3)) if accel_bias is None else np.asarray(accel_bias, float)
 
     def frame(self, offset=None):
         s = self.plant.state()
@@ -64,14 +69,23 @@ class Hover:
             self.plant.advance(IMU_US * 1e-6)
             s = self.plant.state()
             t_us = round(s.time_s * 1e6)
+            force = specific_force(s)
             for q in range(2):
-                self.ekf.add_gyro(t_us, q, s.quad_rates[q] + self.bias[q])
+                self.ekf.add_imu(
+                    t_us, q, s.quad_rates[q] + self.bias[q], force[q] + self.accel_bias[q]
+                )
             if mocap and t_us % 10_000 == 0:
                 queue.append((t_us, self.frame()))
             while queue and queue[0][0] <= t_us - deliver_after_steps * IMU_US:
                 self.ekf.add_mocap(*queue.pop(0)[1])
             est = self.ekf.advance_to(t_us)
         return est
+
+
+def specific_force(s) -> np.ndarray:
+    """The plant's accelerometers, noise-free (2, 3) m/s^2 body FLU: R^T (a + g e_z)."""
+    g = load_vehicle().gravity
+    return np.array([rotate_to_body(s.quad_q[k], s.quad_acc[k] + [0, 0, g]) for k in range(2)])
 
 
 def start(h: Hover, offset=None):
@@ -169,3 +183,122 @@ def test_a_frame_before_the_history_is_counted_not_fused(parts):
     h.run(0.1)
     h.ekf.add_mocap(*old)
     assert h.ekf.late == 1
+
+
+def test_the_accelerometer_jacobian_matches_finite_differences(parts):
+    """kernels.accel_jacobian (the accelerations' Jacobian at the state) against the fc's
+    linear model at trim and against central differences of PaperModel off trim; H of
+    kernels.accel_model against central differences of its prediction, at a state off trim
+    (cables, attitudes, rates, biases, disturbance all nonzero)."""
+    vehicle, dm, model, _ = parts
+    p = pack_params(vehicle)
+    rng = np.random.default_rng(4)
+    u_trim = np.asarray(dm.trim.u, float)
+    eps = 1e-6
+
+    def qdd(x, u):
+        return model.accelerations(x[0::2], x[1::2], u)
+
+    for spread, u in ((0.0, u_trim), (0.1, u_trim * (1.0 + rng.normal(0.0, 0.01, 8)))):
+        z = np.zeros(kernels.N_Z)
+        z[: kernels.N_X] = dm.trim.x + rng.normal(0.0, spread, kernels.N_X)
+        z[kernels.B0 :] = rng.normal(0.0, 0.2, kernels.N_Z - kernels.B0)
+        dqdd = kernels.accel_jacobian(z, u, p)
+        numeric = np.array(
+            [(qdd(z[:26] + e, u) - qdd(z[:26] - e, u)) / (2 * eps) for e in np.eye(26) * eps]
+        ).T
+        assert np.allclose(dqdd, numeric, rtol=0, atol=1e-6)
+        if spread == 0.0:
+            assert np.allclose(dqdd, dm.Ac[1::2, :], rtol=0, atol=1e-6)
+        else:
+            assert np.max(np.abs(dqdd - dm.Ac[1::2, :])) > 0.1  # off trim it differs
+        pred, H = kernels.accel_model(z, u, p, dqdd)
+        numeric = np.array(
+            [
+                (
+                    kernels.accel_model(z + e, u, p, dqdd)[0]
+                    - kernels.accel_model(z - e, u, p, dqdd)[0]
+                )
+                / (2 * eps)
+                for e in np.eye(kernels.N_Z) * eps
+            ]
+        ).T
+        assert np.max(np.abs(H - numeric)) < 1e-6
+        assert np.max(np.abs(H)) > 1.0
+
+
+def test_the_accelerometer_bias_is_estimated(parts):
+    bias = np.array([[0.15, -0.2, 0.1], [-0.1, 0.18, -0.2]])  # m/s^2, the turn-on spread
+    h = Hover(parts, accel_bias=bias)
+    start(h)
+    est = h.run(3.0)
+    assert np.max(np.abs(est.accel_bias - bias.reshape(6))) < 0.02
+    assert np.linalg.norm((est.x - truth(h.plant))[PAYLOAD]) < 1e-3
+
+
+def swinging(parts, settings=None) -> Hover:
+    """A Hover whose payload swings about the line between the quads (0.15 m/s across it,
+    ~5 cm amplitude: the mode the quads' poses see only through the cable dynamics), with
+    the payload marker hidden; the filter starts from the payload hanging at trim."""
+    h = Hover(parts, settings=settings)
+    s = h.plant.state()
+    across = np.cross(s.quad_pos[1] - s.quad_pos[0], [0.0, 0.0, 1.0])
+    h.plant.set_state(
+        dataclasses.replace(
+            s,
+            payload_vel=0.15 * across / np.linalg.norm(across),
+            rotor_speed=h.u,
+        )
+    )
+    frame = h.frame
+
+    def no_marker(offset=None):
+        t_us, pos, q, _ = frame(offset)
+        return t_us, pos, q, [True, True, False]
+
+    h.frame = no_marker
+    start(h)
+    return h
+
+
+def test_without_the_marker_the_accelerometer_finds_the_payload(parts):
+    """No payload marker, the payload swinging: 1.5 s on, the accelerometers put it within
+    the 10 mm target (bench/estimation.py); without them (their noise set huge) the swing
+    is still off by several times that."""
+    vehicle, dm, model, est = parts
+    errors = []
+    for settings in (est, dataclasses.replace(est, accelerometer_noise_density=1e3)):
+        h = swinging(parts, settings)
+        h.run(1.0)
+        worst = 0.0
+        for _ in range(5):
+            e = h.run(0.1)
+            worst = max(worst, float(np.linalg.norm((e.x - truth(h.plant))[PAYLOAD])))
+        errors.append(worst)
+    assert errors[0] < 5e-3, errors
+    assert errors[1] > 2 * errors[0], errors
+
+
+def test_the_accelerometer_reads_gravity_in_body_axes_at_trim(parts):
+    """At trim every quad is at rest: kernels.accel_model's specific force is the closed form
+    ``R(phi, theta, psi)^T g e_z + b_a`` (scipy's ZYX rotation, not the model's), about g in
+    magnitude with the tilt that balances the cable; a constant disturbance a on the payload
+    coordinates (the cables stay at rest) moves both quads by a: ``R^T (a + g e_z) + b_a``."""
+    vehicle, dm, model, _ = parts
+    p = pack_params(vehicle)
+    x, u = np.asarray(dm.trim.x, float), np.asarray(dm.trim.u, float)
+    dqdd = np.ascontiguousarray(dm.Ac[1::2, :])
+    bias = np.array([0.1, -0.2, 0.05, -0.15, 0.12, 0.2])  # m/s^2
+    a = np.array([0.3, -0.4, 0.5])  # m/s^2 on the payload's coordinates
+    for d_payload in (np.zeros(3), a):
+        z = np.zeros(kernels.N_Z)
+        z[: kernels.N_X] = x
+        z[kernels.A0 : kernels.D0] = bias
+        z[kernels.D0 : kernels.D0 + 3] = d_payload
+        pred, _ = kernels.accel_model(z, u, p, dqdd)
+        for k, e in enumerate(kernels.EULER):
+            R = Rotation.from_euler("ZYX", [x[e + 4], x[e + 2], x[e]]).as_matrix()
+            expected = R.T @ (d_payload + [0.0, 0.0, vehicle.gravity]) + bias[3 * k : 3 * k + 3]
+            assert np.allclose(pred[3 * k : 3 * k + 3], expected, rtol=0, atol=1e-6)
+    tilt = [math.hypot(x[e], x[e + 2]) for e in kernels.EULER]
+    assert min(tilt) > math.radians(1.0)  # the quads lean against the cable: a real test
