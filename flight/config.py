@@ -137,6 +137,12 @@ class EstimatorSettings:
     accel_noise_cable: float = param(
         units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the cable angles"
     )
+    accel_noise_payload_no_marker: float = param(
+        units="m/s^2/sqrt(Hz)", gt=0, doc="the same, started without the payload marker"
+    )
+    accel_noise_cable_no_marker: float = param(
+        units="rad/s^2/sqrt(Hz)", gt=0, doc="the same, started without the payload marker"
+    )
     accel_noise_attitude: float = param(
         units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the Euler angles"
     )
@@ -145,8 +151,20 @@ class EstimatorSettings:
         gt=0,
         doc="random walk of the estimated generalized-acceleration disturbance (model error)",
     )
+    disturbance_random_walk_no_marker: float = param(
+        units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
+        gt=0,
+        doc="the same, started without the payload marker",
+    )
     disturbance_initial_std: float = param(
-        units="m/s^2 or rad/s^2", gt=0, doc="first estimate's disturbance spread"
+        units="m/s^2 or rad/s^2",
+        gt=0,
+        doc="first estimate's disturbance spread, the payload marker seen at the start",
+    )
+    disturbance_initial_std_no_marker: float = param(
+        units="m/s^2 or rad/s^2",
+        gt=0,
+        doc="the same without the marker (a disturbance could hold an unseen payload offset)",
     )
     initial_position_std_m: float = param(units="m", gt=0, doc="first estimate's spread")
     initial_angle_std_deg: float = param(units="deg", gt=0, doc="first estimate's spread")

@@ -126,11 +126,22 @@ class CableEkf:
         F[:N_X, :N_X] = phi[:N_X, :N_X]
         F[:N_X, _D0:] = self._Bd
         self._F = F
-        self._Q = self._process_noise(h)
-        self._noise = np.array(  # per-sample variances: gyro, accelerometer, white accel. (13)
-            [settings.gyro_noise_density**2 / h, settings.accelerometer_noise_density**2 / h]
-            + [q * q / h for q in self._densities()]
-        )
+        # (Q, per-sample variances: gyro, accelerometer, white accelerations (13)) with the
+        # payload marker seen at the start (True) and without it: chosen by _start
+        self._tunings = {
+            marker: (
+                self._process_noise(h, marker),
+                np.array(
+                    [
+                        settings.gyro_noise_density**2 / h,
+                        settings.accelerometer_noise_density**2 / h,
+                    ]
+                    + [q * q / h for q in self._densities(marker)]
+                ),
+            )
+            for marker in (True, False)
+        }
+        self._Q, self._noise = self._tunings[True]
         self._no_imu = np.zeros((2, 3))
         self._no_dqdd = np.zeros((N_D, N_X))
         self._params = pack_params(model.vehicle)
@@ -145,20 +156,24 @@ class CableEkf:
         self.late = 0  # mocap frames older than the history (count)
         self.reset()
 
-    def _densities(self) -> list[float]:
-        """The white accelerations' densities per coordinate (13,), flight.model order."""
+    def _densities(self, marker: bool) -> list[float]:
+        """The white accelerations' densities per coordinate (13,), flight.model order, with
+        the payload marker or without it (``*_no_marker``)."""
         s = self.s
-        density = [s.accel_noise_payload] * 3
+        payload = s.accel_noise_payload if marker else s.accel_noise_payload_no_marker
+        cable = s.accel_noise_cable if marker else s.accel_noise_cable_no_marker
+        density = [payload] * 3
         for _ in range(2):
-            density += [s.accel_noise_cable] * 2 + [s.accel_noise_attitude] * 3
+            density += [cable] * 2 + [s.accel_noise_attitude] * 3
         return density
 
-    def _process_noise(self, h: float) -> np.ndarray:
+    def _process_noise(self, h: float, marker: bool) -> np.ndarray:
         """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
-        biases' random walks, (51, 51)."""
+        biases' and disturbance's random walks, (51, 51), with the marker or without it."""
         s = self.s
+        walk = s.disturbance_random_walk if marker else s.disturbance_random_walk_no_marker
         Q = np.zeros((N_Z, N_Z))
-        for i, q in enumerate(self._densities()):
+        for i, q in enumerate(self._densities(marker)):
             q2 = q * q
             a, b = 2 * i, 2 * i + 1
             Q[a, a] = q2 * h**3 / 3
@@ -166,7 +181,7 @@ class CableEkf:
             Q[b, b] = q2 * h
         Q[_B0:_A0, _B0:_A0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
         Q[_A0:_D0, _A0:_D0] = np.eye(N_BIAS) * s.accelerometer_bias_random_walk**2 * h
-        Q[_D0:, _D0:] = np.eye(N_D) * s.disturbance_random_walk**2 * h
+        Q[_D0:, _D0:] = np.eye(N_D) * walk**2 * h
         return Q
 
     def reset(self) -> None:
@@ -313,7 +328,12 @@ class CableEkf:
         var[1:N_X:2] = s.initial_rate_std**2
         var[_B0:_A0] = s.gyro_bias_initial_std**2
         var[_A0:_D0] = s.accelerometer_bias_initial_std**2
-        var[_D0:] = s.disturbance_initial_std**2
+        # without the marker a disturbance on the payload and cables could hold a payload
+        # offset no sensor sees, and the accelerometer has to outweigh the model's white
+        # accelerations: the filter trusts its model more (docs/estimation.md)
+        self._Q, self._noise = self._tunings[bool(payload_seen)]
+        d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
+        var[_D0:] = d_std**2
         self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
         self._last_mocap_us = t_us
 
