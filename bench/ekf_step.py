@@ -5,8 +5,8 @@ Per 10 ms step: 4 IMU samples per quad (400 Hz; gyro and accelerometer, noise-fr
 motion-capture frame of the three bodies delivered 3 IMU steps (7.5 ms) after its capture (a
 rewind of 3 steps, as the shipped 7 ms latency gives); then ``advance_to`` the step's end.
 The wall time of each step's calls (add_imu, add_mocap, advance_to), median and p90 over
-``--steps`` steps after a warm-up, for the shipped ``[estimator]`` and for the accelerometer
-fused every 100th sample only (about the gyro-only filter of before).
+``--steps`` steps after a warm-up, with the shipped ``[estimator]``: without the payload
+marker (the accelerometer fused) and with it (not fused: gyro and mocap only).
 
     python bench/ekf_step.py [--steps 1000]
 """
@@ -38,8 +38,9 @@ from sim.sensors import rotate_to_body  # noqa: E402
 IMU_US, STEP_US, LATE_STEPS, WARMUP = 2500, 10_000, 3, 50
 
 
-def run(settings, steps: int) -> list[float]:
-    """Per-step wall times (s) of one filter over ``steps`` + WARMUP steps."""
+def run(settings, steps: int, marker: bool) -> list[float]:
+    """Per-step wall times (s) of one filter over ``steps`` + WARMUP steps, the payload
+    marker in the frames or not."""
     vehicle = load_vehicle()
     cfg = load_sim_config()  # physics at 2 kHz: the plant stops on the 400 Hz IMU grid
     plant = Plant(
@@ -57,7 +58,7 @@ def run(settings, steps: int) -> list[float]:
     def frame():
         s = plant.state()
         pos = np.vstack([s.quad_pos, s.payload_pos[None]])
-        return round(s.time_s * 1e6), pos, s.quad_q.copy(), [True, True, True]
+        return round(s.time_s * 1e6), pos, s.quad_q.copy(), [True, True, marker]
 
     ekf.add_command(0, u)
     ekf.add_mocap(*frame())
@@ -90,19 +91,11 @@ def main() -> None:
     args = p.parse_args()
     shipped = load_controller_config().estimator
     out = {}
-    for name, settings in (
-        ("shipped", shipped),
-        ("accelerometer_every_100", dataclasses.replace(shipped, accelerometer_every=100)),
-    ):
-        t = np.array(run(settings, args.steps)) * 1e3
-        out[name] = {
-            "p50_ms": round(float(np.median(t)), 3),
-            "p90_ms": round(float(np.percentile(t, 90)), 3),
-        }
-        print(
-            f"{name:26s} per 10 ms step: p50 {out[name]['p50_ms']:.3f} ms, p90 {out[name]['p90_ms']:.3f} ms",
-            flush=True,
-        )
+    for name, marker in (("no_marker_accelerometer", False), ("marker_gyro_only", True)):
+        t = np.array(run(shipped, args.steps, marker)) * 1e3
+        p50, p90 = float(np.median(t)), float(np.percentile(t, 90))
+        out[name] = {"p50_ms": round(p50, 3), "p90_ms": round(p90, 3)}
+        print(f"{name:26s} per 10 ms step: p50 {p50:.3f} ms, p90 {p90:.3f} ms", flush=True)
     out.update(
         steps=args.steps,
         machine=cpu_model(),

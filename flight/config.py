@@ -124,6 +124,9 @@ class EstimatorSettings:
     accelerometer_bias_initial_std: float = param(
         units="m/s^2", gt=0, doc="accelerometer turn-on bias spread"
     )
+    accelerometer_with_marker: bool = param(
+        doc="fuse the accelerometer when the filter starts with the payload marker too"
+    )
     accelerometer_every: int = param(
         ge=1, le=100, doc="fuse every n-th accelerometer sample (1 = each, at the IMU rate)"
     )

@@ -15,7 +15,8 @@ from its ``time_us`` on (the simulator holds a command until the next).
   (``expm(Ac h)``) and white accelerations on every coordinate (``accel_noise_*``) plus the
   biases' random walks.
 - **Gyro** at its own rate (HIGHRES_IMU, every sample): ``omega = W(phi, theta) deta + b``.
-- **Accelerometer** (every ``accelerometer_every``-th sample): the specific force
+- **Accelerometer** (every ``accelerometer_every``-th sample; with the payload marker seen at
+  the start only if ``accelerometer_with_marker``): the specific force
   ``R^T (a_Q + g e_z) + b_a`` of each quad, its acceleration from the model's (thrust and
   cable tension, plus d) with the rotor speeds commanded; gated at ``gate_accelerometer``.
   It sees the cable's direction in the quad's body axes, hence the payload's swing about the
@@ -196,6 +197,7 @@ class CableEkf:
         self._pending_mocap: dict[int, list] = {}  # capture time_us -> bodies, ahead of the steps
         self._latest_frame: tuple | None = None  # (time_us, pos, q, visible) of the newest frame
         self._accel_aligned = False  # the accelerometer biases' first estimate not taken yet
+        self._fuse_accel = True  # set at the start: with the marker only if configured
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
@@ -332,6 +334,7 @@ class CableEkf:
         # offset no sensor sees, and the accelerometer has to outweigh the model's white
         # accelerations: the filter trusts its model more (docs/estimation.md)
         self._Q, self._noise = self._tunings[bool(payload_seen)]
+        self._fuse_accel = s.accelerometer_with_marker or not payload_seen
         d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
         var[_D0:] = d_std**2
         self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
@@ -354,7 +357,8 @@ class CableEkf:
                 gyro = imu[0]
                 if not self._accel_aligned:
                     self._align_accel_bias(np.ascontiguousarray(imu[1]), self._command_at(t))
-                if (t // self.imu_period_us) % self.s.accelerometer_every == 0:
+                every = (t // self.imu_period_us) % self.s.accelerometer_every == 0
+                if every and self._fuse_accel:
                     accel = np.ascontiguousarray(imu[1])
             step = _Step(t, self._command_at(t), gyro, accel, self._pending_mocap.pop(t, []))
             step.z, step.P, nis = self._step(last.z, last.P, step)

@@ -228,12 +228,22 @@ def test_the_accelerometer_jacobian_matches_finite_differences(parts):
 
 
 def test_the_accelerometer_bias_is_estimated(parts):
-    bias = np.array([[0.15, -0.2, 0.1], [-0.1, 0.18, -0.2]])  # m/s^2, the turn-on spread
-    h = Hover(parts, accel_bias=bias)
+    """A bias that appears after the start (the first samples align the biases) is taken up
+    by the fused accelerometer (fused with the marker too here), the payload stays put."""
+    vehicle, dm, model, est = parts
+    h = Hover(parts, settings=dataclasses.replace(est, accelerometer_with_marker=True))
     start(h)
-    est = h.run(3.0)
-    assert np.max(np.abs(est.accel_bias - bias.reshape(6))) < 0.02
-    assert np.linalg.norm((est.x - truth(h.plant))[PAYLOAD]) < 1e-3
+    h.run(0.1)
+    bias = np.array([[0.15, -0.2, 0.1], [-0.1, 0.18, -0.2]])  # m/s^2, the turn-on spread
+    h.accel_bias = bias
+    est_after = h.run(3.0)
+    assert np.max(np.abs(est_after.accel_bias - bias.reshape(6))) < 0.02
+    assert np.linalg.norm((est_after.x - truth(h.plant))[PAYLOAD]) < 1e-3
+    off = Hover(parts)  # shipped: with the marker the accelerometer is not fused
+    start(off)
+    off.run(0.1)
+    off.accel_bias = bias
+    assert np.max(np.abs(off.run(0.5).accel_bias)) < 1e-6  # aligned at zero, then left
 
 
 def swinging(parts, settings=None) -> Hover:
