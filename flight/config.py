@@ -160,6 +160,21 @@ class EstimatorSettings:
         units="rad/s^2/sqrt(Hz)", ge=0, doc="gyro bias random walk"
     )
     gyro_bias_initial_std: float = param(units="rad/s", gt=0, doc="gyro turn-on bias spread")
+    accelerometer_noise_density: float = param(
+        units="m/s^2/sqrt(Hz)", gt=0, doc="accelerometer white noise (as fused: model error in)"
+    )
+    accelerometer_bias_random_walk: float = param(
+        units="m/s^3/sqrt(Hz)", ge=0, doc="accelerometer bias random walk"
+    )
+    accelerometer_bias_initial_std: float = param(
+        units="m/s^2", gt=0, doc="accelerometer turn-on bias spread"
+    )
+    accelerometer_with_marker: bool = param(
+        doc="fuse the accelerometer when the filter starts with the payload marker too"
+    )
+    accelerometer_every: int = param(
+        ge=1, le=100, doc="fuse every n-th accelerometer sample (1 = each, at the IMU rate)"
+    )
     mocap_position_std_m: float = param(units="m", gt=0, doc="motion-capture position noise")
     mocap_attitude_std_deg: float = param(
         units="deg", gt=0, doc="motion-capture attitude noise per axis"
@@ -170,6 +185,12 @@ class EstimatorSettings:
     accel_noise_cable: float = param(
         units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the cable angles"
     )
+    accel_noise_payload_no_marker: float = param(
+        units="m/s^2/sqrt(Hz)", gt=0, doc="the same, started without the payload marker"
+    )
+    accel_noise_cable_no_marker: float = param(
+        units="rad/s^2/sqrt(Hz)", gt=0, doc="the same, started without the payload marker"
+    )
     accel_noise_attitude: float = param(
         units="rad/s^2/sqrt(Hz)", gt=0, doc="process noise: of the Euler angles"
     )
@@ -178,8 +199,20 @@ class EstimatorSettings:
         gt=0,
         doc="random walk of the estimated generalized-acceleration disturbance (model error)",
     )
+    disturbance_random_walk_no_marker: float = param(
+        units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
+        gt=0,
+        doc="the same, started without the payload marker",
+    )
     disturbance_initial_std: float = param(
-        units="m/s^2 or rad/s^2", gt=0, doc="first estimate's disturbance spread"
+        units="m/s^2 or rad/s^2",
+        gt=0,
+        doc="first estimate's disturbance spread, the payload marker seen at the start",
+    )
+    disturbance_initial_std_no_marker: float = param(
+        units="m/s^2 or rad/s^2",
+        gt=0,
+        doc="the same without the marker (a disturbance could hold an unseen payload offset)",
     )
     initial_position_std_m: float = param(units="m", gt=0, doc="first estimate's spread")
     initial_angle_std_deg: float = param(units="deg", gt=0, doc="first estimate's spread")
@@ -189,6 +222,9 @@ class EstimatorSettings:
     )
     gate_payload: float = param(
         gt=0, doc="innovation gate of the payload marker's position (16.27 = 99.9 %)"
+    )
+    gate_accelerometer: float = param(
+        gt=0, doc="innovation gate of both quads' accelerometers, 6 dof (22.46 = 99.9 %)"
     )
     mocap_timeout_s: float = param(
         units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"
