@@ -17,6 +17,7 @@ from ground.link import LinkError
 from ground.trajectories import Figure8, Hold, Spiral, Trajectory
 from messages import keys
 from messages.dialect import mavlink as mav
+from messages.vocabulary import SimStatus
 
 NODE_IDS = {"sim": keys.SIMULATOR, "fc": keys.FLIGHT_CONTROLLER}
 
@@ -55,7 +56,7 @@ def wait_parked(session: Session, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         st, hb = link.latest_state, link.fc_heartbeat()
-        parked = st is not None and st.sim_status == mav.TANDEM_SIM_STATUS_WAITING and st.tick == 0
+        parked = st is not None and st.sim_status == SimStatus.WAITING and st.tick == 0
         if parked and hb is not None and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
             return True
         time.sleep(0.002)

@@ -55,9 +55,8 @@ from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
 from messages.keyring import tls_files
 from messages.statustext import statustext_messages
+from messages.vocabulary import Failsafe, Mode, SimStatus, flag_names, name_of
 
-MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
-SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
 FORCE_DISARM_MAGIC = 21196
 CONTROLLERS = sorted(CONTROLLER_IDS)
 
@@ -182,7 +181,7 @@ def mission_running(link: GroundLink | None) -> bool:
     return bool(
         hb is not None
         and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
-        and hb.custom_mode == mav.TANDEM_MODE_MISSION
+        and hb.custom_mode == Mode.MISSION
     )
 
 
@@ -216,11 +215,6 @@ def _command(link: GroundLink, command_id: int, *params) -> int:
 
 
 # ------------------------------------------------------------------------- commands
-FAILSAFE_NAMES = {
-    getattr(mav, n): n.removeprefix("TANDEM_FAILSAFE_").lower().replace("_", " ")
-    for n in dir(mav)
-    if n.startswith("TANDEM_FAILSAFE_") and not n.endswith("ENUM_END")
-}
 STATUS_WAIT_S = 1.5  # s: a node that does not answer the request beats within 1 s anyway
 STATUS_ASK_S = 0.1  # s between two requests for the heartbeats not heard yet
 
@@ -230,8 +224,8 @@ def failsafe_text(bits: int, mission: bool = True) -> str:
     the GCS-loss bit is left out: it is raised between any two CLI commands (each its own
     session), and acts only on a running mission."""
     if not mission:
-        bits &= ~mav.TANDEM_FAILSAFE_GCS_LOST
-    names = [name for bit, name in sorted(FAILSAFE_NAMES.items()) if bits & bit]
+        bits &= ~int(Failsafe.GCS_LOST)
+    names = [name.lower().replace("_", " ") for name in flag_names(Failsafe, bits)]
     return ", ".join(names) or "none"
 
 
@@ -296,7 +290,7 @@ def _status_text(link: GroundLink, config_dir=None, offset: int = 0, probes=None
     status; ``probes``: :func:`stack_probes` (a node's port closed says it is not running)."""
     hb = link.fc_heartbeat()
     armed = bool(hb and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-    mode = MODE_NAMES.get(hb.custom_mode, "?") if hb else "?"
+    mode = name_of(Mode, hb.custom_mode) if hb else "?"
     up = {n: link.alive(n) for n in BUS_NODES}
     why = {}
     for n in BUS_NODES:
@@ -323,7 +317,7 @@ def _status_text(link: GroundLink, config_dir=None, offset: int = 0, probes=None
     if st is not None:
         p = np.asarray(st.payload_pos)
         lines.append(
-            f"sim: {SIM_STATUS_NAMES.get(st.sim_status, '?')}, t = {st.time_usec * 1e-6:.1f} s, "
+            f"sim: {name_of(SimStatus, st.sim_status)}, t = {st.time_usec * 1e-6:.1f} s, "
             f"tick {st.tick}, payload ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m"
         )
     status = link.latest_status
@@ -379,7 +373,7 @@ def cmd_hold(args) -> int:
             s.link,
             mav.MAV_CMD_DO_SET_MODE,
             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            mav.TANDEM_MODE_HOLD,
+            Mode.HOLD,
         )
 
 
@@ -395,7 +389,7 @@ def cmd_land(args) -> int:
             st = s.link.latest_state
             hb = s.link.fc_heartbeat()
             disarmed = hb is not None and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
-            if st is not None and st.sim_status == mav.TANDEM_SIM_STATUS_WAITING and disarmed:
+            if st is not None and st.sim_status == SimStatus.WAITING and disarmed:
                 eprint("landed: the simulator parked the vehicle at its initial pose (WAITING)")
                 return EXIT_OK
             time.sleep(0.2)
@@ -494,7 +488,7 @@ def _wait_goto(s: Session, target, setpoint, texts: queue.Queue, timeout_s: floa
                 return EXIT_REFUSED
             if text.startswith("fc: GOTO ["):
                 taken = True
-        if _fc_mode(link) == mav.TANDEM_MODE_GOTO:
+        if _fc_mode(link) == Mode.GOTO:
             taken = True
         now = time.monotonic()
         if taken:
@@ -522,13 +516,13 @@ def _wait_goto(s: Session, target, setpoint, texts: queue.Queue, timeout_s: floa
         if not link.alive("fc", NODE_LOST_S):
             raise NoLink(f"tandem-fc lost: no heartbeat for {NODE_LOST_S:.0f} s")
         mode = _fc_mode(link)
-        if mode is not None and mode != mav.TANDEM_MODE_GOTO:
+        if mode is not None and mode != Mode.GOTO:
             time.sleep(0.3)  # "GOTO complete" may follow the heartbeat that shows HOLD
             if any(t.startswith("fc: GOTO complete") for t in _drain(texts)):
                 eprint(f"reached {np.round(target, 3).tolist()}, holding")
                 return EXIT_OK
             eprint(
-                f"interrupted: the fc left GOTO for {MODE_NAMES.get(mode, mode)} before arrival "
+                f"interrupted: the fc left GOTO for {name_of(Mode, mode)} before arrival "
                 f"(payload {_payload_distance(link, target):.2f} m from the target)"
             )
             return EXIT_INTERRUPTED

@@ -42,6 +42,7 @@ from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import statustext_messages
+from messages.vocabulary import Mode, SimStatus
 
 EXIT_OK = 0
 EXIT_DIVERGED = 1  # the flight diverged
@@ -238,7 +239,7 @@ def fly(
     first = link.wait_state(options.timeout_s)
     if first is None:
         raise NoLink(f"no tandem-sim state heard on {session.endpoints}: {_why_silent(session)}")
-    if first.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+    if first.sim_status == SimStatus.DIVERGED:
         raise Refused("the simulator reports a diverged flight: restart the stack first")
     start = np.asarray(first.payload_pos, dtype=float)
     if options.line_to is not None:
@@ -280,7 +281,7 @@ def fly(
     def on_status(msg, key):
         if window.on_tick(TickRow.of(msg)):
             done.set()
-        elif msg.mode == mav.TANDEM_MODE_MISSION and len(window.ticks) % 25 == 0:
+        elif msg.mode == Mode.MISSION and len(window.ticks) % 25 == 0:
             t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
             if traj.duration_s - t < PROGRESS_QUIET_END_S:
                 return  # the end is at hand: its summary follows (a line now could come after
@@ -425,7 +426,7 @@ def _start(link: GroundLink) -> None:
                 link,
                 mav.MAV_CMD_DO_SET_MODE,
                 mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                mav.TANDEM_MODE_MISSION,
+                Mode.MISSION,
             )
         ]
         if outcomes[0].accepted:

@@ -73,6 +73,7 @@ from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
 from messages.state import cable_angles, euler_zyx
 from messages.statustext import StatustextAssembler, statustext_messages
+from messages.vocabulary import Mode, QpStatus, SimStatus, name_of
 
 LOG = logging.getLogger("tandem.recorder")
 LIVE_FLUSH_TIMEOUT_S = 1.0  # for a live viewer (loopback) to take what is left at the stop
@@ -81,8 +82,6 @@ EXIT_OK, EXIT_NOT_ALL_LOGGED, EXIT_PORT_TAKEN, EXIT_WRITE_ERROR = 0, 1, 3, 4
 COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fraction of the time
 TAUT_COLOR, SLACK_COLOR = (40, 200, 80), (230, 50, 50)
 SEVERITY_LEVELS = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN"}
-MODE_NAMES = {0: "STANDBY", 1: "HOLD", 2: "MISSION", 3: "GOTO"}
-SIM_STATUS_NAMES = {0: "WAITING", 1: "RUNNING", 2: "PAUSED", 3: "DIVERGED"}
 NODE_NAMES = {1: "fc", 25: "sim", 190: "gcs", 191: "rec"}
 RECORDER_DROP_REASONS = ("backlog_full", "stop_deadline")  # the recorder's own, beside the bus's
 BUS_POLL_S = 0.02  # s: the recorder takes its frames from the bus in blocks (messages.bus poll_s):
@@ -525,14 +524,14 @@ class FlightLog:
         group.add(msg, t)
         if name == "TANDEM_SIM_STATE" and msg.sim_status != self._sim_status:
             self._sim_status = msg.sim_status
-            status = SIM_STATUS_NAMES.get(msg.sim_status, msg.sim_status)
+            status = name_of(SimStatus, msg.sim_status)
             self._text(f"sim status {status}", 6, "rec", t)
         elif name == "TANDEM_CONTROLLER_STATUS" and (
             msg.mode != self._mode or msg.controller != self._controller
         ):
             self._mode, self._controller = msg.mode, msg.controller
             ctrl = CONTROLLER_NAMES.get(msg.controller, msg.controller)
-            self._text(f"mode {MODE_NAMES.get(msg.mode, msg.mode)}, controller {ctrl}", 6, "fc", t)
+            self._text(f"mode {name_of(Mode, msg.mode)}, controller {ctrl}", 6, "fc", t)
         elif name == "MISSION_COUNT":
             self._mission_count, self._mission = msg.count, {}
         elif name == "MISSION_ITEM_INT":
@@ -661,7 +660,7 @@ class FlightLog:
         send("world/prediction", index, rr.LineStrips3D.columns(strips=preds))
         qp_status = cols["qp_status"]
         solve_ms = np.where(
-            qp_status != mav.TANDEM_QP_STATUS_NOT_RUN,
+            qp_status != QpStatus.NOT_RUN,
             cols["solve_time"].astype(np.float64) * 1e3,
             np.nan,
         )
@@ -943,11 +942,11 @@ class Recorder:
             name == "TANDEM_CONTROLLER_STATUS"
             and msg.get_srcComponent() == keys.FLIGHT_CONTROLLER.compid
         ):
-            if msg.mode == mav.TANDEM_MODE_MISSION and state in ("announced", "resumed"):
+            if msg.mode == Mode.MISSION and state in ("announced", "resumed"):
                 self._flight_state = "mission"
-            elif msg.mode != mav.TANDEM_MODE_MISSION and state in ("mission", "resumed"):
+            elif msg.mode != Mode.MISSION and state in ("mission", "resumed"):
                 self._flight_state = ("ended", wall)
-        elif name == "TANDEM_SIM_STATE" and msg.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
+        elif name == "TANDEM_SIM_STATE" and msg.sim_status == SimStatus.DIVERGED:
             if state in ("announced", "mission", "resumed"):
                 self._flight_state = ("ended", wall)
 

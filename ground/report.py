@@ -44,6 +44,7 @@ from messages import keys
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, cable_angles, euler_zyx, sim_state_of
 from messages.statustext import StatustextAssembler
+from messages.vocabulary import Mode
 
 FIG_SIZE_IN = (10.0, 6.0)
 FIG_DPI = 100
@@ -171,7 +172,7 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
             if ended:
                 end_wall = status.wall_ns[i]
                 break
-            last_seq = seq if cf["mode"][i] == mav.TANDEM_MODE_MISSION else last_seq
+            last_seq = seq if cf["mode"][i] == Mode.MISSION else last_seq
     if end_wall is not None:  # late ticks, as fly listens for them
         for i in range(len(status)):
             if (

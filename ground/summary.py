@@ -29,9 +29,9 @@ from common.bounds import StateBounds
 from ground.limits import TrackingLimits, verdict
 from ground.safety import SAFETY_KEYS, safety_metrics
 from messages.dialect import CONTROLLER_NAMES
-from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays, cable_angles
 from messages.truth import decode_truth_samples
+from messages.vocabulary import Mode, QpStatus, SimStatus
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class TickRow:
 LISTEN_AFTER_END_S = 0.2  # wall time a flight's late ticks are still taken after its end
 
 
-FALLBACK_STATUSES = (mav.TANDEM_QP_STATUS_FALLBACK_SHIFTED, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
+FALLBACK_STATUSES = (QpStatus.FALLBACK_SHIFTED, QpStatus.FALLBACK_TRIM)
 
 
 class TruthTrack:
@@ -106,7 +106,7 @@ class FlightWindow:
 
     def on_state(self, time_usec: int, sim_status: int) -> bool:
         """A simulator state; True when it ends the flight (the first diverged one)."""
-        if sim_status == mav.TANDEM_SIM_STATUS_DIVERGED and self.diverged_us is None:
+        if sim_status == SimStatus.DIVERGED and self.diverged_us is None:
             self.diverged_us = int(time_usec)
             self.ended = True
             return True
@@ -114,7 +114,7 @@ class FlightWindow:
 
     def on_tick(self, tick: TickRow) -> bool:
         """A controller tick; True when it ends the flight."""
-        if tick.mode == mav.TANDEM_MODE_MISSION:
+        if tick.mode == Mode.MISSION:
             self.ticks.append(tick)
             return False
         if self.ticks:
@@ -228,7 +228,7 @@ def flight_samples(
             tick.ref_pos,
             state.quad_pos,
             state.rotor_speed,
-            tick.solve_time if tick.qp_status != mav.TANDEM_QP_STATUS_NOT_RUN else float("nan"),
+            tick.solve_time if tick.qp_status != QpStatus.NOT_RUN else float("nan"),
             tick.latency,
             tick.missed_deadlines,
         )

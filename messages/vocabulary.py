@@ -85,3 +85,8 @@ def name_of(enum: type[IntEnum], value: int) -> str:
         return enum(value).name
     except ValueError:
         return f"?{value}"
+
+
+def flag_names(flags: type[IntFlag], bits: int) -> list[str]:
+    """The names of the members of ``flags`` set in ``bits``, lowest bit first."""
+    return [m.name for m in sorted(flags, key=int) if m.name and bits & m]

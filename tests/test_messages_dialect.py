@@ -99,3 +99,16 @@ def test_the_python_enums_hold_exactly_the_dialects_entries():
         assert {m.name: m.value for m in enum} == entries, dialect_name
     assert str(Mode.HOLD) == "HOLD" and name_of(SimStatus, 3) == "DIVERGED"
     assert name_of(Mode, 99) == "?99"
+
+
+def test_flag_names_and_the_status_line_name_the_bits_set():
+    from ground.cli import failsafe_text
+    from messages.vocabulary import Failsafe, flag_names
+
+    bits = int(Failsafe.STATE_LOST | Failsafe.DEADLINE) | 1 << 15  # and a bit the dialect lacks
+    assert flag_names(Failsafe, bits) == ["STATE_LOST", "DEADLINE"]
+    assert failsafe_text(bits) == "state lost, deadline"
+    both = int(Failsafe.GCS_LOST | Failsafe.BOUNDS)
+    assert failsafe_text(both) == "gcs lost, bounds"
+    assert failsafe_text(both, mission=False) == "bounds"  # GCS loss acts only in a mission
+    assert failsafe_text(0) == "none"
