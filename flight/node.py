@@ -61,7 +61,7 @@ from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.frames import ned_to_zup
 from messages.state import SimStateArrays, decode_sim_state
-from messages.statustext import statustext_messages
+from messages.statustext import StatustextIds
 
 LOG = logging.getLogger("tandem.fc")
 
@@ -179,7 +179,7 @@ class FlightNode:
         self._last_heartbeat = 0.0
         self._announced = None  # (mode, armed) of the last HEARTBEAT: a change sends one at once
         self._announced_s = float("-inf")  # when that last changed, monotonic s
-        self._text_id = 0
+        self._text_ids = StatustextIds()
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
         self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
         state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
@@ -219,8 +219,7 @@ class FlightNode:
 
     def statustext(self, severity: int, text: str) -> None:
         (LOG.warning if severity <= mav.MAV_SEVERITY_WARNING else LOG.info)(text)
-        self._text_id = self._text_id % 65535 + 1
-        for msg in statustext_messages(severity, text, self._text_id):
+        for msg in self._text_ids.messages(severity, text):
             self.bus.publish(msg)
 
     def _set_failsafe(self, flag: int, active: bool) -> bool:

@@ -72,7 +72,7 @@ from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
 from messages.state import cable_angles, euler_zyx
-from messages.statustext import StatustextAssembler, statustext_messages
+from messages.statustext import StatustextAssembler, StatustextIds
 from messages.vocabulary import Mode, QpStatus, SimStatus, name_of
 
 LOG = logging.getLogger("tandem.recorder")
@@ -792,7 +792,7 @@ class Recorder:
         # None, "announced", "mission", "resumed" (a dead recorder's flight), ("ended", wall)
         self._flight_state: str | tuple[str, float] | None = None
         self._lock = threading.Lock()
-        self._text_id = 0
+        self._text_ids = StatustextIds()
         self._controller = "unknown"  # control law of the last controller status heard
         self._plant = None  # the simulator's last TANDEM_PLANT: static in every file
         self._stop = threading.Event()
@@ -982,8 +982,7 @@ class Recorder:
         )
 
     def publish_text(self, severity: int, text: str) -> None:
-        self._text_id = self._text_id % 65535 + 1
-        for m in statustext_messages(severity, text, self._text_id):
+        for m in self._text_ids.messages(severity, text):
             self.bus.publish(m)
 
     def run(self) -> None:

@@ -50,7 +50,7 @@ from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.sensors import SensorTick, encode_imus, encode_mocap, encode_sensor_tick
 from messages.state import SimStateArrays, encode_sim_state
-from messages.statustext import statustext_messages
+from messages.statustext import StatustextIds
 from sim.commands import (
     LoadCaseRequest,
     MessageRequest,
@@ -109,7 +109,7 @@ class SimNode:
         self._stop = threading.Event()
         self._commands: queue.Queue = queue.Queue()
         self._last_heartbeat = 0.0
-        self._statustext_id = 0
+        self._text_ids = StatustextIds()
         self._start_case(plant, node_cfg)
         bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # RESET / LOAD_CASE: park at the loop's next turn
@@ -278,13 +278,9 @@ class SimNode:
         return verdict.rotor_speed
 
     # ----------------------------------------------------------------- outbound
-    def _next_statustext_id(self) -> int:
-        self._statustext_id = self._statustext_id % 65535 + 1
-        return self._statustext_id
-
     def statustext(self, severity: int, text: str) -> None:
         LOG.warning(text) if severity <= mav.MAV_SEVERITY_WARNING else LOG.info(text)
-        for msg in statustext_messages(severity, text, self._next_statustext_id()):
+        for msg in self._text_ids.messages(severity, text):
             self.bus.publish(msg)
 
     def publish_plant(self) -> None:
