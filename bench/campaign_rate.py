@@ -30,9 +30,9 @@ import pyarrow.parquet as pq
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.machine import cpu_model  # noqa: E402
 from common.config import default_config_dir  # noqa: E402
-from ground.campaign_config import config_texts, write_config_texts  # noqa: E402
-from ground.campaign_flight import alive, open_session  # noqa: E402
-from ground.campaign_rows import measured_column  # noqa: E402
+from ground.campaign.config import config_texts, write_config_texts  # noqa: E402
+from ground.campaign.flight import alive, open_session  # noqa: E402
+from ground.campaign.rows import measured_column  # noqa: E402
 from messages.config import ensure_local_keyring  # noqa: E402
 
 BIN = Path(sys.executable).parent

@@ -22,8 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from common.config import default_config_dir  # noqa: E402
 from ground import launcher  # noqa: E402
-from ground.campaign_config import config_texts, write_config_texts  # noqa: E402
-from ground.campaign_flight import alive, open_session  # noqa: E402
+from ground.campaign.config import config_texts, write_config_texts  # noqa: E402
+from ground.campaign.flight import alive, open_session  # noqa: E402
 from messages.config import ensure_local_keyring  # noqa: E402
 
 PY = sys.executable

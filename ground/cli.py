@@ -22,9 +22,10 @@ import numpy as np
 from common.config import ConfigError
 from common.reach import load_reach
 from common.timing import load_timing
-from ground import campaign_cli, first_start, launcher, ports, stack_probe
+from ground import first_start, launcher, ports, stack_probe
 from ground import preflight as preflight_checks
 from ground.announce import parse_announcement
+from ground.campaign import cli as campaign_cli
 from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
 from ground.flight import (
@@ -1132,7 +1133,7 @@ def add_telemetry_commands(sub) -> None:
     c.add_argument("--out", default="comparison", help="output directory (default comparison/)")
     c.add_argument("--spiral-duration", type=float, default=30.0, help="s (default 30)")
     c.add_argument("--figure8-duration", type=float, default=30.0, help="s (default 30)")
-    campaign_cli.add_subcommand(sub, _telemetry("campaign", "run_campaign"))
+    campaign_cli.add_subcommand(sub, _telemetry("campaign.runner", "run_campaign"))
     k = sub.add_parser(
         "keys",
         help="list, create or rotate the bus key ring",

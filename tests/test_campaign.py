@@ -10,16 +10,16 @@ from pathlib import Path
 
 import pytest
 
-from ground.campaign_config import (
+from ground.campaign.config import (
     case_config_texts,
     config_texts,
     dump_toml,
     seed_words,
     write_config_texts,
 )
-from ground.campaign_report import write_report
-from ground.campaign_results import ResultsTable
-from ground.campaign_spec import CampaignError, load_campaign
+from ground.campaign.report import write_report
+from ground.campaign.results import ResultsTable
+from ground.campaign.spec import CampaignError, load_campaign
 from tests.sil import BIN, ROOT
 
 CONFIG = ROOT / "config"

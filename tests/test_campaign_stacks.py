@@ -19,8 +19,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from ground.campaign_config import write_config_texts
-from ground.campaign_run import flatten_summary
+from ground.campaign.config import write_config_texts
+from ground.campaign.run import flatten_summary
 from messages.config import ensure_local_keyring
 from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of, wait_heard
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from ground.campaign_rows import determined
+from ground.campaign.rows import determined
 from tests.sil import BIN, make_config_dir, stack_env
 
 pytestmark = pytest.mark.slow

@@ -7,8 +7,8 @@ import tomllib
 
 from common.config import default_config_dir
 from flight.commands import LoadCase, decode_command
-from ground.campaign_config import config_texts
-from ground.campaign_run import WARM_BATCH_S, WARM_FILES, WARM_TAIL_S, stack_key, warm_texts
+from ground.campaign.config import config_texts
+from ground.campaign.run import WARM_BATCH_S, WARM_FILES, WARM_TAIL_S, stack_key, warm_texts
 from messages import keys
 from messages.config import load_bus_config, role_table
 from messages.dialect import mavlink as mav

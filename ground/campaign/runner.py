@@ -2,9 +2,9 @@
 local stack on private ports, N stacks at once here (``--jobs``) or spread over a Dask cluster
 (``--scheduler tcp://HOST:8786``), into one results table, a report and figures.
 
-The file format and its validation: :mod:`ground.campaign_spec`; one case on a worker:
-:mod:`ground.campaign_run`; the table: :mod:`ground.campaign_results`; the report:
-:mod:`ground.campaign_report`. Re-running the same campaign into the same ``--out`` resumes:
+The file format and its validation: :mod:`ground.campaign.spec`; one case on a worker:
+:mod:`ground.campaign.run`; the table: :mod:`ground.campaign.results`; the report:
+:mod:`ground.campaign.report`. Re-running the same campaign into the same ``--out`` resumes:
 cases with a row are skipped (rows whose case could not fly, ``result = "error"``, are flown
 again). ``--rerun CASE_ID`` re-flies one row of ``--out``'s table from the row alone.
 
@@ -28,12 +28,12 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from common.config import default_config_dir
-from ground.campaign_cli import DEFAULT_OUT_ROOT, add_arguments, usable_cores
-from ground.campaign_config import case_config_texts, config_texts
-from ground.campaign_report import success, write_report
-from ground.campaign_results import ResultsTable
-from ground.campaign_run import CaseTask, fly_args, rerun_task, retire_warm_stack, run_case
-from ground.campaign_spec import Campaign, CampaignError, load_campaign
+from ground.campaign.cli import DEFAULT_OUT_ROOT, add_arguments, usable_cores
+from ground.campaign.config import case_config_texts, config_texts
+from ground.campaign.report import success, write_report
+from ground.campaign.results import ResultsTable
+from ground.campaign.run import CaseTask, fly_args, rerun_task, retire_warm_stack, run_case
+from ground.campaign.spec import Campaign, CampaignError, load_campaign
 
 EXIT_OK, EXIT_CASE_ERRORS, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 RETIRE_TIMEOUT_S = 60.0  # for every local worker to stop its warm stack at the end
@@ -347,7 +347,7 @@ def _eprint(text: str) -> None:
 
 
 def main(argv=None) -> int:
-    """``python -m ground.campaign`` (the same as ``tandem-gcs campaign``)."""
+    """``python -m ground.campaign.runner`` (the same as ``tandem-gcs campaign``)."""
     import argparse
 
     parser = argparse.ArgumentParser(

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from ground import campaign_flight as fl
 from ground import launcher
-from ground.campaign_config import dump_toml, write_config_texts
+from ground.campaign import flight as fl
+from ground.campaign.config import dump_toml, write_config_texts
 from ground.flight import Refused, UsageError
 from messages.config import ensure_local_keyring
 from messages.dialect import mavlink as mav
