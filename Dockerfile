@@ -44,6 +44,7 @@ COPY flight /tmp/tandem/flight
 COPY sim /tmp/tandem/sim
 COPY ground /tmp/tandem/ground
 COPY bridge /tmp/tandem/bridge
+COPY recorder /tmp/tandem/recorder
 RUN pip install --quiet --no-deps --no-build-isolation /tmp/tandem \
  && rm -rf /tmp/tandem
 

@@ -149,7 +149,7 @@ services:
 
   recorder:
     <<: *node
-    command: ["tandem-gcs", "record", "--out", "/data/recordings"]
+    command: ["tandem-recorder", "--out", "/data/recordings"]
     user: "0:0"
     environment:
       <<: *security-env
@@ -201,7 +201,7 @@ services:
   live:
     <<: *node
     profiles: ["viewer"]
-    command: ["tandem-gcs", "record", "--no-file", "--connect", "rerun+http://viewer:9876/proxy"]
+    command: ["tandem-recorder", "--no-file", "--connect", "rerun+http://viewer:9876/proxy"]
     secrets: *recorder-secrets
     restart: unless-stopped
     depends_on:

@@ -17,9 +17,10 @@ import numpy as np
 from common.bounds import load_bounds
 from common.config import default_config_dir
 from common.vehicle import load_vehicle
-from ground.recorder import FlightLog, load_recorder_config
 from ground.rrd_reader import read_recording
 from messages.dialect import mavlink as mav
+from recorder.config import load_recorder_config
+from recorder.views import FlightLog
 
 
 def messages(k: int):

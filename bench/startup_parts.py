@@ -32,7 +32,7 @@ PARTS = {
     "interpreter": "pass",
     "sim imports": "import sim.node, sim.plant, messages.bus",
     "fc imports": "import flight.run",
-    "recorder imports": "import ground.recorder",
+    "recorder imports": "import recorder.node",
     "sim kernels (numba cache)": (
         "from common.vehicle import load_vehicle; from sim.config import load_sim_config;"
         "from sim.plant import Plant; v = load_vehicle(CONFIG); c = load_sim_config(CONFIG);"

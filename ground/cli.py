@@ -21,10 +21,10 @@ import numpy as np
 
 from common.config import ConfigError
 from common.reach import load_reach
+from common.rerun_exe import rerun_binary
 from common.timing import load_timing
-from ground import first_start, launcher, ports, stack_probe
+from ground import first_start, launcher, stack_probe
 from ground import preflight as preflight_checks
-from ground.announce import parse_announcement
 from ground.campaign import cli as campaign_cli
 from ground.checks import CheckError, check_target
 from ground.csv_mission import CsvError, load_waypoints_csv
@@ -49,7 +49,8 @@ from ground.flight import (
 from ground.link import NODE_IDS, GroundLink
 from ground.summary import clean_summary, summary_table
 from ground.trajectories import Figure8, Line, Spiral
-from messages import keyadmin, keys
+from messages import keyadmin, keys, ports
+from messages.announce import parse_announcement
 from messages.config import ensure_local_keyring, load_bus_config
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
@@ -656,20 +657,18 @@ def start_stack(args, stack: launcher.Stack) -> tuple[float, bool]:
     fc_args = ["run", *common, *preset]
     fc_args += ["--controller", args.controller] if args.controller else []
     stack.start("fc", "tandem-fc", fc_args, env=env["flight"])
-    record = ["record", *config]
+    record = list(config)
     if getattr(args, "viewer", False):
         web = args.viewer_port + offset
         viewer = ["--serve-web", "--bind", "127.0.0.1", "--web-viewer-port"]
         viewer += [str(web), "--port", str(web + 1)]
-        stack.start(
-            "viewer", launcher.rerun_binary(), viewer, policy=launcher.OPTIONAL, stop_last=True
-        )
+        stack.start("viewer", rerun_binary(), viewer, policy=launcher.OPTIONAL, stop_last=True)
         grpc = f"rerun+http://127.0.0.1:{web + 1}/proxy"
         record += ["--connect", grpc]
         eprint(f"viewer: http://127.0.0.1:{web}/?url={grpc} (Rerun's web viewer, live)")
     stack.start(
         "recorder",
-        "tandem-gcs",
+        "tandem-recorder",
         record,
         policy=launcher.RESTART,
         env=ports.node_env(args.config, "recorder", offset),
@@ -1080,7 +1079,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------- record / report / compare
 def add_telemetry_commands(sub) -> None:
-    """``record``, ``report``, ``compare`` (rerun and matplotlib load only when they run)."""
+    """``record`` (tandem-recorder's), ``report``, ``compare`` (rerun and matplotlib load only when
+    they run)."""
 
     def add(name, func, help_, examples):
         sp = sub.add_parser(
@@ -1094,24 +1094,12 @@ def add_telemetry_commands(sub) -> None:
         sp.set_defaults(func=func)
         return sp
 
-    r = add(
+    sub.add_parser(
         "record",
-        _telemetry("recorder", "run_record"),
-        "record every tandem message to a Rerun file per flight (SIGINT/SIGTERM: flush, close)",
-        "  tandem-gcs record\n  tandem-gcs record --connect rerun+http://127.0.0.1:9876/proxy\n",
+        add_help=False,  # main() hands every argument to tandem-recorder (its --help too)
+        help="record every tandem message to a Rerun file per flight (tandem-recorder; "
+        "SIGINT/SIGTERM: flush, close)",
     )
-    r.add_argument(
-        "--port-offset",
-        type=int,
-        default=None,
-        metavar="N",
-        help=f"the stack's bus ports moved by N (default ${ports.PORT_OFFSET_ENV} or 0)",
-    )
-    r.add_argument("--out", help="output directory (default: recorder.toml out_dir)")
-    r.add_argument("--connect", metavar="URL", help="also stream to a Rerun viewer (gRPC URL)")
-    r.add_argument("--no-file", action="store_true", help="write no file (viewer only)")
-    r.add_argument("--name", help="one file OUT/NAME.rrd for the whole session, no rotation")
-    r.add_argument("--bus-connect", help="Zenoh endpoints to connect to, comma-separated")
     rp = add(
         "report",
         _telemetry("report", "run_report"),
@@ -1155,6 +1143,9 @@ def _telemetry(module: str, name: str):
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["record"]:  # the recorder is its own process package: run it in this pid
+        os.execv(sys.executable, [sys.executable, "-m", "recorder", *argv[1:]])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from ground import launcher, ports
+from ground import launcher
 from ground.flight import FlightOptions, Session, fly
 from ground.report import (
     FIG_DPI,
@@ -33,6 +33,7 @@ from ground.report import (
 )
 from ground.summary import clean_summary
 from ground.trajectories import Figure8, Spiral
+from messages import ports
 from messages.config import load_bus_config
 from messages.dialect import CONTROLLER_IDS
 

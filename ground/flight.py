@@ -27,13 +27,13 @@ import numpy as np
 from common.bounds import load_bounds
 from common.reach import load_reach
 from common.timing import load_timing
-from ground.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from ground.checks import CheckError, mission_waypoints
 from ground.limits import load_limits
 from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
 from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, TruthTrack, flight_summary
 from ground.trajectories import Blended, Line
 from messages import keys
+from messages.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config

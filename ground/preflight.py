@@ -22,22 +22,22 @@ from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from ground.limits import load_limits
-from ground.ports import shifted
-from ground.recorder_config import load_recorder_config
 from messages.config import load_bus_config
+from messages.ports import shifted
 
 # node role in bus.toml -> the name the launcher gives its process
 STACK_ROLES = {"simulator": "sim", "flight": "fc", "recorder": "recorder"}
 
 
 # Each process checks its own files with its own loaders (tandem-sim --check-config, tandem-fc
-# check-config, tandem-mavlink --check-config), all three at once: ground/ imports no other
+# check-config, tandem-mavlink --check-config, tandem-recorder --check-config), all at once: ground/ imports no other
 # process's package (the import rule, tests/test_import_rule.py). The shared files (common/,
 # messages/) and the ground station's own are checked here.
 NODE_CHECKS = (
     ("tandem-sim", ("-m", "sim", "--check-config"), True),
     ("tandem-fc", ("-m", "flight", "check-config"), True),
     ("tandem-mavlink", ("-m", "bridge", "--check-config"), False),
+    ("tandem-recorder", ("-m", "recorder", "--check-config"), False),
 )  # (name, arguments, takes --preset)
 CHECK_TIMEOUT_S = 30.0
 
@@ -54,7 +54,6 @@ def check_config(config_dir: str | Path | None, preset: str | None = None) -> No
     load_timing(directory, preset)
     load_reach(directory)
     load_limits(directory)
-    load_recorder_config(directory)
     procs = []
     for name, argv, takes_preset in NODE_CHECKS:
         extra = ("--preset", preset) if preset and takes_preset else ()

@@ -1,10 +1,10 @@
-"""Read a recording of :mod:`ground.recorder` back with rerun's own reader (``rerun.chunk``).
+"""Read a recording of :mod:`recorder.node` back with rerun's own reader (``rerun.chunk``).
 
 The raw rows (``bus/<sysid>/<compid>/<NAME>``, one per message, components
 ``<NAME>.<field>``) come back as
 :class:`MessageTable` columns in arrival order (timeline ``msg_seq``); static AnyValues
 (``static/flight``, ``static/vehicle``, ``static/bounds``, ``static/recording``) as plain dicts.
-``static/recording`` ``end`` says how the file was closed (:func:`ground.recorder.merge_segments`):
+``static/recording`` ``end`` says how the file was closed (:func:`recorder.node.merge_segments`):
 ``closed`` (its flight ended), ``next_flight``, ``recorder_stop``, or ``recovered`` (the recorder
 died: the recording is cut). A path whose file is still being written (its
 ``<path>.segments/`` folder exists) is read from the segments written so far.
@@ -27,7 +27,7 @@ STATIC_ENTITIES = (
     "static/recording",
     "static/plant",  # the simulator's TANDEM_PLANT fields (what it integrates)
 )
-SEGMENTS_SUFFIX = ".segments"  # ground.recorder.SEGMENTS_SUFFIX (the reader imports no writer)
+SEGMENTS_SUFFIX = ".segments"  # recorder/segments.py's (the reader imports no writer; a test ties them)
 META_COLUMNS = {"rerun.controls.RowId", "msg_seq", "sim_time", "log_time", "wall_time"}
 
 

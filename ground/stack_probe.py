@@ -18,10 +18,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from ground.ports import shift
 from messages.config import NODE_ROLES, BusConfig
 from messages.keyring import tls_files, tls_name
 from messages.keys import FLIGHT_CONTROLLER, GROUND_STATION, RECORDER, SIMULATOR
+from messages.ports import shift
 
 CONNECT_TIMEOUT_S = 0.5  # s, TCP connect (loopback answers in microseconds)
 REFUSAL_WAIT_S = 0.1  # s, how long a node has to refuse this ring's certificate (loopback: ms)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PROCESS_PACKAGES = ("flight", "sim", "ground", "bridge")
+PROCESS_PACKAGES = ("flight", "sim", "ground", "bridge", "recorder")
 # Pure cores must not touch transport or telemetry.
 CORE_FORBIDDEN = ("zenoh", "pymavlink", "rerun")
 

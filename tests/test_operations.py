@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from ground.recorder import TAUT_COLOR
 from ground.rrd_reader import read_recording
 from messages import keys
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
+from recorder.views import TAUT_COLOR
 from tests.sil import BIN, Node, Tap, gcs, make_config_dir, summary_of
 
 

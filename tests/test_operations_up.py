@@ -273,7 +273,7 @@ def test_a_reader_that_leaves_early_costs_no_traceback():
 
 
 def test_port_offsets_move_every_endpoint_and_refuse_nonsense(monkeypatch):
-    from ground import ports
+    from messages import ports
 
     assert ports.shift("tcp/127.0.0.1:7471", 100) == "tcp/127.0.0.1:7571"
     assert ports.shift("tcp/[::1]:7471", 5) == "tcp/[::1]:7476"

@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
+from common.rerun_exe import rerun_binary
 from common.timing import load_timing
-from ground.announce import announcement_text, parse_announcement, recording_path_from_text
-from ground.launcher import rerun_binary
 from ground.rrd_reader import read_recording
 from messages import keys
+from messages.announce import announcement_text, parse_announcement, recording_path_from_text
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
@@ -248,7 +248,8 @@ def _static(cfg: Path) -> dict:
 
 
 def test_batched_columns_read_back_exactly_across_batches(tmp_path):
-    from ground.recorder import FlightLog, load_recorder_config
+    from recorder.config import load_recorder_config
+    from recorder.views import FlightLog
 
     cfg = make_config_dir(tmp_path)
     path = tmp_path / "b.rrd"
@@ -290,9 +291,9 @@ def test_batch_decoding_gives_each_message_its_own_fields_for_the_whole_dialect(
     str."""
     import random
 
-    from ground.recorder import raw_columns
     from messages.columns import wire_columns
     from messages.signing import sign_frame
+    from recorder.columns import raw_columns
     from tests.test_messages_codec import random_message, zero_message
 
     rng = random.Random(5)
@@ -327,15 +328,15 @@ def test_batch_decoding_gives_each_message_its_own_fields_for_the_whole_dialect(
 def test_a_dead_recorders_flight_is_continued_when_recent_else_recovered(tmp_path):
     """kill -9 in flight: a restarted recorder continues the flight's folder (one file, one
     recording, the gap counted); a folder older than RESUME_WITHIN_S is recovered as cut."""
-    from ground.recorder import (
+    from recorder.config import load_recorder_config
+    from recorder.segments import (
         RESUME_WITHIN_S,
-        FlightLog,
         last_written,
-        load_recorder_config,
         recover_segments,
         resumable,
         segment_dir,
     )
+    from recorder.views import FlightLog
 
     cfg = make_config_dir(tmp_path)
     rcfg, static, out = load_recorder_config(cfg), _static(cfg), tmp_path / "rec"
@@ -375,7 +376,8 @@ def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
     """50,000 queued states (~0.5 s of writing on this machine), stop_drain_s 0.1: the writer
     stops draining at the deadline, counts the rest as dropped (in = logged + dropped), and
     the file still verifies."""
-    from ground.recorder import Recorder, load_recorder_config
+    from recorder.config import load_recorder_config
+    from recorder.node import Recorder
 
     cfg = make_config_dir(
         tmp_path, **{"recorder.toml": [(r"^stop_drain_s = .*$", "stop_drain_s = 0.1")]}
@@ -406,7 +408,8 @@ def test_sigterm_with_a_full_backlog_stops_at_the_drain_deadline(tmp_path):
 def test_a_live_viewer_gone_at_the_stop_does_not_cost_the_file(tmp_path):
     """`up --viewer` stopped or killed: the viewer ends with the recorder, whose last flush to
     it fails. The file is closed and merged all the same, holding every message."""
-    from ground.recorder import Recorder, load_recorder_config
+    from recorder.config import load_recorder_config
+    from recorder.node import Recorder
 
     cfg = make_config_dir(tmp_path)
     with socket.socket() as s:  # a port nothing serves: the viewer is gone
@@ -525,3 +528,10 @@ def test_write_error_makes_the_recorder_unhealthy(tmp_path):
         stop(recorder)
     assert any(sev == mav.MAV_SEVERITY_CRITICAL and "write error" in t for sev, t in texts), texts
     assert "write error" in (tmp_path / "rec.err").read_text()
+
+
+def test_the_reader_and_the_recorder_agree_on_the_segment_folder_suffix():
+    from ground import rrd_reader
+    from recorder import segments
+
+    assert rrd_reader.SEGMENTS_SUFFIX == segments.SEGMENTS_SUFFIX

@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import rerun.blueprint as rrb
 
-from ground.blueprint import default_blueprint
-from ground.recorder import FlightLog, load_recorder_config
 from ground.rrd_reader import read_recording
 from messages import keys
 from messages.dialect import mavlink as mav
+from recorder.blueprint import default_blueprint
+from recorder.config import load_recorder_config
+from recorder.views import FlightLog
 from tests.sil import make_config_dir
 from tests.test_recorder import _static, entity_rows, verify
 

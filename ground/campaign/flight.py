@@ -11,11 +11,11 @@ import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
-from ground.announce import recorded_path_from_text
 from ground.flight import FlightOptions, Session, fly
 from ground.link import LinkError
 from ground.trajectories import Figure8, Hold, Spiral, Trajectory
 from messages import keys
+from messages.announce import recorded_path_from_text
 from messages.dialect import mavlink as mav
 from messages.vocabulary import SimStatus
 

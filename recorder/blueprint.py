@@ -1,6 +1,6 @@
 """The default Rerun layout sent with every recording: the 3D scene beside tabs of plots.
 
-Entity paths are those of :mod:`ground.recorder` (``world/...``, ``plots/...``, ``log``).
+Entity paths are those of :mod:`recorder.node` (``world/...``, ``plots/...``, ``log``).
 """
 
 from __future__ import annotations
