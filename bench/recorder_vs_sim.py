@@ -56,7 +56,7 @@ def run_case(case: str, window_s: float, tmp: Path) -> dict:
     commands = {
         "sim": ["tandem-sim", "--config", str(cfg)],
         "fc": ["tandem-fc", "run", "--config", str(cfg)],
-        "recorder": ["tandem-gcs", "record", "--config", str(cfg), "--out", str(tmp)],
+        "recorder": ["tandem-recorder", "--config", str(cfg), "--out", str(tmp)],
     }
     nodes: dict[str, Node] = {}
     fly = None

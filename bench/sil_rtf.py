@@ -71,7 +71,7 @@ def fly_once(tmp: Path, recorder: bool, preset: str | None = None) -> dict:
     }
     if recorder:
         nodes["recorder"] = Node(
-            "recorder", ["tandem-gcs", "record", "--config", str(cfg), "--out", str(tmp)], tmp
+            "recorder", ["tandem-recorder", "--config", str(cfg), "--out", str(tmp)], tmp
         )
     try:
         for name in nodes:

@@ -75,7 +75,7 @@ def heard_s(config: Path, logs: Path) -> dict[str, float]:
         common = ["--config", str(config)]
         stack.start("sim", "tandem-sim", common)
         stack.start("fc", "tandem-fc", ["run", *common])
-        stack.start("recorder", "tandem-gcs", ["record", *common, "--out", str(logs / "rec")])
+        stack.start("recorder", "tandem-recorder", [*common, "--out", str(logs / "rec")])
         while len(heard) < len(NODES) and time.monotonic() - t0 < 120:
             for node in NODES:
                 if node not in heard and alive(session, node):

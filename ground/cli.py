@@ -47,6 +47,7 @@ from ground.flight import (
     fly,
 )
 from ground.link import NODE_IDS, GroundLink
+from ground.stack import STACK_NODES, NodeExited, NodeSilent, wait_heard
 from ground.summary import clean_summary, summary_table
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys, ports
@@ -275,7 +276,7 @@ def cmd_status(args) -> int:
         s.close(linger=not answered)
 
 
-BUS_NODES = ("sim", "fc", "recorder")  # heard by their heartbeat
+BUS_NODES = STACK_NODES  # heard by their heartbeat
 STATUS_NODES = (*BUS_NODES, "mavlink")  # tandem-mavlink: by its UDP port (no route to its bus
 # session: it and the CLI's both listen nowhere)
 NODE_BY_COMPID = {
@@ -683,13 +684,10 @@ def start_stack(args, stack: launcher.Stack) -> tuple[float, bool]:
     return started
 
 
-STACK_NODES = ("sim", "fc", "recorder")  # whose heartbeat "stack up" waits for
-
-
 def wait_stack(alive, stack: launcher.Stack, started: tuple[float, bool], stop=None) -> None:
-    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``),
-    ``started``: :func:`start_stack`'s (timeout s, first start); ``stop`` (an Event) aborts
-    the wait.
+    """Wait until every node of ``stack`` runs and its heartbeat is heard (``alive(node)``,
+    :func:`ground.stack.wait_heard`), ``started``: :func:`start_stack`'s (timeout s, first
+    start); ``stop`` (an Event) aborts the wait.
 
     A heartbeat counts only while the stack's own process of that node is alive: the ports
     were free before it started (:func:`preflight`), so what answers there is that process,
@@ -697,22 +695,16 @@ def wait_stack(alive, stack: launcher.Stack, started: tuple[float, bool], stop=N
     error (its exit code 2) is a usage error, anything else a node lost (exit 3)."""
     timeout_s, first = started
     doing = " (compiling its numba kernels: a first start)" if first else ""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if stop is not None and stop.is_set():
-            return
-        exited = {n: c for n, c in stack.exited().items() if n in STACK_NODES}
-        if exited:
-            name, code = next(iter(exited.items()))
-            text = f"tandem-{name} exited {code} during start-up: {stack.log_error(name)}"
-            raise UsageError(text) if code == EXIT_USAGE else NoLink(text)
-        silent = [n for n in STACK_NODES if not alive(n)]
-        if not silent:
-            return
-        if time.monotonic() > deadline:
-            raise NoLink(f"tandem-{silent[0]} not heard within {timeout_s:.0f} s{doing}")
-        eprint_progress(f"waiting for tandem-{silent[0]}{doing} ...", deadline - time.monotonic())
-        time.sleep(0.05)
+
+    def waiting(node: str, left_s: float) -> None:
+        eprint_progress(f"waiting for tandem-{node}{doing} ...", left_s)
+
+    try:
+        wait_heard(stack, alive, timeout_s, stop=stop, on_wait=waiting, poll_s=0.05)
+    except NodeExited as exc:
+        raise UsageError(str(exc)) if exc.code == EXIT_USAGE else NoLink(str(exc)) from None
+    except NodeSilent as exc:
+        raise NoLink(f"tandem-{exc.name} not heard within {timeout_s:.0f} s{doing}") from None
 
 
 class StackWatch:

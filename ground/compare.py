@@ -31,6 +31,7 @@ from ground.report import (
     ax_rotors,
     load_flight,
 )
+from ground.stack import NodeExited, NodeSilent, wait_heard
 from ground.summary import clean_summary
 from ground.trajectories import Figure8, Spiral
 from messages import ports
@@ -63,12 +64,10 @@ def fly_in_fresh_stack(
         up = ["up", *config, "--controller", controller, "--no-mavlink"]
         stack.start("up", "tandem-gcs", [*up, "--start-timeout", repr(START_TIMEOUT_S)])
         with Session(config_dir, connect=connect) as ground:
-            deadline = time.monotonic() + START_TIMEOUT_S
-            for node in ("sim", "fc", "recorder"):
-                if not ground.link.wait_for(node, max(0.0, deadline - time.monotonic())):
-                    raise RuntimeError(
-                        f"{name}/{controller}: {node} did not come up ({stack.dead()})"
-                    )
+            try:  # the nodes are up's children: up's own exit ends the wait
+                wait_heard(stack, ground.link.alive, START_TIMEOUT_S, children=("up",))
+            except (NodeExited, NodeSilent) as exc:
+                raise RuntimeError(f"{name}/{controller}: {exc}") from None
             options = FlightOptions(name, blend_s=BLEND_S[name], controller=controller)
             summary, _ = fly(ground, trajectory(name, duration_s), options)
         codes = stack.stop(timeout_s=20.0)

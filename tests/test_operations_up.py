@@ -367,9 +367,13 @@ def test_a_hand_run_recorder_joins_the_moved_stack_or_says_its_port_is_taken(tmp
 
     cfg = make_config_dir(tmp_path)
     port = int(load_bus_config(cfg, node="recorder", env={}).listen[0].rsplit(":", 1)[1])
-    offset = 1 if port < 65535 else -1
     with socket.socket() as taken:
-        taken.bind(("127.0.0.1", port + offset))
+        for offset in range(1, 200):  # the first moved port free here (free_ports' neighbours
+            try:  # may be another test's)
+                taken.bind(("127.0.0.1", port + offset))
+                break
+            except OSError:
+                continue
         taken.listen()
         env = {k: v for k, v in os.environ.items() if not k.startswith("TANDEM_BUS_")}
         out = subprocess.run(

@@ -14,7 +14,7 @@ import pytest
 from flight.estimator import state_of
 from messages.dialect import mavlink as mav
 from messages.state import decode_sim_state
-from tests.sil import Node, Tap, gcs, make_config_dir
+from tests.sil import Node, Tap, gcs, make_config_dir, wait_heard
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +32,8 @@ def fly(tmp, sensors: str, taps=()):
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], logs)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], logs)
     tap = Tap(cfg, list(taps)) if taps else None
-    try:
+    try:  # fly fails fast on a stack not listening yet (issue 26): wait for its nodes
+        assert wait_heard(cfg), "sim and fc not heard"
         result = gcs(cfg, "fly", "spiral", "--duration", "8", "--json", "--timeout", "90")
         lines = [ln for ln in result.stdout.splitlines() if ln.strip()]
         assert lines, result.stderr

@@ -41,10 +41,10 @@ from ground import launcher
 from ground.campaign import flight as fl
 from ground.campaign.config import dump_toml, write_config_texts
 from ground.flight import Refused, UsageError
+from ground.stack import NodeExited, NodeSilent, wait_heard
 from messages.config import ensure_local_keyring
 from messages.dialect import mavlink as mav
 
-NODES = ("sim", "fc", "recorder")
 # The case's own bus, config and key ring: nothing from the caller's environment.
 CASE_ENV = (
     "TANDEM_BUS_LISTEN",
@@ -342,29 +342,20 @@ def _start(stack: launcher.Stack, config: Path, recordings: Path, name: str | No
     stack.start("sim", "tandem-sim", common)
     stack.start("fc", "tandem-fc", ["run", *common])
     named = [] if name is None else ["--name", name]
-    stack.start("recorder", "tandem-gcs", ["record", *common, "--out", str(recordings), *named])
+    stack.start("recorder", "tandem-recorder", [*common, "--out", str(recordings), *named])
 
 
 def _wait_heard(stack: launcher.Stack, session, logs: Path, timeout_s: float) -> float:
-    """Wait for every node's heartbeat on ``session``; the seconds it took. StackFailed
-    naming the node that exited or stayed silent."""
-    t0 = time.monotonic()
-    deadline = t0 + timeout_s
-    for node in NODES:
-        while not fl.alive(session, node):
-            dead = stack.dead()
-            if dead:
-                name, code = next(iter(dead.items()))
-                raise StackFailed(
-                    f"tandem-{name} exited with code {code}: {_log_tail(logs / f'{name}.log')}"
-                )
-            if time.monotonic() > deadline:
-                raise StackFailed(
-                    f"tandem-{node} not heard within {timeout_s:g} s: "
-                    f"{_log_tail(logs / f'{node}.log')}"
-                )
-            time.sleep(0.01)
-    return time.monotonic() - t0
+    """Wait for every node's heartbeat on ``session`` (:func:`ground.stack.wait_heard`); the
+    seconds it took. StackFailed naming the node that exited or stayed silent."""
+    try:
+        return wait_heard(stack, lambda node: fl.alive(session, node), timeout_s)
+    except NodeExited as exc:
+        tail = _log_tail(logs / f"{exc.name}.log")
+        raise StackFailed(f"tandem-{exc.name} exited with code {exc.code}: {tail}") from None
+    except NodeSilent as exc:
+        tail = _log_tail(logs / f"{exc.name}.log")
+        raise StackFailed(f"tandem-{exc.name} not heard within {timeout_s:g} s: {tail}") from None
 
 
 def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Path) -> dict:
