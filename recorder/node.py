@@ -330,12 +330,17 @@ class Recorder:
 
     def _loop(self) -> None:
         while not self._stop.wait(self.cfg.batch_s):
-            for _ in range(len(self._queue)):  # this batch: what arrived until now
-                self._handle(*self._queue.popleft())
-            if self._log is not None:
-                self._log.flush()
-                if self._tail_done(time.time()):
-                    self._close("closed")
+            self.step()
+
+    def step(self) -> None:
+        """One batch: every message queued until now into the current file (or held), its
+        flush, and a file whose flight has ended closed. Raises RecorderWriteError."""
+        for _ in range(len(self._queue)):  # this batch: what arrived until now
+            self._handle(*self._queue.popleft())
+        if self._log is not None:
+            self._log.flush()
+            if self._tail_done(time.time()):
+                self._close("closed")
 
     def _drain(self) -> None:
         deadline = time.monotonic() + self.cfg.stop_drain_s
