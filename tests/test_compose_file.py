@@ -20,6 +20,7 @@ from messages import keys
 from messages.config import ensure_local_keyring, load_bus_config
 from messages.keyring import ROUTER, key_path, tls_files
 from messages.router import build_parser as router_parser
+from recorder.__main__ import build_parser as recorder_parser
 from sim.__main__ import build_parser as sim_parser
 from tests.sil import BIN
 
@@ -29,6 +30,7 @@ PARSERS = {
     "tandem-fc": fc_parser,
     "tandem-sim": sim_parser,
     "tandem-router": router_parser,
+    "tandem-recorder": recorder_parser,
 }
 NODE_ROLES = {
     "sim": "simulator",
