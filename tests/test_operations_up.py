@@ -293,27 +293,37 @@ def test_port_offsets_move_every_endpoint_and_refuse_nonsense(monkeypatch):
 def test_two_stacks_side_by_side_with_one_offset(tmp_path):
     """The same config directory, a second stack moved by --port-offset: both up, each heard
     by the commands given the same offset, a flight on the second completes."""
+    from ground.preflight import taken_ports
+
     cfg = make_config_dir(tmp_path)
-    offset = "37"
     procs, errs = [], []
-    try:
-        for i, extra in enumerate(([], ["--port-offset", offset])):
-            errs.append(tmp_path / f"up{i}.err")
-            procs.append(
-                subprocess.Popen(
-                    [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--no-mavlink"]
-                    + ["--start-timeout", "120", *extra],
-                    cwd=tmp_path,
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL,
-                    stderr=open(errs[-1], "w"),  # noqa: SIM115 (closed with the process)
-                )
+
+    def up(extra: list[str]) -> None:
+        errs.append(tmp_path / f"up{len(errs)}.err")
+        procs.append(
+            subprocess.Popen(
+                [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--no-mavlink"]
+                + ["--start-timeout", "120", *extra],
+                cwd=tmp_path,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=open(errs[-1], "w"),  # noqa: SIM115 (closed with the process)
             )
+        )
         deadline = time.monotonic() + 150
-        while not all("stack up" in e.read_text() for e in errs):
+        while "stack up" not in errs[-1].read_text():
             assert all(p.poll() is None for p in procs), [e.read_text() for e in errs]
             assert time.monotonic() < deadline, [e.read_text() for e in errs]
             time.sleep(0.5)
+
+    try:
+        up([])
+        # the first offset from 37 whose moved ports are all free once the first stack is up
+        # (the test's ports are free ports: their neighbours may be anyone's sockets)
+        offset = next(
+            str(n) for n in range(37, 300) if not taken_ports(cfg, False, offset=n)[0]
+        )
+        up(["--port-offset", offset])
         for extra in ([], ["--port-offset", offset]):
             status = gcs(cfg, "status", *extra)
             assert "nodes: sim=up fc=up recorder=up" in status.stdout, status
