@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from flight.estimator import state_of  # noqa: E402
 from messages.state import decode_sim_state  # noqa: E402
-from tests.sil import Node, Tap, gcs, make_config_dir  # noqa: E402
+from tests.sil import Node, Tap, gcs, make_config_dir, wait_heard  # noqa: E402
 
 START_TIMEOUT_S = 60.0
 SETTLE_S = 1.0  # s: estimation errors from here on (the filter's start is not scored)
@@ -94,6 +94,8 @@ def fly(case: Case, work: Path) -> dict:
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg)], logs)
     tap = Tap(cfg, ["TANDEM_ESTIMATE", "TANDEM_SIM_STATE", "STATUSTEXT"])
     try:
+        if not wait_heard(cfg, timeout=START_TIMEOUT_S):  # fly fails fast on a stack not up yet
+            raise RuntimeError(f"{case.name}: sim or fc not heard ({logs})")
         argv = ["fly", case.trajectory, *(("--no-blend",) if case.step else ()), *case.fly_args]
         t0 = time.monotonic()
         result = gcs(cfg, *argv, "--json", "--timeout", str(START_TIMEOUT_S), timeout=600.0)

@@ -41,7 +41,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from tests.sil import Node, gcs, make_config_dir  # noqa: E402
+from tests.sil import Node, gcs, make_config_dir, wait_heard  # noqa: E402
 
 MM = 1e-3
 START_TIMEOUT_S = 180.0  # s, for the fresh fc to be heard (its model loads first; a cold
@@ -193,6 +193,8 @@ def fly_case(
     sim = Node("sim", ["tandem-sim", "--config", str(cfg), *preset_args], logs)
     fc = Node("fc", ["tandem-fc", "run", "--config", str(cfg), *preset_args, *fc_args], logs)
     try:
+        if not wait_heard(cfg, timeout=START_TIMEOUT_S):  # fly fails fast on a stack not up yet
+            return {"result": "no summary", "exit_code": None, "stderr": "sim or fc not heard"}
         if trajectory == "hover":
             path = work / "hover.csv"
             path.write_text("t,x,y,z\n0,0,0,0\n30,0,0,0\n")
