@@ -20,6 +20,7 @@ from messages.dialect import mavlink as mav
 from messages.vocabulary import SimStatus
 
 NODE_IDS = {"sim": keys.SIMULATOR, "fc": keys.FLIGHT_CONTROLLER}
+REFUSAL_TEXT_WAIT_S = 1.0  # s: how long a refused LOAD_CASE's reason may trail its ack
 
 
 def open_session(config: Path) -> Session:
@@ -93,6 +94,13 @@ def load_case(session: Session, node: str, timeout_s: float) -> tuple[int | None
             except queue.Empty:
                 break
             if ack.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
+                # a refusal's STATUSTEXT (the config error) is sent before the ack, but Zenoh
+                # orders frames per key only: it may come just after
+                text_deadline = time.monotonic() + REFUSAL_TEXT_WAIT_S
+                while ack.result != mav.MAV_RESULT_ACCEPTED and not texts:
+                    if time.monotonic() > text_deadline:
+                        break
+                    time.sleep(0.01)
                 return ack.result, " | ".join(texts)
         return None, " | ".join(texts)
     finally:
