@@ -132,6 +132,7 @@ def up_ready_s(config: Path, work: Path) -> float:
             stderr=subprocess.DEVNULL,
             stdin=subprocess.DEVNULL,
             env=env,
+            cwd=work,  # recorder.toml's relative out_dir: the recordings stay in the bench's tmp
         )
         try:
             while not all(alive(session, n) for n in NODES):
