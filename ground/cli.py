@@ -49,6 +49,7 @@ from ground.flight import (
 from ground.link import NODE_IDS, GroundLink
 from ground.stack import STACK_NODES, NodeExited, NodeSilent, wait_heard
 from ground.summary import clean_summary, summary_table
+from ground.tls_refusals import RefusalNotices
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys, ports
 from messages.announce import parse_announcement
@@ -773,9 +774,17 @@ def cmd_up(args) -> int:
                 eprint(
                     "stack up: " + ", ".join(f"{n} (pid {p.pid})" for n, p in stack.procs.items())
                 )
+            refusals = RefusalNotices(
+                load_bus_config(args.config, verify_keyring=False).keyring_path
+            )
             while not stop.is_set():
                 for line in stack.supervise():
                     eprint(line)
+                for name in list(stack.children):
+                    for line in refusals.notices(
+                        LABELS.get(name, f"tandem-{name}"), stack.new_lines(name)
+                    ):
+                        eprint(line)
                 if stack.dead():
                     name, died = next(iter(stack.dead().items()))
                     how = f"exited {died}"

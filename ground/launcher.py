@@ -50,8 +50,6 @@ def console_script(name: str) -> str:
     return found
 
 
-
-
 @dataclass
 class _Child:
     script: str
@@ -72,6 +70,7 @@ class Stack:
         self.log_dir = Path(tempfile.mkdtemp(prefix="tandem-logs-")) if log_dir is None else log_dir
         self.children: dict[str, _Child] = {}
         self._logs: list[IO[bytes]] = []
+        self._read_to: dict[str, int] = {}  # name -> bytes of its log :meth:`new_lines` has read
 
     @property
     def procs(self) -> dict[str, subprocess.Popen]:
@@ -158,6 +157,24 @@ class Stack:
         whole lines only."""
         kept = [ln for ln in self._log_lines(name) if ln.strip()]
         return "\n".join(kept[-lines:])
+
+    def new_lines(self, name: str, most_bytes: int = LOG_TAIL_BYTES) -> list[str]:
+        """The whole lines child ``name`` wrote since the last call (at most ``most_bytes``
+        of them: a flood is skipped over, not read)."""
+        path = self.log_dir / f"{name}.log"
+        try:
+            with path.open("rb") as fh:
+                size = fh.seek(0, os.SEEK_END)
+                start = max(self._read_to.get(name, 0), size - most_bytes)
+                if start >= size:
+                    return []
+                fh.seek(start)
+                raw = fh.read(size - start)
+        except OSError:
+            return []
+        complete = raw.rfind(b"\n") + 1  # a line still being written waits for the next call
+        self._read_to[name] = start + complete
+        return raw[:complete].decode("utf-8", "replace").splitlines()
 
     def log_error(self, name: str, lines: int = 8) -> str:
         """What a child that failed said, quoted cleanly: the exception of its last Python

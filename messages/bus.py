@@ -217,6 +217,12 @@ class _Security:
         self.windows.close()
 
 
+# The Zenoh log a listening TLS session keeps when RUST_LOG is not set: only the handshakes
+# its TLS listener refused (a client of another key ring, without a certificate, or not
+# speaking TLS), one line each on stdout; ``tandem-gcs up`` names them (ground/tls_refusals.py)
+TLS_REFUSAL_LOG = "off,zenoh_link_tls::unicast=warn"
+
+
 class Bus:
     """A Zenoh session carrying MAVLink 2 frames for one sender identity (context manager)."""
 
@@ -260,9 +266,12 @@ class Bus:
                 file=sys.stderr,
                 flush=True,
             )
-        # Zenoh's own refusals (TLS handshakes, access control) reach no API, only its log:
-        # RUST_LOG=zenoh_link_tls::unicast=warn shows refused handshakes (unset: no log)
-        zenoh.try_init_log_from_env()
+        # Zenoh's own refusals (TLS handshakes, access control) reach no API, only its log: a
+        # session that listens with TLS logs refused handshakes (RUST_LOG, when set, decides)
+        if config.security.enabled and config.security.zenoh_tls and config.listen:
+            zenoh.init_log_from_env_or(TLS_REFUSAL_LOG)
+        else:
+            zenoh.try_init_log_from_env()
         zconf = zenoh.Config()
         zconf.insert_json5("mode", json.dumps(config.mode))
         zconf.insert_json5("listen/endpoints", json.dumps(list(config.listen)))

@@ -68,3 +68,29 @@ def test_a_stop_last_child_is_stopped_once_the_others_have_exited(tmp_path):
     stack.start("recorder", python, ["-c", recorder], policy=launcher.RESTART)
     time.sleep(1.0)  # both have set their handlers
     assert stack.stop() == {"viewer": 0, "recorder": 0}
+
+
+def test_new_lines_gives_each_whole_line_once(tmp_path):
+    import sys
+
+    script = (
+        "import sys, time\n"
+        "sys.stdout.write('one\\ntwo\\nthr'); sys.stdout.flush(); time.sleep(1.0)\n"
+        "sys.stdout.write('ee\\n'); sys.stdout.flush(); time.sleep(30)\n"
+    )
+    stack = launcher.Stack(tmp_path / "logs")
+    try:
+        stack.start("talker", sys.executable, ["-c", script])
+        deadline = time.monotonic() + 30
+        first: list[str] = []
+        while not first and time.monotonic() < deadline:
+            first = stack.new_lines("talker")
+            time.sleep(0.05)
+        assert first == ["one", "two"]  # "thr" is still being written
+        later: list[str] = []
+        while not later and time.monotonic() < deadline:
+            later = stack.new_lines("talker")
+            time.sleep(0.05)
+        assert later == ["three"] and stack.new_lines("talker") == []
+    finally:
+        stack.stop()

@@ -185,7 +185,7 @@ def test_status_and_commands_are_quiet_between_commands(stack):
 
 
 def test_a_foreign_or_rotated_key_ring_is_named_with_what_to_do(stack, tmp_path):
-    cfg, *_ = stack
+    cfg, _, err = stack
     foreign = tmp_path / "foreign"  # the stack's config, another ring
     shutil.copytree(cfg, foreign, ignore=shutil.ignore_patterns("keys"))
     assert gcs(foreign, "keys", "create").returncode == 0
@@ -194,6 +194,13 @@ def test_a_foreign_or_rotated_key_ring_is_named_with_what_to_do(stack, tmp_path)
     assert "key ring mismatch: tandem-fc on tcp/127.0.0.1:" in out.stderr, out.stderr
     assert "it presents a certificate this ring does not hold" in out.stderr
     assert "another key ring" in out.stderr and f"{foreign / 'keys'}" in out.stderr
+    # the node's side saw it too (its TLS listener refused the probe's certificate): up says so
+    deadline = time.monotonic() + 10
+    while "tandem-fc refused a TLS link" not in err.read_text() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    said = err.read_text()
+    assert "tandem-fc refused a TLS link: its certificate is not signed by the key ring" in said
+    assert f"{cfg / 'keys'}" in said and "BadSignature" in said and "open file limit" not in said
     rotated = tmp_path / "rotated"  # the stack's ring, the ground's certificate rotated since
     shutil.copytree(cfg, rotated)
     assert gcs(rotated, "keys", "rotate", "gcs").returncode == 0
@@ -320,9 +327,7 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
         up([])
         # the first offset from 37 whose moved ports are all free once the first stack is up
         # (the test's ports are free ports: their neighbours may be anyone's sockets)
-        offset = next(
-            str(n) for n in range(37, 300) if not taken_ports(cfg, False, offset=n)[0]
-        )
+        offset = next(str(n) for n in range(37, 300) if not taken_ports(cfg, False, offset=n)[0])
         up(["--port-offset", offset])
         for extra in ([], ["--port-offset", offset]):
             status = gcs(cfg, "status", *extra)
