@@ -14,7 +14,7 @@ from typing import ClassVar, Literal
 
 from common.bounds import StateBounds, load_bounds
 from common.config import ConfigError, default_config_dir, load_config, param
-from common.geofence import Fence, GeofenceBox, load_box
+from common.geofence import Fence, FenceParams, GeofenceBox, load_box, load_fence_params
 from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import VehicleParams, load_vehicle
@@ -187,6 +187,7 @@ class BridgeSettings:
     mavlink: MavlinkConfig
     geofence: GeofenceBox  # the simulator's box
     fence: Fence  # where the payload may be sent: the box less reach.toml's margin
+    fence_params: FenceParams  # geofence.toml: GF_ACTION, GF_MAX_*_DIST at the fc's start
     control_period_s: float
     state_stale_s: float  # no state this long: telemetry stale (mavlink.toml's, plus a paced gap)
     vehicle: VehicleParams
@@ -229,6 +230,7 @@ def load_settings(config_dir: str | Path | None = None, **overrides) -> BridgeSe
         mavlink=cfg,
         geofence=load_box(directory),
         fence=load_reach(directory)[1],
+        fence_params=load_fence_params(directory),
         control_period_s=timing.control_period_s,
         state_stale_s=cfg.timeouts.state_stale_s + paced_s,
         vehicle=load_vehicle(directory),

@@ -8,8 +8,12 @@ send what comes back.
   The geofence (mission_type FENCE) travels the same way, as its own list; rally lists are
   empty: their downloads get a count of 0, their uploads MAV_MISSION_UNSUPPORTED. A completed
   upload is validated by ``validate(items)`` (``validate_fence`` for a fence; raising
-  :class:`~bridge.mission_plan.PlanError`) before it replaces the stored list.
-- :class:`FcUpload`: the ground's side toward the fc on the bus, uploading timed waypoints.
+  :class:`~bridge.mission_plan.PlanError`) before it replaces the stored list. With
+  ``forward_fence``, a valid fence (or its clear) is handed on to the fc first:
+  ``forward_fence(items, peer, ids, ack_type)``; the node answers the client with the fc's
+  MISSION_ACK and, if accepted, :meth:`ClientMissions.store_fence` stores it.
+- :class:`FcUpload`: the ground's side toward the fc on the bus, uploading timed waypoints or
+  the fence.
 """
 
 from __future__ import annotations
@@ -42,8 +46,10 @@ class ClientMissions:
         max_retries: int = 5,
         validate_fence: Callable[[list[Item]], None] | None = None,
         on_fence: Callable[[list[Item]], None] | None = None,
+        forward_fence: Callable[..., None] | None = None,
     ):
         self.validate = validate
+        self.forward_fence = forward_fence
         self.on_replaced = on_replaced
         self.validate_fence = validate_fence
         self.on_fence = on_fence
@@ -65,6 +71,9 @@ class ClientMissions:
                     return [ack]
                 why = "rally points unsupported: RTL returns over home"
                 return [ack, (peer, statustext(mav.MAV_SEVERITY_WARNING, why))]
+            if msg.count == 0 and mission_type == FENCE and self.forward_fence is not None:
+                self.forward_fence([], peer, ids, FENCE)
+                return []  # answered with the fc's MISSION_ACK
             if msg.count == 0:
                 self._replace([], mission_type)
                 return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
@@ -95,6 +104,9 @@ class ClientMissions:
                 LOG.info("mavlink: %s refused: %s", what, exc)
                 text = statustext(mav.MAV_SEVERITY_WARNING, f"{what} refused: {exc}")
                 return [(peer, self._ack(ids, exc.result, kind)), (peer, text)]
+            if kind == FENCE and self.forward_fence is not None:
+                self.forward_fence(up["items"], peer, ids, FENCE)
+                return []  # answered with the fc's MISSION_ACK
             self._replace(up["items"], kind)
             return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, kind))]
         if name == "MISSION_REQUEST_LIST":
@@ -109,9 +121,17 @@ class ClientMissions:
                 return [(peer, item.as_int_message(*ids, mission_type))]
             return [(peer, item.as_float_message(*ids, mission_type))]
         if name == "MISSION_CLEAR_ALL":
+            forwarded = False
             for kind in self._types():
-                if mission_type in (kind, mav.MAV_MISSION_TYPE_ALL):
+                if mission_type not in (kind, mav.MAV_MISSION_TYPE_ALL):
+                    continue
+                if kind == FENCE and self.forward_fence is not None:
+                    self.forward_fence([], peer, ids, mission_type)
+                    forwarded = True
+                else:
                     self._replace([], kind)
+            if forwarded:
+                return []  # answered with the fc's MISSION_ACK
             return [(peer, self._ack(ids, mav.MAV_MISSION_ACCEPTED, mission_type))]
         return []  # MISSION_ACK of a download: nothing to do
 
@@ -127,6 +147,10 @@ class ClientMissions:
             cancelled = mav.MAV_MISSION_OPERATION_CANCELLED
             return [(up["peer"], self._ack(up["ids"], cancelled, up["type"]))]
         return [(up["peer"], self._request())]
+
+    def store_fence(self, items: list[Item]) -> None:
+        """The fence the fc accepted (empty: cleared) replaces the stored one."""
+        self._replace(items, FENCE)
 
     def _types(self) -> tuple[int, ...]:
         """The mission types this vehicle stores (FENCE only with a fence validator)."""
@@ -163,10 +187,15 @@ class FcUpload:
 
     ``start(now_s)`` gives MISSION_COUNT; ``handle(msg, now_s)`` answers the fc's requests;
     ``poll(now_s)`` re-sends the count when the fc is silent. ``result`` is None while in
-    progress, else the fc's MAV_MISSION_RESULT (or OPERATION_CANCELLED after the retries)."""
+    progress, else the fc's MAV_MISSION_RESULT (or OPERATION_CANCELLED after the retries).
+    ``mission_type``: MISSION (timed waypoints) or FENCE (messages/fence.py items)."""
 
-    def __init__(self, items: list, target: tuple[int, int], timeout_s=0.3, max_retries=5):
+    def __init__(
+        self, items: list, target: tuple[int, int], timeout_s=0.3, max_retries=5,
+        mission_type: int = MISSION,
+    ):  # fmt: skip
         self.items = items
+        self.mission_type = mission_type
         self.target = target
         self.timeout_s = timeout_s
         self.max_retries = max_retries
@@ -176,7 +205,7 @@ class FcUpload:
 
     def start(self, now_s: float) -> list:
         self._last_s = now_s
-        return [mav.MAVLink_mission_count_message(*self.target, len(self.items), MISSION)]
+        return [mav.MAVLink_mission_count_message(*self.target, len(self.items), self.mission_type)]
 
     def handle(self, msg, now_s: float) -> list:
         if self.result is not None:
@@ -189,7 +218,7 @@ class FcUpload:
                 return []
             self._last_s, self._retries = now_s, 0
             return [self.items[msg.seq]]
-        if name == "MISSION_ACK":
+        if name == "MISSION_ACK" and msg.mission_type == self.mission_type:
             self.result = msg.type
         return []
 

@@ -44,9 +44,11 @@ from bridge.links import Admission, UdpLink, is_loopback
 from bridge.mission_plan import PlanError, PlanLimits, TimedPlan, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.params import INT32, REAL32, Param, ParamTable, param_id
+from common.geofence import UploadedFence
 from messages import keys
 from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
+from messages.fence import encode_zones
 from messages.frames import ned_to_zup, zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
@@ -71,6 +73,7 @@ BUS_INBOUND = [
     "STATUSTEXT",
     "TANDEM_ESTIMATE",
     "ESTIMATOR_STATUS",
+    "FENCE_STATUS",
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
@@ -118,13 +121,20 @@ class MavlinkBridge:
             acceptance_radius_m=cfg.mission.acceptance_radius_m,
         )
         self.speed_m_s = cfg.mission.speed_m_s
-        self.fence = fence.Fence()  # a client's uploaded geofence (none: the box only)
+        gf = settings.fence_params
+        self.gf_action = gf.action  # GF_ACTION, the fc's (set there by MAV_CMD_TANDEM_SET_GEOFENCE)
+        # the geofence the fc accepted (none: the box only), checked here before requests go on
+        self.fence = UploadedFence(
+            max_hor_dist_m=gf.max_hor_dist_m, max_ver_dist_m=gf.max_ver_dist_m
+        )
+        self.fc_fence_status = None  # the fc's last FENCE_STATUS
         self.missions = ClientMissions(
             lambda items: validate(items, self.home, self.limits),
             self._mission_replaced,
             cfg.mission.max_items,
             validate_fence=lambda items: fence.parse(items, self.home),
             on_fence=self._fence_replaced,
+            forward_fence=self._forward_fence,
         )
         rates = cfg.rates
         self.default_rates_hz = {
@@ -306,6 +316,9 @@ class MavlinkBridge:
             self._new_pose(telemetry.estimate_pose(msg.time_usec, msg.x))
         elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and self.on_estimate:
             self.fc_estimator_status = msg
+        elif name == "FENCE_STATUS" and src == VEHICLE_ID:
+            self.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
+            self.broadcast(msg)
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
             self.fc_rx_s = time.monotonic()
@@ -697,7 +710,7 @@ class MavlinkBridge:
     def _outside(self, target_m) -> str:
         """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
         x_min = self.limits.payload_x_min_m
-        return self.fence.target_error(target_m, self.limits.fence, x_min)
+        return fence.target_error(self.fence, target_m, self.limits.fence, x_min)
 
     def _path_error(self, targets_m) -> str:
         """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
@@ -705,9 +718,33 @@ class MavlinkBridge:
             return ""
         return self.fence.path_error(self.state.payload_pos, targets_m)
 
+    def _forward_fence(self, items, peer, ids, ack_type: int) -> None:
+        """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
+        the client gets the fc's MISSION_ACK (a refusal's reason is the fc's STATUSTEXT)."""
+
+        def ack(result: int) -> None:
+            self.send_to(*peer, mav.MAVLink_mission_ack_message(*ids, result, ack_type))
+
+        if self.upload is not None:
+            self.text(mav.MAV_SEVERITY_WARNING, "geofence refused: an upload to the fc is running",
+                      *peer)  # fmt: skip
+            ack(mav.MAV_MISSION_DENIED)
+            return
+        local = encode_zones(fence.parse(items, self.home), *VEHICLE_ID)
+        upload = FcUpload(local, VEHICLE_ID, mission_type=mav.MAV_MISSION_TYPE_FENCE)
+
+        def done(result: int) -> None:
+            if result == mav.MAV_MISSION_ACCEPTED:
+                self.missions.store_fence(items)
+            ack(result)
+
+        self.upload = (upload, done)
+        self._upload_step(upload.start(time.monotonic()))
+
     def _fence_replaced(self, items) -> None:
-        """A geofence upload (or clear): enforced on every later mission start and go-to."""
-        self.fence = fence.parse(items, self.home)
+        """A geofence the fc accepted (or cleared): checked on every later mission start and
+        go-to here too."""
+        self.fence = dataclasses.replace(self.fence, zones=fence.parse(items, self.home))
         zones = len(self.fence.zones)
         self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
 
@@ -875,6 +912,23 @@ class MavlinkBridge:
         def set_radius(v: float) -> None:
             self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
 
+        def check_gf_action(v: float) -> str | None:
+            return None if round(v) in range(6) else (
+                "must be 0 none, 1 warning, 2 hold, 3 return, 4 terminate or 5 land"
+            )  # fmt: skip
+
+        def check_gf_dist(v: float) -> str | None:
+            return None if 0 <= v <= 10000 else "must be in [0, 10000] m (0: off)"
+
+        def set_gf(action=None, hor=None, ver=None) -> tuple:
+            f = self.fence
+            values = (
+                float(self.gf_action if action is None else round(action)),
+                f.max_hor_dist_m if hor is None else hor,
+                f.max_ver_dist_m if ver is None else ver,
+            )
+            return (mav.MAV_CMD_TANDEM_SET_GEOFENCE, (*values, 0, 0, 0, 0))
+
         return ParamTable(
             [
                 Param("TDM_CTRL_LAW", INT32, "control law of the running fc: 0 MPC, 1 LQR", law, check_law, set_law),
@@ -891,6 +945,9 @@ class MavlinkBridge:
                 Param("RTL_RETURN_ALT", REAL32, "m above home, lowest return altitude", lambda: self.rtl_alt_m, check_alt, set_rtl_alt),
                 Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
                 Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
+                Param("GF_ACTION", INT32, "geofence breach action: 0 none 1 warn 2 hold 3 return 4 terminate 5 land", lambda: float(self.gf_action), check_gf_action, lambda v: set_gf(action=v)),
+                Param("GF_MAX_HOR_DIST", REAL32, "m, max horizontal distance from home (0: off)", lambda: self.fence.max_hor_dist_m, check_gf_dist, lambda v: set_gf(hor=v)),
+                Param("GF_MAX_VER_DIST", REAL32, "m, max vertical distance above home (0: off)", lambda: self.fence.max_ver_dist_m, check_gf_dist, lambda v: set_gf(ver=v)),
                 Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
             ]
         )  # fmt: skip
@@ -913,6 +970,11 @@ class MavlinkBridge:
             if result == mav.MAV_RESULT_ACCEPTED:
                 if command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
                     self.controller = round(params[0])
+                if command == mav.MAV_CMD_TANDEM_SET_GEOFENCE:
+                    self.gf_action = round(params[0])
+                    self.fence = dataclasses.replace(
+                        self.fence, max_hor_dist_m=params[1], max_ver_dist_m=params[2]
+                    )
                 reply = self.params.value_message(index)
             else:
                 self.text(
@@ -993,6 +1055,8 @@ class MavlinkBridge:
         if name == "SYSTEM_TIME":
             boot_ms = self.pose.time_boot_ms if self.pose is not None else 0
             return telemetry.system_time(boot_ms, time.time())
+        if name == "FENCE_STATUS":
+            return self.fc_fence_status
         if name == "AUTOPILOT_VERSION":
             return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
         return None

@@ -1,13 +1,18 @@
-"""The simulator's geofence box and the box a payload reference must stay in. Pure (numpy only).
+"""The simulator's geofence box, the box a payload reference must stay in, and the geofence a
+ground station uploads. Pure (numpy only).
 
 The box is ``sim.toml [divergence]`` ``geofence_min_m`` / ``geofence_max_m`` (the simulator
 ends a flight when any body leaves it); a payload reference keeps ``reach.toml``
 ``geofence_margin_m`` inside it (the quads fly above and beside the payload): one margin for
-the ground's checks, the fc's and the bridge's. World frame z up, m.
+the ground's checks, the fc's and the bridge's. The uploaded fence (:class:`UploadedFence`,
+its zones decoded by :mod:`messages.fence`) is checked as PX4 checks it, with PX4's parameters
+(:class:`FenceParams`, ``geofence.toml``); the fc enforces it together with the box. World
+frame z up, m.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from dataclasses import dataclass
@@ -15,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from common.config import ConfigError, build, config_path, param
+from common.config import ConfigError, build, config_path, load_config, param
 
 Vec3 = tuple[float, float, float]
 
@@ -70,3 +75,164 @@ def load_box(config_dir: str | os.PathLike[str] | None = None) -> GeofenceBox:
         raise ConfigError(f"{path}: divergence: expected a table")
     picked = {k: table[k] for k in ("geofence_min_m", "geofence_max_m") if k in table}
     return build(GeofenceBox, picked, str(path), "divergence.")
+
+
+# ---------------------------------------------------------------- the uploaded geofence
+GF_ACTIONS = {0: "none", 1: "warning", 2: "hold", 3: "return", 4: "terminate", 5: "land"}
+"""PX4's GF_ACTION values (navigator/geofence_params.yaml; default 2, hold)."""
+
+
+@dataclass(frozen=True)
+class FenceParams:
+    """``config/geofence.toml``: PX4's geofence parameters, the fc's at start (the bridge serves
+    them as GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST and changes them in the running fc)."""
+
+    action: int = param(
+        2, ge=0, le=5, doc="GF_ACTION: 0 none 1 warning 2 hold 3 return 4 terminate 5 land"
+    )
+    max_hor_dist_m: float = param(0.0, units="m", ge=0, doc="GF_MAX_HOR_DIST from home (0: off)")
+    max_ver_dist_m: float = param(0.0, units="m", ge=0, doc="GF_MAX_VER_DIST above home (0: off)")
+
+
+def load_fence_params(config_dir: str | os.PathLike[str] | None = None) -> FenceParams:
+    """``geofence.toml`` of ``config_dir``; ConfigError naming the file and key."""
+    return load_config(config_path(config_dir, "geofence.toml"), FenceParams)
+
+
+@dataclass(frozen=True)
+class Zone:
+    """One uploaded zone, world x, y (m): a polygon (``vertices`` (n, 2)) or a circle
+    (``center`` (2,), ``radius_m``); ``inclusion`` (stay inside) or exclusion (stay out)."""
+
+    inclusion: bool
+    vertices: np.ndarray | None = None
+    center: np.ndarray | None = None
+    radius_m: float = 0.0
+
+    def contains(self, xy: ArrayLike) -> bool:
+        """Whether world ``xy`` (2,) m is inside (even-odd ray casting for polygons)."""
+        p = np.asarray(xy, float)
+        if self.vertices is None:
+            return float(np.linalg.norm(p - self.center)) <= self.radius_m
+        inside = False
+        v = self.vertices
+        for i in range(len(v)):
+            (x1, y1), (x2, y2) = v[i], v[(i + 1) % len(v)]
+            if (y1 > p[1]) != (y2 > p[1]):
+                if p[0] < x1 + (p[1] - y1) * (x2 - x1) / (y2 - y1):
+                    inside = not inside
+        return inside
+
+    def crossings(self, a: ArrayLike, b: ArrayLike) -> list[float]:
+        """Fractions t of the segment ``a`` -> ``b`` (2,) where it meets the zone's boundary."""
+        a, d = np.asarray(a, float), np.asarray(b, float) - np.asarray(a, float)
+        if self.vertices is None:
+            f = a - self.center
+            qa, qb, qc = float(d @ d), 2.0 * float(f @ d), float(f @ f) - self.radius_m**2
+            disc = qb * qb - 4.0 * qa * qc
+            if qa == 0.0 or disc < 0.0:
+                return []
+            root = math.sqrt(disc)
+            return [(-qb - root) / (2.0 * qa), (-qb + root) / (2.0 * qa)]
+        out = []
+        v = self.vertices
+        for i in range(len(v)):
+            p, e = v[i], v[(i + 1) % len(v)] - v[i]
+            den = d[0] * e[1] - d[1] * e[0]
+            if den == 0.0:
+                continue  # parallel: an end or a piece's middle shows whether it is inside
+            w = p - a
+            t = (w[0] * e[1] - w[1] * e[0]) / den
+            u = (w[0] * d[1] - w[1] * d[0]) / den
+            if 0.0 <= u <= 1.0:
+                out.append(float(t))
+        return out
+
+    def inside_box(self, box: Fence) -> bool:
+        """Whether the whole zone lies inside ``box`` horizontally."""
+        lo, hi = np.asarray(box.min_m[:2]), np.asarray(box.max_m[:2])
+        if self.vertices is None:
+            r = self.radius_m
+            return bool(np.all(self.center - r >= lo) and np.all(self.center + r <= hi))
+        return bool(np.all(self.vertices >= lo) and np.all(self.vertices <= hi))
+
+
+BREACH_NONE, BREACH_ALTITUDE, BREACH_BOUNDARY = "none", "altitude", "boundary"
+
+
+@dataclass(frozen=True)
+class UploadedFence:
+    """An uploaded geofence as PX4 checks it (navigator/geofence.cpp): a point passes when it
+    is inside every inclusion zone and outside every exclusion zone, horizontally (zones have
+    no altitude), within ``max_hor_dist_m`` of ``home_m`` and below ``max_ver_dist_m`` above
+    it (0: off; PX4's GF_MAX_HOR_DIST, GF_MAX_VER_DIST). No zones and both limits off: every
+    point passes. World frame z up, m."""
+
+    zones: tuple[Zone, ...] = ()
+    home_m: Vec3 = (0.0, 0.0, 0.0)
+    max_hor_dist_m: float = 0.0
+    max_ver_dist_m: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return bool(self.zones) or self.max_hor_dist_m > 0 or self.max_ver_dist_m > 0
+
+    def _limit_zones(self) -> tuple[Zone, ...]:
+        """The zones with GF_MAX_HOR_DIST as an inclusion circle about home."""
+        if self.max_hor_dist_m <= 0:
+            return self.zones
+        home = Zone(True, center=np.asarray(self.home_m[:2], float), radius_m=self.max_hor_dist_m)
+        return (*self.zones, home)
+
+    def breach(self, point_m: ArrayLike) -> str:
+        """BREACH_NONE, BREACH_ALTITUDE (above GF_MAX_VER_DIST) or BREACH_BOUNDARY (a zone or
+        GF_MAX_HOR_DIST) for world point ``point_m`` (3,); non-finite is a boundary breach."""
+        p = np.asarray(point_m, float)
+        if not np.all(np.isfinite(p)):
+            return BREACH_BOUNDARY
+        if self.max_ver_dist_m > 0 and p[2] - self.home_m[2] >= self.max_ver_dist_m:
+            return BREACH_ALTITUDE
+        for zone in self._limit_zones():
+            if zone.contains(p[:2]) != zone.inclusion:
+                return BREACH_BOUNDARY
+        return BREACH_NONE
+
+    def allows(self, point_m: ArrayLike) -> bool:
+        return self.breach(point_m) == BREACH_NONE
+
+    def first_outside_on_leg(self, start_m: ArrayLike, end_m: ArrayLike) -> np.ndarray | None:
+        """The first point (3,) of the straight leg ``start_m`` -> ``end_m`` (world, m) this
+        fence does not allow after it was inside, or None. The leg is cut where it crosses a
+        zone's boundary and each end and piece's middle is checked (exact for polygons,
+        circles and the ceiling, which a straight leg passes only at an end). A leg that
+        starts outside (flying back in) is checked from where it enters."""
+        a, b = np.asarray(start_m, float), np.asarray(end_m, float)
+        cuts = {0.0, 1.0}
+        for zone in self._limit_zones():
+            cuts.update(t for t in zone.crossings(a[:2], b[:2]) if 0.0 < t < 1.0)
+        if self.max_ver_dist_m > 0 and b[2] != a[2]:  # where the leg meets the ceiling
+            t = (self.home_m[2] + self.max_ver_dist_m - a[2]) / (b[2] - a[2])
+            if 0.0 < t < 1.0:
+                cuts.add(float(t))
+        ts = sorted(cuts)
+        probes = [0.0] + [(t0 + t1) / 2 for t0, t1 in zip(ts[:-1], ts[1:], strict=True)] + [1.0]
+        entered = False
+        for t in probes:
+            point = a + t * (b - a)
+            if self.allows(point):
+                entered = True
+            elif entered or t == 1.0:
+                return point
+        return None
+
+    def path_error(self, start_m: ArrayLike, targets_m) -> str:
+        """Why the straight legs from ``start_m`` through ``targets_m`` (world, m) leave this
+        fence (where they first do), or "" if they stay inside it."""
+        if not self.active:
+            return ""
+        path = [np.asarray(start_m, float), *(np.asarray(t, float) for t in targets_m)]
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            point = self.first_outside_on_leg(a, b)
+            if point is not None:
+                return f"leaves the uploaded geofence at {np.round(point, 2).tolist()} m"
+        return ""

@@ -74,6 +74,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _check_config(args: argparse.Namespace) -> int:
     """Every file tandem-fc run reads, with its loaders (ConfigError: exit 2, file and key)."""
+    from common.geofence import load_fence_params
     from common.reach import load_reach
     from common.timing import load_timing
     from common.vehicle import load_vehicle
@@ -85,6 +86,7 @@ def _check_config(args: argparse.Namespace) -> int:
     load_timing(args.config, args.preset)
     load_node_config(args.config)
     load_reach(args.config)
+    load_fence_params(args.config)
     return 0
 
 

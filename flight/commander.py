@@ -166,6 +166,11 @@ class Commander:
             return True
         return False
 
+    def reference_position(self, payload_position, t_s: float) -> np.ndarray:
+        """Where the active reference is at ``t_s`` (the payload's position without one): the
+        start of a new go-to."""
+        return self._current_reference_position(payload_position, t_s)
+
     # ------------------------------------------------------------------ helpers
     def _hold(self, payload_position, t_s: float) -> None:
         self.landing = False

@@ -28,6 +28,7 @@ USED_PARAMS = {
     mav.MAV_CMD_NAV_LAND: (),
     mav.MAV_CMD_TANDEM_RESET: (),
     mav.MAV_CMD_TANDEM_LOAD_CASE: (),
+    mav.MAV_CMD_TANDEM_SET_GEOFENCE: (1, 2, 3),
 }
 """The parameters (1-based) each command reads; NaN or inf in any other is accepted."""
 
@@ -73,7 +74,17 @@ class LoadCase:
     shell does it, :func:`flight.run.run`), as at a fresh start."""
 
 
-Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset | LoadCase
+@dataclass(frozen=True)
+class SetGeofence:
+    """The uploaded geofence's parameters (PX4's GF_ACTION, GF_MAX_HOR_DIST, GF_MAX_VER_DIST),
+    checked and applied by the node's :class:`~flight.fence_guard.FenceGuard`."""
+
+    action: float
+    max_hor_dist_m: float
+    max_ver_dist_m: float
+
+
+Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset | LoadCase | SetGeofence
 
 
 @dataclass(frozen=True)
@@ -126,6 +137,8 @@ def decode_command(cmd, sysid: int, compid: int, controllers) -> Request | Refus
         return Reset()
     if cmd.command == mav.MAV_CMD_TANDEM_LOAD_CASE:
         return LoadCase()
+    if cmd.command == mav.MAV_CMD_TANDEM_SET_GEOFENCE:
+        return SetGeofence(cmd.param1, cmd.param2, cmd.param3)
     if cmd.command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
         name = CONTROLLER_NAMES.get(round(cmd.param1))
         if name is None or name not in controllers:

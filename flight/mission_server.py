@@ -7,7 +7,10 @@ transfer is cancelled. A mission replaces the stored one only when fully receive
 ``on_accepted(MissionReference)`` is called then. A repeated last item after completion is
 answered with the same ACK (the ground's ACK was lost). Download: MISSION_REQUEST_LIST gets the
 count of the stored mission's items (0 for other mission types) and MISSION_REQUEST_INT each
-item back as uploaded.
+item back as uploaded. The geofence (mission_type FENCE, items of :mod:`messages.fence`) travels
+the same way when ``on_fence`` is given: a complete upload is handed to ``on_fence(items)``
+(raising ValueError with the reason refuses it: MAV_MISSION_DENIED), a count of 0 or
+MISSION_CLEAR_ALL (FENCE or ALL) hands it an empty list; downloads return the accepted items.
 """
 
 from __future__ import annotations
@@ -18,11 +21,23 @@ from flight.reference import MissionReference
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
 
+MISSION, FENCE = mav.MAV_MISSION_TYPE_MISSION, mav.MAV_MISSION_TYPE_FENCE
+
 
 class MissionServer:
-    def __init__(self, sysid: int, compid: int, on_accepted, item_timeout_s=0.25, max_retries=8):
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        on_accepted,
+        item_timeout_s=0.25,
+        max_retries=8,
+        on_fence=None,
+    ):
         self.sysid, self.compid = sysid, compid
         self.on_accepted = on_accepted
+        self.on_fence = on_fence
+        self._type = mav.MAV_MISSION_TYPE_MISSION  # of the transfer in progress
         self.item_timeout_s = item_timeout_s
         self.max_retries = max_retries
         self._peer = None  # (sysid, compid) of the uploading ground station
@@ -32,6 +47,7 @@ class MissionServer:
         self._retries = 0
         self._last_result: tuple | None = None  # (peer, count, MAV_MISSION_RESULT)
         self.stored: list = []  # MISSION_ITEM_INT of the mission last accepted
+        self.fence: list = []  # MISSION_ITEM_INT of the geofence last accepted
 
     @property
     def in_progress(self) -> bool:
@@ -44,14 +60,13 @@ class MissionServer:
         if msg.target_system != self.sysid:
             return []
         if name == "MISSION_REQUEST_LIST":
-            count = len(self.stored) if msg.mission_type == mav.MAV_MISSION_TYPE_MISSION else 0
+            count = len(self._stored(msg.mission_type))
             return [mav.MAVLink_mission_count_message(peer[0], peer[1], count, msg.mission_type)]
         if name == "MISSION_REQUEST_INT":
-            if msg.mission_type != mav.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(
-                self.stored
-            ):
-                return [self._ack(peer, mav.MAV_MISSION_INVALID_SEQUENCE)]
-            item = self.stored[msg.seq]
+            stored = self._stored(msg.mission_type)
+            if not 0 <= msg.seq < len(stored):
+                return [self._ack(peer, mav.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type)]
+            item = stored[msg.seq]
             return [
                 mav.MAVLink_mission_item_int_message(
                     peer[0], peer[1], item.seq, item.frame, item.command, item.current,
@@ -59,25 +74,32 @@ class MissionServer:
                     item.x, item.y, item.z, item.mission_type,
                 )
             ]  # fmt: skip
+        if name == "MISSION_CLEAR_ALL":
+            if self.on_fence is None or msg.mission_type not in (FENCE, mav.MAV_MISSION_TYPE_ALL):
+                return [self._ack(peer, mav.MAV_MISSION_UNSUPPORTED, msg.mission_type)]
+            return [self._ack(peer, self._accept_fence([]), msg.mission_type)]
         if name == "MISSION_COUNT":
-            if msg.mission_type != mav.MAV_MISSION_TYPE_MISSION:
-                return [self._ack(peer, mav.MAV_MISSION_UNSUPPORTED)]
+            if msg.mission_type not in self._types():
+                return [self._ack(peer, mav.MAV_MISSION_UNSUPPORTED, msg.mission_type)]
+            if msg.count == 0 and msg.mission_type == FENCE:
+                return [self._ack(peer, self._accept_fence([]), FENCE)]
             if msg.count == 0:
                 return [self._ack(peer, mav.MAV_MISSION_INVALID_SEQUENCE)]
             self._peer, self._count, self._items = peer, msg.count, []
+            self._type = msg.mission_type
             self._retries = 0
             return [self._request(now_s)]
         if name == "MISSION_ITEM_INT":
             if self._peer is None:
                 last = self._last_result
                 if last and last[0] == peer and msg.seq == last[1] - 1:
-                    return [self._ack(peer, last[2])]
+                    return [self._ack(peer, last[2], last[3])]
                 return []
             if peer != self._peer:
-                return [self._ack(peer, mav.MAV_MISSION_DENIED)]
+                return [self._ack(peer, mav.MAV_MISSION_DENIED, self._type)]
             if msg.seq != len(self._items):
                 return [self._request(now_s)]
-            if msg.command != mav.MAV_CMD_TANDEM_TIMED_WAYPOINT:
+            if self._type == MISSION and msg.command != mav.MAV_CMD_TANDEM_TIMED_WAYPOINT:
                 return [self._finish(mav.MAV_MISSION_UNSUPPORTED)]
             self._items.append(msg)
             self._retries = 0
@@ -95,7 +117,25 @@ class MissionServer:
             return [self._finish(mav.MAV_MISSION_OPERATION_CANCELLED)]
         return [self._request(now_s)]
 
+    def _types(self) -> tuple[int, ...]:
+        return (MISSION, FENCE) if self.on_fence is not None else (MISSION,)
+
+    def _stored(self, mission_type: int) -> list:
+        if mission_type == MISSION:
+            return self.stored
+        return self.fence if mission_type == FENCE else []
+
+    def _accept_fence(self, items: list) -> int:
+        try:
+            self.on_fence(items)
+        except ValueError:  # malformed, or refused by the fc: said by the node
+            return mav.MAV_MISSION_DENIED
+        self.fence = list(items)
+        return mav.MAV_MISSION_ACCEPTED
+
     def _accept(self) -> int:
+        if self._type == FENCE:
+            return self._accept_fence(self._items)
         try:
             waypoints = [decode_waypoint(item) for item in self._items]
             times = np.array([w[0] for w in waypoints])
@@ -114,16 +154,14 @@ class MissionServer:
     def _finish(self, result: int):
         peer, count = self._peer, self._count
         self._peer, self._items = None, []
-        self._last_result = (peer, count, result)
-        return self._ack(peer, result)
+        self._last_result = (peer, count, result, self._type)
+        return self._ack(peer, result, self._type)
 
     def _request(self, now_s: float):
         self._last_request_s = now_s
         return mav.MAVLink_mission_request_int_message(
-            self._peer[0], self._peer[1], len(self._items), mav.MAV_MISSION_TYPE_MISSION
+            self._peer[0], self._peer[1], len(self._items), self._type
         )
 
-    def _ack(self, peer, result: int):
-        return mav.MAVLink_mission_ack_message(
-            peer[0], peer[1], result, mav.MAV_MISSION_TYPE_MISSION
-        )
+    def _ack(self, peer, result: int, mission_type: int = mav.MAV_MISSION_TYPE_MISSION):
+        return mav.MAVLink_mission_ack_message(peer[0], peer[1], result, mission_type)

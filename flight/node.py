@@ -31,12 +31,21 @@ import time
 
 import numpy as np
 
+from common.geofence import FenceParams
 from common.reach import Fence, ReachError, ReachLimits, check_mission
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.commander import Commander
-from flight.commands import LoadCase, Refusal, VehicleContext, decode_command, execute
+from flight.commands import (
+    LoadCase,
+    Refusal,
+    SetGeofence,
+    StartMission,
+    VehicleContext,
+    decode_command,
+    execute,
+)
 from flight.estimator import state_of
 from flight.failsafes import (
     ESTIMATOR,
@@ -46,6 +55,7 @@ from flight.failsafes import (
     Failsafes,
     link_checks,
 )
+from flight.fence_guard import HOLD, LAND, NONE, RETURN, TERMINATE, FenceGuard
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
@@ -59,6 +69,7 @@ from messages.bus import Bus
 from messages.dialect import CONTROLLER_IDS, PRED_POINTS
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
+from messages.fence import FenceItemError, decode_zones
 from messages.frames import ned_to_zup
 from messages.state import SimStateArrays, decode_sim_state
 from messages.statustext import StatustextIds
@@ -72,6 +83,7 @@ INBOUND = [  # besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.
     "MISSION_ITEM_INT",
     "MISSION_REQUEST_LIST",
     "MISSION_REQUEST_INT",
+    "MISSION_CLEAR_ALL",
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
@@ -116,7 +128,8 @@ class FlightNode:
     the laws (None: each tick's rotor speeds are held until the next tick). ``sensors``: the
     estimator fed by the simulator's sensor models (None: the fc flies on TANDEM_SIM_STATE,
     the truth; with it, it never subscribes to the truth). ``reach``: the geofence and reach
-    limits missions and targets are checked against (None: unchecked).
+    limits missions and targets are checked against (None: unchecked). ``fence_params``: the
+    uploaded geofence's parameters at start (geofence.toml; None: PX4's defaults).
     """
 
     def __init__(
@@ -131,6 +144,7 @@ class FlightNode:
         inner: InnerLoop | None = None,
         sensors: SensorFeed | None = None,
         reach: tuple[ReachLimits, Fence] | None = None,
+        fence_params: FenceParams | None = None,
     ):
         self.laws = laws
         self.controller = controller
@@ -144,12 +158,17 @@ class FlightNode:
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
+        gf = fence_params or FenceParams()
+        self.fence = FenceGuard(
+            gf.action, gf.max_hor_dist_m, gf.max_ver_dist_m, None if reach is None else reach[1]
+        )
         self.missions = MissionServer(
             self.me.sysid,
             self.me.compid,
             self._mission_accepted,
             node_cfg.mission_item_timeout_s,
             node_cfg.mission_max_retries,
+            on_fence=self._fence_uploaded,
         )
         self.u_applied = None  # the last tick's rotor speeds (8,) rad/s
         self.inner = inner
@@ -297,6 +316,7 @@ class FlightNode:
             "MISSION_ITEM_INT",
             "MISSION_REQUEST_LIST",
             "MISSION_REQUEST_INT",
+            "MISSION_CLEAR_ALL",
         ):
             for reply in self.missions.handle(msg, time.monotonic()):
                 self.bus.publish(reply)
@@ -325,6 +345,7 @@ class FlightNode:
         if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
             self._last_heartbeat = now
             self._publish_heartbeat()
+            self.bus.publish(self.fence.status())
         state_since_s, state_gap_s = self._state_clock()
         self.failsafes, raised = link_checks(
             self.failsafes,
@@ -369,6 +390,7 @@ class FlightNode:
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
         if s.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
             self.home_m = np.array(s.payload_pos, float)
+            self.fence.set_home(self.home_m)
             if last_us is not None and state_us < last_us:  # the sim parked: answer afresh
                 self.answered_time_usec = self.last_tick_time_usec = None
                 self.schedule.clear()
@@ -510,6 +532,7 @@ class FlightNode:
         change = self.commander.on_tick(payload, t_s)
         if change:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change}")
+        self._check_fence(payload, t_s)
         if self.commander.park_requested:  # a landing ended: the simulator parks the vehicle
             self.commander.park_requested = False
             self.bus.publish(
@@ -669,7 +692,48 @@ class FlightNode:
             )
         )
 
+    def _check_fence(self, payload, t_s: float) -> None:
+        """The payload against the uploaded geofence, each tick: on a breach, GF_ACTION (not
+        during a landing: the fc's last action, which a breach must not undo)."""
+        was_outside = self.fence.outside
+        armed = self.commander.armed and not self.commander.landing
+        breach = self.fence.check(payload, t_s, armed)
+        if self.fence.outside != was_outside:
+            self.bus.publish(self.fence.status())
+        if breach is None:
+            return
+        text = self.fence.describe(breach)
+        if breach.action in (HOLD, RETURN, LAND, TERMINATE):
+            t_now = self._sim_time_s()
+            if breach.action == HOLD:
+                self.commander.hold(payload, t_now)
+            elif breach.action == TERMINATE:
+                self.commander.disarm(force=True, airborne=True)
+                self.motors_off_output = True
+            else:  # the fc's return and land: back to the start pose, then disarm
+                verdict = self.commander.land(self.home_m, payload, t_now)
+                if not verdict.accepted:
+                    text += f" ({verdict.text})"
+        severity = mav.MAV_SEVERITY_INFO if breach.action == NONE else mav.MAV_SEVERITY_CRITICAL
+        self.statustext(severity, f"fc: {text}")
+
     # ---------------------------------------------------------------- commands
+    def _fence_uploaded(self, items) -> None:
+        """A complete geofence upload (empty: cleared): stored, or refused with the reason
+        (raises ValueError: MAV_MISSION_DENIED)."""
+        try:
+            zones = decode_zones(items)
+        except FenceItemError as exc:
+            self.warn_limited(f"fc: geofence refused: {exc}")
+            raise
+        airborne = self.commander.armed and self.sim_status in AIRBORNE
+        error = self.fence.replace(zones, items, self._payload_position(), airborne)
+        if error:
+            self.warn_limited(f"fc: geofence refused: {error}")
+            raise ValueError(error)
+        text = f"{len(zones)} zone(s) with the box" if zones else "cleared: the box only"
+        self.statustext(mav.MAV_SEVERITY_INFO, f"fc: geofence {text}")
+
     def _mission_accepted(self, mission) -> None:
         """A complete upload: checked against the geofence and the speed the vehicle tracks
         (common.reach; raises ReachError, a ValueError, and the mission is DENIED)."""
@@ -685,6 +749,10 @@ class FlightNode:
             except ReachError as exc:
                 self.warn_limited(f"fc: mission refused: {exc}")
                 raise
+        error = self.fence.mission_error(mission)
+        if error:
+            self.warn_limited(f"fc: mission refused: {error}")
+            raise ValueError(error)
         self.commander.set_mission(mission, self._sim_time_s())
         self.statustext(
             mav.MAV_SEVERITY_INFO,
@@ -724,6 +792,17 @@ class FlightNode:
         if isinstance(request, Refusal):
             self._ack(cmd, request.result, request.text)
             return
+        if isinstance(request, SetGeofence):
+            error = self.fence.set_params(
+                request.action, request.max_hor_dist_m, request.max_ver_dist_m
+            )
+            self._ack(cmd, mav.MAV_RESULT_DENIED if error else mav.MAV_RESULT_ACCEPTED, error)
+            return
+        if isinstance(request, StartMission) and self.commander.mission is not None:
+            error = self.fence.mission_error(self.commander.mission)
+            if error:
+                self._ack(cmd, mav.MAV_RESULT_DENIED, f"mission refused: {error}")
+                return
         if isinstance(request, LoadCase):  # run() returns; the shell builds the case's node
             self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
             self._stop.set()
@@ -762,10 +841,10 @@ class FlightNode:
             )
             return
         target = ned_to_zup([msg.x, msg.y, msg.z])
-        if self.reach is not None and self.reach[1].outside(target)[0]:
-            self.warn_limited(
-                f"fc: GOTO {np.round(target, 3).tolist()} refused: outside the geofence"
-            )
+        start = self.commander.reference_position(self._payload_position(), self._sim_time_s())
+        error = self.fence.target_error(start, target)
+        if error:
+            self.warn_limited(f"fc: GOTO {np.round(target, 3).tolist()} refused: {error}")
             return
         verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())
         if not verdict.accepted:

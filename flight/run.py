@@ -10,6 +10,7 @@ import threading
 from typing import Literal
 
 from common.config import ConfigError
+from common.geofence import load_fence_params
 from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
@@ -118,6 +119,7 @@ def build_flight_node(
         build_inner_loop(dm, cfg, timing, vehicle),
         build_sensor_feed(dm, cfg, timing, vehicle),
         reach,
+        load_fence_params(config_dir),
     )
 
 
@@ -127,6 +129,7 @@ def run(args) -> int:
     load_controller_config(args.config, preset=args.preset)
     timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
     load_reach(args.config)
+    load_fence_params(args.config)
     bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
         listen=tuple(args.listen.split(",")) if args.listen else None,
         connect=tuple(args.connect.split(",")) if args.connect else None,

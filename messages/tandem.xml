@@ -170,6 +170,16 @@
         <param index="6" reserved="true" default="0"/>
         <param index="7" reserved="true" default="0"/>
       </entry>
+      <entry value="52553" name="MAV_CMD_TANDEM_SET_GEOFENCE" hasLocation="false" isDestination="false">
+        <description>Sent to the flight controller (tandem-mavlink sends it when a client sets GF_ACTION, GF_MAX_HOR_DIST or GF_MAX_VER_DIST): the parameters of the uploaded geofence (mission_type FENCE), as PX4's. Answered ACCEPTED, or DENIED with a STATUSTEXT naming the bad value.</description>
+        <param index="1" label="Action" minValue="0" maxValue="5" increment="1">GF_ACTION on a breach: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land.</param>
+        <param index="2" label="Max horizontal distance" units="m" minValue="0">GF_MAX_HOR_DIST from home (0: off).</param>
+        <param index="3" label="Max vertical distance" units="m" minValue="0">GF_MAX_VER_DIST above home (0: off).</param>
+        <param index="4" reserved="true" default="0"/>
+        <param index="5" reserved="true" default="0"/>
+        <param index="6" reserved="true" default="0"/>
+        <param index="7" reserved="true" default="0"/>
+      </entry>
     </enum>
   </enums>
   <messages>

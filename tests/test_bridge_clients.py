@@ -784,7 +784,7 @@ def test_mavproxy_session(stack, tmp_path):
         assert wait("Detected vehicle 1:1", timeout=20.0), "".join(out)
         detected = time.monotonic()
         # it reads @PARAM/param.pck over MAVLink FTP, as from ArduPilot
-        assert wait("Received 15 parameters (ftp)"), "".join(out)
+        assert wait("Received 18 parameters (ftp)"), "".join(out)
         print(f"MAVProxy: parameters {time.monotonic() - detected:.1f} s after detection")
         send("param set NAV_ACC_RAD 0.3")  # sent from MAVProxy's idle loop, retried
         for _ in range(5):

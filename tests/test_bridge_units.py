@@ -709,10 +709,12 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
 
     square = [vertex(0, -2, -2), vertex(1, -2, 2), vertex(2, 2, 2), vertex(3, 2, -2)]
     hole = _global_item(4, 1.0, 0.0, 0.0, command=mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, p1=0.5)
-    f = fence.parse([*square, hole], HOME)
+    from common.geofence import UploadedFence
+
+    f = UploadedFence(fence.parse([*square, hole], HOME))
     assert f.allows([0.0, 0.0, 5.0]) and not f.allows([3.0, 0.0, 0.0])  # outside the square
     assert not f.allows([1.0, 0.0, 0.0]) and f.allows([1.0, 0.8, 0.0])  # in / out of the hole
-    assert fence.Fence().allows([100.0, 0.0, 0.0])  # no fence: the box alone decides
+    assert UploadedFence().allows([100.0, 0.0, 0.0])  # no fence: the box alone decides
     with pytest.raises(PlanError):
         fence.parse(square[:3], HOME)  # 3 of 4 vertices
     # the fence travels as its own mission_type list, downloaded back as uploaded
@@ -742,7 +744,9 @@ def test_an_uploaded_geofence_is_parsed_stored_and_allows_points():
 def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
     """The bridge sends the payload only where the fc accepts it: the simulator's box less
     reach.toml's margin (common/geofence.py), checked target by target in bridge/fence.py."""
-    from bridge.fence import Fence, Zone
+    from bridge.fence import target_error
+    from common.geofence import UploadedFence as Fence
+    from common.geofence import Zone
     from common.reach import load_reach
 
     s = load_settings(ROOT / "config")
@@ -750,12 +754,12 @@ def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
     assert s.fence.min_m == pytest.approx((-8.8, -8.8, -3.8))
     box, x_min = s.fence, s.bounds.payload_x_min_m
     free = Fence()
-    assert free.target_error([0.0, 0.0, 1.0], box, x_min) == ""
+    assert target_error(free, [0.0, 0.0, 1.0], box, x_min) == ""
     for bad in ([0.0, 0.0, 19.0], [0.0, NAN, 1.0], [math.inf, 0.0, 1.0]):
-        assert free.target_error(bad, box, x_min).startswith("outside the geofence: target")
-    assert free.target_error([x_min - 0.1, 0.0, 1.0], box, x_min).startswith("below the payload")
-    disc = Fence([Zone(True, center=np.array([0.0, 0.0]), radius_m=1.0)])
-    assert disc.target_error([2.0, 0.0, 1.0], box, x_min).startswith("outside the uploaded")
+        assert target_error(free, bad, box, x_min).startswith("outside the geofence: target")
+    assert target_error(free, [x_min - 0.1, 0.0, 1.0], box, x_min).startswith("below the payload")
+    disc = Fence((Zone(True, center=np.array([0.0, 0.0]), radius_m=1.0),))
+    assert target_error(disc, [2.0, 0.0, 1.0], box, x_min).startswith("outside the uploaded")
     assert disc.path_error([0.0, 0.0, 1.0], [[0.5, 0.0, 1.0]]) == ""
     assert free.path_error([0.0, 0.0, 1.0], [[5.0, 0.0, 1.0]]) == ""  # no zones: the box only
     cfg = tmp_path / "config"
@@ -782,9 +786,12 @@ def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
 
 def test_the_fence_is_checked_along_each_leg():
     """A leg between two allowed points that crosses an exclusion circle or leaves a concave
-    inclusion polygon is refused where it first leaves; legs through overlapping inclusion
-    zones or beside the hole pass. World x, y, m."""
-    from bridge.fence import Fence, Zone
+    inclusion polygon is refused where it first leaves; a leg beside the hole passes; with
+    two inclusion zones a point must be inside both (PX4's geofence.cpp). World x, y, m."""
+    from common.geofence import UploadedFence, Zone
+
+    def Fence(zones):
+        return UploadedFence(tuple(zones))
 
     square = Zone(True, vertices=np.array([[-2, -2], [2, -2], [2, 2], [-2, 2]], float))
     hole = Zone(False, center=np.array([1.0, 0.0]), radius_m=0.5)
@@ -796,7 +803,9 @@ def test_the_fence_is_checked_along_each_leg():
     cut = Fence([ell]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0])  # across the notch
     assert cut is not None and cut[0] > 1 and cut[1] > 1
     other = Zone(True, vertices=np.array([[1, 0], [1, 4], [4, 4], [4, 0]], float))
-    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0]) is None  # union
+    both = Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [3.5, 3, 0])  # in ell, then not
+    assert both is not None and both[1] > 1
+    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [3.5, 0.8, 0]) is None
     # from outside (flying back in): checked from where it enters; out again is refused
     assert f.first_outside_on_leg([3, 0, 1], [1.8, 0, 1]) is None
     back_out = f.first_outside_on_leg([3, 0, 1], [0, 0, 1])  # in, then through the hole

@@ -2776,8 +2776,20 @@ enums["MAV_CMD"][52552].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][52552].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][52552].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][52552].param[7] = """Reserved (default:0)"""
-MAV_CMD_ENUM_END = 52553
-enums["MAV_CMD"][52553] = EnumEntry("MAV_CMD_ENUM_END", """""")
+MAV_CMD_TANDEM_SET_GEOFENCE = 52553
+enums["MAV_CMD"][52553] = EnumEntry("MAV_CMD_TANDEM_SET_GEOFENCE", """Sent to the flight controller (tandem-mavlink sends it when a client sets GF_ACTION, GF_MAX_HOR_DIST or GF_MAX_VER_DIST): the parameters of the uploaded geofence (mission_type FENCE), as PX4's. Answered ACCEPTED, or DENIED with a STATUSTEXT naming the bad value.""")
+enums["MAV_CMD"][52553].param[1] = """GF_ACTION on a breach: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land."""
+enums["MAV_CMD"][52553].label[1] = """Action"""
+enums["MAV_CMD"][52553].param[2] = """GF_MAX_HOR_DIST from home (0: off)."""
+enums["MAV_CMD"][52553].label[2] = """Max horizontal distance"""
+enums["MAV_CMD"][52553].param[3] = """GF_MAX_VER_DIST above home (0: off)."""
+enums["MAV_CMD"][52553].label[3] = """Max vertical distance"""
+enums["MAV_CMD"][52553].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][52553].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][52553].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][52553].param[7] = """Reserved (default:0)"""
+MAV_CMD_ENUM_END = 52554
+enums["MAV_CMD"][52554] = EnumEntry("MAV_CMD_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
