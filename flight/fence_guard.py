@@ -145,8 +145,9 @@ class FenceGuard:
         )
 
     def describe(self, breach: Breach) -> str:
-        what = "above GF_MAX_VER_DIST" if breach.kind == BREACH_ALTITUDE else "boundary"
+        """The breach's text, its action first (a UDP client sees the first 50 characters)."""
+        what = "altitude" if breach.kind == BREACH_ALTITUDE else "boundary"
         return (
-            f"geofence breached ({what}) at {_fmt(breach.point_m)} m: "
-            f"GF_ACTION {breach.action} {GF_ACTIONS[breach.action]}"
+            f"geofence breach: {GF_ACTIONS[breach.action]} (GF_ACTION {breach.action}), "
+            f"{what} at {_fmt(breach.point_m)} m"
         )

@@ -24,7 +24,7 @@ import pytest
 
 from bridge.geo import HomeProjection
 from bridge.udp_signing import derived_passphrase
-from tests.sil import BIN, Node, Tap, free_ports, make_config_dir
+from tests.sil import BIN, Node, Tap, free_ports, gcs, make_config_dir
 
 pytestmark = pytest.mark.slow
 
@@ -883,6 +883,80 @@ def test_fence_legs_rally_set_home_and_a_takeoff_item(stack):
         assert -up[2] == pytest.approx(-here[2] + 0.3, abs=0.05), (here, up)
         assert float(np.hypot(*(up[:2] - here[:2]))) < 0.05
         assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == M.MAV_RESULT_ACCEPTED
+    finally:
+        c.close()
+
+
+def _square(M, north, east, half_n, half_e, seq0=0):
+    """An inclusion polygon (FENCE items, global) of corners north +- half_n, east +- half_e."""
+    corners = [(-half_n, -half_e), (-half_n, half_e), (half_n, half_e), (half_n, -half_e)]
+    items = []
+    for i, (dn, de) in enumerate(corners):
+        lat, lon = _ll(north + dn, east + de)
+        items.append(
+            M.MAVLink_mission_item_int_message(
+                1, 1, seq0 + i, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                0, 1, 4, 0, 0, 0, lat, lon, 0, M.MAV_MISSION_TYPE_FENCE,
+            )
+        )  # fmt: skip
+    return items
+
+
+def _world(ned, north_m: float) -> list[str]:
+    """tandem-gcs goto's X Y Z (world, z up) ``north_m`` north of NED position ``ned``."""
+    return [f"{v:.4f}" for v in (ned[0] + north_m, -ned[1], -ned[2])]
+
+
+def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(stack):
+    """Issue 25's geofence point: the fence a pymavlink client uploads is stored by the fc, so
+    the bus ground station (tandem-gcs goto, fly) is refused by the fc with its reason; a fence
+    the vehicle is about to leave along a running go-to triggers GF_ACTION's default (2, hold:
+    AUTO.LOITER short of the target, a STATUSTEXT naming the breach, FENCE_STATUS breached);
+    clearing it lifts it (the same go-to then arrives)."""
+    c = stack.gcs_client()
+    M = c.M
+    FENCE = M.MAV_MISSION_TYPE_FENCE
+    try:
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        here = c.position()  # NED; world x = north, y = -east, z = -down
+        # a square about home and the payload, its north edge 0.5 m past the payload's
+        n0, e0 = here[0] / 2, here[1] / 2
+        half_n, half_e = abs(here[0]) / 2 + 0.5, abs(here[1]) / 2 + 0.5
+        assert _upload(c, _square(M, n0, e0, half_n, half_e), FENCE) == M.MAV_MISSION_ACCEPTED
+        out = gcs(stack.cfg, "goto", *_world(here, 0.8))
+        assert out.returncode == 1, out.stderr
+        assert "refused: GOTO" in out.stderr and "leaves the uploaded geofence" in out.stderr
+        out = gcs(stack.cfg, "fly", "spiral", "--duration", "4")  # r = 1 m: out of the square
+        assert out.returncode != 0, out.stderr
+        assert "leaves the uploaded geofence" in out.stderr, out.stderr
+        assert c.wait_mode("LOITER")
+
+        # in flight: a go-to of 0.8 m north, then a fence 0.3 m ahead of the payload
+        c.send(M.MAVLink_mission_clear_all_message(1, 1, FENCE))
+        assert c.recv("MISSION_ACK", 3.0).type == M.MAV_MISSION_ACCEPTED
+        here = c.position()
+        target = _world(here, 0.8)
+        assert gcs(stack.cfg, "goto", *target, "--no-wait").returncode == 0
+        edge_n = here[0] + 0.3
+        half_n = (edge_n - min(0.0, here[0]) + 0.5) / 2
+        square = _square(M, edge_n - half_n, here[1] / 2, half_n, abs(here[1]) / 2 + 0.5)
+        assert _upload(c, square, FENCE) == M.MAV_MISSION_ACCEPTED
+        text = c.recv("STATUSTEXT", 10.0, lambda t: "geofence breach" in t.text)
+        assert text is not None, stack.logs()
+        assert text.text.startswith("fc: geofence breach: hold (GF_ACTION 2)"), text.text
+        status = c.recv("FENCE_STATUS", 3.0, lambda f: f.breach_status == 1)
+        assert status is not None and status.breach_type == M.FENCE_BREACH_BOUNDARY
+        assert status.breach_count >= 1
+        assert c.wait_mode("LOITER")
+        time.sleep(1.0)  # settled in the hold
+        stopped = c.position()
+        assert edge_n - 0.05 < stopped[0] < edge_n + 0.2, (edge_n, stopped)  # not at +0.8
+        # clearing the fence lifts it: the go-to is taken and arrives
+        c.send(M.MAVLink_mission_clear_all_message(1, 1, FENCE))
+        assert c.recv("MISSION_ACK", 3.0).type == M.MAV_MISSION_ACCEPTED
+        assert c.recv("FENCE_STATUS", 3.0, lambda f: f.breach_status == 0) is not None
+        out = gcs(stack.cfg, "goto", *target)
+        assert out.returncode == 0, out.stderr
     finally:
         c.close()
 

@@ -118,7 +118,7 @@ def test_the_fc_checks_targets_missions_and_breaches_once_each():
     assert status.breach_type == mav.FENCE_BREACH_BOUNDARY
     assert guard.check([0.4, 0, 1], 1.6, True) is None and guard.status().breach_status == 0
     assert guard.check([0.6, 0, 1], 1.8, False) is None  # disarmed: counted nowhere
-    assert "GF_ACTION 2 hold" in guard.describe(breach)
+    assert guard.describe(breach).startswith("geofence breach: hold (GF_ACTION 2), boundary at")
 
 
 def _server(accepted_fences: list, refuse: str = ""):
