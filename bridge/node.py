@@ -723,7 +723,7 @@ class MavlinkBridge:
         the client gets the fc's MISSION_ACK (a refusal's reason is the fc's STATUSTEXT)."""
 
         def ack(result: int) -> None:
-            self.send_to(*peer, mav.MAVLink_mission_ack_message(*ids, result, ack_type))
+            self.send_to(peer[0], peer[1], mav.MAVLink_mission_ack_message(*ids, result, ack_type))
 
         if self.upload is not None:
             self.text(mav.MAV_SEVERITY_WARNING, "geofence refused: an upload to the fc is running",

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -152,8 +153,8 @@ class Zone:
         """Whether the whole zone lies inside ``box`` horizontally."""
         lo, hi = np.asarray(box.min_m[:2]), np.asarray(box.max_m[:2])
         if self.vertices is None:
-            r = self.radius_m
-            return bool(np.all(self.center - r >= lo) and np.all(self.center + r <= hi))
+            c, r = np.asarray(self.center, float), self.radius_m
+            return bool(np.all(c - r >= lo) and np.all(c + r <= hi))
         return bool(np.all(self.vertices >= lo) and np.all(self.vertices <= hi))
 
 
@@ -225,7 +226,7 @@ class UploadedFence:
                 return point
         return None
 
-    def path_error(self, start_m: ArrayLike, targets_m) -> str:
+    def path_error(self, start_m: ArrayLike, targets_m: Iterable[ArrayLike]) -> str:
         """Why the straight legs from ``start_m`` through ``targets_m`` (world, m) leave this
         fence (where they first do), or "" if they stay inside it."""
         if not self.active:

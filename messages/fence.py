@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ class FenceItemError(ValueError):
         self.result = result
 
 
-def zones_of(items, xy_of: Callable[[object], np.ndarray]) -> tuple[Zone, ...]:
+def zones_of(items, xy_of: Callable[[Any], np.ndarray]) -> tuple[Zone, ...]:
     """The zones of fence ``items`` (MISSION_ITEM_INT-like: seq, frame, command, param1, x, y),
     ``xy_of(item)`` giving an item's world x, y (2,) m (raising FenceItemError for a frame it
     does not take); FenceItemError for a malformed fence."""
@@ -90,7 +91,7 @@ def decode_zones(items) -> tuple[Zone, ...]:
 
 def encode_zones(zones, target_system: int, target_component: int) -> list:
     """MISSION_ITEM_INT (mission_type FENCE, MAV_FRAME_LOCAL_NED) for ``zones``, in order."""
-    out = []
+    out: list = []
 
     def item(command: int, param1: float, xy) -> None:
         north, east, _ = zup_to_ned([float(xy[0]), float(xy[1]), 0.0])

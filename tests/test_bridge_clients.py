@@ -957,6 +957,9 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
         assert c.recv("FENCE_STATUS", 3.0, lambda f: f.breach_status == 0) is not None
         out = gcs(stack.cfg, "goto", *target)
         assert out.returncode == 0, out.stderr
+        # tandem-gcs's heartbeats stop with it: the fc's bus GCS loss (3 s, fc.toml) is raised
+        # here, not in the next test's mission (which it would put on HOLD)
+        assert c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text), stack.logs()
     finally:
         c.close()
 
