@@ -25,6 +25,7 @@ from common.geofence import (
     UploadedFence,
     Zone,
 )
+from flight.commander import Commander
 from messages.dialect import mavlink as mav
 
 MISSION_STEP_S = 0.05  # s, a mission's path is checked as chords this far apart in time
@@ -145,10 +146,31 @@ class FenceGuard:
             mav.FENCE_MITIGATE_NONE,
         )
 
-    def describe(self, breach: Breach) -> str:
-        """The breach's text, its action first (a UDP client sees the first 50 characters)."""
-        what = "altitude" if breach.kind == BREACH_ALTITUDE else "boundary"
-        return (
-            f"geofence breach: {GF_ACTIONS[breach.action]} (GF_ACTION {breach.action}), "
-            f"{what} at {_fmt(breach.point_m)} m"
-        )
+
+def describe(breach: Breach) -> str:
+    """The breach's text, its action first (a UDP client sees the first 50 characters)."""
+    what = "altitude" if breach.kind == BREACH_ALTITUDE else "boundary"
+    return (
+        f"geofence breach: {GF_ACTIONS[breach.action]} (GF_ACTION {breach.action}), "
+        f"{what} at {_fmt(breach.point_m)} m"
+    )
+
+
+def take_action(
+    breach: Breach, commander: Commander, home_m, payload_m, t_s: float
+) -> tuple[str, bool]:
+    """GF_ACTION of ``breach`` on ``commander`` at sim time ``t_s``: (the breach's text, whether
+    the motors go off). 0 none and 1 warning change nothing; 2 hold where the payload is; 3
+    return and 5 land: the fc's LAND (back to ``home_m``, the start pose, then disarm); 4
+    terminate: disarmed in flight, motors off (PX4's flight termination)."""
+    text = describe(breach)
+    if breach.action == HOLD:
+        commander.hold(payload_m, t_s)
+    elif breach.action == TERMINATE:
+        commander.disarm(force=True, airborne=True)
+        return text, True
+    elif breach.action in (RETURN, LAND):
+        verdict = commander.land(home_m, payload_m, t_s)
+        if not verdict.accepted:
+            text += f" ({verdict.text})"
+    return text, False

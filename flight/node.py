@@ -55,7 +55,7 @@ from flight.failsafes import (
     Failsafes,
     link_checks,
 )
-from flight.fence_guard import HOLD, LAND, NONE, RETURN, TERMINATE, FenceGuard
+from flight.fence_guard import NONE, FenceGuard, take_action
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
@@ -702,18 +702,9 @@ class FlightNode:
             self.bus.publish(self.fence.status())
         if breach is None:
             return
-        text = self.fence.describe(breach)
-        if breach.action in (HOLD, RETURN, LAND, TERMINATE):
-            t_now = self._sim_time_s()
-            if breach.action == HOLD:
-                self.commander.hold(payload, t_now)
-            elif breach.action == TERMINATE:
-                self.commander.disarm(force=True, airborne=True)
-                self.motors_off_output = True
-            else:  # the fc's return and land: back to the start pose, then disarm
-                verdict = self.commander.land(self.home_m, payload, t_now)
-                if not verdict.accepted:
-                    text += f" ({verdict.text})"
+        text, motors_off = take_action(breach, self.commander, self.home_m, payload, t_s)
+        if motors_off:
+            self.motors_off_output = True
         severity = mav.MAV_SEVERITY_INFO if breach.action == NONE else mav.MAV_SEVERITY_CRITICAL
         self.statustext(severity, f"fc: {text}")
 

@@ -912,7 +912,8 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
     the bus ground station (tandem-gcs goto, fly) is refused by the fc with its reason; a fence
     the vehicle is about to leave along a running go-to triggers GF_ACTION's default (2, hold:
     AUTO.LOITER short of the target, a STATUSTEXT naming the breach, FENCE_STATUS breached);
-    clearing it lifts it (the same go-to then arrives)."""
+    clearing it lifts it (the same go-to then arrives). GF_ACTION and GF_MAX_VER_DIST set by
+    PARAM_SET in the running fc: 1 (warning) on an altitude breach warns, the climb goes on."""
     c = stack.gcs_client()
     M = c.M
     FENCE = M.MAV_MISSION_TYPE_FENCE
@@ -937,6 +938,7 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
         here = c.position()
         target = _world(here, 0.8)
         assert gcs(stack.cfg, "goto", *target, "--no-wait").returncode == 0
+        c.drain()
         edge_n = here[0] + 0.3
         half_n = (edge_n - min(0.0, here[0]) + 0.5) / 2
         square = _square(M, edge_n - half_n, here[1] / 2, half_n, abs(here[1]) / 2 + 0.5)
@@ -957,6 +959,27 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
         assert c.recv("FENCE_STATUS", 3.0, lambda f: f.breach_status == 0) is not None
         out = gcs(stack.cfg, "goto", *target)
         assert out.returncode == 0, out.stderr
+        c.drain()  # while tandem-gcs ran, the socket's buffer filled: a reply would be lost
+
+        # GF_ACTION 1 (warning) and GF_MAX_VER_DIST, set in the running fc: a climb that was
+        # accepted before the ceiling breaches it, is warned about, and goes on to its end
+        INT32, REAL32 = M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_REAL32
+        assert _param_set(c, "GF_ACTION", 7, INT32) == 2  # refused: the value stays
+        assert _param_set(c, "GF_ACTION", 1, INT32) == 1
+        here = c.position()
+        up = [f"{here[0]:.4f}", f"{-here[1]:.4f}", f"{-here[2] + 0.4:.4f}"]
+        assert gcs(stack.cfg, "goto", *up, "--no-wait").returncode == 0
+        c.drain()
+        ceiling = -here[2] + 0.2  # m above home (the start pose, at height 0)
+        assert _param_set(c, "GF_MAX_VER_DIST", ceiling, REAL32) == pytest.approx(ceiling)
+        text = c.recv("STATUSTEXT", 8.0, lambda t: "geofence breach" in t.text)
+        assert text is not None and text.text.startswith("fc: geofence breach: warning")
+        status = c.recv("FENCE_STATUS", 3.0, lambda f: f.breach_status == 1)
+        assert status is not None and status.breach_type == M.FENCE_BREACH_MAXALT
+        assert c.recv("STATUSTEXT", 8.0, lambda t: t.text.startswith("fc: GOTO complete"))
+        assert -c.position()[2] == pytest.approx(-here[2] + 0.4, abs=0.05)  # flew on, warned
+        assert _param_set(c, "GF_MAX_VER_DIST", 0.0, REAL32) == 0.0
+        assert _param_set(c, "GF_ACTION", 2, INT32) == 2
         # tandem-gcs's heartbeats stop with it: the fc's bus GCS loss (3 s, fc.toml) is raised
         # here, not in the next test's mission (which it would put on HOLD)
         assert c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text), stack.logs()

@@ -13,15 +13,18 @@ from common.geofence import (
     BREACH_ALTITUDE,
     BREACH_BOUNDARY,
     BREACH_NONE,
+    GF_ACTIONS,
     Fence,
     UploadedFence,
     Zone,
 )
-from flight.fence_guard import HOLD, FenceGuard
+from flight.commander import Commander
+from flight.fence_guard import HOLD, Breach, FenceGuard, describe, take_action
 from flight.mission_server import MissionServer
 from flight.reference import MissionReference
 from messages.dialect import mavlink as mav
 from messages.fence import FenceItemError, decode_zones, encode_zones
+from messages.vocabulary import Mode
 
 FENCE = mav.MAV_MISSION_TYPE_FENCE
 BOX = Fence((-8.8, -8.8, -3.8), (8.8, 8.8, 18.8))
@@ -118,7 +121,7 @@ def test_the_fc_checks_targets_missions_and_breaches_once_each():
     assert status.breach_type == mav.FENCE_BREACH_BOUNDARY
     assert guard.check([0.4, 0, 1], 1.6, True) is None and guard.status().breach_status == 0
     assert guard.check([0.6, 0, 1], 1.8, False) is None  # disarmed: counted nowhere
-    assert guard.describe(breach).startswith("geofence breach: hold (GF_ACTION 2), boundary at")
+    assert describe(breach).startswith("geofence breach: hold (GF_ACTION 2), boundary at")
 
 
 def _server(accepted_fences: list, refuse: str = ""):
@@ -159,3 +162,29 @@ def test_the_fc_takes_a_fence_transfer_and_its_clear():
     rally = mav.MAVLink_mission_count_message(1, 1, 1, mav.MAV_MISSION_TYPE_RALLY)
     rally.pack(mav.MAVLink(None, 255, 240))
     assert server.handle(rally, 0.0)[0].type == mav.MAV_MISSION_UNSUPPORTED
+
+
+@pytest.mark.parametrize(
+    "action, mode, armed, motors_off",
+    [
+        (0, Mode.GOTO, True, False),  # none
+        (1, Mode.GOTO, True, False),  # warning: the move goes on
+        (2, Mode.HOLD, True, False),  # hold where the payload is
+        (3, Mode.GOTO, True, False),  # return: the fc's LAND, a go-to home that disarms
+        (4, Mode.STANDBY, False, True),  # terminate: motors off
+        (5, Mode.GOTO, True, False),  # land: the same LAND
+    ],
+)
+def test_gf_action_as_px4_defines_it(action, mode, armed, motors_off):
+    commander = Commander(0.2)
+    commander.arm([0, 0, 0], 0.0)
+    commander.goto([1.8, 0, 1], [0, 0, 0], 0.0)
+    payload = np.array([0.6, 0.0, 0.4])
+    text, off = take_action(Breach(BREACH_BOUNDARY, payload, action), commander, [0, 0, 0],
+                            payload, 3.0)  # fmt: skip
+    assert (commander.mode, commander.armed, off) == (mode, armed, motors_off)
+    assert text.startswith(f"geofence breach: {GF_ACTIONS[action]} (GF_ACTION {action})")
+    if action == 2:
+        assert np.allclose(commander.reference.sample(0.0)[0], payload)
+    if action in (3, 5):
+        assert commander.landing and np.allclose(commander.reference.target_m, 0.0)
