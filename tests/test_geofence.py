@@ -188,3 +188,49 @@ def test_gf_action_as_px4_defines_it(action, mode, armed, motors_off):
         assert np.allclose(commander.reference.sample(0.0)[0], payload)
     if action in (3, 5):
         assert commander.landing and np.allclose(commander.reference.target_m, 0.0)
+
+
+def test_the_fc_shell_refuses_a_stored_mission_that_leaves_a_later_fence(tmp_path):
+    """tandem-fc's node on the in-memory bus: a mission accepted before a fence was uploaded
+    is refused at MISSION start (COMMAND_ACK DENIED, the reason in a STATUSTEXT); a bus
+    MISSION_CLEAR_ALL (FENCE) lifts it; GF_ACTION 9 is DENIED."""
+    import shutil
+    from pathlib import Path
+
+    from flight.run import build_flight_node
+    from messages import keys
+    from messages.memory_bus import MemoryNetwork
+
+    cfg = tmp_path / "config"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "config", cfg,
+                    ignore=shutil.ignore_patterns("keys"))  # fmt: skip
+    net = MemoryNetwork()
+    node = build_flight_node(cfg, net.bus(*keys.FLIGHT_CONTROLLER))
+    ground = net.bus(*keys.GROUND_STATION)
+    node.commander.set_mission(
+        MissionReference([0, 5], [[0, 0, 1], [1.8, 0, 1]], [[0, 0, 0], [0, 0, 0]]), 0.0
+    )
+    for item in encode_zones((SQUARE, HOLE), *keys.FLIGHT_CONTROLLER):
+        node.missions.fence.append(item)  # (the transfer itself: test_the_fc_takes_a_fence...)
+    node.fence.replace((SQUARE, HOLE), node.missions.fence, [0, 0, 0], False)
+
+    def command(cmd: int, *params: float) -> list:
+        start = len(net.published)
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        ground.publish(mav.MAVLink_command_long_message(*keys.FLIGHT_CONTROLLER, cmd, 0, *p))
+        node.handle_pending()
+        return [m for _, m in net.published[start:]]
+
+    out = command(mav.MAV_CMD_DO_SET_MODE, 1, Mode.MISSION)
+    ack = next(m for m in out if m.get_type() == "COMMAND_ACK")
+    texts = "".join(m.text for m in out if m.get_type() == "STATUSTEXT")
+    assert ack.result == mav.MAV_RESULT_DENIED
+    assert texts.startswith("fc: mission refused: leaves the uploaded geofence at")
+    ground.publish(mav.MAVLink_mission_clear_all_message(*keys.FLIGHT_CONTROLLER, FENCE))
+    node.handle_pending()
+    assert not node.fence.fence.active and node.missions.fence == []
+    out = command(mav.MAV_CMD_DO_SET_MODE, 1, Mode.MISSION)
+    assert next(m for m in out if m.get_type() == "COMMAND_ACK").result == mav.MAV_RESULT_ACCEPTED
+    out = command(mav.MAV_CMD_TANDEM_SET_GEOFENCE, 9, 0, 0)
+    assert next(m for m in out if m.get_type() == "COMMAND_ACK").result == mav.MAV_RESULT_DENIED
+    assert node.fence.action == 2
