@@ -74,6 +74,7 @@ BUS_INBOUND = [
     "TANDEM_ESTIMATE",
     "ESTIMATOR_STATUS",
     "FENCE_STATUS",
+    "MISSION_COUNT",
 ]
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
@@ -321,6 +322,11 @@ class MavlinkBridge:
             self.broadcast(msg)
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
             self.fc_heartbeat = msg
+            if (
+                time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s
+                and self.missions.fence
+            ):
+                self._ask_fc_fence()  # a restarted fc has no fence: is ours still its?
             self.fc_rx_s = time.monotonic()
             self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
@@ -333,6 +339,9 @@ class MavlinkBridge:
             waiting = self.pending.get(msg.command)
             if waiting:
                 waiting.popleft().on_result(msg.result)
+        elif name == "MISSION_COUNT" and src == VEHICLE_ID and self._for_me(msg):
+            if msg.mission_type == mav.MAV_MISSION_TYPE_FENCE and msg.count == 0:
+                self._fc_fence_gone()
         elif (
             name in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") and src == VEHICLE_ID
         ):
@@ -740,6 +749,20 @@ class MavlinkBridge:
 
         self.upload = (upload, done)
         self._upload_step(upload.start(time.monotonic()))
+
+    def _ask_fc_fence(self) -> None:
+        """MISSION_REQUEST_LIST (FENCE) to the fc, heard again after ``fc_lost_s``."""
+        self.bus.publish(
+            mav.MAVLink_mission_request_list_message(*VEHICLE_ID, mav.MAV_MISSION_TYPE_FENCE)
+        )
+
+    def _fc_fence_gone(self) -> None:
+        """The fc stores no fence (it restarted: the fence lives as long as its process): the
+        client's is dropped here too, and the clients are told."""
+        if not self.missions.fence:
+            return
+        self.missions.store_fence([])
+        self.text(mav.MAV_SEVERITY_WARNING, "geofence gone: the fc restarted; upload it again")
 
     def _fence_replaced(self, items) -> None:
         """A geofence the fc accepted (or cleared): checked on every later mission start and

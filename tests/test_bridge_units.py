@@ -963,3 +963,43 @@ def test_the_simulator_is_paced_while_a_client_is_connected_and_told_once():
     assert late.poll(0.0).send == 2.0
     assert late.poll(0.6) == PaceTurn(answer=PaceAnswer.REFUSED)  # no answer in time
     assert late.answered(mav.MAV_RESULT_ACCEPTED) is None
+
+
+def test_the_bridge_drops_its_fence_copy_when_a_restarted_fc_has_none(tmp_path):
+    """The fc keeps an uploaded fence only as long as its process: the bridge, hearing the fc
+    again after fc_lost_s, asks it for its fence (MISSION_REQUEST_LIST, FENCE); a count of 0
+    drops the bridge's copy (downloads, its own checks) and tells the clients."""
+    from bridge.node import MavlinkBridge
+    from common.geofence import Zone
+    from tests.sil import make_config_dir
+
+    class Bus:
+        sent: list = []
+
+        def subscribe(self, names, callback):
+            pass
+
+        def publish(self, msg):
+            self.sent.append(msg)
+
+    bus = Bus()
+    bridge = MavlinkBridge(load_settings(make_config_dir(tmp_path)), bus)
+    texts = []
+    bridge.text = lambda severity, text, *a, **k: texts.append(text)
+    zone = Zone(True, center=np.array([0.0, 0.0]), radius_m=2.0)
+    items = [_global_item(0, 0.0, 0.0, 0.0, command=mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, p1=2)]
+    bridge.missions.store_fence(items)
+    assert bridge.fence.zones and bridge.fence.zones[0].radius_m == zone.radius_m
+    heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
+    bridge._handle_bus(_parse(heartbeat, (1, 1)))  # first heard (or again): asked
+    asked = [m for m in bus.sent if m.get_type() == "MISSION_REQUEST_LIST"]
+    assert len(asked) == 1 and asked[0].mission_type == mav.MAV_MISSION_TYPE_FENCE
+    bridge._handle_bus(_parse(heartbeat, (1, 1)))  # heard on time: not asked again
+    assert len([m for m in bus.sent if m.get_type() == "MISSION_REQUEST_LIST"]) == 1
+    count = mav.MAVLink_mission_count_message(255, 240, 1, mav.MAV_MISSION_TYPE_FENCE)
+    bridge._handle_bus(_parse(count, (1, 1)))  # the fc still has it: kept
+    assert bridge.missions.fence == items
+    count = mav.MAVLink_mission_count_message(255, 240, 0, mav.MAV_MISSION_TYPE_FENCE)
+    bridge._handle_bus(_parse(count, (1, 1)))
+    assert bridge.missions.fence == [] and not bridge.fence.zones
+    assert texts[-1] == "geofence gone: the fc restarted; upload it again"
