@@ -8,7 +8,6 @@ connection (no tandem-fc heard, no answer).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import queue
 import signal
@@ -46,9 +45,10 @@ from ground.flight import (
     command,
     fly,
 )
+from ground.flight_result import FlightSummary
 from ground.link import NODE_IDS, GroundLink
 from ground.stack import STACK_NODES, NodeExited, NodeSilent, wait_heard
-from ground.summary import clean_summary, summary_table
+from ground.summary import summary_table
 from ground.trajectories import Figure8, Line, Spiral
 from messages import keyadmin, keys, ports
 from messages.announce import parse_announcement
@@ -597,9 +597,8 @@ def flight_options(args) -> FlightOptions:
     )
 
 
-def print_summary(summary: dict, as_json: bool) -> None:
-    clean = clean_summary(summary)
-    print(json.dumps(clean, allow_nan=False) if as_json else summary_table(clean))
+def print_summary(summary: FlightSummary, as_json: bool) -> None:
+    print(summary.to_json() if as_json else summary_table(summary))
 
 
 def cmd_fly(args) -> int:

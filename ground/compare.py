@@ -20,6 +20,7 @@ from matplotlib.figure import Figure
 
 from ground import launcher
 from ground.flight import FlightOptions, Session, fly
+from ground.flight_result import FlightSummary, Result
 from ground.report import (
     FIG_DPI,
     FlightData,
@@ -32,7 +33,6 @@ from ground.report import (
     load_flight,
 )
 from ground.stack import NodeExited, NodeSilent, wait_heard
-from ground.summary import clean_summary
 from ground.trajectories import Figure8, Spiral
 from messages import ports
 from messages.config import load_bus_config
@@ -53,7 +53,7 @@ def trajectory(name: str, duration_s: float):
 
 def fly_in_fresh_stack(
     config_dir: str | None, name: str, controller: str, duration_s: float, log_dir: Path
-) -> dict:
+) -> FlightSummary:
     """Start ``tandem-gcs up`` (no MAVLink bridge: its UDP ports are fixed), wait for every node,
     fly (:func:`ground.flight.fly`), stop the stack; the flight summary. ``TANDEM_PORT_OFFSET``
     moves the stack and this session together."""
@@ -80,7 +80,7 @@ def _fmt(v, spec=".4f") -> str:
     return "n/a" if v is None else format(v, spec)
 
 
-def table(summaries: dict[tuple[str, str], dict]) -> str:
+def table(summaries: dict[tuple[str, str], FlightSummary]) -> str:
     """The Markdown table controller x trajectory."""
     head = (
         "| trajectory | controller | result | RMSE clipped, last 10 s (m) | RMSE clipped (m) | RMSE raw (m) "
@@ -90,23 +90,22 @@ def table(summaries: dict[tuple[str, str], dict]) -> str:
     )
     lines = [head, "|" + "---|" * 16]
     for (traj, ctrl), s in summaries.items():
-        mv = s["max_violation"]
-        safe = s.get("safety") or {}
-        result = s["result"]
-        if result == "diverged":
-            result = f"diverged at {s['diverged_at_s']:.2f} s ({s['reason']})"
-        elif result == "degraded":
-            result = f"degraded ({s.get('broke')}: {s.get('limit')})"
+        tr, mv, safe, rotors = s.tracking, s.tracking.max_violation, s.safety, s.rotors
+        result = str(s.result)
+        if s.result == Result.DIVERGED:
+            result = f"diverged at {s.diverged_at_s:.2f} s ({s.reason})"
+        elif s.result == Result.DEGRADED:
+            result = f"degraded ({s.broke}: {s.limit})"
         lines.append(
-            f"| {traj} | {ctrl.upper()} | {result} | {_fmt(s['rmse_clipped_last10_m'])} "
-            f"| {_fmt(s['rmse_clipped_m'])} | {_fmt(s['rmse_m'])} | {_fmt(mv['x_m'])} "
-            f"| {_fmt(mv['alpha_deg'], '.3f')} | {_fmt(mv['beta_deg'], '.3f')} "
-            f"| {_fmt(safe.get('min_quad_separation_m'), '.3f')} "
-            f"| {_fmt(safe.get('min_cable_tension_n'), '.3f')} "
-            f"| {_fmt(safe.get('max_tilt_deg'), '.1f')} "
-            f"| {_fmt(s['rotor_min_rad_s'], '.0f')} .. {_fmt(s['rotor_max_rad_s'], '.0f')} "
-            f"| {_fmt(s['rotor_step_max_rad_s'], '.1f')} "
-            f"| {_fmt(s['solve_ms']['p50'], '.2f')} / {_fmt(s['solve_ms']['p99'], '.2f')} | {s['ticks']} |"
+            f"| {traj} | {ctrl.upper()} | {result} | {_fmt(tr.rmse_clipped_last10_m)} "
+            f"| {_fmt(tr.rmse_clipped_m)} | {_fmt(tr.rmse_m)} | {_fmt(mv.x_m)} "
+            f"| {_fmt(mv.alpha_deg, '.3f')} | {_fmt(mv.beta_deg, '.3f')} "
+            f"| {_fmt(safe.min_quad_separation_m, '.3f')} "
+            f"| {_fmt(safe.min_cable_tension_n, '.3f')} "
+            f"| {_fmt(safe.max_tilt_deg, '.1f')} "
+            f"| {_fmt(rotors.min_rad_s, '.0f')} .. {_fmt(rotors.max_rad_s, '.0f')} "
+            f"| {_fmt(rotors.step_max_rad_s, '.1f')} "
+            f"| {_fmt(s.solver.p50_ms, '.2f')} / {_fmt(s.solver.p99_ms, '.2f')} | {s.ticks} |"
         )
     return "\n".join(lines)
 
@@ -157,11 +156,11 @@ def run_compare(args) -> int:
             print(f"compare: {traj} / {ctrl} ...", file=sys.stderr, flush=True)
             s = fly_in_fresh_stack(args.config, traj, ctrl, durations[traj], out / "logs")
             summaries[(traj, ctrl)] = s
-            if s.get("recording"):
-                flights.append(load_flight(s["recording"]))
+            if s.recording:
+                flights.append(load_flight(s.recording))
         figures += side_by_side(flights, out, traj)
     (out / "summaries.json").write_text(
-        json.dumps([clean_summary(s) for s in summaries.values()], indent=1, allow_nan=False) + "\n"
+        json.dumps([s.json_dict() for s in summaries.values()], indent=1, allow_nan=False) + "\n"
     )
     flown = time.strftime("%Y-%m-%d", time.gmtime())
     doc = [
@@ -193,9 +192,7 @@ def run_compare(args) -> int:
     doc += [
         "",
         "Recordings: "
-        + ", ".join(
-            f"`{Path(s['recording']).name}`" for s in summaries.values() if s.get("recording")
-        ),
+        + ", ".join(f"`{Path(s.recording).name}`" for s in summaries.values() if s.recording),
         "",
     ]
     (out / "comparison.md").write_text("\n".join(doc))

@@ -28,6 +28,7 @@ from common.bounds import load_bounds
 from common.reach import load_reach
 from common.timing import load_timing
 from ground.checks import CheckError, mission_waypoints
+from ground.flight_result import FlightSummary, Result
 from ground.limits import load_limits
 from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
 from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, TruthTrack, flight_summary
@@ -51,6 +52,11 @@ EXIT_INTERRUPTED = 1  # the mission did not run to its end (mode changed, replac
 EXIT_REFUSED = 1  # the vehicle refused a command, the mission or its start
 EXIT_USAGE = 2
 EXIT_NO_LINK = 3
+RESULT_EXITS = {
+    Result.DIVERGED: EXIT_DIVERGED,
+    Result.DEGRADED: EXIT_DEGRADED,
+    Result.INTERRUPTED: EXIT_INTERRUPTED,
+}  # a flight's exit code by its result (EXIT_OK for the others)
 WAYPOINT_SPACING_S = 0.1
 # A new session hears a node only once Zenoh has opened a TLS link to it, which under load can
 # take seconds (3 of 6 fresh one-off gcs containers at load ~3 had not heard the fc after 5 s,
@@ -225,7 +231,7 @@ def fly(
     options: FlightOptions,
     recording: str | None = None,
     on_progress: Callable[[str], None] | None = None,
-) -> tuple[dict, int]:
+) -> tuple[FlightSummary, int]:
     """Upload, start and follow one flight of ``traj`` (a :mod:`ground.trajectories` object;
     ignored with ``options.line_to``); returns (summary, EXIT_OK, EXIT_DIVERGED or EXIT_DEGRADED).
 
@@ -350,12 +356,7 @@ def fly(
             limits=load_limits(session.config_dir, options.preset),
             period_s=load_timing(session.config_dir).control_period_s,
         )
-        exits = {
-            "diverged": EXIT_DIVERGED,
-            "degraded": EXIT_DEGRADED,
-            "interrupted": EXIT_INTERRUPTED,
-        }
-        return summary, exits.get(summary["result"], EXIT_OK)
+        return summary, RESULT_EXITS.get(summary.result, EXIT_OK)
     finally:  # the session may fly again: nothing of this flight stays subscribed
         for subscription in subscriptions:
             subscription.close()

@@ -50,8 +50,6 @@ def console_script(name: str) -> str:
     return found
 
 
-
-
 @dataclass
 class _Child:
     script: str

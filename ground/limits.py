@@ -2,7 +2,7 @@
 
 ``verdict(summary, limits)`` gives the first limit a flight's truth metrics break (None if
 within all) and what broke (:data:`BROKE_KINDS`); the flight summary then reads
-``result: "degraded"`` with ``limit`` and ``broke`` set, and ``fly``/``report`` exit 1.
+``Result.DEGRADED`` with ``limit`` and ``broke`` set, and ``fly``/``report`` exit 1.
 
 The default controller is judged on the safety set and its tracking; ``[presets.paper]`` and
 ``[presets.held]`` (``load_limits(..., preset)``, the preset the stack flies) also on the
@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from common.config import load_file, param
+from ground.flight_result import FlightSummary
 
 
 @dataclass(frozen=True)
@@ -71,46 +72,47 @@ class Breach(NamedTuple):
     limit: str
 
 
-def verdict(summary: dict, limits: TrackingLimits) -> Breach | None:
+def verdict(summary: FlightSummary, limits: TrackingLimits) -> Breach | None:
     """The first limit the summary breaks, or None.
 
-    Reads ``safety`` (ground.safety: what collides or fails, judged first),
-    ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and ``max_violation``
-    {x_m, alpha_deg, beta_deg} (alpha and beta only when ``limits.bands_judged``); for a
-    flight of at least ``rmse_min_flight_s`` a missing or non-finite RMSE breaks the RMSE
-    limit.
+    Reads its ``safety`` (ground.safety: what collides or fails, judged first), its
+    tracking's ``rmse_clipped_last10_m``, ``sim_s`` (the flight's length) and
+    ``max_violation`` (alpha and beta only when ``limits.bands_judged``); for a flight of at
+    least ``rmse_min_flight_s`` a missing or non-finite RMSE breaks the RMSE limit.
     """
-    safety = summary.get("safety") or {}
-    lower_bounds = (
-        ("separation", "min_quad_separation_m", limits.quad_separation_min_m, "m"),
-        ("clearance", "min_cable_clearance_m", limits.cable_clearance_min_m, "m"),
-        ("tension", "min_cable_tension_n", limits.cable_tension_min_n, "N"),
-        ("payload_below", "min_payload_below_m", limits.payload_below_min_m, "m"),
-    )
-    for kind, key, limit, unit in lower_bounds:
-        value = safety.get(key)
+    safety = summary.safety
+    lower_bounds = (  # (kind, the metric's name in the text, its value, limit, unit)
+        ("separation", "min_quad_separation_m", safety.min_quad_separation_m,
+         limits.quad_separation_min_m, "m"),
+        ("clearance", "min_cable_clearance_m", safety.min_cable_clearance_m,
+         limits.cable_clearance_min_m, "m"),
+        ("tension", "min_cable_tension_n", safety.min_cable_tension_n,
+         limits.cable_tension_min_n, "N"),
+        ("payload_below", "min_payload_below_m", safety.min_payload_below_m,
+         limits.payload_below_min_m, "m"),
+    )  # fmt: skip
+    for kind, key, value, limit, unit in lower_bounds:
         if value is not None and value < limit:
             return Breach(kind, f"safety.{key} {value:.4g} {unit} < {limit:g} {unit}")
-    tilt = safety.get("max_tilt_deg")
+    tilt = safety.max_tilt_deg
     if tilt is not None and tilt > limits.tilt_max_deg:
         return Breach("tilt", f"safety.max_tilt_deg {tilt:.4g} deg > {limits.tilt_max_deg:g} deg")
-    rmse = summary.get("rmse_clipped_last10_m")
-    judged = summary.get("sim_s", 0.0) >= limits.rmse_min_flight_s
+    rmse = summary.tracking.rmse_clipped_last10_m
+    judged = summary.sim_s >= limits.rmse_min_flight_s
     bad = rmse is None or not math.isfinite(rmse) or rmse > limits.rmse_clipped_last10_max_m
     if judged and bad:
         shown = "none" if rmse is None else f"{rmse:.4g} m"
         return Breach(
             "tracking", f"rmse_clipped_last10_m {shown} > {limits.rmse_clipped_last10_max_m:g} m"
         )
-    v = summary.get("max_violation", {})
-    checks = [("x_bound", "x_m", limits.payload_x_excess_max_m, "m")]
+    v = summary.tracking.max_violation
+    checks = [("x_bound", "x_m", v.x_m, limits.payload_x_excess_max_m, "m")]
     if limits.bands_judged:
         checks += [
-            ("band", "alpha_deg", limits.alpha_excess_max_deg, "deg"),
-            ("band", "beta_deg", limits.beta_excess_max_deg, "deg"),
+            ("band", "alpha_deg", v.alpha_deg, limits.alpha_excess_max_deg, "deg"),
+            ("band", "beta_deg", v.beta_deg, limits.beta_excess_max_deg, "deg"),
         ]
-    for kind, key, limit, unit in checks:
-        value = v.get(key)
+    for kind, key, value, limit, unit in checks:
         if value is not None and value > limit:
             return Breach(kind, f"max_violation.{key} {value:.4g} {unit} > {limit:g} {unit}")
     return None

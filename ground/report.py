@@ -17,7 +17,6 @@ Figures (PNG, ``FIG_SIZE_IN`` at ``FIG_DPI``), after the paper: ``path3d`` (Figs
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from common.bounds import StateBounds
+from ground.flight_result import FlightSummary
 from ground.limits import TrackingLimits, load_limits
 from ground.rrd_reader import Recording, read_recording
 from ground.summary import (
@@ -35,7 +35,6 @@ from ground.summary import (
     FlightWindow,
     TickRow,
     TruthTrack,
-    clean_summary,
     flight_samples,
     flight_summary,
     summary_table,
@@ -61,7 +60,7 @@ class FlightData:
     """One flight read back: the summary and per-tick arrays (world z up, SI, degrees where _deg)."""
 
     info: dict  # trajectory, controller, duration_s, blend_s
-    summary: dict
+    summary: FlightSummary
     samples: FlightSamples
     t: np.ndarray  # (n,) s since the mission start
     payload: np.ndarray  # (n, 3) m
@@ -79,7 +78,7 @@ class FlightData:
 
     @property
     def label(self) -> str:
-        return f"{self.summary['controller'].upper()} {self.info['trajectory']}"
+        return f"{self.summary.controller.upper()} {self.info['trajectory']}"
 
 
 def _texts(rec: Recording, after_seq: int) -> list[tuple[int, int, str]]:
@@ -399,9 +398,8 @@ def run_report(args) -> int:
         return 2
     out = Path(args.out) if args.out else path.with_suffix("")
     figures = write_figures(d, out)
-    summary = clean_summary(d.summary)
-    print(json.dumps(summary, allow_nan=False) if args.json else summary_table(summary))
+    print(d.summary.to_json() if args.json else summary_table(d.summary))
     for line in plant_vs_model(d):  # on stderr with --json: stdout stays one JSON line
         print(line, file=sys.stderr if args.json else sys.stdout)
     print(f"figures: {', '.join(str(p) for p in figures.values())}", file=sys.stderr)
-    return 0 if summary["result"] == "completed" else 1
+    return 0 if d.summary.succeeded else 1

@@ -27,7 +27,9 @@ STATIC_ENTITIES = (
     "static/recording",
     "static/plant",  # the simulator's TANDEM_PLANT fields (what it integrates)
 )
-SEGMENTS_SUFFIX = ".segments"  # recorder/segments.py's (the reader imports no writer; a test ties them)
+SEGMENTS_SUFFIX = (
+    ".segments"  # recorder/segments.py's (the reader imports no writer; a test ties them)
+)
 META_COLUMNS = {"rerun.controls.RowId", "msg_seq", "sim_time", "log_time", "wall_time"}
 
 

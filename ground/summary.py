@@ -19,15 +19,24 @@ payload drop) comes from every simulator state of the flight (:mod:`ground.safet
 
 from __future__ import annotations
 
-import json
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from common.bounds import StateBounds
+from ground.flight_result import (
+    FlightSummary,
+    Result,
+    Rotors,
+    Safety,
+    Solver,
+    Timing,
+    Tracking,
+    Violation,
+)
 from ground.limits import TrackingLimits, verdict
-from ground.safety import SAFETY_KEYS, safety_metrics
+from ground.safety import safety_metrics
 from messages.dialect import CONTROLLER_NAMES
 from messages.state import SimStateArrays, cable_angles
 from messages.truth import decode_truth_samples
@@ -143,7 +152,7 @@ def flight_summary(
     limits: TrackingLimits | None = None,
     period_s: float = 0.2,
     interrupted: str | None = None,
-) -> dict:
+) -> FlightSummary:
     """The summary of a flight: each tick joined with the state of its ``time_usec``
     (``states``; ticks without one are left out), metrics from :func:`summarize` (on the
     ``truth`` samples from the first tick to the last, or to the divergence within one
@@ -169,31 +178,35 @@ def flight_summary(
         if truth is not None:
             truth_rows = truth.between(first_us, end_us)
         flown = [s for t, s in states.items() if first_us <= t <= end_us]
-    summary = {
-        "controller": controller,
-        "trajectory": trajectory,
-        "result": "diverged" if diverged else "completed",
-        "diverged_at_s": (
+    m = summarize(samples, bounds, duration_s, truth_rows, start_us)
+    summary = FlightSummary(
+        controller=controller,
+        trajectory=trajectory,
+        result=Result.DIVERGED if diverged else Result.COMPLETED,
+        diverged_at_s=(
             (diverged_us - start_us) * 1e-6
             if diverged_us is not None and start_us is not None
             else None
         ),
-        "reason": reason,
-        "limit": None,
-        "broke": None,
-        **summarize(samples, bounds, duration_s, truth_rows, start_us),
-        "safety": safety_metrics(flown),
-        "fallback_ticks": sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks),
-        "wall_s": wall_s,
-        "recording": recording,
-    }
+        reason=reason,
+        tracking=m.tracking,
+        rotors=m.rotors,
+        solver=Solver(
+            *m.solve_ms, fallback_ticks=sum(t.qp_status in FALLBACK_STATUSES for t in window.ticks)
+        ),
+        timing=Timing(*m.latency_ms, missed_deadlines=m.missed_deadlines, wall_s=wall_s),
+        ticks=m.ticks,
+        sim_s=m.sim_s,
+        safety=Safety(**safety_metrics(flown)),
+        recording=recording,
+    )
     cut = None if diverged else interrupted or cut_short(window, duration_s, period_s)
     if cut is not None:
-        summary["result"], summary["reason"] = "interrupted", cut
-    elif not diverged and limits is not None and len(samples):
+        return replace(summary, result=Result.INTERRUPTED, reason=cut)
+    if not diverged and limits is not None and len(samples):
         broken = verdict(summary, limits)
         if broken is not None:
-            summary["result"], summary["broke"], summary["limit"] = "degraded", *broken
+            return replace(summary, result=Result.DEGRADED, broke=broken.kind, limit=broken.limit)
     return summary
 
 
@@ -280,7 +293,9 @@ def _band_violation(values: np.ndarray, lo: float, hi: float) -> float:
     return float(max(0.0, np.max(lo - values), np.max(values - hi)))
 
 
-def _tracking(t_s, pos, ref, alpha_deg, beta_deg, bounds: StateBounds, duration_s: float) -> dict:
+def _tracking(
+    t_s, pos, ref, alpha_deg, beta_deg, bounds: StateBounds, duration_s: float
+) -> Tracking:
     """RMSEs, last-10-s mean offset and bound violations of payload ``pos`` (K, 3) against
     ``ref`` (K, 3) at times ``t_s`` (K,) since the start; cable angles (K, 2) deg."""
     ref_clipped = ref.copy()
@@ -292,19 +307,19 @@ def _tracking(t_s, pos, ref, alpha_deg, beta_deg, bounds: StateBounds, duration_
         _band_violation(beta_deg[:, 0], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
         _band_violation(-beta_deg[:, 1], bounds.beta_abs_min_deg, bounds.beta_abs_max_deg),
     )
-    return {
-        "rmse_m": _rmse(pos - ref),
-        "rmse_clipped_m": _rmse(err),
-        "rmse_clipped_last10_m": _rmse(err[last10]),
-        "mean_offset_last10_m": float(np.linalg.norm(err[last10].mean(axis=0)))
+    return Tracking(
+        rmse_m=_rmse(pos - ref),
+        rmse_clipped_m=_rmse(err),
+        rmse_clipped_last10_m=_rmse(err[last10]),
+        mean_offset_last10_m=float(np.linalg.norm(err[last10].mean(axis=0)))
         if last10.any()
         else None,
-        "max_violation": {
-            "x_m": float(max(0.0, np.max(bounds.payload_x_min_m - pos[:, 0]))) if n else 0.0,
-            "alpha_deg": _band_violation(alpha_deg, bounds.alpha_min_deg, bounds.alpha_max_deg),
-            "beta_deg": beta_violation,
-        },
-    }
+        max_violation=Violation(
+            x_m=float(max(0.0, np.max(bounds.payload_x_min_m - pos[:, 0]))) if n else 0.0,
+            alpha_deg=_band_violation(alpha_deg, bounds.alpha_min_deg, bounds.alpha_max_deg),
+            beta_deg=beta_violation,
+        ),
+    )
 
 
 def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -> np.ndarray:
@@ -322,14 +337,27 @@ def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -
     return np.stack([np.interp(t_s, tick_t_s, tick_ref[:, i]) for i in range(3)], axis=1)
 
 
+class SampleMetrics(NamedTuple):
+    """What :func:`summarize` measures on a flight's rows: solve times (p50, p99, max) ms,
+    latencies (p50, p99) ms, deadlines missed in the flight, rows, sim s of the last row."""
+
+    tracking: Tracking
+    rotors: Rotors
+    solve_ms: tuple[float | None, float | None, float | None]
+    latency_ms: tuple[float | None, float | None]
+    missed_deadlines: int
+    ticks: int
+    sim_s: float
+
+
 def summarize(
     samples: FlightSamples,
     bounds: StateBounds,
     duration_s: float,
     truth=None,
     start_us: int | None = None,
-) -> dict:
-    """Metrics of one flight (keys of ``fly --json`` that come from the samples).
+) -> SampleMetrics:
+    """Metrics of one flight's rows.
 
     ``truth`` (time_us (K,), payload_pos (K, 3), cable_angles (K, 4) rad), with the flight's
     ``start_us``: tracking metrics on those samples; without (or empty): on the ticks.
@@ -365,98 +393,86 @@ def summarize(
 
     truth_n = len(truth[0]) if source == "truth" else 0
     truth_span = (truth[0][-1] - truth[0][0]) * 1e-6 if truth_n > 1 else 0.0
-    return {
-        **tracking,
-        "metrics_source": source,
-        "truth_samples": truth_n,
-        "truth_rate_hz": (truth_n - 1) / truth_span if truth_span > 0 else None,
-        "rmse_clipped_last10_ticks_m": ticks["rmse_clipped_last10_m"],
-        "rotor_min_rad_s": float(rotors.min()) if n else None,
-        "rotor_max_rad_s": float(rotors.max()) if n else None,
-        "rotor_step_max_rad_s": float(steps.max()) if steps.size else 0.0,
-        "solve_ms": {
-            "p50": pct(50),
-            "p99": pct(99),
-            "max": float(solve.max()) if solve.size else None,
-        },
-        "latency_ms": {"p50": pct(50, latency), "p99": pct(99, latency)},
-        "missed_deadlines": samples.missed_deadlines,
-        "ticks": n,
-        "sim_s": float(t[-1]) if n else 0.0,
-    }
+    return SampleMetrics(
+        tracking=replace(
+            tracking,
+            metrics_source=source,
+            truth_samples=truth_n,
+            truth_rate_hz=float((truth_n - 1) / truth_span) if truth_span > 0 else None,
+            rmse_clipped_last10_ticks_m=ticks.rmse_clipped_last10_m,
+        ),
+        rotors=Rotors(
+            min_rad_s=float(rotors.min()) if n else None,
+            max_rad_s=float(rotors.max()) if n else None,
+            step_max_rad_s=float(steps.max()) if steps.size else 0.0,
+        ),
+        solve_ms=(pct(50), pct(99), float(solve.max()) if solve.size else None),
+        latency_ms=(pct(50, latency), pct(99, latency)),
+        missed_deadlines=samples.missed_deadlines,
+        ticks=n,
+        sim_s=float(t[-1]) if n else 0.0,
+    )
 
 
-def clean_summary(summary: dict) -> dict:
-    """JSON-safe copy of a summary (numpy numbers as floats, NaN and inf as None), as
-    ``fly --json`` prints it."""
-    clean = json.loads(json.dumps(summary, default=float), parse_constant=lambda c: None)
-    return {
-        k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in clean.items()
-    }
-
-
-def summary_table(clean: dict) -> str:
+def summary_table(summary: FlightSummary) -> str:
     """The summary as ``fly``, ``demo`` and ``report`` print it for a person: one aligned
-    line per metric (``clean``: a :func:`clean_summary`)."""
-    mv = clean["max_violation"]
-    safe = clean.get("safety") or dict.fromkeys(SAFETY_KEYS)
+    line per metric (of its JSON values: NaN and inf are "n/a")."""
+    s = FlightSummary.from_json(summary.json_dict())
+    tr, mv, safe, sol = s.tracking, s.tracking.max_violation, s.safety, s.solver
     rows = [
-        ("result", _result_text(clean)),
-        ("controller / trajectory", f"{clean['controller']} / {clean['trajectory']}"),
+        ("result", _result_text(s)),
+        ("controller / trajectory", f"{s.controller} / {s.trajectory}"),
         (
             "metrics from",
-            f"truth ({clean['truth_samples']} samples, {_fmt(clean['truth_rate_hz'], 'Hz', '.0f')})"
-            if clean["metrics_source"] == "truth"
+            f"truth ({tr.truth_samples} samples, {_fmt(tr.truth_rate_hz, 'Hz', '.0f')})"
+            if tr.metrics_source == "truth"
             else "controller ticks",
         ),
-        ("RMSE (clipped, last 10 s)", _fmt(clean["rmse_clipped_last10_m"], "m")),
-        (
-            "RMSE (clipped / raw)",
-            f"{_fmt(clean['rmse_clipped_m'], 'm')} / {_fmt(clean['rmse_m'], 'm')}",
-        ),
+        ("RMSE (clipped, last 10 s)", _fmt(tr.rmse_clipped_last10_m, "m")),
+        ("RMSE (clipped / raw)", f"{_fmt(tr.rmse_clipped_m, 'm')} / {_fmt(tr.rmse_m, 'm')}"),
         (
             "max violation x / alpha / beta",
-            f"{mv['x_m']:.4f} m / {mv['alpha_deg']:.3f} deg / {mv['beta_deg']:.3f} deg",
+            f"{_fmt(mv.x_m, 'm', '.4f')} / {_fmt(mv.alpha_deg, 'deg', '.3f')} / "
+            f"{_fmt(mv.beta_deg, 'deg', '.3f')}",
         ),
         (
             "min separation / clearance / tension",
-            f"{_fmt(safe['min_quad_separation_m'], 'm', '.3f')} / "
-            f"{_fmt(safe['min_cable_clearance_m'], 'm', '.3f')} / "
-            f"{_fmt(safe['min_cable_tension_n'], 'N', '.3f')}",
+            f"{_fmt(safe.min_quad_separation_m, 'm', '.3f')} / "
+            f"{_fmt(safe.min_cable_clearance_m, 'm', '.3f')} / "
+            f"{_fmt(safe.min_cable_tension_n, 'N', '.3f')}",
         ),
-        ("max tilt", _fmt(safe["max_tilt_deg"], "deg", ".1f")),
+        ("max tilt", _fmt(safe.max_tilt_deg, "deg", ".1f")),
         (
             "rotor speed range",
-            f"{_fmt(clean['rotor_min_rad_s'], '')} .. {_fmt(clean['rotor_max_rad_s'], 'rad/s')}",
+            f"{_fmt(s.rotors.min_rad_s, '')} .. {_fmt(s.rotors.max_rad_s, 'rad/s')}",
         ),
         (
             "solve time p50 / p99 / max",
-            " / ".join(_fmt(clean["solve_ms"][k], "") for k in ("p50", "p99", "max")) + " ms",
+            " / ".join(_fmt(v, "") for v in (sol.p50_ms, sol.p99_ms, sol.max_ms)) + " ms",
         ),
         (
             "ticks / sim / wall",
-            f"{clean['ticks']} / {clean['sim_s']:.1f} s / {_fmt(clean['wall_s'], 's', '.1f')}",
+            f"{s.ticks} / {s.sim_s:.1f} s / {_fmt(s.timing.wall_s, 's', '.1f')}",
         ),
         (
             "missed deadlines / fallback ticks",
-            f"{clean['missed_deadlines']} / {clean['fallback_ticks']}",
+            f"{s.timing.missed_deadlines} / {sol.fallback_ticks}",
         ),
-        ("recording", str(clean["recording"])),
+        ("recording", str(s.recording)),
     ]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
 
-def _result_text(clean: dict) -> str:
+def _result_text(s: FlightSummary) -> str:
     """The result and why: where a flight diverged, why it was cut, which limit it broke."""
-    result = clean["result"]
-    if result == "diverged":
-        return f"{result} at {clean['diverged_at_s']:.2f} s: {clean['reason']}"
-    if result == "interrupted":
-        return f"{result}: {clean['reason']}"
-    if result == "degraded":
-        return f"{result} ({clean.get('broke')}): {clean['limit']} outside its limit"
-    return result
+    if s.result == Result.DIVERGED:
+        return f"{s.result} at {s.diverged_at_s:.2f} s: {s.reason}"
+    if s.result == Result.INTERRUPTED:
+        return f"{s.result}: {s.reason}"
+    if s.result == Result.DEGRADED:
+        return f"{s.result} ({s.broke}): {s.limit} outside its limit"
+    return str(s.result)
 
 
 def _fmt(value, unit: str, spec: str = ".4g") -> str:

@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from ground.campaign.config import write_config_texts
-from ground.campaign.run import flatten_summary
+from ground.flight_result import FlightSummary
 from messages.config import ensure_local_keyring
 from tests.sil import BIN, gcs, make_config_dir, stack_env, summary_of, wait_heard
 
@@ -173,7 +173,7 @@ def _single_fly(row: dict, where: Path) -> dict:
         assert heard, f"not every node heard (up exit {up.poll()})"
         fly = gcs(cfg, *json.loads(row["fly_args"]), "--json", timeout=240)
         assert fly.returncode in (0, 1), fly.stderr
-        return flatten_summary(summary_of(fly))
+        return FlightSummary.from_json(summary_of(fly)).to_row()
     finally:
         up.send_signal(signal.SIGTERM)
         up.communicate(timeout=60)

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.image import imread
 
+from ground.flight_result import FlightSummary
 from ground.report import FIG_DPI, FIG_SIZE_IN, FIGURES
 from ground.rrd_reader import read_recording
-from ground.summary import clean_summary, summary_table
+from ground.summary import summary_table
 from tests.sil import BIN, ROOT
 
 SKIP = {"wall_s", "recording"}  # wall clock and file name are not flight numbers
@@ -69,7 +70,7 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(demo_flight,
     table = gcs(cfg, tmp_path, "report", str(path), "--out", str(tmp_path / "fig"))
     assert table.returncode == 0, table.stderr
     assert "{" not in table.stdout, table.stdout  # no Python dicts in the table
-    for row in summary_table(clean_summary(live)).splitlines():
+    for row in summary_table(FlightSummary.from_json(live)).splitlines():
         if not row.startswith("ticks / sim / wall"):
             assert row in table.stdout.splitlines(), (row, table.stdout)
 
@@ -89,7 +90,9 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(demo_flight,
     # the flight's file, then (when the stack outlived the file's tail: a loaded machine) the
     # idle file of what was heard after it; together they hold every message logged
     files = [Path(f) for f in m.group(3).strip().split(", ")]
-    assert files[0].name == path.name and all(f.name.endswith("-idle.rrd") for f in files[1:]), files
+    assert files[0].name == path.name and all(f.name.endswith("-idle.rrd") for f in files[1:]), (
+        files
+    )
     assert sum(read_recording(f).message_count() for f in files) == int(m.group(2))
 
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from ground.flight_result import FlightSummary, Result, Safety, Tracking
 from ground.limits import load_limits, verdict
 from ground.safety import SAFETY_KEYS, safety_metrics
 from messages.state import SimStateArrays
@@ -54,17 +55,20 @@ def test_extremes_over_states_skip_non_finite_ones_and_none_without_states():
 
 def test_the_verdict_names_the_safety_limit_first():
     limits = load_limits()
-    summary = {"sim_s": 30.0, "rmse_clipped_last10_m": 1.0, "max_violation": {}}
-    summary["safety"] = safety_metrics([state(tension=(1.3, 0.0))])
-    assert verdict(summary, limits) == ("tension", "safety.min_cable_tension_n 0 N < 0.2 N")
-    summary["safety"] = safety_metrics([state(tilt_deg=50.0)])
-    assert verdict(summary, limits) == ("tilt", "safety.max_tilt_deg 50 deg > 45 deg")
-    summary["safety"] = safety_metrics([state(beta_deg=80.0)])  # 2 L cos 80 = 0.35 m apart
-    assert verdict(summary, limits) == (
-        "separation", "safety.min_quad_separation_m 0.3473 m < 0.6 m"
-    )  # fmt: skip
-    summary["safety"] = safety_metrics([state()])
-    kind, text = verdict(summary, limits)
+
+    def summary(*states):
+        return FlightSummary(
+            "mpc", "spiral", Result.COMPLETED, sim_s=30.0,
+            tracking=Tracking(rmse_clipped_last10_m=1.0), safety=Safety(**safety_metrics(states)),
+        )  # fmt: skip
+
+    breach = verdict(summary(state(tension=(1.3, 0.0))), limits)
+    assert breach == ("tension", "safety.min_cable_tension_n 0 N < 0.2 N")
+    breach = verdict(summary(state(tilt_deg=50.0)), limits)
+    assert breach == ("tilt", "safety.max_tilt_deg 50 deg > 45 deg")
+    breach = verdict(summary(state(beta_deg=80.0)), limits)  # 2 L cos 80 = 0.35 m apart
+    assert breach == ("separation", "safety.min_quad_separation_m 0.3473 m < 0.6 m")
+    kind, text = verdict(summary(state()), limits)
     assert kind == "tracking" and text.startswith("rmse_clipped_last10_m")
 
 

@@ -25,6 +25,7 @@ from flight.model import X_INDEX
 from flight.mpc import MpcController
 from flight.run import build_inner_loop
 from flight.safety_rows import SafetyRows
+from ground.flight_result import FlightSummary, Result, Safety
 from ground.limits import load_limits, verdict
 from ground.safety import safety_metrics
 from ground.trajectories import Blended, Spiral
@@ -200,5 +201,6 @@ def test_gust_flight_tilts_the_cables_past_the_bands_and_keeps_the_safety_set():
     band = CFG.bounds.alpha_max_deg - 90.0 + CFG.cable_band_widening_deg
     assert alpha_excursion > band  # where the held preset's QP band would have bound
     safety = safety_metrics(states)
-    summary = {"safety": safety, "sim_s": 0.0}  # the flight is short: safety judged only
+    # the flight is short: safety judged only
+    summary = FlightSummary("mpc", "spiral", Result.COMPLETED, safety=Safety(**safety))
     assert verdict(summary, load_limits()) is None, safety

@@ -41,6 +41,7 @@ from flight.node import predicted_path
 from flight.reference import MissionReference
 from flight.rt_schedule import CommandSchedule, advance_timer, lockstep_answer
 from flight.run import check_wire_capacity
+from ground.flight_result import Result
 from ground.summary import FlightWindow, TickRow, flight_summary
 from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES, PRED_POINTS
 from messages.dialect import mavlink as mav
@@ -419,6 +420,6 @@ def test_the_summary_joins_ticks_with_their_states_and_names_the_flying_law():
         wall_s=1.0,
         recording=None,
     )
-    assert s["ticks"] == 2 and s["sim_s"] == pytest.approx(0.4)
-    assert s["result"] == "diverged" and s["diverged_at_s"] == pytest.approx(0.5)
-    assert s["controller"] == "lqr" and s["reason"] == "tilt"
+    assert s.ticks == 2 and s.sim_s == pytest.approx(0.4)
+    assert s.result == Result.DIVERGED and s.diverged_at_s == pytest.approx(0.5)
+    assert s.controller == "lqr" and s.reason == "tilt"

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from common.bounds import load_bounds
+from ground.flight_result import FlightSummary, Result, Tracking, Violation
 from ground.limits import load_limits, verdict
 from ground.summary import FlightWindow, TickRow, TruthTrack, flight_summary
 from messages.dialect import mavlink as mav
@@ -53,34 +54,40 @@ def _summary(window, states, truth, duration_s, limits=None):
 def test_the_truth_sees_what_the_ticks_miss():
     window, states, truth = _flight(20.0, 0.01)
     s = _summary(window, states, truth, 20.0)
-    assert s["metrics_source"] == "truth" and s["truth_rate_hz"] == pytest.approx(50.0)
-    assert s["rmse_clipped_last10_ticks_m"] < 1e-6  # on the reference at every tick
-    assert s["rmse_clipped_last10_m"] == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
-    assert s["mean_offset_last10_m"] < 1e-3
+    tr = s.tracking
+    assert tr.metrics_source == "truth" and tr.truth_rate_hz == pytest.approx(50.0)
+    assert tr.rmse_clipped_last10_ticks_m < 1e-6  # on the reference at every tick
+    assert tr.rmse_clipped_last10_m == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
+    assert tr.mean_offset_last10_m < 1e-3
 
 
 def test_outside_the_limits_is_degraded_with_the_limit_named():
     limits = load_limits()
     window, states, truth = _flight(20.0, 0.1)  # 71 mm RMSE > 50 mm
     s = _summary(window, states, truth, 20.0, limits)
-    assert s["result"] == "degraded" and s["limit"].startswith("rmse_clipped_last10_m 0.07")
-    assert s["broke"] == "tracking"
+    assert s.result == Result.DEGRADED and s.limit.startswith("rmse_clipped_last10_m 0.07")
+    assert s.broke == "tracking"
     window, states, truth = _flight(20.0, 0.01)
-    assert _summary(window, states, truth, 20.0, limits)["result"] == "completed"
+    assert _summary(window, states, truth, 20.0, limits).result == Result.COMPLETED
     window, states, truth = _flight(6.0, 0.1)  # too short for the RMSE judgement
-    assert _summary(window, states, truth, 6.0, limits)["result"] == "completed"
+    assert _summary(window, states, truth, 6.0, limits).result == Result.COMPLETED
 
 
 def test_the_default_is_not_judged_on_the_bands_the_paper_preset_is():
     """The default's QP constrains the safety set, not the paper's bands: a 6 deg alpha excess
     is reported, not judged; the paper and held presets' QPs hold the bands and are judged on
     them. The x bound is everyone's."""
-    big_alpha = {"rmse_clipped_last10_m": 0.001, "sim_s": 30.0, "max_violation": {"alpha_deg": 6.0}}
+
+    def flown(violation: Violation) -> FlightSummary:
+        tracking = Tracking(rmse_clipped_last10_m=0.001, max_violation=violation)
+        return FlightSummary("mpc", "spiral", Result.COMPLETED, sim_s=30.0, tracking=tracking)
+
+    big_alpha = flown(Violation(alpha_deg=6.0))
     assert verdict(big_alpha, load_limits()) is None
     for preset in ("paper", "held"):
         broken = verdict(big_alpha, load_limits(preset=preset))
         assert broken == ("band", "max_violation.alpha_deg 6 deg > 5 deg")
-    past_x = {**big_alpha, "max_violation": {"x_m": 0.03}}
+    past_x = flown(Violation(x_m=0.03))
     assert verdict(past_x, load_limits()) == ("x_bound", "max_violation.x_m 0.03 m > 0.02 m")
 
 
@@ -92,8 +99,8 @@ def test_a_tick_stamp_repeated_after_a_stall_is_summarised_not_a_traceback():
     again = window.ticks[50]
     window.on_tick(TickRow(again.time_usec, again.mode, 0, 0, again.ref_pos, 1e-3, 1e-3, 0))
     s = _summary(window, states, truth, 20.0)
-    assert s["metrics_source"] == "truth"
-    assert s["rmse_clipped_last10_m"] == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
+    assert s.tracking.metrics_source == "truth"
+    assert s.tracking.rmse_clipped_last10_m == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
 
 
 def test_truth_track_drops_non_finite_samples_and_keeps_the_rest():

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ground.flight import FlightOptions, Session, fly
+from ground.flight_result import FlightSummary
 from ground.link import LinkError
 from ground.trajectories import Figure8, Hold, Spiral, Trajectory
 from messages import keys
@@ -130,7 +131,7 @@ def fly_case(
     spec: dict,
     wall_timeout_s: float,
     on_progress: Callable[[str], None] | None = None,
-) -> dict:
+) -> FlightSummary:
     """Fly the case's trajectory on the running stack (the law its controller.toml names);
     the flight summary (``fly --json``'s)."""
     t = spec["trajectory"]

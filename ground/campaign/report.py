@@ -18,6 +18,8 @@ from typing import cast
 import numpy as np
 from matplotlib.figure import Figure
 
+from ground.flight_result import Result
+
 RMSE_COLUMNS = ("rmse_clipped_m", "rmse_m")  # the first present is the report's RMSE
 SAFETY_COLUMNS = (  # (flattened summary column, worst case, format)
     ("safety_min_quad_separation_m", min, ".3f"),
@@ -28,7 +30,7 @@ FIG_DPI = 110
 
 
 def success(row: dict) -> bool:
-    return row.get("result") == "completed" and row.get("verdict") != "degraded"
+    return row.get("result") == Result.COMPLETED and row.get("verdict") != "degraded"
 
 
 def rmse_column(rows: list[dict]) -> str:
@@ -52,7 +54,7 @@ def _axis_values(rows: list[dict], axis: str) -> list:
 
 
 def _rmse_values(rows: list[dict], column: str) -> np.ndarray:
-    vals = [r.get(column) for r in rows if r.get("result") == "completed"]
+    vals = [r.get(column) for r in rows if r.get("result") == Result.COMPLETED]
     return np.array([v for v in vals if v is not None and math.isfinite(v)], float)
 
 

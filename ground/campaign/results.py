@@ -20,8 +20,10 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ground.flight_result import Result
+
 PARQUET, CSV = "results.parquet", "results.csv"
-RETRIED_RESULTS = ("error",)  # rows a resumed campaign flies again
+RETRIED_RESULTS = (Result.ERROR,)  # rows a resumed campaign flies again
 FIRST_COLUMNS = ("case_id", "campaign", "index")
 
 

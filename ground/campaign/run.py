@@ -41,6 +41,7 @@ from ground import launcher
 from ground.campaign import flight as fl
 from ground.campaign.config import dump_toml, write_config_texts
 from ground.flight import Refused, UsageError
+from ground.flight_result import Result
 from ground.stack import NodeExited, NodeSilent, wait_heard
 from messages.config import ensure_local_keyring
 from messages.dialect import mavlink as mav
@@ -127,10 +128,10 @@ def run_case(task: CaseTask) -> dict:
         (work / "logs" / "campaign.log").write_text(traceback.format_exc())
     recording = None
     if summary is not None:
-        row.update(flatten_summary(summary))
-        recording = summary.get("recording")
+        row.update(summary)
+        recording = summary["recording"]
     else:
-        row.update({"result": "error", "reason": reason, "stack": stack})
+        row.update({"result": Result.ERROR.value, "reason": reason, "stack": stack})
     row.update(
         {
             "recording": recording,
@@ -185,8 +186,9 @@ class WarmStack:
         raise AssertionError("unreachable")
 
     def fly(self, task: CaseTask, recordings: Path, log: Path) -> dict | str:
-        """The case's flight summary, or why this stack could not take the case (a node
-        refused its config or did not answer: the caller flies it on a fresh stack)."""
+        """The case's flight summary as a row (:meth:`FlightSummary.to_row` and the stack's
+        columns), or why this stack could not take the case (a node refused its config or
+        did not answer: the caller flies it on a fresh stack)."""
         t0 = time.monotonic()
         self.collect()  # before the case's first message: the last flight's file is closed
         for name in WARM_FILES & task.config_texts.keys():
@@ -200,11 +202,12 @@ class WarmStack:
         self.loaded = False
         reset_s = time.monotonic() - t0
         with log.open("a") as fh:
-            summary = fl.fly_case(
+            flown = fl.fly_case(
                 session, self.config, task.spec, task.wall_timeout_s,
                 lambda text: print(text, file=fh),
             )  # fmt: skip
-        path = summary.get("recording")
+        summary = flown.to_row()
+        path = flown.recording
         if path:  # moved once the recorder closed it: now (shipped), or before the next case
             dest = recordings / f"{task.case_id}.rrd"
             self.pending = (path, dest)
@@ -364,7 +367,7 @@ def _wait_and_fly(task: CaseTask, stack: launcher.Stack, config: Path, logs: Pat
         with (logs / "ground.log").open("a") as log:
             summary = fl.fly_case(
                 session, config, task.spec, task.wall_timeout_s, lambda text: print(text, file=log)
-            )
+            ).to_row()
     t_stop = time.monotonic()
     summary["node_exit_codes"] = json.dumps(stack.stop(timeout_s=20.0))
     summary["stack_up_s"] = up_s  # wall time from the nodes' start to every heartbeat
@@ -387,18 +390,6 @@ def _quiet(path: Path):
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as fh, contextlib.redirect_stderr(fh):
         yield
-
-
-def flatten_summary(summary: dict) -> dict:
-    """A flight summary as flat columns: nested dicts joined with '_', lists as JSON."""
-    out = {}
-    for key, value in summary.items():
-        if isinstance(value, dict):
-            for sub, v in flatten_summary(value).items():
-                out[f"{key}_{sub}"] = v
-        else:
-            out[key] = _cell(value)
-    return out
 
 
 def _cell(value):
