@@ -19,7 +19,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from ground import launcher
-from ground.flight import FlightOptions, Session, fly
+from ground.flight import Session, fly
 from ground.flight_result import FlightSummary, Result
 from ground.report import (
     FIG_DPI,
@@ -33,22 +33,15 @@ from ground.report import (
     load_flight,
 )
 from ground.stack import NodeExited, NodeSilent, wait_heard
-from ground.trajectories import Figure8, Spiral
+from ground.trajectory_spec import TrajectorySpec
 from messages import ports
 from messages.config import load_bus_config
 from messages.dialect import CONTROLLER_IDS
 
 CONTROLLERS = tuple(CONTROLLER_IDS)  # mpc, lqr
-BLEND_S = {"spiral": None, "figure8": 5.0}  # step start / blend-in
+BLEND_S = {"spiral": 0.0, "figure8": 5.0}  # step start / blend-in, s
 START_TIMEOUT_S = 60.0
 PANEL_IN = (6.0, 2.6)  # inches per panel
-
-
-def trajectory(name: str, duration_s: float):
-    """The paper's spiral or figure-eight with the CLI's defaults (1 m, T = 20 s)."""
-    if name == "spiral":
-        return Spiral(1.0, 20.0, 0.1, duration_s)
-    return Figure8(1.0, 20.0, duration_s)
 
 
 def fly_in_fresh_stack(
@@ -68,8 +61,9 @@ def fly_in_fresh_stack(
                 wait_heard(stack, ground.link.alive, START_TIMEOUT_S, children=("up",))
             except (NodeExited, NodeSilent) as exc:
                 raise RuntimeError(f"{name}/{controller}: {exc}") from None
-            options = FlightOptions(name, blend_s=BLEND_S[name], controller=controller)
-            summary, _ = fly(ground, trajectory(name, duration_s), options)
+            # the paper's spiral or figure-eight with fly's defaults (1 m, T = 20 s)
+            spec = TrajectorySpec.of(name, duration=duration_s, blend=BLEND_S[name])
+            summary, _ = fly(ground, spec.build(), spec.options(controller=controller))
         codes = stack.stop(timeout_s=20.0)
     if any(c != 0 for c in codes.values()):
         print(f"warning: {name}/{controller}: stack exit codes {codes}", file=sys.stderr)

@@ -102,7 +102,7 @@ def test_the_python_enums_hold_exactly_the_dialects_entries():
 
 
 def test_flag_names_and_the_status_line_name_the_bits_set():
-    from ground.cli import failsafe_text
+    from ground.status import failsafe_text
     from messages.vocabulary import Failsafe, flag_names
 
     bits = int(Failsafe.STATE_LOST | Failsafe.DEADLINE) | 1 << 15  # and a bit the dialect lacks

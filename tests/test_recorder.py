@@ -125,11 +125,12 @@ def test_announcement_round_trip():
 
 
 def test_the_cli_shows_node_texts_by_name_and_not_the_announcements(capsys):
-    from ground.cli import _print_text
+    from ground.texts import TextPrinter
 
-    _print_text(keys.RECORDER.compid, 6, "RECORDING /a.rrd")
-    _print_text(keys.GROUND_STATION.compid, 6, announcement_text("spiral", "?", 3.0, 5.0))
-    _print_text(keys.FLIGHT_CONTROLLER.compid, 6, "fc: MISSION (armed)")
+    show = TextPrinter()
+    show(keys.RECORDER.compid, 6, "RECORDING /a.rrd")
+    show(keys.GROUND_STATION.compid, 6, announcement_text("spiral", "?", 3.0, 5.0))
+    show(keys.FLIGHT_CONTROLLER.compid, 6, "fc: MISSION (armed)")
     assert capsys.readouterr().err.splitlines() == [
         "[recorder] RECORDING /a.rrd",
         "[fc] fc: MISSION (armed)",

@@ -101,6 +101,7 @@ def test_the_preset_a_flight_is_judged_by_comes_from_fly_and_demo():
     """``fly --preset`` (and ``demo --preset``, which starts that stack) name the limits.toml
     table the flight is judged by; without it, the default's (no bands)."""
     from ground.cli import build_parser, flight_options
+    from ground.trajectory_spec import TrajectorySpec
 
     parser = build_parser()
     for argv, preset in (
@@ -110,8 +111,5 @@ def test_the_preset_a_flight_is_judged_by_comes_from_fly_and_demo():
         (["fly", "figure8"], None),
     ):
         args = parser.parse_args(argv)
-        args.trajectory = getattr(args, "trajectory", None) or "spiral"
-        args.no_blend, args.controller = getattr(args, "no_blend", True), None
-        args.timeout = getattr(args, "timeout", 5.0)
-        assert flight_options(args).preset == preset, argv
+        assert flight_options(args, TrajectorySpec.of("spiral")).preset == preset, argv
         assert load_limits(preset=preset).bands_judged is (preset is not None)

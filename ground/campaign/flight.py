@@ -11,10 +11,10 @@ import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
-from ground.flight import FlightOptions, Session, fly
+from ground.flight import Session, fly
 from ground.flight_result import FlightSummary
 from ground.link import LinkError
-from ground.trajectories import Figure8, Hold, Spiral, Trajectory
+from ground.trajectory_spec import TrajectorySpec
 from messages import keys
 from messages.announce import recorded_path_from_text
 from messages.dialect import mavlink as mav
@@ -134,28 +134,13 @@ def fly_case(
 ) -> FlightSummary:
     """Fly the case's trajectory on the running stack (the law its controller.toml names);
     the flight summary (``fly --json``'s)."""
-    t = spec["trajectory"]
-    kind = t["kind"]
-    blend = t.get("blend", 0.0)
-    traj: Trajectory | None
-    if kind == "spiral":
-        traj = Spiral(t["radius"], t["period"], t["climb"], t["duration"])
-    elif kind == "figure8":
-        traj = Figure8(t["size"], t["period"], t["duration"])
-    elif kind == "hover":  # hold the configured start pose (where the simulator parks)
+    trajectory = TrajectorySpec.from_dict(spec["trajectory"])
+    hover_at = None
+    if trajectory.kind == "hover":  # hold the configured start pose (where the simulator parks)
         sim = tomllib.loads((config / "sim.toml").read_text())
-        traj = Hold(tuple(sim["initial"]["payload_position_m"]), t["duration"])
-    else:
-        traj = None  # the library builds the line from where the payload is
-    options = FlightOptions(
-        trajectory=kind,
-        blend_s=None if blend == 0.0 or kind == "hover" else blend,
-        controller=None,
-        line_to=(t["x"], t["y"], t["z"]) if kind == "line" else None,
-        line_speed_m_s=t.get("speed", 0.2),
-        wall_timeout_s=wall_timeout_s,
-        preset=spec.get("preset"),
-    )
+        hover_at = tuple(sim["initial"]["payload_position_m"])
+    traj = trajectory.build(hover_at)  # a line: built from where the payload is
+    options = trajectory.options(wall_timeout_s=wall_timeout_s, preset=spec.get("preset"))
     with _flight_scope(session):
         summary, _code = fly(session, traj, options, on_progress=on_progress)
     return summary

@@ -43,6 +43,7 @@ from ground.campaign.config import dump_toml, write_config_texts
 from ground.flight import Refused, UsageError
 from ground.flight_result import Result
 from ground.stack import NodeExited, NodeSilent, wait_heard
+from ground.trajectory_spec import TrajectorySpec
 from messages.config import ensure_local_keyring
 from messages.dialect import mavlink as mav
 
@@ -401,23 +402,7 @@ def _cell(value):
 def fly_args(spec: dict) -> list[str] | None:
     """The ``tandem-gcs fly`` arguments that fly this case's trajectory by hand (None for a
     hover, which ``fly`` has no subcommand for)."""
-    t = spec["trajectory"]
-    kind = t["kind"]
-    if kind == "hover":
-        return None
-    names = {
-        "spiral": ("radius", "period", "climb", "duration"),
-        "figure8": ("size", "period", "duration"),
-        "line": ("speed",),
-    }[kind]
-    args = ["fly", kind]
-    if kind == "line":
-        args += [repr(t["x"]), repr(t["y"]), repr(t["z"])]
-    for name in names:
-        args += [f"--{name}", repr(t[name])]
-    if kind != "line":
-        args += ["--no-blend"] if t["blend"] == 0 else ["--blend", repr(t["blend"])]
-    return args
+    return TrajectorySpec.from_dict(spec["trajectory"]).to_args()
 
 
 def rerun_task(

@@ -18,7 +18,7 @@ A campaign file (see ``campaigns/*.toml``)::
     [fixed]                      # the same keys as [axes], one value each, for every case
     seed = 1
 
-    [trajectories.spiral_step]
+    [trajectories.spiral_step]      # ground.trajectory_spec: kinds, parameters, defaults
     kind = "spiral"              # spiral | figure8 | hover | line
     duration = 30.0
     blend = 0.0                  # s; 0 = the paper's step start
@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ground.trajectory_spec import SpecError, TrajectorySpec
 from messages.dialect import CONTROLLER_IDS
 
 CONTROLLERS = tuple(CONTROLLER_IDS)  # the control laws tandem-fc knows ("mpc", "lqr")
@@ -68,16 +69,7 @@ SPECIAL_KEYS = ("controller", "preset", "clock", "seed", "trajectory")
 LABEL_KEY = "label"  # [[cases]] only: a name for the row in tables and figures (not in the spec)
 SEEDED_KEYS = {("sim.toml", "disturbances.gust_seed"), ("sim.toml", "disturbances.noise_seed")}
 
-# Trajectory kinds: parameter -> default (docs/architecture.md, Conventions). ``blend`` = 0 is
-# the step start.
-TRAJECTORY_KINDS: dict[str, dict[str, float]] = {
-    "spiral": {"radius": 1.0, "period": 20.0, "climb": 0.1, "duration": 30.0, "blend": 5.0},
-    "figure8": {"size": 1.0, "period": 20.0, "duration": 30.0, "blend": 5.0},
-    "hover": {"duration": 10.0},
-    "line": {"x": 0.0, "y": 0.0, "z": 0.5, "speed": 0.2},
-}
-POSITIVE_PARAMS = {"radius", "period", "duration", "size", "speed"}
-BUILTIN_TRAJECTORIES = {"spiral": {"kind": "spiral"}, "figure8": {"kind": "figure8"}}
+BUILTIN_TRAJECTORIES = ("spiral", "figure8")  # named without a [trajectories] table
 START_TIMEOUT_S = 180.0
 CAMPAIGN_KEYS = {
     "name": str,
@@ -333,40 +325,16 @@ def _campaign_settings(raw, where: str) -> dict:
 
 
 def _trajectories(raw, where: str) -> dict[str, dict]:
+    """Every trajectory a case may name: the builtins and the file's tables
+    (:meth:`TrajectorySpec.from_toml`), each its JSON spec with every parameter."""
     raw = _table(raw, where, "trajectories")
-    out: dict[str, dict[str, Any]] = {
-        name: dict(spec) for name, spec in BUILTIN_TRAJECTORIES.items()
-    }
+    out = {name: TrajectorySpec.of(name).to_dict() for name in BUILTIN_TRAJECTORIES}
     for name, spec in raw.items():
         key = f"trajectories.{name}"
-        spec = _table(spec, where, key)
-        kind = spec.get("kind")
-        if kind not in TRAJECTORY_KINDS:
-            raise CampaignError(
-                f"{where}: {key}.kind: {kind!r} is not one of {list(TRAJECTORY_KINDS)}"
-            )
-        allowed = TRAJECTORY_KINDS[kind]
-        for param, value in spec.items():
-            if param == "kind":
-                continue
-            if param not in allowed:
-                raise CampaignError(
-                    f"{where}: {key}.{param}: unknown parameter of a {kind} "
-                    f"(allowed: {', '.join(allowed)})"
-                )
-            if not _is_number(value) or not math.isfinite(value):
-                raise CampaignError(
-                    f"{where}: {key}.{param}: expected a finite number, got {value!r}"
-                )
-            if param in POSITIVE_PARAMS and value <= 0:
-                raise CampaignError(f"{where}: {key}.{param}: must be positive, got {value}")
-            if param == "blend" and value < 0:
-                raise CampaignError(f"{where}: {key}.blend: must be >= 0 (0 = step start)")
-        out[name] = {"kind": kind, **spec}
-    for spec in out.values():  # fill defaults: the spec names every parameter it flies
-        for param, default in TRAJECTORY_KINDS[spec["kind"]].items():
-            spec.setdefault(param, default)
-            spec[param] = float(spec[param])
+        try:
+            out[name] = TrajectorySpec.from_toml(_table(spec, where, key)).to_dict()
+        except SpecError as exc:
+            raise CampaignError(f"{where}: {key}.{exc.param}: {exc.why}") from None
     return out
 
 

@@ -1,0 +1,89 @@
+"""The one-shot operations (ground/operations.py) and the status lines (ground/status.py) on
+an in-memory bus: a simulator and an fc that answer as the nodes do (the real-process runs of
+the same commands are tests/test_operations.py's)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from ground import operations, status
+from ground.flight import EXIT_OK, EXIT_REFUSED
+from ground.link import GroundLink
+from messages import keys
+from messages.dialect import mavlink as mav
+from messages.frames import zup_to_ned
+from messages.memory_bus import MemoryNetwork
+from messages.vocabulary import Failsafe, Mode
+
+
+def vehicle(sim_result=mav.MAV_RESULT_ACCEPTED, armed=False):
+    """A ground session (bus and link) beside a simulator and an fc that acknowledge every
+    command (the simulator with ``sim_result``), the fc's heartbeat heard (``armed``)."""
+    net = MemoryNetwork()
+    ground, sim, fc = (net.bus(*ident) for ident in
+                       (keys.GROUND_STATION, keys.SIMULATOR, keys.FLIGHT_CONTROLLER))  # fmt: skip
+    for bus, result in ((sim, sim_result), (fc, mav.MAV_RESULT_ACCEPTED)):
+
+        def answer(msg, key, bus=bus, result=result):
+            ack = mav.MAVLink_command_ack_message(msg.command, result, 0, 0, *keys.GROUND_STATION)
+            bus.publish(ack)
+
+        bus.subscribe(["COMMAND_LONG"], answer)
+    link = GroundLink(ground, send_heartbeat=False)
+    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    base |= mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    fc.publish(mav.MAVLink_heartbeat_message(2, 12, base, Mode.HOLD, 4, 3))
+    return net, SimpleNamespace(bus=ground, link=link)
+
+
+def test_reset_asks_the_simulator_then_the_fc():
+    net, s = vehicle()
+    said: list[str] = []
+    assert operations.reset(s, 1.0, said.append) == EXIT_OK and not said
+    sent = [(m.get_srcComponent(), m.target_component) for _, m in net.published
+            if m.get_type() == "COMMAND_LONG"]  # fmt: skip
+    ground = keys.GROUND_STATION.compid
+    assert sent == [(ground, keys.SIMULATOR.compid), (ground, keys.FLIGHT_CONTROLLER.compid)]
+
+
+def test_a_reset_the_simulator_refuses_is_exit_1_and_says_so():
+    net, s = vehicle(sim_result=mav.MAV_RESULT_DENIED)
+    said: list[str] = []
+    assert operations.reset(s, 1.0, said.append) == EXIT_REFUSED
+    assert said == [f"refused by tandem-sim: {mav.MAV_RESULT_DENIED}"]
+    to_fc = [m for _, m in net.published if m.get_type() == "COMMAND_LONG"
+             and m.target_component == keys.FLIGHT_CONTROLLER.compid]  # fmt: skip
+    assert to_fc == []  # the fc is not reset when the simulator refused
+
+
+def test_goto_refuses_a_disarmed_vehicle_and_sends_an_armed_one_its_target():
+    _, s = vehicle(armed=False)
+    said: list[str] = []
+    target = np.array([0.5, 0.0, 1.0])
+    assert operations.goto(s, target, None, False, 1.0, said.append) == EXIT_REFUSED
+    assert said == ["refused: the vehicle is disarmed (tandem-gcs arm first)"]
+    net, s = vehicle(armed=True)
+    assert operations.goto(s, target, None, False, 1.0, said.append) == EXIT_OK
+    (sp,) = [m for _, m in net.published if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert sp.type_mask == 0b110111111000 and sp.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
+    assert np.allclose([sp.x, sp.y, sp.z], zup_to_ned(target))
+
+
+def test_arm_and_hold_are_acknowledged_commands():
+    net, s = vehicle()
+    assert operations.arm(s.link) == EXIT_OK and operations.hold(s.link) == EXIT_OK
+    sent = [m for _, m in net.published if m.get_type() == "COMMAND_LONG"]
+    assert [m.command for m in sent] == [mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_DO_SET_MODE]
+    assert sent[1].param2 == Mode.HOLD
+
+
+def test_the_status_lines_name_the_mode_and_the_silent_nodes():
+    _, s = vehicle(armed=True)
+    text = status.status_text(s.link)
+    assert "fc: mode HOLD, armed" in text
+    assert "  sim down: no heartbeat heard by this session" in text
+    assert status.failsafe_text(int(Failsafe.GCS_LOST), mission=False) == "none"
+    assert status.drops_text({}) == "drops: none reported"
+    assert status.drops_text({("fc", "K", "late"): 3}) == "drops: fc K late: 3"
