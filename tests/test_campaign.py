@@ -237,7 +237,7 @@ def _row(case_id, index, ctrl, mass, result, rmse, **extra):
 
 ROWS = [
     _row("a", 0, "mpc", 0.9, "completed", 0.01),
-    _row("b", 1, "mpc", 1.1, "completed", 0.03, verdict="degraded"),
+    _row("b", 1, "mpc", 1.1, "degraded", 0.03),
     _row("c", 2, "lqr", 0.9, "diverged", 5.0, reason="tilt 81 deg"),
     _row("d", 3, "lqr", 1.1, "error", None, reason="stack failed to start: sim exited"),
 ]
@@ -266,8 +266,8 @@ def test_report_counts_successes_per_axis_and_draws_the_figures(tmp_path):
     rows[1].update(broke="tension", limit="safety.min_cable_tension_n 0.1 N < 0.2 N")
     path = write_report(rows, ("controller", "plant.payload_mass"), "t", tmp_path)
     text = path.read_text()
-    # mpc: a completed, b degraded -> 1 of 2; RMSE over completed flights (a and b); the
-    # safety set's worst case over both
+    # mpc: a completed, b degraded -> 1 of 2; RMSE over the flights that flew to the end (a
+    # and b: a degraded flight did); the safety set's worst case over both
     assert (
         "| mpc | 2 | 1 | 50% | 0.0120 | 0.0200 | 0.0280 | 0.0300 | 1.200 | 0.100 | 19.5 |" in text
     )

@@ -4,8 +4,8 @@
 successes, success rate, RMSE p10/p50/p90/max over the cases that flew to the end), figures
 ``rmse_<axis>.png`` and ``success_<axis>.png`` (matplotlib, PNG) per axis with more than one
 value, and ``heatmap.png`` (success rate and median RMSE) over the first two such axes.
-A success is a flight that completed within its limits (result "completed", verdict not
-"degraded"); RMSE is the summary's RMSE against the clipped reference; the safety set's
+A success is a flight that completed within its limits (``Result.COMPLETED``); the cases
+that flew to the end are those and the ``degraded`` ones (outside a limit); RMSE is the summary's RMSE against the clipped reference; the safety set's
 worst case over the cases (min quad separation, min cable tension, max tilt) beside it.
 """
 
@@ -27,10 +27,11 @@ SAFETY_COLUMNS = (  # (flattened summary column, worst case, format)
     ("safety_max_tilt_deg", max, ".1f"),
 )
 FIG_DPI = 110
+FLEW_TO_END = (Result.COMPLETED, Result.DEGRADED)  # the RMSE statistics' cases
 
 
 def success(row: dict) -> bool:
-    return row.get("result") == Result.COMPLETED and row.get("verdict") != "degraded"
+    return row.get("result") == Result.COMPLETED
 
 
 def rmse_column(rows: list[dict]) -> str:
@@ -54,7 +55,7 @@ def _axis_values(rows: list[dict], axis: str) -> list:
 
 
 def _rmse_values(rows: list[dict], column: str) -> np.ndarray:
-    vals = [r.get(column) for r in rows if r.get("result") == Result.COMPLETED]
+    vals = [r.get(column) for r in rows if r.get("result") in FLEW_TO_END]
     return np.array([v for v in vals if v is not None and math.isfinite(v)], float)
 
 
@@ -205,7 +206,7 @@ def write_report(
         f"{len(rows)} cases: "
         + ", ".join(f"{n} {k}" for k, n in sorted(results.items()))
         + f"; {sum(success(r) for r in rows)} successes. RMSE column: `{column}` "
-        "(completed flights only). Rows: `results.parquet` / `results.csv`.",
+        "(flights that flew to the end: completed or degraded). Rows: `results.parquet` / `results.csv`.",
         "",
     ]
     if throughput:
@@ -231,7 +232,7 @@ def write_report(
         ]
         for r in failed:
             axes = ", ".join(f"{a}={_label(r.get(f'axis.{a}'))}" for a in axis_names)
-            why = r.get("reason") or r.get("limit") or r.get("verdict") or ""
+            why = r.get("reason") or r.get("limit") or ""
             reason = str(why).replace("|", "/")
             result = r.get("result")
             if r.get("broke"):
