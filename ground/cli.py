@@ -19,7 +19,7 @@ from pathlib import Path
 
 from common.config import ConfigError
 from common.reach import load_reach
-from ground import first_start, launcher, operations, status, trajectory_spec, up
+from ground import launcher, operations, status, trajectory_spec, up
 from ground.campaign import cli as campaign_cli
 from ground.connect import Target, open_session, require_stack, stack_probes
 from ground.flight import (
@@ -182,33 +182,16 @@ def cmd_fly(args) -> int:
 
 
 # ------------------------------------------------------------------------ up / demo
-def stack_options(args) -> up.StackOptions:
-    """The :class:`ground.up.StackOptions` of ``up`` / ``demo`` arguments."""
-    return up.StackOptions(
-        config=args.config,
-        preset=args.preset,
-        controller=args.controller,
-        realtime=args.realtime,
-        speed=args.speed,
-        port_offset=args.port_offset,
-        mavlink=not args.no_mavlink,
-        viewer=getattr(args, "viewer", False),
-        viewer_port=getattr(args, "viewer_port", up.VIEWER_WEB_PORT),
-        start_timeout_s=args.start_timeout,
-        log_dir=args.log_dir,
-    )
-
-
 def cmd_up(args) -> int:
     """Start the stack and supervise it (:func:`ground.up.up`)."""
-    return up.up(stack_options(args))
+    return up.up(up.StackOptions.from_args(args))
 
 
 def cmd_demo(args) -> int:
     """The paper's spiral from the step start on a stack of its own, then its summary."""
     spec = TrajectorySpec.of("spiral", blend=0.0)
     with launcher.Stack(Path(args.log_dir) if args.log_dir else None) as stack:
-        started = up.start_stack(stack_options(args), stack)
+        started = up.start_stack(up.StackOptions.from_args(args), stack)
         with session(args, on_text=TextPrinter(), need=None) as s:
             up.wait_stack(s.link.alive, stack, started)
             summary, code = fly(s, spec.build(), flight_options(args, spec), on_progress=eprint)
@@ -373,29 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
         trajectory_spec.add_arguments(add_traj(kind, help_, f"  tandem-gcs fly {example}\n"), kind)
 
     stack_common = argparse.ArgumentParser(add_help=False)
-    stack_common.add_argument("--controller", choices=CONTROLLERS, help="control law")
-    stack_common.add_argument(
-        "--preset",
-        default=None,
-        help="controller.toml and timing.toml preset for sim and fc: paper (the paper's MPC, "
-        "5 Hz rotor speeds held), held (the default MPC without the inner loop)",
-    )
-    stack_common.add_argument(
-        "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
-    )
-    stack_common.add_argument("--log-dir", default=None, help="write each node's log here")
-    stack_common.add_argument(
-        "--no-mavlink",
-        action="store_true",
-        help="do not start tandem-mavlink (the MAVLink/UDP bridge for QGroundControl, MAVProxy, MAVSDK)",
-    )
-    stack_common.add_argument(
-        "--start-timeout",
-        type=float,
-        default=30.0,
-        help="seconds to wait for every node's heartbeat (default 30; a first start, its numba "
-        f"kernels not compiled yet, waits {first_start.COMPILE_ALLOWANCE_S:.0f} s more and says so)",
-    )
+    up.add_arguments(stack_common)
     u = sub.add_parser(
         "up",
         parents=[common, stack_common],

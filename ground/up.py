@@ -22,6 +22,7 @@ from ground.stack import NodeExited, NodeSilent, wait_heard
 from ground.texts import eprint
 from messages import keys, ports
 from messages.config import ensure_local_keyring, load_bus_config
+from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.statustext import statustext_messages
 
@@ -48,6 +49,50 @@ class StackOptions:
     viewer_port: int = VIEWER_WEB_PORT
     start_timeout_s: float = 30.0
     log_dir: str | None = None
+
+    @classmethod
+    def from_args(cls, args) -> StackOptions:
+        """The options of ``up`` / ``demo`` arguments (:func:`add_arguments`)."""
+        return cls(
+            config=args.config,
+            preset=args.preset,
+            controller=args.controller,
+            realtime=args.realtime,
+            speed=args.speed,
+            port_offset=args.port_offset,
+            mavlink=not args.no_mavlink,
+            viewer=getattr(args, "viewer", False),
+            viewer_port=getattr(args, "viewer_port", VIEWER_WEB_PORT),
+            start_timeout_s=args.start_timeout,
+            log_dir=args.log_dir,
+        )
+
+
+def add_arguments(parser) -> None:
+    """``up`` and ``demo``'s stack options (their defaults are :class:`StackOptions`')."""
+    parser.add_argument("--controller", choices=sorted(CONTROLLER_IDS), help="control law")
+    parser.add_argument(
+        "--preset",
+        default=None,
+        help="controller.toml and timing.toml preset for sim and fc: paper (the paper's MPC, "
+        "5 Hz rotor speeds held), held (the default MPC without the inner loop)",
+    )
+    parser.add_argument(
+        "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
+    )
+    parser.add_argument("--log-dir", default=None, help="write each node's log here")
+    parser.add_argument(
+        "--no-mavlink",
+        action="store_true",
+        help="do not start tandem-mavlink (the MAVLink/UDP bridge for QGroundControl, MAVProxy, MAVSDK)",
+    )
+    parser.add_argument(
+        "--start-timeout",
+        type=float,
+        default=StackOptions.start_timeout_s,
+        help="seconds to wait for every node's heartbeat (default 30; a first start, its numba "
+        f"kernels not compiled yet, waits {first_start.COMPILE_ALLOWANCE_S:.0f} s more and says so)",
+    )
 
 
 def preflight(o: StackOptions, say: Say = eprint) -> None:
