@@ -1,18 +1,27 @@
 """The PARAM protocol over a small set of real settings. No transport.
 
-Values travel as PARAM_VALUE floats; INT32 parameters are C-cast (AUTOPILOT_VERSION announces
-MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST). A PARAM_SET of a read-only parameter, of an
-unknown one or with an invalid value is refused as the protocol says: the current value is sent
-back unchanged (and a STATUSTEXT says why). Writable parameters either change the bridge's own
-translation at once (``apply`` returns None) or change the running fc: ``apply`` then returns the
-bus command to send, and the new value is confirmed only when the fc accepts it.
+Values travel in PARAM_VALUE / PARAM_SET's float field encoded as PX4 encodes them (bytewise:
+AUTOPILOT_VERSION announces MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): a REAL32 is the
+float itself, an INT32 is the int32's four bytes in the field (2 travels as the float 2.8e-45,
+not as 2.0). MAVSDK, MAVProxy and QGroundControl read and write a vehicle whose HEARTBEAT says
+PX4 that way. A PARAM_SET is decoded by the type it names: INT32 bytewise, REAL32 as the
+number (MAVProxy sends every set as REAL32 after loading the parameter file over FTP; PX4 itself
+ignores such a set of an INT32 parameter); any other type is refused. The int32 values whose
+bytes are a signalling NaN (0x7F800001-0x7FBFFFFF, 0xFF800001-0xFFBFFFFF) cannot pass through
+a Python float unchanged, so none is sent (:func:`int32_to_wire` raises) and none is valid for
+any parameter here. A PARAM_SET of a read-only parameter, of an unknown one, of another type or
+with an invalid value is refused as the protocol says: the current value is sent back unchanged
+(and a STATUSTEXT says why). Writable parameters either change the bridge's own translation at
+once (``apply`` returns None) or change the running fc: ``apply`` then returns the bus command
+to send, and the new value is confirmed only when the fc accepts it.
 
 :meth:`ParamTable.packed` is the table as the packed parameter file ArduPilot serves over
 MAVLink FTP as ``@PARAM/param.pck`` (MAVProxy and QGroundControl read it at connect): a header
 (magic 0x671b, the count in the file, the total count; three u16), then per parameter a type
 byte (1 int8, 2 int16, 3 int32, 4 float; flags in the high nibble, none here), a byte holding
 (the name's new part's length - 1) in the high nibble and the length it shares with the
-previous name in the low nibble, the new part, and the value (little-endian).
+previous name in the low nibble, the new part, and the value (little-endian, an int32 as an
+int32: the file needs no float encoding).
 """
 
 from __future__ import annotations
@@ -28,6 +37,29 @@ REAL32 = mav.MAV_PARAM_TYPE_REAL32
 INT32 = mav.MAV_PARAM_TYPE_INT32
 PACKED_MAGIC = 0x671B  # a packed parameter file without defaults
 PACKED_TYPES = {INT32: (3, "<i"), REAL32: (4, "<f")}  # MAV_PARAM_TYPE -> (file type, format)
+
+
+def int32_to_wire(value: int) -> float:
+    """The float field whose four bytes are the int32 ``value``'s (PX4's bytewise encoding);
+    ValueError for a value out of int32 range or one whose bytes are a signalling NaN."""
+    try:
+        wire = struct.unpack("<f", struct.pack("<i", value))[0]
+    except struct.error as e:
+        raise ValueError(f"{value} is not an int32") from e
+    if wire_to_int32(wire) != value:
+        raise ValueError(f"int32 {value:#x} is a signalling NaN as a float: it would not survive")
+    return wire
+
+
+def wire_to_int32(wire: float) -> int:
+    """The int32 whose bytes a float field carries (inverse of :func:`int32_to_wire`)."""
+    return struct.unpack("<i", struct.pack("<f", wire))[0]
+
+
+def type_name(param_type: int) -> str:
+    """``MAV_PARAM_TYPE`` value as its short name (INT32, REAL32, ...)."""
+    entry = mav.enums["MAV_PARAM_TYPE"].get(param_type)
+    return entry.name.removeprefix("MAV_PARAM_TYPE_") if entry else f"type {param_type}"
 
 
 @dataclass
@@ -68,8 +100,9 @@ class ParamTable:
     def value_message(self, index: int, value: float | None = None):
         p = self.params[index]
         v = p.get() if value is None else value
+        wire = int32_to_wire(round(v)) if p.kind == INT32 else float(v)
         return mav.MAVLink_param_value_message(
-            p.name.encode(), float(v), p.kind, len(self.params), index
+            p.name.encode(), wire, p.kind, len(self.params), index
         )
 
     def list_messages(self) -> list:
@@ -83,13 +116,18 @@ class ParamTable:
         i = self._index.get(param_id)
         return None if i is None else self.value_message(i)
 
-    def set(self, param_id: str, value: float, param_type: int) -> SetOutcome:
+    def set(self, param_id: str, wire: float, param_type: int) -> SetOutcome:
+        """PARAM_SET of ``param_id`` to the float field ``wire`` sent as ``param_type``."""
         i = self._index.get(param_id)
         if i is None:
             return SetOutcome(None, text=f"param {param_id}: unknown")
         p = self.params[i]
         if not p.writable:
             return SetOutcome(self.value_message(i), text=f"param {param_id} is read-only")
+        if param_type not in (p.kind, REAL32):
+            text = f"param {param_id} is {type_name(p.kind)}, sent as {type_name(param_type)}"
+            return SetOutcome(self.value_message(i), text=text)
+        value = float(wire_to_int32(wire)) if param_type == INT32 else wire
         if not math.isfinite(value):
             return SetOutcome(self.value_message(i), text=f"param {param_id}: value not finite")
         if p.kind == INT32 and value != round(value):

@@ -32,6 +32,8 @@ SENSORS = (
     | mav.MAV_SYS_STATUS_PREARM_CHECK
 )
 
+# INT32 parameters travel bytewise, as PX4 sends them (bridge/params.py). PARAM_FLOAT is
+# deprecated (2022-03), but PX4 still sets it beside PARAM_ENCODE_BYTEWISE, and so does this.
 CAPABILITIES = (
     mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -40,7 +42,7 @@ CAPABILITIES = (
     | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 )
 
 
@@ -328,8 +330,9 @@ def extended_sys_state(airborne: bool):
 
 
 def autopilot_version(sw_version: tuple[int, int, int], uid: int):
-    """AUTOPILOT_VERSION: capabilities MAVLINK2, MISSION_INT/FLOAT, COMMAND_INT,
-    SET_POSITION_TARGET_LOCAL_NED, PARAM_FLOAT (C-cast encoding); version as PX4 packs it."""
+    """AUTOPILOT_VERSION: capabilities MAVLINK2, MISSION_INT/FLOAT/FENCE, COMMAND_INT,
+    SET_POSITION_TARGET_LOCAL_NED, PARAM_FLOAT, PARAM_ENCODE_BYTEWISE (``CAPABILITIES``);
+    version as PX4 packs it."""
     major, minor, patch = sw_version
     packed = (major << 24) | (minor << 16) | (patch << 8) | mav.FIRMWARE_VERSION_TYPE_DEV
     return mav.MAVLink_autopilot_version_message(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import struct
 
 import numpy as np
 import pytest
@@ -21,7 +22,15 @@ from bridge.mission_plan import (
     validate,
 )
 from bridge.mission_protocol import ClientMissions, FcUpload
-from bridge.params import INT32, REAL32, Param, ParamTable, param_id
+from bridge.params import (
+    INT32,
+    REAL32,
+    Param,
+    ParamTable,
+    int32_to_wire,
+    param_id,
+    wire_to_int32,
+)
 from common.config import ConfigError
 from common.geofence import Fence as Box
 from flight.mission_server import MissionServer
@@ -391,9 +400,54 @@ def test_param_protocol_read_only_writable_and_fc_backed():
     assert table.set("RW_SPEED", NAN, REAL32).text
     ok = table.set("RW_SPEED", 0.3, REAL32)
     assert ok.reply.param_value == pytest.approx(0.3) and not ok.text
-    fc = table.set("FC_LAW", 1.0, INT32)
+    fc = table.set("FC_LAW", int32_to_wire(1), INT32)
     assert fc.reply is None and fc.fc_command == (52501, (1.0, 0, 0, 0, 0, 0, 0))
-    assert table.set("FC_LAW", 0.5, INT32).fc_command is None  # not an integer
+
+
+def test_int32_parameters_travel_bytewise_both_ways_as_px4_encodes_them():
+    """PARAM_VALUE out: an INT32's bytes in the float field (PX4's encoding), REAL32 as is;
+    PARAM_SET in: decoded by the type it names (INT32 bytewise, REAL32 the number, as
+    MAVProxy sends after an FTP load); another type is refused with the value unchanged."""
+    held = {"action": 2, "speed": 0.2}
+    table = ParamTable(
+        [
+            Param("GF_ACTION", INT32, "", lambda: float(held["action"]),
+                  lambda v: None if round(v) in range(6) else "0-5",
+                  lambda v: held.update(action=round(v))),
+            Param("RW_SPEED", REAL32, "", lambda: held["speed"], None,
+                  lambda v: held.update(speed=v)),
+            Param("NEG_INT", INT32, "", lambda: -1.0),
+        ]
+    )  # fmt: skip
+    frames = mav.MAVLink(None, 1, 1)
+
+    def on_wire(msg) -> bytes:
+        """The PARAM_VALUE payload's float field as a real MAVLink 2 frame carries it."""
+        return bytes(msg.pack(frames)[10:14])
+
+    assert on_wire(table.read("GF_ACTION", -1)) == struct.pack("<i", 2)
+    assert table.read("GF_ACTION", -1).param_value == pytest.approx(2.8e-45)  # not 2.0
+    assert on_wire(table.read("NEG_INT", -1)) == struct.pack("<i", -1)  # a NaN as a float
+    assert on_wire(table.read("RW_SPEED", -1)) == struct.pack("<f", 0.2)
+    # in: INT32 bytewise (MAVSDK, pymavlink's mavparm), REAL32 as the number (MAVProxy)
+    assert table.set("GF_ACTION", int32_to_wire(3), INT32).reply is not None
+    assert held["action"] == 3
+    assert not table.set("GF_ACTION", 4.0, REAL32).text and held["action"] == 4
+    c_cast = table.set("GF_ACTION", 1.0, INT32)  # 1.0's bytes are the int 1065353216
+    assert "0-5" in c_cast.text and held["action"] == 4
+    assert wire_to_int32(c_cast.reply.param_value) == 4  # the value held, bytewise
+    assert "must be an integer" in table.set("GF_ACTION", 0.5, REAL32).text
+    wrong = table.set("RW_SPEED", int32_to_wire(1), INT32)
+    assert wrong.text == "param RW_SPEED is REAL32, sent as INT32" and held["speed"] == 0.2
+    assert wrong.reply.param_value == pytest.approx(0.2)
+    assert "sent as UINT8" in table.set("GF_ACTION", 4.0, mav.MAV_PARAM_TYPE_UINT8).text
+    assert "sent as type 99" in table.set("GF_ACTION", 4.0, 99).text
+    for value in (0, 1, 5, -1, 2**31 - 1, -(2**31)):
+        assert wire_to_int32(int32_to_wire(value)) == value
+    with pytest.raises(ValueError, match="signalling NaN"):
+        int32_to_wire(0x7F800001)  # would arrive with its quiet bit set: 0x7FC00001
+    with pytest.raises(ValueError, match="not an int32"):
+        int32_to_wire(2**31)
 
 
 # ----------------------------------------------------------------------------- commands
@@ -910,8 +964,6 @@ def test_a_long_text_goes_out_in_one_frame_cut_at_a_word():
 def test_param_pck_over_ftp_is_the_parameter_table_as_mavproxy_reads_it():
     """OpenFileRO @PARAM/param.pck (MAVProxy's query too), a burst read in 100-byte packets,
     the last marked complete; MAVProxy's own decoder reads every parameter back."""
-    import struct
-
     from MAVProxy.modules.lib.param_ftp import ftp_param_decode
 
     from bridge.node import MavlinkBridge
