@@ -189,8 +189,10 @@ def test_autopilot_version_announces_what_mavsdk_needs():
         mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
         mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
         mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
+        mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,  # as PX4: INT32 params bytewise
     ):
         assert v.capabilities & cap
+    assert not v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     assert v.flight_sw_version >> 16 == 1
 
 
