@@ -5,7 +5,9 @@ bus and UDP ports, as PX4 SITL runs: paced to the wall clock while a client is c
 would fail). The tests run in file order on the shared stack; each leaves the vehicle
 armed in HOLD (AUTO.LOITER), which is also where the next one expects it. The GCS link signs
 (MAVLink 2 signing on, as on a non-loopback bind): the pymavlink ground stations sign with its
-key; MAVSDK and MAVProxy use the open API link.
+key; MAVSDK and MAVProxy use the open API link. INT32 parameters travel bytewise, as PX4 sends
+them: the pymavlink steps encode and decode them as a PX4 user of pymavlink must (``_wire``,
+``_number``); MAVSDK and MAVProxy do it themselves for a HEARTBEAT autopilot PX4.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import asyncio
 import hashlib
 import math
 import os
+import struct
 import subprocess
 import threading
 import time
@@ -213,6 +216,8 @@ def test_pymavlink_session(stack):
         version = c.recv("AUTOPILOT_VERSION")
         assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
         assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert version.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        assert not version.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
 
         c.send(M.MAVLink_param_request_list_message(1, 1))
         params = {}
@@ -225,6 +230,11 @@ def test_pymavlink_session(stack):
         assert sorted(params) == list(range(first.param_count))
         names = {p.param_id: p for p in params.values()}
         assert names["TDM_CABLE_LEN"].param_value == pytest.approx(1.0)
+        ints = {
+            n: _number(M, p) for n, p in names.items() if p.param_type == M.MAV_PARAM_TYPE_INT32
+        }
+        assert ints == {"TDM_CTRL_LAW": 0, "NAV_DLL_ACT": 0, "GF_ACTION": 2, "MAV_SYS_ID": 1}
+        assert names["GF_ACTION"].param_value != 2.0  # the int32's bytes, not a C cast
 
         # streams: >= 2 Hz, GLOBAL_POSITION_INT consistent with the local z
         counts = {"LOCAL_POSITION_NED": 0, "ATTITUDE": 0}
@@ -438,14 +448,11 @@ def test_pymavlink_param_set_changes_the_running_control_law(stack):
     try:
         assert c.recv("HEARTBEAT", 10.0) is not None
         law = "TDM_CTRL_LAW"
-        c.send(M.MAVLink_param_set_message(1, 1, law.encode(), 1.0, M.MAV_PARAM_TYPE_INT32))
-        reply = c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == law)
-        assert reply.param_value == 1.0  # LQR
+        assert _param_set(c, law, 1, M.MAV_PARAM_TYPE_INT32) == 1  # LQR
         assert stack.tap.wait_for(
             lambda: stack.tap.of("TANDEM_CONTROLLER_STATUS")[-1].controller == 1, 3.0
         )
-        c.send(M.MAVLink_param_set_message(1, 1, law.encode(), 0.0, M.MAV_PARAM_TYPE_INT32))
-        assert c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == law).param_value == 0.0
+        assert _param_set(c, law, 0, M.MAV_PARAM_TYPE_INT32) == 0
         assert stack.tap.wait_for(
             lambda: stack.tap.of("TANDEM_CONTROLLER_STATUS")[-1].controller == 0, 3.0
         )
@@ -511,9 +518,30 @@ def test_each_answer_goes_to_the_client_that_asked(stack):
         a.close(), b.close()
 
 
+def _wire(M, value: float, kind: int) -> float:
+    """The float field a PX4 client sends: an INT32's bytes (as pymavlink's mavparm packs
+    them), a REAL32 as it is."""
+    if kind != M.MAV_PARAM_TYPE_INT32:
+        return value
+    return struct.unpack(">f", struct.pack(">i", int(value)))[0]
+
+
+def _number(M, p) -> float:
+    """A PARAM_VALUE's value as a PX4 client reads it (MAVProxy's rule): INT32 bytewise."""
+    if p.param_type != M.MAV_PARAM_TYPE_INT32:
+        return p.param_value
+    return struct.unpack(">i", struct.pack(">f", p.param_value))[0]
+
+
 def _param_set(c, name: str, value: float, kind) -> float:
-    c.send(c.M.MAVLink_param_set_message(1, 1, name.encode(), value, kind))
-    return c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == name).param_value
+    """PARAM_SET as PX4 clients encode it; the value of the PARAM_VALUE answering it."""
+    c.send(c.M.MAVLink_param_set_message(1, 1, name.encode(), _wire(c.M, value, kind), kind))
+    return _number(c.M, c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == name))
+
+
+def _param_read(c, name: str) -> float:
+    c.send(c.M.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+    return _number(c.M, c.recv("PARAM_VALUE", 3.0, lambda p: p.param_id == name))
 
 
 def _fly(c, items) -> None:
@@ -638,6 +666,15 @@ def test_gcs_loss_action_is_the_nav_dll_act_parameter(stack):
 
 
 # ------------------------------------------------------------------------------ MAVSDK
+def _held(stack, name: str) -> float:
+    """The value the bridge holds for ``name``, read by a pymavlink ground station."""
+    c = stack.gcs_client()
+    try:
+        return _param_read(c, name)
+    finally:
+        c.close()
+
+
 def test_mavsdk_session(stack):
     from mavsdk import ComponentType
     from mavsdk.asyncio import Configuration, Mavsdk
@@ -670,6 +707,30 @@ def test_mavsdk_session(stack):
             tel, act = TelemetryAsync(system), ActionAsync(system)
             mission, off = MissionRawAsync(system), OffboardAsync(system)
             assert await until(tel.subscribe_health_all_ok(), bool, 10.0)
+            # parameters: every INT32 reads as the bridge holds it (pymavlink, bytewise)
+            from mavsdk.asyncio.plugins.param import ParamAsync
+            from mavsdk.plugins.param import ParamError, ParamResult
+
+            param = ParamAsync(system)
+            every = await param.get_all_params()
+            ints = {p.name: p.value for p in every.int_params}
+            assert ints == {"TDM_CTRL_LAW": 0, "NAV_DLL_ACT": 0, "GF_ACTION": 2, "MAV_SYS_ID": 1}
+            assert await param.get_param_int("GF_ACTION") == 2  # was 1073741824 (2.0's bytes)
+            assert await param.get_param_float("TDM_CABLE_LEN") == pytest.approx(1.0)
+            await param.set_param_int("GF_ACTION", 1)  # set in the running fc
+            assert await param.get_param_int("GF_ACTION") == 1
+            assert await asyncio.to_thread(_held, stack, "GF_ACTION") == 1
+            await param.set_param_int("NAV_DLL_ACT", 3)
+            assert await asyncio.to_thread(_held, stack, "NAV_DLL_ACT") == 3
+            with pytest.raises(ParamError) as refused:  # out of range: the value stays
+                await param.set_param_int("GF_ACTION", 7)
+            assert refused.value.result == ParamResult.TIMEOUT  # retried, refused
+            with pytest.raises(ParamError) as wrong:  # a REAL32 set as an INT32
+                await param.set_param_int("TDM_WP_SPEED", 1)
+            assert wrong.value.result == ParamResult.WRONG_TYPE
+            await param.set_param_int("GF_ACTION", 2)
+            await param.set_param_int("NAV_DLL_ACT", 0)
+            assert await asyncio.to_thread(_held, stack, "GF_ACTION") == 2
             gps = await asyncio.wait_for(first(tel.subscribe_gps_info()), 5.0)
             assert gps.fix_type == FixType.FIX_3D
             battery = await asyncio.wait_for(first(tel.subscribe_battery()), 5.0)
@@ -793,6 +854,22 @@ def test_mavproxy_session(stack, tmp_path):
                 break
         assert wait("NAV_ACC_RAD = 0.3000000"), "".join(out)
         send("param set NAV_ACC_RAD 0.2")
+        # an INT32: the first set goes as REAL32 1.0 (MAVProxy types every parameter of the
+        # file REAL32), the PARAM_VALUE back is read bytewise (autopilot PX4) and teaches it
+        # INT32, so the second set goes bytewise, as against PX4; a C cast would read 1.0's
+        # bytes, 1065353216, and MAVProxy would say "Failed to set"
+        for value in (1, 0):
+            send(f"param set NAV_DLL_ACT {value}")
+
+            def shown(line, value=value):
+                return line.rstrip().endswith(f"NAV_DLL_ACT = {value}")
+
+            for _ in range(5):
+                send("param fetch NAV_DLL_ACT")
+                if wait("NAV_DLL_ACT = ", shown, timeout=1.0):
+                    break
+            assert wait("NAV_DLL_ACT = ", shown), "".join(out)
+        assert not wait("Failed to set", timeout=0.1), "".join(out)
         assert wait("Mode LOITER"), "".join(out)  # PX4's name for AUTO.LOITER
         send("arm throttle")
         assert wait("COMPONENT_ARM_DISARM: ACCEPTED"), "".join(out)
