@@ -893,6 +893,17 @@ def test_mavproxy_session(stack, tmp_path):
         except subprocess.TimeoutExpired:  # MAVProxy sometimes ignores SIGTERM at exit
             proc.kill()
             proc.wait()
+    # its telemetry log holds what it sent: NAV_DLL_ACT first as REAL32 1.0, then bytewise
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
+    sets = []
+    while (m := log.recv_match(type="PARAM_SET")) is not None:
+        if m.param_id == "NAV_DLL_ACT":
+            sets.append((m.param_type, struct.pack("<f", m.param_value)))
+    INT32, REAL32 = mavutil.mavlink.MAV_PARAM_TYPE_INT32, mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+    assert sets[0] == (REAL32, struct.pack("<f", 1.0)), sets
+    assert sets[-1] == (INT32, struct.pack("<i", 0)), sets
 
 
 def _upload(c, items, mission_type: int) -> int:
