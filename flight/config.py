@@ -142,6 +142,22 @@ class InnerLoopSettings:
     max_correction_rad_s: float = param(
         units="rad/s", gt=0, doc="largest change the inner loop makes to the plan's rotor speeds"
     )
+    rotor_lag_s: float = param(
+        0.0, units="s", ge=0, doc="rotor time constant of the gain's model (0: the paper's, no lag)"
+    )
+    force_time_constant_s: float = param(
+        0.0, units="s", ge=0, doc="filter of the body-force estimate fed forward (0: off)"
+    )
+    rest_limit_deg: float = param(
+        3.0, units="deg", gt=0, doc="largest angle shift of the force feedforward's rest point"
+    )
+    tube_reset_m: float = param(
+        0.0, units="m", ge=0, doc="plan from the loop's nominal; restart it past this (0: off)"
+    )
+
+    @property
+    def rest_limit_rad(self) -> float:
+        return math.radians(self.rest_limit_deg)
 
 
 @dataclass(frozen=True)

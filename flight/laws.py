@@ -47,8 +47,16 @@ class ControlLaw(Protocol):
         ...
 
     def control(
-        self, x: np.ndarray, reference: ReferenceSource, t_s: float, u_prev: np.ndarray
-    ) -> ControlResult: ...
+        self,
+        x: np.ndarray,
+        reference: ReferenceSource,
+        t_s: float,
+        u_prev: np.ndarray,
+        x_plan: np.ndarray | None = None,
+    ) -> ControlResult:
+        """``x_plan``: the state to plan from (the inner loop's tube nominal; None: ``x``);
+        ``x`` is what the law's observer learns from."""
+        ...
 
 
 class MpcLaw:
@@ -74,9 +82,11 @@ class MpcLaw:
     def disturbance(self) -> np.ndarray | None:
         return self.mpc.observer.estimate if isinstance(self.mpc, OffsetFreeMpc) else None
 
-    def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
         x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
-        return self.mpc.solve(x, x_ref, u_prev)
+        if isinstance(self.mpc, OffsetFreeMpc):
+            return self.mpc.solve(x, x_ref, u_prev, x_plan)
+        return self.mpc.solve(x if x_plan is None else x_plan, x_ref, u_prev)
 
 
 class LqrLaw:
@@ -95,7 +105,8 @@ class LqrLaw:
     def disturbance(self) -> np.ndarray | None:
         return None
 
-    def control(self, x, reference: ReferenceSource, t_s: float, u_prev) -> ControlResult:
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
+        """The clipped LQR on the measured ``x`` (the tube's ``x_plan`` is the MPC's)."""
         start = time.perf_counter()
         x_ref = reference_horizon(reference, t_s, 0, self.period_s, self.trim_x)[0]
         u = self.lqr.control(x, x_ref)

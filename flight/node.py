@@ -529,13 +529,16 @@ class FlightNode:
             if self.commander.armed:
                 reference = self.commander.reference_sample(t_s)
                 ref_now = reference(state_us * 1e-6)[0]  # the reference at the state's time
-                result = self.laws[self.controller].control(x, reference, t_s, self._u_prev())
+                x_plan = None if self.inner is None else self.inner.plan_state(x)
+                result = self.laws[self.controller].control(
+                    x, reference, t_s, self._u_prev(), x_plan=x_plan
+                )
                 u = result.u
         if self.commander.armed and u is not None:
             self.u_applied = u
             self.schedule.record(apply_us, u, state_us)
-            self._publish_actuators(apply_us, u)
-            self._start_plan(state_us, apply_us, x if finite else None, u)
+            first = self._start_plan(state_us, apply_us, x if finite else None, u, x_plan)
+            self._publish_actuators(apply_us, u if first is None else first)
         elif self.motors_off_output and self.sim_status in AIRBORNE:
             self._publish_actuators(apply_us, np.zeros(8))
         published = time.monotonic()
@@ -557,24 +560,28 @@ class FlightNode:
             return mean
         return self.u_applied if self.u_applied is not None else self.trim_u
 
-    def _start_plan(self, state_us: int, apply_us: int, x, u) -> None:
+    def _start_plan(self, state_us: int, apply_us: int, x, u, x_plan=None) -> np.ndarray | None:
         """The tick that answered the state of ``state_us`` commands ``u`` from ``apply_us``,
-        planned from state ``x`` there (None: not finite, held without correction until the
-        next tick). A later ``apply_us`` (real time) waits for its time."""
-        disturbance = self.laws[self.controller].disturbance()
+        planned from ``x_plan`` (the inner loop's tube nominal; None: ``x``) for state ``x``
+        there (None: not finite, held without correction until the next tick). A later
+        ``apply_us`` (real time) waits for its time. Returns the inner loop's command for the
+        tick's first step when the plan starts now (None: ``u`` goes out as it is)."""
+        plan = (apply_us, x, u, self.laws[self.controller].disturbance(), x_plan)
         if apply_us > state_us and self._plan_us is not None:
-            self._pending_plan = (apply_us, x, u, disturbance)
-        else:
-            self._activate_plan(apply_us, x, u, disturbance)
+            self._pending_plan = plan
+            return None
+        return self._activate_plan(*plan)
 
-    def _activate_plan(self, apply_us: int, x, u, disturbance) -> None:
+    def _activate_plan(self, apply_us: int, x, u, disturbance, x_plan=None) -> np.ndarray | None:
         self._plan_us = apply_us
         if self.inner is None:
-            return
+            return None
         if x is None:
             self.inner.clear()
-        else:
-            self.inner.start_tick(x, u, disturbance)
+            return None
+        start = x if x_plan is None else x_plan
+        answer = x if self.timing.mode == "lockstep" else None  # real time: its own steps
+        return self.inner.start_tick(start, u, disturbance, x=answer)
 
     # ---------------------------------------------------------------- outbound
     def _sensor_states_due(self, now: float) -> None:

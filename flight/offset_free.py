@@ -19,7 +19,9 @@ from flight.target import SteadyStateTarget
 
 
 class OffsetFreeMpc:
-    """Same call as MpcController.solve: ``solve(x (26,), x_ref (N+1, 26), u_prev (8,))``."""
+    """Same call as MpcController.solve: ``solve(x (26,), x_ref (N+1, 26), u_prev (8,))``;
+    ``x_plan`` (26,): plan from this state instead of ``x`` (the inner loop's tube nominal;
+    the observer still learns from the measured ``x``)."""
 
     def __init__(
         self, mpc: MpcController, observer: DisturbanceObserver, target: SteadyStateTarget,
@@ -42,10 +44,12 @@ class OffsetFreeMpc:
         current disturbance estimate (the real-time prediction: flight.rt_schedule)."""
         return self.observer.predict(x, u, duration_s)
 
-    def solve(self, x, x_ref, u_prev) -> ControlResult:
+    def solve(self, x, x_ref, u_prev, x_plan=None) -> ControlResult:
         d = self.observer.update(x, u_prev)
         dx_target, du_target = self.target.solve(d)
         disturbance = self.observer.model_disturbance()
+        if x_plan is not None:
+            x = x_plan
         shift = self.target.excess
         if not np.any(shift):
             return self.mpc.solve(

@@ -15,6 +15,7 @@ from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.ekf import CableEkf
+from flight.force_observer import ForceObserver
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw, build_laws
 from flight.linearize import discrete_model
@@ -22,6 +23,7 @@ from flight.model import PaperModel
 from flight.navigation import TICK_WAIT_S, SensorFeed
 from flight.node import FlightNode
 from flight.node_config import load_node_config
+from flight.target import SteadyStateTarget
 from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
@@ -45,10 +47,18 @@ def check_wire_capacity(laws: dict[str, ControlLaw]) -> None:
 
 def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
     """The fast loop under the laws (controller.toml ``[inner_loop]``) at timing.toml's
-    actuator rate; None when it is off or the actuator rate is the control rate (held)."""
+    actuator rate; None when it is off or the actuator rate is the control rate (held).
+    With ``force_time_constant_s`` > 0 it estimates the body forces and feeds them forward
+    through the offset-free target's rest-point map (the MPC's weights)."""
     settings = cfg.inner_loop
     if not settings.enabled or timing.actuator_steps == 1:
         return None
+    observer = rest_map = None
+    if settings.force_time_constant_s > 0:
+        observer = ForceObserver(
+            dm, PaperModel(vehicle), timing.actuator_period_s, settings.force_time_constant_s
+        )
+        rest_map = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag).rest_map
     return InnerLoop(
         dm,
         timing.actuator_period_s,
@@ -58,6 +68,12 @@ def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
         settings.max_correction_rad_s,
         vehicle.rotor_speed_min,
         vehicle.rotor_speed_max,
+        rotor_lag_s=settings.rotor_lag_s,
+        observer=observer,
+        rest_map=rest_map,
+        tube_reset_m=settings.tube_reset_m or None,
+        rest_limit_rad=settings.rest_limit_rad,
+        command_delay_steps=0 if timing.mode == "lockstep" else 1,
     )
 
 

@@ -67,6 +67,12 @@ class SteadyStateTarget:
                 [np.maximum(w, min_weight), np.full(band.where.size, band.excess_weight)]
             )
 
+    @property
+    def rest_map(self) -> np.ndarray:
+        """(18, 13): d -> the least-norm rest point [angles (10, ANGLES order), rotor speeds
+        (8)], without the band (the inner loop's force feedforward)."""
+        return self._map
+
     def solve(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Target deviations for disturbance ``d`` (13,): (dx (26,), du (8,)); with a band
         also ``excess`` (26,), the part of the target's cable angles the band cannot hold."""

@@ -22,6 +22,7 @@ from flight.inner_loop import InnerLoop
 from flight.laws import build_laws
 from flight.linearize import discrete_model, discretize
 from flight.observer import rate_rows
+from flight.run import build_inner_loop
 from ground.trajectories import Spiral
 from sim.config import load_sim_config
 from sim.plant import Plant
@@ -117,7 +118,7 @@ def fly_step_start(inner: bool, inertia: float, duration_s: float = 12.0) -> tup
     # default's safety rows let the cables swing wider in the step, which settles past 12 s
     # (13.6 mm over 7-12 s; the 30 s flight ends at 2.4 mm, bench/robustness.py --cascade)
     law = build_laws(DM, dataclasses.replace(CFG, safety=HELD.safety), VEHICLE)["mpc"]
-    loop = make_loop()
+    loop = build_inner_loop(DM, CFG, TIMING, VEHICLE)  # as tandem-fc builds it
     reference = Spiral(duration_s=duration_s).sample
     u_prev, errors = plant.trim_rotor_speeds.copy(), []
 
@@ -128,10 +129,11 @@ def fly_step_start(inner: bool, inertia: float, duration_s: float = 12.0) -> tup
 
     for k in range(round(duration_s / TIMING.control_period_s)):
         x = measured()
-        u0 = law.control(x, reference, k * TIMING.control_period_s, u_prev).u
-        loop.start_tick(x, u0, law.disturbance())
+        x_plan = loop.plan_state(x) if inner else None  # the tube nominal, as the fc
+        u0 = law.control(x, reference, k * TIMING.control_period_s, u_prev, x_plan).u
+        first = loop.start_tick(x if x_plan is None else x_plan, u0, law.disturbance(), x=x)
         for j in range(loop.steps):
-            plant.set_rotor_speeds(loop.command(measured(), j) if inner and j else u0)
+            plant.set_rotor_speeds((loop.command(measured(), j) if j else first) if inner else u0)
             divergence = plant.advance(loop.period_s)
             if divergence is not None:
                 return divergence.reason, float("inf")
