@@ -179,9 +179,10 @@ def _gust_flight(preset: str | None, duration_s: float = 8.0):
 
     for k in range(round(duration_s / TIMING.control_period_s)):
         x = measured()
-        u0 = law.control(x, reference, k * TIMING.control_period_s, u_prev).u
+        x_plan = inner.plan_state(x) if inner else None  # the tube nominal, as the fc
+        u0 = law.control(x, reference, k * TIMING.control_period_s, u_prev, x_plan).u
         if inner:
-            inner.start_tick(x, u0, law.disturbance())
+            u0 = inner.start_tick(x_plan, u0, law.disturbance(), x=x)
         for j in range(steps):
             plant.set_rotor_speeds(inner.command(measured(), j) if inner and j else u0)
             divergence = plant.advance(h)
