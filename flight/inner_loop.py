@@ -13,7 +13,11 @@ is what the inner loop tracks, so the two agree by construction: on the model th
 is zero and the cascade flies exactly the MPC's plan; off the model (inertia, motor lag,
 gusts) the attitude and swing errors are fed back every h instead of once per period.
 
-Gust rejection (issue 21), each optional (controller.toml ``[inner_loop]``):
+Gust rejection (issue 21), each optional (controller.toml ``[inner_loop]``); with all of them
+
+    u = clip(u_plan + u_f + K (x_nom(j h) + x_f - x) + K_w (u_plan + u_f - w), ...)
+
+with (x_f, u_f) the feedforward's rest point and w the loop's rotor-speed estimate:
 
 - **A rotor lag in the gain's model** (``rotor_lag_s``): K (8, 34) is the LQR of the model
   with first-order rotors of that time constant, fed back on the state and on the loop's own
