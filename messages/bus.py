@@ -21,9 +21,10 @@ With security off every bus warns at start.
 Each received frame is verified once and then handed to every local subscription
 it matches (one Zenoh subscriber per message name, or one for all names when a
 subscription wants everything), so overlapping subscriptions never look like replays.
-Zenoh calls subscription callbacks on its own threads; :meth:`Bus.queue` hands
-messages to the node's thread instead. A bus made with ``poll_s`` (a listener that does not
-need each frame at once, e.g. the recorder) takes its frames from Zenoh in blocks instead:
+Zenoh calls subscription callbacks on its own network threads (the one that read the frame,
+no hand-over to a Python thread of its own); :meth:`Bus.queue` hands messages to the node's
+thread instead. A bus made with ``poll_s`` (a listener that does not need each frame at once,
+e.g. the recorder) takes its frames from Zenoh in blocks instead:
 each Zenoh subscriber buffers into a FIFO that one thread drains every ``poll_s`` seconds,
 decoding, verifying and delivering in arrival order as above. A callback costs a thread
 wake-up per frame; a poll costs one per ``poll_s`` (measured: receiving half the CPU per frame).
@@ -34,6 +35,7 @@ it only follows), the others still arriving per frame.
 from __future__ import annotations
 
 import collections
+import functools
 import itertools
 import json
 import logging
@@ -428,10 +430,16 @@ class Bus:
             sel = selector(None if slot == ALL_NAMES else slot)
             polled = self._is_polled(slot)
             via = next(self._ids)
+            # per frame: Zenoh's network thread that read the frame calls back at once
+            # (indirect=False; the default hands every frame to a Python thread of its own
+            # first: one more wake-up per frame, ~1.5-1.9 fewer per lockstep exchange and
+            # process without it, docs/BENCHMARKS.md "Lockstep exchange")
             handler = (
                 zenoh.handlers.FifoChannel(POLL_CAPACITY)
                 if polled
-                else lambda sample, via=via: self._on_sample(sample, via)
+                else zenoh.handlers.Callback(
+                    functools.partial(self._on_sample, via=via), indirect=False
+                )
             )
             self._zsubs[slot] = (self._session.declare_subscriber(sel, handler), via)
         for slot in set(self._zsubs) - wanted:
