@@ -432,8 +432,8 @@ class Bus:
             via = next(self._ids)
             # per frame: Zenoh's network thread that read the frame calls back at once
             # (indirect=False; the default hands every frame to a Python thread of its own
-            # first: one more wake-up per frame, ~1.5-1.9 fewer per lockstep exchange and
-            # process without it, docs/BENCHMARKS.md "Lockstep exchange")
+            # first: one more wake-up per frame; without it 0.8-1.9 fewer wake-ups per lockstep
+            # exchange and process, docs/BENCHMARKS.md "Lockstep exchange")
             handler = (
                 zenoh.handlers.FifoChannel(POLL_CAPACITY)
                 if polled
