@@ -29,7 +29,10 @@ from its ``time_us`` on (the simulator holds a command until the next).
 - **Gating**: a body (or an accelerometer pair) whose normalised innovation squared exceeds
   its gate (chi-square 99.9 % of its dimension by default) is not fused (counted, flagged);
   dropouts are bodies not
-  visible in a frame. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
+  visible in a frame. A body gated out for ``gate_reset_s`` in a row is no outlier: the
+  estimate is off (an unmodelled push outran the disturbance states, and the other bodies'
+  poses hold it there); its covariance is reset to the first estimate's (the 26-state's and
+  the disturbance's; the biases keep theirs) and the frame fused (counted, flagged). No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
   IMU and the model.
 """
 
@@ -85,8 +88,9 @@ class _Step:
 @dataclass(frozen=True)
 class Estimate:
     """The estimate at ``time_us``: x (26,), its std (26,), gyro biases (6,) rad/s and
-    accelerometer biases (6,) m/s^2 (body FLU, quad 1 then 2), flags since the last
-    :meth:`CableEkf.take_flags` and the largest mocap innovation ratio since then."""
+    accelerometer biases (6,) m/s^2 (body FLU, quad 1 then 2) with their std (6,) each,
+    flags since the last :meth:`CableEkf.take_flags` and the largest mocap innovation ratio
+    since then."""
 
     time_us: int
     x: np.ndarray
@@ -95,6 +99,8 @@ class Estimate:
     accel_bias: np.ndarray
     flags: int
     innovation_ratio: float
+    gyro_bias_std: np.ndarray
+    accel_bias_std: np.ndarray
 
 
 class CableEkf:
@@ -155,6 +161,7 @@ class CableEkf:
         self.rejected = 0  # mocap bodies failed the gate (count)
         self.accel_rejected = 0  # accelerometer pairs failed the gate (count, new steps only)
         self.late = 0  # mocap frames older than the history (count)
+        self.resets = 0  # covariance resets after a body gated out for gate_reset_s (count)
         self.reset()
 
     def _densities(self, marker: bool) -> list[float]:
@@ -198,6 +205,9 @@ class CableEkf:
         self._latest_frame: tuple | None = None  # (time_us, pos, q, visible) of the newest frame
         self._accel_aligned = False  # the accelerometer biases' first estimate not taken yet
         self._fuse_accel = True  # set at the start: with the marker only if configured
+        self._gated_since: list[int | None] = [None] * 3  # capture us of each body's first
+        #   rejection in a row (None: its last frame was fused)
+        self._reset_var = np.zeros(N_Z)  # what a reset adds to P's diagonal: set at the start
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
@@ -337,6 +347,8 @@ class CableEkf:
         self._fuse_accel = s.accelerometer_with_marker or not payload_seen
         d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
         var[_D0:] = d_std**2
+        self._reset_var = var.copy()
+        self._reset_var[_B0:_D0] = 0.0  # the biases keep their covariance
         self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
         self._last_mocap_us = t_us
 
@@ -381,14 +393,17 @@ class CableEkf:
         if lost:
             self._flags |= mav.TANDEM_ESTIMATOR_MOCAP_LOST
         z, P = last.z, last.P
+        std = np.sqrt(np.maximum(np.diag(P), 0.0))
         return Estimate(
             last.time_us,
             z[:N_X].copy(),
-            np.sqrt(np.maximum(np.diag(P)[:N_X], 0.0)),
+            std[:N_X].copy(),
             z[_B0:_A0].copy(),
             z[_A0:_D0].copy(),
             self._flags,
             self._ratio,
+            std[_B0:_A0].copy(),
+            std[_A0:_D0].copy(),
         )
 
     def _align_accel_bias(self, accel: np.ndarray, u: np.ndarray) -> None:
@@ -447,7 +462,16 @@ class CableEkf:
             if nis > gate:
                 self.rejected += 1
                 self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
-                continue
+                since = self._gated_since[body]
+                if since is None or t_us < since:
+                    self._gated_since[body] = t_us
+                    continue
+                if t_us - since < self.s.gate_reset_s * 1e6:
+                    continue
+                P = P + np.diag(self._reset_var)  # gated out too long: the estimate is off
+                self.resets += 1
+                self._flags |= mav.TANDEM_ESTIMATOR_RESET
+            self._gated_since[body] = None
             z, P, _ = kernels.update(z, P, y, H, R)
             self._flags |= _FLAG_OF_BODY[body]
             if self._last_mocap_us is None or t_us > self._last_mocap_us:

@@ -24,7 +24,7 @@ SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
 # lockstep frames are never lost on a live bus, only late on a loaded machine, and going on
 # without one would make the flight depend on the wall clock
 TICK_WAIT_S = {"realtime": 0.02, "lockstep": 1.0}
-STATUS_EVERY = 10  # one ESTIMATOR_STATUS per this many TANDEM_ESTIMATE (5 Hz at 50 Hz)
+STATUS_EVERY = 10  # one ESTIMATOR_STATUS (and TANDEM_IMU_BIAS) per this many TANDEM_ESTIMATE
 _GOOD = (
     mav.ESTIMATOR_ATTITUDE
     | mav.ESTIMATOR_VELOCITY_HORIZ
@@ -33,6 +33,18 @@ _GOOD = (
     | mav.ESTIMATOR_POS_HORIZ_ABS
     | mav.ESTIMATOR_POS_VERT_ABS
 )
+
+
+def imu_bias(est: Estimate):
+    """TANDEM_IMU_BIAS of an estimate: both quads' accelerometer (m/s^2) and gyro (rad/s)
+    biases with their std, body FLU (TANDEM_ESTIMATE has room for the gyro's only)."""
+    return mav.MAVLink_tandem_imu_bias_message(
+        time_usec=est.time_us,
+        accel_bias=est.accel_bias.tolist(),
+        accel_bias_std=est.accel_bias_std.tolist(),
+        gyro_bias=est.gyro_bias.tolist(),
+        gyro_bias_std=est.gyro_bias_std.tolist(),
+    )
 
 
 def estimator_status(est: Estimate, flags: int, ratio: float):
@@ -173,7 +185,8 @@ class SensorFeed:
 
     def estimate_messages(self) -> list:
         """TANDEM_ESTIMATE of the last tick's estimate if one is due, with ESTIMATOR_STATUS
-        (MAVLink's summary, as PX4's EKF2 sends it) every ``STATUS_EVERY``-th; else []."""
+        (MAVLink's summary, as PX4's EKF2 sends it) and TANDEM_IMU_BIAS every
+        ``STATUS_EVERY``-th; else []."""
         est = self._last_estimate
         if est is None:
             return []
@@ -199,5 +212,5 @@ class SensorFeed:
         ]
         self._estimates += 1
         if self._estimates % STATUS_EVERY == 1:
-            out.append(estimator_status(est, flags, ratio))
+            out += [estimator_status(est, flags, ratio), imu_bias(est)]
         return out

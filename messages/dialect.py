@@ -16,6 +16,7 @@ TANDEM_MESSAGE_IDS = (
     mavlink.MAVLINK_MSG_ID_TANDEM_MOCAP,  # sensors and estimation, same block
     mavlink.MAVLINK_MSG_ID_TANDEM_SENSOR_TICK,
     mavlink.MAVLINK_MSG_ID_TANDEM_ESTIMATE,
+    mavlink.MAVLINK_MSG_ID_TANDEM_IMU_BIAS,
     mavlink.MAVLINK_MSG_ID_TANDEM_BUS_DROPS,  # operations block 52550-52559
 )
 """Ids of the custom messages (block 52500-52519, plus the issue blocks 52520-52559)."""

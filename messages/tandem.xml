@@ -118,6 +118,9 @@
       <entry value="32" name="TANDEM_ESTIMATOR_IMU_GAP">
         <description>An IMU sample expected in the step did not arrive (the prediction ran on the model alone).</description>
       </entry>
+      <entry value="64" name="TANDEM_ESTIMATOR_RESET">
+        <description>A body failed its innovation gate for controller.toml [estimator] gate_reset_s: the estimate, not the sensor, was off; the covariance was reset to the first estimate's and the frame fused.</description>
+      </entry>
     </enum>
     <enum name="MAV_CMD">
       <entry value="52500" name="MAV_CMD_TANDEM_TIMED_WAYPOINT" hasLocation="true" isDestination="true">
@@ -259,6 +262,14 @@
       <field type="float[6]" name="gyro_bias" units="rad/s">Estimated gyro biases, body FLU: quad 1 p, q, r then quad 2 p, q, r.</field>
       <field type="uint16_t" name="flags" enum="TANDEM_ESTIMATOR_FLAGS" display="bitmask">What was fused and noticed since the previous estimate.</field>
       <field type="float" name="innovation_ratio">Largest motion-capture innovation test ratio since the previous estimate (normalised innovation squared over its gate; above 1 = rejected; 0 when none; dimensionless).</field>
+    </message>
+    <message id="52525" name="TANDEM_IMU_BIAS">
+      <description>The IMU biases the flight controller's state estimator (flight/ekf.py) estimates, with their standard deviations, body FLU, quad 1 x, y, z then quad 2 x, y, z (TANDEM_ESTIMATE carries the gyro biases, and has no room left for the accelerometer's). Sent with ESTIMATOR_STATUS. Payload: 104 bytes.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time the estimate refers to.</field>
+      <field type="float[6]" name="accel_bias" units="m/s/s">Estimated accelerometer biases.</field>
+      <field type="float[6]" name="accel_bias_std" units="m/s/s">Standard deviation of each accelerometer bias.</field>
+      <field type="float[6]" name="gyro_bias" units="rad/s">Estimated gyro biases (as in TANDEM_ESTIMATE).</field>
+      <field type="float[6]" name="gyro_bias_std" units="rad/s">Standard deviation of each gyro bias.</field>
     </message>
     <message id="52550" name="TANDEM_BUS_DROPS">
       <description>Cumulative count of frames a node dropped on one key for one reason (messages/bus.py DROP_REASONS, or the recorder's own: backlog_full, stop_deadline). Sent when the count changes, at most once per second per node; the sender is the node that dropped.</description>

@@ -67,6 +67,7 @@ class EstimatorFlags(IntFlag):
     MOCAP_LOST = mavlink.TANDEM_ESTIMATOR_MOCAP_LOST
     REJECTED = mavlink.TANDEM_ESTIMATOR_REJECTED
     IMU_GAP = mavlink.TANDEM_ESTIMATOR_IMU_GAP
+    RESET = mavlink.TANDEM_ESTIMATOR_RESET
 
 
 DIALECT_ENUMS: dict[str, tuple[type[IntEnum] | type[IntFlag], str]] = {

@@ -33,6 +33,7 @@ def default_blueprint() -> rrb.Blueprint:
             "plots/estimator/innovation_ratio",
             "plots/estimator/flags",
             "plots/estimator/gyro_bias_deg_s",
+            "plots/estimator/accel_bias_m_s2",
         ),
         _plots(
             "solver",

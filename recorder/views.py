@@ -274,6 +274,16 @@ class FlightLog:
         ):
             send(f"plots/estimator/{entity}", index, rr.Scalars.columns(scalars=values))
 
+    def _bias_views(self, cols: dict, index: list) -> None:
+        """The estimator tab's accelerometer biases (TANDEM_IMU_BIAS, m/s^2, body FLU, quad 1
+        x, y, z then quad 2) and their std."""
+        for entity, field in (
+            ("accel_bias_m_s2", "accel_bias"),
+            ("accel_bias_std_m_s2", "accel_bias_std"),
+        ):
+            values = cols[field].astype(np.float64)
+            self._send(f"plots/estimator/{entity}", index, rr.Scalars.columns(scalars=values))
+
     def _status_views(self, cols: dict, index: list) -> None:
         """Reference, prediction and solver plots of a batch's controller statuses (``cols``:
         their wire columns)."""
@@ -343,6 +353,8 @@ class FlightLog:
                     self._status_views(cols, index)
                 elif name == "TANDEM_ESTIMATE" and timed:
                     self._estimate_views(cols, index)
+                elif name == "TANDEM_IMU_BIAS" and timed:
+                    self._bias_views(cols, index)
         self._groups = {}
         if self._texts:
             times, text, level = zip(*self._texts, strict=True)

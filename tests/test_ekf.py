@@ -312,3 +312,42 @@ def test_the_accelerometer_reads_gravity_in_body_axes_at_trim(parts):
             assert np.allclose(pred[3 * k : 3 * k + 3], expected, rtol=0, atol=1e-6)
     tilt = [math.hypot(x[e], x[e + 2]) for e in kernels.EULER]
     assert min(tilt) > math.radians(1.0)  # the quads lean against the cable: a real test
+
+
+def knocked(parts, settings=None) -> tuple[Hover, int]:
+    """A Hover knocked at 0.3 s: the payload's velocity changed by 0.5 m/s sideways at once
+    (an unmodelled push the disturbance states cannot follow); (the Hover, flags since)."""
+    h = Hover(parts, settings=settings)
+    start(h)
+    h.run(0.3)
+    s = h.plant.state()
+    h.plant.set_state(
+        dataclasses.replace(s, payload_vel=s.payload_vel + [0.0, 0.5, 0.0], rotor_speed=h.u)
+    )
+    flags = 0
+    for _ in range(10):
+        h.ekf.take_flags()
+        flags |= h.run(0.05).flags
+    return h, flags
+
+
+def test_a_body_gated_out_too_long_resets_the_covariance(parts):
+    """A knock on the payload runs its marker out of the gate, and the quads' poses hold the
+    estimate there (without the reset the marker stays rejected); gated out for
+    gate_reset_s, the covariance is reset and the estimate is back on the truth. A single
+    outlier (above) resets nothing."""
+    vehicle, dm, model, est = parts
+    stuck, _ = knocked(parts, dataclasses.replace(est, gate_reset_s=100.0))
+    assert stuck.ekf.resets == 0 and stuck.ekf.rejected > 20
+    h, flags = knocked(parts)
+    assert h.ekf.resets >= 1 and flags & mav.TANDEM_ESTIMATOR_RESET
+    last = h.run(0.1)
+    assert np.linalg.norm((last.x - truth(h.plant))[PAYLOAD]) < 1e-3
+    single = Hover(parts)
+    start(single)
+    single.run(0.3)
+    t_us, pos, q, vis = single.frame()
+    pos[2] += np.array([0.05, 0.0, 0.0])
+    single.ekf.add_mocap(t_us, pos, q, vis)
+    single.run(0.3)
+    assert single.ekf.rejected >= 1 and single.ekf.resets == 0

@@ -105,6 +105,13 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     assert published(net, "TANDEM_CONTROLLER_STATUS", start)
     estimate = published(net, "TANDEM_ESTIMATE")[-1]  # (one per sim time: the parked one)
     assert np.allclose(np.array(estimate.x)[[0, 2, 4]], s.payload_pos, atol=1e-6)
+    # the IMU biases, with ESTIMATOR_STATUS: at the start, zero with their turn-on spread
+    bias = published(net, "TANDEM_IMU_BIAS")[-1]
+    settings = node.sensors.ekf.s
+    assert bias.time_usec == estimate.time_usec and published(net, "ESTIMATOR_STATUS")
+    assert np.allclose(bias.gyro_bias, estimate.gyro_bias) and np.allclose(bias.accel_bias, 0)
+    assert np.allclose(bias.accel_bias_std, settings.accelerometer_bias_initial_std)
+    assert np.allclose(bias.gyro_bias_std, settings.gyro_bias_initial_std)
 
     # one 10 ms step at trim: four gyro samples per quad (400 Hz), one frame, the tick at
     # 10 ms; the tick overtakes its last IMU samples and its frame (Zenoh orders per key

@@ -54,6 +54,29 @@ def test_the_estimate_is_recorded_raw_and_drawn_beside_the_truth(tmp_path):
         assert entity_rows(path, entity) == 12, entity
 
 
+def test_the_imu_biases_are_recorded_raw_and_drawn(tmp_path):
+    cfg = make_config_dir(tmp_path)
+    path = tmp_path / "b.rrd"
+    log = FlightLog(path, None, _static(cfg), load_recorder_config(cfg))
+    for k in range(5):
+        msg = mav.MAVLink_tandem_imu_bias_message(
+            time_usec=200_000 * k,
+            accel_bias=[0.1 * k, 0.0, 0.0, 0.0, 0.0, -0.2],
+            accel_bias_std=[0.01] * 6,
+            gyro_bias=[0.001] * 6,
+            gyro_bias_std=[1e-4] * 6,
+        )
+        msg.pack(mav.MAVLink(None, srcSystem=keys.FLIGHT_CONTROLLER.sysid, srcComponent=1))
+        log.log(msg, k, 1000.0 + k)
+    log.flush()
+    assert log.close("closed") == path
+    verify(path)
+    table = read_recording(path).table(keys.FLIGHT_CONTROLLER, "TANDEM_IMU_BIAS")
+    assert np.allclose(table.fields["accel_bias"][:, 0], 0.1 * np.arange(5))
+    for entity in ("plots/estimator/accel_bias_m_s2", "plots/estimator/accel_bias_std_m_s2"):
+        assert entity_rows(path, entity) == 5, entity
+
+
 def test_the_default_layout_has_an_estimator_tab():
     blueprint = default_blueprint()
     names = []

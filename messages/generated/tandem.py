@@ -447,8 +447,10 @@ TANDEM_ESTIMATOR_REJECTED = 16
 enums["TANDEM_ESTIMATOR_FLAGS"][16] = EnumEntry("TANDEM_ESTIMATOR_REJECTED", """A motion-capture sample failed the innovation gate and was not fused (an outlier).""")
 TANDEM_ESTIMATOR_IMU_GAP = 32
 enums["TANDEM_ESTIMATOR_FLAGS"][32] = EnumEntry("TANDEM_ESTIMATOR_IMU_GAP", """An IMU sample expected in the step did not arrive (the prediction ran on the model alone).""")
-TANDEM_ESTIMATOR_FLAGS_ENUM_END = 33
-enums["TANDEM_ESTIMATOR_FLAGS"][33] = EnumEntry("TANDEM_ESTIMATOR_FLAGS_ENUM_END", """""")
+TANDEM_ESTIMATOR_RESET = 64
+enums["TANDEM_ESTIMATOR_FLAGS"][64] = EnumEntry("TANDEM_ESTIMATOR_RESET", """A body failed its innovation gate for controller.toml [estimator] gate_reset_s: the estimate, not the sensor, was off; the covariance was reset to the first estimate's and the frame fused.""")
+TANDEM_ESTIMATOR_FLAGS_ENUM_END = 65
+enums["TANDEM_ESTIMATOR_FLAGS"][65] = EnumEntry("TANDEM_ESTIMATOR_FLAGS_ENUM_END", """""")
 
 # MAV_CMD
 enums["MAV_CMD"] = Enum()
@@ -6471,6 +6473,7 @@ MAVLINK_MSG_ID_TANDEM_PLANT = 52521
 MAVLINK_MSG_ID_TANDEM_MOCAP = 52522
 MAVLINK_MSG_ID_TANDEM_SENSOR_TICK = 52523
 MAVLINK_MSG_ID_TANDEM_ESTIMATE = 52524
+MAVLINK_MSG_ID_TANDEM_IMU_BIAS = 52525
 MAVLINK_MSG_ID_TANDEM_BUS_DROPS = 52550
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
@@ -7037,6 +7040,52 @@ class MAVLink_tandem_estimate_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_tandem_estimate_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_tandem_imu_bias_message(MAVLink_message):
+    """
+    The IMU biases the flight controller's state estimator
+    (flight/ekf.py) estimates, with their standard deviations, body
+    FLU, quad 1 x, y, z then quad 2 x, y, z (TANDEM_ESTIMATE carries
+    the gyro biases, and has no room left for the accelerometer's).
+    Sent with ESTIMATOR_STATUS. Payload: 104 bytes.
+    """
+
+    id = MAVLINK_MSG_ID_TANDEM_IMU_BIAS
+    msgname = "TANDEM_IMU_BIAS"
+    fieldnames = ["time_usec", "accel_bias", "accel_bias_std", "gyro_bias", "gyro_bias_std"]
+    ordered_fieldnames = ["time_usec", "accel_bias", "accel_bias_std", "gyro_bias", "gyro_bias_std"]
+    fieldtypes = ["uint64_t", "float", "float", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "accel_bias": "m/s/s", "accel_bias_std": "m/s/s", "gyro_bias": "rad/s", "gyro_bias_std": "rad/s"}
+    native_format = bytearray(b"<Qffff")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 6, 6, 6, 6]
+    array_lengths = [0, 6, 6, 6, 6]
+    crc_extra = 82
+    unpacker = struct.Struct("<Q6f6f6f6f")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_usec: int, accel_bias: Sequence[float], accel_bias_std: Sequence[float], gyro_bias: Sequence[float], gyro_bias_std: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_tandem_imu_bias_message.id, MAVLink_tandem_imu_bias_message.msgname)
+        self._fieldnames = MAVLink_tandem_imu_bias_message.fieldnames
+        self._instance_field = MAVLink_tandem_imu_bias_message.instance_field
+        self._instance_offset = MAVLink_tandem_imu_bias_message.instance_offset
+        self.time_usec = time_usec
+        self.accel_bias = accel_bias
+        self.accel_bias_std = accel_bias_std
+        self.gyro_bias = gyro_bias
+        self.gyro_bias_std = gyro_bias_std
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.accel_bias[0], self.accel_bias[1], self.accel_bias[2], self.accel_bias[3], self.accel_bias[4], self.accel_bias[5], self.accel_bias_std[0], self.accel_bias_std[1], self.accel_bias_std[2], self.accel_bias_std[3], self.accel_bias_std[4], self.accel_bias_std[5], self.gyro_bias[0], self.gyro_bias[1], self.gyro_bias[2], self.gyro_bias[3], self.gyro_bias[4], self.gyro_bias[5], self.gyro_bias_std[0], self.gyro_bias_std[1], self.gyro_bias_std[2], self.gyro_bias_std[3], self.gyro_bias_std[4], self.gyro_bias_std[5]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_tandem_imu_bias_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_tandem_bus_drops_message(MAVLink_message):
@@ -17165,6 +17214,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_TANDEM_MOCAP: MAVLink_tandem_mocap_message,
     MAVLINK_MSG_ID_TANDEM_SENSOR_TICK: MAVLink_tandem_sensor_tick_message,
     MAVLINK_MSG_ID_TANDEM_ESTIMATE: MAVLink_tandem_estimate_message,
+    MAVLINK_MSG_ID_TANDEM_IMU_BIAS: MAVLink_tandem_imu_bias_message,
     MAVLINK_MSG_ID_TANDEM_BUS_DROPS: MAVLink_tandem_bus_drops_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
@@ -18075,6 +18125,40 @@ class MAVLink(object):
 
         """
         self.send(self.tandem_estimate_encode(time_usec, x, std, gyro_bias, flags, innovation_ratio), force_mavlink1=force_mavlink1)
+
+    def tandem_imu_bias_encode(self, time_usec: int, accel_bias: Sequence[float], accel_bias_std: Sequence[float], gyro_bias: Sequence[float], gyro_bias_std: Sequence[float]) -> MAVLink_tandem_imu_bias_message:
+        """
+        The IMU biases the flight controller's state estimator (flight/ekf.py)
+        estimates, with their standard deviations, body FLU, quad 1 x,
+        y, z then quad 2 x, y, z (TANDEM_ESTIMATE carries the gyro
+        biases, and has no room left for the accelerometer's). Sent
+        with ESTIMATOR_STATUS. Payload: 104 bytes.
+
+        time_usec                 : Simulation time the estimate refers to. [us] (type:uint64_t)
+        accel_bias                : Estimated accelerometer biases. [m/s/s] (type:float)
+        accel_bias_std            : Standard deviation of each accelerometer bias. [m/s/s] (type:float)
+        gyro_bias                 : Estimated gyro biases (as in TANDEM_ESTIMATE). [rad/s] (type:float)
+        gyro_bias_std             : Standard deviation of each gyro bias. [rad/s] (type:float)
+
+        """
+        return MAVLink_tandem_imu_bias_message(time_usec, accel_bias, accel_bias_std, gyro_bias, gyro_bias_std)
+
+    def tandem_imu_bias_send(self, time_usec: int, accel_bias: Sequence[float], accel_bias_std: Sequence[float], gyro_bias: Sequence[float], gyro_bias_std: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        The IMU biases the flight controller's state estimator (flight/ekf.py)
+        estimates, with their standard deviations, body FLU, quad 1 x,
+        y, z then quad 2 x, y, z (TANDEM_ESTIMATE carries the gyro
+        biases, and has no room left for the accelerometer's). Sent
+        with ESTIMATOR_STATUS. Payload: 104 bytes.
+
+        time_usec                 : Simulation time the estimate refers to. [us] (type:uint64_t)
+        accel_bias                : Estimated accelerometer biases. [m/s/s] (type:float)
+        accel_bias_std            : Standard deviation of each accelerometer bias. [m/s/s] (type:float)
+        gyro_bias                 : Estimated gyro biases (as in TANDEM_ESTIMATE). [rad/s] (type:float)
+        gyro_bias_std             : Standard deviation of each gyro bias. [rad/s] (type:float)
+
+        """
+        self.send(self.tandem_imu_bias_encode(time_usec, accel_bias, accel_bias_std, gyro_bias, gyro_bias_std), force_mavlink1=force_mavlink1)
 
     def tandem_bus_drops_encode(self, time_usec: int, count: int, reason: bytes, key: bytes) -> MAVLink_tandem_bus_drops_message:
         """
