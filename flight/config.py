@@ -229,6 +229,18 @@ class EstimatorSettings:
     mocap_timeout_s: float = param(
         units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"
     )
+    disturbance_random_walk_max: float = param(
+        units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
+        gt=0,
+        doc="the largest the disturbance's walk adapts to when the motion capture's innovations "
+        "run above disturbance_adapt_level (with the payload marker; = the walk: no adaptation)",
+    )
+    disturbance_adapt_level: float = param(
+        gt=0, doc="mocap NIS per degree of freedom above which the disturbance's walk grows"
+    )
+    disturbance_adapt_time_s: float = param(
+        units="s", gt=0, doc="how fast the walk adapts: e-folds per (s x excess NIS per dof)"
+    )
     gate_reset_s: float = param(
         units="s",
         gt=0,

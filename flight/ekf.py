@@ -32,7 +32,13 @@ from its ``time_us`` on (the simulator holds a command until the next).
   visible in a frame. A body gated out for ``gate_reset_s`` in a row is no outlier: the
   estimate is off (an unmodelled push outran the disturbance states, and the other bodies'
   poses hold it there); its covariance is reset to the first estimate's (the 26-state's and
-  the disturbance's; the biases keep theirs) and the frame fused (counted, flagged). No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
+  the disturbance's; the biases keep theirs) and the frame fused (counted, flagged).
+- **Adaptive disturbance walk** (with the payload marker): while the motion capture's
+  innovations run above ``disturbance_adapt_level`` (NIS per degree of freedom, frame mean)
+  the disturbance's random walk grows, up to ``disturbance_random_walk_max``, and decays
+  back when they are below: ``ln s += (level - target) dt / disturbance_adapt_time_s``, s >= 1
+  scaling its variance. A steady model error leaves it at 1; a gust (whose force changes
+  faster than the walk assumes) raises it. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
   IMU and the model.
 """
 
@@ -208,6 +214,11 @@ class CableEkf:
         self._gated_since: list[int | None] = [None] * 3  # capture us of each body's first
         #   rejection in a row (None: its last frame was fused)
         self._reset_var = np.zeros(N_Z)  # what a reset adds to P's diagonal: set at the start
+        self._log_scale = 0.0  # ln of the disturbance walk's variance scale (adaptive, >= 0)
+        self._log_scale_max = 0.0  # set at the start: with the marker only
+        self._adapted_us: int | None = None  # the newest frame the scale has seen
+        self._Q, self._noise = self._tunings[True]
+        self._Q_base = self._Q
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
@@ -344,6 +355,9 @@ class CableEkf:
         # offset no sensor sees, and the accelerometer has to outweigh the model's white
         # accelerations: the filter trusts its model more (docs/estimation.md)
         self._Q, self._noise = self._tunings[bool(payload_seen)]
+        self._Q_base = self._Q
+        walk, walk_max = s.disturbance_random_walk, s.disturbance_random_walk_max
+        self._log_scale_max = 2.0 * math.log(max(walk_max / walk, 1.0)) if payload_seen else 0.0
         self._fuse_accel = s.accelerometer_with_marker or not payload_seen
         d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
         var[_D0:] = d_std**2
@@ -446,7 +460,29 @@ class CableEkf:
             z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
         return z, P, nis
 
+    @property
+    def disturbance_scale(self) -> float:
+        """The disturbance walk's variance scale now (1: as configured)."""
+        return math.exp(self._log_scale)
+
+    def _adapt(self, t_us: int, level: float) -> None:
+        """The disturbance walk's scale after a frame captured at ``t_us`` whose bodies'
+        mean NIS per dof is ``level`` (each frame once, in capture order)."""
+        last = self._adapted_us
+        self._adapted_us = t_us
+        if last is None or t_us <= last or self._log_scale_max == 0.0:
+            return
+        dt = min(t_us - last, 100_000) * 1e-6
+        excess = min(level, 100.0) - self.s.disturbance_adapt_level
+        log_scale = self._log_scale + excess * dt / self.s.disturbance_adapt_time_s
+        log_scale = min(max(log_scale, 0.0), self._log_scale_max)
+        if log_scale != self._log_scale:
+            self._log_scale = log_scale
+            self._Q = self._Q_base.copy()
+            self._Q[_D0:, _D0:] *= math.exp(log_scale)
+
     def _fuse_mocap(self, z, P, bodies, t_us: int):
+        levels = []
         for body, meas in bodies:
             if body == 2:
                 H = self._H_payload
@@ -458,6 +494,7 @@ class CableEkf:
                 y[3:] = (y[3:] + math.pi) % (2 * math.pi) - math.pi
                 R, gate = self._R_quad, self.s.gate_quad
             nis = kernels.innovation_nis(P, y, H, R)
+            levels.append(nis / len(y))
             self._ratio = max(self._ratio, nis / gate)
             if nis > gate:
                 self.rejected += 1
@@ -476,4 +513,6 @@ class CableEkf:
             self._flags |= _FLAG_OF_BODY[body]
             if self._last_mocap_us is None or t_us > self._last_mocap_us:
                 self._last_mocap_us = t_us
+        if levels and (self._adapted_us is None or t_us > self._adapted_us):
+            self._adapt(t_us, sum(levels) / len(levels))
         return z, P

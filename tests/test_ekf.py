@@ -43,9 +43,11 @@ class Hover:
     """The plant near trim rotor speeds (open loop, seconds only), sampled exactly: gyro every
     IMU period, mocap every 10 ms (optionally with a gyro bias and mocap noise)."""
 
-    def __init__(self, parts, settings=None, gyro_bias=None, accel_bias=None):
+    def __init__(self, parts, settings=None, gyro_bias=None, accel_bias=None, gust_n=0.0):
         vehicle, dm, model, est = parts
-        self.plant = Plant(vehicle, load_sim_config())
+        sim = load_sim_config()
+        gusts = dataclasses.replace(sim.disturbances, gust_force_std_n=gust_n)
+        self.plant = Plant(vehicle, dataclasses.replace(sim, disturbances=gusts))
         # trim with a small asymmetric offset: the vehicle moves (tilts, swings, drifts)
         wobble = np.array([1.0, -1.0, 1.0, -1.0, 0.5, 0.5, -0.5, -0.5]) * 1e-4
         self.u = self.plant.trim_rotor_speeds * (1.0 + wobble)
@@ -351,3 +353,30 @@ def test_a_body_gated_out_too_long_resets_the_covariance(parts):
     single.ekf.add_mocap(t_us, pos, q, vis)
     single.run(0.3)
     assert single.ekf.rejected >= 1 and single.ekf.resets == 0
+
+
+def test_the_disturbance_walk_adapts_to_gusts(parts):
+    """Calm, the disturbance's walk stays as configured; in 0.2 N gusts (0.2 kg payload: 1 m/s^2
+    changing within a second, the robustness table's row) the mocap's innovations run high and
+    the walk grows: the estimate follows the payload closer than with the walk held (open
+    loop near trim, 2 s: 2.75 against 2.86 mm; closed loop over a 30 s spiral, offline, NEES
+    23 against 58)."""
+    vehicle, dm, model, est = parts
+    calm = Hover(parts)
+    start(calm)
+    calm.run(2.0)
+    assert calm.ekf.disturbance_scale == 1.0
+    errors = {}
+    for name, settings in (
+        ("adaptive", est),
+        ("held", dataclasses.replace(est, disturbance_random_walk_max=est.disturbance_random_walk)),
+    ):
+        h = Hover(parts, settings=settings, gust_n=0.2)
+        start(h)
+        sq = []
+        for _ in range(40):
+            e = h.run(0.05)
+            sq.append(np.sum((e.x - truth(h.plant))[PAYLOAD] ** 2))
+        errors[name] = (math.sqrt(np.mean(sq)), h.ekf.disturbance_scale, h.ekf.rejected)
+    assert errors["adaptive"][1] > 2.0 and errors["held"][1] == 1.0
+    assert errors["adaptive"][0] < errors["held"][0]
