@@ -23,7 +23,10 @@ whole-process CPU per tick, all threads, idle-corrected as sim; medians over run
 figures cover the whole fly command's window (mission upload and the recorder's file opening
 included), divided by the flight's ticks.
 
-    python bench/sil_rtf.py [--runs 15] [--no-recorder] [--preset paper]
+    python bench/sil_rtf.py [--runs 15] [--no-recorder] [--preset paper] [--sensors simulated]
+
+``--sensors`` sets timing.toml's ``sensors`` (default: as shipped): ``simulated`` flies the fc on
+the sensor models through its EKF (issue 22's cost).
 
 The default stack's lockstep exchanges a state and a rotor command every actuator period
 (timing.toml, 10 ms: the fc's inner loop), 20 per tick; ``--preset paper`` (or ``held``) holds
@@ -48,6 +51,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine import cpu_model, process_cpu_s  # noqa: E402
+from common.timing import load_timing  # noqa: E402
 from tests.sil import Node, gcs, make_config_dir, summary_of  # noqa: E402
 
 IDLE_S = 2.0  # s, idle CPU rate measured over this before the flight
@@ -60,10 +64,10 @@ def sample_cpu(nodes: dict) -> dict:
     return cpu
 
 
-def fly_once(tmp: Path, recorder: bool, preset: str | None = None) -> dict:
-    """One flight on a fresh stack (sim and fc with ``preset``, if given): the fly summary
-    plus CPU seconds per process."""
-    cfg = make_config_dir(tmp)
+def fly_once(tmp: Path, recorder: bool, preset: str | None = None, sensors: str = "truth") -> dict:
+    """One flight on a fresh stack (sim and fc with ``preset``, if given; timing.toml
+    ``sensors``): the fly summary plus CPU seconds per process."""
+    cfg = make_config_dir(tmp, sensors=sensors)
     preset_args = ["--preset", preset] if preset else []
     nodes = {
         "sim": Node("sim", ["tandem-sim", "--config", str(cfg), *preset_args], tmp),
@@ -140,13 +144,21 @@ def main() -> None:
     parser.add_argument(
         "--preset", help="sim and fc preset: paper or held (5 Hz rotor speeds held, no inner loop)"
     )
+    parser.add_argument(
+        "--sensors",
+        choices=("truth", "simulated"),
+        default=load_timing().sensors,
+        help="what the fc flies on (timing.toml sensors; default: as shipped)",
+    )
     args = parser.parse_args()
     cpu_name = cpu_model()
     load_before = os.getloadavg()
     rows = []
     for run in range(args.runs):  # a fresh stack per flight: every flight starts at rest
         with tempfile.TemporaryDirectory() as tmp:
-            summary = fly_once(Path(tmp), recorder=not args.no_recorder, preset=args.preset)
+            summary = fly_once(
+                Path(tmp), recorder=not args.no_recorder, preset=args.preset, sensors=args.sensors
+            )
         if "ticks" not in summary:
             rows.append((summary, {}))
             print(f"run {run + 1}: {summary['result']}; load {os.getloadavg()[0]:.1f}", flush=True)
@@ -181,6 +193,7 @@ def main() -> None:
                 "completed": f"{len(done)}/{len(rows)}",
                 "recorder": not args.no_recorder,
                 "preset": args.preset,
+                "sensors": args.sensors,
                 "machine": cpu_name,
                 "cores": os.cpu_count(),
                 "load_before": load_before,
