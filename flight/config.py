@@ -229,6 +229,12 @@ class EstimatorSettings:
     mocap_timeout_s: float = param(
         units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"
     )
+    quad_mass_initial_std: float = param(
+        units="kg", gt=0, doc="first estimate's spread of the quads' mass (vehicle.toml's)"
+    )
+    quad_mass_random_walk: float = param(
+        units="kg/sqrt(s)", ge=0, doc="random walk of the estimated quads' mass"
+    )
     disturbance_random_walk_max: float = param(
         units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
         gt=0,

@@ -2,8 +2,9 @@
 
 Pure: no bus, no clock. Frames: world z up; body FLU; quaternions scalar-first body->world.
 
-State ``z`` (51,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
-FLU, quad 1 then quad 2), the accelerometer biases (6, m/s^2, the same) and a disturbance d (13,): a generalized acceleration on each
+State ``z`` (52,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
+FLU, quad 1 then quad 2), the accelerometer biases (6, m/s^2, the same), a disturbance d (13,)
+and the quads' mass (kg, both; a random walk: see below): a generalized acceleration on each
 coordinate (m/s^2, rad/s^2) added to the model's, a random walk: it takes up what the model
 gets wrong (mass, inertia, wind), as the offset-free MPC's disturbance does, so a wrong model
 biases neither the velocities nor the innovations (without it quad mass x1.1 ran the
@@ -11,9 +12,13 @@ gate shut and the payload out of the geofence, in-process). Inputs: the rotor sp
 from its ``time_us`` on (the simulator holds a command until the next).
 
 - **Prediction** on the IMU grid: the nonlinear model (:class:`flight.model.PaperModel`,
-  RK4) with the commanded rotor speeds; the covariance with the linear model about trim
-  (``expm(Ac h)``) and white accelerations on every coordinate (``accel_noise_*``) plus the
-  biases' random walks.
+  RK4) with the commanded rotor speeds and the state's quad mass; the covariance with the
+  linear model about trim (``expm(Ac h)``; the mass's column by a finite difference of the
+  step) and white accelerations on every coordinate (``accel_noise_*``) plus the biases' and
+  the mass's random walks. The mass is there because d cannot follow a thrust-to-mass error:
+  it acts in proportion to every thrust change the 100 Hz inner loop makes, so the estimate
+  lagged the commanded corrections (quad mass x1.1 flew the closed loop 1.39x the truth-fed
+  offline; with the true mass in the model 1.07x).
 - **Gyro** at its own rate (HIGHRES_IMU, every sample): ``omega = W(phi, theta) deta + b``.
 - **Accelerometer** (every ``accelerometer_every``-th sample; with the payload marker seen at
   the start only if ``accelerometer_with_marker``): the specific force
@@ -61,11 +66,13 @@ from messages.state import cable_angles, euler_zyx
 N_BIAS = 6  # gyro biases; as many accelerometer biases
 N_D = 13  # generalized-acceleration disturbances, one per coordinate (SI)
 N_Z = kernels.N_Z
-_B0, _A0, _D0 = kernels.B0, kernels.A0, kernels.D0  # first gyro bias, accel bias, disturbance
+_B0, _A0, _D0, _M0 = kernels.B0, kernels.A0, kernels.D0, kernels.M0  # first gyro bias,
+#   accelerometer bias, disturbance; the mass
 PAYLOAD_POS = np.array([0, 2, 4])
 # index of alpha_k and phi_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
 _ALPHA, _EULER = kernels.ALPHA, kernels.EULER
-assert N_Z == N_X + 2 * N_BIAS + N_D and _A0 == _B0 + N_BIAS and _D0 == _A0 + N_BIAS
+assert N_Z == N_X + 2 * N_BIAS + N_D + 1 and _A0 == _B0 + N_BIAS and _D0 == _A0 + N_BIAS
+assert _M0 == _D0 + N_D
 assert kernels.N_X == N_X
 assert _ALPHA == tuple(2 * o for o in QUAD_Q_OFFSET)
 assert _EULER == tuple(2 * o + 4 for o in QUAD_Q_OFFSET)
@@ -86,8 +93,8 @@ class _Step:
     gyro: np.ndarray | None  # (2, 3) rad/s body FLU, None when the sample is missing
     accel: np.ndarray | None  # (2, 3) m/s^2 body FLU, None when not fused at this step
     mocap: list = field(default_factory=list)  # [(body, measurement)]
-    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (51,) posterior, once made
-    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (51, 51)
+    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (52,) posterior, once made
+    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (52, 52)
     dqdd: np.ndarray | None = None  # (13, 26) d qdd / d x at the step's prior (accelerometer's H)
 
 
@@ -137,7 +144,7 @@ class CableEkf:
         self._Bd = np.ascontiguousarray(phi[:N_X, N_X:])  # (26, 13): d held over one step
         F = np.eye(N_Z)
         F[:N_X, :N_X] = phi[:N_X, :N_X]
-        F[:N_X, _D0:] = self._Bd
+        F[:N_X, _D0:_M0] = self._Bd
         self._F = F
         # (Q, per-sample variances: gyro, accelerometer, white accelerations (13)) with the
         # payload marker seen at the start (True) and without it: chosen by _start
@@ -183,7 +190,7 @@ class CableEkf:
 
     def _process_noise(self, h: float, marker: bool) -> np.ndarray:
         """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
-        biases' and disturbance's random walks, (51, 51), with the marker or without it."""
+        biases', disturbance's and mass's random walks, (52, 52), with the marker or without it."""
         s = self.s
         walk = s.disturbance_random_walk if marker else s.disturbance_random_walk_no_marker
         Q = np.zeros((N_Z, N_Z))
@@ -195,7 +202,8 @@ class CableEkf:
             Q[b, b] = q2 * h
         Q[_B0:_A0, _B0:_A0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
         Q[_A0:_D0, _A0:_D0] = np.eye(N_BIAS) * s.accelerometer_bias_random_walk**2 * h
-        Q[_D0:, _D0:] = np.eye(N_D) * walk**2 * h
+        Q[_D0:_M0, _D0:_M0] = np.eye(N_D) * walk**2 * h
+        Q[_M0, _M0] = s.quad_mass_random_walk**2 * h
         return Q
 
     def reset(self) -> None:
@@ -224,6 +232,7 @@ class CableEkf:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
         environment takes seconds, better at start than at the first sensor tick."""
         z, P = np.zeros(N_Z), np.eye(N_Z)
+        z[_M0] = self.model.vehicle.quad_mass
         kernels.imu_step(
             z, P, self._u_trim, self._no_imu, True, self._no_imu, True, self._F, self._Bd,
             self._Q, self._noise, 1.0, self.imu_period_us * 1e-6, self._params,
@@ -344,7 +353,7 @@ class CableEkf:
         for k in range(2):
             x[_ALPHA[k]], x[_ALPHA[k] + 2] = alphas[k], betas[k]
             x[_EULER[k] : _EULER[k] + 6 : 2] = eulers[k]
-        z = np.concatenate([x, np.zeros(2 * N_BIAS + N_D)])
+        z = np.concatenate([x, np.zeros(2 * N_BIAS + N_D), [self.model.vehicle.quad_mass]])
         var = np.empty(N_Z)
         var[0:6:2] = s.initial_position_std_m**2
         var[6:N_X:2] = s.initial_angle_std_rad**2
@@ -360,9 +369,11 @@ class CableEkf:
         self._log_scale_max = 2.0 * math.log(max(walk_max / walk, 1.0)) if payload_seen else 0.0
         self._fuse_accel = s.accelerometer_with_marker or not payload_seen
         d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
-        var[_D0:] = d_std**2
+        var[_D0:_M0] = d_std**2
+        var[_M0] = s.quad_mass_initial_std**2
         self._reset_var = var.copy()
-        self._reset_var[_B0:_D0] = 0.0  # the biases keep their covariance
+        self._reset_var[_B0:_D0] = 0.0  # the biases and the mass keep their covariance
+        self._reset_var[_M0] = 0.0
         self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
         self._last_mocap_us = t_us
 
@@ -427,7 +438,8 @@ class CableEkf:
         with it). Without it a turn-on bias (0.2 m/s^2) is first taken for a cable angle and
         the attitudes, the quads' poses then fail their gate and the filter runs away."""
         last = self._steps[-1]
-        pred, _ = kernels.accel_model(last.z, u, self._params, np.zeros((N_D, N_X)))
+        params = kernels.with_mass(self._params, last.z[_M0])
+        pred, _ = kernels.accel_model(last.z, u, params, np.zeros((N_D, N_X)))
         delta = accel.reshape(6) - pred
         for s in self._steps:
             s.z = s.z.copy()
@@ -447,9 +459,8 @@ class CableEkf:
         captured there; (z, P, the accelerometers' NIS or -1)."""
         with_gyro, with_accel = step.gyro is not None, step.accel is not None
         if step.dqdd is None:  # once per step: a rewind re-runs it on the same Jacobian
-            step.dqdd = (
-                kernels.accel_jacobian(z, step.u, self._params) if with_accel else self._no_dqdd
-            )
+            params = kernels.with_mass(self._params, z[_M0])
+            step.dqdd = kernels.accel_jacobian(z, step.u, params) if with_accel else self._no_dqdd
         z, P, nis = kernels.imu_step(
             z, P, step.u, step.gyro if with_gyro else self._no_imu, with_gyro,
             step.accel if with_accel else self._no_imu, with_accel, self._F, self._Bd, self._Q,
@@ -479,7 +490,7 @@ class CableEkf:
         if log_scale != self._log_scale:
             self._log_scale = log_scale
             self._Q = self._Q_base.copy()
-            self._Q[_D0:, _D0:] *= math.exp(log_scale)
+            self._Q[_D0:_M0, _D0:_M0] *= math.exp(log_scale)
 
     def _fuse_mocap(self, z, P, bodies, t_us: int):
         levels = []

@@ -2,8 +2,8 @@
 fusion), the accelerometer's model and one motion-capture body. Pure functions on arrays; the
 filter's bookkeeping (history, rewinds, gating decisions, flags) stays in flight/ekf.py.
 
-Layout of z (51,): x (26, paper order) | gyro biases (6) | accelerometer biases (6) |
-disturbance (13). Frames: world z up, body FLU. ``cache=True``: a fresh environment compiles
+Layout of z (52,): x (26, paper order) | gyro biases (6) | accelerometer biases (6) |
+disturbance (13) | the quads' mass (1, kg, both: the model's thrust-to-mass ratio). Frames: world z up, body FLU. ``cache=True``: a fresh environment compiles
 once (seconds).
 """
 
@@ -15,6 +15,7 @@ from numba import njit
 from flight.model import (
     _P_G,
     _P_LR,
+    _P_MQ,
     QUAD_Q_OFFSET,
     _accelerations,
     _cable,
@@ -23,15 +24,16 @@ from flight.model import (
     _v3,
 )
 
-N_X, B0, A0, D0, N_Z = 26, 26, 32, 38, 51
-N_D = N_Z - D0  # 13 generalized accelerations
+N_X, B0, A0, D0, M0, N_Z = 26, 26, 32, 38, 51, 52
+N_D = M0 - D0  # 13 generalized accelerations
+MASS_STEP_KG = 1e-4  # finite-difference step of the prediction's mass column
 EULER = (10, 20)  # phi_k in x; theta_k, psi_k at +2, +4, each rate at +1
 ALPHA = (6, 16)  # alpha_k in x; beta_k at +2
 
 
 @njit(cache=True)
 def update(z, P, y, H, R):
-    """Kalman update of (z, P) by innovation y (m,), H (m, 51), R (m, m): (z, P, NIS)."""
+    """Kalman update of (z, P) by innovation y (m,), H (m, 52), R (m, m): (z, P, NIS)."""
     PHt = P @ H.T
     S = H @ PHt + R
     Si_y = np.linalg.solve(S, y)
@@ -50,11 +52,20 @@ def innovation_nis(P, y, H, R) -> float:
 
 
 @njit(cache=True)
+def with_mass(params, mass_kg):
+    """The packed vehicle parameters with the quads' mass ``mass_kg``."""
+    p = params.copy()
+    p[_P_MQ] = mass_kg
+    return p
+
+
+@njit(cache=True)
 def imu_step(
     z, P, u, gyro, with_gyro, accel, with_accel, F, Bd, Q, noise, gate_accel, h, params, dqdd
 ):
     """Prior -> posterior over one IMU step of h s with rotor speeds u (8,): RK4 on the model
-    plus the disturbance's effect ``Bd d``; ``P <- F P F^T + Q``; then the gyro samples
+    (with the state's quad mass) plus the disturbance's effect ``Bd d``; ``P <- F P F^T + Q``,
+    F's mass column by a finite difference of the RK4 step; then the gyro samples
     gyro (2, 3) rad/s (``omega = W(phi, theta) deta + b``) if ``with_gyro``, then the
     accelerometers accel (2, 3) m/s^2 (:func:`accel_model`) if ``with_accel`` and their
     6-dof NIS is within ``gate_accel``. ``noise`` (15,): per-sample gyro and accelerometer
@@ -63,17 +74,23 @@ def imu_step(
     ``H_d diag(q^2 / h) H_d^T`` (H_d: the accelerometers' H on d, which enters as they do).
     ``dqdd`` (13, 26): the accelerations' Jacobian at the step (:func:`accel_jacobian`).
     Returns (z, P, the accelerometers' NIS, -1.0 when not measured)."""
-    x = _rk4_step(z[:N_X].copy(), u, h, params) + Bd @ z[D0:]
+    p = with_mass(params, z[M0])
+    x = _rk4_step(z[:N_X].copy(), u, h, p) + Bd @ z[D0:M0]
+    heavier = _rk4_step(z[:N_X].copy(), u, h, with_mass(params, z[M0] + MASS_STEP_KG))
+    Fk = F.copy()
+    Fk[:N_X, M0] = (heavier + Bd @ z[D0:M0] - x) / MASS_STEP_KG
     zn = z.copy()
     zn[:N_X] = x
-    Pn = F @ P @ F.T + Q
+    Pn = Fk @ P @ Fk.T + Q
     if with_gyro:
         zn, Pn = _fuse_gyro(zn, Pn, gyro, noise[0])
     nis = -1.0
     if with_accel:
-        pred, H = accel_model(zn, u, params, dqdd)
+        pred, H = accel_model(zn, u, p, dqdd)
+        heavier_f, _ = accel_model(zn, u, with_mass(params, zn[M0] + MASS_STEP_KG), dqdd)
+        H[:, M0] = (heavier_f - pred) / MASS_STEP_KG
         y = accel.reshape(6) - pred
-        Hd = np.ascontiguousarray(H[:, D0:])
+        Hd = np.ascontiguousarray(H[:, D0:M0])
         R = np.eye(6) * noise[1] + (Hd * noise[2:]) @ Hd.T
         nis = innovation_nis(Pn, y, H, R)
         if nis <= gate_accel:
@@ -154,7 +171,7 @@ def accel_model(z, u, p, dqdd):
     covariance does)."""
     q = z[0:N_X:2].copy()
     qd = z[1:N_X:2].copy()
-    qdd = _accelerations(q, qd, u, p) + z[D0:]
+    qdd = _accelerations(q, qd, u, p) + z[D0:M0]
     lr, g = p[_P_LR], p[_P_G]
     pred = np.empty(6)
     H = np.zeros((6, N_Z))

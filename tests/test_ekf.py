@@ -356,27 +356,50 @@ def test_a_body_gated_out_too_long_resets_the_covariance(parts):
 
 
 def test_the_disturbance_walk_adapts_to_gusts(parts):
-    """Calm, the disturbance's walk stays as configured; in 0.2 N gusts (0.2 kg payload: 1 m/s^2
-    changing within a second, the robustness table's row) the mocap's innovations run high and
-    the walk grows: the estimate follows the payload closer than with the walk held (open
-    loop near trim, 2 s: 2.75 against 2.86 mm; closed loop over a 30 s spiral, offline, NEES
-    23 against 58)."""
+    """Calm, the disturbance's walk stays as configured (the filter is the walk-held one, bit
+    for bit); in 0.2 N gusts (the robustness table's row: 1 m/s^2 on the 0.2 kg payload,
+    changing within a second) the mocap's innovations run high and the walk grows; with
+    disturbance_random_walk_max = the walk it cannot. (What it buys is measured closed loop:
+    bench/ekf_offline.py, docs/estimation.md.)"""
     vehicle, dm, model, est = parts
     calm = Hover(parts)
     start(calm)
     calm.run(2.0)
     assert calm.ekf.disturbance_scale == 1.0
-    errors = {}
-    for name, settings in (
-        ("adaptive", est),
-        ("held", dataclasses.replace(est, disturbance_random_walk_max=est.disturbance_random_walk)),
-    ):
+    held = dataclasses.replace(est, disturbance_random_walk_max=est.disturbance_random_walk)
+    scales = {}
+    for name, settings in (("adaptive", est), ("held", held)):
         h = Hover(parts, settings=settings, gust_n=0.2)
         start(h)
-        sq = []
-        for _ in range(40):
-            e = h.run(0.05)
-            sq.append(np.sum((e.x - truth(h.plant))[PAYLOAD] ** 2))
-        errors[name] = (math.sqrt(np.mean(sq)), h.ekf.disturbance_scale, h.ekf.rejected)
-    assert errors["adaptive"][1] > 2.0 and errors["held"][1] == 1.0
-    assert errors["adaptive"][0] < errors["held"][0]
+        h.run(2.0)
+        scales[name] = h.ekf.disturbance_scale
+    assert scales["adaptive"] > 2.0 and scales["held"] == 1.0
+
+
+def wobbled_mass(parts, factor: float) -> tuple[float, np.ndarray]:
+    """The filter's quad mass (kg) and payload error (3,) m after 2 s of a plant whose quads
+    are ``factor`` x the model's, its rotor speeds wobbled +-3 % at 10 Hz about the plant's
+    trim (as the inner loop's corrections do: they show the thrust-to-mass ratio)."""
+    vehicle, dm, model, est = parts
+    h = Hover(parts)
+    sim = load_sim_config()
+    plant = dataclasses.replace(sim.plant, quad_mass=(factor, factor))
+    h.plant = Plant(vehicle, dataclasses.replace(sim, plant=plant))
+    h.u = base = h.plant.trim_rotor_speeds.copy()
+    start(h)
+    for k in range(40):
+        h.u = base * (1.0 + 0.03 * (1 if k % 2 else -1))
+        h.ekf.add_command(round(h.plant.state().time_s * 1e6), h.u)
+        last = h.run(0.05)
+    return float(h.ekf._steps[-1].z[-1]), (last.x - truth(h.plant))[PAYLOAD]
+
+
+def test_the_quads_mass_is_estimated(parts):
+    """Quads 10 % heavier than the model's (the robustness row quad mass x1.1): the filter's
+    mass (from vehicle.toml's 0.55 kg) moves towards the plant's 0.605 kg (offline over a
+    30 s spiral it reaches 0.599), and stays put on the nominal plant; the payload estimate
+    holds either way."""
+    mass, err = wobbled_mass(parts, 1.1)
+    assert mass > 0.565 and np.linalg.norm(err) < 1e-3
+    nominal, err = wobbled_mass(parts, 1.0)
+    assert abs(nominal - 0.55) < 0.003 and np.linalg.norm(err) < 1e-3
