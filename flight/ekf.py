@@ -472,6 +472,11 @@ class CableEkf:
         return z, P, nis
 
     @property
+    def quad_mass_kg(self) -> float:
+        """The quads' mass the filter's model flies with now (kg; NaN before the start)."""
+        return float(self._steps[-1].z[_M0]) if self._steps else math.nan
+
+    @property
     def disturbance_scale(self) -> float:
         """The disturbance walk's variance scale now (1: as configured)."""
         return math.exp(self._log_scale)

@@ -391,7 +391,7 @@ def wobbled_mass(parts, factor: float) -> tuple[float, np.ndarray]:
         h.u = base * (1.0 + 0.03 * (1 if k % 2 else -1))
         h.ekf.add_command(round(h.plant.state().time_s * 1e6), h.u)
         last = h.run(0.05)
-    return float(h.ekf._steps[-1].z[-1]), (last.x - truth(h.plant))[PAYLOAD]
+    return h.ekf.quad_mass_kg, (last.x - truth(h.plant))[PAYLOAD]
 
 
 def test_the_quads_mass_is_estimated(parts):
