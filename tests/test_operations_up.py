@@ -320,7 +320,9 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
         up([])
         # the first offset from 37 whose moved ports are all free once the first stack is up
         # (the test's ports are free ports: their neighbours may be anyone's sockets)
-        offset = next(str(n) for n in range(37, 300) if not taken_ports(cfg, False, offset=n)[0])
+        offset = next(
+            str(n) for n in range(37, 300) if not taken_ports(cfg, False, offset=n)[0]
+        )
         up(["--port-offset", offset])
         for extra in ([], ["--port-offset", offset]):
             status = gcs(cfg, "status", *extra)

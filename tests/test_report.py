@@ -89,9 +89,7 @@ def test_report_reproduces_the_demo_summary_and_writes_every_figure(demo_flight,
     # the flight's file, then (when the stack outlived the file's tail: a loaded machine) the
     # idle file of what was heard after it; together they hold every message logged
     files = [Path(f) for f in m.group(3).strip().split(", ")]
-    assert files[0].name == path.name and all(f.name.endswith("-idle.rrd") for f in files[1:]), (
-        files
-    )
+    assert files[0].name == path.name and all(f.name.endswith("-idle.rrd") for f in files[1:]), files
     assert sum(read_recording(f).message_count() for f in files) == int(m.group(2))
 
 
