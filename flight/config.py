@@ -245,6 +245,30 @@ class EstimatorSettings:
     mocap_timeout_s: float = param(
         units="s", gt=0, doc="no motion capture fused for this long: flagged and announced"
     )
+    quad_mass_initial_std: float = param(
+        units="kg", gt=0, doc="first estimate's spread of the quads' mass (vehicle.toml's)"
+    )
+    quad_mass_random_walk: float = param(
+        units="kg/sqrt(s)", ge=0, doc="random walk of the estimated quads' mass"
+    )
+    disturbance_random_walk_max: float = param(
+        units="m/s^2/sqrt(s) or rad/s^2/sqrt(s)",
+        gt=0,
+        doc="the largest the disturbance's walk adapts to when the motion capture's innovations "
+        "run above disturbance_adapt_level (with the payload marker; = the walk: no adaptation)",
+    )
+    disturbance_adapt_level: float = param(
+        gt=0, doc="mocap NIS per degree of freedom above which the disturbance's walk grows"
+    )
+    disturbance_adapt_time_s: float = param(
+        units="s", gt=0, doc="how fast the walk adapts: e-folds per (s x excess NIS per dof)"
+    )
+    gate_reset_s: float = param(
+        units="s",
+        gt=0,
+        doc="a body rejected by its gate for this long: the filter, not the sensor, is off; "
+        "its covariance is reset to the first estimate's and the frame fused",
+    )
     history_s: float = param(
         units="s", gt=0, le=1.0, doc="how late a motion-capture frame may still be fused"
     )

@@ -2,8 +2,9 @@
 
 Pure: no bus, no clock. Frames: world z up; body FLU; quaternions scalar-first body->world.
 
-State ``z`` (51,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
-FLU, quad 1 then quad 2), the accelerometer biases (6, m/s^2, the same) and a disturbance d (13,): a generalized acceleration on each
+State ``z`` (52,): the paper's x (26, flight.model order), the gyro biases (6, rad/s, body
+FLU, quad 1 then quad 2), the accelerometer biases (6, m/s^2, the same), a disturbance d (13,)
+and the quads' mass (kg, both; a random walk: see below): a generalized acceleration on each
 coordinate (m/s^2, rad/s^2) added to the model's, a random walk: it takes up what the model
 gets wrong (mass, inertia, wind), as the offset-free MPC's disturbance does, so a wrong model
 biases neither the velocities nor the innovations (without it quad mass x1.1 ran the
@@ -11,9 +12,13 @@ gate shut and the payload out of the geofence, in-process). Inputs: the rotor sp
 from its ``time_us`` on (the simulator holds a command until the next).
 
 - **Prediction** on the IMU grid: the nonlinear model (:class:`flight.model.PaperModel`,
-  RK4) with the commanded rotor speeds; the covariance with the linear model about trim
-  (``expm(Ac h)``) and white accelerations on every coordinate (``accel_noise_*``) plus the
-  biases' random walks.
+  RK4) with the commanded rotor speeds and the state's quad mass; the covariance with the
+  linear model about trim (``expm(Ac h)``; the mass's column by a finite difference of the
+  step) and white accelerations on every coordinate (``accel_noise_*``) plus the biases' and
+  the mass's random walks. The mass is there because d cannot follow a thrust-to-mass error:
+  it acts in proportion to every thrust change the 100 Hz inner loop makes, so the estimate
+  lagged the commanded corrections (quad mass x1.1 flew the closed loop 1.39x the truth-fed
+  offline; with the true mass in the model 1.07x).
 - **Gyro** at its own rate (HIGHRES_IMU, every sample): ``omega = W(phi, theta) deta + b``.
 - **Accelerometer** (every ``accelerometer_every``-th sample; with the payload marker seen at
   the start only if ``accelerometer_with_marker``): the specific force
@@ -29,7 +34,16 @@ from its ``time_us`` on (the simulator holds a command until the next).
 - **Gating**: a body (or an accelerometer pair) whose normalised innovation squared exceeds
   its gate (chi-square 99.9 % of its dimension by default) is not fused (counted, flagged);
   dropouts are bodies not
-  visible in a frame. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
+  visible in a frame. A body gated out for ``gate_reset_s`` in a row is no outlier: the
+  estimate is off (an unmodelled push outran the disturbance states, and the other bodies'
+  poses hold it there); its covariance is reset to the first estimate's (the 26-state's and
+  the disturbance's; the biases keep theirs) and the frame fused (counted, flagged).
+- **Adaptive disturbance walk** (with the payload marker): while the motion capture's
+  innovations run above ``disturbance_adapt_level`` (NIS per degree of freedom, frame mean)
+  the disturbance's random walk grows, up to ``disturbance_random_walk_max``, and decays
+  back when they are below: ``ln s += (level - target) dt / disturbance_adapt_time_s``, s >= 1
+  scaling its variance. A steady model error leaves it at 1; a gust (whose force changes
+  faster than the walk assumes) raises it. No mocap for ``mocap_timeout_s``: flagged, the estimate runs on the
   IMU and the model.
 """
 
@@ -52,11 +66,13 @@ from messages.state import cable_angles, euler_zyx
 N_BIAS = 6  # gyro biases; as many accelerometer biases
 N_D = 13  # generalized-acceleration disturbances, one per coordinate (SI)
 N_Z = kernels.N_Z
-_B0, _A0, _D0 = kernels.B0, kernels.A0, kernels.D0  # first gyro bias, accel bias, disturbance
+_B0, _A0, _D0, _M0 = kernels.B0, kernels.A0, kernels.D0, kernels.M0  # first gyro bias,
+#   accelerometer bias, disturbance; the mass
 PAYLOAD_POS = np.array([0, 2, 4])
 # index of alpha_k and phi_k in x (paper order: coordinate i at 2 i, its rate at 2 i + 1)
 _ALPHA, _EULER = kernels.ALPHA, kernels.EULER
-assert N_Z == N_X + 2 * N_BIAS + N_D and _A0 == _B0 + N_BIAS and _D0 == _A0 + N_BIAS
+assert N_Z == N_X + 2 * N_BIAS + N_D + 1 and _A0 == _B0 + N_BIAS and _D0 == _A0 + N_BIAS
+assert _M0 == _D0 + N_D
 assert kernels.N_X == N_X
 assert _ALPHA == tuple(2 * o for o in QUAD_Q_OFFSET)
 assert _EULER == tuple(2 * o + 4 for o in QUAD_Q_OFFSET)
@@ -77,16 +93,17 @@ class _Step:
     gyro: np.ndarray | None  # (2, 3) rad/s body FLU, None when the sample is missing
     accel: np.ndarray | None  # (2, 3) m/s^2 body FLU, None when not fused at this step
     mocap: list = field(default_factory=list)  # [(body, measurement)]
-    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (51,) posterior, once made
-    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (51, 51)
+    z: np.ndarray = field(default_factory=lambda: np.empty(0))  # (52,) posterior, once made
+    P: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (52, 52)
     dqdd: np.ndarray | None = None  # (13, 26) d qdd / d x at the step's prior (accelerometer's H)
 
 
 @dataclass(frozen=True)
 class Estimate:
     """The estimate at ``time_us``: x (26,), its std (26,), gyro biases (6,) rad/s and
-    accelerometer biases (6,) m/s^2 (body FLU, quad 1 then 2), flags since the last
-    :meth:`CableEkf.take_flags` and the largest mocap innovation ratio since then."""
+    accelerometer biases (6,) m/s^2 (body FLU, quad 1 then 2) with their std (6,) each,
+    flags since the last :meth:`CableEkf.take_flags` and the largest mocap innovation ratio
+    since then."""
 
     time_us: int
     x: np.ndarray
@@ -95,6 +112,8 @@ class Estimate:
     accel_bias: np.ndarray
     flags: int
     innovation_ratio: float
+    gyro_bias_std: np.ndarray
+    accel_bias_std: np.ndarray
 
 
 class CableEkf:
@@ -125,7 +144,7 @@ class CableEkf:
         self._Bd = np.ascontiguousarray(phi[:N_X, N_X:])  # (26, 13): d held over one step
         F = np.eye(N_Z)
         F[:N_X, :N_X] = phi[:N_X, :N_X]
-        F[:N_X, _D0:] = self._Bd
+        F[:N_X, _D0:_M0] = self._Bd
         self._F = F
         # (Q, per-sample variances: gyro, accelerometer, white accelerations (13)) with the
         # payload marker seen at the start (True) and without it: chosen by _start
@@ -155,6 +174,7 @@ class CableEkf:
         self.rejected = 0  # mocap bodies failed the gate (count)
         self.accel_rejected = 0  # accelerometer pairs failed the gate (count, new steps only)
         self.late = 0  # mocap frames older than the history (count)
+        self.resets = 0  # covariance resets after a body gated out for gate_reset_s (count)
         self.reset()
 
     def _densities(self, marker: bool) -> list[float]:
@@ -170,7 +190,7 @@ class CableEkf:
 
     def _process_noise(self, h: float, marker: bool) -> np.ndarray:
         """Discrete white-acceleration noise per coordinate (position/rate pairs) and the
-        biases' and disturbance's random walks, (51, 51), with the marker or without it."""
+        biases', disturbance's and mass's random walks, (52, 52), with the marker or without it."""
         s = self.s
         walk = s.disturbance_random_walk if marker else s.disturbance_random_walk_no_marker
         Q = np.zeros((N_Z, N_Z))
@@ -182,7 +202,8 @@ class CableEkf:
             Q[b, b] = q2 * h
         Q[_B0:_A0, _B0:_A0] = np.eye(N_BIAS) * s.gyro_bias_random_walk**2 * h
         Q[_A0:_D0, _A0:_D0] = np.eye(N_BIAS) * s.accelerometer_bias_random_walk**2 * h
-        Q[_D0:, _D0:] = np.eye(N_D) * walk**2 * h
+        Q[_D0:_M0, _D0:_M0] = np.eye(N_D) * walk**2 * h
+        Q[_M0, _M0] = s.quad_mass_random_walk**2 * h
         return Q
 
     def reset(self) -> None:
@@ -198,11 +219,20 @@ class CableEkf:
         self._latest_frame: tuple | None = None  # (time_us, pos, q, visible) of the newest frame
         self._accel_aligned = False  # the accelerometer biases' first estimate not taken yet
         self._fuse_accel = True  # set at the start: with the marker only if configured
+        self._gated_since: list[int | None] = [None] * 3  # capture us of each body's first
+        #   rejection in a row (None: its last frame was fused)
+        self._reset_var = np.zeros(N_Z)  # what a reset adds to P's diagonal: set at the start
+        self._log_scale = 0.0  # ln of the disturbance walk's variance scale (adaptive, >= 0)
+        self._log_scale_max = 0.0  # set at the start: with the marker only
+        self._adapted_us: int | None = None  # the newest frame the scale has seen
+        self._Q, self._noise = self._tunings[True]
+        self._Q_base = self._Q
 
     def compile_kernels(self) -> None:
         """Compile (or load from numba's cache) the filter's kernels now, on scratch: a fresh
         environment takes seconds, better at start than at the first sensor tick."""
         z, P = np.zeros(N_Z), np.eye(N_Z)
+        z[_M0] = self.model.vehicle.quad_mass
         kernels.imu_step(
             z, P, self._u_trim, self._no_imu, True, self._no_imu, True, self._F, self._Bd,
             self._Q, self._noise, 1.0, self.imu_period_us * 1e-6, self._params,
@@ -323,7 +353,7 @@ class CableEkf:
         for k in range(2):
             x[_ALPHA[k]], x[_ALPHA[k] + 2] = alphas[k], betas[k]
             x[_EULER[k] : _EULER[k] + 6 : 2] = eulers[k]
-        z = np.concatenate([x, np.zeros(2 * N_BIAS + N_D)])
+        z = np.concatenate([x, np.zeros(2 * N_BIAS + N_D), [self.model.vehicle.quad_mass]])
         var = np.empty(N_Z)
         var[0:6:2] = s.initial_position_std_m**2
         var[6:N_X:2] = s.initial_angle_std_rad**2
@@ -334,9 +364,16 @@ class CableEkf:
         # offset no sensor sees, and the accelerometer has to outweigh the model's white
         # accelerations: the filter trusts its model more (docs/estimation.md)
         self._Q, self._noise = self._tunings[bool(payload_seen)]
+        self._Q_base = self._Q
+        walk, walk_max = s.disturbance_random_walk, s.disturbance_random_walk_max
+        self._log_scale_max = 2.0 * math.log(max(walk_max / walk, 1.0)) if payload_seen else 0.0
         self._fuse_accel = s.accelerometer_with_marker or not payload_seen
         d_std = s.disturbance_initial_std if payload_seen else s.disturbance_initial_std_no_marker
-        var[_D0:] = d_std**2
+        var[_D0:_M0] = d_std**2
+        var[_M0] = s.quad_mass_initial_std**2
+        self._reset_var = var.copy()
+        self._reset_var[_B0:_D0] = 0.0  # the biases and the mass keep their covariance
+        self._reset_var[_M0] = 0.0
         self._steps.append(_Step(t_us, self._u_trim, None, None, [], z, np.diag(var)))
         self._last_mocap_us = t_us
 
@@ -381,14 +418,17 @@ class CableEkf:
         if lost:
             self._flags |= mav.TANDEM_ESTIMATOR_MOCAP_LOST
         z, P = last.z, last.P
+        std = np.sqrt(np.maximum(np.diag(P), 0.0))
         return Estimate(
             last.time_us,
             z[:N_X].copy(),
-            np.sqrt(np.maximum(np.diag(P)[:N_X], 0.0)),
+            std[:N_X].copy(),
             z[_B0:_A0].copy(),
             z[_A0:_D0].copy(),
             self._flags,
             self._ratio,
+            std[_B0:_A0].copy(),
+            std[_A0:_D0].copy(),
         )
 
     def _align_accel_bias(self, accel: np.ndarray, u: np.ndarray) -> None:
@@ -398,7 +438,8 @@ class CableEkf:
         with it). Without it a turn-on bias (0.2 m/s^2) is first taken for a cable angle and
         the attitudes, the quads' poses then fail their gate and the filter runs away."""
         last = self._steps[-1]
-        pred, _ = kernels.accel_model(last.z, u, self._params, np.zeros((N_D, N_X)))
+        params = kernels.with_mass(self._params, last.z[_M0])
+        pred, _ = kernels.accel_model(last.z, u, params, np.zeros((N_D, N_X)))
         delta = accel.reshape(6) - pred
         for s in self._steps:
             s.z = s.z.copy()
@@ -418,9 +459,8 @@ class CableEkf:
         captured there; (z, P, the accelerometers' NIS or -1)."""
         with_gyro, with_accel = step.gyro is not None, step.accel is not None
         if step.dqdd is None:  # once per step: a rewind re-runs it on the same Jacobian
-            step.dqdd = (
-                kernels.accel_jacobian(z, step.u, self._params) if with_accel else self._no_dqdd
-            )
+            params = kernels.with_mass(self._params, z[_M0])
+            step.dqdd = kernels.accel_jacobian(z, step.u, params) if with_accel else self._no_dqdd
         z, P, nis = kernels.imu_step(
             z, P, step.u, step.gyro if with_gyro else self._no_imu, with_gyro,
             step.accel if with_accel else self._no_imu, with_accel, self._F, self._Bd, self._Q,
@@ -431,7 +471,34 @@ class CableEkf:
             z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
         return z, P, nis
 
+    @property
+    def quad_mass_kg(self) -> float:
+        """The quads' mass the filter's model flies with now (kg; NaN before the start)."""
+        return float(self._steps[-1].z[_M0]) if self._steps else math.nan
+
+    @property
+    def disturbance_scale(self) -> float:
+        """The disturbance walk's variance scale now (1: as configured)."""
+        return math.exp(self._log_scale)
+
+    def _adapt(self, t_us: int, level: float) -> None:
+        """The disturbance walk's scale after a frame captured at ``t_us`` whose bodies'
+        mean NIS per dof is ``level`` (each frame once, in capture order)."""
+        last = self._adapted_us
+        self._adapted_us = t_us
+        if last is None or t_us <= last or self._log_scale_max == 0.0:
+            return
+        dt = min(t_us - last, 100_000) * 1e-6
+        excess = min(level, 100.0) - self.s.disturbance_adapt_level
+        log_scale = self._log_scale + excess * dt / self.s.disturbance_adapt_time_s
+        log_scale = min(max(log_scale, 0.0), self._log_scale_max)
+        if log_scale != self._log_scale:
+            self._log_scale = log_scale
+            self._Q = self._Q_base.copy()
+            self._Q[_D0:_M0, _D0:_M0] *= math.exp(log_scale)
+
     def _fuse_mocap(self, z, P, bodies, t_us: int):
+        levels = []
         for body, meas in bodies:
             if body == 2:
                 H = self._H_payload
@@ -443,13 +510,25 @@ class CableEkf:
                 y[3:] = (y[3:] + math.pi) % (2 * math.pi) - math.pi
                 R, gate = self._R_quad, self.s.gate_quad
             nis = kernels.innovation_nis(P, y, H, R)
+            levels.append(nis / len(y))
             self._ratio = max(self._ratio, nis / gate)
             if nis > gate:
                 self.rejected += 1
                 self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
-                continue
+                since = self._gated_since[body]
+                if since is None or t_us < since:
+                    self._gated_since[body] = t_us
+                    continue
+                if t_us - since < self.s.gate_reset_s * 1e6:
+                    continue
+                P = P + np.diag(self._reset_var)  # gated out too long: the estimate is off
+                self.resets += 1
+                self._flags |= mav.TANDEM_ESTIMATOR_RESET
+            self._gated_since[body] = None
             z, P, _ = kernels.update(z, P, y, H, R)
             self._flags |= _FLAG_OF_BODY[body]
             if self._last_mocap_us is None or t_us > self._last_mocap_us:
                 self._last_mocap_us = t_us
+        if levels and (self._adapted_us is None or t_us > self._adapted_us):
+            self._adapt(t_us, sum(levels) / len(levels))
         return z, P

@@ -43,9 +43,11 @@ class Hover:
     """The plant near trim rotor speeds (open loop, seconds only), sampled exactly: gyro every
     IMU period, mocap every 10 ms (optionally with a gyro bias and mocap noise)."""
 
-    def __init__(self, parts, settings=None, gyro_bias=None, accel_bias=None):
+    def __init__(self, parts, settings=None, gyro_bias=None, accel_bias=None, gust_n=0.0):
         vehicle, dm, model, est = parts
-        self.plant = Plant(vehicle, load_sim_config())
+        sim = load_sim_config()
+        gusts = dataclasses.replace(sim.disturbances, gust_force_std_n=gust_n)
+        self.plant = Plant(vehicle, dataclasses.replace(sim, disturbances=gusts))
         # trim with a small asymmetric offset: the vehicle moves (tilts, swings, drifts)
         wobble = np.array([1.0, -1.0, 1.0, -1.0, 0.5, 0.5, -0.5, -0.5]) * 1e-4
         self.u = self.plant.trim_rotor_speeds * (1.0 + wobble)
@@ -312,3 +314,92 @@ def test_the_accelerometer_reads_gravity_in_body_axes_at_trim(parts):
             assert np.allclose(pred[3 * k : 3 * k + 3], expected, rtol=0, atol=1e-6)
     tilt = [math.hypot(x[e], x[e + 2]) for e in kernels.EULER]
     assert min(tilt) > math.radians(1.0)  # the quads lean against the cable: a real test
+
+
+def knocked(parts, settings=None) -> tuple[Hover, int]:
+    """A Hover knocked at 0.3 s: the payload's velocity changed by 0.5 m/s sideways at once
+    (an unmodelled push the disturbance states cannot follow); (the Hover, flags since)."""
+    h = Hover(parts, settings=settings)
+    start(h)
+    h.run(0.3)
+    s = h.plant.state()
+    h.plant.set_state(
+        dataclasses.replace(s, payload_vel=s.payload_vel + [0.0, 0.5, 0.0], rotor_speed=h.u)
+    )
+    flags = 0
+    for _ in range(10):
+        h.ekf.take_flags()
+        flags |= h.run(0.05).flags
+    return h, flags
+
+
+def test_a_body_gated_out_too_long_resets_the_covariance(parts):
+    """A knock on the payload runs its marker out of the gate, and the quads' poses hold the
+    estimate there (without the reset the marker stays rejected); gated out for
+    gate_reset_s, the covariance is reset and the estimate is back on the truth. A single
+    outlier (above) resets nothing."""
+    vehicle, dm, model, est = parts
+    stuck, _ = knocked(parts, dataclasses.replace(est, gate_reset_s=100.0))
+    assert stuck.ekf.resets == 0 and stuck.ekf.rejected > 20
+    h, flags = knocked(parts)
+    assert h.ekf.resets >= 1 and flags & mav.TANDEM_ESTIMATOR_RESET
+    last = h.run(0.1)
+    assert np.linalg.norm((last.x - truth(h.plant))[PAYLOAD]) < 1e-3
+    single = Hover(parts)
+    start(single)
+    single.run(0.3)
+    t_us, pos, q, vis = single.frame()
+    pos[2] += np.array([0.05, 0.0, 0.0])
+    single.ekf.add_mocap(t_us, pos, q, vis)
+    single.run(0.3)
+    assert single.ekf.rejected >= 1 and single.ekf.resets == 0
+
+
+def test_the_disturbance_walk_adapts_to_gusts(parts):
+    """Calm, the disturbance's walk stays as configured (the filter is the walk-held one, bit
+    for bit); in 0.2 N gusts (the robustness table's row: 1 m/s^2 on the 0.2 kg payload,
+    changing within a second) the mocap's innovations run high and the walk grows; with
+    disturbance_random_walk_max = the walk it cannot. (What it buys is measured closed loop:
+    bench/ekf_offline.py, docs/estimation.md.)"""
+    vehicle, dm, model, est = parts
+    calm = Hover(parts)
+    start(calm)
+    calm.run(2.0)
+    assert calm.ekf.disturbance_scale == 1.0
+    held = dataclasses.replace(est, disturbance_random_walk_max=est.disturbance_random_walk)
+    scales = {}
+    for name, settings in (("adaptive", est), ("held", held)):
+        h = Hover(parts, settings=settings, gust_n=0.2)
+        start(h)
+        h.run(2.0)
+        scales[name] = h.ekf.disturbance_scale
+    assert scales["adaptive"] > 2.0 and scales["held"] == 1.0
+
+
+def wobbled_mass(parts, factor: float) -> tuple[float, np.ndarray]:
+    """The filter's quad mass (kg) and payload error (3,) m after 2 s of a plant whose quads
+    are ``factor`` x the model's, its rotor speeds wobbled +-3 % at 10 Hz about the plant's
+    trim (as the inner loop's corrections do: they show the thrust-to-mass ratio)."""
+    vehicle, dm, model, est = parts
+    h = Hover(parts)
+    sim = load_sim_config()
+    plant = dataclasses.replace(sim.plant, quad_mass=(factor, factor))
+    h.plant = Plant(vehicle, dataclasses.replace(sim, plant=plant))
+    h.u = base = h.plant.trim_rotor_speeds.copy()
+    start(h)
+    for k in range(40):
+        h.u = base * (1.0 + 0.03 * (1 if k % 2 else -1))
+        h.ekf.add_command(round(h.plant.state().time_s * 1e6), h.u)
+        last = h.run(0.05)
+    return h.ekf.quad_mass_kg, (last.x - truth(h.plant))[PAYLOAD]
+
+
+def test_the_quads_mass_is_estimated(parts):
+    """Quads 10 % heavier than the model's (the robustness row quad mass x1.1): the filter's
+    mass (from vehicle.toml's 0.55 kg) moves towards the plant's 0.605 kg (offline over a
+    30 s spiral it reaches 0.599), and stays put on the nominal plant; the payload estimate
+    holds either way."""
+    mass, err = wobbled_mass(parts, 1.1)
+    assert mass > 0.565 and np.linalg.norm(err) < 1e-3
+    nominal, err = wobbled_mass(parts, 1.0)
+    assert abs(nominal - 0.55) < 0.003 and np.linalg.norm(err) < 1e-3
