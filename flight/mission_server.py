@@ -2,8 +2,14 @@
 
 Fed with inbound mission messages and a wall clock (``poll``); returns the messages to send.
 Items must be MAV_CMD_TANDEM_TIMED_WAYPOINT (see messages/mission.py for the encoding).
-Missing items are re-requested after ``item_timeout_s``, up to ``max_retries`` times, then the
-transfer is cancelled. A mission replaces the stored one only when fully received and valid:
+Items are requested ahead: up to ``window`` requests are outstanding at once, asked for in
+blocks of half a window whenever half of them have come (each item is still requested by the
+vehicle and answered by the ground, as the protocol has it, and any ground that answers each
+request works unchanged; a block of requests is one batch on the bus, and a ground that answers
+a block at once makes the transfer a few round trips instead of one per item). Items that
+arrive after a lost one are kept. The items still missing are re-requested after
+``item_timeout_s`` without one arriving, up to ``max_retries`` times, then the transfer is
+cancelled. A mission replaces the stored one only when fully received and valid:
 ``on_accepted(MissionReference)`` is called then. A repeated last item after completion is
 answered with the same ACK (the ground's ACK was lost). Download: MISSION_REQUEST_LIST gets the
 count of the stored mission's items (0 for other mission types) and MISSION_REQUEST_INT each
@@ -18,16 +24,29 @@ from flight.reference import MissionReference
 from messages.dialect import mavlink as mav
 from messages.mission import decode_waypoint
 
+REQUEST_WINDOW = 64  # MISSION_REQUEST_INTs outstanding at once during an upload
+
 
 class MissionServer:
-    def __init__(self, sysid: int, compid: int, on_accepted, item_timeout_s=0.25, max_retries=8):
+    def __init__(
+        self,
+        sysid: int,
+        compid: int,
+        on_accepted,
+        item_timeout_s=0.25,
+        max_retries=8,
+        window: int = REQUEST_WINDOW,
+    ):
         self.sysid, self.compid = sysid, compid
         self.on_accepted = on_accepted
         self.item_timeout_s = item_timeout_s
         self.max_retries = max_retries
+        self.window = max(1, window)
         self._peer = None  # (sysid, compid) of the uploading ground station
         self._count = 0
-        self._items: list = []
+        self._items: list = []  # the items received in order, 0 .. len - 1
+        self._ahead: dict = {}  # seq -> item received after a missing one
+        self._requested = 0  # items 0 .. this - 1 have been requested
         self._last_request_s = 0.0
         self._retries = 0
         self._last_result: tuple | None = None  # (peer, count, MAV_MISSION_RESULT)
@@ -64,9 +83,9 @@ class MissionServer:
                 return [self._ack(peer, mav.MAV_MISSION_UNSUPPORTED)]
             if msg.count == 0:
                 return [self._ack(peer, mav.MAV_MISSION_INVALID_SEQUENCE)]
-            self._peer, self._count, self._items = peer, msg.count, []
-            self._retries = 0
-            return [self._request(now_s)]
+            self._peer, self._count, self._items, self._ahead = peer, msg.count, [], {}
+            self._retries, self._requested = 0, 0
+            return self._requests_ahead(now_s)
         if name == "MISSION_ITEM_INT":
             if self._peer is None:
                 last = self._last_result
@@ -75,14 +94,18 @@ class MissionServer:
                 return []
             if peer != self._peer:
                 return [self._ack(peer, mav.MAV_MISSION_DENIED)]
-            if msg.seq != len(self._items):
-                return [self._request(now_s)]
+            if not len(self._items) <= msg.seq < self._requested:
+                return []  # a duplicate or an item not asked for (yet): its request stands
             if msg.command != mav.MAV_CMD_TANDEM_TIMED_WAYPOINT:
                 return [self._finish(mav.MAV_MISSION_UNSUPPORTED)]
-            self._items.append(msg)
+            self._ahead[msg.seq] = msg
+            if msg.seq != len(self._items):
+                return []  # kept until the missing one before it comes (re-requested by poll)
+            while len(self._items) in self._ahead:
+                self._items.append(self._ahead.pop(len(self._items)))
             self._retries = 0
             if len(self._items) < self._count:
-                return [self._request(now_s)]
+                return self._requests_ahead(now_s)
             return [self._finish(self._accept())]
         return []
 
@@ -93,7 +116,8 @@ class MissionServer:
         self._retries += 1
         if self._retries > self.max_retries:
             return [self._finish(mav.MAV_MISSION_OPERATION_CANCELLED)]
-        return [self._request(now_s)]
+        missing = range(len(self._items), self._requested)
+        return [self._request(seq, now_s) for seq in missing if seq not in self._ahead]
 
     def _accept(self) -> int:
         try:
@@ -113,14 +137,25 @@ class MissionServer:
 
     def _finish(self, result: int):
         peer, count = self._peer, self._count
-        self._peer, self._items = None, []
+        self._peer, self._items, self._ahead = None, [], {}
         self._last_result = (peer, count, result)
         return self._ack(peer, result)
 
-    def _request(self, now_s: float):
+    def _requests_ahead(self, now_s: float) -> list:
+        """Requests for the next items not yet asked for, up to ``window`` outstanding, once
+        at most half a window is (none otherwise: the timeout counts from this item)."""
+        self._last_request_s = now_s
+        if self._requested - len(self._items) > self.window // 2:
+            return []
+        last = min(self._count, len(self._items) + self.window)
+        out = [self._request(seq, now_s) for seq in range(self._requested, last)]
+        self._requested = max(self._requested, last)
+        return out
+
+    def _request(self, seq: int, now_s: float):
         self._last_request_s = now_s
         return mav.MAVLink_mission_request_int_message(
-            self._peer[0], self._peer[1], len(self._items), mav.MAV_MISSION_TYPE_MISSION
+            self._peer[0], self._peer[1], seq, mav.MAV_MISSION_TYPE_MISSION
         )
 
     def _ack(self, peer, result: int):

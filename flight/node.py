@@ -24,6 +24,7 @@ overrides a vehicle it has not armed.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import queue
 import threading
@@ -298,8 +299,7 @@ class FlightNode:
             "MISSION_REQUEST_LIST",
             "MISSION_REQUEST_INT",
         ):
-            for reply in self.missions.handle(msg, time.monotonic()):
-                self.bus.publish(reply)
+            self._publish_all(self.missions.handle(msg, time.monotonic()))
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_position_target(msg)
         elif name == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
@@ -307,13 +307,19 @@ class FlightNode:
             if self._set_failsafe(GCS_LOST, False):
                 self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: GCS link back")
 
+    def _publish_all(self, msgs: list) -> None:
+        """Publish ``msgs`` in order, each run of one message name as one batch (a block of
+        mission requests: one put)."""
+        for _, run in itertools.groupby(msgs, key=lambda m: m.get_type()):
+            self.bus.publish_batch(list(run))
+
     def _housekeeping(self, now: float) -> None:
         if self.sensors is not None:
             self._sensor_states_due(now)  # a tick whose IMU frame was lost goes on without it
-        for reply in self.missions.poll(now):
-            self.bus.publish(reply)
-            if reply.get_type() == "MISSION_ACK":
-                self.statustext(mav.MAV_SEVERITY_WARNING, "fc: mission upload timed out")
+        replies = self.missions.poll(now)
+        self._publish_all(replies)
+        if any(reply.get_type() == "MISSION_ACK" for reply in replies):
+            self.statustext(mav.MAV_SEVERITY_WARNING, "fc: mission upload timed out")
         if now - self._last_drops >= DROPS_PERIOD_S:
             self._last_drops = now
             for msg in drops_messages(self.bus.drops):

@@ -177,28 +177,38 @@ class GroundLink:
         """Upload MISSION_ITEM_INT ``items`` by the mission protocol; returns MAV_MISSION_RESULT.
 
         Re-sends MISSION_COUNT until the first request, answers every MISSION_REQUEST_INT
-        with its item, and re-sends the last item if the final ACK does not come.
+        with its item (the requests that arrived together with their items in one batch: a
+        vehicle that asks for many at once, tandem-fc, gets them in one put), and re-sends
+        the last answer if the final ACK does not come.
         """
         while not self._mission.empty():
             self._mission.get_nowait()
         count_msg = mav.MAVLink_mission_count_message(
             self.target.sysid, self.target.compid, len(items), mav.MAV_MISSION_TYPE_MISSION
         )
-        last_sent = count_msg
+        last_sent = [count_msg]
         tries = 0
         self.bus.publish(count_msg)
         while True:
             try:
-                reply = self._mission.get(timeout=timeout_s)
+                replies = [self._mission.get(timeout=timeout_s)]
             except queue.Empty:
                 tries += 1
                 if tries > retries:
                     raise LinkError("mission upload: no answer from the vehicle") from None
-                self.bus.publish(last_sent)
+                self.bus.publish_batch(last_sent)
                 continue
+            while not self._mission.empty():  # the rest of a block of requests
+                replies.append(self._mission.get_nowait())
             tries = 0
-            if reply.get_type() == "MISSION_ACK":
-                return reply.type
-            if reply.mission_type == mav.MAV_MISSION_TYPE_MISSION and 0 <= reply.seq < len(items):
-                last_sent = items[reply.seq]
-                self.bus.publish(last_sent)
+            answers = []
+            for reply in replies:
+                if reply.get_type() == "MISSION_ACK":
+                    return reply.type
+                if reply.mission_type == mav.MAV_MISSION_TYPE_MISSION and 0 <= reply.seq < len(
+                    items
+                ):
+                    answers.append(items[reply.seq])
+            if answers:
+                last_sent = answers
+                self.bus.publish_batch(answers)
