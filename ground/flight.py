@@ -42,6 +42,7 @@ from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import statustext_messages
+from messages.truth import SAMPLES_PER_MESSAGE
 from messages.vocabulary import Mode, SimStatus
 
 EXIT_OK = 0
@@ -273,10 +274,17 @@ def fly(
     lost: list[str] = []  # what tandem-gcs up said of a node of its stack that died
     divergence_text = threading.Event()
 
+    heard = FlightEnd()
+
     def on_state(msg, key):
         states[msg.time_usec] = msg
+        heard.on_state(msg.time_usec)
         if window.on_state(msg.time_usec, msg.sim_status):
             done.set()
+
+    def on_truth(msg, key):
+        truth.add(msg)
+        heard.on_truth(msg)
 
     def on_status(msg, key):
         if window.on_tick(TickRow.of(msg)):
@@ -310,9 +318,7 @@ def fly(
     link.on_statustext = on_text
     subscriptions = [
         session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR),
-        session.bus.subscribe(
-            ["TANDEM_TRUTH_SAMPLES"], lambda msg, key: truth.add(msg), sender=keys.SIMULATOR
-        ),
+        session.bus.subscribe(["TANDEM_TRUTH_SAMPLES"], on_truth, sender=keys.SIMULATOR),
         session.bus.subscribe(
             ["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER
         ),
@@ -333,7 +339,7 @@ def fly(
         )
         _follow(link, done, window, limit, lost)
         wall_s = time.monotonic() - wall0
-        time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
+        heard.wait(window, LISTEN_AFTER_END_S)  # the flight's last states and truth samples
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
         summary = flight_summary(
@@ -360,6 +366,47 @@ def fly(
         for subscription in subscriptions:
             subscription.close()
         link.on_statustext = shown
+
+
+class FlightEnd:
+    """When a flight's summary has every frame it needs: a completed (or cut) flight's ticks
+    end with the first tick in another mode (one key: every MISSION tick came before it), and
+    its metrics take the states and truth samples up to its last MISSION tick, which the
+    simulator sends in time order on their own keys (Zenoh keeps each key's order): once one at
+    or after that tick's time is heard, every one before it was. A diverged flight (its last
+    ticks may trail the diverged state) is listened to for the whole ``listen_s``."""
+
+    def __init__(self):
+        self.state_us = -1  # the newest state's and truth sample's sim time heard, us
+        self.truth_us = -1
+        self._arrived = threading.Event()
+
+    def on_state(self, time_usec: int) -> None:
+        self.state_us = max(self.state_us, int(time_usec))
+        self._arrived.set()
+
+    def on_truth(self, msg) -> None:
+        last = int(msg.time_usec) + (min(int(msg.count), SAMPLES_PER_MESSAGE) - 1) * int(
+            msg.period_us
+        )
+        self.truth_us = max(self.truth_us, last)
+        self._arrived.set()
+
+    def wait(self, window: FlightWindow, listen_s: float) -> None:
+        """Return once the frames the summary takes are heard, or after ``listen_s``."""
+        deadline = time.monotonic() + listen_s
+        if window.diverged_us is not None or not window.ticks:
+            time.sleep(listen_s)
+            return
+        last_us = max(t.time_usec for t in window.ticks)
+        while min(self.state_us, self.truth_us) < last_us:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._arrived.clear()
+            if min(self.state_us, self.truth_us) >= last_us:
+                return
+            self._arrived.wait(min(left, STREAM_POLL_S))
 
 
 def _why_silent(session: Session) -> str:
