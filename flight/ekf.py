@@ -40,10 +40,10 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from flight import ekf_kernels as kernels
 from flight.config import EstimatorSettings
+from flight.design_memo import expm
 from flight.linearize import DiscreteModel
 from flight.model import N_X, QUAD_Q_OFFSET, PaperModel, pack_params
 from messages.dialect import mavlink as mav

@@ -19,8 +19,8 @@ Pure: no bus, no clock. Shapes: states (26,) in the paper order, inputs (8,) rad
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are
 
+from flight.design_memo import expm, solve_discrete_are
 from flight.linearize import DiscreteModel, discretize
 from flight.observer import rate_rows
 

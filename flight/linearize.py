@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from common.vehicle import VehicleParams
+from flight.design_memo import expm
 from flight.model import N_U, N_X, PaperModel
 from flight.trim import Trim, solve_trim
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
+from flight.design_memo import solve_discrete_are
 from flight.linearize import DiscreteModel
 
 
