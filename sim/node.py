@@ -69,6 +69,7 @@ LOG = logging.getLogger("tandem.sim")
 
 IDLE_REPUBLISH_S = 0.2  # wall-clock period of state re-publication while waiting or paused
 FC_CHANGED = object()  # lockstep: put in the command queue when the fc's mode or arming changes
+PARK = object()  # lockstep: put in the command queue with a RESET / LOAD_CASE (wakes the loop)
 REALTIME_SLICE_S = 0.005  # real time: integration slice; commands take effect between slices
 
 
@@ -179,6 +180,9 @@ class SimNode:
         if isinstance(request, ResetRequest | LoadCaseRequest):
             self._reset_request = request
             self._reset.set()
+            self._pace_changed.set()  # parks now: not after an idle-paced step's wall time
+            if self.timing.mode == "lockstep":
+                self._commands.put(PARK)
         elif isinstance(request, PaceRequest):
             error = request.error()
             if error is None:
@@ -462,6 +466,8 @@ class SimNode:
                     self.publish_state()
                     last_publish = now
                 continue
+            if cmd is PARK:
+                continue
             if cmd is FC_CHANGED:  # e.g. armed: the state to answer goes out again at once
                 if self.status != mav.TANDEM_SIM_STATUS_RUNNING:
                     self.publish_state()
@@ -510,9 +516,10 @@ class SimNode:
     def _wait_for_pace(self, pacer: LockstepPacer, mission: bool) -> None:
         """Lockstep: hold the step's state until ``pacer`` lets it out, heartbeats going on
         meanwhile; cut short when the fc's mission flag changes (a mission starting from an
-        idle-paced hold goes on at the mission's pace at once) or at stop."""
+        idle-paced hold goes on at the mission's pace at once), at a RESET / LOAD_CASE (it
+        parks at once) or at stop."""
         beat_s = 1.0 / self.node_cfg.heartbeat_rate_hz
-        while not self._stop.is_set() and self._mission == mission:
+        while not self._stop.is_set() and self._mission == mission and not self._reset.is_set():
             delay = pacer.delay_s(time.monotonic(), self.plant.time_s)
             if delay <= 0:
                 return
