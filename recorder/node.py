@@ -4,10 +4,13 @@ Files, one per flight: the ground announces each flight with a STATUSTEXT
 ``FLIGHT <trajectory> <controller> <duration_s> <blend_s>``
 before starting it (:mod:`messages.announce`). The recorder then closes its current file, opens
 ``<out>/<UTC timestamp>-<trajectory>-<controller>.rrd`` and answers with a STATUSTEXT
-``RECORDING <path>`` (the ``recording`` field of ``fly``'s summary). The file is closed
+``RECORDING <path>`` (the ``recording`` field of ``fly``'s summary; an announcement wakes the
+writer, so the answer does not wait for its batch window). The file is closed
 ``flight_tail_s`` after the mission ends (the fc leaves MISSION or the simulator diverges),
-at the next announcement or when the recorder stops, whichever comes first, and the
-recorder says ``RECORDED <path>``. Messages heard while no flight file is open are held
+at a ground station's MAV_CMD_TANDEM_RESET or LOAD_CASE after that end (a warm campaign
+stack's next case: it goes into the next file), at the next announcement or when the recorder
+stops, whichever comes first. Its segments are merged in the background (the writer goes on
+with the next flight meanwhile) and then the recorder says ``RECORDED <path>``. Messages heard while no flight file is open are held
 (at most ``hold_max_messages``) and go into the next flight's file, or into
 ``<timestamp>-idle.rrd`` when the hold is full or at exit. ``--name NAME``: one file
 ``<out>/NAME.rrd`` for the whole session, no rotation.
@@ -115,6 +118,10 @@ class Recorder:
         self._controller = "unknown"  # control law of the last controller status heard
         self._plant = None  # the simulator's last TANDEM_PLANT: static in every file
         self._stop = threading.Event()
+        self._wake = threading.Event()  # a ground announcement or command: write at once
+        self._merges: list[threading.Thread] = []  # closed files merging in the background
+        self._merge_errors: list[str] = []
+        self._publish_lock = threading.Lock()  # texts from the writer and the merges
         self._beat_now = threading.Event()  # a ground station asked for the heartbeat (status)
         self._stop_deadline = None
         self._gap_from: float | None = None  # resumed: wall time of the dead recorder's last
@@ -173,6 +180,11 @@ class Recorder:
             and (msg.target_system, msg.target_component) == tuple(keys.RECORDER)
         ):
             self._beat_now.set()
+        if msg.get_srcComponent() == keys.GROUND_STATION.compid and msg.get_type() in (
+            "STATUSTEXT",
+            "COMMAND_LONG",
+        ):
+            self._wake.set()
         with self._lock:
             seq = self.count_in
             self.count_in += 1
@@ -190,15 +202,47 @@ class Recorder:
             LOG.info("recording to %s", path)
 
     def _close(self, end: str) -> None:
+        """Close the current file: nothing more goes into it; its segments are merged in the
+        background (``RECORDED <path>`` then), the writer goes on at once."""
         if self._log is None:
             return
         log, self._log = self._log, None
-        path = log.close(end)
         self._flight_state = None
+        merge = threading.Thread(target=self._finish, args=(log, end), name="recorder-merge")
+        self._merges = [m for m in self._merges if m.is_alive()] + [merge]
+        merge.start()
+
+    def _finish(self, log: FlightLog, end: str) -> None:
+        """(A merge thread) the closed file's last batch, its merge, ``RECORDED <path>``; a
+        write error is the writer's to raise (:meth:`_check_merges`)."""
+        try:
+            path = log.close(end)
+        except RecorderWriteError as exc:
+            self._merge_errors.append(str(exc))
+            self._wake.set()
+            return
         if path is not None:
             self.files.append(path)
             LOG.info("recorded %s", path)
             self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(self.shown(path)))
+
+    def _check_merges(self, wait: bool = False) -> None:
+        """Raise a background merge's write error (after waiting for every merge)."""
+        if wait:
+            for merge in self._merges:
+                merge.join()
+        if self._merge_errors:
+            raise RecorderWriteError(self._merge_errors[0])
+
+    def _ends_tail(self, msg, name: str) -> bool:
+        """A ground station's RESET or LOAD_CASE during a flight's tail (a warm campaign
+        stack's next case): the flight's file closes before it."""
+        return (
+            name == "COMMAND_LONG"
+            and isinstance(self._flight_state, tuple)
+            and msg.get_srcComponent() == keys.GROUND_STATION.compid
+            and msg.command in (mav.MAV_CMD_TANDEM_RESET, mav.MAV_CMD_TANDEM_LOAD_CASE)
+        )
 
     def _write(self, msg, seq, wall) -> None:
         assert self._log is not None  # called with a file open
@@ -221,6 +265,8 @@ class Recorder:
             self._plant = msg
             if self._log is not None:
                 self._log.plant(msg)
+        if self._ends_tail(msg, name):
+            self._close("closed")
         flight = parse_announcement(text) if text and sender == tuple(keys.GROUND_STATION) else None
         if flight is not None and flight["controller"] not in CONTROLLER_NAMES.values():
             flight["controller"] = self._controller  # the ground did not know: the fc's last word
@@ -301,8 +347,9 @@ class Recorder:
         )
 
     def publish_text(self, severity: int, text: str) -> None:
-        for m in self._text_ids.messages(severity, text):
-            self.bus.publish(m)
+        with self._publish_lock:
+            for m in self._text_ids.messages(severity, text):
+                self.bus.publish(m)
 
     def run(self) -> None:
         """Write batches until :meth:`stop`, drain (at most ``stop_drain_s``), close the file.
@@ -317,6 +364,7 @@ class Recorder:
             if self._held:
                 self._flush_held()
             self._close("recorder_stop")
+            self._check_merges(wait=True)
         except RecorderWriteError as exc:
             self._fail(str(exc))
         self.stop()
@@ -329,12 +377,17 @@ class Recorder:
         self.publish_text(mav.MAV_SEVERITY_CRITICAL, f"recorder write error: {why}")
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.cfg.batch_s):
+        while True:
+            self._wake.wait(self.cfg.batch_s)
+            self._wake.clear()
+            if self._stop.is_set():
+                return
             self.step()
 
     def step(self) -> None:
         """One batch: every message queued until now into the current file (or held), its
         flush, and a file whose flight has ended closed. Raises RecorderWriteError."""
+        self._check_merges()
         for _ in range(len(self._queue)):  # this batch: what arrived until now
             self._handle(*self._queue.popleft())
         if self._log is not None:
@@ -362,6 +415,7 @@ class Recorder:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         self._beat_now.set()
 
     def _heartbeat_loop(self) -> None:

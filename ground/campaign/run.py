@@ -163,7 +163,8 @@ class WarmStack:
         self.root = Path(tempfile.mkdtemp(prefix="tandem-warm-"))
         self.logs = self.root / "logs"
         self.loaded = True  # the nodes run the config they started with (the first case's)
-        self.pending: tuple[str, Path] | None = None  # a flight's file the recorder still has
+        self.pending: list[tuple[str, Path]] = []  # (the recorder's file, its case's name)
+        self.recorded: set[str] = set()  # files the recorder said it finished, not yet moved
         for attempt in (1, 2):  # free ports are picked, then bound: another stack may win
             self.config = write_config_texts(warm_texts(task.config_texts), self.root / "config")
             ensure_local_keyring(self.config, env={})
@@ -188,7 +189,8 @@ class WarmStack:
         """The case's flight summary, or why this stack could not take the case (a node
         refused its config or did not answer: the caller flies it on a fresh stack)."""
         t0 = time.monotonic()
-        self.collect()  # before the case's first message: the last flight's file is closed
+        self.collect(wait=False)  # the files the recorder finished meanwhile (the last
+        # flight's closes at this case's RESET at the latest and is merged in the background)
         for name in WARM_FILES & task.config_texts.keys():
             (self.config / name).write_text(task.config_texts[name])
         first, session = self.loaded, self.session
@@ -205,12 +207,14 @@ class WarmStack:
                 lambda text: print(text, file=fh),
             )  # fmt: skip
         path = summary.get("recording")
-        if path:  # moved once the recorder closed it: now (shipped), or before the next case
+        if path:  # moved once the recorder finished it: now (shipped), or later (at the
+            # latest when the stack retires, at the campaign's end)
             dest = recordings / f"{task.case_id}.rrd"
-            self.pending = (path, dest)
+            self.pending.append((path, dest))
             summary["recording"] = str(dest)
             if task.ship_recording:
-                self.collect()
+                fl.reset_fc(session)  # the file closes at the reset (the recorder's rule)
+                self.collect(wait=True)
         summary["stack"] = "warm"
         summary["stack_up_s"] = self.up_s if first else 0.0
         summary["reset_s"] = reset_s
@@ -233,28 +237,38 @@ class WarmStack:
             return "no parked state and disarmed fc heard after the load"
         return None
 
-    def collect(self) -> None:
-        """Wait for the recorder to close the last flight's file and move it to its case's
-        ``<case_id>.rrd`` (as a fresh stack's recorder names it); StackFailed after
-        :data:`RECORDED_TIMEOUT_S`."""
-        if self.pending is None:
-            return
-        (path, dest), self.pending = self.pending, None
+    def collect(self, wait: bool) -> None:
+        """Move each flight file the recorder has finished (``RECORDED``) to its case's
+        ``<case_id>.rrd`` (as a fresh stack's recorder names it); ``wait``: every pending
+        one, StackFailed after :data:`RECORDED_TIMEOUT_S`."""
         deadline = time.monotonic() + RECORDED_TIMEOUT_S
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                if self.closed.get(timeout=left) == path:
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.move(path, dest)
-                    return
-            except queue.Empty:
-                break
-        raise StackFailed(f"the recorder did not close {path} within {RECORDED_TIMEOUT_S:g} s")
+        while True:
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    self.recorded.add(self.closed.get_nowait())
+            for item in [p for p in self.pending if p[0] in self.recorded]:
+                path, dest = item
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.move(path, dest)
+                self.pending.remove(item)
+                self.recorded.discard(path)
+            if not wait or not self.pending:
+                return
+            if (left := deadline - time.monotonic()) <= 0:
+                missing = ", ".join(p for p, _ in self.pending)
+                raise StackFailed(
+                    f"the recorder did not finish {missing} within {RECORDED_TIMEOUT_S:g} s"
+                )
+            with contextlib.suppress(queue.Empty):
+                self.recorded.add(self.closed.get(timeout=left))
 
     def close(self) -> None:
-        """Move the last flight's file, stop the stack and remove its directory."""
+        """Move the flights' files (the last one closes at a reset), stop the stack and
+        remove its directory."""
         with contextlib.suppress(StackFailed):
-            self.collect()
+            if self.pending:
+                fl.reset_fc(self.session)
+            self.collect(wait=True)
         self.session.close()
         self.stack.stop(timeout_s=20.0)
         shutil.rmtree(self.root, ignore_errors=True)
