@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from ground.campaign.rows import determined
+from ground.report import load_flight
 from tests.sil import BIN, make_config_dir, stack_env
 
 pytestmark = pytest.mark.slow
@@ -132,3 +133,8 @@ def test_one_stack_flew_every_case_it_could_take(both):
         if r["result"] != "error":
             assert Path(r["recording"]).name == f"{r['case_id']}.rrd"
             assert Path(r["recording"]).stat().st_size > 10_000
+            # complete and the case's alone (merged in the background, closed at the next
+            # case's reset): the file by itself gives the row's flight
+            flight = load_flight(r["recording"])
+            assert flight.summary["result"] == r["result"]
+            assert (flight.summary["ticks"], flight.summary["rmse_m"]) == (r["ticks"], r["rmse_m"])
