@@ -58,6 +58,7 @@ def instrument() -> None:
     timed(gfl, "_start", "start commands")
     timed(gfl, "_follow", "flight")
     timed(gfl, "flight_summary", "summary")
+    timed(gfl.FlightEnd, "wait", "end (last frames)")
     load = cfl.load_case
 
     def load_case(session, node, timeout_s):
@@ -68,19 +69,6 @@ def instrument() -> None:
             PARTS[f"load {node}"] += time.perf_counter() - t0
 
     cfl.load_case = load_case
-    sleep = gfl.time.sleep
-
-    class Clock:  # ground.flight's time module, its sleeps (the listen after the end) timed
-        def __getattr__(self, attr):
-            return getattr(time, attr)
-
-        @staticmethod
-        def sleep(s):
-            t0 = time.perf_counter()
-            sleep(s)
-            PARTS["end (listen)"] += time.perf_counter() - t0
-
-    gfl.time = Clock()  # type: ignore[assignment]
 
 
 def main() -> None:

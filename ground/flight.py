@@ -287,7 +287,9 @@ def fly(
         heard.on_truth(msg)
 
     def on_status(msg, key):
-        if window.on_tick(TickRow.of(msg)):
+        ended = window.on_tick(TickRow.of(msg))
+        heard.on_status(msg.time_usec)  # (after: a tick heard is in the window)
+        if ended:
             done.set()
         elif msg.mode == Mode.MISSION and len(window.ticks) % 25 == 0:
             t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
@@ -339,7 +341,8 @@ def fly(
         )
         _follow(link, done, window, limit, lost)
         wall_s = time.monotonic() - wall0
-        heard.wait(window, LISTEN_AFTER_END_S)  # the flight's last states and truth samples
+        # the flight's last ticks, states and truth samples
+        heard.wait(window, LISTEN_AFTER_END_S, load_timing(session.config_dir).control_period_s)
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
         summary = flight_summary(
@@ -369,42 +372,62 @@ def fly(
 
 
 class FlightEnd:
-    """When a flight's summary has every frame it needs: a completed (or cut) flight's ticks
-    end with the first tick in another mode (one key: every MISSION tick came before it), and
-    its metrics take the states and truth samples up to its last MISSION tick, which the
-    simulator sends in time order on their own keys (Zenoh keeps each key's order): once one at
-    or after that tick's time is heard, every one before it was. A diverged flight (its last
-    ticks may trail the diverged state) is listened to for the whole ``listen_s``."""
+    """When a flight's summary has every frame it needs, so that its end is not a timer.
+
+    The summary takes the MISSION ticks, and the states and truth samples from the first tick
+    to ``end_us``: the last MISSION tick of a completed (or cut) flight, the divergence of a
+    diverged one. Each stream comes in time order on its own key (Zenoh keeps a key's order),
+    so a stream is complete up to a time once a frame at or after it is heard: the ticks once
+    one in another mode came (a completed flight's end) or, diverged, one at the last control
+    tick at or before the divergence (ticks every control period from the first); the states
+    once one at ``end_us``; the truth samples (every ``period_us``) once the next sample would
+    be past ``end_us``. A stream that never gets there (a tick the fc did not send) costs the
+    whole ``listen_s``, the listen before this rule."""
 
     def __init__(self):
-        self.state_us = -1  # the newest state's and truth sample's sim time heard, us
-        self.truth_us = -1
+        self.state_us = self.truth_us = self.status_us = -1  # the newest sim time heard, us
+        self.truth_period_us = 1
         self._arrived = threading.Event()
 
     def on_state(self, time_usec: int) -> None:
         self.state_us = max(self.state_us, int(time_usec))
         self._arrived.set()
 
-    def on_truth(self, msg) -> None:
-        last = int(msg.time_usec) + (min(int(msg.count), SAMPLES_PER_MESSAGE) - 1) * int(
-            msg.period_us
-        )
-        self.truth_us = max(self.truth_us, last)
+    def on_status(self, time_usec: int) -> None:
+        self.status_us = max(self.status_us, int(time_usec))
         self._arrived.set()
 
-    def wait(self, window: FlightWindow, listen_s: float) -> None:
-        """Return once the frames the summary takes are heard, or after ``listen_s``."""
+    def on_truth(self, msg) -> None:
+        period = max(1, int(msg.period_us))
+        last = int(msg.time_usec) + (min(int(msg.count), SAMPLES_PER_MESSAGE) - 1) * period
+        self.truth_us, self.truth_period_us = max(self.truth_us, last), period
+        self._arrived.set()
+
+    def complete(self, window: FlightWindow, period_us: int) -> bool:
+        """Every frame the summary of ``window`` takes is heard (``period_us``: the fc's)."""
+        if not window.ticks:
+            return False
+        last_tick = max(t.time_usec for t in window.ticks)
+        end_us, ticks_done = last_tick, True  # (the tick that ended it came after them all)
+        if window.diverged_us is not None:
+            end_us = window.diverged_us
+            first = window.ticks[0].time_usec
+            due = first + (end_us - first) // period_us * period_us
+            ticks_done = self.status_us >= due
+        return (
+            ticks_done and self.state_us >= end_us and self.truth_us + self.truth_period_us > end_us
+        )
+
+    def wait(self, window: FlightWindow, listen_s: float, period_s: float) -> None:
+        """Return once :meth:`complete`, or after ``listen_s``."""
         deadline = time.monotonic() + listen_s
-        if window.diverged_us is not None or not window.ticks:
-            time.sleep(listen_s)
-            return
-        last_us = max(t.time_usec for t in window.ticks)
-        while min(self.state_us, self.truth_us) < last_us:
+        period_us = round(period_s * 1e6)
+        while not self.complete(window, period_us):
             left = deadline - time.monotonic()
             if left <= 0:
                 return
             self._arrived.clear()
-            if min(self.state_us, self.truth_us) >= last_us:
+            if self.complete(window, period_us):
                 return
             self._arrived.wait(min(left, STREAM_POLL_S))
 
