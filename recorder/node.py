@@ -208,6 +208,8 @@ class Recorder:
             return
         log, self._log = self._log, None
         self._flight_state = None
+        if log.path is not None:
+            self.files.append(log.path)  # in the order they closed
         merge = threading.Thread(target=self._finish, args=(log, end), name="recorder-merge")
         self._merges = [m for m in self._merges if m.is_alive()] + [merge]
         merge.start()
@@ -222,7 +224,6 @@ class Recorder:
             self._wake.set()
             return
         if path is not None:
-            self.files.append(path)
             LOG.info("recorded %s", path)
             self.publish_text(mav.MAV_SEVERITY_INFO, recorded_text(self.shown(path)))
 
