@@ -241,6 +241,7 @@ class FlightNode:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {request_realtime()}")
         period = self.timing.control_period_s
         next_tick = time.monotonic() + period
+        self._housekeeping(time.monotonic())  # the first heartbeat now, not after a wait
         while not self._stop.is_set():
             now = time.monotonic()
             timeout = max(0.0, next_tick - now) if realtime else 0.05
