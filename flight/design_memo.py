@@ -1,16 +1,24 @@
-"""Memoized design solves for a tandem-fc that builds its node again for each case of a warm
-campaign stack (MAV_CMD_TANDEM_LOAD_CASE): scipy's matrix exponential and discrete Riccati
-solution, keyed by the exact bytes of their inputs. A case whose model, rates and weights are
-unchanged gets the arrays a fresh process computes, bit for bit (a copy of them), without the
-solves; any other case computes them as before. Everything with state (warm starts,
-observers, solvers, integrators) is still built new: only pure results are kept."""
+"""Memoized design solves for tandem-fc: scipy's matrix exponential and discrete Riccati
+solution, keyed by the exact bytes of their inputs (and the numpy and scipy versions), kept in
+the process (a warm campaign stack builds its node again for each case: MAV_CMD_TANDEM_LOAD_CASE)
+and on disk beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
+``tandem-design/``: a fresh tandem-fc, ``up``, ``demo``). The same model, rates and weights get
+the arrays the solve gives, bit for bit (a copy in the same memory layout), without the solve;
+any other input is solved as before. A cache that cannot be read or written is skipped.
+Everything with state (warm starts, observers, solvers, integrators) is still built new: only
+pure results are kept."""
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from collections import OrderedDict
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
+import scipy
 from scipy import linalg
 
 MAX_ENTRIES = 128  # results kept (LRU): a design has a few dozen
@@ -20,16 +28,54 @@ _memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
 def _key(name: str, arrays) -> tuple:
     parts = []
     for a in arrays:
-        a = np.asarray(a)
-        parts.append((a.shape, a.dtype.str, a.tobytes()))
+        a = np.asarray(a)  # (a layout is part of the key: a solve may round by it)
+        layout = (a.flags.c_contiguous, a.flags.f_contiguous)
+        parts.append((a.shape, a.dtype.str, layout, a.tobytes()))
     return (name, *parts)
+
+
+def cache_dir() -> Path:
+    """Where solved designs are kept on disk (beside numba's compiled kernels)."""
+    numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+    root = Path(numba_dir) if numba_dir else Path(__file__).resolve().parent / "__pycache__"
+    return root / "tandem-design"
+
+
+def _disk_path(key: tuple) -> Path:
+    digest = hashlib.sha256(repr((np.__version__, scipy.__version__)).encode())
+    for part in key[1:]:
+        digest.update(repr(part[:3]).encode())
+        digest.update(part[3])
+    return cache_dir() / f"{key[0]}-{digest.hexdigest()[:32]}.npy"
+
+
+def _from_disk(path: Path) -> np.ndarray | None:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+
+
+def _to_disk(path: Path, value: np.ndarray) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, value, allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass
 
 
 def _memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarray:
     key = _key(name, arrays)
     hit = _memo.get(key)
     if hit is None:
-        hit = np.asarray(solve(*arrays)).copy(order="K")  # (its memory layout kept)
+        path = _disk_path(key)
+        hit = _from_disk(path)
+        if hit is None:
+            hit = np.asarray(solve(*arrays)).copy(order="K")  # (its memory layout kept)
+            _to_disk(path, hit)
         _memo[key] = hit
         if len(_memo) > MAX_ENTRIES:
             _memo.popitem(last=False)
