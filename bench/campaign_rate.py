@@ -8,7 +8,9 @@ long ``tandem-gcs up`` takes until every node's heartbeat is heard.
                                   [--stacks warm,fresh] [--up-runs 3] [--dask]
 
 Per mode: ``overhead_per_case_s`` = mean over cases of the worker's time per case beyond its
-flight (``case_wall_s - wall_s``), ``cases_per_hour`` = cases / campaign wall time x 3600,
+flight (``case_wall_s - wall_s``; a warm stack's first case also starts the stack),
+``overhead_after_first_s`` the same over the warm cases after their stack's first,
+``cases_per_hour`` = cases / campaign wall time x 3600,
 ``flying_share`` = sum of the flights' wall time / (campaign wall x jobs). The last line is one
 JSON object (the figures of docs/BENCHMARKS.md).
 """
@@ -88,6 +90,11 @@ def figures(wall: float, rows: list[dict], jobs: int) -> dict:
     n = len(rows)
     flight = sum(r["wall_s"] for r in rows)
     over = [r["case_wall_s"] - r["wall_s"] for r in rows]
+    later = [  # warm cases after their stack's first (that one also starts the stack)
+        r["case_wall_s"] - r["wall_s"]
+        for r in rows
+        if r.get("stack") == "warm" and not r.get("stack_up_s")
+    ]
     resets = [r["reset_s"] for r in rows if r.get("stack") == "warm" and not r.get("stack_up_s")]
     ups = [r["stack_up_s"] for r in rows if r.get("stack_up_s")]
     return {
@@ -95,6 +102,7 @@ def figures(wall: float, rows: list[dict], jobs: int) -> dict:
         "campaign_wall_s": round(wall, 2),
         "overhead_per_case_s": round(sum(over) / n, 3),
         "overhead_max_s": round(max(over), 3),
+        "overhead_after_first_s": round(sum(later) / len(later), 3) if later else None,
         "flight_wall_mean_s": round(flight / n, 3),
         "cases_per_hour": round(n / wall * 3600),
         "flying_share": round(flight / (wall * jobs), 3),
