@@ -801,6 +801,7 @@ def cmd_demo(args) -> int:
         with session(args, on_text=_print_text, need=None) as s:
             wait_stack(s.link.alive, stack, started)
             summary, code = fly(s, build_trajectory(args), flight_options(args), on_progress=eprint)
+            s.close(linger=False)  # what it sent was answered: no close_linger before the stop
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):
         eprint(f"warning: node exit codes {codes}")
