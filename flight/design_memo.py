@@ -1,12 +1,12 @@
 """Memoized design solves for tandem-fc: scipy's matrix exponential and discrete Riccati
-solution, keyed by the exact bytes of their inputs (and the numpy and scipy versions), kept in
-the process (a warm campaign stack builds its node again for each case: MAV_CMD_TANDEM_LOAD_CASE)
-and on disk beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
-``tandem-design/``: a fresh tandem-fc, ``up``, ``demo``). The same model, rates and weights get
-the arrays the solve gives, bit for bit (a copy in the same memory layout), without the solve;
-any other input is solved as before. A cache that cannot be read or written is skipped.
-Everything with state (warm starts, observers, solvers, integrators) is still built new: only
-pure results are kept."""
+solution, keyed by the exact bytes of their inputs (and the numpy and scipy versions). Kept in
+the process (a warm campaign stack builds its node again for each case: LOAD_CASE) and on disk
+beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
+``tandem-design/``, at most :data:`MAX_DISK_ENTRIES` files: a fresh tandem-fc, ``up``,
+``demo``). The same model, rates and weights get the arrays the solve gives, bit for bit (a
+copy in the same memory layout), without the solve; any other input is solved as before. A
+cache that cannot be read or written is skipped. Everything with state (warm starts,
+observers, solvers, integrators) is still built new: only pure results are kept."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ import numpy as np
 import scipy
 from scipy import linalg
 
-MAX_ENTRIES = 128  # results kept (LRU): a design has a few dozen
+MAX_ENTRIES = 128  # results kept in the process (LRU): a design has a few dozen
+MAX_DISK_ENTRIES = 1024  # files kept on disk (the oldest removed): a weight sweep adds a design
 _memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
 
 
@@ -63,7 +64,10 @@ def _to_disk(path: Path, value: np.ndarray) -> None:
         with os.fdopen(fd, "wb") as fh:
             np.save(fh, value, allow_pickle=False)
         os.replace(tmp, path)
-    except OSError:
+        kept = sorted(path.parent.glob("*.npy"), key=lambda f: f.stat().st_mtime)
+        for old in kept[: max(0, len(kept) - MAX_DISK_ENTRIES)]:
+            old.unlink(missing_ok=True)
+    except OSError:  # (another process may remove a file meanwhile)
         pass
 
 

@@ -53,3 +53,10 @@ def test_an_unwritable_cache_is_skipped(tmp_path, monkeypatch):
     monkeypatch.setattr(design_memo, "_memo", type(design_memo._memo)())
     a, *_ = _system(3)
     assert design_memo.expm(a).tobytes() == linalg.expm(a).tobytes()
+
+
+def test_the_disk_keeps_at_most_its_entries(fresh_cache, monkeypatch):
+    monkeypatch.setattr(design_memo, "MAX_DISK_ENTRIES", 3)
+    for seed in range(5):
+        design_memo.expm(_system(10 + seed)[0])
+    assert len(list(fresh_cache.glob("*.npy"))) == 3
