@@ -82,7 +82,18 @@ def fly(
     )
     wall = time.monotonic() - t0
     if result.returncode != 0:
-        raise SystemExit(f"campaign ({stack}) exit {result.returncode}: {result.stderr[-2000:]}")
+        errors = []
+        if (out / "results.parquet").exists():  # which cases could not fly, and why
+            rows = pq.read_table(out / "results.parquet").to_pylist()
+            errors = [
+                f"{r['case_id']} ({r.get('stack')}): {r.get('reason')} [{r.get('stack_note')}]"
+                for r in rows
+                if r.get("result") == "error"
+            ]
+        raise SystemExit(
+            f"campaign ({stack}) exit {result.returncode}: {result.stderr[-1500:]}\n"
+            + "\n".join(errors)
+        )
     return wall, pq.read_table(out / "results.parquet").to_pylist()
 
 
