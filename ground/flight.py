@@ -43,6 +43,7 @@ from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import statustext_messages
+from messages.truth import SAMPLES_PER_MESSAGE
 from messages.vocabulary import Mode, SimStatus
 
 EXIT_OK = 0
@@ -279,13 +280,22 @@ def fly(
     lost: list[str] = []  # what tandem-gcs up said of a node of its stack that died
     divergence_text = threading.Event()
 
+    heard = FlightEnd()
+
     def on_state(msg, key):
         states[msg.time_usec] = msg
+        heard.on_state(msg.time_usec)
         if window.on_state(msg.time_usec, msg.sim_status):
             done.set()
 
+    def on_truth(msg, key):
+        truth.add(msg)
+        heard.on_truth(msg)
+
     def on_status(msg, key):
-        if window.on_tick(TickRow.of(msg)):
+        ended = window.on_tick(TickRow.of(msg))
+        heard.on_status(msg.time_usec)  # (after: a tick heard is in the window)
+        if ended:
             done.set()
         elif msg.mode == Mode.MISSION and len(window.ticks) % 25 == 0:
             t = (msg.time_usec - window.ticks[0].time_usec) * 1e-6
@@ -316,9 +326,7 @@ def fly(
     link.on_statustext = on_text
     subscriptions = [
         session.bus.subscribe(["TANDEM_SIM_STATE"], on_state, sender=keys.SIMULATOR),
-        session.bus.subscribe(
-            ["TANDEM_TRUTH_SAMPLES"], lambda msg, key: truth.add(msg), sender=keys.SIMULATOR
-        ),
+        session.bus.subscribe(["TANDEM_TRUTH_SAMPLES"], on_truth, sender=keys.SIMULATOR),
         session.bus.subscribe(
             ["TANDEM_CONTROLLER_STATUS"], on_status, sender=keys.FLIGHT_CONTROLLER
         ),
@@ -339,7 +347,8 @@ def fly(
         )
         _follow(link, done, window, limit, lost)
         wall_s = time.monotonic() - wall0
-        time.sleep(LISTEN_AFTER_END_S)  # the flight's last state/status pairs
+        # the flight's last ticks, states and truth samples
+        heard.wait(window, LISTEN_AFTER_END_S, load_timing(session.config_dir).control_period_s)
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
         summary = flight_summary(
@@ -361,6 +370,67 @@ def fly(
         for subscription in subscriptions:
             subscription.close()
         link.on_statustext = shown
+
+
+class FlightEnd:
+    """When a flight's summary has every frame it needs, so that its end is not a timer.
+
+    The summary takes the MISSION ticks, and the states and truth samples from the first tick
+    to ``end_us``: the last MISSION tick of a completed (or cut) flight, the divergence of a
+    diverged one. Each stream comes in time order on its own key (Zenoh keeps a key's order),
+    so a stream is complete up to a time once a frame at or after it is heard: the ticks once
+    one in another mode came (a completed flight's end) or, diverged, one at the last control
+    tick at or before the divergence (ticks every control period from the first); the states
+    once one at ``end_us``; the truth samples (every ``period_us``) once the next sample would
+    be past ``end_us``. A stream that never gets there (a tick the fc did not send) costs the
+    whole ``listen_s``, the listen before this rule."""
+
+    def __init__(self):
+        self.state_us = self.truth_us = self.status_us = -1  # the newest sim time heard, us
+        self.truth_period_us = 1
+        self._arrived = threading.Event()
+
+    def on_state(self, time_usec: int) -> None:
+        self.state_us = max(self.state_us, int(time_usec))
+        self._arrived.set()
+
+    def on_status(self, time_usec: int) -> None:
+        self.status_us = max(self.status_us, int(time_usec))
+        self._arrived.set()
+
+    def on_truth(self, msg) -> None:
+        period = max(1, int(msg.period_us))
+        last = int(msg.time_usec) + (min(int(msg.count), SAMPLES_PER_MESSAGE) - 1) * period
+        self.truth_us, self.truth_period_us = max(self.truth_us, last), period
+        self._arrived.set()
+
+    def complete(self, window: FlightWindow, period_us: int) -> bool:
+        """Every frame the summary of ``window`` takes is heard (``period_us``: the fc's)."""
+        if not window.ticks:
+            return False
+        last_tick = max(t.time_usec for t in window.ticks)
+        end_us, ticks_done = last_tick, True  # (the tick that ended it came after them all)
+        if window.diverged_us is not None:
+            end_us = window.diverged_us
+            first = window.ticks[0].time_usec
+            due = first + (end_us - first) // period_us * period_us
+            ticks_done = self.status_us >= due
+        return (
+            ticks_done and self.state_us >= end_us and self.truth_us + self.truth_period_us > end_us
+        )
+
+    def wait(self, window: FlightWindow, listen_s: float, period_s: float) -> None:
+        """Return once :meth:`complete`, or after ``listen_s``."""
+        deadline = time.monotonic() + listen_s
+        period_us = round(period_s * 1e6)
+        while not self.complete(window, period_us):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._arrived.clear()
+            if self.complete(window, period_us):
+                return
+            self._arrived.wait(min(left, STREAM_POLL_S))
 
 
 def _why_silent(session: Session) -> str:

@@ -141,9 +141,11 @@ def test_the_fc_takes_a_fence_transfer_and_its_clear():
         item.pack(mav.MAVLink(None, 255, 240))  # as received: a source system and component
     count = mav.MAVLink_mission_count_message(1, 1, len(items), FENCE)
     count.pack(mav.MAVLink(None, 255, 240))
-    replies = server.handle(count, 0.0)
+    requests = server.handle(count, 0.0)  # every item asked for at once (the request window)
+    assert [(r.get_type(), r.seq, r.mission_type) for r in requests] == [
+        ("MISSION_REQUEST_INT", i, FENCE) for i in range(len(items))
+    ]
     for item in items:
-        assert replies[0].get_type() == "MISSION_REQUEST_INT" and replies[0].mission_type == FENCE
         replies = server.handle(item, 0.0)
     assert (replies[0].type, replies[0].mission_type) == (mav.MAV_MISSION_ACCEPTED, FENCE)
     assert len(got[-1]) == 5 and server.stored == []  # the mission is untouched

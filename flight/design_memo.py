@@ -1,0 +1,99 @@
+"""Memoized design solves for tandem-fc: scipy's matrix exponential and discrete Riccati
+solution, keyed by the exact bytes of their inputs (and the numpy and scipy versions). Kept in
+the process (a warm campaign stack builds its node again for each case: LOAD_CASE) and on disk
+beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
+``tandem-design/``, at most :data:`MAX_DISK_ENTRIES` files: a fresh tandem-fc, ``up``,
+``demo``). The same model, rates and weights get the arrays the solve gives, bit for bit (a
+copy in the same memory layout), without the solve; any other input is solved as before. A
+cache that cannot be read or written is skipped. Everything with state (warm starts,
+observers, solvers, integrators) is still built new: only pure results are kept."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections import OrderedDict
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import scipy
+from scipy import linalg
+
+MAX_ENTRIES = 128  # results kept in the process (LRU): a design has a few dozen
+MAX_DISK_ENTRIES = 1024  # files kept on disk (the oldest removed): a weight sweep adds a design
+_memo: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+
+def _key(name: str, arrays) -> tuple:
+    parts = []
+    for a in arrays:
+        a = np.asarray(a)  # (a layout is part of the key: a solve may round by it)
+        layout = (a.flags.c_contiguous, a.flags.f_contiguous)
+        parts.append((a.shape, a.dtype.str, layout, a.tobytes()))
+    return (name, *parts)
+
+
+def cache_dir() -> Path:
+    """Where solved designs are kept on disk (beside numba's compiled kernels)."""
+    numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+    root = Path(numba_dir) if numba_dir else Path(__file__).resolve().parent / "__pycache__"
+    return root / "tandem-design"
+
+
+def _disk_path(key: tuple) -> Path:
+    digest = hashlib.sha256(repr((np.__version__, scipy.__version__)).encode())
+    for part in key[1:]:
+        digest.update(repr(part[:3]).encode())
+        digest.update(part[3])
+    return cache_dir() / f"{key[0]}-{digest.hexdigest()[:32]}.npy"
+
+
+def _from_disk(path: Path) -> np.ndarray | None:
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+
+
+def _to_disk(path: Path, value: np.ndarray) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, value, allow_pickle=False)
+        os.replace(tmp, path)
+        kept = sorted(path.parent.glob("*.npy"), key=lambda f: f.stat().st_mtime)
+        for old in kept[: max(0, len(kept) - MAX_DISK_ENTRIES)]:
+            old.unlink(missing_ok=True)
+    except OSError:  # (another process may remove a file meanwhile)
+        pass
+
+
+def _memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarray:
+    key = _key(name, arrays)
+    hit = _memo.get(key)
+    if hit is None:
+        path = _disk_path(key)
+        hit = _from_disk(path)
+        if hit is None:
+            hit = np.asarray(solve(*arrays)).copy(order="K")  # (its memory layout kept)
+            _to_disk(path, hit)
+        _memo[key] = hit
+        if len(_memo) > MAX_ENTRIES:
+            _memo.popitem(last=False)
+    else:
+        _memo.move_to_end(key)
+    return hit.copy(order="K")
+
+
+def expm(m) -> np.ndarray:
+    """:func:`scipy.linalg.expm` of the square matrix ``m``, memoized."""
+    return _memoized("expm", linalg.expm, m)
+
+
+def solve_discrete_are(a, b, q, r) -> np.ndarray:
+    """:func:`scipy.linalg.solve_discrete_are` (P (n, n) of A (n, n), B (n, m), Q, R),
+    memoized."""
+    return _memoized("dare", linalg.solve_discrete_are, a, b, q, r)
