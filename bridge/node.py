@@ -41,12 +41,11 @@ from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
 from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import Admission, UdpLink, is_loopback
-from bridge.mission_plan import PlanError, PlanLimits, TimedPlan, build_plan, validate
+from bridge.mission_plan import PlanError, TimedPlan, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
-from bridge.params import INT32, REAL32, Param, ParamTable, param_id
-from common.geofence import UploadedFence
+from bridge.params import REAL32, param_id
+from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
-from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
 from messages.fence import encode_zones
 from messages.frames import ned_to_zup, zup_to_ned
@@ -113,24 +112,10 @@ class MavlinkBridge:
         self.home = HomeProjection(
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
-        self.limits = PlanLimits(
-            fence=settings.fence,
-            payload_x_min_m=settings.bounds.payload_x_min_m,
-            max_speed_m_s=cfg.mission.max_speed_m_s,
-            max_accel_m_s2=cfg.mission.max_accel_m_s2,
-            min_leg_s=cfg.mission.min_leg_s,
-            acceptance_radius_m=cfg.mission.acceptance_radius_m,
-        )
-        self.speed_m_s = cfg.mission.speed_m_s
-        gf = settings.fence_params
-        self.gf_action = gf.action  # GF_ACTION, the fc's (set there by MAV_CMD_TANDEM_SET_GEOFENCE)
-        # the geofence the fc accepted (none: the box only), checked here before requests go on
-        self.fence = UploadedFence(
-            max_hor_dist_m=gf.max_hor_dist_m, max_ver_dist_m=gf.max_ver_dist_m
-        )
+        self.tune = Tunables.of(settings)  # what PARAM_SET changes, and the fc's confirmed values
         self.fc_fence_status = None  # the fc's last FENCE_STATUS
         self.missions = ClientMissions(
-            lambda items: validate(items, self.home, self.limits),
+            lambda items: validate(items, self.home, self.tune.limits),
             self._mission_replaced,
             cfg.mission.max_items,
             validate_fence=lambda items: fence.parse(items, self.home),
@@ -162,7 +147,7 @@ class MavlinkBridge:
             name: telemetry.StreamSchedule(self.default_rates_hz) for name in ("gcs", "api")
         }
         self.default_intervals = dict(self.streams["gcs"].intervals_s)
-        self.params = self._param_table()
+        self.params = vehicle_params(settings, self.tune, VEHICLE_ID.sysid)
         self.ftp = ftp.FtpServer(
             lambda path: self.params.packed() if path == ftp.PARAM_FILE else None
         )
@@ -180,11 +165,8 @@ class MavlinkBridge:
         self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
         self.fc_heartbeat = None
         self.fc_rx_s = -math.inf
-        self.controller = None  # TANDEM_CONTROLLER of the last status
         # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
         self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
-        self.takeoff_alt_m = cfg.auto.takeoff_alt_m
-        self.rtl_alt_m = cfg.auto.rtl_return_alt_m
         self.setpoint_m = None  # latest client setpoint, world z up
         self.setpoint_rx_s = -math.inf
         self.setpoint_sent_m = None
@@ -198,8 +180,6 @@ class MavlinkBridge:
         self._mission_current_sent = None  # (seq, total, state) last broadcast
         self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
         self.datalink = datalink.DatalinkMonitor()
-        self.dll_action = cfg.datalink.loss_action
-        self.dll_timeout_s = cfg.datalink.loss_timeout_s
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
         self._drops_seen_s: float | None = None  # first drop not reported yet
@@ -330,7 +310,7 @@ class MavlinkBridge:
             self.fc_rx_s = time.monotonic()
             self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
-            self.controller = msg.controller
+            self.tune.controller = msg.controller
             self._fc_report(self.life.armed, msg.mode, msg.time_usec * 1e-6)
         elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
@@ -371,7 +351,7 @@ class MavlinkBridge:
             t_s,
             state.time_s if state is not None else 0.0,
             None if state is None else np.asarray(state.payload_pos),
-            2.0 * self.limits.acceptance_radius_m,
+            2.0 * self.tune.limits.acceptance_radius_m,
         )
         seq = auto.sequence
         if seq is None:
@@ -437,7 +417,12 @@ class MavlinkBridge:
         first_seq = min(first_seq, len(items) - 1)
         try:
             plan = build_plan(
-                items, self.state.payload_pos, self.speed_m_s, self.home, self.limits, first_seq
+                items,
+                self.state.payload_pos,
+                self.tune.speed_m_s,
+                self.home,
+                self.tune.limits,
+                first_seq,
             )
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
@@ -645,11 +630,11 @@ class MavlinkBridge:
         elif isinstance(action, commands.ChangeSpeed):
             self._change_speed(action.speed_m_s, answer)
         elif isinstance(action, commands.Takeoff):
-            alt = self.takeoff_alt_m if action.altitude_m is None else action.altitude_m
+            alt = self.tune.takeoff_alt_m if action.altitude_m is None else action.altitude_m
             self._start_auto(auto_modes.takeoff(self._view().payload_m, alt), answer)
         elif isinstance(action, commands.ReturnToLaunch):
             self._start_auto(
-                auto_modes.return_to_launch(self._view().payload_m, self.rtl_alt_m), answer
+                auto_modes.return_to_launch(self._view().payload_m, self.tune.rtl_alt_m), answer
             )
         elif isinstance(action, commands.SetCurrent):
             self._set_current(action.seq, answer)
@@ -718,14 +703,14 @@ class MavlinkBridge:
 
     def _outside(self, target_m) -> str:
         """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
-        x_min = self.limits.payload_x_min_m
-        return fence.target_error(self.fence, target_m, self.limits.fence, x_min)
+        x_min = self.tune.limits.payload_x_min_m
+        return fence.target_error(self.tune.fence, target_m, self.tune.limits.fence, x_min)
 
     def _path_error(self, targets_m) -> str:
         """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
         if self.state is None:
             return ""
-        return self.fence.path_error(self.state.payload_pos, targets_m)
+        return self.tune.fence.path_error(self.state.payload_pos, targets_m)
 
     def _forward_fence(self, items, peer, ids, ack_type: int) -> None:
         """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
@@ -767,8 +752,8 @@ class MavlinkBridge:
     def _fence_replaced(self, items) -> None:
         """A geofence the fc accepted (or cleared): checked on every later mission start and
         go-to here too."""
-        self.fence = dataclasses.replace(self.fence, zones=fence.parse(items, self.home))
-        zones = len(self.fence.zones)
+        self.tune.fence = dataclasses.replace(self.tune.fence, zones=fence.parse(items, self.home))
+        zones = len(self.tune.fence.zones)
         self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
 
     def _send_setpoint(self, target_m) -> None:
@@ -884,97 +869,6 @@ class MavlinkBridge:
         answer(mav.MAV_RESULT_ACCEPTED)
 
     # ------------------------------------------------------------------ params
-    def _param_table(self) -> ParamTable:
-        s = self.settings
-        names = {v: k for k, v in CONTROLLER_IDS.items()}
-
-        def law() -> float:
-            return -1.0 if self.controller is None else float(self.controller)
-
-        def check_law(v: float) -> str | None:
-            return None if round(v) in names else f"must be one of {sorted(names)} ({names})"
-
-        def set_law(v: float) -> tuple:
-            return (mav.MAV_CMD_TANDEM_SET_CONTROLLER, (float(round(v)), 0, 0, 0, 0, 0, 0))
-
-        def check_speed(v: float) -> str | None:
-            top = self.cfg.mission.max_speed_m_s
-            return None if 0 < v <= top else f"must be in (0, {top}] m/s"
-
-        def set_speed(v: float) -> None:
-            self.speed_m_s = v
-
-        def check_radius(v: float) -> str | None:
-            return None if 0 < v <= 5.0 else "must be in (0, 5] m"
-
-        top = self.limits.fence.max_m[2]
-
-        def check_alt(v: float) -> str | None:
-            return None if 0 < v <= top else f"must be in (0, {top:.1f}] m (the geofence)"
-
-        def set_takeoff_alt(v: float) -> None:
-            self.takeoff_alt_m = v
-
-        def set_rtl_alt(v: float) -> None:
-            self.rtl_alt_m = v
-
-        def check_dll(v: float) -> str | None:
-            return None if round(v) in datalink.ACTIONS else (
-                "must be 0 disabled, 1 hold, 2 return or 3 land (5, 6 unsupported)"
-            )  # fmt: skip
-
-        def set_dll(v: float) -> None:
-            self.dll_action = round(v)
-
-        def check_dll_t(v: float) -> str | None:
-            return None if 0 < v <= 300 else "must be in (0, 300] s"
-
-        def set_dll_t(v: float) -> None:
-            self.dll_timeout_s = v
-
-        def set_radius(v: float) -> None:
-            self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
-
-        def check_gf_action(v: float) -> str | None:
-            return None if round(v) in range(6) else (
-                "must be 0 none, 1 warning, 2 hold, 3 return, 4 terminate or 5 land"
-            )  # fmt: skip
-
-        def check_gf_dist(v: float) -> str | None:
-            return None if 0 <= v <= 10000 else "must be in [0, 10000] m (0: off)"
-
-        def set_gf(action=None, hor=None, ver=None) -> tuple:
-            f = self.fence
-            values = (
-                float(self.gf_action if action is None else round(action)),
-                f.max_hor_dist_m if hor is None else hor,
-                f.max_ver_dist_m if ver is None else ver,
-            )
-            return (mav.MAV_CMD_TANDEM_SET_GEOFENCE, (*values, 0, 0, 0, 0))
-
-        return ParamTable(
-            [
-                Param("TDM_CTRL_LAW", INT32, "control law of the running fc: 0 MPC, 1 LQR", law, check_law, set_law),
-                Param("TDM_WP_SPEED", REAL32, "m/s, mean leg speed of translated missions", lambda: self.speed_m_s, check_speed, set_speed),
-                Param("TDM_CTRL_PERIOD", REAL32, "s, control period (timing.toml)", lambda: s.control_period_s),
-                Param("TDM_CABLE_LEN", REAL32, "m, cable length (vehicle.toml)", lambda: s.vehicle.cable_length),
-                Param("TDM_PAYLOAD_M", REAL32, "kg, payload mass (vehicle.toml)", lambda: s.vehicle.payload_mass),
-                Param("TDM_QUAD_M", REAL32, "kg, mass of each quad (vehicle.toml)", lambda: s.vehicle.quad_mass),
-                Param("TDM_ROTOR_MAX", REAL32, "rad/s, highest rotor speed (vehicle.toml)", lambda: s.vehicle.rotor_speed_max),
-                Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
-                Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
-                Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
-                Param("MIS_TAKEOFF_ALT", REAL32, "m above home, takeoff altitude", lambda: self.takeoff_alt_m, check_alt, set_takeoff_alt),
-                Param("RTL_RETURN_ALT", REAL32, "m above home, lowest return altitude", lambda: self.rtl_alt_m, check_alt, set_rtl_alt),
-                Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
-                Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
-                Param("GF_ACTION", INT32, "geofence breach action: 0 none 1 warn 2 hold 3 return 4 terminate 5 land", lambda: float(self.gf_action), check_gf_action, lambda v: set_gf(action=v)),
-                Param("GF_MAX_HOR_DIST", REAL32, "m, max horizontal distance from home (0: off)", lambda: self.fence.max_hor_dist_m, check_gf_dist, lambda v: set_gf(hor=v)),
-                Param("GF_MAX_VER_DIST", REAL32, "m, max vertical distance above home (0: off)", lambda: self.fence.max_ver_dist_m, check_gf_dist, lambda v: set_gf(ver=v)),
-                Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
-            ]
-        )  # fmt: skip
-
     def _param_set(self, msg, link, addr) -> None:
         if msg.target_component not in (0, VEHICLE_ID.compid):
             return
@@ -991,20 +885,12 @@ class MavlinkBridge:
 
         def done(result: int | None) -> None:
             if result == mav.MAV_RESULT_ACCEPTED:
-                if command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
-                    self.controller = round(params[0])
-                if command == mav.MAV_CMD_TANDEM_SET_GEOFENCE:
-                    self.gf_action = round(params[0])
-                    self.fence = dataclasses.replace(
-                        self.fence, max_hor_dist_m=params[1], max_ver_dist_m=params[2]
-                    )
-                reply = self.params.value_message(index)
+                self.tune.fc_accepted(command, params)
             else:
                 self.text(
                     mav.MAV_SEVERITY_WARNING, f"param {name}: the fc refused ({result})", link, addr
                 )
-                reply = self.params.value_message(index)
-            self.send_to(link, addr, reply)
+            self.send_to(link, addr, self.params.value_message(index))
 
         self.to_fc(command, params, done)
 
@@ -1100,7 +986,7 @@ class MavlinkBridge:
         for waiting in self.pending.values():
             while waiting and waiting[0].deadline_s < now:
                 waiting.popleft().on_result(None)
-        if self.datalink.check(now, self.dll_timeout_s):
+        if self.datalink.check(now, self.tune.dll_timeout_s):
             self._datalink_lost()
         self._report_drops(now)
         self._pace_for_clients(now)
@@ -1148,17 +1034,17 @@ class MavlinkBridge:
 
     def _datalink_lost(self) -> None:
         """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
-        action = self.dll_action if self.life.armed else datalink.DISABLED
+        action = self.tune.dll_action if self.life.armed else datalink.DISABLED
         self.text(
             mav.MAV_SEVERITY_CRITICAL,
-            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.dll_action})",
+            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.tune.dll_action})",
         )
         if action == datalink.HOLD:
             self.life.offboard_ended()
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
         elif action == datalink.RETURN:
             payload = self._view().payload_m
-            rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)
+            rtl = auto_modes.return_to_launch(payload, self.tune.rtl_alt_m)
             self._start_auto(rtl, lambda result, text="": None)
         elif action == datalink.LAND:
             self.life.auto_ended()
