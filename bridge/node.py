@@ -32,10 +32,11 @@ from bridge import (
     fence,
     ftp,
     pings,
-    telemetry,
+    streams,
     texts,
     udp_signing,
 )
+from bridge.bus_view import BusView
 from bridge.client_pace import PACE_LEASE_S, ClientPace, PaceAnswer
 from bridge.config import BridgeSettings, parse_allow
 from bridge.geo import HomeProjection
@@ -113,7 +114,6 @@ class MavlinkBridge:
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
         self.tune = Tunables.of(settings)  # what PARAM_SET changes, and the fc's confirmed values
-        self.fc_fence_status = None  # the fc's last FENCE_STATUS
         self.missions = ClientMissions(
             lambda items: validate(items, self.home, self.tune.limits),
             self._mission_replaced,
@@ -122,49 +122,17 @@ class MavlinkBridge:
             on_fence=self._fence_replaced,
             forward_fence=self._forward_fence,
         )
-        rates = cfg.rates
-        self.default_rates_hz = {
-            "HEARTBEAT": rates.heartbeat_hz,
-            "LOCAL_POSITION_NED": rates.local_position_hz,
-            "ATTITUDE": rates.attitude_hz,
-            "ATTITUDE_QUATERNION": rates.attitude_hz,
-            "GLOBAL_POSITION_INT": rates.global_position_hz,
-            "SYS_STATUS": rates.sys_status_hz,
-            "EXTENDED_SYS_STATE": rates.sys_status_hz,
-            "MISSION_CURRENT": rates.mission_current_hz,
-            "HOME_POSITION": rates.home_position_hz,
-            "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
-            "GPS_RAW_INT": rates.gps_raw_hz,
-            "BATTERY_STATUS": rates.battery_hz,
-            "VFR_HUD": rates.vfr_hud_hz,
-            "ALTITUDE": rates.altitude_hz,
-            "SYSTEM_TIME": rates.system_time_hz,
-            "ODOMETRY": rates.odometry_hz,
-            "ESTIMATOR_STATUS": rates.estimator_status_hz,
-        }
-        # each link has its own rates, as each PX4 MAVLink instance (SET_MESSAGE_INTERVAL)
-        self.streams = {
-            name: telemetry.StreamSchedule(self.default_rates_hz) for name in ("gcs", "api")
-        }
-        self.default_intervals = dict(self.streams["gcs"].intervals_s)
+        self.streams = streams.LinkStreams(streams.default_rates_hz(cfg.rates))
         self.params = vehicle_params(settings, self.tune, VEHICLE_ID.sysid)
         self.ftp = ftp.FtpServer(
             lambda path: self.params.packed() if path == ftp.PARAM_FILE else None
         )
         self.sw_version = _package_version()
-        # vehicle view from the bus
-        self.state = None  # SimStateArrays (the truth: missions start from its payload)
-        self.state_rx_s = -math.inf
-        # what clients see: the truth, or the fc's estimate when it flies on sensors (as PX4
-        # reports its EKF2's); counted per update (each one streamed once)
-        self.on_estimate = settings.sensors == "simulated"
-        self.pose = None  # FormationPose
-        self.pose_std = None  # (26,) the estimate's standard deviations (None: the truth)
-        self.pose_rx_s = -math.inf
-        self.poses_rx = 0
-        self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
-        self.fc_heartbeat = None
-        self.fc_rx_s = -math.inf
+        self.seen = BusView(
+            on_estimate=settings.sensors == "simulated",
+            stale_s=settings.state_stale_s,
+            fc_lost_s=cfg.timeouts.fc_lost_s,
+        )
         # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
         self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
         self.setpoint_m = None  # latest client setpoint, world z up
@@ -178,7 +146,6 @@ class MavlinkBridge:
         self.texts = StatustextAssembler()
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
-        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
         self.datalink = datalink.DatalinkMonitor()
         self._drops_reported: dict[str, int] = {}
         self._drops_text_s = -math.inf
@@ -286,28 +253,21 @@ class MavlinkBridge:
     def _handle_bus(self, msg) -> None:
         name = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        now = time.monotonic()
+        seen = self.seen
         if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
-            self.state = decode_sim_state(msg)
-            self.state_rx_s = time.monotonic()
-            if not self.on_estimate:
-                self._new_pose(telemetry.formation_pose(self.state))
+            seen.sim_state(decode_sim_state(msg), now)
             self._update_progress()
-        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and self.on_estimate:
-            self.pose_std = np.asarray(msg.std, float)
-            self._new_pose(telemetry.estimate_pose(msg.time_usec, msg.x))
-        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and self.on_estimate:
-            self.fc_estimator_status = msg
+        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and seen.on_estimate:
+            seen.estimate(msg.time_usec, msg.x, msg.std, now)
+        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and seen.on_estimate:
+            seen.fc_estimator_status = msg
         elif name == "FENCE_STATUS" and src == VEHICLE_ID:
-            self.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
+            seen.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
             self.broadcast(msg)
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
-            self.fc_heartbeat = msg
-            if (
-                time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s
-                and self.missions.fence
-            ):
+            if seen.fc_heard(msg, now) and self.missions.fence:
                 self._ask_fc_fence()  # a restarted fc has no fence: is ours still its?
-            self.fc_rx_s = time.monotonic()
             self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
             self.tune.controller = msg.controller
@@ -332,11 +292,6 @@ class MavlinkBridge:
             if text is not None:  # a vehicle text repeated within a second is sent once
                 self.text(msg.severity, text, key=f"{src}:{text}")
 
-    def _new_pose(self, pose: telemetry.FormationPose) -> None:
-        self.pose = pose
-        self.pose_rx_s = time.monotonic()
-        self.poses_rx += 1
-
     @staticmethod
     def _for_me(msg) -> bool:
         return (msg.target_system, msg.target_component) == BRIDGE_ID
@@ -344,7 +299,7 @@ class MavlinkBridge:
     def _fc_report(self, armed: bool, mode: int, t_s: float | None = None) -> None:
         """The fc's armed state and TANDEM_MODE (for sim time ``t_s``, None: now) to the
         lifecycle, and the AUTO sequence's next step it asks for."""
-        state = self.state
+        state = self.seen.state
         auto = self.life.fc_report(
             armed,
             mode,
@@ -369,9 +324,10 @@ class MavlinkBridge:
         self._mission_current_changed()
 
     def _update_progress(self) -> None:
-        if self.state is None:
+        state = self.seen.state
+        if state is None:
             return
-        progress = self.life.progress(self.state.time_s, self.state.payload_pos)
+        progress = self.life.progress(state.time_s, state.payload_pos)
         for seq in progress.reached:
             self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
         if progress.land:
@@ -407,8 +363,7 @@ class MavlinkBridge:
             return
         # the plan starts where the payload is: any state from the last fc_lost_s will do (a
         # loaded machine stalls the stream for a moment; the payload barely moves meanwhile)
-        age = time.monotonic() - self.state_rx_s
-        if self.state is None or age > self.cfg.timeouts.fc_lost_s:
+        if not self.seen.state_within(self.cfg.timeouts.fc_lost_s, time.monotonic()):
             answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
             return
         if self.upload is not None:
@@ -418,7 +373,7 @@ class MavlinkBridge:
         try:
             plan = build_plan(
                 items,
-                self.state.payload_pos,
+                self.seen.state.payload_pos,
                 self.tune.speed_m_s,
                 self.home,
                 self.tune.limits,
@@ -456,7 +411,7 @@ class MavlinkBridge:
     ) -> None:
         """The fc's answer to MISSION: the lifecycle runs ``plan`` (now, or on arming)."""
         if ack == mav.MAV_RESULT_ACCEPTED:
-            self.life.mission_started(plan, count, first_seq, self.state.time_s)
+            self.life.mission_started(plan, count, first_seq, self.seen.state.time_s)
             self._send_mission_current()
         answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
@@ -487,7 +442,9 @@ class MavlinkBridge:
             if reply is not None:
                 self.send_to(link, addr, reply)
         elif name == "TIMESYNC":
-            reply = pings.timesync_reply(msg, self._vehicle_ns())
+            reply = pings.timesync_reply(
+                msg, self.seen.vehicle_ns(time.monotonic(), time.monotonic_ns())
+            )
             if reply is not None:
                 self.send_to(link, addr, reply)
         elif name == "FILE_TRANSFER_PROTOCOL":
@@ -520,13 +477,6 @@ class MavlinkBridge:
             self._param_set(msg, link, addr)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._setpoint(msg, link, addr)
-
-    def _vehicle_ns(self) -> int:
-        """The vehicle's clock (the simulator's time, advanced by the wall clock since its last
-        state), ns; the bridge's monotonic clock before any state."""
-        if self.state is None:
-            return time.monotonic_ns()
-        return round((self.state.time_s + time.monotonic() - self.state_rx_s) * 1e9)
 
     def _setup_signing(self, msg, link, addr) -> None:
         """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
@@ -577,13 +527,12 @@ class MavlinkBridge:
             self.text(mav.MAV_SEVERITY_WARNING, text, key=text)
 
     def _view(self) -> commands.VehicleView:
-        payload = np.zeros(3) if self.state is None else np.asarray(self.state.payload_pos)
         timeout = self.cfg.timeouts.offboard_setpoint_s
         return commands.VehicleView(
             armed=self.life.armed,
             has_mission=bool(self.missions.items),
             resume_seq=self.life.resume_seq,
-            payload_m=payload,
+            payload_m=self.seen.payload_m(),
             setpoint_fresh=time.monotonic() - self.setpoint_rx_s <= timeout,
         )
 
@@ -708,9 +657,9 @@ class MavlinkBridge:
 
     def _path_error(self, targets_m) -> str:
         """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
-        if self.state is None:
+        if self.seen.state is None:
             return ""
-        return self.tune.fence.path_error(self.state.payload_pos, targets_m)
+        return self.tune.fence.path_error(self.seen.state.payload_pos, targets_m)
 
     def _forward_fence(self, items, peer, ids, ack_type: int) -> None:
         """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
@@ -817,7 +766,7 @@ class MavlinkBridge:
         if msg is None:
             answer(
                 mav.MAV_RESULT_UNSUPPORTED
-                if message_id not in _STATE_MESSAGES
+                if message_id not in streams.STATE_MESSAGES
                 else mav.MAV_RESULT_TEMPORARILY_REJECTED
             )
             return
@@ -826,32 +775,11 @@ class MavlinkBridge:
 
     def _set_interval(self, action: commands.SetInterval, link, answer) -> None:
         """SET_MESSAGE_INTERVAL for the link it came on (the other keeps its rates)."""
-        streams = self.streams[link.name]
-        cls = mav.mavlink_map.get(action.message_id)
-        name = cls.msgname if cls is not None else None
-        if name not in streams.intervals_s:
-            answer(mav.MAV_RESULT_UNSUPPORTED)
-            return
-        if action.interval_us == 0:
-            interval = self.default_intervals[name]
-        elif action.interval_us < 0:
-            interval = 0.0
-        else:
-            interval = max(action.interval_us * 1e-6, 0.02)
-        if name == "HEARTBEAT" and interval <= 0:
-            answer(mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off")
-            return
-        streams.set_interval(name, interval)
-        answer(mav.MAV_RESULT_ACCEPTED)
+        answer(*self.streams.set_interval(link.name, action.message_id, action.interval_us))
 
     def _get_interval(self, message_id: int, link, addr, answer) -> None:
         """GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL of this link (us; -1 off, 0 not a stream)."""
-        cls = mav.mavlink_map.get(message_id)
-        interval_s = self.streams[link.name].intervals_s.get(cls.msgname if cls else "")
-        if interval_s is None:
-            interval_us = 0
-        else:
-            interval_us = round(interval_s * 1e6) if interval_s > 0 else -1
+        interval_us = self.streams.interval_us(link.name, message_id)
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, mav.MAVLink_message_interval_message(message_id, interval_us))
 
@@ -895,85 +823,29 @@ class MavlinkBridge:
         self.to_fc(command, params, done)
 
     # ------------------------------------------------------------------ streams
-    def _state_fresh(self) -> bool:
-        """A truth state and the pose clients see (the same, or the fc's estimate) are fresh."""
-        now, stale = time.monotonic(), self.settings.state_stale_s
-        return now - self.state_rx_s <= stale and now - self.pose_rx_s <= stale
-
-    def _live(self) -> bool:
-        return (
-            self._state_fresh()
-            and self.state is not None
-            and self.state.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED
-            and time.monotonic() - self.fc_rx_s <= self.cfg.timeouts.fc_lost_s
-        )
-
     def _build(self, message_id: int):
         """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""
-        cls = mav.mavlink_map.get(message_id)
-        name = cls.msgname if cls is not None else ""
-        fresh = self.pose is not None and self._state_fresh()
-        if name == "HEARTBEAT":
-            if time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s:
-                return None
-            status = self.fc_heartbeat.system_status
-            if self.state is not None and self.state.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
-                status = mav.MAV_STATE_EMERGENCY
-            return telemetry.heartbeat(self.life.reported_mode(), self.life.armed, status)
-        if name == "LOCAL_POSITION_NED":
-            return telemetry.local_position_ned(self.pose) if fresh else None
-        if name == "ATTITUDE":
-            return telemetry.attitude(self.pose) if fresh else None
-        if name == "ATTITUDE_QUATERNION":
-            return telemetry.attitude_quaternion(self.pose) if fresh else None
-        if name == "GLOBAL_POSITION_INT":
-            return telemetry.global_position_int(self.pose, self.home) if fresh else None
-        if name == "SYS_STATUS":
-            errors = sum(link.bad_bytes + link.dropped for link in self.links)
-            return telemetry.sys_status(self._live(), errors_comm=errors)
-        if name == "EXTENDED_SYS_STATE":
-            return telemetry.extended_sys_state(self.life.armed)
-        if name == "MISSION_CURRENT":
+        if message_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             msg = self._mission_current()
             self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
             return msg
-        if name == "HOME_POSITION":
-            return telemetry.home_position(self.home)
-        if name == "GPS_GLOBAL_ORIGIN":
-            return telemetry.gps_global_origin(self.home)
-        if name == "GPS_RAW_INT":
-            return telemetry.gps_raw_int(self.pose, self.home) if fresh else None
-        if name == "VFR_HUD":
-            rotor_max = self.settings.vehicle.rotor_speed_max
-            return (
-                telemetry.vfr_hud(self.pose, self.home, self.state.rotor_speed, rotor_max)
-                if fresh
-                else None
-            )
-        if name == "ALTITUDE":
-            return telemetry.altitude(self.pose, self.home) if fresh else None
-        if name == "ODOMETRY":
-            return telemetry.odometry(self.pose, self.pose_std) if fresh else None
-        if name == "ESTIMATOR_STATUS":
-            if self.on_estimate and self.fc_estimator_status is not None and self._live():
-                return self.fc_estimator_status  # the fc's EKF, as PX4's EKF2 reports itself
-            t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
-            return telemetry.estimator_status(t_us, self._live() and not self.on_estimate)
-        if name == "BATTERY_STATUS":
-            return telemetry.battery_status()
-        if name == "SYSTEM_TIME":
-            boot_ms = self.pose.time_boot_ms if self.pose is not None else 0
-            return telemetry.system_time(boot_ms, time.time())
-        if name == "FENCE_STATUS":
-            return self.fc_fence_status
-        if name == "AUTOPILOT_VERSION":
-            return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
-        return None
+        status = streams.Status(
+            now_s=time.monotonic(),
+            wall_s=time.time(),
+            mode=self.life.reported_mode(),
+            armed=self.life.armed,
+            errors_comm=sum(link.bad_bytes + link.dropped for link in self.links),
+            home=self.home,
+            rotor_speed_max=self.settings.vehicle.rotor_speed_max,
+            sw_version=self.sw_version,
+            sysid=VEHICLE_ID.sysid,
+        )
+        return streams.build(self.seen, message_id, status)
 
     def _housekeeping(self, now: float) -> None:
         built: dict[str, object] = {}
         for link in self.links:
-            for name in self.streams[link.name].due(now):
+            for name in self.streams.due(link.name, now):
                 if name not in built:
                     built[name] = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
                 if built[name] is None or self._repeats_state(link.name, name):
@@ -997,15 +869,8 @@ class MavlinkBridge:
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
 
     def _repeats_state(self, link_name: str, name: str) -> bool:
-        """Whether stream ``name`` would send the same simulator state message again on this
-        link (a lockstep simulator idles slower than the streams): once per stream and link."""
-        if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
-            return False
-        key = (link_name, name)
-        if self._state_sent.get(key) == self.poses_rx:
-            return True
-        self._state_sent[key] = self.poses_rx
-        return False
+        """Whether stream ``name`` would send the same simulator state again on this link."""
+        return self.streams.repeats_state(link_name, name, self.seen.poses_rx)
 
     def _pace_for_clients(self, now: float) -> None:
         """Lockstep with ``[lockstep] client_pace``: the simulator paced while a UDP client is
@@ -1075,19 +940,6 @@ class MavlinkBridge:
                 self._drops_reported[f"{link.name}:{reason}"] = count
             detail = ", ".join(f"{n} {r}" for r, n in new.items() if n)
             self.text(mav.MAV_SEVERITY_WARNING, f"{link.name} link dropped {detail}")
-
-
-_STATE_MESSAGES = {
-    mav.MAVLINK_MSG_ID_HEARTBEAT,
-    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mav.MAVLINK_MSG_ID_ATTITUDE,
-    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mav.MAVLINK_MSG_ID_GPS_RAW_INT,
-    mav.MAVLINK_MSG_ID_VFR_HUD,
-    mav.MAVLINK_MSG_ID_ALTITUDE,
-    mav.MAVLINK_MSG_ID_ODOMETRY,
-}
 
 
 def _tandem_mode(mode: int) -> tuple:

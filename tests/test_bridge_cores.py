@@ -3,12 +3,17 @@ the parameter table over ``Tunables``, the bus view and its telemetry, the drop 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from bridge import px4, streams
+from bridge.bus_view import BusView
 from bridge.config import load_settings
+from bridge.geo import HomeProjection
 from bridge.params import INT32, REAL32, wire_to_int32
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages.dialect import mavlink as mav
+from messages.state import SimStateArrays
 from tests.sil import ROOT
 
 
@@ -41,3 +46,84 @@ def test_params_set_the_tunables_here_or_ask_the_fc(settings):
     assert wire_to_int32(law.param_value) == -1 and law.param_type == INT32  # not heard yet
     tune.fc_accepted(mav.MAV_CMD_TANDEM_SET_CONTROLLER, (1.0, 0, 0, 0, 0, 0, 0))
     assert wire_to_int32(table.read("TDM_CTRL_LAW", -1).param_value) == 1
+
+
+def _state(sim_status=mav.TANDEM_SIM_STATUS_RUNNING) -> SimStateArrays:
+    level = np.array([[1.0, 0.0, 0.0, 0.0]] * 2)
+    return SimStateArrays(
+        time_usec=2_000_000, tick=10, quad_pos=np.zeros((2, 3)), quad_vel=np.zeros((2, 3)),
+        quad_q=level, quad_rates=np.zeros((2, 3)), payload_pos=np.array([0.5, -0.25, 1.0]),
+        payload_vel=np.zeros(3), cable_tension=np.ones(2), cable_taut=np.array([True, True]),
+        rotor_speed=np.full(8, 400.0), sim_status=sim_status,
+    )  # fmt: skip
+
+
+def _status(now_s: float) -> streams.Status:
+    return streams.Status(
+        now_s=now_s, wall_s=1.7e9, mode=px4.LOITER, armed=True, errors_comm=3,
+        home=HomeProjection(47.0, 8.0, 400.0), rotor_speed_max=800.0,
+        sw_version=(1, 2, 3), sysid=1,
+    )  # fmt: skip
+
+
+def test_the_bus_view_builds_telemetry_only_while_fresh_and_live():
+    view = BusView(on_estimate=False, stale_s=1.0, fc_lost_s=3.0)
+    pos_id, hb_id = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_HEARTBEAT
+    assert streams.build(view, pos_id, _status(0.0)) is None  # no state yet
+    assert streams.build(view, hb_id, _status(0.0)) is None  # no fc yet
+    assert view.fc_heard(mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3), 10.0)
+    assert not view.fc_heard(view.fc_heartbeat, 11.0)  # heard on time
+    view.sim_state(_state(), 11.0)
+    assert view.poses_rx == 1 and view.live(11.5)
+    lp = streams.build(view, pos_id, _status(11.5))
+    assert (lp.x, lp.y, lp.z) == pytest.approx((0.5, 0.25, -1.0))  # NED
+    assert streams.build(view, hb_id, _status(11.5)).system_status == mav.MAV_STATE_ACTIVE
+    assert streams.build(view, mav.MAVLINK_MSG_ID_SYS_STATUS, _status(11.5)).errors_comm == 3
+    assert streams.build(view, pos_id, _status(12.5)) is None  # stale
+    assert not view.live(12.5)
+    assert streams.build(view, hb_id, _status(14.5)) is None  # the fc lost
+    assert view.vehicle_ns(11.25, 0) == round(2.25e9)  # sim time + monotonic since the state
+    view.sim_state(_state(mav.TANDEM_SIM_STATUS_DIVERGED), 15.0)
+    view.fc_heard(view.fc_heartbeat, 15.0)
+    assert streams.build(view, hb_id, _status(15.0)).system_status == mav.MAV_STATE_EMERGENCY
+    assert not view.live(15.0)
+    assert streams.build(view, 999_999, _status(15.0)) is None  # unknown id
+
+
+def test_an_estimate_view_keeps_the_truth_for_missions_and_shows_the_estimate():
+    view = BusView(on_estimate=True, stale_s=1.0, fc_lost_s=3.0)
+    view.sim_state(_state(), 1.0)
+    assert view.pose is None and view.poses_rx == 0  # the truth is not what clients see
+    x = np.zeros(26)
+    x[0:6:2] = [2.0, 0.0, 1.5]  # payload x, y, z (each followed by its rate)
+    view.estimate(2_000_000, x, np.full(26, 0.01), 1.0)
+    assert view.poses_rx == 1 and view.pose.position_ned == pytest.approx([2.0, 0.0, -1.5])
+    assert view.payload_m() == pytest.approx([0.5, -0.25, 1.0])
+
+
+def test_link_streams_set_and_get_intervals_per_link_and_send_a_state_once():
+    rates = {"HEARTBEAT": 1.0, "LOCAL_POSITION_NED": 10.0, "SYS_STATUS": 0.0}
+    links = streams.LinkStreams(rates)
+    lp = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    assert links.interval_us("gcs", lp) == 100_000
+    assert links.set_interval("gcs", lp, 5_000) == (mav.MAV_RESULT_ACCEPTED, "")
+    assert links.interval_us("gcs", lp) == 20_000  # 50 Hz at most
+    assert links.interval_us("api", lp) == 100_000  # the other link keeps its rate
+    assert links.set_interval("gcs", lp, -1)[0] == mav.MAV_RESULT_ACCEPTED
+    assert links.interval_us("gcs", lp) == -1
+    assert links.set_interval("gcs", lp, 0)[0] == mav.MAV_RESULT_ACCEPTED
+    assert links.interval_us("gcs", lp) == 100_000  # the default again
+    hb = mav.MAVLINK_MSG_ID_HEARTBEAT
+    assert links.set_interval("gcs", hb, -1) == (
+        mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off"
+    )  # fmt: skip
+    assert links.set_interval("gcs", mav.MAVLINK_MSG_ID_PING, 1e5)[0] == mav.MAV_RESULT_UNSUPPORTED
+    assert links.interval_us("gcs", mav.MAVLINK_MSG_ID_PING) == 0  # not a stream
+    assert links.interval_us("gcs", mav.MAVLINK_MSG_ID_SYS_STATUS) == -1  # off
+    assert not links.repeats_state("gcs", "LOCAL_POSITION_NED", 1)
+    assert links.repeats_state("gcs", "LOCAL_POSITION_NED", 1)
+    assert not links.repeats_state("api", "LOCAL_POSITION_NED", 1)
+    assert not links.repeats_state("gcs", "LOCAL_POSITION_NED", 2)
+    assert not links.repeats_state("gcs", "SYS_STATUS", 2) and not links.repeats_state(
+        "gcs", "SYS_STATUS", 2
+    )  # not a state message: every time

@@ -701,7 +701,7 @@ def test_a_simulator_state_is_streamed_once_per_stream_and_link():
             pass
 
     bridge = MavlinkBridge(load_settings(ROOT / "config"), NoBus())
-    bridge.pose = telemetry.formation_pose(_state())
+    bridge.seen.pose = telemetry.formation_pose(_state())
     assert not bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
     assert bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
     assert not bridge._repeats_state("api", "LOCAL_POSITION_NED")  # each link its own
@@ -908,8 +908,10 @@ def test_the_bridge_on_sensors_streams_the_fc_estimate(tmp_path):
     for sensors, north in (("simulated", 1.5), ("truth", 1.0)):
         settings = load_settings(make_config_dir(tmp_path / sensors, sensors=sensors))
         bridge = MavlinkBridge(settings, NoBus())
-        bridge.fc_rx_s = 1e18  # the fc is heard
-        bridge.fc_heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
+        bridge.seen.fc_rx_s = 1e18  # the fc is heard
+        bridge.seen.fc_heartbeat = mav.MAVLink_heartbeat_message(
+            2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3
+        )
         for msg in (encode_sim_state(s), est, status):
             bridge._handle_bus(
                 _parse(msg, (1, 25) if msg is not est and msg is not status else (1, 1))
