@@ -12,14 +12,12 @@ streams and timeouts, so the translation state needs no locks.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import logging
 import math
 import queue
 import threading
 import time
-from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -39,6 +37,8 @@ from bridge import (
 from bridge.bus_view import BusView
 from bridge.client_pace import PACE_LEASE_S, ClientPace, PaceAnswer
 from bridge.config import BridgeSettings, parse_allow
+from bridge.drop_reports import DropReports
+from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
 from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import Admission, UdpLink, is_loopback
@@ -79,17 +79,6 @@ BUS_INBOUND = [
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
 SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
-DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
-DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
-
-
-@dataclass
-class Pending:
-    """A request sent to the fc whose COMMAND_ACK the bridge waits for."""
-
-    command: int
-    deadline_s: float
-    on_result: object  # callable(result: int | None); None = no answer before the deadline
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -139,17 +128,13 @@ class MavlinkBridge:
         self.setpoint_rx_s = -math.inf
         self.setpoint_sent_m = None
         self.upload: tuple | None = None  # (FcUpload, on_done)
-        self.pending: dict[int, collections.deque[Pending]] = collections.defaultdict(
-            collections.deque
-        )
+        self.pending = PendingAcks(cfg.timeouts.command_ack_s)
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
         self._text_last: dict[str, float] = {}
         self._mission_current_sent = None  # (seq, total, state) last broadcast
         self.datalink = datalink.DatalinkMonitor()
-        self._drops_reported: dict[str, int] = {}
-        self._drops_text_s = -math.inf
-        self._drops_seen_s: float | None = None  # first drop not reported yet
+        self.drops = DropReports()
         # a lockstep simulator paced while UDP clients are connected
         self.client_pace = ClientPace(cfg.lockstep.client_pace, cfg.timeouts.command_ack_s)
         self.links: list[UdpLink] = []
@@ -246,8 +231,7 @@ class MavlinkBridge:
                 VEHICLE_ID.sysid, VEHICLE_ID.compid, command, 0, *params
             )
         )
-        timeout = self.cfg.timeouts.command_ack_s
-        self.pending[command].append(Pending(command, time.monotonic() + timeout, on_result))
+        self.pending.sent(command, time.monotonic(), on_result)
 
     # ------------------------------------------------------------------ bus side
     def _handle_bus(self, msg) -> None:
@@ -276,9 +260,7 @@ class MavlinkBridge:
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
                 self._pace_said(self.client_pace.answered(msg.result))
         elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
-            waiting = self.pending.get(msg.command)
-            if waiting:
-                waiting.popleft().on_result(msg.result)
+            self.pending.acked(msg.command, msg.result)
         elif name == "MISSION_COUNT" and src == VEHICLE_ID and self._for_me(msg):
             if msg.mission_type == mav.MAV_MISSION_TYPE_FENCE and msg.count == 0:
                 self._fc_fence_gone()
@@ -855,9 +837,7 @@ class MavlinkBridge:
             self.send_to(peer[0], peer[1], reply)
         if self.upload is not None:
             self._upload_step(self.upload[0].poll(now))
-        for waiting in self.pending.values():
-            while waiting and waiting[0].deadline_s < now:
-                waiting.popleft().on_result(None)
+        self.pending.expire(now)
         if self.datalink.check(now, self.tune.dll_timeout_s):
             self._datalink_lost()
         self._report_drops(now)
@@ -917,29 +897,10 @@ class MavlinkBridge:
             self._forward(land, lambda result, text="": None)
 
     def _report_drops(self, now: float) -> None:
-        """A STATUSTEXT (and a log line) per link that dropped frames since the last report:
-        DROPS_BATCH_S after the first new drop (a burst is one text), at most every
-        DROPS_TEXT_S."""
-        total = sum(link.dropped for link in self.links)
-        if total == sum(self._drops_reported.values()):
-            return
-        if self._drops_seen_s is None:
-            self._drops_seen_s = now
-        if now - self._drops_seen_s < DROPS_BATCH_S or now - self._drops_text_s < DROPS_TEXT_S:
-            return
-        self._drops_seen_s = None
-        for link in self.links:
-            new = {
-                reason: count - self._drops_reported.get(f"{link.name}:{reason}", 0)
-                for reason, count in link.drops.items()
-            }
-            if not any(new.values()):
-                continue
-            self._drops_text_s = now
-            for reason, count in link.drops.items():
-                self._drops_reported[f"{link.name}:{reason}"] = count
-            detail = ", ".join(f"{n} {r}" for r, n in new.items() if n)
-            self.text(mav.MAV_SEVERITY_WARNING, f"{link.name} link dropped {detail}")
+        """A STATUSTEXT (and a log line) per link that dropped frames (bridge/drop_reports.py)."""
+        counts = {link.name: dict(link.drops) for link in self.links}
+        for name, detail in self.drops.due(now, counts):
+            self.text(mav.MAV_SEVERITY_WARNING, f"{name} link dropped {detail}")
 
 
 def _tandem_mode(mode: int) -> tuple:

@@ -9,6 +9,8 @@ import pytest
 from bridge import px4, streams
 from bridge.bus_view import BusView
 from bridge.config import load_settings
+from bridge.drop_reports import DROPS_BATCH_S, DROPS_TEXT_S, DropReports
+from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
 from bridge.params import INT32, REAL32, wire_to_int32
 from bridge.vehicle_params import Tunables, vehicle_params
@@ -127,3 +129,34 @@ def test_link_streams_set_and_get_intervals_per_link_and_send_a_state_once():
     assert not links.repeats_state("gcs", "SYS_STATUS", 2) and not links.repeats_state(
         "gcs", "SYS_STATUS", 2
     )  # not a state message: every time
+
+
+def test_drops_are_reported_per_link_after_a_batch_and_at_most_every_ten_seconds():
+    reports = DropReports()
+    counts = {"gcs": {"unsigned": 0, "replayed": 0}, "api": {"unsigned": 0}}
+    assert reports.due(0.0, counts) == []
+    counts["gcs"]["unsigned"] = 1
+    assert reports.due(1.0, counts) == []  # the first drop: wait for the rest of a burst
+    counts["gcs"]["replayed"] = 2
+    assert reports.due(1.0 + DROPS_BATCH_S, counts) == [("gcs", "1 unsigned, 2 replayed")]
+    assert reports.due(2.0, counts) == []  # told
+    counts["api"]["unsigned"] = 1
+    assert reports.due(3.0, counts) == []
+    assert reports.due(5.0, counts) == []  # within DROPS_TEXT_S of the last report
+    assert reports.due(1.5 + DROPS_TEXT_S, counts) == [("api", "1 unsigned")]
+
+
+def test_pending_acks_answer_the_oldest_request_and_time_out_with_none():
+    pending, results = PendingAcks(timeout_s=1.0), []
+    pending.sent(400, 0.0, lambda r: results.append(("a", r)))
+    pending.sent(400, 0.5, lambda r: results.append(("b", r)))
+    pending.sent(176, 0.5, lambda r: results.append(("c", r)))
+    pending.acked(511, 0)  # not asked: ignored
+    pending.acked(400, mav.MAV_RESULT_DENIED)
+    assert results == [("a", mav.MAV_RESULT_DENIED)]
+    pending.expire(1.4)
+    assert len(results) == 1  # none past its deadline yet
+    pending.expire(1.6)
+    assert results[1:] == [("b", None), ("c", None)]
+    pending.acked(400, 0)  # a late answer: nobody waits
+    assert len(results) == 3
