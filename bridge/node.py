@@ -44,12 +44,12 @@ from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import Admission, UdpLink, is_loopback
 from bridge.mission_plan import PlanError, TimedPlan, build_plan, validate
 from bridge.mission_protocol import ClientMissions, FcUpload
+from bridge.offboard import OffboardSetpoints, SetpointIn
 from bridge.params import REAL32, param_id
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.fence import encode_zones
-from messages.frames import ned_to_zup, zup_to_ned
 from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import StatustextAssembler
@@ -76,8 +76,6 @@ BUS_INBOUND = [
     "FENCE_STATUS",
     "MISSION_COUNT",
 ]
-POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
-SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
 TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 
 
@@ -124,9 +122,7 @@ class MavlinkBridge:
         )
         # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
         self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
-        self.setpoint_m = None  # latest client setpoint, world z up
-        self.setpoint_rx_s = -math.inf
-        self.setpoint_sent_m = None
+        self.offboard = OffboardSetpoints(cfg.timeouts.offboard_setpoint_s)
         self.upload: tuple | None = None  # (FcUpload, on_done)
         self.pending = PendingAcks(cfg.timeouts.command_ack_s)
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
@@ -509,13 +505,12 @@ class MavlinkBridge:
             self.text(mav.MAV_SEVERITY_WARNING, text, key=text)
 
     def _view(self) -> commands.VehicleView:
-        timeout = self.cfg.timeouts.offboard_setpoint_s
         return commands.VehicleView(
             armed=self.life.armed,
             has_mission=bool(self.missions.items),
             resume_seq=self.life.resume_seq,
             payload_m=self.seen.payload_m(),
-            setpoint_fresh=time.monotonic() - self.setpoint_rx_s <= timeout,
+            setpoint_fresh=self.offboard.fresh(time.monotonic()),
         )
 
     def _command(self, msg, link, addr) -> None:
@@ -693,55 +688,37 @@ class MavlinkBridge:
         self._publish_setpoint(target_m)
 
     def _publish_setpoint(self, target_m) -> None:
-        t_ned = zup_to_ned(target_m)
-        self.setpoint_sent_m = np.asarray(target_m, float).copy()
-        ignore = 0b110111111000  # position only (velocity, acceleration, yaw, yaw rate ignored)
-        self.bus.publish(
-            mav.MAVLink_set_position_target_local_ned_message(
-                0, VEHICLE_ID.sysid, VEHICLE_ID.compid, mav.MAV_FRAME_LOCAL_NED, ignore,
-                *map(float, t_ned), 0, 0, 0, 0, 0, 0, 0, 0,
-            )
-        )  # fmt: skip
+        self.bus.publish(self.offboard.target_message(target_m, *VEHICLE_ID))
 
     def _start_offboard(self, answer) -> None:
-        if self.setpoint_m is None:
+        target = self.offboard.latest_m
+        if target is None:
             answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "OFFBOARD needs a setpoint stream first")
             return
-        error = self._outside(self.setpoint_m)
+        error = self._outside(target)
         if error:
             answer(mav.MAV_RESULT_DENIED, error)
             return
         self.life.offboard_started()
-        self._send_setpoint(self.setpoint_m)
+        self._send_setpoint(target)
         answer(mav.MAV_RESULT_ACCEPTED)
 
     def _setpoint(self, msg, link, addr) -> None:
         if msg.target_component not in (0, VEHICLE_ID.compid):
             return
-        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
-            self.text(
-                mav.MAV_SEVERITY_WARNING,
-                "offboard: LOCAL_NED position setpoints only",
-                link, addr, key="setpoint-frame",
-            )  # fmt: skip
-            return
-        target = ned_to_zup([msg.x, msg.y, msg.z])
-        if not np.all(np.isfinite(target)):
-            return
-        self.setpoint_m = target
-        self.setpoint_rx_s = time.monotonic()
-        if not (self.life.offboard and self.life.armed):
-            return
-        if (
-            self.setpoint_sent_m is not None
-            and np.linalg.norm(target - self.setpoint_sent_m) < SETPOINT_MOVE_M
-        ):
-            return  # the same target: the move goes on
-        error = self._outside(target) or self._path_error([target])
-        if error:
-            self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
-            return
-        self._send_setpoint(target)
+        flying = self.life.offboard and self.life.armed
+        turn, target = self.offboard.receive(
+            msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), time.monotonic(), flying
+        )
+        if turn is SetpointIn.BAD_FRAME:
+            self.text(mav.MAV_SEVERITY_WARNING, "offboard: LOCAL_NED position setpoints only",
+                      link, addr, key="setpoint-frame")  # fmt: skip
+        elif turn is SetpointIn.MOVE:
+            error = self._outside(target) or self._path_error([target])
+            if error:
+                self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
+                return
+            self._send_setpoint(target)
 
     def _send_message(self, message_id: int, link, addr, answer) -> None:
         msg = self._build(message_id)
@@ -842,8 +819,7 @@ class MavlinkBridge:
             self._datalink_lost()
         self._report_drops(now)
         self._pace_for_clients(now)
-        timeout = self.cfg.timeouts.offboard_setpoint_s
-        if self.life.offboard and now - self.setpoint_rx_s > timeout:
+        if self.life.offboard and not self.offboard.fresh(now):
             self.life.offboard_ended()
             self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
             self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)

@@ -12,6 +12,7 @@ from bridge.config import load_settings
 from bridge.drop_reports import DROPS_BATCH_S, DROPS_TEXT_S, DropReports
 from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
+from bridge.offboard import OffboardSetpoints, SetpointIn
 from bridge.params import INT32, REAL32, wire_to_int32
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages.dialect import mavlink as mav
@@ -160,3 +161,22 @@ def test_pending_acks_answer_the_oldest_request_and_time_out_with_none():
     assert results[1:] == [("b", None), ("c", None)]
     pending.acked(400, 0)  # a late answer: nobody waits
     assert len(results) == 3
+
+
+def test_offboard_setpoints_keep_the_latest_and_send_a_target_once():
+    sp = OffboardSetpoints(timeout_s=0.5)
+    ned = mav.MAV_FRAME_LOCAL_NED
+    assert sp.receive(mav.MAV_FRAME_BODY_NED, 0, (1, 2, -3), 0.0, True) == (
+        SetpointIn.BAD_FRAME, None
+    )  # fmt: skip
+    assert sp.receive(ned, 0b111, (1, 2, -3), 0.0, True)[0] is SetpointIn.BAD_FRAME
+    assert sp.receive(ned, 0, (1, float("nan"), -3), 0.0, True)[0] is SetpointIn.NOT_FINITE
+    assert sp.latest_m is None and not sp.fresh(0.0)
+    turn, target = sp.receive(ned, 0, (1.0, 2.0, -3.0), 1.0, False)
+    assert turn is SetpointIn.HELD and target == pytest.approx([1.0, -2.0, 3.0])  # z up
+    assert sp.fresh(1.5) and not sp.fresh(1.6)
+    assert sp.receive(ned, 0, (1.0, 2.0, -3.0), 2.0, True)[0] is SetpointIn.MOVE
+    msg = sp.target_message(target, 1, 1)
+    assert (msg.x, msg.y, msg.z, msg.type_mask) == (1.0, 2.0, -3.0, 0b110111111000)
+    assert sp.receive(ned, 0, (1.0, 2.0005, -3.0), 2.1, True)[0] is SetpointIn.SAME
+    assert sp.receive(ned, 0, (1.0, 2.01, -3.0), 2.2, True)[0] is SetpointIn.MOVE
