@@ -12,7 +12,6 @@ streams and timeouts, so the translation state needs no locks.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import queue
@@ -21,13 +20,10 @@ import time
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
-import numpy as np
-
 from bridge import (
     auto_modes,
     commands,
     datalink,
-    fence,
     ftp,
     pings,
     streams,
@@ -40,27 +36,19 @@ from bridge.config import BridgeSettings, parse_allow
 from bridge.drop_reports import DropReports
 from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
-from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import Admission, UdpLink, is_loopback
-from bridge.mission_plan import PlanError, TimedPlan, build_plan, validate
-from bridge.mission_protocol import ClientMissions, FcUpload
-from bridge.offboard import OffboardSetpoints, SetpointIn
-from bridge.params import REAL32, param_id
+from bridge.params import param_id
+from bridge.vehicle import VEHICLE_ID, Vehicle
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
 from messages.dialect import mavlink as mav
-from messages.fence import encode_zones
-from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import StatustextAssembler
-from messages.vocabulary import Mode
 
 LOG = logging.getLogger("tandem.mavlink")
 
 BRIDGE_ID = keys.MAVLINK_BRIDGE
 """The bridge's identity on the bus (QGroundControl's own 255/190 is tandem-gcs's)."""
-VEHICLE_ID = keys.FLIGHT_CONTROLLER
-"""The identity UDP clients see: the vehicle's autopilot 1/1."""
 
 BUS_INBOUND = [
     "TANDEM_SIM_STATE",
@@ -101,14 +89,6 @@ class MavlinkBridge:
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
         self.tune = Tunables.of(settings)  # what PARAM_SET changes, and the fc's confirmed values
-        self.missions = ClientMissions(
-            lambda items: validate(items, self.home, self.tune.limits),
-            self._mission_replaced,
-            cfg.mission.max_items,
-            validate_fence=lambda items: fence.parse(items, self.home),
-            on_fence=self._fence_replaced,
-            forward_fence=self._forward_fence,
-        )
         self.streams = streams.LinkStreams(streams.default_rates_hz(cfg.rates))
         self.params = vehicle_params(settings, self.tune, VEHICLE_ID.sysid)
         self.ftp = ftp.FtpServer(
@@ -120,15 +100,16 @@ class MavlinkBridge:
             stale_s=settings.state_stale_s,
             fc_lost_s=cfg.timeouts.fc_lost_s,
         )
-        # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
-        self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
-        self.offboard = OffboardSetpoints(cfg.timeouts.offboard_setpoint_s)
-        self.upload: tuple | None = None  # (FcUpload, on_done)
+        self.vehicle = Vehicle(
+            self, self.home, self.seen, self.tune, self.params,
+            end_slack_s=2.0 * settings.control_period_s,
+            max_items=cfg.mission.max_items,
+            offboard_timeout_s=cfg.timeouts.offboard_setpoint_s,
+        )  # fmt: skip
         self.pending = PendingAcks(cfg.timeouts.command_ack_s)
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
         self._text_last: dict[str, float] = {}
-        self._mission_current_sent = None  # (seq, total, state) last broadcast
         self.datalink = datalink.DatalinkMonitor()
         self.drops = DropReports()
         # a lockstep simulator paced while UDP clients are connected
@@ -201,6 +182,12 @@ class MavlinkBridge:
     def send_to(self, link: UdpLink, addr, msg) -> None:
         link.send(link.encode(msg), addr)
 
+    def publish(self, msg) -> None:
+        self.bus.publish(msg)
+
+    def now(self) -> float:
+        return time.monotonic()
+
     def broadcast(self, msg) -> None:
         for link in self.links:
             link.broadcast(link.encode(msg))
@@ -237,7 +224,7 @@ class MavlinkBridge:
         seen = self.seen
         if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
             seen.sim_state(decode_sim_state(msg), now)
-            self._update_progress()
+            self.vehicle.update_progress()
         elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and seen.on_estimate:
             seen.estimate(msg.time_usec, msg.x, msg.std, now)
         elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and seen.on_estimate:
@@ -246,12 +233,14 @@ class MavlinkBridge:
             seen.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
             self.broadcast(msg)
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
-            if seen.fc_heard(msg, now) and self.missions.fence:
-                self._ask_fc_fence()  # a restarted fc has no fence: is ours still its?
-            self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+            if seen.fc_heard(msg, now) and self.vehicle.missions.fence:
+                self.vehicle.ask_fc_fence()  # a restarted fc has no fence: is ours still its?
+            self.vehicle.fc_report(
+                bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode
+            )
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
             self.tune.controller = msg.controller
-            self._fc_report(self.life.armed, msg.mode, msg.time_usec * 1e-6)
+            self.vehicle.fc_report(self.vehicle.life.armed, msg.mode, msg.time_usec * 1e-6)
         elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
                 self._pace_said(self.client_pace.answered(msg.result))
@@ -259,12 +248,12 @@ class MavlinkBridge:
             self.pending.acked(msg.command, msg.result)
         elif name == "MISSION_COUNT" and src == VEHICLE_ID and self._for_me(msg):
             if msg.mission_type == mav.MAV_MISSION_TYPE_FENCE and msg.count == 0:
-                self._fc_fence_gone()
+                self.vehicle.fc_fence_gone()
         elif (
             name in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") and src == VEHICLE_ID
         ):
-            if self.upload is not None and self._for_me(msg):
-                self._upload_step(self.upload[0].handle(msg, time.monotonic()))
+            if self._for_me(msg):
+                self.vehicle.fc_mission_reply(msg)
         elif name == "STATUSTEXT" and src[0] == VEHICLE_ID.sysid:
             text = self.texts.add(msg, src)
             if text is not None:  # a vehicle text repeated within a second is sent once
@@ -273,133 +262,6 @@ class MavlinkBridge:
     @staticmethod
     def _for_me(msg) -> bool:
         return (msg.target_system, msg.target_component) == BRIDGE_ID
-
-    def _fc_report(self, armed: bool, mode: int, t_s: float | None = None) -> None:
-        """The fc's armed state and TANDEM_MODE (for sim time ``t_s``, None: now) to the
-        lifecycle, and the AUTO sequence's next step it asks for."""
-        state = self.seen.state
-        auto = self.life.fc_report(
-            armed,
-            mode,
-            t_s,
-            state.time_s if state is not None else 0.0,
-            None if state is None else np.asarray(state.payload_pos),
-            2.0 * self.tune.limits.acceptance_radius_m,
-        )
-        seq = auto.sequence
-        if seq is None:
-            return
-        if auto.step is AutoStep.SHORT:
-            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
-        elif auto.step is AutoStep.NEXT and seq.target is not None:
-            self._publish_setpoint(seq.target)
-        elif auto.step is AutoStep.LAND:
-            self._auto_land(seq, lambda result, text="": None)
-
-    # ------------------------------------------------------------------ missions
-    def _mission_replaced(self, items) -> None:
-        self.life.mission_replaced()
-        self._mission_current_changed()
-
-    def _update_progress(self) -> None:
-        state = self.seen.state
-        if state is None:
-            return
-        progress = self.life.progress(state.time_s, state.payload_pos)
-        for seq in progress.reached:
-            self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
-        if progress.land:
-            self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
-        if progress.changed:
-            self._mission_current_changed()
-
-    def _mission_current_changed(self) -> None:
-        """MISSION_CURRENT to every link if it differs from the last one sent (PX4 sends it on
-        a change and at its stream rate, never per state)."""
-        msg = self._mission_current()
-        if (msg.seq, msg.total, msg.mission_state) != self._mission_current_sent:
-            self._send_mission_current()
-
-    def _send_mission_current(self) -> None:
-        msg = self._mission_current()
-        self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
-        self.broadcast(msg)
-
-    def _mission_current(self):
-        now = self.life.mission_current(len(self.missions.items))
-        return mav.MAVLink_mission_current_message(now.seq, now.total, now.state)
-
-    def _start_mission(self, first_seq: int, answer) -> None:
-        """Upload the client's mission (from ``first_seq``, starting where the payload is) to
-        the fc, then select MISSION; ``answer(result, text)`` once done."""
-        items = self.missions.items
-        if not items:
-            answer(mav.MAV_RESULT_DENIED, "no mission uploaded")
-            return
-        if self.life.flying_mission:
-            answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
-            return
-        # the plan starts where the payload is: any state from the last fc_lost_s will do (a
-        # loaded machine stalls the stream for a moment; the payload barely moves meanwhile)
-        if not self.seen.state_within(self.cfg.timeouts.fc_lost_s, time.monotonic()):
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
-            return
-        if self.upload is not None:
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "a mission upload to the fc is running")
-            return
-        first_seq = min(first_seq, len(items) - 1)
-        try:
-            plan = build_plan(
-                items,
-                self.seen.state.payload_pos,
-                self.tune.speed_m_s,
-                self.home,
-                self.tune.limits,
-                first_seq,
-            )
-        except PlanError as exc:
-            answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
-            return
-        error = self._path_error(plan.positions_m)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, f"mission refused: {error}")
-            return
-        fc_items = encode_waypoints(
-            plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
-        )
-
-        upload = FcUpload(fc_items, VEHICLE_ID)
-        count = len(items)
-        self.upload = (upload, lambda r: self._uploaded(r, plan, count, first_seq, answer))
-        self._upload_step(upload.start(time.monotonic()))
-
-    def _uploaded(self, result: int, plan: TimedPlan, count: int, first_seq: int, answer) -> None:
-        """The fc's MISSION_ACK of ``plan``: then MISSION is selected."""
-        if result != mav.MAV_MISSION_ACCEPTED:
-            answer(mav.MAV_RESULT_FAILED, f"the fc refused the mission (MISSION_ACK {result})")
-            return
-        self.to_fc(
-            mav.MAV_CMD_DO_SET_MODE,
-            _tandem_mode(Mode.MISSION),
-            lambda ack: self._mission_selected(ack, plan, count, first_seq, answer),
-        )
-
-    def _mission_selected(
-        self, ack: int | None, plan: TimedPlan, count: int, first_seq: int, answer
-    ) -> None:
-        """The fc's answer to MISSION: the lifecycle runs ``plan`` (now, or on arming)."""
-        if ack == mav.MAV_RESULT_ACCEPTED:
-            self.life.mission_started(plan, count, first_seq, self.seen.state.time_s)
-            self._send_mission_current()
-        answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
-
-    def _upload_step(self, replies) -> None:
-        upload, on_done = self.upload
-        for msg in replies:
-            self.bus.publish(msg)
-        if upload.result is not None:
-            self.upload = None
-            on_done(upload.result)
 
     # ------------------------------------------------------------------ UDP side
     def _handle_udp(self, msg, link, addr) -> None:
@@ -440,9 +302,11 @@ class MavlinkBridge:
                 self._command(msg, link, addr)
         elif name == "MISSION_SET_CURRENT":
             if target_comp in (0, VEHICLE_ID.compid):
-                self._set_current(msg.seq, lambda result, text="": self._text_if(result, text))
+                self.vehicle.set_current(
+                    msg.seq, lambda result, text="": self._text_if(result, text)
+                )
         elif name.startswith("MISSION_"):
-            for peer, reply in self.missions.handle(msg, (link, addr), time.monotonic()):
+            for peer, reply in self.vehicle.missions.handle(msg, (link, addr), time.monotonic()):
                 self.send_to(peer[0], peer[1], reply)
         elif name == "PARAM_REQUEST_LIST":
             for reply in self.params.list_messages():
@@ -454,7 +318,7 @@ class MavlinkBridge:
         elif name == "PARAM_SET":
             self._param_set(msg, link, addr)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
-            self._setpoint(msg, link, addr)
+            self.vehicle.setpoint(msg, link, addr)
 
     def _setup_signing(self, msg, link, addr) -> None:
         """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
@@ -504,20 +368,11 @@ class MavlinkBridge:
         if result != mav.MAV_RESULT_ACCEPTED and text:
             self.text(mav.MAV_SEVERITY_WARNING, text, key=text)
 
-    def _view(self) -> commands.VehicleView:
-        return commands.VehicleView(
-            armed=self.life.armed,
-            has_mission=bool(self.missions.items),
-            resume_seq=self.life.resume_seq,
-            payload_m=self.seen.payload_m(),
-            setpoint_fresh=self.offboard.fresh(time.monotonic()),
-        )
-
     def _command(self, msg, link, addr) -> None:
         key = (addr, msg.command)
         if key in self.in_progress:
             return  # a retry of a command still being carried out: its answer comes
-        action = commands.translate(commands.request_of(msg), self._view(), self.home)
+        action = commands.translate(commands.request_of(msg), self.vehicle.view(), self.home)
 
         def answer(result: int | None, text: str = "") -> None:
             self.in_progress.discard(key)
@@ -537,16 +392,16 @@ class MavlinkBridge:
                 commands.ChangeSpeed,
             ),
         ):
-            self.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
+            self.vehicle.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
         if isinstance(action, commands.ToFc):
-            self._forward(action, answer)
+            self.vehicle.forward(action, answer)
         elif isinstance(action, commands.StartMission):
-            self._start_mission(action.first_seq, answer)
+            self.vehicle.start_mission(action.first_seq, answer)
         elif isinstance(action, commands.Goto):
-            self._goto(action.target_m, answer)
+            self.vehicle.goto(action.target_m, answer)
         elif isinstance(action, commands.StartOffboard):
-            self._start_offboard(answer)
+            self.vehicle.start_offboard(answer)
         elif isinstance(action, commands.SendMessage):
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
@@ -554,171 +409,17 @@ class MavlinkBridge:
         elif isinstance(action, commands.GetInterval):
             self._get_interval(action.message_id, link, addr, answer)
         elif isinstance(action, commands.ChangeSpeed):
-            self._change_speed(action.speed_m_s, answer)
+            self.vehicle.change_speed(action.speed_m_s, answer)
         elif isinstance(action, commands.Takeoff):
             alt = self.tune.takeoff_alt_m if action.altitude_m is None else action.altitude_m
-            self._start_auto(auto_modes.takeoff(self._view().payload_m, alt), answer)
+            self.vehicle.start_auto(auto_modes.takeoff(self.vehicle.view().payload_m, alt), answer)
         elif isinstance(action, commands.ReturnToLaunch):
-            self._start_auto(
-                auto_modes.return_to_launch(self._view().payload_m, self.tune.rtl_alt_m), answer
+            self.vehicle.start_auto(
+                auto_modes.return_to_launch(self.vehicle.view().payload_m, self.tune.rtl_alt_m),
+                answer,
             )
         elif isinstance(action, commands.SetCurrent):
-            self._set_current(action.seq, answer)
-
-    def _set_current(self, seq: int, answer) -> None:
-        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: a running mission flies to item
-        ``seq`` next (re-planned from where the payload is); otherwise it starts there."""
-        if not 0 <= seq < len(self.missions.items):
-            answer(mav.MAV_RESULT_DENIED, f"no mission item {seq}")
-            return
-        if self.life.flying_mission:
-            self.life.replan()  # re-plan from here
-            self._start_mission(seq, answer)
-            return
-        self.life.select_item(seq)
-        self._send_mission_current()
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _forward(self, action: commands.ToFc, answer) -> None:
-        cmd, params = action.command, action.params
-
-        def done(result: int | None) -> None:
-            if result == mav.MAV_RESULT_ACCEPTED:
-                self.life.command_accepted(cmd, params)
-                if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-                    self._fc_report(params[0] >= 0.5, self.life.mode)
-            answer(result)
-
-        self.to_fc(cmd, params, done)
-
-    def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
-        """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
-        errors = [self._outside(target) for target in sequence.targets]
-        error = next((e for e in errors if e), "") or self._path_error(sequence.targets)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
-            return
-        if not sequence.targets:  # already there
-            if sequence.land_at_end:
-                self._auto_land(sequence, answer)
-            else:
-                answer(mav.MAV_RESULT_ACCEPTED)
-            return
-        self._goto(sequence.targets[0], answer)
-        self.life.auto_started(sequence)
-
-    def _auto_land(self, seq: auto_modes.AutoSequence, answer) -> None:
-        """The last step of AUTO.RTL: the fc's land (reported AUTO.RTL until disarmed)."""
-        self.life.auto_started(seq)
-
-        def done(result: int | None) -> None:
-            if result != mav.MAV_RESULT_ACCEPTED:
-                self.life.auto_ended()
-            answer(result)
-
-        self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
-
-    def _goto(self, target_m, answer) -> None:
-        error = self._outside(target_m) or self._path_error([target_m])
-        if error:
-            answer(mav.MAV_RESULT_DENIED, error)
-            return
-        self.life.offboard_ended()
-        self._send_setpoint(target_m)
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _outside(self, target_m) -> str:
-        """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
-        x_min = self.tune.limits.payload_x_min_m
-        return fence.target_error(self.tune.fence, target_m, self.tune.limits.fence, x_min)
-
-    def _path_error(self, targets_m) -> str:
-        """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
-        if self.seen.state is None:
-            return ""
-        return self.tune.fence.path_error(self.seen.state.payload_pos, targets_m)
-
-    def _forward_fence(self, items, peer, ids, ack_type: int) -> None:
-        """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
-        the client gets the fc's MISSION_ACK (a refusal's reason is the fc's STATUSTEXT)."""
-
-        def ack(result: int) -> None:
-            self.send_to(peer[0], peer[1], mav.MAVLink_mission_ack_message(*ids, result, ack_type))
-
-        if self.upload is not None:
-            self.text(mav.MAV_SEVERITY_WARNING, "geofence refused: an upload to the fc is running",
-                      *peer)  # fmt: skip
-            ack(mav.MAV_MISSION_DENIED)
-            return
-        local = encode_zones(fence.parse(items, self.home), *VEHICLE_ID)
-        upload = FcUpload(local, VEHICLE_ID, mission_type=mav.MAV_MISSION_TYPE_FENCE)
-
-        def done(result: int) -> None:
-            if result == mav.MAV_MISSION_ACCEPTED:
-                self.missions.store_fence(items)
-            ack(result)
-
-        self.upload = (upload, done)
-        self._upload_step(upload.start(time.monotonic()))
-
-    def _ask_fc_fence(self) -> None:
-        """MISSION_REQUEST_LIST (FENCE) to the fc, heard again after ``fc_lost_s``."""
-        self.bus.publish(
-            mav.MAVLink_mission_request_list_message(*VEHICLE_ID, mav.MAV_MISSION_TYPE_FENCE)
-        )
-
-    def _fc_fence_gone(self) -> None:
-        """The fc stores no fence (it restarted: the fence lives as long as its process): the
-        client's is dropped here too, and the clients are told."""
-        if not self.missions.fence:
-            return
-        self.missions.store_fence([])
-        self.text(mav.MAV_SEVERITY_WARNING, "geofence gone: the fc restarted; upload it again")
-
-    def _fence_replaced(self, items) -> None:
-        """A geofence the fc accepted (or cleared): checked on every later mission start and
-        go-to here too."""
-        self.tune.fence = dataclasses.replace(self.tune.fence, zones=fence.parse(items, self.home))
-        zones = len(self.tune.fence.zones)
-        self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
-
-    def _send_setpoint(self, target_m) -> None:
-        """A go-to target to the fc (a mission left for it resumes from its current item)."""
-        self.life.setpoint_sent()
-        self._publish_setpoint(target_m)
-
-    def _publish_setpoint(self, target_m) -> None:
-        self.bus.publish(self.offboard.target_message(target_m, *VEHICLE_ID))
-
-    def _start_offboard(self, answer) -> None:
-        target = self.offboard.latest_m
-        if target is None:
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "OFFBOARD needs a setpoint stream first")
-            return
-        error = self._outside(target)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, error)
-            return
-        self.life.offboard_started()
-        self._send_setpoint(target)
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _setpoint(self, msg, link, addr) -> None:
-        if msg.target_component not in (0, VEHICLE_ID.compid):
-            return
-        flying = self.life.offboard and self.life.armed
-        turn, target = self.offboard.receive(
-            msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), time.monotonic(), flying
-        )
-        if turn is SetpointIn.BAD_FRAME:
-            self.text(mav.MAV_SEVERITY_WARNING, "offboard: LOCAL_NED position setpoints only",
-                      link, addr, key="setpoint-frame")  # fmt: skip
-        elif turn is SetpointIn.MOVE:
-            error = self._outside(target) or self._path_error([target])
-            if error:
-                self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
-                return
-            self._send_setpoint(target)
+            self.vehicle.set_current(action.seq, answer)
 
     def _send_message(self, message_id: int, link, addr, answer) -> None:
         msg = self._build(message_id)
@@ -741,19 +442,6 @@ class MavlinkBridge:
         interval_us = self.streams.interval_us(link.name, message_id)
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, mav.MAVLink_message_interval_message(message_id, interval_us))
-
-    def _change_speed(self, speed_m_s: float | None, answer) -> None:
-        """DO_CHANGE_SPEED: the mean leg speed of translated missions (TDM_WP_SPEED); a
-        running mission is re-planned at it from where the payload is."""
-        if speed_m_s is not None:
-            error = self.params.set("TDM_WP_SPEED", speed_m_s, REAL32).text
-            if error:
-                answer(mav.MAV_RESULT_DENIED, error)
-                return
-        if self.life.flying_mission:
-            self._start_mission(self.life.replan(), answer)
-            return
-        answer(mav.MAV_RESULT_ACCEPTED)
 
     # ------------------------------------------------------------------ params
     def _param_set(self, msg, link, addr) -> None:
@@ -785,14 +473,12 @@ class MavlinkBridge:
     def _build(self, message_id: int):
         """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""
         if message_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
-            msg = self._mission_current()
-            self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
-            return msg
+            return self.vehicle.mission_current_streamed()
         status = streams.Status(
             now_s=time.monotonic(),
             wall_s=time.time(),
-            mode=self.life.reported_mode(),
-            armed=self.life.armed,
+            mode=self.vehicle.life.reported_mode(),
+            armed=self.vehicle.life.armed,
             errors_comm=sum(link.bad_bytes + link.dropped for link in self.links),
             home=self.home,
             rotor_speed_max=self.settings.vehicle.rotor_speed_max,
@@ -810,19 +496,15 @@ class MavlinkBridge:
                 if built[name] is None or self._repeats_state(link.name, name):
                     continue
                 link.broadcast(link.encode(built[name]))
-        for peer, reply in self.missions.poll(now):
+        for peer, reply in self.vehicle.missions.poll(now):
             self.send_to(peer[0], peer[1], reply)
-        if self.upload is not None:
-            self._upload_step(self.upload[0].poll(now))
+        self.vehicle.poll_upload(now)
         self.pending.expire(now)
         if self.datalink.check(now, self.tune.dll_timeout_s):
-            self._datalink_lost()
+            self.vehicle.datalink_lost()
         self._report_drops(now)
         self._pace_for_clients(now)
-        if self.life.offboard and not self.offboard.fresh(now):
-            self.life.offboard_ended()
-            self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
+        self.vehicle.check_offboard(now)
 
     def _repeats_state(self, link_name: str, name: str) -> bool:
         """Whether stream ``name`` would send the same simulator state again on this link."""
@@ -853,31 +535,8 @@ class MavlinkBridge:
         elif answer is PaceAnswer.REFUSED:
             self.text(mav.MAV_SEVERITY_WARNING, "lockstep sim not paced: faster than wall clock")
 
-    def _datalink_lost(self) -> None:
-        """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
-        action = self.tune.dll_action if self.life.armed else datalink.DISABLED
-        self.text(
-            mav.MAV_SEVERITY_CRITICAL,
-            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.tune.dll_action})",
-        )
-        if action == datalink.HOLD:
-            self.life.offboard_ended()
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
-        elif action == datalink.RETURN:
-            payload = self._view().payload_m
-            rtl = auto_modes.return_to_launch(payload, self.tune.rtl_alt_m)
-            self._start_auto(rtl, lambda result, text="": None)
-        elif action == datalink.LAND:
-            self.life.auto_ended()
-            land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
-            self._forward(land, lambda result, text="": None)
-
     def _report_drops(self, now: float) -> None:
         """A STATUSTEXT (and a log line) per link that dropped frames (bridge/drop_reports.py)."""
         counts = {link.name: dict(link.drops) for link in self.links}
         for name, detail in self.drops.due(now, counts):
             self.text(mav.MAV_SEVERITY_WARNING, f"{name} link dropped {detail}")
-
-
-def _tandem_mode(mode: int) -> tuple:
-    return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode), 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -113,3 +113,8 @@ def base_mode(mode: Px4Mode, armed: bool) -> int:
     if armed:
         flags |= FLAG_SAFETY_ARMED
     return flags
+
+
+def tandem_mode_params(mode: int) -> tuple:
+    """DO_SET_MODE's seven params asking the fc for TANDEM_MODE ``mode`` (custom mode)."""
+    return (float(FLAG_CUSTOM_MODE_ENABLED), float(mode), 0.0, 0.0, 0.0, 0.0, 0.0)

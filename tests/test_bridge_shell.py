@@ -174,13 +174,13 @@ def test_a_mission_selected_disarmed_starts_on_arming_and_a_state_reaches_its_it
         item_position_m={0: PAYLOAD_ZUP_M, 1: PAYLOAD_ZUP_M + [1.0, 0.0, 0.0]},
         radius_m={0: 0.2, 1: 0.2},
     )
-    bridge.life.mission_started(plan, 2, 0, now_s=2.0)  # the fc took it while disarmed
+    bridge.vehicle.life.mission_started(plan, 2, 0, now_s=2.0)  # the fc took it while disarmed
     arm = mav.MAVLink_command_long_message(
         *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
     )
     client.send(arm, gcs_port)
     turn_until(bridge, client, lambda: client.of("COMMAND_ACK"))
-    run = bridge.life.running
+    run = bridge.vehicle.life.running
     assert run is not None and run.t0_s == pytest.approx(2.0)  # started on arming, at the state
     sim.publish(encode_sim_state(hover_state(time_usec=2_500_000)))  # 0.5 s in: not yet due
     sim.publish(encode_sim_state(hover_state(time_usec=3_200_000)))  # 1.2 s in, at item 0

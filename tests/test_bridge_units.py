@@ -1044,7 +1044,7 @@ def test_the_bridge_drops_its_fence_copy_when_a_restarted_fc_has_none(tmp_path):
     bridge.text = lambda severity, text, *a, **k: texts.append(text)
     zone = Zone(True, center=np.array([0.0, 0.0]), radius_m=2.0)
     items = [_global_item(0, 0.0, 0.0, 0.0, command=mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, p1=2)]
-    bridge.missions.store_fence(items)
+    bridge.vehicle.missions.store_fence(items)
     assert bridge.tune.fence.zones and bridge.tune.fence.zones[0].radius_m == zone.radius_m
     heartbeat = mav.MAVLink_heartbeat_message(2, 12, 0, 0, mav.MAV_STATE_ACTIVE, 3)
     bridge._handle_bus(_parse(heartbeat, (1, 1)))  # first heard (or again): asked
@@ -1054,8 +1054,8 @@ def test_the_bridge_drops_its_fence_copy_when_a_restarted_fc_has_none(tmp_path):
     assert len([m for m in bus.sent if m.get_type() == "MISSION_REQUEST_LIST"]) == 1
     count = mav.MAVLink_mission_count_message(255, 240, 1, mav.MAV_MISSION_TYPE_FENCE)
     bridge._handle_bus(_parse(count, (1, 1)))  # the fc still has it: kept
-    assert bridge.missions.fence == items
+    assert bridge.vehicle.missions.fence == items
     count = mav.MAVLink_mission_count_message(255, 240, 0, mav.MAV_MISSION_TYPE_FENCE)
     bridge._handle_bus(_parse(count, (1, 1)))
-    assert bridge.missions.fence == [] and not bridge.tune.fence.zones
+    assert bridge.vehicle.missions.fence == [] and not bridge.tune.fence.zones
     assert texts[-1] == "geofence gone: the fc restarted; upload it again"
