@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -30,10 +31,10 @@ class BusView:
     pose_std: np.ndarray | None = None  # (26,) the estimate's standard deviations (None: truth)
     pose_rx_s: float = -math.inf
     poses_rx: int = 0
-    fc_heartbeat: object | None = None
+    fc_heartbeat: Any = None  # the fc's last HEARTBEAT
     fc_rx_s: float = -math.inf
-    fc_estimator_status: object | None = None  # the fc's ESTIMATOR_STATUS (on sensors)
-    fc_fence_status: object | None = None  # the fc's last FENCE_STATUS
+    fc_estimator_status: Any = None  # the fc's ESTIMATOR_STATUS (on sensors)
+    fc_fence_status: Any = None  # the fc's last FENCE_STATUS
 
     def sim_state(self, state: SimStateArrays, now_s: float) -> None:
         """A TANDEM_SIM_STATE: the truth (and the pose, unless clients see the estimate)."""

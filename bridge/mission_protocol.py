@@ -44,7 +44,7 @@ class ClientMissions:
         max_items: int,
         item_timeout_s: float = 0.5,
         max_retries: int = 5,
-        validate_fence: Callable[[list[Item]], None] | None = None,
+        validate_fence: Callable[[list[Item]], object] | None = None,
         on_fence: Callable[[list[Item]], None] | None = None,
         forward_fence: Callable[..., None] | None = None,
     ):

@@ -13,7 +13,9 @@ from bridge.bus_view import BusView
 from bridge.config import RatesConfig
 from bridge.geo import HomeProjection
 from bridge.px4 import Px4Mode
+from bridge.telemetry import FormationPose
 from messages.dialect import mavlink as mav
+from messages.state import SimStateArrays
 
 MIN_INTERVAL_S = 0.02  # the fastest a client may set a stream (50 Hz)
 
@@ -75,31 +77,46 @@ class Status:
     sysid: int
 
 
+POSED = {
+    "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+    "GPS_RAW_INT", "VFR_HUD", "ALTITUDE", "ODOMETRY",
+}  # fmt: skip
+"""Messages of the pose clients see: sent only while it is fresh."""
+
+
+def _posed(name: str, pose: FormationPose, state: SimStateArrays, view: BusView, st: Status):
+    """A POSED message of ``pose`` (VFR_HUD's throttle from ``state``'s rotors)."""
+    if name == "LOCAL_POSITION_NED":
+        return telemetry.local_position_ned(pose)
+    if name == "ATTITUDE":
+        return telemetry.attitude(pose)
+    if name == "ATTITUDE_QUATERNION":
+        return telemetry.attitude_quaternion(pose)
+    if name == "GLOBAL_POSITION_INT":
+        return telemetry.global_position_int(pose, st.home)
+    if name == "GPS_RAW_INT":
+        return telemetry.gps_raw_int(pose, st.home)
+    if name == "VFR_HUD":
+        return telemetry.vfr_hud(pose, st.home, state.rotor_speed, st.rotor_speed_max)
+    if name == "ALTITUDE":
+        return telemetry.altitude(pose, st.home)
+    return telemetry.odometry(pose, view.pose_std)
+
+
 def build(view: BusView, message_id: int, st: Status):
     """The message ``message_id`` now, or None (unknown, or needs a fresh state); not
     MISSION_CURRENT, which the mission side builds."""
     name, now = name_of(message_id), st.now_s
-    pose = view.pose
-    fresh = pose is not None and view.state_fresh(now)
+    pose, state = view.pose, view.state
     if name == "HEARTBEAT":
         if not view.fc_alive(now):
             return None
         status = mav.MAV_STATE_EMERGENCY if view.diverged() else view.fc_heartbeat.system_status
         return telemetry.heartbeat(st.mode, st.armed, status)
-    posed = {
-        "LOCAL_POSITION_NED": lambda: telemetry.local_position_ned(pose),
-        "ATTITUDE": lambda: telemetry.attitude(pose),
-        "ATTITUDE_QUATERNION": lambda: telemetry.attitude_quaternion(pose),
-        "GLOBAL_POSITION_INT": lambda: telemetry.global_position_int(pose, st.home),
-        "GPS_RAW_INT": lambda: telemetry.gps_raw_int(pose, st.home),
-        "VFR_HUD": lambda: telemetry.vfr_hud(
-            pose, st.home, view.state.rotor_speed, st.rotor_speed_max
-        ),
-        "ALTITUDE": lambda: telemetry.altitude(pose, st.home),
-        "ODOMETRY": lambda: telemetry.odometry(pose, view.pose_std),
-    }
-    if name in posed:
-        return posed[name]() if fresh else None
+    if name in POSED:
+        if pose is None or state is None or not view.state_fresh(now):
+            return None
+        return _posed(name, pose, state, view, st)
     if name == "SYS_STATUS":
         return telemetry.sys_status(view.live(now), errors_comm=st.errors_comm)
     if name == "EXTENDED_SYS_STATE":

@@ -81,7 +81,7 @@ class Vehicle:
         )
         self.offboard = OffboardSetpoints(offboard_timeout_s)
         self.upload: tuple | None = None  # (FcUpload, on_done): one transfer to the fc at a time
-        self._mission_current_sent = None  # (seq, total, state) last broadcast
+        self._mission_current_sent: tuple[int, int, int] | None = None  # last broadcast
 
     def fc_mission_reply(self, msg) -> None:
         """The fc's MISSION_REQUEST[_INT] / MISSION_ACK to the bridge's upload."""
@@ -171,7 +171,8 @@ class Vehicle:
             return
         # the plan starts where the payload is: any state from the last fc_lost_s will do (a
         # loaded machine stalls the stream for a moment; the payload barely moves meanwhile)
-        if not self.seen.state_within(self.seen.fc_lost_s, self.port.now()):
+        state = self.seen.state
+        if state is None or not self.seen.state_within(self.seen.fc_lost_s, self.port.now()):
             answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
             return
         if self.upload is not None:
@@ -181,7 +182,7 @@ class Vehicle:
         try:
             plan = build_plan(
                 items,
-                self.seen.state.payload_pos,
+                state.payload_pos,
                 self.tune.speed_m_s,
                 self.home,
                 self.tune.limits,
@@ -218,12 +219,16 @@ class Vehicle:
         self, ack: int | None, plan: TimedPlan, count: int, first_seq: int, answer
     ) -> None:
         """The fc's answer to MISSION: the lifecycle runs ``plan`` (now, or on arming)."""
-        if ack == mav.MAV_RESULT_ACCEPTED:
-            self.life.mission_started(plan, count, first_seq, self.seen.state.time_s)
+        state = self.seen.state  # heard when the mission was planned: never None again
+        if ack == mav.MAV_RESULT_ACCEPTED and state is not None:
+            self.life.mission_started(plan, count, first_seq, state.time_s)
             self.send_mission_current()
         answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
 
     def upload_step(self, replies) -> None:
+        """The upload's frames to the fc; its end to its ``on_done``."""
+        if self.upload is None:
+            return
         upload, on_done = self.upload
         for msg in replies:
             self.port.publish(msg)
