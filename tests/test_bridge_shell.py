@@ -1,6 +1,7 @@
 """tandem-mavlink's shell (bridge/node.py) driven turn by turn: the bus side on the in-memory
 bus, the client side over real UDP sockets on loopback, one ``MavlinkBridge.step()`` at a
-time. The real-process client tests (pymavlink, MAVSDK, MAVProxy) are in test_bridge_clients."""
+time; and the vehicle core it calls (bridge/vehicle.py) over a recording port, with no bus.
+The real-process client tests (pymavlink, MAVSDK, MAVProxy) are in test_bridge_clients."""
 
 from __future__ import annotations
 
@@ -11,9 +12,13 @@ import numpy as np
 import pytest
 
 from bridge import px4
+from bridge.bus_view import BusView
 from bridge.config import load_settings
+from bridge.geo import HomeProjection
 from bridge.mission_plan import TimedPlan
 from bridge.node import MavlinkBridge
+from bridge.vehicle import Vehicle
+from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
@@ -187,3 +192,123 @@ def test_a_mission_selected_disarmed_starts_on_arming_and_a_state_reaches_its_it
     turn_until(bridge, client, lambda: client.of("MISSION_ITEM_REACHED"))
     assert [m.seq for m in client.of("MISSION_ITEM_REACHED")] == [0]
     assert run.progress.current_seq == 1 and not run.paused
+
+
+# ---------------------------------------------------------------- the vehicle, without a bus
+class RecordingPort:
+    """bridge.vehicle.Port recording what the vehicle sends; the clock is ``now_s``."""
+
+    def __init__(self) -> None:
+        self.now_s = 10.0
+        self.published: list = []
+        self.broadcasts: list = []
+        self.sent: list = []
+        self.texts: list[str] = []
+        self.fc: list = []  # (command, params, on_result)
+
+    def publish(self, msg) -> None:
+        self.published.append(msg)
+
+    def broadcast(self, msg) -> None:
+        self.broadcasts.append(msg)
+
+    def send_to(self, link, addr, msg) -> None:
+        self.sent.append((link, addr, msg))
+
+    def text(self, severity, text, link=None, addr=None, key=None) -> None:
+        self.texts.append(text)
+
+    def to_fc(self, command, params, on_result) -> None:
+        self.fc.append((command, params, on_result))
+
+    def now(self) -> float:
+        return self.now_s
+
+
+def _from(msg, src: tuple[int, int]):
+    """``msg`` as received from ``src`` (packed and parsed: source ids set)."""
+    return mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1]).parse_buffer(
+        msg.pack(mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1]))
+    )[0]
+
+
+@pytest.fixture
+def vehicle():
+    """A Vehicle over a RecordingPort, with a live state of the payload at PAYLOAD_ZUP_M."""
+    settings = load_settings(ROOT / "config")
+    cfg = settings.mavlink
+    home = HomeProjection(cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m)
+    seen = BusView(on_estimate=False, stale_s=1.0, fc_lost_s=cfg.timeouts.fc_lost_s)
+    tune = Tunables.of(settings)
+    port = RecordingPort()
+    v = Vehicle(
+        port, home, seen, tune, vehicle_params(settings, tune, 1),
+        end_slack_s=0.4, max_items=cfg.mission.max_items, offboard_timeout_s=0.5,
+    )  # fmt: skip
+    seen.sim_state(hover_state(), port.now_s)
+    return v, port
+
+
+def test_a_client_mission_is_planned_uploaded_to_the_fc_and_selected(vehicle):
+    v, port = vehicle
+    answers: list = []
+    v.start_mission(0, lambda result, text="": answers.append((result, text)))
+    assert answers == [(mav.MAV_RESULT_DENIED, "no mission uploaded")]
+    client, peer = (255, 190), ("link", ("127.0.0.1", 14550))
+    count = mav.MAVLink_mission_count_message(1, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
+    assert v.missions.handle(_from(count, client), peer, port.now_s)  # asks for item 0
+    lat, lon = round(v.home.lat0_deg * 1e7), round(v.home.lon0_deg * 1e7)
+    item = mav.MAVLink_mission_item_int_message(
+        1, 1, 0, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 1,
+        0, 0.2, 0, float("nan"), lat, lon, 1.5, mav.MAV_MISSION_TYPE_MISSION,
+    )  # fmt: skip
+    [(_, ack)] = v.missions.handle(_from(item, client), peer, port.now_s)
+    assert ack.type == mav.MAV_MISSION_ACCEPTED and len(v.missions.items) == 1
+    answers.clear()
+    v.start_mission(0, lambda result, text="": answers.append((result, text)))
+    [fc_count] = port.published
+    assert fc_count.get_type() == "MISSION_COUNT" and fc_count.count >= 2  # timed waypoints
+    for seq in range(fc_count.count):
+        request = mav.MAVLink_mission_request_int_message(*keys.MAVLINK_BRIDGE, seq, 0)
+        v.fc_mission_reply(_from(request, tuple(keys.FLIGHT_CONTROLLER)))
+    assert [m.seq for m in port.published[1:]] == list(range(fc_count.count))
+    assert not port.fc and not answers  # the fc has not acknowledged the upload yet
+    fc_ack = mav.MAVLink_mission_ack_message(*keys.MAVLINK_BRIDGE, mav.MAV_MISSION_ACCEPTED, 0)
+    v.fc_mission_reply(_from(fc_ack, tuple(keys.FLIGHT_CONTROLLER)))
+    [(command, params, on_result)] = port.fc
+    assert command == mav.MAV_CMD_DO_SET_MODE and params[1] == Mode.MISSION
+    on_result(mav.MAV_RESULT_ACCEPTED)
+    assert answers == [(mav.MAV_RESULT_ACCEPTED, "")]
+    assert v.life.running is not None and v.upload is None
+    assert port.broadcasts[-1].get_type() == "MISSION_CURRENT"
+
+
+def test_a_goto_outside_the_box_is_refused_and_offboard_ends_when_setpoints_stop(vehicle):
+    v, port = vehicle
+    answers: list = []
+    v.goto(np.array([0.0, 0.0, 99.0]), lambda result, text="": answers.append((result, text)))
+    assert answers[0][0] == mav.MAV_RESULT_DENIED and "geofence" in answers[0][1]
+    assert not port.published
+    v.start_offboard(lambda result, text="": answers.append((result, text)))
+    assert answers[1] == (
+        mav.MAV_RESULT_TEMPORARILY_REJECTED,
+        "OFFBOARD needs a setpoint stream first",
+    )
+    ned = zup_to_ned(PAYLOAD_ZUP_M + [0.2, 0.0, 0.0])
+    setpoint = mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, *ned, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    v.setpoint(setpoint, None, None)
+    assert not port.published  # held: not in OFFBOARD
+    v.start_offboard(lambda result, text="": answers.append((result, text)))
+    assert answers[2] == (mav.MAV_RESULT_ACCEPTED, "") and v.life.offboard
+    [target] = port.published
+    assert [target.x, target.y, target.z] == pytest.approx(ned)
+    port.now_s += 0.4
+    v.check_offboard(port.now_s)
+    assert v.life.offboard and not port.fc  # within COM_OF_LOSS_T
+    port.now_s += 0.2
+    v.check_offboard(port.now_s)
+    assert not v.life.offboard and port.texts[-1] == "offboard setpoints lost: AUTO.LOITER"
+    [(command, params, _)] = port.fc
+    assert command == mav.MAV_CMD_DO_SET_MODE and params[1] == Mode.HOLD
