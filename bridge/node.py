@@ -21,7 +21,6 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from bridge import (
-    auto_modes,
     commands,
     datalink,
     ftp,
@@ -383,43 +382,15 @@ class MavlinkBridge:
         if isinstance(action, commands.Reply):
             answer(action.result, action.text)
             return
-        if not isinstance(
-            action,
-            (
-                commands.SendMessage,
-                commands.SetInterval,
-                commands.GetInterval,
-                commands.ChangeSpeed,
-            ),
-        ):
-            self.vehicle.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
-        if isinstance(action, commands.ToFc):
-            self.vehicle.forward(action, answer)
-        elif isinstance(action, commands.StartMission):
-            self.vehicle.start_mission(action.first_seq, answer)
-        elif isinstance(action, commands.Goto):
-            self.vehicle.goto(action.target_m, answer)
-        elif isinstance(action, commands.StartOffboard):
-            self.vehicle.start_offboard(answer)
-        elif isinstance(action, commands.SendMessage):
+        if isinstance(action, commands.SendMessage):
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
-            self._set_interval(action, link, answer)
+            answer(*self.streams.set_interval(link.name, action.message_id, action.interval_us))
         elif isinstance(action, commands.GetInterval):
             self._get_interval(action.message_id, link, addr, answer)
-        elif isinstance(action, commands.ChangeSpeed):
-            self.vehicle.change_speed(action.speed_m_s, answer)
-        elif isinstance(action, commands.Takeoff):
-            alt = self.tune.takeoff_alt_m if action.altitude_m is None else action.altitude_m
-            self.vehicle.start_auto(auto_modes.takeoff(self.vehicle.view().payload_m, alt), answer)
-        elif isinstance(action, commands.ReturnToLaunch):
-            self.vehicle.start_auto(
-                auto_modes.return_to_launch(self.vehicle.view().payload_m, self.tune.rtl_alt_m),
-                answer,
-            )
-        elif isinstance(action, commands.SetCurrent):
-            self.vehicle.set_current(action.seq, answer)
+        else:
+            self.vehicle.act(action, answer)
 
     def _send_message(self, message_id: int, link, addr, answer) -> None:
         msg = self._build(message_id)
@@ -432,10 +403,6 @@ class MavlinkBridge:
             return
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, msg)
-
-    def _set_interval(self, action: commands.SetInterval, link, answer) -> None:
-        """SET_MESSAGE_INTERVAL for the link it came on (the other keeps its rates)."""
-        answer(*self.streams.set_interval(link.name, action.message_id, action.interval_us))
 
     def _get_interval(self, message_id: int, link, addr, answer) -> None:
         """GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL of this link (us; -1 off, 0 not a stream)."""

@@ -101,6 +101,30 @@ class Vehicle:
             hold = px4.tandem_mode_params(Mode.HOLD)
             self.port.to_fc(mav.MAV_CMD_DO_SET_MODE, hold, lambda r: None)
 
+    def act(self, action: object, answer) -> None:
+        """A client's command that the vehicle carries out (bridge/commands.py); any but
+        DO_CHANGE_SPEED ends a running AUTO.TAKEOFF or AUTO.RTL first."""
+        if not isinstance(action, commands.ChangeSpeed):
+            self.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
+        if isinstance(action, commands.ToFc):
+            self.forward(action, answer)
+        elif isinstance(action, commands.StartMission):
+            self.start_mission(action.first_seq, answer)
+        elif isinstance(action, commands.Goto):
+            self.goto(action.target_m, answer)
+        elif isinstance(action, commands.StartOffboard):
+            self.start_offboard(answer)
+        elif isinstance(action, commands.ChangeSpeed):
+            self.change_speed(action.speed_m_s, answer)
+        elif isinstance(action, commands.Takeoff):
+            alt = self.tune.takeoff_alt_m if action.altitude_m is None else action.altitude_m
+            self.start_auto(auto_modes.takeoff(self.seen.payload_m(), alt), answer)
+        elif isinstance(action, commands.ReturnToLaunch):
+            rtl = auto_modes.return_to_launch(self.seen.payload_m(), self.tune.rtl_alt_m)
+            self.start_auto(rtl, answer)
+        elif isinstance(action, commands.SetCurrent):
+            self.set_current(action.seq, answer)
+
     def fc_report(self, armed: bool, mode: int, t_s: float | None = None) -> None:
         """The fc's armed state and TANDEM_MODE (for sim time ``t_s``, None: now) to the
         lifecycle, and the AUTO sequence's next step it asks for."""
