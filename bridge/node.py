@@ -13,7 +13,6 @@ streams and timeouts, so the translation state needs no locks.
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import threading
 import time
@@ -63,7 +62,6 @@ BUS_INBOUND = [
     "FENCE_STATUS",
     "MISSION_COUNT",
 ]
-TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -108,7 +106,7 @@ class MavlinkBridge:
         self.pending = PendingAcks(cfg.timeouts.command_ack_s)
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
-        self._text_last: dict[str, float] = {}
+        self._repeats = texts.RepeatLimit()
         self.datalink = datalink.DatalinkMonitor()
         self.drops = DropReports()
         # a lockstep simulator paced while UDP clients are connected
@@ -194,11 +192,8 @@ class MavlinkBridge:
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
         """STATUSTEXT from the vehicle (to one client, or all) in one frame (bridge/texts.py;
         the full text in the log); ``key`` rate-limits repeats."""
-        if key is not None:
-            now = time.monotonic()
-            if now - self._text_last.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
-                return
-            self._text_last[key] = now
+        if key is not None and not self._repeats.allow(key, time.monotonic()):
+            return
         LOG.info("mavlink: %s", text)
         msg = texts.statustext(severity, text)
         if link is None:
@@ -320,31 +315,17 @@ class MavlinkBridge:
             self.vehicle.setpoint(msg, link, addr)
 
     def _setup_signing(self, msg, link, addr) -> None:
-        """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
-        takes it over USB only) and stored in the key ring; an all-zero key is refused (the
-        configuration, not the air, turns signing off)."""
+        """SETUP_SIGNING for this link (bridge/udp_signing.py: loopback only, stored)."""
         key = bytes(msg.secret_key)
-        if not is_loopback(addr[0]):
-            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: only from this machine",
-                      link, addr, key="setup-signing-remote")  # fmt: skip
-            return
-        if not any(key) or self.keyring is None:
-            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: no key, or no key ring",
-                      link, addr, key="setup-signing-zero")  # fmt: skip
-            return
-        try:
-            path = udp_signing.store_key(self.keyring, link.name, key)
-        except OSError as exc:
-            self.text(mav.MAV_SEVERITY_WARNING, f"SETUP_SIGNING: key not stored ({exc})",
-                      link, addr, key="setup-signing-store")  # fmt: skip
-            return
-        LOG.info("%s link: signing key stored in %s", link.name, path)
-        if link.signer is None:
-            self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: key stored; signing is off here",
-                      link, addr)  # fmt: skip
-            return
-        link.rekey(key)
-        self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: new signing key", link, addr)
+        out = udp_signing.setup_signing(
+            self.keyring, link.name, key, is_loopback(addr[0]), link.signer is not None
+        )
+        if out.stored is not None:
+            LOG.info("%s link: signing key stored in %s", link.name, out.stored)
+        if out.rekey:
+            link.rekey(key)
+        severity = mav.MAV_SEVERITY_WARNING if out.refused else mav.MAV_SEVERITY_INFO
+        self.text(severity, out.text, link, addr, key=out.key)
 
     def _ack(self, link, addr, msg, result: int, text: str = "") -> None:
         self.send_to(

@@ -8,8 +8,12 @@ caller logs it whole).
 
 from __future__ import annotations
 
+import math
+
 from messages.dialect import mavlink as mav
 from messages.statustext import TEXT_LEN
+
+TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
 
 
 def one_frame(text: str) -> bytes:
@@ -29,3 +33,17 @@ def one_frame(text: str) -> bytes:
 def statustext(severity: int, text: str):
     """The STATUSTEXT of ``text`` in one frame (id 0, chunk_seq 0)."""
     return mav.MAVLink_statustext_message(severity, one_frame(text), 0, 0)
+
+
+class RepeatLimit:
+    """A text of one key at most every TEXT_MIN_INTERVAL_S (monotonic s passed in)."""
+
+    def __init__(self) -> None:
+        self._last_s: dict[str, float] = {}
+
+    def allow(self, key: str, now_s: float) -> bool:
+        """Whether a text of ``key`` may go now (then counted as sent)."""
+        if now_s - self._last_s.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
+            return False
+        self._last_s[key] = now_s
+        return True

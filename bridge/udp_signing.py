@@ -22,6 +22,7 @@ import hmac
 import os
 import secrets
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 EPOCH_2015_S = 1420070400.0  # 2015-01-01 00:00:00 UTC, the signing epoch
@@ -108,6 +109,39 @@ def store_key(ring: Path, link: str, key: bytes) -> Path:
         f.write(key.hex() + "\n")
     os.replace(tmp, path)
     return path
+
+
+@dataclass(frozen=True)
+class SetupOutcome:
+    """What a SETUP_SIGNING came to: the text for the client (refused: ``refused`` set, its
+    rate-limit key in ``key``), the key file written, and whether the link takes the key."""
+
+    text: str
+    refused: bool = False
+    key: str | None = None
+    stored: Path | None = None
+    rekey: bool = False
+
+
+def setup_signing(
+    ring: Path | None, link: str, key: bytes, from_loopback: bool, link_signs: bool
+) -> SetupOutcome:
+    """SETUP_SIGNING: a new key for ``link``, taken from a process on this machine (as PX4
+    takes it over USB only) and stored in the key ring; an all-zero key is refused (the
+    configuration, not the air, turns signing off)."""
+    if not from_loopback:
+        return SetupOutcome("SETUP_SIGNING refused: only from this machine", True,
+                            "setup-signing-remote")  # fmt: skip
+    if not any(key) or ring is None:
+        return SetupOutcome("SETUP_SIGNING refused: no key, or no key ring", True,
+                            "setup-signing-zero")  # fmt: skip
+    try:
+        path = store_key(ring, link, key)
+    except OSError as exc:
+        return SetupOutcome(f"SETUP_SIGNING: key not stored ({exc})", True, "setup-signing-store")
+    if not link_signs:
+        return SetupOutcome(f"{link} link: key stored; signing is off here", stored=path)
+    return SetupOutcome(f"{link} link: new signing key", stored=path, rekey=True)
 
 
 class Verifier:

@@ -1,12 +1,13 @@
 """The bridge's pure cores that bridge/node.py calls, each without a bus or a socket:
-the parameter table over ``Tunables``, the bus view and its telemetry, the drop reports."""
+the parameter table over ``Tunables``, the bus view and its telemetry, the drop reports,
+the fc's pending ACKs, the offboard stream, the text repeat limit, SETUP_SIGNING."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bridge import px4, streams
+from bridge import px4, streams, udp_signing
 from bridge.bus_view import BusView
 from bridge.config import load_settings
 from bridge.drop_reports import DROPS_BATCH_S, DROPS_TEXT_S, DropReports
@@ -14,6 +15,7 @@ from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
 from bridge.offboard import OffboardSetpoints, SetpointIn
 from bridge.params import INT32, REAL32, wire_to_int32
+from bridge.texts import TEXT_MIN_INTERVAL_S, RepeatLimit
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays
@@ -180,3 +182,29 @@ def test_offboard_setpoints_keep_the_latest_and_send_a_target_once():
     assert (msg.x, msg.y, msg.z, msg.type_mask) == (1.0, 2.0, -3.0, 0b110111111000)
     assert sp.receive(ned, 0, (1.0, 2.0005, -3.0), 2.1, True)[0] is SetpointIn.SAME
     assert sp.receive(ned, 0, (1.0, 2.01, -3.0), 2.2, True)[0] is SetpointIn.MOVE
+
+
+def test_a_repeated_text_goes_out_at_most_once_a_second_per_key():
+    limit = RepeatLimit()
+    assert limit.allow("a", 0.0) and not limit.allow("a", 0.5) and limit.allow("b", 0.5)
+    assert limit.allow("a", TEXT_MIN_INTERVAL_S)
+
+
+def test_setup_signing_takes_a_key_only_from_this_machine_and_stores_it(tmp_path):
+    key = bytes(range(1, 33))
+    remote = udp_signing.setup_signing(tmp_path, "gcs", key, False, True)
+    assert remote.refused and remote.key == "setup-signing-remote" and not remote.rekey
+    zero = udp_signing.setup_signing(tmp_path, "gcs", bytes(32), True, True)
+    assert zero.refused and "no key" in zero.text
+    assert udp_signing.setup_signing(None, "gcs", key, True, True).refused  # no key ring
+    assert not list(tmp_path.iterdir())  # nothing stored by a refusal
+    off = udp_signing.setup_signing(tmp_path, "api", key, True, False)
+    assert (
+        not off.refused
+        and not off.rekey
+        and off.text == "api link: key stored; signing is off here"
+    )
+    on = udp_signing.setup_signing(tmp_path, "gcs", key, True, True)
+    assert on.rekey and on.text == "gcs link: new signing key"
+    assert on.stored == udp_signing.key_file(tmp_path, "gcs")
+    assert udp_signing.load_key(tmp_path, "gcs")[0] == key
