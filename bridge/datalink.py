@@ -4,8 +4,8 @@ The bridge, not the fc, watches the UDP ground stations: a GCS HEARTBEAT that a 
 (on a signing link: signed with its key; with an allowlist: from a listed sender; on an open
 loopback link: any local sender, as for commands) refreshes it. Once a ground station was
 heard, a silence of ``timeout_s`` (wall clock) is a loss, reported once; hearing one again is a
-regain. What the vehicle then does is the node's: :data:`ACTIONS` maps PX4's values to tandem
-commands; 0 (PX4's default) does nothing. UDP heartbeats are not relayed to the bus, so no UDP
+regain. What the vehicle then does is bridge/vehicle.py's: :data:`ACTIONS` maps PX4's values
+to tandem commands; 0 (PX4's default) does nothing. UDP heartbeats are not relayed to the bus, so no UDP
 sender can hold off the fc's own GCS-loss failsafe of the bus ground station (config/fc.toml).
 """
 

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge import px4
+from bridge import datalink, px4
 from bridge.bus_view import BusView
 from bridge.config import load_settings
 from bridge.geo import HomeProjection
@@ -312,3 +312,17 @@ def test_a_goto_outside_the_box_is_refused_and_offboard_ends_when_setpoints_stop
     assert not v.life.offboard and port.texts[-1] == "offboard setpoints lost: AUTO.LOITER"
     [(command, params, _)] = port.fc
     assert command == mav.MAV_CMD_DO_SET_MODE and params[1] == Mode.HOLD
+
+
+def test_a_silent_ground_station_returns_an_armed_vehicle_as_nav_dll_act_says(vehicle):
+    v, port = vehicle
+    v.datalink_lost()  # disarmed: nothing but the text
+    assert port.texts[-1] == "GCS link lost: no action (NAV_DLL_ACT 0)" and not port.published
+    v.tune.dll_action = datalink.RETURN
+    v.fc_report(True, Mode.HOLD)
+    v.datalink_lost()
+    assert port.texts[-1] == "GCS link lost: AUTO.RTL (NAV_DLL_ACT 2)"
+    [climb] = port.published  # first up to RTL_RETURN_ALT over where the payload is
+    assert [climb.x, climb.y] == pytest.approx(zup_to_ned(PAYLOAD_ZUP_M)[:2])
+    assert -climb.z == pytest.approx(v.tune.rtl_alt_m)
+    assert v.life.reported_mode() == px4.RTL
