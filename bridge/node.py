@@ -16,8 +16,10 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 from bridge import (
     commands,
@@ -73,6 +75,15 @@ def _package_version() -> tuple[int, int, int]:
     return nums[0], nums[1], nums[2]
 
 
+@dataclass(frozen=True)
+class Inbound:
+    """One frame for the loop: from the bus (no link), or from a UDP client at ``addr``."""
+
+    msg: Any
+    link: UdpLink | None = None
+    addr: tuple[str, int] | None = None
+
+
 class MavlinkBridge:
     """The bridge process; ``run()`` blocks until ``stop()``."""
 
@@ -112,7 +123,7 @@ class MavlinkBridge:
         # a lockstep simulator paced while UDP clients are connected
         self.client_pace = ClientPace(cfg.lockstep.client_pace, cfg.timeouts.command_ack_s)
         self.links: list[UdpLink] = []
-        self._inbox: queue.Queue = queue.Queue()
+        self._inbox: queue.Queue[Inbound] = queue.Queue()
         self._stop = threading.Event()
         for name in BUS_INBOUND:
             bus.subscribe([name], self._on_bus)
@@ -142,10 +153,10 @@ class MavlinkBridge:
         return setting == "on" or (setting == "auto" and not is_loopback(self.cfg.bind_host))
 
     def _on_bus(self, msg, key) -> None:
-        self._inbox.put(("bus", msg, None, None))
+        self._inbox.put(Inbound(msg))
 
     def _on_udp(self, msg, link, addr) -> None:
-        self._inbox.put(("udp", msg, link, addr))
+        self._inbox.put(Inbound(msg, link, addr))
 
     def stop(self) -> None:
         self._stop.set()
@@ -162,17 +173,18 @@ class MavlinkBridge:
         """One turn of the loop: the next bus or UDP message (waiting up to ``timeout_s``),
         then the streams, retries and timeouts due now."""
         try:
-            source, msg, link, addr = self._inbox.get(timeout=timeout_s)
+            got = self._inbox.get(timeout=timeout_s)
         except queue.Empty:
             pass
         else:
             try:
-                if source == "bus":
-                    self._handle_bus(msg)
+                if got.link is None:
+                    self._handle_bus(got.msg)
                 else:
-                    self._handle_udp(msg, link, addr)
+                    self._handle_udp(got.msg, got.link, got.addr)
             except Exception:
-                LOG.exception("mavlink: %s %s rejected", source, msg.get_type())
+                source = "bus" if got.link is None else "udp"
+                LOG.exception("mavlink: %s %s rejected", source, got.msg.get_type())
         self._housekeeping(time.monotonic())
 
     # ---------------------------------------------------------------- sending

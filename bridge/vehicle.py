@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -32,6 +33,15 @@ from messages.vocabulary import Mode
 
 VEHICLE_ID = keys.FLIGHT_CONTROLLER
 """The vehicle's autopilot 1/1: the fc on the bus, what UDP clients see."""
+
+
+@dataclass
+class FcTransfer:
+    """The one mission or fence transfer to the fc under way, and who hears its result
+    (MAV_MISSION_RESULT)."""
+
+    upload: FcUpload
+    on_done: Callable[[int], None]
 
 
 class Port(Protocol):
@@ -80,18 +90,18 @@ class Vehicle:
             forward_fence=self.forward_fence,
         )
         self.offboard = OffboardSetpoints(offboard_timeout_s)
-        self.upload: tuple | None = None  # (FcUpload, on_done): one transfer to the fc at a time
+        self.upload: FcTransfer | None = None  # one transfer to the fc at a time
         self._mission_current_sent: tuple[int, int, int] | None = None  # last broadcast
 
     def fc_mission_reply(self, msg) -> None:
         """The fc's MISSION_REQUEST[_INT] / MISSION_ACK to the bridge's upload."""
         if self.upload is not None:
-            self.upload_step(self.upload[0].handle(msg, self.port.now()))
+            self.upload_step(self.upload.upload.handle(msg, self.port.now()))
 
     def poll_upload(self, now_s: float) -> None:
         """Retries and timeouts of the upload to the fc."""
         if self.upload is not None:
-            self.upload_step(self.upload[0].poll(now_s))
+            self.upload_step(self.upload.upload.poll(now_s))
 
     def check_offboard(self, now_s: float) -> None:
         """OFFBOARD ends (AUTO.LOITER) when its setpoints stop for COM_OF_LOSS_T."""
@@ -225,7 +235,7 @@ class Vehicle:
 
         upload = FcUpload(fc_items, VEHICLE_ID)
         count = len(items)
-        self.upload = (upload, lambda r: self.uploaded(r, plan, count, first_seq, answer))
+        self.upload = FcTransfer(upload, lambda r: self.uploaded(r, plan, count, first_seq, answer))
         self.upload_step(upload.start(self.port.now()))
 
     def uploaded(self, result: int, plan: TimedPlan, count: int, first_seq: int, answer) -> None:
@@ -253,7 +263,7 @@ class Vehicle:
         """The upload's frames to the fc; its end to its ``on_done``."""
         if self.upload is None:
             return
-        upload, on_done = self.upload
+        upload, on_done = self.upload.upload, self.upload.on_done
         for msg in replies:
             self.port.publish(msg)
         if upload.result is not None:
@@ -364,7 +374,7 @@ class Vehicle:
                 self.missions.store_fence(items)
             ack(result)
 
-        self.upload = (upload, done)
+        self.upload = FcTransfer(upload, done)
         self.upload_step(upload.start(self.port.now()))
 
     def ask_fc_fence(self) -> None:
