@@ -12,55 +12,43 @@ streams and timeouts, so the translation state needs no locks.
 
 from __future__ import annotations
 
-import collections
-import dataclasses
 import logging
-import math
 import queue
 import threading
 import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-
-import numpy as np
+from typing import Any
 
 from bridge import (
-    auto_modes,
     commands,
     datalink,
-    fence,
     ftp,
     pings,
-    telemetry,
+    streams,
     texts,
     udp_signing,
 )
+from bridge.bus_view import BusView
 from bridge.client_pace import PACE_LEASE_S, ClientPace, PaceAnswer
 from bridge.config import BridgeSettings, parse_allow
+from bridge.drop_reports import DropReports
+from bridge.fc_acks import PendingAcks
 from bridge.geo import HomeProjection
-from bridge.lifecycle import AutoStep, Lifecycle
 from bridge.links import Admission, UdpLink, is_loopback
-from bridge.mission_plan import PlanError, PlanLimits, TimedPlan, build_plan, validate
-from bridge.mission_protocol import ClientMissions, FcUpload
-from bridge.params import INT32, REAL32, Param, ParamTable, param_id
-from common.geofence import UploadedFence
+from bridge.params import param_id
+from bridge.vehicle import VEHICLE_ID, Vehicle
+from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
-from messages.dialect import CONTROLLER_IDS
 from messages.dialect import mavlink as mav
-from messages.fence import encode_zones
-from messages.frames import ned_to_zup, zup_to_ned
-from messages.mission import encode_waypoints
 from messages.state import decode_sim_state
 from messages.statustext import StatustextAssembler
-from messages.vocabulary import Mode
 
 LOG = logging.getLogger("tandem.mavlink")
 
 BRIDGE_ID = keys.MAVLINK_BRIDGE
 """The bridge's identity on the bus (QGroundControl's own 255/190 is tandem-gcs's)."""
-VEHICLE_ID = keys.FLIGHT_CONTROLLER
-"""The identity UDP clients see: the vehicle's autopilot 1/1."""
 
 BUS_INBOUND = [
     "TANDEM_SIM_STATE",
@@ -76,20 +64,6 @@ BUS_INBOUND = [
     "FENCE_STATUS",
     "MISSION_COUNT",
 ]
-POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask: x, y, z ignored
-SETPOINT_MOVE_M = 1e-3  # a setpoint closer than this to the last one sent is the same target
-TEXT_MIN_INTERVAL_S = 1.0  # the bridge's own repeated warnings at most this often
-DROPS_TEXT_S = 10.0  # s, a link's dropped frames are reported at most this often
-DROPS_BATCH_S = 0.5  # s, drops this close after the first are reported together
-
-
-@dataclass
-class Pending:
-    """A request sent to the fc whose COMMAND_ACK the bridge waits for."""
-
-    command: int
-    deadline_s: float
-    on_result: object  # callable(result: int | None); None = no answer before the deadline
 
 
 def _package_version() -> tuple[int, int, int]:
@@ -99,6 +73,15 @@ def _package_version() -> tuple[int, int, int]:
         return (0, 0, 0)
     nums = [int(p) if p.isdigit() else 0 for p in parts[:3]] + [0, 0, 0]
     return nums[0], nums[1], nums[2]
+
+
+@dataclass(frozen=True)
+class Inbound:
+    """One frame for the loop: from the bus (no link), or from a UDP client at ``addr``."""
+
+    msg: Any
+    link: UdpLink | None = None
+    addr: tuple[str, int] | None = None
 
 
 class MavlinkBridge:
@@ -113,100 +96,34 @@ class MavlinkBridge:
         self.home = HomeProjection(
             cfg.home.latitude_deg, cfg.home.longitude_deg, cfg.home.altitude_amsl_m
         )
-        self.limits = PlanLimits(
-            fence=settings.fence,
-            payload_x_min_m=settings.bounds.payload_x_min_m,
-            max_speed_m_s=cfg.mission.max_speed_m_s,
-            max_accel_m_s2=cfg.mission.max_accel_m_s2,
-            min_leg_s=cfg.mission.min_leg_s,
-            acceptance_radius_m=cfg.mission.acceptance_radius_m,
-        )
-        self.speed_m_s = cfg.mission.speed_m_s
-        gf = settings.fence_params
-        self.gf_action = gf.action  # GF_ACTION, the fc's (set there by MAV_CMD_TANDEM_SET_GEOFENCE)
-        # the geofence the fc accepted (none: the box only), checked here before requests go on
-        self.fence = UploadedFence(
-            max_hor_dist_m=gf.max_hor_dist_m, max_ver_dist_m=gf.max_ver_dist_m
-        )
-        self.fc_fence_status = None  # the fc's last FENCE_STATUS
-        self.missions = ClientMissions(
-            lambda items: validate(items, self.home, self.limits),
-            self._mission_replaced,
-            cfg.mission.max_items,
-            validate_fence=lambda items: fence.parse(items, self.home),
-            on_fence=self._fence_replaced,
-            forward_fence=self._forward_fence,
-        )
-        rates = cfg.rates
-        self.default_rates_hz = {
-            "HEARTBEAT": rates.heartbeat_hz,
-            "LOCAL_POSITION_NED": rates.local_position_hz,
-            "ATTITUDE": rates.attitude_hz,
-            "ATTITUDE_QUATERNION": rates.attitude_hz,
-            "GLOBAL_POSITION_INT": rates.global_position_hz,
-            "SYS_STATUS": rates.sys_status_hz,
-            "EXTENDED_SYS_STATE": rates.sys_status_hz,
-            "MISSION_CURRENT": rates.mission_current_hz,
-            "HOME_POSITION": rates.home_position_hz,
-            "GPS_GLOBAL_ORIGIN": rates.home_position_hz,
-            "GPS_RAW_INT": rates.gps_raw_hz,
-            "BATTERY_STATUS": rates.battery_hz,
-            "VFR_HUD": rates.vfr_hud_hz,
-            "ALTITUDE": rates.altitude_hz,
-            "SYSTEM_TIME": rates.system_time_hz,
-            "ODOMETRY": rates.odometry_hz,
-            "ESTIMATOR_STATUS": rates.estimator_status_hz,
-        }
-        # each link has its own rates, as each PX4 MAVLink instance (SET_MESSAGE_INTERVAL)
-        self.streams = {
-            name: telemetry.StreamSchedule(self.default_rates_hz) for name in ("gcs", "api")
-        }
-        self.default_intervals = dict(self.streams["gcs"].intervals_s)
-        self.params = self._param_table()
+        self.tune = Tunables.of(settings)  # what PARAM_SET changes, and the fc's confirmed values
+        self.streams = streams.LinkStreams(streams.default_rates_hz(cfg.rates))
+        self.params = vehicle_params(settings, self.tune, VEHICLE_ID.sysid)
         self.ftp = ftp.FtpServer(
             lambda path: self.params.packed() if path == ftp.PARAM_FILE else None
         )
         self.sw_version = _package_version()
-        # vehicle view from the bus
-        self.state = None  # SimStateArrays (the truth: missions start from its payload)
-        self.state_rx_s = -math.inf
-        # what clients see: the truth, or the fc's estimate when it flies on sensors (as PX4
-        # reports its EKF2's); counted per update (each one streamed once)
-        self.on_estimate = settings.sensors == "simulated"
-        self.pose = None  # FormationPose
-        self.pose_std = None  # (26,) the estimate's standard deviations (None: the truth)
-        self.pose_rx_s = -math.inf
-        self.poses_rx = 0
-        self.fc_estimator_status = None  # the fc's ESTIMATOR_STATUS (on sensors)
-        self.fc_heartbeat = None
-        self.fc_rx_s = -math.inf
-        self.controller = None  # TANDEM_CONTROLLER of the last status
-        # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
-        self.life = Lifecycle(end_slack_s=2.0 * settings.control_period_s)
-        self.takeoff_alt_m = cfg.auto.takeoff_alt_m
-        self.rtl_alt_m = cfg.auto.rtl_return_alt_m
-        self.setpoint_m = None  # latest client setpoint, world z up
-        self.setpoint_rx_s = -math.inf
-        self.setpoint_sent_m = None
-        self.upload: tuple | None = None  # (FcUpload, on_done)
-        self.pending: dict[int, collections.deque[Pending]] = collections.defaultdict(
-            collections.deque
+        self.seen = BusView(
+            on_estimate=settings.sensors == "simulated",
+            stale_s=settings.state_stale_s,
+            fc_lost_s=cfg.timeouts.fc_lost_s,
         )
+        self.vehicle = Vehicle(
+            self, self.home, self.seen, self.tune, self.params,
+            end_slack_s=2.0 * settings.control_period_s,
+            max_items=cfg.mission.max_items,
+            offboard_timeout_s=cfg.timeouts.offboard_setpoint_s,
+        )  # fmt: skip
+        self.pending = PendingAcks(cfg.timeouts.command_ack_s)
         self.in_progress: set = set()  # (addr, client command) started, not yet answered
         self.texts = StatustextAssembler()
-        self._text_last: dict[str, float] = {}
-        self._mission_current_sent = None  # (seq, total, state) last broadcast
-        self._state_sent: dict[tuple[str, str], int] = {}  # (link, stream) -> poses_rx sent
+        self._repeats = texts.RepeatLimit()
         self.datalink = datalink.DatalinkMonitor()
-        self.dll_action = cfg.datalink.loss_action
-        self.dll_timeout_s = cfg.datalink.loss_timeout_s
-        self._drops_reported: dict[str, int] = {}
-        self._drops_text_s = -math.inf
-        self._drops_seen_s: float | None = None  # first drop not reported yet
+        self.drops = DropReports()
         # a lockstep simulator paced while UDP clients are connected
         self.client_pace = ClientPace(cfg.lockstep.client_pace, cfg.timeouts.command_ack_s)
         self.links: list[UdpLink] = []
-        self._inbox: queue.Queue = queue.Queue()
+        self._inbox: queue.Queue[Inbound] = queue.Queue()
         self._stop = threading.Event()
         for name in BUS_INBOUND:
             bus.subscribe([name], self._on_bus)
@@ -236,10 +153,10 @@ class MavlinkBridge:
         return setting == "on" or (setting == "auto" and not is_loopback(self.cfg.bind_host))
 
     def _on_bus(self, msg, key) -> None:
-        self._inbox.put(("bus", msg, None, None))
+        self._inbox.put(Inbound(msg))
 
     def _on_udp(self, msg, link, addr) -> None:
-        self._inbox.put(("udp", msg, link, addr))
+        self._inbox.put(Inbound(msg, link, addr))
 
     def stop(self) -> None:
         self._stop.set()
@@ -256,22 +173,29 @@ class MavlinkBridge:
         """One turn of the loop: the next bus or UDP message (waiting up to ``timeout_s``),
         then the streams, retries and timeouts due now."""
         try:
-            source, msg, link, addr = self._inbox.get(timeout=timeout_s)
+            got = self._inbox.get(timeout=timeout_s)
         except queue.Empty:
             pass
         else:
             try:
-                if source == "bus":
-                    self._handle_bus(msg)
+                if got.link is None:
+                    self._handle_bus(got.msg)
                 else:
-                    self._handle_udp(msg, link, addr)
+                    self._handle_udp(got.msg, got.link, got.addr)
             except Exception:
-                LOG.exception("mavlink: %s %s rejected", source, msg.get_type())
+                source = "bus" if got.link is None else "udp"
+                LOG.exception("mavlink: %s %s rejected", source, got.msg.get_type())
         self._housekeeping(time.monotonic())
 
     # ---------------------------------------------------------------- sending
     def send_to(self, link: UdpLink, addr, msg) -> None:
         link.send(link.encode(msg), addr)
+
+    def publish(self, msg) -> None:
+        self.bus.publish(msg)
+
+    def now(self) -> float:
+        return time.monotonic()
 
     def broadcast(self, msg) -> None:
         for link in self.links:
@@ -280,11 +204,8 @@ class MavlinkBridge:
     def text(self, severity: int, text: str, link=None, addr=None, key: str | None = None) -> None:
         """STATUSTEXT from the vehicle (to one client, or all) in one frame (bridge/texts.py;
         the full text in the log); ``key`` rate-limits repeats."""
-        if key is not None:
-            now = time.monotonic()
-            if now - self._text_last.get(key, -math.inf) < TEXT_MIN_INTERVAL_S:
-                return
-            self._text_last[key] = now
+        if key is not None and not self._repeats.allow(key, time.monotonic()):
+            return
         LOG.info("mavlink: %s", text)
         msg = texts.statustext(severity, text)
         if link is None:
@@ -299,189 +220,54 @@ class MavlinkBridge:
                 VEHICLE_ID.sysid, VEHICLE_ID.compid, command, 0, *params
             )
         )
-        timeout = self.cfg.timeouts.command_ack_s
-        self.pending[command].append(Pending(command, time.monotonic() + timeout, on_result))
+        self.pending.sent(command, time.monotonic(), on_result)
 
     # ------------------------------------------------------------------ bus side
     def _handle_bus(self, msg) -> None:
         name = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        now = time.monotonic()
+        seen = self.seen
         if name == "TANDEM_SIM_STATE" and src == keys.SIMULATOR:
-            self.state = decode_sim_state(msg)
-            self.state_rx_s = time.monotonic()
-            if not self.on_estimate:
-                self._new_pose(telemetry.formation_pose(self.state))
-            self._update_progress()
-        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and self.on_estimate:
-            self.pose_std = np.asarray(msg.std, float)
-            self._new_pose(telemetry.estimate_pose(msg.time_usec, msg.x))
-        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and self.on_estimate:
-            self.fc_estimator_status = msg
+            seen.sim_state(decode_sim_state(msg), now)
+            self.vehicle.update_progress()
+        elif name == "TANDEM_ESTIMATE" and src == VEHICLE_ID and seen.on_estimate:
+            seen.estimate(msg.time_usec, msg.x, msg.std, now)
+        elif name == "ESTIMATOR_STATUS" and src == VEHICLE_ID and seen.on_estimate:
+            seen.fc_estimator_status = msg
         elif name == "FENCE_STATUS" and src == VEHICLE_ID:
-            self.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
+            seen.fc_fence_status = msg  # the fc's: at its heartbeat rate and on every change
             self.broadcast(msg)
         elif name == "HEARTBEAT" and src == VEHICLE_ID:
-            self.fc_heartbeat = msg
-            if (
-                time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s
-                and self.missions.fence
-            ):
-                self._ask_fc_fence()  # a restarted fc has no fence: is ours still its?
-            self.fc_rx_s = time.monotonic()
-            self._fc_report(bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode)
+            if seen.fc_heard(msg, now) and self.vehicle.missions.fence:
+                self.vehicle.ask_fc_fence()  # a restarted fc has no fence: is ours still its?
+            self.vehicle.fc_report(
+                bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED), msg.custom_mode
+            )
         elif name == "TANDEM_CONTROLLER_STATUS" and src == VEHICLE_ID:
-            self.controller = msg.controller
-            self._fc_report(self.life.armed, msg.mode, msg.time_usec * 1e-6)
+            self.tune.controller = msg.controller
+            self.vehicle.fc_report(self.vehicle.life.armed, msg.mode, msg.time_usec * 1e-6)
         elif name == "COMMAND_ACK" and src == keys.SIMULATOR and self._for_me(msg):
             if msg.command == mav.MAV_CMD_TANDEM_SET_PACE:
                 self._pace_said(self.client_pace.answered(msg.result))
         elif name == "COMMAND_ACK" and src == VEHICLE_ID and self._for_me(msg):
-            waiting = self.pending.get(msg.command)
-            if waiting:
-                waiting.popleft().on_result(msg.result)
+            self.pending.acked(msg.command, msg.result)
         elif name == "MISSION_COUNT" and src == VEHICLE_ID and self._for_me(msg):
             if msg.mission_type == mav.MAV_MISSION_TYPE_FENCE and msg.count == 0:
-                self._fc_fence_gone()
+                self.vehicle.fc_fence_gone()
         elif (
             name in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") and src == VEHICLE_ID
         ):
-            if self.upload is not None and self._for_me(msg):
-                self._upload_step(self.upload[0].handle(msg, time.monotonic()))
+            if self._for_me(msg):
+                self.vehicle.fc_mission_reply(msg)
         elif name == "STATUSTEXT" and src[0] == VEHICLE_ID.sysid:
             text = self.texts.add(msg, src)
             if text is not None:  # a vehicle text repeated within a second is sent once
                 self.text(msg.severity, text, key=f"{src}:{text}")
 
-    def _new_pose(self, pose: telemetry.FormationPose) -> None:
-        self.pose = pose
-        self.pose_rx_s = time.monotonic()
-        self.poses_rx += 1
-
     @staticmethod
     def _for_me(msg) -> bool:
         return (msg.target_system, msg.target_component) == BRIDGE_ID
-
-    def _fc_report(self, armed: bool, mode: int, t_s: float | None = None) -> None:
-        """The fc's armed state and TANDEM_MODE (for sim time ``t_s``, None: now) to the
-        lifecycle, and the AUTO sequence's next step it asks for."""
-        state = self.state
-        auto = self.life.fc_report(
-            armed,
-            mode,
-            t_s,
-            state.time_s if state is not None else 0.0,
-            None if state is None else np.asarray(state.payload_pos),
-            2.0 * self.limits.acceptance_radius_m,
-        )
-        seq = auto.sequence
-        if seq is None:
-            return
-        if auto.step is AutoStep.SHORT:
-            self.text(mav.MAV_SEVERITY_WARNING, f"{seq.mode.name} stopped short of its target")
-        elif auto.step is AutoStep.NEXT and seq.target is not None:
-            self._publish_setpoint(seq.target)
-        elif auto.step is AutoStep.LAND:
-            self._auto_land(seq, lambda result, text="": None)
-
-    # ------------------------------------------------------------------ missions
-    def _mission_replaced(self, items) -> None:
-        self.life.mission_replaced()
-        self._mission_current_changed()
-
-    def _update_progress(self) -> None:
-        if self.state is None:
-            return
-        progress = self.life.progress(self.state.time_s, self.state.payload_pos)
-        for seq in progress.reached:
-            self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
-        if progress.land:
-            self._forward(commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7), lambda r: None)
-        if progress.changed:
-            self._mission_current_changed()
-
-    def _mission_current_changed(self) -> None:
-        """MISSION_CURRENT to every link if it differs from the last one sent (PX4 sends it on
-        a change and at its stream rate, never per state)."""
-        msg = self._mission_current()
-        if (msg.seq, msg.total, msg.mission_state) != self._mission_current_sent:
-            self._send_mission_current()
-
-    def _send_mission_current(self) -> None:
-        msg = self._mission_current()
-        self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
-        self.broadcast(msg)
-
-    def _mission_current(self):
-        now = self.life.mission_current(len(self.missions.items))
-        return mav.MAVLink_mission_current_message(now.seq, now.total, now.state)
-
-    def _start_mission(self, first_seq: int, answer) -> None:
-        """Upload the client's mission (from ``first_seq``, starting where the payload is) to
-        the fc, then select MISSION; ``answer(result, text)`` once done."""
-        items = self.missions.items
-        if not items:
-            answer(mav.MAV_RESULT_DENIED, "no mission uploaded")
-            return
-        if self.life.flying_mission:
-            answer(mav.MAV_RESULT_ACCEPTED, "")  # already flying it
-            return
-        # the plan starts where the payload is: any state from the last fc_lost_s will do (a
-        # loaded machine stalls the stream for a moment; the payload barely moves meanwhile)
-        age = time.monotonic() - self.state_rx_s
-        if self.state is None or age > self.cfg.timeouts.fc_lost_s:
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "no live vehicle state")
-            return
-        if self.upload is not None:
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "a mission upload to the fc is running")
-            return
-        first_seq = min(first_seq, len(items) - 1)
-        try:
-            plan = build_plan(
-                items, self.state.payload_pos, self.speed_m_s, self.home, self.limits, first_seq
-            )
-        except PlanError as exc:
-            answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
-            return
-        error = self._path_error(plan.positions_m)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, f"mission refused: {error}")
-            return
-        fc_items = encode_waypoints(
-            plan.times_s, plan.positions_m, plan.velocities_m_s, *VEHICLE_ID
-        )
-
-        upload = FcUpload(fc_items, VEHICLE_ID)
-        count = len(items)
-        self.upload = (upload, lambda r: self._uploaded(r, plan, count, first_seq, answer))
-        self._upload_step(upload.start(time.monotonic()))
-
-    def _uploaded(self, result: int, plan: TimedPlan, count: int, first_seq: int, answer) -> None:
-        """The fc's MISSION_ACK of ``plan``: then MISSION is selected."""
-        if result != mav.MAV_MISSION_ACCEPTED:
-            answer(mav.MAV_RESULT_FAILED, f"the fc refused the mission (MISSION_ACK {result})")
-            return
-        self.to_fc(
-            mav.MAV_CMD_DO_SET_MODE,
-            _tandem_mode(Mode.MISSION),
-            lambda ack: self._mission_selected(ack, plan, count, first_seq, answer),
-        )
-
-    def _mission_selected(
-        self, ack: int | None, plan: TimedPlan, count: int, first_seq: int, answer
-    ) -> None:
-        """The fc's answer to MISSION: the lifecycle runs ``plan`` (now, or on arming)."""
-        if ack == mav.MAV_RESULT_ACCEPTED:
-            self.life.mission_started(plan, count, first_seq, self.state.time_s)
-            self._send_mission_current()
-        answer(mav.MAV_RESULT_FAILED if ack is None else ack, "")
-
-    def _upload_step(self, replies) -> None:
-        upload, on_done = self.upload
-        for msg in replies:
-            self.bus.publish(msg)
-        if upload.result is not None:
-            self.upload = None
-            on_done(upload.result)
 
     # ------------------------------------------------------------------ UDP side
     def _handle_udp(self, msg, link, addr) -> None:
@@ -502,7 +288,9 @@ class MavlinkBridge:
             if reply is not None:
                 self.send_to(link, addr, reply)
         elif name == "TIMESYNC":
-            reply = pings.timesync_reply(msg, self._vehicle_ns())
+            reply = pings.timesync_reply(
+                msg, self.seen.vehicle_ns(time.monotonic(), time.monotonic_ns())
+            )
             if reply is not None:
                 self.send_to(link, addr, reply)
         elif name == "FILE_TRANSFER_PROTOCOL":
@@ -520,9 +308,11 @@ class MavlinkBridge:
                 self._command(msg, link, addr)
         elif name == "MISSION_SET_CURRENT":
             if target_comp in (0, VEHICLE_ID.compid):
-                self._set_current(msg.seq, lambda result, text="": self._text_if(result, text))
+                self.vehicle.set_current(
+                    msg.seq, lambda result, text="": self._text_if(result, text)
+                )
         elif name.startswith("MISSION_"):
-            for peer, reply in self.missions.handle(msg, (link, addr), time.monotonic()):
+            for peer, reply in self.vehicle.missions.handle(msg, (link, addr), time.monotonic()):
                 self.send_to(peer[0], peer[1], reply)
         elif name == "PARAM_REQUEST_LIST":
             for reply in self.params.list_messages():
@@ -534,41 +324,20 @@ class MavlinkBridge:
         elif name == "PARAM_SET":
             self._param_set(msg, link, addr)
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
-            self._setpoint(msg, link, addr)
-
-    def _vehicle_ns(self) -> int:
-        """The vehicle's clock (the simulator's time, advanced by the wall clock since its last
-        state), ns; the bridge's monotonic clock before any state."""
-        if self.state is None:
-            return time.monotonic_ns()
-        return round((self.state.time_s + time.monotonic() - self.state_rx_s) * 1e9)
+            self.vehicle.setpoint(msg, link, addr)
 
     def _setup_signing(self, msg, link, addr) -> None:
-        """SETUP_SIGNING: a new key for this link, taken from a process on this machine (as PX4
-        takes it over USB only) and stored in the key ring; an all-zero key is refused (the
-        configuration, not the air, turns signing off)."""
+        """SETUP_SIGNING for this link (bridge/udp_signing.py: loopback only, stored)."""
         key = bytes(msg.secret_key)
-        if not is_loopback(addr[0]):
-            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: only from this machine",
-                      link, addr, key="setup-signing-remote")  # fmt: skip
-            return
-        if not any(key) or self.keyring is None:
-            self.text(mav.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: no key, or no key ring",
-                      link, addr, key="setup-signing-zero")  # fmt: skip
-            return
-        try:
-            path = udp_signing.store_key(self.keyring, link.name, key)
-        except OSError as exc:
-            self.text(mav.MAV_SEVERITY_WARNING, f"SETUP_SIGNING: key not stored ({exc})",
-                      link, addr, key="setup-signing-store")  # fmt: skip
-            return
-        LOG.info("%s link: signing key stored in %s", link.name, path)
-        if link.signer is None:
-            self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: key stored; signing is off here",
-                      link, addr)  # fmt: skip
-            return
-        link.rekey(key)
-        self.text(mav.MAV_SEVERITY_INFO, f"{link.name} link: new signing key", link, addr)
+        out = udp_signing.setup_signing(
+            self.keyring, link.name, key, is_loopback(addr[0]), link.signer is not None
+        )
+        if out.stored is not None:
+            LOG.info("%s link: signing key stored in %s", link.name, out.stored)
+        if out.rekey:
+            link.rekey(key)
+        severity = mav.MAV_SEVERITY_WARNING if out.refused else mav.MAV_SEVERITY_INFO
+        self.text(severity, out.text, link, addr, key=out.key)
 
     def _ack(self, link, addr, msg, result: int, text: str = "") -> None:
         self.send_to(
@@ -591,22 +360,11 @@ class MavlinkBridge:
         if result != mav.MAV_RESULT_ACCEPTED and text:
             self.text(mav.MAV_SEVERITY_WARNING, text, key=text)
 
-    def _view(self) -> commands.VehicleView:
-        payload = np.zeros(3) if self.state is None else np.asarray(self.state.payload_pos)
-        timeout = self.cfg.timeouts.offboard_setpoint_s
-        return commands.VehicleView(
-            armed=self.life.armed,
-            has_mission=bool(self.missions.items),
-            resume_seq=self.life.resume_seq,
-            payload_m=payload,
-            setpoint_fresh=time.monotonic() - self.setpoint_rx_s <= timeout,
-        )
-
     def _command(self, msg, link, addr) -> None:
         key = (addr, msg.command)
         if key in self.in_progress:
             return  # a retry of a command still being carried out: its answer comes
-        action = commands.translate(commands.request_of(msg), self._view(), self.home)
+        action = commands.translate(commands.request_of(msg), self.vehicle.view(), self.home)
 
         def answer(result: int | None, text: str = "") -> None:
             self.in_progress.discard(key)
@@ -617,364 +375,35 @@ class MavlinkBridge:
         if isinstance(action, commands.Reply):
             answer(action.result, action.text)
             return
-        if not isinstance(
-            action,
-            (
-                commands.SendMessage,
-                commands.SetInterval,
-                commands.GetInterval,
-                commands.ChangeSpeed,
-            ),
-        ):
-            self.life.auto_ended()  # a client's own command ends a TAKEOFF or RTL
         self.in_progress.add(key)
-        if isinstance(action, commands.ToFc):
-            self._forward(action, answer)
-        elif isinstance(action, commands.StartMission):
-            self._start_mission(action.first_seq, answer)
-        elif isinstance(action, commands.Goto):
-            self._goto(action.target_m, answer)
-        elif isinstance(action, commands.StartOffboard):
-            self._start_offboard(answer)
-        elif isinstance(action, commands.SendMessage):
+        if isinstance(action, commands.SendMessage):
             self._send_message(action.message_id, link, addr, answer)
         elif isinstance(action, commands.SetInterval):
-            self._set_interval(action, link, answer)
+            answer(*self.streams.set_interval(link.name, action.message_id, action.interval_us))
         elif isinstance(action, commands.GetInterval):
             self._get_interval(action.message_id, link, addr, answer)
-        elif isinstance(action, commands.ChangeSpeed):
-            self._change_speed(action.speed_m_s, answer)
-        elif isinstance(action, commands.Takeoff):
-            alt = self.takeoff_alt_m if action.altitude_m is None else action.altitude_m
-            self._start_auto(auto_modes.takeoff(self._view().payload_m, alt), answer)
-        elif isinstance(action, commands.ReturnToLaunch):
-            self._start_auto(
-                auto_modes.return_to_launch(self._view().payload_m, self.rtl_alt_m), answer
-            )
-        elif isinstance(action, commands.SetCurrent):
-            self._set_current(action.seq, answer)
-
-    def _set_current(self, seq: int, answer) -> None:
-        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: a running mission flies to item
-        ``seq`` next (re-planned from where the payload is); otherwise it starts there."""
-        if not 0 <= seq < len(self.missions.items):
-            answer(mav.MAV_RESULT_DENIED, f"no mission item {seq}")
-            return
-        if self.life.flying_mission:
-            self.life.replan()  # re-plan from here
-            self._start_mission(seq, answer)
-            return
-        self.life.select_item(seq)
-        self._send_mission_current()
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _forward(self, action: commands.ToFc, answer) -> None:
-        cmd, params = action.command, action.params
-
-        def done(result: int | None) -> None:
-            if result == mav.MAV_RESULT_ACCEPTED:
-                self.life.command_accepted(cmd, params)
-                if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-                    self._fc_report(params[0] >= 0.5, self.life.mode)
-            answer(result)
-
-        self.to_fc(cmd, params, done)
-
-    def _start_auto(self, sequence: auto_modes.AutoSequence, answer) -> None:
-        """Fly an AUTO.TAKEOFF / AUTO.RTL: every target inside the geofence, then the first."""
-        errors = [self._outside(target) for target in sequence.targets]
-        error = next((e for e in errors if e), "") or self._path_error(sequence.targets)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, f"{sequence.mode.name}: {error}")
-            return
-        if not sequence.targets:  # already there
-            if sequence.land_at_end:
-                self._auto_land(sequence, answer)
-            else:
-                answer(mav.MAV_RESULT_ACCEPTED)
-            return
-        self._goto(sequence.targets[0], answer)
-        self.life.auto_started(sequence)
-
-    def _auto_land(self, seq: auto_modes.AutoSequence, answer) -> None:
-        """The last step of AUTO.RTL: the fc's land (reported AUTO.RTL until disarmed)."""
-        self.life.auto_started(seq)
-
-        def done(result: int | None) -> None:
-            if result != mav.MAV_RESULT_ACCEPTED:
-                self.life.auto_ended()
-            answer(result)
-
-        self.to_fc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7, done)
-
-    def _goto(self, target_m, answer) -> None:
-        error = self._outside(target_m) or self._path_error([target_m])
-        if error:
-            answer(mav.MAV_RESULT_DENIED, error)
-            return
-        self.life.offboard_ended()
-        self._send_setpoint(target_m)
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _outside(self, target_m) -> str:
-        """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
-        x_min = self.limits.payload_x_min_m
-        return fence.target_error(self.fence, target_m, self.limits.fence, x_min)
-
-    def _path_error(self, targets_m) -> str:
-        """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
-        if self.state is None:
-            return ""
-        return self.fence.path_error(self.state.payload_pos, targets_m)
-
-    def _forward_fence(self, items, peer, ids, ack_type: int) -> None:
-        """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
-        the client gets the fc's MISSION_ACK (a refusal's reason is the fc's STATUSTEXT)."""
-
-        def ack(result: int) -> None:
-            self.send_to(peer[0], peer[1], mav.MAVLink_mission_ack_message(*ids, result, ack_type))
-
-        if self.upload is not None:
-            self.text(mav.MAV_SEVERITY_WARNING, "geofence refused: an upload to the fc is running",
-                      *peer)  # fmt: skip
-            ack(mav.MAV_MISSION_DENIED)
-            return
-        local = encode_zones(fence.parse(items, self.home), *VEHICLE_ID)
-        upload = FcUpload(local, VEHICLE_ID, mission_type=mav.MAV_MISSION_TYPE_FENCE)
-
-        def done(result: int) -> None:
-            if result == mav.MAV_MISSION_ACCEPTED:
-                self.missions.store_fence(items)
-            ack(result)
-
-        self.upload = (upload, done)
-        self._upload_step(upload.start(time.monotonic()))
-
-    def _ask_fc_fence(self) -> None:
-        """MISSION_REQUEST_LIST (FENCE) to the fc, heard again after ``fc_lost_s``."""
-        self.bus.publish(
-            mav.MAVLink_mission_request_list_message(*VEHICLE_ID, mav.MAV_MISSION_TYPE_FENCE)
-        )
-
-    def _fc_fence_gone(self) -> None:
-        """The fc stores no fence (it restarted: the fence lives as long as its process): the
-        client's is dropped here too, and the clients are told."""
-        if not self.missions.fence:
-            return
-        self.missions.store_fence([])
-        self.text(mav.MAV_SEVERITY_WARNING, "geofence gone: the fc restarted; upload it again")
-
-    def _fence_replaced(self, items) -> None:
-        """A geofence the fc accepted (or cleared): checked on every later mission start and
-        go-to here too."""
-        self.fence = dataclasses.replace(self.fence, zones=fence.parse(items, self.home))
-        zones = len(self.fence.zones)
-        self.text(mav.MAV_SEVERITY_INFO, f"geofence: {zones} zone(s), with the simulator's box")
-
-    def _send_setpoint(self, target_m) -> None:
-        """A go-to target to the fc (a mission left for it resumes from its current item)."""
-        self.life.setpoint_sent()
-        self._publish_setpoint(target_m)
-
-    def _publish_setpoint(self, target_m) -> None:
-        t_ned = zup_to_ned(target_m)
-        self.setpoint_sent_m = np.asarray(target_m, float).copy()
-        ignore = 0b110111111000  # position only (velocity, acceleration, yaw, yaw rate ignored)
-        self.bus.publish(
-            mav.MAVLink_set_position_target_local_ned_message(
-                0, VEHICLE_ID.sysid, VEHICLE_ID.compid, mav.MAV_FRAME_LOCAL_NED, ignore,
-                *map(float, t_ned), 0, 0, 0, 0, 0, 0, 0, 0,
-            )
-        )  # fmt: skip
-
-    def _start_offboard(self, answer) -> None:
-        if self.setpoint_m is None:
-            answer(mav.MAV_RESULT_TEMPORARILY_REJECTED, "OFFBOARD needs a setpoint stream first")
-            return
-        error = self._outside(self.setpoint_m)
-        if error:
-            answer(mav.MAV_RESULT_DENIED, error)
-            return
-        self.life.offboard_started()
-        self._send_setpoint(self.setpoint_m)
-        answer(mav.MAV_RESULT_ACCEPTED)
-
-    def _setpoint(self, msg, link, addr) -> None:
-        if msg.target_component not in (0, VEHICLE_ID.compid):
-            return
-        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
-            self.text(
-                mav.MAV_SEVERITY_WARNING,
-                "offboard: LOCAL_NED position setpoints only",
-                link, addr, key="setpoint-frame",
-            )  # fmt: skip
-            return
-        target = ned_to_zup([msg.x, msg.y, msg.z])
-        if not np.all(np.isfinite(target)):
-            return
-        self.setpoint_m = target
-        self.setpoint_rx_s = time.monotonic()
-        if not (self.life.offboard and self.life.armed):
-            return
-        if (
-            self.setpoint_sent_m is not None
-            and np.linalg.norm(target - self.setpoint_sent_m) < SETPOINT_MOVE_M
-        ):
-            return  # the same target: the move goes on
-        error = self._outside(target) or self._path_error([target])
-        if error:
-            self.text(mav.MAV_SEVERITY_WARNING, f"offboard: {error}", key="setpoint-fence")
-            return
-        self._send_setpoint(target)
+        else:
+            self.vehicle.act(action, answer)
 
     def _send_message(self, message_id: int, link, addr, answer) -> None:
         msg = self._build(message_id)
         if msg is None:
             answer(
                 mav.MAV_RESULT_UNSUPPORTED
-                if message_id not in _STATE_MESSAGES
+                if message_id not in streams.STATE_MESSAGES
                 else mav.MAV_RESULT_TEMPORARILY_REJECTED
             )
             return
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, msg)
 
-    def _set_interval(self, action: commands.SetInterval, link, answer) -> None:
-        """SET_MESSAGE_INTERVAL for the link it came on (the other keeps its rates)."""
-        streams = self.streams[link.name]
-        cls = mav.mavlink_map.get(action.message_id)
-        name = cls.msgname if cls is not None else None
-        if name not in streams.intervals_s:
-            answer(mav.MAV_RESULT_UNSUPPORTED)
-            return
-        if action.interval_us == 0:
-            interval = self.default_intervals[name]
-        elif action.interval_us < 0:
-            interval = 0.0
-        else:
-            interval = max(action.interval_us * 1e-6, 0.02)
-        if name == "HEARTBEAT" and interval <= 0:
-            answer(mav.MAV_RESULT_DENIED, "HEARTBEAT cannot be turned off")
-            return
-        streams.set_interval(name, interval)
-        answer(mav.MAV_RESULT_ACCEPTED)
-
     def _get_interval(self, message_id: int, link, addr, answer) -> None:
         """GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL of this link (us; -1 off, 0 not a stream)."""
-        cls = mav.mavlink_map.get(message_id)
-        interval_s = self.streams[link.name].intervals_s.get(cls.msgname if cls else "")
-        if interval_s is None:
-            interval_us = 0
-        else:
-            interval_us = round(interval_s * 1e6) if interval_s > 0 else -1
+        interval_us = self.streams.interval_us(link.name, message_id)
         answer(mav.MAV_RESULT_ACCEPTED)
         self.send_to(link, addr, mav.MAVLink_message_interval_message(message_id, interval_us))
 
-    def _change_speed(self, speed_m_s: float | None, answer) -> None:
-        """DO_CHANGE_SPEED: the mean leg speed of translated missions (TDM_WP_SPEED); a
-        running mission is re-planned at it from where the payload is."""
-        if speed_m_s is not None:
-            error = self.params.set("TDM_WP_SPEED", speed_m_s, REAL32).text
-            if error:
-                answer(mav.MAV_RESULT_DENIED, error)
-                return
-        if self.life.flying_mission:
-            self._start_mission(self.life.replan(), answer)
-            return
-        answer(mav.MAV_RESULT_ACCEPTED)
-
     # ------------------------------------------------------------------ params
-    def _param_table(self) -> ParamTable:
-        s = self.settings
-        names = {v: k for k, v in CONTROLLER_IDS.items()}
-
-        def law() -> float:
-            return -1.0 if self.controller is None else float(self.controller)
-
-        def check_law(v: float) -> str | None:
-            return None if round(v) in names else f"must be one of {sorted(names)} ({names})"
-
-        def set_law(v: float) -> tuple:
-            return (mav.MAV_CMD_TANDEM_SET_CONTROLLER, (float(round(v)), 0, 0, 0, 0, 0, 0))
-
-        def check_speed(v: float) -> str | None:
-            top = self.cfg.mission.max_speed_m_s
-            return None if 0 < v <= top else f"must be in (0, {top}] m/s"
-
-        def set_speed(v: float) -> None:
-            self.speed_m_s = v
-
-        def check_radius(v: float) -> str | None:
-            return None if 0 < v <= 5.0 else "must be in (0, 5] m"
-
-        top = self.limits.fence.max_m[2]
-
-        def check_alt(v: float) -> str | None:
-            return None if 0 < v <= top else f"must be in (0, {top:.1f}] m (the geofence)"
-
-        def set_takeoff_alt(v: float) -> None:
-            self.takeoff_alt_m = v
-
-        def set_rtl_alt(v: float) -> None:
-            self.rtl_alt_m = v
-
-        def check_dll(v: float) -> str | None:
-            return None if round(v) in datalink.ACTIONS else (
-                "must be 0 disabled, 1 hold, 2 return or 3 land (5, 6 unsupported)"
-            )  # fmt: skip
-
-        def set_dll(v: float) -> None:
-            self.dll_action = round(v)
-
-        def check_dll_t(v: float) -> str | None:
-            return None if 0 < v <= 300 else "must be in (0, 300] s"
-
-        def set_dll_t(v: float) -> None:
-            self.dll_timeout_s = v
-
-        def set_radius(v: float) -> None:
-            self.limits = dataclasses.replace(self.limits, acceptance_radius_m=v)
-
-        def check_gf_action(v: float) -> str | None:
-            return None if round(v) in range(6) else (
-                "must be 0 none, 1 warning, 2 hold, 3 return, 4 terminate or 5 land"
-            )  # fmt: skip
-
-        def check_gf_dist(v: float) -> str | None:
-            return None if 0 <= v <= 10000 else "must be in [0, 10000] m (0: off)"
-
-        def set_gf(action=None, hor=None, ver=None) -> tuple:
-            f = self.fence
-            values = (
-                float(self.gf_action if action is None else round(action)),
-                f.max_hor_dist_m if hor is None else hor,
-                f.max_ver_dist_m if ver is None else ver,
-            )
-            return (mav.MAV_CMD_TANDEM_SET_GEOFENCE, (*values, 0, 0, 0, 0))
-
-        return ParamTable(
-            [
-                Param("TDM_CTRL_LAW", INT32, "control law of the running fc: 0 MPC, 1 LQR", law, check_law, set_law),
-                Param("TDM_WP_SPEED", REAL32, "m/s, mean leg speed of translated missions", lambda: self.speed_m_s, check_speed, set_speed),
-                Param("TDM_CTRL_PERIOD", REAL32, "s, control period (timing.toml)", lambda: s.control_period_s),
-                Param("TDM_CABLE_LEN", REAL32, "m, cable length (vehicle.toml)", lambda: s.vehicle.cable_length),
-                Param("TDM_PAYLOAD_M", REAL32, "kg, payload mass (vehicle.toml)", lambda: s.vehicle.payload_mass),
-                Param("TDM_QUAD_M", REAL32, "kg, mass of each quad (vehicle.toml)", lambda: s.vehicle.quad_mass),
-                Param("TDM_ROTOR_MAX", REAL32, "rad/s, highest rotor speed (vehicle.toml)", lambda: s.vehicle.rotor_speed_max),
-                Param("TDM_X_MIN", REAL32, "m, payload x bound (bounds.toml)", lambda: s.bounds.payload_x_min_m),
-                Param("NAV_ACC_RAD", REAL32, "m, default acceptance radius", lambda: self.limits.acceptance_radius_m, check_radius, set_radius),
-                Param("COM_OF_LOSS_T", REAL32, "s, offboard setpoint loss timeout", lambda: self.cfg.timeouts.offboard_setpoint_s),
-                Param("MIS_TAKEOFF_ALT", REAL32, "m above home, takeoff altitude", lambda: self.takeoff_alt_m, check_alt, set_takeoff_alt),
-                Param("RTL_RETURN_ALT", REAL32, "m above home, lowest return altitude", lambda: self.rtl_alt_m, check_alt, set_rtl_alt),
-                Param("NAV_DLL_ACT", INT32, "UDP GCS loss action: 0 none, 1 hold, 2 return, 3 land", lambda: float(self.dll_action), check_dll, set_dll),
-                Param("COM_DL_LOSS_T", REAL32, "s, UDP GCS silence before NAV_DLL_ACT", lambda: self.dll_timeout_s, check_dll_t, set_dll_t),
-                Param("GF_ACTION", INT32, "geofence breach action: 0 none 1 warn 2 hold 3 return 4 terminate 5 land", lambda: float(self.gf_action), check_gf_action, lambda v: set_gf(action=v)),
-                Param("GF_MAX_HOR_DIST", REAL32, "m, max horizontal distance from home (0: off)", lambda: self.fence.max_hor_dist_m, check_gf_dist, lambda v: set_gf(hor=v)),
-                Param("GF_MAX_VER_DIST", REAL32, "m, max vertical distance above home (0: off)", lambda: self.fence.max_ver_dist_m, check_gf_dist, lambda v: set_gf(ver=v)),
-                Param("MAV_SYS_ID", INT32, "system id of the vehicle", lambda: float(VEHICLE_ID.sysid)),
-            ]
-        )  # fmt: skip
-
     def _param_set(self, msg, link, addr) -> None:
         if msg.target_component not in (0, VEHICLE_ID.compid):
             return
@@ -991,135 +420,55 @@ class MavlinkBridge:
 
         def done(result: int | None) -> None:
             if result == mav.MAV_RESULT_ACCEPTED:
-                if command == mav.MAV_CMD_TANDEM_SET_CONTROLLER:
-                    self.controller = round(params[0])
-                if command == mav.MAV_CMD_TANDEM_SET_GEOFENCE:
-                    self.gf_action = round(params[0])
-                    self.fence = dataclasses.replace(
-                        self.fence, max_hor_dist_m=params[1], max_ver_dist_m=params[2]
-                    )
-                reply = self.params.value_message(index)
+                self.tune.fc_accepted(command, params)
             else:
                 self.text(
                     mav.MAV_SEVERITY_WARNING, f"param {name}: the fc refused ({result})", link, addr
                 )
-                reply = self.params.value_message(index)
-            self.send_to(link, addr, reply)
+            self.send_to(link, addr, self.params.value_message(index))
 
         self.to_fc(command, params, done)
 
     # ------------------------------------------------------------------ streams
-    def _state_fresh(self) -> bool:
-        """A truth state and the pose clients see (the same, or the fc's estimate) are fresh."""
-        now, stale = time.monotonic(), self.settings.state_stale_s
-        return now - self.state_rx_s <= stale and now - self.pose_rx_s <= stale
-
-    def _live(self) -> bool:
-        return (
-            self._state_fresh()
-            and self.state is not None
-            and self.state.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED
-            and time.monotonic() - self.fc_rx_s <= self.cfg.timeouts.fc_lost_s
-        )
-
     def _build(self, message_id: int):
         """The message ``message_id`` now, or None (unknown, or needs a fresh state)."""
-        cls = mav.mavlink_map.get(message_id)
-        name = cls.msgname if cls is not None else ""
-        fresh = self.pose is not None and self._state_fresh()
-        if name == "HEARTBEAT":
-            if time.monotonic() - self.fc_rx_s > self.cfg.timeouts.fc_lost_s:
-                return None
-            status = self.fc_heartbeat.system_status
-            if self.state is not None and self.state.sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
-                status = mav.MAV_STATE_EMERGENCY
-            return telemetry.heartbeat(self.life.reported_mode(), self.life.armed, status)
-        if name == "LOCAL_POSITION_NED":
-            return telemetry.local_position_ned(self.pose) if fresh else None
-        if name == "ATTITUDE":
-            return telemetry.attitude(self.pose) if fresh else None
-        if name == "ATTITUDE_QUATERNION":
-            return telemetry.attitude_quaternion(self.pose) if fresh else None
-        if name == "GLOBAL_POSITION_INT":
-            return telemetry.global_position_int(self.pose, self.home) if fresh else None
-        if name == "SYS_STATUS":
-            errors = sum(link.bad_bytes + link.dropped for link in self.links)
-            return telemetry.sys_status(self._live(), errors_comm=errors)
-        if name == "EXTENDED_SYS_STATE":
-            return telemetry.extended_sys_state(self.life.armed)
-        if name == "MISSION_CURRENT":
-            msg = self._mission_current()
-            self._mission_current_sent = (msg.seq, msg.total, msg.mission_state)
-            return msg
-        if name == "HOME_POSITION":
-            return telemetry.home_position(self.home)
-        if name == "GPS_GLOBAL_ORIGIN":
-            return telemetry.gps_global_origin(self.home)
-        if name == "GPS_RAW_INT":
-            return telemetry.gps_raw_int(self.pose, self.home) if fresh else None
-        if name == "VFR_HUD":
-            rotor_max = self.settings.vehicle.rotor_speed_max
-            return (
-                telemetry.vfr_hud(self.pose, self.home, self.state.rotor_speed, rotor_max)
-                if fresh
-                else None
-            )
-        if name == "ALTITUDE":
-            return telemetry.altitude(self.pose, self.home) if fresh else None
-        if name == "ODOMETRY":
-            return telemetry.odometry(self.pose, self.pose_std) if fresh else None
-        if name == "ESTIMATOR_STATUS":
-            if self.on_estimate and self.fc_estimator_status is not None and self._live():
-                return self.fc_estimator_status  # the fc's EKF, as PX4's EKF2 reports itself
-            t_us = self.pose.time_boot_ms * 1000 if self.pose is not None else 0
-            return telemetry.estimator_status(t_us, self._live() and not self.on_estimate)
-        if name == "BATTERY_STATUS":
-            return telemetry.battery_status()
-        if name == "SYSTEM_TIME":
-            boot_ms = self.pose.time_boot_ms if self.pose is not None else 0
-            return telemetry.system_time(boot_ms, time.time())
-        if name == "FENCE_STATUS":
-            return self.fc_fence_status
-        if name == "AUTOPILOT_VERSION":
-            return telemetry.autopilot_version(self.sw_version, VEHICLE_ID.sysid)
-        return None
+        if message_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.vehicle.mission_current_streamed()
+        status = streams.Status(
+            now_s=time.monotonic(),
+            wall_s=time.time(),
+            mode=self.vehicle.life.reported_mode(),
+            armed=self.vehicle.life.armed,
+            errors_comm=sum(link.bad_bytes + link.dropped for link in self.links),
+            home=self.home,
+            rotor_speed_max=self.settings.vehicle.rotor_speed_max,
+            sw_version=self.sw_version,
+            sysid=VEHICLE_ID.sysid,
+        )
+        return streams.build(self.seen, message_id, status)
 
     def _housekeeping(self, now: float) -> None:
         built: dict[str, object] = {}
         for link in self.links:
-            for name in self.streams[link.name].due(now):
+            for name in self.streams.due(link.name, now):
                 if name not in built:
                     built[name] = self._build(getattr(mav, f"MAVLINK_MSG_ID_{name}"))
                 if built[name] is None or self._repeats_state(link.name, name):
                     continue
                 link.broadcast(link.encode(built[name]))
-        for peer, reply in self.missions.poll(now):
+        for peer, reply in self.vehicle.missions.poll(now):
             self.send_to(peer[0], peer[1], reply)
-        if self.upload is not None:
-            self._upload_step(self.upload[0].poll(now))
-        for waiting in self.pending.values():
-            while waiting and waiting[0].deadline_s < now:
-                waiting.popleft().on_result(None)
-        if self.datalink.check(now, self.dll_timeout_s):
-            self._datalink_lost()
+        self.vehicle.poll_upload(now)
+        self.pending.expire(now)
+        if self.datalink.check(now, self.tune.dll_timeout_s):
+            self.vehicle.datalink_lost()
         self._report_drops(now)
         self._pace_for_clients(now)
-        timeout = self.cfg.timeouts.offboard_setpoint_s
-        if self.life.offboard and now - self.setpoint_rx_s > timeout:
-            self.life.offboard_ended()
-            self.text(mav.MAV_SEVERITY_WARNING, "offboard setpoints lost: AUTO.LOITER")
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
+        self.vehicle.check_offboard(now)
 
     def _repeats_state(self, link_name: str, name: str) -> bool:
-        """Whether stream ``name`` would send the same simulator state message again on this
-        link (a lockstep simulator idles slower than the streams): once per stream and link."""
-        if name == "HEARTBEAT" or getattr(mav, f"MAVLINK_MSG_ID_{name}") not in _STATE_MESSAGES:
-            return False
-        key = (link_name, name)
-        if self._state_sent.get(key) == self.poses_rx:
-            return True
-        self._state_sent[key] = self.poses_rx
-        return False
+        """Whether stream ``name`` would send the same simulator state again on this link."""
+        return self.streams.repeats_state(link_name, name, self.seen.poses_rx)
 
     def _pace_for_clients(self, now: float) -> None:
         """Lockstep with ``[lockstep] client_pace``: the simulator paced while a UDP client is
@@ -1146,63 +495,8 @@ class MavlinkBridge:
         elif answer is PaceAnswer.REFUSED:
             self.text(mav.MAV_SEVERITY_WARNING, "lockstep sim not paced: faster than wall clock")
 
-    def _datalink_lost(self) -> None:
-        """The UDP ground stations fell silent: NAV_DLL_ACT's action, if armed."""
-        action = self.dll_action if self.life.armed else datalink.DISABLED
-        self.text(
-            mav.MAV_SEVERITY_CRITICAL,
-            f"GCS link lost: {datalink.ACTIONS[action]} (NAV_DLL_ACT {self.dll_action})",
-        )
-        if action == datalink.HOLD:
-            self.life.offboard_ended()
-            self.to_fc(mav.MAV_CMD_DO_SET_MODE, _tandem_mode(Mode.HOLD), lambda r: None)
-        elif action == datalink.RETURN:
-            payload = self._view().payload_m
-            rtl = auto_modes.return_to_launch(payload, self.rtl_alt_m)
-            self._start_auto(rtl, lambda result, text="": None)
-        elif action == datalink.LAND:
-            self.life.auto_ended()
-            land = commands.ToFc(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
-            self._forward(land, lambda result, text="": None)
-
     def _report_drops(self, now: float) -> None:
-        """A STATUSTEXT (and a log line) per link that dropped frames since the last report:
-        DROPS_BATCH_S after the first new drop (a burst is one text), at most every
-        DROPS_TEXT_S."""
-        total = sum(link.dropped for link in self.links)
-        if total == sum(self._drops_reported.values()):
-            return
-        if self._drops_seen_s is None:
-            self._drops_seen_s = now
-        if now - self._drops_seen_s < DROPS_BATCH_S or now - self._drops_text_s < DROPS_TEXT_S:
-            return
-        self._drops_seen_s = None
-        for link in self.links:
-            new = {
-                reason: count - self._drops_reported.get(f"{link.name}:{reason}", 0)
-                for reason, count in link.drops.items()
-            }
-            if not any(new.values()):
-                continue
-            self._drops_text_s = now
-            for reason, count in link.drops.items():
-                self._drops_reported[f"{link.name}:{reason}"] = count
-            detail = ", ".join(f"{n} {r}" for r, n in new.items() if n)
-            self.text(mav.MAV_SEVERITY_WARNING, f"{link.name} link dropped {detail}")
-
-
-_STATE_MESSAGES = {
-    mav.MAVLINK_MSG_ID_HEARTBEAT,
-    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mav.MAVLINK_MSG_ID_ATTITUDE,
-    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mav.MAVLINK_MSG_ID_GPS_RAW_INT,
-    mav.MAVLINK_MSG_ID_VFR_HUD,
-    mav.MAVLINK_MSG_ID_ALTITUDE,
-    mav.MAVLINK_MSG_ID_ODOMETRY,
-}
-
-
-def _tandem_mode(mode: int) -> tuple:
-    return (float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode), 0.0, 0.0, 0.0, 0.0, 0.0)
+        """A STATUSTEXT (and a log line) per link that dropped frames (bridge/drop_reports.py)."""
+        counts = {link.name: dict(link.drops) for link in self.links}
+        for name, detail in self.drops.due(now, counts):
+            self.text(mav.MAV_SEVERITY_WARNING, f"{name} link dropped {detail}")
