@@ -118,6 +118,12 @@ def figures(wall: float, rows: list[dict], jobs: int) -> dict:
         "cases_per_hour": round(n / wall * 3600),
         "flying_share": round(flight / (wall * jobs), 3),
         "stacks": {s: sum(r.get("stack") == s for r in rows) for s in ("warm", "fresh")},
+        # how the flights ended (a diverged flight is shorter than the matrix's 30 s)
+        "results": {
+            k: sum(r.get("result") == k for r in rows)
+            for k in sorted({r.get("result") for r in rows})
+        },
+        "sim_s_mean": round(sum(r.get("sim_s") or 0.0 for r in rows) / n, 2),
         # warm cases after a stack's first: the file collected and the case loaded, s
         "reset_mean_s": round(sum(resets) / len(resets), 3) if resets else None,
         "stack_up_mean_s": round(sum(ups) / len(ups), 3) if ups else None,

@@ -109,7 +109,7 @@ def test_warm_rows_are_the_fresh_rows(both):
     assert [r["case_id"] for r in warm] == [r["case_id"] for r in fresh]
     assert [r["result"] for r in warm] == [
         "completed", "diverged", "completed", "completed", "error", "error", "completed",
-    ]  # fmt: skip
+    ], [(r["result"], r["stack"], r["reason"], r.get("stack_note")) for r in warm]  # fmt: skip
     for w, f in zip(warm, fresh, strict=True):
         assert determined(w) == determined(f), w["case_id"]
     # the plant, the law and the horizon reached the stack: those cases differ; the last (a
