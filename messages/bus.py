@@ -439,16 +439,13 @@ class Bus:
             sel = selector(None if slot == ALL_NAMES else slot)
             polled = self._is_polled(slot)
             via = next(self._ids)
-            # per frame: Zenoh's network thread that read the frame calls back at once
-            # (indirect=False; the default hands every frame to a Python thread of its own
-            # first: one more wake-up per frame; without it 0.8-1.9 fewer wake-ups per lockstep
-            # exchange and process, docs/BENCHMARKS.md "Lockstep exchange")
+            # per frame: zenoh-python's own Python thread calls back (its default, indirect):
+            # called on Zenoh's network thread instead (indirect=False) the lockstep stack ran
+            # at 4.9x real time against 10.4x (docs/BENCHMARKS.md "Lockstep exchange")
             handler = (
                 zenoh.handlers.FifoChannel(POLL_CAPACITY)
                 if polled
-                else zenoh.handlers.Callback(
-                    functools.partial(self._on_sample, via=via), indirect=False
-                )
+                else zenoh.handlers.Callback(functools.partial(self._on_sample, via=via))
             )
             self._zsubs[slot] = (self._session.declare_subscriber(sel, handler), via)
         for slot in set(self._zsubs) - wanted:
