@@ -66,6 +66,9 @@ WAYPOINT_SPACING_S = 0.1
 CONNECT_TIMEOUT_S = 20.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
 MIN_WALL_TIMEOUT_S = 60.0
+# An arm TEMPORARILY_REJECTED (the fc has not had its first simulator state yet: a node just
+# built, e.g. a warm campaign case's) is asked again this often, for at most this long
+ARM_RETRY_S, ARM_RETRY_FOR_S = 0.02, 2.0
 NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is lost
 LOST_TEXT = "stack: node lost: "  # tandem-gcs up's STATUSTEXT when a node of its stack died
 NODE_SILENT_S = 5.0  # wall s without a controller tick during a flight: the fc is silent
@@ -501,9 +504,20 @@ def _start(link: GroundLink) -> None:
             )
         ]
         if outcomes[0].accepted:
-            outcomes.append(command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+            outcomes.append(_arm(link))
     if not outcomes[-1].accepted:
         raise Refused(f"the vehicle refused to start the mission: {outcomes[-1].name}")
+
+
+def _arm(link: GroundLink) -> CommandOutcome:
+    """COMPONENT_ARM_DISARM(1), asked again while the fc answers TEMPORARILY_REJECTED (it has
+    no simulator state yet) for up to :data:`ARM_RETRY_FOR_S`; the last answer."""
+    deadline = time.monotonic() + ARM_RETRY_FOR_S
+    while True:
+        outcome = command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if outcome.result != mav.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > deadline:
+            return outcome
+        time.sleep(ARM_RETRY_S)
 
 
 def _announce_flight(session: Session, options: FlightOptions, traj, recorded, progress):
