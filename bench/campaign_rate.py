@@ -42,9 +42,10 @@ NODES = ("sim", "fc", "recorder")
 
 
 def matrix(name: str, cases: int, duration_s: float, preset: str) -> str:
-    """A campaign file: ``cases`` rows (seed i, payload mass 0.9..1.1 kg), the paper's
-    figure-eight blended in over 5 s (the paper preset diverges on the blended spiral at
-    6-8 s: its flights would not last ``duration_s``)."""
+    """A campaign file: ``cases`` rows (seed i, payload mass 1.0..1.05 kg), the paper's
+    figure-eight blended in over 5 s: flights that last ``duration_s`` (the paper preset
+    diverges on the blended spiral at 6-8 s, and on this figure-eight at payload mass 0.9,
+    0.95 and 1.1 kg: the 0.9..1.1 kg matrix before 2026-12-24 flew 17.96 s on average)."""
     text = f"""[campaign]
 name = "{name}"
 start_timeout_s = 180
@@ -62,7 +63,7 @@ duration = {duration_s}
 blend = 5.0
 """
     for i in range(cases):
-        mass = 0.9 + 0.2 * (i % 5) / 4
+        mass = 1.0 + 0.05 * (i % 5) / 4
         text += f'\n[[cases]]\nseed = {i}\n"plant.payload_mass" = {mass!r}\n'
     return text
 
