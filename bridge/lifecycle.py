@@ -85,6 +85,8 @@ class Lifecycle:
         self.end_slack_s = end_slack_s
         self.armed = False
         self.mode: int = Mode.STANDBY  # the fc's TANDEM_MODE (a Mode, or a value it does not know)
+        # sim time the mode was first reported at (a status's tick, a HEARTBEAT's latest state)
+        self.mode_since_s = float("-inf")
         self.mission_selected = False  # MISSION chosen while disarmed
         self.running: RunningPlan | None = None
         self.resume_seq = 0  # the item a (re)start flies first
@@ -145,6 +147,12 @@ class Lifecycle:
         effects on a running mission; its mode changes are taken from the timed status).
         ``now_s``: sim time of the latest state (0 before any); ``payload_m`` (3,) its payload
         (None before any), ``reach_m`` how close an AUTO step's end must be to its target."""
+        if t_s is not None and mode != self.mode and t_s < self.mode_since_s:
+            # a status from before the mode a HEARTBEAT reported first (they travel on two
+            # keys, and Zenoh keeps the order per key only): stale, not a change
+            return NO_AUTO
+        if mode != self.mode:
+            self.mode_since_s = now_s if t_s is None else t_s
         run = self.running
         if armed and not self.armed:
             if run is not None and run.t0_s is None and self.mission_selected:

@@ -58,6 +58,11 @@ class ControlLaw(Protocol):
         ``x`` is what the law's observer learns from."""
         ...
 
+    def reset(self) -> None:
+        """A new flight (a reset, a parked or restarted simulator): forget what the last
+        flight taught the law (its disturbance estimate, the trajectory it linearized about)."""
+        ...
+
 
 class MpcLaw:
     """The MPC: the reference over its N + 1 grid points, then one QP."""
@@ -82,6 +87,12 @@ class MpcLaw:
     def disturbance(self) -> np.ndarray | None:
         return self.mpc.observer.estimate if isinstance(self.mpc, OffsetFreeMpc) else None
 
+    def reset(self) -> None:
+        if isinstance(self.mpc, OffsetFreeMpc):
+            self.mpc.reset()
+        else:
+            self.mpc.forget_trajectory()
+
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
         x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
         if isinstance(self.mpc, OffsetFreeMpc):
@@ -104,6 +115,9 @@ class LqrLaw:
 
     def disturbance(self) -> np.ndarray | None:
         return None
+
+    def reset(self) -> None:
+        """Nothing to forget: the LQR keeps no state between ticks."""
 
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
         """The clipped LQR on the measured ``x`` (the tube's ``x_plan`` is the MPC's)."""

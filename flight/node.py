@@ -400,8 +400,7 @@ class FlightNode:
             self.fence.set_home(self.home_m)
             if last_us is not None and state_us < last_us:  # the sim parked: answer afresh
                 self.answered_time_usec = self.last_tick_time_usec = None
-                self.schedule.clear()
-                self._clear_plan()
+                self._forget_commands()
         self.schedule.observe_state(state_us, last_us)
         self.last_state = (s, x, t_rx)
         if self.timing.mode != "lockstep":
@@ -466,10 +465,13 @@ class FlightNode:
             self._publish_actuators(apply_us, self.inner.command(x, step))
 
     def _forget_commands(self) -> None:
-        """No command sent yet (a restarted simulator, a reset): no schedule, no plan."""
+        """No command sent yet (a restarted simulator, a reset): no schedule, no plan, and
+        the laws start over (no disturbance estimate or linearization from the last flight)."""
         self.schedule.clear()
         self.u_applied = None
         self._clear_plan()
+        for law in self.laws.values():
+            law.reset()
 
     def _clear_plan(self) -> None:
         self._plan_us = self._pending_plan = None

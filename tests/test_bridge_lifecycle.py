@@ -133,3 +133,19 @@ def test_an_rtl_steps_through_its_go_tos_then_lands_and_a_takeoff_ends_in_loiter
     up.auto_started(takeoff)
     assert report(up, True, Mode.HOLD, 4.0, payload=takeoff.targets[0]) == AutoStep.NONE
     assert up.auto is None and up.reported_mode() == px4.LOITER
+
+
+def test_a_status_older_than_the_mode_a_heartbeat_reported_does_not_end_an_auto_step():
+    """The fc's HEARTBEAT (at once on a change) and its timed status travel on two keys: a
+    status from the tick before the GOTO may come after the HEARTBEAT that reported it."""
+    life = Lifecycle(SLACK_S)
+    report(life, True, Mode.HOLD, 0.0)
+    rtl = auto_modes.return_to_launch(np.array([2.0, 1.0, 1.0]), 3.0)
+    life.auto_started(rtl)
+    heartbeat = life.fc_report(True, Mode.GOTO, None, now_s=5.05, payload_m=P0, reach_m=REACH_M)
+    assert heartbeat.step == AutoStep.NONE and life.mode == Mode.GOTO
+    stale = life.fc_report(True, Mode.HOLD, 5.0, now_s=5.06, payload_m=P0, reach_m=REACH_M)
+    assert stale.step == AutoStep.NONE and life.auto is rtl and life.mode == Mode.GOTO
+    assert life.reported_mode() == px4.RTL
+    ended = life.fc_report(True, Mode.HOLD, 8.0, now_s=8.0, payload_m=P0, reach_m=REACH_M)
+    assert ended.step == AutoStep.SHORT  # a later HOLD away from the target does end it

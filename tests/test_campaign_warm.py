@@ -135,6 +135,6 @@ def test_one_stack_flew_every_case_it_could_take(both):
             assert Path(r["recording"]).stat().st_size > 10_000
             # complete and the case's alone (merged in the background, closed at the next
             # case's reset): the file by itself gives the row's flight
-            flight = load_flight(r["recording"])
-            assert flight.summary["result"] == r["result"]
-            assert (flight.summary["ticks"], flight.summary["rmse_m"]) == (r["ticks"], r["rmse_m"])
+            alone = load_flight(r["recording"]).summary.to_row()
+            assert alone["result"] == r["result"]
+            assert (alone["ticks"], alone["rmse_m"]) == (r["ticks"], r["rmse_m"])

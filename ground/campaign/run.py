@@ -54,6 +54,11 @@ CASE_ENV = (
     "TANDEM_CONFIG_DIR",
     "TANDEM_KEYRING",
     "TANDEM_SECURITY_STATE",
+    # a Dask worker's nanny sets these to 1; the BLAS's thread count changes the design's
+    # last bits (the discrete model's expm already), so a case flies as a local job's does
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
 )
 PORT_CLASH = "Address already in use"
 LOG_TAIL_LINES = 6
