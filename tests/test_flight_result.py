@@ -74,8 +74,9 @@ def test_the_row_is_the_json_flattened_in_its_order():
 
 
 def test_a_summary_written_before_reads_back():
-    """docs/paper/summaries.json was written before summaries named what ``broke``."""
-    old = json.loads((ROOT / "docs" / "paper" / "summaries.json").read_text())
+    """tests/data/summaries_before_broke.json: docs/paper/summaries.json as written before
+    summaries named what ``broke`` (2026-12-24, bench/headline.py)."""
+    old = json.loads((ROOT / "tests" / "data" / "summaries_before_broke.json").read_text())
     assert all("broke" not in entry for entry in old)
     for entry in old:
         s = FlightSummary.from_json(entry)
