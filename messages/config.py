@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import random
 import socket
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -289,8 +290,48 @@ def node_identities(sec: SecurityConfig) -> list[NodeId]:
     return sorted(role_table(sec).identities)
 
 
-def free_local_endpoint() -> str:
-    """A loopback TCP endpoint on a currently free port (for tests and local launchers)."""
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+LISTEN_PORT_FLOOR = 20000  # above the stack's default ports (7447-7554, 14540-18570)
+
+
+def free_local_ports(n: int) -> list[int]:
+    """``n`` distinct loopback ports free a moment ago for both TCP and UDP (bound, then
+    released), drawn below the kernel's ephemeral range: a port the kernel hands out with
+    ``bind(0)`` may be taken by another process's outgoing connection before its node binds it
+    (seen in CI: "Address already in use" on a Zenoh listener), one from below the range
+    cannot."""
+    try:
+        ephemeral_low = int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        ephemeral_low = 32768
+    pool = range(LISTEN_PORT_FLOOR, ephemeral_low - 1000)  # room for a --port-offset
+    rng = random.SystemRandom()
+    ports: list[int] = []
+    for _ in range(200 * n):
+        if len(ports) == n:
+            return ports
+        port = rng.choice(pool) if len(pool) > 100 else _kernel_port()
+        if port not in ports and _bindable(port):
+            ports.append(port)
+    raise OSError(f"no {n} free loopback ports found")
+
+
+def _bindable(port: int) -> bool:
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def _kernel_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        return s.getsockname()[1]
+
+
+def free_local_endpoint() -> str:
+    """A loopback TCP endpoint on a currently free port (for tests and local launchers)."""
+    return f"tcp/127.0.0.1:{free_local_ports(1)[0]}"

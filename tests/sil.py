@@ -7,7 +7,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,20 +15,10 @@ from pathlib import Path
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
-from messages.config import ensure_local_keyring, load_bus_config
+from messages.config import ensure_local_keyring, free_local_ports, load_bus_config
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
-
-
-def free_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def set_sensors(cfg: Path, sensors: str) -> None:
@@ -57,7 +46,7 @@ def make_config_dir(tmp: Path, sensors: str = "truth", **replacements) -> Path:
     set_sensors(cfg, sensors)
     bus = (cfg / "bus.toml").read_text()
     for role, port in zip(
-        ("simulator", "flight", "ground", "recorder"), free_ports(4), strict=True
+        ("simulator", "flight", "ground", "recorder"), free_local_ports(4), strict=True
     ):
         bus, n = re.subn(
             rf'(?m)^{role} = "tcp/127\.0\.0\.1:\d+"', f'{role} = "tcp/127.0.0.1:{port}"', bus

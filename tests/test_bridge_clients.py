@@ -27,7 +27,8 @@ import pytest
 
 from bridge.geo import HomeProjection
 from bridge.udp_signing import derived_passphrase
-from tests.sil import BIN, Node, Tap, free_ports, gcs, make_config_dir
+from messages.config import free_local_ports
+from tests.sil import BIN, Node, Tap, gcs, make_config_dir
 
 pytestmark = pytest.mark.slow
 
@@ -42,7 +43,7 @@ class Stack:
             **{"mavlink.toml": [(r'(\[gcs_link\][^\[]*?)signing = "auto"', r'\1signing = "on"')]},
         )
         self.passphrase = derived_passphrase(self.cfg / "keys", "gcs")
-        self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
+        self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_local_ports(4)
         common = ["--config", str(self.cfg), "--mode", "lockstep"]
         self.nodes = [
             Node("sim", ["tandem-sim", *common], tmp),

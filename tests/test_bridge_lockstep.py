@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.sil import Node, Tap, free_ports, make_config_dir
+from messages.config import free_local_ports
+from tests.sil import Node, Tap, make_config_dir
 from tests.test_bridge_clients import Client, _fly, _nav_items
 
 pytestmark = pytest.mark.slow
@@ -20,7 +21,7 @@ pytestmark = pytest.mark.slow
 class LockstepStack:
     def __init__(self, tmp: Path):
         self.cfg = make_config_dir(tmp, sensors="simulated")
-        self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_ports(4)
+        self.gcs_port, self.api_port, self.gcs_remote, self.api_remote = free_local_ports(4)
         common = ["--config", str(self.cfg), "--mode", "lockstep"]
         self.tap = Tap(self.cfg, ["TANDEM_ESTIMATE", "TANDEM_SIM_STATE", "ESTIMATOR_STATUS"])
         self.nodes = [

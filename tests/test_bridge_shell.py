@@ -20,12 +20,13 @@ from bridge.node import MavlinkBridge
 from bridge.vehicle import Vehicle
 from bridge.vehicle_params import Tunables, vehicle_params
 from messages import keys
+from messages.config import free_local_ports
 from messages.dialect import mavlink as mav
 from messages.frames import zup_to_ned
 from messages.memory_bus import MemoryNetwork
 from messages.state import SimStateArrays, encode_sim_state
 from messages.vocabulary import Mode, SimStatus
-from tests.sil import ROOT, free_ports
+from tests.sil import ROOT
 
 PAYLOAD_ZUP_M = np.array([0.3, -0.2, 1.1])
 
@@ -62,7 +63,7 @@ def shell():
     """A bridge on a memory bus with the fc's and the simulator's sessions beside it, and a
     UDP client where the GCS link sends; the fc answers every COMMAND_LONG with the result
     in ``fc_answer`` (a one-item list the test may change); ``sim`` publishes states."""
-    gcs_port, api_port, client_port = free_ports(3)
+    gcs_port, api_port, client_port = free_local_ports(3)
     settings = load_settings(
         ROOT / "config",
         gcs_port=gcs_port,

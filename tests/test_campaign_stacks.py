@@ -161,7 +161,7 @@ def _single_fly(row: dict, where: Path) -> dict:
     ensure_local_keyring(cfg, env={})  # before the first ping (up would create it too)
     up = subprocess.Popen(
         [str(BIN / "tandem-gcs"), "up", "--config", str(cfg), "--start-timeout", "180"]
-        + ["--log-dir", str(where / "logs")],
+        + ["--log-dir", str(where / "logs"), "--no-mavlink"],  # side by side: no shared UDP port
         cwd=where,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -172,7 +172,9 @@ def _single_fly(row: dict, where: Path) -> dict:
         heard = wait_heard(cfg, ("sim", "fc", "recorder"), 180)
         assert heard, f"not every node heard (up exit {up.poll()})"
         fly = gcs(cfg, *json.loads(row["fly_args"]), "--json", timeout=240)
-        assert fly.returncode in (0, 1), fly.stderr
+        assert fly.returncode in (0, 1), fly.stderr + "".join(
+            f"\n{log.name}: {log.read_text()}" for log in sorted((where / "logs").glob("*.log"))
+        )
         return FlightSummary.from_json(summary_of(fly)).to_row()
     finally:
         up.send_signal(signal.SIGTERM)

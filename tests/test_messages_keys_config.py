@@ -80,3 +80,25 @@ def test_bad_bus_config_names_file_and_field(tmp_path):
     (tmp_path / "bus.toml").write_text(src)
     with pytest.raises(ConfigError, match=r"bus\.toml: unknown node role 'pilot'"):
         load_bus_config(tmp_path, node="pilot")
+
+
+def test_free_ports_are_below_the_ephemeral_range_and_stay_free_of_outgoing_connections():
+    """A port handed out for a listener is one no outgoing connection can take meanwhile."""
+    import socket
+
+    from messages.config import EPHEMERAL_RANGE_FILE, free_local_ports
+
+    low = int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
+    ports = free_local_ports(8)
+    assert len(set(ports)) == 8 and all(20000 <= p < low - 1000 for p in ports)
+    with socket.create_server(("127.0.0.1", 0)) as server:  # 50 outgoing connections
+        clients = [socket.create_connection(server.getsockname()) for _ in range(50)]
+        try:
+            assert not {c.getsockname()[1] for c in clients} & set(ports)
+            for p in ports:  # and each is still bindable for TCP and UDP
+                for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                    with socket.socket(socket.AF_INET, kind) as s:
+                        s.bind(("127.0.0.1", p))
+        finally:
+            for c in clients:
+                c.close()

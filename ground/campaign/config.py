@@ -12,26 +12,15 @@ import copy
 import json
 import math
 import re
-import socket
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from messages.config import free_local_ports
+
 BUS_ROLES = ("simulator", "flight", "ground", "recorder")
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct loopback TCP ports that were free a moment ago (bound, then released)."""
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def seed_words(seed: int) -> tuple[int, int]:
@@ -80,7 +69,7 @@ def assign_bus_ports(config_dir: Path) -> list[int]:
     """Point bus.toml's ``[nodes]`` endpoints at free loopback ports; the ports."""
     path = config_dir / "bus.toml"
     text = path.read_text()
-    ports = free_ports(len(BUS_ROLES))
+    ports = free_local_ports(len(BUS_ROLES))
     for role, port in zip(BUS_ROLES, ports, strict=True):
         text, n = re.subn(
             rf'(?m)^{role}\s*=\s*"tcp/[^"]*"', f'{role} = "tcp/127.0.0.1:{port}"', text
