@@ -41,6 +41,7 @@ import scipy.sparse as sp
 from flight.config import ControllerConfig, PiqpSettings
 from flight.model import X_INDEX
 from flight.qp_condensed import CondensedQp, lin_violation
+from flight.qp_problem import TrackingProblem
 from flight.qp_solution import QpSolution
 
 if TYPE_CHECKING:
@@ -61,32 +62,19 @@ LIN_ROW_IDLE = 1e9  # lower bound of a per-solve row before its first values (ne
 
 
 class TrackingQp:
-    """The sparse tracking QP above for one LTI model; piqp solver set up once.
+    """The sparse tracking QP above for one LTI model (``problem``, as
+    :class:`flight.qp_problem.TrackingProblem`); piqp solver set up once."""
 
-    ``soft_index`` (k,) state indices with deviation bounds ``soft_lower``/``soft_upper``
-    (+-inf for a one-sided bound). ``du_min``/``du_max`` (m,) input deviation box;
-    ``du_step_max`` the per-tick change bound or None.
-    """
-
-    def __init__(
-        self,
-        A: np.ndarray,
-        B: np.ndarray,
-        q: np.ndarray,
-        qf: np.ndarray,
-        r: np.ndarray,
-        horizon: int,
-        soft_index: np.ndarray,
-        soft_lower: np.ndarray,
-        soft_upper: np.ndarray,
-        du_min: np.ndarray,
-        du_max: np.ndarray,
-        du_step_max: float | None,
-        slack_l1: float,
-        slack_quadratic: float,
-        settings: PiqpSettings,
-        n_lin_rows: int = 0,
-    ) -> None:
+    def __init__(self, problem: TrackingProblem, settings: PiqpSettings) -> None:
+        A, B, q, qf, r = problem.A, problem.B, problem.q, problem.qf, problem.r
+        soft_index, soft_lower, soft_upper = (
+            problem.soft_index,
+            problem.soft_lower,
+            problem.soft_upper,
+        )
+        du_min, du_max, du_step_max = problem.du_min, problem.du_max, problem.du_step_max
+        slack_l1, slack_quadratic = problem.slack_l1, problem.slack_quadratic
+        horizon, n_lin_rows = problem.horizon, problem.n_lin_rows
         n, m = B.shape
         N = horizon
         self.n, self.m, self.horizon = n, m, N
@@ -376,25 +364,26 @@ class MpcController:
         self._soft_lower = np.array([lo for _, lo, _ in soft]) - self._x_trim[idx]
         self._soft_upper = np.array([hi for _, _, hi in soft]) - self._x_trim[idx]
 
-        problem = (
-            self._A,
-            self._B,
-            self._q,
-            self._qf,
-            self._r,
-            cfg.horizon,
-            idx,
-            self._soft_lower,
-            self._soft_upper,
-            self.u_min - self._u_trim,
-            self.u_max - self._u_trim,
-            self.step_max,
-            cfg.slack.l1_weight,
-            cfg.slack.quadratic_weight,
+        problem = TrackingProblem(
+            A=self._A,
+            B=self._B,
+            q=self._q,
+            qf=self._qf,
+            r=self._r,
+            horizon=cfg.horizon,
+            soft_index=idx,
+            soft_lower=self._soft_lower,
+            soft_upper=self._soft_upper,
+            du_min=self.u_min - self._u_trim,
+            du_max=self.u_max - self._u_trim,
+            du_step_max=self.step_max,
+            slack_l1=cfg.slack.l1_weight,
+            slack_quadratic=cfg.slack.quadratic_weight,
+            n_lin_rows=n_lin,
         )
         self.solver = cfg.solver
-        self._piqp = TrackingQp(*problem, cfg.piqp, n_lin)
-        self._daqp = CondensedQp(*problem, cfg.daqp, n_lin) if cfg.solver == "daqp" else None
+        self._piqp = TrackingQp(problem, cfg.piqp)
+        self._daqp = CondensedQp(problem, cfg.daqp) if cfg.solver == "daqp" else None
         self._slack_l1 = cfg.slack.l1_weight
         self._slack_quadratic = cfg.slack.quadratic_weight
         self.qp_size = dict((self._daqp or self._piqp).size)

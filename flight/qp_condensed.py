@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import daqp
 import numpy as np
 
+from flight.qp_problem import TrackingProblem
 from flight.qp_solution import QpSolution
 
 if TYPE_CHECKING:
@@ -82,30 +83,19 @@ def lin_violation(lin_rows, dx: np.ndarray, du: np.ndarray) -> np.ndarray:
 class CondensedQp:
     """The tracking QP above for one LTI model (n states, m inputs); DAQP set up once.
 
-    Arguments as :class:`flight.mpc.TrackingQp` (``soft_index`` (k,) with deviation bounds
-    ``soft_lower``/``soft_upper``, +-inf for one side; ``du_min``/``du_max`` (m,);
-    ``du_step_max`` or None), with DAQP's ``settings``.
+    ``problem`` as :class:`flight.qp_problem.TrackingProblem`, with DAQP's ``settings``.
     """
 
-    def __init__(
-        self,
-        A: np.ndarray,
-        B: np.ndarray,
-        q: np.ndarray,
-        qf: np.ndarray,
-        r: np.ndarray,
-        horizon: int,
-        soft_index: np.ndarray,
-        soft_lower: np.ndarray,
-        soft_upper: np.ndarray,
-        du_min: np.ndarray,
-        du_max: np.ndarray,
-        du_step_max: float | None,
-        slack_l1: float,
-        slack_quadratic: float,
-        settings: DaqpSettings,
-        n_lin_rows: int = 0,
-    ) -> None:
+    def __init__(self, problem: TrackingProblem, settings: DaqpSettings) -> None:
+        A, B, q, qf, r = problem.A, problem.B, problem.q, problem.qf, problem.r
+        soft_index, soft_lower, soft_upper = (
+            problem.soft_index,
+            problem.soft_lower,
+            problem.soft_upper,
+        )
+        du_min, du_max, du_step_max = problem.du_min, problem.du_max, problem.du_step_max
+        slack_l1, slack_quadratic = problem.slack_l1, problem.slack_quadratic
+        horizon, n_lin_rows = problem.horizon, problem.n_lin_rows
         n, m = B.shape
         N = horizon
         self.n, self.m, self.horizon = n, m, N

@@ -19,6 +19,7 @@ from flight.config import load_controller_config
 from flight.mpc import TrackingQp
 from flight.node import qp_status_id
 from flight.qp_condensed import CondensedQp
+from flight.qp_problem import TrackingProblem
 from messages.dialect import mavlink
 
 SOLVERS = ("piqp", "daqp")
@@ -60,23 +61,23 @@ def make_qp(
         qp_class, settings = CondensedQp, dataclasses.replace(DAQP_SETTINGS, **kw)
     else:
         qp_class, settings = TrackingQp, dataclasses.replace(SETTINGS, **kw)
-    return qp_class(
-        A,
-        B,
-        np.diag(q),
-        np.diag(qf),
-        np.diag(r),
-        N,
-        np.array(soft[0], int),
-        np.array(soft[1], float),
-        np.array(soft[2], float),
-        -box * np.ones(m),
-        box * np.ones(m),
-        step,
-        l1,
-        quad,
-        settings,
+    problem = TrackingProblem(
+        A=A,
+        B=B,
+        q=np.diag(q),
+        qf=np.diag(qf),
+        r=np.diag(r),
+        horizon=N,
+        soft_index=np.array(soft[0], int),
+        soft_lower=np.array(soft[1], float),
+        soft_upper=np.array(soft[2], float),
+        du_min=-box * np.ones(m),
+        du_max=box * np.ones(m),
+        du_step_max=step,
+        slack_l1=l1,
+        slack_quadratic=quad,
     )
+    return qp_class(problem, settings)
 
 
 SOLVED = {"piqp": "PIQP_SOLVED", "daqp": "DAQP_OPTIMAL"}
