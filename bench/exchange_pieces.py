@@ -37,10 +37,9 @@ from messages import keys  # noqa: E402
 from messages.codec import Codec  # noqa: E402
 from messages.dialect import mavlink as mav  # noqa: E402
 from messages.signing import now_timestamp, sign_frame, signature_matches  # noqa: E402
-from messages.state import decode_sim_state, encode_sim_state  # noqa: E402
+from messages.state import decode_sim_state, encode_bodies  # noqa: E402
 from sim.commands import accept_command  # noqa: E402
 from sim.config import load_sim_config  # noqa: E402
-from sim.node import wire_state  # noqa: E402
 from sim.plant import Plant  # noqa: E402
 
 KEY = bytes(range(32))  # a signing key (any 32 bytes: the cost does not depend on it)
@@ -70,8 +69,7 @@ def pieces() -> dict[str, dict[str, Callable[[], object]]]:
     command = mav.MAVLink_hil_actuator_controls_message(0, controls.tolist(), 129, 1)
     command_frame = sign_frame(fc_codec.encode(command), KEY, 0, now_timestamp())
     state = plant.published_state()
-    wire = wire_state(state, 1, mav.TANDEM_SIM_STATUS_RUNNING)
-    msg = encode_sim_state(wire)
+    msg = encode_bodies(state, round(state.time_s * 1e6), 1, mav.TANDEM_SIM_STATUS_RUNNING)
     frame = sim_codec.encode(msg)
     signed = sign_frame(frame, KEY, 0, now_timestamp())
     decoded = fc_codec.decode(signed)
@@ -101,8 +99,8 @@ def pieces() -> dict[str, dict[str, Callable[[], object]]]:
             ),
             "plant: set + advance 10 ms": advance,
             "plant.published_state": plant.published_state,
-            "wire_state + encode_sim_state": lambda: encode_sim_state(
-                wire_state(state, 1, mav.TANDEM_SIM_STATUS_RUNNING)
+            "encode_bodies": lambda: encode_bodies(
+                state, round(state.time_s * 1e6), 1, mav.TANDEM_SIM_STATUS_RUNNING
             ),
             "codec.encode": lambda: sim_codec.encode(msg),
             "sign_frame": lambda: sign_frame(frame, KEY, 0, 1),

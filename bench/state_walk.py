@@ -29,10 +29,9 @@ from flight.run import build_flight_node  # noqa: E402
 from messages import keys  # noqa: E402
 from messages.dialect import mavlink as mav  # noqa: E402
 from messages.memory_bus import MemoryNetwork  # noqa: E402
-from messages.state import encode_sim_state  # noqa: E402
+from messages.state import encode_bodies  # noqa: E402
 from messages.vocabulary import SimStatus  # noqa: E402
 from sim.config import load_sim_config  # noqa: E402
-from sim.node import wire_state  # noqa: E402
 from sim.plant import Plant  # noqa: E402
 
 NODE_FILE = str(ROOT / "flight" / "node.py")
@@ -50,8 +49,7 @@ def walk() -> dict:
         tick_us = round(node.timing.control_period_s * 1e6)  # the next 5 Hz tick
 
         def publish(t_us: int) -> None:
-            s = wire_state(state, 0, SimStatus.WAITING)
-            sim.publish(encode_sim_state(s.__class__(**{**s.__dict__, "time_usec": t_us})))
+            sim.publish(encode_bodies(state, t_us, 0, SimStatus.WAITING))
 
         publish(0)
         node.handle_pending()

@@ -2,9 +2,10 @@
 consumer derives from it.
 
 :class:`SimStateArrays` names every field as on the wire (``time_s`` for ``time_usec``);
-:func:`encode_sim_state` (simulator) and :func:`sim_state_of` (a decoded message through
-:func:`decode_sim_state`, or a row of a recorded table) are the only places the message is built
-or read.
+:func:`encode_bodies` (the simulator's plant snapshot, straight to the message: one copy),
+:func:`encode_sim_state` (the same for a :class:`SimStateArrays`) and :func:`sim_state_of` (a
+decoded message through :func:`decode_sim_state`, or a row of a recorded table) are the only
+places the message is built or read.
 
 World frame z up. Cable angles per the paper's eq. (1): rho = (quad - payload) / |...| =
 [-sin b, -cos a cos b, sin a cos b], so b = asin(-rho_x), a = atan2(rho_z, -rho_y).
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -43,16 +44,45 @@ class SimStateArrays:
         return self.time_usec * 1e-6
 
 
+class Bodies(Protocol):
+    """The bodies' part of a state, as :class:`SimStateArrays` (and the simulator's plant
+    snapshot) name it (read only); world frame z up, SI."""
+
+    @property
+    def quad_pos(self) -> np.ndarray: ...  # (2, 3) m
+    @property
+    def quad_vel(self) -> np.ndarray: ...  # (2, 3) m/s
+    @property
+    def quad_q(self) -> np.ndarray: ...  # (2, 4) w, x, y, z body->world
+    @property
+    def quad_rates(self) -> np.ndarray: ...  # (2, 3) rad/s body FLU
+    @property
+    def payload_pos(self) -> np.ndarray: ...  # (3,) m
+    @property
+    def payload_vel(self) -> np.ndarray: ...  # (3,) m/s
+    @property
+    def cable_tension(self) -> np.ndarray: ...  # (2,) N
+    @property
+    def cable_taut(self) -> np.ndarray: ...  # (2,) bool
+    @property
+    def rotor_speed(self) -> np.ndarray: ...  # (8,) rad/s
+
+
 def encode_sim_state(s: SimStateArrays):
-    """The TANDEM_SIM_STATE message of ``s`` (cable_taut packed as bit 0 = cable 1, bit 1 =
-    cable 2)."""
+    """The TANDEM_SIM_STATE message of ``s``."""
+    return encode_bodies(s, s.time_usec, s.tick, s.sim_status)
+
+
+def encode_bodies(s: Bodies, time_usec: int, tick: int, sim_status: int):
+    """The TANDEM_SIM_STATE message of bodies ``s`` at sim time ``time_usec`` (us), ``tick``,
+    ``sim_status`` (cable_taut packed as bit 0 = cable 1, bit 1 = cable 2)."""
     # imported here: the geometry below serves pure cores (flight/estimator.py), which must
     # not pull in pymavlink
     from messages.dialect import mavlink as mav
 
     return mav.MAVLink_tandem_sim_state_message(
-        time_usec=s.time_usec,
-        tick=s.tick,
+        time_usec=time_usec,
+        tick=tick,
         quad_pos=np.asarray(s.quad_pos).reshape(-1).tolist(),
         quad_vel=np.asarray(s.quad_vel).reshape(-1).tolist(),
         quad_q=np.asarray(s.quad_q).reshape(-1).tolist(),
@@ -61,7 +91,7 @@ def encode_sim_state(s: SimStateArrays):
         payload_vel=np.asarray(s.payload_vel).tolist(),
         cable_tension=np.asarray(s.cable_tension).tolist(),
         cable_taut=int(s.cable_taut[0]) | (int(s.cable_taut[1]) << 1),
-        sim_status=s.sim_status,
+        sim_status=sim_status,
         rotor_speed=np.asarray(s.rotor_speed).tolist(),
     )
 

@@ -605,7 +605,7 @@ def test_a_reset_restarts_the_sensor_models():
         Plant(VEHICLE, CONFIG), VEHICLE, TimingConfig(sensors="simulated"), CONFIG.node,
         FakeBus(),  # type: ignore[arg-type]
     )  # fmt: skip
-    suite = node._sensors
+    suite = node.case.sensors
     assert suite is not None
     start = suite.imu.gyro_bias.copy()
     _, samples, _ = node.plant.advance_recorded(0.05, 400)
