@@ -1,6 +1,15 @@
 """A recording as segments on disk: ``<file>.segments/`` of complete .rrd files, merged into
 ``<file>`` when it closes (``rerun rrd merge``/``optimize``), recovered after a kill -9,
-resumed by a restarted recorder; file locks keep two recorders off one folder."""
+resumed by a restarted recorder; file locks keep two recorders off one folder.
+
+Segments of ``segment_s`` each (a complete .rrd with its footer once the next one starts).
+After a kill -9 the closed segments verify and the open one is readable up to its last flush.
+A recorder restarted in flight (``up`` restarts it) continues the flight's folder written in
+the last :data:`RESUME_WITHIN_S` (same file, same recording): the flight stays one file, the
+time no recorder ran is a warning in its log and counted in ``static/recording`` (``gaps``,
+``gap_s``). Older folders are merged into ``<file>`` with ``end = "recovered"`` (a cut
+recording). The folder's :data:`WRITTEN` note tells a restarted recorder where to go on.
+"""
 
 from __future__ import annotations
 
@@ -28,7 +37,8 @@ SEGMENTS_SUFFIX = (
 )
 APP_ID = "tandem"
 COMPACT_PASSES = 2  # rerun rrd optimize --num-pass: most of the gain, a fraction of the time
-WRITTEN = "written"  # in a segment folder: "<wall s> <msg_seq>" of the last message flushed
+WRITTEN = "written"  # in a segment folder: "<wall s> <msg_seq>": the wall time of the last
+# message flushed, the highest msg_seq that may be on disk (noted before a batch goes out)
 RESUME_WITHIN_S = 120.0  # s: a flight folder written this recently, its recorder dead, is
 # continued (a restart under load can take tens of seconds); older ones are recovered as cut
 
@@ -136,8 +146,9 @@ def resumable(out_dir: Path, now_wall: float) -> Path | None:
 
 
 def last_written(seg_dir: Path) -> tuple[float, int]:
-    """(wall time s, ``msg_seq``) of the last message flushed into ``seg_dir`` (its newest
-    file's time and seq 0 when the folder does not say)."""
+    """(wall time s of the last message flushed into ``seg_dir``, the highest ``msg_seq``
+    that may be in it): a restarted recorder numbers its messages after that seq and counts
+    its gap from that time (its newest file's time and seq 0 when the folder does not say)."""
     try:
         wall, seq = (seg_dir / WRITTEN).read_text().split()
         return float(wall), int(seq)
@@ -160,6 +171,12 @@ class SegmentedFile:
         self.segment_s = segment_s
         self.compact_segments = compact
         self.gaps: list[float] = []  # s, a restarted recorder's (merge_segments)
+        self._flushed_wall: float | None = None  # wall s of the last message flushed
+        if resume:  # a dead recorder's (read before this recorder's lock touches the folder)
+            try:
+                self._flushed_wall = last_written(self.dir)[0]
+            except (OSError, ValueError):  # no folder, or an empty one
+                pass
         try:
             self.dir.mkdir(parents=True, exist_ok=resume)
             self._lock = open(self.dir / "lock", "a")  # noqa: SIM115 (closed in close)
@@ -201,12 +218,24 @@ class SegmentedFile:
             raise RecorderWriteError(f"segment {done} was not written")
         self._note(last)
 
+    def reserve(self, seq: int, first_wall: float) -> None:
+        """Before a batch's rows go out: note its last ``msg_seq`` (rerun may write rows before
+        the flush, and a kill -9 can come before :meth:`tick` notes them: a restarted
+        recorder must number its messages after every row on disk), at the wall time of the
+        last message flushed (of the batch's first, ``first_wall``, when none was)."""
+        wall = first_wall if self._flushed_wall is None else self._flushed_wall
+        self._write_note(wall, seq)
+
     def _note(self, last: tuple[float, int] | None) -> None:
         if last is None:
             return
+        self._flushed_wall = last[0]
+        self._write_note(*last)
+
+    def _write_note(self, wall: float, seq: int) -> None:
         tmp = self.dir / (WRITTEN + ".tmp")
         try:
-            tmp.write_text(f"{last[0]!r} {last[1]}")
+            tmp.write_text(f"{wall!r} {seq}")
             os.replace(tmp, self.dir / WRITTEN)
         except OSError as exc:
             raise RecorderWriteError(f"cannot write {tmp}: {exc}") from None

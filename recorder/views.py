@@ -1,6 +1,11 @@
 """One flight's recording (:class:`FlightLog`): the raw messages and the views for people,
 ``world/...`` (3D scene), ``plots/...`` (time series), ``log`` (text), ``static/...``, written
-batch by batch as columns into its segmented file."""
+batch by batch as columns into its segmented file.
+
+Every message is logged raw under ``bus/<sysid>/<compid>/<NAME>`` (AnyValues, one row per
+message; timeline ``msg_seq`` = arrival order, ``sim_time`` = simulator time, ``wall_time``):
+that is what ``report`` reads back. Each entity's rows of a batch go out as columns
+(``send_columns``), so the cost per message is small and flat."""
 
 from __future__ import annotations
 
@@ -67,6 +72,7 @@ class FlightLog:
         self.streams: list[rr.RecordingStream] = []
         self.file: SegmentedFile | None = None
         self._last: tuple[float, int] | None = None  # (wall s, msg_seq) of the last message
+        self._batch_wall: float | None = None  # wall s of this batch's first message
         self._seq_base = seq_base
         if path is not None:
             rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
@@ -148,6 +154,8 @@ class FlightLog:
         seq += self._seq_base
         t = (seq, wall_s, self._sim_us)
         self._last = (wall_s, seq)
+        if self._batch_wall is None:
+            self._batch_wall = wall_s
         entity = raw_entity(msg.get_srcSystem(), msg.get_srcComponent(), name)
         group = self._groups.get(entity)
         if group is None:
@@ -340,7 +348,11 @@ class FlightLog:
         self._static("static/flight", entity)
 
     def flush(self) -> None:
-        """Send the batch (one ``send_columns`` per entity) and flush the file."""
+        """Send the batch (one ``send_columns`` per entity) and flush the file; its last
+        msg_seq is noted before its rows go out (:meth:`SegmentedFile.reserve`)."""
+        if self.file is not None and self._last is not None and self._batch_wall is not None:
+            self.file.reserve(self._last[1], self._batch_wall)
+        self._batch_wall = None
         for entity, group in self._groups.items():
             name = entity.rsplit("/", 1)[-1]
             for part, timed in group.parts():

@@ -436,6 +436,44 @@ def test_a_live_viewer_gone_at_the_stop_does_not_cost_the_file(tmp_path):
     assert read_recording(tmp_path / "live.rrd").message_count() == recorder.count_logged == 300
 
 
+def test_a_restart_numbers_its_messages_after_every_row_a_dead_recorder_left(tmp_path):
+    """The kill -9 flake (issue 27): rerun may write a batch's rows to disk before the writer
+    notes them; a recorder killed in between left rows past its note, and its restarted copy,
+    numbering from the note, gave msg_seq values twice ("column ... does not cover the rows of
+    its entity" at read). The note now holds the batch's last msg_seq before its rows go out."""
+    from recorder.config import load_recorder_config
+    from recorder.segments import last_written, segment_dir
+    from recorder.views import FlightLog
+
+    cfg = make_config_dir(tmp_path)
+    rcfg, static = load_recorder_config(cfg), _static(cfg)
+    path = tmp_path / "rec" / "20260101T000000.000000Z-spiral-mpc.rrd"
+    path.parent.mkdir()
+    log = FlightLog(path, None, static, rcfg)
+    for k in range(100):
+        log.log(_state_message(k), k, 1000.0 + 0.01 * k)
+    log.flush()
+    assert log.file is not None
+    file = log.file
+    for k in range(100, 150):
+        log.log(_state_message(k), k, 1000.0 + 0.01 * k)
+    # the second batch's rows reach the disk; the recorder dies before it notes them
+    file.tick = lambda last=None: file.rec.flush(timeout_sec=5.0)  # type: ignore[method-assign]
+    log.flush()
+    file._lock.close()
+    seg = segment_dir(path)
+    wall, seq = last_written(seg)
+    assert wall == pytest.approx(1000.99)  # the gap counts from what was surely flushed
+    assert seq == 149  # and the numbering goes on after every row on disk
+    rid = (seg / "recording_id").read_text().strip()
+    resumed = FlightLog(path, None, static, rcfg, resume_id=rid, seq_base=seq + 1)
+    for k in range(150, 200):  # the restarted recorder counts its messages from 0
+        resumed.log(_state_message(k), k - 150, 1003.0 + 0.01 * (k - 150))
+    assert resumed.close("closed") == path
+    ticks = read_recording(path).table(keys.SIMULATOR, "TANDEM_SIM_STATE").fields["tick"]
+    assert sorted(int(t) for t in ticks) == list(range(200))
+
+
 def test_kill9_loses_at_most_the_last_second_and_the_restart_continues_the_file(tmp_path):
     cfg = make_config_dir(tmp_path)
     out = tmp_path / "rec"
