@@ -8,17 +8,19 @@ An effect is a MAVLink message (one put), a list of them (one batched put:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from common.config import ConfigError
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from messages.dialect import mavlink as mav
 from messages.sensors import SensorTick, encode_imus, encode_mocap, encode_sensor_tick
 from messages.state import encode_bodies
-from sim.commands import accept_command
+from sim.commands import LoadCaseRequest, ResetRequest, accept_command
 from sim.config import NodeConfig, load_sim_config
 from sim.plant import Plant, StateSamples, TruthSamples
 from sim.sensors import SensorSuite
@@ -249,3 +251,35 @@ class SimCase:
         )
         self._truth.clear()
         return self._truth_frames(samples)
+
+
+def command_ack(command: int, result: int, to: tuple[int, int]):
+    """COMMAND_ACK of MAV_CMD ``command`` with MAV_RESULT ``result`` to (sysid, compid) ``to``."""
+    return mav.MAVLink_command_ack_message(
+        command=command, result=result, target_system=to[0], target_component=to[1]
+    )
+
+
+def park(
+    case: SimCase, request: ResetRequest | LoadCaseRequest, load: Callable[[], SimCase]
+) -> tuple[SimCase, list[Effect]]:
+    """A RESET or LOAD_CASE: the case to go on with, parked at the initial pose at rest,
+    WAITING (as before the first arm, diverged or not): after a LOAD_CASE the one ``load()``
+    builds (sim.toml read again), or the old one when that raises ConfigError or ValueError.
+    The effects in order: the old case's buffered truth, the new case's TANDEM_PLANT, the
+    report, the parked state, then the ack (a state heard after it is the parked one)."""
+    effects = case.flush_truth()
+    result, text = mav.MAV_RESULT_ACCEPTED, "sim: reset: parked at the initial pose (WAITING)"
+    command = mav.MAV_CMD_TANDEM_RESET
+    if isinstance(request, LoadCaseRequest):
+        command, text = mav.MAV_CMD_TANDEM_LOAD_CASE, "sim: case loaded: parked (WAITING)"
+        try:
+            case = load()
+            effects.append(case.plant_frame())
+        except (ConfigError, ValueError) as exc:
+            result, text = mav.MAV_RESULT_FAILED, f"sim: case not loaded: {exc}"
+    if command == mav.MAV_CMD_TANDEM_RESET or result != mav.MAV_RESULT_ACCEPTED:
+        case.reset()
+    accepted = result == mav.MAV_RESULT_ACCEPTED
+    effects.append(Text(mav.MAV_SEVERITY_NOTICE if accepted else mav.MAV_SEVERITY_ERROR, text))
+    return case, effects + case.state_frames() + [command_ack(command, result, request.sender)]

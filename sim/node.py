@@ -40,7 +40,6 @@ import queue
 import threading
 import time
 
-from common.config import ConfigError
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
@@ -49,7 +48,7 @@ from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
 from messages.statustext import StatustextIds
-from sim.case import REALTIME_SLICE_S, Effect, SimCase, Text, us
+from sim.case import REALTIME_SLICE_S, Effect, SimCase, Text, command_ack, park, us
 from sim.commands import (
     LoadCaseRequest,
     MessageRequest,
@@ -161,34 +160,23 @@ class SimNode:
             self._commands.put(Wake.FC_CHANGED)
 
     def _park_if_asked(self) -> bool:
-        """Back to the initial pose at rest, WAITING (as before the first arm), diverged or
-        not, with the case of sim.toml read again after a LOAD_CASE (ConfigError or
-        ValueError: the previous case is kept, parked); True when it parked."""
+        """A RESET / LOAD_CASE heard: parked (:func:`sim.case.park`), the commands sent
+        before it dropped; True when it parked."""
         if not self._reset.is_set():
             return False
         self._reset.clear()
         request = self._reset_request
         assert request is not None
-        self._emit(self.case.flush_truth())  # (lockstep) the samples from before the reset
-        result, text = mav.MAV_RESULT_ACCEPTED, "sim: reset: parked at the initial pose (WAITING)"
-        command = mav.MAV_CMD_TANDEM_RESET
-        if isinstance(request, LoadCaseRequest):
-            command, text = mav.MAV_CMD_TANDEM_LOAD_CASE, "sim: case loaded: parked (WAITING)"
-            try:
-                self.case = SimCase.load(self.vehicle, self.timing, self.config_dir)
-                self.bus.publish(self.case.plant_frame())
-            except (ConfigError, ValueError) as exc:
-                result, text = mav.MAV_RESULT_FAILED, f"sim: case not loaded: {exc}"
-        if command == mav.MAV_CMD_TANDEM_RESET or result != mav.MAV_RESULT_ACCEPTED:
-            self.case.reset()
+        self.case, effects = park(self.case, request, self._load_case)
         while not self._commands.empty():
             self._commands.get_nowait()
         self._fc_announced = None  # the fc's next HEARTBEAT re-sends the parked state at once
-        accepted = result == mav.MAV_RESULT_ACCEPTED
-        self._emit([Text(mav.MAV_SEVERITY_NOTICE if accepted else mav.MAV_SEVERITY_ERROR, text)])
-        self._emit(self.case.state_frames())  # before the ack: a state heard after it is parked
-        self._ack(command, result, request.sender)
+        self._emit(effects)
         return True
+
+    def _load_case(self) -> SimCase:
+        """MAV_CMD_TANDEM_LOAD_CASE: the case of :attr:`config_dir`'s sim.toml, read again."""
+        return SimCase.load(self.vehicle, self.timing, self.config_dir)
 
     # ----------------------------------------------------------------- outbound
     def _emit(self, effects: list[Effect]) -> None:
@@ -202,11 +190,7 @@ class SimNode:
                 self.bus.publish(effect)
 
     def _ack(self, command: int, result: int, to: tuple[int, int]) -> None:
-        self.bus.publish(
-            mav.MAVLink_command_ack_message(
-                command=command, result=result, target_system=to[0], target_component=to[1]
-            )
-        )
+        self.bus.publish(command_ack(command, result, to))
 
     def statustext(self, severity: int, text: str) -> None:
         LOG.warning(text) if severity <= mav.MAV_SEVERITY_WARNING else LOG.info(text)

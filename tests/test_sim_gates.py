@@ -190,3 +190,36 @@ def test_a_reset_parks_the_case_as_at_a_fresh_start():
     assert (case.tick, case.time_us, case.status) == (0, 0, mav.TANDEM_SIM_STATUS_WAITING)
     parked = case.state_frames()
     assert kinds(parked) == before and parked[1].imu_count == 0
+
+
+def test_a_reset_and_a_load_case_park_and_ack_after_the_parked_state():
+    from common.config import ConfigError
+    from sim.case import park
+    from sim.commands import LoadCaseRequest, ResetRequest
+
+    case = case_of(sensors="truth")
+    gate = LockstepGate(TimingConfig(sensors="truth"), now_s=0.0)
+    omega, _ = gate.command(case, trim_command(case, 0), W_MAX)
+    assert omega is not None
+    gate.step(case, omega, mission=True, now_s=0.0)
+    fresh = case_of(sensors="truth")
+
+    def refused() -> SimCase:
+        raise ConfigError("sim.toml: plant.payload_mass: must be > 0")
+
+    same, effects = park(case, ResetRequest((255, 190)), lambda: fresh)
+    assert same is case and (case.tick, case.time_us) == (0, 0)
+    assert kinds(effects) == ["TEXT", "TANDEM_SIM_STATE", "COMMAND_ACK"]
+    ack = effects[-1]
+    assert (ack.command, ack.result) == (mav.MAV_CMD_TANDEM_RESET, mav.MAV_RESULT_ACCEPTED)
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    loaded, effects = park(case, LoadCaseRequest((255, 190)), lambda: fresh)
+    assert loaded is fresh
+    assert kinds(effects) == ["TANDEM_PLANT", "TEXT", "TANDEM_SIM_STATE", "COMMAND_ACK"]
+    assert effects[-1].result == mav.MAV_RESULT_ACCEPTED
+    kept, effects = park(case, LoadCaseRequest((255, 190)), refused)
+    assert kept is case and texts(effects) == [
+        "sim: case not loaded: sim.toml: plant.payload_mass: must be > 0"
+    ]
+    assert effects[0].severity == mav.MAV_SEVERITY_ERROR
+    assert effects[-1].result == mav.MAV_RESULT_FAILED
