@@ -78,7 +78,7 @@ class SimCase:
         self.tick = 0
         self.status = mav.TANDEM_SIM_STATUS_WAITING
         self.rejected_commands = 0
-        self.stale_commands = 0  # lockstep: commands that answer no published state
+        self.stale_commands = 0  # commands that answer no published state (or, parked, an old one)
         self.late_commands = 0  # real time: commands that arrived after their time_usec
 
     @classmethod
@@ -113,8 +113,11 @@ class SimCase:
     def accept(self, msg, rotor_speed_max: float) -> tuple[np.ndarray | None, list[Effect]]:
         """Rotor speeds (8,) rad/s a HIL_ACTUATOR_CONTROLS asks for (controls x
         ``rotor_speed_max`` rad/s), or None when it is to be ignored: after divergence,
-        disarmed before the physics started, or unusable (counted and reported)."""
-        verdict = accept_command(self.status, msg.controls, msg.mode, rotor_speed_max)
+        disarmed or stale (answering a state from before a park) before the physics started
+        (counted), or unusable (counted and reported)."""
+        stamped_now = msg.time_usec == self.time_us
+        verdict = accept_command(self.status, msg.controls, msg.mode, rotor_speed_max, stamped_now)
+        self.stale_commands += verdict.stale
         if not verdict.rejected:
             return verdict.rotor_speed, []
         self.rejected_commands += 1

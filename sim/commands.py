@@ -23,19 +23,27 @@ class Acceptance:
 
     rotor_speed: np.ndarray | None
     rejected: bool = False
+    stale: bool = False  # answers a state from before the park (to be counted, not applied)
 
 
 IGNORED = Acceptance(None)
 REJECTED = Acceptance(None, rejected=True)
+STALE = Acceptance(None, stale=True)
 
 
-def accept_command(sim_status: int, controls, mode: int, rotor_speed_max: float) -> Acceptance:
+def accept_command(
+    sim_status: int, controls, mode: int, rotor_speed_max: float, stamped_now: bool = True
+) -> Acceptance:
     """The rotor speeds a command asks for, given the simulator's status: ignored after
-    divergence and, before the physics started, unless armed."""
+    divergence and, before the physics started, unless armed and ``stamped_now`` (its
+    time_usec is the parked state's: the fc's first command answers that state so; an armed
+    command from before a reset, sent before the fc heard of it, must not start the physics)."""
     if sim_status == mav.TANDEM_SIM_STATUS_DIVERGED:
         return IGNORED
     if sim_status == mav.TANDEM_SIM_STATUS_WAITING and not mode & ARMED_FLAG:
         return IGNORED
+    if sim_status == mav.TANDEM_SIM_STATUS_WAITING and not stamped_now:
+        return STALE
     c = np.asarray(controls[:8], dtype=float)
     if not np.all(np.isfinite(c)) or np.any(np.abs(c) > 1.0 + CONTROL_TOLERANCE):
         return REJECTED

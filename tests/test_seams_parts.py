@@ -310,6 +310,10 @@ def test_the_sim_acts_on_armed_commands_and_counts_unusable_ones():
     waiting, running = mav.TANDEM_SIM_STATUS_WAITING, mav.TANDEM_SIM_STATUS_RUNNING
     half = [0.5] * 8 + [0.0] * 8
     assert accept_command(waiting, half, 0, 700.0).rotor_speed is None  # disarmed, not started
+    # armed, but answering a state from before a reset: never starts the parked physics
+    stale = accept_command(waiting, half, ARMED_FLAG, 700.0, stamped_now=False)
+    assert stale.rotor_speed is None and stale.stale and not stale.rejected
+    assert accept_command(running, half, ARMED_FLAG, 700.0, stamped_now=False).rotor_speed.any()
     np.testing.assert_allclose(accept_command(waiting, half, ARMED_FLAG, 700.0).rotor_speed, 350)
     assert not accept_command(running, half, 0, 700.0).rotor_speed.any()  # motors off
     assert accept_command(running, [1.1] + half[1:], ARMED_FLAG, 700.0).rejected

@@ -145,8 +145,13 @@ def test_a_divergence_sends_the_truth_then_its_report_and_ignores_later_commands
 def test_realtime_holds_a_command_until_its_time_and_counts_it_late_after():
     case = case_of(mode="realtime", sensors="truth")
     gate = RealtimeGate()
-    first = gate.command(case, trim_command(case, 40_000), W_MAX, now_us=0, wall_s=1.0)
-    assert first == []  # the first armed one applies now, whatever its stamp
+    # parked: an armed command answering a state from before the park (sent by a fc that had
+    # not heard of the reset yet) is counted and never starts the physics
+    assert gate.command(case, trim_command(case, 2_740_000), W_MAX, now_us=0, wall_s=1.0) == []
+    assert gate.apply_due(case, 0) == [] and case.status == mav.TANDEM_SIM_STATUS_WAITING
+    assert case.stale_commands == 1
+    first = gate.command(case, trim_command(case, 0), W_MAX, now_us=0, wall_s=1.0)
+    assert first == []  # the first armed one answering the parked state applies now
     assert gate.apply_due(case, 0) == [] and case.status == mav.TANDEM_SIM_STATUS_RUNNING
     gate.command(case, trim_command(case, 20_000), W_MAX, now_us=0, wall_s=1.0)
     assert gate.apply_due(case, 15_000) == [] and gate.pending.late == 0  # held

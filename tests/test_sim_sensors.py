@@ -714,10 +714,11 @@ def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
         assert tap.wait_for(lambda: tap.of("TANDEM_SENSOR_TICK"), 60), sim.log()
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
-            now_us = tap.of("TANDEM_SENSOR_TICK")[-1].time_usec
-            tap.bus.publish(
+            last = tap.of("TANDEM_SENSOR_TICK")[-1]
+            lead_us = 0 if last.sim_status == mav.TANDEM_SIM_STATUS_WAITING else 10_000
+            tap.bus.publish(  # (the first, as the fc's, answers the parked state: no lead)
                 mav.MAVLink_hil_actuator_controls_message(
-                    now_us + 10_000, controls + [0.0] * 8, armed, 0
+                    last.time_usec + lead_us, controls + [0.0] * 8, armed, 0
                 )
             )
             time.sleep(0.01)
