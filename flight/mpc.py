@@ -469,8 +469,10 @@ class MpcController:
         return self._lin
 
     def forget_trajectory(self) -> None:
-        """A new flight: the next tick linearizes the safety rows about its own state."""
+        """A new flight: the next tick linearizes the safety rows about its own state, and a
+        failed solve falls back to trim, not to the last flight's plan."""
         self._plan_x = self._plan_u = None
+        self._plan_du, self._plan_age = None, 0
 
     def _keep_plan(self, predicted: np.ndarray, du: np.ndarray) -> None:
         """The returned plan (QP coordinates) as true absolute states: the next tick's

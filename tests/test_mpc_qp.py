@@ -423,6 +423,15 @@ def test_failed_solve_after_a_good_one_shifts_the_plan(paper, solver):
     expected = np.clip(plan_du[1] + dm.trim.u, good.u - step, good.u + step)
     np.testing.assert_allclose(nxt.u, np.clip(expected, 0, 700))
     assert within_step(nxt.u, good.u, step)
+    # a new flight (law reset) never falls back to the last flight's plan
+    again = controller(paper, solver=solver)
+    again.solve(dm.trim.x, ref, dm.trim.u)
+    again.forget_trajectory()
+    again._piqp._solver.settings.max_iter = 1
+    if again._daqp is not None:
+        again._daqp._model.settings = {"iter_limit": 1}
+    reset_fallback = again.solve(good.predicted_states[1] + 0.01, ref, dm.trim.u)
+    assert reset_fallback.status == "fallback_trim"
     u_prev = nxt.u
     for _ in range(mpc.horizon + 1):  # the plan runs out: trim, still rate-limited
         res = mpc.solve(good.predicted_states[1] + 0.01, ref, u_prev)
