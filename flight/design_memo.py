@@ -1,5 +1,6 @@
 """Memoized design solves for tandem-fc: scipy's matrix exponential and discrete Riccati
-solution, keyed by the exact bytes of their inputs (and the numpy and scipy versions). Kept in
+solution, keyed by the exact bytes of their inputs (and, on disk, what else changes the last
+bits: the numpy and scipy versions, the machine and the BLAS thread count). Kept in
 the process (a warm campaign stack builds its node again for each case: LOAD_CASE) and on disk
 beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
 ``tandem-design/``, at most :data:`MAX_DISK_ENTRIES` files: a fresh tandem-fc, ``up``,
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import tempfile
 from collections import OrderedDict
 from collections.abc import Callable
@@ -42,8 +44,19 @@ def cache_dir() -> Path:
     return root / "tandem-design"
 
 
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def solver_context() -> tuple:
+    """What besides the inputs changes a solve's last bits: library versions, the machine, and
+    the BLAS thread count (its variables, else the CPU count OpenBLAS defaults to; measured:
+    1 and 2 threads give different bits). A process with other values solves for itself."""
+    threads = tuple(os.environ.get(v) for v in BLAS_THREAD_VARIABLES)
+    return (np.__version__, scipy.__version__, platform.machine(), os.cpu_count(), threads)
+
+
 def _disk_path(key: tuple) -> Path:
-    digest = hashlib.sha256(repr((np.__version__, scipy.__version__)).encode())
+    digest = hashlib.sha256(repr(solver_context()).encode())
     for part in key[1:]:
         digest.update(repr(part[:3]).encode())
         digest.update(part[3])

@@ -60,3 +60,14 @@ def test_the_disk_keeps_at_most_its_entries(fresh_cache, monkeypatch):
     for seed in range(5):
         design_memo.expm(_system(10 + seed)[0])
     assert len(list(fresh_cache.glob("*.npy"))) == 3
+
+
+def test_another_blas_thread_count_does_not_read_this_ones_solves(fresh_cache, monkeypatch):
+    """1 and 2 BLAS threads give different last bits: a process set up otherwise solves anew."""
+    a, *_ = _system(4)
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    design_memo.expm(a)
+    design_memo._memo.clear()  # a new process, with another thread count
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    design_memo.expm(a)
+    assert len(list(fresh_cache.glob("*.npy"))) == 2
