@@ -5,8 +5,8 @@ Items (messages/fence.py): inclusion / exclusion polygons and circles in global 
 projected about the bridge's home. The fc stores and enforces the fence (flight/fence_guard.py):
 the bridge uploads it there in MAV_FRAME_LOCAL_NED and answers the client with the fc's
 MISSION_ACK. Before it sends a request to the fc, the bridge checks it against the same fence
-(common.geofence.UploadedFence: inside every inclusion zone, outside every exclusion zone, as
-PX4) so that a client's command gets its COMMAND_ACK and reason at once; the simulator's box
+(common.geofence.UploadedFence: inside one of the inclusion zones, outside every exclusion
+zone, as PX4) so that a client's command gets its COMMAND_ACK and reason at once; the simulator's box
 stays in force as well. World frame z up, m.
 """
 

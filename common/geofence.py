@@ -164,10 +164,11 @@ BREACH_NONE, BREACH_ALTITUDE, BREACH_BOUNDARY = "none", "altitude", "boundary"
 @dataclass(frozen=True)
 class UploadedFence:
     """An uploaded geofence as PX4 checks it (navigator/geofence.cpp): a point passes when it
-    is inside every inclusion zone and outside every exclusion zone, horizontally (zones have
-    no altitude), within ``max_hor_dist_m`` of ``home_m`` and below ``max_ver_dist_m`` above
-    it (0: off; PX4's GF_MAX_HOR_DIST, GF_MAX_VER_DIST). No zones and both limits off: every
-    point passes. World frame z up, m."""
+    is inside at least one inclusion zone (if there is any) and outside every exclusion zone,
+    horizontally (zones have no altitude), within ``max_hor_dist_m`` of ``home_m`` and below
+    ``max_ver_dist_m`` above it (0: off; PX4's GF_MAX_HOR_DIST, GF_MAX_VER_DIST, checked
+    apart from the zones). No zones and both limits off: every point passes. World frame z up,
+    m."""
 
     zones: tuple[Zone, ...] = ()
     home_m: Vec3 = (0.0, 0.0, 0.0)
@@ -178,24 +179,32 @@ class UploadedFence:
     def active(self) -> bool:
         return bool(self.zones) or self.max_hor_dist_m > 0 or self.max_ver_dist_m > 0
 
-    def _limit_zones(self) -> tuple[Zone, ...]:
-        """The zones with GF_MAX_HOR_DIST as an inclusion circle about home."""
+    def _home_circle(self) -> Zone | None:
+        """GF_MAX_HOR_DIST as a circle about home (None: off)."""
         if self.max_hor_dist_m <= 0:
-            return self.zones
-        home = Zone(True, center=np.asarray(self.home_m[:2], float), radius_m=self.max_hor_dist_m)
-        return (*self.zones, home)
+            return None
+        return Zone(True, center=np.asarray(self.home_m[:2], float), radius_m=self.max_hor_dist_m)
+
+    def zones_allow(self, xy_m: ArrayLike) -> bool:
+        """Whether the uploaded zones allow horizontal point ``xy_m`` (2,): inside any inclusion
+        zone (when there is one) and outside every exclusion zone."""
+        xy = np.asarray(xy_m, float)
+        inclusions = [z for z in self.zones if z.inclusion]
+        if any(z.contains(xy) for z in self.zones if not z.inclusion):
+            return False
+        return not inclusions or any(z.contains(xy) for z in inclusions)
 
     def breach(self, point_m: ArrayLike) -> str:
-        """BREACH_NONE, BREACH_ALTITUDE (above GF_MAX_VER_DIST) or BREACH_BOUNDARY (a zone or
-        GF_MAX_HOR_DIST) for world point ``point_m`` (3,); non-finite is a boundary breach."""
+        """BREACH_NONE, BREACH_ALTITUDE (above GF_MAX_VER_DIST) or BREACH_BOUNDARY (the zones
+        or GF_MAX_HOR_DIST) for world point ``point_m`` (3,); non-finite is a boundary breach."""
         p = np.asarray(point_m, float)
         if not np.all(np.isfinite(p)):
             return BREACH_BOUNDARY
         if self.max_ver_dist_m > 0 and p[2] - self.home_m[2] >= self.max_ver_dist_m:
             return BREACH_ALTITUDE
-        for zone in self._limit_zones():
-            if zone.contains(p[:2]) != zone.inclusion:
-                return BREACH_BOUNDARY
+        home = self._home_circle()
+        if (home is not None and not home.contains(p[:2])) or not self.zones_allow(p[:2]):
+            return BREACH_BOUNDARY
         return BREACH_NONE
 
     def allows(self, point_m: ArrayLike) -> bool:
@@ -209,7 +218,8 @@ class UploadedFence:
         starts outside (flying back in) is checked from where it enters."""
         a, b = np.asarray(start_m, float), np.asarray(end_m, float)
         cuts = {0.0, 1.0}
-        for zone in self._limit_zones():
+        home = self._home_circle()
+        for zone in (*self.zones, home) if home is not None else self.zones:
             cuts.update(t for t in zone.crossings(a[:2], b[:2]) if 0.0 < t < 1.0)
         if self.max_ver_dist_m > 0 and b[2] != a[2]:  # where the leg meets the ceiling
             t = (self.home_m[2] + self.max_ver_dist_m - a[2]) / (b[2] - a[2])

@@ -40,6 +40,18 @@ def _fmt(p) -> str:
     return str(np.round(np.asarray(p, float), 2).tolist())
 
 
+def _refusal(zones: tuple[Zone, ...], point_m: np.ndarray, what: str) -> str:
+    """Why ``zones`` refuse world point ``point_m`` (``what`` names it): the first exclusion
+    zone holding it, the only inclusion zone, or none of the inclusion zones (one must)."""
+    for i, zone in enumerate(zones):
+        if not zone.inclusion and zone.contains(point_m[:2]):
+            return f"zone {i} does not allow {what}"
+    inclusions = [i for i, zone in enumerate(zones) if zone.inclusion]
+    if len(inclusions) == 1:
+        return f"zone {inclusions[0]} does not allow {what}"
+    return f"no inclusion zone holds {what}"
+
+
 @dataclass(frozen=True)
 class Breach:
     """A breach just detected: ``kind`` (common.geofence BREACH_*), where, the action to take."""
@@ -92,15 +104,14 @@ class FenceGuard:
             if zone.inclusion and self.box is not None and not zone.inside_box(self.box):
                 lo, hi = _fmt(self.box.min_m[:2]), _fmt(self.box.max_m[:2])
                 return f"zone {i} leaves the geofence box x, y {lo} .. {hi} m"
-            if self.home_known and zone.contains(self.fence.home_m[:2]) != zone.inclusion:
-                return f"zone {i} does not allow home {_fmt(self.fence.home_m)} m"
-            if (
-                airborne
-                and self.action != NONE
-                and zone.contains(np.asarray(payload_m, float)[:2]) != zone.inclusion
-            ):
-                return f"zone {i} does not allow the payload at {_fmt(payload_m)} m"
-        self.fence = replace(self.fence, zones=tuple(zones))
+        fence = replace(self.fence, zones=tuple(zones))
+        home = np.asarray(self.fence.home_m, float)
+        if self.home_known and not fence.zones_allow(home[:2]):
+            return _refusal(zones, home, f"home {_fmt(home)} m")
+        payload = np.asarray(payload_m, float)
+        if airborne and self.action != NONE and not fence.zones_allow(payload[:2]):
+            return _refusal(zones, payload, f"the payload at {_fmt(payload)} m")
+        self.fence = fence
         self.items = list(items)
         return ""
 

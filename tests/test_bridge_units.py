@@ -843,7 +843,7 @@ def test_one_geofence_box_and_margin_for_the_bridge_and_the_fc(tmp_path):
 def test_the_fence_is_checked_along_each_leg():
     """A leg between two allowed points that crosses an exclusion circle or leaves a concave
     inclusion polygon is refused where it first leaves; a leg beside the hole passes; with
-    two inclusion zones a point must be inside both (PX4's geofence.cpp). World x, y, m."""
+    two inclusion zones a point must be inside one of them (PX4's geofence.cpp). World x, y, m."""
     from common.geofence import UploadedFence, Zone
 
     def Fence(zones):
@@ -859,9 +859,10 @@ def test_the_fence_is_checked_along_each_leg():
     cut = Fence([ell]).first_outside_on_leg([3, 0.5, 0], [0.5, 3, 0])  # across the notch
     assert cut is not None and cut[0] > 1 and cut[1] > 1
     other = Zone(True, vertices=np.array([[1, 0], [1, 4], [4, 4], [4, 0]], float))
-    both = Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [3.5, 3, 0])  # in ell, then not
-    assert both is not None and both[1] > 1
-    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [3.5, 0.8, 0]) is None
+    # across the notch of ell into other: inside one zone or the other all the way
+    assert Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [3.5, 3, 0]) is None
+    out = Fence([ell, other]).first_outside_on_leg([3, 0.5, 0], [5, 0.5, 0])  # out of both
+    assert out is not None and out[0] > 4
     # from outside (flying back in): checked from where it enters; out again is refused
     assert f.first_outside_on_leg([3, 0, 1], [1.8, 0, 1]) is None
     back_out = f.first_outside_on_leg([3, 0, 1], [0, 0, 1])  # in, then through the hole

@@ -32,11 +32,16 @@ SQUARE = Zone(True, vertices=np.array([[-2, -2], [2, -2], [2, 2], [-2, 2]], floa
 HOLE = Zone(False, center=np.array([1.0, 0.0]), radius_m=0.5)
 
 
-def test_a_point_must_pass_every_zone_and_the_distance_limits():
+def test_a_point_must_be_in_one_inclusion_zone_out_of_every_hole_and_within_the_limits():
+    """As PX4's geofence.cpp: the inclusion zones are a union, the exclusion zones holes in it,
+    GF_MAX_HOR_DIST a limit of its own."""
     right = Zone(True, vertices=np.array([[0, -3], [3, -3], [3, 3], [0, 3]], float))
     f = UploadedFence((SQUARE, right))
-    assert f.allows([1.0, 1.0, 0.0])  # inside both inclusion zones
-    assert not f.allows([-1.0, 1.0, 0.0]) and not f.allows([2.5, 0.0, 0.0])  # inside one only
+    assert f.allows([1.0, 1.0, 0.0]) and f.allows([-1.0, 1.0, 0.0]) and f.allows([2.5, 0.0, 0.0])
+    assert not f.allows([-3.0, 0.0, 0.0]) and not f.allows([2.5, 3.5, 0.0])  # in neither
+    assert not UploadedFence((SQUARE, right, HOLE)).allows([1.0, 0.0, 0.0])  # a hole in both
+    near = UploadedFence((SQUARE, right), max_hor_dist_m=2.0)
+    assert near.allows([1.5, 0.0, 0.0]) and near.breach([2.5, 0.0, 0.0]) == BREACH_BOUNDARY
     holed = UploadedFence((SQUARE, HOLE))
     assert holed.breach([1.0, 0.2, 0.0]) == BREACH_BOUNDARY
     assert holed.breach([1.0, 0.8, 9.0]) == BREACH_NONE  # zones have no altitude
@@ -87,6 +92,9 @@ def test_the_fc_refuses_a_fence_that_leaves_the_box_or_home_or_the_flying_payloa
     assert guard.replace((wide,), [], [0, 0, 0], False).startswith("zone 0 leaves the geofence")
     away = Zone(True, center=np.array([5.0, 0.0]), radius_m=1.0)
     assert "does not allow home" in guard.replace((away,), [], [0, 0, 0], False)
+    other = Zone(True, center=np.array([-5.0, 0.0]), radius_m=1.0)
+    assert guard.replace((away, other), [], [0, 0, 0], False).startswith("no inclusion zone holds")
+    assert guard.replace((away, SQUARE), [], [0, 0, 0], False) == ""  # home in one of them
     home_hole = Zone(False, center=np.array([0.0, 0.0]), radius_m=0.1)
     assert "does not allow home" in guard.replace((home_hole,), [], [0, 0, 0], False)
     assert "the payload" in guard.replace((SQUARE, HOLE), [], [1.0, 0.0, 1.0], True)
