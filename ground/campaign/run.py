@@ -29,6 +29,7 @@ import os
 import queue
 import shutil
 import socket
+import sys
 import tempfile
 import time
 import tomllib
@@ -272,14 +273,27 @@ class WarmStack:
                 self.recorded.add(self.closed.get(timeout=left))
 
     def close(self) -> None:
-        """Move the flights' files (the last one closes at a reset), stop the stack and
-        remove its directory."""
+        """Move the flights' files (the last one closes at a reset), stop the stack, move any
+        file still pending (its recorder has stopped: it closed the file, or was killed and
+        left what it wrote) and remove the stack's directory; a file the rows name that is
+        not there is said on stderr, and the directory is kept."""
         with contextlib.suppress(StackFailed):
             if self.pending:
                 fl.reset_fc(self.session)
             self.collect(wait=True)
         self.session.close()
         self.stack.stop(timeout_s=20.0)
+        for path, dest in list(self.pending):
+            if Path(path).exists():
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.move(path, dest)
+                self.pending.remove((path, dest))
+        if self.pending:
+            missing = ", ".join(str(dest) for _, dest in self.pending)
+            print(
+                f"campaign: no recording for {missing} (stack kept: {self.root})", file=sys.stderr
+            )
+            return
         shutil.rmtree(self.root, ignore_errors=True)
 
 
