@@ -31,6 +31,17 @@ class Verdict:
 
 
 ACCEPTED = Verdict(True, "")
+
+
+@dataclass(frozen=True)
+class ModeChange:
+    """A tick's end-of-reference transition: its ``text``; ``park``: a landing ended, the
+    simulator is asked to park the vehicle."""
+
+    text: str
+    park: bool = False
+
+
 SAME_TARGET_M = 1e-3  # m: go-to targets closer than this are the same
 
 
@@ -46,7 +57,6 @@ class Commander:
         self.reference = None
         self.reference_start_s = 0.0
         self.landing = False  # the GOTO is a landing: disarm at its end
-        self.park_requested = False  # a landing ended: the node asks the sim to park
 
     # ------------------------------------------------------------------ commands
     def land(self, home_m, payload_position, t_s: float) -> Verdict:
@@ -69,7 +79,7 @@ class Commander:
         self.mission = None
         self.mission_pending = False
         self.reference = None
-        self.landing = self.park_requested = False
+        self.landing = False
         return Verdict(True, "reset: disarmed, mission cleared")
 
     def arm(self, payload_position, t_s: float) -> Verdict:
@@ -142,20 +152,20 @@ class Commander:
         """``sample(t_abs_s) -> (position, velocity)`` of the active reference in sim time."""
         return Shifted(self.reference, self.reference_start_s)
 
-    def on_tick(self, payload_position, t_s: float) -> str | None:
-        """Advance end-of-reference transitions; returns a text when the mode changed."""
+    def on_tick(self, payload_position, t_s: float) -> ModeChange | None:
+        """Advance end-of-reference transitions; the change, when the mode changed."""
         if self.mode in (Mode.MISSION, Mode.GOTO):
             if t_s - self.reference_start_s >= self.reference.duration_s:
                 finished = self.mode.name
                 end_point, _ = self.reference.sample(self.reference.duration_s)
                 if self.landing:
-                    self.landing, self.armed, self.park_requested = False, False, True
+                    self.landing, self.armed = False, False
                     self.mode, self.reference = Mode.STANDBY, None
-                    return "LAND complete: disarmed, the simulator parks"
+                    return ModeChange("LAND complete: disarmed, the simulator parks", park=True)
                 self.mode = Mode.HOLD
                 self.reference = HoldReference(end_point)
                 self.reference_start_s = t_s
-                return f"{finished} complete: HOLD"
+                return ModeChange(f"{finished} complete: HOLD")
         return None
 
     def fall_back_to_hold(self, payload_position, t_s: float) -> bool:

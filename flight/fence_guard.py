@@ -25,8 +25,12 @@ from common.geofence import (
     UploadedFence,
     Zone,
 )
+from common.reach import ReachError, ReachLimits, check_mission
 from flight.commander import Commander
+from flight.effects import Text, critical, info
+from flight.reference import MissionReference
 from messages.dialect import mavlink as mav
+from messages.fence import decode_zones
 
 MISSION_STEP_S = 0.05  # s, a mission's path is checked as chords this far apart in time
 BREACH_TYPES = {
@@ -174,3 +178,59 @@ def take_action(
         if not verdict.accepted:
             text += f" ({verdict.text})"
     return text, False
+
+
+@dataclass(frozen=True)
+class FenceTick:
+    """One control tick's check: ``changed`` (the payload left or re-entered the fence:
+    FENCE_STATUS at once), the breach's ``text`` (None: no breach), ``motors_off`` (GF_ACTION
+    4 cut them)."""
+
+    changed: bool
+    text: Text | None = None
+    motors_off: bool = False
+
+
+def watch(guard: FenceGuard, commander: Commander, home_m, payload_m, t_s: float) -> FenceTick:
+    """The payload (3,) m against the uploaded fence at sim time ``t_s``: on a breach,
+    GF_ACTION on ``commander`` (not during a landing: the fc's last action, which a breach
+    must not undo)."""
+    was_outside = guard.outside
+    breach = guard.check(payload_m, t_s, commander.armed and not commander.landing)
+    changed = guard.outside != was_outside
+    if breach is None:
+        return FenceTick(changed)
+    text, motors_off = take_action(breach, commander, home_m, payload_m, t_s)
+    say = info if breach.action == NONE else critical
+    return FenceTick(changed, say(f"fc: {text}"), motors_off)
+
+
+def upload(guard: FenceGuard, items: list, payload_m, airborne: bool) -> Text:
+    """A complete fence upload of MISSION_ITEM_INT ``items`` (empty: cleared) stored in
+    ``guard``; the text saying so. Raises ValueError (FenceItemError: malformed) with the
+    reason it is refused (then MAV_MISSION_DENIED)."""
+    zones = decode_zones(items)
+    error = guard.replace(zones, items, payload_m, airborne)
+    if error:
+        raise ValueError(error)
+    text = f"{len(zones)} zone(s) with the box" if zones else "cleared: the box only"
+    return info(f"fc: geofence {text}")
+
+
+def mission_refusal(
+    mission: MissionReference, reach: tuple[ReachLimits, Fence] | None, guard: FenceGuard
+) -> str:
+    """Why an uploaded mission may not be flown (the reach limits and the box of
+    common.reach, then the uploaded fence), or ""."""
+    if reach is not None:
+        try:
+            check_mission(
+                mission.times_s,
+                mission.positions_m,
+                mission.velocities_m_s,
+                *reach,
+                check_accel=False,  # (corners of a sampled CSV; the ground checks its legs)
+            )
+        except ReachError as exc:
+            return str(exc)
+    return guard.mission_error(mission)

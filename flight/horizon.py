@@ -32,3 +32,27 @@ def reference_horizon(
         ref[t, X_PAYLOAD_POS] = position
         ref[t, X_PAYLOAD_VEL] = velocity
     return ref
+
+
+class SampledReference:
+    """A reference source that keeps the positions it gave: each instant is sampled once
+    (the status's reference at the tick's instant is the horizon's first point, not a second
+    call). Asked times are absolute sim s; :meth:`position` answers a kept instant or
+    samples a new one."""
+
+    def __init__(self, source: ReferenceSource):
+        self.source = source
+        self.takes_arrays = getattr(source, "takes_arrays", False)
+        self._positions: dict[float, np.ndarray] = {}
+
+    def __call__(self, t_s):
+        position, velocity = self.source(t_s)
+        rows = np.reshape(position, (-1, 3))
+        for t, row in zip(np.atleast_1d(np.asarray(t_s, float)).tolist(), rows, strict=True):
+            self._positions.setdefault(t, row)
+        return position, velocity
+
+    def position(self, t_s: float) -> np.ndarray:
+        """The payload reference position (3,) m at ``t_s``."""
+        kept = self._positions.get(float(t_s))
+        return kept if kept is not None else np.asarray(self(t_s)[0])

@@ -1,24 +1,16 @@
-"""tandem-fc process shell: ticks the controller at 5 Hz, the inner loop under it at the
-actuator rate (timing.toml), and speaks MAVLink over Zenoh.
+"""tandem-fc's process shell: a loop that turns bus messages into calls on pure parts and
+their answers into frames (flight/README.md has what it consumes and publishes).
 
-Consumes TANDEM_SIM_STATE (the simulator's truth) or, flying on sensors (timing.toml
-``sensors = "simulated"``), HIGHRES_IMU, TANDEM_MOCAP and TANDEM_SENSOR_TICK through its
-estimator (:mod:`flight.navigation`, :mod:`flight.ekf`; then TANDEM_ESTIMATE goes out too);
-COMMAND_LONG, the mission upload
-(MISSION_COUNT / MISSION_ITEM_INT), SET_POSITION_TARGET_LOCAL_NED (go-to) and the ground's
-HEARTBEAT. Publishes HIL_ACTUATOR_CONTROLS (controls[0..7] = rotor speed / rotor_speed_max,
-``time_usec`` = the state it answers, lockstep flag in lockstep) for every state between
-ticks too (the inner loop's correction, :mod:`flight.inner_loop`, or the tick's command held),
-TANDEM_CONTROLLER_STATUS every controller tick, HEARTBEAT at 1 Hz and at once when the mode or arming changes (the lockstep
-simulator's pace follows it), COMMAND_ACK, MISSION_REQUEST_INT / MISSION_ACK, STATUSTEXT.
-
-The shell holds the transport, the wall clock and the order of events; the decisions live in
-pure parts: :mod:`flight.commands` (COMMAND_LONG), :mod:`flight.rt_schedule` (when to answer,
-in both clocks, and the real-time command grid with its predictor), :mod:`flight.failsafes`,
-:mod:`flight.commander` (modes), :mod:`flight.mission_server` (upload) and the control laws
-(:mod:`flight.laws`). All bus callbacks only enqueue; one thread runs the loop, so ticks and
-commands are handled in a deterministic order. Actuator commands are published only while
-armed (or as motors-off after a forced disarm in flight), so a restarted controller never
+The decisions are the pure parts': :mod:`flight.state_intake` (what a state means),
+:mod:`flight.rt_schedule` (when to answer, in both clocks), :mod:`flight.plan_book` (which
+plan and inner-loop step answers a state), the control laws (:mod:`flight.laws`),
+:mod:`flight.commander` and :mod:`flight.commands` (modes, COMMAND_LONG),
+:mod:`flight.mission_server` (uploads), :mod:`flight.fence_guard` (the uploaded geofence),
+:mod:`flight.failsafes`, :mod:`flight.announcer` (periodic frames) and
+:mod:`flight.fc_messages` (the frames). The shell holds the transport, the wall clock and
+the order of events: bus callbacks only enqueue and one thread runs the loop, so ticks and
+commands are handled in a deterministic order. Actuator commands go out only while armed
+(or as motors-off after a forced disarm in flight), so a restarted controller never
 overrides a vehicle it has not armed.
 """
 
@@ -33,10 +25,11 @@ import time
 import numpy as np
 
 from common.geofence import FenceParams
-from common.reach import Fence, ReachError, ReachLimits, check_mission
+from common.reach import Fence, ReachLimits
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
+from flight.announcer import Announcer
 from flight.commander import Commander
 from flight.commands import (
     LoadCase,
@@ -47,30 +40,31 @@ from flight.commands import (
     decode_command,
     execute,
 )
+from flight.effects import Text
 from flight.estimator import state_of
-from flight.failsafes import (
-    ESTIMATOR,
-    GCS_LOST,
-    STATE_LATE,
-    STATE_LOST,
-    Failsafes,
-    link_checks,
+from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LATE, STATE_LOST, Failsafes, link_checks
+from flight.fc_messages import (
+    TickReport,
+    actuator_controls,
+    controller_status,
+    heartbeat,
+    park_request,
 )
-from flight.fence_guard import NONE, FenceGuard, take_action
+from flight.fence_guard import FenceGuard, mission_refusal, upload, watch
+from flight.horizon import SampledReference
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
-from flight.model import X_PAYLOAD_POS
 from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
+from flight.plan_book import Command, Plan, PlanBook
 from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
+from flight.state_intake import ReceivedState, arrival, state_clock
 from flight.textlimit import RateLimiter
 from messages import keys
 from messages.bus import Bus
-from messages.dialect import CONTROLLER_IDS, PRED_POINTS
 from messages.dialect import mavlink as mav
-from messages.drops import DROPS_PERIOD_S, drops_messages
-from messages.fence import FenceItemError, decode_zones
+from messages.drops import drops_messages
 from messages.frames import ned_to_zup
 from messages.state import SimStateArrays, decode_sim_state
 from messages.statustext import StatustextIds
@@ -88,36 +82,10 @@ INBOUND = [  # besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
-QP_STATUS_IDS = {
-    "solved": mav.TANDEM_QP_STATUS_SOLVED,
-    "fallback_shifted": mav.TANDEM_QP_STATUS_FALLBACK_SHIFTED,
-    "fallback_trim": mav.TANDEM_QP_STATUS_FALLBACK_TRIM,
-}
+MISSION_MESSAGES = frozenset(INBOUND[2:7])
 POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask bits: ignore x, y, z
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
-
-
-def qp_status_id(result) -> int:
-    """TANDEM_QP_STATUS of a tick: NOT_RUN without a QP (disarmed, LQR), else the outcome."""
-    if result is None or (result.qp_status == "not_run" and not result.fallback):
-        return mav.TANDEM_QP_STATUS_NOT_RUN
-    if result.status == "solved" and result.solver_fallback:
-        return mav.TANDEM_QP_STATUS_SOLVED_BY_PIQP  # DAQP failed, piqp answered
-    return QP_STATUS_IDS.get(result.status, mav.TANDEM_QP_STATUS_FALLBACK_TRIM)
-
-
-def predicted_path(result) -> tuple[np.ndarray, int]:
-    """The published prediction: payload positions (3, PRED_POINTS), zero-padded, and the
-    horizon length N (points 0..N valid; 0 without a prediction)."""
-    pred = np.zeros((3, PRED_POINTS))
-    if result is None or result.predicted_states is None:
-        return pred, 0
-    path = np.asarray(result.predicted_states)[:, X_PAYLOAD_POS].T
-    if path.shape[1] > PRED_POINTS:
-        raise ValueError(f"prediction of {path.shape[1]} points exceeds the wire's {PRED_POINTS}")
-    pred[:, : path.shape[1]] = path
-    return pred, path.shape[1] - 1
 
 
 class FlightNode:
@@ -151,6 +119,7 @@ class FlightNode:
         self.controller = controller
         self.vehicle = vehicle
         self.timing = timing
+        self.lockstep = timing.mode == "lockstep"
         self.cfg = node_cfg
         self.bus = bus
         self.schedule = CommandSchedule(
@@ -160,9 +129,9 @@ class FlightNode:
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
         gf = fence_params or FenceParams()
-        self.fence = FenceGuard(
-            gf.action, gf.max_hor_dist_m, gf.max_ver_dist_m, None if reach is None else reach[1]
-        )
+        box = None if reach is None else reach[1]
+        self.fence = FenceGuard(gf.action, gf.max_hor_dist_m, gf.max_ver_dist_m, box)
+        self.reach = reach  # (ReachLimits, Fence) of common.reach: missions and targets checked
         self.missions = MissionServer(
             self.me.sysid,
             self.me.compid,
@@ -171,34 +140,30 @@ class FlightNode:
             node_cfg.mission_max_retries,
             on_fence=self._fence_uploaded,
         )
-        self.u_applied = None  # the last tick's rotor speeds (8,) rad/s
-        self.inner = inner
+        self.plans = PlanBook(
+            inner,
+            round(timing.actuator_period_s * 1e6),
+            round(timing.control_period_s * 1e6),
+            self.lockstep,
+        )
         self.sensors = sensors
-        self._actuator_us = round(timing.actuator_period_s * 1e6)
-        self._period_us = round(timing.control_period_s * 1e6)
-        self._plan_us: int | None = None  # sim time the last tick's command took effect, us
-        # real time: a tick's plan (apply_us, x, u, d) solved before its command takes effect
-        self._pending_plan: tuple | None = None
-        self._last_sent: tuple[int, np.ndarray] | None = None  # (time_usec, rotor speeds)
+        self.u_applied: np.ndarray | None = None  # the last tick's rotor speeds (8,) rad/s
+        self._last_sent: Command | None = None
         self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
         self.missed_deadlines = 0
         self.failsafes = Failsafes()
         self.motors_off_output = False
         self.sim_status = mav.TANDEM_SIM_STATUS_WAITING
-        self.last_state: tuple[SimStateArrays, np.ndarray, float] | None = None  # (s, x, rx)
-        self.last_tick_time_usec = None
-        self.answered_time_usec = None  # state time of the last actuator command sent
-        self.last_gcs_heartbeat = None
-        self.home_m = None  # (3,) m: the payload at the sim's initial pose (WAITING), LAND's goal
-        self.reach = reach  # (ReachLimits, Fence) of common.reach: missions and targets checked
-        self._last_drops = 0.0
+        self.last_state: ReceivedState | None = None
+        self.last_tick_time_usec: int | None = None
+        self.answered_time_usec: int | None = None  # state time of the last command sent
+        self.last_gcs_heartbeat: float | None = None
+        self.home_m: np.ndarray | None = None  # (3,) m: the payload parked (WAITING), LAND's goal
+        self.announcer = Announcer(1.0 / node_cfg.heartbeat_rate_hz)
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
-        self._last_heartbeat = 0.0
-        self._announced = None  # (mode, armed) of the last HEARTBEAT: a change sends one at once
-        self._announced_s = float("-inf")  # when that last changed, monotonic s
         self._text_ids = StatustextIds()
         self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
         self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
@@ -225,9 +190,7 @@ class FlightNode:
         result = mav.MAV_RESULT_ACCEPTED if error is None else mav.MAV_RESULT_FAILED
         if error is not None:
             self.commander.reset()
-            self.failsafes = Failsafes()
-            self._forget_commands()
-            self.answered_time_usec = self.last_tick_time_usec = None
+            self._fresh_start()
             self.load_case_from = None
             self._stop.clear()
             self.statustext(mav.MAV_SEVERITY_ERROR, f"fc: case not loaded: {error}")
@@ -242,20 +205,36 @@ class FlightNode:
         for msg in self._text_ids.messages(severity, text):
             self.bus.publish(msg)
 
+    def warn_limited(self, text: str) -> None:
+        """A refusal's WARNING STATUSTEXT, each text at most once per REFUSAL_TEXT_INTERVAL_S
+        (a client retrying or streaming a refused request must not flood the link); the
+        COMMAND_ACKs still answer every request."""
+        if self._warned.allow(text, time.monotonic()):
+            self.statustext(mav.MAV_SEVERITY_WARNING, text)
+
+    def _say(self, text: Text) -> None:
+        if text.limited:
+            self.warn_limited(text.text)
+        else:
+            self.statustext(text.severity, text.text)
+
     def _set_failsafe(self, flag: int, active: bool) -> bool:
         """Raise or clear one failsafe; True if that changed it."""
         self.failsafes, changed = self.failsafes.set(flag, active)
         return changed
 
     def _payload_position(self) -> np.ndarray:
-        return np.zeros(3) if self.last_state is None else self.last_state[0].payload_pos
+        return np.zeros(3) if self.last_state is None else self.last_state.sim.payload_pos
 
     def _sim_time_s(self) -> float:
-        return 0.0 if self.last_state is None else self.last_state[0].time_s
+        return 0.0 if self.last_state is None else self.last_state.sim.time_s
+
+    def _airborne(self) -> bool:
+        return self.sim_status in AIRBORNE
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> None:
-        realtime = self.timing.mode == "realtime"
+        realtime = not self.lockstep
         if realtime:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {request_realtime()}")
         period = self.timing.control_period_s
@@ -313,13 +292,7 @@ class FlightNode:
             self._sensor_states_due(time.monotonic())
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
-        elif name in (
-            "MISSION_COUNT",
-            "MISSION_ITEM_INT",
-            "MISSION_REQUEST_LIST",
-            "MISSION_REQUEST_INT",
-            "MISSION_CLEAR_ALL",
-        ):
+        elif name in MISSION_MESSAGES:
             self._publish_all(self.missions.handle(msg, time.monotonic()))
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_position_target(msg)
@@ -341,32 +314,32 @@ class FlightNode:
         self._publish_all(replies)
         if any(reply.get_type() == "MISSION_ACK" for reply in replies):
             self.statustext(mav.MAV_SEVERITY_WARNING, "fc: mission upload timed out")
-        if now - self._last_drops >= DROPS_PERIOD_S:
-            self._last_drops = now
+        due = self.announcer.due(now, self.commander.mode, self.commander.armed)
+        if due.drops:
             for msg in drops_messages(self.bus.drops):
                 self.bus.publish(msg)
-        announced = (self.commander.mode, self.commander.armed)
-        if announced != self._announced:
-            self._announced, self._announced_s = announced, now
-            self._last_heartbeat = float("-inf")  # announce the change at once
-        if now - self._last_heartbeat >= 1.0 / self.cfg.heartbeat_rate_hz:
-            self._last_heartbeat = now
-            self._publish_heartbeat()
+        if due.heartbeat:
+            self.bus.publish(
+                heartbeat(int(self.commander.mode), self.commander.armed, bool(self.failsafes))
+            )
             self.bus.publish(self.fence.status())
-        state_since_s, state_gap_s = self._state_clock()
+        mission = int(self.commander.mode) == mav.TANDEM_MODE_MISSION
+        since_s, gap_s = state_clock(
+            self.last_state, self.timing, mission, self.announcer.changed_s
+        )
         self.failsafes, raised = link_checks(
             self.failsafes,
             now,
             self.commander.armed,
-            state_since_s,
+            since_s,
             self.last_gcs_heartbeat,
-            self.cfg.state_timeout_ticks * state_gap_s,
+            self.cfg.state_timeout_ticks * gap_s,
             self.cfg.gcs_heartbeat_timeout_s,
         )
-        if STATE_LOST in raised:
+        if STATE_LOST in raised and self.last_state is not None:
+            quiet_s = now - self.last_state.t_rx_s
             self.statustext(
-                mav.MAV_SEVERITY_CRITICAL,
-                f"fc: no state for {now - self.last_state[2]:.1f}s: keeping last command",
+                mav.MAV_SEVERITY_CRITICAL, f"fc: no state for {quiet_s:.1f}s: keeping last command"
             )
         if GCS_LOST in raised:
             acted = self.cfg.gcs_loss_action == "hold" and self.commander.fall_back_to_hold(
@@ -377,7 +350,7 @@ class FlightNode:
                 "fc: GCS heartbeat lost: " + ("HOLD" if acted else "continuing"),
             )
 
-    # ------------------------------------------------------------------- ticks
+    # ------------------------------------------------------------------- states
     def _on_state(self, s: SimStateArrays, x: np.ndarray, t_rx: float) -> None:
         """The vehicle state of sim time ``s.time_usec`` (the truth or the estimate), ``x``
         (26,) in the paper's order: answer it (lockstep) or feed the inner loop (real time)."""
@@ -385,26 +358,22 @@ class FlightNode:
         self.sim_status = s.sim_status
         if self._set_failsafe(STATE_LOST, False):
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
-        last_us = None if self.last_state is None else self.last_state[0].time_usec
-        if (
-            self.commander.armed
-            and last_us is not None
-            and s.sim_status == mav.TANDEM_SIM_STATUS_WAITING
-            and state_us < last_us
-        ):
+        seen = arrival(self.last_state, s, self.commander.armed)
+        if seen.restarted:
             self.commander.disarm(force=True, airborne=False)
             self._forget_commands()
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
-        if s.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
-            self.home_m = np.array(s.payload_pos, float)
-            self.fence.set_home(self.home_m)
-            if last_us is not None and state_us < last_us:  # the sim parked: answer afresh
-                self.answered_time_usec = self.last_tick_time_usec = None
-                self._forget_commands()
+        if seen.home_m is not None:
+            self.home_m = seen.home_m
+            self.fence.set_home(seen.home_m)
+        if seen.rewound:  # the sim parked: answer afresh
+            self.answered_time_usec = self.last_tick_time_usec = None
+            self._forget_commands()
+        last_us = None if self.last_state is None else self.last_state.time_usec
         self.schedule.observe_state(state_us, last_us)
-        self.last_state = (s, x, t_rx)
-        if self.timing.mode != "lockstep":
-            self._realtime_actuator_step(state_us, x, t_rx)
+        got = self.last_state = ReceivedState(s, x, t_rx)
+        if not self.lockstep:
+            self._realtime_actuator_step(got)
             return
         answer = lockstep_answer(
             state_us,
@@ -413,88 +382,71 @@ class FlightNode:
             self.last_tick_time_usec,
             self.commander.armed,
         )
-        if answer == "tick" and self._between_ticks(state_us):
-            self._actuator_step(state_us, x)
+        if answer == "tick" and self.plans.between_ticks(state_us):
+            self._actuator_step(got)
         elif answer == "tick":
-            self._control_tick(s, state_us, x, t_rx, t_rx + self.timing.control_period_s)
+            self._control_tick(got, t_rx + self.timing.control_period_s)
         elif answer == "resend" and self._last_sent is not None:
-            self._publish_actuators(*self._last_sent)
+            self._publish_actuators(self._last_sent.time_usec, self._last_sent.u)
 
-    def _between_ticks(self, state_us: int) -> bool:
-        """Lockstep: a state inside the period of the last tick's command (the actuator rate
-        is faster than the controller's), answered by :meth:`_actuator_step`."""
-        plan = self._plan_us
-        return plan is not None and 0 < state_us - plan < self._period_us
-
-    def _actuator_step(self, state_us: int, x) -> None:
+    def _actuator_step(self, got: ReceivedState) -> None:
         """Lockstep, between two controller ticks: the inner loop's rotor speeds for this state
         (without an inner loop, the tick's held), or motors off after a forced disarm."""
         if self.commander.armed and self.u_applied is not None:
-            step = (state_us - self._plan_us) // self._actuator_us
-            active = self.inner is not None and self.inner.active
-            u = self.inner.command(x, step) if active else self.u_applied
-            self._publish_actuators(state_us, u)
-        elif self.motors_off_output and self.sim_status in AIRBORNE:
-            self._publish_actuators(state_us, np.zeros(8))
+            u = self.plans.step_command(got.time_usec, got.x, self.u_applied)
+            self._publish_actuators(got.time_usec, u)
+        elif self.motors_off_output and self._airborne():
+            self._publish_actuators(got.time_usec, np.zeros(8))
 
-    def _realtime_actuator_step(self, state_us: int, x, t_rx: float) -> None:
-        """Real time: the inner loop's rotor speeds for a state, to take effect one actuator
-        period after it (the simulator holds them until then), on the plan in effect at that
-        time: a tick's plan solved ahead of its command's time takes over from then. None
-        once the plan's period is over (a late tick: its command holds), and none for a state
-        that waited in the inbox more than two actuator periods (a starved fc working off a
-        backlog: corrections for old states, applied late and in a burst, would push the wrong
-        way; the last command holds, and they are counted in ``stale_inner_states``)."""
-        if self.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
+    def _realtime_actuator_step(self, got: ReceivedState) -> None:
+        """Real time: the inner loop's rotor speeds for a state, one actuator period after it
+        (flight.plan_book); none for a state that waited in the inbox more than two actuator
+        periods (a starved fc working off a backlog: corrections for old states, applied late
+        and in a burst, would push the wrong way; the last command holds, and they are
+        counted in ``stale_inner_states``)."""
+        if self.plans.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
             return
-        if time.monotonic() - t_rx > 2.0 * self.timing.actuator_period_s:
+        if time.monotonic() - got.t_rx_s > 2.0 * self.timing.actuator_period_s:
             self.stale_inner_states += 1
             self.warn_limited(
                 "fc: inner loop: states arrive late (starved fc), corrections skipped"
             )
             return
-        apply_us = state_us + self._actuator_us
-        pending = self._pending_plan
-        if pending is not None and apply_us >= pending[0]:
-            self._pending_plan = None
-            self._activate_plan(*pending)
-        if not self.inner.active or self._plan_us is None:
-            return
-        step = max(0, (state_us - self._plan_us) // self._actuator_us)
-        if step < self.inner.steps:
-            self._publish_actuators(apply_us, self.inner.command(x, step))
+        command = self.plans.realtime_command(got.time_usec, got.x)
+        if command is not None:
+            self._publish_actuators(command.time_usec, command.u)
 
     def _forget_commands(self) -> None:
         """No command sent yet (a restarted simulator, a reset): no schedule, no plan, and
         the laws start over (no disturbance estimate or linearization from the last flight)."""
         self.schedule.clear()
         self.u_applied = None
-        self._clear_plan()
+        self.plans.clear()
         for law in self.laws.values():
             law.reset()
 
-    def _clear_plan(self) -> None:
-        self._plan_us = self._pending_plan = None
-        if self.inner is not None:
-            self.inner.clear()
+    def _fresh_start(self) -> None:
+        """A reset: no failsafe, no command, no state answered."""
+        self.failsafes = Failsafes()
+        self._forget_commands()
+        self.answered_time_usec = self.last_tick_time_usec = None
 
+    # ------------------------------------------------------------------- ticks
     def _realtime_tick(self) -> None:
-        if self.last_state is None:
+        got = self.last_state
+        if got is None:
             return
-        s, x, t_rx = self.last_state
         if self.failsafes.has(STATE_LOST):
             if self.u_applied is not None and self.commander.armed:
                 self._publish_actuators(self.schedule.last[0], self.u_applied)  # last safe
             return
-        state_us = s.time_usec
-        plan = self.schedule.plan(
-            state_us, t_rx, self.sim_status == mav.TANDEM_SIM_STATUS_WAITING, self.commander.armed
-        )
-        self.missed_deadlines += plan.missed
-        self._control_tick(s, state_us, x, t_rx, plan.deadline_s, plan.apply_us)
-        if plan.rephase_at_s is not None:
-            self._rephase_at = plan.rephase_at_s
-        self._check_state_age(time.monotonic() - t_rx)
+        waiting = self.sim_status == mav.TANDEM_SIM_STATUS_WAITING
+        slot = self.schedule.plan(got.time_usec, got.t_rx_s, waiting, self.commander.armed)
+        self.missed_deadlines += slot.missed
+        self._control_tick(got, slot.deadline_s, slot.apply_us)
+        if slot.rephase_at_s is not None:
+            self._rephase_at = slot.rephase_at_s
+        self._check_state_age(time.monotonic() - got.t_rx_s)
 
     def _check_state_age(self, age_s: float) -> None:
         """Real time: the command just sent answers a state the fc received ``age_s`` ago;
@@ -508,112 +460,82 @@ class FlightNode:
         late = self.commander.armed and running and age_s > limit
         if not self._set_failsafe(STATE_LATE, late):
             return
-        if late:
-            acted = self.commander.fall_back_to_hold(self._payload_position(), self._sim_time_s())
-            self.statustext(
-                mav.MAV_SEVERITY_CRITICAL,
-                f"fc: state {age_s:.2f} s old (limit {limit:.2f} s): "
-                + ("HOLD" if acted else "mode kept"),
-            )
-        else:
+        if not late:
             self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: states on time again")
+            return
+        acted = self.commander.fall_back_to_hold(self._payload_position(), self._sim_time_s())
+        self.statustext(
+            mav.MAV_SEVERITY_CRITICAL,
+            f"fc: state {age_s:.2f} s old (limit {limit:.2f} s): "
+            + ("HOLD" if acted else "mode kept"),
+        )
 
-    def _control_tick(
-        self,
-        s: SimStateArrays,
-        state_us: int,
-        x,
-        t_rx: float,
-        deadline: float,
-        apply_us: int | None = None,
-    ) -> None:
-        """One control tick on state ``x`` of sim time ``state_us``. The command takes effect
-        at ``apply_us`` (default: the state's time, as in lockstep); for a later time the
-        controller solves for the state predicted there (real time)."""
-        self.last_tick_time_usec = state_us
+    def _control_tick(self, got: ReceivedState, deadline: float, apply_us: int | None = None):
+        """One control tick on the state ``got``. The command takes effect at ``apply_us``
+        (default: the state's time, as in lockstep); for a later time the controller solves
+        for the state predicted there (real time)."""
+        state_us = self.last_tick_time_usec = got.time_usec
         apply_us = state_us if apply_us is None else apply_us
         t_s = apply_us * 1e-6
-        if apply_us > state_us and self.schedule.sent and np.all(np.isfinite(x)):
-            x = self.schedule.predict_to(
-                x, state_us, apply_us, self.laws[self.controller].predictor
-            )
-        payload = s.payload_pos
+        law = self.laws[self.controller]
+        x = got.x
+        if apply_us > state_us and self.schedule.sent and got.finite:
+            x = self.schedule.predict_to(x, state_us, apply_us, law.predictor)
+        payload = got.sim.payload_pos
         change = self.commander.on_tick(payload, t_s)
-        if change:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change}")
-        self._check_fence(payload, t_s)
-        if self.commander.park_requested:  # a landing ended: the simulator parks the vehicle
-            self.commander.park_requested = False
-            self.bus.publish(
-                mav.MAVLink_command_long_message(
-                    *keys.SIMULATOR, mav.MAV_CMD_TANDEM_RESET, 0, 0, 0, 0, 0, 0, 0, 0
-                )
-            )
-        result = None
-        ref_now = payload
+        if change is not None:
+            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change.text}")
+        self._watch_fence(payload, t_s)
+        if change is not None and change.park:  # a landing ended: the simulator parks
+            self.bus.publish(park_request())
+        result, ref_now, x_plan = None, payload, None
         finite = bool(np.all(np.isfinite(x)))
         if self._set_failsafe(ESTIMATOR, not finite) and not finite:
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: non-finite state: last command")
-        if not finite:
-            u = self.u_applied
-        else:
-            u = None
-            if self.commander.armed:
-                reference = self.commander.reference_sample(t_s)
-                ref_now = reference(state_us * 1e-6)[0]  # the reference at the state's time
-                x_plan = None if self.inner is None else self.inner.plan_state(x)
-                result = self.laws[self.controller].control(
-                    x, reference, t_s, self._u_prev(), x_plan=x_plan
-                )
-                u = result.u
+        u = self.u_applied if not finite else None
+        if finite and self.commander.armed:
+            reference = SampledReference(self.commander.reference_sample(t_s))
+            x_plan = self.plans.plan_state(x)
+            u_prev = self.plans.u_prev(self.u_applied, law.trim_u)
+            result = law.control(x, reference, t_s, u_prev, x_plan=x_plan)
+            ref_now = reference.position(state_us * 1e-6)  # the reference at the state's time
+            u = result.u
         if self.commander.armed and u is not None:
             self.u_applied = u
             self.schedule.record(apply_us, u, state_us)
-            first = self._start_plan(state_us, apply_us, x if finite else None, u, x_plan)
+            plan = Plan(apply_us, x if finite else None, u, law.disturbance(), x_plan)
+            first = self.plans.start(state_us, plan)
             self._publish_actuators(apply_us, u if first is None else first)
-        elif self.motors_off_output and self.sim_status in AIRBORNE:
+        elif self.motors_off_output and self._airborne():
             self._publish_actuators(apply_us, np.zeros(8))
         published = time.monotonic()
         slack = deadline - published
         if slack < 0 and self.commander.armed:
             self.missed_deadlines += 1
-        self._publish_status(state_us, result, ref_now, slack, published - t_rx)
+        report = TickReport(
+            state_us=state_us,
+            tick=self.tick,
+            controller=self.controller,
+            mode=int(self.commander.mode),
+            result=result,
+            failsafe_bits=self.failsafes.bits,
+            deadline_slack_s=slack,
+            missed_deadlines=self.missed_deadlines,
+            latency_s=published - got.t_rx_s,
+            ref_pos_m=ref_now,
+        )
+        self.bus.publish(controller_status(report))
         self.tick += 1
 
-    @property
-    def trim_u(self) -> np.ndarray:
-        return self.laws[self.controller].trim_u
-
-    def _u_prev(self) -> np.ndarray:
-        """The rotor speeds (8,) rad/s the plant flew over the last period: the inner loop's
-        mean when it ran, else the last tick's command (trim before the first)."""
-        mean = None if self.inner is None else self.inner.applied_mean()
-        if mean is not None:
-            return mean
-        return self.u_applied if self.u_applied is not None else self.trim_u
-
-    def _start_plan(self, state_us: int, apply_us: int, x, u, x_plan=None) -> np.ndarray | None:
-        """The tick that answered the state of ``state_us`` commands ``u`` from ``apply_us``,
-        planned from ``x_plan`` (the inner loop's tube nominal; None: ``x``) for state ``x``
-        there (None: not finite, held without correction until the next tick). A later
-        ``apply_us`` (real time) waits for its time. Returns the inner loop's command for the
-        tick's first step when the plan starts now (None: ``u`` goes out as it is)."""
-        plan = (apply_us, x, u, self.laws[self.controller].disturbance(), x_plan)
-        if apply_us > state_us and self._plan_us is not None:
-            self._pending_plan = plan
-            return None
-        return self._activate_plan(*plan)
-
-    def _activate_plan(self, apply_us: int, x, u, disturbance, x_plan=None) -> np.ndarray | None:
-        self._plan_us = apply_us
-        if self.inner is None:
-            return None
-        if x is None:
-            self.inner.clear()
-            return None
-        start = x if x_plan is None else x_plan
-        answer = x if self.timing.mode == "lockstep" else None  # real time: its own steps
-        return self.inner.start_tick(start, u, disturbance, x=answer)
+    def _watch_fence(self, payload, t_s: float) -> None:
+        """The payload against the uploaded geofence, each tick (flight.fence_guard.watch)."""
+        checked = watch(self.fence, self.commander, self.home_m, payload, t_s)
+        if checked.changed:
+            self.bus.publish(self.fence.status())
+        if checked.motors_off:
+            self.motors_off_output = True
+        if checked.text is not None:
+            self._say(checked.text)
 
     # ---------------------------------------------------------------- outbound
     def _sensor_states_due(self, now: float) -> None:
@@ -636,127 +558,31 @@ class FlightNode:
 
     def _publish_actuators(self, time_usec: int, u) -> None:
         self.answered_time_usec = time_usec
-        self._last_sent = (time_usec, u)
+        self._last_sent = Command(time_usec, u)
         if self.sensors is not None:
             self.sensors.command(time_usec, u)
-        controls = np.zeros(16)
-        controls[:8] = np.asarray(u, dtype=float) / self.vehicle.rotor_speed_max
-        mode = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.commander.armed:
-            mode |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-        flags = mav.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if self.timing.mode == "lockstep" else 0
         self.bus.publish(
-            mav.MAVLink_hil_actuator_controls_message(time_usec, controls.tolist(), mode, flags)
-        )
-
-    def _publish_status(self, state_us: int, result, ref_now, deadline_slack, latency) -> None:
-        pred, horizon_len = predicted_path(result)
-        self.bus.publish(
-            mav.MAVLink_tandem_controller_status_message(
-                time_usec=state_us,
-                tick=self.tick,
-                controller=CONTROLLER_IDS[self.controller],
-                mode=int(self.commander.mode),
-                qp_status=qp_status_id(result),
-                failsafe=self.failsafes.bits,
-                solve_time=0.0 if result is None else result.solve_time_s,
-                iterations=0 if result is None else min(int(result.iterations), 65535),
-                cost=float("nan") if result is None else result.cost,
-                max_slack=0.0 if result is None else result.max_slack,
-                deadline_slack=deadline_slack,
-                missed_deadlines=self.missed_deadlines,
-                latency=latency,
-                ref_pos=np.asarray(ref_now, dtype=float).tolist(),
-                horizon_len=horizon_len,
-                pred_x=pred[0].tolist(),
-                pred_y=pred[1].tolist(),
-                pred_z=pred[2].tolist(),
+            actuator_controls(
+                time_usec, u, self.vehicle.rotor_speed_max, self.commander.armed, self.lockstep
             )
         )
-
-    def _state_clock(self) -> tuple[float | None, float]:
-        """(since when a state is awaited, monotonic s or None before the first; the longest
-        gap between two states of a healthy simulator, s): STATE_LOST after
-        state_timeout_ticks gaps. Real time: a period. Lockstep: a period at the pace the
-        simulator keeps for this fc's mode (MISSION or not), waited from the later of the
-        last state and the last HEARTBEAT change (mode or arming), which the simulator
-        answers at once (the state of a 4 s idle tick is not late because a mission started
-        1 s into it)."""
-        if self.last_state is None:
-            return None, self.timing.control_period_s
-        if self.timing.mode != "lockstep":
-            return self.last_state[2], self.timing.control_period_s
-        mission = int(self.commander.mode) == mav.TANDEM_MODE_MISSION
-        since = max(self.last_state[2], self._announced_s)
-        return since, self.timing.lockstep_state_gap_s(mission)
-
-    def _publish_heartbeat(self) -> None:
-        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.commander.armed:
-            base |= mav.MAV_MODE_FLAG_SAFETY_ARMED
-            status = mav.MAV_STATE_CRITICAL if self.failsafes else mav.MAV_STATE_ACTIVE
-        else:
-            status = mav.MAV_STATE_STANDBY
-        self.bus.publish(
-            mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_QUADROTOR,
-                mav.MAV_AUTOPILOT_GENERIC,
-                base,
-                int(self.commander.mode),
-                status,
-                3,
-            )
-        )
-
-    def _check_fence(self, payload, t_s: float) -> None:
-        """The payload against the uploaded geofence, each tick: on a breach, GF_ACTION (not
-        during a landing: the fc's last action, which a breach must not undo)."""
-        was_outside = self.fence.outside
-        armed = self.commander.armed and not self.commander.landing
-        breach = self.fence.check(payload, t_s, armed)
-        if self.fence.outside != was_outside:
-            self.bus.publish(self.fence.status())
-        if breach is None:
-            return
-        text, motors_off = take_action(breach, self.commander, self.home_m, payload, t_s)
-        if motors_off:
-            self.motors_off_output = True
-        severity = mav.MAV_SEVERITY_INFO if breach.action == NONE else mav.MAV_SEVERITY_CRITICAL
-        self.statustext(severity, f"fc: {text}")
 
     # ---------------------------------------------------------------- commands
     def _fence_uploaded(self, items) -> None:
         """A complete geofence upload (empty: cleared): stored, or refused with the reason
         (raises ValueError: MAV_MISSION_DENIED)."""
+        airborne = self.commander.armed and self._airborne()
         try:
-            zones = decode_zones(items)
-        except FenceItemError as exc:
+            text = upload(self.fence, items, self._payload_position(), airborne)
+        except ValueError as exc:
             self.warn_limited(f"fc: geofence refused: {exc}")
             raise
-        airborne = self.commander.armed and self.sim_status in AIRBORNE
-        error = self.fence.replace(zones, items, self._payload_position(), airborne)
-        if error:
-            self.warn_limited(f"fc: geofence refused: {error}")
-            raise ValueError(error)
-        text = f"{len(zones)} zone(s) with the box" if zones else "cleared: the box only"
-        self.statustext(mav.MAV_SEVERITY_INFO, f"fc: geofence {text}")
+        self._say(text)
 
     def _mission_accepted(self, mission) -> None:
         """A complete upload: checked against the geofence and the speed the vehicle tracks
-        (common.reach; raises ReachError, a ValueError, and the mission is DENIED)."""
-        if self.reach is not None:
-            try:
-                check_mission(
-                    mission.times_s,
-                    mission.positions_m,
-                    mission.velocities_m_s,
-                    *self.reach,
-                    check_accel=False,  # (corners of a sampled CSV; the ground checks its legs)
-                )
-            except ReachError as exc:
-                self.warn_limited(f"fc: mission refused: {exc}")
-                raise
-        error = self.fence.mission_error(mission)
+        (common.reach; raises ValueError, and the mission is DENIED)."""
+        error = mission_refusal(mission, self.reach, self.fence)
         if error:
             self.warn_limited(f"fc: mission refused: {error}")
             raise ValueError(error)
@@ -777,13 +603,6 @@ class FlightNode:
         elif text:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {text}")
 
-    def warn_limited(self, text: str) -> None:
-        """A refusal's WARNING STATUSTEXT, each text at most once per REFUSAL_TEXT_INTERVAL_S
-        (a client retrying or streaming a refused request must not flood the link); the
-        COMMAND_ACKs still answer every request."""
-        if self._warned.allow(text, time.monotonic()):
-            self.statustext(mav.MAV_SEVERITY_WARNING, text)
-
     def _on_command(self, cmd) -> None:
         request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
         if request is None:
@@ -792,8 +611,7 @@ class FlightNode:
             cmd.command == mav.MAV_CMD_REQUEST_MESSAGE
             and cmd.param1 == mav.MAVLINK_MSG_ID_HEARTBEAT
         ):
-            # a ground station's status: drop counters, then the heartbeat, at once
-            self._last_drops = self._last_heartbeat = float("-inf")
+            self.announcer.request()  # a ground station's status: drops, heartbeat at once
             self._ack(cmd, mav.MAV_RESULT_ACCEPTED)
             return
         if isinstance(request, Refusal):
@@ -819,9 +637,9 @@ class FlightNode:
             payload_pos=self._payload_position(),
             t_s=self._sim_time_s(),
             live_state=self.last_state is not None
-            and bool(np.all(np.isfinite(self.last_state[1])))  # an estimate, once it has one
+            and self.last_state.finite
             and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
-            airborne=self.sim_status in AIRBORNE,
+            airborne=self._airborne(),
             controller=self.controller,
             home_m=self.home_m,
         )
@@ -831,9 +649,7 @@ class FlightNode:
         if outcome.motors_off_output is not None:
             self.motors_off_output = outcome.motors_off_output
         if outcome.reset:
-            self.failsafes = Failsafes()  # a fresh start: no failsafe, no schedule
-            self._forget_commands()
-            self.answered_time_usec = self.last_tick_time_usec = None
+            self._fresh_start()
         self._ack(cmd, outcome.result, outcome.text)
         if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):
             armed = "armed" if self.commander.armed else "disarmed"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flight.commander import Commander
+from flight.commander import Commander, ModeChange
 from flight.reference import MissionReference
 from messages.vocabulary import Mode
 
@@ -22,7 +22,7 @@ def test_mission_selected_while_disarmed_starts_on_arm_then_holds_its_end():
     assert c.start_mission(0.0).accepted and c.mode == Mode.STANDBY and c.mission_pending
     assert c.arm(np.zeros(3), 5.0).accepted and c.mode == Mode.MISSION
     np.testing.assert_allclose(c.reference_sample(5.0)(6.0)[0], [1, 0, 0])
-    assert c.on_tick(np.zeros(3), 7.0) == "MISSION complete: HOLD"
+    assert c.on_tick(np.zeros(3), 7.0) == ModeChange("MISSION complete: HOLD")
     assert c.mode == Mode.HOLD
     np.testing.assert_allclose(c.reference_sample(9.0)(9.0)[0], [2, 0, 0])
 

@@ -16,8 +16,8 @@ import pytest
 import scipy.linalg as sla
 
 from flight.config import load_controller_config
+from flight.fc_messages import qp_status_id
 from flight.mpc import TrackingQp
-from flight.node import qp_status_id
 from flight.qp_condensed import CondensedQp
 from messages.dialect import mavlink
 

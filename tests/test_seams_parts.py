@@ -32,12 +32,12 @@ from flight.commands import (
 )
 from flight.config import load_controller_config
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
+from flight.fc_messages import predicted_path
 from flight.horizon import reference_horizon
 from flight.laws import build_laws
 from flight.linearize import discrete_model
 from flight.model import X_INDEX, X_PAYLOAD_POS
 from flight.mpc import ControlResult
-from flight.node import predicted_path
 from flight.reference import MissionReference
 from flight.rt_schedule import CommandSchedule, advance_timer, lockstep_answer
 from flight.run import check_wire_capacity
@@ -243,9 +243,9 @@ def test_land_flies_back_to_the_start_pose_at_goto_speed_then_disarms_and_asks_t
     np.testing.assert_allclose(end, home, atol=1e-12)
     np.testing.assert_allclose(v_end, 0.0, atol=1e-9)  # arrives at rest
     assert c.on_tick(home, 10.0 + duration / 2) is None and c.armed  # still on the way
-    text = c.on_tick(home, 10.0 + duration)
-    assert "LAND complete" in text and not c.armed and c.mode == Mode.STANDBY
-    assert c.park_requested and not c.landing
+    change = c.on_tick(home, 10.0 + duration)
+    assert "LAND complete" in change.text and not c.armed and c.mode == Mode.STANDBY
+    assert change.park and not c.landing
     # a landing interrupted by a hold is no longer a landing: it never disarms by itself
     c.arm(here, 20.0)
     c.land(home, here, 20.0)
