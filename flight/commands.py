@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.commander import Commander, Verdict
+from flight.fence_guard import FenceGuard
 from messages.dialect import CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.vocabulary import Mode
@@ -69,6 +70,12 @@ class Reset:
 
 
 @dataclass(frozen=True)
+class RequestStatus:
+    """A ground station's MAV_CMD_REQUEST_MESSAGE of the HEARTBEAT: the drop counters and
+    the heartbeat at once."""
+
+
+@dataclass(frozen=True)
 class LoadCase:
     """A warm campaign stack's next case: the node is built again from the config files (the
     shell does it, :func:`flight.run.run`), as at a fresh start."""
@@ -84,7 +91,18 @@ class SetGeofence:
     max_ver_dist_m: float
 
 
-Request = Arm | Disarm | Hold | StartMission | SetController | Land | Reset | LoadCase | SetGeofence
+Request = (
+    Arm
+    | Disarm
+    | Hold
+    | StartMission
+    | SetController
+    | Land
+    | Reset
+    | LoadCase
+    | SetGeofence
+    | RequestStatus
+)
 
 
 @dataclass(frozen=True)
@@ -144,6 +162,8 @@ def decode_command(cmd, sysid: int, compid: int, controllers) -> Request | Refus
         if name is None or name not in controllers:
             return Refusal(mav.MAV_RESULT_DENIED, f"unknown controller {cmd.param1}")
         return SetController(name)
+    if cmd.command == mav.MAV_CMD_REQUEST_MESSAGE and cmd.param1 == mav.MAVLINK_MSG_ID_HEARTBEAT:
+        return RequestStatus()
     return Refusal(mav.MAV_RESULT_UNSUPPORTED)
 
 
@@ -178,8 +198,22 @@ def ack_result(verdict: Verdict) -> int:
     return mav.MAV_RESULT_DENIED if verdict.denied else mav.MAV_RESULT_FAILED
 
 
-def execute(request: Request, commander: Commander, ctx: VehicleContext) -> Outcome:
-    """Carry out ``request`` on ``commander``."""
+def execute(
+    request: Request | Refusal, commander: Commander, fence: FenceGuard, ctx: VehicleContext
+) -> Outcome:
+    """Carry out ``request`` on ``commander`` and the uploaded geofence ``fence`` (a stored
+    mission that leaves it does not start). LoadCase is the shell's (it rebuilds the node)."""
+    if isinstance(request, Refusal):
+        return Outcome(request.result, request.text)
+    if isinstance(request, RequestStatus):
+        return Outcome(mav.MAV_RESULT_ACCEPTED)
+    if isinstance(request, SetGeofence):
+        error = fence.set_params(request.action, request.max_hor_dist_m, request.max_ver_dist_m)
+        return Outcome(mav.MAV_RESULT_DENIED if error else mav.MAV_RESULT_ACCEPTED, error)
+    if isinstance(request, StartMission) and commander.mission is not None:
+        error = fence.mission_error(commander.mission)
+        if error:
+            return Outcome(mav.MAV_RESULT_DENIED, f"mission refused: {error}")
     if isinstance(request, SetController):
         if request.name == ctx.controller:
             return Outcome(mav.MAV_RESULT_ACCEPTED)
@@ -208,6 +242,8 @@ def execute(request: Request, commander: Commander, ctx: VehicleContext) -> Outc
     elif isinstance(request, Reset):
         verdict = commander.reset()
         return Outcome(ack_result(verdict), verdict.text, motors_off_output=False, reset=True)
-    else:
+    elif isinstance(request, StartMission):
         verdict = commander.start_mission(ctx.t_s)
+    else:
+        raise ValueError(f"{type(request).__name__} is carried out by the shell")
     return Outcome(ack_result(verdict), verdict.text, motors_off_output=motors_off)

@@ -31,15 +31,7 @@ from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.announcer import Announcer
 from flight.commander import Commander
-from flight.commands import (
-    LoadCase,
-    Refusal,
-    SetGeofence,
-    StartMission,
-    VehicleContext,
-    decode_command,
-    execute,
-)
+from flight.commands import LoadCase, RequestStatus, VehicleContext, decode_command, execute
 from flight.effects import Text
 from flight.estimator import state_of
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LATE, STATE_LOST, Failsafes, link_checks
@@ -51,21 +43,21 @@ from flight.fc_messages import (
     park_request,
 )
 from flight.fence_guard import FenceGuard, mission_refusal, upload, watch
-from flight.horizon import SampledReference
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw
 from flight.mission_server import MissionServer
 from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
-from flight.plan_book import Command, Plan, PlanBook
+from flight.pilot import Pilot
+from flight.plan_book import Command, PlanBook
 from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
+from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
 from flight.textlimit import RateLimiter
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import drops_messages
-from messages.frames import ned_to_zup
 from messages.state import SimStateArrays, decode_sim_state
 from messages.statustext import StatustextIds
 
@@ -83,7 +75,6 @@ INBOUND = [  # besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.
     "HEARTBEAT",
 ]
 MISSION_MESSAGES = frozenset(INBOUND[2:7])
-POSITION_IGNORE_BITS = 0b111  # SET_POSITION_TARGET type_mask bits: ignore x, y, z
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
 
@@ -115,16 +106,11 @@ class FlightNode:
         reach: tuple[ReachLimits, Fence] | None = None,
         fence_params: FenceParams | None = None,
     ):
-        self.laws = laws
-        self.controller = controller
         self.vehicle = vehicle
         self.timing = timing
         self.lockstep = timing.mode == "lockstep"
         self.cfg = node_cfg
         self.bus = bus
-        self.schedule = CommandSchedule(
-            timing.control_period_s, node_cfg.realtime_min_lead_s, predict
-        )
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
@@ -140,14 +126,15 @@ class FlightNode:
             node_cfg.mission_max_retries,
             on_fence=self._fence_uploaded,
         )
-        self.plans = PlanBook(
+        plans = PlanBook(
             inner,
             round(timing.actuator_period_s * 1e6),
             round(timing.control_period_s * 1e6),
             self.lockstep,
         )
+        schedule = CommandSchedule(timing.control_period_s, node_cfg.realtime_min_lead_s, predict)
+        self.pilot = Pilot(laws, controller, schedule, plans)
         self.sensors = sensors
-        self.u_applied: np.ndarray | None = None  # the last tick's rotor speeds (8,) rad/s
         self._last_sent: Command | None = None
         self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
@@ -361,16 +348,16 @@ class FlightNode:
         seen = arrival(self.last_state, s, self.commander.armed)
         if seen.restarted:
             self.commander.disarm(force=True, airborne=False)
-            self._forget_commands()
+            self.pilot.forget()
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
         if seen.home_m is not None:
             self.home_m = seen.home_m
             self.fence.set_home(seen.home_m)
         if seen.rewound:  # the sim parked: answer afresh
             self.answered_time_usec = self.last_tick_time_usec = None
-            self._forget_commands()
+            self.pilot.forget()
         last_us = None if self.last_state is None else self.last_state.time_usec
-        self.schedule.observe_state(state_us, last_us)
+        self.pilot.schedule.observe_state(state_us, last_us)
         got = self.last_state = ReceivedState(s, x, t_rx)
         if not self.lockstep:
             self._realtime_actuator_step(got)
@@ -382,7 +369,7 @@ class FlightNode:
             self.last_tick_time_usec,
             self.commander.armed,
         )
-        if answer == "tick" and self.plans.between_ticks(state_us):
+        if answer == "tick" and self.pilot.plans.between_ticks(state_us):
             self._actuator_step(got)
         elif answer == "tick":
             self._control_tick(got, t_rx + self.timing.control_period_s)
@@ -392,9 +379,9 @@ class FlightNode:
     def _actuator_step(self, got: ReceivedState) -> None:
         """Lockstep, between two controller ticks: the inner loop's rotor speeds for this state
         (without an inner loop, the tick's held), or motors off after a forced disarm."""
-        if self.commander.armed and self.u_applied is not None:
-            u = self.plans.step_command(got.time_usec, got.x, self.u_applied)
-            self._publish_actuators(got.time_usec, u)
+        command = self.pilot.step(got, self.commander.armed)
+        if command is not None:
+            self._publish_actuators(command.time_usec, command.u)
         elif self.motors_off_output and self._airborne():
             self._publish_actuators(got.time_usec, np.zeros(8))
 
@@ -404,7 +391,8 @@ class FlightNode:
         periods (a starved fc working off a backlog: corrections for old states, applied late
         and in a burst, would push the wrong way; the last command holds, and they are
         counted in ``stale_inner_states``)."""
-        if self.plans.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
+        plans = self.pilot.plans
+        if plans.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
             return
         if time.monotonic() - got.t_rx_s > 2.0 * self.timing.actuator_period_s:
             self.stale_inner_states += 1
@@ -412,23 +400,14 @@ class FlightNode:
                 "fc: inner loop: states arrive late (starved fc), corrections skipped"
             )
             return
-        command = self.plans.realtime_command(got.time_usec, got.x)
+        command = plans.realtime_command(got.time_usec, got.x)
         if command is not None:
             self._publish_actuators(command.time_usec, command.u)
-
-    def _forget_commands(self) -> None:
-        """No command sent yet (a restarted simulator, a reset): no schedule, no plan, and
-        the laws start over (no disturbance estimate or linearization from the last flight)."""
-        self.schedule.clear()
-        self.u_applied = None
-        self.plans.clear()
-        for law in self.laws.values():
-            law.reset()
 
     def _fresh_start(self) -> None:
         """A reset: no failsafe, no command, no state answered."""
         self.failsafes = Failsafes()
-        self._forget_commands()
+        self.pilot.forget()
         self.answered_time_usec = self.last_tick_time_usec = None
 
     # ------------------------------------------------------------------- ticks
@@ -437,11 +416,12 @@ class FlightNode:
         if got is None:
             return
         if self.failsafes.has(STATE_LOST):
-            if self.u_applied is not None and self.commander.armed:
-                self._publish_actuators(self.schedule.last[0], self.u_applied)  # last safe
+            last = self.pilot.last_safe()
+            if last is not None and self.commander.armed:
+                self._publish_actuators(last.time_usec, last.u)
             return
         waiting = self.sim_status == mav.TANDEM_SIM_STATUS_WAITING
-        slot = self.schedule.plan(got.time_usec, got.t_rx_s, waiting, self.commander.armed)
+        slot = self.pilot.schedule.plan(got.time_usec, got.t_rx_s, waiting, self.commander.armed)
         self.missed_deadlines += slot.missed
         self._control_tick(got, slot.deadline_s, slot.apply_us)
         if slot.rephase_at_s is not None:
@@ -477,10 +457,7 @@ class FlightNode:
         state_us = self.last_tick_time_usec = got.time_usec
         apply_us = state_us if apply_us is None else apply_us
         t_s = apply_us * 1e-6
-        law = self.laws[self.controller]
-        x = got.x
-        if apply_us > state_us and self.schedule.sent and got.finite:
-            x = self.schedule.predict_to(x, state_us, apply_us, law.predictor)
+        x = self.pilot.state_at(got, apply_us)
         payload = got.sim.payload_pos
         change = self.commander.on_tick(payload, t_s)
         if change is not None:
@@ -488,24 +465,13 @@ class FlightNode:
         self._watch_fence(payload, t_s)
         if change is not None and change.park:  # a landing ended: the simulator parks
             self.bus.publish(park_request())
-        result, ref_now, x_plan = None, payload, None
         finite = bool(np.all(np.isfinite(x)))
         if self._set_failsafe(ESTIMATOR, not finite) and not finite:
             self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: non-finite state: last command")
-        u = self.u_applied if not finite else None
-        if finite and self.commander.armed:
-            reference = SampledReference(self.commander.reference_sample(t_s))
-            x_plan = self.plans.plan_state(x)
-            u_prev = self.plans.u_prev(self.u_applied, law.trim_u)
-            result = law.control(x, reference, t_s, u_prev, x_plan=x_plan)
-            ref_now = reference.position(state_us * 1e-6)  # the reference at the state's time
-            u = result.u
-        if self.commander.armed and u is not None:
-            self.u_applied = u
-            self.schedule.record(apply_us, u, state_us)
-            plan = Plan(apply_us, x if finite else None, u, law.disturbance(), x_plan)
-            first = self.plans.start(state_us, plan)
-            self._publish_actuators(apply_us, u if first is None else first)
+        reference = self.commander.reference_sample(t_s)
+        solved = self.pilot.solve(x, state_us, apply_us, self.commander.armed, reference, payload)
+        if solved.command is not None:
+            self._publish_actuators(solved.command.time_usec, solved.command.u)
         elif self.motors_off_output and self._airborne():
             self._publish_actuators(apply_us, np.zeros(8))
         published = time.monotonic()
@@ -515,14 +481,14 @@ class FlightNode:
         report = TickReport(
             state_us=state_us,
             tick=self.tick,
-            controller=self.controller,
+            controller=self.pilot.controller,
             mode=int(self.commander.mode),
-            result=result,
+            result=solved.result,
             failsafe_bits=self.failsafes.bits,
             deadline_slack_s=slack,
             missed_deadlines=self.missed_deadlines,
             latency_s=published - got.t_rx_s,
-            ref_pos_m=ref_now,
+            ref_pos_m=solved.ref_pos_m,
         )
         self.bus.publish(controller_status(report))
         self.tick += 1
@@ -604,30 +570,11 @@ class FlightNode:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {text}")
 
     def _on_command(self, cmd) -> None:
-        request = decode_command(cmd, self.me.sysid, self.me.compid, self.laws)
+        request = decode_command(cmd, self.me.sysid, self.me.compid, self.pilot.laws)
         if request is None:
             return
-        if (
-            cmd.command == mav.MAV_CMD_REQUEST_MESSAGE
-            and cmd.param1 == mav.MAVLINK_MSG_ID_HEARTBEAT
-        ):
-            self.announcer.request()  # a ground station's status: drops, heartbeat at once
-            self._ack(cmd, mav.MAV_RESULT_ACCEPTED)
-            return
-        if isinstance(request, Refusal):
-            self._ack(cmd, request.result, request.text)
-            return
-        if isinstance(request, SetGeofence):
-            error = self.fence.set_params(
-                request.action, request.max_hor_dist_m, request.max_ver_dist_m
-            )
-            self._ack(cmd, mav.MAV_RESULT_DENIED if error else mav.MAV_RESULT_ACCEPTED, error)
-            return
-        if isinstance(request, StartMission) and self.commander.mission is not None:
-            error = self.fence.mission_error(self.commander.mission)
-            if error:
-                self._ack(cmd, mav.MAV_RESULT_DENIED, f"mission refused: {error}")
-                return
+        if isinstance(request, RequestStatus):  # a ground station's status: at once
+            self.announcer.request()
         if isinstance(request, LoadCase):  # run() returns; the shell builds the case's node
             self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
             self._stop.set()
@@ -640,12 +587,12 @@ class FlightNode:
             and self.last_state.finite
             and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
             airborne=self._airborne(),
-            controller=self.controller,
+            controller=self.pilot.controller,
             home_m=self.home_m,
         )
-        outcome = execute(request, self.commander, context)
+        outcome = execute(request, self.commander, self.fence, context)
         if outcome.controller is not None:
-            self.controller = outcome.controller
+            self.pilot.controller = outcome.controller
         if outcome.motors_off_output is not None:
             self.motors_off_output = outcome.motors_off_output
         if outcome.reset:
@@ -656,21 +603,8 @@ class FlightNode:
             self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {self.commander.mode.name} ({armed})")
 
     def _on_position_target(self, msg) -> None:
-        if msg.target_system != self.me.sysid or msg.target_component not in (0, self.me.compid):
-            return
-        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED or msg.type_mask & POSITION_IGNORE_BITS:
-            self.warn_limited(
-                "fc: only absolute MAV_FRAME_LOCAL_NED position setpoints are supported"
-            )
-            return
-        target = ned_to_zup([msg.x, msg.y, msg.z])
-        start = self.commander.reference_position(self._payload_position(), self._sim_time_s())
-        error = self.fence.target_error(start, target)
-        if error:
-            self.warn_limited(f"fc: GOTO {np.round(target, 3).tolist()} refused: {error}")
-            return
-        verdict = self.commander.goto(target, self._payload_position(), self._sim_time_s())
-        if not verdict.accepted:
-            self.warn_limited(f"fc: {verdict.text}")
-        elif not verdict.unchanged:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: GOTO {np.round(target, 3).tolist()}")
+        payload, t_s = self._payload_position(), self._sim_time_s()
+        me, commander = self.me, self.commander
+        text = fly_to(msg, me.sysid, me.compid, commander, self.fence, payload, t_s)
+        if text is not None:
+            self._say(text)

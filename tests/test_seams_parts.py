@@ -33,6 +33,7 @@ from flight.commands import (
 from flight.config import load_controller_config
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
 from flight.fc_messages import predicted_path
+from flight.fence_guard import FenceGuard
 from flight.horizon import reference_horizon
 from flight.laws import build_laws
 from flight.linearize import discrete_model
@@ -197,6 +198,9 @@ def test_command_long_decodes_to_one_request_or_refusal(msg, want):
     assert decode_command(msg, 1, 1, LAWS) == want
 
 
+FENCE = FenceGuard(2, 0.0, 0.0, None)  # no zones uploaded: nothing refused
+
+
 def context(**kw):
     base = dict(payload_pos=np.zeros(3), t_s=0.0, live_state=True, airborne=False, controller="mpc")
     return VehicleContext(**{**base, **kw})
@@ -204,25 +208,27 @@ def context(**kw):
 
 def test_arming_needs_a_live_state_and_a_forced_disarm_in_flight_cuts_the_motors():
     c = Commander(0.2)
-    out = execute(Arm(), c, context(live_state=False))
+    out = execute(Arm(), c, FENCE, context(live_state=False))
     assert out.result == mav.MAV_RESULT_TEMPORARILY_REJECTED and not c.armed
-    out = execute(Arm(), c, context())
+    out = execute(Arm(), c, FENCE, context())
     assert out.result == mav.MAV_RESULT_ACCEPTED and c.armed and out.motors_off_output is False
-    out = execute(Disarm(force=False), c, context(airborne=True))
+    out = execute(Disarm(force=False), c, FENCE, context(airborne=True))
     assert out.result == mav.MAV_RESULT_DENIED and c.armed and out.motors_off_output is None
-    out = execute(Disarm(force=True), c, context(airborne=True))
+    out = execute(Disarm(force=True), c, FENCE, context(airborne=True))
     assert out.result == mav.MAV_RESULT_ACCEPTED and not c.armed and out.motors_off_output
 
 
 def test_mission_start_and_controller_switch_outcomes():
     c = Commander(0.2)
-    assert execute(StartMission(), c, context()).result == mav.MAV_RESULT_DENIED  # no mission
+    assert (
+        execute(StartMission(), c, FENCE, context()).result == mav.MAV_RESULT_DENIED
+    )  # no mission
     t = np.array([0.0, 1.0])
     c.set_mission(MissionReference(t, np.zeros((2, 3)), np.zeros((2, 3))), 0.0)
-    out = execute(StartMission(), c, context())
+    out = execute(StartMission(), c, FENCE, context())
     assert out.result == mav.MAV_RESULT_ACCEPTED and "starts on arm" in out.text
-    assert execute(SetController("mpc"), c, context()).controller is None  # already flying
-    out = execute(SetController("lqr"), c, context())
+    assert execute(SetController("mpc"), c, FENCE, context()).controller is None  # already flying
+    out = execute(SetController("lqr"), c, FENCE, context())
     assert out.controller == "lqr" and out.text == "controller LQR"
     assert CONTROLLER_NAMES[CONTROLLER_IDS["lqr"]] == "lqr"
 
