@@ -32,9 +32,17 @@ from common.vehicle import VehicleParams
 from flight.announcer import Announcer
 from flight.commander import Commander
 from flight.commands import LoadCase, RequestStatus, VehicleContext, decode_command, execute
-from flight.effects import Text
+from flight.effects import Speaker, Text, critical, info, notice, refusal, warning
 from flight.estimator import state_of
-from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LATE, STATE_LOST, Failsafes, link_checks
+from flight.failsafes import (
+    ESTIMATOR,
+    GCS_LOST,
+    STATE_LOST,
+    Failsafes,
+    link_alarms,
+    link_checks,
+    state_age_check,
+)
 from flight.fc_messages import (
     TickReport,
     actuator_controls,
@@ -53,13 +61,11 @@ from flight.plan_book import Command, PlanBook
 from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
-from flight.textlimit import RateLimiter
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import drops_messages
 from messages.state import SimStateArrays, decode_sim_state
-from messages.statustext import StatustextIds
 
 LOG = logging.getLogger("tandem.fc")
 
@@ -151,8 +157,7 @@ class FlightNode:
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
-        self._text_ids = StatustextIds()
-        self._warned = RateLimiter(REFUSAL_TEXT_INTERVAL_S)  # refusal texts
+        self.speaker = Speaker(REFUSAL_TEXT_INTERVAL_S)
         self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
         state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
         self._subscriptions = [
@@ -180,35 +185,30 @@ class FlightNode:
             self._fresh_start()
             self.load_case_from = None
             self._stop.clear()
-            self.statustext(mav.MAV_SEVERITY_ERROR, f"fc: case not loaded: {error}")
+            self._say(Text(mav.MAV_SEVERITY_ERROR, f"fc: case not loaded: {error}"))
         self.bus.publish(
             mav.MAVLink_command_ack_message(
                 mav.MAV_CMD_TANDEM_LOAD_CASE, result, 0, 0, sender[0], sender[1]
             )
         )
 
-    def statustext(self, severity: int, text: str) -> None:
-        (LOG.warning if severity <= mav.MAV_SEVERITY_WARNING else LOG.info)(text)
-        for msg in self._text_ids.messages(severity, text):
-            self.bus.publish(msg)
-
-    def warn_limited(self, text: str) -> None:
-        """A refusal's WARNING STATUSTEXT, each text at most once per REFUSAL_TEXT_INTERVAL_S
-        (a client retrying or streaming a refused request must not flood the link); the
-        COMMAND_ACKs still answer every request."""
-        if self._warned.allow(text, time.monotonic()):
-            self.statustext(mav.MAV_SEVERITY_WARNING, text)
-
     def _say(self, text: Text) -> None:
-        if text.limited:
-            self.warn_limited(text.text)
-        else:
-            self.statustext(text.severity, text.text)
+        """Log and publish ``text`` (a refusal said too lately: neither)."""
+        frames = self.speaker.frames(text, time.monotonic())
+        if frames is None:
+            return
+        (LOG.warning if text.severity <= mav.MAV_SEVERITY_WARNING else LOG.info)(text.text)
+        for msg in frames:
+            self.bus.publish(msg)
 
     def _set_failsafe(self, flag: int, active: bool) -> bool:
         """Raise or clear one failsafe; True if that changed it."""
         self.failsafes, changed = self.failsafes.set(flag, active)
         return changed
+
+    def _where(self) -> tuple[np.ndarray, float]:
+        """The latest state's payload position (3,) m and sim time s."""
+        return self._payload_position(), self._sim_time_s()
 
     def _payload_position(self) -> np.ndarray:
         return np.zeros(3) if self.last_state is None else self.last_state.sim.payload_pos
@@ -223,7 +223,7 @@ class FlightNode:
     def run(self) -> None:
         realtime = not self.lockstep
         if realtime:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {request_realtime()}")
+            self._say(info(f"fc: {request_realtime()}"))
         period = self.timing.control_period_s
         next_tick = time.monotonic() + period
         self._housekeeping(time.monotonic())  # the first heartbeat now, not after a wait
@@ -286,7 +286,7 @@ class FlightNode:
         elif name == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
             self.last_gcs_heartbeat = t_rx
             if self._set_failsafe(GCS_LOST, False):
-                self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: GCS link back")
+                self._say(notice("fc: GCS link back"))
 
     def _publish_all(self, msgs: list) -> None:
         """Publish ``msgs`` in order, each run of one message name as one batch (a block of
@@ -300,7 +300,7 @@ class FlightNode:
         replies = self.missions.poll(now)
         self._publish_all(replies)
         if any(reply.get_type() == "MISSION_ACK" for reply in replies):
-            self.statustext(mav.MAV_SEVERITY_WARNING, "fc: mission upload timed out")
+            self._say(warning("fc: mission upload timed out"))
         due = self.announcer.due(now, self.commander.mode, self.commander.armed)
         if due.drops:
             for msg in drops_messages(self.bus.drops):
@@ -323,19 +323,11 @@ class FlightNode:
             self.cfg.state_timeout_ticks * gap_s,
             self.cfg.gcs_heartbeat_timeout_s,
         )
-        if STATE_LOST in raised and self.last_state is not None:
-            quiet_s = now - self.last_state.t_rx_s
-            self.statustext(
-                mav.MAV_SEVERITY_CRITICAL, f"fc: no state for {quiet_s:.1f}s: keeping last command"
-            )
-        if GCS_LOST in raised:
-            acted = self.cfg.gcs_loss_action == "hold" and self.commander.fall_back_to_hold(
-                self._payload_position(), self._sim_time_s()
-            )
-            self.statustext(
-                mav.MAV_SEVERITY_CRITICAL,
-                "fc: GCS heartbeat lost: " + ("HOLD" if acted else "continuing"),
-            )
+        quiet_s = 0.0 if self.last_state is None else now - self.last_state.t_rx_s
+        hold = self.cfg.gcs_loss_action == "hold"
+        payload, t_s = self._where()
+        for text in link_alarms(raised, quiet_s, hold, self.commander, payload, t_s):
+            self._say(text)
 
     # ------------------------------------------------------------------- states
     def _on_state(self, s: SimStateArrays, x: np.ndarray, t_rx: float) -> None:
@@ -344,12 +336,12 @@ class FlightNode:
         state_us = s.time_usec
         self.sim_status = s.sim_status
         if self._set_failsafe(STATE_LOST, False):
-            self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: state back")
+            self._say(notice("fc: state back"))
         seen = arrival(self.last_state, s, self.commander.armed)
         if seen.restarted:
             self.commander.disarm(force=True, airborne=False)
             self.pilot.forget()
-            self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: the simulator restarted: disarmed")
+            self._say(critical("fc: the simulator restarted: disarmed"))
         if seen.home_m is not None:
             self.home_m = seen.home_m
             self.fence.set_home(seen.home_m)
@@ -396,8 +388,8 @@ class FlightNode:
             return
         if time.monotonic() - got.t_rx_s > 2.0 * self.timing.actuator_period_s:
             self.stale_inner_states += 1
-            self.warn_limited(
-                "fc: inner loop: states arrive late (starved fc), corrections skipped"
+            self._say(
+                refusal("fc: inner loop: states arrive late (starved fc), corrections skipped")
             )
             return
         command = plans.realtime_command(got.time_usec, got.x)
@@ -429,26 +421,14 @@ class FlightNode:
         self._check_state_age(time.monotonic() - got.t_rx_s)
 
     def _check_state_age(self, age_s: float) -> None:
-        """Real time: the command just sent answers a state the fc received ``age_s`` ago;
-        past ``realtime_max_state_age_s`` the delay has grown beyond what predicting to the
-        command's time makes up for (a starved or stalled fc): DEADLINE failsafe, a running
-        mission falls back to HOLD; cleared by the next timely command. (The wall time from
-        receipt, not from the sim's clock: a sim that fell behind the wall clock is no
-        delay, its commands are stamped in its own time.)"""
-        limit = self.cfg.realtime_max_state_age_s
-        running = self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
-        late = self.commander.armed and running and age_s > limit
-        if not self._set_failsafe(STATE_LATE, late):
-            return
-        if not late:
-            self.statustext(mav.MAV_SEVERITY_NOTICE, "fc: states on time again")
-            return
-        acted = self.commander.fall_back_to_hold(self._payload_position(), self._sim_time_s())
-        self.statustext(
-            mav.MAV_SEVERITY_CRITICAL,
-            f"fc: state {age_s:.2f} s old (limit {limit:.2f} s): "
-            + ("HOLD" if acted else "mode kept"),
+        """Real time: the DEADLINE failsafe of a command answering a state ``age_s`` old."""
+        flying = self.commander.armed and self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+        limit_s, payload, t_s = self.cfg.realtime_max_state_age_s, *self._where()
+        self.failsafes, text = state_age_check(
+            self.failsafes, age_s, limit_s, flying, self.commander, payload, t_s
         )
+        if text is not None:
+            self._say(text)
 
     def _control_tick(self, got: ReceivedState, deadline: float, apply_us: int | None = None):
         """One control tick on the state ``got``. The command takes effect at ``apply_us``
@@ -461,13 +441,13 @@ class FlightNode:
         payload = got.sim.payload_pos
         change = self.commander.on_tick(payload, t_s)
         if change is not None:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {change.text}")
+            self._say(info(f"fc: {change.text}"))
         self._watch_fence(payload, t_s)
         if change is not None and change.park:  # a landing ended: the simulator parks
             self.bus.publish(park_request())
         finite = bool(np.all(np.isfinite(x)))
         if self._set_failsafe(ESTIMATOR, not finite) and not finite:
-            self.statustext(mav.MAV_SEVERITY_CRITICAL, "fc: non-finite state: last command")
+            self._say(critical("fc: non-finite state: last command"))
         reference = self.commander.reference_sample(t_s)
         solved = self.pilot.solve(x, state_us, apply_us, self.commander.armed, reference, payload)
         if solved.command is not None:
@@ -520,7 +500,7 @@ class FlightNode:
         text = self.sensors.mocap_change()
         if text is not None:
             lost = "no motion capture" in text
-            self.statustext(mav.MAV_SEVERITY_WARNING if lost else mav.MAV_SEVERITY_NOTICE, text)
+            self._say(warning(text) if lost else notice(text))
 
     def _publish_actuators(self, time_usec: int, u) -> None:
         self.answered_time_usec = time_usec
@@ -541,7 +521,7 @@ class FlightNode:
         try:
             text = upload(self.fence, items, self._payload_position(), airborne)
         except ValueError as exc:
-            self.warn_limited(f"fc: geofence refused: {exc}")
+            self._say(refusal(f"fc: geofence refused: {exc}"))
             raise
         self._say(text)
 
@@ -550,12 +530,13 @@ class FlightNode:
         (common.reach; raises ValueError, and the mission is DENIED)."""
         error = mission_refusal(mission, self.reach, self.fence)
         if error:
-            self.warn_limited(f"fc: mission refused: {error}")
+            self._say(refusal(f"fc: mission refused: {error}"))
             raise ValueError(error)
         self.commander.set_mission(mission, self._sim_time_s())
-        self.statustext(
-            mav.MAV_SEVERITY_INFO,
-            f"fc: mission accepted: {len(mission.times_s)} waypoints, {mission.duration_s:.1f}s",
+        self._say(
+            info(
+                f"fc: mission accepted: {len(mission.times_s)} waypoints, {mission.duration_s:.1f}s",
+            )
         )
 
     def _ack(self, cmd, result: int, text: str = "") -> None:
@@ -564,10 +545,9 @@ class FlightNode:
                 cmd.command, result, 0, 0, cmd.get_srcSystem(), cmd.get_srcComponent()
             )
         )
-        if text and result != mav.MAV_RESULT_ACCEPTED:
-            self.warn_limited(f"fc: {text}")
-        elif text:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {text}")
+        if text:
+            accepted = result == mav.MAV_RESULT_ACCEPTED
+            self._say(info(f"fc: {text}") if accepted else refusal(f"fc: {text}"))
 
     def _on_command(self, cmd) -> None:
         request = decode_command(cmd, self.me.sysid, self.me.compid, self.pilot.laws)
@@ -600,7 +580,7 @@ class FlightNode:
         self._ack(cmd, outcome.result, outcome.text)
         if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):
             armed = "armed" if self.commander.armed else "disarmed"
-            self.statustext(mav.MAV_SEVERITY_INFO, f"fc: {self.commander.mode.name} ({armed})")
+            self._say(info(f"fc: {self.commander.mode.name} ({armed})"))
 
     def _on_position_target(self, msg) -> None:
         payload, t_s = self._payload_position(), self._sim_time_s()

@@ -153,3 +153,41 @@ def test_a_tick_whose_imu_frame_is_lost_goes_on_after_its_wait(sensor_stack):
     states = feed.ready(100.0 + 2 * feed.tick_wait_s)
     assert [s.time_usec for s, _, _ in states] == [t_us]
     assert feed.ekf.advance_to(t_us).flags & mav.TANDEM_ESTIMATOR_IMU_GAP
+
+
+def test_an_armed_tick_on_a_non_finite_state_keeps_the_last_command(tmp_path):
+    """On the truth, armed in HOLD: a state with a non-finite payload is answered with the
+    last tick's rotor speeds, the ESTIMATOR failsafe in the status and a CRITICAL text (the
+    shell once failed on it: the message was counted rejected and nothing was sent)."""
+    from dataclasses import replace
+
+    from messages.state import encode_sim_state
+    from sim.node import wire_state
+
+    net = MemoryNetwork()
+    node = build_flight_node(config_dir(tmp_path, "truth"), net.bus(*keys.FLIGHT_CONTROLLER))
+    sim, gcs = net.bus(*keys.SIMULATOR), net.bus(*keys.GROUND_STATION)
+    parked = wire_state(Plant(load_vehicle(), load_sim_config()).state(), 0, 0)
+    sim.publish(encode_sim_state(parked))
+    node.handle_pending()
+    gcs.publish(
+        mav.MAVLink_command_long_message(
+            *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+    )
+    sim.publish(encode_sim_state(parked))
+    node.handle_pending()
+    sent = published(net, "HIL_ACTUATOR_CONTROLS")
+    assert node.commander.armed and len(sent) == 1
+    start = len(net.published)
+    tick_us = round(node.timing.control_period_s * 1e6)
+    broken = replace(parked, time_usec=tick_us, payload_pos=np.full(3, np.nan))
+    sim.publish(encode_sim_state(broken))
+    node.handle_pending()
+    assert node.rejected_messages == 0
+    [held] = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    assert held.time_usec == tick_us and held.controls == sent[0].controls
+    [status] = published(net, "TANDEM_CONTROLLER_STATUS", start)
+    assert status.failsafe & mav.TANDEM_FAILSAFE_ESTIMATOR
+    texts = [m.text for m in published(net, "STATUSTEXT", start)]
+    assert any("non-finite state: last command" in t for t in texts)
