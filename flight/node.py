@@ -58,7 +58,7 @@ from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.pilot import Pilot
 from flight.plan_book import Command, PlanBook
-from flight.rt_schedule import CommandSchedule, Predictor, advance_timer, lockstep_answer
+from flight.rt_schedule import CommandSchedule, Predictor, advance_timer
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
 from messages import keys
@@ -141,7 +141,6 @@ class FlightNode:
         schedule = CommandSchedule(timing.control_period_s, node_cfg.realtime_min_lead_s, predict)
         self.pilot = Pilot(laws, controller, schedule, plans)
         self.sensors = sensors
-        self._last_sent: Command | None = None
         self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
         self.missed_deadlines = 0
@@ -149,8 +148,6 @@ class FlightNode:
         self.motors_off_output = False
         self.sim_status = mav.TANDEM_SIM_STATUS_WAITING
         self.last_state: ReceivedState | None = None
-        self.last_tick_time_usec: int | None = None
-        self.answered_time_usec: int | None = None  # state time of the last command sent
         self.last_gcs_heartbeat: float | None = None
         self.home_m: np.ndarray | None = None  # (3,) m: the payload parked (WAITING), LAND's goal
         self.announcer = Announcer(1.0 / node_cfg.heartbeat_rate_hz)
@@ -346,7 +343,7 @@ class FlightNode:
             self.home_m = seen.home_m
             self.fence.set_home(seen.home_m)
         if seen.rewound:  # the sim parked: answer afresh
-            self.answered_time_usec = self.last_tick_time_usec = None
+            self.pilot.forget_answers()
             self.pilot.forget()
         last_us = None if self.last_state is None else self.last_state.time_usec
         self.pilot.schedule.observe_state(state_us, last_us)
@@ -354,28 +351,22 @@ class FlightNode:
         if not self.lockstep:
             self._realtime_actuator_step(got)
             return
-        answer = lockstep_answer(
-            state_us,
-            s.sim_status,
-            self.answered_time_usec,
-            self.last_tick_time_usec,
-            self.commander.armed,
-        )
-        if answer == "tick" and self.pilot.plans.between_ticks(state_us):
+        answer = self.pilot.answer(state_us, s.sim_status, self.commander.armed)
+        if answer == "step":
             self._actuator_step(got)
         elif answer == "tick":
             self._control_tick(got, t_rx + self.timing.control_period_s)
-        elif answer == "resend" and self._last_sent is not None:
-            self._publish_actuators(self._last_sent.time_usec, self._last_sent.u)
+        elif answer == "resend" and self.pilot.last_sent is not None:
+            self._send(self.pilot.last_sent)
 
     def _actuator_step(self, got: ReceivedState) -> None:
         """Lockstep, between two controller ticks: the inner loop's rotor speeds for this state
         (without an inner loop, the tick's held), or motors off after a forced disarm."""
         command = self.pilot.step(got, self.commander.armed)
         if command is not None:
-            self._publish_actuators(command.time_usec, command.u)
+            self._send(command)
         elif self.motors_off_output and self._airborne():
-            self._publish_actuators(got.time_usec, np.zeros(8))
+            self._send(Command(got.time_usec, np.zeros(8)))
 
     def _realtime_actuator_step(self, got: ReceivedState) -> None:
         """Real time: the inner loop's rotor speeds for a state, one actuator period after it
@@ -394,13 +385,13 @@ class FlightNode:
             return
         command = plans.realtime_command(got.time_usec, got.x)
         if command is not None:
-            self._publish_actuators(command.time_usec, command.u)
+            self._send(command)
 
     def _fresh_start(self) -> None:
         """A reset: no failsafe, no command, no state answered."""
         self.failsafes = Failsafes()
         self.pilot.forget()
-        self.answered_time_usec = self.last_tick_time_usec = None
+        self.pilot.forget_answers()
 
     # ------------------------------------------------------------------- ticks
     def _realtime_tick(self) -> None:
@@ -410,7 +401,7 @@ class FlightNode:
         if self.failsafes.has(STATE_LOST):
             last = self.pilot.last_safe()
             if last is not None and self.commander.armed:
-                self._publish_actuators(last.time_usec, last.u)
+                self._send(last)
             return
         waiting = self.sim_status == mav.TANDEM_SIM_STATUS_WAITING
         slot = self.pilot.schedule.plan(got.time_usec, got.t_rx_s, waiting, self.commander.armed)
@@ -434,10 +425,10 @@ class FlightNode:
         """One control tick on the state ``got``. The command takes effect at ``apply_us``
         (default: the state's time, as in lockstep); for a later time the controller solves
         for the state predicted there (real time)."""
-        state_us = self.last_tick_time_usec = got.time_usec
+        state_us = got.time_usec
         apply_us = state_us if apply_us is None else apply_us
         t_s = apply_us * 1e-6
-        x = self.pilot.state_at(got, apply_us)
+        x = self.pilot.begin_tick(got, apply_us)
         payload = got.sim.payload_pos
         change = self.commander.on_tick(payload, t_s)
         if change is not None:
@@ -451,9 +442,9 @@ class FlightNode:
         reference = self.commander.reference_sample(t_s)
         solved = self.pilot.solve(x, state_us, apply_us, self.commander.armed, reference, payload)
         if solved.command is not None:
-            self._publish_actuators(solved.command.time_usec, solved.command.u)
+            self._send(solved.command)
         elif self.motors_off_output and self._airborne():
-            self._publish_actuators(apply_us, np.zeros(8))
+            self._send(Command(apply_us, np.zeros(8)))
         published = time.monotonic()
         slack = deadline - published
         if slack < 0 and self.commander.armed:
@@ -502,15 +493,14 @@ class FlightNode:
             lost = "no motion capture" in text
             self._say(warning(text) if lost else notice(text))
 
-    def _publish_actuators(self, time_usec: int, u) -> None:
-        self.answered_time_usec = time_usec
-        self._last_sent = Command(time_usec, u)
+    def _send(self, command: Command) -> None:
+        """HIL_ACTUATOR_CONTROLS of ``command`` (and the estimator told, flying on sensors)."""
+        self.pilot.sent(command)
         if self.sensors is not None:
-            self.sensors.command(time_usec, u)
+            self.sensors.command(command.time_usec, command.u)
+        armed, u_max = self.commander.armed, self.vehicle.rotor_speed_max
         self.bus.publish(
-            actuator_controls(
-                time_usec, u, self.vehicle.rotor_speed_max, self.commander.armed, self.lockstep
-            )
+            actuator_controls(command.time_usec, command.u, u_max, armed, self.lockstep)
         )
 
     # ---------------------------------------------------------------- commands

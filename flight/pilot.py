@@ -1,5 +1,6 @@
-"""The control laws' side of a tandem-fc tick: which law flies, the rotor command a state
-gets and the plan the inner loop follows under it.
+"""The control laws' side of a tandem-fc tick: which law flies, how a state is answered
+(a tick, a step between ticks, the last command again), the rotor command it gets and the
+plan the inner loop follows under it.
 
 Pure (no bus, no clock): a state in, a :class:`Solved` out (the command to send and what the
 controller status reports); the shell sends it. Sim times in us, rotor speeds rad/s (8,),
@@ -16,7 +17,7 @@ from flight.horizon import ReferenceSource, SampledReference
 from flight.laws import ControlLaw
 from flight.mpc import ControlResult
 from flight.plan_book import Command, Plan, PlanBook
-from flight.rt_schedule import CommandSchedule
+from flight.rt_schedule import CommandSchedule, lockstep_answer
 from flight.state_intake import ReceivedState
 
 
@@ -47,6 +48,9 @@ class Pilot:
         self.schedule = schedule
         self.plans = plans
         self.u_applied: np.ndarray | None = None  # the last tick's rotor speeds (8,) rad/s
+        self.last_tick_us: int | None = None  # state time of the last control tick
+        self.answered_us: int | None = None  # state time of the last command sent
+        self.last_sent: Command | None = None
 
     @property
     def law(self) -> ControlLaw:
@@ -61,9 +65,28 @@ class Pilot:
         for law in self.laws.values():
             law.reset()
 
-    def state_at(self, got: ReceivedState, apply_us: int) -> np.ndarray:
-        """The state (26,) to solve for: ``got``'s, or (real time, a command taking effect
-        later) the one predicted at ``apply_us`` with the commands the simulator holds."""
+    def forget_answers(self) -> None:
+        """No state answered yet (a reset, a parked simulator: its states start over)."""
+        self.answered_us = self.last_tick_us = None
+
+    def answer(self, state_us: int, sim_status: int, armed: bool) -> str | None:
+        """Lockstep: what a state of ``state_us`` gets: "tick" (solve), "step" (between two
+        ticks: the inner loop's command), "resend" (the paused simulator lost the answer:
+        ``last_sent`` again) or None (nothing)."""
+        answer = lockstep_answer(state_us, sim_status, self.answered_us, self.last_tick_us, armed)
+        if answer == "tick" and self.plans.between_ticks(state_us):
+            return "step"
+        return None if answer == "resend" and self.last_sent is None else answer
+
+    def sent(self, command: Command) -> None:
+        """``command`` went out (it answers the state of its time)."""
+        self.answered_us, self.last_sent = command.time_usec, command
+
+    def begin_tick(self, got: ReceivedState, apply_us: int) -> np.ndarray:
+        """A control tick on ``got``: the state (26,) to solve for, ``got``'s or (real time,
+        a command taking effect later) the one predicted at ``apply_us`` with the commands
+        the simulator holds."""
+        self.last_tick_us = got.time_usec
         if apply_us > got.time_usec and self.schedule.sent and got.finite:
             return self.schedule.predict_to(got.x, got.time_usec, apply_us, self.law.predictor)
         return got.x

@@ -354,3 +354,20 @@ def test_refusals_are_said_at_most_once_per_interval_each():
     assert speaker.frames(refusal("fc: other"), 1.0)
     assert speaker.frames(info("fc: yes"), 1.0) and speaker.frames(info("fc: yes"), 1.0)
     assert speaker.frames(refusal("fc: no"), 2.0)
+
+
+def test_the_pilot_answers_each_lockstep_state_once():
+    pilot, _ = _pilot()
+    running, paused = mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED
+    hold = Shifted(HoldReference([0.1, 0.2, 1.0]), 0.0)
+    assert pilot.answer(0, running, armed=True) == "tick"
+    x = pilot.begin_tick(ReceivedState(STATE, X, 0.0), 0)
+    assert x is X and pilot.last_tick_us == 0  # lockstep: the state itself
+    assert pilot.answer(0, running, armed=False) is None  # ticked, disarmed: nothing
+    pilot.sent(pilot.solve(x, 0, 0, True, hold, np.zeros(3)).command)
+    assert pilot.answer(0, running, armed=True) is None  # answered once
+    assert pilot.answer(0, paused, armed=True) == "resend"  # the paused sim lost it
+    assert pilot.answer(ACT_US, running, armed=True) == "step"  # inside the tick's period
+    assert pilot.answer(PERIOD_US, running, armed=True) == "tick"
+    pilot.forget_answers()
+    assert pilot.answer(0, running, armed=True) == "tick"
