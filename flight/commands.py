@@ -9,7 +9,7 @@ change. Times are simulator seconds, positions world z up (m).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -189,6 +189,7 @@ class Outcome:
     controller: str | None = None
     motors_off_output: bool | None = None
     reset: bool = False  # a fresh start: the node clears its failsafes and command schedule
+    mode_text: str = ""  # the mode or arming changed: "HOLD (armed)"
 
 
 def ack_result(verdict: Verdict) -> int:
@@ -203,6 +204,17 @@ def execute(
 ) -> Outcome:
     """Carry out ``request`` on ``commander`` and the uploaded geofence ``fence`` (a stored
     mission that leaves it does not start). LoadCase is the shell's (it rebuilds the node)."""
+    before = (commander.mode, commander.armed)
+    outcome = _carry_out(request, commander, fence, ctx)
+    if (commander.mode, commander.armed) == before:
+        return outcome
+    armed = "armed" if commander.armed else "disarmed"
+    return replace(outcome, mode_text=f"{commander.mode.name} ({armed})")
+
+
+def _carry_out(
+    request: Request | Refusal, commander: Commander, fence: FenceGuard, ctx: VehicleContext
+) -> Outcome:
     if isinstance(request, Refusal):
         return Outcome(request.result, request.text)
     if isinstance(request, RequestStatus):

@@ -24,7 +24,6 @@ import time
 
 import numpy as np
 
-from common.geofence import FenceParams
 from common.reach import Fence, ReachLimits
 from common.realtime import request_realtime
 from common.timing import TimingConfig
@@ -48,19 +47,17 @@ from flight.fc_messages import (
     actuator_controls,
     controller_status,
     heartbeat,
-    park_request,
 )
-from flight.fence_guard import FenceGuard, mission_refusal, upload, watch
-from flight.inner_loop import InnerLoop
-from flight.laws import ControlLaw
+from flight.fence_guard import FenceGuard, mission_refusal, upload
 from flight.mission_server import MissionServer
 from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.pilot import Pilot
-from flight.plan_book import Command, PlanBook
-from flight.rt_schedule import CommandSchedule, Predictor, advance_timer
+from flight.plan_book import Command
+from flight.rt_schedule import advance_timer
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
+from flight.transitions import tick_transitions
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
@@ -86,32 +83,27 @@ REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at m
 
 
 class FlightNode:
-    """The flight controller process; ``run()`` blocks until ``stop()``.
+    """The flight controller process on ``bus``; ``run()`` blocks until ``stop()``.
 
-    ``laws`` maps names ("mpc", "lqr") to control laws (:class:`flight.laws.ControlLaw`, each
-    owning its horizon); ``controller`` the one flying first. ``predict`` propagates a state
-    with rotor speeds held (the real-time delay compensation). ``inner``: the fast loop under
-    the laws (None: each tick's rotor speeds are held until the next tick). ``sensors``: the
-    estimator fed by the simulator's sensor models (None: the fc flies on TANDEM_SIM_STATE,
-    the truth; with it, it never subscribes to the truth). ``reach``: the geofence and reach
-    limits missions and targets are checked against (None: unchecked). ``fence_params``: the
-    uploaded geofence's parameters at start (geofence.toml; None: PX4's defaults).
+    Its parts (flight.run.build_flight_node builds them): ``pilot`` (the laws, the command
+    schedule, the plans under the inner loop), ``fence`` (the uploaded geofence with its
+    box), ``reach`` (the limits and box missions are checked against; None: unchecked),
+    ``sensors`` (the estimator fed by the simulator's sensor models; None: the fc flies on
+    TANDEM_SIM_STATE, the truth, and with it never subscribes to the truth).
     """
 
     def __init__(
         self,
-        laws: dict[str, ControlLaw],
-        controller: str,
+        pilot: Pilot,
         vehicle: VehicleParams,
         timing: TimingConfig,
         node_cfg: FlightNodeConfig,
         bus: Bus,
-        predict: Predictor,
-        inner: InnerLoop | None = None,
-        sensors: SensorFeed | None = None,
+        fence: FenceGuard,
         reach: tuple[ReachLimits, Fence] | None = None,
-        fence_params: FenceParams | None = None,
+        sensors: SensorFeed | None = None,
     ):
+        self.pilot = pilot
         self.vehicle = vehicle
         self.timing = timing
         self.lockstep = timing.mode == "lockstep"
@@ -120,10 +112,8 @@ class FlightNode:
         self._rephase_at: float | None = None  # real time: wall time of a re-anchored tick
         self.me = keys.FLIGHT_CONTROLLER
         self.commander = Commander(node_cfg.goto_speed_m_s)
-        gf = fence_params or FenceParams()
-        box = None if reach is None else reach[1]
-        self.fence = FenceGuard(gf.action, gf.max_hor_dist_m, gf.max_ver_dist_m, box)
-        self.reach = reach  # (ReachLimits, Fence) of common.reach: missions and targets checked
+        self.fence = fence
+        self.reach = reach
         self.missions = MissionServer(
             self.me.sysid,
             self.me.compid,
@@ -132,14 +122,6 @@ class FlightNode:
             node_cfg.mission_max_retries,
             on_fence=self._fence_uploaded,
         )
-        plans = PlanBook(
-            inner,
-            round(timing.actuator_period_s * 1e6),
-            round(timing.control_period_s * 1e6),
-            self.lockstep,
-        )
-        schedule = CommandSchedule(timing.control_period_s, node_cfg.realtime_min_lead_s, predict)
-        self.pilot = Pilot(laws, controller, schedule, plans)
         self.sensors = sensors
         self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
@@ -430,12 +412,13 @@ class FlightNode:
         t_s = apply_us * 1e-6
         x = self.pilot.begin_tick(got, apply_us)
         payload = got.sim.payload_pos
-        change = self.commander.on_tick(payload, t_s)
-        if change is not None:
-            self._say(info(f"fc: {change.text}"))
-        self._watch_fence(payload, t_s)
-        if change is not None and change.park:  # a landing ended: the simulator parks
-            self.bus.publish(park_request())
+        moved = tick_transitions(self.commander, self.fence, self.home_m, payload, t_s)
+        self.motors_off_output |= moved.motors_off
+        for effect in moved.effects:  # texts and frames, in order
+            if isinstance(effect, Text):
+                self._say(effect)
+            else:
+                self.bus.publish(effect)
         finite = bool(np.all(np.isfinite(x)))
         if self._set_failsafe(ESTIMATOR, not finite) and not finite:
             self._say(critical("fc: non-finite state: last command"))
@@ -463,16 +446,6 @@ class FlightNode:
         )
         self.bus.publish(controller_status(report))
         self.tick += 1
-
-    def _watch_fence(self, payload, t_s: float) -> None:
-        """The payload against the uploaded geofence, each tick (flight.fence_guard.watch)."""
-        checked = watch(self.fence, self.commander, self.home_m, payload, t_s)
-        if checked.changed:
-            self.bus.publish(self.fence.status())
-        if checked.motors_off:
-            self.motors_off_output = True
-        if checked.text is not None:
-            self._say(checked.text)
 
     # ---------------------------------------------------------------- outbound
     def _sensor_states_due(self, now: float) -> None:
@@ -549,7 +522,6 @@ class FlightNode:
             self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
             self._stop.set()
             return
-        mode_before, armed_before = self.commander.mode, self.commander.armed
         context = VehicleContext(
             payload_pos=self._payload_position(),
             t_s=self._sim_time_s(),
@@ -568,9 +540,8 @@ class FlightNode:
         if outcome.reset:
             self._fresh_start()
         self._ack(cmd, outcome.result, outcome.text)
-        if (self.commander.mode, self.commander.armed) != (mode_before, armed_before):
-            armed = "armed" if self.commander.armed else "disarmed"
-            self._say(info(f"fc: {self.commander.mode.name} ({armed})"))
+        if outcome.mode_text:
+            self._say(info(f"fc: {outcome.mode_text}"))
 
     def _on_position_target(self, msg) -> None:
         payload, t_s = self._payload_position(), self._sim_time_s()

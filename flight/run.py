@@ -10,12 +10,13 @@ import threading
 from typing import Literal
 
 from common.config import ConfigError
-from common.geofence import load_fence_params
+from common.geofence import FenceParams, load_fence_params
 from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.ekf import CableEkf
+from flight.fence_guard import FenceGuard
 from flight.force_observer import ForceObserver
 from flight.inner_loop import InnerLoop
 from flight.laws import ControlLaw, build_laws
@@ -23,7 +24,10 @@ from flight.linearize import discrete_model
 from flight.model import PaperModel
 from flight.navigation import TICK_WAIT_S, SensorFeed
 from flight.node import FlightNode
-from flight.node_config import load_node_config
+from flight.node_config import FlightNodeConfig, load_node_config
+from flight.pilot import Pilot
+from flight.plan_book import PlanBook
+from flight.rt_schedule import CommandSchedule
 from flight.target import SteadyStateTarget
 from messages.bus import Bus
 from messages.codec import Codec
@@ -124,19 +128,30 @@ def build_flight_node(
         return model.simulate(x, u, steps * h, h)
 
     predict(dm.trim.x, dm.trim.u, PREDICTION_STEP_S)  # compile / load the kernel before flying
-    return FlightNode(
-        laws,
-        controller or cfg.controller,
-        vehicle,
-        timing,
-        node_cfg,
-        bus,
-        predict,
-        build_inner_loop(dm, cfg, timing, vehicle),
-        build_sensor_feed(dm, cfg, timing, vehicle),
-        reach,
-        load_fence_params(config_dir),
+    inner = build_inner_loop(dm, cfg, timing, vehicle)
+    sensors = build_sensor_feed(dm, cfg, timing, vehicle)
+    pilot = build_pilot(laws, controller or cfg.controller, timing, node_cfg, predict, inner)
+    gf = load_fence_params(config_dir)
+    return FlightNode(pilot, vehicle, timing, node_cfg, bus, build_fence(gf, reach), reach, sensors)
+
+
+def build_pilot(laws, controller: str, timing, node_cfg: FlightNodeConfig, predict, inner):
+    """The laws with ``controller`` flying, their command schedule (``predict``: the
+    real-time delay compensation) and the plans under the inner loop ``inner`` (None:
+    each tick's rotor speeds held)."""
+    plans = PlanBook(
+        inner,
+        round(timing.actuator_period_s * 1e6),
+        round(timing.control_period_s * 1e6),
+        timing.mode == "lockstep",
     )
+    schedule = CommandSchedule(timing.control_period_s, node_cfg.realtime_min_lead_s, predict)
+    return Pilot(laws, controller, schedule, plans)
+
+
+def build_fence(params: FenceParams, reach) -> FenceGuard:
+    """The uploaded geofence's guard with geofence.toml's parameters, inside reach's box."""
+    return FenceGuard(params.action, params.max_hor_dist_m, params.max_ver_dist_m, reach[1])
 
 
 def run(args) -> int:

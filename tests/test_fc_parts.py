@@ -17,7 +17,7 @@ from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.announcer import Announcer, Due
 from flight.commander import Commander
-from flight.commands import RequestStatus, SetGeofence, VehicleContext, decode_command, execute
+from flight.commands import Arm, RequestStatus, SetGeofence, VehicleContext, decode_command, execute
 from flight.effects import Speaker, info, refusal
 from flight.failsafes import (
     GCS_LOST,
@@ -322,6 +322,8 @@ def test_commands_answer_status_requests_and_fence_parameters():
     assert denied.result == mav.MAV_RESULT_DENIED and denied.text.startswith("GF_ACTION 9")
     assert execute(SetGeofence(1, 3.0, 0), commander, guard, ctx).result == mav.MAV_RESULT_ACCEPTED
     assert guard.action == 1
+    assert execute(Arm(), commander, guard, ctx).mode_text == "HOLD (armed)"
+    assert execute(Arm(), commander, guard, ctx).mode_text == ""  # armed already: no change
 
 
 # --------------------------------------------------------- failsafes, texts
