@@ -13,6 +13,7 @@ import numpy as np
 
 from flight.ekf import CableEkf, Estimate
 from flight.estimator import rigid_body_state
+from flight.state_intake import ReceivedState
 from messages import sensors as wire
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays
@@ -121,8 +122,9 @@ class SensorFeed:
         self._mocap_expected += tick.mocap_count
         self._pending.append((tick, t_rx, self._mocap_expected))
 
-    def ready(self, now: float) -> list[tuple[SimStateArrays, np.ndarray, float]]:
-        """(vehicle state, x (26,), t_rx) of each pending tick, oldest first, once its frames
+    def ready(self, now: float) -> list[ReceivedState]:
+        """The vehicle state (the estimate as x) of each pending tick, oldest first, received
+        at its tick's t_rx, once its frames
         are in: both quads' IMU samples at the tick's own time, and as many mocap frames as
         the ticks so far announced (each key keeps its order, so counting is enough); or
         once it waited ``tick_wait_s`` (a lost frame: counted in ``lost_waits``; the
@@ -139,7 +141,7 @@ class SensorFeed:
                 self.lost_waits += 1
                 self._mocap_received = max(self._mocap_received, mocap_expected)  # resync
             self._pending.popleft()
-            out.append((*self._state_at(tick), t_rx))
+            out.append(ReceivedState(*self._state_at(tick), t_rx))
         return out
 
     def _state_at(self, tick) -> tuple[SimStateArrays, np.ndarray]:

@@ -53,8 +53,7 @@ from flight.mission_server import MissionServer
 from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.pilot import Pilot
-from flight.plan_book import Command
-from flight.rt_schedule import advance_timer
+from flight.rt_schedule import Command, advance_timer
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
 from flight.transitions import tick_transitions
@@ -62,7 +61,7 @@ from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
 from messages.drops import drops_messages
-from messages.state import SimStateArrays, decode_sim_state
+from messages.state import decode_sim_state
 
 LOG = logging.getLogger("tandem.fc")
 
@@ -249,7 +248,7 @@ class FlightNode:
         name = msg.get_type()
         if name == "TANDEM_SIM_STATE":
             s = decode_sim_state(msg)
-            self._on_state(s, state_of(s), t_rx)
+            self._on_state(ReceivedState(s, state_of(s), t_rx))
         elif name == "TANDEM_SENSOR_TICK" and self.sensors is not None:
             self.sensors.on_tick(msg, t_rx)
             self._sensor_states_due(time.monotonic())
@@ -309,10 +308,10 @@ class FlightNode:
             self._say(text)
 
     # ------------------------------------------------------------------- states
-    def _on_state(self, s: SimStateArrays, x: np.ndarray, t_rx: float) -> None:
-        """The vehicle state of sim time ``s.time_usec`` (the truth or the estimate), ``x``
-        (26,) in the paper's order: answer it (lockstep) or feed the inner loop (real time)."""
-        state_us = s.time_usec
+    def _on_state(self, got: ReceivedState) -> None:
+        """A vehicle state (the truth or the estimate): answer it (lockstep) or feed the inner
+        loop (real time)."""
+        s = got.sim
         self.sim_status = s.sim_status
         if self._set_failsafe(STATE_LOST, False):
             self._say(notice("fc: state back"))
@@ -328,16 +327,16 @@ class FlightNode:
             self.pilot.forget_answers()
             self.pilot.forget()
         last_us = None if self.last_state is None else self.last_state.time_usec
-        self.pilot.schedule.observe_state(state_us, last_us)
-        got = self.last_state = ReceivedState(s, x, t_rx)
+        self.pilot.schedule.observe_state(got.time_usec, last_us)
+        self.last_state = got
         if not self.lockstep:
             self._realtime_actuator_step(got)
             return
-        answer = self.pilot.answer(state_us, s.sim_status, self.commander.armed)
+        answer = self.pilot.answer(got.time_usec, s.sim_status, self.commander.armed)
         if answer == "step":
             self._actuator_step(got)
         elif answer == "tick":
-            self._control_tick(got, t_rx + self.timing.control_period_s)
+            self._control_tick(got, got.t_rx_s + self.timing.control_period_s)
         elif answer == "resend" and self.pilot.last_sent is not None:
             self._send(self.pilot.last_sent)
 
@@ -452,8 +451,8 @@ class FlightNode:
         """Flying on sensors: the vehicle state of every tick whose samples are in (or that
         waited long enough), as a state from the simulator would be."""
         assert self.sensors is not None
-        for s, x, t_rx in self.sensors.ready(now):
-            self._on_state(s, x, t_rx)
+        for got in self.sensors.ready(now):
+            self._on_state(got)
             self._publish_estimate()
 
     def _publish_estimate(self) -> None:

@@ -16,8 +16,8 @@ import numpy as np
 from flight.horizon import ReferenceSource, SampledReference
 from flight.laws import ControlLaw
 from flight.mpc import ControlResult
-from flight.plan_book import Command, Plan, PlanBook
-from flight.rt_schedule import CommandSchedule, lockstep_answer
+from flight.plan_book import Plan, PlanBook
+from flight.rt_schedule import Command, CommandSchedule, lockstep_answer
 from flight.state_intake import ReceivedState
 
 
@@ -133,4 +133,4 @@ class Pilot:
         """Real time, no state: the last command again, at its time (None before one)."""
         if self.u_applied is None:
             return None
-        return Command(self.schedule.last[0], self.u_applied)
+        return Command(self.schedule.last.time_usec, self.u_applied)

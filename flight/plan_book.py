@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.inner_loop import InnerLoop
+from flight.rt_schedule import Command
 
 
 @dataclass(frozen=True)
@@ -28,14 +29,6 @@ class Plan:
     u: np.ndarray
     disturbance: np.ndarray | None
     x_plan: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class Command:
-    """Rotor speeds ``u`` (8,) rad/s to take effect at ``time_usec`` (sim us)."""
-
-    time_usec: int
-    u: np.ndarray
 
 
 class PlanBook:

@@ -58,6 +58,14 @@ def advance_timer(
 
 
 @dataclass(frozen=True)
+class Command:
+    """Rotor speeds ``u`` (8,) rad/s to take effect at ``time_usec`` (sim us)."""
+
+    time_usec: int
+    u: np.ndarray
+
+
+@dataclass(frozen=True)
 class TickPlan:
     """One real-time tick: the command's sim time ``apply_us``, the wall ``deadline_s`` it is
     due by, ``missed`` deadlines (0 or 1: no grid point left the lead), and ``rephase_at_s``:
@@ -70,19 +78,20 @@ class TickPlan:
 
 
 class CommandSchedule:
-    """The commands sent (apply time, rotor speeds) and the real-time grid they sit on."""
+    """The commands sent (each a :class:`Command` at its apply time) and the real-time grid
+    they sit on."""
 
     def __init__(self, period_s: float, min_lead_s: float, predict: Predictor):
         self.period_s, self.min_lead_s = float(period_s), float(min_lead_s)
         self.period_us = round(period_s * 1e6)
         self.min_lead_us = round(min_lead_s * 1e6)
         self.predict = predict
-        self.sent: list[tuple[int, np.ndarray]] = []  # (apply time us, rotor speeds (8,))
+        self.sent: list[Command] = []  # oldest first
         self.state_interval_s = FIRST_STATE_INTERVAL_S  # measured spacing of published states
 
     @property
-    def last(self) -> tuple[int, np.ndarray]:
-        """The newest command sent (apply time us, rotor speeds); only when ``sent``."""
+    def last(self) -> Command:
+        """The newest command sent; only when ``sent``."""
         return self.sent[-1]
 
     def clear(self) -> None:
@@ -95,8 +104,8 @@ class CommandSchedule:
 
     def record(self, apply_us: int, u: np.ndarray, state_us: int) -> None:
         """A command sent for ``apply_us``, answering the state of ``state_us``."""
-        self.sent = [c for c in self.sent if c[0] >= state_us - SENT_MEMORY_US]
-        self.sent.append((apply_us, u))
+        self.sent = [c for c in self.sent if c.time_usec >= state_us - SENT_MEMORY_US]
+        self.sent.append(Command(apply_us, u))
 
     def plan(self, state_us: int, t_rx_s: float, sim_waiting: bool, armed: bool) -> TickPlan:
         """When the command answering the state of ``state_us`` (received at wall ``t_rx_s``)
@@ -113,7 +122,7 @@ class CommandSchedule:
             rephase = armed
         else:
             earliest = state_us + self.min_lead_us
-            apply_us = self.sent[-1][0] + period_us
+            apply_us = self.last.time_usec + period_us
             if apply_us < earliest:
                 apply_us += -(-(earliest - apply_us) // period_us) * period_us
                 missed = 1
@@ -139,13 +148,13 @@ class CommandSchedule:
         its disturbance estimate: a nominal prediction biases the state it solves for by the
         disturbance's effect over the lead, a steady offset); None: the schedule's."""
         predict = predict or self.predict
-        u = self.sent[0][1]
-        for t_apply, u_cmd in self.sent:
-            if t_apply <= t_from_us:
-                u = u_cmd
+        u = self.sent[0].u
+        for c in self.sent:
+            if c.time_usec <= t_from_us:
+                u = c.u
         t = t_from_us
-        for t_apply, u_cmd in self.sent:
-            if t < t_apply < t_to_us:
-                x = predict(x, u, (t_apply - t) * 1e-6)
-                t, u = t_apply, u_cmd
+        for c in self.sent:
+            if t < c.time_usec < t_to_us:
+                x = predict(x, u, (c.time_usec - t) * 1e-6)
+                t, u = c.time_usec, c.u
         return predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x

@@ -151,7 +151,7 @@ def test_a_tick_whose_imu_frame_is_lost_goes_on_after_its_wait(sensor_stack):
     feed.on_tick(tick, 100.0)
     assert feed.ready(100.0 + feed.tick_wait_s / 2) == []
     states = feed.ready(100.0 + 2 * feed.tick_wait_s)
-    assert [s.time_usec for s, _, _ in states] == [t_us]
+    assert [got.time_usec for got in states] == [t_us]
     assert feed.ekf.advance_to(t_us).flags & mav.TANDEM_ESTIMATOR_IMU_GAP
 
 

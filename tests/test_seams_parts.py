@@ -308,7 +308,7 @@ def test_the_predictor_replays_the_commands_the_sim_holds():
     # from 0.1 s to 0.3 s: 0.1 s at 1, then 0.1 s at 3
     np.testing.assert_allclose(sched.predict_to(np.zeros(1), 100_000, 300_000), [0.4])
     sched.record(2_000_000, np.array([5.0]), 1_500_000)  # forgets commands > 1 s old
-    assert [t for t, _ in sched.sent] == [2_000_000]
+    assert [c.time_usec for c in sched.sent] == [2_000_000]
 
 
 # ---------------------------------------------------------------------- sim
