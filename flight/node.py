@@ -2,16 +2,17 @@
 their answers into frames (flight/README.md has what it consumes and publishes).
 
 The decisions are the pure parts': :mod:`flight.state_intake` (what a state means),
-:mod:`flight.rt_schedule` (when to answer, in both clocks), :mod:`flight.plan_book` (which
-plan and inner-loop step answers a state), the control laws (:mod:`flight.laws`),
-:mod:`flight.commander` and :mod:`flight.commands` (modes, COMMAND_LONG),
-:mod:`flight.mission_server` (uploads), :mod:`flight.fence_guard` (the uploaded geofence),
-:mod:`flight.failsafes`, :mod:`flight.announcer` (periodic frames) and
-:mod:`flight.fc_messages` (the frames). The shell holds the transport, the wall clock and
-the order of events: bus callbacks only enqueue and one thread runs the loop, so ticks and
-commands are handled in a deterministic order. Actuator commands go out only while armed
-(or as motors-off after a forced disarm in flight), so a restarted controller never
-overrides a vehicle it has not armed.
+:mod:`flight.pilot` (what a state gets, the laws' tick, the reference sampled once per
+instant), :mod:`flight.plan_book` (which plan and inner-loop step answers it),
+:mod:`flight.rt_schedule` (the real-time command grid), :mod:`flight.transitions` (a tick's
+mode and fence transitions), :mod:`flight.commands` and :mod:`flight.setpoint` (COMMAND_LONG,
+go-tos), :mod:`flight.mission_server` (uploads), :mod:`flight.fence_guard`,
+:mod:`flight.failsafes`, :mod:`flight.announcer` (periodic frames); they answer with frames
+(:mod:`flight.fc_messages`) and texts (:mod:`flight.effects`). The shell holds the
+transport, the wall clock and the order of events: bus callbacks only enqueue and one thread
+runs the loop, so ticks and commands are handled in a deterministic order. Actuator commands
+go out only while armed (or as motors-off after a forced disarm in flight), so a restarted
+controller never overrides a vehicle it has not armed.
 """
 
 from __future__ import annotations
