@@ -66,18 +66,21 @@ from messages.state import decode_sim_state
 
 LOG = logging.getLogger("tandem.fc")
 
-INBOUND = [  # besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.navigation)
-    "COMMAND_LONG",
-    "COMMAND_INT",
+MISSION_MESSAGES = (  # the mission and fence protocol (flight.mission_server)
     "MISSION_COUNT",
     "MISSION_ITEM_INT",
     "MISSION_REQUEST_LIST",
     "MISSION_REQUEST_INT",
     "MISSION_CLEAR_ALL",
+)
+# besides the state feed: TANDEM_SIM_STATE, or the sensors (flight.navigation)
+INBOUND = [
+    "COMMAND_LONG",
+    "COMMAND_INT",
+    *MISSION_MESSAGES,
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
-MISSION_MESSAGES = frozenset(INBOUND[2:7])
 AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
 
