@@ -31,7 +31,7 @@ from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from flight.announcer import Announcer
 from flight.commander import Commander
-from flight.commands import LoadCase, RequestStatus, VehicleContext, decode_command, execute
+from flight.commands import LoadCase, RequestStatus, decode_command, execute
 from flight.effects import Speaker, Text, critical, info, notice, refusal, warning
 from flight.estimator import state_of
 from flight.failsafes import (
@@ -39,8 +39,6 @@ from flight.failsafes import (
     GCS_LOST,
     STATE_LOST,
     Failsafes,
-    link_alarms,
-    link_checks,
     state_age_check,
 )
 from flight.fc_messages import (
@@ -50,14 +48,16 @@ from flight.fc_messages import (
     heartbeat,
 )
 from flight.fence_guard import FenceGuard, mission_refusal, upload
+from flight.link_watch import watch_links
 from flight.mission_server import MissionServer
 from flight.navigation import SENSOR_MESSAGES, SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.pilot import Pilot
 from flight.rt_schedule import Command, advance_timer
 from flight.setpoint import fly_to
-from flight.state_intake import ReceivedState, arrival, state_clock
+from flight.state_intake import ReceivedState, arrival
 from flight.transitions import tick_transitions
+from flight.vehicle_view import VehicleView
 from messages import keys
 from messages.bus import Bus
 from messages.dialect import mavlink as mav
@@ -81,7 +81,6 @@ INBOUND = [
     "SET_POSITION_TARGET_LOCAL_NED",
     "HEARTBEAT",
 ]
-AIRBORNE = (mav.TANDEM_SIM_STATUS_RUNNING, mav.TANDEM_SIM_STATUS_PAUSED)
 REFUSAL_TEXT_INTERVAL_S = 2.0  # s: one WARNING STATUSTEXT per refusal text at most this often
 
 
@@ -129,12 +128,7 @@ class FlightNode:
         self.stale_inner_states = 0  # real time: states too old for an inner-loop command
         self.tick = 0
         self.missed_deadlines = 0
-        self.failsafes = Failsafes()
-        self.motors_off_output = False
-        self.sim_status = mav.TANDEM_SIM_STATUS_WAITING
-        self.last_state: ReceivedState | None = None
-        self.last_gcs_heartbeat: float | None = None
-        self.home_m: np.ndarray | None = None  # (3,) m: the payload parked (WAITING), LAND's goal
+        self.view = VehicleView()
         self.announcer = Announcer(1.0 / node_cfg.heartbeat_rate_hz)
         self._inbox: queue.Queue = queue.Queue()
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
@@ -182,24 +176,6 @@ class FlightNode:
         (LOG.warning if text.severity <= mav.MAV_SEVERITY_WARNING else LOG.info)(text.text)
         for msg in frames:
             self.bus.publish(msg)
-
-    def _set_failsafe(self, flag: int, active: bool) -> bool:
-        """Raise or clear one failsafe; True if that changed it."""
-        self.failsafes, changed = self.failsafes.set(flag, active)
-        return changed
-
-    def _where(self) -> tuple[np.ndarray, float]:
-        """The latest state's payload position (3,) m and sim time s."""
-        return self._payload_position(), self._sim_time_s()
-
-    def _payload_position(self) -> np.ndarray:
-        return np.zeros(3) if self.last_state is None else self.last_state.sim.payload_pos
-
-    def _sim_time_s(self) -> float:
-        return 0.0 if self.last_state is None else self.last_state.sim.time_s
-
-    def _airborne(self) -> bool:
-        return self.sim_status in AIRBORNE
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> None:
@@ -266,8 +242,8 @@ class FlightNode:
         elif name == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_position_target(msg)
         elif name == "HEARTBEAT" and msg.type == mav.MAV_TYPE_GCS:
-            self.last_gcs_heartbeat = t_rx
-            if self._set_failsafe(GCS_LOST, False):
+            self.view.gcs_rx_s = t_rx
+            if self.view.set_failsafe(GCS_LOST, False):
                 self._say(notice("fc: GCS link back"))
 
     def _publish_all(self, msgs: list) -> None:
@@ -289,26 +265,11 @@ class FlightNode:
                 self.bus.publish(msg)
         if due.heartbeat:
             self.bus.publish(
-                heartbeat(int(self.commander.mode), self.commander.armed, bool(self.failsafes))
+                heartbeat(int(self.commander.mode), self.commander.armed, bool(self.view.failsafes))
             )
             self.bus.publish(self.fence.status())
-        mission = int(self.commander.mode) == mav.TANDEM_MODE_MISSION
-        since_s, gap_s = state_clock(
-            self.last_state, self.timing, mission, self.announcer.changed_s
-        )
-        self.failsafes, raised = link_checks(
-            self.failsafes,
-            now,
-            self.commander.armed,
-            since_s,
-            self.last_gcs_heartbeat,
-            self.cfg.state_timeout_ticks * gap_s,
-            self.cfg.gcs_heartbeat_timeout_s,
-        )
-        quiet_s = 0.0 if self.last_state is None else now - self.last_state.t_rx_s
-        hold = self.cfg.gcs_loss_action == "hold"
-        payload, t_s = self._where()
-        for text in link_alarms(raised, quiet_s, hold, self.commander, payload, t_s):
+        changed_s = self.announcer.changed_s
+        for text in watch_links(self.view, now, self.commander, self.timing, self.cfg, changed_s):
             self._say(text)
 
     # ------------------------------------------------------------------- states
@@ -316,23 +277,23 @@ class FlightNode:
         """A vehicle state (the truth or the estimate): answer it (lockstep) or feed the inner
         loop (real time)."""
         s = got.sim
-        self.sim_status = s.sim_status
-        if self._set_failsafe(STATE_LOST, False):
+        self.view.sim_status = s.sim_status
+        if self.view.set_failsafe(STATE_LOST, False):
             self._say(notice("fc: state back"))
-        seen = arrival(self.last_state, s, self.commander.armed)
+        seen = arrival(self.view.last_state, s, self.commander.armed)
         if seen.restarted:
             self.commander.disarm(force=True, airborne=False)
             self.pilot.forget()
             self._say(critical("fc: the simulator restarted: disarmed"))
         if seen.home_m is not None:
-            self.home_m = seen.home_m
+            self.view.home_m = seen.home_m
             self.fence.set_home(seen.home_m)
         if seen.rewound:  # the sim parked: answer afresh
             self.pilot.forget_answers()
             self.pilot.forget()
-        last_us = None if self.last_state is None else self.last_state.time_usec
+        last_us = None if self.view.last_state is None else self.view.last_state.time_usec
         self.pilot.schedule.observe_state(got.time_usec, last_us)
-        self.last_state = got
+        self.view.last_state = got
         if not self.lockstep:
             self._realtime_actuator_step(got)
             return
@@ -350,7 +311,7 @@ class FlightNode:
         command = self.pilot.step(got, self.commander.armed)
         if command is not None:
             self._send(command)
-        elif self.motors_off_output and self._airborne():
+        elif self.view.motors_cut():
             self._send(Command(got.time_usec, np.zeros(8)))
 
     def _realtime_actuator_step(self, got: ReceivedState) -> None:
@@ -360,7 +321,7 @@ class FlightNode:
         and in a burst, would push the wrong way; the last command holds, and they are
         counted in ``stale_inner_states``)."""
         plans = self.pilot.plans
-        if plans.inner is None or not self.commander.armed or self.failsafes.has(STATE_LOST):
+        if plans.inner is None or not self.commander.armed or self.view.failsafes.has(STATE_LOST):
             return
         if time.monotonic() - got.t_rx_s > 2.0 * self.timing.actuator_period_s:
             self.stale_inner_states += 1
@@ -374,21 +335,21 @@ class FlightNode:
 
     def _fresh_start(self) -> None:
         """A reset: no failsafe, no command, no state answered."""
-        self.failsafes = Failsafes()
+        self.view.failsafes = Failsafes()
         self.pilot.forget()
         self.pilot.forget_answers()
 
     # ------------------------------------------------------------------- ticks
     def _realtime_tick(self) -> None:
-        got = self.last_state
+        got = self.view.last_state
         if got is None:
             return
-        if self.failsafes.has(STATE_LOST):
+        if self.view.failsafes.has(STATE_LOST):
             last = self.pilot.last_safe()
             if last is not None and self.commander.armed:
                 self._send(last)
             return
-        waiting = self.sim_status == mav.TANDEM_SIM_STATUS_WAITING
+        waiting = self.view.sim_status == mav.TANDEM_SIM_STATUS_WAITING
         slot = self.pilot.schedule.plan(got.time_usec, got.t_rx_s, waiting, self.commander.armed)
         self.missed_deadlines += slot.missed
         self._control_tick(got, slot.deadline_s, slot.apply_us)
@@ -398,10 +359,10 @@ class FlightNode:
 
     def _check_state_age(self, age_s: float) -> None:
         """Real time: the DEADLINE failsafe of a command answering a state ``age_s`` old."""
-        flying = self.commander.armed and self.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
-        limit_s, payload, t_s = self.cfg.realtime_max_state_age_s, *self._where()
-        self.failsafes, text = state_age_check(
-            self.failsafes, age_s, limit_s, flying, self.commander, payload, t_s
+        flying = self.commander.armed and self.view.sim_status == mav.TANDEM_SIM_STATUS_RUNNING
+        limit_s, payload, t_s = self.cfg.realtime_max_state_age_s, *self.view.where()
+        self.view.failsafes, text = state_age_check(
+            self.view.failsafes, age_s, limit_s, flying, self.commander, payload, t_s
         )
         if text is not None:
             self._say(text)
@@ -415,21 +376,21 @@ class FlightNode:
         t_s = apply_us * 1e-6
         x = self.pilot.begin_tick(got, apply_us)
         payload = got.sim.payload_pos
-        moved = tick_transitions(self.commander, self.fence, self.home_m, payload, t_s)
-        self.motors_off_output |= moved.motors_off
+        moved = tick_transitions(self.commander, self.fence, self.view.home_m, payload, t_s)
+        self.view.motors_off_output |= moved.motors_off
         for effect in moved.effects:  # texts and frames, in order
             if isinstance(effect, Text):
                 self._say(effect)
             else:
                 self.bus.publish(effect)
         finite = bool(np.all(np.isfinite(x)))
-        if self._set_failsafe(ESTIMATOR, not finite) and not finite:
+        if self.view.set_failsafe(ESTIMATOR, not finite) and not finite:
             self._say(critical("fc: non-finite state: last command"))
         reference = self.commander.reference_sample(t_s)
         solved = self.pilot.solve(x, state_us, apply_us, self.commander.armed, reference, payload)
         if solved.command is not None:
             self._send(solved.command)
-        elif self.motors_off_output and self._airborne():
+        elif self.view.motors_cut():
             self._send(Command(apply_us, np.zeros(8)))
         published = time.monotonic()
         slack = deadline - published
@@ -441,7 +402,7 @@ class FlightNode:
             controller=self.pilot.controller,
             mode=int(self.commander.mode),
             result=solved.result,
-            failsafe_bits=self.failsafes.bits,
+            failsafe_bits=self.view.failsafes.bits,
             deadline_slack_s=slack,
             missed_deadlines=self.missed_deadlines,
             latency_s=published - got.t_rx_s,
@@ -483,9 +444,9 @@ class FlightNode:
     def _fence_uploaded(self, items) -> None:
         """A complete geofence upload (empty: cleared): stored, or refused with the reason
         (raises ValueError: MAV_MISSION_DENIED)."""
-        airborne = self.commander.armed and self._airborne()
+        airborne = self.commander.armed and self.view.airborne()
         try:
-            text = upload(self.fence, items, self._payload_position(), airborne)
+            text = upload(self.fence, items, self.view.payload_m(), airborne)
         except ValueError as exc:
             self._say(refusal(f"fc: geofence refused: {exc}"))
             raise
@@ -498,7 +459,7 @@ class FlightNode:
         if error:
             self._say(refusal(f"fc: mission refused: {error}"))
             raise ValueError(error)
-        self.commander.set_mission(mission, self._sim_time_s())
+        self.commander.set_mission(mission, self.view.sim_time_s())
         self._say(
             info(
                 f"fc: mission accepted: {len(mission.times_s)} waypoints, {mission.duration_s:.1f}s",
@@ -525,21 +486,12 @@ class FlightNode:
             self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
             self._stop.set()
             return
-        context = VehicleContext(
-            payload_pos=self._payload_position(),
-            t_s=self._sim_time_s(),
-            live_state=self.last_state is not None
-            and self.last_state.finite
-            and self.sim_status != mav.TANDEM_SIM_STATUS_DIVERGED,
-            airborne=self._airborne(),
-            controller=self.pilot.controller,
-            home_m=self.home_m,
-        )
+        context = self.view.context(self.pilot.controller)
         outcome = execute(request, self.commander, self.fence, context)
         if outcome.controller is not None:
             self.pilot.controller = outcome.controller
         if outcome.motors_off_output is not None:
-            self.motors_off_output = outcome.motors_off_output
+            self.view.motors_off_output = outcome.motors_off_output
         if outcome.reset:
             self._fresh_start()
         self._ack(cmd, outcome.result, outcome.text)
@@ -547,7 +499,7 @@ class FlightNode:
             self._say(info(f"fc: {outcome.mode_text}"))
 
     def _on_position_target(self, msg) -> None:
-        payload, t_s = self._payload_position(), self._sim_time_s()
+        payload, t_s = self.view.payload_m(), self.view.sim_time_s()
         me, commander = self.me, self.commander
         text = fly_to(msg, me.sysid, me.compid, commander, self.fence, payload, t_s)
         if text is not None:

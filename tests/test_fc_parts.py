@@ -3,8 +3,9 @@ bus: which plan answers a state (flight.plan_book), what a state means (flight.s
 when the periodic frames are due (flight.announcer), the outbound frames
 (flight.fc_messages), the fence each tick (flight.fence_guard.watch), the reference sampled
 once per instant (flight.horizon.SampledReference), the laws' side of a tick
-(flight.pilot), go-to setpoints (flight.setpoint), the link failsafes' texts
-(flight.failsafes) and the texts' rate limit (flight.effects.Speaker)."""
+(flight.pilot), go-to setpoints (flight.setpoint), the link failsafes (flight.failsafes,
+flight.link_watch), the vehicle view (flight.vehicle_view) and the texts' rate limit
+(flight.effects.Speaker)."""
 
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ from flight.fc_messages import (
 )
 from flight.fence_guard import mission_refusal, upload, watch
 from flight.horizon import SampledReference, reference_horizon
+from flight.link_watch import watch_links
 from flight.mpc import ControlResult
 from flight.pilot import Pilot
 from flight.plan_book import Plan, PlanBook
@@ -43,6 +45,7 @@ from flight.reference import GotoReference, HoldReference, MissionReference, Shi
 from flight.rt_schedule import CommandSchedule
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
+from flight.vehicle_view import VehicleView
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S
@@ -373,3 +376,39 @@ def test_the_pilot_answers_each_lockstep_state_once():
     assert pilot.answer(PERIOD_US, running, armed=True) == "tick"
     pilot.forget_answers()
     assert pilot.answer(0, running, armed=True) == "tick"
+
+
+# ------------------------------------------------------- vehicle view, links
+def test_the_vehicle_view_answers_what_commands_depend_on():
+    view = VehicleView()
+    ctx = view.context("lqr")
+    assert not ctx.live_state and not ctx.airborne and ctx.controller == "lqr"
+    assert np.all(view.payload_m() == 0.0) and view.sim_time_s() == 0.0
+    view.last_state = ReceivedState(STATE, X, 0.0)
+    view.sim_status = mav.TANDEM_SIM_STATUS_RUNNING
+    assert view.context("mpc").live_state and view.airborne() and not view.motors_cut()
+    view.motors_off_output = True
+    assert view.motors_cut()
+    view.sim_status = mav.TANDEM_SIM_STATUS_DIVERGED
+    assert not view.context("mpc").live_state and not view.motors_cut()
+    assert view.set_failsafe(STATE_LOST, True) and not view.set_failsafe(STATE_LOST, True)
+    assert view.failsafes.has(STATE_LOST)
+
+
+def test_the_links_raise_state_lost_after_the_state_clock_and_gcs_lost_once_heard():
+    from flight.node_config import load_node_config
+
+    timing, cfg = load_timing().overridden("realtime", None), load_node_config()
+    commander, view = Commander(0.2), VehicleView()
+    commander.arm([0, 0, 1], 0.0)
+    assert watch_links(view, 100.0, commander, timing, cfg, 0.0) == []  # no state yet
+    view.last_state = ReceivedState(STATE, X, 100.0)
+    lost_after = cfg.state_timeout_ticks * timing.control_period_s
+    assert watch_links(view, 100.0 + lost_after / 2, commander, timing, cfg, 0.0) == []
+    [text] = watch_links(view, 100.0 + 2 * lost_after, commander, timing, cfg, 0.0)
+    assert "no state for" in text.text and view.failsafes.has(STATE_LOST)
+    view.gcs_rx_s = 100.0
+    later = 100.0 + cfg.gcs_heartbeat_timeout_s + 1.0
+    [text] = watch_links(view, later, commander, timing, cfg, 0.0)
+    assert text.text.startswith("fc: GCS heartbeat lost") and view.failsafes.has(GCS_LOST)
+    assert watch_links(view, later + 1.0, commander, timing, cfg, 0.0) == []  # said once
