@@ -32,12 +32,13 @@ from flight.commands import (
 )
 from flight.config import load_controller_config
 from flight.failsafes import ESTIMATOR, GCS_LOST, STATE_LOST, Failsafes, link_checks
+from flight.fc_messages import predicted_path
+from flight.fence_guard import FenceGuard
 from flight.horizon import reference_horizon
 from flight.laws import build_laws
 from flight.linearize import discrete_model
 from flight.model import X_INDEX, X_PAYLOAD_POS
 from flight.mpc import ControlResult
-from flight.node import predicted_path
 from flight.reference import MissionReference
 from flight.rt_schedule import CommandSchedule, advance_timer, lockstep_answer
 from flight.run import check_wire_capacity
@@ -197,6 +198,9 @@ def test_command_long_decodes_to_one_request_or_refusal(msg, want):
     assert decode_command(msg, 1, 1, LAWS) == want
 
 
+FENCE = FenceGuard(2, 0.0, 0.0, None)  # no zones uploaded: nothing refused
+
+
 def context(**kw):
     base = dict(payload_pos=np.zeros(3), t_s=0.0, live_state=True, airborne=False, controller="mpc")
     return VehicleContext(**{**base, **kw})
@@ -204,25 +208,27 @@ def context(**kw):
 
 def test_arming_needs_a_live_state_and_a_forced_disarm_in_flight_cuts_the_motors():
     c = Commander(0.2)
-    out = execute(Arm(), c, context(live_state=False))
+    out = execute(Arm(), c, FENCE, context(live_state=False))
     assert out.result == mav.MAV_RESULT_TEMPORARILY_REJECTED and not c.armed
-    out = execute(Arm(), c, context())
+    out = execute(Arm(), c, FENCE, context())
     assert out.result == mav.MAV_RESULT_ACCEPTED and c.armed and out.motors_off_output is False
-    out = execute(Disarm(force=False), c, context(airborne=True))
+    out = execute(Disarm(force=False), c, FENCE, context(airborne=True))
     assert out.result == mav.MAV_RESULT_DENIED and c.armed and out.motors_off_output is None
-    out = execute(Disarm(force=True), c, context(airborne=True))
+    out = execute(Disarm(force=True), c, FENCE, context(airborne=True))
     assert out.result == mav.MAV_RESULT_ACCEPTED and not c.armed and out.motors_off_output
 
 
 def test_mission_start_and_controller_switch_outcomes():
     c = Commander(0.2)
-    assert execute(StartMission(), c, context()).result == mav.MAV_RESULT_DENIED  # no mission
+    assert (
+        execute(StartMission(), c, FENCE, context()).result == mav.MAV_RESULT_DENIED
+    )  # no mission
     t = np.array([0.0, 1.0])
     c.set_mission(MissionReference(t, np.zeros((2, 3)), np.zeros((2, 3))), 0.0)
-    out = execute(StartMission(), c, context())
+    out = execute(StartMission(), c, FENCE, context())
     assert out.result == mav.MAV_RESULT_ACCEPTED and "starts on arm" in out.text
-    assert execute(SetController("mpc"), c, context()).controller is None  # already flying
-    out = execute(SetController("lqr"), c, context())
+    assert execute(SetController("mpc"), c, FENCE, context()).controller is None  # already flying
+    out = execute(SetController("lqr"), c, FENCE, context())
     assert out.controller == "lqr" and out.text == "controller LQR"
     assert CONTROLLER_NAMES[CONTROLLER_IDS["lqr"]] == "lqr"
 
@@ -243,9 +249,9 @@ def test_land_flies_back_to_the_start_pose_at_goto_speed_then_disarms_and_asks_t
     np.testing.assert_allclose(end, home, atol=1e-12)
     np.testing.assert_allclose(v_end, 0.0, atol=1e-9)  # arrives at rest
     assert c.on_tick(home, 10.0 + duration / 2) is None and c.armed  # still on the way
-    text = c.on_tick(home, 10.0 + duration)
-    assert "LAND complete" in text and not c.armed and c.mode == Mode.STANDBY
-    assert c.park_requested and not c.landing
+    change = c.on_tick(home, 10.0 + duration)
+    assert "LAND complete" in change.text and not c.armed and c.mode == Mode.STANDBY
+    assert change.park and not c.landing
     # a landing interrupted by a hold is no longer a landing: it never disarms by itself
     c.arm(here, 20.0)
     c.land(home, here, 20.0)
@@ -302,7 +308,7 @@ def test_the_predictor_replays_the_commands_the_sim_holds():
     # from 0.1 s to 0.3 s: 0.1 s at 1, then 0.1 s at 3
     np.testing.assert_allclose(sched.predict_to(np.zeros(1), 100_000, 300_000), [0.4])
     sched.record(2_000_000, np.array([5.0]), 1_500_000)  # forgets commands > 1 s old
-    assert [t for t, _ in sched.sent] == [2_000_000]
+    assert [c.time_usec for c in sched.sent] == [2_000_000]
 
 
 # ---------------------------------------------------------------------- sim
