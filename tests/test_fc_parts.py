@@ -50,15 +50,17 @@ from messages import keys
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S
 from messages.fence import encode_zones
+from messages.state import decode_sim_state, encode_bodies
 from messages.vocabulary import Mode
 from sim.config import load_sim_config
-from sim.node import wire_state
 from sim.plant import Plant
 from tests.test_geofence import HOLE, SQUARE, _guard
 
 ACT_US, PERIOD_US = 10_000, 200_000
-STATE = wire_state(
-    Plant(load_vehicle(), load_sim_config()).state(), 0, mav.TANDEM_SIM_STATUS_WAITING
+STATE = decode_sim_state(  # the parked state as the fc decodes it
+    encode_bodies(
+        Plant(load_vehicle(), load_sim_config()).state(), 0, 0, mav.TANDEM_SIM_STATUS_WAITING
+    )
 )
 X = np.linspace(0.1, 2.6, 26)
 

@@ -161,13 +161,14 @@ def test_an_armed_tick_on_a_non_finite_state_keeps_the_last_command(tmp_path):
     shell once failed on it: the message was counted rejected and nothing was sent)."""
     from dataclasses import replace
 
-    from messages.state import encode_sim_state
-    from sim.node import wire_state
+    from messages.state import decode_sim_state, encode_bodies, encode_sim_state
 
     net = MemoryNetwork()
     node = build_flight_node(config_dir(tmp_path, "truth"), net.bus(*keys.FLIGHT_CONTROLLER))
     sim, gcs = net.bus(*keys.SIMULATOR), net.bus(*keys.GROUND_STATION)
-    parked = wire_state(Plant(load_vehicle(), load_sim_config()).state(), 0, 0)
+    parked = decode_sim_state(
+        encode_bodies(Plant(load_vehicle(), load_sim_config()).state(), 0, 0, 0)
+    )
     sim.publish(encode_sim_state(parked))
     node.handle_pending()
     gcs.publish(
