@@ -232,17 +232,17 @@ class InnerLoop:
             raise ValueError(f"inner loop: step {step} outside 0..{self.steps - 1}")
         x = np.asarray(x, float)
         u_ref, x_ref = self._u_plan, self._nominal[step]
+        # (a non-finite state too: the observer skips it and starts a new pair after it)
+        excess = None if self.observer is None else self.observer.update(x, self._d_plan)
         if np.all(np.isfinite(x)):
-            if self.observer is not None:
-                excess = self.observer.update(x, self._d_plan)
-                if self._rest_map is not None:
-                    rest = self._rest_map @ excess
-                    largest = np.max(np.abs(rest[: ANGLES.size]))
-                    if largest > self.rest_limit_rad:
-                        rest *= self.rest_limit_rad / largest
-                    x_ref = x_ref.copy()
-                    x_ref[ANGLES] += rest[: ANGLES.size]
-                    u_ref = u_ref + rest[ANGLES.size :]
+            if excess is not None and self._rest_map is not None:
+                rest = self._rest_map @ excess
+                largest = np.max(np.abs(rest[: ANGLES.size]))
+                if largest > self.rest_limit_rad:
+                    rest *= self.rest_limit_rad / largest
+                x_ref = x_ref.copy()
+                x_ref[ANGLES] += rest[: ANGLES.size]
+                u_ref = u_ref + rest[ANGLES.size :]
             correction = self.gain @ (x_ref - x)
             if self._rotor_gain is not None:
                 if self._rotors is None:

@@ -144,6 +144,11 @@ def test_real_time_pairs_each_state_with_the_command_in_effect_before_it():
     loop.command(DM.trim.x, 2)
     np.testing.assert_array_equal(seen[1], DM.trim.u + 1.0)  # the tick's move, then ...
     np.testing.assert_array_equal(seen[2], a)  # ... each command one step late
+    nan = np.full(26, np.nan)
+    loop.command(DM.trim.x + 0.01, 3)  # a pair under way ...
+    assert loop.observer._last is not None
+    loop.command(nan, 4)  # ... broken by a non-finite state: the next one starts a new pair
+    assert loop.observer._last is None
     with pytest.raises(ValueError, match="command_delay_steps"):
         InnerLoop(DM, H, 0.2, CFG.inner_loop.q_diag, CFG.inner_loop.r_diag, 1.0, 0, 1,
                   command_delay_steps=2)  # fmt: skip
