@@ -49,6 +49,7 @@ from its ``time_us`` on (the simulator holds a command until the next).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -233,14 +234,10 @@ class CableEkf:
         environment takes seconds, better at start than at the first sensor tick."""
         z, P = np.zeros(N_Z), np.eye(N_Z)
         z[_M0] = self.model.vehicle.quad_mass
-        kernels.imu_step(
-            z, P, self._u_trim, self._no_imu, True, self._no_imu, True, self._F, self._Bd,
-            self._Q, self._noise, 1.0, self.imu_period_us * 1e-6, self._params,
-            kernels.accel_jacobian(z, self._u_trim, self._params),
-        )  # fmt: skip
+        step = _Step(self.imu_period_us, self._u_trim, self._no_imu, self._no_imu)
+        self._run(z, P, [step])
         _, H = kernels.quad_pose_model(z, 0, self.length_m)
-        kernels.innovation_nis(P, np.zeros(6), H, self._R_quad)
-        kernels.update(z, P, np.zeros(6), H, self._R_quad)
+        kernels.gated_update(z, P, np.zeros(6), H, self._R_quad, 1.0, self._reset_var, True)
 
     def restart_from_latest(self) -> None:
         """Start afresh from the newest mocap frame alone (the vehicle parked, WAITING: how
@@ -281,10 +278,13 @@ class CableEkf:
         t = int(time_us)
         if self._steps and t <= self._steps[-1].time_us:
             return  # its step was already taken (a late sample): the model carried it
-        sample = self._imu.setdefault(t, np.full((2, 2, 3), np.nan))
-        sample[0, quad] = np.asarray(rates_flu, float)
-        sample[1, quad] = np.asarray(specific_force_flu, float)
-        self._imu_quads.setdefault(t, set()).add(quad)
+        sample = self._imu.get(t)
+        if sample is None:
+            sample = self._imu[t] = np.full((2, 2, 3), np.nan)
+            self._imu_quads[t] = set()
+        sample[0, quad] = rates_flu
+        sample[1, quad] = specific_force_flu
+        self._imu_quads[t].add(quad)
 
     def has_imu(self, time_us: int) -> bool:
         """True once both quads' IMU samples of ``time_us`` are in (or its step is taken)."""
@@ -300,16 +300,21 @@ class CableEkf:
         pos = np.asarray(pos, float).reshape(3, 3)
         quats = np.asarray(q_wxyz, float).reshape(2, 4)
         self._latest_frame = (int(time_us), pos, quats, np.asarray(visible, bool))
-        seen = [bool(v) and bool(np.all(np.isfinite(pos[b]))) for b, v in enumerate(visible)]
-        for k in range(2):
-            seen[k] = seen[k] and bool(np.all(np.isfinite(quats[k])))
+        finite = np.isfinite(pos).all(axis=1).tolist()
+        finite_q = np.isfinite(quats).all(axis=1).tolist() + [True]
+        seen = [bool(visible[b]) and finite[b] and finite_q[b] for b in range(3)]
         if not self._steps:
             if seen[0] and seen[1]:
                 self._start(int(time_us), pos, quats, seen[2])
             return
-        bodies = [(b, self._measurement(b, pos, quats)) for b in range(3) if seen[b]]
-        if not bodies:
+        if not any(seen):
             return
+        eulers = euler_zyx(quats) if seen[0] or seen[1] else None
+        bodies = [
+            (b, pos[2].copy() if b == 2 else np.concatenate([pos[b], eulers[b]]))
+            for b in range(3)
+            if seen[b]
+        ]
         t_us = int(time_us)
         steps = self._steps
         if t_us > steps[-1].time_us:  # captured after the newest step: fused when it is made
@@ -319,21 +324,15 @@ class CableEkf:
             self.late += 1
             return
         index = (t_us - steps[0].time_us) // self.imu_period_us
-        if index == 0:  # the oldest step has no stored prior: fuse into its posterior
-            first = steps[0]
-            first.z, first.P = self._fuse_mocap(first.z, first.P, bodies, t_us)
-        else:
-            steps[index].mocap.extend(bodies)
-            prev = steps[index - 1]
-            steps[index].z, steps[index].P, _ = self._step(prev.z, prev.P, steps[index])
-        for j in range(index + 1, len(steps)):
-            prev = steps[j - 1]
-            steps[j].z, steps[j].P, _ = self._step(prev.z, prev.P, steps[j])
-
-    def _measurement(self, body: int, pos, quats) -> np.ndarray:
-        if body == 2:
-            return pos[2].copy()
-        return np.concatenate([pos[body], euler_zyx(quats[body])])
+        step = steps[index]
+        if index > 0 and step.mocap:  # run again with its own frames first
+            self._run(steps[index - 1].z, steps[index - 1].P, [step])
+        # the mocap comes last in a step: fused into its posterior, it gives what the step run
+        # again with it would (the oldest step has no stored prior to run it from)
+        step.z, step.P = self._fuse_mocap(step.z, step.P, bodies, t_us)
+        step.mocap.extend(bodies)
+        if index + 1 < len(steps):
+            self._run(step.z, step.P, list(itertools.islice(steps, index + 1, None)))
 
     # -------------------------------------------------------------- the filter
     def _start(self, t_us: int, pos, quats, payload_seen: bool) -> None:
@@ -382,28 +381,27 @@ class CableEkf:
         there (None before the first mocap frame)."""
         if not self._steps:
             return None
-        last = self._steps[-1]
-        while last.time_us + self.imu_period_us <= t_us:
-            t = last.time_us + self.imu_period_us
+        new: list[_Step] = []
+        t = self._steps[-1].time_us + self.imu_period_us
+        while t <= t_us:
             imu = self._imu.pop(t, None)
-            quads = self._imu_quads.pop(t, set())
+            quads = self._imu_quads.pop(t, ())
             gyro = accel = None
             if imu is None or len(quads) < 2:
                 self._flags |= mav.TANDEM_ESTIMATOR_IMU_GAP
             else:
                 gyro = imu[0]
-                if not self._accel_aligned:
+                if not self._accel_aligned:  # at the newest posterior: the steps before first
+                    self._take(new)
+                    new = []
                     self._align_accel_bias(np.ascontiguousarray(imu[1]), self._command_at(t))
                 every = (t // self.imu_period_us) % self.s.accelerometer_every == 0
                 if every and self._fuse_accel:
                     accel = np.ascontiguousarray(imu[1])
-            step = _Step(t, self._command_at(t), gyro, accel, self._pending_mocap.pop(t, []))
-            step.z, step.P, nis = self._step(last.z, last.P, step)
-            if nis > self.s.gate_accelerometer:
-                self.accel_rejected += 1
-                self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
-            self._steps.append(step)
-            last = step
+            new.append(_Step(t, self._command_at(t), gyro, accel, self._pending_mocap.pop(t, [])))
+            t += self.imu_period_us
+        self._take(new)
+        last = self._steps[-1]
         while len(self._steps) > self._history_steps:
             self._steps.popleft()
         for old in [t for t in self._imu if t <= last.time_us]:
@@ -454,22 +452,50 @@ class CableEkf:
     def mocap_lost(self) -> bool:
         return bool(self._flags & mav.TANDEM_ESTIMATOR_MOCAP_LOST)
 
-    def _step(self, z, P, step: _Step) -> tuple[np.ndarray, np.ndarray, float]:
-        """Prior -> posterior over one IMU step: predict, gyro, accelerometer, then the mocap
-        captured there; (z, P, the accelerometers' NIS or -1)."""
-        with_gyro, with_accel = step.gyro is not None, step.accel is not None
-        if step.dqdd is None:  # once per step: a rewind re-runs it on the same Jacobian
-            params = kernels.with_mass(self._params, z[_M0])
-            step.dqdd = kernels.accel_jacobian(z, step.u, params) if with_accel else self._no_dqdd
-        z, P, nis = kernels.imu_step(
-            z, P, step.u, step.gyro if with_gyro else self._no_imu, with_gyro,
-            step.accel if with_accel else self._no_imu, with_accel, self._F, self._Bd, self._Q,
-            self._noise, self.s.gate_accelerometer, self.imu_period_us * 1e-6, self._params,
-            step.dqdd,
-        )  # fmt: skip
-        if step.mocap:
-            z, P = self._fuse_mocap(z, P, step.mocap, step.time_us)
-        return z, P, nis
+    def _take(self, steps: list[_Step]) -> None:
+        """Run new steps after the newest and keep them; count the accelerometers' rejections."""
+        if not steps:
+            return
+        last = self._steps[-1]
+        for nis in self._run(last.z, last.P, steps):
+            if nis > self.s.gate_accelerometer:
+                self.accel_rejected += 1
+                self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
+        self._steps.extend(steps)
+
+    def _run(self, z, P, steps: list[_Step]) -> list[float]:
+        """Prior -> posterior over consecutive IMU steps from the posterior (z, P) before the
+        first: predict, gyro, accelerometer (one kernel call for a run of steps), then the
+        mocap captured at a step; each step's posterior set. The accelerometers' NIS per step
+        (-1 where not fused)."""
+        out: list[float] = []
+        start = 0
+        while start < len(steps):
+            end = start
+            while end < len(steps) - 1 and not steps[end].mocap:
+                end += 1
+            batch = steps[start : end + 1]
+            known = np.array([s.dqdd is not None for s in batch])
+            dqdd = np.stack([self._no_dqdd if s.dqdd is None else s.dqdd for s in batch])
+            zs, Ps, nis = kernels.imu_steps(
+                z, P, np.stack([s.u for s in batch]),
+                np.stack([self._no_imu if s.gyro is None else s.gyro for s in batch]),
+                np.array([s.gyro is not None for s in batch]),
+                np.stack([self._no_imu if s.accel is None else s.accel for s in batch]),
+                np.array([s.accel is not None for s in batch]), dqdd, known, self._F,
+                self._Bd, self._Q, self._noise, self.s.gate_accelerometer,
+                self.imu_period_us * 1e-6, self._params,
+            )  # fmt: skip
+            for i, s in enumerate(batch):
+                s.z, s.P = zs[i], Ps[i]
+                s.dqdd = dqdd[i] if s.accel is not None else self._no_dqdd
+            last = batch[-1]
+            if last.mocap:
+                last.z, last.P = self._fuse_mocap(last.z, last.P, last.mocap, last.time_us)
+            z, P = last.z, last.P
+            out.extend(nis.tolist())
+            start = end + 1
+        return out
 
     @property
     def quad_mass_kg(self) -> float:
@@ -509,23 +535,25 @@ class CableEkf:
                 y = meas - pred
                 y[3:] = (y[3:] + math.pi) % (2 * math.pi) - math.pi
                 R, gate = self._R_quad, self.s.gate_quad
-            nis = kernels.innovation_nis(P, y, H, R)
+            since = self._gated_since[body]
+            reset_us = self.s.gate_reset_s * 1e6  # gated out this long in a row: reset
+            may_reset = since is not None and since <= t_us and t_us - since >= reset_us
+            z, P, nis, outcome = kernels.gated_update(
+                z, P, y, H, R, gate, self._reset_var, may_reset
+            )
             levels.append(nis / len(y))
             self._ratio = max(self._ratio, nis / gate)
-            if nis > gate:
+            if outcome != 0:
                 self.rejected += 1
                 self._flags |= mav.TANDEM_ESTIMATOR_REJECTED
-                since = self._gated_since[body]
+            if outcome == 1:
                 if since is None or t_us < since:
                     self._gated_since[body] = t_us
-                    continue
-                if t_us - since < self.s.gate_reset_s * 1e6:
-                    continue
-                P = P + np.diag(self._reset_var)  # gated out too long: the estimate is off
+                continue
+            if outcome == 2:  # gated out too long: the estimate is off
                 self.resets += 1
                 self._flags |= mav.TANDEM_ESTIMATOR_RESET
             self._gated_since[body] = None
-            z, P, _ = kernels.update(z, P, y, H, R)
             self._flags |= _FLAG_OF_BODY[body]
             if self._last_mocap_us is None or t_us > self._last_mocap_us:
                 self._last_mocap_us = t_us

@@ -32,23 +32,102 @@ ALPHA = (6, 16)  # alpha_k in x; beta_k at +2
 
 
 @njit(cache=True)
-def update(z, P, y, H, R):
-    """Kalman update of (z, P) by innovation y (m,), H (m, 52), R (m, m): (z, P, NIS)."""
-    PHt = P @ H.T
-    S = H @ PHt + R
-    Si_y = np.linalg.solve(S, y)
-    nis = float(y @ Si_y)
-    K = np.linalg.solve(S, PHt.T).T  # (51, m)
-    z = z + K @ y
-    P = P - K @ PHt.T
-    return z, 0.5 * (P + P.T), nis
+def _whiten(S, PHt, y):
+    """With S = L L^T (m, m; Cholesky by hand, m <= 6: no LAPACK call): (W = PHt L^-T (n, m),
+    v = L^-1 y (m,)), so that the gain's K y = W v, K S K^T = W W^T and the NIS is v . v."""
+    m = S.shape[0]
+    L = np.zeros((m, m))
+    for j in range(m):
+        s = S[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, m):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    n = PHt.shape[0]
+    W = np.empty((n, m))
+    for r in range(n):
+        for i in range(m):
+            s = PHt[r, i]
+            for k in range(i):
+                s -= W[r, k] * L[i, k]
+            W[r, i] = s / L[i, i]
+    v = np.empty(m)
+    for i in range(m):
+        s = y[i]
+        for k in range(i):
+            s -= L[i, k] * v[k]
+        v[i] = s / L[i, i]
+    return W, v
 
 
 @njit(cache=True)
-def innovation_nis(P, y, H, R) -> float:
-    """The normalised innovation squared of y under (P, H, R), without an update."""
-    S = H @ P @ H.T + R
-    return float(y @ np.linalg.solve(S, y))
+def _apply(z, P, W, v):
+    """(z + W v, P - W W^T) of a whitened update (:func:`_whiten`); P exactly symmetric (each
+    pair of entries computed once)."""
+    n, m = W.shape
+    zn = z + W @ v
+    Pn = np.empty_like(P)
+    for i in range(n):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(m):
+                s += W[i, k] * W[j, k]
+            Pn[i, j] = P[i, j] - s
+            Pn[j, i] = Pn[i, j]
+    return zn, Pn
+
+
+@njit(cache=True)
+def update(z, P, y, H, R):
+    """Kalman update of (z, P) by innovation y (m,), H (m, 52), R (m, m): (z, P, NIS)."""
+    PHt = P @ H.T
+    W, v = _whiten(H @ PHt + R, PHt, y)
+    zn, Pn = _apply(z, P, W, v)
+    return zn, Pn, float(v @ v)
+
+
+@njit(cache=True)
+def gated_update(z, P, y, H, R, gate, reset_var, may_reset):
+    """One motion-capture body: its NIS under (P, H, R); fused if it is within ``gate``, else
+    (``may_reset``) fused after adding ``reset_var`` (52,) to P's diagonal (the estimate is
+    off), else not. Returns (z, P, NIS, 0 fused / 1 rejected / 2 reset and fused)."""
+    PHt = P @ H.T
+    W, v = _whiten(H @ PHt + R, PHt, y)
+    nis = float(v @ v)
+    if nis <= gate:
+        zn, Pn = _apply(z, P, W, v)
+        return zn, Pn, nis, 0
+    if not may_reset:
+        return z, P, nis, 1
+    Pr = P.copy()
+    for i in range(P.shape[0]):
+        Pr[i, i] += reset_var[i]
+    PHt = Pr @ H.T
+    W, v = _whiten(H @ PHt + R, PHt, y)
+    zn, Pn = _apply(z, Pr, W, v)
+    return zn, Pn, nis, 2
+
+
+@njit(cache=True)
+def propagate(P, G, Q):
+    """F P F^T + Q (52, 52) for F whose rows on x are G (26, 52) and whose other rows are the
+    identity's (the biases, disturbance and mass are random walks): half the dense products."""
+    n_x = G.shape[0]
+    low = np.ascontiguousarray(P[n_x:]) @ G.T  # (26, 26): F P F^T below x, left of it
+    top = (G @ P) @ G.T
+    Pn = P + Q
+    for i in range(n_x):
+        for j in range(n_x):
+            Pn[i, j] = top[i, j] + Q[i, j]
+    for i in range(P.shape[0] - n_x):
+        for j in range(n_x):
+            Pn[n_x + i, j] = low[i, j] + Q[n_x + i, j]
+            Pn[j, n_x + i] = low[i, j] + Q[j, n_x + i]
+    return Pn
 
 
 @njit(cache=True)
@@ -77,11 +156,11 @@ def imu_step(
     p = with_mass(params, z[M0])
     x = _rk4_step(z[:N_X].copy(), u, h, p) + Bd @ z[D0:M0]
     heavier = _rk4_step(z[:N_X].copy(), u, h, with_mass(params, z[M0] + MASS_STEP_KG))
-    Fk = F.copy()
-    Fk[:N_X, M0] = (heavier + Bd @ z[D0:M0] - x) / MASS_STEP_KG
+    G = F[:N_X].copy()
+    G[:, M0] = (heavier + Bd @ z[D0:M0] - x) / MASS_STEP_KG
     zn = z.copy()
     zn[:N_X] = x
-    Pn = Fk @ P @ Fk.T + Q
+    Pn = propagate(P, G, Q)
     if with_gyro:
         zn, Pn = _fuse_gyro(zn, Pn, gyro, noise[0])
     nis = -1.0
@@ -92,10 +171,32 @@ def imu_step(
         y = accel.reshape(6) - pred
         Hd = np.ascontiguousarray(H[:, D0:M0])
         R = np.eye(6) * noise[1] + (Hd * noise[2:]) @ Hd.T
-        nis = innovation_nis(Pn, y, H, R)
-        if nis <= gate_accel:
-            zn, Pn, _ = update(zn, Pn, y, H, R)
+        zn, Pn, nis, _ = gated_update(zn, Pn, y, H, R, gate_accel, np.empty(0), False)
     return zn, Pn, nis
+
+
+@njit(cache=True)
+def imu_steps(
+    z, P, us, gyro, with_gyro, accel, with_accel, dqdd, known, F, Bd, Q, noise, gate_accel, h,
+    params,
+):  # fmt: skip
+    """n IMU steps (:func:`imu_step`) from the posterior (z, P) before the first, in one call:
+    us (n, 8), gyro and accel (n, 2, 3), with_gyro and with_accel (n,); dqdd (n, 13, 26)
+    where ``known`` (n,), else filled in here at the step's prior (:func:`accel_jacobian`,
+    for a step that fuses the accelerometers; a rewind runs the step again on the same).
+    Returns (every step's z (n, 52), P (n, 52, 52), the accelerometers' NIS (n,), -1.0 where
+    not measured)."""
+    n = us.shape[0]
+    zs, Ps, nis = np.empty((n, N_Z)), np.empty((n, N_Z, N_Z)), np.empty(n)
+    for i in range(n):
+        if with_accel[i] and not known[i]:
+            dqdd[i] = accel_jacobian(z, us[i], with_mass(params, z[M0]))
+        z, P, nis[i] = imu_step(
+            z, P, us[i], gyro[i], with_gyro[i], accel[i], with_accel[i], F, Bd, Q, noise,
+            gate_accel, h, params, dqdd[i],
+        )  # fmt: skip
+        zs[i], Ps[i] = z, P
+    return zs, Ps, nis
 
 
 @njit(cache=True)
