@@ -309,7 +309,7 @@ class CableEkf:
             return
         if not any(seen):
             return
-        eulers = euler_zyx(quats) if seen[0] or seen[1] else None
+        eulers = euler_zyx(quats)  # both quads in one call (NaN for one not seen)
         bodies = [
             (b, pos[2].copy() if b == 2 else np.concatenate([pos[b], eulers[b]]))
             for b in range(3)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from common.vehicle import load_vehicle
-from flight.model import QUAD_Q_OFFSET, X_INDEX, X_PAYLOAD_POS, X_PAYLOAD_VEL, split_state
+from flight.model import QUAD_Q_OFFSET, X_INDEX
 from messages.state import cable_angles, euler_zyx
 
 # state index of alpha_k, the first of quad k's ten entries (alpha, alpha rate, ..., psi rate)
@@ -90,50 +90,55 @@ def rigid_body_state(x, cable_length_m: float | None = None):
     """Inverse of :func:`paper_state`: x (26,) -> (quad_pos, quad_vel, quad_quat_wxyz,
     quad_body_rates, payload_pos, payload_vel) with the shapes above.
 
-    cable_length_m defaults to the configured vehicle's cable length.
+    cable_length_m defaults to the configured vehicle's cable length. Scalar arithmetic on
+    Python floats, as :func:`paper_state`'s rates (the fc on sensors calls it every actuator
+    step).
     """
     if cable_length_m is None:
         cable_length_m = load_vehicle().cable_length
     x = np.asarray(x, dtype=float)
-    q, qd = split_state(x)
-    quad_pos = np.empty((2, 3))
-    quad_vel = np.empty((2, 3))
-    quats = np.empty((2, 4))
-    rates = np.empty((2, 3))
-    for k, o in enumerate(QUAD_Q_OFFSET):
-        alpha, beta = q[o], q[o + 1]
-        rho = np.array([-np.sin(beta), -np.cos(alpha) * np.cos(beta), np.sin(alpha) * np.cos(beta)])
-        r_a, r_b = _cable_partials(alpha, beta)
-        quad_pos[k] = q[0:3] + cable_length_m * rho
-        quad_vel[k] = qd[0:3] + cable_length_m * (r_a * qd[o] + r_b * qd[o + 1])
-        phi, theta, psi = q[o + 2 : o + 5]
-        quats[k] = _quat_zyx(phi, theta, psi)
-        rates[k] = _w_matrix(phi, theta) @ qd[o + 2 : o + 5]
-    return quad_pos, quad_vel, quats, rates, x[X_PAYLOAD_POS].copy(), x[X_PAYLOAD_VEL].copy()
-
-
-def _cable_partials(alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """d rho / d alpha and d rho / d beta (3,) each; orthogonal, norms cos(beta) and 1."""
-    sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
-    return np.array([0.0, sa * cb, ca * cb]), np.array([-cb, ca * sb, -sa * sb])
-
-
-def _quat_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Scalar-first quaternion [w, x, y, z] of Rz(psi) Ry(theta) Rx(phi)."""
-    cf, sf = np.cos(phi / 2), np.sin(phi / 2)
-    ct, st = np.cos(theta / 2), np.sin(theta / 2)
-    cs, ss = np.cos(psi / 2), np.sin(psi / 2)
-    return np.array(
-        [
-            cf * ct * cs + sf * st * ss,
-            sf * ct * cs - cf * st * ss,
-            cf * st * cs + sf * ct * ss,
-            cf * ct * ss - sf * st * cs,
-        ]
+    if not np.all(np.isfinite(x)):  # no estimate yet (NaN), or a diverged one
+        nan = np.full((2, 3), np.nan)
+        return nan, nan.copy(), np.full((2, 4), np.nan), nan.copy(), nan[0].copy(), nan[1].copy()
+    v = x.tolist()
+    length = float(cable_length_m)
+    px, pvx, py, pvy, pz, pvz = v[0:6]
+    pos, vel, quats, rates = [], [], [], []
+    for o in QUAD_Q_OFFSET:
+        alpha, dalpha, beta, dbeta, phi, dphi, theta, dtheta, psi, dpsi = v[2 * o : 2 * o + 10]
+        sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
+        # rho = (-sb, -ca cb, sa cb); d rho / d alpha = (0, sa cb, ca cb);
+        # d rho / d beta = (-cb, ca sb, -sa sb)
+        pos.append((px - length * sb, py - length * ca * cb, pz + length * sa * cb))
+        vel.append((
+            pvx + length * (-cb * dbeta),
+            pvy + length * (sa * cb * dalpha + ca * sb * dbeta),
+            pvz + length * (ca * cb * dalpha - sa * sb * dbeta),
+        ))  # fmt: skip
+        quats.append(_quat_zyx(phi, theta, psi))
+        sf, cf, st, ct = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        # Omega = W(phi, theta) d(eta)/dt (eq. 1)
+        rates.append(
+            (dphi - st * dpsi, cf * dtheta + sf * ct * dpsi, -sf * dtheta + cf * ct * dpsi)
+        )
+    return (
+        np.array(pos),
+        np.array(vel),
+        np.array(quats),
+        np.array(rates),
+        np.array([px, py, pz]),
+        np.array([pvx, pvy, pvz]),
     )
 
 
-def _w_matrix(phi: float, theta: float) -> np.ndarray:
-    """W (3, 3) of eq. (1)."""
-    sf, cf, st, ct = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
-    return np.array([[1.0, 0.0, -st], [0.0, cf, sf * ct], [0.0, -sf, cf * ct]])
+def _quat_zyx(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """Scalar-first quaternion (w, x, y, z) of Rz(psi) Ry(theta) Rx(phi)."""
+    cf, sf = math.cos(phi / 2), math.sin(phi / 2)
+    ct, st = math.cos(theta / 2), math.sin(theta / 2)
+    cs, ss = math.cos(psi / 2), math.sin(psi / 2)
+    return (
+        cf * ct * cs + sf * st * ss,
+        sf * ct * cs - cf * st * ss,
+        cf * st * cs + sf * ct * ss,
+        cf * ct * ss - sf * st * cs,
+    )
