@@ -403,3 +403,50 @@ def test_the_quads_mass_is_estimated(parts):
     assert mass > 0.565 and np.linalg.norm(err) < 1e-3
     nominal, err = wobbled_mass(parts, 1.0)
     assert abs(nominal - 0.55) < 0.003 and np.linalg.norm(err) < 1e-3
+
+
+def _covariance(n: int, seed: int) -> np.ndarray:
+    a = np.random.default_rng(seed).standard_normal((n, n)) * 1e-2
+    return a @ a.T + np.eye(n) * 1e-4
+
+
+def test_the_block_prediction_is_the_dense_one(parts):
+    """kernels.propagate (F's identity rows used) gives F P F^T + Q to round-off."""
+    vehicle, dm, model, est = parts
+    ekf = CableEkf(est, model, dm, IMU_US, vehicle.cable_length)
+    F = ekf._F.copy()
+    F[: kernels.N_X, kernels.M0] = np.random.default_rng(1).standard_normal(kernels.N_X) * 1e-3
+    P = _covariance(kernels.N_Z, 2)
+    got = kernels.propagate(P, np.ascontiguousarray(F[: kernels.N_X]), ekf._Q)
+    want = F @ P @ F.T + ekf._Q
+    assert np.max(np.abs(got - want)) < 1e-12 * np.max(np.abs(want))
+
+
+def test_the_updates_are_the_kalman_update(parts):
+    """kernels.update and gated_update (Cholesky by hand) against K = P H^T S^-1 by numpy; a
+    body outside its gate leaves (z, P) as they were, or with a reset adds reset_var first."""
+    vehicle, *_ = parts
+    P = _covariance(kernels.N_Z, 3)
+    z = np.random.default_rng(4).standard_normal(kernels.N_Z)
+    _, H = kernels.quad_pose_model(z, 1, vehicle.cable_length)
+    R = np.diag([1e-8] * 3 + [1e-6] * 3)
+    y = np.random.default_rng(5).standard_normal(6) * 1e-3
+
+    def textbook(P):
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        return z + K @ y, P - K @ S @ K.T, float(y @ np.linalg.solve(S, y))
+
+    zu, Pu, nis = kernels.update(z, P, y, H, R)
+    zt, Pt, nist = textbook(P)
+    assert np.allclose(zu, zt, rtol=0, atol=1e-12) and np.allclose(Pu, Pt, rtol=0, atol=1e-12)
+    assert nis == pytest.approx(nist, rel=1e-9) and np.array_equal(Pu, Pu.T)
+    reset = np.full(kernels.N_Z, 1e-2)
+    zg, Pg, nisg, outcome = kernels.gated_update(z, P, y, H, R, nis * 2, reset, False)
+    assert outcome == 0 and np.array_equal(zg, zu) and np.array_equal(Pg, Pu) and nisg == nis
+    zg, Pg, _, outcome = kernels.gated_update(z, P, y, H, R, nis / 2, reset, False)
+    assert outcome == 1 and np.array_equal(zg, z) and np.array_equal(Pg, P)
+    zg, Pg, nisg, outcome = kernels.gated_update(z, P, y, H, R, nis / 2, reset, True)
+    zt, Pt, _ = textbook(P + np.diag(reset))
+    assert outcome == 2 and nisg == nis  # the gate's NIS is the one before the reset
+    assert np.allclose(zg, zt, rtol=0, atol=1e-12) and np.allclose(Pg, Pt, rtol=0, atol=1e-12)
