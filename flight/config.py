@@ -267,7 +267,7 @@ class EstimatorSettings:
         units="s",
         gt=0,
         doc="a body rejected by its gate for this long: the filter, not the sensor, is off; "
-        "its covariance is reset to the first estimate's and the frame fused",
+        "the first estimate's variances are added to its covariance and the frame fused",
     )
     history_s: float = param(
         units="s", gt=0, le=1.0, doc="how late a motion-capture frame may still be fused"

@@ -36,8 +36,9 @@ from its ``time_us`` on (the simulator holds a command until the next).
   dropouts are bodies not
   visible in a frame. A body gated out for ``gate_reset_s`` in a row is no outlier: the
   estimate is off (an unmodelled push outran the disturbance states, and the other bodies'
-  poses hold it there); its covariance is reset to the first estimate's (the 26-state's and
-  the disturbance's; the biases keep theirs) and the frame fused (counted, flagged).
+  poses hold it there); the first estimate's variances are added to its covariance's
+  diagonal (the 26-state's and the disturbance's; the biases' and the cross-covariances
+  stay) and the frame fused (counted, flagged).
 - **Adaptive disturbance walk** (with the payload marker): while the motion capture's
   innovations run above ``disturbance_adapt_level`` (NIS per degree of freedom, frame mean)
   the disturbance's random walk grows, up to ``disturbance_random_walk_max``, and decays
