@@ -10,6 +10,7 @@ fail to bind, while the ground's start-up wait heard the other stack's heartbeat
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -29,17 +30,41 @@ from messages.ports import shifted
 STACK_ROLES = {"simulator": "sim", "flight": "fc", "recorder": "recorder"}
 
 
-# Each process checks its own files with its own loaders (tandem-sim --check-config, tandem-fc
-# check-config, tandem-mavlink --check-config, tandem-recorder --check-config), all at once: ground/ imports no other
-# process's package (the import rule, tests/test_import_rule.py). The shared files (common/,
-# messages/) and the ground station's own are checked here.
+# Each process checks its own files with its own loaders: its check entry point (tandem-sim
+# --check-config, tandem-fc check-config, tandem-mavlink --check-config, tandem-recorder
+# --check-config), all four run one after the other in ONE interpreter started for them
+# (CHECK_RUNNER): ground/ imports no other process's package (the import rule,
+# tests/test_import_rule.py), the check process imports each by its name. One interpreter
+# instead of four: numpy, messages/ and common/ loaded once (issue 27: 1.4 -> 0.5 s wall and
+# 0.68 -> 0.23 s CPU at load ~15). The shared files (common/, messages/) and the ground
+# station's own are checked here.
 NODE_CHECKS = (
-    ("tandem-sim", ("-m", "sim", "--check-config"), True),
-    ("tandem-fc", ("-m", "flight", "check-config"), True),
-    ("tandem-mavlink", ("-m", "bridge", "--check-config"), False),
-    ("tandem-recorder", ("-m", "recorder", "--check-config"), False),
-)  # (name, arguments, takes --preset)
+    ("tandem-sim", "sim", ("--check-config",), True),
+    ("tandem-fc", "flight", ("check-config",), True),
+    ("tandem-mavlink", "bridge", ("--check-config",), False),
+    ("tandem-recorder", "recorder", ("--check-config",), False),
+)  # (name, package whose __main__.main(argv) checks, its arguments, takes --preset)
 CHECK_TIMEOUT_S = 30.0
+# argv[1]: JSON [[package, argv], ...]; prints one JSON line [[exit code, stderr], ...] (each
+# check's stdout and stderr captured; an exception is its check's failure, exit 1)
+CHECK_RUNNER = """
+import contextlib, importlib, io, json, sys
+results = []
+for package, argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = importlib.import_module(package + ".__main__").main(argv)
+        except SystemExit as exc:
+            code = exc.code if exc.code is None or isinstance(exc.code, int) else 1
+            if not isinstance(exc.code, int | None):
+                print(exc.code, file=sys.stderr)
+        except Exception as exc:
+            code = 1
+            print(f"{type(exc).__name__}: {exc}", file=sys.stderr)
+    results.append([code or 0, err.getvalue()])
+print(json.dumps(results))
+"""
 
 
 def check_config(config_dir: str | Path | None, preset: str | None = None) -> None:
@@ -54,26 +79,28 @@ def check_config(config_dir: str | Path | None, preset: str | None = None) -> No
     load_timing(directory, preset)
     load_reach(directory)
     load_limits(directory)
-    procs = []
-    for name, argv, takes_preset in NODE_CHECKS:
+    checks = []
+    for _, package, argv, takes_preset in NODE_CHECKS:
         extra = ("--preset", preset) if preset and takes_preset else ()
-        cmd = [sys.executable, *argv, "--config", str(directory), *extra]
-        procs.append((name, subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)))
-    errors = []
-    for name, proc in procs:
-        try:
-            _, err = proc.communicate(timeout=CHECK_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            errors.append(f"{name}: the config check took over {CHECK_TIMEOUT_S:.0f} s")
-            continue
-        if proc.returncode == 2:
-            errors.append(err.strip().removeprefix(f"{name}: config error: "))
-        elif proc.returncode != 0:
+        checks.append([package, [*argv, "--config", str(directory), *extra]])
+    cmd = [sys.executable, "-c", CHECK_RUNNER, json.dumps(checks)]
+    try:
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=CHECK_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        raise ConfigError(f"the config checks took over {CHECK_TIMEOUT_S:.0f} s") from None
+    try:
+        results = json.loads(run.stdout.splitlines()[-1])
+    except (IndexError, ValueError):
+        lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+        raise ConfigError(
+            f"the config checks failed (exit {run.returncode}): {lines[-1] if lines else ''}"
+        ) from None
+    for (name, *_), (code, err) in zip(NODE_CHECKS, results, strict=True):
+        if code == 2:
+            raise ConfigError(err.strip().removeprefix(f"{name}: config error: "))
+        if code != 0:
             lines = [ln for ln in err.splitlines() if ln.strip()]
-            errors.append(f"{name}: the config check failed: {lines[-1] if lines else ''}")
-    if errors:
-        raise ConfigError(errors[0])
+            raise ConfigError(f"{name}: the config check failed: {lines[-1] if lines else ''}")
 
 
 def _local_port(endpoint: str) -> tuple[str, int] | None:
