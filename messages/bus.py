@@ -93,7 +93,14 @@ ZENOH_TRANSPORT = {
     # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
     # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s).
     "connect/retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+    # open returns at once; Bus waits for the peers itself (PEER_WAIT_S, :meth:`Bus._wait_peers`)
+    "open/return_conditions/connect_scouted": False,
 }
+# The longest a session waits at open for its connect endpoints' peers: Zenoh's scouting delay,
+# which its own wait (connect_scouted) always sat out in full, even with every peer linked in
+# a few ms (issue 27: 0.5 s of each node's start-up). Bus returns once each is linked.
+PEER_WAIT_S = 0.5
+PEER_POLL_S = 0.002
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
@@ -240,9 +247,11 @@ class Bus:
         """``poll_s``: deliver frames from a thread that drains Zenoh every ``poll_s`` seconds
         (None: Zenoh's callback per frame); ``polled``: only the frames of these message names
         (None: all; a subscription to every name is then delivered per frame);
-        ``wait_peers``: the session opens once Zenoh's scouting delay (0.5 s) has passed for
-        the peers to connect (False: at once, the peers connect in the background: for a
-        session that waits for what it hears anyway)."""
+        ``wait_peers``: the session opens once it has a link to as many peers as it has
+        connect endpoints (each one's node, when it is up), or after :data:`PEER_WAIT_S` (a
+        session without connect endpoints: always that long, for its peers to connect to it);
+        False: at once, the peers connect in the background: for a session that waits for
+        what it hears anyway."""
         if poll_s is not None and not poll_s > 0:
             raise ValueError(f"poll_s must be > 0, got {poll_s}")
         if polled is not None:
@@ -282,8 +291,6 @@ class Bus:
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
         for path, value in ZENOH_TRANSPORT.items():
             zconf.insert_json5(path, json.dumps(value))
-        if not wait_peers:
-            zconf.insert_json5("open/return_conditions/connect_scouted", "false")
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
                 zconf,
@@ -296,6 +303,8 @@ class Bus:
                 self._withheld,
             )
         self._session = zenoh.open(zconf)
+        if wait_peers:
+            self._wait_peers(len(connect))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
         # slot -> (Zenoh subscriber, its delivery-path id: a frame seen again on the same
@@ -324,6 +333,19 @@ class Bus:
         if poll_s is not None:
             self._poller = threading.Thread(target=self._poll_loop, name="bus-poll", daemon=True)
             self._poller.start()
+
+    def _wait_peers(self, expected: int) -> None:
+        """Until the session is linked to ``expected`` peers (or routers), at most
+        :data:`PEER_WAIT_S`; ``expected`` 0: that long (peers that connect to this one)."""
+        if not expected:
+            time.sleep(PEER_WAIT_S)
+            return
+        deadline = time.monotonic() + PEER_WAIT_S
+        info = self._session.info
+        while len(list(info.peers_zid())) + len(list(info.routers_zid())) < expected:
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(PEER_POLL_S)
 
     def __enter__(self) -> Bus:
         return self
