@@ -16,6 +16,7 @@ import sys
 import time
 
 from common.config import ConfigError
+from common.process_exit import exit_now
 
 
 def _serve(args) -> int:
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         return _probe(args)
     if args.command == "signing":
         return _signing(args)
-    return _serve(args)
+    exit_now(_serve(args))  # closed: no module teardown
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from common.config import ConfigError
+from common.process_exit import exit_now
 from messages.dialect import CONTROLLER_IDS
 
 
@@ -69,7 +70,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     from flight.run import run
 
-    return run(args)
+    exit_now(run(args))  # closed and written: no module teardown (0.4-1 s with numba loaded)
 
 
 def _check_config(args: argparse.Namespace) -> int:

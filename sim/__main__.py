@@ -8,6 +8,7 @@ import signal
 import sys
 
 from common.config import ConfigError, config_path
+from common.process_exit import exit_now
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from messages.config import load_bus_config
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()
-    return 0
+    exit_now(0)  # closed and written: no module teardown (0.4-1 s with numba loaded)
 
 
 if __name__ == "__main__":
