@@ -8,6 +8,7 @@ import argparse
 import sys
 
 from common.config import ConfigError
+from common.process_exit import exit_now
 from messages.ports import PORT_OFFSET_ENV, PortOffsetError
 
 
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         from recorder.node import run_record
 
-        return run_record(args)
+        exit_now(run_record(args))  # files merged and closed: no module teardown (~0.5 s)
     except ConfigError as exc:
         print(f"tandem-recorder: config error: {exc}", file=sys.stderr)
         return 2
