@@ -89,10 +89,12 @@ ZENOH_TRANSPORT = {
     # round trip p50 ~880 -> ~520 us (docs/BENCHMARKS.md, "Issue 14 (perf)").
     "transport/unicast/lowlatency": True,
     "transport/unicast/qos/enabled": False,
-    # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 1 s
+    # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 0.25 s
     # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
-    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s).
-    "connect/retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s; a 1 s cap still
+    # cost `demo`, whose session listens nowhere, up to 1 s: issue 27). A refused loopback
+    # connect costs microseconds.
+    "connect/retry": {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 2},
     # open returns at once; Bus waits for the peers itself (PEER_WAIT_S, :meth:`Bus._wait_peers`)
     "open/return_conditions/connect_scouted": False,
 }
