@@ -73,25 +73,30 @@ def check_config(config_dir: str | Path | None, preset: str | None = None) -> No
     directory = resolve_config_dir(config_dir)
     if not directory.is_dir():
         raise ConfigError(f"{directory}: config directory not found")
-    load_bus_config(directory, verify_keyring=False)
-    load_vehicle(directory)
-    load_bounds(directory)
-    load_timing(directory, preset)
-    load_reach(directory)
-    load_limits(directory)
     checks = []
     for _, package, argv, takes_preset in NODE_CHECKS:
         extra = ("--preset", preset) if preset and takes_preset else ()
         checks.append([package, [*argv, "--config", str(directory), *extra]])
     cmd = [sys.executable, "-c", CHECK_RUNNER, json.dumps(checks)]
+    # the nodes' checks run while this process checks the shared files (their error first)
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as run:
+        try:
+            load_bus_config(directory, verify_keyring=False)
+            load_vehicle(directory)
+            load_bounds(directory)
+            load_timing(directory, preset)
+            load_reach(directory)
+            load_limits(directory)
+            out, err = run.communicate(timeout=CHECK_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            raise ConfigError(f"the config checks took over {CHECK_TIMEOUT_S:.0f} s") from None
+        finally:
+            if run.poll() is None:
+                run.kill()
     try:
-        run = subprocess.run(cmd, capture_output=True, text=True, timeout=CHECK_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        raise ConfigError(f"the config checks took over {CHECK_TIMEOUT_S:.0f} s") from None
-    try:
-        results = json.loads(run.stdout.splitlines()[-1])
+        results = json.loads(out.splitlines()[-1])
     except (IndexError, ValueError):
-        lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
+        lines = [ln for ln in err.splitlines() if ln.strip()]
         raise ConfigError(
             f"the config checks failed (exit {run.returncode}): {lines[-1] if lines else ''}"
         ) from None

@@ -182,7 +182,7 @@ def wait_stack(alive, stack: launcher.Stack, started: tuple[float, bool], stop=N
         eprint_progress(f"waiting for tandem-{node}{doing} ...", left_s)
 
     try:
-        wait_heard(stack, alive, timeout_s, stop=stop, on_wait=waiting, poll_s=0.05)
+        wait_heard(stack, alive, timeout_s, stop=stop, on_wait=waiting)
     except NodeExited as exc:
         raise UsageError(str(exc)) if exc.code == EXIT_USAGE else NoLink(str(exc)) from None
     except NodeSilent as exc:
