@@ -81,6 +81,7 @@ REPORTED_REASONS = tuple(r for r in DROP_REASONS if r not in LOCAL_REASONS)
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 ZENOH_TRANSPORT = {
     # Zenoh's low-latency unicast transport: a put writes its frame to the link from the
     # publishing thread (the default transport hands it to a tx thread: a wake-up per frame);
@@ -89,12 +90,11 @@ ZENOH_TRANSPORT = {
     # round trip p50 ~880 -> ~520 us (docs/BENCHMARKS.md, "Issue 14 (perf)").
     "transport/unicast/lowlatency": True,
     "transport/unicast/qos/enabled": False,
-    # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 0.25 s
+    # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 1 s
     # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
-    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s; a 1 s cap still
-    # cost `demo`, whose session listens nowhere, up to 1 s: issue 27). A refused loopback
-    # connect costs microseconds.
-    "connect/retry": {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 2},
+    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s). A session that
+    # listens nowhere at most every CLIENT_RETRY_MAX_MS.
+    "connect/retry": CONNECT_RETRY,
     # open returns at once; Bus waits for the peers itself (PEER_WAIT_S, :meth:`Bus._wait_peers`)
     "open/return_conditions/connect_scouted": False,
 }
@@ -102,6 +102,10 @@ ZENOH_TRANSPORT = {
 # which its own wait (connect_scouted) always sat out in full, even with every peer linked in
 # a few ms (issue 27: 0.5 s of each node's start-up). Bus returns once each is linked.
 PEER_WAIT_S = 0.5
+# A session that listens nowhere (tandem-gcs demo's, a one-shot command's) is linked to a node
+# only by its own connect retries: capped at 1 s, a node ready at t was linked up to 1 s later
+# (issue 27); a refused loopback connect costs microseconds.
+CLIENT_RETRY_MAX_MS = 250
 PEER_POLL_S = 0.002
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
@@ -293,6 +297,9 @@ class Bus:
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
         for path, value in ZENOH_TRANSPORT.items():
             zconf.insert_json5(path, json.dumps(value))
+        if not config.listen:
+            retry = {**CONNECT_RETRY, "period_max_ms": CLIENT_RETRY_MAX_MS}
+            zconf.insert_json5("connect/retry", json.dumps(retry))
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
                 zconf,
