@@ -95,12 +95,13 @@ ZENOH_TRANSPORT = {
     # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s). A session that
     # listens nowhere at most every CLIENT_RETRY_MAX_MS.
     "connect/retry": CONNECT_RETRY,
-    # open returns at once; Bus waits for the peers itself (PEER_WAIT_S, :meth:`Bus._wait_peers`)
-    "open/return_conditions/connect_scouted": False,
 }
-# The longest a session waits at open for its connect endpoints' peers: Zenoh's scouting delay,
-# which its own wait (connect_scouted) always sat out in full, even with every peer linked in
-# a few ms (issue 27: 0.5 s of each node's start-up). Bus returns once each is linked.
+# Zenoh's own wait at open (connect_scouted) sits out its whole scouting delay, 0.5 s, even with
+# every peer linked in a few ms. A session that listens nowhere (a one-shot command's) waits
+# instead until it is linked to each of its connect endpoints' peers, at most PEER_WAIT_S
+# (issue 27). The nodes keep Zenoh's wait: with the early return for them too, lockstep
+# flights ran 20-80 % slower (bench/exchange_profile.py, 4 of 4 runs, load 5-10; not
+# understood).
 PEER_WAIT_S = 0.5
 # A session that listens nowhere (tandem-gcs demo's, a one-shot command's) is linked to a node
 # only by its own connect retries: capped at 1 s, a node ready at t was linked up to 1 s later
@@ -253,11 +254,11 @@ class Bus:
         """``poll_s``: deliver frames from a thread that drains Zenoh every ``poll_s`` seconds
         (None: Zenoh's callback per frame); ``polled``: only the frames of these message names
         (None: all; a subscription to every name is then delivered per frame);
-        ``wait_peers``: the session opens once it has a link to as many peers as it has
-        connect endpoints (each one's node, when it is up), or after :data:`PEER_WAIT_S` (a
-        session without connect endpoints: always that long, for its peers to connect to it);
-        False: at once, the peers connect in the background: for a session that waits for
-        what it hears anyway."""
+        ``wait_peers``: the session opens once Zenoh's scouting delay (0.5 s) has passed for
+        the peers to connect; a session that listens nowhere, once it has a link to as many
+        peers as it has connect endpoints (each one's node, when it is up), at most
+        :data:`PEER_WAIT_S`; False: at once, the peers connect in the background: for a
+        session that waits for what it hears anyway."""
         if poll_s is not None and not poll_s > 0:
             raise ValueError(f"poll_s must be > 0, got {poll_s}")
         if polled is not None:
@@ -300,6 +301,9 @@ class Bus:
         if not config.listen:
             retry = {**CONNECT_RETRY, "period_max_ms": CLIENT_RETRY_MAX_MS}
             zconf.insert_json5("connect/retry", json.dumps(retry))
+        own_wait = wait_peers and not config.listen and bool(connect)
+        if not wait_peers or own_wait:
+            zconf.insert_json5("open/return_conditions/connect_scouted", "false")
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
                 zconf,
@@ -312,7 +316,7 @@ class Bus:
                 self._withheld,
             )
         self._session = zenoh.open(zconf)
-        if wait_peers:
+        if own_wait:
             self._wait_peers(len(connect))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
@@ -345,10 +349,7 @@ class Bus:
 
     def _wait_peers(self, expected: int) -> None:
         """Until the session is linked to ``expected`` peers (or routers), at most
-        :data:`PEER_WAIT_S`; ``expected`` 0: that long (peers that connect to this one)."""
-        if not expected:
-            time.sleep(PEER_WAIT_S)
-            return
+        :data:`PEER_WAIT_S`."""
         deadline = time.monotonic() + PEER_WAIT_S
         info = self._session.info
         while len(list(info.peers_zid())) + len(list(info.routers_zid())) < expected:
