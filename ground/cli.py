@@ -194,7 +194,10 @@ def cmd_demo(args) -> int:
         started = up.start_stack(up.StackOptions.from_args(args), stack)
         with session(args, on_text=TextPrinter(), need=None) as s:
             up.wait_stack(s.link.alive, stack, started)
-            summary, code = fly(s, spec.build(), flight_options(args, spec), on_progress=eprint)
+            summary, code = fly(
+                s, spec.build(), flight_options(args, spec), on_progress=eprint,
+                on_heard=stack.terminate,  # the nodes stop while the summary is computed
+            )  # fmt: skip
             s.close(linger=False)  # what it sent was answered: no close_linger before the stop
         codes = stack.stop()
     if any(c not in (0, -signal.SIGTERM) for c in codes.values()):

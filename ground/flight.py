@@ -235,13 +235,16 @@ def fly(
     options: FlightOptions,
     recording: str | None = None,
     on_progress: Callable[[str], None] | None = None,
+    on_heard: Callable[[], None] | None = None,
 ) -> tuple[FlightSummary, int]:
     """Upload, start and follow one flight of ``traj`` (a :mod:`ground.trajectories` object;
     ignored with ``options.line_to``); returns (summary, EXIT_OK, EXIT_DIVERGED or EXIT_DEGRADED).
 
     Raises UsageError (bad trajectory), Refused (the vehicle refused the controller, the
     mission or its start, or reports a diverged flight), NoLink. ``recording``: the file to
-    name when no recorder answers; ``on_progress(text)``: progress lines.
+    name when no recorder answers; ``on_progress(text)``: progress lines; ``on_heard()``:
+    called once the flight's last frames are heard, before its summary is computed from
+    them (``demo`` starts its stack's stop there: the summary needs nothing more).
     """
     progress = on_progress or (lambda text: None)
     link = session.link
@@ -354,6 +357,8 @@ def fly(
         heard.wait(window, LISTEN_AFTER_END_S, load_timing(session.config_dir).control_period_s)
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
+        if on_heard is not None:
+            on_heard()
         summary = flight_summary(
             window,
             {us: decode_sim_state(m) for us, m in list(states.items())},

@@ -60,6 +60,7 @@ class _Child:
     restarts: int = 0
     restart_at: float | None = None  # monotonic time of the pending restart
     stop_last: bool = False  # stopped once the others have exited (one they stream to)
+    terminated: bool = False  # sent its SIGTERM (Stack.terminate or stop)
 
 
 class Stack:
@@ -148,7 +149,7 @@ class Stack:
             elif now >= c.restart_at:
                 c.restarts += 1
                 c.restart_at = None
-                c.proc = self._spawn(name, c.script, c.args, c.env)
+                c.proc, c.terminated = self._spawn(name, c.script, c.args, c.env), False
                 said.append(f"{name} restarted (pid {c.proc.pid}, restart {c.restarts})")
         return said
 
@@ -194,15 +195,25 @@ class Stack:
         lines = raw.decode("utf-8", "replace").splitlines()
         return lines[1:] if size > LOG_TAIL_BYTES else lines  # the first one is cut
 
+    def terminate(self) -> None:
+        """SIGTERM every running child but the ``stop_last`` ones, without waiting: the first
+        step of :meth:`stop`, begun early (``demo``: while it computes its summary)."""
+        for c in self.children.values():
+            if not c.stop_last and not c.terminated and c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+                c.terminated = True
+
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> dict[str, int]:
-        """SIGTERM every child, wait up to ``timeout_s``, SIGKILL the rest; then the same for
-        the ``stop_last`` children; exit codes (in start order)."""
+        """SIGTERM every child (once: not again after :meth:`terminate`), wait up to
+        ``timeout_s``, SIGKILL the rest; then the same for the ``stop_last`` children; exit
+        codes (in start order)."""
         codes = {}
         for last in (False, True):
             group = {n: c for n, c in self.children.items() if c.stop_last == last}
             for c in group.values():
-                if c.proc.poll() is None:
+                if c.proc.poll() is None and not c.terminated:
                     c.proc.send_signal(signal.SIGTERM)
+                    c.terminated = True
             deadline = time.monotonic() + timeout_s
             for name, c in group.items():
                 try:

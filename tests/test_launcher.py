@@ -70,6 +70,33 @@ def test_a_stop_last_child_is_stopped_once_the_others_have_exited(tmp_path):
     assert stack.stop() == {"viewer": 0, "recorder": 0}
 
 
+def test_terminate_signals_once_without_waiting_and_stop_waits_for_the_exit(tmp_path):
+    """`demo` SIGTERMs its nodes while it computes its summary (Stack.terminate), then waits
+    in stop(): each node gets one SIGTERM (a second would cut a recorder's drain), the
+    stop_last viewer none until the others are gone."""
+    count = (
+        "import signal, sys, time\n"
+        "def stop(*_):\n"
+        "    print('SIGTERM', flush=True)\n"
+        "    time.sleep(0.3)\n"
+        "    raise SystemExit(0)\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "time.sleep(60)\n"
+    )
+    python = launcher.sys.executable
+    stack = launcher.Stack(tmp_path / "logs")
+    stack.start("viewer", python, ["-c", count], policy=launcher.OPTIONAL, stop_last=True)
+    stack.start("sim", python, ["-c", count])
+    time.sleep(1.0)  # both have set their handlers
+    t0 = time.monotonic()
+    stack.terminate()
+    assert time.monotonic() - t0 < 0.2  # it does not wait for the exit
+    time.sleep(0.1)
+    assert stack.exited() == {}  # (the sim is in its 0.3 s stop)
+    assert stack.stop() == {"viewer": 0, "sim": 0}
+    assert stack.log_tail("sim") == "SIGTERM" and stack.log_tail("viewer") == "SIGTERM"
+
+
 def test_new_lines_gives_each_whole_line_once(tmp_path):
     import sys
 
