@@ -357,6 +357,8 @@ def fly(
         heard.wait(window, LISTEN_AFTER_END_S, load_timing(session.config_dir).control_period_s)
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
+        for subscription in subscriptions:  # the summary reads what they fill: no more of it
+            subscription.close()  # (the hold after the flight goes on sending states)
         if on_heard is not None:
             on_heard()
         summary = flight_summary(

@@ -96,9 +96,10 @@ class TruthTrack:
 
     def between(self, start_us: int, end_us: int):
         """(time_us (K,), payload_pos (K, 3) m, cable_angles (K, 4) rad) in [start, end]."""
-        keys = sorted(k for k in self._rows if start_us <= k <= end_us)
-        pos = np.array([self._rows[k][0] for k in keys]).reshape(-1, 3)
-        ang = np.array([self._rows[k][1] for k in keys]).reshape(-1, 4)
+        rows = dict(self._rows)  # (a copy: a callback still running may add to it)
+        keys = sorted(k for k in rows if start_us <= k <= end_us)
+        pos = np.array([rows[k][0] for k in keys]).reshape(-1, 3)
+        ang = np.array([rows[k][1] for k in keys]).reshape(-1, 4)
         return np.array(keys, dtype=np.int64), pos, ang
 
 
