@@ -81,7 +81,6 @@ REPORTED_REASONS = tuple(r for r in DROP_REASONS if r not in LOCAL_REASONS)
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
-CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 ZENOH_TRANSPORT = {
     # Zenoh's low-latency unicast transport: a put writes its frame to the link from the
     # publishing thread (the default transport hands it to a tx thread: a wake-up per frame);
@@ -92,22 +91,9 @@ ZENOH_TRANSPORT = {
     "transport/unicast/qos/enabled": False,
     # A connect to a peer that is not up yet is retried after 0.1 s, doubling to at most 1 s
     # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
-    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s). A session that
-    # listens nowhere at most every CLIENT_RETRY_MAX_MS.
-    "connect/retry": CONNECT_RETRY,
+    # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s).
+    "connect/retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
 }
-# Zenoh's own wait at open (connect_scouted) sits out its whole scouting delay, 0.5 s, even with
-# every peer linked in a few ms. A session that listens nowhere (a one-shot command's) waits
-# instead until it is linked to each of its connect endpoints' peers, at most PEER_WAIT_S
-# (issue 27). The nodes keep Zenoh's wait: with the early return for them too, lockstep
-# flights ran 20-80 % slower (bench/exchange_profile.py, 4 of 4 runs, load 5-10; not
-# understood).
-PEER_WAIT_S = 0.5
-# A session that listens nowhere (tandem-gcs demo's, a one-shot command's) is linked to a node
-# only by its own connect retries: capped at 1 s, a node ready at t was linked up to 1 s later
-# (issue 27); a refused loopback connect costs microseconds.
-CLIENT_RETRY_MAX_MS = 250
-PEER_POLL_S = 0.002
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
@@ -255,10 +241,8 @@ class Bus:
         (None: Zenoh's callback per frame); ``polled``: only the frames of these message names
         (None: all; a subscription to every name is then delivered per frame);
         ``wait_peers``: the session opens once Zenoh's scouting delay (0.5 s) has passed for
-        the peers to connect; a session that listens nowhere, once it has a link to as many
-        peers as it has connect endpoints (each one's node, when it is up), at most
-        :data:`PEER_WAIT_S`; False: at once, the peers connect in the background: for a
-        session that waits for what it hears anyway."""
+        the peers to connect (False: at once, the peers connect in the background: for a
+        session that waits for what it hears anyway)."""
         if poll_s is not None and not poll_s > 0:
             raise ValueError(f"poll_s must be > 0, got {poll_s}")
         if polled is not None:
@@ -298,11 +282,7 @@ class Bus:
         zconf.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast_scouting))
         for path, value in ZENOH_TRANSPORT.items():
             zconf.insert_json5(path, json.dumps(value))
-        if not config.listen:
-            retry = {**CONNECT_RETRY, "period_max_ms": CLIENT_RETRY_MAX_MS}
-            zconf.insert_json5("connect/retry", json.dumps(retry))
-        own_wait = wait_peers and not config.listen and bool(connect)
-        if not wait_peers or own_wait:
+        if not wait_peers:
             zconf.insert_json5("open/return_conditions/connect_scouted", "false")
         if self._security is not None and config.security.zenoh_tls:
             secure_zenoh_config(
@@ -316,8 +296,6 @@ class Bus:
                 self._withheld,
             )
         self._session = zenoh.open(zconf)
-        if own_wait:
-            self._wait_peers(len(connect))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._routes: dict[int, tuple[frozenset, NodeId | None, Callback]] = {}
         # slot -> (Zenoh subscriber, its delivery-path id: a frame seen again on the same
@@ -346,16 +324,6 @@ class Bus:
         if poll_s is not None:
             self._poller = threading.Thread(target=self._poll_loop, name="bus-poll", daemon=True)
             self._poller.start()
-
-    def _wait_peers(self, expected: int) -> None:
-        """Until the session is linked to ``expected`` peers (or routers), at most
-        :data:`PEER_WAIT_S`."""
-        deadline = time.monotonic() + PEER_WAIT_S
-        info = self._session.info
-        while len(list(info.peers_zid())) + len(list(info.routers_zid())) < expected:
-            if time.monotonic() >= deadline:
-                return
-            time.sleep(PEER_POLL_S)
 
     def __enter__(self) -> Bus:
         return self
