@@ -275,8 +275,9 @@ class Recorder:
                 return
             self.step()
 
-    def _handle(self, item) -> None:
-        self._apply(self._rotation.heard(*item, now_wall_s=time.time()))
+    def _handle(self, item: tuple) -> None:
+        msg, seq, wall_s = item  # as queued by on_message
+        self._apply(self._rotation.heard(msg, seq, wall_s, now_wall_s=time.time()))
 
     def step(self) -> None:
         """One batch: every message queued until now into the current file (or held), its
