@@ -123,6 +123,16 @@ class Node:
         return code
 
 
+def wait_until(predicate, timeout: float = 30.0, poll_s: float = 0.02) -> bool:
+    """Whether ``predicate()`` came true within ``timeout`` s (polled every ``poll_s``)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(poll_s)
+    return True
+
+
 class Tap:
     """A bus session in the test that records every message it is sent, in arrival order."""
 
@@ -137,12 +147,7 @@ class Tap:
         return [m for m in list(self.messages) if m.get_type() == name]
 
     def wait_for(self, predicate, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return False
+        return wait_until(predicate, timeout, poll_s=0.05)
 
     def close(self) -> None:
         self.bus.close()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import zenoh
 
@@ -14,7 +13,7 @@ from messages.config import free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
 from messages.keyring import key_path, read_key
 from messages.signing import now_timestamp, sign_frame
-from tests.sil import make_config_dir
+from tests.sil import make_config_dir, wait_until
 from tests.test_messages_codec import garbage
 
 HEARTBEAT = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
@@ -27,15 +26,6 @@ def raw_session(connect: str) -> zenoh.Session:
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
-
-
-def wait_until(predicate, timeout: float = 30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 FRAME_LAYER = {

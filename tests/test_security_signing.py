@@ -5,7 +5,6 @@ of it between two real Zenoh sessions."""
 from __future__ import annotations
 
 import os
-import time
 
 import pytest
 
@@ -32,7 +31,7 @@ from messages.signing import (
     signature_fields,
     signature_matches,
 )
-from tests.sil import make_config_dir
+from tests.sil import make_config_dir, wait_until
 from tests.test_bus_processes import sim_state
 
 KEY = bytes(range(32))
@@ -170,15 +169,6 @@ def test_role_table_of_the_shipped_config():
     assert not table.allowed(keys.NodeId(66, 1), recorder_beat)  # unknown identity
     assert table.allowed(keys.SIMULATOR, sim_state(3))
     assert not table.allowed(keys.FLIGHT_CONTROLLER, sim_state(3))
-
-
-def wait_until(predicate, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def test_two_buses_sign_verify_and_a_bus_without_a_key_only_listens(tmp_path):

@@ -20,20 +20,12 @@ from messages.memory_bus import MemoryNetwork
 from sim.config import load_sim_config
 from sim.node import SimNode
 from sim.plant import Plant
+from tests.sil import wait_until
 
 VEHICLE = load_vehicle()
 CONFIG = load_sim_config()
 ARMED = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 WAITING, RUNNING = mav.TANDEM_SIM_STATUS_WAITING, mav.TANDEM_SIM_STATUS_RUNNING
-
-
-def wait_until(condition, timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 @pytest.fixture
