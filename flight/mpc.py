@@ -66,26 +66,15 @@ class TrackingQp:
     :class:`flight.qp_problem.TrackingProblem`); piqp solver set up once."""
 
     def __init__(self, problem: TrackingProblem, settings: PiqpSettings) -> None:
-        A, B, q, qf, r = problem.A, problem.B, problem.q, problem.qf, problem.r
-        soft_index, soft_lower, soft_upper = (
-            problem.soft_index,
-            problem.soft_lower,
-            problem.soft_upper,
-        )
-        du_min, du_max, du_step_max = problem.du_min, problem.du_max, problem.du_step_max
-        slack_l1, slack_quadratic = problem.slack_l1, problem.slack_quadratic
-        horizon, n_lin_rows = problem.horizon, problem.n_lin_rows
-        n, m = B.shape
-        N = horizon
+        p = problem
+        n, m = p.B.shape
+        N = p.horizon
         self.n, self.m, self.horizon = n, m, N
         self.scale = settings.input_scale
-        self.step = du_step_max
-        self._q, self._qf = np.asarray(q, float), np.asarray(qf, float)
-        soft_index = np.asarray(soft_index, int)
-        soft_lower = np.asarray(soft_lower, float)
-        soft_upper = np.asarray(soft_upper, float)
-        self.n_soft = len(soft_index)
-        self.n_lin = k_lin = int(n_lin_rows)
+        self.step = p.du_step_max
+        self._q, self._qf = np.asarray(p.q, float), np.asarray(p.qf, float)
+        self.n_soft = len(p.soft_index)
+        self.n_lin = k_lin = int(p.n_lin_rows)
         ns = self.n_soft + k_lin  # slacks per stage: the fixed soft rows', then the given rows'
 
         # Variable offsets per stage.
@@ -109,7 +98,7 @@ class TrackingQp:
         self._v_idx = self._v_off[:, None] + np.arange(m)
         self._s_idx = self._s_off[1:, None] + np.arange(ns)
         self._w = np.vstack([np.tile(np.diag(self._q), (N, 1)), np.diag(self._qf)])
-        self._r_diag = np.diag(np.asarray(r, float)).copy()
+        self._r_diag = np.diag(np.asarray(p.r, float)).copy()
         self._target_set = self._disturbance_set = False  # c, b hold a target / disturbance
 
         # Cost: 1/2 z'Pz + c'z, P block diagonal.
@@ -119,10 +108,10 @@ class TrackingQp:
             w = self._qf if t == N else self._q
             p_diag[self._x_off[t] : self._x_off[t] + n] = 2.0 * np.diag(w)
             if t < N:
-                p_diag[self._v_off[t] : self._v_off[t] + m] = 2.0 * np.diag(r) / s**2
+                p_diag[self._v_off[t] : self._v_off[t] + m] = 2.0 * np.diag(p.r) / s**2
             if t >= 1:
-                p_diag[self._s_off[t] : self._s_off[t] + ns] = 2.0 * slack_quadratic
-                self._c[self._s_off[t] : self._s_off[t] + ns] = slack_l1
+                p_diag[self._s_off[t] : self._s_off[t] + ns] = 2.0 * p.slack_quadratic
+                self._c[self._s_off[t] : self._s_off[t] + ns] = p.slack_l1
         P = sp.diags(p_diag, format="csc")
 
         # Equalities: dx_0 = dx(now); A dx_t + (B/s) v_t - dx_{t+1} = -d (b = 0 until a d is given).
@@ -137,8 +126,8 @@ class TrackingQp:
         put(0, self._x_off[0], np.eye(n))
         for t in range(N):
             r0 = n * (t + 1)
-            put(r0, self._x_off[t], A)
-            put(r0, self._v_off[t], B / s)
+            put(r0, self._x_off[t], p.A)
+            put(r0, self._v_off[t], p.B / s)
             put(r0, self._x_off[t + 1], -np.eye(n))
         n_eq = n * (N + 1)
         Aeq = sp.csc_matrix((vals, (rows, cols)), shape=(n_eq, nz))
@@ -149,21 +138,21 @@ class TrackingQp:
         row = 0
         for t in range(1, N + 1):
             for j in range(self.n_soft):
-                xi = self._x_off[t] + soft_index[j]
+                xi = self._x_off[t] + p.soft_index[j]
                 sj = self._s_off[t] + j
-                if np.isfinite(soft_lower[j]):  # dx + s >= lo
+                if np.isfinite(p.soft_lower[j]):  # dx + s >= lo
                     rows += [row, row]
                     cols += [xi, sj]
                     vals += [1.0, 1.0]
-                    lo.append(soft_lower[j])
+                    lo.append(p.soft_lower[j])
                     hi.append(np.inf)
                     row += 1
-                if np.isfinite(soft_upper[j]):  # dx - s <= hi
+                if np.isfinite(p.soft_upper[j]):  # dx - s <= hi
                     rows += [row, row]
                     cols += [xi, sj]
                     vals += [1.0, -1.0]
                     lo.append(-np.inf)
-                    hi.append(soft_upper[j])
+                    hi.append(p.soft_upper[j])
                     row += 1
         # the given rows: dense Cx on dx_t, Cu on v_{t-1}, + slack; values set per solve
         self._lin_row0, lin_entries = row, len(vals)
@@ -178,7 +167,7 @@ class TrackingQp:
                 row += 1
         self._lin_entries = slice(lin_entries, len(vals))
         self._step_row0 = row
-        if du_step_max is not None:
+        if p.du_step_max is not None:
             for t in range(N):
                 for i in range(m):
                     rows.append(row)
@@ -188,8 +177,8 @@ class TrackingQp:
                         rows.append(row)
                         cols.append(self._v_off[t - 1] + i)
                         vals.append(-1.0)
-                    lo.append(-du_step_max * s)
-                    hi.append(du_step_max * s)
+                    lo.append(-p.du_step_max * s)
+                    hi.append(p.du_step_max * s)
                     row += 1
         self._g_vals = np.array(vals, float)  # coo order
         order = sp.csc_matrix((np.arange(1, len(vals) + 1.0), (rows, cols)), shape=(row, nz))
@@ -202,8 +191,8 @@ class TrackingQp:
         # Box: input deviations; slacks >= 0; states free.
         x_l, x_u = np.full(nz, -np.inf), np.full(nz, np.inf)
         for t in range(N):
-            x_l[self._v_off[t] : self._v_off[t] + m] = np.asarray(du_min) * s
-            x_u[self._v_off[t] : self._v_off[t] + m] = np.asarray(du_max) * s
+            x_l[self._v_off[t] : self._v_off[t] + m] = np.asarray(p.du_min) * s
+            x_u[self._v_off[t] : self._v_off[t] + m] = np.asarray(p.du_max) * s
         for t in range(1, N + 1):
             x_l[self._s_off[t] : self._s_off[t] + ns] = 0.0
 

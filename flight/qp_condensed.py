@@ -87,34 +87,25 @@ class CondensedQp:
     """
 
     def __init__(self, problem: TrackingProblem, settings: DaqpSettings) -> None:
-        A, B, q, qf, r = problem.A, problem.B, problem.q, problem.qf, problem.r
-        soft_index, soft_lower, soft_upper = (
-            problem.soft_index,
-            problem.soft_lower,
-            problem.soft_upper,
-        )
-        du_min, du_max, du_step_max = problem.du_min, problem.du_max, problem.du_step_max
-        slack_l1, slack_quadratic = problem.slack_l1, problem.slack_quadratic
-        horizon, n_lin_rows = problem.horizon, problem.n_lin_rows
-        n, m = B.shape
-        N = horizon
+        p = problem
+        n, m = p.B.shape
+        N = p.horizon
         self.n, self.m, self.horizon = n, m, N
         s = self.scale = settings.input_scale
-        self.step = du_step_max
-        soft_index = np.asarray(soft_index, int)
-        ns = self.n_soft = len(soft_index)
-        self._soft_lower = np.asarray(soft_lower, float)
-        self._soft_upper = np.asarray(soft_upper, float)
-        self._slack_l1, self._slack_quadratic = float(slack_l1), float(slack_quadratic)
+        self.step = p.du_step_max
+        ns = self.n_soft = len(p.soft_index)
+        self._soft_lower = np.asarray(p.soft_lower, float)
+        self._soft_upper = np.asarray(p.soft_upper, float)
+        self._slack_l1, self._slack_quadratic = float(p.slack_l1), float(p.slack_quadratic)
 
-        Phi, Psi, Gamma = prediction_matrices(np.asarray(A, float), np.asarray(B, float), N)
+        Phi, Psi, Gamma = prediction_matrices(np.asarray(p.A, float), np.asarray(p.B, float), N)
         self._Psi = Psi
-        self.n_lin = k_lin = int(n_lin_rows)
+        self.n_lin = k_lin = int(p.n_lin_rows)
         self._gamma_stages = Gamma[n:].reshape(N, n, N * m)  # stages 1..N
         self._phi_stages, self._psi_stages = Phi[n:], Psi[n:]  # (N n, n)
         self._lin = (np.zeros((N, k_lin, n)), np.zeros((N, k_lin, m)), np.full((N, k_lin), -np.inf))
-        self._w = np.concatenate([np.tile(np.diag(q), N), np.diag(qf)])  # stages 0..N
-        self._r_stack = np.tile(np.diag(r), N)  # (N m,)
+        self._w = np.concatenate([np.tile(np.diag(p.q), N), np.diag(p.qf)])  # stages 0..N
+        self._r_stack = np.tile(np.diag(p.r), N)  # (N m,)
         W = self._w[:, None]
         GtW = Gamma.T * self._w  # (Nm, (N+1)n)
 
@@ -127,15 +118,15 @@ class CondensedQp:
         self._f_target = -2.0 * self._r_stack / s  # times tile(g, N)
 
         # Constraints: N m simple bounds on v, then step rows (optional), then soft rows.
-        lo_box = np.tile(np.asarray(du_min, float) * s, N)
-        hi_box = np.tile(np.asarray(du_max, float) * s, N)
+        lo_box = np.tile(np.asarray(p.du_min, float) * s, N)
+        hi_box = np.tile(np.asarray(p.du_max, float) * s, N)
         rows, lower, upper = [], [lo_box], [hi_box]
-        if du_step_max is not None:
+        if p.du_step_max is not None:
             D = np.eye(N * m) - np.eye(N * m, k=-m)  # du_t - du_{t-1}; row block 0: du_0
             rows.append(D)
-            lower.append(np.full(N * m, -du_step_max * s))
-            upper.append(np.full(N * m, du_step_max * s))
-        self._soft_rows = (np.arange(1, N + 1)[:, None] * n + soft_index).ravel()  # (N ns,)
+            lower.append(np.full(N * m, -p.du_step_max * s))
+            upper.append(np.full(N * m, p.du_step_max * s))
+        self._soft_rows = (np.arange(1, N + 1)[:, None] * n + p.soft_index).ravel()  # (N ns,)
         rows.append(Gamma[self._soft_rows] / s)
         # One-sided rows get DAQP's "no bound"; a tick subtracts the free response from
         # it, which leaves +-1e30 unchanged at any sane state (|x| < 1e13).

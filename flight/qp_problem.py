@@ -36,3 +36,8 @@ class TrackingProblem:
     slack_l1: float
     slack_quadratic: float
     n_lin_rows: int = 0
+
+    def __post_init__(self) -> None:  # the index as int, every bound as float arrays
+        object.__setattr__(self, "soft_index", np.asarray(self.soft_index, int))
+        for name in ("soft_lower", "soft_upper"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), float))
