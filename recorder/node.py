@@ -40,6 +40,7 @@ from recorder.rotation import (
     Action,
     Announce,
     Close,
+    Item,
     LogText,
     Open,
     RequestPlant,
@@ -88,7 +89,7 @@ class Recorder:
         self.drops: collections.Counter = collections.Counter()  # the recorder's own reasons
         self.files: list[Path] = []
         self.error: str | None = None  # a write error: the recorder is unhealthy
-        self._queue: deque = deque()  # (msg, seq, wall); bounded in on_message
+        self._queue: deque[Item] = deque()  # bounded in on_message
         self._rotation = Rotation(cfg.hold_max_messages, cfg.flight_tail_s, fixed=name is not None)
         self._log: FlightLog | None = None
         self._lock = threading.Lock()
@@ -275,8 +276,8 @@ class Recorder:
                 return
             self.step()
 
-    def _handle(self, item: tuple) -> None:
-        msg, seq, wall_s = item  # as queued by on_message
+    def _handle(self, item: Item) -> None:
+        msg, seq, wall_s = item
         self._apply(self._rotation.heard(msg, seq, wall_s, now_wall_s=time.time()))
 
     def step(self) -> None:
