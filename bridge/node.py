@@ -275,7 +275,7 @@ class MavlinkBridge:
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, VEHICLE_ID.sysid):
             return
-        target_comp = getattr(msg, "target_component", 0)
+        for_us = getattr(msg, "target_component", 0) in (0, VEHICLE_ID.compid)
         if msg.unsigned_local and name != "SETUP_SIGNING":
             return  # only SETUP_SIGNING may pass a signing link unsigned (links.py)
         if name != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:  # not a probe's heartbeat
@@ -294,20 +294,20 @@ class MavlinkBridge:
             if reply is not None:
                 self.send_to(link, addr, reply)
         elif name == "FILE_TRANSFER_PROTOCOL":
-            if target_comp in (0, VEHICLE_ID.compid):
+            if for_us:
                 src = (msg.get_srcSystem(), msg.get_srcComponent())
                 for payload in self.ftp.answer(msg.payload, (link.name, addr, src)):
                     self.send_to(
                         link, addr, mav.MAVLink_file_transfer_protocol_message(0, *src, payload)
                     )
         elif name == "SETUP_SIGNING":
-            if target_comp in (0, VEHICLE_ID.compid):
+            if for_us:
                 self._setup_signing(msg, link, addr)
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
-            if target_comp in (0, VEHICLE_ID.compid):
+            if for_us:
                 self._command(msg, link, addr)
         elif name == "MISSION_SET_CURRENT":
-            if target_comp in (0, VEHICLE_ID.compid):
+            if for_us:
                 self.vehicle.set_current(
                     msg.seq, lambda result, text="": self._text_if(result, text)
                 )
