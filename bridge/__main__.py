@@ -16,7 +16,7 @@ import sys
 import time
 
 from common.config import ConfigError
-from common.process_exit import exit_now
+from common.process_exit import dump_stacks_on_abort, exit_now
 
 
 def _serve(args) -> int:
@@ -217,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         return _probe(args)
     if args.command == "signing":
         return _signing(args)
+    dump_stacks_on_abort()
     exit_now(_serve(args))  # closed: no module teardown
 
 

@@ -6,11 +6,14 @@ finalizes every module, which with numba and llvmlite loaded takes 0.4-0.7 s idl
 1 s at load 12 (measured: tandem-sim exited 1.5 s after its SIGTERM, 0.5 s with
 :func:`exit_now`); ``tandem-gcs demo`` and every stack stop wait for it. :func:`exit_now`
 runs the handlers, flushes the standard streams and ends the process there.
+:func:`dump_stacks_on_abort` makes a node that hangs tell where: a supervisor's SIGABRT (or
+a crash) writes every thread's Python stack to stderr, the node's log.
 """
 
 from __future__ import annotations
 
 import atexit
+import faulthandler
 import os
 import sys
 import threading
@@ -35,3 +38,10 @@ def exit_now(code: int) -> NoReturn:
         except (OSError, ValueError):  # closed, or its reader gone
             pass
     os._exit(code)
+
+
+def dump_stacks_on_abort() -> None:
+    """On SIGABRT, SIGSEGV, SIGFPE, SIGBUS or SIGILL, write every thread's Python stack to
+    stderr before the process dies (a node's stderr is its log). Call it at a node's start,
+    not where stderr is a Python stream without a file (an in-process config check)."""
+    faulthandler.enable()

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from common.config import ConfigError
-from common.process_exit import exit_now
+from common.process_exit import dump_stacks_on_abort, exit_now
 from messages.dialect import CONTROLLER_IDS
 
 
@@ -70,6 +70,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     from flight.run import run
 
+    dump_stacks_on_abort()
     exit_now(run(args))  # closed and written: no module teardown (0.4-1 s with numba loaded)
 
 

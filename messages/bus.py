@@ -81,6 +81,7 @@ REPORTED_REASONS = tuple(r for r in DROP_REASONS if r not in LOCAL_REASONS)
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
+OPEN_TIMEOUT_MS = 2000  # a Zenoh link's handshake, given up (and retried) after this
 ZENOH_TRANSPORT = {
     # Zenoh's low-latency unicast transport: a put writes its frame to the link from the
     # publishing thread (the default transport hands it to a tx thread: a wake-up per frame);
@@ -93,6 +94,13 @@ ZENOH_TRANSPORT = {
     # (Zenoh's default: 1 s doubling to 4 s, so a session opened just before its nodes heard
     # them up to 4 s late: `up` waited ~7 s for nodes that were ready in ~3 s).
     "connect/retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2},
+    # A connect whose handshake gets no answer (a peer's port accepted by the kernel while its
+    # process is busy or exiting: a one-shot `tandem-gcs` session ending) is given up after
+    # 2 s and retried; Zenoh's default waits 10 s, and a session closed meanwhile waits for
+    # that connect: tandem-sim took > 10 s to stop once in CI (reproduced with a listener that
+    # accepts and never answers: close 9.6 s, 1.1 s with 1.5 s). A loopback TLS handshake
+    # takes ~1 ms.
+    "transport/unicast/open_timeout": OPEN_TIMEOUT_MS,
 }
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
@@ -635,7 +643,10 @@ class Bus:
             sub.undeclare()
         for pub in pubs:
             pub.undeclare()
-        self._session.close()
+        try:
+            self._session.close()
+        except zenoh.ZError as exc:  # Zenoh's own bound on a close that stalls (10 s)
+            log.warning("bus %s/%s: Zenoh session close: %s", *self.identity, exc)
         if self._security is not None:
             self._report_drops(publish=False)
             self._security.close()

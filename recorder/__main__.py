@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from common.config import ConfigError
+from common.process_exit import dump_stacks_on_abort
 from messages.ports import PORT_OFFSET_ENV, PortOffsetError
 
 LOG = logging.getLogger("tandem.recorder")
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
 
             load_recorder_config(resolve_config_dir(args.config))
             return 0
+        dump_stacks_on_abort()
         return run_record(args)
     except ConfigError as exc:
         print(f"tandem-recorder: config error: {exc}", file=sys.stderr)

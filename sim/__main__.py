@@ -8,7 +8,7 @@ import signal
 import sys
 
 from common.config import ConfigError, config_path
-from common.process_exit import exit_now
+from common.process_exit import dump_stacks_on_abort, exit_now
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from messages.config import load_bus_config
@@ -61,6 +61,7 @@ def main(argv=None) -> int:
         return 2
     if args.check_config:
         return 0
+    dump_stacks_on_abort()
     from messages.bus import Bus  # the transport and the physics only for a real start
     from messages.codec import Codec
     from messages.keys import SIMULATOR

@@ -112,13 +112,25 @@ class Node:
         return self.log_path.read_text(errors="replace")
 
     def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        """Send ``sig`` and wait ``timeout`` s for the exit code. A node still running then
+        gets SIGABRT (its faulthandler writes every thread's stack to the log, printed here
+        for the test's report; exit code -6), then SIGKILL."""
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         try:
             code = self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            code = self.proc.wait()
+            self.proc.send_signal(signal.SIGABRT)
+            try:
+                code = self.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                code = self.proc.wait()
+            print(
+                f"{self.name} hung {timeout:g} s after {sig!r}; its log ends:\n"
+                + self.log()[-6000:],
+                file=sys.stderr,
+            )
         self._log.close()
         return code
 

@@ -167,7 +167,7 @@ def _fly_traced(cfg, log_dir, *fly_args):
         return _flight_trace(tap), requests, summary_of(fly)
     finally:
         tap.close()
-        assert sim.stop() == 0 and fc.stop() == 0
+        assert (sim.stop(), fc.stop()) == (0, 0)  # both stopped, whatever the first says
 
 
 def test_lockstep_is_deterministic_and_survives_20_percent_link_loss(tmp_path):
@@ -280,7 +280,7 @@ def test_commands_needing_arming_are_refused_with_the_ack_result(cfg, tmp_path):
             tap.close()
         assert fc.alive() and gcs(cfg, "status").returncode == 0
     finally:
-        assert sim.stop() == 0 and fc.stop() == 0
+        assert (sim.stop(), fc.stop()) == (0, 0)  # both stopped, whatever the first says
 
 
 def test_killed_fc_pauses_the_sim_and_a_restarted_fc_takes_hold(cfg, tmp_path):
@@ -361,4 +361,4 @@ def test_lockstep_recovers_lost_actuator_frames(tmp_path):
         assert s["result"] == "completed" and s["ticks"] == 30
         assert "paused" in sim.log()  # frames really were lost
     finally:
-        assert sim.stop() == 0 and fc.stop() == 0
+        assert (sim.stop(), fc.stop()) == (0, 0)  # both stopped, whatever the first says
