@@ -5,7 +5,8 @@ one), then AUTO.LOITER there, as PX4. Return: climb to RTL_RETURN_ALT above home
 vehicle is lower, fly over home at that height, then the fc's land (back to the start pose,
 disarm), which from over home is PX4's descent. Each step is one fc GOTO; the next one starts
 when the fc ended the last (its GOTO turns HOLD) with the payload within ``reach_m`` of its
-target. World frame z up, m.
+target. Home is the start pose (the payload of the parked state, as the fc's: its land
+ends there). World frame z up, m.
 """
 
 from __future__ import annotations
@@ -49,15 +50,17 @@ def _steps(start_m, points) -> list[np.ndarray]:
     return out
 
 
-def takeoff(payload_m, altitude_m: float) -> AutoSequence:
-    """Up to ``altitude_m`` above home over where the payload is."""
+def takeoff(payload_m, altitude_m: float, home_m) -> AutoSequence:
+    """Up to ``altitude_m`` above home ``home_m`` (3,) over where the payload is."""
     here = np.asarray(payload_m, float)
-    return AutoSequence(TAKEOFF, _steps(here, [[here[0], here[1], altitude_m]]), False)
+    up = float(home_m[2]) + altitude_m
+    return AutoSequence(TAKEOFF, _steps(here, [[here[0], here[1], up]]), False)
 
 
-def return_to_launch(payload_m, return_alt_m: float) -> AutoSequence:
-    """Climb to ``return_alt_m`` (if lower), over home at that height, then land."""
+def return_to_launch(payload_m, return_alt_m: float, home_m) -> AutoSequence:
+    """Climb to ``return_alt_m`` above home ``home_m`` (3,) (if lower), over home at that
+    height, then land."""
     here = np.asarray(payload_m, float)
-    height = max(float(here[2]), return_alt_m)
-    points = [[here[0], here[1], height], [0.0, 0.0, height]]
+    height = max(float(here[2]), float(home_m[2]) + return_alt_m)
+    points = [[here[0], here[1], height], [float(home_m[0]), float(home_m[1]), height]]
     return AutoSequence(RTL, _steps(here, points), True)

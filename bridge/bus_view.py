@@ -8,7 +8,7 @@ each one is streamed once), and the fc's HEARTBEAT, ESTIMATOR_STATUS and FENCE_S
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -35,10 +35,15 @@ class BusView:
     fc_rx_s: float = -math.inf
     fc_estimator_status: Any = None  # the fc's ESTIMATOR_STATUS (on sensors)
     fc_fence_status: Any = None  # the fc's last FENCE_STATUS
+    # (3,) m world z up: home, the payload of the last parked (WAITING) state, as the fc's
+    # (the start pose it lands at; the world origin before any)
+    home_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def sim_state(self, state: SimStateArrays, now_s: float) -> None:
         """A TANDEM_SIM_STATE: the truth (and the pose, unless clients see the estimate)."""
         self.state, self.state_rx_s = state, now_s
+        if state.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
+            self.home_m = np.array(state.payload_pos, float)
         if not self.on_estimate:
             self._new_pose(telemetry.formation_pose(state), now_s)
 

@@ -134,6 +134,7 @@ class VehicleView:
     has_mission: bool
     resume_seq: int  # item a paused or interrupted mission continues from
     payload_m: np.ndarray  # (3,) world z up
+    home_m: np.ndarray  # (3,) world z up: the start pose (bridge/bus_view.py)
     setpoint_fresh: bool  # an offboard setpoint arrived within the timeout
 
 
@@ -208,7 +209,8 @@ def _takeoff(req: CommandRequest, view: VehicleView, home: HomeProjection):
         mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
         mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     )
-    return _armed(view, Takeoff(float(alt) if relative else float(alt) - home.alt0_m))
+    above_home = float(alt) if relative else float(alt) - home.alt0_m - float(view.home_m[2])
+    return _armed(view, Takeoff(above_home))
 
 
 def _change_speed(p):
@@ -283,5 +285,5 @@ def _reposition(req: CommandRequest, view: VehicleView, home: HomeProjection):
     else:
         target = here.copy()
     if math.isfinite(alt):
-        target[2] = alt if relative else alt - home.alt0_m
+        target[2] = float(view.home_m[2]) + alt if relative else alt - home.alt0_m
     return Goto(target)

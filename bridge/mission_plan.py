@@ -151,17 +151,20 @@ class TimedPlan:
     land_at_end: bool = False  # the last item is a LAND: the fc lands once it is reached
 
 
-def item_point(item: Item, home: HomeProjection, previous_m: np.ndarray) -> np.ndarray:
-    """World z-up point (3,) m of a NAV item."""
+def item_point(
+    item: Item, home: HomeProjection, previous_m: np.ndarray, home_m: np.ndarray
+) -> np.ndarray:
+    """World z-up point (3,) m of a NAV item; ``home_m`` (3,) the start pose (relative
+    altitudes are above it, RTL flies over it, LAND comes down to its height)."""
     if item.command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # over home, at the altitude it has
-        return np.array([0.0, 0.0, previous_m[2]])
+        return np.array([home_m[0], home_m[1], previous_m[2]], float)
     if item.frame in LOCAL_FRAMES:
         return ned_to_zup([item.x / XY_SCALE, item.y / XY_SCALE, item.z])
     if item.frame not in GLOBAL_FRAMES:
         raise PlanError(mav.MAV_MISSION_UNSUPPORTED_FRAME, f"item {item.seq}: frame {item.frame}")
-    up = item.z if GLOBAL_FRAMES[item.frame] else item.z - home.alt0_m
+    up = home_m[2] + item.z if GLOBAL_FRAMES[item.frame] else item.z - home.alt0_m
     if item.command == mav.MAV_CMD_NAV_LAND:
-        up = 0.0  # the payload's start height
+        up = home_m[2]  # the payload's start height
     if item.command in HERE_COMMANDS and item.x == 0 and item.y == 0:
         return np.array([previous_m[0], previous_m[1], up])
     north, east = home.to_local(item.x * 1e-7, item.y * 1e-7)
@@ -183,8 +186,11 @@ def check_point(point: np.ndarray, seq: int, limits: PlanLimits) -> None:
         )
 
 
-def validate(items: list[Item], home: HomeProjection, limits: PlanLimits) -> None:
-    """Raise :class:`PlanError` if the vehicle cannot fly ``items`` (from any start point)."""
+def validate(
+    items: list[Item], home: HomeProjection, limits: PlanLimits, *, home_m: np.ndarray
+) -> None:
+    """Raise :class:`PlanError` if the vehicle cannot fly ``items`` (from any start point);
+    ``home_m`` (3,) the start pose."""
     if not items:
         raise PlanError(mav.MAV_MISSION_INVALID, "empty mission")
     timed = [i.command == mav.MAV_CMD_TANDEM_TIMED_WAYPOINT for i in items]
@@ -195,12 +201,12 @@ def validate(items: list[Item], home: HomeProjection, limits: PlanLimits) -> Non
     if all(timed):
         _timed_plan(items)  # raises on bad times
         return
-    previous = np.zeros(3)
+    previous = np.asarray(home_m, float).copy()
     for item in items:
         if item.command == mav.MAV_CMD_NAV_LAND and item is not items[-1]:
             raise PlanError(mav.MAV_MISSION_INVALID, f"item {item.seq}: LAND must be the last item")
         if item.command in NAV_COMMANDS:
-            previous = item_point(item, home, previous)
+            previous = item_point(item, home, previous, home_m)
             check_point(previous, item.seq, limits)
             if math.isfinite(item.param1) and item.param1 < 0:
                 raise PlanError(mav.MAV_MISSION_INVALID_PARAM1, f"item {item.seq}: hold time")
@@ -233,11 +239,14 @@ def build_plan(
     home: HomeProjection,
     limits: PlanLimits,
     first_seq: int = 0,
+    *,
+    home_m: np.ndarray,
 ) -> TimedPlan:
-    """The timed waypoints for ``items[first_seq:]`` flown from ``start_m`` (3,) world z up.
+    """The timed waypoints for ``items[first_seq:]`` flown from ``start_m`` (3,) world z up
+    (``home_m`` (3,): the start pose, :func:`item_point`).
 
     Timed tandem waypoints pass through unchanged (``start_m`` unused)."""
-    validate(items, home, limits)
+    validate(items, home, limits, home_m=home_m)
     if items[0].command == mav.MAV_CMD_TANDEM_TIMED_WAYPOINT:
         return _timed_plan(items)
     point = np.asarray(start_m, dtype=float).copy()
@@ -253,7 +262,7 @@ def build_plan(
             continue
         if item.seq < first_seq:
             continue
-        target = item_point(item, home, point)
+        target = item_point(item, home, point, home_m)
         distance = float(np.linalg.norm(target - point))
         if distance >= LEG_EPS_M:
             t += leg_time_s(distance, speed_m_s, limits)

@@ -93,13 +93,13 @@ def _posed(name: str, pose: FormationPose, state: SimStateArrays, view: BusView,
     if name == "ATTITUDE_QUATERNION":
         return telemetry.attitude_quaternion(pose)
     if name == "GLOBAL_POSITION_INT":
-        return telemetry.global_position_int(pose, st.home)
+        return telemetry.global_position_int(pose, st.home, view.home_m)
     if name == "GPS_RAW_INT":
         return telemetry.gps_raw_int(pose, st.home)
     if name == "VFR_HUD":
         return telemetry.vfr_hud(pose, st.home, state.rotor_speed, st.rotor_speed_max)
     if name == "ALTITUDE":
-        return telemetry.altitude(pose, st.home)
+        return telemetry.altitude(pose, st.home, view.home_m)
     return telemetry.odometry(pose, view.pose_std)
 
 
@@ -122,7 +122,7 @@ def build(view: BusView, message_id: int, st: Status):
     if name == "EXTENDED_SYS_STATE":
         return telemetry.extended_sys_state(st.armed)
     if name == "HOME_POSITION":
-        return telemetry.home_position(st.home)
+        return telemetry.home_position(st.home, view.home_m)
     if name == "GPS_GLOBAL_ORIGIN":
         return telemetry.gps_global_origin(st.home)
     if name == "ESTIMATOR_STATUS":

@@ -142,8 +142,9 @@ def attitude_quaternion(pose: FormationPose):
     )
 
 
-def global_position_int(pose: FormationPose, home: HomeProjection):
-    """Lat/lon 1e7 deg, alt AMSL mm, relative_alt = height above home mm, velocity cm/s NED."""
+def global_position_int(pose: FormationPose, home: HomeProjection, home_m):
+    """Lat/lon 1e7 deg, alt AMSL mm, relative_alt = height above home ``home_m`` (3,) world
+    z up (the start pose) mm, velocity cm/s NED."""
     n, e, d = map(float, pose.position_ned)
     lat, lon = home.to_global(n, e)
     heading = math.degrees(float(pose.euler_ned[2])) % 360.0
@@ -153,7 +154,7 @@ def global_position_int(pose: FormationPose, home: HomeProjection):
         round(lat * 1e7),
         round(lon * 1e7),
         round(home.altitude_amsl(d) * 1000),
-        round(-d * 1000),
+        round((-d - float(home_m[2])) * 1000),
         _i16(vn),
         _i16(ve),
         _i16(vd),
@@ -202,13 +203,14 @@ def vfr_hud(pose: FormationPose, home: HomeProjection, rotor_speed, rotor_speed_
     )
 
 
-def altitude(pose: FormationPose, home: HomeProjection):
-    """ALTITUDE m: monotonic = AMSL (no baro drift), local and relative = height above home;
-    terrain and bottom clearance unknown (NaN: the vehicle has no terrain data)."""
+def altitude(pose: FormationPose, home: HomeProjection, home_m):
+    """ALTITUDE m: monotonic = AMSL (no baro drift), local = up in the local frame, relative =
+    height above home ``home_m`` (3,) world z up (the start pose); terrain and bottom clearance
+    unknown (NaN: the vehicle has no terrain data)."""
     d = float(pose.position_ned[2])
     amsl = home.altitude_amsl(d)
     return mav.MAVLink_altitude_message(
-        pose.time_boot_ms * 1000, amsl, amsl, -d, -d, math.nan, math.nan
+        pose.time_boot_ms * 1000, amsl, amsl, -d, -d - float(home_m[2]), math.nan, math.nan
     )
 
 
@@ -280,15 +282,18 @@ def estimator_status(time_usec: int, live: bool):
     return mav.MAVLink_estimator_status_message(time_usec, flags, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def home_position(home: HomeProjection, time_usec: int = 0):
-    """HOME_POSITION at the local origin (the payload's start), attitude level."""
+def home_position(home: HomeProjection, home_m, time_usec: int = 0):
+    """HOME_POSITION at ``home_m`` (3,) world z up, the start pose (the payload of the parked
+    state), in global and local NED coordinates, attitude level."""
+    n, e, d = map(float, zup_to_ned(home_m))
+    lat, lon = home.to_global(n, e)
     return mav.MAVLink_home_position_message(
-        round(home.lat0_deg * 1e7),
-        round(home.lon0_deg * 1e7),
-        round(home.alt0_m * 1000),
-        0.0,
-        0.0,
-        0.0,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(home.altitude_amsl(d) * 1000),
+        n,
+        e,
+        d,
         [1.0, 0.0, 0.0, 0.0],
         0.0,
         0.0,

@@ -25,6 +25,7 @@ from bridge.mission_protocol import ClientMissions, FcUpload
 from bridge.offboard import OffboardSetpoints, SetpointIn
 from bridge.params import REAL32, ParamTable
 from bridge.vehicle_params import Tunables
+from common.geofence import UploadedFence
 from messages import keys
 from messages.dialect import mavlink as mav
 from messages.fence import encode_zones
@@ -82,7 +83,7 @@ class Vehicle:
         # the mission lifecycle: armed, mode, the running mission, OFFBOARD, LAND, AUTO
         self.life = Lifecycle(end_slack_s=end_slack_s)
         self.missions = ClientMissions(
-            lambda items: validate(items, self.home, self.tune.limits),
+            lambda items: validate(items, self.home, self.tune.limits, home_m=self.seen.home_m),
             self.mission_replaced,
             max_items,
             validate_fence=lambda items: fence.parse(items, self.home),
@@ -128,9 +129,12 @@ class Vehicle:
             self.change_speed(action.speed_m_s, answer)
         elif isinstance(action, commands.Takeoff):
             alt = self.tune.takeoff_alt_m if action.altitude_m is None else action.altitude_m
-            self.start_auto(auto_modes.takeoff(self.seen.payload_m(), alt), answer)
+            takeoff = auto_modes.takeoff(self.seen.payload_m(), alt, self.seen.home_m)
+            self.start_auto(takeoff, answer)
         elif isinstance(action, commands.ReturnToLaunch):
-            rtl = auto_modes.return_to_launch(self.seen.payload_m(), self.tune.rtl_alt_m)
+            rtl = auto_modes.return_to_launch(
+                self.seen.payload_m(), self.tune.rtl_alt_m, self.seen.home_m
+            )
             self.start_auto(rtl, answer)
         elif isinstance(action, commands.SetCurrent):
             self.set_current(action.seq, answer)
@@ -221,6 +225,7 @@ class Vehicle:
                 self.home,
                 self.tune.limits,
                 first_seq,
+                home_m=self.seen.home_m,
             )
         except PlanError as exc:
             answer(mav.MAV_RESULT_DENIED, f"mission refused: {exc}")
@@ -276,6 +281,7 @@ class Vehicle:
             has_mission=bool(self.missions.items),
             resume_seq=self.life.resume_seq,
             payload_m=self.seen.payload_m(),
+            home_m=self.seen.home_m,
             setpoint_fresh=self.offboard.fresh(self.port.now()),
         )
 
@@ -344,13 +350,18 @@ class Vehicle:
     def outside(self, target_m) -> str:
         """Why a go-to target may not be flown, or "" (bridge/fence.py)."""
         x_min = self.tune.limits.payload_x_min_m
-        return fence.target_error(self.tune.fence, target_m, self.tune.limits.fence, x_min)
+        return fence.target_error(self.uploaded_fence(), target_m, self.tune.limits.fence, x_min)
 
     def path_error(self, targets_m) -> str:
         """Why the legs from the payload through ``targets_m`` leave the uploaded geofence."""
         if self.seen.state is None:
             return ""
-        return self.tune.fence.path_error(self.seen.state.payload_pos, targets_m)
+        return self.uploaded_fence().path_error(self.seen.state.payload_pos, targets_m)
+
+    def uploaded_fence(self) -> UploadedFence:
+        """The geofence as the fc checks it: GF_MAX_HOR/VER_DIST measured from home."""
+        x, y, z = (float(v) for v in self.seen.home_m)
+        return dataclasses.replace(self.tune.fence, home_m=(x, y, z))
 
     def forward_fence(self, items, peer, ids, ack_type: int) -> None:
         """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;
@@ -465,7 +476,7 @@ class Vehicle:
             )
         elif action == datalink.RETURN:
             payload = self.view().payload_m
-            rtl = auto_modes.return_to_launch(payload, self.tune.rtl_alt_m)
+            rtl = auto_modes.return_to_launch(payload, self.tune.rtl_alt_m, self.seen.home_m)
             self.start_auto(rtl, lambda result, text="": None)
         elif action == datalink.LAND:
             self.life.auto_ended()

@@ -1012,8 +1012,12 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
         # the fc refuses a fence without home in it (as PX4), and says why
         away = _square(M, 3.0, 3.0, 0.5, 0.5)
         assert _upload(c, away, FENCE) == M.MAV_MISSION_DENIED
-        refused = [t.text for t in stack.tap.of("STATUSTEXT") if "geofence refused" in t.text]
-        assert refused and "zone 0 does not allow home" in refused[-1], refused  # a 1st chunk
+
+        def refused() -> list[str]:  # (the fc's text and the ack reach here by two routes)
+            return [t.text for t in stack.tap.of("STATUSTEXT") if "geofence refused" in t.text]
+
+        assert stack.tap.wait_for(lambda: refused(), 5), "the fc gave no reason"
+        assert "zone 0 does not allow home" in refused()[-1], refused()  # a 1st chunk
         # a square about home and the payload, its north edge 0.5 m past the payload's
         n0, e0 = here[0] / 2, here[1] / 2
         half_n, half_e = abs(here[0]) / 2 + 0.5, abs(here[1]) / 2 + 0.5

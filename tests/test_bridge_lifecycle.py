@@ -91,7 +91,7 @@ def test_disarming_pauses_the_mission_and_ends_offboard_land_and_auto():
     life.offboard_started()
     life.command_accepted(mav.MAV_CMD_NAV_LAND, (0.0,) * 7)
     assert life.landing and not life.offboard
-    life.auto_started(auto_modes.takeoff(P0, 2.5))
+    life.auto_started(auto_modes.takeoff(P0, 2.5, np.zeros(3)))
     report(life, False, Mode.STANDBY, None)
     assert not (life.offboard or life.landing) and life.auto is None
     assert life.running is not None and life.running.paused
@@ -112,7 +112,7 @@ def test_a_hold_clears_the_selection_and_a_go_to_leaves_the_mission():
 def test_an_rtl_steps_through_its_go_tos_then_lands_and_a_takeoff_ends_in_loiter():
     life = Lifecycle(SLACK_S)
     report(life, True, Mode.HOLD, 0.0)
-    rtl = auto_modes.return_to_launch(np.array([2.0, 1.0, 1.0]), 3.0)
+    rtl = auto_modes.return_to_launch(np.array([2.0, 1.0, 1.0]), 3.0, np.zeros(3))
     assert len(rtl.targets) == 2
     life.auto_started(rtl)
     report(life, True, Mode.GOTO, 0.5)
@@ -124,12 +124,12 @@ def test_an_rtl_steps_through_its_go_tos_then_lands_and_a_takeoff_ends_in_loiter
     assert life.auto is rtl  # reported AUTO.RTL until disarmed
     short = Lifecycle(SLACK_S)
     report(short, True, Mode.GOTO, 0.0)
-    short.auto_started(auto_modes.takeoff(P0, 2.5))
+    short.auto_started(auto_modes.takeoff(P0, 2.5, np.zeros(3)))
     got = short.fc_report(True, Mode.HOLD, 1.0, 1.0, P0, REACH_M)  # still at the start
     assert got.step == AutoStep.SHORT and got.sequence is not None and short.auto is None
     up = Lifecycle(SLACK_S)
     report(up, True, Mode.GOTO, 0.0)
-    takeoff = auto_modes.takeoff(P0, 2.5)
+    takeoff = auto_modes.takeoff(P0, 2.5, np.zeros(3))
     up.auto_started(takeoff)
     assert report(up, True, Mode.HOLD, 4.0, payload=takeoff.targets[0]) == AutoStep.NONE
     assert up.auto is None and up.reported_mode() == px4.LOITER
@@ -140,7 +140,7 @@ def test_a_status_older_than_the_mode_a_heartbeat_reported_does_not_end_an_auto_
     status from the tick before the GOTO may come after the HEARTBEAT that reported it."""
     life = Lifecycle(SLACK_S)
     report(life, True, Mode.HOLD, 0.0)
-    rtl = auto_modes.return_to_launch(np.array([2.0, 1.0, 1.0]), 3.0)
+    rtl = auto_modes.return_to_launch(np.array([2.0, 1.0, 1.0]), 3.0, np.zeros(3))
     life.auto_started(rtl)
     heartbeat = life.fc_report(True, Mode.GOTO, None, now_s=5.05, payload_m=P0, reach_m=REACH_M)
     assert heartbeat.step == AutoStep.NONE and life.mode == Mode.GOTO

@@ -5,13 +5,14 @@ The real-process client tests (pymavlink, MAVSDK, MAVProxy) are in test_bridge_c
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import time
 
 import numpy as np
 import pytest
 
-from bridge import datalink, px4
+from bridge import auto_modes, datalink, px4, telemetry
 from bridge.bus_view import BusView
 from bridge.config import load_settings
 from bridge.geo import HomeProjection
@@ -323,7 +324,33 @@ def test_a_silent_ground_station_returns_an_armed_vehicle_as_nav_dll_act_says(ve
     v.fc_report(True, Mode.HOLD)
     v.datalink_lost()
     assert port.texts[-1] == "GCS link lost: AUTO.RTL (NAV_DLL_ACT 2)"
-    [climb] = port.published  # first up to RTL_RETURN_ALT over where the payload is
+    [climb] = port.published  # first up to RTL_RETURN_ALT above home (the parked payload)
     assert [climb.x, climb.y] == pytest.approx(zup_to_ned(PAYLOAD_ZUP_M)[:2])
-    assert -climb.z == pytest.approx(v.tune.rtl_alt_m)
+    assert -climb.z == pytest.approx(PAYLOAD_ZUP_M[2] + v.tune.rtl_alt_m)
     assert v.life.reported_mode() == px4.RTL
+
+
+def test_home_is_the_parked_start_pose_off_the_origin_as_the_fcs(vehicle):
+    """A start pose off the world origin (a campaign's, a moved sim.toml [initial]): the
+    bridge measures GF_MAX_HOR/VER_DIST from it, as the fc's fence guard does (it took the
+    origin: it refused go-tos the fc would fly and passed ones the fc refused), returns and
+    takes off above it, and reports it as HOME_POSITION."""
+    v, port = vehicle
+    start = np.array([1.5, 0.0, 0.5])
+    v.seen.sim_state(dataclasses.replace(hover_state(), payload_pos=start), port.now_s)
+    running = dataclasses.replace(hover_state(2_200_000), sim_status=SimStatus.RUNNING)
+    v.seen.sim_state(running, port.now_s)  # a flying state does not move home
+    assert v.seen.home_m == pytest.approx(start)
+    v.tune.fence = dataclasses.replace(v.tune.fence, max_hor_dist_m=1.0, max_ver_dist_m=1.0)
+    assert v.outside(np.array([2.2, 0.0, 1.0])) == ""  # 0.7 m from home, 0.5 m above it
+    assert "geofence" in v.outside(np.array([0.2, 0.0, 1.2]))  # 1.3 m from home
+    assert "geofence" in v.outside(np.array([1.5, 0.0, 1.6]))  # 1.1 m above home
+    rtl = auto_modes.return_to_launch(running.payload_pos, 2.0, v.seen.home_m)
+    assert rtl.targets[-1] == pytest.approx([1.5, 0.0, 2.5])  # over home, 2 m above it
+    assert auto_modes.takeoff(running.payload_pos, 1.0, v.seen.home_m).targets[0][2] == 1.5
+    home = telemetry.home_position(v.home, v.seen.home_m)
+    assert (home.x, home.y, home.z) == pytest.approx(zup_to_ned(start))
+    assert home.altitude == round((v.home.alt0_m + 0.5) * 1000)
+    assert v.home.to_local(home.latitude * 1e-7, home.longitude * 1e-7) == pytest.approx(
+        (1.5, 0.0), abs=0.02
+    )

@@ -41,6 +41,7 @@ from messages.vocabulary import Mode
 from tests.sil import ROOT
 
 HOME = HomeProjection(47.397742, 8.545594, 488.0)
+ORIGIN_M = np.zeros(3)  # the start pose at the local origin (the default sim.toml)
 LIMITS = PlanLimits(
     fence=Box((-8.8, -8.8, -3.8), (8.8, 8.8, 18.8)),
     payload_x_min_m=-0.5,
@@ -156,14 +157,14 @@ def test_formation_telemetry_is_ned_frd():
 
 def test_global_position_matches_local_and_home():
     pose = telemetry.formation_pose(_state())
-    g = telemetry.global_position_int(pose, HOME)
+    g = telemetry.global_position_int(pose, HOME, ORIGIN_M)
     assert g.relative_alt == 3000  # z up 3 m
     assert g.alt == 491000
     n, e = HOME.to_local(g.lat * 1e-7, g.lon * 1e-7)
     assert n == pytest.approx(1.0, abs=0.02) and e == pytest.approx(-2.0, abs=0.02)
     assert (g.vx, g.vy, g.vz) == (10, -20, 30)
     assert g.hdg == round(math.degrees(-0.3) % 360 * 100)
-    h = telemetry.home_position(HOME)
+    h = telemetry.home_position(HOME, ORIGIN_M)
     assert (h.latitude, h.longitude, h.altitude) == (473977420, 85455940, 488000)
 
 
@@ -216,7 +217,7 @@ def test_waypoints_become_timed_legs_within_the_acceleration_limit():
         _global_item(2, 1.0, 3.0, 0.5, p1=2.0),  # hold 2 s
         Item(3, mav.MAV_FRAME_LOCAL_NED, 16, 0, 1, 0, 0.5, 0, 0, 0, 0, -0.5),  # NED origin, up 0.5
     ]
-    plan = build_plan(items, [0.0, 0.0, 0.0], 0.2, HOME, LIMITS)
+    plan = build_plan(items, [0.0, 0.0, 0.0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     p = plan.positions_m
     assert p[0] == pytest.approx([0, 0, 0])
     # lat/lon in 1e-7 deg: about 1 cm steps
@@ -240,7 +241,7 @@ def test_waypoints_become_timed_legs_within_the_acceleration_limit():
     assert plan.item_time_s[0] == pytest.approx(plan.times_s[1])
     assert plan.item_time_s[2] == pytest.approx(plan.times_s[2])
     assert plan.radius_m[3] == 0.5 and plan.radius_m[0] == LIMITS.acceptance_radius_m
-    resumed = build_plan(items, p[2], 0.2, HOME, LIMITS, first_seq=3)
+    resumed = build_plan(items, p[2], 0.2, HOME, LIMITS, first_seq=3, home_m=ORIGIN_M)
     assert len(resumed.positions_m) == 2  # from where it is straight to item 3, at speed 0.4
     assert resumed.times_s[1] == pytest.approx(leg(d[3], 0.4))
 
@@ -250,7 +251,7 @@ def test_return_to_launch_flies_back_over_home_at_its_altitude():
         2, mav.MAV_FRAME_MISSION, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0
     )
     items = [_global_item(0, 1.0, 1.0, 0.5), _global_item(1, 2.0, 0.0, 0.8), rtl]
-    plan = build_plan(items, [0.5, 0.5, 0.0], 0.2, HOME, LIMITS)
+    plan = build_plan(items, [0.5, 0.5, 0.0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     assert plan.positions_m[-1] == pytest.approx([0.0, 0.0, 0.8], abs=0.01)
     assert plan.item_position_m[2] == pytest.approx([0.0, 0.0, 0.8], abs=0.01)
 
@@ -258,7 +259,7 @@ def test_return_to_launch_flies_back_over_home_at_its_altitude():
 def test_missions_the_vehicle_cannot_fly_are_refused_with_the_protocol_result():
     def result_of(items):
         with pytest.raises(PlanError) as err:
-            validate(items, HOME, LIMITS)
+            validate(items, HOME, LIMITS, home_m=ORIGIN_M)
         return err.value.result
 
     assert result_of([_global_item(0, 9.5, 0.0, 1.0)]) == mav.MAV_MISSION_INVALID  # fence
@@ -279,7 +280,7 @@ def test_timed_waypoints_pass_through_unchanged():
     sent = encode_waypoints([0.0, 2.0, 5.0], [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0.1]],
                             [[0, 0, 0], [0.1, 0, 0], [0, 0, 0]], 1, 1)  # fmt: skip
     items = [Item.from_message(m) for m in sent]
-    plan = build_plan(items, [9.0, 9.0, 9.0], 0.2, HOME, LIMITS)
+    plan = build_plan(items, [9.0, 9.0, 9.0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     assert plan.timed and plan.times_s.tolist() == [0.0, 2.0, 5.0]
     again = encode_waypoints(plan.times_s, plan.positions_m, plan.velocities_m_s, 1, 1)
     assert [m.pack(mav.MAVLink(None)) for m in again] == [m.pack(mav.MAVLink(None)) for m in sent]
@@ -287,7 +288,7 @@ def test_timed_waypoints_pass_through_unchanged():
 
 def test_progress_needs_the_time_and_the_payload_close():
     items = [_global_item(0, 1.0, 0, 0), _global_item(1, 1.0, 1.0, 0)]
-    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS)
+    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     prog = MissionProgress(plan, 2)
     t0 = plan.item_time_s[0]
     assert prog.update(t0 - 0.1, plan.item_position_m[0]) == []  # too early
@@ -299,7 +300,9 @@ def test_progress_needs_the_time_and_the_payload_close():
 
 def test_client_upload_download_clear_and_refusal():
     replaced = []
-    cm = ClientMissions(lambda items: validate(items, HOME, LIMITS), replaced.append, 10)
+    cm = ClientMissions(
+        lambda items: validate(items, HOME, LIMITS, home_m=ORIGIN_M), replaced.append, 10
+    )
     items = [_global_item(i, 0.2 * i, 0, 0.1) for i in range(4)]
     out = cm.handle(_parse(mav.MAVLink_mission_count_message(1, 1, 4, 0)), "peer", 0.0)
     for item in items:
@@ -356,7 +359,7 @@ def test_client_legacy_upload_and_retries():
 def test_fc_upload_against_the_flight_controllers_mission_server():
     """The bridge's uploader talks to the real fc mission server; the mission arrives intact."""
     items = [_global_item(0, 0.5, 0, 0.2), _global_item(1, 0.5, 0.5, 0.2)]
-    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS)
+    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     fc_items = encode_waypoints(plan.times_s, plan.positions_m, plan.velocities_m_s, 1, 1)
     received = []
     server = MissionServer(1, 1, received.append)
@@ -455,7 +458,7 @@ def test_int32_parameters_travel_bytewise_both_ways_as_px4_encodes_them():
 # ----------------------------------------------------------------------------- commands
 def _view(**kw):
     base = dict(armed=True, has_mission=True, resume_seq=2, payload_m=np.array([0.1, 0.2, 0.3]),
-                setpoint_fresh=True)  # fmt: skip
+                home_m=ORIGIN_M, setpoint_fresh=True)  # fmt: skip
     base.update(kw)
     return commands.VehicleView(**base)
 
@@ -648,12 +651,12 @@ def test_default_telemetry_values_and_the_new_commands():
     state = _state()
     pose = telemetry.formation_pose(state)
     raw = telemetry.gps_raw_int(pose, HOME)
-    pos = telemetry.global_position_int(pose, HOME)
+    pos = telemetry.global_position_int(pose, HOME, ORIGIN_M)
     assert (raw.lat, raw.lon, raw.alt, raw.fix_type) == (pos.lat, pos.lon, pos.alt, 3)
     assert raw.vel == round(math.hypot(0.1, 0.2) * 100) and raw.satellites_visible == 255
     bat = telemetry.battery_status()  # "not measured" as MAVLink defines it
     assert bat.voltages == [65535] * 10 and (bat.current_battery, bat.battery_remaining) == (-1, -1)
-    alt = telemetry.altitude(pose, HOME)
+    alt = telemetry.altitude(pose, HOME, ORIGIN_M)
     assert (alt.altitude_relative, alt.altitude_amsl) == pytest.approx((3.0, 491.0))
     assert math.isnan(alt.altitude_terrain)
     hud = telemetry.vfr_hud(pose, HOME, [500.0] * 8, 1000.0)
@@ -676,17 +679,18 @@ def test_land_and_loiter_time_items_and_the_auto_sequences():
     loiter = _global_item(1, 1.0, 1.0, 0.5, command=mav.MAV_CMD_NAV_LOITER_TIME, p1=3.0)
     land = Item(2, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_LAND, 0, 1,
                 0, 0, 0, NAN, 0, 0, 0.0)  # fmt: skip
-    plan = build_plan([_global_item(0, 1.0, 0.0, 0.5), loiter, land], [0, 0, 0], 0.2, HOME, LIMITS)
+    items = [_global_item(0, 1.0, 0.0, 0.5), loiter, land]
+    plan = build_plan(items, [0, 0, 0], 0.2, HOME, LIMITS, home_m=ORIGIN_M)
     assert plan.land_at_end
     assert plan.item_position_m[2] == pytest.approx([1.0, -1.0, 0.0], abs=0.01)  # down, there
     assert plan.item_time_s[2] - plan.item_time_s[1] > 3.0  # the loiter time, then the descent
-    rise = auto_modes.takeoff([0.5, 0.2, 0.1], 2.5)
+    rise = auto_modes.takeoff([0.5, 0.2, 0.1], 2.5, ORIGIN_M)
     assert rise.mode == px4.TAKEOFF and not rise.land_at_end
     assert rise.targets[0] == pytest.approx([0.5, 0.2, 2.5])
-    home = auto_modes.return_to_launch([0.5, 0.2, 0.1], 1.0)
+    home = auto_modes.return_to_launch([0.5, 0.2, 0.1], 1.0, ORIGIN_M)
     assert [t.tolist() for t in home.targets] == [[0.5, 0.2, 1.0], [0.0, 0.0, 1.0]]
     assert home.land_at_end and not home.reached([0.5, 0.2, 0.1], 0.4)
-    high = auto_modes.return_to_launch([0.5, 0.2, 2.0], 1.0)  # above: no climb
+    high = auto_modes.return_to_launch([0.5, 0.2, 2.0], 1.0, ORIGIN_M)  # above: no climb
     assert [t.tolist() for t in high.targets] == [[0.0, 0.0, 2.0]]
     assert px4.reported_mode(Mode.GOTO, True, False, False, auto=px4.RTL) == px4.RTL
     assert px4.reported_mode(Mode.MISSION, True, False, False, auto=px4.RTL) == px4.MISSION
