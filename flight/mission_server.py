@@ -108,6 +108,8 @@ class MissionServer:
                 return []
             if peer != self._peer:
                 return [self._ack(peer, mav.MAV_MISSION_DENIED, self._type)]
+            if msg.mission_type != self._type:  # as PX4: an error ack, the transfer goes on
+                return [self._ack(peer, mav.MAV_MISSION_ERROR, msg.mission_type)]
             if not len(self._items) <= msg.seq < self._requested:
                 return []  # a duplicate or an item not asked for (yet): its request stands
             if self._type == MISSION and msg.command != mav.MAV_CMD_TANDEM_TIMED_WAYPOINT:

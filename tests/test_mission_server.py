@@ -91,3 +91,24 @@ def test_a_window_of_one_is_the_one_item_at_a_time_protocol():
         assert _seqs(replies) == [i]
         replies = server.handle(_wire(items[i]), 0.0)
     assert replies[0].type == mav.MAV_MISSION_ACCEPTED and accepted
+
+
+def test_an_item_of_another_mission_type_gets_an_error_and_stays_out_of_the_upload():
+    """A stray fence item from the uploading ground during a mission upload (the review's
+    minor point: it landed in the mission): MAV_MISSION_ERROR for its type, as PX4, and the
+    mission completes with its own items."""
+    server, accepted = _server(window=8)
+    items = _items(3)
+    server.handle(_wire(mav.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
+    assert server.handle(_wire(items[0]), 0.0) == []
+    stray = mav.MAVLink_mission_item_int_message(
+        1, 1, 1, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0, 1,
+        5.0, 0, 0, 0, 473977420, 85455940, 0, mav.MAV_MISSION_TYPE_FENCE,
+    )  # fmt: skip
+    [ack] = server.handle(_wire(stray), 0.0)
+    assert (ack.type, ack.mission_type) == (mav.MAV_MISSION_ERROR, mav.MAV_MISSION_TYPE_FENCE)
+    assert server.in_progress
+    done = [r for i in (1, 2) for r in server.handle(_wire(items[i]), 0.0)]
+    assert [(r.type, r.mission_type) for r in done] == [(mav.MAV_MISSION_ACCEPTED, 0)]
+    (mission,) = accepted
+    assert len(mission.times_s) == 3
