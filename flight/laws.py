@@ -40,6 +40,9 @@ class ControlLaw(Protocol):
     # the law's own model for the real-time prediction to a command's apply time
     # (CommandSchedule.predict_to); None: the fc's nominal predictor
     predictor: Predictor | None
+    # whether the law plans from the inner loop's tube nominal (``x_plan``); False: it acts
+    # on the measured state, and the inner loop's nominal starts from that state
+    plans_from_tube: bool
 
     def disturbance(self) -> np.ndarray | None:
         """The prediction model's disturbance estimate d (13,), generalized accelerations
@@ -68,6 +71,7 @@ class MpcLaw:
     """The MPC: the reference over its N + 1 grid points, then one QP."""
 
     name = "mpc"
+    plans_from_tube = True
 
     def __init__(self, mpc: MpcController | OffsetFreeMpc, trim_x, trim_u, period_s: float):
         self.mpc = mpc
@@ -104,6 +108,7 @@ class LqrLaw:
     """Clipped LQR on the reference at the tick's time."""
 
     name = "lqr"
+    plans_from_tube = False  # its u is for the measured x: a nominal from x_plan is not its
     horizon_steps = 0
     predictor = None
 
@@ -120,7 +125,7 @@ class LqrLaw:
         """Nothing to forget: the LQR keeps no state between ticks."""
 
     def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
-        """The clipped LQR on the measured ``x`` (the tube's ``x_plan`` is the MPC's)."""
+        """The clipped LQR on the measured ``x`` (``x_plan`` unused: the pilot passes none)."""
         start = time.perf_counter()
         x_ref = reference_horizon(reference, t_s, 0, self.period_s, self.trim_x)[0]
         u = self.lqr.control(x, x_ref)

@@ -109,7 +109,7 @@ class Pilot:
         u = self.u_applied if not finite else None
         if finite and armed:
             sampled = SampledReference(reference)
-            x_plan = self.plans.plan_state(x)
+            x_plan = self.plans.plan_state(x) if law.plans_from_tube else None
             u_prev = self.plans.u_prev(self.u_applied, law.trim_u)
             result = law.control(x, sampled, apply_us * 1e-6, u_prev, x_plan=x_plan)
             ref_now = sampled.position(state_us * 1e-6)  # the reference at the state's time

@@ -97,8 +97,9 @@ class FakeLaw:
     name, period_s, horizon_steps, predictor = "mpc", 0.2, 3, None
     trim_u = np.full(8, 400.0)
 
-    def __init__(self):
+    def __init__(self, plans_from_tube: bool = True):
         self.calls, self.resets = [], 0
+        self.plans_from_tube = plans_from_tube
 
     def disturbance(self):
         return None
@@ -288,6 +289,26 @@ def test_the_pilot_commands_when_armed_and_keeps_the_last_on_a_non_finite_state(
     assert pilot.last_safe().time_usec == 400_000
     pilot.forget()
     assert pilot.u_applied is None and law.resets == 1 and pilot.last_safe() is None
+
+
+@pytest.mark.parametrize("plans_from_tube", [True, False])
+def test_the_inner_loop_starts_from_the_state_the_law_planned_from(plans_from_tube):
+    """The MPC plans from the tube nominal and the inner loop tracks its plan from there; a
+    law acting on the measured state (the LQR) gets no tube state, and the inner loop's
+    nominal starts from the measurement (the review's item 6: it started from a tube state
+    the LQR's input was never computed for)."""
+    law, inner = FakeLaw(plans_from_tube), FakeInner()
+    schedule = CommandSchedule(0.2, 0.05, lambda x, u, duration_s: x)
+    pilot = Pilot({"mpc": law}, "mpc", schedule, PlanBook(inner, ACT_US, PERIOD_US, True))
+    hold = Shifted(HoldReference([0.1, 0.2, 1.0]), 0.0)
+    pilot.solve(X, 200_000, 200_000, True, hold, np.array([0.0, 0.0, 1.0]))
+    x_plan = law.calls[0][2]
+    [(x_tick, _, x_answered)] = inner.started
+    assert x_answered is X  # lockstep: the tick's first step answers the measurement
+    if plans_from_tube:
+        assert np.all(x_plan == X + 0.5) and np.all(x_tick == X + 0.5)
+    else:
+        assert x_plan is None and x_tick is X
 
 
 # ------------------------------------------------------- setpoints, commands
