@@ -192,7 +192,11 @@ class InnerLoop:
         self._sent_sum, self._sent = np.zeros(len(self._u_trim)), 0
         if x is not None:
             return self.command(x, 0)
-        self._record(self._u_plan)  # the tick's own move goes out at step 0
+        # real time: the tick's own move goes out at step 0 and counts in the tick's mean,
+        # but the inner command for the first state replaces it at its apply time: in the
+        # delay chain (rotor and force estimates) it is that command, recorded then
+        self._sent_sum += self._u_plan
+        self._sent += 1
         return None
 
     def applied_mean(self) -> np.ndarray | None:

@@ -139,11 +139,13 @@ def test_real_time_pairs_each_state_with_the_command_in_effect_before_it():
     )  # fmt: skip
     seen = []
     loop.observer.sent = seen.append  # what the observer is told is in effect
-    loop.start_tick(DM.trim.x, DM.trim.u + 1.0, None)
+    loop.start_tick(DM.trim.x, DM.trim.u + 1.0, None)  # the tick's move goes out, and ...
+    first = loop.command(DM.trim.x, 0)  # ... the first state's command replaces it
     a = loop.command(DM.trim.x, 1)
     loop.command(DM.trim.x, 2)
-    np.testing.assert_array_equal(seen[1], DM.trim.u + 1.0)  # the tick's move, then ...
-    np.testing.assert_array_equal(seen[2], a)  # ... each command one step late
+    assert len(seen) == 3  # the move is not in the delay chain (tests/test_inner_loop_realtime)
+    np.testing.assert_array_equal(seen[1], first)  # each command one step late
+    np.testing.assert_array_equal(seen[2], a)
     nan = np.full(26, np.nan)
     loop.command(DM.trim.x + 0.01, 3)  # a pair under way ...
     assert loop.observer._last is not None
