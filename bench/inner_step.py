@@ -37,7 +37,7 @@ from flight.config import load_controller_config  # noqa: E402
 from flight.estimator import state_of  # noqa: E402
 from flight.laws import build_laws  # noqa: E402
 from flight.linearize import discrete_model  # noqa: E402
-from flight.run import build_inner_loop  # noqa: E402
+from flight.run import build_inner_loop, laws_config  # noqa: E402
 from ground.trajectories import Blended, Spiral  # noqa: E402
 from sim.config import load_sim_config  # noqa: E402
 from sim.plant import Plant  # noqa: E402
@@ -55,7 +55,7 @@ def fly(cfg) -> tuple[list[float], list[float]]:
         disturbances=dataclasses.replace(sim.disturbances, gust_force_std_n=0.1, gust_seed=1),
     )
     plant = Plant(vehicle, sim)
-    law = build_laws(dm, cfg, vehicle)["mpc"]
+    law = build_laws(dm, laws_config(cfg, timing), vehicle)["mpc"]
     loop = build_inner_loop(dm, cfg, timing, vehicle)
     reference = Blended(Spiral(duration_s=DURATION_S), (0.0, 0.0, 0.0)).sample
     u_prev, steps, ticks = plant.trim_rotor_speeds.copy(), [], []

@@ -154,6 +154,9 @@ class InnerLoopSettings:
     tube_reset_m: float = param(
         0.0, units="m", ge=0, doc="plan from the loop's nominal; restart it past this (0: off)"
     )
+    disturbance_time_constant_s: float = param(
+        0.0, units="s", ge=0, doc="the MPC's disturbance filter under it (0: [offset_free]'s)"
+    )
 
     @property
     def rest_limit_rad(self) -> float:

@@ -3,6 +3,7 @@ again for each case a warm campaign stack loads: MAV_CMD_TANDEM_LOAD_CASE)."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import signal
@@ -48,6 +49,19 @@ def check_wire_capacity(laws: dict[str, ControlLaw]) -> None:
                 f"TANDEM_CONTROLLER_STATUS carries ({PRED_POINTS} prediction points: "
                 f"horizon <= {PRED_POINTS - 1})"
             )
+
+
+def laws_config(cfg, timing):
+    """The controller config the laws are built from: with the inner loop flying under them,
+    its ``disturbance_time_constant_s`` (when > 0) is the MPC's disturbance filter (its force
+    observer answers a gust within the tick; the tube nominal follows the MPC's estimate, so a
+    fast one made it chase every gust); ``cfg`` unchanged otherwise (held, paper)."""
+    tau = cfg.inner_loop.disturbance_time_constant_s
+    if not cfg.inner_loop.enabled or timing.actuator_steps == 1 or tau <= 0:
+        return cfg
+    return dataclasses.replace(
+        cfg, offset_free=dataclasses.replace(cfg.offset_free, disturbance_time_constant_s=tau)
+    )
 
 
 def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
@@ -118,7 +132,7 @@ def build_flight_node(
     node_cfg = load_node_config(config_dir)
     reach = load_reach(config_dir)  # geofence and reach: a bad file fails here, at start
     dm = discrete_model(vehicle, timing.control_period_s)
-    laws = build_laws(dm, cfg, vehicle)
+    laws = build_laws(dm, laws_config(cfg, timing), vehicle)
     check_wire_capacity(laws)
     model = PaperModel(vehicle)
 

@@ -22,7 +22,7 @@ from flight.inner_loop import InnerLoop, inner_gain, lagged_inner_gain
 from flight.linearize import discrete_model, discretize
 from flight.model import PaperModel
 from flight.observer import rate_rows
-from flight.run import build_inner_loop
+from flight.run import build_inner_loop, laws_config
 from tests.sil import Node, gcs, make_config_dir, summary_of, wait_heard
 
 VEHICLE = load_vehicle()
@@ -112,7 +112,20 @@ def test_a_gain_designed_with_rotor_lag_holds_where_the_lag_free_one_does_not():
     for plant_lag in (0.0, 0.04, 0.06):
         assert _closed_loop_radius(k[:, :26], k[:, 26:], s.rotor_lag_s, plant_lag) < 1.0
     assert _closed_loop_radius(k0, None, 0.0, 0.0) < 1.0
-    assert _closed_loop_radius(k0, None, 0.0, 0.06) > 1.0  # measured 1.007
+    assert _closed_loop_radius(k0, None, 0.0, 0.06) > 1.0  # measured 1.027
+
+
+def test_the_mpc_under_the_inner_loop_filters_its_disturbance_slower_and_held_keeps_its_own():
+    """The fc's laws under the inner loop take ``[inner_loop] disturbance_time_constant_s``
+    (the tube nominal follows the MPC's estimate); without the loop (held, paper) the config
+    is the one loaded, so their bytes stay (tests/test_seams_identical.py)."""
+    tau = CFG.inner_loop.disturbance_time_constant_s
+    assert tau > CFG.offset_free.disturbance_time_constant_s
+    assert laws_config(CFG, TIMING).offset_free.disturbance_time_constant_s == tau
+    for preset in ("held", "paper"):
+        cfg = load_controller_config(preset=preset)
+        assert laws_config(cfg, load_timing(None, preset)) is cfg
+        assert cfg.offset_free.disturbance_time_constant_s == 1.0
 
 
 def test_tube_nominal_continues_the_plan_and_restarts_past_its_bound():
@@ -156,7 +169,8 @@ def test_real_time_pairs_each_state_with_the_command_in_effect_before_it():
 
 def test_a_hover_in_gusts_stays_within_a_bound_the_previous_cascade_missed(tmp_path):
     """8 s hover at the start point in 0.1 N gusts (seed 1) on a lockstep stack: RMSE below
-    50 mm (in process: 33 mm now, 72 mm on main 4052ca9), taut cables, nothing collides."""
+    30 mm (28.0 mm; 33.8 mm with session 11's inner weights, 72 mm before them, on main
+    4052ca9), taut cables, nothing collides."""
     cfg = make_config_dir(
         tmp_path, **{"sim.toml": [(r"^gust_force_std_n = [^\s#]+", "gust_force_std_n = 0.1")]}
     )
@@ -171,5 +185,5 @@ def test_a_hover_in_gusts_stays_within_a_bound_the_previous_cascade_missed(tmp_p
         fc.stop()
         sim.stop()
     assert s["result"] == "completed", s
-    assert s["rmse_clipped_last10_m"] < 0.05, s["rmse_clipped_last10_m"]
+    assert s["rmse_clipped_last10_m"] < 0.03, s["rmse_clipped_last10_m"]
     assert s["safety"]["min_cable_tension_n"] > 0.5

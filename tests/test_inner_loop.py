@@ -22,7 +22,7 @@ from flight.inner_loop import InnerLoop
 from flight.laws import build_laws
 from flight.linearize import discrete_model, discretize
 from flight.observer import rate_rows
-from flight.run import build_inner_loop
+from flight.run import build_inner_loop, laws_config
 from ground.trajectories import Spiral
 from sim.config import load_sim_config
 from sim.plant import Plant
@@ -117,7 +117,8 @@ def fly_step_start(inner: bool, inertia: float, duration_s: float = 12.0) -> tup
     # the MPC with the paper's bands (held preset's; its inner loop is this test's): the
     # default's safety rows let the cables swing wider in the step, which settles past 12 s
     # (13.6 mm over 7-12 s; the 30 s flight ends at 2.4 mm, bench/robustness.py --cascade)
-    law = build_laws(DM, dataclasses.replace(CFG, safety=HELD.safety), VEHICLE)["mpc"]
+    law_cfg = laws_config(dataclasses.replace(CFG, safety=HELD.safety), TIMING)
+    law = build_laws(DM, law_cfg, VEHICLE)["mpc"]
     loop = build_inner_loop(DM, CFG, TIMING, VEHICLE)  # as tandem-fc builds it
     reference = Spiral(duration_s=duration_s).sample
     u_prev, errors = plant.trim_rotor_speeds.copy(), []

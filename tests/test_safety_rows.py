@@ -23,7 +23,7 @@ from flight.laws import build_laws
 from flight.linearize import discrete_model
 from flight.model import X_INDEX
 from flight.mpc import MpcController
-from flight.run import build_inner_loop
+from flight.run import build_inner_loop, laws_config
 from flight.safety_rows import SafetyRows
 from ground.flight_result import FlightSummary, Result, Safety
 from ground.limits import load_limits, verdict
@@ -166,7 +166,7 @@ def _gust_flight(preset: str | None, duration_s: float = 8.0):
         disturbances=dataclasses.replace(sim.disturbances, gust_force_std_n=0.2, gust_seed=1),
     )
     plant = Plant(VEHICLE, sim)
-    law = build_laws(DM, cfg, VEHICLE)["mpc"]
+    law = build_laws(DM, laws_config(cfg, TIMING), VEHICLE)["mpc"]  # as tandem-fc
     inner = build_inner_loop(DM, cfg, TIMING, VEHICLE)
     steps = inner.steps if inner else 1
     h = TIMING.control_period_s / steps
