@@ -39,7 +39,7 @@ from flight.estimator import state_of  # noqa: E402
 from flight.laws import build_laws  # noqa: E402
 from flight.linearize import discrete_model  # noqa: E402
 from flight.model import PaperModel  # noqa: E402
-from flight.run import build_inner_loop  # noqa: E402
+from flight.run import build_inner_loop, laws_config  # noqa: E402
 from sim.config import load_sim_config  # noqa: E402
 from sim.plant import Plant  # noqa: E402
 from sim.sensors import SensorSuite  # noqa: E402
@@ -75,10 +75,10 @@ def fly(args) -> dict:
         ),
         plant=dataclasses.replace(sim.plant, quad_mass=(args.quad_mass, args.quad_mass)),
     )
-    cfg = load_controller_config()
+    cfg, timing = load_controller_config(), load_timing()
     dm = discrete_model(vehicle, 0.2)
-    law = build_laws(dm, cfg, vehicle)["mpc"]
-    inner = build_inner_loop(dm, cfg, load_timing(), vehicle)
+    law = build_laws(dm, laws_config(cfg, timing), vehicle)["mpc"]  # as tandem-fc
+    inner = build_inner_loop(dm, cfg, timing, vehicle)
     plant = Plant(vehicle, sim)
     suite = SensorSuite(sim.sensors, vehicle.gravity)
     ekf = CableEkf(

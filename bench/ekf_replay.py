@@ -43,7 +43,7 @@ from flight.config import load_controller_config  # noqa: E402
 from flight.estimator import state_of  # noqa: E402
 from flight.laws import build_laws  # noqa: E402
 from flight.linearize import discrete_model  # noqa: E402
-from flight.run import build_inner_loop, build_sensor_feed  # noqa: E402
+from flight.run import build_inner_loop, build_sensor_feed, laws_config  # noqa: E402
 from messages import keys  # noqa: E402
 from messages import sensors as wire  # noqa: E402
 from messages.codec import Codec  # noqa: E402
@@ -73,7 +73,7 @@ def record(duration_s: float) -> tuple[bytes, list[Step]]:
     vehicle = load_vehicle()
     sim, cfg, timing = load_sim_config(), load_controller_config(), load_timing()
     dm = discrete_model(vehicle, timing.control_period_s)
-    law = build_laws(dm, cfg, vehicle)["mpc"]
+    law = build_laws(dm, laws_config(cfg, timing), vehicle)["mpc"]  # as tandem-fc
     inner = build_inner_loop(dm, cfg, timing, vehicle)
     plant = Plant(vehicle, sim)
     suite = SensorSuite(sim.sensors, vehicle.gravity)
