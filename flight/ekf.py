@@ -78,6 +78,9 @@ assert _M0 == _D0 + N_D
 assert kernels.N_X == N_X
 assert _ALPHA == tuple(2 * o for o in QUAD_Q_OFFSET)
 assert _EULER == tuple(2 * o + 4 for o in QUAD_Q_OFFSET)
+# us: the longest a command may be sent before its time and still count (real time: the 5 Hz
+# tick's command leads its time by at most one control period and the minimum lead)
+COMMAND_AHEAD_US = 1_000_000
 _FLAG_OF_BODY = (
     mav.TANDEM_ESTIMATOR_MOCAP_QUAD1,
     mav.TANDEM_ESTIMATOR_MOCAP_QUAD2,
@@ -255,9 +258,15 @@ class CableEkf:
 
     # ------------------------------------------------------------------ inputs
     def add_command(self, time_us: int, u) -> None:
-        """Rotor speeds (8,) rad/s commanded from ``time_us`` on."""
+        """Rotor speeds (8,) rad/s commanded from ``time_us`` on, as the simulator holds them:
+        a command replaces one for the same time and leaves the later ones (real time: the
+        5 Hz tick's command is sent up to a period ahead, the inner loop's for earlier times
+        after it); one more than ``COMMAND_AHEAD_US`` later is forgotten (the clock went back)."""
         u = np.asarray(u, float).copy()
-        self._commands = [c for c in self._commands if c[0] < time_us] + [(int(time_us), u)]
+        t = int(time_us)
+        earlier = [c for c in self._commands if c[0] < t]
+        later = [c for c in self._commands if t < c[0] <= t + COMMAND_AHEAD_US]
+        self._commands = earlier + [(t, u)] + later
         if self._steps:  # keep what the history can still need
             oldest = self._steps[0].time_us
             keep = [c for c in self._commands if c[0] <= oldest]

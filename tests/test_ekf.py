@@ -450,3 +450,38 @@ def test_the_updates_are_the_kalman_update(parts):
     zt, Pt, _ = textbook(P + np.diag(reset))
     assert outcome == 2 and nisg == nis  # the gate's NIS is the one before the reset
     assert np.allclose(zg, zt, rtol=0, atol=1e-12) and np.allclose(Pg, Pt, rtol=0, atol=1e-12)
+
+
+def test_a_command_sent_before_an_earlier_one_keeps_its_time(parts):
+    """Real time: the 5 Hz tick's command goes out ahead of its time, the inner loop's for
+    earlier times after it; the simulator holds both, and so does the filter: fed that way it
+    estimates what it estimates fed in time order (before: the later command was dropped)."""
+    h = Hover(parts)
+    vehicle, dm, model, est = parts
+    in_order = CableEkf(est, model, dm, IMU_US, vehicle.cable_length)
+    u1, u2 = h.u * (1 + 2e-3), h.u * (1 - 2e-3)
+    for ekf, commands in (
+        (h.ekf, [(0, h.u), (200_000, u2), (100_000, u1)]),
+        (in_order, [(0, h.u), (100_000, u1), (200_000, u2)]),
+    ):
+        for t_us, u in commands:
+            ekf.add_command(t_us, u)
+        ekf.add_mocap(*h.frame())
+    for _ in range(round(0.3e6 / IMU_US)):
+        t = h.plant.time_s
+        h.plant.set_rotor_speeds(h.u if t < 0.1 - 1e-9 else u1 if t < 0.2 - 1e-9 else u2)
+        h.plant.advance(IMU_US * 1e-6)
+        s = h.plant.state()
+        t_us, force = round(s.time_s * 1e6), specific_force(s)
+        for ekf in (h.ekf, in_order):
+            for q in range(2):
+                ekf.add_imu(t_us, q, s.quad_rates[q], force[q])
+            if t_us % 10_000 == 0:
+                ekf.add_mocap(*h.frame())
+            ekf.advance_to(t_us)
+    a, b = h.ekf.advance_to(300_000), in_order.advance_to(300_000)
+    assert a.x.tobytes() == b.x.tobytes()
+    h.ekf.add_command(150_000, h.u)  # one for the same time replaces, later ones stay
+    h.ekf.add_command(150_000, u1)
+    h.ekf.add_command(150_000 - 2_000_000, h.u)  # the clock went back: later ones forgotten
+    assert [t for t, _ in h.ekf._commands if t > 0] == []
