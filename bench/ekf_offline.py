@@ -15,7 +15,10 @@ Ends with one JSON line: ``tracking_last10_mm`` (payload against the x-clipped r
 filter's at the end), ``disturbance_scale`` (max over the flight), ``diverged``.
 
     python bench/ekf_offline.py [--traj spiral|figure8|hover] [--closed] [--gust 0.2]
-        [--gust-seed 1] [--wind 1.0] [--quad-mass 1.1] [--duration 30] [--set key=value]
+        [--gust-seed 1] [--wind 1.0] [--quad-mass 1.1] [--delay] [--duration 30] [--set key=value]
+
+``--delay``: each command takes effect one actuator period after the state it answers, as in
+real time (the estimator told the time it takes effect; the MPC does not predict over it).
 """
 
 from __future__ import annotations
@@ -92,6 +95,7 @@ def fly(args) -> dict:
     u = plant.trim_rotor_speeds.copy()
     ekf.add_command(0, u)
     estimate = None
+    held = [u]  # --delay: the command computed a period ago
     rows, scale, diverged = [], 1.0, None
     for k in range(round(args.duration * 1e6 / STEP_US)):
         t_us = k * STEP_US
@@ -103,6 +107,9 @@ def fly(args) -> dict:
             inner.start_tick(x, u, law.disturbance())
         else:
             u = inner.command(x, k % TICK_STEPS)
+        if args.delay:  # real time: the command for the state at t takes effect at t + h
+            held.append(u)
+            u = held.pop(0)
         ekf.add_command(t_us, u)
         plant.set_rotor_speeds(u)
         div, samples, _ = plant.advance_recorded(STEP_US * 1e-6, round(1e6 / IMU_US))
@@ -155,6 +162,9 @@ def main() -> None:
     p.add_argument("--gust-seed", type=int, default=1)
     p.add_argument("--wind", type=float, default=0.0, help="wind on the payload along x, N")
     p.add_argument("--quad-mass", type=float, default=1.0, help="[plant] quad_mass factor")
+    p.add_argument(
+        "--delay", action="store_true", help="each command one actuator period after its state"
+    )
     p.add_argument("--duration", type=float, default=30.0, help="s")
     p.add_argument("--set", action="append", default=[], help="[estimator] key=value")
     args = p.parse_args()
