@@ -232,7 +232,8 @@ def test_realtime_flight_tracks_on_the_wall_clock(cfg, tmp_path):
         assert 0 < s["latency_ms"]["p50"] <= s["latency_ms"]["p99"]
         assert s["wall_s"] >= 14.0  # paced by the wall clock
         assert s["ticks"] >= 70
-        assert s["rmse_clipped_last10_m"] <= 0.02
+        # 5.1 mm idle (15 s: the blend is in the last 10 s); a real-time regression showed 21.5
+        assert s["rmse_clipped_last10_m"] <= 0.01, s["rmse_clipped_last10_m"]
     finally:
         up.send_signal(signal.SIGTERM)
         _, err = up.communicate(timeout=30)
