@@ -98,8 +98,8 @@ ZENOH_TRANSPORT = {
     # process is busy or exiting: a one-shot `tandem-gcs` session ending) is given up after
     # 2 s and retried; Zenoh's default waits 10 s, and a session closed meanwhile waits for
     # that connect: tandem-sim took > 10 s to stop once in CI (reproduced with a listener that
-    # accepts and never answers: close 9.6 s, 1.1 s with 1.5 s). A loopback TLS handshake
-    # takes ~1 ms.
+    # accepts and never answers: close 9.6 s, 1.1 s with 1.5 s). A session's open with its TLS
+    # link to a peer on loopback: 9-11 ms (measured idle).
     "transport/unicast/open_timeout": OPEN_TIMEOUT_MS,
 }
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
