@@ -360,8 +360,7 @@ class Vehicle:
 
     def uploaded_fence(self) -> UploadedFence:
         """The geofence as the fc checks it: GF_MAX_HOR/VER_DIST measured from home."""
-        x, y, z = (float(v) for v in self.seen.home_m)
-        return dataclasses.replace(self.tune.fence, home_m=(x, y, z))
+        return self.tune.fence.at_home(self.seen.home_m)
 
     def forward_fence(self, items, peer, ids, ack_type: int) -> None:
         """A client's valid geofence (empty: cleared) to the fc, which stores and enforces it;

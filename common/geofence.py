@@ -16,7 +16,7 @@ import math
 import os
 import tomllib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -178,6 +178,11 @@ class UploadedFence:
     @property
     def active(self) -> bool:
         return bool(self.zones) or self.max_hor_dist_m > 0 or self.max_ver_dist_m > 0
+
+    def at_home(self, home_m: ArrayLike) -> UploadedFence:
+        """This fence with its limits measured from ``home_m`` (3,) m, the start pose."""
+        x, y, z = (float(v) for v in np.asarray(home_m, float))
+        return replace(self, home_m=(x, y, z))
 
     def _home_circle(self) -> Zone | None:
         """GF_MAX_HOR_DIST as a circle about home (None: off)."""

@@ -84,8 +84,7 @@ class FenceGuard:
     # ---------------------------------------------------------------- configuration
     def set_home(self, home_m) -> None:
         """The start pose (3,) m: GF_MAX_HOR_DIST / GF_MAX_VER_DIST are measured from it."""
-        x, y, z = (float(v) for v in home_m)
-        self.fence = replace(self.fence, home_m=(x, y, z))
+        self.fence = self.fence.at_home(home_m)
         self.home_known = True
 
     def set_params(self, action: float, max_hor_dist_m: float, max_ver_dist_m: float) -> str:
