@@ -31,7 +31,7 @@ from ground.checks import CheckError, mission_waypoints
 from ground.flight_result import FlightSummary, Result
 from ground.limits import load_limits
 from ground.link import MISSION_RESULT_NAMES, CommandOutcome, GroundLink, LinkError
-from ground.summary import LISTEN_AFTER_END_S, FlightWindow, TickRow, TruthTrack, flight_summary
+from ground.summary import FlightWindow, TickRow, TruthTrack, flight_summary
 from ground.trajectories import Blended, Line
 from messages import keys
 from messages.announce import REPLY_TIMEOUT_S, announcement_text, recording_path_from_text
@@ -73,6 +73,12 @@ NODE_LOST_S = 3.0  # a node whose heartbeat (1 Hz) is not heard this long is los
 LOST_TEXT = "stack: node lost: "  # tandem-gcs up's STATUSTEXT when a node of its stack died
 NODE_SILENT_S = 5.0  # wall s without a controller tick during a flight: the fc is silent
 WALL_TIMEOUT_PER_SIM_S = 10.0
+# After a flight's end its last states and truth samples are waited for by FlightEnd's rule,
+# which returns as soon as they are heard (~0.01 s); this is its fallback, reached only when
+# a stream never gets there (a node died) or a node stalls. It was 0.2 s: CI at d35c195 once
+# summed 981 of a flight's 991 truth samples, the kept ones contiguous at 50 Hz, so the cut
+# was at an end of the flight, and the start had 1.1 s of margin: a stall at the end.
+END_STREAMS_WAIT_S = 2.0
 
 # The per-tick streams the ground only follows and summarizes reach a session in blocks
 # (messages.bus poll): one thread wake-up per STREAM_POLL_S instead of one per frame; commands,
@@ -354,7 +360,7 @@ def fly(
         _follow(link, done, window, limit, lost)
         wall_s = time.monotonic() - wall0
         # the flight's last ticks, states and truth samples
-        heard.wait(window, LISTEN_AFTER_END_S, load_timing(session.config_dir).control_period_s)
+        heard.wait(window, END_STREAMS_WAIT_S, load_timing(session.config_dir).control_period_s)
         if window.diverged_us is not None:
             divergence_text.wait(DIVERGENCE_TEXT_WAIT_S)
         for subscription in subscriptions:  # the summary reads what they fill: no more of it
@@ -393,7 +399,7 @@ class FlightEnd:
     tick at or before the divergence (ticks every control period from the first); the states
     once one at ``end_us``; the truth samples (every ``period_us``) once the next sample would
     be past ``end_us``. A stream that never gets there (a tick the fc did not send) costs the
-    whole ``listen_s``, the listen before this rule."""
+    whole ``listen_s`` (:data:`END_STREAMS_WAIT_S`)."""
 
     def __init__(self):
         self.state_us = self.truth_us = self.status_us = -1  # the newest sim time heard, us
