@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -68,10 +69,36 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from flight.run import run
-
+    """Every file checked, then the bus opened beside the node's imports and build."""
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
+    bus_cfg = _checked_bus_config(args)  # a bad value fails here, without a session
     dump_stacks_on_abort()
-    exit_now(run(args))  # closed and written: no module teardown (0.4-1 s with numba loaded)
+    from messages.codec import Codec
+    from messages.keys import FLIGHT_CONTROLLER
+    from messages.opening import BusOpening
+
+    with BusOpening(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as opening:
+        from flight.run import run  # (the node stack: ~1 s of imports)
+
+        code = run(args, opening)
+    exit_now(code)  # closed and written: no module teardown (0.4-1 s with numba loaded)
+
+
+def _checked_bus_config(args: argparse.Namespace):
+    """The fc's BusConfig (the command line's endpoints; may read the truth when it flies on
+    it), after :func:`_check_config` of every file."""
+    from common.timing import load_timing
+    from messages.config import load_bus_config
+
+    _check_config(args)
+    timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
+    bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
+        listen=tuple(args.listen.split(",")) if args.listen else None,
+        connect=tuple(args.connect.split(",")) if args.connect else None,
+    )
+    if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
+        bus_cfg = bus_cfg.with_reader("flight")
+    return bus_cfg
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -1,14 +1,15 @@
-"""``tandem-fc run``: build the model and both control laws, then run the flight node (built
-again for each case a warm campaign stack loads: MAV_CMD_TANDEM_LOAD_CASE)."""
+"""``tandem-fc run``: build the model and both control laws while the bus opens, then run
+the flight node (built again for each case a warm campaign stack loads:
+MAV_CMD_TANDEM_LOAD_CASE)."""
 
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 import signal
 import threading
-from typing import Literal
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
 
 from common.config import ConfigError
 from common.geofence import FenceParams, load_fence_params
@@ -30,11 +31,11 @@ from flight.pilot import Pilot
 from flight.plan_book import PlanBook
 from flight.rt_schedule import CommandSchedule
 from flight.target import SteadyStateTarget
-from messages.bus import Bus
-from messages.codec import Codec
-from messages.config import load_bus_config
 from messages.dialect import PRED_POINTS
-from messages.keys import FLIGHT_CONTROLLER
+from messages.opening import BusOpening
+
+if TYPE_CHECKING:
+    from messages.bus import Bus
 
 PREDICTION_STEP_S = 1e-3  # RK4 step of the real-time delay compensation
 
@@ -126,6 +127,18 @@ def build_flight_node(
     ``mode``, ``speed``: the command line's overrides) on ``bus`` (a real
     :class:`messages.bus.Bus`, or a :class:`messages.memory_bus.MemoryBus` in tests); a bad
     file raises ConfigError here, before anything flies."""
+    return flight_node_builder(config_dir, preset, controller, mode, speed)(bus)
+
+
+def flight_node_builder(
+    config_dir,
+    preset: str | None = None,
+    controller: str | None = None,
+    mode: Literal["lockstep", "realtime"] | None = None,
+    speed: float | None = None,
+) -> Callable[[Bus], FlightNode]:
+    """:func:`build_flight_node` in two steps: everything but the bus now (the laws, the QP,
+    the kernels: the work a bus's open waits beside), then ``builder(bus)`` the node."""
     vehicle = load_vehicle(config_dir)
     cfg = load_controller_config(config_dir, preset=preset)
     timing = load_timing(config_dir, preset).overridden(mode, speed)
@@ -145,8 +158,8 @@ def build_flight_node(
     inner = build_inner_loop(dm, cfg, timing, vehicle)
     sensors = build_sensor_feed(dm, cfg, timing, vehicle)
     pilot = build_pilot(laws, controller or cfg.controller, timing, node_cfg, predict, inner)
-    gf = load_fence_params(config_dir)
-    return FlightNode(pilot, vehicle, timing, node_cfg, bus, build_fence(gf, reach), reach, sensors)
+    fence = build_fence(load_fence_params(config_dir), reach)
+    return lambda bus: FlightNode(pilot, vehicle, timing, node_cfg, bus, fence, reach, sensors)
 
 
 def build_pilot(laws, controller: str, timing, node_cfg: FlightNodeConfig, predict, inner):
@@ -168,37 +181,28 @@ def build_fence(params: FenceParams, reach) -> FenceGuard:
     return FenceGuard(params.action, params.max_hor_dist_m, params.max_ver_dist_m, reach[1])
 
 
-def run(args) -> int:
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    # every file is checked before the bus opens (a bad value fails without a session)
-    load_controller_config(args.config, preset=args.preset)
-    timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
-    load_reach(args.config)
-    load_fence_params(args.config)
-    bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
-        listen=tuple(args.listen.split(",")) if args.listen else None,
-        connect=tuple(args.connect.split(",")) if args.connect else None,
+def run(args, opening: BusOpening) -> int:
+    """Build the node while ``opening`` (the fc's bus, flight.__main__) opens, then fly
+    it until a signal; each warm campaign case (LOAD_CASE) gets a node built afresh."""
+    builder = flight_node_builder(args.config, args.preset, args.controller, args.mode, args.speed)
+    bus = opening.result()
+    build = lambda: build_flight_node(  # noqa: E731
+        args.config, bus, args.preset, args.controller, args.mode, args.speed
     )
-    if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
-        bus_cfg = bus_cfg.with_reader("flight")
-    with Bus(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as bus:
-        build = lambda: build_flight_node(  # noqa: E731
-            args.config, bus, args.preset, args.controller, args.mode, args.speed
-        )
-        nodes = [build()]
-        stopping = threading.Event()
+    nodes = [builder(bus)]
+    stopping = threading.Event()
 
-        def on_signal(*_) -> None:
-            stopping.set()
-            nodes[-1].stop()
+    def on_signal(*_) -> None:
+        stopping.set()
+        nodes[-1].stop()
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, on_signal)
-        while not stopping.is_set():
-            nodes[-1].run()
-            if stopping.is_set() or nodes[-1].load_case_from is None:
-                break
-            next_case(nodes, build)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    while not stopping.is_set():
+        nodes[-1].run()
+        if stopping.is_set() or nodes[-1].load_case_from is None:
+            break
+        next_case(nodes, build)
     return 0
 
 

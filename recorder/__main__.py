@@ -100,13 +100,11 @@ def run_record(args) -> int:
     from common.config import resolve_config_dir
     from common.vehicle import load_vehicle
     from messages import keys, ports
-    from messages.bus import Bus
     from messages.codec import Codec
     from messages.config import CONNECT_ENV, LISTEN_ENV, load_bus_config
     from messages.dialect import mavlink as mav
+    from messages.opening import BusOpening
     from recorder.config import load_recorder_config
-    from recorder.node import Recorder
-    from recorder.segments import RecorderWriteError
 
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     config_dir = resolve_config_dir(args.config)
@@ -130,8 +128,12 @@ def run_record(args) -> int:
     out_dir = None if args.no_file else Path(args.out or cfg.out_dir)
     if out_dir is not None and os.environ.get(RUN_AS_ENV):
         run_as(os.environ[RUN_AS_ENV], out_dir)
+    opening = BusOpening(bus_cfg, Codec(*keys.RECORDER), poll_s=BUS_POLL_S)
+    from recorder.node import Recorder  # (Rerun and Arrow: imported while the bus opens)
+    from recorder.segments import RecorderWriteError
+
     try:
-        bus = Bus(bus_cfg, Codec(*keys.RECORDER), poll_s=BUS_POLL_S)
+        bus = opening.result()
     except Exception as exc:  # zenoh.ZError: e.g. another recorder listens there
         if "Address already in use" not in str(exc):
             raise

@@ -62,14 +62,16 @@ def main(argv=None) -> int:
     if args.check_config:
         return 0
     dump_stacks_on_abort()
-    from messages.bus import Bus  # the transport and the physics only for a real start
-    from messages.codec import Codec
+    from messages.codec import Codec  # the transport and the physics only for a real start
     from messages.keys import SIMULATOR
-    from sim.node import SimNode
-    from sim.plant import Plant
+    from messages.opening import BusOpening
 
-    plant = Plant(vehicle, sim_cfg)
-    with Bus(bus_cfg, Codec(*SIMULATOR)) as bus:
+    with BusOpening(bus_cfg, Codec(*SIMULATOR)) as opening:  # (its wait beside the build)
+        from sim.node import SimNode
+        from sim.plant import Plant
+
+        plant = Plant(vehicle, sim_cfg)
+        bus = opening.result()
         node = SimNode(plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
