@@ -23,6 +23,11 @@ from common.reach import (
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)  # SET_POSITION_TARGET / mission params are float32
 MISSION_ITEMS_MAX = 65535  # MISSION_COUNT.count is a uint16
+# A mission's end this close after its last sample replaces that sample: the times travel as
+# float32 (MISSION_ITEM_INT param1), one ulp <= 0.5 ms up to the longest mission (6553 s), and
+# an end 1e-8 s after the last sample arrived as the same time (the fc: "waypoint times must
+# increase strictly", MISSION INVALID).
+END_MERGE_S = 1e-3
 
 
 class CheckError(ValueError):
@@ -43,7 +48,8 @@ def check_wire_numbers(named: dict[str, float]) -> None:
 
 
 def mission_times(duration_s: float, spacing_s: float, name: str = "--duration") -> np.ndarray:
-    """Waypoint times 0, spacing, ..., duration (the end included) once the count fits a mission."""
+    """Waypoint times 0, spacing, ..., duration (the end included; one closer than
+    :data:`END_MERGE_S` to the last sample replaces it) once the count fits a mission."""
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise CheckError(f"{name} must be a positive number, got {duration_s}")
     count = math.floor(duration_s / spacing_s + 1e-9) + 2
@@ -54,8 +60,10 @@ def mission_times(duration_s: float, spacing_s: float, name: str = "--duration")
             f"mission holds at most {MISSION_ITEMS_MAX} ({name} <= {longest:g} s)"
         )
     times = np.arange(0.0, duration_s + 1e-9, spacing_s)
-    if times[-1] < duration_s - 1e-9:
+    if times[-1] < duration_s - END_MERGE_S:
         times = np.append(times, duration_s)
+    elif times[-1] < duration_s - 1e-9:  # (a line from a payload a few um off its pose)
+        times[-1] = duration_s
     return times
 
 

@@ -77,6 +77,16 @@ def test_missions_longer_than_the_wire_holds_are_refused_before_sampling(duratio
     assert len(mission_times(6553.0, SPACING)) <= MISSION_ITEMS_MAX
 
 
+@pytest.mark.parametrize("duration", [1.0, 1.0 + 1e-8, 1.0 + 4e-4, 1.0 + 2e-3, 0.9999998, 6552.9])
+def test_waypoint_times_stay_apart_as_float32_on_the_wire(duration):
+    """An end just after a sample (a line from a payload a few um off its pose) replaced it;
+    kept as a waypoint of its own it reached the fc as the same float32 time (INVALID)."""
+    times = mission_times(duration, SPACING)
+    assert times[0] == 0.0 and times[-1] == pytest.approx(duration, abs=1e-9)
+    assert np.all(np.diff(times.astype(np.float32)) > 0)
+    assert np.diff(times).max() <= SPACING + 1e-3
+
+
 def test_a_far_line_end_is_refused_before_sampling(reach):
     limits, fence = reach
     with pytest.raises(CheckError, match="the line's end .* outside the geofence"):
