@@ -85,7 +85,9 @@ def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
     """Lockstep holds at the idle pace (here 4 s of wall per 0.2 s tick) until a mission
     runs; the mission must not wait out the idle tick it was started in. ``fly`` starts
     within ~1.5 s of the state it first hears, so a sim that sleeps out the idle tick puts
-    >= 2.5 s between the start command and the first MISSION tick."""
+    >= 2.5 s between the start command and the first MISSION tick. The mission is short (a
+    1 s line: 0.4 s of wall at 2.5x, a loaded machine's lockstep) so that its own wall time
+    stays far from the bound whatever the load (a 4 s one took > 1.5 s at load 8)."""
     cfg = make_config_dir(
         tmp_path,
         **{"timing.toml": [(r"(?m)^idle_speed_factor = [0-9.]+", "idle_speed_factor = 0.05")]},
@@ -93,10 +95,10 @@ def test_a_mission_from_an_idle_paced_hold_starts_at_once(tmp_path):
     sim, fc = start_nodes(cfg, tmp_path)
     try:
         assert gcs(cfg, "arm").returncode == 0
-        fly = gcs(cfg, "fly", "spiral", "--no-blend", "--duration", "4", "--json")
+        fly = gcs(cfg, "fly", "line", "0", "0", "0.1", "--speed", "0.1", "--json")
         assert fly.returncode == 0, fly.stderr
         s = summary_of(fly)
-        assert s["result"] == "completed"
+        assert s["result"] == "completed", s
         assert s["wall_s"] < 1.5, f"the mission waited for the idle pace: {s['wall_s']:.2f} s"
     finally:
         fc.stop()  # first: an fc left armed beside a stopped sim would rightly lose its state
