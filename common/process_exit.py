@@ -45,3 +45,16 @@ def dump_stacks_on_abort() -> None:
     stderr before the process dies (a node's stderr is its log). Call it at a node's start,
     not where stderr is a Python stream without a file (an in-process config check)."""
     faulthandler.enable()
+
+
+STALL_DUMP_S = 2.5  # a node loop silent this long (its 1 Hz heartbeat late by 1.5 s) tells where
+
+
+def stall_dump(armed: bool = True, after_s: float = STALL_DUMP_S) -> None:
+    """A node's stall watchdog, re-armed at each heartbeat: if it is not re-armed within
+    ``after_s`` (the loop that sends the heartbeat stopped turning), every thread's Python
+    stack goes to stderr, the node's log, once. ``armed=False``: off (a clean stop)."""
+    if armed:
+        faulthandler.dump_traceback_later(after_s, repeat=False, file=sys.stderr)
+    else:
+        faulthandler.cancel_dump_traceback_later()

@@ -72,7 +72,9 @@ def main(argv=None) -> int:
 
         plant = Plant(vehicle, sim_cfg)
         bus = opening.result()
-        node = SimNode(plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config)
+        node = SimNode(
+            plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config, stall_dumps=True
+        )
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()

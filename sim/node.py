@@ -40,6 +40,7 @@ import queue
 import threading
 import time
 
+from common.process_exit import stall_dump
 from common.realtime import request_realtime
 from common.timing import TimingConfig
 from common.vehicle import VehicleParams
@@ -76,7 +77,11 @@ class SimNode:
         node_cfg: NodeConfig,
         bus: Bus,
         config_dir=None,
+        stall_dumps: bool = False,
     ):
+        """``stall_dumps``: a loop silent for :data:`common.process_exit.STALL_DUMP_S` writes
+        every thread's stack to stderr (the process's node; not in a test's process)."""
+        self.stall_dumps = stall_dumps
         self.vehicle = vehicle
         self.timing = timing
         self.bus = bus
@@ -206,11 +211,15 @@ class SimNode:
         if now - self._last_heartbeat >= 1.0 / self.case.node_cfg.heartbeat_rate_hz:
             self._last_heartbeat = now
             self.bus.publish(self.case.heartbeat())
+            if self.stall_dumps:
+                stall_dump()  # (a loop that stops turning writes where it is to the log)
 
     # ------------------------------------------------------------------ loops
     def stop(self) -> None:
         self._stop.set()
         self._pace_changed.set()
+        if self.stall_dumps:
+            stall_dump(armed=False)  # (closing the bus is no stall)
 
     def run(self) -> None:
         self.case.compile_kernels()  # before the first state: the first slice must not stall
