@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ["common", "flight", "sim", "ground", "messages", "bridge"]
+# pyproject's own list: paths given on mypy's command line replace its ``files`` (the test
+# once listed six packages here and left recorder/ unchecked although pyproject named it)
+PACKAGES = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]["files"]
 
 
 def test_mypy_passes():
