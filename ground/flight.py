@@ -475,7 +475,7 @@ def _follow(
     last_ticks, last_change = -1, time.monotonic()
     while not done.wait(0.25):
         now = time.monotonic()
-        silent = [node for node in ("fc", "sim") if not link.alive(node, NODE_LOST_S)]
+        silent = [node for node in ("fc", "sim") if link.silent_s(node) > NODE_LOST_S]
         if silent:
             if lost:
                 said = lost[0]

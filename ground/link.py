@@ -59,6 +59,7 @@ class GroundLink:
         self.bus = bus
         self.target = keys.FLIGHT_CONTROLLER
         self.heard: dict[tuple[int, int], tuple[float, object]] = {}  # sender -> (wall, HEARTBEAT)
+        self._listening_since = time.monotonic()  # wall s (monotonic) the link began to listen
         self.latest_state = None
         self.latest_status = None
         self.on_statustext = on_statustext
@@ -111,8 +112,16 @@ class GroundLink:
 
     # ------------------------------------------------------------------ queries
     def alive(self, node: str, within_s: float = 3.0) -> bool:
+        """``node``'s heartbeat heard within the last ``within_s`` s (never heard: False)."""
         seen = self.heard.get(NODE_IDS[node])
         return seen is not None and time.monotonic() - seen[0] <= within_s
+
+    def silent_s(self, node: str) -> float:
+        """Wall s since ``node``'s last heartbeat, or since this link began to listen when it
+        has sent none yet (a node is lost after a silence, not for being unheard at once:
+        a flight can start before the simulator's first 1 Hz heartbeat reaches a new session)."""
+        seen = self.heard.get(NODE_IDS[node])
+        return time.monotonic() - (seen[0] if seen is not None else self._listening_since)
 
     def request_heartbeats(self, nodes=tuple(NODE_IDS)) -> None:
         """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT) to each of ``nodes``: each answers with its drop

@@ -193,7 +193,7 @@ def wait_goto(
                     f" (payload {_payload_distance(link, target):.3f} m from it), holding"
                 )
                 return EXIT_OK
-        if not link.alive("fc", NODE_LOST_S):
+        if link.silent_s("fc") > NODE_LOST_S:
             raise NoLink(f"tandem-fc lost: no heartbeat for {NODE_LOST_S:.0f} s")
         mode = _fc_mode(link)
         if mode is not None and mode != Mode.GOTO:

@@ -4,9 +4,11 @@ the same commands are tests/test_operations.py's)."""
 
 from __future__ import annotations
 
+import threading
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from ground import operations, status
 from ground.flight import EXIT_OK, EXIT_REFUSED
@@ -87,3 +89,23 @@ def test_the_status_lines_name_the_mode_and_the_silent_nodes():
     assert status.failsafe_text(int(Failsafe.GCS_LOST), mission=False) == "none"
     assert status.drops_text({}) == "drops: none reported"
     assert status.drops_text({("fc", "K", "late"): 3}) == "drops: fc K late: 3"
+
+
+def test_a_flight_started_before_the_sims_first_heartbeat_is_not_a_lost_sim():
+    """A new session can start a flight before the simulator's first 1 Hz heartbeat reaches
+    it; `fly` called that "tandem-sim lost: no heartbeat for 3 s" 0.25 s after the start
+    (CI, test_rows_equal_single_fly_runs_from_the_rows_alone). Lost means silent for
+    NODE_LOST_S, counted from when the session began to listen."""
+    from ground.flight import NODE_LOST_S, NoLink, _follow
+    from ground.summary import FlightWindow
+
+    _, s = vehicle()  # the fc's heartbeat heard, the simulator's not yet
+    done = threading.Event()
+    threading.Timer(0.6, done.set).start()  # the flight ends 0.6 s later
+    _follow(s.link, done, FlightWindow(), limit_s=10.0)  # no NoLink
+    assert not s.link.alive("sim")
+
+    _, s = vehicle()
+    s.link._listening_since -= NODE_LOST_S + 1.0  # this session has listened 4 s: no sim
+    with pytest.raises(NoLink, match="tandem-sim lost: no heartbeat for 3 s"):
+        _follow(s.link, threading.Event(), FlightWindow(), limit_s=10.0)
