@@ -18,8 +18,6 @@ from messages import sensors as wire
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays
 
-SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
-"""What tandem-fc subscribes to instead of TANDEM_SIM_STATE when it flies on sensors."""
 # s of wall time a tick waits for its frames before it goes on without them: in real time one
 # actuator period's worth (a late inner-loop command is worse than a step on the model); in
 # lockstep frames are never lost on a live bus, only late on a loaded machine, and going on

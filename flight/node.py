@@ -10,7 +10,10 @@ go-tos), :mod:`flight.mission_server` (uploads), :mod:`flight.fence_guard`,
 :mod:`flight.failsafes`, :mod:`flight.announcer` (periodic frames); they answer with frames
 (:mod:`flight.fc_messages`) and texts (:mod:`flight.effects`). The shell holds the
 transport, the wall clock and the order of events: bus callbacks only enqueue and one thread
-runs the loop, so ticks and commands are handled in a deterministic order. Actuator commands
+runs the loop, so ticks and commands are handled in a deterministic order. The simulator's
+frames are addressed to the fc and, in lockstep, read by the loop's thread itself
+(:class:`messages.inbox.NodeInbox`); its rotor commands go to the simulator addressed, their
+public copies once per tick (:mod:`messages.copies`). Actuator commands
 go out only while armed (or as motors-off after a forced disarm in flight), so a restarted
 controller never overrides a vehicle it has not armed.
 """
@@ -50,7 +53,7 @@ from flight.fc_messages import (
 from flight.fence_guard import FenceGuard, mission_refusal, upload
 from flight.link_watch import watch_links
 from flight.mission_server import MissionServer
-from flight.navigation import SENSOR_MESSAGES, SensorFeed
+from flight.navigation import SensorFeed
 from flight.node_config import FlightNodeConfig
 from flight.pilot import Pilot
 from flight.rt_schedule import Command, advance_timer
@@ -60,8 +63,11 @@ from flight.transitions import tick_transitions
 from flight.vehicle_view import VehicleView
 from messages import keys
 from messages.bus import Bus
+from messages.copies import TelemetryCopies
 from messages.dialect import mavlink as mav
 from messages.drops import drops_messages
+from messages.inbox import NodeInbox
+from messages.sensors import SENSOR_MESSAGES
 from messages.state import decode_sim_state
 
 LOG = logging.getLogger("tandem.fc")
@@ -130,15 +136,21 @@ class FlightNode:
         self.missed_deadlines = 0
         self.view = VehicleView()
         self.announcer = Announcer(1.0 / node_cfg.heartbeat_rate_hz)
-        self._inbox: queue.Queue = queue.Queue()
+        state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
+        # the simulator's frames, addressed to the fc: read on the loop's thread in lockstep
+        frames = bus.addressed_frames(state_feed, keys.SIMULATOR) if self.lockstep else None
+        self._inbox = NodeInbox(frames, wrap=lambda msg: (msg, time.monotonic()))
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
         self.speaker = Speaker(REFUSAL_TEXT_INTERVAL_S)
         self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
-        state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
-        self._subscriptions = [
-            bus.subscribe([name], self._enqueue) for name in state_feed + INBOUND
-        ]
+        self._subscriptions = [bus.subscribe([name], self._enqueue) for name in INBOUND]
+        if not self._inbox.reads_frames:
+            self._subscriptions += [
+                bus.subscribe([name], self._enqueue, keys.SIMULATOR, addressed=True)
+                for name in state_feed
+            ]
+        self._copies = TelemetryCopies(bus, keys.SIMULATOR)  # rotor commands: copies per tick
 
     # ------------------------------------------------------------------ plumbing
     def _enqueue(self, msg, key) -> None:
@@ -151,6 +163,8 @@ class FlightNode:
         """Stop taking messages from the bus (a node replaced by its next case's)."""
         for sub in self._subscriptions:
             sub.close()
+        self._inbox.close()
+        self._copies.flush()
 
     def answer_load_case(self, sender: tuple[int, int], error: str | None = None) -> None:
         """COMMAND_ACK of a LOAD_CASE from ``sender``: ACCEPTED by the node built for the case,
@@ -192,7 +206,7 @@ class FlightNode:
                 msg, t_rx = self._inbox.get(timeout=min(timeout, 0.05))
                 self._dispatch(msg, t_rx)
             except queue.Empty:
-                pass
+                self._copies.flush()
             now = time.monotonic()
             if realtime and now >= next_tick:
                 self._realtime_tick()
@@ -202,6 +216,7 @@ class FlightNode:
                 self._rephase_at = None
                 self.missed_deadlines += skipped
             self._housekeeping(now)
+        self._copies.flush()
 
     def handle_pending(self) -> int:
         """Handle every message queued now, in arrival order: the loop's work without its clock
@@ -409,6 +424,7 @@ class FlightNode:
             ref_pos_m=solved.ref_pos_m,
         )
         self.bus.publish(controller_status(report))
+        self._copies.flush()
         self.tick += 1
 
     # ---------------------------------------------------------------- outbound
@@ -436,9 +452,8 @@ class FlightNode:
         if self.sensors is not None:
             self.sensors.command(command.time_usec, command.u)
         armed, u_max = self.commander.armed, self.vehicle.rotor_speed_max
-        self.bus.publish(
-            actuator_controls(command.time_usec, command.u, u_max, armed, self.lockstep)
-        )
+        msg = actuator_controls(command.time_usec, command.u, u_max, armed, self.lockstep)
+        self._copies.send([msg])
 
     # ---------------------------------------------------------------- commands
     def _fence_uploaded(self, items) -> None:

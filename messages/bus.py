@@ -21,9 +21,12 @@ With security off every bus warns at start.
 Each received frame is verified once and then handed to every local subscription
 it matches (one Zenoh subscriber per message name, or one for all names when a
 subscription wants everything), so overlapping subscriptions never look like replays.
-Zenoh calls subscription callbacks on its own network threads (the one that read the frame,
-no hand-over to a Python thread of its own); :meth:`Bus.queue` hands messages to the node's
-thread instead. A bus made with ``poll_s`` (a listener that does not need each frame at once,
+zenoh-python calls subscription callbacks on a Python thread of its own (handed each frame
+by the Zenoh thread that read it); :meth:`Bus.queue` hands messages on to the node's thread.
+A frame addressed to one node (``publish(msg, to=...)``, :mod:`messages.keys`) reaches only
+that node: its :meth:`Bus.addressed_frames`, read on the node's own thread from a Zenoh FIFO
+(one thread hand-over less per frame: the lockstep exchange), or ``subscribe(...,
+addressed=True)``. A bus made with ``poll_s`` (a listener that does not need each frame at once,
 e.g. the recorder) takes its frames from Zenoh in blocks instead:
 each Zenoh subscriber buffers into a FIFO that one thread drains every ``poll_s`` seconds,
 decoding, verifying and delivering in arrival order as above. A callback costs a thread
@@ -50,8 +53,9 @@ import zenoh
 from messages.codec import DECODE_REASONS, Codec, DecodeError, frames_of
 from messages.config import BusConfig, role_table
 from messages.dialect import MESSAGE_NAMES, mavlink
+from messages.inbox import AddressedFrames
 from messages.keyring import KeyRingError, fingerprint, load_keyring
-from messages.keys import NodeId, key, parse_key, selector
+from messages.keys import NodeId, addressed_selector, key, parse_key, selector
 from messages.signing import (
     SECURITY_REASONS,
     SIGNED_FLAG,
@@ -73,12 +77,15 @@ DROP_REASONS = (
         "key_mismatch",  # the frame's sender or message name differs from its key
         "queue_full",  # a Bus.queue was full: its oldest frame was dropped
         "callback_error",  # the subscriber's callback raised (logged)
+        "not_taken",  # addressed to this node, but not a message it takes from that sender
         "injected",  # outgoing frame dropped by fault injection
     )
 )
 LOCAL_REASONS = ("queue_full", "callback_error", "injected")  # this process's own doing
 REPORTED_REASONS = tuple(r for r in DROP_REASONS if r not in LOCAL_REASONS)
 ALL_NAMES = "*"  # the routing slot of subscriptions to every message name
+ADDRESSED_SLOT = "/to-me"  # a routing slot's suffix: frames addressed to this identity
+WAKE_NAME = "WAKE"  # the key name of a session-local wake-up of an AddressedFrames reader
 MAX_DROP_KEYS = 1024  # distinct keys with drop counters; further keys count under OTHER_KEYS
 OTHER_KEYS = "(other keys)"
 OPEN_TIMEOUT_MS = 2000  # a Zenoh link's handshake, given up (and retried) after this
@@ -105,6 +112,11 @@ ZENOH_TRANSPORT = {
 POLL_CAPACITY = 65536  # frames a polled Zenoh subscriber buffers between polls (then it blocks)
 
 Callback = Callable[[mavlink.MAVLink_message, str], None]
+
+
+def msg_sender(msg: mavlink.MAVLink_message) -> NodeId:
+    """The identity in a message's header."""
+    return NodeId(msg.get_srcSystem(), msg.get_srcComponent())
 
 
 def _check_names(names: Iterable[str] | None) -> list[str]:
@@ -341,12 +353,49 @@ class Bus:
 
     # -- publishing ---------------------------------------------------------------------
 
-    def publish(self, msg: mavlink.MAVLink_message) -> bool:
-        """Encode (and sign) ``msg`` and put it on its key; False if fault injection dropped it."""
-        return self._put(msg.get_type(), [msg])
+    def publish(self, msg: mavlink.MAVLink_message, to: tuple[int, int] | None = None) -> bool:
+        """Encode (and sign) ``msg`` and put it on its key (addressed ``to`` one node: only
+        that node's :meth:`addressed_frames` or ``subscribe(addressed=True)`` take it);
+        False if fault injection dropped it."""
+        return self._put(msg.get_type(), [msg], to) is not None
 
-    def _put(self, name: str, msgs: list[mavlink.MAVLink_message]) -> bool:
-        k = key(self.codec.sysid, self.codec.compid, name)
+    def publish_batch(
+        self, msgs: list[mavlink.MAVLink_message], to: tuple[int, int] | None = None
+    ) -> bool:
+        """Publish messages of one name in one Zenoh put: each is its own signed MAVLink 2
+        frame (a receiver verifies and delivers each, in order, as if put one by one), sent
+        in one write. A lockstep step's IMU samples cost one link write instead of eight
+        (one put over TLS: ~95 us here). False if fault injection dropped the batch."""
+        return self.publish_addressed(msgs, to) is not None
+
+    def publish_addressed(
+        self, msgs: list[mavlink.MAVLink_message], to: tuple[int, int] | None
+    ) -> bytes | None:
+        """:meth:`publish_batch`, and the payload it put (its signed frames: for
+        :meth:`publish_copies`), or None if fault injection dropped it."""
+        if not msgs:
+            return b""
+        names = {m.get_type() for m in msgs}
+        if len(names) != 1:
+            raise ValueError(f"a batch holds one message name, got {sorted(names)}")
+        return self._put(names.pop(), list(msgs), to)
+
+    def publish_copies(self, name: str, payloads: list[bytes]) -> None:
+        """Put the very frames of earlier :meth:`publish_addressed` payloads of ``name`` again,
+        in one put on this identity's public key of ``name`` (messages.copies): the same
+        signatures and timestamps, so a copy put back on the addressed key is a replay its
+        addressee refuses, and a receiver of the copies sees each frame once."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("bus is closed")
+            pub = self._publisher(key(self.codec.sysid, self.codec.compid, name))
+        with self._send_lock:
+            pub.put(b"".join(payloads))
+
+    def _put(
+        self, name: str, msgs: list[mavlink.MAVLink_message], to: tuple[int, int] | None = None
+    ) -> bytes | None:
+        k = key(self.codec.sysid, self.codec.compid, name, to)
         frames = [self.codec.encode(m) for m in msgs]
         signer = None
         if self._security is not None:
@@ -361,36 +410,30 @@ class Bus:
                 raise RuntimeError("bus is closed")
             if self._inject_drop(name):
                 self._drops[k]["injected"] += len(msgs)
-                return False
-            pub = self._publishers.get(k)
-            if pub is None:
-                pub = self._session.declare_publisher(
-                    k,
-                    reliability=zenoh.Reliability.RELIABLE,
-                    congestion_control=zenoh.CongestionControl.BLOCK,
-                    express=self.config.express,
-                )
-                self._publishers[k] = pub
+                return None
+            pub = self._publisher(k)
         # Signing and putting under one lock: frames leave in timestamp order, as the
         # receivers' replay windows require, whichever threads publish.
         with self._send_lock:
             if signer is not None:
                 frames = [signer.sign(f) for f in frames]
-            pub.put(frames[0] if len(frames) == 1 else b"".join(frames))
+            payload = frames[0] if len(frames) == 1 else b"".join(frames)
+            pub.put(payload)
         self._published = True
-        return True
+        return payload
 
-    def publish_batch(self, msgs: list[mavlink.MAVLink_message]) -> bool:
-        """Publish messages of one name in one Zenoh put: each is its own signed MAVLink 2
-        frame (a receiver verifies and delivers each, in order, as if put one by one), sent
-        in one write. A lockstep step's IMU samples cost one link write instead of eight
-        (one put over TLS: ~95 us here). False if fault injection dropped the batch."""
-        if not msgs:
-            return True
-        names = {m.get_type() for m in msgs}
-        if len(names) != 1:
-            raise ValueError(f"a batch holds one message name, got {sorted(names)}")
-        return self._put(names.pop(), list(msgs))
+    def _publisher(self, k: str) -> zenoh.Publisher:
+        """The Zenoh publisher of key ``k`` (caller holds the lock)."""
+        pub = self._publishers.get(k)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                k,
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=self.config.express,
+            )
+            self._publishers[k] = pub
+        return pub
 
     def _inject_drop(self, name: str) -> bool:
         cfg = self.config
@@ -405,18 +448,17 @@ class Bus:
         names: list[str] | None,
         callback: Callback,
         sender: tuple[int, int] | None = None,
+        addressed: bool = False,
     ) -> Subscription:
         """Call ``callback(msg, key)`` (on a Zenoh thread) for each message named in ``names``.
 
-        ``names=None``: every message; ``sender=(sysid, compid)``: only from that sender.
+        ``names=None``: every message; ``sender=(sysid, compid)``: only from that sender;
+        ``addressed``: only the frames addressed to this bus's identity (and none else).
         """
         slots = frozenset(_check_names(names))
-        kept = sorted(slots & self._withheld)
-        if kept:
-            raise ValueError(
-                f"{kept}: bus.toml's readers table keeps these from "
-                f"{self.identity.sysid}/{self.identity.compid} (security.readers)"
-            )
+        self._check_readable(slots)
+        if addressed:
+            slots = frozenset(s + ADDRESSED_SLOT for s in slots)
         who = None if sender is None else NodeId(*sender)
         with self._lock:
             if self._closed:
@@ -425,6 +467,54 @@ class Bus:
             self._routes[ident] = (slots, who, callback)
             self._update_zenoh_subscribers()
         return Subscription(self, ident)
+
+    def _check_readable(self, names: frozenset) -> None:
+        kept = sorted(names & self._withheld)
+        if kept:
+            raise ValueError(
+                f"{kept}: bus.toml's readers table keeps these from "
+                f"{self.identity.sysid}/{self.identity.compid} (security.readers)"
+            )
+
+    def addressed_frames(
+        self, names: list[str], sender: tuple[int, int] | None = None
+    ) -> AddressedFrames:
+        """The frames addressed to this node, named in ``names`` (from ``sender``), for the
+        node's own thread to read (:class:`messages.inbox.AddressedFrames`: no callback
+        thread between Zenoh and it); verified as every received frame, and a frame addressed
+        here that is not one of these counted (``not_taken``)."""
+        slots = frozenset(_check_names(names))
+        self._check_readable(slots)
+        who = None if sender is None else NodeId(*sender)
+        wake_key = key(*self.identity, WAKE_NAME, self.identity)
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("bus is closed")
+            via = next(self._ids)
+            sub = self._session.declare_subscriber(
+                addressed_selector(self.identity), zenoh.handlers.FifoChannel(POLL_CAPACITY)
+            )
+
+        def decode(sample: zenoh.Sample) -> list:
+            k = str(sample.key_expr)
+            payload = sample.payload.to_bytes()
+            if k == wake_key and not payload:
+                return []  # a wake-up (NodeInbox.put, its waker)
+            out = []
+            for frame in frames_of(payload):
+                msg = self._decode(k, frame, via)
+                if msg is None:
+                    continue
+                if msg.get_type() not in slots or who not in (None, msg_sender(msg)):
+                    self._count(k, "not_taken")
+                    continue
+                out.append(msg)
+            return out
+
+        def wake() -> None:
+            self._session.put(wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+        return AddressedFrames(sub, decode, wake)
 
     def may_receive(self, name: str) -> bool:
         """False for a kind bus.toml's readers table keeps from this identity (the truth from
@@ -444,7 +534,12 @@ class Bus:
         if ALL_NAMES in wanted:
             wanted = {ALL_NAMES}
         for slot in wanted - set(self._zsubs):
-            sel = selector(None if slot == ALL_NAMES else slot)
+            name = slot.removesuffix(ADDRESSED_SLOT)
+            name_or_any = None if name == ALL_NAMES else name
+            if slot.endswith(ADDRESSED_SLOT):
+                sel = addressed_selector(self.identity, name_or_any)
+            else:
+                sel = selector(name_or_any)
             polled = self._is_polled(slot)
             via = next(self._ids)
             # per frame: zenoh-python's own Python thread calls back (its default, indirect):
@@ -505,13 +600,16 @@ class Bus:
                 self._deliver(k, msg)
 
     def _deliver(self, k: str, msg: mavlink.MAVLink_message) -> None:
-        name = msg.get_type()
-        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        addressed = k.count("/") > 3  # (a subscription takes addressed frames or others)
+        name, any_name = msg.get_type(), ALL_NAMES
+        if addressed:
+            name, any_name = name + ADDRESSED_SLOT, any_name + ADDRESSED_SLOT
+        sender = msg_sender(msg)
         with self._lock:
             targets = [
                 cb
                 for slots, who, cb in self._routes.values()
-                if (name in slots or ALL_NAMES in slots) and (who is None or who == sender)
+                if (name in slots or any_name in slots) and (who is None or who == sender)
             ]
         for callback in targets:
             try:
@@ -587,7 +685,7 @@ class Bus:
             return False
         total = sum(pending.values())
         (k, reason), n = pending.most_common(1)[0]
-        sysid, compid, name = k.split("/")[1:4] if k.count("/") == 3 else ("?", "?", k)
+        sysid, compid, name = k.split("/")[1:4] if k.count("/") >= 3 else ("?", "?", k)
         text = f"bus: {total} dropped; {n} {reason} {sysid}/{compid} {name}"
         log.warning("bus %s/%s: dropped %s", *self.identity, dict(pending))
         if publish and self._security.signer is not None:

@@ -30,6 +30,9 @@ import numpy as np
 
 from messages.frames import flu_to_frd, frd_to_flu
 
+SENSOR_MESSAGES = ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK")
+"""What tandem-fc flies on instead of TANDEM_SIM_STATE with sensors: addressed to it."""
+
 # HIGHRES_IMU_UPDATED_FLAGS: XACC | YACC | ZACC | XGYRO | YGYRO | ZGYRO (the fields sent)
 IMU_FIELDS_UPDATED = 0x3F
 VISIBLE_QUAD1, VISIBLE_QUAD2, VISIBLE_PAYLOAD = 1, 2, 4

@@ -116,7 +116,7 @@ def _deny(rule_id: str, flow: str, names: list[str]) -> dict:
         "messages": ["put"],
         "flows": [flow],
         "permission": "deny",
-        "key_exprs": [f"{PREFIX}/*/*/{n}" for n in names],
+        "key_exprs": [f"{PREFIX}/*/*/{n}/**" for n in names],  # addressed or not
     }
 
 

@@ -19,6 +19,12 @@ delivered by t_now, then the tick, then the state; while WAITING each state re-p
 also sends one fresh frame of the parked pose). The fc answers the tick as it does the state
 (the same time_usec); in truth mode nothing of this is sent.
 
+The exchange is addressed (:mod:`messages.keys`): the states (flying on sensors: the sensor
+frames) go to the fc alone, and the fc's HIL_ACTUATOR_CONTROLS to the simulator alone, read
+in lockstep on the loop's own thread (:class:`messages.inbox.NodeInbox`). Every other node
+gets the same frames on their public keys as telemetry copies (:mod:`messages.copies`), sent
+at each control tick and before the loop waits.
+
 Lockstep: the state of step k is published, and the next actuator period (timing.toml
 ``actuator_rate_hz``: 10 ms by default, the fc's inner loop; a whole control period with the
 paper's held commands) is integrated only once the command answering step k arrives. A missing command is reported
@@ -46,8 +52,11 @@ from common.timing import TimingConfig
 from common.vehicle import VehicleParams
 from messages import keys
 from messages.bus import Bus
+from messages.copies import TelemetryCopies
 from messages.dialect import mavlink as mav
 from messages.drops import DROPS_PERIOD_S, drops_messages
+from messages.inbox import NodeInbox
+from messages.sensors import SENSOR_MESSAGES
 from messages.statustext import StatustextIds
 from sim.case import REALTIME_SLICE_S, Effect, SimCase, Text, command_ack, park, us
 from sim.commands import (
@@ -87,11 +96,18 @@ class SimNode:
         self.bus = bus
         self.config_dir = config_dir  # where MAV_CMD_TANDEM_LOAD_CASE re-reads sim.toml
         self._stop = threading.Event()
-        self._commands: queue.Queue = queue.Queue()  # HIL_ACTUATOR_CONTROLS and Wake
         self._last_heartbeat = 0.0
         self._text_ids = StatustextIds()
         self.case = SimCase(plant, node_cfg, timing)
-        bus.subscribe(["HIL_ACTUATOR_CONTROLS"], self._on_command, sender=keys.FLIGHT_CONTROLLER)
+        commands = ["HIL_ACTUATOR_CONTROLS"]
+        lockstep = timing.mode == "lockstep"
+        frames = bus.addressed_frames(commands, keys.FLIGHT_CONTROLLER) if lockstep else None
+        self._commands = NodeInbox(frames)  # the fc's HIL_ACTUATOR_CONTROLS and Wake items
+        if not self._commands.reads_frames:
+            bus.subscribe(commands, self._on_command, keys.FLIGHT_CONTROLLER, addressed=True)
+        # what the fc reads, addressed to it; the state is telemetry (copies) in any case
+        self._to_fc = set(SENSOR_MESSAGES) if timing.sensors != "truth" else {"TANDEM_SIM_STATE"}
+        self._copies = TelemetryCopies(bus, keys.FLIGHT_CONTROLLER)
         self._reset = threading.Event()  # RESET / LOAD_CASE: park at the loop's next turn
         self._reset_request: ResetRequest | LoadCaseRequest | None = None
         self._mission = False  # the fc flies a mission (lockstep: mission pace, else idle pace)
@@ -173,10 +189,10 @@ class SimNode:
         request = self._reset_request
         assert request is not None
         self.case, effects = park(self.case, request, self._load_case)
-        while not self._commands.empty():
-            self._commands.get_nowait()
+        self._commands.clear()
         self._fc_announced = None  # the fc's next HEARTBEAT re-sends the parked state at once
         self._emit(effects)
+        self._copies.flush()
         return True
 
     def _load_case(self) -> SimCase:
@@ -185,14 +201,20 @@ class SimNode:
 
     # ----------------------------------------------------------------- outbound
     def _emit(self, effects: list[Effect]) -> None:
-        """Send effects in order: a message, a batch (one put), a STATUSTEXT (logged)."""
+        """Send effects in order: a message, a batch (one put), a STATUSTEXT (logged); the
+        exchange's frames to the fc and held as telemetry copies."""
         for effect in effects:
             if isinstance(effect, Text):
                 self.statustext(effect.severity, effect.text)
-            elif isinstance(effect, list):
-                self.bus.publish_batch(effect)
+                continue
+            msgs = effect if isinstance(effect, list) else [effect]
+            name = msgs[0].get_type()
+            if name in self._to_fc:
+                self._copies.send(msgs)
+            elif name == "TANDEM_SIM_STATE":  # flying on sensors: telemetry alone
+                self._copies.hold(msgs)
             else:
-                self.bus.publish(effect)
+                self.bus.publish_batch(msgs)
 
     def _ack(self, command: int, result: int, to: tuple[int, int]) -> None:
         self.bus.publish(command_ack(command, result, to))
@@ -224,11 +246,14 @@ class SimNode:
     def run(self) -> None:
         self.case.compile_kernels()  # before the first state: the first slice must not stall
         self.bus.publish(self.case.plant_frame())
-        if self.timing.mode == "lockstep":
-            self._run_lockstep()
-        else:
-            self.statustext(mav.MAV_SEVERITY_INFO, f"sim: {request_realtime()}")
-            self._run_realtime()
+        try:
+            if self.timing.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self.statustext(mav.MAV_SEVERITY_INFO, f"sim: {request_realtime()}")
+                self._run_realtime()
+        finally:
+            self._commands.close()
 
     def _run_lockstep(self) -> None:
         """Each command answering the published state steps one actuator period; the step's
@@ -244,14 +269,17 @@ class SimNode:
                 item = self._commands.get(timeout=COMMAND_POLL_S)
             except queue.Empty:
                 self._emit(gate.idle(self.case, time.monotonic()))
+                self._copies.flush()
                 continue
             if item is Wake.FC_CHANGED:
                 self._emit(gate.fc_changed(self.case, time.monotonic()))
             if isinstance(item, Wake):
+                self._copies.flush()
                 continue
             omega, effects = gate.command(self.case, item, self.vehicle.rotor_speed_max)
             self._emit(effects)
-            if omega is None:
+            if omega is None:  # (stale commands keep the wait from timing out: flush here)
+                self._copies.flush()
                 continue
             mission = self._mission
             cap_change = gate.set_cap(self._pace_cap.pace(time.monotonic()))
@@ -261,8 +289,11 @@ class SimNode:
             self._emit(effects)
             self._wait_for_pace(pacer, mission)
             self._emit(gate.frames(self.case, samples, mission))
+            if self.case.tick % self.timing.actuator_steps == 0:
+                self._copies.flush()  # a control tick's copies in one batch per name
             gate.published(time.monotonic())
         self._emit(self.case.flush_truth())
+        self._copies.flush()
 
     def _wait_for_pace(self, pacer: LockstepPacer, mission: bool) -> None:
         """Lockstep: hold the step's state until ``pacer`` lets it out, heartbeats going on
@@ -274,6 +305,7 @@ class SimNode:
             delay = pacer.delay_s(time.monotonic(), self.case.plant.time_s)
             if delay <= 0:
                 return
+            self._copies.flush()  # paced: the copies go out before the loop sleeps
             self._pace_changed.clear()
             if self._mission == mission:  # (a change just before the clear is not lost)
                 self._pace_changed.wait(min(delay, beat_s))
@@ -301,6 +333,7 @@ class SimNode:
             self._emit(gate.apply_due(case, now_us))
             self._emit(gate.run_slice(case, time.monotonic()))
             self._emit(gate.end_slice(case))
+            self._copies.flush()  # real time: every slice's copies at once
             next_wall += REALTIME_SLICE_S
             delay = next_wall - time.monotonic()
             if delay > 0:

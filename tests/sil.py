@@ -148,12 +148,20 @@ def wait_until(predicate, timeout: float = 30.0, poll_s: float = 0.02) -> bool:
 class Tap:
     """A bus session in the test that records every message it is sent, in arrival order."""
 
-    def __init__(self, cfg: Path, names: list[str] | None = None, identity=keys.RECORDER):
+    def __init__(
+        self,
+        cfg: Path,
+        names: list[str] | None = None,
+        identity=keys.RECORDER,
+        addressed: bool = False,
+    ):
         """``identity`` (sysid, compid) it signs as: the recorder's (a listener) by default;
-        a test that sends commands takes a ground station's, as the role table requires."""
+        a test that sends commands takes a ground station's, as the role table requires.
+        ``addressed``: it records the frames addressed to ``identity`` (a test playing the
+        fc or the simulator in the lockstep exchange), not the public ones."""
         self.bus = Bus(load_bus_config(cfg, node=None, env={}), Codec(*identity))
         self.messages: list = []
-        self.bus.subscribe(names, lambda m, k: self.messages.append(m))
+        self.bus.subscribe(names, lambda m, k: self.messages.append(m), addressed=addressed)
 
     def of(self, name: str) -> list:
         return [m for m in list(self.messages) if m.get_type() == name]

@@ -47,8 +47,14 @@ def sensor_stack(tmp_path_factory):
     return net, node, net.bus(*keys.SIMULATOR), net.bus(*keys.GROUND_STATION)
 
 
-def published(net: MemoryNetwork, name: str, start: int = 0) -> list:
-    return [m for k, m in net.published[start:] if m.get_type() == name]
+def published(net: MemoryNetwork, name: str, start: int = 0, to=None) -> list:
+    """Messages ``name`` published since ``start`` (addressed ``to`` one node: only those)."""
+    end = None if to is None else keys.key(0, 0, name, to).split(name, 1)[1]
+    return [
+        m
+        for k, m in net.published[start:]
+        if m.get_type() == name and (end is None or k.endswith(end))
+    ]
 
 
 def test_on_sensors_the_fc_subscribes_to_no_truth(sensor_stack):
@@ -79,7 +85,9 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     visible = np.ones(3, bool)
 
     def tick(t_us: int, status: int, imu: int = 0, mocap: int = 0) -> None:
-        sim.publish(encode_sensor_tick(SensorTick(t_us, 0, status, imu, mocap)))
+        sim.publish(
+            encode_sensor_tick(SensorTick(t_us, 0, status, imu, mocap)), to=keys.FLIGHT_CONTROLLER
+        )
         node.handle_pending()
 
     arm = mav.MAVLink_command_long_message(
@@ -92,7 +100,7 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     assert acks and acks[-1].result != mav.MAV_RESULT_ACCEPTED
     assert not node.commander.armed
 
-    sim.publish(encode_mocap(MocapFrame(0, pose, s.quad_q, visible)))
+    sim.publish(encode_mocap(MocapFrame(0, pose, s.quad_q, visible)), to=keys.FLIGHT_CONTROLLER)
     tick(0, mav.TANDEM_SIM_STATUS_WAITING, mocap=1)
     assert node.sensors.ekf.initialized
     gcs.publish(arm)
@@ -100,7 +108,7 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     assert node.commander.armed
     start = len(net.published)
     tick(0, mav.TANDEM_SIM_STATUS_WAITING)  # the armed fc answers the parked state
-    commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    commands = published(net, "HIL_ACTUATOR_CONTROLS", start, to=keys.SIMULATOR)
     assert [c.time_usec for c in commands] == [0]
     assert published(net, "TANDEM_CONTROLLER_STATUS", start)
     estimate = published(net, "TANDEM_ESTIMATE")[-1]  # (one per sim time: the parked one)
@@ -119,16 +127,28 @@ def test_a_sensor_tick_becomes_an_estimate_and_a_rotor_command(sensor_stack, mon
     start = len(net.published)
     for t_us in range(2500, 7501, 2500):
         for q in range(2):
-            sim.publish(encode_imu(ImuSample(t_us, q, np.array([0, 0, 9.81]), np.zeros(3))))
+            sim.publish(
+                encode_imu(ImuSample(t_us, q, np.array([0, 0, 9.81]), np.zeros(3))),
+                to=keys.FLIGHT_CONTROLLER,
+            )
     tick(10_000, mav.TANDEM_SIM_STATUS_RUNNING, imu=8, mocap=1)
-    assert not published(net, "HIL_ACTUATOR_CONTROLS", start)  # its IMU samples are not in
+    assert not published(
+        net, "HIL_ACTUATOR_CONTROLS", start, to=keys.SIMULATOR
+    )  # its IMU samples are not in
     for q in range(2):
-        sim.publish(encode_imu(ImuSample(10_000, q, np.array([0, 0, 9.81]), np.zeros(3))))
+        sim.publish(
+            encode_imu(ImuSample(10_000, q, np.array([0, 0, 9.81]), np.zeros(3))),
+            to=keys.FLIGHT_CONTROLLER,
+        )
     node.handle_pending()
-    assert not published(net, "HIL_ACTUATOR_CONTROLS", start)  # nor its mocap frame
-    sim.publish(encode_mocap(MocapFrame(0, pose, s.quad_q, visible)))  # captured 10 ms ago
+    assert not published(
+        net, "HIL_ACTUATOR_CONTROLS", start, to=keys.SIMULATOR
+    )  # nor its mocap frame
+    sim.publish(
+        encode_mocap(MocapFrame(0, pose, s.quad_q, visible)), to=keys.FLIGHT_CONTROLLER
+    )  # captured 10 ms ago
     node.handle_pending()
-    commands = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    commands = published(net, "HIL_ACTUATOR_CONTROLS", start, to=keys.SIMULATOR)
     assert [c.time_usec for c in commands] == [10_000]
     rotors = np.array(commands[0].controls[:8]) * load_vehicle().rotor_speed_max
     assert np.all(np.abs(rotors - plant.trim_rotor_speeds) < 5.0)  # at rest: about trim
@@ -169,24 +189,24 @@ def test_an_armed_tick_on_a_non_finite_state_keeps_the_last_command(tmp_path):
     parked = decode_sim_state(
         encode_bodies(Plant(load_vehicle(), load_sim_config()).state(), 0, 0, 0)
     )
-    sim.publish(encode_sim_state(parked))
+    sim.publish(encode_sim_state(parked), to=keys.FLIGHT_CONTROLLER)
     node.handle_pending()
     gcs.publish(
         mav.MAVLink_command_long_message(
             *keys.FLIGHT_CONTROLLER, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
         )
     )
-    sim.publish(encode_sim_state(parked))
+    sim.publish(encode_sim_state(parked), to=keys.FLIGHT_CONTROLLER)
     node.handle_pending()
-    sent = published(net, "HIL_ACTUATOR_CONTROLS")
+    sent = published(net, "HIL_ACTUATOR_CONTROLS", to=keys.SIMULATOR)
     assert node.commander.armed and len(sent) == 1
     start = len(net.published)
     tick_us = round(node.timing.control_period_s * 1e6)
     broken = replace(parked, time_usec=tick_us, payload_pos=np.full(3, np.nan))
-    sim.publish(encode_sim_state(broken))
+    sim.publish(encode_sim_state(broken), to=keys.FLIGHT_CONTROLLER)
     node.handle_pending()
     assert node.rejected_messages == 0
-    [held] = published(net, "HIL_ACTUATOR_CONTROLS", start)
+    [held] = published(net, "HIL_ACTUATOR_CONTROLS", start, to=keys.SIMULATOR)
     assert held.time_usec == tick_us and held.controls == sent[0].controls
     [status] = published(net, "TANDEM_CONTROLLER_STATUS", start)
     assert status.failsafe & mav.TANDEM_FAILSAFE_ESTIMATOR

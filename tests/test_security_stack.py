@@ -50,6 +50,9 @@ FRAME_LAYER = {
 frame layer (signatures, replay windows, roles) is what refuses it."""
 GCS, FC, SIM, REC = keys.GROUND_STATION, keys.FLIGHT_CONTROLLER, keys.SIMULATOR, keys.RECORDER
 FOREIGN = keys.NodeId(66, 1)
+EXCHANGE = {"TANDEM_SIM_STATE": FC, "HIL_ACTUATOR_CONTROLS": SIM}
+"""The lockstep exchange's kinds and their addressee (messages/README.md): a rogue's
+frames of these kinds go to the addressed key, where the addressee reads them."""
 GCS_LOST_TEXT = "GCS heartbeat lost"
 
 
@@ -124,7 +127,7 @@ class Rogue:
                     pass
 
     def _put(self, ident, msg, frame: bytes, variant: str) -> None:
-        self.session.put(keys.key(*ident, msg.get_type()), frame)
+        self.session.put(keys.key(*ident, msg.get_type(), EXCHANGE.get(msg.get_type())), frame)
         with self._lock:
             self.sent[(msg.get_type(), variant)] = self.sent.get((msg.get_type(), variant), 0) + 1
 
@@ -145,9 +148,9 @@ class Rogue:
             if msg.get_type() != "HEARTBEAT" or msg.type == mav.MAV_TYPE_GCS:
                 as_rec = sign_frame(Codec(*REC).encode(msg), self.node_keys[REC], 9, ts)
                 self._put(REC, msg, as_rec, "role")
-        for k, frame in captured.items():
-            self.session.put(k, frame)
-            name = k.rsplit("/", 1)[1]
+        for k, frame in captured.items():  # (the exchange's copies: back to its addressee)
+            sysid, compid, name = keys.parse_key(k)
+            self.session.put(keys.key(sysid, compid, name, EXCHANGE.get(name)), frame)
             with self._lock:
                 self.sent[(name, "replayed")] = self.sent.get((name, "replayed"), 0) + 1
 
@@ -249,9 +252,10 @@ def test_every_rogue_input_is_refused_and_counted_by_its_receiver(flights):
             sender = {"TANDEM_SIM_STATE": SIM, "HIL_ACTUATOR_CONTROLS": FC}.get(name, GCS)
         if variant == "replayed" and name == "HIL_ACTUATOR_CONTROLS":
             continue  # the fc's own command replayed to the sim: checked below
-        counted = receiver.get((keys.key(*sender, name), reason), 0)
+        counted = receiver.get((keys.key(*sender, name, EXCHANGE.get(name)), reason), 0)
         assert counted > 0, (name, variant, reason, receiver)
-    replayed_hil = r["sim_drops"].get((keys.key(*FC, "HIL_ACTUATOR_CONTROLS"), "replayed"), 0)
+    hil_key = keys.key(*FC, "HIL_ACTUATOR_CONTROLS", SIM)
+    replayed_hil = r["sim_drops"].get((hil_key, "replayed"), 0)
     assert replayed_hil > 0, r["sim_drops"]
     # nothing got through: the fc and the sim dropped nothing else, the clean stack nothing
     for drops in (r["fc_drops"], r["sim_drops"]):

@@ -79,7 +79,7 @@ def test_only_the_key_owners_certificate_can_put_on_its_keys(tmp_path):
             states = tap.of("TANDEM_SIM_STATE")
             return states[-1].sim_status if states else -1
 
-        hil_key = keys.key(*keys.FLIGHT_CONTROLLER, "HIL_ACTUATOR_CONTROLS")
+        hil_key = keys.key(*keys.FLIGHT_CONTROLLER, "HIL_ACTUATOR_CONTROLS", keys.SIMULATOR)
         intruder = raw_session(tls_locator(sim_tcp), ring, keys.RECORDER)
         sessions.append(intruder)
         assert wait_peers(intruder, 10.0) == 1  # a ring member: the link opens

@@ -476,32 +476,49 @@ def test_tandem_sim_refuses_an_imu_rate_off_the_actuator_grid(tmp_path, capsys):
 
 # ------------------------------------------------------------------ the node, in process
 class FakeBus:
-    """What SimNode needs of messages.bus.Bus: publish and publish_batch (recorded, and shown
-    to ``hook``), subscribe, drops."""
+    """What SimNode needs of messages.bus.Bus: publish and publish_batch (public frames in
+    ``sent``, those addressed to the fc in ``to_fc`` and shown to ``hook``), subscribe,
+    addressed_frames (none: the commands come by ``node._on_command``), drops."""
 
     def __init__(self, hook=None):
         self.sent: list = []
+        self.to_fc: list = []
         self.drops: dict = {}
         self.hook = hook
 
-    def subscribe(self, names, callback, sender=None):
+    def subscribe(self, names, callback, sender=None, addressed=False):
         return None
 
-    def publish(self, msg) -> bool:
-        self.sent.append(msg)
+    def addressed_frames(self, names, sender=None):
+        return None
+
+    def publish(self, msg, to=None) -> bool:
+        if to is None:
+            self.sent.append(msg)
+            return True
+        assert to == keys.FLIGHT_CONTROLLER
+        self.to_fc.append(msg)
         if self.hook is not None:
             self.hook(msg)
         return True
 
-    def publish_batch(self, msgs) -> bool:
+    def publish_batch(self, msgs, to=None) -> bool:
         for msg in msgs:
-            self.publish(msg)
+            self.publish(msg, to)
         return True
+
+    def publish_addressed(self, msgs, to):
+        self.publish_batch(msgs, to)
+        return list(msgs)  # (in place of the frames: publish_copies gets them back)
+
+    def publish_copies(self, name, payloads) -> None:
+        for msgs in payloads:
+            self.sent.extend(msgs)
 
 
 def fly_in_process(steps: int, sensors: str = "simulated", seed: int = 3):
     """A SimNode (lockstep, flat out) answered at each tick (each state in truth mode) with
-    trim rotor speeds, armed, until ``steps`` steps ran: (messages sent, node, wall s/step)."""
+    trim rotor speeds, armed, until ``steps`` steps ran: (the bus, node, wall s/step)."""
     from sim.node import SimNode
 
     cfg = dataclasses.replace(CONFIG, sensors=dataclasses.replace(CONFIG.sensors, seed=seed))
@@ -531,7 +548,7 @@ def fly_in_process(steps: int, sensors: str = "simulated", seed: int = 3):
     runner.join(60)
     assert not runner.is_alive()
     per_step = (marks[-1] - marks[1]) / (len(marks) - 2)
-    return bus.sent, node, per_step
+    return bus, node, per_step
 
 
 def first_step(sent: list) -> int:
@@ -555,16 +572,21 @@ def payload_digest(msgs: list) -> str:
     return h.hexdigest()
 
 
-def test_lockstep_steps_publish_imu_mocap_tick_then_state_and_are_deterministic():
-    sent, node, _ = fly_in_process(30)
-    flight = running(sent)
-    kinds = [m.get_type() for m in flight if m.get_type() != "TANDEM_TRUTH_SAMPLES"]
-    # per step: 8 IMU frames, 1 mocap frame (none in the first: the 7 ms latency), tick, state
-    step = ["HIGHRES_IMU"] * 8 + ["TANDEM_MOCAP", "TANDEM_SENSOR_TICK", "TANDEM_SIM_STATE"]
-    assert kinds[:10] == ["HIGHRES_IMU"] * 8 + ["TANDEM_SENSOR_TICK", "TANDEM_SIM_STATE"]
-    assert kinds[10 : 10 + 11 * 28] == step * 28
+def test_lockstep_steps_send_imu_mocap_then_tick_to_the_fc_and_are_deterministic():
+    bus, node, _ = fly_in_process(30)
+    flight = running(bus.to_fc)
+    kinds = [m.get_type() for m in flight]
+    # per step: 8 IMU frames, 1 mocap frame (none in the first: the 7 ms latency), the tick;
+    # the state is the recorder's and the ground's (their copies), not the fc's
+    step = ["HIGHRES_IMU"] * 8 + ["TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
+    assert kinds[:9] == ["HIGHRES_IMU"] * 8 + ["TANDEM_SENSOR_TICK"]
+    assert kinds[9 : 9 + 10 * 28] == step * 28
     ticks = [m for m in flight if m.get_type() == "TANDEM_SENSOR_TICK"]
-    states = [m for m in flight if m.get_type() == "TANDEM_SIM_STATE"]
+    states = [m for m in bus.sent if m.get_type() == "TANDEM_SIM_STATE"]
+    states = [s for s in states if s.sim_status == mav.TANDEM_SIM_STATUS_RUNNING]
+    for name in ("HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"):  # the public copies:
+        copies = [m for m in bus.sent if m.get_type() == name]  # every frame the fc got
+        assert copies == [m for m in bus.to_fc if m.get_type() == name]
     assert [t.time_usec for t in ticks] == [s.time_usec for s in states][: len(ticks)]
     assert [t.tick for t in ticks][:29] == list(range(1, 30))
     assert [(t.imu_count, t.mocap_count) for t in ticks][:29] == [(8, 0)] + [(8, 1)] * 28
@@ -574,26 +596,24 @@ def test_lockstep_steps_publish_imu_mocap_tick_then_state_and_are_deterministic(
     mocap = [m for m in flight if m.get_type() == "TANDEM_MOCAP"]
     assert [m.time_usec for m in mocap[:3]] == [10_000, 20_000, 30_000] and mocap[0].visible == 7
     assert all(m.zacc < -9.0 for m in imu)  # FRD: gravity's reaction along -z
-    # WAITING: a parked frame and a tick (no IMU) before each state
-    waiting = sent[: first_step(sent)]
-    first_state = next(i for i, m in enumerate(waiting) if m.get_type() == "TANDEM_SIM_STATE")
-    assert [m.get_type() for m in waiting[first_state - 2 : first_state + 1]] == [
-        "TANDEM_MOCAP", "TANDEM_SENSOR_TICK", "TANDEM_SIM_STATE",
-    ]  # fmt: skip
-    tick0 = waiting[first_state - 1]
+    # WAITING: a parked frame and a tick (no IMU) at each state re-publication
+    waiting = bus.to_fc[: first_step(bus.to_fc)]
+    assert [m.get_type() for m in waiting[:2]] == ["TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
+    tick0 = waiting[1]
     assert (tick0.time_usec, tick0.imu_count, tick0.mocap_count) == (0, 0, 1)
     assert tick0.sim_status == mav.TANDEM_SIM_STATUS_WAITING
     # the same seed: the same bytes; another seed: other frames
     again, _, _ = fly_in_process(30)
-    assert payload_digest(running(again)) == payload_digest(flight)
+    assert payload_digest(running(again.to_fc)) == payload_digest(flight)
     other, _, _ = fly_in_process(30, seed=4)
-    assert payload_digest(running(other)) != payload_digest(flight)
+    assert payload_digest(running(other.to_fc)) != payload_digest(flight)
 
 
 def test_truth_mode_sends_no_sensor_frame():
-    sent, _, _ = fly_in_process(10, sensors="truth")
-    kinds = {m.get_type() for m in sent}
+    bus, _, _ = fly_in_process(10, sensors="truth")
+    kinds = {m.get_type() for m in bus.sent + bus.to_fc}
     assert not kinds & {"HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"}
+    assert {m.get_type() for m in bus.to_fc} == {"TANDEM_SIM_STATE"}  # the fc's, addressed
     assert "TANDEM_SIM_STATE" in kinds
 
 
@@ -632,13 +652,13 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
     cfg = make_config_dir(tmp_path, sensors="simulated")
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
     names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
-    tap = Tap(cfg, names, identity=keys.FLIGHT_CONTROLLER)
+    tap = Tap(cfg, names, identity=keys.FLIGHT_CONTROLLER, addressed=True)  # as the fc
     truth = Tap(cfg, ["TANDEM_SIM_STATE"])  # (the readers table keeps it from the fc's id)
     trim = Plant(VEHICLE, CONFIG).trim_rotor_speeds / VEHICLE.rotor_speed_max
     controls = trim.tolist() + [0.0] * 8
     armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     ticks: queue.Queue = queue.Queue()
-    tap.bus.subscribe(["TANDEM_SENSOR_TICK"], lambda m, k: ticks.put(m))
+    tap.bus.subscribe(["TANDEM_SENSOR_TICK"], lambda m, k: ticks.put(m), addressed=True)
     batches, lock = SensorBatches(), threading.Lock()  # as an fc would group the frames
     decoders = {"HIGHRES_IMU": decode_imu, "TANDEM_MOCAP": decode_mocap,
                 "TANDEM_SENSOR_TICK": decode_sensor_tick}  # fmt: skip
@@ -649,12 +669,13 @@ def test_tandem_sim_in_lockstep_with_sensors_answered_tick_by_tick(tmp_path):
         with lock:
             batches.add(decoders[m.get_type()](m))
 
-    tap.bus.subscribe(list(decoders), on_frame)
+    tap.bus.subscribe(list(decoders), on_frame, addressed=True)
     try:
         tick = ticks.get(timeout=60)  # the first (WAITING) tick: the sim is up
         while tick.tick < 21:
             tap.bus.publish(
-                mav.MAVLink_hil_actuator_controls_message(tick.time_usec, controls, armed, 1)
+                mav.MAVLink_hil_actuator_controls_message(tick.time_usec, controls, armed, 1),
+                to=keys.SIMULATOR,
             )
             tick = ticks.get(timeout=10)
         time.sleep(0.3)  # the last frames on their way
@@ -707,7 +728,8 @@ def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
     edits = [(r'^mode = "lockstep"', 'mode = "realtime"')]
     cfg = make_config_dir(tmp_path, sensors="simulated", **{"timing.toml": edits})
     sim = Node("sim", ["tandem-sim", "--config", str(cfg)], tmp_path)
-    tap = Tap(cfg, ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"], keys.FLIGHT_CONTROLLER)
+    names = ["HIGHRES_IMU", "TANDEM_MOCAP", "TANDEM_SENSOR_TICK"]
+    tap = Tap(cfg, names, keys.FLIGHT_CONTROLLER, addressed=True)  # as the fc
     controls = (Plant(VEHICLE, CONFIG).trim_rotor_speeds / VEHICLE.rotor_speed_max).tolist()
     armed = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     try:
@@ -719,7 +741,8 @@ def test_tandem_sim_in_real_time_publishes_at_the_sensor_rates(tmp_path):
             tap.bus.publish(  # (the first, as the fc's, answers the parked state: no lead)
                 mav.MAVLink_hil_actuator_controls_message(
                     last.time_usec + lead_us, controls + [0.0] * 8, armed, 0
-                )
+                ),
+                to=keys.SIMULATOR,
             )
             time.sleep(0.01)
         time.sleep(0.2)

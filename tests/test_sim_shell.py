@@ -59,7 +59,9 @@ def test_a_parked_simulator_starts_only_on_a_command_answering_the_parked_state(
     node, fc, gcs, states = stack
     trim = node.plant.trim_rotor_speeds
     assert wait_until(lambda: states and states[-1].sim_status == WAITING)
-    fc.publish(command(trim, states[-1].time_usec))  # the fc's first: the parked state's time
+    fc.publish(
+        command(trim, states[-1].time_usec), to=keys.SIMULATOR
+    )  # the fc's first: the parked state's time
     assert wait_until(lambda: states[-1].sim_status == RUNNING and states[-1].time_usec > 200_000)
     flown_us = states[-1].time_usec
     gcs.publish(
@@ -69,9 +71,13 @@ def test_a_parked_simulator_starts_only_on_a_command_answering_the_parked_state(
     )
     assert wait_until(lambda: states[-1].sim_status == WAITING and states[-1].time_usec == 0)
     stale_before = node.case.stale_commands
-    fc.publish(command(trim, flown_us + 20_000))  # sent before the fc heard of the park
+    fc.publish(
+        command(trim, flown_us + 20_000), to=keys.SIMULATOR
+    )  # sent before the fc heard of the park
     time.sleep(0.3)  # 15 state periods: the physics would have run
     assert states[-1].sim_status == WAITING and states[-1].time_usec == 0
     assert node.case.stale_commands == stale_before + 1
-    fc.publish(command(trim, 0))  # the answer to the parked state starts it again
+    fc.publish(
+        command(trim, 0), to=keys.SIMULATOR
+    )  # the answer to the parked state starts it again
     assert wait_until(lambda: states[-1].sim_status == RUNNING and states[-1].time_usec > 0)

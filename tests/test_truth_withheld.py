@@ -33,7 +33,7 @@ def received_by(cfg, node) -> set[str]:
         time.sleep(3.0)  # the parked sim re-publishes its state every 0.2 s, beats at 1 Hz
     finally:
         session.close()
-    return {k.rsplit("/", 1)[-1] for k in got}
+    return {keys.parse_key(k)[2] for k in got}  # (addressed or not)
 
 
 @pytest.mark.parametrize("sensors", ["simulated", "truth"])
@@ -77,6 +77,6 @@ def test_the_access_control_denies_the_withheld_keys_both_ways():
     )
     deny = [r for r in acl["rules"] if r["permission"] == "deny"]
     assert {(r["flows"][0], tuple(r["key_exprs"])) for r in deny} == {
-        ("egress", ("tandem/*/*/TANDEM_SIM_STATE",)),
-        ("ingress", ("tandem/*/*/TANDEM_SIM_STATE",)),
+        ("egress", ("tandem/*/*/TANDEM_SIM_STATE/**",)),
+        ("ingress", ("tandem/*/*/TANDEM_SIM_STATE/**",)),
     }
