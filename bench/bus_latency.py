@@ -9,6 +9,12 @@ per second, for each security mode in the same run, one after the other: ``off``
 signing), ``signed`` (MAVLink 2 signing, replay windows, roles; Zenoh over TCP) and
 ``tls`` (signed, and Zenoh links mutual TLS with access control: the shipped default).
 Each mode has its own temporary config dir and key ring.
+
+``--readers callback,inbox``: how each side takes its frames, each reader in turn per mode:
+``callback`` (``Bus.queue``: zenoh-python's callback thread decodes and queues, the main
+thread takes) or ``inbox`` (the lockstep exchange's: frames addressed to the node, read from
+a Zenoh FIFO by the main thread itself, ``messages.inbox.NodeInbox``). Also the parent's CPU
+per round trip (every thread of the process).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import queue
 import re
 import subprocess
 import sys
@@ -30,6 +37,7 @@ from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import ensure_local_keyring, free_local_endpoint, load_bus_config
 from messages.dialect import mavlink
+from messages.inbox import NodeInbox
 
 BURST_TICK = 1 << 30  # ticks at or above this are counted, not answered
 ROOT = Path(__file__).resolve().parent.parent
@@ -57,19 +65,40 @@ def mode_config_dir(directory: Path, mode: str) -> Path:
 
 def bus_config(cfg_dir: str, listen: str, connect: str, express: bool):
     cfg = load_bus_config(cfg_dir, env={}).with_endpoints(listen=(listen,), connect=(connect,))
-    return dataclasses.replace(cfg, express=express)
+    # the echo answers as the fc flying on the truth: the readers table gives it the state
+    return dataclasses.replace(cfg.with_reader("flight"), express=express)
 
 
-def echo(cfg_dir: str, listen: str, connect: str, express: bool) -> None:
+class Reader:
+    """``get(timeout)`` -> message or None, and where to answer (``to``), for one reader kind."""
+
+    def __init__(self, bus: Bus, names: list[str], sender, reader: str) -> None:
+        self.to = sender if reader == "inbox" else None
+        if reader == "inbox":
+            self._inbox = NodeInbox(bus.addressed_frames(names, sender))
+            self._queue = None
+        else:
+            self._queue = bus.queue(names, sender=sender, maxsize=10**6)
+
+    def get(self, timeout: float):
+        if self._queue is not None:
+            item = self._queue.get(timeout=timeout)
+            return None if item is None else item[0]
+        try:
+            return self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+def echo(cfg_dir: str, listen: str, connect: str, express: bool, reader: str) -> None:
     """Child: answer each state, record one-way latencies and the burst's arrival times."""
     cfg = bus_config(cfg_dir, listen, connect, express)
     one_way, burst = [], []
     with Bus(cfg, Codec(*keys.FLIGHT_CONTROLLER)) as bus:
-        states = bus.queue(["TANDEM_SIM_STATE", "STATUSTEXT"], sender=keys.SIMULATOR, maxsize=10**6)
+        states = Reader(bus, ["TANDEM_SIM_STATE", "STATUSTEXT"], keys.SIMULATOR, reader)
         controls = [0.64] * 8 + [0.0] * 8
         ended = False
-        while (item := states.get(timeout=1.0 if ended else 60.0)) is not None:
-            msg = item[0]
+        while (msg := states.get(timeout=1.0 if ended else 60.0)) is not None:
             now = time.monotonic_ns()
             if msg.get_type() == "STATUSTEXT":
                 ended = True  # frames on other keys may still be in the queue: drain it
@@ -79,38 +108,41 @@ def echo(cfg_dir: str, listen: str, connect: str, express: bool) -> None:
                 continue
             one_way.append(now - msg.time_usec)
             bus.publish(
-                mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, 0, 1)
+                mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, 0, 1),
+                to=states.to,
             )
     rate = (len(burst) - 1) / ((burst[-1] - burst[0]) * 1e-9) if len(burst) > 1 else 0.0
     print(json.dumps({"one_way_ns": one_way, "burst_received": len(burst), "burst_rate": rate}))
 
 
-def run_mode(cfg_dir: Path, n: int, burst: int, express: bool) -> dict:
+def run_mode(cfg_dir: Path, n: int, burst: int, express: bool, reader: str) -> dict:
     """One parent/child exchange with the config of ``cfg_dir``; latencies in us."""
     own, peer = free_local_endpoint(), free_local_endpoint()
     cfg = bus_config(str(cfg_dir), own, peer, express)
-    cmd = [sys.executable, __file__, "--echo", str(cfg_dir), peer, own, str(int(express))]
+    cmd = [sys.executable, __file__, "--echo", str(cfg_dir), peer, own, str(int(express)), reader]
     child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     with Bus(cfg, Codec(*keys.SIMULATOR)) as bus:
-        answers = bus.queue(["HIL_ACTUATOR_CONTROLS"], sender=keys.FLIGHT_CONTROLLER)
+        answers = Reader(bus, ["HIL_ACTUATOR_CONTROLS"], keys.FLIGHT_CONTROLLER, reader)
         while True:  # until the child is connected and subscribed
-            bus.publish(state(time.monotonic_ns(), 0))
+            bus.publish(state(time.monotonic_ns(), 0), to=answers.to)
             if answers.get(timeout=0.2) is not None:
                 break
         while answers.get(timeout=0.5) is not None:
             pass
         rtt = []
+        cpu0 = time.process_time()
         for i in range(n):
             t0 = time.monotonic_ns()
-            bus.publish(state(t0, i + 1))
-            while (item := answers.get(timeout=5.0)) is not None and item[0].time_usec != t0:
+            bus.publish(state(t0, i + 1), to=answers.to)
+            while (msg := answers.get(timeout=5.0)) is not None and msg.time_usec != t0:
                 pass
             rtt.append(time.monotonic_ns() - t0)
+        cpu_us = (time.process_time() - cpu0) / n * 1e6
         t0 = time.perf_counter()
         for i in range(burst):
-            bus.publish(state(0, BURST_TICK + i))
+            bus.publish(state(0, BURST_TICK + i), to=answers.to)
         send_rate = burst / (time.perf_counter() - t0)
-        bus.publish(mavlink.MAVLink_statustext_message(6, b"end", 0, 0))
+        bus.publish(mavlink.MAVLink_statustext_message(6, b"end", 0, 0), to=answers.to)
         out, _ = child.communicate(timeout=120)
         frame_len = len(bus.codec.encode(state(0, 0))) + (13 if cfg.security.enabled else 0)
         drops = bus.drops
@@ -118,6 +150,7 @@ def run_mode(cfg_dir: Path, n: int, burst: int, express: bool) -> dict:
     return {
         "one_way_us": np.array(res["one_way_ns"][-n:]) * 1e-3,
         "rtt_us": np.array(rtt) * 1e-3,
+        "cpu_us_per_round_trip": cpu_us,
         "send_rate": send_rate,
         "recv_rate": res["burst_rate"],
         "burst_received": res["burst_received"],
@@ -177,6 +210,9 @@ def main() -> None:
     parser.add_argument("--burst", type=int, default=20000, help="frames in the burst")
     parser.add_argument("--no-express", action="store_true", help="let Zenoh batch frames")
     parser.add_argument("--modes", default="off,signed,tls", help="security modes, in order")
+    parser.add_argument(
+        "--readers", default="callback,inbox", help="how frames are taken: callback, inbox"
+    )
     args = parser.parse_args()
     modes = args.modes.split(",")
     unknown = sorted(set(modes) - set(MODES))
@@ -186,10 +222,16 @@ def main() -> None:
     cost = cpu_cost_us()
     print("CPU per frame (us): " + ", ".join(f"{k} {v:.1f}" for k, v in cost.items()))
     print(f"express={express}, {args.n} round trips, burst {args.burst} frames")
-    for mode in modes:
+    readers = args.readers.split(",")
+    if set(readers) - {"callback", "inbox"}:
+        parser.error(f"--readers: callback or inbox, not {args.readers}")
+    for mode, reader in ((m, r) for m in modes for r in readers):
         with tempfile.TemporaryDirectory() as tmp:
-            r = run_mode(mode_config_dir(Path(tmp), mode), args.n, args.burst, express)
-        print(f"[{mode}] TANDEM_SIM_STATE frame {r['frame_len']} B, drops {r['drops'] or 0}")
+            r = run_mode(mode_config_dir(Path(tmp), mode), args.n, args.burst, express, reader)
+        print(
+            f"[{mode}, {reader}] TANDEM_SIM_STATE frame {r['frame_len']} B, drops "
+            f"{r['drops'] or 0}; parent CPU {r['cpu_us_per_round_trip']:.0f} us per round trip"
+        )
         for name, v in (
             ("one-way publish->callback", r["one_way_us"]),
             ("round trip", r["rtt_us"]),
@@ -204,7 +246,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 6 and sys.argv[1] == "--echo":
-        echo(sys.argv[2], sys.argv[3], sys.argv[4], bool(int(sys.argv[5])))
+    if len(sys.argv) == 7 and sys.argv[1] == "--echo":
+        echo(sys.argv[2], sys.argv[3], sys.argv[4], bool(int(sys.argv[5])), sys.argv[6])
     else:
         main()

@@ -5,9 +5,9 @@ The lockstep exchange is one frame each way per actuator period (3,000 per 30 s 
 its cost per frame sets the stack's speed. A frame delivered by callback crosses three
 threads: Zenoh's rx thread, zenoh-python's callback thread (decode, signature, queue) and the
 node's thread. Read from a Zenoh FIFO by the node's own thread it crosses two: measured over
-signed TLS between two processes, a round trip of 385 us p50 against 695 us, and 196 us of CPU
-against 350 us in the process that waits (docs/BENCHMARKS.md, "The lockstep exchange read on
-the node's thread").
+signed TLS between two processes (``python bench/bus_latency.py --modes tls``), a round trip of
+426 us p50 against 581 us, and 218 us of CPU against 298 us in the process that waits
+(docs/BENCHMARKS.md, "The lockstep exchange, addressed").
 
 :class:`AddressedFrames` is that FIFO (``Bus.addressed_frames``). :class:`NodeInbox` puts it
 together with what the node's callbacks hand over (a heartbeat, a command, a wake-up): other
