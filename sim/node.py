@@ -278,7 +278,8 @@ class SimNode:
                 continue
             omega, effects = gate.command(self.case, item, self.vehicle.rotor_speed_max)
             self._emit(effects)
-            if omega is None:  # (stale commands keep the wait from timing out: flush here)
+            if omega is None:  # a command that steps nothing is no command: as a wait's end
+                self._emit(gate.idle(self.case, time.monotonic()))
                 self._copies.flush()
                 continue
             mission = self._mission

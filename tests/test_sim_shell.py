@@ -59,9 +59,8 @@ def test_a_parked_simulator_starts_only_on_a_command_answering_the_parked_state(
     node, fc, gcs, states = stack
     trim = node.plant.trim_rotor_speeds
     assert wait_until(lambda: states and states[-1].sim_status == WAITING)
-    fc.publish(
-        command(trim, states[-1].time_usec), to=keys.SIMULATOR
-    )  # the fc's first: the parked state's time
+    # the fc's first: the parked state's time
+    fc.publish(command(trim, states[-1].time_usec), to=keys.SIMULATOR)
     assert wait_until(lambda: states[-1].sim_status == RUNNING and states[-1].time_usec > 200_000)
     flown_us = states[-1].time_usec
     gcs.publish(
@@ -71,13 +70,44 @@ def test_a_parked_simulator_starts_only_on_a_command_answering_the_parked_state(
     )
     assert wait_until(lambda: states[-1].sim_status == WAITING and states[-1].time_usec == 0)
     stale_before = node.case.stale_commands
-    fc.publish(
-        command(trim, flown_us + 20_000), to=keys.SIMULATOR
-    )  # sent before the fc heard of the park
+    # sent before the fc heard of the park
+    fc.publish(command(trim, flown_us + 20_000), to=keys.SIMULATOR)
     time.sleep(0.3)  # 15 state periods: the physics would have run
     assert states[-1].sim_status == WAITING and states[-1].time_usec == 0
     assert node.case.stale_commands == stale_before + 1
-    fc.publish(
-        command(trim, 0), to=keys.SIMULATOR
-    )  # the answer to the parked state starts it again
+    # the answer to the parked state starts it again
+    fc.publish(command(trim, 0), to=keys.SIMULATOR)
     assert wait_until(lambda: states[-1].sim_status == RUNNING and states[-1].time_usec > 0)
+
+
+def test_in_lockstep_stale_commands_are_no_commands_the_flight_pauses():
+    """Lockstep: an fc that answers only states it answered already (stale time_usec) steps
+    nothing, and the simulator pauses after command_timeout_s as if it had heard nothing;
+    its state copies go out meanwhile (the wait never times out while commands come)."""
+    net = MemoryNetwork()
+    plant = Plant(VEHICLE, CONFIG)
+    timing = TimingConfig(mode="lockstep", sensors="truth", idle_speed_factor=0.0)
+    node = SimNode(plant, VEHICLE, timing, CONFIG.node, net.bus(*keys.SIMULATOR))  # type: ignore[arg-type]
+    fc = net.bus(*keys.FLIGHT_CONTROLLER)
+    states: list = []  # addressed to the fc
+    copies: list = []  # the recorder's
+    fc.subscribe(["TANDEM_SIM_STATE"], lambda m, k: states.append(m), addressed=True)
+    net.bus(*keys.RECORDER).subscribe(["TANDEM_SIM_STATE"], lambda m, k: copies.append(m))
+    runner = threading.Thread(target=node.run, name="sim")
+    runner.start()
+    trim = plant.trim_rotor_speeds
+    try:
+        assert wait_until(lambda: states and states[-1].sim_status == WAITING)
+        fc.publish(command(trim, 0), to=keys.SIMULATOR)  # starts the physics: one step
+        assert wait_until(lambda: states[-1].sim_status == RUNNING)
+        end = time.monotonic() + CONFIG.node.command_timeout_s + 1.0
+        while time.monotonic() < end and states[-1].sim_status == RUNNING:
+            fc.publish(command(trim, 0), to=keys.SIMULATOR)  # answers tick 0 again: stale
+            time.sleep(0.02)
+        assert states[-1].sim_status == mav.TANDEM_SIM_STATUS_PAUSED
+        assert node.case.stale_commands > 10
+        assert wait_until(lambda: copies and copies[-1].sim_status == mav.TANDEM_SIM_STATUS_PAUSED)
+    finally:
+        node.stop()
+        runner.join(10)
+    assert not runner.is_alive()
