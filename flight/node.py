@@ -137,19 +137,14 @@ class FlightNode:
         self.view = VehicleView()
         self.announcer = Announcer(1.0 / node_cfg.heartbeat_rate_hz)
         state_feed = ["TANDEM_SIM_STATE"] if sensors is None else list(SENSOR_MESSAGES)
-        # the simulator's frames, addressed to the fc: read on the loop's thread in lockstep
-        frames = bus.addressed_frames(state_feed, keys.SIMULATOR) if self.lockstep else None
-        self._inbox = NodeInbox(frames, wrap=lambda msg: (msg, time.monotonic()))
+        self._inbox = NodeInbox.addressed(  # the simulator's frames; the callbacks' items
+            bus, state_feed, keys.SIMULATOR, self.lockstep, lambda msg: (msg, time.monotonic())
+        )
         self.rejected_messages = 0  # inbound messages a handler failed on (logged)
         self._stop = threading.Event()
         self.speaker = Speaker(REFUSAL_TEXT_INTERVAL_S)
         self.load_case_from: tuple[int, int] | None = None  # LOAD_CASE's sender: rebuild me
         self._subscriptions = [bus.subscribe([name], self._enqueue) for name in INBOUND]
-        if not self._inbox.reads_frames:
-            self._subscriptions += [
-                bus.subscribe([name], self._enqueue, keys.SIMULATOR, addressed=True)
-                for name in state_feed
-            ]
         self._copies = TelemetryCopies(bus, keys.SIMULATOR)  # rotor commands: copies per tick
 
     # ------------------------------------------------------------------ plumbing

@@ -60,6 +60,26 @@ class NodeInbox:
     """Items for one node's thread, in arrival order per source: the messages of
     ``frames`` (each passed through ``wrap``) and what :meth:`put` hands over."""
 
+    @classmethod
+    def addressed(
+        cls,
+        bus,
+        names: list[str],
+        sender: tuple[int, int],
+        read_here: bool,
+        wrap: Callable[[Any], Any] = lambda msg: msg,
+    ) -> NodeInbox:
+        """The inbox of the frames addressed to ``bus``'s node (``names`` from ``sender``):
+        read on the node's thread from a FIFO when ``read_here`` (lockstep) and the bus has
+        one, else taken by a subscription's callback (real time; the in-memory bus)."""
+        frames = bus.addressed_frames(names, sender) if read_here else None
+        inbox = cls(frames, wrap)
+        if frames is None:
+            inbox._subscriptions = [
+                bus.subscribe(names, lambda m, k: inbox.put(wrap(m)), sender, addressed=True)
+            ]
+        return inbox
+
     def __init__(
         self,
         frames: AddressedFrames | None,
@@ -68,6 +88,7 @@ class NodeInbox:
     ) -> None:
         self._frames = frames
         self._wrap = wrap
+        self._subscriptions: list = []  # (addressed): the callbacks that feed it
         self._items: collections.deque = collections.deque()
         self._plain: queue.Queue | None = queue.Queue() if frames is None else None
         self._waiting_since: float | None = None  # monotonic s: the node's thread blocked
@@ -75,11 +96,6 @@ class NodeInbox:
         self._closed = threading.Event()
         if frames is not None:
             threading.Thread(target=self._wake_late, name="inbox-waker", daemon=True).start()
-
-    @property
-    def reads_frames(self) -> bool:
-        """True when the addressed frames are read here (else a callback must :meth:`put` them)."""
-        return self._frames is not None
 
     def put(self, item: Any) -> None:
         """Hand ``item`` to the node's thread (any thread)."""
@@ -130,8 +146,10 @@ class NodeInbox:
                 return
 
     def close(self) -> None:
-        """Stop the waker and the FIFO (the node's thread no longer reads)."""
+        """Stop the waker, the FIFO and the callbacks (the node's thread no longer reads)."""
         self._closed.set()
+        for sub in self._subscriptions:
+            sub.close()
         if self._frames is not None:
             self._frames.close()
 

@@ -99,12 +99,9 @@ class SimNode:
         self._last_heartbeat = 0.0
         self._text_ids = StatustextIds()
         self.case = SimCase(plant, node_cfg, timing)
-        commands = ["HIL_ACTUATOR_CONTROLS"]
-        lockstep = timing.mode == "lockstep"
-        frames = bus.addressed_frames(commands, keys.FLIGHT_CONTROLLER) if lockstep else None
-        self._commands = NodeInbox(frames)  # the fc's HIL_ACTUATOR_CONTROLS and Wake items
-        if not self._commands.reads_frames:
-            bus.subscribe(commands, self._on_command, keys.FLIGHT_CONTROLLER, addressed=True)
+        self._commands = NodeInbox.addressed(  # the fc's HIL_ACTUATOR_CONTROLS and Wake items
+            bus, ["HIL_ACTUATOR_CONTROLS"], keys.FLIGHT_CONTROLLER, timing.mode == "lockstep"
+        )
         # what the fc reads, addressed to it; the state is telemetry (copies) in any case
         self._to_fc = set(SENSOR_MESSAGES) if timing.sensors != "truth" else {"TANDEM_SIM_STATE"}
         self._copies = TelemetryCopies(bus, keys.FLIGHT_CONTROLLER)
@@ -123,9 +120,6 @@ class SimNode:
         return self.case.plant
 
     # ------------------------------------------------------------------ inbound
-    def _on_command(self, msg, key) -> None:
-        self._commands.put(msg)
-
     def _on_command_long(self, msg, key) -> None:
         """COMMAND_LONG for the simulator (:func:`sim.commands.decode_sim_command`), on the bus
         thread: a reset is handed to the loop (it parks, then acks); a request for TANDEM_PLANT

@@ -16,6 +16,7 @@ import queue
 import re
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -478,7 +479,7 @@ def test_tandem_sim_refuses_an_imu_rate_off_the_actuator_grid(tmp_path, capsys):
 class FakeBus:
     """What SimNode needs of messages.bus.Bus: publish and publish_batch (public frames in
     ``sent``, those addressed to the fc in ``to_fc`` and shown to ``hook``), subscribe,
-    addressed_frames (none: the commands come by ``node._on_command``), drops."""
+    addressed_frames (none: the commands are put in ``node._commands``), drops."""
 
     def __init__(self, hook=None):
         self.sent: list = []
@@ -487,7 +488,7 @@ class FakeBus:
         self.hook = hook
 
     def subscribe(self, names, callback, sender=None, addressed=False):
-        return None
+        return types.SimpleNamespace(close=lambda: None)
 
     def addressed_frames(self, names, sender=None):
         return None
@@ -536,8 +537,8 @@ def fly_in_process(steps: int, sensors: str = "simulated", seed: int = 3):
             node.stop()
             return
         marks.append(time.perf_counter())
-        node._on_command(
-            mav.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, armed, 1), None
+        node._commands.put(
+            mav.MAVLink_hil_actuator_controls_message(msg.time_usec, controls, armed, 1)
         )
 
     bus = FakeBus(hook)
