@@ -716,12 +716,14 @@ class Bus:
     def close(self, linger: bool = True) -> None:
         """Undeclare everything and close the session (idempotent, does not hang).
 
-        Zenoh drops frames still in its transmit queue when the session closes, so a
-        bus that published waits ``config.close_linger`` s first (``linger=False``: its
-        frames were answered, none is in flight). A sender that must know its last frames
-        arrived needs an acknowledgement from the receiver.
+        Zenoh drops frames still in its transmit queue when the session closes. Between
+        peers on the low-latency transport there is none (a put writes its frame to the
+        link before it returns), so the close is at once; a bus with a router or in client
+        mode, whose links may queue, that published waits ``config.close_linger`` s first
+        (``linger=False``: its frames were answered, none is in flight). A sender that must
+        know its last frames arrived needs an acknowledgement from the receiver.
         """
-        if linger and self._published and not self._closed:
+        if linger and self._published and not self._closed and self.config.links_queue:
             time.sleep(self.config.close_linger)
         with self._lock:
             if self._closed:

@@ -124,7 +124,7 @@ class BusConfig:
     router: str = param(doc="optional Zenoh router endpoint, added to connect ('' = none)")
     express: bool = param(doc="send each frame at once instead of batching (lower latency)")
     close_linger: float = param(
-        units="s", ge=0.0, doc="wait before closing so Zenoh's transmit queue drains"
+        units="s", ge=0.0, doc="wait before closing so a router link's transmit queue drains"
     )
     queue_size: int = param(units="frames", ge=1, doc="default capacity of Bus.queue")
     drop_fraction: float = param(
@@ -142,6 +142,13 @@ class BusConfig:
     @property
     def state_path(self) -> Path:
         return Path(self.security.state)
+
+    @property
+    def links_queue(self) -> bool:
+        """Whether a frame may wait in a Zenoh transmit queue after its put returned: through
+        a router (the default transport), or from a client session. Between peers the
+        low-latency transport writes each frame to its link within the put."""
+        return bool(self.router) or self.mode == "client"
 
     def for_node(self, role: str | None) -> BusConfig:
         """Endpoints for node ``role`` (listen on its own, connect to the others).

@@ -175,7 +175,7 @@ def run_record(args) -> int:
     print(line, file=sys.stderr, flush=True)
     recorder.publish_text(mav.MAV_SEVERITY_INFO, line)
     recorder.publish_drops()
-    bus.close()  # (its close_linger lets the last frames leave)
+    bus.close()  # (with a router, its close_linger lets the last frames leave)
     if recorder.error is not None:
         print(f"tandem-gcs record: write error: {recorder.error}", file=sys.stderr, flush=True)
         return EXIT_WRITE_ERROR
