@@ -37,6 +37,7 @@ from ground.flight_result import (
 )
 from ground.limits import TrackingLimits, verdict
 from ground.safety import safety_metrics
+from ground.spline import not_a_knot_at
 from messages.dialect import CONTROLLER_NAMES
 from messages.state import SimStateArrays, cable_angles
 from messages.truth import decode_truth_samples
@@ -332,9 +333,7 @@ def _reference_at(t_s: np.ndarray, tick_t_s: np.ndarray, tick_ref: np.ndarray) -
     last = np.append(t_sorted[1:] != t_sorted[:-1], True)  # the last of each stamp
     tick_t_s, tick_ref = t_sorted[last], ref_sorted[last]
     if len(tick_t_s) >= 4:
-        from scipy.interpolate import CubicSpline  # here: scipy.interpolate costs ~0.7 s per CLI
-
-        return CubicSpline(tick_t_s, tick_ref, axis=0)(np.clip(t_s, tick_t_s[0], tick_t_s[-1]))
+        return not_a_knot_at(np.clip(t_s, tick_t_s[0], tick_t_s[-1]), tick_t_s, tick_ref)
     return np.stack([np.interp(t_s, tick_t_s, tick_ref[:, i]) for i in range(3)], axis=1)
 
 
