@@ -27,7 +27,8 @@ class BusView:
     fc_lost_s: float  # an fc silent this long is lost
     state: SimStateArrays | None = None
     state_rx_s: float = -math.inf
-    pose: telemetry.FormationPose | None = None
+    _pose: telemetry.FormationPose | None = field(default=None, repr=False)
+    _pose_of: SimStateArrays | None = field(default=None, repr=False)  # pose not derived yet
     pose_std: np.ndarray | None = None  # (26,) the estimate's standard deviations (None: truth)
     pose_rx_s: float = -math.inf
     poses_rx: int = 0
@@ -44,8 +45,10 @@ class BusView:
         self.state, self.state_rx_s = state, now_s
         if state.sim_status == mav.TANDEM_SIM_STATUS_WAITING:
             self.home_m = np.array(state.payload_pos, float)
-        if not self.on_estimate:
-            self._new_pose(telemetry.formation_pose(state), now_s)
+        if not self.on_estimate:  # its pose is derived when a stream first reads it
+            self._pose, self._pose_of = None, state
+            self.pose_rx_s = now_s
+            self.poses_rx += 1
 
     def estimate(self, time_usec: int, x, std, now_s: float) -> None:
         """A TANDEM_ESTIMATE (26-state ``x`` and ``std``): the pose on sensors."""
@@ -59,8 +62,16 @@ class BusView:
         return again
 
     def _new_pose(self, pose: telemetry.FormationPose, now_s: float) -> None:
-        self.pose, self.pose_rx_s = pose, now_s
+        self._pose, self._pose_of, self.pose_rx_s = pose, None, now_s
         self.poses_rx += 1
+
+    @property
+    def pose(self) -> telemetry.FormationPose | None:
+        """The pose clients see, last heard (None before any). A lockstep flight sends ~10x
+        more states per second than streams read: each is derived only once read."""
+        if self._pose_of is not None:
+            self._pose, self._pose_of = telemetry.formation_pose(self._pose_of), None
+        return self._pose
 
     def fc_alive(self, now_s: float) -> bool:
         return now_s - self.fc_rx_s <= self.fc_lost_s
