@@ -5,7 +5,7 @@ first heartbeat heard), the mission upload, the announcement and start commands,
 (MISSION armed to complete), and the end (the last frames, the nodes' stop, the recorder's
 merge, the summary printed, the exit).
 
-    python bench/demo_timeline.py [--runs 3] [--port-offset 200]
+    python bench/demo_timeline.py [--runs 3] [--port-offset 200] [--demo-args=--mavlink]
 
 The minimum and the mean over ``--runs`` are printed (the load varies); the last line is one
 JSON object.
@@ -32,12 +32,12 @@ MARKS = {  # stderr text -> the moment it marks
 }
 
 
-def one_run(offset: int, work: Path) -> dict:
-    """One ``tandem-gcs demo --json``: the wall time of each mark since the command, s."""
+def one_run(offset: int, work: Path, extra: list[str]) -> dict:
+    """One ``tandem-gcs demo --json [extra]``: the wall time of each mark since the command, s."""
     env = dict(os.environ, TANDEM_PORT_OFFSET=str(offset))
     t0 = time.monotonic()
     proc = subprocess.Popen(
-        [str(BIN / "tandem-gcs"), "demo", "--json", "--log-dir", str(work / "logs")],
+        [str(BIN / "tandem-gcs"), "demo", "--json", "--log-dir", str(work / "logs"), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         stdin=subprocess.DEVNULL,
@@ -80,13 +80,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--port-offset", type=int, default=200)
+    p.add_argument("--demo-args", default="", help="more arguments to the demo, one string")
     args = p.parse_args()
     runs = []
     with tempfile.TemporaryDirectory(prefix="tandem-demo-") as tmp:
         for i in range(args.runs):
             work = Path(tmp) / f"run{i}"
             work.mkdir()
-            runs.append(one_run(args.port_offset, work))
+            runs.append(one_run(args.port_offset, work, args.demo_args.split()))
             print(json.dumps({k: round(v, 3) if isinstance(v, float) else v
                               for k, v in runs[-1].items()}), flush=True)  # fmt: skip
     keys = [k for k, v in runs[0].items() if isinstance(v, float)]
@@ -96,6 +97,7 @@ def main() -> None:
         "min_s": {k: round(min(r[k] for r in runs), 3) for k in keys},
         "mean_s": {k: round(sum(r[k] for r in runs) / len(runs), 3) for k in keys},
         "load": os.getloadavg()[0],
+        "demo_args": args.demo_args,
     }
     print(json.dumps(out))
 

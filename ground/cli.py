@@ -375,6 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     u.add_argument("--realtime", action="store_true", help="wall-clock mode instead of lockstep")
     u.add_argument(
+        "--no-mavlink", dest="mavlink", action="store_false", help=f"do not start {up.MAVLINK_HELP}"
+    )
+    u.add_argument(
         "--viewer",
         action="store_true",
         help="also serve Rerun's web viewer, streaming the bus live (prints its URL)",
@@ -395,6 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     dm.add_argument("--json", action="store_true", help="summary as one JSON line on stdout")
+    dm.add_argument(
+        "--mavlink",
+        action="store_true",
+        help=f"also start {up.MAVLINK_HELP} (a client connected paces the lockstep flight to "
+        "real time)",
+    )
     dm.add_argument("--wall-timeout", type=float, default=None, help=argparse.SUPPRESS)
     dm.set_defaults(func=cmd_demo, realtime=False, blend=None, drop=0.0, drop_seed=0)
     add_telemetry_commands(sub, add)

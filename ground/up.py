@@ -62,7 +62,7 @@ class StackOptions:
             realtime=args.realtime,
             speed=args.speed,
             port_offset=args.port_offset,
-            mavlink=not args.no_mavlink,
+            mavlink=args.mavlink,
             viewer=getattr(args, "viewer", False),
             viewer_port=getattr(args, "viewer_port", VIEWER_WEB_PORT),
             start_timeout_s=args.start_timeout,
@@ -70,8 +70,12 @@ class StackOptions:
         )
 
 
+MAVLINK_HELP = "tandem-mavlink: the MAVLink/UDP bridge for QGroundControl, MAVProxy, MAVSDK"
+
+
 def add_arguments(parser) -> None:
-    """``up`` and ``demo``'s stack options (their defaults are :class:`StackOptions`')."""
+    """``up`` and ``demo``'s stack options (their defaults are :class:`StackOptions`'; each
+    command adds its own tandem-mavlink switch: ``up`` starts it, ``demo`` does not)."""
     parser.add_argument("--controller", choices=sorted(CONTROLLER_IDS), help="control law")
     parser.add_argument(
         "--preset",
@@ -83,11 +87,6 @@ def add_arguments(parser) -> None:
         "--speed", type=float, default=None, help="lockstep speed factor (0 = as fast as possible)"
     )
     parser.add_argument("--log-dir", default=None, help="write each node's log here")
-    parser.add_argument(
-        "--no-mavlink",
-        action="store_true",
-        help="do not start tandem-mavlink (the MAVLink/UDP bridge for QGroundControl, MAVProxy, MAVSDK)",
-    )
     parser.add_argument(
         "--start-timeout",
         type=float,
