@@ -19,7 +19,6 @@ import numpy as np
 
 from common.vehicle import load_vehicle
 from flight.model import QUAD_Q_OFFSET, X_INDEX
-from messages.state import cable_angles, euler_zyx
 
 # state index of alpha_k, the first of quad k's ten entries (alpha, alpha rate, ..., psi rate)
 _QUAD_X = (X_INDEX["alpha1"], X_INDEX["alpha2"])
@@ -31,28 +30,42 @@ def paper_state(
     """The paper's state x (26,) from positions (m), velocities (m/s), quaternions, body rates (rad/s).
 
     Shapes: quad_pos, quad_vel, quad_body_rates (2, 3); quad_quat_wxyz (2, 4);
-    payload_pos, payload_vel (3,). The angles come from messages.state (one numpy call each for
-    both quads); the rates are scalar arithmetic on Python floats (for two quads, numpy's
-    per-call overhead would cost more than the arithmetic).
+    payload_pos, payload_vel (3,). Scalar arithmetic on Python floats (for two quads, numpy's
+    per-call overhead would cost more than the arithmetic), the same operations in the same
+    order as messages.state's ``cable_angles`` and ``euler_zyx``; the six arctangents and four
+    arcsines are numpy's, in one call each, so x is theirs to the bit (numpy's and libm's
+    differ in the last bit; tests/test_paper_state.py).
     """
-    quad_pos = np.asarray(quad_pos, dtype=float).reshape(2, 3)
-    quats = np.asarray(quad_quat_wxyz, dtype=float).reshape(2, 4)
-    p = np.asarray(payload_pos, dtype=float).reshape(3)
-    alphas, betas = cable_angles(quad_pos, p)
-    eulers = euler_zyx(quats).tolist()
-    px, py, pz = p.tolist()
+    qp = np.asarray(quad_pos, dtype=float).reshape(6).tolist()
+    qv = np.asarray(quad_vel, dtype=float).reshape(6).tolist()
+    qq = np.asarray(quad_quat_wxyz, dtype=float).reshape(8).tolist()
+    rates = np.asarray(quad_body_rates, dtype=float).reshape(6).tolist()
+    px, py, pz = np.asarray(payload_pos, dtype=float).reshape(3).tolist()
     vx, vy, vz = np.asarray(payload_vel, dtype=float).reshape(3).tolist()
-    quad_vel = np.asarray(quad_vel, dtype=float).reshape(2, 3).tolist()
-    rates = np.asarray(quad_body_rates, dtype=float).reshape(2, 3).tolist()
-    quad_pos = quad_pos.tolist()
+    rho, lengths = [], []
+    atan_y, atan_x, asin_of = [0.0] * 6, [0.0] * 6, [0.0] * 4
+    for k in range(2):
+        dx, dy, dz = qp[3 * k] - px, qp[3 * k + 1] - py, qp[3 * k + 2] - pz
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        rx, ry, rz = dx / length, dy / length, dz / length
+        rho.append((rx, ry, rz))
+        lengths.append(length)
+        atan_y[k], atan_x[k] = rz, -ry  # alpha = atan2(rho_z, -rho_y)
+        asin_of[k] = min(max(-rx, -1.0), 1.0)  # beta = asin(-rho_x)
+        w, x, y, z = qq[4 * k : 4 * k + 4]
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        atan_y[2 + k], atan_x[2 + k] = 2 * (w * x + y * z), 1 - 2 * (x * x + y * y)  # phi
+        asin_of[2 + k] = min(max(2 * (w * y - z * x), -1.0), 1.0)  # theta
+        atan_y[4 + k], atan_x[4 + k] = 2 * (w * z + x * y), 1 - 2 * (y * y + z * z)  # psi
+    atans = np.arctan2(atan_y, atan_x).tolist()
+    asins = np.arcsin(asin_of).tolist()
     x = [0.0] * 26
     x[X_INDEX["x_p"]], x[X_INDEX["y_p"]], x[X_INDEX["z_p"]] = px, py, pz
     x[X_INDEX["x_p_dot"]], x[X_INDEX["y_p_dot"]], x[X_INDEX["z_p_dot"]] = vx, vy, vz
     for k, i in enumerate(_QUAD_X):
-        (qx, qy, qz), (ux, uy, uz) = quad_pos[k], quad_vel[k]
-        dx, dy, dz = qx - px, qy - py, qz - pz
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        rx, ry, rz = dx / length, dy / length, dz / length
+        (rx, ry, rz), length = rho[k], lengths[k]
+        ux, uy, uz = qv[3 * k : 3 * k + 3]
         wx, wy, wz = ux - vx, uy - vy, uz - vz  # relative velocity
         radial = rx * wx + ry * wy + rz * wz
         # d rho / dt: the tangential part of the relative velocity over the cable length
@@ -61,10 +74,10 @@ def paper_state(
             (wy - ry * radial) / length,
             (wz - rz * radial) / length,
         )
-        alpha, beta = float(alphas[k]), float(betas[k])
+        alpha, beta = atans[k], asins[k]
         sa, ca, sb, cb = math.sin(alpha), math.cos(alpha), math.sin(beta), math.cos(beta)
-        phi, theta, psi = eulers[k]
-        p_rate, q_rate, r_rate = rates[k]
+        phi, theta, psi = atans[2 + k], asins[2 + k], atans[4 + k]
+        p_rate, q_rate, r_rate = rates[3 * k : 3 * k + 3]
         sf, cf = math.sin(phi), math.cos(phi)
         qs = q_rate * sf + r_rate * cf
         # angles and rates in the paper's order: alpha, beta, phi, theta, psi, each + rate;
