@@ -177,6 +177,10 @@ class VehicleContext:
     airborne: bool  # the simulator is running or paused (physics started)
     controller: str  # the active law
     home_m: np.ndarray | None = None  # (3,) m, the payload at the sim's initial pose (WAITING)
+    # lockstep: sim time of the next control tick, s (None: real time, or no tick yet). A
+    # mission started while armed begins there, at its first tick in MISSION: a flight's
+    # ticks must not depend on when between two ticks the command came
+    next_tick_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -255,7 +259,7 @@ def _carry_out(
         verdict = commander.reset()
         return Outcome(ack_result(verdict), verdict.text, motors_off_output=False, reset=True)
     elif isinstance(request, StartMission):
-        verdict = commander.start_mission(ctx.t_s)
+        verdict = commander.start_mission(ctx.t_s if ctx.next_tick_s is None else ctx.next_tick_s)
     else:
         raise ValueError(f"{type(request).__name__} is carried out by the shell")
     return Outcome(ack_result(verdict), verdict.text, motors_off_output=motors_off)

@@ -496,7 +496,8 @@ class FlightNode:
             self.load_case_from = (cmd.get_srcSystem(), cmd.get_srcComponent())
             self._stop.set()
             return
-        context = self.view.context(self.pilot.controller)
+        next_us = self.pilot.plans.next_tick_us() if self.lockstep else None
+        context = self.view.context(self.pilot.controller, None if next_us is None else next_us * 1e-6)
         outcome = execute(request, self.commander, self.fence, context)
         if outcome.controller is not None:
             self.pilot.controller = outcome.controller

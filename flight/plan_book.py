@@ -67,6 +67,11 @@ class PlanBook:
         :meth:`step_command`)."""
         return self.plan_us is not None and 0 < state_us - self.plan_us < self.period_us
 
+    def next_tick_us(self) -> int | None:
+        """Lockstep: the sim time of the next control tick (a period after the last tick's
+        plan), us; None before the first."""
+        return None if self.plan_us is None else self.plan_us + self.period_us
+
     def start(self, state_us: int, plan: Plan) -> np.ndarray | None:
         """The tick that answered the state of ``state_us`` made ``plan``; a later apply
         time (real time) waits for its time. Returns the inner loop's command for the tick's

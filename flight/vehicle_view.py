@@ -55,10 +55,11 @@ class VehicleView:
         """Motors-off commands are due (a forced disarm, the vehicle airborne)."""
         return self.motors_off_output and self.airborne()
 
-    def context(self, controller: str) -> VehicleContext:
+    def context(self, controller: str, next_tick_s: float | None = None) -> VehicleContext:
         """What a command's outcome depends on besides the commander (``controller``: the
-        flying law). A live state: received, finite (an estimate, once the estimator has
-        one), the flight not diverged."""
+        flying law; ``next_tick_s``: lockstep, the next control tick's sim time). A live
+        state: received, finite (an estimate, once the estimator has one), the flight not
+        diverged."""
         live = (
             self.last_state is not None
             and self.last_state.finite
@@ -71,4 +72,5 @@ class VehicleView:
             airborne=self.airborne(),
             controller=controller,
             home_m=self.home_m,
+            next_tick_s=next_tick_s,
         )

@@ -705,7 +705,7 @@ def test_a_simulator_state_is_streamed_once_per_stream_and_link():
             pass
 
     bridge = MavlinkBridge(load_settings(ROOT / "config"), NoBus())
-    bridge.seen.pose = telemetry.formation_pose(_state())
+    bridge.seen.sim_state(_state(), 0.0)  # one state heard
     assert not bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
     assert bridge._repeats_state("gcs", "LOCAL_POSITION_NED")
     assert not bridge._repeats_state("api", "LOCAL_POSITION_NED")  # each link its own

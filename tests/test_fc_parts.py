@@ -18,7 +18,15 @@ from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.announcer import Announcer, Due
 from flight.commander import Commander
-from flight.commands import Arm, RequestStatus, SetGeofence, VehicleContext, decode_command, execute
+from flight.commands import (
+    Arm,
+    RequestStatus,
+    SetGeofence,
+    StartMission,
+    VehicleContext,
+    decode_command,
+    execute,
+)
 from flight.effects import Speaker, info, refusal
 from flight.failsafes import (
     GCS_LOST,
@@ -114,6 +122,29 @@ class FakeLaw:
 
 
 # ------------------------------------------------------------------ plan book
+@pytest.mark.parametrize("command_us", [33_200_000, 33_250_000, 33_390_000])
+def test_a_mission_started_while_armed_begins_at_the_next_tick(command_us):
+    """Wherever between two lockstep ticks the start command comes (the latest state's time),
+    the mission's reference begins at the next tick, its first in MISSION: a 2 s mission is
+    ten MISSION ticks, the same flight every time (it was nine or ten)."""
+    book = PlanBook(None, ACT_US, PERIOD_US, lockstep=True)
+    book.start(33_200_000, Plan(33_200_000, X, np.full(8, 450.0), None))  # the hold's tick
+    guard, commander = _guard(), Commander(0.2)
+    commander.set_mission(MissionReference([0, 2], [[0, 0, 1]] * 2, np.zeros((2, 3))), 0.0)
+    ctx = VehicleContext(np.array([0, 0, 1.0]), command_us * 1e-6, True, True, "mpc")
+    execute(Arm(), commander, guard, ctx)
+    start = replace(ctx, next_tick_s=book.next_tick_us() * 1e-6)
+    assert execute(StartMission(), commander, guard, start).result == mav.MAV_RESULT_ACCEPTED
+    assert commander.reference_start_s == 33_400_000 * 1e-6
+    ticks = 0
+    for k in range(1, 20):  # the ticks after the hold's, every 0.2 s, as the node runs them
+        change = commander.on_tick(np.array([0, 0, 1.0]), (33_200_000 + k * PERIOD_US) * 1e-6)
+        if change is not None:
+            break
+        ticks += commander.mode == Mode.MISSION
+    assert ticks == 10 and commander.mode == Mode.HOLD
+
+
 def test_a_lockstep_plan_starts_at_once_and_steps_between_ticks():
     inner = FakeInner()
     book = PlanBook(inner, ACT_US, PERIOD_US, lockstep=True)
