@@ -497,7 +497,9 @@ class FlightNode:
             self._stop.set()
             return
         next_us = self.pilot.plans.next_tick_us() if self.lockstep else None
-        context = self.view.context(self.pilot.controller, None if next_us is None else next_us * 1e-6)
+        context = self.view.context(
+            self.pilot.controller, None if next_us is None else next_us * 1e-6
+        )
         outcome = execute(request, self.commander, self.fence, context)
         if outcome.controller is not None:
             self.pilot.controller = outcome.controller
