@@ -713,17 +713,29 @@ class Bus:
             time.sleep(0.02)
         return True
 
+    def links_may_queue(self) -> bool:
+        """Whether a frame put may still wait in a Zenoh transmit queue: in client mode, with
+        a router configured, or with a router among this session's links now (compose's
+        nodes reach it through TANDEM_BUS_CONNECT). Between peers the low-latency transport
+        writes each frame to its link within the put."""
+        if self.config.links_queue:
+            return True
+        try:
+            return any(True for _ in self._session.info.routers_zid())
+        except zenoh.ZError:  # the session is closing: assume the worst
+            return True
+
     def close(self, linger: bool = True) -> None:
         """Undeclare everything and close the session (idempotent, does not hang).
 
         Zenoh drops frames still in its transmit queue when the session closes. Between
         peers on the low-latency transport there is none (a put writes its frame to the
-        link before it returns), so the close is at once; a bus with a router or in client
-        mode, whose links may queue, that published waits ``config.close_linger`` s first
+        link before it returns), so the close is at once; a bus whose links may queue
+        (:meth:`links_may_queue`) that published waits ``config.close_linger`` s first
         (``linger=False``: its frames were answered, none is in flight). A sender that must
         know its last frames arrived needs an acknowledgement from the receiver.
         """
-        if linger and self._published and not self._closed and self.config.links_queue:
+        if linger and self._published and not self._closed and self.links_may_queue():
             time.sleep(self.config.close_linger)
         with self._lock:
             if self._closed:

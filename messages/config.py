@@ -145,9 +145,9 @@ class BusConfig:
 
     @property
     def links_queue(self) -> bool:
-        """Whether a frame may wait in a Zenoh transmit queue after its put returned: through
-        a router (the default transport), or from a client session. Between peers the
-        low-latency transport writes each frame to its link within the put."""
+        """Whether this config's links may queue a frame after its put returned: a client
+        session, or a router configured (its link uses Zenoh's default transport; a router
+        reached through ``connect`` shows in the session, :meth:`Bus.links_may_queue`)."""
         return bool(self.router) or self.mode == "client"
 
     def for_node(self, role: str | None) -> BusConfig:

@@ -57,3 +57,48 @@ def test_close_does_not_wait_for_a_connect_that_gets_no_answer(tmp_path):
             conn.close()
     # Zenoh's default would hold the close up to 10 s; ours gives a handshake 2 s (+ linger)
     assert took_s < min(ZENOH_DEFAULT_OPEN_TIMEOUT_S, 2 * OPEN_TIMEOUT_MS / 1000 + 1.0)
+
+
+def test_a_bus_lingers_at_its_close_only_where_a_link_may_queue(tmp_path):
+    """Between peers (the low-latency transport: a put writes its frame within the call) a
+    bus closes at once; with a router among its links (compose: tandem-router, on Zenoh's
+    default transport, which queues) it lingers ``close_linger`` first. A real tandem-router
+    process, real sessions with the stack's TLS."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    shutil.copy(default_config_dir() / "bus.toml", tmp_path / "bus.toml")
+    ensure_local_keyring(tmp_path, env={})
+    router_ep, peer_ep = free_local_endpoint(), free_local_endpoint()
+    router = subprocess.Popen(
+        [str(Path(sys.executable).parent / "tandem-router"), "--config", str(tmp_path),
+         "--listen", router_ep],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    base = load_bus_config(tmp_path, node="simulator", env={})
+    try:
+        peer = Bus(base.with_endpoints(listen=(peer_ep,), connect=()), Codec(*keys.RECORDER))
+        alone = Bus(
+            base.with_endpoints(listen=(free_local_endpoint(),), connect=(peer_ep,)),
+            Codec(*keys.SIMULATOR),
+        )
+        routed = Bus(
+            base.with_endpoints(listen=(free_local_endpoint(),), connect=(router_ep,)),
+            Codec(*keys.FLIGHT_CONTROLLER),
+        )
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not routed.links_may_queue():
+            time.sleep(0.05)
+        assert routed.links_may_queue(), router.stdout.read() if router.poll() else "no router"
+        assert alone.wait_for_peers(1, 10.0) and not alone.links_may_queue()
+        for bus in (alone, routed):
+            bus.publish(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        started = time.monotonic()
+        routed.close()
+        assert time.monotonic() - started >= routed.config.close_linger  # it waited
+        alone.close()
+        peer.close()
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
