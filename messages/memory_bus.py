@@ -77,22 +77,14 @@ class MemoryBus:
         self.closed = False
 
     def publish(self, msg: mavlink.MAVLink_message, to: tuple[int, int] | None = None) -> bool:
-        if self.closed:
-            raise RuntimeError("bus is closed")
-        k = key(self.identity.sysid, self.identity.compid, msg.get_type(), to)
-        frame = self.codec.encode(msg)
-        self.network.published.append((k, msg))
-        self.network._deliver(k, frame, None if to is None else NodeId(*to))
+        self.publish_addressed([msg], to)
         return True
 
     def publish_batch(
         self, msgs: list[mavlink.MAVLink_message], to: tuple[int, int] | None = None
     ) -> bool:
         """As :meth:`messages.bus.Bus.publish_batch`: the frames of one name, delivered in order."""
-        if len({m.get_type() for m in msgs}) > 1:
-            raise ValueError("a batch holds one message name")
-        for m in msgs:
-            self.publish(m, to)
+        self.publish_addressed(msgs, to)
         return True
 
     def publish_addressed(
@@ -115,7 +107,7 @@ class MemoryBus:
         """As :meth:`messages.bus.Bus.publish_copies`: the same frames on the public key."""
         k = key(self.identity.sysid, self.identity.compid, name)
         for frame in frames_of(b"".join(payloads)):
-            self.network.published.append((k, Codec(*self.identity).decode(frame)))
+            self.network.published.append((k, self.codec.decode(frame)))
             self.network._deliver(k, frame, None)
 
     def addressed_frames(self, names: list[str], sender: tuple[int, int] | None = None) -> None:

@@ -262,8 +262,7 @@ class SimNode:
             try:
                 item = self._commands.get(timeout=COMMAND_POLL_S)
             except queue.Empty:
-                self._emit(gate.idle(self.case, time.monotonic()))
-                self._copies.flush()
+                self._idle_turn(gate)
                 continue
             if item is Wake.FC_CHANGED:
                 self._emit(gate.fc_changed(self.case, time.monotonic()))
@@ -273,8 +272,7 @@ class SimNode:
             omega, effects = gate.command(self.case, item, self.vehicle.rotor_speed_max)
             self._emit(effects)
             if omega is None:  # a command that steps nothing is no command: as a wait's end
-                self._emit(gate.idle(self.case, time.monotonic()))
-                self._copies.flush()
+                self._idle_turn(gate)
                 continue
             mission = self._mission
             cap_change = gate.set_cap(self._pace_cap.pace(time.monotonic()))
@@ -288,6 +286,13 @@ class SimNode:
                 self._copies.flush()  # a control tick's copies in one batch per name
             gate.published(time.monotonic())
         self._emit(self.case.flush_truth())
+        self._copies.flush()
+
+    def _idle_turn(self, gate: LockstepGate) -> None:
+        """A lockstep wait that ended with nothing to step: the pause after
+        ``command_timeout_s`` and the state's re-publication (:meth:`LockstepGate.idle`), then
+        the copies held."""
+        self._emit(gate.idle(self.case, time.monotonic()))
         self._copies.flush()
 
     def _wait_for_pace(self, pacer: LockstepPacer, mission: bool) -> None:
