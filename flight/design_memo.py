@@ -1,5 +1,5 @@
 """Memoized design solves for tandem-fc: scipy's matrix exponential and discrete Riccati
-solution, keyed by the exact bytes of their inputs (and, on disk, what else changes the last
+solution, the trim (:mod:`flight.trim`), keyed by the exact bytes of their inputs (and, on disk, what else changes the last
 bits: the numpy and scipy versions, the machine and the BLAS thread count). Kept in
 the process (a warm campaign stack builds its node again for each case: LOAD_CASE) and on disk
 beside numba's kernel cache (``$NUMBA_CACHE_DIR`` or ``flight/__pycache__``, in
@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy
-from scipy import linalg
 
 MAX_ENTRIES = 128  # results kept in the process (LRU): a design has a few dozen
 MAX_DISK_ENTRIES = 1024  # files kept on disk (the oldest removed): a weight sweep adds a design
@@ -84,7 +83,9 @@ def _to_disk(path: Path, value: np.ndarray) -> None:
         pass
 
 
-def _memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarray:
+def memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarray:
+    """``solve(*arrays)`` (an array) for these exact ``arrays``, from memory, from disk, or
+    solved and kept; ``name`` names the solve (its inputs must say everything it depends on)."""
     key = _key(name, arrays)
     hit = _memo.get(key)
     if hit is None:
@@ -103,10 +104,14 @@ def _memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarra
 
 def expm(m) -> np.ndarray:
     """:func:`scipy.linalg.expm` of the square matrix ``m``, memoized."""
-    return _memoized("expm", linalg.expm, m)
+    from scipy import linalg  # (imported on a miss only: a start from the disk needs none)
+
+    return memoized("expm", linalg.expm, m)
 
 
 def solve_discrete_are(a, b, q, r) -> np.ndarray:
     """:func:`scipy.linalg.solve_discrete_are` (P (n, n) of A (n, n), B (n, m), Q, R),
     memoized."""
-    return _memoized("dare", linalg.solve_discrete_are, a, b, q, r)
+    from scipy import linalg
+
+    return memoized("dare", linalg.solve_discrete_are, a, b, q, r)

@@ -5,18 +5,33 @@ cables pull each quad inward); the quads must tilt outward. We solve for
 (phi_k, theta_k) of both quads and the 8 rotor speeds (psi = 0, payload at the
 origin, at rest) such that qdd = 0: 13 equations, 12 unknowns, consistent by
 symmetry, solved by Levenberg-Marquardt to machine precision.
+
+The solve is memoized (:func:`flight.design_memo.memoized`: in the process and on disk, keyed
+by the vehicle's values, the angles and the source of this module and of the model): a node
+that starts from the disk gets the solve's bits without it, and without importing
+scipy.optimize (0.17 s of tandem-fc's start).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from common.vehicle import VehicleParams
+from flight import model as _model
+from flight.design_memo import memoized
 from flight.model import N_Q, Q_INDEX, PaperModel, join_state
+
+# what besides the inputs makes the solve's bits: this code and the model's
+_CODE_DIGEST = np.frombuffer(
+    hashlib.sha256(Path(__file__).read_bytes() + Path(_model.__file__).read_bytes()).digest(),
+    dtype=np.uint8,
+)
 
 
 @dataclass(frozen=True)
@@ -37,7 +52,20 @@ def solve_trim(
     alpha_rad: float = math.pi / 2,
     beta_rad: tuple[float, float] = (math.pi / 4, -math.pi / 4),
 ) -> Trim:
-    """Root-find phi, theta per quad and the 8 rotor speeds so that qdd = 0 (psi = 0)."""
+    """Root-find phi, theta per quad and the 8 rotor speeds so that qdd = 0 (psi = 0),
+    memoized: q (13,), u (8,) and the residual as one array."""
+    inputs = np.array([*dataclasses.astuple(vehicle), alpha_rad, *beta_rad], dtype=float)
+    packed = memoized(
+        "trim", lambda *_: _solved(vehicle, alpha_rad, beta_rad), inputs, _CODE_DIGEST
+    )
+    q, u, residual = packed[:N_Q], packed[N_Q:-1], float(packed[-1])
+    return Trim(q=q.copy(), x=join_state(q, np.zeros(N_Q)), u=u.copy(), residual=residual)
+
+
+def _solved(vehicle: VehicleParams, alpha_rad: float, beta_rad: tuple[float, float]) -> np.ndarray:
+    """The solve: [q (13,), u (8,), residual]."""
+    from scipy.optimize import least_squares  # (a miss only: 0.17 s of imports)
+
     model = PaperModel(vehicle)
     q0 = np.zeros(N_Q)
     for k, beta in enumerate(beta_rad, start=1):
@@ -60,5 +88,4 @@ def solve_trim(
     z0 = np.concatenate([np.zeros(4), np.full(8, hover)])
     sol = least_squares(residual, z0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
     q, u = unpack(sol.x)
-    res = float(np.linalg.norm(residual(sol.x)))
-    return Trim(q=q, x=join_state(q, zero), u=u.copy(), residual=res)
+    return np.concatenate([q, u, [np.linalg.norm(residual(sol.x))]])

@@ -109,6 +109,8 @@ def run_record(args) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     config_dir = resolve_config_dir(args.config)
     cfg = load_recorder_config(config_dir)
+    if cfg.nice:  # before Rerun's import: the start's CPU goes to the loops first
+        LOG.info("nice %d: the recorder yields the CPU to the loops it records", os.nice(cfg.nice))
     static = {
         "vehicle": load_vehicle(config_dir),
         "bounds": load_bounds(config_dir),

@@ -26,6 +26,7 @@ class RecorderConfig:
     flight_tail_s: float = param(units="s", ge=0, doc="written after the mission ends")
     stop_drain_s: float = param(units="s", gt=0, doc="SIGTERM: drain at most this long")
     drops_period_s: float = param(units="s", gt=0, doc="TANDEM_BUS_DROPS at most this often")
+    nice: int = param(ge=0, le=19, doc="CPU priority lowered by this at start")
 
 
 def load_recorder_config(config_dir: str | Path) -> RecorderConfig:

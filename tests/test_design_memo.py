@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from flight import design_memo
+from common.vehicle import load_vehicle
+from flight import design_memo, trim  # (numba reads its cache dir at import: before fixtures)
 
 
 @pytest.fixture
@@ -71,3 +72,26 @@ def test_another_blas_thread_count_does_not_read_this_ones_solves(fresh_cache, m
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
     design_memo.expm(a)
     assert len(list(fresh_cache.glob("*.npy"))) == 2
+
+
+def test_the_trim_is_its_solve_bit_for_bit_from_disk_and_another_vehicle_solves_anew(
+    fresh_cache, monkeypatch
+):
+    """From the disk the trim is not solved (nor scipy.optimize imported: 0.17 s of
+    tandem-fc's start)."""
+    vehicle = load_vehicle()
+    want = trim._solved(vehicle, np.pi / 2, (np.pi / 4, -np.pi / 4))
+    first = trim.solve_trim(vehicle)
+    design_memo._memo.clear()  # a new process: from disk
+    solve = trim._solved
+    monkeypatch.setattr(trim, "_solved", lambda *a: pytest.fail("solved again"))
+    again = trim.solve_trim(vehicle)
+    monkeypatch.setattr(trim, "_solved", solve)
+    for t in (first, again):
+        got = np.concatenate([t.q, t.u, [t.residual]])
+        assert got.tobytes() == want.tobytes()
+        assert t.x.tobytes() == trim.join_state(t.q, np.zeros(trim.N_Q)).tobytes()
+    assert t.residual < 1e-9
+    other = trim.solve_trim(vehicle, beta_rad=(np.pi / 4 + 0.01, -np.pi / 4 - 0.01))
+    assert other.u.tobytes() != first.u.tobytes() and other.residual < 1e-9
+    assert len(list(fresh_cache.glob("trim-*.npy"))) == 2

@@ -7,6 +7,7 @@ read back with rerun's own chunk reader (and ``rerun rrd verify``).
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import socket
@@ -29,6 +30,7 @@ from messages.bus import Bus
 from messages.codec import Codec
 from messages.config import load_bus_config
 from messages.dialect import mavlink as mav
+from recorder.config import load_recorder_config
 from tests.sil import BIN, make_config_dir, wait_heard
 
 
@@ -88,6 +90,15 @@ class Tap:
 
     def close(self):
         self.bus.close()
+
+
+def children(pid: int) -> list[tuple[str, int]]:
+    """(console script name, pid) of the processes ``pid`` started (Linux /proc)."""
+    found = []
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        argv = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+        found.append((next(Path(a.decode()).name for a in argv if b"tandem-" in a), int(child)))
+    return found
 
 
 def verify(path: Path) -> None:
@@ -151,6 +162,15 @@ def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
         time.sleep(0.5)
         seen_states = list(tap.states)
         seen_ticks = list(tap.ticks)
+        # the recorder yields the CPU to the loops (recorder.toml nice); sim and fc do not
+        nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in children(up.pid)}
+        ours = os.getpriority(os.PRIO_PROCESS, 0)
+        assert nice == {
+            "tandem-sim": ours,
+            "tandem-fc": ours,
+            "tandem-mavlink": ours,
+            "tandem-recorder": min(19, ours + load_recorder_config(cfg).nice),
+        }
     finally:
         tap.close()
         assert stop(up) == 0
