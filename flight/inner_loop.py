@@ -49,36 +49,60 @@ from flight.target import ANGLES
 PAYLOAD_POSITION = np.array([0, 2, 4])
 
 
-def inner_gain(dm: DiscreteModel, period_s: float, q_diag, r_diag) -> np.ndarray:
-    """Discrete LQR gain K (8, 26) of the linear model (``dm.Ac``, ``dm.Bc``) at ``period_s``."""
-    a, b = discretize(dm.Ac, dm.Bc, period_s)
-    q = np.diag(np.asarray(q_diag, float))
-    r = np.diag(np.asarray(r_diag, float))
-    if q.shape != a.shape or r.shape != (b.shape[1],) * 2:
-        raise ValueError("inner loop: q_diag needs 26 entries and r_diag 8")
+def _held_command(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete model (a, b) with its input held one period (real time: a command takes
+    effect one inner period after the state it answers): state [z, the command in effect],
+    z+ = a z + b u_held, u_held+ = u."""
+    n, m = b.shape
+    a_held = np.block([[a, b], [np.zeros((m, n + m))]])
+    return a_held, np.vstack([np.zeros((n, m)), np.eye(m)])
+
+
+def _lqr(a, b, q_diag, r_diag) -> np.ndarray:
+    """K of the discrete LQR of (a, b), Q = diag(q_diag, 0 ...) (the states past q_diag
+    unweighted), R = diag(r_diag)."""
+    q = np.diag(np.concatenate([q_diag, np.zeros(a.shape[0] - len(q_diag))]))
+    r = np.diag(r_diag)
     p = solve_discrete_are(a, b, q, r)
     return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
 
 
-def lagged_inner_gain(
-    dm: DiscreteModel, period_s: float, q_diag, r_diag, rotor_lag_s: float
-) -> np.ndarray:
-    """Discrete LQR gain K (8, 34) at ``period_s`` of the linear model with first-order rotors
-    (time constant ``rotor_lag_s``): state [x (26), rotor speeds (8)], the rotor speeds
-    unweighted."""
+def _weights(dm: DiscreteModel, q_diag, r_diag) -> tuple[np.ndarray, np.ndarray]:
     n, m = dm.Bc.shape
     q_diag, r_diag = np.asarray(q_diag, float), np.asarray(r_diag, float)
     if q_diag.shape != (n,) or r_diag.shape != (m,):
         raise ValueError("inner loop: q_diag needs 26 entries and r_diag 8")
+    return q_diag, r_diag
+
+
+def inner_gain(
+    dm: DiscreteModel, period_s: float, q_diag, r_diag, delay_steps: int = 0
+) -> np.ndarray:
+    """Discrete LQR gain K (8, 26) of the linear model (``dm.Ac``, ``dm.Bc``) at ``period_s``;
+    with ``delay_steps`` 1, K (8, 34) on [x, the command held until the next step]."""
+    q_diag, r_diag = _weights(dm, q_diag, r_diag)
+    a, b = discretize(dm.Ac, dm.Bc, period_s)
+    if delay_steps:
+        a, b = _held_command(a, b)
+    return _lqr(a, b, q_diag, r_diag)
+
+
+def lagged_inner_gain(
+    dm: DiscreteModel, period_s: float, q_diag, r_diag, rotor_lag_s: float, delay_steps: int = 0
+) -> np.ndarray:
+    """Discrete LQR gain K at ``period_s`` of the linear model with first-order rotors (time
+    constant ``rotor_lag_s``): state [x (26), rotor speeds (8)], the rotor speeds unweighted,
+    K (8, 34); with ``delay_steps`` 1 also the command held until the next step, K (8, 42)."""
+    q_diag, r_diag = _weights(dm, q_diag, r_diag)
+    n, m = dm.Bc.shape
     ac = np.zeros((n + m, n + m))
     ac[:n, :n], ac[:n, n:], ac[n:, n:] = dm.Ac, dm.Bc, -np.eye(m) / rotor_lag_s
     bc = np.zeros((n + m, m))
     bc[n:] = np.eye(m) / rotor_lag_s
     a, b = discretize(ac, bc, period_s)
-    q = np.diag(np.concatenate([q_diag, np.zeros(m)]))
-    r = np.diag(r_diag)
-    p = solve_discrete_are(a, b, q, r)
-    return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+    if delay_steps:
+        a, b = _held_command(a, b)
+    return _lqr(a, b, q_diag, r_diag)
 
 
 class InnerLoop:
@@ -91,8 +115,10 @@ class InnerLoop:
     rejection of the module's docstring (0 / None: off); ``rest_limit_rad``: the feedforward's
     rest point is scaled down to at most this angle shift (the linear model's range: uncapped,
     0.2 N gusts drove it to 30 deg and diverged); ``command_delay_steps``: 1 in real time,
-    where a command takes effect one inner period after the state it answers (the rotor and
-    force estimates then pair each state with the command in effect before it).
+    where a command takes effect one inner period after the state it answers: the gain is
+    designed with that delay (the command in effect until then is a state it feeds back;
+    with the lockstep gain a stiff payload loop is unstable there on the lag-free plant), and
+    the rotor and force estimates pair each state with the command in effect before it.
     """
 
     def __init__(
@@ -125,21 +151,25 @@ class InnerLoop:
         self.steps = steps  # inner steps per MPC tick
         n, m = dm.Bc.shape
         self._rotor_gain: np.ndarray | None = None  # K on the rotor-speed estimate (8, 8)
+        self._held_gain: np.ndarray | None = None  # K on the command held until then (8, 8)
+        if command_delay_steps not in (0, 1):
+            raise ValueError("inner loop: command_delay_steps is 0 (lockstep) or 1 (real time)")
         if rotor_lag_s > 0:
-            k = lagged_inner_gain(dm, period_s, q_diag, r_diag, rotor_lag_s)
-            self.gain, self._rotor_gain = k[:, :n], k[:, n:]
+            k = lagged_inner_gain(dm, period_s, q_diag, r_diag, rotor_lag_s, command_delay_steps)
+            self.gain, self._rotor_gain = k[:, :n], k[:, n : n + m]
             self._lag = float(np.exp(-period_s / rotor_lag_s))
         else:
-            self.gain = inner_gain(dm, period_s, q_diag, r_diag)
+            k = inner_gain(dm, period_s, q_diag, r_diag, command_delay_steps)
+            self.gain = k[:, :n]
             self._lag = 0.0
+        if command_delay_steps:
+            self._held_gain = k[:, -m:]
         self.max_correction = float(max_correction_rad_s)
         self.u_min, self.u_max = float(u_min), float(u_max)
         self.observer = observer
         self._rest_map = None if rest_map is None else np.asarray(rest_map, float)
         self.tube_reset_m = tube_reset_m
         self.rest_limit_rad = float(rest_limit_rad)
-        if command_delay_steps not in (0, 1):
-            raise ValueError("inner loop: command_delay_steps is 0 (lockstep) or 1 (real time)")
         self._delay = command_delay_steps
         self._x_trim = np.asarray(dm.trim.x, float)
         self._u_trim = np.asarray(dm.trim.u, float)
@@ -252,6 +282,8 @@ class InnerLoop:
                 if self._rotors is None:
                     self._rotors = u_ref - self._u_trim
                 correction += self._rotor_gain @ (u_ref - self._u_trim - self._rotors)
+            if self._held_gain is not None and self._previous is not None:
+                correction += self._held_gain @ (u_ref - self._previous)
             correction = np.clip(correction, -self.max_correction, self.max_correction)
             u = np.clip(u_ref + correction, self.u_min, self.u_max)
         else:

@@ -18,7 +18,7 @@ from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
 from flight.estimator import paper_state
-from flight.inner_loop import InnerLoop
+from flight.inner_loop import InnerLoop, lagged_inner_gain
 from flight.laws import build_laws
 from flight.linearize import discrete_model, discretize
 from flight.observer import rate_rows
@@ -152,3 +152,58 @@ def test_inner_loop_flies_the_step_start_that_held_rotor_speeds_cannot_with_iner
     cascade_divergence, cascade_rmse = fly_step_start(inner=True, inertia=1.2)
     assert held_divergence is not None or held_rmse > 0.1  # measured: ~4 m off (issue 21)
     assert cascade_divergence is None and cascade_rmse < 0.01  # measured: 3 mm
+
+
+def _real_time_loop_radius(gain, held_gain, rotor_gain, lag_s, plant_lag_s, h) -> float:
+    """Spectral radius of the linear model in real time (each command held from one inner
+    period after its state), with rotors of ``plant_lag_s`` (0: none), flown by
+    ``u = -gain x - rotor_gain w - held_gain u_held``, w the loop's rotor estimate (its
+    commands through ``lag_s``) as :class:`InnerLoop` keeps it."""
+    n, m = 26, 8
+    if plant_lag_s:
+        ac = np.zeros((n + m, n + m))
+        ac[:n, :n], ac[:n, n:], ac[n:, n:] = DM.Ac, DM.Bc, -np.eye(m) / plant_lag_s
+        bc = np.zeros((n + m, m))
+        bc[n:] = np.eye(m) / plant_lag_s
+        a, b = discretize(ac, bc, h)
+    else:
+        a, b = discretize(DM.Ac, DM.Bc, h)
+    p = a.shape[0]  # state [plant, rotor estimate (8), command held (8)]
+    big = np.zeros((p + 2 * m, p + 2 * m))
+    big[:p, :p], big[:p, p + m :] = a, b
+    e = np.exp(-h / lag_s)
+    big[p : p + m, p : p + m], big[p : p + m, p + m :] = e * np.eye(m), (1 - e) * np.eye(m)
+    gains = np.zeros((m, p + 2 * m))
+    gains[:, :n], gains[:, p : p + m] = gain, rotor_gain
+    if held_gain is not None:
+        gains[:, p + m :] = held_gain
+    drive = np.zeros((p + 2 * m, m))
+    drive[p + m :] = np.eye(m)
+    return float(np.max(np.abs(np.linalg.eigvals(big - drive @ gains))))
+
+
+def test_in_real_time_the_gain_knows_the_command_is_held_a_period():
+    """Real time: a command takes effect one inner period after its state. The gain is
+    designed with that delay (the command in effect until then is a state it feeds back):
+    with the stiff payload loop real time broke (session 13: 15-24 mm on the nominal spiral)
+    the lockstep gain is unstable on the lag-free plant in real time, this one is stable from
+    0 to 60 ms of motor lag; the lockstep loop's gain is unchanged."""
+    q = np.array(CFG.inner_loop.q_diag, float)
+    q[2] = 1e5  # payload y
+    r, lag, h = np.array(CFG.inner_loop.r_diag, float), 0.06, TIMING.actuator_period_s
+    loops = {
+        delay: InnerLoop(
+            DM, h, TIMING.control_period_s, q, r, 200.0, VEHICLE.rotor_speed_min,
+            VEHICLE.rotor_speed_max, rotor_lag_s=lag, command_delay_steps=delay,
+        )
+        for delay in (0, 1)
+    }  # fmt: skip
+    lockstep, real_time = loops[0], loops[1]
+    want = lagged_inner_gain(DM, h, q, r, lag)
+    assert np.array_equal(np.hstack([lockstep.gain, lockstep._rotor_gain]), want)
+    assert lockstep._held_gain is None and real_time._held_gain.shape == (8, 8)
+    radius = _real_time_loop_radius(lockstep.gain, None, lockstep._rotor_gain, lag, 0.0, h)
+    assert radius > 1.05
+    for plant_lag_s in (0.0, 0.02, 0.04, 0.06):
+        gains = real_time.gain, real_time._held_gain, real_time._rotor_gain
+        assert _real_time_loop_radius(*gains, lag, plant_lag_s, h) < 1.0
