@@ -48,6 +48,15 @@ def wait_for(q: queue.Queue, timeout: float = 5.0):
     return q.get(timeout=timeout)[0]
 
 
+def drops_of(bus: Bus, key: str, timeout: float = 5.0) -> dict:
+    """``bus``'s drop counts of ``key`` once there are any (frames of two senders come on two
+    links: the other's frame may be in before this one is refused), else {}."""
+    deadline = time.monotonic() + timeout
+    while key not in bus.drops and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return bus.drops.get(key, {})
+
+
 def test_an_addressed_frame_reaches_its_addressee_alone(mesh):
     sim_inbox = NodeInbox(mesh["sim"].addressed_frames(["HIL_ACTUATOR_CONTROLS"], FC))
     public, other = queue.Queue(), queue.Queue()
@@ -95,9 +104,9 @@ def test_an_addressed_frame_it_does_not_take_is_counted(mesh):
         mesh["rec"].publish(mavlink.MAVLink_statustext_message(6, b"hello", 0, 0), to=SIM)
         mesh["fc"].publish(command(2000), to=SIM)
         assert inbox.get(timeout=5.0).time_usec == 2000  # the frames before it were refused
-        drops = mesh["sim"].drops
-        assert drops[keys.key(*FC, "HEARTBEAT", SIM)] == {"not_taken": 1}
-        assert drops[keys.key(*REC, "STATUSTEXT", SIM)] == {"not_taken": 1}  # not its sender
+        assert drops_of(mesh["sim"], keys.key(*FC, "HEARTBEAT", SIM)) == {"not_taken": 1}
+        statustext = keys.key(*REC, "STATUSTEXT", SIM)  # not its sender
+        assert drops_of(mesh["sim"], statustext) == {"not_taken": 1}
     finally:
         inbox.close()
 
@@ -109,7 +118,8 @@ def test_a_role_the_table_refuses_is_dropped_addressed_too(mesh):
         mesh["rec"].publish(command(3000), to=SIM)  # rotor commands are the fc's alone
         mesh["fc"].publish(command(4000), to=SIM)
         assert inbox.get(timeout=5.0).time_usec == 4000
-        assert mesh["sim"].drops[keys.key(*REC, "HIL_ACTUATOR_CONTROLS", SIM)] == {"role": 1}
+        refused = keys.key(*REC, "HIL_ACTUATOR_CONTROLS", SIM)
+        assert drops_of(mesh["sim"], refused) == {"role": 1}
     finally:
         inbox.close()
 
