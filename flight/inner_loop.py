@@ -257,15 +257,18 @@ class InnerLoop:
             raise RuntimeError("inner loop: no tick started")
         return self._nominal[step]
 
-    def command(self, x, step: int) -> np.ndarray:
+    def command(self, x, step: int, x_ref=None) -> np.ndarray:
         """Rotor speeds (8,) rad/s for state ``x`` (26,) ``step`` inner periods after the tick
-        (0 <= step < steps); the plan's move unchanged where ``x`` is not finite."""
+        (0 <= step < steps); the plan's move unchanged where ``x`` is not finite. ``x_ref``:
+        the planned state (26,) of ``x``'s time when it is not the tick's (real time: the state
+        a period before the tick, on the plan it was flown on); default the tick's at ``step``."""
         if self._u_plan is None or self._nominal is None:
             raise RuntimeError("inner loop: no tick started")
         if not 0 <= step < self.steps:
             raise ValueError(f"inner loop: step {step} outside 0..{self.steps - 1}")
         x = np.asarray(x, float)
-        u_ref, x_ref = self._u_plan, self._nominal[step]
+        u_ref = self._u_plan
+        x_ref = self._nominal[step] if x_ref is None else np.asarray(x_ref, float)
         # (a non-finite state too: the observer skips it and starts a new pair after it)
         excess = None if self.observer is None else self.observer.update(x, self._d_plan)
         if np.all(np.isfinite(x)):

@@ -104,16 +104,31 @@ class PlanBook:
     def realtime_command(self, state_us: int, x: np.ndarray) -> Command | None:
         """Real time: the inner loop's command for state ``x`` of ``state_us``, one actuator
         period later, on the plan in effect then (a pending plan takes over at its time);
-        None without an active plan or once its period is over (a late tick's command holds)."""
+        None without an active plan or once its period is over (a late tick's command holds).
+
+        The state that starts a pending plan precedes it by a period: it is compared with
+        the plan it was flown on, at its own time (the new plan starts where that one's
+        nominal ends); compared with the new plan's first state, it read a period of motion
+        as an error at every tick."""
         assert self.inner is not None
         apply_us = state_us + self.actuator_us
         pending = self.pending
+        x_ref = None
         if pending is not None and apply_us >= pending.apply_us:
             self.pending = None
+            x_ref = self._planned_at(state_us)
             self._activate(pending)
         if not self.inner.active or self.plan_us is None:
             return None
         step = max(0, (state_us - self.plan_us) // self.actuator_us)
         if step < self.inner.steps:
-            return Command(apply_us, self.inner.command(x, step))
+            return Command(apply_us, self.inner.command(x, step, x_ref))
         return None
+
+    def _planned_at(self, state_us: int) -> np.ndarray | None:
+        """The planned state (26,) of the plan in effect at ``state_us`` (None: none, or past
+        its period)."""
+        if self.inner is None or not self.inner.active or self.plan_us is None:
+            return None
+        step = (state_us - self.plan_us) // self.actuator_us
+        return self.inner.nominal(step) if 0 <= step < self.inner.steps else None

@@ -79,15 +79,19 @@ class FakeInner:
     steps = PERIOD_US // ACT_US
 
     def __init__(self):
-        self.active, self.started, self.mean = False, [], None
+        self.active, self.started, self.mean, self.refs = False, [], None, []
 
     def start_tick(self, x_tick, u, disturbance, x=None):
         self.active = True
         self.started.append((x_tick, u, x))
         return u + 1.0
 
-    def command(self, x, step):
+    def command(self, x, step, x_ref=None):
+        self.refs.append(x_ref)
         return np.full(8, float(step))
+
+    def nominal(self, step):  # the plan's: 100 per plan started, plus the step
+        return np.full(26, 100.0 * len(self.started) + step)
 
     def clear(self):
         self.active = False
@@ -177,6 +181,23 @@ def test_a_real_time_plan_waits_for_its_apply_time():
     assert book.realtime_command(440_000, X) is None  # past the plan's period: it holds
     book.clear()
     assert book.plan_us is None and not inner.active
+
+
+def test_the_state_that_starts_a_real_time_plan_is_compared_on_the_plan_it_flew():
+    """Real time: the state a period before a new plan answers with the new plan's first
+    command, but its error is taken against the plan in effect at its own time (the new
+    one's first state is a period later)."""
+    inner = FakeInner()
+    book = PlanBook(inner, ACT_US, PERIOD_US, lockstep=False)
+    book.start(0, Plan(0, X, np.full(8, 450.0), None))
+    book.realtime_command(100_000, X)
+    assert inner.refs[-1] is None  # within a plan: the plan's own state at the step
+    book.start(150_000, Plan(200_000, X, np.full(8, 460.0), None))
+    command = book.realtime_command(190_000, X)  # applies at 200 ms: the new plan's step 0
+    assert book.plan_us == 200_000 and command.time_usec == 200_000 and np.all(command.u == 0)
+    assert np.all(inner.refs[-1] == 119.0)  # the first plan's state at 190 ms (its step 19)
+    book.realtime_command(200_000, X)
+    assert inner.refs[-1] is None
 
 
 # --------------------------------------------------------------- state intake
