@@ -121,12 +121,13 @@ def test_the_mpc_under_the_inner_loop_can_filter_its_disturbance_slower_and_held
     """The fc's laws under the inner loop take ``[inner_loop] disturbance_time_constant_s``
     when set (the tube nominal follows the MPC's estimate); without the loop (held, paper) the config
     is the one loaded, so their bytes stay (tests/test_seams_identical.py)."""
-    assert laws_config(CFG, TIMING) is CFG  # shipped: 0, [offset_free]'s (controller.toml)
-    tau = 3.0
-    cfg = dataclasses.replace(
-        CFG, inner_loop=dataclasses.replace(CFG.inner_loop, disturbance_time_constant_s=tau)
+    shipped = CFG.inner_loop.disturbance_time_constant_s
+    assert shipped == 3.0 and CFG.offset_free.disturbance_time_constant_s == 1.0
+    assert laws_config(CFG, TIMING).offset_free.disturbance_time_constant_s == shipped
+    off = dataclasses.replace(
+        CFG, inner_loop=dataclasses.replace(CFG.inner_loop, disturbance_time_constant_s=0.0)
     )
-    assert laws_config(cfg, TIMING).offset_free.disturbance_time_constant_s == tau
+    assert laws_config(off, TIMING) is off  # 0: [offset_free]'s
     for preset in ("held", "paper"):
         cfg = load_controller_config(preset=preset)
         assert laws_config(cfg, load_timing(None, preset)) is cfg
@@ -176,8 +177,8 @@ def test_real_time_pairs_each_state_with_the_command_in_effect_before_it():
 
 def test_a_hover_in_gusts_stays_within_a_bound_the_previous_cascade_missed(tmp_path):
     """8 s hover at the start point in 0.1 N gusts (seed 1) on a lockstep stack: RMSE below
-    40 mm (33.8 mm; 72 mm before session 11's inner weights, on main 4052ca9), taut cables,
-    nothing collides."""
+    32 mm (28.0 mm with the payload y weight 1e5; 33.8 mm with 1e4; 72 mm before session 11's
+    inner weights, on main 4052ca9), taut cables, nothing collides."""
     cfg = make_config_dir(
         tmp_path, **{"sim.toml": [(r"^gust_force_std_n = [^\s#]+", "gust_force_std_n = 0.1")]}
     )
@@ -192,5 +193,5 @@ def test_a_hover_in_gusts_stays_within_a_bound_the_previous_cascade_missed(tmp_p
         fc.stop()
         sim.stop()
     assert s["result"] == "completed", s
-    assert s["rmse_clipped_last10_m"] < 0.04, s["rmse_clipped_last10_m"]
+    assert s["rmse_clipped_last10_m"] < 0.032, s["rmse_clipped_last10_m"]
     assert s["safety"]["min_cable_tension_n"] > 0.5
