@@ -32,6 +32,10 @@ with (x_f, u_f) the feedforward's rest point and w the loop's rotor-speed estima
   (its own prediction, not reset to the measured state each tick), so the loop's feedback,
   not the 5 Hz replanning, holds the vehicle on the plan; the nominal restarts from the
   measured state when the payload is more than ``tube_reset_m`` from it.
+- **The command delay** (real time, ``command_delay_steps`` 1): a command takes effect one
+  inner period after its state, so the gain is the LQR of the model that also holds the
+  command in effect until then, K (8, 42), and adds K_h (u_plan + u_f - u_held), u_held the
+  command sent last.
 
 Pure: no bus, no clock. Shapes: states (26,) in the paper order, inputs (8,) rad/s.
 """
