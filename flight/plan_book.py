@@ -95,10 +95,8 @@ class PlanBook:
     def step_command(self, state_us: int, x: np.ndarray, u_tick: np.ndarray) -> np.ndarray:
         """Lockstep, between two ticks: the inner loop's rotor speeds (8,) for state ``x`` of
         ``state_us`` (without an active inner loop, the tick's ``u_tick`` held)."""
-        assert self.plan_us is not None
-        step = (state_us - self.plan_us) // self.actuator_us
         if self.inner is not None and self.inner.active:
-            return self.inner.command(x, step)
+            return self.inner.command(x, self._step(state_us))
         return u_tick
 
     def realtime_command(self, state_us: int, x: np.ndarray) -> Command | None:
@@ -120,7 +118,7 @@ class PlanBook:
             self._activate(pending)
         if not self.inner.active or self.plan_us is None:
             return None
-        step = max(0, (state_us - self.plan_us) // self.actuator_us)
+        step = max(0, self._step(state_us))
         if step < self.inner.steps:
             return Command(apply_us, self.inner.command(x, step, x_ref))
         return None
@@ -130,5 +128,11 @@ class PlanBook:
         its period)."""
         if self.inner is None or not self.inner.active or self.plan_us is None:
             return None
-        step = (state_us - self.plan_us) // self.actuator_us
+        step = self._step(state_us)
         return self.inner.nominal(step) if 0 <= step < self.inner.steps else None
+
+    def _step(self, state_us: int) -> int:
+        """The inner step of the plan in effect that ``state_us`` falls in (negative: before
+        its start)."""
+        assert self.plan_us is not None
+        return (state_us - self.plan_us) // self.actuator_us

@@ -53,13 +53,13 @@ def solve_trim(
     beta_rad: tuple[float, float] = (math.pi / 4, -math.pi / 4),
 ) -> Trim:
     """Root-find phi, theta per quad and the 8 rotor speeds so that qdd = 0 (psi = 0),
-    memoized: q (13,), u (8,) and the residual as one array."""
+    memoized as one array [q (13,), u (8,), residual] (each call its own copy)."""
     inputs = np.array([*dataclasses.astuple(vehicle), alpha_rad, *beta_rad], dtype=float)
     packed = memoized(
         "trim", lambda *_: _solved(vehicle, alpha_rad, beta_rad), inputs, _CODE_DIGEST
     )
     q, u, residual = packed[:N_Q], packed[N_Q:-1], float(packed[-1])
-    return Trim(q=q.copy(), x=join_state(q, np.zeros(N_Q)), u=u.copy(), residual=residual)
+    return Trim(q=q, x=join_state(q, np.zeros(N_Q)), u=u, residual=residual)
 
 
 def _solved(vehicle: VehicleParams, alpha_rad: float, beta_rad: tuple[float, float]) -> np.ndarray:
