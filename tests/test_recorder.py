@@ -162,15 +162,6 @@ def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
         time.sleep(0.5)
         seen_states = list(tap.states)
         seen_ticks = list(tap.ticks)
-        # the recorder yields the CPU to the loops (recorder.toml nice); sim and fc do not
-        nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in children(up.pid)}
-        ours = os.getpriority(os.PRIO_PROCESS, 0)
-        assert nice == {
-            "tandem-sim": ours,
-            "tandem-fc": ours,
-            "tandem-mavlink": ours,
-            "tandem-recorder": min(19, ours + load_recorder_config(cfg).nice),
-        }
     finally:
         tap.close()
         assert stop(up) == 0
@@ -209,6 +200,26 @@ def test_lockstep_flight_file_verifies_and_holds_every_state_and_tick(tmp_path):
     assert rec.static["flight"]["trajectory"] == "spiral"
     assert rec.static["flight"]["duration_s"] == 4.0
     assert rec.static["bounds"]["payload_x_min_m"] == -0.5
+
+
+def test_the_recorder_lowers_its_priority_by_its_config_and_the_nodes_do_not(tmp_path):
+    """recorder.toml ``nice``: the recorder yields the CPU to the loops it records."""
+    cfg = make_config_dir(tmp_path, **{"recorder.toml": [(r"^nice = \d+", "nice = 7")]})
+    assert load_recorder_config(cfg).nice == 7
+    up = start(cfg, tmp_path, "tandem-gcs", "up", "--start-timeout", "60", log="up")
+    try:
+        ping = gcs(cfg, tmp_path, "ping", "--node", "recorder", "--timeout", "60")
+        assert ping.returncode == 0, (tmp_path / "up.err").read_text()
+        nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in children(up.pid)}
+    finally:
+        assert stop(up) == 0
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    assert nice == {
+        "tandem-sim": ours,
+        "tandem-fc": ours,
+        "tandem-mavlink": ours,
+        "tandem-recorder": min(19, ours + 7),
+    }
 
 
 def test_sigterm_mid_flight_leaves_a_complete_file(tmp_path):
