@@ -8,15 +8,18 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flight.ekf import CableEkf, Estimate
 from flight.estimator import rigid_body_state
 from flight.state_intake import ReceivedState
 from messages import sensors as wire
 from messages.dialect import mavlink as mav
 from messages.state import SimStateArrays
+
+if TYPE_CHECKING:  # (the EKF and its numba kernels: imported by a fc that flies on sensors)
+    from flight.ekf import CableEkf, Estimate
 
 # s of wall time a tick waits for its frames before it goes on without them: in real time one
 # actuator period's worth (a late inner-loop command is worse than a step on the model); in

@@ -17,7 +17,6 @@ from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
 from flight.config import load_controller_config
-from flight.ekf import CableEkf
 from flight.fence_guard import FenceGuard
 from flight.force_observer import ForceObserver
 from flight.inner_loop import InnerLoop
@@ -109,6 +108,8 @@ def build_sensor_feed(dm, cfg, timing, vehicle) -> SensorFeed | None:
             f"controller.toml: estimator.imu_rate_hz: {settings.imu_rate_hz} Hz is not a whole "
             "number of microseconds per sample"
         )
+    from flight.ekf import CableEkf  # (numba: ~0.3 s of imports a truth-fed fc does not pay)
+
     ekf = CableEkf(settings, PaperModel(vehicle), dm, imu_period_us, vehicle.cable_length)
     ekf.compile_kernels()
     wait_s = TICK_WAIT_S[timing.mode]

@@ -6,11 +6,18 @@ bad value is a ConfigError naming the file and the key in about a second, before
 created and before any process is spawned. :func:`taken_ports` finds the stack's listen ports
 that something else already holds (another stack, most often): a node started on them would
 fail to bind, while the ground's start-up wait heard the other stack's heartbeats.
+
+A check that passed is remembered (:func:`check_key`: the config files' bytes, the code's files,
+the preset and the environment it read): the same config on the same code passes again without
+its ~0.4 s of checks (issue 27: ``up`` and ``demo`` start that much sooner). Any edit checks
+again; a failure is never remembered.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -45,6 +52,11 @@ NODE_CHECKS = (
     ("tandem-recorder", "recorder", ("--check-config",), False),
 )  # (name, package whose __main__.main(argv) checks, its arguments, takes --preset)
 CHECK_TIMEOUT_S = 30.0
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+# the packages whose code decides a check's verdict: the nodes' and the shared ones
+CHECKED_CODE = ("sim", "flight", "bridge", "recorder", "ground", "common", "messages")
+PORT_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")  # (bus.toml's ports checked)
+MAX_PASSED_KEPT = 256  # remembered passes on disk (the oldest removed)
 # argv[1]: JSON [[package, argv], ...]; prints one JSON line [[exit code, stderr], ...] (each
 # check's stdout and stderr captured; an exception is its check's failure, exit 1)
 CHECK_RUNNER = """
@@ -67,12 +79,64 @@ print(json.dumps(results))
 """
 
 
+def passed_dir() -> Path:
+    """Where the checks that passed are remembered (one empty file each, named by its key)."""
+    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(cache) / "tandem" / "config-checks"
+
+
+def check_key(directory: Path, preset: str | None) -> str:
+    """What a check's verdict depends on, hashed: the directory and every file in it (names
+    and bytes), the preset, the TANDEM_* environment, the machine's ephemeral port range,
+    the interpreter, and each source file of :data:`CHECKED_CODE` (path, size, mtime)."""
+    digest = hashlib.sha256(repr((sys.version, sys.executable, str(directory), preset)).encode())
+    env = sorted((k, v) for k, v in os.environ.items() if k.startswith("TANDEM_"))
+    digest.update(repr(env).encode())
+    for path in sorted(p for p in directory.iterdir() if p.is_file()):
+        digest.update(f"\0{path.name}\0".encode())
+        digest.update(path.read_bytes())
+    for package in CHECKED_CODE:
+        for path in sorted((PROJECT_ROOT / package).rglob("*.py")):
+            st = path.stat()
+            digest.update(
+                f"\0{path.relative_to(PROJECT_ROOT)} {st.st_size} {st.st_mtime_ns}".encode()
+            )
+    try:
+        digest.update(PORT_RANGE_FILE.read_bytes())
+    except OSError:
+        pass
+    return digest.hexdigest()[:40]
+
+
+def _remember_pass(key: str) -> None:
+    """Keep a passed check's key (a cache that cannot be written is skipped)."""
+    try:
+        where = passed_dir()
+        where.mkdir(parents=True, exist_ok=True)
+        (where / key).touch()
+        kept = sorted(where.iterdir(), key=lambda f: f.stat().st_mtime)
+        for old in kept[: max(0, len(kept) - MAX_PASSED_KEPT)]:
+            old.unlink(missing_ok=True)
+    except OSError:  # (another process may remove a file meanwhile)
+        pass
+
+
 def check_config(config_dir: str | Path | None, preset: str | None = None) -> None:
     """Load every config file the stack's processes read, with their own loaders (raises
-    ConfigError with the first error: file and key)."""
+    ConfigError with the first error: file and key); at once when the same files passed on
+    the same code before (:func:`check_key`)."""
     directory = resolve_config_dir(config_dir)
     if not directory.is_dir():
         raise ConfigError(f"{directory}: config directory not found")
+    key = check_key(directory, preset)
+    if (passed_dir() / key).is_file():
+        return
+    _run_checks(directory, preset)
+    _remember_pass(key)
+
+
+def _run_checks(directory: Path, preset: str | None) -> None:
+    """The checks themselves: the nodes' in one interpreter, the shared files here."""
     checks = []
     for _, package, argv, takes_preset in NODE_CHECKS:
         extra = ("--preset", preset) if preset and takes_preset else ()
