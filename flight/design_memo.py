@@ -102,6 +102,15 @@ def memoized(name: str, solve: Callable[..., np.ndarray], *arrays) -> np.ndarray
     return hit.copy(order="K")
 
 
+def code_digest(*sources: Path) -> np.ndarray:
+    """The SHA-256 (32,) uint8 of these source files' bytes: the input of a memoized solve that
+    says which code made its bits (an edit of that code solves again)."""
+    digest = hashlib.sha256()
+    for source in sources:
+        digest.update(Path(source).read_bytes())
+    return np.frombuffer(digest.digest(), dtype=np.uint8)
+
+
 def expm(m) -> np.ndarray:
     """:func:`scipy.linalg.expm` of the square matrix ``m``, memoized."""
     from scipy import linalg  # (imported on a miss only: a start from the disk needs none)

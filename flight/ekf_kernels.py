@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from flight.model import (
+from flight.model import QUAD_Q_OFFSET
+from flight.model_kernels import (
     _P_G,
     _P_LR,
     _P_MQ,
-    QUAD_Q_OFFSET,
     _accelerations,
     _cable,
     _rk4_step,

@@ -23,19 +23,34 @@ Pure: no bus, no clock. Shapes as above; units SI.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
+from common.vehicle import VehicleParams
+from flight.design_memo import code_digest, memoized
 from flight.linearize import DiscreteModel, discretize
-from flight.model import PaperModel
+from flight.model import MODEL_SOURCES, PaperModel, pack_params
 from flight.observer import N_COORDINATES, rate_rows
 
 N_FORCES = 9  # world force components: quad 1 xyz, quad 2 xyz, payload xyz
 
 
-def force_map(dm: DiscreteModel, model: PaperModel) -> np.ndarray:
+def force_map(dm: DiscreteModel, vehicle: VehicleParams) -> np.ndarray:
     """G (13, 9): the generalized accelerations of a unit world force on quad 1, quad 2 and
-    the payload (x, y, z each) at the model's trim, M^-1 J' (J by central differences)."""
+    the payload (x, y, z each) at the model's trim, M^-1 J' (J by central differences);
+    memoized (:func:`flight.design_memo.memoized`, as the trim)."""
+    return memoized(
+        "force_map",
+        lambda *_: _solved_force_map(dm, PaperModel(vehicle)),
+        pack_params(vehicle),
+        np.asarray(dm.trim.x, float),
+        code_digest(Path(__file__), *MODEL_SOURCES),
+    )
+
+
+def _solved_force_map(dm: DiscreteModel, model: PaperModel) -> np.ndarray:
+    """The solve of :func:`force_map`."""
     x = np.asarray(dm.trim.x, float)
     q = x[0::2]
 
@@ -56,19 +71,18 @@ def force_map(dm: DiscreteModel, model: PaperModel) -> np.ndarray:
 class ForceObserver:
     """Estimates the body forces beyond the MPC's disturbance at the inner period.
 
-    ``dm``: the MPC's model about trim; ``model``: the same vehicle's nonlinear model (for G
-    only); ``period_s``: the inner period h; ``time_constant_s``: the estimate's filter tau.
+    ``dm``: the MPC's model about trim; ``vehicle``: its vehicle (for G only); ``period_s``: the inner period h; ``time_constant_s``: the estimate's filter tau.
     """
 
     def __init__(
-        self, dm: DiscreteModel, model: PaperModel, period_s: float, time_constant_s: float
+        self, dm: DiscreteModel, vehicle: VehicleParams, period_s: float, time_constant_s: float
     ):
         if period_s <= 0 or time_constant_s <= 0:
             raise ValueError("force observer: period and time constant must be positive")
         n, m = dm.Bc.shape
         a, b = discretize(dm.Ac, np.hstack([dm.Bc, rate_rows(n)]), period_s)
         self._a, self._b, self._e = a, b[:, :m], b[:, m:]
-        self.force_map = force_map(dm, model)  # G (13, 9)
+        self.force_map = force_map(dm, vehicle)  # G (13, 9)
         self._project = np.linalg.pinv(self._e @ self.force_map)  # (9, 26)
         self.gain = 1.0 - math.exp(-period_s / time_constant_s)
         self._x_trim = np.asarray(dm.trim.x, float)

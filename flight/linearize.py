@@ -8,12 +8,13 @@ B (u_k - u_trim)`` at the controller period.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from common.vehicle import VehicleParams
-from flight.design_memo import expm
-from flight.model import N_U, N_X, PaperModel
+from flight.design_memo import code_digest, expm, memoized
+from flight.model import MODEL_SOURCES, N_U, N_X, PaperModel, pack_params
 from flight.trim import Trim, solve_trim
 
 #: complex-step size (any tiny value works: no subtraction, no cancellation)
@@ -67,8 +68,18 @@ def discretize(Ac: np.ndarray, Bc: np.ndarray, dt_s: float) -> tuple[np.ndarray,
 
 
 def discrete_model(vehicle: VehicleParams, dt_s: float) -> DiscreteModel:
-    """Trim (alpha = 90 deg, beta = +-45 deg, psi = 0), linearize, ZOH at dt_s (s)."""
+    """Trim (alpha = 90 deg, beta = +-45 deg, psi = 0), linearize, ZOH at dt_s (s). The
+    Jacobians are memoized as the trim is (:func:`flight.design_memo.memoized`): a start from
+    the disk makes no model and imports no numba."""
     trim = solve_trim(vehicle)
-    Ac, Bc = linearize(PaperModel(vehicle), trim)
+    jacobians = memoized(
+        "linearize",
+        lambda *_: np.hstack(linearize(PaperModel(vehicle), trim)),
+        pack_params(vehicle),
+        trim.x,
+        trim.u,
+        code_digest(Path(__file__), *MODEL_SOURCES),
+    )
+    Ac, Bc = jacobians[:, :N_X].copy(), jacobians[:, N_X:].copy()
     A, B = discretize(Ac, Bc, dt_s)
     return DiscreteModel(A=A, B=B, trim=trim, dt_s=float(dt_s), Ac=Ac, Bc=Bc)

@@ -75,7 +75,7 @@ def build_inner_loop(dm, cfg, timing, vehicle) -> InnerLoop | None:
     observer = rest_map = None
     if settings.force_time_constant_s > 0:
         observer = ForceObserver(
-            dm, PaperModel(vehicle), timing.actuator_period_s, settings.force_time_constant_s
+            dm, vehicle, timing.actuator_period_s, settings.force_time_constant_s
         )
         rest_map = SteadyStateTarget(dm, cfg.q_diag, cfg.r_diag).rest_map
     return InnerLoop(
@@ -148,14 +148,17 @@ def flight_node_builder(
     dm = discrete_model(vehicle, timing.control_period_s)
     laws = build_laws(dm, laws_config(cfg, timing), vehicle)
     check_wire_capacity(laws)
-    model = PaperModel(vehicle)
+    models: list[PaperModel] = []  # (made at the first prediction: numba's import with it)
 
     def predict(x, u, duration_s):
+        if not models:
+            models.append(PaperModel(vehicle))
         steps = max(1, math.ceil(duration_s / PREDICTION_STEP_S))
         h = duration_s / steps
-        return model.simulate(x, u, steps * h, h)
+        return models[0].simulate(x, u, steps * h, h)
 
-    predict(dm.trim.x, dm.trim.u, PREDICTION_STEP_S)  # compile / load the kernel before flying
+    if timing.mode == "realtime":  # (lockstep predicts nothing: no model, no numba)
+        predict(dm.trim.x, dm.trim.u, PREDICTION_STEP_S)  # load the kernel before flying
     inner = build_inner_loop(dm, cfg, timing, vehicle)
     sensors = build_sensor_feed(dm, cfg, timing, vehicle)
     pilot = build_pilot(laws, controller or cfg.controller, timing, node_cfg, predict, inner)

@@ -15,7 +15,6 @@ scipy.optimize (0.17 s of tandem-fc's start).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,15 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from common.vehicle import VehicleParams
-from flight import model as _model
-from flight.design_memo import memoized
-from flight.model import N_Q, Q_INDEX, PaperModel, join_state
+from flight.design_memo import code_digest, memoized
+from flight.model import MODEL_SOURCES, N_Q, Q_INDEX, PaperModel, join_state
 
 # what besides the inputs makes the solve's bits: this code and the model's
-_CODE_DIGEST = np.frombuffer(
-    hashlib.sha256(Path(__file__).read_bytes() + Path(_model.__file__).read_bytes()).digest(),
-    dtype=np.uint8,
-)
+_CODE_DIGEST = code_digest(Path(__file__), *MODEL_SOURCES)
 
 
 @dataclass(frozen=True)

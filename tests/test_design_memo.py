@@ -1,14 +1,20 @@
 """flight/design_memo.py: memoized expm and DARE give scipy's arrays bit for bit, from memory
-and from disk, as copies, and solve anew for any other input."""
+and from disk, as copies, and solve anew for any other input; the trim, the model's Jacobians
+and the force map are their solves' bits, and a lockstep fc started from them imports no numba."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from scipy import linalg
 
 from common.vehicle import load_vehicle
-from flight import design_memo, trim  # (numba reads its cache dir at import: before fixtures)
+from flight import design_memo, force_observer, linearize, trim
+from flight import model_kernels as _kernels  # noqa: F401 (numba: before the fixtures' cache dir)
+from flight.model import PaperModel
 
 
 @pytest.fixture
@@ -95,3 +101,40 @@ def test_the_trim_is_its_solve_bit_for_bit_from_disk_and_another_vehicle_solves_
     other = trim.solve_trim(vehicle, beta_rad=(np.pi / 4 + 0.01, -np.pi / 4 - 0.01))
     assert other.u.tobytes() != first.u.tobytes() and other.residual < 1e-9
     assert len(list(fresh_cache.glob("trim-*.npy"))) == 2
+
+
+def test_the_jacobians_and_the_force_map_are_their_solves_bit_for_bit(fresh_cache):
+    vehicle = load_vehicle()
+    t = trim.solve_trim(vehicle)
+    want_a, want_b = linearize.linearize(PaperModel(vehicle), t)
+    dm = linearize.discrete_model(vehicle, 0.2)
+    want_g = force_observer._solved_force_map(dm, PaperModel(vehicle))
+    for _ in range(2):  # solved, then from the disk (a new process)
+        dm = linearize.discrete_model(vehicle, 0.2)
+        assert dm.Ac.tobytes() == want_a.tobytes() and dm.Bc.tobytes() == want_b.tobytes()
+        assert dm.Ac.flags.c_contiguous and dm.Bc.flags.c_contiguous
+        assert force_observer.force_map(dm, vehicle).tobytes() == want_g.tobytes()
+        design_memo._memo.clear()
+    assert {p.name.split("-")[0] for p in fresh_cache.glob("*.npy")} >= {"linearize", "force_map"}
+
+
+FC_BUILD = """
+import sys
+from flight.run import build_flight_node
+from messages.memory_bus import MemoryNetwork
+build_flight_node(None, MemoryNetwork().bus(1, 1), mode=sys.argv[1])
+print(" ".join(sorted({m.split(".")[0] for m in sys.modules} & {"numba", "flight.ekf"})))
+"""
+
+
+@pytest.mark.parametrize(("mode", "imported"), [("lockstep", ""), ("realtime", "numba")])
+def test_a_truth_fed_lockstep_fc_from_the_memo_imports_no_numba(mode, imported):
+    """The lockstep fc on the truth makes no nonlinear model (its Jacobians, trim and force
+    map come from the memo): numba's import (~0.3 s) is not in its start; in real time it
+    predicts with the model and loads its kernels before flying."""
+    for _ in range(2):  # the first may solve and fill the memo (as a fc's first start does)
+        out = subprocess.run(
+            [sys.executable, "-c", FC_BUILD, mode], capture_output=True, text=True,
+            timeout=300, check=True,
+        )  # fmt: skip
+    assert out.stdout.split() == imported.split()

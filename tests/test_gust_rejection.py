@@ -37,7 +37,7 @@ H = TIMING.actuator_period_s
 def test_force_map_is_newtons_law_at_trim():
     """A payload force F gives the payload F / m_P at first, whatever the cables do; a force
     along a cable on quad and payload in opposite directions moves nothing (rank 7)."""
-    g = force_map(DM, PaperModel(VEHICLE))
+    g = force_map(DM, VEHICLE)
     payload_y = np.zeros(9)
     payload_y[7] = 1.0
     assert g[1] @ payload_y == pytest.approx(1.0 / VEHICLE.payload_mass)
@@ -54,7 +54,7 @@ def test_observer_recovers_a_constant_force_on_its_own_model():
     0.03 N on quad 2 (x): the estimate's effect G F converges to the true one; a torque-like
     error (on the attitude rows only) leaves it near zero (what the roll it causes does to
     the cables within one step: 3e-4 of it)."""
-    obs = ForceObserver(DM, PaperModel(VEHICLE), H, 0.05)
+    obs = ForceObserver(DM, VEHICLE, H, 0.05)
     n, m = DM.Bc.shape
     a, b = discretize(DM.Ac, np.hstack([DM.Bc, rate_rows(n)]), H)
     force = np.zeros(9)
@@ -153,7 +153,7 @@ def test_tube_nominal_continues_the_plan_and_restarts_past_its_bound():
 def test_real_time_pairs_each_state_with_the_command_in_effect_before_it():
     loop = InnerLoop(
         DM, H, TIMING.control_period_s, CFG.inner_loop.q_diag, CFG.inner_loop.r_diag,
-        200.0, 0.0, 700.0, observer=ForceObserver(DM, PaperModel(VEHICLE), H, 0.1),
+        200.0, 0.0, 700.0, observer=ForceObserver(DM, VEHICLE, H, 0.1),
         command_delay_steps=1,
     )  # fmt: skip
     seen = []

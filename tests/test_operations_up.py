@@ -365,7 +365,7 @@ def test_a_first_start_is_known_by_its_uncompiled_kernels(tmp_path):
     assert first_start.uncompiled([src], cache_dir="") == []
     assert first_start.uncompiled([src], cache_dir=str(tmp_path / "empty")) == [src]
     names = {f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=False)}
-    assert {"flight/model.py", "sim/dynamics.py"} <= names
+    assert {"flight/model_kernels.py", "sim/dynamics.py"} <= names
     assert not names & set(first_start.SENSOR_KERNELS)
     assert set(first_start.SENSOR_KERNELS) <= {
         f"{p.parent.name}/{p.name}" for p in first_start.kernel_sources(sensors=True)
