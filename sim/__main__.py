@@ -67,10 +67,12 @@ def main(argv=None) -> int:
     from messages.opening import BusOpening
 
     with BusOpening(bus_cfg, Codec(*SIMULATOR)) as opening:  # (its wait beside the build)
+        from sim.case import SimCase
         from sim.node import SimNode
         from sim.plant import Plant
 
         plant = Plant(vehicle, sim_cfg)
+        SimCase(plant, sim_cfg.node, timing).compile_kernels()  # loaded while the bus opens
         bus = opening.result()
         node = SimNode(
             plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config, stall_dumps=True
