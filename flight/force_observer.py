@@ -71,7 +71,8 @@ def _solved_force_map(dm: DiscreteModel, model: PaperModel) -> np.ndarray:
 class ForceObserver:
     """Estimates the body forces beyond the MPC's disturbance at the inner period.
 
-    ``dm``: the MPC's model about trim; ``vehicle``: its vehicle (for G only); ``period_s``: the inner period h; ``time_constant_s``: the estimate's filter tau.
+    ``dm``: the MPC's model about trim; ``vehicle``: its vehicle (for G only); ``period_s``:
+    the inner period h; ``time_constant_s``: the estimate's filter tau.
     """
 
     def __init__(
