@@ -101,10 +101,13 @@ def fly(args) -> dict:
         t_us = k * STEP_US
         truth = state_of(plant.state())
         x = estimate.x if (args.closed and estimate is not None) else truth
-        if k % TICK_STEPS == 0:
+        if k % TICK_STEPS == 0:  # as tandem-fc's tick (flight.pilot, flight.plan_book)
             mean = inner.applied_mean()
-            u = law.control(x, sample, t_us * 1e-6, u if mean is None else mean).u
-            inner.start_tick(x, u, law.disturbance())
+            x_plan = inner.plan_state(x) if law.plans_from_tube else None  # the tube nominal
+            u = law.control(x, sample, t_us * 1e-6, u if mean is None else mean, x_plan=x_plan).u
+            start = x if x_plan is None else x_plan
+            first = inner.start_tick(start, u, law.disturbance(), x=None if args.delay else x)
+            u = u if first is None else first  # lockstep: the inner loop's step 0
         else:
             u = inner.command(x, k % TICK_STEPS)
         if args.delay:  # real time: the command for the state at t takes effect at t + h

@@ -360,7 +360,8 @@ def test_the_disturbance_walk_adapts_to_gusts(parts):
     for bit); in 0.2 N gusts (the robustness table's row: 1 m/s^2 on the 0.2 kg payload,
     changing within a second) the mocap's innovations run high and the walk grows; with
     disturbance_random_walk_max = the walk it cannot. (What it buys is measured closed loop:
-    bench/ekf_offline.py, docs/estimation.md.)"""
+    bench/ekf_offline.py, docs/estimation.md. Since the 0.05 s gate reset the innovations
+    stay lower and the walk grows less: x1.23 in these 2 s, x2-290 with the 0.1 s reset.)"""
     vehicle, dm, model, est = parts
     calm = Hover(parts)
     start(calm)
@@ -373,7 +374,7 @@ def test_the_disturbance_walk_adapts_to_gusts(parts):
         start(h)
         h.run(2.0)
         scales[name] = h.ekf.disturbance_scale
-    assert scales["adaptive"] > 2.0 and scales["held"] == 1.0
+    assert scales["adaptive"] > 1.1 and scales["held"] == 1.0
 
 
 def wobbled_mass(parts, factor: float) -> tuple[float, np.ndarray]:
