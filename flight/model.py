@@ -93,7 +93,8 @@ def join_state(q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
 
 
 def pack_params(vehicle: VehicleParams) -> np.ndarray:
-    """The vehicle parameters as the float vector the compiled kernels take."""
+    """The vehicle parameters as the float vector (10,) the compiled kernels take, in
+    :mod:`flight.model_kernels`' ``_P_*`` order."""
     return np.array(
         [
             vehicle.quad_mass,
