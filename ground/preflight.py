@@ -79,9 +79,15 @@ print(json.dumps(results))
 """
 
 
-def passed_dir() -> Path:
-    """Where the checks that passed are remembered (one empty file each, named by its key)."""
-    cache = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+def passed_dir() -> Path | None:
+    """Where the checks that passed are remembered (one empty file each, named by its key);
+    None without a home to keep them in (no HOME and no passwd entry: checked every time)."""
+    cache = os.environ.get("XDG_CACHE_HOME")
+    if not cache:
+        try:
+            cache = str(Path.home() / ".cache")
+        except RuntimeError:  # (Path.home: no HOME, and the uid has no passwd entry)
+            return None
     return Path(cache) / "tandem" / "config-checks"
 
 
@@ -108,10 +114,21 @@ def check_key(directory: Path, preset: str | None) -> str:
     return digest.hexdigest()[:40]
 
 
+def _passed_before(key: str) -> bool:
+    """Whether a check of this key passed and was kept (a cache that cannot be read: no)."""
+    where = passed_dir()
+    try:
+        return where is not None and (where / key).is_file()
+    except OSError:
+        return False
+
+
 def _remember_pass(key: str) -> None:
     """Keep a passed check's key (a cache that cannot be written is skipped)."""
     try:
         where = passed_dir()
+        if where is None:
+            return
         where.mkdir(parents=True, exist_ok=True)
         (where / key).touch()
         kept = sorted(where.iterdir(), key=lambda f: f.stat().st_mtime)
@@ -129,7 +146,7 @@ def check_config(config_dir: str | Path | None, preset: str | None = None) -> No
     if not directory.is_dir():
         raise ConfigError(f"{directory}: config directory not found")
     key = check_key(directory, preset)
-    if (passed_dir() / key).is_file():
+    if _passed_before(key):
         return
     _run_checks(directory, preset)
     _remember_pass(key)

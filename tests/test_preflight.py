@@ -83,3 +83,22 @@ def test_the_remembered_check_is_keyed_by_the_code(tmp_path, monkeypatch):
     assert preflight.check_key(cfg, None) != before
     monkeypatch.setenv("TANDEM_BUS_LISTEN", "tcp/127.0.0.1:7999")
     assert preflight.check_key(cfg, None) != preflight.check_key(cfg, "paper")
+
+
+def test_without_a_home_every_check_runs_and_nothing_is_kept(tmp_path, monkeypatch):
+    """No XDG_CACHE_HOME, no HOME, a uid without a passwd entry (a container's): Path.home
+    raises; the check runs as it did before it was remembered."""
+
+    def no_home(cls):
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setattr(preflight.Path, "home", classmethod(no_home))
+    cfg = edited_config(tmp_path, {})
+    assert preflight.passed_dir() is None
+    check_config(cfg)  # the checks ran and passed; nothing was kept anywhere
+    name, (pattern, repl) = RECORDER_BAD
+    path = cfg / name
+    path.write_text(re.sub(pattern, repl, path.read_text(), flags=re.M))
+    with pytest.raises(ConfigError, match=r"trail_points: -3 points out of range"):
+        check_config(cfg)
