@@ -65,6 +65,8 @@ WAYPOINT_SPACING_S = 0.1
 # before exit 3.
 CONNECT_TIMEOUT_S = 20.0
 DIVERGENCE_TEXT_WAIT_S = 2.0  # for the simulator's DIVERGED statustext (the reason)
+REFUSAL_TEXT_WAIT_S = 2.0  # for the fc's reason after a MISSION_ACK that refused the upload
+MISSION_REFUSED_TEXT = "fc: mission refused: "  # (flight/node.py)
 MIN_WALL_TIMEOUT_S = 60.0
 # An arm TEMPORARILY_REJECTED (the fc has not had its first simulator state yet: a node just
 # built, e.g. a warm campaign case's) is asked again this often, for at most this long
@@ -492,14 +494,29 @@ def _follow(
 
 
 def _upload(link: GroundLink, times, pos, vel, duration_s: float, progress) -> None:
+    """The mission protocol to the fc; Refused names the fc's reason (its STATUSTEXT, which
+    travels on another key than the MISSION_ACK and may come after it: waited for up to
+    :data:`REFUSAL_TEXT_WAIT_S`)."""
     items = encode_waypoints(times, pos, vel, *keys.FLIGHT_CONTROLLER)
     progress(f"uploading {len(items)} waypoints ({duration_s:.1f} s)")
+    asked_s = time.monotonic()
     try:
         result = link.upload_mission(items)
     except LinkError as exc:
         raise NoLink(str(exc)) from None
-    if result != mav.MAV_MISSION_ACCEPTED:
-        raise Refused(f"mission refused: {MISSION_RESULT_NAMES.get(result, result)}")
+    if result == mav.MAV_MISSION_ACCEPTED:
+        return
+    name = MISSION_RESULT_NAMES.get(result, result)
+    why = link.wait_text(
+        lambda compid, text: (
+            compid == keys.FLIGHT_CONTROLLER.compid and text.startswith(MISSION_REFUSED_TEXT)
+        ),
+        asked_s,
+        REFUSAL_TEXT_WAIT_S,
+    )
+    if why is None:
+        raise Refused(f"mission refused: {name} (the fc gave no reason)")
+    raise Refused(f"mission refused ({name}): {why.removeprefix(MISSION_REFUSED_TEXT)}")
 
 
 def _start(link: GroundLink) -> None:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from messages import keys
@@ -33,6 +35,7 @@ MISSION_RESULT_NAMES = {
     and not name.startswith("MAV_MISSION_TYPE")
     and isinstance(getattr(mav, name), int)
 }
+TEXTS_KEPT = 64  # the latest whole STATUSTEXTs a link keeps for :meth:`GroundLink.wait_text`
 
 
 class LinkError(RuntimeError):
@@ -64,6 +67,8 @@ class GroundLink:
         self.latest_status = None
         self.on_statustext = on_statustext
         self._texts = StatustextAssembler()
+        self._recent_texts: deque = deque(maxlen=TEXTS_KEPT)  # (wall s, compid, text)
+        self._text_heard = threading.Condition()
         self._acks: queue.Queue = queue.Queue()
         self._mission: queue.Queue = queue.Queue()
         self._stop = threading.Event()
@@ -93,8 +98,13 @@ class GroundLink:
 
     def _on_statustext(self, msg, key) -> None:
         text = self._texts.add(msg, (msg.get_srcSystem(), msg.get_srcComponent()))
-        if text is not None and self.on_statustext is not None:
+        if text is None:
+            return
+        if self.on_statustext is not None:  # shown before a waiter for it goes on
             self.on_statustext(msg.get_srcComponent(), msg.severity, text)
+        with self._text_heard:
+            self._recent_texts.append((time.monotonic(), msg.get_srcComponent(), text))
+            self._text_heard.notify_all()
 
     def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():
@@ -153,6 +163,23 @@ class GroundLink:
     def fc_heartbeat(self):
         seen = self.heard.get(self.target)
         return None if seen is None else seen[1]
+
+    def wait_text(
+        self, match: Callable[[int, str], bool], since_s: float, timeout_s: float
+    ) -> str | None:
+        """The first whole STATUSTEXT heard at or after ``since_s`` (monotonic s) for which
+        ``match(compid, text)``, waiting up to ``timeout_s`` for it; None when none came. A
+        text is shown (``on_statustext``) before it is returned."""
+        deadline = time.monotonic() + timeout_s
+        with self._text_heard:
+            while True:
+                for heard_s, compid, text in self._recent_texts:
+                    if heard_s >= since_s and match(compid, text):
+                        return text
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._text_heard.wait(left)
 
     def wait_state(self, timeout_s: float):
         deadline = time.monotonic() + timeout_s

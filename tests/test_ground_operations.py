@@ -109,3 +109,47 @@ def test_a_flight_started_before_the_sims_first_heartbeat_is_not_a_lost_sim():
     s.link._listening_since -= NODE_LOST_S + 1.0  # this session has listened 4 s: no sim
     with pytest.raises(NoLink, match="tandem-sim lost: no heartbeat for 3 s"):
         _follow(s.link, threading.Event(), FlightWindow(), limit_s=10.0)
+
+
+def _refusing_fc(reason: str | None, after_s: float):
+    """A ground session beside an fc that answers a MISSION_COUNT with MISSION_ACK DENIED and
+    says ``reason`` (None: nothing) ``after_s`` later, as a STATUSTEXT on its own key."""
+    from messages.statustext import statustext_messages
+
+    net, s = vehicle()
+    fc = net.bus(*keys.FLIGHT_CONTROLLER)
+
+    def refuse(msg, key):
+        fc.publish(mav.MAVLink_mission_ack_message(*keys.GROUND_STATION, mav.MAV_MISSION_DENIED, 0))
+        if reason is not None:
+            texts = statustext_messages(
+                mav.MAV_SEVERITY_WARNING, f"fc: mission refused: {reason}", 1
+            )
+            threading.Timer(after_s, lambda: [fc.publish(t) for t in texts]).start()
+
+    fc.subscribe(["MISSION_COUNT"], refuse)
+    return s
+
+
+def test_a_refused_mission_names_the_fcs_reason_that_comes_after_its_ack():
+    from ground.flight import Refused, _upload
+
+    s = _refusing_fc("leaves the uploaded geofence at [0.25, 0.5, 0.61] m", after_s=0.3)
+    times, pos, vel = np.array([0.0, 1.0]), np.zeros((2, 3)), np.zeros((2, 3))
+    with pytest.raises(Refused) as refused:
+        _upload(s.link, times, pos, vel, 1.0, lambda text: None)
+    assert str(refused.value) == (
+        "mission refused (DENIED): leaves the uploaded geofence at [0.25, 0.5, 0.61] m"
+    )
+
+
+def test_a_refused_mission_without_a_reason_says_so(monkeypatch):
+    from ground import flight
+
+    monkeypatch.setattr(flight, "REFUSAL_TEXT_WAIT_S", 0.2)
+    s = _refusing_fc(None, after_s=0.0)
+    times, pos, vel = np.array([0.0, 1.0]), np.zeros((2, 3)), np.zeros((2, 3))
+    with pytest.raises(
+        flight.Refused, match=r"^mission refused: DENIED \(the fc gave no reason\)$"
+    ):
+        flight._upload(s.link, times, pos, vel, 1.0, lambda text: None)
