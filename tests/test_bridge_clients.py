@@ -79,6 +79,17 @@ class Stack:
         """A pymavlink ground station on the GCS link, signing with the link's key."""
         return Client(self.gcs_remote, heartbeat, self.passphrase)
 
+    def bus_gcs_lost(self) -> bool:
+        """Whether the fc's last word on its bus ground station is its loss (a tandem-gcs
+        run beats on the bus; the fc raises its GCS loss once the last one has been quiet
+        for 3 s, fc.toml)."""
+        said = [
+            t.text
+            for t in self.tap.of("STATUSTEXT")
+            if t.text.startswith(("fc: GCS heartbeat lost", "fc: GCS link back"))
+        ]
+        return bool(said) and said[-1].startswith("fc: GCS heartbeat lost")
+
     def logs(self) -> str:
         return "\n".join(f"--- {n.name}\n{n.log()[-3000:]}" for n in self.nodes)
 
@@ -1078,11 +1089,12 @@ def test_an_uploaded_fence_is_the_fcs_for_every_ground_station_and_in_flight(sta
         assert -c.position()[2] == pytest.approx(-here[2] + 0.4, abs=0.05)  # flew on, warned
         assert _param_set(c, "GF_MAX_VER_DIST", 0.0, REAL32) == 0.0
         assert _param_set(c, "GF_ACTION", 2, INT32) == 2
-        # tandem-gcs's heartbeats stop with it: the fc's bus GCS loss (3 s, fc.toml) is raised
-        # here, not in the next test's mission (which it would put on HOLD)
-        assert c.recv("STATUSTEXT", 8.0, lambda t: "GCS heartbeat lost" in t.text), stack.logs()
     finally:
         c.close()
+        # tandem-gcs's heartbeats stop with it: the fc's bus GCS loss (3 s, fc.toml) is raised
+        # here, whatever failed above, not in the next test's mission (which it would put on
+        # HOLD)
+        assert stack.tap.wait_for(stack.bus_gcs_lost, 8.0), stack.logs()
 
 
 def test_a_mission_of_loiter_time_and_land_items_lands(stack):

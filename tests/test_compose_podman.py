@@ -28,7 +28,9 @@ from typing import NamedTuple
 
 import pytest
 
-pytestmark = pytest.mark.slow
+# the image's build on a new machine (a debootstrap base, the project's install) takes longer
+# than pyproject.toml's per-test timeout; its own steps have their own (run's timeouts)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(4800)]
 
 ROOT = Path(__file__).resolve().parent.parent
 SETUP = ROOT / ".ci" / "podman-setup.sh"
