@@ -20,6 +20,7 @@ import dataclasses
 import os
 import random
 import socket
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -299,6 +300,8 @@ def node_identities(sec: SecurityConfig) -> list[NodeId]:
 
 EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
 LISTEN_PORT_FLOOR = 20000  # above the stack's default ports (7447-7554, 14540-18570)
+HANDED_OUT_KEPT_S = 120.0  # a port handed out is not handed out again by this process so soon
+_handed_out: dict[int, float] = {}  # port -> monotonic s it was handed out
 
 
 def free_local_ports(n: int) -> list[int]:
@@ -306,20 +309,26 @@ def free_local_ports(n: int) -> list[int]:
     released), drawn below the kernel's ephemeral range: a port the kernel hands out with
     ``bind(0)`` may be taken by another process's outgoing connection before its node binds it
     (seen in CI: "Address already in use" on a Zenoh listener), one from below the range
-    cannot."""
+    cannot. A port handed out is not handed out again by this process for
+    :data:`HANDED_OUT_KEPT_S`: two calls never give the same one while the first caller's
+    node has still to bind it."""
     try:
         ephemeral_low = int(EPHEMERAL_RANGE_FILE.read_text().split()[0])
     except (OSError, ValueError, IndexError):
         ephemeral_low = 32768
     pool = range(LISTEN_PORT_FLOOR, ephemeral_low - 1000)  # room for a --port-offset
     rng = random.SystemRandom()
+    now = time.monotonic()
+    for old in [p for p, at in _handed_out.items() if now - at > HANDED_OUT_KEPT_S]:
+        del _handed_out[old]
     ports: list[int] = []
     for _ in range(200 * n):
-        if len(ports) == n:
-            return ports
         port = rng.choice(pool) if len(pool) > 100 else _kernel_port()
-        if port not in ports and _bindable(port):
+        if port not in ports and port not in _handed_out and _bindable(port):
             ports.append(port)
+            _handed_out[port] = now
+            if len(ports) == n:
+                return ports
     raise OSError(f"no {n} free loopback ports found")
 
 

@@ -834,6 +834,7 @@ def test_mavproxy_session(stack, tmp_path):
             f"--state-basedir={tmp_path}", "--logfile", str(tmp_path / "mav.tlog"),
         ],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},  # its lines as it prints them, not at exit
     )  # fmt: skip
     out: list[str] = []
     reader = threading.Thread(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import zenoh
 
@@ -102,3 +104,23 @@ def test_free_ports_are_below_the_ephemeral_range_and_stay_free_of_outgoing_conn
         finally:
             for c in clients:
                 c.close()
+
+
+def test_a_port_is_handed_out_once_per_process(tmp_path, monkeypatch):
+    """Two calls never give the same port (the first caller's node may not have bound it
+    yet): from a pool of 150 ports, two draws of 70 are disjoint; once HANDED_OUT_KEPT_S
+    has passed, a port may come again (a long campaign does not run out)."""
+    from messages import config
+
+    small = tmp_path / "ip_local_port_range"
+    small.write_text("21150\t60999\n")  # the pool: 20000..20149
+    monkeypatch.setattr(config, "EPHEMERAL_RANGE_FILE", small)
+    monkeypatch.setattr(config, "_handed_out", {})
+    first, second = config.free_local_ports(70), config.free_local_ports(70)
+    assert len(set(first)) == len(set(second)) == 70 and not set(first) & set(second)
+    assert all(20000 <= p < 20150 for p in first + second)
+    with pytest.raises(OSError, match="no 70 free loopback ports"):
+        config.free_local_ports(70)  # 10 left
+    monkeypatch.setattr(config, "HANDED_OUT_KEPT_S", 0.0)
+    time.sleep(0.01)
+    assert len(set(config.free_local_ports(70))) == 70
