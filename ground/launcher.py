@@ -1,7 +1,8 @@
 """Starts the stack's processes by their console scripts and stops them all, leaving no orphans.
 
 Each child gets PR_SET_PDEATHSIG=SIGTERM (Linux), so it ends even if the launcher is killed
-outright; ``stop()`` sends SIGTERM, waits, then SIGKILLs what is left. Every child's output
+outright (util-linux's ``setpriv`` sets it and execs the child: no Python runs between fork
+and exec, which can deadlock a process with threads); ``stop()`` sends SIGTERM, waits, then SIGKILLs what is left. Every child's output
 goes to ``<log dir>/<name>.log`` (a temporary folder, removed at stop, when no log dir is
 given), so a node that fails can be quoted (:meth:`Stack.log_tail`). A child is *required*
 (its death ends the stack: :meth:`Stack.dead`), *restartable* (restarted with a growing delay,
@@ -12,7 +13,7 @@ taken). :meth:`Stack.supervise` applies those rules and says what it did.
 
 from __future__ import annotations
 
-import ctypes
+import functools
 import os
 import shutil
 import signal
@@ -24,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-PR_SET_PDEATHSIG = 1
 MAX_RESTARTS = 5
 RESTART_DELAY_S = (1.0, 2.0, 4.0, 8.0, 16.0)  # before restart 1, 2, ...
 REQUIRED, RESTART, OPTIONAL = "required", "restart", "optional"
@@ -32,11 +32,18 @@ LOG_TAIL_BYTES = 16384  # of a child's log read to quote it
 STOP_TIMEOUT_S = 10.0  # SIGTERM -> SIGKILL; the recorder drains (stop_drain_s) and merges its file
 
 
-def _die_with_parent() -> None:
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
+@functools.cache
+def _setpriv() -> str | None:
+    return shutil.which("setpriv")
+
+
+def with_parent_death_signal(argv: list[str]) -> list[str]:
+    """``argv`` run so that it gets SIGTERM when this process dies: ``setpriv --pdeathsig``
+    (util-linux, on every Debian) sets PR_SET_PDEATHSIG and execs it, as the same process;
+    ``argv`` as it is where there is no setpriv. Not ``preexec_fn``: Python code between fork
+    and exec can deadlock in a process with threads (a recorder's merge hung in its Popen)."""
+    setpriv = _setpriv()
+    return [setpriv, "--pdeathsig", "TERM", "--", *argv] if setpriv else list(argv)
 
 
 def console_script(name: str) -> str:
@@ -85,11 +92,10 @@ class Stack:
         self._logs.append(out)
         program = script if os.path.isabs(script) else console_script(script)
         return subprocess.Popen(
-            [program, *args],
+            with_parent_death_signal([program, *args]),
             stdin=subprocess.DEVNULL,
             stdout=out,
             stderr=subprocess.STDOUT,
-            preexec_fn=_die_with_parent,
             env=None if env is None else {**os.environ, **env},
         )
 

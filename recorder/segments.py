@@ -13,6 +13,7 @@ recording). The folder's :data:`WRITTEN` note tells a restarted recorder where t
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import logging
 import os
@@ -53,16 +54,17 @@ def segment_dir(path: Path) -> Path:
 
 
 def _optimize(inputs: list[Path], out: Path) -> subprocess.Popen:
-    """``rerun rrd optimize`` of ``inputs`` into ``out`` (compacted chunks), niced, started."""
+    """``rerun rrd optimize`` of ``inputs`` into ``out`` (compacted chunks), started and niced
+    (by its pid, once it runs: a ``preexec_fn`` between fork and exec deadlocked the child of
+    this threaded process, and the merge waited for it forever)."""
     cmd = [rerun_binary(), "rrd", "optimize", "--num-pass", str(COMPACT_PASSES)]
     cmd += ["--continue-on-error", *map(str, inputs), "-o", str(out)]
-    return subprocess.Popen(
-        cmd,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        preexec_fn=lambda: os.nice(10),
+    job = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
+    with contextlib.suppress(OSError):  # (it may have finished already)
+        os.setpriority(os.PRIO_PROCESS, job.pid, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+    return job
 
 
 def merge_segments(

@@ -121,3 +121,54 @@ def test_new_lines_gives_each_whole_line_once(tmp_path):
         assert later == ["three"] and stack.new_lines("talker") == []
     finally:
         stack.stop()
+
+
+def test_a_child_ends_when_its_launcher_is_killed_outright(tmp_path):
+    """SIGKILL to a launcher that runs threads (as every node's bus does): its child gets
+    SIGTERM (PR_SET_PDEATHSIG, set by setpriv before the child's exec: no Python between
+    fork and exec, which can deadlock a threaded parent) and is gone within a second."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    program = (
+        "import pathlib, threading, time\n"
+        "from ground import launcher\n"
+        "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()\n"
+        f"stack = launcher.Stack(pathlib.Path({str(tmp_path)!r}))\n"
+        "child = stack.start('sleeper', '/bin/sleep', ['60'])\n"
+        "print(child.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", program], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        child = int(parent.stdout.readline())
+
+        def argv() -> list[bytes]:
+            with open(f"/proc/{child}/cmdline", "rb") as f:
+                return f.read().split(b"\0")[:2]
+
+        deadline = time.monotonic() + 5.0  # setpriv execs the child as the same process
+        while argv() != [b"/bin/sleep", b"60"] and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert argv() == [b"/bin/sleep", b"60"]
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+
+    def state() -> str | None:  # None: gone; "Z": ended, not yet reaped by init
+        try:
+            with open(f"/proc/{child}/status") as f:
+                return f.read().split("State:")[1].split()[0]
+        except FileNotFoundError:
+            return None
+
+    deadline = time.monotonic() + 5.0
+    while state() not in (None, "Z") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    ended = state()
+    if ended not in (None, "Z"):
+        os.kill(child, signal.SIGKILL)
+    assert ended in (None, "Z"), f"the child outlived its launcher (state {ended})"
