@@ -158,6 +158,19 @@ def last_written(seg_dir: Path) -> tuple[float, int]:
         return max(p.stat().st_mtime for p in seg_dir.iterdir()), 0
 
 
+def _locked(seg_dir: Path, create: bool):
+    """``seg_dir``'s lock file, open and locked (``create``: the folder made first)."""
+    if create:
+        seg_dir.mkdir(parents=True)
+    lock = open(seg_dir / "lock", "a")  # noqa: SIM115 (closed in SegmentedFile.close)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        lock.close()
+        raise
+    return lock
+
+
 class SegmentedFile:
     """One .rrd written as segments (``segment_s`` each), compacted in the background every
     ``compact_segments`` closed segments (``rerun rrd optimize``: small per-batch chunks make
@@ -180,11 +193,17 @@ class SegmentedFile:
             except (OSError, ValueError):  # no folder, or an empty one
                 pass
         try:
-            self.dir.mkdir(parents=True, exist_ok=resume)
-            self._lock = open(self.dir / "lock", "a")  # noqa: SIM115 (closed in close)
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            if not resume:
-                (self.dir / "recording_id").write_text(str(rec.get_recording_id()))
+            if resume:
+                self.dir.mkdir(parents=True, exist_ok=True)
+                self._lock = _locked(self.dir, create=False)
+            else:  # made aside and locked, then moved in: no other recorder (starting, it
+                # recovers dead recorders' folders) ever sees this one unlocked
+                if self.dir.exists():
+                    raise FileExistsError(f"{self.dir} exists")
+                staging = self.dir.with_name(f".{self.dir.name}.{os.getpid()}.new")
+                self._lock = _locked(staging, create=True)
+                (staging / "recording_id").write_text(str(rec.get_recording_id()))
+                os.rename(staging, self.dir)  # (the lock is the open file's: it stays held)
         except OSError as exc:
             raise RecorderWriteError(f"cannot write {self.dir}: {exc}") from None
         done = [int(p.stem) for p in self.dir.glob("*.rrd") if p.stem.isdigit()]
