@@ -38,7 +38,11 @@ def mesh(tmp_path_factory):
         Bus(base.with_endpoints(listen=(ends[i],), connect=tuple(ends[:i])), Codec(*who))
         for i, who in enumerate((SIM, FC, REC))
     ]
-    time.sleep(1.5)  # the links up
+    deadline = time.monotonic() + 30.0  # every bus linked to the other two (TLS handshakes
+    while time.monotonic() < deadline and min(b.peer_count() for b in buses) < 2:  # on a
+        time.sleep(0.05)  # loaded machine: a frame sent before its link is up is lost)
+    assert min(b.peer_count() for b in buses) == 2, [b.peer_count() for b in buses]
+    time.sleep(0.5)  # (the subscriptions declared over the new links)
     yield dict(zip(("sim", "fc", "rec"), buses, strict=True))
     for bus in buses:
         bus.close()
