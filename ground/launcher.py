@@ -2,9 +2,10 @@
 
 Each child gets PR_SET_PDEATHSIG=SIGTERM (Linux), so it ends even if the launcher is killed
 outright (util-linux's ``setpriv`` sets it and execs the child: no Python runs between fork
-and exec, which can deadlock a process with threads); ``stop()`` sends SIGTERM, waits, then SIGKILLs what is left. Every child's output
-goes to ``<log dir>/<name>.log`` (a temporary folder, removed at stop, when no log dir is
-given), so a node that fails can be quoted (:meth:`Stack.log_tail`). A child is *required*
+and exec, which can deadlock a process with threads); ``stop()`` sends SIGTERM, waits, then
+SIGKILLs what is left. Every child's output goes to ``<log dir>/<name>.log`` (a temporary
+folder, removed at stop, when no log dir is given), so a node that fails can be quoted
+(:meth:`Stack.log_tail`). A child is *required*
 (its death ends the stack: :meth:`Stack.dead`), *restartable* (restarted with a growing delay,
 at most ``MAX_RESTARTS`` times: the recorder, whose failure must never stop a flight) or
 *optional* (its death is reported once and forgotten: tandem-mavlink, whose UDP ports may be

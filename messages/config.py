@@ -324,7 +324,7 @@ def free_local_ports(n: int) -> list[int]:
     ports: list[int] = []
     for _ in range(200 * n):
         port = rng.choice(pool) if len(pool) > 100 else _kernel_port()
-        if port not in ports and port not in _handed_out and _bindable(port):
+        if port not in _handed_out and _bindable(port):  # (this call's ports are in it too)
             ports.append(port)
             _handed_out[port] = now
             if len(ports) == n:
