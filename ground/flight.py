@@ -41,7 +41,7 @@ from messages.config import load_bus_config
 from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES
 from messages.dialect import mavlink as mav
 from messages.mission import encode_waypoints
-from messages.state import decode_sim_state
+from messages.state import decode_sim_state_columns
 from messages.statustext import statustext_messages
 from messages.truth import SAMPLES_PER_MESSAGE
 from messages.vocabulary import Mode, SimStatus
@@ -371,7 +371,7 @@ def fly(
             on_heard()
         summary = flight_summary(
             window,
-            {us: decode_sim_state(m) for us, m in list(states.items())},
+            decode_sim_state_columns(list(states.values())),
             reason=reason[0] if reason else None,
             trajectory=options.trajectory,
             controller=options.controller or controller_name(link),

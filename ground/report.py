@@ -41,7 +41,7 @@ from ground.summary import (
 )
 from messages import keys
 from messages.dialect import mavlink as mav
-from messages.state import SimStateArrays, cable_angles, euler_zyx, sim_state_of
+from messages.state import cable_angles, euler_zyx, sim_state_columns
 from messages.statustext import StatustextAssembler
 from messages.vocabulary import Mode
 
@@ -116,11 +116,6 @@ def _tick_row(cf: dict, i: int) -> TickRow:
     )
 
 
-def _state(sf: dict, j: int) -> SimStateArrays:
-    """Row ``j`` of a recorded TANDEM_SIM_STATE table."""
-    return sim_state_of(lambda name: sf[name][j])
-
-
 def _tick_period_s(window: FlightWindow) -> float:
     """The control period as the flight's ticks show it (0.2 s with fewer than two)."""
     times = sorted(t.time_usec for t in window.ticks)
@@ -184,7 +179,8 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
     state_row = {int(us): i for i, us in enumerate(sf["time_usec"])}  # the last wins, as in fly
     # every state heard since the announcement, as fly keeps them (the ticks join theirs; the
     # safety set takes all of the flight's)
-    by_us = {us: _state(sf, j) for us, j in state_row.items() if states.seq[j] > after}
+    heard_rows = [j for j in state_row.values() if states.seq[j] > after]
+    heard = sim_state_columns(lambda name: [sf[name][j] for j in heard_rows], len(heard_rows))
     reason = None
     for _, _, text in _texts(rec, after):
         if text.startswith("DIVERGED"):
@@ -195,7 +191,7 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
     )
     summary = flight_summary(
         window,
-        by_us,
+        heard,
         reason=reason,
         trajectory=info["trajectory"],
         controller=info["controller"],
@@ -210,7 +206,7 @@ def load_flight(path: str | Path, limits: TrackingLimits | None = None) -> Fligh
             "recording cut" if rec.static.get("recording", {}).get("end") == "recovered" else None
         ),
     )
-    samples, used_us = flight_samples(window, by_us)
+    samples, used_us = flight_samples(window, heard)
     rows = [state_row[us] for us in used_us]
     n = len(samples)
     quad_pos = np.asarray(samples.quad_pos).reshape(n, 2, 3)

@@ -16,11 +16,9 @@ World frame z up, SI; quaternions scalar-first (w, x, y, z) as on the wire.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from typing import Protocol
 
 import numpy as np
-
-from messages.state import SimStateArrays
 
 SAFETY_KEYS = (
     "min_quad_separation_m",
@@ -39,22 +37,31 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
 
 
-def safety_metrics(states: Iterable[SimStateArrays]) -> dict[str, float | None]:
-    """The safety set's extremes over ``states`` (any order; non-finite states skipped);
-    every value None without a state."""
-    rows = [
-        s
-        for s in states
-        if np.all(np.isfinite(s.quad_pos))
-        and np.all(np.isfinite(s.quad_q))
-        and np.all(np.isfinite(s.payload_pos))
-    ]
-    if not rows:
+class BodyColumns(Protocol):
+    """K states' bodies, as :class:`messages.state.SimStateColumns` holds them."""
+
+    @property
+    def quad_pos(self) -> np.ndarray: ...  # (K, 2, 3) m
+    @property
+    def quad_q(self) -> np.ndarray: ...  # (K, 2, 4) w, x, y, z body->world
+    @property
+    def payload_pos(self) -> np.ndarray: ...  # (K, 3) m
+    @property
+    def cable_tension(self) -> np.ndarray: ...  # (K, 2) N
+
+
+def safety_metrics(states: BodyColumns) -> dict[str, float | None]:
+    """The safety set's extremes over K ``states`` (any order; non-finite states skipped);
+    every value None without a finite state."""
+    finite = (
+        np.isfinite(states.quad_pos).all(axis=(1, 2))
+        & np.isfinite(states.quad_q).all(axis=(1, 2))
+        & np.isfinite(states.payload_pos).all(axis=1)
+    )
+    if not finite.any():
         return dict.fromkeys(SAFETY_KEYS)
-    quads = np.array([np.asarray(s.quad_pos, float).reshape(2, 3) for s in rows])  # (K, 2, 3)
-    q = np.array([np.asarray(s.quad_q, float).reshape(2, 4) for s in rows])  # (K, 2, 4) wxyz
-    payload = np.array([np.asarray(s.payload_pos, float) for s in rows])  # (K, 3)
-    tension = np.array([np.asarray(s.cable_tension, float) for s in rows])  # (K, 2)
+    quads, q = states.quad_pos[finite], states.quad_q[finite]  # (K, 2, 3), (K, 2, 4) wxyz
+    payload, tension = states.payload_pos[finite], states.cable_tension[finite]
     norm2 = np.sum(q * q, axis=2)
     body_z_up = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2) / norm2  # R[2, 2] of each quad
     tilt = np.degrees(np.arccos(np.clip(body_z_up, -1.0, 1.0)))

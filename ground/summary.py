@@ -39,7 +39,7 @@ from ground.limits import TrackingLimits, verdict
 from ground.safety import safety_metrics
 from ground.spline import not_a_knot_at
 from messages.dialect import CONTROLLER_NAMES
-from messages.state import SimStateArrays, cable_angles
+from messages.state import SimStateColumns, cable_angles
 from messages.truth import decode_truth_samples
 from messages.vocabulary import Mode, QpStatus, SimStatus
 
@@ -141,7 +141,7 @@ class FlightWindow:
 
 def flight_summary(
     window: FlightWindow,
-    states: dict[int, SimStateArrays],
+    states: SimStateColumns,
     *,
     reason: str | None,
     trajectory: str,
@@ -156,7 +156,7 @@ def flight_summary(
     interrupted: str | None = None,
 ) -> FlightSummary:
     """The summary of a flight: each tick joined with the state of its ``time_usec``
-    (``states``; ticks without one are left out), metrics from :func:`summarize` (on the
+    (``states``, every simulator state heard; ticks without one are left out), metrics from :func:`summarize` (on the
     ``truth`` samples from the first tick to the last, or to the divergence within one
     ``period_s`` after it, when there are any), the verdict against ``limits``. ``controller`` is named when the flight had
     no tick. A flight that did not diverge is ``interrupted`` (exit 1) when ``interrupted``
@@ -169,7 +169,7 @@ def flight_summary(
     if window.ticks:
         controller = CONTROLLER_NAMES.get(window.ticks[-1].controller, controller)
     truth_rows = None
-    flown: list[SimStateArrays] = []
+    flown = np.zeros(len(states), bool)
     if window.ticks:
         # from the first to the last tick: where the ticks give the reference (after the
         # last one a held reference would count as error); up to the divergence
@@ -179,7 +179,7 @@ def flight_summary(
         first_us = window.ticks[0].time_usec
         if truth is not None:
             truth_rows = truth.between(first_us, end_us)
-        flown = [s for t, s in states.items() if first_us <= t <= end_us]
+        flown = (first_us <= states.time_usec) & (states.time_usec <= end_us)
     m = summarize(samples, bounds, duration_s, truth_rows, start_us)
     summary = FlightSummary(
         controller=controller,
@@ -199,7 +199,7 @@ def flight_summary(
         timing=Timing(*m.latency_ms, missed_deadlines=m.missed_deadlines, wall_s=wall_s),
         ticks=m.ticks,
         sim_s=m.sim_s,
-        safety=Safety(**safety_metrics(flown)),
+        safety=Safety(**safety_metrics(states.take(flown))),
         recording=recording,
     )
     cut = None if diverged else interrupted or cut_short(window, duration_s, period_s)
@@ -227,22 +227,24 @@ def cut_short(window: FlightWindow, duration_s: float, period_s: float) -> str |
 
 
 def flight_samples(
-    window: FlightWindow, states: dict[int, SimStateArrays]
+    window: FlightWindow, states: SimStateColumns
 ) -> tuple[FlightSamples, list[int]]:
-    """The flight's rows in sim-time order and the state time of each row."""
+    """The flight's rows in sim-time order and the state time of each row (the state of a
+    tick's ``time_usec`` in ``states``: the last one of that time)."""
     samples = FlightSamples()
     used = []
     start_us = window.ticks[0].time_usec if window.ticks else 0  # window.start_us for a tick
+    row_of = {us: k for k, us in enumerate(states.time_usec.tolist())}  # the last one wins
     for tick in sorted(window.ticks, key=lambda t: t.time_usec):
-        state = states.get(tick.time_usec)
-        if state is None:
+        k = row_of.get(tick.time_usec)
+        if k is None:
             continue
         samples.add(
             (tick.time_usec - start_us) * 1e-6,
-            state.payload_pos,
+            states.payload_pos[k],
             tick.ref_pos,
-            state.quad_pos,
-            state.rotor_speed,
+            states.quad_pos[k],
+            states.rotor_speed[k],
             tick.solve_time if tick.qp_status != QpStatus.NOT_RUN else float("nan"),
             tick.latency,
             tick.missed_deadlines,

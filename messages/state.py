@@ -3,9 +3,10 @@ consumer derives from it.
 
 :class:`SimStateArrays` names every field as on the wire (``time_s`` for ``time_usec``);
 :func:`encode_bodies` (the simulator's plant snapshot, straight to the message: one copy),
-:func:`encode_sim_state` (the same for a :class:`SimStateArrays`) and :func:`sim_state_of` (a
-decoded message through :func:`decode_sim_state`, or a row of a recorded table) are the only
-places the message is built or read.
+:func:`encode_sim_state` (the same for a :class:`SimStateArrays`), :func:`decode_sim_state` (one
+decoded message) and :func:`sim_state_columns` (many states at once, by field, from decoded
+messages or a recorded table: :class:`SimStateColumns`) are the only places the message is
+built or read.
 
 World frame z up. Cable angles per the paper's eq. (1): rho = (quad - payload) / |...| =
 [-sin b, -cos a cos b, sin a cos b], so b = asin(-rho_x), a = atan2(rho_z, -rho_y).
@@ -14,9 +15,9 @@ Euler angles ZYX (body->world R = Rz(psi) Ry(theta) Rx(phi)) from scalar-first q
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -98,27 +99,103 @@ def encode_bodies(s: Bodies, time_usec: int, tick: int, sim_status: int):
 
 def decode_sim_state(msg) -> SimStateArrays:
     """Arrays of one decoded TANDEM_SIM_STATE message."""
-    return sim_state_of(lambda name: getattr(msg, name))
-
-
-def sim_state_of(field: Callable[[str], Any]) -> SimStateArrays:
-    """Arrays of one TANDEM_SIM_STATE from its wire fields, ``field(name)`` giving each (a
-    decoded message's attribute, or one row of a recorded table's column)."""
-    taut = int(field("cable_taut"))
+    taut = int(msg.cable_taut)
     return SimStateArrays(
-        time_usec=int(field("time_usec")),
-        tick=int(field("tick")),
-        quad_pos=np.asarray(field("quad_pos"), float).reshape(2, 3),
-        quad_vel=np.asarray(field("quad_vel"), float).reshape(2, 3),
-        quad_q=np.asarray(field("quad_q"), float).reshape(2, 4),
-        quad_rates=np.asarray(field("quad_rates"), float).reshape(2, 3),
-        payload_pos=np.asarray(field("payload_pos"), float),
-        payload_vel=np.asarray(field("payload_vel"), float),
-        cable_tension=np.asarray(field("cable_tension"), float),
+        time_usec=int(msg.time_usec),
+        tick=int(msg.tick),
+        quad_pos=np.asarray(msg.quad_pos, float).reshape(2, 3),
+        quad_vel=np.asarray(msg.quad_vel, float).reshape(2, 3),
+        quad_q=np.asarray(msg.quad_q, float).reshape(2, 4),
+        quad_rates=np.asarray(msg.quad_rates, float).reshape(2, 3),
+        payload_pos=np.asarray(msg.payload_pos, float),
+        payload_vel=np.asarray(msg.payload_vel, float),
+        cable_tension=np.asarray(msg.cable_tension, float),
         cable_taut=np.array([bool(taut & 1), bool(taut & 2)]),
-        rotor_speed=np.asarray(field("rotor_speed"), float),
-        sim_status=int(field("sim_status")),
+        rotor_speed=np.asarray(msg.rotor_speed, float),
+        sim_status=int(msg.sim_status),
     )
+
+
+@dataclass(frozen=True)
+class SimStateColumns:
+    """K TANDEM_SIM_STATEs by field, in arrival order: :class:`SimStateArrays`'s fields with a
+    leading K axis (read-only arrays); world frame z up, SI."""
+
+    time_usec: np.ndarray  # (K,) int64 sim time, us
+    tick: np.ndarray  # (K,) int64
+    quad_pos: np.ndarray  # (K, 2, 3) m
+    quad_vel: np.ndarray  # (K, 2, 3) m/s
+    quad_q: np.ndarray  # (K, 2, 4) w, x, y, z body->world
+    quad_rates: np.ndarray  # (K, 2, 3) rad/s body FLU
+    payload_pos: np.ndarray  # (K, 3) m
+    payload_vel: np.ndarray  # (K, 3) m/s
+    cable_tension: np.ndarray  # (K, 2) N
+    cable_taut: np.ndarray  # (K, 2) bool
+    rotor_speed: np.ndarray  # (K, 8) rad/s
+    sim_status: np.ndarray  # (K,) int64
+
+    def __len__(self) -> int:
+        return len(self.time_usec)
+
+    def row(self, k: int) -> SimStateArrays:
+        """State ``k`` (its arrays are views of the columns)."""
+        return SimStateArrays(
+            time_usec=int(self.time_usec[k]),
+            tick=int(self.tick[k]),
+            quad_pos=self.quad_pos[k],
+            quad_vel=self.quad_vel[k],
+            quad_q=self.quad_q[k],
+            quad_rates=self.quad_rates[k],
+            payload_pos=self.payload_pos[k],
+            payload_vel=self.payload_vel[k],
+            cable_tension=self.cable_tension[k],
+            cable_taut=self.cable_taut[k],
+            rotor_speed=self.rotor_speed[k],
+            sim_status=int(self.sim_status[k]),
+        )
+
+    def take(self, rows) -> SimStateColumns:
+        """The states at ``rows`` (indices or a (K,) bool mask), in that order."""
+        return SimStateColumns(**{f: _read_only(v[rows]) for f, v in vars(self).items()})
+
+    @classmethod
+    def of(cls, states: Sequence[SimStateArrays]) -> SimStateColumns:
+        """The columns of ``states``, in order."""
+        return sim_state_columns(lambda name: [getattr(s, name) for s in states], len(states))
+
+
+_INT_FIELDS = ("time_usec", "tick", "sim_status")
+_SHAPES = {
+    "quad_pos": (2, 3), "quad_vel": (2, 3), "quad_q": (2, 4), "quad_rates": (2, 3),
+    "payload_pos": (3,), "payload_vel": (3,), "cable_tension": (2,), "rotor_speed": (8,),
+}  # fmt: skip
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def decode_sim_state_columns(msgs: Sequence) -> SimStateColumns:
+    """The columns of many decoded TANDEM_SIM_STATE messages, in order (a 30 s lockstep
+    flight's 3,000 states in a few ms: no per-state object)."""
+    return sim_state_columns(lambda name: [getattr(m, name) for m in msgs], len(msgs))
+
+
+def sim_state_columns(column: Callable[[str], Sequence], n: int) -> SimStateColumns:
+    """``n`` TANDEM_SIM_STATEs from their wire fields by column, ``column(name)`` giving the
+    field of every state in order (decoded messages' attributes, a recorded table's column,
+    or :class:`SimStateArrays` rows); state k as :func:`decode_sim_state` builds it."""
+    out = {f: np.array(column(f), float).reshape((n, *shape)) for f, shape in _SHAPES.items()}
+    for f in _INT_FIELDS:
+        out[f] = np.array(column(f), np.int64).reshape(n)
+    taut = column("cable_taut")
+    if n and np.ndim(taut[0]) == 0:  # the wire's bits: bit 0 = cable 1, bit 1 = cable 2
+        bits = np.array(taut, np.int64).reshape(n)
+        out["cable_taut"] = np.stack([(bits & 1) != 0, (bits & 2) != 0], axis=1)
+    else:  # rows' (2,) bools
+        out["cable_taut"] = np.array(taut, bool).reshape(n, 2)
+    return SimStateColumns(**{f: _read_only(v) for f, v in out.items()})
 
 
 def cable_angles(quad_pos, payload_pos) -> tuple[np.ndarray, np.ndarray]:

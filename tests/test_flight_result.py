@@ -14,6 +14,7 @@ import pytest
 from common.bounds import load_bounds
 from ground.flight_result import FlightSummary, Result, Tracking, Violation
 from ground.summary import FlightWindow, flight_summary, summary_table
+from messages.state import SimStateColumns
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +36,7 @@ NEVER_RAN = (
 
 def never_ran() -> FlightSummary:
     return flight_summary(
-        FlightWindow(), {}, reason=None, trajectory="csv", controller="mpc", duration_s=5.0,
+        FlightWindow(), SimStateColumns.of([]), reason=None, trajectory="csv", controller="mpc", duration_s=5.0,
         bounds=load_bounds(), wall_s=0.5, recording=None,
     )  # fmt: skip
 

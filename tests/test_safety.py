@@ -11,7 +11,7 @@ import pytest
 from ground.flight_result import FlightSummary, Result, Safety, Tracking
 from ground.limits import load_limits, verdict
 from ground.safety import SAFETY_KEYS, safety_metrics
-from messages.state import SimStateArrays
+from messages.state import SimStateArrays, SimStateColumns
 from tests.sil import Node, gcs, make_config_dir, summary_of, wait_heard
 
 L = 1.0  # m, cable length
@@ -35,7 +35,7 @@ def state(tilt_deg: float = 0.0, tension=(1.387, 1.387), beta_deg: float = 45.0)
 
 
 def test_trim_geometry_matches_its_closed_forms():
-    m = safety_metrics([state(tilt_deg=30.0, tension=(1.387, 0.5))])
+    m = safety_metrics(SimStateColumns.of([state(tilt_deg=30.0, tension=(1.387, 0.5))]))
     assert m["min_quad_separation_m"] == pytest.approx(2 * L * math.cos(math.radians(45)))
     # the cables are 90 deg apart: quad 1 lies L from the line of the other cable
     assert m["min_cable_clearance_m"] == pytest.approx(L)
@@ -48,9 +48,9 @@ def test_extremes_over_states_skip_non_finite_ones_and_none_without_states():
     closer = state(beta_deg=70.0)  # quads 2 L cos 70 = 0.68 m apart
     broken = state()
     broken.quad_pos[0, 0] = np.nan
-    m = safety_metrics([state(), closer, broken])
+    m = safety_metrics(SimStateColumns.of([state(), closer, broken]))
     assert m["min_quad_separation_m"] == pytest.approx(2 * L * math.cos(math.radians(70)))
-    assert safety_metrics([broken]) == dict.fromkeys(SAFETY_KEYS)
+    assert safety_metrics(SimStateColumns.of([broken])) == dict.fromkeys(SAFETY_KEYS)
 
 
 def test_the_verdict_names_the_safety_limit_first():
@@ -59,7 +59,7 @@ def test_the_verdict_names_the_safety_limit_first():
     def summary(*states):
         return FlightSummary(
             "mpc", "spiral", Result.COMPLETED, sim_s=30.0,
-            tracking=Tracking(rmse_clipped_last10_m=1.0), safety=Safety(**safety_metrics(states)),
+            tracking=Tracking(rmse_clipped_last10_m=1.0), safety=Safety(**safety_metrics(SimStateColumns.of(states))),
         )  # fmt: skip
 
     breach = verdict(summary(state(tension=(1.3, 0.0))), limits)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import numpy as np
 import pytest
@@ -124,7 +125,9 @@ def test_separation_matches_the_measured_safety_set():
     quads = payload + VEHICLE.cable_length * rho  # flight.model's geometry
     state = dataclasses.make_dataclass("S", ["quad_pos", "quad_q", "payload_pos", "cable_tension"])
     quat = np.tile([1.0, 0.0, 0.0, 0.0], 2)
-    measured = safety_metrics([state(quads.ravel(), quat, payload, np.ones(2))])
+    measured = safety_metrics(
+        state(quads[None], quat.reshape(1, 2, 4), payload[None], np.ones((1, 2)))
+    )
     g = ROWS.margins(x, U_TRIM)
     assert g[0] + CFG.safety.quad_separation_min_m == pytest.approx(
         measured["min_quad_separation_m"]
@@ -201,7 +204,10 @@ def test_gust_flight_tilts_the_cables_past_the_bands_and_keeps_the_safety_set():
     assert divergence is None
     band = CFG.bounds.alpha_max_deg - 90.0 + CFG.cable_band_widening_deg
     assert alpha_excursion > band  # where the held preset's QP band would have bound
-    safety = safety_metrics(states)
+    bodies = ("quad_pos", "quad_q", "payload_pos", "cable_tension")
+    safety = safety_metrics(
+        types.SimpleNamespace(**{f: np.array([getattr(s, f) for s in states]) for f in bodies})
+    )
     # the flight is short: safety judged only
     summary = FlightSummary("mpc", "spiral", Result.COMPLETED, safety=Safety(**safety))
     assert verdict(summary, load_limits()) is None, safety

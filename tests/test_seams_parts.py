@@ -46,7 +46,13 @@ from ground.flight_result import Result
 from ground.summary import FlightWindow, TickRow, flight_summary
 from messages.dialect import CONTROLLER_IDS, CONTROLLER_NAMES, PRED_POINTS
 from messages.dialect import mavlink as mav
-from messages.state import SimStateArrays, decode_sim_state, encode_sim_state
+from messages.state import (
+    SimStateArrays,
+    SimStateColumns,
+    decode_sim_state,
+    decode_sim_state_columns,
+    encode_sim_state,
+)
 from messages.vocabulary import Mode
 from sim.commands import (
     ARMED_FLAG,
@@ -95,6 +101,30 @@ def test_sim_state_survives_the_wire_to_float32():
         want = np.asarray(getattr(s, name), np.float32).astype(float)
         np.testing.assert_array_equal(getattr(back, name), want, err_msg=name)
         assert getattr(back, name).shape == getattr(s, name).shape
+
+
+def test_many_states_decode_by_column_as_each_decodes_alone():
+    codec = mav.MAVLink(None, srcSystem=1, srcComponent=2)
+    pairs = ((0, (True, True)), (10_000, (False, True)), (20, (True, False)))
+    states = [sim_state(us, taut=taut) for us, taut in pairs]
+    msgs = [codec.parse_char(encode_sim_state(s).pack(codec)) for s in states]
+    columns = decode_sim_state_columns(msgs)
+    assert len(columns) == 3 and columns.quad_q.shape == (3, 2, 4)
+    for k, msg in enumerate(msgs):
+        alone, row = decode_sim_state(msg), columns.row(k)
+        for f in dataclasses.fields(SimStateArrays):
+            a, b = getattr(alone, f.name), getattr(row, f.name)
+            assert type(a) is type(b), f.name
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+            assert np.shape(a) == np.shape(b) and np.asarray(a).dtype == np.asarray(b).dtype
+    later = columns.take(columns.time_usec >= 20)
+    assert later.time_usec.tolist() == [10_000, 20] and later.cable_taut.tolist() == [
+        [False, True],
+        [True, False],
+    ]
+    with pytest.raises(ValueError):  # read only: a consumer cannot change another's state
+        columns.payload_pos[0, 0] = 1.0
+    assert len(SimStateColumns.of([])) == 0
 
 
 # ------------------------------------------------------------------------ laws
@@ -418,7 +448,7 @@ def test_the_summary_joins_ticks_with_their_states_and_names_the_flying_law():
     for us in (1_000_000, 1_200_000, 1_400_000):
         w.on_tick(tick(us, controller=mav.TANDEM_CONTROLLER_LQR))
     w.on_state(1_500_000, mav.TANDEM_SIM_STATUS_DIVERGED)
-    states = {us: sim_state(us) for us in (1_000_000, 1_400_000)}  # 1.2 s never arrived
+    states = SimStateColumns.of([sim_state(us) for us in (1_000_000, 1_400_000)])  # no 1.2 s
     s = flight_summary(
         w,
         states,

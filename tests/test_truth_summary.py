@@ -10,7 +10,7 @@ from ground.flight_result import FlightSummary, Result, Tracking, Violation
 from ground.limits import load_limits, verdict
 from ground.summary import FlightWindow, TickRow, TruthTrack, flight_summary
 from messages.dialect import mavlink as mav
-from messages.state import SimStateArrays
+from messages.state import SimStateArrays, SimStateColumns
 from messages.truth import encode_truth_samples
 
 BOUNDS = load_bounds()
@@ -45,7 +45,8 @@ def _flight(duration_s: float, wobble_m: float):
 
 def _summary(window, states, truth, duration_s, limits=None):
     return flight_summary(
-        window, states, reason=None, trajectory="spiral", controller="mpc",
+        window, SimStateColumns.of(list(states.values())), reason=None, trajectory="spiral",
+        controller="mpc",
         duration_s=duration_s, bounds=BOUNDS, wall_s=None, recording=None, truth=truth,
         limits=limits,
     )  # fmt: skip
