@@ -56,9 +56,17 @@ class ControlLaw(Protocol):
         t_s: float,
         u_prev: np.ndarray,
         x_plan: np.ndarray | None = None,
+        learn: bool = True,
     ) -> ControlResult:
         """``x_plan``: the state to plan from (the inner loop's tube nominal; None: ``x``);
-        ``x`` is what the law's observer learns from."""
+        ``x`` is what the law's observer learns from (``learn`` False: nothing; real time
+        feeds it with :meth:`observe`)."""
+        ...
+
+    def observe(self, x: np.ndarray, predicted: np.ndarray, duration_s: float) -> None:
+        """Real time: a measured state ``x`` (26,) against the law's prediction of it
+        (``predictor``) from the last one, ``duration_s`` before: what its observer learns
+        from (nothing without one)."""
         ...
 
     def reset(self) -> None:
@@ -97,11 +105,15 @@ class MpcLaw:
         else:
             self.mpc.forget_trajectory()
 
-    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None, learn=True):
         x_ref = reference_horizon(reference, t_s, self.mpc.horizon, self.period_s, self.trim_x)
         if isinstance(self.mpc, OffsetFreeMpc):
-            return self.mpc.solve(x, x_ref, u_prev, x_plan)
+            return self.mpc.solve(x, x_ref, u_prev, x_plan, learn)
         return self.mpc.solve(x if x_plan is None else x_plan, x_ref, u_prev)
+
+    def observe(self, x, predicted, duration_s: float) -> None:
+        if isinstance(self.mpc, OffsetFreeMpc):
+            self.mpc.observer.observe(x, predicted, duration_s)
 
 
 class LqrLaw:
@@ -124,8 +136,12 @@ class LqrLaw:
     def reset(self) -> None:
         """Nothing to forget: the LQR keeps no state between ticks."""
 
-    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None):
-        """The clipped LQR on the measured ``x`` (``x_plan`` unused: the pilot passes none)."""
+    def observe(self, x, predicted, duration_s: float) -> None:
+        """Nothing to learn: no observer."""
+
+    def control(self, x, reference: ReferenceSource, t_s: float, u_prev, x_plan=None, learn=True):
+        """The clipped LQR on the measured ``x`` (``x_plan`` unused: the pilot passes none;
+        ``learn``: no observer)."""
         start = time.perf_counter()
         x_ref = reference_horizon(reference, t_s, 0, self.period_s, self.trim_x)[0]
         u = self.lqr.control(x, x_ref)

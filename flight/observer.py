@@ -67,7 +67,9 @@ class DisturbanceObserver:
         self._x_trim, self._u_trim = np.asarray(dm.trim.x), np.asarray(dm.trim.u)
         self.input_matrix = disturbance_input_matrix(dm)
         self._project = np.linalg.pinv(self.input_matrix)
+        self.time_constant_s = float(time_constant_s)
         self.gain = 1.0 - math.exp(-dm.dt_s / time_constant_s)
+        self._projections: dict[int, np.ndarray] = {}  # us -> pinv(B_d over that long)
         self.max_innovation = float(max_innovation)
         self.restarts = 0  # innovations refused as too large (gap or restart in the ticks)
         self.reset()
@@ -98,6 +100,34 @@ class DisturbanceObserver:
         self._last_dx = dx
         return self.estimate
 
+    def observe(self, x: np.ndarray, predicted: np.ndarray, duration_s: float) -> np.ndarray:
+        """Fold in a measured state ``x`` (26,) against this model's prediction of it
+        ``predicted`` (26,) from the last measured state ``duration_s`` before (to the
+        microsecond), with the rotor speeds the sim held meanwhile and the current estimate
+        (:meth:`predict`): the real-time fc's states are not a control period apart, and the
+        state a tick solves for is itself a prediction (learning from it fed the estimate
+        back into its own measurement; state noise then drove the payload's swing).
+        Returns the estimate d (13,); non-finite input is skipped."""
+        x, predicted = np.asarray(x, float), np.asarray(predicted, float)
+        us = round(duration_s * 1e6)
+        self._last_dx = None  # (the tick-by-tick pairing of update() starts afresh after)
+        if us <= 0 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(predicted))):
+            return self.estimate
+        project = self._projections.get(us)
+        if project is None:
+            if len(self._projections) >= PREDICTION_CACHE:
+                self._projections.clear()
+            b_d = self._zoh_at(us)[1][:, self._B.shape[1] :]
+            project = self._projections[us] = np.linalg.pinv(b_d)
+        innovation = project @ (x - predicted)
+        if np.max(np.abs(innovation)) > self.max_innovation:
+            self.restarts += 1
+            self.estimate = np.zeros(N_COORDINATES)
+        else:
+            gain = 1.0 - math.exp(-duration_s / self.time_constant_s)
+            self.estimate = self.estimate + gain * innovation
+        return self.estimate
+
     def predict(self, x: np.ndarray, u: np.ndarray, duration_s: float) -> np.ndarray:
         """State (26,) ``duration_s`` (to the microsecond) after ``x`` with rotor speeds ``u``
         (8,) held, on the MPC's prediction model: the linear model about trim plus the
@@ -107,14 +137,18 @@ class DisturbanceObserver:
         us = round(duration_s * 1e6)
         if us <= 0:
             return np.asarray(x, float)
+        a, b = self._zoh_at(us)
+        v = np.concatenate([np.asarray(u, float) - self._u_trim, self.estimate])
+        return self._x_trim + a @ (np.asarray(x, float) - self._x_trim) + b @ v
+
+    def _zoh_at(self, us: int) -> tuple[np.ndarray, np.ndarray]:
+        """(A, [B B_d]) over ``us`` (>= 1) microseconds, kept per duration."""
         zoh = self._zoh.get(us)
         if zoh is None:
             if len(self._zoh) >= PREDICTION_CACHE:
                 self._zoh.clear()
             zoh = self._zoh[us] = _zoh_of(self._powers, us, self._A.shape[0])
-        a, b = zoh
-        v = np.concatenate([np.asarray(u, float) - self._u_trim, self.estimate])
-        return self._x_trim + a @ (np.asarray(x, float) - self._x_trim) + b @ v
+        return zoh
 
     def model_disturbance(self) -> np.ndarray:
         """B_d d (26,): the additive per-tick term of the MPC's prediction model."""

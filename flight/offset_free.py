@@ -21,7 +21,8 @@ from flight.target import SteadyStateTarget
 class OffsetFreeMpc:
     """Same call as MpcController.solve: ``solve(x (26,), x_ref (N+1, 26), u_prev (8,))``;
     ``x_plan`` (26,): plan from this state instead of ``x`` (the inner loop's tube nominal;
-    the observer still learns from the measured ``x``)."""
+    the observer still learns from the measured ``x``); ``learn`` False: the observer does
+    not (the real-time fc folds in its measured states itself: ``observer.observe``)."""
 
     def __init__(
         self, mpc: MpcController, observer: DisturbanceObserver, target: SteadyStateTarget,
@@ -44,8 +45,8 @@ class OffsetFreeMpc:
         current disturbance estimate (the real-time prediction: flight.rt_schedule)."""
         return self.observer.predict(x, u, duration_s)
 
-    def solve(self, x, x_ref, u_prev, x_plan=None) -> ControlResult:
-        d = self.observer.update(x, u_prev)
+    def solve(self, x, x_ref, u_prev, x_plan=None, learn: bool = True) -> ControlResult:
+        d = self.observer.update(x, u_prev) if learn else self.observer.estimate
         dx_target, du_target = self.target.solve(d)
         disturbance = self.observer.model_disturbance()
         if x_plan is not None:

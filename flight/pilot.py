@@ -51,6 +51,8 @@ class Pilot:
         self.last_tick_us: int | None = None  # state time of the last control tick
         self.answered_us: int | None = None  # state time of the last command sent
         self.last_sent: Command | None = None
+        self.measured: tuple[np.ndarray, int] | None = None  # real time: last tick's x, us
+        self._predicted = False  # this tick solves for a predicted state (real time)
 
     @property
     def law(self) -> ControlLaw:
@@ -61,6 +63,7 @@ class Pilot:
         the laws start over (no disturbance estimate or linearization from the last flight)."""
         self.schedule.clear()
         self.u_applied = None
+        self.measured = None
         self.plans.clear()
         for law in self.laws.values():
             law.reset()
@@ -79,17 +82,30 @@ class Pilot:
         return None if answer == "resend" and self.last_sent is None else answer
 
     def sent(self, command: Command) -> None:
-        """``command`` went out (it answers the state of its time)."""
+        """``command`` went out (it answers the state of its time; the sim holds it from
+        then)."""
         self.answered_us, self.last_sent = command.time_usec, command
+        self.schedule.hold(command)
 
     def begin_tick(self, got: ReceivedState, apply_us: int) -> np.ndarray:
         """A control tick on ``got``: the state (26,) to solve for, ``got``'s or (real time,
         a command taking effect later) the one predicted at ``apply_us`` with the commands
-        the simulator holds."""
+        the simulator holds. Then the law's observer learns from ``got`` itself, at its own
+        time, against its prediction from the last tick's state (not from the predicted one:
+        :meth:`flight.laws.ControlLaw.observe`)."""
         self.last_tick_us = got.time_usec
-        if apply_us > got.time_usec and self.schedule.sent and got.finite:
-            return self.schedule.predict_to(got.x, got.time_usec, apply_us, self.law.predictor)
-        return got.x
+        self._predicted = bool(apply_us > got.time_usec and self.schedule.sent and got.finite)
+        if not self._predicted:
+            self.measured = None
+            return got.x
+        law = self.law
+        if self.measured is not None and law.predictor is not None:
+            x_last, last_us = self.measured
+            if last_us < got.time_usec:
+                predicted = self.schedule.predict_to(x_last, last_us, got.time_usec, law.predictor)
+                law.observe(got.x, predicted, (got.time_usec - last_us) * 1e-6)
+        self.measured = (got.x, got.time_usec)
+        return self.schedule.predict_to(got.x, got.time_usec, apply_us, law.predictor)
 
     def solve(
         self,
@@ -111,7 +127,8 @@ class Pilot:
             sampled = SampledReference(reference)
             x_plan = self.plans.plan_state(x) if law.plans_from_tube else None
             u_prev = self.plans.u_prev(self.u_applied, law.trim_u)
-            result = law.control(x, sampled, apply_us * 1e-6, u_prev, x_plan=x_plan)
+            learn = not self._predicted
+            result = law.control(x, sampled, apply_us * 1e-6, u_prev, x_plan=x_plan, learn=learn)
             ref_now = sampled.position(state_us * 1e-6)  # the reference at the state's time
             u = result.u
         if not armed or u is None:

@@ -24,6 +24,7 @@ from messages.dialect import mavlink as mav
 Predictor = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 
 SENT_MEMORY_US = 10**6  # commands older than this before the newest state are forgotten
+HELD_KEPT = 256  # held commands kept before those past SENT_MEMORY_US are dropped
 FIRST_STATE_INTERVAL_S = 0.02  # assumed spacing of published states until two are seen
 
 
@@ -86,7 +87,10 @@ class CommandSchedule:
         self.period_us = round(period_s * 1e6)
         self.min_lead_us = round(min_lead_s * 1e6)
         self.predict = predict
-        self.sent: list[Command] = []  # oldest first
+        self.sent: list[Command] = []  # the ticks' commands, oldest first: the grid
+        # every command sent, the inner loop's too: sim time us -> the rotor speeds (8,) rad/s
+        # the sim holds from then (a later one for the same time replaces it, as in the sim)
+        self.held: dict[int, np.ndarray] = {}
         self.state_interval_s = FIRST_STATE_INTERVAL_S  # measured spacing of published states
 
     @property
@@ -96,16 +100,28 @@ class CommandSchedule:
 
     def clear(self) -> None:
         self.sent.clear()
+        self.held.clear()
 
     def observe_state(self, state_us: int, previous_us: int | None) -> None:
         """Measure the state spacing (capped at one period) from consecutive state times."""
         if previous_us is not None and state_us > previous_us:
             self.state_interval_s = min((state_us - previous_us) * 1e-6, self.period_s)
 
+    def hold(self, command: Command) -> None:
+        """``command`` went out: the sim holds its rotor speeds from its time (what
+        :meth:`predict_to` replays); those older than :data:`SENT_MEMORY_US` before it are
+        forgotten."""
+        self.held[command.time_usec] = command.u
+        if len(self.held) > HELD_KEPT:
+            oldest = command.time_usec - SENT_MEMORY_US
+            self.held = {t: u for t, u in self.held.items() if t >= oldest}
+
     def record(self, apply_us: int, u: np.ndarray, state_us: int) -> None:
-        """A command sent for ``apply_us``, answering the state of ``state_us``."""
+        """A command sent for ``apply_us``, answering the state of ``state_us`` (held from
+        then, until one sent for the same time replaces it)."""
         self.sent = [c for c in self.sent if c.time_usec >= state_us - SENT_MEMORY_US]
         self.sent.append(Command(apply_us, u))
+        self.hold(self.sent[-1])
 
     def plan(self, state_us: int, t_rx_s: float, sim_waiting: bool, armed: bool) -> TickPlan:
         """When the command answering the state of ``state_us`` (received at wall ``t_rx_s``)
@@ -143,18 +159,20 @@ class CommandSchedule:
         self, x: np.ndarray, t_from_us: int, t_to_us: int, predict: Predictor | None = None
     ) -> np.ndarray:
         """State at ``t_to_us`` from ``x`` at ``t_from_us``, replaying the rotor speeds the
-        sim holds: the commands already sent, each from its application time. ``predict``:
+        sim holds: every command already sent (:meth:`hold`: the inner loop's too), each
+        from its application time. ``predict``:
         the law's own prediction model (``ControlLaw.predictor``; the offset-free MPC's has
         its disturbance estimate: a nominal prediction biases the state it solves for by the
         disturbance's effect over the lead, a steady offset); None: the schedule's."""
         predict = predict or self.predict
-        u = self.sent[0].u
-        for c in self.sent:
-            if c.time_usec <= t_from_us:
-                u = c.u
+        held = sorted(self.held.items())
+        u = held[0][1]
+        for time_us, held_u in held:
+            if time_us <= t_from_us:
+                u = held_u
         t = t_from_us
-        for c in self.sent:
-            if t < c.time_usec < t_to_us:
-                x = predict(x, u, (c.time_usec - t) * 1e-6)
-                t, u = c.time_usec, c.u
+        for time_us, held_u in held:
+            if t < time_us < t_to_us:
+                x = predict(x, u, (time_us - t) * 1e-6)
+                t, u = time_us, held_u
         return predict(x, u, (t_to_us - t) * 1e-6) if t_to_us > t else x

@@ -8,7 +8,9 @@ Truth is sampled every ``truth_period_s`` (default 20 ms, the >= 50 Hz of the is
 the 0.2 s grid, the state it answers is the plant's ``lead_s`` earlier, and the controller
 solves for that state predicted to the apply time by the fc's own real-time predictor
 (flight.rt_schedule.CommandSchedule.predict_to with the law's own predictor, as the fc; with
-``rt_model`` False, or a law without one, flight.run's RK4 nominal model: the fc before).
+``rt_model`` False, or a law without one, flight.run's RK4 nominal model: the fc before). The
+law's observer learns from the measured states, each against its prediction from the last
+(flight.pilot, as the fc).
 """
 
 from __future__ import annotations
@@ -138,11 +140,20 @@ def fly(
     record(p.state())
     x = measured(p.published_state())
     state_us = 0
+    last: tuple[np.ndarray, int] | None = None  # the last tick's measured state and its time
     for k in range(round(duration_s / DT)):
         apply_us = round(k * DT * 1e6)
+        learn = True
         if apply_us > state_us and schedule.sent:
-            x = schedule.predict_to(x, state_us, apply_us, law.predictor if rt_model else None)
-        u = law.control(x, sample, k * DT, u_prev).u
+            predictor = law.predictor if rt_model else None
+            if predictor is not None:
+                if last is not None:
+                    x_last, last_us = last
+                    predicted = schedule.predict_to(x_last, last_us, state_us, predictor)
+                    law.observe(x, predicted, (state_us - last_us) * 1e-6)
+                last, learn = (x, state_us), False
+            x = schedule.predict_to(x, state_us, apply_us, predictor)
+        u = law.control(x, sample, k * DT, u_prev, learn=learn).u
         schedule.record(apply_us, u, state_us)
         p.set_rotor_speeds(u)
         rot.append(u)

@@ -9,6 +9,7 @@ flight.link_watch), the vehicle view (flight.vehicle_view) and the texts' rate l
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -27,6 +28,7 @@ from flight.commands import (
     decode_command,
     execute,
 )
+from flight.config import load_controller_config
 from flight.effects import Speaker, info, refusal
 from flight.failsafes import (
     GCS_LOST,
@@ -45,12 +47,14 @@ from flight.fc_messages import (
 )
 from flight.fence_guard import mission_refusal, upload, watch
 from flight.horizon import SampledReference, reference_horizon
+from flight.laws import build_laws
+from flight.linearize import discrete_model
 from flight.link_watch import watch_links
 from flight.mpc import ControlResult
 from flight.pilot import Pilot
 from flight.plan_book import Plan, PlanBook
 from flight.reference import GotoReference, HoldReference, MissionReference, Shifted
-from flight.rt_schedule import CommandSchedule
+from flight.rt_schedule import Command, CommandSchedule
 from flight.setpoint import fly_to
 from flight.state_intake import ReceivedState, arrival, state_clock
 from flight.vehicle_view import VehicleView
@@ -116,7 +120,10 @@ class FakeLaw:
     def disturbance(self):
         return None
 
-    def control(self, x, reference, t_s, u_prev, x_plan=None):
+    def observe(self, x, predicted, duration_s):
+        """(No observer: nothing learnt.)"""
+
+    def control(self, x, reference, t_s, u_prev, x_plan=None, learn=True):
         reference_horizon(reference, t_s, self.horizon_steps, self.period_s, np.zeros(26))
         self.calls.append((t_s, u_prev.copy(), x_plan))
         return ControlResult(np.full(8, 500.0), None, "solved", False, "solved", 1.0, 0.0, 0.0, 3)
@@ -361,6 +368,43 @@ def test_the_inner_loop_starts_from_the_state_the_law_planned_from(plans_from_tu
         assert np.all(x_plan == X + 0.5) and np.all(x_tick == X + 0.5)
     else:
         assert x_plan is None and x_tick is X
+
+
+def test_in_real_time_the_observer_learns_each_measured_state_not_the_predicted_one():
+    """Real time, the offset-free MPC: a tick solves for the state predicted at its
+    command's time, but its observer folds in the measured state, at its own time, against
+    the prediction from the last tick's measured state over the commands the sim held (the
+    inner loop's too); the solve does not learn again. Learning from the predicted state fed
+    the estimate back into its own measurement: in ``up --realtime`` on sensors the spiral
+    tracked 8.0 mm against 2.5 mm on the truth (2.5 mm now)."""
+    vehicle = load_vehicle()
+    dm = discrete_model(vehicle, 0.2)
+    law = build_laws(dm, load_controller_config(), vehicle)["mpc"]
+    schedule = CommandSchedule(0.2, 0.08, lambda x, u, duration_s: pytest.fail("nominal"))
+    pilot = Pilot({"mpc": law}, "mpc", schedule, PlanBook(None, ACT_US, PERIOD_US, False))
+    hold = Shifted(HoldReference([0.0, 0.0, 1.0]), 0.0)
+    rng = np.random.default_rng(5)
+
+    def tick(state_us, apply_us, x):
+        got = ReceivedState(replace(STATE, time_usec=state_us), x, 0.0)
+        solved = pilot.solve(pilot.begin_tick(got, apply_us), state_us, apply_us, True, hold,
+                             x[[0, 2, 4]])  # fmt: skip
+        pilot.sent(solved.command)
+
+    observer = law.mpc.observer
+    tick(0, 0, dm.trim.x)  # the first command: nothing to predict, learnt as in lockstep
+    x1 = dm.trim.x + rng.normal(0.0, 1e-3, 26)
+    tick(110_000, 200_000, x1)
+    pilot.sent(Command(120_000, dm.trim.u + 5.0))  # an inner-loop command the sim holds
+    assert not np.any(observer.estimate)  # no measured pair yet
+    x2 = dm.trim.x + rng.normal(0.0, 1e-3, 26)
+    twin = copy.deepcopy(observer)
+    predicted = schedule.predict_to(x1, 110_000, 305_000, law.predictor)
+    twin.observe(x2, predicted, 0.195)
+    tick(305_000, 400_000, x2)
+    assert np.any(observer.estimate) and np.array_equal(observer.estimate, twin.estimate)
+    pilot.forget()
+    assert pilot.measured is None and not schedule.held
 
 
 # ------------------------------------------------------- setpoints, commands

@@ -57,6 +57,32 @@ def test_observer_recovers_a_constant_disturbance_of_the_linear_plant():
     np.testing.assert_allclose(obs.model_disturbance(), bd @ obs.estimate)
 
 
+def test_observer_learns_measured_states_at_any_interval():
+    """Real time: states 190-215 ms apart (not the 0.2 s tick), each observed against the
+    model's prediction from the last with the estimate: the estimate converges at
+    exp(-interval / tau) per state, as the tick-by-tick update does at its own dt."""
+    tau = 1.0
+    obs = DisturbanceObserver(DM, time_constant_s=tau, max_innovation=5.0)
+    truth = DisturbanceObserver(DM, time_constant_s=tau, max_innovation=5.0)
+    rng = np.random.default_rng(4)
+    truth.estimate = d_true = rng.normal(0.0, 0.2, 13)
+    x = DM.trim.x.copy()
+    u = DM.trim.u + 3.0 * np.sin(np.arange(8))
+    error = np.abs(d_true).max()
+    for _ in range(30):
+        interval_s = rng.integers(190_000, 215_000) * 1e-6
+        x_next = truth.predict(x, u, interval_s)  # the plant: the model with d_true
+        est = obs.observe(x_next, obs.predict(x, u, interval_s), interval_s)
+        error *= np.exp(-interval_s / tau)
+        np.testing.assert_allclose(np.abs(est - d_true).max(), error, rtol=1e-6, atol=1e-12)
+        x = x_next
+    x_bad = x.copy()
+    x_bad[3] = np.nan
+    assert np.array_equal(obs.observe(x_bad, x, 0.2), est)  # skipped
+    obs.observe(x + 10.0, x, 0.2)  # not a constant disturbance: a restart
+    assert obs.restarts == 1 and not np.any(obs.estimate)
+
+
 def test_observer_restarts_on_a_gap_and_skips_non_finite_states():
     obs = DisturbanceObserver(DM, time_constant_s=1.0, max_innovation=5.0)
     x, u = DM.trim.x.copy(), DM.trim.u.copy()
