@@ -197,7 +197,8 @@ class SimCase:
         frames = []
         for sensed in self._sensed:
             imu, mocap = self.sensors.measure(sensed, now_us)
-            effects.append(encode_imus(imu))
+            if imu:  # (a step that diverged before the IMU's next sample has none)
+                effects.append(encode_imus(imu))
             self._imu_since_tick += len(imu)
             frames += mocap
         self._sensed.clear()

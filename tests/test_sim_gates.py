@@ -181,6 +181,28 @@ def test_realtime_slices_publish_the_state_at_its_rate_and_the_escs_time_out():
     assert texts(back) == ["sim: commands back"]
 
 
+def test_a_realtime_divergence_on_sensors_sends_no_empty_batch():
+    """Real time on sensors: a slice that diverges at its first physics step, before its
+    first IMU sample (5 ms into the flight; the 250 Hz IMU's next is at 8 ms), has no IMU
+    batch, not an empty one (the sim's shell crashed on it: IndexError in _emit, the compose
+    stack's sim after its flight diverged)."""
+    case = case_of(mode="realtime", sensors="simulated")
+    gate = RealtimeGate()
+    gate.command(case, trim_command(case, 0), W_MAX, now_us=0, wall_s=10.0)
+    gate.apply_due(case, 0)
+    first = gate.run_slice(case, wall_s=10.0) + gate.end_slice(case)
+    assert "HIGHRES_IMU" in [m.get_type() for e in first if isinstance(e, list) for m in e]
+    s = case.plant.state()
+    up = np.array([0.0, 0.0, 100.0])  # everything far above the geofence
+    case.plant.set_state(
+        dataclasses.replace(s, quad_pos=s.quad_pos + up, payload_pos=s.payload_pos + up)
+    )
+    effects = gate.run_slice(case, wall_s=10.0)
+    assert case.status == mav.TANDEM_SIM_STATUS_DIVERGED
+    assert any(t.startswith("DIVERGED t=0.00") for t in texts(effects))
+    assert all(e for e in effects if isinstance(e, list))  # every batch holds a frame
+
+
 def test_a_reset_parks_the_case_as_at_a_fresh_start():
     case = case_of(sensors="simulated")
     gate = LockstepGate(TimingConfig(sensors="simulated"), now_s=0.0)
