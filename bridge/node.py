@@ -439,6 +439,7 @@ class MavlinkBridge:
             wall_s=time.time(),
             mode=self.vehicle.life.reported_mode(),
             armed=self.vehicle.life.armed,
+            controller_heard=self.tune.controller is not None,
             errors_comm=sum(link.bad_bytes + link.dropped for link in self.links),
             home=self.home,
             rotor_speed_max=self.settings.vehicle.rotor_speed_max,

@@ -70,6 +70,7 @@ class Status:
     wall_s: float  # Unix time (SYSTEM_TIME)
     mode: Px4Mode  # the mode clients see
     armed: bool
+    controller_heard: bool  # the fc's TANDEM_CONTROLLER_STATUS heard (it is ticking)
     errors_comm: int  # the links' bad bytes and dropped frames
     home: HomeProjection
     rotor_speed_max: float  # rad/s (VFR_HUD throttle)
@@ -118,7 +119,7 @@ def build(view: BusView, message_id: int, st: Status):
             return None
         return _posed(name, pose, state, view, st)
     if name == "SYS_STATUS":
-        return telemetry.sys_status(view.live(now), errors_comm=st.errors_comm)
+        return telemetry.sys_status(view.live(now), st.controller_heard, errors_comm=st.errors_comm)
     if name == "EXTENDED_SYS_STATE":
         return telemetry.extended_sys_state(st.armed)
     if name == "HOME_POSITION":

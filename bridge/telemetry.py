@@ -308,10 +308,15 @@ def gps_global_origin(home: HomeProjection, time_usec: int = 0):
     )
 
 
-def sys_status(live: bool, drop_rate_comm: int = 0, errors_comm: int = 0):
+def sys_status(
+    live: bool, controller_heard: bool = True, drop_rate_comm: int = 0, errors_comm: int = 0
+):
     """SYS_STATUS: every sensor present and enabled; healthy only while the state is ``live``
-    (fresh and not diverged). Battery: none (-1)."""
+    (fresh and not diverged), PREARM_CHECK only once the fc's controller has reported too (as
+    PX4's pre-arm check fails until its controllers run). Battery: none (-1)."""
     health = SENSORS if live else 0
+    if not controller_heard:
+        health &= ~mav.MAV_SYS_STATUS_PREARM_CHECK
     return mav.MAVLink_sys_status_message(
         SENSORS,
         SENSORS,

@@ -65,7 +65,7 @@ def _state(sim_status=mav.TANDEM_SIM_STATUS_RUNNING) -> SimStateArrays:
 
 def _status(now_s: float) -> streams.Status:
     return streams.Status(
-        now_s=now_s, wall_s=1.7e9, mode=px4.LOITER, armed=True, errors_comm=3,
+        now_s=now_s, wall_s=1.7e9, mode=px4.LOITER, armed=True, controller_heard=True, errors_comm=3,
         home=HomeProjection(47.0, 8.0, 400.0), rotor_speed_max=800.0,
         sw_version=(1, 2, 3), sysid=1,
     )  # fmt: skip

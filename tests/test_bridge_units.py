@@ -180,6 +180,9 @@ def test_sys_status_health_follows_liveness():
         assert m.onboard_control_sensors_enabled & need == need
     assert live.onboard_control_sensors_health & need == need
     assert stale.onboard_control_sensors_health == 0
+    # live, but the fc's controller not heard yet: the sensors healthy, the pre-arm check not
+    unticked = telemetry.sys_status(True, controller_heard=False).onboard_control_sensors_health
+    assert unticked & need == need & ~mav.MAV_SYS_STATUS_PREARM_CHECK
 
 
 def test_autopilot_version_announces_what_mavsdk_needs():
