@@ -73,8 +73,8 @@ def heard_s(config: Path, logs: Path) -> dict[str, float]:
     with open_session(config) as session, launcher.Stack(logs) as stack:
         t0 = time.monotonic()
         common = ["--config", str(config)]
-        stack.start("sim", "tandem-sim", common)
-        stack.start("fc", "tandem-fc", ["run", *common])
+        stack.start("sim", "tandem-sim", common, loop=True)
+        stack.start("fc", "tandem-fc", ["run", *common], loop=True)
         stack.start("recorder", "tandem-recorder", [*common, "--out", str(logs / "rec")])
         while len(heard) < len(NODES) and time.monotonic() - t0 < 120:
             for node in NODES:

@@ -71,7 +71,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def _run(args: argparse.Namespace) -> int:
     """Every file checked, then the bus opened beside the node's imports and build."""
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(message)s")
-    bus_cfg = _checked_bus_config(args)  # a bad value fails here, without a session
+    bus_cfg, loop_cpu = _checked_bus_config(args)  # a bad value fails here, without a session
     dump_stacks_on_abort()
     from messages.codec import Codec
     from messages.keys import FLIGHT_CONTROLLER
@@ -80,13 +80,14 @@ def _run(args: argparse.Namespace) -> int:
     with BusOpening(bus_cfg, Codec(*FLIGHT_CONTROLLER)) as opening:
         from flight.run import run  # (the node stack: ~1 s of imports)
 
-        code = run(args, opening)
+        code = run(args, opening, loop_cpu)
     exit_now(code)  # closed and written: no module teardown (0.4-1 s with numba loaded)
 
 
 def _checked_bus_config(args: argparse.Namespace):
     """The fc's BusConfig (the command line's endpoints; may read the truth when it flies on
-    it), after :func:`_check_config` of every file."""
+    it) and its loop CPU (common.loop_cpu), after :func:`_check_config` of every file."""
+    from common.loop_cpu import loop_cpu_for
     from common.timing import load_timing
     from messages.config import load_bus_config
 
@@ -98,7 +99,7 @@ def _checked_bus_config(args: argparse.Namespace):
     )
     if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
         bus_cfg = bus_cfg.with_reader("flight")
-    return bus_cfg
+    return bus_cfg, loop_cpu_for(timing)
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Literal
 
 from common.config import ConfigError
 from common.geofence import FenceParams, load_fence_params
+from common.loop_cpu import pin_threads
 from common.reach import load_reach
 from common.timing import load_timing
 from common.vehicle import load_vehicle
@@ -185,15 +186,17 @@ def build_fence(params: FenceParams, reach) -> FenceGuard:
     return FenceGuard(params.action, params.max_hor_dist_m, params.max_ver_dist_m, reach[1])
 
 
-def run(args, opening: BusOpening) -> int:
-    """Build the node while ``opening`` (the fc's bus, flight.__main__) opens, then fly
-    it until a signal; each warm campaign case (LOAD_CASE) gets a node built afresh."""
+def run(args, opening: BusOpening, loop_cpu: int | None = None) -> int:
+    """Build the node while ``opening`` (the fc's bus, flight.__main__) opens, pin it to
+    ``loop_cpu`` (common.loop_cpu), then fly it until a signal; each warm campaign case
+    (LOAD_CASE) gets a node built afresh."""
     builder = flight_node_builder(args.config, args.preset, args.controller, args.mode, args.speed)
     bus = opening.result()
     build = lambda: build_flight_node(  # noqa: E731
         args.config, bus, args.preset, args.controller, args.mode, args.speed
     )
     nodes = [builder(bus)]
+    pin_threads(loop_cpu)  # built: the lockstep loop's CPU from here on
     stopping = threading.Event()
 
     def on_signal(*_) -> None:

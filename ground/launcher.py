@@ -26,6 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from common.loop_cpu import ENV as LOOP_CPU_ENV
+from common.loop_cpu import claim_loop_cpu
+
 MAX_RESTARTS = 5
 RESTART_DELAY_S = (1.0, 2.0, 4.0, 8.0, 16.0)  # before restart 1, 2, ...
 REQUIRED, RESTART, OPTIONAL = "required", "restart", "optional"
@@ -80,6 +83,7 @@ class Stack:
         self.children: dict[str, _Child] = {}
         self._logs: list[IO[bytes]] = []
         self._read_to: dict[str, int] = {}  # name -> bytes of its log :meth:`new_lines` has read
+        self._loop_cpu: str | None = None  # TANDEM_LOOP_CPU of its loop nodes, once chosen
 
     @property
     def procs(self) -> dict[str, subprocess.Popen]:
@@ -108,12 +112,25 @@ class Stack:
         policy: str = REQUIRED,
         env: dict[str, str] | None = None,
         stop_last: bool = False,
+        loop: bool = False,
     ):
         """Start ``script args`` as child ``name`` under ``policy`` (required/restart/optional);
         ``script``: a console script's name, or an executable's absolute path; ``env``:
         variables added to this process's environment; ``stop_last``: :meth:`stop` stops it
         after the others (a viewer the recorder streams to: stopped first, it leaves the
-        recorder's last flush hanging until the SIGKILL)."""
+        recorder's last flush hanging until the SIGKILL); ``loop``: a node of the lockstep
+        loop (the simulator, the fc), given this stack's loop CPU (common.loop_cpu)."""
+        if not loop:
+            return self._start(name, script, args, policy, env, stop_last)
+        if self._loop_cpu is not None:
+            env = {**(env or {}), LOOP_CPU_ENV: self._loop_cpu}
+            return self._start(name, script, args, policy, env, stop_last)
+        with claim_loop_cpu() as cpu:  # held until the claim shows in this node's environ
+            self._loop_cpu = cpu
+            env = {**(env or {}), LOOP_CPU_ENV: cpu}
+            return self._start(name, script, args, policy, env, stop_last)
+
+    def _start(self, name, script, args, policy, env, stop_last) -> subprocess.Popen:
         proc = self._spawn(name, script, args, env)
         self.children[name] = _Child(script, list(args), policy, proc, env=env, stop_last=stop_last)
         return proc

@@ -135,10 +135,10 @@ def start_stack(o: StackOptions, stack: launcher.Stack, say: Say = eprint) -> tu
     if offset:
         say(f"ports moved by {offset} (--port-offset): other commands need it too")
     env = {role: ports.node_env(o.config, role, offset) for role in ("simulator", "flight")}
-    stack.start("sim", "tandem-sim", [*common, *preset_args], env=env["simulator"])
+    stack.start("sim", "tandem-sim", [*common, *preset_args], env=env["simulator"], loop=True)
     fc_args = ["run", *common, *preset_args]
     fc_args += ["--controller", o.controller] if o.controller else []
-    stack.start("fc", "tandem-fc", fc_args, env=env["flight"])
+    stack.start("fc", "tandem-fc", fc_args, env=env["flight"], loop=True)
     record = list(config)
     if o.viewer:
         web = o.viewer_port + offset

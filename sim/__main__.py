@@ -8,6 +8,7 @@ import signal
 import sys
 
 from common.config import ConfigError, config_path
+from common.loop_cpu import loop_cpu_for, pin_threads
 from common.process_exit import dump_stacks_on_abort, exit_now
 from common.timing import load_timing
 from common.vehicle import load_vehicle
@@ -44,6 +45,7 @@ def main(argv=None) -> int:
     try:
         vehicle = load_vehicle(args.config)
         timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
+        loop_cpu = loop_cpu_for(timing)
         sim_cfg = load_sim_config(args.config)
         if timing.sensors == "simulated":
             sim_cfg.sensors.check_timing(timing, str(config_path(args.config, "sim.toml")))
@@ -77,6 +79,7 @@ def main(argv=None) -> int:
         node = SimNode(
             plant, vehicle, timing, sim_cfg.node, bus, config_dir=args.config, stall_dumps=True
         )
+        pin_threads(loop_cpu)  # built: the lockstep loop's CPU from here on
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: node.stop())
         node.run()

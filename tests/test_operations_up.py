@@ -8,8 +8,10 @@ and interrupted, then its fc killed mid-flight (``fly`` and ``up`` both name it,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -20,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.loop_cpu import ENV as LOOP_CPU_ENV
 from ground.launcher import error_quote
 from tests.sil import BIN, ROOT, gcs, make_config_dir
 
@@ -297,6 +300,19 @@ def test_port_offsets_move_every_endpoint_and_refuse_nonsense(monkeypatch):
     assert "tcp/127.0.0.1:7572" in env["TANDEM_BUS_CONNECT"].split(",")
 
 
+def _thread_cpus(up_stderr: str) -> dict[str, set[tuple[int, ...]]]:
+    """The CPUs each node's threads may run on, per node of the ``stack up: sim (pid N), ...``
+    line of ``up_stderr``."""
+    line = next(x for x in up_stderr.splitlines() if x.startswith("stack up:"))
+    out: dict[str, set[tuple[int, ...]]] = {}
+    for node, pid in re.findall(r"(\w+) \(pid (\d+)\)", line):
+        out[node] = set()
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+                out[node].add(tuple(sorted(os.sched_getaffinity(int(task.name)))))
+    return out
+
+
 def test_two_stacks_side_by_side_with_one_offset(tmp_path):
     """The same config directory, a second stack moved by --port-offset: both up, each heard
     by the commands given the same offset, a flight on the second completes."""
@@ -315,6 +331,7 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=open(errs[-1], "w"),  # noqa: SIM115 (closed with the process)
+                env={k: v for k, v in os.environ.items() if k != LOOP_CPU_ENV},  # up's choice
             )
         )
         deadline = time.monotonic() + 150
@@ -335,6 +352,17 @@ def test_two_stacks_side_by_side_with_one_offset(tmp_path):
         fly = gcs(cfg, "fly", "spiral", "--duration", "3", "--json", "--port-offset", offset)
         assert fly.returncode == 0, fly.stderr
         assert all(p.poll() is None for p in procs)
+        # each lockstep loop (sim + fc, every thread) on a CPU of its own, the recorders free
+        cpus = sorted(os.sched_getaffinity(0))
+        loops = [_thread_cpus(e.read_text()) for e in errs]
+        for loop in loops:
+            assert loop["recorder"] == {tuple(cpus)}, loop  # not pinned
+            assert loop["sim"] == loop["fc"] and len(loop["sim"]) == 1, loop  # one mask for all
+        (first,), (second,) = loops[0]["sim"], loops[1]["sim"]
+        if len(cpus) > 1:
+            assert len(first) == len(second) == 1 and first != second, loops
+        else:
+            assert first == second == tuple(cpus)
     finally:
         for p in procs:
             if p.poll() is None:

@@ -376,8 +376,8 @@ def _start(stack: launcher.Stack, config: Path, recordings: Path, name: str | No
     """The three nodes; the recorder writes ``<recordings>/<name>.rrd`` (None: a file per
     flight, a warm stack's)."""
     common = ["--config", str(config)]
-    stack.start("sim", "tandem-sim", common)
-    stack.start("fc", "tandem-fc", ["run", *common])
+    stack.start("sim", "tandem-sim", common, loop=True)
+    stack.start("fc", "tandem-fc", ["run", *common], loop=True)
     named = [] if name is None else ["--name", name]
     stack.start("recorder", "tandem-recorder", [*common, "--out", str(recordings), *named])
 
