@@ -93,13 +93,14 @@ def _checked_bus_config(args: argparse.Namespace):
 
     _check_config(args)
     timing = load_timing(args.config, args.preset).overridden(args.mode, args.speed)
+    loop_cpu = loop_cpu_for(timing)
     bus_cfg = load_bus_config(args.config, node="flight").with_endpoints(
         listen=tuple(args.listen.split(",")) if args.listen else None,
         connect=tuple(args.connect.split(",")) if args.connect else None,
     )
     if timing.sensors == "truth":  # bus.toml's readers table withholds it otherwise
         bus_cfg = bus_cfg.with_reader("flight")
-    return bus_cfg, loop_cpu_for(timing)
+    return bus_cfg, loop_cpu
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ import pytest
 
 from common.config import ConfigError
 from common.loop_cpu import ENV, choose_loop_cpu, loops_per_cpu, parse_loop_cpu
+from tests.sil import make_config_dir
 
 BIN = Path(sys.executable).parent
 CPUS = sorted(os.sched_getaffinity(0))
@@ -75,23 +76,29 @@ def test_a_new_stack_gets_a_cpu_no_running_loop_holds(monkeypatch):
     if len(CPUS) < 2:
         assert choose_loop_cpu() == "none"
         return
-    first = choose_loop_cpu()
-    holder = subprocess.Popen(["sleep", "30"], env={**os.environ, ENV: first})
+    # the highest CPU (the choice among equals) held by more loops than any stack has
+    crowded = str(CPUS[-1])
+    holders = [
+        subprocess.Popen(["sleep", "30"], env={**os.environ, ENV: crowded}) for _ in range(8)
+    ]
     try:
-        second = choose_loop_cpu()
-        assert second != first and int(second) in CPUS
+        chosen = choose_loop_cpu()
+        assert chosen != crowded and int(chosen) in CPUS, (chosen, loops_per_cpu())
     finally:
-        holder.kill()
-        holder.wait()
+        for holder in holders:
+            holder.kill()
+            holder.wait()
     monkeypatch.setenv(ENV, "none")
     assert choose_loop_cpu() == "none"  # the caller's own choice wins
 
 
 @pytest.mark.parametrize("node", [["tandem-sim", "--check-config"], ["tandem-fc", "run"]])
-def test_a_bad_value_stops_a_node_with_exit_2_naming_it(node):
+def test_a_bad_value_stops_a_node_with_exit_2_naming_it(node, tmp_path):
+    config = make_config_dir(tmp_path)  # with its key ring: nothing else to refuse
     env = {**os.environ, ENV: "banana"}
     out = subprocess.run(
-        [str(BIN / node[0]), *node[1:]], env=env, capture_output=True, text=True, timeout=60
-    )
+        [str(BIN / node[0]), *node[1:], "--config", str(config)],
+        env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
     assert out.returncode == 2, out.stderr
     assert ENV in out.stderr and "Traceback" not in out.stderr
