@@ -5,17 +5,16 @@ the inner loop, 3,000 in a 30 s flight) wakes the other process. Left to the sch
 cores they run on different CPUs, so every wake-up crosses cores (an inter-processor interrupt;
 in a VM an exit to the hypervisor), and both processes spent ~30 % of their busy time in the
 put's ``writev`` (py-spy, docs/BENCHMARKS.md "Session 21"). On one core the turn-taking costs
-nothing in parallelism, and the default stack's 30 s spiral took 2.2-2.9 s of wall instead of
-3.7-4.1 s. With one exchange per tick (the paper's held command) it gains nothing, so a node
+nothing in parallelism: the default stack's 30 s spiral took a median 2.66 s of wall instead
+of 3.49 s. With one exchange per tick (the paper's held command) it gains nothing, so a node
 pins itself only in lockstep with more than one command per tick.
 
 Whoever starts a stack (:mod:`ground.launcher`, the tests' nodes) chooses the CPU
 (:func:`claim_loop_cpu`: of the CPUs this process may use, the one the fewest running loops
 hold) and hands it to both nodes in ``TANDEM_LOOP_CPU``; each node checks it at its start
-(:func:`loop_cpu_for`) and pins its threads once it is built (:func:`pin_threads`: pinned from
-the start, the two nodes' imports and set-up shared one core, and the stack took ~0.5 s longer
-to come up). Set
-``TANDEM_LOOP_CPU`` in the environment to choose yourself: a CPU number, or ``none``.
+(:func:`loop_cpu_for`) and pins its threads once it is built (:func:`pin_threads`; pinned from
+the start, the two nodes' imports and set-up shared one core and the stack came up ~0.5 s
+later). Set ``TANDEM_LOOP_CPU`` yourself to choose: a CPU number, or ``none``.
 """
 
 from __future__ import annotations
