@@ -32,13 +32,14 @@ from common.timing import TimingConfig
 
 ENV = "TANDEM_LOOP_CPU"
 OFF = "none"
+PINNABLE = hasattr(os, "sched_setaffinity")  # Linux; elsewhere nothing is pinned
 
 
 def parse_loop_cpu(value: str) -> int | None:
-    """``TANDEM_LOOP_CPU``'s value: a CPU this process may use, or None (``none`` or empty);
-    ConfigError naming the variable otherwise."""
+    """``TANDEM_LOOP_CPU``'s value: a CPU this process may use, or None (``none``, empty, or
+    no CPU affinity on this system); ConfigError naming the variable otherwise."""
     text = value.strip()
-    if text in ("", OFF):
+    if text in ("", OFF) or not PINNABLE:
         return None
     allowed = sorted(os.sched_getaffinity(0))
     if not text.isdigit() or int(text) not in allowed:
@@ -86,6 +87,8 @@ def choose_loop_cpu() -> str:
     highest, away from CPU 0's interrupts)."""
     if ENV in os.environ:
         return os.environ[ENV]
+    if not PINNABLE:
+        return OFF
     allowed = sorted(os.sched_getaffinity(0))
     if len(allowed) < 2:
         return OFF
