@@ -4,6 +4,7 @@ the lockstep exchange reaches its addressee only, read on the reader's own threa
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -52,11 +53,16 @@ def wait_for(q: queue.Queue, timeout: float = 5.0):
     return q.get(timeout=timeout)[0]
 
 
-def drops_of(bus: Bus, key: str, timeout: float = 5.0) -> dict:
+def drops_of(bus: Bus, key: str, inbox: NodeInbox | None = None, timeout: float = 5.0) -> dict:
     """``bus``'s drop counts of ``key`` once there are any (frames of two senders come on two
-    links: the other's frame may be in before this one is refused), else {}."""
+    links: the other's frame may be in before this one is refused), else {}. ``inbox``: the
+    FIFO inbox that refuses it, read meanwhile (its frames are decoded, and refused, only as
+    they are read: one that came after the frame the test waited for is still unread)."""
     deadline = time.monotonic() + timeout
     while key not in bus.drops and time.monotonic() < deadline:
+        if inbox is not None:
+            with contextlib.suppress(queue.Empty):
+                inbox.get_nowait()
         time.sleep(0.01)
     return bus.drops.get(key, {})
 
@@ -110,7 +116,7 @@ def test_an_addressed_frame_it_does_not_take_is_counted(mesh):
         assert inbox.get(timeout=5.0).time_usec == 2000  # the frames before it were refused
         assert drops_of(mesh["sim"], keys.key(*FC, "HEARTBEAT", SIM)) == {"not_taken": 1}
         statustext = keys.key(*REC, "STATUSTEXT", SIM)  # not its sender
-        assert drops_of(mesh["sim"], statustext) == {"not_taken": 1}
+        assert drops_of(mesh["sim"], statustext, inbox) == {"not_taken": 1}
     finally:
         inbox.close()
 
@@ -123,7 +129,7 @@ def test_a_role_the_table_refuses_is_dropped_addressed_too(mesh):
         mesh["fc"].publish(command(4000), to=SIM)
         assert inbox.get(timeout=5.0).time_usec == 4000
         refused = keys.key(*REC, "HIL_ACTUATOR_CONTROLS", SIM)
-        assert drops_of(mesh["sim"], refused) == {"role": 1}
+        assert drops_of(mesh["sim"], refused, inbox) == {"role": 1}
     finally:
         inbox.close()
 
