@@ -108,3 +108,21 @@ def claim_loop_cpu() -> Iterator[str]:
             yield choose_loop_cpu()
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+class StackLoopCpu:
+    """One stack's loop CPU: claimed when its first loop node starts, the same for the rest."""
+
+    def __init__(self) -> None:
+        self.value: str | None = None  # TANDEM_LOOP_CPU, once claimed
+
+    @contextlib.contextmanager
+    def environment(self, env: dict[str, str]) -> Iterator[dict[str, str]]:
+        """``env`` with this stack's ``TANDEM_LOOP_CPU``: start the node inside the block (the
+        first one under :func:`claim_loop_cpu`'s lock)."""
+        if self.value is not None:
+            yield {**env, ENV: self.value}
+            return
+        with claim_loop_cpu() as cpu:
+            self.value = cpu
+            yield {**env, ENV: cpu}

@@ -26,8 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from common.loop_cpu import ENV as LOOP_CPU_ENV
-from common.loop_cpu import claim_loop_cpu
+from common.loop_cpu import StackLoopCpu
 
 MAX_RESTARTS = 5
 RESTART_DELAY_S = (1.0, 2.0, 4.0, 8.0, 16.0)  # before restart 1, 2, ...
@@ -83,7 +82,7 @@ class Stack:
         self.children: dict[str, _Child] = {}
         self._logs: list[IO[bytes]] = []
         self._read_to: dict[str, int] = {}  # name -> bytes of its log :meth:`new_lines` has read
-        self._loop_cpu: str | None = None  # TANDEM_LOOP_CPU of its loop nodes, once chosen
+        self._loop_cpu = StackLoopCpu()  # its loop nodes' TANDEM_LOOP_CPU
 
     @property
     def procs(self) -> dict[str, subprocess.Popen]:
@@ -122,13 +121,8 @@ class Stack:
         loop (the simulator, the fc), given this stack's loop CPU (common.loop_cpu)."""
         if not loop:
             return self._start(name, script, args, policy, env, stop_last)
-        if self._loop_cpu is not None:
-            env = {**(env or {}), LOOP_CPU_ENV: self._loop_cpu}
-            return self._start(name, script, args, policy, env, stop_last)
-        with claim_loop_cpu() as cpu:  # held until the claim shows in this node's environ
-            self._loop_cpu = cpu
-            env = {**(env or {}), LOOP_CPU_ENV: cpu}
-            return self._start(name, script, args, policy, env, stop_last)
+        with self._loop_cpu.environment(env or {}) as loop_env:
+            return self._start(name, script, args, policy, loop_env, stop_last)
 
     def _start(self, name, script, args, policy, env, stop_last) -> subprocess.Popen:
         proc = self._spawn(name, script, args, env)

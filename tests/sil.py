@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -12,8 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from common.loop_cpu import ENV as LOOP_CPU_ENV
-from common.loop_cpu import claim_loop_cpu
+from common.loop_cpu import StackLoopCpu
 from messages import keys
 from messages.bus import Bus
 from messages.codec import Codec
@@ -22,7 +22,7 @@ from messages.config import ensure_local_keyring, free_local_ports, load_bus_con
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 LOOP_NODES = ("tandem-sim", "tandem-fc")  # the lockstep loop's: one CPU per stack
-_LOOP_CPUS: dict[Path, str] = {}  # a stack's log directory -> its TANDEM_LOOP_CPU
+_LOOP_CPUS: dict[Path, StackLoopCpu] = {}  # a stack's log directory -> its loop CPU
 
 
 def set_sensors(cfg: Path, sensors: str) -> None:
@@ -99,24 +99,18 @@ class Node:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "ab")  # noqa: SIM115
-        if argv[0] not in LOOP_NODES:
-            self.proc = self._spawn(argv, None)
-        elif log_dir in _LOOP_CPUS:  # the stack's other loop node: its CPU
-            self.proc = self._spawn(argv, _LOOP_CPUS[log_dir])
-        else:
-            with claim_loop_cpu() as cpu:  # as ground.launcher gives a stack's loop nodes
-                _LOOP_CPUS[log_dir] = cpu
-                self.proc = self._spawn(argv, cpu)
-
-    def _spawn(self, argv: list[str], loop_cpu: str | None) -> subprocess.Popen:
-        env = None if loop_cpu is None else {**os.environ, LOOP_CPU_ENV: loop_cpu}
-        return subprocess.Popen(
-            [str(BIN / argv[0]), *argv[1:]],
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=env,
-        )
+        environment = contextlib.nullcontext(None)  # this process's
+        if argv[0] in LOOP_NODES:  # the stack's loop CPU, as ground.launcher gives it
+            loop_cpu = _LOOP_CPUS.setdefault(log_dir, StackLoopCpu())
+            environment = loop_cpu.environment(dict(os.environ))
+        with environment as env:
+            self.proc = subprocess.Popen(
+                [str(BIN / argv[0]), *argv[1:]],
+                stdout=self._log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
 
     def alive(self) -> bool:
         return self.proc.poll() is None

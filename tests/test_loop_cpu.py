@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from common.config import ConfigError
-from common.loop_cpu import ENV, choose_loop_cpu, loops_per_cpu, parse_loop_cpu
+from common.loop_cpu import ENV, StackLoopCpu, choose_loop_cpu, loops_per_cpu, parse_loop_cpu
 from tests.sil import make_config_dir
 
 BIN = Path(sys.executable).parent
@@ -102,3 +102,12 @@ def test_a_bad_value_stops_a_node_with_exit_2_naming_it(node, tmp_path):
     )  # fmt: skip
     assert out.returncode == 2, out.stderr
     assert ENV in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_stacks_loop_nodes_get_the_cpu_its_first_one_claimed(monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    stack = StackLoopCpu()
+    with stack.environment({"A": "1"}) as sim_env:
+        assert sim_env["A"] == "1" and sim_env[ENV] == choose_loop_cpu()
+    with stack.environment({}) as fc_env:
+        assert fc_env == {ENV: sim_env[ENV]}
