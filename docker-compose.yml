@@ -58,6 +58,10 @@ x-node: &node
   depends_on:
     - router
 
+x-loop: &loop  # the two real-time loops (sim physics, fc control): ahead of the other containers
+  cap_add: [SYS_NICE]  # nice -10 on the loop's thread (common/realtime.py; SCHED_FIFO needs an RT cgroup)
+  cpu_shares: 4096     # 4x the other containers' weight when the CPU is contended
+
 x-health: &health
   interval: 15s
   timeout: 10s
@@ -116,7 +120,7 @@ services:
       - "127.0.0.1:${TANDEM_ROUTER_PORT:-7447}:7447"
 
   sim:
-    <<: *node
+    <<: [*node, *loop]
     command: ["tandem-sim", "--mode", "${TANDEM_MODE:-realtime}"]
     environment:
       <<: *security-env
@@ -132,7 +136,7 @@ services:
              "--connect", "tcp/127.0.0.1:7471"]  # its own node, as its own TLS identity
 
   fc:
-    <<: *node
+    <<: [*node, *loop]
     command: ["tandem-fc", "run", "--mode", "${TANDEM_MODE:-realtime}"]
     environment:
       <<: *security-env

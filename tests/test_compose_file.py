@@ -291,3 +291,15 @@ def test_campaign_profile_is_a_scheduler_its_workers_and_a_client_of_the_same_im
     assert (ROOT / "campaigns" / "smoke.toml").is_file()
     for name in ("dask-worker", "campaign"):  # no compose bus: each case makes its own stack
         assert "TANDEM_BUS_CONNECT" not in (svcs[name].get("environment") or {}), name
+
+
+def test_only_the_two_loops_may_raise_their_priority_and_they_weigh_more():
+    """sim and fc (the real-time loops) get CAP_SYS_NICE (common/realtime.py's nice -10) and 4x
+    the CPU weight of the other containers; no other service gets a capability."""
+    svcs = services()
+    for name, svc in svcs.items():
+        if name in ("sim", "fc"):
+            assert svc["cap_add"] == ["SYS_NICE"], name
+            assert int(svc["cpu_shares"]) == 4096, name
+        else:
+            assert "cap_add" not in svc and "cpu_shares" not in svc, name

@@ -202,6 +202,10 @@ def test_flight_completes_through_the_containers_in_real_time(flown):
     ).groups()
     assert float(sim_s) == pytest.approx(10.0, abs=0.5)
     assert float(wall_s) >= 9.5  # real time: paced by the wall clock
+    for node in ("sim", "fc"):  # the loops' CAP_SYS_NICE (docker-compose.yml x-loop) was granted
+        log = flown.logs[node].stdout + flown.logs[node].stderr
+        granted = r"real-time priority: (SCHED_FIFO \d+|SCHED_FIFO refused .*; nice -10 instead)"
+        assert re.search(granted, log), log
 
 
 def test_recording_is_on_the_host_owned_by_the_user_and_holds_the_flight(flown):
