@@ -53,7 +53,17 @@ def readme_commands() -> list[list[str]]:
 
 
 def run(cmd, env, cwd, timeout=900, check=True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    try:
+        proc = subprocess.run(
+            cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout
+        )
+    except subprocess.TimeoutExpired as exc:  # what it printed before it hung
+        out, err = (
+            s.decode(errors="replace") if isinstance(s, bytes) else s or ""
+            for s in (exc.stdout, exc.stderr)
+        )
+        tail = f"{out[-4000:]}\n{err[-2000:]}"
+        raise AssertionError(f"{cmd} still running after {timeout} s\n{tail}") from None
     if check and proc.returncode != 0:
         raise AssertionError(f"{cmd} exited {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
     return proc
