@@ -10,6 +10,14 @@
 #   podman-compose --podman-build-args="--network host --secret id=pipca,src=<bundle>" build
 # (an empty or absent secret: pip uses its own CA bundle).
 ARG BASE_IMAGE=python:3.11-slim
+
+# The dependency list alone, from pyproject.toml: the install layer below is keyed by this
+# file's content, so an edit of pyproject.toml that leaves the dependencies (the version, tool
+# settings) keeps the installed dependencies cached.
+FROM ${BASE_IMAGE} AS requirements
+COPY pyproject.toml /tmp/pyproject.toml
+RUN python3 -c "import tomllib; t = tomllib.load(open('/tmp/pyproject.toml', 'rb')); print('\n'.join(t['build-system']['requires'] + t['project']['dependencies']))" > /tmp/requirements.txt
+
 FROM ${BASE_IMAGE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -29,15 +37,14 @@ RUN python3 -m venv /opt/tandem \
  && install -d -o tandem -g tandem /data /data/recordings \
  && install -d -m 1777 /opt/tandem/numba-cache
 
-# Dependency layer: built from pyproject.toml alone, so editing the source keeps it cached.
-COPY pyproject.toml /tmp/tandem/pyproject.toml
+# Dependency layer: built from the dependency list alone, so editing the source keeps it cached.
+COPY --from=requirements /tmp/requirements.txt /tmp/tandem/requirements.txt
 RUN --mount=type=secret,id=pipca \
     if [ -s /run/secrets/pipca ]; then export PIP_CERT=/run/secrets/pipca; fi \
- && python -c "import tomllib; t = tomllib.load(open('/tmp/tandem/pyproject.toml', 'rb')); print('\n'.join(t['build-system']['requires'] + t['project']['dependencies']))" > /tmp/tandem/requirements.txt \
  && pip install --quiet -r /tmp/tandem/requirements.txt
 
 # Source layer: the package itself (no network: dependencies and build backend are in place).
-COPY README.md /tmp/tandem/README.md
+COPY pyproject.toml README.md /tmp/tandem/
 COPY common /tmp/tandem/common
 COPY messages /tmp/tandem/messages
 COPY flight /tmp/tandem/flight
