@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from common.config import ConfigError
-from common.process_exit import dump_stacks_on_abort
+from common.process_exit import dump_stacks_on_abort, exit_now
 from messages.ports import PORT_OFFSET_ENV, PortOffsetError
 
 LOG = logging.getLogger("tandem.recorder")
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             load_recorder_config(resolve_config_dir(args.config))
             return 0
         dump_stacks_on_abort()
-        return run_record(args)
+        code = run_record(args)
     except ConfigError as exc:
         print(f"tandem-recorder: config error: {exc}", file=sys.stderr)
         return 2
@@ -71,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    # every file closed and merged, the bus closed: no module teardown (rerun's and numpy's:
+    # the exit after SIGTERM 0.27-0.32 s -> 0.11-0.17 s, bench/node_exit.py)
+    exit_now(code)
 
 
 def run_as(spec: str, out_dir: Path) -> None:
